@@ -1,0 +1,95 @@
+//! The `spectralflow` command line. Each subcommand is a file here; with `--json` a command
+//! prints exactly one JSON object on stdout and nothing else, and progress goes to stderr only
+//! when stderr is a terminal.
+
+pub mod progress;
+pub mod reconstruct;
+pub mod spectrum;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::laplacian::{LaplacianKind, LaplacianOptions};
+use crate::mesh::WeldOptions;
+
+/// Animate static meshes from action labels in the Laplacian spectral domain.
+#[derive(Parser, Debug)]
+#[command(name = "spectralflow", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// The k lowest eigenpairs of L φ = λ M φ of a mesh (normalized to the unit sphere).
+    Spectrum(spectrum::SpectrumArgs),
+    /// Regularized spectral reconstruction (paper Eq. 3-5) of a mesh or a pose of it.
+    Reconstruct(reconstruct::ReconstructArgs),
+}
+
+/// Options shared by every command that builds a basis.
+#[derive(clap::Args, Debug, Clone)]
+pub struct GeometryArgs {
+    /// Number of eigenpairs.
+    #[arg(long, default_value_t = 32)]
+    pub k: usize,
+    /// Which cotangent Laplacian.
+    #[arg(long, value_enum, default_value_t = LaplacianArg::IntrinsicDelaunay)]
+    pub laplacian: LaplacianArg,
+    /// Weld tolerance relative to the bounding-box diagonal.
+    #[arg(long, default_value_t = 1e-6)]
+    pub weld_tol: f64,
+    /// Do not join separate connected components with bridge edges.
+    #[arg(long)]
+    pub no_bridges: bool,
+    /// Print one JSON object on stdout and nothing else.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum LaplacianArg {
+    IntrinsicDelaunay,
+    Cotan,
+}
+
+impl GeometryArgs {
+    pub fn laplacian_options(&self) -> LaplacianOptions {
+        LaplacianOptions {
+            kind: match self.laplacian {
+                LaplacianArg::IntrinsicDelaunay => LaplacianKind::IntrinsicDelaunay,
+                LaplacianArg::Cotan => LaplacianKind::Cotan,
+            },
+            bridge_components: !self.no_bridges,
+            ..Default::default()
+        }
+    }
+    pub fn weld_options(&self) -> WeldOptions {
+        WeldOptions { tolerance: self.weld_tol }
+    }
+}
+
+/// Errors of the command line: any layer's error, with its message.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Mesh(#[from] crate::mesh::MeshError),
+    #[error(transparent)]
+    Spectrum(#[from] crate::spectrum::SpectrumError),
+    #[error(transparent)]
+    Reconstruct(#[from] crate::reconstruct::ReconstructError),
+    #[error("{}: {source}", path.display())]
+    Write { path: PathBuf, source: std::io::Error },
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Spectrum(a) => spectrum::run(&a),
+        Command::Reconstruct(a) => reconstruct::run(&a),
+    }
+}

@@ -1,0 +1,27 @@
+//! # spectralflow
+//!
+//! Action-conditioned animation of static meshes in the Laplacian spectral domain, after
+//! *SpectralFlow* (`../shared/paper/SpectralFlow.txt`). Each pipeline stage lives in a folder of
+//! its own name:
+//!
+//! | stage | module |
+//! |---|---|
+//! | mesh input, welding, normalization, OBJ output | [`mesh`] |
+//! | cotangent Laplacian `L` and lumped mass `M` | [`laplacian`] |
+//! | the k lowest eigenpairs of `L φ = λ M φ` | [`spectrum`] |
+//! | regularized spectral reconstruction (paper Eq. 3–5) | [`reconstruct`] |
+//! | the command-line tool | [`cli`] |
+//!
+//! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
+
+pub mod cli;
+pub mod laplacian;
+pub mod mesh;
+pub mod reconstruct;
+pub mod spectrum;
+pub mod util;
+
+pub use laplacian::{Operators, LaplacianOptions, LaplacianKind};
+pub use mesh::{Mesh, RawMesh};
+pub use reconstruct::{Reconstructor, SmoothnessTerm};
+pub use spectrum::{Eigenbasis, EigenOptions};

@@ -1,0 +1,12 @@
+//! The `spectralflow` binary: see `spectralflow --help` and the README.
+
+use clap::Parser;
+
+fn main() {
+    spectralflow::util::alloc::keep_freed_memory();
+    let cli = spectralflow::cli::Cli::parse();
+    if let Err(e) = spectralflow::cli::run(cli) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}

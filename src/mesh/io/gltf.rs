@@ -1,0 +1,156 @@
+//! glTF 2.0 (`.gltf` with its buffers, or binary `.glb`): every triangle primitive of every
+//! mesh in the default scene (or the first scene), with node transforms applied; a skinned
+//! mesh in its bind pose (its vertices as stored: glTF ignores a skinned mesh node's own
+//! transform, and at bind time every joint matrix times its inverse bind matrix is the
+//! identity). Triangle strips and fans are converted; points and lines are skipped.
+//! File vertex order: the primitives' vertices concatenated in scene traversal order.
+
+use std::path::Path;
+
+use base64::Engine;
+use gltf::mesh::Mode;
+
+use super::MeshError;
+use crate::mesh::RawMesh;
+
+pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| MeshError::format(path, "glTF document", format!("a valid glTF 2.0 / GLB file ({e})")))?;
+    let buffers = load_buffers(path, &gltf)?;
+    let doc = &gltf.document;
+    let scene = doc.default_scene().or_else(|| doc.scenes().next());
+    let mut raw = RawMesh::default();
+    let mut any_color = false;
+    let mut colors: Vec<[f32; 3]> = Vec::new();
+    let mut uvs: Vec<[f32; 2]> = Vec::new();
+    let mut any_uv = false;
+    let mut stack: Vec<(gltf::Node, glam::DMat4)> = match &scene {
+        Some(s) => s.nodes().map(|n| (n, glam::DMat4::IDENTITY)).collect(),
+        None => Vec::new(),
+    };
+    stack.reverse();
+    while let Some((node, parent)) = stack.pop() {
+        let local = glam::Mat4::from_cols_array_2d(&node.transform().matrix()).as_dmat4();
+        let world = parent * local;
+        if let Some(mesh) = node.mesh() {
+            let xf = if node.skin().is_some() { glam::DMat4::IDENTITY } else { world };
+            for (pi, prim) in mesh.primitives().enumerate() {
+                let place = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
+                if !matches!(prim.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+                    continue;
+                }
+                let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
+                let Some(pos) = reader.read_positions() else {
+                    return Err(MeshError::format(path, place, "a POSITION attribute"));
+                };
+                let base = raw.positions.len() as u32;
+                let pos: Vec<[f32; 3]> = pos.collect();
+                for (vi, p) in pos.iter().enumerate() {
+                    let q = xf.transform_point3(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                    if !q.is_finite() {
+                        return Err(MeshError::format(path, format!("{place} vertex {vi}"), format!("finite coordinates, found {p:?}")));
+                    }
+                    raw.positions.push(q.to_array());
+                }
+                let nv = pos.len() as u32;
+                let idx: Vec<u32> = match reader.read_indices() {
+                    Some(i) => i.into_u32().collect(),
+                    None => (0..nv).collect(),
+                };
+                if let Some(&bad) = idx.iter().find(|&&i| i >= nv) {
+                    return Err(MeshError::format(path, place, format!("indices below the primitive's {nv} vertices, found {bad}")));
+                }
+                let tris = triangles(prim.mode(), &idx);
+                // A mirroring transform flips winding; keep faces outward.
+                let flip = xf.determinant() < 0.0;
+                let group = group_id(&mut raw, &format!("material {}", prim.material().index().map(|i| i.to_string()).unwrap_or("default".into())));
+                for t in tris {
+                    let t = if flip { [t[0], t[2], t[1]] } else { t };
+                    raw.triangles.push([base + t[0], base + t[1], base + t[2]]);
+                    raw.triangle_groups.push(group);
+                }
+                colors.resize(base as usize, [1.0; 3]);
+                match reader.read_colors(0) {
+                    Some(c) => {
+                        any_color = true;
+                        colors.extend(c.into_rgb_f32());
+                    }
+                    None => {
+                        let f = prim.material().pbr_metallic_roughness().base_color_factor();
+                        colors.extend(std::iter::repeat_n([f[0], f[1], f[2]], nv as usize));
+                    }
+                }
+                colors.resize((base + nv) as usize, [1.0; 3]);
+                uvs.resize(base as usize, [0.0; 2]);
+                if let Some(t) = reader.read_tex_coords(0) {
+                    any_uv = true;
+                    uvs.extend(t.into_f32());
+                }
+                uvs.resize((base + nv) as usize, [0.0; 2]);
+            }
+        }
+        for c in node.children().collect::<Vec<_>>().into_iter().rev() {
+            stack.push((c, world));
+        }
+    }
+    if raw.positions.is_empty() {
+        return Err(MeshError::format(
+            path,
+            "scene",
+            format!("at least one mesh with triangles; the file has {} meshes, none with triangles in its scene", doc.meshes().count()),
+        ));
+    }
+    if any_color || doc.materials().count() > 1 {
+        raw.colors = Some(colors);
+    }
+    if any_uv {
+        raw.texcoords = uvs;
+    }
+    Ok(raw)
+}
+
+fn group_id(raw: &mut RawMesh, name: &str) -> u32 {
+    match raw.groups.iter().position(|g| g == name) {
+        Some(i) => i as u32,
+        None => {
+            raw.groups.push(name.to_string());
+            (raw.groups.len() - 1) as u32
+        }
+    }
+}
+
+fn triangles(mode: Mode, idx: &[u32]) -> Vec<[u32; 3]> {
+    match mode {
+        Mode::Triangles => idx.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        Mode::TriangleStrip => (0..idx.len().saturating_sub(2))
+            .map(|i| if i % 2 == 0 { [idx[i], idx[i + 1], idx[i + 2]] } else { [idx[i + 1], idx[i], idx[i + 2]] })
+            .collect(),
+        Mode::TriangleFan => (1..idx.len().saturating_sub(1)).map(|i| [idx[0], idx[i], idx[i + 1]]).collect(),
+        _ => Vec::new(),
+    }
+}
+
+fn load_buffers(path: &Path, gltf: &gltf::Gltf) -> Result<Vec<Vec<u8>>, MeshError> {
+    let mut out = Vec::new();
+    for b in gltf.document.buffers() {
+        let place = format!("buffer {}", b.index());
+        let data = match b.source() {
+            gltf::buffer::Source::Bin => gltf.blob.clone().ok_or_else(|| MeshError::format(path, &place, "the GLB binary chunk"))?,
+            gltf::buffer::Source::Uri(uri) => {
+                if let Some(rest) = uri.strip_prefix("data:") {
+                    let payload = rest.split_once(";base64,").map(|x| x.1).ok_or_else(|| MeshError::format(path, &place, "a base64 data URI"))?;
+                    base64::engine::general_purpose::STANDARD
+                        .decode(payload)
+                        .map_err(|e| MeshError::format(path, &place, format!("valid base64 ({e})")))?
+                } else {
+                    let file = path.parent().unwrap_or(Path::new(".")).join(uri);
+                    std::fs::read(&file).map_err(|e| MeshError::format(path, &place, format!("the buffer file {} ({e})", file.display())))?
+                }
+            }
+        };
+        if data.len() < b.length() {
+            return Err(MeshError::format(path, &place, format!("{} bytes, found {} (truncated)", b.length(), data.len())));
+        }
+        out.push(data);
+    }
+    Ok(out)
+}

@@ -1,0 +1,319 @@
+//! Shift-invert block Lanczos with full reorthogonalization and thick restart.
+//!
+//! The operator is `A = K⁻¹M` with `K = L + σM`; it is self-adjoint in the M inner product and
+//! its largest eigenvalues `μ = 1/(λ + σ)` belong to the smallest `λ` of the pencil `(L, M)`.
+//! The basis `V` (n × m, `VᵀMV = I`) grows by blocks `V_{j+1} R_{j+1} = A V_j − V C_j`; the
+//! projection coefficients `C_j = Vᵀ M A V_j` are the columns of `T = Vᵀ M A V`, so the
+//! Rayleigh–Ritz matrix costs nothing extra. Reorthogonalization: first against the last two
+//! blocks (the three-term recurrence), then one classical Gram–Schmidt pass against the whole
+//! basis, and a second pass only where a column lost more than half its norm (DGKS).
+//!
+//! Convergence is estimated from the Arnoldi relation `A V = V T + V_{next} R E_lastᵀ`: for a
+//! Ritz pair `(μ, x = V y)` the pencil residual is `L x − λ M x = −K f / μ` with
+//! `f = V_{next} R (E_lastᵀ y)`, which needs only `K V_{next}` (one sparse product per block).
+//! Pairs that pass the estimate are then checked with their true residuals.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatMut, MatRef, Par};
+
+use super::shift_invert::ShiftInvert;
+use super::{dense_eigen, random_block, scale_rows, svqb, SolveStats, SpectrumError};
+use crate::util::Csr;
+
+/// A column-major n × m basis that grows by whole blocks without copying.
+struct Basis {
+    n: usize,
+    data: Vec<f64>,
+}
+
+impl Basis {
+    fn cols(&self) -> usize {
+        self.data.len() / self.n.max(1)
+    }
+    fn all(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.data, self.n, self.cols())
+    }
+    fn range(&self, start: usize, count: usize) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.data[start * self.n..(start + count) * self.n], self.n, count)
+    }
+    fn push(&mut self, w: MatRef<'_, f64>) {
+        for c in 0..w.ncols() {
+            self.data.extend((0..self.n).map(|i| w[(i, c)]));
+        }
+    }
+    fn truncate(&mut self, cols: usize) {
+        self.data.truncate(cols * self.n);
+    }
+}
+
+pub(super) struct LanczosParams {
+    pub k: usize,
+    pub block: usize,
+    pub max_basis: usize,
+    pub tol: f64,
+    pub max_restarts: usize,
+    pub seed: u64,
+}
+
+/// Returns the k Ritz vectors (n × k, M-orthonormal up to rounding).
+pub(super) fn run(
+    laplacian: &Csr,
+    mass: &[f64],
+    si: &ShiftInvert,
+    p: &LanczosParams,
+    stats: &mut SolveStats,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Mat<f64>, SpectrumError> {
+    let n = mass.len();
+    let k = p.k;
+    let b = p.block.min(n).max(1);
+    let maxm = p.max_basis.min(n).max(k);
+    let sigma = si.sigma;
+    let debug = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
+    // ‖M x‖₂ for an M-unit x is about this (exact for uniform masses); only the estimate uses it.
+    let mx_scale = (mass.iter().map(|m| m * m).sum::<f64>() / mass.iter().sum::<f64>()).sqrt();
+
+    let mut v = Basis { n, data: Vec::with_capacity(n * (maxm + b)) };
+    let mut t = Mat::<f64>::zeros(maxm + b, maxm + b);
+    // The start block, M-orthonormal.
+    let start = random_block(n, b, p.seed);
+    let mut last = orthonormalize(&v, start, mass);
+    let mut fresh = 1u64;
+    let mut last_start = 0usize; // first column of `last` once pushed
+    v.push(last.as_ref());
+    let mut tol_scale = 1.0;
+    let mut best = f64::INFINITY;
+    let mut stall = 0;
+    let mut tm_solve = 0.0;
+    let mut tm_proj = 0.0;
+    let mut tm_rr = 0.0;
+    let mut tm_polish = 0.0;
+    loop {
+        let m = v.cols();
+        let clock = std::time::Instant::now();
+        // W = A · V_last
+        let mut w = last.clone();
+        scale_rows(w.as_mut(), mass);
+        si.solve_in_place(w.as_mut());
+        stats.solves += w.ncols();
+        stats.blocks += 1;
+        tm_solve += clock.elapsed().as_secs_f64();
+        let clock = std::time::Instant::now();
+        // C = Vᵀ M W (local block first, then the whole basis), W ← W − V C.
+        let mut c = Mat::<f64>::zeros(m, w.ncols());
+        let lo = last_start.saturating_sub(b);
+        project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
+        let norms: Vec<f64> = (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect();
+        project(v.all(), w.as_mut(), mass, c.as_mut());
+        let lost = (0..w.ncols()).any(|j| m_norm(w.as_ref(), j, mass) < 0.5 * norms[j]);
+        if debug {
+            eprintln!("lanczos: block at {m}: second pass {lost}");
+        }
+        if lost {
+            project(v.all(), w.as_mut(), mass, c.as_mut());
+        }
+        for j in 0..w.ncols() {
+            for i in 0..m {
+                t[(i, last_start + j)] = c[(i, j)];
+            }
+        }
+        // V_next R = W (SVQB, dropping directions the basis already spans).
+        let floor: Vec<f64> = norms.iter().map(|&x| 1e-10 * x).collect();
+        let (next, r) = normalize_block(w, mass, &floor);
+        tm_proj += clock.elapsed().as_secs_f64();
+        let clock = std::time::Instant::now();
+        // Rayleigh–Ritz on T and the residual estimates.
+        let tm = Mat::<f64>::from_fn(m, m, |i, j| if i <= j { t[(i, j)] } else { t[(j, i)] });
+        let (mu_asc, y_asc) = dense_eigen(tm.as_ref())?;
+        // Largest μ first.
+        let mu: Vec<f64> = mu_asc.iter().rev().cloned().collect();
+        let y = Mat::<f64>::from_fn(m, m, |i, j| y_asc[(i, m - 1 - j)]);
+        let kk = k.min(m);
+        let lambda: Vec<f64> = mu[..kk].iter().map(|&x| 1.0 / x - sigma).collect();
+        let lim = p.tol * lambda[kk - 1].abs().max(1.0);
+        let mut est = vec![0.0; kk];
+        if next.ncols() > 0 {
+            // K V_next, then ‖K V_next R y_last‖ / μ.
+            let mut kv = Mat::<f64>::zeros(n, next.ncols());
+            laplacian.mul_dense(next.as_ref(), kv.as_mut());
+            let mut mn = next.clone();
+            scale_rows(mn.as_mut(), mass);
+            kv += &mn * faer::Scale(sigma);
+            let ylast = y.as_ref().submatrix(last_start, 0, last.ncols(), kk);
+            let mut ry = Mat::<f64>::zeros(next.ncols(), kk);
+            matmul(ry.as_mut(), Accum::Replace, r.as_ref(), ylast, 1.0, Par::Seq);
+            // ‖K V_next r‖² = rᵀ (KV)ᵀ(KV) r: a b × b Gram matrix instead of n × k vectors
+            // (an estimate needs no more than a digit or two).
+            let mut g = Mat::<f64>::zeros(kv.ncols(), kv.ncols());
+            matmul(g.as_mut(), Accum::Replace, kv.as_ref().transpose(), kv.as_ref(), 1.0, Par::Seq);
+            for (i, e) in est.iter_mut().enumerate() {
+                let r = ry.col(i);
+                let mut q = 0.0;
+                for a in 0..g.nrows() {
+                    for c in 0..g.ncols() {
+                        q += r[a] * g[(a, c)] * r[c];
+                    }
+                }
+                *e = q.max(0.0).sqrt() / mu[i] / mx_scale;
+            }
+        }
+        let nest = est.iter().take_while(|&&e| e <= lim * tol_scale).count();
+        if debug {
+            eprintln!("lanczos: basis {m} (+{}) estimated converged {nest}/{k}, worst estimate {:.2e}, limit {lim:.2e}", next.ncols(), est.iter().cloned().fold(0.0, f64::max));
+        }
+        progress(nest as f64 / k as f64 * 0.99);
+        tm_rr += clock.elapsed().as_secs_f64();
+        if debug {
+            eprintln!("lanczos: seconds so far: solve {tm_solve:.3} project {tm_proj:.3} rayleigh-ritz {tm_rr:.3} polish {tm_polish:.3}");
+        }
+        let full = m + next.ncols() > maxm;
+        if (nest == kk && kk == k) || next.ncols() == 0 && m == n {
+            // Polish and verify with true residuals: one inverse-iteration step damps the
+            // high-frequency rounding that T's Ritz vectors carry (L amplifies it), then
+            // Rayleigh–Ritz on the pencil (L, M) in that subspace.
+            let clock = std::time::Instant::now();
+            let mut x = ritz_vectors(&v, y.as_ref().subcols(0, kk));
+            let mut worst = f64::INFINITY;
+            for _ in 0..3 {
+                let (xp, lam) = polish(laplacian, mass, si, x)?;
+                stats.solves += kk;
+                x = xp;
+                let res = super::residuals(laplacian, mass, x.as_ref(), &lam);
+                let w = res.iter().cloned().fold(0.0, f64::max);
+                if debug {
+                    eprintln!("lanczos: polished, true residual: worst {w:.2e}, limit {lim:.2e}");
+                }
+                let improved = w < 0.5 * worst;
+                worst = w;
+                if worst <= lim || !improved {
+                    break;
+                }
+            }
+            tm_polish += clock.elapsed().as_secs_f64();
+            if debug {
+                eprintln!("lanczos: seconds: solve {tm_solve:.3} project {tm_proj:.3} rayleigh-ritz {tm_rr:.3} polish {tm_polish:.3}");
+            }
+            if worst <= lim || m == n {
+                stats.converged = worst <= lim;
+                return Ok(x);
+            }
+            if worst < 0.5 * best {
+                best = worst;
+                stall = 0;
+            } else {
+                stall += 1;
+                if stall >= 3 {
+                    return Ok(x); // at the floor of f64 arithmetic for this operator
+                }
+            }
+            tol_scale *= 0.1; // the estimate was optimistic: ask more of it
+        }
+        if full || next.ncols() == 0 {
+            if stats.restarts >= p.max_restarts {
+                return Ok(ritz_vectors(&v, y.as_ref().subcols(0, kk)));
+            }
+            // Thick restart: keep the k + b/2 best Ritz vectors; T becomes diag(μ).
+            stats.restarts += 1;
+            let keep = (k + (b / 2).max(1)).min(m);
+            let x = ritz_vectors(&v, y.as_ref().subcols(0, keep));
+            v.truncate(0);
+            v.push(x.as_ref());
+            t.fill(0.0);
+            for i in 0..keep {
+                t[(i, i)] = mu[i];
+            }
+            if next.ncols() == 0 {
+                fresh += 1;
+                last = orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh)), mass);
+            } else {
+                // `next` is M-orthogonal to the old basis, hence to the kept Ritz vectors.
+                last = next;
+            }
+            last_start = keep;
+            v.push(last.as_ref());
+            continue;
+        }
+        last = if next.ncols() == 0 {
+            fresh += 1;
+            orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh)), mass)
+        } else {
+            next
+        };
+        last_start = m;
+        v.push(last.as_ref());
+    }
+}
+
+fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
+    let mut x = Mat::<f64>::zeros(v.n, y.ncols());
+    matmul(x.as_mut(), Accum::Replace, v.all().subcols(0, y.nrows()), y, 1.0, Par::rayon(0));
+    x
+}
+
+fn m_norm(w: MatRef<'_, f64>, j: usize, mass: &[f64]) -> f64 {
+    super::m_norm2(w, j, mass).sqrt()
+}
+
+/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`.
+fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) {
+    if v.ncols() == 0 || w.ncols() == 0 {
+        return;
+    }
+    let mut mw = w.to_owned();
+    scale_rows(mw.as_mut(), mass);
+    let mut d = Mat::<f64>::zeros(v.ncols(), w.ncols());
+    matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, Par::rayon(0));
+    matmul(w.as_mut(), Accum::Add, v, d.as_ref(), -1.0, Par::rayon(0));
+    for j in 0..d.ncols() {
+        for i in 0..d.nrows() {
+            c[(i, j)] += d[(i, j)];
+        }
+    }
+}
+
+/// `W = Q R` with `Q` M-orthonormal (SVQB), dropping columns whose norm is below `floor`.
+fn normalize_block(w: Mat<f64>, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f64>) {
+    let keep: Vec<usize> = (0..w.ncols()).filter(|&j| m_norm(w.as_ref(), j, mass) > floor[j]).collect();
+    if keep.is_empty() {
+        return (Mat::zeros(w.nrows(), 0), Mat::zeros(0, w.ncols()));
+    }
+    let wk = Mat::<f64>::from_fn(w.nrows(), keep.len(), |i, j| w[(i, keep[j])]);
+    let q = svqb(wk, mass, 1e-14);
+    // R = Qᵀ M W.
+    let mut mw = w.clone();
+    scale_rows(mw.as_mut(), mass);
+    let mut r = Mat::<f64>::zeros(q.ncols(), w.ncols());
+    matmul(r.as_mut(), Accum::Replace, q.as_ref().transpose(), mw.as_ref(), 1.0, Par::rayon(0));
+    (q, r)
+}
+
+/// M-orthonormalizes `w` against the basis (twice) and within itself.
+fn orthonormalize(v: &Basis, mut w: Mat<f64>, mass: &[f64]) -> Mat<f64> {
+    let mut c = Mat::<f64>::zeros(v.cols(), w.ncols());
+    for _ in 0..2 {
+        project(v.all(), w.as_mut(), mass, c.as_mut());
+    }
+    svqb(w, mass, 1e-14)
+}
+
+/// One inverse-iteration step `Z = K⁻¹ M X`, M-orthonormalization, and Rayleigh–Ritz on the
+/// pencil `(L, M)` in `span(Z)`: returns the rotated vectors and their Rayleigh quotients.
+fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Result<(Mat<f64>, Vec<f64>), SpectrumError> {
+    let n = x.nrows();
+    let k = x.ncols();
+    let mut z = x;
+    scale_rows(z.as_mut(), mass);
+    si.solve_in_place(z.as_mut());
+    let empty = Basis { n, data: Vec::new() };
+    let z = orthonormalize(&empty, z, mass);
+    let mut lz = Mat::<f64>::zeros(n, z.ncols());
+    laplacian.mul_dense(z.as_ref(), lz.as_mut());
+    let mut h = Mat::<f64>::zeros(z.ncols(), z.ncols());
+    matmul(h.as_mut(), Accum::Replace, z.as_ref().transpose(), lz.as_ref(), 1.0, Par::rayon(0));
+    let hs = Mat::<f64>::from_fn(h.nrows(), h.ncols(), |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
+    let (lam, y) = dense_eigen(hs.as_ref())?;
+    let kk = k.min(z.ncols());
+    let mut out = Mat::<f64>::zeros(n, kk);
+    matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, Par::rayon(0));
+    Ok((out, lam[..kk].to_vec()))
+}

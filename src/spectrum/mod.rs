@@ -1,0 +1,308 @@
+//! The k lowest eigenpairs of the generalized problem `L φ = λ M φ`.
+//!
+//! **Method.** Shift-invert block Krylov with Rayleigh–Ritz on the pencil `(L, M)`:
+//! 1. `K = L + σM` is factorized once with faer's sparse Cholesky ([`shift_invert`]);
+//!    `σ = 0.01 · 4π / area` unless given (the largest eigenvalues of `A = K⁻¹M` are the
+//!    smallest of the pencil, and `K` is positive definite although `L` is singular).
+//! 2. A block of `b` seeded random vectors is pushed through `A` again and again; each new block
+//!    is made M-orthonormal against everything before it (classical Gram–Schmidt twice in the
+//!    M inner product, then SVQB inside the block, dropping directions the space already holds).
+//! 3. The projected matrix `H = Vᵀ L V` grows with the basis (`VᵀMV = I`); after every block its
+//!    dense self-adjoint eigendecomposition (faer) gives Ritz pairs, whose true residuals
+//!    `‖L x − θ M x‖ / ‖M x‖` decide convergence.
+//! 4. When the basis reaches its size limit, it restarts from the `k + b` best Ritz vectors and
+//!    carries on from the unconverged ones.
+//!
+//! **Output.** `φ` is M-orthonormal (`φᵀMφ = I`, re-orthonormalized and Rayleigh–Ritz-rotated at
+//! the end), eigenvalues ascending, deterministic for the same input (seeded start block,
+//! sequential sparse arithmetic), and each eigenvector's sign fixed by [`fix_signs`]. No dense
+//! n×n matrix is ever formed.
+
+mod lanczos;
+pub mod shift_invert;
+
+use std::time::Instant;
+
+use faer::linalg::matmul::matmul;
+use faer::reborrow::{Reborrow, ReborrowMut};
+use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+
+use crate::util::rng::SplitMix64;
+use crate::util::Csr;
+use shift_invert::ShiftInvert;
+
+/// Errors of the eigensolver.
+#[derive(Debug, thiserror::Error)]
+pub enum SpectrumError {
+    #[error("k = {k} eigenpairs were asked for, but the mesh has only {n} vertices after welding: choose k ≤ {n}")]
+    TooManyEigenpairs { k: usize, n: usize },
+    #[error("k must be at least 1")]
+    ZeroK,
+    #[error("sparse Cholesky factorization: {0}")]
+    Factorization(String),
+    #[error("dense eigendecomposition failed: {0}")]
+    Dense(String),
+}
+
+/// Eigensolver settings.
+#[derive(Clone, Debug)]
+pub struct EigenOptions {
+    /// Number of eigenpairs.
+    pub k: usize,
+    /// Convergence: every residual `‖Lφ − λMφ‖/‖Mφ‖ ≤ tol · max(1, λ_k)`.
+    pub tol: f64,
+    /// Krylov block size (0: automatic).
+    pub block: usize,
+    /// Largest basis before a restart (0: automatic).
+    pub max_basis: usize,
+    pub max_restarts: usize,
+    /// Seed of the random start block.
+    pub seed: u64,
+    /// Shift σ of `L + σM` (None: `0.01 · 4π / area`).
+    pub shift: Option<f64>,
+}
+
+impl Default for EigenOptions {
+    fn default() -> Self {
+        Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None }
+    }
+}
+
+/// What the solver did.
+#[derive(Clone, Debug, Default)]
+pub struct SolveStats {
+    pub block: usize,
+    pub basis: usize,
+    pub blocks: usize,
+    /// Right-hand sides solved with the Cholesky factor.
+    pub solves: usize,
+    pub restarts: usize,
+    pub converged: bool,
+    pub factor_nnz: usize,
+    pub sigma: f64,
+    pub seconds_factor: f64,
+    pub seconds_iterate: f64,
+}
+
+/// The k lowest eigenpairs of `L φ = λ M φ`, M-orthonormal, ascending.
+#[derive(Clone, Debug)]
+pub struct Eigenbasis {
+    pub values: Vec<f64>,
+    /// n × k, column i is φ_i.
+    pub vectors: Mat<f64>,
+    /// `‖Lφ_i − λ_i Mφ_i‖₂ / ‖Mφ_i‖₂` per eigenpair.
+    pub residuals: Vec<f64>,
+    pub max_residual: f64,
+    /// `max |φᵀMφ − I|`.
+    pub orthonormality_error: f64,
+    pub stats: SolveStats,
+}
+
+/// Computes the `opts.k` lowest eigenpairs of `L φ = λ M φ` (`mass` is M's diagonal).
+pub fn eigenbasis(laplacian: &Csr, mass: &[f64], opts: &EigenOptions) -> Result<Eigenbasis, SpectrumError> {
+    eigenbasis_with_progress(laplacian, mass, opts, &mut |_| {})
+}
+
+/// As [`eigenbasis`], calling `progress(fraction of the eigenpairs converged)` after each block.
+pub fn eigenbasis_with_progress(
+    laplacian: &Csr,
+    mass: &[f64],
+    opts: &EigenOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Eigenbasis, SpectrumError> {
+    let n = mass.len();
+    let k = opts.k;
+    if k == 0 {
+        return Err(SpectrumError::ZeroK);
+    }
+    if k > n {
+        return Err(SpectrumError::TooManyEigenpairs { k, n });
+    }
+    let area: f64 = mass.iter().sum();
+    let sigma = opts.shift.unwrap_or(0.01 * 4.0 * std::f64::consts::PI / area.max(1e-300));
+    let t0 = Instant::now();
+    let si = ShiftInvert::new(laplacian, mass, sigma)?;
+    let seconds_factor = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+
+    let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
+    let maxm = if opts.max_basis > 0 { opts.max_basis } else { (6 * k).max(k + 8 * b) }.min(n).max(k);
+    let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
+    let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed };
+    let x = lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?;
+    stats.seconds_iterate = t1.elapsed().as_secs_f64();
+    finish(laplacian, mass, x, stats)
+}
+
+/// Final M-orthonormalization, Rayleigh–Ritz rotation, sign convention and diagnostics.
+fn finish(laplacian: &Csr, mass: &[f64], x: Mat<f64>, stats: SolveStats) -> Result<Eigenbasis, SpectrumError> {
+    let n = x.nrows();
+    let k = x.ncols();
+    let mut x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
+    x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
+    let k = x.ncols();
+    let mut lx = Mat::<f64>::zeros(n, k);
+    laplacian.mul_dense(x.as_ref(), lx.as_mut());
+    let mut hk = Mat::<f64>::zeros(k, k);
+    matmul(hk.as_mut(), Accum::Replace, x.as_ref().transpose(), lx.as_ref(), 1.0, Par::Seq);
+    let hs = Mat::<f64>::from_fn(k, k, |i, j| 0.5 * (hk[(i, j)] + hk[(j, i)]));
+    let (values, y) = dense_eigen(hs.as_ref())?;
+    let mut vectors = Mat::<f64>::zeros(n, k);
+    matmul(vectors.as_mut(), Accum::Replace, x.as_ref(), y.as_ref(), 1.0, Par::Seq);
+    fix_signs(vectors.as_mut(), mass);
+    let residuals = residuals(laplacian, mass, vectors.as_ref(), &values);
+    let max_residual = residuals.iter().cloned().fold(0.0, f64::max);
+    let orthonormality_error = orthonormality_error(vectors.as_ref(), mass);
+    Ok(Eigenbasis { values, vectors, residuals, max_residual, orthonormality_error, stats })
+}
+
+/// The sign convention: each eigenvector is made to have a positive M-weighted third moment
+/// `Σ M_ii φ_i³`; where that moment is negligible (`< 1e-6 · Σ M_ii |φ_i|³`, e.g. a mode
+/// antisymmetric under a mirror symmetry of the shape), the entry of largest magnitude is made
+/// positive, ties going to the lowest vertex index.
+pub fn fix_signs(mut phi: MatMut<'_, f64>, mass: &[f64]) {
+    for c in 0..phi.ncols() {
+        let col = phi.rb().col(c);
+        let mut m3 = 0.0;
+        let mut a3 = 0.0;
+        let mut best = (0usize, 0.0f64);
+        for i in 0..col.nrows() {
+            let v = col[i];
+            m3 += mass[i] * v * v * v;
+            a3 += mass[i] * (v * v * v).abs();
+            if v.abs() > best.1 * (1.0 + 1e-9) {
+                best = (i, v.abs());
+            }
+        }
+        let positive = if m3.abs() > 1e-6 * a3 { m3 > 0.0 } else { col[best.0] > 0.0 };
+        if !positive {
+            for i in 0..col.nrows() {
+                phi[(i, c)] = -phi[(i, c)];
+            }
+        }
+    }
+}
+
+/// `‖L x_i − θ_i M x_i‖₂ / ‖M x_i‖₂` for each column.
+pub fn residuals(laplacian: &Csr, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64]) -> Vec<f64> {
+    let mut lx = Mat::<f64>::zeros(x.nrows(), x.ncols());
+    laplacian.mul_dense(x, lx.as_mut());
+    (0..x.ncols())
+        .map(|c| {
+            let (mut r2, mut m2) = (0.0, 0.0);
+            for i in 0..x.nrows() {
+                let mx = mass[i] * x[(i, c)];
+                r2 += (lx[(i, c)] - theta[c] * mx).powi(2);
+                m2 += mx * mx;
+            }
+            (r2 / m2.max(1e-300)).sqrt()
+        })
+        .collect()
+}
+
+/// `max |XᵀMX − I|`.
+pub fn orthonormality_error(x: MatRef<'_, f64>, mass: &[f64]) -> f64 {
+    let mut mx = x.to_owned();
+    scale_rows(mx.as_mut(), mass);
+    let mut g = Mat::<f64>::zeros(x.ncols(), x.ncols());
+    matmul(g.as_mut(), Accum::Replace, x.transpose(), mx.as_ref(), 1.0, Par::Seq);
+    let mut e = 0.0f64;
+    for i in 0..g.nrows() {
+        for j in 0..g.ncols() {
+            e = e.max((g[(i, j)] - if i == j { 1.0 } else { 0.0 }).abs());
+        }
+    }
+    e
+}
+
+pub(crate) fn scale_rows(mut x: MatMut<'_, f64>, d: &[f64]) {
+    for c in 0..x.ncols() {
+        let col = x.rb_mut().col_mut(c).try_as_col_major_mut().expect("contiguous column").as_slice_mut();
+        for (v, &s) in col.iter_mut().zip(d) {
+            *v *= s;
+        }
+    }
+}
+
+pub(crate) fn random_block(n: usize, b: usize, seed: u64) -> Mat<f64> {
+    let rng = SplitMix64::new(seed);
+    Mat::from_fn(n, b, |i, j| rng.uniform_pm1((j * n + i) as u64))
+}
+
+/// Ascending eigenvalues and eigenvectors of a small symmetric matrix.
+pub(crate) fn dense_eigen(h: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>), SpectrumError> {
+    let e = h.self_adjoint_eigen(Side::Lower).map_err(|e| SpectrumError::Dense(format!("{e:?}")))?;
+    let s = e.S();
+    let mut order: Vec<usize> = (0..h.nrows()).collect();
+    order.sort_by(|&a, &b| s[a].total_cmp(&s[b]));
+    let theta = order.iter().map(|&i| s[i]).collect();
+    let u = e.U();
+    let y = Mat::from_fn(h.nrows(), h.ncols(), |i, j| u[(i, order[j])]);
+    Ok((theta, y))
+}
+
+/// Makes the columns of `w` M-orthonormal and M-orthogonal to the (M-orthonormal) columns of
+/// `v`; directions already in `span(v)` or dependent within `w` are dropped; at most `cap`
+/// columns are returned.
+pub(crate) fn orthonormalize_against(v: MatRef<'_, f64>, mut w: Mat<f64>, mass: &[f64], cap: usize) -> Mat<f64> {
+    let n = w.nrows();
+    let before: Vec<f64> = (0..w.ncols()).map(|c| m_norm2(w.as_ref(), c, mass)).collect();
+    for _ in 0..2 {
+        project_out(v, w.as_mut(), mass);
+    }
+    // Drop columns that lost (almost) everything to the projection.
+    let keep: Vec<usize> = (0..w.ncols()).filter(|&c| m_norm2(w.as_ref(), c, mass) > 1e-22 * before[c].max(1e-300)).collect();
+    if keep.len() < w.ncols() {
+        w = Mat::from_fn(n, keep.len(), |i, j| w[(i, keep[j])]);
+    }
+    for pass in 0..2 {
+        w = svqb(w, mass, if pass == 0 { 1e-14 } else { 1e-20 });
+        if pass == 0 {
+            project_out(v, w.as_mut(), mass);
+        }
+    }
+    if w.ncols() > cap {
+        w = w.as_ref().subcols(0, cap).to_owned();
+    }
+    w
+}
+
+pub(crate) fn m_norm2(w: MatRef<'_, f64>, c: usize, mass: &[f64]) -> f64 {
+    let col = w.col(c).try_as_col_major().expect("contiguous column").as_slice();
+    col.iter().zip(mass).map(|(&x, &m)| m * x * x).sum()
+}
+
+/// `W ← W − V (Vᵀ M W)`.
+fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64]) {
+    if v.ncols() == 0 || w.ncols() == 0 {
+        return;
+    }
+    let mut mw = w.rb().to_owned();
+    scale_rows(mw.as_mut(), mass);
+    let mut c = Mat::<f64>::zeros(v.ncols(), w.ncols());
+    matmul(c.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, Par::rayon(0));
+    matmul(w.rb_mut(), Accum::Add, v, c.as_ref(), -1.0, Par::rayon(0));
+}
+
+/// SVQB (Stathopoulos & Wu 2002): `W ← W D Q Θ^{-1/2}` from the eigendecomposition of the
+/// scaled Gram matrix `D WᵀMW D = Q Θ Qᵀ`, dropping eigenvalues below `drop · θ_max`.
+pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
+    let (n, b) = (w.nrows(), w.ncols());
+    if b == 0 {
+        return w;
+    }
+    let mut mw = w.clone();
+    scale_rows(mw.as_mut(), mass);
+    let mut g = Mat::<f64>::zeros(b, b);
+    matmul(g.as_mut(), Accum::Replace, w.as_ref().transpose(), mw.as_ref(), 1.0, Par::rayon(0));
+    let d: Vec<f64> = (0..b).map(|i| 1.0 / g[(i, i)].max(1e-300).sqrt()).collect();
+    let gs = Mat::<f64>::from_fn(b, b, |i, j| 0.5 * (g[(i, j)] + g[(j, i)]) * d[i] * d[j]);
+    let Ok((theta, q)) = dense_eigen(gs.as_ref()) else { return Mat::zeros(n, 0) };
+    let tmax = theta.iter().cloned().fold(0.0, f64::max);
+    // Largest eigenvalues first: the best-conditioned directions lead.
+    let cols: Vec<usize> = (0..b).rev().filter(|&j| theta[j] > drop * tmax && theta[j] > 0.0).collect();
+    let t = Mat::<f64>::from_fn(b, cols.len(), |i, j| d[i] * q[(i, cols[j])] / theta[cols[j]].sqrt());
+    let mut out = Mat::<f64>::zeros(n, cols.len());
+    matmul(out.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, Par::rayon(0));
+    out
+}

@@ -1,0 +1,24 @@
+//! Allocator tuning for the command-line tools.
+//!
+//! The eigensolver allocates and frees tall temporaries (n × 8 … n × 40 doubles, tens of MB).
+//! glibc serves blocks that large with fresh `mmap`s, so every one is page-faulted and zeroed by
+//! the kernel again: about 15% of the eigensolve time at 139k vertices. Turning `mmap`
+//! allocation off keeps freed memory in the heap for reuse. The library never calls this; the
+//! binaries do, at startup.
+
+/// Serve all allocations from the heap so freed memory is reused (glibc only; a no-op elsewhere).
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: i32, value: i32) -> i32;
+        }
+        const M_TRIM_THRESHOLD: i32 = -1;
+        const M_MMAP_MAX: i32 = -4;
+        // SAFETY: mallopt only changes allocator parameters; called before any threads start.
+        unsafe {
+            mallopt(M_MMAP_MAX, 0);
+            mallopt(M_TRIM_THRESHOLD, i32::MAX);
+        }
+    }
+}

@@ -1,0 +1,189 @@
+//! A compressed-sparse-row matrix of f64, the form in which the Laplacian travels through the
+//! project (the GPU kernels of the gpu-core issue take the same three arrays).
+
+use faer::sparse::{SparseColMat, SymbolicSparseColMat};
+use faer::reborrow::ReborrowMut;
+use faer::{MatMut, MatRef};
+
+/// Sparse matrix in CSR form: row `i` holds `col_idx[row_ptr[i]..row_ptr[i+1]]` (sorted,
+/// unique) with values `values[..]` at the same positions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Csr {
+    pub nrows: usize,
+    pub ncols: usize,
+    pub row_ptr: Vec<usize>,
+    pub col_idx: Vec<u32>,
+    pub values: Vec<f64>,
+}
+
+impl Csr {
+    /// Builds a CSR matrix from `(row, col, value)` triplets; duplicates are summed.
+    pub fn from_triplets(nrows: usize, ncols: usize, triplets: &[(u32, u32, f64)]) -> Csr {
+        let mut counts = vec![0usize; nrows + 1];
+        for &(r, _, _) in triplets {
+            counts[r as usize + 1] += 1;
+        }
+        for i in 0..nrows {
+            counts[i + 1] += counts[i];
+        }
+        let mut cols = vec![0u32; triplets.len()];
+        let mut vals = vec![0f64; triplets.len()];
+        let mut next = counts.clone();
+        for &(r, c, v) in triplets {
+            let p = next[r as usize];
+            cols[p] = c;
+            vals[p] = v;
+            next[r as usize] += 1;
+        }
+        // Sort each row by column and sum duplicates.
+        let mut row_ptr = Vec::with_capacity(nrows + 1);
+        let mut col_idx = Vec::with_capacity(triplets.len());
+        let mut values = Vec::with_capacity(triplets.len());
+        row_ptr.push(0);
+        let mut scratch: Vec<(u32, f64)> = Vec::new();
+        for i in 0..nrows {
+            scratch.clear();
+            scratch.extend((counts[i]..counts[i + 1]).map(|p| (cols[p], vals[p])));
+            scratch.sort_by_key(|e| e.0);
+            let mut j = 0;
+            while j < scratch.len() {
+                let c = scratch[j].0;
+                let mut s = 0.0;
+                while j < scratch.len() && scratch[j].0 == c {
+                    s += scratch[j].1;
+                    j += 1;
+                }
+                col_idx.push(c);
+                values.push(s);
+            }
+            row_ptr.push(col_idx.len());
+        }
+        Csr { nrows, ncols, row_ptr, col_idx, values }
+    }
+
+    pub fn nnz(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Entry (i, j), zero when absent.
+    pub fn get(&self, i: usize, j: usize) -> f64 {
+        let (a, b) = (self.row_ptr[i], self.row_ptr[i + 1]);
+        match self.col_idx[a..b].binary_search(&(j as u32)) {
+            Ok(p) => self.values[a + p],
+            Err(_) => 0.0,
+        }
+    }
+
+    /// `Y = A X` for a dense column-major `X` of any number of columns. Rows are split over
+    /// threads; each row's non-zeros are read once per group of four columns.
+    pub fn mul_dense(&self, x: MatRef<'_, f64>, mut y: MatMut<'_, f64>) {
+        assert_eq!(x.nrows(), self.ncols, "Csr::mul_dense: X has {} rows, A has {} columns", x.nrows(), self.ncols);
+        assert_eq!(y.nrows(), self.nrows);
+        assert_eq!(y.ncols(), x.ncols());
+        let xs: Vec<&[f64]> = (0..x.ncols()).map(|c| x.col(c).try_as_col_major().expect("contiguous column").as_slice()).collect();
+        let mut ys: Vec<&mut [f64]> = Vec::with_capacity(y.ncols());
+        for c in 0..y.ncols() {
+            let col = y.rb_mut().col_mut(c).try_as_col_major_mut().expect("contiguous column").as_slice_mut();
+            // SAFETY: the columns of `y` are disjoint slices that live as long as `y`'s borrow.
+            ys.push(unsafe { std::slice::from_raw_parts_mut(col.as_mut_ptr(), col.len()) });
+        }
+        const ROWS: usize = 4096;
+        let nrows = self.nrows;
+        // Split every output column into row blocks; block r of all columns goes to one task.
+        let mut blocks: Vec<Vec<&mut [f64]>> = (0..nrows.div_ceil(ROWS)).map(|_| Vec::with_capacity(ys.len())).collect();
+        for col in ys {
+            for (r, part) in col.chunks_mut(ROWS).enumerate() {
+                blocks[r].push(part);
+            }
+        }
+        use rayon::prelude::*;
+        blocks.par_iter_mut().enumerate().for_each(|(r, outs)| {
+            let r0 = r * ROWS;
+            let mut c = 0;
+            while c < outs.len() {
+                let w = (outs.len() - c).min(4);
+                for i in 0..outs[c].len() {
+                    let row = r0 + i;
+                    let mut acc = [0.0f64; 4];
+                    for p in self.row_ptr[row]..self.row_ptr[row + 1] {
+                        let (a, j) = (self.values[p], self.col_idx[p] as usize);
+                        for t in 0..w {
+                            acc[t] += a * xs[c + t][j];
+                        }
+                    }
+                    for t in 0..w {
+                        outs[c + t][i] = acc[t];
+                    }
+                }
+                c += w;
+            }
+        });
+    }
+
+    /// `y = A x` for one vector.
+    pub fn mul_vec_into(&self, x: &[f64], y: &mut [f64]) {
+        for i in 0..self.nrows {
+            let mut s = 0.0;
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                s += self.values[p] * x[self.col_idx[p] as usize];
+            }
+            y[i] = s;
+        }
+    }
+
+    pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; self.nrows];
+        self.mul_vec_into(x, &mut y);
+        y
+    }
+
+    /// `A + s D` for a diagonal `D` given as a vector (A square; every diagonal entry present
+    /// or created).
+    pub fn add_diagonal(&self, d: &[f64], s: f64) -> Csr {
+        let mut t: Vec<(u32, u32, f64)> = Vec::with_capacity(self.nnz() + self.nrows);
+        for i in 0..self.nrows {
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                t.push((i as u32, self.col_idx[p], self.values[p]));
+            }
+            t.push((i as u32, i as u32, s * d[i]));
+        }
+        Csr::from_triplets(self.nrows, self.ncols, &t)
+    }
+
+    /// The largest |A_ij − A_ji|.
+    pub fn asymmetry(&self) -> f64 {
+        let mut worst = 0.0f64;
+        for i in 0..self.nrows {
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                let j = self.col_idx[p] as usize;
+                worst = worst.max((self.values[p] - self.get(j, i)).abs());
+            }
+        }
+        worst
+    }
+
+    /// The same matrix as a faer column-major sparse matrix. For a symmetric matrix the CSR
+    /// arrays are also its CSC arrays.
+    pub fn to_faer_symmetric(&self) -> SparseColMat<usize, f64> {
+        assert_eq!(self.nrows, self.ncols);
+        let sym = SymbolicSparseColMat::new_checked(
+            self.nrows,
+            self.ncols,
+            self.row_ptr.clone(),
+            None,
+            self.col_idx.iter().map(|&c| c as usize).collect(),
+        );
+        SparseColMat::new(sym, self.values.clone())
+    }
+
+    /// Dense copy (tests and tiny matrices only).
+    pub fn to_dense(&self) -> faer::Mat<f64> {
+        let mut m = faer::Mat::zeros(self.nrows, self.ncols);
+        for i in 0..self.nrows {
+            for p in self.row_ptr[i]..self.row_ptr[i + 1] {
+                m[(i, self.col_idx[p] as usize)] += self.values[p];
+            }
+        }
+        m
+    }
+}

@@ -1,0 +1,11 @@
+//! Small shared building blocks: the CSR sparse matrix, a static k-d tree, atomic file output,
+//! deterministic pseudo-random numbers.
+
+pub mod alloc;
+pub mod csr;
+pub mod kdtree;
+pub mod rng;
+pub mod write;
+
+pub use csr::Csr;
+pub use kdtree::KdTree;
