@@ -9,9 +9,11 @@
 //! - [`SmoothnessTerm::MassNormalized`] (default): `‖M^{-1/2} L Φ Ĉ‖²`, the discrete
 //!   `∫ |Δf|² dA`. It does not grow with the mesh resolution; for the exact eigenbasis its
 //!   matrix `(LΦ)ᵀM⁻¹(LΦ)` is `Λ²`.
-//! - [`SmoothnessTerm::Paper`]: `‖L Φ Ĉ‖²` as Eq. (3) writes it. Because `L`'s entries do not
-//!   scale with the element size while `M`'s do, this term weighs `~1/h²` more than the data
-//!   term on a finer mesh: the same λ_Lap smooths a 500k-vertex mesh far more than a 5k one.
+//! - [`SmoothnessTerm::Paper`]: `‖L Φ Ĉ‖²` as Eq. (3) writes it. `L`'s entries (cotangent
+//!   weights) do not scale with the element size while `M`'s do, so the term depends on the
+//!   resolution: with an M-orthonormal basis it is `ĈᵀΛ(ΦᵀM²Φ)ΛĈ`, proportional to the element
+//!   area `h² ∝ 1/n` — the same λ_Lap smooths a 5k-vertex mesh about 100 times more than a
+//!   500k-vertex one (measured in `tests/reconstruct.rs`).
 //!
 //! The normal matrix `A = ΦᵀMΦ + λ_Lap·S + λ_ℓ2·I` (k × k) does not depend on the frame: it is
 //! factorized once (dense Cholesky, faer) and solves all frames at once (Eq. 4);

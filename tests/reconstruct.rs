@@ -1,0 +1,154 @@
+//! Regularized spectral reconstruction (paper Eq. 3–5) against independent formulas.
+
+mod common;
+
+use faer::Mat;
+use spectralflow::laplacian::{LaplacianOptions, Operators};
+use spectralflow::mesh::shapes;
+use spectralflow::reconstruct::{positions_to_mat, Reconstructor, SmoothnessTerm};
+use spectralflow::spectrum::{eigenbasis, EigenOptions};
+
+fn setup(k: usize) -> (Vec<[f64; 3]>, Operators, Mat<f64>, Vec<f64>) {
+    let (mut v, f) = shapes::icosphere(3);
+    for p in v.iter_mut() {
+        // An ellipsoid with a bump, so nothing is special.
+        p[0] *= 1.3;
+        p[2] *= 0.8 + 0.1 * p[1];
+    }
+    let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+    let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, ..Default::default() }).unwrap();
+    (v, ops, b.vectors, b.values)
+}
+
+/// Objective of Eq. (3) evaluated directly.
+fn objective(phi: &Mat<f64>, c: &Mat<f64>, ops: &Operators, target: &Mat<f64>, ll: f64, l2: f64, term: SmoothnessTerm) -> f64 {
+    let v = phi * c;
+    let n = v.nrows();
+    let mut data = 0.0;
+    for j in 0..v.ncols() {
+        for i in 0..n {
+            data += ops.mass[i] * (v[(i, j)] - target[(i, j)]).powi(2);
+        }
+    }
+    let mut lv = Mat::<f64>::zeros(n, v.ncols());
+    ops.laplacian.mul_dense(v.as_ref(), lv.as_mut());
+    let mut smooth = 0.0;
+    for j in 0..v.ncols() {
+        for i in 0..n {
+            let w = if term == SmoothnessTerm::MassNormalized { 1.0 / ops.mass[i] } else { 1.0 };
+            smooth += w * lv[(i, j)].powi(2);
+        }
+    }
+    let reg: f64 = (0..c.nrows()).flat_map(|i| (0..c.ncols()).map(move |j| (i, j))).map(|(i, j)| c[(i, j)].powi(2)).sum();
+    data + ll * smooth + l2 * reg
+}
+
+#[test]
+fn zero_regularization_is_the_m_orthogonal_projection() {
+    let (v, ops, phi, _) = setup(20);
+    // A basis that is not M-orthonormal: the eigenbasis times a random invertible matrix.
+    let rng = spectralflow::util::rng::SplitMix64::new(11);
+    let g = Mat::<f64>::from_fn(20, 20, |i, j| if i == j { 2.0 } else { 0.3 * rng.uniform_pm1((i * 20 + j) as u64) });
+    let basis = &phi * &g;
+    let target = positions_to_mat(&v);
+    let rec = Reconstructor::new(basis.as_ref(), &ops.mass, &ops.laplacian, 0.0, 0.0, SmoothnessTerm::MassNormalized).unwrap();
+    let got = rec.decode(rec.coefficients(target.as_ref()).unwrap().as_ref());
+    // Reference: Φ (ΦᵀMΦ)⁻¹ ΦᵀM V through a QR-free route: the eigenbasis projection ΦΦᵀMV
+    // (same span, and the eigenbasis is M-orthonormal).
+    let mut mv = target.clone();
+    for j in 0..3 {
+        for i in 0..v.len() {
+            mv[(i, j)] *= ops.mass[i];
+        }
+    }
+    let want = &phi * (phi.transpose() * &mv);
+    let diff = (&got - &want).norm_max();
+    assert!(diff < 1e-10, "max difference from the M-orthogonal projection: {diff}");
+}
+
+#[test]
+fn mass_normalized_smoothness_of_the_eigenbasis_is_lambda_squared() {
+    let (_, ops, phi, vals) = setup(16);
+    let rec = Reconstructor::new(phi.as_ref(), &ops.mass, &ops.laplacian, 1e-3, 1e-3, SmoothnessTerm::MassNormalized).unwrap();
+    for i in 0..16 {
+        for j in 0..16 {
+            let want = if i == j { vals[i] * vals[i] } else { 0.0 };
+            assert!((rec.smoothness[(i, j)] - want).abs() < 1e-7 * vals[15] * vals[15], "S[{i},{j}] = {} expected {want}", rec.smoothness[(i, j)]);
+        }
+    }
+}
+
+#[test]
+fn the_solution_minimizes_equation_3() {
+    let (v, ops, phi, _) = setup(24);
+    let mut target = positions_to_mat(&v);
+    // Noisy target.
+    let rng = spectralflow::util::rng::SplitMix64::new(5);
+    for j in 0..3 {
+        for i in 0..v.len() {
+            target[(i, j)] += 0.02 * rng.uniform_pm1((j * v.len() + i) as u64);
+        }
+    }
+    for term in [SmoothnessTerm::MassNormalized, SmoothnessTerm::Paper] {
+        let (ll, l2) = (1e-3, 1e-3);
+        let rec = Reconstructor::new(phi.as_ref(), &ops.mass, &ops.laplacian, ll, l2, term).unwrap();
+        let c = rec.coefficients(target.as_ref()).unwrap();
+        let e0 = objective(&phi, &c, &ops, &target, ll, l2, term);
+        // Any perturbation increases the objective (a strictly convex quadratic at its minimum):
+        // the first-order change vanishes, the second-order one is positive.
+        for t in 0..6 {
+            let dir = Mat::<f64>::from_fn(24, 3, |i, j| rng.uniform_pm1((1000 * t + 3 * i + j) as u64));
+            let eps = 1e-4;
+            let cp = &c + &dir * faer::Scale(eps);
+            let cm = &c - &dir * faer::Scale(eps);
+            let (ep, em) = (objective(&phi, &cp, &ops, &target, ll, l2, term), objective(&phi, &cm, &ops, &target, ll, l2, term));
+            assert!(ep > e0 && em > e0, "{term:?}: not a minimum");
+            let slope = (ep - em) / (2.0 * eps);
+            let curvature = (ep + em - 2.0 * e0) / (eps * eps);
+            assert!(slope.abs() < 1e-6 * curvature.max(1.0), "{term:?}: gradient {slope} (curvature {curvature})");
+        }
+    }
+}
+
+#[test]
+fn paper_term_depends_on_resolution_and_mass_normalized_does_not() {
+    // The same smooth shape at two resolutions: with an M-orthonormal basis the paper's
+    // ‖LΦĈ‖² = ĈᵀΛ(ΦᵀM²Φ)ΛĈ scales like the element area h² (∝ 1/n), the mass-normalized
+    // term stays put.
+    let mut terms = Vec::new();
+    for level in [2u32, 4] {
+        let (v, f) = shapes::icosphere(level);
+        let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+        let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k: 9, ..Default::default() }).unwrap();
+        let paper = Reconstructor::new(b.vectors.as_ref(), &ops.mass, &ops.laplacian, 1.0, 0.0, SmoothnessTerm::Paper).unwrap();
+        let normed = Reconstructor::new(b.vectors.as_ref(), &ops.mass, &ops.laplacian, 1.0, 0.0, SmoothnessTerm::MassNormalized).unwrap();
+        // Mode 1 (an l = 1 harmonic): compare the diagonal entry.
+        terms.push((paper.smoothness[(1, 1)], normed.smoothness[(1, 1)], v.len()));
+    }
+    let (p0, n0, v0) = terms[0];
+    let (p1, n1, v1) = terms[1];
+    let growth = p1 / p0;
+    let expected = v0 as f64 / v1 as f64; // h² ∝ 1 / vertex count
+    assert!((growth / expected - 1.0).abs() < 0.15, "paper term changed {growth}x, 1/vertex count {expected}x");
+    assert!((n1 / n0 - 1.0).abs() < 0.02, "mass-normalized term changed {}x", n1 / n0);
+}
+
+#[test]
+fn more_modes_reconstruct_better() {
+    let (v, f) = shapes::icosphere(3);
+    let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+    let mut v2 = v.clone();
+    for p in v2.iter_mut() {
+        p[0] *= 1.0 + 0.3 * p[1] * p[1];
+    }
+    let target = positions_to_mat(&v2);
+    let mut last = f64::INFINITY;
+    for k in [4usize, 16, 64] {
+        let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, ..Default::default() }).unwrap();
+        let rec = Reconstructor::new(b.vectors.as_ref(), &ops.mass, &ops.laplacian, 1e-3, 1e-3, SmoothnessTerm::MassNormalized).unwrap();
+        let out = rec.decode(rec.coefficients(target.as_ref()).unwrap().as_ref());
+        let err = (&out - &target).norm_l2();
+        assert!(err < last, "k = {k}: error {err} not below {last}");
+        last = err;
+    }
+}
