@@ -82,6 +82,11 @@ pub(super) fn run(
     let mut last_start = 0usize; // first column of `last` once pushed
     v.push(last.as_ref());
     let mut tol_scale = 1.0;
+    let first_rr = (5 * k / 2).min(maxm.saturating_sub(b));
+    // On small meshes the m × m eigendecomposition costs as much as a block: do it every
+    // other block there.
+    let rr_every = if n < 50_000 { 2 } else { 1 };
+    let mut rr_skip = 0usize;
     let mut best = f64::INFINITY;
     let mut stall = 0;
     let mut tm_solve = 0.0;
@@ -121,6 +126,16 @@ pub(super) fn run(
         let floor: Vec<f64> = norms.iter().map(|&x| 1e-10 * x).collect();
         let (next, r) = normalize_block(w, mass, &floor);
         tm_proj += clock.elapsed().as_secs_f64();
+        let full = m + next.ncols() > maxm;
+        // Nothing converges to full accuracy before the basis holds a few times k vectors:
+        // keep expanding without the Rayleigh–Ritz step until then.
+        rr_skip += 1;
+        if next.ncols() > 0 && !full && (m < first_rr || rr_skip % rr_every != 0) {
+            last = next;
+            last_start = m;
+            v.push(last.as_ref());
+            continue;
+        }
         let clock = std::time::Instant::now();
         // Rayleigh–Ritz on T and the residual estimates.
         let tm = Mat::<f64>::from_fn(m, m, |i, j| if i <= j { t[(i, j)] } else { t[(j, i)] });
@@ -166,7 +181,6 @@ pub(super) fn run(
         if debug {
             eprintln!("lanczos: seconds so far: solve {tm_solve:.3} project {tm_proj:.3} rayleigh-ritz {tm_rr:.3} polish {tm_polish:.3}");
         }
-        let full = m + next.ncols() > maxm;
         if (nest == kk && kk == k) || next.ncols() == 0 && m == n {
             // Polish and verify with true residuals: one inverse-iteration step damps the
             // high-frequency rounding that T's Ritz vectors carry (L amplifies it), then
@@ -246,7 +260,7 @@ pub(super) fn run(
 
 fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
     let mut x = Mat::<f64>::zeros(v.n, y.ncols());
-    matmul(x.as_mut(), Accum::Replace, v.all().subcols(0, y.nrows()), y, 1.0, Par::rayon(0));
+    matmul(x.as_mut(), Accum::Replace, v.all().subcols(0, y.nrows()), y, 1.0, super::par_for(v.n));
     x
 }
 
@@ -262,8 +276,8 @@ fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatM
     let mut mw = w.to_owned();
     scale_rows(mw.as_mut(), mass);
     let mut d = Mat::<f64>::zeros(v.ncols(), w.ncols());
-    matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, Par::rayon(0));
-    matmul(w.as_mut(), Accum::Add, v, d.as_ref(), -1.0, Par::rayon(0));
+    matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, super::par_for(v.nrows()));
+    matmul(w.as_mut(), Accum::Add, v, d.as_ref(), -1.0, super::par_for(v.nrows()));
     for j in 0..d.ncols() {
         for i in 0..d.nrows() {
             c[(i, j)] += d[(i, j)];
@@ -283,7 +297,7 @@ fn normalize_block(w: Mat<f64>, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f
     let mut mw = w.clone();
     scale_rows(mw.as_mut(), mass);
     let mut r = Mat::<f64>::zeros(q.ncols(), w.ncols());
-    matmul(r.as_mut(), Accum::Replace, q.as_ref().transpose(), mw.as_ref(), 1.0, Par::rayon(0));
+    matmul(r.as_mut(), Accum::Replace, q.as_ref().transpose(), mw.as_ref(), 1.0, super::par_for(w.nrows()));
     (q, r)
 }
 
@@ -309,11 +323,11 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     let mut lz = Mat::<f64>::zeros(n, z.ncols());
     laplacian.mul_dense(z.as_ref(), lz.as_mut());
     let mut h = Mat::<f64>::zeros(z.ncols(), z.ncols());
-    matmul(h.as_mut(), Accum::Replace, z.as_ref().transpose(), lz.as_ref(), 1.0, Par::rayon(0));
+    matmul(h.as_mut(), Accum::Replace, z.as_ref().transpose(), lz.as_ref(), 1.0, super::par_for(n));
     let hs = Mat::<f64>::from_fn(h.nrows(), h.ncols(), |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
     let (lam, y) = dense_eigen(hs.as_ref())?;
     let kk = k.min(z.ncols());
     let mut out = Mat::<f64>::zeros(n, kk);
-    matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, Par::rayon(0));
+    matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, super::par_for(n));
     Ok((out, lam[..kk].to_vec()))
 }

@@ -25,7 +25,7 @@ use std::time::Instant;
 
 use faer::linalg::matmul::matmul;
 use faer::reborrow::{Reborrow, ReborrowMut};
-use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::util::rng::SplitMix64;
 use crate::util::Csr;
@@ -126,7 +126,7 @@ pub fn eigenbasis_with_progress(
     let t1 = Instant::now();
 
     let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
-    let maxm = if opts.max_basis > 0 { opts.max_basis } else { (6 * k).max(k + 8 * b) }.min(n).max(k);
+    let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
     let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
     let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed };
     let x = lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?;
@@ -231,13 +231,20 @@ pub(crate) fn random_block(n: usize, b: usize, seed: u64) -> Mat<f64> {
 
 /// Ascending eigenvalues and eigenvectors of a small symmetric matrix.
 pub(crate) fn dense_eigen(h: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>), SpectrumError> {
-    let e = h.self_adjoint_eigen(Side::Lower).map_err(|e| SpectrumError::Dense(format!("{e:?}")))?;
-    let s = e.S();
-    let mut order: Vec<usize> = (0..h.nrows()).collect();
+    use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
+    let n = h.nrows();
+    // Sequential: these matrices are at most a few hundred wide, where threads cost more than
+    // they bring on this 2-core machine.
+    let par = Par::Seq;
+    let mut s = faer::diag::Diag::<f64>::zeros(n);
+    let mut u = Mat::<f64>::zeros(n, n);
+    let mut buf = faer::dyn_stack::MemBuffer::new(self_adjoint_evd_scratch::<f64>(n, ComputeEigenvectors::Yes, par, Default::default()));
+    self_adjoint_evd(h, s.as_mut(), Some(u.as_mut()), par, faer::dyn_stack::MemStack::new(&mut buf), Default::default())
+        .map_err(|e| SpectrumError::Dense(format!("{e:?}")))?;
+    let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| s[a].total_cmp(&s[b]));
     let theta = order.iter().map(|&i| s[i]).collect();
-    let u = e.U();
-    let y = Mat::from_fn(h.nrows(), h.ncols(), |i, j| u[(i, order[j])]);
+    let y = Mat::from_fn(n, n, |i, j| u[(i, order[j])]);
     Ok((theta, y))
 }
 
@@ -280,13 +287,14 @@ fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64]) {
     let mut mw = w.rb().to_owned();
     scale_rows(mw.as_mut(), mass);
     let mut c = Mat::<f64>::zeros(v.ncols(), w.ncols());
-    matmul(c.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, Par::rayon(0));
-    matmul(w.rb_mut(), Accum::Add, v, c.as_ref(), -1.0, Par::rayon(0));
+    matmul(c.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, par_for(v.nrows()));
+    matmul(w.rb_mut(), Accum::Add, v, c.as_ref(), -1.0, par_for(v.nrows()));
 }
 
 /// SVQB (Stathopoulos & Wu 2002): `W ← W D Q Θ^{-1/2}` from the eigendecomposition of the
 /// scaled Gram matrix `D WᵀMW D = Q Θ Qᵀ`, dropping eigenvalues below `drop · θ_max`.
 pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
+    let par = par_for(w.nrows());
     let (n, b) = (w.nrows(), w.ncols());
     if b == 0 {
         return w;
@@ -294,7 +302,7 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
     let mut mw = w.clone();
     scale_rows(mw.as_mut(), mass);
     let mut g = Mat::<f64>::zeros(b, b);
-    matmul(g.as_mut(), Accum::Replace, w.as_ref().transpose(), mw.as_ref(), 1.0, Par::rayon(0));
+    matmul(g.as_mut(), Accum::Replace, w.as_ref().transpose(), mw.as_ref(), 1.0, par);
     let d: Vec<f64> = (0..b).map(|i| 1.0 / g[(i, i)].max(1e-300).sqrt()).collect();
     let gs = Mat::<f64>::from_fn(b, b, |i, j| 0.5 * (g[(i, j)] + g[(j, i)]) * d[i] * d[j]);
     let Ok((theta, q)) = dense_eigen(gs.as_ref()) else { return Mat::zeros(n, 0) };
@@ -303,6 +311,12 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
     let cols: Vec<usize> = (0..b).rev().filter(|&j| theta[j] > drop * tmax && theta[j] > 0.0).collect();
     let t = Mat::<f64>::from_fn(b, cols.len(), |i, j| d[i] * q[(i, cols[j])] / theta[cols[j]].sqrt());
     let mut out = Mat::<f64>::zeros(n, cols.len());
-    matmul(out.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, Par::rayon(0));
+    matmul(out.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, par);
     out
+}
+
+/// Threads pay off only on tall products (measured on the 2-core build machine); small meshes
+/// stay sequential.
+pub(crate) fn par_for(rows: usize) -> Par {
+    if rows >= 20_000 { Par::rayon(0) } else { Par::Seq }
 }

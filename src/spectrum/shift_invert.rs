@@ -27,7 +27,7 @@ impl ShiftInvert {
         let mut values = vec![0.0f64; symbolic.len_val()];
         // Sparse work stays sequential: on this 2-core machine faer's parallel sparse Cholesky
         // was several times slower (../shared/reference/platform.md).
-        let par = if std::env::var_os("SPECTRALFLOW_FACTOR_PAR").is_some() { Par::rayon(0) } else { Par::Seq };
+        let par = Par::Seq;
         let mut buf = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
             .map_err(|_| SpectrumError::Factorization("out of memory for the Cholesky workspace".into()))?;
         symbolic
