@@ -35,6 +35,7 @@ fn main() {
     let repeat = get("--repeat", 1).max(1);
     let block = get("--block", 0);
     let max_basis = get("--max-basis", 0);
+    let smooth = get("--smooth-start", 4);
     let data = PathBuf::from(std::env::var("SPECTRALFLOW_DATA").unwrap_or_else(|_| "../shared/data".into()));
     let mut cases: Vec<(String, Vec<[f64; 3]>, Vec<[u32; 3]>)> = Vec::new();
     let spot = data.join("static/spot/spot_triangulated.obj");
@@ -76,7 +77,7 @@ fn main() {
         }
         return;
     }
-    println!("{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>12} {:>10}", "mesh", "vertices", "load+weld", "laplacian", "factor", "eigen", "total", "vertices/s", "max_res");
+    println!("{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>12} {:>10} {:>7}", "mesh", "vertices", "load+weld", "laplacian", "factor", "eigen", "total", "vertices/s", "max_res", "solves");
     for (name, v, f) in cases {
         if v.len() > max_v {
             continue;
@@ -101,14 +102,14 @@ fn main() {
             let ops = Operators::build(&mesh, &LaplacianOptions::default());
             let t_lap = t1.elapsed().as_secs_f64();
             let t2 = Instant::now();
-            let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, block, max_basis, ..Default::default() }).unwrap();
+            let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, block, max_basis, start: (smooth > 0).then(|| spectralflow::spectrum::smooth_start(&mesh.vertices, smooth)), ..Default::default() }).unwrap();
             let t_eig = t2.elapsed().as_secs_f64();
-            times.push((t_load, t_lap, basis.stats.seconds_factor, t_eig, basis.max_residual, mesh.vertex_count()));
+            times.push((t_load, t_lap, basis.stats.seconds_factor, t_eig, basis.max_residual, mesh.vertex_count(), basis.stats.solves));
         }
         times.sort_by(|a, b| (a.1 + a.3).total_cmp(&(b.1 + b.3)));
-        let (tl, tlap, tf, te, res, n) = times[times.len() / 2];
+        let (tl, tlap, tf, te, res, n, solves) = times[times.len() / 2];
         let total = tlap + te;
-        println!("{:<12} {:>9} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>10.3} {:>12.0} {:>10.1e}", name, n, tl, tlap, tf, te, total, n as f64 / total, res);
+        println!("{:<12} {:>9} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>10.3} {:>12.0} {:>10.1e} {:>7}", name, n, tl, tlap, tf, te, total, n as f64 / total, res, solves);
     }
     println!("peak memory (whole run): {:.0} MiB", peak_rss_mib());
     println!("total = laplacian + eigen (factor included in eigen); median of {repeat}");

@@ -46,7 +46,8 @@ impl Basis {
     }
 }
 
-pub(super) struct LanczosParams {
+pub(super) struct LanczosParams<'a> {
+    pub start: Option<&'a Mat<f64>>,
     pub k: usize,
     pub block: usize,
     pub max_basis: usize,
@@ -60,10 +61,10 @@ pub(super) fn run(
     laplacian: &Csr,
     mass: &[f64],
     si: &ShiftInvert,
-    p: &LanczosParams,
+    p: &LanczosParams<'_>,
     stats: &mut SolveStats,
     progress: &mut dyn FnMut(f64),
-) -> Result<Mat<f64>, SpectrumError> {
+) -> Result<Polished, SpectrumError> {
     let n = mass.len();
     let k = p.k;
     let b = p.block.min(n).max(1);
@@ -76,7 +77,13 @@ pub(super) fn run(
     let mut v = Basis { n, data: Vec::with_capacity(n * (maxm + b)) };
     let mut t = Mat::<f64>::zeros(maxm + b, maxm + b);
     // The start block, M-orthonormal.
-    let start = random_block(n, b, p.seed);
+    let mut start = random_block(n, b, p.seed);
+    if let Some(s) = p.start {
+        // Smooth start functions first, leaving at least one random column.
+        for j in 0..s.ncols().min(b.saturating_sub(1)) {
+            start.as_mut().col_mut(j).copy_from(s.col(j));
+        }
+    }
     let mut last = orthonormalize(&v, start, mass);
     let mut fresh = 1u64;
     let mut last_start = 0usize; // first column of `last` once pushed
@@ -186,14 +193,15 @@ pub(super) fn run(
             // high-frequency rounding that T's Ritz vectors carry (L amplifies it), then
             // Rayleigh–Ritz on the pencil (L, M) in that subspace.
             let clock = std::time::Instant::now();
-            let mut x = ritz_vectors(&v, y.as_ref().subcols(0, kk));
+            let mut out = Polished { x: ritz_vectors(&v, y.as_ref().subcols(0, kk)), values: Vec::new(), residuals: Vec::new() };
+            if debug {
+                eprintln!("lanczos: ritz vectors {:.3}", clock.elapsed().as_secs_f64());
+            }
             let mut worst = f64::INFINITY;
             for _ in 0..3 {
-                let (xp, lam) = polish(laplacian, mass, si, x)?;
+                out = polish(laplacian, mass, si, out.x)?;
                 stats.solves += kk;
-                x = xp;
-                let res = super::residuals(laplacian, mass, x.as_ref(), &lam);
-                let w = res.iter().cloned().fold(0.0, f64::max);
+                let w = out.residuals.iter().cloned().fold(0.0, f64::max);
                 if debug {
                     eprintln!("lanczos: polished, true residual: worst {w:.2e}, limit {lim:.2e}");
                 }
@@ -209,7 +217,7 @@ pub(super) fn run(
             }
             if worst <= lim || m == n {
                 stats.converged = worst <= lim;
-                return Ok(x);
+                return Ok(out);
             }
             if worst < 0.5 * best {
                 best = worst;
@@ -217,14 +225,15 @@ pub(super) fn run(
             } else {
                 stall += 1;
                 if stall >= 3 {
-                    return Ok(x); // at the floor of f64 arithmetic for this operator
+                    return Ok(out); // at the floor of f64 arithmetic for this operator
                 }
             }
             tol_scale *= 0.1; // the estimate was optimistic: ask more of it
         }
         if full || next.ncols() == 0 {
             if stats.restarts >= p.max_restarts {
-                return Ok(ritz_vectors(&v, y.as_ref().subcols(0, kk)));
+                stats.solves += kk;
+                return polish(laplacian, mass, si, ritz_vectors(&v, y.as_ref().subcols(0, kk)));
             }
             // Thick restart: keep the k + b/2 best Ritz vectors; T becomes diag(μ).
             stats.restarts += 1;
@@ -310,16 +319,29 @@ fn orthonormalize(v: &Basis, mut w: Mat<f64>, mass: &[f64]) -> Mat<f64> {
     svqb(w, mass, 1e-14)
 }
 
+/// Ritz vectors after [`polish`]: M-orthonormal, Rayleigh–Ritz-rotated on the pencil, with
+/// their Rayleigh quotients and true residuals.
+pub(super) struct Polished {
+    pub x: Mat<f64>,
+    pub values: Vec<f64>,
+    pub residuals: Vec<f64>,
+}
+
 /// One inverse-iteration step `Z = K⁻¹ M X`, M-orthonormalization, and Rayleigh–Ritz on the
-/// pencil `(L, M)` in `span(Z)`: returns the rotated vectors and their Rayleigh quotients.
-fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Result<(Mat<f64>, Vec<f64>), SpectrumError> {
+/// pencil `(L, M)` in `span(Z)`: returns the rotated vectors, their Rayleigh quotients and
+/// their true residuals.
+fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Result<Polished, SpectrumError> {
     let n = x.nrows();
     let k = x.ncols();
+    let dbg = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
+    let t0 = std::time::Instant::now();
     let mut z = x;
     scale_rows(z.as_mut(), mass);
     si.solve_in_place(z.as_mut());
     let empty = Basis { n, data: Vec::new() };
+    let t_solve = t0.elapsed().as_secs_f64();
     let z = orthonormalize(&empty, z, mass);
+    let t_orth = t0.elapsed().as_secs_f64();
     let mut lz = Mat::<f64>::zeros(n, z.ncols());
     laplacian.mul_dense(z.as_ref(), lz.as_mut());
     let mut h = Mat::<f64>::zeros(z.ncols(), z.ncols());
@@ -329,5 +351,11 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     let kk = k.min(z.ncols());
     let mut out = Mat::<f64>::zeros(n, kk);
     matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, super::par_for(n));
-    Ok((out, lam[..kk].to_vec()))
+    let t_rr = t0.elapsed().as_secs_f64();
+    let values = lam[..kk].to_vec();
+    let residuals = super::residuals(laplacian, mass, out.as_ref(), &values);
+    if dbg {
+        eprintln!("polish: solve {t_solve:.3} orth {:.3} rr {:.3} residuals {:.3}", t_orth - t_solve, t_rr - t_orth, t0.elapsed().as_secs_f64() - t_rr);
+    }
+    Ok(Polished { x: out, values, residuals })
 }

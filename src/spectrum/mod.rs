@@ -60,11 +60,15 @@ pub struct EigenOptions {
     pub seed: u64,
     /// Shift σ of `L + σM` (None: `0.01 · 4π / area`).
     pub shift: Option<f64>,
+    /// Smooth functions (n × s) to put first in the start block (the rest is seeded random):
+    /// see [`smooth_start`]. They carry little high-frequency content, so fewer blocks are
+    /// spent filtering it out.
+    pub start: Option<Mat<f64>>,
 }
 
 impl Default for EigenOptions {
     fn default() -> Self {
-        Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None }
+        Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None, start: None }
     }
 }
 
@@ -128,31 +132,56 @@ pub fn eigenbasis_with_progress(
     let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
     let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
     let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
-    let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed };
-    let x = lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?;
+    let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: opts.start.as_ref() };
+    let polished = lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?;
     stats.seconds_iterate = t1.elapsed().as_secs_f64();
-    finish(laplacian, mass, x, stats)
+    finish(laplacian, mass, polished, stats)
 }
 
-/// Final M-orthonormalization, Rayleigh–Ritz rotation, sign convention and diagnostics.
-fn finish(laplacian: &Csr, mass: &[f64], x: Mat<f64>, stats: SolveStats) -> Result<Eigenbasis, SpectrumError> {
-    let n = x.nrows();
-    let k = x.ncols();
-    let mut x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
-    x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
-    let k = x.ncols();
-    let mut lx = Mat::<f64>::zeros(n, k);
-    laplacian.mul_dense(x.as_ref(), lx.as_mut());
-    let mut hk = Mat::<f64>::zeros(k, k);
-    matmul(hk.as_mut(), Accum::Replace, x.as_ref().transpose(), lx.as_ref(), 1.0, Par::Seq);
-    let hs = Mat::<f64>::from_fn(k, k, |i, j| 0.5 * (hk[(i, j)] + hk[(j, i)]));
-    let (values, y) = dense_eigen(hs.as_ref())?;
-    let mut vectors = Mat::<f64>::zeros(n, k);
-    matmul(vectors.as_mut(), Accum::Replace, x.as_ref(), y.as_ref(), 1.0, Par::Seq);
+/// Start functions for [`EigenOptions::start`]: the constant and the coordinates `x, y, z`
+/// of the (normalized) vertices, then `xy, yz, zx`, up to `count` columns. Together they cover
+/// every parity class of the three mirror symmetries but one (`xyz`), which the random columns
+/// of the start block supply.
+pub fn smooth_start(vertices: &[[f64; 3]], count: usize) -> Mat<f64> {
+    let f = |p: &[f64; 3], j: usize| match j {
+        0 => 1.0,
+        1 => p[0],
+        2 => p[1],
+        3 => p[2],
+        4 => p[0] * p[1],
+        5 => p[1] * p[2],
+        _ => p[2] * p[0],
+    };
+    Mat::from_fn(vertices.len(), count.min(7), |i, j| f(&vertices[i], j))
+}
+
+/// The sign convention and the diagnostics. The vectors arrive M-orthonormal and rotated by
+/// Rayleigh–Ritz on the pencil; should rounding have cost orthonormality (above 1e-12), they
+/// are re-orthonormalized and rotated once more.
+fn finish(laplacian: &Csr, mass: &[f64], p: lanczos::Polished, stats: SolveStats) -> Result<Eigenbasis, SpectrumError> {
+    let lanczos::Polished { x: mut vectors, mut values, mut residuals } = p;
+    let mut orthonormality_error = orthonormality_error(vectors.as_ref(), mass);
+    if orthonormality_error > 1e-12 {
+        let n = vectors.nrows();
+        let k = vectors.ncols();
+        let mut x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), vectors, mass, k);
+        x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
+        let k = x.ncols();
+        let mut lx = Mat::<f64>::zeros(n, k);
+        laplacian.mul_dense(x.as_ref(), lx.as_mut());
+        let mut hk = Mat::<f64>::zeros(k, k);
+        matmul(hk.as_mut(), Accum::Replace, x.as_ref().transpose(), lx.as_ref(), 1.0, par_for(n));
+        let hs = Mat::<f64>::from_fn(k, k, |i, j| 0.5 * (hk[(i, j)] + hk[(j, i)]));
+        let (vals, y) = dense_eigen(hs.as_ref())?;
+        vectors = Mat::<f64>::zeros(n, k);
+        matmul(vectors.as_mut(), Accum::Replace, x.as_ref(), y.as_ref(), 1.0, par_for(n));
+        values = vals;
+        residuals = self::residuals(laplacian, mass, vectors.as_ref(), &values);
+        orthonormality_error = self::orthonormality_error(vectors.as_ref(), mass);
+    }
+    // A sign flip changes neither residuals nor orthonormality.
     fix_signs(vectors.as_mut(), mass);
-    let residuals = residuals(laplacian, mass, vectors.as_ref(), &values);
     let max_residual = residuals.iter().cloned().fold(0.0, f64::max);
-    let orthonormality_error = orthonormality_error(vectors.as_ref(), mass);
     Ok(Eigenbasis { values, vectors, residuals, max_residual, orthonormality_error, stats })
 }
 
@@ -189,10 +218,12 @@ pub fn residuals(laplacian: &Csr, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64
     laplacian.mul_dense(x, lx.as_mut());
     (0..x.ncols())
         .map(|c| {
+            let xs = x.col(c).try_as_col_major().expect("contiguous column").as_slice();
+            let ls = lx.col(c).try_as_col_major().expect("contiguous column").as_slice();
             let (mut r2, mut m2) = (0.0, 0.0);
-            for i in 0..x.nrows() {
-                let mx = mass[i] * x[(i, c)];
-                r2 += (lx[(i, c)] - theta[c] * mx).powi(2);
+            for ((&xi, &li), &mi) in xs.iter().zip(ls).zip(mass) {
+                let mx = mi * xi;
+                r2 += (li - theta[c] * mx).powi(2);
                 m2 += mx * mx;
             }
             (r2 / m2.max(1e-300)).sqrt()
@@ -205,7 +236,7 @@ pub fn orthonormality_error(x: MatRef<'_, f64>, mass: &[f64]) -> f64 {
     let mut mx = x.to_owned();
     scale_rows(mx.as_mut(), mass);
     let mut g = Mat::<f64>::zeros(x.ncols(), x.ncols());
-    matmul(g.as_mut(), Accum::Replace, x.transpose(), mx.as_ref(), 1.0, Par::Seq);
+    matmul(g.as_mut(), Accum::Replace, x.transpose(), mx.as_ref(), 1.0, par_for(x.nrows()));
     let mut e = 0.0f64;
     for i in 0..g.nrows() {
         for j in 0..g.ncols() {
