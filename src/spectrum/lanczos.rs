@@ -20,29 +20,42 @@ use super::shift_invert::ShiftInvert;
 use super::{dense_eigen, random_block, scale_rows, svqb, SolveStats, SpectrumError};
 use crate::util::Csr;
 
-/// A column-major n × m basis that grows by whole blocks without copying.
+/// A column-major n × m basis that grows by whole blocks without copying. Columns are padded
+/// to a multiple of 8 rows (64 bytes): with an odd column stride faer repacks the whole basis
+/// in every product (measured: 4× slower Ritz vectors at 556k vertices).
 struct Basis {
     n: usize,
+    /// Column stride.
+    ld: usize,
     data: Vec<f64>,
 }
 
 impl Basis {
+    fn new(n: usize, capacity_cols: usize) -> Basis {
+        let ld = n.div_ceil(8) * 8;
+        Basis { n, ld, data: Vec::with_capacity(ld * capacity_cols) }
+    }
     fn cols(&self) -> usize {
-        self.data.len() / self.n.max(1)
+        self.data.len() / self.ld.max(1)
     }
     fn all(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.data, self.n, self.cols())
+        self.range(0, self.cols())
     }
     fn range(&self, start: usize, count: usize) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.data[start * self.n..(start + count) * self.n], self.n, count)
+        if count == 0 {
+            return MatRef::from_column_major_slice(&[], self.n, 0);
+        }
+        let slice = &self.data[start * self.ld..(start + count - 1) * self.ld + self.n];
+        MatRef::from_column_major_slice_with_stride(slice, self.n, count, self.ld)
     }
     fn push(&mut self, w: MatRef<'_, f64>) {
         for c in 0..w.ncols() {
             self.data.extend((0..self.n).map(|i| w[(i, c)]));
+            self.data.extend(std::iter::repeat_n(0.0, self.ld - self.n));
         }
     }
     fn truncate(&mut self, cols: usize) {
-        self.data.truncate(cols * self.n);
+        self.data.truncate(cols * self.ld);
     }
 }
 
@@ -74,7 +87,7 @@ pub(super) fn run(
     // ‖M x‖₂ for an M-unit x is about this (exact for uniform masses); only the estimate uses it.
     let mx_scale = (mass.iter().map(|m| m * m).sum::<f64>() / mass.iter().sum::<f64>()).sqrt();
 
-    let mut v = Basis { n, data: Vec::with_capacity(n * (maxm + b)) };
+    let mut v = Basis::new(n, maxm + b);
     let mut t = Mat::<f64>::zeros(maxm + b, maxm + b);
     // The start block, M-orthonormal.
     let mut start = random_block(n, b, p.seed);
@@ -156,7 +169,7 @@ pub(super) fn run(
         let mut est = vec![0.0; kk];
         if next.ncols() > 0 {
             // K V_next, then ‖K V_next R y_last‖ / μ.
-            let mut kv = Mat::<f64>::zeros(n, next.ncols());
+            let mut kv = super::tall_zeros(n, next.ncols());
             laplacian.mul_dense(next.as_ref(), kv.as_mut());
             let mut mn = next.clone();
             scale_rows(mn.as_mut(), mass);
@@ -268,8 +281,10 @@ pub(super) fn run(
 }
 
 fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
-    let mut x = Mat::<f64>::zeros(v.n, y.ncols());
-    matmul(x.as_mut(), Accum::Replace, v.all().subcols(0, y.nrows()), y, 1.0, super::par_for(v.n));
+    let mut x = super::tall_zeros(v.n, y.ncols());
+    // Sequential on purpose: faer's threaded product of this shape (n × m times m × k) ran 5×
+    // slower than the sequential one on the build machine (1.36 s vs 0.24 s at 556k × 208 × 32).
+    matmul(x.as_mut(), Accum::Replace, v.all().subcols(0, y.nrows()), y, 1.0, Par::Seq);
     x
 }
 
@@ -338,18 +353,18 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     let mut z = x;
     scale_rows(z.as_mut(), mass);
     si.solve_in_place(z.as_mut());
-    let empty = Basis { n, data: Vec::new() };
+    let empty = Basis::new(n, 0);
     let t_solve = t0.elapsed().as_secs_f64();
     let z = orthonormalize(&empty, z, mass);
     let t_orth = t0.elapsed().as_secs_f64();
-    let mut lz = Mat::<f64>::zeros(n, z.ncols());
+    let mut lz = super::tall_zeros(n, z.ncols());
     laplacian.mul_dense(z.as_ref(), lz.as_mut());
     let mut h = Mat::<f64>::zeros(z.ncols(), z.ncols());
     matmul(h.as_mut(), Accum::Replace, z.as_ref().transpose(), lz.as_ref(), 1.0, super::par_for(n));
     let hs = Mat::<f64>::from_fn(h.nrows(), h.ncols(), |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
     let (lam, y) = dense_eigen(hs.as_ref())?;
     let kk = k.min(z.ncols());
-    let mut out = Mat::<f64>::zeros(n, kk);
+    let mut out = super::tall_zeros(n, kk);
     matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, super::par_for(n));
     let t_rr = t0.elapsed().as_secs_f64();
     let values = lam[..kk].to_vec();

@@ -167,13 +167,13 @@ fn finish(laplacian: &Csr, mass: &[f64], p: lanczos::Polished, stats: SolveStats
         let mut x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), vectors, mass, k);
         x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
         let k = x.ncols();
-        let mut lx = Mat::<f64>::zeros(n, k);
+        let mut lx = tall_zeros(n, k);
         laplacian.mul_dense(x.as_ref(), lx.as_mut());
         let mut hk = Mat::<f64>::zeros(k, k);
         matmul(hk.as_mut(), Accum::Replace, x.as_ref().transpose(), lx.as_ref(), 1.0, par_for(n));
         let hs = Mat::<f64>::from_fn(k, k, |i, j| 0.5 * (hk[(i, j)] + hk[(j, i)]));
         let (vals, y) = dense_eigen(hs.as_ref())?;
-        vectors = Mat::<f64>::zeros(n, k);
+        vectors = tall_zeros(n, k);
         matmul(vectors.as_mut(), Accum::Replace, x.as_ref(), y.as_ref(), 1.0, par_for(n));
         values = vals;
         residuals = self::residuals(laplacian, mass, vectors.as_ref(), &values);
@@ -214,7 +214,7 @@ pub fn fix_signs(mut phi: MatMut<'_, f64>, mass: &[f64]) {
 
 /// `‖L x_i − θ_i M x_i‖₂ / ‖M x_i‖₂` for each column.
 pub fn residuals(laplacian: &Csr, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64]) -> Vec<f64> {
-    let mut lx = Mat::<f64>::zeros(x.nrows(), x.ncols());
+    let mut lx = tall_zeros(x.nrows(), x.ncols());
     laplacian.mul_dense(x, lx.as_mut());
     (0..x.ncols())
         .map(|c| {
@@ -341,7 +341,7 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
     // Largest eigenvalues first: the best-conditioned directions lead.
     let cols: Vec<usize> = (0..b).rev().filter(|&j| theta[j] > drop * tmax && theta[j] > 0.0).collect();
     let t = Mat::<f64>::from_fn(b, cols.len(), |i, j| d[i] * q[(i, cols[j])] / theta[cols[j]].sqrt());
-    let mut out = Mat::<f64>::zeros(n, cols.len());
+    let mut out = tall_zeros(n, cols.len());
     matmul(out.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, par);
     out
 }
@@ -350,4 +350,12 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
 /// stay sequential.
 pub(crate) fn par_for(rows: usize) -> Par {
     if rows >= 20_000 { Par::rayon(0) } else { Par::Seq }
+}
+
+/// A zeroed n × k matrix whose memory is touched here, on one thread. A fresh allocation
+/// first written inside a multi-threaded product page-faults from both threads at once, which
+/// on the build machine's VM cost several times the product itself (1.6 s instead of 0.15 s for
+/// the 556k × 32 Ritz vectors).
+pub(crate) fn tall_zeros(n: usize, k: usize) -> Mat<f64> {
+    Mat::from_fn(n, k, |_, _| 0.0)
 }
