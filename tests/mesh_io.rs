@@ -306,3 +306,25 @@ fn truncated_off_and_bad_gzip() {
     let e = err_of(&write(&d, "bad.obj.gz", b"not gzip at all"));
     assert!(e.contains("bad.obj.gz") && e.contains("gzip"), "{e}");
 }
+
+#[test]
+fn obj_output_keeps_the_file_topology_uvs_colours_and_groups() {
+    let d = common::temp_dir("obj-out");
+    let src = "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 1 1 0 0 0 1\nv 0 1 0 1 1 1\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl skin\nf 1/1 2/2 3/3\nusemtl eye\nf 1/1 3/3 4/4\n";
+    let p = write(&d, "in.obj", src.as_bytes());
+    let raw = load_raw(&p).unwrap();
+    let moved: Vec<[f64; 3]> = raw.positions.iter().map(|q| [q[0] + 1.0, q[1], q[2] * 2.0]).collect();
+    let out = d.join("out.obj");
+    spectralflow::mesh::io::write_obj(&out, &raw, &moved).unwrap();
+    let back = load_raw(&out).unwrap();
+    assert_eq!(back.positions, moved);
+    assert_eq!(back.triangles, raw.triangles);
+    assert_eq!(back.texcoords, raw.texcoords);
+    assert_eq!(back.triangle_texcoords, raw.triangle_texcoords);
+    assert_eq!(back.colors, raw.colors);
+    assert_eq!(back.groups, raw.groups);
+    assert_eq!(back.triangle_groups, raw.triangle_groups);
+    // No temporary file is left beside the output.
+    let left: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".tmp")).collect();
+    assert!(left.is_empty(), "{left:?}");
+}

@@ -152,3 +152,22 @@ fn more_modes_reconstruct_better() {
         last = err;
     }
 }
+
+#[test]
+fn many_frames_at_once_equal_frame_by_frame() {
+    let (v, ops, phi, _) = setup(16);
+    let frames: Vec<Mat<f64>> = (0..5)
+        .map(|t| Mat::from_fn(v.len(), 3, |i, j| v[i][j] * (1.0 + 0.1 * t as f64 * (j as f64 + 1.0)) + 0.01 * (t * i % 7) as f64))
+        .collect();
+    let all = Mat::from_fn(v.len(), 15, |i, c| frames[c / 3][(i, c % 3)]);
+    let rec = Reconstructor::new(phi.as_ref(), &ops.mass, &ops.laplacian, 1e-3, 1e-3, SmoothnessTerm::MassNormalized).unwrap();
+    let c_all = rec.coefficients(all.as_ref()).unwrap();
+    for (t, f) in frames.iter().enumerate() {
+        let c = rec.coefficients(f.as_ref()).unwrap();
+        for i in 0..16 {
+            for j in 0..3 {
+                assert!((c[(i, j)] - c_all[(i, 3 * t + j)]).abs() < 1e-12 * c.norm_max().max(1.0));
+            }
+        }
+    }
+}
