@@ -251,7 +251,8 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
     })
 }
 
-fn bounds(points: impl Iterator<Item = [f64; 3]>) -> ([f64; 3], [f64; 3]) {
+/// Axis-aligned bounding box `(lo, hi)` of the points.
+pub(crate) fn bounds(points: impl Iterator<Item = [f64; 3]>) -> ([f64; 3], [f64; 3]) {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
     for p in points {
