@@ -368,7 +368,10 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, super::par_for(n));
     let t_rr = t0.elapsed().as_secs_f64();
     let values = lam[..kk].to_vec();
-    let residuals = super::residuals(laplacian, mass, out.as_ref(), &values);
+    // L·out = (L·Z)·Y: a small dense product instead of a second sparse one.
+    let mut lout = super::tall_zeros(n, kk);
+    matmul(lout.as_mut(), Accum::Replace, lz.as_ref(), y.as_ref().subcols(0, kk), 1.0, Par::Seq);
+    let residuals = super::residuals_from(lout.as_ref(), mass, out.as_ref(), &values);
     if dbg {
         eprintln!("polish: solve {t_solve:.3} orth {:.3} rr {:.3} residuals {:.3}", t_orth - t_solve, t_rr - t_orth, t0.elapsed().as_secs_f64() - t_rr);
     }

@@ -216,6 +216,11 @@ pub fn fix_signs(mut phi: MatMut<'_, f64>, mass: &[f64]) {
 pub fn residuals(laplacian: &Csr, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64]) -> Vec<f64> {
     let mut lx = tall_zeros(x.nrows(), x.ncols());
     laplacian.mul_dense(x, lx.as_mut());
+    residuals_from(lx.as_ref(), mass, x, theta)
+}
+
+/// As [`residuals`], with `L X` already computed.
+pub(crate) fn residuals_from(lx: MatRef<'_, f64>, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64]) -> Vec<f64> {
     (0..x.ncols())
         .map(|c| {
             let xs = x.col(c).try_as_col_major().expect("contiguous column").as_slice();

@@ -75,7 +75,7 @@ impl Csr {
     }
 
     /// `Y = A X` for a dense column-major `X` of any number of columns. Rows are split over
-    /// threads; each row's non-zeros are read once per group of four columns.
+    /// threads; each row's non-zeros are read once per group of eight columns.
     pub fn mul_dense(&self, x: MatRef<'_, f64>, mut y: MatMut<'_, f64>) {
         assert_eq!(x.nrows(), self.ncols, "Csr::mul_dense: X has {} rows, A has {} columns", x.nrows(), self.ncols);
         assert_eq!(y.nrows(), self.nrows);
@@ -101,10 +101,10 @@ impl Csr {
             let r0 = r * ROWS;
             let mut c = 0;
             while c < outs.len() {
-                let w = (outs.len() - c).min(4);
+                let w = (outs.len() - c).min(8);
                 for i in 0..outs[c].len() {
                     let row = r0 + i;
-                    let mut acc = [0.0f64; 4];
+                    let mut acc = [0.0f64; 8];
                     for p in self.row_ptr[row]..self.row_ptr[row + 1] {
                         let (a, j) = (self.values[p], self.col_idx[p] as usize);
                         for t in 0..w {
