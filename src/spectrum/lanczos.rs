@@ -69,7 +69,7 @@ pub(super) struct LanczosParams<'a> {
     pub seed: u64,
 }
 
-/// Returns the k Ritz vectors (n × k, M-orthonormal up to rounding).
+/// Returns the k polished Ritz pairs (see [`Polished`]).
 pub(super) fn run(
     laplacian: &Csr,
     mass: &[f64],
@@ -131,9 +131,6 @@ pub(super) fn run(
         let norms: Vec<f64> = (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect();
         project(v.all(), w.as_mut(), mass, c.as_mut());
         let lost = (0..w.ncols()).any(|j| m_norm(w.as_ref(), j, mass) < 0.5 * norms[j]);
-        if debug {
-            eprintln!("lanczos: block at {m}: second pass {lost}");
-        }
         if lost {
             project(v.all(), w.as_mut(), mass, c.as_mut());
         }
