@@ -328,3 +328,26 @@ fn obj_output_keeps_the_file_topology_uvs_colours_and_groups() {
     let left: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".tmp")).collect();
     assert!(left.is_empty(), "{left:?}");
 }
+
+#[test]
+fn glb_with_accessors_past_their_buffer_is_an_error() {
+    let bin = vec![0u8; 48];
+    // 300 positions claimed in a 48-byte buffer.
+    let json = r#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0}],
+        "meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],
+        "accessors":[{"bufferView":0,"componentType":5126,"count":300,"type":"VEC3","min":[0,0,0],"max":[1,1,1]}],
+        "bufferViews":[{"buffer":0,"byteOffset":0,"byteLength":3600}],
+        "buffers":[{"byteLength":48}]}"#;
+    let d = common::temp_dir("bad-accessor");
+    let e = err_of(&write(&d, "past.glb", &glb(json, &bin)));
+    assert!(e.contains("past.glb"), "{e}");
+}
+
+#[test]
+fn header_counts_larger_than_the_file_do_not_exhaust_memory() {
+    let d = common::temp_dir("bad-count");
+    let e = err_of(&write(&d, "huge.off", b"OFF\n1000000000000 1 0\n0 0 0\n"));
+    assert!(e.contains("huge.off") && e.contains("vertices"), "{e}");
+    let e = err_of(&write(&d, "huge.ply", b"ply\nformat ascii 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n"));
+    assert!(e.contains("huge.ply") && e.contains("truncated"), "{e}");
+}

@@ -14,6 +14,15 @@ use super::MeshError;
 use crate::mesh::RawMesh;
 
 pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
+    // The gltf crate validates the document but not every accessor's byte range against its
+    // buffer; a malformed file must give an error, never a panic.
+    match std::panic::catch_unwind(|| read_checked(path, bytes)) {
+        Ok(r) => r,
+        Err(_) => Err(MeshError::format(path, "accessors", "accessor and buffer-view byte ranges inside their buffers")),
+    }
+}
+
+fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| MeshError::format(path, "glTF document", format!("a valid glTF 2.0 / GLB file ({e})")))?;
     let buffers = load_buffers(path, &gltf)?;
     let doc = &gltf.document;

@@ -32,7 +32,9 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     let nv = count(0, "vertices")?;
     let nf = count(1, "faces")?;
     let mut raw = RawMesh::default();
-    raw.positions.reserve(nv);
+    // A header cannot make us reserve more than the file could hold (a vertex line has at
+    // least 6 bytes).
+    raw.positions.reserve(nv.min(bytes.len() / 6));
     let mut colors = Vec::new();
     for i in 0..nv {
         let (l, line) = lines.next().ok_or_else(|| MeshError::format(path, "end of file", format!("{nv} vertices, found {i}")))?;
