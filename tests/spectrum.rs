@@ -140,3 +140,21 @@ fn large_k_for_the_correspondence_network() {
     let (v, f) = shapes::icosphere(3);
     check_against_dense("icosphere-3, k = 128", v, f, 128);
 }
+
+#[test]
+fn tiny_meshes_with_k_close_to_n() {
+    for level in [0u32, 1] {
+        let (v, f) = shapes::icosphere(level); // 12 and 42 vertices
+        let n = v.len();
+        let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+        let (vals, _) = common::dense_generalized(&ops.laplacian, &ops.mass);
+        for k in [n - 3, n - 1, n] {
+            let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, ..Default::default() }).unwrap();
+            assert_eq!(b.values.len(), k);
+            for i in 0..k {
+                assert!((b.values[i] - vals[i]).abs() <= 1e-9 * vals[n - 1], "n {n} k {k}: λ_{i} = {} dense {}", b.values[i], vals[i]);
+            }
+            assert!(b.orthonormality_error <= 1e-10);
+        }
+    }
+}
