@@ -1,17 +1,17 @@
 //! The k lowest eigenpairs of the generalized problem `L φ = λ M φ`.
 //!
-//! **Method.** Shift-invert block Krylov with Rayleigh–Ritz on the pencil `(L, M)`:
+//! **Method.** Shift-invert block Lanczos (`lanczos.rs`) with a final polish on the pencil:
 //! 1. `K = L + σM` is factorized once with faer's sparse Cholesky ([`shift_invert`]);
-//!    `σ = 0.01 · 4π / area` unless given (the largest eigenvalues of `A = K⁻¹M` are the
-//!    smallest of the pencil, and `K` is positive definite although `L` is singular).
-//! 2. A block of `b` seeded random vectors is pushed through `A` again and again; each new block
-//!    is made M-orthonormal against everything before it (classical Gram–Schmidt twice in the
-//!    M inner product, then SVQB inside the block, dropping directions the space already holds).
-//! 3. The projected matrix `H = Vᵀ L V` grows with the basis (`VᵀMV = I`); after every block its
-//!    dense self-adjoint eigendecomposition (faer) gives Ritz pairs, whose true residuals
-//!    `‖L x − θ M x‖ / ‖M x‖` decide convergence.
-//! 4. When the basis reaches its size limit, it restarts from the `k + b` best Ritz vectors and
-//!    carries on from the unconverged ones.
+//!    `σ = 0.01 · 4π / area` unless given (the largest eigenvalues `μ = 1/(λ + σ)` of
+//!    `A = K⁻¹M` belong to the smallest `λ` of the pencil, and `K` is positive definite although
+//!    `L` is singular).
+//! 2. Blocks of 8 vectors grow an M-orthonormal Krylov basis of `A` (full reorthogonalization);
+//!    the projection coefficients give `T = VᵀMAV`, whose Ritz pairs and Arnoldi-relation
+//!    residual estimates decide when to stop; a thick restart keeps the best `k + 4` Ritz
+//!    vectors when the basis reaches `7k` vectors.
+//! 3. The Ritz vectors are polished by one inverse-iteration step and a Rayleigh–Ritz on the
+//!    pencil `(L, M)`; their true residuals `‖L x − λ M x‖ / ‖M x‖` must be at most
+//!    `tol · max(1, λ_k)`.
 //!
 //! **Output.** `φ` is M-orthonormal (`φᵀMφ = I`, re-orthonormalized and Rayleigh–Ritz-rotated at
 //! the end), eigenvalues ascending, deterministic for the same input (seeded start block,
