@@ -10,11 +10,13 @@
 //! | cotangent Laplacian `L` and lumped mass `M` | [`laplacian`] |
 //! | the k lowest eigenpairs of `L φ = λ M φ` | [`spectrum`] |
 //! | regularized spectral reconstruction (paper Eq. 3–5) | [`reconstruct`] |
+//! | GPU engine: context, kernels (`shaders/`) | [`gpu`] |
 //! | the command-line tool | [`cli`] |
 //!
 //! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
 
 pub mod cli;
+pub mod gpu;
 pub mod laplacian;
 pub mod mesh;
 pub mod reconstruct;

@@ -1,0 +1,187 @@
+//! The wgpu engine: a [`Gpu`] context that creates its own device or borrows a host's, a
+//! pipeline cache keyed by kernel name, upload and readback helpers, and the kernels
+//! (`shaders/<op>.wgsl`, each with a wrapper here and a CPU reference it is tested against in
+//! `kernels-tests/`).
+//!
+//! Embedding: a host that already owns a `wgpu::Device` (Bevy, egui, any renderer) creates it
+//! with at least [`Gpu::required_features`] and [`Gpu::required_limits`] and hands it to
+//! [`Gpu::from_device`]; the engine never installs a global error handler on it and records into
+//! the host's command encoders. Pipeline creation runs inside an error scope whose error names
+//! the kernel.
+
+pub mod spmm;
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+
+/// Errors of the GPU layer.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter found (backends from WGPU_BACKEND or all): {0}")]
+    NoAdapter(String),
+    #[error("could not create a device on {adapter}: {reason}")]
+    Device { adapter: String, reason: String },
+    #[error("kernel `{kernel}`: {reason}")]
+    Kernel { kernel: &'static str, reason: String },
+    #[error("{op}: shape mismatch: {detail}")]
+    Shape { op: &'static str, detail: String },
+    #[error("reading back `{0}` failed: {1}")]
+    Readback(String, String),
+}
+
+/// A device and queue with the engine's pipeline cache.
+pub struct Gpu {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    /// Name and backend of the adapter (e.g. "llvmpipe (LLVM 15.0.6, 256 bits)" on Vulkan).
+    pub adapter: String,
+    pipelines: Mutex<HashMap<&'static str, wgpu::ComputePipeline>>,
+}
+
+impl Gpu {
+    /// Features the engine needs from a host's device (none beyond WebGPU's core).
+    pub fn required_features() -> wgpu::Features {
+        wgpu::Features::empty()
+    }
+
+    /// Limits the engine needs from a host's device: the WebGPU defaults.
+    pub fn required_limits() -> wgpu::Limits {
+        wgpu::Limits::default()
+    }
+
+    /// Creates an instance (backends from `WGPU_BACKEND`), an adapter and a device.
+    pub fn new() -> Result<Gpu, GpuError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            force_fallback_adapter: false,
+            compatible_surface: None,
+            ..Default::default()
+        }))
+        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+        let info = adapter.get_info();
+        let name = format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type);
+        // Ask for the adapter's own storage limits (lavapipe: 128 MiB bindings) so large
+        // tensors use what the device really has; the ops split work beyond them.
+        let have = adapter.limits();
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: have.max_storage_buffer_binding_size,
+            max_buffer_size: have.max_buffer_size,
+            max_storage_buffers_per_shader_stage: have.max_storage_buffers_per_shader_stage.max(8).min(have.max_storage_buffers_per_shader_stage),
+            ..Self::required_limits()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("spectralflow"),
+            required_features: Self::required_features(),
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .map_err(|e| GpuError::Device { adapter: name.clone(), reason: e.to_string() })?;
+        Ok(Gpu { device, queue, adapter: name, pipelines: Mutex::new(HashMap::new()) })
+    }
+
+    /// Borrows a host's device and queue (created with at least [`Gpu::required_features`]
+    /// and [`Gpu::required_limits`]).
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
+        Gpu { device, queue, adapter: "host device".into(), pipelines: Mutex::new(HashMap::new()) }
+    }
+
+    /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
+    /// inside a validation error scope.
+    pub fn pipeline(&self, name: &'static str, source: &str) -> Result<wgpu::ComputePipeline, GpuError> {
+        if let Some(p) = self.pipelines.lock().expect("pipeline cache").get(name) {
+            return Ok(p.clone());
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(name), source: wgpu::ShaderSource::Wgsl(source.into()) });
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(name),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(GpuError::Kernel { kernel: name, reason: e.to_string() });
+        }
+        self.pipelines.lock().expect("pipeline cache").insert(name, pipeline.clone());
+        Ok(pipeline)
+    }
+
+    /// A storage buffer holding `data`.
+    pub fn upload<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        // Zero-length bindings are invalid: keep at least one element's worth.
+        let padded;
+        let contents = if bytes.is_empty() {
+            padded = vec![0u8; 4];
+            &padded[..]
+        } else {
+            bytes
+        };
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    /// A uniform buffer holding one parameter struct.
+    pub fn upload_uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
+        use wgpu::util::DeviceExt;
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(value),
+            usage: wgpu::BufferUsages::UNIFORM,
+        })
+    }
+
+    /// A zeroed storage buffer of `len` f32.
+    pub fn zeros_f32(&self, label: &str, len: usize) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: (len.max(1) * 4) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Copies `len` f32 out of `buffer` and waits for them.
+    pub fn read_f32(&self, label: &str, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>, GpuError> {
+        let size = (len.max(1) * 4) as u64;
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.queue.submit([enc.finish()]);
+        let slice = staging.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
+        rx.recv().map_err(|e| GpuError::Readback(label.into(), e.to_string()))?.map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
+        let data = slice.get_mapped_range().map_err(|e| GpuError::Readback(label.into(), format!("{e:?}")))?;
+        let out: Vec<f32> = bytemuck::cast_slice(&data[..len * 4]).to_vec();
+        drop(data);
+        staging.unmap();
+        Ok(out)
+    }
+}
+
+/// A 2-D workgroup grid for `groups` workgroups within the 65,535-per-dimension limit:
+/// `(groups_x, groups_y)` with `groups_x · groups_y ≥ groups`.
+pub fn grid(groups: u32) -> (u32, u32) {
+    const MAX: u32 = 65_535;
+    if groups <= MAX {
+        (groups.max(1), 1)
+    } else {
+        (MAX, groups.div_ceil(MAX))
+    }
+}

@@ -1,0 +1,91 @@
+//! Batched CSR mat-vec `Y = A X` on the GPU (`shaders/csr_spmm.wgsl`); CPU reference:
+//! [`Csr::mul_dense`](crate::util::Csr::mul_dense).
+
+use super::{grid, Gpu, GpuError};
+use crate::util::Csr;
+
+const SOURCE: &str = include_str!("../../shaders/csr_spmm.wgsl");
+
+/// The kernel's uniform parameters (matches `Params` in the WGSL).
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    rows: u32,
+    cols: u32,
+    groups_x: u32,
+    _pad: u32,
+}
+
+/// A CSR matrix resident on the GPU (f32 values).
+pub struct GpuCsr {
+    pub rows: usize,
+    pub cols: usize,
+    row_ptr: wgpu::Buffer,
+    col_idx: wgpu::Buffer,
+    values: wgpu::Buffer,
+}
+
+impl GpuCsr {
+    pub fn upload(gpu: &Gpu, a: &Csr) -> GpuCsr {
+        let row_ptr: Vec<u32> = a.row_ptr.iter().map(|&p| p as u32).collect();
+        let values: Vec<f32> = a.values.iter().map(|&v| v as f32).collect();
+        GpuCsr {
+            rows: a.nrows,
+            cols: a.ncols,
+            row_ptr: gpu.upload("csr.row_ptr", &row_ptr),
+            col_idx: gpu.upload("csr.col_idx", &a.col_idx),
+            values: gpu.upload("csr.values", &values),
+        }
+    }
+}
+
+/// Records `Y = A X` into `encoder`. `x` holds `A.cols × c` f32 row-major, `y` `A.rows × c`.
+pub fn record(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgpu::Buffer, y: &wgpu::Buffer, c: usize) -> Result<(), GpuError> {
+    let need_x = (a.cols * c * 4) as u64;
+    let need_y = (a.rows * c * 4) as u64;
+    if x.size() < need_x || y.size() < need_y {
+        return Err(GpuError::Shape {
+            op: "csr_spmm",
+            detail: format!("A is {} × {}, C = {c}: X needs {need_x} bytes (has {}), Y needs {need_y} (has {})", a.rows, a.cols, x.size(), y.size()),
+        });
+    }
+    let total = a.rows * c;
+    if total > u32::MAX as usize {
+        return Err(GpuError::Shape { op: "csr_spmm", detail: format!("{total} outputs exceed the kernel's 32-bit index") });
+    }
+    let pipeline = gpu.pipeline("csr_spmm", SOURCE)?;
+    let groups = (total as u32).div_ceil(64);
+    let (gx, gy) = grid(groups);
+    let params = gpu.upload_uniform("csr_spmm.params", &Params { rows: a.rows as u32, cols: c as u32, groups_x: gx, _pad: 0 });
+    let layout = pipeline.get_bind_group_layout(0);
+    let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("csr_spmm"),
+        layout: &layout,
+        entries: &[
+            wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 1, resource: a.row_ptr.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 2, resource: a.col_idx.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 3, resource: a.values.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 4, resource: x.as_entire_binding() },
+            wgpu::BindGroupEntry { binding: 5, resource: y.as_entire_binding() },
+        ],
+    });
+    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("csr_spmm"), timestamp_writes: None });
+    pass.set_pipeline(&pipeline);
+    pass.set_bind_group(0, &bind, &[]);
+    pass.dispatch_workgroups(gx, gy, 1);
+    Ok(())
+}
+
+/// Convenience: uploads `x` (`A.cols × c`, row-major), runs, waits and returns `Y`.
+pub fn run(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize) -> Result<Vec<f32>, GpuError> {
+    if x.len() != a.cols * c {
+        return Err(GpuError::Shape { op: "csr_spmm", detail: format!("X has {} values, expected {} × {c}", x.len(), a.cols) });
+    }
+    let xb = gpu.upload("csr_spmm.x", x);
+    let yb = gpu.zeros_f32("csr_spmm.y", a.rows * c);
+    let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("csr_spmm") });
+    record(gpu, &mut enc, a, &xb, &yb, c)?;
+    gpu.queue.submit([enc.finish()]);
+    gpu.read_f32("csr_spmm.y", &yb, a.rows * c)
+}
