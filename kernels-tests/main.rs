@@ -139,3 +139,50 @@ fn a_host_device_can_be_borrowed() {
     let host = Gpu::from_device(device, queue);
     check_spmm(&host, &random_csr(300, 300, 6, 2), 3, 4);
 }
+
+use spectralflow::gpu::basis;
+
+fn seeded(len: usize, seed: u64) -> Vec<f32> {
+    let r = SplitMix64::new(seed);
+    (0..len).map(|i| r.uniform_pm1(i as u64) as f32).collect()
+}
+
+fn check_basis(gpu: &Gpu, n: usize, k: usize, d: usize) {
+    let phi = seeded(n * k, 1 + n as u64);
+    let coeffs = seeded(k * d, 2);
+    let mass: Vec<f32> = seeded(n, 3).iter().map(|m| 0.5 + 0.5 * m.abs()).collect();
+    let v = seeded(n * d, 4);
+    // Decode: each output is a K-term dot product.
+    let got = basis::decode(gpu, &phi, &coeffs, n, k, d).unwrap();
+    let want = basis::decode_cpu(&phi, &coeffs, n, k, d);
+    assert_close(&format!("basis_decode N {n} K {k} D {d}"), &got, &want, 1e-5 * k as f64, 1e-5);
+    // Projection: an N-term reduction; f32 summation error is bounded relative to Σ|terms|.
+    let got = basis::project(gpu, &phi, &mass, &v, n, k, d).unwrap();
+    let want = basis::project_cpu(&phi, &mass, &v, n, k, d);
+    let abs: Vec<f64> = {
+        let pa: Vec<f32> = phi.iter().map(|x| x.abs()).collect();
+        let va: Vec<f32> = v.iter().map(|x| x.abs()).collect();
+        basis::project_cpu(&pa, &mass, &va, n, k, d)
+    };
+    for (i, ((g, w), s)) in got.iter().zip(&want).zip(&abs).enumerate() {
+        assert!((*g as f64 - w).abs() <= 1e-5 * s + 1e-6, "basis_project N {n} K {k} D {d}: [{i}] gpu {g} ref {w} (Σ|terms| {s})");
+    }
+}
+
+#[test]
+fn basis_decode_and_projection_match_the_cpu_reference() {
+    let Some(gpu) = gpu() else { return };
+    for (n, k, d) in [(1, 1, 1), (3, 2, 3), (65, 32, 3), (1000, 32, 75), (2562, 16, 7), (5003, 33, 12)] {
+        check_basis(gpu, n, k, d);
+    }
+}
+
+#[test]
+fn basis_kernels_beyond_the_128_mib_binding_limit() {
+    let Some(gpu) = gpu() else { return };
+    // 460,000 vertices × 25 frames × 3 = 138 MB of positions, over lavapipe's 128 MiB
+    // storage-binding limit: the wrappers split it into row ranges.
+    let (n, k, d) = (460_000, 4, 75);
+    assert!((n * d * 4) as u64 > 128 << 20);
+    check_basis(gpu, n, k, d);
+}
