@@ -186,3 +186,150 @@ fn basis_kernels_beyond_the_128_mib_binding_limit() {
     assert!((n * d * 4) as u64 > 128 << 20);
     check_basis(gpu, n, k, d);
 }
+
+use spectralflow::gpu::skin::{self, SkinInput};
+
+/// A deformation graph on an icosphere: every `every`-th vertex a node, K nearest nodes per
+/// vertex with Gaussian weights; `frames` of random node rotations and translations.
+struct Graph {
+    rest: Vec<[f32; 3]>,
+    faces: Vec<[u32; 3]>,
+    nbr: Vec<u32>,
+    w: Vec<f32>,
+    nodes: Vec<[f32; 3]>,
+    rot: Vec<[f32; 9]>,
+    trans: Vec<[f32; 3]>,
+    frames: usize,
+}
+
+fn rotation(axis: [f64; 3], angle: f64) -> [f32; 9] {
+    let q = glam::DQuat::from_axis_angle(glam::DVec3::from(axis).normalize(), angle);
+    let m = glam::DMat3::from_quat(q);
+    // Row-major.
+    let r = m.transpose().to_cols_array();
+    r.map(|x| x as f32)
+}
+
+fn graph(level: u32, every: usize, k: usize, frames: usize, seed: u64) -> Graph {
+    let (v, f) = spectralflow::mesh::shapes::icosphere(level);
+    let node_ids: Vec<u32> = (0..v.len() as u32).step_by(every).collect();
+    let tree = spectralflow::util::KdTree::new(&v, &node_ids);
+    let index_of: std::collections::HashMap<u32, u32> = node_ids.iter().enumerate().map(|(i, &id)| (id, i as u32)).collect();
+    let mut nbr = Vec::new();
+    let mut w = Vec::new();
+    for p in &v {
+        let near = tree.k_nearest(*p, k);
+        let sigma2 = near.last().map(|e| e.1).unwrap_or(1.0).max(1e-12);
+        let raw: Vec<f64> = near.iter().map(|e| (-e.1 / sigma2).exp()).collect();
+        let sum: f64 = raw.iter().sum();
+        for (e, r) in near.iter().zip(&raw) {
+            nbr.push(index_of[&e.0]);
+            w.push((r / sum) as f32);
+        }
+    }
+    let r = SplitMix64::new(seed);
+    let g = node_ids.len();
+    let mut rot = Vec::new();
+    let mut trans = Vec::new();
+    for fr in 0..frames {
+        for j in 0..g {
+            let s = ((fr * g + j) * 8) as u64;
+            rot.push(rotation([r.uniform_pm1(s), r.uniform_pm1(s + 1), r.uniform_pm1(s + 2) + 2.0], 0.5 * r.uniform_pm1(s + 3)));
+            trans.push([0.1 * r.uniform_pm1(s + 4) as f32, 0.1 * r.uniform_pm1(s + 5) as f32, 0.1 * r.uniform_pm1(s + 6) as f32]);
+        }
+    }
+    Graph {
+        rest: v.iter().map(|p| p.map(|c| c as f32)).collect(),
+        faces: f,
+        nbr,
+        w,
+        nodes: node_ids.iter().map(|&i| v[i as usize].map(|c| c as f32)).collect(),
+        rot,
+        trans,
+        frames,
+    }
+}
+
+impl Graph {
+    fn input(&self, k: usize) -> SkinInput<'_> {
+        SkinInput { rest: &self.rest, neighbours: &self.nbr, weights: &self.w, k, nodes: &self.nodes, rotations: &self.rot, translations: &self.trans, frames: self.frames, faces: &self.faces }
+    }
+}
+
+fn check_skin(gpu: &Gpu, g: &Graph, k: usize) {
+    let inp = g.input(k);
+    let got = skin::skin(gpu, &inp).unwrap();
+    let want = skin::skin_cpu(&inp);
+    let flat_got: Vec<f32> = got.positions.iter().flatten().copied().collect();
+    let flat_want: Vec<f64> = want.iter().flatten().copied().collect();
+    assert_close(&format!("skin N {} K {k} F {}", g.rest.len(), g.frames), &flat_got, &flat_want, 1e-5, 1e-5);
+    let n = g.rest.len();
+    // The normals' reference is computed from the GPU's own (f32) positions, so that it tests
+    // the normal kernel and not the f32 rounding of tiny edge vectors on fine meshes.
+    let gpu_pos: Vec<[f64; 3]> = got.positions.iter().map(|p| p.map(|c| c as f64)).collect();
+    let wn = skin::normals_cpu(&gpu_pos, n, &g.faces);
+    let flat_got: Vec<f32> = got.normals.iter().flatten().copied().collect();
+    let flat_want: Vec<f64> = wn.iter().flatten().copied().collect();
+    assert_close(&format!("vertex_normals N {n} F {}", g.frames), &flat_got, &flat_want, 2e-5, 0.0);
+}
+
+#[test]
+fn skinning_and_normals_match_the_cpu_reference() {
+    let Some(gpu) = gpu() else { return };
+    check_skin(gpu, &graph(1, 3, 1, 1, 1), 1); // 42 vertices, one node each
+    check_skin(gpu, &graph(3, 7, 4, 5, 2), 4); // 642 vertices, 92 nodes, 5 frames
+    check_skin(gpu, &graph(4, 11, 8, 3, 3), 8); // 2,562 vertices, K = 8
+}
+
+#[test]
+fn a_rigid_motion_of_every_node_moves_the_mesh_rigidly() {
+    let Some(gpu) = gpu() else { return };
+    // R_j = R, t_j = R g_j − g_j + τ for every node: Eq. (12) gives y = R x + τ exactly.
+    let mut g = graph(3, 5, 4, 2, 4);
+    let rs = [rotation([0.3, -1.0, 0.2], 0.7), rotation([1.0, 0.0, 0.0], -1.2)];
+    let taus = [[0.5f32, -0.25, 1.0], [-1.0, 0.0, 0.3]];
+    let gcount = g.nodes.len();
+    for f in 0..2 {
+        for j in 0..gcount {
+            let (r, gj) = (rs[f], g.nodes[j]);
+            let rg = [r[0] * gj[0] + r[1] * gj[1] + r[2] * gj[2], r[3] * gj[0] + r[4] * gj[1] + r[5] * gj[2], r[6] * gj[0] + r[7] * gj[1] + r[8] * gj[2]];
+            g.rot[f * gcount + j] = r;
+            g.trans[f * gcount + j] = [rg[0] - gj[0] + taus[f][0], rg[1] - gj[1] + taus[f][1], rg[2] - gj[2] + taus[f][2]];
+        }
+    }
+    let out = skin::skin(gpu, &g.input(4)).unwrap();
+    let n = g.rest.len();
+    for f in 0..2 {
+        let r = rs[f];
+        for (v, x) in g.rest.iter().enumerate() {
+            let want = [
+                r[0] * x[0] + r[1] * x[1] + r[2] * x[2] + taus[f][0],
+                r[3] * x[0] + r[4] * x[1] + r[5] * x[2] + taus[f][1],
+                r[6] * x[0] + r[7] * x[1] + r[8] * x[2] + taus[f][2],
+            ];
+            let y = out.positions[f * n + v];
+            for a in 0..3 {
+                assert!((y[a] - want[a]).abs() < 2e-5, "frame {f} vertex {v}: {y:?} vs {want:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn skinning_beyond_the_128_mib_binding_limit() {
+    let Some(gpu) = gpu() else { return };
+    // 163,842 vertices × 70 frames × 3 floats = 138 MB of output: split into frame ranges.
+    let g = graph(7, 400, 4, 70, 5);
+    assert!((g.rest.len() * 3 * 4 * g.frames) as u64 > 128 << 20);
+    check_skin(gpu, &g, 4);
+}
+
+#[test]
+fn skinning_shape_errors_name_the_op() {
+    let Some(gpu) = gpu() else { return };
+    let g = graph(1, 3, 2, 1, 1);
+    let mut inp = g.input(2);
+    inp.frames = 2; // rotations hold only one frame
+    let e = skin::skin(gpu, &inp).unwrap_err().to_string();
+    assert!(e.contains("skin") && e.contains("F = 2"), "{e}");
+}

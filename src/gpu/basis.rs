@@ -3,7 +3,7 @@
 //! under the device's storage-binding limit (lavapipe: 128 MiB), so a 560k-vertex mesh × 25
 //! frames × 3 (168 MB) works. CPU references: [`decode_cpu`], [`project_cpu`].
 
-use super::{grid, Gpu, GpuError};
+use super::{grid, range_binding, Gpu, GpuError};
 
 const DECODE: &str = include_str!("../../shaders/basis_decode.wgsl");
 const PROJECT: &str = include_str!("../../shaders/basis_project.wgsl");
@@ -36,14 +36,6 @@ fn rows_per_range(n: usize, width: usize, limit: u64) -> usize {
     rows.min(n.div_ceil(64) * 64)
 }
 
-fn binding(buf: &wgpu::Buffer, offset_floats: usize, len_floats: usize) -> wgpu::BindingResource<'_> {
-    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-        buffer: buf,
-        offset: (offset_floats * 4) as u64,
-        size: std::num::NonZeroU64::new((len_floats.max(1) * 4) as u64),
-    })
-}
-
 /// Records `V = Φ C`: `phi` N × K, `coeffs` K × D, `v` N × D (all row-major f32).
 pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buffer, coeffs: &wgpu::Buffer, v: &wgpu::Buffer, n: usize, k: usize, d: usize) -> Result<(), GpuError> {
     check(phi, n * k, "Φ")?;
@@ -64,9 +56,9 @@ pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buff
             layout: &layout,
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: binding(phi, r0 * k, rows * k) },
-                wgpu::BindGroupEntry { binding: 2, resource: binding(coeffs, 0, k * d) },
-                wgpu::BindGroupEntry { binding: 3, resource: binding(v, r0 * d, rows * d) },
+                wgpu::BindGroupEntry { binding: 1, resource: range_binding(phi, r0 * k, rows * k) },
+                wgpu::BindGroupEntry { binding: 2, resource: range_binding(coeffs, 0, k * d) },
+                wgpu::BindGroupEntry { binding: 3, resource: range_binding(v, r0 * d, rows * d) },
             ],
         });
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("basis_decode"), timestamp_writes: None });
@@ -103,10 +95,10 @@ pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buf
             layout: &layout,
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: binding(phi, r0 * k, rows * k) },
-                wgpu::BindGroupEntry { binding: 2, resource: binding(mass, r0, rows) },
-                wgpu::BindGroupEntry { binding: 3, resource: binding(v, r0 * d, rows * d) },
-                wgpu::BindGroupEntry { binding: 4, resource: binding(coeffs, 0, k * d) },
+                wgpu::BindGroupEntry { binding: 1, resource: range_binding(phi, r0 * k, rows * k) },
+                wgpu::BindGroupEntry { binding: 2, resource: range_binding(mass, r0, rows) },
+                wgpu::BindGroupEntry { binding: 3, resource: range_binding(v, r0 * d, rows * d) },
+                wgpu::BindGroupEntry { binding: 4, resource: range_binding(coeffs, 0, k * d) },
             ],
         });
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("basis_project"), timestamp_writes: None });

@@ -10,6 +10,7 @@
 //! the kernel.
 
 pub mod basis;
+pub mod skin;
 pub mod spmm;
 
 use std::collections::HashMap;
@@ -185,4 +186,14 @@ pub fn grid(groups: u32) -> (u32, u32) {
     } else {
         (MAX, groups.div_ceil(MAX))
     }
+}
+
+/// A binding of `len_floats` 4-byte elements of `buf` starting at element `offset_floats` (the
+/// offset must be a multiple of 64 elements: 256 bytes, WebGPU's storage offset alignment).
+pub(crate) fn range_binding(buf: &wgpu::Buffer, offset_floats: usize, len_floats: usize) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+        buffer: buf,
+        offset: (offset_floats * 4) as u64,
+        size: std::num::NonZeroU64::new((len_floats.max(1) * 4) as u64),
+    })
 }
