@@ -186,3 +186,25 @@ fn shared_horse_gallop_pose_reconstruction() {
     assert!((paper - e32).abs() < 0.1 * e32, "paper form {paper} vs projection {e32}");
     assert!(normed > paper, "mass-normalized {normed} vs paper {paper}");
 }
+
+#[test]
+fn reconstruct_decodes_on_gpu_or_cpu_with_the_same_result() {
+    let d = common::temp_dir("cli-backend");
+    let rest = write_sphere(&d, "rest.obj", 1.0);
+    let cpu = run_json(&["reconstruct", rest.to_str().unwrap(), "--k", "16", "--cpu", "--json"]);
+    assert_eq!(cpu["backend"], "cpu");
+    let out = bin().args(["reconstruct", rest.to_str().unwrap(), "--k", "16", "--gpu", "--json"]).output().unwrap();
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(std::env::var("CI").map(|v| v != "true").unwrap_or(true), "CI=true but --gpu failed: {err}");
+        eprintln!("skipping the GPU half: {err}");
+        return;
+    }
+    let gpu: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(gpu["backend"].as_str().unwrap().starts_with("gpu"));
+    // The f32 kernel against the f64 reference: errors agree to f32 rounding.
+    for key in ["rms_error", "max_error"] {
+        let (a, b) = (cpu[key].as_f64().unwrap(), gpu[key].as_f64().unwrap());
+        assert!((a - b).abs() < 1e-5, "{key}: cpu {a} gpu {b}");
+    }
+}

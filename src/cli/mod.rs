@@ -80,6 +80,8 @@ pub enum CliError {
     Spectrum(#[from] crate::spectrum::SpectrumError),
     #[error(transparent)]
     Reconstruct(#[from] crate::reconstruct::ReconstructError),
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
     #[error("{}: {source}", path.display())]
     Write { path: PathBuf, source: std::io::Error },
     #[error("{0}")]

@@ -10,6 +10,7 @@ use serde_json::json;
 use super::progress::Progress;
 use super::spectrum::analyze;
 use super::{CliError, GeometryArgs};
+use crate::gpu::backend::{Backend, Preference};
 use crate::mesh::io::write_obj;
 use crate::mesh::load_raw;
 use crate::reconstruct::{mat_to_positions, positions_to_mat, vertex_errors, Reconstructor, SmoothnessTerm};
@@ -35,6 +36,12 @@ pub struct ReconstructArgs {
     /// Write the reconstruction (on the file's topology, in its frame) to this OBJ.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Decode on the CPU reference (f64) even when a GPU adapter exists.
+    #[arg(long, conflicts_with = "gpu")]
+    pub cpu: bool,
+    /// Decode on the GPU (f32 WGSL kernel); an error when no adapter exists.
+    #[arg(long)]
+    pub gpu: bool,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -65,7 +72,10 @@ pub fn run(a: &ReconstructArgs) -> Result<(), CliError> {
     };
     let rec = Reconstructor::new(an.basis.vectors.as_ref(), &an.ops.mass, &an.ops.laplacian, a.lambda_lap, a.lambda_l2, term)?;
     let c = rec.coefficients(positions_to_mat(&target).as_ref())?;
-    let v = mat_to_positions(rec.decode(c.as_ref()).as_ref());
+    // Eq. (5) on the chosen backend: the WGSL decode kernel when an adapter exists.
+    let pref = if a.cpu { Preference::Cpu } else if a.gpu { Preference::Gpu } else { Preference::Auto };
+    let backend = Backend::choose(pref, a.geometry.json)?;
+    let v = mat_to_positions(backend.decode(an.basis.vectors.as_ref(), c.as_ref())?.as_ref());
     let (rms, max) = vertex_errors(&v, &target);
     let seconds_reconstruct = t.elapsed().as_secs_f64();
     if let Some(out) = &a.out {
@@ -81,6 +91,7 @@ pub fn run(a: &ReconstructArgs) -> Result<(), CliError> {
         "lambda_lap": a.lambda_lap,
         "lambda_l2": a.lambda_l2,
         "smoothness": term.name(),
+        "backend": backend.name(),
         "rms_error": rms,
         "max_error": max,
         "max_residual": an.basis.max_residual,

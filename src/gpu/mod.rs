@@ -9,6 +9,7 @@
 //! the host's command encoders. Pipeline creation runs inside an error scope whose error names
 //! the kernel.
 
+pub mod backend;
 pub mod basis;
 pub mod skin;
 pub mod spmm;
