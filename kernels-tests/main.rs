@@ -333,3 +333,12 @@ fn skinning_shape_errors_name_the_op() {
     let e = skin::skin(gpu, &inp).unwrap_err().to_string();
     assert!(e.contains("skin") && e.contains("F = 2"), "{e}");
 }
+
+#[test]
+fn csr_spmm_beyond_the_128_mib_binding_limit() {
+    let Some(gpu) = gpu() else { return };
+    // 600,000 rows × 60 columns = 144 MB of X: `run` splits the columns into groups.
+    let a = random_csr(600_000, 600_000, 3, 8);
+    assert!((600_000 * 60 * 4) as u64 > 128 << 20);
+    check_spmm(gpu, &a, 60, 21);
+}

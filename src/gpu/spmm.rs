@@ -49,6 +49,13 @@ pub fn record(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgp
             detail: format!("A is {} × {}, C = {c}: X needs {need_x} bytes (has {}), Y needs {need_y} (has {})", a.rows, a.cols, x.size(), y.size()),
         });
     }
+    let limit = gpu.device.limits().max_storage_buffer_binding_size as u64;
+    if need_x > limit || need_y > limit {
+        return Err(GpuError::Shape {
+            op: "csr_spmm",
+            detail: format!("X ({need_x} bytes) or Y ({need_y} bytes) exceeds the device's {limit}-byte storage binding: record fewer columns at a time (`run` splits them)"),
+        });
+    }
     let total = a.rows * c;
     if total > u32::MAX as usize {
         return Err(GpuError::Shape { op: "csr_spmm", detail: format!("{total} outputs exceed the kernel's 32-bit index") });
@@ -77,15 +84,31 @@ pub fn record(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgp
     Ok(())
 }
 
-/// Convenience: uploads `x` (`A.cols × c`, row-major), runs, waits and returns `Y`.
+/// Convenience: uploads `x` (`A.cols × c`, row-major), runs, waits and returns `Y`. When `X`
+/// or `Y` would exceed the device's storage-binding limit (560k vertices × 75 columns is
+/// 168 MB; lavapipe binds 128 MiB), the columns are processed in groups that fit.
 pub fn run(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize) -> Result<Vec<f32>, GpuError> {
     if x.len() != a.cols * c {
         return Err(GpuError::Shape { op: "csr_spmm", detail: format!("X has {} values, expected {} × {c}", x.len(), a.cols) });
     }
-    let xb = gpu.upload("csr_spmm.x", x);
-    let yb = gpu.zeros_f32("csr_spmm.y", a.rows * c);
-    let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("csr_spmm") });
-    record(gpu, &mut enc, a, &xb, &yb, c)?;
-    gpu.queue.submit([enc.finish()]);
-    gpu.read_f32("csr_spmm.y", &yb, a.rows * c)
+    let limit = gpu.device.limits().max_storage_buffer_binding_size as usize;
+    let width = (limit / (4 * a.rows.max(a.cols).max(1))).clamp(1, c.max(1));
+    let mut y = vec![0.0f32; a.rows * c];
+    let mut c0 = 0;
+    while c0 < c {
+        let w = width.min(c - c0);
+        // Columns c0 .. c0 + w of X, row-major.
+        let xs: Vec<f32> = if w == c { x.to_vec() } else { (0..a.cols).flat_map(|i| x[i * c + c0..i * c + c0 + w].iter().copied()).collect() };
+        let xb = gpu.upload("csr_spmm.x", &xs);
+        let yb = gpu.zeros_f32("csr_spmm.y", a.rows * w);
+        let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("csr_spmm") });
+        record(gpu, &mut enc, a, &xb, &yb, w)?;
+        gpu.queue.submit([enc.finish()]);
+        let ys = gpu.read_f32("csr_spmm.y", &yb, a.rows * w)?;
+        for i in 0..a.rows {
+            y[i * c + c0..i * c + c0 + w].copy_from_slice(&ys[i * w..(i + 1) * w]);
+        }
+        c0 += w;
+    }
+    Ok(y)
 }
