@@ -3,7 +3,7 @@
 //! under the device's storage-binding limit (lavapipe: 128 MiB), so a 560k-vertex mesh × 25
 //! frames × 3 (168 MB) works. CPU references: [`decode_cpu`], [`project_cpu`].
 
-use super::{grid, range_binding, Gpu, GpuError};
+use super::{dispatch, grid, range_binding, Gpu, GpuError};
 
 const DECODE: &str = include_str!("../../shaders/basis_decode.wgsl");
 const PROJECT: &str = include_str!("../../shaders/basis_project.wgsl");
@@ -61,11 +61,7 @@ pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buff
                 wgpu::BindGroupEntry { binding: 3, resource: range_binding(v, r0 * d, rows * d) },
             ],
         });
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("basis_decode"), timestamp_writes: None });
-        pass.set_pipeline(&pipeline);
-        pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(gx, gy, 1);
-        drop(pass);
+        dispatch(enc, "basis_decode", &pipeline, &bind, (gx, gy));
         r0 += rows;
     }
     Ok(())
@@ -101,11 +97,7 @@ pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buf
                 wgpu::BindGroupEntry { binding: 4, resource: range_binding(coeffs, 0, k * d) },
             ],
         });
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("basis_project"), timestamp_writes: None });
-        pass.set_pipeline(&pipeline);
-        pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(gx, gy, 1);
-        drop(pass);
+        dispatch(enc, "basis_project", &pipeline, &bind, (gx, gy));
         r0 += rows;
     }
     Ok(())

@@ -198,3 +198,11 @@ pub(crate) fn range_binding(buf: &wgpu::Buffer, offset_floats: usize, len_floats
         size: std::num::NonZeroU64::new((len_floats.max(1) * 4) as u64),
     })
 }
+
+/// Records one compute pass with a single dispatch of `pipeline` over a `(x, y)` workgroup grid.
+pub(crate) fn dispatch(enc: &mut wgpu::CommandEncoder, label: &str, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups: (u32, u32)) {
+    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
+    pass.set_pipeline(pipeline);
+    pass.set_bind_group(0, bind, &[]);
+    pass.dispatch_workgroups(groups.0, groups.1, 1);
+}

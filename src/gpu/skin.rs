@@ -4,7 +4,7 @@
 //! range can be bound at a 256-byte-aligned offset; the wrappers dispatch frame ranges that stay
 //! under the device's storage-binding limit (560k vertices × 25 frames × 3 floats = 168 MB).
 
-use super::{grid, range_binding, Gpu, GpuError};
+use super::{dispatch, grid, range_binding, Gpu, GpuError};
 
 const SKIN: &str = include_str!("../../shaders/skin.wgsl");
 const NORMALS: &str = include_str!("../../shaders/vertex_normals.wgsl");
@@ -152,14 +152,8 @@ pub fn skin(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Skinned, GpuError> {
                 wgpu::BindGroupEntry { binding: 5, resource: range_binding(&nrm, f0 * stride, frames * stride) },
             ],
         });
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("skin"), timestamp_writes: None });
-        pass.set_pipeline(&skin_pipe);
-        pass.set_bind_group(0, &sb, &[]);
-        pass.dispatch_workgroups(gx, gy, 1);
-        pass.set_pipeline(&norm_pipe);
-        pass.set_bind_group(0, &nb, &[]);
-        pass.dispatch_workgroups(gx, gy, 1);
-        drop(pass);
+        dispatch(&mut enc, "skin", &skin_pipe, &sb, (gx, gy));
+        dispatch(&mut enc, "vertex_normals", &norm_pipe, &nb, (gx, gy));
         f0 += frames;
     }
     gpu.queue.submit([enc.finish()]);

@@ -1,7 +1,7 @@
 //! Batched CSR mat-vec `Y = A X` on the GPU (`shaders/csr_spmm.wgsl`); CPU reference:
 //! [`Csr::mul_dense`](crate::util::Csr::mul_dense).
 
-use super::{grid, Gpu, GpuError};
+use super::{dispatch, grid, Gpu, GpuError};
 use crate::util::Csr;
 
 const SOURCE: &str = include_str!("../../shaders/csr_spmm.wgsl");
@@ -77,10 +77,7 @@ pub fn record(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgp
             wgpu::BindGroupEntry { binding: 5, resource: y.as_entire_binding() },
         ],
     });
-    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("csr_spmm"), timestamp_writes: None });
-    pass.set_pipeline(&pipeline);
-    pass.set_bind_group(0, &bind, &[]);
-    pass.dispatch_workgroups(gx, gy, 1);
+    dispatch(encoder, "csr_spmm", &pipeline, &bind, (gx, gy));
     Ok(())
 }
 
