@@ -70,7 +70,8 @@ impl Gpu {
         let limits = wgpu::Limits {
             max_storage_buffer_binding_size: have.max_storage_buffer_binding_size,
             max_buffer_size: have.max_buffer_size,
-            max_storage_buffers_per_shader_stage: have.max_storage_buffers_per_shader_stage.max(8).min(have.max_storage_buffers_per_shader_stage),
+            // The skinning kernel binds 7 storage buffers; WebGPU's default is 8.
+            max_storage_buffers_per_shader_stage: have.max_storage_buffers_per_shader_stage,
             ..Self::required_limits()
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
