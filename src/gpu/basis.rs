@@ -67,37 +67,53 @@ pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buff
     Ok(())
 }
 
-/// Records `C = Φᵀ (M ∘ V)`: `phi` N × K, `mass` N, `v` N × D, `coeffs` K × D.
+/// Records `C = Φᵀ (M ∘ V)`: `phi` N × K, `mass` N, `v` N × D, `coeffs` K × D. Needs
+/// `K · D ≤ 4096` and `K + D ≤ 224` (the kernel's per-invocation outputs and tile width).
 #[allow(clippy::too_many_arguments)]
 pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: &wgpu::Buffer, mass: &wgpu::Buffer, v: &wgpu::Buffer, coeffs: &wgpu::Buffer, n: usize, k: usize, d: usize) -> Result<(), GpuError> {
     check(phi, n * k, "Φ")?;
     check(mass, n, "M")?;
     check(v, n * d, "V")?;
     check(coeffs, k * d, "C")?;
-    let pipeline = gpu.pipeline("basis_project", PROJECT)?;
+    if k * d > 4096 || k + d > 224 {
+        return Err(GpuError::Shape { op: "basis_project", detail: format!("K = {k}, D = {d}: the kernel handles K·D ≤ 4096 and K + D ≤ 224") });
+    }
+    let partial = gpu.pipeline_entry("basis_project", PROJECT, "partial")?;
+    let combine = gpu.pipeline_entry("basis_project", PROJECT, "combine")?;
     let limit = gpu.device.limits().max_storage_buffer_binding_size;
     let step = rows_per_range(n, k.max(d), limit);
-    let layout = pipeline.get_bind_group_layout(0);
-    let (gx, gy) = grid((k * d) as u32);
+    // Workgroups of the partial pass: enough to fill a GPU, each walking several 32-row tiles.
+    let groups = n.div_ceil(32).clamp(1, 512);
+    let partials = gpu.zeros_f32("basis_project.partials", groups * k * d);
     let mut r0 = 0;
     while r0 < n {
         let rows = step.min(n - r0);
         let params = gpu.upload_uniform(
             "basis_project.params",
-            &ProjectParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: gx, accumulate: (r0 > 0) as u32, _pad: [0; 3] },
+            &ProjectParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: groups as u32, accumulate: (r0 > 0) as u32, _pad: [0; 3] },
         );
-        let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("basis_project"),
-            layout: &layout,
+        let pb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("basis_project.partial"),
+            layout: &partial.get_bind_group_layout(0),
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 1, resource: range_binding(phi, r0 * k, rows * k) },
                 wgpu::BindGroupEntry { binding: 2, resource: range_binding(mass, r0, rows) },
                 wgpu::BindGroupEntry { binding: 3, resource: range_binding(v, r0 * d, rows * d) },
-                wgpu::BindGroupEntry { binding: 4, resource: range_binding(coeffs, 0, k * d) },
+                wgpu::BindGroupEntry { binding: 4, resource: partials.as_entire_binding() },
             ],
         });
-        dispatch(enc, "basis_project", &pipeline, &bind, (gx, gy));
+        let cb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("basis_project.combine"),
+            layout: &combine.get_bind_group_layout(0),
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: partials.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 5, resource: range_binding(coeffs, 0, k * d) },
+            ],
+        });
+        dispatch(enc, "basis_project.partial", &partial, &pb, (groups as u32, 1));
+        dispatch(enc, "basis_project.combine", &combine, &cb, (((k * d) as u32).div_ceil(256), 1));
         r0 += rows;
     }
     Ok(())

@@ -38,7 +38,7 @@ pub struct Gpu {
     pub queue: wgpu::Queue,
     /// Name and backend of the adapter (e.g. "llvmpipe (LLVM 15.0.6, 256 bits)" on Vulkan).
     pub adapter: String,
-    pipelines: Mutex<HashMap<&'static str, wgpu::ComputePipeline>>,
+    pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
 }
 
 impl Gpu {
@@ -93,7 +93,12 @@ impl Gpu {
     /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
     /// inside a validation error scope.
     pub fn pipeline(&self, name: &'static str, source: &str) -> Result<wgpu::ComputePipeline, GpuError> {
-        if let Some(p) = self.pipelines.lock().expect("pipeline cache").get(name) {
+        self.pipeline_entry(name, source, "main")
+    }
+
+    /// As [`Gpu::pipeline`], for entry point `entry` of the kernel's module.
+    pub fn pipeline_entry(&self, name: &'static str, source: &str, entry: &'static str) -> Result<wgpu::ComputePipeline, GpuError> {
+        if let Some(p) = self.pipelines.lock().expect("pipeline cache").get(&(name, entry)) {
             return Ok(p.clone());
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -102,14 +107,14 @@ impl Gpu {
             label: Some(name),
             layout: None,
             module: &module,
-            entry_point: Some("main"),
+            entry_point: Some(entry),
             compilation_options: Default::default(),
             cache: None,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Kernel { kernel: name, reason: e.to_string() });
         }
-        self.pipelines.lock().expect("pipeline cache").insert(name, pipeline.clone());
+        self.pipelines.lock().expect("pipeline cache").insert((name, entry), pipeline.clone());
         Ok(pipeline)
     }
 
