@@ -286,7 +286,8 @@ fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
 }
 
 fn m_norm(w: MatRef<'_, f64>, j: usize, mass: &[f64]) -> f64 {
-    super::m_norm2(w, j, mass).sqrt()
+    let col = w.col(j).try_as_col_major().expect("contiguous column").as_slice();
+    col.iter().zip(mass).map(|(&x, &m)| m * x * x).sum::<f64>().sqrt()
 }
 
 /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`.
@@ -350,9 +351,8 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     let mut z = x;
     scale_rows(z.as_mut(), mass);
     si.solve_in_place(z.as_mut());
-    let empty = Basis::new(n, 0);
     let t_solve = t0.elapsed().as_secs_f64();
-    let z = orthonormalize(&empty, z, mass);
+    let z = svqb(z, mass, 1e-14);
     let t_orth = t0.elapsed().as_secs_f64();
     let mut lz = super::tall_zeros(n, z.ncols());
     laplacian.mul_dense(z.as_ref(), lz.as_mut());

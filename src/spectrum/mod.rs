@@ -163,9 +163,7 @@ fn finish(laplacian: &Csr, mass: &[f64], p: lanczos::Polished, stats: SolveStats
     let mut orthonormality_error = orthonormality_error(vectors.as_ref(), mass);
     if orthonormality_error > 1e-12 {
         let n = vectors.nrows();
-        let k = vectors.ncols();
-        let mut x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), vectors, mass, k);
-        x = orthonormalize_against(Mat::<f64>::zeros(n, 0).as_ref(), x, mass, k);
+        let x = svqb(svqb(vectors, mass, 1e-14), mass, 1e-20);
         let k = x.ncols();
         let mut lx = tall_zeros(n, k);
         laplacian.mul_dense(x.as_ref(), lx.as_mut());
@@ -282,49 +280,6 @@ pub(crate) fn dense_eigen(h: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>), Sp
     let theta = order.iter().map(|&i| s[i]).collect();
     let y = Mat::from_fn(n, n, |i, j| u[(i, order[j])]);
     Ok((theta, y))
-}
-
-/// Makes the columns of `w` M-orthonormal and M-orthogonal to the (M-orthonormal) columns of
-/// `v`; directions already in `span(v)` or dependent within `w` are dropped; at most `cap`
-/// columns are returned.
-pub(crate) fn orthonormalize_against(v: MatRef<'_, f64>, mut w: Mat<f64>, mass: &[f64], cap: usize) -> Mat<f64> {
-    let n = w.nrows();
-    let before: Vec<f64> = (0..w.ncols()).map(|c| m_norm2(w.as_ref(), c, mass)).collect();
-    for _ in 0..2 {
-        project_out(v, w.as_mut(), mass);
-    }
-    // Drop columns that lost (almost) everything to the projection.
-    let keep: Vec<usize> = (0..w.ncols()).filter(|&c| m_norm2(w.as_ref(), c, mass) > 1e-22 * before[c].max(1e-300)).collect();
-    if keep.len() < w.ncols() {
-        w = Mat::from_fn(n, keep.len(), |i, j| w[(i, keep[j])]);
-    }
-    for pass in 0..2 {
-        w = svqb(w, mass, if pass == 0 { 1e-14 } else { 1e-20 });
-        if pass == 0 {
-            project_out(v, w.as_mut(), mass);
-        }
-    }
-    if w.ncols() > cap {
-        w = w.as_ref().subcols(0, cap).to_owned();
-    }
-    w
-}
-
-pub(crate) fn m_norm2(w: MatRef<'_, f64>, c: usize, mass: &[f64]) -> f64 {
-    let col = w.col(c).try_as_col_major().expect("contiguous column").as_slice();
-    col.iter().zip(mass).map(|(&x, &m)| m * x * x).sum()
-}
-
-/// `W ← W − V (Vᵀ M W)`.
-fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64]) {
-    if v.ncols() == 0 || w.ncols() == 0 {
-        return;
-    }
-    let mut mw = w.rb().to_owned();
-    scale_rows(mw.as_mut(), mass);
-    let mut c = Mat::<f64>::zeros(v.ncols(), w.ncols());
-    matmul(c.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, par_for(v.nrows()));
-    matmul(w.rb_mut(), Accum::Add, v, c.as_ref(), -1.0, par_for(v.nrows()));
 }
 
 /// SVQB (Stathopoulos & Wu 2002): `W ← W D Q Θ^{-1/2}` from the eigendecomposition of the
