@@ -15,6 +15,7 @@
 //!
 //! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
 
+pub mod align;
 pub mod cli;
 pub mod gpu;
 pub mod laplacian;

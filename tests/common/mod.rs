@@ -69,3 +69,42 @@ pub fn obj_text(v: &[[f64; 3]], f: &[[u32; 3]]) -> String {
     }
     s
 }
+
+/// `../shared/models` (or `$SPECTRALFLOW_MODELS`), with the same skip / CI rule as [`shared_data`].
+pub fn shared_models() -> Option<PathBuf> {
+    let p = std::env::var("SPECTRALFLOW_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models"));
+    if p.join("ulrssm/SPEC.md").exists() {
+        return Some(p);
+    }
+    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+        panic!("CI=true but the shared models are missing at {} (set SPECTRALFLOW_MODELS)", p.display());
+    }
+    eprintln!("skipping: shared models not found at {} (set SPECTRALFLOW_MODELS to run this test)", p.display());
+    None
+}
+
+/// One tensor of a golden safetensors file, as f64 (F32 and I32 only).
+pub struct GoldenTensor {
+    pub shape: Vec<usize>,
+    pub data: Vec<f64>,
+}
+
+/// All tensors of a safetensors file by name, plus its metadata.
+pub fn read_golden(path: &std::path::Path) -> (std::collections::BTreeMap<String, GoldenTensor>, std::collections::HashMap<String, String>) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut out = std::collections::BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let raw = view.data();
+        let data: Vec<f64> = match view.dtype() {
+            safetensors::Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
+            safetensors::Dtype::I32 => raw.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
+            d => panic!("{}: tensor {name} has dtype {d:?}", path.display()),
+        };
+        out.insert(name, GoldenTensor { shape: view.shape().to_vec(), data });
+    }
+    (out, meta.metadata().clone().unwrap_or_default())
+}

@@ -1,8 +1,10 @@
 //! glTF 2.0 (`.gltf` with its buffers, or binary `.glb`): every triangle primitive of every
 //! mesh in the default scene (or the first scene), with node transforms applied; a skinned
-//! mesh in its bind pose (its vertices as stored: glTF ignores a skinned mesh node's own
-//! transform, and at bind time every joint matrix times its inverse bind matrix is the
-//! identity). Triangle strips and fans are converted; points and lines are skipped.
+//! mesh in its bind pose: its stored vertices under its node's world transform. (A renderer
+//! ignores a skinned node's own transform and poses the mesh by its joints; exporters such as
+//! Blender's write the inverse bind matrices relative to the mesh node, so at bind time that is
+//! where the mesh appears — the Quaternius animals are +Y up only this way. The ULRSSM golden
+//! fox is built the same way.) Triangle strips and fans are converted; points and lines are skipped.
 //! File vertex order: the primitives' vertices concatenated in scene traversal order.
 
 use std::path::Path;
@@ -41,7 +43,7 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
         let local = glam::Mat4::from_cols_array_2d(&node.transform().matrix()).as_dmat4();
         let world = parent * local;
         if let Some(mesh) = node.mesh() {
-            let xf = if node.skin().is_some() { glam::DMat4::IDENTITY } else { world };
+            let xf = world;
             for (pi, prim) in mesh.primitives().enumerate() {
                 let place = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
                 if !matches!(prim.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
