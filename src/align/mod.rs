@@ -1,4 +1,358 @@
-//! Alignment of a shape's eigenbasis to a reference template (paper §3.1).
+//! Alignment of a shape's eigenbasis to a reference template (paper §3.1): correspondences
+//! from descriptors, the functional map `T`, the sign correction `S` of Eq. (1), the aligned
+//! basis `φ̃ = φ T S`, the shape feature `f` (Eq. 8–9), and the rigid orientation of the shape
+//! relative to the template.
+//!
+//! **Stages.**
+//! 1. Descriptors on both shapes ([`features`]): the pretrained ULRSSM network
+//!    ([`Descriptor::Network`], `smal.pth` for animals), or the axiomatic WKS
+//!    ([`Descriptor::Wks`]).
+//! 2. An initial point map input → template: nearest neighbours in L2-normalized feature space
+//!    (network), or the least-squares functional map of WKS descriptors with Laplacian
+//!    commutativity (fallback).
+//! 3. The left/right **symmetry flip**: the map and its composition with the template's mirror
+//!    map are both fitted by a proper similarity transform; the one that fits worse is the
+//!    mirrored solution (an orientation-reversing map cannot be fitted by a rotation). Intrinsic
+//!    descriptors cannot tell the two apart; the extrinsic geometry can.
+//! 4. **ZoomOut** on the feature operators' eigenbases (30 → 100 by 5), the refined point map.
+//! 5. **Orientation**: the mass-weighted similarity (rotation, scale, translation) from the
+//!    input's normalized frame to the template's, fitted on the refined map.
+//! 6. **`T`** on the pipeline's k-dimensional bases ([`crate::spectrum`]). We read the paper's
+//!    functional map as the one that carries template functions to the input,
+//!    `T = φ⁺ Π φ_ref` (k × k, `φ⁺ = φᵀM`), with `Π` (n × n_ref) row-stochastic: each input
+//!    vertex's distribution over template vertices. Then `φ̃ = φ T` is exactly the template's
+//!    basis pulled back to the input and projected on its span, as Fig. 3 shows. (The paper
+//!    writes `T ≈ φ_ref⁺ Π φ` with `Π` n_ref × n; that matrix is the adjoint of ours, and
+//!    `φ T` with it would mix the indices.) `Π` is either the soft map
+//!    `softmax_rows(cos-sim / τ)`, τ = 0.07, streamed in row blocks under a memory budget
+//!    ([`Transfer::Soft`]), or the refined point map as a one-hot `Π` ([`Transfer::PointMap`],
+//!    the default: it measured better, see the README).
+//! 7. **`S`** (Eq. 1): `s_i = sign Σ_p m_p φ̃_i(p) φ_ref,i(q_p)` over the matched pairs `(p, q_p)`
+//!    of the refined map, mass-weighted so the score does not depend on the resolution.
+//! 8. **`f`** (Eq. 8–9): `f = φ̃ᵀ M F = Sᵀ Tᵀ (φᵀ M F)` (k × D). Eq. 8 must be read with the
+//!    *unaligned* φ for Eq. 9 to hold; both then give the projection of the features on the
+//!    aligned basis.
 
 pub mod checkpoint;
 pub mod features;
+pub mod fmap;
+pub mod geodesic;
+pub mod orient;
+
+use std::time::Instant;
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par};
+
+use crate::laplacian::{LaplacianOptions, Operators};
+use crate::mesh::Mesh;
+use crate::spectrum::{eigenbasis, EigenOptions, Eigenbasis, SpectrumError};
+use features::ulrssm::UlrssmNet;
+use features::wks::wks;
+use features::{FeatureError, FeatureGeometry};
+use orient::{fit_similarity, mirror_symmetry, resolve_mirror, Mirror, Similarity};
+
+/// Where the correspondences come from.
+#[derive(Clone, Debug)]
+pub enum Descriptor {
+    /// The pretrained ULRSSM feature network.
+    Network(Box<UlrssmNet>),
+    /// Wave Kernel Signatures with a least-squares functional map (no checkpoint).
+    Wks,
+}
+
+impl Descriptor {
+    pub fn name(&self) -> String {
+        match self {
+            Descriptor::Network(n) => format!("ulrssm:{}", n.source),
+            Descriptor::Wks => "wks".into(),
+        }
+    }
+}
+
+/// How `Π` for `T` is made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Transfer {
+    /// The refined point map (one-hot rows).
+    PointMap,
+    /// The soft correspondence of the network's features (softmax of cosine similarity / τ).
+    Soft,
+}
+
+/// Alignment settings.
+#[derive(Clone, Debug)]
+pub struct AlignOptions {
+    /// Basis size of the pipeline (the paper's k = 32).
+    pub k: usize,
+    /// Softmax temperature of the soft correspondence.
+    pub tau: f64,
+    /// ZoomOut schedule `(start, end, step)`; `None` keeps the initial map.
+    pub zoomout: Option<(usize, usize, usize)>,
+    pub transfer: Transfer,
+    /// Resolve the left/right mirror ambiguity from the extrinsic geometry.
+    pub resolve_symmetry: bool,
+    /// Largest block of a dense n × n_ref matrix held at once (bytes).
+    pub memory_budget: usize,
+    /// WKS fallback: energies, every `wks_stride`-th kept, spectral size of its functional map,
+    /// and the weight of Laplacian commutativity.
+    pub wks_energies: usize,
+    pub wks_stride: usize,
+    pub wks_k: usize,
+    pub wks_laplacian_weight: f64,
+    /// WKS fallback: weight of orientation preservation (0: off).
+    pub wks_orientation_weight: f64,
+    /// WKS fallback: weight of commutativity with the descriptors' multiplication operators.
+    pub wks_commutativity_weight: f64,
+}
+
+impl Default for AlignOptions {
+    fn default() -> Self {
+        Self {
+            k: 32,
+            tau: 0.07,
+            zoomout: Some((30, 100, 5)),
+            transfer: Transfer::PointMap,
+            resolve_symmetry: true,
+            memory_budget: 256 << 20,
+            wks_energies: 100,
+            wks_stride: 5,
+            wks_k: 30,
+            wks_laplacian_weight: 1e-2,
+            wks_orientation_weight: 0.1,
+            wks_commutativity_weight: 0.01,
+        }
+    }
+}
+
+/// Errors of the alignment.
+#[derive(Debug, thiserror::Error)]
+pub enum AlignError {
+    #[error("{which}: {source}")]
+    Features { which: &'static str, source: FeatureError },
+    #[error("{which}: {source}")]
+    Spectrum { which: &'static str, source: SpectrumError },
+    #[error("{which}: the basis has {have} functions, k = {k} were asked for")]
+    BasisSize { which: &'static str, have: usize, k: usize },
+}
+
+/// One shape's descriptor side: the network's operators and its per-vertex descriptors.
+#[derive(Clone, Debug)]
+pub struct DescriptorSide {
+    pub geometry: FeatureGeometry,
+    /// Raw descriptors (n × D): network features or WKS.
+    pub features: Mat<f64>,
+    pub seconds: f64,
+}
+
+impl DescriptorSide {
+    /// Operators and descriptors of a welded, normalized mesh.
+    pub fn new(mesh: &Mesh, descriptor: &Descriptor, opts: &AlignOptions, which: &'static str) -> Result<DescriptorSide, AlignError> {
+        let t = Instant::now();
+        let geometry = FeatureGeometry::new(&mesh.vertices, &mesh.faces).map_err(|source| AlignError::Features { which, source })?;
+        let features = match descriptor {
+            Descriptor::Network(net) => net.forward(&geometry),
+            Descriptor::Wks => {
+                let all = wks(&geometry.evals, geometry.evecs.as_ref(), &geometry.mass, opts.wks_energies);
+                let keep: Vec<usize> = (0..opts.wks_energies).step_by(opts.wks_stride.max(1)).collect();
+                Mat::from_fn(all.nrows(), keep.len(), |i, j| all[(i, keep[j])])
+            }
+        };
+        Ok(DescriptorSide { geometry, features, seconds: t.elapsed().as_secs_f64() })
+    }
+}
+
+/// The reference template, prepared once for many alignments.
+#[derive(Clone, Debug)]
+pub struct Template {
+    pub mesh: Mesh,
+    pub ops: Operators,
+    pub basis: Eigenbasis,
+    pub side: DescriptorSide,
+    pub mirror: Mirror,
+}
+
+impl Template {
+    /// Prepares a template from its welded mesh, its pipeline operators and k-basis (built the
+    /// same way as the inputs' are): its descriptors and its mirror symmetry.
+    pub fn new(mesh: Mesh, ops: Operators, basis: Eigenbasis, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Template, AlignError> {
+        let side = DescriptorSide::new(&mesh, descriptor, opts, "template")?;
+        let mirror = mirror_symmetry(&mesh.vertices, &ops.mass);
+        Ok(Template { mesh, ops, basis, side, mirror })
+    }
+
+    /// As [`new`](Self::new), building the operators and basis with the default settings.
+    pub fn build(mesh: Mesh, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Template, AlignError> {
+        let ops = Operators::build(&mesh, &LaplacianOptions::default());
+        let eo = EigenOptions { k: opts.k, start: Some(crate::spectrum::smooth_start(&mesh.vertices, 4)), ..Default::default() };
+        let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| AlignError::Spectrum { which: "template", source })?;
+        Self::new(mesh, ops, basis, descriptor, opts)
+    }
+}
+
+/// The result of aligning one shape to the template.
+#[derive(Clone, Debug)]
+pub struct Alignment {
+    /// For every welded input vertex, its matched welded template vertex.
+    pub p2p: Vec<u32>,
+    /// The functional map (k × k) carrying template functions to the input.
+    pub t: Mat<f64>,
+    /// `σ_max(T) / σ_min(T)`.
+    pub condition_number: f64,
+    /// The diagonal of `S` (±1).
+    pub signs: Vec<f64>,
+    /// The aligned basis `φ̃ = φ T S` (n × k).
+    pub aligned: Mat<f64>,
+    /// The shape feature `f = φ̃ᵀ M F` (k × D).
+    pub shape_feature: Mat<f64>,
+    /// Whether the initial map was the mirrored solution and was flipped.
+    pub symmetry_flip: bool,
+    /// Input (normalized frame) → template (normalized frame).
+    pub orientation: Similarity,
+    /// Mean row maximum of the soft correspondence (network path; a check on τ).
+    pub soft_max_probability: Option<f64>,
+    pub seconds_features: f64,
+    pub seconds_fmap: f64,
+}
+
+impl Alignment {
+    pub fn sign_flips(&self) -> usize {
+        self.signs.iter().filter(|&&s| s < 0.0).count()
+    }
+}
+
+/// Aligns `mesh` (with its pipeline operators and k-basis) to `template`.
+pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Template, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Alignment, AlignError> {
+    let k = opts.k;
+    for (which, b) in [("input", basis), ("template", &template.basis)] {
+        if b.vectors.ncols() < k {
+            return Err(AlignError::BasisSize { which, have: b.vectors.ncols(), k });
+        }
+    }
+    let side = DescriptorSide::new(mesh, descriptor, opts, "input")?;
+    let seconds_features = side.seconds + template.side.seconds;
+    let t0 = Instant::now();
+    let budget = opts.memory_budget;
+    let (gy, gx) = (&side.geometry, &template.side.geometry);
+    let kmax = gy.evecs.ncols().min(gx.evecs.ncols());
+
+    // 2. Initial map.
+    let (fy, fx) = (fmap::normalize_rows(side.features.as_ref()), fmap::normalize_rows(template.side.features.as_ref()));
+    let mut soft = None;
+    let init: Vec<u32> = match descriptor {
+        Descriptor::Network(_) => fmap::nearest_rows(fy.as_ref(), fx.as_ref(), budget),
+        Descriptor::Wks => {
+            let kw = opts.wks_k.min(kmax);
+            let proj = |g: &FeatureGeometry, d: MatRef<'_, f64>| {
+                let md = Mat::from_fn(d.nrows(), d.ncols(), |i, j| g.mass[i] * d[(i, j)]);
+                g.evecs.subcols(0, kw).transpose() * md.as_ref()
+            };
+            let a = proj(gx, template.side.features.as_ref());
+            let b = proj(gy, side.features.as_ref());
+            let column = |d: &Mat<f64>, j: usize| d.col(j).iter().cloned().collect::<Vec<f64>>();
+            let mut commuting = Vec::new();
+            let (dx, dy) = (&template.side.features, &side.features);
+            let (px, py) = (gx.positions(), gy.positions());
+            for j in 0..dx.ncols() {
+                let (fx, fy) = (column(dx, j), column(dy, j));
+                if opts.wks_orientation_weight > 0.0 {
+                    let ox = fmap::orientation_operator(&px, &gx.faces, &fx, gx.evecs.subcols(0, kw));
+                    let oy = fmap::orientation_operator(&py, &gy.faces, &fy, gy.evecs.subcols(0, kw));
+                    commuting.push((ox, oy, opts.wks_orientation_weight));
+                }
+                if opts.wks_commutativity_weight > 0.0 {
+                    let ox = fmap::multiplication_operator(&fx, &gx.mass, gx.evecs.subcols(0, kw));
+                    let oy = fmap::multiplication_operator(&fy, &gy.mass, gy.evecs.subcols(0, kw));
+                    commuting.push((ox, oy, opts.wks_commutativity_weight));
+                }
+            }
+            let c = fmap::lsq_fmap_commuting(a.as_ref(), b.as_ref(), &gx.evals[..kw], &gy.evals[..kw], opts.wks_laplacian_weight, &commuting);
+            fmap::fmap_to_p2p(c.as_ref(), gy.evecs.subcols(0, kw), gx.evecs.subcols(0, kw), budget)
+        }
+    };
+
+    // 3. Mirror ambiguity, decided on the initial map.
+    let fit = |map: &[u32]| {
+        let dst: Vec<[f64; 3]> = map.iter().map(|&j| template.mesh.vertices[j as usize]).collect();
+        fit_similarity(&mesh.vertices, &dst, &ops.mass)
+    };
+    let (mut map, symmetry_flip) = if opts.resolve_symmetry {
+        resolve_mirror(&mesh.vertices, &ops.mass, init, &template.mesh.vertices, &template.mirror)
+    } else {
+        (init, false)
+    };
+
+    // 4. ZoomOut.
+    if let Some((k0, k1, step)) = opts.zoomout {
+        map = fmap::zoomout(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget);
+    }
+
+    // 5. Orientation.
+    let orientation = fit(&map);
+
+    // 6. T on the pipeline's k-bases.
+    let (phi, phi_ref) = (basis.vectors.subcols(0, k), template.basis.vectors.subcols(0, k));
+    let use_soft = opts.transfer == Transfer::Soft && matches!(descriptor, Descriptor::Network(_)) && !symmetry_flip;
+    let t = if use_soft {
+        let (c, maxprob, _) = fmap::soft_fmap(fy.as_ref(), fx.as_ref(), opts.tau, phi, &ops.mass, phi_ref, budget);
+        soft = Some(maxprob.iter().sum::<f64>() / maxprob.len() as f64);
+        c
+    } else {
+        fmap::p2p_to_fmap(&map, phi, &ops.mass, phi_ref)
+    };
+    let sv = t.as_ref().singular_values().map(|s| s.to_vec()).unwrap_or_default();
+    let condition_number = match (sv.iter().cloned().fold(0.0, f64::max), sv.iter().cloned().fold(f64::INFINITY, f64::min)) {
+        (hi, lo) if lo > 0.0 => hi / lo,
+        _ => f64::INFINITY,
+    };
+    let mut aligned = Mat::<f64>::zeros(phi.nrows(), k);
+    matmul(aligned.as_mut(), Accum::Replace, phi, t.as_ref(), 1.0, Par::rayon(0));
+
+    // 7. Sign correction, Eq. (1).
+    let signs: Vec<f64> = (0..k)
+        .map(|i| {
+            let s: f64 = (0..phi.nrows()).map(|p| ops.mass[p] * aligned[(p, i)] * phi_ref[(map[p] as usize, i)]).sum();
+            if s < 0.0 { -1.0 } else { 1.0 }
+        })
+        .collect();
+    for (i, &s) in signs.iter().enumerate() {
+        if s < 0.0 {
+            for p in 0..aligned.nrows() {
+                aligned[(p, i)] = -aligned[(p, i)];
+            }
+        }
+    }
+
+    // 8. Shape feature f = φ̃ᵀ M F.
+    let mf = Mat::from_fn(side.features.nrows(), side.features.ncols(), |i, j| ops.mass[i] * side.features[(i, j)]);
+    let mut shape_feature = Mat::<f64>::zeros(k, side.features.ncols());
+    matmul(shape_feature.as_mut(), Accum::Replace, aligned.transpose(), mf.as_ref(), 1.0, Par::rayon(0));
+
+    Ok(Alignment {
+        p2p: map,
+        t,
+        condition_number,
+        signs,
+        aligned,
+        shape_feature,
+        symmetry_flip,
+        orientation,
+        soft_max_probability: soft,
+        seconds_features,
+        seconds_fmap: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Weighted Pearson correlation of two functions on the same vertices.
+pub fn correlation(a: &[f64], b: &[f64], w: &[f64]) -> f64 {
+    let ws: f64 = w.iter().sum::<f64>().max(1e-300);
+    let ma = a.iter().zip(w).map(|(x, m)| x * m).sum::<f64>() / ws;
+    let mb = b.iter().zip(w).map(|(x, m)| x * m).sum::<f64>() / ws;
+    let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+    for i in 0..a.len() {
+        let (x, y) = (a[i] - ma, b[i] - mb);
+        ab += w[i] * x * y;
+        aa += w[i] * x * x;
+        bb += w[i] * y * y;
+    }
+    ab / (aa * bb).sqrt().max(1e-300)
+}

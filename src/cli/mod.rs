@@ -2,6 +2,7 @@
 //! prints exactly one JSON object on stdout and nothing else, and progress goes to stderr only
 //! when stderr is a terminal.
 
+pub mod align;
 pub mod progress;
 pub mod reconstruct;
 pub mod spectrum;
@@ -27,6 +28,8 @@ pub enum Command {
     Spectrum(spectrum::SpectrumArgs),
     /// Regularized spectral reconstruction (paper Eq. 3-5) of a mesh or a pose of it.
     Reconstruct(reconstruct::ReconstructArgs),
+    /// Align a mesh's eigenbasis to a template (paper §3.1): correspondences, T, S, orientation.
+    Align(align::AlignArgs),
 }
 
 /// Options shared by every command that builds a basis.
@@ -82,6 +85,10 @@ pub enum CliError {
     Reconstruct(#[from] crate::reconstruct::ReconstructError),
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
+    #[error(transparent)]
+    Checkpoint(#[from] crate::align::checkpoint::CheckpointError),
+    #[error("{}: {source}", path.display())]
+    Align { path: PathBuf, source: crate::align::AlignError },
     #[error("{}: {source}", path.display())]
     Write { path: PathBuf, source: std::io::Error },
     #[error("{0}")]
@@ -93,5 +100,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Spectrum(a) => spectrum::run(&a),
         Command::Reconstruct(a) => reconstruct::run(&a),
+        Command::Align(a) => align::run(&a),
     }
 }

@@ -1,0 +1,314 @@
+//! Functional maps and point maps between two shapes: nearest neighbours in a descriptor or
+//! spectral embedding, the streamed soft correspondence, ZoomOut refinement (Melzi et al.
+//! 2019) and the least-squares functional map of descriptors with Laplacian commutativity.
+//!
+//! Throughout, `y` is the shape being mapped (the input) and `x` the target (the template); a
+//! point map `p2p[i_y] = j_x`. A functional map `C` (k_y × k_x) carries functions on `x` to `y`:
+//! `C = Φ_y⁺ Π Φ_x` for a (soft or hard) map `Π` (n_y × n_x, row-stochastic), `Φ⁺ = Φᵀ M`.
+
+use faer::linalg::matmul::matmul;
+use faer::linalg::solvers::Solve;
+use faer::{Accum, Mat, MatRef, Par};
+use rayon::prelude::*;
+
+/// Rows divided by their Euclidean norm (`max(‖·‖, 1e-12)`).
+pub fn normalize_rows(f: MatRef<'_, f64>) -> Mat<f64> {
+    let norms: Vec<f64> = (0..f.nrows()).map(|i| (0..f.ncols()).map(|j| f[(i, j)] * f[(i, j)]).sum::<f64>().sqrt().max(1e-12)).collect();
+    Mat::from_fn(f.nrows(), f.ncols(), |i, j| f[(i, j)] / norms[i])
+}
+
+/// How many rows of an `rows × cols` f64 block fit in `budget` bytes (at least 1).
+fn block_rows(cols: usize, budget: usize) -> usize {
+    (budget / (8 * cols.max(1))).max(1)
+}
+
+/// For every row of `query` (n_q × d), the index of the nearest row of `base` (n_b × d) in
+/// Euclidean distance. Exact brute force by blocked matrix products
+/// (`‖q − b‖² = ‖b‖² − 2 q·b + const`), at most `budget` bytes of scores at a time.
+pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize) -> Vec<u32> {
+    assert_eq!(query.ncols(), base.ncols(), "nearest_rows: {} vs {} columns", query.ncols(), base.ncols());
+    let nb = base.nrows();
+    // Scores in f32 (twice the matmul throughput; distances are compared, not reported), the
+    // winner re-checked in f64 among the candidates within f32 rounding of the best.
+    let base32 = Mat::<f32>::from_fn(nb, base.ncols(), |i, j| base[(i, j)] as f32);
+    let bn: Vec<f32> = (0..nb).map(|j| (0..base.ncols()).map(|c| base32[(j, c)] * base32[(j, c)]).sum()).collect();
+    let rows = block_rows(nb, 2 * budget).min(query.nrows().max(1));
+    let mut out = vec![0u32; query.nrows()];
+    // Scores stored base × query (column-major), so each query's scores are contiguous.
+    let mut scores = Mat::<f32>::zeros(nb, rows);
+    let d = base.ncols();
+    for (bi, chunk) in out.chunks_mut(rows).enumerate() {
+        let r0 = bi * rows;
+        let r = chunk.len();
+        let q = Mat::<f32>::from_fn(r, d, |i, j| query[(r0 + i, j)] as f32);
+        let mut s = scores.as_mut().subcols_mut(0, r);
+        matmul(s.as_mut(), Accum::Replace, base32.as_ref(), q.transpose(), 1.0f32, Par::rayon(0));
+        let s = s.as_ref();
+        chunk.par_iter_mut().enumerate().for_each(|(i, o)| {
+            let qn: f32 = (0..d).map(|c| q[(i, c)] * q[(i, c)]).sum();
+            let col = s.col(i).try_as_col_major().expect("contiguous").as_slice();
+            let mut best = f32::INFINITY;
+            for j in 0..nb {
+                let v = bn[j] - 2.0 * col[j];
+                if v < best {
+                    best = v;
+                }
+            }
+            // f32 rounding of ‖q − b‖² is about 1e-6 · (‖q‖² + ‖b‖²): re-rank those in f64.
+            let slack = 4e-6 * (qn + bn.iter().cloned().fold(0.0, f32::max)) + 1e-30;
+            let mut exact = (f64::INFINITY, 0u32);
+            for j in 0..nb {
+                if bn[j] - 2.0 * col[j] <= best + slack {
+                    let e: f64 = (0..d).map(|c| (query[(r0 + i, c)] - base[(j, c)]).powi(2)).sum();
+                    if e < exact.0 {
+                        exact = (e, j as u32);
+                    }
+                }
+            }
+            *o = exact.1;
+        });
+    }
+    out
+}
+
+/// `C = Φ_y⁺ Φ_x[p2p]` (k_y × k_x) for a point map `p2p` (y → x).
+pub fn p2p_to_fmap(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>) -> Mat<f64> {
+    let (ny, kx) = (phi_y.nrows(), phi_x.ncols());
+    assert_eq!(p2p.len(), ny);
+    let pulled = Mat::from_fn(ny, kx, |i, j| mass_y[i] * phi_x[(p2p[i] as usize, j)]);
+    let mut c = Mat::<f64>::zeros(phi_y.ncols(), kx);
+    matmul(c.as_mut(), Accum::Replace, phi_y.transpose(), pulled.as_ref(), 1.0, Par::rayon(0));
+    c
+}
+
+/// The point map (y → x) of a functional map `C` (k_y × k_x): `p2p[i] = argmin_j
+/// ‖(Φ_x Cᵀ)[j] − Φ_y[i]‖`.
+pub fn fmap_to_p2p(c: MatRef<'_, f64>, phi_y: MatRef<'_, f64>, phi_x: MatRef<'_, f64>, budget: usize) -> Vec<u32> {
+    let (ky, kx) = (c.nrows(), c.ncols());
+    let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky);
+    matmul(emb.as_mut(), Accum::Replace, phi_x.subcols(0, kx), c.transpose(), 1.0, Par::rayon(0));
+    nearest_rows(phi_y.subcols(0, ky), emb.as_ref(), budget)
+}
+
+/// ZoomOut (Melzi et al. 2019): starting from `p2p` (y → x), alternate `C = Φ_y⁺ Φ_x[p2p]` on
+/// the first `k` eigenfunctions and the spectral nearest-neighbour map, `k` growing from
+/// `k_start` to `k_end` by `step` (the pyFM schedule: 30 → 100 by 5 in the ULRSSM README).
+pub fn zoomout(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, budget: usize) -> Vec<u32> {
+    let kmax = phi_y.ncols().min(phi_x.ncols());
+    let k_end = k_end.min(kmax);
+    let mut k = k_start.min(k_end).max(1);
+    let mut map = p2p.to_vec();
+    loop {
+        let c = p2p_to_fmap(&map, phi_y.subcols(0, k), mass_y, phi_x.subcols(0, k));
+        map = fmap_to_p2p(c.as_ref(), phi_y, phi_x, budget);
+        if k >= k_end {
+            return map;
+        }
+        k = (k + step.max(1)).min(k_end);
+    }
+}
+
+/// The soft functional map `C = Φ_y⁺ Π Φ_x` with `Π = softmax_rows(F̂_y F̂_xᵀ / τ)` (n_y × n_x,
+/// cosine similarities of L2-normalized features), streamed over blocks of rows of `y` so that
+/// at most `budget` bytes of `Π` exist at a time. Also returns each row's maximum probability
+/// (a check on τ) and argmax (the nearest neighbour in feature space).
+pub fn soft_fmap(
+    feat_y: MatRef<'_, f64>,
+    feat_x: MatRef<'_, f64>,
+    tau: f64,
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+    budget: usize,
+) -> (Mat<f64>, Vec<f64>, Vec<u32>) {
+    let (ny, nx) = (feat_y.nrows(), feat_x.nrows());
+    let (ky, kx) = (phi_y.ncols(), phi_x.ncols());
+    let rows = block_rows(nx, budget).min(ny.max(1));
+    let mut c = Mat::<f64>::zeros(ky, kx);
+    let mut maxprob = vec![0.0; ny];
+    let mut argmax = vec![0u32; ny];
+    // Π's block stored transposed (x × y rows, column-major): each row of Π is contiguous.
+    let mut p = Mat::<f64>::zeros(nx, rows);
+    let mut pphi = Mat::<f64>::zeros(rows, kx);
+    let mut r0 = 0;
+    while r0 < ny {
+        let r = rows.min(ny - r0);
+        let mut pb = p.as_mut().subcols_mut(0, r);
+        matmul(pb.as_mut(), Accum::Replace, feat_x, feat_y.subrows(r0, r).transpose(), 1.0 / tau, Par::rayon(0));
+        // Row softmax exp(s − logsumexp(s)), in parallel over rows.
+        let stats: Vec<(f64, u32, f64)> = pb
+            .as_mut()
+            .col_iter_mut()
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|col| {
+                let col = col.try_as_col_major_mut().expect("contiguous").as_slice_mut();
+                let mut best = (f64::NEG_INFINITY, 0u32);
+                for (j, &v) in col.iter().enumerate() {
+                    if v > best.0 {
+                        best = (v, j as u32);
+                    }
+                }
+                let mut z = 0.0;
+                for v in col.iter_mut() {
+                    *v = (*v - best.0).exp();
+                    z += *v;
+                }
+                for v in col.iter_mut() {
+                    *v /= z;
+                }
+                (best.0, best.1, 1.0 / z)
+            })
+            .collect();
+        for (i, st) in stats.iter().enumerate() {
+            maxprob[r0 + i] = st.2;
+            argmax[r0 + i] = st.1;
+        }
+        let mut pp = pphi.as_mut().subrows_mut(0, r);
+        matmul(pp.as_mut(), Accum::Replace, pb.as_ref().transpose(), phi_x, 1.0, Par::rayon(0));
+        let my = Mat::from_fn(r, ky, |i, j| mass_y[r0 + i] * phi_y[(r0 + i, j)]);
+        matmul(c.as_mut(), Accum::Add, my.transpose(), pp.as_ref(), 1.0, Par::rayon(0));
+        r0 += r;
+    }
+    (c, maxprob, argmax)
+}
+
+/// The least-squares functional map (k_y × k_x) of descriptors with Laplacian commutativity:
+/// `min_C ‖C A − B‖² + w ‖C Λ_x − Λ_y C‖²` with `A = Φ_x⁺ D_x`, `B = Φ_y⁺ D_y` (k × q). The
+/// commutativity term is diagonal, so each row of `C` solves its own k_x × k_x system
+/// `c_i (A Aᵀ + w diag((λ_x − λ_{y,i})²)) = B_i Aᵀ`. Eigenvalue differences are scaled by the
+/// norm of their matrix (as pyFM does), so `w` is dimensionless.
+pub fn lsq_fmap(a: MatRef<'_, f64>, b: MatRef<'_, f64>, evals_x: &[f64], evals_y: &[f64], w: f64) -> Mat<f64> {
+    let (kx, ky) = (a.nrows(), b.nrows());
+    let mut d = Mat::<f64>::zeros(ky, kx);
+    let mut dn = 0.0;
+    for i in 0..ky {
+        for j in 0..kx {
+            d[(i, j)] = (evals_x[j] - evals_y[i]).powi(2);
+            dn += d[(i, j)] * d[(i, j)];
+        }
+    }
+    let dn = dn.sqrt().max(1e-300);
+    let aat = a * a.transpose();
+    let bat = b * a.transpose();
+    let mut c = Mat::<f64>::zeros(ky, kx);
+    for i in 0..ky {
+        let mut sys = aat.clone();
+        for j in 0..kx {
+            sys[(j, j)] += w * d[(i, j)] / dn;
+        }
+        let rhs = Mat::from_fn(kx, 1, |j, _| bat[(i, j)]);
+        let sol = sys.as_ref().partial_piv_lu().solve(rhs.as_ref());
+        for j in 0..kx {
+            c[(i, j)] = sol[(j, 0)];
+        }
+    }
+    c
+}
+
+/// The orientation operator of a descriptor `f` (Ren et al. 2018) in a spectral basis:
+/// `O_f(g) = ⟨n × ∇f, ∇g⟩` per triangle, integrated against the hat functions and projected,
+/// `O = Φᵀ W Φ` (k × k) with `W[v, i] = Σ_{t ∋ v, i} (A_t / 3) ⟨n_t × ∇f, ∇B_i⟩`. A map that
+/// preserves orientation commutes with it (`C O_x ≈ O_y C`); a mirrored one anti-commutes.
+pub fn orientation_operator(vertices: &[[f64; 3]], faces: &[[u32; 3]], f: &[f64], phi: MatRef<'_, f64>) -> Mat<f64> {
+    use glam::DVec3;
+    let n = vertices.len();
+    let k = phi.ncols();
+    let mut trip: Vec<(u32, u32, f64)> = Vec::with_capacity(faces.len() * 9);
+    for t in faces {
+        let p = t.map(|i| DVec3::from(vertices[i as usize]));
+        let nrm = (p[1] - p[0]).cross(p[2] - p[0]);
+        let a2 = nrm.length();
+        if a2 <= 0.0 {
+            continue;
+        }
+        let nu = nrm / a2;
+        // ∇B_i = n × e_i / (2A), e_i the edge opposite corner i, counter-clockwise.
+        let grad_b: [DVec3; 3] = std::array::from_fn(|i| nu.cross(p[(i + 2) % 3] - p[(i + 1) % 3]) / a2);
+        let grad_f: DVec3 = (0..3).map(|i| grad_b[i] * f[t[i] as usize]).sum();
+        let rot = nu.cross(grad_f);
+        let area = 0.5 * a2;
+        for &v in t {
+            for i in 0..3 {
+                trip.push((v, t[i], area / 3.0 * rot.dot(grad_b[i])));
+            }
+        }
+    }
+    let w = crate::util::Csr::from_triplets(n, n, &trip);
+    let mut wphi = Mat::<f64>::zeros(n, k);
+    w.mul_dense(phi, wphi.as_mut());
+    phi.transpose() * wphi.as_ref()
+}
+
+/// The least-squares functional map (k × k) with descriptor preservation, Laplacian
+/// commutativity and commutativity with pairs of operators `(O_x, O_y, w)` (orientation
+/// operators, descriptor multiplication operators):
+/// `min_C ‖C A − B‖² + w_lap ‖C Λ_x − Λ_y C‖² + Σ w ‖C O_x − O_y C‖²`.
+/// All terms are quadratic, so the minimizer solves one k²×k² symmetric positive definite system
+/// (normal equations in `vec C`, Kronecker products formed entry by entry).
+pub fn lsq_fmap_commuting(a: MatRef<'_, f64>, b: MatRef<'_, f64>, evals_x: &[f64], evals_y: &[f64], w_lap: f64, commuting: &[(Mat<f64>, Mat<f64>, f64)]) -> Mat<f64> {
+    let k = a.nrows();
+    assert_eq!(b.nrows(), k, "lsq_fmap_oriented: square maps only");
+    let nn = k * k;
+    let idx = |row: usize, col: usize| col * k + row; // vec(C), column-major
+    let mut h = Mat::<f64>::zeros(nn, nn);
+    let aat = a * a.transpose();
+    let bat = b * a.transpose();
+    let mut dn = 0.0;
+    for i in 0..k {
+        for j in 0..k {
+            dn += (evals_x[j] - evals_y[i]).powi(4);
+        }
+    }
+    let dn = dn.sqrt().max(1e-300);
+    // (A Aᵀ) ⊗ I and the diagonal Laplacian term.
+    for ca in 0..k {
+        for cb in 0..k {
+            for i in 0..k {
+                h[(idx(i, ca), idx(i, cb))] += aat[(ca, cb)];
+            }
+        }
+    }
+    for i in 0..k {
+        for j in 0..k {
+            h[(idx(i, j), idx(i, j))] += w_lap * (evals_x[j] - evals_y[i]).powi(2) / dn;
+        }
+    }
+    // Σ_f GᵀG with G = O_xᵀ ⊗ I − I ⊗ O_y:
+    // GᵀG = (O_x O_xᵀ) ⊗ I + I ⊗ (O_yᵀ O_y) − O_x ⊗ O_y − O_xᵀ ⊗ O_yᵀ.
+    for (x, y, w_or) in commuting {
+        let w_or = *w_or;
+        let xxt = x * x.transpose();
+        let yty = y.transpose() * y;
+        for p in 0..k {
+            for q in 0..k {
+                for i in 0..k {
+                    h[(idx(i, p), idx(i, q))] += w_or * xxt[(p, q)];
+                    h[(idx(p, i), idx(q, i))] += w_or * yty[(p, q)];
+                }
+                let (xpq, xqp) = (x[(p, q)], x[(q, p)]);
+                for i in 0..k {
+                    for j in 0..k {
+                        h[(idx(i, p), idx(j, q))] -= w_or * (xpq * y[(i, j)] + xqp * y[(j, i)]);
+                    }
+                }
+            }
+        }
+    }
+    let rhs = Mat::from_fn(nn, 1, |r, _| bat[(r % k, r / k)]);
+    let tr: f64 = (0..nn).map(|r| h[(r, r)]).sum::<f64>() / nn as f64;
+    for r in 0..nn {
+        h[(r, r)] += 1e-10 * tr;
+    }
+    let sol = match h.as_ref().llt(faer::Side::Lower) {
+        Ok(llt) => llt.solve(rhs.as_ref()),
+        Err(_) => h.as_ref().partial_piv_lu().solve(rhs.as_ref()),
+    };
+    Mat::from_fn(k, k, |i, j| sol[(idx(i, j), 0)])
+}
+
+/// The multiplication operator of a descriptor in a spectral basis: `Φᵀ M diag(f) Φ` (k × k).
+pub fn multiplication_operator(f: &[f64], mass: &[f64], phi: MatRef<'_, f64>) -> Mat<f64> {
+    let mf = Mat::from_fn(phi.nrows(), phi.ncols(), |i, j| mass[i] * f[i] * phi[(i, j)]);
+    phi.transpose() * mf.as_ref()
+}

@@ -1,0 +1,242 @@
+//! `spectralflow align MESH --template TEMPLATE [--features PATH.pth | --features wks] [--k 32]
+//! [--up y] [--map-out FILE] [--out FILE.safetensors] [--json]`
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::ValueEnum;
+use safetensors::tensor::{Dtype, TensorView};
+use serde_json::json;
+
+use super::progress::Progress;
+use super::spectrum::{analyze, Analyzed};
+use super::{CliError, GeometryArgs};
+use crate::align::features::ulrssm::UlrssmNet;
+use crate::align::{align, AlignOptions, Alignment, Descriptor, Template, Transfer};
+use crate::util::write::write_atomic;
+
+#[derive(clap::Args, Debug)]
+pub struct AlignArgs {
+    /// The mesh to align.
+    pub mesh: PathBuf,
+    /// The reference template mesh.
+    #[arg(long)]
+    pub template: PathBuf,
+    /// Descriptors: a ULRSSM checkpoint (.pth), or `wks` for the axiomatic fallback. Default:
+    /// `smal.pth` (for animals) in `$SPECTRALFLOW_MODELS/ulrssm` (default `../shared/models`).
+    #[arg(long)]
+    pub features: Option<String>,
+    /// Which axis of MESH points up (the xyz network expects +Y up, like glTF).
+    #[arg(long, value_enum, default_value_t = UpAxis::Y)]
+    pub up: UpAxis,
+    /// How Π for T is made: the refined point map, or the network's soft correspondence.
+    #[arg(long, value_enum, default_value_t = TransferArg::PointMap)]
+    pub transfer: TransferArg,
+    /// Skip the ZoomOut refinement of the point map.
+    #[arg(long)]
+    pub no_zoomout: bool,
+    /// Write, for each vertex of MESH in its file order, the 0-based TEMPLATE vertex (file order).
+    #[arg(long)]
+    pub map_out: Option<PathBuf>,
+    /// Write the aligned basis, T, S, the shape feature and the map to this .safetensors file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub geometry: GeometryArgs,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpAxis {
+    X,
+    Y,
+    Z,
+    #[value(name = "-x")]
+    NegX,
+    #[value(name = "-y")]
+    NegY,
+    #[value(name = "-z")]
+    NegZ,
+}
+
+impl UpAxis {
+    /// The rotation taking this axis to +Y (row-major), a quarter or half turn.
+    pub fn to_y_up(self) -> [[f64; 3]; 3] {
+        match self {
+            UpAxis::Y => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            UpAxis::NegY => [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+            // +Z up (Blender): (x, y, z) → (x, z, −y)
+            UpAxis::Z => [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]],
+            UpAxis::NegZ => [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+            // +X up: (x, y, z) → (−y, x, z)
+            UpAxis::X => [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+            UpAxis::NegX => [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+        }
+    }
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum TransferArg {
+    PointMap,
+    Soft,
+}
+
+/// `$SPECTRALFLOW_MODELS` or `../shared/models`.
+pub fn models_dir() -> PathBuf {
+    std::env::var("SPECTRALFLOW_MODELS").map(PathBuf::from).unwrap_or_else(|_| PathBuf::from("../shared/models"))
+}
+
+/// The descriptor a `--features` value names.
+pub fn descriptor_from_arg(features: Option<&str>) -> Result<Descriptor, CliError> {
+    match features {
+        Some("wks") => Ok(Descriptor::Wks),
+        Some(path) => Ok(Descriptor::Network(Box::new(UlrssmNet::open(Path::new(path))?))),
+        None => {
+            let p = models_dir().join("ulrssm/smal.pth");
+            if !p.exists() {
+                return Err(CliError::Usage(format!(
+                    "the default correspondence network {} is not there: pass --features PATH/TO/smal.pth (ULRSSM, MIT licence), set SPECTRALFLOW_MODELS, or use --features wks",
+                    p.display()
+                )));
+            }
+            Ok(Descriptor::Network(Box::new(UlrssmNet::open(&p)?)))
+        }
+    }
+}
+
+pub fn run(a: &AlignArgs) -> Result<(), CliError> {
+    let total = Instant::now();
+    let progress = Progress::new(a.geometry.json);
+    let descriptor = descriptor_from_arg(a.features.as_deref())?;
+    let opts = AlignOptions {
+        k: a.geometry.k,
+        transfer: match a.transfer {
+            TransferArg::PointMap => Transfer::PointMap,
+            TransferArg::Soft => Transfer::Soft,
+        },
+        zoomout: if a.no_zoomout { None } else { AlignOptions::default().zoomout },
+        ..Default::default()
+    };
+    let mut input = analyze(&a.mesh, &a.geometry, &progress)?;
+    let up = a.up.to_y_up();
+    if a.up != UpAxis::Y {
+        for v in &mut input.mesh.vertices {
+            *v = std::array::from_fn(|i| up[i][0] * v[0] + up[i][1] * v[1] + up[i][2] * v[2]);
+        }
+    }
+    let tpl = analyze(&a.template, &a.geometry, &progress)?;
+    progress.stage(&format!("template descriptors ({})", if matches!(descriptor, Descriptor::Wks) { "WKS" } else { "ULRSSM network" }));
+    let template_referenced = tpl.mesh.report.referenced.clone();
+    let template_weld_map = tpl.mesh.weld_map.clone();
+    let template = Template::new(tpl.mesh, tpl.ops, tpl.basis, &descriptor, &opts).map_err(|source| CliError::Align { path: a.template.clone(), source })?;
+    progress.stage("descriptors, point map, functional map");
+    let al = align(&input.mesh, &input.ops, &input.basis, &template, &descriptor, &opts).map_err(|source| CliError::Align { path: a.mesh.clone(), source })?;
+    // The orientation from the file's own (normalized) frame: the up-axis turn, then the fit.
+    let r = al.orientation.rotation;
+    let rotation: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|m| r[i][m] * up[m][j]).sum()));
+
+    // The template's file vertex of each welded template vertex: its first referenced occurrence.
+    let mut first = vec![u32::MAX; template.mesh.vertices.len()];
+    for pass in 0..2 {
+        for (fv, &w) in template_weld_map.iter().enumerate().rev() {
+            if pass == 1 || template_referenced[fv] {
+                if pass == 0 || first[w as usize] == u32::MAX {
+                    first[w as usize] = fv as u32;
+                }
+            }
+        }
+    }
+    if let Some(path) = &a.map_out {
+        progress.stage(&format!("writing {}", path.display()));
+        let mut text = String::with_capacity(input.mesh.weld_map.len() * 6);
+        for &w in &input.mesh.weld_map {
+            text.push_str(&first[al.p2p[w as usize] as usize].to_string());
+            text.push('\n');
+        }
+        write_atomic(path, |w| w.write_all(text.as_bytes())).map_err(|e| CliError::Write { path: path.clone(), source: e })?;
+    }
+    if let Some(path) = &a.out {
+        progress.stage(&format!("writing {}", path.display()));
+        write_alignment(path, &input, &al, &descriptor)?;
+    }
+    progress.finish();
+    let seconds_total = total.elapsed().as_secs_f64();
+    let report = json!({
+        "mesh": a.mesh.display().to_string(),
+        "template": a.template.display().to_string(),
+        "features": descriptor.name(),
+        "vertices": input.mesh.vertex_count(),
+        "template_vertices": template.mesh.vertex_count(),
+        "k": opts.k,
+        "condition_number": al.condition_number,
+        "sign_flips": al.sign_flips(),
+        "signs": al.signs,
+        "symmetry_flip": al.symmetry_flip,
+        "rotation": rotation,
+        "scale": al.orientation.scale,
+        "translation": al.orientation.translation,
+        "orientation_rms": al.orientation.rms,
+        "up": format!("{:?}", a.up).to_lowercase().replace("neg", "-"),
+        "transfer": match opts.transfer { Transfer::PointMap => "point-map", Transfer::Soft => "soft" },
+        "soft_max_probability": al.soft_max_probability,
+        "seconds": {
+            "features": al.seconds_features,
+            "fmap": al.seconds_fmap,
+            "basis": input.seconds_eigensolve + input.seconds_laplacian,
+            "total": seconds_total,
+        },
+        "map_out": a.map_out.as_ref().map(|p| p.display().to_string()),
+        "out": a.out.as_ref().map(|p| p.display().to_string()),
+    });
+    if a.geometry.json {
+        println!("{report}");
+    } else {
+        println!("{} → {} ({}), k = {}", a.mesh.display(), a.template.display(), descriptor.name(), opts.k);
+        println!("functional map T: condition number {:.3}; sign flips {} of {}; symmetry flip: {}", al.condition_number, al.sign_flips(), opts.k, al.symmetry_flip);
+        println!("orientation (normalized frames): scale {:.4}, rotation {:.4?}, rms {:.4}", al.orientation.scale, rotation, al.orientation.rms);
+        println!("seconds: features {:.2}, fmap {:.2}, total {:.2}", al.seconds_features, al.seconds_fmap, seconds_total);
+        for p in a.map_out.iter().chain(a.out.iter()) {
+            println!("wrote {}", p.display());
+        }
+        if al.condition_number > 100.0 {
+            eprintln!("warning: T is nearly singular (condition number {:.1}); the regularized reconstruction (Eq. 3) is needed on this shape", al.condition_number);
+        }
+    }
+    Ok(())
+}
+
+/// `aligned_basis` (n × k), `t` (k × k), `signs` (k), `shape_feature` (k × D), `p2p` (n, welded
+/// template vertex per welded input vertex), `mass` (n), `weld_map`; all f64 / i64, row-major.
+pub fn write_alignment(path: &Path, input: &Analyzed, al: &Alignment, descriptor: &Descriptor) -> Result<(), CliError> {
+    let rows = |m: &faer::Mat<f64>| -> Vec<u8> { (0..m.nrows()).flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)])).flat_map(|v| v.to_le_bytes()).collect() };
+    let aligned = rows(&al.aligned);
+    let t = rows(&al.t);
+    let f = rows(&al.shape_feature);
+    let signs: Vec<u8> = al.signs.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let mass: Vec<u8> = input.ops.mass.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let p2p: Vec<u8> = al.p2p.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect();
+    let wm: Vec<u8> = input.mesh.weld_map.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect();
+    let (n, k, d) = (al.aligned.nrows(), al.aligned.ncols(), al.shape_feature.ncols());
+    let tensors: Vec<(&str, TensorView<'_>)> = vec![
+        ("aligned_basis", TensorView::new(Dtype::F64, vec![n, k], &aligned).expect("shape")),
+        ("t", TensorView::new(Dtype::F64, vec![k, k], &t).expect("shape")),
+        ("signs", TensorView::new(Dtype::F64, vec![k], &signs).expect("shape")),
+        ("shape_feature", TensorView::new(Dtype::F64, vec![k, d], &f).expect("shape")),
+        ("mass", TensorView::new(Dtype::F64, vec![n], &mass).expect("shape")),
+        ("p2p", TensorView::new(Dtype::I64, vec![n], &p2p).expect("shape")),
+        ("weld_map", TensorView::new(Dtype::I64, vec![input.mesh.weld_map.len()], &wm).expect("shape")),
+    ];
+    let meta: HashMap<String, String> = [
+        ("format", "spectralflow-alignment-1".to_string()),
+        ("k", k.to_string()),
+        ("features", descriptor.name()),
+        ("condition_number", al.condition_number.to_string()),
+        ("symmetry_flip", al.symmetry_flip.to_string()),
+        ("source", input.mesh.source.display().to_string()),
+    ]
+    .into_iter()
+    .map(|(a, b)| (a.to_string(), b))
+    .collect();
+    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write { path: path.to_path_buf(), source: e })
+}

@@ -1,0 +1,398 @@
+//! Basis alignment: the matching building blocks against brute-force references, the
+//! orientation fits against hand-built transforms, and the whole alignment against ground-truth
+//! maps (self-alignment with a shuffled file order; lion → cat against the original
+//! implementation's maps in the golden pair file; the Sumner horse poses).
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use faer::Mat;
+use spectralflow::align::features::ulrssm::UlrssmNet;
+use spectralflow::align::orient::{fit_similarity, mirror_symmetry, resolve_mirror};
+use spectralflow::align::{self, fmap, geodesic, AlignOptions, Descriptor, Template};
+use spectralflow::laplacian::{LaplacianOptions, Operators};
+use spectralflow::mesh::{shapes, Mesh, WeldOptions};
+use spectralflow::spectrum::{eigenbasis, EigenOptions};
+use spectralflow::util::rng::SplitMix64;
+
+use common::{read_golden, shared_data, shared_models};
+
+fn random_mat(r: usize, c: usize, seed: u64) -> Mat<f64> {
+    let g = SplitMix64::new(seed);
+    Mat::from_fn(r, c, |i, j| g.uniform_pm1((i * c + j) as u64))
+}
+
+/// A smooth blob with no mirror or rotational symmetry.
+fn lumpy_blob(level: u32) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+    let (mut v, f) = shapes::icosphere(level);
+    for p in v.iter_mut() {
+        let s = 1.0 + 0.3 * p[0] + 0.2 * p[1] * p[2] + 0.15 * p[0] * p[1] + 0.1 * p[2] * p[2] * p[2];
+        *p = [1.6 * s * p[0], s * p[1], 0.8 * s * p[2]];
+    }
+    (v, f)
+}
+
+#[test]
+fn nearest_rows_matches_a_naive_scan_under_any_budget() {
+    let q = random_mat(97, 7, 1);
+    let b = random_mat(61, 7, 2);
+    let naive: Vec<u32> = (0..97)
+        .map(|i| (0..61).map(|j| ((0..7).map(|c| (q[(i, c)] - b[(j, c)]).powi(2)).sum::<f64>(), j as u32)).fold((f64::INFINITY, 0), |m, x| if x.0 < m.0 { x } else { m }).1)
+        .collect();
+    for budget in [1, 8 * 61 * 5, 1 << 30] {
+        assert_eq!(fmap::nearest_rows(q.as_ref(), b.as_ref(), budget), naive, "budget {budget}");
+    }
+}
+
+#[test]
+fn streamed_soft_map_equals_the_dense_softmax() {
+    let (ny, nx, d, k) = (53, 41, 9, 6);
+    let fy = fmap::normalize_rows(random_mat(ny, d, 3).as_ref());
+    let fx = fmap::normalize_rows(random_mat(nx, d, 4).as_ref());
+    let phi_y = random_mat(ny, k, 5);
+    let phi_x = random_mat(nx, k, 6);
+    let mass: Vec<f64> = (0..ny).map(|i| 0.5 + (i % 7) as f64 * 0.1).collect();
+    let tau = 0.07;
+    // Dense reference.
+    let mut p = Mat::<f64>::zeros(ny, nx);
+    for i in 0..ny {
+        let s: Vec<f64> = (0..nx).map(|j| (0..d).map(|c| fy[(i, c)] * fx[(j, c)]).sum::<f64>() / tau).collect();
+        let m = s.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let z: f64 = s.iter().map(|x| (x - m).exp()).sum();
+        for j in 0..nx {
+            p[(i, j)] = (s[j] - m).exp() / z;
+        }
+    }
+    let my = Mat::from_fn(ny, k, |i, j| mass[i] * phi_y[(i, j)]);
+    let want = my.transpose() * (&p * &phi_x);
+    for budget in [1, 8 * nx * 10, 1 << 30] {
+        let (c, maxprob, argmax) = fmap::soft_fmap(fy.as_ref(), fx.as_ref(), tau, phi_y.as_ref(), &mass, phi_x.as_ref(), budget);
+        let err = (&c - &want).norm_max();
+        assert!(err < 1e-12, "budget {budget}: |C − C_dense| = {err}");
+        for i in 0..ny {
+            let (jm, pm) = (0..nx).map(|j| (j, p[(i, j)])).fold((0, 0.0), |m, x| if x.1 > m.1 { x } else { m });
+            assert_eq!(argmax[i] as usize, jm);
+            assert!((maxprob[i] - pm).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn commuting_least_squares_map_solves_its_normal_equations() {
+    // Independent reference: the same energy written with explicit Kronecker products and
+    // solved densely.
+    let (k, q) = (5, 8);
+    let a = random_mat(k, q, 7);
+    let b = random_mat(k, q, 8);
+    let ex: Vec<f64> = (0..k).map(|i| i as f64 * 1.3).collect();
+    let ey: Vec<f64> = (0..k).map(|i| i as f64 * 1.1 + 0.2).collect();
+    let ops: Vec<(Mat<f64>, Mat<f64>, f64)> = (0..3).map(|s| (random_mat(k, k, 10 + s), random_mat(k, k, 20 + s), 0.3 + s as f64 * 0.2)).collect();
+    let c = fmap::lsq_fmap_commuting(a.as_ref(), b.as_ref(), &ex, &ey, 0.7, &ops);
+    let nn = k * k;
+    let kron = |p: &Mat<f64>, qm: &Mat<f64>| Mat::from_fn(nn, nn, |r, s| p[(r / k, s / k)] * qm[(r % k, s % k)]);
+    let eye = Mat::<f64>::identity(k, k);
+    let mut h = kron(&(&a * a.transpose()), &eye);
+    let mut dn = 0.0;
+    for i in 0..k {
+        for j in 0..k {
+            dn += (ex[j] - ey[i]).powi(4);
+        }
+    }
+    for i in 0..k {
+        for j in 0..k {
+            h[(j * k + i, j * k + i)] += 0.7 * (ex[j] - ey[i]).powi(2) / dn.sqrt();
+        }
+    }
+    for (ox, oy, w) in &ops {
+        let g = kron(&ox.transpose().to_owned(), &eye) - kron(&eye, oy);
+        h += (g.transpose() * &g) * faer::Scale(*w);
+    }
+    let bat = &b * a.transpose();
+    let rhs = Mat::from_fn(nn, 1, |r, _| bat[(r % k, r / k)]);
+    use faer::linalg::solvers::Solve;
+    let sol = h.as_ref().partial_piv_lu().solve(rhs.as_ref());
+    let err = (0..nn).map(|r| (sol[(r, 0)] - c[(r % k, r / k)]).abs()).fold(0.0, f64::max);
+    assert!(err < 1e-8, "max |C − C_ref| = {err}");
+}
+
+#[test]
+fn orientation_operator_vanishes_on_the_descriptor_itself_and_on_constants() {
+    // O[h, g] = ∫ h ⟨n × ∇f, ∇g⟩ (exact for piecewise-linear h, g, f). ⟨n × ∇f, ∇f⟩ = 0 and
+    // ∇1 = 0 on every triangle, so the columns of f and 1 vanish; n × ∇f is divergence-free,
+    // so O is antisymmetric up to discretization (∫ ⟨n × ∇f, ∇(gh)⟩ = 0 on a closed surface).
+    let (v, f) = lumpy_blob(4);
+    let d: Vec<f64> = v.iter().map(|p| p[0] * p[1] + p[2]).collect();
+    let g: Vec<f64> = v.iter().map(|p| p[1] - 0.5 * p[0] * p[0]).collect();
+    let h: Vec<f64> = v.iter().map(|p| p[2] * p[0] + 0.3 * p[1]).collect();
+    let phi = Mat::from_fn(v.len(), 4, |i, j| [d[i], 1.0, g[i], h[i]][j]);
+    let o = fmap::orientation_operator(&v, &f, &d, phi.as_ref());
+    let scale = o[(3, 2)].abs();
+    assert!(scale > 1e-2, "O[h, g] must not vanish: {}", o[(3, 2)]);
+    for r in 0..4 {
+        for c in 0..2 {
+            assert!(o[(r, c)].abs() < 1e-10 * scale, "O[{r},{c}] = {}", o[(r, c)]);
+        }
+    }
+    let anti = (o[(3, 2)] + o[(2, 3)]).abs() / scale;
+    assert!(anti < 0.02, "O[h,g] = {}, O[g,h] = {}: not antisymmetric ({anti:.3})", o[(3, 2)], o[(2, 3)]);
+}
+
+#[test]
+fn similarity_fit_recovers_a_known_transform() {
+    let (v, _) = lumpy_blob(1);
+    let (ax, ang) = (glam::DVec3::new(0.3, -0.8, 0.5).normalize(), 1.1);
+    let r = glam::DMat3::from_axis_angle(ax, ang);
+    let (s, t) = (1.7, glam::DVec3::new(0.4, -2.0, 3.0));
+    let y: Vec<[f64; 3]> = v.iter().map(|p| (s * (r * glam::DVec3::from(*p)) + t).to_array()).collect();
+    let w: Vec<f64> = (0..v.len()).map(|i| 1.0 + (i % 3) as f64).collect();
+    let fit = fit_similarity(&v, &y, &w);
+    assert!((fit.scale - s).abs() < 1e-12 && fit.rms < 1e-12, "{fit:?}");
+    for i in 0..3 {
+        for j in 0..3 {
+            assert!((fit.rotation[i][j] - r.col(j)[i]).abs() < 1e-12);
+        }
+        assert!((fit.translation[i] - t[i]).abs() < 1e-12);
+    }
+    let back = fit.inverse();
+    let p = back.apply(y[5]);
+    assert!((0..3).all(|d| (p[d] - v[5][d]).abs() < 1e-12));
+}
+
+#[test]
+fn mirror_symmetry_is_found_and_a_mirrored_map_is_flipped_back() {
+    // An ellipsoid-like shape symmetric only under z → −z (x and y carry odd terms).
+    let (mut v, f) = shapes::icosphere(3);
+    for p in v.iter_mut() {
+        let s = 1.0 + 0.3 * p[0] + 0.2 * p[1] + 0.1 * p[0] * p[1];
+        *p = [1.5 * s * p[0], s * p[1], 0.6 * s * p[2]];
+    }
+    let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+    let m = mirror_symmetry(&v, &ops.mass);
+    assert!(m.normal[2].abs() > 0.999, "mirror normal {:?}", m.normal);
+    assert!(m.asymmetry < 1e-6, "asymmetry {}", m.asymmetry);
+    for (i, &j) in m.map.iter().enumerate() {
+        let (p, q) = (v[i], v[j as usize]);
+        assert!((p[0] - q[0]).abs() < 1e-9 && (p[1] - q[1]).abs() < 1e-9 && (p[2] + q[2]).abs() < 1e-9);
+    }
+    // The identity map is kept; the mirrored one is flipped back to the identity.
+    let id: Vec<u32> = (0..v.len() as u32).collect();
+    let (kept, flipped) = resolve_mirror(&v, &ops.mass, id.clone(), &v, &m);
+    assert!(!flipped && kept == id);
+    let mirrored: Vec<u32> = id.iter().map(|&j| m.map[j as usize]).collect();
+    let (back, flipped) = resolve_mirror(&v, &ops.mass, mirrored, &v, &m);
+    assert!(flipped && back == id);
+}
+
+#[test]
+fn geodesic_errors_on_a_grid_match_the_manhattan_path() {
+    // On a regular grid whose diagonals all run one way, edge-Dijkstra distances are known.
+    let (v, f) = shapes::grid(6, 5, 1.0);
+    let area = 5.0 * 4.0 * 1.0 * 1.0; // grid of 6×5 vertices, spacing 1
+    let idx = |x: usize, y: usize| (y * 6 + x) as u32;
+    let e = geodesic::geodesic_errors(&v, &f, &[idx(0, 0), idx(3, 0)], &[idx(0, 0), idx(3, 4)]);
+    assert!(e[0].abs() < 1e-12);
+    // (3,0) → (3,4): four unit steps straight up.
+    assert!((e[1] - 4.0 / (area as f64).sqrt()).abs() < 1e-9, "{e:?}");
+}
+
+/// Aligning a shape to itself, stored with a shuffled vertex order, gives back the shuffle.
+#[test]
+fn self_alignment_of_a_shuffled_copy_recovers_the_permutation() {
+    let (v, f) = lumpy_blob(3);
+    let n = v.len();
+    let g = SplitMix64::new(9);
+    let mut perm: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        perm.swap(i, (g.at(i as u64) % (i as u64 + 1)) as usize);
+    }
+    // Shuffled copy: its vertex i is the template's vertex perm[i].
+    let vs: Vec<[f64; 3]> = perm.iter().map(|&p| v[p]).collect();
+    let mut inv = vec![0u32; n];
+    for (i, &p) in perm.iter().enumerate() {
+        inv[p] = i as u32;
+    }
+    let fs: Vec<[u32; 3]> = f.iter().map(|t| t.map(|x| inv[x as usize])).collect();
+    let template = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default()).unwrap().1;
+    let input = Mesh::from_triangles(vs, fs, &WeldOptions::default()).unwrap().1;
+    let opts = AlignOptions::default();
+    let tpl = Template::build(template, &Descriptor::Wks, &opts).unwrap();
+    let ops = Operators::build(&input, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+    let a = align::align(&input, &ops, &basis, &tpl, &Descriptor::Wks, &opts).unwrap();
+    let hits = (0..n).filter(|&i| a.p2p[i] as usize == perm[i]).count();
+    assert!(hits as f64 >= 0.98 * n as f64, "{hits} of {n} vertices matched exactly");
+    assert!(!a.symmetry_flip);
+    // T is orthogonal for an isometry (up to the basis's own rotations inside eigenspaces).
+    let tt = a.t.transpose() * &a.t;
+    let off = (&tt - Mat::<f64>::identity(32, 32)).norm_max();
+    assert!(off < 0.05, "|TᵀT − I| = {off}");
+    assert!(a.condition_number < 1.2, "condition number {}", a.condition_number);
+    // The aligned basis is the template's basis on the input's vertices; signs all +1.
+    for i in 1..10 {
+        let x: Vec<f64> = (0..n).map(|p| a.aligned[(p, i)]).collect();
+        let y: Vec<f64> = (0..n).map(|p| tpl.basis.vectors[(perm[p], i)]).collect();
+        let c = align::correlation(&x, &y, &ops.mass);
+        assert!(c > 0.99, "aligned φ_{i} correlates {c:.4} with the template's");
+    }
+    assert!((a.orientation.scale - 1.0).abs() < 0.01 && a.orientation.rms < 0.01, "{:?}", a.orientation);
+    assert_eq!((a.shape_feature.nrows(), a.shape_feature.ncols()), (32, 20));
+}
+
+fn load(path: &Path) -> Mesh {
+    Mesh::load(path, &WeldOptions::default()).unwrap().1
+}
+
+fn mean_error(cat: &Mesh, map: &[u32], gt: &[u32]) -> f64 {
+    100.0 * geodesic::geodesic_errors(&cat.vertices, &cat.faces, map, gt).iter().sum::<f64>() / gt.len() as f64
+}
+
+/// Lion → cat against the ground truth, next to the original implementation's maps measured the
+/// same way (edge Dijkstra on the unit-area cat).
+#[test]
+fn lion_to_cat_is_at_least_as_accurate_as_the_original() {
+    let (Some(data), Some(models)) = (shared_data(), shared_models()) else { return };
+    let cat = load(&data.join("pyfm-cat-lion/cat-00.off"));
+    let lion = load(&data.join("pyfm-cat-lion/lion-00.off"));
+    let (g, _) = read_golden(&models.join("ulrssm/golden/cat-lion.safetensors"));
+    let gt: Vec<u32> = std::fs::read_to_string(data.join("pyfm-cat-lion/lion2cat")).unwrap().split_whitespace().map(|s| s.parse().unwrap()).collect();
+    let golden = |key: &str| -> Vec<u32> { g[key].data.iter().map(|&x| x as u32).collect() };
+    let ops = Operators::build(&lion, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+
+    // Network path: smal.pth NN (compared entry by entry), then ZoomOut 30 → 100.
+    let net = Descriptor::Network(Box::new(UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap()));
+    let no_zo = AlignOptions { zoomout: None, ..Default::default() };
+    let tpl = Template::build(cat.clone(), &net, &no_zo).unwrap();
+    let a = align::align(&lion, &ops, &basis, &tpl, &net, &no_zo).unwrap();
+    let same = a.p2p.iter().zip(golden("p2p_smal_nn")).filter(|(x, y)| **x == *y).count();
+    assert!(same as f64 >= 0.995 * 5000.0, "NN maps agree on {same} of 5000 lion vertices");
+    let (ours_nn, orig_nn) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_smal_nn"), &gt));
+    assert!((ours_nn - orig_nn).abs() <= 0.1, "NN error {ours_nn:.3} vs original {orig_nn:.3}");
+    let opts = AlignOptions::default();
+    let a = align::align(&lion, &ops, &basis, &tpl, &net, &opts).unwrap();
+    let (ours, orig) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_smal_nn_plus_zo30to100"), &gt));
+    eprintln!("lion → cat, smal.pth: NN {ours_nn:.2} (original {orig_nn:.2}); + ZoomOut {ours:.2} (original {orig:.2})");
+    assert!(ours <= orig + 0.02, "network + ZoomOut error {ours:.3} vs the original's {orig:.3}");
+    assert!(!a.symmetry_flip && a.condition_number < 5.0, "flip {} cond {}", a.symmetry_flip, a.condition_number);
+
+    // Fallback: WKS + least-squares functional map + ZoomOut, against pyFM's best baseline.
+    let tpl = Template::build(cat.clone(), &Descriptor::Wks, &opts).unwrap();
+    let a = align::align(&lion, &ops, &basis, &tpl, &Descriptor::Wks, &opts).unwrap();
+    let (ours, base) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_pyfm_descr_plus_lap_plus_dcomm_plus_orient_zo100"), &gt));
+    eprintln!("lion → cat, WKS fallback: {ours:.2} (pyFM best baseline {base:.2})");
+    assert!(ours <= base, "fallback error {ours:.3} vs the baseline's {base:.3}");
+}
+
+/// Pose to pose on the Sumner horse (identity ground truth), both paths. Poses 2, 7 and 9;
+/// the README has all nine (several poses are much harder: 10–16 for both paths).
+#[test]
+fn horse_pose_to_pose_matches_the_identity() {
+    let (Some(data), Some(models)) = (shared_data(), shared_models()) else { return };
+    let dir = data.join("sumner-poses/horse-poses");
+    let reference = load(&dir.join("horse-poses-1.obj.gz"));
+    let n = reference.vertices.len();
+    let id: Vec<u32> = (0..n as u32).collect();
+    let net = Descriptor::Network(Box::new(UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap()));
+    let opts = AlignOptions::default();
+    let poses: Vec<Mesh> = [2, 7, 9].iter().map(|p| load(&dir.join(format!("horse-poses-{p}.obj.gz")))).collect();
+    for (name, d) in [("smal.pth", &net), ("wks", &Descriptor::Wks)] {
+        let tpl = Template::build(reference.clone(), d, &opts).unwrap();
+        let mut errs = Vec::new();
+        for m in &poses {
+            let ops = Operators::build(m, &LaplacianOptions::default());
+            let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+            let a = align::align(m, &ops, &basis, &tpl, d, &opts).unwrap();
+            errs.push(mean_error(&reference, &a.p2p, &id));
+        }
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        eprintln!("horse poses 2, 7, 9 → pose 1, {name}: errors ×100 {errs:.2?}, mean {mean:.2}");
+        // Measured 1.6 / 1.0 / 4.1 (network) and 1.6 / 0.9 / 1.8 (WKS); a random map is ~50.
+        assert!(mean < 4.0, "{name}: mean pose-to-pose error {mean:.2}");
+    }
+}
+
+#[test]
+fn cli_align_writes_the_map_in_file_order_and_reports_the_contract() {
+    let d = common::temp_dir("cli-align");
+    let (v, f) = lumpy_blob(3);
+    let n = v.len();
+    // The input: the template rotated by 90° about Y, its vertices written in reverse order.
+    let rot = |p: &[f64; 3]| [p[2], p[1], -p[0]];
+    let vi: Vec<[f64; 3]> = (0..n).rev().map(|i| rot(&v[i])).collect();
+    let fi: Vec<[u32; 3]> = f.iter().map(|t| t.map(|x| (n - 1) as u32 - x)).collect();
+    let (tp, ip) = (d.join("template.obj"), d.join("input.obj"));
+    std::fs::write(&tp, common::obj_text(&v, &f)).unwrap();
+    std::fs::write(&ip, common::obj_text(&vi, &fi)).unwrap();
+    let map = d.join("map.txt");
+    let st = d.join("alignment.safetensors");
+    let out = Command::new(env!("CARGO_BIN_EXE_spectralflow"))
+        .args(["align", ip.to_str().unwrap(), "--template", tp.to_str().unwrap(), "--features", "wks", "--map-out", map.to_str().unwrap(), "--out", st.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in ["k", "condition_number", "sign_flips", "symmetry_flip", "rotation", "scale"] {
+        assert!(j.get(key).is_some(), "JSON key {key} missing: {j}");
+    }
+    for key in ["features", "fmap", "total"] {
+        assert!(j["seconds"][key].as_f64().is_some(), "seconds.{key} missing: {j}");
+    }
+    assert_eq!(j["k"], 32);
+    assert_eq!(j["symmetry_flip"], false);
+    // The rotation takes the input back: the inverse of (x, y, z) → (z, y, −x).
+    let r = &j["rotation"];
+    let want = [[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]];
+    for a in 0..3 {
+        for b in 0..3 {
+            let got = r[a][b].as_f64().unwrap();
+            assert!((got - want[a][b]).abs() < 0.02, "rotation[{a}][{b}] = {got}, want {}", want[a][b]);
+        }
+    }
+    assert!((j["scale"].as_f64().unwrap() - 1.0).abs() < 0.01);
+    let lines: Vec<usize> = std::fs::read_to_string(&map).unwrap().lines().map(|l| l.parse().unwrap()).collect();
+    assert_eq!(lines.len(), n);
+    let hits = (0..n).filter(|&i| lines[i] == n - 1 - i).count();
+    assert!(hits as f64 >= 0.98 * n as f64, "{hits} of {n} map lines are the reversed order");
+    let (t, meta) = read_golden_any(&st);
+    assert_eq!(t["aligned_basis"], vec![n, 32]);
+    assert_eq!(t["t"], vec![32, 32]);
+    assert_eq!(meta.get("format").map(String::as_str), Some("spectralflow-alignment-1"));
+}
+
+/// Shapes of every tensor of a safetensors file (any dtype) and its metadata.
+fn read_golden_any(path: &Path) -> (std::collections::HashMap<String, Vec<usize>>, std::collections::HashMap<String, String>) {
+    let bytes = std::fs::read(path).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    (st.tensors().into_iter().map(|(k, v)| (k, v.shape().to_vec())).collect(), meta.metadata().clone().unwrap_or_default())
+}
+
+#[test]
+fn cli_align_bad_inputs_give_clear_errors() {
+    let d = common::temp_dir("cli-align-bad");
+    let (v, f) = lumpy_blob(2);
+    let good = d.join("good.obj");
+    std::fs::write(&good, common::obj_text(&v, &f)).unwrap();
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_spectralflow")).args(args).output().unwrap();
+        assert!(!out.status.success(), "spectralflow {args:?} should fail");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    // A corrupt checkpoint.
+    let bad = d.join("broken.pth");
+    std::fs::write(&bad, b"PK\x03\x04 not really a zip archive at all").unwrap();
+    let e = run(&["align", good.to_str().unwrap(), "--template", good.to_str().unwrap(), "--features", bad.to_str().unwrap()]);
+    assert!(e.contains("broken.pth") && e.contains("checkpoint"), "{e}");
+    // A mesh with fewer vertices than k.
+    let tiny = d.join("tiny.obj");
+    std::fs::write(&tiny, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 1 4 3\n").unwrap();
+    let e = run(&["align", tiny.to_str().unwrap(), "--template", good.to_str().unwrap(), "--features", "wks"]);
+    assert!(e.contains("tiny.obj") && e.contains("k = 32"), "{e}");
+    // A template with no faces.
+    let nofaces = d.join("points.obj");
+    std::fs::write(&nofaces, "v 0 0 0\nv 1 0 0\nv 0 1 0\n").unwrap();
+    let e = run(&["align", good.to_str().unwrap(), "--template", nofaces.to_str().unwrap(), "--features", "wks"]);
+    assert!(e.contains("points.obj") && e.to_lowercase().contains("face"), "{e}");
+}
