@@ -16,6 +16,7 @@
 //! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
 
 pub mod align;
+pub mod data;
 pub mod cli;
 pub mod gpu;
 pub mod laplacian;

@@ -40,7 +40,7 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     };
     stack.reverse();
     while let Some((node, parent)) = stack.pop() {
-        let local = glam::Mat4::from_cols_array_2d(&node.transform().matrix()).as_dmat4();
+        let local = local_matrix(&node);
         let world = parent * local;
         if let Some(mesh) = node.mesh() {
             let xf = world;
@@ -119,6 +119,19 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     Ok(raw)
 }
 
+/// A node's local transform in f64: its matrix as given, or its translation · rotation · scale
+/// composed in f64 (the animated reader composes the same way, so both agree to rounding).
+pub(crate) fn local_matrix(node: &gltf::Node) -> glam::DMat4 {
+    match node.transform() {
+        gltf::scene::Transform::Matrix { matrix } => glam::DMat4::from_cols_array_2d(&matrix.map(|c| c.map(|x| x as f64))),
+        gltf::scene::Transform::Decomposed { translation: t, rotation: r, scale: sc } => glam::DMat4::from_scale_rotation_translation(
+            glam::DVec3::from(sc.map(|x| x as f64)),
+            glam::DQuat::from_array(r.map(|x| x as f64)).normalize(),
+            glam::DVec3::from(t.map(|x| x as f64)),
+        ),
+    }
+}
+
 fn group_id(raw: &mut RawMesh, name: &str) -> u32 {
     match raw.groups.iter().position(|g| g == name) {
         Some(i) => i as u32,
@@ -140,7 +153,7 @@ fn triangles(mode: Mode, idx: &[u32]) -> Vec<[u32; 3]> {
     }
 }
 
-fn load_buffers(path: &Path, gltf: &gltf::Gltf) -> Result<Vec<Vec<u8>>, MeshError> {
+pub(crate) fn load_buffers(path: &Path, gltf: &gltf::Gltf) -> Result<Vec<Vec<u8>>, MeshError> {
     let mut out = Vec::new();
     for b in gltf.document.buffers() {
         let place = format!("buffer {}", b.index());

@@ -1,7 +1,7 @@
 //! Mesh readers and writers. [`load_raw`] picks the reader from the file name: `.obj`, `.off`,
 //! `.ply`, `.glb`, `.gltf`, each text format also as `.gz`.
 
-mod gltf;
+pub(crate) mod gltf;
 mod obj;
 mod off;
 mod ply;

@@ -1,0 +1,105 @@
+//! The action vocabulary: canonical labels and the mapping from clip and file names.
+//!
+//! Canonical labels (index = position): `idle, walk, run, jump, eat, attack, hit, death, look,
+//! sit, lie, swim, fly`. A clip name maps by the first rule of [`DEFAULT_RULES`] whose pattern
+//! occurs in its lowercased name with `_`, `-` and spaces removed (`Gallop_Jump` → `gallopjump`
+//! → "jump", tried before "gallop"). A mapping file overrides and extends the rules: one
+//! `pattern = label` per line, `#` comments; its rules are tried first. Unknown clips map to
+//! `None` and are reported by the caller, never dropped silently.
+
+use std::path::Path;
+
+/// The canonical action labels.
+pub const ACTIONS: [&str; 13] = ["idle", "walk", "run", "jump", "eat", "attack", "hit", "death", "look", "sit", "lie", "swim", "fly"];
+
+/// `(substring, label)`, tried in order. Quaternius: Walk, Gallop, Gallop_Jump, Jump_toIdle,
+/// Idle, Idle_2, Idle_Headlow, Eating, Attack_Headbutt, Attack_Kick, Death, HitReact;
+/// Khronos Fox: Survey, Walk, Run; DT4D: Walk, Run, Jump, Attack, Agression, Eat, Death, Hit...
+pub const DEFAULT_RULES: [(&str, &str); 24] = [
+    ("jump", "jump"),
+    ("leap", "jump"),
+    ("hitreact", "hit"),
+    ("hit", "hit"),
+    ("liedown", "lie"),
+    ("death", "death"),
+    ("die", "death"),
+    ("dying", "death"),
+    ("attack", "attack"),
+    ("agression", "attack"),
+    ("aggression", "attack"),
+    ("bite", "attack"),
+    ("eat", "eat"),
+    ("graze", "eat"),
+    ("gallop", "run"),
+    ("run", "run"),
+    ("trot", "run"),
+    ("walk", "walk"),
+    ("survey", "look"),
+    ("look", "look"),
+    ("idle", "idle"),
+    ("sit", "sit"),
+    ("swim", "swim"),
+    ("fly", "fly"),
+];
+
+/// Errors in a mapping file.
+#[derive(Debug, thiserror::Error)]
+pub enum VocabularyError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}:{line}: expected `pattern = label` with label one of {labels}, found {found:?}")]
+    Syntax { path: String, line: usize, found: String, labels: String },
+}
+
+/// The label set and the name rules.
+#[derive(Clone, Debug)]
+pub struct Vocabulary {
+    pub labels: Vec<String>,
+    pub rules: Vec<(String, String)>,
+}
+
+impl Default for Vocabulary {
+    fn default() -> Self {
+        Self { labels: ACTIONS.iter().map(|s| s.to_string()).collect(), rules: DEFAULT_RULES.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect() }
+    }
+}
+
+fn squash(s: &str) -> String {
+    s.to_lowercase().chars().filter(|c| !matches!(c, '_' | '-' | ' ' | '.')).collect()
+}
+
+impl Vocabulary {
+    /// The default vocabulary with a mapping file's rules put first.
+    pub fn with_file(path: &Path) -> Result<Vocabulary, VocabularyError> {
+        let text = std::fs::read_to_string(path).map_err(|source| VocabularyError::Io { path: path.display().to_string(), source })?;
+        let mut v = Vocabulary::default();
+        let mut extra = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            let l = line.split('#').next().unwrap_or("").trim();
+            if l.is_empty() {
+                continue;
+            }
+            let bad = || VocabularyError::Syntax { path: path.display().to_string(), line: i + 1, found: line.to_string(), labels: v.labels.join(", ") };
+            let (pat, label) = l.split_once('=').ok_or_else(bad)?;
+            let (pat, label) = (squash(pat.trim()), label.trim().to_lowercase());
+            if pat.is_empty() || !v.labels.contains(&label) {
+                return Err(bad());
+            }
+            extra.push((pat, label));
+        }
+        extra.extend(v.rules);
+        v.rules = extra;
+        Ok(v)
+    }
+
+    /// The canonical label of a clip name, or `None` when no rule matches.
+    pub fn label(&self, clip: &str) -> Option<&str> {
+        let s = squash(clip);
+        self.rules.iter().find(|(p, _)| s.contains(p.as_str())).map(|(_, l)| l.as_str())
+    }
+
+    /// The index of a label.
+    pub fn index(&self, label: &str) -> Option<usize> {
+        self.labels.iter().position(|l| l == label)
+    }
+}

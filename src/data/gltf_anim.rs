@@ -1,0 +1,464 @@
+//! Animated glTF / GLB: skinned (linear blend skinning) and morph-target clips, evaluated at
+//! any time and sampled at a frame rate, on the file's own vertex order (the same order as the
+//! static reader, [`crate::mesh::load_raw`]: triangle primitives concatenated in scene order).
+//!
+//! - **Channels**: translation, rotation (normalized-quaternion slerp), scale, morph weights;
+//!   `LINEAR`, `STEP` and `CUBICSPLINE` interpolation; times outside a channel's range hold its
+//!   end values; nodes without a channel keep their own transform.
+//! - **Skinned primitives**: `v = Σ_i w_i (World(joint_i) · IBM_i) p` (glTF's rule: the skinned
+//!   node's own transform is ignored), joints and weights from sets 0 and 1, weights
+//!   renormalized to sum 1.
+//! - **Unskinned primitives** follow their node's world transform, so a prop or an eye parented
+//!   to a joint moves rigidly with that joint.
+//! - **Morph targets**: `p = base + Σ_m w_m Δ_m` before skinning; weights from the node's
+//!   `weights` channel, else the node's or mesh's default weights.
+
+use std::path::{Path, PathBuf};
+
+use glam::{DMat4, DQuat, DVec3};
+use gltf::animation::util::ReadOutputs;
+use gltf::animation::{Interpolation, Property};
+use gltf::mesh::Mode;
+
+use crate::mesh::io::gltf::{load_buffers, local_matrix};
+use crate::mesh::MeshError;
+
+/// One animation clip of the file.
+#[derive(Clone, Debug)]
+pub struct ClipInfo {
+    pub index: usize,
+    pub name: String,
+    /// First and last key time over all its channels (seconds).
+    pub start: f64,
+    pub end: f64,
+    pub channels: usize,
+}
+
+#[derive(Clone, Debug)]
+struct Prim {
+    node: usize,
+    /// Mesh-space positions.
+    base: Vec<DVec3>,
+    /// Morph target position deltas.
+    targets: Vec<Vec<DVec3>>,
+    /// Up to 8 (joint slot, weight) influences per vertex.
+    influences: Vec<Vec<(u16, f64)>>,
+    skin: Option<usize>,
+}
+
+#[derive(Clone, Debug)]
+struct Skin {
+    joints: Vec<usize>,
+    ibm: Vec<DMat4>,
+}
+
+#[derive(Clone, Debug)]
+enum Values {
+    Vec3(Vec<DVec3>),
+    Quat(Vec<DQuat>),
+    Weights(Vec<f64>, usize),
+}
+
+#[derive(Clone, Debug)]
+struct Channel {
+    node: usize,
+    property: Property,
+    interpolation: Interpolation,
+    times: Vec<f64>,
+    values: Values,
+}
+
+#[derive(Clone, Debug)]
+struct Clip {
+    name: String,
+    channels: Vec<Channel>,
+}
+
+/// An animated glTF file, ready to be posed at any time of any clip.
+#[derive(Clone, Debug)]
+pub struct AnimatedGltf {
+    pub path: PathBuf,
+    /// Node rest transforms as (translation, rotation, scale), node parents, scene roots.
+    rest: Vec<(DVec3, DQuat, DVec3)>,
+    /// The same as matrices (as the static reader builds them), for nodes no channel moves.
+    rest_matrix: Vec<DMat4>,
+    parent: Vec<Option<usize>>,
+    default_weights: Vec<Vec<f64>>,
+    prims: Vec<Prim>,
+    skins: Vec<Skin>,
+    clips: Vec<Clip>,
+    vertex_count: usize,
+}
+
+/// Evaluated node transforms at one time.
+struct Pose {
+    world: Vec<DMat4>,
+    weights: Vec<Vec<f64>>,
+}
+
+impl AnimatedGltf {
+    /// Reads the scene, skins, morph targets and animations of a `.glb` / `.gltf` file.
+    pub fn open(path: &Path) -> Result<AnimatedGltf, MeshError> {
+        let bytes = std::fs::read(path).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })?;
+        match std::panic::catch_unwind(|| Self::parse(path, &bytes)) {
+            Ok(r) => r,
+            Err(_) => Err(MeshError::format(path, "accessors", "accessor and buffer-view byte ranges inside their buffers")),
+        }
+    }
+
+    fn parse(path: &Path, bytes: &[u8]) -> Result<AnimatedGltf, MeshError> {
+        let g = gltf::Gltf::from_slice(bytes).map_err(|e| MeshError::format(path, "glTF document", format!("a valid glTF 2.0 / GLB file ({e})")))?;
+        let buffers = load_buffers(path, &g)?;
+        let doc = &g.document;
+        let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
+        let nn = doc.nodes().count();
+        let mut rest = Vec::with_capacity(nn);
+        let mut rest_matrix = Vec::with_capacity(nn);
+        let mut parent = vec![None; nn];
+        let mut default_weights = vec![Vec::new(); nn];
+        for n in doc.nodes() {
+            let (t, r, s) = n.transform().decomposed();
+            rest.push((DVec3::from(t.map(|x| x as f64)), DQuat::from_array(r.map(|x| x as f64)).normalize(), DVec3::from(s.map(|x| x as f64))));
+            rest_matrix.push(local_matrix(&n));
+            for c in n.children() {
+                parent[c.index()] = Some(n.index());
+            }
+            let w = n.weights().or_else(|| n.mesh().and_then(|m| m.weights())).map(|w| w.iter().map(|&x| x as f64).collect()).unwrap_or_default();
+            default_weights[n.index()] = w;
+        }
+        let mut skins = Vec::new();
+        for s in doc.skins() {
+            let joints: Vec<usize> = s.joints().map(|j| j.index()).collect();
+            let ibm: Vec<DMat4> = match s.reader(get).read_inverse_bind_matrices() {
+                Some(m) => m.map(|c| DMat4::from_cols_array_2d(&c.map(|r| r.map(|x| x as f64)))).collect(),
+                None => vec![DMat4::IDENTITY; joints.len()],
+            };
+            if ibm.len() != joints.len() {
+                return Err(MeshError::format(path, format!("skin {}", s.index()), format!("{} inverse bind matrices, one per joint, found {}", joints.len(), ibm.len())));
+            }
+            skins.push(Skin { joints, ibm });
+        }
+        // Primitives in the static reader's order: depth-first over the scene, triangles only.
+        let scene = doc.default_scene().or_else(|| doc.scenes().next());
+        let mut stack: Vec<gltf::Node> = scene.map(|s| s.nodes().collect()).unwrap_or_default();
+        stack.reverse();
+        let mut prims = Vec::new();
+        let mut vertex_count = 0;
+        while let Some(node) = stack.pop() {
+            if let Some(mesh) = node.mesh() {
+                for (pi, prim) in mesh.primitives().enumerate() {
+                    if !matches!(prim.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+                        continue;
+                    }
+                    let place = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
+                    let r = prim.reader(get);
+                    let base: Vec<DVec3> = r.read_positions().ok_or_else(|| MeshError::format(path, &place, "a POSITION attribute"))?.map(|p| DVec3::from(p.map(|x| x as f64))).collect();
+                    let nv = base.len();
+                    let mut targets = Vec::new();
+                    for (ti, (pos, _, _)) in r.read_morph_targets().enumerate() {
+                        let d: Vec<DVec3> = match pos {
+                            Some(p) => p.map(|p| DVec3::from(p.map(|x| x as f64))).collect(),
+                            None => vec![DVec3::ZERO; nv],
+                        };
+                        if d.len() != nv {
+                            return Err(MeshError::format(path, format!("{place} morph target {ti}"), format!("{nv} position deltas, found {}", d.len())));
+                        }
+                        targets.push(d);
+                    }
+                    let mut influences = vec![Vec::new(); nv];
+                    let skin = node.skin().map(|s| s.index());
+                    if let Some(si) = skin {
+                        let nj = skins[si].joints.len();
+                        let mut any = false;
+                        for set in 0..2 {
+                            let (Some(j), Some(w)) = (r.read_joints(set), r.read_weights(set)) else { continue };
+                            any = true;
+                            let j: Vec<[u16; 4]> = j.into_u16().collect();
+                            let w: Vec<[f32; 4]> = w.into_f32().collect();
+                            if j.len() != nv || w.len() != nv {
+                                return Err(MeshError::format(path, format!("{place} JOINTS_{set}/WEIGHTS_{set}"), format!("{nv} entries each, found {} and {}", j.len(), w.len())));
+                            }
+                            for v in 0..nv {
+                                for c in 0..4 {
+                                    if w[v][c] > 0.0 {
+                                        if j[v][c] as usize >= nj {
+                                            return Err(MeshError::format(path, format!("{place} vertex {v} JOINTS_{set}"), format!("joint slots below the skin's {nj} joints, found {}", j[v][c])));
+                                        }
+                                        influences[v].push((j[v][c], w[v][c] as f64));
+                                    }
+                                }
+                            }
+                        }
+                        if !any {
+                            return Err(MeshError::format(path, &place, format!("JOINTS_0 and WEIGHTS_0 (its node uses skin {si})")));
+                        }
+                        for (v, inf) in influences.iter_mut().enumerate() {
+                            let s: f64 = inf.iter().map(|x| x.1).sum();
+                            if !(s > 0.0) {
+                                return Err(MeshError::format(path, format!("{place} vertex {v}"), "skin weights with a positive sum"));
+                            }
+                            for x in inf.iter_mut() {
+                                x.1 /= s;
+                            }
+                        }
+                    }
+                    vertex_count += nv;
+                    prims.push(Prim { node: node.index(), base, targets, influences, skin });
+                }
+            }
+            for c in node.children().collect::<Vec<_>>().into_iter().rev() {
+                stack.push(c);
+            }
+        }
+        if prims.is_empty() {
+            return Err(MeshError::format(path, "scene", "at least one mesh with triangles"));
+        }
+        let mut clips = Vec::new();
+        for a in doc.animations() {
+            let mut channels = Vec::new();
+            for (ci, ch) in a.channels().enumerate() {
+                let place = format!("animation {} ('{}') channel {ci}", a.index(), a.name().unwrap_or(""));
+                let r = ch.reader(get);
+                let times: Vec<f64> = r.read_inputs().ok_or_else(|| MeshError::format(path, &place, "sampler input times"))?.map(|t| t as f64).collect();
+                if times.is_empty() || times.windows(2).any(|w| !(w[1] >= w[0])) || times.iter().any(|t| !t.is_finite()) {
+                    return Err(MeshError::format(path, &place, "a non-empty, non-decreasing list of finite key times"));
+                }
+                let interpolation = ch.sampler().interpolation();
+                let per_key = if interpolation == Interpolation::CubicSpline { 3 } else { 1 };
+                let values = match r.read_outputs().ok_or_else(|| MeshError::format(path, &place, "sampler output values"))? {
+                    ReadOutputs::Translations(t) => Values::Vec3(t.map(|v| DVec3::from(v.map(|x| x as f64))).collect()),
+                    ReadOutputs::Scales(t) => Values::Vec3(t.map(|v| DVec3::from(v.map(|x| x as f64))).collect()),
+                    ReadOutputs::Rotations(q) => Values::Quat(q.into_f32().map(|v| DQuat::from_array(v.map(|x| x as f64))).collect()),
+                    ReadOutputs::MorphTargetWeights(w) => {
+                        let w: Vec<f64> = w.into_f32().map(|x| x as f64).collect();
+                        let per = w.len() / (times.len() * per_key).max(1);
+                        Values::Weights(w, per)
+                    }
+                };
+                let count = match &values {
+                    Values::Vec3(v) => v.len(),
+                    Values::Quat(v) => v.len(),
+                    Values::Weights(w, per) => w.len() / (*per).max(1),
+                };
+                if count != times.len() * per_key {
+                    return Err(MeshError::format(path, &place, format!("{} output values for {} key times ({interpolation:?})", times.len() * per_key, times.len())));
+                }
+                channels.push(Channel { node: ch.target().node().index(), property: ch.target().property(), interpolation, times, values });
+            }
+            if channels.is_empty() {
+                return Err(MeshError::format(path, format!("animation {} ('{}')", a.index(), a.name().unwrap_or("")), "at least one channel"));
+            }
+            clips.push(Clip { name: a.name().map(str::to_string).unwrap_or_else(|| format!("animation{}", a.index())), channels });
+        }
+        Ok(AnimatedGltf { path: path.to_path_buf(), rest, rest_matrix, parent, default_weights, prims, skins, clips, vertex_count })
+    }
+
+    /// The file's clips.
+    pub fn clips(&self) -> Vec<ClipInfo> {
+        self.clips
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let start = c.channels.iter().map(|ch| ch.times[0]).fold(f64::INFINITY, f64::min);
+                let end = c.channels.iter().map(|ch| *ch.times.last().unwrap()).fold(f64::NEG_INFINITY, f64::max);
+                ClipInfo { index: i, name: c.name.clone(), start, end, channels: c.channels.len() }
+            })
+            .collect()
+    }
+
+    /// Vertices in file order (the static reader's count).
+    pub fn vertex_count(&self) -> usize {
+        self.vertex_count
+    }
+
+    fn pose(&self, clip: Option<usize>, t: f64) -> Pose {
+        let mut trs = self.rest.clone();
+        let mut weights = self.default_weights.clone();
+        let mut moved = vec![false; trs.len()];
+        if let Some(c) = clip {
+            for ch in &self.clips[c].channels {
+                moved[ch.node] = true;
+                match (&ch.values, ch.property) {
+                    (Values::Vec3(v), Property::Translation) => trs[ch.node].0 = sample_vec3(ch, v, t),
+                    (Values::Vec3(v), Property::Scale) => trs[ch.node].2 = sample_vec3(ch, v, t),
+                    (Values::Quat(q), Property::Rotation) => trs[ch.node].1 = sample_quat(ch, q, t),
+                    (Values::Weights(w, per), Property::MorphTargetWeights) => weights[ch.node] = sample_weights(ch, w, *per, t),
+                    _ => {}
+                }
+            }
+        }
+        let n = trs.len();
+        let mut world: Vec<Option<DMat4>> = vec![None; n];
+        let local: Vec<DMat4> = (0..n)
+            .map(|i| {
+                let (t, r, s) = trs[i];
+                if moved[i] { DMat4::from_scale_rotation_translation(s, r, t) } else { self.rest_matrix[i] }
+            })
+            .collect();
+        fn resolve(i: usize, local: &[DMat4], parent: &[Option<usize>], world: &mut [Option<DMat4>]) -> DMat4 {
+            if let Some(m) = world[i] {
+                return m;
+            }
+            let m = match parent[i] {
+                Some(p) => resolve(p, local, parent, world) * local[i],
+                None => local[i],
+            };
+            world[i] = Some(m);
+            m
+        }
+        let world = (0..n).map(|i| resolve(i, &local, &self.parent, &mut world)).collect();
+        Pose { world, weights }
+    }
+
+    /// File-order vertex positions at time `t` of clip `clip` (`None`: the rest transforms).
+    pub fn positions_at(&self, clip: Option<usize>, t: f64) -> Vec<[f64; 3]> {
+        let pose = self.pose(clip, t);
+        self.skin_pose(&pose, |_, skin, j| pose.world[self.skins[skin].joints[j]] * self.skins[skin].ibm[j])
+    }
+
+    /// File-order positions with every joint at its bind transform (`World(joint) = World(mesh
+    /// node) · IBM⁻¹`): the mesh as stored, under its node's world transform.
+    pub fn bind_positions(&self) -> Vec<[f64; 3]> {
+        let pose = self.pose(None, 0.0);
+        // Through the skinning path: every joint matrix World(joint) · IBM is World(mesh node).
+        self.skin_pose(&pose, |node, _, _| pose.world[node])
+    }
+
+    fn morphed(&self, p: &Prim, pose: &Pose) -> Vec<DVec3> {
+        let w = &pose.weights[p.node];
+        let mut v = p.base.clone();
+        for (m, d) in p.targets.iter().enumerate() {
+            let wm = w.get(m).copied().unwrap_or(0.0);
+            if wm != 0.0 {
+                for (x, dx) in v.iter_mut().zip(d) {
+                    *x += wm * *dx;
+                }
+            }
+        }
+        v
+    }
+
+    fn skin_pose(&self, pose: &Pose, joint_matrix: impl Fn(usize, usize, usize) -> DMat4) -> Vec<[f64; 3]> {
+        let mut out = Vec::with_capacity(self.vertex_count);
+        for p in &self.prims {
+            let v = self.morphed(p, pose);
+            match p.skin {
+                None => {
+                    let m = pose.world[p.node];
+                    out.extend(v.iter().map(|&x| m.transform_point3(x).to_array()));
+                }
+                Some(s) => {
+                    let mats: Vec<DMat4> = (0..self.skins[s].joints.len()).map(|j| joint_matrix(p.node, s, j)).collect();
+                    for (x, inf) in v.iter().zip(&p.influences) {
+                        let mut y = DVec3::ZERO;
+                        for &(j, w) in inf {
+                            y += w * mats[j as usize].transform_point3(*x);
+                        }
+                        out.push(y.to_array());
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Frames of clip `clip` at `fps` frames per second, from its first to its last key
+    /// (`⌊duration · fps⌋ + 1` frames), each in file vertex order.
+    pub fn sample(&self, clip: usize, fps: f64) -> Result<Vec<Vec<[f64; 3]>>, MeshError> {
+        let info = self.clips().into_iter().nth(clip).ok_or_else(|| MeshError::format(&self.path, "animations", format!("a clip number below {}, found {clip}", self.clips.len())))?;
+        if !(fps > 0.0 && fps.is_finite()) {
+            return Err(MeshError::format(&self.path, "frame rate", format!("a positive frame rate, found {fps}")));
+        }
+        let frames = ((info.end - info.start) * fps + 1e-9).floor() as usize + 1;
+        Ok((0..frames).map(|i| self.positions_at(Some(clip), info.start + i as f64 / fps)).collect())
+    }
+}
+
+/// The key interval of `t` and the fraction within it.
+fn locate(times: &[f64], t: f64) -> (usize, usize, f64, f64) {
+    let last = times.len() - 1;
+    if t <= times[0] {
+        return (0, 0, 0.0, 0.0);
+    }
+    if t >= times[last] {
+        return (last, last, 0.0, 0.0);
+    }
+    let i = times.partition_point(|&x| x <= t) - 1;
+    let dt = times[i + 1] - times[i];
+    let u = if dt > 0.0 { (t - times[i]) / dt } else { 0.0 };
+    (i, i + 1, u, dt)
+}
+
+fn hermite<T>(p0: T, m0: T, p1: T, m1: T, u: f64, dt: f64) -> T
+where
+    T: std::ops::Mul<f64, Output = T> + std::ops::Add<Output = T>,
+{
+    let (u2, u3) = (u * u, u * u * u);
+    p0 * (2.0 * u3 - 3.0 * u2 + 1.0) + m0 * ((u3 - 2.0 * u2 + u) * dt) + p1 * (-2.0 * u3 + 3.0 * u2) + m1 * ((u3 - u2) * dt)
+}
+
+fn sample_vec3(ch: &Channel, v: &[DVec3], t: f64) -> DVec3 {
+    let (i, j, u, dt) = locate(&ch.times, t);
+    match ch.interpolation {
+        Interpolation::Step => v[i],
+        Interpolation::Linear => v[i].lerp(v[j], u),
+        // Keys are (in-tangent, value, out-tangent).
+        Interpolation::CubicSpline => {
+            if i == j {
+                v[3 * i + 1]
+            } else {
+                hermite(v[3 * i + 1], v[3 * i + 2], v[3 * j + 1], v[3 * j], u, dt)
+            }
+        }
+    }
+}
+
+fn sample_quat(ch: &Channel, q: &[DQuat], t: f64) -> DQuat {
+    let (i, j, u, dt) = locate(&ch.times, t);
+    match ch.interpolation {
+        Interpolation::Step => q[i].normalize(),
+        Interpolation::Linear => q[i].normalize().slerp(q[j].normalize(), u),
+        Interpolation::CubicSpline => {
+            if i == j {
+                q[3 * i + 1].normalize()
+            } else {
+                let h = hermite(DQuatV(q[3 * i + 1]), DQuatV(q[3 * i + 2]), DQuatV(q[3 * j + 1]), DQuatV(q[3 * j]), u, dt);
+                h.0.normalize()
+            }
+        }
+    }
+}
+
+fn sample_weights(ch: &Channel, w: &[f64], per: usize, t: f64) -> Vec<f64> {
+    let (i, j, u, dt) = locate(&ch.times, t);
+    let key = |k: usize, part: usize, stride: usize| -> &[f64] { &w[(stride * k + part) * per..(stride * k + part + 1) * per] };
+    match ch.interpolation {
+        Interpolation::Step => key(i, 0, 1).to_vec(),
+        Interpolation::Linear => key(i, 0, 1).iter().zip(key(j, 0, 1)).map(|(a, b)| a + (b - a) * u).collect(),
+        Interpolation::CubicSpline => {
+            if i == j {
+                key(i, 1, 3).to_vec()
+            } else {
+                (0..per).map(|m| hermite(key(i, 1, 3)[m], key(i, 2, 3)[m], key(j, 1, 3)[m], key(j, 0, 3)[m], u, dt)).collect()
+            }
+        }
+    }
+}
+
+/// A quaternion as a 4-vector for the Hermite spline.
+#[derive(Clone, Copy)]
+struct DQuatV(DQuat);
+
+impl std::ops::Mul<f64> for DQuatV {
+    type Output = DQuatV;
+    fn mul(self, s: f64) -> DQuatV {
+        DQuatV(DQuat::from_vec4(glam::DVec4::from(self.0) * s))
+    }
+}
+
+impl std::ops::Add for DQuatV {
+    type Output = DQuatV;
+    fn add(self, o: DQuatV) -> DQuatV {
+        DQuatV(DQuat::from_vec4(glam::DVec4::from(self.0) + glam::DVec4::from(o.0)))
+    }
+}

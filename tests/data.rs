@@ -1,0 +1,334 @@
+//! Sequence readers against independent evidence: a hand-built skinned glTF against
+//! hand-computed linear blend skinning, the shared skinned animals' bind poses against their
+//! static meshes, the three.js morph Horse against its own targets, `.anime` round trips, OBJ
+//! sequences, the action vocabulary, and the bad inputs.
+
+mod common;
+
+use serde_json::json;
+use spectralflow::data::actions::Vocabulary;
+use spectralflow::data::gltf_anim::AnimatedGltf;
+use spectralflow::data::{anime, natural_cmp, read_gltf_clips, read_obj_sequence};
+use spectralflow::mesh::load_raw;
+
+use common::shared_data;
+
+/// Packs a glTF JSON document and its binary buffer into a GLB file.
+fn glb(mut doc: serde_json::Value, bin: &[u8]) -> Vec<u8> {
+    doc["buffers"] = json!([{"byteLength": bin.len()}]);
+    let mut j = serde_json::to_vec(&doc).unwrap();
+    while j.len() % 4 != 0 {
+        j.push(b' ');
+    }
+    let mut b = bin.to_vec();
+    while b.len() % 4 != 0 {
+        b.push(0);
+    }
+    let total = 12 + 8 + j.len() + 8 + b.len();
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(j.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&j);
+    out.extend_from_slice(&(b.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&b);
+    out
+}
+
+/// Appends bytes as a buffer view + accessor; returns the accessor index.
+struct Builder {
+    bin: Vec<u8>,
+    views: Vec<serde_json::Value>,
+    accessors: Vec<serde_json::Value>,
+}
+
+impl Builder {
+    fn add(&mut self, bytes: &[u8], component: u32, count: usize, ty: &str, minmax: Option<(Vec<f32>, Vec<f32>)>) -> usize {
+        while self.bin.len() % 4 != 0 {
+            self.bin.push(0);
+        }
+        self.views.push(json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()}));
+        self.bin.extend_from_slice(bytes);
+        let mut a = json!({"bufferView": self.views.len() - 1, "componentType": component, "count": count, "type": ty});
+        if let Some((lo, hi)) = minmax {
+            a["min"] = json!(lo);
+            a["max"] = json!(hi);
+        }
+        self.accessors.push(a);
+        self.accessors.len() - 1
+    }
+}
+
+fn f32s(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// A two-joint skinned strip: joint 0 at the origin, joint 1 at (1,0,0) turning about Z from 0°
+/// to 90° over one second (`interp`), four vertices with hand-set weights.
+fn skinned_strip(interp: &str, with_weights: bool) -> Vec<u8> {
+    let mut b = Builder { bin: Vec::new(), views: Vec::new(), accessors: Vec::new() };
+    let pos = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 1.0, 0.0];
+    let p = b.add(&f32s(&pos), 5126, 4, "VEC3", Some((vec![0.0, 0.0, 0.0], vec![2.0, 1.0, 0.0])));
+    let idx: Vec<u8> = [0u16, 1, 3, 1, 2, 3].iter().flat_map(|x| x.to_le_bytes()).collect();
+    let i = b.add(&idx, 5123, 6, "SCALAR", None);
+    let joints: Vec<u8> = [0u16, 1, 0, 0].repeat(4).iter().flat_map(|x| x.to_le_bytes()).collect();
+    let jn = b.add(&joints, 5123, 4, "VEC4", None);
+    let w = [1.0f32, 0.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.25, 0.75, 0.0, 0.0];
+    let wt = b.add(&f32s(&w), 5126, 4, "VEC4", None);
+    let mut ibm = Vec::new();
+    ibm.extend_from_slice(&[1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.]);
+    ibm.extend_from_slice(&[1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., -1., 0., 0., 1.]);
+    let ib = b.add(&f32s(&ibm), 5126, 2, "MAT4", None);
+    let t = b.add(&f32s(&[0.0, 1.0]), 5126, 2, "SCALAR", Some((vec![0.0], vec![1.0])));
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let r = b.add(&f32s(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]), 5126, 2, "VEC4", None);
+    let mut attrs = json!({"POSITION": p});
+    if with_weights {
+        attrs["JOINTS_0"] = json!(jn);
+        attrs["WEIGHTS_0"] = json!(wt);
+    }
+    let doc = json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, 2]}],
+        "nodes": [
+            {"name": "root", "children": [1]},
+            {"name": "tip", "translation": [1.0, 0.0, 0.0]},
+            {"name": "strip", "mesh": 0, "skin": 0}
+        ],
+        "meshes": [{"primitives": [{"attributes": attrs, "indices": i}]}],
+        "skins": [{"joints": [0, 1], "inverseBindMatrices": ib}],
+        "animations": [{"name": "Bend_Walk", "samplers": [{"input": t, "output": r, "interpolation": interp}], "channels": [{"sampler": 0, "target": {"node": 1, "path": "rotation"}}]}],
+        "accessors": b.accessors,
+        "bufferViews": b.views,
+    });
+    glb(doc, &b.bin)
+}
+
+fn close(a: [f64; 3], b: [f64; 3], tol: f64) -> bool {
+    (0..3).all(|d| (a[d] - b[d]).abs() <= tol)
+}
+
+#[test]
+fn skinned_frame_equals_hand_computed_blend_skinning() {
+    let d = common::temp_dir("data-lbs");
+    let path = d.join("strip.glb");
+    std::fs::write(&path, skinned_strip("LINEAR", true)).unwrap();
+    let a = AnimatedGltf::open(&path).unwrap();
+    let clips = a.clips();
+    assert_eq!((clips.len(), clips[0].name.as_str(), clips[0].end), (1, "Bend_Walk", 1.0));
+    // t = 0.5: joint 1 turned 45° about Z (slerp halfway), J1 = T(1,0,0) R45 T(−1,0,0), J0 = I.
+    let (c, s) = (std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2);
+    let v = a.positions_at(Some(0), 0.5);
+    let want = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0 + c, s, 0.0], [0.25 * 2.0 + 0.75 * 1.0, 0.25 + 0.75 * (s + c), 0.0]];
+    for i in 0..4 {
+        assert!(close(v[i], want[i], 1e-6), "vertex {i}: {:?} vs {:?}", v[i], want[i]);
+    }
+    // Past the last key the end pose holds: 90°, the tip vertex at (1, 1, 0).
+    let v = a.positions_at(Some(0), 3.0);
+    assert!(close(v[2], [1.0, 1.0, 0.0], 1e-6), "{:?}", v[2]);
+    // STEP holds the first key until t = 1.
+    std::fs::write(&path, skinned_strip("STEP", true)).unwrap();
+    let v = AnimatedGltf::open(&path).unwrap().positions_at(Some(0), 0.9);
+    assert!(close(v[2], [2.0, 0.0, 0.0], 1e-9), "{:?}", v[2]);
+    // Sampling: 1 s at 10 fps is 11 frames in the static reader's vertex order.
+    std::fs::write(&path, skinned_strip("LINEAR", true)).unwrap();
+    let seqs = read_gltf_clips(&path, 10.0).unwrap();
+    assert_eq!((seqs.len(), seqs[0].frames.len(), seqs[0].identity.as_str()), (1, 11, "strip"));
+    assert!(close(seqs[0].frames[5][2], [1.0 + c, s, 0.0], 1e-6));
+    assert_eq!(Vocabulary::default().label(&seqs[0].clip), Some("walk"));
+}
+
+#[test]
+fn skinned_mesh_without_joint_weights_is_a_clear_error() {
+    let d = common::temp_dir("data-noweights");
+    let path = d.join("noweights.glb");
+    std::fs::write(&path, skinned_strip("LINEAR", false)).unwrap();
+    let e = AnimatedGltf::open(&path).unwrap_err().to_string();
+    assert!(e.contains("noweights.glb") && e.contains("JOINTS_0"), "{e}");
+}
+
+#[test]
+fn clips_with_no_channels_or_missing_joints_are_clear_errors() {
+    let d = common::temp_dir("data-badclips");
+    // No channels: rewrite the animation of the strip.
+    let good = skinned_strip("LINEAR", true);
+    let jlen = u32::from_le_bytes(good[12..16].try_into().unwrap()) as usize;
+    let mut doc: serde_json::Value = serde_json::from_slice(&good[20..20 + jlen]).unwrap();
+    let bin_start = 20 + jlen + 8;
+    let bin = good[bin_start..].to_vec();
+    let mut no_channels = doc.clone();
+    no_channels["animations"][0]["channels"] = json!([]);
+    let p = d.join("nochannels.glb");
+    std::fs::write(&p, glb(no_channels, &bin)).unwrap();
+    let e = AnimatedGltf::open(&p).unwrap_err().to_string();
+    assert!(e.contains("nochannels.glb") && (e.contains("channel") || e.contains("glTF")), "{e}");
+    // A skin whose joint list names a node that does not exist.
+    doc["skins"][0]["joints"] = json!([0, 7]);
+    let p = d.join("missingjoint.glb");
+    std::fs::write(&p, glb(doc, &bin)).unwrap();
+    let e = AnimatedGltf::open(&p).unwrap_err().to_string();
+    assert!(e.contains("missingjoint.glb"), "{e}");
+}
+
+#[test]
+fn skinned_animals_bind_poses_equal_their_static_meshes() {
+    let Some(data) = shared_data() else { return };
+    for f in ["quaternius-animals/Fox.glb", "quaternius-animals/Deer.glb", "gltf-fox/Fox.glb"] {
+        let path = data.join(f);
+        let a = AnimatedGltf::open(&path).unwrap();
+        let raw = load_raw(&path).unwrap();
+        let bind = a.bind_positions();
+        assert_eq!(bind.len(), raw.positions.len(), "{f}");
+        let worst = bind.iter().zip(&raw.positions).map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+        let size = raw.positions.iter().flatten().map(|x| x.abs()).fold(0.0, f64::max);
+        assert!(worst <= 1e-12 * size, "{f}: bind pose differs from the static mesh by {worst} (size {size})");
+        // Every clip samples to frames of the same vertex count, finite, and moving.
+        let seqs = read_gltf_clips(&path, 30.0).unwrap();
+        assert!(!seqs.is_empty());
+        for s in &seqs {
+            assert!(s.frames.iter().all(|fr| fr.len() == raw.positions.len() && fr.iter().all(|p| p.iter().all(|x| x.is_finite()))), "{f} {}", s.clip);
+        }
+        let moved = seqs.iter().any(|s| s.frames.iter().any(|fr| fr.iter().zip(&s.frames[0]).any(|(p, q)| (0..3).any(|d| (p[d] - q[d]).abs() > 1e-3))));
+        assert!(moved, "{f}: no clip moves any vertex");
+        // Every Quaternius / Khronos clip name has a label.
+        let v = Vocabulary::default();
+        for s in &seqs {
+            assert!(v.label(&s.clip).is_some(), "{f}: clip {} has no label", s.clip);
+        }
+    }
+}
+
+#[test]
+fn morph_horse_at_a_one_hot_key_equals_that_target() {
+    let Some(data) = shared_data() else { return };
+    let path = data.join("threejs-morph/Horse.glb");
+    let a = AnimatedGltf::open(&path).unwrap();
+    // Independent read of the targets and the weight keys through the gltf crate.
+    let g = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let blob = g.blob.clone().expect("a GLB with a binary chunk");
+    let doc = &g.document;
+    let mesh = doc.meshes().next().unwrap();
+    let prim = mesh.primitives().next().unwrap();
+    let r = prim.reader(|_| Some(&blob[..]));
+    let base: Vec<[f32; 3]> = r.read_positions().unwrap().collect();
+    let targets: Vec<Vec<[f32; 3]>> = r.read_morph_targets().map(|(p, _, _)| p.unwrap().collect()).collect();
+    let anim = doc.animations().next().unwrap();
+    let ch = anim.channels().next().unwrap();
+    let cr = ch.reader(|_| Some(&blob[..]));
+    let times: Vec<f32> = cr.read_inputs().unwrap().collect();
+    let weights: Vec<f32> = match cr.read_outputs().unwrap() {
+        gltf::animation::util::ReadOutputs::MorphTargetWeights(w) => w.into_f32().collect(),
+        _ => panic!("not a weights channel"),
+    };
+    let m = targets.len();
+    let mut checked = 0;
+    for (k, &t) in times.iter().enumerate() {
+        let w = &weights[k * m..(k + 1) * m];
+        let Some(hot) = (0..m).find(|&j| (w[j] - 1.0).abs() < 1e-6) else { continue };
+        if w.iter().enumerate().any(|(j, &x)| j != hot && x.abs() > 1e-6) {
+            continue;
+        }
+        let v = a.positions_at(Some(0), t as f64);
+        for (i, p) in v.iter().enumerate() {
+            let want: [f64; 3] = std::array::from_fn(|d| base[i][d] as f64 + targets[hot][i][d] as f64);
+            assert!(close(*p, want, 1e-5), "key {k} (target {hot}) vertex {i}: {p:?} vs {want:?}");
+        }
+        checked += 1;
+    }
+    assert!(checked >= 3, "only {checked} one-hot keys");
+}
+
+#[test]
+fn anime_files_round_trip_and_bad_ones_are_refused() {
+    let d = common::temp_dir("data-anime");
+    let tris = vec![[0u32, 1, 2], [0, 2, 3]];
+    let frames: Vec<Vec<[f64; 3]>> = (0..5).map(|k| (0..4).map(|i| [i as f64 * 0.5, (k as f64 * 0.1).sin(), 0.25 * (i * k) as f64]).collect()).collect();
+    let p = d.join("bear3EP_Agression.anime");
+    anime::write(&p, &tris, &frames).unwrap();
+    let s = anime::read(&p, 30.0).unwrap();
+    assert_eq!((s.identity.as_str(), s.clip.as_str()), ("bear3EP", "Agression"));
+    assert_eq!(s.topology.triangles, tris);
+    assert_eq!(s.frames.len(), 5);
+    for (a, b) in s.frames.iter().flatten().zip(frames.iter().flatten()) {
+        assert!(close(*a, *b, 1e-6), "{a:?} vs {b:?}");
+    }
+    assert_eq!(Vocabulary::default().label(&s.clip), Some("attack"));
+    // Truncated.
+    let bytes = std::fs::read(&p).unwrap();
+    let t = d.join("cut_Walk.anime");
+    std::fs::write(&t, &bytes[..bytes.len() - 7]).unwrap();
+    let e = anime::read(&t, 30.0).unwrap_err().to_string();
+    assert!(e.contains("cut_Walk.anime") && e.contains("bytes"), "{e}");
+    // Out-of-range triangle index.
+    let mut bad = bytes.clone();
+    let at = 12 + 12 * 4;
+    bad[at..at + 4].copy_from_slice(&9i32.to_le_bytes());
+    let t = d.join("bad_Walk.anime");
+    std::fs::write(&t, &bad).unwrap();
+    let e = anime::read(&t, 30.0).unwrap_err().to_string();
+    assert!(e.contains("triangle 0"), "{e}");
+}
+
+#[test]
+fn obj_sequences_read_in_natural_order_and_topology_changes_are_refused() {
+    let d = common::temp_dir("data-objseq");
+    let seq = d.join("blob-wave");
+    std::fs::create_dir_all(&seq).unwrap();
+    let (v, f) = spectralflow::mesh::shapes::icosphere(1);
+    for k in [1, 2, 10] {
+        let vk: Vec<[f64; 3]> = v.iter().map(|p| [p[0] * (1.0 + 0.01 * k as f64), p[1], p[2]]).collect();
+        std::fs::write(seq.join(format!("frame{k}.obj")), common::obj_text(&vk, &f)).unwrap();
+    }
+    let s = read_obj_sequence(&seq, 24.0).unwrap();
+    assert_eq!((s.identity.as_str(), s.clip.as_str(), s.frames.len()), ("blob", "wave", 3));
+    // frame10 comes last: its x scale is 1.10.
+    let i = (0..v.len()).find(|&i| v[i][0].abs() > 0.5).unwrap();
+    assert!((s.frames[2][i][0] / v[i][0] - 1.10).abs() < 1e-9);
+    assert_eq!(natural_cmp("a2", "a10"), std::cmp::Ordering::Less);
+    // A frame with another vertex count.
+    let (v2, f2) = spectralflow::mesh::shapes::icosphere(2);
+    std::fs::write(seq.join("frame11.obj"), common::obj_text(&v2, &f2)).unwrap();
+    let e = read_obj_sequence(&seq, 24.0).unwrap_err().to_string();
+    assert!(e.contains("frame11.obj") && e.contains("topology"), "{e}");
+}
+
+#[test]
+fn shared_obj_sequence_reads() {
+    let Some(data) = shared_data() else { return };
+    let s = read_obj_sequence(&data.join("sumner-horse-gallop"), 30.0).unwrap();
+    assert_eq!((s.frames.len(), s.topology.positions.len()), (48, 8431));
+    assert_eq!(Vocabulary::default().label(&s.clip), Some("run"));
+}
+
+#[test]
+fn vocabulary_maps_known_names_and_a_mapping_file_overrides() {
+    let v = Vocabulary::default();
+    for (clip, label) in [
+        ("AnimalArmature|Gallop_Jump", "jump"),
+        ("AnimalArmature|Jump_ToIdle", "jump"),
+        ("AnimalArmature|Gallop", "run"),
+        ("AnimalArmature|Idle_2_HeadLow", "idle"),
+        ("AnimalArmature|Idle_HitReact_Left", "hit"),
+        ("AnimalArmature|Eating", "eat"),
+        ("AnimalArmature|Attack", "attack"),
+        ("AnimalArmature|Death", "death"),
+        ("Survey", "look"),
+        ("Run", "run"),
+        ("Walk", "walk"),
+    ] {
+        assert_eq!(v.label(clip), Some(label), "{clip}");
+    }
+    assert_eq!(v.label("Dance"), None);
+    let d = common::temp_dir("data-vocab");
+    let p = d.join("map.txt");
+    std::fs::write(&p, "# mine\ndance = jump\nIdle = look\n").unwrap();
+    let v = Vocabulary::with_file(&p).unwrap();
+    assert_eq!((v.label("Dance"), v.label("Idle_2")), (Some("jump"), Some("look")));
+    std::fs::write(&p, "dance = boogie\n").unwrap();
+    let e = Vocabulary::with_file(&p).unwrap_err().to_string();
+    assert!(e.contains("map.txt:1") && e.contains("boogie"), "{e}");
+}
