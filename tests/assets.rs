@@ -1,11 +1,65 @@
-//! The files in `assets/` are exactly what the project's own generator makes.
+//! The files in `assets/` are exactly what the project's own generator makes, and the template
+//! is a mesh the pipeline can stand on: closed, manifold, genus 0, one component, outward
+//! oriented, +Y up and facing +Z like the data.
+
+use std::collections::HashMap;
 
 #[test]
-fn demo_mesh_is_reproducible_from_its_generator() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/demo-blob.obj");
-    let committed = std::fs::read_to_string(&path).expect("assets/demo-blob.obj (run `cargo run --release --bin make-assets`)");
-    assert!(committed == spectralflow::mesh::shapes::demo_blob_obj(), "assets/demo-blob.obj differs from tools/make_assets.rs output");
+fn template_is_reproducible_from_its_generator() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/template-quadruped.obj");
+    let committed = std::fs::read_to_string(&path).expect("assets/template-quadruped.obj (run `cargo run --release --bin make-assets`)");
+    assert!(committed == spectralflow::mesh::template::quadruped_obj(), "assets/template-quadruped.obj differs from tools/make_assets.rs output");
     let (_, m) = spectralflow::Mesh::load(&path, &Default::default()).unwrap();
-    assert_eq!(m.vertex_count(), 2562);
-    assert_eq!(m.faces.len(), 5120);
+    assert_eq!(m.vertex_count(), 4700);
+    assert_eq!((m.report.merged, m.report.degenerate_faces, m.report.duplicate_faces), (0, 0, 0));
+}
+
+#[test]
+fn template_is_a_closed_oriented_genus_zero_quadruped_facing_plus_z() {
+    let (v, f) = spectralflow::mesh::template::quadruped(0.04);
+    // Every directed edge appears once and its reverse once: closed, manifold, consistently
+    // oriented.
+    let mut directed: HashMap<(u32, u32), u32> = HashMap::new();
+    for t in &f {
+        for r in 0..3 {
+            *directed.entry((t[r], t[(r + 1) % 3])).or_default() += 1;
+        }
+    }
+    for (&(a, b), &c) in &directed {
+        assert_eq!(c, 1, "edge {a}-{b} used {c} times in one direction");
+        assert_eq!(directed.get(&(b, a)), Some(&1), "edge {a}-{b} has no twin");
+    }
+    let edges = directed.len() / 2;
+    assert_eq!(v.len() as i64 - edges as i64 + f.len() as i64, 2, "Euler characteristic (genus 0)");
+    let (_, components) = spectralflow::laplacian::components::components(v.len(), &f);
+    assert_eq!(components, 1);
+    // Outward: positive enclosed volume.
+    let vol: f64 = f
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| glam::DVec3::from(v[i as usize]));
+            a.dot(b.cross(c)) / 6.0
+        })
+        .sum();
+    assert!(vol > 0.3, "enclosed volume {vol}");
+    // Orientation: feet on y = 0, the head (highest point) at +Z, symmetric in X.
+    let ymin = v.iter().map(|p| p[1]).fold(f64::MAX, f64::min);
+    assert!(ymin.abs() < 0.05, "lowest point y = {ymin}");
+    let top = v.iter().cloned().fold([0.0, f64::MIN, 0.0], |a, p| if p[1] > a[1] { p } else { a });
+    assert!(top[2] > 0.7, "highest point {top:?} is not at the front (+Z)");
+    let (xmin, xmax) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p[0]), hi.max(p[0])));
+    assert!((xmin + xmax).abs() < 1e-9, "not symmetric in x: {xmin} {xmax}");
+    // Exactly mirror-symmetric: the grid is symmetric about x = 0.
+    let ids: Vec<u32> = (0..v.len() as u32).collect();
+    let tree = spectralflow::util::KdTree::new(&v, &ids);
+    for p in &v {
+        let (_, d2) = tree.nearest([-p[0], p[1], p[2]]).unwrap();
+        assert!(d2 < 1e-18, "the mirror image of {p:?} is not a vertex ({d2})");
+    }
+    // The alignment's mirror detection finds the x = 0 plane.
+    let ops = spectralflow::laplacian::Operators::from_parts(&v, &f, &Default::default());
+    let m = spectralflow::align::orient::mirror_symmetry(&v, &ops.mass);
+    assert!(m.normal[0].abs() > 0.99999 && m.asymmetry < 1e-3, "mirror plane {:?}, asymmetry {}", m.normal, m.asymmetry);
+    let (zmin, zmax) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p[2]), hi.max(p[2])));
+    assert!(zmax - zmin > 2.0 * (xmax - xmin), "the long axis is Z");
 }

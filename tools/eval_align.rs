@@ -30,9 +30,13 @@ struct Args {
     /// The shared models (ulrssm/smal.pth).
     #[arg(long, default_value = "../shared/models")]
     models: PathBuf,
-    /// The Quaternius animal used as the template of part 3.
-    #[arg(long, default_value = "Horse")]
+    /// The template of part 3: `procedural` (the project's own, `assets/template-quadruped.obj`)
+    /// or a Quaternius animal's name.
+    #[arg(long, default_value = "procedural")]
     template: String,
+    /// Parts to run (1 lion→cat, 2 horse poses, 3 species consistency, 4 timing).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
+    parts: Vec<u32>,
     /// Print one JSON object instead of tables.
     #[arg(long)]
     json: bool,
@@ -70,6 +74,7 @@ fn main() {
     let mut report = serde_json::Map::new();
 
     // 1. Lion → cat.
+    if args.parts.contains(&1) {
     let cl = args.data.join("pyfm-cat-lion");
     let (cat, lion) = (load(&cl.join("cat-00.off")), load(&cl.join("lion-00.off")));
     let gt: Vec<u32> = std::fs::read_to_string(cl.join("lion2cat")).unwrap().split_whitespace().map(|s| s.parse().unwrap()).collect();
@@ -101,6 +106,7 @@ fn main() {
         }
     }
     report.insert("lion_to_cat".into(), json!(rows));
+    }
 
     // 2. Horse poses.
     let hp = args.data.join("sumner-poses/horse-poses");
@@ -109,7 +115,7 @@ fn main() {
     let poses: Vec<(usize, Mesh)> = (2..=10).map(|p| (p, load(&hp.join(format!("horse-poses-{p}.obj.gz"))))).collect();
     let bases: Vec<(Operators, Eigenbasis)> = poses.iter().map(|(_, m)| basis_of(m)).collect();
     let mut horse = serde_json::Map::new();
-    for (name, d) in paths {
+    for (name, d) in paths.iter().filter(|_| args.parts.contains(&2)).copied() {
         let tpl = Template::build(reference.clone(), d, &opts).unwrap();
         let errs: Vec<f64> = poses.iter().zip(&bases).map(|((_, m), (o, b))| mean_error(&reference, &align::align(m, o, b, &tpl, d, &opts).unwrap().p2p, &id)).collect();
         if !args.json {
@@ -121,7 +127,13 @@ fn main() {
 
     // 3. Quaternius animals against a template animal.
     let qa = args.data.join("quaternius-animals");
-    let tmesh = load(&qa.join(format!("{}.glb", args.template)));
+    if args.parts.contains(&3) {
+    let tmesh = if args.template == "procedural" {
+        let (v, f) = spectralflow::mesh::template::quadruped(0.04);
+        Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1
+    } else {
+        load(&qa.join(format!("{}.glb", args.template)))
+    };
     let tpl = Template::build(tmesh, &net, &opts).unwrap();
     let mut animals = Vec::new();
     let mut names: Vec<String> = std::fs::read_dir(&qa).unwrap().filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".glb")).collect();
@@ -142,6 +154,7 @@ fn main() {
         animals.push(json!({"animal": animal, "vertices": m.vertices.len(), "condition_number": a.condition_number, "symmetry_flip": a.symmetry_flip, "before": before, "after": after}));
     }
     report.insert("quaternius".into(), json!({"template": args.template, "animals": animals}));
+    }
 
     // 4. Time of features + map at about 10k vertices: the lion, subdivided once (5000 → 20k)
     //    would be too many; the cat (7207) and the horse (8431) bracket it, and a subdivided
@@ -153,7 +166,7 @@ fn main() {
     };
     let big = Mesh::from_triangles(fv, ff, &WeldOptions::default()).unwrap().1;
     let mut timing = Vec::new();
-    for (label, m) in [("horse pose 2", &poses[0].1), ("Fox subdivided twice", &big)] {
+    for (label, m) in [("horse pose 2", &poses[0].1), ("Fox subdivided twice", &big)].into_iter().filter(|_| args.parts.contains(&4)) {
         let (o, b) = basis_of(m);
         for (name, d) in paths {
             let tpl = Template::build(reference.clone(), d, &opts).unwrap();

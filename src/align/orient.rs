@@ -130,17 +130,22 @@ pub fn mirror_symmetry(vertices: &[[f64; 3]], mass: &[f64]) -> Mirror {
     best.unwrap()
 }
 
+/// How much better (as an RMS ratio) the mirrored map must fit to be taken.
+pub const MIRROR_MARGIN: f64 = 0.8;
+
 /// Resolves the left/right ambiguity of a point map `map` (x → target): the map and its
 /// composition with the target's mirror map are each fitted by a proper similarity (weights
 /// `w`); an orientation-reversing map cannot be fitted by a rotation, so the one that fits worse
-/// is the mirrored solution. Returns the kept map and whether it was flipped.
+/// is the mirrored solution. The mirrored composition must fit clearly better (RMS below
+/// [`MIRROR_MARGIN`] × the map's) to be taken: on a nearly symmetric pair both fit alike and
+/// the map, whose descriptors chose it, is kept. Returns the kept map and whether it was flipped.
 pub fn resolve_mirror(x: &[[f64; 3]], w: &[f64], map: Vec<u32>, target: &[[f64; 3]], mirror: &Mirror) -> (Vec<u32>, bool) {
     let fit = |m: &[u32]| {
         let dst: Vec<[f64; 3]> = m.iter().map(|&j| target[j as usize]).collect();
         fit_similarity(x, &dst, w).rms
     };
     let mirrored: Vec<u32> = map.iter().map(|&j| mirror.map[j as usize]).collect();
-    if fit(&mirrored) < fit(&map) {
+    if fit(&mirrored) < MIRROR_MARGIN * fit(&map) {
         (mirrored, true)
     } else {
         (map, false)

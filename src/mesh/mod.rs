@@ -9,6 +9,7 @@
 pub mod io;
 pub mod normalize;
 pub mod shapes;
+pub mod template;
 pub mod weld;
 
 use std::path::{Path, PathBuf};

@@ -75,19 +75,3 @@ pub fn grid(nx: usize, ny: usize, h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     }
     (v, f)
 }
-
-/// The demo mesh of `assets/demo-blob.obj` as OBJ text: an icosphere (level 4) stretched to
-/// 1.6 × 1 × 0.8 with a smooth bump field, coordinates rounded to 6 decimals.
-pub fn demo_blob_obj() -> String {
-    let (v, f) = icosphere(4);
-    let mut s = String::from("# spectralflow demo mesh: procedural (tools/make_assets.rs), no third-party data\n");
-    for p in &v {
-        let bump = 1.0 + 0.12 * (3.0 * p[0]).sin() * (2.0 * p[1]).cos() + 0.06 * (5.0 * p[2]).cos();
-        let q = [1.6 * p[0] * bump, p[1] * bump, 0.8 * p[2] * bump];
-        s.push_str(&format!("v {:.6} {:.6} {:.6}\n", q[0], q[1], q[2]));
-    }
-    for t in &f {
-        s.push_str(&format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1));
-    }
-    s
-}
