@@ -3,6 +3,7 @@
 //! when stderr is a terminal.
 
 pub mod align;
+pub mod dataset;
 pub mod progress;
 pub mod reconstruct;
 pub mod spectrum;
@@ -30,6 +31,11 @@ pub enum Command {
     Reconstruct(reconstruct::ReconstructArgs),
     /// Align a mesh's eigenbasis to a template (paper §3.1): correspondences, T, S, orientation.
     Align(align::AlignArgs),
+    /// Build or inspect a spectral training data set (aligned ΔC windows).
+    Dataset {
+        #[command(subcommand)]
+        command: dataset::DatasetCommand,
+    },
 }
 
 /// Options shared by every command that builds a basis.
@@ -101,5 +107,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Spectrum(a) => spectrum::run(&a),
         Command::Reconstruct(a) => reconstruct::run(&a),
         Command::Align(a) => align::run(&a),
+        Command::Dataset { command } => dataset::run(&command),
     }
 }

@@ -8,6 +8,7 @@
 
 pub mod actions;
 pub mod anime;
+pub mod dataset;
 pub mod gltf_anim;
 
 use std::path::{Path, PathBuf};
@@ -110,8 +111,8 @@ pub fn read_obj_sequence(dir: &Path, fps: f64) -> Result<Sequence, MeshError> {
         frames.push(m.positions);
     }
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    // "horse-gallop" → identity "horse", clip "gallop"; a name without '-' is both.
-    let (identity, clip) = match name.split_once(['-', '_']) {
+    // "sumner-horse-gallop" → identity "sumner-horse", clip "gallop" (split at the last '-' or '_'); a name without one is both.
+    let (identity, clip) = match name.rsplit_once(['-', '_']) {
         Some((a, b)) => (a.to_string(), b.to_string()),
         None => (name.clone(), name.clone()),
     };

@@ -1,0 +1,181 @@
+//! `spectralflow dataset build --source PATH... --out FILE [--k 32] [--frames 25] [--fps F]
+//! [--features PATH.pth|wks] [--template MESH] [--holdout NAME,...] [--vocabulary FILE] [--json]`
+//! and `spectralflow dataset stats FILE [--json]`.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde_json::json;
+
+use super::align::descriptor_from_arg;
+use super::progress::Progress;
+use super::CliError;
+use crate::align::{AlignOptions, Template};
+use crate::data::actions::Vocabulary;
+use crate::data::dataset::{build, BuildOptions};
+use crate::mesh::{Mesh, WeldOptions};
+
+#[derive(clap::Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// Build a spectral data set from animated sources.
+    Build(BuildArgs),
+    /// Summarize a built data set.
+    Stats(StatsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BuildArgs {
+    /// Animated .glb/.gltf files, .anime files, folders of OBJ frames, or folders of such files.
+    #[arg(long, required = true, num_args = 1..)]
+    pub source: Vec<PathBuf>,
+    /// Output .safetensors file.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 32)]
+    pub k: usize,
+    /// Window length T.
+    #[arg(long, default_value_t = 25)]
+    pub frames: usize,
+    /// Sampling rate of glTF clips (frames per second).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Descriptors for the alignment (default smal.pth, see `align`).
+    #[arg(long)]
+    pub features: Option<String>,
+    /// The reference template (default: the project's, assets/template-quadruped.obj).
+    #[arg(long)]
+    pub template: Option<PathBuf>,
+    /// Identities (file-stem prefixes, case-insensitive) held out for validation.
+    #[arg(long, value_delimiter = ',')]
+    pub holdout: Vec<String>,
+    /// A `pattern = label` file that overrides the clip-name rules.
+    #[arg(long)]
+    pub vocabulary: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StatsArgs {
+    pub file: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(c: &DatasetCommand) -> Result<(), CliError> {
+    match c {
+        DatasetCommand::Build(a) => run_build(a),
+        DatasetCommand::Stats(a) => run_stats(a),
+    }
+}
+
+fn run_build(a: &BuildArgs) -> Result<(), CliError> {
+    if a.frames < 2 || !(a.fps > 0.0 && a.fps.is_finite()) || a.k == 0 {
+        return Err(CliError::Usage(format!("--frames must be ≥ 2, --fps > 0 and --k ≥ 1 (found {}, {}, {})", a.frames, a.fps, a.k)));
+    }
+    let progress = Progress::new(a.json);
+    let descriptor = descriptor_from_arg(a.features.as_deref())?;
+    let vocabulary = match &a.vocabulary {
+        Some(p) => Vocabulary::with_file(p).map_err(|e| CliError::Usage(e.to_string()))?,
+        None => Vocabulary::default(),
+    };
+    // The default template is built in: the same mesh as assets/template-quadruped.obj.
+    let (template_path, tmesh) = match &a.template {
+        Some(p) => (p.clone(), Mesh::load(p, &WeldOptions::default())?.1),
+        None => {
+            let (v, f) = crate::mesh::template::quadruped(0.04);
+            (PathBuf::from("assets/template-quadruped.obj"), Mesh::from_triangles(v, f, &WeldOptions::default())?.1)
+        }
+    };
+    progress.stage(&format!("template {}", template_path.display()));
+    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
+    let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
+    let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
+        progress.stage(msg);
+        progress.fraction(f);
+    })
+    .map_err(|e| CliError::Usage(e.to_string()))?;
+    progress.stage(&format!("writing {}", a.out.display()));
+    ds.save(&a.out).map_err(|e| CliError::Write { path: a.out.clone(), source: e })?;
+    progress.finish();
+    let unknown: Vec<String> = ds.clips.iter().filter(|c| c.action.is_none()).map(|c| format!("{}:{}", c.identity, c.clip)).collect();
+    let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
+    let report = json!({
+        "out": a.out.display().to_string(),
+        "identities": ds.identities.len(),
+        "clips": ds.clips.len(),
+        "windows": ds.windows.len(),
+        "validation_windows": ds.windows.iter().filter(|w| ds.identities[w.identity].validation).count(),
+        "unknown_clips": unknown,
+        "k": ds.k, "frames": ds.frames, "fps": ds.fps,
+        "rms_error_max": ds.clips.iter().map(|c| c.rms_error).fold(0.0, f64::max),
+        "bytes": bytes,
+        "seconds": ds.seconds,
+    });
+    if a.json {
+        println!("{report}");
+    } else {
+        println!("{} identities, {} clips, {} windows of {} frames → {} ({:.1} MB) in {:.1} s", ds.identities.len(), ds.clips.len(), ds.windows.len(), ds.frames, a.out.display(), bytes as f64 / 1e6, ds.seconds);
+        if !unknown.is_empty() {
+            eprintln!("warning: {} clip(s) have no action label and were left out: {} (add rules with --vocabulary)", unknown.len(), unknown.join(", "));
+        }
+    }
+    Ok(())
+}
+
+fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
+    let bad = |what: String| CliError::Usage(format!("{}: {what}", a.file.display()));
+    let bytes = std::fs::read(&a.file).map_err(|e| bad(e.to_string()))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(format!("not a safetensors file ({e})")))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some("spectralflow-dataset-1") {
+        return Err(bad("not a spectralflow data set (metadata format ≠ spectralflow-dataset-1)".into()));
+    }
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let ints = |name: &str| -> Result<Vec<i64>, CliError> {
+        let t = st.tensor(name).map_err(|e| bad(format!("tensor {name}: {e}")))?;
+        Ok(t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect())
+    };
+    let labels: Vec<String> = serde_json::from_str(meta.get("vocabulary").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("vocabulary: {e}")))?;
+    let idents: Vec<serde_json::Value> = serde_json::from_str(meta.get("identities").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("identities: {e}")))?;
+    let clips: Vec<serde_json::Value> = serde_json::from_str(meta.get("clips").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("clips: {e}")))?;
+    let (wa, wi, ws) = (ints("window_action")?, ints("window_identity")?, ints("window_split")?);
+    let mut by_action: BTreeMap<String, usize> = BTreeMap::new();
+    let mut by_identity: BTreeMap<String, usize> = BTreeMap::new();
+    for (&act, &id) in wa.iter().zip(&wi) {
+        *by_action.entry(labels.get(act as usize).cloned().unwrap_or_else(|| format!("#{act}"))).or_insert(0) += 1;
+        *by_identity.entry(idents.get(id as usize).and_then(|v| v["name"].as_str()).unwrap_or("?").to_string()).or_insert(0) += 1;
+    }
+    let mut errs: Vec<f64> = clips.iter().filter_map(|c| c["rms_error"].as_f64()).collect();
+    errs.sort_by(f64::total_cmp);
+    let q = |p: f64| if errs.is_empty() { 0.0 } else { errs[((errs.len() - 1) as f64 * p).round() as usize] };
+    let mut err_by_action: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    for c in &clips {
+        let a = c["action"].as_str().unwrap_or("(unlabelled)").to_string();
+        let e = err_by_action.entry(a).or_insert((0.0, 0));
+        e.0 += c["rms_error"].as_f64().unwrap_or(0.0);
+        e.1 += 1;
+    }
+    let report = json!({
+        "file": a.file.display().to_string(),
+        "k": meta.get("k"), "frames": meta.get("frames"), "fps": meta.get("fps"),
+        "template_fingerprint": meta.get("template_fingerprint"), "features": meta.get("features"),
+        "identities": idents.len(), "sequences": clips.len(), "windows": wa.len(),
+        "validation_windows": ws.iter().filter(|&&s| s == 1).count(),
+        "windows_per_action": by_action, "windows_per_identity": by_identity,
+        "rms_error": {"min": q(0.0), "median": q(0.5), "p90": q(0.9), "max": q(1.0)},
+        "rms_error_per_action": err_by_action.iter().map(|(k, (s, n))| (k.clone(), s / *n as f64)).collect::<BTreeMap<_, _>>(),
+    });
+    if a.json {
+        println!("{report}");
+    } else {
+        println!("{}: {} identities, {} sequences, {} windows ({} validation)", a.file.display(), idents.len(), clips.len(), wa.len(), report["validation_windows"]);
+        println!("windows per action: {by_action:?}");
+        println!("windows per identity: {by_identity:?}");
+        println!("reconstruction rms error (template units): min {:.4}, median {:.4}, p90 {:.4}, max {:.4}", q(0.0), q(0.5), q(0.9), q(1.0));
+        for (k, (s, n)) in &err_by_action {
+            println!("  {k}: mean {:.4} over {n} sequences", s / *n as f64);
+        }
+    }
+    Ok(())
+}

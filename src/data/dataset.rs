@@ -1,0 +1,410 @@
+//! The spectral dataset builder (paper §3.2, A.7): action-labelled sequences turned into aligned
+//! spectral offsets `ΔC_t = C_t − C*`, cut into windows of T frames.
+//!
+//! **Per identity** (a glTF file, an OBJ-sequence folder, an `.anime` file): the rest mesh (the
+//! glTF bind pose; the first frame otherwise) is welded and normalized, its k-basis computed and
+//! aligned to the template ([`crate::align`]); every frame is welded with the same map, moved
+//! into the template's frame by the alignment's similarity (so all species share one frame and
+//! scale), and reconstructed in the aligned basis by Eq. (3) ([`Reconstructor`]). `C*` is the
+//! rest mesh's coefficients, `f` the alignment's shape feature.
+//!
+//! **Windows** of `T` frames (default 25): a clip of `F ≥ T` frames gives windows starting every
+//! `stride` frames (default ⌈T/2⌉) plus one ending at its last frame; a shorter clip is looped
+//! when its action is cyclic (idle, walk, run, swim, fly, eat; a last frame equal to the first
+//! is dropped first), else resampled to `T` frames by linear interpolation in time.
+//!
+//! **Normalization** (A.7): the per-entry mean and standard deviation of `ΔC` over all training
+//! windows, stored with the data (the windows themselves are stored raw).
+//!
+//! **Split**: whole species are held out for validation (`holdout`), never random windows of an
+//! animal that is also in training.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use faer::Mat;
+
+use super::actions::Vocabulary;
+use super::{anime, read_gltf_clips, read_obj_sequence, Sequence};
+use crate::align::{align, AlignError, AlignOptions, Descriptor, Template};
+use crate::laplacian::{LaplacianOptions, Operators};
+use crate::mesh::{Mesh, MeshError, WeldOptions};
+use crate::reconstruct::{ReconstructError, Reconstructor, SmoothnessTerm};
+use crate::spectrum::{eigenbasis, smooth_start, EigenOptions, SpectrumError};
+
+/// Errors of the builder; each names its source.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+    #[error("{path}: {source}")]
+    Spectrum { path: PathBuf, source: SpectrumError },
+    #[error("{path}: {source}")]
+    Align { path: PathBuf, source: AlignError },
+    #[error("{path}: {source}")]
+    Reconstruct { path: PathBuf, source: ReconstructError },
+    #[error("{path}: {what}")]
+    Source { path: PathBuf, what: String },
+}
+
+/// Builder settings.
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    pub k: usize,
+    /// Window length T.
+    pub frames: usize,
+    /// Window stride (0: ⌈T/2⌉).
+    pub stride: usize,
+    /// Sampling rate of glTF clips; the rate recorded for the others.
+    pub fps: f64,
+    pub lambda_lap: f64,
+    pub lambda_l2: f64,
+    /// Eq. (3)'s smoothness term. The paper's `‖L φ̃ C‖²` by default: with λ = 1e-3 it keeps
+    /// the reconstruction near the projection (on the Fox and the Sumner horse, 0.014–0.019 rms
+    /// against 0.033–0.052 with the mass-normalized term, which low-passes much harder).
+    pub smoothness: SmoothnessTerm,
+    /// Identities (file stems, case-insensitive; a prefix matches) kept for validation.
+    pub holdout: Vec<String>,
+    pub align: AlignOptions,
+}
+
+impl Default for BuildOptions {
+    fn default() -> Self {
+        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), align: AlignOptions::default() }
+    }
+}
+
+/// One identity (shape) of the data set.
+#[derive(Clone, Debug)]
+pub struct Identity {
+    pub name: String,
+    pub source: PathBuf,
+    pub vertices: usize,
+    /// Rest coefficients in the aligned basis (k × 3).
+    pub c_star: Mat<f64>,
+    /// The shape feature (k × D).
+    pub shape_feature: Mat<f64>,
+    pub condition_number: f64,
+    pub symmetry_flip: bool,
+    pub validation: bool,
+}
+
+/// One built clip.
+#[derive(Clone, Debug)]
+pub struct ClipReport {
+    pub identity: String,
+    pub clip: String,
+    /// Canonical action, `None` when the vocabulary has no rule for the clip.
+    pub action: Option<String>,
+    pub frames: usize,
+    pub windows: usize,
+    /// RMS over frames and vertices of `|φ̃ Ĉ_t − V_t|` (template-frame units: the template
+    /// normalized to the unit sphere).
+    pub rms_error: f64,
+    /// How short clips were completed: `windows`, `looped`, `resampled`.
+    pub policy: &'static str,
+}
+
+/// A window of T frames.
+#[derive(Clone, Debug)]
+pub struct Window {
+    pub identity: usize,
+    pub action: usize,
+    pub clip: usize,
+    pub start: usize,
+    /// ΔC, T × k × 3 row-major.
+    pub delta: Vec<f32>,
+}
+
+/// The built data set.
+#[derive(Clone, Debug)]
+pub struct Dataset {
+    pub k: usize,
+    pub frames: usize,
+    pub fps: f64,
+    pub labels: Vec<String>,
+    pub identities: Vec<Identity>,
+    pub clips: Vec<ClipReport>,
+    pub windows: Vec<Window>,
+    /// Per (k, xyz) entry over the training windows (k × 3 row-major).
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+    pub template_fingerprint: String,
+    pub features: String,
+    pub seconds: f64,
+}
+
+const CYCLIC: [&str; 6] = ["idle", "walk", "run", "swim", "fly", "eat"];
+
+/// FNV-1a 64 of a mesh's welded positions and faces: which template a data set belongs to.
+pub fn fingerprint(mesh: &Mesh) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for v in &mesh.vertices {
+        for x in v {
+            eat(&x.to_le_bytes());
+        }
+    }
+    for f in &mesh.faces {
+        for x in f {
+            eat(&x.to_le_bytes());
+        }
+    }
+    format!("{h:016x}")
+}
+
+/// The sequences of one source path and its rest mesh path: (sequences, rest frame or `None`
+/// for "the file's static mesh").
+fn read_source(path: &Path, fps: f64) -> Result<Vec<(Vec<Sequence>, bool)>, DatasetError> {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+    if path.is_dir() {
+        // A folder of frames is one OBJ sequence; a folder of animation files is expanded.
+        let entries: Vec<PathBuf> = std::fs::read_dir(path).map_err(|e| DatasetError::Source { path: path.to_path_buf(), what: e.to_string() })?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+        let is_anim = |p: &PathBuf| {
+            let n = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+            n.ends_with(".glb") || n.ends_with(".gltf") || n.ends_with(".anime")
+        };
+        let mut anims: Vec<PathBuf> = entries.iter().filter(|p| is_anim(p)).cloned().collect();
+        if !anims.is_empty() {
+            anims.sort();
+            let mut out = Vec::new();
+            for a in anims {
+                out.extend(read_source(&a, fps)?);
+            }
+            return Ok(out);
+        }
+        return Ok(vec![(vec![read_obj_sequence(path, fps)?], false)]);
+    }
+    if name.ends_with(".glb") || name.ends_with(".gltf") {
+        return Ok(vec![(read_gltf_clips(path, fps)?, true)]);
+    }
+    if name.ends_with(".anime") {
+        return Ok(vec![(vec![anime::read(path, fps)?], false)]);
+    }
+    Err(DatasetError::Source { path: path.to_path_buf(), what: "expected an animated .glb/.gltf, an .anime file, or a folder of OBJ frames or of such files".into() })
+}
+
+/// Builds the data set of `sources` against `template` with `descriptor`.
+pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, vocabulary: &Vocabulary, opts: &BuildOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Dataset, DatasetError> {
+    let t0 = Instant::now();
+    let (k, tt) = (opts.k, opts.frames.max(2));
+    let stride = if opts.stride > 0 { opts.stride } else { tt.div_ceil(2) };
+    let mut groups = Vec::new();
+    for s in sources {
+        groups.extend(read_source(s, opts.fps)?);
+    }
+    let mut identities = Vec::new();
+    let mut clips = Vec::new();
+    let mut windows = Vec::new();
+    let ngroups = groups.len();
+    for (gi, (seqs, static_rest)) in groups.into_iter().enumerate() {
+        let first = &seqs[0];
+        progress(&format!("{} ({} clips)", first.identity, seqs.len()), gi as f64 / ngroups as f64);
+        let src = first.source.clone();
+        // Rest mesh: the file's static mesh (glTF bind pose) or the first frame.
+        let mesh = if static_rest { Mesh::load(&src, &WeldOptions::default())?.1 } else { Mesh::from_raw(&first.frame_mesh(0), &WeldOptions::default())? };
+        let ops = Operators::build(&mesh, &LaplacianOptions::default());
+        let eo = EigenOptions { k, start: Some(smooth_start(&mesh.vertices, 4)), ..Default::default() };
+        let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| DatasetError::Spectrum { path: src.clone(), source })?;
+        let al = align(&mesh, &ops, &basis, template, descriptor, &opts.align).map_err(|source| DatasetError::Align { path: src.clone(), source })?;
+        let rec = Reconstructor::new(al.aligned.as_ref(), &ops.mass, &ops.laplacian, opts.lambda_lap, opts.lambda_l2, opts.smoothness).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
+        let to_template = |p: &[[f64; 3]]| -> Mat<f64> {
+            let moved: Vec<[f64; 3]> = p.iter().map(|&x| al.orientation.apply(x)).collect();
+            Mat::from_fn(moved.len(), 3, |i, j| moved[i][j])
+        };
+        let c_star = rec.coefficients(to_template(&mesh.vertices).as_ref()).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
+        let name = first.identity.clone();
+        let lname = name.to_lowercase();
+        let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()));
+        let id = identities.len();
+        identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
+        for seq in &seqs {
+            let label = vocabulary.label(&seq.clip).map(str::to_string);
+            let nf = seq.frames.len();
+            // All frames at once: n × 3F, then k × 3F coefficients.
+            let mut v = Mat::<f64>::zeros(mesh.vertex_count(), 3 * nf);
+            for f in 0..nf {
+                let welded = mesh.weld_like(&seq.frame_mesh(f))?;
+                let m = to_template(&welded);
+                for i in 0..m.nrows() {
+                    for d in 0..3 {
+                        v[(i, 3 * f + d)] = m[(i, d)];
+                    }
+                }
+            }
+            let c = rec.coefficients(v.as_ref()).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
+            let back = rec.decode(c.as_ref());
+            let mut e2 = 0.0;
+            for f in 0..nf {
+                for i in 0..v.nrows() {
+                    e2 += (0..3).map(|d| (back[(i, 3 * f + d)] - v[(i, 3 * f + d)]).powi(2)).sum::<f64>();
+                }
+            }
+            let rms_error = (e2 / (nf * v.nrows()) as f64).sqrt();
+            // ΔC per frame (k × 3 each).
+            let delta_frame = |f: usize| -> Vec<f64> { (0..k).flat_map(|r| (0..3).map(move |d| (r, d))).map(|(r, d)| c[(r, 3 * f + d)] - c_star[(r, d)]).collect() };
+            let mut frames: Vec<Vec<f64>> = (0..nf).map(delta_frame).collect();
+            let cyclic = label.as_deref().is_some_and(|l| CYCLIC.contains(&l));
+            let mut policy = "windows";
+            let ci = clips.len();
+            let mut nwin = 0;
+            if let Some(action) = label.as_deref().and_then(|l| vocabulary.index(l)) {
+                let mut push = |start: usize, fr: &[Vec<f64>]| {
+                    windows.push(Window { identity: id, action, clip: ci, start, delta: fr.iter().flatten().map(|&x| x as f32).collect() });
+                    nwin += 1;
+                };
+                if nf >= tt {
+                    let mut starts: Vec<usize> = (0..=nf - tt).step_by(stride).collect();
+                    if *starts.last().unwrap() != nf - tt {
+                        starts.push(nf - tt);
+                    }
+                    for s in starts {
+                        push(s, &frames[s..s + tt]);
+                    }
+                } else if cyclic {
+                    policy = "looped";
+                    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + x.abs()));
+                    if frames.len() > 2 && same(&frames[0], &frames[frames.len() - 1]) {
+                        frames.pop();
+                    }
+                    let looped: Vec<Vec<f64>> = (0..tt).map(|i| frames[i % frames.len()].clone()).collect();
+                    push(0, &looped);
+                } else {
+                    policy = "resampled";
+                    let res: Vec<Vec<f64>> = (0..tt)
+                        .map(|i| {
+                            let x = i as f64 * (nf - 1) as f64 / (tt - 1) as f64;
+                            let (a, u) = (x.floor() as usize, x - x.floor());
+                            let b = (a + 1).min(nf - 1);
+                            frames[a].iter().zip(&frames[b]).map(|(p, q)| p + u * (q - p)).collect()
+                        })
+                        .collect();
+                    push(0, &res);
+                }
+            }
+            clips.push(ClipReport { identity: name.clone(), clip: seq.clip.clone(), action: label, frames: nf, windows: nwin, rms_error, policy });
+        }
+    }
+    progress("normalization", 1.0);
+    // Mean and std over training windows, per (k, xyz).
+    let kk = k * 3;
+    let train: Vec<&Window> = windows.iter().filter(|w| !identities[w.identity].validation).collect();
+    let (mut sum, mut sq) = (vec![0.0f64; kk], vec![0.0f64; kk]);
+    let mut count = 0usize;
+    for w in &train {
+        for f in w.delta.chunks(kk) {
+            for j in 0..kk {
+                sum[j] += f[j] as f64;
+                sq[j] += (f[j] as f64).powi(2);
+            }
+            count += 1;
+        }
+    }
+    let n = count.max(1) as f64;
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let std: Vec<f32> = sq.iter().zip(&sum).map(|(q, s)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-8)) as f32).collect();
+    Ok(Dataset {
+        k,
+        frames: tt,
+        fps: opts.fps,
+        labels: vocabulary.labels.clone(),
+        identities,
+        clips,
+        windows,
+        mean,
+        std,
+        template_fingerprint: fingerprint(&template.mesh),
+        features: descriptor.name(),
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Counts for `dataset stats`: windows per action and per identity.
+pub fn window_counts(d: &Dataset) -> (BTreeMap<String, usize>, BTreeMap<String, usize>) {
+    let mut by_action = BTreeMap::new();
+    let mut by_identity = BTreeMap::new();
+    for w in &d.windows {
+        *by_action.entry(d.labels[w.action].clone()).or_insert(0) += 1;
+        *by_identity.entry(d.identities[w.identity].name.clone()).or_insert(0) += 1;
+    }
+    (by_action, by_identity)
+}
+
+// ---------------------------------------------------------------------------------------------
+// File format
+
+fn f32_bytes(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
+    v.into_iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn i64_bytes(v: impl IntoIterator<Item = i64>) -> Vec<u8> {
+    v.into_iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+impl Dataset {
+    /// Writes the data set as safetensors (atomically):
+    /// `delta` F32 [W, T, k, 3]; `window_identity`, `window_action`, `window_clip`,
+    /// `window_start`, `window_split` (0 train, 1 validation) I64 [W]; `c_star` F32 [I, k, 3];
+    /// `shape_feature` F32 [I, k, D]; `mean`, `std` F32 [k, 3]. Metadata: `format`
+    /// (`spectralflow-dataset-1`), `k`, `frames`, `fps`, `vocabulary`, `identities`, `clips`
+    /// (JSON), `template_fingerprint`, `features`, `normalization`.
+    pub fn save(&self, path: &Path) -> std::io::Result<()> {
+        use safetensors::tensor::{Dtype, TensorView};
+        let (w, k, t) = (self.windows.len(), self.k, self.frames);
+        let d = self.identities.first().map_or(0, |i| i.shape_feature.ncols());
+        let delta = f32_bytes(self.windows.iter().flat_map(|x| x.delta.iter().copied()));
+        let wid = i64_bytes(self.windows.iter().map(|x| x.identity as i64));
+        let wact = i64_bytes(self.windows.iter().map(|x| x.action as i64));
+        let wclip = i64_bytes(self.windows.iter().map(|x| x.clip as i64));
+        let wstart = i64_bytes(self.windows.iter().map(|x| x.start as i64));
+        let wsplit = i64_bytes(self.windows.iter().map(|x| self.identities[x.identity].validation as i64));
+        let cstar = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..3).map(move |c| i.c_star[(r, c)] as f32))));
+        let feat = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..d).map(move |c| i.shape_feature[(r, c)] as f32))));
+        let mean = f32_bytes(self.mean.iter().copied());
+        let std = f32_bytes(self.std.iter().copied());
+        let ni = self.identities.len();
+        fn tv(dt: Dtype, shape: Vec<usize>, data: &[u8]) -> std::io::Result<TensorView<'_>> {
+            TensorView::new(dt, shape, data).map_err(|e| std::io::Error::other(e.to_string()))
+        }
+        let tensors = vec![
+            ("delta", tv(Dtype::F32, vec![w, t, k, 3], &delta)?),
+            ("window_identity", tv(Dtype::I64, vec![w], &wid)?),
+            ("window_action", tv(Dtype::I64, vec![w], &wact)?),
+            ("window_clip", tv(Dtype::I64, vec![w], &wclip)?),
+            ("window_start", tv(Dtype::I64, vec![w], &wstart)?),
+            ("window_split", tv(Dtype::I64, vec![w], &wsplit)?),
+            ("c_star", tv(Dtype::F32, vec![ni, k, 3], &cstar)?),
+            ("shape_feature", tv(Dtype::F32, vec![ni, k, d], &feat)?),
+            ("mean", tv(Dtype::F32, vec![k, 3], &mean)?),
+            ("std", tv(Dtype::F32, vec![k, 3], &std)?),
+        ];
+        let identities: Vec<serde_json::Value> = self
+            .identities
+            .iter()
+            .map(|i| serde_json::json!({"name": i.name, "source": i.source.display().to_string(), "vertices": i.vertices, "condition_number": i.condition_number, "symmetry_flip": i.symmetry_flip, "split": if i.validation { "validation" } else { "train" }}))
+            .collect();
+        let clips: Vec<serde_json::Value> = self.clips.iter().map(|c| serde_json::json!({"identity": c.identity, "clip": c.clip, "action": c.action, "frames": c.frames, "windows": c.windows, "rms_error": c.rms_error, "policy": c.policy})).collect();
+        let meta: std::collections::HashMap<String, String> = [
+            ("format", "spectralflow-dataset-1".to_string()),
+            ("k", k.to_string()),
+            ("frames", t.to_string()),
+            ("fps", self.fps.to_string()),
+            ("vocabulary", serde_json::to_string(&self.labels).unwrap()),
+            ("identities", serde_json::to_string(&identities).unwrap()),
+            ("clips", serde_json::to_string(&clips).unwrap()),
+            ("template_fingerprint", self.template_fingerprint.clone()),
+            ("features", self.features.clone()),
+            ("normalization", "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows".to_string()),
+        ]
+        .into_iter()
+        .map(|(a, b)| (a.to_string(), b))
+        .collect();
+        let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| std::io::Error::other(e.to_string()))?;
+        crate::util::write::write_atomic(path, |f| f.write_all(&bytes))
+    }
+}

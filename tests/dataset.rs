@@ -1,0 +1,122 @@
+//! The spectral dataset builder on the shared Quaternius Fox (skinned glTF, 12 clips) and the
+//! Sumner horse gallop (OBJ sequence): windows, ΔC, normalization, split, policies, the file.
+
+mod common;
+
+use std::process::Command;
+
+use spectralflow::align::{AlignOptions, Descriptor, Template};
+use spectralflow::data::actions::Vocabulary;
+use spectralflow::data::dataset::{build, BuildOptions, Dataset};
+use spectralflow::mesh::{template, Mesh, WeldOptions};
+
+use common::shared_data;
+
+fn build_shared(frames: usize) -> Option<Dataset> {
+    let data = shared_data()?;
+    let (v, f) = template::quadruped(0.04);
+    let opts = BuildOptions { frames, holdout: vec!["fox".into()], ..Default::default() };
+    let tpl = Template::build(Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1, &Descriptor::Wks, &AlignOptions::default()).unwrap();
+    let sources = [data.join("quaternius-animals/Fox.glb"), data.join("sumner-horse-gallop")];
+    Some(build(&sources, &tpl, &Descriptor::Wks, &Vocabulary::default(), &opts, &mut |_, _| {}).unwrap())
+}
+
+#[test]
+fn windows_offsets_normalization_and_split() {
+    let Some(ds) = build_shared(25) else { return };
+    let (k, t) = (ds.k, ds.frames);
+    assert_eq!(ds.identities.len(), 2);
+    let horse = ds.identities.iter().position(|i| i.name == "sumner-horse").expect("identity of the OBJ sequence");
+    let fox = ds.identities.iter().position(|i| i.name == "Fox").unwrap();
+    assert!(ds.identities[fox].validation && !ds.identities[horse].validation);
+    // Every clip labelled; every clip makes at least one window.
+    assert_eq!(ds.clips.len(), 13);
+    assert!(ds.clips.iter().all(|c| c.action.is_some() && c.windows >= 1), "{:?}", ds.clips);
+    // The gallop (48 frames, T = 25, stride 13): starts 0, 13 and 23.
+    let gallop: Vec<&_> = ds.windows.iter().filter(|w| w.identity == horse).collect();
+    assert_eq!(gallop.iter().map(|w| w.start).collect::<Vec<_>>(), vec![0, 13, 23]);
+    assert!(gallop.iter().all(|w| ds.labels[w.action] == "run" && w.delta.len() == t * k * 3));
+    // The OBJ sequence's rest is its first frame, so ΔC of frame 0 is zero.
+    let d0 = &gallop[0].delta[..k * 3];
+    assert!(d0.iter().all(|x| x.abs() < 1e-5), "ΔC_0 = {:?}", &d0[..6]);
+    // ... and windows overlap consistently: frame 13 of window 0 is frame 0 of window 1.
+    for j in 0..k * 3 {
+        assert_eq!(gallop[0].delta[13 * k * 3 + j], gallop[1].delta[j]);
+    }
+    // Reconstruction error of k = 32 in the aligned basis (template units).
+    assert!(ds.clips.iter().all(|c| c.rms_error > 0.0 && c.rms_error < 0.03), "{:?}", ds.clips.iter().map(|c| c.rms_error).collect::<Vec<_>>());
+    // Normalization over the training windows only (the horse's), recomputed here.
+    let mut mean = vec![0.0f64; k * 3];
+    let mut n = 0.0;
+    for w in &gallop {
+        for fr in w.delta.chunks(k * 3) {
+            for j in 0..k * 3 {
+                mean[j] += fr[j] as f64;
+            }
+            n += 1.0;
+        }
+    }
+    for j in 0..k * 3 {
+        assert!((mean[j] / n - ds.mean[j] as f64).abs() < 1e-5 * (1.0 + ds.mean[j].abs() as f64), "mean[{j}]");
+    }
+    assert!(ds.std.iter().all(|s| *s > 0.0 && s.is_finite()));
+}
+
+#[test]
+fn short_clips_are_looped_when_cyclic_and_resampled_otherwise() {
+    let Some(ds) = build_shared(90) else { return };
+    let k3 = ds.k * 3;
+    let mut seen = (false, false);
+    for (ci, c) in ds.clips.iter().enumerate() {
+        let w: Vec<&_> = ds.windows.iter().filter(|w| w.clip == ci).collect();
+        if c.frames >= 90 {
+            continue;
+        }
+        assert_eq!(w.len(), 1, "{}", c.clip);
+        let cyclic = ["idle", "walk", "run", "eat"].contains(&c.action.as_deref().unwrap());
+        assert_eq!(c.policy, if cyclic { "looped" } else { "resampled" }, "{}", c.clip);
+        let fr = |i: usize| &w[0].delta[i * k3..(i + 1) * k3];
+        if cyclic {
+            // Frame j repeats every period p ≤ F frames.
+            let p = (1..=c.frames).find(|&p| fr(p) == fr(0)).expect("a period");
+            assert!(p == c.frames || p == c.frames - 1, "{}: period {p} of {} frames", c.clip, c.frames);
+            seen.0 = true;
+        } else {
+            seen.1 = true;
+        }
+    }
+    assert!(seen.0 && seen.1, "both policies exercised");
+}
+
+#[test]
+fn cli_build_and_stats_agree() {
+    let Some(data) = shared_data() else { return };
+    let d = common::temp_dir("dataset-cli");
+    let out = d.join("ds.safetensors");
+    let bin = env!("CARGO_BIN_EXE_spectralflow");
+    let o = Command::new(bin)
+        .args(["dataset", "build", "--source", data.join("sumner-horse-gallop").to_str().unwrap(), "--out", out.to_str().unwrap(), "--features", "wks", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((b["identities"].as_u64(), b["windows"].as_u64()), (Some(1), Some(3)));
+    let o = Command::new(bin).args(["dataset", "stats", out.to_str().unwrap(), "--json"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(s["windows"], 3);
+    assert_eq!(s["windows_per_action"]["run"], 3);
+    assert_eq!(s["k"], "32");
+    // The tensors have the documented shapes.
+    let bytes = std::fs::read(&out).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("delta").unwrap().shape(), &[3, 25, 32, 3]);
+    assert_eq!(st.tensor("shape_feature").unwrap().shape(), &[1, 32, 20]);
+    // Bad inputs: a missing source, and stats of a file that is not a data set.
+    let o = Command::new(bin).args(["dataset", "build", "--source", d.join("nope.glb").to_str().unwrap(), "--out", d.join("x.safetensors").to_str().unwrap(), "--features", "wks"]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.glb"));
+    assert!(!d.join("x.safetensors").exists(), "no output on failure");
+    std::fs::write(d.join("junk.safetensors"), b"junk").unwrap();
+    let o = Command::new(bin).args(["dataset", "stats", d.join("junk.safetensors").to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("junk.safetensors"));
+}
