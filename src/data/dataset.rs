@@ -219,9 +219,16 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
             Mat::from_fn(moved.len(), 3, |i, j| moved[i][j])
         };
         let c_star = rec.coefficients(to_template(&mesh.vertices).as_ref()).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
-        let name = first.identity.clone();
+        // Identities are unique: a repeated file stem (two `Fox.glb` in different folders) is
+        // qualified by its folder.
+        let mut name = first.identity.clone();
+        if identities.iter().any(|i: &Identity| i.name == name) {
+            let parent = src.parent().and_then(|p| p.file_name()).map(|p| p.to_string_lossy().into_owned()).unwrap_or_default();
+            name = format!("{parent}/{name}");
+        }
         let lname = name.to_lowercase();
-        let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()));
+        let stem = first.identity.to_lowercase();
+        let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()) || stem.starts_with(&h.to_lowercase()));
         let id = identities.len();
         identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
         for seq in &seqs {
