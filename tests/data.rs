@@ -332,3 +332,53 @@ fn vocabulary_maps_known_names_and_a_mapping_file_overrides() {
     let e = Vocabulary::with_file(&p).unwrap_err().to_string();
     assert!(e.contains("map.txt:1") && e.contains("boogie"), "{e}");
 }
+
+/// Augmentation: identity factors change nothing; longer legs make a taller animal; more girth
+/// a wider one; a longer tail a longer one; draws are deterministic.
+#[test]
+fn skeleton_augmentation_scales_segments_and_girth() {
+    use spectralflow::data::gltf_anim::{Segment, SkeletonScale};
+    let Some(data) = shared_data() else { return };
+    let a = AnimatedGltf::open(&data.join("quaternius-animals/Fox.glb")).unwrap();
+    let extent = |p: &[[f64; 3]], d: usize| {
+        let (lo, hi) = p.iter().fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v[d]), hi.max(v[d])));
+        hi - lo
+    };
+    let same = a.augmented(&SkeletonScale::default());
+    assert!(same.bind_positions() == a.bind_positions(), "identity factors changed the bind pose");
+    assert!(same.positions_at(Some(3), 0.4) == a.positions_at(Some(3), 0.4), "identity factors changed a frame");
+    // Factors barely off 1 give a nearly identical animal (continuity), also through the
+    // attached IK feet.
+    let near = a.augmented(&SkeletonScale { leg: 1.0 + 1e-9, ..Default::default() });
+    let d = near.positions_at(Some(3), 0.4).iter().zip(a.positions_at(Some(3), 0.4)).map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+    let db = near.bind_positions().iter().zip(a.bind_positions()).map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+    eprintln!("legs ×(1 + 1e-9): bind pose moves {db:.2e}, frame moves {d:.2e}");
+    assert!(db < 1e-6, "bind pose moved {db}");
+    // In frames, an IK-driven foot now sits at its leg chain's end, which the rig's baked
+    // chain reaches only approximately: measured 0.075 on this 2.7-unit-tall fox.
+    assert!(d < 0.1, "a frame moved {d}");
+    let base = a.bind_positions();
+    // Legs on the Horse, whose legs are about half its height.
+    let horse = AnimatedGltf::open(&data.join("quaternius-animals/Horse.glb")).unwrap();
+    let hb = horse.bind_positions();
+    let legs = horse.augmented(&SkeletonScale { leg: 1.3, ..Default::default() }).bind_positions();
+    let (h0, h1) = (extent(&hb, 1), extent(&legs, 1));
+    assert!(h1 > 1.1 * h0, "height {h0} → {h1} with legs ×1.3");
+    assert!((extent(&legs, 0) / extent(&hb, 0) - 1.0).abs() < 0.1, "width changed with the legs");
+    let wide = a.augmented(&SkeletonScale { girth: 1.25, ..Default::default() }).bind_positions();
+    // The width spans the stance of the legs, not only girth: +9% measured for girth ×1.25.
+    assert!(extent(&wide, 0) > 1.05 * extent(&base, 0), "width {} → {}", extent(&base, 0), extent(&wide, 0));
+    let tail = a.augmented(&SkeletonScale { tail: 1.5, ..Default::default() }).bind_positions();
+    assert!(extent(&tail, 2) > 1.05 * extent(&base, 2), "length {} → {}", extent(&base, 2), extent(&tail, 2));
+    // Animated frames of an augmented skeleton stay finite and keep the topology.
+    let aug = a.augmented(&SkeletonScale::random(7, 1));
+    let f = aug.positions_at(Some(0), 0.5);
+    assert!(f.len() == base.len() && f.iter().flatten().all(|x| x.is_finite()));
+    assert_eq!(SkeletonScale::random(7, 1), SkeletonScale::random(7, 1));
+    assert_ne!(SkeletonScale::random(7, 1), SkeletonScale::random(7, 2));
+    assert_eq!(Segment::of("FrontUpperLeg.L"), Segment::Leg);
+    assert_eq!(Segment::of("BackLeg.R"), Segment::Leg);
+    assert_eq!(Segment::of("Tail3"), Segment::Tail);
+    assert_eq!(Segment::of("IKBackLeg.L"), Segment::Other);
+    assert_eq!(Segment::of("Torso2"), Segment::Spine);
+}

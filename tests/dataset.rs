@@ -120,3 +120,21 @@ fn cli_build_and_stats_agree() {
     let o = Command::new(bin).args(["dataset", "stats", d.join("junk.safetensors").to_str().unwrap()]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("junk.safetensors"));
 }
+
+#[test]
+fn augmented_identities_follow_their_species_split() {
+    let Some(data) = shared_data() else { return };
+    let (v, f) = template::quadruped(0.04);
+    let tpl = Template::build(Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1, &Descriptor::Wks, &AlignOptions::default()).unwrap();
+    let opts = BuildOptions { augment: 2, holdout: vec!["fox".into()], ..Default::default() };
+    let ds = build(&[data.join("quaternius-animals/Fox.glb"), data.join("sumner-horse-gallop")], &tpl, &Descriptor::Wks, &Vocabulary::default(), &opts, &mut |_, _| {}).unwrap();
+    let names: Vec<&str> = ds.identities.iter().map(|i| i.name.as_str()).collect();
+    assert_eq!(names, vec!["Fox", "Fox~aug1", "Fox~aug2", "sumner-horse"], "the OBJ sequence is not skinned: no augmentation");
+    assert!(ds.identities[..3].iter().all(|i| i.validation) && !ds.identities[3].validation);
+    // The augmented foxes are other shapes: their rest coefficients differ.
+    let d = (&ds.identities[0].c_star - &ds.identities[1].c_star).norm_max();
+    assert!(d > 1e-3, "augmented C* equals the original's ({d})");
+    let worst = ds.clips.iter().map(|c| (c.rms_error, c.identity.as_str(), c.clip.as_str())).fold((0.0, "", ""), |m, x| if x.0 > m.0 { x } else { m });
+    // Measured 0.046 at worst (an augmented fox; the whole shared set reaches 0.066).
+    assert!(worst.0 < 0.07, "worst reconstruction {worst:?}");
+}

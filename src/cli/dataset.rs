@@ -1,5 +1,6 @@
 //! `spectralflow dataset build --source PATH... --out FILE [--k 32] [--frames 25] [--fps F]
-//! [--features PATH.pth|wks] [--template MESH] [--holdout NAME,...] [--vocabulary FILE] [--json]`
+//! [--features PATH.pth|wks] [--template MESH] [--holdout NAME,...] [--augment N] [--seed S]
+//! [--vocabulary FILE] [--json]`
 //! and `spectralflow dataset stats FILE [--json]`.
 
 use std::collections::BTreeMap;
@@ -48,6 +49,12 @@ pub struct BuildArgs {
     /// Identities (file-stem prefixes, case-insensitive) held out for validation.
     #[arg(long, value_delimiter = ',')]
     pub holdout: Vec<String>,
+    /// Augmented identities per skinned glTF source (segment lengths and girth scaled at random).
+    #[arg(long, default_value_t = 0)]
+    pub augment: usize,
+    /// Seed of the augmentation.
+    #[arg(long, default_value_t = 0x5eed)]
+    pub seed: u64,
     /// A `pattern = label` file that overrides the clip-name rules.
     #[arg(long)]
     pub vocabulary: Option<PathBuf>,
@@ -88,7 +95,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         }
     };
     progress.stage(&format!("template {}", template_path.display()));
-    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
+    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), augment: a.augment, seed: a.seed, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
     let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
     let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
         progress.stage(msg);

@@ -26,7 +26,9 @@ use std::time::Instant;
 use faer::Mat;
 
 use super::actions::Vocabulary;
-use super::{anime, read_gltf_clips, read_obj_sequence, Sequence};
+use super::gltf_anim::{AnimatedGltf, SkeletonScale};
+use super::{anime, gltf_sequences, identity_of, read_obj_sequence, Sequence};
+use crate::mesh::load_raw;
 use crate::align::{align, AlignError, AlignOptions, Descriptor, Template};
 use crate::laplacian::{LaplacianOptions, Operators};
 use crate::mesh::{Mesh, MeshError, WeldOptions};
@@ -64,14 +66,18 @@ pub struct BuildOptions {
     /// the reconstruction near the projection (on the Fox and the Sumner horse, 0.014–0.019 rms
     /// against 0.033–0.052 with the mass-normalized term, which low-passes much harder).
     pub smoothness: SmoothnessTerm,
-    /// Identities (file stems, case-insensitive; a prefix matches) kept for validation.
+    /// Identities (file stems, case-insensitive; a prefix matches) kept for validation; their
+    /// augmented identities too.
     pub holdout: Vec<String>,
+    /// Augmented identities per skinned glTF source ([`SkeletonScale::random`]), and their seed.
+    pub augment: usize,
+    pub seed: u64,
     pub align: AlignOptions,
 }
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), align: AlignOptions::default() }
+        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), augment: 0, seed: 0x5eed, align: AlignOptions::default() }
     }
 }
 
@@ -159,9 +165,17 @@ pub fn fingerprint(mesh: &Mesh) -> String {
     format!("{h:016x}")
 }
 
-/// The sequences of one source path and its rest mesh path: (sequences, rest frame or `None`
-/// for "the file's static mesh").
-fn read_source(path: &Path, fps: f64) -> Result<Vec<(Vec<Sequence>, bool)>, DatasetError> {
+/// The rest pose of an identity's sequences.
+enum Rest {
+    /// The first frame of the first sequence.
+    FirstFrame,
+    /// File-order positions (a glTF bind pose, possibly of an augmented skeleton).
+    Positions(Vec<[f64; 3]>),
+}
+
+/// The identities of one source path: each its sequences and rest pose. A skinned glTF gives
+/// `augment` more identities, `<stem>~aug<i>`, with randomly scaled skeletons.
+fn read_source(path: &Path, fps: f64, augment: usize, seed: u64) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
     let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
     if path.is_dir() {
         // A folder of frames is one OBJ sequence; a folder of animation files is expanded.
@@ -175,17 +189,27 @@ fn read_source(path: &Path, fps: f64) -> Result<Vec<(Vec<Sequence>, bool)>, Data
             anims.sort();
             let mut out = Vec::new();
             for a in anims {
-                out.extend(read_source(&a, fps)?);
+                out.extend(read_source(&a, fps, augment, seed)?);
             }
             return Ok(out);
         }
-        return Ok(vec![(vec![read_obj_sequence(path, fps)?], false)]);
+        return Ok(vec![(vec![read_obj_sequence(path, fps)?], Rest::FirstFrame)]);
     }
     if name.ends_with(".glb") || name.ends_with(".gltf") {
-        return Ok(vec![(read_gltf_clips(path, fps)?, true)]);
+        let anim = AnimatedGltf::open(path)?;
+        let topology = load_raw(path)?;
+        let stem = identity_of(path);
+        let mut out = vec![(gltf_sequences(&anim, &topology, &stem, fps)?, Rest::Positions(anim.bind_positions()))];
+        if anim.is_skinned() {
+            for i in 1..=augment {
+                let a = anim.augmented(&SkeletonScale::random(seed, i as u64));
+                out.push((gltf_sequences(&a, &topology, &format!("{stem}~aug{i}"), fps)?, Rest::Positions(a.bind_positions())));
+            }
+        }
+        return Ok(out);
     }
     if name.ends_with(".anime") {
-        return Ok(vec![(vec![anime::read(path, fps)?], false)]);
+        return Ok(vec![(vec![anime::read(path, fps)?], Rest::FirstFrame)]);
     }
     Err(DatasetError::Source { path: path.to_path_buf(), what: "expected an animated .glb/.gltf, an .anime file, or a folder of OBJ frames or of such files".into() })
 }
@@ -197,18 +221,26 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
     let stride = if opts.stride > 0 { opts.stride } else { tt.div_ceil(2) };
     let mut groups = Vec::new();
     for s in sources {
-        groups.extend(read_source(s, opts.fps)?);
+        groups.extend(read_source(s, opts.fps, opts.augment, opts.seed)?);
     }
     let mut identities = Vec::new();
     let mut clips = Vec::new();
     let mut windows = Vec::new();
     let ngroups = groups.len();
-    for (gi, (seqs, static_rest)) in groups.into_iter().enumerate() {
+    for (gi, (seqs, rest)) in groups.into_iter().enumerate() {
         let first = &seqs[0];
         progress(&format!("{} ({} clips)", first.identity, seqs.len()), gi as f64 / ngroups as f64);
         let src = first.source.clone();
         // Rest mesh: the file's static mesh (glTF bind pose) or the first frame.
-        let mesh = if static_rest { Mesh::load(&src, &WeldOptions::default())?.1 } else { Mesh::from_raw(&first.frame_mesh(0), &WeldOptions::default())? };
+        let rest_raw = match rest {
+            Rest::FirstFrame => first.frame_mesh(0),
+            Rest::Positions(p) => {
+                let mut m = first.topology.clone();
+                m.positions = p;
+                m
+            }
+        };
+        let mesh = Mesh::from_raw(&rest_raw, &WeldOptions::default())?;
         let ops = Operators::build(&mesh, &LaplacianOptions::default());
         let eo = EigenOptions { k, start: Some(smooth_start(&mesh.vertices, 4)), ..Default::default() };
         let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| DatasetError::Spectrum { path: src.clone(), source })?;

@@ -83,6 +83,12 @@ pub struct AnimatedGltf {
     /// The same as matrices (as the static reader builds them), for nodes no channel moves.
     rest_matrix: Vec<DMat4>,
     parent: Vec<Option<usize>>,
+    names: Vec<String>,
+    /// Factor on each node's translation (bone length from its parent), 1 unless augmented.
+    bone_scale: Vec<f64>,
+    /// Augmented skeletons only: a weighted joint that hangs outside the deforming hierarchy (an
+    /// IK-driven foot) follows a joint of it rigidly: `World(j) = World(target) · offset`.
+    attach: Vec<Option<(usize, DMat4)>>,
     default_weights: Vec<Vec<f64>>,
     prims: Vec<Prim>,
     skins: Vec<Skin>,
@@ -115,6 +121,7 @@ impl AnimatedGltf {
         let mut rest = Vec::with_capacity(nn);
         let mut rest_matrix = Vec::with_capacity(nn);
         let mut parent = vec![None; nn];
+        let names: Vec<String> = doc.nodes().map(|n| n.name().unwrap_or("").to_string()).collect();
         let mut default_weights = vec![Vec::new(); nn];
         for n in doc.nodes() {
             let (t, r, s) = n.transform().decomposed();
@@ -250,7 +257,7 @@ impl AnimatedGltf {
             }
             clips.push(Clip { name: a.name().map(str::to_string).unwrap_or_else(|| format!("animation{}", a.index())), channels });
         }
-        Ok(AnimatedGltf { path: path.to_path_buf(), rest, rest_matrix, parent, default_weights, prims, skins, clips, vertex_count })
+        Ok(AnimatedGltf { path: path.to_path_buf(), rest, rest_matrix, parent, names, bone_scale: vec![1.0; nn], attach: vec![None; nn], default_weights, prims, skins, clips, vertex_count })
     }
 
     /// The file's clips.
@@ -264,6 +271,11 @@ impl AnimatedGltf {
                 ClipInfo { index: i, name: c.name.clone(), start, end, channels: c.channels.len() }
             })
             .collect()
+    }
+
+    /// Whether any primitive is skinned.
+    pub fn is_skinned(&self) -> bool {
+        self.prims.iter().any(|p| p.skin.is_some())
     }
 
     /// Vertices in file order (the static reader's count).
@@ -292,21 +304,26 @@ impl AnimatedGltf {
         let local: Vec<DMat4> = (0..n)
             .map(|i| {
                 let (t, r, s) = trs[i];
-                if moved[i] { DMat4::from_scale_rotation_translation(s, r, t) } else { self.rest_matrix[i] }
+                if moved[i] || self.bone_scale[i] != 1.0 { DMat4::from_scale_rotation_translation(s, r, t * self.bone_scale[i]) } else { self.rest_matrix[i] }
             })
             .collect();
-        fn resolve(i: usize, local: &[DMat4], parent: &[Option<usize>], world: &mut [Option<DMat4>]) -> DMat4 {
+        fn resolve(i: usize, local: &[DMat4], parent: &[Option<usize>], attach: &[Option<(usize, DMat4)>], world: &mut [Option<DMat4>]) -> DMat4 {
             if let Some(m) = world[i] {
                 return m;
             }
-            let m = match parent[i] {
-                Some(p) => resolve(p, local, parent, world) * local[i],
+            let mut m = match parent[i] {
+                Some(p) => resolve(p, local, parent, attach, world) * local[i],
                 None => local[i],
             };
+            // An attached joint keeps its own animated orientation and takes its position from
+            // the joint it is attached to.
+            if let Some((t, off)) = attach[i] {
+                m.w_axis = (resolve(t, local, parent, attach, world) * off).w_axis;
+            }
             world[i] = Some(m);
             m
         }
-        let world = (0..n).map(|i| resolve(i, &local, &self.parent, &mut world)).collect();
+        let world = (0..n).map(|i| resolve(i, &local, &self.parent, &self.attach, &mut world)).collect();
         Pose { world, weights }
     }
 
@@ -320,8 +337,142 @@ impl AnimatedGltf {
     /// node) · IBM⁻¹`): the mesh as stored, under its node's world transform.
     pub fn bind_positions(&self) -> Vec<[f64; 3]> {
         let pose = self.pose(None, 0.0);
-        // Through the skinning path: every joint matrix World(joint) · IBM is World(mesh node).
-        self.skin_pose(&pose, |node, _, _| pose.world[node])
+        if self.bone_scale.iter().all(|&b| b == 1.0) {
+            // Through the skinning path: every joint matrix World(joint) · IBM is World(mesh node).
+            return self.skin_pose(&pose, |node, _, _| pose.world[node]);
+        }
+        // A scaled skeleton: the bind skeleton World_bind(j) = World(mesh node) · IBM_j⁻¹ with
+        // each bone's translation (relative to its parent joint) scaled, composed top-down;
+        // attached joints follow their target.
+        self.skin_pose(&pose, |node, skin, j| {
+            let sk = &self.skins[skin];
+            let bind = |jj: usize| pose.world[node] * sk.ibm[jj].inverse();
+            fn scaled(a: &AnimatedGltf, sk: &Skin, bind: &dyn Fn(usize) -> DMat4, j: usize, depth: usize) -> DMat4 {
+                let nj = sk.joints[j];
+                let slot = |n: usize| sk.joints.iter().position(|&x| x == n);
+                if depth > sk.joints.len() {
+                    return bind(j);
+                }
+                if let Some((t, off)) = a.attach[nj] {
+                    if let Some(ts) = slot(t) {
+                        let mut m = bind(j);
+                        m.w_axis = (scaled(a, sk, bind, ts, depth + 1) * off).w_axis;
+                        return m;
+                    }
+                }
+                match a.parent[nj].and_then(slot) {
+                    Some(p) => {
+                        let mut local = bind(p).inverse() * bind(j);
+                        local.w_axis = (local.w_axis.truncate() * a.bone_scale[nj]).extend(1.0);
+                        scaled(a, sk, bind, p, depth + 1) * local
+                    }
+                    None => bind(j),
+                }
+            }
+            scaled(self, sk, &bind, j, 0) * sk.ibm[j]
+        })
+    }
+
+    /// A new identity: this skeleton with its segments scaled (bone lengths of legs, neck,
+    /// spine, tail and head by their factors; joints classified by name, see [`Segment`]) and
+    /// the skinned geometry's girth scaled about each vertex's dominant bone.
+    /// Identity factors return the skeleton unchanged. Otherwise, weighted joints outside the
+    /// deforming hierarchy (IK-driven feet) keep their own animated orientation but take their
+    /// position from the nearest joint of the hierarchy, so longer legs carry them.
+    pub fn augmented(&self, s: &SkeletonScale) -> AnimatedGltf {
+        let mut a = self.clone();
+        if *s == SkeletonScale::default() {
+            return a;
+        }
+        for (i, p) in self.parent.iter().enumerate() {
+            if let Some(p) = p {
+                let is_joint = self.skins.iter().any(|sk| sk.joints.contains(p) && sk.joints.contains(&i));
+                if is_joint {
+                    a.bone_scale[i] = s.factor(Segment::of(&self.names[*p]));
+                }
+            }
+        }
+        // Weighted joints outside the deforming hierarchy (Quaternius feet hang on IK controls
+        // under the armature root) follow the nearest joint of the main tree rigidly, their
+        // offset scaled like that joint's segment, so longer legs carry the hooves down.
+        let mut weighted = vec![false; self.parent.len()];
+        for p in &self.prims {
+            if let Some(si) = p.skin {
+                for inf in &p.influences {
+                    for &(j, _) in inf {
+                        weighted[self.skins[si].joints[j as usize]] = true;
+                    }
+                }
+            }
+        }
+        for sk in &self.skins {
+            let in_skin = |n: usize| sk.joints.contains(&n);
+            let has_weighted_ancestor = |mut n: usize| {
+                while let Some(p) = self.parent[n].filter(|&p| in_skin(p)) {
+                    if weighted[p] {
+                        return true;
+                    }
+                    n = p;
+                }
+                false
+            };
+            let roots: Vec<usize> = sk.joints.iter().copied().filter(|&n| weighted[n] && !has_weighted_ancestor(n)).collect();
+            if roots.len() < 2 {
+                continue;
+            }
+            let descendants = |r: usize| sk.joints.iter().filter(|&&n| weighted[n] && { let mut m = n; let mut hit = m == r; while let Some(p) = self.parent[m] { if p == r { hit = true; } m = p; } hit }).count();
+            let main = *roots.iter().max_by_key(|&&r| descendants(r)).unwrap();
+            let slot = |n: usize| sk.joints.iter().position(|&x| x == n).unwrap();
+            let bind_pos = |n: usize| sk.ibm[slot(n)].inverse().transform_point3(DVec3::ZERO);
+            let main_tree: Vec<usize> = sk.joints.iter().copied().filter(|&n| weighted[n] && { let mut m = n; let mut hit = m == main; while let Some(p) = self.parent[m] { if p == main { hit = true; } m = p; } hit }).collect();
+            for &d in roots.iter().filter(|&&r| r != main) {
+                let target = *main_tree.iter().min_by(|&&x, &&y| (bind_pos(x) - bind_pos(d)).length().total_cmp(&(bind_pos(y) - bind_pos(d)).length())).unwrap();
+                let mut off = sk.ibm[slot(target)] * sk.ibm[slot(d)].inverse();
+                off.w_axis = (off.w_axis.truncate() * s.factor(Segment::of(&self.names[target]))).extend(1.0);
+                a.attach[d] = Some((target, off));
+            }
+        }
+        // In bind (mesh) space, before skinning, so every frame agrees: girth about each
+        // vertex's dominant bone, and the length of terminal bones (a lower leg, a tail tip:
+        // no child joint whose translation could carry it) along their parent → joint axis.
+        for prim in &mut a.prims {
+            let Some(si) = prim.skin else { continue };
+            let sk = &self.skins[si];
+            let pos: Vec<DVec3> = sk.ibm.iter().map(|m| m.inverse().transform_point3(DVec3::ZERO)).collect();
+            let child: Vec<Option<usize>> = (0..sk.joints.len()).map(|j| (0..sk.joints.len()).find(|&c| self.parent[sk.joints[c]] == Some(sk.joints[j]))).collect();
+            let parent: Vec<Option<usize>> = (0..sk.joints.len()).map(|j| self.parent[sk.joints[j]].and_then(|p| sk.joints.iter().position(|&x| x == p))).collect();
+            for (v, inf) in prim.base.iter_mut().zip(&prim.influences) {
+                let Some(&(j, _)) = inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { continue };
+                let j = j as usize;
+                let seg = Segment::of(&self.names[sk.joints[j]]);
+                let a0 = pos[j];
+                if child[j].is_none() && s.factor(seg) != 1.0 {
+                    if let Some(p) = parent[j] {
+                        let u = (a0 - pos[p]).normalize_or_zero();
+                        *v += u * ((*v - a0).dot(u) * (s.factor(seg) - 1.0));
+                    }
+                }
+                if s.girth != 1.0 && seg != Segment::Head {
+                    let c = match child[j] {
+                        Some(cj) => {
+                            let d = pos[cj] - a0;
+                            let t = if d.length_squared() > 0.0 { ((*v - a0).dot(d) / d.length_squared()).clamp(0.0, 1.0) } else { 0.0 };
+                            a0 + d * t
+                        }
+                        None => a0,
+                    };
+                    // Radial part only: keep the component along the bone.
+                    let axis = match child[j] {
+                        Some(cj) => (pos[cj] - a0).normalize_or_zero(),
+                        None => parent[j].map(|p| (a0 - pos[p]).normalize_or_zero()).unwrap_or(DVec3::ZERO),
+                    };
+                    let r = *v - c;
+                    let radial = r - axis * r.dot(axis);
+                    *v += radial * (s.girth - 1.0);
+                }
+            }
+        }
+        a
     }
 
     fn morphed(&self, p: &Prim, pose: &Pose) -> Vec<DVec3> {
@@ -460,5 +611,79 @@ impl std::ops::Add for DQuatV {
     type Output = DQuatV;
     fn add(self, o: DQuatV) -> DQuatV {
         DQuatV(DQuat::from_vec4(glam::DVec4::from(self.0) + glam::DVec4::from(o.0)))
+    }
+}
+
+/// Body segments of a skeleton, from joint names (case-insensitive, first match): `leg`,
+/// `foot`, `arm`, `hand`, `hoof`, `paw` → legs; `tail`; `neck`; `head`, `ear`, `jaw`; `spine`,
+/// `torso`, `back`, `hip`, `chest`, `pelvis`, `body` → spine; anything else (shoulders, IK and
+/// pole targets, roots) keeps its bones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Segment {
+    Leg,
+    Tail,
+    Neck,
+    Head,
+    Spine,
+    Other,
+}
+
+impl Segment {
+    pub fn of(name: &str) -> Segment {
+        let n = name.to_lowercase();
+        let has = |w: &[&str]| w.iter().any(|x| n.contains(x));
+        if has(&["pole", "ik", "target"]) {
+            Segment::Other
+        } else if has(&["leg", "foot", "arm", "hand", "hoof", "paw"]) {
+            Segment::Leg
+        } else if has(&["tail"]) {
+            Segment::Tail
+        } else if has(&["neck"]) {
+            Segment::Neck
+        } else if has(&["head", "ear", "jaw"]) {
+            Segment::Head
+        } else if has(&["spine", "torso", "back", "hip", "chest", "pelvis", "body"]) {
+            Segment::Spine
+        } else {
+            Segment::Other
+        }
+    }
+}
+
+/// Segment length factors and girth for [`AnimatedGltf::augmented`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkeletonScale {
+    pub leg: f64,
+    pub neck: f64,
+    pub spine: f64,
+    pub tail: f64,
+    pub head: f64,
+    pub girth: f64,
+}
+
+impl Default for SkeletonScale {
+    fn default() -> Self {
+        Self { leg: 1.0, neck: 1.0, spine: 1.0, tail: 1.0, head: 1.0, girth: 1.0 }
+    }
+}
+
+impl SkeletonScale {
+    fn factor(&self, s: Segment) -> f64 {
+        match s {
+            Segment::Leg => self.leg,
+            Segment::Neck => self.neck,
+            Segment::Spine => self.spine,
+            Segment::Tail => self.tail,
+            Segment::Head => self.head,
+            Segment::Other => 1.0,
+        }
+    }
+
+    /// A seeded random draw: legs 0.8–1.25, neck 0.8–1.3, spine 0.85–1.2, tail 0.6–1.5, head
+    /// 0.85–1.2, girth 0.85–1.2 (uniform), the `index`-th draw of `seed`.
+    pub fn random(seed: u64, index: u64) -> SkeletonScale {
+        let g = crate::util::rng::SplitMix64::new(seed ^ 0xa076_1d64_78bd_642f);
+        let u = |k: u64, lo: f64, hi: f64| lo + (hi - lo) * 0.5 * (g.uniform_pm1(index * 8 + k) + 1.0);
+        SkeletonScale { leg: u(0, 0.8, 1.25), neck: u(1, 0.8, 1.3), spine: u(2, 0.85, 1.2), tail: u(3, 0.6, 1.5), head: u(4, 0.85, 1.2), girth: u(5, 0.85, 1.2) }
     }
 }

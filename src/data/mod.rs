@@ -55,6 +55,13 @@ pub fn identity_of(path: &Path) -> String {
 pub fn read_gltf_clips(path: &Path, fps: f64) -> Result<Vec<Sequence>, MeshError> {
     let anim = gltf_anim::AnimatedGltf::open(path)?;
     let topology = load_raw(path)?;
+    gltf_sequences(&anim, &topology, &identity_of(path), fps)
+}
+
+/// The clips of an (possibly augmented) animated glTF as sequences on `topology` (the file's
+/// static mesh: same vertex order).
+pub fn gltf_sequences(anim: &gltf_anim::AnimatedGltf, topology: &RawMesh, identity: &str, fps: f64) -> Result<Vec<Sequence>, MeshError> {
+    let path = &anim.path;
     if topology.positions.len() != anim.vertex_count() {
         return Err(MeshError::format(path, "primitives", format!("the animated reader and the static reader to agree on the vertex count ({} vs {})", anim.vertex_count(), topology.positions.len())));
     }
@@ -62,13 +69,12 @@ pub fn read_gltf_clips(path: &Path, fps: f64) -> Result<Vec<Sequence>, MeshError
     if clips.is_empty() {
         return Err(MeshError::format(path, "animations", "at least one animation clip"));
     }
-    let identity = identity_of(path);
     let mut out = Vec::with_capacity(clips.len());
     for c in &clips {
         let frames = anim.sample(c.index, fps)?;
         let mut topo = topology.clone();
         topo.positions = frames[0].clone();
-        out.push(Sequence { source: path.to_path_buf(), identity: identity.clone(), clip: c.name.clone(), fps, topology: topo, frames });
+        out.push(Sequence { source: path.to_path_buf(), identity: identity.to_string(), clip: c.name.clone(), fps, topology: topo, frames });
     }
     Ok(out)
 }

@@ -5,20 +5,29 @@ use std::path::PathBuf;
 
 use faer::Mat;
 
-/// `../shared/data` (or `$SPECTRALFLOW_DATA`). `None` — with a message — when absent, except in
-/// CI (`CI=true`), where its absence fails the test: CI always has it.
-pub fn shared_data() -> Option<PathBuf> {
-    let p = std::env::var("SPECTRALFLOW_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
-    if p.join("SOURCES.md").exists() {
+/// A shared folder from `$var` (default `../shared/<default>` beside the checkout), if it holds
+/// `marker`. `None` — with a message — when absent, except in CI (`CI=true`), where its absence
+/// fails the test: CI always has it.
+fn shared_folder(var: &str, default: &str, marker: &str) -> Option<PathBuf> {
+    let p = std::env::var(var).map(PathBuf::from).unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared").join(default));
+    if p.join(marker).exists() {
         return Some(p);
     }
     if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("CI=true but the shared data set is missing at {} (set SPECTRALFLOW_DATA)", p.display());
+        panic!("CI=true but {} is missing (set {var})", p.join(marker).display());
     }
-    eprintln!("skipping: shared data not found at {} (set SPECTRALFLOW_DATA to run this test)", p.display());
+    eprintln!("skipping: {} not found (set {var} to run this test)", p.join(marker).display());
     None
+}
+
+/// `../shared/data` (or `$SPECTRALFLOW_DATA`), with the skip / CI rule of [`shared_folder`].
+pub fn shared_data() -> Option<PathBuf> {
+    shared_folder("SPECTRALFLOW_DATA", "data", "SOURCES.md")
+}
+
+/// `../shared/models` (or `$SPECTRALFLOW_MODELS`), likewise.
+pub fn shared_models() -> Option<PathBuf> {
+    shared_folder("SPECTRALFLOW_MODELS", "models", "ulrssm/SPEC.md")
 }
 
 /// A fresh temporary directory for one test.
@@ -68,21 +77,6 @@ pub fn obj_text(v: &[[f64; 3]], f: &[[u32; 3]]) -> String {
         s.push_str(&format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1));
     }
     s
-}
-
-/// `../shared/models` (or `$SPECTRALFLOW_MODELS`), with the same skip / CI rule as [`shared_data`].
-pub fn shared_models() -> Option<PathBuf> {
-    let p = std::env::var("SPECTRALFLOW_MODELS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models"));
-    if p.join("ulrssm/SPEC.md").exists() {
-        return Some(p);
-    }
-    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("CI=true but the shared models are missing at {} (set SPECTRALFLOW_MODELS)", p.display());
-    }
-    eprintln!("skipping: shared models not found at {} (set SPECTRALFLOW_MODELS to run this test)", p.display());
-    None
 }
 
 /// One tensor of a golden safetensors file, as f64 (F32 and I32 only).
