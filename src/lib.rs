@@ -6,10 +6,12 @@
 //!
 //! | stage | module |
 //! |---|---|
-//! | mesh input, welding, normalization, OBJ output | [`mesh`] |
+//! | mesh input, welding, normalization, the procedural template, OBJ output | [`mesh`] |
 //! | cotangent Laplacian `L` and lumped mass `M` | [`laplacian`] |
 //! | the k lowest eigenpairs of `L φ = λ M φ` | [`spectrum`] |
 //! | regularized spectral reconstruction (paper Eq. 3–5) | [`reconstruct`] |
+//! | basis alignment to the template: ULRSSM features, functional maps, T, S, f (§3.1) | [`align`] |
+//! | 4D data: animated glTF, OBJ sequences, `.anime`, actions, the dataset builder | [`data`] |
 //! | GPU engine: context, kernels (`shaders/`) | [`gpu`] |
 //! | the command-line tool | [`cli`] |
 //!

@@ -10,7 +10,7 @@ use std::process::Command;
 
 use faer::Mat;
 use spectralflow::align::features::ulrssm::UlrssmNet;
-use spectralflow::align::orient::{fit_similarity, mirror_symmetry, resolve_mirror};
+use spectralflow::align::orient::{fit_similarity, fit_similarity_robust, mirror_symmetry, resolve_mirror};
 use spectralflow::align::{self, fmap, geodesic, AlignOptions, Descriptor, Template};
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::{shapes, Mesh, WeldOptions};
@@ -158,6 +158,33 @@ fn similarity_fit_recovers_a_known_transform() {
     let back = fit.inverse();
     let p = back.apply(y[5]);
     assert!((0..3).all(|d| (p[d] - v[5][d]).abs() < 1e-12));
+}
+
+/// A map that is 30% wrong: Umeyama's scale collapses, the robust fit keeps rotation and scale.
+#[test]
+fn robust_similarity_survives_a_partly_wrong_map() {
+    let (v, _) = lumpy_blob(3);
+    let r = glam::DMat3::from_axis_angle(glam::DVec3::new(0.2, 1.0, -0.3).normalize(), 0.7);
+    let (s, t) = (1.3, glam::DVec3::new(0.5, 0.1, -0.2));
+    let g = SplitMix64::new(3);
+    let n = v.len();
+    let y: Vec<[f64; 3]> = (0..n)
+        .map(|i| {
+            // 30% of the pairs point at a random other vertex.
+            let src = if g.at(i as u64) % 10 < 3 { (g.at(1_000_000 + i as u64) % n as u64) as usize } else { i };
+            (s * (r * glam::DVec3::from(v[src])) + t).to_array()
+        })
+        .collect();
+    let w = vec![1.0; n];
+    let plain = fit_similarity(&v, &y, &w);
+    let robust = fit_similarity_robust(&v, &y, &w);
+    assert!(plain.scale < 0.9 * s, "the plain fit was expected to shrink: {}", plain.scale);
+    assert!((robust.scale - s).abs() < 0.02 * s, "robust scale {} vs {s}", robust.scale);
+    for i in 0..3 {
+        for j in 0..3 {
+            assert!((robust.rotation[i][j] - r.col(j)[i]).abs() < 0.01, "rotation[{i}][{j}]");
+        }
+    }
 }
 
 #[test]

@@ -16,7 +16,8 @@
 //!    descriptors cannot tell the two apart; the extrinsic geometry can.
 //! 4. **ZoomOut** on the feature operators' eigenbases (30 → 100 by 5), the refined point map.
 //! 5. **Orientation**: the mass-weighted similarity (rotation, scale, translation) from the
-//!    input's normalized frame to the template's, fitted on the refined map.
+//!    input's normalized frame to the template's, fitted on the refined map robustly
+//!    ([`orient::fit_similarity_robust`]: trimmed, scale from the inliers' radii).
 //! 6. **`T`** on the pipeline's k-dimensional bases ([`crate::spectrum`]). We read the paper's
 //!    functional map as the one that carries template functions to the input,
 //!    `T = φ⁺ Π φ_ref` (k × k, `φ⁺ = φᵀM`), with `Π` (n × n_ref) row-stochastic: each input
@@ -50,7 +51,7 @@ use crate::spectrum::{eigenbasis, EigenOptions, Eigenbasis, SpectrumError};
 use features::ulrssm::UlrssmNet;
 use features::wks::wks;
 use features::{FeatureError, FeatureGeometry};
-use orient::{fit_similarity, mirror_symmetry, resolve_mirror, Mirror, Similarity};
+use orient::{fit_similarity_robust, mirror_symmetry, resolve_mirror, Mirror, Similarity};
 
 /// Where the correspondences come from.
 #[derive(Clone, Debug)]
@@ -271,10 +272,6 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     };
 
     // 3. Mirror ambiguity, decided on the initial map.
-    let fit = |map: &[u32]| {
-        let dst: Vec<[f64; 3]> = map.iter().map(|&j| template.mesh.vertices[j as usize]).collect();
-        fit_similarity(&mesh.vertices, &dst, &ops.mass)
-    };
     let (mut map, symmetry_flip) = if opts.resolve_symmetry {
         resolve_mirror(&mesh.vertices, &ops.mass, init, &template.mesh.vertices, &template.mirror)
     } else {
@@ -286,8 +283,11 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
         map = fmap::zoomout(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget);
     }
 
-    // 5. Orientation.
-    let orientation = fit(&map);
+    // 5. Orientation, robust to the map's wrong part.
+    let orientation = {
+        let dst: Vec<[f64; 3]> = map.iter().map(|&j| template.mesh.vertices[j as usize]).collect();
+        fit_similarity_robust(&mesh.vertices, &dst, &ops.mass)
+    };
 
     // 6. T on the pipeline's k-bases.
     let (phi, phi_ref) = (basis.vectors.subcols(0, k), template.basis.vectors.subcols(0, k));

@@ -75,6 +75,51 @@ pub fn fit_similarity(x: &[[f64; 3]], y: &[[f64; 3]], w: &[f64]) -> Similarity {
     sim
 }
 
+/// A similarity fit that a partly wrong map cannot drag: Umeyama's fit re-run on the pairs whose
+/// residual is at most twice the weighted median (five rounds), and the scale taken as the ratio
+/// of the inliers' RMS radii about their centroids instead of Umeyama's `tr(DS)/σ²ₓ`, which
+/// shrinks toward 0 as the correspondences get noisier (a map that is 30% wrong gave 0.25 for a
+/// same-size animal). `rms` is over all pairs.
+pub fn fit_similarity_robust(x: &[[f64; 3]], y: &[[f64; 3]], w: &[f64]) -> Similarity {
+    let mut wk = w.to_vec();
+    let mut fit = fit_similarity(x, y, &wk);
+    let resid = |f: &Similarity, i: usize| {
+        let p = f.apply(x[i]);
+        (0..3).map(|d| (p[d] - y[i][d]).powi(2)).sum::<f64>().sqrt()
+    };
+    for _ in 0..5 {
+        let mut r: Vec<(f64, f64)> = (0..x.len()).map(|i| (resid(&fit, i), w[i])).collect();
+        r.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let half = r.iter().map(|e| e.1).sum::<f64>() / 2.0;
+        let mut acc = 0.0;
+        let median = r.iter().find(|e| {
+            acc += e.1;
+            acc >= half
+        });
+        let cut = 2.0 * median.map_or(0.0, |e| e.0);
+        for i in 0..x.len() {
+            wk[i] = if resid(&fit, i) <= cut { w[i] } else { 0.0 };
+        }
+        fit = fit_similarity(x, y, &wk);
+    }
+    let wsum: f64 = wk.iter().sum::<f64>().max(1e-300);
+    let centroid = |p: &[[f64; 3]]| -> [f64; 3] { std::array::from_fn(|d| p.iter().zip(&wk).map(|(v, m)| v[d] * m).sum::<f64>() / wsum) };
+    let (cx, cy) = (centroid(x), centroid(y));
+    let spread = |p: &[[f64; 3]], c: [f64; 3]| (p.iter().zip(&wk).map(|(v, m)| m * (0..3).map(|d| (v[d] - c[d]).powi(2)).sum::<f64>()).sum::<f64>() / wsum).sqrt();
+    let (sx, sy) = (spread(x, cx), spread(y, cy));
+    if sx > 0.0 {
+        fit.scale = sy / sx;
+        let r = fit.rotation;
+        fit.translation = std::array::from_fn(|i| cy[i] - fit.scale * (r[i][0] * cx[0] + r[i][1] * cx[1] + r[i][2] * cx[2]));
+    }
+    let mut e = 0.0;
+    for i in 0..x.len() {
+        e += w[i] * resid(&fit, i).powi(2);
+    }
+    fit.rms = (e / w.iter().sum::<f64>().max(1e-300)).sqrt();
+    fit
+}
+
 /// A shape's best mirror plane among the three principal planes through its area centroid,
 /// with the map sending every vertex to the vertex nearest its reflection.
 #[derive(Clone, Debug)]
