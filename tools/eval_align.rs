@@ -20,7 +20,7 @@ use spectralflow::align::features::ulrssm::UlrssmNet;
 use spectralflow::align::{self, geodesic, AlignOptions, Alignment, Descriptor, Template};
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::{shapes, Mesh, WeldOptions};
-use spectralflow::spectrum::{eigenbasis, smooth_start, EigenOptions, Eigenbasis};
+use spectralflow::spectrum::{eigenbasis, EigenOptions, Eigenbasis};
 
 #[derive(Parser)]
 struct Args {
@@ -48,7 +48,7 @@ fn load(p: &Path) -> Mesh {
 
 fn basis_of(m: &Mesh) -> (Operators, Eigenbasis) {
     let ops = Operators::build(m, &LaplacianOptions::default());
-    let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { start: Some(smooth_start(&m.vertices, 4)), ..Default::default() }).unwrap();
+    let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::smooth(32, &m.vertices)).unwrap();
     (ops, b)
 }
 

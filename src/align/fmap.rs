@@ -32,6 +32,7 @@ pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize
     // winner re-checked in f64 among the candidates within f32 rounding of the best.
     let base32 = Mat::<f32>::from_fn(nb, base.ncols(), |i, j| base[(i, j)] as f32);
     let bn: Vec<f32> = (0..nb).map(|j| (0..base.ncols()).map(|c| base32[(j, c)] * base32[(j, c)]).sum()).collect();
+    let bn_max = bn.iter().cloned().fold(0.0, f32::max);
     let rows = block_rows(nb, 2 * budget).min(query.nrows().max(1));
     let mut out = vec![0u32; query.nrows()];
     // Scores stored base × query (column-major), so each query's scores are contiguous.
@@ -55,7 +56,7 @@ pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize
                 }
             }
             // f32 rounding of ‖q − b‖² is about 1e-6 · (‖q‖² + ‖b‖²): re-rank those in f64.
-            let slack = 4e-6 * (qn + bn.iter().cloned().fold(0.0, f32::max)) + 1e-30;
+            let slack = 4e-6 * (qn + bn_max) + 1e-30;
             let mut exact = (f64::INFINITY, 0u32);
             for j in 0..nb {
                 if bn[j] - 2.0 * col[j] <= best + slack {
@@ -136,7 +137,7 @@ pub fn soft_fmap(
         let mut pb = p.as_mut().subcols_mut(0, r);
         matmul(pb.as_mut(), Accum::Replace, feat_x, feat_y.subrows(r0, r).transpose(), 1.0 / tau, Par::rayon(0));
         // Row softmax exp(s − logsumexp(s)), in parallel over rows.
-        let stats: Vec<(f64, u32, f64)> = pb
+        let stats: Vec<(u32, f64)> = pb
             .as_mut()
             .col_iter_mut()
             .collect::<Vec<_>>()
@@ -157,12 +158,12 @@ pub fn soft_fmap(
                 for v in col.iter_mut() {
                     *v /= z;
                 }
-                (best.0, best.1, 1.0 / z)
+                (best.1, 1.0 / z)
             })
             .collect();
         for (i, st) in stats.iter().enumerate() {
-            maxprob[r0 + i] = st.2;
-            argmax[r0 + i] = st.1;
+            argmax[r0 + i] = st.0;
+            maxprob[r0 + i] = st.1;
         }
         let mut pp = pphi.as_mut().subrows_mut(0, r);
         matmul(pp.as_mut(), Accum::Replace, pb.as_ref().transpose(), phi_x, 1.0, Par::rayon(0));

@@ -184,7 +184,7 @@ impl Template {
     /// As [`new`](Self::new), building the operators and basis with the default settings.
     pub fn build(mesh: Mesh, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Template, AlignError> {
         let ops = Operators::build(&mesh, &LaplacianOptions::default());
-        let eo = EigenOptions { k: opts.k, start: Some(crate::spectrum::smooth_start(&mesh.vertices, 4)), ..Default::default() };
+        let eo = EigenOptions::smooth(opts.k, &mesh.vertices);
         let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| AlignError::Spectrum { which: "template", source })?;
         Self::new(mesh, ops, basis, descriptor, opts)
     }

@@ -136,14 +136,16 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
     let rotation: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|m| r[i][m] * up[m][j]).sum()));
 
     // The template's file vertex of each welded template vertex: its first referenced occurrence.
+    // (Every welded vertex has a referenced file vertex; the fallback is only defensive.)
     let mut first = vec![u32::MAX; template.mesh.vertices.len()];
-    for pass in 0..2 {
-        for (fv, &w) in template_weld_map.iter().enumerate().rev() {
-            if pass == 1 || template_referenced[fv] {
-                if pass == 0 || first[w as usize] == u32::MAX {
-                    first[w as usize] = fv as u32;
-                }
-            }
+    for (fv, &w) in template_weld_map.iter().enumerate() {
+        if template_referenced[fv] && first[w as usize] == u32::MAX {
+            first[w as usize] = fv as u32;
+        }
+    }
+    for (fv, &w) in template_weld_map.iter().enumerate() {
+        if first[w as usize] == u32::MAX {
+            first[w as usize] = fv as u32;
         }
     }
     if let Some(path) = &a.map_out {

@@ -48,8 +48,7 @@ pub fn analyze(path: &Path, g: &GeometryArgs, progress: &Progress) -> Result<Ana
     let seconds_laplacian = t.elapsed().as_secs_f64();
     progress.stage(&format!("{} lowest eigenpairs", g.k));
     let t = Instant::now();
-    // A smooth start block (constant and coordinates): about 10% fewer solves than random.
-    let opts = EigenOptions { k: g.k, start: Some(crate::spectrum::smooth_start(&mesh.vertices, 4)), ..Default::default() };
+    let opts = EigenOptions::smooth(g.k, &mesh.vertices);
     let basis = eigenbasis_with_progress(&ops.laplacian, &ops.mass, &opts, &mut |f| progress.fraction(f)).map_err(|e| match e {
         crate::spectrum::SpectrumError::TooManyEigenpairs { k, n } => CliError::Usage(format!(
             "{}: k = {k} eigenpairs were asked for, but the mesh has only {n} vertices after welding: choose --k {n} or less",

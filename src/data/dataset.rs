@@ -19,7 +19,6 @@
 //! **Split**: whole species are held out for validation (`holdout`), never random windows of an
 //! animal that is also in training.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -33,7 +32,7 @@ use crate::align::{align, AlignError, AlignOptions, Descriptor, Template};
 use crate::laplacian::{LaplacianOptions, Operators};
 use crate::mesh::{Mesh, MeshError, WeldOptions};
 use crate::reconstruct::{ReconstructError, Reconstructor, SmoothnessTerm};
-use crate::spectrum::{eigenbasis, smooth_start, EigenOptions, SpectrumError};
+use crate::spectrum::{eigenbasis, EigenOptions, SpectrumError};
 
 /// Errors of the builder; each names its source.
 #[derive(Debug, thiserror::Error)]
@@ -242,7 +241,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         };
         let mesh = Mesh::from_raw(&rest_raw, &WeldOptions::default())?;
         let ops = Operators::build(&mesh, &LaplacianOptions::default());
-        let eo = EigenOptions { k, start: Some(smooth_start(&mesh.vertices, 4)), ..Default::default() };
+        let eo = EigenOptions::smooth(k, &mesh.vertices);
         let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| DatasetError::Spectrum { path: src.clone(), source })?;
         let al = align(&mesh, &ops, &basis, template, descriptor, &opts.align).map_err(|source| DatasetError::Align { path: src.clone(), source })?;
         let rec = Reconstructor::new(al.aligned.as_ref(), &ops.mass, &ops.laplacian, opts.lambda_lap, opts.lambda_l2, opts.smoothness).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
@@ -269,7 +268,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
             // All frames at once: n × 3F, then k × 3F coefficients.
             let mut v = Mat::<f64>::zeros(mesh.vertex_count(), 3 * nf);
             for f in 0..nf {
-                let welded = mesh.weld_like(&seq.frame_mesh(f))?;
+                let welded = mesh.weld_positions(&seq.source, &seq.frames[f])?;
                 let m = to_template(&welded);
                 for i in 0..m.nrows() {
                     for d in 0..3 {
@@ -362,17 +361,6 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         features: descriptor.name(),
         seconds: t0.elapsed().as_secs_f64(),
     })
-}
-
-/// Counts for `dataset stats`: windows per action and per identity.
-pub fn window_counts(d: &Dataset) -> (BTreeMap<String, usize>, BTreeMap<String, usize>) {
-    let mut by_action = BTreeMap::new();
-    let mut by_identity = BTreeMap::new();
-    for w in &d.windows {
-        *by_action.entry(d.labels[w.action].clone()).or_insert(0) += 1;
-        *by_identity.entry(d.identities[w.identity].name.clone()).or_insert(0) += 1;
-    }
-    (by_action, by_identity)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -101,13 +101,19 @@ impl Mesh {
     /// Welded, normalized positions of a mesh with the same file topology as this one (a pose
     /// of the same character), through this mesh's weld map and normalization.
     pub fn weld_like(&self, other: &RawMesh) -> Result<Vec<[f64; 3]>, MeshError> {
-        if other.positions.len() != self.weld_map.len() {
+        self.weld_positions(&other.source, &other.positions)
+    }
+
+    /// As [`weld_like`](Self::weld_like) for bare file-order positions (`source` names them in
+    /// errors): no topology is copied.
+    pub fn weld_positions(&self, source: &Path, positions: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, MeshError> {
+        if positions.len() != self.weld_map.len() {
             return Err(MeshError::format(
-                &other.source,
+                source,
                 "vertex count",
                 format!(
                     "{} vertices, the same as {} ({} vertices): a target must share the mesh's topology",
-                    other.positions.len(),
+                    positions.len(),
                     self.source.display(),
                     self.weld_map.len()
                 ),
@@ -119,7 +125,7 @@ impl Mesh {
         // fallback of unreferenced ones must not pull it.
         for (f, &w) in self.weld_map.iter().enumerate() {
             if self.report.referenced[f] {
-                let p = self.normalization.apply(other.positions[f]);
+                let p = self.normalization.apply(positions[f]);
                 for a in 0..3 {
                     sum[w as usize][a] += p[a];
                 }

@@ -66,6 +66,14 @@ pub struct EigenOptions {
     pub start: Option<Mat<f64>>,
 }
 
+impl EigenOptions {
+    /// `k` eigenpairs from a start block led by [`smooth_start`] of the (normalized) vertices —
+    /// the pipeline's setting (about 10% fewer solves than a random start).
+    pub fn smooth(k: usize, vertices: &[[f64; 3]]) -> Self {
+        Self { k, start: Some(smooth_start(vertices, 4)), ..Default::default() }
+    }
+}
+
 impl Default for EigenOptions {
     fn default() -> Self {
         Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None, start: None }
