@@ -19,6 +19,7 @@
 
 pub mod align;
 pub mod data;
+pub mod denoiser;
 pub mod cli;
 pub mod gpu;
 pub mod laplacian;

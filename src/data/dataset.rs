@@ -90,6 +90,9 @@ pub struct Identity {
     pub c_star: Mat<f64>,
     /// The shape feature (k × D).
     pub shape_feature: Mat<f64>,
+    /// `φ̃ᵀ M φ̃ / Σ M` of the rest mesh: with it, `√(tr(Eᵀ G E))` is the area-weighted RMS
+    /// vertex distance of a coefficient difference `E` — vertex errors without the mesh.
+    pub gram: Mat<f64>,
     pub condition_number: f64,
     pub symmetry_flip: bool,
     pub validation: bool,
@@ -261,7 +264,10 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         let stem = first.identity.to_lowercase();
         let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()) || stem.starts_with(&h.to_lowercase()));
         let id = identities.len();
-        identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
+        let area: f64 = ops.mass.iter().sum();
+        let phi = &al.aligned;
+        let gram = Mat::from_fn(k, k, |a, b| (0..phi.nrows()).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
+        identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), gram, condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
         for seq in &seqs {
             let label = vocabulary.label(&seq.clip).map(str::to_string);
             let nf = seq.frames.len();
@@ -377,7 +383,7 @@ impl Dataset {
     /// Writes the data set as safetensors (atomically):
     /// `delta` F32 [W, T, k, 3]; `window_identity`, `window_action`, `window_clip`,
     /// `window_start`, `window_split` (0 train, 1 validation) I64 [W]; `c_star` F32 [I, k, 3];
-    /// `shape_feature` F32 [I, k, D]; `mean`, `std` F32 [k, 3]. Metadata: `format`
+    /// `shape_feature` F32 [I, k, D]; `basis_gram` F32 [I, k, k]; `mean`, `std` F32 [k, 3]. Metadata: `format`
     /// (`spectralflow-dataset-1`), `k`, `frames`, `fps`, `vocabulary`, `identities`, `clips`
     /// (JSON), `template_fingerprint`, `features`, `normalization`.
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
@@ -392,6 +398,7 @@ impl Dataset {
         let wsplit = i64_bytes(self.windows.iter().map(|x| self.identities[x.identity].validation as i64));
         let cstar = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..3).map(move |c| i.c_star[(r, c)] as f32))));
         let feat = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..d).map(move |c| i.shape_feature[(r, c)] as f32))));
+        let gram = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..k).map(move |c| i.gram[(r, c)] as f32))));
         let mean = f32_bytes(self.mean.iter().copied());
         let std = f32_bytes(self.std.iter().copied());
         let ni = self.identities.len();
@@ -407,6 +414,7 @@ impl Dataset {
             ("window_split", tv(Dtype::I64, vec![w], &wsplit)?),
             ("c_star", tv(Dtype::F32, vec![ni, k, 3], &cstar)?),
             ("shape_feature", tv(Dtype::F32, vec![ni, k, d], &feat)?),
+            ("basis_gram", tv(Dtype::F32, vec![ni, k, k], &gram)?),
             ("mean", tv(Dtype::F32, vec![k, 3], &mean)?),
             ("std", tv(Dtype::F32, vec![k, 3], &std)?),
         ];

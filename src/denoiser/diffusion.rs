@@ -1,0 +1,232 @@
+//! The diffusion process around the denoiser: the noise schedule, the training loss (paper
+//! Eq. 7, 10, 11) with its gradient, and the samplers (DDPM ancestral, DDIM, classifier-free
+//! guidance).
+//!
+//! **Schedule**: Ho et al. (2020)'s linear βₜ from 1e-4 to 0.02 over N = 1000 steps,
+//! `ᾱₜ = Πₛ≤ₜ (1 − βₛ)`, `x_t = √ᾱₜ x₀ + √(1 − ᾱₜ) ε` (Eq. 6) with t 0-based.
+//!
+//! **Loss**: `L = L_diff + λ_smooth L_smooth` (Eq. 10). `L_diff` is the mean over entries of
+//! `(ε̂ − ε)²`. `L_smooth` (Eq. 11) is `α·mean‖Δ x̂₀‖² + β·mean‖Δ² x̂₀‖²` over frames on the x₀
+//! implied by the prediction, `x̂₀ = (x_t − √(1−ᾱ) ε̂)/√ᾱ`, **weighted by ᾱₜ per sample**: at
+//! large t, x̂₀ is a division by √ᾱₜ → 0 and its raw smoothness would dominate the loss with
+//! noise; `ᾱ·‖Δx̂₀‖² = ‖Δ(x_t − √(1−ᾱ) ε̂)‖²` stays bounded. Means are per entry (k·3 per
+//! frame), in the model's normalized units.
+
+use super::model::{Inputs, Layout};
+use super::rng::Rng;
+
+/// The forward process' βₜ and ᾱₜ.
+#[derive(Clone, Debug)]
+pub struct Schedule {
+    pub beta: Vec<f64>,
+    pub alpha_bar: Vec<f64>,
+}
+
+impl Schedule {
+    /// Linear β from `beta_start` to `beta_end` over `steps` (Ho et al.: 1e-4, 0.02, 1000).
+    pub fn linear(steps: usize, beta_start: f64, beta_end: f64) -> Self {
+        let beta: Vec<f64> = (0..steps).map(|i| beta_start + (beta_end - beta_start) * i as f64 / (steps.max(2) - 1) as f64).collect();
+        let mut ab = 1.0;
+        let alpha_bar = beta.iter().map(|b| {
+            ab *= 1.0 - b;
+            ab
+        }).collect();
+        Self { beta, alpha_bar }
+    }
+    /// The default: 1000 steps, β 1e-4 → 0.02.
+    pub fn ddpm() -> Self {
+        Self::linear(1000, 1e-4, 0.02)
+    }
+    pub fn steps(&self) -> usize {
+        self.beta.len()
+    }
+}
+
+/// Weights of the training loss.
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
+pub struct LossWeights {
+    /// λ_smooth of Eq. 10 (paper: 0.1).
+    pub lambda_smooth: f64,
+    /// α (velocity) and β (acceleration) of Eq. 11.
+    pub alpha: f64,
+    pub beta: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0 }
+    }
+}
+
+/// The parts of one loss evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LossParts {
+    pub diffusion: f64,
+    pub smooth: f64,
+    pub total: f64,
+}
+
+/// Eq. 11 on `x` (`[B, T, m]`, m entries per frame): `α·mean(Δx)² + β·mean(Δ²x)²`, per-sample
+/// weights `w[b]` (mean taken over all samples' differences). Accumulates `∂/∂x · scale` into
+/// `grad` when given.
+pub fn smoothness(x: &[f64], w: &[f64], t: usize, m: usize, alpha: f64, beta: f64, mut grad: Option<(&mut [f64], f64)>) -> f64 {
+    let b = w.len();
+    let (n1, n2) = ((b * t.saturating_sub(1) * m).max(1) as f64, (b * t.saturating_sub(2) * m).max(1) as f64);
+    let mut val = 0.0;
+    for s in 0..b {
+        let xs = &x[s * t * m..(s + 1) * t * m];
+        for f in 0..t.saturating_sub(1) {
+            for j in 0..m {
+                let d = xs[(f + 1) * m + j] - xs[f * m + j];
+                val += alpha * w[s] * d * d / n1;
+                if let Some((g, sc)) = grad.as_mut() {
+                    let gd = *sc * 2.0 * alpha * w[s] * d / n1;
+                    g[s * t * m + (f + 1) * m + j] += gd;
+                    g[s * t * m + f * m + j] -= gd;
+                }
+            }
+        }
+        for f in 1..t.saturating_sub(1) {
+            for j in 0..m {
+                let d = xs[(f + 1) * m + j] - 2.0 * xs[f * m + j] + xs[(f - 1) * m + j];
+                val += beta * w[s] * d * d / n2;
+                if let Some((g, sc)) = grad.as_mut() {
+                    let gd = *sc * 2.0 * beta * w[s] * d / n2;
+                    g[s * t * m + (f + 1) * m + j] += gd;
+                    g[s * t * m + f * m + j] -= 2.0 * gd;
+                    g[s * t * m + (f - 1) * m + j] += gd;
+                }
+            }
+        }
+    }
+    val
+}
+
+/// The training loss of a prediction `eps_hat` for noise `eps` added at steps `t` to give
+/// `x_t` (all `[B, T, k, 3]`), and `∂L/∂ε̂`.
+pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &Schedule, frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+    let n = eps.len() as f64;
+    let b = t.len();
+    let per = eps.len() / b;
+    let m = per / frames;
+    let mut grad = vec![0.0; eps.len()];
+    let mut diffusion = 0.0;
+    for ((g, &p), &e) in grad.iter_mut().zip(eps_hat).zip(eps) {
+        diffusion += (p - e) * (p - e) / n;
+        *g = 2.0 * (p - e) / n;
+    }
+    let mut smooth = 0.0;
+    if w.lambda_smooth != 0.0 {
+        // y = √ᾱ x̂₀ = x_t − √(1−ᾱ) ε̂ ; ∂y/∂ε̂ = −√(1−ᾱ).
+        let mut y = vec![0.0; eps.len()];
+        for s in 0..b {
+            let c = (1.0 - schedule.alpha_bar[t[s]]).sqrt();
+            for i in s * per..(s + 1) * per {
+                y[i] = x_t[i] - c * eps_hat[i];
+            }
+        }
+        let ones = vec![1.0; b];
+        let mut gy = vec![0.0; eps.len()];
+        smooth = smoothness(&y, &ones, frames, m, w.alpha, w.beta, Some((&mut gy, w.lambda_smooth)));
+        for s in 0..b {
+            let c = (1.0 - schedule.alpha_bar[t[s]]).sqrt();
+            for i in s * per..(s + 1) * per {
+                grad[i] -= c * gy[i];
+            }
+        }
+    }
+    (LossParts { diffusion, smooth, total: diffusion + w.lambda_smooth * smooth }, grad)
+}
+
+/// Which reverse process.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Sampler {
+    /// Ancestral sampling through all N steps with the posterior variance β̃ₜ (Ho et al.).
+    Ddpm,
+    /// DDIM (Song et al. 2021) over `steps` evenly spaced timesteps; `eta` 0 is deterministic,
+    /// 1 matches DDPM's variance.
+    Ddim { steps: usize, eta: f64 },
+}
+
+/// What a batch of samples is conditioned on (normalized, as [`Inputs`]).
+#[derive(Clone, Debug)]
+pub struct Conditions {
+    /// `[B, k, 3]`.
+    pub c0: Vec<f64>,
+    /// `[B]`; `config.actions` is "no action".
+    pub action: Vec<usize>,
+    /// `[B, k, C]` (empty without cross-attention).
+    pub feature: Vec<f64>,
+}
+
+/// The guided prediction `ε_u + s (ε_c − ε_u)` for a batch at timestep `t` (`s = 1`: the
+/// conditional prediction alone, one forward).
+pub fn guided_eps(layout: &Layout, p: &[f64], x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
+    let b = cond.action.len();
+    if guidance == 1.0 {
+        let tt = vec![t; b];
+        return layout.forward(p, &Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature }).out;
+    }
+    // One forward over [conditional; unconditional].
+    let x2: Vec<f64> = x.iter().chain(x.iter()).copied().collect();
+    let c02: Vec<f64> = cond.c0.iter().chain(cond.c0.iter()).copied().collect();
+    let f2: Vec<f64> = cond.feature.iter().chain(cond.feature.iter()).copied().collect();
+    let a2: Vec<usize> = cond.action.iter().copied().chain(std::iter::repeat_n(layout.config.null_action(), b)).collect();
+    let tt = vec![t; 2 * b];
+    let out = layout.forward(p, &Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2 }).out;
+    let (c, u) = out.split_at(x.len());
+    c.iter().zip(u).map(|(c, u)| u + guidance * (c - u)).collect()
+}
+
+/// Draws `x₀` (`[B, T, k, 3]`, normalized) by the reverse process. `progress` gets the fraction done.
+pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions, sampler: Sampler, guidance: f64, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
+    let c = &layout.config;
+    let b = cond.action.len();
+    let len = b * c.frames * c.k * 3;
+    let mut x: Vec<f64> = (0..len).map(|_| rng.gaussian()).collect();
+    let n = schedule.steps();
+    let ab = |t: isize| if t < 0 { 1.0 } else { schedule.alpha_bar[t as usize] };
+    let steps: Vec<usize> = match sampler {
+        Sampler::Ddpm => (0..n).rev().collect(),
+        Sampler::Ddim { steps, .. } => {
+            let s = steps.clamp(1, n);
+            let mut v: Vec<usize> = (0..s).map(|i| (i * n) / s).collect();
+            v.dedup();
+            v.reverse();
+            v
+        }
+    };
+    for (i, &t) in steps.iter().enumerate() {
+        let eps = guided_eps(layout, p, &x, t as f64, cond, guidance);
+        let a_t = ab(t as isize);
+        let prev: isize = match sampler {
+            Sampler::Ddpm => t as isize - 1,
+            Sampler::Ddim { .. } => steps.get(i + 1).map_or(-1, |&s| s as isize),
+        };
+        let a_p = ab(prev);
+        let x0: Vec<f64> = x.iter().zip(&eps).map(|(xt, e)| (xt - (1.0 - a_t).sqrt() * e) / a_t.sqrt()).collect();
+        match sampler {
+            Sampler::Ddpm => {
+                // Posterior q(x_{t−1} | x_t, x̂₀): mean c₀ x̂₀ + c₁ x_t, variance β̃ₜ.
+                let beta = schedule.beta[t];
+                let c0 = a_p.sqrt() * beta / (1.0 - a_t);
+                let c1 = (1.0 - beta).sqrt() * (1.0 - a_p) / (1.0 - a_t);
+                let var = if t > 0 { beta * (1.0 - a_p) / (1.0 - a_t) } else { 0.0 };
+                for (xi, x0i) in x.iter_mut().zip(&x0) {
+                    let z = if t > 0 { rng.gaussian() } else { 0.0 };
+                    *xi = c0 * x0i + c1 * *xi + var.sqrt() * z;
+                }
+            }
+            Sampler::Ddim { eta, .. } => {
+                let sigma = eta * ((1.0 - a_p) / (1.0 - a_t) * (1.0 - a_t / a_p)).max(0.0).sqrt();
+                let dir = (1.0 - a_p - sigma * sigma).max(0.0).sqrt();
+                for ((xi, x0i), e) in x.iter_mut().zip(&x0).zip(&eps) {
+                    let z = if prev >= 0 && sigma > 0.0 { rng.gaussian() } else { 0.0 };
+                    *xi = a_p.sqrt() * x0i + dir * e + sigma * z;
+                }
+            }
+        }
+        progress((i + 1) as f64 / steps.len() as f64);
+    }
+    x
+}

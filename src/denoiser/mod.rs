@@ -1,0 +1,24 @@
+//! The spectral diffusion model (paper §3.3): a conditional DDPM over per-frame offsets of the
+//! aligned spectral coefficients, `ΔĈ_t = Ĉ_t − Ĉ_0` (T frames × k × xyz), conditioned on the
+//! action, the clean first-frame coefficients `Ĉ_0`, the timestep and the shape feature `f`.
+//!
+//! | file | what |
+//! |---|---|
+//! | [`layers`] | each layer's forward and backward as plain functions (llm.c style) |
+//! | [`model`] | the configuration, the flat parameter buffer and its named tensors, the whole forward/backward |
+//! | [`diffusion`] | noise schedule, the loss of Eq. 10–11 and its gradient, DDPM / DDIM sampling with guidance |
+//! | [`weights`] | the model file (safetensors: tensors, config, normalization, vocabulary, template) |
+//! | [`train`] | the training set read from a data set file, AdamW, EMA, checkpoints, the loop |
+//!
+//! Everything here is the CPU reference in `f64`; the WGSL denoiser is tested against it.
+
+pub mod diffusion;
+pub mod layers;
+pub mod model;
+pub mod rng;
+pub mod train;
+pub mod weights;
+
+pub use diffusion::{Conditions, LossWeights, Sampler, Schedule};
+pub use model::{Config, Inputs, Layout};
+pub use weights::{Model, Normalization, WeightsError};

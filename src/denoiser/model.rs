@@ -1,0 +1,508 @@
+//! The transformer denoiser `ε_θ([ΔC̃_t, Ĉ_0], t, a, f)` (paper §3.3) — its configuration, its
+//! parameters (one flat buffer carved into named tensors) and its forward and backward passes on
+//! the CPU, in `f64`. This is the reference every other implementation is tested against.
+//!
+//! ```text
+//! x_t [B,T,k,3], Ĉ_0 [B,k,3] ──concat──▶ [B·T·k, 6] ──input (6→d)──▶ [B·T, k·d = D]
+//!   + pos[T, D] + (time MLP(sinusoid(t)) + action[a]) per sample            = h
+//! shape feature f [B,k,C] ──feature (C→D)──▶ + feature_pos[k, D]            = F
+//! L × { h += SelfAttn(LN(h));  h += CrossAttn(LN(h), F);  h += MLP(LN(h)) }   (pre-LN, GELU)
+//! LN(h) ──output (D→3k)──▶ ε̂ [B,T,k,3]
+//! ```
+
+use super::layers::*;
+
+/// Architecture of the denoiser. Stored with the weights (safetensors metadata).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Config {
+    /// Spectral coefficients per frame (the basis size k).
+    pub k: usize,
+    /// Frames per sample (T).
+    pub frames: usize,
+    /// Channels per coefficient after the input projection (d); the token width is `k·d`.
+    pub coef_dim: usize,
+    /// Transformer blocks.
+    pub layers: usize,
+    /// Attention heads (must divide `k·d`).
+    pub heads: usize,
+    /// MLP hidden width as a multiple of the token width.
+    pub mlp_ratio: usize,
+    /// Channels of the shape feature `f` (k tokens of this width).
+    pub feature_dim: usize,
+    /// Action labels; the embedding table has one more row, the "no action" entry for guidance.
+    pub actions: usize,
+    /// Cross-attention to the shape feature (false: the ablation without `f`).
+    pub shape_feature: bool,
+}
+
+impl Config {
+    /// Token width `D = k·d`.
+    pub fn width(&self) -> usize {
+        self.k * self.coef_dim
+    }
+    /// Index of the "no action" embedding.
+    pub fn null_action(&self) -> usize {
+        self.actions
+    }
+    pub fn validate(&self) -> Result<(), String> {
+        let d = self.width();
+        if self.k == 0 || self.frames == 0 || self.coef_dim == 0 || self.layers == 0 || self.heads == 0 || self.mlp_ratio == 0 {
+            return Err(format!("every size must be positive: {self:?}"));
+        }
+        if d % self.heads != 0 {
+            return Err(format!("heads = {} does not divide the token width k·d = {d}", self.heads));
+        }
+        if d % 2 != 0 {
+            return Err(format!("token width k·d = {d} must be even (sinusoidal timestep embedding)"));
+        }
+        if self.shape_feature && self.feature_dim == 0 {
+            return Err("feature_dim must be positive with the shape feature on".into());
+        }
+        Ok(())
+    }
+}
+
+/// A linear layer's place in the flat buffer: weight `[i, o]` row-major at `off`, then the bias `[o]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Lin {
+    pub off: usize,
+    pub i: usize,
+    pub o: usize,
+}
+impl Lin {
+    fn w<'a>(&self, p: &'a [f64]) -> &'a [f64] {
+        &p[self.off..self.off + self.i * self.o]
+    }
+    fn b<'a>(&self, p: &'a [f64]) -> &'a [f64] {
+        &p[self.off + self.i * self.o..self.off + self.i * self.o + self.o]
+    }
+    fn grads<'a>(&self, g: &'a mut [f64]) -> (&'a mut [f64], &'a mut [f64]) {
+        g[self.off..self.off + self.i * self.o + self.o].split_at_mut(self.i * self.o)
+    }
+    fn forward(&self, p: &[f64], y: &mut [f64], x: &[f64], n: usize) {
+        linear_forward(y, x, self.w(p), Some(self.b(p)), n, self.i, self.o);
+    }
+    fn backward(&self, p: &[f64], g: &mut [f64], dx: Option<&mut [f64]>, dy: &[f64], x: &[f64], n: usize) {
+        let (dw, db) = self.grads(g);
+        linear_backward(dx, dw, Some(db), dy, x, self.w(p), n, self.i, self.o);
+    }
+}
+
+/// A LayerNorm's gain `[c]` at `off`, then its bias `[c]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Norm {
+    pub off: usize,
+    pub c: usize,
+}
+impl Norm {
+    fn forward(&self, p: &[f64], a: &mut NormActs, x: &[f64]) {
+        let (g, b) = p[self.off..self.off + 2 * self.c].split_at(self.c);
+        layernorm_forward(&mut a.y, &mut a.mean, &mut a.rstd, x, g, b, self.c);
+    }
+    fn backward(&self, p: &[f64], gr: &mut [f64], dx: &mut [f64], dy: &[f64], x: &[f64], a: &NormActs) {
+        let g = &p[self.off..self.off + self.c];
+        let (dg, db) = gr[self.off..self.off + 2 * self.c].split_at_mut(self.c);
+        layernorm_backward(dx, dg, db, dy, x, &a.mean, &a.rstd, g, self.c);
+    }
+}
+
+/// One block's tensors.
+#[derive(Clone, Debug)]
+pub struct BlockSlots {
+    pub ln1: Norm,
+    pub q: Lin,
+    pub k: Lin,
+    pub v: Lin,
+    pub o: Lin,
+    pub cross: Option<CrossSlots>,
+    pub ln3: Norm,
+    pub fc: Lin,
+    pub proj: Lin,
+}
+
+/// A block's cross-attention to the shape tokens.
+#[derive(Clone, Debug)]
+pub struct CrossSlots {
+    pub ln: Norm,
+    pub q: Lin,
+    pub k: Lin,
+    pub v: Lin,
+    pub o: Lin,
+}
+
+/// Every named tensor of the model: its name, shape and offset in the flat buffer.
+#[derive(Clone, Debug)]
+pub struct Layout {
+    pub config: Config,
+    pub tensors: Vec<(String, Vec<usize>, usize)>,
+    pub len: usize,
+    pub input: Lin,
+    pub pos: usize,
+    pub time1: Lin,
+    pub time2: Lin,
+    pub action: usize,
+    pub feature: Option<(Lin, usize)>,
+    pub blocks: Vec<BlockSlots>,
+    pub lnf: Norm,
+    pub output: Lin,
+}
+
+struct Builder {
+    tensors: Vec<(String, Vec<usize>, usize)>,
+    len: usize,
+}
+impl Builder {
+    fn raw(&mut self, name: String, shape: Vec<usize>) -> usize {
+        let off = self.len;
+        self.len += shape.iter().product::<usize>();
+        self.tensors.push((name, shape, off));
+        off
+    }
+    fn lin(&mut self, name: &str, i: usize, o: usize) -> Lin {
+        let off = self.raw(format!("{name}.weight"), vec![i, o]);
+        self.raw(format!("{name}.bias"), vec![o]);
+        Lin { off, i, o }
+    }
+    fn norm(&mut self, name: &str, c: usize) -> Norm {
+        let off = self.raw(format!("{name}.weight"), vec![c]);
+        self.raw(format!("{name}.bias"), vec![c]);
+        Norm { off, c }
+    }
+}
+
+impl Layout {
+    pub fn new(config: &Config) -> Self {
+        let c = config;
+        let d = c.width();
+        let mut b = Builder { tensors: Vec::new(), len: 0 };
+        let input = b.lin("input", 6, c.coef_dim);
+        let pos = b.raw("pos_embedding".into(), vec![c.frames, d]);
+        let time1 = b.lin("time.fc1", d, d);
+        let time2 = b.lin("time.fc2", d, d);
+        let action = b.raw("action_embedding".into(), vec![c.actions + 1, d]);
+        let feature = c.shape_feature.then(|| (b.lin("feature", c.feature_dim, d), b.raw("feature_pos".into(), vec![c.k, d])));
+        let blocks = (0..c.layers)
+            .map(|l| {
+                let n = |s: &str| format!("blocks.{l}.{s}");
+                BlockSlots {
+                    ln1: b.norm(&n("ln1"), d),
+                    q: b.lin(&n("attn.q"), d, d),
+                    k: b.lin(&n("attn.k"), d, d),
+                    v: b.lin(&n("attn.v"), d, d),
+                    o: b.lin(&n("attn.out"), d, d),
+                    cross: c.shape_feature.then(|| CrossSlots {
+                        ln: b.norm(&n("ln2"), d),
+                        q: b.lin(&n("cross.q"), d, d),
+                        k: b.lin(&n("cross.k"), d, d),
+                        v: b.lin(&n("cross.v"), d, d),
+                        o: b.lin(&n("cross.out"), d, d),
+                    }),
+                    ln3: b.norm(&n("ln3"), d),
+                    fc: b.lin(&n("mlp.fc"), d, c.mlp_ratio * d),
+                    proj: b.lin(&n("mlp.proj"), c.mlp_ratio * d, d),
+                }
+            })
+            .collect();
+        let lnf = b.norm("ln_final", d);
+        let output = b.lin("output", d, 3 * c.k);
+        Self { config: c.clone(), tensors: b.tensors, len: b.len, input, pos, time1, time2, action, feature, blocks, lnf, output }
+    }
+
+    /// GPT-2's initialization: weights N(0, 0.02²), the residual projections N(0, (0.02/√(2L))²),
+    /// biases 0, LayerNorm gains 1; embeddings N(0, 0.02²). Deterministic for a seed.
+    pub fn init(&self, seed: u64) -> Vec<f64> {
+        let mut p = vec![0.0; self.len];
+        let mut rng = super::rng::Rng::new(seed);
+        let resid = 0.02 / (2.0 * self.config.layers as f64).sqrt();
+        for (name, shape, off) in &self.tensors {
+            let n: usize = shape.iter().product();
+            let dst = &mut p[*off..off + n];
+            if name.ends_with(".bias") {
+                continue;
+            }
+            if name.starts_with("ln") || name.contains(".ln") {
+                dst.fill(1.0);
+                continue;
+            }
+            let std = if name.ends_with("attn.out.weight") || name.ends_with("cross.out.weight") || name.ends_with("mlp.proj.weight") { resid } else { 0.02 };
+            for v in dst.iter_mut() {
+                *v = std * rng.gaussian();
+            }
+        }
+        p
+    }
+}
+
+/// One forward's inputs for a batch of `B` samples (all normalized as the model was trained).
+#[derive(Clone, Debug)]
+pub struct Inputs<'a> {
+    /// Noisy offsets `[B, T, k, 3]`.
+    pub x: &'a [f64],
+    /// First-frame coefficients `[B, k, 3]`.
+    pub c0: &'a [f64],
+    /// Diffusion timestep per sample (0-based, as a real number).
+    pub t: &'a [f64],
+    /// Action index per sample; `config.actions` is "no action".
+    pub action: &'a [usize],
+    /// Shape features `[B, k, C]` (ignored without cross-attention).
+    pub feature: &'a [f64],
+}
+
+#[derive(Clone, Debug, Default)]
+struct NormActs {
+    y: Vec<f64>,
+    mean: Vec<f64>,
+    rstd: Vec<f64>,
+}
+impl NormActs {
+    fn new(rows: usize, c: usize) -> Self {
+        Self { y: vec![0.0; rows * c], mean: vec![0.0; rows], rstd: vec![0.0; rows] }
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+struct AttnActs {
+    q: Vec<f64>,
+    k: Vec<f64>,
+    v: Vec<f64>,
+    att: Vec<f64>,
+    out: Vec<f64>,
+}
+
+#[derive(Clone, Debug, Default)]
+struct BlockActs {
+    /// Residual stream entering the block, after self-attention, after cross-attention.
+    h0: Vec<f64>,
+    h1: Vec<f64>,
+    h2: Vec<f64>,
+    ln1: NormActs,
+    sa: AttnActs,
+    ln2: NormActs,
+    ca: AttnActs,
+    ln3: NormActs,
+    fc: Vec<f64>,
+    gelu: Vec<f64>,
+}
+
+/// Everything the backward needs from one forward.
+#[derive(Clone, Debug, Default)]
+pub struct Activations {
+    batch: usize,
+    xin: Vec<f64>,
+    tsin: Vec<f64>,
+    t1: Vec<f64>,
+    t1s: Vec<f64>,
+    action: Vec<usize>,
+    feature_in: Vec<f64>,
+    feature: Vec<f64>,
+    blocks: Vec<BlockActs>,
+    h_last: Vec<f64>,
+    lnf: NormActs,
+    /// The prediction ε̂ `[B, T, k, 3]`.
+    pub out: Vec<f64>,
+}
+
+/// Adds `v[b]` (`[B, D]`) to every token of sample b in `h` (`[B·T, D]`).
+fn add_per_sample(h: &mut [f64], v: &[f64], t: usize, d: usize) {
+    for (r, row) in h.chunks_exact_mut(d).enumerate() {
+        let b = r / t;
+        for (x, y) in row.iter_mut().zip(&v[b * d..(b + 1) * d]) {
+            *x += y;
+        }
+    }
+}
+
+impl Layout {
+    /// The forward pass; returns every activation (ε̂ in `out`).
+    pub fn forward(&self, p: &[f64], inp: &Inputs) -> Activations {
+        let c = &self.config;
+        let (k, t, d, hd) = (c.k, c.frames, c.width(), c.width() / c.heads);
+        let b = inp.t.len();
+        let n = b * t;
+        assert_eq!(inp.x.len(), n * k * 3, "x must be [B, T, k, 3]");
+        assert_eq!(inp.c0.len(), b * k * 3, "c0 must be [B, k, 3]");
+        assert_eq!(inp.action.len(), b);
+        let mut a = Activations { batch: b, action: inp.action.to_vec(), ..Default::default() };
+        // [B·T·k, 6] = [x_t | Ĉ_0] per coefficient.
+        a.xin = vec![0.0; n * k * 6];
+        for r in 0..n {
+            let s = r / t;
+            for j in 0..k {
+                let dst = &mut a.xin[(r * k + j) * 6..(r * k + j + 1) * 6];
+                dst[..3].copy_from_slice(&inp.x[(r * k + j) * 3..(r * k + j + 1) * 3]);
+                dst[3..].copy_from_slice(&inp.c0[(s * k + j) * 3..(s * k + j + 1) * 3]);
+            }
+        }
+        let mut h = vec![0.0; n * d];
+        self.input.forward(p, &mut h, &a.xin, n * k);
+        // + positional embedding per frame.
+        let pos = &p[self.pos..self.pos + t * d];
+        for (r, row) in h.chunks_exact_mut(d).enumerate() {
+            for (x, y) in row.iter_mut().zip(&pos[(r % t) * d..(r % t + 1) * d]) {
+                *x += y;
+            }
+        }
+        // Timestep MLP and action embedding, one vector per sample.
+        a.tsin = timestep_embedding(inp.t, d);
+        a.t1 = vec![0.0; b * d];
+        self.time1.forward(p, &mut a.t1, &a.tsin, b);
+        a.t1s = vec![0.0; b * d];
+        silu_forward(&mut a.t1s, &a.t1);
+        let mut cond = vec![0.0; b * d];
+        self.time2.forward(p, &mut cond, &a.t1s, b);
+        for (s, &ac) in inp.action.iter().enumerate() {
+            assert!(ac <= c.actions, "action index {ac} out of range");
+            let e = &p[self.action + ac * d..self.action + (ac + 1) * d];
+            for (x, y) in cond[s * d..(s + 1) * d].iter_mut().zip(e) {
+                *x += y;
+            }
+        }
+        add_per_sample(&mut h, &cond, t, d);
+        // Shape tokens.
+        if let Some((lin, fpos)) = &self.feature {
+            assert_eq!(inp.feature.len(), b * k * c.feature_dim, "feature must be [B, k, C]");
+            a.feature_in = inp.feature.to_vec();
+            a.feature = vec![0.0; b * k * d];
+            lin.forward(p, &mut a.feature, &a.feature_in, b * k);
+            let fp = &p[*fpos..fpos + k * d];
+            for (r, row) in a.feature.chunks_exact_mut(d).enumerate() {
+                for (x, y) in row.iter_mut().zip(&fp[(r % k) * d..(r % k + 1) * d]) {
+                    *x += y;
+                }
+            }
+        }
+        for blk in &self.blocks {
+            let mut ba = BlockActs { h0: h.clone(), ln1: NormActs::new(n, d), ..Default::default() };
+            blk.ln1.forward(p, &mut ba.ln1, &h);
+            ba.sa = attn_forward(p, (&blk.q, &blk.k, &blk.v), &ba.ln1.y, &ba.ln1.y, b, t, t, c.heads, hd);
+            let mut o = vec![0.0; n * d];
+            blk.o.forward(p, &mut o, &ba.sa.out, n);
+            add(&mut h, &o);
+            ba.h1 = h.clone();
+            if let Some(cr) = &blk.cross {
+                ba.ln2 = NormActs::new(n, d);
+                cr.ln.forward(p, &mut ba.ln2, &h);
+                ba.ca = attn_forward(p, (&cr.q, &cr.k, &cr.v), &ba.ln2.y, &a.feature, b, t, k, c.heads, hd);
+                cr.o.forward(p, &mut o, &ba.ca.out, n);
+                add(&mut h, &o);
+            }
+            ba.h2 = h.clone();
+            ba.ln3 = NormActs::new(n, d);
+            blk.ln3.forward(p, &mut ba.ln3, &h);
+            let m = c.mlp_ratio * d;
+            ba.fc = vec![0.0; n * m];
+            blk.fc.forward(p, &mut ba.fc, &ba.ln3.y, n);
+            ba.gelu = vec![0.0; n * m];
+            gelu_forward(&mut ba.gelu, &ba.fc);
+            blk.proj.forward(p, &mut o, &ba.gelu, n);
+            add(&mut h, &o);
+            a.blocks.push(ba);
+        }
+        a.lnf = NormActs::new(n, d);
+        self.lnf.forward(p, &mut a.lnf, &h);
+        a.h_last = h;
+        a.out = vec![0.0; n * 3 * k];
+        self.output.forward(p, &mut a.out, &a.lnf.y, n);
+        a
+    }
+
+    /// The backward pass: given `∂L/∂ε̂` (`[B, T, k, 3]`), accumulates `∂L/∂θ` into `grad`
+    /// (the flat layout). Inputs are data, not differentiated.
+    pub fn backward(&self, p: &[f64], a: &Activations, dout: &[f64], grad: &mut [f64]) {
+        let c = &self.config;
+        let (k, t, d, hd) = (c.k, c.frames, c.width(), c.width() / c.heads);
+        let b = a.batch;
+        let n = b * t;
+        assert_eq!(grad.len(), self.len);
+        let mut dh = vec![0.0; n * d];
+        let mut dy = vec![0.0; n * d];
+        self.output.backward(p, grad, Some(&mut dy), dout, &a.lnf.y, n);
+        self.lnf.backward(p, grad, &mut dh, &dy, &a.h_last, &a.lnf);
+        let mut dfeat = vec![0.0; if self.feature.is_some() { b * k * d } else { 0 }];
+        for (blk, ba) in self.blocks.iter().zip(&a.blocks).rev() {
+            let m = c.mlp_ratio * d;
+            // MLP branch: h3 = h2 + proj(gelu(fc(ln3(h2)))).
+            let mut dg = vec![0.0; n * m];
+            blk.proj.backward(p, grad, Some(&mut dg), &dh, &ba.gelu, n);
+            let mut dfc = vec![0.0; n * m];
+            gelu_backward(&mut dfc, &ba.fc, &dg);
+            dy.fill(0.0);
+            blk.fc.backward(p, grad, Some(&mut dy), &dfc, &ba.ln3.y, n);
+            blk.ln3.backward(p, grad, &mut dh, &dy, &ba.h2, &ba.ln3);
+            // Cross-attention branch: h2 = h1 + out(attn(q(ln2(h1)), k(F), v(F))).
+            if let Some(cr) = &blk.cross {
+                let mut dattn = vec![0.0; n * d];
+                cr.o.backward(p, grad, Some(&mut dattn), &dh, &ba.ca.out, n);
+                dy.fill(0.0);
+                attn_backward(p, grad, (&cr.q, &cr.k, &cr.v), &ba.ca, &dattn, &ba.ln2.y, &a.feature, (&mut dy, &mut dfeat), b, t, k, c.heads, hd);
+                cr.ln.backward(p, grad, &mut dh, &dy, &ba.h1, &ba.ln2);
+            }
+            // Self-attention branch: h1 = h0 + out(attn(q, k, v of ln1(h0))).
+            let mut dattn = vec![0.0; n * d];
+            blk.o.backward(p, grad, Some(&mut dattn), &dh, &ba.sa.out, n);
+            let mut dq_in = vec![0.0; n * d];
+            let mut dkv_in = vec![0.0; n * d];
+            attn_backward(p, grad, (&blk.q, &blk.k, &blk.v), &ba.sa, &dattn, &ba.ln1.y, &ba.ln1.y, (&mut dq_in, &mut dkv_in), b, t, t, c.heads, hd);
+            add(&mut dq_in, &dkv_in);
+            blk.ln1.backward(p, grad, &mut dh, &dq_in, &ba.h0, &ba.ln1);
+        }
+        // Shape tokens: F = feature(f) + feature_pos.
+        if let Some((lin, fpos)) = &self.feature {
+            for (r, row) in dfeat.chunks_exact(d).enumerate() {
+                for (g, x) in grad[fpos + (r % k) * d..fpos + (r % k + 1) * d].iter_mut().zip(row) {
+                    *g += x;
+                }
+            }
+            lin.backward(p, grad, None, &dfeat, &a.feature_in, b * k);
+        }
+        // h = input(xin) + pos + cond[b].
+        let mut dcond = vec![0.0; b * d];
+        for (r, row) in dh.chunks_exact(d).enumerate() {
+            let s = r / t;
+            for j in 0..d {
+                dcond[s * d + j] += row[j];
+                grad[self.pos + (r % t) * d + j] += row[j];
+            }
+        }
+        for (s, &ac) in a.action.iter().enumerate() {
+            for j in 0..d {
+                grad[self.action + ac * d + j] += dcond[s * d + j];
+            }
+        }
+        let mut dt1s = vec![0.0; b * d];
+        self.time2.backward(p, grad, Some(&mut dt1s), &dcond, &a.t1s, b);
+        let mut dt1 = vec![0.0; b * d];
+        silu_backward(&mut dt1, &a.t1, &dt1s);
+        self.time1.backward(p, grad, None, &dt1, &a.tsin, b);
+        self.input.backward(p, grad, None, &dh, &a.xin, n * k);
+    }
+}
+
+fn add(a: &mut [f64], b: &[f64]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
+    }
+}
+
+/// Projects queries from `xq` (`[B·tq, D]`) and keys/values from `xkv` (`[B·tk, D_kv]`), then attends.
+#[allow(clippy::too_many_arguments)]
+fn attn_forward(p: &[f64], (lq, lk, lv): (&Lin, &Lin, &Lin), xq: &[f64], xkv: &[f64], b: usize, tq: usize, tk: usize, heads: usize, hd: usize) -> AttnActs {
+    let d = heads * hd;
+    let mut a = AttnActs { q: vec![0.0; b * tq * d], k: vec![0.0; b * tk * d], v: vec![0.0; b * tk * d], att: vec![0.0; b * heads * tq * tk], out: vec![0.0; b * tq * d] };
+    lq.forward(p, &mut a.q, xq, b * tq);
+    lk.forward(p, &mut a.k, xkv, b * tk);
+    lv.forward(p, &mut a.v, xkv, b * tk);
+    attention_forward(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd);
+    a
+}
+
+/// Backward of [`attn_forward`]: accumulates `∂/∂xq` into `dxq` and `∂/∂xkv` into `dxkv`.
+#[allow(clippy::too_many_arguments)]
+fn attn_backward(p: &[f64], g: &mut [f64], (lq, lk, lv): (&Lin, &Lin, &Lin), a: &AttnActs, dout: &[f64], xq: &[f64], xkv: &[f64], (dxq, dxkv): (&mut [f64], &mut [f64]), b: usize, tq: usize, tk: usize, heads: usize, hd: usize) {
+    let d = heads * hd;
+    let (mut dq, mut dk, mut dv) = (vec![0.0; b * tq * d], vec![0.0; b * tk * d], vec![0.0; b * tk * d]);
+    attention_backward(&mut dq, &mut dk, &mut dv, dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd);
+    lq.backward(p, g, Some(dxq), &dq, xq, b * tq);
+    lk.backward(p, g, Some(&mut *dxkv), &dk, xkv, b * tk);
+    lv.backward(p, g, Some(dxkv), &dv, xkv, b * tk);
+}

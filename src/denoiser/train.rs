@@ -1,0 +1,602 @@
+//! Training the denoiser: the training set (read from a data set file written by
+//! `spectralflow dataset build`), the sampling of batches with augmentation, AdamW with
+//! warm-up and cosine decay, an EMA of the weights, held-out evaluation and checkpoints that a
+//! killed run resumes from exactly.
+//!
+//! **What a sample is.** A window of T frames of one clip: the target is the offset from its
+//! first frame `ΔĈ_t = Ĉ_t − Ĉ_0` (the data set stores offsets from the rest pose, `C_t − C*`;
+//! `Ĉ_0 = C* + (C_0 − C*)`), the conditions are `Ĉ_0`, the clip's action and the identity's
+//! shape feature. All are normalized per entry by statistics over the training windows.
+//!
+//! **Augmentation** (`augment`): a random start anywhere in the clip (not only the data set's
+//! window grid) and a random speed in [0.8, 1.25] (log-uniform) by linear resampling in time;
+//! clips of a cyclic action whose last frame returns to the first (within twice the median
+//! frame step) wrap around. Clips shorter than a window (stored looped or resampled) are used
+//! as stored.
+
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+
+use super::diffusion::{loss, LossParts, LossWeights, Schedule};
+use super::model::{Config, Inputs, Layout};
+use super::rng::Rng;
+use super::weights::{Model, Normalization};
+
+/// Errors of the trainer; each names its file.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {what}", path.display())]
+    Format { path: PathBuf, what: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// One clip's frames (offsets from the rest pose, `k·3` per frame).
+#[derive(Clone, Debug)]
+pub struct Clip {
+    pub identity: usize,
+    pub action: usize,
+    pub frames: Vec<Vec<f64>>,
+    /// Windows may wrap around the end (a loop).
+    pub cyclic: bool,
+    /// Frames may be cut anywhere (false: the clip was stored as one looped/resampled window).
+    pub free: bool,
+}
+
+/// A window of the data set: `frames` consecutive frames of clip `clip` from `start`.
+#[derive(Clone, Copy, Debug)]
+pub struct WindowRef {
+    pub clip: usize,
+    pub start: usize,
+}
+
+/// Training and held-out windows with their conditions.
+#[derive(Clone, Debug)]
+pub struct TrainingSet {
+    pub k: usize,
+    pub frames: usize,
+    pub labels: Vec<String>,
+    pub template_fingerprint: String,
+    pub identities: Vec<String>,
+    /// Per identity: held out for validation.
+    pub validation: Vec<bool>,
+    /// Per identity: rest-pose coefficients `[k·3]`.
+    pub c_star: Vec<Vec<f64>>,
+    /// Per identity: shape feature `[k·C]`.
+    pub feature: Vec<Vec<f64>>,
+    pub feature_dim: usize,
+    /// Per identity: `φ̃ᵀMφ̃ / area` `[k·k]` (vertex errors), when the file has it.
+    pub gram: Vec<Vec<f64>>,
+    pub clips: Vec<Clip>,
+    pub train: Vec<WindowRef>,
+    pub heldout: Vec<WindowRef>,
+}
+
+const CYCLIC: [&str; 6] = ["idle", "walk", "run", "swim", "fly", "eat"];
+
+fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Result<(Vec<f64>, Vec<usize>), TrainError> {
+    let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
+    let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}` (is this a data set from `spectralflow dataset build`?)")))?;
+    if t.shape().len() != shape_len {
+        return Err(fail(format!("tensor `{name}` has shape {:?}, expected {shape_len} dimensions", t.shape())));
+    }
+    let v = match t.dtype() {
+        Dtype::F32 => t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        Dtype::I64 => t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        d => return Err(fail(format!("tensor `{name}` is {d:?}, expected F32 or I64"))),
+    };
+    Ok((v, t.shape().to_vec()))
+}
+
+impl TrainingSet {
+    /// Reads a data set file (`spectralflow-dataset-1`).
+    pub fn open(path: &Path) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
+        let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
+        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some("spectralflow-dataset-1") {
+            return Err(fail(format!("format is {:?}, expected `spectralflow-dataset-1`", meta.get("format"))));
+        }
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let (delta, ds) = tensor_f64(&st, "delta", path, 4)?;
+        let (w, t, k) = (ds[0], ds[1], ds[2]);
+        if ds[3] != 3 {
+            return Err(fail(format!("`delta` is {ds:?}, expected [W, T, k, 3]")));
+        }
+        let ints = |name: &str| -> Result<Vec<usize>, TrainError> {
+            let (v, s) = tensor_f64(&st, name, path, 1)?;
+            if s[0] != w {
+                return Err(fail(format!("`{name}` has {} entries, `delta` {w} windows", s[0])));
+            }
+            Ok(v.into_iter().map(|x| x as usize).collect())
+        };
+        let (wid, wact, wclip, wstart, wsplit) = (ints("window_identity")?, ints("window_action")?, ints("window_clip")?, ints("window_start")?, ints("window_split")?);
+        let (cstar, cs) = tensor_f64(&st, "c_star", path, 3)?;
+        let ni = cs[0];
+        if cs[1] != k || cs[2] != 3 {
+            return Err(fail(format!("`c_star` is {cs:?}, expected [I, {k}, 3]")));
+        }
+        let (feat, fs) = tensor_f64(&st, "shape_feature", path, 3)?;
+        if fs[0] != ni || fs[1] != k {
+            return Err(fail(format!("`shape_feature` is {fs:?}, expected [{ni}, {k}, C]")));
+        }
+        let fd = fs[2];
+        let gram = match st.tensor("basis_gram") {
+            Ok(_) => {
+                let (g, _) = tensor_f64(&st, "basis_gram", path, 3)?;
+                g.chunks(k * k).map(<[f64]>::to_vec).collect()
+            }
+            Err(_) => Vec::new(),
+        };
+        let labels: Vec<String> = serde_json::from_str(meta.get("vocabulary").ok_or_else(|| fail("metadata has no `vocabulary`".into()))?).map_err(|e| fail(format!("bad `vocabulary`: {e}")))?;
+        let ids: Vec<serde_json::Value> = serde_json::from_str(meta.get("identities").ok_or_else(|| fail("metadata has no `identities`".into()))?).map_err(|e| fail(format!("bad `identities`: {e}")))?;
+        let clips_meta: Vec<serde_json::Value> = serde_json::from_str(meta.get("clips").ok_or_else(|| fail("metadata has no `clips`".into()))?).map_err(|e| fail(format!("bad `clips`: {e}")))?;
+        if ids.len() != ni {
+            return Err(fail(format!("{} identities in the metadata, {ni} in `c_star`", ids.len())));
+        }
+        for (i, (&a, &id)) in wact.iter().zip(&wid).enumerate() {
+            if a >= labels.len() || id >= ni || wclip[i] >= clips_meta.len() {
+                return Err(fail(format!("window {i}: action {a} / identity {id} / clip {} out of range", wclip[i])));
+            }
+        }
+        if let Some(i) = delta.iter().position(|x| !x.is_finite()) {
+            return Err(fail(format!("`delta` entry {i} is not finite")));
+        }
+        // Clips from their windows.
+        let kk = k * 3;
+        let mut clips: Vec<Option<Clip>> = vec![None; clips_meta.len()];
+        let mut windows = Vec::with_capacity(w);
+        for i in 0..w {
+            let c = wclip[i];
+            let policy = clips_meta[c]["policy"].as_str().unwrap_or("windows");
+            let free = policy == "windows";
+            let nf = if free { clips_meta[c]["frames"].as_u64().unwrap_or(0) as usize } else { t };
+            if free && wstart[i] + t > nf {
+                return Err(fail(format!("window {i} runs past its clip's {nf} frames")));
+            }
+            let clip = clips[c].get_or_insert_with(|| Clip { identity: wid[i], action: wact[i], frames: vec![Vec::new(); nf], cyclic: false, free });
+            for f in 0..t {
+                clip.frames[wstart[i] + f] = delta[(i * t + f) * kk..(i * t + f + 1) * kk].to_vec();
+            }
+            windows.push((WindowRef { clip: c, start: wstart[i] }, wsplit[i] == 1));
+        }
+        let mut out_clips = Vec::new();
+        let mut remap = vec![usize::MAX; clips.len()];
+        for (c, clip) in clips.into_iter().enumerate() {
+            if let Some(mut clip) = clip {
+                if clip.frames.iter().any(Vec::is_empty) {
+                    return Err(fail(format!("clip {c} is not covered by its windows")));
+                }
+                let label = labels[clip.action].as_str();
+                clip.cyclic = clip.free && CYCLIC.contains(&label) && returns_to_start(&clip.frames);
+                remap[c] = out_clips.len();
+                out_clips.push(clip);
+            }
+        }
+        let (mut train, mut heldout) = (Vec::new(), Vec::new());
+        for (mut wr, val) in windows {
+            wr.clip = remap[wr.clip];
+            if val { heldout.push(wr) } else { train.push(wr) }
+        }
+        let mut validation = vec![false; ni];
+        for (i, v) in ids.iter().enumerate() {
+            validation[i] = v["split"].as_str() == Some("validation");
+        }
+        Ok(Self {
+            k,
+            frames: t,
+            labels,
+            template_fingerprint: meta.get("template_fingerprint").cloned().unwrap_or_default(),
+            identities: ids.iter().map(|v| v["name"].as_str().unwrap_or("?").to_string()).collect(),
+            validation,
+            c_star: cstar.chunks(kk).map(<[f64]>::to_vec).collect(),
+            feature: feat.chunks(k * fd).map(<[f64]>::to_vec).collect(),
+            feature_dim: fd,
+            gram,
+            clips: out_clips,
+            train,
+            heldout,
+        })
+    }
+
+    /// Normalization statistics over the training windows (and training identities' features).
+    pub fn normalization(&self) -> Normalization {
+        let kk = self.k * 3;
+        let mut d = Stats::new(kk);
+        let mut c = Stats::new(kk);
+        for w in &self.train {
+            let x = self.window(w);
+            for f in x.chunks(kk) {
+                d.add(f);
+            }
+            c.add(&self.first_frame(w));
+        }
+        let mut fs = Stats::new(self.feature_dim);
+        for (i, f) in self.feature.iter().enumerate() {
+            if !self.validation[i] && self.train.iter().any(|w| self.clips[w.clip].identity == i) {
+                for tok in f.chunks(self.feature_dim.max(1)) {
+                    fs.add(tok);
+                }
+            }
+        }
+        let (delta_mean, delta_std) = d.finish();
+        let (c0_mean, c0_std) = c.finish();
+        let (feature_mean, feature_std) = fs.finish();
+        Normalization { delta_mean, delta_std, c0_mean, c0_std, feature_mean, feature_std }
+    }
+
+    /// A stored window's target `ΔĈ_t = Ĉ_t − Ĉ_0`, `[T·k·3]`, un-normalized.
+    pub fn window(&self, w: &WindowRef) -> Vec<f64> {
+        let fr = &self.clips[w.clip].frames;
+        let first = &fr[w.start];
+        (0..self.frames).flat_map(|f| fr[w.start + f].iter().zip(first).map(|(a, b)| a - b)).collect()
+    }
+
+    /// A stored window's first-frame coefficients `Ĉ_0 = C* + (C_0 − C*)`, `[k·3]`.
+    pub fn first_frame(&self, w: &WindowRef) -> Vec<f64> {
+        let clip = &self.clips[w.clip];
+        clip.frames[w.start].iter().zip(&self.c_star[clip.identity]).map(|(a, b)| a + b).collect()
+    }
+
+    /// An augmented window of the clip of `w`: `(ΔĈ [T·k·3], Ĉ_0 [k·3])`.
+    pub fn augmented(&self, w: &WindowRef, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+        let clip = &self.clips[w.clip];
+        let t = self.frames;
+        if !clip.free {
+            return (self.window(w), self.first_frame(w));
+        }
+        let nf = clip.frames.len();
+        let speed = (rng.uniform() * (1.25f64.ln() - 0.8f64.ln()) + 0.8f64.ln()).exp();
+        let span = (t - 1) as f64 * speed;
+        let (period, start) = if clip.cyclic {
+            let period = nf as f64; // frame nf ≡ frame 0
+            (Some(period), rng.uniform() * period)
+        } else if span <= (nf - 1) as f64 {
+            (None, rng.uniform() * ((nf - 1) as f64 - span))
+        } else {
+            return (self.window(w), self.first_frame(w));
+        };
+        let at = |x: f64| -> Vec<f64> {
+            let x = match period {
+                Some(p) => x.rem_euclid(p),
+                None => x.min((nf - 1) as f64),
+            };
+            let a = x.floor() as usize % nf;
+            let b = if period.is_some() { (a + 1) % nf } else { (a + 1).min(nf - 1) };
+            let u = x - x.floor();
+            clip.frames[a].iter().zip(&clip.frames[b]).map(|(p, q)| p + u * (q - p)).collect()
+        };
+        let frames: Vec<Vec<f64>> = (0..t).map(|i| at(start + i as f64 * speed)).collect();
+        let first = frames[0].clone();
+        let delta = frames.iter().flat_map(|f| f.iter().zip(&first).map(|(a, b)| a - b)).collect();
+        let c0 = first.iter().zip(&self.c_star[clip.identity]).map(|(a, b)| a + b).collect();
+        (delta, c0)
+    }
+}
+
+/// A clip returns to its start when its last-to-first step is at most twice its median step.
+fn returns_to_start(frames: &[Vec<f64>]) -> bool {
+    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let mut steps: Vec<f64> = frames.windows(2).map(|w| dist(&w[0], &w[1])).collect();
+    if steps.len() < 4 {
+        return false;
+    }
+    steps.sort_by(f64::total_cmp);
+    let med = steps[steps.len() / 2];
+    dist(&frames[frames.len() - 1], &frames[0]) <= 2.0 * med
+}
+
+struct Stats {
+    sum: Vec<f64>,
+    sq: Vec<f64>,
+    n: usize,
+}
+impl Stats {
+    fn new(m: usize) -> Self {
+        Self { sum: vec![0.0; m], sq: vec![0.0; m], n: 0 }
+    }
+    fn add(&mut self, x: &[f64]) {
+        for ((s, q), v) in self.sum.iter_mut().zip(&mut self.sq).zip(x) {
+            *s += v;
+            *q += v * v;
+        }
+        self.n += 1;
+    }
+    /// Mean and standard deviation (floored at 1e-6 of the largest, and at 1e-12).
+    fn finish(&self) -> (Vec<f64>, Vec<f64>) {
+        let n = self.n.max(1) as f64;
+        let mean: Vec<f64> = self.sum.iter().map(|s| s / n).collect();
+        let std: Vec<f64> = self.sq.iter().zip(&mean).map(|(q, m)| (q / n - m * m).max(0.0).sqrt()).collect();
+        let floor = (std.iter().cloned().fold(0.0, f64::max) * 1e-6).max(1e-12);
+        (mean, std.into_iter().map(|s| s.max(floor)).collect())
+    }
+}
+
+/// Trainer settings.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TrainOptions {
+    pub steps: usize,
+    pub batch: usize,
+    /// Peak learning rate (paper: 2e-4).
+    pub lr: f64,
+    /// Decoupled weight decay on matrices (paper: 0.01).
+    pub weight_decay: f64,
+    /// Linear warm-up steps, then cosine decay to `lr · lr_min_ratio`.
+    pub warmup: usize,
+    pub lr_min_ratio: f64,
+    /// Global gradient-norm clip (0: none).
+    pub grad_clip: f64,
+    /// EMA decay of the weights (with the usual `(1+s)/(10+s)` ramp).
+    pub ema_decay: f64,
+    /// Probability of replacing the action by "no action" (classifier-free guidance).
+    pub p_uncond: f64,
+    pub loss: LossWeights,
+    pub augment: bool,
+    pub seed: u64,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self { steps: 6000, batch: 32, lr: 2e-4, weight_decay: 0.01, warmup: 200, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed }
+    }
+}
+
+impl TrainOptions {
+    /// The learning rate at `step` (0-based).
+    pub fn lr_at(&self, step: usize) -> f64 {
+        if step < self.warmup {
+            return self.lr * (step + 1) as f64 / self.warmup as f64;
+        }
+        let total = self.steps.saturating_sub(self.warmup).max(1) as f64;
+        let u = ((step - self.warmup) as f64 / total).min(1.0);
+        let lo = self.lr * self.lr_min_ratio;
+        lo + 0.5 * (self.lr - lo) * (1.0 + (std::f64::consts::PI * u).cos())
+    }
+}
+
+/// One batch, normalized, ready for the model.
+pub struct Batch {
+    pub x0: Vec<f64>,
+    pub c0: Vec<f64>,
+    pub action: Vec<usize>,
+    pub feature: Vec<f64>,
+}
+
+/// The training state: parameters, AdamW moments, EMA, step and random stream.
+pub struct Trainer {
+    pub layout: Layout,
+    pub params: Vec<f64>,
+    pub ema: Vec<f64>,
+    m: Vec<f64>,
+    v: Vec<f64>,
+    pub step: usize,
+    rng: Rng,
+    pub opts: TrainOptions,
+    pub norm: Normalization,
+    pub schedule: Schedule,
+    /// Which tensors get weight decay (matrices), per parameter.
+    decay: Vec<bool>,
+}
+
+/// Loss of one step, with the learning rate and gradient norm.
+#[derive(Clone, Copy, Debug)]
+pub struct StepReport {
+    pub step: usize,
+    pub lr: f64,
+    pub grad_norm: f64,
+    pub loss: LossParts,
+}
+
+impl Trainer {
+    pub fn new(set: &TrainingSet, config: &Config, opts: &TrainOptions) -> Result<Self, TrainError> {
+        config.validate().map_err(TrainError::Invalid)?;
+        if config.k != set.k || config.frames != set.frames || config.actions != set.labels.len() || (config.shape_feature && config.feature_dim != set.feature_dim) {
+            return Err(TrainError::Invalid(format!(
+                "config (k {}, T {}, {} actions, C {}) does not match the data (k {}, T {}, {} actions, C {})",
+                config.k, config.frames, config.actions, config.feature_dim, set.k, set.frames, set.labels.len(), set.feature_dim
+            )));
+        }
+        if set.train.is_empty() {
+            return Err(TrainError::Invalid("the data set has no training windows".into()));
+        }
+        let layout = Layout::new(config);
+        let params = layout.init(opts.seed);
+        let decay = decay_mask(&layout);
+        let n = layout.len;
+        Ok(Self { ema: params.clone(), params, m: vec![0.0; n], v: vec![0.0; n], step: 0, rng: Rng::new(opts.seed ^ 0x7a11), opts: opts.clone(), norm: set.normalization(), schedule: Schedule::ddpm(), decay, layout })
+    }
+
+    /// Normalized batch from windows (`aug`: augmented with `rng`).
+    fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], rng: Option<&mut Rng>) -> Batch {
+        let c = &self.layout.config;
+        let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new() };
+        let mut rng = rng;
+        for w in windows {
+            let (x, c0) = match rng.as_deref_mut() {
+                Some(r) if self.opts.augment => set.augmented(w, r),
+                _ => (set.window(w), set.first_frame(w)),
+            };
+            b.x0.extend(x);
+            b.c0.extend(c0);
+            let clip = &set.clips[w.clip];
+            b.action.push(clip.action);
+            if c.shape_feature {
+                b.feature.extend_from_slice(&set.feature[clip.identity]);
+            }
+        }
+        self.norm.norm_delta(&mut b.x0);
+        self.norm.norm_c0(&mut b.c0);
+        self.norm.norm_feature(&mut b.feature);
+        b
+    }
+
+    /// The loss and its gradient for a batch at timesteps `t` with noise `eps`.
+    pub fn loss_and_grad(&self, params: &[f64], b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
+        let ab = &self.schedule.alpha_bar;
+        let per = b.x0.len() / t.len();
+        let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
+        let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
+        let acts = self.layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature });
+        let (parts, dout) = loss(&acts.out, eps, &x_t, t, &self.schedule, self.layout.config.frames, &self.opts.loss);
+        if let Some(g) = grad {
+            self.layout.backward(params, &acts, &dout, g);
+        }
+        parts
+    }
+
+    /// One optimizer step on a random batch.
+    pub fn step(&mut self, set: &TrainingSet) -> StepReport {
+        let o = self.opts.clone();
+        let mut rng = self.rng.clone();
+        let windows: Vec<WindowRef> = (0..o.batch).map(|_| set.train[rng.below(set.train.len())]).collect();
+        let mut b = self.batch_of(set, &windows, Some(&mut rng));
+        for a in b.action.iter_mut() {
+            if rng.uniform() < o.p_uncond {
+                *a = self.layout.config.null_action();
+            }
+        }
+        let t: Vec<usize> = (0..o.batch).map(|_| rng.below(self.schedule.steps())).collect();
+        let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
+        self.rng = rng;
+        let mut grad = vec![0.0; self.layout.len];
+        let parts = self.loss_and_grad(&self.params, &b, &t, &eps, Some(&mut grad));
+        let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
+        let scale = if o.grad_clip > 0.0 && norm > o.grad_clip { o.grad_clip / norm } else { 1.0 };
+        // AdamW (Loshchilov & Hutter): decoupled decay on matrices only.
+        let lr = o.lr_at(self.step);
+        let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
+        let s = (self.step + 1) as i32;
+        let (c1, c2) = (1.0 - b1.powi(s), 1.0 - b2.powi(s));
+        for i in 0..self.params.len() {
+            let g = grad[i] * scale;
+            self.m[i] = b1 * self.m[i] + (1.0 - b1) * g;
+            self.v[i] = b2 * self.v[i] + (1.0 - b2) * g * g;
+            let upd = (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + eps_adam);
+            let wd = if self.decay[i] { o.weight_decay * self.params[i] } else { 0.0 };
+            self.params[i] -= lr * (upd + wd);
+        }
+        let d = o.ema_decay.min((1.0 + self.step as f64) / (10.0 + self.step as f64));
+        for (e, p) in self.ema.iter_mut().zip(&self.params) {
+            *e = d * *e + (1.0 - d) * p;
+        }
+        self.step += 1;
+        StepReport { step: self.step, lr, grad_norm: norm, loss: parts }
+    }
+
+    /// Loss of `params` on windows under a fixed protocol (the same noise and timesteps every
+    /// call: `repeats` timesteps per window, seeded), no augmentation, no condition dropout.
+    pub fn evaluate(&self, set: &TrainingSet, windows: &[WindowRef], params: &[f64], repeats: usize) -> LossParts {
+        let mut rng = Rng::new(0xe7a1);
+        let mut acc = LossParts::default();
+        let mut count = 0.0;
+        for chunk in windows.chunks(32) {
+            let b = self.batch_of(set, chunk, None);
+            for _ in 0..repeats {
+                let t: Vec<usize> = (0..chunk.len()).map(|_| rng.below(self.schedule.steps())).collect();
+                let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
+                let p = self.loss_and_grad(params, &b, &t, &eps, None);
+                let w = chunk.len() as f64;
+                acc.diffusion += p.diffusion * w;
+                acc.smooth += p.smooth * w;
+                acc.total += p.total * w;
+                count += w;
+            }
+        }
+        if count > 0.0 {
+            acc.diffusion /= count;
+            acc.smooth /= count;
+            acc.total /= count;
+        }
+        acc
+    }
+
+    /// The model with the EMA weights.
+    pub fn model(&self, set: &TrainingSet, training: serde_json::Value) -> Model {
+        Model { layout: self.layout.clone(), params: self.ema.clone(), norm: self.norm.clone(), labels: set.labels.clone(), template_fingerprint: set.template_fingerprint.clone(), schedule: self.schedule.clone(), training }
+    }
+
+    /// Writes a checkpoint (f64, atomically): parameters, EMA, moments, step, random state,
+    /// options, config.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        let io = |source| TrainError::Io { path: path.to_path_buf(), source };
+        let bytes_of = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        let bufs = [("params", bytes_of(&self.params)), ("ema", bytes_of(&self.ema)), ("adam_m", bytes_of(&self.m)), ("adam_v", bytes_of(&self.v))];
+        let views: Vec<(&str, TensorView)> = bufs.iter().map(|(n, b)| (*n, TensorView::new(Dtype::F64, vec![self.layout.len], b).unwrap())).collect();
+        let meta: std::collections::HashMap<String, String> = [
+            ("format", "spectralflow-checkpoint-1".to_string()),
+            ("config", serde_json::to_string(&self.layout.config).unwrap()),
+            ("options", serde_json::to_string(&self.opts).unwrap()),
+            ("step", self.step.to_string()),
+            ("rng_counter", self.rng.counter.to_string()),
+        ]
+        .into_iter()
+        .map(|(a, b)| (a.to_string(), b))
+        .collect();
+        let bytes = safetensors::tensor::serialize(views, Some(meta)).map_err(|e| io(std::io::Error::other(e.to_string())))?;
+        crate::util::write::write_atomic(path, |f| std::io::Write::write_all(f, &bytes)).map_err(io)
+    }
+
+    /// Resumes from a checkpoint: the run continues exactly as if never stopped. `steps` may
+    /// extend the schedule's length; every other option comes from the checkpoint.
+    pub fn resume(path: &Path, set: &TrainingSet, steps: Option<usize>) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
+        let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
+        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some("spectralflow-checkpoint-1") {
+            return Err(fail("not a spectralflow training checkpoint".into()));
+        }
+        let get = |k: &str| meta.get(k).ok_or_else(|| fail(format!("metadata has no `{k}`")));
+        let config: Config = serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config`: {e}")))?;
+        let mut opts: TrainOptions = serde_json::from_str(get("options")?).map_err(|e| fail(format!("bad `options`: {e}")))?;
+        if let Some(s) = steps {
+            opts.steps = s;
+        }
+        let mut tr = Self::new(set, &config, &opts)?;
+        tr.step = get("step")?.parse().map_err(|_| fail("bad `step`".into()))?;
+        let counter: u64 = get("rng_counter")?.parse().map_err(|_| fail("bad `rng_counter`".into()))?;
+        tr.rng = Rng::resume(opts.seed ^ 0x7a11, counter);
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        for (name, dst) in [("params", &mut tr.params), ("ema", &mut tr.ema), ("adam_m", &mut tr.m), ("adam_v", &mut tr.v)] {
+            let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}`")))?;
+            if t.dtype() != Dtype::F64 || t.shape() != [tr.layout.len] {
+                return Err(fail(format!("tensor `{name}` is {:?} {:?}, expected F64 [{}]", t.dtype(), t.shape(), tr.layout.len)));
+            }
+            for (d, c) in dst.iter_mut().zip(t.data().chunks_exact(8)) {
+                *d = f64::from_le_bytes(c.try_into().unwrap());
+            }
+        }
+        Ok(tr)
+    }
+}
+
+fn decay_mask(layout: &Layout) -> Vec<bool> {
+    let mut mask = vec![false; layout.len];
+    for (name, shape, off) in &layout.tensors {
+        if shape.len() == 2 && name.ends_with(".weight") {
+            let n: usize = shape.iter().product();
+            mask[*off..off + n].fill(true);
+        }
+    }
+    mask
+}
+
+/// A [`TrainingSet`] from in-memory clips (tests and synthetic data): every clip free (not
+/// cyclic), one identity per entry of `c_star`, windows every `stride` frames.
+pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<Vec<f64>>, feature: Vec<Vec<f64>>, feature_dim: usize, clips: Vec<Clip>, stride: usize) -> TrainingSet {
+    let mut train = Vec::new();
+    for (c, clip) in clips.iter().enumerate() {
+        let mut s = 0;
+        while s + frames <= clip.frames.len() {
+            train.push(WindowRef { clip: c, start: s });
+            s += stride.max(1);
+        }
+    }
+    let ni = c_star.len();
+    TrainingSet { k, frames, labels, template_fingerprint: String::new(), identities: (0..ni).map(|i| format!("synthetic{i}")).collect(), validation: vec![false; ni], c_star, feature, feature_dim, gram: Vec::new(), clips, train, heldout: Vec::new() }
+}

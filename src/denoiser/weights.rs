@@ -1,0 +1,205 @@
+//! The model file: safetensors with every named tensor of [`Layout`] (F32, or F16 with
+//! `half`), the normalization statistics as tensors, and in the metadata the format
+//! (`spectralflow-denoiser-1`), the [`Config`] (JSON), the action vocabulary, the template
+//! fingerprint, the noise schedule and free-form training information. Loading checks every
+//! tensor's name, dtype and shape against the config and refuses anything else.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+
+use super::diffusion::Schedule;
+use super::model::{Config, Layout};
+
+/// The format tag in the metadata.
+pub const FORMAT: &str = "spectralflow-denoiser-1";
+
+/// Errors reading a model file; each names the file and what is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {what}", path.display())]
+    Format { path: PathBuf, what: String },
+}
+
+/// Per-entry statistics that map data to the model's units: `x_norm = (x − mean)/std`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Normalization {
+    /// Offsets `ΔĈ_t = Ĉ_t − Ĉ_0`, per (k, xyz): `[k·3]` each.
+    pub delta_mean: Vec<f64>,
+    pub delta_std: Vec<f64>,
+    /// First-frame coefficients `Ĉ_0`, per (k, xyz).
+    pub c0_mean: Vec<f64>,
+    pub c0_std: Vec<f64>,
+    /// Shape features, per channel `[C]`.
+    pub feature_mean: Vec<f64>,
+    pub feature_std: Vec<f64>,
+}
+
+impl Normalization {
+    /// The identity map for a config (tests, synthetic data).
+    pub fn identity(c: &Config) -> Self {
+        Self { delta_mean: vec![0.0; c.k * 3], delta_std: vec![1.0; c.k * 3], c0_mean: vec![0.0; c.k * 3], c0_std: vec![1.0; c.k * 3], feature_mean: vec![0.0; c.feature_dim], feature_std: vec![1.0; c.feature_dim] }
+    }
+    /// Normalizes `[.., k·3]` offsets in place.
+    pub fn norm_delta(&self, x: &mut [f64]) {
+        norm(x, &self.delta_mean, &self.delta_std)
+    }
+    pub fn denorm_delta(&self, x: &mut [f64]) {
+        for (i, v) in x.iter_mut().enumerate() {
+            let j = i % self.delta_mean.len();
+            *v = *v * self.delta_std[j] + self.delta_mean[j];
+        }
+    }
+    pub fn norm_c0(&self, x: &mut [f64]) {
+        norm(x, &self.c0_mean, &self.c0_std)
+    }
+    pub fn norm_feature(&self, x: &mut [f64]) {
+        if !self.feature_mean.is_empty() {
+            norm(x, &self.feature_mean, &self.feature_std)
+        }
+    }
+}
+
+fn norm(x: &mut [f64], m: &[f64], s: &[f64]) {
+    for (i, v) in x.iter_mut().enumerate() {
+        let j = i % m.len();
+        *v = (*v - m[j]) / s[j];
+    }
+}
+
+/// A trained denoiser with everything needed to use it.
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub layout: Layout,
+    pub params: Vec<f64>,
+    pub norm: Normalization,
+    /// Action labels, in embedding order.
+    pub labels: Vec<String>,
+    /// Fingerprint of the template the training data was aligned to.
+    pub template_fingerprint: String,
+    pub schedule: Schedule,
+    /// Free-form training information (JSON), stored as the `training` metadata entry.
+    pub training: serde_json::Value,
+}
+
+const NORM_TENSORS: [&str; 6] = ["norm.delta_mean", "norm.delta_std", "norm.c0_mean", "norm.c0_std", "norm.feature_mean", "norm.feature_std"];
+
+impl Model {
+    /// Writes the model atomically; `f16` stores the parameters as half floats (normalization
+    /// stays f32).
+    pub fn save(&self, path: &Path, f16: bool) -> Result<(), WeightsError> {
+        let io = |source| WeightsError::Io { path: path.to_path_buf(), source };
+        let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (name, shape, off) in &self.layout.tensors {
+            let n: usize = shape.iter().product();
+            let v = &self.params[*off..off + n];
+            let (dt, bytes) = if f16 {
+                (Dtype::F16, v.iter().flat_map(|&x| half::f16::from_f64(x).to_le_bytes()).collect())
+            } else {
+                (Dtype::F32, v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect())
+            };
+            bufs.push((name.clone(), dt, shape.clone(), bytes));
+        }
+        let n = &self.norm;
+        for (name, v) in NORM_TENSORS.iter().zip([&n.delta_mean, &n.delta_std, &n.c0_mean, &n.c0_std, &n.feature_mean, &n.feature_std]) {
+            bufs.push((name.to_string(), Dtype::F32, vec![v.len()], v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect()));
+        }
+        let views: Vec<(String, TensorView)> = bufs.iter().map(|(nm, dt, sh, b)| (nm.clone(), TensorView::new(*dt, sh.clone(), b).expect("sizes match by construction"))).collect();
+        let meta: HashMap<String, String> = [
+            ("format", FORMAT.to_string()),
+            ("config", serde_json::to_string(&self.layout.config).unwrap()),
+            ("vocabulary", serde_json::to_string(&self.labels).unwrap()),
+            ("template_fingerprint", self.template_fingerprint.clone()),
+            ("schedule", serde_json::json!({"kind": "linear", "steps": self.schedule.steps(), "beta_start": self.schedule.beta[0], "beta_end": *self.schedule.beta.last().unwrap()}).to_string()),
+            ("training", self.training.to_string()),
+        ]
+        .into_iter()
+        .map(|(a, b)| (a.to_string(), b))
+        .collect();
+        let bytes = safetensors::tensor::serialize(views, Some(meta)).map_err(|e| io(std::io::Error::other(e.to_string())))?;
+        crate::util::write::write_atomic(path, |f| f.write_all(&bytes)).map_err(io)
+    }
+
+    /// Reads a model file, checking every tensor against the stored config.
+    pub fn load(path: &Path) -> Result<Self, WeightsError> {
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { path: path.to_path_buf(), source })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// As [`Model::load`], from bytes in memory (`path` names them in errors).
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, WeightsError> {
+        let fail = |what: String| WeightsError::Format { path: path.to_path_buf(), what };
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let get = |k: &str| meta.get(k).ok_or_else(|| fail(format!("metadata has no `{k}` entry")));
+        if get("format")? != FORMAT {
+            return Err(fail(format!("format is `{}`, expected `{FORMAT}`", get("format")?)));
+        }
+        let config: Config = serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
+        config.validate().map_err(|e| fail(format!("config: {e}")))?;
+        let labels: Vec<String> = serde_json::from_str(get("vocabulary")?).map_err(|e| fail(format!("bad `vocabulary` metadata: {e}")))?;
+        if labels.len() != config.actions {
+            return Err(fail(format!("vocabulary has {} labels, the config {} actions", labels.len(), config.actions)));
+        }
+        let sched: serde_json::Value = serde_json::from_str(get("schedule")?).map_err(|e| fail(format!("bad `schedule` metadata: {e}")))?;
+        let schedule = match (sched["kind"].as_str(), sched["steps"].as_u64(), sched["beta_start"].as_f64(), sched["beta_end"].as_f64()) {
+            (Some("linear"), Some(n), Some(a), Some(b)) if n >= 2 => Schedule::linear(n as usize, a, b),
+            _ => return Err(fail(format!("unsupported `schedule` metadata {sched}"))),
+        };
+        let st = SafeTensors::deserialize(bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let layout = Layout::new(&config);
+        let read = |name: &str, shape: &[usize]| -> Result<Vec<f64>, WeightsError> {
+            let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}` (expected shape {shape:?} for this config)")))?;
+            if t.shape() != shape {
+                return Err(fail(format!("tensor `{name}` has shape {:?}, the config expects {shape:?}", t.shape())));
+            }
+            let v: Vec<f64> = match t.dtype() {
+                Dtype::F32 => t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+                Dtype::F16 => t.data().chunks_exact(2).map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64()).collect(),
+                d => return Err(fail(format!("tensor `{name}` is {d:?}, expected F32 or F16"))),
+            };
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(fail(format!("tensor `{name}` entry {i} is not finite")));
+            }
+            Ok(v)
+        };
+        let mut params = vec![0.0; layout.len];
+        for (name, shape, off) in &layout.tensors {
+            let v = read(name, shape)?;
+            params[*off..off + v.len()].copy_from_slice(&v);
+        }
+        let kk = config.k * 3;
+        let fd = if config.shape_feature { config.feature_dim } else { 0 };
+        let shapes = [kk, kk, kk, kk, fd, fd];
+        let mut nv: Vec<Vec<f64>> = Vec::new();
+        for (name, n) in NORM_TENSORS.iter().zip(shapes) {
+            nv.push(read(name, &[n])?);
+        }
+        let known: std::collections::HashSet<&str> = layout.tensors.iter().map(|t| t.0.as_str()).chain(NORM_TENSORS).collect();
+        if let Some(extra) = st.names().into_iter().find(|n| !known.contains(&n[..])) {
+            return Err(fail(format!("unexpected tensor `{extra}` for this config (a checkpoint of another architecture?)")));
+        }
+        for (i, s) in [1usize, 3, 5].iter().enumerate() {
+            if nv[*s].iter().any(|&x| x <= 0.0) {
+                return Err(fail(format!("normalization `{}` has a non-positive entry", NORM_TENSORS[[1, 3, 5][i]])));
+            }
+        }
+        let mut it = nv.into_iter();
+        let norm = Normalization { delta_mean: it.next().unwrap(), delta_std: it.next().unwrap(), c0_mean: it.next().unwrap(), c0_std: it.next().unwrap(), feature_mean: it.next().unwrap(), feature_std: it.next().unwrap() };
+        let training = meta.get("training").and_then(|s| serde_json::from_str(s).ok()).unwrap_or(serde_json::Value::Null);
+        Ok(Self { layout, params, norm, labels, template_fingerprint: get("template_fingerprint")?.clone(), schedule, training })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.layout.config
+    }
+
+    /// The index of an action label (case-insensitive), or `None`.
+    pub fn action_index(&self, label: &str) -> Option<usize> {
+        self.labels.iter().position(|l| l.eq_ignore_ascii_case(label))
+    }
+}

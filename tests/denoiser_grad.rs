@@ -1,0 +1,241 @@
+//! Gradient checks of the denoiser's CPU reference: every layer's backward and the whole
+//! model + loss against central finite differences in f64 (relative error ≤ 1e-6 per tensor).
+
+use spectralflow::denoiser::diffusion::{loss, smoothness, LossWeights, Schedule};
+use spectralflow::denoiser::layers::*;
+use spectralflow::denoiser::rng::Rng;
+use spectralflow::denoiser::{Config, Inputs, Layout};
+
+const H: f64 = 1e-3;
+const TOL: f64 = 1e-6;
+
+fn randn(n: usize, seed: u64) -> Vec<f64> {
+    let mut r = Rng::new(seed);
+    (0..n).map(|_| r.gaussian()).collect()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// ‖a − b‖ / max(‖a‖, ‖b‖, tiny).
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let d = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let n = dot(a, a).sqrt().max(dot(b, b).sqrt()).max(1e-300);
+    d / n
+}
+
+/// Fourth-order central differences of `f` at `x` along every coordinate
+/// (`(−f(x+2h) + 8f(x+h) − 8f(x−h) + f(x−2h)) / 12h`: truncation O(h⁴), rounding O(ε/h)).
+fn numeric(x: &[f64], f: &mut dyn FnMut(&[f64]) -> f64) -> Vec<f64> {
+    let mut x = x.to_vec();
+    (0..x.len())
+        .map(|i| {
+            let o = x[i];
+            let mut at = |d: f64| {
+                x[i] = o + d;
+                f(&x)
+            };
+            let v = (-at(2.0 * H) + 8.0 * at(H) - 8.0 * at(-H) + at(-2.0 * H)) / (12.0 * H);
+            x[i] = o;
+            v
+        })
+        .collect()
+}
+
+fn check(name: &str, analytic: &[f64], numeric: &[f64]) {
+    let e = rel(analytic, numeric);
+    assert!(dot(numeric, numeric) > 0.0, "{name}: the numerical gradient is zero, the check would prove nothing");
+    assert!(e <= TOL, "{name}: relative error {e:.3e} > {TOL:e} (norm {:.2e})", dot(numeric, numeric).sqrt());
+    eprintln!("{name}: relative error {e:.2e} (norm {:.2e})", dot(numeric, numeric).sqrt());
+}
+
+#[test]
+fn linear_gradients() {
+    let (n, i, o) = (5, 4, 3);
+    let (x, w, b, r) = (randn(n * i, 1), randn(i * o, 2), randn(o, 3), randn(n * o, 4));
+    let f = |x: &[f64], w: &[f64], b: &[f64]| {
+        let mut y = vec![0.0; n * o];
+        linear_forward(&mut y, x, w, Some(b), n, i, o);
+        dot(&y, &r)
+    };
+    let (mut dx, mut dw, mut db) = (vec![0.0; n * i], vec![0.0; i * o], vec![0.0; o]);
+    linear_backward(Some(&mut dx), &mut dw, Some(&mut db), &r, &x, &w, n, i, o);
+    check("linear dx", &dx, &numeric(&x, &mut |x| f(x, &w, &b)));
+    check("linear dw", &dw, &numeric(&w, &mut |w| f(&x, w, &b)));
+    check("linear db", &db, &numeric(&b, &mut |b| f(&x, &w, b)));
+    // A hand-computed case: [1 2] · [[1 0 2], [0 1 −1]] + [0.5 0 0] = [1.5 2 0].
+    let mut y = vec![0.0; 3];
+    linear_forward(&mut y, &[1.0, 2.0], &[1.0, 0.0, 2.0, 0.0, 1.0, -1.0], Some(&[0.5, 0.0, 0.0]), 1, 2, 3);
+    assert_eq!(y, vec![1.5, 2.0, 0.0]);
+}
+
+#[test]
+fn layernorm_gradients() {
+    let (n, c) = (4, 6);
+    let (x, g, b, r) = (randn(n * c, 5), randn(c, 6), randn(c, 7), randn(n * c, 8));
+    let f = |x: &[f64], g: &[f64], b: &[f64]| {
+        let (mut y, mut m, mut s) = (vec![0.0; n * c], vec![0.0; n], vec![0.0; n]);
+        layernorm_forward(&mut y, &mut m, &mut s, x, g, b, c);
+        dot(&y, &r)
+    };
+    let (mut y, mut m, mut s) = (vec![0.0; n * c], vec![0.0; n], vec![0.0; n]);
+    layernorm_forward(&mut y, &mut m, &mut s, &x, &g, &b, c);
+    // Each row of y with g = 1, b = 0 has mean 0 and variance var/(var+ε).
+    let (mut dx, mut dg, mut db) = (vec![0.0; n * c], vec![0.0; c], vec![0.0; c]);
+    layernorm_backward(&mut dx, &mut dg, &mut db, &r, &x, &m, &s, &g, c);
+    check("layernorm dx", &dx, &numeric(&x, &mut |x| f(x, &g, &b)));
+    check("layernorm dg", &dg, &numeric(&g, &mut |g| f(&x, g, &b)));
+    check("layernorm db", &db, &numeric(&b, &mut |b| f(&x, &g, b)));
+}
+
+#[test]
+fn activation_gradients() {
+    let x = randn(40, 9);
+    let r = randn(40, 10);
+    for (name, fwd, bwd) in [("gelu", gelu_forward as fn(&mut [f64], &[f64]), gelu_backward as fn(&mut [f64], &[f64], &[f64])), ("silu", silu_forward, silu_backward)] {
+        let mut dx = vec![0.0; x.len()];
+        bwd(&mut dx, &x, &r);
+        let num = numeric(&x, &mut |x| {
+            let mut y = vec![0.0; x.len()];
+            fwd(&mut y, x);
+            dot(&y, &r)
+        });
+        check(name, &dx, &num);
+    }
+    // GELU(0) = 0, GELU(x) → x for large x, SiLU(1) = 1/(1+e⁻¹).
+    let mut y = vec![0.0; 3];
+    gelu_forward(&mut y, &[0.0, 10.0, -10.0]);
+    assert!(y[0] == 0.0 && (y[1] - 10.0).abs() < 1e-12 && y[2].abs() < 1e-12);
+    silu_forward(&mut y[..1], &[1.0]);
+    assert!((y[0] - 1.0 / (1.0 + (-1.0f64).exp())).abs() < 1e-15);
+}
+
+#[test]
+fn attention_gradients_and_a_hand_case() {
+    let (b, tq, tk, heads, hd) = (2, 3, 4, 2, 3);
+    let dm = heads * hd;
+    let (q, k, v, r) = (randn(b * tq * dm, 11), randn(b * tk * dm, 12), randn(b * tk * dm, 13), randn(b * tq * dm, 14));
+    let f = |q: &[f64], k: &[f64], v: &[f64]| {
+        let (mut o, mut a) = (vec![0.0; b * tq * dm], vec![0.0; b * heads * tq * tk]);
+        attention_forward(&mut o, &mut a, q, k, v, b, tq, tk, heads, hd);
+        dot(&o, &r)
+    };
+    let (mut o, mut a) = (vec![0.0; b * tq * dm], vec![0.0; b * heads * tq * tk]);
+    attention_forward(&mut o, &mut a, &q, &k, &v, b, tq, tk, heads, hd);
+    let (mut dq, mut dk, mut dv) = (vec![0.0; q.len()], vec![0.0; k.len()], vec![0.0; v.len()]);
+    attention_backward(&mut dq, &mut dk, &mut dv, &r, &a, &q, &k, &v, b, tq, tk, heads, hd);
+    check("attention dq", &dq, &numeric(&q, &mut |q| f(q, &k, &v)));
+    check("attention dk", &dk, &numeric(&k, &mut |k| f(&q, k, &v)));
+    check("attention dv", &dv, &numeric(&v, &mut |v| f(&q, &k, v)));
+    // Hand case: one head of one channel, q = 0 → uniform weights → the mean of v.
+    let (mut o1, mut a1) = (vec![0.0; 1], vec![0.0; 2]);
+    attention_forward(&mut o1, &mut a1, &[0.0], &[3.0, -1.0], &[2.0, 4.0], 1, 1, 2, 1, 1);
+    assert_eq!((o1[0], a1[0], a1[1]), (3.0, 0.5, 0.5));
+    // q = 1, k = (ln 3, 0): weights 3/4, 1/4.
+    attention_forward(&mut o1, &mut a1, &[1.0], &[3f64.ln(), 0.0], &[2.0, 4.0], 1, 1, 2, 1, 1);
+    assert!((a1[0] - 0.75).abs() < 1e-15 && (o1[0] - 2.5).abs() < 1e-14);
+}
+
+#[test]
+fn smoothness_and_loss_gradients() {
+    let (b, t, m) = (2, 5, 3);
+    let x = randn(b * t * m, 15);
+    let w = vec![0.7, 1.3];
+    let mut g = vec![0.0; x.len()];
+    smoothness(&x, &w, t, m, 1.0, 0.5, Some((&mut g, 1.0)));
+    check("smoothness", &g, &numeric(&x, &mut |x| smoothness(x, &w, t, m, 1.0, 0.5, None)));
+    // Hand case: a linear ramp has no acceleration; velocity 1 per frame.
+    let ramp: Vec<f64> = (0..4).map(|f| f as f64).collect();
+    assert_eq!(smoothness(&ramp, &[1.0], 4, 1, 1.0, 0.0, None), 1.0);
+    assert_eq!(smoothness(&ramp, &[1.0], 4, 1, 0.0, 1.0, None), 0.0);
+    let sched = Schedule::ddpm();
+    let (eps_hat, eps, x_t) = (randn(b * t * m, 16), randn(b * t * m, 17), randn(b * t * m, 18));
+    let steps = [3usize, 700];
+    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7 };
+    let (_, grad) = loss(&eps_hat, &eps, &x_t, &steps, &sched, t, &lw);
+    check("loss dε̂", &grad, &numeric(&eps_hat, &mut |e| loss(e, &eps, &x_t, &steps, &sched, t, &lw).0.total));
+}
+
+fn tiny(shape_feature: bool) -> Config {
+    Config { k: 3, frames: 4, coef_dim: 2, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature }
+}
+
+/// The whole model and loss: every parameter, per named tensor, against central differences.
+fn whole_model(cfg: Config) {
+    let lay = Layout::new(&cfg);
+    // Larger-than-init weights so that every path carries a real gradient (queries and keys
+    // larger still, so that attention is far from uniform).
+    let mut p: Vec<f64> = randn(lay.len, 19).iter().map(|x| 0.3 * x).collect();
+    for (name, shape, off) in &lay.tensors {
+        if name.contains(".q.") || name.contains(".k.") {
+            let n: usize = shape.iter().product();
+            p[*off..off + n].iter_mut().for_each(|v| *v *= 3.0);
+        }
+    }
+    let b = 2;
+    let (k, t) = (cfg.k, cfg.frames);
+    let x = randn(b * t * k * 3, 20);
+    let eps = randn(b * t * k * 3, 21);
+    let c0 = randn(b * k * 3, 22);
+    let feature = randn(b * k * cfg.feature_dim, 23);
+    let steps = [5usize, 420];
+    let tf: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
+    let action = [1usize, cfg.null_action()];
+    let sched = Schedule::ddpm();
+    let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0 };
+    let objective = |p: &[f64]| {
+        let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature });
+        loss(&a.out, &eps, &x, &steps, &sched, t, &lw).0.total
+    };
+    let a = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature });
+    let (_, dout) = loss(&a.out, &eps, &x, &steps, &sched, t, &lw);
+    let mut grad = vec![0.0; lay.len];
+    lay.backward(&p, &a, &dout, &mut grad);
+    let num = numeric(&p, &mut |q| objective(q));
+    for (name, shape, off) in &lay.tensors {
+        let n: usize = shape.iter().product();
+        if name.ends_with(".k.bias") {
+            // A key bias adds q·b to every score of a query: softmax is blind to it, the exact
+            // gradient is 0 — and both sides must say so.
+            assert!(grad[*off..off + n].iter().chain(&num[*off..off + n]).all(|g| g.abs() < 1e-9), "{name}: gradient should vanish");
+        } else if name != "action_embedding" {
+            check(name, &grad[*off..off + n], &num[*off..off + n]);
+        } else {
+            // Only the rows of the actions in the batch get a gradient; the unused row's is 0.
+            let d = cfg.width();
+            check(name, &grad[off + d..off + 3 * d], &num[off + d..off + 3 * d]);
+            assert!(grad[*off..off + d].iter().all(|&g| g == 0.0));
+        }
+    }
+    let e = rel(&grad, &num);
+    assert!(e <= TOL, "whole model: {e:.3e}");
+    eprintln!("whole model ({} parameters): relative error {e:.2e}", lay.len);
+}
+
+#[test]
+fn whole_model_gradients_with_shape_feature() {
+    whole_model(tiny(true));
+}
+
+#[test]
+fn whole_model_gradients_without_shape_feature() {
+    whole_model(tiny(false));
+}
+
+#[test]
+fn layout_names_and_sizes() {
+    let cfg = Config { k: 32, frames: 25, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 4, feature_dim: 128, actions: 13, shape_feature: true };
+    let lay = Layout::new(&cfg);
+    let d = 128;
+    // Hand count: per block 2 LN (·2D) ×3 + 8 D×D linears + MLP (D·4D + 4D + 4D·D + D).
+    let block = 3 * 2 * d + 8 * (d * d + d) + (d * 4 * d + 4 * d) + (4 * d * d + d);
+    let top = (6 * 4 + 4) + 25 * d + 2 * (d * d + d) + 14 * d + (128 * d + d) + 32 * d + 2 * d + (d * 96 + 96);
+    assert_eq!(lay.len, top + 4 * block);
+    let total: usize = lay.tensors.iter().map(|(_, s, _)| s.iter().product::<usize>()).sum();
+    assert_eq!(total, lay.len);
+    let mut names: Vec<&str> = lay.tensors.iter().map(|t| t.0.as_str()).collect();
+    names.sort();
+    names.dedup();
+    assert_eq!(names.len(), lay.tensors.len(), "tensor names are unique");
+}
