@@ -239,3 +239,19 @@ fn layout_names_and_sizes() {
     names.dedup();
     assert_eq!(names.len(), lay.tensors.len(), "tensor names are unique");
 }
+
+#[test]
+fn fast_exp_and_tanh_match_libm() {
+    let mut worst = (0.0f64, 0.0f64);
+    for i in 0..=200_000 {
+        let x = -700.0 + 1400.0 * i as f64 / 200_000.0;
+        let e = (exp(x) - x.exp()).abs() / x.exp();
+        worst.0 = worst.0.max(e);
+        let u = -20.0 + 40.0 * i as f64 / 200_000.0;
+        worst.1 = worst.1.max((tanh(u) - u.tanh()).abs());
+    }
+    assert!(worst.0 < 1e-15, "exp relative error {:e}", worst.0);
+    assert!(worst.1 < 1e-15, "tanh absolute error {:e}", worst.1);
+    assert_eq!(exp(0.0), 1.0);
+    assert_eq!(exp(-1e6), exp(-708.0));
+}

@@ -6,7 +6,9 @@ pub mod align;
 pub mod dataset;
 pub mod progress;
 pub mod reconstruct;
+pub mod sample;
 pub mod spectrum;
+pub mod train;
 
 use std::path::PathBuf;
 
@@ -36,6 +38,10 @@ pub enum Command {
         #[command(subcommand)]
         command: dataset::DatasetCommand,
     },
+    /// Train the spectral diffusion model on a data set (DDPM, paper §3.3).
+    Train(train::TrainArgs),
+    /// Generate spectral motion for a mesh and an action with a trained model.
+    Sample(sample::SampleArgs),
 }
 
 /// Options shared by every command that builds a basis.
@@ -108,5 +114,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Reconstruct(a) => reconstruct::run(&a),
         Command::Align(a) => align::run(&a),
         Command::Dataset { command } => dataset::run(&command),
+        Command::Train(a) => train::run(&a),
+        Command::Sample(a) => sample::run(&a),
     }
 }

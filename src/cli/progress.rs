@@ -32,6 +32,11 @@ impl Progress {
         self.bar.set_position((f.clamp(0.0, 1.0) * 1000.0) as u64);
     }
 
+    /// Replaces the message without moving the bar.
+    pub fn message(&self, msg: &str) {
+        self.bar.set_message(msg.to_string());
+    }
+
     pub fn finish(&self) {
         self.bar.finish_and_clear();
     }

@@ -216,6 +216,54 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64) -> Result<Vec<(
     Err(DatasetError::Source { path: path.to_path_buf(), what: "expected an animated .glb/.gltf, an .anime file, or a folder of OBJ frames or of such files".into() })
 }
 
+/// One rest mesh made ready for the spectral domain: operators, its basis aligned to the
+/// template, the reconstructor in that basis, its coefficients `C*` in the template's frame and
+/// the Gram `φ̃ᵀMφ̃ / Σ M`.
+pub struct Prepared {
+    pub ops: Operators,
+    pub alignment: crate::align::Alignment,
+    pub reconstructor: Reconstructor,
+    pub c_star: Mat<f64>,
+    pub gram: Mat<f64>,
+}
+
+/// A stage of [`prepare`] that failed (the caller names the file).
+#[derive(Debug)]
+pub enum PrepareError {
+    Spectrum(SpectrumError),
+    Align(AlignError),
+    Reconstruct(ReconstructError),
+}
+
+impl PrepareError {
+    pub fn at(self, path: &Path) -> DatasetError {
+        let path = path.to_path_buf();
+        match self {
+            PrepareError::Spectrum(source) => DatasetError::Spectrum { path, source },
+            PrepareError::Align(source) => DatasetError::Align { path, source },
+            PrepareError::Reconstruct(source) => DatasetError::Reconstruct { path, source },
+        }
+    }
+}
+
+/// L and M → the k-basis → aligned to the template → the reconstructor (Eq. 3 with the
+/// builder's λs) → `C*` of the mesh moved into the template's frame. The same steps the builder
+/// takes for every identity, so a new mesh at inference lands in the training data's space.
+pub fn prepare(mesh: &Mesh, template: &Template, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Prepared, PrepareError> {
+    let k = opts.k;
+    let ops = Operators::build(mesh, &LaplacianOptions::default());
+    let eo = EigenOptions::smooth(k, &mesh.vertices);
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(PrepareError::Spectrum)?;
+    let al = align(mesh, &ops, &basis, template, descriptor, &opts.align).map_err(PrepareError::Align)?;
+    let rec = Reconstructor::new(al.aligned.as_ref(), &ops.mass, &ops.laplacian, opts.lambda_lap, opts.lambda_l2, opts.smoothness).map_err(PrepareError::Reconstruct)?;
+    let moved: Vec<[f64; 3]> = mesh.vertices.iter().map(|&x| al.orientation.apply(x)).collect();
+    let c_star = rec.coefficients(Mat::from_fn(moved.len(), 3, |i, j| moved[i][j]).as_ref()).map_err(PrepareError::Reconstruct)?;
+    let area: f64 = ops.mass.iter().sum();
+    let phi = &al.aligned;
+    let gram = Mat::from_fn(k, k, |a, b| (0..phi.nrows()).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
+    Ok(Prepared { ops, alignment: al, reconstructor: rec, c_star, gram })
+}
+
 /// Builds the data set of `sources` against `template` with `descriptor`.
 pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, vocabulary: &Vocabulary, opts: &BuildOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Dataset, DatasetError> {
     let t0 = Instant::now();
@@ -243,16 +291,11 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
             }
         };
         let mesh = Mesh::from_raw(&rest_raw, &WeldOptions::default())?;
-        let ops = Operators::build(&mesh, &LaplacianOptions::default());
-        let eo = EigenOptions::smooth(k, &mesh.vertices);
-        let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| DatasetError::Spectrum { path: src.clone(), source })?;
-        let al = align(&mesh, &ops, &basis, template, descriptor, &opts.align).map_err(|source| DatasetError::Align { path: src.clone(), source })?;
-        let rec = Reconstructor::new(al.aligned.as_ref(), &ops.mass, &ops.laplacian, opts.lambda_lap, opts.lambda_l2, opts.smoothness).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
+        let Prepared { ops: _, alignment: al, reconstructor: rec, c_star, gram } = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&src))?;
         let to_template = |p: &[[f64; 3]]| -> Mat<f64> {
             let moved: Vec<[f64; 3]> = p.iter().map(|&x| al.orientation.apply(x)).collect();
             Mat::from_fn(moved.len(), 3, |i, j| moved[i][j])
         };
-        let c_star = rec.coefficients(to_template(&mesh.vertices).as_ref()).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
         // Identities are unique: a repeated file stem (two `Fox.glb` in different folders) is
         // qualified by its folder.
         let mut name = first.identity.clone();
@@ -264,9 +307,6 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         let stem = first.identity.to_lowercase();
         let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()) || stem.starts_with(&h.to_lowercase()));
         let id = identities.len();
-        let area: f64 = ops.mass.iter().sum();
-        let phi = &al.aligned;
-        let gram = Mat::from_fn(k, k, |a, b| (0..phi.nrows()).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
         identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), gram, condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
         for seq in &seqs {
             let label = vocabulary.label(&seq.clip).map(str::to_string);

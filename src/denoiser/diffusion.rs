@@ -178,11 +178,17 @@ pub fn guided_eps(layout: &Layout, p: &[f64], x: &[f64], t: f64, cond: &Conditio
     c.iter().zip(u).map(|(c, u)| u + guidance * (c - u)).collect()
 }
 
-/// Draws `x₀` (`[B, T, k, 3]`, normalized) by the reverse process. `progress` gets the fraction done.
+/// Draws `x₀` (`[B, T, k, 3]`, normalized) by the reverse process with the denoiser and
+/// guidance. `progress` gets the fraction done.
+#[allow(clippy::too_many_arguments)]
 pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions, sampler: Sampler, guidance: f64, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
     let c = &layout.config;
-    let b = cond.action.len();
-    let len = b * c.frames * c.k * 3;
+    let len = cond.action.len() * c.frames * c.k * 3;
+    sample_with(&mut |x, t| guided_eps(layout, p, x, t, cond, guidance), len, schedule, sampler, rng, progress)
+}
+
+/// The reverse process for any noise predictor `eps(x_t, t)` over `len` numbers.
+pub fn sample_with(eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>, len: usize, schedule: &Schedule, sampler: Sampler, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
     let mut x: Vec<f64> = (0..len).map(|_| rng.gaussian()).collect();
     let n = schedule.steps();
     let ab = |t: isize| if t < 0 { 1.0 } else { schedule.alpha_bar[t as usize] };
@@ -197,7 +203,7 @@ pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions
         }
     };
     for (i, &t) in steps.iter().enumerate() {
-        let eps = guided_eps(layout, p, &x, t as f64, cond, guidance);
+        let eps = eps_fn(&x, t as f64);
         let a_t = ab(t as isize);
         let prev: isize = match sampler {
             Sampler::Ddpm => t as isize - 1,

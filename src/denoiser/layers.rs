@@ -102,18 +102,42 @@ pub fn layernorm_backward(dx: &mut [f64], dg: &mut [f64], db: &mut [f64], dy: &[
 
 const GELU_K: f64 = 0.797_884_560_802_865_4; // √(2/π)
 
+/// `eˣ` to about 1 ulp without a libm call, so that loops over it vectorize (libm's `exp` and
+/// `tanh` were half of a training step): `x = n ln2 + r`, |r| ≤ ln2/2, Taylor to r¹³
+/// (truncation < 1e-17 relative), times 2ⁿ through the exponent bits. Clamped to
+/// [−708, 709] (no subnormals, no overflow).
+#[inline(always)]
+pub fn exp(x: f64) -> f64 {
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const SHIFT: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²: adding it rounds to an integer
+    let x = x.clamp(-708.0, 709.0);
+    let n = (x * std::f64::consts::LOG2_E + SHIFT) - SHIFT;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let mut p = 1.0 / 6_227_020_800.0; // 1/13!
+    for c in [1.0 / 479_001_600.0, 1.0 / 39_916_800.0, 1.0 / 3_628_800.0, 1.0 / 362_880.0, 1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = p * r + c;
+    }
+    p * f64::from_bits(((n as i64 + 1023) as u64) << 52)
+}
+
+/// `tanh u = 1 − 2/(e^{2u} + 1)` on [`exp`].
+#[inline(always)]
+pub fn tanh(u: f64) -> f64 {
+    1.0 - 2.0 / (exp(2.0 * u) + 1.0)
+}
+
 /// GELU, tanh form (as GPT-2 and llm.c): `0.5 x (1 + tanh(√(2/π)(x + 0.044715 x³)))`.
 pub fn gelu_forward(y: &mut [f64], x: &[f64]) {
     for (o, &v) in y.iter_mut().zip(x) {
-        *o = 0.5 * v * (1.0 + (GELU_K * (v + 0.044715 * v * v * v)).tanh());
+        *o = 0.5 * v * (1.0 + tanh(GELU_K * (v + 0.044715 * v * v * v)));
     }
 }
 
 /// Backward of [`gelu_forward`].
 pub fn gelu_backward(dx: &mut [f64], x: &[f64], dy: &[f64]) {
     for ((d, &v), &g) in dx.iter_mut().zip(x).zip(dy) {
-        let u = GELU_K * (v + 0.044715 * v * v * v);
-        let t = u.tanh();
+        let t = tanh(GELU_K * (v + 0.044715 * v * v * v));
         let du = GELU_K * (1.0 + 3.0 * 0.044715 * v * v);
         *d += g * (0.5 * (1.0 + t) + 0.5 * v * (1.0 - t * t) * du);
     }
@@ -122,14 +146,14 @@ pub fn gelu_backward(dx: &mut [f64], x: &[f64], dy: &[f64]) {
 /// SiLU `x · sigmoid(x)`.
 pub fn silu_forward(y: &mut [f64], x: &[f64]) {
     for (o, &v) in y.iter_mut().zip(x) {
-        *o = v / (1.0 + (-v).exp());
+        *o = v / (1.0 + exp(-v));
     }
 }
 
 /// Backward of [`silu_forward`].
 pub fn silu_backward(dx: &mut [f64], x: &[f64], dy: &[f64]) {
     for ((d, &v), &g) in dx.iter_mut().zip(x).zip(dy) {
-        let s = 1.0 / (1.0 + (-v).exp());
+        let s = 1.0 / (1.0 + exp(-v));
         *d += g * (s * (1.0 + v * (1.0 - s)));
     }
 }
@@ -159,7 +183,7 @@ pub fn attention_forward(out: &mut [f64], att: &mut [f64], q: &[f64], k: &[f64],
                 }
                 let mut sum = 0.0;
                 for r in row.iter_mut() {
-                    *r = (*r - mx).exp();
+                    *r = exp(*r - mx);
                     sum += *r;
                 }
                 for r in row.iter_mut() {

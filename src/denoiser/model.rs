@@ -506,3 +506,27 @@ fn attn_backward(p: &[f64], g: &mut [f64], (lq, lk, lv): (&Lin, &Lin, &Lin), a: 
     lk.backward(p, g, Some(&mut *dxkv), &dk, xkv, b * tk);
     lv.backward(p, g, Some(dxkv), &dv, xkv, b * tk);
 }
+
+impl Layout {
+    /// Multiply-adds ×2 of one forward at batch `b` (linears and attention products; the
+    /// elementwise work is left out).
+    pub fn forward_flops(&self, b: usize) -> f64 {
+        let c = &self.config;
+        let (k, t, d) = (c.k, c.frames, c.width());
+        let n = (b * t) as f64;
+        let lin = |rows: f64, l: &Lin| 2.0 * rows * (l.i * l.o) as f64;
+        let mut f = lin(n * k as f64, &self.input) + lin(b as f64, &self.time1) + lin(b as f64, &self.time2) + lin(n, &self.output);
+        if let Some((l, _)) = &self.feature {
+            f += lin((b * k) as f64, l);
+        }
+        for blk in &self.blocks {
+            f += lin(n, &blk.q) + lin(n, &blk.k) + lin(n, &blk.v) + lin(n, &blk.o) + lin(n, &blk.fc) + lin(n, &blk.proj);
+            f += 4.0 * n * (t * d) as f64;
+            if let Some(cr) = &blk.cross {
+                f += lin(n, &cr.q) + lin((b * k) as f64, &cr.k) + lin((b * k) as f64, &cr.v) + lin(n, &cr.o);
+                f += 4.0 * n * (k * d) as f64;
+            }
+        }
+        f
+    }
+}

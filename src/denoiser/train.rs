@@ -342,7 +342,7 @@ pub struct TrainOptions {
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { steps: 6000, batch: 32, lr: 2e-4, weight_decay: 0.01, warmup: 200, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed }
+        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed }
     }
 }
 
@@ -412,7 +412,7 @@ impl Trainer {
     }
 
     /// Normalized batch from windows (`aug`: augmented with `rng`).
-    fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], rng: Option<&mut Rng>) -> Batch {
+    pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], rng: Option<&mut Rng>) -> Batch {
         let c = &self.layout.config;
         let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new() };
         let mut rng = rng;

@@ -1,0 +1,170 @@
+//! `spectralflow sample --model MODEL --mesh MESH --action ACTION [--frames 25] [--steps 50]
+//! [--sampler ddim|ddpm] [--eta 0] [--guidance S] [--samples N] [--seed S]
+//! [--features PATH.pth|wks] [--out FILE.safetensors] [--json]`
+//!
+//! The mesh is prepared exactly as the data set builder prepares a rest mesh (weld, normalize,
+//! L and M, the k-basis aligned to the built-in template, Eq. 3 reconstruction in the template's
+//! frame): its coefficients are `Ĉ_0` and its alignment gives the shape feature `f`. The
+//! denoiser then draws `ΔĈ` for the action; the output holds `delta` `[N, F, k, 3]`
+//! (de-normalized `ΔĈ_t`), `coefficients` `[N, F, k, 3]` (`Ĉ_t = Ĉ_0 + ΔĈ_t`) and `c0`
+//! `[k, 3]`. Decoding them to meshes is `spectralflow animate`'s job.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::ValueEnum;
+use safetensors::tensor::{Dtype, TensorView};
+use serde_json::json;
+
+use super::align::descriptor_from_arg;
+use super::progress::Progress;
+use super::CliError;
+use crate::align::{AlignOptions, Template};
+use crate::data::dataset::{fingerprint, prepare, BuildOptions};
+use crate::denoiser::diffusion::sample;
+use crate::denoiser::rng::Rng;
+use crate::denoiser::{Conditions, Model, Sampler};
+use crate::mesh::{Mesh, WeldOptions};
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum SamplerArg {
+    Ddim,
+    Ddpm,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SampleArgs {
+    /// Trained denoiser (`spectralflow train`; default model: assets/denoiser.safetensors).
+    #[arg(long, default_value = "assets/denoiser.safetensors")]
+    pub model: PathBuf,
+    /// The static mesh to animate.
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// Action label (one of the model's vocabulary).
+    #[arg(long)]
+    pub action: String,
+    /// Frames to output (at most the model's T).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// DDIM steps (ignored by ddpm, which takes all of the schedule's).
+    #[arg(long, default_value_t = 50)]
+    pub steps: usize,
+    #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
+    pub sampler: SamplerArg,
+    /// DDIM η (0 deterministic, 1 DDPM-like variance).
+    #[arg(long, default_value_t = 0.0)]
+    pub eta: f64,
+    /// Classifier-free guidance scale (1: conditional only; 0: unconditional).
+    #[arg(long, default_value_t = 2.0)]
+    pub guidance: f64,
+    /// Samples to draw.
+    #[arg(long, default_value_t = 1)]
+    pub samples: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Descriptors for the alignment (as `align`; must be what the training data used).
+    #[arg(long)]
+    pub features: Option<String>,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: &SampleArgs) -> Result<(), CliError> {
+    let t0 = Instant::now();
+    let progress = Progress::new(a.json);
+    progress.stage(&format!("loading {}", a.model.display()));
+    let model = Model::load(&a.model).map_err(|e| CliError::Usage(e.to_string()))?;
+    let cfg = model.config().clone();
+    let action = model.action_index(&a.action).ok_or_else(|| CliError::Usage(format!("{}: the model knows no action `{}` (it knows: {})", a.model.display(), a.action, model.labels.join(", "))))?;
+    let frames = a.frames.unwrap_or(cfg.frames);
+    if frames == 0 || frames > cfg.frames {
+        return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
+    }
+    if !(a.guidance.is_finite() && a.eta.is_finite() && a.eta >= 0.0) || a.samples == 0 || a.steps == 0 {
+        return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --samples and --steps ≥ 1".into()));
+    }
+    // The template the model was trained against, rebuilt and checked by fingerprint.
+    let (tv, tf) = crate::mesh::template::quadruped(0.04);
+    let tmesh = Mesh::from_triangles(tv, tf, &WeldOptions::default())?.1;
+    if !model.template_fingerprint.is_empty() && fingerprint(&tmesh) != model.template_fingerprint {
+        return Err(CliError::Usage(format!("{}: trained on a template with fingerprint {}, the built-in template is {}", a.model.display(), model.template_fingerprint, fingerprint(&tmesh))));
+    }
+    let descriptor = descriptor_from_arg(a.features.as_deref())?;
+    let opts = BuildOptions { k: cfg.k, align: AlignOptions { k: cfg.k, ..Default::default() }, ..Default::default() };
+    progress.stage("template descriptors");
+    let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
+    progress.stage(&format!("preparing {}", a.mesh.display()));
+    let (_, mesh) = Mesh::load(&a.mesh, &WeldOptions::default())?;
+    let prep = prepare(&mesh, &template, &descriptor, &opts).map_err(|e| CliError::Usage(e.at(&a.mesh).to_string()))?;
+    let k = cfg.k;
+    let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
+    let f = &prep.alignment.shape_feature;
+    if cfg.shape_feature && f.ncols() != cfg.feature_dim {
+        return Err(CliError::Usage(format!("the shape feature has {} channels, the model expects {} (other --features than the training data?)", f.ncols(), cfg.feature_dim)));
+    }
+    let feature: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
+    let n = a.samples;
+    let mut c0n = c0.clone();
+    model.norm.norm_c0(&mut c0n);
+    let mut fnorm = feature.clone();
+    model.norm.norm_feature(&mut fnorm);
+    let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
+    let sampler = match a.sampler {
+        SamplerArg::Ddim => Sampler::Ddim { steps: a.steps, eta: a.eta },
+        SamplerArg::Ddpm => Sampler::Ddpm,
+    };
+    progress.stage(&format!("sampling {n} × {frames} frames ({:?}, guidance {})", sampler, a.guidance));
+    let ts = Instant::now();
+    let mut rng = Rng::new(a.seed);
+    let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, a.guidance, &mut rng, &mut |f| progress.fraction(f));
+    let seconds_sampling = ts.elapsed().as_secs_f64();
+    model.norm.denorm_delta(&mut x);
+    // Keep the first `frames` frames of each sample.
+    let per = cfg.frames * k * 3;
+    let delta: Vec<f64> = (0..n).flat_map(|s| x[s * per..s * per + frames * k * 3].to_vec()).collect();
+    let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
+    if delta.iter().any(|v| !v.is_finite()) {
+        return Err(CliError::Usage(format!("{}: the sampler produced non-finite values (a broken model file?)", a.model.display())));
+    }
+    let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect() };
+    let (bd, bc, b0) = (bytes(&delta), bytes(&coeffs), bytes(&c0));
+    let tensors = vec![
+        ("delta", TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bd).unwrap()),
+        ("coefficients", TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bc).unwrap()),
+        ("c0", TensorView::new(Dtype::F32, vec![k, 3], &b0).unwrap()),
+    ];
+    let meta: HashMap<String, String> = [
+        ("format", "spectralflow-motion-1".to_string()),
+        ("model", a.model.display().to_string()),
+        ("mesh", a.mesh.display().to_string()),
+        ("action", model.labels[action].clone()),
+        ("sampler", format!("{sampler:?}")),
+        ("guidance", a.guidance.to_string()),
+        ("seed", a.seed.to_string()),
+        ("template_fingerprint", model.template_fingerprint.clone()),
+        ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
+    ]
+    .into_iter()
+    .map(|(x, y)| (x.to_string(), y))
+    .collect();
+    let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Usage(e.to_string()))?;
+    crate::util::write::write_atomic(&a.out, |w| w.write_all(&out)).map_err(|source| CliError::Write { path: a.out.clone(), source })?;
+    progress.finish();
+    // Motion size: RMS of ΔĈ per frame, in the template's units (coefficients).
+    let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
+    let report = json!({
+        "out": a.out.display().to_string(), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
+        "sampler": format!("{sampler:?}"), "guidance": a.guidance, "seed": a.seed,
+        "condition_number": prep.alignment.condition_number, "delta_rms": rms,
+        "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
+    });
+    if a.json {
+        println!("{report}");
+    } else {
+        println!("{n} sample(s) of `{}`, {frames} frames × k {k}: ΔĈ rms {rms:.4}; sampling {seconds_sampling:.2} s, total {:.2} s → {}", model.labels[action], t0.elapsed().as_secs_f64(), a.out.display());
+    }
+    Ok(())
+}

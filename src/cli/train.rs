@@ -1,0 +1,194 @@
+//! `spectralflow train --dataset FILE --out MODEL.safetensors [--steps N] [--batch B]
+//! [--resume CKPT] [--seed S] [--checkpoint FILE] [--checkpoint-every N] [--log FILE.csv]
+//! [--eval-every N] [architecture flags] [--json]`
+//!
+//! Trains the denoiser on a data set from `spectralflow dataset build`. Every `--checkpoint-every`
+//! steps the full training state goes to the checkpoint (default `MODEL.ckpt.safetensors`); a
+//! killed run continues exactly with `--resume`. Every `--eval-every` steps the EMA weights are
+//! scored on a fixed subset of training windows and on all held-out windows, and a row goes to
+//! the CSV log (default `MODEL.csv`). The output holds the EMA weights.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde_json::json;
+
+use super::progress::Progress;
+use super::CliError;
+use crate::denoiser::train::{TrainOptions, Trainer, TrainingSet};
+use crate::denoiser::{Config, LossWeights};
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Data set file (`spectralflow dataset build`).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Where the trained model (EMA weights) goes.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 10000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Continue from a checkpoint (its options win, except --steps).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    #[arg(long, default_value_t = 0x5eed)]
+    pub seed: u64,
+    /// Checkpoint file (default: OUT with `.ckpt.safetensors`).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    #[arg(long, default_value_t = 250)]
+    pub checkpoint_every: usize,
+    /// CSV log of train and held-out loss (default: OUT with `.csv`).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    #[arg(long, default_value_t = 250)]
+    pub eval_every: usize,
+    /// Peak learning rate (paper: 2e-4 for 150 epochs on 5 GPUs; 5e-4 reached a lower held-out
+    /// loss in our 10k-step budget).
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0.01)]
+    pub weight_decay: f64,
+    #[arg(long, default_value_t = 300)]
+    pub warmup: usize,
+    /// λ_smooth of Eq. 10.
+    #[arg(long, default_value_t = 0.1)]
+    pub lambda_smooth: f64,
+    /// Probability of dropping the action (classifier-free guidance).
+    #[arg(long, default_value_t = 0.1)]
+    pub p_uncond: f64,
+    /// No time-offset / speed augmentation.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// Channels per coefficient (token width k·d).
+    #[arg(long, default_value_t = 4)]
+    pub coef_dim: usize,
+    #[arg(long, default_value_t = 4)]
+    pub layers: usize,
+    #[arg(long, default_value_t = 4)]
+    pub heads: usize,
+    #[arg(long, default_value_t = 2)]
+    pub mlp_ratio: usize,
+    /// Train without the shape feature (ablation).
+    #[arg(long)]
+    pub no_shape_feature: bool,
+    /// Store the weights as f16.
+    #[arg(long)]
+    pub f16: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The shipped architecture for a data set's sizes: d = 4 (token width 128 at k = 32), 4 blocks,
+/// 4 heads, MLP ×2 — 0.88 M parameters at k = 32, C = 128.
+pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
+    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true }
+}
+
+fn with_ext(p: &Path, ext: &str) -> PathBuf {
+    let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    p.with_file_name(format!("{stem}.{ext}"))
+}
+
+pub fn run(a: &TrainArgs) -> Result<(), CliError> {
+    let t0 = Instant::now();
+    let err = |e: crate::denoiser::train::TrainError| CliError::Usage(e.to_string());
+    let set = TrainingSet::open(&a.dataset).map_err(err)?;
+    let ckpt = a.checkpoint.clone().unwrap_or_else(|| with_ext(&a.out, "ckpt.safetensors"));
+    let log = a.log.clone().unwrap_or_else(|| with_ext(&a.out, "csv"));
+    let mut tr = match &a.resume {
+        Some(p) => Trainer::resume(p, &set, Some(a.steps)).map_err(err)?,
+        None => {
+            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
+            let opts = TrainOptions {
+                steps: a.steps,
+                batch: a.batch.max(1),
+                lr: a.lr,
+                weight_decay: a.weight_decay,
+                warmup: a.warmup,
+                p_uncond: a.p_uncond,
+                loss: LossWeights { lambda_smooth: a.lambda_smooth, ..Default::default() },
+                augment: !a.no_augment,
+                seed: a.seed,
+                ..Default::default()
+            };
+            Trainer::new(&set, &cfg, &opts).map_err(err)?
+        }
+    };
+    // The log: a fresh run starts it; a resumed run keeps the rows up to its step.
+    let header = "step,lr,loss,diffusion,smooth,grad_norm,train_eval_loss,train_eval_diffusion,heldout_loss,heldout_diffusion,heldout_smooth,seconds";
+    let mut rows: Vec<String> = Vec::new();
+    if a.resume.is_some() {
+        if let Ok(text) = std::fs::read_to_string(&log) {
+            rows = text.lines().skip(1).filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_some_and(|s| s <= tr.step)).map(str::to_string).collect();
+        }
+    }
+    let write_log = |rows: &[String]| -> Result<(), CliError> {
+        crate::util::write::write_atomic(&log, |f| {
+            writeln!(f, "{header}")?;
+            for r in rows {
+                writeln!(f, "{r}")?;
+            }
+            Ok(())
+        })
+        .map_err(|source| CliError::Write { path: log.clone(), source })
+    };
+    let train_eval: Vec<_> = (0..set.train.len()).step_by((set.train.len() / 64).max(1)).map(|i| set.train[i]).collect();
+    let progress = Progress::new(a.json);
+    progress.stage(&format!("training {} parameters on {} windows ({} held out)", tr.layout.len, set.train.len(), set.heldout.len()));
+    let start_step = tr.step;
+    let mut last = None;
+    let mut ema_loss = None::<f64>;
+    while tr.step < tr.opts.steps {
+        let r = tr.step(&set);
+        if !r.loss.total.is_finite() {
+            return Err(CliError::Usage(format!("training diverged at step {}: loss {}", r.step, r.loss.total)));
+        }
+        ema_loss = Some(ema_loss.map_or(r.loss.total, |e| 0.98 * e + 0.02 * r.loss.total));
+        progress.fraction(tr.step as f64 / tr.opts.steps as f64);
+        progress.message(&format!("step {}/{} loss {:.4} lr {:.2e}", tr.step, tr.opts.steps, ema_loss.unwrap(), r.lr));
+        if tr.step % a.eval_every.max(1) == 0 || tr.step == tr.opts.steps {
+            let te = tr.evaluate(&set, &train_eval, &tr.ema, 2);
+            let he = tr.evaluate(&set, &set.heldout, &tr.ema, 2);
+            rows.push(format!(
+                "{},{:.3e},{:.6},{:.6},{:.6},{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.1}",
+                r.step, r.lr, r.loss.total, r.loss.diffusion, r.loss.smooth, r.grad_norm, te.total, te.diffusion, he.total, he.diffusion, he.smooth, t0.elapsed().as_secs_f64()
+            ));
+            write_log(&rows)?;
+            last = Some((te, he));
+        }
+        if tr.step % a.checkpoint_every.max(1) == 0 || tr.step == tr.opts.steps {
+            tr.save_checkpoint(&ckpt).map_err(err)?;
+        }
+    }
+    let info = json!({
+        "dataset": a.dataset.display().to_string(),
+        "steps": tr.step,
+        "options": tr.opts,
+        "train_windows": set.train.len(),
+        "heldout_windows": set.heldout.len(),
+        "final_train_eval_loss": last.map(|l| l.0.total),
+        "final_heldout_loss": last.map(|l| l.1.total),
+        "final_heldout_diffusion": last.map(|l| l.1.diffusion),
+        "seconds_this_run": t0.elapsed().as_secs_f64(),
+    });
+    let model = tr.model(&set, info.clone());
+    model.save(&a.out, a.f16).map_err(|e| CliError::Usage(e.to_string()))?;
+    progress.finish();
+    let report = json!({
+        "out": a.out.display().to_string(), "checkpoint": ckpt.display().to_string(), "log": log.display().to_string(),
+        "parameters": tr.layout.len, "steps_this_run": tr.step - start_step, "info": info,
+    });
+    if a.json {
+        println!("{report}");
+    } else {
+        println!("trained {} parameters, steps {}..{} in {:.1} s → {}", tr.layout.len, start_step, tr.step, t0.elapsed().as_secs_f64(), a.out.display());
+        if let Some((te, he)) = last {
+            println!("EMA loss: train windows {:.5} (diffusion {:.5}), held-out {:.5} (diffusion {:.5}, smooth {:.5})", te.total, te.diffusion, he.total, he.diffusion, he.smooth);
+        }
+        println!("log {}, checkpoint {}", log.display(), ckpt.display());
+    }
+    Ok(())
+}

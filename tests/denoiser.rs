@@ -1,0 +1,290 @@
+//! The diffusion model end to end on synthetic data: the samplers against closed-form
+//! distributions, overfitting a handful of windows and sampling them back, exact resumption,
+//! the model file's checks.
+
+mod common;
+
+use spectralflow::denoiser::diffusion::{sample, sample_with, Schedule};
+use spectralflow::denoiser::rng::Rng;
+use spectralflow::denoiser::train::{synthetic_set, Clip, TrainOptions, Trainer, TrainingSet};
+use spectralflow::denoiser::{Conditions, Config, Model, Sampler};
+
+/// For x₀ ~ N(μ, s²) per entry, E[ε | x_t] = √(1−ᾱ)(x_t − √ᾱ μ)/(ᾱ s² + 1 − ᾱ): with this exact
+/// predictor every sampler must return N(μ, s²).
+#[test]
+fn samplers_draw_the_data_distribution_with_the_exact_noise_predictor() {
+    let sched = Schedule::ddpm();
+    let (mu, s) = (0.7, 0.3);
+    let n = 40_000;
+    // (DDIM with 100 steps has a 4.5% low std here — its discretization error; 250 steps: < 2%.)
+    for sampler in [Sampler::Ddpm, Sampler::Ddim { steps: 1000, eta: 0.0 }, Sampler::Ddim { steps: 250, eta: 0.0 }] {
+        let mut eps = |x: &[f64], t: f64| -> Vec<f64> {
+            let ab = sched.alpha_bar[t as usize];
+            x.iter().map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab)).collect()
+        };
+        let mut rng = Rng::new(3);
+        let x = sample_with(&mut eps, n, &sched, sampler, &mut rng, &mut |_| {});
+        let mean = x.iter().sum::<f64>() / n as f64;
+        let std = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+        eprintln!("{sampler:?}: mean {mean:.4} (μ {mu}), std {std:.4} (s {s})");
+        assert!((mean - mu).abs() < 4.0 * s / (n as f64).sqrt() + 2e-3, "{sampler:?}: mean {mean}");
+        assert!((std / s - 1.0).abs() < 0.03, "{sampler:?}: std {std}");
+    }
+    // DDIM with η = 1 over all N steps is DDPM with σ² = β̃ (Song et al. 2021, §4.1): two
+    // implementations of one update, the same noise draws, the same samples.
+    let mut eps = |x: &[f64], t: f64| -> Vec<f64> {
+        let ab = sched.alpha_bar[t as usize];
+        x.iter().map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab)).collect()
+    };
+    let a = sample_with(&mut eps, 1000, &sched, Sampler::Ddpm, &mut Rng::new(5), &mut |_| {});
+    let b = sample_with(&mut eps, 1000, &sched, Sampler::Ddim { steps: 1000, eta: 1.0 }, &mut Rng::new(5), &mut |_| {});
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-9, "DDIM(η=1, all steps) differs from DDPM by {worst}");
+    // A wrong schedule is caught: the same predictor under a schedule with other β gives another std.
+    let other = Schedule::linear(1000, 1e-4, 0.03);
+    let mut eps = |x: &[f64], t: f64| -> Vec<f64> {
+        let ab = sched.alpha_bar[t as usize];
+        x.iter().map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab)).collect()
+    };
+    let x = sample_with(&mut eps, n, &other, Sampler::Ddpm, &mut Rng::new(3), &mut |_| {});
+    let mean = x.iter().sum::<f64>() / n as f64;
+    let std = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    assert!((std / s - 1.0).abs() > 0.05 || (mean - mu).abs() > 0.02, "a mismatched schedule should not reproduce the distribution");
+}
+
+fn tiny_config(shape_feature: bool) -> Config {
+    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature }
+}
+
+/// Two identities × two actions, one window each: smooth, distinct motions.
+fn handful() -> TrainingSet {
+    let (k, t) = (4, 8);
+    let mut clips = Vec::new();
+    for id in 0..2 {
+        for action in 0..2 {
+            let frames = (0..t)
+                .map(|f| {
+                    (0..k * 3)
+                        .map(|j| {
+                            let ph = f as f64 / (t - 1) as f64 * std::f64::consts::PI * (1.0 + action as f64);
+                            (0.5 + 0.3 * id as f64) * (ph + j as f64 * 0.7).sin() * (1.0 / (1.0 + j as f64 / 3.0))
+                        })
+                        .collect()
+                })
+                .collect();
+            clips.push(Clip { identity: id, action, frames, cyclic: false, free: false });
+        }
+    }
+    let c_star = vec![(0..k * 3).map(|j| j as f64 * 0.1).collect(), (0..k * 3).map(|j| -(j as f64) * 0.05).collect()];
+    let feature = vec![(0..k * 4).map(|j| (j as f64 * 0.3).cos()).collect(), (0..k * 4).map(|j| (j as f64 * 0.5).sin()).collect()];
+    synthetic_set(k, t, vec!["walk".into(), "jump".into()], c_star, feature, 4, clips, 8)
+}
+
+fn overfit_options(steps: usize) -> TrainOptions {
+    use spectralflow::denoiser::LossWeights;
+    TrainOptions { steps, batch: 8, lr: 3e-3, warmup: 50, p_uncond: 0.0, augment: false, ema_decay: 0.99, weight_decay: 0.0, loss: LossWeights { lambda_smooth: 0.0, ..Default::default() }, ..Default::default() }
+}
+
+/// Mean diffusion loss over the training windows at timesteps drawn uniformly from `lo..1000`
+/// (fixed noise).
+fn loss_from(tr: &Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> f64 {
+    let b = tr.batch_of(set, &set.train, None);
+    let mut rng = Rng::new(77);
+    let mut acc = 0.0;
+    for _ in 0..64 {
+        let t: Vec<usize> = (0..set.train.len()).map(|_| lo + rng.below(1000 - lo)).collect();
+        let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
+        acc += tr.loss_and_grad(params, &b, &t, &eps, None).diffusion / 64.0;
+    }
+    acc
+}
+
+#[test]
+fn overfits_a_handful_of_windows_and_samples_them_back() {
+    let set = handful();
+    assert_eq!(set.train.len(), 4);
+    // The pure ε objective (λ_smooth = 0): its minimum is exactly the data's noise.
+    let cfg = Config { coef_dim: 16, layers: 1, ..tiny_config(true) };
+    let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(8000) }).unwrap();
+    let (before, before50) = (tr.evaluate(&set, &set.train, &tr.params, 16).diffusion, loss_from(&tr, &set, &tr.params, 50));
+    while tr.step < tr.opts.steps {
+        tr.step(&set);
+    }
+    let (after, after50) = (tr.evaluate(&set, &set.train, &tr.ema, 16).diffusion, loss_from(&tr, &set, &tr.ema, 50));
+    eprintln!("diffusion loss, t uniform: {before:.4} → {after:.5}; t ≥ 50: {before50:.4} → {after50:.5}");
+    // Over all t the fall is bounded by the first steps, where x_t ≈ x₀ and ε̂ needs a gain of
+    // 1/√(1−ᾱ) (up to 100) on the residual; from t = 50 on it is more than two orders.
+    assert!(after < before / 30.0, "loss fell only from {before} to {after}");
+    assert!(after50 < before50 / 100.0, "loss (t ≥ 50) fell only from {before50} to {after50}");
+    // Sampling with the training schedule reproduces each window from its conditions.
+    let model = tr.model(&set, serde_json::Value::Null);
+    for w in &set.train {
+        let truth = set.window(w);
+        let mut c0 = set.first_frame(w);
+        model.norm.norm_c0(&mut c0);
+        let clip = &set.clips[w.clip];
+        let mut f = set.feature[clip.identity].clone();
+        model.norm.norm_feature(&mut f);
+        let cond = Conditions { c0, action: vec![clip.action], feature: f };
+        for sampler in [Sampler::Ddim { steps: 50, eta: 0.0 }, Sampler::Ddpm] {
+            let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, 1.0, &mut Rng::new(11), &mut |_| {});
+            model.norm.denorm_delta(&mut x);
+            let err = (x.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
+            let scale = (truth.iter().map(|a| a * a).sum::<f64>() / truth.len() as f64).sqrt();
+            eprintln!("window {w:?} {sampler:?}: rms error {err:.4} of rms {scale:.4}");
+            assert!(err < 0.1 * scale, "{sampler:?}: sample differs from its window by {err} (scale {scale})");
+        }
+    }
+}
+
+#[test]
+fn a_resumed_run_continues_exactly() {
+    let set = handful();
+    let cfg = tiny_config(true);
+    let opts = TrainOptions { augment: true, p_uncond: 0.2, ..overfit_options(40) };
+    let mut straight = Trainer::new(&set, &cfg, &opts).unwrap();
+    for _ in 0..40 {
+        straight.step(&set);
+    }
+    let dir = common::temp_dir("resume");
+    let ckpt = dir.join("run.ckpt.safetensors");
+    let mut first = Trainer::new(&set, &cfg, &opts).unwrap();
+    for _ in 0..17 {
+        first.step(&set);
+    }
+    first.save_checkpoint(&ckpt).unwrap();
+    drop(first);
+    let mut resumed = Trainer::resume(&ckpt, &set, None).unwrap();
+    assert_eq!(resumed.step, 17);
+    while resumed.step < 40 {
+        resumed.step(&set);
+    }
+    assert_eq!(resumed.params, straight.params, "parameters differ after resuming");
+    assert_eq!(resumed.ema, straight.ema, "EMA differs after resuming");
+    // And a different seed gives a different run (the check above is not vacuous).
+    let mut other = Trainer::new(&set, &cfg, &TrainOptions { seed: 99, ..opts.clone() }).unwrap();
+    for _ in 0..40 {
+        other.step(&set);
+    }
+    assert_ne!(other.params, straight.params);
+    // A checkpoint of another file type is refused with its name.
+    std::fs::write(dir.join("junk.safetensors"), b"not a checkpoint").unwrap();
+    let e = Trainer::resume(&dir.join("junk.safetensors"), &set, None).err().unwrap().to_string();
+    assert!(e.contains("junk.safetensors"), "{e}");
+}
+
+fn trained_tiny() -> (TrainingSet, Model) {
+    let set = handful();
+    let mut tr = Trainer::new(&set, &tiny_config(true), &overfit_options(5)).unwrap();
+    for _ in 0..5 {
+        tr.step(&set);
+    }
+    let m = tr.model(&set, serde_json::json!({"note": "test"}));
+    (set, m)
+}
+
+/// Rewrites a safetensors file: `edit` gets the tensors and metadata.
+fn rewrite(path: &std::path::Path, out: &std::path::Path, edit: &mut dyn FnMut(&mut Vec<(String, Vec<usize>, Vec<u8>)>, &mut std::collections::HashMap<String, String>)) {
+    use safetensors::tensor::{Dtype, TensorView};
+    let bytes = std::fs::read(path).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut ts: Vec<(String, Vec<usize>, Vec<u8>)> = st.tensors().into_iter().map(|(n, t)| (n, t.shape().to_vec(), t.data().to_vec())).collect();
+    edit(&mut ts, &mut meta);
+    let views: Vec<(String, TensorView)> = ts.iter().map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), d).unwrap())).collect();
+    std::fs::write(out, safetensors::tensor::serialize(views, Some(meta)).unwrap()).unwrap();
+}
+
+#[test]
+fn model_files_round_trip_and_bad_ones_are_refused() {
+    let (_, m) = trained_tiny();
+    let dir = common::temp_dir("weights");
+    let p32 = dir.join("m32.safetensors");
+    let p16 = dir.join("m16.safetensors");
+    m.save(&p32, false).unwrap();
+    m.save(&p16, true).unwrap();
+    let a = Model::load(&p32).unwrap();
+    let b = Model::load(&p16).unwrap();
+    assert_eq!(a.layout.config, m.layout.config);
+    assert_eq!(a.labels, m.labels);
+    assert_eq!(a.training["note"], "test");
+    for ((x, y), z) in m.params.iter().zip(&a.params).zip(&b.params) {
+        assert_eq!(*y, *x as f32 as f64);
+        assert!((z - x).abs() <= 1e-3 * x.abs() + 1e-7, "f16 {z} vs {x}");
+    }
+    assert!(std::fs::metadata(&p16).unwrap().len() < std::fs::metadata(&p32).unwrap().len());
+    for (x, y) in m.norm.delta_std.iter().zip(&a.norm.delta_std) {
+        assert_eq!(*y, *x as f32 as f64);
+    }
+    // Truncated.
+    let bytes = std::fs::read(&p32).unwrap();
+    let cut = dir.join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Model::load(&cut).unwrap_err().to_string();
+    assert!(e.contains("cut.safetensors") && e.contains("not a safetensors"), "{e}");
+    // A missing tensor.
+    let miss = dir.join("missing.safetensors");
+    rewrite(&p32, &miss, &mut |ts, _| ts.retain(|t| t.0 != "blocks.1.mlp.fc.weight"));
+    let e = Model::load(&miss).unwrap_err().to_string();
+    assert!(e.contains("missing tensor `blocks.1.mlp.fc.weight`"), "{e}");
+    // A checkpoint of another size: the config says 3 layers, the tensors are of 2.
+    let other = dir.join("other.safetensors");
+    rewrite(&p32, &other, &mut |_, meta| {
+        let mut c: Config = serde_json::from_str(&meta["config"]).unwrap();
+        c.coef_dim = 6;
+        meta.insert("config".into(), serde_json::to_string(&c).unwrap());
+    });
+    let e = Model::load(&other).unwrap_err().to_string();
+    assert!(e.contains("has shape") && e.contains("the config expects"), "{e}");
+    let more = dir.join("more.safetensors");
+    rewrite(&p32, &more, &mut |_, meta| {
+        let mut c: Config = serde_json::from_str(&meta["config"]).unwrap();
+        c.layers = 1;
+        meta.insert("config".into(), serde_json::to_string(&c).unwrap());
+    });
+    let e = Model::load(&more).unwrap_err().to_string();
+    assert!(e.contains("unexpected tensor `blocks.1."), "{e}");
+    // Non-finite weights.
+    let nan = dir.join("nan.safetensors");
+    rewrite(&p32, &nan, &mut |ts, _| {
+        let t = ts.iter_mut().find(|t| t.0 == "output.weight").unwrap();
+        t.2[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    });
+    let e = Model::load(&nan).unwrap_err().to_string();
+    assert!(e.contains("`output.weight` entry 0 is not finite"), "{e}");
+    // Not a model at all.
+    let ds = dir.join("vocab.safetensors");
+    rewrite(&p32, &ds, &mut |_, meta| {
+        meta.insert("format".into(), "spectralflow-dataset-1".into());
+    });
+    let e = Model::load(&ds).unwrap_err().to_string();
+    assert!(e.contains("expected `spectralflow-denoiser-1`"), "{e}");
+}
+
+#[test]
+fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
+    let (set, m) = trained_tiny();
+    let w = set.train[0];
+    let mut c0 = set.first_frame(&w);
+    m.norm.norm_c0(&mut c0);
+    let f = set.feature[0].clone();
+    let x: Vec<f64> = (0..8 * 4 * 3).map(|i| (i as f64 * 0.37).sin()).collect();
+    let cond = |a: usize| Conditions { c0: c0.clone(), action: vec![a], feature: f.clone() };
+    use spectralflow::denoiser::diffusion::guided_eps;
+    let g1 = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(1), 1.0);
+    let direct = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[1], feature: &f }).out;
+    assert_eq!(g1, direct);
+    // s = 0: the unconditional prediction, whatever the action.
+    let a = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(0), 0.0);
+    let b = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(1), 0.0);
+    for (p, q) in a.iter().zip(&b) {
+        assert!((p - q).abs() < 1e-12);
+    }
+    // s = 3 extrapolates: ε_u + 3(ε_c − ε_u).
+    let u = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f }).out;
+    let g3 = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(1), 3.0);
+    for ((g, c), u) in g3.iter().zip(&direct).zip(&u) {
+        assert!((g - (u + 3.0 * (c - u))).abs() < 1e-12);
+    }
+}
