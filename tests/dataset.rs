@@ -139,3 +139,68 @@ fn augmented_identities_follow_their_species_split() {
     // Measured 0.090 at worst (an augmented fox; the whole augmented shared set reaches 0.28).
     assert!(worst.0 < 0.12, "worst reconstruction {worst:?}");
 }
+
+/// `train` → checkpoint → `train --resume` → `sample` through the command line, on a data set
+/// of the Sumner gallop (WKS features, one identity, three windows).
+#[test]
+fn cli_train_resume_and_sample() {
+    let Some(data) = shared_data() else { return };
+    let d = common::temp_dir("train-cli");
+    let bin = env!("CARGO_BIN_EXE_spectralflow");
+    let ds = d.join("ds.safetensors");
+    let run = |args: &[&str]| {
+        let o = Command::new(bin).args(args).output().unwrap();
+        assert!(o.status.success(), "spectralflow {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stdout)))
+    };
+    run(&["dataset", "build", "--source", data.join("sumner-horse-gallop").to_str().unwrap(), "--out", ds.to_str().unwrap(), "--features", "wks", "--json"]);
+    let model = d.join("m.safetensors");
+    let arch = ["--coef-dim", "2", "--layers", "1", "--heads", "2", "--mlp-ratio", "1", "--batch", "4", "--eval-every", "10", "--checkpoint-every", "10", "--json"];
+    let mut args = vec!["train", "--dataset", ds.to_str().unwrap(), "--out", model.to_str().unwrap(), "--steps", "20"];
+    args.extend(arch);
+    let j = run(&args);
+    assert_eq!(j["steps_this_run"], 20);
+    let ckpt = d.join("m.ckpt.safetensors");
+    let log = d.join("m.csv");
+    assert!(ckpt.exists() && log.exists());
+    let m20 = spectralflow::denoiser::Model::load(&model).unwrap();
+    assert_eq!((m20.config().coef_dim, m20.config().layers, m20.config().k, m20.config().feature_dim), (2, 1, 32, 20));
+    // Resume to 30 steps: the log keeps its rows and goes on (steps 10, 20, 30; no held-out cells).
+    let mut args = vec!["train", "--dataset", ds.to_str().unwrap(), "--out", model.to_str().unwrap(), "--steps", "30", "--resume", ckpt.to_str().unwrap()];
+    args.extend(arch);
+    let j = run(&args);
+    assert_eq!(j["steps_this_run"], 10);
+    let text = std::fs::read_to_string(&log).unwrap();
+    let steps: Vec<&str> = text.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(steps, vec!["10", "20", "30"]);
+    assert!(text.lines().nth(1).unwrap().contains(",,,"), "no held-out windows → empty cells: {text}");
+    // Sample two motions of 20 frames for the gallop's first frame.
+    let mesh = data.join("sumner-horse-gallop/horse-gallop-0001.obj.gz");
+    let out = d.join("motion.safetensors");
+    let j = run(&["sample", "--model", model.to_str().unwrap(), "--mesh", mesh.to_str().unwrap(), "--action", "run", "--frames", "20", "--steps", "5", "--samples", "2", "--features", "wks", "--out", out.to_str().unwrap(), "--json"]);
+    assert_eq!((j["samples"].as_u64(), j["frames"].as_u64()), (Some(2), Some(20)));
+    let bytes = std::fs::read(&out).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let f32s = |n: &str| -> Vec<f32> { st.tensor(n).unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect() };
+    assert_eq!(st.tensor("delta").unwrap().shape(), &[2, 20, 32, 3]);
+    let (delta, coef, c0) = (f32s("delta"), f32s("coefficients"), f32s("c0"));
+    for (i, (dv, cv)) in delta.iter().zip(&coef).enumerate() {
+        assert!((cv - (dv + c0[i % 96])).abs() <= 1e-6 * (1.0 + cv.abs()), "Ĉ_t = Ĉ_0 + ΔĈ_t at {i}");
+    }
+    // The two samples differ (different noise), and Ĉ_0 is the data set's C* of the same mesh.
+    assert!(delta[..20 * 96].iter().zip(&delta[20 * 96..]).any(|(a, b)| a != b));
+    let dbytes = std::fs::read(&ds).unwrap();
+    let dst = safetensors::SafeTensors::deserialize(&dbytes).unwrap();
+    let cstar: Vec<f32> = dst.tensor("c_star").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+    let worst = c0.iter().zip(&cstar).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "c0 differs from the data set's C* by {worst}");
+    // Clear errors: an unknown action lists the vocabulary; too many frames; a missing data set.
+    let o = Command::new(bin).args(["sample", "--model", model.to_str().unwrap(), "--mesh", mesh.to_str().unwrap(), "--action", "moonwalk", "--features", "wks", "--out", d.join("x.safetensors").to_str().unwrap()]).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("moonwalk") && e.contains("walk, "), "{e}");
+    let o = Command::new(bin).args(["sample", "--model", model.to_str().unwrap(), "--mesh", mesh.to_str().unwrap(), "--action", "run", "--frames", "26", "--features", "wks", "--out", d.join("x.safetensors").to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("1 to 25 frames"));
+    assert!(!d.join("x.safetensors").exists());
+    let o = Command::new(bin).args(["train", "--dataset", d.join("nope.safetensors").to_str().unwrap(), "--out", d.join("y.safetensors").to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.safetensors"));
+}

@@ -152,10 +152,9 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         if tr.step % a.eval_every.max(1) == 0 || tr.step == tr.opts.steps {
             let te = tr.evaluate(&set, &train_eval, &tr.ema, 2);
             let he = tr.evaluate(&set, &set.heldout, &tr.ema, 2);
-            rows.push(format!(
-                "{},{:.3e},{:.6},{:.6},{:.6},{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.1}",
-                r.step, r.lr, r.loss.total, r.loss.diffusion, r.loss.smooth, r.grad_norm, te.total, te.diffusion, he.total, he.diffusion, he.smooth, t0.elapsed().as_secs_f64()
-            ));
+            // No held-out windows: empty cells, not zeros.
+            let held = if set.heldout.is_empty() { ",,".to_string() } else { format!("{:.6},{:.6},{:.6}", he.total, he.diffusion, he.smooth) };
+            rows.push(format!("{},{:.3e},{:.6},{:.6},{:.6},{:.4},{:.6},{:.6},{held},{:.1}", r.step, r.lr, r.loss.total, r.loss.diffusion, r.loss.smooth, r.grad_norm, te.total, te.diffusion, t0.elapsed().as_secs_f64()));
             write_log(&rows)?;
             last = Some((te, he));
         }
@@ -170,8 +169,8 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         "train_windows": set.train.len(),
         "heldout_windows": set.heldout.len(),
         "final_train_eval_loss": last.map(|l| l.0.total),
-        "final_heldout_loss": last.map(|l| l.1.total),
-        "final_heldout_diffusion": last.map(|l| l.1.diffusion),
+        "final_heldout_loss": last.filter(|_| !set.heldout.is_empty()).map(|l| l.1.total),
+        "final_heldout_diffusion": last.filter(|_| !set.heldout.is_empty()).map(|l| l.1.diffusion),
         "seconds_this_run": t0.elapsed().as_secs_f64(),
     });
     let model = tr.model(&set, info.clone());
@@ -185,7 +184,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         println!("{report}");
     } else {
         println!("trained {} parameters, steps {}..{} in {:.1} s → {}", tr.layout.len, start_step, tr.step, t0.elapsed().as_secs_f64(), a.out.display());
-        if let Some((te, he)) = last {
+        if let Some((te, he)) = last.filter(|_| !set.heldout.is_empty()) {
             println!("EMA loss: train windows {:.5} (diffusion {:.5}), held-out {:.5} (diffusion {:.5}, smooth {:.5})", te.total, te.diffusion, he.total, he.diffusion, he.smooth);
         }
         println!("log {}, checkpoint {}", log.display(), ckpt.display());

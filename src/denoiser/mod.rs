@@ -13,6 +13,7 @@
 //! Everything here is the CPU reference in `f64`; the WGSL denoiser is tested against it.
 
 pub mod diffusion;
+pub mod eval;
 pub mod layers;
 pub mod model;
 pub mod rng;

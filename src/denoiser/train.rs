@@ -359,6 +359,71 @@ impl TrainOptions {
     }
 }
 
+/// A normalized batch of stored windows (or augmented ones, with `rng`).
+pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, shape_feature: bool, mut rng: Option<&mut Rng>) -> Batch {
+    let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new() };
+    for w in windows {
+        let (x, c0) = match rng.as_deref_mut() {
+            Some(r) => set.augmented(w, r),
+            None => (set.window(w), set.first_frame(w)),
+        };
+        b.x0.extend(x);
+        b.c0.extend(c0);
+        let clip = &set.clips[w.clip];
+        b.action.push(clip.action);
+        if shape_feature {
+            b.feature.extend_from_slice(&set.feature[clip.identity]);
+        }
+    }
+    norm.norm_delta(&mut b.x0);
+    norm.norm_c0(&mut b.c0);
+    norm.norm_feature(&mut b.feature);
+    b
+}
+
+/// The loss (Eq. 10) and, with `grad`, its gradient, of a batch at timesteps `t` with noise `eps`.
+#[allow(clippy::too_many_arguments)]
+pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights: &LossWeights, b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
+    let ab = &schedule.alpha_bar;
+    let per = b.x0.len() / t.len();
+    let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
+    let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
+    let acts = layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature });
+    let (parts, dout) = loss(&acts.out, eps, &x_t, t, schedule, layout.config.frames, weights);
+    if let Some(g) = grad {
+        layout.backward(params, &acts, &dout, g);
+    }
+    parts
+}
+
+/// The loss on stored windows under a fixed protocol: the same noise and timesteps at every
+/// call (`repeats` uniform timesteps per window, seeded), no augmentation, no condition dropout.
+#[allow(clippy::too_many_arguments)]
+pub fn fixed_protocol_loss(layout: &Layout, params: &[f64], norm: &Normalization, schedule: &Schedule, weights: &LossWeights, set: &TrainingSet, windows: &[WindowRef], repeats: usize) -> LossParts {
+    let mut rng = Rng::new(0xe7a1);
+    let mut acc = LossParts::default();
+    let mut count = 0.0;
+    for chunk in windows.chunks(32) {
+        let b = make_batch(set, chunk, norm, layout.config.shape_feature, None);
+        for _ in 0..repeats {
+            let t: Vec<usize> = (0..chunk.len()).map(|_| rng.below(schedule.steps())).collect();
+            let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
+            let p = batch_loss(layout, params, schedule, weights, &b, &t, &eps, None);
+            let w = chunk.len() as f64;
+            acc.diffusion += p.diffusion * w;
+            acc.smooth += p.smooth * w;
+            acc.total += p.total * w;
+            count += w;
+        }
+    }
+    if count > 0.0 {
+        acc.diffusion /= count;
+        acc.smooth /= count;
+        acc.total /= count;
+    }
+    acc
+}
+
 /// One batch, normalized, ready for the model.
 pub struct Batch {
     pub x0: Vec<f64>,
@@ -408,45 +473,23 @@ impl Trainer {
         let params = layout.init(opts.seed);
         let decay = decay_mask(&layout);
         let n = layout.len;
-        Ok(Self { ema: params.clone(), params, m: vec![0.0; n], v: vec![0.0; n], step: 0, rng: Rng::new(opts.seed ^ 0x7a11), opts: opts.clone(), norm: set.normalization(), schedule: Schedule::ddpm(), decay, layout })
+        let mut norm = set.normalization();
+        if !config.shape_feature {
+            norm.feature_mean.clear();
+            norm.feature_std.clear();
+        }
+        Ok(Self { ema: params.clone(), params, m: vec![0.0; n], v: vec![0.0; n], step: 0, rng: Rng::new(opts.seed ^ 0x7a11), opts: opts.clone(), norm, schedule: Schedule::ddpm(), decay, layout })
     }
 
-    /// Normalized batch from windows (`aug`: augmented with `rng`).
+    /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
     pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], rng: Option<&mut Rng>) -> Batch {
-        let c = &self.layout.config;
-        let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new() };
-        let mut rng = rng;
-        for w in windows {
-            let (x, c0) = match rng.as_deref_mut() {
-                Some(r) if self.opts.augment => set.augmented(w, r),
-                _ => (set.window(w), set.first_frame(w)),
-            };
-            b.x0.extend(x);
-            b.c0.extend(c0);
-            let clip = &set.clips[w.clip];
-            b.action.push(clip.action);
-            if c.shape_feature {
-                b.feature.extend_from_slice(&set.feature[clip.identity]);
-            }
-        }
-        self.norm.norm_delta(&mut b.x0);
-        self.norm.norm_c0(&mut b.c0);
-        self.norm.norm_feature(&mut b.feature);
-        b
+        let rng = if self.opts.augment { rng } else { None };
+        make_batch(set, windows, &self.norm, self.layout.config.shape_feature, rng)
     }
 
     /// The loss and its gradient for a batch at timesteps `t` with noise `eps`.
     pub fn loss_and_grad(&self, params: &[f64], b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
-        let ab = &self.schedule.alpha_bar;
-        let per = b.x0.len() / t.len();
-        let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
-        let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
-        let acts = self.layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature });
-        let (parts, dout) = loss(&acts.out, eps, &x_t, t, &self.schedule, self.layout.config.frames, &self.opts.loss);
-        if let Some(g) = grad {
-            self.layout.backward(params, &acts, &dout, g);
-        }
-        parts
+        batch_loss(&self.layout, params, &self.schedule, &self.opts.loss, b, t, eps, grad)
     }
 
     /// One optimizer step on a random batch.
@@ -488,31 +531,9 @@ impl Trainer {
         StepReport { step: self.step, lr, grad_norm: norm, loss: parts }
     }
 
-    /// Loss of `params` on windows under a fixed protocol (the same noise and timesteps every
-    /// call: `repeats` timesteps per window, seeded), no augmentation, no condition dropout.
+    /// Loss of `params` on windows under a fixed protocol (see [`fixed_protocol_loss`]).
     pub fn evaluate(&self, set: &TrainingSet, windows: &[WindowRef], params: &[f64], repeats: usize) -> LossParts {
-        let mut rng = Rng::new(0xe7a1);
-        let mut acc = LossParts::default();
-        let mut count = 0.0;
-        for chunk in windows.chunks(32) {
-            let b = self.batch_of(set, chunk, None);
-            for _ in 0..repeats {
-                let t: Vec<usize> = (0..chunk.len()).map(|_| rng.below(self.schedule.steps())).collect();
-                let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
-                let p = self.loss_and_grad(params, &b, &t, &eps, None);
-                let w = chunk.len() as f64;
-                acc.diffusion += p.diffusion * w;
-                acc.smooth += p.smooth * w;
-                acc.total += p.total * w;
-                count += w;
-            }
-        }
-        if count > 0.0 {
-            acc.diffusion /= count;
-            acc.smooth /= count;
-            acc.total /= count;
-        }
-        acc
+        fixed_protocol_loss(&self.layout, params, &self.norm, &self.schedule, &self.opts.loss, set, windows, repeats)
     }
 
     /// The model with the EMA weights.

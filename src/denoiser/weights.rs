@@ -176,16 +176,21 @@ impl Model {
         let fd = if config.shape_feature { config.feature_dim } else { 0 };
         let shapes = [kk, kk, kk, kk, fd, fd];
         let mut nv: Vec<Vec<f64>> = Vec::new();
-        for (name, n) in NORM_TENSORS.iter().zip(shapes) {
+        for (i, (name, n)) in NORM_TENSORS.iter().zip(shapes).enumerate() {
+            if i >= 4 && !config.shape_feature {
+                // Without cross-attention the feature statistics are unused (older files kept them).
+                nv.push(Vec::new());
+                continue;
+            }
             nv.push(read(name, &[n])?);
         }
         let known: std::collections::HashSet<&str> = layout.tensors.iter().map(|t| t.0.as_str()).chain(NORM_TENSORS).collect();
         if let Some(extra) = st.names().into_iter().find(|n| !known.contains(&n[..])) {
             return Err(fail(format!("unexpected tensor `{extra}` for this config (a checkpoint of another architecture?)")));
         }
-        for (i, s) in [1usize, 3, 5].iter().enumerate() {
-            if nv[*s].iter().any(|&x| x <= 0.0) {
-                return Err(fail(format!("normalization `{}` has a non-positive entry", NORM_TENSORS[[1, 3, 5][i]])));
+        for s in [1usize, 3, 5] {
+            if nv[s].iter().any(|&x| x <= 0.0) {
+                return Err(fail(format!("normalization `{}` has a non-positive entry", NORM_TENSORS[s])));
             }
         }
         let mut it = nv.into_iter();

@@ -1,0 +1,70 @@
+//! Table 2 of the paper for trained models: diffusion loss, vertex error of generated motion
+//! against the ground truth of the same action and first frame, smoothness — on the data set's
+//! held-out windows (or its training windows), with references (no motion; another clip of the
+//! same action). See `src/denoiser/eval.rs` for the definitions.
+//!
+//! `cargo run --release --bin eval-denoiser -- --dataset DATA.safetensors --model A.safetensors
+//! [--model B.safetensors ...] [--steps 50] [--guidance 2] [--split heldout|train]
+//! [--max-windows N] [--seed S] [--json]`
+
+use std::path::PathBuf;
+
+use spectralflow::denoiser::eval::evaluate;
+use spectralflow::denoiser::train::TrainingSet;
+use spectralflow::denoiser::{Model, Sampler};
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let all = |name: &str| -> Vec<String> { args.iter().enumerate().filter(|(_, a)| *a == name).filter_map(|(i, _)| args.get(i + 1).cloned()).collect() };
+    let one = |name: &str| all(name).into_iter().next();
+    let fail = |m: String| -> ! {
+        eprintln!("eval-denoiser: {m}");
+        std::process::exit(2)
+    };
+    let dataset = PathBuf::from(one("--dataset").unwrap_or_else(|| fail("--dataset FILE is required".into())));
+    let models = all("--model");
+    if models.is_empty() {
+        fail("at least one --model FILE is required".into());
+    }
+    let steps: usize = one("--steps").and_then(|s| s.parse().ok()).unwrap_or(50);
+    let guidance: f64 = one("--guidance").and_then(|s| s.parse().ok()).unwrap_or(2.0);
+    let seed: u64 = one("--seed").and_then(|s| s.parse().ok()).unwrap_or(0);
+    let json = args.iter().any(|a| a == "--json");
+    let set = TrainingSet::open(&dataset).unwrap_or_else(|e| fail(e.to_string()));
+    let split = one("--split").unwrap_or_else(|| "heldout".into());
+    let mut windows = match split.as_str() {
+        "heldout" => set.heldout.clone(),
+        "train" => set.train.clone(),
+        s => fail(format!("--split {s}: expected heldout or train")),
+    };
+    if let Some(m) = one("--max-windows").and_then(|s| s.parse::<usize>().ok()) {
+        let stride = windows.len().div_ceil(m.max(1)).max(1);
+        windows = windows.into_iter().step_by(stride).collect();
+    }
+    let mut rows = Vec::new();
+    if !json {
+        println!("{} {split} windows of {}; DDIM {steps} steps, η 0, guidance {guidance}", windows.len(), dataset.display());
+        println!("| model | diffusion loss | vertex error | smoothness (generated / truth) | vertex error, no motion | vertex error, another clip of the action | seconds |");
+        println!("|---|---|---|---|---|---|---|");
+    }
+    for m in &models {
+        let model = Model::load(std::path::Path::new(m)).unwrap_or_else(|e| fail(e.to_string()));
+        let r = evaluate(&model, &set, &windows, Sampler::Ddim { steps, eta: 0.0 }, guidance, seed, &mut |_| {}).unwrap_or_else(|e| fail(format!("{m}: {e}")));
+        if !json {
+            println!(
+                "| {m} | {:.4} | {:.4} | {:.2e} / {:.2e} | {:.4} | {} | {:.0} |",
+                r.diffusion_loss,
+                r.vertex_error,
+                r.smoothness,
+                r.smoothness_truth,
+                r.vertex_error_static,
+                r.vertex_error_other_clip.map_or("–".into(), |v| format!("{v:.4}")),
+                r.seconds
+            );
+        }
+        rows.push(serde_json::json!({"model": m, "metrics": r}));
+    }
+    if json {
+        println!("{}", serde_json::json!({"dataset": dataset.display().to_string(), "split": split, "steps": steps, "guidance": guidance, "results": rows}));
+    }
+}
