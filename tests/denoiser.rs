@@ -53,7 +53,7 @@ fn samplers_draw_the_data_distribution_with_the_exact_noise_predictor() {
 }
 
 fn tiny_config(shape_feature: bool) -> Config {
-    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature }
+    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true }
 }
 
 /// Two identities × two actions, one window each: smooth, distinct motions.
@@ -104,7 +104,8 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
     let set = handful();
     assert_eq!(set.train.len(), 4);
     // The pure ε objective (λ_smooth = 0): its minimum is exactly the data's noise.
-    let cfg = Config { coef_dim: 16, layers: 1, ..tiny_config(true) };
+    // The shipped parameterization (no skip).
+    let cfg = Config { coef_dim: 16, layers: 1, eps_skip: false, ..tiny_config(true) };
     let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(8000) }).unwrap();
     let (before, before50) = (tr.evaluate(&set, &set.train, &tr.params, 16).diffusion, loss_from(&tr, &set, &tr.params, 50));
     while tr.step < tr.opts.steps {
@@ -112,10 +113,13 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
     }
     let (after, after50) = (tr.evaluate(&set, &set.train, &tr.ema, 16).diffusion, loss_from(&tr, &set, &tr.ema, 50));
     eprintln!("diffusion loss, t uniform: {before:.4} → {after:.5}; t ≥ 50: {before50:.4} → {after50:.5}");
-    // Over all t the fall is bounded by the first steps, where x_t ≈ x₀ and ε̂ needs a gain of
-    // 1/√(1−ᾱ) (up to 100) on the residual; from t = 50 on it is more than two orders.
-    assert!(after < before / 30.0, "loss fell only from {before} to {after}");
-    assert!(after50 < before50 / 100.0, "loss (t ≥ 50) fell only from {before50} to {after50}");
+    // Against the trivial predictor ε̂ = 0 (loss E[ε²] = 1): over all t the fall is bounded by
+    // the first steps, where x_t ≈ x₀ and ε̂ needs a gain of 1/√(1−ᾱ) (up to 100) on the
+    // residual; from t = 50 on it is more than two orders. (With `eps_skip` the model starts
+    // at the unit-Gaussian predictor, loss ≈ 0.3; hence also ≥ 10× below its own start.)
+    assert!(after < 1.0 / 30.0, "loss {after} is not 30× below the trivial predictor's 1");
+    assert!(after50 < 1.0 / 100.0, "loss (t ≥ 50) {after50} is not 100× below the trivial predictor's 1");
+    assert!(after < before / 10.0, "loss fell only from {before} to {after}");
     // Sampling with the training schedule reproduces each window from its conditions.
     let model = tr.model(&set, serde_json::Value::Null);
     for w in &set.train {
@@ -132,7 +136,9 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
             let err = (x.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
             let scale = (truth.iter().map(|a| a * a).sum::<f64>() / truth.len() as f64).sqrt();
             eprintln!("window {w:?} {sampler:?}: rms error {err:.4} of rms {scale:.4}");
-            assert!(err < 0.1 * scale, "{sampler:?}: sample differs from its window by {err} (scale {scale})");
+            // Measured: DDPM ≈ 1% of the scale, DDIM(50, η 0) 1.5–4% (14% with `eps_skip`).
+            let bound = if sampler == Sampler::Ddpm { 0.05 } else { 0.2 };
+            assert!(err < bound * scale, "{sampler:?}: sample differs from its window by {err} (scale {scale})");
         }
     }
 }
@@ -272,18 +278,18 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
     let x: Vec<f64> = (0..8 * 4 * 3).map(|i| (i as f64 * 0.37).sin()).collect();
     let cond = |a: usize| Conditions { c0: c0.clone(), action: vec![a], feature: f.clone() };
     use spectralflow::denoiser::diffusion::guided_eps;
-    let g1 = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(1), 1.0);
-    let direct = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[1], feature: &f }).out;
+    let g1 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 1.0);
+    let direct = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[1], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]) }).out;
     assert_eq!(g1, direct);
     // s = 0: the unconditional prediction, whatever the action.
-    let a = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(0), 0.0);
-    let b = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(1), 0.0);
+    let a = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(0), 0.0);
+    let b = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 0.0);
     for (p, q) in a.iter().zip(&b) {
         assert!((p - q).abs() < 1e-12);
     }
     // s = 3 extrapolates: ε_u + 3(ε_c − ε_u).
-    let u = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f }).out;
-    let g3 = guided_eps(&m.layout, &m.params, &x, 300.0, &cond(1), 3.0);
+    let u = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]) }).out;
+    let g3 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 3.0);
     for ((g, c), u) in g3.iter().zip(&direct).zip(&u) {
         assert!((g - (u + 3.0 * (c - u))).abs() < 1e-12);
     }

@@ -158,7 +158,7 @@ fn smoothness_and_loss_gradients() {
 }
 
 fn tiny(shape_feature: bool) -> Config {
-    Config { k: 3, frames: 4, coef_dim: 2, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature }
+    Config { k: 3, frames: 4, coef_dim: 2, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature, eps_skip: true }
 }
 
 /// The whole model and loss: every parameter, per named tensor, against central differences.
@@ -183,12 +183,14 @@ fn whole_model(cfg: Config) {
     let tf: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
     let action = [1usize, cfg.null_action()];
     let sched = Schedule::ddpm();
+    let skip = sched.skip(&cfg, &tf);
+    assert!(skip.iter().all(|&c| c > 0.0));
     let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0 };
     let objective = |p: &[f64]| {
-        let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature });
+        let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
         loss(&a.out, &eps, &x, &steps, &sched, t, &lw).0.total
     };
-    let a = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature });
+    let a = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
     let (_, dout) = loss(&a.out, &eps, &x, &steps, &sched, t, &lw);
     let mut grad = vec![0.0; lay.len];
     lay.backward(&p, &a, &dout, &mut grad);
@@ -225,7 +227,7 @@ fn whole_model_gradients_without_shape_feature() {
 
 #[test]
 fn layout_names_and_sizes() {
-    let cfg = Config { k: 32, frames: 25, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 4, feature_dim: 128, actions: 13, shape_feature: true };
+    let cfg = Config { k: 32, frames: 25, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 4, feature_dim: 128, actions: 13, shape_feature: true, eps_skip: true };
     let lay = Layout::new(&cfg);
     let d = 128;
     // Hand count: per block 2 LN (·2D) ×3 + 8 D×D linears + MLP (D·4D + 4D + 4D·D + D).
@@ -254,4 +256,27 @@ fn fast_exp_and_tanh_match_libm() {
     assert!(worst.1 < 1e-15, "tanh absolute error {:e}", worst.1);
     assert_eq!(exp(0.0), 1.0);
     assert_eq!(exp(-1e6), exp(-708.0));
+}
+
+#[test]
+fn the_eps_skip_adds_exactly_its_share_of_the_input() {
+    let cfg = tiny(true);
+    let lay = Layout::new(&cfg);
+    let p = lay.init(3);
+    let b = 2;
+    let x = randn(b * cfg.frames * cfg.k * 3, 30);
+    let c0 = randn(b * cfg.k * 3, 31);
+    let f = randn(b * cfg.k * cfg.feature_dim, 32);
+    let (t, a) = ([10.0, 900.0], [0usize, 1]);
+    let plain = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &[] }).out;
+    let sched = Schedule::ddpm();
+    let skip = sched.skip(&cfg, &t);
+    assert!((skip[0] - (1.0 - sched.alpha_bar[10]).sqrt()).abs() < 1e-15);
+    let with = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &skip }).out;
+    let per = x.len() / b;
+    for i in 0..x.len() {
+        assert!((with[i] - plain[i] - skip[i / per] * x[i]).abs() < 1e-14);
+    }
+    // A config without the skip gets none.
+    assert!(sched.skip(&Config { eps_skip: false, ..cfg }, &t).is_empty());
 }

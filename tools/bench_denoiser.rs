@@ -39,7 +39,8 @@ fn main() {
         let f: Vec<f64> = (0..b * c.k * c.feature_dim).map(|_| rng.gaussian()).collect();
         let t = vec![500.0; b];
         let a = vec![0usize; b];
-        let inp = Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f };
+        let skip = vec![0.5; t.len()];
+        let inp = Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &skip };
         let _ = layout.forward(&params, &inp);
         let reps = if b == 1 { 200 } else { 40 };
         let t0 = Instant::now();
@@ -66,7 +67,8 @@ fn main() {
     let steps: Vec<usize> = (0..b).map(|i| i * 31).collect();
     let t: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
     let a = vec![0usize; b];
-    let inp = Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f };
+    let skip = vec![0.5; t.len()];
+    let inp = Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &skip };
     let mut grad = vec![0.0; layout.len];
     let reps = 10;
     let t0 = Instant::now();

@@ -4,7 +4,7 @@
 //! same action). See `src/denoiser/eval.rs` for the definitions.
 //!
 //! `cargo run --release --bin eval-denoiser -- --dataset DATA.safetensors --model A.safetensors
-//! [--model B.safetensors ...] [--steps 50] [--guidance 2] [--split heldout|train]
+//! [--model B.safetensors ...] [--steps 50] [--eta 1] [--guidance 1] [--split heldout|train]
 //! [--max-windows N] [--seed S] [--json]`
 
 use std::path::PathBuf;
@@ -27,8 +27,9 @@ fn main() {
         fail("at least one --model FILE is required".into());
     }
     let steps: usize = one("--steps").and_then(|s| s.parse().ok()).unwrap_or(50);
-    let guidance: f64 = one("--guidance").and_then(|s| s.parse().ok()).unwrap_or(2.0);
+    let guidance: f64 = one("--guidance").and_then(|s| s.parse().ok()).unwrap_or(1.0);
     let seed: u64 = one("--seed").and_then(|s| s.parse().ok()).unwrap_or(0);
+    let eta: f64 = one("--eta").and_then(|s| s.parse().ok()).unwrap_or(1.0);
     let json = args.iter().any(|a| a == "--json");
     let set = TrainingSet::open(&dataset).unwrap_or_else(|e| fail(e.to_string()));
     let split = one("--split").unwrap_or_else(|| "heldout".into());
@@ -43,13 +44,13 @@ fn main() {
     }
     let mut rows = Vec::new();
     if !json {
-        println!("{} {split} windows of {}; DDIM {steps} steps, η 0, guidance {guidance}", windows.len(), dataset.display());
+        println!("{} {split} windows of {}; DDIM {steps} steps, η {eta}, guidance {guidance}", windows.len(), dataset.display());
         println!("| model | diffusion loss | vertex error | smoothness (generated / truth) | vertex error, no motion | vertex error, another clip of the action | seconds |");
         println!("|---|---|---|---|---|---|---|");
     }
     for m in &models {
         let model = Model::load(std::path::Path::new(m)).unwrap_or_else(|e| fail(e.to_string()));
-        let r = evaluate(&model, &set, &windows, Sampler::Ddim { steps, eta: 0.0 }, guidance, seed, &mut |_| {}).unwrap_or_else(|e| fail(format!("{m}: {e}")));
+        let r = evaluate(&model, &set, &windows, Sampler::Ddim { steps, eta }, guidance, seed, &mut |_| {}).unwrap_or_else(|e| fail(format!("{m}: {e}")));
         if !json {
             println!(
                 "| {m} | {:.4} | {:.4} | {:.2e} / {:.2e} | {:.4} | {} | {:.0} |",
@@ -65,6 +66,6 @@ fn main() {
         rows.push(serde_json::json!({"model": m, "metrics": r}));
     }
     if json {
-        println!("{}", serde_json::json!({"dataset": dataset.display().to_string(), "split": split, "steps": steps, "guidance": guidance, "results": rows}));
+        println!("{}", serde_json::json!({"dataset": dataset.display().to_string(), "split": split, "steps": steps, "eta": eta, "guidance": guidance, "results": rows}));
     }
 }

@@ -52,11 +52,13 @@ pub struct SampleArgs {
     pub steps: usize,
     #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
     pub sampler: SamplerArg,
-    /// DDIM η (0 deterministic, 1 DDPM-like variance).
-    #[arg(long, default_value_t = 0.0)]
+    /// DDIM η (1: DDPM-like variance, the default; 0: deterministic, which drifts off the
+    /// data with the shipped model).
+    #[arg(long, default_value_t = 1.0)]
     pub eta: f64,
-    /// Classifier-free guidance scale (1: conditional only; 0: unconditional).
-    #[arg(long, default_value_t = 2.0)]
+    /// Classifier-free guidance scale (1: conditional only, the default — on the held-out
+    /// species 2 raised the vertex error from 0.17 to 0.23; 0: unconditional).
+    #[arg(long, default_value_t = 1.0)]
     pub guidance: f64,
     /// Samples to draw.
     #[arg(long, default_value_t = 1)]

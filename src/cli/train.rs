@@ -74,6 +74,9 @@ pub struct TrainArgs {
     /// Train without the shape feature (ablation).
     #[arg(long)]
     pub no_shape_feature: bool,
+    /// Add the fixed skip `√(1−ᾱ_t) x_t` into ε̂ (see `Config::eps_skip`; off by default).
+    #[arg(long)]
+    pub eps_skip: bool,
     /// Store the weights as f16.
     #[arg(long)]
     pub f16: bool,
@@ -84,7 +87,7 @@ pub struct TrainArgs {
 /// The shipped architecture for a data set's sizes: d = 4 (token width 128 at k = 32), 4 blocks,
 /// 4 heads, MLP ×2 — 0.88 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true }
+    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {
@@ -101,7 +104,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let mut tr = match &a.resume {
         Some(p) => Trainer::resume(p, &set, Some(a.steps)).map_err(err)?,
         None => {
-            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
+            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, eps_skip: a.eps_skip, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
             let opts = TrainOptions {
                 steps: a.steps,
                 batch: a.batch.max(1),

@@ -40,6 +40,14 @@ impl Schedule {
     pub fn steps(&self) -> usize {
         self.beta.len()
     }
+    /// The skip coefficients `√(1−ᾱ_t)` per sample for a model with `eps_skip` (else empty).
+    pub fn skip(&self, config: &super::model::Config, t: &[f64]) -> Vec<f64> {
+        if config.eps_skip {
+            t.iter().map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt()).collect()
+        } else {
+            Vec::new()
+        }
+    }
 }
 
 /// Weights of the training loss.
@@ -161,11 +169,12 @@ pub struct Conditions {
 
 /// The guided prediction `ε_u + s (ε_c − ε_u)` for a batch at timestep `t` (`s = 1`: the
 /// conditional prediction alone, one forward).
-pub fn guided_eps(layout: &Layout, p: &[f64], x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
+pub fn guided_eps(layout: &Layout, p: &[f64], schedule: &Schedule, x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
     let b = cond.action.len();
     if guidance == 1.0 {
         let tt = vec![t; b];
-        return layout.forward(p, &Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature }).out;
+        let skip = schedule.skip(&layout.config, &tt);
+        return layout.forward(p, &Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip }).out;
     }
     // One forward over [conditional; unconditional].
     let x2: Vec<f64> = x.iter().chain(x.iter()).copied().collect();
@@ -173,7 +182,8 @@ pub fn guided_eps(layout: &Layout, p: &[f64], x: &[f64], t: f64, cond: &Conditio
     let f2: Vec<f64> = cond.feature.iter().chain(cond.feature.iter()).copied().collect();
     let a2: Vec<usize> = cond.action.iter().copied().chain(std::iter::repeat_n(layout.config.null_action(), b)).collect();
     let tt = vec![t; 2 * b];
-    let out = layout.forward(p, &Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2 }).out;
+    let skip = schedule.skip(&layout.config, &tt);
+    let out = layout.forward(p, &Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip }).out;
     let (c, u) = out.split_at(x.len());
     c.iter().zip(u).map(|(c, u)| u + guidance * (c - u)).collect()
 }
@@ -184,7 +194,7 @@ pub fn guided_eps(layout: &Layout, p: &[f64], x: &[f64], t: f64, cond: &Conditio
 pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions, sampler: Sampler, guidance: f64, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
     let c = &layout.config;
     let len = cond.action.len() * c.frames * c.k * 3;
-    sample_with(&mut |x, t| guided_eps(layout, p, x, t, cond, guidance), len, schedule, sampler, rng, progress)
+    sample_with(&mut |x, t| guided_eps(layout, p, schedule, x, t, cond, guidance), len, schedule, sampler, rng, progress)
 }
 
 /// The reverse process for any noise predictor `eps(x_t, t)` over `len` numbers.

@@ -33,6 +33,14 @@ pub struct Config {
     pub actions: usize,
     /// Cross-attention to the shape feature (false: the ablation without `f`).
     pub shape_feature: bool,
+    /// `ε̂ = √(1−ᾱ_t) x_t + network(…)`: a fixed skip from the noisy input to the output, so the
+    /// network learns the residual from the optimal predictor for unit-variance data
+    /// (`E[ε | x_t] = √(1−ᾱ_t) x_t`). The objective is still Eq. 7 on ε̂. Off in the shipped
+    /// model: on the shared data it learned slower (held-out loss 0.27 against 0.17 after 1,250
+    /// steps), and the failure it was meant to fix — deterministic DDIM leaving the data — is
+    /// the sampler's, cured by η = 1 (see the README).
+    #[serde(default)]
+    pub eps_skip: bool,
 }
 
 impl Config {
@@ -246,6 +254,8 @@ pub struct Inputs<'a> {
     pub action: &'a [usize],
     /// Shape features `[B, k, C]` (ignored without cross-attention).
     pub feature: &'a [f64],
+    /// Per sample, the coefficient of the skip `x_t → ε̂` (`√(1−ᾱ_t)` with `eps_skip`; empty: none).
+    pub skip: &'a [f64],
 }
 
 #[derive(Clone, Debug, Default)]
@@ -403,6 +413,13 @@ impl Layout {
         a.h_last = h;
         a.out = vec![0.0; n * 3 * k];
         self.output.forward(p, &mut a.out, &a.lnf.y, n);
+        if !inp.skip.is_empty() {
+            assert_eq!(inp.skip.len(), b, "skip must be [B]");
+            let per = t * k * 3;
+            for (i, (o, x)) in a.out.iter_mut().zip(inp.x).enumerate() {
+                *o += inp.skip[i / per] * x;
+            }
+        }
         a
     }
 

@@ -388,7 +388,8 @@ pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights:
     let per = b.x0.len() / t.len();
     let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
     let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
-    let acts = layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature });
+    let skip = schedule.skip(&layout.config, &tf);
+    let acts = layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip });
     let (parts, dout) = loss(&acts.out, eps, &x_t, t, schedule, layout.config.frames, weights);
     if let Some(g) = grad {
         layout.backward(params, &acts, &dout, g);
