@@ -50,7 +50,7 @@ fn main() {
         let s = t0.elapsed().as_secs_f64() / reps as f64;
         let gf = layout.forward_flops(b) / s / 1e9;
         println!(
-            "forward  batch {b:>2}: {:8.3} ms  {:7.1} denoiser evals/s  {:6.2} GFLOP/s  → {sample_steps}-step DDIM sample: {:.3} s per batch, {:.2} samples/s (×2 with guidance)",
+            "forward  batch {b:>2}: {:8.3} ms  {:7.1} denoiser evals/s  {:6.2} GFLOP/s  → {sample_steps}-step DDIM sample: {:.3} s per batch, {:.2} samples/s (half that with guidance ≠ 1)",
             s * 1e3,
             b as f64 / s,
             gf,
