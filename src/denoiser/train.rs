@@ -126,6 +126,9 @@ impl TrainingSet {
             return Err(fail(format!("`shape_feature` is {fs:?}, expected [{ni}, {k}, C]")));
         }
         let fd = fs[2];
+        if fd == 0 || k == 0 || t < 2 {
+            return Err(fail(format!("`shape_feature` {fs:?} / `delta` {ds:?}: need k ≥ 1, C ≥ 1 and T ≥ 2")));
+        }
         let gram = match st.tensor("basis_gram") {
             Ok(_) => {
                 let (g, _) = tensor_f64(&st, "basis_gram", path, 3)?;
