@@ -129,8 +129,7 @@ fn main() {
     let qa = args.data.join("quaternius-animals");
     if args.parts.contains(&3) {
     let tmesh = if args.template == "procedural" {
-        let (v, f) = spectralflow::mesh::template::quadruped(0.04);
-        Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1
+        spectralflow::mesh::template::quadruped_mesh()
     } else {
         load(&qa.join(format!("{}.glb", args.template)))
     };

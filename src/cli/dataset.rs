@@ -89,10 +89,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
     // The default template is built in: the same mesh as assets/template-quadruped.obj.
     let (template_path, tmesh) = match &a.template {
         Some(p) => (p.clone(), Mesh::load(p, &WeldOptions::default())?.1),
-        None => {
-            let (v, f) = crate::mesh::template::quadruped(0.04);
-            (PathBuf::from("assets/template-quadruped.obj"), Mesh::from_triangles(v, f, &WeldOptions::default())?.1)
-        }
+        None => (PathBuf::from("assets/template-quadruped.obj"), crate::mesh::template::quadruped_mesh()),
     };
     progress.stage(&format!("template {}", template_path.display()));
     let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), augment: a.augment, seed: a.seed, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };

@@ -89,8 +89,7 @@ pub fn run(a: &SampleArgs) -> Result<(), CliError> {
         return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --samples and --steps ≥ 1".into()));
     }
     // The template the model was trained against, rebuilt and checked by fingerprint.
-    let (tv, tf) = crate::mesh::template::quadruped(0.04);
-    let tmesh = Mesh::from_triangles(tv, tf, &WeldOptions::default())?.1;
+    let tmesh = crate::mesh::template::quadruped_mesh();
     if !model.template_fingerprint.is_empty() && fingerprint(&tmesh) != model.template_fingerprint {
         return Err(CliError::Usage(format!("{}: trained on a template with fingerprint {}, the built-in template is {}", a.model.display(), model.template_fingerprint, fingerprint(&tmesh))));
     }

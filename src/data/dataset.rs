@@ -143,7 +143,9 @@ pub struct Dataset {
     pub seconds: f64,
 }
 
-const CYCLIC: [&str; 6] = ["idle", "walk", "run", "swim", "fly", "eat"];
+/// Actions whose clips loop: short clips of these are looped to a window (the builder), and
+/// their clips may wrap around in training augmentation (`denoiser::train`).
+pub const CYCLIC: [&str; 6] = ["idle", "walk", "run", "swim", "fly", "eat"];
 
 /// FNV-1a 64 of a mesh's welded positions and faces: which template a data set belongs to.
 pub fn fingerprint(mesh: &Mesh) -> String {

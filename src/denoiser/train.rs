@@ -22,7 +22,8 @@ use safetensors::SafeTensors;
 use super::diffusion::{loss, LossParts, LossWeights, Schedule};
 use super::model::{Config, Inputs, Layout};
 use super::rng::Rng;
-use super::weights::{Model, Normalization};
+use super::weights::{decode, Model, Normalization};
+use crate::data::dataset::CYCLIC;
 
 /// Errors of the trainer; each names its file.
 #[derive(Debug, thiserror::Error)]
@@ -76,7 +77,6 @@ pub struct TrainingSet {
     pub heldout: Vec<WindowRef>,
 }
 
-const CYCLIC: [&str; 6] = ["idle", "walk", "run", "swim", "fly", "eat"];
 
 fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Result<(Vec<f64>, Vec<usize>), TrainError> {
     let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
@@ -85,8 +85,7 @@ fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Re
         return Err(fail(format!("tensor `{name}` has shape {:?}, expected {shape_len} dimensions", t.shape())));
     }
     let v = match t.dtype() {
-        Dtype::F32 => t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Dtype::I64 => t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        Dtype::F32 | Dtype::I64 => decode(&t).expect("F32 and I64 decode"),
         d => return Err(fail(format!("tensor `{name}` is {d:?}, expected F32 or I64"))),
     };
     Ok((v, t.shape().to_vec()))
@@ -592,9 +591,7 @@ impl Trainer {
             if t.dtype() != Dtype::F64 || t.shape() != [tr.layout.len] {
                 return Err(fail(format!("tensor `{name}` is {:?} {:?}, expected F64 [{}]", t.dtype(), t.shape(), tr.layout.len)));
             }
-            for (d, c) in dst.iter_mut().zip(t.data().chunks_exact(8)) {
-                *d = f64::from_le_bytes(c.try_into().unwrap());
-            }
+            *dst = decode(&t).expect("F64 decodes");
         }
         Ok(tr)
     }

@@ -25,6 +25,19 @@ pub enum WeightsError {
     Format { path: PathBuf, what: String },
 }
 
+/// A tensor's little-endian data as `f64`, for the dtypes this crate writes (F64, F32, F16,
+/// I64); `None` for any other. Callers say which of them they accept.
+pub(crate) fn decode(t: &TensorView) -> Option<Vec<f64>> {
+    let d = t.data();
+    Some(match t.dtype() {
+        Dtype::F64 => d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
+        Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        Dtype::F16 => d.chunks_exact(2).map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64()).collect(),
+        Dtype::I64 => d.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        _ => return None,
+    })
+}
+
 /// Per-entry statistics that map data to the model's units: `x_norm = (x − mean)/std`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Normalization {
@@ -157,9 +170,8 @@ impl Model {
             if t.shape() != shape {
                 return Err(fail(format!("tensor `{name}` has shape {:?}, the config expects {shape:?}", t.shape())));
             }
-            let v: Vec<f64> = match t.dtype() {
-                Dtype::F32 => t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-                Dtype::F16 => t.data().chunks_exact(2).map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64()).collect(),
+            let v = match t.dtype() {
+                Dtype::F32 | Dtype::F16 => decode(&t).expect("F32 and F16 decode"),
                 d => return Err(fail(format!("tensor `{name}` is {d:?}, expected F32 or F16"))),
             };
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {

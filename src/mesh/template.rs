@@ -201,6 +201,13 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     (verts, faces)
 }
 
+/// The built-in template welded into a [`Mesh`] (the mesh of `assets/template-quadruped.obj`),
+/// as every command uses it when no `--template` is given.
+pub fn quadruped_mesh() -> crate::mesh::Mesh {
+    let (v, f) = quadruped(0.04);
+    crate::mesh::Mesh::from_triangles(v, f, &crate::mesh::WeldOptions::default()).expect("the procedural template is a valid mesh (tests/assets.rs)").1
+}
+
 /// The template as OBJ text (the file `assets/template-quadruped.obj`): 6 decimals.
 pub fn quadruped_obj() -> String {
     let (v, f) = quadruped(0.04);
