@@ -18,8 +18,10 @@
 //! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
 
 pub mod align;
+pub mod animate;
 pub mod data;
 pub mod denoiser;
+pub mod export;
 pub mod cli;
 pub mod gpu;
 pub mod laplacian;

@@ -5,6 +5,10 @@
 //! - `assets/template-quadruped.obj`: the reference template (`src/mesh/template.rs`): a
 //!   procedural quadruped, +Y up, facing +Z, 4700 vertices; the spectral frame every shape is
 //!   aligned to and the default input of the README's main command.
+//! - `assets/template-alignment.safetensors` (only when the ULRSSM weights are found through
+//!   `SPECTRALFLOW_MODELS`, default `../shared/models`): the template's alignment to itself as
+//!   `animate` computes it (`T`, `S`, the shape feature `f`, the orientation), so `animate` on
+//!   the template needs no network. `tests/animate.rs` checks it against a fresh alignment.
 
 use std::path::Path;
 
@@ -15,4 +19,26 @@ fn main() {
     let text = spectralflow::mesh::template::quadruped_obj();
     spectralflow::util::write::write_atomic(&path, |w| w.write_all(text.as_bytes())).expect("write assets/template-quadruped.obj");
     println!("wrote {}", path.display());
+
+    let models = spectralflow::cli::align::models_dir().join("ulrssm/smal.pth");
+    if !models.exists() {
+        println!("skipped assets/template-alignment.safetensors: {} is not there", models.display());
+        return;
+    }
+    let (_, mesh) = spectralflow::Mesh::load(&path, &Default::default()).expect("template");
+    let cache = template_alignment(&mesh);
+    let out = dir.join("template-alignment.safetensors");
+    cache.save(&out).expect("write assets/template-alignment.safetensors");
+    println!("wrote {} (condition number {:.3})", out.display(), cache.condition_number);
+}
+
+/// The template aligned to itself exactly as `spectralflow animate` aligns an input.
+fn template_alignment(mesh: &spectralflow::Mesh) -> spectralflow::align::cache::CachedAlignment {
+    use spectralflow::align::{AlignOptions, Template};
+    use spectralflow::data::dataset::{fingerprint, prepare, BuildOptions};
+    let descriptor = spectralflow::cli::align::descriptor_from_arg(None).expect("ULRSSM");
+    let opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    let template = Template::build(spectralflow::mesh::template::quadruped_mesh(), &descriptor, &opts.align).expect("template");
+    let prep = prepare(mesh, &template, &descriptor, &opts).expect("alignment");
+    spectralflow::align::cache::CachedAlignment::of(&prep.alignment, &fingerprint(mesh), "ulrssm:smal.pth")
 }

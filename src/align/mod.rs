@@ -34,6 +34,7 @@
 //!    *unaligned* φ for Eq. 9 to hold; both then give the projection of the features on the
 //!    aligned basis.
 
+pub mod cache;
 pub mod checkpoint;
 pub mod features;
 pub mod fmap;
@@ -134,6 +135,8 @@ pub enum AlignError {
     Spectrum { which: &'static str, source: SpectrumError },
     #[error("{which}: the basis has {have} functions, k = {k} were asked for")]
     BasisSize { which: &'static str, have: usize, k: usize },
+    #[error("stored alignment: {0}")]
+    Cached(String),
 }
 
 /// One shape's descriptor side: the network's operators and its per-vertex descriptors.

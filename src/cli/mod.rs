@@ -3,6 +3,7 @@
 //! when stderr is a terminal.
 
 pub mod align;
+pub mod animate;
 pub mod dataset;
 pub mod progress;
 pub mod reconstruct;
@@ -42,6 +43,9 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Generate spectral motion for a mesh and an action with a trained model.
     Sample(sample::SampleArgs),
+    /// Animate a static mesh from an action label: GLB (morph targets and skinned), OBJ
+    /// frames, a preview GIF.
+    Animate(animate::AnimateArgs),
 }
 
 /// Options shared by every command that builds a basis.
@@ -116,5 +120,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Dataset { command } => dataset::run(&command),
         Command::Train(a) => train::run(&a),
         Command::Sample(a) => sample::run(&a),
+        Command::Animate(a) => animate::run(&a),
     }
 }

@@ -10,7 +10,7 @@
 //! `[k, 3]`. Decoding them to meshes is `spectralflow animate`'s job.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::ValueEnum;
@@ -20,8 +20,9 @@ use serde_json::json;
 use super::align::descriptor_from_arg;
 use super::progress::Progress;
 use super::CliError;
-use crate::align::{AlignOptions, Template};
-use crate::data::dataset::{fingerprint, prepare, BuildOptions};
+use crate::align::cache::CachedAlignment;
+use crate::align::{AlignError, AlignOptions, Descriptor, Template};
+use crate::data::dataset::{fingerprint, prepare, prepare_with, BuildOptions, Prepared};
 use crate::denoiser::diffusion::sample;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::{Conditions, Model, Sampler};
@@ -88,48 +89,20 @@ pub fn run(a: &SampleArgs) -> Result<(), CliError> {
     if !(a.guidance.is_finite() && a.eta.is_finite() && a.eta >= 0.0) || a.samples == 0 || a.steps == 0 {
         return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --samples and --steps ≥ 1".into()));
     }
-    // The template the model was trained against, rebuilt and checked by fingerprint.
-    let tmesh = crate::mesh::template::quadruped_mesh();
-    if !model.template_fingerprint.is_empty() && fingerprint(&tmesh) != model.template_fingerprint {
-        return Err(CliError::Usage(format!("{}: trained on a template with fingerprint {}, the built-in template is {}", a.model.display(), model.template_fingerprint, fingerprint(&tmesh))));
-    }
     let descriptor = descriptor_from_arg(a.features.as_deref())?;
-    let opts = BuildOptions { k: cfg.k, align: AlignOptions { k: cfg.k, ..Default::default() }, ..Default::default() };
-    progress.stage("template descriptors");
-    let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
     progress.stage(&format!("preparing {}", a.mesh.display()));
     let (_, mesh) = Mesh::load(&a.mesh, &WeldOptions::default())?;
-    let prep = prepare(&mesh, &template, &descriptor, &opts).map_err(|e| CliError::Usage(e.at(&a.mesh).to_string()))?;
-    let k = cfg.k;
-    let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
-    let f = &prep.alignment.shape_feature;
-    if cfg.shape_feature && f.ncols() != cfg.feature_dim {
-        return Err(CliError::Usage(format!("the shape feature has {} channels, the model expects {} (other --features than the training data?)", f.ncols(), cfg.feature_dim)));
-    }
-    let feature: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
-    let n = a.samples;
-    let mut c0n = c0.clone();
-    model.norm.norm_c0(&mut c0n);
-    let mut fnorm = feature.clone();
-    model.norm.norm_feature(&mut fnorm);
-    let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
+    let prep = prepare_for_model(&model, &a.model, &a.mesh, &mesh, Some(&descriptor), None, &progress)?;
     let sampler = match a.sampler {
         SamplerArg::Ddim => Sampler::Ddim { steps: a.steps, eta: a.eta },
         SamplerArg::Ddpm => Sampler::Ddpm,
     };
-    progress.stage(&format!("sampling {n} × {frames} frames ({:?}, guidance {})", sampler, a.guidance));
+    let n = a.samples;
     let ts = Instant::now();
-    let mut rng = Rng::new(a.seed);
-    let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, a.guidance, &mut rng, &mut |f| progress.fraction(f));
+    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, &progress)?;
+    let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
-    model.norm.denorm_delta(&mut x);
-    // Keep the first `frames` frames of each sample.
-    let per = cfg.frames * k * 3;
-    let delta: Vec<f64> = (0..n).flat_map(|s| x[s * per..s * per + frames * k * 3].to_vec()).collect();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
-    if delta.iter().any(|v| !v.is_finite()) {
-        return Err(CliError::Usage(format!("{}: the sampler produced non-finite values (a broken model file?)", a.model.display())));
-    }
     let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect() };
     let (bd, bc, b0) = (bytes(&delta), bytes(&coeffs), bytes(&c0));
     let tensors = vec![
@@ -168,4 +141,68 @@ pub fn run(a: &SampleArgs) -> Result<(), CliError> {
         println!("{n} sample(s) of `{}`, {frames} frames × k {k}: ΔĈ rms {rms:.4}; sampling {seconds_sampling:.2} s, total {:.2} s → {}", model.labels[action], t0.elapsed().as_secs_f64(), a.out.display());
     }
     Ok(())
+}
+
+/// The model's template, rebuilt and checked against the fingerprint the model was trained
+/// with.
+pub(crate) fn model_template(model: &Model, model_path: &Path) -> Result<Mesh, CliError> {
+    let tmesh = crate::mesh::template::quadruped_mesh();
+    if !model.template_fingerprint.is_empty() && fingerprint(&tmesh) != model.template_fingerprint {
+        return Err(CliError::Usage(format!("{}: trained on a template with fingerprint {}, the built-in template is {}", model_path.display(), model.template_fingerprint, fingerprint(&tmesh))));
+    }
+    Ok(tmesh)
+}
+
+/// Prepares `mesh` (loaded from `path`) as the model's training data was prepared: the cached
+/// alignment when `cache` holds one for this very mesh, else the template's descriptors with
+/// `descriptor` (an error when there is none).
+pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, mesh: &Mesh, descriptor: Option<&Descriptor>, cache: Option<&CachedAlignment>, progress: &Progress) -> Result<Prepared, CliError> {
+    let cfg = model.config();
+    let opts = BuildOptions { k: cfg.k, align: AlignOptions { k: cfg.k, ..Default::default() }, ..Default::default() };
+    let tmesh = model_template(model, model_path)?;
+    let fp = fingerprint(mesh);
+    let prep = match cache.filter(|c| c.fingerprint == fp) {
+        Some(c) => prepare_with(mesh, &opts, |_, basis| c.alignment(basis).map_err(AlignError::Cached)),
+        None => {
+            let descriptor = descriptor.ok_or_else(|| CliError::Usage(format!("{}: no stored alignment for this mesh and no correspondence network (see --features)", path.display())))?;
+            progress.stage("template descriptors");
+            let template = Template::build(tmesh, descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
+            progress.stage(&format!("aligning {}", path.display()));
+            prepare(mesh, &template, descriptor, &opts)
+        }
+    }
+    .map_err(|e| CliError::Usage(e.at(path).to_string()))?;
+    let f = &prep.alignment.shape_feature;
+    if cfg.shape_feature && f.ncols() != cfg.feature_dim {
+        return Err(CliError::Usage(format!("the shape feature has {} channels, the model expects {} (other --features than the training data?)", f.ncols(), cfg.feature_dim)));
+    }
+    Ok(prep)
+}
+
+/// Draws `samples` motions of `frames` frames for a prepared mesh: returns `Ĉ_0` (`[k·3]`) and
+/// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
+    let cfg = model.config();
+    let k = cfg.k;
+    let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
+    let f = &prep.alignment.shape_feature;
+    let feature: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
+    let n = samples;
+    let mut c0n = c0.clone();
+    model.norm.norm_c0(&mut c0n);
+    let mut fnorm = feature.clone();
+    model.norm.norm_feature(&mut fnorm);
+    let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
+    progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance})"));
+    let mut rng = Rng::new(seed);
+    let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f));
+    model.norm.denorm_delta(&mut x);
+    // Keep the first `frames` frames of each sample.
+    let per = cfg.frames * k * 3;
+    let delta: Vec<f64> = (0..n).flat_map(|s| x[s * per..s * per + frames * k * 3].to_vec()).collect();
+    if delta.iter().any(|v| !v.is_finite()) {
+        return Err(CliError::Usage("the sampler produced non-finite values (a broken model file?)".into()));
+    }
+    Ok((c0, delta))
 }

@@ -28,11 +28,11 @@ use super::actions::Vocabulary;
 use super::gltf_anim::{AnimatedGltf, SkeletonScale};
 use super::{anime, gltf_sequences, identity_of, read_obj_sequence, Sequence};
 use crate::mesh::load_raw;
-use crate::align::{align, AlignError, AlignOptions, Descriptor, Template};
+use crate::align::{align, AlignError, AlignOptions, Alignment, Descriptor, Template};
 use crate::laplacian::{LaplacianOptions, Operators};
 use crate::mesh::{Mesh, MeshError, WeldOptions};
 use crate::reconstruct::{ReconstructError, Reconstructor, SmoothnessTerm};
-use crate::spectrum::{eigenbasis, EigenOptions, SpectrumError};
+use crate::spectrum::{eigenbasis, EigenOptions, Eigenbasis, SpectrumError};
 
 /// Errors of the builder; each names its source.
 #[derive(Debug, thiserror::Error)]
@@ -223,10 +223,15 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64) -> Result<Vec<(
 /// the Gram `φ̃ᵀMφ̃ / Σ M`.
 pub struct Prepared {
     pub ops: Operators,
+    /// The mesh's own (unaligned) basis.
+    pub basis: Eigenbasis,
     pub alignment: crate::align::Alignment,
     pub reconstructor: Reconstructor,
     pub c_star: Mat<f64>,
     pub gram: Mat<f64>,
+    /// Wall time of L, M and the eigenbasis, and of the alignment.
+    pub seconds_basis: f64,
+    pub seconds_align: f64,
 }
 
 /// A stage of [`prepare`] that failed (the caller names the file).
@@ -252,18 +257,27 @@ impl PrepareError {
 /// builder's λs) → `C*` of the mesh moved into the template's frame. The same steps the builder
 /// takes for every identity, so a new mesh at inference lands in the training data's space.
 pub fn prepare(mesh: &Mesh, template: &Template, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Prepared, PrepareError> {
+    prepare_with(mesh, opts, |ops, basis| align(mesh, ops, basis, template, descriptor, &opts.align))
+}
+
+/// As [`prepare`] with the alignment step given by the caller (a cached alignment, for one).
+pub fn prepare_with(mesh: &Mesh, opts: &BuildOptions, align_step: impl FnOnce(&Operators, &Eigenbasis) -> Result<Alignment, AlignError>) -> Result<Prepared, PrepareError> {
     let k = opts.k;
+    let t0 = Instant::now();
     let ops = Operators::build(mesh, &LaplacianOptions::default());
     let eo = EigenOptions::smooth(k, &mesh.vertices);
     let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(PrepareError::Spectrum)?;
-    let al = align(mesh, &ops, &basis, template, descriptor, &opts.align).map_err(PrepareError::Align)?;
+    let seconds_basis = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let al = align_step(&ops, &basis).map_err(PrepareError::Align)?;
+    let seconds_align = t1.elapsed().as_secs_f64();
     let rec = Reconstructor::new(al.aligned.as_ref(), &ops.mass, &ops.laplacian, opts.lambda_lap, opts.lambda_l2, opts.smoothness).map_err(PrepareError::Reconstruct)?;
     let moved: Vec<[f64; 3]> = mesh.vertices.iter().map(|&x| al.orientation.apply(x)).collect();
     let c_star = rec.coefficients(Mat::from_fn(moved.len(), 3, |i, j| moved[i][j]).as_ref()).map_err(PrepareError::Reconstruct)?;
     let area: f64 = ops.mass.iter().sum();
     let phi = &al.aligned;
     let gram = Mat::from_fn(k, k, |a, b| (0..phi.nrows()).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
-    Ok(Prepared { ops, alignment: al, reconstructor: rec, c_star, gram })
+    Ok(Prepared { ops, basis, alignment: al, reconstructor: rec, c_star, gram, seconds_basis, seconds_align })
 }
 
 /// Builds the data set of `sources` against `template` with `descriptor`.
@@ -293,7 +307,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
             }
         };
         let mesh = Mesh::from_raw(&rest_raw, &WeldOptions::default())?;
-        let Prepared { ops: _, alignment: al, reconstructor: rec, c_star, gram } = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&src))?;
+        let Prepared { alignment: al, reconstructor: rec, c_star, gram, .. } = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&src))?;
         let to_template = |p: &[[f64; 3]]| -> Mat<f64> {
             let moved: Vec<[f64; 3]> = p.iter().map(|&x| al.orientation.apply(x)).collect();
             Mat::from_fn(moved.len(), 3, |i, j| moved[i][j])

@@ -1,0 +1,264 @@
+//! `spectralflow animate [MESH] --action ACTION [--frames 25] [--seed S] [--steps 50]
+//! [--guidance G] [--model MODEL] --out FILE.glb [--skinned FILE.glb] [--obj-dir DIR]
+//! [--preview FILE.gif] [--json]`
+//!
+//! The whole product: load and weld the mesh, its basis, the alignment to the template (or the
+//! stored one when the mesh is the one it was stored for: the demo template needs no network),
+//! `Ĉ_0`, sampling, `V̂_t = φ̃(Ĉ_0 + ΔĈ_t)`, the deformation graph on the full-resolution
+//! mesh, skinning, and the exports on the input's own topology and frame. With no MESH it
+//! animates `assets/template-quadruped.obj` with the shipped model.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use serde_json::json;
+
+use super::align::descriptor_from_arg;
+use super::progress::Progress;
+use super::sample::{generate, prepare_for_model, SamplerArg};
+use super::CliError;
+use crate::align::cache::CachedAlignment;
+use crate::animate::{carry, decode_lowfreq, DeformationGraph, GraphOptions, Influences};
+use crate::denoiser::{Model, Sampler};
+use crate::export::glb::{quaternion, write_morph, write_skinned, Scene, Skeleton};
+use crate::export::topology::ExportTopology;
+use crate::export::write_obj_sequence;
+use crate::gpu::backend::{Backend, Preference};
+use crate::mesh::{Mesh, WeldOptions};
+
+/// Below this mean soft-correspondence confidence (or above the condition number), the mesh is
+/// reported as a poor match to the template (see the README for the measured values).
+const LOW_CONFIDENCE: f64 = 0.05;
+const HIGH_CONDITION: f64 = 50.0;
+
+#[derive(clap::Args, Debug)]
+pub struct AnimateArgs {
+    /// The static mesh to animate (OBJ, OFF, PLY, glTF/GLB, gzip'd text formats); default: the
+    /// demo template in assets/.
+    pub mesh: Option<PathBuf>,
+    /// Action label (one of the model's vocabulary).
+    #[arg(long)]
+    pub action: String,
+    /// Frames (at most the model's T).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// DDIM steps.
+    #[arg(long, default_value_t = 50)]
+    pub steps: usize,
+    /// The sampler: DDIM (`--steps`, `--eta`) or DDPM (all of the schedule's steps).
+    #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
+    pub sampler: SamplerArg,
+    /// DDIM η (1: the default, see `sample`).
+    #[arg(long, default_value_t = 1.0)]
+    pub eta: f64,
+    /// Classifier-free guidance scale.
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f64,
+    #[arg(long, default_value = "assets/denoiser.safetensors")]
+    pub model: PathBuf,
+    /// Playback rate of the clip (the training data's rate).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Descriptors for the alignment (as `align`) when the mesh has no stored alignment.
+    #[arg(long)]
+    pub features: Option<String>,
+    /// Stored alignments to use for the mesh they were made for.
+    #[arg(long, default_value = "assets/template-alignment.safetensors")]
+    pub alignment: PathBuf,
+    /// Deformation-graph nodes.
+    #[arg(long, default_value_t = 128)]
+    pub nodes: usize,
+    /// The GLB with one morph target per frame.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The skinned GLB (default: OUT with `-skinned` before `.glb`).
+    #[arg(long)]
+    pub skinned: Option<PathBuf>,
+    /// Also write the frames as OBJ files into this folder.
+    #[arg(long)]
+    pub obj_dir: Option<PathBuf>,
+    /// Render a preview: an animated GIF (`.gif`) or PNG frames (`.png`: `<stem>_0000.png`, …).
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
+    /// Skin on the CPU reference even when a GPU adapter exists.
+    #[arg(long)]
+    pub cpu: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
+    let total = Instant::now();
+    let progress = Progress::new(a.json);
+    let mesh_path = a.mesh.clone().unwrap_or_else(|| PathBuf::from("assets/template-quadruped.obj"));
+    if a.out.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("glb")) != Some(true) {
+        return Err(CliError::Usage(format!("--out {}: the output must be a .glb file", a.out.display())));
+    }
+    let skinned_path = a.skinned.clone().unwrap_or_else(|| a.out.with_file_name(format!("{}-skinned.glb", a.out.file_stem().unwrap_or_default().to_string_lossy())));
+    if !(a.fps > 0.0 && a.fps.is_finite()) || a.steps == 0 || !a.guidance.is_finite() || !(a.eta >= 0.0) {
+        return Err(CliError::Usage("--fps must be positive, --steps ≥ 1, --guidance finite, --eta ≥ 0".into()));
+    }
+
+    // Load.
+    let t = Instant::now();
+    progress.stage(&format!("loading {}", a.model.display()));
+    let model = Model::load(&a.model).map_err(|e| CliError::Usage(e.to_string()))?;
+    let cfg = model.config().clone();
+    let action = model.action_index(&a.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", a.action, a.model.display(), model.labels.join(", "))))?;
+    let frames = a.frames.unwrap_or(cfg.frames);
+    if frames == 0 || frames > cfg.frames {
+        return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
+    }
+    progress.stage(&format!("loading {}", mesh_path.display()));
+    let (raw, mesh) = Mesh::load(&mesh_path, &WeldOptions::default())?;
+    let cache = if a.alignment.exists() { Some(CachedAlignment::load(&a.alignment).map_err(|e| CliError::Usage(e.to_string()))?) } else { None };
+    let seconds_load = t.elapsed().as_secs_f64();
+
+    // Basis and alignment (the network only when no stored alignment fits this mesh).
+    let fp = crate::data::dataset::fingerprint(&mesh);
+    let cached = cache.as_ref().is_some_and(|c| c.fingerprint == fp);
+    let descriptor = if cached { None } else { Some(descriptor_from_arg(a.features.as_deref())?) };
+    progress.stage(&format!("basis of {} ({} vertices)", mesh_path.display(), mesh.vertex_count()));
+    let prep = prepare_for_model(&model, &a.model, &mesh_path, &mesh, descriptor.as_ref(), cache.as_ref(), &progress)?;
+    let al = &prep.alignment;
+
+    // Sampling.
+    let t = Instant::now();
+    let sampler = match a.sampler {
+        SamplerArg::Ddim => Sampler::Ddim { steps: a.steps, eta: a.eta },
+        SamplerArg::Ddpm => Sampler::Ddpm,
+    };
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, 1, a.seed, &progress)?;
+    let k = cfg.k;
+    let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
+    let seconds_sample = t.elapsed().as_secs_f64();
+
+    // Decode, graph, skinning.
+    let t = Instant::now();
+    progress.stage("deformation graph");
+    let backend = Backend::choose(if a.cpu { Preference::Cpu } else { Preference::Auto }, a.json)?;
+    let (low_rest, low) = decode_lowfreq(&backend, al.aligned.as_ref(), &al.orientation, prep.c_star.as_ref(), &coeffs)?;
+    let graph = DeformationGraph::build(&mesh.vertices, &prep.ops.laplacian, &GraphOptions { nodes: a.nodes, ..Default::default() }).map_err(|e| CliError::Usage(format!("{}: {e}", mesh_path.display())))?;
+    // Skin the file's own vertices (normalized), each with its welded vertex's nodes.
+    let x_file: Vec<[f64; 3]> = raw.positions.iter().map(|&p| mesh.normalization.apply(p)).collect();
+    let file_inf = graph.influences(Some(&mesh.weld_map));
+    let carried = carry(&backend, &graph, &file_inf, &x_file, &raw.triangles, &low_rest, &low).map_err(|e| CliError::Usage(format!("{}: {e}", mesh_path.display())))?;
+    let nfile = raw.positions.len();
+    let frames_file: Vec<Vec<[f64; 3]>> = (0..frames).map(|f| carried.positions[f * nfile..(f + 1) * nfile].iter().map(|&p| mesh.normalization.invert(p)).collect()).collect();
+    if frames_file.iter().flatten().flatten().any(|c| !c.is_finite()) {
+        return Err(CliError::Usage(format!("{}: the deformation produced non-finite positions", mesh_path.display())));
+    }
+    let seconds_graph = t.elapsed().as_secs_f64();
+
+    // Exports.
+    let t = Instant::now();
+    progress.stage("export");
+    let top = ExportTopology::new(&raw);
+    let rest32: Vec<[f32; 3]> = top.gather(&raw.positions).iter().map(|p| p.map(|c| c as f32)).collect();
+    let confidence = al.soft_max_probability;
+    let low_confidence = confidence.is_some_and(|c| c < LOW_CONFIDENCE) || al.condition_number > HIGH_CONDITION;
+    let extras = json!({
+        "action": model.labels[action], "seed": a.seed, "steps": a.steps, "guidance": a.guidance, "eta": a.eta,
+        "model": a.model.display().to_string(), "source": mesh_path.display().to_string(),
+        "correspondence_confidence": confidence, "condition_number": al.condition_number,
+    });
+    let scene = Scene { topology: &top, rest: &rest32, name: &model.labels[action], fps: a.fps, extras };
+    let morph: Vec<[f32; 3]> = frames_file.iter().flat_map(|f| top.gather(f)).map(|p| p.map(|c| c as f32)).collect();
+    write_morph(&a.out, &scene, &morph).map_err(|source| CliError::Write { path: a.out.clone(), source })?;
+    let m = graph.node_count();
+    let s = mesh.normalization.scale;
+    let joints: Vec<[f32; 3]> = graph.nodes.iter().map(|&g| mesh.normalization.invert(g).map(|c| c as f32)).collect();
+    let mut translations = Vec::with_capacity(frames * m);
+    let mut rotations: Vec<[f32; 4]> = Vec::with_capacity(frames * m);
+    for f in 0..frames {
+        for j in 0..m {
+            let tr = &carried.transforms[f * m + j];
+            let g = mesh.normalization.invert(graph.nodes[j]);
+            translations.push([0, 1, 2].map(|c| (g[c] + tr.t[c] / s) as f32));
+            let mut q = quaternion(&tr.r);
+            // Keep consecutive keys in one hemisphere so interpolation takes the short way.
+            if f > 0 {
+                let p = rotations[(f - 1) * m + j];
+                if (0..4).map(|c| p[c] as f64 * q[c]).sum::<f64>() < 0.0 {
+                    q = q.map(|c| -c);
+                }
+            }
+            rotations.push(q.map(|c| c as f32));
+        }
+    }
+    let (influences, weights) = skin_attributes(&file_inf, &top);
+    let skel = Skeleton { joints: &joints, influences: &influences, weights: &weights, translations: &translations, rotations: &rotations, frames };
+    write_skinned(&skinned_path, &scene, &skel).map_err(|source| CliError::Write { path: skinned_path.clone(), source })?;
+    let objs = match &a.obj_dir {
+        Some(dir) => write_obj_sequence(dir, &model.labels[action], &raw, &frames_file)?,
+        None => Vec::new(),
+    };
+    let seconds_export = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let mut previews = Vec::new();
+    if let Some(p) = &a.preview {
+        progress.stage("preview");
+        previews = crate::animate::preview::render_preview(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.fps).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
+    }
+    let seconds_preview = t.elapsed().as_secs_f64();
+    progress.finish();
+    let report = json!({
+        "action": model.labels[action], "frames": frames, "vertices": nfile, "welded_vertices": mesh.vertex_count(), "nodes": m,
+        "out": a.out.display().to_string(), "skinned": skinned_path.display().to_string(),
+        "obj": objs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "alignment": if cached { "stored" } else { "computed" },
+        "correspondence_confidence": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
+        "backend": carried.backend,
+        "seconds": {"load": seconds_load, "basis": prep.seconds_basis, "align": prep.seconds_align, "sample": seconds_sample, "graph": seconds_graph, "export": seconds_export, "preview": seconds_preview, "total": total.elapsed().as_secs_f64()},
+    });
+    if a.json {
+        println!("{report}");
+    } else {
+        if low_confidence {
+            eprintln!("warning: {} matches the template poorly (correspondence confidence {}, condition number {:.1}); the motion may not fit its shape", mesh_path.display(), confidence.map(|c| format!("{c:.3}")).unwrap_or("n/a".into()), al.condition_number);
+        }
+        println!(
+            "`{}`: {frames} frames × {nfile} vertices, {m} graph nodes ({}) → {} and {}{}{} in {:.1} s",
+            model.labels[action],
+            carried.backend,
+            a.out.display(),
+            skinned_path.display(),
+            a.obj_dir.as_ref().map(|d| format!(", {}/", d.display())).unwrap_or_default(),
+            a.preview.as_ref().map(|p| format!(", {}", p.display())).unwrap_or_default(),
+            total.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// Each frame moved into the template's frame (the preview's canonical, upright view).
+fn frames_file_oriented(frames: &[Vec<[f64; 3]>], mesh: &Mesh, al: &crate::align::Alignment) -> Vec<Vec<[f64; 3]>> {
+    frames.iter().map(|f| f.iter().map(|&p| al.orientation.apply(mesh.normalization.apply(p))).collect()).collect()
+}
+
+/// `JOINTS_0` / `WEIGHTS_0` per export vertex from the graph over file vertices (weights in
+/// f32 renormalized to sum to one).
+fn skin_attributes(file_graph: &Influences, top: &ExportTopology) -> (Vec<[u32; 4]>, Vec<[f32; 4]>) {
+    let k = file_graph.k;
+    let mut inf = Vec::with_capacity(top.vertex_count());
+    let mut wts = Vec::with_capacity(top.vertex_count());
+    for &v in &top.file_vertex {
+        let v = v as usize;
+        let mut j = [0u32; 4];
+        let mut w = [0f32; 4];
+        for s in 0..k.min(4) {
+            if file_graph.weights[v * k + s] > 0.0 {
+                j[s] = file_graph.neighbours[v * k + s];
+                w[s] = file_graph.weights[v * k + s] as f32;
+            }
+        }
+        let sum: f32 = w.iter().sum();
+        w = w.map(|x| x / sum);
+        inf.push(j);
+        wts.push(w);
+    }
+    (inf, wts)
+}
