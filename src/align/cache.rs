@@ -31,6 +31,7 @@ pub struct CachedAlignment {
     pub orientation: Similarity,
     pub condition_number: f64,
     pub symmetry_flip: bool,
+    pub descriptor_similarity: Option<f64>,
 }
 
 /// A cache file that cannot be used.
@@ -52,6 +53,7 @@ impl CachedAlignment {
             orientation: al.orientation.clone(),
             condition_number: al.condition_number,
             symmetry_flip: al.symmetry_flip,
+            descriptor_similarity: al.descriptor_similarity,
         }
     }
 
@@ -80,6 +82,7 @@ impl CachedAlignment {
             symmetry_flip: self.symmetry_flip,
             orientation: self.orientation.clone(),
             soft_max_probability: None,
+            descriptor_similarity: self.descriptor_similarity,
             seconds_features: 0.0,
             seconds_fmap: 0.0,
         })
@@ -105,6 +108,7 @@ impl CachedAlignment {
             ("descriptor", self.descriptor.clone()),
             ("condition_number", self.condition_number.to_string()),
             ("symmetry_flip", self.symmetry_flip.to_string()),
+            ("descriptor_similarity", self.descriptor_similarity.map(|x| x.to_string()).unwrap_or_default()),
         ]
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
@@ -148,6 +152,7 @@ impl CachedAlignment {
             orientation,
             condition_number: md.get("condition_number").and_then(|s| s.parse().ok()).unwrap_or(f64::NAN),
             symmetry_flip: md.get("symmetry_flip").map(|s| s == "true").unwrap_or(false),
+            descriptor_similarity: md.get("descriptor_similarity").and_then(|s| s.parse().ok()),
         })
     }
 }

@@ -214,6 +214,10 @@ pub struct Alignment {
     pub orientation: Similarity,
     /// Mean row maximum of the soft correspondence (network path; a check on τ).
     pub soft_max_probability: Option<f64>,
+    /// Network path: the mean cosine similarity between each input vertex's descriptor and its
+    /// nearest template descriptor — how much the input looks like the template to the network
+    /// (the `animate` confidence; measured values in the README).
+    pub descriptor_similarity: Option<f64>,
     pub seconds_features: f64,
     pub seconds_fmap: f64,
 }
@@ -242,8 +246,14 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     // 2. Initial map.
     let (fy, fx) = (fmap::normalize_rows(side.features.as_ref()), fmap::normalize_rows(template.side.features.as_ref()));
     let mut soft = None;
+    let mut descriptor_similarity = None;
     let init: Vec<u32> = match descriptor {
-        Descriptor::Network(_) => fmap::nearest_rows(fy.as_ref(), fx.as_ref(), budget),
+        Descriptor::Network(_) => {
+            let nn = fmap::nearest_rows(fy.as_ref(), fx.as_ref(), budget);
+            let cos: f64 = nn.iter().enumerate().map(|(i, &j)| (0..fy.ncols()).map(|c| fy[(i, c)] * fx[(j as usize, c)]).sum::<f64>()).sum();
+            descriptor_similarity = Some(cos / nn.len().max(1) as f64);
+            nn
+        }
         Descriptor::Wks => {
             let kw = opts.wks_k.min(kmax);
             let proj = |g: &FeatureGeometry, d: MatRef<'_, f64>| {
@@ -340,6 +350,7 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
         symmetry_flip,
         orientation,
         soft_max_probability: soft,
+        descriptor_similarity,
         seconds_features,
         seconds_fmap: t0.elapsed().as_secs_f64(),
     })

@@ -181,6 +181,7 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
         "up": format!("{:?}", a.up).to_lowercase().replace("neg", "-"),
         "transfer": match opts.transfer { Transfer::PointMap => "point-map", Transfer::Soft => "soft" },
         "soft_max_probability": al.soft_max_probability,
+        "descriptor_similarity": al.descriptor_similarity,
         "seconds": {
             "features": al.seconds_features,
             "fmap": al.seconds_fmap,

@@ -26,10 +26,11 @@ use crate::export::write_obj_sequence;
 use crate::gpu::backend::{Backend, Preference};
 use crate::mesh::{Mesh, WeldOptions};
 
-/// Below this mean soft-correspondence confidence (or above the condition number), the mesh is
-/// reported as a poor match to the template (see the README for the measured values).
-const LOW_CONFIDENCE: f64 = 0.05;
-const HIGH_CONDITION: f64 = 50.0;
+/// Above this condition number of the functional map `T` the aligned basis is nearly singular
+/// and the correspondence to the template is reported as low-confidence (measured values in the
+/// README: well-matched animals 10–30, a shapeless blob 124; some animals, the low-poly fox,
+/// exceed it too — the flag means "the alignment is unreliable", whatever the shape is).
+const HIGH_CONDITION: f64 = 100.0;
 
 #[derive(clap::Args, Debug)]
 pub struct AnimateArgs {
@@ -157,12 +158,12 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     progress.stage("export");
     let top = ExportTopology::new(&raw);
     let rest32: Vec<[f32; 3]> = top.gather(&raw.positions).iter().map(|p| p.map(|c| c as f32)).collect();
-    let confidence = al.soft_max_probability;
-    let low_confidence = confidence.is_some_and(|c| c < LOW_CONFIDENCE) || al.condition_number > HIGH_CONDITION;
+    let confidence = al.descriptor_similarity;
+    let low_confidence = al.condition_number > HIGH_CONDITION;
     let extras = json!({
         "action": model.labels[action], "seed": a.seed, "steps": a.steps, "guidance": a.guidance, "eta": a.eta,
         "model": a.model.display().to_string(), "source": mesh_path.display().to_string(),
-        "correspondence_confidence": confidence, "condition_number": al.condition_number,
+        "descriptor_similarity": confidence, "condition_number": al.condition_number,
     });
     let scene = Scene { topology: &top, rest: &rest32, name: &model.labels[action], fps: a.fps, extras };
     let morph: Vec<[f32; 3]> = frames_file.iter().flat_map(|f| top.gather(f)).map(|p| p.map(|c| c as f32)).collect();
@@ -210,7 +211,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "obj": objs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "alignment": if cached { "stored" } else { "computed" },
-        "correspondence_confidence": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
+        "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
         "backend": carried.backend,
         "seconds": {"load": seconds_load, "basis": prep.seconds_basis, "align": prep.seconds_align, "sample": seconds_sample, "graph": seconds_graph, "export": seconds_export, "preview": seconds_preview, "total": total.elapsed().as_secs_f64()},
     });
@@ -218,7 +219,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         println!("{report}");
     } else {
         if low_confidence {
-            eprintln!("warning: {} matches the template poorly (correspondence confidence {}, condition number {:.1}); the motion may not fit its shape", mesh_path.display(), confidence.map(|c| format!("{c:.3}")).unwrap_or("n/a".into()), al.condition_number);
+            eprintln!("warning: low correspondence confidence: the functional map of {} to the template has condition number {:.0} (> {HIGH_CONDITION}); the motion may not fit its shape", mesh_path.display(), al.condition_number);
         }
         println!(
             "`{}`: {frames} frames × {nfile} vertices, {m} graph nodes ({}) → {} and {}{}{} in {:.1} s",

@@ -1,0 +1,363 @@
+//! `spectralflow animate` and its exports: the morph GLB and the skinned GLB decode (with the
+//! `gltf` crate, evaluating the skin by the glTF rules) to the same vertices as the OBJ
+//! sequence; the GLBs round-trip through the project's own reader and pass the Khronos glTF
+//! validator; per-corner texture coordinates survive; the stored template alignment equals a
+//! fresh one; bad input gets clear errors.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use spectralflow::animate::{DeformationGraph, GraphOptions};
+use spectralflow::export::glb::{quaternion, write_morph, write_skinned, Scene, Skeleton};
+use spectralflow::export::topology::ExportTopology;
+use spectralflow::laplacian::{LaplacianOptions, Operators};
+use spectralflow::mesh::{load_raw, shapes, Mesh, RawMesh, WeldOptions};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_spectralflow"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn in_ci() -> bool {
+    std::env::var("CI").map(|v| v == "true").unwrap_or(false)
+}
+
+/// Every vertex of every frame of a GLB, evaluated at the keyframe times: the morph targets
+/// weighted by the clip's weights, or the skin `Σ w · J_j · IBM_j · x` with each joint's
+/// animated translation and rotation — the glTF 2.0 rules, written here independently of the
+/// exporter.
+fn decode_glb(path: &Path) -> Vec<Vec<[f64; 3]>> {
+    let bytes = std::fs::read(path).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = g.blob.clone().unwrap();
+    let get = |_: gltf::Buffer| Some(&blob[..]);
+    let mesh = g.meshes().next().unwrap();
+    let prim = mesh.primitives().next().unwrap();
+    let r = prim.reader(get);
+    let base: Vec<[f32; 3]> = r.read_positions().unwrap().collect();
+    let anim = g.animations().next().unwrap();
+    if let Some(skin) = g.skins().next() {
+        let joints: Vec<[u16; 4]> = r.read_joints(0).unwrap().into_u16().collect();
+        let weights: Vec<[f32; 4]> = r.read_weights(0).unwrap().into_f32().collect();
+        let ibm: Vec<[[f32; 4]; 4]> = skin.reader(get).read_inverse_bind_matrices().unwrap().collect();
+        let jnodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
+        let mut tr: std::collections::HashMap<usize, Vec<[f32; 3]>> = Default::default();
+        let mut rot: std::collections::HashMap<usize, Vec<[f32; 4]>> = Default::default();
+        let mut frames = 0;
+        for ch in anim.channels() {
+            let node = ch.target().node().index();
+            let rd = ch.reader(get);
+            frames = rd.read_inputs().unwrap().count();
+            match rd.read_outputs().unwrap() {
+                gltf::animation::util::ReadOutputs::Translations(t) => {
+                    tr.insert(node, t.collect());
+                }
+                gltf::animation::util::ReadOutputs::Rotations(q) => {
+                    rot.insert(node, q.into_f32().collect());
+                }
+                _ => panic!("unexpected channel"),
+            }
+        }
+        (0..frames)
+            .map(|f| {
+                let mats: Vec<glam::DMat4> = jnodes
+                    .iter()
+                    .enumerate()
+                    .map(|(j, n)| {
+                        let t = tr[n][f].map(|c| c as f64);
+                        let q = rot[n][f].map(|c| c as f64);
+                        let joint = glam::DMat4::from_rotation_translation(glam::DQuat::from_xyzw(q[0], q[1], q[2], q[3]), glam::DVec3::from(t));
+                        joint * glam::DMat4::from_cols_array_2d(&ibm[j].map(|c| c.map(|x| x as f64)))
+                    })
+                    .collect();
+                base.iter()
+                    .enumerate()
+                    .map(|(i, p)| {
+                        let x = glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                        let mut y = glam::DVec3::ZERO;
+                        for s in 0..4 {
+                            y += weights[i][s] as f64 * mats[joints[i][s] as usize].transform_point3(x);
+                        }
+                        y.to_array()
+                    })
+                    .collect()
+            })
+            .collect()
+    } else {
+        let targets: Vec<Vec<[f32; 3]>> = r.read_morph_targets().map(|(p, _, _)| p.unwrap().collect()).collect();
+        let ch = anim.channels().next().unwrap();
+        let rd = ch.reader(get);
+        let frames = rd.read_inputs().unwrap().count();
+        let w: Vec<f32> = match rd.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::MorphTargetWeights(w) => w.into_f32().collect(),
+            _ => panic!("expected weights"),
+        };
+        let nt = targets.len();
+        (0..frames)
+            .map(|f| {
+                base.iter()
+                    .enumerate()
+                    .map(|(i, p)| {
+                        let mut y = p.map(|c| c as f64);
+                        for t in 0..nt {
+                            for c in 0..3 {
+                                y[c] += w[f * nt + t] as f64 * targets[t][i][c] as f64;
+                            }
+                        }
+                        y
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+fn max_diff(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(p, q)| (0..3).map(|c| (p[c] - q[c]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max)
+}
+
+/// Runs the Khronos validator on `files`; `None` (skip) when node or the package is missing
+/// outside CI.
+fn validate(files: &[PathBuf]) -> Option<Vec<serde_json::Value>> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/gltf-validator");
+    if !dir.join("node_modules/gltf-validator").exists() {
+        assert!(!in_ci(), "CI=true but the glTF validator is not installed (.ci/run runs npm ci in tools/gltf-validator)");
+        eprintln!("skipping validation: run `npm ci --prefix tools/gltf-validator` (needs node)");
+        return None;
+    }
+    let out = Command::new("node").arg(dir.join("validate.mjs")).args(files).output().expect("node");
+    let reports: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(reports.len(), files.len(), "validator output: {}", String::from_utf8_lossy(&out.stderr));
+    Some(reports)
+}
+
+#[test]
+fn demo_animation_exports_agree_validate_and_round_trip() {
+    let dir = common::temp_dir("animate-demo");
+    let (glb, skinned, objs, gif) = (dir.join("demo.glb"), dir.join("demo-skinned.glb"), dir.join("obj"), dir.join("demo.gif"));
+    let out = bin()
+        .args(["animate", "--action", "walk", "--frames", "6", "--steps", "10", "--json", "--out"])
+        .arg(&glb)
+        .arg("--obj-dir")
+        .arg(&objs)
+        .arg("--preview")
+        .arg(&gif)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
+    assert_eq!(report["frames"], 6);
+    assert_eq!(report["alignment"], "stored", "the demo template uses the shipped alignment");
+    for stage in ["load", "basis", "align", "sample", "graph", "export", "total"] {
+        assert!(report["seconds"][stage].as_f64().is_some_and(|s| s >= 0.0), "seconds.{stage}");
+    }
+    assert_eq!(report["skinned"].as_str().unwrap(), skinned.to_str().unwrap());
+    // The OBJ sequence: the template's own topology, and it moves.
+    let template = load_raw(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/template-quadruped.obj"))).unwrap();
+    let frames: Vec<Vec<[f64; 3]>> = (0..6).map(|f| load_raw(&objs.join(format!("walk_{f:04}.obj"))).unwrap()).map(|m: RawMesh| {
+        assert_eq!(m.triangles, template.triangles);
+        m.positions
+    }).collect();
+    let scale = template.positions.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs()));
+    assert!(max_diff(&frames[5], &template.positions) > 1e-3 * scale, "the animation moves");
+    // Both GLBs decode to the OBJ frames (f32 storage: 1e-5 of the mesh size).
+    for path in [&glb, &skinned] {
+        let decoded = decode_glb(path);
+        assert_eq!(decoded.len(), 6, "{}", path.display());
+        for f in 0..6 {
+            let d = max_diff(&decoded[f], &frames[f]);
+            assert!(d < 1e-5 * scale, "{} frame {f}: {d} from the OBJ", path.display());
+        }
+    }
+    // The project's own reader: the rest pose (bind pose) on the template's topology.
+    for path in [&glb, &skinned] {
+        let back = load_raw(path).unwrap();
+        assert_eq!(back.triangles, template.triangles, "{}", path.display());
+        assert!(max_diff(&back.positions, &template.positions) < 1e-6 * scale, "{}", path.display());
+    }
+    // The preview: a GIF of 6 frames.
+    let g = std::fs::read(&gif).unwrap();
+    assert!(g.starts_with(b"GIF89a"));
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::RGBA);
+    let mut dec = opts.read_info(&g[..]).unwrap();
+    let mut n = 0;
+    while dec.read_next_frame().unwrap().is_some() {
+        n += 1;
+    }
+    assert_eq!(n, 6);
+    if let Some(reports) = validate(&[glb.clone(), skinned.clone()]) {
+        for r in reports {
+            assert_eq!(r["errors"], 0, "glTF validator: {r}");
+        }
+    }
+}
+
+/// A cube whose corners carry per-face texture coordinates (an OBJ with seams), as a RawMesh.
+fn seamed_cube() -> RawMesh {
+    let text = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
+        usemtl a\nf 1/1 4/4 3/3 2/2\nf 5/1 6/2 7/3 8/4\nf 1/1 2/2 6/3 5/4\nusemtl b\nf 2/1 3/2 7/3 6/4\nf 3/1 4/2 8/3 7/4\nf 4/1 1/2 5/3 8/4\n";
+    let dir = common::temp_dir("seamed-cube");
+    let p = dir.join("cube.obj");
+    std::fs::write(&p, text).unwrap();
+    load_raw(&p).unwrap()
+}
+
+#[test]
+fn per_corner_texcoords_split_vertices_and_survive_both_exports() {
+    let raw = seamed_cube();
+    let top = ExportTopology::new(&raw);
+    assert!(top.vertex_count() > raw.positions.len(), "seams split vertices: {} export, {} file", top.vertex_count(), raw.positions.len());
+    assert_eq!(top.primitives.len(), 2, "one primitive per material");
+    // Each export corner keeps its file vertex's position and the corner's texcoord.
+    let tt = raw.triangle_texcoords.as_ref().unwrap();
+    let mut f = 0;
+    for (_, tris) in &top.primitives {
+        for t in tris {
+            for c in 0..3 {
+                assert_eq!(top.file_vertex[t[c] as usize], raw.triangles[f][c]);
+                assert_eq!(top.texcoords[t[c] as usize], raw.texcoords[tt[f][c] as usize]);
+            }
+            f += 1;
+        }
+    }
+    // A graph on the welded cube, a twist per frame; both GLBs decode to the skinned positions.
+    let mesh = Mesh::from_raw(&raw, &WeldOptions::default()).unwrap();
+    let ops = Operators::build(&mesh, &LaplacianOptions::default());
+    let graph = DeformationGraph::build(&mesh.vertices, &ops.laplacian, &GraphOptions { nodes: 6, ..Default::default() }).unwrap();
+    let twist = |p: [f64; 3], a: f64| -> [f64; 3] {
+        let (s, c) = (a * p[1]).sin_cos();
+        [c * p[0] + s * p[2], p[1] + 0.1 * a, -s * p[0] + c * p[2]]
+    };
+    let nf = 4;
+    let inf = graph.influences(Some(&mesh.weld_map));
+    let x: Vec<[f64; 3]> = raw.positions.iter().map(|&p| mesh.normalization.apply(p)).collect();
+    let mut positions = Vec::new();
+    let mut transforms = Vec::new();
+    for f in 0..nf {
+        let low: Vec<[f64; 3]> = mesh.vertices.iter().map(|&p| twist(p, 0.3 * f as f64)).collect();
+        let tr = graph.fit(&mesh.vertices, &low).unwrap();
+        positions.push(graph.skin_cpu(&inf, &x, &tr).into_iter().map(|p| mesh.normalization.invert(p)).collect::<Vec<_>>());
+        transforms.extend(tr);
+    }
+    let dir = common::temp_dir("seamed-exports");
+    let rest: Vec<[f32; 3]> = top.gather(&raw.positions).iter().map(|p| p.map(|c| c as f32)).collect();
+    let scene = Scene { topology: &top, rest: &rest, name: "twist", fps: 24.0, extras: serde_json::json!({}) };
+    let morph: Vec<[f32; 3]> = positions.iter().flat_map(|f| top.gather(f)).map(|p| p.map(|c| c as f32)).collect();
+    write_morph(&dir.join("m.glb"), &scene, &morph).unwrap();
+    let s = mesh.normalization.scale;
+    let m = graph.node_count();
+    let joints: Vec<[f32; 3]> = graph.nodes.iter().map(|&g| mesh.normalization.invert(g).map(|c| c as f32)).collect();
+    let translations: Vec<[f32; 3]> = transforms.iter().enumerate().map(|(i, t)| {
+        let g = mesh.normalization.invert(graph.nodes[i % m]);
+        [0, 1, 2].map(|c| (g[c] + t.t[c] / s) as f32)
+    }).collect();
+    let rotations: Vec<[f32; 4]> = transforms.iter().map(|t| quaternion(&t.r).map(|c| c as f32)).collect();
+    let (mut infl, mut wts) = (Vec::new(), Vec::new());
+    for &v in &top.file_vertex {
+        let v = v as usize;
+        infl.push(std::array::from_fn(|s| inf.neighbours[v * 4 + s]));
+        wts.push(std::array::from_fn(|s| inf.weights[v * 4 + s] as f32));
+    }
+    let skel = Skeleton { joints: &joints, influences: &infl, weights: &wts, translations: &translations, rotations: &rotations, frames: nf };
+    write_skinned(&dir.join("s.glb"), &scene, &skel).unwrap();
+    for name in ["m.glb", "s.glb"] {
+        let decoded = decode_glb(&dir.join(name));
+        for f in 0..nf {
+            let want = top.gather(&positions[f]);
+            let d = max_diff(&decoded[f], &want);
+            assert!(d < 2e-5, "{name} frame {f}: {d}");
+        }
+        // UVs come back through the gltf crate.
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let g = gltf::Gltf::from_slice(&bytes).unwrap();
+        let blob = g.blob.clone().unwrap();
+        let uv: Vec<[f32; 2]> = g.meshes().next().unwrap().primitives().next().unwrap().reader(|_| Some(&blob[..])).read_tex_coords(0).unwrap().into_f32().collect();
+        assert_eq!(uv, top.texcoords, "{name}");
+    }
+    if let Some(reports) = validate(&[dir.join("m.glb"), dir.join("s.glb")]) {
+        for r in reports {
+            assert_eq!(r["errors"], 0, "glTF validator: {r}");
+        }
+    }
+}
+
+#[test]
+fn quaternions_are_the_rotations() {
+    // Against glam's matrix → quaternion on rotations about many axes, including near-π ones.
+    let rng = spectralflow::util::rng::SplitMix64::new(7);
+    for i in 0..200u64 {
+        let axis = glam::DVec3::new(rng.uniform_pm1(4 * i), rng.uniform_pm1(4 * i + 1), rng.uniform_pm1(4 * i + 2)).normalize();
+        let u = rng.uniform_pm1(4 * i + 3);
+        let angle = if i % 4 == 0 { std::f64::consts::PI - 1e-6 * u.abs() } else { 3.0 * u };
+        let m = glam::DMat3::from_axis_angle(axis, angle);
+        let r: [f64; 9] = std::array::from_fn(|k| m.col(k % 3)[k / 3]);
+        let q = quaternion(&r);
+        let back = glam::DMat3::from_quat(glam::DQuat::from_xyzw(q[0], q[1], q[2], q[3]));
+        let d = (0..3).flat_map(|c| (0..3).map(move |rr| (c, rr))).map(|(c, rr)| (back.col(c)[rr] - m.col(c)[rr]).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-9, "axis {axis}, angle {angle}: {d}");
+    }
+}
+
+#[test]
+fn unknown_action_and_bad_output_are_clear_errors() {
+    let dir = common::temp_dir("animate-errors");
+    let out = bin().args(["animate", "--action", "moonwalk", "--out"]).arg(dir.join("a.glb")).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("unknown action `moonwalk`") && err.contains("walk") && err.contains("jump"), "{err}");
+    let out = bin().args(["animate", "--action", "walk", "--out"]).arg(dir.join("a.fbx")).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(".glb"));
+    assert!(!dir.join("a.glb").exists() && !dir.join("a.fbx").exists(), "nothing written");
+}
+
+#[test]
+fn stored_template_alignment_equals_a_fresh_one() {
+    let Some(models) = common::shared_models() else { return };
+    use spectralflow::align::cache::CachedAlignment;
+    use spectralflow::align::{AlignOptions, Descriptor, Template};
+    use spectralflow::data::dataset::{fingerprint, prepare, BuildOptions};
+    let stored = CachedAlignment::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/template-alignment.safetensors"))).unwrap();
+    let (_, mesh) = Mesh::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/template-quadruped.obj")), &WeldOptions::default()).unwrap();
+    assert_eq!(stored.fingerprint, fingerprint(&mesh));
+    let net = spectralflow::align::features::ulrssm::UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap();
+    let descriptor = Descriptor::Network(Box::new(net));
+    let opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    let template = Template::build(spectralflow::mesh::template::quadruped_mesh(), &descriptor, &opts.align).unwrap();
+    let fresh = prepare(&mesh, &template, &descriptor, &opts).unwrap().alignment;
+    let d = |a: &faer::Mat<f64>, b: &faer::Mat<f64>| (0..a.nrows()).flat_map(|i| (0..a.ncols()).map(move |j| (i, j))).map(|(i, j)| (a[(i, j)] - b[(i, j)]).abs()).fold(0.0, f64::max);
+    assert!(d(&stored.t, &fresh.t) < 1e-6, "T differs by {}", d(&stored.t, &fresh.t));
+    assert_eq!(stored.signs, fresh.signs);
+    let fs = stored.shape_feature.norm_max();
+    assert!(d(&stored.shape_feature, &fresh.shape_feature) < 1e-6 * fs.max(1.0), "f differs by {}", d(&stored.shape_feature, &fresh.shape_feature));
+    // And the rebuilt aligned basis is the fresh one.
+    let prep = spectralflow::data::dataset::prepare_with(&mesh, &opts, |_, b| Ok(stored.alignment(b).unwrap())).unwrap();
+    assert!(d(&prep.alignment.aligned, &fresh.aligned) < 1e-6);
+}
+
+#[test]
+fn a_mesh_that_is_not_an_animal_still_animates() {
+    let Some(_) = common::shared_models() else { return };
+    // A procedural lumpy torus-ish blob: nothing like a quadruped.
+    let (v, f) = shapes::icosphere(3);
+    let v: Vec<[f64; 3]> = v.into_iter().map(|p| [p[0] * (1.0 + 0.3 * (4.0 * p[1]).sin()), 0.6 * p[1], p[2]]).collect();
+    let dir = common::temp_dir("animate-blob");
+    let mesh = dir.join("blob.obj");
+    std::fs::write(&mesh, common::obj_text(&v, &f)).unwrap();
+    let out = bin().args(["animate"]).arg(&mesh).args(["--action", "jump", "--frames", "4", "--steps", "5", "--json", "--out"]).arg(dir.join("b.glb")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["alignment"], "computed");
+    // The report carries the correspondence measures and flags an ill-conditioned alignment
+    // (none of the measured ones separates animals from other shapes reliably: README).
+    let cond = r["condition_number"].as_f64().unwrap();
+    assert!(cond >= 1.0 && r["descriptor_similarity"].as_f64().is_some());
+    assert_eq!(r["low_confidence"], cond > 100.0, "{r}");
+    let frames = decode_glb(&dir.join("b.glb"));
+    assert!(frames.iter().flatten().flatten().all(|c| c.is_finite()));
+}
