@@ -361,3 +361,51 @@ fn a_mesh_that_is_not_an_animal_still_animates() {
     let frames = decode_glb(&dir.join("b.glb"));
     assert!(frames.iter().flatten().flatten().all(|c| c.is_finite()));
 }
+
+#[test]
+fn a_large_mesh_aligns_through_the_proxy_like_its_coarse_self() {
+    let Some(models) = common::shared_models() else { return };
+    use spectralflow::align::{align, AlignOptions, Descriptor, Template};
+    use spectralflow::spectrum::{eigenbasis, EigenOptions};
+    // The template subdivided once (18,800 vertices > the 10,000 proxy threshold): the same
+    // shape, so its aligned basis, read at the template's own vertices, must be the template's
+    // basis — the proxy path carries the template's functions over.
+    let t = spectralflow::mesh::template::quadruped_mesh();
+    let (v, f) = shapes::subdivide(&t.vertices, &t.faces);
+    let (_, big) = Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap();
+    assert!(big.vertex_count() > 10_000);
+    let net = spectralflow::align::features::ulrssm::UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap();
+    let descriptor = Descriptor::Network(Box::new(net));
+    let opts = AlignOptions { k: 32, ..Default::default() };
+    let template = Template::build(t.clone(), &descriptor, &opts).unwrap();
+    let ops = Operators::build(&big, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::smooth(32, &big.vertices)).unwrap();
+    let al = align(&big, &ops, &basis, &template, &descriptor, &opts).unwrap();
+    // Subdivision keeps the original vertices (same positions; the normalization is the same
+    // since the bounding box is): find each by nearest position.
+    let ids: Vec<u32> = (0..big.vertex_count() as u32).collect();
+    let tree = spectralflow::util::kdtree::KdTree::new(&big.vertices, &ids);
+    let at: Vec<usize> = t.vertices.iter().map(|&p| {
+        let (j, d2) = tree.nearest(p).unwrap();
+        assert!(d2 < 1e-18);
+        j as usize
+    }).collect();
+    let phi_t = &template.basis.vectors;
+    let mass = &template.ops.mass;
+    let mut worst: f64 = 1.0;
+    let mut mean = 0.0;
+    for c in 0..16 {
+        let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+        for (i, &j) in at.iter().enumerate() {
+            let (a, b) = (al.aligned[(j, c)], phi_t[(i, c)]);
+            ab += mass[i] * a * b;
+            aa += mass[i] * a * a;
+            bb += mass[i] * b * b;
+        }
+        let corr = ab / (aa * bb).sqrt();
+        worst = worst.min(corr);
+        mean += corr / 16.0;
+    }
+    eprintln!("proxy alignment: first 16 aligned functions vs the template's: mean correlation {mean:.3}, worst {worst:.3}, condition number {:.2}", al.condition_number);
+    assert!(mean > 0.95 && worst > 0.8, "mean {mean:.3}, worst {worst:.3}");
+}

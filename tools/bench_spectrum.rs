@@ -17,11 +17,7 @@ use spectralflow::mesh::{shapes, Mesh, WeldOptions};
 use spectralflow::spectrum::{eigenbasis, EigenOptions};
 
 fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse::<f64>().unwrap_or(0.0)))
-        .unwrap_or(0.0)
-        / 1024.0
+    spectralflow::util::alloc::peak_rss_mib().unwrap_or(0.0)
 }
 
 fn main() {

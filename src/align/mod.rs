@@ -40,6 +40,7 @@ pub mod features;
 pub mod fmap;
 pub mod geodesic;
 pub mod orient;
+pub mod proxy;
 
 use std::time::Instant;
 
@@ -95,6 +96,9 @@ pub struct AlignOptions {
     pub resolve_symmetry: bool,
     /// Largest block of a dense n × n_ref matrix held at once (bytes).
     pub memory_budget: usize,
+    /// Above this many vertices the descriptors, the initial map and ZoomOut run on a
+    /// clustered proxy of about this size ([`proxy`]).
+    pub descriptor_vertices: usize,
     /// WKS fallback: energies, every `wks_stride`-th kept, spectral size of its functional map,
     /// and the weight of Laplacian commutativity.
     pub wks_energies: usize,
@@ -116,6 +120,7 @@ impl Default for AlignOptions {
             transfer: Transfer::PointMap,
             resolve_symmetry: true,
             memory_budget: 256 << 20,
+            descriptor_vertices: 10_000,
             wks_energies: 100,
             wks_stride: 5,
             wks_k: 30,
@@ -236,7 +241,13 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
             return Err(AlignError::BasisSize { which, have: b.vectors.ncols(), k });
         }
     }
-    let side = DescriptorSide::new(mesh, descriptor, opts, "input")?;
+    // Large meshes: descriptors and the map on a clustered proxy, carried back per cluster.
+    let proxy = (mesh.vertex_count() > opts.descriptor_vertices).then(|| proxy::cluster(mesh, &ops.mass, opts.descriptor_vertices));
+    let (side_mesh, side_mass) = match &proxy {
+        Some(p) => (&p.mesh, &p.mass),
+        None => (mesh, &ops.mass),
+    };
+    let side = DescriptorSide::new(side_mesh, descriptor, opts, "input")?;
     let seconds_features = side.seconds + template.side.seconds;
     let t0 = Instant::now();
     let budget = opts.memory_budget;
@@ -286,7 +297,7 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
 
     // 3. Mirror ambiguity, decided on the initial map.
     let (mut map, symmetry_flip) = if opts.resolve_symmetry {
-        resolve_mirror(&mesh.vertices, &ops.mass, init, &template.mesh.vertices, &template.mirror)
+        resolve_mirror(&side_mesh.vertices, side_mass, init, &template.mesh.vertices, &template.mirror)
     } else {
         (init, false)
     };
@@ -294,6 +305,11 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     // 4. ZoomOut.
     if let Some((k0, k1, step)) = opts.zoomout {
         map = fmap::zoomout(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget);
+    }
+
+    // The map of every full-resolution vertex.
+    if let Some(p) = &proxy {
+        map = p.of_vertex.iter().map(|&c| map[c as usize]).collect();
     }
 
     // 5. Orientation, robust to the map's wrong part.
@@ -304,7 +320,8 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
 
     // 6. T on the pipeline's k-bases.
     let (phi, phi_ref) = (basis.vectors.subcols(0, k), template.basis.vectors.subcols(0, k));
-    let use_soft = opts.transfer == Transfer::Soft && matches!(descriptor, Descriptor::Network(_)) && !symmetry_flip;
+    // (The soft transfer needs per-vertex descriptors: with a proxy it falls back to the map.)
+    let use_soft = opts.transfer == Transfer::Soft && matches!(descriptor, Descriptor::Network(_)) && !symmetry_flip && proxy.is_none();
     let t = if use_soft {
         let (c, maxprob, _) = fmap::soft_fmap(fy.as_ref(), fx.as_ref(), opts.tau, phi, &ops.mass, phi_ref, budget);
         soft = Some(maxprob.iter().sum::<f64>() / maxprob.len() as f64);
@@ -336,9 +353,23 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     }
 
     // 8. Shape feature f = φ̃ᵀ M F.
-    let mf = Mat::from_fn(side.features.nrows(), side.features.ncols(), |i, j| ops.mass[i] * side.features[(i, j)]);
+    // With a proxy, F is constant per cluster: f = (Σ_{i∈c} m_i φ̃_i)ᵀ F_c, never n × D.
     let mut shape_feature = Mat::<f64>::zeros(k, side.features.ncols());
-    matmul(shape_feature.as_mut(), Accum::Replace, aligned.transpose(), mf.as_ref(), 1.0, Par::rayon(0));
+    match &proxy {
+        None => {
+            let mf = Mat::from_fn(side.features.nrows(), side.features.ncols(), |i, j| ops.mass[i] * side.features[(i, j)]);
+            matmul(shape_feature.as_mut(), Accum::Replace, aligned.transpose(), mf.as_ref(), 1.0, Par::rayon(0));
+        }
+        Some(p) => {
+            let mut acc = Mat::<f64>::zeros(side.features.nrows(), k);
+            for (i, &c) in p.of_vertex.iter().enumerate() {
+                for a in 0..k {
+                    acc[(c as usize, a)] += ops.mass[i] * aligned[(i, a)];
+                }
+            }
+            matmul(shape_feature.as_mut(), Accum::Replace, acc.transpose(), side.features.as_ref(), 1.0, Par::rayon(0));
+        }
+    }
 
     Ok(Alignment {
         p2p: map,

@@ -102,6 +102,13 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         return Err(CliError::Usage("--fps must be positive, --steps ≥ 1, --guidance finite, --eta ≥ 0".into()));
     }
 
+    // Output folders are made as needed (the files themselves are written atomically).
+    for p in [Some(&a.out), Some(&skinned_path), a.preview.as_ref()].into_iter().flatten() {
+        if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(d).map_err(|source| CliError::Write { path: d.to_path_buf(), source })?;
+        }
+    }
+
     // Load.
     let t = Instant::now();
     progress.stage(&format!("loading {}", a.model.display()));
@@ -213,6 +220,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "alignment": if cached { "stored" } else { "computed" },
         "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
         "backend": carried.backend,
+        "peak_rss_mib": crate::util::alloc::peak_rss_mib(),
         "seconds": {"load": seconds_load, "basis": prep.seconds_basis, "align": prep.seconds_align, "sample": seconds_sample, "graph": seconds_graph, "export": seconds_export, "preview": seconds_preview, "total": total.elapsed().as_secs_f64()},
     });
     if a.json {

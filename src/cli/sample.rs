@@ -166,9 +166,15 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
         None => {
             let descriptor = descriptor.ok_or_else(|| CliError::Usage(format!("{}: no stored alignment for this mesh and no correspondence network (see --features)", path.display())))?;
             progress.stage("template descriptors");
+            let t = std::time::Instant::now();
             let template = Template::build(tmesh, descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
+            let seconds_template = t.elapsed().as_secs_f64();
             progress.stage(&format!("aligning {}", path.display()));
-            prepare(mesh, &template, descriptor, &opts)
+            // The template's side counts as alignment time.
+            prepare(mesh, &template, descriptor, &opts).map(|mut p| {
+                p.seconds_align += seconds_template;
+                p
+            })
         }
     }
     .map_err(|e| CliError::Usage(e.at(path).to_string()))?;

@@ -22,3 +22,11 @@ pub fn keep_freed_memory() {
         }
     }
 }
+
+/// The process's peak resident memory in MiB (`VmHWM` of `/proc/self/status`; `None` where
+/// that does not exist).
+pub fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = s.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
