@@ -220,7 +220,8 @@ fn per_corner_texcoords_split_vertices_and_survive_both_exports() {
         for t in tris {
             for c in 0..3 {
                 assert_eq!(top.file_vertex[t[c] as usize], raw.triangles[f][c]);
-                assert_eq!(top.texcoords[t[c] as usize], raw.texcoords[tt[f][c] as usize]);
+                let [u, v] = raw.texcoords[tt[f][c] as usize];
+                assert_eq!(top.texcoords[t[c] as usize], [u, 1.0 - v], "OBJ's bottom-left origin → glTF's top-left");
             }
             f += 1;
         }
@@ -408,4 +409,88 @@ fn a_large_mesh_aligns_through_the_proxy_like_its_coarse_self() {
     }
     eprintln!("proxy alignment: first 16 aligned functions vs the template's: mean correlation {mean:.3}, worst {worst:.3}, condition number {:.2}", al.condition_number);
     assert!(mean > 0.95 && worst > 0.8, "mean {mean:.3}, worst {worst:.3}");
+}
+
+#[test]
+fn obj_materials_and_textures_are_carried_into_both_glbs() {
+    // A seamed cube whose two materials come from an MTL: one flat colour, one PNG texture.
+    let dir = common::temp_dir("mtl-cube");
+    let png = spectralflow::animate::preview::encode_png(&[255, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255, 255, 255, 255, 255], 2, 2).unwrap();
+    std::fs::write(dir.join("tex.png"), &png).unwrap();
+    std::fs::write(dir.join("cube.mtl"), "newmtl a\nKd 0.5 0.25 1.0\nnewmtl b\nKd 1 1 1\nmap_Kd -bm 1 tex.png\n").unwrap();
+    let obj = "mtllib cube.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
+        usemtl a\nf 1/1 4/4 3/3 2/2\nf 5/1 6/2 7/3 8/4\nf 1/1 2/2 6/3 5/4\nusemtl b\nf 2/1 3/2 7/3 6/4\nf 3/1 4/2 8/3 7/4\nf 4/1 1/2 5/3 8/4\n";
+    std::fs::write(dir.join("cube.obj"), obj).unwrap();
+    let raw = load_raw(&dir.join("cube.obj")).unwrap();
+    let a = raw.material(raw.groups.iter().position(|g| g == "a").unwrap()).expect("material a");
+    let srgb = |c: f32| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) };
+    assert!((a.base_color[1] - srgb(0.25)).abs() < 1e-6 && a.base_color_texture.is_none());
+    let top = ExportTopology::new(&raw);
+    // glTF texture coordinates start at the top: v flips.
+    let tt = raw.triangle_texcoords.as_ref().unwrap();
+    let first = top.primitives[0].1[0][0] as usize;
+    assert_eq!(top.texcoords[first], [raw.texcoords[tt[0][0] as usize][0], 1.0 - raw.texcoords[tt[0][0] as usize][1]]);
+    let rest: Vec<[f32; 3]> = top.gather(&raw.positions).iter().map(|p| p.map(|c| c as f32)).collect();
+    let scene = Scene { topology: &top, rest: &rest, name: "still", fps: 30.0, extras: serde_json::json!({}) };
+    let frames: Vec<[f32; 3]> = rest.iter().chain(rest.iter()).copied().collect();
+    write_morph(&dir.join("m.glb"), &scene, &frames).unwrap();
+    let skel = Skeleton { joints: &[[0.5, 0.5, 0.5]], influences: &vec![[0; 4]; rest.len()], weights: &vec![[1.0, 0.0, 0.0, 0.0]; rest.len()], translations: &[[0.5, 0.5, 0.5]; 2], rotations: &[[0.0, 0.0, 0.0, 1.0]; 2], frames: 2 };
+    write_skinned(&dir.join("s.glb"), &scene, &skel).unwrap();
+    for name in ["m.glb", "s.glb"] {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let g = gltf::Gltf::from_slice(&bytes).unwrap();
+        let blob = g.blob.clone().unwrap();
+        let mats: Vec<gltf::Material> = g.materials().collect();
+        assert_eq!(mats.len(), 2);
+        assert_eq!(mats[0].name(), Some("a"));
+        assert!((mats[0].pbr_metallic_roughness().base_color_factor()[2] - 1.0).abs() < 1e-6);
+        let tex = mats[1].pbr_metallic_roughness().base_color_texture().expect("texture on b");
+        match tex.texture().source().source() {
+            gltf::image::Source::View { view, mime_type } => {
+                assert_eq!(mime_type, "image/png");
+                assert_eq!(&blob[view.offset()..view.offset() + view.length()], &png[..], "{name}: the file's PNG bytes");
+            }
+            _ => panic!("{name}: the image is embedded"),
+        }
+    }
+    if let Some(reports) = validate(&[dir.join("m.glb"), dir.join("s.glb")]) {
+        for r in reports {
+            assert_eq!(r["errors"], 0, "glTF validator: {r}");
+        }
+    }
+}
+
+#[test]
+fn a_textured_gltf_keeps_its_material_and_image() {
+    let Some(data) = common::shared_data() else { return };
+    let Some(_) = common::shared_models() else { return };
+    // The Khronos Fox: one material with a base-colour texture, UVs.
+    let src = data.join("gltf-fox/Fox.glb");
+    let input = gltf::Gltf::from_slice(&std::fs::read(&src).unwrap()).unwrap();
+    let in_blob = input.blob.clone().unwrap();
+    let in_img = match input.images().next().unwrap().source() {
+        gltf::image::Source::View { view, .. } => in_blob[view.offset()..view.offset() + view.length()].to_vec(),
+        _ => panic!("the Fox embeds its image"),
+    };
+    let dir = common::temp_dir("animate-fox");
+    let out = bin().arg("animate").arg(&src).args(["--action", "walk", "--frames", "3", "--steps", "5", "--json", "--out"]).arg(dir.join("fox.glb")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for name in ["fox.glb", "fox-skinned.glb"] {
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        let g = gltf::Gltf::from_slice(&bytes).unwrap();
+        let blob = g.blob.clone().unwrap();
+        let m = g.materials().next().unwrap();
+        let tex = m.pbr_metallic_roughness().base_color_texture().expect("base colour texture");
+        let gltf::image::Source::View { view, .. } = tex.texture().source().source() else { panic!() };
+        assert_eq!(&blob[view.offset()..view.offset() + view.length()], &in_img[..], "{name}: the Fox's image");
+        let prim = g.meshes().next().unwrap().primitives().next().unwrap();
+        let uv: Vec<[f32; 2]> = prim.reader(|_| Some(&blob[..])).read_tex_coords(0).unwrap().into_f32().collect();
+        let raw = load_raw(&src).unwrap();
+        assert_eq!(uv, raw.texcoords, "{name}: UVs as the file has them");
+    }
+    if let Some(reports) = validate(&[dir.join("fox.glb"), dir.join("fox-skinned.glb")]) {
+        for r in reports {
+            assert_eq!(r["errors"], 0, "glTF validator: {r}");
+        }
+    }
 }

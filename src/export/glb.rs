@@ -134,13 +134,51 @@ fn mesh_parts(b: &mut Builder, scene: &Scene<'_>, normals: &[[f32; 3]]) -> (Valu
     }
     let mut materials = Vec::new();
     let mut prims = Vec::new();
+    let mut images: Vec<Value> = Vec::new();
+    let mut textures: Vec<Value> = Vec::new();
+    let mut stored: Vec<&[u8]> = Vec::new();
     for (i, (name, tris)) in top.primitives.iter().enumerate() {
         let idx = b.indices(tris);
         let label = if name.is_empty() { format!("material {i}") } else { name.clone() };
-        materials.push(json!({"name": label, "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}, "doubleSided": true}));
+        let mat = match top.materials.get(i).and_then(|m| m.as_ref()) {
+            None => json!({"name": label, "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}, "doubleSided": true}),
+            Some(m) => {
+                let mut pbr = json!({"baseColorFactor": m.base_color, "metallicFactor": m.metallic, "roughnessFactor": m.roughness});
+                if let (Some(img), false) = (&m.base_color_texture, top.texcoords.is_empty()) {
+                    // One image per distinct file image.
+                    let t = match stored.iter().position(|s| *s == img.bytes.as_slice()) {
+                        Some(t) => t,
+                        None => {
+                            let view = b.view(&img.bytes, None);
+                            images.push(json!({"bufferView": view, "mimeType": img.mime}));
+                            textures.push(json!({"source": images.len() - 1, "sampler": 0}));
+                            stored.push(&img.bytes);
+                            textures.len() - 1
+                        }
+                    };
+                    pbr["baseColorTexture"] = json!({"index": t, "texCoord": 0});
+                }
+                let mut mj = json!({"name": m.name, "pbrMetallicRoughness": pbr, "doubleSided": m.double_sided});
+                if m.alpha_mode != "OPAQUE" {
+                    mj["alphaMode"] = json!(m.alpha_mode);
+                }
+                mj
+            }
+        };
+        materials.push(mat);
         prims.push(json!({"attributes": attrs.clone(), "indices": idx, "material": i, "mode": 4}));
     }
-    (attrs, materials, prims)
+    let textured = json!({"images": images, "textures": textures, "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}]});
+    (textured, materials, prims)
+}
+
+/// Adds the images, textures and sampler of `textured` to a document that uses any.
+fn add_textures(gltf: &mut Value, textured: Value) {
+    if textured["images"].as_array().is_some_and(|a| !a.is_empty()) {
+        for key in ["images", "textures", "samplers"] {
+            gltf[key] = textured[key].clone();
+        }
+    }
 }
 
 fn times(b: &mut Builder, frames: usize, fps: f64) -> usize {
@@ -182,7 +220,7 @@ pub fn write_morph(path: &Path, scene: &Scene<'_>, frames: &[[f32; 3]]) -> std::
     let nf = frames.len() / n.max(1);
     let mut b = Builder::new();
     let rest_normals = scene.topology.normals(scene.rest);
-    let (_, materials, mut prims) = mesh_parts(&mut b, scene, &rest_normals);
+    let (textured, materials, mut prims) = mesh_parts(&mut b, scene, &rest_normals);
     let mut targets = Vec::with_capacity(nf);
     for f in 0..nf {
         let p = &frames[f * n..(f + 1) * n];
@@ -198,7 +236,7 @@ pub fn write_morph(path: &Path, scene: &Scene<'_>, frames: &[[f32; 3]]) -> std::
     let weights: Vec<f32> = (0..nf).flat_map(|f| (0..nf).map(move |t| if t == f { 1.0 } else { 0.0 })).collect();
     let output = b.floats(&weights, 1, None, false);
     let names: Vec<String> = (0..nf).map(|f| format!("frame {f}")).collect();
-    let gltf = json!({
+    let mut gltf = json!({
         "asset": asset(scene),
         "scene": 0,
         "scenes": [{"nodes": [0]}],
@@ -210,6 +248,7 @@ pub fn write_morph(path: &Path, scene: &Scene<'_>, frames: &[[f32; 3]]) -> std::
         "bufferViews": b.views,
         "buffers": [{"byteLength": b.bin.len().next_multiple_of(4)}],
     });
+    add_textures(&mut gltf, textured);
     write_glb(path, &gltf, &b.bin)
 }
 
@@ -218,7 +257,7 @@ pub fn write_skinned(path: &Path, scene: &Scene<'_>, skel: &Skeleton<'_>) -> std
     let m = skel.joints.len();
     let mut b = Builder::new();
     let rest_normals = scene.topology.normals(scene.rest);
-    let (_, materials, mut prims) = mesh_parts(&mut b, scene, &rest_normals);
+    let (textured, materials, mut prims) = mesh_parts(&mut b, scene, &rest_normals);
     let joints = b.joints(skel.influences, m > 256);
     let wflat: Vec<f32> = skel.weights.iter().flatten().copied().collect();
     let weights = b.floats(&wflat, 4, Some(ARRAY_BUFFER), false);
@@ -249,7 +288,7 @@ pub fn write_skinned(path: &Path, scene: &Scene<'_>, skel: &Skeleton<'_>) -> std
     for (j, g) in skel.joints.iter().enumerate() {
         nodes.push(json!({"name": format!("node {j}"), "translation": g}));
     }
-    let gltf = json!({
+    let mut gltf = json!({
         "asset": asset(scene),
         "scene": 0,
         "scenes": [{"nodes": [0, 1]}],
@@ -262,6 +301,7 @@ pub fn write_skinned(path: &Path, scene: &Scene<'_>, skel: &Skeleton<'_>) -> std
         "bufferViews": b.views,
         "buffers": [{"byteLength": b.bin.len().next_multiple_of(4)}],
     });
+    add_textures(&mut gltf, textured);
     write_glb(path, &gltf, &b.bin)
 }
 

@@ -12,10 +12,13 @@ pub struct ExportTopology {
     pub file_vertex: Vec<u32>,
     /// Texture coordinates per export vertex (empty when the input had none).
     pub texcoords: Vec<[f32; 2]>,
-    /// Vertex colours per export vertex.
+    /// Vertex colours per export vertex (`None` also when the file's colours only repeated
+    /// its materials' base colours, which the materials now carry).
     pub colors: Option<Vec<[f32; 3]>>,
     /// `(group name, triangles over export vertices)`, groups without triangles left out.
     pub primitives: Vec<(String, Vec<[u32; 3]>)>,
+    /// The file's material of each primitive, where it had one.
+    pub materials: Vec<Option<crate::mesh::Material>>,
 }
 
 impl ExportTopology {
@@ -63,8 +66,18 @@ impl ExportTopology {
             }
         };
         let names = if raw.groups.is_empty() { vec![String::new()] } else { raw.groups.clone() };
-        let primitives = names.into_iter().zip(prims).filter(|(_, t)| !t.is_empty()).collect();
-        ExportTopology { file_vertex, texcoords, colors, primitives }
+        let mut primitives = Vec::new();
+        let mut materials = Vec::new();
+        for (g, (name, tris)) in names.into_iter().zip(prims).enumerate() {
+            if !tris.is_empty() {
+                primitives.push((name, tris));
+                materials.push(raw.material(g).cloned());
+            }
+        }
+        // glTF's texture origin is the top-left corner.
+        let texcoords = if raw.texcoords_top_left { texcoords } else { texcoords.into_iter().map(|[u, v]| [u, 1.0 - v]).collect() };
+        let colors = if raw.colors_from_materials && materials.iter().any(|m| m.is_some()) { None } else { colors };
+        ExportTopology { file_vertex, texcoords, colors, primitives, materials }
     }
 
     pub fn vertex_count(&self) -> usize {

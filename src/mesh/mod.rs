@@ -33,16 +33,65 @@ pub struct RawMesh {
     /// separate table indexed per corner (OBJ's `vt`).
     pub texcoords: Vec<[f32; 2]>,
     pub triangle_texcoords: Option<Vec<[u32; 3]>>,
+    /// The texture coordinates have their origin at the image's top-left corner (glTF's
+    /// convention); otherwise bottom-left (OBJ's and PLY's). Each writer converts.
+    pub texcoords_top_left: bool,
     /// Per-vertex colours (RGB in [0, 1]) when the file has them.
     pub colors: Option<Vec<[f32; 3]>>,
     /// Group (OBJ material, glTF primitive/material) of each triangle, indexing `groups`.
     pub triangle_groups: Vec<u32>,
     pub groups: Vec<String>,
+    /// The material of each group where the file described one (glTF materials; OBJ `mtllib`
+    /// entries), indexed like `groups` (shorter or `None`: unknown).
+    pub materials: Vec<Option<Material>>,
+    /// `colors` were made from the materials' base colours (a glTF file with several flat
+    /// materials and no `COLOR_0`), not read from the file's vertices.
+    pub colors_from_materials: bool,
+}
+
+/// What an export needs of a file's material: PBR factors and the base-colour texture.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Material {
+    pub name: String,
+    /// Linear RGBA.
+    pub base_color: [f32; 4],
+    pub metallic: f32,
+    pub roughness: f32,
+    pub double_sided: bool,
+    /// `OPAQUE`, `MASK` or `BLEND` (glTF's `alphaMode`).
+    pub alpha_mode: String,
+    pub base_color_texture: Option<Image>,
+}
+
+/// An encoded image as the file held it (PNG or JPEG bytes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    pub bytes: Vec<u8>,
+    /// `image/png` or `image/jpeg`.
+    pub mime: String,
+}
+
+impl Image {
+    /// The MIME type of PNG or JPEG bytes (by their signature), `None` for anything else.
+    pub fn sniff(bytes: &[u8]) -> Option<&'static str> {
+        if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+            Some("image/png")
+        } else if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
+            Some("image/jpeg")
+        } else {
+            None
+        }
+    }
 }
 
 impl RawMesh {
     pub fn vertex_count(&self) -> usize {
         self.positions.len()
+    }
+
+    /// The material of group `g`, if the file described it.
+    pub fn material(&self, g: usize) -> Option<&Material> {
+        self.materials.get(g).and_then(|m| m.as_ref())
     }
 }
 

@@ -74,6 +74,10 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                 // A mirroring transform flips winding; keep faces outward.
                 let flip = xf.determinant() < 0.0;
                 let group = group_id(&mut raw, &format!("material {}", prim.material().index().map(|i| i.to_string()).unwrap_or("default".into())));
+                if raw.materials.len() <= group as usize {
+                    raw.materials.resize(group as usize + 1, None);
+                    raw.materials[group as usize] = Some(material(path, &prim.material(), &buffers));
+                }
                 for t in tris {
                     let t = if flip { [t[0], t[2], t[1]] } else { t };
                     raw.triangles.push([base + t[0], base + t[1], base + t[2]]);
@@ -112,11 +116,48 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     }
     if any_color || doc.materials().count() > 1 {
         raw.colors = Some(colors);
+        raw.colors_from_materials = !any_color;
     }
     if any_uv {
         raw.texcoords = uvs;
+        raw.texcoords_top_left = true;
     }
     Ok(raw)
+}
+
+/// What an export carries of a glTF material: factors and the base-colour image (its bytes as
+/// stored: a buffer view, a data URI or a file beside the document). An image that cannot be
+/// read, or that is neither PNG nor JPEG, is left out (the factors stay).
+fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh::Material {
+    let pbr = m.pbr_metallic_roughness();
+    let image = pbr.base_color_texture().and_then(|info| {
+        let bytes = match info.texture().source().source() {
+            gltf::image::Source::View { view, .. } => {
+                let b = buffers.get(view.buffer().index())?;
+                b.get(view.offset()..view.offset() + view.length())?.to_vec()
+            }
+            gltf::image::Source::Uri { uri, .. } => match uri.strip_prefix("data:") {
+                Some(rest) => base64::engine::general_purpose::STANDARD.decode(rest.split_once(";base64,")?.1).ok()?,
+                None => std::fs::read(path.parent().unwrap_or(Path::new(".")).join(uri)).ok()?,
+            },
+        };
+        let mime = crate::mesh::Image::sniff(&bytes)?.to_string();
+        Some(crate::mesh::Image { bytes, mime })
+    });
+    crate::mesh::Material {
+        name: m.name().map(str::to_string).unwrap_or_else(|| format!("material {}", m.index().map(|i| i.to_string()).unwrap_or("default".into()))),
+        base_color: pbr.base_color_factor(),
+        metallic: pbr.metallic_factor(),
+        roughness: pbr.roughness_factor(),
+        double_sided: m.double_sided(),
+        alpha_mode: match m.alpha_mode() {
+            gltf::material::AlphaMode::Opaque => "OPAQUE",
+            gltf::material::AlphaMode::Mask => "MASK",
+            gltf::material::AlphaMode::Blend => "BLEND",
+        }
+        .into(),
+        base_color_texture: image,
+    }
 }
 
 /// A node's local transform in f64: its matrix as given, or its translation · rotation · scale

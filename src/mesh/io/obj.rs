@@ -28,6 +28,7 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     let mut tris: Vec<[u32; 3]> = Vec::new();
     let mut pending = String::new();
     let mut start_line = 0usize;
+    let mut mtllibs: Vec<String> = Vec::new();
     for (ln, line) in text.lines().enumerate() {
         if pending.is_empty() {
             start_line = ln + 1;
@@ -101,10 +102,21 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                     }
                 };
             }
-            _ => {} // vn, o, g, s, l, p, mtllib...: not needed for the surface
+            "mtllib" => mtllibs.push(toks.collect::<Vec<_>>().join(" ")),
+            _ => {} // vn, o, g, s, l, p...: not needed for the surface
         }
     }
     raw.triangles = tris;
+    // Materials of the `usemtl` groups from the `mtllib` files beside the OBJ (a missing or
+    // unreadable library only loses the materials: the surface does not need them).
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut library = Vec::new();
+    for lib in &mtllibs {
+        if let Ok(text) = std::fs::read_to_string(dir.join(lib)) {
+            library.extend(parse_mtl(&text, dir));
+        }
+    }
+    raw.materials = raw.groups.iter().map(|g| library.iter().find(|m: &&crate::mesh::Material| m.name == *g).cloned()).collect();
     if !colors.is_empty() {
         colors.resize(raw.positions.len(), [1.0; 3]);
         raw.colors = Some(colors);
@@ -137,4 +149,56 @@ fn resolve(path: &Path, line: usize, tok: Option<&str>, len: usize, what: &str, 
         ));
     }
     Ok(idx as u32)
+}
+
+/// `newmtl` entries of an MTL file: `Kd` (sRGB, converted to linear), `d` / `Tr`, `map_Kd`
+/// (PNG or JPEG, relative to `dir`; options before the file name are skipped).
+fn parse_mtl(text: &str, dir: &Path) -> Vec<crate::mesh::Material> {
+    let mut out: Vec<crate::mesh::Material> = Vec::new();
+    let linear = |c: f32| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) };
+    for line in text.lines() {
+        let content = line.split('#').next().unwrap_or("");
+        let mut toks = content.split_whitespace();
+        let Some(key) = toks.next() else { continue };
+        let rest: Vec<&str> = toks.collect();
+        if key == "newmtl" {
+            out.push(crate::mesh::Material { name: rest.join(" "), base_color: [1.0; 4], metallic: 0.0, roughness: 0.8, double_sided: true, alpha_mode: "OPAQUE".into(), base_color_texture: None });
+            continue;
+        }
+        let Some(m) = out.last_mut() else { continue };
+        let num = |i: usize| rest.get(i).and_then(|t| t.parse::<f32>().ok());
+        match key {
+            "Kd" => {
+                if let (Some(r), Some(g), Some(b)) = (num(0), num(1), num(2)) {
+                    m.base_color[..3].copy_from_slice(&[linear(r), linear(g), linear(b)]);
+                }
+            }
+            "d" => {
+                if let Some(d) = num(0) {
+                    m.base_color[3] = d;
+                }
+            }
+            "Tr" => {
+                if let Some(t) = num(0) {
+                    m.base_color[3] = 1.0 - t;
+                }
+            }
+            "map_Kd" => {
+                if let Some(file) = rest.last() {
+                    if let Ok(bytes) = std::fs::read(dir.join(file)) {
+                        if let Some(mime) = crate::mesh::Image::sniff(&bytes) {
+                            m.base_color_texture = Some(crate::mesh::Image { mime: mime.into(), bytes });
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    for m in &mut out {
+        if m.base_color[3] < 1.0 {
+            m.alpha_mode = "BLEND".into();
+        }
+    }
+    out
 }

@@ -22,7 +22,8 @@ pub fn write_obj(path: &Path, raw: &RawMesh, positions: &[[f64; 3]]) -> Result<(
         }
         let has_uv = !raw.texcoords.is_empty();
         for t in &raw.texcoords {
-            writeln!(w, "vt {} {}", t[0], t[1])?;
+            // OBJ's origin is the image's bottom-left corner.
+            writeln!(w, "vt {} {}", t[0], if raw.texcoords_top_left { 1.0 - t[1] } else { t[1] })?;
         }
         let mut group = u32::MAX;
         for (f, t) in raw.triangles.iter().enumerate() {
