@@ -421,10 +421,24 @@ fn obj_materials_and_textures_are_carried_into_both_glbs() {
     let obj = "mtllib cube.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
         usemtl a\nf 1/1 4/4 3/3 2/2\nf 5/1 6/2 7/3 8/4\nf 1/1 2/2 6/3 5/4\nusemtl b\nf 2/1 3/2 7/3 6/4\nf 3/1 4/2 8/3 7/4\nf 4/1 1/2 5/3 8/4\n";
     std::fs::write(dir.join("cube.obj"), obj).unwrap();
-    let raw = load_raw(&dir.join("cube.obj")).unwrap();
-    let a = raw.material(raw.groups.iter().position(|g| g == "a").unwrap()).expect("material a");
+    let mut raw = load_raw(&dir.join("cube.obj")).unwrap();
+    let a = raw.material(raw.groups.iter().position(|g| g == "a").unwrap()).expect("material a").clone();
     let srgb = |c: f32| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) };
     assert!((a.base_color[1] - srgb(0.25)).abs() < 1e-6 && a.base_color_texture.is_none());
+    // Material b also gets every other glTF map (as a glTF input would bring them).
+    let gb = raw.groups.iter().position(|g| g == "b").unwrap();
+    let tex = raw.materials[gb].as_ref().unwrap().base_color_texture.clone().expect("map_Kd read");
+    assert_eq!(tex.bytes, png);
+    {
+        let b = raw.materials[gb].as_mut().unwrap();
+        b.metallic_roughness_texture = Some(tex.clone());
+        b.normal_texture = Some((tex.clone(), 0.7));
+        b.occlusion_texture = Some((tex.clone(), 0.4));
+        b.emissive_texture = Some(tex.clone());
+        b.emissive = [0.2, 0.1, 0.0];
+        b.alpha_mode = "MASK".into();
+        b.alpha_cutoff = 0.3;
+    }
     let top = ExportTopology::new(&raw);
     // glTF texture coordinates start at the top: v flips.
     let tt = raw.triangle_texcoords.as_ref().unwrap();
@@ -437,8 +451,15 @@ fn obj_materials_and_textures_are_carried_into_both_glbs() {
     let skel = Skeleton { joints: &[[0.5, 0.5, 0.5]], influences: &vec![[0; 4]; rest.len()], weights: &vec![[1.0, 0.0, 0.0, 0.0]; rest.len()], translations: &[[0.5, 0.5, 0.5]; 2], rotations: &[[0.0, 0.0, 0.0, 1.0]; 2], frames: 2 };
     write_skinned(&dir.join("s.glb"), &scene, &skel).unwrap();
     for name in ["m.glb", "s.glb"] {
+        // The project's reader brings every material back as it was written.
+        let back = load_raw(&dir.join(name)).unwrap();
+        assert_eq!(back.materials.len(), 2);
+        let (ma, mb) = (back.materials[0].as_ref().unwrap(), back.materials[1].as_ref().unwrap());
+        assert_eq!(ma, &a, "{name}: material a");
+        assert_eq!(mb, raw.materials[gb].as_ref().unwrap(), "{name}: material b with all its maps");
         let bytes = std::fs::read(dir.join(name)).unwrap();
         let g = gltf::Gltf::from_slice(&bytes).unwrap();
+        assert_eq!(g.images().count(), 1, "{name}: one image for five uses");
         let blob = g.blob.clone().unwrap();
         let mats: Vec<gltf::Material> = g.materials().collect();
         assert_eq!(mats.len(), 2);

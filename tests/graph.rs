@@ -224,3 +224,31 @@ fn preview_silhouette_matches_cpu_rasterization() {
     assert!(either > 200, "the mesh covers {either} pixels: the camera frames it");
     assert!(iou > 0.99 && disagree <= 2, "silhouette IoU {iou:.4}, {disagree} interior pixels disagree");
 }
+
+#[test]
+fn non_manifold_input_still_carries_a_rigid_motion_exactly() {
+    // A sphere with a fin: three extra triangles hinged on one sphere edge, so that edge has
+    // three faces, plus a vertex shared by two fans (a bow-tie).
+    let (mut v, mut f) = shapes::icosphere(3);
+    let [a, b, _] = f[0];
+    let (pa, pb) = (v[a as usize], v[b as usize]);
+    let tip = v.len() as u32;
+    v.push([1.6 * (pa[0] + pb[0]) / 2.0, 1.6 * (pa[1] + pb[1]) / 2.0, 1.6 * (pa[2] + pb[2]) / 2.0]);
+    f.push([a, b, tip]);
+    let (t2, t3) = (tip + 1, tip + 2);
+    v.push([pa[0] * 1.3 + 0.1, pa[1] * 1.3, pa[2] * 1.3]);
+    v.push([pa[0] * 1.3, pa[1] * 1.3 + 0.1, pa[2] * 1.3]);
+    f.push([a, t2, t3]);
+    let m = mesh(v, f);
+    let ops = Operators::build(&m, &LaplacianOptions::default());
+    let g = DeformationGraph::build(&m.vertices, &ops.laplacian, &GraphOptions { nodes: 40, ..Default::default() }).unwrap();
+    let r = rotation([1.0, 0.2, 0.3], -0.7);
+    let moved: Vec<[f64; 3]> = m.vertices.iter().map(|&p| {
+        let q = apply(&r, p);
+        [q[0] - 0.3, q[1] + 0.1, q[2]]
+    }).collect();
+    let tr = g.fit(&m.vertices, &moved).unwrap();
+    let y = g.skin_cpu(&g.influences(None), &m.vertices, &tr);
+    let worst = y.iter().zip(&moved).map(|(a, b)| (0..3).map(|c| (a[c] - b[c]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+    assert!(worst < 1e-12, "non-manifold mesh: rigid motion off by {worst}");
+}

@@ -119,7 +119,7 @@ fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
 }
 
 /// The attributes every primitive shares, the materials and the primitives.
-fn mesh_parts(b: &mut Builder, scene: &Scene<'_>, normals: &[[f32; 3]]) -> (Value, Vec<Value>, Vec<Value>) {
+fn mesh_parts<'a>(b: &mut Builder, scene: &Scene<'a>, normals: &[[f32; 3]]) -> (Value, Vec<Value>, Vec<Value>) {
     let top = scene.topology;
     let mut attrs = json!({
         "POSITION": b.floats(&flat3(scene.rest), 3, Some(ARRAY_BUFFER), true),
@@ -144,23 +144,46 @@ fn mesh_parts(b: &mut Builder, scene: &Scene<'_>, normals: &[[f32; 3]]) -> (Valu
             None => json!({"name": label, "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}, "doubleSided": true}),
             Some(m) => {
                 let mut pbr = json!({"baseColorFactor": m.base_color, "metallicFactor": m.metallic, "roughnessFactor": m.roughness});
-                if let (Some(img), false) = (&m.base_color_texture, top.texcoords.is_empty()) {
-                    // One image per distinct file image.
-                    let t = match stored.iter().position(|s| *s == img.bytes.as_slice()) {
-                        Some(t) => t,
-                        None => {
-                            let view = b.view(&img.bytes, None);
-                            images.push(json!({"bufferView": view, "mimeType": img.mime}));
-                            textures.push(json!({"source": images.len() - 1, "sampler": 0}));
-                            stored.push(&img.bytes);
-                            textures.len() - 1
+                let mut mj = json!({"name": m.name, "doubleSided": m.double_sided});
+                if !top.texcoords.is_empty() {
+                    // One image and texture per distinct file image.
+                    let mut tex = |img: &'a crate::mesh::Image| -> usize {
+                        match stored.iter().position(|s| *s == img.bytes.as_slice()) {
+                            Some(t) => t,
+                            None => {
+                                let view = b.view(&img.bytes, None);
+                                images.push(json!({"bufferView": view, "mimeType": img.mime}));
+                                textures.push(json!({"source": images.len() - 1, "sampler": 0}));
+                                stored.push(&img.bytes);
+                                textures.len() - 1
+                            }
                         }
                     };
-                    pbr["baseColorTexture"] = json!({"index": t, "texCoord": 0});
+                    if let Some(img) = &m.base_color_texture {
+                        pbr["baseColorTexture"] = json!({"index": tex(img), "texCoord": 0});
+                    }
+                    if let Some(img) = &m.metallic_roughness_texture {
+                        pbr["metallicRoughnessTexture"] = json!({"index": tex(img), "texCoord": 0});
+                    }
+                    if let Some((img, scale)) = &m.normal_texture {
+                        mj["normalTexture"] = json!({"index": tex(img), "texCoord": 0, "scale": scale});
+                    }
+                    if let Some((img, strength)) = &m.occlusion_texture {
+                        mj["occlusionTexture"] = json!({"index": tex(img), "texCoord": 0, "strength": strength});
+                    }
+                    if let Some(img) = &m.emissive_texture {
+                        mj["emissiveTexture"] = json!({"index": tex(img), "texCoord": 0});
+                    }
                 }
-                let mut mj = json!({"name": m.name, "pbrMetallicRoughness": pbr, "doubleSided": m.double_sided});
+                mj["pbrMetallicRoughness"] = pbr;
+                if m.emissive != [0.0; 3] {
+                    mj["emissiveFactor"] = json!(m.emissive);
+                }
                 if m.alpha_mode != "OPAQUE" {
                     mj["alphaMode"] = json!(m.alpha_mode);
+                }
+                if m.alpha_mode == "MASK" {
+                    mj["alphaCutoff"] = json!(m.alpha_cutoff);
                 }
                 mj
             }
@@ -196,6 +219,12 @@ fn write_glb(path: &Path, gltf: &Value, bin: &[u8]) -> std::io::Result<()> {
         bin.push(0);
     }
     let total = 12 + 8 + js.len() + 8 + bin.len();
+    if total > u32::MAX as usize {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{total} bytes: a GLB holds at most 4 GiB (fewer frames, or the skinned GLB, which stores no per-frame vertices)"),
+        ));
+    }
     write_atomic(path, |w: &mut dyn Write| {
         w.write_all(b"glTF")?;
         w.write_all(&2u32.to_le_bytes())?;

@@ -60,7 +60,38 @@ pub struct Material {
     pub double_sided: bool,
     /// `OPAQUE`, `MASK` or `BLEND` (glTF's `alphaMode`).
     pub alpha_mode: String,
+    pub alpha_cutoff: f32,
+    /// Linear RGB.
+    pub emissive: [f32; 3],
     pub base_color_texture: Option<Image>,
+    /// The other maps glTF defines (read from glTF inputs that bind them to `TEXCOORD_0`):
+    /// `metallicRoughnessTexture`, `normalTexture` (with its scale), `occlusionTexture` (with
+    /// its strength) and `emissiveTexture`.
+    pub metallic_roughness_texture: Option<Image>,
+    pub normal_texture: Option<(Image, f32)>,
+    pub occlusion_texture: Option<(Image, f32)>,
+    pub emissive_texture: Option<Image>,
+}
+
+impl Material {
+    /// A plain material: base colour only.
+    pub fn flat(name: &str, base_color: [f32; 4]) -> Material {
+        Material {
+            name: name.into(),
+            base_color,
+            metallic: 0.0,
+            roughness: 0.8,
+            double_sided: true,
+            alpha_mode: "OPAQUE".into(),
+            alpha_cutoff: 0.5,
+            emissive: [0.0; 3],
+            base_color_texture: None,
+            metallic_roughness_texture: None,
+            normal_texture: None,
+            occlusion_texture: None,
+            emissive_texture: None,
+        }
+    }
 }
 
 /// An encoded image as the file held it (PNG or JPEG bytes).

@@ -125,13 +125,16 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     Ok(raw)
 }
 
-/// What an export carries of a glTF material: factors and the base-colour image (its bytes as
-/// stored: a buffer view, a data URI or a file beside the document). An image that cannot be
-/// read, or that is neither PNG nor JPEG, is left out (the factors stay).
+/// What an export carries of a glTF material: factors and the images of its maps bound to
+/// `TEXCOORD_0` (their bytes as stored: a buffer view, a data URI or a file beside the
+/// document). An image that cannot be read, or that is neither PNG nor JPEG, is left out (the
+/// factors stay).
 fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh::Material {
-    let pbr = m.pbr_metallic_roughness();
-    let image = pbr.base_color_texture().and_then(|info| {
-        let bytes = match info.texture().source().source() {
+    let image = |tex: gltf::Texture, set: u32| -> Option<crate::mesh::Image> {
+        if set != 0 {
+            return None;
+        }
+        let bytes = match tex.source().source() {
             gltf::image::Source::View { view, .. } => {
                 let b = buffers.get(view.buffer().index())?;
                 b.get(view.offset()..view.offset() + view.length())?.to_vec()
@@ -143,21 +146,27 @@ fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh
         };
         let mime = crate::mesh::Image::sniff(&bytes)?.to_string();
         Some(crate::mesh::Image { bytes, mime })
-    });
-    crate::mesh::Material {
-        name: m.name().map(str::to_string).unwrap_or_else(|| format!("material {}", m.index().map(|i| i.to_string()).unwrap_or("default".into()))),
-        base_color: pbr.base_color_factor(),
-        metallic: pbr.metallic_factor(),
-        roughness: pbr.roughness_factor(),
-        double_sided: m.double_sided(),
-        alpha_mode: match m.alpha_mode() {
-            gltf::material::AlphaMode::Opaque => "OPAQUE",
-            gltf::material::AlphaMode::Mask => "MASK",
-            gltf::material::AlphaMode::Blend => "BLEND",
-        }
-        .into(),
-        base_color_texture: image,
+    };
+    let pbr = m.pbr_metallic_roughness();
+    let name = m.name().map(str::to_string).unwrap_or_else(|| format!("material {}", m.index().map(|i| i.to_string()).unwrap_or("default".into())));
+    let mut out = crate::mesh::Material::flat(&name, pbr.base_color_factor());
+    out.metallic = pbr.metallic_factor();
+    out.roughness = pbr.roughness_factor();
+    out.double_sided = m.double_sided();
+    out.alpha_mode = match m.alpha_mode() {
+        gltf::material::AlphaMode::Opaque => "OPAQUE",
+        gltf::material::AlphaMode::Mask => "MASK",
+        gltf::material::AlphaMode::Blend => "BLEND",
     }
+    .into();
+    out.alpha_cutoff = m.alpha_cutoff().unwrap_or(0.5);
+    out.emissive = m.emissive_factor();
+    out.base_color_texture = pbr.base_color_texture().and_then(|i| image(i.texture(), i.tex_coord()));
+    out.metallic_roughness_texture = pbr.metallic_roughness_texture().and_then(|i| image(i.texture(), i.tex_coord()));
+    out.normal_texture = m.normal_texture().and_then(|i| Some((image(i.texture(), i.tex_coord())?, i.scale())));
+    out.occlusion_texture = m.occlusion_texture().and_then(|i| Some((image(i.texture(), i.tex_coord())?, i.strength())));
+    out.emissive_texture = m.emissive_texture().and_then(|i| image(i.texture(), i.tex_coord()));
+    out
 }
 
 /// A node's local transform in f64: its matrix as given, or its translation · rotation · scale

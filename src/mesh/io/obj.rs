@@ -162,7 +162,7 @@ fn parse_mtl(text: &str, dir: &Path) -> Vec<crate::mesh::Material> {
         let Some(key) = toks.next() else { continue };
         let rest: Vec<&str> = toks.collect();
         if key == "newmtl" {
-            out.push(crate::mesh::Material { name: rest.join(" "), base_color: [1.0; 4], metallic: 0.0, roughness: 0.8, double_sided: true, alpha_mode: "OPAQUE".into(), base_color_texture: None });
+            out.push(crate::mesh::Material::flat(&rest.join(" "), [1.0; 4]));
             continue;
         }
         let Some(m) = out.last_mut() else { continue };
