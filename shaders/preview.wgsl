@@ -7,6 +7,8 @@
 //       ground: (checker cell size, y of the plane, 0, 0).
 // Vertex buffer 0: vec4<f32> per vertex — xyz world position, w = 0 for the mesh, 1 for the ground.
 // Index buffer: u32 triangles. Output: one rgba8unorm colour target and a depth32float target.
+// Dispatch: a render pipeline, not a compute one — one render pass per frame, one draw_indexed
+// over the mesh's triangles and the ground's two.
 // Shading: flat per-triangle normals from screen-space derivatives of the world position, a
 // two-sided Lambert term plus ambient; the ground is a two-tone checker fading out with distance.
 
