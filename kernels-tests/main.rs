@@ -5,6 +5,8 @@
 //! Tolerances: f32 on the GPU against the f64 CPU reference, `|gpu − ref| ≤ atol + rtol·|ref|`
 //! with the bounds stated per test (f32 rounding of a sum of a few dozen terms).
 
+mod denoiser;
+
 use std::sync::OnceLock;
 
 use spectralflow::gpu::{spmm, Gpu};

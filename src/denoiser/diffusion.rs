@@ -197,12 +197,11 @@ pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions
     sample_with(&mut |x, t| guided_eps(layout, p, schedule, x, t, cond, guidance), len, schedule, sampler, rng, progress)
 }
 
-/// The reverse process for any noise predictor `eps(x_t, t)` over `len` numbers.
-pub fn sample_with(eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>, len: usize, schedule: &Schedule, sampler: Sampler, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
-    let mut x: Vec<f64> = (0..len).map(|_| rng.gaussian()).collect();
+/// The timesteps a sampler visits, in order (DDPM: every one, from the last; DDIM: `steps`
+/// evenly spaced ones).
+pub fn timesteps(schedule: &Schedule, sampler: Sampler) -> Vec<usize> {
     let n = schedule.steps();
-    let ab = |t: isize| if t < 0 { 1.0 } else { schedule.alpha_bar[t as usize] };
-    let steps: Vec<usize> = match sampler {
+    match sampler {
         Sampler::Ddpm => (0..n).rev().collect(),
         Sampler::Ddim { steps, .. } => {
             let s = steps.clamp(1, n);
@@ -211,14 +210,26 @@ pub fn sample_with(eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>, len: usize, 
             v.reverse();
             v
         }
-    };
+    }
+}
+
+/// The timestep after step `i` of `steps` (−1: the clean sample).
+pub fn previous(steps: &[usize], i: usize, sampler: Sampler) -> isize {
+    match sampler {
+        Sampler::Ddpm => steps[i] as isize - 1,
+        Sampler::Ddim { .. } => steps.get(i + 1).map_or(-1, |&s| s as isize),
+    }
+}
+
+/// The reverse process for any noise predictor `eps(x_t, t)` over `len` numbers.
+pub fn sample_with(eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>, len: usize, schedule: &Schedule, sampler: Sampler, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
+    let mut x: Vec<f64> = (0..len).map(|_| rng.gaussian()).collect();
+    let ab = |t: isize| if t < 0 { 1.0 } else { schedule.alpha_bar[t as usize] };
+    let steps = timesteps(schedule, sampler);
     for (i, &t) in steps.iter().enumerate() {
         let eps = eps_fn(&x, t as f64);
         let a_t = ab(t as isize);
-        let prev: isize = match sampler {
-            Sampler::Ddpm => t as isize - 1,
-            Sampler::Ddim { .. } => steps.get(i + 1).map_or(-1, |&s| s as isize),
-        };
+        let prev = previous(&steps, i, sampler);
         let a_p = ab(prev);
         let x0: Vec<f64> = x.iter().zip(&eps).map(|(xt, e)| (xt - (1.0 - a_t).sqrt() * e) / a_t.sqrt()).collect();
         match sampler {

@@ -11,6 +11,8 @@
 
 pub mod backend;
 pub mod basis;
+pub mod denoiser;
+pub mod sampler;
 pub mod skin;
 pub mod spmm;
 

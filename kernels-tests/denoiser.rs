@@ -1,0 +1,157 @@
+//! The WGSL denoiser forward (`src/gpu/denoiser.rs`: linear, layernorm, attention, embed
+//! kernels) against the f64 CPU reference `Layout::forward`, on the shipped model and on small
+//! random models that exercise the other paths (no shape tokens, the ε-skip, shapes that are no
+//! multiple of the 16-wide tiles). Tolerance: f32 against f64 through 4 blocks,
+//! `max |gpu − cpu| ≤ 2e-5 · max |cpu|` (measured on lavapipe: 2e-7 – 7e-7; printed by each test).
+
+use spectralflow::denoiser::model::{Config, Inputs, Layout};
+use spectralflow::denoiser::rng::Rng;
+use spectralflow::denoiser::Model;
+use spectralflow::gpu::denoiser::GpuDenoiser;
+
+use super::gpu;
+
+/// Random inputs for batch `b`: x and c0 standard normal, features ~N(0, 1), timesteps spread
+/// over the schedule, actions cycling through the vocabulary and its "no action" row.
+fn inputs(cfg: &Config, b: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<usize>, Vec<f64>, Vec<f64>) {
+    let mut r = Rng::new(seed);
+    let (k, t) = (cfg.k, cfg.frames);
+    let x: Vec<f64> = (0..b * t * k * 3).map(|_| r.gaussian()).collect();
+    let c0: Vec<f64> = (0..b * k * 3).map(|_| r.gaussian()).collect();
+    let ts: Vec<f64> = (0..b).map(|i| ((i * 997 + 13) % 1000) as f64).collect();
+    let act: Vec<usize> = (0..b).map(|i| i % (cfg.actions + 1)).collect();
+    let feat: Vec<f64> = if cfg.shape_feature { (0..b * k * cfg.feature_dim).map(|_| r.gaussian()).collect() } else { Vec::new() };
+    let skip: Vec<f64> = if cfg.eps_skip { (0..b).map(|i| 0.3 + 0.1 * i as f64).collect() } else { Vec::new() };
+    (x, c0, ts, act, feat, skip)
+}
+
+fn check(name: &str, layout: &Layout, params: &[f64], b: usize, seed: u64) {
+    let Some(g) = gpu() else { return };
+    let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, seed);
+    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+    let want = layout.forward(params, &inp).out;
+    let den = GpuDenoiser::new(g, layout, params).unwrap();
+    let got = den.forward(g, &inp).unwrap();
+    assert_eq!(got.len(), want.len());
+    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    eprintln!("{name}: batch {b}, max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂| = {scale:.3})", err / scale);
+    assert!(err <= 2e-5 * scale, "{name}: GPU forward off the CPU reference by {err:.3e} (max |ε̂| {scale:.3})");
+}
+
+#[test]
+fn shipped_denoiser_forward_matches_the_cpu_reference() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
+    let m = Model::load(&path).unwrap();
+    check("shipped model", &m.layout, &m.params, 3, 1);
+    check("shipped model", &m.layout, &m.params, 1, 2);
+}
+
+#[test]
+fn small_models_without_shape_tokens_and_with_the_skip_match() {
+    let base = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
+    for (name, cfg) in [
+        ("odd shapes", base.clone()),
+        ("no shape tokens", Config { shape_feature: false, ..base.clone() }),
+        ("eps skip", Config { eps_skip: true, ..base.clone() }),
+    ] {
+        let layout = Layout::new(&cfg);
+        // Larger than the initialization so every layer matters (init scales are tiny).
+        let params: Vec<f64> = {
+            let mut r = Rng::new(9);
+            layout.init(3).iter().map(|p| p + 0.2 * r.gaussian()).collect()
+        };
+        check(name, &layout, &params, 5, 4);
+    }
+}
+
+#[test]
+fn bad_inputs_are_errors_naming_the_op() {
+    let Some(g) = gpu() else { return };
+    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: false };
+    let layout = Layout::new(&cfg);
+    let params = layout.init(1);
+    let den = GpuDenoiser::new(g, &layout, &params).unwrap();
+    let (x, c0, ts, act, feat, _) = inputs(&cfg, 2, 3);
+    let short = &x[..x.len() - 1];
+    let e = den.forward(g, &Inputs { x: short, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &[] }).unwrap_err().to_string();
+    assert!(e.contains("denoiser"), "{e}");
+    let e = den.forward(g, &Inputs { x: &x, c0: &c0, t: &ts, action: &[0, 7], feature: &feat, skip: &[] }).unwrap_err().to_string();
+    assert!(e.contains("action index 7"), "{e}");
+    assert!(GpuDenoiser::new(g, &layout, &params[1..]).is_err());
+}
+
+/// The first `n` Gaussians of the GPU stream for `seed` (the `init` entry) against the CPU's
+/// `Rng::gaussian`.
+#[test]
+fn gpu_noise_is_the_cpu_stream() {
+    use spectralflow::denoiser::diffusion::Conditions;
+    use spectralflow::denoiser::{Sampler, Schedule};
+    let Some(g) = gpu() else { return };
+    // A sampler with zero steps of denoising is not possible; read the noise through a
+    // 1-step DDIM with η = 0 on a model whose output is 0 (all parameters 0): then
+    // x₀ = x_T / √ᾱ_t exactly, so x_T = x₀ · √ᾱ_t.
+    let cfg = Config { k: 4, frames: 6, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: false, eps_skip: false };
+    let layout = Layout::new(&cfg);
+    let zeros = vec![0.0; layout.len];
+    let den = GpuDenoiser::new(g, &layout, &zeros).unwrap();
+    let schedule = Schedule::linear(1000, 1e-4, 0.02);
+    let b = 7;
+    let cond = Conditions { c0: vec![0.0; b * 4 * 3], action: vec![0; b], feature: Vec::new() };
+    for seed in [0u64, 42, 0xdead_beef_cafe_f00d] {
+        let x0 = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, Sampler::Ddim { steps: 1, eta: 0.0 }, 1.0, seed, &mut |_| {}).unwrap();
+        let a = schedule.alpha_bar[0].sqrt();
+        let mut rng = Rng::new(seed);
+        let worst = x0.iter().map(|&v| (v as f64 * a - rng.gaussian()).abs()).fold(0.0, f64::max);
+        assert!(worst < 2e-5, "seed {seed:#x}: GPU noise off the CPU stream by {worst:.2e}");
+    }
+}
+
+/// A whole 10-step DDIM sample (η = 1: noise every step) and a guided one, GPU against CPU.
+#[test]
+fn ddim_sample_matches_the_cpu_sampler() {
+    use spectralflow::denoiser::diffusion::{sample, Conditions};
+    use spectralflow::denoiser::Sampler;
+    let Some(g) = gpu() else { return };
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
+    let m = Model::load(&path).unwrap();
+    let cfg = m.layout.config.clone();
+    let b = 2;
+    let (_, c0, _, act, feat, _) = inputs(&cfg, b, 5);
+    let cond = Conditions { c0, action: act.iter().map(|a| a % cfg.actions).collect(), feature: feat };
+    let den = GpuDenoiser::new(g, &m.layout, &m.params).unwrap();
+    // Tolerances: η = 1 measured 1.2e-5 relative on lavapipe; the deterministic guided run
+    // extrapolates (x₀ drifts to ±17) and amplifies rounding, measured 9.5e-5.
+    for (sampler, guidance, tol) in [(Sampler::Ddim { steps: 10, eta: 1.0 }, 1.0, 1e-4), (Sampler::Ddim { steps: 10, eta: 0.0 }, 2.0, 3e-4)] {
+        let want = sample(&m.layout, &m.params, &m.schedule, &cond, sampler, guidance, &mut Rng::new(11), &mut |_| {});
+        let got = spectralflow::gpu::sampler::sample(g, &den, &m.schedule, &cond, sampler, guidance, 11, &mut |_| {}).unwrap();
+        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        eprintln!("{sampler:?}, guidance {guidance}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
+        assert!(err <= tol * scale, "{sampler:?} guidance {guidance}: off by {err:.2e} (max |x₀| {scale:.3})");
+    }
+}
+
+/// DDPM (all 1000 steps, noise at every step but the last) on a small random model.
+#[test]
+fn ddpm_sample_matches_the_cpu_sampler() {
+    use spectralflow::denoiser::diffusion::{sample, Conditions};
+    use spectralflow::denoiser::{Sampler, Schedule};
+    let Some(g) = gpu() else { return };
+    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: true };
+    let layout = Layout::new(&cfg);
+    let params: Vec<f64> = {
+        let mut r = Rng::new(2);
+        layout.init(5).iter().map(|p| p + 0.1 * r.gaussian()).collect()
+    };
+    let schedule = Schedule::linear(1000, 1e-4, 0.02);
+    let (_, c0, _, _, feat, _) = inputs(&cfg, 3, 8);
+    let cond = Conditions { c0, action: vec![0, 1, 2], feature: feat };
+    let den = GpuDenoiser::new(g, &layout, &params).unwrap();
+    let want = sample(&layout, &params, &schedule, &cond, Sampler::Ddpm, 1.5, &mut Rng::new(3), &mut |_| {});
+    let got = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, Sampler::Ddpm, 1.5, 3, &mut |_| {}).unwrap();
+    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    eprintln!("DDPM 1000 steps, guidance 1.5: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
+    assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
+}

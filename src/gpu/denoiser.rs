@@ -1,0 +1,319 @@
+//! The denoiser's forward pass in WGSL (`shaders/linear.wgsl`, `layernorm.wgsl`,
+//! `attention.wgsl`, `embed.wgsl`): the same computation as [`Layout::forward`] (the f64 CPU
+//! reference), in f32, recorded as one command buffer.
+//!
+//! The parameters are uploaded once into one storage buffer with the layout's own offsets
+//! ([`GpuDenoiser::new`]); a forward for batch `B` allocates its activations
+//! ([`Activations`], reusable across calls of the same batch) and records every dispatch into
+//! the caller's encoder ([`GpuDenoiser::record_forward`]), so a sampler can chain many steps
+//! with no readback. [`GpuDenoiser::forward`] is the convenience that uploads inputs, submits
+//! and reads `ε̂` back.
+//!
+//! Dispatch plan per block (n = B·T rows of d = k·coef_dim): LayerNorm → q, k, v linears →
+//! fused attention → output linear accumulated into the residual; the same for the
+//! cross-attention to the k shape tokens; LayerNorm → fc linear with GELU → proj linear
+//! accumulated. Before the blocks: the input assembly, the per-coefficient input projection,
+//! positional rows, the timestep embedding and its two linears (SiLU fused), the action rows,
+//! the per-sample add, the shape-token projection and its positional rows.
+
+use crate::denoiser::model::{Inputs, Layout, Lin, Norm};
+
+use super::{Gpu, GpuError};
+
+const LINEAR: &str = include_str!("../../shaders/linear.wgsl");
+const LAYERNORM: &str = include_str!("../../shaders/layernorm.wgsl");
+const ATTENTION: &str = include_str!("../../shaders/attention.wgsl");
+const EMBED: &str = include_str!("../../shaders/embed.wgsl");
+
+/// The model's parameters on the device, with its layout.
+pub struct GpuDenoiser {
+    pub layout: Layout,
+    weights: wgpu::Buffer,
+}
+
+/// The activation buffers of one batch size.
+pub struct Activations {
+    pub batch: usize,
+    /// Inputs: `x` `[B, T, k, 3]`, `c0` `[B, k, 3]`, `t` `[B]`, `action` `[B]` (u32),
+    /// `feature` `[B, k, C]`, `skip` `[B]`.
+    pub x: wgpu::Buffer,
+    pub c0: wgpu::Buffer,
+    pub t: wgpu::Buffer,
+    pub action: wgpu::Buffer,
+    pub feature: wgpu::Buffer,
+    pub skip: wgpu::Buffer,
+    /// Output `ε̂` `[B, T, k, 3]`.
+    pub out: wgpu::Buffer,
+    xin: wgpu::Buffer,
+    h: wgpu::Buffer,
+    ln: wgpu::Buffer,
+    q: wgpu::Buffer,
+    k: wgpu::Buffer,
+    v: wgpu::Buffer,
+    att: wgpu::Buffer,
+    fc: wgpu::Buffer,
+    tsin: wgpu::Buffer,
+    t1: wgpu::Buffer,
+    cond: wgpu::Buffer,
+    feat: wgpu::Buffer,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct LinearParams {
+    n: u32,
+    i: u32,
+    o: u32,
+    flags: u32,
+    x_off: u32,
+    w_off: u32,
+    b_off: u32,
+    y_off: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params8([u32; 8]);
+
+/// A linear's epilogue.
+#[derive(Clone, Copy)]
+enum Act {
+    None = 0,
+    Gelu = 1,
+    Silu = 2,
+}
+
+const BIAS: u32 = 1;
+const ACCUMULATE: u32 = 8;
+
+impl GpuDenoiser {
+    /// Uploads `params` (the flat layout of `layout`) as f32.
+    pub fn new(gpu: &Gpu, layout: &Layout, params: &[f64]) -> Result<GpuDenoiser, GpuError> {
+        if params.len() != layout.len {
+            return Err(GpuError::Shape { op: "denoiser", detail: format!("{} parameters for a layout of {}", params.len(), layout.len) });
+        }
+        let c = &layout.config;
+        if c.frames > 64 || c.k > 64 {
+            return Err(GpuError::Shape { op: "attention", detail: format!("T = {} and k = {}: the attention kernel takes at most 64 keys", c.frames, c.k) });
+        }
+        let w: Vec<f32> = params.iter().map(|&x| x as f32).collect();
+        // Compile every pipeline now, so a broken kernel fails here with its name.
+        for (name, src, entry) in PIPELINES {
+            gpu.pipeline_entry(name, src, entry)?;
+        }
+        Ok(GpuDenoiser { layout: layout.clone(), weights: gpu.upload("denoiser.weights", &w) })
+    }
+
+    /// Activation buffers for batch `b`.
+    pub fn activations(&self, gpu: &Gpu, b: usize) -> Activations {
+        let c = &self.layout.config;
+        let (k, t, d) = (c.k, c.frames, c.width());
+        let n = b * t;
+        let f = |label: &str, len: usize| gpu.zeros_f32(label, len);
+        Activations {
+            batch: b,
+            x: f("den.x", n * k * 3),
+            c0: f("den.c0", b * k * 3),
+            t: f("den.t", b),
+            action: f("den.action", b),
+            feature: f("den.feature", b * k * c.feature_dim.max(1)),
+            skip: f("den.skip", b),
+            out: f("den.out", n * k * 3),
+            xin: f("den.xin", n * k * 6),
+            h: f("den.h", n * d),
+            ln: f("den.ln", n * d),
+            q: f("den.q", n * d),
+            k: f("den.k", n.max(b * k) * d),
+            v: f("den.v", n.max(b * k) * d),
+            att: f("den.att", n * d),
+            fc: f("den.fc", n * c.mlp_ratio * d),
+            tsin: f("den.tsin", b * d),
+            t1: f("den.t1", b * d),
+            cond: f("den.cond", b * d),
+            feat: f("den.feat", b * k * d),
+        }
+    }
+
+    /// Writes the inputs of one forward into `a` (f32; actions as u32).
+    pub fn write_inputs(&self, gpu: &Gpu, a: &Activations, inp: &Inputs<'_>) -> Result<(), GpuError> {
+        let c = &self.layout.config;
+        let (k, t, b) = (c.k, c.frames, a.batch);
+        let bad = |d: String| Err(GpuError::Shape { op: "denoiser", detail: d });
+        if inp.x.len() != b * t * k * 3 || inp.c0.len() != b * k * 3 || inp.t.len() != b || inp.action.len() != b {
+            return bad(format!("batch {b}: x {}, c0 {}, t {}, action {} (expected {}, {}, {b}, {b})", inp.x.len(), inp.c0.len(), inp.t.len(), inp.action.len(), b * t * k * 3, b * k * 3));
+        }
+        if self.layout.feature.is_some() && inp.feature.len() != b * k * c.feature_dim {
+            return bad(format!("feature has {} values, expected B·k·C = {}", inp.feature.len(), b * k * c.feature_dim));
+        }
+        if !inp.skip.is_empty() && inp.skip.len() != b {
+            return bad(format!("skip has {} values, expected {b}", inp.skip.len()));
+        }
+        if let Some(&ac) = inp.action.iter().find(|&&x| x > c.actions) {
+            return bad(format!("action index {ac} > {} (the \"no action\" row)", c.actions));
+        }
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        gpu.queue.write_buffer(&a.x, 0, bytemuck::cast_slice(&f32s(inp.x)));
+        gpu.queue.write_buffer(&a.c0, 0, bytemuck::cast_slice(&f32s(inp.c0)));
+        gpu.queue.write_buffer(&a.t, 0, bytemuck::cast_slice(&f32s(inp.t)));
+        let acts: Vec<u32> = inp.action.iter().map(|&x| x as u32).collect();
+        gpu.queue.write_buffer(&a.action, 0, bytemuck::cast_slice(&acts));
+        if self.layout.feature.is_some() {
+            gpu.queue.write_buffer(&a.feature, 0, bytemuck::cast_slice(&f32s(inp.feature)));
+        }
+        if !inp.skip.is_empty() {
+            gpu.queue.write_buffer(&a.skip, 0, bytemuck::cast_slice(&f32s(inp.skip)));
+        }
+        Ok(())
+    }
+
+    /// Records one forward pass over the inputs in `a` into `enc`; `ε̂` lands in `a.out`.
+    /// `skip`: whether `a.skip` holds the ε-skip coefficients to add.
+    pub fn record_forward(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, a: &Activations, skip: bool) -> Result<(), GpuError> {
+        let l = &self.layout;
+        let c = &l.config;
+        let (k, t, d, b) = (c.k, c.frames, c.width(), a.batch);
+        let (heads, hd) = (c.heads, d / c.heads);
+        let n = b * t;
+        let w = &self.weights;
+        // Input: [x_t | Ĉ_0] per coefficient, projected 6 → coef_dim, rows of d per frame.
+        self.embed(gpu, enc, "assemble", [(n * k * 6) as u32, k as u32, t as u32, 1, 0, 0], &a.x, &a.c0, &a.action, &a.xin)?;
+        self.linear(gpu, enc, &l.input, n * k, &a.xin, &a.h, Act::None, false)?;
+        self.embed(gpu, enc, "add_rows", [(n * d) as u32, d as u32, 1, t as u32, l.pos as u32, 0], w, &a.t, &a.action, &a.h)?;
+        // Conditioning vector per sample: MLP(sinusoid(t)) + action row.
+        self.embed(gpu, enc, "timestep", [(b * d) as u32, d as u32, 1, 1, 0, 0], w, &a.t, &a.action, &a.tsin)?;
+        self.linear(gpu, enc, &l.time1, b, &a.tsin, &a.t1, Act::Silu, false)?;
+        self.linear(gpu, enc, &l.time2, b, &a.t1, &a.cond, Act::None, false)?;
+        self.embed(gpu, enc, "add_action", [(b * d) as u32, d as u32, 1, 1, l.action as u32, 0], w, &a.t, &a.action, &a.cond)?;
+        self.embed(gpu, enc, "add_rows", [(n * d) as u32, d as u32, t as u32, b as u32, 0, 0], &a.cond, &a.t, &a.action, &a.h)?;
+        // Shape tokens.
+        if let Some((lin, fpos)) = &l.feature {
+            self.linear(gpu, enc, lin, b * k, &a.feature, &a.feat, Act::None, false)?;
+            self.embed(gpu, enc, "add_rows", [(b * k * d) as u32, d as u32, 1, k as u32, *fpos as u32, 0], w, &a.t, &a.action, &a.feat)?;
+        }
+        for blk in &l.blocks {
+            self.layernorm(gpu, enc, &blk.ln1, n, d, &a.h, &a.ln)?;
+            self.linear(gpu, enc, &blk.q, n, &a.ln, &a.q, Act::None, false)?;
+            self.linear(gpu, enc, &blk.k, n, &a.ln, &a.k, Act::None, false)?;
+            self.linear(gpu, enc, &blk.v, n, &a.ln, &a.v, Act::None, false)?;
+            self.attention(gpu, enc, b, t, t, heads, hd, a)?;
+            self.linear(gpu, enc, &blk.o, n, &a.att, &a.h, Act::None, true)?;
+            if let Some(cr) = &blk.cross {
+                self.layernorm(gpu, enc, &cr.ln, n, d, &a.h, &a.ln)?;
+                self.linear(gpu, enc, &cr.q, n, &a.ln, &a.q, Act::None, false)?;
+                self.linear(gpu, enc, &cr.k, b * k, &a.feat, &a.k, Act::None, false)?;
+                self.linear(gpu, enc, &cr.v, b * k, &a.feat, &a.v, Act::None, false)?;
+                self.attention(gpu, enc, b, t, k, heads, hd, a)?;
+                self.linear(gpu, enc, &cr.o, n, &a.att, &a.h, Act::None, true)?;
+            }
+            self.layernorm(gpu, enc, &blk.ln3, n, d, &a.h, &a.ln)?;
+            self.linear(gpu, enc, &blk.fc, n, &a.ln, &a.fc, Act::Gelu, false)?;
+            self.linear(gpu, enc, &blk.proj, n, &a.fc, &a.h, Act::None, true)?;
+        }
+        self.layernorm(gpu, enc, &l.lnf, n, d, &a.h, &a.ln)?;
+        self.linear(gpu, enc, &l.output, n, &a.ln, &a.out, Act::None, false)?;
+        if skip {
+            self.embed(gpu, enc, "skip", [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
+        }
+        Ok(())
+    }
+
+    /// One forward: uploads the inputs, runs, reads `ε̂` back (`[B, T, k, 3]`, f32).
+    pub fn forward(&self, gpu: &Gpu, inp: &Inputs<'_>) -> Result<Vec<f32>, GpuError> {
+        let a = self.activations(gpu, inp.t.len());
+        self.write_inputs(gpu, &a, inp)?;
+        let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("denoiser") });
+        self.record_forward(gpu, &mut enc, &a, !inp.skip.is_empty())?;
+        gpu.queue.submit([enc.finish()]);
+        let c = &self.layout.config;
+        gpu.read_f32("denoiser.out", &a.out, a.batch * c.frames * c.k * 3)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn linear(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, lin: &Lin, n: usize, x: &wgpu::Buffer, y: &wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
+        let pipe = gpu.pipeline_entry("linear", LINEAR, "main")?;
+        let flags = BIAS | ((act as u32) << 1) | if accumulate { ACCUMULATE } else { 0 };
+        let p = LinearParams { n: n as u32, i: lin.i as u32, o: lin.o as u32, flags, x_off: 0, w_off: lin.off as u32, b_off: (lin.off + lin.i * lin.o) as u32, y_off: 0 };
+        let u = gpu.upload_uniform("linear.params", &p);
+        let groups = (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32);
+        if groups.1 > 65_535 {
+            return Err(GpuError::Shape { op: "linear", detail: format!("{n} rows: at most 1,048,560 per dispatch") });
+        }
+        let bind = bind(gpu, &pipe, "linear", &[&u, &self.weights, x, y]);
+        dispatch_xy(enc, "linear", &pipe, &bind, groups);
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn layernorm(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, norm: &Norm, n: usize, c: usize, x: &wgpu::Buffer, y: &wgpu::Buffer) -> Result<(), GpuError> {
+        let pipe = gpu.pipeline_entry("layernorm", LAYERNORM, "main")?;
+        let mut row0 = 0;
+        while row0 < n {
+            let rows = (n - row0).min(65_535);
+            let u = gpu.upload_uniform("layernorm.params", &Params8([n as u32, c as u32, norm.off as u32, (norm.off + norm.c) as u32, row0 as u32, 0, 0, 0]));
+            let bind = bind(gpu, &pipe, "layernorm", &[&u, &self.weights, x, y]);
+            dispatch_xy(enc, "layernorm", &pipe, &bind, (rows as u32, 1));
+            row0 += rows;
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn attention(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, b: usize, tq: usize, tk: usize, heads: usize, hd: usize, a: &Activations) -> Result<(), GpuError> {
+        let pipe = gpu.pipeline_entry("attention", ATTENTION, "main")?;
+        let rows = b * heads * tq;
+        let groups = rows.div_ceil(64);
+        if groups > 65_535 || tk > 64 {
+            return Err(GpuError::Shape { op: "attention", detail: format!("{rows} query rows (at most 4,194,240) and {tk} keys (at most 64)") });
+        }
+        let u = gpu.upload_uniform("attention.params", &Params8([b as u32, tq as u32, tk as u32, heads as u32, hd as u32, 0, 0, 0]));
+        let bind = bind(gpu, &pipe, "attention", &[&u, &a.q, &a.k, &a.v, &a.att]);
+        dispatch_xy(enc, "attention", &pipe, &bind, (groups as u32, 1));
+        Ok(())
+    }
+
+    /// An `embed.wgsl` entry over `fields[0]` outputs: `[total, d, div, modulo, src_off, per]`.
+    #[allow(clippy::too_many_arguments)]
+    fn embed(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, entry: &'static str, fields: [u32; 6], src: &wgpu::Buffer, aux: &wgpu::Buffer, idx: &wgpu::Buffer, y: &wgpu::Buffer) -> Result<(), GpuError> {
+        let pipe = gpu.pipeline_entry("embed", EMBED, entry)?;
+        let (gx, gy) = super::grid(fields[0].div_ceil(64));
+        let u = gpu.upload_uniform("embed.params", &Params8([fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0]));
+        // Auto layouts keep only the bindings an entry point uses.
+        let used: &[(u32, &wgpu::Buffer)] = match entry {
+            "assemble" | "skip" => &[(0, &u), (1, src), (2, aux), (4, y)],
+            "timestep" => &[(0, &u), (2, aux), (4, y)],
+            "add_rows" => &[(0, &u), (1, src), (4, y)],
+            _ => &[(0, &u), (1, src), (3, idx), (4, y)],
+        };
+        let bind = bind_at(gpu, &pipe, entry, used);
+        dispatch_xy(enc, entry, &pipe, &bind, (gx, gy));
+        Ok(())
+    }
+}
+
+const PIPELINES: [(&str, &str, &str); 8] = [
+    ("linear", LINEAR, "main"),
+    ("layernorm", LAYERNORM, "main"),
+    ("attention", ATTENTION, "main"),
+    ("embed", EMBED, "assemble"),
+    ("embed", EMBED, "timestep"),
+    ("embed", EMBED, "add_rows"),
+    ("embed", EMBED, "add_action"),
+    ("embed", EMBED, "skip"),
+];
+
+fn bind(gpu: &Gpu, pipe: &wgpu::ComputePipeline, label: &str, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+    let at: Vec<(u32, &wgpu::Buffer)> = buffers.iter().enumerate().map(|(i, b)| (i as u32, *b)).collect();
+    bind_at(gpu, pipe, label, &at)
+}
+
+fn bind_at(gpu: &Gpu, pipe: &wgpu::ComputePipeline, label: &str, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
+    let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|(i, b)| wgpu::BindGroupEntry { binding: *i, resource: b.as_entire_binding() }).collect();
+    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout: &pipe.get_bind_group_layout(0), entries: &entries })
+}
+
+fn dispatch_xy(enc: &mut wgpu::CommandEncoder, label: &str, pipe: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups: (u32, u32)) {
+    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
+    pass.set_pipeline(pipe);
+    pass.set_bind_group(0, bind, &[]);
+    pass.dispatch_workgroups(groups.0, groups.1, 1);
+}
