@@ -515,3 +515,30 @@ fn a_textured_gltf_keeps_its_material_and_image() {
         }
     }
 }
+
+#[test]
+fn gpu_and_cpu_sampling_of_one_seed_animate_alike() {
+    // The whole pipeline with the sampler on the wgpu adapter (`--gpu`, lavapipe in CI) and on
+    // the CPU reference (`--cpu`): the same seed draws the same noise, so the frames agree to
+    // f32 rounding carried through 5 DDIM steps and the deformation graph.
+    if std::env::var("CI").is_err() && spectralflow::gpu::Gpu::new().is_err() {
+        eprintln!("skipping: no wgpu adapter");
+        return;
+    }
+    let dir = common::temp_dir("animate-gpu-cpu");
+    let mut frames = Vec::new();
+    for dev in ["--gpu", "--cpu"] {
+        let objs = dir.join(&dev[2..]);
+        let out = bin().args(["animate", "--action", "run", "--frames", "4", "--steps", "5", "--seed", "3", dev, "--json", "--out"]).arg(dir.join(format!("{}.glb", &dev[2..]))).arg("--obj-dir").arg(&objs).output().unwrap();
+        assert!(out.status.success(), "{dev}: {}", String::from_utf8_lossy(&out.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(r["sampler_device"] == "cpu", dev == "--cpu", "{r}");
+        frames.push((0..4).map(|f| load_raw(&objs.join(format!("run_{f:04}.obj"))).unwrap().positions).collect::<Vec<_>>());
+    }
+    let rest = load_raw(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/template-quadruped.obj"))).unwrap().positions;
+    for f in 0..4 {
+        let motion = max_diff(&frames[1][f], &rest);
+        let d = max_diff(&frames[0][f], &frames[1][f]);
+        assert!(d <= 1e-3 * motion.max(1e-3), "frame {f}: GPU and CPU runs differ by {d:.2e} (motion {motion:.3})");
+    }
+}

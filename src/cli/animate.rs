@@ -83,9 +83,14 @@ pub struct AnimateArgs {
     /// Render a preview: an animated GIF (`.gif`) or PNG frames (`.png`: `<stem>_0000.png`, …).
     #[arg(long)]
     pub preview: Option<PathBuf>,
-    /// Skin on the CPU reference even when a GPU adapter exists.
-    #[arg(long)]
+    /// Sample, decode and skin on the CPU reference even when a GPU adapter exists (the
+    /// preview still needs an adapter).
+    #[arg(long, conflicts_with = "gpu")]
     pub cpu: bool,
+    /// Sample on the wgpu adapter even when it is a software one (by default the denoiser
+    /// runs on a hardware GPU or on the CPU; decode and skinning use any adapter).
+    #[arg(long)]
+    pub gpu: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -138,7 +143,8 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         SamplerArg::Ddim => Sampler::Ddim { steps: a.steps, eta: a.eta },
         SamplerArg::Ddpm => Sampler::Ddpm,
     };
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, 1, a.seed, &progress)?;
+    let device = super::sample::sampling_device(a.cpu, a.gpu, a.json)?;
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, 1, a.seed, device.as_ref(), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -220,6 +226,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "alignment": if cached { "stored" } else { "computed" },
         "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
         "backend": carried.backend,
+        "sampler_device": device.as_ref().map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()),
         "peak_rss_mib": crate::util::alloc::peak_rss_mib(),
         "seconds": {"load": seconds_load, "basis": prep.seconds_basis, "align": prep.seconds_align, "sample": seconds_sample, "graph": seconds_graph, "export": seconds_export, "preview": seconds_preview, "total": total.elapsed().as_secs_f64()},
     });

@@ -71,6 +71,13 @@ pub struct SampleArgs {
     pub features: Option<String>,
     #[arg(long)]
     pub out: PathBuf,
+    /// Sample with the CPU reference even on a GPU.
+    #[arg(long, conflicts_with = "gpu")]
+    pub cpu: bool,
+    /// Sample on the wgpu adapter even when it is a software one (lavapipe: about 30× slower
+    /// than the CPU reference here).
+    #[arg(long)]
+    pub gpu: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -99,7 +106,8 @@ pub fn run(a: &SampleArgs) -> Result<(), CliError> {
     };
     let n = a.samples;
     let ts = Instant::now();
-    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, &progress)?;
+    let device = sampling_device(a.cpu, a.gpu, a.json)?;
+    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.as_ref(), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -186,9 +194,10 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
 }
 
 /// Draws `samples` motions of `frames` frames for a prepared mesh: returns `Ĉ_0` (`[k·3]`) and
-/// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`).
+/// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`). With `gpu`, the whole loop runs there
+/// (`gpu::sampler`, the same noise stream for the same seed); otherwise the CPU reference.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
+pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, gpu: Option<&crate::gpu::Gpu>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
     let cfg = model.config();
     let k = cfg.k;
     let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
@@ -200,9 +209,18 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     let mut fnorm = feature.clone();
     model.norm.norm_feature(&mut fnorm);
     let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
-    progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance})"));
-    let mut rng = Rng::new(seed);
-    let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f));
+    let mut x = match gpu {
+        Some(g) => {
+            progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}) on {}", g.adapter));
+            let den = crate::gpu::denoiser::GpuDenoiser::new(g, &model.layout, &model.params)?;
+            crate::gpu::sampler::sample(g, &den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| progress.fraction(f))?.into_iter().map(|v| v as f64).collect()
+        }
+        None => {
+            progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance})"));
+            let mut rng = Rng::new(seed);
+            sample(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f))
+        }
+    };
     model.norm.denorm_delta(&mut x);
     // Keep the first `frames` frames of each sample.
     let per = cfg.frames * k * 3;
@@ -211,4 +229,35 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
         return Err(CliError::Usage("the sampler produced non-finite values (a broken model file?)".into()));
     }
     Ok((c0, delta))
+}
+
+/// Where the sampler runs: `--cpu` → the CPU; `--gpu` → the wgpu adapter (an error without
+/// one); by default a hardware adapter if there is one, else the CPU (a software adapter such
+/// as lavapipe is correct but slower than the CPU reference). Says which on stderr unless
+/// `quiet`.
+pub(crate) fn sampling_device(cpu: bool, gpu: bool, quiet: bool) -> Result<Option<crate::gpu::Gpu>, CliError> {
+    let say = |m: String| {
+        if !quiet {
+            eprintln!("{m}");
+        }
+    };
+    if cpu {
+        say("sampler: CPU (--cpu)".into());
+        return Ok(None);
+    }
+    match crate::gpu::Gpu::new() {
+        Ok(g) if gpu || !g.software => {
+            say(format!("sampler: GPU, {}", g.adapter));
+            Ok(Some(g))
+        }
+        Ok(g) => {
+            say(format!("sampler: CPU ({} is a software adapter; --gpu to use it)", g.adapter));
+            Ok(None)
+        }
+        Err(e) if gpu => Err(e.into()),
+        Err(_) => {
+            say("sampler: CPU (no wgpu adapter)".into());
+            Ok(None)
+        }
+    }
 }

@@ -40,6 +40,9 @@ pub struct Gpu {
     pub queue: wgpu::Queue,
     /// Name and backend of the adapter (e.g. "llvmpipe (LLVM 15.0.6, 256 bits)" on Vulkan).
     pub adapter: String,
+    /// A software rasterizer on the CPU (lavapipe, WARP): correct, but slower than the CPU
+    /// reference for the denoiser, which then stays on the CPU unless asked (`--gpu`).
+    pub software: bool,
     pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
 }
 
@@ -83,13 +86,13 @@ impl Gpu {
             ..Default::default()
         }))
         .map_err(|e| GpuError::Device { adapter: name.clone(), reason: e.to_string() })?;
-        Ok(Gpu { device, queue, adapter: name, pipelines: Mutex::new(HashMap::new()) })
+        Ok(Gpu { device, queue, adapter: name, software: info.device_type == wgpu::DeviceType::Cpu, pipelines: Mutex::new(HashMap::new()) })
     }
 
     /// Borrows a host's device and queue (created with at least [`Gpu::required_features`]
     /// and [`Gpu::required_limits`]).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
-        Gpu { device, queue, adapter: "host device".into(), pipelines: Mutex::new(HashMap::new()) }
+        Gpu { device, queue, adapter: "host device".into(), software: false, pipelines: Mutex::new(HashMap::new()) }
     }
 
     /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
