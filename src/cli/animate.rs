@@ -15,11 +15,10 @@ use serde_json::json;
 
 use super::align::descriptor_from_arg;
 use super::progress::Progress;
-use super::sample::{generate, prepare_for_model, SamplerArg};
+use super::sample::{generate, prepare_for_model, SamplingArgs};
 use super::CliError;
 use crate::align::cache::CachedAlignment;
 use crate::animate::{carry, decode_lowfreq, DeformationGraph, GraphOptions, Influences};
-use crate::denoiser::{Model, Sampler};
 use crate::export::glb::{quaternion, write_morph, write_skinned, Scene, Skeleton};
 use crate::export::topology::ExportTopology;
 use crate::export::write_obj_sequence;
@@ -37,34 +36,11 @@ pub struct AnimateArgs {
     /// The static mesh to animate (OBJ, OFF, PLY, glTF/GLB, gzip'd text formats); default: the
     /// demo template in assets/.
     pub mesh: Option<PathBuf>,
-    /// Action label (one of the model's vocabulary).
-    #[arg(long)]
-    pub action: String,
-    /// Frames (at most the model's T).
-    #[arg(long)]
-    pub frames: Option<usize>,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// DDIM steps.
-    #[arg(long, default_value_t = 50)]
-    pub steps: usize,
-    /// The sampler: DDIM (`--steps`, `--eta`) or DDPM (all of the schedule's steps).
-    #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
-    pub sampler: SamplerArg,
-    /// DDIM η (1: the default, see `sample`).
-    #[arg(long, default_value_t = 1.0)]
-    pub eta: f64,
-    /// Classifier-free guidance scale.
-    #[arg(long, default_value_t = 1.0)]
-    pub guidance: f64,
-    #[arg(long, default_value = "assets/denoiser.safetensors")]
-    pub model: PathBuf,
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
     /// Playback rate of the clip (the training data's rate).
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
-    /// Descriptors for the alignment (as `align`) when the mesh has no stored alignment.
-    #[arg(long)]
-    pub features: Option<String>,
     /// Stored alignments to use for the mesh they were made for.
     #[arg(long, default_value = "assets/template-alignment.safetensors")]
     pub alignment: PathBuf,
@@ -83,46 +59,34 @@ pub struct AnimateArgs {
     /// Render a preview: an animated GIF (`.gif`) or PNG frames (`.png`: `<stem>_0000.png`, …).
     #[arg(long)]
     pub preview: Option<PathBuf>,
-    /// Sample, decode and skin on the CPU reference even when a GPU adapter exists (the
-    /// preview still needs an adapter).
-    #[arg(long, conflicts_with = "gpu")]
-    pub cpu: bool,
-    /// Sample on the wgpu adapter even when it is a software one (by default the denoiser
-    /// runs on a hardware GPU or on the CPU; decode and skinning use any adapter).
-    #[arg(long)]
-    pub gpu: bool,
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let total = Instant::now();
+    let sa = &a.sampling;
     let progress = Progress::new(a.json);
     let mesh_path = a.mesh.clone().unwrap_or_else(|| PathBuf::from("assets/template-quadruped.obj"));
     if a.out.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("glb")) != Some(true) {
         return Err(CliError::Usage(format!("--out {}: the output must be a .glb file", a.out.display())));
     }
     let skinned_path = a.skinned.clone().unwrap_or_else(|| a.out.with_file_name(format!("{}-skinned.glb", a.out.file_stem().unwrap_or_default().to_string_lossy())));
-    if !(a.fps > 0.0 && a.fps.is_finite()) || a.steps == 0 || !a.guidance.is_finite() || !(a.eta >= 0.0) {
-        return Err(CliError::Usage("--fps must be positive, --steps ≥ 1, --guidance finite, --eta ≥ 0".into()));
+    if !(a.fps > 0.0 && a.fps.is_finite()) {
+        return Err(CliError::Usage(format!("--fps {}: must be positive", a.fps)));
     }
+
+    // Load (the model first: a bad action or frame count fails before any file is written).
+    let t = Instant::now();
+    progress.stage(&format!("loading {}", sa.model.display()));
+    let (model, action, frames) = sa.load()?;
+    let cfg = model.config().clone();
 
     // Output folders are made as needed (the files themselves are written atomically).
     for p in [Some(&a.out), Some(&skinned_path), a.preview.as_ref()].into_iter().flatten() {
         if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).map_err(|source| CliError::Write { path: d.to_path_buf(), source })?;
         }
-    }
-
-    // Load.
-    let t = Instant::now();
-    progress.stage(&format!("loading {}", a.model.display()));
-    let model = Model::load(&a.model).map_err(|e| CliError::Usage(e.to_string()))?;
-    let cfg = model.config().clone();
-    let action = model.action_index(&a.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", a.action, a.model.display(), model.labels.join(", "))))?;
-    let frames = a.frames.unwrap_or(cfg.frames);
-    if frames == 0 || frames > cfg.frames {
-        return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
     }
     progress.stage(&format!("loading {}", mesh_path.display()));
     let (raw, mesh) = Mesh::load(&mesh_path, &WeldOptions::default())?;
@@ -132,19 +96,16 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // Basis and alignment (the network only when no stored alignment fits this mesh).
     let fp = crate::data::dataset::fingerprint(&mesh);
     let cached = cache.as_ref().is_some_and(|c| c.fingerprint == fp);
-    let descriptor = if cached { None } else { Some(descriptor_from_arg(a.features.as_deref())?) };
+    let descriptor = if cached { None } else { Some(descriptor_from_arg(sa.features.as_deref())?) };
     progress.stage(&format!("basis of {} ({} vertices)", mesh_path.display(), mesh.vertex_count()));
-    let prep = prepare_for_model(&model, &a.model, &mesh_path, &mesh, descriptor.as_ref(), cache.as_ref(), &progress)?;
+    let prep = prepare_for_model(&model, &sa.model, &mesh_path, &mesh, descriptor.as_ref(), cache.as_ref(), &progress)?;
     let al = &prep.alignment;
 
     // Sampling.
     let t = Instant::now();
-    let sampler = match a.sampler {
-        SamplerArg::Ddim => Sampler::Ddim { steps: a.steps, eta: a.eta },
-        SamplerArg::Ddpm => Sampler::Ddpm,
-    };
-    let device = super::sample::sampling_device(a.cpu, a.gpu, a.json)?;
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, 1, a.seed, device.as_ref(), &progress)?;
+    let sampler = sa.sampler();
+    let device = super::sample::sampling_device(sa.cpu, sa.gpu, a.json)?;
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, device.as_ref(), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -152,7 +113,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // Decode, graph, skinning.
     let t = Instant::now();
     progress.stage("deformation graph");
-    let backend = Backend::choose(if a.cpu { Preference::Cpu } else { Preference::Auto }, a.json)?;
+    let backend = Backend::choose(if sa.cpu { Preference::Cpu } else { Preference::Auto }, a.json)?;
     let (low_rest, low) = decode_lowfreq(&backend, al.aligned.as_ref(), &al.orientation, prep.c_star.as_ref(), &coeffs)?;
     let graph = DeformationGraph::build(&mesh.vertices, &prep.ops.laplacian, &GraphOptions { nodes: a.nodes, ..Default::default() }).map_err(|e| CliError::Usage(format!("{}: {e}", mesh_path.display())))?;
     // Skin the file's own vertices (normalized), each with its welded vertex's nodes.
@@ -174,8 +135,8 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let confidence = al.descriptor_similarity;
     let low_confidence = al.condition_number > HIGH_CONDITION;
     let extras = json!({
-        "action": model.labels[action], "seed": a.seed, "steps": a.steps, "guidance": a.guidance, "eta": a.eta,
-        "model": a.model.display().to_string(), "source": mesh_path.display().to_string(),
+        "action": model.labels[action], "seed": sa.seed, "sampler": format!("{sampler:?}"), "guidance": sa.guidance,
+        "model": sa.model.display().to_string(), "source": mesh_path.display().to_string(),
         "descriptor_similarity": confidence, "condition_number": al.condition_number,
     });
     let scene = Scene { topology: &top, rest: &rest32, name: &model.labels[action], fps: a.fps, extras };

@@ -34,14 +34,12 @@ pub enum SamplerArg {
     Ddpm,
 }
 
+/// What `sample` and `animate` share: the model, the action and how to sample.
 #[derive(clap::Args, Debug)]
-pub struct SampleArgs {
+pub struct SamplingArgs {
     /// Trained denoiser (`spectralflow train`; default model: assets/denoiser.safetensors).
     #[arg(long, default_value = "assets/denoiser.safetensors")]
     pub model: PathBuf,
-    /// The static mesh to animate.
-    #[arg(long)]
-    pub mesh: PathBuf,
     /// Action label (one of the model's vocabulary).
     #[arg(long)]
     pub action: String,
@@ -61,52 +59,79 @@ pub struct SampleArgs {
     /// species 2 raised the vertex error from 0.17 to 0.23; 0: unconditional).
     #[arg(long, default_value_t = 1.0)]
     pub guidance: f64,
-    /// Samples to draw.
-    #[arg(long, default_value_t = 1)]
-    pub samples: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Descriptors for the alignment (as `align`; must be what the training data used).
     #[arg(long)]
     pub features: Option<String>,
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Sample with the CPU reference even on a GPU.
+    /// Run on the CPU reference even when a GPU adapter exists.
     #[arg(long, conflicts_with = "gpu")]
     pub cpu: bool,
     /// Sample on the wgpu adapter even when it is a software one (lavapipe: about 30× slower
-    /// than the CPU reference here).
+    /// than the CPU reference here); by default the sampler runs on a hardware GPU or the CPU.
     #[arg(long)]
     pub gpu: bool,
+}
+
+impl SamplingArgs {
+    /// Loads the model and checks the options against it: the model, the action's index and
+    /// the frame count.
+    pub(crate) fn load(&self) -> Result<(Model, usize, usize), CliError> {
+        let model = Model::load(&self.model).map_err(|e| CliError::Usage(e.to_string()))?;
+        let cfg = model.config();
+        let action = model.action_index(&self.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", self.action, self.model.display(), model.labels.join(", "))))?;
+        let frames = self.frames.unwrap_or(cfg.frames);
+        if frames == 0 || frames > cfg.frames {
+            return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
+        }
+        if !(self.guidance.is_finite() && self.eta.is_finite() && self.eta >= 0.0) || self.steps == 0 {
+            return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --steps ≥ 1".into()));
+        }
+        Ok((model, action, frames))
+    }
+
+    pub(crate) fn sampler(&self) -> Sampler {
+        match self.sampler {
+            SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
+            SamplerArg::Ddpm => Sampler::Ddpm,
+        }
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SampleArgs {
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
+    /// The static mesh to animate.
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// Samples to draw.
+    #[arg(long, default_value_t = 1)]
+    pub samples: usize,
+    #[arg(long)]
+    pub out: PathBuf,
     #[arg(long)]
     pub json: bool,
 }
 
-pub fn run(a: &SampleArgs) -> Result<(), CliError> {
+pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
-    let progress = Progress::new(a.json);
+    let a = &args.sampling;
+    let progress = Progress::new(args.json);
     progress.stage(&format!("loading {}", a.model.display()));
-    let model = Model::load(&a.model).map_err(|e| CliError::Usage(e.to_string()))?;
+    let (model, action, frames) = a.load()?;
     let cfg = model.config().clone();
-    let action = model.action_index(&a.action).ok_or_else(|| CliError::Usage(format!("{}: the model knows no action `{}` (it knows: {})", a.model.display(), a.action, model.labels.join(", "))))?;
-    let frames = a.frames.unwrap_or(cfg.frames);
-    if frames == 0 || frames > cfg.frames {
-        return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
-    }
-    if !(a.guidance.is_finite() && a.eta.is_finite() && a.eta >= 0.0) || a.samples == 0 || a.steps == 0 {
-        return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --samples and --steps ≥ 1".into()));
+    if args.samples == 0 {
+        return Err(CliError::Usage("--samples must be ≥ 1".into()));
     }
     let descriptor = descriptor_from_arg(a.features.as_deref())?;
-    progress.stage(&format!("preparing {}", a.mesh.display()));
-    let (_, mesh) = Mesh::load(&a.mesh, &WeldOptions::default())?;
-    let prep = prepare_for_model(&model, &a.model, &a.mesh, &mesh, Some(&descriptor), None, &progress)?;
-    let sampler = match a.sampler {
-        SamplerArg::Ddim => Sampler::Ddim { steps: a.steps, eta: a.eta },
-        SamplerArg::Ddpm => Sampler::Ddpm,
-    };
-    let n = a.samples;
+    progress.stage(&format!("preparing {}", args.mesh.display()));
+    let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
+    let prep = prepare_for_model(&model, &a.model, &args.mesh, &mesh, Some(&descriptor), None, &progress)?;
+    let sampler = a.sampler();
+    let n = args.samples;
     let ts = Instant::now();
-    let device = sampling_device(a.cpu, a.gpu, a.json)?;
+    let device = sampling_device(a.cpu, a.gpu, args.json)?;
     let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.as_ref(), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
@@ -121,7 +146,7 @@ pub fn run(a: &SampleArgs) -> Result<(), CliError> {
     let meta: HashMap<String, String> = [
         ("format", "spectralflow-motion-1".to_string()),
         ("model", a.model.display().to_string()),
-        ("mesh", a.mesh.display().to_string()),
+        ("mesh", args.mesh.display().to_string()),
         ("action", model.labels[action].clone()),
         ("sampler", format!("{sampler:?}")),
         ("guidance", a.guidance.to_string()),
@@ -133,20 +158,20 @@ pub fn run(a: &SampleArgs) -> Result<(), CliError> {
     .map(|(x, y)| (x.to_string(), y))
     .collect();
     let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Usage(e.to_string()))?;
-    crate::util::write::write_atomic(&a.out, |w| w.write_all(&out)).map_err(|source| CliError::Write { path: a.out.clone(), source })?;
+    crate::util::write::write_atomic(&args.out, |w| w.write_all(&out)).map_err(|source| CliError::Write { path: args.out.clone(), source })?;
     progress.finish();
     // Motion size: RMS of ΔĈ per frame, in the template's units (coefficients).
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
-        "out": a.out.display().to_string(), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
+        "out": args.out.display().to_string(), "sampler_device": device.as_ref().map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
         "sampler": format!("{sampler:?}"), "guidance": a.guidance, "seed": a.seed,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });
-    if a.json {
+    if args.json {
         println!("{report}");
     } else {
-        println!("{n} sample(s) of `{}`, {frames} frames × k {k}: ΔĈ rms {rms:.4}; sampling {seconds_sampling:.2} s, total {:.2} s → {}", model.labels[action], t0.elapsed().as_secs_f64(), a.out.display());
+        println!("{n} sample(s) of `{}`, {frames} frames × k {k}: ΔĈ rms {rms:.4}; sampling {seconds_sampling:.2} s, total {:.2} s → {}", model.labels[action], t0.elapsed().as_secs_f64(), args.out.display());
     }
     Ok(())
 }
