@@ -155,3 +155,44 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     eprintln!("DDPM 1000 steps, guidance 1.5: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
     assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
 }
+
+/// The f16-storage variant: its generated source validates, and its forward equals the CPU
+/// reference run on the same weights rounded to f16 (and stays near the f32 model).
+#[test]
+fn f16_weight_storage_matches_the_cpu_on_half_weights() {
+    let src = spectralflow::gpu::denoiser::linear_f16_source();
+    let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("linear f16 variant: {}", e.emit_to_string(src)));
+    // unpack2x16float is core WebGPU; naga names it a capability (its GLSL ES backend lacks it).
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::SHADER_FLOAT16_IN_FLOAT32).validate(&module).expect("linear f16 variant validates");
+    assert!(src.contains("unpack2x16float") && !src.contains("return weights[i];"));
+    let Some(g) = gpu() else { return };
+    use spectralflow::gpu::denoiser::WeightStorage;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
+    let m = Model::load(&path).unwrap();
+    let (x, c0, ts, act, feat, skip) = inputs(&m.layout.config, 2, 6);
+    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+    // The CPU on the f16-rounded matrices (the f16 variant keeps biases, norms and tables f32,
+    // and rounds every parameter it reads through W: round them all except those).
+    let mut half = m.params.clone();
+    let mut mats = vec![false; m.layout.len];
+    for (name, shape, off) in &m.layout.tensors {
+        if name.ends_with(".weight") && shape.len() == 2 {
+            mats[*off..off + shape[0] * shape[1]].iter_mut().for_each(|b| *b = true);
+        }
+    }
+    for (p, &is_mat) in half.iter_mut().zip(&mats) {
+        if is_mat {
+            *p = half::f16::from_f64(*p).to_f64();
+        }
+    }
+    let want = m.layout.forward(&half, &inp).out;
+    let full = m.layout.forward(&m.params, &inp).out;
+    let den = GpuDenoiser::with_storage(g, &m.layout, &m.params, WeightStorage::F16).unwrap();
+    let got = den.forward(g, &inp).unwrap();
+    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    let drift = full.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    eprintln!("f16 storage: max |gpu − cpu(f16 weights)| = {err:.2e} ({:.2e} of max |ε̂|); f16 vs f32 weights on the CPU: {drift:.2e}", err / scale);
+    assert!(err <= 2e-5 * scale, "f16 storage off the CPU on half weights by {err:.2e}");
+    assert!(drift <= 2e-2 * scale, "half weights move ε̂ by {drift:.2e}");
+}

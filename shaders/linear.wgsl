@@ -5,11 +5,17 @@
 // Epilogue, by `flags`: bit 0 adds the bias; bits 1–2 pick the activation (0 none, 1 GELU in
 // its tanh form, 2 SiLU); bit 3 accumulates into Y (residual branches) instead of overwriting.
 //
+// f16-storage variant (`gpu::denoiser::WeightStorage::F16`): the wrapper swaps `wload` for the
+// one in the WGSL comment block at the end of this file, reading W from binding 4 — every
+// parameter as IEEE half floats packed two to a u32 (unpack2x16float, core WGSL: no device
+// feature needed) — which halves the bytes of W read per call; the bias stays f32.
+//
 // Bindings (group 0):
 //   0  params   uniform  Params
 //   1  weights  storage  array<f32>  (read; every parameter of the model)
 //   2  x        storage  array<f32>  (read; n · i from x_off)
 //   3  y        storage  array<f32>  (read_write; n · o from y_off)
+//   4  wh       storage  array<u32>  (read; f16 variant only: the parameters as packed halves)
 //
 // Dispatch: 16 × 16 workgroups over (ceil(o / 16), ceil(n / 16)); each invocation computes one
 // output entry; the i dimension is walked in 16-wide tiles of X and W staged in workgroup memory.
@@ -29,6 +35,11 @@ struct Params {
 @group(0) @binding(1) var<storage, read> weights: array<f32>;
 @group(0) @binding(2) var<storage, read> x: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
+
+// W's entry i (the f32 path).
+fn wload(i: u32) -> f32 {
+    return weights[i];
+}
 
 var<workgroup> xs: array<array<f32, 16>, 16>;
 var<workgroup> ws: array<array<f32, 16>, 16>;
@@ -63,7 +74,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid:
         }
         let wi = t * 16u + lid.y;
         if (col < p.o && wi < p.i) {
-            ws[lid.y][lid.x] = weights[p.w_off + wi * p.o + col];
+            ws[lid.y][lid.x] = wload(p.w_off + wi * p.o + col);
         } else {
             ws[lid.y][lid.x] = 0.0;
         }
@@ -87,3 +98,13 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid:
         y[at] = acc;
     }
 }
+
+// The f16-storage variant's loader (the wrapper substitutes it, with its binding, for `wload`
+// above):
+// F16-BEGIN
+// @group(0) @binding(4) var<storage, read> wh: array<u32>;
+// fn wload(i: u32) -> f32 {
+//     let pair = unpack2x16float(wh[i >> 1u]);
+//     return select(pair.x, pair.y, (i & 1u) == 1u);
+// }
+// F16-END

@@ -4,14 +4,15 @@
 //! ms per step, samples/s, achieved GFLOP/s (napkin count: `Layout::forward_flops`, the
 //! linears and attention products) and the GPU/CPU ratio.
 //!
-//! `cargo run --release --bin bench-sampler -- [--model assets/denoiser.safetensors] [--steps 20] [--batches 1,16,64]`
+//! `cargo run --release --bin bench-sampler -- [--model assets/denoiser.safetensors] [--steps 20] [--batches 1,16,64] [--f16]`
+//! (`--f16`: the weight matrices stored as f16 on the GPU).
 
 use std::time::Instant;
 
 use spectralflow::denoiser::diffusion::{sample, Conditions};
 use spectralflow::denoiser::rng::Rng;
 use spectralflow::denoiser::{Model, Sampler};
-use spectralflow::gpu::denoiser::GpuDenoiser;
+use spectralflow::gpu::denoiser::{GpuDenoiser, WeightStorage};
 use spectralflow::gpu::Gpu;
 
 fn main() {
@@ -31,7 +32,9 @@ fn main() {
     let c = m.layout.config.clone();
     println!("model: {} parameters, k {} T {} width {}, {} layers; DDIM {steps} steps, η 1, guidance 1", m.layout.len, c.k, c.frames, c.width(), c.layers);
     println!("GPU adapter: {}; CPU: {} threads", gpu.adapter, rayon::current_num_threads());
-    let den = GpuDenoiser::new(&gpu, &m.layout, &m.params).unwrap();
+    let storage = if args.iter().any(|a| a == "--f16") { WeightStorage::F16 } else { WeightStorage::F32 };
+    println!("GPU weight storage: {storage:?}");
+    let den = GpuDenoiser::with_storage(&gpu, &m.layout, &m.params, storage).unwrap();
     let sampler = Sampler::Ddim { steps, eta: 1.0 };
     println!("| batch | GPU ms/step | GPU samples/s | GPU GFLOP/s | CPU ms/step | CPU samples/s | CPU GFLOP/s | GPU/CPU speed |");
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|");

@@ -105,7 +105,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let t = Instant::now();
     let sampler = sa.sampler();
     let device = super::sample::sampling_device(sa.cpu, sa.gpu, a.json)?;
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, device.as_ref(), &progress)?;
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, device.as_ref().map(|g| (g, sa.storage())), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();

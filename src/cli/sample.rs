@@ -71,6 +71,10 @@ pub struct SamplingArgs {
     /// than the CPU reference here); by default the sampler runs on a hardware GPU or the CPU.
     #[arg(long)]
     pub gpu: bool,
+    /// On the GPU, store the denoiser's weight matrices as f16 (half the bytes read per step;
+    /// arithmetic stays f32; exact for a model trained with `--f16`).
+    #[arg(long)]
+    pub f16_weights: bool,
 }
 
 impl SamplingArgs {
@@ -88,6 +92,14 @@ impl SamplingArgs {
             return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --steps ≥ 1".into()));
         }
         Ok((model, action, frames))
+    }
+
+    pub(crate) fn storage(&self) -> crate::gpu::denoiser::WeightStorage {
+        if self.f16_weights {
+            crate::gpu::denoiser::WeightStorage::F16
+        } else {
+            crate::gpu::denoiser::WeightStorage::F32
+        }
     }
 
     pub(crate) fn sampler(&self) -> Sampler {
@@ -132,7 +144,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let n = args.samples;
     let ts = Instant::now();
     let device = sampling_device(a.cpu, a.gpu, args.json)?;
-    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.as_ref(), &progress)?;
+    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.as_ref().map(|g| (g, a.storage())), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -222,7 +234,7 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
 /// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`). With `gpu`, the whole loop runs there
 /// (`gpu::sampler`, the same noise stream for the same seed); otherwise the CPU reference.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, gpu: Option<&crate::gpu::Gpu>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
+pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, gpu: Option<(&crate::gpu::Gpu, crate::gpu::denoiser::WeightStorage)>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
     let cfg = model.config();
     let k = cfg.k;
     let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
@@ -235,9 +247,9 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     model.norm.norm_feature(&mut fnorm);
     let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
     let mut x = match gpu {
-        Some(g) => {
+        Some((g, storage)) => {
             progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}) on {}", g.adapter));
-            let den = crate::gpu::denoiser::GpuDenoiser::new(g, &model.layout, &model.params)?;
+            let den = crate::gpu::denoiser::GpuDenoiser::with_storage(g, &model.layout, &model.params, storage)?;
             crate::gpu::sampler::sample(g, &den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| progress.fraction(f))?.into_iter().map(|v| v as f64).collect()
         }
         None => {

@@ -25,10 +25,45 @@ const LAYERNORM: &str = include_str!("../../shaders/layernorm.wgsl");
 const ATTENTION: &str = include_str!("../../shaders/attention.wgsl");
 const EMBED: &str = include_str!("../../shaders/embed.wgsl");
 
+/// How the linears' weight matrices are stored on the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightStorage {
+    /// f32, as the CPU reference computes (rounded from f64).
+    F32,
+    /// IEEE half floats packed two to a `u32`, unpacked in the kernel (`unpack2x16float`, core
+    /// WGSL: every device has it): half the bytes of the matrices read per step; arithmetic
+    /// stays f32. Exact for a model stored in f16 (`train --f16`).
+    F16,
+}
+
 /// The model's parameters on the device, with its layout.
 pub struct GpuDenoiser {
     pub layout: Layout,
+    pub storage: WeightStorage,
     weights: wgpu::Buffer,
+    /// The parameters as packed halves (F16 storage only).
+    half: Option<wgpu::Buffer>,
+}
+
+/// The f16-storage variant of `linear.wgsl`: its `wload` replaced by the one in the file's
+/// `F16-BEGIN … F16-END` comment block (built once).
+pub fn linear_f16_source() -> &'static str {
+    static SRC: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    SRC.get_or_init(build_linear_f16)
+}
+
+fn build_linear_f16() -> String {
+    let block: String = LINEAR
+        .lines()
+        .skip_while(|l| !l.contains("F16-BEGIN"))
+        .skip(1)
+        .take_while(|l| !l.contains("F16-END"))
+        .map(|l| l.strip_prefix("// ").unwrap_or(l.trim_start_matches("//")))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let f32_loader = "fn wload(i: u32) -> f32 {\n    return weights[i];\n}";
+    assert!(LINEAR.contains(f32_loader), "linear.wgsl: the f32 wload is where the f16 variant expects it");
+    LINEAR.replace(f32_loader, &block)
 }
 
 /// The activation buffers of one batch size.
@@ -89,6 +124,11 @@ const ACCUMULATE: u32 = 8;
 impl GpuDenoiser {
     /// Uploads `params` (the flat layout of `layout`) as f32.
     pub fn new(gpu: &Gpu, layout: &Layout, params: &[f64]) -> Result<GpuDenoiser, GpuError> {
+        Self::with_storage(gpu, layout, params, WeightStorage::F32)
+    }
+
+    /// Uploads `params` with the linears' matrices stored as `storage` says.
+    pub fn with_storage(gpu: &Gpu, layout: &Layout, params: &[f64], storage: WeightStorage) -> Result<GpuDenoiser, GpuError> {
         if params.len() != layout.len {
             return Err(GpuError::Shape { op: "denoiser", detail: format!("{} parameters for a layout of {}", params.len(), layout.len) });
         }
@@ -101,7 +141,20 @@ impl GpuDenoiser {
         for (name, src, entry) in PIPELINES {
             gpu.pipeline_entry(name, src, entry)?;
         }
-        Ok(GpuDenoiser { layout: layout.clone(), weights: gpu.upload("denoiser.weights", &w) })
+        let half = match storage {
+            WeightStorage::F32 => None,
+            WeightStorage::F16 => {
+                gpu.pipeline_entry("linear_f16", linear_f16_source(), "main")?;
+                let mut packed: Vec<u32> = params.chunks(2).map(|c| {
+                    let lo = half::f16::from_f64(c[0]).to_bits() as u32;
+                    let hi = c.get(1).map(|&x| half::f16::from_f64(x).to_bits() as u32).unwrap_or(0);
+                    lo | (hi << 16)
+                }).collect();
+                packed.push(0);
+                Some(gpu.upload("denoiser.weights_f16", &packed))
+            }
+        };
+        Ok(GpuDenoiser { layout: layout.clone(), storage, weights: gpu.upload("denoiser.weights", &w), half })
     }
 
     /// Activation buffers for batch `b`.
@@ -230,7 +283,10 @@ impl GpuDenoiser {
 
     #[allow(clippy::too_many_arguments)]
     fn linear(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, lin: &Lin, n: usize, x: &wgpu::Buffer, y: &wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
-        let pipe = gpu.pipeline_entry("linear", LINEAR, "main")?;
+        let pipe = match self.half {
+            None => gpu.pipeline_entry("linear", LINEAR, "main")?,
+            Some(_) => gpu.pipeline_entry("linear_f16", linear_f16_source(), "main")?,
+        };
         let flags = BIAS | ((act as u32) << 1) | if accumulate { ACCUMULATE } else { 0 };
         let p = LinearParams { n: n as u32, i: lin.i as u32, o: lin.o as u32, flags, x_off: 0, w_off: lin.off as u32, b_off: (lin.off + lin.i * lin.o) as u32, y_off: 0 };
         let u = gpu.upload_uniform("linear.params", &p);
@@ -238,7 +294,10 @@ impl GpuDenoiser {
         if groups.1 > 65_535 {
             return Err(GpuError::Shape { op: "linear", detail: format!("{n} rows: at most 1,048,560 per dispatch") });
         }
-        let bind = bind(gpu, &pipe, "linear", &[&u, &self.weights, x, y]);
+        let bind = match &self.half {
+            None => bind(gpu, &pipe, "linear", &[&u, &self.weights, x, y]),
+            Some(h) => bind(gpu, &pipe, "linear_f16", &[&u, &self.weights, x, y, h]),
+        };
         dispatch_xy(enc, "linear", &pipe, &bind, groups);
         Ok(())
     }
