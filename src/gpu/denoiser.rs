@@ -220,8 +220,18 @@ impl GpuDenoiser {
     }
 
     /// Records one forward pass over the inputs in `a` into `enc`; `ε̂` lands in `a.out`.
-    /// `skip`: whether `a.skip` holds the ε-skip coefficients to add.
+    /// `skip`: whether `a.skip` holds the ε-skip coefficients to add. (A caller running many
+    /// forwards over the same buffers builds the [`ForwardPlan`] once and replays it.)
     pub fn record_forward(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, a: &Activations, skip: bool) -> Result<(), GpuError> {
+        self.plan(gpu, a, skip)?.record(enc);
+        Ok(())
+    }
+
+    /// Every dispatch of one forward over the buffers of `a`, with their parameters pooled in
+    /// one uniform buffer (a 256-byte slot each) and their bind groups made once.
+    pub fn plan(&self, gpu: &Gpu, a: &Activations, skip: bool) -> Result<ForwardPlan, GpuError> {
+        let mut plan: Vec<Planned<'_>> = Vec::new();
+        let enc = &mut plan;
         let l = &self.layout;
         let c = &l.config;
         let (k, t, d, b) = (c.k, c.frames, c.width(), a.batch);
@@ -267,7 +277,7 @@ impl GpuDenoiser {
         if skip {
             self.embed(gpu, enc, "skip", [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
         }
-        Ok(())
+        Ok(ForwardPlan::build(gpu, plan))
     }
 
     /// One forward: uploads the inputs, runs, reads `ε̂` back (`[B, T, k, 3]`, f32).
@@ -282,70 +292,130 @@ impl GpuDenoiser {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn linear(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, lin: &Lin, n: usize, x: &wgpu::Buffer, y: &wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
+    fn linear<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, lin: &Lin, n: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
         let pipe = match self.half {
             None => gpu.pipeline_entry("linear", LINEAR, "main")?,
             Some(_) => gpu.pipeline_entry("linear_f16", linear_f16_source(), "main")?,
         };
         let flags = BIAS | ((act as u32) << 1) | if accumulate { ACCUMULATE } else { 0 };
         let p = LinearParams { n: n as u32, i: lin.i as u32, o: lin.o as u32, flags, x_off: 0, w_off: lin.off as u32, b_off: (lin.off + lin.i * lin.o) as u32, y_off: 0 };
-        let u = gpu.upload_uniform("linear.params", &p);
         let groups = (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32);
         if groups.1 > 65_535 {
             return Err(GpuError::Shape { op: "linear", detail: format!("{n} rows: at most 1,048,560 per dispatch") });
         }
-        let bind = match &self.half {
-            None => bind(gpu, &pipe, "linear", &[&u, &self.weights, x, y]),
-            Some(h) => bind(gpu, &pipe, "linear_f16", &[&u, &self.weights, x, y, h]),
-        };
-        dispatch_xy(enc, "linear", &pipe, &bind, groups);
+        let mut buffers = vec![(1, &self.weights), (2, x), (3, y)];
+        if let Some(h) = &self.half {
+            buffers.push((4, h));
+        }
+        enc.push(Planned { label: "linear", pipe, params: bytemuck::bytes_of(&p).to_vec(), buffers, groups });
         Ok(())
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn layernorm(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, norm: &Norm, n: usize, c: usize, x: &wgpu::Buffer, y: &wgpu::Buffer) -> Result<(), GpuError> {
+    fn layernorm<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, norm: &Norm, n: usize, c: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer) -> Result<(), GpuError> {
         let pipe = gpu.pipeline_entry("layernorm", LAYERNORM, "main")?;
         let mut row0 = 0;
         while row0 < n {
             let rows = (n - row0).min(65_535);
-            let u = gpu.upload_uniform("layernorm.params", &Params8([n as u32, c as u32, norm.off as u32, (norm.off + norm.c) as u32, row0 as u32, 0, 0, 0]));
-            let bind = bind(gpu, &pipe, "layernorm", &[&u, &self.weights, x, y]);
-            dispatch_xy(enc, "layernorm", &pipe, &bind, (rows as u32, 1));
+            let params = Params8([n as u32, c as u32, norm.off as u32, (norm.off + norm.c) as u32, row0 as u32, 0, 0, 0]);
+            enc.push(Planned { label: "layernorm", pipe: pipe.clone(), params: bytemuck::bytes_of(&params).to_vec(), buffers: vec![(1, &self.weights), (2, x), (3, y)], groups: (rows as u32, 1) });
             row0 += rows;
         }
         Ok(())
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn attention(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, b: usize, tq: usize, tk: usize, heads: usize, hd: usize, a: &Activations) -> Result<(), GpuError> {
+    fn attention<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, b: usize, tq: usize, tk: usize, heads: usize, hd: usize, a: &'b Activations) -> Result<(), GpuError> {
         let pipe = gpu.pipeline_entry("attention", ATTENTION, "main")?;
         let rows = b * heads * tq;
         let groups = rows.div_ceil(64);
         if groups > 65_535 || tk > 64 {
             return Err(GpuError::Shape { op: "attention", detail: format!("{rows} query rows (at most 4,194,240) and {tk} keys (at most 64)") });
         }
-        let u = gpu.upload_uniform("attention.params", &Params8([b as u32, tq as u32, tk as u32, heads as u32, hd as u32, 0, 0, 0]));
-        let bind = bind(gpu, &pipe, "attention", &[&u, &a.q, &a.k, &a.v, &a.att]);
-        dispatch_xy(enc, "attention", &pipe, &bind, (groups as u32, 1));
+        let params = Params8([b as u32, tq as u32, tk as u32, heads as u32, hd as u32, 0, 0, 0]);
+        enc.push(Planned { label: "attention", pipe, params: bytemuck::bytes_of(&params).to_vec(), buffers: vec![(1, &a.q), (2, &a.k), (3, &a.v), (4, &a.att)], groups: (groups as u32, 1) });
         Ok(())
     }
 
     /// An `embed.wgsl` entry over `fields[0]` outputs: `[total, d, div, modulo, src_off, per]`.
     #[allow(clippy::too_many_arguments)]
-    fn embed(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, entry: &'static str, fields: [u32; 6], src: &wgpu::Buffer, aux: &wgpu::Buffer, idx: &wgpu::Buffer, y: &wgpu::Buffer) -> Result<(), GpuError> {
+    fn embed<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, entry: &'static str, fields: [u32; 6], src: &'b wgpu::Buffer, aux: &'b wgpu::Buffer, idx: &'b wgpu::Buffer, y: &'b wgpu::Buffer) -> Result<(), GpuError> {
         let pipe = gpu.pipeline_entry("embed", EMBED, entry)?;
         let (gx, gy) = super::grid(fields[0].div_ceil(64));
-        let u = gpu.upload_uniform("embed.params", &Params8([fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0]));
+        let params = Params8([fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0]);
         // Auto layouts keep only the bindings an entry point uses.
-        let used: &[(u32, &wgpu::Buffer)] = match entry {
-            "assemble" | "skip" => &[(0, &u), (1, src), (2, aux), (4, y)],
-            "timestep" => &[(0, &u), (2, aux), (4, y)],
-            "add_rows" => &[(0, &u), (1, src), (4, y)],
-            _ => &[(0, &u), (1, src), (3, idx), (4, y)],
+        let buffers: Vec<(u32, &'b wgpu::Buffer)> = match entry {
+            "assemble" | "skip" => vec![(1, src), (2, aux), (4, y)],
+            "timestep" => vec![(2, aux), (4, y)],
+            "add_rows" => vec![(1, src), (4, y)],
+            _ => vec![(1, src), (3, idx), (4, y)],
         };
-        let bind = bind_at(gpu, &pipe, entry, used);
-        dispatch_xy(enc, entry, &pipe, &bind, (gx, gy));
+        enc.push(Planned { label: entry, pipe, params: bytemuck::bytes_of(&params).to_vec(), buffers, groups: (gx, gy) });
         Ok(())
+    }
+}
+
+/// One dispatch being planned: its pipeline, parameter bytes, storage bindings (binding 0 is
+/// the parameters) and workgroups.
+struct Planned<'b> {
+    label: &'static str,
+    pipe: wgpu::ComputePipeline,
+    params: Vec<u8>,
+    buffers: Vec<(u32, &'b wgpu::Buffer)>,
+    groups: (u32, u32),
+}
+
+/// A forward pass ready to record any number of times: pipelines, bind groups (made once, over
+/// one activation set) and workgroup counts; every dispatch's parameters live in one uniform
+/// buffer, a 256-byte slot each (WebGPU's uniform offset alignment).
+pub struct ForwardPlan {
+    dispatches: Vec<(&'static str, wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32))>,
+    _params: wgpu::Buffer,
+}
+
+const SLOT: usize = 256;
+
+impl ForwardPlan {
+    fn build(gpu: &Gpu, planned: Vec<Planned<'_>>) -> ForwardPlan {
+        use wgpu::util::DeviceExt;
+        let mut bytes = vec![0u8; planned.len().max(1) * SLOT];
+        for (i, p) in planned.iter().enumerate() {
+            bytes[i * SLOT..i * SLOT + p.params.len()].copy_from_slice(&p.params);
+        }
+        let params = gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("denoiser.params"), contents: &bytes, usage: wgpu::BufferUsages::UNIFORM });
+        let dispatches = planned
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let mut entries = vec![wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &params, offset: (i * SLOT) as u64, size: std::num::NonZeroU64::new(p.params.len() as u64) }),
+                }];
+                entries.extend(p.buffers.iter().map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() }));
+                let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(p.label), layout: &p.pipe.get_bind_group_layout(0), entries: &entries });
+                (p.label, p.pipe.clone(), bind, p.groups)
+            })
+            .collect();
+        ForwardPlan { dispatches, _params: params }
+    }
+
+    /// Records every dispatch into `enc`, in one compute pass.
+    pub fn record(&self, enc: &mut wgpu::CommandEncoder) {
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("denoiser"), timestamp_writes: None });
+        for (_, pipe, bind, groups) in &self.dispatches {
+            pass.set_pipeline(pipe);
+            pass.set_bind_group(0, bind, &[]);
+            pass.dispatch_workgroups(groups.0, groups.1, 1);
+        }
+    }
+
+    /// Dispatches per forward.
+    pub fn len(&self) -> usize {
+        self.dispatches.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.dispatches.is_empty()
     }
 }
 
@@ -359,20 +429,3 @@ const PIPELINES: [(&str, &str, &str); 8] = [
     ("embed", EMBED, "add_action"),
     ("embed", EMBED, "skip"),
 ];
-
-fn bind(gpu: &Gpu, pipe: &wgpu::ComputePipeline, label: &str, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
-    let at: Vec<(u32, &wgpu::Buffer)> = buffers.iter().enumerate().map(|(i, b)| (i as u32, *b)).collect();
-    bind_at(gpu, pipe, label, &at)
-}
-
-fn bind_at(gpu: &Gpu, pipe: &wgpu::ComputePipeline, label: &str, buffers: &[(u32, &wgpu::Buffer)]) -> wgpu::BindGroup {
-    let entries: Vec<wgpu::BindGroupEntry> = buffers.iter().map(|(i, b)| wgpu::BindGroupEntry { binding: *i, resource: b.as_entire_binding() }).collect();
-    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(label), layout: &pipe.get_bind_group_layout(0), entries: &entries })
-}
-
-fn dispatch_xy(enc: &mut wgpu::CommandEncoder, label: &str, pipe: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups: (u32, u32)) {
-    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
-    pass.set_pipeline(pipe);
-    pass.set_bind_group(0, bind, &[]);
-    pass.dispatch_workgroups(groups.0, groups.1, 1);
-}

@@ -1,6 +1,6 @@
 //! The whole reverse-diffusion loop on the GPU (`shaders/sampler.wgsl` with the denoiser of
-//! [`super::denoiser`]): the weights uploaded once, the activations allocated once for the
-//! batch (conditional and unconditional passes stacked into one batch of 2B when guidance ≠ 1),
+//! [`super::denoiser`]): the weights uploaded once, the activations, the forward's bind groups
+//! and its pooled parameters made once for the batch ([`super::denoiser::ForwardPlan`]) (conditional and unconditional passes stacked into one batch of 2B when guidance ≠ 1),
 //! the starting noise and every step's noise made on the GPU from the seed by the CPU sampler's
 //! own counter-based generator, every step encoded with no readback between them (submitted
 //! in chunks of [`CHUNK`] steps so progress can be shown), one readback at the end.
@@ -111,6 +111,8 @@ pub fn sample(gpu: &Gpu, den: &GpuDenoiser, schedule: &Schedule, cond: &Conditio
     pass(&mut enc, &init, &bind_state(&init, &u, false));
     let ab = |s: isize| if s < 0 { 1.0 } else { schedule.alpha_bar[s as usize] };
     let bytes = (len * 4) as u64;
+    // The forward's dispatches and bind groups, made once and replayed every step.
+    let plan = den.plan(gpu, &acts, skip)?;
     for (i, &s) in steps.iter().enumerate() {
         // The forward's inputs: the state (twice when guided), this step's t and skip.
         enc.copy_buffer_to_buffer(&state, 0, &acts.x, 0, bytes);
@@ -121,7 +123,7 @@ pub fn sample(gpu: &Gpu, den: &GpuDenoiser, schedule: &Schedule, cond: &Conditio
         if skip {
             enc.copy_buffer_to_buffer(&skip_table, (i * fb * 4) as u64, &acts.skip, 0, (fb * 4) as u64);
         }
-        den.record_forward(gpu, &mut enc, &acts, skip)?;
+        plan.record(&mut enc);
         // This step's update, with the CPU sampler's coefficients.
         let (a_t, prev) = (ab(s as isize), previous(&steps, i, sampler));
         let a_p = ab(prev);
