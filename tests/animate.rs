@@ -139,15 +139,17 @@ fn validate(files: &[PathBuf]) -> Option<Vec<serde_json::Value>> {
 fn demo_animation_exports_agree_validate_and_round_trip() {
     let dir = common::temp_dir("animate-demo");
     let (glb, skinned, objs, gif) = (dir.join("demo.glb"), dir.join("demo-skinned.glb"), dir.join("obj"), dir.join("demo.gif"));
-    let out = bin()
-        .args(["animate", "--action", "walk", "--frames", "6", "--steps", "10", "--json", "--out"])
-        .arg(&glb)
-        .arg("--obj-dir")
-        .arg(&objs)
-        .arg("--preview")
-        .arg(&gif)
-        .output()
-        .unwrap();
+    // The preview needs a wgpu adapter (lavapipe in CI); without one, outside CI, it is left out.
+    let preview = in_ci() || spectralflow::gpu::Gpu::new().is_ok();
+    if !preview {
+        eprintln!("skipping the preview: no wgpu adapter (apt-get install mesa-vulkan-drivers libvulkan1)");
+    }
+    let mut cmd = bin();
+    cmd.args(["animate", "--action", "walk", "--frames", "6", "--steps", "10", "--json", "--out"]).arg(&glb).arg("--obj-dir").arg(&objs);
+    if preview {
+        cmd.arg("--preview").arg(&gif);
+    }
+    let out = cmd.output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object on stdout");
     assert_eq!(report["frames"], 6);
@@ -179,7 +181,15 @@ fn demo_animation_exports_agree_validate_and_round_trip() {
         assert_eq!(back.triangles, template.triangles, "{}", path.display());
         assert!(max_diff(&back.positions, &template.positions) < 1e-6 * scale, "{}", path.display());
     }
+    if let Some(reports) = validate(&[glb.clone(), skinned.clone()]) {
+        for r in reports {
+            assert_eq!(r["errors"], 0, "glTF validator: {r}");
+        }
+    }
     // The preview: a GIF of 6 frames.
+    if !preview {
+        return;
+    }
     let g = std::fs::read(&gif).unwrap();
     assert!(g.starts_with(b"GIF89a"));
     let mut opts = gif::DecodeOptions::new();
@@ -190,11 +200,6 @@ fn demo_animation_exports_agree_validate_and_round_trip() {
         n += 1;
     }
     assert_eq!(n, 6);
-    if let Some(reports) = validate(&[glb.clone(), skinned.clone()]) {
-        for r in reports {
-            assert_eq!(r["errors"], 0, "glTF validator: {r}");
-        }
-    }
 }
 
 /// A cube whose corners carry per-face texture coordinates (an OBJ with seams), as a RawMesh.
