@@ -196,3 +196,33 @@ fn f16_weight_storage_matches_the_cpu_on_half_weights() {
     assert!(err <= 2e-5 * scale, "f16 storage off the CPU on half weights by {err:.2e}");
     assert!(drift <= 2e-2 * scale, "half weights move ε̂ by {drift:.2e}");
 }
+
+/// The subgroup variant (LayerNorm reduced with subgroupAdd) against the plain kernels and the
+/// CPU, where the device has subgroups.
+#[test]
+fn subgroup_variant_matches_the_plain_kernels() {
+    let Some(g) = gpu() else { return };
+    if !g.subgroups {
+        eprintln!("skipping: {} has no subgroup operations", g.adapter);
+        return;
+    }
+    use spectralflow::gpu::denoiser::WeightStorage;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
+    let m = Model::load(&path).unwrap();
+    let (x, c0, ts, act, feat, skip) = inputs(&m.layout.config, 3, 12);
+    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+    let want = m.layout.forward(&m.params, &inp).out;
+    let plain = GpuDenoiser::with_variants(g, &m.layout, &m.params, WeightStorage::F32, false).unwrap().forward(g, &inp).unwrap();
+    let sub = GpuDenoiser::with_variants(g, &m.layout, &m.params, WeightStorage::F32, true).unwrap();
+    assert!(sub.subgroups);
+    let got = sub.forward(g, &inp).unwrap();
+    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    let vs_plain = got.iter().zip(&plain).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    eprintln!("subgroup variant: max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂|), vs the plain kernels {vs_plain:.2e}", err / scale);
+    assert!(err <= 2e-5 * scale, "subgroup variant off the CPU by {err:.2e}");
+    // (The other tests run the default, which is this variant on such a device: the plain
+    // LayerNorm is checked here.)
+    let perr = plain.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    assert!(perr <= 2e-5 * scale, "plain kernels off the CPU by {perr:.2e}");
+}

@@ -54,7 +54,9 @@ fn every_shader_validates_with_naga() {
         if path.extension().is_some_and(|e| e == "wgsl") {
             let src = std::fs::read_to_string(&path).unwrap();
             let module = naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
-            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+            // Subgroup variants need the subgroup capability; every other kernel needs none.
+            let caps = if path.file_stem().is_some_and(|s| s.to_string_lossy().ends_with("_subgroup")) { naga::valid::Capabilities::SUBGROUP } else { naga::valid::Capabilities::empty() };
+            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
                 .validate(&module)
                 .unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
             let header: String = src.lines().take_while(|l| l.starts_with("//")).collect();

@@ -22,6 +22,7 @@ use super::{Gpu, GpuError};
 
 const LINEAR: &str = include_str!("../../shaders/linear.wgsl");
 const LAYERNORM: &str = include_str!("../../shaders/layernorm.wgsl");
+const LAYERNORM_SUBGROUP: &str = include_str!("../../shaders/layernorm_subgroup.wgsl");
 const ATTENTION: &str = include_str!("../../shaders/attention.wgsl");
 const EMBED: &str = include_str!("../../shaders/embed.wgsl");
 
@@ -40,6 +41,8 @@ pub enum WeightStorage {
 pub struct GpuDenoiser {
     pub layout: Layout,
     pub storage: WeightStorage,
+    /// LayerNorms use `layernorm_subgroup.wgsl`.
+    pub subgroups: bool,
     weights: wgpu::Buffer,
     /// The parameters as packed halves (F16 storage only).
     half: Option<wgpu::Buffer>,
@@ -127,8 +130,18 @@ impl GpuDenoiser {
         Self::with_storage(gpu, layout, params, WeightStorage::F32)
     }
 
-    /// Uploads `params` with the linears' matrices stored as `storage` says.
+    /// Uploads `params` with the linears' matrices stored as `storage` says, using the subgroup
+    /// variants where the device has subgroups.
     pub fn with_storage(gpu: &Gpu, layout: &Layout, params: &[f64], storage: WeightStorage) -> Result<GpuDenoiser, GpuError> {
+        Self::with_variants(gpu, layout, params, storage, gpu.subgroups)
+    }
+
+    /// As [`with_storage`](Self::with_storage), choosing the subgroup variants explicitly (an
+    /// error on a device without subgroups).
+    pub fn with_variants(gpu: &Gpu, layout: &Layout, params: &[f64], storage: WeightStorage, subgroups: bool) -> Result<GpuDenoiser, GpuError> {
+        if subgroups && !gpu.subgroups {
+            return Err(GpuError::Kernel { kernel: "layernorm_subgroup", reason: format!("{} has no subgroup operations", gpu.adapter) });
+        }
         if params.len() != layout.len {
             return Err(GpuError::Shape { op: "denoiser", detail: format!("{} parameters for a layout of {}", params.len(), layout.len) });
         }
@@ -154,7 +167,10 @@ impl GpuDenoiser {
                 Some(gpu.upload("denoiser.weights_f16", &packed))
             }
         };
-        Ok(GpuDenoiser { layout: layout.clone(), storage, weights: gpu.upload("denoiser.weights", &w), half })
+        if subgroups {
+            gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")?;
+        }
+        Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, weights: gpu.upload("denoiser.weights", &w), half })
     }
 
     /// Activation buffers for batch `b`.
@@ -313,7 +329,7 @@ impl GpuDenoiser {
 
     #[allow(clippy::too_many_arguments)]
     fn layernorm<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, norm: &Norm, n: usize, c: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer) -> Result<(), GpuError> {
-        let pipe = gpu.pipeline_entry("layernorm", LAYERNORM, "main")?;
+        let pipe = if self.subgroups { gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")? } else { gpu.pipeline_entry("layernorm", LAYERNORM, "main")? };
         let mut row0 = 0;
         while row0 < n {
             let rows = (n - row0).min(65_535);

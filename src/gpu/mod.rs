@@ -43,6 +43,9 @@ pub struct Gpu {
     /// A software rasterizer on the CPU (lavapipe, WARP): correct, but slower than the CPU
     /// reference for the denoiser, which then stays on the CPU unless asked (`--gpu`).
     pub software: bool,
+    /// The device has `Features::SUBGROUP` (requested by [`Gpu::new`] when the adapter offers
+    /// it): the kernels' subgroup variants are used.
+    pub subgroups: bool,
     pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
 }
 
@@ -79,20 +82,24 @@ impl Gpu {
             max_storage_buffers_per_shader_stage: have.max_storage_buffers_per_shader_stage,
             ..Self::required_limits()
         };
+        // Optional: subgroup operations, for the kernels' subgroup variants.
+        let optional = adapter.features() & wgpu::Features::SUBGROUP;
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("spectralflow"),
-            required_features: Self::required_features(),
+            required_features: Self::required_features() | optional,
             required_limits: limits,
             ..Default::default()
         }))
         .map_err(|e| GpuError::Device { adapter: name.clone(), reason: e.to_string() })?;
-        Ok(Gpu { device, queue, adapter: name, software: info.device_type == wgpu::DeviceType::Cpu, pipelines: Mutex::new(HashMap::new()) })
+        let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
+        Ok(Gpu { device, queue, adapter: name, software: info.device_type == wgpu::DeviceType::Cpu, subgroups, pipelines: Mutex::new(HashMap::new()) })
     }
 
     /// Borrows a host's device and queue (created with at least [`Gpu::required_features`]
     /// and [`Gpu::required_limits`]).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
-        Gpu { device, queue, adapter: "host device".into(), software: false, pipelines: Mutex::new(HashMap::new()) }
+        let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
+        Gpu { device, queue, adapter: "host device".into(), software: false, subgroups, pipelines: Mutex::new(HashMap::new()) }
     }
 
     /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
