@@ -21,10 +21,6 @@ fn bin() -> Command {
     c
 }
 
-fn in_ci() -> bool {
-    std::env::var("CI").map(|v| v == "true").unwrap_or(false)
-}
-
 /// Every vertex of every frame of a GLB, evaluated at the keyframe times: the morph targets
 /// weighted by the clip's weights, or the skin `Σ w · J_j · IBM_j · x` with each joint's
 /// animated translation and rotation — the glTF 2.0 rules, written here independently of the
@@ -125,7 +121,7 @@ fn max_diff(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
 fn validate(files: &[PathBuf]) -> Option<Vec<serde_json::Value>> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/gltf-validator");
     if !dir.join("node_modules/gltf-validator").exists() {
-        assert!(!in_ci(), "CI=true but the glTF validator is not installed (.ci/run runs npm ci in tools/gltf-validator)");
+        assert!(!common::in_ci(), "CI=true but the glTF validator is not installed (.ci/run runs npm ci in tools/gltf-validator)");
         eprintln!("skipping validation: run `npm ci --prefix tools/gltf-validator` (needs node)");
         return None;
     }
@@ -140,7 +136,7 @@ fn demo_animation_exports_agree_validate_and_round_trip() {
     let dir = common::temp_dir("animate-demo");
     let (glb, skinned, objs, gif) = (dir.join("demo.glb"), dir.join("demo-skinned.glb"), dir.join("obj"), dir.join("demo.gif"));
     // The preview needs a wgpu adapter (lavapipe in CI); without one, outside CI, it is left out.
-    let preview = in_ci() || spectralflow::gpu::Gpu::new().is_ok();
+    let preview = common::in_ci() || spectralflow::gpu::Gpu::new().is_ok();
     if !preview {
         eprintln!("skipping the preview: no wgpu adapter (apt-get install mesa-vulkan-drivers libvulkan1)");
     }
@@ -526,8 +522,7 @@ fn gpu_and_cpu_sampling_of_one_seed_animate_alike() {
     // The whole pipeline with the sampler on the wgpu adapter (`--gpu`, lavapipe in CI) and on
     // the CPU reference (`--cpu`): the same seed draws the same noise, so the frames agree to
     // f32 rounding carried through 5 DDIM steps and the deformation graph.
-    if std::env::var("CI").is_err() && spectralflow::gpu::Gpu::new().is_err() {
-        eprintln!("skipping: no wgpu adapter");
+    if common::gpu().is_none() {
         return;
     }
     let dir = common::temp_dir("animate-gpu-cpu");

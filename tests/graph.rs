@@ -9,7 +9,6 @@ use spectralflow::align::geodesic::EdgeGraph;
 use spectralflow::animate::preview::{camera, render_frames, PreviewOptions, BACKGROUND};
 use spectralflow::animate::{carry, DeformationGraph, GraphOptions};
 use spectralflow::gpu::backend::Backend;
-use spectralflow::gpu::Gpu;
 use spectralflow::laplacian::{LaplacianKind, LaplacianOptions, Operators};
 use spectralflow::mesh::{shapes, Mesh, WeldOptions};
 
@@ -144,20 +143,9 @@ fn separate_components_all_reach_k_nodes() {
     }
 }
 
-fn gpu() -> Option<Gpu> {
-    match Gpu::new() {
-        Ok(g) => Some(g),
-        Err(e) if std::env::var("CI").map(|v| v == "true").unwrap_or(false) => panic!("CI=true and no GPU adapter: {e}"),
-        Err(e) => {
-            eprintln!("skipping: no GPU adapter ({e})");
-            None
-        }
-    }
-}
-
 #[test]
 fn gpu_carry_matches_cpu_carry() {
-    let Some(g) = gpu() else { return };
+    let Some(g) = common::gpu() else { return };
     let m = blob();
     let ops = Operators::build(&m, &LaplacianOptions::default());
     let graph = DeformationGraph::build(&m.vertices, &ops.laplacian, &GraphOptions::default()).unwrap();
@@ -179,7 +167,7 @@ fn inside(p: [f64; 2], a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> bool {
 
 #[test]
 fn preview_silhouette_matches_cpu_rasterization() {
-    let Some(g) = gpu() else { return };
+    let Some(g) = common::gpu() else { return };
     let m = blob();
     let frames = vec![m.vertices.clone()];
     let opts = PreviewOptions { width: 96, height: 64, ground: false };

@@ -17,7 +17,7 @@ pub use graph::{DeformationGraph, GraphError, GraphOptions, Influences, NodeTran
 
 use crate::align::orient::Similarity;
 use crate::gpu::backend::Backend;
-use crate::gpu::skin::{skin, SkinInput};
+use crate::gpu::skin::{skin_positions, SkinInput};
 use crate::gpu::GpuError;
 
 /// `V̂` for the rest coefficients `c0` (k × 3) and `frames` coefficient sets (each k × 3,
@@ -79,8 +79,8 @@ pub fn carry(backend: &Backend, graph: &DeformationGraph, inf: &Influences, x: &
             let nodes: Vec<[f32; 3]> = graph.nodes.iter().map(|p| p.map(|c| c as f32)).collect();
             let rotations: Vec<[f32; 9]> = transforms.iter().map(|t| t.r.map(|c| c as f32)).collect();
             let translations: Vec<[f32; 3]> = transforms.iter().map(|t| t.t.map(|c| c as f32)).collect();
-            let out = skin(gpu, &SkinInput { rest: &rest, neighbours: &inf.neighbours, weights: &weights, k: inf.k, nodes: &nodes, rotations: &rotations, translations: &translations, frames, faces })?;
-            out.positions.iter().map(|p| p.map(|c| c as f64)).collect()
+            let out = skin_positions(gpu, &SkinInput { rest: &rest, neighbours: &inf.neighbours, weights: &weights, k: inf.k, nodes: &nodes, rotations: &rotations, translations: &translations, frames, faces })?;
+            out.iter().map(|p| p.map(|c| c as f64)).collect()
         }
     };
     debug_assert_eq!(positions.len(), frames * n);

@@ -30,8 +30,8 @@ impl Default for PreviewOptions {
     }
 }
 
-/// The camera: world → clip for frames `frames` (all of them stay in view), and the light.
-pub fn camera(frames: &[Vec<[f64; 3]>], aspect: f32) -> (Mat4, Vec3) {
+/// The bounding box of every frame.
+fn bounds(frames: &[Vec<[f64; 3]>]) -> (Vec3, Vec3) {
     let mut lo = Vec3::splat(f32::INFINITY);
     let mut hi = Vec3::splat(f32::NEG_INFINITY);
     for p in frames.iter().flatten() {
@@ -39,6 +39,12 @@ pub fn camera(frames: &[Vec<[f64; 3]>], aspect: f32) -> (Mat4, Vec3) {
         lo = lo.min(v);
         hi = hi.max(v);
     }
+    (lo, hi)
+}
+
+/// The camera: world → clip for frames `frames` (all of them stay in view), and the light.
+pub fn camera(frames: &[Vec<[f64; 3]>], aspect: f32) -> (Mat4, Vec3) {
+    let (lo, hi) = bounds(frames);
     let center = 0.5 * (lo + hi);
     let radius = (0.5 * (hi - lo).length()).max(1e-6);
     let fov = 35f32.to_radians();
@@ -61,10 +67,11 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
     }
     let (w, h) = (opts.width * 2, opts.height * 2);
     let (view_proj, light) = camera(frames, w as f32 / h as f32);
-    let ground_y = frames.iter().flatten().map(|p| p[1]).fold(f64::INFINITY, f64::min) as f32;
-    let (lo, hi) = frames.iter().flatten().fold(([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]), |(l, u), p| ([l[0].min(p[0]), l[1].min(p[1]), l[2].min(p[2])], [u[0].max(p[0]), u[1].max(p[1]), u[2].max(p[2])]));
-    let radius = (0.5 * ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()) as f32;
-    let (cx, cz) = (0.5 * (lo[0] + hi[0]) as f32, 0.5 * (lo[2] + hi[2]) as f32);
+    // The ground: under the lowest point of the motion, 2.5 radii around its centre.
+    let (lo, hi) = bounds(frames);
+    let ground_y = lo.y;
+    let radius = 0.5 * (hi - lo).length();
+    let (cx, cz) = (0.5 * (lo.x + hi.x), 0.5 * (lo.z + hi.z));
     let r = 2.5 * radius;
     let ground = [[cx - r, ground_y, cz - r, 1.0], [cx + r, ground_y, cz - r, 1.0], [cx + r, ground_y, cz + r, 1.0], [cx - r, ground_y, cz + r, 1.0]];
     let mut indices: Vec<u32> = triangles.iter().flatten().copied().collect();
@@ -141,27 +148,20 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
             size,
         );
         gpu.queue.submit([enc.finish()]);
-        let slice = staging.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback("preview".into(), e.to_string()))?;
-        rx.recv().map_err(|e| GpuError::Readback("preview".into(), e.to_string()))?.map_err(|e| GpuError::Readback("preview".into(), e.to_string()))?;
-        let data = slice.get_mapped_range().map_err(|e| GpuError::Readback("preview".into(), format!("{e:?}")))?;
         // 2 × 2 box filter.
         let (ow, oh) = (opts.width as usize, opts.height as usize);
-        let mut img = vec![0u8; ow * oh * 4];
-        for y in 0..oh {
-            for x in 0..ow {
-                for c in 0..4 {
-                    let at = |dx: usize, dy: usize| data[(2 * y + dy) * row as usize + (2 * x + dx) * 4 + c] as u32;
-                    img[(y * ow + x) * 4 + c] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
+        let img = gpu.map_read("preview", &staging, |data| {
+            let mut img = vec![0u8; ow * oh * 4];
+            for y in 0..oh {
+                for x in 0..ow {
+                    for c in 0..4 {
+                        let at = |dx: usize, dy: usize| data[(2 * y + dy) * row as usize + (2 * x + dx) * 4 + c] as u32;
+                        img[(y * ow + x) * 4 + c] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
+                    }
                 }
             }
-        }
-        drop(data);
-        staging.unmap();
+            img
+        })?;
         out.push(img);
     }
     Ok(out)

@@ -22,7 +22,6 @@ use crate::animate::{carry, decode_lowfreq, DeformationGraph, GraphOptions, Infl
 use crate::export::glb::{quaternion, write_morph, write_skinned, Scene, Skeleton};
 use crate::export::topology::ExportTopology;
 use crate::export::write_obj_sequence;
-use crate::gpu::backend::{Backend, Preference};
 use crate::mesh::{Mesh, WeldOptions};
 
 /// Above this condition number of the functional map `T` the aligned basis is nearly singular
@@ -104,8 +103,11 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // Sampling.
     let t = Instant::now();
     let sampler = sa.sampler();
-    let device = super::sample::sampling_device(sa.cpu, sa.gpu, a.json)?;
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, device.as_ref().map(|g| (g, sa.storage())), &progress)?;
+    // One device for everything: sampling (hardware adapters, or any with --gpu), decode,
+    // skinning and the preview.
+    let backend = super::sample::backend(sa.cpu, sa.gpu, a.json)?;
+    let device = super::sample::sampling_device(&backend, sa.gpu, a.json);
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, device.map(|g| (g, sa.storage())), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -113,7 +115,6 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // Decode, graph, skinning.
     let t = Instant::now();
     progress.stage("deformation graph");
-    let backend = Backend::choose(if sa.cpu { Preference::Cpu } else { Preference::Auto }, a.json)?;
     let (low_rest, low) = decode_lowfreq(&backend, al.aligned.as_ref(), &al.orientation, prep.c_star.as_ref(), &coeffs)?;
     let graph = DeformationGraph::build(&mesh.vertices, &prep.ops.laplacian, &GraphOptions { nodes: a.nodes, ..Default::default() }).map_err(|e| CliError::Usage(format!("{}: {e}", mesh_path.display())))?;
     // Skin the file's own vertices (normalized), each with its welded vertex's nodes.
@@ -187,7 +188,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "alignment": if cached { "stored" } else { "computed" },
         "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
         "backend": carried.backend,
-        "sampler_device": device.as_ref().map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()),
+        "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()),
         "peak_rss_mib": crate::util::alloc::peak_rss_mib(),
         "seconds": {"load": seconds_load, "basis": prep.seconds_basis, "align": prep.seconds_align, "sample": seconds_sample, "graph": seconds_graph, "export": seconds_export, "preview": seconds_preview, "total": total.elapsed().as_secs_f64()},
     });

@@ -26,6 +26,7 @@ use crate::data::dataset::{fingerprint, prepare, prepare_with, BuildOptions, Pre
 use crate::denoiser::diffusion::sample;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::{Conditions, Model, Sampler};
+use crate::gpu::backend::{Backend, Preference};
 use crate::mesh::{Mesh, WeldOptions};
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -143,8 +144,9 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let sampler = a.sampler();
     let n = args.samples;
     let ts = Instant::now();
-    let device = sampling_device(a.cpu, a.gpu, args.json)?;
-    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.as_ref().map(|g| (g, a.storage())), &progress)?;
+    let backend = backend(a.cpu, a.gpu, args.json)?;
+    let device = sampling_device(&backend, a.gpu, args.json);
+    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.map(|g| (g, a.storage())), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -175,7 +177,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     // Motion size: RMS of ΔĈ per frame, in the template's units (coefficients).
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
-        "out": args.out.display().to_string(), "sampler_device": device.as_ref().map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
+        "out": args.out.display().to_string(), "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
         "sampler": format!("{sampler:?}"), "guidance": a.guidance, "seed": a.seed,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
@@ -268,33 +270,37 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     Ok((c0, delta))
 }
 
-/// Where the sampler runs: `--cpu` → the CPU; `--gpu` → the wgpu adapter (an error without
-/// one); by default a hardware adapter if there is one, else the CPU (a software adapter such
-/// as lavapipe is correct but slower than the CPU reference). Says which on stderr unless
-/// `quiet`.
-pub(crate) fn sampling_device(cpu: bool, gpu: bool, quiet: bool) -> Result<Option<crate::gpu::Gpu>, CliError> {
-    let say = |m: String| {
-        if !quiet {
-            eprintln!("{m}");
-        }
+/// The device the command's GPU work runs on: none with `--cpu`; with `--gpu` the wgpu adapter
+/// (an error without one); by default the adapter if there is one. Says which on stderr
+/// unless `quiet`.
+pub(crate) fn backend(cpu: bool, gpu: bool, quiet: bool) -> Result<Backend, CliError> {
+    let pref = if cpu {
+        Preference::Cpu
+    } else if gpu {
+        Preference::Gpu
+    } else {
+        Preference::Auto
     };
-    if cpu {
-        say("sampler: CPU (--cpu)".into());
-        return Ok(None);
-    }
-    match crate::gpu::Gpu::new() {
-        Ok(g) if gpu || !g.software => {
-            say(format!("sampler: GPU, {}", g.adapter));
-            Ok(Some(g))
+    Ok(Backend::choose(pref, quiet)?)
+}
+
+/// Where the sampler runs on `backend`: a hardware adapter, or any adapter with `--gpu`;
+/// otherwise the CPU (a software adapter such as lavapipe is correct but slower than the CPU
+/// reference). Says which on stderr unless `quiet`.
+pub(crate) fn sampling_device(backend: &Backend, gpu: bool, quiet: bool) -> Option<&crate::gpu::Gpu> {
+    match backend {
+        Backend::Gpu(g) if gpu || !g.software => {
+            if !quiet {
+                eprintln!("sampler: GPU, {}", g.adapter);
+            }
+            Some(g.as_ref())
         }
-        Ok(g) => {
-            say(format!("sampler: CPU ({} is a software adapter; --gpu to use it)", g.adapter));
-            Ok(None)
+        Backend::Gpu(g) => {
+            if !quiet {
+                eprintln!("sampler: CPU ({} is a software adapter; --gpu to use it)", g.adapter);
+            }
+            None
         }
-        Err(e) if gpu => Err(e.into()),
-        Err(_) => {
-            say("sampler: CPU (no wgpu adapter)".into());
-            Ok(None)
-        }
+        Backend::Cpu => None,
     }
 }

@@ -92,7 +92,6 @@ impl ExportTopology {
     /// Unit vertex normals of the export triangles for `positions` (per export vertex); a
     /// vertex on no triangle or with a zero normal gets +Y.
     pub fn normals(&self, positions: &[[f32; 3]]) -> Vec<[f32; 3]> {
-        let mut acc = vec![[0.0f64; 3]; positions.len()];
         // Accumulate on file vertices so corners split for texcoords stay smooth.
         let nf = self.file_vertex.iter().map(|&v| v as usize + 1).max().unwrap_or(0);
         let mut by_file = vec![[0.0f64; 3]; nf];
@@ -110,11 +109,10 @@ impl ExportTopology {
                 }
             }
         }
-        for (i, a) in acc.iter_mut().enumerate() {
-            *a = by_file[self.file_vertex[i] as usize];
-        }
-        acc.iter()
-            .map(|v| {
+        self.file_vertex
+            .iter()
+            .map(|&f| {
+                let v = by_file[f as usize];
                 let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
                 if l > 1e-30 {
                     [(v[0] / l) as f32, (v[1] / l) as f32, (v[2] / l) as f32]

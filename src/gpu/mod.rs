@@ -181,6 +181,12 @@ impl Gpu {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([enc.finish()]);
+        self.map_read(label, &staging, |data| bytemuck::cast_slice(&data[..len * 4]).to_vec())
+    }
+
+    /// Maps a `MAP_READ` buffer whose copies have been submitted, waits for them, hands its
+    /// bytes to `read` and unmaps it again (so it can be reused).
+    pub fn map_read<T>(&self, label: &str, staging: &wgpu::Buffer, read: impl FnOnce(&[u8]) -> T) -> Result<T, GpuError> {
         let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -189,7 +195,7 @@ impl Gpu {
         self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
         rx.recv().map_err(|e| GpuError::Readback(label.into(), e.to_string()))?.map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
         let data = slice.get_mapped_range().map_err(|e| GpuError::Readback(label.into(), format!("{e:?}")))?;
-        let out: Vec<f32> = bytemuck::cast_slice(&data[..len * 4]).to_vec();
+        let out = read(&data);
         drop(data);
         staging.unmap();
         Ok(out)

@@ -79,30 +79,22 @@ impl SkinInput<'_> {
 
 /// Skins every frame and recomputes its normals on the GPU.
 pub fn skin(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Skinned, GpuError> {
+    skin_with(gpu, inp, true)
+}
+
+/// Skins every frame on the GPU, without the normals (`Skinned::normals` is empty): for a
+/// caller that computes its own, on another vertex set.
+pub fn skin_positions(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Vec<[f32; 3]>, GpuError> {
+    Ok(skin_with(gpu, inp, false)?.positions)
+}
+
+fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinned, GpuError> {
     inp.check()?;
     let n = inp.rest.len();
     let g = inp.nodes.len();
     let stride = (3 * n).div_ceil(64) * 64;
     let limit = gpu.device.limits().max_storage_buffer_binding_size as usize;
     let per_range = (limit / (4 * stride)).max(1);
-    // Vertex → incident faces.
-    let mut ptr = vec![0u32; n + 1];
-    for t in inp.faces {
-        for &v in t {
-            ptr[v as usize + 1] += 1;
-        }
-    }
-    for i in 0..n {
-        ptr[i + 1] += ptr[i];
-    }
-    let mut fill = ptr.clone();
-    let mut idx = vec![0u32; ptr[n] as usize];
-    for (f, t) in inp.faces.iter().enumerate() {
-        for &v in t {
-            idx[fill[v as usize] as usize] = f as u32;
-            fill[v as usize] += 1;
-        }
-    }
     let flat3 = |a: &[[f32; 3]]| a.iter().flatten().copied().collect::<Vec<f32>>();
     let rest = gpu.upload("skin.rest", &flat3(inp.rest));
     let nbr = gpu.upload("skin.nbr", inp.neighbours);
@@ -111,21 +103,43 @@ pub fn skin(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Skinned, GpuError> {
     let rot: Vec<f32> = inp.rotations.iter().flatten().copied().collect();
     let rot = gpu.upload("skin.rot", &rot);
     let trans = gpu.upload("skin.trans", &flat3(inp.translations));
-    let faces: Vec<u32> = inp.faces.iter().flatten().copied().collect();
-    let faces = gpu.upload("normals.faces", &faces);
-    let vf_ptr = gpu.upload("normals.vf_ptr", &ptr);
-    let vf_idx = gpu.upload("normals.vf_idx", &idx);
     let out = gpu.zeros_f32("skin.out", inp.frames * stride);
-    let nrm = gpu.zeros_f32("normals.out", inp.frames * stride);
     let skin_pipe = gpu.pipeline("skin", SKIN)?;
-    let norm_pipe = gpu.pipeline("vertex_normals", NORMALS)?;
+    // The normals' inputs: faces, vertex → incident faces (CSR), the output and the pipeline.
+    let normals = if with_normals {
+        // Vertex → incident faces.
+        let mut ptr = vec![0u32; n + 1];
+        for t in inp.faces {
+            for &v in t {
+                ptr[v as usize + 1] += 1;
+            }
+        }
+        for i in 0..n {
+            ptr[i + 1] += ptr[i];
+        }
+        let mut fill = ptr.clone();
+        let mut idx = vec![0u32; ptr[n] as usize];
+        for (f, t) in inp.faces.iter().enumerate() {
+            for &v in t {
+                idx[fill[v as usize] as usize] = f as u32;
+                fill[v as usize] += 1;
+            }
+        }
+        let faces: Vec<u32> = inp.faces.iter().flatten().copied().collect();
+        let faces = gpu.upload("normals.faces", &faces);
+        let vf_ptr = gpu.upload("normals.vf_ptr", &ptr);
+        let vf_idx = gpu.upload("normals.vf_idx", &idx);
+        let nrm = gpu.zeros_f32("normals.out", inp.frames * stride);
+        Some((faces, vf_ptr, vf_idx, nrm, gpu.pipeline("vertex_normals", NORMALS)?))
+    } else {
+        None
+    };
     let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("skin") });
     let mut f0 = 0;
     while f0 < inp.frames {
         let frames = per_range.min(inp.frames - f0);
         let (gx, gy) = grid(((frames * n) as u32).div_ceil(64));
         let sp = gpu.upload_uniform("skin.params", &SkinParams { n: n as u32, k: inp.k as u32, g: g as u32, frames: frames as u32, stride: stride as u32, groups_x: gx, first: f0 as u32, _pad: 0 });
-        let np = gpu.upload_uniform("normals.params", &NormalParams { n: n as u32, frames: frames as u32, stride: stride as u32, groups_x: gx });
         let sb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("skin"),
             layout: &skin_pipe.get_bind_group_layout(0),
@@ -140,20 +154,23 @@ pub fn skin(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Skinned, GpuError> {
                 wgpu::BindGroupEntry { binding: 7, resource: range_binding(&out, f0 * stride, frames * stride) },
             ],
         });
-        let nb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("vertex_normals"),
-            layout: &norm_pipe.get_bind_group_layout(0),
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: np.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: faces.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: vf_ptr.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: vf_idx.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: range_binding(&out, f0 * stride, frames * stride) },
-                wgpu::BindGroupEntry { binding: 5, resource: range_binding(&nrm, f0 * stride, frames * stride) },
-            ],
-        });
         dispatch(&mut enc, "skin", &skin_pipe, &sb, (gx, gy));
-        dispatch(&mut enc, "vertex_normals", &norm_pipe, &nb, (gx, gy));
+        if let Some((faces, vf_ptr, vf_idx, nrm, norm_pipe)) = &normals {
+            let np = gpu.upload_uniform("normals.params", &NormalParams { n: n as u32, frames: frames as u32, stride: stride as u32, groups_x: gx });
+            let nb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("vertex_normals"),
+                layout: &norm_pipe.get_bind_group_layout(0),
+                entries: &[
+                    wgpu::BindGroupEntry { binding: 0, resource: np.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 1, resource: faces.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 2, resource: vf_ptr.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 3, resource: vf_idx.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 4, resource: range_binding(&out, f0 * stride, frames * stride) },
+                    wgpu::BindGroupEntry { binding: 5, resource: range_binding(nrm, f0 * stride, frames * stride) },
+                ],
+            });
+            dispatch(&mut enc, "vertex_normals", norm_pipe, &nb, (gx, gy));
+        }
         f0 += frames;
     }
     gpu.queue.submit([enc.finish()]);
@@ -164,7 +181,10 @@ pub fn skin(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Skinned, GpuError> {
         }).collect()
     };
     let positions = unpad(gpu.read_f32("skin.out", &out, inp.frames * stride)?);
-    let normals = unpad(gpu.read_f32("normals.out", &nrm, inp.frames * stride)?);
+    let normals = match &normals {
+        Some((_, _, _, nrm, _)) => unpad(gpu.read_f32("normals.out", nrm, inp.frames * stride)?),
+        None => Vec::new(),
+    };
     Ok(Skinned { positions, normals })
 }
 

@@ -13,11 +13,29 @@ fn shared_folder(var: &str, default: &str, marker: &str) -> Option<PathBuf> {
     if p.join(marker).exists() {
         return Some(p);
     }
-    if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
+    if in_ci() {
         panic!("CI=true but {} is missing (set {var})", p.join(marker).display());
     }
     eprintln!("skipping: {} not found (set {var} to run this test)", p.join(marker).display());
     None
+}
+
+/// Whether this is CI (`CI=true`), where nothing a test needs may be missing.
+pub fn in_ci() -> bool {
+    std::env::var("CI").map(|v| v == "true").unwrap_or(false)
+}
+
+/// A wgpu device, with the same rule: `None` (with a message) without an adapter, a failure
+/// under `CI=true` (lavapipe is installed there).
+pub fn gpu() -> Option<spectralflow::gpu::Gpu> {
+    match spectralflow::gpu::Gpu::new() {
+        Ok(g) => Some(g),
+        Err(e) if in_ci() => panic!("CI=true and no GPU adapter: {e}"),
+        Err(e) => {
+            eprintln!("skipping: no GPU adapter ({e})");
+            None
+        }
+    }
 }
 
 /// `../shared/data` (or `$SPECTRALFLOW_DATA`), with the skip / CI rule of [`shared_folder`].
