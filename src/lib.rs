@@ -13,6 +13,7 @@
 //! | basis alignment to the template: ULRSSM features, functional maps, T, S, f (§3.1) | [`align`] |
 //! | 4D data: animated glTF, OBJ sequences, `.anime`, actions, the dataset builder | [`data`] |
 //! | GPU engine: context, kernels (`shaders/`) | [`gpu`] |
+//! | evaluation: action recognizer, FID, diversity, ARAP, RMSE, plots, reports | [`eval`] |
 //! | the command-line tool | [`cli`] |
 //!
 //! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
@@ -21,6 +22,7 @@ pub mod align;
 pub mod animate;
 pub mod data;
 pub mod denoiser;
+pub mod eval;
 pub mod export;
 pub mod cli;
 pub mod gpu;

@@ -353,7 +353,7 @@ fn matvec(r: &[f64; 9], v: [f64; 3]) -> [f64; 3] {
 
 /// The proper rotation `R` minimizing `Σ w |R p − q|²` from `H = Σ w p qᵀ`: with `H = U Σ Vᵀ`,
 /// `R = V diag(1, 1, det(V Uᵀ)) Uᵀ`.
-fn kabsch(h: &Mat<f64>) -> Option<[f64; 9]> {
+pub(crate) fn kabsch(h: &Mat<f64>) -> Option<[f64; 9]> {
     let svd = h.svd().ok()?;
     let (u, v) = (svd.U(), svd.V());
     let vut = v * u.transpose();

@@ -32,7 +32,9 @@ pub struct Metrics {
     pub seconds: f64,
 }
 
-fn vertex_error(e: &[f64], gram: &[f64], k: usize) -> f64 {
+/// `√(mean_t tr(E_tᵀ G E_t))` of a coefficient difference `e` `[T, k, 3]` with `G` `[k, k]`: the
+/// area-weighted RMS vertex distance it decodes to.
+pub fn vertex_error(e: &[f64], gram: &[f64], k: usize) -> f64 {
     // mean over frames of tr(Eᵀ G E), E = k × 3 per frame.
     let frames = e.len() / (k * 3);
     let mut acc = 0.0;

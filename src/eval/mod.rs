@@ -1,0 +1,285 @@
+//! Evaluation: does the generated motion do the asked-for action, varied, smooth and without
+//! distorting the shape — on species the model never saw?
+//!
+//! - [`metrics`]: ARAP and rigid RMSE (paper Table 4), FID, diversity, multimodality (MDM);
+//! - [`recognizer`]: the action classifier trained on real aligned trajectories, whose features
+//!   FID and the diversities are measured in;
+//! - [`evaluate`]: all of them for a model on a data set's held-out windows, per action and
+//!   overall, beside the same measures of the real windows (the ceilings);
+//! - [`plot`] and [`report`]: PNG charts and the markdown page of `eval --report DIR`.
+
+pub mod metrics;
+// pub mod plot;
+pub mod recognizer;
+// pub mod report;
+
+use std::collections::BTreeMap;
+
+use faer::Mat;
+
+use crate::denoiser::diffusion::{sample, smoothness};
+use crate::denoiser::eval::vertex_error;
+use crate::denoiser::rng::Rng;
+use crate::denoiser::train::{make_batch, TrainingSet, WindowRef};
+use crate::denoiser::{Conditions, Model, Sampler};
+use metrics::{diversity, frechet_distance, multimodality, sequence_rmse, Arap};
+use recognizer::Recognizer;
+
+/// How [`evaluate`] samples.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EvalOptions {
+    /// Samples drawn per evaluated window (each from that window's first frame).
+    pub samples: usize,
+    /// Windows evaluated per (identity, action) pair, evenly spaced among its windows.
+    pub windows_per_pair: usize,
+    #[serde(skip)]
+    pub sampler: Sampler,
+    pub guidance: f64,
+    pub seed: u64,
+    /// Pairs drawn for diversity (MDM: 200) and per action for multimodality (MDM: 20).
+    pub diversity_pairs: usize,
+    pub multimodality_pairs: usize,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, diversity_pairs: 200, multimodality_pairs: 20 }
+    }
+}
+
+/// An identity's mesh in the template's frame, to decode coefficients into vertices.
+pub struct MeshDecoder {
+    pub faces: Vec<[u32; 3]>,
+    /// The aligned basis `φ̃` (n × k).
+    pub basis: Mat<f64>,
+}
+
+impl MeshDecoder {
+    /// Vertices of every frame of `Ĉ_t = Ĉ_0 + ΔĈ_t` (`c0` `[k·3]`, `delta` `[T·k·3]`).
+    pub fn decode(&self, c0: &[f64], delta: &[f64]) -> Vec<Vec<[f64; 3]>> {
+        let k = self.basis.ncols();
+        delta
+            .chunks(k * 3)
+            .map(|d| {
+                let c = Mat::from_fn(k, 3, |r, x| c0[r * 3 + x] + d[r * 3 + x]);
+                let v = &self.basis * &c;
+                (0..v.nrows()).map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]]).collect()
+            })
+            .collect()
+    }
+
+    /// ARAP and RMSE of one decoded sequence against its first frame.
+    pub fn deformation(&self, c0: &[f64], delta: &[f64]) -> (f64, f64) {
+        let frames = self.decode(c0, delta);
+        let arap = Arap::new(&frames[0], &self.faces).sequence(&frames);
+        (arap, sequence_rmse(&frames))
+    }
+}
+
+/// The measures of one group of samples (one action, or all) beside the real windows'.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Measures {
+    /// Real windows of the split in the group.
+    pub windows: usize,
+    /// Generated samples in the group.
+    pub samples: usize,
+    pub recognition_accuracy: Option<f64>,
+    pub gt_recognition_accuracy: Option<f64>,
+    /// FID of the generated samples against the real windows.
+    pub fid: Option<f64>,
+    /// FID between two halves of the real windows (alternate windows): the noise floor.
+    pub gt_fid: Option<f64>,
+    pub diversity: Option<f64>,
+    pub gt_diversity: Option<f64>,
+    pub multimodality: Option<f64>,
+    pub gt_multimodality: Option<f64>,
+    /// Vertex error against the window each sample started from: the best of its samples and
+    /// their mean, averaged over windows; and of no motion (ΔĈ = 0).
+    pub vertex_error_best: Option<f64>,
+    pub vertex_error_mean: Option<f64>,
+    pub vertex_error_static: Option<f64>,
+    /// Eq. 11's two terms (mean squared first and second time differences of ΔĈ).
+    pub smoothness_velocity: Option<f64>,
+    pub smoothness_acceleration: Option<f64>,
+    pub gt_smoothness_velocity: Option<f64>,
+    pub gt_smoothness_acceleration: Option<f64>,
+    /// Table 4 on the decoded meshes (identities with a [`MeshDecoder`] only).
+    pub arap: Option<f64>,
+    pub gt_arap: Option<f64>,
+    pub rmse: Option<f64>,
+    pub gt_rmse: Option<f64>,
+}
+
+/// Everything [`evaluate`] finds.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Evaluation {
+    pub overall: Measures,
+    pub per_action: BTreeMap<String, Measures>,
+    /// `confusion[true][predicted]` of the generated samples, and of the real windows.
+    pub confusion: Vec<Vec<usize>>,
+    pub gt_confusion: Vec<Vec<usize>>,
+    pub labels: Vec<String>,
+    pub identities: Vec<String>,
+    pub mesh_identities: Vec<String>,
+    pub options: EvalOptions,
+    pub seconds: f64,
+}
+
+struct Generated {
+    window: WindowRef,
+    action: usize,
+    delta: Vec<f64>,
+}
+
+fn mean_of(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Scores `model` on `windows` (normally a data set's held-out split): for each (identity,
+/// action) pair, up to `windows_per_pair` of its windows, `samples` motions each from the
+/// window's first frame, action and shape feature; every measure of [`Measures`] per action
+/// and overall. `decoders` (by identity index) enable ARAP and RMSE.
+pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[WindowRef], decoders: &BTreeMap<usize, MeshDecoder>, opts: &EvalOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Evaluation, String> {
+    let t0 = std::time::Instant::now();
+    let cfg = model.config();
+    let (k, t) = (cfg.k, cfg.frames);
+    if cfg.k != set.k || cfg.frames != set.frames || model.labels != set.labels {
+        return Err(format!("model (k {}, T {}, labels {:?}) and data set (k {}, T {}, labels {:?}) differ", cfg.k, cfg.frames, model.labels, set.k, set.frames, set.labels));
+    }
+    if rec.config.k != k || rec.config.frames != t || rec.config.labels != set.labels {
+        return Err(format!("recognizer (k {}, T {}, labels {:?}) and data set differ", rec.config.k, rec.config.frames, rec.config.labels));
+    }
+    if set.gram.len() != set.c_star.len() {
+        return Err("the data set has no `basis_gram` (rebuild it with this version of `spectralflow dataset build`)".into());
+    }
+    if windows.is_empty() || opts.samples == 0 || opts.windows_per_pair == 0 {
+        return Err("nothing to evaluate: no windows, or --samples / --windows-per-pair 0".into());
+    }
+    // The windows evaluated: per (identity, action), evenly spaced.
+    let mut pairs = BTreeMap::<(usize, usize), Vec<WindowRef>>::new();
+    for w in windows {
+        let c = &set.clips[w.clip];
+        pairs.entry((c.identity, c.action)).or_default().push(*w);
+    }
+    let chosen: Vec<WindowRef> = pairs
+        .values()
+        .flat_map(|ws| {
+            let m = opts.windows_per_pair.min(ws.len());
+            (0..m).map(move |j| ws[j * ws.len() / m])
+        })
+        .collect();
+    // Generation, 32 conditions per batch, one seeded stream per batch.
+    let jobs: Vec<WindowRef> = chosen.iter().flat_map(|w| std::iter::repeat_n(*w, opts.samples)).collect();
+    let per = t * k * 3;
+    let mut generated = Vec::with_capacity(jobs.len());
+    let nchunks = jobs.len().div_ceil(32);
+    for (ci, chunk) in jobs.chunks(32).enumerate() {
+        progress(&format!("sampling {} motions", jobs.len()), ci as f64 / nchunks as f64);
+        let b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
+        let cond = Conditions { c0: b.c0, action: b.action, feature: b.feature };
+        let mut rng = Rng::new(opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed);
+        let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
+        model.norm.denorm_delta(&mut x);
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err("the sampler produced non-finite values (a broken model file?)".into());
+        }
+        for (i, w) in chunk.iter().enumerate() {
+            generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta: x[i * per..(i + 1) * per].to_vec() });
+        }
+    }
+    progress("recognizer, metrics", 1.0);
+    let na = set.labels.len();
+    let gen_x: Vec<f64> = generated.iter().flat_map(|g| g.delta.iter().copied()).collect();
+    let (gen_feat, gen_pred) = rec.classify(&gen_x);
+    let real_x: Vec<f64> = windows.iter().flat_map(|w| set.window(w)).collect();
+    let (real_feat, real_pred) = rec.classify(&real_x);
+    let real_action: Vec<usize> = windows.iter().map(|w| set.clips[w.clip].action).collect();
+    let mut confusion = vec![vec![0usize; na]; na];
+    let mut gt_confusion = vec![vec![0usize; na]; na];
+    for (g, &p) in generated.iter().zip(&gen_pred) {
+        confusion[g.action][p] += 1;
+    }
+    for (&a, &p) in real_action.iter().zip(&real_pred) {
+        gt_confusion[a][p] += 1;
+    }
+    // Per-sample and per-window numbers, then grouped.
+    let vel = |x: &[f64]| smoothness(x, &[1.0], t, k * 3, 1.0, 0.0, None);
+    let acc = |x: &[f64]| smoothness(x, &[1.0], t, k * 3, 0.0, 1.0, None);
+    let deformation: Vec<Option<(f64, f64)>> = generated
+        .iter()
+        .map(|g| {
+            let id = set.clips[g.window.clip].identity;
+            decoders.get(&id).map(|d| d.deformation(&set.first_frame(&g.window), &g.delta))
+        })
+        .collect();
+    let gt_deformation: Vec<Option<(f64, f64)>> = windows
+        .iter()
+        .map(|w| {
+            let id = set.clips[w.clip].identity;
+            decoders.get(&id).map(|d| d.deformation(&set.first_frame(w), &set.window(w)))
+        })
+        .collect();
+    let group = |action: Option<usize>| -> Measures {
+        let gi: Vec<usize> = (0..generated.len()).filter(|&i| action.is_none_or(|a| generated[i].action == a)).collect();
+        let ri: Vec<usize> = (0..windows.len()).filter(|&i| action.is_none_or(|a| real_action[i] == a)).collect();
+        let gf: Vec<Vec<f64>> = gi.iter().map(|&i| gen_feat[i].clone()).collect();
+        let rf: Vec<Vec<f64>> = ri.iter().map(|&i| real_feat[i].clone()).collect();
+        let ga: Vec<usize> = gi.iter().map(|&i| generated[i].action).collect();
+        let ra: Vec<usize> = ri.iter().map(|&i| real_action[i]).collect();
+        let (half_a, half_b): (Vec<Vec<f64>>, Vec<Vec<f64>>) = {
+            let (a, b): (Vec<_>, Vec<_>) = rf.iter().cloned().enumerate().partition(|(i, _)| i % 2 == 0);
+            (a.into_iter().map(|x| x.1).collect(), b.into_iter().map(|x| x.1).collect())
+        };
+        // Vertex errors per evaluated window: best and mean over its samples.
+        let mut by_window = BTreeMap::<(usize, usize), Vec<f64>>::new();
+        for &i in &gi {
+            let g = &generated[i];
+            let truth = set.window(&g.window);
+            let e: Vec<f64> = g.delta.iter().zip(&truth).map(|(a, b)| a - b).collect();
+            by_window.entry((g.window.clip, g.window.start)).or_default().push(vertex_error(&e, &set.gram[set.clips[g.window.clip].identity], k));
+        }
+        let best: Vec<f64> = by_window.values().map(|v| v.iter().cloned().fold(f64::INFINITY, f64::min)).collect();
+        let meanw: Vec<f64> = by_window.values().map(|v| v.iter().sum::<f64>() / v.len() as f64).collect();
+        let stat: Vec<f64> = by_window.keys().map(|&(clip, start)| vertex_error(&set.window(&WindowRef { clip, start }), &set.gram[set.clips[clip].identity], k)).collect();
+        let gd: Vec<(f64, f64)> = gi.iter().filter_map(|&i| deformation[i]).collect();
+        let rd: Vec<(f64, f64)> = ri.iter().filter_map(|&i| gt_deformation[i]).collect();
+        let seed = opts.seed ^ 0xd1e5;
+        Measures {
+            windows: ri.len(),
+            samples: gi.len(),
+            recognition_accuracy: mean_of(&gi.iter().map(|&i| (gen_pred[i] == generated[i].action) as u8 as f64).collect::<Vec<_>>()),
+            gt_recognition_accuracy: mean_of(&ri.iter().map(|&i| (real_pred[i] == real_action[i]) as u8 as f64).collect::<Vec<_>>()),
+            fid: frechet_distance(&gf, &rf),
+            gt_fid: frechet_distance(&half_a, &half_b),
+            diversity: diversity(&gf, opts.diversity_pairs, seed),
+            gt_diversity: diversity(&rf, opts.diversity_pairs, seed),
+            multimodality: multimodality(&gf, &ga, opts.multimodality_pairs, seed),
+            gt_multimodality: multimodality(&rf, &ra, opts.multimodality_pairs, seed),
+            vertex_error_best: mean_of(&best),
+            vertex_error_mean: mean_of(&meanw),
+            vertex_error_static: mean_of(&stat),
+            smoothness_velocity: mean_of(&gi.iter().map(|&i| vel(&generated[i].delta)).collect::<Vec<_>>()),
+            smoothness_acceleration: mean_of(&gi.iter().map(|&i| acc(&generated[i].delta)).collect::<Vec<_>>()),
+            gt_smoothness_velocity: mean_of(&ri.iter().map(|&i| vel(&set.window(&windows[i]))).collect::<Vec<_>>()),
+            gt_smoothness_acceleration: mean_of(&ri.iter().map(|&i| acc(&set.window(&windows[i]))).collect::<Vec<_>>()),
+            arap: mean_of(&gd.iter().map(|x| x.0).collect::<Vec<_>>()),
+            rmse: mean_of(&gd.iter().map(|x| x.1).collect::<Vec<_>>()),
+            gt_arap: mean_of(&rd.iter().map(|x| x.0).collect::<Vec<_>>()),
+            gt_rmse: mean_of(&rd.iter().map(|x| x.1).collect::<Vec<_>>()),
+        }
+    };
+    let actions: Vec<usize> = (0..na).filter(|a| real_action.contains(a)).collect();
+    let per_action = actions.iter().map(|&a| (set.labels[a].clone(), group(Some(a)))).collect();
+    let ids: std::collections::BTreeSet<usize> = windows.iter().map(|w| set.clips[w.clip].identity).collect();
+    Ok(Evaluation {
+        overall: group(None),
+        per_action,
+        confusion,
+        gt_confusion,
+        labels: set.labels.clone(),
+        identities: ids.iter().map(|&i| set.identities[i].clone()).collect(),
+        mesh_identities: decoders.keys().map(|&i| set.identities[i].clone()).collect(),
+        options: opts.clone(),
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,199 @@
+//! The evaluation metrics on cases with known answers, and the action recognizer's backward
+//! against finite differences and its training on a separable synthetic task.
+
+mod common;
+
+use spectralflow::denoiser::train::{synthetic_set, Clip};
+use spectralflow::eval::metrics::{cotangent_edges, diversity, frechet_distance, multimodality, rigid_rmse, Arap};
+use spectralflow::eval::recognizer::{score, train, Recognizer, RecognizerConfig, RecognizerTraining};
+use spectralflow::mesh::shapes::{grid, icosphere};
+
+/// A rotation about a unit axis by `angle` (Rodrigues), applied with a translation.
+fn rigid(p: &[[f64; 3]], axis: [f64; 3], angle: f64, t: [f64; 3]) -> Vec<[f64; 3]> {
+    let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+    let (x, y, z) = (axis[0] / n, axis[1] / n, axis[2] / n);
+    let (c, s) = (angle.cos(), angle.sin());
+    let r = [[c + x * x * (1.0 - c), x * y * (1.0 - c) - z * s, x * z * (1.0 - c) + y * s], [y * x * (1.0 - c) + z * s, c + y * y * (1.0 - c), y * z * (1.0 - c) - x * s], [z * x * (1.0 - c) - y * s, z * y * (1.0 - c) + x * s, c + z * z * (1.0 - c)]];
+    p.iter().map(|v| [0, 1, 2].map(|a| r[a][0] * v[0] + r[a][1] * v[1] + r[a][2] * v[2] + t[a])).collect()
+}
+
+#[test]
+fn arap_of_a_rigid_motion_is_zero() {
+    let (v, f) = icosphere(2);
+    let arap = Arap::new(&v, &f);
+    let moved = rigid(&v, [0.3, -1.0, 0.5], 1.1, [0.4, -2.0, 3.0]);
+    let e = arap.energy(&moved);
+    assert!(e.abs() < 1e-20, "ARAP of a rigid motion: {e:e}");
+    // A non-rigid bump is not free.
+    let mut bumped = v.clone();
+    bumped[7] = [bumped[7][0] * 1.3, bumped[7][1] * 1.3, bumped[7][2] * 1.3];
+    assert!(arap.energy(&bumped) > 1e-4);
+}
+
+#[test]
+fn arap_of_a_uniform_scaling_is_s_minus_one_squared() {
+    let (v, f) = icosphere(2);
+    let arap = Arap::new(&v, &f);
+    for s in [0.5, 1.2, 2.0] {
+        let scaled: Vec<[f64; 3]> = v.iter().map(|p| p.map(|x| s * x)).collect();
+        let e = arap.energy(&scaled);
+        assert!((e - (s - 1.0f64).powi(2)).abs() < 1e-12, "s = {s}: {e} vs {}", (s - 1.0f64).powi(2));
+    }
+}
+
+#[test]
+fn arap_of_a_stretch_on_a_flat_grid_matches_the_hand_computation() {
+    // On a grid of right isosceles triangles the diagonals' cotangent weights are 0 and the
+    // axis edges' 1 (½ on the boundary), so half the weighted squared edge length lies along x.
+    // Stretching x by s leaves every one-ring's best rotation the identity (its S_i is diagonal
+    // and positive) and costs (s − 1)² of the x half: (s − 1)² / 2.
+    let (v, f) = grid(6, 6, 0.1);
+    for (i, j, w) in cotangent_edges(&v, &f) {
+        let (a, b) = (v[i as usize], v[j as usize]);
+        let diagonal = (a[0] - b[0]).abs() > 1e-9 && (a[1] - b[1]).abs() > 1e-9;
+        let boundary = |p: [f64; 3]| p[0] < 1e-9 || p[1] < 1e-9 || p[0] > 0.5 - 1e-9 || p[1] > 0.5 - 1e-9;
+        let on_boundary = !diagonal && ((a[0] - b[0]).abs() < 1e-9 && boundary(a) && boundary(b) && (a[0] < 1e-9 || a[0] > 0.5 - 1e-9) || (a[1] - b[1]).abs() < 1e-9 && (a[1] < 1e-9 || a[1] > 0.5 - 1e-9));
+        let expected = if diagonal { 0.0 } else if on_boundary { 0.5 } else { 1.0 };
+        assert!((w - expected).abs() < 1e-12, "edge {i}-{j}: weight {w}, expected {expected}");
+    }
+    let arap = Arap::new(&v, &f);
+    for s in [1.1, 1.5, 0.7] {
+        let stretched: Vec<[f64; 3]> = v.iter().map(|p| [s * p[0], p[1], p[2]]).collect();
+        let e = arap.energy(&stretched);
+        let hand = (s - 1.0f64).powi(2) / 2.0;
+        assert!((e - hand).abs() < 1e-12, "s = {s}: ARAP {e}, hand computation {hand}");
+    }
+}
+
+#[test]
+fn rmse_after_a_rigid_motion_is_zero_and_of_a_scaling_is_known() {
+    let (v, _) = icosphere(2);
+    let moved = rigid(&v, [1.0, 2.0, -0.5], -2.3, [5.0, 1.0, -1.0]);
+    let e = rigid_rmse(&v, &moved);
+    assert!(e < 1e-12, "RMSE after a rigid motion: {e:e}");
+    // Scaling by s about the centroid (the icosphere's is the origin) and moving rigidly: the
+    // rotation is recovered, the residual is |s − 1| × the RMS radius (1 on the unit sphere).
+    let s = 1.25;
+    let scaled: Vec<[f64; 3]> = v.iter().map(|p| p.map(|x| s * x)).collect();
+    let moved = rigid(&scaled, [0.0, 1.0, 1.0], 0.7, [0.0, -3.0, 2.0]);
+    let e = rigid_rmse(&v, &moved);
+    assert!((e - 0.25).abs() < 1e-12, "RMSE of a 1.25 scaling: {e}");
+}
+
+#[test]
+fn fid_of_a_set_with_itself_is_zero_and_of_known_gaussians_matches_the_formula() {
+    let mut rng = spectralflow::denoiser::rng::Rng::new(3);
+    let a: Vec<Vec<f64>> = (0..200).map(|_| (0..6).map(|_| rng.gaussian()).collect()).collect();
+    let self_fid = frechet_distance(&a, &a).unwrap();
+    assert!(self_fid.abs() < 1e-9, "FID of a set with itself: {self_fid:e}");
+    // Sets of ±σ_d around μ_d per axis (every sign pattern): exactly mean μ and diagonal
+    // covariance σ²; FID = |μ_a − μ_b|² + Σ_d (σ_a,d − σ_b,d)².
+    let corners = |mu: [f64; 2], sd: [f64; 2]| -> Vec<Vec<f64>> { [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)].iter().map(|(x, y)| vec![mu[0] + x * sd[0], mu[1] + y * sd[1]]).collect() };
+    let (ma, sa, mb, sb) = ([1.0, 2.0], [0.5, 3.0], [-1.0, 2.5], [2.0, 1.0]);
+    let fid = frechet_distance(&corners(ma, sa), &corners(mb, sb)).unwrap();
+    let hand = (ma[0] - mb[0]).powi(2) + (ma[1] - mb[1]).powi(2) + (sa[0] - sb[0]).powi(2) + (sa[1] - sb[1]).powi(2);
+    assert!((fid - hand).abs() < 1e-9, "FID {fid} vs hand computation {hand}");
+    assert!(frechet_distance(&a, &[]).is_none());
+}
+
+#[test]
+fn diversity_and_multimodality_on_known_sets() {
+    let same = vec![vec![1.0, 2.0]; 10];
+    assert_eq!(diversity(&same, 50, 1), Some(0.0));
+    // Two points 5 apart: every pair of distinct samples is those two.
+    let two = vec![vec![0.0, 0.0], vec![3.0, 4.0]];
+    assert!((diversity(&two, 37, 2).unwrap() - 5.0).abs() < 1e-12);
+    // Two actions, each a single repeated motion: diverse overall, no multimodality.
+    let feats: Vec<Vec<f64>> = (0..20).map(|i| if i % 2 == 0 { vec![0.0, 0.0] } else { vec![6.0, 8.0] }).collect();
+    let actions: Vec<usize> = (0..20).map(|i| i % 2).collect();
+    assert_eq!(multimodality(&feats, &actions, 20, 3), Some(0.0));
+    let d = diversity(&feats, 2000, 4).unwrap();
+    // Distinct pairs: 100 of the 190 unordered pairs differ (distance 10) → mean 10·100/190.
+    assert!((d - 10.0 * 100.0 / 190.0).abs() < 0.4, "diversity {d}");
+}
+
+fn tiny() -> Recognizer {
+    let cfg = RecognizerConfig { k: 2, frames: 6, hidden: 3, features: 4, labels: vec!["a".into(), "b".into(), "c".into()] };
+    let mut r = Recognizer::init(cfg, vec![0.5, 1.0, 2.0, 1.5, 0.7, 1.1], 11);
+    // Non-zero biases, so their gradients are exercised too.
+    let mut rng = spectralflow::denoiser::rng::Rng::new(5);
+    for p in r.params.iter_mut() {
+        *p += 0.1 * rng.gaussian();
+    }
+    r
+}
+
+#[test]
+fn recognizer_gradient_matches_finite_differences() {
+    let r = tiny();
+    let mut rng = spectralflow::denoiser::rng::Rng::new(9);
+    let b = 3;
+    let x: Vec<f64> = (0..b * 6 * 6).map(|_| rng.gaussian()).collect();
+    let labels = vec![0, 2, 1];
+    let input = r.inputs(&x);
+    let act = r.forward_with(&r.params, &input);
+    let mut grad = vec![0.0; r.params.len()];
+    r.loss_backward(&r.params, &act, &labels, Some(&mut grad));
+    let h = 1e-6;
+    let mut worst: f64 = 0.0;
+    for i in 0..r.params.len() {
+        let (mut p, mut m) = (r.params.clone(), r.params.clone());
+        p[i] += h;
+        m[i] -= h;
+        let lp = r.loss_backward(&p, &r.forward_with(&p, &input), &labels, None);
+        let lm = r.loss_backward(&m, &r.forward_with(&m, &input), &labels, None);
+        let fd = (lp - lm) / (2.0 * h);
+        let err = (fd - grad[i]).abs() / (1e-6 + fd.abs().max(grad[i].abs()));
+        assert!(err < 1e-5 || (fd - grad[i]).abs() < 1e-9, "parameter {i}: backward {} vs finite difference {fd}", grad[i]);
+        worst = worst.max(err);
+    }
+    eprintln!("recognizer backward: worst relative error {worst:.1e} over {} parameters", r.params.len());
+}
+
+#[test]
+fn recognizer_learns_a_separable_task_and_survives_a_round_trip() {
+    // Two actions on k = 2: a sinusoid in coefficient 0's x, and a linear drift in 1's y; the
+    // amplitudes vary per clip. A working classifier separates them on unseen clips.
+    let (k, t) = (2, 8);
+    let clip = |action: usize, amp: f64, phase: f64| -> Clip {
+        let frames = (0..40)
+            .map(|f| {
+                let mut c = vec![0.0; k * 3];
+                if action == 0 {
+                    c[0] = amp * (0.5 * f as f64 + phase).sin();
+                } else {
+                    c[4] = amp * 0.05 * f as f64 + 0.02 * (f as f64 + phase).sin();
+                }
+                c
+            })
+            .collect();
+        Clip { identity: 0, action, frames, cyclic: false, free: true }
+    };
+    let clips: Vec<Clip> = (0..12).map(|i| clip(i % 2, 0.5 + 0.1 * i as f64, i as f64)).collect();
+    let mut set = synthetic_set(k, t, vec!["wave".into(), "drift".into()], vec![vec![0.0; k * 3]], vec![vec![0.0; k]], 1, clips, 4);
+    // Hold out the last four clips' windows.
+    let (tr, held): (Vec<_>, Vec<_>) = set.train.iter().partition(|w| w.clip < 8);
+    set.train = tr;
+    set.heldout = held;
+    let opts = RecognizerTraining { steps: 300, batch: 16, hidden: 8, features: 8, eval_every: 100, ..Default::default() };
+    let (rec, log) = train(&set, &opts, &mut |_, _| {}).unwrap();
+    let (acc, loss) = score(&rec, &set, &set.heldout);
+    assert!(acc > 0.95 && loss < 0.3, "held-out accuracy {acc}, loss {loss}");
+    assert_eq!(log.len(), 3);
+    assert!(log[2].train_loss < log[0].train_loss, "training loss did not fall: {:?}", log.iter().map(|r| r.train_loss).collect::<Vec<_>>());
+    let dir = common::temp_dir("recognizer");
+    let path = dir.join("rec.safetensors");
+    rec.save(&path).unwrap();
+    let back = Recognizer::load(&path).unwrap();
+    assert_eq!(back.config, rec.config);
+    let x: Vec<f64> = set.heldout.iter().flat_map(|w| set.window(w)).collect();
+    let ((fa, pa), (fb, pb)) = (rec.classify(&x), back.classify(&x));
+    assert_eq!(pa, pb);
+    for (a, b) in fa.iter().flatten().zip(fb.iter().flatten()) {
+        assert!((a - b).abs() < 1e-4 * (1.0 + a.abs()), "features after the f32 round trip: {a} vs {b}");
+    }
+    // A broken file is refused with its name.
+    std::fs::write(dir.join("bad.safetensors"), b"not a tensor file").unwrap();
+    let err = Recognizer::load(&dir.join("bad.safetensors")).unwrap_err().to_string();
+    assert!(err.contains("bad.safetensors") && err.contains("safetensors"), "{err}");
+}
