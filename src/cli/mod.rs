@@ -5,6 +5,7 @@
 pub mod align;
 pub mod animate;
 pub mod dataset;
+pub mod eval;
 pub mod progress;
 pub mod reconstruct;
 pub mod sample;
@@ -46,6 +47,14 @@ pub enum Command {
     /// Animate a static mesh from an action label: GLB (morph targets and skinned), OBJ
     /// frames, a preview GIF.
     Animate(animate::AnimateArgs),
+    /// Train the action recognizer that `eval` measures recognition, FID and diversity with.
+    TrainRecognizer(eval::TrainRecognizerArgs),
+    /// Evaluate a model on a data set's held-out species: recognition, FID, diversity,
+    /// multimodality, vertex error, smoothness, ARAP, RMSE, with the real data's ceilings.
+    Eval(eval::EvalArgs),
+    /// Evaluate a model's motion on any mesh (no ground truth): recognition, ARAP, RMSE and the
+    /// correspondence confidence.
+    EvalMesh(eval::EvalMeshArgs),
 }
 
 /// Options shared by every command that builds a basis.
@@ -121,5 +130,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Train(a) => train::run(&a),
         Command::Sample(a) => sample::run(&a),
         Command::Animate(a) => animate::run(&a),
+        Command::TrainRecognizer(a) => eval::run_train_recognizer(&a),
+        Command::Eval(a) => eval::run_eval(&a),
+        Command::EvalMesh(a) => eval::run_eval_mesh(&a),
     }
 }

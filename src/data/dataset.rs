@@ -499,3 +499,27 @@ impl Dataset {
         crate::util::write::write_atomic(path, |f| f.write_all(&bytes))
     }
 }
+
+/// The rest mesh (file order, the builder's [`Rest`]) of identity `name` of a data set built
+/// from `source` with augmentation seed `seed`: the same positions the builder welded and
+/// aligned. `name` may carry the builder's folder qualification (`folder/stem`) and an
+/// augmentation suffix (`stem~aug3`).
+pub fn rest_mesh(source: &Path, name: &str, seed: u64) -> Result<crate::mesh::RawMesh, DatasetError> {
+    let bare = name.rsplit('/').next().unwrap_or(name);
+    let augment = bare.split_once("~aug").and_then(|(_, i)| i.parse::<usize>().ok()).unwrap_or(0);
+    for (seqs, rest) in read_source(source, 30.0, augment, seed)? {
+        let Some(first) = seqs.first() else { continue };
+        if first.identity != bare {
+            continue;
+        }
+        return Ok(match rest {
+            Rest::FirstFrame => first.frame_mesh(0),
+            Rest::Positions(p) => {
+                let mut m = first.topology.clone();
+                m.positions = p;
+                m
+            }
+        });
+    }
+    Err(DatasetError::Source { path: source.to_path_buf(), what: format!("no identity `{bare}` in this source") })
+}

@@ -63,6 +63,8 @@ pub struct TrainingSet {
     pub labels: Vec<String>,
     pub template_fingerprint: String,
     pub identities: Vec<String>,
+    /// Per identity: the source file or folder it was built from (empty when unknown).
+    pub sources: Vec<String>,
     /// Per identity: held out for validation.
     pub validation: Vec<bool>,
     /// Per identity: rest-pose coefficients `[k·3]`.
@@ -195,6 +197,7 @@ impl TrainingSet {
             labels,
             template_fingerprint: meta.get("template_fingerprint").cloned().unwrap_or_default(),
             identities: ids.iter().map(|v| v["name"].as_str().unwrap_or("?").to_string()).collect(),
+            sources: ids.iter().map(|v| v["source"].as_str().unwrap_or("").to_string()).collect(),
             validation,
             c_star: cstar.chunks(kk).map(<[f64]>::to_vec).collect(),
             feature: feat.chunks(k * fd).map(<[f64]>::to_vec).collect(),
@@ -620,5 +623,5 @@ pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<V
         }
     }
     let ni = c_star.len();
-    TrainingSet { k, frames, labels, template_fingerprint: String::new(), identities: (0..ni).map(|i| format!("synthetic{i}")).collect(), validation: vec![false; ni], c_star, feature, feature_dim, gram: Vec::new(), clips, train, heldout: Vec::new() }
+    TrainingSet { k, frames, labels, template_fingerprint: String::new(), identities: (0..ni).map(|i| format!("synthetic{i}")).collect(), sources: vec![String::new(); ni], validation: vec![false; ni], c_star, feature, feature_dim, gram: Vec::new(), clips, train, heldout: Vec::new() }
 }

@@ -9,9 +9,9 @@
 //! - [`plot`] and [`report`]: PNG charts and the markdown page of `eval --report DIR`.
 
 pub mod metrics;
-// pub mod plot;
+pub mod plot;
 pub mod recognizer;
-// pub mod report;
+pub mod report;
 
 use std::collections::BTreeMap;
 

@@ -348,11 +348,13 @@ pub struct RecognizerTraining {
     pub features: usize,
     pub seed: u64,
     pub eval_every: usize,
+    /// Standard deviation of Gaussian noise added to the normalized inputs while training.
+    pub noise: f64,
 }
 
 impl Default for RecognizerTraining {
     fn default() -> Self {
-        Self { steps: 3000, batch: 64, lr: 2e-3, weight_decay: 1e-4, hidden: 64, features: 64, seed: 7, eval_every: 250 }
+        Self { steps: 1500, batch: 128, lr: 1e-3, weight_decay: 0.05, hidden: 64, features: 64, seed: 7, eval_every: 250, noise: 0.3 }
     }
 }
 
@@ -435,7 +437,11 @@ pub fn train(set: &TrainingSet, opts: &RecognizerTraining, progress: &mut dyn Fn
             x.extend(delta.iter().map(|d| d * amp));
             labels.push(a);
         }
-        let act = rec.forward_with(&rec.params, &rec.inputs(&x));
+        let mut input = rec.inputs(&x);
+        if opts.noise > 0.0 {
+            input.iter_mut().for_each(|v| *v += opts.noise * rng.gaussian());
+        }
+        let act = rec.forward_with(&rec.params, &input);
         let mut grad = vec![0.0; np];
         let loss = rec.loss_backward(&rec.params, &act, &labels, Some(&mut grad));
         let a = rec.config.labels.len();
@@ -467,6 +473,6 @@ pub fn train(set: &TrainingSet, opts: &RecognizerTraining, progress: &mut dyn Fn
     if rec.params.iter().any(|p| !p.is_finite()) {
         return Err("training diverged (a parameter is not finite)".into());
     }
-    rec.training = serde_json::json!({ "options": opts, "train_windows": set.train.len(), "heldout_windows": set.heldout.len(), "log": log });
+    rec.training = serde_json::json!({ "options": opts, "actions": present.iter().map(|&a| set.labels[a].clone()).collect::<Vec<_>>(), "train_windows": set.train.len(), "heldout_windows": set.heldout.len(), "log": log });
     Ok((rec, log))
 }

@@ -1,0 +1,472 @@
+//! `spectralflow train-recognizer`, `spectralflow eval` and `spectralflow eval-mesh`: the
+//! action recognizer's training, a model's evaluation on a data set's held-out species (with
+//! `--report DIR` a markdown page with tables and plots), and the measures that need no ground
+//! truth on any mesh.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::ValueEnum;
+use faer::Mat;
+use serde_json::json;
+
+use super::align::descriptor_from_arg;
+use super::progress::Progress;
+use super::sample::{backend, generate, prepare_for_model, sampling_device, SamplerArg};
+use super::CliError;
+use crate::align::cache::CachedAlignment;
+use crate::align::{AlignOptions, Descriptor, Template};
+use crate::data::dataset::{prepare, rest_mesh, BuildOptions, Prepared};
+use crate::denoiser::train::{TrainingSet, WindowRef};
+use crate::denoiser::{Model, Sampler};
+use crate::eval::recognizer::{train, Recognizer, RecognizerTraining};
+use crate::eval::report::{write_report, Fig8, ReportInputs};
+use crate::eval::{evaluate, EvalOptions, MeshDecoder};
+use crate::mesh::{Mesh, WeldOptions};
+
+fn usage(e: impl std::fmt::Display) -> CliError {
+    CliError::Usage(e.to_string())
+}
+
+fn open_set(path: &Path) -> Result<TrainingSet, CliError> {
+    TrainingSet::open(path).map_err(usage)
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainRecognizerArgs {
+    /// Data set file (`spectralflow dataset build`); trained on its training split, scored on
+    /// its held-out species.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long, default_value = "assets/recognizer.safetensors")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1500)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 128)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 64)]
+    pub hidden: usize,
+    #[arg(long, default_value_t = 64)]
+    pub features: usize,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 250)]
+    pub eval_every: usize,
+    /// Decoupled weight decay of the matrices.
+    #[arg(long, default_value_t = 0.05)]
+    pub weight_decay: f64,
+    /// Gaussian noise (standard deviation, in normalized units) added to the inputs in training.
+    #[arg(long, default_value_t = 0.3)]
+    pub noise: f64,
+    /// CSV log (default: OUT with `.csv`, `-training.csv` for the default name).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_train_recognizer(args: &TrainRecognizerArgs) -> Result<(), CliError> {
+    let t0 = Instant::now();
+    let progress = Progress::new(args.json);
+    progress.stage(&format!("reading {}", args.dataset.display()));
+    let set = open_set(&args.dataset)?;
+    if args.steps == 0 || args.batch == 0 || args.eval_every == 0 || !(args.lr > 0.0 && args.lr.is_finite()) {
+        return Err(usage("--steps, --batch and --eval-every must be ≥ 1 and --lr positive"));
+    }
+    let opts = RecognizerTraining { steps: args.steps, batch: args.batch, lr: args.lr, hidden: args.hidden, features: args.features, seed: args.seed, eval_every: args.eval_every, weight_decay: args.weight_decay, noise: args.noise };
+    progress.stage(&format!("training the recognizer ({} windows)", set.train.len()));
+    let (rec, log) = train(&set, &opts, &mut |row, f| {
+        progress.message(&format!("step {}: train acc {:.3}, held-out acc {:.3}", row.step, row.train_accuracy, row.heldout_accuracy));
+        progress.fraction(f);
+    })
+    .map_err(usage)?;
+    rec.save(&args.out).map_err(usage)?;
+    let log_path = args.log.clone().unwrap_or_else(|| {
+        let s = args.out.with_extension("").display().to_string();
+        PathBuf::from(format!("{}-training.csv", s.trim_end_matches(".safetensors")))
+    });
+    let mut csv = String::from("step,train_loss,train_accuracy,heldout_loss,heldout_accuracy\n");
+    for r in &log {
+        csv += &format!("{},{:.6},{:.4},{:.6},{:.4}\n", r.step, r.train_loss, r.train_accuracy, r.heldout_loss, r.heldout_accuracy);
+    }
+    crate::util::write::write_atomic(&log_path, |w| w.write_all(csv.as_bytes())).map_err(|source| CliError::Write { path: log_path.clone(), source })?;
+    progress.finish();
+    let last = log.last().expect("at least one row");
+    let report = json!({"out": args.out.display().to_string(), "log": log_path.display().to_string(), "parameters": rec.params.len(), "train_windows": set.train.len(), "heldout_windows": set.heldout.len(),
+        "train_accuracy": last.train_accuracy, "heldout_accuracy": last.heldout_accuracy, "heldout_loss": last.heldout_loss, "seconds": t0.elapsed().as_secs_f64()});
+    if args.json {
+        println!("{report}");
+    } else {
+        println!("recognizer ({} parameters) → {}: held-out accuracy {:.3} (loss {:.3}) on {} windows, last train accuracy {:.3}; {:.1} s", rec.params.len(), args.out.display(), last.heldout_accuracy, last.heldout_loss, set.heldout.len(), last.train_accuracy, t0.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+/// How `eval` and `eval-mesh` sample.
+#[derive(clap::Args, Debug)]
+pub struct GenerationArgs {
+    /// Trained denoiser.
+    #[arg(long, default_value = "assets/denoiser.safetensors")]
+    pub model: PathBuf,
+    /// Action recognizer (`spectralflow train-recognizer`).
+    #[arg(long, default_value = "assets/recognizer.safetensors")]
+    pub recognizer: PathBuf,
+    /// DDIM steps (ignored by ddpm).
+    #[arg(long, default_value_t = 50)]
+    pub steps: usize,
+    #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
+    pub sampler: SamplerArg,
+    #[arg(long, default_value_t = 1.0)]
+    pub eta: f64,
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Samples per evaluated window (eval) or per action (eval-mesh).
+    #[arg(long, default_value_t = 10)]
+    pub samples: usize,
+    /// Descriptors for the alignments (as `align`; what the training data used).
+    #[arg(long)]
+    pub features: Option<String>,
+    /// Print one JSON object on stdout and nothing else.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl GenerationArgs {
+    fn sampler(&self) -> Result<Sampler, CliError> {
+        if self.steps == 0 || !(self.eta.is_finite() && self.eta >= 0.0) || !self.guidance.is_finite() || self.samples == 0 {
+            return Err(usage("--steps and --samples must be ≥ 1, --eta ≥ 0 and --guidance finite"));
+        }
+        Ok(match self.sampler {
+            SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
+            SamplerArg::Ddpm => Sampler::Ddpm,
+        })
+    }
+    fn load(&self) -> Result<(Model, Recognizer), CliError> {
+        let model = Model::load(&self.model).map_err(usage)?;
+        let rec = Recognizer::load(&self.recognizer).map_err(usage)?;
+        if rec.config.labels != model.labels || rec.config.k != model.config().k || rec.config.frames != model.config().frames {
+            return Err(usage(format!("{} (k {}, T {}) and {} (k {}, T {}) have other vocabularies or sizes", self.recognizer.display(), rec.config.k, rec.config.frames, self.model.display(), model.config().k, model.config().frames)));
+        }
+        Ok((model, rec))
+    }
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum Split {
+    Val,
+    Train,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub gen: GenerationArgs,
+    /// Data set file (`spectralflow dataset build`).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Which windows: the held-out species (val) or the training ones (train).
+    #[arg(long, value_enum, default_value_t = Split::Val)]
+    pub split: Split,
+    /// Windows evaluated per (identity, action) pair, evenly spaced among its windows.
+    #[arg(long, default_value_t = 3)]
+    pub windows_per_pair: usize,
+    /// Use at most this many of the split's windows (every n-th), e.g. for the training split.
+    #[arg(long)]
+    pub max_windows: Option<usize>,
+    /// Skip ARAP and RMSE (they re-align each identity's rest mesh from its source, which needs
+    /// the data set's source files and the correspondence network).
+    #[arg(long)]
+    pub no_meshes: bool,
+    /// The data set builder's `--seed` (augmented identities are rebuilt with it).
+    #[arg(long, default_value_t = 0x5eed)]
+    pub augment_seed: u64,
+    /// Write a markdown report with tables and plots into this folder.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// The denoiser's training log, plotted in the report.
+    #[arg(long, default_value = "assets/denoiser-training.csv")]
+    pub training_log: PathBuf,
+    /// The action of the report's Fig. 8 analogue (default: the one with the most species).
+    #[arg(long)]
+    pub pca_action: Option<String>,
+}
+
+/// The template and descriptors the data set was built with.
+fn template_and_descriptor(features: Option<&str>, k: usize) -> Result<(Template, Descriptor, BuildOptions), CliError> {
+    let descriptor = descriptor_from_arg(features)?;
+    let opts = BuildOptions { k, align: AlignOptions { k, ..Default::default() }, ..Default::default() };
+    let template = Template::build(crate::mesh::template::quadruped_mesh(), &descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
+    Ok((template, descriptor, opts))
+}
+
+/// Rebuilds identity `id`'s rest mesh from its source and prepares it as the builder did;
+/// refuses when its rest coefficients differ from the stored ones (another builder version,
+/// other sources or seed).
+fn reprepare(set: &TrainingSet, id: usize, template: &Template, descriptor: &Descriptor, opts: &BuildOptions, seed: u64) -> Result<(Mesh, Prepared), String> {
+    let source = PathBuf::from(&set.sources[id]);
+    if set.sources[id].is_empty() || !source.exists() {
+        return Err(format!("its source `{}` is not there", source.display()));
+    }
+    let raw = rest_mesh(&source, &set.identities[id], seed).map_err(|e| e.to_string())?;
+    let mesh = Mesh::from_raw(&raw, &WeldOptions::default()).map_err(|e| e.to_string())?;
+    let prep = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&source).to_string())?;
+    let stored = &set.c_star[id];
+    let k = set.k;
+    let (mut diff, mut norm) = (0.0, 0.0);
+    for r in 0..k {
+        for c in 0..3 {
+            diff += (prep.c_star[(r, c)] - stored[r * 3 + c]).powi(2);
+            norm += stored[r * 3 + c].powi(2);
+        }
+    }
+    let rel = (diff / norm.max(1e-300)).sqrt();
+    if rel > 1e-3 {
+        return Err(format!("re-prepared rest coefficients differ from the data set's by {rel:.2e} (built with other sources, options or --augment-seed?)"));
+    }
+    Ok((mesh, prep))
+}
+
+/// The identity's decoder, and the projection of template-frame vertices onto its own
+/// (unaligned) basis `φᵀ M V`.
+struct Prepped {
+    decoder: MeshDecoder,
+    raw_basis: Mat<f64>,
+    mass: Vec<f64>,
+}
+
+fn prepped(mesh: &Mesh, prep: Prepared) -> Prepped {
+    Prepped { decoder: MeshDecoder { faces: mesh.faces.clone(), basis: prep.alignment.aligned.clone() }, raw_basis: prep.basis.vectors.clone(), mass: prep.ops.mass.clone() }
+}
+
+/// A window's trajectory per frame, `ΔC_t` flattened: aligned (as stored) and in the
+/// identity's own eigenbasis (`φᵀ M φ̃ Ĉ_t − φᵀ M φ̃ Ĉ_0`).
+fn trajectories(set: &TrainingSet, w: &WindowRef, p: &Prepped) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let k = set.k;
+    let delta = set.window(w);
+    let c0 = set.first_frame(w);
+    let aligned: Vec<Vec<f64>> = delta.chunks(k * 3).map(<[f64]>::to_vec).collect();
+    let frames = p.decoder.decode(&c0, &delta);
+    let project = |v: &[[f64; 3]]| -> Vec<f64> { (0..k).flat_map(|a| (0..3).map(move |c| (a, c))).map(|(a, c)| v.iter().enumerate().map(|(i, x)| p.raw_basis[(i, a)] * p.mass[i] * x[c]).sum::<f64>()).collect() };
+    let raw: Vec<Vec<f64>> = frames.iter().map(|f| project(f)).collect();
+    let raw = raw.iter().map(|r| r.iter().zip(&raw[0]).map(|(a, b)| a - b).collect()).collect();
+    (aligned, raw)
+}
+
+pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
+    let t0 = Instant::now();
+    let g = &args.gen;
+    let progress = Progress::new(g.json);
+    let sampler = g.sampler()?;
+    progress.stage("loading the model, the recognizer and the data set");
+    let (model, rec) = g.load()?;
+    let set = open_set(&args.dataset)?;
+    let mut windows = match args.split {
+        Split::Val => set.heldout.clone(),
+        Split::Train => set.train.clone(),
+    };
+    if windows.is_empty() {
+        return Err(usage(format!("{}: the {:?} split has no windows", args.dataset.display(), args.split)));
+    }
+    if let Some(m) = args.max_windows.filter(|&m| m > 0 && m < windows.len()) {
+        let step = windows.len().div_ceil(m);
+        windows = windows.into_iter().step_by(step).collect();
+    }
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.guidance, seed: g.seed, ..Default::default() };
+    // Meshes for ARAP / RMSE (and the report's Fig. 8).
+    let mut prepared = BTreeMap::<usize, Prepped>::new();
+    let mut skipped = Vec::new();
+    let needs_fig8 = args.report.is_some();
+    let mut fig8_by_action = BTreeMap::new();
+    if !args.no_meshes || needs_fig8 {
+        progress.stage("template descriptors");
+        let (template, descriptor, bopts) = template_and_descriptor(g.features.as_deref(), set.k)?;
+        let mut wanted: Vec<usize> = if args.no_meshes { Vec::new() } else { windows.iter().map(|w| set.clips[w.clip].identity).collect::<std::collections::BTreeSet<_>>().into_iter().collect() };
+        if needs_fig8 {
+            fig8_by_action = fig8_windows(&set);
+            wanted.extend(fig8_by_action.values().flatten().map(|x| x.0));
+            wanted.sort();
+            wanted.dedup();
+        }
+        for (i, &id) in wanted.iter().enumerate() {
+            progress.stage(&format!("re-aligning {} ({}/{})", set.identities[id], i + 1, wanted.len()));
+            match reprepare(&set, id, &template, &descriptor, &bopts, args.augment_seed) {
+                Ok((mesh, prep)) => {
+                    prepared.insert(id, prepped(&mesh, prep));
+                }
+                Err(why) => skipped.push(json!({"identity": set.identities[id], "reason": why})),
+            }
+        }
+    }
+    let decoders: BTreeMap<usize, MeshDecoder> = if args.no_meshes {
+        BTreeMap::new()
+    } else {
+        let split_ids: std::collections::BTreeSet<usize> = windows.iter().map(|w| set.clips[w.clip].identity).collect();
+        prepared.iter().filter(|(id, _)| split_ids.contains(id)).map(|(&id, p)| (id, MeshDecoder { faces: p.decoder.faces.clone(), basis: p.decoder.basis.clone() })).collect()
+    };
+    let ev = evaluate(&model, &rec, &set, &windows, &decoders, &opts, &mut |msg, f| {
+        progress.message(msg);
+        progress.fraction(f);
+    })
+    .map_err(usage)?;
+    let mut report_path = None;
+    if let Some(dir) = &args.report {
+        progress.stage(&format!("writing the report into {}", dir.display()));
+        let plotted = match &args.pca_action {
+            Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
+            None => set.labels.iter().position(|l| l == "walk").filter(|a| fig8_by_action.get(a).is_some_and(|v| v.len() >= 3)).or_else(|| fig8_by_action.iter().max_by_key(|(_, v)| v.len()).map(|(a, _)| *a)),
+        };
+        let fig8 = plotted.map(|plotted| {
+            let mut per_action = Vec::new();
+            for (&a, ws) in &fig8_by_action {
+                let species: Vec<(String, Vec<Vec<f64>>, Vec<Vec<f64>>)> = ws
+                    .iter()
+                    .filter_map(|(id, w)| {
+                        let (aligned, raw) = trajectories(&set, w, prepared.get(id)?);
+                        Some((set.identities[*id].clone(), aligned, raw))
+                    })
+                    .collect();
+                per_action.push((set.labels[a].clone(), species));
+            }
+            Fig8 { plotted: set.labels[plotted].clone(), per_action }
+        });
+        let denoiser_log = std::fs::read_to_string(&args.training_log).ok();
+        let inputs = ReportInputs {
+            evaluation: &ev,
+            model: &g.model,
+            recognizer: &rec,
+            recognizer_path: &g.recognizer,
+            dataset: &args.dataset,
+            split: format!("{:?}", args.split).to_lowercase(),
+            denoiser_log: denoiser_log.as_deref(),
+            fig8,
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+        };
+        report_path = Some(write_report(dir, &inputs).map_err(|source| CliError::Write { path: dir.clone(), source })?);
+    }
+    progress.finish();
+    let mut out = serde_json::to_value(&ev).expect("serializable");
+    out["mesh_skipped"] = json!(skipped);
+    out["model"] = json!(g.model.display().to_string());
+    out["dataset"] = json!(args.dataset.display().to_string());
+    out["split"] = json!(format!("{:?}", args.split).to_lowercase());
+    out["sampler"] = json!(format!("{sampler:?}"));
+    out["report"] = json!(report_path.map(|p| p.display().to_string()));
+    out["seconds_total"] = json!(t0.elapsed().as_secs_f64());
+    if g.json {
+        println!("{out}");
+    } else {
+        print!("{}", crate::eval::report::summary_table(&ev));
+        for s in &skipped {
+            eprintln!("no ARAP/RMSE for {}: {}", s["identity"], s["reason"]);
+        }
+        println!("{} windows of {} identities, {} samples; {:.1} s", ev.overall.windows, ev.identities.len(), ev.overall.samples, t0.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
+
+/// Fig. 8's windows: per action, the first window of each base (non-augmented) identity that
+/// has one.
+fn fig8_windows(set: &TrainingSet) -> BTreeMap<usize, Vec<(usize, WindowRef)>> {
+    let base = |id: usize| !set.identities[id].contains("~aug");
+    let mut out = BTreeMap::<usize, BTreeMap<usize, WindowRef>>::new();
+    for w in set.train.iter().chain(&set.heldout) {
+        let c = &set.clips[w.clip];
+        if base(c.identity) {
+            out.entry(c.action).or_default().entry(c.identity).or_insert(*w);
+        }
+    }
+    out.into_iter().map(|(a, m)| (a, m.into_iter().collect())).collect()
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalMeshArgs {
+    /// Any mesh (OBJ, OFF, PLY, glTF/GLB, gzip'd text formats).
+    pub mesh: PathBuf,
+    /// An action of the model's vocabulary, or `all` (every action the recognizer was trained on).
+    #[arg(long)]
+    pub action: String,
+    #[command(flatten)]
+    pub gen: GenerationArgs,
+    /// Stored alignments to use for the mesh they were made for.
+    #[arg(long, default_value = "assets/template-alignment.safetensors")]
+    pub alignment: PathBuf,
+    /// Run the sampler on the wgpu adapter even when it is a software one.
+    #[arg(long, conflicts_with = "cpu")]
+    pub gpu: bool,
+    /// The CPU reference even when a GPU adapter exists.
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
+    let t0 = Instant::now();
+    let g = &args.gen;
+    let progress = Progress::new(g.json);
+    let sampler = g.sampler()?;
+    let (model, rec) = g.load()?;
+    let cfg = model.config().clone();
+    let present: Vec<String> = rec.training["actions"].as_array().map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect()).unwrap_or_else(|| model.labels.clone());
+    let actions: Vec<usize> = if args.action.eq_ignore_ascii_case("all") {
+        present.iter().filter_map(|l| model.action_index(l)).collect()
+    } else {
+        vec![model.action_index(&args.action).ok_or_else(|| usage(format!("unknown action `{}`: {} knows {} (or `all`)", args.action, g.model.display(), model.labels.join(", "))))?]
+    };
+    progress.stage(&format!("preparing {}", args.mesh.display()));
+    let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
+    let cache = CachedAlignment::load(&args.alignment).ok();
+    let descriptor = if cache.as_ref().is_some_and(|c| c.fingerprint == crate::data::dataset::fingerprint(&mesh)) { None } else { Some(descriptor_from_arg(g.features.as_deref())?) };
+    let prep = prepare_for_model(&model, &g.model, &args.mesh, &mesh, descriptor.as_ref(), cache.as_ref(), &progress)?;
+    let backend = backend(args.cpu, args.gpu, g.json)?;
+    let device = sampling_device(&backend, args.gpu, g.json);
+    let decoder = MeshDecoder { faces: mesh.faces.clone(), basis: prep.alignment.aligned.clone() };
+    let mut per_action = serde_json::Map::new();
+    let (mut right, mut total, mut araps, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new());
+    let mut all_feats = Vec::new();
+    let per = cfg.frames * cfg.k * 3;
+    for (ai, &a) in actions.iter().enumerate() {
+        let (c0, delta) = generate(&model, &prep, a, cfg.frames, sampler, g.guidance, g.samples, g.seed.wrapping_add(ai as u64), device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        let (feats, preds) = rec.classify(&delta);
+        let mut predicted = BTreeMap::<String, usize>::new();
+        for &p in &preds {
+            *predicted.entry(model.labels[p].clone()).or_default() += 1;
+        }
+        let ok = preds.iter().filter(|&&p| p == a).count();
+        let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).map(|d| decoder.deformation(&c0, d)).unzip();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "rmse": mean(&rm),
+            "diversity": crate::eval::metrics::diversity(&feats, 200, g.seed)}));
+        right += ok;
+        total += preds.len();
+        araps.extend(ar);
+        rmses.extend(rm);
+        all_feats.extend(feats);
+    }
+    progress.finish();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let al = &prep.alignment;
+    let out = json!({
+        "mesh": args.mesh.display().to_string(), "vertices": mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
+        "sampler": format!("{sampler:?}"), "guidance": g.guidance, "seed": g.seed, "samples_per_action": g.samples,
+        "recognition_accuracy": right as f64 / total.max(1) as f64, "arap": mean(&araps), "rmse": mean(&rmses),
+        "diversity": crate::eval::metrics::diversity(&all_feats, 200, g.seed),
+        "per_action": per_action,
+        "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},
+        "seconds": t0.elapsed().as_secs_f64(),
+    });
+    if g.json {
+        println!("{out}");
+    } else {
+        println!("{}: {} vertices, T condition number {:.1}", args.mesh.display(), mesh.vertex_count(), al.condition_number);
+        println!("{:<8} {:>8} {:>8} {:>8}  predicted", "action", "recog.", "ARAP", "RMSE");
+        for (name, v) in &per_action {
+            println!("{:<8} {:>8.3} {:>8.4} {:>8.4}  {}", name, v["recognition_accuracy"].as_f64().unwrap_or(0.0), v["arap"].as_f64().unwrap_or(0.0), v["rmse"].as_f64().unwrap_or(0.0), v["predicted"]);
+        }
+        println!("overall: recognition {:.3}, ARAP {:.4}, RMSE {:.4}; {:.1} s", right as f64 / total.max(1) as f64, mean(&araps), mean(&rmses), t0.elapsed().as_secs_f64());
+    }
+    Ok(())
+}
