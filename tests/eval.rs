@@ -197,3 +197,138 @@ fn recognizer_learns_a_separable_task_and_survives_a_round_trip() {
     let err = Recognizer::load(&dir.join("bad.safetensors")).unwrap_err().to_string();
     assert!(err.contains("bad.safetensors") && err.contains("safetensors"), "{err}");
 }
+
+/// `evaluate` on a synthetic set with a small random denoiser: every real-data measure it
+/// reports equals an independent computation, and the sample count follows the protocol.
+#[test]
+fn evaluate_reports_the_real_windows_measures_exactly() {
+    use spectralflow::denoiser::{Config, Layout, Model, Normalization, Sampler, Schedule};
+    use spectralflow::eval::{evaluate, EvalOptions};
+    let (k, t) = (2, 8);
+    let clip = |identity: usize, action: usize, amp: f64| -> Clip {
+        let frames = (0..20).map(|f| (0..k * 3).map(|j| amp * ((0.4 + 0.3 * action as f64) * f as f64 + j as f64).sin() * if action == 0 { 1.0 } else { (j as f64 + 1.0) / 3.0 }).collect()).collect();
+        Clip { identity, action, frames, cyclic: false, free: true }
+    };
+    let clips: Vec<Clip> = (0..12).map(|i| clip(i / 6, i % 2, 0.3 + 0.05 * i as f64)).collect();
+    let mut set = synthetic_set(k, t, vec!["a".into(), "b".into()], vec![vec![0.1; k * 3]; 2], vec![vec![0.0; k]; 2], 1, clips, 3);
+    set.gram = vec![vec![1.0, 0.0, 0.0, 1.0]; 2];
+    let (tr, held): (Vec<_>, Vec<_>) = set.train.iter().partition(|w| set.clips[w.clip].identity == 0);
+    set.train = tr;
+    set.heldout = held;
+    set.validation = vec![false, true];
+    let (rec, _) = train(&set, &RecognizerTraining { steps: 100, batch: 16, hidden: 8, features: 8, eval_every: 100, ..Default::default() }, &mut |_, _| {}).unwrap();
+    let cfg = Config { k, frames: t, coef_dim: 4, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false };
+    let layout = Layout::new(&cfg);
+    let params = layout.init(1);
+    let model = Model { norm: Normalization::identity(&cfg), layout, params, labels: set.labels.clone(), template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null };
+    let opts = EvalOptions { samples: 3, windows_per_pair: 2, sampler: Sampler::Ddim { steps: 4, eta: 1.0 }, ..Default::default() };
+    let windows = set.heldout.clone();
+    let ev = evaluate(&model, &rec, &set, &windows, &Default::default(), &opts, &mut |_, _| {}).unwrap();
+    // Identity 1 has both actions, each with more than two windows: 2 pairs × 2 windows × 3.
+    assert_eq!(ev.overall.samples, 12);
+    assert_eq!(ev.overall.windows, windows.len());
+    let (acc, _) = score(&rec, &set, &windows);
+    assert!((ev.overall.gt_recognition_accuracy.unwrap() - acc).abs() < 1e-12);
+    // Eq. 11's velocity term of the real windows, by hand.
+    let vel: f64 = windows
+        .iter()
+        .map(|w| {
+            let x = set.window(w);
+            let m = k * 3;
+            (0..t - 1).flat_map(|f| (0..m).map(move |j| (f, j))).map(|(f, j)| (x[(f + 1) * m + j] - x[f * m + j]).powi(2)).sum::<f64>() / ((t - 1) * m) as f64
+        })
+        .sum::<f64>()
+        / windows.len() as f64;
+    assert!((ev.overall.gt_smoothness.velocity.unwrap() - vel).abs() < 1e-12 * (1.0 + vel));
+    // "No motion" vertex error with G = I over the evaluated windows: √(mean_t |ΔĈ_t|²); the
+    // evaluated windows of a pair are evenly spaced: indices 0 and len/2.
+    let mut stat = Vec::new();
+    for a in 0..2 {
+        let ws: Vec<_> = windows.iter().filter(|w| set.clips[w.clip].action == a).copied().collect();
+        for j in [0, ws.len() / 2] {
+            let x = set.window(&ws[j]);
+            stat.push((x.iter().map(|v| v * v).sum::<f64>() / t as f64).sqrt());
+        }
+    }
+    let expected = stat.iter().sum::<f64>() / stat.len() as f64;
+    assert!((ev.overall.vertex_error.no_motion.unwrap() - expected).abs() < 1e-12, "{:?} vs {expected}", ev.overall.vertex_error.no_motion);
+    // The confusion of the real windows sums to the windows, its diagonal to the accuracy.
+    let total: usize = ev.gt_confusion.iter().flatten().sum();
+    let diag: usize = (0..2).map(|a| ev.gt_confusion[a][a]).sum();
+    assert_eq!(total, windows.len());
+    assert!((diag as f64 / total as f64 - acc).abs() < 1e-12);
+    assert_eq!(ev.per_action.keys().cloned().collect::<Vec<_>>(), vec!["a".to_string(), "b".to_string()]);
+    // Best of N never exceeds the mean of N.
+    assert!(ev.overall.vertex_error.best.unwrap() <= ev.overall.vertex_error.mean.unwrap() + 1e-15);
+    assert!(ev.overall.fid.unwrap() >= 0.0 && ev.overall.gt_fid.unwrap() >= 0.0);
+}
+
+fn run_cli(args: &[&str]) -> serde_json::Value {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(env!("CARGO_MANIFEST_DIR")).args(args).output().unwrap();
+    assert!(o.status.success(), "spectralflow {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stdout)))
+}
+
+/// `eval --report` with the shipped model and recognizer on a data set of the Quaternius Fox
+/// and Wolf (held out) built here: every key of the contract, the rest meshes re-aligned to the
+/// stored coefficients, real motion that is near-isometric, and a report whose plots decode.
+#[test]
+fn eval_cli_on_a_held_out_species_writes_the_contract_and_the_report() {
+    let (Some(data), Some(_)) = (common::shared_data(), common::shared_models()) else { return };
+    let d = common::temp_dir("eval-cli");
+    let ds = d.join("ds.safetensors");
+    let q = data.join("quaternius-animals");
+    run_cli(&["dataset", "build", "--source", q.join("Fox.glb").to_str().unwrap(), q.join("Wolf.glb").to_str().unwrap(), "--holdout", "wolf", "--out", ds.to_str().unwrap(), "--json"]);
+    let report = d.join("report");
+    let j = run_cli(&["eval", "--dataset", ds.to_str().unwrap(), "--samples", "2", "--windows-per-pair", "1", "--steps", "5", "--report", report.to_str().unwrap(), "--json"]);
+    assert_eq!(j["identities"], serde_json::json!(["Wolf"]));
+    assert_eq!(j["mesh_skipped"], serde_json::json!([]), "the Wolf's rest mesh must re-align to its stored coefficients");
+    let o = &j["overall"];
+    for key in ["recognition_accuracy", "gt_recognition_accuracy", "fid", "gt_fid", "diversity", "gt_diversity", "multimodality", "gt_multimodality", "arap", "gt_arap", "rmse", "gt_rmse"] {
+        assert!(o[key].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0), "overall.{key} = {}", o[key]);
+    }
+    for key in ["best", "mean", "no_motion"] {
+        assert!(o["vertex_error"][key].as_f64().is_some(), "vertex_error.{key}");
+    }
+    for key in ["velocity", "acceleration"] {
+        assert!(o["smoothness"][key].as_f64().is_some() && o["gt_smoothness"][key].as_f64().is_some(), "smoothness.{key}");
+    }
+    for key in ["recognition_accuracy", "gt_recognition_accuracy"] {
+        assert!(o[key].as_f64().unwrap() <= 1.0);
+    }
+    // Real animal motion barely distorts the surface: its ARAP against frame 0 is small.
+    assert!(o["gt_arap"].as_f64().unwrap() < 0.05, "real ARAP {}", o["gt_arap"]);
+    // One window per (identity, action) × 2 samples.
+    let pairs = j["per_action"].as_object().unwrap().len() as u64;
+    assert_eq!(o["samples"].as_u64(), Some(2 * pairs));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("## Per action") && md.contains("Fig. 8"), "{md}");
+    for png in ["recognition.png", "training-denoiser.png", "training-recognizer.png", "fig8-before-alignment.png", "fig8-after-alignment.png"] {
+        let bytes = std::fs::read(report.join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
+        let dec = png::Decoder::new(std::io::Cursor::new(bytes));
+        let r = dec.read_info().unwrap_or_else(|e| panic!("{png}: {e}"));
+        assert!(r.info().width >= 400 && r.info().height >= 300, "{png}");
+        assert!(md.contains(png), "report.md links {png}");
+    }
+}
+
+/// `eval-mesh` on the demo template (its stored alignment: no network needed): the contract's
+/// keys, counts that add up, and a clear error for an unknown action.
+#[test]
+fn eval_mesh_cli_on_the_template() {
+    let j = run_cli(&["eval-mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "3", "--steps", "5", "--cpu", "--json"]);
+    let walk = &j["per_action"]["walk"];
+    assert_eq!(walk["samples"].as_u64(), Some(3));
+    let predicted: u64 = walk["predicted"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(predicted, 3);
+    let acc = j["recognition_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&acc) && (acc * 3.0 - (acc * 3.0).round()).abs() < 1e-9);
+    assert_eq!(walk["predicted"]["walk"].as_u64().unwrap_or(0) as f64, acc * 3.0);
+    for key in ["arap", "rmse"] {
+        assert!(j[key].as_f64().is_some_and(|v| v.is_finite() && v > 0.0), "{key} = {}", j[key]);
+    }
+    assert!(j["correspondence"]["condition_number"].as_f64().is_some_and(|c| c >= 1.0));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(env!("CARGO_MANIFEST_DIR")).args(["eval-mesh", "assets/template-quadruped.obj", "--action", "moonwalk", "--json"]).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("moonwalk") && e.contains("all"), "{e}");
+}

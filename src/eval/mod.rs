@@ -93,21 +93,33 @@ pub struct Measures {
     pub gt_diversity: Option<f64>,
     pub multimodality: Option<f64>,
     pub gt_multimodality: Option<f64>,
-    /// Vertex error against the window each sample started from: the best of its samples and
-    /// their mean, averaged over windows; and of no motion (ΔĈ = 0).
-    pub vertex_error_best: Option<f64>,
-    pub vertex_error_mean: Option<f64>,
-    pub vertex_error_static: Option<f64>,
-    /// Eq. 11's two terms (mean squared first and second time differences of ΔĈ).
-    pub smoothness_velocity: Option<f64>,
-    pub smoothness_acceleration: Option<f64>,
-    pub gt_smoothness_velocity: Option<f64>,
-    pub gt_smoothness_acceleration: Option<f64>,
+    /// Vertex error against the window each sample started from.
+    pub vertex_error: VertexError,
+    /// Eq. 11's two terms on the generated `ΔĈ`, and on the real windows'.
+    pub smoothness: Smoothness,
+    pub gt_smoothness: Smoothness,
     /// Table 4 on the decoded meshes (identities with a [`MeshDecoder`] only).
     pub arap: Option<f64>,
     pub gt_arap: Option<f64>,
     pub rmse: Option<f64>,
     pub gt_rmse: Option<f64>,
+}
+
+/// Vertex errors (area-weighted RMS vertex distance, template units): per evaluated window the
+/// best of its samples and their mean, averaged over windows; and of no motion (`ΔĈ = 0`).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct VertexError {
+    pub best: Option<f64>,
+    pub mean: Option<f64>,
+    pub no_motion: Option<f64>,
+}
+
+/// Eq. 11's terms: the mean squared first (velocity) and second (acceleration) time
+/// differences of `ΔĈ` per entry.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Smoothness {
+    pub velocity: Option<f64>,
+    pub acceleration: Option<f64>,
 }
 
 /// Everything [`evaluate`] finds.
@@ -255,13 +267,9 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             gt_diversity: diversity(&rf, opts.diversity_pairs, seed),
             multimodality: multimodality(&gf, &ga, opts.multimodality_pairs, seed),
             gt_multimodality: multimodality(&rf, &ra, opts.multimodality_pairs, seed),
-            vertex_error_best: mean_of(&best),
-            vertex_error_mean: mean_of(&meanw),
-            vertex_error_static: mean_of(&stat),
-            smoothness_velocity: mean_of(&gi.iter().map(|&i| vel(&generated[i].delta)).collect::<Vec<_>>()),
-            smoothness_acceleration: mean_of(&gi.iter().map(|&i| acc(&generated[i].delta)).collect::<Vec<_>>()),
-            gt_smoothness_velocity: mean_of(&ri.iter().map(|&i| vel(&set.window(&windows[i]))).collect::<Vec<_>>()),
-            gt_smoothness_acceleration: mean_of(&ri.iter().map(|&i| acc(&set.window(&windows[i]))).collect::<Vec<_>>()),
+            vertex_error: VertexError { best: mean_of(&best), mean: mean_of(&meanw), no_motion: mean_of(&stat) },
+            smoothness: Smoothness { velocity: mean_of(&gi.iter().map(|&i| vel(&generated[i].delta)).collect::<Vec<_>>()), acceleration: mean_of(&gi.iter().map(|&i| acc(&generated[i].delta)).collect::<Vec<_>>()) },
+            gt_smoothness: Smoothness { velocity: mean_of(&ri.iter().map(|&i| vel(&set.window(&windows[i]))).collect::<Vec<_>>()), acceleration: mean_of(&ri.iter().map(|&i| acc(&set.window(&windows[i]))).collect::<Vec<_>>()) },
             arap: mean_of(&gd.iter().map(|x| x.0).collect::<Vec<_>>()),
             rmse: mean_of(&gd.iter().map(|x| x.1).collect::<Vec<_>>()),
             gt_arap: mean_of(&rd.iter().map(|x| x.0).collect::<Vec<_>>()),

@@ -55,10 +55,10 @@ fn overall_rows(m: &Measures) -> Vec<(&'static str, String, String)> {
         ("FID ↓ (real: one half against the other)", f(m.fid), f(m.gt_fid)),
         ("diversity → real", f(m.diversity), f(m.gt_diversity)),
         ("multimodality → real", f(m.multimodality), f(m.gt_multimodality)),
-        ("vertex error, best of N ↓ (real: no motion)", f(m.vertex_error_best), f(m.vertex_error_static)),
-        ("vertex error, mean of N ↓", f(m.vertex_error_mean), "–".into()),
-        ("smoothness: velocity term", f(m.smoothness_velocity), f(m.gt_smoothness_velocity)),
-        ("smoothness: acceleration term", f(m.smoothness_acceleration), f(m.gt_smoothness_acceleration)),
+        ("vertex error, best of N ↓ (real: no motion)", f(m.vertex_error.best), f(m.vertex_error.no_motion)),
+        ("vertex error, mean of N ↓", f(m.vertex_error.mean), "–".into()),
+        ("smoothness: velocity term", f(m.smoothness.velocity), f(m.gt_smoothness.velocity)),
+        ("smoothness: acceleration term", f(m.smoothness.acceleration), f(m.gt_smoothness.acceleration)),
         ("ARAP against frame 0", f(m.arap), f(m.gt_arap)),
         ("RMSE against frame 0 (rigidly aligned)", f(m.rmse), f(m.gt_rmse)),
     ]
@@ -73,7 +73,7 @@ pub fn summary_table(ev: &Evaluation) -> String {
     }
     let _ = writeln!(s, "\n{:<8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}", "action", "windows", "samples", "recog", "real", "FID", "real FID", "VE", "static", "ARAP", "RMSE");
     for (a, m) in &ev.per_action {
-        let _ = writeln!(s, "{:<8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}", a, m.windows, m.samples, pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy), f(m.fid), f(m.gt_fid), f(m.vertex_error_best), f(m.vertex_error_static), f(m.arap), f(m.rmse));
+        let _ = writeln!(s, "{:<8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}", a, m.windows, m.samples, pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy), f(m.fid), f(m.gt_fid), f(m.vertex_error.best), f(m.vertex_error.no_motion), f(m.arap), f(m.rmse));
     }
     s
 }
@@ -178,7 +178,7 @@ pub fn write_report(dir: &Path, r: &ReportInputs) -> std::io::Result<PathBuf> {
     }
     let _ = writeln!(md, "\n## Per action\n\n| action | real windows | samples | recognition | real recognition | FID | real FID | multimodality | real MM | VE best | VE mean | no motion | ARAP | real ARAP | RMSE | real RMSE |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (a, m) in &ev.per_action {
-        let _ = writeln!(md, "| {a} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |", m.windows, m.samples, pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy), f(m.fid), f(m.gt_fid), f(m.multimodality), f(m.gt_multimodality), f(m.vertex_error_best), f(m.vertex_error_mean), f(m.vertex_error_static), f(m.arap), f(m.gt_arap), f(m.rmse), f(m.gt_rmse));
+        let _ = writeln!(md, "| {a} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |", m.windows, m.samples, pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy), f(m.fid), f(m.gt_fid), f(m.multimodality), f(m.gt_multimodality), f(m.vertex_error.best), f(m.vertex_error.mean), f(m.vertex_error.no_motion), f(m.arap), f(m.gt_arap), f(m.rmse), f(m.gt_rmse));
     }
     // Recognition bars.
     let cats: Vec<String> = ev.per_action.keys().cloned().collect();
