@@ -332,3 +332,41 @@ fn eval_mesh_cli_on_the_template() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("moonwalk") && e.contains("all"), "{e}");
 }
+
+/// `sample` re-references its motion to the given shape by default: the same seed with
+/// `--no-anchor` gives the network's own first frame, and the default output is exactly that
+/// motion minus its first frame.
+#[test]
+fn sampled_motion_starts_from_the_given_shape() {
+    let d = common::temp_dir("anchor");
+    let read = |p: &std::path::Path| -> Vec<f32> {
+        let bytes = std::fs::read(p).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        st.tensor("delta").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+    };
+    let (a, b) = (d.join("anchored.safetensors"), d.join("raw.safetensors"));
+    let base = ["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "2", "--steps", "5", "--cpu", "--json", "--out"];
+    let mut args: Vec<&str> = base.to_vec();
+    args.push(a.to_str().unwrap());
+    run_cli(&args);
+    let mut args: Vec<&str> = base.to_vec();
+    args.extend([b.to_str().unwrap(), "--no-anchor"]);
+    run_cli(&args);
+    let (anchored, raw) = (read(&a), read(&b));
+    let (m, per) = (96, 25 * 96);
+    let mut first_raw = 0.0f32;
+    for s in 0..2 {
+        for f in 0..25 {
+            for j in 0..m {
+                let i = s * per + f * m + j;
+                let want = raw[i] - raw[s * per + j];
+                assert!((anchored[i] - want).abs() <= 1e-6 * (1.0 + want.abs()), "sample {s} frame {f} entry {j}: {} vs {want}", anchored[i]);
+                if f == 0 {
+                    assert_eq!(anchored[i], 0.0);
+                    first_raw = first_raw.max(raw[i].abs());
+                }
+            }
+        }
+    }
+    assert!(first_raw > 0.0, "the network's own first frame is not exactly zero");
+}

@@ -107,7 +107,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // skinning and the preview.
     let backend = super::sample::backend(sa.cpu, sa.gpu, a.json)?;
     let device = super::sample::sampling_device(&backend, sa.gpu, a.json);
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, device.map(|g| (g, sa.storage())), &progress)?;
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, !sa.no_anchor, device.map(|g| (g, sa.storage())), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();

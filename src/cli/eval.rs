@@ -131,6 +131,9 @@ pub struct GenerationArgs {
     /// Descriptors for the alignments (as `align`; what the training data used).
     #[arg(long)]
     pub features: Option<String>,
+    /// Keep the network's own first frame (no `ΔĈ_t − ΔĈ_0`), as `sample --no-anchor`.
+    #[arg(long)]
+    pub no_anchor: bool,
     /// Print one JSON object on stdout and nothing else.
     #[arg(long)]
     pub json: bool,
@@ -276,7 +279,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         let step = windows.len().div_ceil(m);
         windows = windows.into_iter().step_by(step).collect();
     }
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.guidance, seed: g.seed, ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.guidance, seed: g.seed, anchor: !g.no_anchor, ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();
@@ -429,7 +432,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let mut all_feats = Vec::new();
     let per = cfg.frames * cfg.k * 3;
     for (ai, &a) in actions.iter().enumerate() {
-        let (c0, delta) = generate(&model, &prep, a, cfg.frames, sampler, g.guidance, g.samples, g.seed.wrapping_add(ai as u64), device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        let (c0, delta) = generate(&model, &prep, a, cfg.frames, sampler, g.guidance, g.samples, g.seed.wrapping_add(ai as u64), !g.no_anchor, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
         for &p in &preds {
@@ -449,6 +452,11 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     progress.finish();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let al = &prep.alignment;
+    // How far the mesh's rest coefficients lie from the training shapes': |z| per entry of the
+    // normalized `Ĉ_0`.
+    let mut z: Vec<f64> = (0..cfg.k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
+    model.norm.norm_c0(&mut z);
+    let (z_max, z_rms) = (z.iter().fold(0.0f64, |m, v| m.max(v.abs())), (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt());
     let out = json!({
         "mesh": args.mesh.display().to_string(), "vertices": mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
         "sampler": format!("{sampler:?}"), "guidance": g.guidance, "seed": g.seed, "samples_per_action": g.samples,
@@ -456,12 +464,13 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         "diversity": crate::eval::metrics::diversity(&all_feats, 200, g.seed),
         "per_action": per_action,
         "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},
+        "rest_coefficients_z": {"max": z_max, "rms": z_rms},
         "seconds": t0.elapsed().as_secs_f64(),
     });
     if g.json {
         println!("{out}");
     } else {
-        println!("{}: {} vertices, T condition number {:.1}", args.mesh.display(), mesh.vertex_count(), al.condition_number);
+        println!("{}: {} vertices, T condition number {:.1}, rest coefficients |z| max {z_max:.1} (rms {z_rms:.2}) against the training shapes", args.mesh.display(), mesh.vertex_count(), al.condition_number);
         println!("{:<8} {:>8} {:>8} {:>8}  predicted", "action", "recog.", "ARAP", "RMSE");
         for (name, v) in &per_action {
             println!("{:<8} {:>8.3} {:>8.4} {:>8.4}  {}", name, v["recognition_accuracy"].as_f64().unwrap_or(0.0), v["arap"].as_f64().unwrap_or(0.0), v["rmse"].as_f64().unwrap_or(0.0), v["predicted"]);

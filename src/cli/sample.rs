@@ -72,6 +72,10 @@ pub struct SamplingArgs {
     /// than the CPU reference here); by default the sampler runs on a hardware GPU or the CPU.
     #[arg(long)]
     pub gpu: bool,
+    /// Keep the network's own first frame instead of re-referencing the motion to the given
+    /// shape (`ΔĈ_t − ΔĈ_0`; see `denoiser::diffusion::anchor_first_frame`).
+    #[arg(long)]
+    pub no_anchor: bool,
     /// On the GPU, store the denoiser's weight matrices as f16 (half the bytes read per step;
     /// arithmetic stays f32; exact for a model trained with `--f16`).
     #[arg(long)]
@@ -146,7 +150,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let ts = Instant::now();
     let backend = backend(a.cpu, a.gpu, args.json)?;
     let device = sampling_device(&backend, a.gpu, args.json);
-    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, device.map(|g| (g, a.storage())), &progress)?;
+    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, !a.no_anchor, device.map(|g| (g, a.storage())), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -236,7 +240,7 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
 /// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`). With `gpu`, the whole loop runs there
 /// (`gpu::sampler`, the same noise stream for the same seed); otherwise the CPU reference.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, gpu: Option<(&crate::gpu::Gpu, crate::gpu::denoiser::WeightStorage)>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
+pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, anchor: bool, gpu: Option<(&crate::gpu::Gpu, crate::gpu::denoiser::WeightStorage)>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
     let cfg = model.config();
     let k = cfg.k;
     let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
@@ -261,6 +265,9 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
         }
     };
     model.norm.denorm_delta(&mut x);
+    if anchor {
+        crate::denoiser::diffusion::anchor_first_frame(&mut x, cfg.frames, k * 3);
+    }
     // Keep the first `frames` frames of each sample.
     let per = cfg.frames * k * 3;
     let delta: Vec<f64> = (0..n).flat_map(|s| x[s * per..s * per + frames * k * 3].to_vec()).collect();

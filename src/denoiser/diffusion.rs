@@ -257,3 +257,20 @@ pub fn sample_with(eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>, len: usize, 
     }
     x
 }
+
+/// Re-references de-normalized samples `[B, T, m]` to their first frame: `ΔĈ_t ← ΔĈ_t − ΔĈ_0`.
+/// The target's first frame is zero by definition (`ΔĈ_t = Ĉ_t − Ĉ_0`), but a sample's is
+/// whatever the network drew — on the held-out Wolf about 60% of the motion's RMS, on meshes
+/// far from the training shapes larger than the motion — and a nonzero `ΔĈ_0` is a constant
+/// distortion of the input shape carried through every frame. Anchoring keeps the motion and
+/// starts it from the given shape.
+pub fn anchor_first_frame(x: &mut [f64], frames: usize, m: usize) {
+    for s in x.chunks_exact_mut(frames * m) {
+        let first = s[..m].to_vec();
+        for f in s.chunks_exact_mut(m) {
+            for (v, z) in f.iter_mut().zip(&first) {
+                *v -= z;
+            }
+        }
+    }
+}

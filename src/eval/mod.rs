@@ -36,6 +36,8 @@ pub struct EvalOptions {
     pub sampler: Sampler,
     pub guidance: f64,
     pub seed: u64,
+    /// Re-reference each sample to its first frame ([`crate::denoiser::diffusion::anchor_first_frame`]).
+    pub anchor: bool,
     /// Pairs drawn for diversity (MDM: 200) and per action for multimodality (MDM: 20).
     pub diversity_pairs: usize,
     pub multimodality_pairs: usize,
@@ -43,7 +45,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, diversity_pairs: 200, multimodality_pairs: 20 }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, anchor: true, diversity_pairs: 200, multimodality_pairs: 20 }
     }
 }
 
@@ -95,6 +97,9 @@ pub struct Measures {
     pub gt_multimodality: Option<f64>,
     /// Vertex error against the window each sample started from.
     pub vertex_error: VertexError,
+    /// The network's own first-frame offset `√(ΔĈ_0ᵀ G ΔĈ_0)` before anchoring (0 for real
+    /// windows by definition): how far its first frame strays from the given shape.
+    pub first_frame_offset: Option<f64>,
     /// Eq. 11's two terms on the generated `ΔĈ`, and on the real windows'.
     pub smoothness: Smoothness,
     pub gt_smoothness: Smoothness,
@@ -141,6 +146,8 @@ struct Generated {
     window: WindowRef,
     action: usize,
     delta: Vec<f64>,
+    /// `√(ΔĈ_0ᵀ G ΔĈ_0)` as drawn.
+    first_offset: f64,
 }
 
 fn mean_of(v: &[f64]) -> Option<f64> {
@@ -192,11 +199,15 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let mut rng = Rng::new(opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed);
         let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
         model.norm.denorm_delta(&mut x);
+        let offsets: Vec<f64> = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + k * 3], &set.gram[set.clips[w.clip].identity], k)).collect();
+        if opts.anchor {
+            crate::denoiser::diffusion::anchor_first_frame(&mut x, t, k * 3);
+        }
         if x.iter().any(|v| !v.is_finite()) {
             return Err("the sampler produced non-finite values (a broken model file?)".into());
         }
         for (i, w) in chunk.iter().enumerate() {
-            generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta: x[i * per..(i + 1) * per].to_vec() });
+            generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta: x[i * per..(i + 1) * per].to_vec(), first_offset: offsets[i] });
         }
     }
     progress("recognizer, metrics", 1.0);
@@ -267,6 +278,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             gt_diversity: diversity(&rf, opts.diversity_pairs, seed),
             multimodality: multimodality(&gf, &ga, opts.multimodality_pairs, seed),
             gt_multimodality: multimodality(&rf, &ra, opts.multimodality_pairs, seed),
+            first_frame_offset: mean_of(&gi.iter().map(|&i| generated[i].first_offset).collect::<Vec<_>>()),
             vertex_error: VertexError { best: mean_of(&best), mean: mean_of(&meanw), no_motion: mean_of(&stat) },
             smoothness: Smoothness { velocity: mean_of(&gi.iter().map(|&i| vel(&generated[i].delta)).collect::<Vec<_>>()), acceleration: mean_of(&gi.iter().map(|&i| acc(&generated[i].delta)).collect::<Vec<_>>()) },
             gt_smoothness: Smoothness { velocity: mean_of(&ri.iter().map(|&i| vel(&set.window(&windows[i]))).collect::<Vec<_>>()), acceleration: mean_of(&ri.iter().map(|&i| acc(&set.window(&windows[i]))).collect::<Vec<_>>()) },

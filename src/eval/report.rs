@@ -57,6 +57,7 @@ fn overall_rows(m: &Measures) -> Vec<(&'static str, String, String)> {
         ("multimodality → real", f(m.multimodality), f(m.gt_multimodality)),
         ("vertex error, best of N ↓ (real: no motion)", f(m.vertex_error.best), f(m.vertex_error.no_motion)),
         ("vertex error, mean of N ↓", f(m.vertex_error.mean), "–".into()),
+        ("first-frame offset as drawn ↓ (before anchoring)", f(m.first_frame_offset), "0".into()),
         ("smoothness: velocity term", f(m.smoothness.velocity), f(m.gt_smoothness.velocity)),
         ("smoothness: acceleration term", f(m.smoothness.acceleration), f(m.gt_smoothness.acceleration)),
         ("ARAP against frame 0", f(m.arap), f(m.gt_arap)),
