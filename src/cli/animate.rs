@@ -102,12 +102,12 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
 
     // Sampling.
     let t = Instant::now();
-    let sampler = sa.sampler();
+    let sampler = sa.sampler()?;
     // One device for everything: sampling (hardware adapters, or any with --gpu), decode,
     // skinning and the preview.
     let backend = super::sample::backend(sa.cpu, sa.gpu, a.json)?;
     let device = super::sample::sampling_device(&backend, sa.gpu, a.json);
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.guidance, 1, sa.seed, !sa.no_anchor, device.map(|g| (g, sa.storage())), &progress)?;
+    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.draw.guidance, 1, sa.draw.seed, !sa.draw.no_anchor, device.map(|g| (g, sa.storage())), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -136,7 +136,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let confidence = al.descriptor_similarity;
     let low_confidence = al.condition_number > HIGH_CONDITION;
     let extras = json!({
-        "action": model.labels[action], "seed": sa.seed, "sampler": format!("{sampler:?}"), "guidance": sa.guidance,
+        "action": model.labels[action], "seed": sa.draw.seed, "sampler": format!("{sampler:?}"), "guidance": sa.draw.guidance,
         "model": sa.model.display().to_string(), "source": mesh_path.display().to_string(),
         "descriptor_similarity": confidence, "condition_number": al.condition_number,
     });

@@ -13,7 +13,7 @@ use serde_json::json;
 
 use super::align::descriptor_from_arg;
 use super::progress::Progress;
-use super::sample::{backend, generate, prepare_for_model, sampling_device, SamplerArg};
+use super::sample::{backend, generate, prepare_for_model, sampling_device, SamplerArgs};
 use super::CliError;
 use crate::align::cache::CachedAlignment;
 use crate::align::{AlignOptions, Descriptor, Template};
@@ -114,26 +114,14 @@ pub struct GenerationArgs {
     /// Action recognizer (`spectralflow train-recognizer`).
     #[arg(long, default_value = "assets/recognizer.safetensors")]
     pub recognizer: PathBuf,
-    /// DDIM steps (ignored by ddpm).
-    #[arg(long, default_value_t = 50)]
-    pub steps: usize,
-    #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
-    pub sampler: SamplerArg,
-    #[arg(long, default_value_t = 1.0)]
-    pub eta: f64,
-    #[arg(long, default_value_t = 1.0)]
-    pub guidance: f64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub draw: SamplerArgs,
     /// Samples per evaluated window (eval) or per action (eval-mesh).
     #[arg(long, default_value_t = 10)]
     pub samples: usize,
     /// Descriptors for the alignments (as `align`; what the training data used).
     #[arg(long)]
     pub features: Option<String>,
-    /// Keep the network's own first frame (no `ΔĈ_t − ΔĈ_0`), as `sample --no-anchor`.
-    #[arg(long)]
-    pub no_anchor: bool,
     /// Print one JSON object on stdout and nothing else.
     #[arg(long)]
     pub json: bool,
@@ -141,13 +129,10 @@ pub struct GenerationArgs {
 
 impl GenerationArgs {
     fn sampler(&self) -> Result<Sampler, CliError> {
-        if self.steps == 0 || !(self.eta.is_finite() && self.eta >= 0.0) || !self.guidance.is_finite() || self.samples == 0 {
-            return Err(usage("--steps and --samples must be ≥ 1, --eta ≥ 0 and --guidance finite"));
+        if self.samples == 0 {
+            return Err(usage("--samples must be ≥ 1"));
         }
-        Ok(match self.sampler {
-            SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
-            SamplerArg::Ddpm => Sampler::Ddpm,
-        })
+        self.draw.sampler()
     }
     fn load(&self) -> Result<(Model, Recognizer), CliError> {
         let model = Model::load(&self.model).map_err(usage)?;
@@ -279,7 +264,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         let step = windows.len().div_ceil(m);
         windows = windows.into_iter().step_by(step).collect();
     }
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.guidance, seed: g.seed, anchor: !g.no_anchor, ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, anchor: !g.draw.no_anchor, ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();
@@ -432,7 +417,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let mut all_feats = Vec::new();
     let per = cfg.frames * cfg.k * 3;
     for (ai, &a) in actions.iter().enumerate() {
-        let (c0, delta) = generate(&model, &prep, a, cfg.frames, sampler, g.guidance, g.samples, g.seed.wrapping_add(ai as u64), !g.no_anchor, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        let (c0, delta) = generate(&model, &prep, a, cfg.frames, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
         for &p in &preds {
@@ -442,7 +427,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).map(|d| decoder.deformation(&c0, d)).unzip();
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "rmse": mean(&rm),
-            "diversity": crate::eval::metrics::diversity(&feats, 200, g.seed)}));
+            "diversity": crate::eval::metrics::diversity(&feats, 200, g.draw.seed)}));
         right += ok;
         total += preds.len();
         araps.extend(ar);
@@ -459,9 +444,9 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let (z_max, z_rms) = (z.iter().fold(0.0f64, |m, v| m.max(v.abs())), (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt());
     let out = json!({
         "mesh": args.mesh.display().to_string(), "vertices": mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
-        "sampler": format!("{sampler:?}"), "guidance": g.guidance, "seed": g.seed, "samples_per_action": g.samples,
+        "sampler": format!("{sampler:?}"), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples,
         "recognition_accuracy": right as f64 / total.max(1) as f64, "arap": mean(&araps), "rmse": mean(&rmses),
-        "diversity": crate::eval::metrics::diversity(&all_feats, 200, g.seed),
+        "diversity": crate::eval::metrics::diversity(&all_feats, 200, g.draw.seed),
         "per_action": per_action,
         "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},
         "rest_coefficients_z": {"max": z_max, "rms": z_rms},

@@ -35,18 +35,10 @@ pub enum SamplerArg {
     Ddpm,
 }
 
-/// What `sample` and `animate` share: the model, the action and how to sample.
+/// How motions are drawn (`sample`, `animate`, `eval`, `eval-mesh`): the sampler, its steps
+/// and η, guidance, the seed and anchoring.
 #[derive(clap::Args, Debug)]
-pub struct SamplingArgs {
-    /// Trained denoiser (`spectralflow train`; default model: assets/denoiser.safetensors).
-    #[arg(long, default_value = "assets/denoiser.safetensors")]
-    pub model: PathBuf,
-    /// Action label (one of the model's vocabulary).
-    #[arg(long)]
-    pub action: String,
-    /// Frames to output (at most the model's T).
-    #[arg(long)]
-    pub frames: Option<usize>,
+pub struct SamplerArgs {
     /// DDIM steps (ignored by ddpm, which takes all of the schedule's).
     #[arg(long, default_value_t = 50)]
     pub steps: usize,
@@ -62,6 +54,39 @@ pub struct SamplingArgs {
     pub guidance: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Keep the network's own first frame instead of re-referencing the motion to the given
+    /// shape (`ΔĈ_t − ΔĈ_0`; see `denoiser::diffusion::anchor_first_frame`).
+    #[arg(long)]
+    pub no_anchor: bool,
+}
+
+impl SamplerArgs {
+    /// The sampler, after checking the options.
+    pub(crate) fn sampler(&self) -> Result<Sampler, CliError> {
+        if !(self.guidance.is_finite() && self.eta.is_finite() && self.eta >= 0.0) || self.steps == 0 {
+            return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --steps ≥ 1".into()));
+        }
+        Ok(match self.sampler {
+            SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
+            SamplerArg::Ddpm => Sampler::Ddpm,
+        })
+    }
+}
+
+/// What `sample` and `animate` share: the model, the action and how to sample.
+#[derive(clap::Args, Debug)]
+pub struct SamplingArgs {
+    /// Trained denoiser (`spectralflow train`; default model: assets/denoiser.safetensors).
+    #[arg(long, default_value = "assets/denoiser.safetensors")]
+    pub model: PathBuf,
+    /// Action label (one of the model's vocabulary).
+    #[arg(long)]
+    pub action: String,
+    /// Frames to output (at most the model's T).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    #[command(flatten)]
+    pub draw: SamplerArgs,
     /// Descriptors for the alignment (as `align`; must be what the training data used).
     #[arg(long)]
     pub features: Option<String>,
@@ -72,10 +97,6 @@ pub struct SamplingArgs {
     /// than the CPU reference here); by default the sampler runs on a hardware GPU or the CPU.
     #[arg(long)]
     pub gpu: bool,
-    /// Keep the network's own first frame instead of re-referencing the motion to the given
-    /// shape (`ΔĈ_t − ΔĈ_0`; see `denoiser::diffusion::anchor_first_frame`).
-    #[arg(long)]
-    pub no_anchor: bool,
     /// On the GPU, store the denoiser's weight matrices as f16 (half the bytes read per step;
     /// arithmetic stays f32; exact for a model trained with `--f16`).
     #[arg(long)]
@@ -93,9 +114,7 @@ impl SamplingArgs {
         if frames == 0 || frames > cfg.frames {
             return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
         }
-        if !(self.guidance.is_finite() && self.eta.is_finite() && self.eta >= 0.0) || self.steps == 0 {
-            return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --steps ≥ 1".into()));
-        }
+        self.draw.sampler()?;
         Ok((model, action, frames))
     }
 
@@ -107,11 +126,9 @@ impl SamplingArgs {
         }
     }
 
-    pub(crate) fn sampler(&self) -> Sampler {
-        match self.sampler {
-            SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
-            SamplerArg::Ddpm => Sampler::Ddpm,
-        }
+    /// The sampler (the options were checked by [`SamplingArgs::load`]).
+    pub(crate) fn sampler(&self) -> Result<Sampler, CliError> {
+        self.draw.sampler()
     }
 }
 
@@ -145,12 +162,12 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     progress.stage(&format!("preparing {}", args.mesh.display()));
     let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
     let prep = prepare_for_model(&model, &a.model, &args.mesh, &mesh, Some(&descriptor), None, &progress)?;
-    let sampler = a.sampler();
+    let sampler = a.sampler()?;
     let n = args.samples;
     let ts = Instant::now();
     let backend = backend(a.cpu, a.gpu, args.json)?;
     let device = sampling_device(&backend, a.gpu, args.json);
-    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.guidance, n, a.seed, !a.no_anchor, device.map(|g| (g, a.storage())), &progress)?;
+    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.draw.guidance, n, a.draw.seed, !a.draw.no_anchor, device.map(|g| (g, a.storage())), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -167,8 +184,8 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
         ("mesh", args.mesh.display().to_string()),
         ("action", model.labels[action].clone()),
         ("sampler", format!("{sampler:?}")),
-        ("guidance", a.guidance.to_string()),
-        ("seed", a.seed.to_string()),
+        ("guidance", a.draw.guidance.to_string()),
+        ("seed", a.draw.seed.to_string()),
         ("template_fingerprint", model.template_fingerprint.clone()),
         ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
     ]
@@ -182,7 +199,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
-        "sampler": format!("{sampler:?}"), "guidance": a.guidance, "seed": a.seed,
+        "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "seed": a.draw.seed,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });
