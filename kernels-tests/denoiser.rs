@@ -171,20 +171,7 @@ fn f16_weight_storage_matches_the_cpu_on_half_weights() {
     let m = Model::load(&path).unwrap();
     let (x, c0, ts, act, feat, skip) = inputs(&m.layout.config, 2, 6);
     let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
-    // The CPU on the f16-rounded matrices (the f16 variant keeps biases, norms and tables f32,
-    // and rounds every parameter it reads through W: round them all except those).
-    let mut half = m.params.clone();
-    let mut mats = vec![false; m.layout.len];
-    for (name, shape, off) in &m.layout.tensors {
-        if name.ends_with(".weight") && shape.len() == 2 {
-            mats[*off..off + shape[0] * shape[1]].iter_mut().for_each(|b| *b = true);
-        }
-    }
-    for (p, &is_mat) in half.iter_mut().zip(&mats) {
-        if is_mat {
-            *p = half::f16::from_f64(*p).to_f64();
-        }
-    }
+    let half = half_matrices(&m.layout, &m.params);
     let want = m.layout.forward(&half, &inp).out;
     let full = m.layout.forward(&m.params, &inp).out;
     let den = GpuDenoiser::with_storage(g, &m.layout, &m.params, WeightStorage::F16).unwrap();
@@ -195,6 +182,18 @@ fn f16_weight_storage_matches_the_cpu_on_half_weights() {
     eprintln!("f16 storage: max |gpu − cpu(f16 weights)| = {err:.2e} ({:.2e} of max |ε̂|); f16 vs f32 weights on the CPU: {drift:.2e}", err / scale);
     assert!(err <= 2e-5 * scale, "f16 storage off the CPU on half weights by {err:.2e}");
     assert!(drift <= 2e-2 * scale, "half weights move ε̂ by {drift:.2e}");
+}
+
+/// The parameters as the f16-storage variant computes with them: the matrices rounded to f16
+/// (it reads every matrix through W), biases, norms and tables kept.
+fn half_matrices(layout: &Layout, params: &[f64]) -> Vec<f64> {
+    let mut half = params.to_vec();
+    for (name, shape, off) in &layout.tensors {
+        if name.ends_with(".weight") && shape.len() == 2 {
+            half[*off..off + shape[0] * shape[1]].iter_mut().for_each(|p| *p = half::f16::from_f64(*p).to_f64());
+        }
+    }
+    half
 }
 
 /// The subgroup variant (LayerNorm reduced with subgroupAdd) against the plain kernels and the
@@ -225,4 +224,53 @@ fn subgroup_variant_matches_the_plain_kernels() {
     // LayerNorm is checked here.)
     let perr = plain.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
     assert!(perr <= 2e-5 * scale, "plain kernels off the CPU by {perr:.2e}");
+}
+
+/// The small-batch `gemv` entry of `linear.wgsl` (used up to `GEMV_ROWS` rows) against the
+/// tiled `main` and the CPU: batch 1 of the shipped model (25 frame rows, 1 timestep row, 32
+/// shape-token rows: every linear but the input one takes it), odd sizes (7 rows, widths 18 and
+/// 36, off both kernels' tiles), a threshold that sends 50-row linears through it (two workgroup
+/// rows), and the f16-storage variant.
+#[test]
+fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
+    let Some(g) = gpu() else { return };
+    use spectralflow::gpu::denoiser::WeightStorage;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
+    let m = Model::load(&path).unwrap();
+    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
+    let odd_layout = Layout::new(&odd);
+    let odd_params: Vec<f64> = odd_layout.init(3).iter().map(|p| p * 20.0).collect();
+    for (name, layout, params, b, gemv_rows, storage) in [
+        ("shipped, batch 1", &m.layout, &m.params, 1, spectralflow::gpu::denoiser::GEMV_ROWS, WeightStorage::F32),
+        ("shipped, batch 2 through gemv", &m.layout, &m.params, 2, 64, WeightStorage::F32),
+        ("odd sizes, batch 1", &odd_layout, &odd_params, 1, spectralflow::gpu::denoiser::GEMV_ROWS, WeightStorage::F32),
+        ("shipped, batch 1, f16 storage", &m.layout, &m.params, 1, spectralflow::gpu::denoiser::GEMV_ROWS, WeightStorage::F16),
+    ] {
+        let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, 21);
+        let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+        // The CPU reference on the weights as the device stores them.
+        let stored: Vec<f64> = match storage {
+            WeightStorage::F32 => params.clone(),
+            WeightStorage::F16 => half_matrices(layout, params),
+        };
+        let want = layout.forward(&stored, &inp).out;
+        let mut den = GpuDenoiser::with_variants(g, layout, params, storage, false).unwrap();
+        den.gemv_rows = gemv_rows;
+        let got = den.forward(g, &inp).unwrap();
+        let acts = den.activations(g, b);
+        let count = |d: &GpuDenoiser, label: &str| d.plan(g, &acts, layout.config.eps_skip).unwrap().labels().iter().filter(|l| **l == label).count();
+        // Every linear but the per-coefficient input projection (k·T·b rows) goes through gemv.
+        let linears = count(&den, "linear") + count(&den, "linear_gemv");
+        assert_eq!((count(&den, "linear"), count(&den, "linear_gemv")), (1, linears - 1), "{name}: which kernel each linear ran");
+        den.gemv_rows = 0;
+        assert_eq!(count(&den, "linear_gemv"), 0);
+        let tiled = den.forward(g, &inp).unwrap();
+        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        let vs_tiled = got.iter().zip(&tiled).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        eprintln!("{name}: gemv max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂|), vs the tiled kernel {vs_tiled:.2e}", err / scale);
+        assert!(err <= 2e-5 * scale, "{name}: gemv path off the CPU by {err:.2e} (max |ε̂| {scale:.3})");
+        let terr = tiled.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        assert!(terr <= 2e-5 * scale, "{name}: tiled path off the CPU by {terr:.2e}");
+    }
 }

@@ -17,8 +17,17 @@
 //   3  y        storage  array<f32>  (read_write; n · o from y_off)
 //   4  wh       storage  array<u32>  (read; f16 variant only: the parameters as packed halves)
 //
-// Dispatch: 16 × 16 workgroups over (ceil(o / 16), ceil(n / 16)); each invocation computes one
-// output entry; the i dimension is walked in 16-wide tiles of X and W staged in workgroup memory.
+// Entry points:
+//   main  the tiled kernel for many rows. Dispatch: 16 × 16 workgroups over
+//         (ceil(o / 16), ceil(n / 16)); each invocation computes one output entry; the i
+//         dimension is walked in 16-wide tiles of X and W staged in workgroup memory, so each
+//         entry of W is read ceil(n / 16) times.
+//   gemv  the small-batch kernel (n ≤ 32 rows: one sample's 25 frame tokens, the timestep rows,
+//         the k shape tokens). Dispatch: 64 × 1 workgroups over (ceil(o / 64), ceil(n / 32));
+//         each invocation owns one output column and keeps its 32 rows' sums in registers; the
+//         rows' X is staged 64 inputs at a time in workgroup memory, and W is streamed once per
+//         32 rows, the 64 invocations of a workgroup reading 64 consecutive entries of a W row
+//         (coalesced) — the layer is bound by reading W, which this reads once.
 
 struct Params {
     n: u32,
@@ -96,6 +105,58 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid:
         y[at] = y[at] + acc;
     } else {
         y[at] = acc;
+    }
+}
+
+var<workgroup> xg: array<array<f32, 64>, 32>;
+
+@compute @workgroup_size(64)
+fn gemv(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let col = wg.x * 64u + lid.x;
+    let r0 = wg.y * 32u;
+    let rows = min(32u, p.n - r0);
+    var acc: array<f32, 32>;
+    for (var r = 0u; r < 32u; r = r + 1u) {
+        acc[r] = 0.0;
+    }
+    let chunks = (p.i + 63u) / 64u;
+    for (var c = 0u; c < chunks; c = c + 1u) {
+        let i0 = c * 64u;
+        let xi = i0 + lid.x;
+        for (var r = 0u; r < 32u; r = r + 1u) {
+            if (r < rows && xi < p.i) {
+                xg[r][lid.x] = x[p.x_off + (r0 + r) * p.i + xi];
+            } else {
+                xg[r][lid.x] = 0.0;
+            }
+        }
+        workgroupBarrier();
+        if (col < p.o) {
+            let len = min(64u, p.i - i0);
+            for (var j = 0u; j < len; j = j + 1u) {
+                let w = wload(p.w_off + (i0 + j) * p.o + col);
+                for (var r = 0u; r < rows; r = r + 1u) {
+                    acc[r] = acc[r] + xg[r][j] * w;
+                }
+            }
+        }
+        workgroupBarrier();
+    }
+    if (col >= p.o) {
+        return;
+    }
+    var bias = 0.0;
+    if ((p.flags & 1u) != 0u) {
+        bias = weights[p.b_off + col];
+    }
+    for (var r = 0u; r < rows; r = r + 1u) {
+        let v = act(acc[r] + bias, (p.flags >> 1u) & 3u);
+        let at = p.y_off + (r0 + r) * p.o + col;
+        if ((p.flags & 8u) != 0u) {
+            y[at] = y[at] + v;
+        } else {
+            y[at] = v;
+        }
     }
 }
 

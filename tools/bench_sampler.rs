@@ -4,8 +4,9 @@
 //! ms per step, samples/s, achieved GFLOP/s (napkin count: `Layout::forward_flops`, the
 //! linears and attention products) and the GPU/CPU ratio.
 //!
-//! `cargo run --release --bin bench-sampler -- [--model assets/denoiser.safetensors] [--steps 20] [--batches 1,16,64] [--f16]`
-//! (`--f16`: the weight matrices stored as f16 on the GPU).
+//! `cargo run --release --bin bench-sampler -- [--model assets/denoiser.safetensors] [--steps 20] [--batches 1,16,64] [--f16] [--gemv-rows 32]`
+//! (`--f16`: the weight matrices stored as f16 on the GPU; `--gemv-rows N`: linears of at most
+//! N rows use `linear.wgsl`'s `gemv` entry, 0 the tiled kernel only).
 
 use std::time::Instant;
 
@@ -34,7 +35,9 @@ fn main() {
     println!("GPU adapter: {}; CPU: {} threads", gpu.adapter, rayon::current_num_threads());
     let storage = if args.iter().any(|a| a == "--f16") { WeightStorage::F16 } else { WeightStorage::F32 };
     println!("GPU weight storage: {storage:?}");
-    let den = GpuDenoiser::with_storage(&gpu, &m.layout, &m.params, storage).unwrap();
+    let mut den = GpuDenoiser::with_storage(&gpu, &m.layout, &m.params, storage).unwrap();
+    den.gemv_rows = opt("--gemv-rows").and_then(|s| s.parse().ok()).unwrap_or(spectralflow::gpu::denoiser::GEMV_ROWS);
+    println!("linears of at most {} rows use the gemv kernel", den.gemv_rows);
     let sampler = Sampler::Ddim { steps, eta: 1.0 };
     println!("| batch | GPU ms/step | GPU samples/s | GPU GFLOP/s | CPU ms/step | CPU samples/s | CPU GFLOP/s | GPU/CPU speed |");
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|");

@@ -43,10 +43,18 @@ pub struct GpuDenoiser {
     pub storage: WeightStorage,
     /// LayerNorms use `layernorm_subgroup.wgsl`.
     pub subgroups: bool,
+    /// Linears of at most this many rows run `linear.wgsl`'s `gemv` entry (W read once per 32
+    /// rows) instead of the tiled `main` (W read once per 16 rows, a 16 × 16 tile per
+    /// workgroup); default [`GEMV_ROWS`], 0 turns it off.
+    pub gemv_rows: usize,
     weights: wgpu::Buffer,
     /// The parameters as packed halves (F16 storage only).
     half: Option<wgpu::Buffer>,
 }
+
+/// The default [`GpuDenoiser::gemv_rows`]: one `gemv` workgroup row covers 32 rows, so up to
+/// 32 rows W is read exactly once.
+pub const GEMV_ROWS: usize = 32;
 
 /// The f16-storage variant of `linear.wgsl`: its `wload` replaced by the one in the file's
 /// `F16-BEGIN … F16-END` comment block (built once).
@@ -158,6 +166,7 @@ impl GpuDenoiser {
             WeightStorage::F32 => None,
             WeightStorage::F16 => {
                 gpu.pipeline_entry("linear_f16", linear_f16_source(), "main")?;
+                gpu.pipeline_entry("linear_f16", linear_f16_source(), "gemv")?;
                 let mut packed: Vec<u32> = params.chunks(2).map(|c| {
                     let lo = half::f16::from_f64(c[0]).to_bits() as u32;
                     let hi = c.get(1).map(|&x| half::f16::from_f64(x).to_bits() as u32).unwrap_or(0);
@@ -170,7 +179,7 @@ impl GpuDenoiser {
         if subgroups {
             gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")?;
         }
-        Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, weights: gpu.upload("denoiser.weights", &w), half })
+        Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, gemv_rows: GEMV_ROWS, weights: gpu.upload("denoiser.weights", &w), half })
     }
 
     /// Activation buffers for batch `b`.
@@ -309,13 +318,15 @@ impl GpuDenoiser {
 
     #[allow(clippy::too_many_arguments)]
     fn linear<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, lin: &Lin, n: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
+        let gemv = n <= self.gemv_rows;
+        let entry = if gemv { "gemv" } else { "main" };
         let pipe = match self.half {
-            None => gpu.pipeline_entry("linear", LINEAR, "main")?,
-            Some(_) => gpu.pipeline_entry("linear_f16", linear_f16_source(), "main")?,
+            None => gpu.pipeline_entry("linear", LINEAR, entry)?,
+            Some(_) => gpu.pipeline_entry("linear_f16", linear_f16_source(), entry)?,
         };
         let flags = BIAS | ((act as u32) << 1) | if accumulate { ACCUMULATE } else { 0 };
         let p = LinearParams { n: n as u32, i: lin.i as u32, o: lin.o as u32, flags, x_off: 0, w_off: lin.off as u32, b_off: (lin.off + lin.i * lin.o) as u32, y_off: 0 };
-        let groups = (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32);
+        let groups = if gemv { (lin.o.div_ceil(64) as u32, n.div_ceil(32) as u32) } else { (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32) };
         if groups.1 > 65_535 {
             return Err(GpuError::Shape { op: "linear", detail: format!("{n} rows: at most 1,048,560 per dispatch") });
         }
@@ -323,7 +334,7 @@ impl GpuDenoiser {
         if let Some(h) = &self.half {
             buffers.push((4, h));
         }
-        enc.push(Planned { label: "linear", pipe, params: bytemuck::bytes_of(&p).to_vec(), buffers, groups });
+        enc.push(Planned { label: if gemv { "linear_gemv" } else { "linear" }, pipe, params: bytemuck::bytes_of(&p).to_vec(), buffers, groups });
         Ok(())
     }
 
@@ -430,13 +441,19 @@ impl ForwardPlan {
         self.dispatches.len()
     }
 
+    /// The kernel of each dispatch, in order (`linear`, `linear_gemv`, `layernorm`, …).
+    pub fn labels(&self) -> Vec<&'static str> {
+        self.dispatches.iter().map(|d| d.0).collect()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.dispatches.is_empty()
     }
 }
 
-const PIPELINES: [(&str, &str, &str); 8] = [
+const PIPELINES: [(&str, &str, &str); 9] = [
     ("linear", LINEAR, "main"),
+    ("linear", LINEAR, "gemv"),
     ("layernorm", LAYERNORM, "main"),
     ("attention", ATTENTION, "main"),
     ("embed", EMBED, "assemble"),
