@@ -107,7 +107,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // skinning and the preview.
     let backend = super::sample::backend(sa.cpu, sa.gpu, a.json)?;
     let device = super::sample::sampling_device(&backend, sa.gpu, a.json);
-    let (_, delta) = generate(&model, &prep, action, frames, sampler, sa.draw.guidance, 1, sa.draw.seed, !sa.draw.no_anchor, device.map(|g| (g, sa.storage())), &progress)?;
+    let (_, delta, feature_use) = generate(&model, &prep, action, frames, sampler, sa.draw.guidance, 1, sa.draw.seed, !sa.draw.no_anchor, sa.draw.shape_feature, device.map(|g| (g, sa.storage())), &progress)?;
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -134,7 +134,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let top = ExportTopology::new(&raw);
     let rest32: Vec<[f32; 3]> = top.gather(&raw.positions).iter().map(|p| p.map(|c| c as f32)).collect();
     let confidence = al.descriptor_similarity;
-    let low_confidence = al.condition_number > HIGH_CONDITION;
+    let low_confidence = al.condition_number > HIGH_CONDITION || feature_use.out_of_distribution;
     let extras = json!({
         "action": model.labels[action], "seed": sa.draw.seed, "sampler": format!("{sampler:?}"), "guidance": sa.draw.guidance,
         "model": sa.model.display().to_string(), "source": mesh_path.display().to_string(),
@@ -186,7 +186,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "obj": objs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "alignment": if cached { "stored" } else { "computed" },
-        "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence,
+        "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence, "shape_feature": feature_use,
         "backend": carried.backend,
         "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()),
         "peak_rss_mib": crate::util::alloc::peak_rss_mib(),
@@ -195,7 +195,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     if a.json {
         println!("{report}");
     } else {
-        if low_confidence {
+        if al.condition_number > HIGH_CONDITION {
             eprintln!("warning: low correspondence confidence: the functional map of {} to the template has condition number {:.0} (> {HIGH_CONDITION}); the motion may not fit its shape", mesh_path.display(), al.condition_number);
         }
         println!(

@@ -415,9 +415,11 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let mut per_action = serde_json::Map::new();
     let (mut right, mut total, mut araps, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new());
     let mut all_feats = Vec::new();
+    let mut feature_used = None;
     let per = cfg.frames * cfg.k * 3;
     for (ai, &a) in actions.iter().enumerate() {
-        let (c0, delta) = generate(&model, &prep, a, cfg.frames, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        let (c0, delta, feature_use) = generate(&model, &prep, a, cfg.frames, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        feature_used = Some(feature_use);
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
         for &p in &preds {
@@ -441,7 +443,13 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     // normalized `Ĉ_0`.
     let mut z: Vec<f64> = (0..cfg.k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
     model.norm.norm_c0(&mut z);
-    let (z_max, z_rms) = (z.iter().fold(0.0f64, |m, v| m.max(v.abs())), (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt());
+    let max_rms = |z: &[f64]| (z.iter().fold(0.0f64, |m, v| m.max(v.abs())), (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt());
+    let (z_max, z_rms) = max_rms(&z);
+    // Likewise the shape feature the cross-attention reads.
+    let f = &al.shape_feature;
+    let mut fz: Vec<f64> = if cfg.shape_feature { (0..f.nrows()).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
+    model.norm.norm_feature(&mut fz);
+    let (fz_max, fz_rms) = max_rms(&fz);
     let out = json!({
         "mesh": args.mesh.display().to_string(), "vertices": mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
         "sampler": format!("{sampler:?}"), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples,
@@ -450,6 +458,8 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         "per_action": per_action,
         "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},
         "rest_coefficients_z": {"max": z_max, "rms": z_rms},
+        "shape_feature_z": {"max": fz_max, "rms": fz_rms},
+        "shape_feature": feature_used,
         "seconds": t0.elapsed().as_secs_f64(),
     });
     if g.json {

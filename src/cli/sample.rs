@@ -29,6 +29,34 @@ use crate::denoiser::{Conditions, Model, Sampler};
 use crate::gpu::backend::{Backend, Preference};
 use crate::mesh::{Mesh, WeldOptions};
 
+/// Which shape feature conditions the cross-attention.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum ShapeFeatureArg {
+    /// The mesh's own, unless it lies outside the training shapes' (RMS z-score over
+    /// [`SHAPE_FEATURE_OOD_Z`]); then the training mean, with a warning.
+    Auto,
+    /// The mesh's own, always.
+    Own,
+    /// The training shapes' mean (normalized zero): no shape conditioning.
+    Mean,
+}
+
+/// Above this RMS z-score of the normalized shape feature (against the training identities'
+/// per-channel statistics) the feature is out of distribution. Measured (ULRSSM `smal.pth`,
+/// the shipped model): the Quaternius Fox 0.56, Wolf 0.68, Sumner lion 0.73, camel 0.86 —
+/// and the spot cow 1.45, whose own feature makes every sample diverge (RMSE 1.9 against
+/// frame 0, twice the shape's size) while the mean feature gives ordinary motion (0.10).
+pub const SHAPE_FEATURE_OOD_Z: f64 = 1.2;
+
+/// How [`generate`] conditioned on the shape: the feature's RMS z-score and whether the
+/// training mean replaced it.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct FeatureUse {
+    pub z_rms: f64,
+    pub used: &'static str,
+    pub out_of_distribution: bool,
+}
+
 #[derive(ValueEnum, Clone, Copy, Debug)]
 pub enum SamplerArg {
     Ddim,
@@ -58,6 +86,10 @@ pub struct SamplerArgs {
     /// shape (`ΔĈ_t − ΔĈ_0`; see `denoiser::diffusion::anchor_first_frame`).
     #[arg(long)]
     pub no_anchor: bool,
+    /// The shape feature the denoiser is conditioned on: the mesh's own (`own`), the training
+    /// mean (`mean`), or the own one unless it is out of distribution (`auto`).
+    #[arg(long, value_enum, default_value_t = ShapeFeatureArg::Auto)]
+    pub shape_feature: ShapeFeatureArg,
 }
 
 impl SamplerArgs {
@@ -167,7 +199,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let ts = Instant::now();
     let backend = backend(a.cpu, a.gpu, args.json)?;
     let device = sampling_device(&backend, a.gpu, args.json);
-    let (c0, delta) = generate(&model, &prep, action, frames, sampler, a.draw.guidance, n, a.draw.seed, !a.draw.no_anchor, device.map(|g| (g, a.storage())), &progress)?;
+    let (c0, delta, feature_use) = generate(&model, &prep, action, frames, sampler, a.draw.guidance, n, a.draw.seed, !a.draw.no_anchor, a.draw.shape_feature, device.map(|g| (g, a.storage())), &progress)?;
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -200,7 +232,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
         "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "seed": a.draw.seed,
-        "condition_number": prep.alignment.condition_number, "delta_rms": rms,
+        "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": feature_use,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });
     if args.json {
@@ -257,7 +289,7 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
 /// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`). With `gpu`, the whole loop runs there
 /// (`gpu::sampler`, the same noise stream for the same seed); otherwise the CPU reference.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, anchor: bool, gpu: Option<(&crate::gpu::Gpu, crate::gpu::denoiser::WeightStorage)>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>), CliError> {
+pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, anchor: bool, shape_feature: ShapeFeatureArg, gpu: Option<(&crate::gpu::Gpu, crate::gpu::denoiser::WeightStorage)>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>, FeatureUse), CliError> {
     let cfg = model.config();
     let k = cfg.k;
     let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
@@ -268,6 +300,20 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     model.norm.norm_c0(&mut c0n);
     let mut fnorm = feature.clone();
     model.norm.norm_feature(&mut fnorm);
+    let z_rms = (fnorm.iter().map(|v| v * v).sum::<f64>() / fnorm.len().max(1) as f64).sqrt();
+    let ood = cfg.shape_feature && z_rms > SHAPE_FEATURE_OOD_Z;
+    let mean = match shape_feature {
+        ShapeFeatureArg::Own => false,
+        ShapeFeatureArg::Mean => cfg.shape_feature,
+        ShapeFeatureArg::Auto => ood,
+    };
+    if mean {
+        fnorm.iter_mut().for_each(|v| *v = 0.0);
+    }
+    if ood {
+        progress.warn(&format!("the shape feature is out of distribution (RMS z-score {z_rms:.2} > {SHAPE_FEATURE_OOD_Z}); {}", if mean { "using the training mean instead (--shape-feature own to keep it)" } else { "kept (--shape-feature own); motion may diverge" }));
+    }
+    let used = FeatureUse { z_rms, used: if !cfg.shape_feature { "none" } else if mean { "mean" } else { "own" }, out_of_distribution: ood };
     let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
     let mut x = match gpu {
         Some((g, storage)) => {
@@ -291,7 +337,7 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     if delta.iter().any(|v| !v.is_finite()) {
         return Err(CliError::Usage("the sampler produced non-finite values (a broken model file?)".into()));
     }
-    Ok((c0, delta))
+    Ok((c0, delta, used))
 }
 
 /// The device the command's GPU work runs on: none with `--cpu`; with `--gpu` the wgpu adapter
