@@ -43,7 +43,8 @@ pub enum ShapeFeatureArg {
 
 /// Above this RMS z-score of the normalized shape feature (against the training identities'
 /// per-channel statistics) the feature is out of distribution. Measured (ULRSSM `smal.pth`,
-/// the shipped model): the Quaternius Fox 0.56, Wolf 0.68, Sumner lion 0.73, camel 0.86 —
+/// the shipped model): the Quaternius Fox 0.56, Sumner cat 0.65, Wolf 0.68, Sumner lion 0.73,
+/// camel 0.86, the template 0.94 —
 /// and the spot cow 1.45, whose own feature makes every sample diverge (RMSE 1.9 against
 /// frame 0, twice the shape's size) while the mean feature gives ordinary motion (0.10).
 pub const SHAPE_FEATURE_OOD_Z: f64 = 1.2;
