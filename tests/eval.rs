@@ -371,29 +371,21 @@ fn sampled_motion_starts_from_the_given_shape() {
     assert!(first_raw > 0.0, "the network's own first frame is not exactly zero");
 }
 
-/// The spot cow's shape feature lies outside the training shapes' (RMS z-score 1.45 against
-/// ≤ 0.86 for the animals measured): `--shape-feature auto` (the default) conditions on the
-/// training mean instead and the motion stays of ordinary size; `own` keeps the feature, and
-/// the shipped model's motion grows an order of magnitude larger.
+/// On the spot cow the shipped model diverges when conditioned on spot's own shape feature;
+/// `--shape-feature mean` (the training mean) gives motion an order of magnitude smaller, of
+/// the size the other meshes get. The JSON says which feature was used.
 #[test]
-fn an_out_of_distribution_shape_feature_falls_back_to_the_mean() {
+fn the_mean_shape_feature_tames_spot() {
     let (Some(data), Some(_)) = (common::shared_data(), common::shared_models()) else { return };
-    let d = common::temp_dir("ood-feature");
+    let d = common::temp_dir("mean-feature");
     let spot = data.join("static/spot/spot_triangulated.obj");
     let run = |policy: &str| {
         let out = d.join(format!("{policy}.safetensors"));
         run_cli(&["sample", "--mesh", spot.to_str().unwrap(), "--action", "walk", "--samples", "2", "--steps", "10", "--cpu", "--shape-feature", policy, "--out", out.to_str().unwrap(), "--json"])
     };
-    let (auto, own) = (run("auto"), run("own"));
-    assert_eq!(auto["shape_feature"]["used"], "mean");
-    assert_eq!(own["shape_feature"]["used"], "own");
-    let z = auto["shape_feature"]["z_rms"].as_f64().unwrap();
-    assert!(z > spectralflow::cli::sample::SHAPE_FEATURE_OOD_Z && auto["shape_feature"]["out_of_distribution"] == true, "z {z}");
-    let (a, o) = (auto["delta_rms"].as_f64().unwrap(), own["delta_rms"].as_f64().unwrap());
+    let (mean, own) = (run("mean"), run("own"));
+    assert_eq!((mean["shape_feature"]["used"].as_str(), own["shape_feature"]["used"].as_str()), (Some("mean"), Some("own")));
+    assert_eq!(mean["shape_feature"]["z_rms"], own["shape_feature"]["z_rms"]);
+    let (a, o) = (mean["delta_rms"].as_f64().unwrap(), own["delta_rms"].as_f64().unwrap());
     assert!(o > 4.0 * a, "motion size with the own feature {o} vs the mean {a}");
-    // A mesh inside the distribution keeps its own feature under `auto`.
-    let out = d.join("wolf.safetensors");
-    let wolf = run_cli(&["sample", "--mesh", data.join("quaternius-animals/Wolf.glb").to_str().unwrap(), "--action", "walk", "--samples", "1", "--steps", "5", "--cpu", "--out", out.to_str().unwrap(), "--json"]);
-    assert_eq!(wolf["shape_feature"]["used"], "own");
-    assert!(wolf["shape_feature"]["z_rms"].as_f64().unwrap() < spectralflow::cli::sample::SHAPE_FEATURE_OOD_Z);
 }

@@ -134,7 +134,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let top = ExportTopology::new(&raw);
     let rest32: Vec<[f32; 3]> = top.gather(&raw.positions).iter().map(|p| p.map(|c| c as f32)).collect();
     let confidence = al.descriptor_similarity;
-    let low_confidence = al.condition_number > HIGH_CONDITION || feature_use.out_of_distribution;
+    let low_confidence = al.condition_number > HIGH_CONDITION;
     let extras = json!({
         "action": model.labels[action], "seed": sa.draw.seed, "sampler": format!("{sampler:?}"), "guidance": sa.draw.guidance,
         "model": sa.model.display().to_string(), "source": mesh_path.display().to_string(),
@@ -195,7 +195,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     if a.json {
         println!("{report}");
     } else {
-        if al.condition_number > HIGH_CONDITION {
+        if low_confidence {
             eprintln!("warning: low correspondence confidence: the functional map of {} to the template has condition number {:.0} (> {HIGH_CONDITION}); the motion may not fit its shape", mesh_path.display(), al.condition_number);
         }
         println!(

@@ -264,7 +264,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         let step = windows.len().div_ceil(m);
         windows = windows.into_iter().step_by(step).collect();
     }
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, anchor: !g.draw.no_anchor, ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();

@@ -29,34 +29,7 @@ use crate::denoiser::{Conditions, Model, Sampler};
 use crate::gpu::backend::{Backend, Preference};
 use crate::mesh::{Mesh, WeldOptions};
 
-/// Which shape feature conditions the cross-attention.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq)]
-pub enum ShapeFeatureArg {
-    /// The mesh's own, unless it lies outside the training shapes' (RMS z-score over
-    /// [`SHAPE_FEATURE_OOD_Z`]); then the training mean, with a warning.
-    Auto,
-    /// The mesh's own, always.
-    Own,
-    /// The training shapes' mean (normalized zero): no shape conditioning.
-    Mean,
-}
-
-/// Above this RMS z-score of the normalized shape feature (against the training identities'
-/// per-channel statistics) the feature is out of distribution. Measured (ULRSSM `smal.pth`,
-/// the shipped model): the Quaternius Fox 0.56, Sumner cat 0.65, Wolf 0.68, Sumner lion 0.73,
-/// camel 0.86, the template 0.94 —
-/// and the spot cow 1.45, whose own feature makes every sample diverge (RMSE 1.9 against
-/// frame 0, twice the shape's size) while the mean feature gives ordinary motion (0.10).
-pub const SHAPE_FEATURE_OOD_Z: f64 = 1.2;
-
-/// How [`generate`] conditioned on the shape: the feature's RMS z-score and whether the
-/// training mean replaced it.
-#[derive(Clone, Copy, Debug, serde::Serialize)]
-pub struct FeatureUse {
-    pub z_rms: f64,
-    pub used: &'static str,
-    pub out_of_distribution: bool,
-}
+pub use crate::denoiser::diffusion::{condition_on_shape, FeatureUse, ShapeFeature as ShapeFeatureArg};
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
 pub enum SamplerArg {
@@ -87,9 +60,9 @@ pub struct SamplerArgs {
     /// shape (`ΔĈ_t − ΔĈ_0`; see `denoiser::diffusion::anchor_first_frame`).
     #[arg(long)]
     pub no_anchor: bool,
-    /// The shape feature the denoiser is conditioned on: the mesh's own (`own`), the training
-    /// mean (`mean`), or the own one unless it is out of distribution (`auto`).
-    #[arg(long, value_enum, default_value_t = ShapeFeatureArg::Auto)]
+    /// The shape feature the denoiser is conditioned on: the mesh's own (`own`), or the
+    /// training mean (`mean`: no shape conditioning; spot's own makes the shipped model diverge).
+    #[arg(long, value_enum, default_value_t = ShapeFeatureArg::Own)]
     pub shape_feature: ShapeFeatureArg,
 }
 
@@ -301,20 +274,7 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     model.norm.norm_c0(&mut c0n);
     let mut fnorm = feature.clone();
     model.norm.norm_feature(&mut fnorm);
-    let z_rms = (fnorm.iter().map(|v| v * v).sum::<f64>() / fnorm.len().max(1) as f64).sqrt();
-    let ood = cfg.shape_feature && z_rms > SHAPE_FEATURE_OOD_Z;
-    let mean = match shape_feature {
-        ShapeFeatureArg::Own => false,
-        ShapeFeatureArg::Mean => cfg.shape_feature,
-        ShapeFeatureArg::Auto => ood,
-    };
-    if mean {
-        fnorm.iter_mut().for_each(|v| *v = 0.0);
-    }
-    if ood {
-        progress.warn(&format!("the shape feature is out of distribution (RMS z-score {z_rms:.2} > {SHAPE_FEATURE_OOD_Z}); {}", if mean { "using the training mean instead (--shape-feature own to keep it)" } else { "kept (--shape-feature own); motion may diverge" }));
-    }
-    let used = FeatureUse { z_rms, used: if !cfg.shape_feature { "none" } else if mean { "mean" } else { "own" }, out_of_distribution: ood };
+    let used = condition_on_shape(&mut fnorm, cfg.shape_feature, shape_feature);
     let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
     let mut x = match gpu {
         Some((g, storage)) => {

@@ -156,6 +156,39 @@ pub enum Sampler {
     Ddim { steps: usize, eta: f64 },
 }
 
+/// Which shape feature conditions the cross-attention.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ShapeFeature {
+    /// The mesh's own (what the model was trained with).
+    Own,
+    /// The training shapes' mean (normalized zero): no shape conditioning. On the spot cow the
+    /// shipped model's samples diverge with its own feature (RMSE 1.8 against frame 0, twice the
+    /// shape's size) and move like the other meshes' with the mean (0.10).
+    Mean,
+}
+
+/// How a sample was conditioned on the shape: the feature's RMS z-score against the training
+/// identities' per-channel statistics (0.52–1.49 over the shipped model's 65 identities, so
+/// not an out-of-distribution test) and which feature was used.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct FeatureUse {
+    pub z_rms: f64,
+    pub used: &'static str,
+}
+
+/// Applies `policy` to a sample's normalized shape feature `fnorm` (zeroed — the training
+/// mean — for [`ShapeFeature::Mean`]) and says what was used. `enabled`: the model has
+/// cross-attention.
+pub fn condition_on_shape(fnorm: &mut [f64], enabled: bool, policy: ShapeFeature) -> FeatureUse {
+    let z_rms = (fnorm.iter().map(|v| v * v).sum::<f64>() / fnorm.len().max(1) as f64).sqrt();
+    let mean = enabled && policy == ShapeFeature::Mean;
+    if mean {
+        fnorm.iter_mut().for_each(|v| *v = 0.0);
+    }
+    FeatureUse { z_rms, used: if !enabled { "none" } else if mean { "mean" } else { "own" } }
+}
+
 /// What a batch of samples is conditioned on (normalized, as [`Inputs`]).
 #[derive(Clone, Debug)]
 pub struct Conditions {

@@ -36,6 +36,8 @@ pub struct EvalOptions {
     pub sampler: Sampler,
     pub guidance: f64,
     pub seed: u64,
+    /// Which shape feature conditions each sample ([`crate::denoiser::diffusion::condition_on_shape`]).
+    pub shape_feature: crate::denoiser::diffusion::ShapeFeature,
     /// Re-reference each sample to its first frame ([`crate::denoiser::diffusion::anchor_first_frame`]).
     pub anchor: bool,
     /// Pairs drawn for diversity (MDM: 200) and per action for multimodality (MDM: 20).
@@ -45,7 +47,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, anchor: true, diversity_pairs: 200, multimodality_pairs: 20 }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20 }
     }
 }
 
@@ -194,7 +196,12 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let nchunks = jobs.len().div_ceil(32);
     for (ci, chunk) in jobs.chunks(32).enumerate() {
         progress(&format!("sampling {} motions", jobs.len()), ci as f64 / nchunks as f64);
-        let b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
+        let mut b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
+        if cfg.shape_feature {
+            for f in b.feature.chunks_mut(k * cfg.feature_dim) {
+                crate::denoiser::diffusion::condition_on_shape(f, true, opts.shape_feature);
+            }
+        }
         let cond = Conditions { c0: b.c0, action: b.action, feature: b.feature };
         let mut rng = Rng::new(opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed);
         let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
