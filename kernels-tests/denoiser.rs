@@ -56,13 +56,15 @@ fn small_models_without_shape_tokens_and_with_the_skip_match() {
         ("eps skip", Config { eps_skip: true, ..base.clone() }),
     ] {
         let layout = Layout::new(&cfg);
-        // Larger than the initialization so every layer matters (init scales are tiny).
-        let params: Vec<f64> = {
-            let mut r = Rng::new(9);
-            layout.init(3).iter().map(|p| p + 0.2 * r.gaussian()).collect()
-        };
+        let params = lively(&layout);
         check(name, &layout, &params, 5, 4);
     }
+}
+
+/// Parameters larger than the initialization (whose scales are tiny), so every layer matters.
+fn lively(layout: &Layout) -> Vec<f64> {
+    let mut r = Rng::new(9);
+    layout.init(3).iter().map(|p| p + 0.2 * r.gaussian()).collect()
 }
 
 #[test]
@@ -196,8 +198,9 @@ fn half_matrices(layout: &Layout, params: &[f64]) -> Vec<f64> {
     half
 }
 
-/// The subgroup variant (LayerNorm reduced with subgroupAdd) against the plain kernels and the
-/// CPU, where the device has subgroups.
+/// The subgroup variants (LayerNorm and attention reduced with subgroupAdd / subgroupMax)
+/// against the plain kernels and the CPU, where the device has subgroups: the shipped model at
+/// batch 3 and 1, and an odd-sized one (7 keys, head width 6, 3 heads).
 #[test]
 fn subgroup_variant_matches_the_plain_kernels() {
     let Some(g) = gpu() else { return };
@@ -208,22 +211,30 @@ fn subgroup_variant_matches_the_plain_kernels() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let (x, c0, ts, act, feat, skip) = inputs(&m.layout.config, 3, 12);
-    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
-    let want = m.layout.forward(&m.params, &inp).out;
-    let plain = GpuDenoiser::with_variants(g, &m.layout, &m.params, WeightStorage::F32, false).unwrap().forward(g, &inp).unwrap();
-    let sub = GpuDenoiser::with_variants(g, &m.layout, &m.params, WeightStorage::F32, true).unwrap();
-    assert!(sub.subgroups);
-    let got = sub.forward(g, &inp).unwrap();
-    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
-    let vs_plain = got.iter().zip(&plain).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-    eprintln!("subgroup variant: max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂|), vs the plain kernels {vs_plain:.2e}", err / scale);
-    assert!(err <= 2e-5 * scale, "subgroup variant off the CPU by {err:.2e}");
-    // (The other tests run the default, which is this variant on such a device: the plain
-    // LayerNorm is checked here.)
-    let perr = plain.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
-    assert!(perr <= 2e-5 * scale, "plain kernels off the CPU by {perr:.2e}");
+    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
+    let odd_layout = Layout::new(&odd);
+    let odd_params = lively(&odd_layout);
+    for (name, layout, params, b) in [("shipped", &m.layout, &m.params, 3), ("shipped", &m.layout, &m.params, 1), ("odd sizes", &odd_layout, &odd_params, 2)] {
+        let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, 12);
+        let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+        let want = layout.forward(params, &inp).out;
+        let plain = GpuDenoiser::with_variants(g, layout, params, WeightStorage::F32, false).unwrap().forward(g, &inp).unwrap();
+        let sub = GpuDenoiser::with_variants(g, layout, params, WeightStorage::F32, true).unwrap();
+        assert!(sub.subgroups);
+        let labels = sub.plan(g, &sub.activations(g, b), layout.config.eps_skip).unwrap().labels();
+        assert!(labels.contains(&"attention_subgroup") && !labels.contains(&"attention"), "{name}: the subgroup plan runs {labels:?}");
+        let got = sub.forward(g, &inp).unwrap();
+        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        let vs_plain = got.iter().zip(&plain).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        eprintln!("subgroup variants, {name}, batch {b}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂|), vs the plain kernels {vs_plain:.2e}", err / scale);
+        assert!(err <= 2e-5 * scale, "{name}: subgroup variants off the CPU by {err:.2e}");
+        // (The other tests run the default: these variants on a hardware adapter with
+        // subgroups, the plain kernels on a software one such as lavapipe; both are checked here.)
+        let perr = plain.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        eprintln!("plain kernels, {name}, batch {b}: {:.2e} of max |ε̂|", perr / scale);
+        assert!(perr <= 2e-5 * scale, "{name}: plain kernels off the CPU by {perr:.2e}");
+    }
 }
 
 /// The small-batch `gemv` entry of `linear.wgsl` (used up to `GEMV_ROWS` rows) against the
@@ -239,7 +250,7 @@ fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
     let m = Model::load(&path).unwrap();
     let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
     let odd_layout = Layout::new(&odd);
-    let odd_params: Vec<f64> = odd_layout.init(3).iter().map(|p| p * 20.0).collect();
+    let odd_params = lively(&odd_layout);
     for (name, layout, params, b, gemv_rows, storage) in [
         ("shipped, batch 1", &m.layout, &m.params, 1, spectralflow::gpu::denoiser::GEMV_ROWS, WeightStorage::F32),
         ("shipped, batch 2 through gemv", &m.layout, &m.params, 2, 64, WeightStorage::F32),

@@ -310,6 +310,16 @@ fn eval_cli_on_a_held_out_species_writes_the_contract_and_the_report() {
         assert!(r.info().width >= 400 && r.info().height >= 300, "{png}");
         assert!(md.contains(png), "report.md links {png}");
     }
+    // Clear errors, before any sampling: an unknown Fig. 8 action, a missing data set.
+    let fail = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(env!("CARGO_MANIFEST_DIR")).args(args).output().unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = fail(&["eval", "--dataset", ds.to_str().unwrap(), "--report", report.to_str().unwrap(), "--pca-action", "moonwalk"]);
+    assert!(e.contains("moonwalk") && e.contains("walk"), "{e}");
+    let e = fail(&["eval", "--dataset", "/nonexistent/ds.safetensors"]);
+    assert!(e.contains("/nonexistent/ds.safetensors"), "{e}");
 }
 
 /// `eval-mesh` on the demo template (its stored alignment: no network needed): the contract's

@@ -4,9 +4,10 @@
 //! ms per step, samples/s, achieved GFLOP/s (napkin count: `Layout::forward_flops`, the
 //! linears and attention products) and the GPU/CPU ratio.
 //!
-//! `cargo run --release --bin bench-sampler -- [--model assets/denoiser.safetensors] [--steps 20] [--batches 1,16,64] [--f16] [--gemv-rows 32]`
+//! `cargo run --release --bin bench-sampler -- [--model assets/denoiser.safetensors] [--steps 20] [--batches 1,16,64] [--f16] [--gemv-rows 32] [--no-subgroups]`
 //! (`--f16`: the weight matrices stored as f16 on the GPU; `--gemv-rows N`: linears of at most
-//! N rows use `linear.wgsl`'s `gemv` entry, 0 the tiled kernel only).
+//! N rows use `linear.wgsl`'s `gemv` entry, 0 the tiled kernel only; `--no-subgroups`: the plain
+//! LayerNorm and attention where the adapter has subgroups).
 
 use std::time::Instant;
 
@@ -35,7 +36,11 @@ fn main() {
     println!("GPU adapter: {}; CPU: {} threads", gpu.adapter, rayon::current_num_threads());
     let storage = if args.iter().any(|a| a == "--f16") { WeightStorage::F16 } else { WeightStorage::F32 };
     println!("GPU weight storage: {storage:?}");
-    let mut den = GpuDenoiser::with_storage(&gpu, &m.layout, &m.params, storage).unwrap();
+    // The subgroup variants wherever the adapter has subgroups (also on a software adapter,
+    // unlike the default), unless --no-subgroups.
+    let subgroups = gpu.subgroups && !args.iter().any(|a| a == "--no-subgroups");
+    println!("subgroup variants: {subgroups}");
+    let mut den = GpuDenoiser::with_variants(&gpu, &m.layout, &m.params, storage, subgroups).unwrap();
     den.gemv_rows = opt("--gemv-rows").and_then(|s| s.parse().ok()).unwrap_or(spectralflow::gpu::denoiser::GEMV_ROWS);
     println!("linears of at most {} rows use the gemv kernel", den.gemv_rows);
     let sampler = Sampler::Ddim { steps, eta: 1.0 };

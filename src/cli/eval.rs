@@ -179,7 +179,8 @@ pub struct EvalArgs {
     /// The denoiser's training log, plotted in the report.
     #[arg(long, default_value = "assets/denoiser-training.csv")]
     pub training_log: PathBuf,
-    /// The action of the report's Fig. 8 analogue (default: the one with the most species).
+    /// The action plotted in the report's Fig. 8 analogue (default: walk when three or more
+    /// species have it, else the action with the most species).
     #[arg(long)]
     pub pca_action: Option<String>,
 }
@@ -264,6 +265,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         let step = windows.len().div_ceil(m);
         windows = windows.into_iter().step_by(step).collect();
     }
+    // Checked before the long part.
+    let pca_action = match &args.pca_action {
+        Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
+        None => None,
+    };
     let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
@@ -304,8 +310,8 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     let mut report_path = None;
     if let Some(dir) = &args.report {
         progress.stage(&format!("writing the report into {}", dir.display()));
-        let plotted = match &args.pca_action {
-            Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
+        let plotted = match pca_action {
+            Some(a) => Some(a),
             None => set.labels.iter().position(|l| l == "walk").filter(|a| fig8_by_action.get(a).is_some_and(|v| v.len() >= 3)).or_else(|| fig8_by_action.iter().max_by_key(|(_, v)| v.len()).map(|(a, _)| *a)),
         };
         let fig8 = plotted.map(|plotted| {

@@ -24,6 +24,7 @@ const LINEAR: &str = include_str!("../../shaders/linear.wgsl");
 const LAYERNORM: &str = include_str!("../../shaders/layernorm.wgsl");
 const LAYERNORM_SUBGROUP: &str = include_str!("../../shaders/layernorm_subgroup.wgsl");
 const ATTENTION: &str = include_str!("../../shaders/attention.wgsl");
+const ATTENTION_SUBGROUP: &str = include_str!("../../shaders/attention_subgroup.wgsl");
 const EMBED: &str = include_str!("../../shaders/embed.wgsl");
 
 /// How the linears' weight matrices are stored on the device.
@@ -41,7 +42,7 @@ pub enum WeightStorage {
 pub struct GpuDenoiser {
     pub layout: Layout,
     pub storage: WeightStorage,
-    /// LayerNorms use `layernorm_subgroup.wgsl`.
+    /// LayerNorms use `layernorm_subgroup.wgsl` and attention `attention_subgroup.wgsl`.
     pub subgroups: bool,
     /// Linears of at most this many rows run `linear.wgsl`'s `gemv` entry (W read once per 32
     /// rows) instead of the tiled `main` (W read once per 16 rows, a 16 × 16 tile per
@@ -139,9 +140,11 @@ impl GpuDenoiser {
     }
 
     /// Uploads `params` with the linears' matrices stored as `storage` says, using the subgroup
-    /// variants where the device has subgroups.
+    /// variants where a hardware device has subgroups. (On lavapipe, whose subgroups are its
+    /// 8-wide SIMD emulated, the plain kernels were faster: batch 1, DDIM 10, 46–49 ms/step
+    /// against 67–84.)
     pub fn with_storage(gpu: &Gpu, layout: &Layout, params: &[f64], storage: WeightStorage) -> Result<GpuDenoiser, GpuError> {
-        Self::with_variants(gpu, layout, params, storage, gpu.subgroups)
+        Self::with_variants(gpu, layout, params, storage, gpu.subgroups && !gpu.software)
     }
 
     /// As [`with_storage`](Self::with_storage), choosing the subgroup variants explicitly (an
@@ -178,6 +181,7 @@ impl GpuDenoiser {
         };
         if subgroups {
             gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")?;
+            gpu.pipeline_entry("attention_subgroup", ATTENTION_SUBGROUP, "main")?;
         }
         Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, gemv_rows: GEMV_ROWS, weights: gpu.upload("denoiser.weights", &w), half })
     }
@@ -353,8 +357,22 @@ impl GpuDenoiser {
 
     #[allow(clippy::too_many_arguments)]
     fn attention<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, b: usize, tq: usize, tk: usize, heads: usize, hd: usize, a: &'b Activations) -> Result<(), GpuError> {
-        let pipe = gpu.pipeline_entry("attention", ATTENTION, "main")?;
         let rows = b * heads * tq;
+        if self.subgroups {
+            if tk > 64 {
+                return Err(GpuError::Shape { op: "attention_subgroup", detail: format!("{tk} keys (at most 64)") });
+            }
+            let pipe = gpu.pipeline_entry("attention_subgroup", ATTENTION_SUBGROUP, "main")?;
+            let mut row0 = 0;
+            while row0 < rows {
+                let n = (rows - row0).min(65_535);
+                let params = Params8([b as u32, tq as u32, tk as u32, heads as u32, hd as u32, row0 as u32, 0, 0]);
+                enc.push(Planned { label: "attention_subgroup", pipe: pipe.clone(), params: bytemuck::bytes_of(&params).to_vec(), buffers: vec![(1, &a.q), (2, &a.k), (3, &a.v), (4, &a.att)], groups: (n as u32, 1) });
+                row0 += n;
+            }
+            return Ok(());
+        }
+        let pipe = gpu.pipeline_entry("attention", ATTENTION, "main")?;
         let groups = rows.div_ceil(64);
         if groups > 65_535 || tk > 64 {
             return Err(GpuError::Shape { op: "attention", detail: format!("{rows} query rows (at most 4,194,240) and {tk} keys (at most 64)") });
