@@ -235,8 +235,8 @@ pub fn write_report(dir: &Path, r: &ReportInputs) -> std::io::Result<PathBuf> {
     // Fig. 8.
     if let Some(fig) = &r.fig8 {
         let _ = writeln!(md, "## Fig. 8 analogue: one action across species, before and after alignment\n");
-        let _ = writeln!(md, "One window per species (base identities, training and held-out), `ΔC_t = C_t − C_0` per frame in each species' own eigenbasis (signs, order and rotations of the eigenvectors as each mesh's eigensolver gave them; the frames decoded from the aligned reconstruction and projected, `φᵀM V_t`) and in the aligned basis. *Agreement* (phase-free): the mean over species pairs of the cosine between their second-moment matrices `Σ_t ΔC_t ΔC_tᵀ` — 1 when two species excite the same coefficients with the same signs and correlations, whatever their timing, which is what the alignment is for. *Spread* (phase-sensitive): the mean over species pairs of the mean per-frame distance between their trajectories over the mean per-frame norm (√2 ≈ 1.41 for unrelated trajectories of equal size; clips of one action from different rigs differ in timing, so it stays near that either way).\n");
-        let _ = writeln!(md, "| action | species | agreement, own bases | agreement, aligned | spread, own bases | spread, aligned |\n|---|---|---|---|---|---|");
+        let _ = writeln!(md, "One window per species (base identities, training and held-out), `ΔC_t = C_t − C_0` per frame in each species' own eigenbasis (signs, order and rotations of the eigenvectors as each mesh's eigensolver gave them; the frames decoded from the aligned reconstruction and projected, `φᵀM V_t`) and in the aligned basis. *Agreement* (phase-free): the mean over species pairs of the cosine between their second-moment matrices `Σ_t ΔC_t ΔC_tᵀ` — 1 when two species excite the same coefficients with the same signs and correlations, whatever their timing, which is what the alignment is for; also without coefficient 0 (the constant eigenvector: the whole body's translation). *Spread* (phase-sensitive): the mean over species pairs of the mean per-frame distance between their trajectories over the mean per-frame norm (√2 ≈ 1.41 for unrelated trajectories of equal size; clips of one action from different rigs differ in timing, so it stays near that either way).\n");
+        let _ = writeln!(md, "| action | species | agreement, own bases | agreement, aligned | without translation, own | without translation, aligned | spread, own bases | spread, aligned |\n|---|---|---|---|---|---|---|---|");
         for (action, species) in &fig.per_action {
             if species.len() < 2 {
                 continue;
@@ -245,7 +245,12 @@ pub fn write_report(dir: &Path, r: &ReportInputs) -> std::io::Result<PathBuf> {
             let sa = spread(&species.iter().map(|x| &x.1).collect::<Vec<_>>());
             let gr = agreement(&species.iter().map(|x| &x.2).collect::<Vec<_>>());
             let ga = agreement(&species.iter().map(|x| &x.1).collect::<Vec<_>>());
-            let _ = writeln!(md, "| {action} | {} | {} | {} | {} | {} |", species.len(), f(gr), f(ga), f(sr), f(sa));
+            // Without coefficient 0 (its three entries): the constant eigenvector, i.e. the
+            // translation of the whole body.
+            let drop0 = |t: &Vec<Vec<f64>>| -> Vec<Vec<f64>> { t.iter().map(|v| v[3..].to_vec()).collect() };
+            let (r0, a0): (Vec<_>, Vec<_>) = species.iter().map(|x| (drop0(&x.2), drop0(&x.1))).unzip();
+            let (gr0, ga0) = (agreement(&r0.iter().collect::<Vec<_>>()), agreement(&a0.iter().collect::<Vec<_>>()));
+            let _ = writeln!(md, "| {action} | {} | {} | {} | {} | {} | {} | {} |", species.len(), f(gr), f(ga), f(gr0), f(ga0), f(sr), f(sa));
         }
         if let Some((_, species)) = fig.per_action.iter().find(|(a, _)| *a == fig.plotted) {
             let aligned: Vec<(String, &Vec<Vec<f64>>)> = species.iter().map(|(n, a, _)| (n.clone(), a)).collect();
