@@ -25,6 +25,16 @@ fn inputs(cfg: &Config, b: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>, V
     (x, c0, ts, act, feat, skip)
 }
 
+/// `max |ref|`: the scale every tolerance below is relative to.
+fn max_abs(want: &[f64]) -> f64 {
+    want.iter().fold(0.0f64, |m, v| m.max(v.abs()))
+}
+
+/// `max |gpu − ref|` of a device result against a reference.
+fn max_err<A: Copy + Into<f64>, B: Copy + Into<f64>>(got: &[A], want: &[B]) -> f64 {
+    got.iter().zip(want).map(|(&a, &b)| (a.into() - b.into()).abs()).fold(0.0, f64::max)
+}
+
 fn check(name: &str, layout: &Layout, params: &[f64], b: usize, seed: u64) {
     let Some(g) = gpu() else { return };
     let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, seed);
@@ -33,8 +43,8 @@ fn check(name: &str, layout: &Layout, params: &[f64], b: usize, seed: u64) {
     let den = GpuDenoiser::new(g, layout, params).unwrap();
     let got = den.forward(g, &inp).unwrap();
     assert_eq!(got.len(), want.len());
-    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    let scale = max_abs(&want);
+    let err = max_err(&got, &want);
     eprintln!("{name}: batch {b}, max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂| = {scale:.3})", err / scale);
     assert!(err <= 2e-5 * scale, "{name}: GPU forward off the CPU reference by {err:.3e} (max |ε̂| {scale:.3})");
 }
@@ -127,8 +137,8 @@ fn ddim_sample_matches_the_cpu_sampler() {
     for (sampler, guidance, tol) in [(Sampler::Ddim { steps: 10, eta: 1.0 }, 1.0, 1e-4), (Sampler::Ddim { steps: 10, eta: 0.0 }, 2.0, 3e-4)] {
         let want = sample(&m.layout, &m.params, &m.schedule, &cond, sampler, guidance, &mut Rng::new(11), &mut |_| {});
         let got = spectralflow::gpu::sampler::sample(g, &den, &m.schedule, &cond, sampler, guidance, 11, &mut |_| {}).unwrap();
-        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        let scale = max_abs(&want);
+        let err = max_err(&got, &want);
         eprintln!("{sampler:?}, guidance {guidance}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
         assert!(err <= tol * scale, "{sampler:?} guidance {guidance}: off by {err:.2e} (max |x₀| {scale:.3})");
     }
@@ -152,8 +162,8 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     let den = GpuDenoiser::new(g, &layout, &params).unwrap();
     let want = sample(&layout, &params, &schedule, &cond, Sampler::Ddpm, 1.5, &mut Rng::new(3), &mut |_| {});
     let got = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, Sampler::Ddpm, 1.5, 3, &mut |_| {}).unwrap();
-    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+    let scale = max_abs(&want);
+    let err = max_err(&got, &want);
     eprintln!("DDPM 1000 steps, guidance 1.5: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
     assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
 }
@@ -178,9 +188,9 @@ fn f16_weight_storage_matches_the_cpu_on_half_weights() {
     let full = m.layout.forward(&m.params, &inp).out;
     let den = GpuDenoiser::with_storage(g, &m.layout, &m.params, WeightStorage::F16).unwrap();
     let got = den.forward(g, &inp).unwrap();
-    let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
-    let drift = full.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let scale = max_abs(&want);
+    let err = max_err(&got, &want);
+    let drift = max_err(&full, &want);
     eprintln!("f16 storage: max |gpu − cpu(f16 weights)| = {err:.2e} ({:.2e} of max |ε̂|); f16 vs f32 weights on the CPU: {drift:.2e}", err / scale);
     assert!(err <= 2e-5 * scale, "f16 storage off the CPU on half weights by {err:.2e}");
     assert!(drift <= 2e-2 * scale, "half weights move ε̂ by {drift:.2e}");
@@ -224,14 +234,14 @@ fn subgroup_variant_matches_the_plain_kernels() {
         let labels = sub.plan(g, &sub.activations(g, b), layout.config.eps_skip).unwrap().labels();
         assert!(labels.contains(&"attention_subgroup") && !labels.contains(&"attention"), "{name}: the subgroup plan runs {labels:?}");
         let got = sub.forward(g, &inp).unwrap();
-        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
-        let vs_plain = got.iter().zip(&plain).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let scale = max_abs(&want);
+        let err = max_err(&got, &want);
+        let vs_plain = max_err(&got, &plain);
         eprintln!("subgroup variants, {name}, batch {b}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂|), vs the plain kernels {vs_plain:.2e}", err / scale);
         assert!(err <= 2e-5 * scale, "{name}: subgroup variants off the CPU by {err:.2e}");
         // (The other tests run the default: these variants on a hardware adapter with
         // subgroups, the plain kernels on a software one such as lavapipe; both are checked here.)
-        let perr = plain.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        let perr = max_err(&plain, &want);
         eprintln!("plain kernels, {name}, batch {b}: {:.2e} of max |ε̂|", perr / scale);
         assert!(perr <= 2e-5 * scale, "{name}: plain kernels off the CPU by {perr:.2e}");
     }
@@ -276,12 +286,12 @@ fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
         den.gemv_rows = 0;
         assert_eq!(count(&den, "linear_gemv"), 0);
         let tiled = den.forward(g, &inp).unwrap();
-        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let err = got.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
-        let vs_tiled = got.iter().zip(&tiled).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let scale = max_abs(&want);
+        let err = max_err(&got, &want);
+        let vs_tiled = max_err(&got, &tiled);
         eprintln!("{name}: gemv max |gpu − cpu| = {err:.2e} ({:.2e} of max |ε̂|), vs the tiled kernel {vs_tiled:.2e}", err / scale);
         assert!(err <= 2e-5 * scale, "{name}: gemv path off the CPU by {err:.2e} (max |ε̂| {scale:.3})");
-        let terr = tiled.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        let terr = max_err(&tiled, &want);
         assert!(terr <= 2e-5 * scale, "{name}: tiled path off the CPU by {terr:.2e}");
     }
 }

@@ -13,10 +13,10 @@ use serde_json::json;
 
 use super::align::descriptor_from_arg;
 use super::progress::Progress;
-use super::sample::{backend, generate, prepare_for_model, sampling_device, SamplerArgs};
+use super::sample::{backend, build_options, build_template, generate, prepare_for_model, sampling_device, SamplerArgs};
 use super::CliError;
 use crate::align::cache::CachedAlignment;
-use crate::align::{AlignOptions, Descriptor, Template};
+use crate::align::{Descriptor, Template};
 use crate::data::dataset::{prepare, rest_mesh, BuildOptions, Prepared};
 use crate::denoiser::train::{TrainingSet, WindowRef};
 use crate::denoiser::{Model, Sampler};
@@ -188,8 +188,8 @@ pub struct EvalArgs {
 /// The template and descriptors the data set was built with.
 fn template_and_descriptor(features: Option<&str>, k: usize) -> Result<(Template, Descriptor, BuildOptions), CliError> {
     let descriptor = descriptor_from_arg(features)?;
-    let opts = BuildOptions { k, align: AlignOptions { k, ..Default::default() }, ..Default::default() };
-    let template = Template::build(crate::mesh::template::quadruped_mesh(), &descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
+    let opts = build_options(k);
+    let template = build_template(crate::mesh::template::quadruped_mesh(), &descriptor, &opts)?;
     Ok((template, descriptor, opts))
 }
 
@@ -296,11 +296,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
             }
         }
     }
-    let decoders: BTreeMap<usize, MeshDecoder> = if args.no_meshes {
+    let decoders: BTreeMap<usize, &MeshDecoder> = if args.no_meshes {
         BTreeMap::new()
     } else {
         let split_ids: std::collections::BTreeSet<usize> = windows.iter().map(|w| set.clips[w.clip].identity).collect();
-        prepared.iter().filter(|(id, _)| split_ids.contains(id)).map(|(&id, p)| (id, MeshDecoder { faces: p.decoder.faces.clone(), basis: p.decoder.basis.clone() })).collect()
+        prepared.iter().filter(|(id, _)| split_ids.contains(id)).map(|(&id, p)| (id, &p.decoder)).collect()
     };
     let ev = evaluate(&model, &rec, &set, &windows, &decoders, &opts, &mut |msg, f| {
         progress.message(msg);
@@ -418,6 +418,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let backend = backend(args.cpu, args.gpu, g.json)?;
     let device = sampling_device(&backend, args.gpu, g.json);
     let decoder = MeshDecoder { faces: mesh.faces.clone(), basis: prep.alignment.aligned.clone() };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let mut per_action = serde_json::Map::new();
     let (mut right, mut total, mut araps, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new());
     let mut all_feats = Vec::new();
@@ -433,7 +434,6 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         }
         let ok = preds.iter().filter(|&&p| p == a).count();
         let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).map(|d| decoder.deformation(&c0, d)).unzip();
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "rmse": mean(&rm),
             "diversity": crate::eval::metrics::diversity(&feats, 200, g.draw.seed)}));
         right += ok;
@@ -443,7 +443,6 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         all_feats.extend(feats);
     }
     progress.finish();
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let al = &prep.alignment;
     // How far the mesh's rest coefficients lie from the training shapes': |z| per entry of the
     // normalized `Ĉ_0`.

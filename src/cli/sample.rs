@@ -227,12 +227,22 @@ pub(crate) fn model_template(model: &Model, model_path: &Path) -> Result<Mesh, C
     Ok(tmesh)
 }
 
+/// The data set builder's defaults at `k` eigenpairs: how training meshes were prepared.
+pub(crate) fn build_options(k: usize) -> BuildOptions {
+    BuildOptions { k, align: AlignOptions { k, ..Default::default() }, ..Default::default() }
+}
+
+/// The template's side of the alignment (its descriptors and basis) for `opts`.
+pub(crate) fn build_template(tmesh: Mesh, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Template, CliError> {
+    Template::build(tmesh, descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })
+}
+
 /// Prepares `mesh` (loaded from `path`) as the model's training data was prepared: the cached
 /// alignment when `cache` holds one for this very mesh, else the template's descriptors with
 /// `descriptor` (an error when there is none).
 pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, mesh: &Mesh, descriptor: Option<&Descriptor>, cache: Option<&CachedAlignment>, progress: &Progress) -> Result<Prepared, CliError> {
     let cfg = model.config();
-    let opts = BuildOptions { k: cfg.k, align: AlignOptions { k: cfg.k, ..Default::default() }, ..Default::default() };
+    let opts = build_options(cfg.k);
     let tmesh = model_template(model, model_path)?;
     let fp = fingerprint(mesh);
     let prep = match cache.filter(|c| c.fingerprint == fp) {
@@ -241,7 +251,7 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
             let descriptor = descriptor.ok_or_else(|| CliError::Usage(format!("{}: no stored alignment for this mesh and no correspondence network (see --features)", path.display())))?;
             progress.stage("template descriptors");
             let t = std::time::Instant::now();
-            let template = Template::build(tmesh, descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })?;
+            let template = build_template(tmesh, descriptor, &opts)?;
             let seconds_template = t.elapsed().as_secs_f64();
             progress.stage(&format!("aligning {}", path.display()));
             // The template's side counts as alignment time.

@@ -160,7 +160,7 @@ fn mean_of(v: &[f64]) -> Option<f64> {
 /// action) pair, up to `windows_per_pair` of its windows, `samples` motions each from the
 /// window's first frame, action and shape feature; every measure of [`Measures`] per action
 /// and overall. `decoders` (by identity index) enable ARAP and RMSE.
-pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[WindowRef], decoders: &BTreeMap<usize, MeshDecoder>, opts: &EvalOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Evaluation, String> {
+pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, opts: &EvalOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Evaluation, String> {
     let t0 = std::time::Instant::now();
     let cfg = model.config();
     let (k, t) = (cfg.k, cfg.frames);
@@ -221,7 +221,9 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let na = set.labels.len();
     let gen_x: Vec<f64> = generated.iter().flat_map(|g| g.delta.iter().copied()).collect();
     let (gen_feat, gen_pred) = rec.classify(&gen_x);
+    // The real windows' ΔĈ, once: `[windows, T·k·3]`.
     let real_x: Vec<f64> = windows.iter().flat_map(|w| set.window(w)).collect();
+    let real: Vec<&[f64]> = real_x.chunks(per).collect();
     let (real_feat, real_pred) = rec.classify(&real_x);
     let real_action: Vec<usize> = windows.iter().map(|w| set.clips[w.clip].action).collect();
     let mut confusion = vec![vec![0usize; na]; na];
@@ -244,9 +246,10 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         .collect();
     let gt_deformation: Vec<Option<(f64, f64)>> = windows
         .iter()
-        .map(|w| {
+        .enumerate()
+        .map(|(i, w)| {
             let id = set.clips[w.clip].identity;
-            decoders.get(&id).map(|d| d.deformation(&set.first_frame(w), &set.window(w)))
+            decoders.get(&id).map(|d| d.deformation(&set.first_frame(w), real[i]))
         })
         .collect();
     let group = |action: Option<usize>| -> Measures {
@@ -288,7 +291,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             first_frame_offset: mean_of(&gi.iter().map(|&i| generated[i].first_offset).collect::<Vec<_>>()),
             vertex_error: VertexError { best: mean_of(&best), mean: mean_of(&meanw), no_motion: mean_of(&stat) },
             smoothness: Smoothness { velocity: mean_of(&gi.iter().map(|&i| vel(&generated[i].delta)).collect::<Vec<_>>()), acceleration: mean_of(&gi.iter().map(|&i| acc(&generated[i].delta)).collect::<Vec<_>>()) },
-            gt_smoothness: Smoothness { velocity: mean_of(&ri.iter().map(|&i| vel(&set.window(&windows[i]))).collect::<Vec<_>>()), acceleration: mean_of(&ri.iter().map(|&i| acc(&set.window(&windows[i]))).collect::<Vec<_>>()) },
+            gt_smoothness: Smoothness { velocity: mean_of(&ri.iter().map(|&i| vel(real[i])).collect::<Vec<_>>()), acceleration: mean_of(&ri.iter().map(|&i| acc(real[i])).collect::<Vec<_>>()) },
             arap: mean_of(&gd.iter().map(|x| x.0).collect::<Vec<_>>()),
             rmse: mean_of(&gd.iter().map(|x| x.1).collect::<Vec<_>>()),
             gt_arap: mean_of(&rd.iter().map(|x| x.0).collect::<Vec<_>>()),
