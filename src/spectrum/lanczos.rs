@@ -295,6 +295,10 @@ fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatM
     if v.ncols() == 0 || w.ncols() == 0 {
         return;
     }
+    if w.ncols() <= super::gram::WIDTH {
+        super::gram::project_out(v, w, mass, c);
+        return;
+    }
     let mut mw = w.to_owned();
     scale_rows(mw.as_mut(), mass);
     let mut d = Mat::<f64>::zeros(v.ncols(), w.ncols());

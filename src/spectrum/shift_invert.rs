@@ -4,9 +4,11 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, LltRef, SymbolicCholesky, SymmetricOrdering};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering};
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::{Conj, MatMut, Par, Side};
 
+use super::supernodal_solve::SupernodalSolver;
 use super::SpectrumError;
 use crate::util::Csr;
 
@@ -17,12 +19,20 @@ pub struct ShiftInvert {
     pub sigma: f64,
     /// Non-zeros of the Cholesky factor.
     pub factor_nnz: usize,
+    /// The interleaved substitution for a supernodal factor (None: faer's simplicial solve).
+    supernodal: Option<SupernodalSolver>,
 }
 
 impl ShiftInvert {
     pub fn new(laplacian: &Csr, mass: &[f64], sigma: f64) -> Result<Self, SpectrumError> {
+        Self::with_threshold(laplacian, mass, sigma, SupernodalThreshold::AUTO)
+    }
+
+    /// As [`Self::new`], with faer's choice between the simplicial and the supernodal factor.
+    fn with_threshold(laplacian: &Csr, mass: &[f64], sigma: f64, threshold: SupernodalThreshold) -> Result<Self, SpectrumError> {
         let k = laplacian.add_diagonal(mass, sigma).to_faer_symmetric();
-        let symbolic = factorize_symbolic_cholesky(k.symbolic(), Side::Lower, SymmetricOrdering::Amd, Default::default())
+        let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: threshold, ..Default::default() };
+        let symbolic = factorize_symbolic_cholesky(k.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)
             .map_err(|e| SpectrumError::Factorization(format!("symbolic analysis failed: {e:?}")))?;
         let mut values = vec![0.0f64; symbolic.len_val()];
         // Sparse work stays sequential: on this 2-core machine faer's parallel sparse Cholesky
@@ -34,11 +44,26 @@ impl ShiftInvert {
             .factorize_numeric_llt::<f64>(&mut values, k.as_ref(), Side::Lower, LltRegularization::default(), par, MemStack::new(&mut buf), Default::default())
             .map_err(|e| SpectrumError::Factorization(format!("L + σM is not positive definite ({e:?}); the Laplacian is not PSD or the mass has a zero")))?;
         let factor_nnz = values.len();
-        Ok(Self { symbolic, values, sigma, factor_nnz })
+        let supernodal = match symbolic.raw() {
+            SymbolicCholeskyRaw::Supernodal(s) => Some(SupernodalSolver::new(s, symbolic.perm().map(|p| p.arrays().0))),
+            SymbolicCholeskyRaw::Simplicial(_) => None,
+        };
+        Ok(Self { symbolic, values, sigma, factor_nnz, supernodal })
     }
 
-    /// `X ← K⁻¹ X` for a block of right-hand sides.
+    /// `X ← K⁻¹ X` for a block of right-hand sides: the interleaved substitution of
+    /// [`SupernodalSolver`] for a supernodal factor (at 556k vertices 100 ms for 8 right-hand
+    /// sides where faer's solve took 165 ms on two threads), faer's for a simplicial one.
     pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+        if let Some(sn) = &self.supernodal {
+            sn.solve_in_place(&self.values, rhs);
+            return;
+        }
+        self.solve_faer(rhs);
+    }
+
+    /// faer's own solve.
+    fn solve_faer(&self, rhs: MatMut<'_, f64>) {
         // Two halves of the block on two threads: each triangular solve is sequential (faer's
         // parallel sparse solve is slower here), but the halves are independent.
         if rhs.ncols() >= 2 {
@@ -57,5 +82,88 @@ impl ShiftInvert {
         let par = Par::Seq;
         let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(rhs.ncols(), par));
         LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(Conj::No, rhs, par, MemStack::new(&mut buf));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::laplacian::{LaplacianOptions, Operators};
+    use crate::mesh::shapes;
+    use faer::Mat;
+
+    /// The factor of an icosphere (2,562 vertices) squashed along z, supernodal.
+    fn factor() -> (crate::util::Csr, Vec<f64>, ShiftInvert) {
+        let (mut v, f) = shapes::icosphere(4);
+        for p in &mut v {
+            p[2] *= 0.6;
+            p[0] += 0.1 * p[1] * p[1];
+        }
+        let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+        let si = ShiftInvert::with_threshold(&ops.laplacian, &ops.mass, 0.05, SupernodalThreshold::FORCE_SUPERNODAL).unwrap();
+        (ops.laplacian, ops.mass, si)
+    }
+
+    fn rhs(n: usize, cols: usize) -> Mat<f64> {
+        Mat::from_fn(n, cols, |i, j| ((i * 37 + j * 101) % 29) as f64 / 29.0 - 0.5 + (j as f64) * 0.01)
+    }
+
+    fn max_rel(a: &Mat<f64>, b: &Mat<f64>) -> f64 {
+        let scale = (0..b.ncols()).flat_map(|j| (0..b.nrows()).map(move |i| (i, j))).map(|(i, j)| b[(i, j)].abs()).fold(0.0, f64::max);
+        (0..b.ncols()).flat_map(|j| (0..b.nrows()).map(move |i| (i, j))).map(|(i, j)| (a[(i, j)] - b[(i, j)]).abs()).fold(0.0, f64::max) / scale
+    }
+
+    #[test]
+    fn interleaved_solve_matches_faers_solve_and_the_system() {
+        let (l, mass, si) = factor();
+        let sn = si.supernodal.as_ref().expect("a supernodal factor");
+        assert!(sn.is_split(), "the test factor should be split between two threads");
+        let n = mass.len();
+        for cols in [1, 3, 8, 13, 32] {
+            let b = rhs(n, cols);
+            let mut ours = b.clone();
+            si.solve_in_place(ours.as_mut());
+            let mut theirs = b.clone();
+            si.solve_faer(theirs.as_mut());
+            let diff = max_rel(&ours, &theirs);
+            assert!(diff < 1e-11, "{cols} columns: differs from faer's solve by {diff:e}");
+            // (L + σM) x = b, independently of either solve: no worse than faer's.
+            let residual = |x: &Mat<f64>| {
+                let mut kx = Mat::<f64>::zeros(n, cols);
+                l.mul_dense(x.as_ref(), kx.as_mut());
+                for j in 0..cols {
+                    for i in 0..n {
+                        kx[(i, j)] += si.sigma * mass[i] * x[(i, j)];
+                    }
+                }
+                max_rel(&kx, &b)
+            };
+            let (r_ours, r_faer) = (residual(&ours), residual(&theirs));
+            assert!(r_ours < 1e-10 && r_ours < 4.0 * r_faer + 1e-14, "{cols} columns: residual of the system {r_ours:e} (faer's {r_faer:e})");
+        }
+    }
+
+    #[test]
+    fn plain_and_vector_kernels_agree() {
+        let (_, mass, mut si) = factor();
+        let b = rhs(mass.len(), 8);
+        let mut fast = b.clone();
+        si.solve_in_place(fast.as_mut());
+        si.supernodal.as_mut().unwrap().use_plain_kernels();
+        let mut plain = b.clone();
+        si.solve_in_place(plain.as_mut());
+        let diff = max_rel(&fast, &plain);
+        assert!(diff < 1e-12, "plain and AVX2 kernels differ by {diff:e}");
+    }
+
+    #[test]
+    fn repeated_solves_are_identical() {
+        let (_, mass, si) = factor();
+        let b = rhs(mass.len(), 8);
+        let mut x1 = b.clone();
+        si.solve_in_place(x1.as_mut());
+        let mut x2 = b.clone();
+        si.solve_in_place(x2.as_mut());
+        assert!(x1 == x2, "the threaded solve is not deterministic");
     }
 }
