@@ -22,51 +22,58 @@ const PARTS: usize = 8;
 pub const WIDTH: usize = 8;
 type Row = [f64; WIDTH];
 
-/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for `W` with at most [`WIDTH`] columns.
-pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) {
+/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for `W` with at most [`WIDTH`] columns. Returns the
+/// squared M-norms of W's columns after the update (summed on the way, no extra pass).
+pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> Vec<f64> {
     let (n, m, b) = (v.nrows(), v.ncols(), w.ncols());
     assert!(b <= WIDTH && w.nrows() == n && mass.len() == n && c.nrows() == m && c.ncols() == b);
-    if m == 0 || b == 0 {
-        return;
+    if b == 0 {
+        return Vec::new();
     }
-    let stride = v.col_stride() as usize;
-    assert!(v.row_stride() == 1 && (m == 1 || stride >= n), "the basis must be column-major");
-    // SAFETY: a column-major view with unit row stride and column stride `stride` covers
-    // `(m − 1) · stride + n` elements from its first.
-    let vs = unsafe { std::slice::from_raw_parts(v.as_ptr(), (m - 1) * stride + n) };
-    let basis = Basis { data: vs, n, m, stride };
+    if m == 0 {
+        return (0..b).map(|q| m_norm2(w.as_ref(), q, mass)).collect();
+    }
+    let basis = Basis::new(v);
     let parts = split(n);
-    // Threads pay off on tall bases only (as `par_for`).
-    let threads = if n >= 20_000 { std::thread::available_parallelism().map_or(1, |t| t.get()).clamp(1, PARTS) } else { 1 };
+    let threads = threads_for(n);
 
-    // Pass 1: D = Vᵀ M W, one partial sum per part.
-    let mut partial = vec![vec![[0.0; WIDTH]; m]; parts.len()];
-    {
-        let w = w.as_ref();
-        run_parts(&parts, &mut partial, threads, |range, out| basis.gram(range, w, mass, out));
-    }
-    let mut d = vec![[0.0; WIDTH]; m];
-    for p in &partial {
-        for (dj, pj) in d.iter_mut().zip(p) {
-            for q in 0..WIDTH {
-                dj[q] += pj[q];
-            }
-        }
-    }
+    // Pass 1: D = Vᵀ M W.
+    let d = basis.inner_products(w.as_ref(), mass, &parts, threads);
     for (j, dj) in d.iter().enumerate() {
         for q in 0..b {
             c[(j, q)] += dj[q];
         }
     }
 
-    // Pass 2: W ← W − V D, row ranges in parallel (each writes only its own rows).
+    // Pass 2: W ← W − V D, row ranges in parallel (each writes only its own rows), with the
+    // squared norms of each part.
     let cols: Vec<ColPtr> = (0..b).map(|q| ColPtr(w.as_mut().col_mut(q).as_ptr_mut())).collect();
-    let mut dummy = vec![(); parts.len()];
-    run_parts(&parts, &mut dummy, threads, |range, _| {
+    let mut norms = vec![[0.0; WIDTH]; parts.len()];
+    run_parts(&parts, &mut norms, threads, |range, norm| {
         // SAFETY: the ranges are disjoint, so each thread writes rows no other thread touches.
         let cols: Vec<&mut [f64]> = cols.iter().map(|p| unsafe { std::slice::from_raw_parts_mut(p.0.add(range.start), range.len()) }).collect();
-        basis.update(range, cols, &d);
+        *norm = basis.update(range, cols, &d, mass);
     });
+    (0..b).map(|q| norms.iter().map(|p| p[q]).sum()).collect()
+}
+
+/// `WᵀMW` for a block of at most [`WIDTH`] columns (row `j` holds `(WᵀMW)[j, 0..b]`).
+pub fn gram_matrix(w: MatRef<'_, f64>, mass: &[f64]) -> Vec<Row> {
+    assert!(w.ncols() <= WIDTH && w.nrows() == mass.len());
+    if w.ncols() == 0 {
+        return Vec::new();
+    }
+    Basis::new(w).inner_products(w, mass, &split(w.nrows()), threads_for(w.nrows()))
+}
+
+/// `Σ_i M_i w_i²` of column `q`.
+fn m_norm2(w: MatRef<'_, f64>, q: usize, mass: &[f64]) -> f64 {
+    (0..w.nrows()).map(|i| mass[i] * w[(i, q)] * w[(i, q)]).sum()
+}
+
+/// Threads pay off on tall bases only (as `par_for`).
+fn threads_for(n: usize) -> usize {
+    if n >= 20_000 { std::thread::available_parallelism().map_or(1, |t| t.get()).clamp(1, PARTS) } else { 1 }
 }
 
 #[derive(Clone, Copy)]
@@ -113,7 +120,32 @@ struct Basis<'a> {
     stride: usize,
 }
 
-impl Basis<'_> {
+impl<'a> Basis<'a> {
+    fn new(v: MatRef<'a, f64>) -> Self {
+        let (n, m) = (v.nrows(), v.ncols());
+        let stride = v.col_stride() as usize;
+        assert!(m > 0 && v.row_stride() == 1 && (m == 1 || stride >= n), "the basis must be column-major");
+        // SAFETY: a column-major view with unit row stride and column stride `stride` covers
+        // `(m − 1) · stride + n` elements from its first.
+        let data = unsafe { std::slice::from_raw_parts(v.as_ptr(), (m - 1) * stride + n) };
+        Basis { data, n, m, stride }
+    }
+
+    /// `Vᵀ M W`, one partial sum per part, added in part order.
+    fn inner_products(&self, w: MatRef<'_, f64>, mass: &[f64], parts: &[std::ops::Range<usize>], threads: usize) -> Vec<Row> {
+        let mut partial = vec![vec![[0.0; WIDTH]; self.m]; parts.len()];
+        run_parts(parts, &mut partial, threads, |range, out| self.gram(range, w, mass, out));
+        let mut d = vec![[0.0; WIDTH]; self.m];
+        for p in &partial {
+            for (dj, pj) in d.iter_mut().zip(p) {
+                for q in 0..WIDTH {
+                    dj[q] += pj[q];
+                }
+            }
+        }
+        d
+    }
+
     fn col(&self, j: usize, rows: std::ops::Range<usize>) -> &[f64] {
         debug_assert!(rows.end <= self.n);
         &self.data[j * self.stride + rows.start..j * self.stride + rows.end]
@@ -141,8 +173,9 @@ impl Basis<'_> {
     }
 
     /// `W[i, ·] −= Σ_j V[i, j] · D[j]` for `i ∈ range`; `cols[q]` are the rows `range` of
-    /// column q of W.
-    fn update(&self, range: std::ops::Range<usize>, mut cols: Vec<&mut [f64]>, d: &[Row]) {
+    /// column q of W. Returns `Σ_{i ∈ range} M_i W[i, q]²` after the update.
+    fn update(&self, range: std::ops::Range<usize>, mut cols: Vec<&mut [f64]>, d: &[Row], mass: &[f64]) -> Row {
+        let mut norm = [0.0; WIDTH];
         let mut panel = vec![[0.0; WIDTH]; PANEL];
         let mut start = range.start;
         while start < range.end {
@@ -161,10 +194,12 @@ impl Basis<'_> {
             for (q, col) in cols.iter_mut().enumerate() {
                 for (i, r) in panel[..len].iter().enumerate() {
                     col[off + i] = r[q];
+                    norm[q] += mass[rows.start + i] * r[q] * r[q];
                 }
             }
             start = rows.end;
         }
+        norm
     }
 }
 

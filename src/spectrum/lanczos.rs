@@ -127,10 +127,9 @@ pub(super) fn run(
         // C = Vᵀ M W (local block first, then the whole basis), W ← W − V C.
         let mut c = Mat::<f64>::zeros(m, w.ncols());
         let lo = last_start.saturating_sub(b);
-        project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
-        let norms: Vec<f64> = (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect();
-        project(v.all(), w.as_mut(), mass, c.as_mut());
-        let lost = (0..w.ncols()).any(|j| m_norm(w.as_ref(), j, mass) < 0.5 * norms[j]);
+        let norms = project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
+        let after = project(v.all(), w.as_mut(), mass, c.as_mut());
+        let lost = after.iter().zip(&norms).any(|(a, n)| *a < 0.5 * n);
         if lost {
             project(v.all(), w.as_mut(), mass, c.as_mut());
         }
@@ -290,40 +289,69 @@ fn m_norm(w: MatRef<'_, f64>, j: usize, mass: &[f64]) -> f64 {
     col.iter().zip(mass).map(|(&x, &m)| m * x * x).sum::<f64>().sqrt()
 }
 
-/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`.
-fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) {
-    if v.ncols() == 0 || w.ncols() == 0 {
-        return;
-    }
+/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`; returns the M-norms of W's columns afterwards.
+fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> Vec<f64> {
     if w.ncols() <= super::gram::WIDTH {
-        super::gram::project_out(v, w, mass, c);
-        return;
+        return super::gram::project_out(v, w, mass, c).into_iter().map(f64::sqrt).collect();
     }
-    let mut mw = w.to_owned();
-    scale_rows(mw.as_mut(), mass);
-    let mut d = Mat::<f64>::zeros(v.ncols(), w.ncols());
-    matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, super::par_for(v.nrows()));
-    matmul(w.as_mut(), Accum::Add, v, d.as_ref(), -1.0, super::par_for(v.nrows()));
-    for j in 0..d.ncols() {
-        for i in 0..d.nrows() {
-            c[(i, j)] += d[(i, j)];
+    if v.ncols() > 0 {
+        let mut mw = w.to_owned();
+        scale_rows(mw.as_mut(), mass);
+        let mut d = Mat::<f64>::zeros(v.ncols(), w.ncols());
+        matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, super::par_for(v.nrows()));
+        matmul(w.as_mut(), Accum::Add, v, d.as_ref(), -1.0, super::par_for(v.nrows()));
+        for j in 0..d.ncols() {
+            for i in 0..d.nrows() {
+                c[(i, j)] += d[(i, j)];
+            }
         }
     }
+    (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect()
 }
 
-/// `W = Q R` with `Q` M-orthonormal (SVQB), dropping columns whose norm is below `floor`.
+/// `W = Q R` with `Q` M-orthonormal (SVQB on the Gram matrix `G = WᵀMW`), dropping columns
+/// whose norm is below `floor`. `R = QᵀMW = Tᵀ G[keep, ·]` for `Q = W[·, keep] T` comes from
+/// `G` itself: one pass over W for `G` and one for `Q`.
 fn normalize_block(w: Mat<f64>, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f64>) {
-    let keep: Vec<usize> = (0..w.ncols()).filter(|&j| m_norm(w.as_ref(), j, mass) > floor[j]).collect();
-    if keep.is_empty() {
-        return (Mat::zeros(w.nrows(), 0), Mat::zeros(0, w.ncols()));
+    let b = w.ncols();
+    if b > super::gram::WIDTH {
+        let keep: Vec<usize> = (0..b).filter(|&j| m_norm(w.as_ref(), j, mass) > floor[j]).collect();
+        let wk = Mat::<f64>::from_fn(w.nrows(), keep.len(), |i, j| w[(i, keep[j])]);
+        let q = svqb(wk, mass, 1e-14);
+        let mut mw = w.clone();
+        scale_rows(mw.as_mut(), mass);
+        let mut r = Mat::<f64>::zeros(q.ncols(), b);
+        matmul(r.as_mut(), Accum::Replace, q.as_ref().transpose(), mw.as_ref(), 1.0, super::par_for(w.nrows()));
+        return (q, r);
     }
-    let wk = Mat::<f64>::from_fn(w.nrows(), keep.len(), |i, j| w[(i, keep[j])]);
-    let q = svqb(wk, mass, 1e-14);
-    // R = Qᵀ M W.
-    let mut mw = w.clone();
-    scale_rows(mw.as_mut(), mass);
-    let mut r = Mat::<f64>::zeros(q.ncols(), w.ncols());
-    matmul(r.as_mut(), Accum::Replace, q.as_ref().transpose(), mw.as_ref(), 1.0, super::par_for(w.nrows()));
+    let g = super::gram::gram_matrix(w.as_ref(), mass);
+    let keep: Vec<usize> = (0..b).filter(|&j| g[j][j].max(0.0).sqrt() > floor[j]).collect();
+    if keep.is_empty() {
+        return (Mat::zeros(w.nrows(), 0), Mat::zeros(0, b));
+    }
+    let kk = keep.len();
+    // SVQB: D G_kk D = U Θ Uᵀ, T = D U Θ^{-1/2} over the eigenvalues above 1e-14 θ_max.
+    let d: Vec<f64> = keep.iter().map(|&j| 1.0 / g[j][j].max(1e-300).sqrt()).collect();
+    let gs = Mat::<f64>::from_fn(kk, kk, |i, j| 0.5 * (g[keep[i]][keep[j]] + g[keep[j]][keep[i]]) * d[i] * d[j]);
+    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else { return (Mat::zeros(w.nrows(), 0), Mat::zeros(0, b)) };
+    let tmax = theta.iter().cloned().fold(0.0, f64::max);
+    let cols: Vec<usize> = (0..kk).rev().filter(|&j| theta[j] > 1e-14 * tmax && theta[j] > 0.0).collect();
+    let t = Mat::<f64>::from_fn(kk, cols.len(), |i, j| d[i] * u[(i, cols[j])] / theta[cols[j]].sqrt());
+    // Q = W T_full, T_full being T with zero rows for the dropped columns.
+    let mut t_full = Mat::<f64>::zeros(b, cols.len());
+    for (i, &src) in keep.iter().enumerate() {
+        for c in 0..cols.len() {
+            t_full[(src, c)] = t[(i, c)];
+        }
+    }
+    let mut q = super::tall_zeros(w.nrows(), cols.len());
+    matmul(q.as_mut(), Accum::Replace, w.as_ref(), t_full.as_ref(), 1.0, super::par_for(w.nrows()));
+    let mut r = Mat::<f64>::zeros(cols.len(), b);
+    for c in 0..cols.len() {
+        for j in 0..b {
+            r[(c, j)] = (0..kk).map(|i| t[(i, c)] * g[keep[i]][j]).sum();
+        }
+    }
     (q, r)
 }
 
