@@ -104,9 +104,12 @@ pub(super) fn run(
     let mut tol_scale = 1.0;
     let first_rr = (5 * k / 2).min(maxm.saturating_sub(b));
     // On small meshes the m × m eigendecomposition costs as much as a block: do it every
-    // other block there.
+    // other block there at most.
     let rr_every = if n < 50_000 { 2 } else { 1 };
-    let mut rr_skip = 0usize;
+    // Blocks to expand before the next Rayleigh–Ritz step, and the worst estimate of the last
+    // one (block count, value).
+    let mut rr_wait = 0usize;
+    let mut last_worst: Option<(usize, f64)> = None;
     let mut best = f64::INFINITY;
     let mut stall = 0;
     let mut tm_solve = 0.0;
@@ -145,8 +148,8 @@ pub(super) fn run(
         let full = m + next.ncols() > maxm;
         // Nothing converges to full accuracy before the basis holds a few times k vectors:
         // keep expanding without the Rayleigh–Ritz step until then.
-        rr_skip += 1;
-        if next.ncols() > 0 && !full && (m < first_rr || rr_skip % rr_every != 0) {
+        if next.ncols() > 0 && !full && (m < first_rr || rr_wait > 0) {
+            rr_wait = rr_wait.saturating_sub(1);
             last = next;
             last_start = m;
             v.push(last.as_ref());
@@ -189,6 +192,18 @@ pub(super) fn run(
             }
         }
         let nest = est.iter().take_while(|&&e| e <= lim * tol_scale).count();
+        // The estimates fall about geometrically with the blocks: skip the Rayleigh–Ritz steps
+        // that cannot reach the limit yet — half of the blocks that the rate observed since the
+        // last step (8× a block before there is one) predicts.
+        let worst = est.iter().cloned().fold(0.0, f64::max);
+        let rate = match last_worst {
+            Some((b0, w0)) if stats.blocks > b0 && w0 > worst * 1.5 => (w0 / worst).ln() / (stats.blocks - b0) as f64,
+            Some(_) => 2f64.ln(),
+            None => 8f64.ln(),
+        };
+        let predicted = if worst > lim * tol_scale { (worst / (lim * tol_scale)).ln() / rate } else { 0.0 };
+        rr_wait = ((0.5 * predicted).floor() as usize).max(rr_every - 1);
+        last_worst = Some((stats.blocks, worst));
         if debug {
             eprintln!("lanczos: basis {m} (+{}) estimated converged {nest}/{k}, worst estimate {:.2e}, limit {lim:.2e}", next.ncols(), est.iter().cloned().fold(0.0, f64::max));
         }
