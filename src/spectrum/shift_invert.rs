@@ -92,9 +92,10 @@ mod tests {
     use crate::mesh::shapes;
     use faer::Mat;
 
-    /// The factor of an icosphere (2,562 vertices) squashed along z, supernodal.
-    fn factor() -> (crate::util::Csr, Vec<f64>, ShiftInvert) {
-        let (mut v, f) = shapes::icosphere(4);
+    /// The factor of an icosphere (level 4: 2,562 vertices; 6: 40,962, enough for the
+    /// two-thread layout passes) squashed and bent, supernodal.
+    fn factor_at(level: u32) -> (crate::util::Csr, Vec<f64>, ShiftInvert) {
+        let (mut v, f) = shapes::icosphere(level);
         for p in &mut v {
             p[2] *= 0.6;
             p[0] += 0.1 * p[1] * p[1];
@@ -102,6 +103,10 @@ mod tests {
         let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
         let si = ShiftInvert::with_threshold(&ops.laplacian, &ops.mass, 0.05, SupernodalThreshold::FORCE_SUPERNODAL).unwrap();
         (ops.laplacian, ops.mass, si)
+    }
+
+    fn factor() -> (crate::util::Csr, Vec<f64>, ShiftInvert) {
+        factor_at(4)
     }
 
     fn rhs(n: usize, cols: usize) -> Mat<f64> {
@@ -115,11 +120,17 @@ mod tests {
 
     #[test]
     fn interleaved_solve_matches_faers_solve_and_the_system() {
-        let (l, mass, si) = factor();
+        for (level, widths) in [(4, &[1usize, 3, 8, 13, 32][..]), (6, &[5, 8][..])] {
+            check_against_faer(level, widths);
+        }
+    }
+
+    fn check_against_faer(level: u32, widths: &[usize]) {
+        let (l, mass, si) = factor_at(level);
         let sn = si.supernodal.as_ref().expect("a supernodal factor");
         assert!(sn.is_split(), "the test factor should be split between two threads");
         let n = mass.len();
-        for cols in [1, 3, 8, 13, 32] {
+        for &cols in widths {
             let b = rhs(n, cols);
             let mut ours = b.clone();
             si.solve_in_place(ours.as_mut());

@@ -46,8 +46,10 @@ struct Supernode {
 pub struct SupernodalSolver {
     supernodes: Vec<Supernode>,
     pattern: Vec<u32>,
-    /// `perm_fwd[i]`: the original row that is row `i` of the permuted system.
+    /// `perm_fwd[i]`: the original row that is row `i` of the permuted system; `perm_inv` the
+    /// inverse.
     perm_fwd: Vec<u32>,
+    perm_inv: Vec<u32>,
     /// Largest `width + pattern_len`: the length of the work buffer.
     max_rows: usize,
     n: usize,
@@ -93,12 +95,16 @@ impl SupernodalSolver {
             supernodes.push(sn);
         }
         let pattern: Vec<u32> = symbolic.row_idx().iter().map(|&i| i as u32).collect();
-        let perm_fwd = match perm_fwd {
+        let perm_fwd: Vec<u32> = match perm_fwd {
             Some(p) => p.iter().map(|&i| i as u32).collect(),
             None => (0..n as u32).collect(),
         };
         let split = Split::new(&supernodes, &pattern, n);
-        Self { supernodes, pattern, perm_fwd, max_rows, n, split, fast: fast_kernels(), scratch: Default::default() }
+        let mut perm_inv = vec![0u32; n];
+        for (i, &p) in perm_fwd.iter().enumerate() {
+            perm_inv[p as usize] = i as u32;
+        }
+        Self { supernodes, pattern, perm_fwd, perm_inv, max_rows, n, split, fast: fast_kernels(), scratch: Default::default() }
     }
 
     /// `X ← (L Lᵀ)⁻¹ X` in the original ordering, for any number of columns (in chunks of
@@ -110,14 +116,20 @@ impl SupernodalSolver {
         while c0 < x.ncols() {
             let cols = (x.ncols() - c0).min(B);
             let mut chunk = x.as_mut().subcols_mut(c0, cols);
-            interleave(chunk.as_ref(), &mut staged);
-            for (r, &src) in rows.iter_mut().zip(&self.perm_fwd) {
-                *r = staged[src as usize];
-            }
+            // Into interleaved rows, then into the factor's order; out the same way back. Both
+            // are memory-bound and split between two threads.
+            halves(&mut staged, |off, part| interleave(chunk.as_ref(), off, part));
+            halves(&mut rows, |off, part| {
+                for (r, &src) in part.iter_mut().zip(&self.perm_fwd[off..]) {
+                    *r = staged[src as usize];
+                }
+            });
             self.substitute(values, &mut rows);
-            for (r, &dst) in rows.iter().zip(&self.perm_fwd) {
-                staged[dst as usize] = *r;
-            }
+            halves(&mut staged, |off, part| {
+                for (r, &src) in part.iter_mut().zip(&self.perm_inv[off..]) {
+                    *r = rows[src as usize];
+                }
+            });
             deinterleave(&staged, chunk.as_mut());
             c0 += cols;
         }
@@ -403,11 +415,27 @@ impl Split {
     }
 }
 
-/// Column-major n × c (c ≤ B) into interleaved rows, the missing columns zero; in row blocks so
-/// that both sides stay in cache.
-fn interleave(x: MatRef<'_, f64>, rows: &mut [Row]) {
+/// Runs `f(offset, part)` on the two halves of `data`, on two threads when the data is large
+/// and the machine has them.
+fn halves<T: Send>(data: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
+    let two = data.len() >= 20_000 && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2;
+    if !two {
+        f(0, data);
+        return;
+    }
+    let mid = data.len() / 2;
+    let (a, b) = data.split_at_mut(mid);
+    std::thread::scope(|s| {
+        s.spawn(|| f(mid, b));
+        f(0, a);
+    });
+}
+
+/// Rows `offset..offset + rows.len()` of the column-major n × c (c ≤ B) `x` into interleaved
+/// rows, the missing columns zero; in row blocks so that both sides stay in cache.
+fn interleave(x: MatRef<'_, f64>, offset: usize, rows: &mut [Row]) {
     const BLOCK: usize = 1024;
-    let cols: Vec<&[f64]> = (0..x.ncols()).map(|c| x.col(c).try_as_col_major().expect("contiguous column").as_slice()).collect();
+    let cols: Vec<&[f64]> = (0..x.ncols()).map(|c| &x.col(c).try_as_col_major().expect("contiguous column").as_slice()[offset..]).collect();
     for (b, chunk) in rows.chunks_mut(BLOCK).enumerate() {
         let base = b * BLOCK;
         for r in chunk.iter_mut() {
@@ -421,13 +449,34 @@ fn interleave(x: MatRef<'_, f64>, rows: &mut [Row]) {
     }
 }
 
+/// Interleaved rows back into the columns of `x`, the two halves of the rows on two threads.
 fn deinterleave(rows: &[Row], mut x: MatMut<'_, f64>) {
+    let n = x.nrows();
+    let mid = if n >= 20_000 && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2 { n / 2 } else { n };
+    let mut low = Vec::new();
+    let mut high = Vec::new();
     for c in 0..x.ncols() {
-        let col = x.as_mut().col_mut(c).try_as_col_major_mut().expect("contiguous column").as_slice_mut();
-        for (v, r) in col.iter_mut().zip(rows) {
-            *v = r[c];
-        }
+        // SAFETY: each column is a distinct, contiguous n-element slice of `x`.
+        let col = unsafe { std::slice::from_raw_parts_mut(x.as_mut().col_mut(c).as_ptr_mut(), n) };
+        let (a, b) = col.split_at_mut(mid);
+        low.push(a);
+        high.push(b);
     }
+    let write = |cols: Vec<&mut [f64]>, rows: &[Row]| {
+        for (c, col) in cols.into_iter().enumerate() {
+            for (v, r) in col.iter_mut().zip(rows) {
+                *v = r[c];
+            }
+        }
+    };
+    if mid == n {
+        write(low, rows);
+        return;
+    }
+    std::thread::scope(|s| {
+        s.spawn(|| write(high, &rows[mid..]));
+        write(low, &rows[..mid]);
+    });
 }
 
 /// The per-supernode kernels in plain Rust, for any CPU. `l` is the supernode's column-major
