@@ -50,7 +50,10 @@ impl Basis {
     }
     fn push(&mut self, w: MatRef<'_, f64>) {
         for c in 0..w.ncols() {
-            self.data.extend((0..self.n).map(|i| w[(i, c)]));
+            match w.col(c).try_as_col_major() {
+                Some(col) => self.data.extend_from_slice(col.as_slice()),
+                None => self.data.extend((0..self.n).map(|i| w[(i, c)])),
+            }
             self.data.extend(std::iter::repeat_n(0.0, self.ld - self.n));
         }
     }

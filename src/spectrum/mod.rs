@@ -134,13 +134,12 @@ pub fn eigenbasis_with_progress(
     }
     let area: f64 = mass.iter().sum();
     let sigma = opts.shift.unwrap_or(0.01 * 4.0 * std::f64::consts::PI / area.max(1e-300));
+    let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
+    let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
     let t0 = Instant::now();
     let si = ShiftInvert::new(laplacian, mass, sigma)?;
     let seconds_factor = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-
-    let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
-    let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
     let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
     let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: opts.start.as_ref() };
     let polished = lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?;
