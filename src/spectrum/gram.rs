@@ -23,22 +23,24 @@ pub const WIDTH: usize = 8;
 type Row = [f64; WIDTH];
 
 /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for `W` with at most [`WIDTH`] columns. Returns the
-/// squared M-norms of W's columns after the update (summed on the way, no extra pass).
-pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> Vec<f64> {
+/// squared M-norms of W's columns before and after the update (summed on the way, no extra
+/// pass).
+pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
     let (n, m, b) = (v.nrows(), v.ncols(), w.ncols());
     assert!(b <= WIDTH && w.nrows() == n && mass.len() == n && c.nrows() == m && c.ncols() == b);
     if b == 0 {
-        return Vec::new();
+        return (Vec::new(), Vec::new());
     }
     if m == 0 {
-        return (0..b).map(|q| m_norm2(w.as_ref(), q, mass)).collect();
+        let norms: Vec<f64> = (0..b).map(|q| m_norm2(w.as_ref(), q, mass)).collect();
+        return (norms.clone(), norms);
     }
     let basis = Basis::new(v);
     let parts = split(n);
     let threads = threads_for(n);
 
     // Pass 1: D = Vᵀ M W.
-    let d = basis.inner_products(w.as_ref(), mass, &parts, threads);
+    let (d, before) = basis.inner_products(w.as_ref(), mass, &parts, threads);
     for (j, dj) in d.iter().enumerate() {
         for q in 0..b {
             c[(j, q)] += dj[q];
@@ -54,7 +56,7 @@ pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut
         let cols: Vec<&mut [f64]> = cols.iter().map(|p| unsafe { std::slice::from_raw_parts_mut(p.0.add(range.start), range.len()) }).collect();
         *norm = basis.update(range, cols, &d, mass);
     });
-    (0..b).map(|q| norms.iter().map(|p| p[q]).sum()).collect()
+    (before[..b].to_vec(), (0..b).map(|q| norms.iter().map(|p| p[q]).sum()).collect())
 }
 
 /// `WᵀMW` for a block of at most [`WIDTH`] columns (row `j` holds `(WᵀMW)[j, 0..b]`).
@@ -63,7 +65,7 @@ pub fn gram_matrix(w: MatRef<'_, f64>, mass: &[f64]) -> Vec<Row> {
     if w.ncols() == 0 {
         return Vec::new();
     }
-    Basis::new(w).inner_products(w, mass, &split(w.nrows()), threads_for(w.nrows()))
+    Basis::new(w).inner_products(w, mass, &split(w.nrows()), threads_for(w.nrows())).0
 }
 
 /// `Σ_i M_i w_i²` of column `q`.
@@ -131,11 +133,12 @@ impl<'a> Basis<'a> {
         Basis { data, n, m, stride }
     }
 
-    /// `Vᵀ M W`, one partial sum per part, added in part order.
-    fn inner_products(&self, w: MatRef<'_, f64>, mass: &[f64], parts: &[std::ops::Range<usize>], threads: usize) -> Vec<Row> {
-        let mut partial = vec![vec![[0.0; WIDTH]; self.m]; parts.len()];
+    /// `Vᵀ M W` and the squared M-norms of W's columns, one partial sum per part, added in
+    /// part order.
+    fn inner_products(&self, w: MatRef<'_, f64>, mass: &[f64], parts: &[std::ops::Range<usize>], threads: usize) -> (Vec<Row>, Row) {
+        let mut partial = vec![vec![[0.0; WIDTH]; self.m + 1]; parts.len()];
         run_parts(parts, &mut partial, threads, |range, out| self.gram(range, w, mass, out));
-        let mut d = vec![[0.0; WIDTH]; self.m];
+        let mut d = vec![[0.0; WIDTH]; self.m + 1];
         for p in &partial {
             for (dj, pj) in d.iter_mut().zip(p) {
                 for q in 0..WIDTH {
@@ -143,7 +146,8 @@ impl<'a> Basis<'a> {
                 }
             }
         }
-        d
+        let norms = d.pop().expect("the norm row");
+        (d, norms)
     }
 
     fn col(&self, j: usize, rows: std::ops::Range<usize>) -> &[f64] {
@@ -151,7 +155,8 @@ impl<'a> Basis<'a> {
         &self.data[j * self.stride + rows.start..j * self.stride + rows.end]
     }
 
-    /// `out[j] += Σ_{i ∈ range} V[i, j] · M_i · W[i, ·]`.
+    /// `out[j] += Σ_{i ∈ range} V[i, j] · M_i · W[i, ·]` for `j < m`, and
+    /// `out[m] += Σ_{i ∈ range} M_i W[i, ·]²`.
     fn gram(&self, range: std::ops::Range<usize>, w: MatRef<'_, f64>, mass: &[f64], out: &mut [Row]) {
         let mut panel = vec![[0.0; WIDTH]; PANEL];
         let mut start = range.start;
@@ -161,10 +166,13 @@ impl<'a> Basis<'a> {
             for r in panel.iter_mut() {
                 *r = [0.0; WIDTH];
             }
+            let (out, norm) = out.split_at_mut(self.m);
             for q in 0..w.ncols() {
                 let col = w.col(q).try_as_col_major().expect("contiguous column").as_slice();
                 for (i, r) in panel[..len].iter_mut().enumerate() {
-                    r[q] = col[rows.start + i] * mass[rows.start + i];
+                    let x = col[rows.start + i];
+                    r[q] = x * mass[rows.start + i];
+                    norm[0][q] += x * r[q];
                 }
             }
             kernels::gram(self, rows.clone(), &panel[..len], out);

@@ -130,11 +130,14 @@ pub(super) fn run(
         stats.blocks += 1;
         tm_solve += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
-        // C = Vᵀ M W (local block first, then the whole basis), W ← W − V C.
+        // C = Vᵀ M W (local block first, then the whole basis), W ← W − V C; a second pass
+        // only where a column lost more than half its norm (DGKS). A single pass over the
+        // whole basis without the local one first lets orthogonality decay once Ritz pairs
+        // converge (tried: the bunny stalls at 17 of 32 eigenpairs).
         let mut c = Mat::<f64>::zeros(m, w.ncols());
         let lo = last_start.saturating_sub(b);
-        let norms = project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
-        let after = project(v.all(), w.as_mut(), mass, c.as_mut());
+        let (_, norms) = project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
+        let (_, after) = project(v.all(), w.as_mut(), mass, c.as_mut());
         let lost = after.iter().zip(&norms).any(|(a, n)| *a < 0.5 * n);
         if lost {
             project(v.all(), w.as_mut(), mass, c.as_mut());
@@ -307,11 +310,13 @@ fn m_norm(w: MatRef<'_, f64>, j: usize, mass: &[f64]) -> f64 {
     col.iter().zip(mass).map(|(&x, &m)| m * x * x).sum::<f64>().sqrt()
 }
 
-/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`; returns the M-norms of W's columns afterwards.
-fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> Vec<f64> {
+/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`; returns the M-norms of W's columns before and after.
+fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
     if w.ncols() <= super::gram::WIDTH {
-        return super::gram::project_out(v, w, mass, c).into_iter().map(f64::sqrt).collect();
+        let (before, after) = super::gram::project_out(v, w, mass, c);
+        return (before.into_iter().map(f64::sqrt).collect(), after.into_iter().map(f64::sqrt).collect());
     }
+    let before: Vec<f64> = (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect();
     if v.ncols() > 0 {
         let mut mw = w.to_owned();
         scale_rows(mw.as_mut(), mass);
@@ -324,7 +329,7 @@ fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatM
             }
         }
     }
-    (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect()
+    (before, (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect())
 }
 
 /// `W = Q R` with `Q` M-orthonormal (SVQB on the Gram matrix `G = WᵀMW`), dropping columns
