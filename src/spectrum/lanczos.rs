@@ -64,6 +64,9 @@ impl Basis {
 
 pub(super) struct LanczosParams<'a> {
     pub start: Option<&'a Mat<f64>>,
+    /// Rows are in this order of the caller's (`rows[i]`: the caller's row of row i): random
+    /// start vectors are drawn in the caller's order, so the iteration does not depend on it.
+    pub rows: Option<&'a [usize]>,
     pub k: usize,
     pub block: usize,
     pub max_basis: usize,
@@ -93,7 +96,7 @@ pub(super) fn run(
     let mut v = Basis::new(n, maxm + b);
     let mut t = Mat::<f64>::zeros(maxm + b, maxm + b);
     // The start block, M-orthonormal.
-    let mut start = random_block(n, b, p.seed);
+    let mut start = random_block(n, b, p.seed, p.rows);
     if let Some(s) = p.start {
         // Smooth start functions first, leaving at least one random column.
         for j in 0..s.ncols().min(b.saturating_sub(1)) {
@@ -277,7 +280,7 @@ pub(super) fn run(
             }
             if next.ncols() == 0 {
                 fresh += 1;
-                last = orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh)), mass);
+                last = orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass);
             } else {
                 // `next` is M-orthogonal to the old basis, hence to the kept Ritz vectors.
                 last = next;
@@ -288,7 +291,7 @@ pub(super) fn run(
         }
         last = if next.ncols() == 0 {
             fresh += 1;
-            orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh)), mass)
+            orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass)
         } else {
             next
         };

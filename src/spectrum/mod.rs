@@ -137,12 +137,40 @@ pub fn eigenbasis_with_progress(
     let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
     let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
     let t0 = Instant::now();
-    let si = ShiftInvert::new(laplacian, mass, sigma)?;
+    let mut si = ShiftInvert::new(laplacian, mass, sigma)?;
     let seconds_factor = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
+    // With a supernodal factor the iteration runs in the factor's order (L and M permuted once,
+    // the eigenvectors permuted back at the end): each solve then skips two random-access
+    // passes over its block (22 of 100 ms at 556k vertices).
+    let permuted = si.take_permuted_inputs().map(|fwd| {
+        let mut inv = vec![0usize; n];
+        for (i, &f) in fwd.iter().enumerate() {
+            inv[f] = i;
+        }
+        let l = laplacian.permuted(&fwd, &inv);
+        let m: Vec<f64> = fwd.iter().map(|&f| mass[f]).collect();
+        let start = opts.start.as_ref().map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
+        (fwd, l, m, start)
+    });
     let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
-    let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: opts.start.as_ref() };
-    let polished = lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?;
+    let polished = match &permuted {
+        Some((fwd, l, m, start)) => {
+            let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: start.as_ref(), rows: Some(fwd) };
+            let p = lanczos::run(l, m, &si, &params, &mut stats, progress)?;
+            let mut x = tall_zeros(n, p.x.ncols());
+            for j in 0..p.x.ncols() {
+                for (i, &f) in fwd.iter().enumerate() {
+                    x[(f, j)] = p.x[(i, j)];
+                }
+            }
+            lanczos::Polished { x, ..p }
+        }
+        None => {
+            let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: opts.start.as_ref(), rows: None };
+            lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?
+        }
+    };
     stats.seconds_iterate = t1.elapsed().as_secs_f64();
     finish(laplacian, mass, polished, stats)
 }
@@ -267,9 +295,11 @@ pub(crate) fn scale_rows(mut x: MatMut<'_, f64>, d: &[f64]) {
     }
 }
 
-pub(crate) fn random_block(n: usize, b: usize, seed: u64) -> Mat<f64> {
+/// Seeded uniform values in [−1, 1]: entry (i, j) is draw `j·n + rows[i]` (rows: identity when
+/// None), so a permuted problem gets the permuted block.
+pub(crate) fn random_block(n: usize, b: usize, seed: u64, rows: Option<&[usize]>) -> Mat<f64> {
     let rng = SplitMix64::new(seed);
-    Mat::from_fn(n, b, |i, j| rng.uniform_pm1((j * n + i) as u64))
+    Mat::from_fn(n, b, |i, j| rng.uniform_pm1((j * n + rows.map_or(i, |r| r[i])) as u64))
 }
 
 /// Ascending eigenvalues and eigenvectors of a small symmetric matrix.

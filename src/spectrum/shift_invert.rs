@@ -62,6 +62,13 @@ impl ShiftInvert {
         self.solve_faer(rhs);
     }
 
+    /// For the interleaved solve only: from now on right-hand sides are given and returned in
+    /// the factor's (fill-reducing) order; returns that order (`perm[i]` = original row of row
+    /// `i`). None (and no change) for a simplicial factor, whose solve is faer's.
+    pub fn take_permuted_inputs(&mut self) -> Option<Vec<usize>> {
+        self.supernodal.as_mut().map(|s| s.take_permuted_inputs())
+    }
+
     /// faer's own solve.
     fn solve_faer(&self, rhs: MatMut<'_, f64>) {
         // Two halves of the block on two threads: each triangular solve is sequential (faer's
@@ -152,6 +159,23 @@ mod tests {
             let (r_ours, r_faer) = (residual(&ours), residual(&theirs));
             assert!(r_ours < 1e-10 && r_ours < 4.0 * r_faer + 1e-14, "{cols} columns: residual of the system {r_ours:e} (faer's {r_faer:e})");
         }
+    }
+
+    /// In the factor's order, the solve of the permuted right-hand side is the permuted solve.
+    #[test]
+    fn prepermuted_inputs_give_the_permuted_solution() {
+        let (_, mass, mut si) = factor_at(6);
+        let n = mass.len();
+        let b = rhs(n, 8);
+        let mut x = b.clone();
+        si.solve_in_place(x.as_mut());
+        let fwd = si.take_permuted_inputs().expect("a supernodal factor");
+        assert!(fwd.iter().enumerate().any(|(i, &f)| i != f), "the fill-reducing order is not the identity");
+        let mut xp = Mat::from_fn(n, 8, |i, j| b[(fwd[i], j)]);
+        si.solve_in_place(xp.as_mut());
+        let back = Mat::from_fn(n, 8, |i, j| x[(fwd[i], j)]);
+        let diff = max_rel(&xp, &back);
+        assert!(diff < 1e-13, "prepermuted solve differs by {diff:e}");
     }
 
     #[test]

@@ -50,6 +50,9 @@ pub struct SupernodalSolver {
     /// inverse.
     perm_fwd: Vec<u32>,
     perm_inv: Vec<u32>,
+    /// The right-hand sides arrive already in the factor's order (see
+    /// [`Self::take_permuted_inputs`]): no permutation passes.
+    prepermuted: bool,
     /// Largest `width + pattern_len`: the length of the work buffer.
     max_rows: usize,
     n: usize,
@@ -104,7 +107,7 @@ impl SupernodalSolver {
         for (i, &p) in perm_fwd.iter().enumerate() {
             perm_inv[p as usize] = i as u32;
         }
-        Self { supernodes, pattern, perm_fwd, perm_inv, max_rows, n, split, fast: fast_kernels(), scratch: Default::default() }
+        Self { supernodes, pattern, perm_fwd, perm_inv, prepermuted: false, max_rows, n, split, fast: fast_kernels(), scratch: Default::default() }
     }
 
     /// `X ← (L Lᵀ)⁻¹ X` in the original ordering, for any number of columns (in chunks of
@@ -118,22 +121,37 @@ impl SupernodalSolver {
             let mut chunk = x.as_mut().subcols_mut(c0, cols);
             // Into interleaved rows, then into the factor's order; out the same way back. Both
             // are memory-bound and split between two threads.
-            halves(&mut staged, |off, part| interleave(chunk.as_ref(), off, part));
-            halves(&mut rows, |off, part| {
-                for (r, &src) in part.iter_mut().zip(&self.perm_fwd[off..]) {
-                    *r = staged[src as usize];
-                }
-            });
-            self.substitute(values, &mut rows);
-            halves(&mut staged, |off, part| {
-                for (r, &src) in part.iter_mut().zip(&self.perm_inv[off..]) {
-                    *r = rows[src as usize];
-                }
-            });
-            deinterleave(&staged, chunk.as_mut());
+            if self.prepermuted {
+                halves(&mut rows, |off, part| interleave(chunk.as_ref(), off, part));
+                self.substitute(values, &mut rows);
+                deinterleave(&rows, chunk.as_mut());
+            } else {
+                halves(&mut staged, |off, part| interleave(chunk.as_ref(), off, part));
+                halves(&mut rows, |off, part| {
+                    for (r, &src) in part.iter_mut().zip(&self.perm_fwd[off..]) {
+                        *r = staged[src as usize];
+                    }
+                });
+                self.substitute(values, &mut rows);
+                halves(&mut staged, |off, part| {
+                    for (r, &src) in part.iter_mut().zip(&self.perm_inv[off..]) {
+                        *r = rows[src as usize];
+                    }
+                });
+                deinterleave(&staged, chunk.as_mut());
+            }
             c0 += cols;
         }
         self.scratch.lock().expect("scratch pool").push((rows, staged));
+    }
+
+    /// The factor's forward permutation (`perm[i]`: the original row that is row `i` of the
+    /// factor), after which [`Self::solve_in_place`] takes and returns right-hand sides in the
+    /// factor's order: a caller that works in that order saves two random-access passes per
+    /// solve.
+    pub fn take_permuted_inputs(&mut self) -> Vec<usize> {
+        self.prepermuted = true;
+        self.perm_fwd.iter().map(|&i| i as usize).collect()
     }
 
     /// Two n-row interleaved buffers, reused between calls: a fresh 36 MB buffer (556k rows)

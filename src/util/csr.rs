@@ -61,6 +61,26 @@ impl Csr {
         Csr { nrows, ncols, row_ptr, col_idx, values }
     }
 
+    /// The symmetric permutation `P A Pᵀ`: row and column `i` of the result are row and
+    /// column `fwd[i]` of `A` (`inv` is the inverse of `fwd`); columns stay sorted in each row.
+    pub fn permuted(&self, fwd: &[usize], inv: &[usize]) -> Csr {
+        assert!(self.nrows == self.ncols && fwd.len() == self.nrows && inv.len() == self.nrows);
+        let mut row_ptr = Vec::with_capacity(self.nrows + 1);
+        let mut col_idx = Vec::with_capacity(self.nnz());
+        let mut values = Vec::with_capacity(self.nnz());
+        row_ptr.push(0);
+        let mut entries: Vec<(u32, f64)> = Vec::new();
+        for &old in fwd {
+            entries.clear();
+            entries.extend((self.row_ptr[old]..self.row_ptr[old + 1]).map(|p| (inv[self.col_idx[p] as usize] as u32, self.values[p])));
+            entries.sort_unstable_by_key(|e| e.0);
+            col_idx.extend(entries.iter().map(|e| e.0));
+            values.extend(entries.iter().map(|e| e.1));
+            row_ptr.push(col_idx.len());
+        }
+        Csr { nrows: self.nrows, ncols: self.ncols, row_ptr, col_idx, values }
+    }
+
     pub fn nnz(&self) -> usize {
         self.values.len()
     }
