@@ -218,7 +218,7 @@ mod kernels {
 
     pub(super) fn gram(v: &Basis<'_>, rows: Range<usize>, panel: &[Row], out: &mut [Row]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if crate::spectrum::avx2_fma() {
             // SAFETY: the features were detected just above.
             unsafe { super::avx2::gram(v, rows, panel, out) };
             return;
@@ -239,7 +239,7 @@ mod kernels {
 
     pub(super) fn update(v: &Basis<'_>, rows: Range<usize>, panel: &mut [Row], d: &[Row]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if crate::spectrum::avx2_fma() {
             // SAFETY: the features were detected just above.
             unsafe { super::avx2::update(v, rows, panel, d) };
             return;

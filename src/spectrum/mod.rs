@@ -345,6 +345,15 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
     out
 }
 
+/// Whether this CPU runs the AVX2 + FMA kernels of `supernodal_solve` and `gram` (detected at
+/// run time; the plain Rust ones run elsewhere).
+pub(crate) fn avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// Threads pay off only on tall products (measured on the 2-core build machine); small meshes
 /// stay sequential.
 pub(crate) fn par_for(rows: usize) -> Par {

@@ -20,8 +20,14 @@
 //! columns `begin[s]..end[s]` of the permuted matrix, its values are a column-major
 //! `(w + r) × w` block (the lower triangle of the diagonal block on top, then the rows of its
 //! pattern, ascending). Two variants of the kernels are compiled, one for AVX2 + FMA picked at
-//! run time where the CPU has them; both perform the same operations in the same order, so the
-//! result does not depend on which one ran.
+//! run time where the CPU has them; they apply the same updates in the same order and differ
+//! only by the rounding of the fused multiply-adds (tested: ≤ 1e-12 relative).
+//!
+//! **Two threads.** [`Split`] cuts the elimination tree into two groups of whole subtrees of
+//! about equal work and the supernodes above them; the groups are substituted on two threads
+//! (their updates of the rows above summed in a fixed order afterwards), the rest on one. At
+//! 556k vertices the critical path is 0.55 of the work and a block of 8 right-hand sides takes
+//! 100 – 120 ms (faer's solve: 165 ms as two halves of 4 on two threads).
 
 use faer::sparse::linalg::cholesky::supernodal::SymbolicSupernodalCholesky;
 use faer::{MatMut, MatRef};
@@ -107,7 +113,7 @@ impl SupernodalSolver {
         for (i, &p) in perm_fwd.iter().enumerate() {
             perm_inv[p as usize] = i as u32;
         }
-        Self { supernodes, pattern, perm_fwd, perm_inv, prepermuted: false, max_rows, n, split, fast: fast_kernels(), scratch: Default::default() }
+        Self { supernodes, pattern, perm_fwd, perm_inv, prepermuted: false, max_rows, n, split, fast: super::avx2_fma(), scratch: Default::default() }
     }
 
     /// `X ← (L Lᵀ)⁻¹ X` in the original ordering, for any number of columns (in chunks of
@@ -221,6 +227,13 @@ impl SupernodalSolver {
         }
     }
 
+    /// Supernode `s`, its column-major `(w + r) × w` values and its `r` off-diagonal rows.
+    fn supernode<'a>(&'a self, values: &'a [f64], s: usize) -> (Supernode, &'a [f64], &'a [u32]) {
+        let sn = self.supernodes[s];
+        let ld = sn.width + sn.pattern_len;
+        (sn, &values[sn.value_start..sn.value_start + ld * sn.width], &self.pattern[sn.pattern_start..sn.pattern_start + sn.pattern_len])
+    }
+
     /// `L y = b` for the supernodes `order` (ascending), each eliminated by the AVX2 + FMA
     /// kernel where the CPU has them.
     ///
@@ -230,11 +243,8 @@ impl SupernodalSolver {
     unsafe fn forward(&self, values: &[f64], rows: SharedRows, order: impl Iterator<Item = usize>, work: &mut [Row], mut target: Target<'_>) {
         let fast = self.fast;
         for s in order {
-            let sn = self.supernodes[s];
-            let (w, r) = (sn.width, sn.pattern_len);
-            let ld = w + r;
-            let l = &values[sn.value_start..sn.value_start + ld * w];
-            let pattern = &self.pattern[sn.pattern_start..sn.pattern_start + r];
+            let (sn, l, pattern) = self.supernode(values, s);
+            let (w, ld) = (sn.width, sn.width + sn.pattern_len);
             let work = &mut work[..ld];
             let own = rows.slice(sn.start, w);
             work[..w].copy_from_slice(own);
@@ -260,11 +270,8 @@ impl SupernodalSolver {
     unsafe fn back(&self, values: &[f64], rows: SharedRows, order: impl Iterator<Item = usize>, work: &mut [Row]) {
         let fast = self.fast;
         for s in order {
-            let sn = self.supernodes[s];
-            let (w, r) = (sn.width, sn.pattern_len);
-            let ld = w + r;
-            let l = &values[sn.value_start..sn.value_start + ld * w];
-            let pattern = &self.pattern[sn.pattern_start..sn.pattern_start + r];
+            let (sn, l, pattern) = self.supernode(values, s);
+            let (w, ld) = (sn.width, sn.width + sn.pattern_len);
             let work = &mut work[..ld];
             let own = rows.slice(sn.start, w);
             work[..w].copy_from_slice(own);
@@ -290,18 +297,10 @@ impl SupernodalSolver {
     }
 }
 
-/// Whether the AVX2 + FMA kernels can run here.
-fn fast_kernels() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
-
 fn eliminate(fast: bool, l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
     #[cfg(target_arch = "x86_64")]
     if fast {
-        // SAFETY: `fast` is true only where `fast_kernels()` is: the CPU has AVX2 and FMA.
+        // SAFETY: `fast` is true only where `avx2_fma()` is: the CPU has AVX2 and FMA.
         unsafe { avx2::eliminate(l, ld, w, work) };
         return;
     }
