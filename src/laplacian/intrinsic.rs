@@ -59,36 +59,49 @@ impl IntrinsicTriangulation {
                 len[3 * f + c] = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
             }
         }
-        // Twins: group halfedges by undirected edge.
-        let mut keyed: Vec<(u64, u32)> = (0..nh)
-            .map(|h| {
-                let a = tail[h];
-                let b = tail[next(h)];
-                let key = ((a.min(b) as u64) << 32) | a.max(b) as u64;
-                (key, h as u32)
-            })
-            .collect();
-        keyed.sort_unstable();
+        // Twins: group halfedges by undirected edge — bucketed by the edge's lower vertex
+        // (a counting sort, O(n)), each bucket of a few halfedges sorted by (upper vertex,
+        // halfedge), so equal edges sit side by side in halfedge order.
+        let nv = vertices.len();
+        let mut start = vec![0usize; nv + 1];
+        for h in 0..nh {
+            start[tail[h].min(tail[next(h)]) as usize + 1] += 1;
+        }
+        for v in 0..nv {
+            start[v + 1] += start[v];
+        }
+        let mut keyed: Vec<(u32, u32)> = vec![(0, 0); nh];
+        let mut fill = start.clone();
+        for h in 0..nh {
+            let (a, b) = (tail[h], tail[next(h)]);
+            let lo = a.min(b) as usize;
+            keyed[fill[lo]] = (a.max(b), h as u32);
+            fill[lo] += 1;
+        }
         let mut twin = vec![NONE; nh];
         let mut unflippable = 0usize;
-        let mut i = 0;
-        while i < keyed.len() {
-            let mut j = i;
-            while j < keyed.len() && keyed[j].0 == keyed[i].0 {
-                j += 1;
-            }
-            if j - i == 2 {
-                let (h1, h2) = (keyed[i].1 as usize, keyed[i + 1].1 as usize);
-                if tail[h1] != tail[h2] {
-                    twin[h1] = h2 as u32;
-                    twin[h2] = h1 as u32;
+        for v in 0..nv {
+            let bucket = &mut keyed[start[v]..start[v + 1]];
+            bucket.sort_unstable();
+            let mut i = 0;
+            while i < bucket.len() {
+                let mut j = i;
+                while j < bucket.len() && bucket[j].0 == bucket[i].0 {
+                    j += 1;
+                }
+                if j - i == 2 {
+                    let (h1, h2) = (bucket[i].1 as usize, bucket[i + 1].1 as usize);
+                    if tail[h1] != tail[h2] {
+                        twin[h1] = h2 as u32;
+                        twin[h2] = h1 as u32;
+                    } else {
+                        unflippable += 1;
+                    }
                 } else {
                     unflippable += 1;
                 }
-            } else {
-                unflippable += 1;
+                i = j;
             }
-            i = j;
         }
         // Mollification.
         let mean = if nh > 0 { len.iter().sum::<f64>() / nh as f64 } else { 0.0 };

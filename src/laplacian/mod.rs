@@ -99,29 +99,22 @@ impl Operators {
         if opts.kind == LaplacianKind::IntrinsicDelaunay {
             tri.make_delaunay();
         }
-        let mut trip: Vec<(u32, u32, f64)> = Vec::with_capacity(tri.tail.len() * 4 + n);
+        // One weighted edge per half-edge (an interior edge's two halves add up to its
+        // cotangent weight ½(cot α + cot β)).
+        let mut edges: Vec<(u32, u32, f64)> = Vec::with_capacity(tri.tail.len());
         for h in 0..tri.tail.len() {
             let i = tri.tail[h];
             let j = tri.tail[if h % 3 == 2 { h - 2 } else { h + 1 }];
-            let w = 0.5 * tri.cot_opposite(h);
-            trip.push((i, j, -w));
-            trip.push((j, i, -w));
-            trip.push((i, i, w));
-            trip.push((j, j, w));
+            edges.push((i, j, 0.5 * tri.cot_opposite(h)));
         }
         let (comp, ncomp) = components::components(n, faces);
         let mut nbridges = 0;
         if opts.bridge_components && ncomp > 1 {
             let b = components::bridges(vertices, &comp, ncomp, opts.bridge_vertices, opts.bridge_weight);
             nbridges = b.len();
-            for (i, j, w) in b {
-                trip.push((i, j, -w));
-                trip.push((j, i, -w));
-                trip.push((i, i, w));
-                trip.push((j, j, w));
-            }
+            edges.extend(b);
         }
-        let laplacian = Csr::from_triplets(n, n, &trip);
+        let laplacian = Csr::laplacian_from_edges(n, &edges);
         Operators { laplacian, mass, components: ncomp, bridges: nbridges, flips: tri.flips, mollify_eps: tri.mollify_eps, kind: opts.kind }
     }
 

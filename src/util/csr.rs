@@ -61,6 +61,61 @@ impl Csr {
         Csr { nrows, ncols, row_ptr, col_idx, values }
     }
 
+    /// The graph Laplacian `Σ_e w_e (e_i − e_j)(e_i − e_j)ᵀ` of weighted edges `(i, j, w)`
+    /// (an edge may repeat: its weights add): `−w` off the diagonal, the sum of the incident
+    /// weights on it (rows without an edge stay empty), columns sorted. The same matrix as [`Self::from_triplets`] of the four
+    /// triplets per edge, with a quarter of the entries to bucket (at 556k vertices, 3.3M
+    /// half-edges instead of 13.3M triplets).
+    pub fn laplacian_from_edges(n: usize, edges: &[(u32, u32, f64)]) -> Csr {
+        let mut counts = vec![0usize; n + 1];
+        for &(i, j, _) in edges {
+            counts[i as usize + 1] += 1;
+            counts[j as usize + 1] += 1;
+        }
+        for i in 0..n {
+            counts[i + 1] += counts[i];
+        }
+        let mut cols = vec![0u32; counts[n]];
+        let mut vals = vec![0f64; counts[n]];
+        let mut diag = vec![0f64; n];
+        let mut next = counts.clone();
+        for &(i, j, w) in edges {
+            for (a, b) in [(i, j), (j, i)] {
+                let p = next[a as usize];
+                cols[p] = b;
+                vals[p] = -w;
+                next[a as usize] += 1;
+                diag[a as usize] += w;
+            }
+        }
+        let mut row_ptr = Vec::with_capacity(n + 1);
+        let mut col_idx = Vec::with_capacity(counts[n] / 2 + n);
+        let mut values = Vec::with_capacity(counts[n] / 2 + n);
+        row_ptr.push(0);
+        let mut scratch: Vec<(u32, f64)> = Vec::new();
+        for i in 0..n {
+            scratch.clear();
+            scratch.extend((counts[i]..counts[i + 1]).map(|p| (cols[p], vals[p])));
+            if !scratch.is_empty() {
+                scratch.push((i as u32, diag[i]));
+            }
+            scratch.sort_by_key(|e| e.0);
+            let mut k = 0;
+            while k < scratch.len() {
+                let c = scratch[k].0;
+                let mut s = 0.0;
+                while k < scratch.len() && scratch[k].0 == c {
+                    s += scratch[k].1;
+                    k += 1;
+                }
+                col_idx.push(c);
+                values.push(s);
+            }
+            row_ptr.push(col_idx.len());
+        }
+        Csr { nrows: n, ncols: n, row_ptr, col_idx, values }
+    }
+
     /// The symmetric permutation `P A Pᵀ`: row and column `i` of the result are row and
     /// column `fwd[i]` of `A` (`inv` is the inverse of `fwd`); columns stay sorted in each row.
     pub fn permuted(&self, fwd: &[usize], inv: &[usize]) -> Csr {
@@ -205,5 +260,42 @@ impl Csr {
             }
         }
         m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The edge builder equals the four triplets per edge through `from_triplets`, repeated
+    /// edges, both orientations and an isolated vertex included.
+    #[test]
+    fn laplacian_from_edges_equals_the_triplet_assembly() {
+        let rng = crate::util::rng::SplitMix64::new(7);
+        let n = 200;
+        let mut edges = Vec::new();
+        for e in 0..900u64 {
+            let i = (rng.uniform_pm1(2 * e).abs() * 198.0) as u32;
+            let j = (rng.uniform_pm1(2 * e + 1).abs() * 198.0) as u32;
+            if i != j {
+                edges.push((i, j, 0.1 + rng.uniform_pm1(10_000 + e).abs()));
+            }
+        }
+        edges.push((3, 5, 0.25));
+        edges.push((5, 3, 0.5));
+        let mut trip = Vec::new();
+        for &(i, j, w) in &edges {
+            trip.extend([(i, j, -w), (j, i, -w), (i, i, w), (j, j, w)]);
+        }
+        let a = Csr::laplacian_from_edges(n, &edges);
+        let b = Csr::from_triplets(n, n, &trip);
+        assert_eq!(a.row_ptr, b.row_ptr);
+        assert_eq!(a.col_idx, b.col_idx);
+        for (x, y) in a.values.iter().zip(&b.values) {
+            assert!((x - y).abs() <= 1e-13 * (1.0 + y.abs()), "{x} vs {y}");
+        }
+        // Rows without an edge stay empty, as in the triplet assembly.
+        assert_eq!(a.row_ptr[n] - a.row_ptr[n - 1], 0);
+        assert!((a.get(3, 5) + 0.75).abs() < 1e-15);
     }
 }
