@@ -64,8 +64,9 @@ impl Basis {
 
 pub(super) struct LanczosParams<'a> {
     pub start: Option<&'a Mat<f64>>,
-    /// Rows are in this order of the caller's (`rows[i]`: the caller's row of row i): random
-    /// start vectors are drawn in the caller's order, so the iteration does not depend on it.
+    /// When the problem is a row permutation of the caller's: the caller's row of each row
+    /// (`rows[i]`). Random start vectors are drawn by the caller's row, so the iteration starts
+    /// from the same vectors whatever the order.
     pub rows: Option<&'a [usize]>,
     pub k: usize,
     pub block: usize,
