@@ -8,7 +8,6 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// A spinner with the current stage and, for iterative stages, a fraction.
 pub struct Progress {
     bar: ProgressBar,
-    quiet: bool,
 }
 
 impl Progress {
@@ -21,7 +20,7 @@ impl Progress {
             b.enable_steady_tick(Duration::from_millis(120));
             b
         };
-        Self { bar, quiet }
+        Self { bar }
     }
 
     pub fn stage(&self, msg: &str) {
@@ -36,13 +35,6 @@ impl Progress {
     /// Replaces the message without moving the bar.
     pub fn message(&self, msg: &str) {
         self.bar.set_message(msg.to_string());
-    }
-
-    /// A warning on stderr (above the bar), unless `--json`.
-    pub fn warn(&self, msg: &str) {
-        if !self.quiet {
-            self.bar.suspend(|| eprintln!("warning: {msg}"));
-        }
     }
 
     pub fn finish(&self) {

@@ -157,13 +157,17 @@ impl SupernodalSolver {
     /// solve.
     pub fn take_permuted_inputs(&mut self) -> Vec<usize> {
         self.prepermuted = true;
+        // Buffers from earlier solves hold a caller-order copy no longer needed.
+        self.scratch.get_mut().expect("scratch pool").clear();
         self.perm_fwd.iter().map(|&i| i as usize).collect()
     }
 
-    /// Two n-row interleaved buffers, reused between calls: a fresh 36 MB buffer (556k rows)
-    /// costs thousands of page faults.
+    /// The n-row interleaved buffers, reused between calls (a fresh 36 MB buffer at 556k rows
+    /// costs thousands of page faults): the rows in the factor's order, and the rows in the
+    /// caller's order (empty when the inputs come permuted already).
     fn take_scratch(&self) -> (Vec<Row>, Vec<Row>) {
-        self.scratch.lock().expect("scratch pool").pop().unwrap_or_else(|| (vec![[0.0; B]; self.n], vec![[0.0; B]; self.n]))
+        let staged = if self.prepermuted { 0 } else { self.n };
+        self.scratch.lock().expect("scratch pool").pop().unwrap_or_else(|| (vec![[0.0; B]; self.n], vec![[0.0; B]; staged]))
     }
 
     /// Forward then back substitution on interleaved rows in the permuted ordering: the two
@@ -249,7 +253,7 @@ impl SupernodalSolver {
             let own = rows.slice(sn.start, w);
             work[..w].copy_from_slice(own);
             work[w..].fill([0.0; B]);
-            eliminate(fast, l, ld, w, work);
+            run_kernel(Kernel::Eliminate, fast, l, ld, w, work);
             own.copy_from_slice(&work[..w]);
             for (&i, add) in pattern.iter().zip(&work[w..]) {
                 let row = match &mut target {
@@ -278,7 +282,7 @@ impl SupernodalSolver {
             for (&i, dst) in pattern.iter().zip(&mut work[w..]) {
                 *dst = rows.slice(i as usize, 1)[0];
             }
-            back_substitute(fast, l, ld, w, work);
+            run_kernel(Kernel::BackSubstitute, fast, l, ld, w, work);
             own.copy_from_slice(&work[..w]);
         }
     }
@@ -297,26 +301,30 @@ impl SupernodalSolver {
     }
 }
 
-fn eliminate(fast: bool, l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
+/// One supernode's kernel: forward elimination or back substitution, AVX2 + FMA where `fast`.
+#[derive(Clone, Copy)]
+enum Kernel {
+    Eliminate,
+    BackSubstitute,
+}
+
+fn run_kernel(kernel: Kernel, fast: bool, l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
     #[cfg(target_arch = "x86_64")]
     if fast {
         // SAFETY: `fast` is true only where `avx2_fma()` is: the CPU has AVX2 and FMA.
-        unsafe { avx2::eliminate(l, ld, w, work) };
+        unsafe {
+            match kernel {
+                Kernel::Eliminate => avx2::eliminate(l, ld, w, work),
+                Kernel::BackSubstitute => avx2::back_substitute(l, ld, w, work),
+            }
+        }
         return;
     }
     let _ = fast;
-    generic::eliminate(l, ld, w, work);
-}
-
-fn back_substitute(fast: bool, l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
-    #[cfg(target_arch = "x86_64")]
-    if fast {
-        // SAFETY: as in `eliminate`.
-        unsafe { avx2::back_substitute(l, ld, w, work) };
-        return;
+    match kernel {
+        Kernel::Eliminate => generic::eliminate(l, ld, w, work),
+        Kernel::BackSubstitute => generic::back_substitute(l, ld, w, work),
     }
-    let _ = fast;
-    generic::back_substitute(l, ld, w, work);
 }
 
 /// Where the forward elimination adds a supernode's updates: anywhere (one thread), or, inside

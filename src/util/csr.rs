@@ -35,37 +35,14 @@ impl Csr {
             vals[p] = v;
             next[r as usize] += 1;
         }
-        // Sort each row by column and sum duplicates.
-        let mut row_ptr = Vec::with_capacity(nrows + 1);
-        let mut col_idx = Vec::with_capacity(triplets.len());
-        let mut values = Vec::with_capacity(triplets.len());
-        row_ptr.push(0);
-        let mut scratch: Vec<(u32, f64)> = Vec::new();
-        for i in 0..nrows {
-            scratch.clear();
-            scratch.extend((counts[i]..counts[i + 1]).map(|p| (cols[p], vals[p])));
-            scratch.sort_by_key(|e| e.0);
-            let mut j = 0;
-            while j < scratch.len() {
-                let c = scratch[j].0;
-                let mut s = 0.0;
-                while j < scratch.len() && scratch[j].0 == c {
-                    s += scratch[j].1;
-                    j += 1;
-                }
-                col_idx.push(c);
-                values.push(s);
-            }
-            row_ptr.push(col_idx.len());
-        }
-        Csr { nrows, ncols, row_ptr, col_idx, values }
+        Self::from_buckets(nrows, ncols, &counts, &cols, &vals, None)
     }
 
     /// The graph Laplacian `Σ_e w_e (e_i − e_j)(e_i − e_j)ᵀ` of weighted edges `(i, j, w)`
     /// (an edge may repeat: its weights add): `−w` off the diagonal, the sum of the incident
-    /// weights on it (rows without an edge stay empty), columns sorted. The same matrix as [`Self::from_triplets`] of the four
-    /// triplets per edge, with a quarter of the entries to bucket (at 556k vertices, 3.3M
-    /// half-edges instead of 13.3M triplets).
+    /// weights on it (rows without an edge stay empty), columns sorted. The same matrix as
+    /// [`Self::from_triplets`] of the four triplets per edge, with a quarter of the entries to
+    /// bucket (at 556k vertices, 3.3M half-edges instead of 13.3M triplets).
     pub fn laplacian_from_edges(n: usize, edges: &[(u32, u32, f64)]) -> Csr {
         let mut counts = vec![0usize; n + 1];
         for &(i, j, _) in edges {
@@ -88,16 +65,25 @@ impl Csr {
                 diag[a as usize] += w;
             }
         }
-        let mut row_ptr = Vec::with_capacity(n + 1);
-        let mut col_idx = Vec::with_capacity(counts[n] / 2 + n);
-        let mut values = Vec::with_capacity(counts[n] / 2 + n);
+        Self::from_buckets(n, n, &counts, &cols, &vals, Some(&diag))
+    }
+
+    /// Row `i`'s entries are `cols/vals[counts[i]..counts[i + 1]]` (any order, duplicates
+    /// allowed), plus `(i, diag[i])` in every non-empty row when `diag` is given: each row is
+    /// sorted by column (stably) and its duplicates summed.
+    fn from_buckets(nrows: usize, ncols: usize, counts: &[usize], cols: &[u32], vals: &[f64], diag: Option<&[f64]>) -> Csr {
+        let mut row_ptr = Vec::with_capacity(nrows + 1);
+        let mut col_idx = Vec::with_capacity(cols.len());
+        let mut values = Vec::with_capacity(cols.len());
         row_ptr.push(0);
         let mut scratch: Vec<(u32, f64)> = Vec::new();
-        for i in 0..n {
+        for i in 0..nrows {
             scratch.clear();
             scratch.extend((counts[i]..counts[i + 1]).map(|p| (cols[p], vals[p])));
-            if !scratch.is_empty() {
-                scratch.push((i as u32, diag[i]));
+            if let Some(d) = diag {
+                if !scratch.is_empty() {
+                    scratch.push((i as u32, d[i]));
+                }
             }
             scratch.sort_by_key(|e| e.0);
             let mut k = 0;
@@ -113,7 +99,7 @@ impl Csr {
             }
             row_ptr.push(col_idx.len());
         }
-        Csr { nrows: n, ncols: n, row_ptr, col_idx, values }
+        Csr { nrows, ncols, row_ptr, col_idx, values }
     }
 
     /// The symmetric permutation `P A Pᵀ`: row and column `i` of the result are row and
