@@ -168,17 +168,42 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
 }
 
+/// Every generated variant of `linear.wgsl` (f32/f16 storage × plain/subgroup) validates with
+/// naga without a device, with exactly the entry points it should have.
+#[test]
+fn linear_variants_validate_with_naga() {
+    use spectralflow::gpu::denoiser::{linear_source, WeightStorage};
+    for storage in [WeightStorage::F32, WeightStorage::F16] {
+        for subgroups in [false, true] {
+            let (name, src) = linear_source(storage, subgroups);
+            let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+            // unpack2x16float is core WebGPU; naga names it a capability (its GLSL ES backend lacks it).
+            let mut caps = naga::valid::Capabilities::empty();
+            if storage == WeightStorage::F16 {
+                caps |= naga::valid::Capabilities::SHADER_FLOAT16_IN_FLOAT32;
+            }
+            if subgroups {
+                caps |= naga::valid::Capabilities::SUBGROUP;
+            }
+            naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps).validate(&module).unwrap_or_else(|e| panic!("{name}: {e:?}"));
+            let mut entries: Vec<&str> = module.entry_points.iter().map(|e| e.name.as_str()).collect();
+            entries.sort();
+            let want: &[&str] = if subgroups { &["gemv", "gemv_subgroup", "main"] } else { &["gemv", "main"] };
+            assert_eq!(entries, want, "{name}: entry points");
+            let f16_loader = src.lines().any(|l| l.trim_start().starts_with("let pair = unpack2x16float"));
+            assert_eq!(f16_loader, storage == WeightStorage::F16, "{name}: the f16 loader");
+        }
+    }
+}
+
 /// The f16-storage variant: its generated source validates, and its forward equals the CPU
 /// reference run on the same weights rounded to f16 (and stays near the f32 model).
 #[test]
 fn f16_weight_storage_matches_the_cpu_on_half_weights() {
+    use spectralflow::gpu::denoiser::WeightStorage;
     let src = spectralflow::gpu::denoiser::linear_f16_source();
-    let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("linear f16 variant: {}", e.emit_to_string(src)));
-    // unpack2x16float is core WebGPU; naga names it a capability (its GLSL ES backend lacks it).
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::SHADER_FLOAT16_IN_FLOAT32).validate(&module).expect("linear f16 variant validates");
     assert!(src.contains("unpack2x16float") && !src.contains("return weights[i];"));
     let Some(g) = gpu() else { return };
-    use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
     let (x, c0, ts, act, feat, skip) = inputs(&m.layout.config, 2, 6);
@@ -208,9 +233,11 @@ fn half_matrices(layout: &Layout, params: &[f64]) -> Vec<f64> {
     half
 }
 
-/// The subgroup variants (LayerNorm and attention reduced with subgroupAdd / subgroupMax)
-/// against the plain kernels and the CPU, where the device has subgroups: the shipped model at
-/// batch 3 and 1, and an odd-sized one (7 keys, head width 6, 3 heads).
+/// The subgroup variants (LayerNorm and attention reduced with subgroupAdd / subgroupMax, the
+/// small-batch linears' inputs passed by subgroupShuffle) against the plain kernels and the
+/// CPU, where the device has subgroups: the shipped model at batch 3 and 1 (also with f16
+/// storage, against the CPU on the half weights), and an odd-sized one (7 keys, head width 6,
+/// 3 heads, widths 18 and 36: chunks of the i dimension cut short) at batch 2 and 1.
 #[test]
 fn subgroup_variant_matches_the_plain_kernels() {
     let Some(g) = gpu() else { return };
@@ -224,15 +251,28 @@ fn subgroup_variant_matches_the_plain_kernels() {
     let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
-    for (name, layout, params, b) in [("shipped", &m.layout, &m.params, 3), ("shipped", &m.layout, &m.params, 1), ("odd sizes", &odd_layout, &odd_params, 2)] {
+    for (name, layout, params, b, storage) in [
+        ("shipped", &m.layout, &m.params, 3, WeightStorage::F32),
+        ("shipped", &m.layout, &m.params, 1, WeightStorage::F32),
+        ("shipped, f16 storage", &m.layout, &m.params, 1, WeightStorage::F16),
+        ("odd sizes", &odd_layout, &odd_params, 2, WeightStorage::F32),
+        ("odd sizes", &odd_layout, &odd_params, 1, WeightStorage::F32),
+    ] {
         let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, 12);
         let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
-        let want = layout.forward(params, &inp).out;
-        let plain = GpuDenoiser::with_variants(g, layout, params, WeightStorage::F32, false).unwrap().forward(g, &inp).unwrap();
-        let sub = GpuDenoiser::with_variants(g, layout, params, WeightStorage::F32, true).unwrap();
+        let stored: Vec<f64> = match storage {
+            WeightStorage::F32 => params.clone(),
+            WeightStorage::F16 => half_matrices(layout, params),
+        };
+        let want = layout.forward(&stored, &inp).out;
+        let plain = GpuDenoiser::with_variants(g, layout, params, storage, false).unwrap().forward(g, &inp).unwrap();
+        let sub = GpuDenoiser::with_variants(g, layout, params, storage, true).unwrap();
         assert!(sub.subgroups);
         let labels = sub.plan(g, &sub.activations(g, b), layout.config.eps_skip).unwrap().labels();
         assert!(labels.contains(&"attention_subgroup") && !labels.contains(&"attention"), "{name}: the subgroup plan runs {labels:?}");
+        // Batch 1: every linear of at most GEMV_ROWS rows takes the subgroup gemv.
+        let small = labels.iter().filter(|l| **l == "linear_gemv_subgroup").count();
+        assert!(!labels.contains(&"linear_gemv") && (b > 1 || small > 0), "{name}, batch {b}: linears ran {labels:?}");
         let got = sub.forward(g, &inp).unwrap();
         let scale = max_abs(&want);
         let err = max_err(&got, &want);

@@ -28,6 +28,9 @@
 //         rows' X is staged 64 inputs at a time in workgroup memory, and W is streamed once per
 //         32 rows, the 64 invocations of a workgroup reading 64 consecutive entries of a W row
 //         (coalesced) — the layer is bound by reading W, which this reads once.
+//   gemv_subgroup  (subgroup variant only, appended from the block at the end of the file) the
+//         same dispatch and result as `gemv`, X passed between lanes by subgroupShuffle instead
+//         of through workgroup memory.
 
 struct Params {
     n: u32,
@@ -169,3 +172,65 @@ fn gemv(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid:
 //     return select(pair.x, pair.y, (i & 1u) == 1u);
 // }
 // F16-END
+
+// The subgroup variant's small-batch entry (`gpu::denoiser::linear_source` appends it, for a
+// device with `Features::SUBGROUP`): `gemv` without workgroup memory or barriers. Each lane
+// loads X for its own input column of the chunk (a subgroup-wide chunk of the i dimension, in
+// registers: 32 rows), and the rows' inputs reach every lane by subgroupShuffle; W is still
+// streamed once, 64 consecutive entries of a row per workgroup. The sums run over i in the
+// same order as `gemv`. Every lane stays to the end (the shuffles need the whole subgroup);
+// lanes past o only skip their loads and stores.
+// SUBGROUP-BEGIN
+// @compute @workgroup_size(64)
+// fn gemv_subgroup(
+//     @builtin(workgroup_id) wg: vec3<u32>,
+//     @builtin(local_invocation_id) lid: vec3<u32>,
+//     @builtin(subgroup_invocation_id) lane: u32,
+//     @builtin(subgroup_size) sg: u32,
+// ) {
+//     let col = wg.x * 64u + lid.x;
+//     let r0 = wg.y * 32u;
+//     let rows = min(32u, p.n - r0);
+//     let width = min(sg, 64u);
+//     var acc: array<f32, 32>;
+//     var xr: array<f32, 32>;
+//     for (var r = 0u; r < 32u; r = r + 1u) {
+//         acc[r] = 0.0;
+//     }
+//     for (var i0 = 0u; i0 < p.i; i0 = i0 + width) {
+//         let xi = i0 + lane;
+//         for (var r = 0u; r < rows; r = r + 1u) {
+//             xr[r] = 0.0;
+//             if (xi < p.i) {
+//                 xr[r] = x[p.x_off + (r0 + r) * p.i + xi];
+//             }
+//         }
+//         let len = min(width, p.i - i0);
+//         for (var j = 0u; j < len; j = j + 1u) {
+//             var w = 0.0;
+//             if (col < p.o) {
+//                 w = wload(p.w_off + (i0 + j) * p.o + col);
+//             }
+//             for (var r = 0u; r < rows; r = r + 1u) {
+//                 acc[r] = acc[r] + subgroupShuffle(xr[r], j) * w;
+//             }
+//         }
+//     }
+//     if (col >= p.o) {
+//         return;
+//     }
+//     var bias = 0.0;
+//     if ((p.flags & 1u) != 0u) {
+//         bias = weights[p.b_off + col];
+//     }
+//     for (var r = 0u; r < rows; r = r + 1u) {
+//         let v = act(acc[r] + bias, (p.flags >> 1u) & 3u);
+//         let at = p.y_off + (r0 + r) * p.o + col;
+//         if ((p.flags & 8u) != 0u) {
+//             y[at] = y[at] + v;
+//         } else {
+//             y[at] = v;
+//         }
+//     }
+// }
+// SUBGROUP-END

@@ -42,7 +42,8 @@ pub enum WeightStorage {
 pub struct GpuDenoiser {
     pub layout: Layout,
     pub storage: WeightStorage,
-    /// LayerNorms use `layernorm_subgroup.wgsl` and attention `attention_subgroup.wgsl`.
+    /// LayerNorms use `layernorm_subgroup.wgsl`, attention `attention_subgroup.wgsl` and the
+    /// small-batch linears `linear.wgsl`'s `gemv_subgroup` entry.
     pub subgroups: bool,
     /// Linears of at most this many rows run `linear.wgsl`'s `gemv` entry (W read once per 32
     /// rows) instead of the tiled `main` (W read once per 16 rows, a 16 × 16 tile per
@@ -57,25 +58,48 @@ pub struct GpuDenoiser {
 /// 32 rows W is read exactly once.
 pub const GEMV_ROWS: usize = 32;
 
-/// The f16-storage variant of `linear.wgsl`: its `wload` replaced by the one in the file's
-/// `F16-BEGIN … F16-END` comment block (built once).
-pub fn linear_f16_source() -> &'static str {
-    static SRC: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-    SRC.get_or_init(build_linear_f16)
+/// The source of `linear.wgsl`'s variant for `storage` and `subgroups`, with its pipeline name.
+/// The f16-storage variant swaps its `wload` for the one in the file's `F16-BEGIN … F16-END`
+/// comment block; the subgroup variant appends the `gemv_subgroup` entry of its
+/// `SUBGROUP-BEGIN … SUBGROUP-END` block (so the shared declarations live once, in the file,
+/// and a device without subgroups never compiles that entry). Each is built once.
+pub fn linear_source(storage: WeightStorage, subgroups: bool) -> (&'static str, &'static str) {
+    static SRC: [std::sync::OnceLock<String>; 4] = [const { std::sync::OnceLock::new() }; 4];
+    let slot = (storage == WeightStorage::F16) as usize * 2 + subgroups as usize;
+    let name = ["linear", "linear_subgroup", "linear_f16", "linear_f16_subgroup"][slot];
+    let src = SRC[slot].get_or_init(|| {
+        let mut src = LINEAR.to_string();
+        if storage == WeightStorage::F16 {
+            let f32_loader = "fn wload(i: u32) -> f32 {\n    return weights[i];\n}";
+            assert!(src.contains(f32_loader), "linear.wgsl: the f32 wload is where the f16 variant expects it");
+            src = src.replace(f32_loader, &comment_block(LINEAR, "F16"));
+        }
+        if subgroups {
+            src.push('\n');
+            src.push_str(&comment_block(LINEAR, "SUBGROUP"));
+            src.push('\n');
+        }
+        src
+    });
+    (name, src)
 }
 
-fn build_linear_f16() -> String {
-    let block: String = LINEAR
-        .lines()
-        .skip_while(|l| !l.contains("F16-BEGIN"))
+/// The f16-storage variant of `linear.wgsl` (see [`linear_source`]).
+pub fn linear_f16_source() -> &'static str {
+    linear_source(WeightStorage::F16, false).1
+}
+
+/// The lines of `src` between the comments `TAG-BEGIN` and `TAG-END`, uncommented.
+fn comment_block(src: &str, tag: &str) -> String {
+    let (begin, end) = (format!("// {tag}-BEGIN"), format!("// {tag}-END"));
+    assert!(src.contains(&begin) && src.contains(&end), "linear.wgsl: no {tag} block");
+    src.lines()
+        .skip_while(|l| l.trim() != begin)
         .skip(1)
-        .take_while(|l| !l.contains("F16-END"))
+        .take_while(|l| l.trim() != end)
         .map(|l| l.strip_prefix("// ").unwrap_or(l.trim_start_matches("//")))
         .collect::<Vec<_>>()
-        .join("\n");
-    let f32_loader = "fn wload(i: u32) -> f32 {\n    return weights[i];\n}";
-    assert!(LINEAR.contains(f32_loader), "linear.wgsl: the f32 wload is where the f16 variant expects it");
-    LINEAR.replace(f32_loader, &block)
+        .join("\n")
 }
 
 /// The activation buffers of one batch size.
@@ -168,8 +192,9 @@ impl GpuDenoiser {
         let half = match storage {
             WeightStorage::F32 => None,
             WeightStorage::F16 => {
-                gpu.pipeline_entry("linear_f16", linear_f16_source(), "main")?;
-                gpu.pipeline_entry("linear_f16", linear_f16_source(), "gemv")?;
+                let (name, src) = linear_source(storage, false);
+                gpu.pipeline_entry(name, src, "main")?;
+                gpu.pipeline_entry(name, src, "gemv")?;
                 let mut packed: Vec<u32> = params.chunks(2).map(|c| {
                     let lo = half::f16::from_f64(c[0]).to_bits() as u32;
                     let hi = c.get(1).map(|&x| half::f16::from_f64(x).to_bits() as u32).unwrap_or(0);
@@ -182,6 +207,8 @@ impl GpuDenoiser {
         if subgroups {
             gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")?;
             gpu.pipeline_entry("attention_subgroup", ATTENTION_SUBGROUP, "main")?;
+            let (name, src) = linear_source(storage, true);
+            gpu.pipeline_entry(name, src, "gemv_subgroup")?;
         }
         Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, gemv_rows: GEMV_ROWS, weights: gpu.upload("denoiser.weights", &w), half })
     }
@@ -323,11 +350,14 @@ impl GpuDenoiser {
     #[allow(clippy::too_many_arguments)]
     fn linear<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, lin: &Lin, n: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
         let gemv = n <= self.gemv_rows;
-        let entry = if gemv { "gemv" } else { "main" };
-        let pipe = match self.half {
-            None => gpu.pipeline_entry("linear", LINEAR, entry)?,
-            Some(_) => gpu.pipeline_entry("linear_f16", linear_f16_source(), entry)?,
+        // Small batches: the gemv entry, its subgroup form where the variants are on.
+        let (entry, label) = match (gemv, self.subgroups) {
+            (false, _) => ("main", "linear"),
+            (true, false) => ("gemv", "linear_gemv"),
+            (true, true) => ("gemv_subgroup", "linear_gemv_subgroup"),
         };
+        let (name, src) = linear_source(self.storage, gemv && self.subgroups);
+        let pipe = gpu.pipeline_entry(name, src, entry)?;
         let flags = BIAS | ((act as u32) << 1) | if accumulate { ACCUMULATE } else { 0 };
         let p = LinearParams { n: n as u32, i: lin.i as u32, o: lin.o as u32, flags, x_off: 0, w_off: lin.off as u32, b_off: (lin.off + lin.i * lin.o) as u32, y_off: 0 };
         let groups = if gemv { (lin.o.div_ceil(64) as u32, n.div_ceil(32) as u32) } else { (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32) };
@@ -338,7 +368,7 @@ impl GpuDenoiser {
         if let Some(h) = &self.half {
             buffers.push((4, h));
         }
-        enc.push(Planned { label: if gemv { "linear_gemv" } else { "linear" }, pipe, params: bytemuck::bytes_of(&p).to_vec(), buffers, groups });
+        enc.push(Planned { label, pipe, params: bytemuck::bytes_of(&p).to_vec(), buffers, groups });
         Ok(())
     }
 
