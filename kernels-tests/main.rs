@@ -67,6 +67,19 @@ fn every_shader_validates_with_naga() {
     assert!(count >= 1);
 }
 
+/// The basis kernels' generated f16-storage variants validate too, and read Φ as halves.
+#[test]
+fn generated_basis_variants_validate_with_naga() {
+    let (decode, project) = basis::f16_sources();
+    for (name, src) in [("basis_decode f16", decode), ("basis_project f16", project)] {
+        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::SHADER_FLOAT16_IN_FLOAT32)
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+        assert!(src.contains("var<storage, read> phi: array<u32>;") && !src.contains("var<storage, read> phi: array<f32>;"), "{name}: Φ binding");
+    }
+}
+
 fn random_csr(rows: usize, cols: usize, per_row: usize, seed: u64) -> Csr {
     let r = SplitMix64::new(seed);
     let mut t = Vec::new();
@@ -144,40 +157,49 @@ fn a_host_device_can_be_borrowed() {
     check_spmm(&host, &random_csr(300, 300, 6, 2), 3, 4);
 }
 
-use spectralflow::gpu::basis;
+use spectralflow::gpu::basis::{self, BasisStorage};
 
 fn seeded(len: usize, seed: u64) -> Vec<f32> {
     let r = SplitMix64::new(seed);
     (0..len).map(|i| r.uniform_pm1(i as u64) as f32).collect()
 }
 
-fn check_basis(gpu: &Gpu, n: usize, k: usize, d: usize) {
+/// Decode and projection with Φ stored as `storage`, against the CPU reference on Φ as the
+/// device holds it (f16: rounded to halves; the arithmetic is f32 either way).
+fn check_basis(gpu: &Gpu, n: usize, k: usize, d: usize, storage: BasisStorage) {
     let phi = seeded(n * k, 1 + n as u64);
     let coeffs = seeded(k * d, 2);
     let mass: Vec<f32> = seeded(n, 3).iter().map(|m| 0.5 + 0.5 * m.abs()).collect();
     let v = seeded(n * d, 4);
+    let held = match storage {
+        BasisStorage::F32 => phi.clone(),
+        BasisStorage::F16 => basis::round_f16(&phi),
+    };
     // Decode: each output is a K-term dot product.
-    let got = basis::decode(gpu, &phi, &coeffs, n, k, d).unwrap();
-    let want = basis::decode_cpu(&phi, &coeffs, n, k, d);
-    assert_close(&format!("basis_decode N {n} K {k} D {d}"), &got, &want, 1e-5 * k as f64, 1e-5);
+    let got = basis::decode(gpu, &phi, &coeffs, n, k, d, storage).unwrap();
+    let want = basis::decode_cpu(&held, &coeffs, n, k, d);
+    assert_close(&format!("basis_decode {storage:?} N {n} K {k} D {d}"), &got, &want, 1e-5 * k as f64, 1e-5);
     // Projection: an N-term reduction; f32 summation error is bounded relative to Σ|terms|.
-    let got = basis::project(gpu, &phi, &mass, &v, n, k, d).unwrap();
-    let want = basis::project_cpu(&phi, &mass, &v, n, k, d);
+    let got = basis::project(gpu, &phi, &mass, &v, n, k, d, storage).unwrap();
+    let want = basis::project_cpu(&held, &mass, &v, n, k, d);
     let abs: Vec<f64> = {
-        let pa: Vec<f32> = phi.iter().map(|x| x.abs()).collect();
+        let pa: Vec<f32> = held.iter().map(|x| x.abs()).collect();
         let va: Vec<f32> = v.iter().map(|x| x.abs()).collect();
         basis::project_cpu(&pa, &mass, &va, n, k, d)
     };
     for (i, ((g, w), s)) in got.iter().zip(&want).zip(&abs).enumerate() {
-        assert!((*g as f64 - w).abs() <= 1e-5 * s + 1e-6, "basis_project N {n} K {k} D {d}: [{i}] gpu {g} ref {w} (Σ|terms| {s})");
+        assert!((*g as f64 - w).abs() <= 1e-5 * s + 1e-6, "basis_project {storage:?} N {n} K {k} D {d}: [{i}] gpu {g} ref {w} (Σ|terms| {s})");
     }
 }
 
 #[test]
 fn basis_decode_and_projection_match_the_cpu_reference() {
     let Some(gpu) = gpu() else { return };
+    // Sizes off the tiles; odd K (the f16 rows padded to even width) and K = 1.
     for (n, k, d) in [(1, 1, 1), (3, 2, 3), (65, 32, 3), (1000, 32, 75), (2562, 16, 7), (5003, 33, 12)] {
-        check_basis(gpu, n, k, d);
+        for storage in [BasisStorage::F32, BasisStorage::F16] {
+            check_basis(gpu, n, k, d, storage);
+        }
     }
 }
 
@@ -186,9 +208,11 @@ fn basis_kernels_beyond_the_128_mib_binding_limit() {
     let Some(gpu) = gpu() else { return };
     // 460,000 vertices × 25 frames × 3 = 138 MB of positions, over lavapipe's 128 MiB
     // storage-binding limit: the wrappers split it into row ranges.
-    let (n, k, d) = (460_000, 4, 75);
+    // K = 5: the f16 rows are padded to 6 halves, and every range starts 256-byte aligned.
+    let (n, k, d) = (460_000, 5, 75);
     assert!((n * d * 4) as u64 > 128 << 20);
-    check_basis(gpu, n, k, d);
+    check_basis(gpu, n, k, d, BasisStorage::F32);
+    check_basis(gpu, n, k, d, BasisStorage::F16);
 }
 
 use spectralflow::gpu::skin::{self, SkinInput};
@@ -345,4 +369,56 @@ fn csr_spmm_beyond_the_128_mib_binding_limit() {
     let a = random_csr(600_000, 600_000, 3, 8);
     assert!((600_000 * 60 * 4) as u64 > 128 << 20);
     check_spmm(gpu, &a, 60, 21);
+}
+
+/// The buffer pool: a repeated call of one size creates no buffer, a buffer that held larger
+/// data serves a smaller call with exact results (no stale entries leak into them), scratch
+/// recorded twice into one encoder is reused in order, and the idle limit frees what it must.
+/// Its own device, so the counters see only this test.
+#[test]
+fn pooled_buffers_are_reused_and_results_stay_exact() {
+    if gpu().is_none() {
+        return;
+    }
+    let g = Gpu::new().unwrap();
+    let a = random_csr(3000, 3000, 7, 21);
+    check_spmm(&g, &a, 8, 1);
+    let first = g.pool.stats();
+    assert!(first.created >= 3 && first.idle_bytes > 0, "{first:?}");
+    check_spmm(&g, &a, 8, 2);
+    let second = g.pool.stats();
+    assert_eq!(second.created, first.created, "a second call of one size creates nothing: {second:?}");
+    assert!(second.reused >= first.reused + 3, "{first:?} → {second:?}");
+    // Larger, then smaller inputs in the same size classes: exact each time.
+    check_spmm(&g, &a, 10, 3);
+    check_spmm(&g, &a, 9, 4);
+    let small = random_csr(700, 700, 5, 22);
+    check_spmm(&g, &small, 8, 5);
+    // Two projections recorded into one encoder share one scratch buffer of partials (returned
+    // once recorded): each must still see only its own.
+    let (n, k, d) = (4000, 8, 6);
+    let phi = seeded(n * k, 31);
+    let mass: Vec<f32> = seeded(n, 32).iter().map(|m| 0.5 + 0.5 * m.abs()).collect();
+    let (v1, v2) = (seeded(n * d, 33), seeded(n * d, 34));
+    let (pb, mb) = (g.upload("Φ", &phi), g.upload("M", &mass));
+    let (vb1, vb2) = (g.upload("V1", &v1), g.upload("V2", &v2));
+    let (cb1, cb2) = (g.zeros_f32("C1", k * d), g.zeros_f32("C2", k * d));
+    let before = g.pool.stats();
+    let mut enc = g.device.create_command_encoder(&Default::default());
+    let phi_ref = basis::Phi { buffer: &pb, storage: BasisStorage::F32 };
+    basis::record_project(&g, &mut enc, phi_ref, &mb, &vb1, &cb1, n, k, d).unwrap();
+    basis::record_project(&g, &mut enc, phi_ref, &mb, &vb2, &cb2, n, k, d).unwrap();
+    assert!(g.pool.stats().reused > before.reused, "the second projection reuses the first's partials");
+    g.queue.submit([enc.finish()]);
+    for (v, cb) in [(&v1, &cb1), (&v2, &cb2)] {
+        let got = g.read_f32("C", cb, k * d).unwrap();
+        let want = basis::project_cpu(&phi, &mass, v, n, k, d);
+        assert_close("project in one encoder", &got, &want, 1e-4, 1e-4);
+    }
+    // The idle limit: 0 frees everything, and the next call creates its buffers again.
+    g.pool.set_idle_limit(0);
+    assert_eq!(g.pool.stats().idle_bytes, 0);
+    let created = g.pool.stats().created;
+    check_spmm(&g, &a, 8, 6);
+    assert!(g.pool.stats().created > created && g.pool.stats().idle_bytes == 0);
 }

@@ -21,6 +21,10 @@
 //
 // Dispatch: `partial` with (G, 1, 1) workgroups of 256; `combine` with ceil(K·D / 256)
 // workgroups of 256. Workgroup memory: TILE · (K + D) floats, so K + D ≤ 224.
+//
+// f16-storage variant (`gpu::basis::BasisStorage::F16`): as in basis_decode.wgsl, the `phi`
+// binding and `phi_at` swapped for the `F16-BEGIN` block at the end (Φ as packed halves, rows
+// padded to the even width KP).
 
 const TILE: u32 = 32u;
 const MAXW: u32 = 224u;   // K + D at most
@@ -31,13 +35,17 @@ struct Params {
     d: u32,
     groups_x: u32,    // G
     accumulate: u32,  // combine: 0 → C = Σ partials, 1 → C += Σ partials
-    _pad0: u32,
+    kp: u32,          // K rounded up to even (the f16 variant's row width)
     _pad1: u32,
     _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> phi: array<f32>;
+fn phi_at(r: u32, a: u32) -> f32 {
+    return phi[r * params.k + a];
+}
+
 @group(0) @binding(2) var<storage, read> mass: array<f32>;
 @group(0) @binding(3) var<storage, read> v: array<f32>;
 @group(0) @binding(4) var<storage, read_write> partials: array<f32>;
@@ -62,7 +70,7 @@ fn partial(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index
         workgroupBarrier();
         // Stage Φ[r0 .. r0 + nrow, :] and (M ∘ V)[r0 .. r0 + nrow, :].
         for (var e = li; e < nrow * k; e = e + 256u) {
-            tile[e] = phi[r0 * k + e];
+            tile[e] = phi_at(r0 + e / k, e % k);
         }
         let vbase = TILE * k;
         for (var e = li; e < nrow * d; e = e + 256u) {
@@ -108,3 +116,13 @@ fn combine(@builtin(global_invocation_id) gid: vec3<u32>) {
         coeffs[o] = sum;
     }
 }
+
+// The f16-storage variant's Φ (the wrapper substitutes it for the binding and `phi_at` above):
+// F16-BEGIN
+// @group(0) @binding(1) var<storage, read> phi: array<u32>;
+// fn phi_at(r: u32, a: u32) -> f32 {
+//     let i = r * params.kp + a;
+//     let pair = unpack2x16float(phi[i >> 1u]);
+//     return select(pair.x, pair.y, (i & 1u) == 1u);
+// }
+// F16-END

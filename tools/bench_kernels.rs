@@ -3,7 +3,7 @@
 //! neighbours), printing time, the bytes each moves per second and the ratio to the CPU.
 //!
 //! Times are end to end through the convenience wrappers (upload, dispatch, readback), median
-//! of 3. On Mesa lavapipe (a CPU rasterizer) they are correctness figures only; run it where a
+//! of 3 (Φ in f32 and in f16 storage for the basis kernels). On Mesa lavapipe (a CPU rasterizer) they are correctness figures only; run it where a
 //! real GPU exists for GPU figures.
 //!
 //! `cargo run --release --bin bench-kernels [-- --max-vertices 700000]`
@@ -11,6 +11,7 @@
 use std::time::Instant;
 
 use spectralflow::gpu::skin::SkinInput;
+use spectralflow::gpu::basis::BasisStorage;
 use spectralflow::gpu::{basis, skin, spmm, Gpu};
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::shapes;
@@ -68,12 +69,16 @@ fn main() {
         let coeffs: Vec<f32> = (0..k * d).map(|i| rng.uniform_pm1(i as u64 + 9) as f32).collect();
         let mass: Vec<f32> = ops.mass.iter().map(|&m| m as f32).collect();
         let vv: Vec<f32> = (0..n * d).map(|i| rng.uniform_pm1(i as u64 + 11) as f32).collect();
-        let g = median(|| time(|| basis::decode(&gpu, &phi, &coeffs, n, k, d).unwrap()).1);
         let cpu = median(|| time(|| basis::decode_cpu(&phi, &coeffs, n, k, d)).1);
-        row("basis_decode", d, g, ((n * k + n * d) * 4) as f64, cpu);
-        let g = median(|| time(|| basis::project(&gpu, &phi, &mass, &vv, n, k, d).unwrap()).1);
+        for (name, storage, phi_bytes) in [("basis_decode", BasisStorage::F32, 4), ("basis_decode f16", BasisStorage::F16, 2)] {
+            let g = median(|| time(|| basis::decode(&gpu, &phi, &coeffs, n, k, d, storage).unwrap()).1);
+            row(name, d, g, (n * k * phi_bytes + n * d * 4) as f64, cpu);
+        }
         let cpu = median(|| time(|| basis::project_cpu(&phi, &mass, &vv, n, k, d)).1);
-        row("basis_project", d, g, ((n * k + n * d + n) * 4) as f64, cpu);
+        for (name, storage, phi_bytes) in [("basis_project", BasisStorage::F32, 4), ("basis_project f16", BasisStorage::F16, 2)] {
+            let g = median(|| time(|| basis::project(&gpu, &phi, &mass, &vv, n, k, d, storage).unwrap()).1);
+            row(name, d, g, (n * k * phi_bytes + (n * d + n) * 4) as f64, cpu);
+        }
         // Skinning + normals: K = 8 neighbours, n/100 nodes, T frames.
         let node_ids: Vec<u32> = (0..n as u32).step_by(100).collect();
         let tree = spectralflow::util::KdTree::new(&v, &node_ids);
@@ -99,4 +104,8 @@ fn main() {
         }).1);
         row("skin+normals", 3 * t, g, ((n * kk * 8) + 2 * t * n * 12) as f64, cpu);
     }
+    // Every wrapper call takes its buffers from the pool: after each size's first call, none
+    // are created.
+    let st = gpu.pool.stats();
+    println!("buffer pool: {} buffers created, {} requests served by reuse, {:.1} MB idle", st.created, st.reused, st.idle_bytes as f64 / 1e6);
 }

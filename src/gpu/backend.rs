@@ -66,7 +66,7 @@ impl Backend {
             Backend::Gpu(g) => {
                 let pr: Vec<f32> = (0..n).flat_map(|i| (0..k).map(move |a| phi[(i, a)] as f32)).collect();
                 let cr: Vec<f32> = (0..k).flat_map(|a| (0..d).map(move |j| c[(a, j)] as f32)).collect();
-                let v = basis::decode(g, &pr, &cr, n, k, d)?;
+                let v = basis::decode(g, &pr, &cr, n, k, d, basis::BasisStorage::F32)?;
                 Ok(faer::Mat::from_fn(n, d, |i, j| v[i * d + j] as f64))
             }
         }

@@ -70,14 +70,10 @@ pub fn linear_source(storage: WeightStorage, subgroups: bool) -> (&'static str, 
     let src = SRC[slot].get_or_init(|| {
         let mut src = LINEAR.to_string();
         if storage == WeightStorage::F16 {
-            let f32_loader = "fn wload(i: u32) -> f32 {\n    return weights[i];\n}";
-            assert!(src.contains(f32_loader), "linear.wgsl: the f32 wload is where the f16 variant expects it");
-            src = src.replace(f32_loader, &comment_block(LINEAR, "F16"));
+            src = super::variant_source("linear.wgsl", &src, "fn wload(i: u32) -> f32 {\n    return weights[i];\n}", "F16");
         }
         if subgroups {
-            src.push('\n');
-            src.push_str(&comment_block(LINEAR, "SUBGROUP"));
-            src.push('\n');
+            src = super::variant_source("linear.wgsl", &src, "", "SUBGROUP");
         }
         src
     });
@@ -87,19 +83,6 @@ pub fn linear_source(storage: WeightStorage, subgroups: bool) -> (&'static str, 
 /// The f16-storage variant of `linear.wgsl` (see [`linear_source`]).
 pub fn linear_f16_source() -> &'static str {
     linear_source(WeightStorage::F16, false).1
-}
-
-/// The lines of `src` between the comments `TAG-BEGIN` and `TAG-END`, uncommented.
-fn comment_block(src: &str, tag: &str) -> String {
-    let (begin, end) = (format!("// {tag}-BEGIN"), format!("// {tag}-END"));
-    assert!(src.contains(&begin) && src.contains(&end), "linear.wgsl: no {tag} block");
-    src.lines()
-        .skip_while(|l| l.trim() != begin)
-        .skip(1)
-        .take_while(|l| l.trim() != end)
-        .map(|l| l.strip_prefix("// ").unwrap_or(l.trim_start_matches("//")))
-        .collect::<Vec<_>>()
-        .join("\n")
 }
 
 /// The activation buffers of one batch size.

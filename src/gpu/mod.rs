@@ -12,12 +12,15 @@
 pub mod backend;
 pub mod basis;
 pub mod denoiser;
+pub mod pool;
 pub mod sampler;
 pub mod skin;
 pub mod spmm;
 
 use std::collections::HashMap;
 use std::sync::Mutex;
+
+pub use pool::{BufferPool, PoolStats, Pooled};
 
 /// Errors of the GPU layer.
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +49,8 @@ pub struct Gpu {
     /// The device has `Features::SUBGROUP` (requested by [`Gpu::new`] when the adapter offers
     /// it): the kernels' subgroup variants are used.
     pub subgroups: bool,
+    /// The wrappers' temporaries (uploads, outputs, readback staging), reused across calls.
+    pub pool: BufferPool,
     pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
 }
 
@@ -92,14 +97,14 @@ impl Gpu {
         }))
         .map_err(|e| GpuError::Device { adapter: name.clone(), reason: e.to_string() })?;
         let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
-        Ok(Gpu { device, queue, adapter: name, software: info.device_type == wgpu::DeviceType::Cpu, subgroups, pipelines: Mutex::new(HashMap::new()) })
+        Ok(Gpu { device, queue, adapter: name, software: info.device_type == wgpu::DeviceType::Cpu, subgroups, pool: BufferPool::default(), pipelines: Mutex::new(HashMap::new()) })
     }
 
     /// Borrows a host's device and queue (created with at least [`Gpu::required_features`]
     /// and [`Gpu::required_limits`]).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
         let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
-        Gpu { device, queue, adapter: "host device".into(), software: false, subgroups, pipelines: Mutex::new(HashMap::new()) }
+        Gpu { device, queue, adapter: "host device".into(), software: false, subgroups, pool: BufferPool::default(), pipelines: Mutex::new(HashMap::new()) }
     }
 
     /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
@@ -169,15 +174,27 @@ impl Gpu {
         })
     }
 
-    /// Copies `len` f32 out of `buffer` and waits for them.
+    /// A pooled storage buffer holding `data` (written through the queue: drop it only after
+    /// the commands that read it are submitted, see [`pool`]).
+    pub fn upload_pooled<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Pooled<'_> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let buf = self.pool.take(&self.device, label, bytes.len() as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST);
+        if !bytes.is_empty() {
+            self.queue.write_buffer(&buf, 0, bytes);
+        }
+        buf
+    }
+
+    /// A pooled storage buffer of `len` f32 that only kernels write (contents undefined until
+    /// they do; it can go back to the pool once its commands are recorded, see [`pool`]).
+    pub fn scratch(&self, label: &str, len: usize) -> Pooled<'_> {
+        self.pool.take(&self.device, label, (len.max(1) * 4) as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC)
+    }
+
+    /// Copies `len` f32 out of `buffer` and waits for them (through a pooled staging buffer).
     pub fn read_f32(&self, label: &str, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>, GpuError> {
         let size = (len.max(1) * 4) as u64;
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("readback"),
-            size,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let staging = self.pool.take(&self.device, "readback", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([enc.finish()]);
@@ -200,6 +217,28 @@ impl Gpu {
         staging.unmap();
         Ok(out)
     }
+}
+
+/// `src` with `f32_text` replaced by the lines between its comments `// TAG-BEGIN` and
+/// `// TAG-END`, uncommented (a kernel's variant kept in its own file: the f16-storage loaders
+/// of `linear.wgsl`, `basis_decode.wgsl`, `basis_project.wgsl`). With an empty `f32_text` the
+/// block is appended instead.
+pub(crate) fn variant_source(kernel: &str, src: &str, f32_text: &str, tag: &str) -> String {
+    let (begin, end) = (format!("// {tag}-BEGIN"), format!("// {tag}-END"));
+    assert!(src.contains(&begin) && src.contains(&end), "{kernel}: no {tag} block");
+    let block = src
+        .lines()
+        .skip_while(|l| l.trim() != begin)
+        .skip(1)
+        .take_while(|l| l.trim() != end)
+        .map(|l| l.strip_prefix("// ").unwrap_or(l.trim_start_matches("//")))
+        .collect::<Vec<_>>()
+        .join("\n");
+    if f32_text.is_empty() {
+        return format!("{src}\n{block}\n");
+    }
+    assert!(src.contains(f32_text), "{kernel}: the text the {tag} variant replaces is not where it expects it");
+    src.replace(f32_text, &block)
 }
 
 /// A 2-D workgroup grid for `groups` workgroups within the 65,535-per-dimension limit:

@@ -96,14 +96,14 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
     let limit = gpu.device.limits().max_storage_buffer_binding_size as usize;
     let per_range = (limit / (4 * stride)).max(1);
     let flat3 = |a: &[[f32; 3]]| a.iter().flatten().copied().collect::<Vec<f32>>();
-    let rest = gpu.upload("skin.rest", &flat3(inp.rest));
-    let nbr = gpu.upload("skin.nbr", inp.neighbours);
-    let wts = gpu.upload("skin.weights", inp.weights);
-    let nodes = gpu.upload("skin.nodes", &flat3(inp.nodes));
+    let rest = gpu.upload_pooled("skin.rest", &flat3(inp.rest));
+    let nbr = gpu.upload_pooled("skin.nbr", inp.neighbours);
+    let wts = gpu.upload_pooled("skin.weights", inp.weights);
+    let nodes = gpu.upload_pooled("skin.nodes", &flat3(inp.nodes));
     let rot: Vec<f32> = inp.rotations.iter().flatten().copied().collect();
-    let rot = gpu.upload("skin.rot", &rot);
-    let trans = gpu.upload("skin.trans", &flat3(inp.translations));
-    let out = gpu.zeros_f32("skin.out", inp.frames * stride);
+    let rot = gpu.upload_pooled("skin.rot", &rot);
+    let trans = gpu.upload_pooled("skin.trans", &flat3(inp.translations));
+    let out = gpu.scratch("skin.out", inp.frames * stride);
     let skin_pipe = gpu.pipeline("skin", SKIN)?;
     // The normals' inputs: faces, vertex → incident faces (CSR), the output and the pipeline.
     let normals = if with_normals {
@@ -126,10 +126,10 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
             }
         }
         let faces: Vec<u32> = inp.faces.iter().flatten().copied().collect();
-        let faces = gpu.upload("normals.faces", &faces);
-        let vf_ptr = gpu.upload("normals.vf_ptr", &ptr);
-        let vf_idx = gpu.upload("normals.vf_idx", &idx);
-        let nrm = gpu.zeros_f32("normals.out", inp.frames * stride);
+        let faces = gpu.upload_pooled("normals.faces", &faces);
+        let vf_ptr = gpu.upload_pooled("normals.vf_ptr", &ptr);
+        let vf_idx = gpu.upload_pooled("normals.vf_idx", &idx);
+        let nrm = gpu.scratch("normals.out", inp.frames * stride);
         Some((faces, vf_ptr, vf_idx, nrm, gpu.pipeline("vertex_normals", NORMALS)?))
     } else {
         None
@@ -145,12 +145,12 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
             layout: &skin_pipe.get_bind_group_layout(0),
             entries: &[
                 wgpu::BindGroupEntry { binding: 0, resource: sp.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: rest.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: nbr.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: wts.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: nodes.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 5, resource: rot.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 6, resource: trans.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: rest.binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: nbr.binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: wts.binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: nodes.binding() },
+                wgpu::BindGroupEntry { binding: 5, resource: rot.binding() },
+                wgpu::BindGroupEntry { binding: 6, resource: trans.binding() },
                 wgpu::BindGroupEntry { binding: 7, resource: range_binding(&out, f0 * stride, frames * stride) },
             ],
         });
@@ -162,9 +162,9 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
                 layout: &norm_pipe.get_bind_group_layout(0),
                 entries: &[
                     wgpu::BindGroupEntry { binding: 0, resource: np.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 1, resource: faces.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 2, resource: vf_ptr.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 3, resource: vf_idx.as_entire_binding() },
+                    wgpu::BindGroupEntry { binding: 1, resource: faces.binding() },
+                    wgpu::BindGroupEntry { binding: 2, resource: vf_ptr.binding() },
+                    wgpu::BindGroupEntry { binding: 3, resource: vf_idx.binding() },
                     wgpu::BindGroupEntry { binding: 4, resource: range_binding(&out, f0 * stride, frames * stride) },
                     wgpu::BindGroupEntry { binding: 5, resource: range_binding(nrm, f0 * stride, frames * stride) },
                 ],

@@ -1,7 +1,7 @@
 //! Batched CSR mat-vec `Y = A X` on the GPU (`shaders/csr_spmm.wgsl`); CPU reference:
 //! [`Csr::mul_dense`](crate::util::Csr::mul_dense).
 
-use super::{dispatch, grid, Gpu, GpuError};
+use super::{dispatch, grid, range_binding, Gpu, GpuError};
 use crate::util::Csr;
 
 const SOURCE: &str = include_str!("../../shaders/csr_spmm.wgsl");
@@ -73,15 +73,17 @@ pub fn record(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgp
             wgpu::BindGroupEntry { binding: 1, resource: a.row_ptr.as_entire_binding() },
             wgpu::BindGroupEntry { binding: 2, resource: a.col_idx.as_entire_binding() },
             wgpu::BindGroupEntry { binding: 3, resource: a.values.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 4, resource: x.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 5, resource: y.as_entire_binding() },
+            // Exactly the floats used: a larger buffer (a pooled one) may pass the binding limit.
+            wgpu::BindGroupEntry { binding: 4, resource: range_binding(x, 0, a.cols * c) },
+            wgpu::BindGroupEntry { binding: 5, resource: range_binding(y, 0, a.rows * c) },
         ],
     });
     dispatch(encoder, "csr_spmm", &pipeline, &bind, (gx, gy));
     Ok(())
 }
 
-/// Convenience: uploads `x` (`A.cols × c`, row-major), runs, waits and returns `Y`. When `X`
+/// Convenience: uploads `x` (`A.cols × c`, row-major), runs, waits and returns `Y` (its
+/// buffers from the pool, so repeated calls of one size allocate nothing). When `X`
 /// or `Y` would exceed the device's storage-binding limit (560k vertices × 75 columns is
 /// 168 MB; lavapipe binds 128 MiB), the columns are processed in groups that fit.
 pub fn run(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize) -> Result<Vec<f32>, GpuError> {
@@ -96,8 +98,8 @@ pub fn run(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize) -> Result<Vec<f32>, GpuEr
         let w = width.min(c - c0);
         // Columns c0 .. c0 + w of X, row-major.
         let xs: Vec<f32> = if w == c { x.to_vec() } else { (0..a.cols).flat_map(|i| x[i * c + c0..i * c + c0 + w].iter().copied()).collect() };
-        let xb = gpu.upload("csr_spmm.x", &xs);
-        let yb = gpu.zeros_f32("csr_spmm.y", a.rows * w);
+        let xb = gpu.upload_pooled("csr_spmm.x", &xs);
+        let yb = gpu.scratch("csr_spmm.y", a.rows * w);
         let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("csr_spmm") });
         record(gpu, &mut enc, a, &xb, &yb, w)?;
         gpu.queue.submit([enc.finish()]);
