@@ -94,32 +94,63 @@ fn random_csr(rows: usize, cols: usize, per_row: usize, seed: u64) -> Csr {
 }
 
 fn check_spmm(gpu: &Gpu, a: &Csr, c: usize, seed: u64) {
+    check_spmm_with(gpu, a, c, seed, spmm::SpmmKernel::default_for(gpu, c));
+}
+
+fn check_spmm_with(gpu: &Gpu, a: &Csr, c: usize, seed: u64, kernel: spmm::SpmmKernel) {
     let r = SplitMix64::new(seed);
     let x: Vec<f32> = (0..a.ncols * c).map(|i| r.uniform_pm1(i as u64) as f32).collect();
     let ga = spmm::GpuCsr::upload(gpu, a);
-    let got = spmm::run(gpu, &ga, &x, c).unwrap();
+    let got = spmm::run_with(gpu, &ga, &x, c, kernel).unwrap();
     // CPU reference in f64 on the same (f32-rounded) inputs, column-major.
     let a64 = Csr { values: a.values.iter().map(|&v| v as f32 as f64).collect(), ..a.clone() };
     let xm = faer::Mat::<f64>::from_fn(a.ncols, c, |i, j| x[i * c + j] as f64);
     let mut ym = faer::Mat::<f64>::zeros(a.nrows, c);
     a64.mul_dense(xm.as_ref(), ym.as_mut());
     let want: Vec<f64> = (0..a.nrows).flat_map(|i| (0..c).map(move |j| (i, j))).map(|(i, j)| ym[(i, j)]).collect();
-    assert_close(&format!("csr_spmm {}×{} nnz {} C {c}", a.nrows, a.ncols, a.nnz()), &got, &want, 1e-5, 1e-5);
+    assert_close(&format!("csr_spmm ({kernel:?}) {}×{} nnz {} C {c}", a.nrows, a.ncols, a.nnz()), &got, &want, 1e-5, 1e-5);
 }
 
 #[test]
 fn csr_spmm_matches_the_cpu_reference() {
     let Some(gpu) = gpu() else { return };
-    // Sizes off every tile multiple, tiny to medium, rectangular, empty rows.
+    // The plain kernel (every device's path) on sizes off every tile multiple, tiny to medium,
+    // rectangular, empty rows.
+    use spmm::SpmmKernel::Plain;
     for (rows, cols, per, c) in [(1, 1, 1, 1), (5, 3, 2, 3), (63, 70, 5, 1), (65, 64, 7, 3), (1000, 999, 9, 7), (4097, 4000, 12, 32)] {
-        check_spmm(gpu, &random_csr(rows, cols, per, rows as u64), c, 5);
+        check_spmm_with(gpu, &random_csr(rows, cols, per, rows as u64), c, 5, Plain);
     }
     // A real Laplacian, 3 and 75 (= 3 · 25 frames) columns.
     let (v, f) = spectralflow::mesh::shapes::icosphere(4);
     let ops = spectralflow::laplacian::Operators::from_parts(&v, &f, &Default::default());
     for c in [3, 75] {
-        check_spmm(gpu, &ops.laplacian, c, 11);
+        check_spmm_with(gpu, &ops.laplacian, c, 11, Plain);
     }
+}
+
+/// The subgroup variant (one subgroup per row, the row's non-zeros shuffled to the lanes)
+/// against the CPU, where the device has subgroups: the plain test's sizes, rows longer than a
+/// subgroup (up to 40 non-zeros: several chunks), column counts off the subgroup size (1, 7,
+/// 33, 75), a real Laplacian, and a grid past 65,535 workgroups (530,000 rows: 66,250 groups of
+/// 8 rows).
+#[test]
+fn csr_spmm_subgroup_variant_matches_the_cpu_reference() {
+    let Some(gpu) = gpu() else { return };
+    if !gpu.subgroups {
+        eprintln!("skipping: {} has no subgroup operations", gpu.adapter);
+        return;
+    }
+    use spmm::SpmmKernel::Subgroup;
+    for (rows, cols, per, c) in [(1, 1, 1, 1), (5, 3, 2, 3), (63, 70, 5, 1), (65, 64, 7, 3), (1000, 999, 9, 7), (4097, 4000, 12, 32), (777, 500, 40, 33), (300, 300, 40, 75)] {
+        check_spmm_with(gpu, &random_csr(rows, cols, per, rows as u64), c, 5, Subgroup);
+    }
+    let (v, f) = spectralflow::mesh::shapes::icosphere(4);
+    let ops = spectralflow::laplacian::Operators::from_parts(&v, &f, &Default::default());
+    for c in [3, 75] {
+        check_spmm_with(gpu, &ops.laplacian, c, 11, Subgroup);
+    }
+    assert!(530_000usize.div_ceil(8) > 65_535);
+    check_spmm_with(gpu, &random_csr(530_000, 530_000, 3, 8), 1, 14, Subgroup);
 }
 
 #[test]
@@ -128,7 +159,7 @@ fn csr_spmm_beyond_65535_workgroups() {
     // 70,000 rows × 64 columns = 4.48M outputs = 70,000 workgroups of 64: a 2-D grid.
     let a = random_csr(70_000, 70_000, 4, 3);
     assert!(70_000 * 64 / 64 > 65_535);
-    check_spmm(gpu, &a, 64, 13);
+    check_spmm_with(gpu, &a, 64, 13, spmm::SpmmKernel::Plain);
 }
 
 #[test]
@@ -154,7 +185,22 @@ fn a_host_device_can_be_borrowed() {
     }))
     .unwrap();
     let host = Gpu::from_device(device, queue);
+    assert!(!host.subgroups, "a device made with the required features only has no subgroups");
+    assert!(host.adapter.contains(&adapter.get_info().name), "{}", host.adapter);
     check_spmm(&host, &random_csr(300, 300, 6, 2), 3, 4);
+    // With the optional features the adapter has, the host's device gets the subgroup variants.
+    let optional = adapter.features() & Gpu::optional_features();
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_features: Gpu::required_features() | optional,
+        required_limits: Gpu::required_limits(),
+        ..Default::default()
+    }))
+    .unwrap();
+    let host = Gpu::from_device(device, queue);
+    assert_eq!(host.subgroups, optional.contains(wgpu::Features::SUBGROUP));
+    if host.subgroups {
+        check_spmm_with(&host, &random_csr(300, 300, 6, 2), 16, 4, spmm::SpmmKernel::Subgroup);
+    }
 }
 
 use spectralflow::gpu::basis::{self, BasisStorage};

@@ -3,7 +3,8 @@
 //! neighbours), printing time, the bytes each moves per second and the ratio to the CPU.
 //!
 //! Times are end to end through the convenience wrappers (upload, dispatch, readback), median
-//! of 3 (Φ in f32 and in f16 storage for the basis kernels). On Mesa lavapipe (a CPU rasterizer) they are correctness figures only; run it where a
+//! of 3 (Φ in f32 and in f16 storage for the basis kernels; the CSR product's plain and, where
+//! the adapter has subgroups, subgroup kernel). On Mesa lavapipe (a CPU rasterizer) they are correctness figures only; run it where a
 //! real GPU exists for GPU figures.
 //!
 //! `cargo run --release --bin bench-kernels [-- --max-vertices 700000]`
@@ -12,6 +13,7 @@ use std::time::Instant;
 
 use spectralflow::gpu::skin::SkinInput;
 use spectralflow::gpu::basis::BasisStorage;
+use spectralflow::gpu::spmm::SpmmKernel;
 use spectralflow::gpu::{basis, skin, spmm, Gpu};
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::shapes;
@@ -39,7 +41,7 @@ fn main() {
         }
     };
     println!("adapter: {}", gpu.adapter);
-    println!("{:<16} {:>9} {:>6} {:>10} {:>9} {:>10} {:>8}", "kernel", "vertices", "cols", "gpu s", "GB/s", "cpu s", "cpu/gpu");
+    println!("{:<18} {:>9} {:>6} {:>10} {:>9} {:>10} {:>8}", "kernel", "vertices", "cols", "gpu s", "GB/s", "cpu s", "cpu/gpu");
     let (t, k, kk) = (25usize, 32usize, 8usize);
     for level in [6u32, 8] {
         let (v, f) = shapes::icosphere(level);
@@ -50,18 +52,21 @@ fn main() {
         let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
         let rng = spectralflow::util::rng::SplitMix64::new(1);
         let row = |name: &str, cols: usize, gpu_s: f64, bytes: f64, cpu_s: f64| {
-            println!("{:<16} {:>9} {:>6} {:>10.4} {:>9.2} {:>10.4} {:>8.2}", name, n, cols, gpu_s, bytes / gpu_s / 1e9, cpu_s, cpu_s / gpu_s);
+            println!("{:<18} {:>9} {:>6} {:>10.4} {:>9.2} {:>10.4} {:>8.2}", name, n, cols, gpu_s, bytes / gpu_s / 1e9, cpu_s, cpu_s / gpu_s);
         };
         // CSR mat-vec, 3 and 3T columns.
         let a = spmm::GpuCsr::upload(&gpu, &ops.laplacian);
         for c in [3usize, 3 * t] {
             let x: Vec<f32> = (0..n * c).map(|i| rng.uniform_pm1(i as u64) as f32).collect();
-            let g = median(|| time(|| spmm::run(&gpu, &a, &x, c).unwrap()).1);
             let xm = faer::Mat::<f64>::from_fn(n, c, |i, j| x[i * c + j] as f64);
             let mut ym = faer::Mat::<f64>::zeros(n, c);
             let cpu = median(|| time(|| ops.laplacian.mul_dense(xm.as_ref(), ym.as_mut())).1);
             let bytes = (ops.laplacian.nnz() * 8 + 2 * n * c * 4) as f64;
-            row("csr_spmm", c, g, bytes, cpu);
+            let kernels: &[(&str, SpmmKernel)] = if gpu.subgroups { &[("csr_spmm", SpmmKernel::Plain), ("csr_spmm subgroup", SpmmKernel::Subgroup)] } else { &[("csr_spmm", SpmmKernel::Plain)] };
+            for &(name, kernel) in kernels {
+                let g = median(|| time(|| spmm::run_with(&gpu, &a, &x, c, kernel).unwrap()).1);
+                row(name, c, g, bytes, cpu);
+            }
         }
         // Basis decode / projection, K = 32, D = 3T.
         let d = 3 * t;

@@ -60,6 +60,14 @@ impl Gpu {
         wgpu::Features::empty()
     }
 
+    /// Features the engine uses when a device has them: `SUBGROUP`, for the kernels' subgroup
+    /// variants (`csr_spmm_subgroup`, `layernorm_subgroup`, `attention_subgroup`, the linears'
+    /// `gemv_subgroup`). A host asks for `required_features() | (adapter.features() &
+    /// optional_features())`; without them every kernel has its plain f32 path.
+    pub fn optional_features() -> wgpu::Features {
+        wgpu::Features::SUBGROUP
+    }
+
     /// Limits the engine needs from a host's device: the WebGPU defaults.
     pub fn required_limits() -> wgpu::Limits {
         wgpu::Limits::default()
@@ -88,7 +96,7 @@ impl Gpu {
             ..Self::required_limits()
         };
         // Optional: subgroup operations, for the kernels' subgroup variants.
-        let optional = adapter.features() & wgpu::Features::SUBGROUP;
+        let optional = adapter.features() & Self::optional_features();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("spectralflow"),
             required_features: Self::required_features() | optional,
@@ -104,7 +112,10 @@ impl Gpu {
     /// and [`Gpu::required_limits`]).
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
         let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
-        Gpu { device, queue, adapter: "host device".into(), software: false, subgroups, pool: BufferPool::default(), pipelines: Mutex::new(HashMap::new()) }
+        let info = device.adapter_info();
+        let adapter = format!("{} ({:?}, {:?}; host device)", info.name, info.backend, info.device_type);
+        let software = info.device_type == wgpu::DeviceType::Cpu;
+        Gpu { device, queue, adapter, software, subgroups, pool: BufferPool::default(), pipelines: Mutex::new(HashMap::new()) }
     }
 
     /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
