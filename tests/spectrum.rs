@@ -158,3 +158,22 @@ fn tiny_meshes_with_k_close_to_n() {
         }
     }
 }
+
+/// A tolerance near f64's floor for this operator (3e-13): the residual estimates pass before
+/// the true residuals do, so the first polish falls short (2e-10 against a limit of 3.6e-12,
+/// measured) and the iteration goes on from the polished vectors — the Krylov basis was freed
+/// for the polish and is rebuilt from them — until the polish reaches the limit.
+#[test]
+fn a_polish_that_falls_short_goes_on_from_the_polished_vectors() {
+    let (v, f) = shapes::icosphere(3);
+    let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
+    let tol = 3e-13;
+    let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k: 16, tol, ..Default::default() }).unwrap();
+    assert!(b.stats.converged && b.stats.restarts >= 1, "{:?}", b.stats);
+    let (vals, _) = common::dense_generalized(&ops.laplacian, &ops.mass);
+    for i in 0..16 {
+        assert!((b.values[i] - vals[i]).abs() <= 1e-9 * vals[i].abs().max(1.0), "λ_{i} = {} dense {}", b.values[i], vals[i]);
+    }
+    let lim = tol * b.values[15].max(1.0);
+    assert!(b.max_residual <= lim && b.orthonormality_error <= 1e-10, "residual {} (limit {lim:.2e}), orthonormality {}", b.max_residual, b.orthonormality_error);
+}

@@ -23,17 +23,24 @@ use crate::util::Csr;
 /// A column-major n × m basis that grows by whole blocks without copying. Columns are padded
 /// to a multiple of 8 rows (64 bytes): with an odd column stride faer repacks the whole basis
 /// in every product (measured: 4× slower Ritz vectors at 556k vertices).
+#[derive(Clone, Copy)]
+struct ColsPtr(*mut f64);
+// SAFETY: used only to hand disjoint row ranges of the basis to scoped threads.
+unsafe impl Send for ColsPtr {}
+
 struct Basis {
     n: usize,
     /// Column stride.
     ld: usize,
+    /// Columns reserved at creation.
+    capacity_cols: usize,
     data: Vec<f64>,
 }
 
 impl Basis {
     fn new(n: usize, capacity_cols: usize) -> Basis {
         let ld = n.div_ceil(8) * 8;
-        Basis { n, ld, data: Vec::with_capacity(ld * capacity_cols) }
+        Basis { n, ld, capacity_cols, data: Vec::with_capacity(ld * capacity_cols) }
     }
     fn cols(&self) -> usize {
         self.data.len() / self.ld.max(1)
@@ -56,6 +63,43 @@ impl Basis {
             }
             self.data.extend(std::iter::repeat_n(0.0, self.ld - self.n));
         }
+    }
+    /// The Ritz vectors `X = V Y` (n × k, k ≤ m), formed in place over the first k columns
+    /// row panel by row panel (each panel of V is read whole before its rows are overwritten,
+    /// on two threads), then moved out into memory the rest of the basis frees; the basis is
+    /// empty after.
+    fn into_ritz_vectors(&mut self, y: MatRef<'_, f64>) -> Mat<f64> {
+        let (n, ld, m, k) = (self.n, self.ld, y.nrows(), y.ncols());
+        assert!(k <= m && m <= self.cols());
+        const PANEL: usize = 512;
+        let ptr = ColsPtr(self.data.as_mut_ptr());
+        let panels = n.div_ceil(PANEL);
+        let halves = if n >= 20_000 { 2 } else { 1 };
+        std::thread::scope(|s| {
+            for h in 0..halves {
+                let (p0, p1) = (h * panels / halves, (h + 1) * panels / halves);
+                s.spawn(move || {
+                    let ptr = ptr;
+                    let mut tmp = Mat::<f64>::zeros(PANEL, k);
+                    for p in p0..p1 {
+                        let (r0, rows) = (p * PANEL, PANEL.min(n - p * PANEL));
+                        // SAFETY: rows r0 .. r0 + rows of every column are this thread's alone,
+                        // and the views stay inside the basis's m columns of stride ld.
+                        let vp = unsafe { MatRef::from_raw_parts(ptr.0.add(r0) as *const f64, rows, m, 1, ld as isize) };
+                        matmul(tmp.as_mut().subrows_mut(0, rows), Accum::Replace, vp, y, 1.0, Par::Seq);
+                        let mut xp = unsafe { MatMut::from_raw_parts_mut(ptr.0.add(r0), rows, k, 1, ld as isize) };
+                        xp.copy_from(tmp.as_ref().subrows(0, rows));
+                    }
+                });
+            }
+        });
+        // Keep the first k columns, give the rest back to the allocator (in place), and copy
+        // them out into the memory just given back.
+        self.data.truncate(k * ld);
+        self.data.shrink_to_fit();
+        let x = Mat::from_fn(n, k, |i, j| self.data[j * ld + i]);
+        self.data = Vec::new();
+        x
     }
     fn truncate(&mut self, cols: usize) {
         self.data.truncate(cols * self.ld);
@@ -220,14 +264,20 @@ pub(super) fn run(
         progress(nest as f64 / k as f64 * 0.99);
         tm_rr += clock.elapsed().as_secs_f64();
         if debug {
-            eprintln!("lanczos: seconds so far: solve {tm_solve:.3} project {tm_proj:.3} rayleigh-ritz {tm_rr:.3} polish {tm_polish:.3}");
+            eprintln!("lanczos: seconds so far: solve {tm_solve:.3} project {tm_proj:.3} rayleigh-ritz {tm_rr:.3} polish {tm_polish:.3} (minor faults {:?})", crate::util::alloc::minor_faults());
         }
         if (nest == kk && kk == k) || next.ncols() == 0 && m == n {
             // Polish and verify with true residuals: one inverse-iteration step damps the
             // high-frequency rounding that T's Ritz vectors carry (L amplifies it), then
             // Rayleigh–Ritz on the pencil (L, M) in that subspace.
             let clock = std::time::Instant::now();
-            let mut out = Polished { x: ritz_vectors(&v, y.as_ref().subcols(0, kk)), values: Vec::new(), residuals: Vec::new() };
+            // The polish needs only the Ritz vectors: they are formed in the basis's own memory
+            // and the rest of the basis is freed, so that they and the polish's temporaries
+            // (five n × k blocks) reuse memory already touched instead of fresh pages. (On the
+            // build VM a fresh page cost 5–20 µs to fault in and zero: the polish at 556k
+            // vertices took 3.5–7.4 s with the basis kept, for 190k faults; 0.9 s without.)
+            let basis_cols = v.capacity_cols;
+            let mut out = Polished { x: v.into_ritz_vectors(y.as_ref().subcols(0, kk)), values: Vec::new(), residuals: Vec::new() };
             if debug {
                 eprintln!("lanczos: ritz vectors {:.3}", clock.elapsed().as_secs_f64());
             }
@@ -263,6 +313,17 @@ pub(super) fn run(
                 }
             }
             tol_scale *= 0.1; // the estimate was optimistic: ask more of it
+            // Go on from the polished vectors: a new block Lanczos run whose first block is
+            // them (every entry of T computed anew), the basis allocated again.
+            stats.restarts += 1;
+            v = Basis::new(n, basis_cols);
+            t.fill(0.0);
+            last = svqb(out.x, mass, 1e-14);
+            last_start = 0;
+            v.push(last.as_ref());
+            last_worst = None;
+            rr_wait = 0;
+            continue;
         }
         if full || next.ncols() == 0 {
             if stats.restarts >= p.max_restarts {
@@ -429,7 +490,34 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     matmul(lout.as_mut(), Accum::Replace, lz.as_ref(), y.as_ref().subcols(0, kk), 1.0, Par::Seq);
     let residuals = super::residuals_from(lout.as_ref(), mass, out.as_ref(), &values);
     if dbg {
-        eprintln!("polish: solve {t_solve:.3} orth {:.3} rr {:.3} residuals {:.3}", t_orth - t_solve, t_rr - t_orth, t0.elapsed().as_secs_f64() - t_rr);
+        eprintln!("polish: solve {t_solve:.3} orth {:.3} rr {:.3} residuals {:.3} (minor faults so far {:?})", t_orth - t_solve, t_rr - t_orth, t0.elapsed().as_secs_f64() - t_rr, crate::util::alloc::minor_faults());
     }
     Ok(Polished { x: out, values, residuals })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The in-place Ritz vectors equal faer's product `V Y` (one thread below 20,000 rows,
+    /// two above; row counts off the panel and the 8-row column padding), and free the basis.
+    #[test]
+    fn ritz_vectors_in_place_equal_the_product() {
+        for (n, m, k) in [(7usize, 5usize, 3usize), (1_001, 24, 8), (20_483, 40, 32)] {
+            let rng = crate::util::rng::SplitMix64::new(n as u64);
+            let cols = Mat::<f64>::from_fn(n, m, |i, j| rng.uniform_pm1((j * n + i) as u64));
+            let y = Mat::<f64>::from_fn(m, k, |i, j| rng.uniform_pm1((1 << 40) + (j * m + i) as u64));
+            let mut v = Basis::new(n, m);
+            v.push(cols.as_ref());
+            let want = ritz_vectors(&v, y.as_ref());
+            let got = v.into_ritz_vectors(y.as_ref());
+            assert_eq!((got.nrows(), got.ncols()), (n, k));
+            for j in 0..k {
+                for i in 0..n {
+                    assert!((got[(i, j)] - want[(i, j)]).abs() <= 1e-13 * m as f64, "n {n}: X[{i},{j}] = {} want {}", got[(i, j)], want[(i, j)]);
+                }
+            }
+            assert_eq!(v.cols(), 0, "the basis is empty after");
+        }
+    }
 }

@@ -139,6 +139,9 @@ pub fn eigenbasis_with_progress(
     let t0 = Instant::now();
     let mut si = ShiftInvert::new(laplacian, mass, sigma)?;
     let seconds_factor = t0.elapsed().as_secs_f64();
+    if std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some() {
+        eprintln!("eigensolve: factorization {seconds_factor:.3} s (minor page faults so far {:?})", crate::util::alloc::minor_faults());
+    }
     let t1 = Instant::now();
     // With a supernodal factor the iteration runs in the factor's order (L and M permuted once,
     // the eigenvectors permuted back at the end): each solve then skips two random-access

@@ -30,3 +30,12 @@ pub fn peak_rss_mib() -> Option<f64> {
     let kb: f64 = s.lines().find(|l| l.starts_with("VmHWM:"))?.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
 }
+
+/// Minor page faults of the process so far (`minflt` of `/proc/self/stat`; `None` where that
+/// does not exist): each is a first touch of a fresh page, zeroed by the kernel.
+pub fn minor_faults() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesized command name: state is the 3rd field, minflt the 10th.
+    let rest = &s[s.rfind(')')? + 2..];
+    rest.split_whitespace().nth(7)?.parse().ok()
+}
