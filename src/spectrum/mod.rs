@@ -156,6 +156,10 @@ pub fn eigenbasis_with_progress(
         let start = opts.start.as_ref().map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
         (fwd, l, m, start)
     });
+    let debug = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
+    if debug {
+        eprintln!("eigensolve: permuted inputs {:.3} s", t1.elapsed().as_secs_f64());
+    }
     let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
     let polished = match &permuted {
         Some((fwd, l, m, start)) => {
@@ -175,7 +179,12 @@ pub fn eigenbasis_with_progress(
         }
     };
     stats.seconds_iterate = t1.elapsed().as_secs_f64();
-    finish(laplacian, mass, polished, stats)
+    let t2 = Instant::now();
+    let out = finish(laplacian, mass, polished, stats);
+    if debug {
+        eprintln!("eigensolve: iteration {:.3} s, finish {:.3} s", t1.elapsed().as_secs_f64() - t2.elapsed().as_secs_f64(), t2.elapsed().as_secs_f64());
+    }
+    out
 }
 
 /// Start functions for [`EigenOptions::start`]: the constant and the coordinates `x, y, z`
