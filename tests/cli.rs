@@ -208,3 +208,29 @@ fn reconstruct_decodes_on_gpu_or_cpu_with_the_same_result() {
         assert!((a - b).abs() < 1e-5, "{key}: cpu {a} gpu {b}");
     }
 }
+
+/// The adapter choice of `Gpu::new`: `WGPU_ADAPTER_NAME` naming no adapter is a clear error
+/// that lists the adapters present; naming the one a plain run picked picks it again.
+#[test]
+fn wgpu_adapter_name_picks_the_adapter_or_lists_those_present() {
+    let d = common::temp_dir("cli-adapter");
+    let rest = write_sphere(&d, "rest.obj", 1.0);
+    let args = ["reconstruct", rest.to_str().unwrap(), "--k", "8", "--gpu", "--json"];
+    let out = bin().args(args).env("WGPU_ADAPTER_NAME", "no-such-adapter-7f3a").output().unwrap();
+    assert!(!out.status.success() && out.stdout.is_empty(), "a missing adapter must fail with nothing on stdout");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("WGPU_ADAPTER_NAME") && err.contains("no-such-adapter-7f3a") && err.contains("matches none of the adapters present"), "{err}");
+    let plain = bin().args(args).output().unwrap();
+    if !plain.status.success() {
+        assert!(std::env::var("CI").map(|v| v != "true").unwrap_or(true), "CI=true but --gpu failed: {}", String::from_utf8_lossy(&plain.stderr));
+        eprintln!("skipping the positive half: no adapter here");
+        return;
+    }
+    let backend = serde_json::from_slice::<serde_json::Value>(&plain.stdout).unwrap()["backend"].as_str().unwrap().to_string();
+    // "gpu (NAME (Backend, Type))": the adapter's first word, in another case.
+    let name = backend.trim_start_matches("gpu").trim_start_matches([' ', '(', ':']).split_whitespace().next().unwrap().to_uppercase();
+    let chosen = bin().args(args).env("WGPU_ADAPTER_NAME", &name).output().unwrap();
+    assert!(chosen.status.success(), "WGPU_ADAPTER_NAME={name}: {}", String::from_utf8_lossy(&chosen.stderr));
+    let got = serde_json::from_slice::<serde_json::Value>(&chosen.stdout).unwrap()["backend"].as_str().unwrap().to_string();
+    assert_eq!(got, backend, "the named adapter is the one picked");
+}

@@ -73,16 +73,38 @@ impl Gpu {
         wgpu::Limits::default()
     }
 
-    /// Creates an instance (backends from `WGPU_BACKEND`), an adapter and a device.
+    /// Creates an instance (backends from `WGPU_BACKEND`), an adapter and a device. The
+    /// adapter: the first whose name contains `WGPU_ADAPTER_NAME` (case-insensitive; an error
+    /// listing the adapters present when none does), else the one `WGPU_POWER_PREF` (`high`,
+    /// the default, or `low`) prefers.
     pub fn new() -> Result<Gpu, GpuError> {
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-            ..Default::default()
-        }))
-        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+        let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
+            Ok(want) => {
+                let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+                let key = want.to_lowercase();
+                match adapters.iter().position(|a| a.get_info().name.to_lowercase().contains(&key)) {
+                    Some(i) => adapters.into_iter().nth(i).expect("the adapter just found"),
+                    None => {
+                        let present: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                        return Err(GpuError::NoAdapter(format!("WGPU_ADAPTER_NAME={want:?} matches none of the adapters present: {present:?}")));
+                    }
+                }
+            }
+            Err(_) => pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance),
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                ..Default::default()
+            }))
+            .map_err(|e| GpuError::NoAdapter(e.to_string()))?,
+        };
+        Self::with_adapter(&adapter)
+    }
+
+    /// Creates the engine's device on a chosen adapter (with the adapter's storage limits and,
+    /// where it has them, [`Gpu::optional_features`]).
+    pub fn with_adapter(adapter: &wgpu::Adapter) -> Result<Gpu, GpuError> {
         let info = adapter.get_info();
         let name = format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type);
         // Ask for the adapter's own storage limits (lavapipe: 128 MiB bindings) so large
@@ -109,7 +131,8 @@ impl Gpu {
     }
 
     /// Borrows a host's device and queue (created with at least [`Gpu::required_features`]
-    /// and [`Gpu::required_limits`]).
+    /// and [`Gpu::required_limits`]; with whatever of [`Gpu::optional_features`] it has, the
+    /// subgroup variants are used). The adapter's name and type are read from the device.
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
         let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
         let info = device.adapter_info();
@@ -209,7 +232,11 @@ impl Gpu {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([enc.finish()]);
-        self.map_read(label, &staging, |data| bytemuck::cast_slice(&data[..len * 4]).to_vec())
+        let out = self.map_read(label, &staging, |data| bytemuck::cast_slice(&data[..len * 4]).to_vec());
+        if out.is_err() {
+            staging.discard();
+        }
+        out
     }
 
     /// Maps a `MAP_READ` buffer whose copies have been submitted, waits for them, hands its

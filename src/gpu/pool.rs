@@ -31,6 +31,12 @@ pub struct Pooled<'a> {
 }
 
 impl Pooled<'_> {
+    /// Drops the buffer without giving it back (one whose state is unknown, e.g. a staging
+    /// buffer whose readback failed half-way and may still be mapped).
+    pub fn discard(mut self) {
+        self.buffer.take();
+    }
+
     /// A binding of exactly the requested bytes.
     pub fn binding(&self) -> wgpu::BindingResource<'_> {
         wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: self, offset: 0, size: std::num::NonZeroU64::new(self.len) })
