@@ -10,6 +10,8 @@ fn check_against_dense(name: &str, v: Vec<[f64; 3]>, f: Vec<[u32; 3]>, k: usize)
     let (_, mesh) = Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap();
     let ops = Operators::build(&mesh, &LaplacianOptions::default());
     let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, ..Default::default() }).unwrap();
+    // The partial reorthogonalization was at work (blocks that skipped the whole-basis pass).
+    assert!(b.stats.skipped_passes > 0 || b.stats.blocks < 4, "{name}: {:?}", b.stats);
     assert!(b.max_residual <= 1e-8, "{name}: max residual {}", b.max_residual);
     assert!(b.orthonormality_error <= 1e-10, "{name}: orthonormality error {}", b.orthonormality_error);
     let (vals, phi) = common::dense_generalized(&ops.laplacian, &ops.mass);

@@ -167,6 +167,8 @@ pub(super) fn run(
     let mut tm_proj = 0.0;
     let mut tm_rr = 0.0;
     let mut tm_polish = 0.0;
+    // Whether the next block may skip the whole-basis pass (see below).
+    let mut skip_whole = false;
     loop {
         let m = v.cols();
         let clock = std::time::Instant::now();
@@ -182,10 +184,38 @@ pub(super) fn run(
         // only where a column lost more than half its norm (DGKS). A single pass over the
         // whole basis without the local one first lets orthogonality decay once Ritz pairs
         // converge (tried: the bunny stalls at 17 of 32 eigenpairs).
+        //
+        // Partial reorthogonalization: the whole pass's coefficients on the older columns are
+        // the loss of orthogonality one block brings, relative to the block's final norm
+        // (3e-12 – 4e-11, measured on the bunny and at 556k: the solve's rounding, amplified
+        // by the local pass's cancellation). Where the last whole pass found it below 1e-10,
+        // the next block skips the whole pass — its local blocks get their second pass
+        // instead — so the basis stays orthogonal to about that level (semi-orthogonality, all
+        // Lanczos needs, is 1e-8), and the block after it does the whole pass again. It saves
+        // half of the passes that stream the whole basis.
         let mut c = Mat::<f64>::zeros(m, w.ncols());
         let lo = last_start.saturating_sub(b);
         let (_, norms) = project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
-        let (_, after) = project(v.all(), w.as_mut(), mass, c.as_mut());
+        let skip = skip_whole && lo > 0;
+        let after = if skip {
+            skip_whole = false;
+            stats.skipped_passes += 1;
+            project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo)).1
+        } else {
+            let c_local = c.clone();
+            let (_, after) = project(v.all(), w.as_mut(), mass, c.as_mut());
+            let mut omega = 0.0f64;
+            for q in 0..w.ncols() {
+                for i in 0..m {
+                    omega = omega.max((c[(i, q)] - c_local[(i, q)]).abs() / after[q].max(1e-300));
+                }
+            }
+            skip_whole = omega < 1e-10;
+            if debug {
+                eprintln!("lanczos: block {} basis {m}: whole-pass coefficients up to {omega:.1e} of the norm", stats.blocks);
+            }
+            after
+        };
         let lost = after.iter().zip(&norms).any(|(a, n)| *a < 0.5 * n);
         if lost {
             project(v.all(), w.as_mut(), mass, c.as_mut());
@@ -323,6 +353,7 @@ pub(super) fn run(
             v.push(last.as_ref());
             last_worst = None;
             rr_wait = 0;
+            skip_whole = false;
             continue;
         }
         if full || next.ncols() == 0 {
@@ -349,6 +380,7 @@ pub(super) fn run(
             }
             last_start = keep;
             v.push(last.as_ref());
+            skip_whole = false;
             continue;
         }
         last = if next.ncols() == 0 {

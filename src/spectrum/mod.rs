@@ -91,6 +91,9 @@ pub struct SolveStats {
     /// Right-hand sides solved with the Cholesky factor.
     pub solves: usize,
     pub restarts: usize,
+    /// Blocks that skipped the whole-basis reorthogonalization pass (partial
+    /// reorthogonalization, `lanczos.rs`).
+    pub skipped_passes: usize,
     pub converged: bool,
     pub factor_nnz: usize,
     pub sigma: f64,
