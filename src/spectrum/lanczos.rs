@@ -23,11 +23,6 @@ use crate::util::Csr;
 /// A column-major n × m basis that grows by whole blocks without copying. Columns are padded
 /// to a multiple of 8 rows (64 bytes): with an odd column stride faer repacks the whole basis
 /// in every product (measured: 4× slower Ritz vectors at 556k vertices).
-#[derive(Clone, Copy)]
-struct ColsPtr(*mut f64);
-// SAFETY: used only to hand disjoint row ranges of the basis to scoped threads.
-unsafe impl Send for ColsPtr {}
-
 struct Basis {
     n: usize,
     /// Column stride.
@@ -191,8 +186,12 @@ pub(super) fn run(
         // by the local pass's cancellation). Where the last whole pass found it below 1e-10,
         // the next block skips the whole pass — its local blocks get their second pass
         // instead — so the basis stays orthogonal to about that level (semi-orthogonality, all
-        // Lanczos needs, is 1e-8), and the block after it does the whole pass again. It saves
-        // half of the passes that stream the whole basis.
+        // Lanczos needs, is 1e-8). The block after a skipped one does the whole pass, which
+        // finds and removes the skipped block's components amplified by A along converged
+        // directions (up to 8e-7 of its norm, measured); that measurement is over the limit,
+        // so the block after does the whole pass too: one block in three skips (8 of 26 at
+        // 556k). Skipping every other block (ignoring the amplified measurement) was tried:
+        // the basis grew to 218 vectors instead of 183 — slower.
         let mut c = Mat::<f64>::zeros(m, w.ncols());
         let lo = last_start.saturating_sub(b);
         let (_, norms) = project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
@@ -393,6 +392,12 @@ pub(super) fn run(
         v.push(last.as_ref());
     }
 }
+
+/// A pointer into the basis, handed to scoped threads that write disjoint row ranges.
+#[derive(Clone, Copy)]
+struct ColsPtr(*mut f64);
+// SAFETY: used only to hand disjoint row ranges of the basis to scoped threads.
+unsafe impl Send for ColsPtr {}
 
 fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
     let mut x = super::tall_zeros(v.n, y.ncols());
