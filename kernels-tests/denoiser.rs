@@ -9,7 +9,7 @@ use spectralflow::denoiser::rng::Rng;
 use spectralflow::denoiser::Model;
 use spectralflow::gpu::denoiser::GpuDenoiser;
 
-use super::gpu;
+use super::{gpu, subgroup_gpu};
 
 /// Random inputs for batch `b`: x and c0 standard normal, features ~N(0, 1), timesteps spread
 /// over the schedule, actions cycling through the vocabulary and its "no action" row.
@@ -240,11 +240,7 @@ fn half_matrices(layout: &Layout, params: &[f64]) -> Vec<f64> {
 /// 3 heads, widths 18 and 36: chunks of the i dimension cut short) at batch 2 and 1.
 #[test]
 fn subgroup_variant_matches_the_plain_kernels() {
-    let Some(g) = gpu() else { return };
-    if !g.subgroups {
-        eprintln!("skipping: {} has no subgroup operations", g.adapter);
-        return;
-    }
+    let Some(g) = subgroup_gpu() else { return };
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();

@@ -31,6 +31,17 @@ fn gpu() -> Option<&'static Gpu> {
     .as_ref()
 }
 
+/// The adapter, where it has subgroup operations (the subgroup variants' tests); a message
+/// and `None` otherwise.
+fn subgroup_gpu() -> Option<&'static Gpu> {
+    let g = gpu()?;
+    if !g.subgroups {
+        eprintln!("skipping: {} has no subgroup operations", g.adapter);
+        return None;
+    }
+    Some(g)
+}
+
 /// Compares and names the first mismatches.
 fn assert_close(name: &str, got: &[f32], want: &[f64], atol: f64, rtol: f64) {
     assert_eq!(got.len(), want.len(), "{name}: length");
@@ -135,11 +146,7 @@ fn csr_spmm_matches_the_cpu_reference() {
 /// 8 rows).
 #[test]
 fn csr_spmm_subgroup_variant_matches_the_cpu_reference() {
-    let Some(gpu) = gpu() else { return };
-    if !gpu.subgroups {
-        eprintln!("skipping: {} has no subgroup operations", gpu.adapter);
-        return;
-    }
+    let Some(gpu) = subgroup_gpu() else { return };
     use spmm::SpmmKernel::Subgroup;
     for (rows, cols, per, c) in [(1, 1, 1, 1), (5, 3, 2, 3), (63, 70, 5, 1), (65, 64, 7, 3), (1000, 999, 9, 7), (4097, 4000, 12, 32), (777, 500, 40, 33), (300, 300, 40, 75)] {
         check_spmm_with(gpu, &random_csr(rows, cols, per, rows as u64), c, 5, Subgroup);

@@ -34,15 +34,20 @@ impl BasisStorage {
     fn row_words(self, k: usize) -> usize {
         match self {
             BasisStorage::F32 => k,
-            BasisStorage::F16 => k.div_ceil(2),
+            BasisStorage::F16 => half_row_width(k) / 2,
         }
     }
+}
+
+/// The f16 variant's row width in halves: K rounded up to even (the kernels' `kp`).
+fn half_row_width(k: usize) -> usize {
+    k.div_ceil(2) * 2
 }
 
 /// Φ (N × K f32, row-major) as the f16 variant stores it: rows padded to even width, halves
 /// packed two to a `u32`, the lower half first.
 pub fn pack_f16(phi: &[f32], n: usize, k: usize) -> Vec<u32> {
-    let kp = k.div_ceil(2) * 2;
+    let kp = half_row_width(k);
     let h = |i: usize, a: usize| if a < k { half::f16::from_f32(phi[i * k + a]).to_bits() as u32 } else { 0 };
     (0..n).flat_map(|i| (0..kp / 2).map(move |p| h(i, 2 * p) | (h(i, 2 * p + 1) << 16))).collect()
 }
@@ -122,7 +127,7 @@ pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, co
         let rows = step.min(n - r0);
         let total = (rows * d) as u32;
         let (gx, gy) = grid(total.div_ceil(64));
-        let params = gpu.upload_uniform("basis_decode.params", &DecodeParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: gx, kp: 2 * k.div_ceil(2) as u32, _pad: [0; 3] });
+        let params = gpu.upload_uniform("basis_decode.params", &DecodeParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: gx, kp: half_row_width(k) as u32, _pad: [0; 3] });
         let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("basis_decode"),
             layout: &layout,
@@ -166,7 +171,7 @@ pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, m
         let rows = step.min(n - r0);
         let params = gpu.upload_uniform(
             "basis_project.params",
-            &ProjectParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: groups as u32, accumulate: (r0 > 0) as u32, kp: 2 * k.div_ceil(2) as u32, _pad: [0; 2] },
+            &ProjectParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: groups as u32, accumulate: (r0 > 0) as u32, kp: half_row_width(k) as u32, _pad: [0; 2] },
         );
         let pb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("basis_project.partial"),

@@ -69,7 +69,8 @@ impl Basis {
         const PANEL: usize = 512;
         let ptr = ColsPtr(self.data.as_mut_ptr());
         let panels = n.div_ceil(PANEL);
-        let halves = if n >= 20_000 { 2 } else { 1 };
+        // Threads where the products use them (`par_for`'s threshold).
+        let halves = if matches!(super::par_for(n), Par::Seq) { 1 } else { 2 };
         std::thread::scope(|s| {
             for h in 0..halves {
                 let (p0, p1) = (h * panels / halves, (h + 1) * panels / halves);

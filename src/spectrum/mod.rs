@@ -142,7 +142,8 @@ pub fn eigenbasis_with_progress(
     let t0 = Instant::now();
     let mut si = ShiftInvert::new(laplacian, mass, sigma)?;
     let seconds_factor = t0.elapsed().as_secs_f64();
-    if std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some() {
+    let debug = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
+    if debug {
         eprintln!("eigensolve: factorization {seconds_factor:.3} s (minor page faults so far {:?})", crate::util::alloc::minor_faults());
     }
     let t1 = Instant::now();
@@ -159,7 +160,6 @@ pub fn eigenbasis_with_progress(
         let start = opts.start.as_ref().map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
         (fwd, l, m, start)
     });
-    let debug = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
     if debug {
         eprintln!("eigensolve: permuted inputs {:.3} s", t1.elapsed().as_secs_f64());
     }
