@@ -54,6 +54,10 @@ fn main() {
         }
     }
     std::fs::create_dir_all("target/bench-meshes").ok();
+    if args.iter().any(|a| a == "--projection") {
+        projection_bench(max_v);
+        return;
+    }
     if args.iter().any(|a| a == "--solve-scaling") {
         // Cholesky solve throughput against the number of right-hand sides.
         for (name, v, f) in &cases {
@@ -109,4 +113,41 @@ fn main() {
     }
     println!("peak memory (whole run): {:.0} MiB", peak_rss_mib());
     println!("total = laplacian + eigen (factor included in eigen); median of {repeat}");
+}
+
+/// The reorthogonalization's block Gram–Schmidt (`gram::project_out`: `C = VᵀMW`, `W ← W − VC`)
+/// against bases of the sizes the 556k eigensolve grows through, for one 8-column block: the
+/// time, and the basis bytes streamed per second (each call reads V twice).
+fn projection_bench(max_v: usize) {
+    use spectralflow::spectrum::gram::RowBlock;
+    let n = max_v.min(556_051);
+    let ld = n.div_ceil(8) * 8;
+    let m_max = 184;
+    let rng = spectralflow::util::rng::SplitMix64::new(5);
+    let data: Vec<f64> = (0..ld * m_max).map(|i| rng.uniform_pm1(i as u64) * 1e-3).collect();
+    let mass: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64 * 0.1).collect();
+    let w = faer::Mat::<f64>::from_fn(n, 8, |i, j| rng.uniform_pm1((i * 8 + j) as u64 + 1 << 40));
+    let t = Instant::now();
+    let mut block = RowBlock::from_cols(w.as_ref());
+    let t_in = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let back = block.to_mat();
+    let t_out = t.elapsed().as_secs_f64();
+    drop(back);
+    println!("block of 8 columns into rows {:.2} ms, back {:.2} ms", t_in * 1e3, t_out * 1e3);
+    println!("{:>8} {:>6} {:>10} {:>10} {:>10}", "rows", "basis", "ms", "GB/s", "GFLOP/s");
+    for m in [16usize, 48, 96, 184] {
+        let v = faer::MatRef::from_column_major_slice_with_stride(&data[..(m - 1) * ld + n], n, m, ld);
+        let mut c = faer::Mat::<f64>::zeros(m, 8);
+        let reps = (2000 / m).max(3);
+        block.project(v, &mass, c.as_mut());
+        let t = Instant::now();
+        for _ in 0..reps {
+            block.project(v, &mass, c.as_mut());
+        }
+        let dt = t.elapsed().as_secs_f64() / reps as f64;
+        let bytes = 2.0 * (n * m * 8) as f64;
+        let flops = 4.0 * (n * m * 8) as f64;
+        println!("{:>8} {:>6} {:>10.2} {:>10.1} {:>10.1}", n, m, dt * 1e3, bytes / dt / 1e9, flops / dt / 1e9);
+    }
 }

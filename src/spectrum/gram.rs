@@ -1,18 +1,20 @@
 //! Block Gram–Schmidt against a tall basis in the M inner product: `D = Vᵀ M W` and
-//! `W ← W − V D`, for a basis `V` of n × m (m up to a few hundred) and a block `W` of at most
-//! eight columns — the reorthogonalization step of the block Lanczos iteration.
+//! `W ← W − V D`, for a basis `V` of n × m (m up to a few hundred) and a block `W` held by rows
+//! ([`RowBlock`]) — the reorthogonalization step of the block Lanczos iteration — and the
+//! block's own Gram matrix and small products for its normalization.
 //!
 //! Both products stream the whole basis once (at 556k vertices and m = 200, 890 MB per pass)
-//! and do little arithmetic per element, so they are bound by memory bandwidth. The kernels here
-//! keep the block in cache in interleaved form (row `i` holds `W[i, 0..8]`, one cache line), go
-//! through the basis in row panels of [`PANEL`] rows, and apply four basis columns per sweep of
-//! the panel, so each basis element is loaded once and costs two 4-wide fused multiply-adds.
+//! and do little arithmetic per element, so they are bound by memory bandwidth. The block stays
+//! in interleaved form (row `i` holds `W[i, 0..8]`, one cache line) for the whole Lanczos step;
+//! the kernels go through the basis in row panels of [`PANEL`] rows and apply four basis
+//! columns per sweep of the panel, so each basis element is loaded once and costs two 4-wide
+//! fused multiply-adds. Wider blocks are chunks of eight columns.
 //!
 //! **Determinism.** The rows are split into [`PARTS`] fixed ranges whatever the number of
 //! threads; each range's partial `Vᵀ M W` is summed in range order, so the result is the same
 //! on any machine with the same instruction set (AVX2 + FMA, or the plain fallback).
 
-use faer::{MatMut, MatRef};
+use faer::{Mat, MatMut, MatRef};
 
 /// Rows of the basis per panel: the panel of the block (`PANEL × 8` f64, 16 KB) stays in L1.
 const PANEL: usize = 256;
@@ -22,55 +24,229 @@ const PARTS: usize = 8;
 pub const WIDTH: usize = 8;
 type Row = [f64; WIDTH];
 
-/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for `W` with at most [`WIDTH`] columns. Returns the
-/// squared M-norms of W's columns before and after the update (summed on the way, no extra
-/// pass).
-pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
-    let (n, m, b) = (v.nrows(), v.ncols(), w.ncols());
-    assert!(b <= WIDTH && w.nrows() == n && mass.len() == n && c.nrows() == m && c.ncols() == b);
-    if b == 0 {
-        return (Vec::new(), Vec::new());
+/// A tall block `W` (n × b) held by rows, in chunks of [`WIDTH`] columns: row `i` of chunk `a`
+/// is `W[i, 8a .. 8a + 8]`, padded with zeros past column b (one cache line). The Lanczos
+/// iteration keeps its block in this form from the solve to the normalization, so the
+/// projections stream the basis against it in place, with no transposition per call (at 556k
+/// vertices, packing a column-major block for each projection cost 20 ms a call, 1.3 s of the
+/// eigensolve).
+#[derive(Clone)]
+pub struct RowBlock {
+    chunks: Vec<Vec<Row>>,
+    n: usize,
+    cols: usize,
+}
+
+impl RowBlock {
+    /// The column-major `w`, by rows.
+    pub fn from_cols(w: MatRef<'_, f64>) -> RowBlock {
+        let (n, b) = (w.nrows(), w.ncols());
+        let parts = split(n);
+        let chunks = (0..b.div_ceil(WIDTH))
+            .map(|a| {
+                let mut rows = vec![[0.0; WIDTH]; n];
+                let cols: Vec<&[f64]> = (WIDTH * a..b.min(WIDTH * (a + 1))).map(|q| w.col(q).try_as_col_major().expect("contiguous column").as_slice()).collect();
+                let mut parts_rows = split_rows(&mut rows, &parts);
+                run_parts(&parts, &mut parts_rows, threads_for(n), |range, out| {
+                    for (q, col) in cols.iter().enumerate() {
+                        for (r, &x) in out.iter_mut().zip(&col[range.clone()]) {
+                            r[q] = x;
+                        }
+                    }
+                });
+                rows
+            })
+            .collect();
+        RowBlock { chunks, n, cols: b }
     }
+
+    /// n × `cols` zeros.
+    pub fn zeros(n: usize, cols: usize) -> RowBlock {
+        RowBlock { chunks: vec![vec![[0.0; WIDTH]; n]; cols.div_ceil(WIDTH)], n, cols }
+    }
+
+    pub fn nrows(&self) -> usize {
+        self.n
+    }
+
+    pub fn ncols(&self) -> usize {
+        self.cols
+    }
+
+    /// The chunks of [`WIDTH`] columns, by rows (columns past [`Self::ncols`] are zero and must
+    /// stay so).
+    pub fn chunks_mut(&mut self) -> impl Iterator<Item = &mut [Row]> {
+        self.chunks.iter_mut().map(|c| c.as_mut_slice())
+    }
+
+    /// Columns `8a .. 8a + width(a)` of chunk `a`.
+    fn width(&self, a: usize) -> usize {
+        (self.cols - WIDTH * a).min(WIDTH)
+    }
+
+    /// The block as a column-major matrix.
+    pub fn to_mat(&self) -> Mat<f64> {
+        let mut w = crate::spectrum::tall_zeros(self.n, self.cols);
+        self.write_to(w.as_mut());
+        w
+    }
+
+    /// Writes the block into the column-major `w` (same shape).
+    pub fn write_to(&self, mut w: MatMut<'_, f64>) {
+        let n = self.n;
+        assert!(w.nrows() == n && w.ncols() == self.cols);
+        let parts = split(n);
+        for (a, rows) in self.chunks.iter().enumerate() {
+            let cols: Vec<ColPtr> = (0..self.width(a)).map(|q| ColPtr(w.as_mut().col_mut(WIDTH * a + q).as_ptr_mut())).collect();
+            let mut unit = vec![(); parts.len()];
+            run_parts(&parts, &mut unit, threads_for(n), |range, _| {
+                for (q, p) in cols.iter().enumerate() {
+                    // SAFETY: the ranges are disjoint, so each thread writes rows no other touches.
+                    let col = unsafe { std::slice::from_raw_parts_mut(p.0.add(range.start), range.len()) };
+                    for (x, r) in col.iter_mut().zip(&rows[range.clone()]) {
+                        *x = r[q];
+                    }
+                }
+            });
+        }
+    }
+
+    /// Multiplies row `i` by `d[i]`.
+    pub fn scale_rows(&mut self, d: &[f64]) {
+        assert_eq!(d.len(), self.n);
+        for rows in &mut self.chunks {
+            kernels::scale_in_place(rows, d);
+        }
+    }
+
+    /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`. Returns the squared M-norms of the columns before
+    /// and after the update (summed on the way, no extra pass).
+    pub fn project(&mut self, v: MatRef<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+        let (n, m) = (v.nrows(), v.ncols());
+        assert!(self.n == n && mass.len() == n && c.nrows() == m && c.ncols() == self.cols);
+        let (mut before, mut after) = (Vec::new(), Vec::new());
+        for a in 0..self.chunks.len() {
+            let b = self.width(a);
+            let (x, y) = project_chunk(v, &mut self.chunks[a], b, mass, c.as_mut().subcols_mut(WIDTH * a, b));
+            before.extend(x);
+            after.extend(y);
+        }
+        (before, after)
+    }
+
+    /// `WᵀMW` (b × b), one partial sum per part added in part order.
+    pub fn gram_matrix(&self, mass: &[f64]) -> Mat<f64> {
+        let parts = split(self.n);
+        let mut g = Mat::<f64>::zeros(self.cols, self.cols);
+        for a in 0..self.chunks.len() {
+            for e in a..self.chunks.len() {
+                let mut partial = vec![[[0.0; WIDTH]; WIDTH]; parts.len()];
+                run_parts(&parts, &mut partial, threads_for(self.n), |range, out| kernels::outer(&self.chunks[a][range.clone()], &self.chunks[e][range.clone()], &mass[range], out));
+                let mut sum = [[0.0; WIDTH]; WIDTH];
+                for p in &partial {
+                    for j in 0..WIDTH {
+                        for q in 0..WIDTH {
+                            sum[j][q] += p[j][q];
+                        }
+                    }
+                }
+                for j in 0..self.width(a) {
+                    for q in 0..self.width(e) {
+                        g[(WIDTH * a + j, WIDTH * e + q)] = sum[j][q];
+                        g[(WIDTH * e + q, WIDTH * a + j)] = sum[j][q];
+                    }
+                }
+            }
+        }
+        g
+    }
+
+    /// `W T` for a b × c matrix `T`.
+    pub fn times(&self, t: MatRef<'_, f64>) -> RowBlock {
+        assert_eq!(t.nrows(), self.cols);
+        let mut out = RowBlock::zeros(self.n, t.ncols());
+        let parts = split(self.n);
+        for o in 0..out.chunks.len() {
+            let ow = out.width(o);
+            for a in 0..self.chunks.len() {
+                let mut tt = [[0.0; WIDTH]; WIDTH];
+                for (j, row) in tt.iter_mut().enumerate().take(self.width(a)) {
+                    for (q, x) in row.iter_mut().enumerate().take(ow) {
+                        *x = t[(WIDTH * a + j, WIDTH * o + q)];
+                    }
+                }
+                let mut dst = split_rows(&mut out.chunks[o], &parts);
+                run_parts(&parts, &mut dst, threads_for(self.n), |range, dst| kernels::times_add(&self.chunks[a][range], &tt, dst));
+            }
+        }
+        out
+    }
+}
+
+/// [`RowBlock::project`] for one chunk of `b` columns.
+fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+    let (n, m) = (v.nrows(), v.ncols());
+    let parts = split(n);
+    let threads = threads_for(n);
     if m == 0 {
-        let norms: Vec<f64> = (0..b).map(|q| m_norm2(w.as_ref(), q, mass)).collect();
+        let mut norms = vec![[0.0; WIDTH]; parts.len()];
+        run_parts(&parts, &mut norms, threads, |range, out| kernels::norms(&rows[range.clone()], &mass[range], out));
+        let norms: Vec<f64> = (0..b).map(|q| norms.iter().map(|p| p[q]).sum()).collect();
         return (norms.clone(), norms);
     }
     let basis = Basis::new(v);
-    let parts = split(n);
-    let threads = threads_for(n);
 
-    // Pass 1: D = Vᵀ M W.
-    let (d, before) = basis.inner_products(w.as_ref(), mass, &parts, threads);
+    // Pass 1: D = Vᵀ M W, one partial sum per part, added in part order.
+    let mut partial = vec![vec![[0.0; WIDTH]; m + 1]; parts.len()];
+    run_parts(&parts, &mut partial, threads, |range, out| basis.gram(range.clone(), &rows[range], mass, out));
+    let mut d = vec![[0.0; WIDTH]; m + 1];
+    for p in &partial {
+        for (dj, pj) in d.iter_mut().zip(p) {
+            for q in 0..WIDTH {
+                dj[q] += pj[q];
+            }
+        }
+    }
+    let before = d.pop().expect("the norm row");
     for (j, dj) in d.iter().enumerate() {
         for q in 0..b {
             c[(j, q)] += dj[q];
         }
     }
 
-    // Pass 2: W ← W − V D, row ranges in parallel (each writes only its own rows), with the
-    // squared norms of each part.
-    let cols: Vec<ColPtr> = (0..b).map(|q| ColPtr(w.as_mut().col_mut(q).as_ptr_mut())).collect();
-    let mut norms = vec![[0.0; WIDTH]; parts.len()];
-    run_parts(&parts, &mut norms, threads, |range, norm| {
-        // SAFETY: the ranges are disjoint, so each thread writes rows no other thread touches.
-        let cols: Vec<&mut [f64]> = cols.iter().map(|p| unsafe { std::slice::from_raw_parts_mut(p.0.add(range.start), range.len()) }).collect();
-        *norm = basis.update(range, cols, &d, mass);
-    });
-    (before[..b].to_vec(), (0..b).map(|q| norms.iter().map(|p| p[q]).sum()).collect())
+    // Pass 2: W ← W − V D in place, row ranges in parallel (each writes only its own rows),
+    // with the squared norms of each part.
+    let mut chunks: Vec<(&mut [Row], Row)> = split_rows(rows, &parts).into_iter().map(|r| (r, [0.0; WIDTH])).collect();
+    run_parts(&parts, &mut chunks, threads, |range, (rows, norm)| *norm = basis.update(range, rows, &d, mass));
+    (before[..b].to_vec(), (0..b).map(|q| chunks.iter().map(|p| p.1[q]).sum()).collect())
 }
 
-/// `WᵀMW` for a block of at most [`WIDTH`] columns (row `j` holds `(WᵀMW)[j, 0..b]`).
-pub fn gram_matrix(w: MatRef<'_, f64>, mass: &[f64]) -> Vec<Row> {
-    assert!(w.ncols() <= WIDTH && w.nrows() == mass.len());
-    if w.ncols() == 0 {
-        return Vec::new();
+/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for a column-major `W` (through a [`RowBlock`]). Returns
+/// the squared M-norms of W's columns before and after.
+pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+    let mut block = RowBlock::from_cols(w.as_ref());
+    let norms = block.project(v, mass, c);
+    block.write_to(w.as_mut());
+    norms
+}
+
+/// `WᵀMW` for a column-major `W`.
+pub fn gram_matrix(w: MatRef<'_, f64>, mass: &[f64]) -> Mat<f64> {
+    assert_eq!(w.nrows(), mass.len());
+    RowBlock::from_cols(w).gram_matrix(mass)
+}
+
+/// The rows of each part, as disjoint mutable slices.
+fn split_rows<'r>(mut rows: &'r mut [Row], parts: &[std::ops::Range<usize>]) -> Vec<&'r mut [Row]> {
+    let mut out = Vec::with_capacity(parts.len());
+    let mut at = 0;
+    for r in parts {
+        let (head, tail) = std::mem::take(&mut rows).split_at_mut(r.end - at);
+        out.push(&mut head[r.start - at..]);
+        rows = tail;
+        at = r.end;
     }
-    Basis::new(w).inner_products(w, mass, &split(w.nrows()), threads_for(w.nrows())).0
-}
-
-/// `Σ_i M_i w_i²` of column `q`.
-fn m_norm2(w: MatRef<'_, f64>, q: usize, mass: &[f64]) -> f64 {
-    (0..w.nrows()).map(|i| mass[i] * w[(i, q)] * w[(i, q)]).sum()
+    out
 }
 
 /// Threads pay off on tall bases only (as `par_for`).
@@ -133,78 +309,38 @@ impl<'a> Basis<'a> {
         Basis { data, n, m, stride }
     }
 
-    /// `Vᵀ M W` and the squared M-norms of W's columns, one partial sum per part, added in
-    /// part order.
-    fn inner_products(&self, w: MatRef<'_, f64>, mass: &[f64], parts: &[std::ops::Range<usize>], threads: usize) -> (Vec<Row>, Row) {
-        let mut partial = vec![vec![[0.0; WIDTH]; self.m + 1]; parts.len()];
-        run_parts(parts, &mut partial, threads, |range, out| self.gram(range, w, mass, out));
-        let mut d = vec![[0.0; WIDTH]; self.m + 1];
-        for p in &partial {
-            for (dj, pj) in d.iter_mut().zip(p) {
-                for q in 0..WIDTH {
-                    dj[q] += pj[q];
-                }
-            }
-        }
-        let norms = d.pop().expect("the norm row");
-        (d, norms)
-    }
-
     fn col(&self, j: usize, rows: std::ops::Range<usize>) -> &[f64] {
         debug_assert!(rows.end <= self.n);
         &self.data[j * self.stride + rows.start..j * self.stride + rows.end]
     }
 
     /// `out[j] += Σ_{i ∈ range} V[i, j] · M_i · W[i, ·]` for `j < m`, and
-    /// `out[m] += Σ_{i ∈ range} M_i W[i, ·]²`.
-    fn gram(&self, range: std::ops::Range<usize>, w: MatRef<'_, f64>, mass: &[f64], out: &mut [Row]) {
-        let mut panel = vec![[0.0; WIDTH]; PANEL];
-        let mut start = range.start;
-        while start < range.end {
-            let rows = start..(start + PANEL).min(range.end);
-            let len = rows.len();
-            for r in panel.iter_mut() {
-                *r = [0.0; WIDTH];
-            }
-            let (out, norm) = out.split_at_mut(self.m);
-            for q in 0..w.ncols() {
-                let col = w.col(q).try_as_col_major().expect("contiguous column").as_slice();
-                for (i, r) in panel[..len].iter_mut().enumerate() {
-                    let x = col[rows.start + i];
-                    r[q] = x * mass[rows.start + i];
-                    norm[0][q] += x * r[q];
-                }
-            }
-            kernels::gram(self, rows.clone(), &panel[..len], out);
-            start = rows.end;
-        }
-    }
-
-    /// `W[i, ·] −= Σ_j V[i, j] · D[j]` for `i ∈ range`; `cols[q]` are the rows `range` of
-    /// column q of W. Returns `Σ_{i ∈ range} M_i W[i, q]²` after the update.
-    fn update(&self, range: std::ops::Range<usize>, mut cols: Vec<&mut [f64]>, d: &[Row], mass: &[f64]) -> Row {
-        let mut norm = [0.0; WIDTH];
-        let mut panel = vec![[0.0; WIDTH]; PANEL];
+    /// `out[m] += Σ_{i ∈ range} M_i W[i, ·]²`; `w` holds the rows `range` of W.
+    fn gram(&self, range: std::ops::Range<usize>, w: &[Row], mass: &[f64], out: &mut [Row]) {
+        let mut panel = [[0.0; WIDTH]; PANEL];
+        let (out, norm) = out.split_at_mut(self.m);
         let mut start = range.start;
         while start < range.end {
             let rows = start..(start + PANEL).min(range.end);
             let len = rows.len();
             let off = rows.start - range.start;
-            for r in panel.iter_mut() {
-                *r = [0.0; WIDTH];
-            }
-            for (q, col) in cols.iter().enumerate() {
-                for (i, r) in panel[..len].iter_mut().enumerate() {
-                    r[q] = col[off + i];
-                }
-            }
-            kernels::update(self, rows.clone(), &mut panel[..len], d);
-            for (q, col) in cols.iter_mut().enumerate() {
-                for (i, r) in panel[..len].iter().enumerate() {
-                    col[off + i] = r[q];
-                    norm[q] += mass[rows.start + i] * r[q] * r[q];
-                }
-            }
+            kernels::scale(&w[off..off + len], &mass[rows.clone()], &mut panel[..len], &mut norm[0]);
+            kernels::gram(self, rows.clone(), &panel[..len], out);
+            start = rows.end;
+        }
+    }
+
+    /// `W[i, ·] −= Σ_j V[i, j] · D[j]` for `i ∈ range`, `w` holding those rows of W. Returns
+    /// `Σ_{i ∈ range} M_i W[i, q]²` after the update.
+    fn update(&self, range: std::ops::Range<usize>, w: &mut [Row], d: &[Row], mass: &[f64]) -> Row {
+        let mut norm = [0.0; WIDTH];
+        let mut start = range.start;
+        while start < range.end {
+            let rows = start..(start + PANEL).min(range.end);
+            let off = rows.start - range.start;
+            let panel = &mut w[off..off + rows.len()];
+            kernels::update(self, rows.clone(), panel, d);
+            kernels::norms(panel, &mass[rows.clone()], &mut norm);
             start = rows.end;
         }
         norm
@@ -233,6 +369,98 @@ mod kernels {
             }
             for q in 0..WIDTH {
                 o[q] += acc[q];
+            }
+        }
+    }
+
+    /// Row-wise loops that LLVM vectorizes: compiled twice, for AVX2 + FMA where the CPU has
+    /// them (the same sums in the same order either way: no fused multiply-add is formed).
+    macro_rules! row_kernel {
+        ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
+            $(#[$doc])*
+            pub(super) fn $name($($arg: $ty),*) {
+                #[inline(always)]
+                fn body($($arg: $ty),*) $body
+                #[cfg(target_arch = "x86_64")]
+                if crate::spectrum::avx2_fma() {
+                    #[target_feature(enable = "avx2,fma")]
+                    unsafe fn wide($($arg: $ty),*) {
+                        body($($arg),*)
+                    }
+                    // SAFETY: the features were detected just above.
+                    unsafe { wide($($arg),*) };
+                    return;
+                }
+                body($($arg),*)
+            }
+        };
+    }
+
+    row_kernel! {
+        /// `panel[i] = M_i w[i]` and `norm += Σ_i M_i w[i]²` (lane-wise).
+        fn scale(w: &[Row], mass: &[f64], panel: &mut [Row], norm: &mut Row) {
+            let mut acc = *norm;
+            for ((r, p), &m) in w.iter().zip(panel.iter_mut()).zip(mass) {
+                for q in 0..WIDTH {
+                    p[q] = r[q] * m;
+                    acc[q] += r[q] * p[q];
+                }
+            }
+            *norm = acc;
+        }
+    }
+
+    row_kernel! {
+        /// `norm += Σ_i M_i w[i]²` (lane-wise).
+        fn norms(w: &[Row], mass: &[f64], norm: &mut Row) {
+            let mut acc = *norm;
+            for (r, &m) in w.iter().zip(mass) {
+                for q in 0..WIDTH {
+                    acc[q] += m * r[q] * r[q];
+                }
+            }
+            *norm = acc;
+        }
+    }
+
+    row_kernel! {
+        /// `w[i] *= d[i]`.
+        fn scale_in_place(w: &mut [Row], d: &[f64]) {
+            for (r, &x) in w.iter_mut().zip(d) {
+                for v in r.iter_mut() {
+                    *v *= x;
+                }
+            }
+        }
+    }
+
+    row_kernel! {
+        /// `out[j] += Σ_i M_i a[i][j] e[i]` (a block of the Gram matrix).
+        fn outer(a: &[Row], e: &[Row], mass: &[f64], out: &mut [Row; WIDTH]) {
+            let mut acc = *out;
+            for ((ra, re), &m) in a.iter().zip(e).zip(mass) {
+                for j in 0..WIDTH {
+                    let x = m * ra[j];
+                    for q in 0..WIDTH {
+                        acc[j][q] += x * re[q];
+                    }
+                }
+            }
+            *out = acc;
+        }
+    }
+
+    row_kernel! {
+        /// `dst[i] += Σ_j w[i][j] t[j]` for the rows `t` of an 8 × 8 matrix.
+        fn times_add(w: &[Row], t: &[Row; WIDTH], dst: &mut [Row]) {
+            for (r, o) in w.iter().zip(dst.iter_mut()) {
+                let mut acc = *o;
+                for (j, tj) in t.iter().enumerate() {
+                    for q in 0..WIDTH {
+                        acc[q] += r[j] * tj[q];
+                    }
+                }
+                *o = acc;
             }
         }
     }
@@ -367,7 +595,7 @@ mod tests {
             let v = full.as_ref().subrows(0, n);
             assert_eq!(v.col_stride() as usize, ld);
             let mass: Vec<f64> = (0..n).map(|i| 0.5 + (i % 7) as f64 / 7.0).collect();
-            for b in 1..=WIDTH {
+            for b in (1..=WIDTH).chain([11, 20]) {
                 let w0 = rand(2 + b as u64, n, b);
                 let mut c = Mat::<f64>::from_fn(m, b, |i, j| (i + j) as f64);
                 let mut w = w0.clone();
@@ -391,6 +619,42 @@ mod tests {
                     for i in 0..n {
                         assert!((w[(i, j)] - wr[(i, j)]).abs() <= 1e-12 * n as f64, "n {n} b {b}: W[{i},{j}] = {} want {}", w[(i, j)], wr[(i, j)]);
                     }
+                }
+            }
+        }
+    }
+
+    /// A row block's Gram matrix and its product with a small matrix against faer's dense
+    /// products, for widths within one chunk and across several; the round trip through rows
+    /// is exact.
+    #[test]
+    fn row_block_gram_and_product_match_dense() {
+        for (n, b, c) in [(5usize, 3usize, 2usize), (1000, 8, 8), (20_011, 13, 5), (3_001, 20, 8), (777, 6, 17)] {
+            let w = rand(30 + b as u64, n, b);
+            let mass: Vec<f64> = (0..n).map(|i| 0.5 + (i % 11) as f64 / 11.0).collect();
+            let block = RowBlock::from_cols(w.as_ref());
+            assert!(block.to_mat() == w, "n {n} b {b}: the round trip through rows changed the block");
+            let mut mw = w.clone();
+            for j in 0..b {
+                for i in 0..n {
+                    mw[(i, j)] *= mass[i];
+                }
+            }
+            let mut g = Mat::<f64>::zeros(b, b);
+            matmul(g.as_mut(), Accum::Replace, w.transpose(), mw.as_ref(), 1.0, Par::Seq);
+            let got = block.gram_matrix(&mass);
+            for i in 0..b {
+                for j in 0..b {
+                    assert!((got[(i, j)] - g[(i, j)]).abs() <= 1e-12 * n as f64, "n {n} b {b}: G[{i},{j}] = {} want {}", got[(i, j)], g[(i, j)]);
+                }
+            }
+            let t = rand(40 + c as u64, b, c);
+            let mut wt = Mat::<f64>::zeros(n, c);
+            matmul(wt.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, Par::Seq);
+            let got = block.times(t.as_ref()).to_mat();
+            for j in 0..c {
+                for i in 0..n {
+                    assert!((got[(i, j)] - wt[(i, j)]).abs() <= 1e-13 * b as f64, "n {n} b {b}: (WT)[{i},{j}] = {} want {}", got[(i, j)], wt[(i, j)]);
                 }
             }
         }

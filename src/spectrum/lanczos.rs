@@ -16,6 +16,7 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
+use super::gram::RowBlock;
 use super::shift_invert::ShiftInvert;
 use super::{dense_eigen, random_block, scale_rows, svqb, SolveStats, SpectrumError};
 use crate::util::Csr;
@@ -97,6 +98,14 @@ impl Basis {
         self.data = Vec::new();
         x
     }
+    /// Appends the columns of a row block.
+    fn push_rows(&mut self, w: &RowBlock) {
+        let (start, b) = (self.cols(), w.ncols());
+        self.data.resize((start + b) * self.ld, 0.0);
+        let ld = self.ld;
+        let view = MatMut::from_column_major_slice_with_stride_mut(&mut self.data[start * ld..], self.n, b, ld);
+        w.write_to(view);
+    }
     fn truncate(&mut self, cols: usize) {
         self.data.truncate(cols * self.ld);
     }
@@ -147,7 +156,7 @@ pub(super) fn run(
     let mut last = orthonormalize(&v, start, mass);
     let mut fresh = 1u64;
     let mut last_start = 0usize; // first column of `last` once pushed
-    v.push(last.as_ref());
+    v.push_rows(&last);
     let mut tol_scale = 1.0;
     let first_rr = (5 * k / 2).min(maxm.saturating_sub(b));
     // On small meshes the m × m eigendecomposition costs as much as a block: do it every
@@ -170,8 +179,8 @@ pub(super) fn run(
         let clock = std::time::Instant::now();
         // W = A · V_last
         let mut w = last.clone();
-        scale_rows(w.as_mut(), mass);
-        si.solve_in_place(w.as_mut());
+        w.scale_rows(mass);
+        si.solve_rows(&mut w);
         stats.solves += w.ncols();
         stats.blocks += 1;
         tm_solve += clock.elapsed().as_secs_f64();
@@ -195,15 +204,15 @@ pub(super) fn run(
         // the basis grew to 218 vectors instead of 183 — slower.
         let mut c = Mat::<f64>::zeros(m, w.ncols());
         let lo = last_start.saturating_sub(b);
-        let (_, norms) = project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo));
+        let (_, norms) = project(v.range(lo, m - lo), &mut w, mass, c.as_mut().subrows_mut(lo, m - lo));
         let skip = skip_whole && lo > 0;
         let after = if skip {
             skip_whole = false;
             stats.skipped_passes += 1;
-            project(v.range(lo, m - lo), w.as_mut(), mass, c.as_mut().subrows_mut(lo, m - lo)).1
+            project(v.range(lo, m - lo), &mut w, mass, c.as_mut().subrows_mut(lo, m - lo)).1
         } else {
             let c_local = c.clone();
-            let (_, after) = project(v.all(), w.as_mut(), mass, c.as_mut());
+            let (_, after) = project(v.all(), &mut w, mass, c.as_mut());
             let mut omega = 0.0f64;
             for q in 0..w.ncols() {
                 for i in 0..m {
@@ -218,7 +227,7 @@ pub(super) fn run(
         };
         let lost = after.iter().zip(&norms).any(|(a, n)| *a < 0.5 * n);
         if lost {
-            project(v.all(), w.as_mut(), mass, c.as_mut());
+            project(v.all(), &mut w, mass, c.as_mut());
         }
         for j in 0..w.ncols() {
             for i in 0..m {
@@ -236,7 +245,7 @@ pub(super) fn run(
             rr_wait = rr_wait.saturating_sub(1);
             last = next;
             last_start = m;
-            v.push(last.as_ref());
+            v.push_rows(&last);
             continue;
         }
         let clock = std::time::Instant::now();
@@ -252,6 +261,7 @@ pub(super) fn run(
         let mut est = vec![0.0; kk];
         if next.ncols() > 0 {
             // K V_next, then ‖K V_next R y_last‖ / μ.
+            let next = next.to_mat();
             let mut kv = super::tall_zeros(n, next.ncols());
             laplacian.mul_dense(next.as_ref(), kv.as_mut());
             let mut mn = next.clone();
@@ -348,9 +358,9 @@ pub(super) fn run(
             stats.restarts += 1;
             v = Basis::new(n, basis_cols);
             t.fill(0.0);
-            last = svqb(out.x, mass, 1e-14);
+            last = RowBlock::from_cols(svqb(out.x, mass, 1e-14).as_ref());
             last_start = 0;
-            v.push(last.as_ref());
+            v.push_rows(&last);
             last_worst = None;
             rr_wait = 0;
             skip_whole = false;
@@ -379,7 +389,7 @@ pub(super) fn run(
                 last = next;
             }
             last_start = keep;
-            v.push(last.as_ref());
+            v.push_rows(&last);
             skip_whole = false;
             continue;
         }
@@ -390,7 +400,7 @@ pub(super) fn run(
             next
         };
         last_start = m;
-        v.push(last.as_ref());
+        v.push_rows(&last);
     }
 }
 
@@ -408,58 +418,27 @@ fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
     x
 }
 
-fn m_norm(w: MatRef<'_, f64>, j: usize, mass: &[f64]) -> f64 {
-    let col = w.col(j).try_as_col_major().expect("contiguous column").as_slice();
-    col.iter().zip(mass).map(|(&x, &m)| m * x * x).sum::<f64>().sqrt()
-}
-
 /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`; returns the M-norms of W's columns before and after.
-fn project(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
-    if w.ncols() <= super::gram::WIDTH {
-        let (before, after) = super::gram::project_out(v, w, mass, c);
-        return (before.into_iter().map(f64::sqrt).collect(), after.into_iter().map(f64::sqrt).collect());
-    }
-    let before: Vec<f64> = (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect();
-    if v.ncols() > 0 {
-        let mut mw = w.to_owned();
-        scale_rows(mw.as_mut(), mass);
-        let mut d = Mat::<f64>::zeros(v.ncols(), w.ncols());
-        matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, super::par_for(v.nrows()));
-        matmul(w.as_mut(), Accum::Add, v, d.as_ref(), -1.0, super::par_for(v.nrows()));
-        for j in 0..d.ncols() {
-            for i in 0..d.nrows() {
-                c[(i, j)] += d[(i, j)];
-            }
-        }
-    }
-    (before, (0..w.ncols()).map(|j| m_norm(w.as_ref(), j, mass)).collect())
+fn project(v: MatRef<'_, f64>, w: &mut RowBlock, mass: &[f64], c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+    let (before, after) = w.project(v, mass, c);
+    (before.into_iter().map(f64::sqrt).collect(), after.into_iter().map(f64::sqrt).collect())
 }
 
 /// `W = Q R` with `Q` M-orthonormal (SVQB on the Gram matrix `G = WᵀMW`), dropping columns
 /// whose norm is below `floor`. `R = QᵀMW = Tᵀ G[keep, ·]` for `Q = W[·, keep] T` comes from
 /// `G` itself: one pass over W for `G` and one for `Q`.
-fn normalize_block(w: Mat<f64>, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f64>) {
-    let b = w.ncols();
-    if b > super::gram::WIDTH {
-        let keep: Vec<usize> = (0..b).filter(|&j| m_norm(w.as_ref(), j, mass) > floor[j]).collect();
-        let wk = Mat::<f64>::from_fn(w.nrows(), keep.len(), |i, j| w[(i, keep[j])]);
-        let q = svqb(wk, mass, 1e-14);
-        let mut mw = w.clone();
-        scale_rows(mw.as_mut(), mass);
-        let mut r = Mat::<f64>::zeros(q.ncols(), b);
-        matmul(r.as_mut(), Accum::Replace, q.as_ref().transpose(), mw.as_ref(), 1.0, super::par_for(w.nrows()));
-        return (q, r);
-    }
-    let g = super::gram::gram_matrix(w.as_ref(), mass);
-    let keep: Vec<usize> = (0..b).filter(|&j| g[j][j].max(0.0).sqrt() > floor[j]).collect();
+fn normalize_block(w: RowBlock, mass: &[f64], floor: &[f64]) -> (RowBlock, Mat<f64>) {
+    let (n, b) = (w.nrows(), w.ncols());
+    let g = w.gram_matrix(mass);
+    let keep: Vec<usize> = (0..b).filter(|&j| g[(j, j)].max(0.0).sqrt() > floor[j]).collect();
     if keep.is_empty() {
-        return (Mat::zeros(w.nrows(), 0), Mat::zeros(0, b));
+        return (RowBlock::zeros(n, 0), Mat::zeros(0, b));
     }
     let kk = keep.len();
     // SVQB: D G_kk D = U Θ Uᵀ, T = D U Θ^{-1/2} over the eigenvalues above 1e-14 θ_max.
-    let d: Vec<f64> = keep.iter().map(|&j| 1.0 / g[j][j].max(1e-300).sqrt()).collect();
-    let gs = Mat::<f64>::from_fn(kk, kk, |i, j| 0.5 * (g[keep[i]][keep[j]] + g[keep[j]][keep[i]]) * d[i] * d[j]);
-    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else { return (Mat::zeros(w.nrows(), 0), Mat::zeros(0, b)) };
+    let d: Vec<f64> = keep.iter().map(|&j| 1.0 / g[(j, j)].max(1e-300).sqrt()).collect();
+    let gs = Mat::<f64>::from_fn(kk, kk, |i, j| 0.5 * (g[(keep[i], keep[j])] + g[(keep[j], keep[i])]) * d[i] * d[j]);
+    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else { return (RowBlock::zeros(n, 0), Mat::zeros(0, b)) };
     let tmax = theta.iter().cloned().fold(0.0, f64::max);
     let cols: Vec<usize> = (0..kk).rev().filter(|&j| theta[j] > 1e-14 * tmax && theta[j] > 0.0).collect();
     let t = Mat::<f64>::from_fn(kk, cols.len(), |i, j| d[i] * u[(i, cols[j])] / theta[cols[j]].sqrt());
@@ -470,24 +449,25 @@ fn normalize_block(w: Mat<f64>, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f
             t_full[(src, c)] = t[(i, c)];
         }
     }
-    let mut q = super::tall_zeros(w.nrows(), cols.len());
-    matmul(q.as_mut(), Accum::Replace, w.as_ref(), t_full.as_ref(), 1.0, super::par_for(w.nrows()));
+    let q = w.times(t_full.as_ref());
     let mut r = Mat::<f64>::zeros(cols.len(), b);
     for c in 0..cols.len() {
         for j in 0..b {
-            r[(c, j)] = (0..kk).map(|i| t[(i, c)] * g[keep[i]][j]).sum();
+            r[(c, j)] = (0..kk).map(|i| t[(i, c)] * g[(keep[i], j)]).sum();
         }
     }
     (q, r)
 }
 
 /// M-orthonormalizes `w` against the basis (twice) and within itself.
-fn orthonormalize(v: &Basis, mut w: Mat<f64>, mass: &[f64]) -> Mat<f64> {
+fn orthonormalize(v: &Basis, w: Mat<f64>, mass: &[f64]) -> RowBlock {
+    let mut w = RowBlock::from_cols(w.as_ref());
     let mut c = Mat::<f64>::zeros(v.cols(), w.ncols());
     for _ in 0..2 {
-        project(v.all(), w.as_mut(), mass, c.as_mut());
+        project(v.all(), &mut w, mass, c.as_mut());
     }
-    svqb(w, mass, 1e-14)
+    let floor = vec![0.0; w.ncols()];
+    normalize_block(w, mass, &floor).0
 }
 
 /// Ritz vectors after [`polish`]: M-orthonormal, Rayleigh–Ritz-rotated on the pencil, with

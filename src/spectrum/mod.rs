@@ -18,7 +18,7 @@
 //! sequential sparse arithmetic), and each eigenvector's sign fixed by [`fix_signs`]. No dense
 //! n×n matrix is ever formed.
 
-mod gram;
+pub mod gram;
 mod lanczos;
 pub mod shift_invert;
 mod supernodal_solve;

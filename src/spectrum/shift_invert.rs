@@ -8,6 +8,7 @@ use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbol
 use faer::sparse::linalg::SupernodalThreshold;
 use faer::{Conj, MatMut, Par, Side};
 
+use super::gram::RowBlock;
 use super::supernodal_solve::SupernodalSolver;
 use super::SpectrumError;
 use crate::util::Csr;
@@ -60,6 +61,21 @@ impl ShiftInvert {
             return;
         }
         self.solve_faer(rhs);
+    }
+
+    /// `W ← K⁻¹ W` for a block held by rows: in place, without copies, for a supernodal factor
+    /// whose inputs come in its order ([`Self::take_permuted_inputs`]); through the column-major
+    /// solve otherwise.
+    pub fn solve_rows(&self, w: &mut RowBlock) {
+        if let Some(sn) = self.supernodal.as_ref().filter(|s| s.is_prepermuted()) {
+            for chunk in w.chunks_mut() {
+                sn.solve_rows(&self.values, chunk);
+            }
+            return;
+        }
+        let mut x = w.to_mat();
+        self.solve_in_place(x.as_mut());
+        *w = RowBlock::from_cols(x.as_ref());
     }
 
     /// For the interleaved solve only: from now on right-hand sides are given and returned in
@@ -176,6 +192,29 @@ mod tests {
         let back = Mat::from_fn(n, 8, |i, j| x[(fwd[i], j)]);
         let diff = max_rel(&xp, &back);
         assert!(diff < 1e-13, "prepermuted solve differs by {diff:e}");
+        // The same solve on a block held by rows (in place, no copies): 8 and 13 columns.
+        for cols in [8usize, 13] {
+            let bp = Mat::from_fn(n, cols, |i, j| b[(fwd[i], j % 8)] * (1.0 + j as f64));
+            let mut want = bp.clone();
+            si.solve_in_place(want.as_mut());
+            let mut rows = RowBlock::from_cols(bp.as_ref());
+            si.solve_rows(&mut rows);
+            let diff = max_rel(&rows.to_mat(), &want);
+            assert!(diff < 1e-13, "{cols} columns by rows differ by {diff:e}");
+        }
+    }
+
+    /// Without prepermuted inputs a row block goes through the column-major solve.
+    #[test]
+    fn row_block_solve_in_the_callers_order() {
+        let (_, mass, si) = factor();
+        let b = rhs(mass.len(), 5);
+        let mut want = b.clone();
+        si.solve_in_place(want.as_mut());
+        let mut rows = RowBlock::from_cols(b.as_ref());
+        si.solve_rows(&mut rows);
+        let diff = max_rel(&rows.to_mat(), &want);
+        assert!(diff < 1e-14, "row block solve differs by {diff:e}");
     }
 
     #[test]

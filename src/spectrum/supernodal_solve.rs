@@ -162,6 +162,18 @@ impl SupernodalSolver {
         self.perm_fwd.iter().map(|&i| i as usize).collect()
     }
 
+    /// `X ← (L Lᵀ)⁻¹ X` for interleaved rows already in the factor's order (after
+    /// [`Self::take_permuted_inputs`]): the substitution alone, no copies.
+    pub fn solve_rows(&self, values: &[f64], rows: &mut [Row]) {
+        assert!(self.prepermuted, "interleaved rows are taken in the factor's order only");
+        assert_eq!(rows.len(), self.n, "right-hand side has the wrong number of rows");
+        self.substitute(values, rows);
+    }
+
+    pub fn is_prepermuted(&self) -> bool {
+        self.prepermuted
+    }
+
     /// The n-row interleaved buffers, reused between calls (a fresh 36 MB buffer at 556k rows
     /// costs thousands of page faults): the rows in the factor's order, and the rows in the
     /// caller's order (empty when the inputs come permuted already).
