@@ -14,10 +14,14 @@
 //! threads; each range's partial `Vᵀ M W` is summed in range order, so the result is the same
 //! on any machine with the same instruction set (AVX2 + FMA, or the plain fallback).
 
+use std::mem::MaybeUninit;
+
 use faer::{Mat, MatMut, MatRef};
 
-/// Rows of the basis per panel: the panel of the block (`PANEL × 8` f64, 16 KB) stays in L1.
-const PANEL: usize = 256;
+/// Rows of the basis per panel: the panel of the block (`PANEL × 8` f64, 32 KB) stays in L1
+/// (48 KB on the build machine); each basis column is read in runs of 4 KB, one page (measured
+/// at 556k × 184: 17.5 GB/s against 14 GB/s with 256 rows).
+const PANEL: usize = 512;
 /// Fixed row ranges for the partial sums.
 const PARTS: usize = 8;
 /// Columns of the block handled at once.
@@ -111,6 +115,13 @@ impl RowBlock {
         }
     }
 
+    /// The block with row `i` multiplied by `d[i]`, in one pass.
+    pub fn scaled(&self, d: &[f64]) -> RowBlock {
+        assert_eq!(d.len(), self.n);
+        let chunks = self.chunks.iter().map(|rows| filled_rows(self.n, |range, out| kernels::scale_into(&rows[range.clone()], &d[range], out))).collect();
+        RowBlock { chunks, n: self.n, cols: self.cols }
+    }
+
     /// Multiplies row `i` by `d[i]`.
     pub fn scale_rows(&mut self, d: &[f64]) {
         assert_eq!(d.len(), self.n);
@@ -161,26 +172,54 @@ impl RowBlock {
         g
     }
 
-    /// `W T` for a b × c matrix `T`.
+    /// `W T` for a b × c matrix `T`, each output row written once.
     pub fn times(&self, t: MatRef<'_, f64>) -> RowBlock {
         assert_eq!(t.nrows(), self.cols);
-        let mut out = RowBlock::zeros(self.n, t.ncols());
-        let parts = split(self.n);
-        for o in 0..out.chunks.len() {
-            let ow = out.width(o);
-            for a in 0..self.chunks.len() {
-                let mut tt = [[0.0; WIDTH]; WIDTH];
-                for (j, row) in tt.iter_mut().enumerate().take(self.width(a)) {
-                    for (q, x) in row.iter_mut().enumerate().take(ow) {
-                        *x = t[(WIDTH * a + j, WIDTH * o + q)];
-                    }
-                }
-                let mut dst = split_rows(&mut out.chunks[o], &parts);
-                run_parts(&parts, &mut dst, threads_for(self.n), |range, dst| kernels::times_add(&self.chunks[a][range], &tt, dst));
-            }
-        }
-        out
+        let c = t.ncols();
+        let srcs: Vec<&[Row]> = self.chunks.iter().map(|r| r.as_slice()).collect();
+        let chunks = (0..c.div_ceil(WIDTH))
+            .map(|o| {
+                let ow = (c - WIDTH * o).min(WIDTH);
+                // The 8 × 8 blocks of T feeding output chunk o, one per input chunk.
+                let tt: Vec<[Row; WIDTH]> = (0..self.chunks.len())
+                    .map(|a| {
+                        let mut tt = [[0.0; WIDTH]; WIDTH];
+                        for (j, row) in tt.iter_mut().enumerate().take(self.width(a)) {
+                            for (q, x) in row.iter_mut().enumerate().take(ow) {
+                                *x = t[(WIDTH * a + j, WIDTH * o + q)];
+                            }
+                        }
+                        tt
+                    })
+                    .collect();
+                filled_rows(self.n, |range, out| kernels::times(&srcs, range, &tt, out))
+            })
+            .collect();
+        RowBlock { chunks, n: self.n, cols: c }
     }
+}
+
+/// n rows, each written once by `fill(range, rows)` over the parts (on two threads for tall
+/// blocks), with no zero-filling first.
+fn filled_rows(n: usize, fill: impl Fn(std::ops::Range<usize>, &mut [MaybeUninit<Row>]) + Sync) -> Vec<Row> {
+    let mut rows: Vec<Row> = Vec::with_capacity(n);
+    let parts = split(n);
+    {
+        let mut spare = &mut rows.spare_capacity_mut()[..n];
+        let mut outs = Vec::with_capacity(parts.len());
+        let mut at = 0;
+        for r in &parts {
+            let (head, tail) = std::mem::take(&mut spare).split_at_mut(r.end - at);
+            outs.push(&mut head[r.start - at..]);
+            spare = tail;
+            at = r.end;
+        }
+        run_parts(&parts, &mut outs, threads_for(n), |range, out| fill(range, out));
+    }
+    // SAFETY: the parts cover 0..n and each `fill` wrote every row of its part (the kernels
+    // write each row once).
+    unsafe { rows.set_len(n) };
+    rows
 }
 
 /// [`RowBlock::project`] for one chunk of `b` columns.
@@ -350,6 +389,7 @@ impl<'a> Basis<'a> {
 /// Dispatch between the AVX2 + FMA kernels and the plain ones.
 mod kernels {
     use super::{Basis, Row, WIDTH};
+    use std::mem::MaybeUninit;
     use std::ops::Range;
 
     pub(super) fn gram(v: &Basis<'_>, rows: Range<usize>, panel: &[Row], out: &mut [Row]) {
@@ -373,14 +413,25 @@ mod kernels {
         }
     }
 
-    /// Row-wise loops that LLVM vectorizes: compiled twice, for AVX2 + FMA where the CPU has
-    /// them (the same sums in the same order either way: no fused multiply-add is formed).
+    /// Row-wise loops that LLVM vectorizes: compiled three times, for AVX-512 (a row is one
+    /// register), AVX2 + FMA, and the baseline, each used where the CPU has it — the same sums
+    /// in the same order every way (no fused multiply-add is formed).
     macro_rules! row_kernel {
         ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
             $(#[$doc])*
             pub(super) fn $name($($arg: $ty),*) {
                 #[inline(always)]
                 fn body($($arg: $ty),*) $body
+                #[cfg(target_arch = "x86_64")]
+                if crate::spectrum::avx512() {
+                    #[target_feature(enable = "avx512f,avx2,fma")]
+                    unsafe fn wide512($($arg: $ty),*) {
+                        body($($arg),*)
+                    }
+                    // SAFETY: the features were detected just above.
+                    unsafe { wide512($($arg),*) };
+                    return;
+                }
                 #[cfg(target_arch = "x86_64")]
                 if crate::spectrum::avx2_fma() {
                     #[target_feature(enable = "avx2,fma")]
@@ -424,6 +475,38 @@ mod kernels {
     }
 
     row_kernel! {
+        /// `out[i] = d[i] w[i]`.
+        fn scale_into(w: &[Row], d: &[f64], out: &mut [MaybeUninit<Row>]) {
+            for ((r, &x), o) in w.iter().zip(d).zip(out.iter_mut()) {
+                let mut y = *r;
+                for v in y.iter_mut() {
+                    *v *= x;
+                }
+                o.write(y);
+            }
+        }
+    }
+
+    row_kernel! {
+        /// `out[i] = Σ_a Σ_j srcs[a][range.start + i][j] t[a][j]`: rows of `W T` from the 8 × 8
+        /// blocks `t[a]` of T against each input chunk.
+        fn times(srcs: &[&[Row]], range: Range<usize>, t: &[[Row; WIDTH]], out: &mut [MaybeUninit<Row>]) {
+            for (i, o) in range.zip(out.iter_mut()) {
+                let mut acc = [0.0; WIDTH];
+                for (src, ta) in srcs.iter().zip(t) {
+                    let r = &src[i];
+                    for (j, tj) in ta.iter().enumerate() {
+                        for q in 0..WIDTH {
+                            acc[q] += r[j] * tj[q];
+                        }
+                    }
+                }
+                o.write(acc);
+            }
+        }
+    }
+
+    row_kernel! {
         /// `w[i] *= d[i]`.
         fn scale_in_place(w: &mut [Row], d: &[f64]) {
             for (r, &x) in w.iter_mut().zip(d) {
@@ -447,21 +530,6 @@ mod kernels {
                 }
             }
             *out = acc;
-        }
-    }
-
-    row_kernel! {
-        /// `dst[i] += Σ_j w[i][j] t[j]` for the rows `t` of an 8 × 8 matrix.
-        fn times_add(w: &[Row], t: &[Row; WIDTH], dst: &mut [Row]) {
-            for (r, o) in w.iter().zip(dst.iter_mut()) {
-                let mut acc = *o;
-                for (j, tj) in t.iter().enumerate() {
-                    for q in 0..WIDTH {
-                        acc[q] += r[j] * tj[q];
-                    }
-                }
-                *o = acc;
-            }
         }
     }
 
@@ -634,6 +702,15 @@ mod tests {
             let mass: Vec<f64> = (0..n).map(|i| 0.5 + (i % 11) as f64 / 11.0).collect();
             let block = RowBlock::from_cols(w.as_ref());
             assert!(block.to_mat() == w, "n {n} b {b}: the round trip through rows changed the block");
+            let scaled = block.scaled(&mass).to_mat();
+            let mut in_place = block.clone();
+            in_place.scale_rows(&mass);
+            assert!(in_place.to_mat() == scaled, "n {n} b {b}: scaled copy and in-place scaling differ");
+            for j in 0..b {
+                for i in 0..n {
+                    assert_eq!(scaled[(i, j)], w[(i, j)] * mass[i], "n {n} b {b}: scaled row {i}");
+                }
+            }
             let mut mw = w.clone();
             for j in 0..b {
                 for i in 0..n {

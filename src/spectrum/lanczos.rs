@@ -98,13 +98,23 @@ impl Basis {
         self.data = Vec::new();
         x
     }
-    /// Appends the columns of a row block.
+    /// Appends the columns of a row block, writing each element once.
     fn push_rows(&mut self, w: &RowBlock) {
-        let (start, b) = (self.cols(), w.ncols());
-        self.data.resize((start + b) * self.ld, 0.0);
-        let ld = self.ld;
-        let view = MatMut::from_column_major_slice_with_stride_mut(&mut self.data[start * ld..], self.n, b, ld);
+        let (start, b, ld, n) = (self.cols(), w.ncols(), self.ld, self.n);
+        let len = (start + b) * ld;
+        self.data.reserve(b * ld);
+        let spare = &mut self.data.spare_capacity_mut()[..b * ld];
+        for c in 0..b {
+            for x in &mut spare[c * ld + n..(c + 1) * ld] {
+                x.write(0.0);
+            }
+        }
+        // SAFETY: MaybeUninit<f64> has f64's layout; the view covers rows 0..n of the b new
+        // columns (stride ld), which `write_to` writes in full before anything reads them.
+        let view = unsafe { MatMut::from_raw_parts_mut(spare.as_mut_ptr() as *mut f64, n, b, 1, ld as isize) };
         w.write_to(view);
+        // SAFETY: every element of the b new columns is written: padding above, rows by write_to.
+        unsafe { self.data.set_len(len) };
     }
     fn truncate(&mut self, cols: usize) {
         self.data.truncate(cols * self.ld);
@@ -178,8 +188,7 @@ pub(super) fn run(
         let m = v.cols();
         let clock = std::time::Instant::now();
         // W = A · V_last
-        let mut w = last.clone();
-        w.scale_rows(mass);
+        let mut w = last.scaled(mass);
         si.solve_rows(&mut w);
         stats.solves += w.ncols();
         stats.blocks += 1;

@@ -369,6 +369,14 @@ pub(crate) fn avx2_fma() -> bool {
     false
 }
 
+/// Whether the CPU has AVX-512F (and AVX2 + FMA), detected once.
+pub(crate) fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx512f") && avx2_fma();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// Threads pay off only on tall products (measured on the 2-core build machine); small meshes
 /// stay sequential.
 pub(crate) fn par_for(rows: usize) -> Par {
