@@ -140,28 +140,32 @@ pub fn eigenbasis_with_progress(
     let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
     let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
     let t0 = Instant::now();
-    let mut si = ShiftInvert::new(laplacian, mass, sigma)?;
+    // With a supernodal factor the iteration runs in the factor's order (L and M permuted once,
+    // the eigenvectors permuted back at the end): each solve then skips two random-access
+    // passes over its block (22 of 100 ms at 556k vertices). The permuted operators are made on
+    // the second core while the (sequential) numeric factorization runs.
+    let (mut si, permuted) = ShiftInvert::new_while(laplacian, mass, sigma, |order| {
+        order.map(|fwd| {
+            let fwd = fwd.to_vec();
+            let mut inv = vec![0usize; n];
+            for (i, &f) in fwd.iter().enumerate() {
+                inv[f] = i;
+            }
+            let l = laplacian.permuted(&fwd, &inv);
+            let m: Vec<f64> = fwd.iter().map(|&f| mass[f]).collect();
+            let start = opts.start.as_ref().map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
+            (fwd, l, m, start)
+        })
+    })?;
     let seconds_factor = t0.elapsed().as_secs_f64();
     let debug = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
     if debug {
         eprintln!("eigensolve: factorization {seconds_factor:.3} s (minor page faults so far {:?})", crate::util::alloc::minor_faults());
     }
     let t1 = Instant::now();
-    // With a supernodal factor the iteration runs in the factor's order (L and M permuted once,
-    // the eigenvectors permuted back at the end): each solve then skips two random-access
-    // passes over its block (22 of 100 ms at 556k vertices).
-    let permuted = si.take_permuted_inputs().map(|fwd| {
-        let mut inv = vec![0usize; n];
-        for (i, &f) in fwd.iter().enumerate() {
-            inv[f] = i;
-        }
-        let l = laplacian.permuted(&fwd, &inv);
-        let m: Vec<f64> = fwd.iter().map(|&f| mass[f]).collect();
-        let start = opts.start.as_ref().map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
-        (fwd, l, m, start)
-    });
-    if debug {
-        eprintln!("eigensolve: permuted inputs {:.3} s", t1.elapsed().as_secs_f64());
+    if let Some((fwd, ..)) = &permuted {
+        let order = si.take_permuted_inputs().expect("a supernodal factor");
+        debug_assert!(order == *fwd);
     }
     let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
     let polished = match &permuted {

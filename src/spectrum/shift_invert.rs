@@ -13,7 +13,7 @@ use super::supernodal_solve::SupernodalSolver;
 use super::SpectrumError;
 use crate::util::Csr;
 
-/// A factorized `K = L + σ M`.
+/// A factorized `K = L + σM`.
 pub struct ShiftInvert {
     symbolic: SymbolicCholesky<usize>,
     values: Vec<f64>,
@@ -29,27 +29,54 @@ impl ShiftInvert {
         Self::with_threshold(laplacian, mass, sigma, SupernodalThreshold::AUTO)
     }
 
+    /// As [`Self::new`], running `during(order)` on a second thread while the numeric
+    /// factorization runs on this one (it is sequential, so the second core is otherwise idle).
+    /// `order` is the fill-reducing order of a supernodal factor (`order[i]`: the original row
+    /// that is row `i` of the factor; see [`Self::take_permuted_inputs`]), None for a simplicial
+    /// one.
+    pub fn new_while<T: Send>(laplacian: &Csr, mass: &[f64], sigma: f64, during: impl FnOnce(Option<&[usize]>) -> T + Send) -> Result<(Self, T), SpectrumError> {
+        Self::build(laplacian, mass, sigma, SupernodalThreshold::AUTO, during)
+    }
+
     /// As [`Self::new`], with faer's choice between the simplicial and the supernodal factor.
     fn with_threshold(laplacian: &Csr, mass: &[f64], sigma: f64, threshold: SupernodalThreshold) -> Result<Self, SpectrumError> {
+        Ok(Self::build(laplacian, mass, sigma, threshold, |_| ())?.0)
+    }
+
+    fn build<T: Send>(laplacian: &Csr, mass: &[f64], sigma: f64, threshold: SupernodalThreshold, during: impl FnOnce(Option<&[usize]>) -> T + Send) -> Result<(Self, T), SpectrumError> {
+        let clock = std::time::Instant::now();
         let k = laplacian.add_diagonal(mass, sigma).to_faer_symmetric();
+        let t_matrix = clock.elapsed().as_secs_f64();
         let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: threshold, ..Default::default() };
         let symbolic = factorize_symbolic_cholesky(k.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)
             .map_err(|e| SpectrumError::Factorization(format!("symbolic analysis failed: {e:?}")))?;
+        let t_symbolic = clock.elapsed().as_secs_f64();
         let mut values = vec![0.0f64; symbolic.len_val()];
         // Sparse work stays sequential: on this 2-core machine faer's parallel sparse Cholesky
         // was several times slower (../shared/reference/platform.md).
         let par = Par::Seq;
         let mut buf = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
             .map_err(|_| SpectrumError::Factorization("out of memory for the Cholesky workspace".into()))?;
-        symbolic
-            .factorize_numeric_llt::<f64>(&mut values, k.as_ref(), Side::Lower, LltRegularization::default(), par, MemStack::new(&mut buf), Default::default())
-            .map_err(|e| SpectrumError::Factorization(format!("L + σM is not positive definite ({e:?}); the Laplacian is not PSD or the mass has a zero")))?;
+        let order: Option<Vec<usize>> = match symbolic.raw() {
+            SymbolicCholeskyRaw::Supernodal(_) => Some(symbolic.perm().map_or_else(|| (0..laplacian.nrows).collect(), |p| p.arrays().0.to_vec())),
+            SymbolicCholeskyRaw::Simplicial(_) => None,
+        };
+        let (numeric, extra) = std::thread::scope(|s| {
+            let helper = s.spawn(|| during(order.as_deref()));
+            let numeric = symbolic.factorize_numeric_llt::<f64>(&mut values, k.as_ref(), Side::Lower, LltRegularization::default(), par, MemStack::new(&mut buf), Default::default());
+            (numeric, helper.join().expect("the task run during the factorization panicked"))
+        });
+        numeric.map_err(|e| SpectrumError::Factorization(format!("L + σM is not positive definite ({e:?}); the Laplacian is not PSD or the mass has a zero")))?;
         let factor_nnz = values.len();
+        if std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some() {
+            let t = clock.elapsed().as_secs_f64();
+            eprintln!("factorization: matrix {t_matrix:.3} s, ordering + symbolic {:.3} s, numeric {:.3} s, factor non-zeros {factor_nnz}", t_symbolic - t_matrix, t - t_symbolic);
+        }
         let supernodal = match symbolic.raw() {
             SymbolicCholeskyRaw::Supernodal(s) => Some(SupernodalSolver::new(s, symbolic.perm().map(|p| p.arrays().0))),
             SymbolicCholeskyRaw::Simplicial(_) => None,
         };
-        Ok(Self { symbolic, values, sigma, factor_nnz, supernodal })
+        Ok((Self { symbolic, values, sigma, factor_nnz, supernodal }, extra))
     }
 
     /// `X ← K⁻¹ X` for a block of right-hand sides: the interleaved substitution of
@@ -202,6 +229,19 @@ mod tests {
             let diff = max_rel(&rows.to_mat(), &want);
             assert!(diff < 1e-13, "{cols} columns by rows differ by {diff:e}");
         }
+    }
+
+    /// The task run during the numeric factorization sees the supernodal factor's order (the
+    /// one the solver takes inputs in afterwards) and nothing for a simplicial factor; its
+    /// result comes back.
+    #[test]
+    fn the_task_during_the_factorization_gets_the_factor_order() {
+        let (l, mass, _) = factor();
+        let (mut si, seen) = ShiftInvert::build(&l, &mass, 0.05, SupernodalThreshold::FORCE_SUPERNODAL, |o| o.map(|o| o.to_vec())).unwrap();
+        let order = si.take_permuted_inputs().expect("a supernodal factor");
+        assert_eq!(seen.as_ref(), Some(&order));
+        let (_, seen) = ShiftInvert::build(&l, &mass, 0.05, SupernodalThreshold::FORCE_SIMPLICIAL, |o| o.map(|o| o.len())).unwrap();
+        assert_eq!(seen, None);
     }
 
     /// Without prepermuted inputs a row block goes through the column-major solve.
