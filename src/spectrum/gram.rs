@@ -39,6 +39,9 @@ pub struct RowBlock {
     chunks: Vec<Vec<Row>>,
     n: usize,
     cols: usize,
+    /// `WᵀMW`, summed during the last projection's update pass (blocks of one chunk), so the
+    /// normalization that follows needs no pass of its own; None once the rows change otherwise.
+    gram: Option<Mat<f64>>,
 }
 
 impl RowBlock {
@@ -61,12 +64,12 @@ impl RowBlock {
                 rows
             })
             .collect();
-        RowBlock { chunks, n, cols: b }
+        RowBlock { chunks, n, cols: b, gram: None }
     }
 
     /// n × `cols` zeros.
     pub fn zeros(n: usize, cols: usize) -> RowBlock {
-        RowBlock { chunks: vec![vec![[0.0; WIDTH]; n]; cols.div_ceil(WIDTH)], n, cols }
+        RowBlock { chunks: vec![vec![[0.0; WIDTH]; n]; cols.div_ceil(WIDTH)], n, cols, gram: None }
     }
 
     pub fn nrows(&self) -> usize {
@@ -80,6 +83,7 @@ impl RowBlock {
     /// The chunks of [`WIDTH`] columns, by rows (columns past [`Self::ncols`] are zero and must
     /// stay so).
     pub fn chunks_mut(&mut self) -> impl Iterator<Item = &mut [Row]> {
+        self.gram = None;
         self.chunks.iter_mut().map(|c| c.as_mut_slice())
     }
 
@@ -119,12 +123,13 @@ impl RowBlock {
     pub fn scaled(&self, d: &[f64]) -> RowBlock {
         assert_eq!(d.len(), self.n);
         let chunks = self.chunks.iter().map(|rows| filled_rows(self.n, |range, out| kernels::scale_into(&rows[range.clone()], &d[range], out))).collect();
-        RowBlock { chunks, n: self.n, cols: self.cols }
+        RowBlock { chunks, n: self.n, cols: self.cols, gram: None }
     }
 
     /// Multiplies row `i` by `d[i]`.
     pub fn scale_rows(&mut self, d: &[f64]) {
         assert_eq!(d.len(), self.n);
+        self.gram = None;
         for rows in &mut self.chunks {
             kernels::scale_in_place(rows, d);
         }
@@ -136,17 +141,25 @@ impl RowBlock {
         let (n, m) = (v.nrows(), v.ncols());
         assert!(self.n == n && mass.len() == n && c.nrows() == m && c.ncols() == self.cols);
         let (mut before, mut after) = (Vec::new(), Vec::new());
+        self.gram = None;
         for a in 0..self.chunks.len() {
             let b = self.width(a);
-            let (x, y) = project_chunk(v, &mut self.chunks[a], b, mass, c.as_mut().subcols_mut(WIDTH * a, b));
+            let (x, y, g) = project_chunk(v, &mut self.chunks[a], b, mass, c.as_mut().subcols_mut(WIDTH * a, b));
             before.extend(x);
             after.extend(y);
+            if self.chunks.len() == 1 {
+                self.gram = Some(Mat::from_fn(b, b, |i, j| g[i][j]));
+            }
         }
         (before, after)
     }
 
-    /// `WᵀMW` (b × b), one partial sum per part added in part order.
+    /// `WᵀMW` (b × b), one partial sum per part added in part order (made by the last
+    /// projection's update pass where it could, by a pass of its own otherwise).
     pub fn gram_matrix(&self, mass: &[f64]) -> Mat<f64> {
+        if let Some(g) = &self.gram {
+            return g.clone();
+        }
         let parts = split(self.n);
         let mut g = Mat::<f64>::zeros(self.cols, self.cols);
         for a in 0..self.chunks.len() {
@@ -195,7 +208,7 @@ impl RowBlock {
                 filled_rows(self.n, |range, out| kernels::times(&srcs, range, &tt, out))
             })
             .collect();
-        RowBlock { chunks, n: self.n, cols: c }
+        RowBlock { chunks, n: self.n, cols: c, gram: None }
     }
 }
 
@@ -223,15 +236,28 @@ fn filled_rows(n: usize, fill: impl Fn(std::ops::Range<usize>, &mut [MaybeUninit
 }
 
 /// [`RowBlock::project`] for one chunk of `b` columns.
-fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+/// Returns the squared norms before and after, and the chunk's `WᵀMW` after (8 × 8).
+fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>, [Row; WIDTH]) {
     let (n, m) = (v.nrows(), v.ncols());
     let parts = split(n);
     let threads = threads_for(n);
+    let sum_parts = |partial: &[[Row; WIDTH]]| {
+        let mut g = [[0.0; WIDTH]; WIDTH];
+        for p in partial {
+            for j in 0..WIDTH {
+                for q in 0..WIDTH {
+                    g[j][q] += p[j][q];
+                }
+            }
+        }
+        g
+    };
     if m == 0 {
-        let mut norms = vec![[0.0; WIDTH]; parts.len()];
-        run_parts(&parts, &mut norms, threads, |range, out| kernels::norms(&rows[range.clone()], &mass[range], out));
-        let norms: Vec<f64> = (0..b).map(|q| norms.iter().map(|p| p[q]).sum()).collect();
-        return (norms.clone(), norms);
+        let mut partial = vec![[[0.0; WIDTH]; WIDTH]; parts.len()];
+        run_parts(&parts, &mut partial, threads, |range, out| kernels::outer(&rows[range.clone()], &rows[range.clone()], &mass[range], out));
+        let g = sum_parts(&partial);
+        let norms: Vec<f64> = (0..b).map(|q| g[q][q]).collect();
+        return (norms.clone(), norms, g);
     }
     let basis = Basis::new(v);
 
@@ -254,10 +280,12 @@ fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], m
     }
 
     // Pass 2: W ← W − V D in place, row ranges in parallel (each writes only its own rows),
-    // with the squared norms of each part.
-    let mut chunks: Vec<(&mut [Row], Row)> = split_rows(rows, &parts).into_iter().map(|r| (r, [0.0; WIDTH])).collect();
-    run_parts(&parts, &mut chunks, threads, |range, (rows, norm)| *norm = basis.update(range, rows, &d, mass));
-    (before[..b].to_vec(), (0..b).map(|q| chunks.iter().map(|p| p.1[q]).sum()).collect())
+    // with each part's WᵀMW after the update, summed on the way.
+    let mut chunks: Vec<(&mut [Row], [Row; WIDTH])> = split_rows(rows, &parts).into_iter().map(|r| (r, [[0.0; WIDTH]; WIDTH])).collect();
+    run_parts(&parts, &mut chunks, threads, |range, (rows, gram)| *gram = basis.update(range, rows, &d, mass));
+    let partial: Vec<[Row; WIDTH]> = chunks.iter().map(|p| p.1).collect();
+    let g = sum_parts(&partial);
+    (before[..b].to_vec(), (0..b).map(|q| g[q][q]).collect(), g)
 }
 
 /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for a column-major `W` (through a [`RowBlock`]). Returns
@@ -370,19 +398,19 @@ impl<'a> Basis<'a> {
     }
 
     /// `W[i, ·] −= Σ_j V[i, j] · D[j]` for `i ∈ range`, `w` holding those rows of W. Returns
-    /// `Σ_{i ∈ range} M_i W[i, q]²` after the update.
-    fn update(&self, range: std::ops::Range<usize>, w: &mut [Row], d: &[Row], mass: &[f64]) -> Row {
-        let mut norm = [0.0; WIDTH];
+    /// `Σ_{i ∈ range} M_i W[i, ·]ᵀ W[i, ·]` after the update (each panel's while in cache).
+    fn update(&self, range: std::ops::Range<usize>, w: &mut [Row], d: &[Row], mass: &[f64]) -> [Row; WIDTH] {
+        let mut gram = [[0.0; WIDTH]; WIDTH];
         let mut start = range.start;
         while start < range.end {
             let rows = start..(start + PANEL).min(range.end);
             let off = rows.start - range.start;
             let panel = &mut w[off..off + rows.len()];
             kernels::update(self, rows.clone(), panel, d);
-            kernels::norms(panel, &mass[rows.clone()], &mut norm);
+            kernels::outer(panel, panel, &mass[rows.clone()], &mut gram);
             start = rows.end;
         }
-        norm
+        gram
     }
 }
 
@@ -455,19 +483,6 @@ mod kernels {
                 for q in 0..WIDTH {
                     p[q] = r[q] * m;
                     acc[q] += r[q] * p[q];
-                }
-            }
-            *norm = acc;
-        }
-    }
-
-    row_kernel! {
-        /// `norm += Σ_i M_i w[i]²` (lane-wise).
-        fn norms(w: &[Row], mass: &[f64], norm: &mut Row) {
-            let mut acc = *norm;
-            for (r, &m) in w.iter().zip(mass) {
-                for q in 0..WIDTH {
-                    acc[q] += m * r[q] * r[q];
                 }
             }
             *norm = acc;
@@ -732,6 +747,35 @@ mod tests {
             for j in 0..c {
                 for i in 0..n {
                     assert!((got[(i, j)] - wt[(i, j)]).abs() <= 1e-13 * b as f64, "n {n} b {b}: (WT)[{i},{j}] = {} want {}", got[(i, j)], wt[(i, j)]);
+                }
+            }
+        }
+    }
+
+    /// The Gram matrix summed during a projection's update pass is the one a pass of its own
+    /// computes afterwards (to rounding); a wider block (two chunks) computes its own.
+    #[test]
+    fn gram_from_the_projection_equals_a_fresh_pass() {
+        let n: usize = 30_011;
+        let ld = n.div_ceil(8) * 8;
+        let full = rand(11, ld, 24);
+        let v = full.as_ref().subrows(0, n);
+        let mass: Vec<f64> = (0..n).map(|i| 0.5 + (i % 13) as f64 / 13.0).collect();
+        for b in [3usize, 8, 12] {
+            let mut block = RowBlock::from_cols(rand(12 + b as u64, n, b).as_ref());
+            let mut c = Mat::<f64>::zeros(24, b);
+            block.project(v, &mass, c.as_mut());
+            let fused = block.gram_matrix(&mass);
+            let fresh = RowBlock::from_cols(block.to_mat().as_ref()).gram_matrix(&mass);
+            let scale = (0..b).flat_map(|i| (0..b).map(move |j| (i, j))).map(|(i, j)| fresh[(i, j)].abs()).fold(0.0f64, f64::max);
+            let dmax = (0..b).flat_map(|i| (0..b).map(move |j| (i, j))).map(|(i, j)| (fused[(i, j)] - fresh[(i, j)]).abs()).fold(0.0f64, f64::max);
+            assert!(dmax <= 1e-15 * scale, "b {b}: the projection's Gram matrix differs from a fresh pass by {dmax:e} of {scale:e}");
+            // and it is WᵀMW of the projected block
+            let w = block.to_mat();
+            for i in 0..b {
+                for j in 0..b {
+                    let want: f64 = (0..n).map(|r| w[(r, i)] * mass[r] * w[(r, j)]).sum();
+                    assert!((fused[(i, j)] - want).abs() <= 1e-12 * scale, "b {b}: G[{i},{j}] = {} want {want}", fused[(i, j)]);
                 }
             }
         }

@@ -279,13 +279,16 @@ pub(crate) fn residuals_from(lx: MatRef<'_, f64>, mass: &[f64], x: MatRef<'_, f6
         .map(|c| {
             let xs = x.col(c).try_as_col_major().expect("contiguous column").as_slice();
             let ls = lx.col(c).try_as_col_major().expect("contiguous column").as_slice();
-            let (mut r2, mut m2) = (0.0, 0.0);
-            for ((&xi, &li), &mi) in xs.iter().zip(ls).zip(mass) {
-                let mx = mi * xi;
-                r2 += (li - theta[c] * mx).powi(2);
-                m2 += mx * mx;
+            // Eight interleaved partial sums: one running sum is bound by the adder's latency.
+            let (mut r2, mut m2) = ([0.0f64; 8], [0.0f64; 8]);
+            for ((x8, l8), m8) in xs.chunks(8).zip(ls.chunks(8)).zip(mass.chunks(8)) {
+                for (q, ((&xi, &li), &mi)) in x8.iter().zip(l8).zip(m8).enumerate() {
+                    let mx = mi * xi;
+                    r2[q] += (li - theta[c] * mx).powi(2);
+                    m2[q] += mx * mx;
+                }
             }
-            (r2 / m2.max(1e-300)).sqrt()
+            (r2.iter().sum::<f64>() / m2.iter().sum::<f64>().max(1e-300)).sqrt()
         })
         .collect()
 }
