@@ -60,6 +60,26 @@ fn matches_dense_solve_on_an_irregular_open_surface() {
     check_against_dense("bumpy-grid", v, f, 32);
 }
 
+/// A basis capped at 40 vectors for 16 eigenpairs forces thick restarts (the kept Ritz vectors
+/// and the pending block carried into the new basis); the result still matches the dense solve.
+#[test]
+fn thick_restarts_match_the_dense_solve() {
+    let (mut v, f) = shapes::grid(30, 25, 0.04);
+    for p in v.iter_mut() {
+        p[2] = 0.2 * (p[0] * 5.0).sin() * (p[1] * 4.0).cos();
+    }
+    let (_, mesh) = Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap();
+    let ops = Operators::build(&mesh, &LaplacianOptions::default());
+    let k = 16;
+    let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, max_basis: 40, ..Default::default() }).unwrap();
+    assert!(b.stats.converged && b.stats.restarts >= 2, "{:?}", b.stats);
+    assert!(b.max_residual <= 1e-8 && b.orthonormality_error <= 1e-10, "residual {} orthonormality {}", b.max_residual, b.orthonormality_error);
+    let (vals, _) = common::dense_generalized(&ops.laplacian, &ops.mass);
+    for i in 0..k {
+        assert!((b.values[i] - vals[i]).abs() <= 1e-9 * vals[i].abs().max(1.0), "λ_{i} = {} dense {}", b.values[i], vals[i]);
+    }
+}
+
 #[test]
 fn matches_dense_solve_on_shared_meshes() {
     let Some(data) = common::shared_data() else { return };

@@ -107,23 +107,17 @@ impl RowBlock {
         for (a, rows) in self.chunks.iter().enumerate() {
             let cols: Vec<ColPtr> = (0..self.width(a)).map(|q| ColPtr(w.as_mut().col_mut(WIDTH * a + q).as_ptr_mut())).collect();
             let mut unit = vec![(); parts.len()];
+            // Row by row into all the columns at once (the rows are read once).
             run_parts(&parts, &mut unit, threads_for(n), |range, _| {
-                for (q, p) in cols.iter().enumerate() {
-                    // SAFETY: the ranges are disjoint, so each thread writes rows no other touches.
-                    let col = unsafe { std::slice::from_raw_parts_mut(p.0.add(range.start), range.len()) };
-                    for (x, r) in col.iter_mut().zip(&rows[range.clone()]) {
-                        *x = r[q];
+                for (i, r) in range.clone().zip(&rows[range.clone()]) {
+                    for (q, p) in cols.iter().enumerate() {
+                        // SAFETY: the ranges are disjoint, so each thread writes rows no other
+                        // touches; i < n, the columns' length.
+                        unsafe { *p.0.add(i) = r[q] };
                     }
                 }
             });
         }
-    }
-
-    /// The block with row `i` multiplied by `d[i]`, in one pass.
-    pub fn scaled(&self, d: &[f64]) -> RowBlock {
-        assert_eq!(d.len(), self.n);
-        let chunks = self.chunks.iter().map(|rows| filled_rows(self.n, |range, out| kernels::scale_into(&rows[range.clone()], &d[range], out))).collect();
-        RowBlock { chunks, n: self.n, cols: self.cols, gram: None }
     }
 
     /// Multiplies row `i` by `d[i]`.
@@ -185,10 +179,11 @@ impl RowBlock {
         g
     }
 
-    /// `W T` for a b × c matrix `T`, each output row written once.
-    pub fn times(&self, t: MatRef<'_, f64>) -> RowBlock {
-        assert_eq!(t.nrows(), self.cols);
-        let c = t.ncols();
+    /// `Q = W T` for a b × c matrix `T`, written into the column-major `dst` (n × c), with
+    /// `M Q` by rows returned: one pass that reads W once and writes each output once.
+    pub fn times_into(&self, t: MatRef<'_, f64>, mut dst: MatMut<'_, f64>, mass: &[f64]) -> RowBlock {
+        let (n, c) = (self.n, t.ncols());
+        assert!(t.nrows() == self.cols && dst.nrows() == n && dst.ncols() == c && mass.len() == n);
         let srcs: Vec<&[Row]> = self.chunks.iter().map(|r| r.as_slice()).collect();
         let chunks = (0..c.div_ceil(WIDTH))
             .map(|o| {
@@ -205,10 +200,13 @@ impl RowBlock {
                         tt
                     })
                     .collect();
-                filled_rows(self.n, |range, out| kernels::times(&srcs, range, &tt, out))
+                let cols: Vec<ColPtr> = (0..ow).map(|q| ColPtr(dst.as_mut().col_mut(WIDTH * o + q).as_ptr_mut())).collect();
+                // SAFETY (inside): each part writes rows `range` of the columns, disjoint from
+                // every other part's.
+                filled_rows(n, |range, out| kernels::times_store(&srcs, range.clone(), &tt, &cols, &mass[range], out))
             })
             .collect();
-        RowBlock { chunks, n: self.n, cols: c, gram: None }
+        RowBlock { chunks, n, cols: c, gram: None }
     }
 }
 
@@ -416,7 +414,7 @@ impl<'a> Basis<'a> {
 
 /// Dispatch between the AVX2 + FMA kernels and the plain ones.
 mod kernels {
-    use super::{Basis, Row, WIDTH};
+    use super::{Basis, ColPtr, Row, WIDTH};
     use std::mem::MaybeUninit;
     use std::ops::Range;
 
@@ -490,23 +488,11 @@ mod kernels {
     }
 
     row_kernel! {
-        /// `out[i] = d[i] w[i]`.
-        fn scale_into(w: &[Row], d: &[f64], out: &mut [MaybeUninit<Row>]) {
-            for ((r, &x), o) in w.iter().zip(d).zip(out.iter_mut()) {
-                let mut y = *r;
-                for v in y.iter_mut() {
-                    *v *= x;
-                }
-                o.write(y);
-            }
-        }
-    }
-
-    row_kernel! {
-        /// `out[i] = Σ_a Σ_j srcs[a][range.start + i][j] t[a][j]`: rows of `W T` from the 8 × 8
-        /// blocks `t[a]` of T against each input chunk.
-        fn times(srcs: &[&[Row]], range: Range<usize>, t: &[[Row; WIDTH]], out: &mut [MaybeUninit<Row>]) {
-            for (i, o) in range.zip(out.iter_mut()) {
+        /// Row `i` of `Q = W T` (from the 8 × 8 blocks `t[a]` of T against each input chunk
+        /// `srcs[a]`) into the columns `cols` at row `i`, and `M_i Q[i]` into `out`, for
+        /// `i ∈ range` (`mass` and `out` hold those rows).
+        fn times_store(srcs: &[&[Row]], range: Range<usize>, t: &[[Row; WIDTH]], cols: &[ColPtr], mass: &[f64], out: &mut [MaybeUninit<Row>]) {
+            for ((i, o), &m) in range.zip(out.iter_mut()).zip(mass) {
                 let mut acc = [0.0; WIDTH];
                 for (src, ta) in srcs.iter().zip(t) {
                     let r = &src[i];
@@ -516,7 +502,15 @@ mod kernels {
                         }
                     }
                 }
-                o.write(acc);
+                for (q, p) in cols.iter().enumerate() {
+                    // SAFETY: the caller hands each range's rows of the columns to one call.
+                    unsafe { *p.0.add(i) = acc[q] };
+                }
+                let mut scaled = acc;
+                for v in scaled.iter_mut() {
+                    *v *= m;
+                }
+                o.write(scaled);
             }
         }
     }
@@ -717,10 +711,9 @@ mod tests {
             let mass: Vec<f64> = (0..n).map(|i| 0.5 + (i % 11) as f64 / 11.0).collect();
             let block = RowBlock::from_cols(w.as_ref());
             assert!(block.to_mat() == w, "n {n} b {b}: the round trip through rows changed the block");
-            let scaled = block.scaled(&mass).to_mat();
             let mut in_place = block.clone();
             in_place.scale_rows(&mass);
-            assert!(in_place.to_mat() == scaled, "n {n} b {b}: scaled copy and in-place scaling differ");
+            let scaled = in_place.to_mat();
             for j in 0..b {
                 for i in 0..n {
                     assert_eq!(scaled[(i, j)], w[(i, j)] * mass[i], "n {n} b {b}: scaled row {i}");
@@ -743,11 +736,16 @@ mod tests {
             let t = rand(40 + c as u64, b, c);
             let mut wt = Mat::<f64>::zeros(n, c);
             matmul(wt.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, Par::Seq);
-            let got = block.times(t.as_ref()).to_mat();
+            // W T into columns with a padded stride (as the Lanczos basis has), and M W T by rows.
+            let ld = n.div_ceil(8) * 8 + 8;
+            let mut store = Mat::<f64>::zeros(ld, c);
+            let mwt = block.times_into(t.as_ref(), store.as_mut().subrows_mut(0, n), &mass).to_mat();
             for j in 0..c {
                 for i in 0..n {
-                    assert!((got[(i, j)] - wt[(i, j)]).abs() <= 1e-13 * b as f64, "n {n} b {b}: (WT)[{i},{j}] = {} want {}", got[(i, j)], wt[(i, j)]);
+                    assert!((store[(i, j)] - wt[(i, j)]).abs() <= 1e-13 * b as f64, "n {n} b {b}: (WT)[{i},{j}] = {} want {}", store[(i, j)], wt[(i, j)]);
+                    assert_eq!(mwt[(i, j)], store[(i, j)] * mass[i], "n {n} b {b}: (MWT)[{i},{j}]");
                 }
+                assert!((n..ld).all(|i| store[(i, j)] == 0.0), "n {n} b {b}: padding rows written");
             }
         }
     }

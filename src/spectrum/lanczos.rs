@@ -98,23 +98,34 @@ impl Basis {
         self.data = Vec::new();
         x
     }
-    /// Appends the columns of a row block, writing each element once.
-    fn push_rows(&mut self, w: &RowBlock) {
-        let (start, b, ld, n) = (self.cols(), w.ncols(), self.ld, self.n);
-        let len = (start + b) * ld;
-        self.data.reserve(b * ld);
-        let spare = &mut self.data.spare_capacity_mut()[..b * ld];
-        for c in 0..b {
-            for x in &mut spare[c * ld + n..(c + 1) * ld] {
+    /// Appends `Q = W T` (W's columns combined by the b × c matrix T), writing each element
+    /// once, and returns `M Q` by rows — the next block's right-hand sides — from the same pass.
+    fn push_product(&mut self, w: &RowBlock, t: MatRef<'_, f64>, mass: &[f64]) -> RowBlock {
+        let (start, c, ld, n) = (self.cols(), t.ncols(), self.ld, self.n);
+        let len = (start + c) * ld;
+        self.data.reserve(c * ld);
+        let spare = &mut self.data.spare_capacity_mut()[..c * ld];
+        for j in 0..c {
+            for x in &mut spare[j * ld + n..(j + 1) * ld] {
                 x.write(0.0);
             }
         }
-        // SAFETY: MaybeUninit<f64> has f64's layout; the view covers rows 0..n of the b new
-        // columns (stride ld), which `write_to` writes in full before anything reads them.
-        let view = unsafe { MatMut::from_raw_parts_mut(spare.as_mut_ptr() as *mut f64, n, b, 1, ld as isize) };
-        w.write_to(view);
-        // SAFETY: every element of the b new columns is written: padding above, rows by write_to.
+        // SAFETY: MaybeUninit<f64> has f64's layout; the view covers rows 0..n of the c new
+        // columns (stride ld), which `times_into` writes in full before anything reads them.
+        let view = unsafe { MatMut::from_raw_parts_mut(spare.as_mut_ptr() as *mut f64, n, c, 1, ld as isize) };
+        let scaled = w.times_into(t, view, mass);
+        // SAFETY: every element of the c new columns is written: padding above, rows by
+        // times_into.
         unsafe { self.data.set_len(len) };
+        scaled
+    }
+
+    /// Appends the M-orthonormal columns `q` and returns `M q` by rows.
+    fn push_start(&mut self, q: Mat<f64>, mass: &[f64]) -> RowBlock {
+        self.push(q.as_ref());
+        let mut rows = RowBlock::from_cols(q.as_ref());
+        rows.scale_rows(mass);
+        rows
     }
     fn truncate(&mut self, cols: usize) {
         self.data.truncate(cols * self.ld);
@@ -163,10 +174,12 @@ pub(super) fn run(
             start.as_mut().col_mut(j).copy_from(s.col(j));
         }
     }
-    let mut last = orthonormalize(&v, start, mass);
+    // The last block's first column and width in the basis, and `M V_last` by rows (the next
+    // solve's right-hand sides, made by the same pass that wrote V_last).
+    let mut pending = start_block(&mut v, start, mass);
     let mut fresh = 1u64;
-    let mut last_start = 0usize; // first column of `last` once pushed
-    v.push_rows(&last);
+    let mut last_start = 0usize;
+    let mut last_cols = pending.ncols();
     let mut tol_scale = 1.0;
     let first_rr = (5 * k / 2).min(maxm.saturating_sub(b));
     // On small meshes the m × m eigendecomposition costs as much as a block: do it every
@@ -188,7 +201,7 @@ pub(super) fn run(
         let m = v.cols();
         let clock = std::time::Instant::now();
         // W = A · V_last
-        let mut w = last.scaled(mass);
+        let mut w = std::mem::replace(&mut pending, RowBlock::zeros(0, 0));
         si.solve_rows(&mut w);
         stats.solves += w.ncols();
         stats.blocks += 1;
@@ -243,18 +256,21 @@ pub(super) fn run(
                 t[(i, last_start + j)] = c[(i, j)];
             }
         }
-        // V_next R = W (SVQB, dropping directions the basis already spans).
+        // V_next R = W (SVQB, dropping directions the basis already spans): V_next = W T goes
+        // into the basis at columns m.., and M V_next comes back by rows for the next solve.
         let floor: Vec<f64> = norms.iter().map(|&x| 1e-10 * x).collect();
-        let (next, r) = normalize_block(w, mass, &floor);
+        let (tq, r) = normalize_block(&w, mass, &floor);
+        let nb = tq.ncols();
+        let next_pending = v.push_product(&w, tq.as_ref(), mass);
+        drop(w);
         tm_proj += clock.elapsed().as_secs_f64();
-        let full = m + next.ncols() > maxm;
+        let full = m + nb > maxm;
         // Nothing converges to full accuracy before the basis holds a few times k vectors:
         // keep expanding without the Rayleigh–Ritz step until then.
-        if next.ncols() > 0 && !full && (m < first_rr || rr_wait > 0) {
+        if nb > 0 && !full && (m < first_rr || rr_wait > 0) {
             rr_wait = rr_wait.saturating_sub(1);
-            last = next;
-            last_start = m;
-            v.push_rows(&last);
+            pending = next_pending;
+            (last_start, last_cols) = (m, nb);
             continue;
         }
         let clock = std::time::Instant::now();
@@ -268,16 +284,14 @@ pub(super) fn run(
         let lambda: Vec<f64> = mu[..kk].iter().map(|&x| 1.0 / x - sigma).collect();
         let lim = p.tol * lambda[kk - 1].abs().max(1.0);
         let mut est = vec![0.0; kk];
-        if next.ncols() > 0 {
+        if nb > 0 {
             // K V_next, then ‖K V_next R y_last‖ / μ.
-            let next = next.to_mat();
-            let mut kv = super::tall_zeros(n, next.ncols());
-            laplacian.mul_dense(next.as_ref(), kv.as_mut());
-            let mut mn = next.clone();
-            scale_rows(mn.as_mut(), mass);
-            kv += &mn * faer::Scale(sigma);
-            let ylast = y.as_ref().submatrix(last_start, 0, last.ncols(), kk);
-            let mut ry = Mat::<f64>::zeros(next.ncols(), kk);
+            let next = v.range(m, nb);
+            let mut kv = super::tall_zeros(n, nb);
+            laplacian.mul_dense(next, kv.as_mut());
+            kv += &next_pending.to_mat() * faer::Scale(sigma);
+            let ylast = y.as_ref().submatrix(last_start, 0, last_cols, kk);
+            let mut ry = Mat::<f64>::zeros(nb, kk);
             matmul(ry.as_mut(), Accum::Replace, r.as_ref(), ylast, 1.0, Par::Seq);
             // ‖K V_next r‖² = rᵀ (KV)ᵀ(KV) r: a b × b Gram matrix instead of n × k vectors
             // (an estimate needs no more than a digit or two).
@@ -308,14 +322,14 @@ pub(super) fn run(
         rr_wait = ((0.5 * predicted).floor() as usize).max(rr_every - 1);
         last_worst = Some((stats.blocks, worst));
         if debug {
-            eprintln!("lanczos: basis {m} (+{}) estimated converged {nest}/{k}, worst estimate {:.2e}, limit {lim:.2e}", next.ncols(), est.iter().cloned().fold(0.0, f64::max));
+            eprintln!("lanczos: basis {m} (+{nb}) estimated converged {nest}/{k}, worst estimate {:.2e}, limit {lim:.2e}", est.iter().cloned().fold(0.0, f64::max));
         }
         progress(nest as f64 / k as f64 * 0.99);
         tm_rr += clock.elapsed().as_secs_f64();
         if debug {
             eprintln!("lanczos: seconds so far: solve {tm_solve:.3} project {tm_proj:.3} rayleigh-ritz {tm_rr:.3} polish {tm_polish:.3} (minor faults {:?})", crate::util::alloc::minor_faults());
         }
-        if (nest == kk && kk == k) || next.ncols() == 0 && m == n {
+        if (nest == kk && kk == k) || nb == 0 && m == n {
             // Polish and verify with true residuals: one inverse-iteration step damps the
             // high-frequency rounding that T's Ritz vectors carry (L amplifies it), then
             // Rayleigh–Ritz on the pencil (L, M) in that subspace.
@@ -367,15 +381,14 @@ pub(super) fn run(
             stats.restarts += 1;
             v = Basis::new(n, basis_cols);
             t.fill(0.0);
-            last = RowBlock::from_cols(svqb(out.x, mass, 1e-14).as_ref());
-            last_start = 0;
-            v.push_rows(&last);
+            pending = v.push_start(svqb(out.x, mass, 1e-14), mass);
+            (last_start, last_cols) = (0, pending.ncols());
             last_worst = None;
             rr_wait = 0;
             skip_whole = false;
             continue;
         }
-        if full || next.ncols() == 0 {
+        if full || nb == 0 {
             if stats.restarts >= p.max_restarts {
                 stats.solves += kk;
                 return polish(laplacian, mass, si, ritz_vectors(&v, y.as_ref().subcols(0, kk)));
@@ -384,32 +397,32 @@ pub(super) fn run(
             stats.restarts += 1;
             let keep = (k + (b / 2).max(1)).min(m);
             let x = ritz_vectors(&v, y.as_ref().subcols(0, keep));
+            let next = v.range(m, nb).to_owned();
             v.truncate(0);
             v.push(x.as_ref());
             t.fill(0.0);
             for i in 0..keep {
                 t[(i, i)] = mu[i];
             }
-            if next.ncols() == 0 {
+            if nb == 0 {
                 fresh += 1;
-                last = orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass);
+                pending = start_block(&mut v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass);
             } else {
                 // `next` is M-orthogonal to the old basis, hence to the kept Ritz vectors.
-                last = next;
+                v.push(next.as_ref());
+                pending = next_pending;
             }
-            last_start = keep;
-            v.push_rows(&last);
+            (last_start, last_cols) = (keep, pending.ncols());
             skip_whole = false;
             continue;
         }
-        last = if next.ncols() == 0 {
+        if nb == 0 {
             fresh += 1;
-            orthonormalize(&v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass)
+            pending = start_block(&mut v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass);
         } else {
-            next
-        };
-        last_start = m;
-        v.push_rows(&last);
+            pending = next_pending;
+        }
+        (last_start, last_cols) = (m, pending.ncols());
     }
 }
 
@@ -433,21 +446,21 @@ fn project(v: MatRef<'_, f64>, w: &mut RowBlock, mass: &[f64], c: MatMut<'_, f64
     (before.into_iter().map(f64::sqrt).collect(), after.into_iter().map(f64::sqrt).collect())
 }
 
-/// `W = Q R` with `Q` M-orthonormal (SVQB on the Gram matrix `G = WᵀMW`), dropping columns
-/// whose norm is below `floor`. `R = QᵀMW = Tᵀ G[keep, ·]` for `Q = W[·, keep] T` comes from
-/// `G` itself: one pass over W for `G` and one for `Q`.
-fn normalize_block(w: RowBlock, mass: &[f64], floor: &[f64]) -> (RowBlock, Mat<f64>) {
-    let (n, b) = (w.nrows(), w.ncols());
+/// `W = Q R` with `Q = W T` M-orthonormal (SVQB on the Gram matrix `G = WᵀMW`), dropping
+/// columns whose norm is below `floor`: returns T (b × c) and R (c × b). `R = QᵀMW =
+/// Tᵀ G[keep, ·]` comes from `G` itself, which the last projection summed on its way.
+fn normalize_block(w: &RowBlock, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f64>) {
+    let b = w.ncols();
     let g = w.gram_matrix(mass);
     let keep: Vec<usize> = (0..b).filter(|&j| g[(j, j)].max(0.0).sqrt() > floor[j]).collect();
     if keep.is_empty() {
-        return (RowBlock::zeros(n, 0), Mat::zeros(0, b));
+        return (Mat::zeros(b, 0), Mat::zeros(0, b));
     }
     let kk = keep.len();
     // SVQB: D G_kk D = U Θ Uᵀ, T = D U Θ^{-1/2} over the eigenvalues above 1e-14 θ_max.
     let d: Vec<f64> = keep.iter().map(|&j| 1.0 / g[(j, j)].max(1e-300).sqrt()).collect();
     let gs = Mat::<f64>::from_fn(kk, kk, |i, j| 0.5 * (g[(keep[i], keep[j])] + g[(keep[j], keep[i])]) * d[i] * d[j]);
-    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else { return (RowBlock::zeros(n, 0), Mat::zeros(0, b)) };
+    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else { return (Mat::zeros(b, 0), Mat::zeros(0, b)) };
     let tmax = theta.iter().cloned().fold(0.0, f64::max);
     let cols: Vec<usize> = (0..kk).rev().filter(|&j| theta[j] > 1e-14 * tmax && theta[j] > 0.0).collect();
     let t = Mat::<f64>::from_fn(kk, cols.len(), |i, j| d[i] * u[(i, cols[j])] / theta[cols[j]].sqrt());
@@ -458,25 +471,26 @@ fn normalize_block(w: RowBlock, mass: &[f64], floor: &[f64]) -> (RowBlock, Mat<f
             t_full[(src, c)] = t[(i, c)];
         }
     }
-    let q = w.times(t_full.as_ref());
     let mut r = Mat::<f64>::zeros(cols.len(), b);
     for c in 0..cols.len() {
         for j in 0..b {
             r[(c, j)] = (0..kk).map(|i| t[(i, c)] * g[(keep[i], j)]).sum();
         }
     }
-    (q, r)
+    (t_full, r)
 }
 
-/// M-orthonormalizes `w` against the basis (twice) and within itself.
-fn orthonormalize(v: &Basis, w: Mat<f64>, mass: &[f64]) -> RowBlock {
+/// M-orthonormalizes `w` against the basis (twice) and within itself, appends it to the basis
+/// and returns `M w` by rows: a start block.
+fn start_block(v: &mut Basis, w: Mat<f64>, mass: &[f64]) -> RowBlock {
     let mut w = RowBlock::from_cols(w.as_ref());
     let mut c = Mat::<f64>::zeros(v.cols(), w.ncols());
     for _ in 0..2 {
         project(v.all(), &mut w, mass, c.as_mut());
     }
     let floor = vec![0.0; w.ncols()];
-    normalize_block(w, mass, &floor).0
+    let (t, _) = normalize_block(&w, mass, &floor);
+    v.push_product(&w, t.as_ref(), mass)
 }
 
 /// Ritz vectors after [`polish`]: M-orthonormal, Rayleigh–Ritz-rotated on the pencil, with
