@@ -45,7 +45,7 @@ impl ShiftInvert {
 
     fn build<T: Send>(laplacian: &Csr, mass: &[f64], sigma: f64, threshold: SupernodalThreshold, during: impl FnOnce(Option<&[usize]>) -> T + Send) -> Result<(Self, T), SpectrumError> {
         let clock = std::time::Instant::now();
-        let k = laplacian.add_diagonal(mass, sigma).to_faer_symmetric();
+        let k = laplacian.to_faer_symmetric_shifted(mass, sigma);
         let t_matrix = clock.elapsed().as_secs_f64();
         let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: threshold, ..Default::default() };
         let symbolic = factorize_symbolic_cholesky(k.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)

@@ -237,6 +237,24 @@ impl Csr {
         SparseColMat::new(sym, self.values.clone())
     }
 
+    /// `A + s D` (D diagonal, given as a vector) as a faer column-major sparse matrix, for a
+    /// symmetric A: one pass over the values when every row holds its diagonal entry (a
+    /// Laplacian's non-empty rows do), [`Self::add_diagonal`] then [`Self::to_faer_symmetric`]
+    /// otherwise. The same matrix either way, entry for entry.
+    pub fn to_faer_symmetric_shifted(&self, d: &[f64], s: f64) -> SparseColMat<usize, f64> {
+        assert!(self.nrows == self.ncols && d.len() == self.nrows);
+        let mut values = self.values.clone();
+        for i in 0..self.nrows {
+            let (a, b) = (self.row_ptr[i], self.row_ptr[i + 1]);
+            match self.col_idx[a..b].binary_search(&(i as u32)) {
+                Ok(k) => values[a + k] += s * d[i],
+                Err(_) => return self.add_diagonal(d, s).to_faer_symmetric(),
+            }
+        }
+        let sym = SymbolicSparseColMat::new_checked(self.nrows, self.ncols, self.row_ptr.clone(), None, self.col_idx.iter().map(|&c| c as usize).collect());
+        SparseColMat::new(sym, values)
+    }
+
     /// Dense copy (tests and tiny matrices only).
     pub fn to_dense(&self) -> faer::Mat<f64> {
         let mut m = faer::Mat::zeros(self.nrows, self.ncols);
@@ -252,6 +270,23 @@ impl Csr {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The one-pass shifted conversion equals `add_diagonal` then `to_faer_symmetric`, entry
+    /// for entry, with every diagonal entry present and with one missing (the fallback).
+    #[test]
+    fn shifted_conversion_equals_add_diagonal() {
+        let edges: Vec<(u32, u32, f64)> = (0..40u32).map(|i| (i % 17, (i * 7 + 3) % 17, 0.25 + i as f64 / 40.0)).filter(|e| e.0 != e.1).collect();
+        let d: Vec<f64> = (0..18).map(|i| 1.0 + i as f64 * 0.1).collect();
+        // 18 rows: vertex 17 has no edge (an empty row without a diagonal entry).
+        for l in [Csr::laplacian_from_edges(17, &edges), Csr::laplacian_from_edges(18, &edges)] {
+            let n = l.nrows;
+            let fast = l.to_faer_symmetric_shifted(&d[..n], 0.3);
+            let slow = l.add_diagonal(&d[..n], 0.3).to_faer_symmetric();
+            assert_eq!(fast.symbolic().col_ptr(), slow.symbolic().col_ptr(), "n {n}: column pointers");
+            assert_eq!(fast.symbolic().row_idx(), slow.symbolic().row_idx(), "n {n}: row indices");
+            assert_eq!(fast.val(), slow.val(), "n {n}: values");
+        }
+    }
 
     /// The edge builder equals the four triplets per edge through `from_triplets`, repeated
     /// edges, both orientations and an isolated vertex included.
