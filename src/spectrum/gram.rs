@@ -30,10 +30,10 @@ type Row = [f64; WIDTH];
 
 /// A tall block `W` (n × b) held by rows, in chunks of [`WIDTH`] columns: row `i` of chunk `a`
 /// is `W[i, 8a .. 8a + 8]`, padded with zeros past column b (one cache line). The Lanczos
-/// iteration keeps its block in this form from the solve to the normalization, so the
-/// projections stream the basis against it in place, with no transposition per call (at 556k
-/// vertices, packing a column-major block for each projection cost 20 ms a call, 1.3 s of the
-/// eigensolve).
+/// iteration keeps its block in this form from the solve to the pass that forms the next block
+/// ([`Self::times_into`]), so the projections stream the basis against it in place, with no
+/// transposition per call (at 556k vertices, packing a column-major block for each projection
+/// cost 20 ms a call, 1.3 s of the eigensolve).
 #[derive(Clone)]
 pub struct RowBlock {
     chunks: Vec<Vec<Row>>,
