@@ -115,7 +115,7 @@ fn main() {
     println!("total = laplacian + eigen (factor included in eigen); median of {repeat}");
 }
 
-/// The reorthogonalization's block Gram–Schmidt (`gram::project_out`: `C = VᵀMW`, `W ← W − VC`)
+/// The reorthogonalization's block Gram–Schmidt (`RowBlock::project`: `C = VᵀMW`, `W ← W − VC`)
 /// against bases of the sizes the 556k eigensolve grows through, for one 8-column block: the
 /// time, and the basis bytes streamed per second (each call reads V twice).
 fn projection_bench(max_v: usize) {

@@ -160,14 +160,7 @@ impl RowBlock {
             for e in a..self.chunks.len() {
                 let mut partial = vec![[[0.0; WIDTH]; WIDTH]; parts.len()];
                 run_parts(&parts, &mut partial, threads_for(self.n), |range, out| kernels::outer(&self.chunks[a][range.clone()], &self.chunks[e][range.clone()], &mass[range], out));
-                let mut sum = [[0.0; WIDTH]; WIDTH];
-                for p in &partial {
-                    for j in 0..WIDTH {
-                        for q in 0..WIDTH {
-                            sum[j][q] += p[j][q];
-                        }
-                    }
-                }
+                let sum = sum_parts(&partial);
                 for j in 0..self.width(a) {
                     for q in 0..self.width(e) {
                         g[(WIDTH * a + j, WIDTH * e + q)] = sum[j][q];
@@ -210,21 +203,26 @@ impl RowBlock {
     }
 }
 
+/// The parts' 8 × 8 partial sums, added in part order.
+fn sum_parts(partial: &[[Row; WIDTH]]) -> [Row; WIDTH] {
+    let mut g = [[0.0; WIDTH]; WIDTH];
+    for p in partial {
+        for j in 0..WIDTH {
+            for q in 0..WIDTH {
+                g[j][q] += p[j][q];
+            }
+        }
+    }
+    g
+}
+
 /// n rows, each written once by `fill(range, rows)` over the parts (on two threads for tall
 /// blocks), with no zero-filling first.
 fn filled_rows(n: usize, fill: impl Fn(std::ops::Range<usize>, &mut [MaybeUninit<Row>]) + Sync) -> Vec<Row> {
     let mut rows: Vec<Row> = Vec::with_capacity(n);
     let parts = split(n);
     {
-        let mut spare = &mut rows.spare_capacity_mut()[..n];
-        let mut outs = Vec::with_capacity(parts.len());
-        let mut at = 0;
-        for r in &parts {
-            let (head, tail) = std::mem::take(&mut spare).split_at_mut(r.end - at);
-            outs.push(&mut head[r.start - at..]);
-            spare = tail;
-            at = r.end;
-        }
+        let mut outs = split_rows(&mut rows.spare_capacity_mut()[..n], &parts);
         run_parts(&parts, &mut outs, threads_for(n), |range, out| fill(range, out));
     }
     // SAFETY: the parts cover 0..n and each `fill` wrote every row of its part (the kernels
@@ -239,17 +237,6 @@ fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], m
     let (n, m) = (v.nrows(), v.ncols());
     let parts = split(n);
     let threads = threads_for(n);
-    let sum_parts = |partial: &[[Row; WIDTH]]| {
-        let mut g = [[0.0; WIDTH]; WIDTH];
-        for p in partial {
-            for j in 0..WIDTH {
-                for q in 0..WIDTH {
-                    g[j][q] += p[j][q];
-                }
-            }
-        }
-        g
-    };
     if m == 0 {
         let mut partial = vec![[[0.0; WIDTH]; WIDTH]; parts.len()];
         run_parts(&parts, &mut partial, threads, |range, out| kernels::outer(&rows[range.clone()], &rows[range.clone()], &mass[range], out));
@@ -286,23 +273,8 @@ fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], m
     (before[..b].to_vec(), (0..b).map(|q| g[q][q]).collect(), g)
 }
 
-/// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for a column-major `W` (through a [`RowBlock`]). Returns
-/// the squared M-norms of W's columns before and after.
-pub fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
-    let mut block = RowBlock::from_cols(w.as_ref());
-    let norms = block.project(v, mass, c);
-    block.write_to(w.as_mut());
-    norms
-}
-
-/// `WᵀMW` for a column-major `W`.
-pub fn gram_matrix(w: MatRef<'_, f64>, mass: &[f64]) -> Mat<f64> {
-    assert_eq!(w.nrows(), mass.len());
-    RowBlock::from_cols(w).gram_matrix(mass)
-}
-
 /// The rows of each part, as disjoint mutable slices.
-fn split_rows<'r>(mut rows: &'r mut [Row], parts: &[std::ops::Range<usize>]) -> Vec<&'r mut [Row]> {
+fn split_rows<'r, T>(mut rows: &'r mut [T], parts: &[std::ops::Range<usize>]) -> Vec<&'r mut [T]> {
     let mut out = Vec::with_capacity(parts.len());
     let mut at = 0;
     for r in parts {
@@ -656,6 +628,13 @@ mod tests {
     use super::*;
     use faer::linalg::matmul::matmul;
     use faer::{Accum, Mat, Par};
+
+    /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)` for a column-major `W`, through a row block.
+    fn project_out(v: MatRef<'_, f64>, mut w: MatMut<'_, f64>, mass: &[f64], c: MatMut<'_, f64>) {
+        let mut block = RowBlock::from_cols(w.as_ref());
+        block.project(v, mass, c);
+        block.write_to(w.as_mut());
+    }
 
     fn rand(seed: u64, n: usize, m: usize) -> Mat<f64> {
         let rng = crate::util::rng::SplitMix64::new(seed);
