@@ -59,7 +59,7 @@ fn shipped_denoiser_forward_matches_the_cpu_reference() {
 
 #[test]
 fn small_models_without_shape_tokens_and_with_the_skip_match() {
-    let base = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
+    let base = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
     for (name, cfg) in [
         ("odd shapes", base.clone()),
         ("no shape tokens", Config { shape_feature: false, ..base.clone() }),
@@ -80,7 +80,7 @@ fn lively(layout: &Layout) -> Vec<f64> {
 #[test]
 fn bad_inputs_are_errors_naming_the_op() {
     let Some(g) = gpu() else { return };
-    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: false };
+    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
     let layout = Layout::new(&cfg);
     let params = layout.init(1);
     let den = GpuDenoiser::new(g, &layout, &params).unwrap();
@@ -103,7 +103,7 @@ fn gpu_noise_is_the_cpu_stream() {
     // A sampler with zero steps of denoising is not possible; read the noise through a
     // 1-step DDIM with η = 0 on a model whose output is 0 (all parameters 0): then
     // x₀ = x_T / √ᾱ_t exactly, so x_T = x₀ · √ᾱ_t.
-    let cfg = Config { k: 4, frames: 6, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: false, eps_skip: false };
+    let cfg = Config { k: 4, frames: 6, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
     let layout = Layout::new(&cfg);
     let zeros = vec![0.0; layout.len];
     let den = GpuDenoiser::new(g, &layout, &zeros).unwrap();
@@ -150,7 +150,7 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     use spectralflow::denoiser::diffusion::{sample, Conditions};
     use spectralflow::denoiser::{Sampler, Schedule};
     let Some(g) = gpu() else { return };
-    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: true };
+    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: true, prediction: Default::default(), first_frame_condition: false };
     let layout = Layout::new(&cfg);
     let params: Vec<f64> = {
         let mut r = Rng::new(2);
@@ -244,7 +244,7 @@ fn subgroup_variant_matches_the_plain_kernels() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
+    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
     for (name, layout, params, b, storage) in [
@@ -294,7 +294,7 @@ fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false };
+    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
     for (name, layout, params, b, gemv_rows, storage) in [

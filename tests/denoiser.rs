@@ -53,7 +53,7 @@ fn samplers_draw_the_data_distribution_with_the_exact_noise_predictor() {
 }
 
 fn tiny_config(shape_feature: bool) -> Config {
-    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true }
+    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false }
 }
 
 /// Two identities × two actions, one window each: smooth, distinct motions.

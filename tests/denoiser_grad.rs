@@ -1,7 +1,8 @@
 //! Gradient checks of the denoiser's CPU reference: every layer's backward and the whole
 //! model + loss against central finite differences in f64 (relative error ≤ 1e-6 per tensor).
 
-use spectralflow::denoiser::diffusion::{loss, smoothness, LossWeights, Schedule};
+use spectralflow::denoiser::diffusion::{eps_from_x0, loss, loss_x0, smoothness, LossWeights, Schedule};
+use spectralflow::denoiser::model::Prediction;
 use spectralflow::denoiser::layers::*;
 use spectralflow::denoiser::rng::Rng;
 use spectralflow::denoiser::{Config, Inputs, Layout};
@@ -158,11 +159,12 @@ fn smoothness_and_loss_gradients() {
 }
 
 fn tiny(shape_feature: bool) -> Config {
-    Config { k: 3, frames: 4, coef_dim: 2, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature, eps_skip: true }
+    Config { k: 3, frames: 4, coef_dim: 2, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false }
 }
 
 /// The whole model and loss: every parameter, per named tensor, against central differences.
 fn whole_model(cfg: Config) {
+    let x0_model = cfg.prediction == Prediction::X0;
     let lay = Layout::new(&cfg);
     // Larger-than-init weights so that every path carries a real gradient (queries and keys
     // larger still, so that attention is far from uniform).
@@ -186,12 +188,25 @@ fn whole_model(cfg: Config) {
     let skip = sched.skip(&cfg, &tf);
     assert!(skip.iter().all(|&c| c > 0.0));
     let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0 };
+    // An x₀ model's target: clean offsets whose first frame is zero.
+    let mut x0 = randn(b * t * k * 3, 24);
+    for s in 0..b {
+        x0[s * t * k * 3..(s * t + 1) * k * 3].fill(0.0);
+    }
+    let the_loss = |out: &[f64]| if x0_model { loss_x0(out, &x0, b, t, &lw) } else { loss(out, &eps, &x, &steps, &sched, t, &lw) };
     let objective = |p: &[f64]| {
         let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
-        loss(&a.out, &eps, &x, &steps, &sched, t, &lw).0.total
+        the_loss(&a.out).0.total
     };
     let a = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
-    let (_, dout) = loss(&a.out, &eps, &x, &steps, &sched, t, &lw);
+    if x0_model {
+        // Frame 0 of x̂₀ is pinned to the known zero offset.
+        for s in 0..b {
+            assert!(a.out[s * t * k * 3..(s * t + 1) * k * 3].iter().all(|&v| v == 0.0));
+        }
+        assert!(a.out.iter().any(|&v| v != 0.0));
+    }
+    let (_, dout) = the_loss(&a.out);
     let mut grad = vec![0.0; lay.len];
     lay.backward(&p, &a, &dout, &mut grad);
     let num = numeric(&p, &mut |q| objective(q));
@@ -225,9 +240,41 @@ fn whole_model_gradients_without_shape_feature() {
     whole_model(tiny(false));
 }
 
+/// x₀ prediction with the first frame as a per-sample condition (the `first_frame` tensor and
+/// the 3 → d input), with and without the shape feature.
+#[test]
+fn whole_model_gradients_x0_with_first_frame_condition() {
+    for sf in [true, false] {
+        whole_model(Config { prediction: Prediction::X0, first_frame_condition: true, eps_skip: false, ..tiny(sf) });
+    }
+}
+
+#[test]
+fn x0_loss_gradient_and_hand_case() {
+    let (b, t, m) = (2, 5, 3);
+    let (x0_hat, x0) = (randn(b * t * m, 40), randn(b * t * m, 41));
+    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7 };
+    let (_, grad) = loss_x0(&x0_hat, &x0, b, t, &lw);
+    check("loss_x0 dx̂₀", &grad, &numeric(&x0_hat, &mut |e| loss_x0(e, &x0, b, t, &lw).0.total));
+    // Hand case: a prediction off by a constant c has L_diff = c² and no velocity error.
+    let off: Vec<f64> = x0.iter().map(|v| v + 0.5).collect();
+    let (parts, _) = loss_x0(&off, &x0, b, t, &lw);
+    assert!((parts.diffusion - 0.25).abs() < 1e-14 && parts.smooth.abs() < 1e-24);
+    // ε̂ from x̂₀ inverts the sampler's x̂₀ from ε̂.
+    let sched = Schedule::ddpm();
+    let x_t = randn(b * t * m, 42);
+    let tt = [7.0, 640.0];
+    let mut e = x0_hat.clone();
+    eps_from_x0(&mut e, &x_t, &tt, &sched);
+    for (i, (ei, xi)) in e.iter().zip(&x_t).enumerate() {
+        let ab = sched.alpha_bar[tt[i / (t * m)] as usize];
+        assert!(((xi - (1.0 - ab).sqrt() * ei) / ab.sqrt() - x0_hat[i]).abs() < 1e-12);
+    }
+}
+
 #[test]
 fn layout_names_and_sizes() {
-    let cfg = Config { k: 32, frames: 25, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 4, feature_dim: 128, actions: 13, shape_feature: true, eps_skip: true };
+    let cfg = Config { k: 32, frames: 25, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 4, feature_dim: 128, actions: 13, shape_feature: true, eps_skip: true, prediction: Default::default(), first_frame_condition: false };
     let lay = Layout::new(&cfg);
     let d = 128;
     // Hand count: per block 2 LN (·2D) ×3 + 8 D×D linears + MLP (D·4D + 4D + 4D·D + D).

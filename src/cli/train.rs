@@ -15,7 +15,8 @@ use serde_json::json;
 
 use super::progress::Progress;
 use super::CliError;
-use crate::denoiser::train::{TrainOptions, Trainer, TrainingSet};
+use crate::denoiser::train::{Balance, TrainOptions, Trainer, TrainingSet};
+use crate::denoiser::model::Prediction;
 use crate::denoiser::{Config, LossWeights};
 
 #[derive(clap::Args, Debug)]
@@ -77,6 +78,15 @@ pub struct TrainArgs {
     /// Add the fixed skip `√(1−ᾱ_t) x_t` into ε̂ (see `Config::eps_skip`; off by default).
     #[arg(long)]
     pub eps_skip: bool,
+    /// What the network predicts: the noise (`eps`, the paper) or the clean offsets (`x0`).
+    #[arg(long, value_enum, default_value = "eps")]
+    pub prediction: Prediction,
+    /// Give the first-frame coefficients as a per-sample condition (`Config::first_frame_condition`).
+    #[arg(long)]
+    pub first_frame_condition: bool,
+    /// How batches draw windows: `none` (uniformly) or `action` (each action equally often).
+    #[arg(long, value_enum, default_value = "none")]
+    pub balance: Balance,
     /// Store the weights as f16.
     #[arg(long)]
     pub f16: bool,
@@ -87,7 +97,7 @@ pub struct TrainArgs {
 /// The shipped architecture for a data set's sizes: d = 4 (token width 128 at k = 32), 4 blocks,
 /// 4 heads, MLP ×2 — 0.88 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false }
+    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {
@@ -104,7 +114,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let mut tr = match &a.resume {
         Some(p) => Trainer::resume(p, &set, Some(a.steps)).map_err(err)?,
         None => {
-            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, eps_skip: a.eps_skip, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
+            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, eps_skip: a.eps_skip, prediction: a.prediction, first_frame_condition: a.first_frame_condition, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
             let opts = TrainOptions {
                 steps: a.steps,
                 batch: a.batch.max(1),
@@ -115,6 +125,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 loss: LossWeights { lambda_smooth: a.lambda_smooth, ..Default::default() },
                 augment: !a.no_augment,
                 seed: a.seed,
+                balance: a.balance,
                 ..Default::default()
             };
             Trainer::new(&set, &cfg, &opts).map_err(err)?

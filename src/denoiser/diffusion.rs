@@ -146,6 +146,35 @@ pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &S
     (LossParts { diffusion, smooth, total: diffusion + w.lambda_smooth * smooth }, grad)
 }
 
+/// The training loss of an x₀ prediction `x0_hat` for the clean offsets `x0` (both
+/// `[B, T, k, 3]`, normalized): `L_diff` is the mean of `(x̂₀ − x₀)²` and `L_smooth` Eq. 11's
+/// two terms on the error `x̂₀ − x₀` — velocity and acceleration matched to the data's (MDM's
+/// velocity loss) rather than pushed to zero, which would favour a statue. Returns the parts and
+/// `∂L/∂x̂₀`.
+pub fn loss_x0(x0_hat: &[f64], x0: &[f64], batch: usize, frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+    let n = x0.len() as f64;
+    let m = x0.len() / batch.max(1) / frames.max(1);
+    let err: Vec<f64> = x0_hat.iter().zip(x0).map(|(a, b)| a - b).collect();
+    let mut grad: Vec<f64> = err.iter().map(|e| 2.0 * e / n).collect();
+    let diffusion = err.iter().map(|e| e * e).sum::<f64>() / n;
+    let mut smooth = 0.0;
+    if w.lambda_smooth != 0.0 {
+        let ones = vec![1.0; batch];
+        smooth = smoothness(&err, &ones, frames, m, w.alpha, w.beta, Some((&mut grad, w.lambda_smooth)));
+    }
+    (LossParts { diffusion, smooth, total: diffusion + w.lambda_smooth * smooth }, grad)
+}
+
+/// ε̂ from an x₀ prediction at `x_t`: `(x_t − √ᾱ x̂₀)/√(1−ᾱ)`, with `t[b]` per sample of `per`
+/// numbers (in place on `x0_hat`).
+pub fn eps_from_x0(x0_hat: &mut [f64], x_t: &[f64], t: &[f64], schedule: &Schedule) {
+    let per = x_t.len() / t.len().max(1);
+    for (i, (o, x)) in x0_hat.iter_mut().zip(x_t).enumerate() {
+        let ab = schedule.alpha_bar[t[i / per] as usize];
+        *o = (x - ab.sqrt() * *o) / (1.0 - ab).sqrt();
+    }
+}
+
 /// Which reverse process.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Sampler {
@@ -204,10 +233,15 @@ pub struct Conditions {
 /// conditional prediction alone, one forward).
 pub fn guided_eps(layout: &Layout, p: &[f64], schedule: &Schedule, x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
     let b = cond.action.len();
+    let x0 = layout.config.prediction == super::model::Prediction::X0;
     if guidance == 1.0 {
         let tt = vec![t; b];
         let skip = schedule.skip(&layout.config, &tt);
-        return layout.forward(p, &Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip }).out;
+        let mut out = layout.forward(p, &Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip }).out;
+        if x0 {
+            eps_from_x0(&mut out, x, &tt, schedule);
+        }
+        return out;
     }
     // One forward over [conditional; unconditional].
     let x2: Vec<f64> = x.iter().chain(x.iter()).copied().collect();
@@ -216,7 +250,10 @@ pub fn guided_eps(layout: &Layout, p: &[f64], schedule: &Schedule, x: &[f64], t:
     let a2: Vec<usize> = cond.action.iter().copied().chain(std::iter::repeat_n(layout.config.null_action(), b)).collect();
     let tt = vec![t; 2 * b];
     let skip = schedule.skip(&layout.config, &tt);
-    let out = layout.forward(p, &Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip }).out;
+    let mut out = layout.forward(p, &Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip }).out;
+    if x0 {
+        eps_from_x0(&mut out, &x2, &tt, schedule);
+    }
     let (c, u) = out.split_at(x.len());
     c.iter().zip(u).map(|(c, u)| u + guidance * (c - u)).collect()
 }

@@ -5,9 +5,11 @@
 //! ```text
 //! x_t [B,T,k,3], Ĉ_0 [B,k,3] ──concat──▶ [B·T·k, 6] ──input (6→d)──▶ [B·T, k·d = D]
 //!   + pos[T, D] + (time MLP(sinusoid(t)) + action[a]) per sample            = h
+//!   (first_frame_condition: x_t alone ──input (3→d)──▶, and Ĉ_0 ──first_frame (3k→D)──▶
+//!    added to the per-sample condition)
 //! shape feature f [B,k,C] ──feature (C→D)──▶ + feature_pos[k, D]            = F
 //! L × { h += SelfAttn(LN(h));  h += CrossAttn(LN(h), F);  h += MLP(LN(h)) }   (pre-LN, GELU)
-//! LN(h) ──output (D→3k)──▶ ε̂ [B,T,k,3]
+//! LN(h) ──output (D→3k)──▶ ε̂ [B,T,k,3]   (or x̂₀ with frame 0 pinned to 0: Prediction::X0)
 //! ```
 
 use super::layers::*;
@@ -41,6 +43,30 @@ pub struct Config {
     /// the sampler's, cured by η = 1 (see the README).
     #[serde(default)]
     pub eps_skip: bool,
+    /// What the network's output is: the noise ε (the paper, Eq. 7) or the clean offsets x₀
+    /// (MDM's choice). Models written before this field predict ε.
+    #[serde(default)]
+    pub prediction: Prediction,
+    /// The first-frame coefficients `Ĉ_0` enter as one per-sample condition (a linear map
+    /// `3k → k·d` added with the timestep and action embeddings) instead of three of the six
+    /// numbers of every coefficient's input projection. With `coef_dim` < 6 the shared `6 → d`
+    /// projection cannot pass both the noisy offsets and `Ĉ_0` through (d = 4 in the first
+    /// shipped model); this way the projection is `3 → d`.
+    #[serde(default)]
+    pub first_frame_condition: bool,
+}
+
+/// The denoiser's output parameterization.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Prediction {
+    /// The noise ε (Ho et al.; the paper's Eq. 7).
+    #[default]
+    Eps,
+    /// The clean offsets x₀, with frame 0 pinned to zero (an offset from the first frame is
+    /// zero there by definition, and the offsets of x₀ models are scaled about zero so that it
+    /// stays zero when normalized). The samplers take `ε̂ = (x_t − √ᾱ x̂₀)/√(1−ᾱ)`.
+    X0,
 }
 
 impl Config {
@@ -52,6 +78,15 @@ impl Config {
     pub fn null_action(&self) -> usize {
         self.actions
     }
+    /// Numbers per coefficient entering the input projection: `[x_t | Ĉ_0]` (6), or `x_t`
+    /// alone (3) with [`Config::first_frame_condition`].
+    pub fn input_width(&self) -> usize {
+        if self.first_frame_condition {
+            3
+        } else {
+            6
+        }
+    }
     pub fn validate(&self) -> Result<(), String> {
         let d = self.width();
         if self.k == 0 || self.frames == 0 || self.coef_dim == 0 || self.layers == 0 || self.heads == 0 || self.mlp_ratio == 0 {
@@ -62,6 +97,9 @@ impl Config {
         }
         if d % 2 != 0 {
             return Err(format!("token width k·d = {d} must be even (sinusoidal timestep embedding)"));
+        }
+        if self.prediction == Prediction::X0 && self.eps_skip {
+            return Err("the ε-skip is for ε-prediction; an x₀ model has none".into());
         }
         if self.shape_feature && self.feature_dim == 0 {
             return Err("feature_dim must be positive with the shape feature on".into());
@@ -150,6 +188,8 @@ pub struct Layout {
     pub time2: Lin,
     pub action: usize,
     pub feature: Option<(Lin, usize)>,
+    /// `Ĉ_0` (`3k`) → the per-sample condition (`D`), with [`Config::first_frame_condition`].
+    pub first_frame: Option<Lin>,
     pub blocks: Vec<BlockSlots>,
     pub lnf: Norm,
     pub output: Lin,
@@ -183,12 +223,13 @@ impl Layout {
         let c = config;
         let d = c.width();
         let mut b = Builder { tensors: Vec::new(), len: 0 };
-        let input = b.lin("input", 6, c.coef_dim);
+        let input = b.lin("input", c.input_width(), c.coef_dim);
         let pos = b.raw("pos_embedding".into(), vec![c.frames, d]);
         let time1 = b.lin("time.fc1", d, d);
         let time2 = b.lin("time.fc2", d, d);
         let action = b.raw("action_embedding".into(), vec![c.actions + 1, d]);
         let feature = c.shape_feature.then(|| (b.lin("feature", c.feature_dim, d), b.raw("feature_pos".into(), vec![c.k, d])));
+        let first_frame = c.first_frame_condition.then(|| b.lin("first_frame", 3 * c.k, d));
         let blocks = (0..c.layers)
             .map(|l| {
                 let n = |s: &str| format!("blocks.{l}.{s}");
@@ -213,7 +254,7 @@ impl Layout {
             .collect();
         let lnf = b.norm("ln_final", d);
         let output = b.lin("output", d, 3 * c.k);
-        Self { config: c.clone(), tensors: b.tensors, len: b.len, input, pos, time1, time2, action, feature, blocks, lnf, output }
+        Self { config: c.clone(), tensors: b.tensors, len: b.len, input, pos, time1, time2, action, feature, first_frame, blocks, lnf, output }
     }
 
     /// GPT-2's initialization: weights N(0, 0.02²), the residual projections N(0, (0.02/√(2L))²),
@@ -303,6 +344,7 @@ pub struct Activations {
     t1: Vec<f64>,
     t1s: Vec<f64>,
     action: Vec<usize>,
+    c0_in: Vec<f64>,
     feature_in: Vec<f64>,
     feature: Vec<f64>,
     blocks: Vec<BlockActs>,
@@ -333,16 +375,22 @@ impl Layout {
         assert_eq!(inp.c0.len(), b * k * 3, "c0 must be [B, k, 3]");
         assert_eq!(inp.action.len(), b);
         let mut a = Activations { batch: b, action: inp.action.to_vec(), ..Default::default() };
-        // [B·T·k, 6] = [x_t | Ĉ_0] per coefficient.
-        a.xin = vec![0.0; n * k * 6];
-        for r in 0..n {
-            let s = r / t;
-            for j in 0..k {
-                let dst = &mut a.xin[(r * k + j) * 6..(r * k + j + 1) * 6];
-                dst[..3].copy_from_slice(&inp.x[(r * k + j) * 3..(r * k + j + 1) * 3]);
-                dst[3..].copy_from_slice(&inp.c0[(s * k + j) * 3..(s * k + j + 1) * 3]);
+        // [B·T·k, 6] = [x_t | Ĉ_0] per coefficient, or [B·T·k, 3] = x_t with Ĉ_0 a condition.
+        let iw = c.input_width();
+        if c.first_frame_condition {
+            a.xin = inp.x.to_vec();
+        } else {
+            a.xin = vec![0.0; n * k * 6];
+            for r in 0..n {
+                let s = r / t;
+                for j in 0..k {
+                    let dst = &mut a.xin[(r * k + j) * 6..(r * k + j + 1) * 6];
+                    dst[..3].copy_from_slice(&inp.x[(r * k + j) * 3..(r * k + j + 1) * 3]);
+                    dst[3..].copy_from_slice(&inp.c0[(s * k + j) * 3..(s * k + j + 1) * 3]);
+                }
             }
         }
+        debug_assert_eq!(a.xin.len(), n * k * iw);
         let mut h = vec![0.0; n * d];
         self.input.forward(p, &mut h, &a.xin, n * k);
         // + positional embedding per frame.
@@ -366,6 +414,12 @@ impl Layout {
             for (x, y) in cond[s * d..(s + 1) * d].iter_mut().zip(e) {
                 *x += y;
             }
+        }
+        if let Some(ff) = &self.first_frame {
+            a.c0_in = inp.c0.to_vec();
+            let mut e = vec![0.0; b * d];
+            ff.forward(p, &mut e, &a.c0_in, b);
+            add(&mut cond, &e);
         }
         add_per_sample(&mut h, &cond, t, d);
         // Shape tokens.
@@ -413,6 +467,12 @@ impl Layout {
         a.h_last = h;
         a.out = vec![0.0; n * 3 * k];
         self.output.forward(p, &mut a.out, &a.lnf.y, n);
+        if c.prediction == Prediction::X0 {
+            // Frame 0 of x̂₀ is the known zero offset.
+            for s in 0..b {
+                a.out[s * t * k * 3..(s * t + 1) * k * 3].fill(0.0);
+            }
+        }
         if !inp.skip.is_empty() {
             assert_eq!(inp.skip.len(), b, "skip must be [B]");
             let per = t * k * 3;
@@ -433,6 +493,17 @@ impl Layout {
         assert_eq!(grad.len(), self.len);
         let mut dh = vec![0.0; n * d];
         let mut dy = vec![0.0; n * d];
+        let pinned;
+        let dout = if c.prediction == Prediction::X0 {
+            let mut g = dout.to_vec();
+            for s in 0..b {
+                g[s * t * k * 3..(s * t + 1) * k * 3].fill(0.0);
+            }
+            pinned = g;
+            &pinned[..]
+        } else {
+            dout
+        };
         self.output.backward(p, grad, Some(&mut dy), dout, &a.lnf.y, n);
         self.lnf.backward(p, grad, &mut dh, &dy, &a.h_last, &a.lnf);
         let mut dfeat = vec![0.0; if self.feature.is_some() { b * k * d } else { 0 }];
@@ -486,6 +557,9 @@ impl Layout {
                 grad[self.action + ac * d + j] += dcond[s * d + j];
             }
         }
+        if let Some(ff) = &self.first_frame {
+            ff.backward(p, grad, None, &dcond, &a.c0_in, b);
+        }
         let mut dt1s = vec![0.0; b * d];
         self.time2.backward(p, grad, Some(&mut dt1s), &dcond, &a.t1s, b);
         let mut dt1 = vec![0.0; b * d];
@@ -535,6 +609,9 @@ impl Layout {
         let mut f = lin(n * k as f64, &self.input) + lin(b as f64, &self.time1) + lin(b as f64, &self.time2) + lin(n, &self.output);
         if let Some((l, _)) = &self.feature {
             f += lin((b * k) as f64, l);
+        }
+        if let Some(l) = &self.first_frame {
+            f += lin(b as f64, l);
         }
         for blk in &self.blocks {
             f += lin(n, &blk.q) + lin(n, &blk.k) + lin(n, &blk.v) + lin(n, &blk.o) + lin(n, &blk.fc) + lin(n, &blk.proj);

@@ -19,8 +19,8 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
-use super::diffusion::{loss, LossParts, LossWeights, Schedule};
-use super::model::{Config, Inputs, Layout};
+use super::diffusion::{loss, loss_x0, LossParts, LossWeights, Schedule};
+use super::model::{Config, Inputs, Layout, Prediction};
 use super::rng::Rng;
 use super::weights::{decode, Model, Normalization};
 use crate::data::dataset::CYCLIC;
@@ -210,6 +210,31 @@ impl TrainingSet {
     }
 
     /// Normalization statistics over the training windows (and training identities' features).
+    /// With `offsets_about_zero` the offsets are only scaled (mean 0, their RMS as the
+    /// "standard deviation"), so the first frame's zero offset stays zero (x₀ models).
+    pub fn normalization_for(&self, offsets_about_zero: bool) -> Normalization {
+        let mut n = self.normalization();
+        if offsets_about_zero {
+            let kk = self.k * 3;
+            let mut sq = vec![0.0; kk];
+            let mut count = 0usize;
+            for w in &self.train {
+                for f in self.window(w).chunks(kk) {
+                    for (s, v) in sq.iter_mut().zip(f) {
+                        *s += v * v;
+                    }
+                    count += 1;
+                }
+            }
+            let rms: Vec<f64> = sq.iter().map(|s| (s / count.max(1) as f64).sqrt()).collect();
+            let floor = (rms.iter().cloned().fold(0.0, f64::max) * 1e-6).max(1e-12);
+            n.delta_mean = vec![0.0; kk];
+            n.delta_std = rms.into_iter().map(|s| s.max(floor)).collect();
+        }
+        n
+    }
+
+    /// Normalization statistics over the training windows (and training identities' features).
     pub fn normalization(&self) -> Normalization {
         let kk = self.k * 3;
         let mut d = Stats::new(kk);
@@ -343,11 +368,26 @@ pub struct TrainOptions {
     pub loss: LossWeights,
     pub augment: bool,
     pub seed: u64,
+    /// How a batch's windows are drawn: uniformly over the training windows, or an action
+    /// first (uniformly over the actions present), then one of its windows.
+    #[serde(default)]
+    pub balance: Balance,
+}
+
+/// How [`Trainer::step`] draws its windows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Balance {
+    /// Every training window equally likely (idle has ten times walk's windows in the shared data).
+    #[default]
+    None,
+    /// Every action equally likely, then every window of it.
+    Action,
 }
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed }
+        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed, balance: Balance::None }
     }
 }
 
@@ -395,7 +435,10 @@ pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights:
     let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
     let skip = schedule.skip(&layout.config, &tf);
     let acts = layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip });
-    let (parts, dout) = loss(&acts.out, eps, &x_t, t, schedule, layout.config.frames, weights);
+    let (parts, dout) = match layout.config.prediction {
+        Prediction::Eps => loss(&acts.out, eps, &x_t, t, schedule, layout.config.frames, weights),
+        Prediction::X0 => loss_x0(&acts.out, &b.x0, t.len(), layout.config.frames, weights),
+    };
     if let Some(g) = grad {
         layout.backward(params, &acts, &dout, g);
     }
@@ -452,6 +495,8 @@ pub struct Trainer {
     pub schedule: Schedule,
     /// Which tensors get weight decay (matrices), per parameter.
     decay: Vec<bool>,
+    /// The training windows' indices per action present ([`Balance::Action`]).
+    by_action: Vec<Vec<usize>>,
 }
 
 /// Loss of one step, with the learning rate and gradient norm.
@@ -479,12 +524,17 @@ impl Trainer {
         let params = layout.init(opts.seed);
         let decay = decay_mask(&layout);
         let n = layout.len;
-        let mut norm = set.normalization();
+        let mut norm = set.normalization_for(config.prediction == Prediction::X0);
         if !config.shape_feature {
             norm.feature_mean.clear();
             norm.feature_std.clear();
         }
-        Ok(Self { ema: params.clone(), params, m: vec![0.0; n], v: vec![0.0; n], step: 0, rng: Rng::new(opts.seed ^ 0x7a11), opts: opts.clone(), norm, schedule: Schedule::ddpm(), decay, layout })
+        let mut by_action = vec![Vec::new(); set.labels.len()];
+        for (i, w) in set.train.iter().enumerate() {
+            by_action[set.clips[w.clip].action].push(i);
+        }
+        by_action.retain(|v| !v.is_empty());
+        Ok(Self { ema: params.clone(), params, m: vec![0.0; n], v: vec![0.0; n], step: 0, rng: Rng::new(opts.seed ^ 0x7a11), opts: opts.clone(), norm, schedule: Schedule::ddpm(), decay, layout, by_action })
     }
 
     /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
@@ -502,7 +552,18 @@ impl Trainer {
     pub fn step(&mut self, set: &TrainingSet) -> StepReport {
         let o = self.opts.clone();
         let mut rng = self.rng.clone();
-        let windows: Vec<WindowRef> = (0..o.batch).map(|_| set.train[rng.below(set.train.len())]).collect();
+        let windows: Vec<WindowRef> = match o.balance {
+            Balance::None => (0..o.batch).map(|_| set.train[rng.below(set.train.len())]).collect(),
+            Balance::Action => {
+                let by = &self.by_action;
+                (0..o.batch)
+                    .map(|_| {
+                        let a = &by[rng.below(by.len())];
+                        set.train[a[rng.below(a.len())]]
+                    })
+                    .collect()
+            }
+        };
         let mut b = self.batch_of(set, &windows, Some(&mut rng));
         for a in b.action.iter_mut() {
             if rng.uniform() < o.p_uncond {
