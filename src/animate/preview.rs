@@ -212,6 +212,69 @@ pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], 
     Ok(out)
 }
 
+/// The frames a contact sheet of `count` tiles shows out of `frames`: evenly spaced, the first
+/// and the last included (every frame when there are no more than `count`).
+pub fn sheet_frames(frames: usize, count: usize) -> Vec<usize> {
+    if frames == 0 || count == 0 {
+        return Vec::new();
+    }
+    if frames <= count {
+        return (0..frames).collect();
+    }
+    if count == 1 {
+        return vec![0];
+    }
+    (0..count).map(|i| (i * (frames - 1) + (count - 1) / 2) / (count - 1)).collect()
+}
+
+/// Lays RGBA8 tiles of `w × h` out in rows of `cols`, left to right, top to bottom, on the
+/// background colour, with a one-pixel grey rule between tiles. Returns the image and its size.
+pub fn tile(images: &[Vec<u8>], w: u32, h: u32, cols: u32) -> (Vec<u8>, u32, u32) {
+    let cols = cols.max(1).min(images.len().max(1) as u32);
+    let rows = (images.len() as u32).div_ceil(cols).max(1);
+    let (sw, sh) = (cols * w + cols - 1, rows * h + rows - 1);
+    let mut out = vec![0u8; (sw * sh * 4) as usize];
+    for px in out.chunks_exact_mut(4) {
+        px.copy_from_slice(&[200, 200, 196, 255]);
+    }
+    for (i, img) in images.iter().enumerate() {
+        let (cx, cy) = ((i as u32 % cols) * (w + 1), (i as u32 / cols) * (h + 1));
+        for y in 0..h {
+            let src = &img[(y * w * 4) as usize..((y + 1) * w * 4) as usize];
+            let at = (((cy + y) * sw + cx) * 4) as usize;
+            out[at..at + src.len()].copy_from_slice(src);
+        }
+    }
+    (out, sw, sh)
+}
+
+/// A contact sheet: `count` frames of the motion (evenly spaced, first and last included),
+/// rendered with one camera for the whole motion, side by side in rows of `cols`, as one PNG at
+/// `path` (written atomically). Returns the frame indices shown.
+pub fn render_sheet(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], count: usize, cols: u32) -> Result<Vec<usize>, PreviewError> {
+    let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+    if ext != "png" {
+        return Err(PreviewError::Encode("the contact sheet must be a .png file".into()));
+    }
+    let owned;
+    let gpu = match backend {
+        Backend::Gpu(g) => g.as_ref(),
+        Backend::Cpu => {
+            owned = Gpu::new()?;
+            &owned
+        }
+    };
+    let shown = sheet_frames(frames.len(), count);
+    let opts = PreviewOptions { width: 320, height: 240, ground: true };
+    // One camera for every frame of the motion: render them all, keep the shown ones.
+    let images = render_frames(gpu, frames, triangles, &opts)?;
+    let picked: Vec<Vec<u8>> = shown.iter().map(|&f| images[f].clone()).collect();
+    let (img, w, h) = tile(&picked, opts.width, opts.height, cols);
+    let bytes = encode_png(&img, w, h)?;
+    crate::util::write::write_atomic(path, |f| f.write_all(&bytes))?;
+    Ok(shown)
+}
+
 /// One RGBA8 image → PNG bytes.
 pub fn encode_png(img: &[u8], w: u32, h: u32) -> Result<Vec<u8>, PreviewError> {
     let mut bytes = Vec::new();

@@ -58,6 +58,12 @@ pub struct AnimateArgs {
     /// Render a preview: an animated GIF (`.gif`) or PNG frames (`.png`: `<stem>_0000.png`, …).
     #[arg(long)]
     pub preview: Option<PathBuf>,
+    /// Render a contact sheet: `--sheet-frames` frames side by side in one PNG.
+    #[arg(long)]
+    pub sheet: Option<PathBuf>,
+    /// Frames on the contact sheet (evenly spaced, the first and the last included).
+    #[arg(long, default_value_t = 8)]
+    pub sheet_frames: usize,
     #[arg(long)]
     pub json: bool,
 }
@@ -71,6 +77,11 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(format!("--out {}: the output must be a .glb file", a.out.display())));
     }
     let skinned_path = a.skinned.clone().unwrap_or_else(|| a.out.with_file_name(format!("{}-skinned.glb", a.out.file_stem().unwrap_or_default().to_string_lossy())));
+    if let Some(p) = &a.sheet {
+        if p.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("png")) != Some(true) {
+            return Err(CliError::Usage(format!("--sheet {}: the contact sheet must be a .png file", p.display())));
+        }
+    }
     if !(a.fps > 0.0 && a.fps.is_finite()) {
         return Err(CliError::Usage(format!("--fps {}: must be positive", a.fps)));
     }
@@ -82,7 +93,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let cfg = model.config().clone();
 
     // Output folders are made as needed (the files themselves are written atomically).
-    for p in [Some(&a.out), Some(&skinned_path), a.preview.as_ref()].into_iter().flatten() {
+    for p in [Some(&a.out), Some(&skinned_path), a.preview.as_ref(), a.sheet.as_ref()].into_iter().flatten() {
         if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).map_err(|source| CliError::Write { path: d.to_path_buf(), source })?;
         }
@@ -178,6 +189,11 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         progress.stage("preview");
         previews = crate::animate::preview::render_preview(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.fps).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
     }
+    let mut sheet_shown = Vec::new();
+    if let Some(p) = &a.sheet {
+        progress.stage("contact sheet");
+        sheet_shown = crate::animate::preview::render_sheet(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.sheet_frames, 4).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
+    }
     let seconds_preview = t.elapsed().as_secs_f64();
     progress.finish();
     let report = json!({
@@ -185,6 +201,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "out": a.out.display().to_string(), "skinned": skinned_path.display().to_string(),
         "obj": objs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "sheet": a.sheet.as_ref().map(|p| json!({"path": p.display().to_string(), "frames": sheet_shown})),
         "alignment": if cached { "stored" } else { "computed" },
         "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence, "shape_feature": feature_use,
         "backend": carried.backend,
