@@ -4,7 +4,7 @@
 //! multiple of the 16-wide tiles). Tolerance: f32 against f64 through 4 blocks,
 //! `max |gpu − cpu| ≤ 2e-5 · max |cpu|` (measured on lavapipe: 2e-7 – 7e-7; printed by each test).
 
-use spectralflow::denoiser::model::{Config, Inputs, Layout};
+use spectralflow::denoiser::model::{Config, Inputs, Layout, Prediction};
 use spectralflow::denoiser::rng::Rng;
 use spectralflow::denoiser::Model;
 use spectralflow::gpu::denoiser::GpuDenoiser;
@@ -64,6 +64,9 @@ fn small_models_without_shape_tokens_and_with_the_skip_match() {
         ("odd shapes", base.clone()),
         ("no shape tokens", Config { shape_feature: false, ..base.clone() }),
         ("eps skip", Config { eps_skip: true, ..base.clone() }),
+        ("x0, first frame as a condition", Config { prediction: Prediction::X0, first_frame_condition: true, ..base.clone() }),
+        ("x0, no shape tokens", Config { prediction: Prediction::X0, shape_feature: false, ..base.clone() }),
+        ("first frame as a condition", Config { first_frame_condition: true, ..base.clone() }),
     ] {
         let layout = Layout::new(&cfg);
         let params = lively(&layout);
@@ -166,6 +169,39 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     let err = max_err(&got, &want);
     eprintln!("DDPM 1000 steps, guidance 1.5: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
     assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
+}
+
+/// An x₀ model (first frame as a condition) sampled on the GPU — x̂₀ turned into ε̂ there —
+/// against the CPU sampler, DDIM η = 1 and guided η = 0.
+#[test]
+fn x0_model_samples_match_the_cpu_sampler() {
+    use spectralflow::denoiser::diffusion::{sample, Conditions};
+    use spectralflow::denoiser::{Sampler, Schedule};
+    let Some(g) = gpu() else { return };
+    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true };
+    let layout = Layout::new(&cfg);
+    let params: Vec<f64> = {
+        let mut r = Rng::new(4);
+        layout.init(6).iter().map(|p| p + 0.1 * r.gaussian()).collect()
+    };
+    let schedule = Schedule::ddpm();
+    let (_, c0, _, _, feat, _) = inputs(&cfg, 3, 9);
+    let cond = Conditions { c0, action: vec![0, 1, 2], feature: feat };
+    let den = GpuDenoiser::new(g, &layout, &params).unwrap();
+    for (sampler, guidance) in [(Sampler::Ddim { steps: 10, eta: 1.0 }, 1.0), (Sampler::Ddim { steps: 10, eta: 0.0 }, 2.0)] {
+        let want = sample(&layout, &params, &schedule, &cond, sampler, guidance, &mut Rng::new(12), &mut |_| {});
+        let got = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, sampler, guidance, 12, &mut |_| {}).unwrap();
+        let scale = max_abs(&want);
+        let err = max_err(&got, &want);
+        eprintln!("x0 model, {sampler:?}, guidance {guidance}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
+        assert!(err <= 1e-4 * scale, "x0 {sampler:?} guidance {guidance}: off by {err:.2e} (max |x₀| {scale:.3})");
+        // Frame 0 of every sample is the pinned zero offset, up to the last step's ε-round trip.
+        let per = cfg.frames * cfg.k * 3;
+        for s in 0..3 {
+            let f0 = &got[s * per..s * per + cfg.k * 3];
+            assert!(f0.iter().all(|v| (v.abs() as f64) <= 1e-4 * scale), "frame 0 of sample {s}: {f0:?}");
+        }
+    }
 }
 
 /// Every generated variant of `linear.wgsl` (f32/f16 storage × plain/subgroup) validates with

@@ -8,11 +8,15 @@
 //               (div 1, modulo T) and per-sample vectors (div T, modulo B).
 //   add_action  y[s·d + j] += src[src_off + idx[s]·d + j] — the action embedding rows.
 //   skip        y[i] += scal[i / per] · x[i] — the optional ε-skip, `per` = T·k·3.
+//   pin_first   y[(i / d)·per + i % d] = 0 — an x₀ model's frame 0 (d = k·3 entries of each
+//               sample's first frame, `per` = T·k·3).
+//   x0_eps      y[i] = (x[i] − aux[2s] · y[i]) · aux[2s + 1], s = i / per — ε̂ from x̂₀ with
+//               aux = (√ᾱ, 1/√(1−ᾱ)) per sample.
 //
 // Bindings (group 0), the same layout for every entry point:
 //   0  params  uniform  Params
 //   1  src     storage  array<f32>  (read; x for assemble / skip, the weights or an activation)
-//   2  aux     storage  array<f32>  (read; c0 for assemble, t for timestep, skip scales)
+//   2  aux     storage  array<f32>  (read; c0 for assemble, t for timestep, skip / x0_eps scales)
 //   3  idx     storage  array<u32>  (read; action indices for add_action)
 //   4  y       storage  array<f32>  (read_write)
 //
@@ -105,4 +109,23 @@ fn skip(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         return;
     }
     y[i] = y[i] + aux[i / p.per] * src[i];
+}
+
+@compute @workgroup_size(64)
+fn pin_first(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let i = index(wg, li);
+    if (i >= p.total) {
+        return;
+    }
+    y[(i / p.d) * p.per + i % p.d] = 0.0;
+}
+
+@compute @workgroup_size(64)
+fn x0_eps(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let i = index(wg, li);
+    if (i >= p.total) {
+        return;
+    }
+    let s = i / p.per;
+    y[i] = (src[i] - aux[2u * s] * y[i]) * aux[2u * s + 1u];
 }

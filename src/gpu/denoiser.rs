@@ -16,7 +16,7 @@
 //! positional rows, the timestep embedding and its two linears (SiLU fused), the action rows,
 //! the per-sample add, the shape-token projection and its positional rows.
 
-use crate::denoiser::model::{Inputs, Layout, Lin, Norm};
+use crate::denoiser::model::{Inputs, Layout, Lin, Norm, Prediction};
 
 use super::{Gpu, GpuError};
 
@@ -89,14 +89,15 @@ pub fn linear_f16_source() -> &'static str {
 pub struct Activations {
     pub batch: usize,
     /// Inputs: `x` `[B, T, k, 3]`, `c0` `[B, k, 3]`, `t` `[B]`, `action` `[B]` (u32),
-    /// `feature` `[B, k, C]`, `skip` `[B]`.
+    /// `feature` `[B, k, C]`, `skip` `[B]` (`[2B]`: the (√ᾱ, 1/√(1−ᾱ)) pairs of
+    /// [`GpuDenoiser::x0_to_eps`] for an x₀ model).
     pub x: wgpu::Buffer,
     pub c0: wgpu::Buffer,
     pub t: wgpu::Buffer,
     pub action: wgpu::Buffer,
     pub feature: wgpu::Buffer,
     pub skip: wgpu::Buffer,
-    /// Output `ε̂` `[B, T, k, 3]`.
+    /// Output `ε̂` (x̂₀ for an x₀ model) `[B, T, k, 3]`.
     pub out: wgpu::Buffer,
     xin: wgpu::Buffer,
     h: wgpu::Buffer,
@@ -209,7 +210,7 @@ impl GpuDenoiser {
             t: f("den.t", b),
             action: f("den.action", b),
             feature: f("den.feature", b * k * c.feature_dim.max(1)),
-            skip: f("den.skip", b),
+            skip: f("den.skip", 2 * b),
             out: f("den.out", n * k * 3),
             xin: f("den.xin", n * k * 6),
             h: f("den.h", n * d),
@@ -277,15 +278,23 @@ impl GpuDenoiser {
         let (heads, hd) = (c.heads, d / c.heads);
         let n = b * t;
         let w = &self.weights;
-        // Input: [x_t | Ĉ_0] per coefficient, projected 6 → coef_dim, rows of d per frame.
-        self.embed(gpu, enc, "assemble", [(n * k * 6) as u32, k as u32, t as u32, 1, 0, 0], &a.x, &a.c0, &a.action, &a.xin)?;
-        self.linear(gpu, enc, &l.input, n * k, &a.xin, &a.h, Act::None, false)?;
+        // Input: [x_t | Ĉ_0] per coefficient, projected 6 → coef_dim, rows of d per frame (x_t
+        // alone, 3 → coef_dim, when Ĉ_0 is a per-sample condition).
+        if c.first_frame_condition {
+            self.linear(gpu, enc, &l.input, n * k, &a.x, &a.h, Act::None, false)?;
+        } else {
+            self.embed(gpu, enc, "assemble", [(n * k * 6) as u32, k as u32, t as u32, 1, 0, 0], &a.x, &a.c0, &a.action, &a.xin)?;
+            self.linear(gpu, enc, &l.input, n * k, &a.xin, &a.h, Act::None, false)?;
+        }
         self.embed(gpu, enc, "add_rows", [(n * d) as u32, d as u32, 1, t as u32, l.pos as u32, 0], w, &a.t, &a.action, &a.h)?;
         // Conditioning vector per sample: MLP(sinusoid(t)) + action row.
         self.embed(gpu, enc, "timestep", [(b * d) as u32, d as u32, 1, 1, 0, 0], w, &a.t, &a.action, &a.tsin)?;
         self.linear(gpu, enc, &l.time1, b, &a.tsin, &a.t1, Act::Silu, false)?;
         self.linear(gpu, enc, &l.time2, b, &a.t1, &a.cond, Act::None, false)?;
         self.embed(gpu, enc, "add_action", [(b * d) as u32, d as u32, 1, 1, l.action as u32, 0], w, &a.t, &a.action, &a.cond)?;
+        if let Some(ff) = &l.first_frame {
+            self.linear(gpu, enc, ff, b, &a.c0, &a.cond, Act::None, true)?;
+        }
         self.embed(gpu, enc, "add_rows", [(n * d) as u32, d as u32, t as u32, b as u32, 0, 0], &a.cond, &a.t, &a.action, &a.h)?;
         // Shape tokens.
         if let Some((lin, fpos)) = &l.feature {
@@ -313,13 +322,28 @@ impl GpuDenoiser {
         }
         self.layernorm(gpu, enc, &l.lnf, n, d, &a.h, &a.ln)?;
         self.linear(gpu, enc, &l.output, n, &a.ln, &a.out, Act::None, false)?;
+        if c.prediction == Prediction::X0 {
+            self.embed(gpu, enc, "pin_first", [(b * k * 3) as u32, (k * 3) as u32, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
+        }
         if skip {
             self.embed(gpu, enc, "skip", [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
         }
         Ok(ForwardPlan::build(gpu, plan))
     }
 
-    /// One forward: uploads the inputs, runs, reads `ε̂` back (`[B, T, k, 3]`, f32).
+    /// For an x₀ model: the dispatch that turns the forward's x̂₀ in `a.out` into
+    /// `ε̂ = (x_t − √ᾱ x̂₀)/√(1−ᾱ)` in place, with `a.skip` holding the (√ᾱ, 1/√(1−ᾱ)) pair of
+    /// each sample (as [`crate::denoiser::diffusion::eps_from_x0`] on the CPU).
+    pub fn x0_to_eps(&self, gpu: &Gpu, a: &Activations) -> Result<ForwardPlan, GpuError> {
+        let c = &self.layout.config;
+        let per = c.frames * c.k * 3;
+        let mut plan = Vec::new();
+        self.embed(gpu, &mut plan, "x0_eps", [(a.batch * per) as u32, 1, 1, 1, 0, per as u32], &a.x, &a.skip, &a.action, &a.out)?;
+        Ok(ForwardPlan::build(gpu, plan))
+    }
+
+    /// One forward: uploads the inputs, runs, reads `ε̂` back (`[B, T, k, 3]`, f32; x̂₀ for
+    /// an x₀ model, as the CPU's [`Layout::forward`]).
     pub fn forward(&self, gpu: &Gpu, inp: &Inputs<'_>) -> Result<Vec<f32>, GpuError> {
         let a = self.activations(gpu, inp.t.len());
         self.write_inputs(gpu, &a, inp)?;
@@ -403,7 +427,8 @@ impl GpuDenoiser {
         let params = Params8([fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0]);
         // Auto layouts keep only the bindings an entry point uses.
         let buffers: Vec<(u32, &'b wgpu::Buffer)> = match entry {
-            "assemble" | "skip" => vec![(1, src), (2, aux), (4, y)],
+            "assemble" | "skip" | "x0_eps" => vec![(1, src), (2, aux), (4, y)],
+            "pin_first" => vec![(4, y)],
             "timestep" => vec![(2, aux), (4, y)],
             "add_rows" => vec![(1, src), (4, y)],
             _ => vec![(1, src), (3, idx), (4, y)],
@@ -482,7 +507,7 @@ impl ForwardPlan {
     }
 }
 
-const PIPELINES: [(&str, &str, &str); 9] = [
+const PIPELINES: [(&str, &str, &str); 11] = [
     ("linear", LINEAR, "main"),
     ("linear", LINEAR, "gemv"),
     ("layernorm", LAYERNORM, "main"),
@@ -492,4 +517,6 @@ const PIPELINES: [(&str, &str, &str); 9] = [
     ("embed", EMBED, "add_rows"),
     ("embed", EMBED, "add_action"),
     ("embed", EMBED, "skip"),
+    ("embed", EMBED, "pin_first"),
+    ("embed", EMBED, "x0_eps"),
 ];

@@ -85,7 +85,15 @@ pub fn sample(gpu: &Gpu, den: &GpuDenoiser, schedule: &Schedule, cond: &Conditio
     let t_rows: Vec<f32> = steps.iter().flat_map(|&s| std::iter::repeat_n(s as f32, fb)).collect();
     let t_table = gpu.upload("sampler.t", &t_rows);
     let skip = c.eps_skip;
-    let skip_table = gpu.upload("sampler.skip", &steps.iter().flat_map(|&s| std::iter::repeat_n((1.0 - schedule.alpha_bar[s]).sqrt() as f32, fb)).collect::<Vec<f32>>());
+    let x0 = c.prediction == crate::denoiser::model::Prediction::X0;
+    // Per step: the ε-skip's √(1−ᾱ) per sample, or an x₀ model's (√ᾱ, 1/√(1−ᾱ)) pairs.
+    let skip_rows: Vec<f32> = if x0 {
+        steps.iter().flat_map(|&s| std::iter::repeat_n([schedule.alpha_bar[s].sqrt() as f32, (1.0 / (1.0 - schedule.alpha_bar[s]).sqrt()) as f32], fb).flatten()).collect()
+    } else {
+        steps.iter().flat_map(|&s| std::iter::repeat_n((1.0 - schedule.alpha_bar[s]).sqrt() as f32, fb)).collect()
+    };
+    let per_step = if x0 { 2 * fb } else { fb };
+    let skip_table = gpu.upload("sampler.skip", &skip_rows);
     let state = gpu.zeros_f32("sampler.x", len);
     let init = gpu.pipeline_entry("sampler", SAMPLER, "init")?;
     let update = gpu.pipeline_entry("sampler", SAMPLER, "update")?;
@@ -113,6 +121,7 @@ pub fn sample(gpu: &Gpu, den: &GpuDenoiser, schedule: &Schedule, cond: &Conditio
     let bytes = (len * 4) as u64;
     // The forward's dispatches and bind groups, made once and replayed every step.
     let plan = den.plan(gpu, &acts, skip)?;
+    let to_eps = if x0 { Some(den.x0_to_eps(gpu, &acts)?) } else { None };
     for (i, &s) in steps.iter().enumerate() {
         // The forward's inputs: the state (twice when guided), this step's t and skip.
         enc.copy_buffer_to_buffer(&state, 0, &acts.x, 0, bytes);
@@ -120,10 +129,13 @@ pub fn sample(gpu: &Gpu, den: &GpuDenoiser, schedule: &Schedule, cond: &Conditio
             enc.copy_buffer_to_buffer(&state, 0, &acts.x, bytes, bytes);
         }
         enc.copy_buffer_to_buffer(&t_table, (i * fb * 4) as u64, &acts.t, 0, (fb * 4) as u64);
-        if skip {
-            enc.copy_buffer_to_buffer(&skip_table, (i * fb * 4) as u64, &acts.skip, 0, (fb * 4) as u64);
+        if skip || x0 {
+            enc.copy_buffer_to_buffer(&skip_table, (i * per_step * 4) as u64, &acts.skip, 0, (per_step * 4) as u64);
         }
         plan.record(&mut enc);
+        if let Some(p) = &to_eps {
+            p.record(&mut enc);
+        }
         // This step's update, with the CPU sampler's coefficients.
         let (a_t, prev) = (ab(s as isize), previous(&steps, i, sampler));
         let a_p = ab(prev);
