@@ -1,7 +1,7 @@
 //! Gradient checks of the denoiser's CPU reference: every layer's backward and the whole
 //! model + loss against central finite differences in f64 (relative error ≤ 1e-6 per tensor).
 
-use spectralflow::denoiser::diffusion::{eps_from_x0, loss, loss_x0, smoothness, LossWeights, Schedule};
+use spectralflow::denoiser::diffusion::{edge_length_loss, eps_from_x0, loss, loss_x0, smoothness, LossWeights, Schedule};
 use spectralflow::denoiser::model::Prediction;
 use spectralflow::denoiser::layers::*;
 use spectralflow::denoiser::rng::Rng;
@@ -153,7 +153,7 @@ fn smoothness_and_loss_gradients() {
     let sched = Schedule::ddpm();
     let (eps_hat, eps, x_t) = (randn(b * t * m, 16), randn(b * t * m, 17), randn(b * t * m, 18));
     let steps = [3usize, 700];
-    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7 };
+    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7, lambda_edge: 0.0 };
     let (_, grad) = loss(&eps_hat, &eps, &x_t, &steps, &sched, t, &lw);
     check("loss dε̂", &grad, &numeric(&eps_hat, &mut |e| loss(e, &eps, &x_t, &steps, &sched, t, &lw).0.total));
 }
@@ -187,7 +187,7 @@ fn whole_model(cfg: Config) {
     let sched = Schedule::ddpm();
     let skip = sched.skip(&cfg, &tf);
     assert!(skip.iter().all(|&c| c > 0.0));
-    let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0 };
+    let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0 };
     // An x₀ model's target: clean offsets whose first frame is zero.
     let mut x0 = randn(b * t * k * 3, 24);
     for s in 0..b {
@@ -250,10 +250,38 @@ fn whole_model_gradients_x0_with_first_frame_condition() {
 }
 
 #[test]
+fn edge_length_loss_gradient_and_hand_cases() {
+    let (b, t, k) = (2, 3, 4);
+    let m = k * 3;
+    let (x0_hat, x0, c0) = (randn(b * t * m, 50), randn(b * t * m, 51), randn(b * m, 52));
+    let rows_a = randn(5 * k, 53);
+    let rows_b = randn(3 * k, 54);
+    let rows: Vec<&[f64]> = vec![&rows_a, &rows_b];
+    let std: Vec<f64> = (0..m).map(|i| 0.5 + 0.1 * i as f64).collect();
+    let mean: Vec<f64> = (0..m).map(|i| 0.01 * i as f64).collect();
+    let w = [0.8, 0.3];
+    let mut g = vec![0.0; x0_hat.len()];
+    edge_length_loss(&x0_hat, &x0, &c0, &rows, &std, &mean, &w, t, k, Some((&mut g, 1.0)));
+    check("edge loss dx̂₀", &g, &numeric(&x0_hat, &mut |x| edge_length_loss(x, &x0, &c0, &rows, &std, &mean, &w, t, k, None)));
+    // The truth itself costs nothing; so does a rigid rotation of the whole shape (lengths kept).
+    assert_eq!(edge_length_loss(&x0, &x0, &c0, &rows, &std, &mean, &w, t, k, None), 0.0);
+    // Hand case: one edge row picking coefficient 0, c0 = (1, 0, 0), truth offset 0, prediction
+    // offset (1, 0, 0) (std 1, mean 0): ℓ̂ = 2, ℓ = 1, ℓ̄ = 1 → ((2 − 1)/1)² over T·E = 1.
+    let row = [1.0, 0.0];
+    let c0h = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (xh, xt) = ([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0; 6]);
+    let l = edge_length_loss(&xh, &xt, &c0h, &[&row], &[1.0; 6], &[0.0; 6], &[1.0], 1, 2, None);
+    assert!((l - 1.0).abs() < 1e-15, "{l}");
+    // A rotation by 90° about z of the same edge keeps its length: no loss.
+    let xr = [-1.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+    assert!(edge_length_loss(&xr, &xt, &c0h, &[&row], &[1.0; 6], &[0.0; 6], &[1.0], 1, 2, None).abs() < 1e-15);
+}
+
+#[test]
 fn x0_loss_gradient_and_hand_case() {
     let (b, t, m) = (2, 5, 3);
     let (x0_hat, x0) = (randn(b * t * m, 40), randn(b * t * m, 41));
-    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7 };
+    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7, lambda_edge: 0.0 };
     let (_, grad) = loss_x0(&x0_hat, &x0, b, t, &lw);
     check("loss_x0 dx̂₀", &grad, &numeric(&x0_hat, &mut |e| loss_x0(e, &x0, b, t, &lw).0.total));
     // Hand case: a prediction off by a constant c has L_diff = c² and no velocity error.

@@ -57,6 +57,10 @@ pub struct TrainArgs {
     /// λ_smooth of Eq. 10.
     #[arg(long, default_value_t = 0.1)]
     pub lambda_smooth: f64,
+    /// Weight of the edge-length (isometry) loss on decoded frames (x₀ models; the data set
+    /// must have `edge_basis`).
+    #[arg(long, default_value_t = 0.0)]
+    pub lambda_edge: f64,
     /// Probability of dropping the action (classifier-free guidance).
     #[arg(long, default_value_t = 0.1)]
     pub p_uncond: f64,
@@ -109,6 +113,12 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
     let err = |e: crate::denoiser::train::TrainError| CliError::Usage(e.to_string());
     let set = TrainingSet::open(&a.dataset).map_err(err)?;
+    if a.lambda_edge > 0.0 && set.edges.is_empty() {
+        return Err(CliError::Usage(format!("--lambda-edge {}: {} has no `edge_basis` (rebuild it with this version of `spectralflow dataset build`)", a.lambda_edge, a.dataset.display())));
+    }
+    if a.lambda_edge > 0.0 && a.prediction != Prediction::X0 && a.resume.is_none() {
+        return Err(CliError::Usage("--lambda-edge needs --prediction x0 (the loss is on the predicted clean frames)".into()));
+    }
     let ckpt = a.checkpoint.clone().unwrap_or_else(|| with_ext(&a.out, "ckpt.safetensors"));
     let log = a.log.clone().unwrap_or_else(|| with_ext(&a.out, "csv"));
     let mut tr = match &a.resume {
@@ -122,7 +132,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 weight_decay: a.weight_decay,
                 warmup: a.warmup,
                 p_uncond: a.p_uncond,
-                loss: LossWeights { lambda_smooth: a.lambda_smooth, ..Default::default() },
+                loss: LossWeights { lambda_smooth: a.lambda_smooth, lambda_edge: a.lambda_edge, ..Default::default() },
                 augment: !a.no_augment,
                 seed: a.seed,
                 balance: a.balance,

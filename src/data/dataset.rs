@@ -93,9 +93,31 @@ pub struct Identity {
     /// `φ̃ᵀ M φ̃ / Σ M` of the rest mesh: with it, `√(tr(Eᵀ G E))` is the area-weighted RMS
     /// vertex distance of a coefficient difference `E` — vertex errors without the mesh.
     pub gram: Mat<f64>,
+    /// Rows `φ̃_i − φ̃_j` of [`EDGE_SAMPLES`] edges `(i, j)` of the rest mesh (evenly spaced in
+    /// the sorted edge list; E × k): `edges · C` are those edges' vectors for coefficients `C`,
+    /// so a loss on edge lengths (isometry) needs no mesh.
+    pub edges: Mat<f64>,
     pub condition_number: f64,
     pub symmetry_flip: bool,
     pub validation: bool,
+}
+
+/// Edges per identity in a data set's `edge_basis`.
+pub const EDGE_SAMPLES: usize = 768;
+
+/// The edge rows of [`Identity::edges`] for `mesh` in the aligned basis `phi` (n × k):
+/// [`EDGE_SAMPLES`] of the unique edges (all of them, repeated cyclically, when there are fewer),
+/// sorted by vertex pair and taken at even strides.
+pub fn edge_rows(faces: &[[u32; 3]], phi: faer::MatRef<'_, f64>) -> Mat<f64> {
+    let mut edges: Vec<(u32, u32)> = faces.iter().flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])]).map(|(a, b)| (a.min(b), a.max(b))).collect();
+    edges.sort_unstable();
+    edges.dedup();
+    let k = phi.ncols();
+    if edges.is_empty() {
+        return Mat::zeros(0, k);
+    }
+    let picked: Vec<(u32, u32)> = (0..EDGE_SAMPLES).map(|i| edges[(i * edges.len() / EDGE_SAMPLES.max(1)) % edges.len()]).collect();
+    Mat::from_fn(picked.len(), k, |r, c| phi[(picked[r].0 as usize, c)] - phi[(picked[r].1 as usize, c)])
 }
 
 /// One built clip.
@@ -323,7 +345,8 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         let stem = first.identity.to_lowercase();
         let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()) || stem.starts_with(&h.to_lowercase()));
         let id = identities.len();
-        identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), gram, condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
+        let edges = edge_rows(&mesh.faces, al.aligned.as_ref());
+        identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), gram, edges, condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
         for seq in &seqs {
             let label = vocabulary.label(&seq.clip).map(str::to_string);
             let nf = seq.frames.len();
@@ -439,7 +462,8 @@ impl Dataset {
     /// Writes the data set as safetensors (atomically):
     /// `delta` F32 [W, T, k, 3]; `window_identity`, `window_action`, `window_clip`,
     /// `window_start`, `window_split` (0 train, 1 validation) I64 [W]; `c_star` F32 [I, k, 3];
-    /// `shape_feature` F32 [I, k, D]; `basis_gram` F32 [I, k, k]; `mean`, `std` F32 [k, 3]. Metadata: `format`
+    /// `shape_feature` F32 [I, k, D]; `basis_gram` F32 [I, k, k]; `edge_basis` F32 [I, E, k]
+    /// ([`Identity::edges`]); `mean`, `std` F32 [k, 3]. Metadata: `format`
     /// (`spectralflow-dataset-1`), `k`, `frames`, `fps`, `vocabulary`, `identities`, `clips`
     /// (JSON), `template_fingerprint`, `features`, `normalization`.
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
@@ -455,6 +479,8 @@ impl Dataset {
         let cstar = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..3).map(move |c| i.c_star[(r, c)] as f32))));
         let feat = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..d).map(move |c| i.shape_feature[(r, c)] as f32))));
         let gram = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..k).map(move |c| i.gram[(r, c)] as f32))));
+        let ne = self.identities.iter().map(|i| i.edges.nrows()).min().unwrap_or(0);
+        let edges = f32_bytes(self.identities.iter().flat_map(|i| (0..ne).flat_map(move |r| (0..k).map(move |c| i.edges[(r, c)] as f32))));
         let mean = f32_bytes(self.mean.iter().copied());
         let std = f32_bytes(self.std.iter().copied());
         let ni = self.identities.len();
@@ -471,6 +497,7 @@ impl Dataset {
             ("c_star", tv(Dtype::F32, vec![ni, k, 3], &cstar)?),
             ("shape_feature", tv(Dtype::F32, vec![ni, k, d], &feat)?),
             ("basis_gram", tv(Dtype::F32, vec![ni, k, k], &gram)?),
+            ("edge_basis", tv(Dtype::F32, vec![ni, ne, k], &edges)?),
             ("mean", tv(Dtype::F32, vec![k, 3], &mean)?),
             ("std", tv(Dtype::F32, vec![k, 3], &std)?),
         ];

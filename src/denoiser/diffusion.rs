@@ -58,11 +58,16 @@ pub struct LossWeights {
     /// α (velocity) and β (acceleration) of Eq. 11.
     pub alpha: f64,
     pub beta: f64,
+    /// Weight of the edge-length loss ([`edge_length_loss`], x₀ models on a data set with
+    /// `edge_basis`), weighted by ᾱ_t per sample (the prediction of a nearly pure-noise input is
+    /// a blurred mean, which no isometry should be asked of).
+    #[serde(default)]
+    pub lambda_edge: f64,
 }
 
 impl Default for LossWeights {
     fn default() -> Self {
-        Self { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0 }
+        Self { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0 }
     }
 }
 
@@ -71,6 +76,8 @@ impl Default for LossWeights {
 pub struct LossParts {
     pub diffusion: f64,
     pub smooth: f64,
+    /// The edge-length loss (0 when off).
+    pub edge: f64,
     pub total: f64,
 }
 
@@ -143,7 +150,7 @@ pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &S
             }
         }
     }
-    (LossParts { diffusion, smooth, total: diffusion + w.lambda_smooth * smooth }, grad)
+    (LossParts { diffusion, smooth, edge: 0.0, total: diffusion + w.lambda_smooth * smooth }, grad)
 }
 
 /// The training loss of an x₀ prediction `x0_hat` for the clean offsets `x0` (both
@@ -162,7 +169,72 @@ pub fn loss_x0(x0_hat: &[f64], x0: &[f64], batch: usize, frames: usize, w: &Loss
         let ones = vec![1.0; batch];
         smooth = smoothness(&err, &ones, frames, m, w.alpha, w.beta, Some((&mut grad, w.lambda_smooth)));
     }
-    (LossParts { diffusion, smooth, total: diffusion + w.lambda_smooth * smooth }, grad)
+    (LossParts { diffusion, smooth, edge: 0.0, total: diffusion + w.lambda_smooth * smooth }, grad)
+}
+
+/// The edge-length (isometry) loss of an x₀ prediction: animals move almost isometrically, so
+/// the decoded edges of a predicted frame should keep the true frame's lengths. Per sample `b`
+/// (identity edge rows `rows[b]`, `E × k` row-major, `φ̃_i − φ̃_j`), frame `t`, edge `e`:
+/// `ℓ̂ = |rows · (Ĉ_0 + ΔĈ̂_t)|`, `ℓ = |rows · (Ĉ_0 + ΔĈ_t)|` with `ΔĈ = x ⊙ std + mean` (the
+/// offsets de-normalized) and the loss `Σ w_b ((ℓ̂ − ℓ)/ℓ̄_b)² / (B·T·E)`, `ℓ̄_b` the mean edge
+/// length of the sample's first frame (scale-free). `c0` is `[B, k·3]` raw. Accumulates
+/// `scale · ∂/∂x̂₀` into `grad` when given.
+#[allow(clippy::too_many_arguments)]
+pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]], std: &[f64], mean: &[f64], w: &[f64], frames: usize, k: usize, mut grad: Option<(&mut [f64], f64)>) -> f64 {
+    let b = w.len();
+    let m = k * 3;
+    let mut total = 0.0;
+    let mut count = 0usize;
+    for s in 0..b {
+        let r = rows[s];
+        let ne = r.len() / k;
+        count += frames * ne;
+    }
+    let count = count.max(1) as f64;
+    for s in 0..b {
+        let r = rows[s];
+        let ne = r.len() / k;
+        if ne == 0 {
+            continue;
+        }
+        let c0s = &c0[s * m..(s + 1) * m];
+        let edge = |coef: &[f64], e: usize| -> [f64; 3] {
+            let mut v = [0.0; 3];
+            for j in 0..k {
+                let a = r[e * k + j];
+                for d in 0..3 {
+                    v[d] += a * coef[j * 3 + d];
+                }
+            }
+            v
+        };
+        let len = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let mean_len = ((0..ne).map(|e| len(edge(c0s, e))).sum::<f64>() / ne as f64).max(1e-12);
+        for f in 0..frames {
+            let at = (s * frames + f) * m;
+            let coef = |x: &[f64]| -> Vec<f64> { (0..m).map(|i| c0s[i] + x[at + i] * std[i] + mean[i]).collect() };
+            let (ch, ct) = (coef(x0_hat), coef(x0));
+            for e in 0..ne {
+                let (vh, vt) = (edge(&ch, e), edge(&ct, e));
+                let (lh, lt) = (len(vh), len(vt));
+                let diff = (lh - lt) / mean_len;
+                total += w[s] * diff * diff / count;
+                if let Some((g, sc)) = grad.as_mut() {
+                    if lh > 1e-12 {
+                        // ∂/∂ℓ̂ · ∂ℓ̂/∂v̂ · ∂v̂/∂Ĉ_t[j, d] · ∂Ĉ/∂x̂₀ (= std).
+                        let dl = *sc * w[s] * 2.0 * diff / mean_len / count / lh;
+                        for j in 0..k {
+                            let a = r[e * k + j] * dl;
+                            for d in 0..3 {
+                                g[at + j * 3 + d] += a * vh[d] * std[j * 3 + d];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    total
 }
 
 /// ε̂ from an x₀ prediction at `x_t`: `(x_t − √ᾱ x̂₀)/√(1−ᾱ)`, with `t[b]` per sample of `per`

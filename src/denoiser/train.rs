@@ -19,7 +19,9 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
-use super::diffusion::{loss, loss_x0, LossParts, LossWeights, Schedule};
+use std::sync::Arc;
+
+use super::diffusion::{edge_length_loss, loss, loss_x0, LossParts, LossWeights, Schedule};
 use super::model::{Config, Inputs, Layout, Prediction};
 use super::rng::Rng;
 use super::weights::{decode, Model, Normalization};
@@ -74,6 +76,8 @@ pub struct TrainingSet {
     pub feature_dim: usize,
     /// Per identity: `φ̃ᵀMφ̃ / area` `[k·k]` (vertex errors), when the file has it.
     pub gram: Vec<Vec<f64>>,
+    /// Per identity: the edge rows `φ̃_i − φ̃_j` `[E·k]` of `edge_basis`, when the file has them.
+    pub edges: Vec<Arc<Vec<f64>>>,
     pub clips: Vec<Clip>,
     pub train: Vec<WindowRef>,
     pub heldout: Vec<WindowRef>,
@@ -134,6 +138,16 @@ impl TrainingSet {
             Ok(_) => {
                 let (g, _) = tensor_f64(&st, "basis_gram", path, 3)?;
                 g.chunks(k * k).map(<[f64]>::to_vec).collect()
+            }
+            Err(_) => Vec::new(),
+        };
+        let edges = match st.tensor("edge_basis") {
+            Ok(_) => {
+                let (e, es) = tensor_f64(&st, "edge_basis", path, 3)?;
+                if es[0] != ni || es[2] != k {
+                    return Err(fail(format!("`edge_basis` is {es:?}, expected [{ni}, E, {k}]")));
+                }
+                if es[1] == 0 { Vec::new() } else { e.chunks(es[1] * k).map(|c| Arc::new(c.to_vec())).collect() }
             }
             Err(_) => Vec::new(),
         };
@@ -203,6 +217,7 @@ impl TrainingSet {
             feature: feat.chunks(k * fd).map(<[f64]>::to_vec).collect(),
             feature_dim: fd,
             gram,
+            edges,
             clips: out_clips,
             train,
             heldout,
@@ -406,13 +421,19 @@ impl TrainOptions {
 
 /// A normalized batch of stored windows (or augmented ones, with `rng`).
 pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, shape_feature: bool, mut rng: Option<&mut Rng>) -> Batch {
-    let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new() };
+    let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new(), edges: None };
+    let with_edges = set.edges.len() == set.c_star.len() && !set.edges.is_empty();
+    let mut eb = EdgeBatch { rows: Vec::new(), c0: Vec::new(), std: norm.delta_std.clone(), mean: norm.delta_mean.clone() };
     for w in windows {
         let (x, c0) = match rng.as_deref_mut() {
             Some(r) => set.augmented(w, r),
             None => (set.window(w), set.first_frame(w)),
         };
         b.x0.extend(x);
+        if with_edges {
+            eb.c0.extend_from_slice(&c0);
+            eb.rows.push(set.edges[set.clips[w.clip].identity].clone());
+        }
         b.c0.extend(c0);
         let clip = &set.clips[w.clip];
         b.action.push(clip.action);
@@ -423,6 +444,9 @@ pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization
     norm.norm_delta(&mut b.x0);
     norm.norm_c0(&mut b.c0);
     norm.norm_feature(&mut b.feature);
+    if with_edges {
+        b.edges = Some(eb);
+    }
     b
 }
 
@@ -435,10 +459,17 @@ pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights:
     let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
     let skip = schedule.skip(&layout.config, &tf);
     let acts = layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip });
-    let (parts, dout) = match layout.config.prediction {
+    let (mut parts, mut dout) = match layout.config.prediction {
         Prediction::Eps => loss(&acts.out, eps, &x_t, t, schedule, layout.config.frames, weights),
         Prediction::X0 => loss_x0(&acts.out, &b.x0, t.len(), layout.config.frames, weights),
     };
+    if let (Prediction::X0, Some(eb), true) = (layout.config.prediction, &b.edges, weights.lambda_edge > 0.0) {
+        let rows: Vec<&[f64]> = eb.rows.iter().map(|r| r.as_slice()).collect();
+        let w: Vec<f64> = t.iter().map(|&s| ab[s]).collect();
+        let c = &layout.config;
+        parts.edge = edge_length_loss(&acts.out, &b.x0, &eb.c0, &rows, &eb.std, &eb.mean, &w, c.frames, c.k, Some((&mut dout, weights.lambda_edge)));
+        parts.total += weights.lambda_edge * parts.edge;
+    }
     if let Some(g) = grad {
         layout.backward(params, &acts, &dout, g);
     }
@@ -461,6 +492,7 @@ pub fn fixed_protocol_loss(layout: &Layout, params: &[f64], norm: &Normalization
             let w = chunk.len() as f64;
             acc.diffusion += p.diffusion * w;
             acc.smooth += p.smooth * w;
+            acc.edge += p.edge * w;
             acc.total += p.total * w;
             count += w;
         }
@@ -468,6 +500,7 @@ pub fn fixed_protocol_loss(layout: &Layout, params: &[f64], norm: &Normalization
     if count > 0.0 {
         acc.diffusion /= count;
         acc.smooth /= count;
+        acc.edge /= count;
         acc.total /= count;
     }
     acc
@@ -479,6 +512,18 @@ pub struct Batch {
     pub c0: Vec<f64>,
     pub action: Vec<usize>,
     pub feature: Vec<f64>,
+    /// What the edge-length loss needs (data sets with `edge_basis`).
+    pub edges: Option<EdgeBatch>,
+}
+
+/// Per sample of a [`Batch`]: its identity's edge rows and its raw first frame; and the
+/// offsets' normalization, to de-normalize predictions for [`edge_length_loss`].
+pub struct EdgeBatch {
+    pub rows: Vec<Arc<Vec<f64>>>,
+    /// `[B, k·3]`, not normalized.
+    pub c0: Vec<f64>,
+    pub std: Vec<f64>,
+    pub mean: Vec<f64>,
 }
 
 /// The training state: parameters, AdamW moments, EMA, step and random stream.
@@ -684,5 +729,5 @@ pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<V
         }
     }
     let ni = c_star.len();
-    TrainingSet { k, frames, labels, template_fingerprint: String::new(), identities: (0..ni).map(|i| format!("synthetic{i}")).collect(), sources: vec![String::new(); ni], validation: vec![false; ni], c_star, feature, feature_dim, gram: Vec::new(), clips, train, heldout: Vec::new() }
+    TrainingSet { k, frames, labels, template_fingerprint: String::new(), identities: (0..ni).map(|i| format!("synthetic{i}")).collect(), sources: vec![String::new(); ni], validation: vec![false; ni], c_star, feature, feature_dim, gram: Vec::new(), edges: Vec::new(), clips, train, heldout: Vec::new() }
 }
