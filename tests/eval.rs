@@ -399,3 +399,29 @@ fn the_mean_shape_feature_tames_spot() {
     let (a, o) = (mean["delta_rms"].as_f64().unwrap(), own["delta_rms"].as_f64().unwrap());
     assert!(o > 4.0 * a, "motion size with the own feature {o} vs the mean {a}");
 }
+
+/// The nearest-real-clip check on a hand-made case: two clips of one action oscillate entry 0
+/// (in different phases), a clip of another action drifts entry 1.
+#[test]
+fn nearest_clip_labels_by_what_moves_and_how_much() {
+    use spectralflow::eval::nearest_clip::{descriptor, NearestClip};
+    // One entry, frames 0, 1, 0, −1: mean 0, RMS about it √½.
+    let d = descriptor(&[0.0, 1.0, 0.0, -1.0], 4, 1);
+    assert!(d[0].abs() < 1e-15 && (d[1] - 0.5f64.sqrt()).abs() < 1e-15, "{d:?}");
+    let osc = |phase: f64| -> Vec<f64> { (0..8).flat_map(|f| [(f as f64 * 0.8 + phase).sin(), 0.0]).collect() };
+    let drift: Vec<f64> = (0..8).flat_map(|f| [0.0, 0.2 * f as f64]).collect();
+    let real = vec![(0, 0, 0, descriptor(&osc(0.0), 8, 2)), (0, 0, 1, descriptor(&osc(1.3), 8, 2)), (0, 1, 2, descriptor(&drift, 8, 2))];
+    let nc = NearestClip::new(real.clone());
+    // A real window is labelled leaving its own clip out.
+    assert_eq!(nc.label(0, &real[0].3, Some(0)), Some(0));
+    assert_eq!(nc.label(0, &real[2].3, Some(2)), Some(0), "the only drift clip left out: nearest is an oscillation");
+    // Generated motions: a weaker oscillation of entry 0 is action 0, a drift of entry 1 action 1.
+    let weak: Vec<f64> = osc(0.4).iter().map(|v| 0.7 * v).collect();
+    assert_eq!(nc.label(0, &descriptor(&weak, 8, 2), None), Some(0));
+    let slow: Vec<f64> = drift.iter().map(|v| 0.8 * v).collect();
+    assert_eq!(nc.label(0, &descriptor(&slow, 8, 2), None), Some(1));
+    // An identity with no windows, or only the excluded clip, has no label.
+    assert_eq!(nc.label(5, &real[0].3, None), None);
+    let single = NearestClip::new(vec![(3, 0, 7, real[0].3.clone())]);
+    assert_eq!(single.label(3, &real[0].3, Some(7)), None);
+}

@@ -61,6 +61,10 @@ pub struct TrainArgs {
     /// must have `edge_basis`).
     #[arg(long, default_value_t = 0.0)]
     pub lambda_edge: f64,
+    /// Probability of conditioning a sample on its identity's rest pose instead of its first
+    /// frame (`TrainOptions::p_rest`), so that motion can start from a bind pose.
+    #[arg(long, default_value_t = 0.0)]
+    pub p_rest: f64,
     /// Probability of dropping the action (classifier-free guidance).
     #[arg(long, default_value_t = 0.1)]
     pub p_uncond: f64,
@@ -136,6 +140,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 augment: !a.no_augment,
                 seed: a.seed,
                 balance: a.balance,
+                p_rest: a.p_rest,
                 ..Default::default()
             };
             Trainer::new(&set, &cfg, &opts).map_err(err)?

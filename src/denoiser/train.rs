@@ -387,6 +387,11 @@ pub struct TrainOptions {
     /// first (uniformly over the actions present), then one of its windows.
     #[serde(default)]
     pub balance: Balance,
+    /// Probability of conditioning a sample on its identity's rest pose `C*` instead of its
+    /// window's first frame (the target stays the window's offsets from its first frame), so
+    /// that a motion can start from a bind pose, which starts no training window.
+    #[serde(default)]
+    pub p_rest: f64,
 }
 
 /// How [`Trainer::step`] draws its windows.
@@ -402,7 +407,7 @@ pub enum Balance {
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed, balance: Balance::None }
+        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed, balance: Balance::None, p_rest: 0.0 }
     }
 }
 
@@ -613,6 +618,16 @@ impl Trainer {
         for a in b.action.iter_mut() {
             if rng.uniform() < o.p_uncond {
                 *a = self.layout.config.null_action();
+            }
+        }
+        if o.p_rest > 0.0 {
+            let m = self.layout.config.k * 3;
+            for (i, w) in windows.iter().enumerate() {
+                if rng.uniform() < o.p_rest {
+                    let mut rest = set.c_star[set.clips[w.clip].identity].clone();
+                    self.norm.norm_c0(&mut rest);
+                    b.c0[i * m..(i + 1) * m].copy_from_slice(&rest);
+                }
             }
         }
         let t: Vec<usize> = (0..o.batch).map(|_| rng.below(self.schedule.steps())).collect();

@@ -9,6 +9,7 @@
 //! - [`plot`] and [`report`]: PNG charts and the markdown page of `eval --report DIR`.
 
 pub mod metrics;
+pub mod nearest_clip;
 pub mod plot;
 pub mod recognizer;
 pub mod report;
@@ -89,6 +90,11 @@ pub struct Measures {
     pub samples: usize,
     pub recognition_accuracy: Option<f64>,
     pub gt_recognition_accuracy: Option<f64>,
+    /// The independent check ([`nearest_clip`]): the share of samples whose nearest real clip
+    /// of their identity has the asked-for action; of the real windows, leaving their own clip
+    /// out (the ceiling).
+    pub nearest_clip_accuracy: Option<f64>,
+    pub gt_nearest_clip_accuracy: Option<f64>,
     /// FID of the generated samples against the real windows.
     pub fid: Option<f64>,
     /// FID between two halves of the real windows (alternate windows): the noise floor.
@@ -226,6 +232,11 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let real: Vec<&[f64]> = real_x.chunks(per).collect();
     let (real_feat, real_pred) = rec.classify(&real_x);
     let real_action: Vec<usize> = windows.iter().map(|w| set.clips[w.clip].action).collect();
+    // The nearest-real-clip labels.
+    let m = k * 3;
+    let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| (set.clips[w.clip].identity, set.clips[w.clip].action, w.clip, nearest_clip::descriptor(x, t, m))));
+    let gen_nearest: Vec<Option<usize>> = generated.iter().map(|g| nearest.label(set.clips[g.window.clip].identity, &nearest_clip::descriptor(&g.delta, t, m), None)).collect();
+    let real_nearest: Vec<Option<usize>> = windows.iter().zip(&real).map(|(w, x)| nearest.label(set.clips[w.clip].identity, &nearest_clip::descriptor(x, t, m), Some(w.clip))).collect();
     let mut confusion = vec![vec![0usize; na]; na];
     let mut gt_confusion = vec![vec![0usize; na]; na];
     for (g, &p) in generated.iter().zip(&gen_pred) {
@@ -282,6 +293,8 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             samples: gi.len(),
             recognition_accuracy: mean_of(&gi.iter().map(|&i| (gen_pred[i] == generated[i].action) as u8 as f64).collect::<Vec<_>>()),
             gt_recognition_accuracy: mean_of(&ri.iter().map(|&i| (real_pred[i] == real_action[i]) as u8 as f64).collect::<Vec<_>>()),
+            nearest_clip_accuracy: mean_of(&gi.iter().filter_map(|&i| gen_nearest[i].map(|p| (p == generated[i].action) as u8 as f64)).collect::<Vec<_>>()),
+            gt_nearest_clip_accuracy: mean_of(&ri.iter().filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64)).collect::<Vec<_>>()),
             fid: frechet_distance(&gf, &rf),
             gt_fid: frechet_distance(&half_a, &half_b),
             diversity: diversity(&gf, opts.diversity_pairs, seed),
