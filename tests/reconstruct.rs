@@ -171,3 +171,40 @@ fn many_frames_at_once_equal_frame_by_frame() {
         }
     }
 }
+
+/// Edge-length restoration with the identity "basis" (coefficients are vertex positions) on an
+/// octahedron: a rigid rotation is left as it is, a 1.3× stretch is pulled back to the first
+/// frame's lengths, and a small μ restores more than a large one.
+#[test]
+fn edge_lengths_are_restored_and_rigid_motion_is_kept() {
+    use spectralflow::reconstruct::isometry::{edge_length_error, restore_edge_lengths, IsometryOptions};
+    let v: [[f64; 3]; 6] = [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]];
+    let faces: Vec<[u32; 3]> = vec![[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]];
+    let n = v.len();
+    let phi = faer::Mat::<f64>::identity(n, n);
+    let rows = spectralflow::data::dataset::edge_rows(&faces, phi.as_ref());
+    let gram = faer::Mat::from_fn(n, n, |i, j| if i == j { 1.0 / n as f64 } else { 0.0 });
+    let c0: Vec<f64> = v.iter().flatten().copied().collect();
+    // Frame 1: rotated 0.7 rad about y (rigid); frame 2: stretched 1.3× in x.
+    let (s, c) = (0.7f64.sin(), 0.7f64.cos());
+    let rot: Vec<f64> = v.iter().flat_map(|p| [c * p[0] + s * p[2], p[1], -s * p[0] + c * p[2]]).collect();
+    let stretch: Vec<f64> = v.iter().flat_map(|p| [1.3 * p[0], p[1], p[2]]).collect();
+    let mut delta: Vec<f64> = vec![0.0; 3 * n];
+    delta.extend(rot.iter().zip(&c0).map(|(a, b)| a - b));
+    delta.extend(stretch.iter().zip(&c0).map(|(a, b)| a - b));
+    let mut rigid_only = delta[..6 * n].to_vec();
+    assert!(edge_length_error(rows.as_ref(), &c0, &rigid_only) < 1e-14);
+    let kept = rigid_only.clone();
+    restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut rigid_only, &IsometryOptions::default());
+    assert!(rigid_only.iter().zip(&kept).all(|(a, b)| (a - b).abs() < 1e-12), "a rigid motion must stay");
+    let before = edge_length_error(rows.as_ref(), &c0, &delta);
+    let mut strong = delta.clone();
+    let rs = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut strong, &IsometryOptions { mu: 1e-3, iterations: 10 });
+    let mut weak = delta.clone();
+    let rw = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut weak, &IsometryOptions { mu: 1.0, iterations: 10 });
+    assert!((rs.edge_error_before - before).abs() < 1e-15);
+    assert!(rs.edge_error_after < 0.05 * before, "μ = 1e-3: {} → {}", before, rs.edge_error_after);
+    assert!(rw.edge_error_after < before && rw.edge_error_after > rs.edge_error_after, "μ = 1: {} → {}", before, rw.edge_error_after);
+    // Frame 0 is never touched.
+    assert!(strong[..3 * n].iter().all(|&x| x == 0.0));
+}

@@ -118,7 +118,8 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     // skinning and the preview.
     let backend = super::sample::backend(sa.cpu, sa.gpu, a.json)?;
     let device = super::sample::sampling_device(&backend, sa.gpu, a.json);
-    let (_, delta, feature_use) = generate(&model, &prep, action, frames, sampler, sa.draw.guidance, 1, sa.draw.seed, !sa.draw.no_anchor, sa.draw.shape_feature, device.map(|g| (g, sa.storage())), &progress)?;
+    let (_, mut delta, feature_use) = generate(&model, &prep, action, frames, sampler, sa.draw.guidance, 1, sa.draw.seed, !sa.draw.no_anchor, sa.draw.shape_feature, device.map(|g| (g, sa.storage())), &progress)?;
+    let isometry = super::sample::restore_isometry(&prep, &mesh, &mut delta, 1, sa.draw.isometry());
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -203,7 +204,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "sheet": a.sheet.as_ref().map(|p| json!({"path": p.display().to_string(), "frames": sheet_shown})),
         "alignment": if cached { "stored" } else { "computed" },
-        "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence, "shape_feature": feature_use,
+        "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence, "shape_feature": feature_use, "isometry": isometry,
         "backend": carried.backend,
         "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()),
         "peak_rss_mib": crate::util::alloc::peak_rss_mib(),

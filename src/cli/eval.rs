@@ -270,7 +270,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
         None => None,
     };
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();
@@ -425,7 +425,8 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let mut feature_used = None;
     let per = cfg.frames * cfg.k * 3;
     for (ai, &a) in actions.iter().enumerate() {
-        let (c0, delta, feature_use) = generate(&model, &prep, a, cfg.frames, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        let (c0, mut delta, feature_use) = generate(&model, &prep, a, cfg.frames, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        super::sample::restore_isometry(&prep, &mesh, &mut delta, g.samples, g.draw.isometry());
         feature_used = Some(feature_use);
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();

@@ -64,6 +64,34 @@ pub struct SamplerArgs {
     /// training mean (`mean`: no shape conditioning; spot's own makes the shipped model diverge).
     #[arg(long, value_enum, default_value_t = ShapeFeatureArg::Own)]
     pub shape_feature: ShapeFeatureArg,
+    /// Restore the first frame's edge lengths in every generated frame with this weight μ on
+    /// staying near the sample (`reconstruct::isometry`; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub isometry: f64,
+}
+
+impl SamplerArgs {
+    /// The edge-length restoration asked for, if any.
+    pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
+        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, ..Default::default() })
+    }
+}
+
+/// Restores the first frame's edge lengths in each of the `samples` motions of `delta`
+/// (`[samples, T, k, 3]`, offsets from `prep.c_star`) on `mesh`'s edges; returns the mean report.
+pub(crate) fn restore_isometry(prep: &Prepared, mesh: &Mesh, delta: &mut [f64], samples: usize, opts: Option<crate::reconstruct::isometry::IsometryOptions>) -> Option<crate::reconstruct::isometry::IsometryReport> {
+    let opts = opts?;
+    let rows = crate::data::dataset::edge_rows(&mesh.faces, prep.alignment.aligned.as_ref());
+    let k = rows.ncols();
+    let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
+    let mut acc = crate::reconstruct::isometry::IsometryReport::default();
+    let per = delta.len() / samples.max(1);
+    for d in delta.chunks_exact_mut(per) {
+        let r = crate::reconstruct::isometry::restore_edge_lengths(rows.as_ref(), prep.gram.as_ref(), &c0, d, &opts);
+        acc.edge_error_before += r.edge_error_before / samples as f64;
+        acc.edge_error_after += r.edge_error_after / samples as f64;
+    }
+    Some(acc)
 }
 
 impl SamplerArgs {
@@ -173,7 +201,8 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let ts = Instant::now();
     let backend = backend(a.cpu, a.gpu, args.json)?;
     let device = sampling_device(&backend, a.gpu, args.json);
-    let (c0, delta, feature_use) = generate(&model, &prep, action, frames, sampler, a.draw.guidance, n, a.draw.seed, !a.draw.no_anchor, a.draw.shape_feature, device.map(|g| (g, a.storage())), &progress)?;
+    let (c0, mut delta, feature_use) = generate(&model, &prep, action, frames, sampler, a.draw.guidance, n, a.draw.seed, !a.draw.no_anchor, a.draw.shape_feature, device.map(|g| (g, a.storage())), &progress)?;
+    let isometry = restore_isometry(&prep, &mesh, &mut delta, n, a.draw.isometry());
     let k = cfg.k;
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
@@ -206,7 +235,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
         "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "seed": a.draw.seed,
-        "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": feature_use,
+        "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": feature_use, "isometry": isometry,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });
     if args.json {

@@ -65,6 +65,12 @@ pub struct TrainArgs {
     /// frame (`TrainOptions::p_rest`), so that motion can start from a bind pose.
     #[arg(long, default_value_t = 0.0)]
     pub p_rest: f64,
+    /// Gaussian noise on the normalized first-frame condition (`TrainOptions::c0_noise`).
+    #[arg(long, default_value_t = 0.0)]
+    pub c0_noise: f64,
+    /// Probability of training a sample with the mean shape feature (`TrainOptions::p_feature_drop`).
+    #[arg(long, default_value_t = 0.0)]
+    pub p_feature_drop: f64,
     /// Probability of dropping the action (classifier-free guidance).
     #[arg(long, default_value_t = 0.1)]
     pub p_uncond: f64,
@@ -141,6 +147,8 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 seed: a.seed,
                 balance: a.balance,
                 p_rest: a.p_rest,
+                c0_noise: a.c0_noise,
+                p_feature_drop: a.p_feature_drop,
                 ..Default::default()
             };
             Trainer::new(&set, &cfg, &opts).map_err(err)?

@@ -392,6 +392,15 @@ pub struct TrainOptions {
     /// that a motion can start from a bind pose, which starts no training window.
     #[serde(default)]
     pub p_rest: f64,
+    /// Standard deviation of Gaussian noise added to each normalized first-frame entry of a
+    /// training sample: the condition is learned as a neighbourhood, not as an identity code
+    /// (an unseen species' first frame lies between the training ones).
+    #[serde(default)]
+    pub c0_noise: f64,
+    /// Probability of replacing a sample's shape feature by the training mean (zero when
+    /// normalized), as `--shape-feature mean` does at inference.
+    #[serde(default)]
+    pub p_feature_drop: f64,
 }
 
 /// How [`Trainer::step`] draws its windows.
@@ -407,7 +416,7 @@ pub enum Balance {
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed, balance: Balance::None, p_rest: 0.0 }
+        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed, balance: Balance::None, p_rest: 0.0, c0_noise: 0.0, p_feature_drop: 0.0 }
     }
 }
 
@@ -627,6 +636,19 @@ impl Trainer {
                     let mut rest = set.c_star[set.clips[w.clip].identity].clone();
                     self.norm.norm_c0(&mut rest);
                     b.c0[i * m..(i + 1) * m].copy_from_slice(&rest);
+                }
+            }
+        }
+        if o.c0_noise > 0.0 {
+            for v in b.c0.iter_mut() {
+                *v += o.c0_noise * rng.gaussian();
+            }
+        }
+        if o.p_feature_drop > 0.0 && self.layout.config.shape_feature {
+            let per = self.layout.config.k * self.layout.config.feature_dim;
+            for f in b.feature.chunks_mut(per) {
+                if rng.uniform() < o.p_feature_drop {
+                    f.fill(0.0);
                 }
             }
         }

@@ -44,11 +44,14 @@ pub struct EvalOptions {
     /// Pairs drawn for diversity (MDM: 200) and per action for multimodality (MDM: 20).
     pub diversity_pairs: usize,
     pub multimodality_pairs: usize,
+    /// Restore each sample's first-frame edge lengths ([`crate::reconstruct::isometry`]; data
+    /// sets with `edge_basis`), as `animate --isometry` does.
+    pub isometry: Option<crate::reconstruct::isometry::IsometryOptions>,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20 }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None }
     }
 }
 
@@ -218,6 +221,14 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         }
         if x.iter().any(|v| !v.is_finite()) {
             return Err("the sampler produced non-finite values (a broken model file?)".into());
+        }
+        if let (Some(io), true) = (&opts.isometry, set.edges.len() == set.c_star.len()) {
+            for (i, w) in chunk.iter().enumerate() {
+                let id = set.clips[w.clip].identity;
+                let rows = faer::MatRef::from_row_major_slice(&set.edges[id], set.edges[id].len() / k, k);
+                let gram = faer::MatRef::from_row_major_slice(&set.gram[id], k, k);
+                crate::reconstruct::isometry::restore_edge_lengths(rows, gram, &set.first_frame(w), &mut x[i * per..(i + 1) * per], io);
+            }
         }
         for (i, w) in chunk.iter().enumerate() {
             generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta: x[i * per..(i + 1) * per].to_vec(), first_offset: offsets[i] });

@@ -19,6 +19,8 @@
 //! factorized once (dense Cholesky, faer) and solves all frames at once (Eq. 4);
 //! [`Reconstructor::decode`] is Eq. (5), `V̂ = ΦĈ`.
 
+pub mod isometry;
+
 use faer::linalg::matmul::matmul;
 use faer::linalg::solvers::Solve;
 use faer::{Accum, Mat, MatRef, Par, Side};
