@@ -143,11 +143,51 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
     }
 }
 
+/// The x₀ parameterization with the first frame as a condition (the shipped kind): trained on
+/// the handful, its samples reproduce each window, and frame 0 is exactly the zero offset.
+#[test]
+fn an_x0_model_overfits_the_handful_and_samples_it_back() {
+    use spectralflow::denoiser::model::Prediction;
+    let set = handful();
+    let cfg = Config { coef_dim: 16, layers: 1, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, ..tiny_config(true) };
+    let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(6000) }).unwrap();
+    // x₀ models scale the offsets about zero: the first frame stays 0 when normalized.
+    assert!(tr.norm.delta_mean.iter().all(|&m| m == 0.0));
+    let before = tr.evaluate(&set, &set.train, &tr.params, 16).diffusion;
+    while tr.step < tr.opts.steps {
+        tr.step(&set);
+    }
+    let after = tr.evaluate(&set, &set.train, &tr.ema, 16).diffusion;
+    eprintln!("x0 loss, t uniform: {before:.4} → {after:.5}");
+    assert!(after < before / 10.0, "x0 loss fell only from {before} to {after}");
+    let model = tr.model(&set, serde_json::Value::Null);
+    for w in &set.train {
+        let truth = set.window(w);
+        let mut c0 = set.first_frame(w);
+        model.norm.norm_c0(&mut c0);
+        let clip = &set.clips[w.clip];
+        let mut f = set.feature[clip.identity].clone();
+        model.norm.norm_feature(&mut f);
+        let cond = Conditions { c0, action: vec![clip.action], feature: f };
+        for sampler in [Sampler::Ddim { steps: 50, eta: 1.0 }, Sampler::Ddim { steps: 50, eta: 0.0 }] {
+            let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, 1.0, &mut Rng::new(11), &mut |_| {});
+            model.norm.denorm_delta(&mut x);
+            let m = set.k * 3;
+            assert!(x[..m].iter().all(|v| v.abs() < 1e-9), "frame 0 is not the zero offset: {:?}", &x[..m]);
+            let err = (x.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
+            let scale = (truth.iter().map(|a| a * a).sum::<f64>() / truth.len() as f64).sqrt();
+            eprintln!("x0 window {w:?} {sampler:?}: rms error {err:.4} of rms {scale:.4}");
+            assert!(err < 0.1 * scale, "{sampler:?}: sample differs from its window by {err} (scale {scale})");
+        }
+    }
+}
+
 #[test]
 fn a_resumed_run_continues_exactly() {
     let set = handful();
     let cfg = tiny_config(true);
-    let opts = TrainOptions { augment: true, p_uncond: 0.2, ..overfit_options(40) };
+    // Every random option of the trainer on, so that each draws from the stream.
+    let opts = TrainOptions { augment: true, p_uncond: 0.2, balance: spectralflow::denoiser::train::Balance::Action, p_rest: 0.3, c0_noise: 0.2, p_feature_drop: 0.3, ..overfit_options(40) };
     let mut straight = Trainer::new(&set, &cfg, &opts).unwrap();
     for _ in 0..40 {
         straight.step(&set);

@@ -93,13 +93,15 @@ pub struct TrainArgs {
     #[arg(long)]
     pub eps_skip: bool,
     /// What the network predicts: the noise (`eps`, the paper) or the clean offsets (`x0`).
-    #[arg(long, value_enum, default_value = "eps")]
+    #[arg(long, value_enum, default_value = "x0")]
     pub prediction: Prediction,
-    /// Give the first-frame coefficients as a per-sample condition (`Config::first_frame_condition`).
-    #[arg(long)]
-    pub first_frame_condition: bool,
+    /// How the first-frame coefficients enter: one per-sample condition (`condition`,
+    /// `Config::first_frame_condition`) or three of each coefficient's six inputs (`token`, the
+    /// first shipped model's way).
+    #[arg(long, value_enum, default_value = "condition")]
+    pub first_frame: FirstFrameArg,
     /// How batches draw windows: `none` (uniformly) or `action` (each action equally often).
-    #[arg(long, value_enum, default_value = "none")]
+    #[arg(long, value_enum, default_value = "action")]
     pub balance: Balance,
     /// Store the weights as f16.
     #[arg(long)]
@@ -108,10 +110,18 @@ pub struct TrainArgs {
     pub json: bool,
 }
 
-/// The shipped architecture for a data set's sizes: d = 4 (token width 128 at k = 32), 4 blocks,
+/// How the first frame enters the denoiser (`train --first-frame`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FirstFrameArg {
+    Condition,
+    Token,
+}
+
+/// The shipped architecture for a data set's sizes: x₀ prediction with the first frame as a
+/// per-sample condition, d = 4 (token width 128 at k = 32), 4 blocks,
 /// 4 heads, MLP ×2 — 0.88 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false }
+    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {
@@ -134,7 +144,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let mut tr = match &a.resume {
         Some(p) => Trainer::resume(p, &set, Some(a.steps)).map_err(err)?,
         None => {
-            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, eps_skip: a.eps_skip, prediction: a.prediction, first_frame_condition: a.first_frame_condition, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
+            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, eps_skip: a.eps_skip, prediction: a.prediction, first_frame_condition: a.first_frame == FirstFrameArg::Condition, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
             let opts = TrainOptions {
                 steps: a.steps,
                 batch: a.batch.max(1),
