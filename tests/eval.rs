@@ -410,11 +410,13 @@ fn nearest_clip_labels_by_what_moves_and_how_much() {
     assert!(d[0].abs() < 1e-15 && (d[1] - 0.5f64.sqrt()).abs() < 1e-15, "{d:?}");
     let osc = |phase: f64| -> Vec<f64> { (0..8).flat_map(|f| [(f as f64 * 0.8 + phase).sin(), 0.0]).collect() };
     let drift: Vec<f64> = (0..8).flat_map(|f| [0.0, 0.2 * f as f64]).collect();
-    let real = vec![(0, 0, 0, descriptor(&osc(0.0), 8, 2)), (0, 0, 1, descriptor(&osc(1.3), 8, 2)), (0, 1, 2, descriptor(&drift, 8, 2))];
+    let real = vec![(0, 0, (0, 0), descriptor(&osc(0.0), 8, 2)), (0, 0, (1, 0), descriptor(&osc(1.3), 8, 2)), (0, 1, (2, 0), descriptor(&drift, 8, 2))];
     let nc = NearestClip::new(real.clone());
-    // A real window is labelled leaving its own clip out.
-    assert_eq!(nc.label(0, &real[0].3, Some(0)), Some(0));
-    assert_eq!(nc.label(0, &real[2].3, Some(2)), Some(0), "the only drift clip left out: nearest is an oscillation");
+    // A real window is labelled leaving itself out.
+    assert_eq!(nc.label(0, &real[0].3, Some((0, 0))), Some(0));
+    assert_eq!(nc.label(0, &real[2].3, Some((2, 0))), Some(0), "the only drift window left out: nearest is an oscillation");
+    // Not leaving it out, it is its own nearest.
+    assert_eq!(nc.label(0, &real[2].3, None), Some(1));
     // Generated motions: a weaker oscillation of entry 0 is action 0, a drift of entry 1 action 1.
     let weak: Vec<f64> = osc(0.4).iter().map(|v| 0.7 * v).collect();
     assert_eq!(nc.label(0, &descriptor(&weak, 8, 2), None), Some(0));
@@ -422,6 +424,6 @@ fn nearest_clip_labels_by_what_moves_and_how_much() {
     assert_eq!(nc.label(0, &descriptor(&slow, 8, 2), None), Some(1));
     // An identity with no windows, or only the excluded clip, has no label.
     assert_eq!(nc.label(5, &real[0].3, None), None);
-    let single = NearestClip::new(vec![(3, 0, 7, real[0].3.clone())]);
-    assert_eq!(single.label(3, &real[0].3, Some(7)), None);
+    let single = NearestClip::new(vec![(3, 0, (7, 4), real[0].3.clone())]);
+    assert_eq!(single.label(3, &real[0].3, Some((7, 4))), None);
 }

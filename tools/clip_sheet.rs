@@ -1,7 +1,12 @@
 //! A contact sheet of a real animated clip, rendered like `animate --sheet` renders generated
 //! motion, so the two can be compared side by side.
 //!
-//! `cargo run --release --bin clip-sheet -- FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8]`
+//! `cargo run --release --bin clip-sheet -- FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8] [--k K] [--lambda 1e-3]`
+//!
+//! With `--k K` every frame is first reconstructed in the rest mesh's K lowest eigenvectors by
+//! Eq. (3) (λ_Lap = λ_ℓ2 = `--lambda`, default 1e-3, the paper's term, as the data set builder
+//! does), so the sheet
+//! shows what K coefficients can express of the clip.
 //!
 //! CLIP is a clip's name (case-insensitive; a unique substring will do) or its number. The
 //! first `--frames` frames at `--fps` are shown (the window a training sample covers), posed by
@@ -34,6 +39,8 @@ fn run() -> Result<(), String> {
         return Err("usage: clip-sheet FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8]".into());
     };
     let (frames, fps, tiles) = (flag("--frames", 25.0)? as usize, flag("--fps", 30.0)?, flag("--tiles", 8.0)? as usize);
+    let k = flag("--k", 0.0)? as usize;
+    let lambda = flag("--lambda", 1e-3)?;
     let path = PathBuf::from(file);
     let anim = AnimatedGltf::open(&path).map_err(|e| e.to_string())?;
     let clips = anim.clips();
@@ -52,8 +59,26 @@ fn run() -> Result<(), String> {
     let mut posed = anim.sample(index, fps).map_err(|e| e.to_string())?;
     posed.truncate(frames.max(1));
     let raw = load_raw(&path).map_err(|e| e.to_string())?;
+    let mut triangles = raw.triangles.clone();
+    if k > 0 {
+        use spectralflow::reconstruct::{Reconstructor, SmoothnessTerm};
+        let mesh = spectralflow::mesh::Mesh::from_raw(&raw, &spectralflow::mesh::WeldOptions::default()).map_err(|e| e.to_string())?;
+        let ops = spectralflow::laplacian::Operators::build(&mesh, &Default::default());
+        let basis = spectralflow::spectrum::eigenbasis(&ops.laplacian, &ops.mass, &spectralflow::spectrum::EigenOptions::smooth(k, &mesh.vertices)).map_err(|e| e.to_string())?;
+        let rec = Reconstructor::new(basis.vectors.as_ref(), &ops.mass, &ops.laplacian, lambda, lambda, SmoothnessTerm::Paper).map_err(|e| e.to_string())?;
+        posed = posed
+            .iter()
+            .map(|f| -> Result<Vec<[f64; 3]>, String> {
+                let w = mesh.weld_positions(&path, f).map_err(|e| e.to_string())?;
+                let c = rec.coefficients(faer::Mat::from_fn(w.len(), 3, |i, j| w[i][j]).as_ref()).map_err(|e| e.to_string())?;
+                let v = rec.decode(c.as_ref());
+                Ok((0..v.nrows()).map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]]).collect())
+            })
+            .collect::<Result<_, _>>()?;
+        triangles = mesh.faces.clone();
+    }
     let backend = Backend::Gpu(Box::new(spectralflow::gpu::Gpu::new().map_err(|e| e.to_string())?));
-    let shown = render_sheet(&backend, &PathBuf::from(out), &posed, &raw.triangles, tiles, 4).map_err(|e| e.to_string())?;
+    let shown = render_sheet(&backend, &PathBuf::from(out), &posed, &triangles, tiles, 4).map_err(|e| e.to_string())?;
     println!("{}: clip `{}`, frames {shown:?} of {} → {out}", path.display(), clips[index].name, posed.len());
     Ok(())
 }

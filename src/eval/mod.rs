@@ -93,9 +93,9 @@ pub struct Measures {
     pub samples: usize,
     pub recognition_accuracy: Option<f64>,
     pub gt_recognition_accuracy: Option<f64>,
-    /// The independent check ([`nearest_clip`]): the share of samples whose nearest real clip
-    /// of their identity has the asked-for action; of the real windows, leaving their own clip
-    /// out (the ceiling).
+    /// The independent check ([`nearest_clip`]): the share of samples whose nearest real window
+    /// of their identity has the asked-for action; of the real windows, each left out of its own
+    /// search (the ceiling).
     pub nearest_clip_accuracy: Option<f64>,
     pub gt_nearest_clip_accuracy: Option<f64>,
     /// FID of the generated samples against the real windows.
@@ -245,9 +245,9 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let real_action: Vec<usize> = windows.iter().map(|w| set.clips[w.clip].action).collect();
     // The nearest-real-clip labels.
     let m = k * 3;
-    let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| (set.clips[w.clip].identity, set.clips[w.clip].action, w.clip, nearest_clip::descriptor(x, t, m))));
+    let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| (set.clips[w.clip].identity, set.clips[w.clip].action, (w.clip, w.start), nearest_clip::descriptor(x, t, m))));
     let gen_nearest: Vec<Option<usize>> = generated.iter().map(|g| nearest.label(set.clips[g.window.clip].identity, &nearest_clip::descriptor(&g.delta, t, m), None)).collect();
-    let real_nearest: Vec<Option<usize>> = windows.iter().zip(&real).map(|(w, x)| nearest.label(set.clips[w.clip].identity, &nearest_clip::descriptor(x, t, m), Some(w.clip))).collect();
+    let real_nearest: Vec<Option<usize>> = windows.iter().zip(&real).map(|(w, x)| nearest.label(set.clips[w.clip].identity, &nearest_clip::descriptor(x, t, m), Some((w.clip, w.start)))).collect();
     let mut confusion = vec![vec![0usize; na]; na];
     let mut gt_confusion = vec![vec![0usize; na]; na];
     for (g, &p) in generated.iter().zip(&gen_pred) {

@@ -5,8 +5,9 @@
 //! The descriptor of a window `ΔĈ_t` (`T × k × 3`, offsets from its first frame) is, per
 //! coefficient entry, the mean over frames (where the body goes: a head lowered to eat, a body
 //! fallen in death) and the RMS about that mean (how much it oscillates: legs in a walk), `2·k·3`
-//! numbers, compared by Euclidean distance. A real window is labelled by its nearest window among
-//! the identity's *other* clips (leave one clip out), which is the ceiling; a generated one by its
+//! numbers, compared by Euclidean distance. A real window is labelled by its nearest among the
+//! identity's other windows (itself left out; overlapping windows of its own clip count, as a
+//! generated motion may match its own clip), which is the ceiling; a generated one by its
 //! nearest among all the identity's real windows.
 
 use std::collections::BTreeMap;
@@ -34,7 +35,7 @@ pub fn descriptor(delta: &[f64], frames: usize, m: usize) -> Vec<f64> {
 
 /// The real windows of each identity with their descriptors, actions and clips.
 pub struct NearestClip {
-    by_identity: BTreeMap<usize, Vec<(Vec<f64>, usize, usize)>>,
+    by_identity: BTreeMap<usize, Vec<(Vec<f64>, usize, (usize, usize))>>,
 }
 
 fn dist2(a: &[f64], b: &[f64]) -> f64 {
@@ -42,18 +43,18 @@ fn dist2(a: &[f64], b: &[f64]) -> f64 {
 }
 
 impl NearestClip {
-    /// From real windows given as `(identity, action, clip, descriptor)`.
-    pub fn new(real: impl IntoIterator<Item = (usize, usize, usize, Vec<f64>)>) -> Self {
-        let mut by_identity = BTreeMap::<usize, Vec<(Vec<f64>, usize, usize)>>::new();
-        for (id, action, clip, d) in real {
-            by_identity.entry(id).or_default().push((d, action, clip));
+    /// From real windows given as `(identity, action, (clip, start), descriptor)`.
+    pub fn new(real: impl IntoIterator<Item = (usize, usize, (usize, usize), Vec<f64>)>) -> Self {
+        let mut by_identity = BTreeMap::<usize, Vec<(Vec<f64>, usize, (usize, usize))>>::new();
+        for (id, action, window, d) in real {
+            by_identity.entry(id).or_default().push((d, action, window));
         }
         Self { by_identity }
     }
 
-    /// The action of the nearest real window of `identity` to `desc`, leaving out the windows of
-    /// clip `exclude` (a real window's own clip). `None` when there is no other window.
-    pub fn label(&self, identity: usize, desc: &[f64], exclude: Option<usize>) -> Option<usize> {
+    /// The action of the nearest real window of `identity` to `desc`, leaving out the window
+    /// `exclude` (`(clip, start)`: a real window itself). `None` when there is no other window.
+    pub fn label(&self, identity: usize, desc: &[f64], exclude: Option<(usize, usize)>) -> Option<usize> {
         let ws = self.by_identity.get(&identity)?;
         ws.iter().filter(|w| Some(w.2) != exclude).min_by(|a, b| dist2(&a.0, desc).total_cmp(&dist2(&b.0, desc))).map(|w| w.1)
     }
