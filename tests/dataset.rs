@@ -29,6 +29,13 @@ fn windows_offsets_normalization_and_split() {
     let horse = ds.identities.iter().position(|i| i.name == "sumner-horse").expect("identity of the OBJ sequence");
     let fox = ds.identities.iter().position(|i| i.name == "Fox").unwrap();
     assert!(ds.identities[fox].validation && !ds.identities[horse].validation);
+    // Every identity carries its edge rows (E × k) for the edge-length loss, with real lengths.
+    for id in &ds.identities {
+        assert_eq!((id.edges.nrows(), id.edges.ncols()), (spectralflow::data::dataset::EDGE_SAMPLES, k), "{}", id.name);
+        let e = &id.edges * &id.c_star;
+        let mean_len = (0..e.nrows()).map(|r| (0..3).map(|c| e[(r, c)] * e[(r, c)]).sum::<f64>().sqrt()).sum::<f64>() / e.nrows() as f64;
+        assert!(mean_len > 1e-3 && mean_len < 0.2, "{}: mean rest edge length {mean_len} (template units)", id.name);
+    }
     // Every clip labelled; every clip makes at least one window.
     assert_eq!(ds.clips.len(), 13);
     assert!(ds.clips.iter().all(|c| c.action.is_some() && c.windows >= 1), "{:?}", ds.clips);

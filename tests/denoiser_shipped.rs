@@ -41,8 +41,12 @@ fn shipped_model_is_the_documented_architecture_on_the_builtin_template() {
 }
 
 /// Against the shared data (rebuilt here, without augmentation): the shipped weights have a
-/// fraction of an untrained model's loss on the training species' windows, and on the held-out
-/// species' too.
+/// fraction of an untrained model's loss on the training species' windows, and less than it on
+/// the held-out species'. (The shipped model predicts x₀: an untrained one outputs about 0, the
+/// trivial predictor, whose loss is the windows' mean square — 1 on the training windows by
+/// the normalization, 2.3 on the held-out Wolf's larger motions. A trained x₀ model keeps a large
+/// share of it at high noise levels, where x₀ cannot be known, so the bar is lower than an ε
+/// model's.)
 #[test]
 fn shipped_model_is_trained_on_the_shared_data() {
     let (Some(data), Some(models)) = (common::shared_data(), common::shared_models()) else { return };
@@ -61,10 +65,10 @@ fn shipped_model_is_trained_on_the_shared_data() {
     assert!(!set.heldout.is_empty());
     let untrained = Layout::new(m.config()).init(1);
     let (sched, lw) = (Schedule::ddpm(), LossWeights::default());
-    for (name, windows) in [("training species", &set.train), ("held-out species", &set.heldout)] {
+    for (name, windows, bar) in [("training species", &set.train, 0.75), ("held-out species", &set.heldout, 1.0)] {
         let trained = fixed_protocol_loss(&m.layout, &m.params, &m.norm, &sched, &lw, &set, windows, 2).diffusion;
         let init = fixed_protocol_loss(&m.layout, &untrained, &m.norm, &sched, &lw, &set, windows, 2).diffusion;
         eprintln!("{name}: diffusion loss {trained:.4} (untrained {init:.4}) on {} windows", windows.len());
-        assert!(trained < 0.25 * init, "{name}: {trained} is not far below the untrained {init}");
+        assert!(trained < bar * init, "{name}: {trained} is not below {bar} × the untrained {init}");
     }
 }

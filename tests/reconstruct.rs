@@ -183,6 +183,13 @@ fn edge_lengths_are_restored_and_rigid_motion_is_kept() {
     let n = v.len();
     let phi = faer::Mat::<f64>::identity(n, n);
     let rows = spectralflow::data::dataset::edge_rows(&faces, phi.as_ref());
+    // 12 unique edges, cycled to EDGE_SAMPLES rows, each φ̃_i − φ̃_j: one +1 and one −1.
+    assert_eq!(rows.nrows(), spectralflow::data::dataset::EDGE_SAMPLES);
+    for r in 0..rows.nrows() {
+        let row: Vec<f64> = (0..n).map(|c| rows[(r, c)]).collect();
+        assert_eq!(row.iter().filter(|&&x| x == 1.0).count() + row.iter().filter(|&&x| x == -1.0).count(), 2);
+        assert_eq!(row.iter().sum::<f64>(), 0.0);
+    }
     let gram = faer::Mat::from_fn(n, n, |i, j| if i == j { 1.0 / n as f64 } else { 0.0 });
     let c0: Vec<f64> = v.iter().flatten().copied().collect();
     // Frame 1: rotated 0.7 rad about y (rigid); frame 2: stretched 1.3× in x.
