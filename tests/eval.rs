@@ -381,11 +381,13 @@ fn sampled_motion_starts_from_the_given_shape() {
     assert!(first_raw > 0.0, "the network's own first frame is not exactly zero");
 }
 
-/// On the spot cow the shipped model diverges when conditioned on spot's own shape feature;
-/// `--shape-feature mean` (the training mean) gives motion an order of magnitude smaller, of
-/// the size the other meshes get. The JSON says which feature was used.
+/// On the spot cow the first shipped model diverged when conditioned on spot's own shape
+/// feature (RMSE twice the shape's size; the mean feature gave motion an order of magnitude
+/// smaller). The current model, trained with the mean feature for 30% of its samples, does not:
+/// with its own feature spot moves, and no more than twice as much as with the mean. The JSON
+/// says which feature was used.
 #[test]
-fn the_mean_shape_feature_tames_spot() {
+fn the_shape_feature_policy_is_reported_and_spot_does_not_diverge() {
     let (Some(data), Some(_)) = (common::shared_data(), common::shared_models()) else { return };
     let d = common::temp_dir("mean-feature");
     let spot = data.join("static/spot/spot_triangulated.obj");
@@ -397,7 +399,8 @@ fn the_mean_shape_feature_tames_spot() {
     assert_eq!((mean["shape_feature"]["used"].as_str(), own["shape_feature"]["used"].as_str()), (Some("mean"), Some("own")));
     assert_eq!(mean["shape_feature"]["z_rms"], own["shape_feature"]["z_rms"]);
     let (a, o) = (mean["delta_rms"].as_f64().unwrap(), own["delta_rms"].as_f64().unwrap());
-    assert!(o > 4.0 * a, "motion size with the own feature {o} vs the mean {a}");
+    assert!(a > 1e-4 && o > 1e-4, "spot does not move: {o} (own) / {a} (mean)");
+    assert!(o < 2.0 * a, "motion size with the own feature {o} vs the mean {a}: diverging");
 }
 
 /// The nearest-real-clip check on a hand-made case: two clips of one action oscillate entry 0

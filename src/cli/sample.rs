@@ -46,12 +46,12 @@ pub struct SamplerArgs {
     pub steps: usize,
     #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
     pub sampler: SamplerArg,
-    /// DDIM η (1: DDPM-like variance, the default; 0: deterministic, which drifts off the
-    /// data with the shipped model).
+    /// DDIM η (1: DDPM-like variance, the default; 0: deterministic, which drifted off the
+    /// data with the first, ε-predicting model; the x₀ model samples the same either way).
     #[arg(long, default_value_t = 1.0)]
     pub eta: f64,
-    /// Classifier-free guidance scale (1: conditional only, the default — on the held-out
-    /// species 2 raised the vertex error from 0.17 to 0.23; 0: unconditional).
+    /// Classifier-free guidance scale (1: conditional only, the default — with the first model
+    /// 2 raised the held-out vertex error from 0.17 to 0.23; 0: unconditional).
     #[arg(long, default_value_t = 1.0)]
     pub guidance: f64,
     #[arg(long, default_value_t = 0)]
