@@ -30,15 +30,29 @@ fn run() -> Result<(), String> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let flag = |name: &str, default: f64| -> Result<f64, String> {
         match args.iter().position(|a| a == name) {
-            Some(i) => args.get(i + 1).and_then(|s| s.parse().ok()).ok_or_else(|| format!("{name} needs a number")),
+            Some(i) => args
+                .get(i + 1)
+                .and_then(|s| s.parse().ok())
+                .ok_or_else(|| format!("{name} needs a number")),
             None => Ok(default),
         }
     };
-    let positional: Vec<&String> = args.iter().enumerate().filter(|(i, a)| !a.starts_with("--") && (*i == 0 || !args[i - 1].starts_with("--"))).map(|(_, a)| a).collect();
+    let positional: Vec<&String> = args
+        .iter()
+        .enumerate()
+        .filter(|(i, a)| !a.starts_with("--") && (*i == 0 || !args[i - 1].starts_with("--")))
+        .map(|(_, a)| a)
+        .collect();
     let [file, clip, out] = positional[..] else {
-        return Err("usage: clip-sheet FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8]".into());
+        return Err(
+            "usage: clip-sheet FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8]".into(),
+        );
     };
-    let (frames, fps, tiles) = (flag("--frames", 25.0)? as usize, flag("--fps", 30.0)?, flag("--tiles", 8.0)? as usize);
+    let (frames, fps, tiles) = (
+        flag("--frames", 25.0)? as usize,
+        flag("--fps", 30.0)?,
+        flag("--tiles", 8.0)? as usize,
+    );
     let k = flag("--k", 0.0)? as usize;
     let lambda = flag("--lambda", 1e-3)?;
     let path = PathBuf::from(file);
@@ -48,11 +62,29 @@ fn run() -> Result<(), String> {
         Ok(i) if i < clips.len() => i,
         _ => {
             let lower = clip.to_lowercase();
-            let hits: Vec<_> = clips.iter().filter(|c| c.name.to_lowercase() == lower).chain(clips.iter().filter(|c| c.name.to_lowercase().contains(&lower))).collect();
+            let hits: Vec<_> = clips
+                .iter()
+                .filter(|c| c.name.to_lowercase() == lower)
+                .chain(
+                    clips
+                        .iter()
+                        .filter(|c| c.name.to_lowercase().contains(&lower)),
+                )
+                .collect();
             let names: Vec<&str> = clips.iter().map(|c| c.name.as_str()).collect();
             match hits.first() {
-                Some(c) if hits.iter().all(|h| h.index == c.index) || c.name.to_lowercase() == lower => c.index,
-                _ => return Err(format!("{}: no single clip named `{clip}`; the clips are {names:?}", path.display())),
+                Some(c)
+                    if hits.iter().all(|h| h.index == c.index)
+                        || c.name.to_lowercase() == lower =>
+                {
+                    c.index
+                }
+                _ => {
+                    return Err(format!(
+                        "{}: no single clip named `{clip}`; the clips are {names:?}",
+                        path.display()
+                    ))
+                }
             }
         }
     };
@@ -62,23 +94,50 @@ fn run() -> Result<(), String> {
     let mut triangles = raw.triangles.clone();
     if k > 0 {
         use spectralflow::reconstruct::{Reconstructor, SmoothnessTerm};
-        let mesh = spectralflow::mesh::Mesh::from_raw(&raw, &spectralflow::mesh::WeldOptions::default()).map_err(|e| e.to_string())?;
+        let mesh =
+            spectralflow::mesh::Mesh::from_raw(&raw, &spectralflow::mesh::WeldOptions::default())
+                .map_err(|e| e.to_string())?;
         let ops = spectralflow::laplacian::Operators::build(&mesh, &Default::default());
-        let basis = spectralflow::spectrum::eigenbasis(&ops.laplacian, &ops.mass, &spectralflow::spectrum::EigenOptions::smooth(k, &mesh.vertices)).map_err(|e| e.to_string())?;
-        let rec = Reconstructor::new(basis.vectors.as_ref(), &ops.mass, &ops.laplacian, lambda, lambda, SmoothnessTerm::Paper).map_err(|e| e.to_string())?;
+        let basis = spectralflow::spectrum::eigenbasis(
+            &ops.laplacian,
+            &ops.mass,
+            &spectralflow::spectrum::EigenOptions::smooth(k, &mesh.vertices),
+        )
+        .map_err(|e| e.to_string())?;
+        let rec = Reconstructor::new(
+            basis.vectors.as_ref(),
+            &ops.mass,
+            &ops.laplacian,
+            lambda,
+            lambda,
+            SmoothnessTerm::Paper,
+        )
+        .map_err(|e| e.to_string())?;
         posed = posed
             .iter()
             .map(|f| -> Result<Vec<[f64; 3]>, String> {
                 let w = mesh.weld_positions(&path, f).map_err(|e| e.to_string())?;
-                let c = rec.coefficients(faer::Mat::from_fn(w.len(), 3, |i, j| w[i][j]).as_ref()).map_err(|e| e.to_string())?;
+                let c = rec
+                    .coefficients(faer::Mat::from_fn(w.len(), 3, |i, j| w[i][j]).as_ref())
+                    .map_err(|e| e.to_string())?;
                 let v = rec.decode(c.as_ref());
-                Ok((0..v.nrows()).map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]]).collect())
+                Ok((0..v.nrows())
+                    .map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]])
+                    .collect())
             })
             .collect::<Result<_, _>>()?;
         triangles = mesh.faces.clone();
     }
-    let backend = Backend::Gpu(Box::new(spectralflow::gpu::Gpu::new().map_err(|e| e.to_string())?));
-    let shown = render_sheet(&backend, &PathBuf::from(out), &posed, &triangles, tiles, 4).map_err(|e| e.to_string())?;
-    println!("{}: clip `{}`, frames {shown:?} of {} → {out}", path.display(), clips[index].name, posed.len());
+    let backend = Backend::Gpu(Box::new(
+        spectralflow::gpu::Gpu::new().map_err(|e| e.to_string())?,
+    ));
+    let shown = render_sheet(&backend, &PathBuf::from(out), &posed, &triangles, tiles, 4)
+        .map_err(|e| e.to_string())?;
+    println!(
+        "{}: clip `{}`, frames {shown:?} of {} → {out}",
+        path.display(),
+        clips[index].name,
+        posed.len()
+    );
     Ok(())
 }

@@ -54,8 +54,16 @@ impl NearestClip {
 
     /// The action of the nearest real window of `identity` to `desc`, leaving out the window
     /// `exclude` (`(clip, start)`: a real window itself). `None` when there is no other window.
-    pub fn label(&self, identity: usize, desc: &[f64], exclude: Option<(usize, usize)>) -> Option<usize> {
+    pub fn label(
+        &self,
+        identity: usize,
+        desc: &[f64],
+        exclude: Option<(usize, usize)>,
+    ) -> Option<usize> {
         let ws = self.by_identity.get(&identity)?;
-        ws.iter().filter(|w| Some(w.2) != exclude).min_by(|a, b| dist2(&a.0, desc).total_cmp(&dist2(&b.0, desc))).map(|w| w.1)
+        ws.iter()
+            .filter(|w| Some(w.2) != exclude)
+            .min_by(|a, b| dist2(&a.0, desc).total_cmp(&dist2(&b.0, desc)))
+            .map(|w| w.1)
     }
 }

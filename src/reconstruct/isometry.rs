@@ -26,7 +26,10 @@ pub struct IsometryOptions {
 
 impl Default for IsometryOptions {
     fn default() -> Self {
-        Self { mu: 0.01, iterations: 6 }
+        Self {
+            mu: 0.01,
+            iterations: 6,
+        }
     }
 }
 
@@ -75,13 +78,22 @@ pub fn edge_length_error(rows: MatRef<'_, f64>, c0: &[f64], delta: &[f64]) -> f6
 
 /// Restores the first frame's edge lengths in every later frame of `delta` (`[T · k·3]`,
 /// offsets from `c0`, `[k·3]`), in place. `rows` is `E × k`, `gram` `k × k`.
-pub fn restore_edge_lengths(rows: MatRef<'_, f64>, gram: MatRef<'_, f64>, c0: &[f64], delta: &mut [f64], opts: &IsometryOptions) -> IsometryReport {
+pub fn restore_edge_lengths(
+    rows: MatRef<'_, f64>,
+    gram: MatRef<'_, f64>,
+    c0: &[f64],
+    delta: &mut [f64],
+    opts: &IsometryOptions,
+) -> IsometryReport {
     let (k, m) = (rows.ncols(), c0.len());
     assert_eq!(m, 3 * k, "c0 must be k·3");
     let before = edge_length_error(rows, c0, delta);
     let ne = rows.nrows();
     if ne == 0 {
-        return IsometryReport { edge_error_before: before, edge_error_after: before };
+        return IsometryReport {
+            edge_error_before: before,
+            edge_error_after: before,
+        };
     }
     let l0: Vec<f64> = edge_vectors(rows, c0).iter().map(norm).collect();
     let lbar = (l0.iter().sum::<f64>() / ne as f64).max(1e-300);
@@ -143,5 +155,8 @@ pub fn restore_edge_lengths(rows: MatRef<'_, f64>, gram: MatRef<'_, f64>, c0: &[
             *o = ci - c0i;
         }
     }
-    IsometryReport { edge_error_before: before, edge_error_after: edge_length_error(rows, c0, delta) }
+    IsometryReport {
+        edge_error_before: before,
+        edge_error_after: edge_length_error(rows, c0, delta),
+    }
 }
