@@ -6,7 +6,9 @@
 //! With `--k K` every frame is first reconstructed in the rest mesh's K lowest eigenvectors by
 //! Eq. (3) (λ_Lap = λ_ℓ2 = `--lambda`, default 1e-3, the paper's term, as the data set builder
 //! does), so the sheet
-//! shows what K coefficients can express of the clip.
+//! shows what K coefficients can express of the clip; it also prints how much of the motion
+//! (RMS displacement from frame 0) they keep, for the lowest quarter of the vertices (a standing
+//! animal's legs and feet) and for the rest.
 //!
 //! CLIP is a clip's name (case-insensitive; a unique substring will do) or its number. The
 //! first `--frames` frames at `--fps` are shown (the window a training sample covers), posed by
@@ -113,10 +115,13 @@ fn run() -> Result<(), String> {
             SmoothnessTerm::Paper,
         )
         .map_err(|e| e.to_string())?;
-        posed = posed
+        let welded: Vec<Vec<[f64; 3]>> = posed
             .iter()
-            .map(|f| -> Result<Vec<[f64; 3]>, String> {
-                let w = mesh.weld_positions(&path, f).map_err(|e| e.to_string())?;
+            .map(|f| mesh.weld_positions(&path, f).map_err(|e| e.to_string()))
+            .collect::<Result<_, _>>()?;
+        posed = welded
+            .iter()
+            .map(|w| -> Result<Vec<[f64; 3]>, String> {
                 let c = rec
                     .coefficients(faer::Mat::from_fn(w.len(), 3, |i, j| w[i][j]).as_ref())
                     .map_err(|e| e.to_string())?;
@@ -126,6 +131,33 @@ fn run() -> Result<(), String> {
                     .collect())
             })
             .collect::<Result<_, _>>()?;
+        // How much of the motion the coefficients keep: RMS displacement from frame 0 of the
+        // lowest quarter of the rest mesh's vertices (legs and feet of a standing animal) and of
+        // the rest, real against reconstructed.
+        let mut order: Vec<usize> = (0..mesh.vertex_count()).collect();
+        order.sort_by(|&a, &b| mesh.vertices[a][1].total_cmp(&mesh.vertices[b][1]));
+        let low: Vec<usize> = order[..order.len() / 4].to_vec();
+        let high: Vec<usize> = order[order.len() / 4..].to_vec();
+        let rms = |frames: &[Vec<[f64; 3]>], set: &[usize]| -> f64 {
+            let mut s = 0.0;
+            for f in frames {
+                for &i in set {
+                    s += (0..3)
+                        .map(|c| (f[i][c] - frames[0][i][c]).powi(2))
+                        .sum::<f64>();
+                }
+            }
+            (s / (frames.len() * set.len()).max(1) as f64).sqrt()
+        };
+        println!(
+            "motion kept by k = {k}: lowest quarter of the vertices {:.4} of {:.4} ({:.0}%), the rest {:.4} of {:.4} ({:.0}%) (RMS displacement from frame 0, unit-sphere units)",
+            rms(&posed, &low),
+            rms(&welded, &low),
+            100.0 * rms(&posed, &low) / rms(&welded, &low).max(1e-300),
+            rms(&posed, &high),
+            rms(&welded, &high),
+            100.0 * rms(&posed, &high) / rms(&welded, &high).max(1e-300)
+        );
         triangles = mesh.faces.clone();
     }
     let backend = Backend::Gpu(Box::new(
