@@ -15,11 +15,10 @@
 //! as stored.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
-
-use std::sync::Arc;
 
 use super::diffusion::{edge_length_loss, loss, loss_x0, LossParts, LossWeights, Schedule};
 use super::model::{Config, Inputs, Layout, Prediction};
