@@ -99,6 +99,16 @@ fn loss_from(tr: &Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> f64 
     acc
 }
 
+/// The normalized conditions of a stored window, as the model was trained on them.
+fn conditions_of(set: &TrainingSet, model: &Model, w: &spectralflow::denoiser::train::WindowRef) -> Conditions {
+    let mut c0 = set.first_frame(w);
+    model.norm.norm_c0(&mut c0);
+    let clip = &set.clips[w.clip];
+    let mut f = set.feature[clip.identity].clone();
+    model.norm.norm_feature(&mut f);
+    Conditions { c0, action: vec![clip.action], feature: f }
+}
+
 #[test]
 fn overfits_a_handful_of_windows_and_samples_them_back() {
     let set = handful();
@@ -124,12 +134,7 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
     let model = tr.model(&set, serde_json::Value::Null);
     for w in &set.train {
         let truth = set.window(w);
-        let mut c0 = set.first_frame(w);
-        model.norm.norm_c0(&mut c0);
-        let clip = &set.clips[w.clip];
-        let mut f = set.feature[clip.identity].clone();
-        model.norm.norm_feature(&mut f);
-        let cond = Conditions { c0, action: vec![clip.action], feature: f };
+        let cond = conditions_of(&set, &model, w);
         for sampler in [Sampler::Ddim { steps: 50, eta: 0.0 }, Sampler::Ddpm] {
             let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, 1.0, &mut Rng::new(11), &mut |_| {});
             model.norm.denorm_delta(&mut x);
@@ -163,12 +168,7 @@ fn an_x0_model_overfits_the_handful_and_samples_it_back() {
     let model = tr.model(&set, serde_json::Value::Null);
     for w in &set.train {
         let truth = set.window(w);
-        let mut c0 = set.first_frame(w);
-        model.norm.norm_c0(&mut c0);
-        let clip = &set.clips[w.clip];
-        let mut f = set.feature[clip.identity].clone();
-        model.norm.norm_feature(&mut f);
-        let cond = Conditions { c0, action: vec![clip.action], feature: f };
+        let cond = conditions_of(&set, &model, w);
         for sampler in [Sampler::Ddim { steps: 50, eta: 1.0 }, Sampler::Ddim { steps: 50, eta: 0.0 }] {
             let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, 1.0, &mut Rng::new(11), &mut |_| {});
             model.norm.denorm_delta(&mut x);

@@ -178,6 +178,14 @@ pub enum PreviewError {
     Io(#[from] std::io::Error),
 }
 
+/// The backend's device, or one opened into `owned` when the backend is the CPU.
+fn device<'a>(backend: &'a Backend, owned: &'a mut Option<Gpu>) -> Result<&'a Gpu, PreviewError> {
+    Ok(match backend {
+        Backend::Gpu(g) => g.as_ref(),
+        Backend::Cpu => owned.insert(Gpu::new()?),
+    })
+}
+
 /// Renders `frames` and writes them to `path`: a looping animated GIF at `fps` for `.gif`,
 /// PNG frames `<stem>_0000.png`, … beside it for `.png`. Uses the backend's device, or opens
 /// one when the backend is the CPU. Returns the files written.
@@ -186,14 +194,8 @@ pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], 
     if ext != "gif" && ext != "png" {
         return Err(PreviewError::Encode("the preview must be a .gif (animated) or .png (one file per frame)".into()));
     }
-    let owned;
-    let gpu = match backend {
-        Backend::Gpu(g) => g.as_ref(),
-        Backend::Cpu => {
-            owned = Gpu::new()?;
-            &owned
-        }
-    };
+    let mut owned = None;
+    let gpu = device(backend, &mut owned)?;
     let opts = PreviewOptions::default();
     let images = render_frames(gpu, frames, triangles, &opts)?;
     if ext == "gif" {
@@ -256,14 +258,8 @@ pub fn render_sheet(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], tr
     if ext != "png" {
         return Err(PreviewError::Encode("the contact sheet must be a .png file".into()));
     }
-    let owned;
-    let gpu = match backend {
-        Backend::Gpu(g) => g.as_ref(),
-        Backend::Cpu => {
-            owned = Gpu::new()?;
-            &owned
-        }
-    };
+    let mut owned = None;
+    let gpu = device(backend, &mut owned)?;
     let shown = sheet_frames(frames.len(), count);
     let opts = PreviewOptions { width: 320, height: 240, ground: true };
     // One camera for every frame of the motion: render them all, keep the shown ones.

@@ -13,6 +13,7 @@
 //! frame), in the model's normalized units.
 
 use super::model::{Inputs, Layout};
+use crate::reconstruct::isometry::{edge_vector, norm};
 use super::rng::Rng;
 
 /// The forward process' βₜ and ᾱₜ.
@@ -198,17 +199,8 @@ pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]],
             continue;
         }
         let c0s = &c0[s * m..(s + 1) * m];
-        let edge = |coef: &[f64], e: usize| -> [f64; 3] {
-            let mut v = [0.0; 3];
-            for j in 0..k {
-                let a = r[e * k + j];
-                for d in 0..3 {
-                    v[d] += a * coef[j * 3 + d];
-                }
-            }
-            v
-        };
-        let len = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let edge = |coef: &[f64], e: usize| edge_vector(&r[e * k..(e + 1) * k], coef);
+        let len = |v: [f64; 3]| norm(&v);
         let mean_len = ((0..ne).map(|e| len(edge(c0s, e))).sum::<f64>() / ne as f64).max(1e-12);
         for f in 0..frames {
             let at = (s * frames + f) * m;

@@ -469,9 +469,7 @@ impl Layout {
         self.output.forward(p, &mut a.out, &a.lnf.y, n);
         if c.prediction == Prediction::X0 {
             // Frame 0 of x̂₀ is the known zero offset.
-            for s in 0..b {
-                a.out[s * t * k * 3..(s * t + 1) * k * 3].fill(0.0);
-            }
+            zero_first_frames(&mut a.out, t, k * 3);
         }
         if !inp.skip.is_empty() {
             assert_eq!(inp.skip.len(), b, "skip must be [B]");
@@ -495,11 +493,11 @@ impl Layout {
         let mut dy = vec![0.0; n * d];
         let pinned;
         let dout = if c.prediction == Prediction::X0 {
-            let mut g = dout.to_vec();
-            for s in 0..b {
-                g[s * t * k * 3..(s * t + 1) * k * 3].fill(0.0);
-            }
-            pinned = g;
+            pinned = {
+                let mut g = dout.to_vec();
+                zero_first_frames(&mut g, t, k * 3);
+                g
+            };
             &pinned[..]
         } else {
             dout
@@ -566,6 +564,13 @@ impl Layout {
         silu_backward(&mut dt1, &a.t1, &dt1s);
         self.time1.backward(p, grad, None, &dt1, &a.tsin, b);
         self.input.backward(p, grad, None, &dh, &a.xin, n * k);
+    }
+}
+
+/// Zeroes frame 0 of every sample of `x` (`[B, T, m]`): an x₀ model's pinned first frame.
+fn zero_first_frames(x: &mut [f64], t: usize, m: usize) {
+    for s in x.chunks_exact_mut(t * m) {
+        s[..m].fill(0.0);
     }
 }
 

@@ -40,23 +40,33 @@ pub struct IsometryReport {
     pub edge_error_after: f64,
 }
 
+/// The vector `row · C` of one edge: `row` is its `k` entries `φ̃_i − φ̃_j`, `c` the `k × 3`
+/// coefficients row-major.
+pub fn edge_vector(row: &[f64], c: &[f64]) -> [f64; 3] {
+    let mut v = [0.0; 3];
+    for (j, &a) in row.iter().enumerate() {
+        for d in 0..3 {
+            v[d] += a * c[j * 3 + d];
+        }
+    }
+    v
+}
+
 fn edge_vectors(rows: MatRef<'_, f64>, c: &[f64]) -> Vec<[f64; 3]> {
     let k = rows.ncols();
+    let mut row = vec![0.0; k];
     (0..rows.nrows())
         .map(|e| {
-            let mut v = [0.0; 3];
-            for j in 0..k {
-                let a = rows[(e, j)];
-                for d in 0..3 {
-                    v[d] += a * c[j * 3 + d];
-                }
+            for (j, r) in row.iter_mut().enumerate() {
+                *r = rows[(e, j)];
             }
-            v
+            edge_vector(&row, c)
         })
         .collect()
 }
 
-fn norm(v: &[f64; 3]) -> f64 {
+/// Euclidean length of a 3-vector.
+pub fn norm(v: &[f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
