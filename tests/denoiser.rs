@@ -82,12 +82,23 @@ fn handful() -> TrainingSet {
 
 fn overfit_options(steps: usize) -> TrainOptions {
     use spectralflow::denoiser::LossWeights;
-    TrainOptions { steps, batch: 8, lr: 3e-3, warmup: 50, p_uncond: 0.0, augment: false, ema_decay: 0.99, weight_decay: 0.0, loss: LossWeights { lambda_smooth: 0.0, ..Default::default() }, ..Default::default() }
+    TrainOptions {
+        steps,
+        batch: 8,
+        lr: 3e-3,
+        warmup: 50,
+        p_uncond: 0.0,
+        augment: false,
+        ema_decay: 0.99,
+        weight_decay: 0.0,
+        loss: LossWeights { lambda_smooth: 0.0, ..Default::default() },
+        ..Default::default()
+    }
 }
 
 /// Mean diffusion loss over the training windows at timesteps drawn uniformly from `lo..1000`
 /// (fixed noise).
-fn loss_from(tr: &Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> f64 {
+fn loss_from(tr: &mut Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> f64 {
     let b = tr.batch_of(set, &set.train, None);
     let mut rng = Rng::new(77);
     let mut acc = 0.0;
@@ -117,11 +128,13 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
     // The shipped parameterization (no skip).
     let cfg = Config { coef_dim: 16, layers: 1, eps_skip: false, ..tiny_config(true) };
     let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(8000) }).unwrap();
-    let (before, before50) = (tr.evaluate(&set, &set.train, &tr.params, 16).diffusion, loss_from(&tr, &set, &tr.params, 50));
+    let p0 = tr.params.clone();
+    let (before, before50) = (tr.evaluate(&set, &set.train, &p0, 16).diffusion, loss_from(&mut tr, &set, &p0, 50));
     while tr.step < tr.opts.steps {
         tr.step(&set);
     }
-    let (after, after50) = (tr.evaluate(&set, &set.train, &tr.ema, 16).diffusion, loss_from(&tr, &set, &tr.ema, 50));
+    let ema = tr.ema.clone();
+    let (after, after50) = (tr.evaluate(&set, &set.train, &ema, 16).diffusion, loss_from(&mut tr, &set, &ema, 50));
     eprintln!("diffusion loss, t uniform: {before:.4} → {after:.5}; t ≥ 50: {before50:.4} → {after50:.5}");
     // Against the trivial predictor ε̂ = 0 (loss E[ε²] = 1): over all t the fall is bounded by
     // the first steps, where x_t ≈ x₀ and ε̂ needs a gain of 1/√(1−ᾱ) (up to 100) on the
@@ -158,11 +171,12 @@ fn an_x0_model_overfits_the_handful_and_samples_it_back() {
     let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(6000) }).unwrap();
     // x₀ models scale the offsets about zero: the first frame stays 0 when normalized.
     assert!(tr.norm.delta_mean.iter().all(|&m| m == 0.0));
-    let before = tr.evaluate(&set, &set.train, &tr.params, 16).diffusion;
+    let p0 = tr.params.clone();
+    let before = tr.evaluate(&set, &set.train, &p0, 16).diffusion;
     while tr.step < tr.opts.steps {
         tr.step(&set);
     }
-    let after = tr.evaluate(&set, &set.train, &tr.ema, 16).diffusion;
+    let after = tr.evaluate_ema(&set, &set.train, 16).diffusion;
     eprintln!("x0 loss, t uniform: {before:.4} → {after:.5}");
     assert!(after < before / 10.0, "x0 loss fell only from {before} to {after}");
     let model = tr.model(&set, serde_json::Value::Null);
@@ -184,35 +198,45 @@ fn an_x0_model_overfits_the_handful_and_samples_it_back() {
 
 #[test]
 fn a_resumed_run_continues_exactly() {
+    use spectralflow::denoiser::train::Precision;
     let set = handful();
     let cfg = tiny_config(true);
-    // Every random option of the trainer on, so that each draws from the stream.
-    let opts = TrainOptions { augment: true, p_uncond: 0.2, balance: spectralflow::denoiser::train::Balance::Action, p_rest: 0.3, c0_noise: 0.2, p_feature_drop: 0.3, ..overfit_options(40) };
-    let mut straight = Trainer::new(&set, &cfg, &opts).unwrap();
-    for _ in 0..40 {
-        straight.step(&set);
-    }
     let dir = common::temp_dir("resume");
-    let ckpt = dir.join("run.ckpt.safetensors");
-    let mut first = Trainer::new(&set, &cfg, &opts).unwrap();
-    for _ in 0..17 {
-        first.step(&set);
+    let mut finals = Vec::new();
+    // Bit-exact within each precision (the f32 path's shards have a fixed size, so its sums run
+    // in one order whatever the thread count).
+    for precision in [Precision::F64, Precision::F32] {
+        // Every random option of the trainer on, so that each draws from the stream.
+        let opts =
+            TrainOptions { augment: true, p_uncond: 0.2, balance: spectralflow::denoiser::train::Balance::Action, p_rest: 0.3, c0_noise: 0.2, p_feature_drop: 0.3, precision, ..overfit_options(40) };
+        let mut straight = Trainer::new(&set, &cfg, &opts).unwrap();
+        for _ in 0..40 {
+            straight.step(&set);
+        }
+        let ckpt = dir.join(format!("run-{precision:?}.ckpt.safetensors"));
+        let mut first = Trainer::new(&set, &cfg, &opts).unwrap();
+        for _ in 0..17 {
+            first.step(&set);
+        }
+        first.save_checkpoint(&ckpt).unwrap();
+        drop(first);
+        let mut resumed = Trainer::resume(&ckpt, &set, None).unwrap();
+        assert_eq!((resumed.step, resumed.opts.precision), (17, precision));
+        while resumed.step < 40 {
+            resumed.step(&set);
+        }
+        assert_eq!(resumed.params, straight.params, "{precision:?}: parameters differ after resuming");
+        assert_eq!(resumed.ema, straight.ema, "{precision:?}: EMA differs after resuming");
+        // And a different seed gives a different run (the check above is not vacuous).
+        let mut other = Trainer::new(&set, &cfg, &TrainOptions { seed: 99, ..opts.clone() }).unwrap();
+        for _ in 0..40 {
+            other.step(&set);
+        }
+        assert_ne!(other.params, straight.params);
+        finals.push(straight.params);
     }
-    first.save_checkpoint(&ckpt).unwrap();
-    drop(first);
-    let mut resumed = Trainer::resume(&ckpt, &set, None).unwrap();
-    assert_eq!(resumed.step, 17);
-    while resumed.step < 40 {
-        resumed.step(&set);
-    }
-    assert_eq!(resumed.params, straight.params, "parameters differ after resuming");
-    assert_eq!(resumed.ema, straight.ema, "EMA differs after resuming");
-    // And a different seed gives a different run (the check above is not vacuous).
-    let mut other = Trainer::new(&set, &cfg, &TrainOptions { seed: 99, ..opts.clone() }).unwrap();
-    for _ in 0..40 {
-        other.step(&set);
-    }
-    assert_ne!(other.params, straight.params);
+    // The two precisions are two computations (the f32 run is not the f64 one).
+    assert_ne!(finals[0], finals[1]);
     // A checkpoint of another file type is refused with its name.
     std::fs::write(dir.join("junk.safetensors"), b"not a checkpoint").unwrap();
     let e = Trainer::resume(&dir.join("junk.safetensors"), &set, None).err().unwrap().to_string();
@@ -328,7 +352,10 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
         assert!((p - q).abs() < 1e-12);
     }
     // s = 3 extrapolates: ε_u + 3(ε_c − ε_u).
-    let u = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]) }).out;
+    let u = m
+        .layout
+        .forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]) })
+        .out;
     let g3 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 3.0);
     for ((g, c), u) in g3.iter().zip(&direct).zip(&u) {
         assert!((g - (u + 3.0 * (c - u))).abs() < 1e-12);

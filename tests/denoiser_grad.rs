@@ -2,8 +2,8 @@
 //! model + loss against central finite differences in f64 (relative error ≤ 1e-6 per tensor).
 
 use spectralflow::denoiser::diffusion::{edge_length_loss, eps_from_x0, loss, loss_x0, smoothness, LossWeights, Schedule};
-use spectralflow::denoiser::model::Prediction;
 use spectralflow::denoiser::layers::*;
+use spectralflow::denoiser::model::Prediction;
 use spectralflow::denoiser::rng::Rng;
 use spectralflow::denoiser::{Config, Inputs, Layout};
 
@@ -105,7 +105,7 @@ fn activation_gradients() {
         check(name, &dx, &num);
     }
     // GELU(0) = 0, GELU(x) → x for large x, SiLU(1) = 1/(1+e⁻¹).
-    let mut y = vec![0.0; 3];
+    let mut y = vec![0.0f64; 3];
     gelu_forward(&mut y, &[0.0, 10.0, -10.0]);
     assert!(y[0] == 0.0 && (y[1] - 10.0).abs() < 1e-12 && y[2].abs() < 1e-12);
     silu_forward(&mut y[..1], &[1.0]);
@@ -193,7 +193,13 @@ fn whole_model(cfg: Config) {
     for s in 0..b {
         x0[s * t * k * 3..(s * t + 1) * k * 3].fill(0.0);
     }
-    let the_loss = |out: &[f64]| if x0_model { loss_x0(out, &x0, b, t, &lw) } else { loss(out, &eps, &x, &steps, &sched, t, &lw) };
+    let the_loss = |out: &[f64]| {
+        if x0_model {
+            loss_x0(out, &x0, b, t, &lw)
+        } else {
+            loss(out, &eps, &x, &steps, &sched, t, &lw)
+        }
+    };
     let objective = |p: &[f64]| {
         let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
         the_loss(&a.out).0.total
@@ -302,7 +308,20 @@ fn x0_loss_gradient_and_hand_case() {
 
 #[test]
 fn layout_names_and_sizes() {
-    let cfg = Config { k: 32, frames: 25, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 4, feature_dim: 128, actions: 13, shape_feature: true, eps_skip: true, prediction: Default::default(), first_frame_condition: false };
+    let cfg = Config {
+        k: 32,
+        frames: 25,
+        coef_dim: 4,
+        layers: 4,
+        heads: 4,
+        mlp_ratio: 4,
+        feature_dim: 128,
+        actions: 13,
+        shape_feature: true,
+        eps_skip: true,
+        prediction: Default::default(),
+        first_frame_condition: false,
+    };
     let lay = Layout::new(&cfg);
     let d = 128;
     // Hand count: per block 2 LN (·2D) ×3 + 8 D×D linears + MLP (D·4D + 4D + 4D·D + D).

@@ -15,8 +15,8 @@ use serde_json::json;
 
 use super::progress::Progress;
 use super::CliError;
-use crate::denoiser::train::{Balance, TrainOptions, Trainer, TrainingSet};
 use crate::denoiser::model::Prediction;
+use crate::denoiser::train::{Balance, Precision, TrainOptions, Trainer, TrainingSet};
 use crate::denoiser::{Config, LossWeights};
 
 #[derive(clap::Args, Debug)]
@@ -103,6 +103,11 @@ pub struct TrainArgs {
     /// How batches draw windows: `none` (uniformly) or `action` (each action equally often).
     #[arg(long, value_enum, default_value = "action")]
     pub balance: Balance,
+    /// The arithmetic of the forward and backward passes: `f32` (the fast path: batch shards in
+    /// parallel, about 4× the reference's windows per second at the shipped size on the 2-core
+    /// build VM) or `f64` (the reference). A resumed run keeps its checkpoint's.
+    #[arg(long, value_enum, default_value = "f32")]
+    pub precision: Precision,
     /// Store the weights as f16.
     #[arg(long)]
     pub f16: bool,
@@ -144,7 +149,17 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let mut tr = match &a.resume {
         Some(p) => Trainer::resume(p, &set, Some(a.steps)).map_err(err)?,
         None => {
-            let cfg = Config { coef_dim: a.coef_dim, layers: a.layers, heads: a.heads, mlp_ratio: a.mlp_ratio, shape_feature: !a.no_shape_feature, eps_skip: a.eps_skip, prediction: a.prediction, first_frame_condition: a.first_frame == FirstFrameArg::Condition, ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim) };
+            let cfg = Config {
+                coef_dim: a.coef_dim,
+                layers: a.layers,
+                heads: a.heads,
+                mlp_ratio: a.mlp_ratio,
+                shape_feature: !a.no_shape_feature,
+                eps_skip: a.eps_skip,
+                prediction: a.prediction,
+                first_frame_condition: a.first_frame == FirstFrameArg::Condition,
+                ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim)
+            };
             let opts = TrainOptions {
                 steps: a.steps,
                 batch: a.batch.max(1),
@@ -159,6 +174,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 p_rest: a.p_rest,
                 c0_noise: a.c0_noise,
                 p_feature_drop: a.p_feature_drop,
+                precision: a.precision,
                 ..Default::default()
             };
             Trainer::new(&set, &cfg, &opts).map_err(err)?
@@ -197,11 +213,22 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         progress.fraction(tr.step as f64 / tr.opts.steps as f64);
         progress.message(&format!("step {}/{} loss {:.4} lr {:.2e}", tr.step, tr.opts.steps, ema_loss.unwrap(), r.lr));
         if tr.step % a.eval_every.max(1) == 0 || tr.step == tr.opts.steps {
-            let te = tr.evaluate(&set, &train_eval, &tr.ema, 2);
-            let he = tr.evaluate(&set, &set.heldout, &tr.ema, 2);
+            let te = tr.evaluate_ema(&set, &train_eval, 2);
+            let he = tr.evaluate_ema(&set, &set.heldout, 2);
             // No held-out windows: empty cells, not zeros.
             let held = if set.heldout.is_empty() { ",,".to_string() } else { format!("{:.6},{:.6},{:.6}", he.total, he.diffusion, he.smooth) };
-            rows.push(format!("{},{:.3e},{:.6},{:.6},{:.6},{:.4},{:.6},{:.6},{held},{:.1}", r.step, r.lr, r.loss.total, r.loss.diffusion, r.loss.smooth, r.grad_norm, te.total, te.diffusion, t0.elapsed().as_secs_f64()));
+            rows.push(format!(
+                "{},{:.3e},{:.6},{:.6},{:.6},{:.4},{:.6},{:.6},{held},{:.1}",
+                r.step,
+                r.lr,
+                r.loss.total,
+                r.loss.diffusion,
+                r.loss.smooth,
+                r.grad_norm,
+                te.total,
+                te.diffusion,
+                t0.elapsed().as_secs_f64()
+            ));
             write_log(&rows)?;
             last = Some((te, he));
         }

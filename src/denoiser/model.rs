@@ -116,21 +116,22 @@ pub struct Lin {
     pub o: usize,
 }
 impl Lin {
-    fn w<'a>(&self, p: &'a [f64]) -> &'a [f64] {
+    fn w<'a, T>(&self, p: &'a [T]) -> &'a [T] {
         &p[self.off..self.off + self.i * self.o]
     }
-    fn b<'a>(&self, p: &'a [f64]) -> &'a [f64] {
+    fn b<'a, T>(&self, p: &'a [T]) -> &'a [T] {
         &p[self.off + self.i * self.o..self.off + self.i * self.o + self.o]
     }
-    fn grads<'a>(&self, g: &'a mut [f64]) -> (&'a mut [f64], &'a mut [f64]) {
+    fn grads<'a, T>(&self, g: &'a mut [T]) -> (&'a mut [T], &'a mut [T]) {
         g[self.off..self.off + self.i * self.o + self.o].split_at_mut(self.i * self.o)
     }
-    fn forward(&self, p: &[f64], y: &mut [f64], x: &[f64], n: usize) {
-        linear_forward(y, x, self.w(p), Some(self.b(p)), n, self.i, self.o);
+    fn forward<T: Real>(&self, p: &[T], y: &mut [T], x: &[T], n: usize, ex: Exec) {
+        linear_forward_par(y, x, self.w(p), Some(self.b(p)), n, self.i, self.o, ex.par().unwrap_or(par(n, self.i, self.o)));
     }
-    fn backward(&self, p: &[f64], g: &mut [f64], dx: Option<&mut [f64]>, dy: &[f64], x: &[f64], n: usize) {
+    #[allow(clippy::too_many_arguments)]
+    fn backward<T: Real>(&self, p: &[T], g: &mut [T], dx: Option<&mut [T]>, dy: &[T], x: &[T], n: usize, ex: Exec) {
         let (dw, db) = self.grads(g);
-        linear_backward(dx, dw, Some(db), dy, x, self.w(p), n, self.i, self.o);
+        linear_backward_par(dx, dw, Some(db), dy, x, self.w(p), n, self.i, self.o, ex.par());
     }
 }
 
@@ -141,11 +142,15 @@ pub struct Norm {
     pub c: usize,
 }
 impl Norm {
-    fn forward(&self, p: &[f64], a: &mut NormActs, x: &[f64]) {
+    fn forward<T: Real>(&self, p: &[T], a: &mut NormActs<T>, x: &[T]) {
         let (g, b) = p[self.off..self.off + 2 * self.c].split_at(self.c);
+        let rows = x.len() / self.c;
+        sized(&mut a.y, rows * self.c);
+        sized(&mut a.mean, rows);
+        sized(&mut a.rstd, rows);
         layernorm_forward(&mut a.y, &mut a.mean, &mut a.rstd, x, g, b, self.c);
     }
-    fn backward(&self, p: &[f64], gr: &mut [f64], dx: &mut [f64], dy: &[f64], x: &[f64], a: &NormActs) {
+    fn backward<T: Real>(&self, p: &[T], gr: &mut [T], dx: &mut [T], dy: &[T], x: &[T], a: &NormActs<T>) {
         let g = &p[self.off..self.off + self.c];
         let (dg, db) = gr[self.off..self.off + 2 * self.c].split_at_mut(self.c);
         layernorm_backward(dx, dg, db, dy, x, &a.mean, &a.rstd, g, self.c);
@@ -299,74 +304,138 @@ pub struct Inputs<'a> {
     pub skip: &'a [f64],
 }
 
-#[derive(Clone, Debug, Default)]
-struct NormActs {
-    y: Vec<f64>,
-    mean: Vec<f64>,
-    rstd: Vec<f64>,
+/// How a forward or backward runs. Both compute the same function.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Exec {
+    /// The reference: each matmul on both cores when large, attention as per-token loops.
+    Reference,
+    /// One shard of [`super::fast`]: everything on the calling thread.
+    Shard,
 }
-impl NormActs {
-    fn new(rows: usize, c: usize) -> Self {
-        Self { y: vec![0.0; rows * c], mean: vec![0.0; rows], rstd: vec![0.0; rows] }
+impl Exec {
+    fn par(self) -> Option<faer::Par> {
+        match self {
+            Exec::Reference => None,
+            Exec::Shard => Some(faer::Par::Seq),
+        }
     }
 }
 
-#[derive(Clone, Debug, Default)]
-struct AttnActs {
-    q: Vec<f64>,
-    k: Vec<f64>,
-    v: Vec<f64>,
-    att: Vec<f64>,
-    out: Vec<f64>,
+/// `v` resized to `n` zeros, keeping its allocation.
+fn zeroed<T: Real>(v: &mut Vec<T>, n: usize) {
+    v.clear();
+    v.resize(n, T::of(0.0));
+}
+
+/// `v` resized to `n` without clearing when it already has that length: for outputs that are
+/// overwritten whole (a matmul's `Replace`, an elementwise map).
+fn sized<T: Real>(v: &mut Vec<T>, n: usize) {
+    if v.len() != n {
+        zeroed(v, n);
+    }
+}
+
+/// `v` set to `src` converted, keeping its allocation.
+fn convert<T: Real>(v: &mut Vec<T>, src: &[f64]) {
+    convert_from_f64(v, src)
 }
 
 #[derive(Clone, Debug, Default)]
-struct BlockActs {
+struct NormActs<T> {
+    y: Vec<T>,
+    mean: Vec<T>,
+    rstd: Vec<T>,
+}
+
+#[derive(Clone, Debug, Default)]
+struct AttnActs<T> {
+    q: Vec<T>,
+    k: Vec<T>,
+    v: Vec<T>,
+    att: Vec<T>,
+    out: Vec<T>,
+}
+
+#[derive(Clone, Debug, Default)]
+struct BlockActs<T> {
     /// Residual stream entering the block, after self-attention, after cross-attention.
-    h0: Vec<f64>,
-    h1: Vec<f64>,
-    h2: Vec<f64>,
-    ln1: NormActs,
-    sa: AttnActs,
-    ln2: NormActs,
-    ca: AttnActs,
-    ln3: NormActs,
-    fc: Vec<f64>,
-    gelu: Vec<f64>,
+    h0: Vec<T>,
+    h1: Vec<T>,
+    h2: Vec<T>,
+    ln1: NormActs<T>,
+    sa: AttnActs<T>,
+    ln2: NormActs<T>,
+    ca: AttnActs<T>,
+    ln3: NormActs<T>,
+    fc: Vec<T>,
+    gelu: Vec<T>,
 }
 
-/// Everything the backward needs from one forward.
+/// Everything the backward needs from one forward. Reused across calls of
+/// [`Layout::forward_into`], it keeps its allocations.
 #[derive(Clone, Debug, Default)]
-pub struct Activations {
+pub struct Activations<T = f64> {
     batch: usize,
-    xin: Vec<f64>,
-    tsin: Vec<f64>,
-    t1: Vec<f64>,
-    t1s: Vec<f64>,
+    xin: Vec<T>,
+    x: Vec<T>,
+    tsin: Vec<T>,
+    t1: Vec<T>,
+    t1s: Vec<T>,
+    cond: Vec<T>,
     action: Vec<usize>,
-    c0_in: Vec<f64>,
-    feature_in: Vec<f64>,
-    feature: Vec<f64>,
-    blocks: Vec<BlockActs>,
-    h_last: Vec<f64>,
-    lnf: NormActs,
-    /// The prediction ε̂ `[B, T, k, 3]`.
-    pub out: Vec<f64>,
+    c0_in: Vec<T>,
+    feature_in: Vec<T>,
+    feature: Vec<T>,
+    blocks: Vec<BlockActs<T>>,
+    h: Vec<T>,
+    tmp: Vec<T>,
+    h_last: Vec<T>,
+    lnf: NormActs<T>,
+    /// The prediction ε̂ (or x̂₀) `[B, T, k, 3]`.
+    pub out: Vec<T>,
+}
+
+/// The backward's buffers, reusable across calls of [`Layout::backward_with`].
+#[derive(Clone, Debug, Default)]
+pub struct Scratch<T = f64> {
+    dout: Vec<T>,
+    dh: Vec<T>,
+    dy: Vec<T>,
+    dg: Vec<T>,
+    dfc: Vec<T>,
+    dattn: Vec<T>,
+    dq_in: Vec<T>,
+    dkv_in: Vec<T>,
+    dq: Vec<T>,
+    dk: Vec<T>,
+    dv: Vec<T>,
+    dfeat: Vec<T>,
+    dcond: Vec<T>,
+    dt1s: Vec<T>,
+    dt1: Vec<T>,
+    block: Vec<T>,
 }
 
 /// Adds `v[b]` (`[B, D]`) to every token of sample b in `h` (`[B·T, D]`).
-fn add_per_sample(h: &mut [f64], v: &[f64], t: usize, d: usize) {
+fn add_per_sample<T: Real>(h: &mut [T], v: &[T], t: usize, d: usize) {
     for (r, row) in h.chunks_exact_mut(d).enumerate() {
         let b = r / t;
-        for (x, y) in row.iter_mut().zip(&v[b * d..(b + 1) * d]) {
+        for (x, &y) in row.iter_mut().zip(&v[b * d..(b + 1) * d]) {
             *x += y;
         }
     }
 }
 
 impl Layout {
-    /// The forward pass; returns every activation (ε̂ in `out`).
+    /// The forward pass (the reference, in `f64`); returns every activation (ε̂ in `out`).
     pub fn forward(&self, p: &[f64], inp: &Inputs) -> Activations {
+        let mut a = Activations::default();
+        self.forward_into(p, inp, &mut a, Exec::Reference);
+        a
+    }
+
+    /// The forward pass in any [`Real`], into reusable activations.
+    pub fn forward_into<T: Real>(&self, p: &[T], inp: &Inputs, a: &mut Activations<T>, ex: Exec) {
         let c = &self.config;
         let (k, t, d, hd) = (c.k, c.frames, c.width(), c.width() / c.heads);
         let b = inp.t.len();
@@ -374,99 +443,101 @@ impl Layout {
         assert_eq!(inp.x.len(), n * k * 3, "x must be [B, T, k, 3]");
         assert_eq!(inp.c0.len(), b * k * 3, "c0 must be [B, k, 3]");
         assert_eq!(inp.action.len(), b);
-        let mut a = Activations { batch: b, action: inp.action.to_vec(), ..Default::default() };
+        assert_eq!(p.len(), self.len, "parameters must match the layout");
+        a.batch = b;
+        a.action.clear();
+        a.action.extend_from_slice(inp.action);
+        convert(&mut a.x, inp.x);
         // [B·T·k, 6] = [x_t | Ĉ_0] per coefficient, or [B·T·k, 3] = x_t with Ĉ_0 a condition.
         let iw = c.input_width();
         if c.first_frame_condition {
-            a.xin = inp.x.to_vec();
+            convert(&mut a.xin, inp.x);
         } else {
-            a.xin = vec![0.0; n * k * 6];
+            zeroed(&mut a.xin, n * k * 6);
             for r in 0..n {
                 let s = r / t;
                 for j in 0..k {
                     let dst = &mut a.xin[(r * k + j) * 6..(r * k + j + 1) * 6];
-                    dst[..3].copy_from_slice(&inp.x[(r * k + j) * 3..(r * k + j + 1) * 3]);
-                    dst[3..].copy_from_slice(&inp.c0[(s * k + j) * 3..(s * k + j + 1) * 3]);
+                    for i in 0..3 {
+                        dst[i] = T::of(inp.x[(r * k + j) * 3 + i]);
+                        dst[3 + i] = T::of(inp.c0[(s * k + j) * 3 + i]);
+                    }
                 }
             }
         }
         debug_assert_eq!(a.xin.len(), n * k * iw);
-        let mut h = vec![0.0; n * d];
-        self.input.forward(p, &mut h, &a.xin, n * k);
+        let mut h = std::mem::take(&mut a.h);
+        sized(&mut h, n * d);
+        self.input.forward(p, &mut h, &a.xin, n * k, ex);
         // + positional embedding per frame.
         let pos = &p[self.pos..self.pos + t * d];
         for (r, row) in h.chunks_exact_mut(d).enumerate() {
-            for (x, y) in row.iter_mut().zip(&pos[(r % t) * d..(r % t + 1) * d]) {
+            for (x, &y) in row.iter_mut().zip(&pos[(r % t) * d..(r % t + 1) * d]) {
                 *x += y;
             }
         }
         // Timestep MLP and action embedding, one vector per sample.
-        a.tsin = timestep_embedding(inp.t, d);
-        a.t1 = vec![0.0; b * d];
-        self.time1.forward(p, &mut a.t1, &a.tsin, b);
-        a.t1s = vec![0.0; b * d];
+        convert(&mut a.tsin, &timestep_embedding(inp.t, d));
+        sized(&mut a.t1, b * d);
+        self.time1.forward(p, &mut a.t1, &a.tsin, b, ex);
+        sized(&mut a.t1s, b * d);
         silu_forward(&mut a.t1s, &a.t1);
-        let mut cond = vec![0.0; b * d];
-        self.time2.forward(p, &mut cond, &a.t1s, b);
+        sized(&mut a.cond, b * d);
+        self.time2.forward(p, &mut a.cond, &a.t1s, b, ex);
         for (s, &ac) in inp.action.iter().enumerate() {
             assert!(ac <= c.actions, "action index {ac} out of range");
             let e = &p[self.action + ac * d..self.action + (ac + 1) * d];
-            for (x, y) in cond[s * d..(s + 1) * d].iter_mut().zip(e) {
-                *x += y;
-            }
+            add(&mut a.cond[s * d..(s + 1) * d], e);
         }
         if let Some(ff) = &self.first_frame {
-            a.c0_in = inp.c0.to_vec();
-            let mut e = vec![0.0; b * d];
-            ff.forward(p, &mut e, &a.c0_in, b);
-            add(&mut cond, &e);
+            convert(&mut a.c0_in, inp.c0);
+            sized(&mut a.tmp, b * d);
+            ff.forward(p, &mut a.tmp, &a.c0_in, b, ex);
+            add(&mut a.cond, &a.tmp);
         }
-        add_per_sample(&mut h, &cond, t, d);
+        add_per_sample(&mut h, &a.cond, t, d);
         // Shape tokens.
         if let Some((lin, fpos)) = &self.feature {
             assert_eq!(inp.feature.len(), b * k * c.feature_dim, "feature must be [B, k, C]");
-            a.feature_in = inp.feature.to_vec();
-            a.feature = vec![0.0; b * k * d];
-            lin.forward(p, &mut a.feature, &a.feature_in, b * k);
+            convert(&mut a.feature_in, inp.feature);
+            sized(&mut a.feature, b * k * d);
+            lin.forward(p, &mut a.feature, &a.feature_in, b * k, ex);
             let fp = &p[*fpos..fpos + k * d];
             for (r, row) in a.feature.chunks_exact_mut(d).enumerate() {
-                for (x, y) in row.iter_mut().zip(&fp[(r % k) * d..(r % k + 1) * d]) {
-                    *x += y;
-                }
+                add(row, &fp[(r % k) * d..(r % k + 1) * d]);
             }
         }
-        for blk in &self.blocks {
-            let mut ba = BlockActs { h0: h.clone(), ln1: NormActs::new(n, d), ..Default::default() };
+        a.blocks.resize_with(self.blocks.len(), Default::default);
+        let m = c.mlp_ratio * d;
+        sized(&mut a.tmp, n * d);
+        for (blk, ba) in self.blocks.iter().zip(a.blocks.iter_mut()) {
+            let o = &mut a.tmp;
+            ba.h0.clone_from(&h);
             blk.ln1.forward(p, &mut ba.ln1, &h);
-            ba.sa = attn_forward(p, (&blk.q, &blk.k, &blk.v), &ba.ln1.y, &ba.ln1.y, b, t, t, c.heads, hd);
-            let mut o = vec![0.0; n * d];
-            blk.o.forward(p, &mut o, &ba.sa.out, n);
-            add(&mut h, &o);
-            ba.h1 = h.clone();
+            attn_forward(p, (&blk.q, &blk.k, &blk.v), &mut ba.sa, &ba.ln1.y, &ba.ln1.y, b, t, t, c.heads, hd, ex);
+            blk.o.forward(p, o, &ba.sa.out, n, ex);
+            add(&mut h, o);
+            ba.h1.clone_from(&h);
             if let Some(cr) = &blk.cross {
-                ba.ln2 = NormActs::new(n, d);
                 cr.ln.forward(p, &mut ba.ln2, &h);
-                ba.ca = attn_forward(p, (&cr.q, &cr.k, &cr.v), &ba.ln2.y, &a.feature, b, t, k, c.heads, hd);
-                cr.o.forward(p, &mut o, &ba.ca.out, n);
-                add(&mut h, &o);
+                attn_forward(p, (&cr.q, &cr.k, &cr.v), &mut ba.ca, &ba.ln2.y, &a.feature, b, t, k, c.heads, hd, ex);
+                cr.o.forward(p, o, &ba.ca.out, n, ex);
+                add(&mut h, o);
             }
-            ba.h2 = h.clone();
-            ba.ln3 = NormActs::new(n, d);
+            ba.h2.clone_from(&h);
             blk.ln3.forward(p, &mut ba.ln3, &h);
-            let m = c.mlp_ratio * d;
-            ba.fc = vec![0.0; n * m];
-            blk.fc.forward(p, &mut ba.fc, &ba.ln3.y, n);
-            ba.gelu = vec![0.0; n * m];
+            sized(&mut ba.fc, n * m);
+            blk.fc.forward(p, &mut ba.fc, &ba.ln3.y, n, ex);
+            sized(&mut ba.gelu, n * m);
             gelu_forward(&mut ba.gelu, &ba.fc);
-            blk.proj.forward(p, &mut o, &ba.gelu, n);
-            add(&mut h, &o);
-            a.blocks.push(ba);
+            blk.proj.forward(p, o, &ba.gelu, n, ex);
+            add(&mut h, o);
         }
-        a.lnf = NormActs::new(n, d);
         self.lnf.forward(p, &mut a.lnf, &h);
-        a.h_last = h;
-        a.out = vec![0.0; n * 3 * k];
-        self.output.forward(p, &mut a.out, &a.lnf.y, n);
+        a.h_last.clone_from(&h);
+        a.h = h;
+        sized(&mut a.out, n * 3 * k);
+        self.output.forward(p, &mut a.out, &a.lnf.y, n, ex);
         if c.prediction == Prediction::X0 {
             // Frame 0 of x̂₀ is the known zero offset.
             zero_first_frames(&mut a.out, t, k * 3);
@@ -474,133 +545,197 @@ impl Layout {
         if !inp.skip.is_empty() {
             assert_eq!(inp.skip.len(), b, "skip must be [B]");
             let per = t * k * 3;
-            for (i, (o, x)) in a.out.iter_mut().zip(inp.x).enumerate() {
-                *o += inp.skip[i / per] * x;
+            for (i, (o, &x)) in a.out.iter_mut().zip(&a.x).enumerate() {
+                *o += T::of(inp.skip[i / per]) * x;
             }
         }
-        a
     }
 
-    /// The backward pass: given `∂L/∂ε̂` (`[B, T, k, 3]`), accumulates `∂L/∂θ` into `grad`
-    /// (the flat layout). Inputs are data, not differentiated.
+    /// The backward pass (the reference, in `f64`): given `∂L/∂ε̂` (`[B, T, k, 3]`),
+    /// accumulates `∂L/∂θ` into `grad` (the flat layout). Inputs are data, not differentiated.
     pub fn backward(&self, p: &[f64], a: &Activations, dout: &[f64], grad: &mut [f64]) {
+        self.backward_with(p, a, dout, grad, &mut Scratch::default(), Exec::Reference);
+    }
+
+    /// The backward pass in any [`Real`], with reusable buffers.
+    pub fn backward_with<T: Real>(&self, p: &[T], a: &Activations<T>, dout: &[T], grad: &mut [T], s: &mut Scratch<T>, ex: Exec) {
         let c = &self.config;
         let (k, t, d, hd) = (c.k, c.frames, c.width(), c.width() / c.heads);
         let b = a.batch;
         let n = b * t;
+        let m = c.mlp_ratio * d;
         assert_eq!(grad.len(), self.len);
-        let mut dh = vec![0.0; n * d];
-        let mut dy = vec![0.0; n * d];
-        let pinned;
-        let dout = if c.prediction == Prediction::X0 {
-            pinned = {
-                let mut g = dout.to_vec();
-                zero_first_frames(&mut g, t, k * 3);
-                g
-            };
-            &pinned[..]
-        } else {
-            dout
-        };
-        self.output.backward(p, grad, Some(&mut dy), dout, &a.lnf.y, n);
-        self.lnf.backward(p, grad, &mut dh, &dy, &a.h_last, &a.lnf);
-        let mut dfeat = vec![0.0; if self.feature.is_some() { b * k * d } else { 0 }];
+        zeroed(&mut s.dh, n * d);
+        zeroed(&mut s.dy, n * d);
+        s.dout.clear();
+        s.dout.extend_from_slice(dout);
+        if c.prediction == Prediction::X0 {
+            zero_first_frames(&mut s.dout, t, k * 3);
+        }
+        self.output.backward(p, grad, Some(&mut s.dy), &s.dout, &a.lnf.y, n, ex);
+        self.lnf.backward(p, grad, &mut s.dh, &s.dy, &a.h_last, &a.lnf);
+        zeroed(&mut s.dfeat, if self.feature.is_some() { b * k * d } else { 0 });
         for (blk, ba) in self.blocks.iter().zip(&a.blocks).rev() {
-            let m = c.mlp_ratio * d;
             // MLP branch: h3 = h2 + proj(gelu(fc(ln3(h2)))).
-            let mut dg = vec![0.0; n * m];
-            blk.proj.backward(p, grad, Some(&mut dg), &dh, &ba.gelu, n);
-            let mut dfc = vec![0.0; n * m];
-            gelu_backward(&mut dfc, &ba.fc, &dg);
-            dy.fill(0.0);
-            blk.fc.backward(p, grad, Some(&mut dy), &dfc, &ba.ln3.y, n);
-            blk.ln3.backward(p, grad, &mut dh, &dy, &ba.h2, &ba.ln3);
+            zeroed(&mut s.dg, n * m);
+            blk.proj.backward(p, grad, Some(&mut s.dg), &s.dh, &ba.gelu, n, ex);
+            zeroed(&mut s.dfc, n * m);
+            gelu_backward(&mut s.dfc, &ba.fc, &s.dg);
+            zeroed(&mut s.dy, n * d);
+            blk.fc.backward(p, grad, Some(&mut s.dy), &s.dfc, &ba.ln3.y, n, ex);
+            blk.ln3.backward(p, grad, &mut s.dh, &s.dy, &ba.h2, &ba.ln3);
             // Cross-attention branch: h2 = h1 + out(attn(q(ln2(h1)), k(F), v(F))).
             if let Some(cr) = &blk.cross {
-                let mut dattn = vec![0.0; n * d];
-                cr.o.backward(p, grad, Some(&mut dattn), &dh, &ba.ca.out, n);
-                dy.fill(0.0);
-                attn_backward(p, grad, (&cr.q, &cr.k, &cr.v), &ba.ca, &dattn, &ba.ln2.y, &a.feature, (&mut dy, &mut dfeat), b, t, k, c.heads, hd);
-                cr.ln.backward(p, grad, &mut dh, &dy, &ba.h1, &ba.ln2);
+                zeroed(&mut s.dattn, n * d);
+                cr.o.backward(p, grad, Some(&mut s.dattn), &s.dh, &ba.ca.out, n, ex);
+                zeroed(&mut s.dy, n * d);
+                attn_backward(
+                    p,
+                    grad,
+                    (&cr.q, &cr.k, &cr.v),
+                    &ba.ca,
+                    &ba.ln2.y,
+                    &a.feature,
+                    Dx { q: &mut s.dy, kv: &mut s.dfeat },
+                    AttnScratch { dout: &s.dattn, dq: &mut s.dq, dk: &mut s.dk, dv: &mut s.dv, block: &mut s.block },
+                    b,
+                    t,
+                    k,
+                    c.heads,
+                    hd,
+                    ex,
+                );
+                cr.ln.backward(p, grad, &mut s.dh, &s.dy, &ba.h1, &ba.ln2);
             }
             // Self-attention branch: h1 = h0 + out(attn(q, k, v of ln1(h0))).
-            let mut dattn = vec![0.0; n * d];
-            blk.o.backward(p, grad, Some(&mut dattn), &dh, &ba.sa.out, n);
-            let mut dq_in = vec![0.0; n * d];
-            let mut dkv_in = vec![0.0; n * d];
-            attn_backward(p, grad, (&blk.q, &blk.k, &blk.v), &ba.sa, &dattn, &ba.ln1.y, &ba.ln1.y, (&mut dq_in, &mut dkv_in), b, t, t, c.heads, hd);
-            add(&mut dq_in, &dkv_in);
-            blk.ln1.backward(p, grad, &mut dh, &dq_in, &ba.h0, &ba.ln1);
+            zeroed(&mut s.dattn, n * d);
+            blk.o.backward(p, grad, Some(&mut s.dattn), &s.dh, &ba.sa.out, n, ex);
+            zeroed(&mut s.dq_in, n * d);
+            zeroed(&mut s.dkv_in, n * d);
+            attn_backward(
+                p,
+                grad,
+                (&blk.q, &blk.k, &blk.v),
+                &ba.sa,
+                &ba.ln1.y,
+                &ba.ln1.y,
+                Dx { q: &mut s.dq_in, kv: &mut s.dkv_in },
+                AttnScratch { dout: &s.dattn, dq: &mut s.dq, dk: &mut s.dk, dv: &mut s.dv, block: &mut s.block },
+                b,
+                t,
+                t,
+                c.heads,
+                hd,
+                ex,
+            );
+            add(&mut s.dq_in, &s.dkv_in);
+            blk.ln1.backward(p, grad, &mut s.dh, &s.dq_in, &ba.h0, &ba.ln1);
         }
         // Shape tokens: F = feature(f) + feature_pos.
         if let Some((lin, fpos)) = &self.feature {
-            for (r, row) in dfeat.chunks_exact(d).enumerate() {
-                for (g, x) in grad[fpos + (r % k) * d..fpos + (r % k + 1) * d].iter_mut().zip(row) {
-                    *g += x;
-                }
+            for (r, row) in s.dfeat.chunks_exact(d).enumerate() {
+                add(&mut grad[fpos + (r % k) * d..fpos + (r % k + 1) * d], row);
             }
-            lin.backward(p, grad, None, &dfeat, &a.feature_in, b * k);
+            lin.backward(p, grad, None, &s.dfeat, &a.feature_in, b * k, ex);
         }
         // h = input(xin) + pos + cond[b].
-        let mut dcond = vec![0.0; b * d];
-        for (r, row) in dh.chunks_exact(d).enumerate() {
-            let s = r / t;
-            for j in 0..d {
-                dcond[s * d + j] += row[j];
-                grad[self.pos + (r % t) * d + j] += row[j];
-            }
+        zeroed(&mut s.dcond, b * d);
+        for (r, row) in s.dh.chunks_exact(d).enumerate() {
+            let smp = r / t;
+            add(&mut s.dcond[smp * d..(smp + 1) * d], row);
+            add(&mut grad[self.pos + (r % t) * d..self.pos + (r % t + 1) * d], row);
         }
-        for (s, &ac) in a.action.iter().enumerate() {
-            for j in 0..d {
-                grad[self.action + ac * d + j] += dcond[s * d + j];
-            }
+        for (smp, &ac) in a.action.iter().enumerate() {
+            add(&mut grad[self.action + ac * d..self.action + (ac + 1) * d], &s.dcond[smp * d..(smp + 1) * d]);
         }
         if let Some(ff) = &self.first_frame {
-            ff.backward(p, grad, None, &dcond, &a.c0_in, b);
+            ff.backward(p, grad, None, &s.dcond, &a.c0_in, b, ex);
         }
-        let mut dt1s = vec![0.0; b * d];
-        self.time2.backward(p, grad, Some(&mut dt1s), &dcond, &a.t1s, b);
-        let mut dt1 = vec![0.0; b * d];
-        silu_backward(&mut dt1, &a.t1, &dt1s);
-        self.time1.backward(p, grad, None, &dt1, &a.tsin, b);
-        self.input.backward(p, grad, None, &dh, &a.xin, n * k);
+        zeroed(&mut s.dt1s, b * d);
+        self.time2.backward(p, grad, Some(&mut s.dt1s), &s.dcond, &a.t1s, b, ex);
+        zeroed(&mut s.dt1, b * d);
+        silu_backward(&mut s.dt1, &a.t1, &s.dt1s);
+        self.time1.backward(p, grad, None, &s.dt1, &a.tsin, b, ex);
+        self.input.backward(p, grad, None, &s.dh, &a.xin, n * k, ex);
     }
 }
 
 /// Zeroes frame 0 of every sample of `x` (`[B, T, m]`): an x₀ model's pinned first frame.
-fn zero_first_frames(x: &mut [f64], t: usize, m: usize) {
+fn zero_first_frames<T: Real>(x: &mut [T], t: usize, m: usize) {
     for s in x.chunks_exact_mut(t * m) {
-        s[..m].fill(0.0);
+        s[..m].fill(T::of(0.0));
     }
 }
 
-fn add(a: &mut [f64], b: &[f64]) {
-    for (x, y) in a.iter_mut().zip(b) {
-        *x += y;
-    }
+fn add<T: Real>(a: &mut [T], b: &[T]) {
+    add_assign(a, b)
 }
 
 /// Projects queries from `xq` (`[B·tq, D]`) and keys/values from `xkv` (`[B·tk, D_kv]`), then attends.
 #[allow(clippy::too_many_arguments)]
-fn attn_forward(p: &[f64], (lq, lk, lv): (&Lin, &Lin, &Lin), xq: &[f64], xkv: &[f64], b: usize, tq: usize, tk: usize, heads: usize, hd: usize) -> AttnActs {
+fn attn_forward<T: Real>(p: &[T], (lq, lk, lv): (&Lin, &Lin, &Lin), a: &mut AttnActs<T>, xq: &[T], xkv: &[T], b: usize, tq: usize, tk: usize, heads: usize, hd: usize, ex: Exec) {
     let d = heads * hd;
-    let mut a = AttnActs { q: vec![0.0; b * tq * d], k: vec![0.0; b * tk * d], v: vec![0.0; b * tk * d], att: vec![0.0; b * heads * tq * tk], out: vec![0.0; b * tq * d] };
-    lq.forward(p, &mut a.q, xq, b * tq);
-    lk.forward(p, &mut a.k, xkv, b * tk);
-    lv.forward(p, &mut a.v, xkv, b * tk);
-    attention_forward(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd);
-    a
+    sized(&mut a.q, b * tq * d);
+    sized(&mut a.k, b * tk * d);
+    sized(&mut a.v, b * tk * d);
+    sized(&mut a.att, b * heads * tq * tk);
+    sized(&mut a.out, b * tq * d);
+    lq.forward(p, &mut a.q, xq, b * tq, ex);
+    lk.forward(p, &mut a.k, xkv, b * tk, ex);
+    lv.forward(p, &mut a.v, xkv, b * tk, ex);
+    match ex {
+        Exec::Reference => attention_forward(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd),
+        Exec::Shard => attention_forward_fast(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd),
+    }
 }
 
-/// Backward of [`attn_forward`]: accumulates `∂/∂xq` into `dxq` and `∂/∂xkv` into `dxkv`.
+/// Where [`attn_backward`] accumulates the gradients of its query and key/value inputs.
+struct Dx<'a, T> {
+    q: &'a mut Vec<T>,
+    kv: &'a mut Vec<T>,
+}
+
+/// The attention backward's own buffers, out of the [`Scratch`].
+struct AttnScratch<'a, T> {
+    dout: &'a [T],
+    dq: &'a mut Vec<T>,
+    dk: &'a mut Vec<T>,
+    dv: &'a mut Vec<T>,
+    block: &'a mut Vec<T>,
+}
+
+/// Backward of [`attn_forward`]: accumulates `∂/∂xq` into `dx.q` and `∂/∂xkv` into `dx.kv`.
 #[allow(clippy::too_many_arguments)]
-fn attn_backward(p: &[f64], g: &mut [f64], (lq, lk, lv): (&Lin, &Lin, &Lin), a: &AttnActs, dout: &[f64], xq: &[f64], xkv: &[f64], (dxq, dxkv): (&mut [f64], &mut [f64]), b: usize, tq: usize, tk: usize, heads: usize, hd: usize) {
+fn attn_backward<T: Real>(
+    p: &[T],
+    g: &mut [T],
+    (lq, lk, lv): (&Lin, &Lin, &Lin),
+    a: &AttnActs<T>,
+    xq: &[T],
+    xkv: &[T],
+    dx: Dx<'_, T>,
+    s: AttnScratch<'_, T>,
+    b: usize,
+    tq: usize,
+    tk: usize,
+    heads: usize,
+    hd: usize,
+    ex: Exec,
+) {
     let d = heads * hd;
-    let (mut dq, mut dk, mut dv) = (vec![0.0; b * tq * d], vec![0.0; b * tk * d], vec![0.0; b * tk * d]);
-    attention_backward(&mut dq, &mut dk, &mut dv, dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd);
-    lq.backward(p, g, Some(dxq), &dq, xq, b * tq);
-    lk.backward(p, g, Some(&mut *dxkv), &dk, xkv, b * tk);
-    lv.backward(p, g, Some(dxkv), &dv, xkv, b * tk);
+    zeroed(s.dq, b * tq * d);
+    zeroed(s.dk, b * tk * d);
+    zeroed(s.dv, b * tk * d);
+    match ex {
+        Exec::Reference => attention_backward(s.dq, s.dk, s.dv, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd),
+        Exec::Shard => {
+            zeroed(s.block, tq * tk);
+            attention_backward_fast(s.dq, s.dk, s.dv, s.block, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd)
+        }
+    }
+    lq.backward(p, g, Some(dx.q), s.dq, xq, b * tq, ex);
+    lk.backward(p, g, Some(&mut *dx.kv), s.dk, xkv, b * tk, ex);
+    lv.backward(p, g, Some(dx.kv), s.dv, xkv, b * tk, ex);
 }
 
 impl Layout {

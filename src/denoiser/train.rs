@@ -21,6 +21,7 @@ use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
 use super::diffusion::{edge_length_loss, loss, loss_x0, LossParts, LossWeights, Schedule};
+use super::fast::{Engine, SHARD};
 use super::model::{Config, Inputs, Layout, Prediction};
 use super::rng::Rng;
 use super::weights::{decode, Model, Normalization};
@@ -81,7 +82,6 @@ pub struct TrainingSet {
     pub train: Vec<WindowRef>,
     pub heldout: Vec<WindowRef>,
 }
-
 
 fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Result<(Vec<f64>, Vec<usize>), TrainError> {
     let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
@@ -146,12 +146,17 @@ impl TrainingSet {
                 if es[0] != ni || es[2] != k {
                     return Err(fail(format!("`edge_basis` is {es:?}, expected [{ni}, E, {k}]")));
                 }
-                if es[1] == 0 { Vec::new() } else { e.chunks(es[1] * k).map(|c| Arc::new(c.to_vec())).collect() }
+                if es[1] == 0 {
+                    Vec::new()
+                } else {
+                    e.chunks(es[1] * k).map(|c| Arc::new(c.to_vec())).collect()
+                }
             }
             Err(_) => Vec::new(),
         };
         let labels: Vec<String> = serde_json::from_str(meta.get("vocabulary").ok_or_else(|| fail("metadata has no `vocabulary`".into()))?).map_err(|e| fail(format!("bad `vocabulary`: {e}")))?;
-        let ids: Vec<serde_json::Value> = serde_json::from_str(meta.get("identities").ok_or_else(|| fail("metadata has no `identities`".into()))?).map_err(|e| fail(format!("bad `identities`: {e}")))?;
+        let ids: Vec<serde_json::Value> =
+            serde_json::from_str(meta.get("identities").ok_or_else(|| fail("metadata has no `identities`".into()))?).map_err(|e| fail(format!("bad `identities`: {e}")))?;
         let clips_meta: Vec<serde_json::Value> = serde_json::from_str(meta.get("clips").ok_or_else(|| fail("metadata has no `clips`".into()))?).map_err(|e| fail(format!("bad `clips`: {e}")))?;
         if ids.len() != ni {
             return Err(fail(format!("{} identities in the metadata, {ni} in `c_star`", ids.len())));
@@ -198,7 +203,11 @@ impl TrainingSet {
         let (mut train, mut heldout) = (Vec::new(), Vec::new());
         for (mut wr, val) in windows {
             wr.clip = remap[wr.clip];
-            if val { heldout.push(wr) } else { train.push(wr) }
+            if val {
+                heldout.push(wr)
+            } else {
+                train.push(wr)
+            }
         }
         let mut validation = vec![false; ni];
         for (i, v) in ids.iter().enumerate() {
@@ -400,6 +409,23 @@ pub struct TrainOptions {
     /// normalized), as `--shape-feature mean` does at inference.
     #[serde(default)]
     pub p_feature_drop: f64,
+    /// The float type of the forward and backward passes: the `f64` reference, or the fast
+    /// `f32` path ([`super::fast`]). Parameters, AdamW moments, EMA and checkpoints are `f64`
+    /// either way. Checkpoints written before this field trained in `f64` and resume so.
+    #[serde(default)]
+    pub precision: Precision,
+}
+
+/// The arithmetic of a training step's forward and backward.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// [`super::fast::Engine`] in `f32`: batch shards of [`super::fast::SHARD`] windows in
+    /// parallel, buffers kept across steps.
+    F32,
+    /// The reference [`Layout::forward`] / [`Layout::backward`] in `f64`.
+    #[default]
+    F64,
 }
 
 /// How [`Trainer::step`] draws its windows.
@@ -415,7 +441,25 @@ pub enum Balance {
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        Self { steps: 10000, batch: 32, lr: 5e-4, weight_decay: 0.01, warmup: 300, lr_min_ratio: 0.1, grad_clip: 1.0, ema_decay: 0.999, p_uncond: 0.1, loss: LossWeights::default(), augment: true, seed: 0x5eed, balance: Balance::None, p_rest: 0.0, c0_noise: 0.0, p_feature_drop: 0.0 }
+        Self {
+            steps: 10000,
+            batch: 32,
+            lr: 5e-4,
+            weight_decay: 0.01,
+            warmup: 300,
+            lr_min_ratio: 0.1,
+            grad_clip: 1.0,
+            ema_decay: 0.999,
+            p_uncond: 0.1,
+            loss: LossWeights::default(),
+            augment: true,
+            seed: 0x5eed,
+            balance: Balance::None,
+            p_rest: 0.0,
+            c0_noise: 0.0,
+            p_feature_drop: 0.0,
+            precision: Precision::F64,
+        }
     }
 }
 
@@ -463,28 +507,56 @@ pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization
     b
 }
 
-/// The loss (Eq. 10) and, with `grad`, its gradient, of a batch at timesteps `t` with noise `eps`.
+/// What computes the denoiser in [`batch_loss_with`]: the `f64` reference, or the fast path
+/// (its parameters already loaded).
+pub enum Net<'a> {
+    Reference(&'a [f64]),
+    Fast(&'a mut Engine<f32>),
+}
+
+/// The loss (Eq. 10) and, with `grad`, its gradient, of a batch at timesteps `t` with noise
+/// `eps`, on the `f64` reference.
 #[allow(clippy::too_many_arguments)]
 pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights: &LossWeights, b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
+    batch_loss_with(layout, &mut Net::Reference(params), schedule, weights, b, t, eps, grad)
+}
+
+/// [`batch_loss`] on either path. The loss and its gradient with respect to the prediction are
+/// computed in `f64` on the prediction (converted from `f32` on the fast path).
+#[allow(clippy::too_many_arguments)]
+pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weights: &LossWeights, b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
     let ab = &schedule.alpha_bar;
     let per = b.x0.len() / t.len();
     let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
     let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
     let skip = schedule.skip(&layout.config, &tf);
-    let acts = layout.forward(params, &Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip });
+    let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip };
+    let mut fast_out = Vec::new();
+    let acts = match net {
+        Net::Reference(params) => Some(layout.forward(params, &inp)),
+        Net::Fast(e) => {
+            e.forward(&inp, &mut fast_out);
+            None
+        }
+    };
+    let out = acts.as_ref().map_or(&fast_out[..], |a| &a.out[..]);
     let (mut parts, mut dout) = match layout.config.prediction {
-        Prediction::Eps => loss(&acts.out, eps, &x_t, t, schedule, layout.config.frames, weights),
-        Prediction::X0 => loss_x0(&acts.out, &b.x0, t.len(), layout.config.frames, weights),
+        Prediction::Eps => loss(out, eps, &x_t, t, schedule, layout.config.frames, weights),
+        Prediction::X0 => loss_x0(out, &b.x0, t.len(), layout.config.frames, weights),
     };
     if let (Prediction::X0, Some(eb), true) = (layout.config.prediction, &b.edges, weights.lambda_edge > 0.0) {
         let rows: Vec<&[f64]> = eb.rows.iter().map(|r| r.as_slice()).collect();
         let w: Vec<f64> = t.iter().map(|&s| ab[s]).collect();
         let c = &layout.config;
-        parts.edge = edge_length_loss(&acts.out, &b.x0, &eb.c0, &rows, &eb.std, &eb.mean, &w, c.frames, c.k, Some((&mut dout, weights.lambda_edge)));
+        parts.edge = edge_length_loss(out, &b.x0, &eb.c0, &rows, &eb.std, &eb.mean, &w, c.frames, c.k, Some((&mut dout, weights.lambda_edge)));
         parts.total += weights.lambda_edge * parts.edge;
     }
     if let Some(g) = grad {
-        layout.backward(params, &acts, &dout, g);
+        match (net, &acts) {
+            (Net::Reference(params), Some(a)) => layout.backward(params, a, &dout, g),
+            (Net::Fast(e), _) => e.backward(&dout, g),
+            _ => unreachable!("the reference path keeps its activations"),
+        }
     }
     parts
 }
@@ -493,6 +565,21 @@ pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights:
 /// call (`repeats` uniform timesteps per window, seeded), no augmentation, no condition dropout.
 #[allow(clippy::too_many_arguments)]
 pub fn fixed_protocol_loss(layout: &Layout, params: &[f64], norm: &Normalization, schedule: &Schedule, weights: &LossWeights, set: &TrainingSet, windows: &[WindowRef], repeats: usize) -> LossParts {
+    fixed_protocol_loss_with(layout, &mut Net::Reference(params), norm, schedule, weights, set, windows, repeats)
+}
+
+/// [`fixed_protocol_loss`] on either path.
+#[allow(clippy::too_many_arguments)]
+pub fn fixed_protocol_loss_with(
+    layout: &Layout,
+    net: &mut Net,
+    norm: &Normalization,
+    schedule: &Schedule,
+    weights: &LossWeights,
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    repeats: usize,
+) -> LossParts {
     let mut rng = Rng::new(0xe7a1);
     let mut acc = LossParts::default();
     let mut count = 0.0;
@@ -501,7 +588,7 @@ pub fn fixed_protocol_loss(layout: &Layout, params: &[f64], norm: &Normalization
         for _ in 0..repeats {
             let t: Vec<usize> = (0..chunk.len()).map(|_| rng.below(schedule.steps())).collect();
             let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
-            let p = batch_loss(layout, params, schedule, weights, &b, &t, &eps, None);
+            let p = batch_loss_with(layout, net, schedule, weights, &b, &t, &eps, None);
             let w = chunk.len() as f64;
             acc.diffusion += p.diffusion * w;
             acc.smooth += p.smooth * w;
@@ -555,6 +642,8 @@ pub struct Trainer {
     decay: Vec<bool>,
     /// The training windows' indices per action present ([`Balance::Action`]).
     by_action: Vec<Vec<usize>>,
+    /// The fast path's engine and buffers ([`Precision::F32`]).
+    fast: Option<Engine<f32>>,
 }
 
 /// Loss of one step, with the learning rate and gradient norm.
@@ -572,7 +661,14 @@ impl Trainer {
         if config.k != set.k || config.frames != set.frames || config.actions != set.labels.len() || (config.shape_feature && config.feature_dim != set.feature_dim) {
             return Err(TrainError::Invalid(format!(
                 "config (k {}, T {}, {} actions, C {}) does not match the data (k {}, T {}, {} actions, C {})",
-                config.k, config.frames, config.actions, config.feature_dim, set.k, set.frames, set.labels.len(), set.feature_dim
+                config.k,
+                config.frames,
+                config.actions,
+                config.feature_dim,
+                set.k,
+                set.frames,
+                set.labels.len(),
+                set.feature_dim
             )));
         }
         if set.train.is_empty() {
@@ -592,7 +688,21 @@ impl Trainer {
             by_action[set.clips[w.clip].action].push(i);
         }
         by_action.retain(|v| !v.is_empty());
-        Ok(Self { ema: params.clone(), params, m: vec![0.0; n], v: vec![0.0; n], step: 0, rng: Rng::new(opts.seed ^ 0x7a11), opts: opts.clone(), norm, schedule: Schedule::ddpm(), decay, layout, by_action })
+        Ok(Self {
+            ema: params.clone(),
+            params,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            step: 0,
+            rng: Rng::new(opts.seed ^ 0x7a11),
+            opts: opts.clone(),
+            norm,
+            schedule: Schedule::ddpm(),
+            decay,
+            fast: (opts.precision == Precision::F32).then(|| Engine::new(&layout, SHARD)),
+            layout,
+            by_action,
+        })
     }
 
     /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
@@ -601,9 +711,16 @@ impl Trainer {
         make_batch(set, windows, &self.norm, self.layout.config.shape_feature, rng)
     }
 
-    /// The loss and its gradient for a batch at timesteps `t` with noise `eps`.
-    pub fn loss_and_grad(&self, params: &[f64], b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
-        batch_loss(&self.layout, params, &self.schedule, &self.opts.loss, b, t, eps, grad)
+    /// The loss and its gradient for a batch at timesteps `t` with noise `eps`, in the
+    /// trainer's [`Precision`].
+    pub fn loss_and_grad(&mut self, params: &[f64], b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
+        match &mut self.fast {
+            Some(e) => {
+                e.set_params(params);
+                batch_loss_with(&self.layout, &mut Net::Fast(e), &self.schedule, &self.opts.loss, b, t, eps, grad)
+            }
+            None => batch_loss(&self.layout, params, &self.schedule, &self.opts.loss, b, t, eps, grad),
+        }
     }
 
     /// One optimizer step on a random batch.
@@ -655,7 +772,9 @@ impl Trainer {
         let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
         self.rng = rng;
         let mut grad = vec![0.0; self.layout.len];
-        let parts = self.loss_and_grad(&self.params, &b, &t, &eps, Some(&mut grad));
+        let params = std::mem::take(&mut self.params);
+        let parts = self.loss_and_grad(&params, &b, &t, &eps, Some(&mut grad));
+        self.params = params;
         let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
         let scale = if o.grad_clip > 0.0 && norm > o.grad_clip { o.grad_clip / norm } else { 1.0 };
         // AdamW (Loshchilov & Hutter): decoupled decay on matrices only.
@@ -680,13 +799,36 @@ impl Trainer {
     }
 
     /// Loss of `params` on windows under a fixed protocol (see [`fixed_protocol_loss`]).
-    pub fn evaluate(&self, set: &TrainingSet, windows: &[WindowRef], params: &[f64], repeats: usize) -> LossParts {
-        fixed_protocol_loss(&self.layout, params, &self.norm, &self.schedule, &self.opts.loss, set, windows, repeats)
+    /// In the trainer's [`Precision`].
+    pub fn evaluate(&mut self, set: &TrainingSet, windows: &[WindowRef], params: &[f64], repeats: usize) -> LossParts {
+        match &mut self.fast {
+            Some(e) => {
+                e.set_params(params);
+                fixed_protocol_loss_with(&self.layout, &mut Net::Fast(e), &self.norm, &self.schedule, &self.opts.loss, set, windows, repeats)
+            }
+            None => fixed_protocol_loss(&self.layout, params, &self.norm, &self.schedule, &self.opts.loss, set, windows, repeats),
+        }
+    }
+
+    /// [`Trainer::evaluate`] of the EMA weights.
+    pub fn evaluate_ema(&mut self, set: &TrainingSet, windows: &[WindowRef], repeats: usize) -> LossParts {
+        let ema = std::mem::take(&mut self.ema);
+        let r = self.evaluate(set, windows, &ema, repeats);
+        self.ema = ema;
+        r
     }
 
     /// The model with the EMA weights.
     pub fn model(&self, set: &TrainingSet, training: serde_json::Value) -> Model {
-        Model { layout: self.layout.clone(), params: self.ema.clone(), norm: self.norm.clone(), labels: set.labels.clone(), template_fingerprint: set.template_fingerprint.clone(), schedule: self.schedule.clone(), training }
+        Model {
+            layout: self.layout.clone(),
+            params: self.ema.clone(),
+            norm: self.norm.clone(),
+            labels: set.labels.clone(),
+            template_fingerprint: set.template_fingerprint.clone(),
+            schedule: self.schedule.clone(),
+            training,
+        }
     }
 
     /// Writes a checkpoint (f64, atomically): parameters, EMA, moments, step, random state,
@@ -765,5 +907,21 @@ pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<V
         }
     }
     let ni = c_star.len();
-    TrainingSet { k, frames, labels, template_fingerprint: String::new(), identities: (0..ni).map(|i| format!("synthetic{i}")).collect(), sources: vec![String::new(); ni], validation: vec![false; ni], c_star, feature, feature_dim, gram: Vec::new(), edges: Vec::new(), clips, train, heldout: Vec::new() }
+    TrainingSet {
+        k,
+        frames,
+        labels,
+        template_fingerprint: String::new(),
+        identities: (0..ni).map(|i| format!("synthetic{i}")).collect(),
+        sources: vec![String::new(); ni],
+        validation: vec![false; ni],
+        c_star,
+        feature,
+        feature_dim,
+        gram: Vec::new(),
+        edges: Vec::new(),
+        clips,
+        train,
+        heldout: Vec::new(),
+    }
 }
