@@ -23,7 +23,7 @@ use super::CliError;
 use crate::align::cache::CachedAlignment;
 use crate::align::{AlignError, AlignOptions, Descriptor, Template};
 use crate::data::dataset::{fingerprint, prepare, prepare_with, BuildOptions, Prepared};
-use crate::denoiser::diffusion::sample;
+use crate::denoiser::diffusion::sample_f32;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::{Conditions, Model, Sampler};
 use crate::gpu::backend::{Backend, Preference};
@@ -324,7 +324,7 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
         None => {
             progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance})"));
             let mut rng = Rng::new(seed);
-            sample(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f))
+            sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f))
         }
     };
     model.norm.denorm_delta(&mut x);

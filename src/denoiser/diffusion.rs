@@ -180,53 +180,78 @@ pub fn loss_x0(x0_hat: &[f64], x0: &[f64], batch: usize, frames: usize, w: &Loss
 /// offsets de-normalized) and the loss `Σ w_b ((ℓ̂ − ℓ)/ℓ̄_b)² / (B·T·E)`, `ℓ̄_b` the mean edge
 /// length of the sample's first frame (scale-free). `c0` is `[B, k·3]` raw. Accumulates
 /// `scale · ∂/∂x̂₀` into `grad` when given.
+///
+/// Per sample the edges of all frames are two products (`rows [E, k] · C [k, 3T]`, the
+/// prediction's and the truth's) and the gradient a third (`rowsᵀ · G [E, 3T]`); samples run
+/// in parallel, each writing only its own slice of `grad`.
 #[allow(clippy::too_many_arguments)]
-pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]], std: &[f64], mean: &[f64], w: &[f64], frames: usize, k: usize, mut grad: Option<(&mut [f64], f64)>) -> f64 {
+pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]], std: &[f64], mean: &[f64], w: &[f64], frames: usize, k: usize, grad: Option<(&mut [f64], f64)>) -> f64 {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, Mat, MatRef, Par};
+    use rayon::prelude::*;
     let b = w.len();
     let m = k * 3;
-    let mut total = 0.0;
-    let mut count = 0usize;
-    for s in 0..b {
-        let r = rows[s];
-        let ne = r.len() / k;
-        count += frames * ne;
-    }
-    let count = count.max(1) as f64;
-    for s in 0..b {
+    let per = frames * m;
+    let count = (0..b).map(|s| frames * (rows[s].len() / k)).sum::<usize>().max(1) as f64;
+    // One sample: its loss, and with `g` (its `[T, k, 3]` slice) the gradient added in.
+    let one = |s: usize, g: Option<(&mut [f64], f64)>| -> f64 {
         let r = rows[s];
         let ne = r.len() / k;
         if ne == 0 {
-            continue;
+            return 0.0;
         }
+        let rm = MatRef::from_row_major_slice(r, ne, k);
         let c0s = &c0[s * m..(s + 1) * m];
-        let edge = |coef: &[f64], e: usize| edge_vector(&r[e * k..(e + 1) * k], coef);
-        let len = |v: [f64; 3]| norm(&v);
-        let mean_len = ((0..ne).map(|e| len(edge(c0s, e))).sum::<f64>() / ne as f64).max(1e-12);
+        let mean_len = ((0..ne).map(|e| norm(&edge_vector(&r[e * k..(e + 1) * k], c0s))).sum::<f64>() / ne as f64).max(1e-12);
+        // C[j, 3f + d] = Ĉ_0 + de-normalized offset of frame f.
+        let coef = |x: &[f64]| Mat::<f64>::from_fn(k, 3 * frames, |j, c| {
+            let (f, d) = (c / 3, c % 3);
+            c0s[j * 3 + d] + x[s * per + f * m + j * 3 + d] * std[j * 3 + d] + mean[j * 3 + d]
+        });
+        let (ch, ct) = (coef(x0_hat), coef(x0));
+        let mut vh = Mat::<f64>::zeros(ne, 3 * frames);
+        let mut vt = Mat::<f64>::zeros(ne, 3 * frames);
+        matmul(vh.as_mut(), Accum::Replace, rm, ch.as_ref(), 1.0, Par::Seq);
+        matmul(vt.as_mut(), Accum::Replace, rm, ct.as_ref(), 1.0, Par::Seq);
+        let mut total = 0.0;
+        let mut gv = g.as_ref().map(|_| Mat::<f64>::zeros(ne, 3 * frames));
         for f in 0..frames {
-            let at = (s * frames + f) * m;
-            let coef = |x: &[f64]| -> Vec<f64> { (0..m).map(|i| c0s[i] + x[at + i] * std[i] + mean[i]).collect() };
-            let (ch, ct) = (coef(x0_hat), coef(x0));
             for e in 0..ne {
-                let (vh, vt) = (edge(&ch, e), edge(&ct, e));
-                let (lh, lt) = (len(vh), len(vt));
+                let h = [vh[(e, 3 * f)], vh[(e, 3 * f + 1)], vh[(e, 3 * f + 2)]];
+                let t = [vt[(e, 3 * f)], vt[(e, 3 * f + 1)], vt[(e, 3 * f + 2)]];
+                let (lh, lt) = (norm(&h), norm(&t));
                 let diff = (lh - lt) / mean_len;
                 total += w[s] * diff * diff / count;
-                if let Some((g, sc)) = grad.as_mut() {
+                if let (Some(gv), Some((_, sc))) = (gv.as_mut(), g.as_ref()) {
                     if lh > 1e-12 {
-                        // ∂/∂ℓ̂ · ∂ℓ̂/∂v̂ · ∂v̂/∂Ĉ_t[j, d] · ∂Ĉ/∂x̂₀ (= std).
-                        let dl = *sc * w[s] * 2.0 * diff / mean_len / count / lh;
-                        for j in 0..k {
-                            let a = r[e * k + j] * dl;
-                            for d in 0..3 {
-                                g[at + j * 3 + d] += a * vh[d] * std[j * 3 + d];
-                            }
+                        // ∂/∂ℓ̂ · ∂ℓ̂/∂v̂.
+                        let dl = sc * w[s] * 2.0 * diff / mean_len / count / lh;
+                        for d in 0..3 {
+                            gv[(e, 3 * f + d)] = dl * h[d];
                         }
                     }
                 }
             }
         }
-    }
-    total
+        if let (Some(gv), Some((g, _))) = (gv, g) {
+            // ∂v̂/∂C = rows, ∂C/∂x̂₀ = std.
+            let mut dc = Mat::<f64>::zeros(k, 3 * frames);
+            matmul(dc.as_mut(), Accum::Replace, rm.transpose(), gv.as_ref(), 1.0, Par::Seq);
+            for f in 0..frames {
+                for j in 0..k {
+                    for d in 0..3 {
+                        g[f * m + j * 3 + d] += dc[(j, 3 * f + d)] * std[j * 3 + d];
+                    }
+                }
+            }
+        }
+        total
+    };
+    let totals: Vec<f64> = match grad {
+        Some((g, sc)) => g[..b * per].par_chunks_mut(per).enumerate().map(|(s, gs)| one(s, Some((gs, sc)))).collect(),
+        None => (0..b).into_par_iter().map(|s| one(s, None)).collect(),
+    };
+    totals.iter().sum()
 }
 
 /// ε̂ from an x₀ prediction at `x_t`: `(x_t − √ᾱ x̂₀)/√(1−ᾱ)`, with `t[b]` per sample of `per`
@@ -296,12 +321,18 @@ pub struct Conditions {
 /// The guided prediction `ε_u + s (ε_c − ε_u)` for a batch at timestep `t` (`s = 1`: the
 /// conditional prediction alone, one forward).
 pub fn guided_eps(layout: &Layout, p: &[f64], schedule: &Schedule, x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
+    guided_eps_with(&mut |inp| layout.forward(p, inp).out, layout, schedule, x, t, cond, guidance)
+}
+
+/// [`guided_eps`] with any forward pass (the reference, or [`super::fast::Engine`]).
+#[allow(clippy::too_many_arguments)]
+pub fn guided_eps_with(forward: &mut dyn FnMut(&Inputs) -> Vec<f64>, layout: &Layout, schedule: &Schedule, x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
     let b = cond.action.len();
     let x0 = layout.config.prediction == super::model::Prediction::X0;
     if guidance == 1.0 {
         let tt = vec![t; b];
         let skip = schedule.skip(&layout.config, &tt);
-        let mut out = layout.forward(p, &Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip }).out;
+        let mut out = forward(&Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip });
         if x0 {
             eps_from_x0(&mut out, x, &tt, schedule);
         }
@@ -314,7 +345,7 @@ pub fn guided_eps(layout: &Layout, p: &[f64], schedule: &Schedule, x: &[f64], t:
     let a2: Vec<usize> = cond.action.iter().copied().chain(std::iter::repeat_n(layout.config.null_action(), b)).collect();
     let tt = vec![t; 2 * b];
     let skip = schedule.skip(&layout.config, &tt);
-    let mut out = layout.forward(p, &Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip }).out;
+    let mut out = forward(&Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip });
     if x0 {
         eps_from_x0(&mut out, &x2, &tt, schedule);
     }
@@ -329,6 +360,25 @@ pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions
     let c = &layout.config;
     let len = cond.action.len() * c.frames * c.k * 3;
     sample_with(&mut |x, t| guided_eps(layout, p, schedule, x, t, cond, guidance), len, schedule, sampler, rng, progress)
+}
+
+/// [`sample`] with the denoiser on the fast `f32` path ([`super::fast::Engine`]; the sampler's
+/// own arithmetic stays `f64`): the CPU sampler of `sample --cpu`, `animate --cpu` and `eval`.
+/// The samples of a batch are independent, so the shard size (one shard per thread) changes
+/// nothing but the speed.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_f32(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions, sampler: Sampler, guidance: f64, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
+    let c = &layout.config;
+    let b = cond.action.len() * if guidance == 1.0 { 1 } else { 2 };
+    let mut engine = super::fast::Engine::<f32>::new(layout, b.div_ceil(rayon::current_num_threads().max(1)).max(1));
+    engine.set_params(p);
+    let len = cond.action.len() * c.frames * c.k * 3;
+    let mut forward = |inp: &Inputs| {
+        let mut out = Vec::new();
+        engine.forward(inp, &mut out);
+        out
+    };
+    sample_with(&mut |x, t| guided_eps_with(&mut forward, layout, schedule, x, t, cond, guidance), len, schedule, sampler, rng, progress)
 }
 
 /// The timesteps a sampler visits, in order (DDPM: every one, from the last; DDIM: `steps`

@@ -782,18 +782,23 @@ impl Trainer {
         let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
         let s = (self.step + 1) as i32;
         let (c1, c2) = (1.0 - b1.powi(s), 1.0 - b2.powi(s));
-        for i in 0..self.params.len() {
-            let g = grad[i] * scale;
-            self.m[i] = b1 * self.m[i] + (1.0 - b1) * g;
-            self.v[i] = b2 * self.v[i] + (1.0 - b2) * g * g;
-            let upd = (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + eps_adam);
-            let wd = if self.decay[i] { o.weight_decay * self.params[i] } else { 0.0 };
-            self.params[i] -= lr * (upd + wd);
-        }
-        let d = o.ema_decay.min((1.0 + self.step as f64) / (10.0 + self.step as f64));
-        for (e, p) in self.ema.iter_mut().zip(&self.params) {
-            *e = d * *e + (1.0 - d) * p;
-        }
+        // Elementwise, so in parallel chunks with the same result as in one loop.
+        use rayon::prelude::*;
+        let decay = &self.decay;
+        let ema_d = o.ema_decay.min((1.0 + self.step as f64) / (10.0 + self.step as f64));
+        const CHUNK: usize = 1 << 14;
+        (self.params.par_chunks_mut(CHUNK), self.m.par_chunks_mut(CHUNK), self.v.par_chunks_mut(CHUNK), self.ema.par_chunks_mut(CHUNK)).into_par_iter().enumerate().for_each(|(c, (p, m, v, e))| {
+            let off = c * CHUNK;
+            for i in 0..p.len() {
+                let g = grad[off + i] * scale;
+                m[i] = b1 * m[i] + (1.0 - b1) * g;
+                v[i] = b2 * v[i] + (1.0 - b2) * g * g;
+                let upd = (m[i] / c1) / ((v[i] / c2).sqrt() + eps_adam);
+                let wd = if decay[off + i] { o.weight_decay * p[i] } else { 0.0 };
+                p[i] -= lr * (upd + wd);
+                e[i] = ema_d * e[i] + (1.0 - ema_d) * p[i];
+            }
+        });
         self.step += 1;
         StepReport { step: self.step, lr, grad_norm: norm, loss: parts }
     }

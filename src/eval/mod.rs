@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 
 use faer::Mat;
 
-use crate::denoiser::diffusion::{sample, smoothness};
+use crate::denoiser::diffusion::{sample_f32, smoothness};
 use crate::denoiser::eval::vertex_error;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::train::{make_batch, TrainingSet, WindowRef};
@@ -213,7 +213,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         }
         let cond = Conditions { c0: b.c0, action: b.action, feature: b.feature };
         let mut rng = Rng::new(opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed);
-        let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
+        let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
         model.norm.denorm_delta(&mut x);
         let offsets: Vec<f64> = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + k * 3], &set.gram[set.clips[w.clip].identity], k)).collect();
         if opts.anchor {
