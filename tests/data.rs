@@ -319,10 +319,21 @@ fn vocabulary_maps_known_names_and_a_mapping_file_overrides() {
         ("Survey", "look"),
         ("Run", "run"),
         ("Walk", "walk"),
+        ("Kick", "attack"),
+        ("Head_But", "attack"),
+        ("Sneak", "walk"),
+        ("Sleep", "lie"),
+        ("lay_to_idle", "lie"),
+        ("Fall", "death"),
+        ("WalkSlow", "walk"),
+        ("Idle Alert", "idle"),
     ] {
         assert_eq!(v.label(clip), Some(label), "{clip}");
     }
     assert_eq!(v.label("Dance"), None);
+    for unlabelled in ["Bark", "Howl", "Fetch", "Rear", "Turn_Left"] {
+        assert_eq!(v.label(unlabelled), None, "{unlabelled}");
+    }
     let d = common::temp_dir("data-vocab");
     let p = d.join("map.txt");
     std::fs::write(&p, "# mine\ndance = jump\nIdle = look\n").unwrap();
@@ -381,4 +392,166 @@ fn skeleton_augmentation_scales_segments_and_girth() {
     assert_eq!(Segment::of("Tail3"), Segment::Tail);
     assert_eq!(Segment::of("IKBackLeg.L"), Segment::Other);
     assert_eq!(Segment::of("Torso2"), Segment::Spine);
+}
+
+/// A skinned triangle on a rig of named joints (`(name, parent, translation, rotation)`), each
+/// vertex fully or half-and-half on the joints given, with the inverse bind matrices of the
+/// rest pose, and the clip `channels` (`(joint, "rotation"|"translation", times, values)`).
+#[allow(clippy::type_complexity)]
+fn rig_file(joints: &[(&str, Option<usize>, [f32; 3], [f32; 4])], verts: &[([f32; 3], [u16; 2], [f32; 2])], channels: &[(usize, &str, Vec<f32>, Vec<f32>)]) -> Vec<u8> {
+    use glam::{Mat4, Quat, Vec3};
+    let mut b = Builder { bin: Vec::new(), views: Vec::new(), accessors: Vec::new() };
+    let pos: Vec<f32> = verts.iter().flat_map(|v| v.0).collect();
+    let lo: Vec<f32> = (0..3).map(|d| verts.iter().map(|v| v.0[d]).fold(f32::INFINITY, f32::min)).collect();
+    let hi: Vec<f32> = (0..3).map(|d| verts.iter().map(|v| v.0[d]).fold(f32::NEG_INFINITY, f32::max)).collect();
+    let p = b.add(&f32s(&pos), 5126, verts.len(), "VEC3", Some((lo, hi)));
+    let idx: Vec<u8> = (0..verts.len() as u16).flat_map(|x| x.to_le_bytes()).collect();
+    let i = b.add(&idx, 5123, verts.len(), "SCALAR", None);
+    let jn: Vec<u8> = verts.iter().flat_map(|v| [v.1[0], v.1[1], 0, 0]).flat_map(|x| x.to_le_bytes()).collect();
+    let jn = b.add(&jn, 5123, verts.len(), "VEC4", None);
+    let wt: Vec<f32> = verts.iter().flat_map(|v| [v.2[0], v.2[1], 0.0, 0.0]).collect();
+    let wt = b.add(&f32s(&wt), 5126, verts.len(), "VEC4", None);
+    // World rest transforms, then their inverses.
+    let mut world: Vec<Mat4> = Vec::new();
+    for (_, parent, t, r) in joints {
+        let local = Mat4::from_rotation_translation(Quat::from_array(*r), Vec3::from(*t));
+        world.push(parent.map_or(local, |q| world[q] * local));
+    }
+    let ibm: Vec<f32> = world.iter().flat_map(|m| m.inverse().to_cols_array()).collect();
+    let ib = b.add(&f32s(&ibm), 5126, joints.len(), "MAT4", None);
+    let mut nodes: Vec<serde_json::Value> = joints.iter().map(|(n, _, t, r)| json!({"name": n, "translation": t, "rotation": r})).collect();
+    for (j, (_, parent, _, _)) in joints.iter().enumerate() {
+        if let Some(q) = parent {
+            let c = nodes[*q].get("children").cloned().unwrap_or(json!([]));
+            let mut c = c.as_array().unwrap().clone();
+            c.push(json!(j));
+            nodes[*q]["children"] = json!(c);
+        }
+    }
+    nodes.push(json!({"name": "mesh", "mesh": 0, "skin": 0}));
+    let (mut samplers, mut chans) = (Vec::new(), Vec::new());
+    for (j, path, times, values) in channels {
+        let t = b.add(&f32s(times), 5126, times.len(), "SCALAR", Some((vec![times[0]], vec![*times.last().unwrap()])));
+        let ty = if *path == "rotation" { "VEC4" } else { "VEC3" };
+        let o = b.add(&f32s(values), 5126, times.len(), ty, None);
+        samplers.push(json!({"input": t, "output": o, "interpolation": "LINEAR"}));
+        chans.push(json!({"sampler": samplers.len() - 1, "target": {"node": j, "path": path}}));
+    }
+    let mut doc = json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0, joints.len()]}],
+        "nodes": nodes,
+        "meshes": [{"primitives": [{"attributes": {"POSITION": p, "JOINTS_0": jn, "WEIGHTS_0": wt}, "indices": i}]}],
+        "skins": [{"joints": (0..joints.len()).collect::<Vec<_>>(), "inverseBindMatrices": ib}],
+        "accessors": b.accessors,
+        "bufferViews": b.views,
+    });
+    if !chans.is_empty() {
+        doc["animations"] = json!([{"name": "Walk", "samplers": samplers, "channels": chans}]);
+    }
+    glb(doc, &b.bin)
+}
+
+/// A rig's clip on another body by joint name, against hand-computed skinning: the donor's
+/// `tip` turns 0° → 90° about Z and its `root` rises by 1 over a second; the body's `tip` bone
+/// is twice as long and rests turned by 30°, and it has no `nose`. At t = 0.5 the body's tip
+/// joint has turned 45° from its own rest (not to the donor's 45°), about its own joint at
+/// (2, 0, 0), and the root has risen 2 × 0.5 (the skeletons' size ratio is 2); the `nose`
+/// channel is dropped and reported. The builder pairs a clip-less body with its folder's rig.
+#[test]
+fn clips_transfer_to_another_body_by_joint_name() {
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    let (s15, c15) = (15f32.to_radians().sin(), 15f32.to_radians().cos());
+    let donor = rig_file(
+        &[("root", None, [0.0; 3], [0.0, 0.0, 0.0, 1.0]), ("tip", Some(0), [1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]), ("nose", Some(1), [0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])],
+        &[([0.0, 0.0, 0.0], [0, 0], [1.0, 0.0]), ([1.5, 0.0, 0.0], [1, 0], [1.0, 0.0]), ([1.2, 0.3, 0.0], [1, 2], [0.5, 0.5])],
+        &[
+            (1, "rotation", vec![0.0, 1.0], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]),
+            (0, "translation", vec![0.0, 1.0], vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            (2, "rotation", vec![0.0, 1.0], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]),
+        ],
+    );
+    let body = rig_file(
+        &[("root", None, [0.0; 3], [0.0, 0.0, 0.0, 1.0]), ("tip", Some(0), [2.0, 0.0, 0.0], [0.0, 0.0, s15, c15])],
+        &[([0.0, 0.0, 0.0], [0, 0], [1.0, 0.0]), ([3.0, 0.0, 0.0], [1, 0], [1.0, 0.0]), ([2.5, 0.5, 0.0], [0, 1], [0.5, 0.5])],
+        &[],
+    );
+    let dir = common::temp_dir("data-transfer");
+    std::fs::write(dir.join("rig-animations.glb"), &donor).unwrap();
+    std::fs::write(dir.join("rig-body.glb"), &body).unwrap();
+    let d = AnimatedGltf::open(&dir.join("rig-animations.glb")).unwrap();
+    let b = AnimatedGltf::open(&dir.join("rig-body.glb")).unwrap();
+    assert!(!b.has_clips() && d.has_clips());
+    assert_eq!(b.rig_match(&d), 1.0);
+    let (moved, report) = b.with_clips_of(&d);
+    assert_eq!((report.clips, report.channels_matched, report.channels_dropped), (1, 2, 1));
+    assert_eq!(report.missing_in_body, vec!["nose".to_string()]);
+    assert!((report.scale - 2.0).abs() < 1e-6, "{}", report.scale);
+    // Hand skinning at t = 0.5: root vertices rise by 1; tip vertices turn 45° about (2, 0, 0).
+    let rise = [0.0, 1.0, 0.0];
+    let turn = |p: [f64; 3]| {
+        let (c, s) = (std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2);
+        let (x, y) = (p[0] - 2.0, p[1]);
+        [2.0 + c * x - s * y + rise[0], s * x + c * y + rise[1], p[2]]
+    };
+    let v = moved.positions_at(Some(0), 0.5);
+    let want = [[0.0, 1.0, 0.0], turn([3.0, 0.0, 0.0]), {
+        let (a, t) = ([2.5, 1.5, 0.0], turn([2.5, 0.5, 0.0]));
+        [0.5 * a[0] + 0.5 * t[0], 0.5 * a[1] + 0.5 * t[1], 0.0]
+    }];
+    for i in 0..3 {
+        assert!(close(v[i], want[i], 1e-5), "vertex {i}: {:?} vs {:?}", v[i], want[i]);
+    }
+    // At the donor's rest (t = 0) the body is at its own bind pose.
+    let (v0, bind) = (moved.positions_at(Some(0), 0.0), moved.bind_positions());
+    for i in 0..3 {
+        assert!(close(v0[i], bind[i], 1e-5), "vertex {i} at t = 0: {:?} vs bind {:?}", v0[i], bind[i]);
+    }
+    // The builder pairs the body with its folder's rig and reports it.
+    let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 10.0).unwrap();
+    assert_eq!(ids, vec![("rig-animations".to_string(), vec!["Walk".to_string()]), ("rig-body".to_string(), vec!["Walk".to_string()])]);
+    assert!(notes.len() == 1 && notes[0].contains("1 clips of rig-animations.glb") && notes[0].contains("the body lacks nose"), "{notes:?}");
+}
+
+/// The shared Mesh2Motion folder: the five bodies skinned to the fox rig, with no clips of their
+/// own, each get the fox's 13 motion clips (its `Rest Pose` is not a motion); the fox body on
+/// the fox rig moves exactly as the fox file's own clips move it; every body at the rig's rest
+/// pose is at its own bind pose.
+#[test]
+fn shared_fox_rig_bodies_get_the_fox_clips() {
+    let Some(data) = shared_data() else { return };
+    let dir = data.join("mesh2motion");
+    let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 30.0).unwrap();
+    let fox = AnimatedGltf::open(&dir.join("fox-animations.glb")).unwrap();
+    let own: Vec<String> = fox.clips().into_iter().map(|c| c.name).filter(|n| !spectralflow::data::is_rest_pose_clip(n)).collect();
+    assert_eq!(own.len(), 13);
+    for body in ["fox-cat", "fox-dog", "fox-fox", "fox-horse", "fox-panda"] {
+        let (_, clips) = ids.iter().find(|(n, _)| n == body).unwrap_or_else(|| panic!("{body} missing: {ids:?}"));
+        assert_eq!(clips, &own, "{body}");
+        assert!(notes.iter().any(|n| n.contains(&format!("{body}.glb")) && n.contains("fox-animations.glb")), "{notes:?}");
+    }
+    let walk = fox.clips().iter().position(|c| c.name == "Walk").unwrap();
+    let rest = fox.clips().iter().position(|c| c.name == "Rest Pose").unwrap();
+    let ff = AnimatedGltf::open(&dir.join("fox-fox.glb")).unwrap().with_clips_of(&fox).0;
+    if ff.vertex_count() == fox.vertex_count() {
+        let (a, b) = (ff.positions_at(Some(walk), 0.4), fox.positions_at(Some(walk), 0.4));
+        let worst = a.iter().zip(&b).map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "fox body on the fox rig differs from the fox file by {worst}");
+    }
+    // The rig's `Rest Pose` clip is itself a little off the fox file's node rest: measure that
+    // on the fox, and hold every body to the same relative deviation (3× slack).
+    let rel_dev = |p: &[[f64; 3]], bind: &[[f64; 3]]| {
+        let size = bind.iter().map(|q| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt()).fold(0.0, f64::max);
+        p.iter().zip(bind).map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max) / size
+    };
+    let fox_dev = rel_dev(&fox.positions_at(Some(rest), 0.0), &fox.bind_positions());
+    eprintln!("fox: its Rest Pose clip vs its bind pose: {fox_dev:.2e} of its size");
+    for body in ["fox-cat", "fox-dog", "fox-horse", "fox-panda"] {
+        let b = AnimatedGltf::open(&dir.join(format!("{body}.glb"))).unwrap();
+        let (m, _) = b.with_clips_of(&fox);
+        let dev = rel_dev(&m.positions_at(Some(rest), 0.0), &b.bind_positions());
+        eprintln!("{body}: the rig's Rest Pose vs its own bind pose: {dev:.2e} of its size");
+        assert!(dev < 3.0 * fox_dev + 1e-4, "{body}: the rig's rest pose moves the body by {dev} of its size (the fox: {fox_dev})");
+    }
 }

@@ -1,7 +1,10 @@
 //! A contact sheet of a real animated clip, rendered like `animate --sheet` renders generated
 //! motion, so the two can be compared side by side.
 //!
-//! `cargo run --release --bin clip-sheet -- FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8] [--k K] [--lambda 1e-3]`
+//! `cargo run --release --bin clip-sheet -- FILE.glb CLIP OUT.png [--frames 25] [--fps 30] [--tiles 8] [--k K] [--lambda 1e-3] [--clips-from RIG.glb]`
+//!
+//! With `--clips-from RIG.glb` the clips are RIG's, applied to FILE's body by joint name (as the
+//! data set builder does for a skinned body without clips of its own).
 //!
 //! With `--k K` every frame is first reconstructed in the rest mesh's K lowest eigenvectors by
 //! Eq. (3) (λ_Lap = λ_ℓ2 = `--lambda`, default 1e-3, the paper's term, as the data set builder
@@ -58,7 +61,13 @@ fn run() -> Result<(), String> {
     let k = flag("--k", 0.0)? as usize;
     let lambda = flag("--lambda", 1e-3)?;
     let path = PathBuf::from(file);
-    let anim = AnimatedGltf::open(&path).map_err(|e| e.to_string())?;
+    let mut anim = AnimatedGltf::open(&path).map_err(|e| e.to_string())?;
+    if let Some(i) = args.iter().position(|a| a == "--clips-from") {
+        let donor = AnimatedGltf::open(&PathBuf::from(args.get(i + 1).ok_or("--clips-from needs a file")?)).map_err(|e| e.to_string())?;
+        let (body, report) = anim.with_clips_of(&donor);
+        eprintln!("{report:?}");
+        anim = body;
+    }
     let clips = anim.clips();
     let index = match clip.parse::<usize>() {
         Ok(i) if i < clips.len() => i,

@@ -14,8 +14,10 @@ pub const ACTIONS: [&str; 13] = ["idle", "walk", "run", "jump", "eat", "attack",
 
 /// `(substring, label)`, tried in order. Quaternius: Walk, Gallop, Gallop_Jump, Jump_toIdle,
 /// Idle, Idle_2, Idle_Headlow, Eating, Attack_Headbutt, Attack_Kick, Death, HitReact;
-/// Khronos Fox: Survey, Walk, Run; DT4D: Walk, Run, Jump, Attack, Agression, Eat, Death, Hit...
-pub const DEFAULT_RULES: [(&str, &str); 24] = [
+/// Khronos Fox: Survey, Walk, Run; DT4D: Walk, Run, Jump, Attack, Agression, Eat, Death, Hit...;
+/// Mesh2Motion: Kick, Head_But, Sneak, Sleep, Fall, lay_to_idle (Bark, Howl, Fetch, Rear,
+/// Turn_Left/Right stay unlabelled: no action of the set moves like them).
+pub const DEFAULT_RULES: [(&str, &str); 30] = [
     ("jump", "jump"),
     ("leap", "jump"),
     ("hitreact", "hit"),
@@ -24,7 +26,10 @@ pub const DEFAULT_RULES: [(&str, &str); 24] = [
     ("death", "death"),
     ("die", "death"),
     ("dying", "death"),
+    ("fall", "death"),
     ("attack", "attack"),
+    ("kick", "attack"),
+    ("headbut", "attack"),
     ("agression", "attack"),
     ("aggression", "attack"),
     ("bite", "attack"),
@@ -34,6 +39,9 @@ pub const DEFAULT_RULES: [(&str, &str); 24] = [
     ("run", "run"),
     ("trot", "run"),
     ("walk", "walk"),
+    ("sneak", "walk"),
+    ("sleep", "lie"),
+    ("layto", "lie"),
     ("survey", "look"),
     ("look", "look"),
     ("idle", "idle"),

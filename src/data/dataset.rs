@@ -200,44 +200,96 @@ enum Rest {
 }
 
 /// The identities of one source path: each its sequences and rest pose. A skinned glTF gives
-/// `augment` more identities, `<stem>~aug<i>`, with randomly scaled skeletons.
-fn read_source(path: &Path, fps: f64, augment: usize, seed: u64) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+/// `augment` more identities, `<stem>~aug<i>`, with randomly scaled skeletons. In a folder, a
+/// skinned file with no clips of its own takes the clips of the folder's file whose rig matches
+/// its joints best by name (at least [`RIG_MATCH`] of them; [`AnimatedGltf::with_clips_of`]);
+/// each such pairing, and each clip-less file left out, is added to `notes`.
+fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
     let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+    let is_gltf = |p: &Path| {
+        let n = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+        n.ends_with(".glb") || n.ends_with(".gltf")
+    };
     if path.is_dir() {
         // A folder of frames is one OBJ sequence; a folder of animation files is expanded.
         let entries: Vec<PathBuf> = std::fs::read_dir(path).map_err(|e| DatasetError::Source { path: path.to_path_buf(), what: e.to_string() })?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
-        let is_anim = |p: &PathBuf| {
-            let n = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
-            n.ends_with(".glb") || n.ends_with(".gltf") || n.ends_with(".anime")
-        };
+        let is_anim = |p: &PathBuf| is_gltf(p) || p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default().ends_with(".anime");
         let mut anims: Vec<PathBuf> = entries.iter().filter(|p| is_anim(p)).cloned().collect();
         if !anims.is_empty() {
             anims.sort();
+            // The folder's glTF files, opened once: clip donors for the clip-less bodies.
+            let mut opened: Vec<(PathBuf, AnimatedGltf)> = Vec::new();
+            for a in anims.iter().filter(|a| is_gltf(a)) {
+                opened.push((a.clone(), AnimatedGltf::open(a)?));
+            }
             let mut out = Vec::new();
             for a in anims {
-                out.extend(read_source(&a, fps, augment, seed)?);
+                let Some(i) = opened.iter().position(|(p, _)| *p == a) else {
+                    out.extend(read_source(&a, fps, augment, seed, notes)?);
+                    continue;
+                };
+                let anim = &opened[i].1;
+                if anim.has_clips() || !anim.is_skinned() {
+                    out.extend(read_gltf(&a, anim.clone(), fps, augment, seed)?);
+                    continue;
+                }
+                let best = opened.iter().filter(|(p, d)| *p != a && d.has_clips()).map(|(p, d)| (p, d, anim.rig_match(d))).max_by(|x, y| x.2.total_cmp(&y.2));
+                match best {
+                    Some((dp, donor, m)) if m >= RIG_MATCH => {
+                        let (body, t) = anim.with_clips_of(donor);
+                        notes.push(format!(
+                            "{}: no clips of its own; {} clips of {} by joint name ({:.0}% of its joints animated, size ×{:.2}{}{})",
+                            a.display(),
+                            t.clips,
+                            dp.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+                            100.0 * m,
+                            t.scale,
+                            if t.missing_in_body.is_empty() { String::new() } else { format!("; the body lacks {}", t.missing_in_body.join(", ")) },
+                            if t.unanimated_joints.is_empty() { String::new() } else { format!("; not animated: {}", t.unanimated_joints.join(", ")) },
+                        ));
+                        out.extend(read_gltf(&a, body, fps, augment, seed)?);
+                    }
+                    _ => notes.push(format!("{}: no clips of its own and no file in its folder with its rig; left out", a.display())),
+                }
             }
             return Ok(out);
         }
         return Ok(vec![(vec![read_obj_sequence(path, fps)?], Rest::FirstFrame)]);
     }
-    if name.ends_with(".glb") || name.ends_with(".gltf") {
-        let anim = AnimatedGltf::open(path)?;
-        let topology = load_raw(path)?;
-        let stem = identity_of(path);
-        let mut out = vec![(gltf_sequences(&anim, &topology, &stem, fps)?, Rest::Positions(anim.bind_positions()))];
-        if anim.is_skinned() {
-            for i in 1..=augment {
-                let a = anim.augmented(&SkeletonScale::random(seed, i as u64));
-                out.push((gltf_sequences(&a, &topology, &format!("{stem}~aug{i}"), fps)?, Rest::Positions(a.bind_positions())));
-            }
-        }
-        return Ok(out);
+    if is_gltf(path) {
+        return read_gltf(path, AnimatedGltf::open(path)?, fps, augment, seed);
     }
     if name.ends_with(".anime") {
         return Ok(vec![(vec![anime::read(path, fps)?], Rest::FirstFrame)]);
     }
     Err(DatasetError::Source { path: path.to_path_buf(), what: "expected an animated .glb/.gltf, an .anime file, or a folder of OBJ frames or of such files".into() })
+}
+
+/// What [`build`] would read from one source, without the spectral work: per identity its
+/// name and clip names, and the builder's notes (clip transfers, files left out).
+pub fn list_source(path: &Path, fps: f64) -> Result<(Vec<(String, Vec<String>)>, Vec<String>), DatasetError> {
+    let mut notes = Vec::new();
+    let groups = read_source(path, fps, 0, 0, &mut notes)?;
+    Ok((groups.iter().filter_map(|(seqs, _)| seqs.first().map(|f| (f.identity.clone(), seqs.iter().map(|s| s.clip.clone()).collect()))).collect(), notes))
+}
+
+/// The share of a clip-less body's joints another file must animate (by name) to lend it its
+/// clips in [`read_source`].
+pub const RIG_MATCH: f64 = 0.9;
+
+/// The identities of one animated glTF (its own or transferred clips), with `augment`
+/// skeleton-scaled copies when skinned.
+fn read_gltf(path: &Path, anim: AnimatedGltf, fps: f64, augment: usize, seed: u64) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+    let topology = load_raw(path)?;
+    let stem = identity_of(path);
+    let mut out = vec![(gltf_sequences(&anim, &topology, &stem, fps)?, Rest::Positions(anim.bind_positions()))];
+    if anim.is_skinned() {
+        for i in 1..=augment {
+            let a = anim.augmented(&SkeletonScale::random(seed, i as u64));
+            out.push((gltf_sequences(&a, &topology, &format!("{stem}~aug{i}"), fps)?, Rest::Positions(a.bind_positions())));
+        }
+    }
+    Ok(out)
 }
 
 /// One rest mesh made ready for the spectral domain: operators, its basis aligned to the
@@ -308,8 +360,12 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
     let (k, tt) = (opts.k, opts.frames.max(2));
     let stride = if opts.stride > 0 { opts.stride } else { tt.div_ceil(2) };
     let mut groups = Vec::new();
+    let mut notes = Vec::new();
     for s in sources {
-        groups.extend(read_source(s, opts.fps, opts.augment, opts.seed)?);
+        groups.extend(read_source(s, opts.fps, opts.augment, opts.seed, &mut notes)?);
+    }
+    for n in &notes {
+        progress(n, 0.0);
     }
     let mut identities = Vec::new();
     let mut clips = Vec::new();
@@ -534,7 +590,17 @@ impl Dataset {
 pub fn rest_mesh(source: &Path, name: &str, seed: u64) -> Result<crate::mesh::RawMesh, DatasetError> {
     let bare = name.rsplit('/').next().unwrap_or(name);
     let augment = bare.split_once("~aug").and_then(|(_, i)| i.parse::<usize>().ok()).unwrap_or(0);
-    for (seqs, rest) in read_source(source, 30.0, augment, seed)? {
+    let lower = source.to_string_lossy().to_lowercase();
+    if source.is_file() && (lower.ends_with(".glb") || lower.ends_with(".gltf")) && identity_of(source) == bare.split("~aug").next().unwrap_or(bare) {
+        // A glTF's rest is its bind pose: no clips needed (a body that borrowed its rig's clips
+        // has none of its own).
+        let anim = AnimatedGltf::open(source)?;
+        let anim = if augment > 0 { anim.augmented(&SkeletonScale::random(seed, augment as u64)) } else { anim };
+        let mut m = load_raw(source)?;
+        m.positions = anim.bind_positions();
+        return Ok(m);
+    }
+    for (seqs, rest) in read_source(source, 30.0, augment, seed, &mut Vec::new())? {
         let Some(first) = seqs.first() else { continue };
         if first.identity != bare {
             continue;

@@ -96,6 +96,25 @@ pub struct AnimatedGltf {
     vertex_count: usize,
 }
 
+/// What [`AnimatedGltf::with_clips_of`] carried from one rig's file to another body.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ClipTransfer {
+    /// The file the clips came from.
+    pub donor: PathBuf,
+    pub clips: usize,
+    /// Channels whose node the body has (by name), and channels dropped.
+    pub channels_matched: usize,
+    pub channels_dropped: usize,
+    /// Nodes the donor animates that the body lacks.
+    pub missing_in_body: Vec<String>,
+    /// Joints of the body's skins no donor channel moves: they keep their rest transform and
+    /// follow their parent.
+    pub unanimated_joints: Vec<String>,
+    /// The body's skeleton size over the donor's (sum of joint offsets over shared joints): the
+    /// factor on the donor's translation offsets.
+    pub scale: f64,
+}
+
 /// Evaluated node transforms at one time.
 struct Pose {
     world: Vec<DMat4>,
@@ -258,6 +277,139 @@ impl AnimatedGltf {
             clips.push(Clip { name: a.name().map(str::to_string).unwrap_or_else(|| format!("animation{}", a.index())), channels });
         }
         Ok(AnimatedGltf { path: path.to_path_buf(), rest, rest_matrix, parent, names, bone_scale: vec![1.0; nn], attach: vec![None; nn], default_weights, prims, skins, clips, vertex_count })
+    }
+
+    /// The names of the joints of the file's skins, in skin order, without repeats.
+    pub fn joint_names(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for sk in &self.skins {
+            for &j in &sk.joints {
+                if !out.contains(&self.names[j]) {
+                    out.push(self.names[j].clone());
+                }
+            }
+        }
+        out
+    }
+
+    /// The share of this file's skin joints that `donor` has a node of the same name for and
+    /// animates (0 when either has no skin or the donor no clips).
+    pub fn rig_match(&self, donor: &AnimatedGltf) -> f64 {
+        let joints = self.joint_names();
+        if joints.is_empty() || donor.clips.is_empty() {
+            return 0.0;
+        }
+        let animated: std::collections::HashSet<&str> = donor.clips.iter().flat_map(|c| c.channels.iter().map(|ch| donor.names[ch.node].as_str())).collect();
+        joints.iter().filter(|j| animated.contains(j.as_str())).count() as f64 / joints.len() as f64
+    }
+
+    /// This body with `donor`'s clips (replacing its own), matched by node name — a rig's
+    /// clips on another body skinned to the same joints (Mesh2Motion's fox rig on five bodies).
+    /// Each body fits the rig to its own shape, so a key is applied as the donor's change from
+    /// its own bind pose onto the body's bind pose (a joint's local bind transform, from the
+    /// inverse bind matrices): rotation `q_b = q_b,bind · q_d,bind⁻¹ · q_d` (the
+    /// change in the joint's own frame), translation `t_b = t_b,bind + s (t_d − t_d,bind)` with
+    /// `s` the skeletons' size ratio, scale `s_b = s_b,bind ⊙ s_d / s_d,bind`. At the donor's
+    /// bind pose the body is at its bind pose, and it keeps its own bone lengths. A channel
+    /// whose node the body lacks is dropped; a body joint no channel moves keeps its rest
+    /// transform and follows its parent. Both are reported.
+    pub fn with_clips_of(&self, donor: &AnimatedGltf) -> (AnimatedGltf, ClipTransfer) {
+        let body_node = |name: &str| self.names.iter().position(|n| n == name);
+        let (body_bind, donor_bind) = (self.bind_local(), donor.bind_local());
+        // Size ratio over the joints both skeletons have.
+        let (mut sb, mut sd) = (0.0, 0.0);
+        for j in self.joint_names() {
+            if let (Some(b), Some(d)) = (body_node(&j), donor.names.iter().position(|n| *n == j)) {
+                sb += body_bind[b].0.length();
+                sd += donor_bind[d].0.length();
+            }
+        }
+        let scale = if sd > 1e-12 && sb > 1e-12 { sb / sd } else { 1.0 };
+        let mut out = self.clone();
+        out.clips.clear();
+        let (mut matched, mut dropped) = (0, 0);
+        let mut missing: Vec<String> = Vec::new();
+        let mut moved = vec![false; self.names.len()];
+        for c in &donor.clips {
+            let mut channels = Vec::new();
+            for ch in &c.channels {
+                let name = &donor.names[ch.node];
+                let Some(b) = body_node(name) else {
+                    dropped += 1;
+                    if !missing.contains(name) {
+                        missing.push(name.clone());
+                    }
+                    continue;
+                };
+                let (tb, rb, sbr) = body_bind[b];
+                let (td, rd, sdr) = donor_bind[ch.node];
+                // Cubic-spline keys are (in-tangent, value, out-tangent): tangents are changes.
+                let cubic = ch.interpolation == Interpolation::CubicSpline;
+                let is_value = |i: usize| !cubic || i % 3 == 1;
+                let values = match (&ch.values, ch.property) {
+                    (Values::Vec3(v), Property::Translation) => Values::Vec3(v.iter().enumerate().map(|(i, &x)| if is_value(i) { tb + scale * (x - td) } else { scale * x }).collect()),
+                    (Values::Vec3(v), Property::Scale) => {
+                        let ratio = sbr / sdr.max(DVec3::splat(1e-12));
+                        Values::Vec3(v.iter().map(|&x| x * ratio).collect())
+                    }
+                    (Values::Quat(q), Property::Rotation) => {
+                        let pre = rb * rd.inverse();
+                        Values::Quat(q.iter().enumerate().map(|(i, &x)| if is_value(i) { (pre * x).normalize() } else { pre * x }).collect())
+                    }
+                    // Morph weights belong to the donor's meshes.
+                    _ => {
+                        dropped += 1;
+                        continue;
+                    }
+                };
+                matched += 1;
+                moved[b] = true;
+                channels.push(Channel { node: b, property: ch.property, interpolation: ch.interpolation, times: ch.times.clone(), values });
+            }
+            if !channels.is_empty() {
+                out.clips.push(Clip { name: c.name.clone(), channels });
+            }
+        }
+        let unanimated = self.joint_names().into_iter().filter(|j| body_node(j).is_some_and(|b| !moved[b])).collect();
+        let report = ClipTransfer { donor: donor.path.clone(), clips: out.clips.len(), channels_matched: matched, channels_dropped: dropped, missing_in_body: missing, unanimated_joints: unanimated, scale };
+        (out, report)
+    }
+
+    /// Each node's local transform (translation, rotation, scale) in the bind pose: a skin
+    /// joint's from the inverse bind matrices (`World_bind(j) = World(mesh node) · IBM_j⁻¹`,
+    /// relative to its parent's bind world, or rest world when the parent is no joint), any
+    /// other node's rest. (A file's node rest pose need not be its bind pose: two of the five
+    /// Mesh2Motion fox-rig bodies differ by 23–32% of their size.)
+    fn bind_local(&self) -> Vec<(DVec3, DQuat, DVec3)> {
+        let pose = self.pose(None, 0.0);
+        let n = self.rest.len();
+        let mut world_bind: Vec<Option<DMat4>> = vec![None; n];
+        for (si, sk) in self.skins.iter().enumerate() {
+            let Some(prim) = self.prims.iter().find(|p| p.skin == Some(si)) else { continue };
+            let mw = pose.world[prim.node];
+            for (j, &node) in sk.joints.iter().enumerate() {
+                if world_bind[node].is_none() {
+                    world_bind[node] = Some(mw * sk.ibm[j].inverse());
+                }
+            }
+        }
+        let mut out = self.rest.clone();
+        for i in 0..n {
+            if let Some(w) = world_bind[i] {
+                let pw = match self.parent[i] {
+                    Some(p) => world_bind[p].unwrap_or(pose.world[p]),
+                    None => DMat4::IDENTITY,
+                };
+                let (sc, r, t) = (pw.inverse() * w).to_scale_rotation_translation();
+                out[i] = (t, r.normalize(), sc);
+            }
+        }
+        out
+    }
+
+    /// Whether the file has clips of its own.
+    pub fn has_clips(&self) -> bool {
+        !self.clips.is_empty()
     }
 
     /// The file's clips.

@@ -65,9 +65,9 @@ pub fn gltf_sequences(anim: &gltf_anim::AnimatedGltf, topology: &RawMesh, identi
     if topology.positions.len() != anim.vertex_count() {
         return Err(MeshError::format(path, "primitives", format!("the animated reader and the static reader to agree on the vertex count ({} vs {})", anim.vertex_count(), topology.positions.len())));
     }
-    let clips = anim.clips();
+    let clips: Vec<_> = anim.clips().into_iter().filter(|c| !is_rest_pose_clip(&c.name)).collect();
     if clips.is_empty() {
-        return Err(MeshError::format(path, "animations", "at least one animation clip"));
+        return Err(MeshError::format(path, "animations", "at least one animation clip that is not a rest pose"));
     }
     let mut out = Vec::with_capacity(clips.len());
     for c in &clips {
@@ -77,6 +77,13 @@ pub fn gltf_sequences(anim: &gltf_anim::AnimatedGltf, topology: &RawMesh, identi
         out.push(Sequence { source: path.to_path_buf(), identity: identity.to_string(), clip: c.name.clone(), fps, topology: topo, frames });
     }
     Ok(out)
+}
+
+/// A clip that holds a rig's rest or bind pose (`Rest Pose`, `Rest_Pose`, `T-Pose`,
+/// `BindPose`): not a motion, left out of the data.
+pub fn is_rest_pose_clip(name: &str) -> bool {
+    let s: String = name.to_lowercase().chars().filter(|c| c.is_alphanumeric()).collect();
+    ["restpose", "tpose", "bindpose"].iter().any(|p| s.contains(p))
 }
 
 /// An OBJ sequence: every `.obj` / `.obj.gz` (or `.off`, `.ply`) file of a folder, in natural
