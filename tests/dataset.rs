@@ -114,6 +114,9 @@ fn cli_build_and_stats_agree() {
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(s["windows"], 3);
     assert_eq!(s["windows_per_action"]["run"], 3);
+    // The sequence's folder is its source: all 3 windows, and its one clip's error.
+    assert_eq!(s["windows_per_source"]["sumner-horse-gallop"], 3);
+    assert_eq!(s["rms_error_per_source"]["sumner-horse-gallop"], s["rms_error"]["median"]);
     assert_eq!(s["k"], "32");
     // The tensors have the documented shapes.
     let bytes = std::fs::read(&out).unwrap();

@@ -150,6 +150,26 @@ fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
         *by_action.entry(labels.get(act as usize).cloned().unwrap_or_else(|| format!("#{act}"))).or_insert(0) += 1;
         *by_identity.entry(idents.get(id as usize).and_then(|v| v["name"].as_str()).unwrap_or("?").to_string()).or_insert(0) += 1;
     }
+    // Per source folder (an identity's source file's parent folder, or the source itself when
+    // it is a folder of frames): windows and the mean reconstruction error of its clips.
+    let folder_of = |src: &str| {
+        let p = std::path::Path::new(src);
+        let dir = if p.extension().is_some() { p.parent().unwrap_or(p) } else { p };
+        dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| src.to_string())
+    };
+    let source_of_identity: BTreeMap<String, String> = idents.iter().filter_map(|v| Some((v["name"].as_str()?.to_string(), folder_of(v["source"].as_str()?)))).collect();
+    let mut by_source: BTreeMap<String, usize> = BTreeMap::new();
+    for &id in &wi {
+        let name = idents.get(id as usize).and_then(|v| v["name"].as_str()).unwrap_or("?");
+        *by_source.entry(source_of_identity.get(name).cloned().unwrap_or_else(|| "?".into())).or_insert(0) += 1;
+    }
+    let mut err_by_source: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    for c in &clips {
+        let src = c["identity"].as_str().and_then(|n| source_of_identity.get(n)).cloned().unwrap_or_else(|| "?".into());
+        let e = err_by_source.entry(src).or_insert((0.0, 0));
+        e.0 += c["rms_error"].as_f64().unwrap_or(0.0);
+        e.1 += 1;
+    }
     let mut errs: Vec<f64> = clips.iter().filter_map(|c| c["rms_error"].as_f64()).collect();
     errs.sort_by(f64::total_cmp);
     let q = |p: f64| if errs.is_empty() { 0.0 } else { errs[((errs.len() - 1) as f64 * p).round() as usize] };
@@ -169,6 +189,8 @@ fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
         "windows_per_action": by_action, "windows_per_identity": by_identity,
         "rms_error": {"min": q(0.0), "median": q(0.5), "p90": q(0.9), "max": q(1.0)},
         "rms_error_per_action": err_by_action.iter().map(|(k, (s, n))| (k.clone(), s / *n as f64)).collect::<BTreeMap<_, _>>(),
+        "windows_per_source": by_source,
+        "rms_error_per_source": err_by_source.iter().map(|(k, (s, n))| (k.clone(), s / *n as f64)).collect::<BTreeMap<_, _>>(),
     });
     if a.json {
         println!("{report}");
@@ -179,6 +201,10 @@ fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
         println!("reconstruction rms error (template units): min {:.4}, median {:.4}, p90 {:.4}, max {:.4}", q(0.0), q(0.5), q(0.9), q(1.0));
         for (k, (s, n)) in &err_by_action {
             println!("  {k}: mean {:.4} over {n} sequences", s / *n as f64);
+        }
+        println!("per source folder (windows, mean reconstruction rms error):");
+        for (k, (s, n)) in &err_by_source {
+            println!("  {k}: {} windows, {:.4} over {n} sequences", by_source.get(k).copied().unwrap_or(0), s / *n as f64);
         }
     }
     Ok(())
