@@ -5,8 +5,9 @@
 //!   thread each, every matmul single-threaded inside a shard: no synchronization within a
 //!   layer), their gradients summed in shard order — so a step's result depends on the shard
 //!   size, never on the number of threads;
-//! - attention and the elementwise layers vectorized for the CPU at hand
-//!   ([`super::layers::attention_forward_fast`], the `simd!` dispatch);
+//! - attention as per-head faer products ([`super::layers::attention_forward_fast`]) and the
+//!   elementwise layers compiled for AVX-512 / AVX2 / baseline, picked at run time
+//!   ([`super::layers::simd_level`]);
 //! - every activation and gradient buffer kept across calls (the reference allocates per call;
 //!   on this 2-core VM its page faults and TLB shootdowns were half of a training step).
 //!
@@ -19,7 +20,9 @@ use super::layers::Real;
 use super::model::{Activations, Exec, Inputs, Layout, Scratch};
 
 /// Samples per shard in training. Measured on the 2-core build VM at the shipped size
-/// (`bench-denoiser`): 8 samples per shard ran a 32-window step in about the time of 16.
+/// (`bench-denoiser --shard N`): 8 and 16 ran a 32-window step within the VM's noise of each
+/// other, 4 was 10–20% slower and 32 (one shard, one core) twice as slow; 8 leaves four shards
+/// for machines with more cores.
 pub const SHARD: usize = 8;
 
 /// One shard's buffers.
