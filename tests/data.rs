@@ -509,9 +509,16 @@ fn clips_transfer_to_another_body_by_joint_name() {
         assert!(close(v0[i], bind[i], 1e-5), "vertex {i} at t = 0: {:?} vs bind {:?}", v0[i], bind[i]);
     }
     // The builder pairs the body with its folder's rig and reports it.
-    let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 10.0).unwrap();
+    let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 10.0, &[]).unwrap();
     assert_eq!(ids, vec![("rig-animations".to_string(), vec!["Walk".to_string()]), ("rig-body".to_string(), vec!["Walk".to_string()])]);
     assert!(notes.len() == 1 && notes[0].contains("1 clips of rig-animations.glb") && notes[0].contains("the body lacks nose"), "{notes:?}");
+    // `--rig BODY=RIG` forces a pairing (here the same one), and a rig that is not there is an
+    // error naming it.
+    let forced = [("rig-body".to_string(), "rig-animations".to_string())];
+    let (_, notes) = spectralflow::data::dataset::list_source(&dir, 10.0, &forced).unwrap();
+    assert!(notes.iter().any(|n| n.contains("--rig; 1 clips of rig-animations.glb")), "{notes:?}");
+    let e = spectralflow::data::dataset::list_source(&dir, 10.0, &[("rig-body".into(), "nothing".into())]).unwrap_err().to_string();
+    assert!(e.contains("rig-body.glb") && e.contains("nothing"), "{e}");
 }
 
 /// The shared Mesh2Motion folder: the five bodies skinned to the fox rig, with no clips of their
@@ -522,7 +529,7 @@ fn clips_transfer_to_another_body_by_joint_name() {
 fn shared_fox_rig_bodies_get_the_fox_clips() {
     let Some(data) = shared_data() else { return };
     let dir = data.join("mesh2motion");
-    let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 30.0).unwrap();
+    let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 30.0, &[]).unwrap();
     let fox = AnimatedGltf::open(&dir.join("fox-animations.glb")).unwrap();
     let own: Vec<String> = fox.clips().into_iter().map(|c| c.name).filter(|n| !spectralflow::data::is_rest_pose_clip(n)).collect();
     assert_eq!(own.len(), 13);
@@ -553,5 +560,20 @@ fn shared_fox_rig_bodies_get_the_fox_clips() {
         let dev = rel_dev(&m.positions_at(Some(rest), 0.0), &b.bind_positions());
         eprintln!("{body}: the rig's Rest Pose vs its own bind pose: {dev:.2e} of its size");
         assert!(dev < 3.0 * fox_dev + 1e-4, "{body}: the rig's rest pose moves the body by {dev} of its size (the fox: {fox_dev})");
+    }
+}
+
+/// The builder notes the dinosaurs that stand on two legs (their arms end a quarter or more of
+/// their height above the ground), and none of the four-legged ones.
+#[test]
+fn shared_bipeds_are_reported() {
+    let Some(data) = shared_data() else { return };
+    let (ids, notes) = spectralflow::data::dataset::list_source(&data.join("quaternius-dinosaurs"), 30.0, &[]).unwrap();
+    assert_eq!(ids.len(), 7);
+    let bipeds: Vec<&str> = ["Apatosaurus", "Parasaurolophus", "Rat", "Stegosaurus", "Trex", "Triceratops", "Velociraptor"].into_iter().filter(|n| notes.iter().any(|t| t.contains(&format!("{n}.glb")) && t.contains("a biped"))).collect();
+    assert_eq!(bipeds, ["Parasaurolophus", "Trex", "Velociraptor"], "{notes:?}");
+    for q in ["Horse.glb", "Fox.glb", "Deer.glb"] {
+        let a = AnimatedGltf::open(&data.join("quaternius-animals").join(q)).unwrap();
+        assert!(a.front_limb_clearance().unwrap() < 0.05, "{q}");
     }
 }

@@ -49,6 +49,10 @@ pub struct BuildArgs {
     /// Identities (file-stem prefixes, case-insensitive) held out for validation.
     #[arg(long, value_delimiter = ',')]
     pub holdout: Vec<String>,
+    /// `BODY=RIG` (file stems in one source folder, repeatable): BODY takes RIG's clips by joint
+    /// name instead of the automatic pairing (or its own clips).
+    #[arg(long = "rig", value_name = "BODY=RIG")]
+    pub rigs: Vec<String>,
     /// Augmented identities per skinned glTF source (segment lengths and girth scaled at random).
     #[arg(long, default_value_t = 0)]
     pub augment: usize,
@@ -92,7 +96,12 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         None => (PathBuf::from("assets/template-quadruped.obj"), crate::mesh::template::quadruped_mesh()),
     };
     progress.stage(&format!("template {}", template_path.display()));
-    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), augment: a.augment, seed: a.seed, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
+    let mut rigs = Vec::new();
+    for r in &a.rigs {
+        let (b, g) = r.split_once('=').filter(|(b, g)| !b.trim().is_empty() && !g.trim().is_empty()).ok_or_else(|| CliError::Usage(format!("--rig {r}: expected BODY=RIG (two file stems)")))?;
+        rigs.push((b.trim().to_string(), g.trim().to_string()));
+    }
+    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
     let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
     let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
         progress.stage(msg);
@@ -111,6 +120,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         "windows": ds.windows.len(),
         "validation_windows": ds.windows.iter().filter(|w| ds.identities[w.identity].validation).count(),
         "unknown_clips": unknown,
+        "notes": ds.notes,
         "k": ds.k, "frames": ds.frames, "fps": ds.fps,
         "rms_error_max": ds.clips.iter().map(|c| c.rms_error).fold(0.0, f64::max),
         "bytes": bytes,
@@ -120,6 +130,9 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         println!("{report}");
     } else {
         println!("{} identities, {} clips, {} windows of {} frames → {} ({:.1} MB) in {:.1} s", ds.identities.len(), ds.clips.len(), ds.windows.len(), ds.frames, a.out.display(), bytes as f64 / 1e6, ds.seconds);
+        for n in &ds.notes {
+            eprintln!("note: {n}");
+        }
         if !unknown.is_empty() {
             eprintln!("warning: {} clip(s) have no action label and were left out: {} (add rules with --vocabulary)", unknown.len(), unknown.join(", "));
         }

@@ -71,12 +71,16 @@ pub struct BuildOptions {
     /// Augmented identities per skinned glTF source ([`SkeletonScale::random`]), and their seed.
     pub augment: usize,
     pub seed: u64,
+    /// `(body, rig)` file stems (case-insensitive): the body takes the rig's clips by joint name
+    /// ([`AnimatedGltf::with_clips_of`]) instead of the automatic pairing or its own clips. Both
+    /// files must be in one source folder.
+    pub rigs: Vec<(String, String)>,
     pub align: AlignOptions,
 }
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), augment: 0, seed: 0x5eed, align: AlignOptions::default() }
+        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), augment: 0, seed: 0x5eed, rigs: Vec::new(), align: AlignOptions::default() }
     }
 }
 
@@ -163,6 +167,9 @@ pub struct Dataset {
     pub template_fingerprint: String,
     pub features: String,
     pub seconds: f64,
+    /// What the builder noticed and did on its own: clips borrowed from a rig by joint name,
+    /// clip-less bodies left out, bodies that look like bipeds.
+    pub notes: Vec<String>,
 }
 
 /// Actions whose clips loop: short clips of these are looped to a window (the builder), and
@@ -204,7 +211,7 @@ enum Rest {
 /// skinned file with no clips of its own takes the clips of the folder's file whose rig matches
 /// its joints best by name (at least [`RIG_MATCH`] of them; [`AnimatedGltf::with_clips_of`]);
 /// each such pairing, and each clip-less file left out, is added to `notes`.
-fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, rigs: &[(String, String)], notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
     let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
     let is_gltf = |p: &Path| {
         let n = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
@@ -225,21 +232,36 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, notes: &mut Vec
             let mut out = Vec::new();
             for a in anims {
                 let Some(i) = opened.iter().position(|(p, _)| *p == a) else {
-                    out.extend(read_source(&a, fps, augment, seed, notes)?);
+                    out.extend(read_source(&a, fps, augment, seed, rigs, notes)?);
                     continue;
                 };
                 let anim = &opened[i].1;
-                if anim.has_clips() || !anim.is_skinned() {
-                    out.extend(read_gltf(&a, anim.clone(), fps, augment, seed)?);
+                let stem = identity_of(&a).to_lowercase();
+                let forced = rigs.iter().find(|(b, _)| b.to_lowercase() == stem).map(|(_, r)| r.to_lowercase());
+                if forced.is_none() && (anim.has_clips() || !anim.is_skinned()) {
+                    out.extend(read_gltf(&a, anim.clone(), fps, augment, seed, notes)?);
                     continue;
                 }
-                let best = opened.iter().filter(|(p, d)| *p != a && d.has_clips()).map(|(p, d)| (p, d, anim.rig_match(d))).max_by(|x, y| x.2.total_cmp(&y.2));
+                let best = match &forced {
+                    Some(r) => {
+                        let Some((dp, d)) = opened.iter().find(|(p, _)| identity_of(p).to_lowercase() == *r) else {
+                            return Err(DatasetError::Source { path: a.clone(), what: format!("--rig {}={r}: no file with the stem `{r}` in {}", identity_of(&a), path.display()) });
+                        };
+                        if !d.has_clips() {
+                            return Err(DatasetError::Source { path: dp.clone(), what: format!("--rig {}={r}: the rig file has no clips", identity_of(&a)) });
+                        }
+                        Some((dp, d, 1.0))
+                    }
+                    None => opened.iter().filter(|(p, d)| *p != a && d.has_clips()).map(|(p, d)| (p, d, anim.rig_match(d))).max_by(|x, y| x.2.total_cmp(&y.2)),
+                };
                 match best {
                     Some((dp, donor, m)) if m >= RIG_MATCH => {
+                        let m = anim.rig_match(donor);
                         let (body, t) = anim.with_clips_of(donor);
                         notes.push(format!(
-                            "{}: no clips of its own; {} clips of {} by joint name ({:.0}% of its joints animated, size ×{:.2}{}{})",
+                            "{}: {}; {} clips of {} by joint name ({:.0}% of its joints animated, size ×{:.2}{}{})",
                             a.display(),
+                            if forced.is_some() { "--rig" } else { "no clips of its own" },
                             t.clips,
                             dp.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
                             100.0 * m,
@@ -247,7 +269,7 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, notes: &mut Vec
                             if t.missing_in_body.is_empty() { String::new() } else { format!("; the body lacks {}", t.missing_in_body.join(", ")) },
                             if t.unanimated_joints.is_empty() { String::new() } else { format!("; not animated: {}", t.unanimated_joints.join(", ")) },
                         ));
-                        out.extend(read_gltf(&a, body, fps, augment, seed)?);
+                        out.extend(read_gltf(&a, body, fps, augment, seed, notes)?);
                     }
                     _ => notes.push(format!("{}: no clips of its own and no file in its folder with its rig; left out", a.display())),
                 }
@@ -257,7 +279,7 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, notes: &mut Vec
         return Ok(vec![(vec![read_obj_sequence(path, fps)?], Rest::FirstFrame)]);
     }
     if is_gltf(path) {
-        return read_gltf(path, AnimatedGltf::open(path)?, fps, augment, seed);
+        return read_gltf(path, AnimatedGltf::open(path)?, fps, augment, seed, notes);
     }
     if name.ends_with(".anime") {
         return Ok(vec![(vec![anime::read(path, fps)?], Rest::FirstFrame)]);
@@ -267,9 +289,10 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, notes: &mut Vec
 
 /// What [`build`] would read from one source, without the spectral work: per identity its
 /// name and clip names, and the builder's notes (clip transfers, files left out).
-pub fn list_source(path: &Path, fps: f64) -> Result<(Vec<(String, Vec<String>)>, Vec<String>), DatasetError> {
+/// `rigs` as [`BuildOptions::rigs`].
+pub fn list_source(path: &Path, fps: f64, rigs: &[(String, String)]) -> Result<(Vec<(String, Vec<String>)>, Vec<String>), DatasetError> {
     let mut notes = Vec::new();
-    let groups = read_source(path, fps, 0, 0, &mut notes)?;
+    let groups = read_source(path, fps, 0, 0, rigs, &mut notes)?;
     Ok((groups.iter().filter_map(|(seqs, _)| seqs.first().map(|f| (f.identity.clone(), seqs.iter().map(|s| s.clip.clone()).collect()))).collect(), notes))
 }
 
@@ -278,8 +301,12 @@ pub fn list_source(path: &Path, fps: f64) -> Result<(Vec<(String, Vec<String>)>,
 pub const RIG_MATCH: f64 = 0.9;
 
 /// The identities of one animated glTF (its own or transferred clips), with `augment`
-/// skeleton-scaled copies when skinned.
-fn read_gltf(path: &Path, anim: AnimatedGltf, fps: f64, augment: usize, seed: u64) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+/// skeleton-scaled copies when skinned. A body whose front limbs end above the ground
+/// ([`crate::data::gltf_anim::BIPED_CLEARANCE`]) is noted as a biped.
+fn read_gltf(path: &Path, anim: AnimatedGltf, fps: f64, augment: usize, seed: u64, notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+    if let Some(c) = anim.front_limb_clearance().filter(|&c| c > crate::data::gltf_anim::BIPED_CLEARANCE) {
+        notes.push(format!("{}: a biped (its front limbs end {:.0}% of its height above the ground in the bind pose); included — `--holdout {}` or leaving the file out excludes it", path.display(), 100.0 * c, identity_of(path)));
+    }
     let topology = load_raw(path)?;
     let stem = identity_of(path);
     let mut out = vec![(gltf_sequences(&anim, &topology, &stem, fps)?, Rest::Positions(anim.bind_positions()))];
@@ -362,7 +389,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
     let mut groups = Vec::new();
     let mut notes = Vec::new();
     for s in sources {
-        groups.extend(read_source(s, opts.fps, opts.augment, opts.seed, &mut notes)?);
+        groups.extend(read_source(s, opts.fps, opts.augment, opts.seed, &opts.rigs, &mut notes)?);
     }
     for n in &notes {
         progress(n, 0.0);
@@ -501,6 +528,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         template_fingerprint: fingerprint(&template.mesh),
         features: descriptor.name(),
         seconds: t0.elapsed().as_secs_f64(),
+        notes,
     })
 }
 
@@ -600,7 +628,7 @@ pub fn rest_mesh(source: &Path, name: &str, seed: u64) -> Result<crate::mesh::Ra
         m.positions = anim.bind_positions();
         return Ok(m);
     }
-    for (seqs, rest) in read_source(source, 30.0, augment, seed, &mut Vec::new())? {
+    for (seqs, rest) in read_source(source, 30.0, augment, seed, &[], &mut Vec::new())? {
         let Some(first) = seqs.first() else { continue };
         if first.identity != bare {
             continue;

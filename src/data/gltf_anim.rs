@@ -115,6 +115,10 @@ pub struct ClipTransfer {
     pub scale: f64,
 }
 
+/// [`AnimatedGltf::front_limb_clearance`] above which the data set builder reports a body as
+/// a biped.
+pub const BIPED_CLEARANCE: f64 = 0.15;
+
 /// Evaluated node transforms at one time.
 struct Pose {
     world: Vec<DMat4>,
@@ -405,6 +409,38 @@ impl AnimatedGltf {
             }
         }
         out
+    }
+
+    /// How high the front limbs end above the ground in the bind pose, as a share of the body's
+    /// height (+Y up, as glTF): the lowest vertex whose dominant joint is named as a front limb
+    /// (`front`, `arm`, `hand`), over the lowest vertex overall. `None` without a skin or
+    /// without such joints. A quadruped stands on its front feet (≈ 0); a biped's arms end well
+    /// above the ground (the Quaternius T. rex, Velociraptor and Parasaurolophus: see
+    /// [`BIPED_CLEARANCE`]).
+    pub fn front_limb_clearance(&self) -> Option<f64> {
+        let pos = self.bind_positions();
+        let (lo, hi) = pos.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| (l.min(p[1]), h.max(p[1])));
+        let front = |name: &str| {
+            let n = name.to_lowercase();
+            n.contains("front") || n.contains("arm") || n.contains("hand")
+        };
+        let mut front_lo = f64::INFINITY;
+        let mut at = 0;
+        for prim in &self.prims {
+            let Some(si) = prim.skin else {
+                at += prim.base.len();
+                continue;
+            };
+            for (v, inf) in prim.influences.iter().enumerate() {
+                if let Some(&(slot, _)) = inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
+                    if front(&self.names[self.skins[si].joints[slot as usize]]) {
+                        front_lo = front_lo.min(pos[at + v][1]);
+                    }
+                }
+            }
+            at += prim.base.len();
+        }
+        (front_lo.is_finite() && hi > lo).then(|| (front_lo - lo) / (hi - lo))
     }
 
     /// Whether the file has clips of its own.
