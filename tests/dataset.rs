@@ -109,6 +109,15 @@ fn cli_build_and_stats_agree() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let b: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!((b["identities"].as_u64(), b["windows"].as_u64()), (Some(1), Some(3)));
+    // `--exclude` leaves an identity out before any spectral work, and says so.
+    let o2 = Command::new(bin)
+        .args(["dataset", "build", "--source", data.join("sumner-horse-gallop").to_str().unwrap(), data.join("gltf-fox").to_str().unwrap(), "--exclude", "fox", "--out", d.join("ex.safetensors").to_str().unwrap(), "--features", "wks", "--json"])
+        .output()
+        .unwrap();
+    assert!(o2.status.success(), "{}", String::from_utf8_lossy(&o2.stderr));
+    let b2: serde_json::Value = serde_json::from_slice(&o2.stdout).unwrap();
+    assert_eq!(b2["identities"].as_u64(), Some(1));
+    assert!(b2["notes"].as_array().unwrap().iter().any(|n| n.as_str().unwrap().contains("--exclude fox: 1 identities left out")), "{b2}");
     let o = Command::new(bin).args(["dataset", "stats", out.to_str().unwrap(), "--json"]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();

@@ -49,6 +49,9 @@ pub struct BuildArgs {
     /// Identities (file-stem prefixes, case-insensitive) held out for validation.
     #[arg(long, value_delimiter = ',')]
     pub holdout: Vec<String>,
+    /// Identities (file-stem prefixes, case-insensitive) left out entirely.
+    #[arg(long, value_delimiter = ',')]
+    pub exclude: Vec<String>,
     /// `BODY=RIG` (file stems in one source folder, repeatable): BODY takes RIG's clips by joint
     /// name instead of the automatic pairing (or its own clips).
     #[arg(long = "rig", value_name = "BODY=RIG")]
@@ -101,7 +104,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         let (b, g) = r.split_once('=').filter(|(b, g)| !b.trim().is_empty() && !g.trim().is_empty()).ok_or_else(|| CliError::Usage(format!("--rig {r}: expected BODY=RIG (two file stems)")))?;
         rigs.push((b.trim().to_string(), g.trim().to_string()));
     }
-    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
+    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), exclude: a.exclude.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
     let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
     let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
         progress.stage(msg);

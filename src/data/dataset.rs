@@ -68,6 +68,9 @@ pub struct BuildOptions {
     /// Identities (file stems, case-insensitive; a prefix matches) kept for validation; their
     /// augmented identities too.
     pub holdout: Vec<String>,
+    /// Identities (file stems, case-insensitive; a prefix matches) left out of the data set
+    /// entirely, with their augmented identities (the bipeds, say).
+    pub exclude: Vec<String>,
     /// Augmented identities per skinned glTF source ([`SkeletonScale::random`]), and their seed.
     pub augment: usize,
     pub seed: u64,
@@ -80,7 +83,7 @@ pub struct BuildOptions {
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), augment: 0, seed: 0x5eed, rigs: Vec::new(), align: AlignOptions::default() }
+        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), exclude: Vec::new(), augment: 0, seed: 0x5eed, rigs: Vec::new(), align: AlignOptions::default() }
     }
 }
 
@@ -305,7 +308,7 @@ pub const RIG_MATCH: f64 = 0.9;
 /// ([`crate::data::gltf_anim::BIPED_CLEARANCE`]) is noted as a biped.
 fn read_gltf(path: &Path, anim: AnimatedGltf, fps: f64, augment: usize, seed: u64, notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
     if let Some(c) = anim.front_limb_clearance().filter(|&c| c > crate::data::gltf_anim::BIPED_CLEARANCE) {
-        notes.push(format!("{}: a biped (its front limbs end {:.0}% of its height above the ground in the bind pose); included — `--holdout {}` or leaving the file out excludes it", path.display(), 100.0 * c, identity_of(path)));
+        notes.push(format!("{}: a biped (its front limbs end {:.0}% of its height above the ground in the bind pose); included — `--exclude {}` leaves it out", path.display(), 100.0 * c, identity_of(path)));
     }
     let topology = load_raw(path)?;
     let stem = identity_of(path);
@@ -390,6 +393,16 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
     let mut notes = Vec::new();
     for s in sources {
         groups.extend(read_source(s, opts.fps, opts.augment, opts.seed, &opts.rigs, &mut notes)?);
+    }
+    // `exclude`: whole identities (with their augmented copies) left out by file-stem prefix.
+    let excluded = |stem: &str| {
+        let s = stem.to_lowercase();
+        opts.exclude.iter().any(|e| s.starts_with(&e.to_lowercase()))
+    };
+    let before = groups.len();
+    groups.retain(|(seqs, _)| seqs.first().is_none_or(|f| !excluded(&f.identity)));
+    if groups.len() < before {
+        notes.push(format!("--exclude {}: {} identities left out", opts.exclude.join(","), before - groups.len()));
     }
     for n in &notes {
         progress(n, 0.0);
