@@ -335,11 +335,6 @@ fn sized<T: Real>(v: &mut Vec<T>, n: usize) {
     }
 }
 
-/// `v` set to `src` converted, keeping its allocation.
-fn convert<T: Real>(v: &mut Vec<T>, src: &[f64]) {
-    convert_from_f64(v, src)
-}
-
 #[derive(Clone, Debug, Default)]
 struct NormActs<T> {
     y: Vec<T>,
@@ -377,7 +372,6 @@ struct BlockActs<T> {
 pub struct Activations<T = f64> {
     batch: usize,
     xin: Vec<T>,
-    x: Vec<T>,
     tsin: Vec<T>,
     t1: Vec<T>,
     t1s: Vec<T>,
@@ -447,11 +441,10 @@ impl Layout {
         a.batch = b;
         a.action.clear();
         a.action.extend_from_slice(inp.action);
-        convert(&mut a.x, inp.x);
         // [B·T·k, 6] = [x_t | Ĉ_0] per coefficient, or [B·T·k, 3] = x_t with Ĉ_0 a condition.
         let iw = c.input_width();
         if c.first_frame_condition {
-            convert(&mut a.xin, inp.x);
+            convert_from_f64(&mut a.xin, inp.x);
         } else {
             zeroed(&mut a.xin, n * k * 6);
             for r in 0..n {
@@ -477,7 +470,7 @@ impl Layout {
             }
         }
         // Timestep MLP and action embedding, one vector per sample.
-        convert(&mut a.tsin, &timestep_embedding(inp.t, d));
+        convert_from_f64(&mut a.tsin, &timestep_embedding(inp.t, d));
         sized(&mut a.t1, b * d);
         self.time1.forward(p, &mut a.t1, &a.tsin, b, ex);
         sized(&mut a.t1s, b * d);
@@ -487,24 +480,24 @@ impl Layout {
         for (s, &ac) in inp.action.iter().enumerate() {
             assert!(ac <= c.actions, "action index {ac} out of range");
             let e = &p[self.action + ac * d..self.action + (ac + 1) * d];
-            add(&mut a.cond[s * d..(s + 1) * d], e);
+            add_assign(&mut a.cond[s * d..(s + 1) * d], e);
         }
         if let Some(ff) = &self.first_frame {
-            convert(&mut a.c0_in, inp.c0);
+            convert_from_f64(&mut a.c0_in, inp.c0);
             sized(&mut a.tmp, b * d);
             ff.forward(p, &mut a.tmp, &a.c0_in, b, ex);
-            add(&mut a.cond, &a.tmp);
+            add_assign(&mut a.cond, &a.tmp);
         }
         add_per_sample(&mut h, &a.cond, t, d);
         // Shape tokens.
         if let Some((lin, fpos)) = &self.feature {
             assert_eq!(inp.feature.len(), b * k * c.feature_dim, "feature must be [B, k, C]");
-            convert(&mut a.feature_in, inp.feature);
+            convert_from_f64(&mut a.feature_in, inp.feature);
             sized(&mut a.feature, b * k * d);
             lin.forward(p, &mut a.feature, &a.feature_in, b * k, ex);
             let fp = &p[*fpos..fpos + k * d];
             for (r, row) in a.feature.chunks_exact_mut(d).enumerate() {
-                add(row, &fp[(r % k) * d..(r % k + 1) * d]);
+                add_assign(row, &fp[(r % k) * d..(r % k + 1) * d]);
             }
         }
         a.blocks.resize_with(self.blocks.len(), Default::default);
@@ -516,13 +509,13 @@ impl Layout {
             blk.ln1.forward(p, &mut ba.ln1, &h);
             attn_forward(p, (&blk.q, &blk.k, &blk.v), &mut ba.sa, &ba.ln1.y, &ba.ln1.y, b, t, t, c.heads, hd, ex);
             blk.o.forward(p, o, &ba.sa.out, n, ex);
-            add(&mut h, o);
+            add_assign(&mut h, o);
             ba.h1.clone_from(&h);
             if let Some(cr) = &blk.cross {
                 cr.ln.forward(p, &mut ba.ln2, &h);
                 attn_forward(p, (&cr.q, &cr.k, &cr.v), &mut ba.ca, &ba.ln2.y, &a.feature, b, t, k, c.heads, hd, ex);
                 cr.o.forward(p, o, &ba.ca.out, n, ex);
-                add(&mut h, o);
+                add_assign(&mut h, o);
             }
             ba.h2.clone_from(&h);
             blk.ln3.forward(p, &mut ba.ln3, &h);
@@ -531,7 +524,7 @@ impl Layout {
             sized(&mut ba.gelu, n * m);
             gelu_forward(&mut ba.gelu, &ba.fc);
             blk.proj.forward(p, o, &ba.gelu, n, ex);
-            add(&mut h, o);
+            add_assign(&mut h, o);
         }
         self.lnf.forward(p, &mut a.lnf, &h);
         a.h_last.clone_from(&h);
@@ -545,8 +538,8 @@ impl Layout {
         if !inp.skip.is_empty() {
             assert_eq!(inp.skip.len(), b, "skip must be [B]");
             let per = t * k * 3;
-            for (i, (o, &x)) in a.out.iter_mut().zip(&a.x).enumerate() {
-                *o += T::of(inp.skip[i / per]) * x;
+            for (i, (o, &x)) in a.out.iter_mut().zip(inp.x).enumerate() {
+                *o += T::of(inp.skip[i / per] * x);
             }
         }
     }
@@ -628,13 +621,13 @@ impl Layout {
                 hd,
                 ex,
             );
-            add(&mut s.dq_in, &s.dkv_in);
+            add_assign(&mut s.dq_in, &s.dkv_in);
             blk.ln1.backward(p, grad, &mut s.dh, &s.dq_in, &ba.h0, &ba.ln1);
         }
         // Shape tokens: F = feature(f) + feature_pos.
         if let Some((lin, fpos)) = &self.feature {
             for (r, row) in s.dfeat.chunks_exact(d).enumerate() {
-                add(&mut grad[fpos + (r % k) * d..fpos + (r % k + 1) * d], row);
+                add_assign(&mut grad[fpos + (r % k) * d..fpos + (r % k + 1) * d], row);
             }
             lin.backward(p, grad, None, &s.dfeat, &a.feature_in, b * k, ex);
         }
@@ -642,11 +635,11 @@ impl Layout {
         zeroed(&mut s.dcond, b * d);
         for (r, row) in s.dh.chunks_exact(d).enumerate() {
             let smp = r / t;
-            add(&mut s.dcond[smp * d..(smp + 1) * d], row);
-            add(&mut grad[self.pos + (r % t) * d..self.pos + (r % t + 1) * d], row);
+            add_assign(&mut s.dcond[smp * d..(smp + 1) * d], row);
+            add_assign(&mut grad[self.pos + (r % t) * d..self.pos + (r % t + 1) * d], row);
         }
         for (smp, &ac) in a.action.iter().enumerate() {
-            add(&mut grad[self.action + ac * d..self.action + (ac + 1) * d], &s.dcond[smp * d..(smp + 1) * d]);
+            add_assign(&mut grad[self.action + ac * d..self.action + (ac + 1) * d], &s.dcond[smp * d..(smp + 1) * d]);
         }
         if let Some(ff) = &self.first_frame {
             ff.backward(p, grad, None, &s.dcond, &a.c0_in, b, ex);
@@ -665,10 +658,6 @@ fn zero_first_frames<T: Real>(x: &mut [T], t: usize, m: usize) {
     for s in x.chunks_exact_mut(t * m) {
         s[..m].fill(T::of(0.0));
     }
-}
-
-fn add<T: Real>(a: &mut [T], b: &[T]) {
-    add_assign(a, b)
 }
 
 /// Projects queries from `xq` (`[B·tq, D]`) and keys/values from `xkv` (`[B·tk, D_kv]`), then attends.
