@@ -21,8 +21,13 @@ fn inputs(cfg: &Config, b: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>, V
     let ts: Vec<f64> = (0..b).map(|i| ((i * 997 + 13) % 1000) as f64).collect();
     let act: Vec<usize> = (0..b).map(|i| i % (cfg.actions + 1)).collect();
     let feat: Vec<f64> = if cfg.shape_feature { (0..b * k * cfg.feature_dim).map(|_| r.gaussian()).collect() } else { Vec::new() };
-    let skip: Vec<f64> = if cfg.eps_skip { (0..b).map(|i| 0.3 + 0.1 * i as f64).collect() } else { Vec::new() };
+    let skip: Vec<f64> = if cfg.eps_skip { (0..b).map(|i| 0.3 + 0.1 * i as f64).collect() } else { spectralflow::denoiser::Schedule::ddpm().skip(cfg, &ts) };
     (x, c0, ts, act, feat, skip)
+}
+
+/// The output scales of an x₀-skip model at timesteps `ts` (else empty).
+fn scales(cfg: &Config, ts: &[f64]) -> Vec<f64> {
+    spectralflow::denoiser::Schedule::ddpm().out_scale(cfg, ts)
 }
 
 /// `max |ref|`: the scale every tolerance below is relative to.
@@ -38,7 +43,8 @@ fn max_err<A: Copy + Into<f64>, B: Copy + Into<f64>>(got: &[A], want: &[B]) -> f
 fn check(name: &str, layout: &Layout, params: &[f64], b: usize, seed: u64) {
     let Some(g) = gpu() else { return };
     let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, seed);
-    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+    let scale = scales(&layout.config, &ts);
+    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip, out_scale: &scale };
     let want = layout.forward(params, &inp).out;
     let den = GpuDenoiser::new(g, layout, params).unwrap();
     let got = den.forward(g, &inp).unwrap();
@@ -59,13 +65,30 @@ fn shipped_denoiser_forward_matches_the_cpu_reference() {
 
 #[test]
 fn small_models_without_shape_tokens_and_with_the_skip_match() {
-    let base = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
+    let base = Config {
+        k: 6,
+        frames: 7,
+        coef_dim: 3,
+        layers: 2,
+        heads: 3,
+        mlp_ratio: 2,
+        feature_dim: 5,
+        actions: 4,
+        shape_feature: true,
+        eps_skip: false,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    };
     for (name, cfg) in [
         ("odd shapes", base.clone()),
         ("no shape tokens", Config { shape_feature: false, ..base.clone() }),
         ("eps skip", Config { eps_skip: true, ..base.clone() }),
         ("x0, first frame as a condition", Config { prediction: Prediction::X0, first_frame_condition: true, ..base.clone() }),
         ("x0, no shape tokens", Config { prediction: Prediction::X0, shape_feature: false, ..base.clone() }),
+        ("x0 with the x0 skip", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, ..base.clone() }),
+        ("x0 skip, band-limited", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, band_limit: 4, ..base.clone() }),
         ("first frame as a condition", Config { first_frame_condition: true, ..base.clone() }),
     ] {
         let layout = Layout::new(&cfg);
@@ -83,15 +106,30 @@ fn lively(layout: &Layout) -> Vec<f64> {
 #[test]
 fn bad_inputs_are_errors_naming_the_op() {
     let Some(g) = gpu() else { return };
-    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
+    let cfg = Config {
+        k: 4,
+        frames: 5,
+        coef_dim: 2,
+        layers: 1,
+        heads: 2,
+        mlp_ratio: 2,
+        feature_dim: 3,
+        actions: 2,
+        shape_feature: true,
+        eps_skip: false,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    };
     let layout = Layout::new(&cfg);
     let params = layout.init(1);
     let den = GpuDenoiser::new(g, &layout, &params).unwrap();
     let (x, c0, ts, act, feat, _) = inputs(&cfg, 2, 3);
     let short = &x[..x.len() - 1];
-    let e = den.forward(g, &Inputs { x: short, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &[] }).unwrap_err().to_string();
+    let e = den.forward(g, &Inputs { x: short, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &[], out_scale: &[] }).unwrap_err().to_string();
     assert!(e.contains("denoiser"), "{e}");
-    let e = den.forward(g, &Inputs { x: &x, c0: &c0, t: &ts, action: &[0, 7], feature: &feat, skip: &[] }).unwrap_err().to_string();
+    let e = den.forward(g, &Inputs { x: &x, c0: &c0, t: &ts, action: &[0, 7], feature: &feat, skip: &[], out_scale: &[] }).unwrap_err().to_string();
     assert!(e.contains("action index 7"), "{e}");
     assert!(GpuDenoiser::new(g, &layout, &params[1..]).is_err());
 }
@@ -106,7 +144,22 @@ fn gpu_noise_is_the_cpu_stream() {
     // A sampler with zero steps of denoising is not possible; read the noise through a
     // 1-step DDIM with η = 0 on a model whose output is 0 (all parameters 0): then
     // x₀ = x_T / √ᾱ_t exactly, so x_T = x₀ · √ᾱ_t.
-    let cfg = Config { k: 4, frames: 6, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
+    let cfg = Config {
+        k: 4,
+        frames: 6,
+        coef_dim: 2,
+        layers: 1,
+        heads: 2,
+        mlp_ratio: 2,
+        feature_dim: 3,
+        actions: 2,
+        shape_feature: false,
+        eps_skip: false,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    };
     let layout = Layout::new(&cfg);
     let zeros = vec![0.0; layout.len];
     let den = GpuDenoiser::new(g, &layout, &zeros).unwrap();
@@ -153,7 +206,22 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     use spectralflow::denoiser::diffusion::{sample, Conditions};
     use spectralflow::denoiser::{Sampler, Schedule};
     let Some(g) = gpu() else { return };
-    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: true, prediction: Default::default(), first_frame_condition: false };
+    let cfg = Config {
+        k: 4,
+        frames: 5,
+        coef_dim: 2,
+        layers: 1,
+        heads: 2,
+        mlp_ratio: 2,
+        feature_dim: 3,
+        actions: 2,
+        shape_feature: true,
+        eps_skip: true,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    };
     let layout = Layout::new(&cfg);
     let params: Vec<f64> = {
         let mut r = Rng::new(2);
@@ -171,35 +239,52 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
 }
 
-/// An x₀ model (first frame as a condition) sampled on the GPU — x̂₀ turned into ε̂ there —
+/// An x₀ model (first frame as a condition; plain, with the x₀ skip, and band-limited) sampled on the GPU — x̂₀ turned into ε̂ there —
 /// against the CPU sampler, DDIM η = 1 and guided η = 0.
 #[test]
 fn x0_model_samples_match_the_cpu_sampler() {
     use spectralflow::denoiser::diffusion::{sample, Conditions};
     use spectralflow::denoiser::{Sampler, Schedule};
     let Some(g) = gpu() else { return };
-    let cfg = Config { k: 4, frames: 5, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true };
-    let layout = Layout::new(&cfg);
-    let params: Vec<f64> = {
-        let mut r = Rng::new(4);
-        layout.init(6).iter().map(|p| p + 0.1 * r.gaussian()).collect()
+    let plain = Config {
+        k: 4,
+        frames: 5,
+        coef_dim: 2,
+        layers: 1,
+        heads: 2,
+        mlp_ratio: 2,
+        feature_dim: 3,
+        actions: 2,
+        shape_feature: true,
+        eps_skip: false,
+        prediction: Prediction::X0,
+        first_frame_condition: true,
+        x0_skip: false,
+        band_limit: 0,
     };
-    let schedule = Schedule::ddpm();
-    let (_, c0, _, _, feat, _) = inputs(&cfg, 3, 9);
-    let cond = Conditions { c0, action: vec![0, 1, 2], feature: feat };
-    let den = GpuDenoiser::new(g, &layout, &params).unwrap();
-    for (sampler, guidance) in [(Sampler::Ddim { steps: 10, eta: 1.0 }, 1.0), (Sampler::Ddim { steps: 10, eta: 0.0 }, 2.0)] {
-        let want = sample(&layout, &params, &schedule, &cond, sampler, guidance, &mut Rng::new(12), &mut |_| {});
-        let got = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, sampler, guidance, 12, &mut |_| {}).unwrap();
-        let scale = max_abs(&want);
-        let err = max_err(&got, &want);
-        eprintln!("x0 model, {sampler:?}, guidance {guidance}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
-        assert!(err <= 1e-4 * scale, "x0 {sampler:?} guidance {guidance}: off by {err:.2e} (max |x₀| {scale:.3})");
-        // Frame 0 of every sample is the pinned zero offset, up to the last step's ε-round trip.
-        let per = cfg.frames * cfg.k * 3;
-        for s in 0..3 {
-            let f0 = &got[s * per..s * per + cfg.k * 3];
-            assert!(f0.iter().all(|v| (v.abs() as f64) <= 1e-4 * scale), "frame 0 of sample {s}: {f0:?}");
+    for cfg in [plain.clone(), Config { x0_skip: true, ..plain.clone() }, Config { x0_skip: true, band_limit: 3, ..plain }] {
+        let layout = Layout::new(&cfg);
+        let params: Vec<f64> = {
+            let mut r = Rng::new(4);
+            layout.init(6).iter().map(|p| p + 0.1 * r.gaussian()).collect()
+        };
+        let schedule = Schedule::ddpm();
+        let (_, c0, _, _, feat, _) = inputs(&cfg, 3, 9);
+        let cond = Conditions { c0, action: vec![0, 1, 2], feature: feat };
+        let den = GpuDenoiser::new(g, &layout, &params).unwrap();
+        for (sampler, guidance) in [(Sampler::Ddim { steps: 10, eta: 1.0 }, 1.0), (Sampler::Ddim { steps: 10, eta: 0.0 }, 2.0)] {
+            let want = sample(&layout, &params, &schedule, &cond, sampler, guidance, &mut Rng::new(12), &mut |_| {});
+            let got = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, sampler, guidance, 12, &mut |_| {}).unwrap();
+            let scale = max_abs(&want);
+            let err = max_err(&got, &want);
+            eprintln!("x0 model (x0 skip {}, band {}), {sampler:?}, guidance {guidance}: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", cfg.x0_skip, cfg.band_limit, err / scale);
+            assert!(err <= 1e-4 * scale, "x0 {sampler:?} guidance {guidance}: off by {err:.2e} (max |x₀| {scale:.3})");
+            // Frame 0 of every sample is the pinned zero offset, up to the last step's ε-round trip.
+            let per = cfg.frames * cfg.k * 3;
+            for s in 0..3 {
+                let f0 = &got[s * per..s * per + cfg.k * 3];
+                assert!(f0.iter().all(|v| (v.abs() as f64) <= 1e-4 * scale), "frame 0 of sample {s}: {f0:?}");
+            }
         }
     }
 }
@@ -243,7 +328,8 @@ fn f16_weight_storage_matches_the_cpu_on_half_weights() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
     let (x, c0, ts, act, feat, skip) = inputs(&m.layout.config, 2, 6);
-    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+    let scale = scales(&m.layout.config, &ts);
+    let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip, out_scale: &scale };
     let half = half_matrices(&m.layout, &m.params);
     let want = m.layout.forward(&half, &inp).out;
     let full = m.layout.forward(&m.params, &inp).out;
@@ -280,7 +366,22 @@ fn subgroup_variant_matches_the_plain_kernels() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
+    let odd = Config {
+        k: 6,
+        frames: 7,
+        coef_dim: 3,
+        layers: 2,
+        heads: 3,
+        mlp_ratio: 2,
+        feature_dim: 5,
+        actions: 4,
+        shape_feature: true,
+        eps_skip: false,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    };
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
     for (name, layout, params, b, storage) in [
@@ -291,7 +392,8 @@ fn subgroup_variant_matches_the_plain_kernels() {
         ("odd sizes", &odd_layout, &odd_params, 1, WeightStorage::F32),
     ] {
         let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, 12);
-        let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+        let scale = scales(&layout.config, &ts);
+        let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip, out_scale: &scale };
         let stored: Vec<f64> = match storage {
             WeightStorage::F32 => params.clone(),
             WeightStorage::F16 => half_matrices(layout, params),
@@ -330,7 +432,22 @@ fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let odd = Config { k: 6, frames: 7, coef_dim: 3, layers: 2, heads: 3, mlp_ratio: 2, feature_dim: 5, actions: 4, shape_feature: true, eps_skip: false, prediction: Default::default(), first_frame_condition: false };
+    let odd = Config {
+        k: 6,
+        frames: 7,
+        coef_dim: 3,
+        layers: 2,
+        heads: 3,
+        mlp_ratio: 2,
+        feature_dim: 5,
+        actions: 4,
+        shape_feature: true,
+        eps_skip: false,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    };
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
     for (name, layout, params, b, gemv_rows, storage) in [
@@ -340,7 +457,8 @@ fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
         ("shipped, batch 1, f16 storage", &m.layout, &m.params, 1, spectralflow::gpu::denoiser::GEMV_ROWS, WeightStorage::F16),
     ] {
         let (x, c0, ts, act, feat, skip) = inputs(&layout.config, b, 21);
-        let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip };
+        let scale = scales(&layout.config, &ts);
+        let inp = Inputs { x: &x, c0: &c0, t: &ts, action: &act, feature: &feat, skip: &skip, out_scale: &scale };
         // The CPU reference on the weights as the device stores them.
         let stored: Vec<f64> = match storage {
             WeightStorage::F32 => params.clone(),

@@ -12,6 +12,10 @@
 //               sample's first frame, `per` = T·k·3).
 //   x0_eps      y[i] = (x[i] − aux[2s] · y[i]) · aux[2s + 1], s = i / per — ε̂ from x̂₀ with
 //               aux = (√ᾱ, 1/√(1−ᾱ)) per sample.
+//   x0_skip     y[i] = aux[2s] · x[i] + y[i] / aux[2s + 1], s = i / per — the x₀ skip
+//               x̂₀ = √ᾱ x_t + √(1−ᾱ) · network, from the same (√ᾱ, 1/√(1−ᾱ)) pairs.
+//   band        y[s·per + f·d + j] = Σ_u aux[f·div + u] · src[s·per + u·d + j] — the band
+//               projection (aux = P, div × div, div = T frames, d = k·3 entries a frame).
 //
 // Bindings (group 0), the same layout for every entry point:
 //   0  params  uniform  Params
@@ -128,4 +132,30 @@ fn x0_eps(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index)
     }
     let s = i / p.per;
     y[i] = (src[i] - aux[2u * s] * y[i]) * aux[2u * s + 1u];
+}
+
+@compute @workgroup_size(64)
+fn band(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let i = index(wg, li);
+    if (i >= p.total) {
+        return;
+    }
+    let s = i / p.per;
+    let f = (i % p.per) / p.d;
+    let j = i % p.d;
+    var acc = 0.0;
+    for (var u = 0u; u < p.div; u = u + 1u) {
+        acc = acc + aux[f * p.div + u] * src[s * p.per + u * p.d + j];
+    }
+    y[i] = acc;
+}
+
+@compute @workgroup_size(64)
+fn x0_skip(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let i = index(wg, li);
+    if (i >= p.total) {
+        return;
+    }
+    let s = i / p.per;
+    y[i] = aux[2u * s] * src[i] + y[i] / aux[2u * s + 1u];
 }

@@ -53,7 +53,7 @@ fn samplers_draw_the_data_distribution_with_the_exact_noise_predictor() {
 }
 
 fn tiny_config(shape_feature: bool) -> Config {
-    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false }
+    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0 }
 }
 
 /// Two identities × two actions, one window each: smooth, distinct motions.
@@ -343,7 +343,7 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
     let cond = |a: usize| Conditions { c0: c0.clone(), action: vec![a], feature: f.clone() };
     use spectralflow::denoiser::diffusion::guided_eps;
     let g1 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 1.0);
-    let direct = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[1], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]) }).out;
+    let direct = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[1], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]), out_scale: &m.schedule.out_scale(m.config(), &[300.0]) }).out;
     assert_eq!(g1, direct);
     // s = 0: the unconditional prediction, whatever the action.
     let a = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(0), 0.0);
@@ -354,7 +354,7 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
     // s = 3 extrapolates: ε_u + 3(ε_c − ε_u).
     let u = m
         .layout
-        .forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]) })
+        .forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]), out_scale: &m.schedule.out_scale(m.config(), &[300.0]) })
         .out;
     let g3 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 3.0);
     for ((g, c), u) in g3.iter().zip(&direct).zip(&u) {

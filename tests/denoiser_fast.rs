@@ -38,8 +38,12 @@ fn configs() -> Vec<(&'static str, Config)> {
         eps_skip: false,
         prediction: Prediction::X0,
         first_frame_condition: true,
+        x0_skip: false,
+        band_limit: 0,
     };
     vec![
+        ("x0 with the x0 skip", Config { x0_skip: true, ..base.clone() }),
+        ("x0 skip, band-limited", Config { x0_skip: true, band_limit: 4, ..base.clone() }),
         ("x0, first-frame condition, shape feature", base.clone()),
         ("x0, no shape feature", Config { shape_feature: false, ..base.clone() }),
         ("eps with skip, first frame as tokens", Config { prediction: Prediction::Eps, eps_skip: true, first_frame_condition: false, ..base.clone() }),
@@ -56,6 +60,7 @@ struct Case {
     tf: Vec<f64>,
     a: Vec<usize>,
     skip: Vec<f64>,
+    scale: Vec<f64>,
 }
 
 impl Case {
@@ -76,13 +81,14 @@ impl Case {
             c0: randn(b * c.k * 3, 4),
             f: randn(b * c.k * c.feature_dim, 5),
             skip: sched.skip(c, &tf),
+            scale: sched.out_scale(c, &tf),
             t,
             tf,
             a: (0..b).map(|i| i % (c.actions + 1)).collect(),
         }
     }
     fn inputs(&self) -> Inputs<'_> {
-        Inputs { x: &self.x, c0: &self.c0, t: &self.tf, action: &self.a, feature: &self.f, skip: &self.skip }
+        Inputs { x: &self.x, c0: &self.c0, t: &self.tf, action: &self.a, feature: &self.f, skip: &self.skip, out_scale: &self.scale }
     }
     fn loss(&self, c: &Config, sched: &Schedule, out: &[f64]) -> Vec<f64> {
         let lw = LossWeights { lambda_smooth: 0.1, ..Default::default() };
@@ -221,6 +227,8 @@ fn an_f32_training_run_follows_the_f64_run() {
         eps_skip: false,
         prediction: Prediction::X0,
         first_frame_condition: true,
+        x0_skip: false,
+        band_limit: 0,
     };
     let steps = 150;
     let curve = |precision| {

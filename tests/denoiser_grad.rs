@@ -1,7 +1,7 @@
 //! Gradient checks of the denoiser's CPU reference: every layer's backward and the whole
 //! model + loss against central finite differences in f64 (relative error ≤ 1e-6 per tensor).
 
-use spectralflow::denoiser::diffusion::{edge_length_loss, eps_from_x0, loss, loss_x0, smoothness, LossWeights, Schedule};
+use spectralflow::denoiser::diffusion::{edge_length_loss, eps_from_x0, loss, loss_x0, loss_x0_weighted, smoothness, LossWeights, Schedule, X0Weighting};
 use spectralflow::denoiser::layers::*;
 use spectralflow::denoiser::model::Prediction;
 use spectralflow::denoiser::rng::Rng;
@@ -153,13 +153,28 @@ fn smoothness_and_loss_gradients() {
     let sched = Schedule::ddpm();
     let (eps_hat, eps, x_t) = (randn(b * t * m, 16), randn(b * t * m, 17), randn(b * t * m, 18));
     let steps = [3usize, 700];
-    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7, lambda_edge: 0.0 };
+    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7, lambda_edge: 0.0, ..Default::default() };
     let (_, grad) = loss(&eps_hat, &eps, &x_t, &steps, &sched, t, &lw);
     check("loss dε̂", &grad, &numeric(&eps_hat, &mut |e| loss(e, &eps, &x_t, &steps, &sched, t, &lw).0.total));
 }
 
 fn tiny(shape_feature: bool) -> Config {
-    Config { k: 3, frames: 4, coef_dim: 2, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 3, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false }
+    Config {
+        k: 3,
+        frames: 4,
+        coef_dim: 2,
+        layers: 2,
+        heads: 2,
+        mlp_ratio: 2,
+        feature_dim: 3,
+        actions: 2,
+        shape_feature,
+        eps_skip: true,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+    }
 }
 
 /// The whole model and loss: every parameter, per named tensor, against central differences.
@@ -186,8 +201,10 @@ fn whole_model(cfg: Config) {
     let action = [1usize, cfg.null_action()];
     let sched = Schedule::ddpm();
     let skip = sched.skip(&cfg, &tf);
+    let scale = sched.out_scale(&cfg, &tf);
     assert!(skip.iter().all(|&c| c > 0.0));
-    let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0 };
+    assert_eq!(scale.len(), if cfg.x0_skip { b } else { 0 });
+    let lw = LossWeights { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0, ..Default::default() };
     // An x₀ model's target: clean offsets whose first frame is zero.
     let mut x0 = randn(b * t * k * 3, 24);
     for s in 0..b {
@@ -201,10 +218,10 @@ fn whole_model(cfg: Config) {
         }
     };
     let objective = |p: &[f64]| {
-        let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
+        let a = lay.forward(p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip, out_scale: &scale });
         the_loss(&a.out).0.total
     };
-    let a = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip });
+    let a = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &tf, action: &action, feature: &feature, skip: &skip, out_scale: &scale });
     if x0_model {
         // Frame 0 of x̂₀ is pinned to the known zero offset.
         for s in 0..b {
@@ -255,6 +272,82 @@ fn whole_model_gradients_x0_with_first_frame_condition() {
     }
 }
 
+/// The same with the x₀ skip (`x̂₀ = √ᾱ x_t + √(1−ᾱ)·network`): the output scale enters the
+/// backward.
+#[test]
+fn whole_model_gradients_x0_skip() {
+    whole_model(Config { prediction: Prediction::X0, first_frame_condition: true, eps_skip: false, x0_skip: true, ..tiny(true) });
+}
+
+/// The same with x̂₀ projected onto the lowest temporal frequencies (`band_limit`): the
+/// projection enters the backward (as its own transpose).
+#[test]
+fn whole_model_gradients_x0_skip_band_limited() {
+    whole_model(Config { prediction: Prediction::X0, first_frame_condition: true, eps_skip: false, x0_skip: true, band_limit: 3, ..tiny(true) });
+}
+
+/// The band projection against its definition: symmetric and idempotent, rank = band − 1 (the
+/// frame-0 constraint takes one), frame 0 of every output zero; a DCT mode above the band is
+/// removed entirely, and a sequence made of in-band modes with frame 0 zero is kept exactly.
+#[test]
+fn band_projection_keeps_the_band_and_removes_the_rest() {
+    use spectralflow::denoiser::model::band_projection;
+    let (t, kb) = (25, 10);
+    let p = band_projection(t, kb);
+    let at = |a: usize, b: usize| p[a * t + b];
+    let mut trace = 0.0;
+    for a in 0..t {
+        trace += at(a, a);
+        assert!(at(0, a).abs() < 1e-14, "row 0 must vanish");
+        for b in 0..t {
+            assert!((at(a, b) - at(b, a)).abs() < 1e-14);
+            let pp: f64 = (0..t).map(|c| at(a, c) * at(c, b)).sum();
+            assert!((pp - at(a, b)).abs() < 1e-13, "P² ≠ P at ({a}, {b})");
+        }
+    }
+    assert!((trace - (kb - 1) as f64).abs() < 1e-12, "rank {trace}");
+    let mode = |j: usize| -> Vec<f64> { (0..t).map(|n| (std::f64::consts::PI / t as f64 * (n as f64 + 0.5) * j as f64).cos()).collect() };
+    let apply = |x: &[f64]| -> Vec<f64> { (0..t).map(|a| (0..t).map(|b| at(a, b) * x[b]).sum()).collect() };
+    // Mode 17 (above the band) is orthogonal to every in-band mode: nothing of it survives.
+    assert!(apply(&mode(17)).iter().all(|v| v.abs() < 1e-13));
+    // In-band: 2·mode(3) − mode(0)·(2·mode(3)[0]/mode(0)[0]) has frame 0 zero and stays as it is.
+    let (m0, m3) = (mode(0), mode(3));
+    let x: Vec<f64> = (0..t).map(|n| 2.0 * m3[n] - m0[n] * 2.0 * m3[0] / m0[0]).collect();
+    assert!(x[0].abs() < 1e-15);
+    for (a, b) in apply(&x).iter().zip(&x) {
+        assert!((a - b).abs() < 1e-13);
+    }
+}
+
+/// The x₀ skip by hand: `x̂₀ = √ᾱ_t x_t + √(1−ᾱ_t) · (the network's output without it)`, frame
+/// 0 pinned to zero, so at t = 0 the prediction is almost the noisy input itself; an ε model
+/// may not have it.
+#[test]
+fn the_x0_skip_mixes_the_input_and_the_network_by_the_schedule() {
+    let cfg = Config { prediction: Prediction::X0, first_frame_condition: true, eps_skip: false, x0_skip: true, ..tiny(true) };
+    let lay = Layout::new(&cfg);
+    let p = lay.init(3);
+    let (b, per, m) = (2, cfg.frames * cfg.k * 3, cfg.k * 3);
+    let x = randn(b * per, 30);
+    let c0 = randn(b * cfg.k * 3, 31);
+    let f = randn(b * cfg.k * cfg.feature_dim, 32);
+    let (t, a) = ([0.0, 700.0], [0usize, 1]);
+    let sched = Schedule::ddpm();
+    let plain = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &[], out_scale: &[] }).out;
+    let (skip, scale) = (sched.skip(&cfg, &t), sched.out_scale(&cfg, &t));
+    assert_eq!((skip[1], scale[1]), (sched.alpha_bar[700].sqrt(), (1.0 - sched.alpha_bar[700]).sqrt()));
+    let with = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &skip, out_scale: &scale }).out;
+    for i in 0..x.len() {
+        let want = if (i % per) < m { 0.0 } else { skip[i / per] * x[i] + scale[i / per] * plain[i] };
+        assert!((with[i] - want).abs() < 1e-14, "entry {i}: {} against {want}", with[i]);
+    }
+    // At t = 0 (ᾱ = 1 − 1e-4) the prediction is the input to within 1% of the network's output.
+    for i in m..per {
+        assert!((with[i] - x[i]).abs() <= 0.011 * plain[i].abs() + 1e-4 * x[i].abs());
+    }
+    assert!(Config { prediction: Prediction::Eps, ..cfg.clone() }.validate().is_err());
+}
+
 #[test]
 fn edge_length_loss_gradient_and_hand_cases() {
     let (b, t, k) = (2, 3, 4);
@@ -287,13 +380,25 @@ fn edge_length_loss_gradient_and_hand_cases() {
 fn x0_loss_gradient_and_hand_case() {
     let (b, t, m) = (2, 5, 3);
     let (x0_hat, x0) = (randn(b * t * m, 40), randn(b * t * m, 41));
-    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7, lambda_edge: 0.0 };
+    let lw = LossWeights { lambda_smooth: 0.3, alpha: 1.0, beta: 0.7, lambda_edge: 0.0, ..Default::default() };
     let (_, grad) = loss_x0(&x0_hat, &x0, b, t, &lw);
     check("loss_x0 dx̂₀", &grad, &numeric(&x0_hat, &mut |e| loss_x0(e, &x0, b, t, &lw).0.total));
     // Hand case: a prediction off by a constant c has L_diff = c² and no velocity error.
     let off: Vec<f64> = x0.iter().map(|v| v + 0.5).collect();
     let (parts, _) = loss_x0(&off, &x0, b, t, &lw);
     assert!((parts.diffusion - 0.25).abs() < 1e-14 && parts.smooth.abs() < 1e-24);
+    // Per-sample weights (the v weighting 1/(1−ᾱ_t)): the gradient by finite differences, and
+    // by hand the weighted loss is the weighted mean of the samples' unweighted losses.
+    let sched = Schedule::ddpm();
+    let sw: Vec<f64> = [3usize, 800].iter().map(|&s| X0Weighting::V.at(&sched, s)).collect();
+    assert!((sw[0] - 1.0 / (1.0 - sched.alpha_bar[3])).abs() < 1e-9 && sw[0] > 1000.0 && sw[1] < 1.01);
+    let (_, grad) = loss_x0_weighted(&x0_hat, &x0, &sw, t, &lw);
+    check("loss_x0_weighted dx̂₀", &grad, &numeric(&x0_hat, &mut |e| loss_x0_weighted(e, &x0, &sw, t, &lw).0.total));
+    let per = t * m;
+    let one = |s: usize| loss_x0(&x0_hat[s * per..(s + 1) * per], &x0[s * per..(s + 1) * per], 1, t, &lw).0.total;
+    let want = (sw[0] * one(0) + sw[1] * one(1)) / 2.0;
+    let got = loss_x0_weighted(&x0_hat, &x0, &sw, t, &lw).0.total;
+    assert!((got - want).abs() <= 1e-12 * want, "{got} against {want}");
     // ε̂ from x̂₀ inverts the sampler's x̂₀ from ε̂.
     let sched = Schedule::ddpm();
     let x_t = randn(b * t * m, 42);
@@ -321,6 +426,8 @@ fn layout_names_and_sizes() {
         eps_skip: true,
         prediction: Default::default(),
         first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
     };
     let lay = Layout::new(&cfg);
     let d = 128;
@@ -362,11 +469,11 @@ fn the_eps_skip_adds_exactly_its_share_of_the_input() {
     let c0 = randn(b * cfg.k * 3, 31);
     let f = randn(b * cfg.k * cfg.feature_dim, 32);
     let (t, a) = ([10.0, 900.0], [0usize, 1]);
-    let plain = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &[] }).out;
+    let plain = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &[], out_scale: &[] }).out;
     let sched = Schedule::ddpm();
     let skip = sched.skip(&cfg, &t);
     assert!((skip[0] - (1.0 - sched.alpha_bar[10]).sqrt()).abs() < 1e-15);
-    let with = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &skip }).out;
+    let with = lay.forward(&p, &Inputs { x: &x, c0: &c0, t: &t, action: &a, feature: &f, skip: &skip, out_scale: &[] }).out;
     let per = x.len() / b;
     for i in 0..x.len() {
         assert!((with[i] - plain[i] - skip[i / per] * x[i]).abs() < 1e-14);

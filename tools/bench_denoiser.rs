@@ -34,7 +34,7 @@ impl Data {
         }
     }
     fn inputs(&self) -> Inputs<'_> {
-        Inputs { x: &self.x, c0: &self.c0, t: &self.t, action: &self.a, feature: &self.f, skip: &[] }
+        Inputs { x: &self.x, c0: &self.c0, t: &self.t, action: &self.a, feature: &self.f, skip: &[], out_scale: &[] }
     }
 }
 

@@ -5,11 +5,15 @@
 //!
 //! `cargo run --release --bin eval-denoiser -- --dataset DATA.safetensors --model A.safetensors
 //! [--model B.safetensors ...] [--steps 50] [--eta 1] [--guidance 1] [--split heldout|train]
-//! [--max-windows N] [--seed S] [--json]`
+//! [--max-windows N] [--seed S] [--by-timestep] [--json]`
+//!
+//! `--by-timestep`: no sampling; per diffusion timestep the model's x₀ error against the zero and
+//! `√ᾱ·x_t` predictors and how much its prediction moves with the noise draw
+//! ([`loss_by_timestep`]).
 
 use std::path::PathBuf;
 
-use spectralflow::denoiser::eval::evaluate;
+use spectralflow::denoiser::eval::{evaluate, loss_by_timestep};
 use spectralflow::denoiser::train::TrainingSet;
 use spectralflow::denoiser::{Model, Sampler};
 
@@ -41,6 +45,28 @@ fn main() {
     if let Some(m) = one("--max-windows").and_then(|s| s.parse::<usize>().ok()) {
         let stride = windows.len().div_ceil(m.max(1)).max(1);
         windows = windows.into_iter().step_by(stride).collect();
+    }
+    if args.iter().any(|a| a == "--by-timestep") {
+        // Where along the diffusion each model's x̂₀ is good (no sampling).
+        let ts = [5usize, 20, 50, 100, 200, 300, 400, 500, 600, 700, 800, 900, 999];
+        let mut all_rows = Vec::new();
+        for m in &models {
+            let model = Model::load(std::path::Path::new(m)).unwrap_or_else(|e| fail(e.to_string()));
+            let rows = loss_by_timestep(&model, &set, &windows, &ts, seed);
+            if !json {
+                println!("{m}: x0 error by timestep on {} {split} windows (normalized units; frame 0 left out)", windows.len());
+                println!("| t | ᾱ | model | zero | √ᾱ·x_t | noise sensitivity | prediction RMS |");
+                println!("|---|---|---|---|---|---|---|");
+                for r in &rows {
+                    println!("| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |", r.t, r.alpha_bar, r.model, r.zero, r.linear, r.noise_sensitivity, r.prediction_rms);
+                }
+            }
+            all_rows.push(serde_json::json!({"model": m, "by_timestep": rows}));
+        }
+        if json {
+            println!("{}", serde_json::json!({"dataset": dataset, "split": split, "windows": windows.len(), "models": all_rows}));
+        }
+        return;
     }
     let mut rows = Vec::new();
     if !json {

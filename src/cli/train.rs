@@ -15,6 +15,7 @@ use serde_json::json;
 
 use super::progress::Progress;
 use super::CliError;
+use crate::denoiser::diffusion::X0Weighting;
 use crate::denoiser::model::Prediction;
 use crate::denoiser::train::{Balance, Precision, TrainOptions, Trainer, TrainingSet};
 use crate::denoiser::{Config, LossWeights};
@@ -95,6 +96,18 @@ pub struct TrainArgs {
     /// What the network predicts: the noise (`eps`, the paper) or the clean offsets (`x0`).
     #[arg(long, value_enum, default_value = "x0")]
     pub prediction: Prediction,
+    /// x₀ models: `x̂₀ = √ᾱ_t x_t + √(1−ᾱ_t)·network` (`Config::x0_skip`), so the prediction
+    /// reads its noisy input at low noise by construction.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub x0_skip: bool,
+    /// x₀ models: project x̂₀ onto the N lowest temporal frequencies of the window
+    /// (`Config::band_limit`; 0: off).
+    #[arg(long, default_value_t = 0)]
+    pub band_limit: usize,
+    /// x₀ models: the loss's weight per timestep, `uniform` (MDM) or `v` (`1/(1−ᾱ_t)`, the
+    /// v-prediction loss: low-noise steps trained to denoise).
+    #[arg(long, value_enum, default_value = "uniform")]
+    pub x0_weighting: X0Weighting,
     /// How the first-frame coefficients enter: one per-sample condition (`condition`,
     /// `Config::first_frame_condition`) or three of each coefficient's six inputs (`token`, the
     /// first shipped model's way).
@@ -126,7 +139,7 @@ pub enum FirstFrameArg {
 /// per-sample condition, d = 4 (token width 128 at k = 32), 4 blocks,
 /// 4 heads, MLP ×2 — 0.88 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true }
+    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, x0_skip: false, band_limit: 0 }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {
@@ -158,6 +171,8 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 eps_skip: a.eps_skip,
                 prediction: a.prediction,
                 first_frame_condition: a.first_frame == FirstFrameArg::Condition,
+                x0_skip: a.x0_skip && a.prediction == Prediction::X0,
+                band_limit: if a.prediction == Prediction::X0 { a.band_limit } else { 0 },
                 ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim)
             };
             let opts = TrainOptions {
@@ -167,7 +182,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 weight_decay: a.weight_decay,
                 warmup: a.warmup,
                 p_uncond: a.p_uncond,
-                loss: LossWeights { lambda_smooth: a.lambda_smooth, lambda_edge: a.lambda_edge, ..Default::default() },
+                loss: LossWeights { lambda_smooth: a.lambda_smooth, lambda_edge: a.lambda_edge, x0_weighting: a.x0_weighting, ..Default::default() },
                 augment: !a.no_augment,
                 seed: a.seed,
                 balance: a.balance,

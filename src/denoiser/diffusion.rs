@@ -41,9 +41,20 @@ impl Schedule {
     pub fn steps(&self) -> usize {
         self.beta.len()
     }
-    /// The skip coefficients `√(1−ᾱ_t)` per sample for a model with `eps_skip` (else empty).
+    /// The skip coefficients per sample: `√(1−ᾱ_t)` for a model with `eps_skip`, `√ᾱ_t` with
+    /// `x0_skip` (else empty).
     pub fn skip(&self, config: &super::model::Config, t: &[f64]) -> Vec<f64> {
         if config.eps_skip {
+            t.iter().map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt()).collect()
+        } else if config.x0_skip {
+            t.iter().map(|&x| self.alpha_bar[x as usize].sqrt()).collect()
+        } else {
+            Vec::new()
+        }
+    }
+    /// The network output's scale per sample: `√(1−ᾱ_t)` with `x0_skip` (else empty: 1).
+    pub fn out_scale(&self, config: &super::model::Config, t: &[f64]) -> Vec<f64> {
+        if config.x0_skip {
             t.iter().map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt()).collect()
         } else {
             Vec::new()
@@ -64,11 +75,37 @@ pub struct LossWeights {
     /// a blurred mean, which no isometry should be asked of).
     #[serde(default)]
     pub lambda_edge: f64,
+    /// How an x₀ model's loss (the x₀ error and Eq. 11 on it) is weighted across timesteps.
+    #[serde(default)]
+    pub x0_weighting: X0Weighting,
 }
 
 impl Default for LossWeights {
     fn default() -> Self {
-        Self { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0 }
+        Self { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0, x0_weighting: X0Weighting::Uniform }
+    }
+}
+
+/// The per-timestep weight of an x₀ model's loss.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum X0Weighting {
+    /// Every timestep alike (MDM): the error at low noise, where it is small in any case, is
+    /// hardly trained — samples keep the last steps' noise.
+    #[default]
+    Uniform,
+    /// `1 + SNR_t = 1/(1−ᾱ_t)`: the v-prediction loss (Salimans & Ho), i.e. the x₀ loss plus
+    /// the ε loss. With the x₀ skip it is the squared error of the network's own output.
+    V,
+}
+
+impl X0Weighting {
+    /// The weight of a sample at timestep `t`.
+    pub fn at(self, schedule: &Schedule, t: usize) -> f64 {
+        match self {
+            X0Weighting::Uniform => 1.0,
+            X0Weighting::V => 1.0 / (1.0 - schedule.alpha_bar[t]),
+        }
     }
 }
 
@@ -160,15 +197,22 @@ pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &S
 /// velocity loss) rather than pushed to zero, which would favour a statue. Returns the parts and
 /// `∂L/∂x̂₀`.
 pub fn loss_x0(x0_hat: &[f64], x0: &[f64], batch: usize, frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+    loss_x0_weighted(x0_hat, x0, &vec![1.0; batch], frames, w)
+}
+
+/// [`loss_x0`] with a weight per sample (`[B]`; [`X0Weighting::at`] of its timestep), on both
+/// the x₀ error and Eq. 11.
+pub fn loss_x0_weighted(x0_hat: &[f64], x0: &[f64], sample_weight: &[f64], frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+    let batch = sample_weight.len();
     let n = x0.len() as f64;
-    let m = x0.len() / batch.max(1) / frames.max(1);
+    let per = x0.len() / batch.max(1);
+    let m = per / frames.max(1);
     let err: Vec<f64> = x0_hat.iter().zip(x0).map(|(a, b)| a - b).collect();
-    let mut grad: Vec<f64> = err.iter().map(|e| 2.0 * e / n).collect();
-    let diffusion = err.iter().map(|e| e * e).sum::<f64>() / n;
+    let mut grad: Vec<f64> = err.iter().enumerate().map(|(i, e)| 2.0 * sample_weight[i / per] * e / n).collect();
+    let diffusion = err.iter().enumerate().map(|(i, e)| sample_weight[i / per] * e * e).sum::<f64>() / n;
     let mut smooth = 0.0;
     if w.lambda_smooth != 0.0 {
-        let ones = vec![1.0; batch];
-        smooth = smoothness(&err, &ones, frames, m, w.alpha, w.beta, Some((&mut grad, w.lambda_smooth)));
+        smooth = smoothness(&err, sample_weight, frames, m, w.alpha, w.beta, Some((&mut grad, w.lambda_smooth)));
     }
     (LossParts { diffusion, smooth, edge: 0.0, total: diffusion + w.lambda_smooth * smooth }, grad)
 }
@@ -331,8 +375,8 @@ pub fn guided_eps_with(forward: &mut dyn FnMut(&Inputs) -> Vec<f64>, layout: &La
     let x0 = layout.config.prediction == super::model::Prediction::X0;
     if guidance == 1.0 {
         let tt = vec![t; b];
-        let skip = schedule.skip(&layout.config, &tt);
-        let mut out = forward(&Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip });
+        let (skip, scale) = (schedule.skip(&layout.config, &tt), schedule.out_scale(&layout.config, &tt));
+        let mut out = forward(&Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip, out_scale: &scale });
         if x0 {
             eps_from_x0(&mut out, x, &tt, schedule);
         }
@@ -344,8 +388,8 @@ pub fn guided_eps_with(forward: &mut dyn FnMut(&Inputs) -> Vec<f64>, layout: &La
     let f2: Vec<f64> = cond.feature.iter().chain(cond.feature.iter()).copied().collect();
     let a2: Vec<usize> = cond.action.iter().copied().chain(std::iter::repeat_n(layout.config.null_action(), b)).collect();
     let tt = vec![t; 2 * b];
-    let skip = schedule.skip(&layout.config, &tt);
-    let mut out = forward(&Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip });
+    let (skip, scale) = (schedule.skip(&layout.config, &tt), schedule.out_scale(&layout.config, &tt));
+    let mut out = forward(&Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip, out_scale: &scale });
     if x0 {
         eps_from_x0(&mut out, &x2, &tt, schedule);
     }

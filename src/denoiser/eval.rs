@@ -107,3 +107,76 @@ pub fn evaluate(model: &Model, set: &TrainingSet, windows: &[WindowRef], sampler
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
+
+/// The x₀ error of a model at one timestep, beside two predictors that need no network.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TimestepLoss {
+    /// The diffusion timestep `t` (0-based).
+    pub t: usize,
+    /// `ᾱ_t`.
+    pub alpha_bar: f64,
+    /// Mean squared error of the model's `x̂₀` (normalized units; an ε model's output is turned
+    /// into `x̂₀ = (x_t − √(1−ᾱ) ε̂)/√ᾱ`).
+    pub model: f64,
+    /// Of `x̂₀ = 0` (the data's mean offset, for x₀ models).
+    pub zero: f64,
+    /// Of `x̂₀ = √ᾱ_t x_t`, the best linear predictor for unit-variance data: a model that
+    /// does not beat it at small `t` does not read its noisy input.
+    pub linear: f64,
+    /// How much `x̂₀` changes when the noise is drawn again with everything else fixed, as the
+    /// RMS of the difference over √2 (0: the prediction ignores `x_t`); beside it the RMS of
+    /// `x̂₀`.
+    pub noise_sensitivity: f64,
+    pub prediction_rms: f64,
+}
+
+/// Where along the diffusion a model's `x̂₀` is good: at each of `timesteps`, the mean x₀ error
+/// on `windows` (stored windows, no augmentation, conditional) against the zero and linear
+/// predictors, and how much the prediction depends on the noise draw. Frame 0 is left out of
+/// every sum (x₀ models pin it).
+pub fn loss_by_timestep(model: &Model, set: &TrainingSet, windows: &[WindowRef], timesteps: &[usize], seed: u64) -> Vec<TimestepLoss> {
+    use super::model::{Inputs, Prediction};
+    let cfg = model.config();
+    let ab = &model.schedule.alpha_bar;
+    let m = cfg.k * 3;
+    let mut rng = Rng::new(seed);
+    let mut out = Vec::new();
+    for &t in timesteps {
+        let a = ab[t.min(ab.len() - 1)];
+        let (mut e_model, mut e_zero, mut e_lin, mut sens, mut rms, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+        for chunk in windows.chunks(32) {
+            let b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
+            let tf = vec![t as f64; chunk.len()];
+            let (skip, scale) = (model.schedule.skip(cfg, &tf), model.schedule.out_scale(cfg, &tf));
+            let mut predict = |eps: &[f64]| -> (Vec<f64>, Vec<f64>) {
+                let x_t: Vec<f64> = b.x0.iter().zip(eps).map(|(x, e)| a.sqrt() * x + (1.0 - a).sqrt() * e).collect();
+                let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip, out_scale: &scale };
+                let o = model.layout.forward(&model.params, &inp).out;
+                let x0 = match cfg.prediction {
+                    Prediction::X0 => o,
+                    Prediction::Eps => x_t.iter().zip(&o).map(|(x, e)| (x - (1.0 - a).sqrt() * e) / a.sqrt()).collect(),
+                };
+                (x0, x_t)
+            };
+            let e1: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
+            let e2: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
+            let (p1, x_t) = predict(&e1);
+            let (p2, _) = predict(&e2);
+            for i in 0..b.x0.len() {
+                if (i / m) % cfg.frames == 0 {
+                    continue;
+                }
+                let x = b.x0[i];
+                e_model += (p1[i] - x).powi(2);
+                e_zero += x * x;
+                e_lin += (a.sqrt() * x_t[i] - x).powi(2);
+                sens += (p1[i] - p2[i]).powi(2) / 2.0;
+                rms += p1[i] * p1[i];
+                n += 1;
+            }
+        }
+        let n = n.max(1) as f64;
+        out.push(TimestepLoss { t, alpha_bar: a, model: e_model / n, zero: e_zero / n, linear: e_lin / n, noise_sensitivity: (sens / n).sqrt(), prediction_rms: (rms / n).sqrt() });
+    }
+    out
+}

@@ -85,6 +85,7 @@ impl<T: Real> Engine<T> {
                 action: &inp.action[r.clone()],
                 feature: if feature_on { &inp.feature[r.start * per_f..r.end * per_f] } else { &[] },
                 skip: if inp.skip.is_empty() { &[] } else { &inp.skip[r.clone()] },
+                out_scale: if inp.out_scale.is_empty() { &[] } else { &inp.out_scale[r.clone()] },
             };
             layout.forward_into(params, &sub, &mut s.acts, Exec::Shard);
             s.samples = r;

@@ -54,6 +54,22 @@ pub struct Config {
     /// shipped model); this way the projection is `3 → d`.
     #[serde(default)]
     pub first_frame_condition: bool,
+    /// An x₀ model's output is `x̂₀ = √ᾱ_t x_t + √(1−ᾱ_t) · network(…)` (frame 0 then pinned):
+    /// the best linear predictor of unit-variance data plus a learned residual of unit scale
+    /// (the x₀ that v-prediction implies; EDM's `c_skip`, `c_out`). Without it the network
+    /// must learn to copy `x_t` through every block at low noise, and the models trained so
+    /// did not: at t = 5 their x̂₀ error was 100× the copy's and their prediction did not move
+    /// with the noise, so every sample came out near the conditional mean (README, "The
+    /// motion diagnosis"). Models written before this field have none.
+    #[serde(default)]
+    pub x0_skip: bool,
+    /// x₀ models: `x̂₀` is projected onto the offsets of the `band_limit` lowest temporal
+    /// frequencies (DCT-II over the window) with frame 0 zero ([`band_projection`]); 0: off.
+    /// The data's windows hold 99.9% of their energy in the 10 lowest of 25 (measured on the
+    /// shared training set); white noise spreads evenly over all 25, so the projection removes
+    /// most of what a sampler's last steps leave and the network learns only the band.
+    #[serde(default)]
+    pub band_limit: usize,
 }
 
 /// The denoiser's output parameterization.
@@ -100,6 +116,12 @@ impl Config {
         }
         if self.prediction == Prediction::X0 && self.eps_skip {
             return Err("the ε-skip is for ε-prediction; an x₀ model has none".into());
+        }
+        if self.prediction == Prediction::Eps && self.x0_skip {
+            return Err("the x₀ skip is for x₀-prediction; an ε model has none".into());
+        }
+        if self.band_limit > 0 && (self.prediction != Prediction::X0 || self.band_limit > self.frames) {
+            return Err(format!("band_limit {} needs x₀-prediction and at most {} (the frames)", self.band_limit, self.frames));
         }
         if self.shape_feature && self.feature_dim == 0 {
             return Err("feature_dim must be positive with the shape feature on".into());
@@ -300,8 +322,11 @@ pub struct Inputs<'a> {
     pub action: &'a [usize],
     /// Shape features `[B, k, C]` (ignored without cross-attention).
     pub feature: &'a [f64],
-    /// Per sample, the coefficient of the skip `x_t → ε̂` (`√(1−ᾱ_t)` with `eps_skip`; empty: none).
+    /// Per sample, the coefficient of the skip `x_t → ε̂` (`√(1−ᾱ_t)` with `eps_skip`) or
+    /// `x_t → x̂₀` (`√ᾱ_t` with `x0_skip`); empty: none.
     pub skip: &'a [f64],
+    /// Per sample, the scale of the network's output (`√(1−ᾱ_t)` with `x0_skip`); empty: 1.
+    pub out_scale: &'a [f64],
 }
 
 /// How a forward or backward runs. Both compute the same function.
@@ -387,6 +412,8 @@ pub struct Activations<T = f64> {
     lnf: NormActs<T>,
     /// The prediction ε̂ (or x̂₀) `[B, T, k, 3]`.
     pub out: Vec<T>,
+    /// The output scale per sample the forward applied (empty: 1).
+    out_scale: Vec<f64>,
 }
 
 /// The backward's buffers, reusable across calls of [`Layout::backward_with`].
@@ -531,16 +558,27 @@ impl Layout {
         a.h = h;
         sized(&mut a.out, n * 3 * k);
         self.output.forward(p, &mut a.out, &a.lnf.y, n, ex);
-        if c.prediction == Prediction::X0 {
-            // Frame 0 of x̂₀ is the known zero offset.
-            zero_first_frames(&mut a.out, t, k * 3);
+        let per = t * k * 3;
+        a.out_scale.clear();
+        if !inp.out_scale.is_empty() {
+            assert_eq!(inp.out_scale.len(), b, "out_scale must be [B]");
+            a.out_scale.extend_from_slice(inp.out_scale);
+            for (i, o) in a.out.iter_mut().enumerate() {
+                *o *= T::of(inp.out_scale[i / per]);
+            }
         }
         if !inp.skip.is_empty() {
             assert_eq!(inp.skip.len(), b, "skip must be [B]");
-            let per = t * k * 3;
             for (i, (o, &x)) in a.out.iter_mut().zip(inp.x).enumerate() {
                 *o += T::of(inp.skip[i / per] * x);
             }
+        }
+        if c.band_limit > 0 {
+            band_limit(&mut a.out, &band_projection(t, c.band_limit), t, k * 3);
+        }
+        if c.prediction == Prediction::X0 {
+            // Frame 0 of x̂₀ is the known zero offset.
+            zero_first_frames(&mut a.out, t, k * 3);
         }
     }
 
@@ -564,6 +602,16 @@ impl Layout {
         s.dout.extend_from_slice(dout);
         if c.prediction == Prediction::X0 {
             zero_first_frames(&mut s.dout, t, k * 3);
+        }
+        if c.band_limit > 0 {
+            // The projection is symmetric: its transpose is itself.
+            band_limit(&mut s.dout, &band_projection(t, c.band_limit), t, k * 3);
+        }
+        if !a.out_scale.is_empty() {
+            let per = t * k * 3;
+            for (i, g) in s.dout.iter_mut().enumerate() {
+                *g *= T::of(a.out_scale[i / per]);
+            }
         }
         self.output.backward(p, grad, Some(&mut s.dy), &s.dout, &a.lnf.y, n, ex);
         self.lnf.backward(p, grad, &mut s.dh, &s.dy, &a.h_last, &a.lnf);
@@ -650,6 +698,49 @@ impl Layout {
         silu_backward(&mut s.dt1, &a.t1, &s.dt1s);
         self.time1.backward(p, grad, None, &s.dt1, &a.tsin, b, ex);
         self.input.backward(p, grad, None, &s.dh, &a.xin, n * k, ex);
+    }
+}
+
+/// The orthogonal projection (`T × T`, row-major, symmetric) onto the sequences of the `kb`
+/// lowest DCT-II frequencies over `T` frames whose frame 0 is zero: `P = B (I − u uᵀ/|u|²) Bᵀ`
+/// with `B` the orthonormal DCT columns `0 … kb−1` and `u = B[0, :]ᵀ` (the constraint row).
+pub fn band_projection(t: usize, kb: usize) -> Vec<f64> {
+    let kb = kb.min(t);
+    let col = |j: usize, n: usize| {
+        let s = if j == 0 { (1.0 / t as f64).sqrt() } else { (2.0 / t as f64).sqrt() };
+        s * (std::f64::consts::PI / t as f64 * (n as f64 + 0.5) * j as f64).cos()
+    };
+    let u: Vec<f64> = (0..kb).map(|j| col(j, 0)).collect();
+    let uu: f64 = u.iter().map(|v| v * v).sum();
+    let mut p = vec![0.0; t * t];
+    for a in 0..t {
+        for b in 0..t {
+            // Σ_ij B[a,i] (δ_ij − u_i u_j/|u|²) B[b,j]
+            let ba: Vec<f64> = (0..kb).map(|j| col(j, a)).collect();
+            let bb: Vec<f64> = (0..kb).map(|j| col(j, b)).collect();
+            let direct: f64 = ba.iter().zip(&bb).map(|(x, y)| x * y).sum();
+            let ua: f64 = ba.iter().zip(&u).map(|(x, y)| x * y).sum();
+            let ub: f64 = bb.iter().zip(&u).map(|(x, y)| x * y).sum();
+            p[a * t + b] = direct - ua * ub / uu;
+        }
+    }
+    p
+}
+
+/// `x ← P x` along the frames of every sample and entry (`x` `[B, T, m]`, `p` `T × T`).
+fn band_limit<T: Real>(x: &mut [T], p: &[f64], t: usize, m: usize) {
+    let pt: Vec<T> = p.iter().map(|&v| T::of(v)).collect();
+    let mut col = vec![T::of(0.0); t];
+    for s in x.chunks_exact_mut(t * m) {
+        for j in 0..m {
+            for (f, c) in col.iter_mut().enumerate() {
+                *c = s[f * m + j];
+            }
+            for f in 0..t {
+                let row = &pt[f * t..(f + 1) * t];
+                s[f * m + j] = row.iter().zip(&col).map(|(&a, &b)| a * b).sum();
+            }
+        }
     }
 }
 

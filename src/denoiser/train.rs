@@ -20,7 +20,7 @@ use std::sync::Arc;
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
-use super::diffusion::{edge_length_loss, loss, loss_x0, LossParts, LossWeights, Schedule};
+use super::diffusion::{edge_length_loss, loss, loss_x0_weighted, LossParts, LossWeights, Schedule};
 use super::fast::{Engine, SHARD};
 use super::model::{Config, Inputs, Layout, Prediction};
 use super::rng::Rng;
@@ -529,8 +529,8 @@ pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weig
     let per = b.x0.len() / t.len();
     let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
     let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
-    let skip = schedule.skip(&layout.config, &tf);
-    let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip };
+    let (skip, scale) = (schedule.skip(&layout.config, &tf), schedule.out_scale(&layout.config, &tf));
+    let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip, out_scale: &scale };
     let mut fast_out = Vec::new();
     let acts = match net {
         Net::Reference(params) => Some(layout.forward(params, &inp)),
@@ -542,7 +542,10 @@ pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weig
     let out = acts.as_ref().map_or(&fast_out[..], |a| &a.out[..]);
     let (mut parts, mut dout) = match layout.config.prediction {
         Prediction::Eps => loss(out, eps, &x_t, t, schedule, layout.config.frames, weights),
-        Prediction::X0 => loss_x0(out, &b.x0, t.len(), layout.config.frames, weights),
+        Prediction::X0 => {
+            let sw: Vec<f64> = t.iter().map(|&s| weights.x0_weighting.at(schedule, s)).collect();
+            loss_x0_weighted(out, &b.x0, &sw, layout.config.frames, weights)
+        }
     };
     if let (Prediction::X0, Some(eb), true) = (layout.config.prediction, &b.edges, weights.lambda_edge > 0.0) {
         let rows: Vec<&[f64]> = eb.rows.iter().map(|r| r.as_slice()).collect();

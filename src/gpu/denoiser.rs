@@ -52,6 +52,8 @@ pub struct GpuDenoiser {
     weights: wgpu::Buffer,
     /// The parameters as packed halves (F16 storage only).
     half: Option<wgpu::Buffer>,
+    /// The band projection `T × T` of a band-limited x₀ model (`Config::band_limit`).
+    band: Option<wgpu::Buffer>,
 }
 
 /// The default [`GpuDenoiser::gemv_rows`]: one `gemv` workgroup row covers 32 rows, so up to
@@ -194,7 +196,11 @@ impl GpuDenoiser {
             let (name, src) = linear_source(storage, true);
             gpu.pipeline_entry(name, src, "gemv_subgroup")?;
         }
-        Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, gemv_rows: GEMV_ROWS, weights: gpu.upload("denoiser.weights", &w), half })
+        let band = (c.band_limit > 0).then(|| {
+            let p: Vec<f32> = crate::denoiser::model::band_projection(c.frames, c.band_limit).iter().map(|&v| v as f32).collect();
+            gpu.upload("denoiser.band", &p)
+        });
+        Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, gemv_rows: GEMV_ROWS, weights: gpu.upload("denoiser.weights", &w), half, band })
     }
 
     /// Activation buffers for batch `b`.
@@ -241,6 +247,9 @@ impl GpuDenoiser {
         if !inp.skip.is_empty() && inp.skip.len() != b {
             return bad(format!("skip has {} values, expected {b}", inp.skip.len()));
         }
+        if c.x0_skip && (inp.skip.len() != b || inp.out_scale.len() != b) {
+            return bad(format!("an x₀-skip model needs skip and out_scale of {b} values, got {} and {}", inp.skip.len(), inp.out_scale.len()));
+        }
         if let Some(&ac) = inp.action.iter().find(|&&x| x > c.actions) {
             return bad(format!("action index {ac} > {} (the \"no action\" row)", c.actions));
         }
@@ -253,7 +262,11 @@ impl GpuDenoiser {
         if self.layout.feature.is_some() {
             gpu.queue.write_buffer(&a.feature, 0, bytemuck::cast_slice(&f32s(inp.feature)));
         }
-        if !inp.skip.is_empty() {
+        if c.x0_skip {
+            // The (√ᾱ, 1/√(1−ᾱ)) pairs the sampler keeps there for an x₀ model.
+            let pairs: Vec<f32> = inp.skip.iter().zip(inp.out_scale).flat_map(|(&s, &o)| [s as f32, (1.0 / o) as f32]).collect();
+            gpu.queue.write_buffer(&a.skip, 0, bytemuck::cast_slice(&pairs));
+        } else if !inp.skip.is_empty() {
             gpu.queue.write_buffer(&a.skip, 0, bytemuck::cast_slice(&f32s(inp.skip)));
         }
         Ok(())
@@ -321,7 +334,16 @@ impl GpuDenoiser {
             self.linear(gpu, enc, &blk.proj, n, &a.fc, &a.h, Act::None, true)?;
         }
         self.layernorm(gpu, enc, &l.lnf, n, d, &a.h, &a.ln)?;
-        self.linear(gpu, enc, &l.output, n, &a.ln, &a.out, Act::None, false)?;
+        // A band-limited model's output goes through `xin` (free after the input projection)
+        // and is projected into `out`.
+        let pre = if self.band.is_some() { &a.xin } else { &a.out };
+        self.linear(gpu, enc, &l.output, n, &a.ln, pre, Act::None, false)?;
+        if c.x0_skip {
+            self.embed(gpu, enc, "x0_skip", [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, pre)?;
+        }
+        if let Some(band) = &self.band {
+            self.embed(gpu, enc, "band", [(n * k * 3) as u32, (k * 3) as u32, t as u32, 1, 0, (t * k * 3) as u32], pre, band, &a.action, &a.out)?;
+        }
         if c.prediction == Prediction::X0 {
             self.embed(gpu, enc, "pin_first", [(b * k * 3) as u32, (k * 3) as u32, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
         }
@@ -348,7 +370,7 @@ impl GpuDenoiser {
         let a = self.activations(gpu, inp.t.len());
         self.write_inputs(gpu, &a, inp)?;
         let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("denoiser") });
-        self.record_forward(gpu, &mut enc, &a, !inp.skip.is_empty())?;
+        self.record_forward(gpu, &mut enc, &a, self.layout.config.eps_skip && !inp.skip.is_empty())?;
         gpu.queue.submit([enc.finish()]);
         let c = &self.layout.config;
         gpu.read_f32("denoiser.out", &a.out, a.batch * c.frames * c.k * 3)
@@ -427,7 +449,7 @@ impl GpuDenoiser {
         let params = Params8([fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0]);
         // Auto layouts keep only the bindings an entry point uses.
         let buffers: Vec<(u32, &'b wgpu::Buffer)> = match entry {
-            "assemble" | "skip" | "x0_eps" => vec![(1, src), (2, aux), (4, y)],
+            "assemble" | "skip" | "x0_eps" | "x0_skip" | "band" => vec![(1, src), (2, aux), (4, y)],
             "pin_first" => vec![(4, y)],
             "timestep" => vec![(2, aux), (4, y)],
             "add_rows" => vec![(1, src), (4, y)],
@@ -507,7 +529,7 @@ impl ForwardPlan {
     }
 }
 
-const PIPELINES: [(&str, &str, &str); 11] = [
+const PIPELINES: [(&str, &str, &str); 13] = [
     ("linear", LINEAR, "main"),
     ("linear", LINEAR, "gemv"),
     ("layernorm", LAYERNORM, "main"),
@@ -519,4 +541,6 @@ const PIPELINES: [(&str, &str, &str); 11] = [
     ("embed", EMBED, "skip"),
     ("embed", EMBED, "pin_first"),
     ("embed", EMBED, "x0_eps"),
+    ("embed", EMBED, "x0_skip"),
+    ("embed", EMBED, "band"),
 ];
