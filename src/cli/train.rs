@@ -79,7 +79,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub no_augment: bool,
     /// Channels per coefficient (token width k·d).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 8)]
     pub coef_dim: usize,
     #[arg(long, default_value_t = 4)]
     pub layers: usize,
@@ -136,10 +136,10 @@ pub enum FirstFrameArg {
 }
 
 /// The shipped architecture for a data set's sizes: x₀ prediction with the first frame as a
-/// per-sample condition, d = 4 (token width 128 at k = 32), 4 blocks,
-/// 4 heads, MLP ×2 — 0.88 M parameters at k = 32, C = 128.
+/// per-sample condition, d = 8 (token width 256 at k = 32), 4 blocks,
+/// 4 heads, MLP ×2 — 3.43 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 4, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, x0_skip: false, band_limit: 0 }
+    Config { k, frames, coef_dim: 8, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, x0_skip: false, band_limit: 0 }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {

@@ -95,7 +95,8 @@ pub enum X0Weighting {
     #[default]
     Uniform,
     /// `1 + SNR_t = 1/(1−ᾱ_t)`: the v-prediction loss (Salimans & Ho), i.e. the x₀ loss plus
-    /// the ε loss. With the x₀ skip it is the squared error of the network's own output.
+    /// the ε loss. With the x₀ skip it is the squared error of the network's own output. The
+    /// edge-length loss takes the same weight (times its own ᾱ_t).
     V,
 }
 

@@ -549,7 +549,9 @@ pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weig
     };
     if let (Prediction::X0, Some(eb), true) = (layout.config.prediction, &b.edges, weights.lambda_edge > 0.0) {
         let rows: Vec<&[f64]> = eb.rows.iter().map(|r| r.as_slice()).collect();
-        let w: Vec<f64> = t.iter().map(|&s| ab[s]).collect();
+        // ᾱ_t, times the x₀ loss's own weight (the v weighting asks the low-noise steps, where
+        // the network can tell the body's motion from noise, to keep the edges most).
+        let w: Vec<f64> = t.iter().map(|&s| ab[s] * weights.x0_weighting.at(schedule, s)).collect();
         let c = &layout.config;
         parts.edge = edge_length_loss(out, &b.x0, &eb.c0, &rows, &eb.std, &eb.mean, &w, c.frames, c.k, Some((&mut dout, weights.lambda_edge)));
         parts.total += weights.lambda_edge * parts.edge;
