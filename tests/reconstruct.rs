@@ -206,12 +206,40 @@ fn edge_lengths_are_restored_and_rigid_motion_is_kept() {
     assert!(rigid_only.iter().zip(&kept).all(|(a, b)| (a - b).abs() < 1e-12), "a rigid motion must stay");
     let before = edge_length_error(rows.as_ref(), &c0, &delta);
     let mut strong = delta.clone();
-    let rs = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut strong, &IsometryOptions { mu: 1e-3, iterations: 10 });
+    let rs = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut strong, &IsometryOptions { mu: 1e-3, iterations: 10, band: 0 });
     let mut weak = delta.clone();
-    let rw = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut weak, &IsometryOptions { mu: 1.0, iterations: 10 });
+    let rw = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut weak, &IsometryOptions { mu: 1.0, iterations: 10, band: 0 });
     assert!((rs.edge_error_before - before).abs() < 1e-15);
     assert!(rs.edge_error_after < 0.05 * before, "μ = 1e-3: {} → {}", before, rs.edge_error_after);
     assert!(rw.edge_error_after < before && rw.edge_error_after > rs.edge_error_after, "μ = 1: {} → {}", before, rw.edge_error_after);
     // Frame 0 is never touched.
     assert!(strong[..3 * n].iter().all(|&x| x == 0.0));
+}
+
+/// The temporal smoothing after restoration: offsets from frame 0 made of in-band DCT modes stay
+/// exactly as they are, an oscillation above the band contributes nothing (the result is that
+/// of its frame-0 offset alone), and frame 0 (here not zero) is kept.
+#[test]
+fn smoothing_in_time_keeps_the_band_and_frame_0() {
+    use spectralflow::reconstruct::isometry::smooth_in_time;
+    let (t, band) = (25usize, 10usize);
+    let mode = |j: usize, n: usize| (std::f64::consts::PI / t as f64 * (n as f64 + 0.5) * j as f64).cos();
+    // A slow motion from a nonzero frame 0, made of modes 2 and 7 (in the band).
+    let slow: Vec<f64> = (0..t).map(|n| 0.3 + 0.5 * (mode(2, n) - mode(2, 0)) + 0.2 * (mode(7, n) - mode(7, 0))).collect();
+    let mut kept = slow.clone();
+    smooth_in_time(&mut kept, 1, band);
+    for n in 0..t {
+        assert!((kept[n] - slow[n]).abs() < 1e-12, "frame {n}: the in-band motion changed");
+    }
+    // Mode 20 added: the result differs from the slow one's only by the smoothing of the
+    // constant −mode₂₀(0) on frames 1… (what "offset from frame 0" makes of it).
+    let mut noisy: Vec<f64> = (0..t).map(|n| slow[n] + 0.1 * mode(20, n)).collect();
+    smooth_in_time(&mut noisy, 1, band);
+    let mut step: Vec<f64> = (0..t).map(|n| if n == 0 { 0.0 } else { -0.1 * mode(20, 0) }).collect();
+    smooth_in_time(&mut step, 1, band);
+    for n in 0..t {
+        let want = slow[n] + 0.1 * mode(20, 0) + step[n];
+        assert!((noisy[n] - want).abs() < 1e-12, "frame {n}: {} against {want}", noisy[n]);
+    }
+    assert_eq!(noisy[0], slow[0] + 0.1 * mode(20, 0));
 }

@@ -148,7 +148,7 @@ pub fn loss_by_timestep(model: &Model, set: &TrainingSet, windows: &[WindowRef],
             let b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
             let tf = vec![t as f64; chunk.len()];
             let (skip, scale) = (model.schedule.skip(cfg, &tf), model.schedule.out_scale(cfg, &tf));
-            let mut predict = |eps: &[f64]| -> (Vec<f64>, Vec<f64>) {
+            let predict = |eps: &[f64]| -> (Vec<f64>, Vec<f64>) {
                 let x_t: Vec<f64> = b.x0.iter().zip(eps).map(|(x, e)| a.sqrt() * x + (1.0 - a).sqrt() * e).collect();
                 let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip, out_scale: &scale };
                 let o = model.layout.forward(&model.params, &inp).out;

@@ -22,6 +22,11 @@ pub struct IsometryOptions {
     pub mu: f64,
     /// Gauss–Newton iterations per frame.
     pub iterations: usize,
+    /// After the per-frame solves, the offsets from frame 0 are projected onto the `band` lowest
+    /// temporal frequencies ([`crate::denoiser::model::band_projection`]; 0: not), which removes
+    /// the frame-to-frame jitter independent solves add (real windows keep 99.9% of their energy
+    /// in the lowest 10 of 25). Frame 0 is kept as it is.
+    pub band: usize,
 }
 
 impl Default for IsometryOptions {
@@ -29,6 +34,7 @@ impl Default for IsometryOptions {
         Self {
             mu: 0.01,
             iterations: 6,
+            band: 10,
         }
     }
 }
@@ -84,6 +90,25 @@ pub fn edge_length_error(rows: MatRef<'_, f64>, c0: &[f64], delta: &[f64]) -> f6
         }
     }
     (s / n.max(1) as f64).sqrt()
+}
+
+/// Projects the offsets from frame 0 of `delta` (`[T · m]`) onto the `band` lowest temporal
+/// frequencies with frame 0 fixed: `Δ_t ← Δ_0 + Σ_u P_tu (Δ_u − Δ_0)`.
+pub fn smooth_in_time(delta: &mut [f64], m: usize, band: usize) {
+    let t = delta.len() / m;
+    let p = crate::denoiser::model::band_projection(t, band);
+    let first = delta[..m].to_vec();
+    let rel: Vec<f64> = delta
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v - first[i % m])
+        .collect();
+    for f in 0..t {
+        for j in 0..m {
+            delta[f * m + j] =
+                first[j] + (0..t).map(|u| p[f * t + u] * rel[u * m + j]).sum::<f64>();
+        }
+    }
 }
 
 /// Restores the first frame's edge lengths in every later frame of `delta` (`[T · k·3]`,
@@ -164,6 +189,10 @@ pub fn restore_edge_lengths(
         for (o, (ci, c0i)) in f.iter_mut().zip(c.iter().zip(c0)) {
             *o = ci - c0i;
         }
+    }
+    let frames = delta.len() / m;
+    if opts.band > 0 && opts.band < frames {
+        smooth_in_time(delta, m, opts.band);
     }
     IsometryReport {
         edge_error_before: before,
