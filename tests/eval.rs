@@ -355,7 +355,8 @@ fn sampled_motion_starts_from_the_given_shape() {
         st.tensor("delta").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
     };
     let (a, b) = (d.join("anchored.safetensors"), d.join("raw.safetensors"));
-    let base = ["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "2", "--steps", "5", "--cpu", "--json", "--out"];
+    // Without the edge-length restoration (on by default), which is not linear in the offsets.
+    let base = ["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "2", "--steps", "5", "--cpu", "--isometry", "0", "--json", "--out"];
     let mut args: Vec<&str> = base.to_vec();
     args.push(a.to_str().unwrap());
     run_cli(&args);

@@ -103,7 +103,8 @@ pub fn smooth_in_time(delta: &mut [f64], m: usize, band: usize) {
         .enumerate()
         .map(|(i, v)| v - first[i % m])
         .collect();
-    for f in 0..t {
+    // Frame 0 stays exactly as it is (row 0 of P is zero only up to rounding).
+    for f in 1..t {
         for j in 0..m {
             delta[f * m + j] =
                 first[j] + (0..t).map(|u| p[f * t + u] * rel[u * m + j]).sum::<f64>();
