@@ -10,6 +10,8 @@
 //! shape feature f [B,k,C] ──feature (C→D)──▶ + feature_pos[k, D]            = F
 //! L × { h += SelfAttn(LN(h));  h += CrossAttn(LN(h), F);  h += MLP(LN(h)) }   (pre-LN, GELU)
 //! LN(h) ──output (D→3k)──▶ ε̂ [B,T,k,3]   (or x̂₀ with frame 0 pinned to 0: Prediction::X0)
+//!   (x0_skip: x̂₀ = √ᾱ_t x_t + √(1−ᾱ_t)·output; band_limit: x̂₀ projected onto the lowest
+//!    temporal frequencies, frame 0 zero)
 //! ```
 
 use super::layers::*;
