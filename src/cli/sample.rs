@@ -65,9 +65,10 @@ pub struct SamplerArgs {
     #[arg(long, value_enum, default_value_t = ShapeFeatureArg::Own)]
     pub shape_feature: ShapeFeatureArg,
     /// Restore the first frame's edge lengths in every generated frame with this weight μ on
-    /// staying near the sample (`reconstruct::isometry`; 0: off). On by default since the
-    /// shipped model went to d = 8: on the held-out Wolf it takes the decoded frames' ARAP from
-    /// 45× the real motion's to 2.6× (README, "The motion diagnosis").
+    /// staying near the sample (`reconstruct::isometry`; 0: off), then smoothed in time. On by
+    /// default since the shipped model went to d = 8: on F1's samples of the held-out Wolf it
+    /// takes the decoded frames' ARAP from 45× the real motion's to 2.6× (README, "The motion
+    /// diagnosis").
     #[arg(long, default_value_t = 0.01)]
     pub isometry: f64,
 }
