@@ -65,7 +65,26 @@ fn shipped_denoiser_forward_matches_the_cpu_reference() {
 
 #[test]
 fn small_models_without_shape_tokens_and_with_the_skip_match() {
-    let base = Config {
+    let base = odd_config();
+    for (name, cfg) in [
+        ("odd shapes", base.clone()),
+        ("no shape tokens", Config { shape_feature: false, ..base.clone() }),
+        ("eps skip", Config { eps_skip: true, ..base.clone() }),
+        ("x0, first frame as a condition", Config { prediction: Prediction::X0, first_frame_condition: true, ..base.clone() }),
+        ("x0, no shape tokens", Config { prediction: Prediction::X0, shape_feature: false, ..base.clone() }),
+        ("x0 with the x0 skip", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, ..base.clone() }),
+        ("x0 skip, band-limited", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, band_limit: 4, ..base.clone() }),
+        ("first frame as a condition", Config { first_frame_condition: true, ..base.clone() }),
+    ] {
+        let layout = Layout::new(&cfg);
+        let params = lively(&layout);
+        check(name, &layout, &params, 5, 4);
+    }
+}
+
+/// A small ε model whose sizes are no multiple of the kernels' tiles (k 6, T 7, d 3, 3 heads).
+fn odd_config() -> Config {
+    Config {
         k: 6,
         frames: 7,
         coef_dim: 3,
@@ -80,20 +99,6 @@ fn small_models_without_shape_tokens_and_with_the_skip_match() {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
-    };
-    for (name, cfg) in [
-        ("odd shapes", base.clone()),
-        ("no shape tokens", Config { shape_feature: false, ..base.clone() }),
-        ("eps skip", Config { eps_skip: true, ..base.clone() }),
-        ("x0, first frame as a condition", Config { prediction: Prediction::X0, first_frame_condition: true, ..base.clone() }),
-        ("x0, no shape tokens", Config { prediction: Prediction::X0, shape_feature: false, ..base.clone() }),
-        ("x0 with the x0 skip", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, ..base.clone() }),
-        ("x0 skip, band-limited", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, band_limit: 4, ..base.clone() }),
-        ("first frame as a condition", Config { first_frame_condition: true, ..base.clone() }),
-    ] {
-        let layout = Layout::new(&cfg);
-        let params = lively(&layout);
-        check(name, &layout, &params, 5, 4);
     }
 }
 
@@ -366,22 +371,7 @@ fn subgroup_variant_matches_the_plain_kernels() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let odd = Config {
-        k: 6,
-        frames: 7,
-        coef_dim: 3,
-        layers: 2,
-        heads: 3,
-        mlp_ratio: 2,
-        feature_dim: 5,
-        actions: 4,
-        shape_feature: true,
-        eps_skip: false,
-        prediction: Default::default(),
-        first_frame_condition: false,
-        x0_skip: false,
-        band_limit: 0,
-    };
+    let odd = odd_config();
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
     for (name, layout, params, b, storage) in [
@@ -432,22 +422,7 @@ fn gemv_linears_match_the_tiled_kernel_and_the_cpu() {
     use spectralflow::gpu::denoiser::WeightStorage;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors");
     let m = Model::load(&path).unwrap();
-    let odd = Config {
-        k: 6,
-        frames: 7,
-        coef_dim: 3,
-        layers: 2,
-        heads: 3,
-        mlp_ratio: 2,
-        feature_dim: 5,
-        actions: 4,
-        shape_feature: true,
-        eps_skip: false,
-        prediction: Default::default(),
-        first_frame_condition: false,
-        x0_skip: false,
-        band_limit: 0,
-    };
+    let odd = odd_config();
     let odd_layout = Layout::new(&odd);
     let odd_params = lively(&odd_layout);
     for (name, layout, params, b, gemv_rows, storage) in [
