@@ -708,29 +708,30 @@ impl Layout {
 /// with `B` the orthonormal DCT columns `0 … kb−1` and `u = B[0, :]ᵀ` (the constraint row).
 pub fn band_projection(t: usize, kb: usize) -> Vec<f64> {
     let kb = kb.min(t);
-    let col = |j: usize, n: usize| {
-        let s = if j == 0 { (1.0 / t as f64).sqrt() } else { (2.0 / t as f64).sqrt() };
-        s * (std::f64::consts::PI / t as f64 * (n as f64 + 0.5) * j as f64).cos()
-    };
-    let u: Vec<f64> = (0..kb).map(|j| col(j, 0)).collect();
-    let uu: f64 = u.iter().map(|v| v * v).sum();
+    // B, t × kb, row-major, and u = B[0, :].
+    let b: Vec<f64> = (0..t)
+        .flat_map(|n| {
+            (0..kb).map(move |j| {
+                let s = if j == 0 { (1.0 / t as f64).sqrt() } else { (2.0 / t as f64).sqrt() };
+                s * (std::f64::consts::PI / t as f64 * (n as f64 + 0.5) * j as f64).cos()
+            })
+        })
+        .collect();
+    let row = |n: usize| &b[n * kb..(n + 1) * kb];
+    let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(a, c)| a * c).sum::<f64>();
+    let uu = dot(row(0), row(0));
     let mut p = vec![0.0; t * t];
     for a in 0..t {
-        for b in 0..t {
-            // Σ_ij B[a,i] (δ_ij − u_i u_j/|u|²) B[b,j]
-            let ba: Vec<f64> = (0..kb).map(|j| col(j, a)).collect();
-            let bb: Vec<f64> = (0..kb).map(|j| col(j, b)).collect();
-            let direct: f64 = ba.iter().zip(&bb).map(|(x, y)| x * y).sum();
-            let ua: f64 = ba.iter().zip(&u).map(|(x, y)| x * y).sum();
-            let ub: f64 = bb.iter().zip(&u).map(|(x, y)| x * y).sum();
-            p[a * t + b] = direct - ua * ub / uu;
+        for c in 0..t {
+            // Σ_ij B[a,i] (δ_ij − u_i u_j/|u|²) B[c,j]
+            p[a * t + c] = dot(row(a), row(c)) - dot(row(a), row(0)) * dot(row(c), row(0)) / uu;
         }
     }
     p
 }
 
 /// `x ← P x` along the frames of every sample and entry (`x` `[B, T, m]`, `p` `T × T`).
-fn band_limit<T: Real>(x: &mut [T], p: &[f64], t: usize, m: usize) {
+pub(crate) fn band_limit<T: Real>(x: &mut [T], p: &[f64], t: usize, m: usize) {
     let pt: Vec<T> = p.iter().map(|&v| T::of(v)).collect();
     let mut col = vec![T::of(0.0); t];
     for s in x.chunks_exact_mut(t * m) {

@@ -96,19 +96,21 @@ pub fn edge_length_error(rows: MatRef<'_, f64>, c0: &[f64], delta: &[f64]) -> f6
 /// frequencies with frame 0 fixed: `Δ_t ← Δ_0 + Σ_u P_tu (Δ_u − Δ_0)`.
 pub fn smooth_in_time(delta: &mut [f64], m: usize, band: usize) {
     let t = delta.len() / m;
-    let p = crate::denoiser::model::band_projection(t, band);
     let first = delta[..m].to_vec();
-    let rel: Vec<f64> = delta
+    let mut rel: Vec<f64> = delta
         .iter()
         .enumerate()
         .map(|(i, v)| v - first[i % m])
         .collect();
+    crate::denoiser::model::band_limit(
+        &mut rel,
+        &crate::denoiser::model::band_projection(t, band),
+        t,
+        m,
+    );
     // Frame 0 stays exactly as it is (row 0 of P is zero only up to rounding).
-    for f in 1..t {
-        for j in 0..m {
-            delta[f * m + j] =
-                first[j] + (0..t).map(|u| p[f * t + u] * rel[u * m + j]).sum::<f64>();
-        }
+    for (i, (d, r)) in delta.iter_mut().zip(&rel).enumerate().skip(m) {
+        *d = first[i % m] + r;
     }
 }
 
