@@ -206,12 +206,12 @@ fn edge_lengths_are_restored_and_rigid_motion_is_kept() {
     assert!(rigid_only.iter().zip(&kept).all(|(a, b)| (a - b).abs() < 1e-12), "a rigid motion must stay");
     let before = edge_length_error(rows.as_ref(), &c0, &delta);
     let mut strong = delta.clone();
-    let rs = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut strong, &IsometryOptions { mu: 1e-3, iterations: 10, band: 0 });
+    let rs = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut strong, &IsometryOptions { mu: 1e-3, iterations: 10, band: 0, ..Default::default() });
     let mut weak = delta.clone();
-    let rw = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut weak, &IsometryOptions { mu: 1.0, iterations: 10, band: 0 });
-    assert!((rs.edge_error_before - before).abs() < 1e-15);
-    assert!(rs.edge_error_after < 0.05 * before, "μ = 1e-3: {} → {}", before, rs.edge_error_after);
-    assert!(rw.edge_error_after < before && rw.edge_error_after > rs.edge_error_after, "μ = 1: {} → {}", before, rw.edge_error_after);
+    let rw = restore_edge_lengths(rows.as_ref(), gram.as_ref(), &c0, &mut weak, &IsometryOptions { mu: 1.0, iterations: 10, band: 0, ..Default::default() });
+    assert!((rs.before - before).abs() < 1e-15);
+    assert!(rs.after < 0.05 * before, "μ = 1e-3: {} → {}", before, rs.after);
+    assert!(rw.after < before && rw.after > rs.after, "μ = 1: {} → {}", before, rw.after);
     // Frame 0 is never touched.
     assert!(strong[..3 * n].iter().all(|&x| x == 0.0));
 }
@@ -242,4 +242,131 @@ fn smoothing_in_time_keeps_the_band_and_frame_0() {
         assert!((noisy[n] - want).abs() < 1e-12, "frame {n}: {} against {want}", noisy[n]);
     }
     assert_eq!(noisy[0], slow[0] + 0.1 * mode(20, 0));
+}
+
+/// The ARAP restoration in a 16-vector eigenbasis of a bumpy ellipsoid, against the metric's
+/// own ARAP energy (`eval::metrics::Arap`, independent code) and a displacement term computed
+/// here: a rigid rotation of the first frame is kept; on a distorted frame the result is a
+/// stationary point of `E(C)` (central differences of the independent energy vanish next to
+/// the sample's gradient); the ARAP energy falls, more with a smaller μ; frame 0 is untouched.
+#[test]
+fn arap_restoration_keeps_rigid_motion_and_reaches_a_stationary_point() {
+    use spectralflow::eval::metrics::Arap;
+    use spectralflow::reconstruct::isometry::{ArapRestoration, IsometryKind, IsometryOptions};
+    let k = 16;
+    let (v, ops, phi, _) = setup(k);
+    let (_, faces) = shapes::icosphere(3);
+    let n = v.len();
+    let area: f64 = ops.mass.iter().sum();
+    let gram = Mat::from_fn(k, k, |a, b| (0..n).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
+    // c0: the M-projection of the vertices, `[k·3]`.
+    let c0: Vec<f64> = (0..k).flat_map(|a| (0..3).map(move |d| (a, d))).map(|(a, d)| (0..n).map(|i| phi[(i, a)] * ops.mass[i] * v[i][d]).sum()).collect();
+    let decode = |c: &[f64]| -> Vec<[f64; 3]> { (0..n).map(|i| [0, 1, 2].map(|d| (0..k).map(|a| phi[(i, a)] * c[a * 3 + d]).sum())).collect() };
+    let rest = decode(&c0);
+    let metric = Arap::new(&rest, &faces);
+    let mu = 0.05;
+    let mean_l2 = {
+        let mut e: Vec<(u32, u32)> = faces.iter().flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])]).map(|(a, b)| (a.min(b), a.max(b))).collect();
+        e.sort_unstable();
+        e.dedup();
+        e.iter().map(|&(a, b)| (0..3).map(|d| (rest[a as usize][d] - rest[b as usize][d]).powi(2)).sum::<f64>()).sum::<f64>() / e.len() as f64
+    };
+    let objective = |c: &[f64], target: &[f64]| -> f64 {
+        let mut disp = 0.0;
+        for a in 0..k {
+            for b in 0..k {
+                for d in 0..3 {
+                    disp += (c[a * 3 + d] - target[a * 3 + d]) * gram[(a, b)] * (c[b * 3 + d] - target[b * 3 + d]);
+                }
+            }
+        }
+        metric.energy(&decode(c)) + mu * disp / mean_l2
+    };
+    let fd_gradient = |c: &[f64], target: &[f64]| -> f64 {
+        let h = 1e-4;
+        (0..c.len())
+            .map(|i| {
+                let (mut p, mut m) = (c.to_vec(), c.to_vec());
+                p[i] += h;
+                m[i] -= h;
+                ((objective(&p, target) - objective(&m, target)) / (2.0 * h)).powi(2)
+            })
+            .sum::<f64>()
+            .sqrt()
+    };
+    let restorer = ArapRestoration::new(phi.as_ref(), &faces, gram.as_ref(), &c0);
+    // A rigid rotation (0.6 rad about x): C Rᵀ.
+    let (s, co) = (0.6f64.sin(), 0.6f64.cos());
+    let rotated: Vec<f64> = c0.chunks(3).flat_map(|p| [p[0], co * p[1] - s * p[2], s * p[1] + co * p[2]]).collect();
+    assert!(metric.energy(&decode(&rotated)) < 1e-20);
+    let mut kept = rotated.clone();
+    restorer.restore_frame(&mut kept, &rotated, mu, 6, &mut vec![glam::DQuat::IDENTITY; restorer.centres()]);
+    let moved = kept.iter().zip(&rotated).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    // The polar iteration stops at turns below 1e-9 rad.
+    assert!(moved < 1e-7, "a rigid rotation moved by {moved}");
+    // A distorted frame: every coefficient perturbed by a fixed pseudo-random pattern.
+    let distorted: Vec<f64> = c0.iter().enumerate().map(|(i, c)| c + 0.08 * ((i as f64 * 12.9898).sin() * 43758.5453).fract()).collect();
+    let g0 = fd_gradient(&distorted, &distorted);
+    let mut restored = distorted.clone();
+    restorer.restore_frame(&mut restored, &distorted, mu, 300, &mut vec![glam::DQuat::IDENTITY; restorer.centres()]);
+    let g1 = fd_gradient(&restored, &distorted);
+    assert!(g1 < 1e-3 * g0, "not stationary: |∇E| {g1} against {g0} at the sample");
+    assert!(objective(&restored, &distorted) < objective(&distorted, &distorted));
+    let (before, after) = (metric.energy(&decode(&distorted)), metric.energy(&decode(&restored)));
+    assert!(after < 0.5 * before, "ARAP {before} → {after}");
+    // The whole-motion entry point: frame 0 kept, a weaker μ restores less.
+    let mut delta = vec![0.0; 3 * k];
+    delta.extend(distorted.iter().zip(&c0).map(|(a, b)| a - b));
+    let opts = IsometryOptions { kind: IsometryKind::Arap, mu, target: 0.0, iterations: 20, band: 0 };
+    let mut strong = delta.clone();
+    let rs = restorer.restore(&c0, &mut strong, &opts);
+    let mut weak = delta.clone();
+    let rw = restorer.restore(&c0, &mut weak, &IsometryOptions { mu: 5.0, ..opts });
+    assert!((rs.before - before).abs() < 1e-9 * before && (rw.before - before).abs() < 1e-9 * before);
+    assert!(rs.after < rw.after && rw.after < before, "μ {mu}: {} ; μ 5: {} ; before {before}", rs.after, rw.after);
+    assert!(strong[..3 * k].iter().all(|&x| x == 0.0));
+    // A bound on the ARAP energy: μ = 5 alone misses half its own result, so μ is lowered
+    // tenfold until the bound holds; a bound μ = 5 already meets keeps μ = 5.
+    let bound = 0.5 * rw.after;
+    let mut bounded = delta.clone();
+    let rb = restorer.restore(&c0, &mut bounded, &IsometryOptions { mu: 5.0, target: bound, ..opts });
+    assert!(rb.after <= bound && rb.mu.unwrap() < 5.0 * 0.99, "bound {bound}: {} at μ {:?}", rb.after, rb.mu);
+    assert!((metric.energy(&decode(&bounded[3 * k..].iter().zip(&c0).map(|(a, b)| a + b).collect::<Vec<_>>())) - rb.after).abs() < 1e-9);
+    let rk = restorer.restore(&c0, &mut delta.clone(), &IsometryOptions { mu: 5.0, target: 2.0 * rw.after, ..opts });
+    assert_eq!(rk.mu, Some(5.0));
+}
+
+/// Above `MAX_ARAP_CENTRES` vertices the ARAP restoration sums a subsample of the one-rings:
+/// on a 10,242-vertex sphere it uses about half of them as centres, keeps a rigid rotation and
+/// still halves the full mesh's ARAP energy (the metric's, over every ring) of a distorted frame.
+#[test]
+fn arap_restoration_on_a_subsample_of_a_large_mesh() {
+    use spectralflow::eval::metrics::Arap;
+    use spectralflow::reconstruct::isometry::{ArapRestoration, MAX_ARAP_CENTRES};
+    let (mut v, faces) = shapes::icosphere(5);
+    for p in v.iter_mut() {
+        p[0] *= 1.3;
+    }
+    let n = v.len();
+    assert!(n > MAX_ARAP_CENTRES);
+    let k = 12;
+    let ops = Operators::from_parts(&v, &faces, &LaplacianOptions::default());
+    let phi = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k, ..Default::default() }).unwrap().vectors;
+    let area: f64 = ops.mass.iter().sum();
+    let gram = Mat::from_fn(k, k, |a, b| (0..n).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
+    let c0: Vec<f64> = (0..k).flat_map(|a| (0..3).map(move |d| (a, d))).map(|(a, d)| (0..n).map(|i| phi[(i, a)] * ops.mass[i] * v[i][d]).sum()).collect();
+    let decode = |c: &[f64]| -> Vec<[f64; 3]> { (0..n).map(|i| [0, 1, 2].map(|d| (0..k).map(|a| phi[(i, a)] * c[a * 3 + d]).sum())).collect() };
+    let metric = Arap::new(&decode(&c0), &faces);
+    let restorer = ArapRestoration::new(phi.as_ref(), &faces, gram.as_ref(), &c0);
+    assert!(restorer.centres() <= MAX_ARAP_CENTRES && restorer.centres() > MAX_ARAP_CENTRES / 2, "{} centres", restorer.centres());
+    let (s, co) = (0.5f64.sin(), 0.5f64.cos());
+    let rotated: Vec<f64> = c0.chunks(3).flat_map(|p| [co * p[0] + s * p[2], p[1], -s * p[0] + co * p[2]]).collect();
+    let mut kept = rotated.clone();
+    restorer.restore_frame(&mut kept, &rotated, 0.05, 6, &mut vec![glam::DQuat::IDENTITY; restorer.centres()]);
+    assert!(kept.iter().zip(&rotated).all(|(a, b)| (a - b).abs() < 1e-7));
+    let distorted: Vec<f64> = c0.iter().enumerate().map(|(i, c)| c + 0.1 * ((i as f64 * 78.233).sin() * 43758.5453).fract()).collect();
+    let mut restored = distorted.clone();
+    restorer.restore_frame(&mut restored, &distorted, 0.002, 20, &mut vec![glam::DQuat::IDENTITY; restorer.centres()]);
+    let (before, after) = (metric.energy(&decode(&distorted)), metric.energy(&decode(&restored)));
+    assert!(after < 0.5 * before, "ARAP {before} → {after}");
 }

@@ -343,6 +343,13 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         report_path = Some(write_report(dir, &inputs).map_err(|source| CliError::Write { path: dir.clone(), source })?);
     }
     progress.finish();
+    if ev.isometry_skipped > 0 && !g.json {
+        let need = match opts.isometry.map(|o| o.kind) {
+            Some(crate::reconstruct::isometry::IsometryKind::Arap) => "its identity's mesh (not with --no-meshes)",
+            _ => "the data set's edge rows (rebuild it with this version of `dataset build`)",
+        };
+        eprintln!("warning: the --isometry restoration was not applied to {} of the samples: it needs {need}", ev.isometry_skipped);
+    }
     let mut out = serde_json::to_value(&ev).expect("serializable");
     out["mesh_skipped"] = json!(skipped);
     out["model"] = json!(g.model.display().to_string());

@@ -64,37 +64,58 @@ pub struct SamplerArgs {
     /// training mean (`mean`: no shape conditioning; spot's own makes the shipped model diverge).
     #[arg(long, value_enum, default_value_t = ShapeFeatureArg::Own)]
     pub shape_feature: ShapeFeatureArg,
-    /// Restore the first frame's edge lengths in every generated frame with this weight μ on
-    /// staying near the sample (`reconstruct::isometry`; 0: off), then smoothed in time. On by
-    /// default since the shipped model went to d = 8: on F1's samples of the held-out Wolf it
-    /// takes the decoded frames' ARAP from 45× the real motion's to 2.6× (README, "The motion
-    /// diagnosis").
-    #[arg(long, default_value_t = 0.01)]
+    /// Restore the first frame's isometry in every generated frame with this weight μ on staying
+    /// near the sample (`reconstruct::isometry`; 0: off), then smooth in time. With the default
+    /// ARAP kind μ is the weakest weight tried: it is lowered tenfold while the motion's mean
+    /// ARAP energy stays above `--isometry-target` (README, "The motion diagnosis").
+    #[arg(long, default_value_t = 10.0)]
     pub isometry: f64,
+    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.02 is below the real
+    /// run's and jump's in the training data (0.031), about the real death's (0.019), and 2.7×
+    /// the mean of all real motion (0.0073).
+    #[arg(long, default_value_t = 0.02)]
+    pub isometry_target: f64,
+    /// The energy `--isometry` restores: the ARAP energy on every edge of the mesh (`arap`), or
+    /// the lengths of 768 sampled edges (`edge-lengths`, the restoration before session 13;
+    /// its μ was 0.01).
+    #[arg(long, value_enum, default_value_t = crate::reconstruct::isometry::IsometryKind::Arap)]
+    pub isometry_kind: crate::reconstruct::isometry::IsometryKind,
 }
 
 impl SamplerArgs {
-    /// The edge-length restoration asked for, if any.
+    /// The restoration asked for, if any.
     pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
-        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, ..Default::default() })
+        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, kind: self.isometry_kind, ..Default::default() })
     }
 }
 
-/// Restores the first frame's edge lengths in each of the `samples` motions of `delta`
-/// (`[samples, T, k, 3]`, offsets from `prep.c_star`) on `mesh`'s edges; returns the mean report.
+/// Restores the first frame's isometry (as `opts.kind` says) in each of the `samples` motions of
+/// `delta` (`[samples, T, k, 3]`, offsets from `prep.c_star`) on `mesh`; returns the mean report
+/// (and the smallest μ the ARAP kind ended with).
 pub(crate) fn restore_isometry(prep: &Prepared, mesh: &Mesh, delta: &mut [f64], samples: usize, opts: Option<crate::reconstruct::isometry::IsometryOptions>) -> Option<crate::reconstruct::isometry::IsometryReport> {
+    use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind, IsometryReport};
+    use rayon::prelude::*;
     let opts = opts?;
-    let rows = crate::data::dataset::edge_rows(&mesh.faces, prep.alignment.aligned.as_ref());
-    let k = rows.ncols();
+    let basis = prep.alignment.aligned.as_ref();
+    let k = basis.ncols();
     let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
-    let mut acc = crate::reconstruct::isometry::IsometryReport::default();
     let per = delta.len() / samples.max(1);
-    for d in delta.chunks_exact_mut(per) {
-        let r = crate::reconstruct::isometry::restore_edge_lengths(rows.as_ref(), prep.gram.as_ref(), &c0, d, &opts);
-        acc.edge_error_before += r.edge_error_before / samples as f64;
-        acc.edge_error_after += r.edge_error_after / samples as f64;
-    }
-    Some(acc)
+    let reports: Vec<IsometryReport> = match opts.kind {
+        IsometryKind::EdgeLengths => {
+            let rows = crate::data::dataset::edge_rows(&mesh.faces, basis);
+            delta.par_chunks_exact_mut(per).map(|d| restore_edge_lengths(rows.as_ref(), prep.gram.as_ref(), &c0, d, &opts)).collect()
+        }
+        IsometryKind::Arap => {
+            let arap = ArapRestoration::new(basis, &mesh.faces, prep.gram.as_ref(), &c0);
+            delta.par_chunks_exact_mut(per).map(|d| arap.restore(&c0, d, &opts)).collect()
+        }
+    };
+    let n = reports.len().max(1) as f64;
+    Some(IsometryReport {
+        before: reports.iter().map(|r| r.before).sum::<f64>() / n,
+        after: reports.iter().map(|r| r.after).sum::<f64>() / n,
+        mu: reports.iter().filter_map(|r| r.mu).reduce(f64::min),
+    })
 }
 
 impl SamplerArgs {
@@ -102,6 +123,9 @@ impl SamplerArgs {
     pub(crate) fn sampler(&self) -> Result<Sampler, CliError> {
         if !(self.guidance.is_finite() && self.eta.is_finite() && self.eta >= 0.0) || self.steps == 0 {
             return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --steps ≥ 1".into()));
+        }
+        if !(self.isometry.is_finite() && self.isometry >= 0.0 && self.isometry_target.is_finite() && self.isometry_target >= 0.0) {
+            return Err(CliError::Usage(format!("--isometry {} and --isometry-target {}: both must be finite and ≥ 0", self.isometry, self.isometry_target)));
         }
         Ok(match self.sampler {
             SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },

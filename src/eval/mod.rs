@@ -44,8 +44,10 @@ pub struct EvalOptions {
     /// Pairs drawn for diversity (MDM: 200) and per action for multimodality (MDM: 20).
     pub diversity_pairs: usize,
     pub multimodality_pairs: usize,
-    /// Restore each sample's first-frame edge lengths ([`crate::reconstruct::isometry`]; data
-    /// sets with `edge_basis`), as `animate --isometry` does.
+    /// Restore each sample's isometry to its first frame ([`crate::reconstruct::isometry`]), as
+    /// `animate --isometry` does: the ARAP kind needs the identity's mesh decoder, the
+    /// edge-length kind the data set's `edge_basis`; samples with neither are counted in
+    /// [`Evaluation::isometry_skipped`].
     pub isometry: Option<crate::reconstruct::isometry::IsometryOptions>,
 }
 
@@ -150,6 +152,9 @@ pub struct Evaluation {
     pub identities: Vec<String>,
     pub mesh_identities: Vec<String>,
     pub options: EvalOptions,
+    /// Samples the requested restoration could not be applied to (no mesh decoder for the ARAP
+    /// kind, no `edge_basis` for the edge-length kind): their numbers are unrestored.
+    pub isometry_skipped: usize,
     pub seconds: f64,
 }
 
@@ -202,6 +207,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let jobs: Vec<WindowRef> = chosen.iter().flat_map(|w| std::iter::repeat_n(*w, opts.samples)).collect();
     let per = t * k * 3;
     let mut generated = Vec::with_capacity(jobs.len());
+    let mut isometry_skipped = 0usize;
     let nchunks = jobs.len().div_ceil(32);
     for (ci, chunk) in jobs.chunks(32).enumerate() {
         progress(&format!("sampling {} motions", jobs.len()), ci as f64 / nchunks as f64);
@@ -222,13 +228,8 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         if x.iter().any(|v| !v.is_finite()) {
             return Err("the sampler produced non-finite values (a broken model file?)".into());
         }
-        if let (Some(io), true) = (&opts.isometry, set.edges.len() == set.c_star.len()) {
-            for (i, w) in chunk.iter().enumerate() {
-                let id = set.clips[w.clip].identity;
-                let rows = faer::MatRef::from_row_major_slice(&set.edges[id], set.edges[id].len() / k, k);
-                let gram = faer::MatRef::from_row_major_slice(&set.gram[id], k, k);
-                crate::reconstruct::isometry::restore_edge_lengths(rows, gram, &set.first_frame(w), &mut x[i * per..(i + 1) * per], io);
-            }
+        if let Some(io) = &opts.isometry {
+            restore_chunk(set, chunk, decoders, io, &mut x, per, &mut isometry_skipped);
         }
         for (i, w) in chunk.iter().enumerate() {
             generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta: x[i * per..(i + 1) * per].to_vec(), first_offset: offsets[i] });
@@ -334,6 +335,40 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         identities: ids.iter().map(|&i| set.identities[i].clone()).collect(),
         mesh_identities: decoders.keys().map(|&i| set.identities[i].clone()).collect(),
         options: opts.clone(),
+        isometry_skipped,
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Restores the isometry of a chunk of generated motions `x` (`[chunk, per]`, de-normalized and
+/// anchored) in parallel; counts in `skipped` those whose identity lacks what `io.kind` needs.
+fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, io: &crate::reconstruct::isometry::IsometryOptions, x: &mut [f64], per: usize, skipped: &mut usize) {
+    use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind};
+    use rayon::prelude::*;
+    let k = set.k;
+    let applied: Vec<bool> = x[..chunk.len() * per]
+        .par_chunks_exact_mut(per)
+        .zip(chunk.par_iter())
+        .map(|(d, w)| {
+            let id = set.clips[w.clip].identity;
+            let gram = faer::MatRef::from_row_major_slice(&set.gram[id], k, k);
+            let c0 = set.first_frame(w);
+            match io.kind {
+                IsometryKind::Arap => {
+                    let Some(dec) = decoders.get(&id) else { return false };
+                    ArapRestoration::new(dec.basis.as_ref(), &dec.faces, gram, &c0).restore(&c0, d, io);
+                    true
+                }
+                IsometryKind::EdgeLengths => {
+                    if set.edges.len() != set.c_star.len() {
+                        return false;
+                    }
+                    let rows = faer::MatRef::from_row_major_slice(&set.edges[id], set.edges[id].len() / k, k);
+                    restore_edge_lengths(rows, gram, &c0, d, io);
+                    true
+                }
+            }
+        })
+        .collect();
+    *skipped += applied.iter().filter(|a| !**a).count();
 }
