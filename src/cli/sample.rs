@@ -70,10 +70,10 @@ pub struct SamplerArgs {
     /// ARAP energy stays above `--isometry-target` (README, "The motion diagnosis").
     #[arg(long, default_value_t = 10.0)]
     pub isometry: f64,
-    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.02 is below the real
-    /// run's and jump's in the training data (0.031), about the real death's (0.019), and 2.7×
-    /// the mean of all real motion (0.0073).
-    #[arg(long, default_value_t = 0.02)]
+    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.04 is above the real
+    /// run's and jump's in the training data (0.031) and 5.5× the mean of all real motion
+    /// (0.0073); measured against 0.01 and 0.02 in README "The motion diagnosis".
+    #[arg(long, default_value_t = 0.04)]
     pub isometry_target: f64,
     /// The energy `--isometry` restores: the ARAP energy on every edge of the mesh (`arap`), or
     /// the lengths of 768 sampled edges (`edge-lengths`, the restoration before session 13;

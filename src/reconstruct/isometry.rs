@@ -52,7 +52,7 @@ impl Default for IsometryOptions {
         Self {
             kind: IsometryKind::Arap,
             mu: 10.0,
-            target: 0.02,
+            target: 0.04,
             iterations: 6,
             band: 10,
         }
