@@ -1,8 +1,10 @@
-//! Edge-length restoration of generated motion in the spectral domain: real animals move almost
-//! isometrically, so each generated frame's coefficients are pulled to the nearest ones whose
-//! decoded edges keep the first frame's lengths, staying close to the sample in vertex space.
+//! Isometry restoration of generated motion in the spectral domain: real animals move almost
+//! isometrically, so each generated frame's coefficients are pulled toward a locally rigid copy
+//! of the first frame, staying close to the sample in vertex space. Two energies:
+//! [`ArapRestoration`] (the default since session 13: ARAP on every edge of the mesh, with a
+//! bound that lowers μ per motion only as far as needed) and [`restore_edge_lengths`] (below).
 //!
-//! Per frame, over `C` (k × 3), Gauss–Newton on
+//! Edge lengths: per frame, over `C` (k × 3), Gauss–Newton on
 //!
 //! `E(C) = mean_e ((|R_e C| − ℓ⁰_e)/ℓ̄)² + μ · tr((C − Ĉ)ᵀ G (C − Ĉ)) / ℓ̄²`
 //!
@@ -237,10 +239,10 @@ pub fn restore_edge_lengths(
 /// with `p = φ̃ C₀` the first frame, `w` its clamped cotangent weights, `s = Σ w ‖p_i − p_j‖²`
 /// (the first term is [`crate::eval::metrics::Arap`]'s energy, the measure `eval` reports),
 /// `ℓ̄²` the mean squared edge length of `p` and `G = φ̃ᵀMφ̃ / area`. The local step fits each
-/// `R_i` (Kabsch on the one-ring), the global step solves the k × k system
-/// `(2 φ̃ᵀLφ̃ / s + μ G / ℓ̄²) C = φ̃ᵀ q / s + μ G Ĉ / ℓ̄²` (`L` the weighted graph Laplacian,
-/// `q` the rotated rest edges gathered per vertex), factored once per motion; each step lowers
-/// `E`. Unlike [`restore_edge_lengths`] (768 sampled edge lengths) it sees every edge and the
+/// `R_i` (the polar factor of its one-ring's covariance, [`polar_rotation`]), the global step
+/// solves the k × k system `(2 φ̃ᵀLφ̃ / s + μ G / ℓ̄²) C = φ̃ᵀ q / s + μ G Ĉ / ℓ̄²` (`L` the
+/// weighted graph Laplacian, `q` the rotated rest edges gathered per vertex), factored once per
+/// weight; each step lowers `E`. Unlike [`restore_edge_lengths`] (768 sampled edge lengths) it sees every edge and the
 /// angles between them, so the folds and shears that keep lengths are removed too.
 pub struct ArapRestoration {
     /// `φ̃` row-major of the vertices the energy touches (its centres first, then their
