@@ -449,16 +449,6 @@ impl ArapRestoration {
         e / self.scale
     }
 
-    /// `E(C)` of one frame's coefficients `c` (`[k·3]`) against the sample `target`, weight `mu`.
-    pub fn energy(&self, c: &[f64], target: &[f64], mu: f64) -> f64 {
-        self.arap(c) + mu / self.mean_l2 * displacement(&self.gram, c, target)
-    }
-
-    /// The normalized ARAP energy (the measure of [`crate::eval::metrics::Arap`]) of `c`.
-    pub fn arap(&self, c: &[f64]) -> f64 {
-        self.local(&self.decode(c), &mut vec![DQuat::IDENTITY; self.centres()])
-    }
-
     /// Restores one frame with weight `mu`: `c` (`[k·3]`, absolute coefficients) is replaced by
     /// the result of `iterations` local–global steps from it, on `E` against `target` (the
     /// sample). `rots` (one per vertex) warm-start the local steps and leave as the rotations
@@ -612,20 +602,6 @@ pub fn polar_rotation(a: &DMat3, guess: DQuat) -> DQuat {
         q = (turn * q).normalize();
     }
     q
-}
-
-/// `tr((C − T)ᵀ G (C − T))` of `[k·3]` coefficients.
-fn displacement(gram: &Mat<f64>, c: &[f64], t: &[f64]) -> f64 {
-    let k = gram.nrows();
-    let mut s = 0.0;
-    for a in 0..k {
-        for b in 0..k {
-            for d in 0..3 {
-                s += (c[a * 3 + d] - t[a * 3 + d]) * gram[(a, b)] * (c[b * 3 + d] - t[b * 3 + d]);
-            }
-        }
-    }
-    s
 }
 
 fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
