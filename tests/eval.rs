@@ -4,7 +4,7 @@
 mod common;
 
 use spectralflow::denoiser::train::{synthetic_set, Clip};
-use spectralflow::eval::metrics::{cotangent_edges, diversity, frechet_distance, multimodality, rigid_rmse, Arap};
+use spectralflow::eval::metrics::{cotangent_edges, diversity, frechet_distance, frechet_distance_weighted, multimodality, rigid_rmse, Arap};
 use spectralflow::eval::recognizer::{score, train, Recognizer, RecognizerConfig, RecognizerTraining};
 use spectralflow::mesh::shapes::{grid, icosphere};
 
@@ -94,6 +94,22 @@ fn fid_of_a_set_with_itself_is_zero_and_of_known_gaussians_matches_the_formula()
     let hand = (ma[0] - mb[0]).powi(2) + (ma[1] - mb[1]).powi(2) + (sa[0] - sb[0]).powi(2) + (sa[1] - sb[1]).powi(2);
     assert!((fid - hand).abs() < 1e-9, "FID {fid} vs hand computation {hand}");
     assert!(frechet_distance(&a, &[]).is_none());
+}
+
+#[test]
+fn weighted_fid_equals_fid_of_the_set_with_rows_repeated() {
+    let mut rng = spectralflow::denoiser::rng::Rng::new(11);
+    let a: Vec<Vec<f64>> = (0..40).map(|_| (0..5).map(|_| rng.gaussian()).collect()).collect();
+    let b: Vec<Vec<f64>> = (0..30).map(|_| (0..5).map(|_| 0.5 + 2.0 * rng.gaussian()).collect()).collect();
+    let wb: Vec<f64> = (0..b.len()).map(|i| (i % 4) as f64).collect();
+    let repeated: Vec<Vec<f64>> = b.iter().zip(&wb).flat_map(|(r, &w)| std::iter::repeat_n(r.clone(), w as usize)).collect();
+    let weighted = frechet_distance_weighted(&a, &vec![1.0; a.len()], &b, &wb).unwrap();
+    let plain = frechet_distance(&a, &repeated).unwrap();
+    assert!((weighted - plain).abs() < 1e-9 * (1.0 + plain), "weighted {weighted} vs repeated rows {plain}");
+    // Weights are relative: scaling them all changes nothing; all zero is no distribution.
+    let scaled: Vec<f64> = wb.iter().map(|w| 2.5 * w).collect();
+    assert!((frechet_distance_weighted(&a, &vec![1.0; a.len()], &b, &scaled).unwrap() - plain).abs() < 1e-9 * (1.0 + plain));
+    assert!(frechet_distance_weighted(&a, &vec![1.0; a.len()], &b, &vec![0.0; b.len()]).is_none());
 }
 
 #[test]
@@ -261,6 +277,21 @@ fn evaluate_reports_the_real_windows_measures_exactly() {
     // Best of N never exceeds the mean of N.
     assert!(ev.overall.vertex_error.best.unwrap() <= ev.overall.vertex_error.mean.unwrap() + 1e-15);
     assert!(ev.overall.fid.unwrap() >= 0.0 && ev.overall.gt_fid.unwrap() >= 0.0);
+    // The like-for-like reference: the four windows the samples started from.
+    let chosen: Vec<_> = (0..2)
+        .flat_map(|a| {
+            let ws: Vec<_> = windows.iter().filter(|w| set.clips[w.clip].action == a).copied().collect();
+            [ws[0], ws[ws.len() / 2]]
+        })
+        .collect();
+    assert_eq!(ev.overall.matched.windows, 4);
+    let (chosen_acc, _) = score(&rec, &set, &chosen);
+    assert!((ev.overall.matched.gt_recognition_accuracy.unwrap() - chosen_acc).abs() < 1e-12);
+    // Within one action the mixture weights are uniform: the weighted FID is the plain one.
+    for m in ev.per_action.values() {
+        assert!((m.matched.fid.unwrap() - m.fid.unwrap()).abs() < 1e-9 * (1.0 + m.fid.unwrap()), "{:?} vs {:?}", m.matched.fid, m.fid);
+        assert!((m.matched.gt_fid.unwrap() - m.gt_fid.unwrap()).abs() < 1e-9 * (1.0 + m.gt_fid.unwrap()));
+    }
 }
 
 fn run_cli(args: &[&str]) -> serde_json::Value {

@@ -17,6 +17,7 @@
 //!
 //! - [`frechet_distance`]: FID, `‖μ_a − μ_b‖² + tr(Σ_a + Σ_b − 2 (Σ_a^{½} Σ_b Σ_a^{½})^{½})`
 //!   of two feature sets (Gaussians fitted by mean and population covariance);
+//!   [`frechet_distance_weighted`] the same with each row weighted;
 //! - [`diversity`]: the mean distance between the features of `pairs` randomly drawn pairs of
 //!   samples of the whole set (MDM: 200 pairs);
 //! - [`multimodality`]: the same within each action (MDM: 20 pairs per action), averaged over
@@ -177,10 +178,18 @@ pub fn sequence_rmse(frames: &[Vec<[f64; 3]>]) -> f64 {
 
 /// Mean and population covariance of a set of feature vectors (rows).
 pub fn gaussian(features: &[Vec<f64>]) -> (Vec<f64>, Mat<f64>) {
+    gaussian_weighted(features, &vec![1.0; features.len()])
+}
+
+/// Mean and population covariance of feature vectors (rows) each counted with a non-negative
+/// `weights[i]` (normalized to sum 1): integer weights give the statistics of the set with
+/// each row repeated that many times.
+pub fn gaussian_weighted(features: &[Vec<f64>], weights: &[f64]) -> (Vec<f64>, Mat<f64>) {
     let d = features.first().map_or(0, Vec::len);
-    let n = features.len().max(1) as f64;
-    let mu: Vec<f64> = (0..d).map(|c| features.iter().map(|f| f[c]).sum::<f64>() / n).collect();
-    let cov = Mat::from_fn(d, d, |a, b| features.iter().map(|f| (f[a] - mu[a]) * (f[b] - mu[b])).sum::<f64>() / n);
+    let total: f64 = weights.iter().sum();
+    let w: Vec<f64> = weights.iter().map(|x| if total > 0.0 { x / total } else { 0.0 }).collect();
+    let mu: Vec<f64> = (0..d).map(|c| features.iter().zip(&w).map(|(f, w)| w * f[c]).sum::<f64>()).collect();
+    let cov = Mat::from_fn(d, d, |a, b| features.iter().zip(&w).map(|(f, w)| w * (f[a] - mu[a]) * (f[b] - mu[b])).sum::<f64>());
     (mu, cov)
 }
 
@@ -197,10 +206,17 @@ fn sqrt_psd(a: &Mat<f64>) -> Mat<f64> {
 /// The Fréchet distance between Gaussians fitted to two feature sets (FID when the features
 /// are a recognizer's). `None` when either set is empty or their dimensions differ.
 pub fn frechet_distance(a: &[Vec<f64>], b: &[Vec<f64>]) -> Option<f64> {
-    if a.is_empty() || b.is_empty() || a[0].len() != b[0].len() {
+    frechet_distance_weighted(a, &vec![1.0; a.len()], b, &vec![1.0; b.len()])
+}
+
+/// [`frechet_distance`] between Gaussians fitted with per-row weights ([`gaussian_weighted`]):
+/// `eval` weights the real windows so that their mixture of actions is the generated samples'.
+/// `None` when either set is empty or weightless, or their dimensions differ.
+pub fn frechet_distance_weighted(a: &[Vec<f64>], wa: &[f64], b: &[Vec<f64>], wb: &[f64]) -> Option<f64> {
+    if a.is_empty() || b.is_empty() || a[0].len() != b[0].len() || wa.iter().sum::<f64>() <= 0.0 || wb.iter().sum::<f64>() <= 0.0 {
         return None;
     }
-    let ((ma, sa), (mb, sb)) = (gaussian(a), gaussian(b));
+    let ((ma, sa), (mb, sb)) = (gaussian_weighted(a, wa), gaussian_weighted(b, wb));
     let mean_term: f64 = ma.iter().zip(&mb).map(|(x, y)| (x - y).powi(2)).sum();
     let ra = sqrt_psd(&sa);
     let inner = &ra * &sb * &ra;

@@ -23,7 +23,7 @@ use crate::denoiser::eval::vertex_error;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::train::{make_batch, TrainingSet, WindowRef};
 use crate::denoiser::{Conditions, Model, Sampler};
-use metrics::{diversity, frechet_distance, multimodality, sequence_rmse, Arap};
+use metrics::{diversity, frechet_distance, frechet_distance_weighted, multimodality, sequence_rmse, Arap};
 use recognizer::Recognizer;
 
 /// How [`evaluate`] samples.
@@ -121,6 +121,29 @@ pub struct Measures {
     pub gt_arap: Option<f64>,
     pub rmse: Option<f64>,
     pub gt_rmse: Option<f64>,
+    /// The like-for-like reference: the `gt_` measures above are over every real window of the
+    /// group, in the split's mixture of actions (mostly idle), while the samples are spread
+    /// evenly over the evaluated (identity, action) pairs.
+    pub matched: Matched,
+}
+
+/// The real side measured in the samples' own mixture ([`Measures::matched`]).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Matched {
+    /// The real windows the samples started from (up to `windows_per_pair` per (identity,
+    /// action), each with `samples` samples), and over them: recognition, the nearest-clip
+    /// check (each window left out of its own search), ARAP and RMSE.
+    pub windows: usize,
+    pub gt_recognition_accuracy: Option<f64>,
+    pub gt_nearest_clip_accuracy: Option<f64>,
+    pub gt_arap: Option<f64>,
+    pub gt_rmse: Option<f64>,
+    /// FID of the samples against every real window of the group, each weighted so that every
+    /// action carries the samples' share of it ([`metrics::frechet_distance_weighted`]); the
+    /// floor: one half of the real windows against the other, both weighted so. Within one
+    /// action, equal to [`Measures::fid`] and [`Measures::gt_fid`].
+    pub fid: Option<f64>,
+    pub gt_fid: Option<f64>,
 }
 
 /// Vertex errors (area-weighted RMS vertex distance, template units): per evaluated window the
@@ -275,6 +298,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             decoders.get(&id).map(|d| d.deformation(&set.first_frame(w), real[i]))
         })
         .collect();
+    let chosen_set: std::collections::BTreeSet<(usize, usize)> = chosen.iter().map(|w| (w.clip, w.start)).collect();
     let group = |action: Option<usize>| -> Measures {
         let gi: Vec<usize> = (0..generated.len()).filter(|&i| action.is_none_or(|a| generated[i].action == a)).collect();
         let ri: Vec<usize> = (0..windows.len()).filter(|&i| action.is_none_or(|a| real_action[i] == a)).collect();
@@ -300,6 +324,28 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let gd: Vec<(f64, f64)> = gi.iter().filter_map(|&i| deformation[i]).collect();
         let rd: Vec<(f64, f64)> = ri.iter().filter_map(|&i| gt_deformation[i]).collect();
         let seed = opts.seed ^ 0xd1e5;
+        // The samples' mixture: real windows the samples started from, and every real window
+        // weighted by (samples of its action) / (real windows of its action) for FID.
+        let ci: Vec<usize> = ri.iter().copied().filter(|&i| chosen_set.contains(&(windows[i].clip, windows[i].start))).collect();
+        let cd: Vec<(f64, f64)> = ci.iter().filter_map(|&i| gt_deformation[i]).collect();
+        let mix_weights = |rows: &[usize]| -> Vec<f64> {
+            let mut real_n = vec![0usize; na];
+            rows.iter().for_each(|&i| real_n[real_action[i]] += 1);
+            let mut gen_n = vec![0usize; na];
+            ga.iter().for_each(|&a| gen_n[a] += 1);
+            rows.iter().map(|&i| gen_n[real_action[i]] as f64 / real_n[real_action[i]] as f64).collect()
+        };
+        let (ri_a, ri_b): (Vec<usize>, Vec<usize>) = (ri.iter().copied().step_by(2).collect(), ri.iter().copied().skip(1).step_by(2).collect());
+        let feats = |rows: &[usize]| -> Vec<Vec<f64>> { rows.iter().map(|&i| real_feat[i].clone()).collect() };
+        let matched = Matched {
+            windows: ci.len(),
+            gt_recognition_accuracy: mean_of(&ci.iter().map(|&i| (real_pred[i] == real_action[i]) as u8 as f64).collect::<Vec<_>>()),
+            gt_nearest_clip_accuracy: mean_of(&ci.iter().filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64)).collect::<Vec<_>>()),
+            gt_arap: mean_of(&cd.iter().map(|x| x.0).collect::<Vec<_>>()),
+            gt_rmse: mean_of(&cd.iter().map(|x| x.1).collect::<Vec<_>>()),
+            fid: frechet_distance_weighted(&gf, &vec![1.0; gf.len()], &rf, &mix_weights(&ri)),
+            gt_fid: frechet_distance_weighted(&feats(&ri_a), &mix_weights(&ri_a), &feats(&ri_b), &mix_weights(&ri_b)),
+        };
         Measures {
             windows: ri.len(),
             samples: gi.len(),
@@ -321,6 +367,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             rmse: mean_of(&gd.iter().map(|x| x.1).collect::<Vec<_>>()),
             gt_arap: mean_of(&rd.iter().map(|x| x.0).collect::<Vec<_>>()),
             gt_rmse: mean_of(&rd.iter().map(|x| x.1).collect::<Vec<_>>()),
+            matched,
         }
     };
     let actions: Vec<usize> = (0..na).filter(|a| real_action.contains(a)).collect();

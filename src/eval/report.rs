@@ -48,29 +48,34 @@ fn pct(x: Option<f64>) -> String {
     x.map_or("–".into(), |v| format!("{:.0}%", 100.0 * v))
 }
 
-/// The overall rows: measure, generated, real.
-fn overall_rows(m: &Measures) -> Vec<(&'static str, String, String)> {
+/// The overall rows: measure, generated, real (every window of the split), real (the samples'
+/// mixture, [`Measures::matched`]).
+fn overall_rows(m: &Measures) -> Vec<(&'static str, String, String, String)> {
+    let c = &m.matched;
+    let no = || "–".to_string();
     vec![
-        ("recognition accuracy ↑", pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy)),
-        ("FID ↓ (real: one half against the other)", f(m.fid), f(m.gt_fid)),
-        ("diversity → real", f(m.diversity), f(m.gt_diversity)),
-        ("multimodality → real", f(m.multimodality), f(m.gt_multimodality)),
-        ("vertex error, best of N ↓ (real: no motion)", f(m.vertex_error.best), f(m.vertex_error.no_motion)),
-        ("vertex error, mean of N ↓", f(m.vertex_error.mean), "–".into()),
-        ("first-frame offset as drawn ↓ (before anchoring)", f(m.first_frame_offset), "0".into()),
-        ("smoothness: velocity term", f(m.smoothness.velocity), f(m.gt_smoothness.velocity)),
-        ("smoothness: acceleration term", f(m.smoothness.acceleration), f(m.gt_smoothness.acceleration)),
-        ("ARAP against frame 0", f(m.arap), f(m.gt_arap)),
-        ("RMSE against frame 0 (rigidly aligned)", f(m.rmse), f(m.gt_rmse)),
+        ("recognition accuracy ↑", pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy), pct(c.gt_recognition_accuracy)),
+        ("nearest-clip check ↑", pct(m.nearest_clip_accuracy), pct(m.gt_nearest_clip_accuracy), pct(c.gt_nearest_clip_accuracy)),
+        ("FID ↓ (real: one half against the other)", f(m.fid), f(m.gt_fid), no()),
+        ("FID ↓, real weighted to the samples' actions", f(c.fid), no(), f(c.gt_fid)),
+        ("diversity → real", f(m.diversity), f(m.gt_diversity), no()),
+        ("multimodality → real", f(m.multimodality), f(m.gt_multimodality), no()),
+        ("vertex error, best of N ↓ (real: no motion)", f(m.vertex_error.best), f(m.vertex_error.no_motion), no()),
+        ("vertex error, mean of N ↓", f(m.vertex_error.mean), no(), no()),
+        ("first-frame offset as drawn ↓ (before anchoring)", f(m.first_frame_offset), "0".into(), no()),
+        ("smoothness: velocity term", f(m.smoothness.velocity), f(m.gt_smoothness.velocity), no()),
+        ("smoothness: acceleration term", f(m.smoothness.acceleration), f(m.gt_smoothness.acceleration), no()),
+        ("ARAP against frame 0", f(m.arap), f(m.gt_arap), f(c.gt_arap)),
+        ("RMSE against frame 0 (rigidly aligned)", f(m.rmse), f(m.gt_rmse), f(c.gt_rmse)),
     ]
 }
 
 /// A plain-text table of the overall and per-action measures, for the terminal.
 pub fn summary_table(ev: &Evaluation) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "{:<44} {:>10} {:>10}", "overall", "generated", "real");
-    for (name, g, r) in overall_rows(&ev.overall) {
-        let _ = writeln!(s, "{name:<44} {g:>10} {r:>10}");
+    let _ = writeln!(s, "{:<48} {:>10} {:>10} {:>10}", "overall", "generated", "real", "real, mix");
+    for (name, g, r, c) in overall_rows(&ev.overall) {
+        let _ = writeln!(s, "{name:<48} {g:>10} {r:>10} {c:>10}");
     }
     let _ = writeln!(s, "\n{:<8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7}", "action", "windows", "samples", "recog", "real", "FID", "real FID", "VE", "static", "ARAP", "RMSE");
     for (a, m) in &ev.per_action {
@@ -173,9 +178,10 @@ pub fn write_report(dir: &Path, r: &ReportInputs) -> std::io::Result<PathBuf> {
     let o = &ev.options;
     let _ = writeln!(md, "- {} samples per evaluated window, up to {} windows per (identity, action), sampler {:?}, guidance {}, seed {}; {} generated motions in {:.0} s\n", o.samples, o.windows_per_pair, o.sampler, o.guidance, o.seed, ev.overall.samples, ev.seconds);
     let _ = writeln!(md, "Definitions: `src/eval/metrics.rs` and `src/eval/mod.rs`. Recognition, FID, diversity and multimodality are measured on the recognizer's features; the *real* column is the same measure on the split's real windows (FID: one half of them against the other), i.e. the ceiling. Vertex errors are area-weighted RMS vertex distances in template units (the template fits the unit sphere), against the window each sample started from; *no motion* is ΔĈ = 0.\n");
-    let _ = writeln!(md, "## Overall\n\n| measure | generated | real |\n|---|---|---|");
-    for (name, g, rr) in overall_rows(&ev.overall) {
-        let _ = writeln!(md, "| {name} | {g} | {rr} |");
+    let _ = writeln!(md, "## Overall\n\n*Real* is every real window of the split, in its own mixture of actions (mostly idle); *real, samples' mix* is the {} windows the samples started from (FID: every real window, weighted so that each action carries the samples' share of it) — the like-for-like reference.\n", ev.overall.matched.windows);
+    let _ = writeln!(md, "| measure | generated | real | real, samples' mix |\n|---|---|---|---|");
+    for (name, g, rr, c) in overall_rows(&ev.overall) {
+        let _ = writeln!(md, "| {name} | {g} | {rr} | {c} |");
     }
     let _ = writeln!(md, "\n## Per action\n\n| action | real windows | samples | recognition | real recognition | FID | real FID | multimodality | real MM | VE best | VE mean | no motion | ARAP | real ARAP | RMSE | real RMSE |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (a, m) in &ev.per_action {
