@@ -70,10 +70,11 @@ pub struct SamplerArgs {
     /// ARAP energy stays above `--isometry-target` (README, "The motion diagnosis").
     #[arg(long, default_value_t = 10.0)]
     pub isometry: f64,
-    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.04 is above the real
-    /// run's and jump's in the training data (0.031) and 5.5× the mean of all real motion
-    /// (0.0073); measured against 0.01 and 0.02 in README "The motion diagnosis".
-    #[arg(long, default_value_t = 0.04)]
+    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.06 is twice the real
+    /// run's and jump's in the training data (0.031); against 0.02, 0.04 and 0.08 it keeps ARAP
+    /// within 2.1× of the real motion's on the held-out animals at the best in-distribution
+    /// recognition and FID (README "The motion diagnosis").
+    #[arg(long, default_value_t = 0.06)]
     pub isometry_target: f64,
     /// The energy `--isometry` restores: the ARAP energy on every edge of the mesh (`arap`), or
     /// the lengths of 768 sampled edges (`edge-lengths`, the restoration before session 13;

@@ -54,7 +54,7 @@ impl Default for IsometryOptions {
         Self {
             kind: IsometryKind::Arap,
             mu: 10.0,
-            target: 0.04,
+            target: 0.06,
             iterations: 6,
             band: 10,
         }
