@@ -122,7 +122,7 @@ pub struct Measures {
     pub rmse: Option<f64>,
     pub gt_rmse: Option<f64>,
     /// The like-for-like reference: the `gt_` measures above are over every real window of the
-    /// group, in the split's mixture of actions (mostly idle), while the samples are spread
+    /// group, in the split's mixture of actions (in the shared data mostly idle), while the samples are spread
     /// evenly over the evaluated (identity, action) pairs.
     pub matched: Matched,
 }
