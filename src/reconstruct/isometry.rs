@@ -241,8 +241,8 @@ pub fn restore_edge_lengths(
 /// `ℓ̄²` the mean squared edge length of `p` and `G = φ̃ᵀMφ̃ / area`. The local step fits each
 /// `R_i` (the polar factor of its one-ring's covariance, [`polar_rotation`]), the global step
 /// solves the k × k system `(2 φ̃ᵀLφ̃ / s + μ G / ℓ̄²) C = φ̃ᵀ q / s + μ G Ĉ / ℓ̄²` (`L` the
-/// weighted graph Laplacian, `q` the rotated rest edges gathered per vertex), factored once per
-/// weight; each step lowers `E`. Unlike [`restore_edge_lengths`] (768 sampled edge lengths) it sees every edge and the
+/// weighted graph Laplacian, `q` the rotated rest edges gathered per vertex), factored per frame and
+/// weight (k³/3 flops, nothing beside the local step); each step lowers `E`. Unlike [`restore_edge_lengths`] (768 sampled edge lengths) it sees every edge and the
 /// angles between them, so the folds and shears that keep lengths are removed too.
 pub struct ArapRestoration {
     /// `φ̃` row-major of the vertices the energy touches (its centres first, then their
