@@ -213,12 +213,12 @@ fn cli_train_resume_and_sample() {
     let cstar: Vec<f32> = dst.tensor("c_star").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
     let worst = c0.iter().zip(&cstar).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(worst < 1e-5, "c0 differs from the data set's C* by {worst}");
-    // Clear errors: an unknown action lists the vocabulary; too many frames; a missing data set.
+    // Clear errors: an unknown action lists the vocabulary; no frames; a missing data set.
     let o = Command::new(bin).args(["sample", "--model", model.to_str().unwrap(), "--mesh", mesh.to_str().unwrap(), "--action", "moonwalk", "--features", "wks", "--out", d.join("x.safetensors").to_str().unwrap()]).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("moonwalk") && e.contains("walk, "), "{e}");
-    let o = Command::new(bin).args(["sample", "--model", model.to_str().unwrap(), "--mesh", mesh.to_str().unwrap(), "--action", "run", "--frames", "26", "--features", "wks", "--out", d.join("x.safetensors").to_str().unwrap()]).output().unwrap();
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("1 to 25 frames"));
+    let o = Command::new(bin).args(["sample", "--model", model.to_str().unwrap(), "--mesh", mesh.to_str().unwrap(), "--action", "run", "--frames", "0", "--features", "wks", "--out", d.join("x.safetensors").to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--frames 0: expected 1 to"));
     assert!(!d.join("x.safetensors").exists());
     let o = Command::new(bin).args(["train", "--dataset", d.join("nope.safetensors").to_str().unwrap(), "--out", d.join("y.safetensors").to_str().unwrap()]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.safetensors"));

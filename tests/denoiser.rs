@@ -361,3 +361,74 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
         assert!((g - (u + 3.0 * (c - u))).abs() < 1e-12);
     }
 }
+
+/// Windows counted by hand: a 25-frame model gives 25 frames from one window and 24 more from
+/// each next one (it shares its first frame with the frame before it).
+#[test]
+fn rollout_window_counts() {
+    use spectralflow::denoiser::diffusion::{rollout_frames, rollout_windows, window_seed};
+    for (frames, windows) in [(1, 1), (25, 1), (26, 2), (49, 2), (50, 3), (73, 3), (74, 4)] {
+        assert_eq!(rollout_windows(frames, 25), windows, "{frames} frames");
+        // The last window reaches `frames`, the one before it does not.
+        assert!(rollout_frames(windows - 1, 25) >= frames && (windows == 1 || rollout_frames(windows - 2, 25) < frames));
+    }
+    assert_eq!((rollout_frames(0, 25), rollout_frames(2, 25)), (25, 73));
+    assert_eq!(window_seed(7, 0), 7, "one window keeps the caller's seed");
+    assert_ne!(window_seed(7, 1), window_seed(7, 2));
+}
+
+/// A rollout chains each window onto the last frame drawn, sample by sample: checked against a
+/// draw whose output is a known function of its first frames, its seed and the frame (with a
+/// frame 0 that is not zero, as an unanchored draw's is).
+#[test]
+fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
+    use spectralflow::denoiser::diffusion::{rollout, window_seed};
+    // Each sample starts from its own first frame, `[n, m]`.
+    let (c0, n, window, frames, seed) = (vec![1.0, -2.0, 3.0, 0.5], 2usize, 4usize, 10usize, 5u64);
+    let m = c0.len() / n;
+    // x[s, f, j] = 0.1·first[s, j] + seed/1e6 + (s + 1)·f·(j + 1) + 0.5
+    let value = |first: f64, seed: u64, s: usize, f: usize, j: usize| 0.1 * first + (seed % 1000) as f64 * 1e-3 + ((s + 1) * f * (j + 1)) as f64 + 0.5;
+    let mut calls = Vec::new();
+    let delta = rollout(&c0, n, frames, window, seed, |w, firsts: &[f64], sd| -> Result<Vec<f64>, ()> {
+        calls.push((w, firsts.to_vec(), sd));
+        Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect())
+    })
+    .unwrap();
+    assert_eq!(delta.len(), n * frames * m);
+    assert_eq!(calls.len(), 3, "4 + 3 + 3 frames");
+    let at = |s: usize, f: usize, j: usize| delta[(s * frames + f) * m + j];
+    for (w, firsts, sd) in &calls {
+        assert_eq!(*sd, window_seed(seed, *w));
+        // Window w starts where the frames before it end: frame 0, 3 and 6.
+        let start = if *w == 0 { 0 } else { 3 * w };
+        for s in 0..n {
+            for j in 0..m {
+                let last = if *w == 0 { 0.0 } else { at(s, start, j) };
+                assert!((firsts[s * m + j] - (c0[s * m + j] + last)).abs() < 1e-12, "window {w} sample {s}: first frame");
+                for f in 0..window.min(frames - start) {
+                    // Window 0 as drawn; later ones relative to their own frame 0, added to the last frame.
+                    let want = if *w == 0 { value(firsts[s * m + j], *sd, s, f, j) } else { last + value(firsts[s * m + j], *sd, s, f, j) - value(firsts[s * m + j], *sd, s, 0, j) };
+                    assert!((at(s, start + f, j) - want).abs() < 1e-9, "window {w} sample {s} frame {f} entry {j}: {} vs {want}", at(s, start + f, j));
+                }
+            }
+        }
+    }
+    // One window cut short is window 0's first frames.
+    let short = rollout(&c0, n, 3, window, seed, |_, firsts: &[f64], sd| -> Result<Vec<f64>, ()> { Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect()) }).unwrap();
+    assert_eq!(short.len(), n * 3 * m);
+    assert!((short[(3 + 2) * m + 1] - value(c0[m + 1], seed, 1, 2, 1)).abs() < 1e-12);
+}
+
+/// One-shot actions go past their window by holding each sample's last frame.
+#[test]
+fn a_held_motion_repeats_each_samples_last_frame() {
+    use spectralflow::denoiser::diffusion::hold_last;
+    // Two samples of 3 frames × 2 entries: sample s frame f entry j = 10s + 2f + j.
+    let d: Vec<f64> = (0..2).flat_map(|s| (0..3).flat_map(move |f| (0..2).map(move |j| (10 * s + 2 * f + j) as f64))).collect();
+    let h = hold_last(&d, 2, 3, 5, 2);
+    assert_eq!(h, vec![0., 1., 2., 3., 4., 5., 4., 5., 4., 5., 10., 11., 12., 13., 14., 15., 14., 15., 14., 15.]);
+    assert_eq!(hold_last(&d, 2, 3, 3, 2), d);
+    use spectralflow::data::actions::{is_cyclic, ACTIONS, CYCLIC};
+    assert!(CYCLIC.iter().all(|l| ACTIONS.contains(l)), "the looping labels are canonical ones");
+    assert!(is_cyclic("walk") && is_cyclic("run") && !is_cyclic("death") && !is_cyclic("jump") && !is_cyclic("moonwalk"));
+}

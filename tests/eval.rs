@@ -214,19 +214,17 @@ fn recognizer_learns_a_separable_task_and_survives_a_round_trip() {
     assert!(err.contains("bad.safetensors") && err.contains("safetensors"), "{err}");
 }
 
-/// `evaluate` on a synthetic set with a small random denoiser: every real-data measure it
-/// reports equals an independent computation, and the sample count follows the protocol.
-#[test]
-fn evaluate_reports_the_real_windows_measures_exactly() {
-    use spectralflow::denoiser::{Config, Layout, Model, Normalization, Sampler, Schedule};
-    use spectralflow::eval::{evaluate, EvalOptions};
+/// A synthetic set of two identities × two actions named `labels` (identity 1 held out), a
+/// recognizer trained on it and a small random denoiser.
+fn eval_fixture(labels: [&str; 2]) -> (spectralflow::denoiser::train::TrainingSet, Recognizer, spectralflow::denoiser::Model) {
+    use spectralflow::denoiser::{Config, Layout, Model, Normalization, Schedule};
     let (k, t) = (2, 8);
     let clip = |identity: usize, action: usize, amp: f64| -> Clip {
         let frames = (0..20).map(|f| (0..k * 3).map(|j| amp * ((0.4 + 0.3 * action as f64) * f as f64 + j as f64).sin() * if action == 0 { 1.0 } else { (j as f64 + 1.0) / 3.0 }).collect()).collect();
         Clip { identity, action, frames, cyclic: false, free: true }
     };
     let clips: Vec<Clip> = (0..12).map(|i| clip(i / 6, i % 2, 0.3 + 0.05 * i as f64)).collect();
-    let mut set = synthetic_set(k, t, vec!["a".into(), "b".into()], vec![vec![0.1; k * 3]; 2], vec![vec![0.0; k]; 2], 1, clips, 3);
+    let mut set = synthetic_set(k, t, labels.iter().map(|l| l.to_string()).collect(), vec![vec![0.1; k * 3]; 2], vec![vec![0.0; k]; 2], 1, clips, 3);
     set.gram = vec![vec![1.0, 0.0, 0.0, 1.0]; 2];
     let (tr, held): (Vec<_>, Vec<_>) = set.train.iter().partition(|w| set.clips[w.clip].identity == 0);
     set.train = tr;
@@ -237,6 +235,47 @@ fn evaluate_reports_the_real_windows_measures_exactly() {
     let layout = Layout::new(&cfg);
     let params = layout.init(1);
     let model = Model { norm: Normalization::identity(&cfg), layout, params, labels: set.labels.clone(), template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null };
+    (set, rec, model)
+}
+
+/// `evaluate --window 2` judges the second window of each rollout: only the looping action's
+/// windows (walk, not jump) are evaluated, the real side is the same windows window 1 started
+/// from, and the judged motion is another one (its own first frame, its own ΔĈ).
+#[test]
+fn evaluate_judges_a_later_window_of_looping_actions_only() {
+    use spectralflow::denoiser::Sampler;
+    use spectralflow::eval::{evaluate, EvalOptions};
+    let (set, rec, model) = eval_fixture(["walk", "jump"]);
+    let windows = set.heldout.clone();
+    let opts = |window| EvalOptions { samples: 3, windows_per_pair: 2, sampler: Sampler::Ddim { steps: 4, eta: 1.0 }, window, ..Default::default() };
+    let (one, two) = (evaluate(&model, &rec, &set, &windows, &Default::default(), &opts(1), &mut |_, _| {}).unwrap(), evaluate(&model, &rec, &set, &windows, &Default::default(), &opts(2), &mut |_, _| {}).unwrap());
+    assert_eq!(one.per_action.keys().cloned().collect::<Vec<_>>(), vec!["jump".to_string(), "walk".to_string()]);
+    assert_eq!(two.per_action.keys().cloned().collect::<Vec<_>>(), vec!["walk".to_string()], "jump is one-shot: not chained");
+    // One (identity, action) pair × 2 windows × 3 samples; the real side: walk's windows only.
+    let walk: Vec<_> = windows.iter().filter(|w| set.labels[set.clips[w.clip].action] == "walk").copied().collect();
+    assert_eq!((two.overall.samples, two.overall.windows, two.overall.matched.windows), (6, walk.len(), 2));
+    let (w1, w2) = (&one.per_action["walk"], &two.per_action["walk"]);
+    assert_eq!(w1.matched.gt_recognition_accuracy, w2.matched.gt_recognition_accuracy);
+    assert_eq!(w1.gt_smoothness.velocity, w2.gt_smoothness.velocity);
+    // Anchored windows start at zero offset either way; the motion judged is not window 1's.
+    assert!(w2.first_frame_offset.is_some());
+    assert_ne!(w1.vertex_error.mean, w2.vertex_error.mean);
+    assert_ne!(w1.smoothness.velocity, w2.smoothness.velocity);
+    assert!(evaluate(&model, &rec, &set, &windows, &Default::default(), &opts(0), &mut |_, _| {}).is_err());
+    // Only one-shot actions past window 1: nothing to evaluate, said so.
+    let jump: Vec<_> = windows.iter().filter(|w| set.labels[set.clips[w.clip].action] == "jump").copied().collect();
+    let e = evaluate(&model, &rec, &set, &jump, &Default::default(), &opts(2), &mut |_, _| {}).err().unwrap();
+    assert!(e.contains("looping"), "{e}");
+}
+
+/// `evaluate` on a synthetic set with a small random denoiser: every real-data measure it
+/// reports equals an independent computation, and the sample count follows the protocol.
+#[test]
+fn evaluate_reports_the_real_windows_measures_exactly() {
+    use spectralflow::denoiser::Sampler;
+    use spectralflow::eval::{evaluate, EvalOptions};
+    let (set, rec, model) = eval_fixture(["a", "b"]);
+    let (k, t) = (2, 8);
     let opts = EvalOptions { samples: 3, windows_per_pair: 2, sampler: Sampler::Ddim { steps: 4, eta: 1.0 }, ..Default::default() };
     let windows = set.heldout.clone();
     let ev = evaluate(&model, &rec, &set, &windows, &Default::default(), &opts, &mut |_, _| {}).unwrap();
@@ -387,7 +426,7 @@ fn sampled_motion_starts_from_the_given_shape() {
     };
     let (a, b) = (d.join("anchored.safetensors"), d.join("raw.safetensors"));
     // Without the edge-length restoration (on by default), which is not linear in the offsets.
-    let base = ["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "2", "--steps", "5", "--cpu", "--isometry", "0", "--json", "--out"];
+    let base = ["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", "25", "--samples", "2", "--steps", "5", "--cpu", "--isometry", "0", "--json", "--out"];
     let mut args: Vec<&str> = base.to_vec();
     args.push(a.to_str().unwrap());
     run_cli(&args);
@@ -411,6 +450,44 @@ fn sampled_motion_starts_from_the_given_shape() {
         }
     }
     assert!(first_raw > 0.0, "the network's own first frame is not exactly zero");
+}
+
+/// Past the model's window `sample` chains windows: with the shipped model, a 49-frame motion
+/// begins with exactly the 25-frame draw of the same seed, and where the second window joins the
+/// first the motion steps no further from one frame to the next than it does inside the windows
+/// (no jump at the seam; the restoration off, so frames are the network's).
+#[test]
+fn a_rollout_continues_the_one_window_draw_without_a_jump() {
+    let d = common::temp_dir("rollout");
+    let read = |p: &std::path::Path| -> Vec<f32> {
+        let bytes = std::fs::read(p).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(st.tensor("delta").unwrap().shape()[0], 2);
+        st.tensor("delta").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+    };
+    let (one, long) = (d.join("one.safetensors"), d.join("long.safetensors"));
+    for (frames, out) in [("25", &one), ("49", &long)] {
+        let j = run_cli(&["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", frames, "--samples", "2", "--steps", "10", "--seed", "4", "--cpu", "--isometry", "0", "--json", "--out", out.to_str().unwrap()]);
+        assert_eq!(j["frames"].as_u64(), Some(frames.parse().unwrap()));
+    }
+    let (a, b) = (read(&one), read(&long));
+    let m = 96;
+    assert_eq!(b.len(), 2 * 49 * m);
+    for s in 0..2 {
+        assert_eq!(&a[s * 25 * m..(s + 1) * 25 * m], &b[s * 49 * m..s * 49 * m + 25 * m], "sample {s}: the first window is the one-window draw");
+        let frame = |f: usize| &b[(s * 49 + f) * m..(s * 49 + f + 1) * m];
+        let step = |f: usize| frame(f + 1).iter().zip(frame(f)).map(|(x, y)| (x - y).powi(2)).sum::<f32>().sqrt();
+        let inside = (0..48).filter(|&f| f != 24).map(step).fold(0.0f32, f32::max);
+        eprintln!("sample {s}: step at the seam {:.5}, largest inside the windows {inside:.5}", step(24));
+        assert!(inside > 0.0 && step(24) <= 1.5 * inside, "sample {s}: a jump where the windows join ({} against {inside})", step(24));
+        // The second window moves on: its frames are not a copy of the first window's end.
+        assert!((25..49).map(|f| frame(f).iter().zip(frame(24)).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max) > 1e-3);
+    }
+    // Past the bound: a clear error, no file.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(env!("CARGO_MANIFEST_DIR")).args(["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", "1001", "--out"]).arg(d.join("x.safetensors")).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("--frames 1001") && e.contains("1 to 1000"), "{e}");
+    assert!(!d.join("x.safetensors").exists());
 }
 
 /// On the spot cow the first shipped model diverged when conditioned on spot's own shape

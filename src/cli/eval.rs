@@ -119,6 +119,13 @@ pub struct GenerationArgs {
     /// Samples per evaluated window (eval) or per action (eval-mesh).
     #[arg(long, default_value_t = 10)]
     pub samples: usize,
+    /// Which window of a rollout to judge: 1 is the model's draw from each real window's first
+    /// frame (eval) or from the mesh's rest pose (eval-mesh); 2, 3, … each window after it,
+    /// drawn from the last frame of the one before (how `animate` makes motions longer than a
+    /// window), judged relative to its own first frame; past 1 only the looping actions
+    /// (`data::actions::CYCLIC`), which are the ones chained.
+    #[arg(long, default_value_t = 1)]
+    pub window: usize,
     /// Descriptors for the alignments (as `align`; what the training data used).
     #[arg(long)]
     pub features: Option<String>,
@@ -270,7 +277,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
         None => None,
     };
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), window: g.window, ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();
@@ -417,6 +424,16 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     } else {
         vec![model.action_index(&args.action).ok_or_else(|| usage(format!("unknown action `{}`: {} knows {} (or `all`)", args.action, g.model.display(), model.labels.join(", "))))?]
     };
+    // Past the first window only looping actions chain windows (one-shot ones hold a pose).
+    let actions: Vec<usize> = if g.window > 1 {
+        let cyclic: Vec<usize> = actions.iter().copied().filter(|&a| crate::data::actions::is_cyclic(&model.labels[a])).collect();
+        if cyclic.is_empty() {
+            return Err(usage(format!("--window {}: `{}` is a one-shot action, held past its first window (windows after the first exist for {})", g.window, args.action, crate::data::actions::CYCLIC.join(", "))));
+        }
+        cyclic
+    } else {
+        actions
+    };
     progress.stage(&format!("preparing {}", args.mesh.display()));
     let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
     let cache = CachedAlignment::load(&args.alignment).ok();
@@ -427,26 +444,48 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let decoder = MeshDecoder { faces: mesh.faces.clone(), basis: prep.alignment.aligned.clone() };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let mut per_action = serde_json::Map::new();
-    let (mut right, mut total, mut araps, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new());
+    let (mut right, mut total, mut araps, mut araps_rest, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new(), Vec::new());
     let mut all_feats = Vec::new();
     let mut feature_used = None;
     let per = cfg.frames * cfg.k * 3;
+    if g.window == 0 || crate::denoiser::diffusion::rollout_frames(g.window - 1, cfg.frames) > crate::denoiser::diffusion::MAX_FRAMES {
+        return Err(usage(format!("--window {}: expected 1 to {} windows", g.window, crate::denoiser::diffusion::rollout_windows(crate::denoiser::diffusion::MAX_FRAMES, cfg.frames))));
+    }
+    let span = crate::denoiser::diffusion::rollout_frames(g.window - 1, cfg.frames);
+    let start = span - cfg.frames;
+    let m = cfg.k * 3;
     for (ai, &a) in actions.iter().enumerate() {
-        let (c0, mut delta, feature_use) = generate(&model, &prep, a, cfg.frames, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
-        super::sample::restore_isometry(&prep, &mesh, &mut delta, g.samples, g.draw.isometry());
+        let (c0, mut whole, feature_use) = generate(&model, &prep, a, span, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
+        super::sample::restore_isometry(&prep, &mesh, &mut whole, g.samples, g.draw.isometry());
         feature_used = Some(feature_use);
+        // The judged window, relative to its own first frame, and each sample's first frame.
+        let mut delta = Vec::with_capacity(g.samples * per);
+        let mut firsts = Vec::with_capacity(g.samples);
+        for s in 0..g.samples {
+            let w = &whole[(s * span + start) * m..(s * span + span) * m];
+            firsts.push(c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect::<Vec<f64>>());
+            delta.extend(w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0)));
+        }
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
         for &p in &preds {
             *predicted.entry(model.labels[p].clone()).or_default() += 1;
         }
         let ok = preds.iter().filter(|&&p| p == a).count();
-        let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).map(|d| decoder.deformation(&c0, d)).unzip();
-        per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "rmse": mean(&rm),
+        let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).zip(&firsts).map(|(d, c)| decoder.deformation(c, d)).unzip();
+        // The window's frames against the rest pose (the distortion a rollout has gathered).
+        let from_rest: Vec<f64> = (0..g.samples)
+            .map(|s| {
+                let w = &whole[(s * span + start) * m..(s * span + span) * m];
+                decoder.deformation(&c0, &[&vec![0.0; m][..], w].concat()).0
+            })
+            .collect();
+        per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "arap_from_rest": mean(&from_rest), "rmse": mean(&rm),
             "diversity": crate::eval::metrics::diversity(&feats, 200, g.draw.seed)}));
         right += ok;
         total += preds.len();
         araps.extend(ar);
+        araps_rest.extend(from_rest);
         rmses.extend(rm);
         all_feats.extend(feats);
     }
@@ -465,8 +504,8 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let (fz_max, fz_rms) = max_rms(&fz);
     let out = json!({
         "mesh": args.mesh.display().to_string(), "vertices": mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
-        "sampler": format!("{sampler:?}"), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples,
-        "recognition_accuracy": right as f64 / total.max(1) as f64, "arap": mean(&araps), "rmse": mean(&rmses),
+        "sampler": format!("{sampler:?}"), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples, "window": g.window,
+        "recognition_accuracy": right as f64 / total.max(1) as f64, "arap": mean(&araps), "arap_from_rest": mean(&araps_rest), "rmse": mean(&rmses),
         "diversity": crate::eval::metrics::diversity(&all_feats, 200, g.draw.seed),
         "per_action": per_action,
         "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},

@@ -144,7 +144,9 @@ pub struct SamplingArgs {
     /// Action label (one of the model's vocabulary).
     #[arg(long)]
     pub action: String,
-    /// Frames to output (at most the model's T).
+    /// Frames to output (default: three windows, 73 frames for a 25-frame model). Up to the
+    /// model's window from one draw; more chain windows, each drawn from the last frame of the
+    /// one before (at most `denoiser::diffusion::MAX_FRAMES`).
     #[arg(long)]
     pub frames: Option<usize>,
     #[command(flatten)]
@@ -165,6 +167,12 @@ pub struct SamplingArgs {
     pub f16_weights: bool,
 }
 
+/// Windows a motion spans when `--frames` is not given: the first, from the rest pose, moves
+/// into the action (a still rest pose gives the model no phase to go on); for a looping action
+/// the next ones carry its cycle on, a one-shot action holds its last pose (README,
+/// "Rollouts").
+pub const DEFAULT_WINDOWS: usize = 3;
+
 impl SamplingArgs {
     /// Loads the model and checks the options against it: the model, the action's index and
     /// the frame count.
@@ -172,9 +180,12 @@ impl SamplingArgs {
         let model = Model::load(&self.model).map_err(|e| CliError::Usage(e.to_string()))?;
         let cfg = model.config();
         let action = model.action_index(&self.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", self.action, self.model.display(), model.labels.join(", "))))?;
-        let frames = self.frames.unwrap_or(cfg.frames);
-        if frames == 0 || frames > cfg.frames {
-            return Err(CliError::Usage(format!("--frames {frames}: this model generates 1 to {} frames", cfg.frames)));
+        let frames = self.frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(DEFAULT_WINDOWS - 1, cfg.frames));
+        if frames > cfg.frames && cfg.frames < 2 {
+            return Err(CliError::Usage(format!("--frames {frames}: this model draws {} frame per window and cannot chain windows", cfg.frames)));
+        }
+        if frames == 0 || frames > crate::denoiser::diffusion::MAX_FRAMES {
+            return Err(CliError::Usage(format!("--frames {frames}: expected 1 to {} (the model draws {} frames per window; longer motions chain windows)", crate::denoiser::diffusion::MAX_FRAMES, cfg.frames)));
         }
         self.draw.sampler()?;
         Ok((model, action, frames))
@@ -326,7 +337,9 @@ pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, m
     Ok(prep)
 }
 
-/// Draws `samples` motions of `frames` frames for a prepared mesh: returns `Ĉ_0` (`[k·3]`) and
+/// Draws `samples` motions of `frames` frames for a prepared mesh (past the model's window a
+/// looping action chains windows, a one-shot one holds its last frame: [`DEFAULT_WINDOWS`],
+/// `denoiser::diffusion::rollout`): returns `Ĉ_0` (`[k·3]`) and
 /// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`). With `gpu`, the whole loop runs there
 /// (`gpu::sampler`, the same noise stream for the same seed); otherwise the CPU reference.
 #[allow(clippy::too_many_arguments)]
@@ -337,36 +350,52 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     let f = &prep.alignment.shape_feature;
     let feature: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
     let n = samples;
-    let mut c0n = c0.clone();
-    model.norm.norm_c0(&mut c0n);
     let mut fnorm = feature.clone();
     model.norm.norm_feature(&mut fnorm);
     let used = condition_on_shape(&mut fnorm, cfg.shape_feature, shape_feature);
-    let cond = Conditions { c0: c0n.repeat(n), action: vec![action; n], feature: fnorm.repeat(n) };
-    let mut x = match gpu {
-        Some((g, storage)) => {
-            progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}) on {}", g.adapter));
-            let den = crate::gpu::denoiser::GpuDenoiser::with_storage(g, &model.layout, &model.params, storage)?;
-            crate::gpu::sampler::sample(g, &den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| progress.fraction(f))?.into_iter().map(|v| v as f64).collect()
-        }
-        None => {
-            progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance})"));
-            let mut rng = Rng::new(seed);
-            sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f))
-        }
+    let window = cfg.frames;
+    let m = k * 3;
+    let den = match gpu {
+        Some((g, storage)) => Some(crate::gpu::denoiser::GpuDenoiser::with_storage(g, &model.layout, &model.params, storage)?),
+        None => None,
     };
-    model.norm.denorm_delta(&mut x);
-    if anchor {
-        crate::denoiser::diffusion::anchor_first_frame(&mut x, cfg.frames, k * 3);
+    let on = gpu.map(|(g, _)| format!(" on {}", g.adapter)).unwrap_or_default();
+    // Looping actions chain windows; one-shot ones hold their last frame past the first window.
+    let drawn = if crate::data::actions::is_cyclic(&model.labels[action]) { frames } else { frames.min(window) };
+    let windows = crate::denoiser::diffusion::rollout_windows(drawn, window);
+    // One window for every sample, each from its own first frame (`c0s`, `[n, k·3]`, not
+    // normalized): the de-normalized ΔĈ relative to that frame.
+    let draw = |w: usize, c0s: &[f64], seed: u64| -> Result<Vec<f64>, CliError> {
+        let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
+        progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
+        let mut c0n = c0s.to_vec();
+        for s in 0..n {
+            model.norm.norm_c0(&mut c0n[s * m..(s + 1) * m]);
+        }
+        let cond = Conditions { c0: c0n, action: vec![action; n], feature: fnorm.repeat(n) };
+        let mut x: Vec<f64> = match (gpu, &den) {
+            (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(g, den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| progress.fraction(f))?.into_iter().map(|v| v as f64).collect(),
+            _ => {
+                let mut rng = Rng::new(seed);
+                sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f))
+            }
+        };
+        model.norm.denorm_delta(&mut x);
+        if anchor {
+            crate::denoiser::diffusion::anchor_first_frame(&mut x, window, m);
+        }
+        Ok(x)
+    };
+    let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), n, drawn, window, seed, draw)?;
+    if drawn < frames {
+        delta = crate::denoiser::diffusion::hold_last(&delta, n, drawn, frames, m);
     }
-    // Keep the first `frames` frames of each sample.
-    let per = cfg.frames * k * 3;
-    let delta: Vec<f64> = (0..n).flat_map(|s| x[s * per..s * per + frames * k * 3].to_vec()).collect();
     if delta.iter().any(|v| !v.is_finite()) {
         return Err(CliError::Usage("the sampler produced non-finite values (a broken model file?)".into()));
     }
     Ok((c0, delta, used))
 }
+
 
 /// The device the command's GPU work runs on: none with `--cpu`; with `--gpu` the wgpu adapter
 /// (an error without one); by default the adapter if there is one. Says which on stderr

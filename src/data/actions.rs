@@ -12,6 +12,19 @@ use std::path::Path;
 /// The canonical action labels.
 pub const ACTIONS: [&str; 13] = ["idle", "walk", "run", "jump", "eat", "attack", "hit", "death", "look", "sit", "lie", "swim", "fly"];
 
+/// The labels whose clips loop (a gait, a stance, grazing): a motion longer than the model's
+/// window chains windows for them. The others (jump, attack, hit, death, look, sit, lie) are one
+/// movement that ends in a pose: past one window it is held, since a window drawn from a fallen
+/// or landed pose under the same label is no part of any clip (a death chained on from lying
+/// down rose into a column and mangled the body).
+pub const CYCLIC: [&str; 6] = ["idle", "walk", "run", "eat", "swim", "fly"];
+
+/// Whether `label` names a looping action ([`CYCLIC`]); labels outside the canonical set count
+/// as one-shot.
+pub fn is_cyclic(label: &str) -> bool {
+    CYCLIC.contains(&label)
+}
+
 /// `(substring, label)`, tried in order. Quaternius: Walk, Gallop, Gallop_Jump, Jump_toIdle,
 /// Idle, Idle_2, Idle_Headlow, Eating, Attack_Headbutt, Attack_Kick, Death, HitReact;
 /// Khronos Fox: Survey, Walk, Run; DT4D: Walk, Run, Jump, Attack, Agression, Eat, Death, Hit...;

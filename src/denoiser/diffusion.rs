@@ -503,3 +503,81 @@ pub fn anchor_first_frame(x: &mut [f64], frames: usize, m: usize) {
         }
     }
 }
+
+/// The most frames one rollout draws (`--frames`): 42 windows of a 25-frame model, 33 s at
+/// 30 fps (bounded time and memory for any request).
+pub const MAX_FRAMES: usize = 1000;
+
+/// Windows of `window` frames that a rollout of `frames` frames draws: the first gives
+/// `window` frames, each next one `window − 1` (it shares its first frame with the last one).
+pub fn rollout_windows(frames: usize, window: usize) -> usize {
+    if frames <= window || window < 2 {
+        1
+    } else {
+        1 + (frames - window).div_ceil(window - 1)
+    }
+}
+
+/// Chains windows of `window` frames into motions of `frames` frames for `n` samples, the way
+/// `sample`, `animate` and `eval --window` go past the model's window: window 0 is drawn from
+/// each sample's `c0` (`[n, m]`, `m = k·3`: the rest pose's coefficients, or a real first
+/// frame), each next window from the last frame drawn so far for its sample, and its frames
+/// `1..` are added to that frame (relative to the window's own frame 0, so a window whose first
+/// frame is not exactly zero joins without a jump). `draw(w, firsts, seed)` draws window `w`
+/// for every sample from `firsts` (`[n, m]`) with noise seed `seed` ([`window_seed`]) and
+/// returns ΔĈ relative to those frames, `[n, window, m]`. Returns ΔĈ relative to `c0`,
+/// `[n, frames, m]`; one window (`frames ≤ window`) is window 0 cut to `frames`.
+pub fn rollout<E>(c0: &[f64], n: usize, frames: usize, window: usize, seed: u64, mut draw: impl FnMut(usize, &[f64], u64) -> Result<Vec<f64>, E>) -> Result<Vec<f64>, E> {
+    assert!(n > 0 && c0.len() % n == 0, "rollout: c0 is [n, m]");
+    let m = c0.len() / n;
+    let mut delta = vec![0.0; n * frames * m];
+    // Each sample's last frame so far, relative to `c0`.
+    let mut last = vec![0.0; n * m];
+    let mut done = 0;
+    for w in 0..rollout_windows(frames, window) {
+        let firsts: Vec<f64> = c0.iter().zip(&last).map(|(a, b)| a + b).collect();
+        let x = draw(w, &firsts, window_seed(seed, w))?;
+        assert_eq!(x.len(), n * window * m, "rollout: a window of {n} × {window} × {m}");
+        let first = usize::from(w > 0);
+        let take = (window - first).min(frames - done);
+        for s in 0..n {
+            let xs = &x[s * window * m..(s + 1) * window * m];
+            for f in 0..take {
+                for j in 0..m {
+                    let base = if w == 0 { 0.0 } else { last[s * m + j] - xs[j] };
+                    delta[(s * frames + done + f) * m + j] = base + xs[(first + f) * m + j];
+                }
+            }
+            last[s * m..(s + 1) * m].copy_from_slice(&delta[(s * frames + done + take - 1) * m..(s * frames + done + take) * m]);
+        }
+        done += take;
+    }
+    Ok(delta)
+}
+
+/// Extends motions of `drawn` frames (`[n, drawn, m]`) to `frames` by holding each sample's
+/// last frame: how a one-shot action ([`crate::data::actions::is_cyclic`]) goes past its window.
+pub fn hold_last(delta: &[f64], n: usize, drawn: usize, frames: usize, m: usize) -> Vec<f64> {
+    assert!(drawn >= 1 && drawn <= frames && delta.len() == n * drawn * m);
+    let mut out = Vec::with_capacity(n * frames * m);
+    for s in 0..n {
+        let d = &delta[s * drawn * m..(s + 1) * drawn * m];
+        out.extend_from_slice(d);
+        for _ in drawn..frames {
+            out.extend_from_slice(&d[(drawn - 1) * m..]);
+        }
+    }
+    out
+}
+
+/// Frames from the start of a rollout to the end of its window `w` (0-based): where window `w`
+/// starts is `rollout_frames(w - 1, window) - 1`.
+pub fn rollout_frames(w: usize, window: usize) -> usize {
+    window + w * (window - 1)
+}
+
+/// The noise seed of window `w` of a rollout: window 0 keeps `seed` (a one-window draw is the
+/// same as before rollouts existed).
+pub fn window_seed(seed: u64, w: usize) -> u64 {
+    seed.wrapping_add((w as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}

@@ -49,11 +49,16 @@ pub struct EvalOptions {
     /// edge-length kind the data set's `edge_basis`; samples with neither are counted in
     /// [`Evaluation::isometry_skipped`].
     pub isometry: Option<crate::reconstruct::isometry::IsometryOptions>,
+    /// Which window of a rollout to judge (1-based): 1 is the model's draw from each real
+    /// window's first frame; 2, 3, … each window after it, drawn from the last frame of the one
+    /// before (as `animate` makes longer motions), judged relative to its own first frame. Past
+    /// 1 only the looping actions' windows are evaluated ([`crate::data::actions::CYCLIC`]).
+    pub window: usize,
 }
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1 }
     }
 }
 
@@ -187,6 +192,8 @@ struct Generated {
     delta: Vec<f64>,
     /// `√(ΔĈ_0ᵀ G ΔĈ_0)` as drawn.
     first_offset: f64,
+    /// The judged window's first frame when it is not the real window's (`window` > 1).
+    first: Option<Vec<f64>>,
 }
 
 fn mean_of(v: &[f64]) -> Option<f64> {
@@ -210,8 +217,14 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     if set.gram.len() != set.c_star.len() {
         return Err("the data set has no `basis_gram` (rebuild it with this version of `spectralflow dataset build`)".into());
     }
+    if opts.window == 0 || crate::denoiser::diffusion::rollout_frames(opts.window - 1, t) > crate::denoiser::diffusion::MAX_FRAMES {
+        return Err(format!("window {}: expected 1 to {}", opts.window, crate::denoiser::diffusion::rollout_windows(crate::denoiser::diffusion::MAX_FRAMES, t)));
+    }
+    // Past the first window, the looping actions only (one-shot ones are held, not chained).
+    let windows: Vec<WindowRef> = windows.iter().copied().filter(|w| opts.window == 1 || crate::data::actions::is_cyclic(&set.labels[set.clips[w.clip].action])).collect();
+    let windows = &windows[..];
     if windows.is_empty() || opts.samples == 0 || opts.windows_per_pair == 0 {
-        return Err("nothing to evaluate: no windows, or --samples / --windows-per-pair 0".into());
+        return Err(format!("nothing to evaluate: no windows{}, or --samples / --windows-per-pair 0", if opts.window > 1 { " of a looping action" } else { "" }));
     }
     // The windows evaluated: per (identity, action), evenly spaced.
     let mut pairs = BTreeMap::<(usize, usize), Vec<WindowRef>>::new();
@@ -229,6 +242,9 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     // Generation, 32 conditions per batch, one seeded stream per batch.
     let jobs: Vec<WindowRef> = chosen.iter().flat_map(|w| std::iter::repeat_n(*w, opts.samples)).collect();
     let per = t * k * 3;
+    let m = k * 3;
+    let span = crate::denoiser::diffusion::rollout_frames(opts.window - 1, t);
+    let start = span - t;
     let mut generated = Vec::with_capacity(jobs.len());
     let mut isometry_skipped = 0usize;
     let nchunks = jobs.len().div_ceil(32);
@@ -240,22 +256,46 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
                 crate::denoiser::diffusion::condition_on_shape(f, true, opts.shape_feature);
             }
         }
-        let cond = Conditions { c0: b.c0, action: b.action, feature: b.feature };
-        let mut rng = Rng::new(opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed);
-        let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
-        model.norm.denorm_delta(&mut x);
-        let offsets: Vec<f64> = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + k * 3], &set.gram[set.clips[w.clip].identity], k)).collect();
-        if opts.anchor {
-            crate::denoiser::diffusion::anchor_first_frame(&mut x, t, k * 3);
-        }
-        if x.iter().any(|v| !v.is_finite()) {
-            return Err("the sampler produced non-finite values (a broken model file?)".into());
-        }
+        // Window 1 from the real first frames; later ones chained on (`rollout`).
+        let n = chunk.len();
+        let firsts: Vec<f64> = chunk.iter().flat_map(|w| set.first_frame(w)).collect();
+        let mut offsets = Vec::new();
+        let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
+        let mut x = crate::denoiser::diffusion::rollout(&firsts, n, span, t, seed, |wi, from: &[f64], sd| -> Result<Vec<f64>, String> {
+            let c0 = if wi == 0 {
+                b.c0.clone()
+            } else {
+                let mut c = from.to_vec();
+                for s in 0..n {
+                    model.norm.norm_c0(&mut c[s * m..(s + 1) * m]);
+                }
+                c
+            };
+            let cond = Conditions { c0, action: b.action.clone(), feature: b.feature.clone() };
+            let mut rng = Rng::new(sd);
+            let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
+            model.norm.denorm_delta(&mut x);
+            if wi == 0 {
+                offsets = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + m], &set.gram[set.clips[w.clip].identity], k)).collect();
+            }
+            if opts.anchor {
+                crate::denoiser::diffusion::anchor_first_frame(&mut x, t, m);
+            }
+            if x.iter().any(|v| !v.is_finite()) {
+                return Err("the sampler produced non-finite values (a broken model file?)".into());
+            }
+            Ok(x)
+        })?;
         if let Some(io) = &opts.isometry {
-            restore_chunk(set, chunk, decoders, io, &mut x, per, &mut isometry_skipped);
+            restore_chunk(set, chunk, decoders, io, &mut x, span * m, &mut isometry_skipped);
         }
         for (i, w) in chunk.iter().enumerate() {
-            generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta: x[i * per..(i + 1) * per].to_vec(), first_offset: offsets[i] });
+            // The judged window, relative to its own first frame.
+            let full = &x[i * span * m..(i + 1) * span * m];
+            let base = &full[start * m..(start + 1) * m];
+            let delta: Vec<f64> = full[start * m..].chunks(m).flat_map(|f| f.iter().zip(base).map(|(a, b)| a - b)).collect();
+            let first = (start > 0).then(|| set.first_frame(w).iter().zip(base).map(|(a, b)| a + b).collect());
+            generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta, first_offset: offsets[i], first });
         }
     }
     progress("recognizer, metrics", 1.0);
@@ -268,7 +308,6 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let (real_feat, real_pred) = rec.classify(&real_x);
     let real_action: Vec<usize> = windows.iter().map(|w| set.clips[w.clip].action).collect();
     // The nearest-real-clip labels.
-    let m = k * 3;
     let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| (set.clips[w.clip].identity, set.clips[w.clip].action, (w.clip, w.start), nearest_clip::descriptor(x, t, m))));
     let gen_nearest: Vec<Option<usize>> = generated.iter().map(|g| nearest.label(set.clips[g.window.clip].identity, &nearest_clip::descriptor(&g.delta, t, m), None)).collect();
     let real_nearest: Vec<Option<usize>> = windows.iter().zip(&real).map(|(w, x)| nearest.label(set.clips[w.clip].identity, &nearest_clip::descriptor(x, t, m), Some((w.clip, w.start)))).collect();
@@ -287,7 +326,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         .iter()
         .map(|g| {
             let id = set.clips[g.window.clip].identity;
-            decoders.get(&id).map(|d| d.deformation(&set.first_frame(&g.window), &g.delta))
+            decoders.get(&id).map(|d| d.deformation(g.first.as_deref().unwrap_or(&set.first_frame(&g.window)), &g.delta))
         })
         .collect();
     let gt_deformation: Vec<Option<(f64, f64)>> = windows
