@@ -316,6 +316,42 @@ fn unknown_action_and_bad_output_are_clear_errors() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains(".glb"));
     assert!(!dir.join("a.glb").exists() && !dir.join("a.fbx").exists(), "nothing written");
+    // `--loop`: a one-shot action has none; too few frames for one after the first window.
+    let out = bin().args(["animate", "--action", "jump", "--loop", "--out"]).arg(dir.join("a.glb")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("one-shot") && err.contains("walk"), "{err}");
+    let out = bin().args(["animate", "--action", "walk", "--loop", "--frames", "30", "--out"]).arg(dir.join("a.glb")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--loop needs --frames ≥ 39"), "{err}");
+    assert!(!dir.join("a.glb").exists(), "nothing written");
+}
+
+/// `animate --loop` exports the loop it reports: as many frames as its period, its frame 0 the
+/// same rollout's frame `start` (exported whole with the same seed), and a wrap from its last
+/// frame to its first no larger a step than the steps inside it (a seamless loop).
+#[test]
+fn a_loop_is_the_rollouts_stretch_it_reports() {
+    let dir = common::temp_dir("animate-loop");
+    let run = |extra: &[&str], obj: &str| -> serde_json::Value {
+        let out = bin().args(["animate", "--action", "walk", "--frames", "60", "--steps", "5", "--seed", "2", "--isometry", "0", "--cpu", "--json", "--out"]).arg(dir.join(format!("{obj}.glb"))).arg("--obj-dir").arg(dir.join(obj)).args(extra).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let (whole, looped) = (run(&[], "whole"), run(&["--loop"], "loop"));
+    assert_eq!(whole["frames"], 60);
+    let lp = &looped["loop"];
+    let (start, period) = (lp["start"].as_u64().unwrap() as usize, lp["period"].as_u64().unwrap() as usize);
+    assert_eq!(looped["frames"].as_u64(), Some(period as u64));
+    assert!(start >= 25 && period >= 12 && start + period < 60, "{lp}");
+    let obj = |d: &str, f: usize| load_raw(&dir.join(d).join(format!("walk_{f:04}.obj"))).unwrap().positions;
+    assert!(!dir.join("loop").join(format!("walk_{period:04}.obj")).exists());
+    let scale = max_diff(&obj("whole", 0), &vec![[0.0; 3]; obj("whole", 0).len()]);
+    assert!(max_diff(&obj("loop", 0), &obj("whole", start)) < 1e-5 * scale, "the loop starts on the rollout's frame {start}");
+    let frames: Vec<_> = (0..period).map(|f| obj("loop", f)).collect();
+    let inside = (0..period - 1).map(|f| max_diff(&frames[f], &frames[f + 1])).fold(0.0, f64::max);
+    let wrap = max_diff(&frames[period - 1], &frames[0]);
+    assert!(wrap <= 1.5 * inside, "the wrap steps {wrap}, the loop's steps up to {inside}");
+    assert!(lp["closure"].as_f64().is_some_and(|c| c.is_finite() && c >= 0.0));
 }
 
 #[test]
@@ -541,4 +577,51 @@ fn gpu_and_cpu_sampling_of_one_seed_animate_alike() {
         let d = max_diff(&frames[0][f], &frames[1][f]);
         assert!(d <= 1e-3 * motion.max(1e-3), "frame {f}: GPU and CPU runs differ by {d:.2e} (motion {motion:.3})");
     }
+}
+
+/// `--loop`'s search and cut on motions whose loops are known: an exact 24-frame cycle after a
+/// ramp into it is found at period 24 and cut unchanged; with a drift added, the residual is
+/// spread so the clip wraps onto its first frame; a still motion has no loop.
+#[test]
+fn loops_are_found_where_the_motion_repeats_and_close_exactly() {
+    use spectralflow::animate::cycle::{cut_loop, find_loop, LoopOptions};
+    let (frames, m) = (80usize, 3usize);
+    let dir = [1.0, 0.5, -0.3];
+    let tau = std::f64::consts::TAU;
+    let motion = |drift: f64| -> Vec<f64> {
+        (0..frames)
+            .flat_map(|f| {
+                // Frames 0..20 ease into the cycle (as a rollout's first window moves into it).
+                let ease = (f as f64 / 20.0).min(1.0);
+                (0..m).map(move |j| ease * (tau * f as f64 / 24.0).sin() * dir[j] + 0.2 * (tau * f as f64 / 12.0).cos() * (j as f64 - 1.0) + drift * f as f64)
+            })
+            .collect()
+    };
+    let opts = LoopOptions { skip: 20, min_period: 12, max_period: 40, velocity_weight: 0.5 };
+    let exact = motion(0.0);
+    let lp = find_loop(&exact, frames, m, &opts).unwrap();
+    assert_eq!(lp.period, 24, "{lp:?}");
+    assert!(lp.start >= 20 && lp.closure < 1e-9 && lp.velocity_closure < 1e-9, "{lp:?}");
+    let cut = cut_loop(&exact, m, &lp);
+    assert_eq!(cut.len(), 24 * m);
+    for (a, b) in cut.iter().zip(&exact[lp.start * m..(lp.start + 24) * m]) {
+        assert!((a - b).abs() < 1e-12, "an exact cycle is cut unchanged");
+    }
+    // A drift: the loop still spans one period, and the continued clip's frame `period` — the
+    // motion's frame start+period less the residual — is the clip's frame 0.
+    let drifting = motion(0.002);
+    let lp = find_loop(&drifting, frames, m, &opts).unwrap();
+    assert_eq!(lp.period, 24, "{lp:?}");
+    assert!(lp.closure > 0.0);
+    let cut = cut_loop(&drifting, m, &lp);
+    for j in 0..m {
+        let r = drifting[(lp.start + 24) * m + j] - drifting[lp.start * m + j];
+        assert!((r - 0.002 * 24.0).abs() < 1e-12, "the residual is the drift over one period");
+        assert!((drifting[(lp.start + 24) * m + j] - r - cut[j]).abs() < 1e-12);
+        // Frame 23 of the clip: the motion's, less 23/24 of the residual.
+        assert!((cut[23 * m + j] - (drifting[(lp.start + 23) * m + j] - 23.0 / 24.0 * r)).abs() < 1e-12);
+    }
+    // Nothing moves: no loop; too few frames after the skip: none either.
+    assert!(find_loop(&vec![0.3; frames * m], frames, m, &opts).is_none());
+    assert!(find_loop(&exact[..30 * m], 30, m, &opts).is_none());
 }

@@ -7,7 +7,9 @@
 //! - [`carry`]: the two together for a whole sequence, skinning on the GPU (`shaders/skin.wgsl`)
 //!   or the CPU reference.
 //! - [`preview`]: a headless wgpu rendering of the result to an animated GIF.
+//! - [`cycle`]: a seamless loop cut from a looping action's rollout (`animate --loop`).
 
+pub mod cycle;
 pub mod graph;
 pub mod preview;
 

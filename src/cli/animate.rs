@@ -18,6 +18,7 @@ use super::progress::Progress;
 use super::sample::{generate, prepare_for_model, SamplingArgs};
 use super::CliError;
 use crate::align::cache::CachedAlignment;
+use crate::animate::cycle::{cut_loop, find_loop, LoopOptions};
 use crate::animate::{carry, decode_lowfreq, DeformationGraph, GraphOptions, Influences};
 use crate::export::glb::{quaternion, write_morph, write_skinned, Scene, Skeleton};
 use crate::export::topology::ExportTopology;
@@ -64,6 +65,11 @@ pub struct AnimateArgs {
     /// Frames on the contact sheet (evenly spaced, the first and the last included).
     #[arg(long, default_value_t = 8)]
     pub sheet_frames: usize,
+    /// Export a seamless loop instead of the whole motion: the stretch after the first window
+    /// where the motion comes back to itself (`animate::cycle`), its small residual spread over
+    /// it; looping actions only, with at least two windows of `--frames`.
+    #[arg(long = "loop")]
+    pub cycle: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -91,6 +97,14 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     progress.stage(&format!("loading {}", sa.model.display()));
     let (model, action, frames) = sa.load()?;
     let cfg = model.config().clone();
+    if a.cycle {
+        if !crate::data::actions::is_cyclic(&model.labels[action]) {
+            return Err(CliError::Usage(format!("--loop: `{}` is a one-shot action (loops exist for {})", model.labels[action], crate::data::actions::CYCLIC.join(", "))));
+        }
+        if frames < cfg.frames + LOOP_MIN_PERIOD + 2 {
+            return Err(CliError::Usage(format!("--loop needs --frames ≥ {} (the first window of {} frames moves into the action; a loop of at least {LOOP_MIN_PERIOD} frames comes after it)", cfg.frames + LOOP_MIN_PERIOD + 2, cfg.frames)));
+        }
+    }
 
     // Output folders are made as needed (the files themselves are written atomically).
     for p in [Some(&a.out), Some(&skinned_path), a.preview.as_ref(), a.sheet.as_ref()].into_iter().flatten() {
@@ -120,6 +134,16 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let device = super::sample::sampling_device(&backend, sa.gpu, a.json);
     let (_, mut delta, feature_use) = generate(&model, &prep, action, frames, sampler, sa.draw.guidance, 1, sa.draw.seed, !sa.draw.no_anchor, sa.draw.shape_feature, device.map(|g| (g, sa.storage())), &progress)?;
     let isometry = super::sample::restore_isometry(&prep, &mesh, &mut delta, 1, sa.draw.isometry());
+    // `--loop`: the looping stretch after the first window.
+    let cycle = match a.cycle {
+        false => None,
+        true => {
+            let lp = find_loop(&delta, frames, cfg.k * 3, &loop_options(cfg.frames, frames)).ok_or_else(|| CliError::Usage(format!("--loop: no loop of {} to {} frames after frame {} in {frames} frames (a motion that does not move?)", LOOP_MIN_PERIOD, frames - cfg.frames - 1, cfg.frames)))?;
+            delta = cut_loop(&delta, cfg.k * 3, &lp);
+            Some(lp)
+        }
+    };
+    let frames = delta.len() / (cfg.k * 3);
     let k = cfg.k;
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
     let seconds_sample = t.elapsed().as_secs_f64();
@@ -203,6 +227,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "obj": objs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "sheet": a.sheet.as_ref().map(|p| json!({"path": p.display().to_string(), "frames": sheet_shown})),
+        "loop": cycle,
         "alignment": if cached { "stored" } else { "computed" },
         "descriptor_similarity": confidence, "condition_number": al.condition_number, "low_confidence": low_confidence, "shape_feature": feature_use, "isometry": isometry,
         "backend": carried.backend,
@@ -217,8 +242,9 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
             eprintln!("warning: low correspondence confidence: the functional map of {} to the template has condition number {:.0} (> {HIGH_CONDITION}); the motion may not fit its shape", mesh_path.display(), al.condition_number);
         }
         println!(
-            "`{}`: {frames} frames × {nfile} vertices, {m} graph nodes ({}) → {} and {}{}{} in {:.1} s",
+            "`{}`: {frames} frames{} × {nfile} vertices, {m} graph nodes ({}) → {} and {}{}{} in {:.1} s",
             model.labels[action],
+            cycle.map(|l| format!(" (a loop of frames {}–{}, closing within {:.1}% of the motion's spread)", l.start, l.start + l.period - 1, 100.0 * l.closure)).unwrap_or_default(),
             carried.backend,
             a.out.display(),
             skinned_path.display(),
@@ -228,6 +254,15 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+/// The shortest loop `--loop` cuts: 0.4 s at 30 fps.
+const LOOP_MIN_PERIOD: usize = 12;
+
+/// `--loop`'s search: starts after the first window, loops of [`LOOP_MIN_PERIOD`] to two
+/// windows' frames (a gait cycle of the training clips spans one to two windows).
+fn loop_options(window: usize, frames: usize) -> LoopOptions {
+    LoopOptions { skip: window, min_period: LOOP_MIN_PERIOD, max_period: (2 * window).min(frames.saturating_sub(window + 2)), velocity_weight: 0.5 }
 }
 
 /// Each frame moved into the template's frame (the preview's canonical, upright view).
