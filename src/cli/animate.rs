@@ -67,7 +67,7 @@ pub struct AnimateArgs {
     pub sheet_frames: usize,
     /// Export a seamless loop instead of the whole motion: the stretch after the first window
     /// where the motion comes back to itself (`animate::cycle`), its small residual spread over
-    /// it; looping actions only, with at least two windows of `--frames`.
+    /// it; looping actions only; searched in 73 frames (three windows) unless `--frames` says.
     #[arg(long = "loop")]
     pub cycle: bool,
     #[arg(long)]
@@ -97,6 +97,8 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     progress.stage(&format!("loading {}", sa.model.display()));
     let (model, action, frames) = sa.load()?;
     let cfg = model.config().clone();
+    // `--loop` searches three windows unless told otherwise (a gait cycle spans up to two).
+    let frames = if a.cycle && sa.frames.is_none() { crate::denoiser::diffusion::rollout_frames(LOOP_WINDOWS - 1, cfg.frames) } else { frames };
     if a.cycle {
         if !crate::data::actions::is_cyclic(&model.labels[action]) {
             return Err(CliError::Usage(format!("--loop: `{}` is a one-shot action (loops exist for {})", model.labels[action], crate::data::actions::CYCLIC.join(", "))));
@@ -255,6 +257,10 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     }
     Ok(())
 }
+
+/// Windows `--loop` draws when `--frames` is not given: the first moves into the action, the
+/// loop is sought in the two after it.
+const LOOP_WINDOWS: usize = 3;
 
 /// The shortest loop `--loop` cuts: 0.4 s at 30 fps.
 const LOOP_MIN_PERIOD: usize = 12;

@@ -144,7 +144,7 @@ pub struct SamplingArgs {
     /// Action label (one of the model's vocabulary).
     #[arg(long)]
     pub action: String,
-    /// Frames to output (default: three windows, 73 frames for a 25-frame model). Up to the
+    /// Frames to output (default: two windows, 49 frames for a 25-frame model). Up to the
     /// model's window from one draw; more chain windows, each drawn from the last frame of the
     /// one before (at most `denoiser::diffusion::MAX_FRAMES`).
     #[arg(long)]
@@ -169,9 +169,10 @@ pub struct SamplingArgs {
 
 /// Windows a motion spans when `--frames` is not given: the first, from the rest pose, moves
 /// into the action (a still rest pose gives the model no phase to go on); for a looping action
-/// the next ones carry its cycle on, a one-shot action holds its last pose (README,
-/// "Rollouts").
-pub const DEFAULT_WINDOWS: usize = 3;
+/// the second carries its cycle on, a one-shot action holds its last pose (README,
+/// "Rollouts"). Two, not more: on bodies the model never saw, distortion gathers and the motion
+/// fades from the third window on.
+pub const DEFAULT_WINDOWS: usize = 2;
 
 impl SamplingArgs {
     /// Loads the model and checks the options against it: the model, the action's index and
