@@ -36,10 +36,11 @@ pub struct LoopOptions {
     pub velocity_weight: f64,
 }
 
-/// The loop with the smallest relative pose-plus-velocity mismatch among starts `≥ skip` and
-/// periods in `min_period..=max_period` that fit in `frames` frames of `delta` (`[frames, m]`,
-/// each frame's coefficients relative to one rest pose); `None` when no period fits or the
-/// motion does not move.
+/// The loop with the smallest relative pose-plus-velocity mismatch per unit of motion it
+/// carries (the mismatch over the loop's own spread about its mean pose, both relative to the
+/// whole motion's) among starts `≥ skip` and periods in `min_period..=max_period` that fit in
+/// `frames` frames of `delta` (`[frames, m]`, each frame's coefficients relative to one rest
+/// pose); `None` when no period fits or the motion does not move.
 pub fn find_loop(delta: &[f64], frames: usize, m: usize, opts: &LoopOptions) -> Option<Loop> {
     assert_eq!(delta.len(), frames * m, "find_loop: delta is [frames, m]");
     let frame = |f: usize| &delta[f * m..(f + 1) * m];
@@ -62,7 +63,14 @@ pub fn find_loop(delta: &[f64], frames: usize, m: usize, opts: &LoopOptions) -> 
         for i in opts.skip..frames.saturating_sub(p + 1) {
             let pose = dist2(frame(i + p), frame(i)) / spread2;
             let v = dist2(&vel(i + p), &vel(i)) / speed2;
-            let cost = pose + opts.velocity_weight * v;
+            // Per unit of the motion the loop carries: a short stretch where little happens
+            // closes well and loops nothing.
+            let lm: Vec<f64> = (0..m).map(|j| (i..i + p).map(|f| frame(f)[j]).sum::<f64>() / p as f64).collect();
+            let carried = (i..i + p).map(|f| dist2(frame(f), &lm)).sum::<f64>() / p as f64 / spread2;
+            if carried <= 0.0 {
+                continue;
+            }
+            let cost = (pose + opts.velocity_weight * v) / carried;
             if best.as_ref().is_none_or(|(c, _)| cost < *c) {
                 best = Some((cost, Loop { start: i, period: p, closure: pose.sqrt(), velocity_closure: v.sqrt() }));
             }
