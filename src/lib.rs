@@ -16,10 +16,12 @@
 //! | evaluation: action recognizer, FID, diversity, ARAP, RMSE, plots, reports | [`eval`] |
 //! | the command-line tool | [`cli`] |
 //!
-//! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`].
+//! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`]; what the
+//! project ships in `assets/`, compiled in, in [`assets`].
 
 pub mod align;
 pub mod animate;
+pub mod assets;
 pub mod data;
 pub mod denoiser;
 pub mod eval;

@@ -1,6 +1,7 @@
 //! The files in `assets/` are exactly what the project's own generator makes, and the template
 //! is a mesh the pipeline can stand on: closed, manifold, genus 0, one component, outward
-//! oriented, +Y up and facing +Z like the data.
+//! oriented, +Y up and facing +Z like the data. The binary's built-in copies are these files,
+//! and an installed binary runs its defaults from a directory without them.
 
 use std::collections::HashMap;
 
@@ -62,4 +63,42 @@ fn template_is_a_closed_oriented_genus_zero_quadruped_facing_plus_z() {
     assert!(m.normal[0].abs() > 0.99999 && m.asymmetry < 1e-3, "mirror plane {:?}, asymmetry {}", m.normal, m.asymmetry);
     let (zmin, zmax) = v.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p[2]), hi.max(p[2])));
     assert!(zmax - zmin > 2.0 * (xmax - xmin), "the long axis is Z");
+}
+
+/// `spectralflow::assets` compiles in exactly the files of `assets/` under their default paths.
+#[test]
+fn built_in_assets_are_the_files() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (path, bytes) in spectralflow::assets::BUILT_IN {
+        let file = std::fs::read(root.join(path)).unwrap();
+        assert!(file == bytes, "{path}: the built-in copy differs from the file (rebuild)");
+    }
+    // A default path that is present is read as a file; an absent one that is not a default is an error.
+    assert!(spectralflow::assets::read(std::path::Path::new("no/such/model.safetensors")).is_err());
+}
+
+/// From a directory with no `assets/` the main command runs on the built-in model, template and
+/// alignment, and writes the same files as from the checkout.
+#[test]
+fn the_main_command_runs_from_an_empty_directory() {
+    let dir = std::env::temp_dir().join(format!("sf-empty-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |cwd: &std::path::Path, out: &std::path::Path| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow"))
+            .current_dir(cwd)
+            .args(["animate", "--action", "walk", "--frames", "4", "--steps", "3", "--cpu", "--json", "--out"])
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "from {}: {}", cwd.display(), String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!((j["frames"].as_u64(), j["alignment"].as_str()), (Some(4), Some("stored")));
+    };
+    run(&dir, &dir.join("walk.glb"));
+    run(std::path::Path::new(env!("CARGO_MANIFEST_DIR")), &dir.join("checkout.glb"));
+    for (a, b) in [("walk.glb", "checkout.glb"), ("walk-skinned.glb", "checkout-skinned.glb")] {
+        assert!(std::fs::read(dir.join(a)).unwrap() == std::fs::read(dir.join(b)).unwrap(), "{a} differs from {b}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -118,8 +118,13 @@ impl CachedAlignment {
     }
 
     pub fn load(path: &Path) -> Result<CachedAlignment, CacheError> {
+        let bytes = std::fs::read(path).map_err(|e| CacheError { path: path.to_path_buf(), what: e.to_string() })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// As [`CachedAlignment::load`], from bytes in memory (`path` names them in errors).
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<CachedAlignment, CacheError> {
         let err = |what: String| CacheError { path: path.to_path_buf(), what };
-        let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
         let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| err(format!("not a safetensors file ({e})")))?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| err(format!("not a safetensors file ({e})")))?;
         let md = meta.metadata().clone().unwrap_or_default();

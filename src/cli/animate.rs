@@ -17,7 +17,6 @@ use super::align::descriptor_from_arg;
 use super::progress::Progress;
 use super::sample::{generate, prepare_for_model, SamplingArgs};
 use super::CliError;
-use crate::align::cache::CachedAlignment;
 use crate::animate::cycle::{cut_loop, find_loop, LoopOptions};
 use crate::animate::{carry, decode_lowfreq, DeformationGraph, GraphOptions, Influences};
 use crate::export::glb::{quaternion, write_morph, write_skinned, Scene, Skeleton};
@@ -115,8 +114,11 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         }
     }
     progress.stage(&format!("loading {}", mesh_path.display()));
-    let (raw, mesh) = Mesh::load(&mesh_path, &WeldOptions::default())?;
-    let cache = if a.alignment.exists() { Some(CachedAlignment::load(&a.alignment).map_err(|e| CliError::Usage(e.to_string()))?) } else { None };
+    let (raw, mesh) = match crate::assets::built_in(&mesh_path) {
+        Some(bytes) => Mesh::from_bytes(&mesh_path, bytes.to_vec(), &WeldOptions::default())?,
+        None => Mesh::load(&mesh_path, &WeldOptions::default())?,
+    };
+    let cache = super::load_alignments(&a.alignment)?;
     let seconds_load = t.elapsed().as_secs_f64();
 
     // Basis and alignment (the network only when no stored alignment fits this mesh).

@@ -15,7 +15,6 @@ use super::align::descriptor_from_arg;
 use super::progress::Progress;
 use super::sample::{backend, build_options, build_template, generate, prepare_for_model, sampling_device, SamplerArgs};
 use super::CliError;
-use crate::align::cache::CachedAlignment;
 use crate::align::{Descriptor, Template};
 use crate::data::dataset::{prepare, rest_mesh, BuildOptions, Prepared};
 use crate::denoiser::train::{TrainingSet, WindowRef};
@@ -142,8 +141,8 @@ impl GenerationArgs {
         self.draw.sampler()
     }
     fn load(&self) -> Result<(Model, Recognizer), CliError> {
-        let model = Model::load(&self.model).map_err(usage)?;
-        let rec = Recognizer::load(&self.recognizer).map_err(usage)?;
+        let model = super::load_model(&self.model)?;
+        let rec = super::load_recognizer(&self.recognizer)?;
         if rec.config.labels != model.labels || rec.config.k != model.config().k || rec.config.frames != model.config().frames {
             return Err(usage(format!("{} (k {}, T {}) and {} (k {}, T {}) have other vocabularies or sizes", self.recognizer.display(), rec.config.k, rec.config.frames, self.model.display(), model.config().k, model.config().frames)));
         }
@@ -436,7 +435,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     };
     progress.stage(&format!("preparing {}", args.mesh.display()));
     let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
-    let cache = CachedAlignment::load(&args.alignment).ok();
+    let cache = super::load_alignments(&args.alignment).ok().flatten();
     let descriptor = if cache.as_ref().is_some_and(|c| c.fingerprint == crate::data::dataset::fingerprint(&mesh)) { None } else { Some(descriptor_from_arg(g.features.as_deref())?) };
     let prep = prepare_for_model(&model, &g.model, &args.mesh, &mesh, descriptor.as_ref(), cache.as_ref(), &progress)?;
     let backend = backend(args.cpu, args.gpu, g.json)?;

@@ -121,6 +121,35 @@ pub enum CliError {
 }
 
 /// Runs a parsed command line.
+/// Reads the model at `path`, or the built-in copy when `path` is the default one and absent
+/// (`crate::assets`).
+pub(crate) fn load_model(path: &std::path::Path) -> Result<crate::denoiser::Model, CliError> {
+    match crate::assets::built_in(path) {
+        Some(bytes) => crate::denoiser::Model::from_bytes(bytes, path),
+        None => crate::denoiser::Model::load(path),
+    }
+    .map_err(|e| CliError::Usage(e.to_string()))
+}
+
+/// Reads the recognizer at `path`, or the built-in copy as [`load_model`] does.
+pub(crate) fn load_recognizer(path: &std::path::Path) -> Result<crate::eval::recognizer::Recognizer, CliError> {
+    match crate::assets::built_in(path) {
+        Some(bytes) => crate::eval::recognizer::Recognizer::from_bytes(bytes, path),
+        None => crate::eval::recognizer::Recognizer::load(path),
+    }
+    .map_err(|e| CliError::Usage(e.to_string()))
+}
+
+/// The stored alignments at `path` (or the built-in copy of the default path); `None` when
+/// there is no such file.
+pub(crate) fn load_alignments(path: &std::path::Path) -> Result<Option<crate::align::cache::CachedAlignment>, CliError> {
+    if !path.exists() && crate::assets::built_in(path).is_none() {
+        return Ok(None);
+    }
+    let bytes = crate::assets::read(path).map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    crate::align::cache::CachedAlignment::from_bytes(&bytes, path).map(Some).map_err(|e| CliError::Usage(e.to_string()))
+}
+
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Spectrum(a) => spectrum::run(&a),

@@ -178,7 +178,7 @@ impl SamplingArgs {
     /// Loads the model and checks the options against it: the model, the action's index and
     /// the frame count.
     pub(crate) fn load(&self) -> Result<(Model, usize, usize), CliError> {
-        let model = Model::load(&self.model).map_err(|e| CliError::Usage(e.to_string()))?;
+        let model = super::load_model(&self.model)?;
         let cfg = model.config();
         let action = model.action_index(&self.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", self.action, self.model.display(), model.labels.join(", "))))?;
         let frames = self.frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(DEFAULT_WINDOWS - 1, cfg.frames));

@@ -298,6 +298,11 @@ impl Recognizer {
     /// Reads a recognizer file, checking every tensor's name, shape and finiteness.
     pub fn load(path: &Path) -> Result<Recognizer, RecognizerError> {
         let bytes = std::fs::read(path).map_err(|source| RecognizerError::Io { path: path.to_path_buf(), source })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// As [`Recognizer::load`], from bytes in memory (`path` names them in errors).
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recognizer, RecognizerError> {
         let fail = |what: String| RecognizerError::Format { path: path.to_path_buf(), what };
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();

@@ -153,6 +153,13 @@ impl Mesh {
         Ok((raw, mesh))
     }
 
+    /// As [`Mesh::load`], from the file's bytes in memory ([`io::parse_raw`]).
+    pub fn from_bytes(path: &Path, bytes: Vec<u8>, opts: &WeldOptions) -> Result<(RawMesh, Mesh), MeshError> {
+        let raw = io::parse_raw(path, bytes)?;
+        let mesh = Mesh::from_raw(&raw, opts)?;
+        Ok((raw, mesh))
+    }
+
     /// Welds, cleans and normalizes a [`RawMesh`].
     pub fn from_raw(raw: &RawMesh, opts: &WeldOptions) -> Result<Mesh, MeshError> {
         let welded = weld::weld(raw, opts)?;

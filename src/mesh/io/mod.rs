@@ -38,6 +38,14 @@ impl MeshError {
 
 /// Reads a mesh file as it is (no welding).
 pub fn load_raw(path: &Path) -> Result<RawMesh, MeshError> {
+    format_of(path)?;
+    let bytes = std::fs::read(path).map_err(|e| MeshError::io(path, e))?;
+    parse_raw(path, bytes)
+}
+
+/// The format named by `path`'s extension (`obj`, `off`, `ply`, `glb`, `gltf`, each optionally
+/// `.gz`) and whether it is gzip'd.
+fn format_of(path: &Path) -> Result<(String, bool), MeshError> {
     let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
     let (inner, gz) = match name.strip_suffix(".gz") {
         Some(s) => (s.to_string(), true),
@@ -47,7 +55,14 @@ pub fn load_raw(path: &Path) -> Result<RawMesh, MeshError> {
     if !matches!(ext.as_str(), "obj" | "off" | "ply" | "glb" | "gltf") || inner == ext {
         return Err(MeshError::Unsupported { path: path.to_path_buf() });
     }
-    let bytes = std::fs::read(path).map_err(|e| MeshError::io(path, e))?;
+    Ok((ext, gz))
+}
+
+/// As [`load_raw`], from the file's bytes in memory (`path` names the format and the errors;
+/// an OBJ's `mtllib` is looked up beside it): how the binary reads the demo template it
+/// carries (`crate::assets`).
+pub fn parse_raw(path: &Path, bytes: Vec<u8>) -> Result<RawMesh, MeshError> {
+    let (ext, gz) = format_of(path)?;
     let bytes = if gz {
         let mut out = Vec::new();
         flate2::read::GzDecoder::new(&bytes[..])
