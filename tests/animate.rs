@@ -625,3 +625,20 @@ fn loops_are_found_where_the_motion_repeats_and_close_exactly() {
     assert!(find_loop(&vec![0.3; frames * m], frames, m, &opts).is_none());
     assert!(find_loop(&exact[..30 * m], 30, m, &opts).is_none());
 }
+
+/// With no wgpu adapter at all (`SPECTRALFLOW_NO_GPU`), the main command still writes its
+/// preview — drawn by the CPU rasterizer, and said so — and exits 0.
+#[test]
+fn the_preview_needs_no_adapter() {
+    let dir = common::temp_dir("animate-no-gpu");
+    let out = bin().env("SPECTRALFLOW_NO_GPU", "1").args(["animate", "--action", "walk", "--frames", "3", "--steps", "3", "--out"]).arg(dir.join("a.glb")).arg("--preview").arg(dir.join("a.gif")).arg("--sheet").arg(dir.join("a.png")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("CPU rasterizer"), "{err}");
+    let gif = std::fs::read(dir.join("a.gif")).unwrap();
+    assert!(gif.starts_with(b"GIF89a") && gif.len() > 1000);
+    assert!(std::fs::read(dir.join("a.png")).unwrap().starts_with(b"\x89PNG"));
+    // `--gpu` with none: a clear error, not a fallback.
+    let out = bin().env("SPECTRALFLOW_NO_GPU", "1").args(["animate", "--action", "walk", "--frames", "3", "--steps", "3", "--gpu", "--out"]).arg(dir.join("b.glb")).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("SPECTRALFLOW_NO_GPU"), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -213,6 +213,38 @@ fn preview_silhouette_matches_cpu_rasterization() {
     assert!(iou > 0.99 && disagree <= 2, "silhouette IoU {iou:.4}, {disagree} interior pixels disagree");
 }
 
+/// The CPU rasterizer (for machines with no adapter) draws the GPU's picture: the same
+/// silhouette (IoU > 0.99; measured 1.0 on lavapipe) and, with and without the ground, all but
+/// 0.5% of the pixels within 8 levels of the GPU's (measured: every pixel).
+#[test]
+fn cpu_preview_matches_the_gpu_render() {
+    use spectralflow::animate::raster::render_frames_cpu;
+    let Some(g) = common::gpu() else { return };
+    let m = blob();
+    // Two frames, the second moved, so the camera frames a motion.
+    let moved: Vec<[f64; 3]> = m.vertices.iter().map(|p| [p[0] + 0.3, p[1] + 0.1 * p[0], p[2]]).collect();
+    let frames = vec![m.vertices.clone(), moved];
+    for ground in [false, true] {
+        let opts = PreviewOptions { width: 96, height: 64, ground };
+        let (gpu, cpu) = (render_frames(&g, &frames, &m.faces, &opts).unwrap(), render_frames_cpu(&frames, &m.faces, &opts));
+        for (a, b) in gpu.iter().zip(&cpu) {
+            let bg = |img: &[u8], i: usize| img[i * 4..i * 4 + 3].iter().zip(BACKGROUND).all(|(x, y)| (*x as i32 - y as i32).abs() <= 1);
+            let n = a.len() / 4;
+            if !ground {
+                let both = (0..n).filter(|&i| !bg(a, i) && !bg(b, i)).count();
+                let either = (0..n).filter(|&i| !bg(a, i) || !bg(b, i)).count();
+                let edge = (0..n).filter(|&i| bg(a, i) != bg(b, i)).count();
+                let iou = both as f64 / either as f64;
+                eprintln!("silhouette IoU {iou:.4}, {edge} of {either} pixels differ");
+                assert!(either > 200 && iou > 0.99, "silhouette IoU {iou:.4} ({edge} pixels differ of {either})");
+            }
+            let off = (0..n).filter(|&i| (0..3).any(|c| (a[i * 4 + c] as i32 - b[i * 4 + c] as i32).abs() > 8)).count();
+            eprintln!("ground {ground}: {off} of {n} pixels differ by more than 8 levels");
+            assert!((off as f64) < 0.005 * n as f64, "ground {ground}: {off} of {n} pixels differ by more than 8 levels");
+        }
+    }
+}
+
 #[test]
 fn non_manifold_input_still_carries_a_rigid_motion_exactly() {
     // A sphere with a fin: three extra triangles hinged on one sphere edge, so that edge has

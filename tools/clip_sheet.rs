@@ -172,7 +172,7 @@ fn run() -> Result<(), String> {
     let backend = Backend::Gpu(Box::new(
         spectralflow::gpu::Gpu::new().map_err(|e| e.to_string())?,
     ));
-    let shown = render_sheet(&backend, &PathBuf::from(out), &posed, &triangles, tiles, 4)
+    let (shown, _) = render_sheet(&backend, &PathBuf::from(out), &posed, &triangles, tiles, 4)
         .map_err(|e| e.to_string())?;
     println!(
         "{}: clip `{}`, frames {shown:?} of {} → {out}",

@@ -7,11 +7,13 @@
 //! - [`carry`]: the two together for a whole sequence, skinning on the GPU (`shaders/skin.wgsl`)
 //!   or the CPU reference.
 //! - [`preview`]: a headless wgpu rendering of the result to an animated GIF.
+//! - [`raster`]: the preview's CPU renderer, where no wgpu adapter exists.
 //! - [`cycle`]: a seamless loop cut from a looping action's rollout (`animate --loop`).
 
 pub mod cycle;
 pub mod graph;
 pub mod preview;
+pub mod raster;
 
 use faer::{Mat, MatRef};
 

@@ -2,7 +2,8 @@
 //! (lavapipe works) — flat-shaded mesh, a checkered ground plane under the lowest point of the
 //! whole motion, a camera framing the bounding sphere of every frame from a fixed three-quarter
 //! side view (+y up, as the template's frame) — at twice the size and box-filtered down, then
-//! written as a looping animated GIF.
+//! written as a looping animated GIF. Where no adapter exists at all, [`super::raster`] draws
+//! the same picture on the CPU.
 
 use std::path::Path;
 
@@ -58,6 +59,16 @@ pub fn camera(frames: &[Vec<[f64; 3]>], aspect: f32) -> (Mat4, Vec3) {
     (proj * view, Vec3::new(0.4, 1.0, 0.55).normalize())
 }
 
+/// The ground plane: a square under the lowest point of the whole motion, 2.5 radii of its
+/// bounding sphere around its centre, and the checker's cell size.
+pub(crate) fn ground(frames: &[Vec<[f64; 3]>]) -> ([Vec3; 4], f32) {
+    let (lo, hi) = bounds(frames);
+    let radius = 0.5 * (hi - lo).length();
+    let (cx, cz) = (0.5 * (lo.x + hi.x), 0.5 * (lo.z + hi.z));
+    let r = 2.5 * radius;
+    ([Vec3::new(cx - r, lo.y, cz - r), Vec3::new(cx + r, lo.y, cz - r), Vec3::new(cx + r, lo.y, cz + r), Vec3::new(cx - r, lo.y, cz + r)], (radius / 4.0).max(1e-6))
+}
+
 /// Renders every frame (positions in a +y-up frame, `triangles` over them) to RGBA8 images of
 /// `opts.width × opts.height`.
 pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts: &PreviewOptions) -> Result<Vec<Vec<u8>>, GpuError> {
@@ -67,13 +78,9 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
     }
     let (w, h) = (opts.width * 2, opts.height * 2);
     let (view_proj, light) = camera(frames, w as f32 / h as f32);
-    // The ground: under the lowest point of the motion, 2.5 radii around its centre.
-    let (lo, hi) = bounds(frames);
-    let ground_y = lo.y;
-    let radius = 0.5 * (hi - lo).length();
-    let (cx, cz) = (0.5 * (lo.x + hi.x), 0.5 * (lo.z + hi.z));
-    let r = 2.5 * radius;
-    let ground = [[cx - r, ground_y, cz - r, 1.0], [cx + r, ground_y, cz - r, 1.0], [cx + r, ground_y, cz + r, 1.0], [cx - r, ground_y, cz + r, 1.0]];
+    let (corners, cell) = ground(frames);
+    let ground_y = corners[0].y;
+    let ground = corners.map(|c| [c.x, c.y, c.z, 1.0]);
     let mut indices: Vec<u32> = triangles.iter().flatten().copied().collect();
     if opts.ground {
         let b = n as u32;
@@ -86,7 +93,7 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
     let mut uni = [0f32; 24];
     uni[..16].copy_from_slice(&view_proj.to_cols_array());
     uni[16..19].copy_from_slice(&light.to_array());
-    uni[20] = (radius / 4.0).max(1e-6);
+    uni[20] = cell;
     uni[21] = ground_y;
     let ubuf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("preview.view"), contents: bytemuck::cast_slice(&uni), usage: wgpu::BufferUsages::UNIFORM });
     let format = wgpu::TextureFormat::Rgba8Unorm;
@@ -178,30 +185,53 @@ pub enum PreviewError {
     Io(#[from] std::io::Error),
 }
 
-/// The backend's device, or one opened into `owned` when the backend is the CPU.
-fn device<'a>(backend: &'a Backend, owned: &'a mut Option<Gpu>) -> Result<&'a Gpu, PreviewError> {
-    Ok(match backend {
+/// What drew a preview: a wgpu adapter (`shaders/preview.wgsl`), or the CPU rasterizer
+/// ([`super::raster`]) on a machine with none.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Renderer {
+    Gpu,
+    Cpu,
+}
+
+/// Renders `frames` with the backend's device, or a device opened for it when the backend is
+/// the CPU, or — when no adapter exists at all — the CPU rasterizer.
+fn render(backend: &Backend, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts: &PreviewOptions) -> Result<(Vec<Vec<u8>>, Renderer), PreviewError> {
+    let owned;
+    let gpu = match backend {
         Backend::Gpu(g) => g.as_ref(),
-        Backend::Cpu => owned.insert(Gpu::new()?),
-    })
+        Backend::Cpu => match Gpu::new() {
+            Ok(g) => {
+                owned = g;
+                &owned
+            }
+            Err(_) => {
+                let n = frames.first().map(|f| f.len()).unwrap_or(0);
+                if n == 0 || frames.iter().any(|f| f.len() != n) || triangles.iter().flatten().any(|&v| v as usize >= n) {
+                    return Err(PreviewError::Encode(format!("{} frames of {n} vertices, triangles must index them", frames.len())));
+                }
+                return Ok((super::raster::render_frames_cpu(frames, triangles, opts), Renderer::Cpu));
+            }
+        },
+    };
+    Ok((render_frames(gpu, frames, triangles, opts)?, Renderer::Gpu))
 }
 
 /// Renders `frames` and writes them to `path`: a looping animated GIF at `fps` for `.gif`,
 /// PNG frames `<stem>_0000.png`, … beside it for `.png`. Uses the backend's device, or opens
-/// one when the backend is the CPU. Returns the files written.
-pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], fps: f64) -> Result<Vec<std::path::PathBuf>, PreviewError> {
+/// one when the backend is the CPU, or the CPU rasterizer where no adapter exists. Returns the
+/// files written and what drew them.
+pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], fps: f64) -> Result<(Vec<std::path::PathBuf>, Renderer), PreviewError> {
     let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
     if ext != "gif" && ext != "png" {
         return Err(PreviewError::Encode("the preview must be a .gif (animated) or .png (one file per frame)".into()));
     }
-    let mut owned = None;
-    let gpu = device(backend, &mut owned)?;
     let opts = PreviewOptions::default();
-    let images = render_frames(gpu, frames, triangles, &opts)?;
+    let (images, renderer) = render(backend, frames, triangles, &opts)?;
     if ext == "gif" {
         let bytes = encode_gif(&images, opts.width as u16, opts.height as u16, fps)?;
         crate::util::write::write_atomic(path, |w| w.write_all(&bytes))?;
-        return Ok(vec![path.to_path_buf()]);
+        return Ok((vec![path.to_path_buf()], renderer));
     }
     let stem = path.file_stem().unwrap_or_default().to_string_lossy().into_owned();
     let mut out = Vec::new();
@@ -211,7 +241,7 @@ pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], 
         crate::util::write::write_atomic(&p, |w| w.write_all(&bytes))?;
         out.push(p);
     }
-    Ok(out)
+    Ok((out, renderer))
 }
 
 /// The frames a contact sheet of `count` tiles shows out of `frames`: evenly spaced, the first
@@ -252,23 +282,21 @@ pub fn tile(images: &[Vec<u8>], w: u32, h: u32, cols: u32) -> (Vec<u8>, u32, u32
 
 /// A contact sheet: `count` frames of the motion (evenly spaced, first and last included),
 /// rendered with one camera for the whole motion, side by side in rows of `cols`, as one PNG at
-/// `path` (written atomically). Returns the frame indices shown.
-pub fn render_sheet(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], count: usize, cols: u32) -> Result<Vec<usize>, PreviewError> {
+/// `path` (written atomically). Returns the frame indices shown and what drew them.
+pub fn render_sheet(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], count: usize, cols: u32) -> Result<(Vec<usize>, Renderer), PreviewError> {
     let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
     if ext != "png" {
         return Err(PreviewError::Encode("the contact sheet must be a .png file".into()));
     }
-    let mut owned = None;
-    let gpu = device(backend, &mut owned)?;
     let shown = sheet_frames(frames.len(), count);
     let opts = PreviewOptions { width: 320, height: 240, ground: true };
     // One camera for every frame of the motion: render them all, keep the shown ones.
-    let images = render_frames(gpu, frames, triangles, &opts)?;
+    let (images, renderer) = render(backend, frames, triangles, &opts)?;
     let picked: Vec<Vec<u8>> = shown.iter().map(|&f| images[f].clone()).collect();
     let (img, w, h) = tile(&picked, opts.width, opts.height, cols);
     let bytes = encode_png(&img, w, h)?;
     crate::util::write::write_atomic(path, |f| f.write_all(&bytes))?;
-    Ok(shown)
+    Ok((shown, renderer))
 }
 
 /// One RGBA8 image → PNG bytes.

@@ -214,14 +214,20 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let seconds_export = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let mut previews = Vec::new();
+    let mut renderer = None;
     if let Some(p) = &a.preview {
         progress.stage("preview");
-        previews = crate::animate::preview::render_preview(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.fps).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
+        let (files, r) = crate::animate::preview::render_preview(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.fps).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
+        (previews, renderer) = (files, Some(r));
     }
     let mut sheet_shown = Vec::new();
     if let Some(p) = &a.sheet {
         progress.stage("contact sheet");
-        sheet_shown = crate::animate::preview::render_sheet(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.sheet_frames, 4).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
+        let (shown, r) = crate::animate::preview::render_sheet(&backend, p, &frames_file_oriented(&frames_file, &mesh, al), &raw.triangles, a.sheet_frames, 4).map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?;
+        (sheet_shown, renderer) = (shown, Some(r));
+    }
+    if renderer == Some(crate::animate::preview::Renderer::Cpu) && !a.json {
+        eprintln!("preview: no wgpu adapter, drawn by the CPU rasterizer (animate::raster)");
     }
     let seconds_preview = t.elapsed().as_secs_f64();
     progress.finish();
@@ -230,6 +236,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "out": a.out.display().to_string(), "skinned": skinned_path.display().to_string(),
         "obj": objs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "preview": previews.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "preview_renderer": renderer,
         "sheet": a.sheet.as_ref().map(|p| json!({"path": p.display().to_string(), "frames": sheet_shown})),
         "loop": cycle,
         "alignment": if cached { "stored" } else { "computed" },

@@ -76,8 +76,12 @@ impl Gpu {
     /// Creates an instance (backends from `WGPU_BACKEND`), an adapter and a device. The
     /// adapter: the first whose name contains `WGPU_ADAPTER_NAME` (case-insensitive; an error
     /// listing the adapters present when none does), else the one `WGPU_POWER_PREF` (`high`,
-    /// the default, or `low`) prefers.
+    /// the default, or `low`) prefers. With `SPECTRALFLOW_NO_GPU` set there is none (how the
+    /// tests and CI try a machine without any adapter).
     pub fn new() -> Result<Gpu, GpuError> {
+        if std::env::var_os("SPECTRALFLOW_NO_GPU").is_some() {
+            return Err(GpuError::NoAdapter("SPECTRALFLOW_NO_GPU is set: adapters hidden".into()));
+        }
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
             Ok(want) => {
