@@ -503,7 +503,7 @@ fn the_shape_feature_policy_is_reported_and_spot_does_not_diverge() {
     let spot = data.join("static/spot/spot_triangulated.obj");
     let run = |policy: &str| {
         let out = d.join(format!("{policy}.safetensors"));
-        run_cli(&["sample", "--mesh", spot.to_str().unwrap(), "--action", "walk", "--samples", "2", "--steps", "10", "--cpu", "--shape-feature", policy, "--out", out.to_str().unwrap(), "--json"])
+        run_cli(&["sample", "--mesh", spot.to_str().unwrap(), "--action", "walk", "--frames", "25", "--samples", "2", "--steps", "10", "--cpu", "--shape-feature", policy, "--out", out.to_str().unwrap(), "--json"])
     };
     let (mean, own) = (run("mean"), run("own"));
     assert_eq!((mean["shape_feature"]["used"].as_str(), own["shape_feature"]["used"].as_str()), (Some("mean"), Some("own")));

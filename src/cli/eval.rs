@@ -457,14 +457,20 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         let (c0, mut whole, feature_use) = generate(&model, &prep, a, span, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
         super::sample::restore_isometry(&prep, &mesh, &mut whole, g.samples, g.draw.isometry());
         feature_used = Some(feature_use);
-        // The judged window, relative to its own first frame, and each sample's first frame.
-        let mut delta = Vec::with_capacity(g.samples * per);
-        let mut firsts = Vec::with_capacity(g.samples);
-        for s in 0..g.samples {
-            let w = &whole[(s * span + start) * m..(s * span + span) * m];
-            firsts.push(c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect::<Vec<f64>>());
-            delta.extend(w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0)));
-        }
+        // The judged window, relative to its own first frame, and each sample's first frame
+        // (window 1: as drawn, from the rest pose).
+        let (delta, firsts) = if start == 0 {
+            (whole.clone(), vec![c0.clone(); g.samples])
+        } else {
+            let mut delta = Vec::with_capacity(g.samples * per);
+            let mut firsts = Vec::with_capacity(g.samples);
+            for s in 0..g.samples {
+                let w = &whole[(s * span + start) * m..(s * span + span) * m];
+                firsts.push(c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect::<Vec<f64>>());
+                delta.extend(w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0)));
+            }
+            (delta, firsts)
+        };
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
         for &p in &preds {

@@ -397,7 +397,6 @@ pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: us
     Ok((c0, delta, used))
 }
 
-
 /// The device the command's GPU work runs on: none with `--cpu`; with `--gpu` the wgpu adapter
 /// (an error without one); by default the adapter if there is one. Says which on stderr
 /// unless `quiet`.

@@ -293,7 +293,8 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             // The judged window, relative to its own first frame.
             let full = &x[i * span * m..(i + 1) * span * m];
             let base = &full[start * m..(start + 1) * m];
-            let delta: Vec<f64> = full[start * m..].chunks(m).flat_map(|f| f.iter().zip(base).map(|(a, b)| a - b)).collect();
+            // (Window 1 as drawn: relative to the real first frame, anchored or not.)
+            let delta: Vec<f64> = if start == 0 { full.to_vec() } else { full[start * m..].chunks(m).flat_map(|f| f.iter().zip(base).map(|(a, b)| a - b)).collect() };
             let first = (start > 0).then(|| set.first_frame(w).iter().zip(base).map(|(a, b)| a + b).collect());
             generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta, first_offset: offsets[i], first });
         }
