@@ -102,3 +102,23 @@ fn the_main_command_runs_from_an_empty_directory() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `spectralflow actions` lists the shipped model's vocabulary in order, which labels loop, and
+/// which the training data had clips of (the recognizer's record): walk loops and was trained,
+/// jump is one-shot, no shared source has a `swim` clip.
+#[test]
+fn actions_lists_the_models_vocabulary() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(root).args(["actions", "--json"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let model = spectralflow::denoiser::Model::load(&root.join("assets/denoiser.safetensors")).unwrap();
+    let rows = j["actions"].as_array().unwrap();
+    let labels: Vec<&str> = rows.iter().map(|r| r["action"].as_str().unwrap()).collect();
+    assert_eq!(labels, model.labels.iter().map(String::as_str).collect::<Vec<_>>());
+    let row = |l: &str| rows.iter().find(|r| r["action"] == l).unwrap();
+    assert_eq!((row("walk")["looping"].as_bool(), row("walk")["has_training_clips"].as_bool()), (Some(true), Some(true)));
+    assert_eq!(row("jump")["looping"].as_bool(), Some(false));
+    assert_eq!(row("swim")["has_training_clips"].as_bool(), Some(false));
+    assert_eq!(j["window"].as_u64(), Some(model.config().frames as u64));
+}

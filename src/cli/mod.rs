@@ -55,6 +55,45 @@ pub enum Command {
     /// Evaluate a model's motion on any mesh (no ground truth): recognition, ARAP, RMSE and the
     /// correspondence confidence.
     EvalMesh(eval::EvalMeshArgs),
+    /// List the actions a model knows, which of them loop (chained past one window, `--loop`)
+    /// and which hold their last pose.
+    Actions(ActionsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ActionsArgs {
+    /// The model whose vocabulary to list.
+    #[arg(long, default_value = "assets/denoiser.safetensors")]
+    pub model: PathBuf,
+    /// The recognizer whose training record says which actions the data had clips of.
+    #[arg(long, default_value = "assets/recognizer.safetensors")]
+    pub recognizer: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `spectralflow actions`: the model's labels, each with whether it loops, and what a motion
+/// past one window does with it.
+fn run_actions(a: &ActionsArgs) -> Result<(), CliError> {
+    let model = load_model(&a.model)?;
+    // The actions the training data had clips of (the recognizer's record; the model's
+    // vocabulary is the whole canonical set).
+    let with_clips: Option<Vec<String>> = load_recognizer(&a.recognizer).ok().and_then(|r| r.training["actions"].as_array().map(|v| v.iter().filter_map(|x| x.as_str().map(str::to_string)).collect()));
+    let rows: Vec<serde_json::Value> = model
+        .labels
+        .iter()
+        .map(|l| serde_json::json!({"action": l, "looping": crate::data::actions::is_cyclic(l), "has_training_clips": with_clips.as_ref().map(|c| c.contains(l))}))
+        .collect();
+    if a.json {
+        println!("{}", serde_json::json!({"model": a.model.display().to_string(), "window": model.config().frames, "actions": rows}));
+    } else {
+        println!("{} ({} frames per window):", a.model.display(), model.config().frames);
+        for r in &rows {
+            let clips = if r["has_training_clips"].as_bool() == Some(false) { " (no training clip: its motion is not learned)" } else { "" };
+            println!("  {:<8} {}{clips}", r["action"].as_str().unwrap_or(""), if r["looping"].as_bool() == Some(true) { "looping: chained past one window, --loop cuts a cycle" } else { "one-shot: holds its last pose past one window" });
+        }
+    }
+    Ok(())
 }
 
 /// Options shared by every command that builds a basis.
@@ -120,7 +159,6 @@ pub enum CliError {
     Usage(String),
 }
 
-/// Runs a parsed command line.
 /// Reads the model at `path`, or the built-in copy when `path` is the default one and absent
 /// (`crate::assets`).
 pub(crate) fn load_model(path: &std::path::Path) -> Result<crate::denoiser::Model, CliError> {
@@ -150,8 +188,10 @@ pub(crate) fn load_alignments(path: &std::path::Path) -> Result<Option<crate::al
     crate::align::cache::CachedAlignment::from_bytes(&bytes, path).map(Some).map_err(|e| CliError::Usage(e.to_string()))
 }
 
+/// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
+        Command::Actions(a) => run_actions(&a),
         Command::Spectrum(a) => spectrum::run(&a),
         Command::Reconstruct(a) => reconstruct::run(&a),
         Command::Align(a) => align::run(&a),
