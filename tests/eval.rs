@@ -483,6 +483,11 @@ fn a_rollout_continues_the_one_window_draw_without_a_jump() {
         // The second window moves on: its frames are not a copy of the first window's end.
         assert!((25..49).map(|f| frame(f).iter().zip(frame(24)).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max) > 1e-3);
     }
+    // By default two windows of a looping action, one of a one-shot one.
+    for (action, frames) in [("walk", 49), ("jump", 25)] {
+        let j = run_cli(&["sample", "--mesh", "assets/template-quadruped.obj", "--action", action, "--steps", "2", "--cpu", "--isometry", "0", "--json", "--out", d.join("default.safetensors").to_str().unwrap()]);
+        assert_eq!(j["frames"].as_u64(), Some(frames), "{action}");
+    }
     // Past the bound: a clear error, no file.
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(env!("CARGO_MANIFEST_DIR")).args(["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", "1001", "--out"]).arg(d.join("x.safetensors")).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);

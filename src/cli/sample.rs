@@ -144,7 +144,8 @@ pub struct SamplingArgs {
     /// Action label (one of the model's vocabulary).
     #[arg(long)]
     pub action: String,
-    /// Frames to output (default: two windows, 49 frames for a 25-frame model). Up to the
+    /// Frames to output (default: two windows for a looping action, 49 frames for a 25-frame
+    /// model; one window for a one-shot action). Up to the
     /// model's window from one draw; more chain windows, each drawn from the last frame of the
     /// one before (at most `denoiser::diffusion::MAX_FRAMES`).
     #[arg(long)]
@@ -167,10 +168,9 @@ pub struct SamplingArgs {
     pub f16_weights: bool,
 }
 
-/// Windows a motion spans when `--frames` is not given: the first, from the rest pose, moves
-/// into the action (a still rest pose gives the model no phase to go on); for a looping action
-/// the second carries its cycle on, a one-shot action holds its last pose (README,
-/// "Rollouts"). Two, not more: on bodies the model never saw, distortion gathers and the motion
+/// Windows a looping action's motion spans when `--frames` is not given (a one-shot action's:
+/// one): the first, from the rest pose, moves into the action (a still rest pose gives the
+/// model no phase to go on); the second carries its cycle on (README, "Rollouts"). Two, not more: on bodies the model never saw, distortion gathers and the motion
 /// fades from the third window on.
 pub const DEFAULT_WINDOWS: usize = 2;
 
@@ -181,7 +181,10 @@ impl SamplingArgs {
         let model = super::load_model(&self.model)?;
         let cfg = model.config();
         let action = model.action_index(&self.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", self.action, self.model.display(), model.labels.join(", "))))?;
-        let frames = self.frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(DEFAULT_WINDOWS - 1, cfg.frames));
+        // Default: two windows of a looping action; one window of a one-shot one (it would only
+        // hold its last pose after it).
+        let windows = if crate::data::actions::is_cyclic(&model.labels[action]) { DEFAULT_WINDOWS } else { 1 };
+        let frames = self.frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(windows - 1, cfg.frames));
         if frames > cfg.frames && cfg.frames < 2 {
             return Err(CliError::Usage(format!("--frames {frames}: this model draws {} frame per window and cannot chain windows", cfg.frames)));
         }
