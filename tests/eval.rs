@@ -413,17 +413,21 @@ fn eval_mesh_cli_on_the_template() {
     assert!(!o.status.success() && e.contains("moonwalk") && e.contains("all"), "{e}");
 }
 
+/// The `delta` tensor of a `sample` output: its shape and values.
+fn read_delta(p: &std::path::Path) -> (Vec<usize>, Vec<f32>) {
+    let bytes = std::fs::read(p).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let t = st.tensor("delta").unwrap();
+    (t.shape().to_vec(), t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect())
+}
+
 /// `sample` re-references its motion to the given shape by default: the same seed with
 /// `--no-anchor` gives the network's own first frame, and the default output is exactly that
 /// motion minus its first frame.
 #[test]
 fn sampled_motion_starts_from_the_given_shape() {
     let d = common::temp_dir("anchor");
-    let read = |p: &std::path::Path| -> Vec<f32> {
-        let bytes = std::fs::read(p).unwrap();
-        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        st.tensor("delta").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
-    };
+    let read = |p: &std::path::Path| read_delta(p).1;
     let (a, b) = (d.join("anchored.safetensors"), d.join("raw.safetensors"));
     // Without the edge-length restoration (on by default), which is not linear in the offsets.
     let base = ["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", "25", "--samples", "2", "--steps", "5", "--cpu", "--isometry", "0", "--json", "--out"];
@@ -459,11 +463,10 @@ fn sampled_motion_starts_from_the_given_shape() {
 #[test]
 fn a_rollout_continues_the_one_window_draw_without_a_jump() {
     let d = common::temp_dir("rollout");
-    let read = |p: &std::path::Path| -> Vec<f32> {
-        let bytes = std::fs::read(p).unwrap();
-        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        assert_eq!(st.tensor("delta").unwrap().shape()[0], 2);
-        st.tensor("delta").unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+    let read = |p: &std::path::Path| {
+        let (shape, delta) = read_delta(p);
+        assert_eq!(shape[0], 2);
+        delta
     };
     let (one, long) = (d.join("one.safetensors"), d.join("long.safetensors"));
     for (frames, out) in [("25", &one), ("49", &long)] {
