@@ -72,10 +72,10 @@ pub(crate) fn ground(frames: &[Vec<[f64; 3]>]) -> ([Vec3; 4], f32) {
 /// Renders every frame (positions in a +y-up frame, `triangles` over them) to RGBA8 images of
 /// `opts.width × opts.height`.
 pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts: &PreviewOptions) -> Result<Vec<Vec<u8>>, GpuError> {
-    let n = frames.first().map(|f| f.len()).unwrap_or(0);
-    if n == 0 || frames.iter().any(|f| f.len() != n) || triangles.iter().flatten().any(|&v| v as usize >= n) {
-        return Err(GpuError::Shape { op: "preview", detail: format!("{} frames of {n} vertices, triangles must index them", frames.len()) });
+    if let Some(detail) = shape_error(frames, triangles) {
+        return Err(GpuError::Shape { op: "preview", detail });
     }
+    let n = frames[0].len();
     let (w, h) = (opts.width * 2, opts.height * 2);
     let (view_proj, light) = camera(frames, w as f32 / h as f32);
     let (corners, cell) = ground(frames);
@@ -155,23 +155,32 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
             size,
         );
         gpu.queue.submit([enc.finish()]);
-        // 2 × 2 box filter.
-        let (ow, oh) = (opts.width as usize, opts.height as usize);
-        let img = gpu.map_read("preview", &staging, |data| {
-            let mut img = vec![0u8; ow * oh * 4];
-            for y in 0..oh {
-                for x in 0..ow {
-                    for c in 0..4 {
-                        let at = |dx: usize, dy: usize| data[(2 * y + dy) * row as usize + (2 * x + dx) * 4 + c] as u32;
-                        img[(y * ow + x) * 4 + c] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
-                    }
-                }
-            }
-            img
-        })?;
+        let img = gpu.map_read("preview", &staging, |data| downsample_2x(data, row as usize, opts.width as usize, opts.height as usize))?;
         out.push(img);
     }
     Ok(out)
+}
+
+/// Why `frames` and `triangles` cannot be drawn (no frames, frames of different sizes, or an
+/// index past the vertices), or `None`.
+pub(crate) fn shape_error(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]) -> Option<String> {
+    let n = frames.first().map(|f| f.len()).unwrap_or(0);
+    (n == 0 || frames.iter().any(|f| f.len() != n) || triangles.iter().flatten().any(|&v| v as usize >= n)).then(|| format!("{} frames of {n} vertices, triangles must index them", frames.len()))
+}
+
+/// The 2 × 2 box filter from the double-size render (RGBA8 rows of `row` bytes) to a `ow × oh`
+/// image, rounding to nearest: the last step of both renderers.
+pub(crate) fn downsample_2x(data: &[u8], row: usize, ow: usize, oh: usize) -> Vec<u8> {
+    let mut img = vec![0u8; ow * oh * 4];
+    for y in 0..oh {
+        for x in 0..ow {
+            for c in 0..4 {
+                let at = |dx: usize, dy: usize| data[(2 * y + dy) * row + (2 * x + dx) * 4 + c] as u32;
+                img[(y * ow + x) * 4 + c] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
+            }
+        }
+    }
+    img
 }
 
 /// Why a preview could not be made.
@@ -206,9 +215,8 @@ fn render(backend: &Backend, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], o
                 &owned
             }
             Err(_) => {
-                let n = frames.first().map(|f| f.len()).unwrap_or(0);
-                if n == 0 || frames.iter().any(|f| f.len() != n) || triangles.iter().flatten().any(|&v| v as usize >= n) {
-                    return Err(PreviewError::Encode(format!("{} frames of {n} vertices, triangles must index them", frames.len())));
+                if let Some(detail) = shape_error(frames, triangles) {
+                    return Err(PreviewError::Encode(detail));
                 }
                 return Ok((super::raster::render_frames_cpu(frames, triangles, opts), Renderer::Cpu));
             }

@@ -118,19 +118,10 @@ pub fn render_frames_cpu(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts:
                 };
                 draw(ground.iter().map(|&p| vertex(p)).collect(), &checker);
             }
-            // To bytes, then the 2 × 2 box filter, as the GPU path reads its target back.
-            let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5).floor() as u32;
-            let (ow, oh) = (opts.width as usize, opts.height as usize);
-            let mut img = vec![255u8; ow * oh * 4];
-            for y in 0..oh {
-                for x in 0..ow {
-                    for ch in 0..3 {
-                        let at = |dx: usize, dy: usize| byte(color[(2 * y + dy) * w + 2 * x + dx][ch]);
-                        img[(y * ow + x) * 4 + ch] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
-                    }
-                }
-            }
-            img
+            // To RGBA8 as a unorm target stores it, then the GPU path's box filter.
+            let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5).floor() as u8;
+            let target: Vec<u8> = color.iter().flat_map(|c| [byte(c[0]), byte(c[1]), byte(c[2]), 255]).collect();
+            super::preview::downsample_2x(&target, w * 4, opts.width as usize, opts.height as usize)
         })
         .collect()
 }

@@ -459,17 +459,13 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         feature_used = Some(feature_use);
         // The judged window, relative to its own first frame, and each sample's first frame
         // (window 1: as drawn, from the rest pose).
+        // Each sample's judged window, relative to the rest pose.
+        let judged: Vec<&[f64]> = (0..g.samples).map(|s| &whole[(s * span + start) * m..(s * span + span) * m]).collect();
         let (delta, firsts) = if start == 0 {
             (whole.clone(), vec![c0.clone(); g.samples])
         } else {
-            let mut delta = Vec::with_capacity(g.samples * per);
-            let mut firsts = Vec::with_capacity(g.samples);
-            for s in 0..g.samples {
-                let w = &whole[(s * span + start) * m..(s * span + span) * m];
-                firsts.push(c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect::<Vec<f64>>());
-                delta.extend(w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0)));
-            }
-            (delta, firsts)
+            let delta = judged.iter().flat_map(|w| w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0))).collect();
+            (delta, judged.iter().map(|w| c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect()).collect::<Vec<Vec<f64>>>())
         };
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
@@ -479,12 +475,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         let ok = preds.iter().filter(|&&p| p == a).count();
         let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).zip(&firsts).map(|(d, c)| decoder.deformation(c, d)).unzip();
         // The window's frames against the rest pose (the distortion a rollout has gathered).
-        let from_rest: Vec<f64> = (0..g.samples)
-            .map(|s| {
-                let w = &whole[(s * span + start) * m..(s * span + span) * m];
-                decoder.deformation(&c0, &[&vec![0.0; m][..], w].concat()).0
-            })
-            .collect();
+        let from_rest: Vec<f64> = judged.iter().map(|w| decoder.deformation(&c0, &[&vec![0.0; m][..], w].concat()).0).collect();
         per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "arap_from_rest": mean(&from_rest), "rmse": mean(&rm),
             "diversity": crate::eval::metrics::diversity(&feats, 200, g.draw.seed)}));
         right += ok;
