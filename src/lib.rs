@@ -14,7 +14,11 @@
 //! | 4D data: animated glTF, OBJ sequences, `.anime`, actions, the dataset builder | [`data`] |
 //! | GPU engine: context, kernels (`shaders/`) | [`gpu`] |
 //! | evaluation: action recognizer, FID, diversity, ARAP, RMSE, plots, reports | [`eval`] |
-//! | the command-line tool | [`cli`] |
+//! | denoiser: transformer DDPM, training, sampling, rollouts (§3.3) | [`denoiser`] |
+//! | decode, deformation graph, skinning, preview, loops (§3.3, A.1) | [`animate`] |
+//! | GLB (morph, skinned) and OBJ export | [`export`] |
+//! | **the product API**: `Animator` — mesh + action → `Animation` | [`pipeline`] |
+//! | the command-line tool (argument parsing and printing around [`pipeline`]) | [`cli`] |
 //!
 //! Shared helpers (CSR matrices, a k-d tree, atomic file writes) are in [`util`]; what the
 //! project ships in `assets/`, compiled in, in [`assets`].
@@ -30,6 +34,7 @@ pub mod cli;
 pub mod gpu;
 pub mod laplacian;
 pub mod mesh;
+pub mod pipeline;
 pub mod reconstruct;
 pub mod spectrum;
 pub mod util;

@@ -7,6 +7,6 @@ fn main() {
     let cli = spectralflow::cli::Cli::parse();
     if let Err(e) = spectralflow::cli::run(cli) {
         eprintln!("error: {e}");
-        std::process::exit(1);
+        std::process::exit(e.exit_code());
     }
 }

@@ -642,3 +642,43 @@ fn the_preview_needs_no_adapter() {
     let out = bin().env("SPECTRALFLOW_NO_GPU", "1").args(["animate", "--action", "walk", "--frames", "3", "--steps", "3", "--gpu", "--out"]).arg(dir.join("b.glb")).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("SPECTRALFLOW_NO_GPU"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[path = "../examples/embed_animate.rs"]
+mod embed_example;
+
+/// The embedding example end to end: a host-created device animates the demo with the shipped
+/// model and skins the frames into a buffer the host owns; read back by the host, they equal
+/// the library's frames and the command line's skinned GLB for the same seed, evaluated by the
+/// glTF rules (`decode_glb`), vertex for vertex.
+#[test]
+fn a_host_device_animates_into_its_own_buffer_as_the_cli_does() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let request = spectralflow::pipeline::AnimateRequest::new("walk");
+    let report = embed_example::run(spectralflow::pipeline::DEFAULT_MESH.as_ref(), &request).expect("the embedding example");
+    let frames = report.frames.len();
+    assert_eq!(frames, 49, "the default walk: two windows");
+    assert_eq!(report.host_frames.len(), frames);
+    let scale = report.frames.iter().flatten().flatten().fold(0.0f64, |m, c| m.max(c.abs()));
+    let worst = report.host_frames.iter().flatten().zip(report.frames.iter().flatten()).flat_map(|(a, b)| (0..3).map(move |c| (a[c] as f64 - b[c]).abs())).fold(0.0, f64::max);
+    assert!(worst < 1e-5 * scale, "host buffer vs library frames: {worst:e} (scale {scale})");
+    // The command line, same mesh, action and seed.
+    let dir = common::temp_dir("embed");
+    let out = dir.join("walk.glb");
+    let o = bin().args(["animate", "--action", "walk", "--out"]).arg(&out).arg("--json").output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cli = decode_glb(&dir.join("walk-skinned.glb"));
+    assert_eq!(cli.len(), frames);
+    let raw = load_raw(Path::new(spectralflow::pipeline::DEFAULT_MESH)).unwrap();
+    let top = ExportTopology::new(&raw);
+    let mut worst = 0.0f64;
+    for (f, frame) in cli.iter().enumerate() {
+        for (e, p) in frame.iter().enumerate() {
+            let h = report.host_frames[f][top.file_vertex[e] as usize];
+            worst = (0..3).map(|c| (p[c] - h[c] as f64).abs()).fold(worst, f64::max);
+        }
+    }
+    assert!(worst < 1e-4 * scale, "host buffer vs the CLI's skinned GLB: {worst:e} (scale {scale})");
+    let _ = std::fs::remove_dir_all(&dir);
+}

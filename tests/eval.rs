@@ -498,6 +498,39 @@ fn a_rollout_continues_the_one_window_draw_without_a_jump() {
     assert!(!d.join("x.safetensors").exists());
 }
 
+/// `pipeline::Chain::Restored` (the library's API, as `sample --chain restored`): each window is
+/// restored as it is drawn, so the first 25 frames of a 49-frame rollout are the restored
+/// one-window draw of the same seed (with `Chain::Raw` the whole motion is restored at once,
+/// one weight over 49 frames), and the second window starts from that restored frame without
+/// a jump.
+#[test]
+fn a_restored_chain_restores_each_window_as_drawn() {
+    use spectralflow::pipeline::{self, Animator, Chain, MeshInput, MotionRequest, Quiet};
+    let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
+    let input = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
+    let prep = animator.prepare(&input.mesh, &input.path, &Quiet).unwrap();
+    let request = |frames: usize| MotionRequest { frames: Some(frames), samples: 2, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 4, chain: Chain::Restored, ..MotionRequest::new("walk") };
+    let one = animator.sample(&prep, &input.mesh, &request(25), None, &Quiet).unwrap();
+    let long = animator.sample(&prep, &input.mesh, &request(49), None, &Quiet).unwrap();
+    assert!(one.isometry.is_some_and(|r| r.mu.is_some()) && long.isometry.is_some());
+    let m = 96;
+    for s in 0..2 {
+        let a = &one.delta[s * 25 * m..(s + 1) * 25 * m];
+        let b = &long.delta[s * 49 * m..s * 49 * m + 25 * m];
+        let d = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(d < 1e-9, "sample {s}: the first window differs from the restored one-window draw by {d}");
+        let frame = |f: usize| &long.delta[(s * 49 + f) * m..(s * 49 + f + 1) * m];
+        let step = |f: usize| frame(f + 1).iter().zip(frame(f)).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+        let inside = (0..48).filter(|&f| f != 24).map(step).fold(0.0, f64::max);
+        assert!(inside > 0.0 && step(24) <= 1.5 * inside, "sample {s}: a jump where the windows join ({} against {inside})", step(24));
+    }
+    // The raw chain restores the 49 frames as one motion: its first window is not the
+    // one-window draw's (the band limit spans 49 frames).
+    let raw = animator.sample(&prep, &input.mesh, &MotionRequest { chain: Chain::Raw, ..request(49) }, None, &Quiet).unwrap();
+    let d = raw.delta[..25 * m].iter().zip(&one.delta[..25 * m]).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(d > 1e-6, "the raw chain's first window equals the per-window restoration ({d})");
+}
+
 /// On the spot cow the first shipped model diverged when conditioned on spot's own shape
 /// feature (RMSE twice the shape's size; the mean feature gave motion an order of magnitude
 /// smaller). The current model, trained with the mean feature for 30% of its samples, does not:

@@ -12,7 +12,6 @@ use serde_json::json;
 use super::progress::Progress;
 use super::spectrum::{analyze, Analyzed};
 use super::{CliError, GeometryArgs};
-use crate::align::features::ulrssm::UlrssmNet;
 use crate::align::{align, AlignOptions, Alignment, Descriptor, Template, Transfer};
 use crate::util::write::write_atomic;
 
@@ -83,25 +82,12 @@ pub enum TransferArg {
 
 /// `$SPECTRALFLOW_MODELS` or `../shared/models`.
 pub fn models_dir() -> PathBuf {
-    std::env::var("SPECTRALFLOW_MODELS").map(PathBuf::from).unwrap_or_else(|_| PathBuf::from("../shared/models"))
+    crate::pipeline::models_dir()
 }
 
-/// The descriptor a `--features` value names.
+/// The descriptor a `--features` value names ([`crate::pipeline::descriptor`]).
 pub fn descriptor_from_arg(features: Option<&str>) -> Result<Descriptor, CliError> {
-    match features {
-        Some("wks") => Ok(Descriptor::Wks),
-        Some(path) => Ok(Descriptor::Network(Box::new(UlrssmNet::open(Path::new(path))?))),
-        None => {
-            let p = models_dir().join("ulrssm/smal.pth");
-            if !p.exists() {
-                return Err(CliError::Usage(format!(
-                    "the default correspondence network {} is not there: pass --features PATH/TO/smal.pth (ULRSSM, MIT licence), set SPECTRALFLOW_MODELS, or use --features wks",
-                    p.display()
-                )));
-            }
-            Ok(Descriptor::Network(Box::new(UlrssmNet::open(&p)?)))
-        }
-    }
+    Ok(crate::pipeline::descriptor(features)?)
 }
 
 pub fn run(a: &AlignArgs) -> Result<(), CliError> {
@@ -201,7 +187,7 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
         for p in a.map_out.iter().chain(a.out.iter()) {
             println!("wrote {}", p.display());
         }
-        if al.condition_number > 100.0 {
+        if al.condition_number > crate::pipeline::HIGH_CONDITION {
             eprintln!("warning: T is nearly singular (condition number {:.1}); the regularized reconstruction (Eq. 3) is needed on this shape", al.condition_number);
         }
     }
@@ -240,6 +226,6 @@ pub fn write_alignment(path: &Path, input: &Analyzed, al: &Alignment, descriptor
     .into_iter()
     .map(|(a, b)| (a.to_string(), b))
     .collect();
-    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
     write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write { path: path.to_path_buf(), source: e })
 }

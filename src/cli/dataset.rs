@@ -90,7 +90,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
     let progress = Progress::new(a.json);
     let descriptor = descriptor_from_arg(a.features.as_deref())?;
     let vocabulary = match &a.vocabulary {
-        Some(p) => Vocabulary::with_file(p).map_err(|e| CliError::Usage(e.to_string()))?,
+        Some(p) => Vocabulary::with_file(p).map_err(|e| CliError::Failed(e.to_string()))?,
         None => Vocabulary::default(),
     };
     // The default template is built in: the same mesh as assets/template-quadruped.obj.
@@ -110,7 +110,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         progress.stage(msg);
         progress.fraction(f);
     })
-    .map_err(|e| CliError::Usage(e.to_string()))?;
+    .map_err(|e| CliError::Failed(e.to_string()))?;
     progress.stage(&format!("writing {}", a.out.display()));
     ds.save(&a.out).map_err(|e| CliError::Write { path: a.out.clone(), source: e })?;
     progress.finish();
@@ -144,7 +144,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
 }
 
 fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
-    let bad = |what: String| CliError::Usage(format!("{}: {what}", a.file.display()));
+    let bad = |what: String| CliError::Failed(format!("{}: {what}", a.file.display()));
     let bytes = std::fs::read(&a.file).map_err(|e| bad(e.to_string()))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(format!("not a safetensors file ({e})")))?;
     let meta = meta.metadata().clone().unwrap_or_default();

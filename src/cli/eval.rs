@@ -11,9 +11,8 @@ use clap::ValueEnum;
 use faer::Mat;
 use serde_json::json;
 
-use super::align::descriptor_from_arg;
 use super::progress::Progress;
-use super::sample::{backend, build_options, build_template, generate, prepare_for_model, sampling_device, SamplerArgs};
+use super::sample::{backend, sampling_device, SamplerArgs};
 use super::CliError;
 use crate::align::{Descriptor, Template};
 use crate::data::dataset::{prepare, rest_mesh, BuildOptions, Prepared};
@@ -23,13 +22,18 @@ use crate::eval::recognizer::{train, Recognizer, RecognizerTraining};
 use crate::eval::report::{write_report, Fig8, ReportInputs};
 use crate::eval::{evaluate, EvalOptions, MeshDecoder};
 use crate::mesh::{Mesh, WeldOptions};
+use crate::pipeline::{build_options, build_template, Animator};
 
 fn usage(e: impl std::fmt::Display) -> CliError {
     CliError::Usage(e.to_string())
 }
 
+fn failed(e: impl std::fmt::Display) -> CliError {
+    CliError::Failed(e.to_string())
+}
+
 fn open_set(path: &Path) -> Result<TrainingSet, CliError> {
-    TrainingSet::open(path).map_err(usage)
+    TrainingSet::open(path).map_err(failed)
 }
 
 #[derive(clap::Args, Debug)]
@@ -81,8 +85,8 @@ pub fn run_train_recognizer(args: &TrainRecognizerArgs) -> Result<(), CliError> 
         progress.message(&format!("step {}: train acc {:.3}, held-out acc {:.3}", row.step, row.train_accuracy, row.heldout_accuracy));
         progress.fraction(f);
     })
-    .map_err(usage)?;
-    rec.save(&args.out).map_err(usage)?;
+    .map_err(failed)?;
+    rec.save(&args.out).map_err(failed)?;
     let log_path = args.log.clone().unwrap_or_else(|| {
         let s = args.out.with_extension("").display().to_string();
         PathBuf::from(format!("{}-training.csv", s.trim_end_matches(".safetensors")))
@@ -135,16 +139,14 @@ pub struct GenerationArgs {
 
 impl GenerationArgs {
     fn sampler(&self) -> Result<Sampler, CliError> {
-        if self.samples == 0 {
-            return Err(usage("--samples must be ≥ 1"));
-        }
-        self.draw.sampler()
+        self.draw.request("", None, self.samples)?;
+        Ok(self.draw.sampler())
     }
     fn load(&self) -> Result<(Model, Recognizer), CliError> {
         let model = super::load_model(&self.model)?;
         let rec = super::load_recognizer(&self.recognizer)?;
         if rec.config.labels != model.labels || rec.config.k != model.config().k || rec.config.frames != model.config().frames {
-            return Err(usage(format!("{} (k {}, T {}) and {} (k {}, T {}) have other vocabularies or sizes", self.recognizer.display(), rec.config.k, rec.config.frames, self.model.display(), model.config().k, model.config().frames)));
+            return Err(failed(format!("{} (k {}, T {}) and {} (k {}, T {}) have other vocabularies or sizes", self.recognizer.display(), rec.config.k, rec.config.frames, self.model.display(), model.config().k, model.config().frames)));
         }
         Ok((model, rec))
     }
@@ -193,7 +195,7 @@ pub struct EvalArgs {
 
 /// The template and descriptors the data set was built with.
 fn template_and_descriptor(features: Option<&str>, k: usize) -> Result<(Template, Descriptor, BuildOptions), CliError> {
-    let descriptor = descriptor_from_arg(features)?;
+    let descriptor = crate::pipeline::descriptor(features)?;
     let opts = build_options(k);
     let template = build_template(crate::mesh::template::quadruped_mesh(), &descriptor, &opts)?;
     Ok((template, descriptor, opts))
@@ -265,7 +267,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         Split::Train => set.train.clone(),
     };
     if windows.is_empty() {
-        return Err(usage(format!("{}: the {:?} split has no windows", args.dataset.display(), args.split)));
+        return Err(failed(format!("{}: the {:?} split has no windows", args.dataset.display(), args.split)));
     }
     if let Some(m) = args.max_windows.filter(|&m| m > 0 && m < windows.len()) {
         let step = windows.len().div_ceil(m);
@@ -276,7 +278,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
         None => None,
     };
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), window: g.window, ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance, seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), window: g.window, chain: g.draw.chain, ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();
@@ -312,7 +314,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         progress.message(msg);
         progress.fraction(f);
     })
-    .map_err(usage)?;
+    .map_err(failed)?;
     let mut report_path = None;
     if let Some(dir) = &args.report {
         progress.stage(&format!("writing the report into {}", dir.display()));
@@ -414,15 +416,12 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
     let g = &args.gen;
     let progress = Progress::new(g.json);
-    let sampler = g.sampler()?;
+    let request = g.draw.request("", None, g.samples)?;
     let (model, rec) = g.load()?;
-    let cfg = model.config().clone();
+    let animator = Animator::new(model, &g.model)?;
+    let model = &animator.model;
     let present: Vec<String> = rec.training["actions"].as_array().map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect()).unwrap_or_else(|| model.labels.clone());
-    let actions: Vec<usize> = if args.action.eq_ignore_ascii_case("all") {
-        present.iter().filter_map(|l| model.action_index(l)).collect()
-    } else {
-        vec![model.action_index(&args.action).ok_or_else(|| usage(format!("unknown action `{}`: {} knows {} (or `all`)", args.action, g.model.display(), model.labels.join(", "))))?]
-    };
+    let actions: Vec<usize> = if args.action.eq_ignore_ascii_case("all") { present.iter().filter_map(|l| model.action_index(l)).collect() } else { vec![animator.action(&args.action).map_err(|e| usage(format!("{e} (or `all`)")))?] };
     // Past the first window only looping actions chain windows (one-shot ones hold a pose).
     let actions: Vec<usize> = if g.window > 1 {
         let cyclic: Vec<usize> = actions.iter().copied().filter(|&a| crate::data::actions::is_cyclic(&model.labels[a])).collect();
@@ -434,91 +433,33 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         actions
     };
     progress.stage(&format!("preparing {}", args.mesh.display()));
-    let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
-    let cache = super::load_alignments(&args.alignment).ok().flatten();
-    let descriptor = if cache.as_ref().is_some_and(|c| c.fingerprint == crate::data::dataset::fingerprint(&mesh)) { None } else { Some(descriptor_from_arg(g.features.as_deref())?) };
-    let prep = prepare_for_model(&model, &g.model, &args.mesh, &mesh, descriptor.as_ref(), cache.as_ref(), &progress)?;
+    let input = crate::pipeline::MeshInput::load(&args.mesh)?;
+    let animator = super::sample::with_descriptors(animator.with_alignments(super::load_alignments(&args.alignment).ok().flatten()), &input.mesh, g.features.as_deref())?;
+    let prep = animator.prepare(&input.mesh, &args.mesh, &progress)?;
     let backend = backend(args.cpu, args.gpu, g.json)?;
-    let device = sampling_device(&backend, args.gpu, g.json);
-    let decoder = MeshDecoder { faces: mesh.faces.clone(), basis: prep.alignment.aligned.clone() };
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let mut per_action = serde_json::Map::new();
-    let (mut right, mut total, mut araps, mut araps_rest, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new(), Vec::new());
-    let mut all_feats = Vec::new();
-    let mut feature_used = None;
-    let per = cfg.frames * cfg.k * 3;
-    if g.window == 0 || crate::denoiser::diffusion::rollout_frames(g.window - 1, cfg.frames) > crate::denoiser::diffusion::MAX_FRAMES {
-        return Err(usage(format!("--window {}: expected 1 to {} windows", g.window, crate::denoiser::diffusion::rollout_windows(crate::denoiser::diffusion::MAX_FRAMES, cfg.frames))));
-    }
-    let span = crate::denoiser::diffusion::rollout_frames(g.window - 1, cfg.frames);
-    let start = span - cfg.frames;
-    let m = cfg.k * 3;
-    for (ai, &a) in actions.iter().enumerate() {
-        let (c0, mut whole, feature_use) = generate(&model, &prep, a, span, sampler, g.draw.guidance, g.samples, g.draw.seed.wrapping_add(ai as u64), !g.draw.no_anchor, g.draw.shape_feature, device.map(|d| (d, crate::gpu::denoiser::WeightStorage::F32)), &progress)?;
-        super::sample::restore_isometry(&prep, &mesh, &mut whole, g.samples, g.draw.isometry());
-        feature_used = Some(feature_use);
-        // The judged window, relative to its own first frame, and each sample's first frame
-        // (window 1: as drawn, from the rest pose).
-        // Each sample's judged window, relative to the rest pose.
-        let judged: Vec<&[f64]> = (0..g.samples).map(|s| &whole[(s * span + start) * m..(s * span + span) * m]).collect();
-        let (delta, firsts) = if start == 0 {
-            (whole.clone(), vec![c0.clone(); g.samples])
-        } else {
-            let delta = judged.iter().flat_map(|w| w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0))).collect();
-            (delta, judged.iter().map(|w| c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect()).collect::<Vec<Vec<f64>>>())
-        };
-        let (feats, preds) = rec.classify(&delta);
-        let mut predicted = BTreeMap::<String, usize>::new();
-        for &p in &preds {
-            *predicted.entry(model.labels[p].clone()).or_default() += 1;
-        }
-        let ok = preds.iter().filter(|&&p| p == a).count();
-        let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).zip(&firsts).map(|(d, c)| decoder.deformation(c, d)).unzip();
-        // The window's frames against the rest pose (the distortion a rollout has gathered).
-        let from_rest: Vec<f64> = judged.iter().map(|w| decoder.deformation(&c0, &[&vec![0.0; m][..], w].concat()).0).collect();
-        per_action.insert(model.labels[a].clone(), json!({"samples": preds.len(), "recognition_accuracy": ok as f64 / preds.len() as f64, "predicted": predicted, "arap": mean(&ar), "arap_from_rest": mean(&from_rest), "rmse": mean(&rm),
-            "diversity": crate::eval::metrics::diversity(&feats, 200, g.draw.seed)}));
-        right += ok;
-        total += preds.len();
-        araps.extend(ar);
-        araps_rest.extend(from_rest);
-        rmses.extend(rm);
-        all_feats.extend(feats);
-    }
+    let device = sampling_device(&backend, args.gpu, crate::gpu::denoiser::WeightStorage::F32, g.json);
+    let ev = crate::eval::mesh::evaluate_mesh(&animator, &prep, &input.mesh, &rec, &actions, g.window, &request, device, &progress)?;
     progress.finish();
     let al = &prep.alignment;
-    // How far the mesh's rest coefficients lie from the training shapes': |z| per entry of the
-    // normalized `Ĉ_0`.
-    let mut z: Vec<f64> = (0..cfg.k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
-    model.norm.norm_c0(&mut z);
-    let max_rms = |z: &[f64]| (z.iter().fold(0.0f64, |m, v| m.max(v.abs())), (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt());
-    let (z_max, z_rms) = max_rms(&z);
-    // Likewise the shape feature the cross-attention reads.
-    let f = &al.shape_feature;
-    let mut fz: Vec<f64> = if cfg.shape_feature { (0..f.nrows()).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
-    model.norm.norm_feature(&mut fz);
-    let (fz_max, fz_rms) = max_rms(&fz);
-    let out = json!({
-        "mesh": args.mesh.display().to_string(), "vertices": mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
-        "sampler": format!("{sampler:?}"), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples, "window": g.window,
-        "recognition_accuracy": right as f64 / total.max(1) as f64, "arap": mean(&araps), "arap_from_rest": mean(&araps_rest), "rmse": mean(&rmses),
-        "diversity": crate::eval::metrics::diversity(&all_feats, 200, g.draw.seed),
-        "per_action": per_action,
+    let mut out = serde_json::to_value(&ev).expect("serializable");
+    let meta = json!({
+        "mesh": args.mesh.display().to_string(), "vertices": input.mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
+        "sampler": format!("{:?}", request.sampler), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples, "window": g.window, "chain": request.chain,
         "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},
-        "rest_coefficients_z": {"max": z_max, "rms": z_rms},
-        "shape_feature_z": {"max": fz_max, "rms": fz_rms},
-        "shape_feature": feature_used,
         "seconds": t0.elapsed().as_secs_f64(),
     });
+    for (k, v) in meta.as_object().expect("an object") {
+        out[k] = v.clone();
+    }
     if g.json {
         println!("{out}");
     } else {
-        println!("{}: {} vertices, T condition number {:.1}, rest coefficients |z| max {z_max:.1} (rms {z_rms:.2}) against the training shapes", args.mesh.display(), mesh.vertex_count(), al.condition_number);
+        println!("{}: {} vertices, T condition number {:.1}, rest coefficients |z| max {:.1} (rms {:.2}) against the training shapes", args.mesh.display(), input.mesh.vertex_count(), al.condition_number, ev.rest_coefficients_z.max, ev.rest_coefficients_z.rms);
         println!("{:<8} {:>8} {:>8} {:>8}  predicted", "action", "recog.", "ARAP", "RMSE");
-        for (name, v) in &per_action {
-            println!("{:<8} {:>8.3} {:>8.4} {:>8.4}  {}", name, v["recognition_accuracy"].as_f64().unwrap_or(0.0), v["arap"].as_f64().unwrap_or(0.0), v["rmse"].as_f64().unwrap_or(0.0), v["predicted"]);
+        for (name, v) in &ev.per_action {
+            println!("{:<8} {:>8.3} {:>8.4} {:>8.4}  {:?}", name, v.recognition_accuracy, v.arap, v.rmse, v.predicted);
         }
-        println!("overall: recognition {:.3}, ARAP {:.4}, RMSE {:.4}; {:.1} s", right as f64 / total.max(1) as f64, mean(&araps), mean(&rmses), t0.elapsed().as_secs_f64());
+        println!("overall: recognition {:.3}, ARAP {:.4}, RMSE {:.4}; {:.1} s", ev.recognition_accuracy, ev.arap, ev.rmse, t0.elapsed().as_secs_f64());
     }
     Ok(())
 }

@@ -30,33 +30,44 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// The k lowest eigenpairs of L φ = λ M φ of a mesh (normalized to the unit sphere).
+    #[command(after_help = "Example:\n  spectralflow spectrum ../shared/data/static/spot/spot_triangulated.obj --k 32 --out spot-k32.safetensors")]
     Spectrum(spectrum::SpectrumArgs),
     /// Regularized spectral reconstruction (paper Eq. 3-5) of a mesh or a pose of it.
+    #[command(after_help = "Example:\n  spectralflow reconstruct assets/template-quadruped.obj --k 32 --out reconstructed.obj")]
     Reconstruct(reconstruct::ReconstructArgs),
     /// Align a mesh's eigenbasis to a template (paper §3.1): correspondences, T, S, orientation.
+    #[command(after_help = "Example:\n  spectralflow align ../shared/data/quaternius-animals/Horse.glb --template assets/template-quadruped.obj --features wks --out horse-aligned.safetensors")]
     Align(align::AlignArgs),
     /// Build or inspect a spectral training data set (aligned ΔC windows).
+    #[command(after_help = "Example:\n  spectralflow dataset build --source ../shared/data/quaternius-animals --holdout wolf --out D.safetensors")]
     Dataset {
         #[command(subcommand)]
         command: dataset::DatasetCommand,
     },
     /// Train the spectral diffusion model on a data set (DDPM, paper §3.3).
+    #[command(after_help = "Example:\n  spectralflow train --dataset D.safetensors --out my-model.safetensors --steps 6000")]
     Train(train::TrainArgs),
     /// Generate spectral motion for a mesh and an action with a trained model.
+    #[command(after_help = "Example:\n  spectralflow sample --mesh ../shared/data/quaternius-animals/Horse.glb --action walk --samples 4 --out horse-walk.safetensors")]
     Sample(sample::SampleArgs),
     /// Animate a static mesh from an action label: GLB (morph targets and skinned), OBJ
     /// frames, a preview GIF.
+    #[command(after_help = "Example:\n  spectralflow animate --action walk --out walk.glb --preview walk.gif")]
     Animate(animate::AnimateArgs),
     /// Train the action recognizer that `eval` measures recognition, FID and diversity with.
+    #[command(after_help = "Example:\n  spectralflow train-recognizer --dataset D.safetensors --out my-recognizer.safetensors")]
     TrainRecognizer(eval::TrainRecognizerArgs),
     /// Evaluate a model on a data set's held-out species: recognition, FID, diversity,
     /// multimodality, vertex error, smoothness, ARAP, RMSE, with the real data's ceilings.
+    #[command(after_help = "Example:\n  spectralflow eval --dataset D.safetensors --samples 3 --windows-per-pair 2 --report report/")]
     Eval(eval::EvalArgs),
     /// Evaluate a model's motion on any mesh (no ground truth): recognition, ARAP, RMSE and the
     /// correspondence confidence.
+    #[command(after_help = "Example:\n  spectralflow eval-mesh ../shared/data/quaternius-animals/Wolf.glb --action all --samples 6")]
     EvalMesh(eval::EvalMeshArgs),
     /// List the actions a model knows, which of them loop (chained past one window, `--loop`)
     /// and which hold their last pose.
+    #[command(after_help = "Example:\n  spectralflow actions --json")]
     Actions(ActionsArgs),
 }
 
@@ -155,37 +166,42 @@ pub enum CliError {
     Align { path: PathBuf, source: crate::align::AlignError },
     #[error("{}: {source}", path.display())]
     Write { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Pipeline(#[from] crate::pipeline::PipelineError),
+    /// A command line that asks for something impossible (exit code 2).
     #[error("{0}")]
     Usage(String),
+    /// A failure that no other variant names: a file's content, a diverged run (exit code 1).
+    #[error("{0}")]
+    Failed(String),
 }
 
-/// Reads the model at `path`, or the built-in copy when `path` is the default one and absent
-/// (`crate::assets`).
-pub(crate) fn load_model(path: &std::path::Path) -> Result<crate::denoiser::Model, CliError> {
-    match crate::assets::built_in(path) {
-        Some(bytes) => crate::denoiser::Model::from_bytes(bytes, path),
-        None => crate::denoiser::Model::load(path),
+impl CliError {
+    /// The process's exit code: 2 for a usage error (an option, an action, a frame count), 1
+    /// for a failure.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            CliError::Usage(_) => 2,
+            CliError::Pipeline(e) if e.is_usage() => 2,
+            _ => 1,
+        }
     }
-    .map_err(|e| CliError::Usage(e.to_string()))
+}
+
+/// Reads the model at `path`, or the built-in copy when `path` is the default one and absent.
+pub(crate) fn load_model(path: &std::path::Path) -> Result<crate::denoiser::Model, CliError> {
+    Ok(crate::pipeline::load_model(path)?)
 }
 
 /// Reads the recognizer at `path`, or the built-in copy as [`load_model`] does.
 pub(crate) fn load_recognizer(path: &std::path::Path) -> Result<crate::eval::recognizer::Recognizer, CliError> {
-    match crate::assets::built_in(path) {
-        Some(bytes) => crate::eval::recognizer::Recognizer::from_bytes(bytes, path),
-        None => crate::eval::recognizer::Recognizer::load(path),
-    }
-    .map_err(|e| CliError::Usage(e.to_string()))
+    Ok(crate::pipeline::load_recognizer(path)?)
 }
 
 /// The stored alignments at `path` (or the built-in copy of the default path); `None` when
 /// there is no such file.
 pub(crate) fn load_alignments(path: &std::path::Path) -> Result<Option<crate::align::cache::CachedAlignment>, CliError> {
-    if !path.exists() && crate::assets::built_in(path).is_none() {
-        return Ok(None);
-    }
-    let bytes = crate::assets::read(path).map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
-    crate::align::cache::CachedAlignment::from_bytes(&bytes, path).map(Some).map_err(|e| CliError::Usage(e.to_string()))
+    Ok(crate::pipeline::load_alignments(path)?)
 }
 
 /// Runs a parsed command line.

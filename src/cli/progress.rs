@@ -41,3 +41,13 @@ impl Progress {
         self.bar.finish_and_clear();
     }
 }
+
+impl crate::pipeline::Observer for Progress {
+    fn stage(&self, message: &str) {
+        Progress::stage(self, message);
+    }
+
+    fn fraction(&self, done: f64) {
+        Progress::fraction(self, done);
+    }
+}

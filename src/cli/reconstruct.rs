@@ -10,7 +10,7 @@ use serde_json::json;
 use super::progress::Progress;
 use super::spectrum::analyze;
 use super::{CliError, GeometryArgs};
-use crate::gpu::backend::{Backend, Preference};
+
 use crate::mesh::io::write_obj;
 use crate::mesh::load_raw;
 use crate::reconstruct::{mat_to_positions, positions_to_mat, vertex_errors, Reconstructor, SmoothnessTerm};
@@ -73,8 +73,7 @@ pub fn run(a: &ReconstructArgs) -> Result<(), CliError> {
     let rec = Reconstructor::new(an.basis.vectors.as_ref(), &an.ops.mass, &an.ops.laplacian, a.lambda_lap, a.lambda_l2, term)?;
     let c = rec.coefficients(positions_to_mat(&target).as_ref())?;
     // Eq. (5) on the chosen backend: the WGSL decode kernel when an adapter exists.
-    let pref = if a.cpu { Preference::Cpu } else if a.gpu { Preference::Gpu } else { Preference::Auto };
-    let backend = Backend::choose(pref, a.geometry.json)?;
+    let backend = super::sample::backend(a.cpu, a.gpu, a.geometry.json)?;
     let v = mat_to_positions(backend.decode(an.basis.vectors.as_ref(), c.as_ref())?.as_ref());
     let (rms, max) = vertex_errors(&v, &target);
     let seconds_reconstruct = t.elapsed().as_secs_f64();

@@ -10,26 +10,27 @@
 //! `[k, 3]`. Decoding them to meshes is `spectralflow animate`'s job.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use clap::ValueEnum;
 use safetensors::tensor::{Dtype, TensorView};
 use serde_json::json;
 
-use super::align::descriptor_from_arg;
 use super::progress::Progress;
 use super::CliError;
-use crate::align::cache::CachedAlignment;
-use crate::align::{AlignError, AlignOptions, Descriptor, Template};
-use crate::data::dataset::{fingerprint, prepare, prepare_with, BuildOptions, Prepared};
-use crate::denoiser::diffusion::sample_f32;
-use crate::denoiser::rng::Rng;
-use crate::denoiser::{Conditions, Model, Sampler};
+use crate::denoiser::Sampler;
 use crate::gpu::backend::{Backend, Preference};
-use crate::mesh::{Mesh, WeldOptions};
+use crate::mesh::Mesh;
+use crate::pipeline::{Animator, Chain, MotionRequest};
 
-pub use crate::denoiser::diffusion::{condition_on_shape, FeatureUse, ShapeFeature as ShapeFeatureArg};
+pub use crate::denoiser::diffusion::ShapeFeature as ShapeFeatureArg;
+
+/// `animator` with the descriptors `features` names (`--features`) when no stored alignment
+/// fits `mesh`.
+pub(crate) fn with_descriptors(animator: Animator, mesh: &Mesh, features: Option<&str>) -> Result<Animator, CliError> {
+    Ok(if animator.has_stored_alignment(mesh) { animator } else { animator.with_descriptor(crate::pipeline::descriptor(features)?) })
+}
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
 pub enum SamplerArg {
@@ -81,6 +82,11 @@ pub struct SamplerArgs {
     /// its μ was 0.01).
     #[arg(long, value_enum, default_value_t = crate::reconstruct::isometry::IsometryKind::Arap)]
     pub isometry_kind: crate::reconstruct::isometry::IsometryKind,
+    /// Past the model's window: chain the windows as drawn and restore the whole motion at the
+    /// end (`raw`), or start each window from the restored last frame of the one before
+    /// (`restored`: less distortion from the rest pose, lower recognition; README "Rollouts").
+    #[arg(long, value_enum, default_value_t = Chain::Raw)]
+    pub chain: Chain,
 }
 
 impl SamplerArgs {
@@ -88,50 +94,35 @@ impl SamplerArgs {
     pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
         (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, kind: self.isometry_kind, ..Default::default() })
     }
-}
 
-/// Restores the first frame's isometry (as `opts.kind` says) in each of the `samples` motions of
-/// `delta` (`[samples, T, k, 3]`, offsets from `prep.c_star`) on `mesh`; returns the mean report
-/// (and the smallest μ the ARAP kind ended with).
-pub(crate) fn restore_isometry(prep: &Prepared, mesh: &Mesh, delta: &mut [f64], samples: usize, opts: Option<crate::reconstruct::isometry::IsometryOptions>) -> Option<crate::reconstruct::isometry::IsometryReport> {
-    use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind, IsometryReport};
-    use rayon::prelude::*;
-    let opts = opts?;
-    let basis = prep.alignment.aligned.as_ref();
-    let k = basis.ncols();
-    let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
-    let per = delta.len() / samples.max(1);
-    let reports: Vec<IsometryReport> = match opts.kind {
-        IsometryKind::EdgeLengths => {
-            let rows = crate::data::dataset::edge_rows(&mesh.faces, basis);
-            delta.par_chunks_exact_mut(per).map(|d| restore_edge_lengths(rows.as_ref(), prep.gram.as_ref(), &c0, d, &opts)).collect()
-        }
-        IsometryKind::Arap => {
-            let arap = ArapRestoration::new(basis, &mesh.faces, prep.gram.as_ref(), &c0);
-            delta.par_chunks_exact_mut(per).map(|d| arap.restore(&c0, d, &opts)).collect()
-        }
-    };
-    let n = reports.len().max(1) as f64;
-    Some(IsometryReport {
-        before: reports.iter().map(|r| r.before).sum::<f64>() / n,
-        after: reports.iter().map(|r| r.after).sum::<f64>() / n,
-        mu: reports.iter().filter_map(|r| r.mu).reduce(f64::min),
-    })
-}
-
-impl SamplerArgs {
-    /// The sampler, after checking the options.
-    pub(crate) fn sampler(&self) -> Result<Sampler, CliError> {
-        if !(self.guidance.is_finite() && self.eta.is_finite() && self.eta >= 0.0) || self.steps == 0 {
-            return Err(CliError::Usage("--guidance must be finite, --eta ≥ 0, --steps ≥ 1".into()));
-        }
-        if !(self.isometry.is_finite() && self.isometry >= 0.0 && self.isometry_target.is_finite() && self.isometry_target >= 0.0) {
-            return Err(CliError::Usage(format!("--isometry {} and --isometry-target {}: both must be finite and ≥ 0", self.isometry, self.isometry_target)));
-        }
-        Ok(match self.sampler {
+    /// The sampler the options name.
+    pub fn sampler(&self) -> Sampler {
+        match self.sampler {
             SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
             SamplerArg::Ddpm => Sampler::Ddpm,
-        })
+        }
+    }
+
+    /// The library's request for `action` with these options (`frames`: the count asked for),
+    /// checked.
+    pub fn request(&self, action: &str, frames: Option<usize>, samples: usize) -> Result<MotionRequest, CliError> {
+        if !(self.isometry.is_finite() && self.isometry >= 0.0) {
+            return Err(CliError::Usage(format!("--isometry {}: expected a finite weight ≥ 0", self.isometry)));
+        }
+        let r = MotionRequest {
+            action: action.to_string(),
+            frames,
+            samples,
+            sampler: self.sampler(),
+            guidance: self.guidance,
+            seed: self.seed,
+            anchor: !self.no_anchor,
+            shape_feature: self.shape_feature,
+            isometry: self.isometry(),
+            chain: self.chain,
+        };
+        r.check()?;
+        Ok(r)
     }
 }
 
@@ -168,31 +159,10 @@ pub struct SamplingArgs {
     pub f16_weights: bool,
 }
 
-/// Windows a looping action's motion spans when `--frames` is not given (a one-shot action's:
-/// one): the first, from the rest pose, moves into the action (a still rest pose gives the
-/// model no phase to go on); the second carries its cycle on (README, "Rollouts"). Two, not more: on bodies the model never saw, distortion gathers and the motion
-/// fades from the third window on.
-pub const DEFAULT_WINDOWS: usize = 2;
-
 impl SamplingArgs {
-    /// Loads the model and checks the options against it: the model, the action's index and
-    /// the frame count.
-    pub(crate) fn load(&self) -> Result<(Model, usize, usize), CliError> {
-        let model = super::load_model(&self.model)?;
-        let cfg = model.config();
-        let action = model.action_index(&self.action).ok_or_else(|| CliError::Usage(format!("unknown action `{}`: {} knows {}", self.action, self.model.display(), model.labels.join(", "))))?;
-        // Default: two windows of a looping action; one window of a one-shot one (it would only
-        // hold its last pose after it).
-        let windows = if crate::data::actions::is_cyclic(&model.labels[action]) { DEFAULT_WINDOWS } else { 1 };
-        let frames = self.frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(windows - 1, cfg.frames));
-        if frames > cfg.frames && cfg.frames < 2 {
-            return Err(CliError::Usage(format!("--frames {frames}: this model draws {} frame per window and cannot chain windows", cfg.frames)));
-        }
-        if frames == 0 || frames > crate::denoiser::diffusion::MAX_FRAMES {
-            return Err(CliError::Usage(format!("--frames {frames}: expected 1 to {} (the model draws {} frames per window; longer motions chain windows)", crate::denoiser::diffusion::MAX_FRAMES, cfg.frames)));
-        }
-        self.draw.sampler()?;
-        Ok((model, action, frames))
+    /// `animator` with the descriptors of `--features` when no stored alignment fits `mesh`.
+    pub(crate) fn descriptors_for(&self, animator: Animator, mesh: &Mesh) -> Result<Animator, CliError> {
+        with_descriptors(animator, mesh, self.features.as_deref())
     }
 
     pub(crate) fn storage(&self) -> crate::gpu::denoiser::WeightStorage {
@@ -201,11 +171,6 @@ impl SamplingArgs {
         } else {
             crate::gpu::denoiser::WeightStorage::F32
         }
-    }
-
-    /// The sampler (the options were checked by [`SamplingArgs::load`]).
-    pub(crate) fn sampler(&self) -> Result<Sampler, CliError> {
-        self.draw.sampler()
     }
 }
 
@@ -229,175 +194,62 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
     let a = &args.sampling;
     let progress = Progress::new(args.json);
+    let request = a.draw.request(&a.action, a.frames, args.samples)?;
     progress.stage(&format!("loading {}", a.model.display()));
-    let (model, action, frames) = a.load()?;
-    let cfg = model.config().clone();
-    if args.samples == 0 {
-        return Err(CliError::Usage("--samples must be ≥ 1".into()));
-    }
-    let descriptor = descriptor_from_arg(a.features.as_deref())?;
+    // The model and the request are checked before the mesh is read.
+    let animator = Animator::load(&a.model)?;
+    animator.frames(animator.action(&a.action)?, a.frames)?;
     progress.stage(&format!("preparing {}", args.mesh.display()));
-    let (_, mesh) = Mesh::load(&args.mesh, &WeldOptions::default())?;
-    let prep = prepare_for_model(&model, &a.model, &args.mesh, &mesh, Some(&descriptor), None, &progress)?;
-    let sampler = a.sampler()?;
-    let n = args.samples;
+    let input = crate::pipeline::MeshInput::load(&args.mesh)?;
+    let animator = a.descriptors_for(animator, &input.mesh)?;
+    let prep = animator.prepare(&input.mesh, &args.mesh, &progress)?;
     let ts = Instant::now();
     let backend = backend(a.cpu, a.gpu, args.json)?;
-    let device = sampling_device(&backend, a.gpu, args.json);
-    let (c0, mut delta, feature_use) = generate(&model, &prep, action, frames, sampler, a.draw.guidance, n, a.draw.seed, !a.draw.no_anchor, a.draw.shape_feature, device.map(|g| (g, a.storage())), &progress)?;
-    let isometry = restore_isometry(&prep, &mesh, &mut delta, n, a.draw.isometry());
-    let k = cfg.k;
+    let device = sampling_device(&backend, a.gpu, a.storage(), args.json);
+    let motion = animator.sample(&prep, &input.mesh, &request, device, &progress)?;
     let seconds_sampling = ts.elapsed().as_secs_f64();
+    let (n, frames, k) = (motion.samples, motion.frames, motion.k);
+    let (c0, delta) = (&motion.c0, &motion.delta);
     let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
     let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect() };
-    let (bd, bc, b0) = (bytes(&delta), bytes(&coeffs), bytes(&c0));
+    let (bd, bc, b0) = (bytes(delta), bytes(&coeffs), bytes(c0));
     let tensors = vec![
         ("delta", TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bd).unwrap()),
         ("coefficients", TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bc).unwrap()),
         ("c0", TensorView::new(Dtype::F32, vec![k, 3], &b0).unwrap()),
     ];
+    let sampler = request.sampler;
     let meta: HashMap<String, String> = [
         ("format", "spectralflow-motion-1".to_string()),
         ("model", a.model.display().to_string()),
         ("mesh", args.mesh.display().to_string()),
-        ("action", model.labels[action].clone()),
+        ("action", motion.action.clone()),
         ("sampler", format!("{sampler:?}")),
         ("guidance", a.draw.guidance.to_string()),
         ("seed", a.draw.seed.to_string()),
-        ("template_fingerprint", model.template_fingerprint.clone()),
+        ("template_fingerprint", animator.model.template_fingerprint.clone()),
         ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
     ]
     .into_iter()
     .map(|(x, y)| (x.to_string(), y))
     .collect();
-    let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Usage(e.to_string()))?;
+    let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Write { path: args.out.clone(), source: std::io::Error::other(e.to_string()) })?;
     crate::util::write::write_atomic(&args.out, |w| w.write_all(&out)).map_err(|source| CliError::Write { path: args.out.clone(), source })?;
     progress.finish();
     // Motion size: RMS of ΔĈ per frame, in the template's units (coefficients).
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
-        "out": args.out.display().to_string(), "sampler_device": device.map(|g| g.adapter.clone()).unwrap_or_else(|| "cpu".into()), "action": model.labels[action], "samples": n, "frames": frames, "k": k,
-        "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "seed": a.draw.seed,
-        "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": feature_use, "isometry": isometry,
+        "out": args.out.display().to_string(), "sampler_device": motion.device, "action": motion.action, "samples": n, "frames": frames, "k": k,
+        "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "seed": a.draw.seed, "chain": request.chain,
+        "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": motion.feature_use, "isometry": motion.isometry,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });
     if args.json {
         println!("{report}");
     } else {
-        println!("{n} sample(s) of `{}`, {frames} frames × k {k}: ΔĈ rms {rms:.4}; sampling {seconds_sampling:.2} s, total {:.2} s → {}", model.labels[action], t0.elapsed().as_secs_f64(), args.out.display());
+        println!("{n} sample(s) of `{}`, {frames} frames × k {k}: ΔĈ rms {rms:.4}; sampling {seconds_sampling:.2} s, total {:.2} s → {}", motion.action, t0.elapsed().as_secs_f64(), args.out.display());
     }
     Ok(())
-}
-
-/// The model's template, rebuilt and checked against the fingerprint the model was trained
-/// with.
-pub(crate) fn model_template(model: &Model, model_path: &Path) -> Result<Mesh, CliError> {
-    let tmesh = crate::mesh::template::quadruped_mesh();
-    if !model.template_fingerprint.is_empty() && fingerprint(&tmesh) != model.template_fingerprint {
-        return Err(CliError::Usage(format!("{}: trained on a template with fingerprint {}, the built-in template is {}", model_path.display(), model.template_fingerprint, fingerprint(&tmesh))));
-    }
-    Ok(tmesh)
-}
-
-/// The data set builder's defaults at `k` eigenpairs: how training meshes were prepared.
-pub(crate) fn build_options(k: usize) -> BuildOptions {
-    BuildOptions { k, align: AlignOptions { k, ..Default::default() }, ..Default::default() }
-}
-
-/// The template's side of the alignment (its descriptors and basis) for `opts`.
-pub(crate) fn build_template(tmesh: Mesh, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Template, CliError> {
-    Template::build(tmesh, descriptor, &opts.align).map_err(|source| CliError::Align { path: "built-in template".into(), source })
-}
-
-/// Prepares `mesh` (loaded from `path`) as the model's training data was prepared: the cached
-/// alignment when `cache` holds one for this very mesh, else the template's descriptors with
-/// `descriptor` (an error when there is none).
-pub(crate) fn prepare_for_model(model: &Model, model_path: &Path, path: &Path, mesh: &Mesh, descriptor: Option<&Descriptor>, cache: Option<&CachedAlignment>, progress: &Progress) -> Result<Prepared, CliError> {
-    let cfg = model.config();
-    let opts = build_options(cfg.k);
-    let tmesh = model_template(model, model_path)?;
-    let fp = fingerprint(mesh);
-    let prep = match cache.filter(|c| c.fingerprint == fp) {
-        Some(c) => prepare_with(mesh, &opts, |_, basis| c.alignment(basis).map_err(AlignError::Cached)),
-        None => {
-            let descriptor = descriptor.ok_or_else(|| CliError::Usage(format!("{}: no stored alignment for this mesh and no correspondence network (see --features)", path.display())))?;
-            progress.stage("template descriptors");
-            let t = std::time::Instant::now();
-            let template = build_template(tmesh, descriptor, &opts)?;
-            let seconds_template = t.elapsed().as_secs_f64();
-            progress.stage(&format!("aligning {}", path.display()));
-            // The template's side counts as alignment time.
-            prepare(mesh, &template, descriptor, &opts).map(|mut p| {
-                p.seconds_align += seconds_template;
-                p
-            })
-        }
-    }
-    .map_err(|e| CliError::Usage(e.at(path).to_string()))?;
-    let f = &prep.alignment.shape_feature;
-    if cfg.shape_feature && f.ncols() != cfg.feature_dim {
-        return Err(CliError::Usage(format!("the shape feature has {} channels, the model expects {} (other --features than the training data?)", f.ncols(), cfg.feature_dim)));
-    }
-    Ok(prep)
-}
-
-/// Draws `samples` motions of `frames` frames for a prepared mesh (past the model's window a
-/// looping action chains windows, a one-shot one holds its last frame: [`DEFAULT_WINDOWS`],
-/// `denoiser::diffusion::rollout`): returns `Ĉ_0` (`[k·3]`) and
-/// the de-normalized `ΔĈ` (`[samples, frames, k, 3]`). With `gpu`, the whole loop runs there
-/// (`gpu::sampler`, the same noise stream for the same seed); otherwise the CPU reference.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn generate(model: &Model, prep: &Prepared, action: usize, frames: usize, sampler: Sampler, guidance: f64, samples: usize, seed: u64, anchor: bool, shape_feature: ShapeFeatureArg, gpu: Option<(&crate::gpu::Gpu, crate::gpu::denoiser::WeightStorage)>, progress: &Progress) -> Result<(Vec<f64>, Vec<f64>, FeatureUse), CliError> {
-    let cfg = model.config();
-    let k = cfg.k;
-    let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
-    let f = &prep.alignment.shape_feature;
-    let feature: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
-    let n = samples;
-    let mut fnorm = feature.clone();
-    model.norm.norm_feature(&mut fnorm);
-    let used = condition_on_shape(&mut fnorm, cfg.shape_feature, shape_feature);
-    let window = cfg.frames;
-    let m = k * 3;
-    let den = match gpu {
-        Some((g, storage)) => Some(crate::gpu::denoiser::GpuDenoiser::with_storage(g, &model.layout, &model.params, storage)?),
-        None => None,
-    };
-    let on = gpu.map(|(g, _)| format!(" on {}", g.adapter)).unwrap_or_default();
-    // Looping actions chain windows; one-shot ones hold their last frame past the first window.
-    let drawn = if crate::data::actions::is_cyclic(&model.labels[action]) { frames } else { frames.min(window) };
-    let windows = crate::denoiser::diffusion::rollout_windows(drawn, window);
-    // One window for every sample, each from its own first frame (`c0s`, `[n, k·3]`, not
-    // normalized): the de-normalized ΔĈ relative to that frame.
-    let draw = |w: usize, c0s: &[f64], seed: u64| -> Result<Vec<f64>, CliError> {
-        let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
-        progress.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
-        let mut c0n = c0s.to_vec();
-        for s in 0..n {
-            model.norm.norm_c0(&mut c0n[s * m..(s + 1) * m]);
-        }
-        let cond = Conditions { c0: c0n, action: vec![action; n], feature: fnorm.repeat(n) };
-        let mut x: Vec<f64> = match (gpu, &den) {
-            (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(g, den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| progress.fraction(f))?.into_iter().map(|v| v as f64).collect(),
-            _ => {
-                let mut rng = Rng::new(seed);
-                sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| progress.fraction(f))
-            }
-        };
-        model.norm.denorm_delta(&mut x);
-        if anchor {
-            crate::denoiser::diffusion::anchor_first_frame(&mut x, window, m);
-        }
-        Ok(x)
-    };
-    let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), n, drawn, window, seed, draw)?;
-    if drawn < frames {
-        delta = crate::denoiser::diffusion::hold_last(&delta, n, drawn, frames, m);
-    }
-    if delta.iter().any(|v| !v.is_finite()) {
-        return Err(CliError::Usage("the sampler produced non-finite values (a broken model file?)".into()));
-    }
-    Ok((c0, delta, used))
 }
 
 /// The device the command's GPU work runs on: none with `--cpu`; with `--gpu` the wgpu adapter
@@ -411,26 +263,23 @@ pub(crate) fn backend(cpu: bool, gpu: bool, quiet: bool) -> Result<Backend, CliE
     } else {
         Preference::Auto
     };
-    Ok(Backend::choose(pref, quiet)?)
+    let chosen = Backend::select(pref)?;
+    if !quiet {
+        eprintln!("{}", chosen.note);
+    }
+    Ok(chosen.backend)
 }
 
-/// Where the sampler runs on `backend`: a hardware adapter, or any adapter with `--gpu`;
-/// otherwise the CPU (a software adapter such as lavapipe is correct but slower than the CPU
-/// reference). Says which on stderr unless `quiet`.
-pub(crate) fn sampling_device(backend: &Backend, gpu: bool, quiet: bool) -> Option<&crate::gpu::Gpu> {
-    match backend {
-        Backend::Gpu(g) if gpu || !g.software => {
-            if !quiet {
-                eprintln!("sampler: GPU, {}", g.adapter);
-            }
-            Some(g.as_ref())
+/// Where the sampler runs on `backend` ([`crate::pipeline::sampler_device`]: a hardware
+/// adapter, or any adapter with `--gpu`, else the CPU). Says which on stderr unless `quiet`.
+pub(crate) fn sampling_device(backend: &Backend, gpu: bool, storage: crate::gpu::denoiser::WeightStorage, quiet: bool) -> crate::pipeline::SamplerDevice<'_> {
+    let device = crate::pipeline::sampler_device(backend, gpu, storage);
+    if !quiet {
+        match (backend, device) {
+            (_, Some((g, _))) => eprintln!("sampler: GPU, {}", g.adapter),
+            (Backend::Gpu(g), None) => eprintln!("sampler: CPU ({} is a software adapter; --gpu to use it)", g.adapter),
+            (Backend::Cpu, None) => {}
         }
-        Backend::Gpu(g) => {
-            if !quiet {
-                eprintln!("sampler: CPU ({} is a software adapter; --gpu to use it)", g.adapter);
-            }
-            None
-        }
-        Backend::Cpu => None,
     }
+    device
 }

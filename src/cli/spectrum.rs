@@ -145,6 +145,6 @@ pub fn write_basis(path: &Path, an: &Analyzed) -> Result<(), CliError> {
     .into_iter()
     .map(|(a, b)| (a.to_string(), b))
     .collect();
-    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
     write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write { path: path.to_path_buf(), source: e })
 }

@@ -149,7 +149,7 @@ fn with_ext(p: &Path, ext: &str) -> PathBuf {
 
 pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
-    let err = |e: crate::denoiser::train::TrainError| CliError::Usage(e.to_string());
+    let err = |e: crate::denoiser::train::TrainError| CliError::Failed(e.to_string());
     let set = TrainingSet::open(&a.dataset).map_err(err)?;
     if a.lambda_edge > 0.0 && set.edges.is_empty() {
         return Err(CliError::Usage(format!("--lambda-edge {}: {} has no `edge_basis` (rebuild it with this version of `spectralflow dataset build`)", a.lambda_edge, a.dataset.display())));
@@ -222,7 +222,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     while tr.step < tr.opts.steps {
         let r = tr.step(&set);
         if !r.loss.total.is_finite() {
-            return Err(CliError::Usage(format!("training diverged at step {}: loss {}", r.step, r.loss.total)));
+            return Err(CliError::Failed(format!("training diverged at step {}: loss {}", r.step, r.loss.total)));
         }
         ema_loss = Some(ema_loss.map_or(r.loss.total, |e| 0.98 * e + 0.02 * r.loss.total));
         progress.fraction(tr.step as f64 / tr.opts.steps as f64);
@@ -263,7 +263,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         "seconds_this_run": t0.elapsed().as_secs_f64(),
     });
     let model = tr.model(&set, info.clone());
-    model.save(&a.out, a.f16).map_err(|e| CliError::Usage(e.to_string()))?;
+    model.save(&a.out, a.f16).map_err(|e| CliError::Failed(e.to_string()))?;
     progress.finish();
     let report = json!({
         "out": a.out.display().to_string(), "checkpoint": ckpt.display().to_string(), "log": log.display().to_string(),

@@ -8,6 +8,7 @@
 //!   overall, beside the same measures of the real windows (the ceilings);
 //! - [`plot`] and [`report`]: PNG charts and the markdown page of `eval --report DIR`.
 
+pub mod mesh;
 pub mod metrics;
 pub mod nearest_clip;
 pub mod plot;
@@ -49,6 +50,8 @@ pub struct EvalOptions {
     /// edge-length kind the data set's `edge_basis`; samples with neither are counted in
     /// [`Evaluation::isometry_skipped`].
     pub isometry: Option<crate::reconstruct::isometry::IsometryOptions>,
+    /// How a rollout's windows are conditioned past the first ([`crate::pipeline::Chain`]).
+    pub chain: crate::pipeline::Chain,
     /// Which window of a rollout to judge (1-based): 1 is the model's draw from each real
     /// window's first frame; 2, 3, … each window after it, drawn from the last frame of the one
     /// before (as `animate` makes longer motions), judged relative to its own first frame. Past
@@ -58,7 +61,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1 }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw }
     }
 }
 
@@ -284,9 +287,21 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             if x.iter().any(|v| !v.is_finite()) {
                 return Err("the sampler produced non-finite values (a broken model file?)".into());
             }
+            if let (Some(io), crate::pipeline::Chain::Restored) = (&opts.isometry, opts.chain) {
+                // Each window restored as drawn, relative to the real first frame (window 0
+                // as drawn), so that the next starts from its restored last frame.
+                let base: Vec<f64> = (0..n * m).map(|i| if wi == 0 { 0.0 } else { from[i] - firsts[i] - x[(i / m) * per + i % m] }).collect();
+                x.iter_mut().enumerate().for_each(|(i, v)| *v += base[(i / per) * m + i % m]);
+                let mut skipped = 0;
+                restore_chunk(set, chunk, decoders, io, &mut x, per, &mut skipped);
+                if wi == 0 {
+                    isometry_skipped += skipped;
+                }
+                x.iter_mut().enumerate().for_each(|(i, v)| *v -= base[(i / per) * m + i % m]);
+            }
             Ok(x)
         })?;
-        if let Some(io) = &opts.isometry {
+        if let (Some(io), crate::pipeline::Chain::Raw) = (&opts.isometry, opts.chain) {
             restore_chunk(set, chunk, decoders, io, &mut x, span * m, &mut isometry_skipped);
         }
         for (i, w) in chunk.iter().enumerate() {

@@ -1,5 +1,5 @@
 //! Where higher levels run: on the GPU when an adapter exists, on the CPU reference otherwise
-//! (or as forced by `--gpu` / `--cpu`), announced by one log line on stderr.
+//! (or as forced by `--gpu` / `--cpu`), with a note saying which that the command line prints.
 
 use super::{basis, Gpu};
 
@@ -20,35 +20,33 @@ pub enum Backend {
     Gpu(Box<Gpu>),
 }
 
+/// The backend [`Backend::select`] chose, and why (the command line prints it).
+pub struct Selected {
+    pub backend: Backend,
+    /// `backend: GPU, <adapter>`, or `backend: CPU (<why>)`.
+    pub note: String,
+}
+
 impl Backend {
-    /// Chooses, and says which on stderr unless `quiet`.
-    pub fn choose(pref: Preference, quiet: bool) -> Result<Backend, super::GpuError> {
-        let say = |m: String| {
-            if !quiet {
-                eprintln!("{m}");
-            }
-        };
-        match pref {
-            Preference::Cpu => {
-                say("backend: CPU (--cpu)".into());
-                Ok(Backend::Cpu)
-            }
+    /// Chooses as `pref` says: with [`Preference::Auto`] the CPU when no adapter exists (the
+    /// note says why); with [`Preference::Gpu`] an error then. Prints nothing.
+    pub fn select(pref: Preference) -> Result<Selected, super::GpuError> {
+        Ok(match pref {
+            Preference::Cpu => Selected { backend: Backend::Cpu, note: "backend: CPU (--cpu)".into() },
             Preference::Gpu => {
                 let g = Gpu::new()?;
-                say(format!("backend: GPU, {} (--gpu)", g.adapter));
-                Ok(Backend::Gpu(Box::new(g)))
+                Selected { note: format!("backend: GPU, {} (--gpu)", g.adapter), backend: Backend::Gpu(Box::new(g)) }
             }
             Preference::Auto => match Gpu::new() {
-                Ok(g) => {
-                    say(format!("backend: GPU, {}", g.adapter));
-                    Ok(Backend::Gpu(Box::new(g)))
-                }
-                Err(e) => {
-                    say(format!("backend: CPU ({e})"));
-                    Ok(Backend::Cpu)
-                }
+                Ok(g) => Selected { note: format!("backend: GPU, {}", g.adapter), backend: Backend::Gpu(Box::new(g)) },
+                Err(e) => Selected { backend: Backend::Cpu, note: format!("backend: CPU ({e})") },
             },
-        }
+        })
+    }
+
+    /// A host's device (`Gpu::from_device`) as the backend.
+    pub fn host(gpu: Gpu) -> Backend {
+        Backend::Gpu(Box::new(gpu))
     }
 
     pub fn name(&self) -> String {

@@ -88,11 +88,54 @@ pub fn skin_positions(gpu: &Gpu, inp: &SkinInput<'_>) -> Result<Vec<[f32; 3]>, G
     Ok(skin_with(gpu, inp, false)?.positions)
 }
 
+/// Floats per frame in the skinning output (`3·N` rounded up to 64, so that every frame starts
+/// at a 256-byte-aligned offset): frame `f`, vertex `v`, axis `c` is at `f·stride + 3v + c`.
+pub fn frame_stride(n: usize) -> usize {
+    (3 * n).div_ceil(64) * 64
+}
+
+/// Skins every frame on the GPU into `out`, a buffer the caller owns (a host engine's vertex
+/// or storage buffer, made with `STORAGE` usage and at least `frames · frame_stride(N) · 4`
+/// bytes), laid out as [`frame_stride`] says; submitted on the queue, not waited for. Returns
+/// the stride.
+pub fn skin_into(gpu: &Gpu, inp: &SkinInput<'_>, out: &wgpu::Buffer) -> Result<usize, GpuError> {
+    inp.check()?;
+    let stride = frame_stride(inp.rest.len());
+    let need = (inp.frames * stride * 4) as u64;
+    if out.size() < need || !out.usage().contains(wgpu::BufferUsages::STORAGE) {
+        return Err(GpuError::Shape { op: "skin_into", detail: format!("the output buffer has {} bytes and usage {:?}; {} frames of {} vertices need {need} bytes and STORAGE", out.size(), out.usage(), inp.frames, inp.rest.len()) });
+    }
+    record_skin(gpu, inp, out, None)?;
+    Ok(stride)
+}
+
 fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinned, GpuError> {
     inp.check()?;
     let n = inp.rest.len();
+    let stride = frame_stride(n);
+    let out = gpu.scratch("skin.out", inp.frames * stride);
+    let nrm = with_normals.then(|| gpu.scratch("normals.out", inp.frames * stride));
+    record_skin(gpu, inp, &out, nrm.as_deref())?;
+    let unpad = |flat: Vec<f32>| -> Vec<[f32; 3]> {
+        (0..inp.frames).flat_map(|f| (0..n).map(move |v| (f, v))).map(|(f, v)| {
+            let o = f * stride + 3 * v;
+            [flat[o], flat[o + 1], flat[o + 2]]
+        }).collect()
+    };
+    let positions = unpad(gpu.read_f32("skin.out", &out, inp.frames * stride)?);
+    let normals = match &nrm {
+        Some(nrm) => unpad(gpu.read_f32("normals.out", nrm, inp.frames * stride)?),
+        None => Vec::new(),
+    };
+    Ok(Skinned { positions, normals })
+}
+
+/// Uploads the inputs, records the skinning (and with `normals` the vertex normals) of every
+/// frame into `out` (and `normals`), in frame ranges under the binding limit, and submits.
+fn record_skin(gpu: &Gpu, inp: &SkinInput<'_>, out: &wgpu::Buffer, normals_out: Option<&wgpu::Buffer>) -> Result<(), GpuError> {
+    let n = inp.rest.len();
     let g = inp.nodes.len();
-    let stride = (3 * n).div_ceil(64) * 64;
+    let stride = frame_stride(n);
     let limit = gpu.device.limits().max_storage_buffer_binding_size as usize;
     let per_range = (limit / (4 * stride)).max(1);
     let flat3 = |a: &[[f32; 3]]| a.iter().flatten().copied().collect::<Vec<f32>>();
@@ -103,10 +146,9 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
     let rot: Vec<f32> = inp.rotations.iter().flatten().copied().collect();
     let rot = gpu.upload_pooled("skin.rot", &rot);
     let trans = gpu.upload_pooled("skin.trans", &flat3(inp.translations));
-    let out = gpu.scratch("skin.out", inp.frames * stride);
     let skin_pipe = gpu.pipeline("skin", SKIN)?;
     // The normals' inputs: faces, vertex → incident faces (CSR), the output and the pipeline.
-    let normals = if with_normals {
+    let normals = if let Some(nrm) = normals_out {
         // Vertex → incident faces.
         let mut ptr = vec![0u32; n + 1];
         for t in inp.faces {
@@ -129,7 +171,6 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
         let faces = gpu.upload_pooled("normals.faces", &faces);
         let vf_ptr = gpu.upload_pooled("normals.vf_ptr", &ptr);
         let vf_idx = gpu.upload_pooled("normals.vf_idx", &idx);
-        let nrm = gpu.scratch("normals.out", inp.frames * stride);
         Some((faces, vf_ptr, vf_idx, nrm, gpu.pipeline("vertex_normals", NORMALS)?))
     } else {
         None
@@ -151,7 +192,7 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
                 wgpu::BindGroupEntry { binding: 4, resource: nodes.binding() },
                 wgpu::BindGroupEntry { binding: 5, resource: rot.binding() },
                 wgpu::BindGroupEntry { binding: 6, resource: trans.binding() },
-                wgpu::BindGroupEntry { binding: 7, resource: range_binding(&out, f0 * stride, frames * stride) },
+                wgpu::BindGroupEntry { binding: 7, resource: range_binding(out, f0 * stride, frames * stride) },
             ],
         });
         dispatch(&mut enc, "skin", &skin_pipe, &sb, (gx, gy));
@@ -165,7 +206,7 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
                     wgpu::BindGroupEntry { binding: 1, resource: faces.binding() },
                     wgpu::BindGroupEntry { binding: 2, resource: vf_ptr.binding() },
                     wgpu::BindGroupEntry { binding: 3, resource: vf_idx.binding() },
-                    wgpu::BindGroupEntry { binding: 4, resource: range_binding(&out, f0 * stride, frames * stride) },
+                    wgpu::BindGroupEntry { binding: 4, resource: range_binding(out, f0 * stride, frames * stride) },
                     wgpu::BindGroupEntry { binding: 5, resource: range_binding(nrm, f0 * stride, frames * stride) },
                 ],
             });
@@ -174,18 +215,7 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
         f0 += frames;
     }
     gpu.queue.submit([enc.finish()]);
-    let unpad = |flat: Vec<f32>| -> Vec<[f32; 3]> {
-        (0..inp.frames).flat_map(|f| (0..n).map(move |v| (f, v))).map(|(f, v)| {
-            let o = f * stride + 3 * v;
-            [flat[o], flat[o + 1], flat[o + 2]]
-        }).collect()
-    };
-    let positions = unpad(gpu.read_f32("skin.out", &out, inp.frames * stride)?);
-    let normals = match &normals {
-        Some((_, _, _, nrm, _)) => unpad(gpu.read_f32("normals.out", nrm, inp.frames * stride)?),
-        None => Vec::new(),
-    };
-    Ok(Skinned { positions, normals })
+    Ok(())
 }
 
 /// CPU reference of Eq. (12) for every frame (f64 accumulation).
