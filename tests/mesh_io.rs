@@ -351,3 +351,111 @@ fn header_counts_larger_than_the_file_do_not_exhaust_memory() {
     let e = err_of(&write(&d, "huge.ply", b"ply\nformat ascii 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n"));
     assert!(e.contains("huge.ply") && e.contains("truncated"), "{e}");
 }
+
+/// A one-triangle glTF document (positions and u16 indices in buffer 0) with `nodes`, `extra`
+/// top-level members and `position` as the POSITION accessor's index; its GLB bytes.
+fn triangle_glb(nodes: &str, extra: &str, position: &str) -> Vec<u8> {
+    let mut bin = Vec::new();
+    for x in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+        bin.extend(x.to_le_bytes());
+    }
+    for i in [0u16, 1, 2] {
+        bin.extend(i.to_le_bytes());
+    }
+    let json = format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":{nodes},
+        "meshes":[{{"primitives":[{{"attributes":{{"POSITION":{position}}},"indices":1}}]}}],
+        "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+                     {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}},
+                     {{"bufferView":0,"componentType":5126,"count":4,"type":"VEC2"}},
+                     {{"bufferView":0,"componentType":5125,"count":3,"type":"VEC3"}},
+                     {{"bufferView":0,"componentType":5126,"count":3,"type":"SCALAR"}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":6}}],
+        "buffers":[{{"byteLength":42}}]{extra}}}"#
+    );
+    glb(&json, &bin)
+}
+
+/// Malformed glTF documents that once hung, exhausted memory, panicked inside the `gltf` crate
+/// or read the wrong bytes (issue [robust]) are refused before they are read, in well under a
+/// second, with the file and the place named — by the mesh reader and the animation reader
+/// alike; the well-formed document beside them still reads.
+#[test]
+fn malformed_gltf_documents_are_refused_before_they_are_read() {
+    let d = common::temp_dir("gltf-check");
+    let ok = write(&d, "ok.glb", &triangle_glb(r#"[{"mesh":0}]"#, "", "0"));
+    assert_eq!(load_raw(&ok).unwrap().positions.len(), 3);
+    let cases: [(&str, Vec<u8>, &str); 9] = [
+        ("self-cycle", triangle_glb(r#"[{"mesh":0,"children":[0]}]"#, "", "0"), "cycle"),
+        ("two-cycle", triangle_glb(r#"[{"mesh":0,"children":[1]},{"children":[0]}]"#, "", "0"), "own ancestor"),
+        ("shared-child", triangle_glb(r#"[{"mesh":0,"children":[2]},{"children":[2]},{}]"#, "", "0"), "child of one node"),
+        ("child-past", triangle_glb(r#"[{"mesh":0,"children":[7]}]"#, "", "0"), "children indices below 1"),
+        ("position-past", triangle_glb(r#"[{"mesh":0}]"#, "", "9"), "attributes.POSITION"),
+        ("position-vec2", triangle_glb(r#"[{"mesh":0}]"#, "", "2"), "FLOAT VEC3"),
+        ("position-uint", triangle_glb(r#"[{"mesh":0}]"#, "", "3"), "FLOAT VEC3"),
+        ("ibm-past", triangle_glb(r#"[{"mesh":0,"skin":0},{}]"#, r#","skins":[{"joints":[1],"inverseBindMatrices":1}]"#, "0"), "inverseBindMatrices"),
+        ("channel-node", triangle_glb(r#"[{"mesh":0}]"#, r#","animations":[{"samplers":[{"input":4,"output":0}],"channels":[{"sampler":0,"target":{"node":5,"path":"translation"}}]}]"#, "0"), "channels[0].target"),
+    ];
+    for (name, bytes, want) in cases {
+        let p = write(&d, &format!("{name}.glb"), &bytes);
+        let t = std::time::Instant::now();
+        let e = err_of(&p);
+        assert!(e.contains(&format!("{name}.glb")) && e.contains(want), "{name}: {e}");
+        let e2 = spectralflow::data::gltf_anim::AnimatedGltf::open(&p).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e2.contains(&format!("{name}.glb")), "{name} (animation reader): {e2}");
+        assert!(t.elapsed().as_secs_f64() < 5.0, "{name}: {:?}", t.elapsed());
+    }
+}
+
+/// External buffers and images resolve only to regular files beside the document: an absolute
+/// path, a device, `..` out of the folder or a scheme is refused without reading it; a buffer
+/// file beside the document reads.
+#[test]
+fn gltf_buffer_uris_stay_beside_the_document() {
+    let d = common::temp_dir("gltf-uri");
+    let mut bin = Vec::new();
+    for x in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+        bin.extend(x.to_le_bytes());
+    }
+    std::fs::write(d.join("tri.bin"), &bin).unwrap();
+    let doc = |uri: &str| {
+        format!(
+            r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+            "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],
+            "accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}}],
+            "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}}],
+            "buffers":[{{"byteLength":36,"uri":"{uri}"}}]}}"#
+        )
+    };
+    assert_eq!(load_raw(&write(&d, "ok.gltf", doc("tri.bin").as_bytes())).unwrap().positions.len(), 3);
+    let outside = d.parent().unwrap().join("spectralflow-outside.bin");
+    std::fs::write(&outside, &bin).unwrap();
+    for (name, uri) in [("zero", "/dev/zero"), ("abs", outside.to_str().unwrap()), ("up", "../spectralflow-outside.bin"), ("scheme", "file:///dev/zero"), ("dir", ".")] {
+        let t = std::time::Instant::now();
+        let e = err_of(&write(&d, &format!("{name}.gltf"), doc(uri).as_bytes()));
+        assert!(e.contains(&format!("{name}.gltf")) && e.contains("buffer 0"), "{name}: {e}");
+        assert!(t.elapsed().as_secs_f64() < 5.0, "{name}: {:?}", t.elapsed());
+    }
+    let _ = std::fs::remove_file(outside);
+}
+
+/// Gzip inflation is capped (`mesh::io::max_inflated_bytes`): a small `.obj.gz` that inflates
+/// past the cap is refused with the file named, having inflated no more than the cap.
+#[test]
+fn gzip_inflation_is_capped() {
+    use std::io::Write;
+    let d = common::temp_dir("gz-cap");
+    let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    enc.write_all(CUBE_OBJ.as_bytes()).unwrap();
+    enc.write_all(&vec![b' '; 4 << 20]).unwrap();
+    let bytes = enc.finish().unwrap();
+    assert!(bytes.len() < 64 << 10, "{} bytes compressed", bytes.len());
+    let p = write(&d, "bomb.obj.gz", &bytes);
+    let run = |cap: &str| std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).args(["spectrum", "--k", "4", "--json"]).arg(&p).env("SPECTRALFLOW_MAX_INFLATED", cap).output().unwrap();
+    let o = run("1000000");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("bomb.obj.gz") && e.contains("at most 1000000 bytes once inflated"), "{e}");
+    // Under a cap it fits, the same file reads.
+    let o = run("100000000");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}

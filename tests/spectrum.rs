@@ -199,3 +199,25 @@ fn a_polish_that_falls_short_goes_on_from_the_polished_vectors() {
     let lim = tol * b.values[15].max(1.0);
     assert!(b.max_residual <= lim && b.orthonormality_error <= 1e-10, "residual {} (limit {lim:.2e}), orthonormality {}", b.max_residual, b.orthonormality_error);
 }
+
+/// Convergence is a contract: a solve that stops (restart limit) before its residuals meet the
+/// tolerance is `SpectrumError::NotConverged`, naming the residual reached, unless
+/// `best_effort` asks for the basis anyway — then `converged` is false and the residuals say
+/// how far it got (here an unreachable tolerance, one restart).
+#[test]
+fn a_basis_that_did_not_converge_is_an_error_unless_best_effort() {
+    let (v, f) = spectralflow::mesh::shapes::icosphere(3);
+    let ops = spectralflow::laplacian::Operators::from_parts(&v, &f, &Default::default());
+    let opts = spectralflow::EigenOptions { k: 16, tol: 1e-300, max_restarts: 1, ..Default::default() };
+    match spectralflow::spectrum::eigenbasis(&ops.laplacian, &ops.mass, &opts) {
+        Err(spectralflow::spectrum::SpectrumError::NotConverged { max_residual, tol, restarts }) => {
+            assert!(max_residual > 0.0 && max_residual.is_finite() && tol == 1e-300 && restarts <= 1, "{max_residual} {tol} {restarts}");
+        }
+        other => panic!("expected NotConverged, got {:?}", other.map(|b| b.max_residual)),
+    }
+    let b = spectralflow::spectrum::eigenbasis(&ops.laplacian, &ops.mass, &spectralflow::EigenOptions { best_effort: true, ..opts.clone() }).unwrap();
+    assert!(!b.stats.converged && b.max_residual > 1e-300);
+    // With the default tolerance the same mesh converges.
+    let ok = spectralflow::spectrum::eigenbasis(&ops.laplacian, &ops.mass, &spectralflow::EigenOptions { k: 16, ..Default::default() }).unwrap();
+    assert!(ok.stats.converged && ok.max_residual < 1e-8);
+}

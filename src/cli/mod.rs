@@ -122,6 +122,10 @@ pub struct GeometryArgs {
     /// Do not join separate connected components with bridge edges.
     #[arg(long)]
     pub no_bridges: bool,
+    /// Accept an eigenbasis that did not converge (its residuals above the tolerance) instead
+    /// of failing; the JSON and the summary then carry a warning.
+    #[arg(long)]
+    pub best_effort: bool,
     /// Print one JSON object on stdout and nothing else.
     #[arg(long)]
     pub json: bool,

@@ -153,6 +153,9 @@ pub struct SamplingArgs {
     /// than the CPU reference here); by default the sampler runs on a hardware GPU or the CPU.
     #[arg(long)]
     pub gpu: bool,
+    /// Accept the mesh's eigenbasis when it did not converge instead of failing.
+    #[arg(long)]
+    pub best_effort: bool,
     /// On the GPU, store the denoiser's weight matrices as f16 (half the bytes read per step;
     /// arithmetic stays f32; exact for a model trained with `--f16`).
     #[arg(long)]
@@ -162,7 +165,7 @@ pub struct SamplingArgs {
 impl SamplingArgs {
     /// `animator` with the descriptors of `--features` when no stored alignment fits `mesh`.
     pub(crate) fn descriptors_for(&self, animator: Animator, mesh: &Mesh) -> Result<Animator, CliError> {
-        with_descriptors(animator, mesh, self.features.as_deref())
+        with_descriptors(animator.with_best_effort(self.best_effort), mesh, self.features.as_deref())
     }
 
     pub(crate) fn storage(&self) -> crate::gpu::denoiser::WeightStorage {

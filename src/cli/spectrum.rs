@@ -48,7 +48,7 @@ pub fn analyze(path: &Path, g: &GeometryArgs, progress: &Progress) -> Result<Ana
     let seconds_laplacian = t.elapsed().as_secs_f64();
     progress.stage(&format!("{} lowest eigenpairs", g.k));
     let t = Instant::now();
-    let opts = EigenOptions::smooth(g.k, &mesh.vertices);
+    let opts = EigenOptions { best_effort: g.best_effort, ..EigenOptions::smooth(g.k, &mesh.vertices) };
     let basis = eigenbasis_with_progress(&ops.laplacian, &ops.mass, &opts, &mut |f| progress.fraction(f)).map_err(|e| match e {
         crate::spectrum::SpectrumError::TooManyEigenpairs { k, n } => CliError::Usage(format!(
             "{}: k = {k} eigenpairs were asked for, but the mesh has only {n} vertices after welding: choose --k {n} or less",
@@ -71,6 +71,8 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
     progress.finish();
     let b = &an.basis;
     let r = &an.mesh.report;
+    // (Only with --best-effort: otherwise a basis that did not converge is an error.)
+    let warnings: Vec<String> = if b.stats.converged { Vec::new() } else { vec![format!("the eigensolver stopped before every residual met its tolerance (max residual {:.1e}; --best-effort)", b.max_residual)] };
     let report = json!({
         "mesh": a.mesh.display().to_string(),
         "vertices": an.mesh.vertex_count(),
@@ -100,6 +102,7 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
             "eigensolve": an.seconds_eigensolve, "total": total.elapsed().as_secs_f64(),
         },
         "out": a.out.as_ref().map(|p| p.display().to_string()),
+        "warnings": warnings,
     });
     if a.geometry.json {
         println!("{}", report);
@@ -108,8 +111,8 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
         println!("k = {}: eigenvalues {:.6?}", b.values.len(), b.values);
         println!("max residual {:.2e}, orthonormality error {:.2e}", b.max_residual, b.orthonormality_error);
         println!("seconds: load {:.3}, laplacian {:.3}, eigensolve {:.3}, total {:.3}", an.seconds_load, an.seconds_laplacian, an.seconds_eigensolve, total.elapsed().as_secs_f64());
-        if !b.stats.converged {
-            eprintln!("warning: the eigensolver stopped before every residual met its tolerance; see max residual");
+        for w in &warnings {
+            eprintln!("warning: {w}");
         }
     }
     Ok(())

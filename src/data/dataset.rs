@@ -79,11 +79,13 @@ pub struct BuildOptions {
     /// files must be in one source folder.
     pub rigs: Vec<(String, String)>,
     pub align: AlignOptions,
+    /// Accept a mesh's eigenbasis that did not converge (`spectrum::EigenOptions::best_effort`).
+    pub best_effort: bool,
 }
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), exclude: Vec::new(), augment: 0, seed: 0x5eed, rigs: Vec::new(), align: AlignOptions::default() }
+        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), exclude: Vec::new(), augment: 0, seed: 0x5eed, rigs: Vec::new(), align: AlignOptions::default(), best_effort: false }
     }
 }
 
@@ -369,7 +371,7 @@ pub fn prepare_with(mesh: &Mesh, opts: &BuildOptions, align_step: impl FnOnce(&O
     let k = opts.k;
     let t0 = Instant::now();
     let ops = Operators::build(mesh, &LaplacianOptions::default());
-    let eo = EigenOptions::smooth(k, &mesh.vertices);
+    let eo = EigenOptions { best_effort: opts.best_effort, ..EigenOptions::smooth(k, &mesh.vertices) };
     let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(PrepareError::Spectrum)?;
     let seconds_basis = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();

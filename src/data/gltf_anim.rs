@@ -20,7 +20,7 @@ use gltf::animation::util::ReadOutputs;
 use gltf::animation::{Interpolation, Property};
 use gltf::mesh::Mode;
 
-use crate::mesh::io::gltf::{load_buffers, local_matrix};
+use crate::mesh::io::gltf::{local_matrix, open_document};
 use crate::mesh::MeshError;
 
 /// One animation clip of the file.
@@ -136,8 +136,7 @@ impl AnimatedGltf {
     }
 
     fn parse(path: &Path, bytes: &[u8]) -> Result<AnimatedGltf, MeshError> {
-        let g = gltf::Gltf::from_slice(bytes).map_err(|e| MeshError::format(path, "glTF document", format!("a valid glTF 2.0 / GLB file ({e})")))?;
-        let buffers = load_buffers(path, &g)?;
+        let (g, buffers) = open_document(path, bytes)?;
         let doc = &g.document;
         let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
         let nn = doc.nodes().count();

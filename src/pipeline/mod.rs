@@ -350,6 +350,7 @@ pub struct Animator {
     template_mesh: Mesh,
     /// The template's side of the alignment, built on first use.
     template: Mutex<Option<Arc<Template>>>,
+    best_effort: bool,
 }
 
 impl Animator {
@@ -361,7 +362,7 @@ impl Animator {
         if !model.template_fingerprint.is_empty() && built_in != model.template_fingerprint {
             return Err(PipelineError::TemplateMismatch { path: model_path.to_path_buf(), model: model.template_fingerprint.clone(), built_in });
         }
-        Ok(Animator { model, model_path: model_path.to_path_buf(), alignments: None, descriptor: None, template_mesh, template: Mutex::new(None) })
+        Ok(Animator { model, model_path: model_path.to_path_buf(), alignments: None, descriptor: None, template_mesh, template: Mutex::new(None), best_effort: false })
     }
 
     /// [`load_model`] then [`Animator::new`].
@@ -380,6 +381,13 @@ impl Animator {
     pub fn with_descriptor(mut self, descriptor: Descriptor) -> Animator {
         self.descriptor = Some(descriptor);
         *self.template.lock().unwrap() = None;
+        self
+    }
+
+    /// Accept a mesh's eigenbasis that did not converge instead of failing with
+    /// `SpectrumError::NotConverged` (`--best-effort`).
+    pub fn with_best_effort(mut self, best_effort: bool) -> Animator {
+        self.best_effort = best_effort;
         self
     }
 
@@ -422,7 +430,7 @@ impl Animator {
     /// through the descriptors; `Ĉ_0` and the shape feature.
     pub fn prepare(&self, mesh: &Mesh, path: &Path, observer: &dyn Observer) -> Result<Prepared, PipelineError> {
         let cfg = self.model.config();
-        let opts = build_options(cfg.k);
+        let opts = BuildOptions { best_effort: self.best_effort, ..build_options(cfg.k) };
         let fp = fingerprint(mesh);
         let prep = match self.alignments.as_ref().filter(|c| c.fingerprint == fp) {
             Some(c) => prepare_with(mesh, &opts, |_, basis| c.alignment(basis).map_err(AlignError::Cached)),

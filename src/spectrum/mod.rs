@@ -44,6 +44,9 @@ pub enum SpectrumError {
     Factorization(String),
     #[error("dense eigendecomposition failed: {0}")]
     Dense(String),
+    /// The iteration stopped (restart limit) before every residual met the tolerance.
+    #[error("the eigensolver did not converge: max residual {max_residual:.1e} against the tolerance {tol:.0e} · max(1, λ_k) after {restarts} restarts. Meshes with very long, thin triangles (a huge polygon triangulated as a fan) defeat it: re-triangulate such faces (any remesher), or pass --best-effort to accept the basis as it is")]
+    NotConverged { max_residual: f64, tol: f64, restarts: usize },
 }
 
 /// Eigensolver settings.
@@ -66,6 +69,9 @@ pub struct EigenOptions {
     /// see [`smooth_start`]. They carry little high-frequency content, so fewer blocks are
     /// spent filtering it out.
     pub start: Option<Mat<f64>>,
+    /// Return the basis even when the iteration did not converge (`SolveStats::converged`
+    /// false, residuals above the tolerance) instead of [`SpectrumError::NotConverged`].
+    pub best_effort: bool,
 }
 
 impl EigenOptions {
@@ -78,7 +84,7 @@ impl EigenOptions {
 
 impl Default for EigenOptions {
     fn default() -> Self {
-        Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None, start: None }
+        Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None, start: None, best_effort: false }
     }
 }
 
@@ -187,7 +193,10 @@ pub fn eigenbasis_with_progress(
     };
     stats.seconds_iterate = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
-    let out = finish(laplacian, mass, polished, stats);
+    let out = finish(laplacian, mass, polished, stats).and_then(|b| match b.stats.converged || opts.best_effort {
+        true => Ok(b),
+        false => Err(SpectrumError::NotConverged { max_residual: b.max_residual, tol: opts.tol, restarts: b.stats.restarts }),
+    });
     if debug {
         eprintln!("eigensolve: iteration {:.3} s, finish {:.3} s", t1.elapsed().as_secs_f64() - t2.elapsed().as_secs_f64(), t2.elapsed().as_secs_f64());
     }

@@ -175,7 +175,7 @@ impl FeatureGeometry {
         // §2.3: (L + 1e-8 I) φ = λ M φ, rounded to f32, negatives clamped.
         let shifted = Csr::from_triplets(n, n, &trip).add_diagonal(&vec![1.0; n], 1e-8);
         let k = k.min(n - 1);
-        let basis = eigenbasis(&shifted, &mass64, &EigenOptions { k, tol: 1e-9, ..Default::default() })?;
+        let basis = eigenbasis(&shifted, &mass64, &EigenOptions { k, tol: 1e-9, best_effort: true, ..Default::default() })?;
         let evals: Vec<f64> = basis.values.iter().map(|&l| (l.max(0.0)) as f32 as f64).collect();
         let evecs = Mat::from_fn(n, k, |i, j| basis.vectors[(i, j)] as f32 as f64);
 

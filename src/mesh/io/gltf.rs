@@ -24,9 +24,19 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     }
 }
 
-fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
+/// Parses a glTF document, loads its buffers and checks it ([`super::gltf_check`]) before any
+/// of it is read: what every glTF reader here opens a file with.
+pub(crate) fn open_document(path: &Path, bytes: &[u8]) -> Result<(gltf::Gltf, Vec<Vec<u8>>), MeshError> {
+    super::gltf_check::check(path, &super::gltf_check::json_of(path, bytes)?)?;
     let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| MeshError::format(path, "glTF document", format!("a valid glTF 2.0 / GLB file ({e})")))?;
+    // Each buffer holds at least its declared byteLength (checked here), which the views were
+    // checked against.
     let buffers = load_buffers(path, &gltf)?;
+    Ok((gltf, buffers))
+}
+
+fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
+    let (gltf, buffers) = open_document(path, bytes)?;
     let doc = &gltf.document;
     let scene = doc.default_scene().or_else(|| doc.scenes().next());
     let mut raw = RawMesh::default();
@@ -141,7 +151,7 @@ fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh
             }
             gltf::image::Source::Uri { uri, .. } => match uri.strip_prefix("data:") {
                 Some(rest) => base64::engine::general_purpose::STANDARD.decode(rest.split_once(";base64,")?.1).ok()?,
-                None => std::fs::read(path.parent().unwrap_or(Path::new(".")).join(uri)).ok()?,
+                None => super::gltf_check::read_external(path, "image", uri, None).ok()?,
             },
         };
         let mime = crate::mesh::Image::sniff(&bytes)?.to_string();
@@ -216,8 +226,7 @@ pub(crate) fn load_buffers(path: &Path, gltf: &gltf::Gltf) -> Result<Vec<Vec<u8>
                         .decode(payload)
                         .map_err(|e| MeshError::format(path, &place, format!("valid base64 ({e})")))?
                 } else {
-                    let file = path.parent().unwrap_or(Path::new(".")).join(uri);
-                    std::fs::read(&file).map_err(|e| MeshError::format(path, &place, format!("the buffer file {} ({e})", file.display())))?
+                    super::gltf_check::read_external(path, &place, uri, Some(b.length() as u64))?
                 }
             }
         };

@@ -2,6 +2,7 @@
 //! `.ply`, `.glb`, `.gltf`, each text format also as `.gz`.
 
 pub(crate) mod gltf;
+pub mod gltf_check;
 mod obj;
 mod off;
 mod ply;
@@ -58,16 +59,27 @@ fn format_of(path: &Path) -> Result<(String, bool), MeshError> {
     Ok((ext, gz))
 }
 
+/// The most bytes a gzip'd mesh may inflate to: 512 MiB (a 10-million-vertex OBJ), or
+/// `SPECTRALFLOW_MAX_INFLATED` bytes.
+pub fn max_inflated_bytes() -> u64 {
+    std::env::var("SPECTRALFLOW_MAX_INFLATED").ok().and_then(|v| v.parse().ok()).unwrap_or(512 << 20)
+}
+
 /// As [`load_raw`], from the file's bytes in memory (`path` names the format and the errors;
 /// an OBJ's `mtllib` is looked up beside it): how the binary reads the demo template it
 /// carries (`crate::assets`).
 pub fn parse_raw(path: &Path, bytes: Vec<u8>) -> Result<RawMesh, MeshError> {
     let (ext, gz) = format_of(path)?;
     let bytes = if gz {
+        let cap = max_inflated_bytes();
         let mut out = Vec::new();
         flate2::read::GzDecoder::new(&bytes[..])
+            .take(cap + 1)
             .read_to_end(&mut out)
             .map_err(|e| MeshError::format(path, "gzip stream", format!("a valid gzip file ({e})")))?;
+        if out.len() as u64 > cap {
+            return Err(MeshError::format(path, "gzip stream", format!("at most {cap} bytes once inflated (SPECTRALFLOW_MAX_INFLATED raises the cap)")));
+        }
         out
     } else {
         bytes
