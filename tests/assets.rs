@@ -4,6 +4,7 @@
 //! and an installed binary runs its defaults from a directory without them.
 
 use std::collections::HashMap;
+use std::path::Path;
 
 #[test]
 fn template_is_reproducible_from_its_generator() {
@@ -121,4 +122,52 @@ fn actions_lists_the_models_vocabulary() {
     assert_eq!(row("jump")["looping"].as_bool(), Some(false));
     assert_eq!(row("swim")["has_training_clips"].as_bool(), Some(false));
     assert_eq!(j["window"].as_u64(), Some(model.config().frames as u64));
+}
+
+/// The shipped model with one entry of its metadata replaced (`config` or `schedule`, a JSON
+/// object whose `key` becomes `value`), as another file.
+fn model_with(dir: &std::path::Path, name: &str, entry: &str, key: &str, value: serde_json::Value) -> std::path::PathBuf {
+    let b = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors")).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let mut h: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    let mut inner: serde_json::Value = serde_json::from_str(h["__metadata__"][entry].as_str().unwrap()).unwrap();
+    inner[key] = value;
+    h["__metadata__"][entry] = serde_json::Value::String(inner.to_string());
+    let mut hj = h.to_string().into_bytes();
+    while hj.len() % 8 != 0 {
+        hj.push(b' ');
+    }
+    let mut out = (hj.len() as u64).to_le_bytes().to_vec();
+    out.extend(hj);
+    out.extend(&b[8 + n..]);
+    let p = dir.join(name);
+    std::fs::write(&p, out).unwrap();
+    p
+}
+
+/// A model file whose config claims sizes its tensors cannot have (10⁹ layers, a width of 10⁸,
+/// an MLP ratio of 10⁶) or a schedule of 10¹² steps is refused before anything is allocated
+/// from those numbers — the file named, exit code 1, no output — instead of aborting on the
+/// allocation.
+#[test]
+fn model_configs_claiming_huge_sizes_are_refused_before_allocating() {
+    let d = std::env::temp_dir().join(format!("spectralflow-test-huge-config-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    for (name, entry, key, value, want) in [
+        ("layers.safetensors", "config", "layers", serde_json::json!(1_000_000_000u64), "layers"),
+        ("width.safetensors", "config", "coef_dim", serde_json::json!(100_000_000u64), "coef_dim"),
+        ("mlp.safetensors", "config", "mlp_ratio", serde_json::json!(1_000_000u64), "MLP ratio"),
+        ("schedule.safetensors", "schedule", "steps", serde_json::json!(1_000_000_000_000u64), "schedule"),
+    ] {
+        let p = model_with(&d, name, entry, key, value);
+        let e = spectralflow::denoiser::Model::load(&p).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains(name) && e.contains(want), "{name}: {e}");
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).current_dir(&d).args(["animate", "--action", "walk", "--out", "x.glb", "--model"]).arg(&p).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(!d.join("x.glb").exists());
+    }
+    // The unmodified metadata still loads (the rewriting itself is faithful).
+    let p = model_with(&d, "same.safetensors", "config", "layers", serde_json::json!(spectralflow::pipeline::load_model(Path::new("assets/denoiser.safetensors")).unwrap().config().layers));
+    assert!(spectralflow::denoiser::Model::load(&p).is_ok());
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -149,7 +149,7 @@ fn errors_are_clear_and_leave_no_half_written_output() {
     let out = bin().args(["reconstruct", sphere.to_str().unwrap(), "--target", tri.to_str().unwrap(), "--k", "4"]).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("tri.obj") && err.contains("same as"), "{err}");
+    assert!(err.contains("tri.obj") && err.contains("expected 642 vertices") && err.contains("found 3"), "{err}");
     // Output into a directory that does not exist: an error, nothing written.
     let bad = d.join("no/such/dir/out.obj");
     let out = bin().args(["reconstruct", sphere.to_str().unwrap(), "--k", "4", "--out", bad.to_str().unwrap()]).output().unwrap();
@@ -233,4 +233,44 @@ fn wgpu_adapter_name_picks_the_adapter_or_lists_those_present() {
     assert!(chosen.status.success(), "WGPU_ADAPTER_NAME={name}: {}", String::from_utf8_lossy(&chosen.stderr));
     let got = serde_json::from_slice::<serde_json::Value>(&chosen.stdout).unwrap()["backend"].as_str().unwrap().to_string();
     assert_eq!(got, backend, "the named adapter is the one picked");
+}
+
+/// Out-of-range options are usage errors (exit code 2, the option and its value named, nothing
+/// written), failures exit 1, and a target of another topology names both vertex counts the
+/// right way round (issue [robust]'s validation gaps).
+#[test]
+fn usage_errors_exit_2_and_name_the_option() {
+    let d = common::temp_dir("usage");
+    let sphere = write_sphere(&d, "s.obj", 1.0);
+    let root = env!("CARGO_MANIFEST_DIR");
+    let cases: [(&[&str], &str); 6] = [
+        (&["spectrum", "--weld-tol", "nan"], "--weld-tol NaN"),
+        (&["spectrum", "--weld-tol=-1"], "--weld-tol -1"),
+        (&["animate", "--action", "walk", "--guidance", "1e30", "--out", "x.glb"], "--guidance"),
+        (&["animate", "--action", "moonwalk", "--out", "x.glb"], "unknown action `moonwalk`"),
+        (&["animate", "--action", "walk", "--out", "x.glb", "--preview", "x.mp4"], "--preview"),
+        (&["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "0", "--out", "x.safetensors"], "--samples 0"),
+    ];
+    for (args, want) in cases {
+        let mut c = bin();
+        c.current_dir(root).args(args);
+        if args[0] == "spectrum" {
+            c.arg(&sphere);
+        }
+        let o = c.output().unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(want), "{args:?}: {e}");
+    }
+    assert!(!Path::new(root).join("x.glb").exists() && !Path::new(root).join("x.safetensors").exists());
+    // A failure, not a usage error: a missing mesh file.
+    let o = bin().args(["spectrum"]).arg(d.join("none.obj")).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    // Another topology: expected the mesh's count, found the target's.
+    let other = d.join("other.obj");
+    let (v, f) = shapes::icosphere(2);
+    std::fs::write(&other, common::obj_text(&v, &f)).unwrap();
+    let o = bin().args(["reconstruct"]).arg(&sphere).arg("--target").arg(&other).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("expected 642 vertices") && e.contains("found 162"), "{e}");
 }

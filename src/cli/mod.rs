@@ -148,8 +148,12 @@ impl GeometryArgs {
             ..Default::default()
         }
     }
-    pub fn weld_options(&self) -> WeldOptions {
-        WeldOptions { tolerance: self.weld_tol }
+    /// The weld options, checked (`--weld-tol` finite and in [0, 1)).
+    pub fn weld_options(&self) -> Result<WeldOptions, CliError> {
+        if !(self.weld_tol.is_finite() && (0.0..1.0).contains(&self.weld_tol)) {
+            return Err(CliError::Usage(format!("--weld-tol {}: expected a fraction of the bounding-box diagonal in [0, 1)", self.weld_tol)));
+        }
+        Ok(WeldOptions { tolerance: self.weld_tol })
     }
 }
 

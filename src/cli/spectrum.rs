@@ -40,7 +40,7 @@ pub struct Analyzed {
 pub fn analyze(path: &Path, g: &GeometryArgs, progress: &Progress) -> Result<Analyzed, CliError> {
     progress.stage(&format!("loading {}", path.display()));
     let t = Instant::now();
-    let (raw, mesh) = Mesh::load(path, &g.weld_options())?;
+    let (raw, mesh) = Mesh::load(path, &g.weld_options()?)?;
     let seconds_load = t.elapsed().as_secs_f64();
     progress.stage("cotangent Laplacian and mass");
     let t = Instant::now();

@@ -157,6 +157,9 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     if a.lambda_edge > 0.0 && a.prediction != Prediction::X0 && a.resume.is_none() {
         return Err(CliError::Usage("--lambda-edge needs --prediction x0 (the loss is on the predicted clean frames)".into()));
     }
+    if a.batch == 0 || a.steps == 0 {
+        return Err(CliError::Usage(format!("--batch {} and --steps {}: both must be at least 1", a.batch, a.steps)));
+    }
     let ckpt = a.checkpoint.clone().unwrap_or_else(|| with_ext(&a.out, "ckpt.safetensors"));
     let log = a.log.clone().unwrap_or_else(|| with_ext(&a.out, "csv"));
     let mut tr = match &a.resume {

@@ -153,6 +153,21 @@ impl Model {
             return Err(fail(format!("format is `{}`, expected `{FORMAT}`", get("format")?)));
         }
         let config: Config = serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
+        // Sizes bounded by what the file can hold before anything is allocated from them.
+        let floats = bytes.len() / 2;
+        let tensors = header.tensors().len();
+        for (name, v) in [("k", config.k), ("frames", config.frames), ("coef_dim", config.coef_dim), ("heads", config.heads), ("mlp_ratio", config.mlp_ratio), ("feature_dim", config.feature_dim), ("actions", config.actions)] {
+            if v > floats {
+                return Err(fail(format!("config: {name} = {v} is more than the file's {} bytes can hold", bytes.len())));
+            }
+        }
+        if config.layers > tensors {
+            return Err(fail(format!("config: {} layers, but the file holds {tensors} tensors", config.layers)));
+        }
+        let width = config.k.checked_mul(config.coef_dim).filter(|&w| w.checked_mul(w.max(config.mlp_ratio.saturating_mul(w))).is_some_and(|x| x <= floats));
+        if width.is_none() {
+            return Err(fail(format!("config: a token width k·d = {}·{} (MLP ratio {}) whose matrices the file's {} bytes cannot hold", config.k, config.coef_dim, config.mlp_ratio, bytes.len())));
+        }
         config.validate().map_err(|e| fail(format!("config: {e}")))?;
         let labels: Vec<String> = serde_json::from_str(get("vocabulary")?).map_err(|e| fail(format!("bad `vocabulary` metadata: {e}")))?;
         if labels.len() != config.actions {
@@ -160,11 +175,14 @@ impl Model {
         }
         let sched: serde_json::Value = serde_json::from_str(get("schedule")?).map_err(|e| fail(format!("bad `schedule` metadata: {e}")))?;
         let schedule = match (sched["kind"].as_str(), sched["steps"].as_u64(), sched["beta_start"].as_f64(), sched["beta_end"].as_f64()) {
-            (Some("linear"), Some(n), Some(a), Some(b)) if n >= 2 => Schedule::linear(n as usize, a, b),
+            (Some("linear"), Some(n), Some(a), Some(b)) if (2..=100_000).contains(&n) && a.is_finite() && b.is_finite() && 0.0 < a && a <= b && b < 1.0 => Schedule::linear(n as usize, a, b),
             _ => return Err(fail(format!("unsupported `schedule` metadata {sched}"))),
         };
         let st = SafeTensors::deserialize(bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let layout = Layout::new(&config);
+        if layout.len > floats {
+            return Err(fail(format!("config: {} parameters, more than the file's {} bytes can hold", layout.len, bytes.len())));
+        }
         let read = |name: &str, shape: &[usize]| -> Result<Vec<f64>, WeightsError> {
             let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}` (expected shape {shape:?} for this config)")))?;
             if t.shape() != shape {

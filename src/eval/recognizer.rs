@@ -313,6 +313,13 @@ impl Recognizer {
         if config.k == 0 || config.frames < 1 || config.hidden == 0 || config.features == 0 || config.labels.len() < 2 {
             return Err(fail(format!("config {config:?} has an empty size or fewer than two labels")));
         }
+        // Sizes bounded by what the file can hold (4 bytes per F32 entry) before any allocation.
+        let floats = bytes.len() / 4;
+        let sizes = [config.k, config.frames, config.hidden, config.features, config.labels.len()];
+        // (Each size at most the file's entries keeps the parameter count's products in range.)
+        if sizes.iter().any(|&v| v > floats) || config.parameters() > floats {
+            return Err(fail(format!("config {config:?}: sizes the file's {} bytes cannot hold", bytes.len())));
+        }
         let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let read = |name: &str, n: usize| -> Result<Vec<f64>, RecognizerError> {
             let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}`")))?;

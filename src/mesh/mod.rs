@@ -199,10 +199,10 @@ impl Mesh {
                 source,
                 "vertex count",
                 format!(
-                    "{} vertices, the same as {} ({} vertices): a target must share the mesh's topology",
-                    positions.len(),
+                    "{} vertices, as many as {} (a target must share the mesh's topology), found {}",
+                    self.weld_map.len(),
                     self.source.display(),
-                    self.weld_map.len()
+                    positions.len()
                 ),
             ));
         }

@@ -61,6 +61,11 @@ pub const DEFAULT_MESH: &str = "assets/template-quadruped.obj";
 /// exceed it too — the flag means "the alignment is unreliable", whatever the shape is).
 pub const HIGH_CONDITION: f64 = 100.0;
 
+/// The largest classifier-free guidance scale a request may ask for: past it the
+/// extrapolation `ε_u + s(ε_c − ε_u)` leaves the data by orders of magnitude (a scale of 10³⁰
+/// once wrote coordinates of 10³¹); 2 already distorted the shipped models' motion.
+pub const MAX_GUIDANCE: f64 = 20.0;
+
 /// Windows a looping action's motion spans when no frame count is asked for (a one-shot
 /// action's: one): the first, from the rest pose, moves into the action (a still rest pose
 /// gives the model no phase to go on); the second carries its cycle on (README, "Rollouts").
@@ -281,8 +286,8 @@ impl MotionRequest {
         if self.samples == 0 {
             return Err(PipelineError::option("samples", 0, "expected at least 1"));
         }
-        if !self.guidance.is_finite() {
-            return Err(PipelineError::option("guidance", self.guidance, "must be finite"));
+        if !(self.guidance.is_finite() && (0.0..=MAX_GUIDANCE).contains(&self.guidance)) {
+            return Err(PipelineError::option("guidance", self.guidance, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
         }
         match self.sampler {
             Sampler::Ddim { steps, eta } => {

@@ -92,7 +92,7 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                     Some("ascii") => Format::Ascii,
                     Some("binary_little_endian") => Format::Le,
                     Some("binary_big_endian") => Format::Be,
-                    other => return Err(MeshError::format(path, place(), format!("format ascii, binary_little_endian or binary_big_endian, found {other:?}"))),
+                    other => return Err(MeshError::format(path, place(), format!("format ascii, binary_little_endian or binary_big_endian, found `{}`", other.unwrap_or("")))),
                 })
             }
             Some("element") => {
