@@ -164,8 +164,15 @@ impl Zip {
         match e.method {
             0 => Ok(data.to_vec()),
             8 => {
+                // Deflate expands at most 1032:1; the directory's size is the cap of the output.
+                if e.size as u128 > 1032 * e.compressed as u128 + 1024 {
+                    return Err(format!("member {name}: {} bytes claimed from {} compressed (deflate expands at most 1032:1)", e.size, e.compressed));
+                }
                 let mut out = Vec::with_capacity(e.size);
-                flate2::read::DeflateDecoder::new(data).read_to_end(&mut out).map_err(|err| format!("member {name}: {err}"))?;
+                flate2::read::DeflateDecoder::new(data).take(e.size as u64 + 1).read_to_end(&mut out).map_err(|err| format!("member {name}: {err}"))?;
+                if out.len() != e.size {
+                    return Err(format!("member {name}: inflates to {}{} bytes, the directory says {}", out.len().min(e.size + 1), if out.len() > e.size { "+" } else { "" }, e.size));
+                }
                 Ok(out)
             }
             m => Err(format!("member {name}: compression method {m} is not supported (only stored and deflate)")),
@@ -212,10 +219,11 @@ struct TensorRef {
 impl TensorRef {
     fn materialize(&self, raw: &[u8]) -> Result<Tensor, String> {
         let es = self.storage.dtype.size();
-        if raw.len() < self.storage.numel * es {
+        if self.storage.numel.checked_mul(es).is_none_or(|b| raw.len() < b) {
             return Err(format!("storage {} holds {} bytes, {} elements of {} bytes were declared", self.storage.key, raw.len(), self.storage.numel, es));
         }
-        let numel: usize = self.shape.iter().product();
+        // A saved tensor has no more elements than its storage (nothing is allocated before).
+        let numel = self.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n <= self.storage.numel).ok_or_else(|| format!("shape {:?} has more elements than its storage's {}", self.shape, self.storage.numel))?;
         let mut data = Vec::with_capacity(numel);
         let mut idx = vec![0usize; self.shape.len()];
         for _ in 0..numel {
@@ -280,20 +288,60 @@ fn flatten(v: &Value, prefix: String, f: &mut dyn FnMut(String, &TensorRef) -> R
     }
 }
 
+/// The deepest nesting of containers a pickle may build: a state dict needs 4–6 levels; the
+/// bound keeps every recursive walk (clone, drop, flatten) off the end of the stack.
+const MAX_PICKLE_DEPTH: u32 = 64;
+
+/// A value on the unpickler's stack (or in its memo) with its nesting depth and its size in
+/// values, tracked in O(1) per opcode.
+struct Entry {
+    v: Value,
+    depth: u32,
+    weight: usize,
+}
+
 struct Unpickler<'a> {
     b: &'a [u8],
     at: usize,
-    stack: Vec<Value>,
-    memo: BTreeMap<u32, Value>,
+    stack: Vec<Entry>,
+    memo: BTreeMap<u32, (Value, u32, usize)>,
+    /// Values the pickle may still create: memo fetches copy, so a small pickle could
+    /// otherwise inflate without bound (4 per byte of pickle, plus 65,536).
+    budget: usize,
 }
 
 impl<'a> Unpickler<'a> {
     fn new(b: &'a [u8]) -> Self {
-        Self { b, at: 0, stack: Vec::new(), memo: BTreeMap::new() }
+        Self { b, at: 0, stack: Vec::new(), memo: BTreeMap::new(), budget: 4 * b.len() + (1 << 16) }
+    }
+
+    fn spend(&mut self, weight: usize) -> Result<(), String> {
+        self.budget = self.budget.checked_sub(weight).ok_or_else(|| format!("the pickle builds more than {} values (at byte {}); a state dict of this size builds far fewer", 4 * self.b.len() + (1 << 16), self.at))?;
+        Ok(())
+    }
+
+    /// Pushes a new value of `depth` built from `weight` values already counted, plus itself.
+    fn push_built(&mut self, v: Value, depth: u32, weight: usize) -> Result<(), String> {
+        if depth > MAX_PICKLE_DEPTH {
+            return Err(format!("the pickle nests containers deeper than {MAX_PICKLE_DEPTH} levels at byte {}", self.at));
+        }
+        self.spend(1)?;
+        self.stack.push(Entry { v, depth, weight: weight + 1 });
+        Ok(())
+    }
+
+    /// Pushes a leaf value.
+    fn push(&mut self, v: Value) -> Result<(), String> {
+        self.push_built(v, 0, 0)
+    }
+
+    /// A container of `items`: its depth and weight.
+    fn built_from(items: &[Entry]) -> (u32, usize) {
+        (1 + items.iter().map(|e| e.depth).max().unwrap_or(0), items.iter().map(|e| e.weight).sum())
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
-        let s = self.b.get(self.at..self.at + n).ok_or_else(|| format!("pickle truncated at byte {}", self.at))?;
+        let s = self.b.get(self.at..self.at.saturating_add(n)).ok_or_else(|| format!("pickle truncated at byte {}", self.at))?;
         self.at += n;
         Ok(s)
     }
@@ -315,17 +363,41 @@ impl<'a> Unpickler<'a> {
         self.at += n + 1;
         Ok(s)
     }
-    fn pop(&mut self) -> Result<Value, String> {
+    fn pop_entry(&mut self) -> Result<Entry, String> {
         self.stack.pop().ok_or_else(|| format!("pickle stack underflow at byte {}", self.at))
     }
-    fn pop_mark(&mut self) -> Result<Vec<Value>, String> {
-        let m = self.stack.iter().rposition(|v| matches!(v, Value::Mark)).ok_or("pickle MARK missing")?;
+    fn pop(&mut self) -> Result<Value, String> {
+        Ok(self.pop_entry()?.v)
+    }
+    fn pop_mark(&mut self) -> Result<Vec<Entry>, String> {
+        let m = self.stack.iter().rposition(|e| matches!(e.v, Value::Mark)).ok_or("pickle MARK missing")?;
         let items = self.stack.split_off(m + 1);
         self.stack.pop();
         Ok(items)
     }
-    fn top_mut(&mut self) -> Result<&mut Value, String> {
-        self.stack.last_mut().ok_or_else(|| "pickle stack empty".to_string())
+    /// Adds `children` to the container on top of the stack through `add`.
+    fn extend_top(&mut self, children: Vec<Entry>, add: impl FnOnce(&mut Value, Vec<Value>) -> Result<(), String>) -> Result<(), String> {
+        let (depth, weight) = Self::built_from(&children);
+        let top = self.stack.last_mut().ok_or_else(|| "pickle stack empty".to_string())?;
+        top.depth = top.depth.max(depth);
+        top.weight += weight;
+        if top.depth > MAX_PICKLE_DEPTH {
+            return Err(format!("the pickle nests containers deeper than {MAX_PICKLE_DEPTH} levels at byte {}", self.at));
+        }
+        add(&mut top.v, children.into_iter().map(|e| e.v).collect())
+    }
+    fn memo_put(&mut self, i: u32) -> Result<(), String> {
+        let top = self.stack.last().ok_or("memo put on an empty stack")?;
+        let (v, depth, weight) = (top.v.clone(), top.depth, top.weight);
+        self.spend(weight)?;
+        self.memo.insert(i, (v, depth, weight));
+        Ok(())
+    }
+    fn memo_get(&mut self, i: u32, pos: usize) -> Result<(), String> {
+        let (v, depth, weight) = self.memo.get(&i).map(|(v, d, w)| (v.clone(), *d, *w)).ok_or_else(|| format!("memo {i} missing at byte {pos}"))?;
+        self.spend(weight)?;
+        self.stack.push(Entry { v, depth, weight });
+        Ok(())
     }
     fn str_of(&mut self, n: usize) -> Result<Value, String> {
         let s = self.take(n)?;
@@ -343,24 +415,24 @@ impl<'a> Unpickler<'a> {
                 0x95 => {
                     self.take(8)?; // FRAME
                 }
-                b'}' => self.stack.push(Value::Dict(Vec::new())),
-                b']' => self.stack.push(Value::List(Vec::new())),
-                b')' => self.stack.push(Value::Tuple(Vec::new())),
-                b'(' => self.stack.push(Value::Mark),
-                b'N' => self.stack.push(Value::None),
-                0x88 => self.stack.push(Value::Bool),
-                0x89 => self.stack.push(Value::Bool),
+                b'}' => self.push(Value::Dict(Vec::new()))?,
+                b']' => self.push(Value::List(Vec::new()))?,
+                b')' => self.push(Value::Tuple(Vec::new()))?,
+                b'(' => self.push(Value::Mark)?,
+                b'N' => self.push(Value::None)?,
+                0x88 => self.push(Value::Bool)?,
+                0x89 => self.push(Value::Bool)?,
                 b'K' => {
                     let v = self.u8()? as i64;
-                    self.stack.push(Value::Int(v));
+                    self.push(Value::Int(v))?;
                 }
                 b'M' => {
                     let v = self.u16()? as i64;
-                    self.stack.push(Value::Int(v));
+                    self.push(Value::Int(v))?;
                 }
                 b'J' => {
                     let v = self.u32()? as i32 as i64;
-                    self.stack.push(Value::Int(v));
+                    self.push(Value::Int(v))?;
                 }
                 0x8a => {
                     // LONG1: little-endian two's complement of n bytes
@@ -376,35 +448,36 @@ impl<'a> Unpickler<'a> {
                     if n > 0 && n < 8 && s[n - 1] & 0x80 != 0 {
                         v -= 1i64 << (8 * n);
                     }
-                    self.stack.push(Value::Int(v));
+                    self.push(Value::Int(v))?;
                 }
                 b'G' => {
                     self.take(8)?;
-                    self.stack.push(Value::Float);
+                    self.push(Value::Float)?;
                 }
                 b'X' => {
                     let n = self.u32()? as usize;
                     let v = self.str_of(n)?;
-                    self.stack.push(v);
+                    self.push(v)?;
                 }
                 0x8c => {
                     let n = self.u8()? as usize;
                     let v = self.str_of(n)?;
-                    self.stack.push(v);
+                    self.push(v)?;
                 }
                 b'U' => {
                     let n = self.u8()? as usize;
                     let v = self.str_of(n)?;
-                    self.stack.push(v);
+                    self.push(v)?;
                 }
                 b'T' => {
                     let n = self.u32()? as usize;
                     let v = self.str_of(n)?;
-                    self.stack.push(v);
+                    self.push(v)?;
                 }
                 b't' => {
                     let items = self.pop_mark()?;
-                    self.stack.push(Value::Tuple(items));
+                    let (depth, weight) = Self::built_from(&items);
+                    self.push_built(Value::Tuple(items.into_iter().map(|e| e.v).collect()), depth, weight)?;
                 }
                 0x85 | 0x86 | 0x87 => {
                     let n = (op - 0x84) as usize;
@@ -412,104 +485,89 @@ impl<'a> Unpickler<'a> {
                         return Err(format!("pickle stack underflow at byte {pos}"));
                     }
                     let items = self.stack.split_off(self.stack.len() - n);
-                    self.stack.push(Value::Tuple(items));
+                    let (depth, weight) = Self::built_from(&items);
+                    self.push_built(Value::Tuple(items.into_iter().map(|e| e.v).collect()), depth, weight)?;
                 }
                 b'q' => {
                     let i = self.u8()? as u32;
-                    let v = self.stack.last().cloned().ok_or("BINPUT on an empty stack")?;
-                    self.memo.insert(i, v);
+                    self.memo_put(i)?;
                 }
                 b'r' => {
                     let i = self.u32()?;
-                    let v = self.stack.last().cloned().ok_or("LONG_BINPUT on an empty stack")?;
-                    self.memo.insert(i, v);
+                    self.memo_put(i)?;
                 }
                 0x94 => {
                     let i = self.memo.len() as u32;
-                    let v = self.stack.last().cloned().ok_or("MEMOIZE on an empty stack")?;
-                    self.memo.insert(i, v);
+                    self.memo_put(i)?;
                 }
                 b'h' => {
                     let i = self.u8()? as u32;
-                    let v = self.memo.get(&i).cloned().ok_or_else(|| format!("memo {i} missing at byte {pos}"))?;
-                    self.stack.push(v);
+                    self.memo_get(i, pos)?;
                 }
                 b'j' => {
                     let i = self.u32()?;
-                    let v = self.memo.get(&i).cloned().ok_or_else(|| format!("memo {i} missing at byte {pos}"))?;
-                    self.stack.push(v);
+                    self.memo_get(i, pos)?;
                 }
                 b'c' => {
                     let module = self.line()?;
                     let name = self.line()?;
-                    self.stack.push(Value::Global(module, name));
+                    self.push(Value::Global(module, name))?;
                 }
                 0x93 => {
                     let name = self.pop()?;
                     let module = self.pop()?;
                     match (module, name) {
-                        (Value::Str(m), Value::Str(n)) => self.stack.push(Value::Global(m, n)),
+                        (Value::Str(m), Value::Str(n)) => self.push(Value::Global(m, n))?,
                         _ => return Err(format!("STACK_GLOBAL without two strings at byte {pos}")),
                     }
                 }
                 b'Q' => {
                     let pid = self.pop()?;
                     let st = storage_from_pid(&pid).map_err(|e| format!("{e} (byte {pos})"))?;
-                    self.stack.push(Value::Storage(st));
+                    self.push(Value::Storage(st))?;
                 }
-                b'R' => {
-                    let args = self.pop()?;
+                // REDUCE, NEWOBJ (cls.__new__(cls, *args)): only the calls a state dict makes.
+                b'R' | 0x81 => {
+                    let args = self.pop_entry()?;
                     let f = self.pop()?;
-                    let v = reduce(&f, args).map_err(|e| format!("{e} (byte {pos})"))?;
-                    self.stack.push(v);
-                }
-                0x81 => {
-                    // NEWOBJ: cls.__new__(cls, *args)
-                    let args = self.pop()?;
-                    let f = self.pop()?;
-                    let v = reduce(&f, args).map_err(|e| format!("{e} (byte {pos})"))?;
-                    self.stack.push(v);
+                    let v = reduce(&f, args.v).map_err(|e| format!("{e} (byte {pos})"))?;
+                    self.push_built(v, args.depth + 1, args.weight)?;
                 }
                 b'b' => {
                     // BUILD: state for an OrderedDict (its _metadata) is ignored.
                     self.pop()?;
                 }
-                b's' => {
-                    let v = self.pop()?;
-                    let k = self.pop()?;
-                    match self.top_mut()? {
-                        Value::Dict(d) => d.push((k, v)),
-                        _ => return Err(format!("SETITEM on a non-dict at byte {pos}")),
-                    }
-                }
-                b'u' => {
-                    let items = self.pop_mark()?;
+                b's' | b'u' => {
+                    let items = if op == b's' {
+                        let v = self.pop_entry()?;
+                        let k = self.pop_entry()?;
+                        vec![k, v]
+                    } else {
+                        self.pop_mark()?
+                    };
                     if items.len() % 2 != 0 {
                         return Err(format!("SETITEMS with an odd count at byte {pos}"));
                     }
-                    match self.top_mut()? {
+                    self.extend_top(items, |top, items| match top {
                         Value::Dict(d) => {
                             let mut it = items.into_iter();
                             while let (Some(k), Some(v)) = (it.next(), it.next()) {
                                 d.push((k, v));
                             }
+                            Ok(())
                         }
-                        _ => return Err(format!("SETITEMS on a non-dict at byte {pos}")),
-                    }
+                        _ => Err(format!("SETITEM(S) on a non-dict at byte {pos}")),
+                    })?;
                 }
-                b'a' => {
-                    let v = self.pop()?;
-                    match self.top_mut()? {
-                        Value::List(l) => l.push(v),
-                        _ => return Err(format!("APPEND on a non-list at byte {pos}")),
-                    }
-                }
-                b'e' => {
-                    let items = self.pop_mark()?;
-                    match self.top_mut()? {
-                        Value::List(l) => l.extend(items),
-                        _ => return Err(format!("APPENDS on a non-list at byte {pos}")),
-                    }
+                b'a' | b'e' => {
+                    let items = if op == b'a' { vec![self.pop_entry()?] } else { self.pop_mark()? };
+                    self.extend_top(items, |top, items| match top {
+                        Value::List(l) => {
+                            l.extend(items);
+                            Ok(())
+                        }
+                        _ => Err(format!("APPEND(S) on a non-list at byte {pos}")),
+                    })?;
                 }
                 b'.' => return self.pop(),
                 other => return Err(format!("pickle opcode 0x{other:02x} at byte {pos} is not one a state dict uses")),
