@@ -12,7 +12,7 @@ use spectralflow::align::features::wks::wks;
 use spectralflow::align::features::FeatureGeometry;
 use spectralflow::mesh::{Mesh, WeldOptions};
 
-use common::{read_golden, shared_data, shared_models, GoldenTensor};
+use common::{read_golden, shared_data, shared_models, stored_zip, GoldenTensor};
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> (f64, usize) {
     assert_eq!(a.len(), b.len());
@@ -223,35 +223,6 @@ fn own_operators_and_features_match_golden_for_every_mesh() {
     }
 }
 
-/// A stored (uncompressed) ZIP archive of `members`, as `torch.save` lays one out.
-fn stored_zip(members: &[(&str, &[u8])]) -> Vec<u8> {
-    let (mut out, mut central) = (Vec::new(), Vec::new());
-    for (name, data) in members {
-        let offset = out.len() as u32;
-        let n = data.len() as u32;
-        out.extend(0x0403_4b50u32.to_le_bytes());
-        out.extend([20u16, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
-        out.extend([0u32, n, n].iter().flat_map(|v| v.to_le_bytes()));
-        out.extend([name.len() as u16, 0].iter().flat_map(|v| v.to_le_bytes()));
-        out.extend(name.as_bytes());
-        out.extend(*data);
-        central.extend(0x0201_4b50u32.to_le_bytes());
-        central.extend([20u16, 20, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
-        central.extend([0u32, n, n].iter().flat_map(|v| v.to_le_bytes()));
-        central.extend([name.len() as u16, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
-        central.extend([0u32, offset].iter().flat_map(|v| v.to_le_bytes()));
-        central.extend(name.as_bytes());
-    }
-    let cd_offset = out.len() as u32;
-    let count = members.len() as u16;
-    out.extend(&central);
-    out.extend(0x0605_4b50u32.to_le_bytes());
-    out.extend([0u16, 0, count, count].iter().flat_map(|v| v.to_le_bytes()));
-    out.extend([central.len() as u32, cd_offset].iter().flat_map(|v| v.to_le_bytes()));
-    out.extend(0u16.to_le_bytes());
-    out
-}
-
 /// Pickles built to exhaust the reader are refused quickly with the file named: one whose memo
 /// fetches double a tuple forty times (2⁴⁰ values from 300 bytes), one nesting 100,000 lists
 /// (once a stack overflow), and a tensor claiming 2³⁰ × 2³⁰ elements of a 4-element storage
@@ -261,32 +232,7 @@ fn stored_zip(members: &[(&str, &[u8])]) -> Vec<u8> {
 fn pickles_that_inflate_nest_or_overclaim_are_refused() {
     let p = Path::new("crafted.pth");
     let load = |pkl: &[u8], storage: &[u8]| Checkpoint::from_bytes(p, &stored_zip(&[("archive/data.pkl", pkl), ("archive/data/0", storage)]));
-    // {'w': _rebuild_tensor_v2(storage(float, '0', 4 elements), 0, shape, stride)}
-    let tensor_dict = |shape: &[u32], stride: &[u32]| -> Vec<u8> {
-        let mut b = vec![0x80, 2, b'}', b'X'];
-        b.extend(1u32.to_le_bytes());
-        b.push(b'w');
-        b.extend(b"ctorch._utils\n_rebuild_tensor_v2\n(");
-        // persistent id ('storage', torch.FloatStorage, '0', 'cpu', 4)
-        b.extend(b"(X");
-        b.extend(7u32.to_le_bytes());
-        b.extend(b"storagectorch\nFloatStorage\nX");
-        b.extend(1u32.to_le_bytes());
-        b.extend(b"0X");
-        b.extend(3u32.to_le_bytes());
-        b.extend(b"cpuK\x04tQK\x00(");
-        for &d in shape {
-            b.push(b'J');
-            b.extend(d.to_le_bytes());
-        }
-        b.extend(b"t(");
-        for &s in stride {
-            b.push(b'J');
-            b.extend(s.to_le_bytes());
-        }
-        b.extend(b"ttRs.");
-        b
-    };
+    let tensor_dict = common::tensor_pickle;
     let four: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0].iter().flat_map(|v| v.to_le_bytes()).collect();
     let ok = load(&tensor_dict(&[2, 2], &[2, 1]), &four).unwrap();
     assert_eq!(ok.tensors["w"].data, vec![1.0, 2.0, 3.0, 4.0]);

@@ -6,6 +6,8 @@ use std::path::Path;
 
 use spectralflow::mesh::{load_raw, Mesh, MeshError, WeldOptions};
 
+use common::glb;
+
 fn write(dir: &Path, name: &str, bytes: &[u8]) -> std::path::PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, bytes).unwrap();
@@ -155,32 +157,6 @@ fn ply_ascii_and_binary_agree() {
     assert_eq!(a.positions[2], [1.0, 1.0, 0.5]);
     assert_eq!(a.triangles.len(), 3);
     assert_eq!(a.colors.as_ref().unwrap()[1], [0.0, 1.0, 0.0]);
-}
-
-/// A GLB container from a JSON document and a binary chunk.
-fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
-    let mut j = json.as_bytes().to_vec();
-    while j.len() % 4 != 0 {
-        j.push(b' ');
-    }
-    let mut b = bin.to_vec();
-    while b.len() % 4 != 0 {
-        b.push(0);
-    }
-    let total = 12 + 8 + j.len() + if b.is_empty() { 0 } else { 8 + b.len() };
-    let mut out = Vec::new();
-    out.extend(b"glTF");
-    out.extend(2u32.to_le_bytes());
-    out.extend((total as u32).to_le_bytes());
-    out.extend((j.len() as u32).to_le_bytes());
-    out.extend(0x4E4F534Au32.to_le_bytes());
-    out.extend(j);
-    if !b.is_empty() {
-        out.extend((b.len() as u32).to_le_bytes());
-        out.extend(0x004E4942u32.to_le_bytes());
-        out.extend(b);
-    }
-    out
 }
 
 #[test]

@@ -77,3 +77,173 @@ fn non_manifold_edges_and_inconsistent_orientation_are_accepted() {
         assert!((b.values[i] - vals[i]).abs() < 1e-9 * vals[5], "λ_{i}: {} vs dense {}", b.values[i], vals[i]);
     }
 }
+
+/// A deterministic byte mutator (xorshift): flips, interesting bytes, truncation, duplicated
+/// ranges, digit runs replaced by huge or negative numbers, and 32-bit words overwritten by
+/// extreme values — the edits that found this project's reader bugs (issue [robust]).
+struct Mutator(u64);
+
+impl Mutator {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n.max(1) as u64) as usize
+    }
+    fn mutate(&mut self, seed: &[u8]) -> Vec<u8> {
+        let mut b = seed.to_vec();
+        for _ in 0..1 + self.below(4) {
+            if b.is_empty() {
+                break;
+            }
+            let i = self.below(b.len());
+            match self.below(6) {
+                0 => b[i] ^= 1 << self.below(8),
+                1 => b[i] = [0u8, 0xff, 0x7f, 0x80, b'9', b'-', b'\n', b' '][self.below(8)],
+                2 => b.truncate(i),
+                3 => {
+                    let j = (i + 1 + self.below(64)).min(b.len());
+                    let chunk = b[i..j].to_vec();
+                    if b.len() + chunk.len() < 2 * seed.len() + 4096 {
+                        let at = self.below(b.len());
+                        b.splice(at..at, chunk);
+                    }
+                }
+                4 => {
+                    if let Some(s) = (i..b.len()).find(|&k| b[k].is_ascii_digit()) {
+                        let e = (s..b.len()).find(|&k| !b[k].is_ascii_digit()).unwrap_or(b.len());
+                        let with: &[u8] = [&b"4294967296"[..], b"99999999999", b"-1", b"0", b"1e308"][self.below(5)];
+                        b.splice(s..e, with.iter().copied());
+                    }
+                }
+                _ => {
+                    let w = [u32::MAX, 0x7fff_ffff, 1 << 30, 0, 0x8000_0000][self.below(5)].to_le_bytes();
+                    let at = i.min(b.len().saturating_sub(4));
+                    for (k, x) in w.iter().enumerate() {
+                        if at + k < b.len() {
+                            b[at + k] = *x;
+                        }
+                    }
+                }
+            }
+        }
+        b
+    }
+}
+
+thread_local! {
+    static PANICS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// Every reader against mutations of a seed file of its format: OBJ, gzip'd OBJ, OFF, PLY
+/// (ASCII and binary), GLB, `.anime`, a `.pth` state dict, a denoiser model, the recognizer and
+/// the stored alignment. No mutant may panic — not even one a reader catches inside (a panic
+/// hook counts them on this thread) — and each answers within a second, with `Ok` or an error.
+/// 1,000 mutants per format by default (under a second; CI); `SPECTRALFLOW_FUZZ_ITERS` runs more. A failing mutant is
+/// written to the temporary folder for reproduction.
+#[test]
+fn fuzzed_inputs_never_panic_or_hang_any_reader() {
+    use spectralflow::mesh::shapes;
+    use std::path::Path;
+    let iters: usize = std::env::var("SPECTRALFLOW_FUZZ_ITERS").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
+    let dir = common::temp_dir("fuzz");
+    let (v, f) = shapes::icosphere(1);
+    let obj = common::obj_text(&v, &f).into_bytes();
+    let gz = {
+        use std::io::Write;
+        let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        e.write_all(&obj).unwrap();
+        e.finish().unwrap()
+    };
+    let mut off = format!("OFF\n{} {} 0\n", v.len(), f.len());
+    v.iter().for_each(|p| off += &format!("{} {} {}\n", p[0], p[1], p[2]));
+    f.iter().for_each(|t| off += &format!("3 {} {} {}\n", t[0], t[1], t[2]));
+    let header = |fmt: &str| format!("ply\nformat {fmt} 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n", v.len(), f.len());
+    let mut ply = header("ascii");
+    v.iter().for_each(|p| ply += &format!("{} {} {}\n", p[0], p[1], p[2]));
+    f.iter().for_each(|t| ply += &format!("3 {} {} {}\n", t[0], t[1], t[2]));
+    let mut plyb = header("binary_little_endian").into_bytes();
+    v.iter().for_each(|p| p.iter().for_each(|c| plyb.extend((*c as f32).to_le_bytes())));
+    f.iter().for_each(|t| {
+        plyb.push(3);
+        t.iter().for_each(|i| plyb.extend((*i as i32).to_le_bytes()));
+    });
+    let mut bin = Vec::new();
+    v.iter().for_each(|p| p.iter().for_each(|c| bin.extend((*c as f32).to_le_bytes())));
+    f.iter().flatten().for_each(|i| bin.extend((*i as u16).to_le_bytes()));
+    let json = format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0,"children":[1]}},{{"translation":[1,0,0]}}],"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1}}]}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":{},"type":"VEC3","min":[-1,-1,-1],"max":[1,1,1]}},{{"bufferView":1,"componentType":5123,"count":{},"type":"SCALAR"}}],"bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":{}}},{{"buffer":0,"byteOffset":{},"byteLength":{}}}],"buffers":[{{"byteLength":{}}}]}}"#,
+        v.len(), 3 * f.len(), 12 * v.len(), 12 * v.len(), 6 * f.len(), bin.len()
+    );
+    let glb = common::glb(&json, &bin);
+    let anime = dir.join("seed.anime");
+    spectralflow::data::anime::write(&anime, &f, &[v.clone(), v.iter().map(|p| [p[0], p[1] * 1.1, p[2]]).collect()]).unwrap();
+    let anime = std::fs::read(&anime).unwrap();
+    let four: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0].iter().flat_map(|x| x.to_le_bytes()).collect();
+    let pth = common::stored_zip(&[("archive/data.pkl", &common::tensor_pickle(&[2, 2], &[2, 1])), ("archive/data/0", &four)]);
+    let model = {
+        use spectralflow::denoiser::{Config, Layout, Model, Normalization, Schedule};
+        let cfg = Config { k: 2, frames: 4, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0 };
+        let layout = Layout::new(&cfg);
+        let params = layout.init(1);
+        let m = Model { norm: Normalization::identity(&cfg), layout, params, labels: vec!["walk".into(), "run".into()], template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null };
+        m.save(&dir.join("model.safetensors"), false).unwrap();
+        std::fs::read(dir.join("model.safetensors")).unwrap()
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let recognizer = std::fs::read(root.join("assets/recognizer.safetensors")).unwrap();
+    let alignment = std::fs::read(root.join("assets/template-alignment.safetensors")).unwrap();
+    let mesh = |name: &'static str| move |b: &[u8]| spectralflow::mesh::io::parse_raw(Path::new(name), b.to_vec()).is_ok();
+    let anime_dir = dir.clone();
+    let targets: Vec<(&str, Vec<u8>, Box<dyn Fn(&[u8]) -> bool>)> = vec![
+        ("obj", obj, Box::new(mesh("f.obj"))),
+        ("obj.gz", gz, Box::new(mesh("f.obj.gz"))),
+        ("off", off.into_bytes(), Box::new(mesh("f.off"))),
+        ("ply", ply.into_bytes(), Box::new(mesh("f.ply"))),
+        ("ply-binary", plyb, Box::new(mesh("f.ply"))),
+        ("glb", glb, Box::new(mesh("f.glb"))),
+        (
+            "anime",
+            anime,
+            Box::new(move |b: &[u8]| {
+                let p = anime_dir.join("m.anime");
+                std::fs::write(&p, b).unwrap();
+                spectralflow::data::anime::read(&p, 30.0).is_ok()
+            }),
+        ),
+        ("pth", pth, Box::new(|b: &[u8]| spectralflow::align::checkpoint::Checkpoint::from_bytes(Path::new("f.pth"), b).is_ok())),
+        ("model", model, Box::new(|b: &[u8]| spectralflow::denoiser::Model::from_bytes(b, Path::new("m.safetensors")).is_ok())),
+        ("recognizer", recognizer, Box::new(|b: &[u8]| spectralflow::eval::recognizer::Recognizer::from_bytes(b, Path::new("r.safetensors")).is_ok())),
+        ("alignment", alignment, Box::new(|b: &[u8]| spectralflow::align::cache::CachedAlignment::from_bytes(b, Path::new("a.safetensors")).is_ok())),
+    ];
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        PANICS.with(|c| c.set(c.get() + 1));
+        previous(info);
+    }));
+    let mut report = Vec::new();
+    for (ti, (name, seed, parse)) in targets.iter().enumerate() {
+        assert!(parse(seed), "{name}: the seed itself does not read");
+        let mut m = Mutator(0x9E37_79B9_7F4A_7C15 ^ (ti as u64 + 1));
+        let mut ok = 0;
+        for i in 0..iters {
+            let input = m.mutate(seed);
+            let before = PANICS.with(|c| c.get());
+            let t = std::time::Instant::now();
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| parse(&input)));
+            let slow = t.elapsed().as_secs_f64() > 1.0;
+            let panicked = r.is_err() || PANICS.with(|c| c.get()) > before;
+            if panicked || slow {
+                let p = dir.join(format!("failing-{name}-{i}"));
+                std::fs::write(&p, &input).unwrap();
+                panic!("{name} mutant {i} {} ({:?}); written to {}", if panicked { "panicked" } else { "took over a second" }, t.elapsed(), p.display());
+            }
+            ok += usize::from(r.unwrap_or(false));
+        }
+        report.push(format!("{name}: {ok}/{iters} read"));
+    }
+    eprintln!("fuzz: {}", report.join(", "));
+}

@@ -120,3 +120,87 @@ pub fn read_golden(path: &std::path::Path) -> (std::collections::BTreeMap<String
     }
     (out, meta.metadata().clone().unwrap_or_default())
 }
+
+/// A GLB container from a JSON document and a binary chunk.
+pub fn glb(json: &str, bin: &[u8]) -> Vec<u8> {
+    let mut j = json.as_bytes().to_vec();
+    while j.len() % 4 != 0 {
+        j.push(b' ');
+    }
+    let mut b = bin.to_vec();
+    while b.len() % 4 != 0 {
+        b.push(0);
+    }
+    let total = 12 + 8 + j.len() + if b.is_empty() { 0 } else { 8 + b.len() };
+    let mut out = Vec::new();
+    out.extend(b"glTF");
+    out.extend(2u32.to_le_bytes());
+    out.extend((total as u32).to_le_bytes());
+    out.extend((j.len() as u32).to_le_bytes());
+    out.extend(0x4E4F534Au32.to_le_bytes());
+    out.extend(j);
+    if !b.is_empty() {
+        out.extend((b.len() as u32).to_le_bytes());
+        out.extend(0x004E4942u32.to_le_bytes());
+        out.extend(b);
+    }
+    out
+}
+
+/// A stored (uncompressed) ZIP archive of `members`, as `torch.save` lays one out.
+pub fn stored_zip(members: &[(&str, &[u8])]) -> Vec<u8> {
+    let (mut out, mut central) = (Vec::new(), Vec::new());
+    for (name, data) in members {
+        let offset = out.len() as u32;
+        let n = data.len() as u32;
+        out.extend(0x0403_4b50u32.to_le_bytes());
+        out.extend([20u16, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
+        out.extend([0u32, n, n].iter().flat_map(|v| v.to_le_bytes()));
+        out.extend([name.len() as u16, 0].iter().flat_map(|v| v.to_le_bytes()));
+        out.extend(name.as_bytes());
+        out.extend(*data);
+        central.extend(0x0201_4b50u32.to_le_bytes());
+        central.extend([20u16, 20, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
+        central.extend([0u32, n, n].iter().flat_map(|v| v.to_le_bytes()));
+        central.extend([name.len() as u16, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
+        central.extend([0u32, offset].iter().flat_map(|v| v.to_le_bytes()));
+        central.extend(name.as_bytes());
+    }
+    let cd_offset = out.len() as u32;
+    let count = members.len() as u16;
+    out.extend(&central);
+    out.extend(0x0605_4b50u32.to_le_bytes());
+    out.extend([0u16, 0, count, count].iter().flat_map(|v| v.to_le_bytes()));
+    out.extend([central.len() as u32, cd_offset].iter().flat_map(|v| v.to_le_bytes()));
+    out.extend(0u16.to_le_bytes());
+    out
+}
+
+
+/// The pickle of `{'w': _rebuild_tensor_v2(storage(float, '0', 4 elements), 0, shape, stride)}`
+/// (a `torch.save` state dict of one tensor, stored as `archive/data.pkl` beside `archive/data/0`).
+pub fn tensor_pickle(shape: &[u32], stride: &[u32]) -> Vec<u8> {
+    let mut b = vec![0x80, 2, b'}', b'X'];
+    b.extend(1u32.to_le_bytes());
+    b.push(b'w');
+    b.extend(b"ctorch._utils\n_rebuild_tensor_v2\n(");
+    // persistent id ('storage', torch.FloatStorage, '0', 'cpu', 4)
+    b.extend(b"(X");
+    b.extend(7u32.to_le_bytes());
+    b.extend(b"storagectorch\nFloatStorage\nX");
+    b.extend(1u32.to_le_bytes());
+    b.extend(b"0X");
+    b.extend(3u32.to_le_bytes());
+    b.extend(b"cpuK\x04tQK\x00(");
+    for &d in shape {
+        b.push(b'J');
+        b.extend(d.to_le_bytes());
+    }
+    b.extend(b"t(");
+    for &s in stride {
+        b.push(b'J');
+        b.extend(s.to_le_bytes());
+    }
+    b.extend(b"ttRs.");
+    b
+}
