@@ -682,3 +682,41 @@ fn a_host_device_animates_into_its_own_buffer_as_the_cli_does() {
     assert!(worst < 1e-4 * scale, "host buffer vs the CLI's skinned GLB: {worst:e} (scale {scale})");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// All or nothing: `animate`'s outputs (both GLBs, the OBJ frames, the preview) are staged and
+/// moved into place together, so a run interrupted while it writes them (SIGINT as soon as its
+/// staging folder appears) exits 130 and leaves the output folder as it was: no staging
+/// folder, no temporary file, no partial output. A bad `--obj-dir` is refused before any work.
+#[cfg(unix)]
+#[test]
+fn an_interrupted_animate_leaves_nothing_behind() {
+    let dir = common::temp_dir("interrupt");
+    std::fs::write(dir.join("file"), b"x").unwrap();
+    let o = bin().args(["animate", "--action", "walk", "--out"]).arg(dir.join("a.glb")).arg("--obj-dir").arg(dir.join("file")).output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::remove_file(dir.join("file")).unwrap();
+    let mut child = bin().args(["animate", "--action", "walk", "--frames", "97", "--cpu", "--out"]).arg(dir.join("a.glb")).arg("--obj-dir").arg(dir.join("obj")).arg("--preview").arg(dir.join("p.png")).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let staging = format!(".spectralflow-staging-{}", child.id());
+    let t = std::time::Instant::now();
+    while !dir.join(&staging).exists() && t.elapsed().as_secs() < 120 {
+        if child.try_wait().unwrap().is_some() {
+            panic!("animate finished before its outputs were staged");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    assert!(dir.join(&staging).exists(), "no staging folder within 120 s");
+    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let status = child.wait().unwrap();
+    let left: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    if status.code() == Some(0) {
+        // Finished between the check and the signal: then everything is there.
+        assert!(left.iter().any(|n| n == "a.glb") && left.iter().any(|n| n == "a-skinned.glb"), "{left:?}");
+    } else {
+        assert_eq!(status.code(), Some(130), "{status:?}");
+        let stray: Vec<&String> = left.iter().filter(|n| n.as_str() != "obj").collect();
+        assert!(stray.is_empty(), "left behind: {stray:?}");
+        let obj: Vec<String> = std::fs::read_dir(dir.join("obj")).map(|r| r.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect()).unwrap_or_default();
+        assert!(obj.is_empty(), "left in obj/: {obj:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -17,6 +17,7 @@ use super::progress::Progress;
 use super::sample::SamplingArgs;
 use super::CliError;
 use crate::pipeline::{AnimateRequest, Animator, MeshInput, HIGH_CONDITION};
+use crate::util::write::Staging;
 
 #[derive(clap::Args, Debug)]
 pub struct AnimateArgs {
@@ -80,6 +81,9 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
             return Err(CliError::Usage(format!("--sheet {}: the contact sheet must be a .png file", p.display())));
         }
     }
+    if let Some(d) = a.obj_dir.as_ref().filter(|d| d.exists() && !d.is_dir()) {
+        return Err(CliError::Usage(format!("--obj-dir {}: exists and is not a folder", d.display())));
+    }
     let request = AnimateRequest { motion: sa.draw.request(&sa.action, sa.frames, 1)?, nodes: a.nodes, fps: a.fps, cycle: a.cycle, software_sampler: sa.gpu, weight_storage: sa.storage() };
 
     // Load (the model first: a bad action or frame count fails before any file is written).
@@ -104,30 +108,42 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     super::sample::sampling_device(&backend, sa.gpu, sa.storage(), a.json);
     let anim = animator.animate(&input, &request, &backend, &progress)?;
 
-    // Exports.
+    // Exports, staged beside their targets and moved into place together at the end: all of
+    // them appear, or (on an error or an interrupt) none.
     let t = Instant::now();
     progress.stage("export");
-    anim.write_glb_morph(&a.out)?;
-    anim.write_glb_skinned(&skinned_path)?;
+    let mut stage = Staging::new();
+    let staging = |p: &std::path::Path| CliError::Write { path: p.to_path_buf(), source: std::io::Error::other("could not make its staging folder") };
+    anim.write_glb_morph(&stage.file(&a.out).map_err(|_| staging(&a.out))?)?;
+    anim.write_glb_skinned(&stage.file(&skinned_path).map_err(|_| staging(&skinned_path))?)?;
     let objs = match &a.obj_dir {
-        Some(dir) => anim.write_obj(dir)?,
+        Some(dir) => {
+            let files = anim.write_obj(&stage.folder(dir).map_err(|_| staging(dir))?)?;
+            stage.adopt(&files)
+        }
         None => Vec::new(),
     };
     let seconds_export = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let mut previews = Vec::new();
     let mut renderer = None;
-    if let Some(p) = &a.preview {
+    // The staged path of an output whose renderer may write several files beside it.
+    let mut staged_in_folder = |p: &std::path::Path| -> Result<std::path::PathBuf, CliError> { Ok(stage.folder(p.parent().unwrap_or(std::path::Path::new("."))).map_err(|_| staging(p))?.join(p.file_name().unwrap_or_default())) };
+    let preview_at = a.preview.as_ref().map(|p| staged_in_folder(p)).transpose()?;
+    let sheet_at = a.sheet.as_ref().map(|p| staged_in_folder(p)).transpose()?;
+    if let Some(p) = &preview_at {
         progress.stage("preview");
         let (files, r) = anim.render_preview(&backend, p)?;
-        (previews, renderer) = (files, Some(r));
+        (previews, renderer) = (stage.adopt(&files), Some(r));
     }
     let mut sheet_shown = Vec::new();
-    if let Some(p) = &a.sheet {
+    if let Some(p) = &sheet_at {
         progress.stage("contact sheet");
         let (shown, r) = anim.render_sheet(&backend, p, a.sheet_frames)?;
+        stage.adopt(std::slice::from_ref(p));
         (sheet_shown, renderer) = (shown, Some(r));
     }
+    stage.commit().map_err(|source| CliError::Write { path: a.out.clone(), source })?;
     if renderer == Some(crate::animate::preview::Renderer::Cpu) && !a.json {
         eprintln!("preview: no wgpu adapter, drawn by the CPU rasterizer (animate::raster)");
     }
