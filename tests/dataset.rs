@@ -136,6 +136,18 @@ fn cli_build_and_stats_agree() {
     let o = Command::new(bin).args(["dataset", "build", "--source", d.join("nope.glb").to_str().unwrap(), "--out", d.join("x.safetensors").to_str().unwrap(), "--features", "wks"]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("nope.glb"));
     assert!(!d.join("x.safetensors").exists(), "no output on failure");
+    // A window naming identity -1: refused by `stats` and by the trainer's reader, by name.
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let at = 8 + n + header["window_identity"]["data_offsets"][0].as_u64().unwrap() as usize;
+    let mut neg = bytes.clone();
+    neg[at..at + 8].copy_from_slice(&(-1i64).to_le_bytes());
+    std::fs::write(d.join("neg.safetensors"), &neg).unwrap();
+    let o = Command::new(bin).args(["dataset", "stats", d.join("neg.safetensors").to_str().unwrap()]).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("neg.safetensors") && e.contains("window_identity") && e.contains("-1"), "{e}");
+    let e = spectralflow::denoiser::train::TrainingSet::open(&d.join("neg.safetensors")).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("neg.safetensors") && e.contains("window_identity"), "{e}");
     std::fs::write(d.join("junk.safetensors"), b"junk").unwrap();
     let o = Command::new(bin).args(["dataset", "stats", d.join("junk.safetensors").to_str().unwrap()]).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("junk.safetensors"));

@@ -160,6 +160,14 @@ fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
     let idents: Vec<serde_json::Value> = serde_json::from_str(meta.get("identities").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("identities: {e}")))?;
     let clips: Vec<serde_json::Value> = serde_json::from_str(meta.get("clips").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("clips: {e}")))?;
     let (wa, wi, ws) = (ints("window_action")?, ints("window_identity")?, ints("window_split")?);
+    if wa.len() != wi.len() || wa.len() != ws.len() {
+        return Err(bad(format!("window_action, window_identity and window_split have {}, {} and {} entries", wa.len(), wi.len(), ws.len())));
+    }
+    for (name, v, n) in [("window_action", &wa, labels.len()), ("window_identity", &wi, idents.len())] {
+        if let Some(i) = v.iter().position(|&x| x < 0 || x as usize >= n) {
+            return Err(bad(format!("`{name}` entry {i} is {}, expected an index below {n}", v[i])));
+        }
+    }
     let mut by_action: BTreeMap<String, usize> = BTreeMap::new();
     let mut by_identity: BTreeMap<String, usize> = BTreeMap::new();
     for (&act, &id) in wa.iter().zip(&wi) {

@@ -117,6 +117,9 @@ impl TrainingSet {
             if s[0] != w {
                 return Err(fail(format!("`{name}` has {} entries, `delta` {w} windows", s[0])));
             }
+            if let Some(i) = v.iter().position(|&x| !(x >= 0.0 && x.fract() == 0.0 && x < 1e15)) {
+                return Err(fail(format!("`{name}` entry {i} is {}, expected a non-negative index", v[i])));
+            }
             Ok(v.into_iter().map(|x| x as usize).collect())
         };
         let (wid, wact, wclip, wstart, wsplit) = (ints("window_identity")?, ints("window_action")?, ints("window_clip")?, ints("window_start")?, ints("window_split")?);
