@@ -165,7 +165,7 @@ impl Zip {
             0 => Ok(data.to_vec()),
             8 => {
                 // Deflate expands at most 1032:1; the directory's size is the cap of the output.
-                if e.size as u128 > 1032 * e.compressed as u128 + 1024 {
+                if e.size as u128 > MAX_DEFLATE_RATIO * e.compressed as u128 + 1024 {
                     return Err(format!("member {name}: {} bytes claimed from {} compressed (deflate expands at most 1032:1)", e.size, e.compressed));
                 }
                 let mut out = Vec::with_capacity(e.size);
@@ -288,9 +288,9 @@ fn flatten(v: &Value, prefix: String, f: &mut dyn FnMut(String, &TensorRef) -> R
     }
 }
 
-/// The deepest nesting of containers a pickle may build: a state dict needs 4–6 levels; the
-/// bound keeps every recursive walk (clone, drop, flatten) off the end of the stack.
-const MAX_PICKLE_DEPTH: u32 = 64;
+// The bound on nesting keeps every recursive walk (clone, drop, flatten) off the end of the
+// stack; the one on values keeps memo fetches from inflating a small pickle.
+use crate::util::limits::{MAX_DEFLATE_RATIO, MAX_PICKLE_DEPTH, PICKLE_VALUES_BASE, PICKLE_VALUES_PER_BYTE};
 
 /// A value on the unpickler's stack (or in its memo) with its nesting depth and its size in
 /// values, tracked in O(1) per opcode.
@@ -312,11 +312,11 @@ struct Unpickler<'a> {
 
 impl<'a> Unpickler<'a> {
     fn new(b: &'a [u8]) -> Self {
-        Self { b, at: 0, stack: Vec::new(), memo: BTreeMap::new(), budget: 4 * b.len() + (1 << 16) }
+        Self { b, at: 0, stack: Vec::new(), memo: BTreeMap::new(), budget: PICKLE_VALUES_PER_BYTE * b.len() + PICKLE_VALUES_BASE }
     }
 
     fn spend(&mut self, weight: usize) -> Result<(), String> {
-        self.budget = self.budget.checked_sub(weight).ok_or_else(|| format!("the pickle builds more than {} values (at byte {}); a state dict of this size builds far fewer", 4 * self.b.len() + (1 << 16), self.at))?;
+        self.budget = self.budget.checked_sub(weight).ok_or_else(|| format!("the pickle builds more than {} values (at byte {}); a state dict of this size builds far fewer", PICKLE_VALUES_PER_BYTE * self.b.len() + PICKLE_VALUES_BASE, self.at))?;
         Ok(())
     }
 

@@ -506,7 +506,7 @@ pub fn anchor_first_frame(x: &mut [f64], frames: usize, m: usize) {
 
 /// The most frames one rollout draws (`--frames`): 42 windows of a 25-frame model, 33 s at
 /// 30 fps (bounded time and memory for any request).
-pub const MAX_FRAMES: usize = 1000;
+pub const MAX_FRAMES: usize = crate::util::limits::MAX_FRAMES;
 
 /// Windows of `window` frames that a rollout of `frames` frames draws: the first gives
 /// `window` frames, each next one `window − 1` (it shares its first frame with the last one).

@@ -175,7 +175,7 @@ impl Model {
         }
         let sched: serde_json::Value = serde_json::from_str(get("schedule")?).map_err(|e| fail(format!("bad `schedule` metadata: {e}")))?;
         let schedule = match (sched["kind"].as_str(), sched["steps"].as_u64(), sched["beta_start"].as_f64(), sched["beta_end"].as_f64()) {
-            (Some("linear"), Some(n), Some(a), Some(b)) if (2..=100_000).contains(&n) && a.is_finite() && b.is_finite() && 0.0 < a && a <= b && b < 1.0 => Schedule::linear(n as usize, a, b),
+            (Some("linear"), Some(n), Some(a), Some(b)) if (2..=crate::util::limits::MAX_SCHEDULE_STEPS).contains(&n) && a.is_finite() && b.is_finite() && 0.0 < a && a <= b && b < 1.0 => Schedule::linear(n as usize, a, b),
             _ => return Err(fail(format!("unsupported `schedule` metadata {sched}"))),
         };
         let st = SafeTensors::deserialize(bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;

@@ -64,7 +64,7 @@ pub const HIGH_CONDITION: f64 = 100.0;
 /// The largest classifier-free guidance scale a request may ask for: past it the
 /// extrapolation `ε_u + s(ε_c − ε_u)` leaves the data by orders of magnitude (a scale of 10³⁰
 /// once wrote coordinates of 10³¹); 2 already distorted the shipped models' motion.
-pub const MAX_GUIDANCE: f64 = 20.0;
+pub const MAX_GUIDANCE: f64 = crate::util::limits::MAX_GUIDANCE;
 
 /// Windows a looping action's motion spans when no frame count is asked for (a one-shot
 /// action's: one): the first, from the rest pose, moves into the action (a still rest pose

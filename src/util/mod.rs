@@ -4,6 +4,7 @@
 pub mod alloc;
 pub mod csr;
 pub mod kdtree;
+pub mod limits;
 pub mod rng;
 pub mod write;
 

@@ -13,13 +13,7 @@ use serde_json::Value;
 
 use super::MeshError;
 
-/// The largest external buffer or image file a document may name (a documented cap: the
-/// Quaternius and three.js assets are under 2 MB; raise it here if a real asset needs more).
-pub const MAX_EXTERNAL_BYTES: u64 = 1 << 30;
-
-/// Accessors without a buffer view are all zeros that the reader materializes: at most this
-/// many elements.
-pub const MAX_VIEWLESS_ELEMENTS: u64 = 1 << 24;
+pub use crate::util::limits::{MAX_GLTF_EXTERNAL_BYTES as MAX_EXTERNAL_BYTES, MAX_GLTF_VIEWLESS_ELEMENTS as MAX_VIEWLESS_ELEMENTS};
 
 /// The JSON document of a `.gltf` file or of a GLB's JSON chunk.
 pub(crate) fn json_of(path: &Path, bytes: &[u8]) -> Result<Value, MeshError> {

@@ -62,7 +62,7 @@ fn format_of(path: &Path) -> Result<(String, bool), MeshError> {
 /// The most bytes a gzip'd mesh may inflate to: 512 MiB (a 10-million-vertex OBJ), or
 /// `SPECTRALFLOW_MAX_INFLATED` bytes.
 pub fn max_inflated_bytes() -> u64 {
-    std::env::var("SPECTRALFLOW_MAX_INFLATED").ok().and_then(|v| v.parse().ok()).unwrap_or(512 << 20)
+    std::env::var("SPECTRALFLOW_MAX_INFLATED").ok().and_then(|v| v.parse().ok()).unwrap_or(crate::util::limits::DEFAULT_MAX_INFLATED_BYTES)
 }
 
 /// As [`load_raw`], from the file's bytes in memory (`path` names the format and the errors;
