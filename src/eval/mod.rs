@@ -8,6 +8,7 @@
 //!   overall, beside the same measures of the real windows (the ceilings);
 //! - [`plot`] and [`report`]: PNG charts and the markdown page of `eval --report DIR`.
 
+pub mod identities;
 pub mod mesh;
 pub mod metrics;
 pub mod nearest_clip;
