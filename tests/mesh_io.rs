@@ -435,3 +435,24 @@ fn gzip_inflation_is_capped() {
     let o = run("100000000");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// A polygon of more corners than `util::limits::MAX_POLYGON_CORNERS` is refused at once by the
+/// OBJ, OFF and PLY readers, the file and line named, with the remedy — fan-triangulated, a
+/// 100,000-sided face once ran the eigensolver 42 s to a useless basis.
+#[test]
+fn huge_polygons_are_refused_with_the_remedy() {
+    let d = common::temp_dir("huge-polygon");
+    let n = spectralflow::util::limits::MAX_POLYGON_CORNERS + 1;
+    let mut verts = String::new();
+    (0..n).for_each(|i| verts += &format!("{} {} 0\n", (i as f64).cos(), (i as f64).sin()));
+    let corners: Vec<String> = (0..n).map(|i| i.to_string()).collect();
+    let obj = format!("{}f {}\n", verts.lines().map(|l| format!("v {l}\n")).collect::<String>(), (1..=n).map(|i| i.to_string()).collect::<Vec<_>>().join(" "));
+    let off = format!("OFF\n{n} 1 0\n{verts}{n} {}\n", corners.join(" "));
+    let ply = format!("ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list ushort int vertex_indices\nend_header\n{verts}{n} {}\n", corners.join(" "));
+    for (name, text) in [("big.obj", obj), ("big.off", off), ("big.ply", ply)] {
+        let t = std::time::Instant::now();
+        let e = err_of(&write(&d, name, text.as_bytes()));
+        assert!(e.contains(name) && e.contains(&format!("found {n}")) && e.contains("triangulate it first"), "{name}: {e}");
+        assert!(t.elapsed().as_secs_f64() < 2.0);
+    }
+}

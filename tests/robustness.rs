@@ -246,4 +246,9 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         report.push(format!("{name}: {ok}/{iters} read"));
     }
     eprintln!("fuzz: {}", report.join(", "));
+    // No mutant made a reader allocate past its bounds (the whole test process, other tests
+    // beside it included, stays far below what the unbounded readers once reached: 12–17 GB).
+    if let Some(mib) = spectralflow::util::alloc::peak_rss_mib() {
+        assert!(mib < 4096.0, "peak RSS {mib} MiB");
+    }
 }

@@ -284,7 +284,15 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
             fig8,
             command: std::env::args().collect::<Vec<_>>().join(" "),
         };
-        report_path = Some(write_report(dir, &inputs).map_err(|source| CliError::Write { path: dir.clone(), source })?);
+        // Staged and moved into the folder together: a failure leaves no half report.
+        let write = |source| CliError::Write { path: dir.clone(), source };
+        let mut stage = crate::util::write::Staging::new();
+        let staged = stage.folder(dir).map_err(write)?;
+        let md = write_report(&staged, &inputs).map_err(write)?;
+        let files: Vec<PathBuf> = std::fs::read_dir(&staged).map_err(write)?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_file()).collect();
+        stage.adopt(&files);
+        stage.commit().map_err(write)?;
+        report_path = Some(dir.join(md.file_name().unwrap_or_default()));
     }
     progress.finish();
     if ev.isometry_skipped > 0 && !g.json {

@@ -14,6 +14,12 @@ pub const MAX_GLTF_VIEWLESS_ELEMENTS: u64 = 1 << 24;
 /// `SPECTRALFLOW_MAX_INFLATED` overrides it (`mesh::io::max_inflated_bytes`).
 pub const DEFAULT_MAX_INFLATED_BYTES: u64 = 512 << 20;
 
+/// The most corners a polygon of an OBJ, OFF or PLY file may have: it is fan-triangulated,
+/// and a fan of a huge polygon is slivers the eigensolver cannot resolve (a 100,000-sided face
+/// once ran 42 s to a basis with residual 2.7e3). Larger polygons are refused: triangulate
+/// them first.
+pub const MAX_POLYGON_CORNERS: usize = 1024;
+
 /// The deepest nesting of containers a `.pth` pickle may build (a state dict needs 4–6).
 pub const MAX_PICKLE_DEPTH: u32 = 64;
 

@@ -103,6 +103,15 @@ pub fn parse_raw(path: &Path, bytes: Vec<u8>) -> Result<RawMesh, MeshError> {
     Ok(raw)
 }
 
+/// Refuses a polygon of more than [`crate::util::limits::MAX_POLYGON_CORNERS`] corners.
+pub(crate) fn check_polygon(path: &Path, place: impl FnOnce() -> String, corners: usize) -> Result<(), MeshError> {
+    let max = crate::util::limits::MAX_POLYGON_CORNERS;
+    if corners > max {
+        return Err(MeshError::format(path, place(), format!("a face of at most {max} corners (a larger polygon, fan-triangulated, is slivers the eigensolver cannot resolve: triangulate it first), found {corners}")));
+    }
+    Ok(())
+}
+
 /// Fan-triangulates a polygon given by its corner indices.
 pub(crate) fn fan(poly: &[u32], out: &mut Vec<[u32; 3]>) {
     for i in 1..poly.len().saturating_sub(1) {

@@ -78,6 +78,7 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                 if poly.len() < 3 {
                     return Err(MeshError::format(path, place(), format!("a face with at least 3 corners, found {}", poly.len())));
                 }
+                super::check_polygon(path, place, poly.len())?;
                 let before = tris.len();
                 fan(&poly, &mut tris);
                 for _ in before..tris.len() {

@@ -66,6 +66,7 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
         if k < 3 {
             return Err(MeshError::format(path, place, format!("a face with at least 3 corners, found {k}")));
         }
+        super::check_polygon(path, || place.clone(), k)?;
         poly.clear();
         for c in 0..k {
             let s = t.next().ok_or_else(|| MeshError::format(path, place.clone(), format!("{k} vertex indices, found {c}")))?;

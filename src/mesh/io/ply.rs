@@ -181,6 +181,7 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                 if list.len() < 3 {
                     return Err(MeshError::format(path, format!("face {r}"), format!("a face with at least 3 corners, found {}", list.len())));
                 }
+                super::check_polygon(path, || format!("face {r}"), list.len())?;
                 fan(&list, &mut raw.triangles);
             }
         }
