@@ -78,6 +78,35 @@ fn non_manifold_edges_and_inconsistent_orientation_are_accepted() {
     }
 }
 
+/// A data set of one identity, one clip of `frames` frames completed by `policy` and two
+/// windows of 3 frames at starts 0 and 2 (k = 2).
+fn tiny_dataset(policy: &'static str, frames: usize) -> spectralflow::data::dataset::Dataset {
+    use spectralflow::data::dataset::{ClipReport, Dataset, Identity, Window};
+    let (k, t) = (2usize, 3usize);
+    let m = |r: usize, c: usize, x: f64| faer::Mat::<f64>::from_fn(r, c, |i, j| x + (i * c + j) as f64 * 0.1);
+    let id = Identity { name: "box".into(), source: "box.obj".into(), vertices: 8, c_star: m(k, 3, 0.5), shape_feature: m(k, 1, 0.2), gram: faer::Mat::identity(k, k), edges: m(4, k, 0.1), condition_number: 1.5, symmetry_flip: false, validation: false };
+    let clip = ClipReport { identity: "box".into(), clip: "walk".into(), action: Some("walk".into()), frames, windows: 2, rms_error: 0.01, policy };
+    let windows = (0..2).map(|s| Window { identity: 0, action: 0, clip: 0, start: 2 * s, delta: (0..t * k * 3).map(|i| (i as f32 * 0.37 + s as f32).sin() * 0.1).collect() }).collect();
+    Dataset { k, frames: t, fps: 30.0, labels: vec!["walk".into(), "run".into()], identities: vec![id], clips: vec![clip], windows, mean: vec![0.0; k * 3], std: vec![1.0; k * 3], template_fingerprint: String::new(), features: "wks".into(), seconds: 0.0, notes: Vec::new() }
+}
+
+/// The fuzz test's finding, kept: a data set whose looped (or resampled) clip has a window
+/// starting past frame 0 once indexed past the clip's frames (a panic in `TrainingSet::open`);
+/// one whose clip claims more frames than its windows could cover would have allocated them.
+/// Both are errors naming the file.
+#[test]
+fn data_set_windows_past_their_clip_are_an_error_not_a_panic() {
+    let d = common::temp_dir("set-windows");
+    for (policy, frames, what) in [("looped", 5, "runs past"), ("windows", 5, ""), ("windows", 1_000_000_000_000, "longer than")] {
+        let p = d.join(format!("{policy}-{frames}.safetensors"));
+        tiny_dataset(policy, frames).save(&p).unwrap();
+        match spectralflow::denoiser::train::TrainingSet::open(&p) {
+            Ok(_) => assert!(what.is_empty(), "{policy} {frames}: read"),
+            Err(e) => assert!(!what.is_empty() && e.to_string().contains(what) && e.to_string().contains(p.to_str().unwrap()), "{policy} {frames}: {e}"),
+        }
+    }
+}
+
 /// A deterministic byte mutator (xorshift): flips, interesting bytes, truncation, duplicated
 /// ranges, digit runs replaced by huge or negative numbers, and 32-bit words overwritten by
 /// extreme values — the edits that found this project's reader bugs (issue [robust]).
@@ -139,8 +168,8 @@ thread_local! {
 }
 
 /// Every reader against mutations of a seed file of its format: OBJ, gzip'd OBJ, OFF, PLY
-/// (ASCII and binary), GLB, `.anime`, a `.pth` state dict, a denoiser model, the recognizer and
-/// the stored alignment. No mutant may panic — not even one a reader catches inside (a panic
+/// (ASCII and binary), GLB, `.anime`, a `.pth` state dict, a denoiser model, a data set, the
+/// recognizer and the stored alignment. No mutant may panic — not even one a reader catches inside (a panic
 /// hook counts them on this thread) — and each answers within a second, with `Ok` or an error.
 /// 1,000 mutants per format by default (under a second; CI); `SPECTRALFLOW_FUZZ_ITERS` runs more. A failing mutant is
 /// written to the temporary folder for reproduction.
@@ -193,6 +222,9 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         m.save(&dir.join("model.safetensors"), false).unwrap();
         std::fs::read(dir.join("model.safetensors")).unwrap()
     };
+    tiny_dataset("windows", 5).save(&dir.join("set.safetensors")).unwrap();
+    let dataset = std::fs::read(dir.join("set.safetensors")).unwrap();
+    let set_dir = dir.clone();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let recognizer = std::fs::read(root.join("assets/recognizer.safetensors")).unwrap();
     let alignment = std::fs::read(root.join("assets/template-alignment.safetensors")).unwrap();
@@ -217,6 +249,15 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         ("pth", pth, Box::new(|b: &[u8]| spectralflow::align::checkpoint::Checkpoint::from_bytes(Path::new("f.pth"), b).is_ok())),
         ("model", model, Box::new(|b: &[u8]| spectralflow::denoiser::Model::from_bytes(b, Path::new("m.safetensors")).is_ok())),
         ("recognizer", recognizer, Box::new(|b: &[u8]| spectralflow::eval::recognizer::Recognizer::from_bytes(b, Path::new("r.safetensors")).is_ok())),
+        (
+            "dataset",
+            dataset,
+            Box::new(move |b: &[u8]| {
+                let p = set_dir.join("m.safetensors");
+                std::fs::write(&p, b).unwrap();
+                spectralflow::denoiser::train::TrainingSet::open(&p).is_ok()
+            }),
+        ),
         ("alignment", alignment, Box::new(|b: &[u8]| spectralflow::align::cache::CachedAlignment::from_bytes(b, Path::new("a.safetensors")).is_ok())),
     ];
     let previous = std::panic::take_hook();

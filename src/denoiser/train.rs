@@ -181,8 +181,10 @@ impl TrainingSet {
             let policy = clips_meta[c]["policy"].as_str().unwrap_or("windows");
             let free = policy == "windows";
             let nf = if free { clips_meta[c]["frames"].as_u64().unwrap_or(0) as usize } else { t };
-            if free && wstart[i] + t > nf {
-                return Err(fail(format!("window {i} runs past its clip's {nf} frames")));
+            // (A clip longer than all windows together cannot be covered: refused before its
+            // frames are allocated.)
+            if wstart[i] + t > nf || nf > w * t {
+                return Err(fail(format!("window {i} (start {}) runs past its clip's {nf} frames, or the clip is longer than the {w} windows of {t} frames cover", wstart[i])));
             }
             let clip = clips[c].get_or_insert_with(|| Clip { identity: wid[i], action: wact[i], frames: vec![Vec::new(); nf], cyclic: false, free });
             for f in 0..t {
