@@ -10,9 +10,9 @@ pub const MAX_GLTF_EXTERNAL_BYTES: u64 = 1 << 30;
 /// many elements.
 pub const MAX_GLTF_VIEWLESS_ELEMENTS: u64 = 1 << 24;
 
-/// The default cap on a gzip'd mesh's inflated size (512 MiB, a 10-million-vertex OBJ);
+/// The default cap on a gzip'd mesh's inflated size (256 MiB, an OBJ of about 5 million vertices);
 /// `SPECTRALFLOW_MAX_INFLATED` overrides it (`mesh::io::max_inflated_bytes`).
-pub const DEFAULT_MAX_INFLATED_BYTES: u64 = 512 << 20;
+pub const DEFAULT_MAX_INFLATED_BYTES: u64 = 256 << 20;
 
 /// The most corners a polygon of an OBJ, OFF or PLY file may have: it is fan-triangulated,
 /// and a fan of a huge polygon is slivers the eigensolver cannot resolve (a 100,000-sided face

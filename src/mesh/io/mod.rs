@@ -59,7 +59,7 @@ fn format_of(path: &Path) -> Result<(String, bool), MeshError> {
     Ok((ext, gz))
 }
 
-/// The most bytes a gzip'd mesh may inflate to: 512 MiB (a 10-million-vertex OBJ), or
+/// The most bytes a gzip'd mesh may inflate to: 256 MiB (`util::limits`), or
 /// `SPECTRALFLOW_MAX_INFLATED` bytes.
 pub fn max_inflated_bytes() -> u64 {
     std::env::var("SPECTRALFLOW_MAX_INFLATED").ok().and_then(|v| v.parse().ok()).unwrap_or(crate::util::limits::DEFAULT_MAX_INFLATED_BYTES)
