@@ -113,12 +113,15 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let t = Instant::now();
     progress.stage("export");
     let mut stage = Staging::new();
-    let staging = |p: &std::path::Path| CliError::Write { path: p.to_path_buf(), source: std::io::Error::other("could not make its staging folder") };
-    anim.write_glb_morph(&stage.file(&a.out).map_err(|_| staging(&a.out))?)?;
-    anim.write_glb_skinned(&stage.file(&skinned_path).map_err(|_| staging(&skinned_path))?)?;
+    let staging = |p: &std::path::Path| {
+        let path = p.to_path_buf();
+        move |source| CliError::Write { path, source }
+    };
+    anim.write_glb_morph(&stage.file(&a.out).map_err(staging(&a.out))?)?;
+    anim.write_glb_skinned(&stage.file(&skinned_path).map_err(staging(&skinned_path))?)?;
     let objs = match &a.obj_dir {
         Some(dir) => {
-            let files = anim.write_obj(&stage.folder(dir).map_err(|_| staging(dir))?)?;
+            let files = anim.write_obj(&stage.folder(dir).map_err(staging(dir))?)?;
             stage.adopt(&files)
         }
         None => Vec::new(),
@@ -128,7 +131,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let mut previews = Vec::new();
     let mut renderer = None;
     // The staged path of an output whose renderer may write several files beside it.
-    let mut staged_in_folder = |p: &std::path::Path| -> Result<std::path::PathBuf, CliError> { Ok(stage.folder(p.parent().unwrap_or(std::path::Path::new("."))).map_err(|_| staging(p))?.join(p.file_name().unwrap_or_default())) };
+    let mut staged_in_folder = |p: &std::path::Path| -> Result<std::path::PathBuf, CliError> { Ok(stage.folder(p.parent().unwrap_or(std::path::Path::new("."))).map_err(staging(p))?.join(p.file_name().unwrap_or_default())) };
     let preview_at = a.preview.as_ref().map(|p| staged_in_folder(p)).transpose()?;
     let sheet_at = a.sheet.as_ref().map(|p| staged_in_folder(p)).transpose()?;
     if let Some(p) = &preview_at {

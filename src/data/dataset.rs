@@ -340,6 +340,13 @@ pub struct Prepared {
     pub seconds_align: f64,
 }
 
+impl Prepared {
+    /// `C*` flattened row-major (`[k·3]`): the rest coefficients `Ĉ_0` the sampler conditions on.
+    pub fn rest_coefficients(&self) -> Vec<f64> {
+        (0..self.c_star.nrows()).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| self.c_star[(r, c)]).collect()
+    }
+}
+
 /// A stage of [`prepare`] that failed (the caller names the file).
 #[derive(Debug)]
 pub enum PrepareError {

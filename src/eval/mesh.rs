@@ -111,7 +111,7 @@ pub fn evaluate_mesh(animator: &Animator, prep: &Prepared, mesh: &Mesh, rec: &Re
     // How far the mesh's rest coefficients lie from the training shapes': |z| per entry of the
     // normalized `Ĉ_0`; likewise the shape feature the cross-attention reads.
     let spread = |z: &[f64]| ZSpread { max: z.iter().fold(0.0f64, |m, v| m.max(v.abs())), rms: (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt() };
-    let mut z: Vec<f64> = (0..cfg.k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
+    let mut z = prep.rest_coefficients();
     model.norm.norm_c0(&mut z);
     let f = &prep.alignment.shape_feature;
     let mut fz: Vec<f64> = if cfg.shape_feature { (0..f.nrows()).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };

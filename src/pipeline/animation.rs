@@ -116,7 +116,7 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
     };
     let seconds_sample = seconds_sample + t.elapsed().as_secs_f64();
     let frames = motion.frames;
-    let coeffs: Vec<f64> = motion.delta.iter().enumerate().map(|(i, d)| d + prep.c_star[((i / 3) % k, i % 3)]).collect();
+    let coeffs: Vec<f64> = motion.delta.iter().enumerate().map(|(i, d)| d + motion.c0[i % m]).collect();
 
     // Decode, graph, skinning.
     let t = Instant::now();

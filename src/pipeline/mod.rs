@@ -475,7 +475,7 @@ impl Animator {
         let k = cfg.k;
         let m = k * 3;
         let n = request.samples;
-        let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
+        let c0 = prep.rest_coefficients();
         let f = &prep.alignment.shape_feature;
         let mut fnorm: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
         model.norm.norm_feature(&mut fnorm);
@@ -486,7 +486,7 @@ impl Animator {
             None => None,
         };
         let on = device.map(|(g, _)| format!(" on {}", g.adapter)).unwrap_or_default();
-        let restorer = request.isometry.map(|opts| Restorer::new(prep, mesh, opts));
+        let restorer = request.isometry.map(|opts| Restorer::new(prep, mesh, c0.clone(), opts));
         let per_window = restorer.is_some() && request.chain == Chain::Restored;
         let mut reports = Vec::new();
         // Looping actions chain windows; one-shot ones hold their last frame past the first.
@@ -539,8 +539,9 @@ impl Animator {
             return Err(PipelineError::NonFinite { model: self.model_path.clone() });
         }
         if let (Some(r), false) = (&restorer, per_window) {
-            let per = frames * m;
-            reports = delta.chunks_exact_mut(per).map(|d| r.restore(d)).collect();
+            use rayon::prelude::*;
+            // The samples in parallel (the edge-length kind is sequential inside).
+            reports = delta.par_chunks_exact_mut(frames * m).map(|d| r.restore(d)).collect();
         }
         let isometry = restorer.map(|_| mean_report(&reports));
         Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
@@ -554,10 +555,9 @@ enum Restorer<'a> {
 }
 
 impl<'a> Restorer<'a> {
-    fn new(prep: &'a Prepared, mesh: &Mesh, opts: IsometryOptions) -> Restorer<'a> {
+    /// The restoration of motions offset from `c0` (the rest coefficients, `[k·3]`).
+    fn new(prep: &'a Prepared, mesh: &Mesh, c0: Vec<f64>, opts: IsometryOptions) -> Restorer<'a> {
         let basis = prep.alignment.aligned.as_ref();
-        let k = basis.ncols();
-        let c0: Vec<f64> = (0..k).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| prep.c_star[(r, c)]).collect();
         match opts.kind {
             IsometryKind::Arap => Restorer::Arap { arap: ArapRestoration::new(basis, &mesh.faces, prep.gram.as_ref(), &c0), c0, opts },
             IsometryKind::EdgeLengths => Restorer::EdgeLengths { rows: crate::data::dataset::edge_rows(&mesh.faces, basis), gram: prep.gram.as_ref(), c0, opts },
