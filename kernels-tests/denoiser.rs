@@ -17,7 +17,7 @@ fn inputs(cfg: &Config, b: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>, V
     let mut r = Rng::new(seed);
     let (k, t) = (cfg.k, cfg.frames);
     let x: Vec<f64> = (0..b * t * k * 3).map(|_| r.gaussian()).collect();
-    let c0: Vec<f64> = (0..b * k * 3).map(|_| r.gaussian()).collect();
+    let c0: Vec<f64> = (0..b * cfg.condition_width()).map(|_| r.gaussian()).collect();
     let ts: Vec<f64> = (0..b).map(|i| ((i * 997 + 13) % 1000) as f64).collect();
     let act: Vec<usize> = (0..b).map(|i| i % (cfg.actions + 1)).collect();
     let feat: Vec<f64> = if cfg.shape_feature { (0..b * k * cfg.feature_dim).map(|_| r.gaussian()).collect() } else { Vec::new() };
@@ -75,6 +75,7 @@ fn small_models_without_shape_tokens_and_with_the_skip_match() {
         ("x0 with the x0 skip", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, ..base.clone() }),
         ("x0 skip, band-limited", Config { prediction: Prediction::X0, first_frame_condition: true, x0_skip: true, band_limit: 4, ..base.clone() }),
         ("first frame as a condition", Config { first_frame_condition: true, ..base.clone() }),
+        ("x0, motion history", Config { prediction: Prediction::X0, first_frame_condition: true, history: vec![1, 4], ..base.clone() }),
     ] {
         let layout = Layout::new(&cfg);
         let params = lively(&layout);
@@ -99,6 +100,7 @@ fn odd_config() -> Config {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     }
 }
 
@@ -126,6 +128,7 @@ fn bad_inputs_are_errors_naming_the_op() {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     let layout = Layout::new(&cfg);
     let params = layout.init(1);
@@ -164,6 +167,7 @@ fn gpu_noise_is_the_cpu_stream() {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     let layout = Layout::new(&cfg);
     let zeros = vec![0.0; layout.len];
@@ -226,6 +230,7 @@ fn ddpm_sample_matches_the_cpu_sampler() {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     let layout = Layout::new(&cfg);
     let params: Vec<f64> = {
@@ -266,6 +271,7 @@ fn x0_model_samples_match_the_cpu_sampler() {
         first_frame_condition: true,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     for cfg in [plain.clone(), Config { x0_skip: true, ..plain.clone() }, Config { x0_skip: true, band_limit: 3, ..plain }] {
         let layout = Layout::new(&cfg);

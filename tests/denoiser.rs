@@ -53,7 +53,7 @@ fn samplers_draw_the_data_distribution_with_the_exact_noise_predictor() {
 }
 
 fn tiny_config(shape_feature: bool) -> Config {
-    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0 }
+    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0, history: Vec::new() }
 }
 
 /// Two identities × two actions, one window each: smooth, distinct motions.
@@ -389,18 +389,30 @@ fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
     // x[s, f, j] = 0.1·first[s, j] + seed/1e6 + (s + 1)·f·(j + 1) + 0.5
     let value = |first: f64, seed: u64, s: usize, f: usize, j: usize| 0.1 * first + (seed % 1000) as f64 * 1e-3 + ((s + 1) * f * (j + 1)) as f64 + 0.5;
     let mut calls = Vec::new();
-    let delta = rollout(&c0, n, frames, window, seed, |w, firsts: &[f64], sd| -> Result<Vec<f64>, ()> {
+    // Motion history at lags 1 and 3: window 0 gets the given one, later windows the drawn frames'.
+    let (lags, history0) = ([1usize, 3], vec![0.25, -0.5, 1.5, 2.0, 3.0, 4.0, -1.0, 7.0]);
+    let mut hists = Vec::new();
+    let delta = rollout(&c0, &history0, &lags, n, frames, window, seed, |w, firsts: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, ()> {
         calls.push((w, firsts.to_vec(), sd));
+        hists.push(hist.to_vec());
         Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect())
     })
     .unwrap();
     assert_eq!(delta.len(), n * frames * m);
     assert_eq!(calls.len(), 3, "4 + 3 + 3 frames");
     let at = |s: usize, f: usize, j: usize| delta[(s * frames + f) * m + j];
-    for (w, firsts, sd) in &calls {
+    for ((w, firsts, sd), hist) in calls.iter().zip(&hists) {
         assert_eq!(*sd, window_seed(seed, *w));
         // Window w starts where the frames before it end: frame 0, 3 and 6.
         let start = if *w == 0 { 0 } else { 3 * w };
+        for s in 0..n {
+            for (li, &l) in lags.iter().enumerate() {
+                for j in 0..m {
+                    let want = if *w == 0 { history0[s * 2 * m + li * m + j] } else { at(s, start - l, j) - at(s, start, j) };
+                    assert!((hist[s * 2 * m + li * m + j] - want).abs() < 1e-12, "window {w} sample {s} lag {l}: history {} vs {want}", hist[s * 2 * m + li * m + j]);
+                }
+            }
+        }
         for s in 0..n {
             for j in 0..m {
                 let last = if *w == 0 { 0.0 } else { at(s, start, j) };
@@ -414,7 +426,7 @@ fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
         }
     }
     // One window cut short is window 0's first frames.
-    let short = rollout(&c0, n, 3, window, seed, |_, firsts: &[f64], sd| -> Result<Vec<f64>, ()> { Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect()) }).unwrap();
+    let short = rollout(&c0, &[], &[], n, 3, window, seed, |_, firsts: &[f64], _: &[f64], sd| -> Result<Vec<f64>, ()> { Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect()) }).unwrap();
     assert_eq!(short.len(), n * 3 * m);
     assert!((short[(3 + 2) * m + 1] - value(c0[m + 1], seed, 1, 2, 1)).abs() < 1e-12);
 }
@@ -431,4 +443,83 @@ fn a_held_motion_repeats_each_samples_last_frame() {
     use spectralflow::data::actions::{is_cyclic, ACTIONS, CYCLIC};
     assert!(CYCLIC.iter().all(|l| ACTIONS.contains(l)), "the looping labels are canonical ones");
     assert!(is_cyclic("walk") && is_cyclic("run") && !is_cyclic("death") && !is_cyclic("jump") && !is_cyclic("moonwalk"));
+}
+
+/// A window's motion history is the offset of the frames its lags before its first one: exact
+/// on stored windows (clamped at a clip's start, wrapped round a loop, none for a clip stored as
+/// one window), and on augmented ones at the window's own resampled time; `make_batch` puts it
+/// after the first frame, normalized as offsets.
+#[test]
+fn motion_history_is_the_offset_of_the_frames_before_a_window() {
+    use spectralflow::denoiser::train::{make_batch, WindowRef};
+    let (k, t) = (2, 6);
+    let m = k * 3;
+    let v: Vec<f64> = (0..m).map(|j| 0.1 + 0.05 * j as f64).collect();
+    // Clip 0: linear in time, 60 frames; clip 1: a 12-frame loop; clip 2: stored as one window.
+    let linear: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| f as f64 * x).collect()).collect();
+    let looped: Vec<Vec<f64>> = (0..12).map(|f| (0..m).map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin()).collect()).collect();
+    let fixed: Vec<Vec<f64>> = (0..t).map(|f| vec![f as f64; m]).collect();
+    let clips = vec![
+        Clip { identity: 0, action: 0, frames: linear.clone(), cyclic: false, free: true },
+        Clip { identity: 0, action: 0, frames: looped.clone(), cyclic: true, free: true },
+        Clip { identity: 0, action: 0, frames: fixed, cyclic: false, free: false },
+    ];
+    let c_star = vec![vec![0.3; m]];
+    let set = synthetic_set(k, t, vec!["walk".into()], c_star.clone(), vec![vec![0.0; k]], 1, clips, 1);
+    let lags = [2usize, 5];
+    let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<f64>>();
+    // Stored windows.
+    let h = set.history(&WindowRef { clip: 0, start: 10 }, &lags);
+    assert_eq!(h, [diff(&linear[8], &linear[10]), diff(&linear[5], &linear[10])].concat());
+    let h = set.history(&WindowRef { clip: 0, start: 3 }, &lags);
+    assert_eq!(h, [diff(&linear[1], &linear[3]), diff(&linear[0], &linear[3])].concat(), "clamped at the clip's first frame");
+    let h = set.history(&WindowRef { clip: 1, start: 1 }, &lags);
+    assert_eq!(h, [diff(&looped[11], &looped[1]), diff(&looped[8], &looped[1])].concat(), "wrapped round the loop");
+    assert!(set.history(&WindowRef { clip: 2, start: 0 }, &lags).iter().all(|&x| x == 0.0), "a clip stored as one window has no frames before it");
+    assert!(set.history(&WindowRef { clip: 0, start: 10 }, &[]).is_empty());
+    // Augmented windows of the linear clip: the start and the speed are read back from the
+    // first frame and the first step, and the history must be the frames `lag · speed` before.
+    let mut rng = Rng::new(3);
+    let mut clamped = 0;
+    for _ in 0..200 {
+        let (delta, c0, hist) = set.augmented_with_history(&WindowRef { clip: 0, start: 0 }, &mut rng, &lags);
+        let start = (c0[0] - c_star[0][0]) / v[0];
+        let speed = delta[m] / v[0];
+        assert!((0.79..1.26).contains(&speed), "speed {speed}");
+        for (li, &l) in lags.iter().enumerate() {
+            let back = (start - l as f64 * speed).max(0.0);
+            clamped += usize::from(start < l as f64 * speed);
+            for j in 0..m {
+                let want = (back - start) * v[j];
+                assert!((hist[li * m + j] - want).abs() < 1e-9, "lag {l} entry {j}: {} vs {want}", hist[li * m + j]);
+            }
+        }
+    }
+    assert!(clamped < 40, "most draws start past the lags ({clamped} clamped)");
+    // In a batch: [first frame normalized as Ĉ_0 | history normalized as offsets].
+    let cfg = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, history: lags.to_vec(), ..tiny_config(false) };
+    let cfg = Config { k, frames: t, ..cfg };
+    assert_eq!(cfg.condition_width(), 3 * m);
+    let norm = set.normalization_for(true);
+    let w = WindowRef { clip: 0, start: 10 };
+    let b = make_batch(&set, &[w], &norm, &cfg, None);
+    assert_eq!(b.c0.len(), 3 * m);
+    let mut first = set.first_frame(&w);
+    norm.norm_c0(&mut first);
+    let mut hist = set.history(&w, &lags);
+    norm.norm_delta(&mut hist);
+    assert_eq!(b.c0, [first, hist].concat());
+}
+
+/// A history needs the first frame as a condition and lags a rollout's previous window holds.
+#[test]
+fn motion_history_lags_are_validated() {
+    let ok = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, history: vec![2, 4], ..tiny_config(false) };
+    assert!(ok.validate().is_ok());
+    assert_eq!(ok.condition_width(), 3 * ok.k * 3);
+    for (bad, why) in [(vec![4, 2], "descending"), (vec![0], "zero"), (vec![8], "the window's length"), (vec![2, 2], "repeated")] {
+        assert!(Config { history: bad, ..ok.clone() }.validate().is_err(), "{why}");
+    }
+    let e = Config { first_frame_condition: false, ..ok.clone() }.validate().unwrap_err();
+    assert!(e.contains("first frame"), "{e}");
 }

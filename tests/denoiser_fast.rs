@@ -40,11 +40,13 @@ fn configs() -> Vec<(&'static str, Config)> {
         first_frame_condition: true,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     vec![
         ("x0 with the x0 skip", Config { x0_skip: true, ..base.clone() }),
         ("x0 skip, band-limited", Config { x0_skip: true, band_limit: 4, ..base.clone() }),
         ("x0, first-frame condition, shape feature", base.clone()),
+        ("x0, motion history", Config { history: vec![2, 5], ..base.clone() }),
         ("x0, no shape feature", Config { shape_feature: false, ..base.clone() }),
         ("eps with skip, first frame as tokens", Config { prediction: Prediction::Eps, eps_skip: true, first_frame_condition: false, ..base.clone() }),
     ]
@@ -78,7 +80,7 @@ impl Case {
             x: randn(b * m, 1),
             x0,
             eps: randn(b * m, 3),
-            c0: randn(b * c.k * 3, 4),
+            c0: randn(b * c.condition_width(), 4),
             f: randn(b * c.k * c.feature_dim, 5),
             skip: sched.skip(c, &tf),
             scale: sched.out_scale(c, &tf),
@@ -229,6 +231,7 @@ fn an_f32_training_run_follows_the_f64_run() {
         first_frame_condition: true,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     let steps = 150;
     let curve = |precision| {

@@ -174,6 +174,7 @@ fn tiny(shape_feature: bool) -> Config {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     }
 }
 
@@ -194,7 +195,7 @@ fn whole_model(cfg: Config) {
     let (k, t) = (cfg.k, cfg.frames);
     let x = randn(b * t * k * 3, 20);
     let eps = randn(b * t * k * 3, 21);
-    let c0 = randn(b * k * 3, 22);
+    let c0 = randn(b * cfg.condition_width(), 22);
     let feature = randn(b * k * cfg.feature_dim, 23);
     let steps = [5usize, 420];
     let tf: Vec<f64> = steps.iter().map(|&s| s as f64).collect();
@@ -284,6 +285,13 @@ fn whole_model_gradients_x0_skip() {
 #[test]
 fn whole_model_gradients_x0_skip_band_limited() {
     whole_model(Config { prediction: Prediction::X0, first_frame_condition: true, eps_skip: false, x0_skip: true, band_limit: 3, ..tiny(true) });
+}
+
+/// The same with a motion history in the condition (`Config::history`: the first-frame map
+/// reads `[Ĉ_0 | history]`).
+#[test]
+fn whole_model_gradients_with_motion_history() {
+    whole_model(Config { prediction: Prediction::X0, first_frame_condition: true, eps_skip: false, history: vec![1, 3], ..tiny(true) });
 }
 
 /// The band projection against its definition: symmetric and idempotent, rank = band − 1 (the
@@ -428,6 +436,7 @@ fn layout_names_and_sizes() {
         first_frame_condition: false,
         x0_skip: false,
         band_limit: 0,
+    history: Vec::new(),
     };
     let lay = Layout::new(&cfg);
     let d = 128;

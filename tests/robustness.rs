@@ -215,7 +215,7 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
     let pth = common::stored_zip(&[("archive/data.pkl", &common::tensor_pickle(&[2, 2], &[2, 1])), ("archive/data/0", &four)]);
     let model = {
         use spectralflow::denoiser::{Config, Layout, Model, Normalization, Schedule};
-        let cfg = Config { k: 2, frames: 4, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0 };
+        let cfg = Config { k: 2, frames: 4, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0, history: Vec::new() };
         let layout = Layout::new(&cfg);
         let params = layout.init(1);
         let m = Model { norm: Normalization::identity(&cfg), layout, params, labels: vec!["walk".into(), "run".into()], template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null };

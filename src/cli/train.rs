@@ -104,6 +104,12 @@ pub struct TrainArgs {
     /// (`Config::band_limit`; 0: off).
     #[arg(long, default_value_t = 0)]
     pub band_limit: usize,
+    /// Motion history in the condition: the offsets of the frames these many frames before
+    /// each window's first one (ascending, comma-separated, each below the window's frames;
+    /// `Config::history`), so that a window drawn from a mid-motion frame knows which way the
+    /// motion goes. Needs `--first-frame condition`. Empty: none (the shipped F3).
+    #[arg(long, value_delimiter = ',')]
+    pub history: Vec<usize>,
     /// x₀ models: the loss's weight per timestep, `uniform` (MDM) or `v` (`1/(1−ᾱ_t)`, the
     /// v-prediction loss: low-noise steps trained to denoise).
     #[arg(long, value_enum, default_value = "uniform")]
@@ -139,7 +145,7 @@ pub enum FirstFrameArg {
 /// per-sample condition, d = 8 (token width 256 at k = 32), 4 blocks,
 /// 4 heads, MLP ×2 — 3.43 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 8, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, x0_skip: false, band_limit: 0 }
+    Config { k, frames, coef_dim: 8, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, x0_skip: false, band_limit: 0, history: Vec::new() }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {
@@ -176,6 +182,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 first_frame_condition: a.first_frame == FirstFrameArg::Condition,
                 x0_skip: a.x0_skip && a.prediction == Prediction::X0,
                 band_limit: if a.prediction == Prediction::X0 { a.band_limit } else { 0 },
+                history: a.history.clone(),
                 ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim)
             };
             let opts = TrainOptions {

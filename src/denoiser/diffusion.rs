@@ -355,7 +355,8 @@ pub fn condition_on_shape(fnorm: &mut [f64], enabled: bool, policy: ShapeFeature
 /// What a batch of samples is conditioned on (normalized, as [`Inputs`]).
 #[derive(Clone, Debug)]
 pub struct Conditions {
-    /// `[B, k, 3]`.
+    /// `[B, 1 + H, k, 3]`: the first frame and its motion history
+    /// ([`super::weights::Normalization::condition`]).
     pub c0: Vec<f64>,
     /// `[B]`; `config.actions` is "no action".
     pub action: Vec<usize>,
@@ -521,22 +522,28 @@ pub fn rollout_windows(frames: usize, window: usize) -> usize {
 /// Chains windows of `window` frames into motions of `frames` frames for `n` samples, the way
 /// `sample`, `animate` and `eval --window` go past the model's window: window 0 is drawn from
 /// each sample's `c0` (`[n, m]`, `m = k·3`: the rest pose's coefficients, or a real first
-/// frame), each next window from the last frame drawn so far for its sample, and its frames
-/// `1..` are added to that frame (relative to the window's own frame 0, so a window whose first
-/// frame is not exactly zero joins without a jump). `draw(w, firsts, seed)` draws window `w`
-/// for every sample from `firsts` (`[n, m]`) with noise seed `seed` ([`window_seed`]) and
-/// returns ΔĈ relative to those frames, `[n, window, m]`. Returns ΔĈ relative to `c0`,
-/// `[n, frames, m]`; one window (`frames ≤ window`) is window 0 cut to `frames`.
-pub fn rollout<E>(c0: &[f64], n: usize, frames: usize, window: usize, seed: u64, mut draw: impl FnMut(usize, &[f64], u64) -> Result<Vec<f64>, E>) -> Result<Vec<f64>, E> {
+/// frame) and its motion `history` (`[n, H·m]`, the offsets at the model's history `lags` from
+/// that frame; empty: still), each next window from the last frame drawn so far for its sample
+/// and the history those frames give, and its frames `1..` are added to that frame (relative to
+/// the window's own frame 0, so a window whose first frame is not exactly zero joins without a
+/// jump). `draw(w, firsts, history, seed)` draws window `w` for every sample from `firsts`
+/// (`[n, m]`) and `history` (`[n, H·m]`) with noise seed `seed` ([`window_seed`]) and returns ΔĈ
+/// relative to those frames, `[n, window, m]`. Returns ΔĈ relative to `c0`, `[n, frames, m]`;
+/// one window (`frames ≤ window`) is window 0 cut to `frames`.
+#[allow(clippy::too_many_arguments)]
+pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames: usize, window: usize, seed: u64, mut draw: impl FnMut(usize, &[f64], &[f64], u64) -> Result<Vec<f64>, E>) -> Result<Vec<f64>, E> {
     assert!(n > 0 && c0.len() % n == 0, "rollout: c0 is [n, m]");
     let m = c0.len() / n;
+    let hm = lags.len() * m;
+    assert!(history.is_empty() || history.len() == n * hm, "rollout: history is [n, H·m]");
     let mut delta = vec![0.0; n * frames * m];
-    // Each sample's last frame so far, relative to `c0`.
+    // Each sample's last frame so far, relative to `c0`, and its history.
     let mut last = vec![0.0; n * m];
+    let mut hist = if history.is_empty() { vec![0.0; n * hm] } else { history.to_vec() };
     let mut done = 0;
     for w in 0..rollout_windows(frames, window) {
         let firsts: Vec<f64> = c0.iter().zip(&last).map(|(a, b)| a + b).collect();
-        let x = draw(w, &firsts, window_seed(seed, w))?;
+        let x = draw(w, &firsts, &hist, window_seed(seed, w))?;
         assert_eq!(x.len(), n * window * m, "rollout: a window of {n} × {window} × {m}");
         let first = usize::from(w > 0);
         let take = (window - first).min(frames - done);
@@ -548,7 +555,15 @@ pub fn rollout<E>(c0: &[f64], n: usize, frames: usize, window: usize, seed: u64,
                     delta[(s * frames + done + f) * m + j] = base + xs[(first + f) * m + j];
                 }
             }
-            last[s * m..(s + 1) * m].copy_from_slice(&delta[(s * frames + done + take - 1) * m..(s * frames + done + take) * m]);
+            let p = done + take - 1;
+            let d = &delta[s * frames * m..(s + 1) * frames * m];
+            last[s * m..(s + 1) * m].copy_from_slice(&d[p * m..(p + 1) * m]);
+            for (li, &l) in lags.iter().enumerate() {
+                let q = p.saturating_sub(l);
+                for j in 0..m {
+                    hist[s * hm + li * m + j] = d[q * m + j] - d[p * m + j];
+                }
+            }
         }
         done += take;
     }

@@ -72,7 +72,7 @@ pub fn evaluate(model: &Model, set: &TrainingSet, windows: &[WindowRef], sampler
     let per = cfg.frames * k * 3;
     let chunks: Vec<&[WindowRef]> = windows.chunks(16).collect();
     for (ci, chunk) in chunks.iter().enumerate() {
-        let b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
+        let b = make_batch(set, chunk, &model.norm, cfg, None);
         let cond = Conditions { c0: b.c0, action: b.action, feature: b.feature };
         let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |_| {});
         model.norm.denorm_delta(&mut x);
@@ -145,7 +145,7 @@ pub fn loss_by_timestep(model: &Model, set: &TrainingSet, windows: &[WindowRef],
         let a = ab[t.min(ab.len() - 1)];
         let (mut e_model, mut e_zero, mut e_lin, mut sens, mut rms, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
         for chunk in windows.chunks(32) {
-            let b = make_batch(set, chunk, &model.norm, cfg.shape_feature, None);
+            let b = make_batch(set, chunk, &model.norm, cfg, None);
             let tf = vec![t as f64; chunk.len()];
             let (skip, scale) = (model.schedule.skip(cfg, &tf), model.schedule.out_scale(cfg, &tf));
             let predict = |eps: &[f64]| -> (Vec<f64>, Vec<f64>) {

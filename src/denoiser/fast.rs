@@ -67,7 +67,7 @@ impl<T: Real> Engine<T> {
     pub fn forward(&mut self, inp: &Inputs, out: &mut Vec<f64>) {
         let c = &self.layout.config;
         let b = inp.t.len();
-        let (per_x, per_c0, per_f) = (c.frames * c.k * 3, c.k * 3, c.k * c.feature_dim);
+        let (per_x, per_c0, per_f) = (c.frames * c.k * 3, c.condition_width(), c.k * c.feature_dim);
         assert_eq!(inp.x.len(), b * per_x, "x must be [B, T, k, 3]");
         let count = b.div_ceil(self.shard);
         if self.shards.len() < count {

@@ -72,6 +72,16 @@ pub struct Config {
     /// most of what a sampler's last steps leave and the network learns only the band.
     #[serde(default)]
     pub band_limit: usize,
+    /// Motion history in the condition: for each lag `L` (frames, ascending), the offset
+    /// `Ĉ_{−L} − Ĉ_0` of the frame `L` frames before the window's first one joins `Ĉ_0` in the
+    /// first-frame condition (needs [`Config::first_frame_condition`]; each lag below
+    /// [`Config::frames`], so that a rollout's previous window holds it). A still start (a rest
+    /// pose) has zero history. Without it a model started from a mid-stride frame cannot tell
+    /// which way the stride goes, and its regression averages both ways into a small motion
+    /// (the second window's fade on unseen bodies, README "The motion diagnosis"). Empty in
+    /// models written before this field.
+    #[serde(default)]
+    pub history: Vec<usize>,
 }
 
 /// The denoiser's output parameterization.
@@ -105,8 +115,21 @@ impl Config {
             6
         }
     }
+    /// Numbers of the per-sample condition vector `Inputs::c0`: `Ĉ_0` (`3k`), then one `3k`
+    /// offset per [`Config::history`] lag.
+    pub fn condition_width(&self) -> usize {
+        3 * self.k * (1 + self.history.len())
+    }
     pub fn validate(&self) -> Result<(), String> {
         let d = self.width();
+        if !self.history.is_empty() {
+            if !self.first_frame_condition {
+                return Err("motion history needs the first frame as a condition (first_frame_condition)".into());
+            }
+            if self.history.windows(2).any(|w| w[0] >= w[1]) || self.history[0] == 0 || *self.history.last().unwrap() >= self.frames.max(1) || self.history.len() > 8 {
+                return Err(format!("history lags {:?} must be ascending, positive, below the window's {} frames, at most 8 of them", self.history, self.frames));
+            }
+        }
         if self.k == 0 || self.frames == 0 || self.coef_dim == 0 || self.layers == 0 || self.heads == 0 || self.mlp_ratio == 0 {
             return Err(format!("every size must be positive: {self:?}"));
         }
@@ -258,7 +281,7 @@ impl Layout {
         let time2 = b.lin("time.fc2", d, d);
         let action = b.raw("action_embedding".into(), vec![c.actions + 1, d]);
         let feature = c.shape_feature.then(|| (b.lin("feature", c.feature_dim, d), b.raw("feature_pos".into(), vec![c.k, d])));
-        let first_frame = c.first_frame_condition.then(|| b.lin("first_frame", 3 * c.k, d));
+        let first_frame = c.first_frame_condition.then(|| b.lin("first_frame", c.condition_width(), d));
         let blocks = (0..c.layers)
             .map(|l| {
                 let n = |s: &str| format!("blocks.{l}.{s}");
@@ -316,7 +339,8 @@ impl Layout {
 pub struct Inputs<'a> {
     /// Noisy offsets `[B, T, k, 3]`.
     pub x: &'a [f64],
-    /// First-frame coefficients `[B, k, 3]`.
+    /// First-frame coefficients `[B, k, 3]`, each followed by its motion history
+    /// (`[B, 1 + H, k, 3]` with the [`Config::history`] lags: [`Config::condition_width`] per sample).
     pub c0: &'a [f64],
     /// Diffusion timestep per sample (0-based, as a real number).
     pub t: &'a [f64],
@@ -464,7 +488,7 @@ impl Layout {
         let b = inp.t.len();
         let n = b * t;
         assert_eq!(inp.x.len(), n * k * 3, "x must be [B, T, k, 3]");
-        assert_eq!(inp.c0.len(), b * k * 3, "c0 must be [B, k, 3]");
+        assert_eq!(inp.c0.len(), b * c.condition_width(), "c0 must be [B, 1 + H, k, 3]");
         assert_eq!(inp.action.len(), b);
         assert_eq!(p.len(), self.len, "parameters must match the layout");
         a.batch = b;

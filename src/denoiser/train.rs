@@ -301,12 +301,42 @@ impl TrainingSet {
         clip.frames[w.start].iter().zip(&self.c_star[clip.identity]).map(|(a, b)| a + b).collect()
     }
 
+    /// A stored window's motion history `[H·k·3]`, un-normalized: for each lag `L`, the offset
+    /// `Ĉ_{s−L} − Ĉ_s` of the frame `L` before its first one `s` (a looping clip wraps round; a
+    /// clip's first frame stands for the frames before it, so a window at a clip's start has a
+    /// still history; clips shorter than a window, stored resampled or looped, have none: zero).
+    pub fn history(&self, w: &WindowRef, lags: &[usize]) -> Vec<f64> {
+        let clip = &self.clips[w.clip];
+        let fr = &clip.frames;
+        let first = &fr[w.start];
+        let nf = fr.len();
+        lags.iter()
+            .flat_map(|&l| {
+                let at = if !clip.free {
+                    w.start
+                } else if clip.cyclic {
+                    (w.start + nf * (l / nf + 1) - l) % nf
+                } else {
+                    w.start.saturating_sub(l)
+                };
+                fr[at].iter().zip(first).map(|(a, b)| a - b).collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
     /// An augmented window of the clip of `w`: `(ΔĈ [T·k·3], Ĉ_0 [k·3])`.
     pub fn augmented(&self, w: &WindowRef, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+        let (delta, c0, _) = self.augmented_with_history(w, rng, &[]);
+        (delta, c0)
+    }
+
+    /// [`TrainingSet::augmented`] with the window's motion history at `lags` (frames of the
+    /// window's own, resampled, time: [`TrainingSet::history`]).
+    pub fn augmented_with_history(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let clip = &self.clips[w.clip];
         let t = self.frames;
         if !clip.free {
-            return (self.window(w), self.first_frame(w));
+            return (self.window(w), self.first_frame(w), self.history(w, lags));
         }
         let nf = clip.frames.len();
         let speed = (rng.uniform() * (1.25f64.ln() - 0.8f64.ln()) + 0.8f64.ln()).exp();
@@ -317,12 +347,12 @@ impl TrainingSet {
         } else if span <= (nf - 1) as f64 {
             (None, rng.uniform() * ((nf - 1) as f64 - span))
         } else {
-            return (self.window(w), self.first_frame(w));
+            return (self.window(w), self.first_frame(w), self.history(w, lags));
         };
         let at = |x: f64| -> Vec<f64> {
             let x = match period {
                 Some(p) => x.rem_euclid(p),
-                None => x.min((nf - 1) as f64),
+                None => x.clamp(0.0, (nf - 1) as f64),
             };
             let a = x.floor() as usize % nf;
             let b = if period.is_some() { (a + 1) % nf } else { (a + 1).min(nf - 1) };
@@ -333,7 +363,8 @@ impl TrainingSet {
         let first = frames[0].clone();
         let delta = frames.iter().flat_map(|f| f.iter().zip(&first).map(|(a, b)| a - b)).collect();
         let c0 = first.iter().zip(&self.c_star[clip.identity]).map(|(a, b)| a + b).collect();
-        (delta, c0)
+        let history = lags.iter().flat_map(|&l| at(start - l as f64 * speed).into_iter().zip(&first).map(|(a, b)| a - b).collect::<Vec<_>>()).collect();
+        (delta, c0, history)
     }
 }
 
@@ -482,29 +513,34 @@ impl TrainOptions {
 }
 
 /// A normalized batch of stored windows (or augmented ones, with `rng`).
-pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, shape_feature: bool, mut rng: Option<&mut Rng>) -> Batch {
+/// `config` says whether the shape feature is used and which motion history lags join the
+/// first frame in `c0` ([`Batch::c0`]).
+pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, config: &Config, mut rng: Option<&mut Rng>) -> Batch {
     let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new(), edges: None };
     let with_edges = set.edges.len() == set.c_star.len() && !set.edges.is_empty();
     let mut eb = EdgeBatch { rows: Vec::new(), c0: Vec::new(), std: norm.delta_std.clone(), mean: norm.delta_mean.clone() };
+    let lags = &config.history;
     for w in windows {
-        let (x, c0) = match rng.as_deref_mut() {
-            Some(r) => set.augmented(w, r),
-            None => (set.window(w), set.first_frame(w)),
+        let (x, mut c0, mut history) = match rng.as_deref_mut() {
+            Some(r) => set.augmented_with_history(w, r, lags),
+            None => (set.window(w), set.first_frame(w), set.history(w, lags)),
         };
         b.x0.extend(x);
         if with_edges {
             eb.c0.extend_from_slice(&c0);
             eb.rows.push(set.edges[set.clips[w.clip].identity].clone());
         }
+        norm.norm_c0(&mut c0);
+        norm.norm_delta(&mut history);
         b.c0.extend(c0);
+        b.c0.extend(history);
         let clip = &set.clips[w.clip];
         b.action.push(clip.action);
-        if shape_feature {
+        if config.shape_feature {
             b.feature.extend_from_slice(&set.feature[clip.identity]);
         }
     }
     norm.norm_delta(&mut b.x0);
-    norm.norm_c0(&mut b.c0);
     norm.norm_feature(&mut b.feature);
     if with_edges {
         b.edges = Some(eb);
@@ -594,7 +630,7 @@ pub fn fixed_protocol_loss_with(
     let mut acc = LossParts::default();
     let mut count = 0.0;
     for chunk in windows.chunks(32) {
-        let b = make_batch(set, chunk, norm, layout.config.shape_feature, None);
+        let b = make_batch(set, chunk, norm, &layout.config, None);
         for _ in 0..repeats {
             let t: Vec<usize> = (0..chunk.len()).map(|_| rng.below(schedule.steps())).collect();
             let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
@@ -619,6 +655,8 @@ pub fn fixed_protocol_loss_with(
 /// One batch, normalized, ready for the model.
 pub struct Batch {
     pub x0: Vec<f64>,
+    /// `[B, 1 + H, k, 3]`: each window's first frame (normalized as `Ĉ_0`), then its motion
+    /// history (normalized as offsets), [`Config::condition_width`] per window.
     pub c0: Vec<f64>,
     pub action: Vec<usize>,
     pub feature: Vec<f64>,
@@ -718,7 +756,7 @@ impl Trainer {
     /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
     pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], rng: Option<&mut Rng>) -> Batch {
         let rng = if self.opts.augment { rng } else { None };
-        make_batch(set, windows, &self.norm, self.layout.config.shape_feature, rng)
+        make_batch(set, windows, &self.norm, &self.layout.config, rng)
     }
 
     /// The loss and its gradient for a batch at timesteps `t` with noise `eps`, in the
@@ -755,19 +793,24 @@ impl Trainer {
                 *a = self.layout.config.null_action();
             }
         }
+        let (m, cw) = (self.layout.config.k * 3, self.layout.config.condition_width());
         if o.p_rest > 0.0 {
-            let m = self.layout.config.k * 3;
             for (i, w) in windows.iter().enumerate() {
                 if rng.uniform() < o.p_rest {
+                    // A bind pose stands still: no history either.
                     let mut rest = set.c_star[set.clips[w.clip].identity].clone();
                     self.norm.norm_c0(&mut rest);
-                    b.c0[i * m..(i + 1) * m].copy_from_slice(&rest);
+                    b.c0[i * cw..i * cw + m].copy_from_slice(&rest);
+                    b.c0[i * cw + m..(i + 1) * cw].fill(0.0);
                 }
             }
         }
         if o.c0_noise > 0.0 {
-            for v in b.c0.iter_mut() {
-                *v += o.c0_noise * rng.gaussian();
+            // On the first frame only: the history is motion, not an identity code.
+            for c in b.c0.chunks_mut(cw) {
+                for v in &mut c[..m] {
+                    *v += o.c0_noise * rng.gaussian();
+                }
             }
         }
         if o.p_feature_drop > 0.0 && self.layout.config.shape_feature {

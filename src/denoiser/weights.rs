@@ -70,6 +70,24 @@ impl Normalization {
     pub fn norm_c0(&self, x: &mut [f64]) {
         norm(x, &self.c0_mean, &self.c0_std)
     }
+    /// The per-sample condition vectors of `n` samples (`Inputs::c0`, `[n, 1 + H, k, 3]`):
+    /// each first frame (`firsts`, `[n, k·3]`) normalized as `Ĉ_0`, then its motion history
+    /// (`history`, `[n, H·k·3]`, offsets from that frame; empty: none) normalized as offsets.
+    pub fn condition(&self, firsts: &[f64], history: &[f64], n: usize) -> Vec<f64> {
+        let m = self.c0_mean.len();
+        assert!(firsts.len() == n * m && history.len() % n.max(1) == 0, "condition: firsts [n, k·3], history [n, H·k·3]");
+        let hw = history.len() / n.max(1);
+        let mut out = Vec::with_capacity(firsts.len() + history.len());
+        for s in 0..n {
+            let mut c = firsts[s * m..(s + 1) * m].to_vec();
+            self.norm_c0(&mut c);
+            let mut h = history[s * hw..(s + 1) * hw].to_vec();
+            self.norm_delta(&mut h);
+            out.extend(c);
+            out.extend(h);
+        }
+        out
+    }
     pub fn norm_feature(&self, x: &mut [f64]) {
         if !self.feature_mean.is_empty() {
             norm(x, &self.feature_mean, &self.feature_std)

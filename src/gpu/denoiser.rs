@@ -90,7 +90,7 @@ pub fn linear_f16_source() -> &'static str {
 /// The activation buffers of one batch size.
 pub struct Activations {
     pub batch: usize,
-    /// Inputs: `x` `[B, T, k, 3]`, `c0` `[B, k, 3]`, `t` `[B]`, `action` `[B]` (u32),
+    /// Inputs: `x` `[B, T, k, 3]`, `c0` `[B, 1 + H, k, 3]` (the first frame and its history), `t` `[B]`, `action` `[B]` (u32),
     /// `feature` `[B, k, C]`, `skip` `[B]` (`[2B]`: the (√ᾱ, 1/√(1−ᾱ)) pairs of
     /// [`GpuDenoiser::x0_to_eps`] for an x₀ model).
     pub x: wgpu::Buffer,
@@ -212,7 +212,7 @@ impl GpuDenoiser {
         Activations {
             batch: b,
             x: f("den.x", n * k * 3),
-            c0: f("den.c0", b * k * 3),
+            c0: f("den.c0", b * c.condition_width()),
             t: f("den.t", b),
             action: f("den.action", b),
             feature: f("den.feature", b * k * c.feature_dim.max(1)),
@@ -238,8 +238,8 @@ impl GpuDenoiser {
         let c = &self.layout.config;
         let (k, t, b) = (c.k, c.frames, a.batch);
         let bad = |d: String| Err(GpuError::Shape { op: "denoiser", detail: d });
-        if inp.x.len() != b * t * k * 3 || inp.c0.len() != b * k * 3 || inp.t.len() != b || inp.action.len() != b {
-            return bad(format!("batch {b}: x {}, c0 {}, t {}, action {} (expected {}, {}, {b}, {b})", inp.x.len(), inp.c0.len(), inp.t.len(), inp.action.len(), b * t * k * 3, b * k * 3));
+        if inp.x.len() != b * t * k * 3 || inp.c0.len() != b * c.condition_width() || inp.t.len() != b || inp.action.len() != b {
+            return bad(format!("batch {b}: x {}, c0 {}, t {}, action {} (expected {}, {}, {b}, {b})", inp.x.len(), inp.c0.len(), inp.t.len(), inp.action.len(), b * t * k * 3, b * c.condition_width()));
         }
         if self.layout.feature.is_some() && inp.feature.len() != b * k * c.feature_dim {
             return bad(format!("feature has {} values, expected B·k·C = {}", inp.feature.len(), b * k * c.feature_dim));

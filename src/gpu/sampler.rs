@@ -51,8 +51,8 @@ pub fn sample(gpu: &Gpu, den: &GpuDenoiser, schedule: &Schedule, cond: &Conditio
     let b = cond.action.len();
     let len = b * t * k * 3;
     let bad = |d: String| Err(GpuError::Shape { op: "sampler", detail: d });
-    if b == 0 || cond.c0.len() != b * k * 3 || (den.layout.feature.is_some() && cond.feature.len() != b * k * c.feature_dim) {
-        return bad(format!("{b} samples: c0 {} (expected B·k·3), feature {} (expected B·k·C)", cond.c0.len(), cond.feature.len()));
+    if b == 0 || cond.c0.len() != b * c.condition_width() || (den.layout.feature.is_some() && cond.feature.len() != b * k * c.feature_dim) {
+        return bad(format!("{b} samples: c0 {} (expected B·(1+H)·k·3), feature {} (expected B·k·C)", cond.c0.len(), cond.feature.len()));
     }
     if !guidance.is_finite() {
         return bad(format!("guidance {guidance}"));

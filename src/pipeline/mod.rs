@@ -495,14 +495,11 @@ impl Animator {
         let (sampler, guidance) = (request.sampler, request.guidance);
         // One window for every sample, each from its own first frame (`firsts`, `[n, k·3]`,
         // not normalized): the de-normalized ΔĈ relative to that frame.
-        let draw = |w: usize, firsts: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
+        // (With the model's motion history: `history`, `[n, H·k·3]`, still for the rest pose.)
+        let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
             observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
-            let mut c0n = firsts.to_vec();
-            for s in 0..n {
-                model.norm.norm_c0(&mut c0n[s * m..(s + 1) * m]);
-            }
-            let cond = Conditions { c0: c0n, action: vec![action; n], feature: fnorm.repeat(n) };
+            let cond = Conditions { c0: model.norm.condition(firsts, history, n), action: vec![action; n], feature: fnorm.repeat(n) };
             let mut x: Vec<f64> = match (device, &den) {
                 (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(g, den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| observer.fraction(f))?.into_iter().map(|v| v as f64).collect(),
                 _ => {
@@ -531,7 +528,7 @@ impl Animator {
             }
             Ok(x)
         };
-        let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), n, drawn, window, request.seed, draw)?;
+        let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), &[], &cfg.history, n, drawn, window, request.seed, draw)?;
         if drawn < frames {
             delta = crate::denoiser::diffusion::hold_last(&delta, n, drawn, frames, m);
         }
