@@ -187,6 +187,8 @@ pub struct Evaluation {
     /// Samples the requested restoration could not be applied to (no mesh decoder for the ARAP
     /// kind, no `edge_basis` for the edge-length kind): their numbers are unrestored.
     pub isometry_skipped: usize,
+    /// What the restoration did to the samples (none without `--isometry`).
+    pub isometry: Option<crate::reconstruct::isometry::IsometrySummary>,
     pub seconds: f64,
 }
 
@@ -251,6 +253,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let start = span - t;
     let mut generated = Vec::with_capacity(jobs.len());
     let mut isometry_skipped = 0usize;
+    let mut reports = Vec::new();
     let nchunks = jobs.len().div_ceil(32);
     for (ci, chunk) in jobs.chunks(32).enumerate() {
         progress(&format!("sampling {} motions", jobs.len()), ci as f64 / nchunks as f64);
@@ -287,16 +290,17 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
                 let base: Vec<f64> = (0..n * m).map(|i| if wi == 0 { 0.0 } else { from[i] - firsts[i] - x[(i / m) * per + i % m] }).collect();
                 x.iter_mut().enumerate().for_each(|(i, v)| *v += base[(i / per) * m + i % m]);
                 let mut skipped = 0;
-                restore_chunk(set, chunk, decoders, io, &mut x, per, &mut skipped);
+                let r = restore_chunk(set, chunk, decoders, io, &mut x, per, &mut skipped);
                 if wi == 0 {
                     isometry_skipped += skipped;
                 }
+                reports.extend(r);
                 x.iter_mut().enumerate().for_each(|(i, v)| *v -= base[(i / per) * m + i % m]);
             }
             Ok(x)
         })?;
         if let (Some(io), crate::pipeline::Chain::Raw) = (&opts.isometry, opts.chain) {
-            restore_chunk(set, chunk, decoders, io, &mut x, span * m, &mut isometry_skipped);
+            reports.extend(restore_chunk(set, chunk, decoders, io, &mut x, span * m, &mut isometry_skipped));
         }
         for (i, w) in chunk.iter().enumerate() {
             // The judged window, relative to its own first frame.
@@ -432,17 +436,18 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         mesh_identities: decoders.keys().map(|&i| set.identities[i].clone()).collect(),
         options: opts.clone(),
         isometry_skipped,
+        isometry: (!reports.is_empty()).then(|| crate::reconstruct::isometry::IsometrySummary::of(&reports)),
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
 
 /// Restores the isometry of a chunk of generated motions `x` (`[chunk, per]`, de-normalized and
 /// anchored) in parallel; counts in `skipped` those whose identity lacks what `io.kind` needs.
-fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, io: &crate::reconstruct::isometry::IsometryOptions, x: &mut [f64], per: usize, skipped: &mut usize) {
+fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, io: &crate::reconstruct::isometry::IsometryOptions, x: &mut [f64], per: usize, skipped: &mut usize) -> Vec<crate::reconstruct::isometry::IsometryReport> {
     use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind};
     use rayon::prelude::*;
     let k = set.k;
-    let applied: Vec<bool> = x[..chunk.len() * per]
+    let applied: Vec<Option<crate::reconstruct::isometry::IsometryReport>> = x[..chunk.len() * per]
         .par_chunks_exact_mut(per)
         .zip(chunk.par_iter())
         .map(|(d, w)| {
@@ -451,20 +456,19 @@ fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usi
             let c0 = set.first_frame(w);
             match io.kind {
                 IsometryKind::Arap => {
-                    let Some(dec) = decoders.get(&id) else { return false };
-                    ArapRestoration::new(dec.basis.as_ref(), &dec.faces, gram, &c0).restore(&c0, d, io);
-                    true
+                    let dec = decoders.get(&id)?;
+                    Some(ArapRestoration::new(dec.basis.as_ref(), &dec.faces, gram, &c0).restore(&c0, d, io))
                 }
                 IsometryKind::EdgeLengths => {
                     if set.edges.len() != set.c_star.len() {
-                        return false;
+                        return None;
                     }
                     let rows = faer::MatRef::from_row_major_slice(&set.edges[id], set.edges[id].len() / k, k);
-                    restore_edge_lengths(rows, gram, &c0, d, io);
-                    true
+                    Some(restore_edge_lengths(rows, gram, &c0, d, io))
                 }
             }
         })
         .collect();
-    *skipped += applied.iter().filter(|a| !**a).count();
+    *skipped += applied.iter().filter(|a| a.is_none()).count();
+    applied.into_iter().flatten().collect()
 }

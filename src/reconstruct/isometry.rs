@@ -72,6 +72,41 @@ pub struct IsometryReport {
     pub mu: Option<f64>,
 }
 
+/// What a restoration did to a set of motions: the mean energy before and after, the share of
+/// motions at each final μ (the ARAP kind), and each motion's energy before, in order.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct IsometrySummary {
+    pub motions: usize,
+    pub before: f64,
+    pub after: f64,
+    /// `(μ, motions)`, ascending μ.
+    pub final_mu: Vec<(f64, usize)>,
+    pub before_each: Vec<f64>,
+}
+
+impl IsometrySummary {
+    pub fn of(reports: &[IsometryReport]) -> Self {
+        let n = reports.len().max(1) as f64;
+        let mut final_mu: Vec<(f64, usize)> = Vec::new();
+        for r in reports {
+            if let Some(mu) = r.mu {
+                match final_mu.iter_mut().find(|(m, _)| (m / mu - 1.0).abs() < 1e-9) {
+                    Some(e) => e.1 += 1,
+                    None => final_mu.push((mu, 1)),
+                }
+            }
+        }
+        final_mu.sort_by(|a, b| a.0.total_cmp(&b.0));
+        IsometrySummary {
+            motions: reports.len(),
+            before: reports.iter().map(|r| r.before).sum::<f64>() / n,
+            after: reports.iter().map(|r| r.after).sum::<f64>() / n,
+            final_mu,
+            before_each: reports.iter().map(|r| r.before).collect(),
+        }
+    }
+}
+
 /// The vector `row · C` of one edge: `row` is its `k` entries `φ̃_i − φ̃_j`, `c` the `k × 3`
 /// coefficients row-major.
 pub fn edge_vector(row: &[f64], c: &[f64]) -> [f64; 3] {
