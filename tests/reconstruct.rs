@@ -317,7 +317,7 @@ fn arap_restoration_keeps_rigid_motion_and_reaches_a_stationary_point() {
     // The whole-motion entry point: frame 0 kept, a weaker μ restores less.
     let mut delta = vec![0.0; 3 * k];
     delta.extend(distorted.iter().zip(&c0).map(|(a, b)| a - b));
-    let opts = IsometryOptions { kind: IsometryKind::Arap, mu, target: 0.0, iterations: 20, band: 0 };
+    let opts = IsometryOptions { kind: IsometryKind::Arap, mu, target: 0.0, strict: 0.0, onset: 0.0, iterations: 20, band: 0 };
     let mut strong = delta.clone();
     let rs = restorer.restore(&c0, &mut strong, &opts);
     let mut weak = delta.clone();
@@ -334,6 +334,29 @@ fn arap_restoration_keeps_rigid_motion_and_reaches_a_stationary_point() {
     assert!((metric.energy(&decode(&bounded[3 * k..].iter().zip(&c0).map(|(a, b)| a + b).collect::<Vec<_>>())) - rb.after).abs() < 1e-9);
     let rk = restorer.restore(&c0, &mut delta.clone(), &IsometryOptions { mu: 5.0, target: 2.0 * rw.after, ..opts });
     assert_eq!(rk.mu, Some(5.0));
+    // A crumpled draw is held tighter: with the onset at a quarter of the drawn energy the
+    // bound is target · onset / drawn = a quarter of that target, below what μ = 5 reaches, so
+    // μ is lowered; with the onset above the drawn energy the bound is the target (μ = 5 kept).
+    let crumpled = IsometryOptions { mu: 5.0, target: 2.0 * rw.after, strict: 0.1 * rw.after, onset: 0.25 * before, ..opts };
+    let rc = restorer.restore(&c0, &mut delta.clone(), &crumpled);
+    assert!(rc.after <= 0.5 * rw.after * (1.0 + 1e-9) && rc.mu.unwrap() < 5.0 * 0.99, "crumpled: {} at μ {:?} (bound {})", rc.after, rc.mu, 0.5 * rw.after);
+    let rigid = restorer.restore(&c0, &mut delta.clone(), &IsometryOptions { onset: 2.0 * before, ..crumpled });
+    assert_eq!(rigid.mu, Some(5.0));
+    assert!((rigid.after - rk.after).abs() <= 1e-12 * rk.after, "{} vs {}", rigid.after, rk.after);
+}
+
+/// The bound for a drawn energy, by hand: the target up to the onset, then target·onset/drawn,
+/// never below the strict bound; off when the strict bound is 0 or not below the target.
+#[test]
+fn the_restoration_bound_tightens_for_crumpled_draws() {
+    use spectralflow::reconstruct::isometry::IsometryOptions;
+    let o = IsometryOptions { target: 0.06, strict: 0.02, onset: 0.05, ..Default::default() };
+    for (drawn, want) in [(0.0, 0.06), (0.01, 0.06), (0.05, 0.06), (0.1, 0.03), (0.12, 0.025), (0.15, 0.02), (0.3, 0.02), (40.0, 0.02)] {
+        assert!((o.bound_for(drawn) - want).abs() < 1e-15, "drawn {drawn}: {} against {want}", o.bound_for(drawn));
+    }
+    for off in [IsometryOptions { strict: 0.0, ..o }, IsometryOptions { strict: 0.06, ..o }, IsometryOptions { onset: 0.0, ..o }] {
+        assert_eq!(off.bound_for(3.0), 0.06);
+    }
 }
 
 /// Above `MAX_ARAP_CENTRES` vertices the ARAP restoration sums a subsample of the one-rings:

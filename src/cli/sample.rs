@@ -77,6 +77,17 @@ pub struct SamplerArgs {
     /// recognition and FID (README "The motion diagnosis").
     #[arg(long, default_value_t = 0.06)]
     pub isometry_target: f64,
+    /// The ARAP kind's bound for a motion the model drew crumpled (0: `--isometry-target` for
+    /// every motion): above `--isometry-onset` the bound falls inversely with the drawn energy,
+    /// down to this (`IsometryOptions::bound_for`; README "Holding crumpled draws tighter").
+    #[arg(long, default_value_t = 0.02)]
+    pub isometry_strict: f64,
+    /// The drawn ARAP energy above which the bound tightens toward `--isometry-strict`. 0.1 lets
+    /// 97% of the shipped model's in-distribution draws keep `--isometry-target` (FID 2.8× the
+    /// real floor); 0.05–0.07 hold every single farm file within 3× of its real motion's ARAP
+    /// but raise that FID to 3.2–3.4× (README "Holding crumpled draws tighter").
+    #[arg(long, default_value_t = 0.1)]
+    pub isometry_onset: f64,
     /// The energy `--isometry` restores: the ARAP energy on every edge of the mesh (`arap`), or
     /// the lengths of 768 sampled edges (`edge-lengths`, the restoration before session 13;
     /// its μ was 0.01).
@@ -92,7 +103,7 @@ pub struct SamplerArgs {
 impl SamplerArgs {
     /// The restoration asked for, if any.
     pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
-        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, kind: self.isometry_kind, ..Default::default() })
+        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, strict: self.isometry_strict, onset: self.isometry_onset, kind: self.isometry_kind, ..Default::default() })
     }
 
     /// The sampler the options name.

@@ -78,8 +78,10 @@ pub struct Config {
     /// [`Config::frames`], so that a rollout's previous window holds it). A still start (a rest
     /// pose) has zero history. Without it a model started from a mid-stride frame cannot tell
     /// which way the stride goes, and its regression averages both ways into a small motion
-    /// (the second window's fade on unseen bodies, README "The motion diagnosis"). Empty in
-    /// models written before this field.
+    /// (the second window's fade on unseen bodies). Measured (run H1, README "Motion history in
+    /// the condition"): given the real history the first window fits the data better, but from
+    /// a rollout's own history the next window shrinks further; the shipped model has none.
+    /// Empty in models written before this field.
     #[serde(default)]
     pub history: Vec<usize>,
 }

@@ -307,6 +307,12 @@ impl MotionRequest {
             if !(iso.target.is_finite() && iso.target >= 0.0) {
                 return Err(PipelineError::option("isometry-target", iso.target, "expected a finite bound ≥ 0"));
             }
+            if !(iso.strict.is_finite() && iso.strict >= 0.0) {
+                return Err(PipelineError::option("isometry-strict", iso.strict, "expected a finite bound ≥ 0"));
+            }
+            if !(iso.onset.is_finite() && iso.onset >= 0.0) {
+                return Err(PipelineError::option("isometry-onset", iso.onset, "expected a finite energy ≥ 0"));
+            }
         }
         Ok(())
     }

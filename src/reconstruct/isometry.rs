@@ -40,6 +40,13 @@ pub struct IsometryOptions {
     /// The ARAP kind's bound on a motion's mean ARAP energy: μ is lowered tenfold (at most four
     /// times) while the restored motion stays above it; 0: μ fixed.
     pub target: f64,
+    /// The ARAP kind's bound for a motion the model drew crumpled ([`Self::bound_for`]): a
+    /// motion whose energy as drawn exceeds [`Self::onset`] is held tighter than
+    /// [`Self::target`], down to this; 0 (or ≥ `target`): one bound for every motion.
+    pub strict: f64,
+    /// The energy as drawn above which the bound tightens from [`Self::target`] toward
+    /// [`Self::strict`] (inversely with the energy).
+    pub onset: f64,
     /// Gauss–Newton iterations per frame.
     pub iterations: usize,
     /// After the per-frame solves, the offsets from frame 0 are projected onto the `band` lowest
@@ -49,12 +56,31 @@ pub struct IsometryOptions {
     pub band: usize,
 }
 
+impl IsometryOptions {
+    /// The ARAP kind's bound for a motion of mean ARAP energy `drawn` as the model drew it:
+    /// [`Self::target`] up to [`Self::onset`], then `target · onset / drawn`, never below
+    /// [`Self::strict`]. A model on its training species draws nearly rigid motion (the shipped
+    /// model's in-distribution samples: 97% below 0.1, median 0.014) and its motion is left
+    /// free up to `target`; a crumpled draw (on bodies from no training source half the samples
+    /// exceed 0.2) says the model is off its data, and its restored motion is held near the
+    /// rigidity of real motion. Defaults: target 0.06, strict 0.02, onset 0.1 (README "Holding
+    /// crumpled draws tighter").
+    pub fn bound_for(&self, drawn: f64) -> f64 {
+        if self.strict <= 0.0 || self.strict >= self.target || self.onset <= 0.0 || drawn <= self.onset {
+            return self.target;
+        }
+        (self.target * self.onset / drawn).clamp(self.strict, self.target)
+    }
+}
+
 impl Default for IsometryOptions {
     fn default() -> Self {
         Self {
             kind: IsometryKind::Arap,
             mu: 10.0,
             target: 0.06,
+            strict: 0.02,
+            onset: 0.1,
             iterations: 6,
             band: 10,
         }
@@ -547,7 +573,8 @@ impl ArapRestoration {
 
     /// Restores every frame after the first of `delta` (`[T · k·3]`, offsets from `c0`) in
     /// place (frames in parallel) with weight [`IsometryOptions::mu`]; while the motion's mean
-    /// ARAP energy stays above [`IsometryOptions::target`], again with μ ten times smaller (down
+    /// ARAP energy stays above its bound ([`IsometryOptions::bound_for`] the energy as drawn:
+    /// [`IsometryOptions::target`] for a nearly rigid draw), again with μ ten times smaller (down
     /// to 10⁻⁴ μ), each level warm-started from the last and always against the sample. Then
     /// smooths in time as [`IsometryOptions::band`] says. Returns the mean ARAP energy of frames
     /// `1..` before and after, and the last μ.
@@ -579,8 +606,9 @@ impl ArapRestoration {
                     (b, self.local(&self.decode(c), r))
                 })
                 .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-            before.get_or_insert(b / nf);
-            if opts.target <= 0.0 || after / nf <= opts.target || mu <= opts.mu * 1.0001e-4 {
+            let drawn = *before.get_or_insert(b / nf);
+            let bound = opts.bound_for(drawn);
+            if opts.target <= 0.0 || after / nf <= bound || mu <= opts.mu * 1.0001e-4 {
                 break;
             }
             mu /= 10.0;
