@@ -521,7 +521,7 @@ pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization
     let mut eb = EdgeBatch { rows: Vec::new(), c0: Vec::new(), std: norm.delta_std.clone(), mean: norm.delta_mean.clone() };
     let lags = &config.history;
     for w in windows {
-        let (x, mut c0, mut history) = match rng.as_deref_mut() {
+        let (x, c0, history) = match rng.as_deref_mut() {
             Some(r) => set.augmented_with_history(w, r, lags),
             None => (set.window(w), set.first_frame(w), set.history(w, lags)),
         };
@@ -530,10 +530,7 @@ pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization
             eb.c0.extend_from_slice(&c0);
             eb.rows.push(set.edges[set.clips[w.clip].identity].clone());
         }
-        norm.norm_c0(&mut c0);
-        norm.norm_delta(&mut history);
-        b.c0.extend(c0);
-        b.c0.extend(history);
+        b.c0.extend(norm.condition(&c0, &history, 1));
         let clip = &set.clips[w.clip];
         b.action.push(clip.action);
         if config.shape_feature {

@@ -35,14 +35,8 @@ pub fn reprepare(set: &TrainingSet, id: usize, template: &Template, descriptor: 
     let mesh = Mesh::from_raw(&raw, &WeldOptions::default()).map_err(|e| e.to_string())?;
     let prep = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&source).to_string())?;
     let stored = &set.c_star[id];
-    let k = set.k;
-    let (mut diff, mut norm) = (0.0, 0.0);
-    for r in 0..k {
-        for c in 0..3 {
-            diff += (prep.c_star[(r, c)] - stored[r * 3 + c]).powi(2);
-            norm += stored[r * 3 + c].powi(2);
-        }
-    }
+    let diff: f64 = prep.rest_coefficients().iter().zip(stored).map(|(a, b)| (a - b).powi(2)).sum();
+    let norm: f64 = stored.iter().map(|b| b * b).sum();
     let rel = (diff / norm.max(1e-300)).sqrt();
     if rel > 1e-3 {
         return Err(format!("re-prepared rest coefficients differ from the data set's by {rel:.2e} (built with other sources, options or --augment-seed?)"));

@@ -257,6 +257,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let nchunks = jobs.len().div_ceil(32);
     for (ci, chunk) in jobs.chunks(32).enumerate() {
         progress(&format!("sampling {} motions", jobs.len()), ci as f64 / nchunks as f64);
+        // (Actions and features; each window's condition comes from the rollout.)
         let mut b = make_batch(set, chunk, &model.norm, cfg, None);
         if cfg.shape_feature {
             for f in b.feature.chunks_mut(k * cfg.feature_dim) {
@@ -270,8 +271,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
         let history: Vec<f64> = chunk.iter().flat_map(|w| set.history(w, &cfg.history)).collect();
         let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
-            let c0 = if wi == 0 { b.c0.clone() } else { model.norm.condition(from, hist, n) };
-            let cond = Conditions { c0, action: b.action.clone(), feature: b.feature.clone() };
+            let cond = Conditions { c0: model.norm.condition(from, hist, n), action: b.action.clone(), feature: b.feature.clone() };
             let mut rng = Rng::new(sd);
             let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
             model.norm.denorm_delta(&mut x);

@@ -103,9 +103,13 @@ pub fn parse_raw(path: &Path, bytes: Vec<u8>) -> Result<RawMesh, MeshError> {
     Ok(raw)
 }
 
-/// Refuses a polygon of more than [`crate::util::limits::MAX_POLYGON_CORNERS`] corners.
+/// Refuses a polygon of fewer than 3 or more than [`crate::util::limits::MAX_POLYGON_CORNERS`]
+/// corners.
 pub(crate) fn check_polygon(path: &Path, place: impl FnOnce() -> String, corners: usize) -> Result<(), MeshError> {
     let max = crate::util::limits::MAX_POLYGON_CORNERS;
+    if corners < 3 {
+        return Err(MeshError::format(path, place(), format!("a face with at least 3 corners, found {corners}")));
+    }
     if corners > max {
         return Err(MeshError::format(path, place(), format!("a face of at most {max} corners (a larger polygon, fan-triangulated, is slivers the eigensolver cannot resolve: triangulate it first), found {corners}")));
     }

@@ -75,9 +75,6 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                         poly_uv.push(resolve(path, start_line, Some(t), raw.texcoords.len(), "texture coordinate", tok)?);
                     }
                 }
-                if poly.len() < 3 {
-                    return Err(MeshError::format(path, place(), format!("a face with at least 3 corners, found {}", poly.len())));
-                }
                 super::check_polygon(path, place, poly.len())?;
                 let before = tris.len();
                 fan(&poly, &mut tris);

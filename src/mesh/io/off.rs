@@ -63,9 +63,6 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
         let mut t = line.split_whitespace();
         let place = format!("line {l} (face {f})");
         let k: usize = t.next().and_then(|s| s.parse().ok()).ok_or_else(|| MeshError::format(path, place.clone(), "the face's corner count"))?;
-        if k < 3 {
-            return Err(MeshError::format(path, place, format!("a face with at least 3 corners, found {k}")));
-        }
         super::check_polygon(path, || place.clone(), k)?;
         poly.clear();
         for c in 0..k {

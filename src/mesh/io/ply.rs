@@ -178,9 +178,6 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                 }
             }
             if is_face {
-                if list.len() < 3 {
-                    return Err(MeshError::format(path, format!("face {r}"), format!("a face with at least 3 corners, found {}", list.len())));
-                }
                 super::check_polygon(path, || format!("face {r}"), list.len())?;
                 fan(&list, &mut raw.triangles);
             }
