@@ -99,7 +99,7 @@ fn overfit_options(steps: usize) -> TrainOptions {
 /// Mean diffusion loss over the training windows at timesteps drawn uniformly from `lo..1000`
 /// (fixed noise).
 fn loss_from(tr: &mut Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> f64 {
-    let b = tr.batch_of(set, &set.train, None);
+    let b = tr.batch_of(set, &set.train, &[], None);
     let mut rng = Rng::new(77);
     let mut acc = 0.0;
     for _ in 0..64 {
@@ -509,6 +509,64 @@ fn motion_history_is_the_offset_of_the_frames_before_a_window() {
     let mut hist = set.history(&w, &lags);
     norm.norm_delta(&mut hist);
     assert_eq!(b.c0, [first, hist].concat());
+}
+
+/// A rest-pose sample drawn with `RestFrom::ClipStart` learns its clip's opening: the augmented
+/// window starts at frame 0 (linear clip: the first frame is the clip's, each step the drawn
+/// speed; a loop from its frame 0; a clip stored as one window its stored window), the default
+/// draw is unchanged, and `make_batch_from` swaps in the opening window where asked.
+#[test]
+fn a_rest_pose_sample_from_the_clip_start_learns_the_clips_opening() {
+    use spectralflow::denoiser::train::{make_batch, make_batch_from, WindowRef};
+    let (k, t) = (2, 6);
+    let m = k * 3;
+    let v: Vec<f64> = (0..m).map(|j| 0.1 + 0.05 * j as f64).collect();
+    let linear: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| 1.0 + f as f64 * x).collect()).collect();
+    let looped: Vec<Vec<f64>> = (0..12).map(|f| (0..m).map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin()).collect()).collect();
+    let fixed: Vec<Vec<f64>> = (0..t + 4).map(|f| vec![(f * f) as f64; m]).collect();
+    let clips = vec![
+        Clip { identity: 0, action: 0, frames: linear.clone(), cyclic: false, free: true },
+        Clip { identity: 0, action: 0, frames: looped.clone(), cyclic: true, free: true },
+        Clip { identity: 0, action: 0, frames: fixed, cyclic: false, free: false },
+    ];
+    let c_star = vec![vec![0.3; m]];
+    let set = synthetic_set(k, t, vec!["eat".into()], c_star.clone(), vec![vec![0.0; k]], 1, clips, 1);
+    let mut rng = Rng::new(11);
+    for _ in 0..50 {
+        let (delta, c0, _) = set.augmented_from(&WindowRef { clip: 0, start: 30 }, &mut rng, &[], true);
+        for j in 0..m {
+            assert!((c0[j] - (c_star[0][j] + linear[0][j])).abs() < 1e-12, "the first frame is the clip's frame 0");
+        }
+        let speed = delta[m] / v[0];
+        assert!((0.79..1.26).contains(&speed), "speed {speed}");
+        for f in 0..t {
+            for j in 0..m {
+                assert!((delta[f * m + j] - f as f64 * speed * v[j]).abs() < 1e-9, "frame {f} entry {j}");
+            }
+        }
+        let (_, c0, _) = set.augmented_from(&WindowRef { clip: 1, start: 7 }, &mut rng, &[], true);
+        for j in 0..m {
+            assert!((c0[j] - (c_star[0][j] + looped[0][j])).abs() < 1e-12, "a loop opens at its frame 0");
+        }
+    }
+    let stored = WindowRef { clip: 2, start: 3 };
+    let (delta, c0, _) = set.augmented_from(&stored, &mut rng, &[], true);
+    let opening = WindowRef { clip: 2, start: 0 };
+    assert_eq!((delta, c0), (set.window(&opening), set.first_frame(&opening)));
+    // Without the flag the draw is `augmented_with_history`'s, random number for random number.
+    let (mut a, mut b) = (Rng::new(5), Rng::new(5));
+    for _ in 0..20 {
+        let w = WindowRef { clip: 0, start: 12 };
+        assert_eq!(set.augmented_from(&w, &mut a, &[], false), set.augmented_with_history(&w, &mut b, &[]));
+    }
+    // In a batch: the flagged window is replaced by its clip's opening, the other kept.
+    let cfg = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, ..tiny_config(false) };
+    let cfg = Config { k, frames: t, ..cfg };
+    let norm = set.normalization_for(true);
+    let ws = [WindowRef { clip: 0, start: 20 }, WindowRef { clip: 0, start: 20 }];
+    let b = make_batch_from(&set, &ws, &[true, false], &norm, &cfg, None);
+    let want = make_batch(&set, &[WindowRef { clip: 0, start: 0 }, ws[1]], &norm, &cfg, None);
+    assert_eq!((b.x0, b.c0), (want.x0, want.c0));
 }
 
 /// A history needs the first frame as a condition and lags a rollout's previous window holds.

@@ -66,6 +66,10 @@ pub struct TrainArgs {
     /// frame (`TrainOptions::p_rest`), so that motion can start from a bind pose.
     #[arg(long, default_value_t = 0.0)]
     pub p_rest: f64,
+    /// What a `--p-rest` sample learns to do from the rest pose: the drawn window's motion
+    /// (`window`), or its clip's opening window's (`clip-start`: `TrainOptions::rest_from`).
+    #[arg(long, value_enum, default_value_t = crate::denoiser::train::RestFrom::Window)]
+    pub rest_from: crate::denoiser::train::RestFrom,
     /// Gaussian noise on the normalized first-frame condition (`TrainOptions::c0_noise`).
     #[arg(long, default_value_t = 0.0)]
     pub c0_noise: f64,
@@ -197,6 +201,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 seed: a.seed,
                 balance: a.balance,
                 p_rest: a.p_rest,
+                rest_from: a.rest_from,
                 c0_noise: a.c0_noise,
                 p_feature_drop: a.p_feature_drop,
                 precision: a.precision,

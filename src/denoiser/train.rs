@@ -333,21 +333,30 @@ impl TrainingSet {
     /// [`TrainingSet::augmented`] with the window's motion history at `lags` (frames of the
     /// window's own, resampled, time: [`TrainingSet::history`]).
     pub fn augmented_with_history(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        self.augmented_from(w, rng, lags, false)
+    }
+
+    /// [`TrainingSet::augmented_with_history`], with `at_clip_start` the resampled window
+    /// opening the clip (its frame 0, at a random speed) instead of starting anywhere in it; a
+    /// clip that cannot be resampled gives its stored window at frame 0.
+    pub fn augmented_from(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize], at_clip_start: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let clip = &self.clips[w.clip];
         let t = self.frames;
+        let stored = |w: &WindowRef| (self.window(w), self.first_frame(w), self.history(w, lags));
+        let w = &if at_clip_start { WindowRef { clip: w.clip, start: 0 } } else { *w };
         if !clip.free {
-            return (self.window(w), self.first_frame(w), self.history(w, lags));
+            return stored(w);
         }
         let nf = clip.frames.len();
         let speed = (rng.uniform() * (1.25f64.ln() - 0.8f64.ln()) + 0.8f64.ln()).exp();
         let span = (t - 1) as f64 * speed;
         let (period, start) = if clip.cyclic {
             let period = nf as f64; // frame nf ≡ frame 0
-            (Some(period), rng.uniform() * period)
+            (Some(period), if at_clip_start { 0.0 } else { rng.uniform() * period })
         } else if span <= (nf - 1) as f64 {
-            (None, rng.uniform() * ((nf - 1) as f64 - span))
+            (None, if at_clip_start { 0.0 } else { rng.uniform() * ((nf - 1) as f64 - span) })
         } else {
-            return (self.window(w), self.first_frame(w), self.history(w, lags));
+            return stored(w);
         };
         let at = |x: f64| -> Vec<f64> {
             let x = match period {
@@ -436,6 +445,11 @@ pub struct TrainOptions {
     /// that a motion can start from a bind pose, which starts no training window.
     #[serde(default)]
     pub p_rest: f64,
+    /// Which window a `p_rest` sample teaches: the one drawn, wherever it starts in its clip
+    /// (before session 18), or its clip's opening one (the motion a clip begins from its stance
+    /// with: an eating animal's first window lowers the head, its later ones chew).
+    #[serde(default)]
+    pub rest_from: RestFrom,
     /// Standard deviation of Gaussian noise added to each normalized first-frame entry of a
     /// training sample: the condition is learned as a neighbourhood, not as an identity code
     /// (an unseen species' first frame lies between the training ones).
@@ -462,6 +476,17 @@ pub enum Precision {
     /// The reference [`Layout::forward`] / [`Layout::backward`] in `f64`.
     #[default]
     F64,
+}
+
+/// The target of a sample conditioned on the rest pose ([`TrainOptions::p_rest`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestFrom {
+    /// The drawn window's offsets from its own first frame, wherever it starts.
+    #[default]
+    Window,
+    /// The offsets of its clip's opening window (frame 0 on, at the augmentation's speed).
+    ClipStart,
 }
 
 /// How [`Trainer::step`] draws its windows.
@@ -492,6 +517,7 @@ impl Default for TrainOptions {
             seed: 0x5eed,
             balance: Balance::None,
             p_rest: 0.0,
+            rest_from: RestFrom::Window,
             c0_noise: 0.0,
             p_feature_drop: 0.0,
             precision: Precision::F64,
@@ -515,15 +541,25 @@ impl TrainOptions {
 /// A normalized batch of stored windows (or augmented ones, with `rng`).
 /// `config` says whether the shape feature is used and which motion history lags join the
 /// first frame in `c0` ([`Batch::c0`]).
-pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, config: &Config, mut rng: Option<&mut Rng>) -> Batch {
+pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, config: &Config, rng: Option<&mut Rng>) -> Batch {
+    make_batch_from(set, windows, &[], norm, config, rng)
+}
+
+/// [`make_batch`] where each window `i` with `at_clip_start[i]` is its clip's opening window
+/// instead ([`TrainingSet::augmented_from`]; a missing entry is `false`).
+pub fn make_batch_from(set: &TrainingSet, windows: &[WindowRef], at_clip_start: &[bool], norm: &Normalization, config: &Config, mut rng: Option<&mut Rng>) -> Batch {
     let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new(), edges: None };
     let with_edges = set.edges.len() == set.c_star.len() && !set.edges.is_empty();
     let mut eb = EdgeBatch { rows: Vec::new(), c0: Vec::new(), std: norm.delta_std.clone(), mean: norm.delta_mean.clone() };
     let lags = &config.history;
-    for w in windows {
+    for (i, w) in windows.iter().enumerate() {
+        let opening = at_clip_start.get(i).copied().unwrap_or(false);
         let (x, c0, history) = match rng.as_deref_mut() {
-            Some(r) => set.augmented_with_history(w, r, lags),
-            None => (set.window(w), set.first_frame(w), set.history(w, lags)),
+            Some(r) => set.augmented_from(w, r, lags, opening),
+            None => {
+                let w = &if opening { WindowRef { clip: w.clip, start: 0 } } else { *w };
+                (set.window(w), set.first_frame(w), set.history(w, lags))
+            }
         };
         b.x0.extend(x);
         if with_edges {
@@ -751,9 +787,10 @@ impl Trainer {
     }
 
     /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
-    pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], rng: Option<&mut Rng>) -> Batch {
+    /// `at_clip_start[i]`: window `i` is its clip's opening one ([`make_batch_from`]).
+    pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], at_clip_start: &[bool], rng: Option<&mut Rng>) -> Batch {
         let rng = if self.opts.augment { rng } else { None };
-        make_batch(set, windows, &self.norm, &self.layout.config, rng)
+        make_batch_from(set, windows, at_clip_start, &self.norm, &self.layout.config, rng)
     }
 
     /// The loss and its gradient for a batch at timesteps `t` with noise `eps`, in the
@@ -784,7 +821,13 @@ impl Trainer {
                     .collect()
             }
         };
-        let mut b = self.batch_of(set, &windows, Some(&mut rng));
+        // `RestFrom::ClipStart` decides the rest-pose samples first (their windows open their
+        // clips); `Window` draws them after the batch, as before it existed.
+        let opening: Vec<bool> = match o.rest_from {
+            RestFrom::ClipStart if o.p_rest > 0.0 => windows.iter().map(|_| rng.uniform() < o.p_rest).collect(),
+            _ => Vec::new(),
+        };
+        let mut b = self.batch_of(set, &windows, &opening, Some(&mut rng));
         for a in b.action.iter_mut() {
             if rng.uniform() < o.p_uncond {
                 *a = self.layout.config.null_action();
@@ -793,7 +836,11 @@ impl Trainer {
         let (m, cw) = (self.layout.config.k * 3, self.layout.config.condition_width());
         if o.p_rest > 0.0 {
             for (i, w) in windows.iter().enumerate() {
-                if rng.uniform() < o.p_rest {
+                let rest = match o.rest_from {
+                    RestFrom::Window => rng.uniform() < o.p_rest,
+                    RestFrom::ClipStart => opening[i],
+                };
+                if rest {
                     // A bind pose stands still: no history either.
                     let mut rest = set.c_star[set.clips[w.clip].identity].clone();
                     self.norm.norm_c0(&mut rest);
