@@ -511,29 +511,34 @@ fn motion_history_is_the_offset_of_the_frames_before_a_window() {
     assert_eq!(b.c0, [first, hist].concat());
 }
 
-/// A rest-pose sample drawn with `RestFrom::ClipStart` learns its clip's opening: the augmented
-/// window starts at frame 0 (linear clip: the first frame is the clip's, each step the drawn
-/// speed; a loop from its frame 0; a clip stored as one window its stored window), the default
-/// draw is unchanged, and `make_batch_from` swaps in the opening window where asked.
+/// A rest-pose sample learns a window that opens its clip or starts near the rest pose:
+/// `Start::ClipStart` resamples from frame 0 (linear clip: the first frame is the clip's, each
+/// step the drawn speed; a loop from its frame 0; a clip stored as one window its stored window),
+/// `Start::NearerRest` keeps the draw when its first frame lies nearer the rest pose than frame 0
+/// does and opens the clip otherwise, the default draw is unchanged, and `make_batch_from` swaps
+/// in the chosen window.
 #[test]
-fn a_rest_pose_sample_from_the_clip_start_learns_the_clips_opening() {
-    use spectralflow::denoiser::train::{make_batch, make_batch_from, WindowRef};
+fn a_rest_pose_sample_learns_a_window_that_opens_its_clip_or_starts_near_rest() {
+    use spectralflow::denoiser::train::{make_batch, make_batch_from, Start, WindowRef};
     let (k, t) = (2, 6);
     let m = k * 3;
     let v: Vec<f64> = (0..m).map(|j| 0.1 + 0.05 * j as f64).collect();
     let linear: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| 1.0 + f as f64 * x).collect()).collect();
     let looped: Vec<Vec<f64>> = (0..12).map(|f| (0..m).map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin()).collect()).collect();
     let fixed: Vec<Vec<f64>> = (0..t + 4).map(|f| vec![(f * f) as f64; m]).collect();
+    // Frame f is (f − 10)·v from the rest pose: frame 0 lies at 10|v|, frames 1..19 nearer.
+    let dip: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| (f as f64 - 10.0) * x).collect()).collect();
     let clips = vec![
         Clip { identity: 0, action: 0, frames: linear.clone(), cyclic: false, free: true },
         Clip { identity: 0, action: 0, frames: looped.clone(), cyclic: true, free: true },
         Clip { identity: 0, action: 0, frames: fixed, cyclic: false, free: false },
+        Clip { identity: 0, action: 0, frames: dip, cyclic: false, free: true },
     ];
     let c_star = vec![vec![0.3; m]];
     let set = synthetic_set(k, t, vec!["eat".into()], c_star.clone(), vec![vec![0.0; k]], 1, clips, 1);
     let mut rng = Rng::new(11);
     for _ in 0..50 {
-        let (delta, c0, _) = set.augmented_from(&WindowRef { clip: 0, start: 30 }, &mut rng, &[], true);
+        let (delta, c0, _) = set.augmented_from(&WindowRef { clip: 0, start: 30 }, &mut rng, &[], Start::ClipStart);
         for j in 0..m {
             assert!((c0[j] - (c_star[0][j] + linear[0][j])).abs() < 1e-12, "the first frame is the clip's frame 0");
         }
@@ -544,28 +549,50 @@ fn a_rest_pose_sample_from_the_clip_start_learns_the_clips_opening() {
                 assert!((delta[f * m + j] - f as f64 * speed * v[j]).abs() < 1e-9, "frame {f} entry {j}");
             }
         }
-        let (_, c0, _) = set.augmented_from(&WindowRef { clip: 1, start: 7 }, &mut rng, &[], true);
+        let (_, c0, _) = set.augmented_from(&WindowRef { clip: 1, start: 7 }, &mut rng, &[], Start::ClipStart);
         for j in 0..m {
             assert!((c0[j] - (c_star[0][j] + looped[0][j])).abs() < 1e-12, "a loop opens at its frame 0");
         }
     }
     let stored = WindowRef { clip: 2, start: 3 };
-    let (delta, c0, _) = set.augmented_from(&stored, &mut rng, &[], true);
     let opening = WindowRef { clip: 2, start: 0 };
+    let (delta, c0, _) = set.augmented_from(&stored, &mut rng, &[], Start::ClipStart);
     assert_eq!((delta, c0), (set.window(&opening), set.first_frame(&opening)));
-    // Without the flag the draw is `augmented_with_history`'s, random number for random number.
+    // The stored clip's frame 0 is the rest pose itself: nearer than any other.
+    assert_eq!(set.stored_from(&stored, Start::NearerRest).start, 0);
+    assert_eq!(set.stored_from(&WindowRef { clip: 3, start: 15 }, Start::NearerRest).start, 15, "frame 15 lies nearer the rest pose than frame 0");
+    assert_eq!(set.stored_from(&WindowRef { clip: 3, start: 25 }, Start::NearerRest).start, 0, "frame 25 lies farther");
+    // Nearer: the same draw as the default where its start (read back from the first frame) is
+    // nearer the rest pose than frame 0, the clip's opening elsewhere.
+    let (mut a, mut b) = (Rng::new(5), Rng::new(5));
+    let (mut kept, mut opened) = (0, 0);
+    for _ in 0..200 {
+        let w = WindowRef { clip: 3, start: 12 };
+        let drawn = set.augmented_from(&w, &mut a, &[], Start::Drawn);
+        let near = set.augmented_from(&w, &mut b, &[], Start::NearerRest);
+        let start = (drawn.1[0] - c_star[0][0]) / v[0] + 10.0;
+        if (start - 10.0).abs() < 10.0 {
+            assert_eq!(near, drawn, "start {start} is nearer the rest pose than frame 0");
+            kept += 1;
+        } else {
+            assert!((near.1[0] - (c_star[0][0] - 10.0 * v[0])).abs() < 1e-12, "start {start}: the clip's frame 0");
+            opened += 1;
+        }
+    }
+    assert!(kept > 20 && opened > 20, "both cases drawn ({kept} kept, {opened} opened)");
+    // Without a choice the draw is `augmented_with_history`'s, random number for random number.
     let (mut a, mut b) = (Rng::new(5), Rng::new(5));
     for _ in 0..20 {
         let w = WindowRef { clip: 0, start: 12 };
-        assert_eq!(set.augmented_from(&w, &mut a, &[], false), set.augmented_with_history(&w, &mut b, &[]));
+        assert_eq!(set.augmented_from(&w, &mut a, &[], Start::Drawn), set.augmented_with_history(&w, &mut b, &[]));
     }
-    // In a batch: the flagged window is replaced by its clip's opening, the other kept.
+    // In a batch: the window is replaced by the chosen one, the other kept.
     let cfg = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, ..tiny_config(false) };
     let cfg = Config { k, frames: t, ..cfg };
     let norm = set.normalization_for(true);
-    let ws = [WindowRef { clip: 0, start: 20 }, WindowRef { clip: 0, start: 20 }];
-    let b = make_batch_from(&set, &ws, &[true, false], &norm, &cfg, None);
-    let want = make_batch(&set, &[WindowRef { clip: 0, start: 0 }, ws[1]], &norm, &cfg, None);
+    let ws = [WindowRef { clip: 0, start: 20 }, WindowRef { clip: 0, start: 20 }, WindowRef { clip: 3, start: 30 }];
+    let b = make_batch_from(&set, &ws, &[Start::ClipStart, Start::Drawn, Start::NearerRest], &norm, &cfg, None);
+    let want = make_batch(&set, &[WindowRef { clip: 0, start: 0 }, ws[1], WindowRef { clip: 3, start: 0 }], &norm, &cfg, None);
     assert_eq!((b.x0, b.c0), (want.x0, want.c0));
 }
 

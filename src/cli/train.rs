@@ -67,7 +67,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.0)]
     pub p_rest: f64,
     /// What a `--p-rest` sample learns to do from the rest pose: the drawn window's motion
-    /// (`window`), or its clip's opening window's (`clip-start`: `TrainOptions::rest_from`).
+    /// (`window`), its clip's opening window's (`clip-start`), or whichever of the two starts
+    /// nearer the rest pose (`nearer`; `TrainOptions::rest_from`).
     #[arg(long, value_enum, default_value_t = crate::denoiser::train::RestFrom::Window)]
     pub rest_from: crate::denoiser::train::RestFrom,
     /// Gaussian noise on the normalized first-frame condition (`TrainOptions::c0_noise`).

@@ -333,30 +333,44 @@ impl TrainingSet {
     /// [`TrainingSet::augmented`] with the window's motion history at `lags` (frames of the
     /// window's own, resampled, time: [`TrainingSet::history`]).
     pub fn augmented_with_history(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        self.augmented_from(w, rng, lags, false)
+        self.augmented_from(w, rng, lags, Start::Drawn)
     }
 
-    /// [`TrainingSet::augmented_with_history`], with `at_clip_start` the resampled window
-    /// opening the clip (its frame 0, at a random speed) instead of starting anywhere in it; a
-    /// clip that cannot be resampled gives its stored window at frame 0.
-    pub fn augmented_from(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize], at_clip_start: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    /// The stored window `from` chooses for `w`: itself, its clip's opening one, or whichever
+    /// of the two starts nearer the rest pose.
+    pub fn stored_from(&self, w: &WindowRef, from: Start) -> WindowRef {
+        let clip = &self.clips[w.clip];
+        let opening = WindowRef { clip: w.clip, start: 0 };
+        match from {
+            Start::Drawn => *w,
+            Start::ClipStart => opening,
+            Start::NearerRest if from_rest(&clip.frames[0]) < from_rest(&clip.frames[w.start]) => opening,
+            Start::NearerRest => *w,
+        }
+    }
+
+    /// [`TrainingSet::augmented_with_history`] with the window's start chosen by `from`: where
+    /// the draw puts it, at the clip's frame 0 (at a random speed), or whichever of the two lies
+    /// nearer the rest pose `C*`. A clip that cannot be resampled gives its stored window (at
+    /// frame 0 when the choice falls there).
+    pub fn augmented_from(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize], from: Start) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let clip = &self.clips[w.clip];
         let t = self.frames;
         let stored = |w: &WindowRef| (self.window(w), self.first_frame(w), self.history(w, lags));
-        let w = &if at_clip_start { WindowRef { clip: w.clip, start: 0 } } else { *w };
+        let stored_choice = self.stored_from(w, from);
         if !clip.free {
-            return stored(w);
+            return stored(&stored_choice);
         }
         let nf = clip.frames.len();
         let speed = (rng.uniform() * (1.25f64.ln() - 0.8f64.ln()) + 0.8f64.ln()).exp();
         let span = (t - 1) as f64 * speed;
         let (period, start) = if clip.cyclic {
             let period = nf as f64; // frame nf ≡ frame 0
-            (Some(period), if at_clip_start { 0.0 } else { rng.uniform() * period })
+            (Some(period), if from == Start::ClipStart { 0.0 } else { rng.uniform() * period })
         } else if span <= (nf - 1) as f64 {
-            (None, if at_clip_start { 0.0 } else { rng.uniform() * ((nf - 1) as f64 - span) })
+            (None, if from == Start::ClipStart { 0.0 } else { rng.uniform() * ((nf - 1) as f64 - span) })
         } else {
-            return stored(w);
+            return stored(&stored_choice);
         };
         let at = |x: f64| -> Vec<f64> {
             let x = match period {
@@ -368,6 +382,7 @@ impl TrainingSet {
             let u = x - x.floor();
             clip.frames[a].iter().zip(&clip.frames[b]).map(|(p, q)| p + u * (q - p)).collect()
         };
+        let start = if from == Start::NearerRest && from_rest(&clip.frames[0]) < from_rest(&at(start)) { 0.0 } else { start };
         let frames: Vec<Vec<f64>> = (0..t).map(|i| at(start + i as f64 * speed)).collect();
         let first = frames[0].clone();
         let delta = frames.iter().flat_map(|f| f.iter().zip(&first).map(|(a, b)| a - b)).collect();
@@ -375,6 +390,11 @@ impl TrainingSet {
         let history = lags.iter().flat_map(|&l| at(start - l as f64 * speed).into_iter().zip(&first).map(|(a, b)| a - b).collect::<Vec<_>>()).collect();
         (delta, c0, history)
     }
+}
+
+/// The squared distance of a stored frame (`C − C*`) from the rest pose.
+fn from_rest(frame: &[f64]) -> f64 {
+    frame.iter().map(|x| x * x).sum()
 }
 
 /// A clip returns to its start when its last-to-first step is at most twice its median step.
@@ -478,6 +498,18 @@ pub enum Precision {
     F64,
 }
 
+/// Where a window of [`TrainingSet::augmented_from`] starts in its clip.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Start {
+    /// Where it was drawn (the stored window's start, or the augmentation's random one).
+    #[default]
+    Drawn,
+    /// At the clip's frame 0: the clip's opening window.
+    ClipStart,
+    /// At the drawn start or at frame 0, whichever frame lies nearer the rest pose `C*`.
+    NearerRest,
+}
+
 /// The target of a sample conditioned on the rest pose ([`TrainOptions::p_rest`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -487,6 +519,21 @@ pub enum RestFrom {
     Window,
     /// The offsets of its clip's opening window (frame 0 on, at the augmentation's speed).
     ClipStart,
+    /// The drawn window's or the clip's opening one's, whichever starts nearer the rest pose:
+    /// a walk keeps every phase that stands nearer it than the clip's first frame, an eating
+    /// animal's head-down windows give way to the opening that lowers the head.
+    Nearer,
+}
+
+impl RestFrom {
+    /// The start of a rest-pose sample's window.
+    pub fn start(self) -> Start {
+        match self {
+            RestFrom::Window => Start::Drawn,
+            RestFrom::ClipStart => Start::ClipStart,
+            RestFrom::Nearer => Start::NearerRest,
+        }
+    }
 }
 
 /// How [`Trainer::step`] draws its windows.
@@ -545,19 +592,19 @@ pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization
     make_batch_from(set, windows, &[], norm, config, rng)
 }
 
-/// [`make_batch`] where each window `i` with `at_clip_start[i]` is its clip's opening window
-/// instead ([`TrainingSet::augmented_from`]; a missing entry is `false`).
-pub fn make_batch_from(set: &TrainingSet, windows: &[WindowRef], at_clip_start: &[bool], norm: &Normalization, config: &Config, mut rng: Option<&mut Rng>) -> Batch {
+/// [`make_batch`] with window `i` starting as `starts[i]` says ([`TrainingSet::augmented_from`];
+/// a missing entry is [`Start::Drawn`]).
+pub fn make_batch_from(set: &TrainingSet, windows: &[WindowRef], starts: &[Start], norm: &Normalization, config: &Config, mut rng: Option<&mut Rng>) -> Batch {
     let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new(), edges: None };
     let with_edges = set.edges.len() == set.c_star.len() && !set.edges.is_empty();
     let mut eb = EdgeBatch { rows: Vec::new(), c0: Vec::new(), std: norm.delta_std.clone(), mean: norm.delta_mean.clone() };
     let lags = &config.history;
     for (i, w) in windows.iter().enumerate() {
-        let opening = at_clip_start.get(i).copied().unwrap_or(false);
+        let from = starts.get(i).copied().unwrap_or_default();
         let (x, c0, history) = match rng.as_deref_mut() {
-            Some(r) => set.augmented_from(w, r, lags, opening),
+            Some(r) => set.augmented_from(w, r, lags, from),
             None => {
-                let w = &if opening { WindowRef { clip: w.clip, start: 0 } } else { *w };
+                let w = &set.stored_from(w, from);
                 (set.window(w), set.first_frame(w), set.history(w, lags))
             }
         };
@@ -787,10 +834,10 @@ impl Trainer {
     }
 
     /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
-    /// `at_clip_start[i]`: window `i` is its clip's opening one ([`make_batch_from`]).
-    pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], at_clip_start: &[bool], rng: Option<&mut Rng>) -> Batch {
+    /// `starts[i]`: where window `i` starts in its clip ([`make_batch_from`]).
+    pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], starts: &[Start], rng: Option<&mut Rng>) -> Batch {
         let rng = if self.opts.augment { rng } else { None };
-        make_batch_from(set, windows, at_clip_start, &self.norm, &self.layout.config, rng)
+        make_batch_from(set, windows, starts, &self.norm, &self.layout.config, rng)
     }
 
     /// The loss and its gradient for a batch at timesteps `t` with noise `eps`, in the
@@ -823,11 +870,13 @@ impl Trainer {
         };
         // `RestFrom::ClipStart` decides the rest-pose samples first (their windows open their
         // clips); `Window` draws them after the batch, as before it existed.
-        let opening: Vec<bool> = match o.rest_from {
-            RestFrom::ClipStart if o.p_rest > 0.0 => windows.iter().map(|_| rng.uniform() < o.p_rest).collect(),
+        let rest_first: Vec<bool> = match o.rest_from {
+            RestFrom::Window => Vec::new(),
+            _ if o.p_rest > 0.0 => windows.iter().map(|_| rng.uniform() < o.p_rest).collect(),
             _ => Vec::new(),
         };
-        let mut b = self.batch_of(set, &windows, &opening, Some(&mut rng));
+        let starts: Vec<Start> = rest_first.iter().map(|&r| if r { o.rest_from.start() } else { Start::Drawn }).collect();
+        let mut b = self.batch_of(set, &windows, &starts, Some(&mut rng));
         for a in b.action.iter_mut() {
             if rng.uniform() < o.p_uncond {
                 *a = self.layout.config.null_action();
@@ -838,7 +887,7 @@ impl Trainer {
             for (i, w) in windows.iter().enumerate() {
                 let rest = match o.rest_from {
                     RestFrom::Window => rng.uniform() < o.p_rest,
-                    RestFrom::ClipStart => opening[i],
+                    RestFrom::ClipStart | RestFrom::Nearer => rest_first[i],
                 };
                 if rest {
                     // A bind pose stands still: no history either.
