@@ -71,6 +71,10 @@ pub struct TrainArgs {
     /// nearer the rest pose (`nearer`; `TrainOptions::rest_from`).
     #[arg(long, value_enum, default_value_t = crate::denoiser::train::RestFrom::Window)]
     pub rest_from: crate::denoiser::train::RestFrom,
+    /// The share of the `--p-rest` samples whose window `--rest-from` chooses; the others keep
+    /// the drawn window (`TrainOptions::rest_share`).
+    #[arg(long, default_value_t = 1.0)]
+    pub rest_share: f64,
     /// Gaussian noise on the normalized first-frame condition (`TrainOptions::c0_noise`).
     #[arg(long, default_value_t = 0.0)]
     pub c0_noise: f64,
@@ -161,6 +165,11 @@ fn with_ext(p: &Path, ext: &str) -> PathBuf {
 pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
     let err = |e: crate::denoiser::train::TrainError| CliError::Failed(e.to_string());
+    for (flag, v) in [("--p-rest", a.p_rest), ("--rest-share", a.rest_share), ("--p-feature-drop", a.p_feature_drop), ("--p-uncond", a.p_uncond)] {
+        if !(0.0..=1.0).contains(&v) {
+            return Err(CliError::Usage(format!("{flag} {v}: expected a probability in [0, 1]")));
+        }
+    }
     let set = TrainingSet::open(&a.dataset).map_err(err)?;
     if a.lambda_edge > 0.0 && set.edges.is_empty() {
         return Err(CliError::Usage(format!("--lambda-edge {}: {} has no `edge_basis` (rebuild it with this version of `spectralflow dataset build`)", a.lambda_edge, a.dataset.display())));
@@ -203,6 +212,7 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 balance: a.balance,
                 p_rest: a.p_rest,
                 rest_from: a.rest_from,
+                rest_share: a.rest_share,
                 c0_noise: a.c0_noise,
                 p_feature_drop: a.p_feature_drop,
                 precision: a.precision,

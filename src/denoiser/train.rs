@@ -392,6 +392,10 @@ impl TrainingSet {
     }
 }
 
+fn one() -> f64 {
+    1.0
+}
+
 /// The squared distance of a stored frame (`C − C*`) from the rest pose.
 fn from_rest(frame: &[f64]) -> f64 {
     frame.iter().map(|x| x * x).sum()
@@ -470,6 +474,10 @@ pub struct TrainOptions {
     /// with: an eating animal's first window lowers the head, its later ones chew).
     #[serde(default)]
     pub rest_from: RestFrom,
+    /// The share of the rest-pose samples whose window `rest_from` chooses; the others keep
+    /// the drawn window (`RestFrom::Window`). 1 (the default): all of them.
+    #[serde(default = "one")]
+    pub rest_share: f64,
     /// Standard deviation of Gaussian noise added to each normalized first-frame entry of a
     /// training sample: the condition is learned as a neighbourhood, not as an identity code
     /// (an unseen species' first frame lies between the training ones).
@@ -565,6 +573,7 @@ impl Default for TrainOptions {
             balance: Balance::None,
             p_rest: 0.0,
             rest_from: RestFrom::Window,
+            rest_share: 1.0,
             c0_noise: 0.0,
             p_feature_drop: 0.0,
             precision: Precision::F64,
@@ -875,7 +884,7 @@ impl Trainer {
             _ if o.p_rest > 0.0 => windows.iter().map(|_| rng.uniform() < o.p_rest).collect(),
             _ => Vec::new(),
         };
-        let starts: Vec<Start> = rest_first.iter().map(|&r| if r { o.rest_from.start() } else { Start::Drawn }).collect();
+        let starts: Vec<Start> = rest_first.iter().map(|&r| if r && (o.rest_share >= 1.0 || rng.uniform() < o.rest_share) { o.rest_from.start() } else { Start::Drawn }).collect();
         let mut b = self.batch_of(set, &windows, &starts, Some(&mut rng));
         for a in b.action.iter_mut() {
             if rng.uniform() < o.p_uncond {
