@@ -392,6 +392,7 @@ impl TrainingSet {
     }
 }
 
+/// The serde default of [`TrainOptions::rest_share`] (checkpoints from before it).
 fn one() -> f64 {
     1.0
 }
@@ -470,8 +471,9 @@ pub struct TrainOptions {
     #[serde(default)]
     pub p_rest: f64,
     /// Which window a `p_rest` sample teaches: the one drawn, wherever it starts in its clip
-    /// (before session 18), or its clip's opening one (the motion a clip begins from its stance
-    /// with: an eating animal's first window lowers the head, its later ones chew).
+    /// (before session 18), its clip's opening one (the motion a clip begins from its stance
+    /// with: an eating animal's first window lowers the head, its later ones chew), or whichever
+    /// of the two starts nearer the rest pose ([`RestFrom`]).
     #[serde(default)]
     pub rest_from: RestFrom,
     /// The share of the rest-pose samples whose window `rest_from` chooses; the others keep
@@ -877,8 +879,8 @@ impl Trainer {
                     .collect()
             }
         };
-        // `RestFrom::ClipStart` decides the rest-pose samples first (their windows open their
-        // clips); `Window` draws them after the batch, as before it existed.
+        // `ClipStart` and `Nearer` decide the rest-pose samples first (their windows' starts
+        // depend on it); `Window` draws them after the batch, as before `rest_from` existed.
         let rest_first: Vec<bool> = match o.rest_from {
             RestFrom::Window => Vec::new(),
             _ if o.p_rest > 0.0 => windows.iter().map(|_| rng.uniform() < o.p_rest).collect(),
