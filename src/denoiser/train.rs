@@ -881,11 +881,7 @@ impl Trainer {
         };
         // `ClipStart` and `Nearer` decide the rest-pose samples first (their windows' starts
         // depend on it); `Window` draws them after the batch, as before `rest_from` existed.
-        let rest_first: Vec<bool> = match o.rest_from {
-            RestFrom::Window => Vec::new(),
-            _ if o.p_rest > 0.0 => windows.iter().map(|_| rng.uniform() < o.p_rest).collect(),
-            _ => Vec::new(),
-        };
+        let rest_first: Vec<bool> = if o.rest_from != RestFrom::Window && o.p_rest > 0.0 { windows.iter().map(|_| rng.uniform() < o.p_rest).collect() } else { Vec::new() };
         let starts: Vec<Start> = rest_first.iter().map(|&r| if r && (o.rest_share >= 1.0 || rng.uniform() < o.rest_share) { o.rest_from.start() } else { Start::Drawn }).collect();
         let mut b = self.batch_of(set, &windows, &starts, Some(&mut rng));
         for a in b.action.iter_mut() {
