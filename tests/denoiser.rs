@@ -515,8 +515,8 @@ fn motion_history_is_the_offset_of_the_frames_before_a_window() {
 /// `Start::ClipStart` resamples from frame 0 (linear clip: the first frame is the clip's, each
 /// step the drawn speed; a loop from its frame 0; a clip stored as one window its stored window),
 /// `Start::NearerRest` keeps the draw when its first frame lies nearer the rest pose than frame 0
-/// does and opens the clip otherwise, the default draw is unchanged, and `make_batch_from` swaps
-/// in the chosen window.
+/// does and opens the clip otherwise, the rest opening only for a clip that opens at rest, the
+/// default draw is unchanged, and `make_batch_from` swaps in the chosen window.
 #[test]
 fn a_rest_pose_sample_learns_a_window_that_opens_its_clip_or_starts_near_rest() {
     use spectralflow::denoiser::train::{make_batch, make_batch_from, Start, WindowRef};
@@ -580,6 +580,19 @@ fn a_rest_pose_sample_learns_a_window_that_opens_its_clip_or_starts_near_rest() 
         }
     }
     assert!(kept > 20 && opened > 20, "both cases drawn ({kept} kept, {opened} opened)");
+    // Rest opening: a clip whose frame 0 is within a tenth of its farthest frame's distance
+    // from the rest pose opens there (the stored clip: frame 0 is the rest pose; the linear one:
+    // |1| against |1 + 59v|, 0.066 of it); the dip (10|v| against 49|v|) and the loop do not.
+    assert_eq!((0..4).map(|c| set.opens_at_rest(c)).collect::<Vec<_>>(), [true, false, true, false]);
+    assert_eq!(set.stored_from(&stored, Start::RestOpening).start, 0);
+    assert_eq!(set.stored_from(&WindowRef { clip: 3, start: 25 }, Start::RestOpening).start, 25, "the dip keeps frame 25, which nearer opens");
+    for (clip, like) in [(0, Start::ClipStart), (1, Start::Drawn), (3, Start::Drawn)] {
+        let (mut a, mut b) = (Rng::new(9), Rng::new(9));
+        for _ in 0..20 {
+            let w = WindowRef { clip, start: 4 };
+            assert_eq!(set.augmented_from(&w, &mut a, &[], Start::RestOpening), set.augmented_from(&w, &mut b, &[], like), "clip {clip}");
+        }
+    }
     // Without a choice the draw is `augmented_with_history`'s, random number for random number.
     let (mut a, mut b) = (Rng::new(5), Rng::new(5));
     for _ in 0..20 {

@@ -531,6 +531,33 @@ fn a_restored_chain_restores_each_window_as_drawn() {
     assert!(d > 1e-6, "the raw chain's first window equals the per-window restoration ({d})");
 }
 
+/// `MotionRequest::rest_guidance` (`--rest-guidance`) guides the window drawn from the rest pose
+/// and only it: a one-window draw with it equals one drawn at that `guidance`, and in a two-window
+/// rollout the first window is that draw while the second differs from a rollout guided
+/// throughout (it is drawn at `guidance`).
+#[test]
+fn rest_guidance_guides_the_window_from_the_rest_pose_only() {
+    use spectralflow::pipeline::{self, Animator, Chain, MeshInput, MotionRequest, Quiet};
+    let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
+    let input = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
+    let prep = animator.prepare(&input.mesh, &input.path, &Quiet).unwrap();
+    let request = |frames: usize, guidance: f64, rest: Option<f64>| MotionRequest { frames: Some(frames), samples: 2, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 7, guidance, rest_guidance: rest, isometry: None, chain: Chain::Raw, ..MotionRequest::new("walk") };
+    let draw = |r: MotionRequest| animator.sample(&prep, &input.mesh, &r, None, &Quiet).unwrap().delta;
+    let max_diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let guided = draw(request(25, 2.0, None));
+    assert_eq!(draw(request(25, 1.0, Some(2.0))), guided);
+    assert!(max_diff(&draw(request(25, 1.0, None)), &guided) > 1e-4, "guidance 2 draws what guidance 1 does");
+    let m = 96;
+    let (mixed, all) = (draw(request(49, 1.0, Some(2.0))), draw(request(49, 2.0, None)));
+    for s in 0..2 {
+        assert!(max_diff(&mixed[s * 49 * m..s * 49 * m + 25 * m], &guided[s * 25 * m..(s + 1) * 25 * m]) < 1e-12, "sample {s}: the first window is the guided one-window draw");
+        assert!(max_diff(&mixed[(s * 49 + 25) * m..(s + 1) * 49 * m], &all[(s * 49 + 25) * m..(s + 1) * 49 * m]) > 1e-4, "sample {s}: the second window was guided too");
+    }
+    let bad = MotionRequest { rest_guidance: Some(f64::NAN), ..request(25, 1.0, None) };
+    let e = animator.sample(&prep, &input.mesh, &bad, None, &Quiet).unwrap_err().to_string();
+    assert!(e.contains("rest-guidance"), "{e}");
+}
+
 /// On the spot cow the first shipped model diverged when conditioned on spot's own shape
 /// feature (RMSE twice the shape's size; the mean feature gave motion an order of magnitude
 /// smaller). The current model, trained with the mean feature for 30% of its samples, does not:
@@ -580,4 +607,12 @@ fn nearest_clip_labels_by_what_moves_and_how_much() {
     assert_eq!(nc.label(5, &real[0].3, None), None);
     let single = NearestClip::new(vec![(3, 0, (7, 4), real[0].3.clone())]);
     assert_eq!(single.label(3, &real[0].3, Some((7, 4))), None);
+    // The transfer ceiling: other bodies' windows of an action judged by identity 0's. Of the
+    // two action-0 windows the oscillation is labelled 0 and the drift 1: one half.
+    let (wd, sd, dd) = (descriptor(&weak, 8, 2), descriptor(&slow, 8, 2), descriptor(&drift, 8, 2));
+    let others = [(0, &wd[..]), (1, &sd[..]), (0, &dd[..])];
+    assert_eq!(nc.transfer(0, 0, others), Some(0.5));
+    assert_eq!(nc.transfer(0, 1, others), Some(1.0));
+    assert_eq!(nc.transfer(0, 2, others), None, "no other window of the action");
+    assert_eq!(nc.transfer(5, 0, others), None, "an identity with no windows");
 }

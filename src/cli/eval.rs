@@ -374,7 +374,7 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let mut out = serde_json::to_value(&ev).expect("serializable");
     let meta = json!({
         "mesh": args.mesh.display().to_string(), "vertices": input.mesh.vertex_count(), "model": g.model.display().to_string(), "recognizer": g.recognizer.display().to_string(),
-        "sampler": format!("{:?}", request.sampler), "guidance": g.draw.guidance, "seed": g.draw.seed, "samples_per_action": g.samples, "window": g.window, "chain": request.chain,
+        "sampler": format!("{:?}", request.sampler), "guidance": g.draw.guidance, "rest_guidance": request.rest_guidance(), "seed": g.draw.seed, "samples_per_action": g.samples, "window": g.window, "chain": request.chain,
         "correspondence": {"condition_number": al.condition_number, "descriptor_similarity": al.descriptor_similarity, "symmetry_flip": al.symmetry_flip},
         "seconds": t0.elapsed().as_secs_f64(),
     });

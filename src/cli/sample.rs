@@ -55,6 +55,12 @@ pub struct SamplerArgs {
     /// 2 raised the held-out vertex error from 0.17 to 0.23; 0: unconditional).
     #[arg(long, default_value_t = 1.0)]
     pub guidance: f64,
+    /// The guidance scale of the first window, the one drawn from the mesh's rest pose
+    /// (`sample`, `animate`, `eval-mesh`; `pipeline::DEFAULT_REST_GUIDANCE`: from the rest pose
+    /// 1 lets the shipped model's walk fade on unseen bodies). `eval` starts from real first
+    /// frames and does not use it.
+    #[arg(long, default_value_t = crate::pipeline::DEFAULT_REST_GUIDANCE)]
+    pub rest_guidance: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Keep the network's own first frame instead of re-referencing the motion to the given
@@ -126,6 +132,7 @@ impl SamplerArgs {
             samples,
             sampler: self.sampler(),
             guidance: self.guidance,
+            rest_guidance: Some(self.rest_guidance),
             seed: self.seed,
             anchor: !self.no_anchor,
             shape_feature: self.shape_feature,
@@ -240,6 +247,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
         ("action", motion.action.clone()),
         ("sampler", format!("{sampler:?}")),
         ("guidance", a.draw.guidance.to_string()),
+        ("rest_guidance", request.rest_guidance().to_string()),
         ("seed", a.draw.seed.to_string()),
         ("template_fingerprint", animator.model.template_fingerprint.clone()),
         ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
@@ -254,7 +262,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": motion.device, "action": motion.action, "samples": n, "frames": frames, "k": k,
-        "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "seed": a.draw.seed, "chain": request.chain,
+        "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "rest_guidance": request.rest_guidance(), "seed": a.draw.seed, "chain": request.chain,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": motion.feature_use, "isometry": motion.isometry,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });

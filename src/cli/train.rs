@@ -67,8 +67,9 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.0)]
     pub p_rest: f64,
     /// What a `--p-rest` sample learns to do from the rest pose: the drawn window's motion
-    /// (`window`), its clip's opening window's (`clip-start`), or whichever of the two starts
-    /// nearer the rest pose (`nearer`; `TrainOptions::rest_from`).
+    /// (`window`), its clip's opening window's (`clip-start`), whichever of the two starts
+    /// nearer the rest pose (`nearer`), or the opening where the clip itself opens from the rest
+    /// pose and the drawn window elsewhere (`rest-opening`; `TrainOptions::rest_from`).
     #[arg(long, value_enum, default_value_t = crate::denoiser::train::RestFrom::Window)]
     pub rest_from: crate::denoiser::train::RestFrom,
     /// The share of the `--p-rest` samples whose window `--rest-from` chooses; the others keep

@@ -336,16 +336,37 @@ impl TrainingSet {
         self.augmented_from(w, rng, lags, Start::Drawn)
     }
 
-    /// The stored window `from` chooses for `w`: itself, its clip's opening one, or whichever
-    /// of the two starts nearer the rest pose.
+    /// Whether clip `clip` opens from the rest pose: its frame 0 lies within a tenth of its
+    /// farthest frame's distance from `C*` (in the training data set of the shared data 47 of
+    /// the 60 eating, attacking, hit and death clips, medians 0.1–0.5% of it; none of the 12
+    /// walks, 61–100%, nor of the 22 jumps, 34–58%).
+    pub fn opens_at_rest(&self, clip: usize) -> bool {
+        let fr = &self.clips[clip].frames;
+        let far = fr.iter().map(|f| from_rest(f)).fold(0.0, f64::max);
+        fr.first().is_some_and(|f| from_rest(f) <= 0.01 * far)
+    }
+
+    /// [`Start::RestOpening`] resolved for the clip of `w` to [`Start::ClipStart`] or
+    /// [`Start::Drawn`]; the other choices as they are.
+    fn resolve(&self, w: &WindowRef, from: Start) -> Start {
+        match from {
+            Start::RestOpening if self.opens_at_rest(w.clip) => Start::ClipStart,
+            Start::RestOpening => Start::Drawn,
+            f => f,
+        }
+    }
+
+    /// The stored window `from` chooses for `w`: itself, its clip's opening one, whichever
+    /// of the two starts nearer the rest pose, or the opening where the clip opens at rest.
     pub fn stored_from(&self, w: &WindowRef, from: Start) -> WindowRef {
+        let from = self.resolve(w, from);
         let clip = &self.clips[w.clip];
         let opening = WindowRef { clip: w.clip, start: 0 };
         match from {
             Start::Drawn => *w,
             Start::ClipStart => opening,
             Start::NearerRest if from_rest(&clip.frames[0]) < from_rest(&clip.frames[w.start]) => opening,
-            Start::NearerRest => *w,
+            Start::NearerRest | Start::RestOpening => *w,
         }
     }
 
@@ -354,6 +375,7 @@ impl TrainingSet {
     /// nearer the rest pose `C*`. A clip that cannot be resampled gives its stored window (at
     /// frame 0 when the choice falls there).
     pub fn augmented_from(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize], from: Start) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let from = self.resolve(w, from);
         let clip = &self.clips[w.clip];
         let t = self.frames;
         let stored = |w: &WindowRef| (self.window(w), self.first_frame(w), self.history(w, lags));
@@ -472,8 +494,9 @@ pub struct TrainOptions {
     pub p_rest: f64,
     /// Which window a `p_rest` sample teaches: the one drawn, wherever it starts in its clip
     /// (before session 18), its clip's opening one (the motion a clip begins from its stance
-    /// with: an eating animal's first window lowers the head, its later ones chew), or whichever
-    /// of the two starts nearer the rest pose ([`RestFrom`]).
+    /// with: an eating animal's first window lowers the head, its later ones chew), whichever
+    /// of the two starts nearer the rest pose, or the opening only where the clip itself opens
+    /// from the rest pose ([`RestFrom`]).
     #[serde(default)]
     pub rest_from: RestFrom,
     /// The share of the rest-pose samples whose window `rest_from` chooses; the others keep
@@ -518,6 +541,9 @@ pub enum Start {
     ClipStart,
     /// At the drawn start or at frame 0, whichever frame lies nearer the rest pose `C*`.
     NearerRest,
+    /// At frame 0 where the clip opens from the rest pose ([`TrainingSet::opens_at_rest`]),
+    /// where it was drawn elsewhere.
+    RestOpening,
 }
 
 /// The target of a sample conditioned on the rest pose ([`TrainOptions::p_rest`]).
@@ -533,6 +559,10 @@ pub enum RestFrom {
     /// a walk keeps every phase that stands nearer it than the clip's first frame, an eating
     /// animal's head-down windows give way to the opening that lowers the head.
     Nearer,
+    /// The clip's opening window where the clip itself opens from the rest pose (a game clip
+    /// of eating, attacking or falling starts standing), the drawn window where it does not (a
+    /// gait cut from a cycle starts mid-stride: every phase stays a target).
+    RestOpening,
 }
 
 impl RestFrom {
@@ -542,6 +572,7 @@ impl RestFrom {
             RestFrom::Window => Start::Drawn,
             RestFrom::ClipStart => Start::ClipStart,
             RestFrom::Nearer => Start::NearerRest,
+            RestFrom::RestOpening => Start::RestOpening,
         }
     }
 }
@@ -879,7 +910,7 @@ impl Trainer {
                     .collect()
             }
         };
-        // `ClipStart` and `Nearer` decide the rest-pose samples first (their windows' starts
+        // Every choice but `Window` decides the rest-pose samples first (their windows' starts
         // depend on it); `Window` draws them after the batch, as before `rest_from` existed.
         let rest_first: Vec<bool> = if o.rest_from != RestFrom::Window && o.p_rest > 0.0 { windows.iter().map(|_| rng.uniform() < o.p_rest).collect() } else { Vec::new() };
         let starts: Vec<Start> = rest_first.iter().map(|&r| if r && (o.rest_share >= 1.0 || rng.uniform() < o.rest_share) { o.rest_from.start() } else { Start::Drawn }).collect();
@@ -894,7 +925,7 @@ impl Trainer {
             for (i, w) in windows.iter().enumerate() {
                 let rest = match o.rest_from {
                     RestFrom::Window => rng.uniform() < o.p_rest,
-                    RestFrom::ClipStart | RestFrom::Nearer => rest_first[i],
+                    RestFrom::ClipStart | RestFrom::Nearer | RestFrom::RestOpening => rest_first[i],
                 };
                 if rest {
                     // A bind pose stands still: no history either.

@@ -145,6 +145,12 @@ pub struct Matched {
     pub windows: usize,
     pub gt_recognition_accuracy: Option<f64>,
     pub gt_nearest_clip_accuracy: Option<f64>,
+    /// The nearest-clip check's transfer ceiling ([`nearest_clip::NearestClip::transfer`]): per
+    /// evaluated (identity, action), the share of the real windows of that action from other
+    /// source files (any split; the identity's own augmentations left out) that the identity's
+    /// nearest window labels so, weighted like the samples. What real motion of other bodies
+    /// scores on this body; `None` when the data set has no other source with the action.
+    pub transfer_nearest_clip_accuracy: Option<f64>,
     pub gt_arap: Option<f64>,
     pub gt_rmse: Option<f64>,
     /// FID of the samples against every real window of the group, each weighted so that every
@@ -325,6 +331,10 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| (set.clips[w.clip].identity, set.clips[w.clip].action, (w.clip, w.start), nearest_clip::descriptor(x, t, m))));
     let gen_nearest: Vec<Option<usize>> = generated.iter().map(|g| nearest.label(set.clips[g.window.clip].identity, &nearest_clip::descriptor(&g.delta, t, m), None)).collect();
     let real_nearest: Vec<Option<usize>> = windows.iter().zip(&real).map(|(w, x)| nearest.label(set.clips[w.clip].identity, &nearest_clip::descriptor(x, t, m), Some((w.clip, w.start)))).collect();
+    // The transfer ceiling per evaluated (identity, action): other sources' real windows.
+    let source = |id: usize| -> &str { set.sources.get(id).map(String::as_str).filter(|s| !s.is_empty()).unwrap_or(&set.identities[id]) };
+    let all: Vec<(usize, usize, Vec<f64>)> = set.train.iter().chain(&set.heldout).map(|w| (set.clips[w.clip].identity, set.clips[w.clip].action, nearest_clip::descriptor(&set.window(w), t, m))).collect();
+    let transfer: BTreeMap<(usize, usize), Option<f64>> = pairs.keys().map(|&(id, a)| ((id, a), nearest.transfer(id, a, all.iter().filter(|o| source(o.0) != source(id)).map(|o| (o.1, &o.2[..]))))).collect();
     let mut confusion = vec![vec![0usize; na]; na];
     let mut gt_confusion = vec![vec![0usize; na]; na];
     for (g, &p) in generated.iter().zip(&gen_pred) {
@@ -394,6 +404,8 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             windows: ci.len(),
             gt_recognition_accuracy: mean_of(&ci.iter().map(|&i| (real_pred[i] == real_action[i]) as u8 as f64).collect::<Vec<_>>()),
             gt_nearest_clip_accuracy: mean_of(&ci.iter().filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64)).collect::<Vec<_>>()),
+            // (Weighted like the samples: one value per sample, its pair's.)
+            transfer_nearest_clip_accuracy: mean_of(&gi.iter().filter_map(|&i| transfer[&(set.clips[generated[i].window.clip].identity, generated[i].action)]).collect::<Vec<_>>()),
             gt_arap: mean_of(&cd.iter().map(|x| x.0).collect::<Vec<_>>()),
             gt_rmse: mean_of(&cd.iter().map(|x| x.1).collect::<Vec<_>>()),
             fid: frechet_distance_weighted(&gf, &vec![1.0; gf.len()], &rf, &mix_weights(&ri)),

@@ -9,6 +9,12 @@
 //! identity's other windows (itself left out; overlapping windows of its own clip count, as a
 //! generated motion may match its own clip), which is the ceiling; a generated one by its
 //! nearest among all the identity's real windows.
+//!
+//! The *transfer ceiling* ([`NearestClip::transfer`]) asks what the check gives motion that is
+//! right but not this body's own: other source meshes' real windows of the action, judged by
+//! this identity's windows. A model that generalizes across species can reach it; to score
+//! above it, its motion must match this body's own clips better than the other species' real
+//! motion does — the aligned basis, not the denoiser, sets how near the two lie.
 
 use std::collections::BTreeMap;
 
@@ -65,5 +71,19 @@ impl NearestClip {
             .filter(|w| Some(w.2) != exclude)
             .min_by(|a, b| dist2(&a.0, desc).total_cmp(&dist2(&b.0, desc)))
             .map(|w| w.1)
+    }
+
+    /// The share of `others` (real windows of other bodies, each `(action, descriptor)`) of
+    /// `action` that `identity`'s nearest window labels `action`. `None` when `identity` has no
+    /// windows or `others` none of `action`.
+    pub fn transfer<'a>(&self, identity: usize, action: usize, others: impl IntoIterator<Item = (usize, &'a [f64])>) -> Option<f64> {
+        let (mut hit, mut n) = (0usize, 0usize);
+        for (a, d) in others {
+            if a == action {
+                n += 1;
+                hit += (self.label(identity, d, None)? == action) as usize;
+            }
+        }
+        (n > 0).then(|| hit as f64 / n as f64)
     }
 }

@@ -56,6 +56,7 @@ fn overall_rows(m: &Measures) -> Vec<(&'static str, String, String, String)> {
     vec![
         ("recognition accuracy ↑", pct(m.recognition_accuracy), pct(m.gt_recognition_accuracy), pct(c.gt_recognition_accuracy)),
         ("nearest-clip check ↑", pct(m.nearest_clip_accuracy), pct(m.gt_nearest_clip_accuracy), pct(c.gt_nearest_clip_accuracy)),
+        ("nearest-clip check: other bodies' real motion", no(), no(), pct(c.transfer_nearest_clip_accuracy)),
         ("FID ↓ (real: one half against the other)", f(m.fid), f(m.gt_fid), no()),
         ("FID ↓, real weighted to the samples' actions", f(c.fid), no(), f(c.gt_fid)),
         ("diversity → real", f(m.diversity), f(m.gt_diversity), no()),

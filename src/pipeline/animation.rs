@@ -69,6 +69,7 @@ pub struct Animation {
     seed: u64,
     sampler: String,
     guidance: f64,
+    rest_guidance: f64,
     model: String,
     normalization: Normalization,
     orientation: Similarity,
@@ -139,6 +140,7 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
     let rotations = carried.transforms.iter().map(|tr| tr.r).collect();
     let translations = carried.transforms.iter().map(|tr| tr.t.map(|c| c / s)).collect();
     let (seed, sampler, guidance) = (request.motion.seed, format!("{:?}", request.motion.sampler), request.motion.guidance);
+    let rest_guidance = request.motion.rest_guidance();
     Ok(Animation {
         action: motion.action.clone(),
         fps: request.fps,
@@ -160,6 +162,7 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
         seed,
         sampler,
         guidance,
+        rest_guidance,
         model: animator.model_path.display().to_string(),
         normalization: norm,
         orientation: al.orientation,
@@ -185,7 +188,7 @@ impl Animation {
     /// The exports' `asset.extras`: how the animation was made.
     fn extras(&self) -> serde_json::Value {
         json!({
-            "action": self.action, "seed": self.seed, "sampler": self.sampler, "guidance": self.guidance,
+            "action": self.action, "seed": self.seed, "sampler": self.sampler, "guidance": self.guidance, "rest_guidance": self.rest_guidance,
             "model": self.model, "source": self.source.display().to_string(),
             "descriptor_similarity": self.descriptor_similarity, "condition_number": self.condition_number,
         })

@@ -61,6 +61,13 @@ pub const DEFAULT_MESH: &str = "assets/template-quadruped.obj";
 /// exceed it too — the flag means "the alignment is unreliable", whatever the shape is).
 pub const HIGH_CONDITION: f64 = 100.0;
 
+/// The guidance of the window drawn from a rest pose ([`MotionRequest::rest_guidance`]) by
+/// default: with the shipped model (P4, README "What a motion from the rest pose learns") 1.5
+/// keeps the unseen Wolf's and the farm Cow's walk from their rest poses (at 1 they fade to a
+/// few small steps), and every mesh measured eats; 2 overshoots the Horse's stride (RMSE 1.6×
+/// the real walks').
+pub const DEFAULT_REST_GUIDANCE: f64 = 1.5;
+
 /// The largest classifier-free guidance scale a request may ask for: past it the
 /// extrapolation `ε_u + s(ε_c − ε_u)` leaves the data by orders of magnitude (a scale of 10³⁰
 /// once wrote coordinates of 10³¹); 2 already distorted the shipped models' motion.
@@ -256,6 +263,11 @@ pub struct MotionRequest {
     pub sampler: Sampler,
     /// Classifier-free guidance scale (1: conditional only).
     pub guidance: f64,
+    /// The scale for the first window, the one drawn from the mesh's rest pose (`None`:
+    /// `guidance`; default [`DEFAULT_REST_GUIDANCE`]). No training window starts from a rest
+    /// pose, so there the action's part of the prediction is weakest; the later windows start
+    /// inside the motion, where guidance 1 is what the evaluation measured best.
+    pub rest_guidance: Option<f64>,
     pub seed: u64,
     /// Re-reference each window to its given first frame (`ΔĈ_t − ΔĈ_0`).
     pub anchor: bool,
@@ -273,12 +285,18 @@ impl MotionRequest {
             samples: 1,
             sampler: Sampler::Ddim { steps: 50, eta: 1.0 },
             guidance: 1.0,
+            rest_guidance: Some(DEFAULT_REST_GUIDANCE),
             seed: 0,
             anchor: true,
             shape_feature: ShapeFeature::Own,
             isometry: Some(IsometryOptions::default()),
             chain: Chain::Raw,
         }
+    }
+
+    /// The guidance of the first window, the one drawn from the rest pose.
+    pub fn rest_guidance(&self) -> f64 {
+        self.rest_guidance.unwrap_or(self.guidance)
     }
 
     /// Checks the options that do not depend on the model.
@@ -288,6 +306,9 @@ impl MotionRequest {
         }
         if !(self.guidance.is_finite() && (0.0..=MAX_GUIDANCE).contains(&self.guidance)) {
             return Err(PipelineError::option("guidance", self.guidance, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
+        }
+        if let Some(g) = self.rest_guidance.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
+            return Err(PipelineError::option("rest-guidance", g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
         }
         match self.sampler {
             Sampler::Ddim { steps, eta } => {
@@ -504,6 +525,8 @@ impl Animator {
         // (With the model's motion history: `history`, `[n, H·k·3]`, still for the rest pose.)
         let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
+            // The first window starts from the rest pose.
+            let guidance = if w == 0 { request.rest_guidance() } else { guidance };
             observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
             let cond = Conditions { c0: model.norm.condition(firsts, history, n), action: vec![action; n], feature: fnorm.repeat(n) };
             let mut x: Vec<f64> = match (device, &den) {
