@@ -184,7 +184,9 @@ fn gpu_noise_is_the_cpu_stream() {
     }
 }
 
-/// A whole 10-step DDIM sample (η = 1: noise every step) and a guided one, GPU against CPU.
+/// A whole 5-step DDIM sample (η = 1: noise every step) and a guided one, GPU against CPU (5
+/// steps, not 50: every step runs the same kernels, and on lavapipe each forward of the shipped
+/// model takes seconds).
 #[test]
 fn ddim_sample_matches_the_cpu_sampler() {
     use spectralflow::denoiser::diffusion::{sample, Conditions};
@@ -197,9 +199,9 @@ fn ddim_sample_matches_the_cpu_sampler() {
     let (_, c0, _, act, feat, _) = inputs(&cfg, b, 5);
     let cond = Conditions { c0, action: act.iter().map(|a| a % cfg.actions).collect(), feature: feat };
     let den = GpuDenoiser::new(g, &m.layout, &m.params).unwrap();
-    // Tolerances: η = 1 measured 1.2e-5 relative on lavapipe; the deterministic guided run
-    // extrapolates (x₀ drifts to ±17) and amplifies rounding, measured 9.5e-5.
-    for (sampler, guidance, tol) in [(Sampler::Ddim { steps: 10, eta: 1.0 }, 1.0, 1e-4), (Sampler::Ddim { steps: 10, eta: 0.0 }, 2.0, 3e-4)] {
+    // Tolerances: η = 1 measured 1.2e-5 relative on lavapipe over 10 steps (1.2e-6 over 5); the
+    // deterministic guided run extrapolates and amplifies rounding, measured 9.5e-5 (5.2e-6).
+    for (sampler, guidance, tol) in [(Sampler::Ddim { steps: 5, eta: 1.0 }, 1.0, 1e-4), (Sampler::Ddim { steps: 5, eta: 0.0 }, 2.0, 3e-4)] {
         let want = sample(&m.layout, &m.params, &m.schedule, &cond, sampler, guidance, &mut Rng::new(11), &mut |_| {});
         let got = spectralflow::gpu::sampler::sample(g, &den, &m.schedule, &cond, sampler, guidance, 11, &mut |_| {}).unwrap();
         let scale = max_abs(&want);
@@ -209,7 +211,9 @@ fn ddim_sample_matches_the_cpu_sampler() {
     }
 }
 
-/// DDPM (all 1000 steps, noise at every step but the last) on a small random model.
+/// DDPM (all of a 100-step schedule's steps, noise at every step but the last) on a small random
+/// model. (The shipped schedule has 1,000; on lavapipe each step's dispatches cost about 0.2 s,
+/// and the loop is the same at any length.)
 #[test]
 fn ddpm_sample_matches_the_cpu_sampler() {
     use spectralflow::denoiser::diffusion::{sample, Conditions};
@@ -237,7 +241,7 @@ fn ddpm_sample_matches_the_cpu_sampler() {
         let mut r = Rng::new(2);
         layout.init(5).iter().map(|p| p + 0.1 * r.gaussian()).collect()
     };
-    let schedule = Schedule::linear(1000, 1e-4, 0.02);
+    let schedule = Schedule::linear(100, 1e-3, 0.2);
     let (_, c0, _, _, feat, _) = inputs(&cfg, 3, 8);
     let cond = Conditions { c0, action: vec![0, 1, 2], feature: feat };
     let den = GpuDenoiser::new(g, &layout, &params).unwrap();
@@ -245,7 +249,7 @@ fn ddpm_sample_matches_the_cpu_sampler() {
     let got = spectralflow::gpu::sampler::sample(g, &den, &schedule, &cond, Sampler::Ddpm, 1.5, 3, &mut |_| {}).unwrap();
     let scale = max_abs(&want);
     let err = max_err(&got, &want);
-    eprintln!("DDPM 1000 steps, guidance 1.5: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
+    eprintln!("DDPM 100 steps, guidance 1.5: max |gpu − cpu| = {err:.2e} ({:.2e} of max |x₀| = {scale:.3})", err / scale);
     assert!(err <= 1e-4 * scale, "DDPM: off by {err:.2e} (max |x₀| {scale:.3})");
 }
 

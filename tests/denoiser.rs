@@ -392,7 +392,7 @@ fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
     // Motion history at lags 1 and 3: window 0 gets the given one, later windows the drawn frames'.
     let (lags, history0) = ([1usize, 3], vec![0.25, -0.5, 1.5, 2.0, 3.0, 4.0, -1.0, 7.0]);
     let mut hists = Vec::new();
-    let delta = rollout(&c0, &history0, &lags, n, frames, window, seed, |w, firsts: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, ()> {
+    let delta = rollout(&c0, &history0, &lags, n, frames, window, 0, seed, |w, firsts: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, ()> {
         calls.push((w, firsts.to_vec(), sd));
         hists.push(hist.to_vec());
         Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect())
@@ -426,9 +426,66 @@ fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
         }
     }
     // One window cut short is window 0's first frames.
-    let short = rollout(&c0, &[], &[], n, 3, window, seed, |_, firsts: &[f64], _: &[f64], sd| -> Result<Vec<f64>, ()> { Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect()) }).unwrap();
+    let short = rollout(&c0, &[], &[], n, 3, window, 0, seed, |_, firsts: &[f64], _: &[f64], sd| -> Result<Vec<f64>, ()> { Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect()) }).unwrap();
     assert_eq!(short.len(), n * 3 * m);
     assert!((short[(3 + 2) * m + 1] - value(c0[m + 1], seed, 1, 2, 1)).abs() < 1e-12);
+}
+
+/// Easing a later window in: its first step becomes the step into the seam, the excess of the
+/// step it drew fades out with raised-cosine weights (computed by hand), and from `ease` frames
+/// after the seam on it is as drawn; in a rollout every later window is joined so.
+#[test]
+fn a_later_window_is_eased_in_from_the_step_before_it() {
+    use spectralflow::denoiser::diffusion::{ease_seam, rollout};
+    let m = 2;
+    // Frames 0–3 step by (1, −1); the window from frame 3 jolts by (5, 2), then steps (0.5, 0.5).
+    let mut drawn = vec![0.0; 11 * m];
+    for f in 0..=10 {
+        let (a, b) = if f <= 3 { (f as f64, -(f as f64)) } else { (8.0 + 0.5 * (f - 4) as f64, -1.0 + 0.5 * (f - 4) as f64) };
+        drawn[f * m] = a;
+        drawn[f * m + 1] = b;
+    }
+    let mut d = drawn.clone();
+    ease_seam(&mut d, m, 3, 7, 5);
+    // Excess (5, 2) − (1, −1) = (4, 3), removed with weights 1, (1 + cos π/4)/2, 1/2, (1 − cos π/4)/2.
+    let w = [1.0, 0.853_553_390_593, 0.5, 0.146_446_609_407, 0.0, 0.0, 0.0];
+    for f in 0..=10 {
+        let wf = if f <= 3 { 0.0 } else { w[f - 4] };
+        for (j, e) in [4.0, 3.0].iter().enumerate() {
+            assert!((d[f * m + j] - (drawn[f * m + j] - wf * e)).abs() < 1e-9, "frame {f} entry {j}: {} vs {}", d[f * m + j], drawn[f * m + j] - wf * e);
+        }
+    }
+    assert!((d[4 * m] - d[3 * m] - 1.0).abs() < 1e-12 && (d[4 * m + 1] - d[3 * m + 1] + 1.0).abs() < 1e-12, "the first step carries on the one before");
+    // Off, or a window cut short: nothing past what it adds is touched.
+    for ease in [0, 1] {
+        let mut e = drawn.clone();
+        ease_seam(&mut e, m, 3, 7, ease);
+        assert_eq!(e, drawn);
+    }
+    let mut e = drawn.clone();
+    ease_seam(&mut e, m, 3, 2, 5);
+    assert_eq!(&e[..4 * m], &drawn[..4 * m]);
+    assert!((e[5 * m] - (drawn[5 * m] - w[1] * 4.0)).abs() < 1e-9 && e[6 * m..] == drawn[6 * m..]);
+
+    // A rollout of 3 windows of 5 frames whose draws jolt at their first step: each later
+    // window's first step is the step before it, and from `ease` frames after its seam on the
+    // motion steps as the un-eased rollout does.
+    let (n, window, frames, ease) = (2usize, 5usize, 13usize, 3usize);
+    let c0 = vec![0.0; n * m];
+    let draw = |_: usize, _: &[f64], _: &[f64], sd: u64| -> Result<Vec<f64>, ()> { Ok((0..n * window * m).map(|i| { let (s, f, j) = (i / (window * m), (i / m) % window, i % m); if f == 0 { 0.0 } else { 3.0 + (sd % 7) as f64 + (s + j + 1) as f64 * f as f64 } }).collect()) };
+    let (plain, eased) = (rollout(&c0, &[], &[], n, frames, window, 0, 9, draw).unwrap(), rollout(&c0, &[], &[], n, frames, window, ease, 9, draw).unwrap());
+    let step = |x: &[f64], s: usize, f: usize, j: usize| x[(s * frames + f + 1) * m + j] - x[(s * frames + f) * m + j];
+    for s in 0..n {
+        for j in 0..m {
+            for seam in [4, 8] {
+                assert!((step(&eased, s, seam, j) - step(&eased, s, seam - 1, j)).abs() < 1e-9, "sample {s} entry {j}: the step at seam {seam}");
+                assert!((step(&plain, s, seam, j) - step(&plain, s, seam - 1, j)).abs() > 1.0, "the draws jolt");
+                for f in seam + ease..(seam + 4).min(frames - 1) {
+                    assert!((step(&eased, s, f, j) - step(&plain, s, f, j)).abs() < 1e-9, "sample {s} frame {f}: as drawn past the easing");
+                }
+            }
+        }
+    }
 }
 
 /// One-shot actions go past their window by holding each sample's last frame.

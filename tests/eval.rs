@@ -457,8 +457,9 @@ fn sampled_motion_starts_from_the_given_shape() {
 }
 
 /// Past the model's window `sample` chains windows: with the shipped model, a 49-frame motion
-/// begins with exactly the 25-frame draw of the same seed, and where the second window joins the
-/// first the motion steps no further from one frame to the next than it does inside the windows
+/// begins with exactly the 25-frame draw of the same seed; where the second window joins the
+/// first its first step carries on the step before it (the seam eased in, `ease_seam`), and over
+/// the eased frames the motion steps no further from one frame to the next than it does elsewhere
 /// (no jump at the seam; the restoration off, so frames are the network's).
 #[test]
 fn a_rollout_continues_the_one_window_draw_without_a_jump() {
@@ -472,7 +473,9 @@ fn a_rollout_continues_the_one_window_draw_without_a_jump() {
     for (frames, out) in [("25", &one), ("49", &long)] {
         let j = run_cli(&["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", frames, "--samples", "2", "--steps", "10", "--seed", "4", "--cpu", "--isometry", "0", "--json", "--out", out.to_str().unwrap()]);
         assert_eq!(j["frames"].as_u64(), Some(frames.parse().unwrap()));
+        assert_eq!(j["seam_ease"].as_u64(), Some(spectralflow::denoiser::diffusion::DEFAULT_SEAM_EASE as u64));
     }
+    let ease = spectralflow::denoiser::diffusion::DEFAULT_SEAM_EASE;
     let (a, b) = (read(&one), read(&long));
     let m = 96;
     assert_eq!(b.len(), 2 * 49 * m);
@@ -480,9 +483,12 @@ fn a_rollout_continues_the_one_window_draw_without_a_jump() {
         assert_eq!(&a[s * 25 * m..(s + 1) * 25 * m], &b[s * 49 * m..s * 49 * m + 25 * m], "sample {s}: the first window is the one-window draw");
         let frame = |f: usize| &b[(s * 49 + f) * m..(s * 49 + f + 1) * m];
         let step = |f: usize| frame(f + 1).iter().zip(frame(f)).map(|(x, y)| (x - y).powi(2)).sum::<f32>().sqrt();
-        let inside = (0..48).filter(|&f| f != 24).map(step).fold(0.0f32, f32::max);
-        eprintln!("sample {s}: step at the seam {:.5}, largest inside the windows {inside:.5}", step(24));
-        assert!(inside > 0.0 && step(24) <= 1.5 * inside, "sample {s}: a jump where the windows join ({} against {inside})", step(24));
+        let carried = frame(25).iter().zip(frame(24)).zip(frame(23)).map(|((a, b), c)| ((a - b) - (b - c)).abs()).fold(0.0f32, f32::max);
+        assert!(carried <= 1e-5 * (1.0 + step(23)), "sample {s}: the second window's first step is the step before it (off by {carried})");
+        let eased = (24..24 + ease).map(step).fold(0.0f32, f32::max);
+        let elsewhere = (0..48).filter(|f| !(24..24 + ease).contains(f)).map(step).fold(0.0f32, f32::max);
+        eprintln!("sample {s}: largest step over the eased seam {eased:.5}, elsewhere {elsewhere:.5}");
+        assert!(elsewhere > 0.0 && eased <= 1.5 * elsewhere, "sample {s}: a jump where the windows join ({eased} against {elsewhere})");
         // The second window moves on: its frames are not a copy of the first window's end.
         assert!((25..49).map(|f| frame(f).iter().zip(frame(24)).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max) > 1e-3);
     }
@@ -534,14 +540,16 @@ fn a_restored_chain_restores_each_window_as_drawn() {
 /// `MotionRequest::rest_guidance` (`--rest-guidance`) guides the window drawn from the rest pose
 /// and only it: a one-window draw with it equals one drawn at that `guidance`, and in a two-window
 /// rollout the first window is that draw while the second differs from a rollout guided
-/// throughout (it is drawn at `guidance`).
+/// throughout (it is drawn at `guidance`); `rollout_guidance` guides the second window: with
+/// both set to a scale the rollout is the one guided throughout at it.
 #[test]
 fn rest_guidance_guides_the_window_from_the_rest_pose_only() {
     use spectralflow::pipeline::{self, Animator, Chain, MeshInput, MotionRequest, Quiet};
     let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
     let input = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
     let prep = animator.prepare(&input.mesh, &input.path, &Quiet).unwrap();
-    let request = |frames: usize, guidance: f64, rest: Option<f64>| MotionRequest { frames: Some(frames), samples: 2, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 7, guidance, rest_guidance: rest, isometry: None, chain: Chain::Raw, ..MotionRequest::new("walk") };
+    let request = |frames: usize, guidance: f64, rest: Option<f64>| MotionRequest { frames: Some(frames), samples: 2, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 7, guidance, rest_guidance: rest, rollout_guidance: None, isometry: None, chain: Chain::Raw, ..MotionRequest::new("walk") };
+    assert_eq!((MotionRequest::new("walk").rest_guidance(), MotionRequest::new("walk").rollout_guidance()), (pipeline::DEFAULT_REST_GUIDANCE, pipeline::DEFAULT_ROLLOUT_GUIDANCE));
     let draw = |r: MotionRequest| animator.sample(&prep, &input.mesh, &r, None, &Quiet).unwrap().delta;
     let max_diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
     let guided = draw(request(25, 2.0, None));
@@ -553,6 +561,10 @@ fn rest_guidance_guides_the_window_from_the_rest_pose_only() {
         assert!(max_diff(&mixed[s * 49 * m..s * 49 * m + 25 * m], &guided[s * 25 * m..(s + 1) * 25 * m]) < 1e-12, "sample {s}: the first window is the guided one-window draw");
         assert!(max_diff(&mixed[(s * 49 + 25) * m..(s + 1) * 49 * m], &all[(s * 49 + 25) * m..(s + 1) * 49 * m]) > 1e-4, "sample {s}: the second window was guided too");
     }
+    assert_eq!(draw(MotionRequest { rollout_guidance: Some(2.0), ..request(49, 1.0, Some(2.0)) }), all, "rest and rollout guidance 2 guide every window at 2");
+    let bad = MotionRequest { rollout_guidance: Some(-1.0), ..request(49, 1.0, None) };
+    let e = animator.sample(&prep, &input.mesh, &bad, None, &Quiet).unwrap_err().to_string();
+    assert!(e.contains("rollout-guidance"), "{e}");
     let bad = MotionRequest { rest_guidance: Some(f64::NAN), ..request(25, 1.0, None) };
     let e = animator.sample(&prep, &input.mesh, &bad, None, &Quiet).unwrap_err().to_string();
     assert!(e.contains("rest-guidance"), "{e}");

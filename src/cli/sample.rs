@@ -51,16 +51,23 @@ pub struct SamplerArgs {
     /// data with the first, ε-predicting model; the x₀ model samples the same either way).
     #[arg(long, default_value_t = 1.0)]
     pub eta: f64,
-    /// Classifier-free guidance scale (1: conditional only, the default — with the first model
-    /// 2 raised the held-out vertex error from 0.17 to 0.23; 0: unconditional).
-    #[arg(long, default_value_t = 1.0)]
-    pub guidance: f64,
+    /// Classifier-free guidance scale of every window (1: conditional only; 0: unconditional),
+    /// unless `--rest-guidance` or `--rollout-guidance` says otherwise for theirs. Not given:
+    /// 1 for a window drawn from a real frame (`eval`'s first: in distribution 1.5 raised the
+    /// FID from 1.25× to 3.99× the real floor), 1.5 from a rest pose and in later windows.
+    #[arg(long)]
+    pub guidance: Option<f64>,
     /// The guidance scale of the first window, the one drawn from the mesh's rest pose
-    /// (`sample`, `animate`, `eval-mesh`; `pipeline::DEFAULT_REST_GUIDANCE`: from the rest pose
-    /// 1 lets the shipped model's walk fade on unseen bodies). `eval` starts from real first
-    /// frames and does not use it.
-    #[arg(long, default_value_t = crate::pipeline::DEFAULT_REST_GUIDANCE)]
-    pub rest_guidance: f64,
+    /// (`sample`, `animate`, `eval-mesh`; default `--guidance`, else
+    /// `pipeline::DEFAULT_REST_GUIDANCE`, 1.5: from the rest pose 1 lets the shipped model's
+    /// walk fade on unseen bodies). `eval` starts from real first frames and does not use it.
+    #[arg(long)]
+    pub rest_guidance: Option<f64>,
+    /// The guidance scale of each window after the first, drawn from the motion's own last
+    /// frame (default `--guidance`, else `pipeline::DEFAULT_ROLLOUT_GUIDANCE`, 1.5: at 1 the
+    /// shipped model's walk fades there on unseen bodies; README "Where windows join").
+    #[arg(long)]
+    pub rollout_guidance: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Keep the network's own first frame instead of re-referencing the motion to the given
@@ -104,12 +111,27 @@ pub struct SamplerArgs {
     /// (`restored`: less distortion from the rest pose, lower recognition; README "Rollouts").
     #[arg(long, value_enum, default_value_t = Chain::Raw)]
     pub chain: Chain,
+    /// Past the model's window: ease each later window in over this many frames, so that its
+    /// first step carries on the step before it and the jolt the model draws there is spread
+    /// out (`denoiser::diffusion::ease_seam`; 0: joined as drawn; README "Where windows join").
+    #[arg(long, default_value_t = crate::denoiser::diffusion::DEFAULT_SEAM_EASE)]
+    pub seam_ease: usize,
 }
 
 impl SamplerArgs {
     /// The restoration asked for, if any.
     pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
         (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, strict: self.isometry_strict, onset: self.isometry_onset, kind: self.isometry_kind, ..Default::default() })
+    }
+
+    /// The guidance of a window drawn from a real frame (`--guidance`, 1 when not given).
+    pub fn guidance(&self) -> f64 {
+        self.guidance.unwrap_or(1.0)
+    }
+
+    /// The guidance of each window after the first.
+    pub fn rollout_guidance(&self) -> f64 {
+        self.rollout_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE)
     }
 
     /// The sampler the options name.
@@ -131,13 +153,15 @@ impl SamplerArgs {
             frames,
             samples,
             sampler: self.sampler(),
-            guidance: self.guidance,
-            rest_guidance: Some(self.rest_guidance),
+            guidance: self.guidance(),
+            rest_guidance: Some(self.rest_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_REST_GUIDANCE)),
+            rollout_guidance: Some(self.rollout_guidance()),
             seed: self.seed,
             anchor: !self.no_anchor,
             shape_feature: self.shape_feature,
             isometry: self.isometry(),
             chain: self.chain,
+            seam_ease: self.seam_ease,
         };
         r.check()?;
         Ok(r)
@@ -246,8 +270,10 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
         ("mesh", args.mesh.display().to_string()),
         ("action", motion.action.clone()),
         ("sampler", format!("{sampler:?}")),
-        ("guidance", a.draw.guidance.to_string()),
+        ("guidance", request.guidance.to_string()),
         ("rest_guidance", request.rest_guidance().to_string()),
+        ("rollout_guidance", request.rollout_guidance().to_string()),
+        ("seam_ease", request.seam_ease.to_string()),
         ("seed", a.draw.seed.to_string()),
         ("template_fingerprint", animator.model.template_fingerprint.clone()),
         ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
@@ -262,7 +288,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": motion.device, "action": motion.action, "samples": n, "frames": frames, "k": k,
-        "sampler": format!("{sampler:?}"), "guidance": a.draw.guidance, "rest_guidance": request.rest_guidance(), "seed": a.draw.seed, "chain": request.chain,
+        "sampler": format!("{sampler:?}"), "guidance": request.guidance, "rest_guidance": request.rest_guidance(), "rollout_guidance": request.rollout_guidance(), "seed": a.draw.seed, "chain": request.chain, "seam_ease": request.seam_ease,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": motion.feature_use, "isometry": motion.isometry,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });

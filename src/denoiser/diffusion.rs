@@ -530,8 +530,13 @@ pub fn rollout_windows(frames: usize, window: usize) -> usize {
 /// (`[n, m]`) and `history` (`[n, H·m]`) with noise seed `seed` ([`window_seed`]) and returns ΔĈ
 /// relative to those frames, `[n, window, m]`. Returns ΔĈ relative to `c0`, `[n, frames, m]`;
 /// one window (`frames ≤ window`) is window 0 cut to `frames`.
+///
+/// `ease` eases each later window in ([`ease_seam`]; 0 or 1: joined as drawn): the model draws
+/// a window's first step from its first frame alone, and that step is a jolt — with the shipped
+/// model on the demo walk 2–4× the median step, up to 1.7× the largest anywhere else (README
+/// "Where windows join").
 #[allow(clippy::too_many_arguments)]
-pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames: usize, window: usize, seed: u64, mut draw: impl FnMut(usize, &[f64], &[f64], u64) -> Result<Vec<f64>, E>) -> Result<Vec<f64>, E> {
+pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames: usize, window: usize, ease: usize, seed: u64, mut draw: impl FnMut(usize, &[f64], &[f64], u64) -> Result<Vec<f64>, E>) -> Result<Vec<f64>, E> {
     assert!(n > 0 && c0.len() % n == 0, "rollout: c0 is [n, m]");
     let m = c0.len() / n;
     let hm = lags.len() * m;
@@ -555,6 +560,9 @@ pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames:
                     delta[(s * frames + done + f) * m + j] = base + xs[(first + f) * m + j];
                 }
             }
+            if w > 0 {
+                ease_seam(&mut delta[s * frames * m..(s + 1) * frames * m], m, done - 1, take, ease);
+            }
             let p = done + take - 1;
             let d = &delta[s * frames * m..(s + 1) * frames * m];
             last[s * m..(s + 1) * m].copy_from_slice(&d[p * m..(p + 1) * m]);
@@ -568,6 +576,32 @@ pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames:
         done += take;
     }
     Ok(delta)
+}
+
+/// The frames over which [`rollout`] eases each later window in by default ([`ease_seam`]):
+/// 16 of the 24 a window adds. On the shipped model's demo walk (8 samples, guidance 1) the
+/// largest step within 8 frames of the seam is then at most 1.01× the largest elsewhere (1.70×
+/// joined as drawn); 8 frames leave 1.15×, with a visible catch-up (README "Where windows join").
+pub const DEFAULT_SEAM_EASE: usize = 16;
+
+/// Eases a window into the motion before it, for one sample's motion `d` (`[frames, m]`): the
+/// window starts at frame `seam` (the last frame of the one before, `seam ≥ 1`) and adds the
+/// `take` frames after it. Its first step becomes the step into the seam (the velocity carries
+/// on), and the excess of its drawn first step over that one is faded in over the next `ease`
+/// frames with a raised cosine, so that from frame `seam + ease` on the window is as drawn
+/// (the pose the model stepped to is reached, not dropped). `ease` 0 or 1: unchanged.
+pub fn ease_seam(d: &mut [f64], m: usize, seam: usize, take: usize, ease: usize) {
+    if ease < 2 || seam == 0 || take == 0 {
+        return;
+    }
+    let at = |d: &[f64], f: usize, j: usize| d[f * m + j];
+    let excess: Vec<f64> = (0..m).map(|j| (at(d, seam + 1, j) - at(d, seam, j)) - (at(d, seam, j) - at(d, seam - 1, j))).collect();
+    for q in 1..=take.min(ease - 1) {
+        let faded = 0.5 * (1.0 - (std::f64::consts::PI * (q - 1) as f64 / (ease - 1) as f64).cos());
+        for (j, e) in excess.iter().enumerate() {
+            d[(seam + q) * m + j] -= (1.0 - faded) * e;
+        }
+    }
 }
 
 /// Extends motions of `drawn` frames (`[n, drawn, m]`) to `frames` by holding each sample's

@@ -37,7 +37,11 @@ pub struct EvalOptions {
     pub windows_per_pair: usize,
     #[serde(skip)]
     pub sampler: Sampler,
+    /// The guidance of each window drawn from a real first frame.
     pub guidance: f64,
+    /// The guidance of each later window of a rollout (`--window` past 1), drawn from the
+    /// motion's own last frame ([`crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE`]).
+    pub rollout_guidance: f64,
     pub seed: u64,
     /// Which shape feature conditions each sample ([`crate::denoiser::diffusion::condition_on_shape`]).
     pub shape_feature: crate::denoiser::diffusion::ShapeFeature,
@@ -53,6 +57,8 @@ pub struct EvalOptions {
     pub isometry: Option<crate::reconstruct::isometry::IsometryOptions>,
     /// How a rollout's windows are conditioned past the first ([`crate::pipeline::Chain`]).
     pub chain: crate::pipeline::Chain,
+    /// The frames over which each later window is eased in ([`crate::denoiser::diffusion::ease_seam`]).
+    pub seam_ease: usize,
     /// Which window of a rollout to judge (1-based): 1 is the model's draw from each real
     /// window's first frame; 2, 3, … each window after it, drawn from the last frame of the one
     /// before (as `animate` makes longer motions), judged relative to its own first frame. Past
@@ -62,7 +68,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw, seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE }
     }
 }
 
@@ -276,10 +282,11 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let mut offsets = Vec::new();
         let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
         let history: Vec<f64> = chunk.iter().flat_map(|w| set.history(w, &cfg.history)).collect();
-        let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
+        let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, opts.seam_ease, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
             let cond = Conditions { c0: model.norm.condition(from, hist, n), action: b.action.clone(), feature: b.feature.clone() };
             let mut rng = Rng::new(sd);
-            let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, opts.guidance, &mut rng, &mut |_| {});
+            let guidance = if wi == 0 { opts.guidance } else { opts.rollout_guidance };
+            let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, guidance, &mut rng, &mut |_| {});
             model.norm.denorm_delta(&mut x);
             if wi == 0 {
                 offsets = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + m], &set.gram[set.clips[w.clip].identity], k)).collect();

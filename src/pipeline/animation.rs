@@ -70,6 +70,8 @@ pub struct Animation {
     sampler: String,
     guidance: f64,
     rest_guidance: f64,
+    rollout_guidance: f64,
+    seam_ease: usize,
     model: String,
     normalization: Normalization,
     orientation: Similarity,
@@ -140,7 +142,7 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
     let rotations = carried.transforms.iter().map(|tr| tr.r).collect();
     let translations = carried.transforms.iter().map(|tr| tr.t.map(|c| c / s)).collect();
     let (seed, sampler, guidance) = (request.motion.seed, format!("{:?}", request.motion.sampler), request.motion.guidance);
-    let rest_guidance = request.motion.rest_guidance();
+    let (rest_guidance, rollout_guidance) = (request.motion.rest_guidance(), request.motion.rollout_guidance());
     Ok(Animation {
         action: motion.action.clone(),
         fps: request.fps,
@@ -163,6 +165,8 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
         sampler,
         guidance,
         rest_guidance,
+        rollout_guidance,
+        seam_ease: request.motion.seam_ease,
         model: animator.model_path.display().to_string(),
         normalization: norm,
         orientation: al.orientation,
@@ -188,7 +192,7 @@ impl Animation {
     /// The exports' `asset.extras`: how the animation was made.
     fn extras(&self) -> serde_json::Value {
         json!({
-            "action": self.action, "seed": self.seed, "sampler": self.sampler, "guidance": self.guidance, "rest_guidance": self.rest_guidance,
+            "action": self.action, "seed": self.seed, "sampler": self.sampler, "guidance": self.guidance, "rest_guidance": self.rest_guidance, "rollout_guidance": self.rollout_guidance, "seam_ease": self.seam_ease,
             "model": self.model, "source": self.source.display().to_string(),
             "descriptor_similarity": self.descriptor_similarity, "condition_number": self.condition_number,
         })

@@ -68,6 +68,14 @@ pub const HIGH_CONDITION: f64 = 100.0;
 /// the real walks').
 pub const DEFAULT_REST_GUIDANCE: f64 = 1.5;
 
+/// The guidance of each later window of a rollout, drawn from the motion's own last frame
+/// ([`MotionRequest::rollout_guidance`]) by default: with the shipped model (P4, its second
+/// window from each mesh's rest pose, README "Where windows join") 1.5 keeps the walk of the
+/// unseen Cow (recognized 0% → 100%) and Wolf (0% → 50%), all looping actions of the five
+/// meshes 71/50/42/33/25% → 79/75/62/100/54%. Windows drawn from a real frame (`eval`) keep
+/// guidance 1: there 1.5 raised the in-distribution FID from 1.25× to 3.99× the real floor.
+pub const DEFAULT_ROLLOUT_GUIDANCE: f64 = 1.5;
+
 /// The largest classifier-free guidance scale a request may ask for: past it the
 /// extrapolation `ε_u + s(ε_c − ε_u)` leaves the data by orders of magnitude (a scale of 10³⁰
 /// once wrote coordinates of 10³¹); 2 already distorted the shipped models' motion.
@@ -261,13 +269,17 @@ pub struct MotionRequest {
     pub frames: Option<usize>,
     pub samples: usize,
     pub sampler: Sampler,
-    /// Classifier-free guidance scale (1: conditional only).
+    /// Classifier-free guidance scale (1: conditional only): of the windows `rest_guidance` and
+    /// `rollout_guidance` leave to it.
     pub guidance: f64,
     /// The scale for the first window, the one drawn from the mesh's rest pose (`None`:
     /// `guidance`; default [`DEFAULT_REST_GUIDANCE`]). No training window starts from a rest
-    /// pose, so there the action's part of the prediction is weakest; the later windows start
-    /// inside the motion, where guidance 1 is what the evaluation measured best.
+    /// pose, so there the action's part of the prediction is weakest.
     pub rest_guidance: Option<f64>,
+    /// The scale for each window after the first, the ones drawn from the motion's own last
+    /// frame (`None`: `guidance`; default [`DEFAULT_ROLLOUT_GUIDANCE`]): on bodies it never saw
+    /// the model's walk fades there at 1.
+    pub rollout_guidance: Option<f64>,
     pub seed: u64,
     /// Re-reference each window to its given first frame (`ΔĈ_t − ΔĈ_0`).
     pub anchor: bool,
@@ -275,6 +287,10 @@ pub struct MotionRequest {
     /// The isometry restoration (`reconstruct::isometry`; `None`: off).
     pub isometry: Option<IsometryOptions>,
     pub chain: Chain,
+    /// The frames over which each later window of a rollout is eased in from the step before it
+    /// ([`crate::denoiser::diffusion::ease_seam`]; 0: joined as drawn; default
+    /// [`crate::denoiser::diffusion::DEFAULT_SEAM_EASE`]).
+    pub seam_ease: usize,
 }
 
 impl MotionRequest {
@@ -286,17 +302,24 @@ impl MotionRequest {
             sampler: Sampler::Ddim { steps: 50, eta: 1.0 },
             guidance: 1.0,
             rest_guidance: Some(DEFAULT_REST_GUIDANCE),
+            rollout_guidance: Some(DEFAULT_ROLLOUT_GUIDANCE),
             seed: 0,
             anchor: true,
             shape_feature: ShapeFeature::Own,
             isometry: Some(IsometryOptions::default()),
             chain: Chain::Raw,
+            seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE,
         }
     }
 
     /// The guidance of the first window, the one drawn from the rest pose.
     pub fn rest_guidance(&self) -> f64 {
         self.rest_guidance.unwrap_or(self.guidance)
+    }
+
+    /// The guidance of each window after the first.
+    pub fn rollout_guidance(&self) -> f64 {
+        self.rollout_guidance.unwrap_or(self.guidance)
     }
 
     /// Checks the options that do not depend on the model.
@@ -309,6 +332,9 @@ impl MotionRequest {
         }
         if let Some(g) = self.rest_guidance.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
             return Err(PipelineError::option("rest-guidance", g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
+        }
+        if let Some(g) = self.rollout_guidance.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
+            return Err(PipelineError::option("rollout-guidance", g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
         }
         match self.sampler {
             Sampler::Ddim { steps, eta } => {
@@ -519,14 +545,14 @@ impl Animator {
         // Looping actions chain windows; one-shot ones hold their last frame past the first.
         let drawn = if crate::data::actions::is_cyclic(&model.labels[action]) { frames } else { frames.min(window) };
         let windows = crate::denoiser::diffusion::rollout_windows(drawn, window);
-        let (sampler, guidance) = (request.sampler, request.guidance);
+        let sampler = request.sampler;
         // One window for every sample, each from its own first frame (`firsts`, `[n, k·3]`,
         // not normalized): the de-normalized ΔĈ relative to that frame.
         // (With the model's motion history: `history`, `[n, H·k·3]`, still for the rest pose.)
         let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
             // The first window starts from the rest pose.
-            let guidance = if w == 0 { request.rest_guidance() } else { guidance };
+            let guidance = if w == 0 { request.rest_guidance() } else { request.rollout_guidance() };
             observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
             let cond = Conditions { c0: model.norm.condition(firsts, history, n), action: vec![action; n], feature: fnorm.repeat(n) };
             let mut x: Vec<f64> = match (device, &den) {
@@ -557,7 +583,7 @@ impl Animator {
             }
             Ok(x)
         };
-        let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), &[], &cfg.history, n, drawn, window, request.seed, draw)?;
+        let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), &[], &cfg.history, n, drawn, window, request.seam_ease, request.seed, draw)?;
         if drawn < frames {
             delta = crate::denoiser::diffusion::hold_last(&delta, n, drawn, frames, m);
         }
