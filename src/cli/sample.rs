@@ -129,6 +129,11 @@ impl SamplerArgs {
         self.guidance.unwrap_or(1.0)
     }
 
+    /// The guidance of the first window, drawn from the rest pose.
+    pub fn rest_guidance(&self) -> f64 {
+        self.rest_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_REST_GUIDANCE)
+    }
+
     /// The guidance of each window after the first.
     pub fn rollout_guidance(&self) -> f64 {
         self.rollout_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE)
@@ -154,7 +159,7 @@ impl SamplerArgs {
             samples,
             sampler: self.sampler(),
             guidance: self.guidance(),
-            rest_guidance: Some(self.rest_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_REST_GUIDANCE)),
+            rest_guidance: Some(self.rest_guidance()),
             rollout_guidance: Some(self.rollout_guidance()),
             seed: self.seed,
             anchor: !self.no_anchor,

@@ -343,6 +343,7 @@ impl TrainingSet {
     pub fn opens_at_rest(&self, clip: usize) -> bool {
         let fr = &self.clips[clip].frames;
         let far = fr.iter().map(|f| from_rest(f)).fold(0.0, f64::max);
+        // (Squared distances: a tenth of the distance.)
         fr.first().is_some_and(|f| from_rest(f) <= 0.01 * far)
     }
 

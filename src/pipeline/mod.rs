@@ -327,14 +327,10 @@ impl MotionRequest {
         if self.samples == 0 {
             return Err(PipelineError::option("samples", 0, "expected at least 1"));
         }
-        if !(self.guidance.is_finite() && (0.0..=MAX_GUIDANCE).contains(&self.guidance)) {
-            return Err(PipelineError::option("guidance", self.guidance, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
-        }
-        if let Some(g) = self.rest_guidance.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
-            return Err(PipelineError::option("rest-guidance", g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
-        }
-        if let Some(g) = self.rollout_guidance.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
-            return Err(PipelineError::option("rollout-guidance", g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
+        for (name, g) in [("guidance", Some(self.guidance)), ("rest-guidance", self.rest_guidance), ("rollout-guidance", self.rollout_guidance)] {
+            if let Some(g) = g.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
+                return Err(PipelineError::option(name, g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
+            }
         }
         match self.sampler {
             Sampler::Ddim { steps, eta } => {
