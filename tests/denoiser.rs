@@ -488,6 +488,60 @@ fn a_later_window_is_eased_in_from_the_step_before_it() {
     }
 }
 
+/// The pace of a window is its mean step decoded through the body's Gram matrix (computed by
+/// hand), and `draw_at_pace` keeps each gait sample's pace: it tries larger scales while a
+/// sample is too slow and smaller ones while one is too fast, in that order, keeps for each
+/// sample the draw nearest its target, leaves a sample with no target at the first draw and
+/// draws once when every sample is within the tolerance.
+#[test]
+fn a_later_gait_window_is_drawn_at_the_scale_that_keeps_its_pace() {
+    use spectralflow::denoiser::diffusion::{draw_at_pace, pace, Pace};
+    // k = 2: three frames stepping (3, 0, 0 | 4, 0, 0) each, Gram diag(1, 4): each step decodes
+    // to √(3² · 1 + 4² · 4) = √73; a still frame pair counts as a zero step.
+    let k = 2;
+    let gram = [1.0, 0.0, 0.0, 4.0];
+    let step = [3.0, 0.0, 0.0, 4.0, 0.0, 0.0];
+    let x: Vec<f64> = (0..3).flat_map(|f| step.iter().map(move |v| v * f as f64)).collect();
+    assert!((pace(&x, k, &gram) - 73f64.sqrt()).abs() < 1e-12);
+    let held: Vec<f64> = [&x[..], &x[12..]].concat();
+    assert!((pace(&held, k, &gram) - 2.0 * 73f64.sqrt() / 3.0).abs() < 1e-12);
+    assert_eq!(pace(&x[..6], k, &gram), 0.0);
+
+    // Four samples, one entry per frame, two frames: sample s drawn at guidance g steps by g·b_s,
+    // so its pace is g·b_s. Targets: sample 0 kept at 1.5, sample 1 needs 2.5, sample 2 needs 1,
+    // sample 3 is no gait (its pace is far off, but it keeps the first draw).
+    let b = [1.0, 1.0, 1.0, 5.0];
+    let per = 2;
+    let calls = std::cell::RefCell::new(Vec::new());
+    let draw = |g: f64| -> Result<Vec<f64>, ()> {
+        calls.borrow_mut().push(g);
+        Ok(b.iter().flat_map(|&bs| [0.0, g * bs]).collect())
+    };
+    let measure = |_: usize, w: &[f64]| (w[1] - w[0]).abs();
+    let p = Pace { scales: vec![1.0, 1.5, 2.0, 2.5], tolerance: 1.2 };
+    let target = [Some(1.5), Some(2.5), Some(1.0), None];
+    let (x, chosen) = draw_at_pace(4, per, 1.5, &target, &p, measure, draw).unwrap();
+    assert_eq!(chosen, vec![1.5, 2.5, 1.0, 1.5]);
+    assert_eq!(*calls.borrow(), vec![1.5, 2.0, 2.5, 1.0], "up while one is slow (2 is 0.8× the target: still slow), then down");
+    assert_eq!(x, vec![0.0, 1.5, 0.0, 2.5, 0.0, 1.0, 0.0, 7.5]);
+    // Within the tolerance (×1.2) nothing more is drawn; a scale set with nothing above the start
+    // leaves the slow sample at the nearest draw it has.
+    calls.borrow_mut().clear();
+    let (_, chosen) = draw_at_pace(4, per, 1.5, &[Some(1.7), Some(1.3), None, None], &p, measure, draw).unwrap();
+    assert_eq!((chosen, calls.borrow().clone()), (vec![1.5; 4], vec![1.5]));
+    calls.borrow_mut().clear();
+    let low = Pace { scales: vec![1.0, 1.5], tolerance: 1.2 };
+    let (_, chosen) = draw_at_pace(4, per, 1.5, &[Some(3.0), None, None, None], &low, measure, draw).unwrap();
+    assert_eq!((chosen, calls.borrow().clone()), (vec![1.5; 4], vec![1.5]));
+    // Over- and undershoot: the nearer by ratio wins (target 2.2: 2 is ×0.91, 2.5 ×1.14).
+    calls.borrow_mut().clear();
+    let (_, chosen) = draw_at_pace(4, per, 1.5, &[Some(2.2), None, None, None], &Pace { scales: vec![2.0, 2.5], tolerance: 1.05 }, measure, draw).unwrap();
+    assert_eq!((chosen[0], calls.borrow().clone()), (2.0, vec![1.5, 2.0, 2.5]));
+    // The walk and run keep their pace; idling and grazing do not.
+    use spectralflow::data::actions::is_gait;
+    assert!(is_gait("walk") && is_gait("run") && !is_gait("idle") && !is_gait("eat") && !is_gait("jump"));
+}
+
 /// One-shot actions go past their window by holding each sample's last frame.
 #[test]
 fn a_held_motion_repeats_each_samples_last_frame() {

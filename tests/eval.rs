@@ -548,7 +548,7 @@ fn rest_guidance_guides_the_window_from_the_rest_pose_only() {
     let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
     let input = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
     let prep = animator.prepare(&input.mesh, &input.path, &Quiet).unwrap();
-    let request = |frames: usize, guidance: f64, rest: Option<f64>| MotionRequest { frames: Some(frames), samples: 2, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 7, guidance, rest_guidance: rest, rollout_guidance: None, isometry: None, chain: Chain::Raw, ..MotionRequest::new("walk") };
+    let request = |frames: usize, guidance: f64, rest: Option<f64>| MotionRequest { frames: Some(frames), samples: 2, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 7, guidance, rest_guidance: rest, rollout_guidance: None, isometry: None, chain: Chain::Raw, pace: None, ..MotionRequest::new("walk") };
     assert_eq!((MotionRequest::new("walk").rest_guidance(), MotionRequest::new("walk").rollout_guidance()), (pipeline::DEFAULT_REST_GUIDANCE, pipeline::DEFAULT_ROLLOUT_GUIDANCE));
     let draw = |r: MotionRequest| animator.sample(&prep, &input.mesh, &r, None, &Quiet).unwrap().delta;
     let max_diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
@@ -568,6 +568,41 @@ fn rest_guidance_guides_the_window_from_the_rest_pose_only() {
     let bad = MotionRequest { rest_guidance: Some(f64::NAN), ..request(25, 1.0, None) };
     let e = animator.sample(&prep, &input.mesh, &bad, None, &Quiet).unwrap_err().to_string();
     assert!(e.contains("rest-guidance"), "{e}");
+}
+
+/// `MotionRequest::pace`: a walk's second window is the one a rollout drawn at the scale it
+/// chose would give (sample by sample), the first window stays at the rest guidance, the
+/// choice is reported per window, and an idle (looping, but no gait) is drawn as without it.
+#[test]
+fn a_rollout_keeps_a_gaits_pace_by_the_scale_of_each_later_window() {
+    use spectralflow::denoiser::diffusion::Pace;
+    use spectralflow::pipeline::{self, Animator, Chain, MeshInput, MotionRequest, Quiet};
+    let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
+    let input = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
+    let prep = animator.prepare(&input.mesh, &input.path, &Quiet).unwrap();
+    let scales = vec![1.0, 1.5, 2.0, 2.5, 3.0];
+    let request = |action: &str, pace: Option<Pace>, rollout: f64| MotionRequest { frames: Some(49), samples: 3, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 11, rollout_guidance: Some(rollout), isometry: None, chain: Chain::Raw, pace, ..MotionRequest::new(action) };
+    let paced = animator.sample(&prep, &input.mesh, &request("walk", Some(Pace { scales: scales.clone(), tolerance: 1.05 }), 1.5), None, &Quiet).unwrap();
+    let m = 96;
+    assert_eq!(paced.window_guidance.len(), 3);
+    let mut moved = false;
+    for (s, g) in paced.window_guidance.iter().enumerate() {
+        assert_eq!(g.len(), 2, "sample {s}: two windows");
+        assert_eq!(g[0], pipeline::DEFAULT_REST_GUIDANCE, "sample {s}: the first window at the rest guidance");
+        assert!(scales.contains(&g[1]), "sample {s}: {} is no scale of the set", g[1]);
+        moved |= g[1] != 1.5;
+        let fixed = animator.sample(&prep, &input.mesh, &request("walk", None, g[1]), None, &Quiet).unwrap();
+        assert_eq!(fixed.window_guidance[s], g.clone());
+        assert_eq!(&paced.delta[s * 49 * m..(s + 1) * 49 * m], &fixed.delta[s * 49 * m..(s + 1) * 49 * m], "sample {s}: the rollout at the chosen scale {}", g[1]);
+    }
+    assert!(moved, "within ×1.05 some sample should need another scale than 1.5: {:?}", paced.window_guidance);
+    let idle = animator.sample(&prep, &input.mesh, &request("idle", Some(Pace { scales, tolerance: 1.05 }), 1.5), None, &Quiet).unwrap();
+    let plain = animator.sample(&prep, &input.mesh, &request("idle", None, 1.5), None, &Quiet).unwrap();
+    assert_eq!(idle.delta, plain.delta);
+    assert!(idle.window_guidance.iter().all(|g| g == &[pipeline::DEFAULT_REST_GUIDANCE, 1.5]));
+    let bad = MotionRequest { pace: Some(Pace { scales: vec![1.0], tolerance: 0.5 }), ..request("walk", None, 1.5) };
+    let e = animator.sample(&prep, &input.mesh, &bad, None, &Quiet).unwrap_err().to_string();
+    assert!(e.contains("pace-tolerance"), "{e}");
 }
 
 /// On the spot cow the first shipped model diverged when conditioned on spot's own shape

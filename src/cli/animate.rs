@@ -164,7 +164,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "loop": anim.cycle,
         "alignment": if anim.stored_alignment { "stored" } else { "computed" },
         "descriptor_similarity": anim.descriptor_similarity, "condition_number": anim.condition_number, "low_confidence": anim.low_confidence(), "shape_feature": anim.motion.feature_use, "isometry": anim.motion.isometry,
-        "chain": request.motion.chain, "seam_ease": request.motion.seam_ease,
+        "chain": request.motion.chain, "seam_ease": request.motion.seam_ease, "pace": request.motion.pace, "window_guidance": anim.motion.window_guidance,
         "backend": anim.backend,
         "sampler_device": anim.motion.device,
         "peak_rss_mib": crate::util::alloc::peak_rss_mib(),

@@ -116,6 +116,19 @@ pub struct SamplerArgs {
     /// out (`denoiser::diffusion::ease_seam`; 0: joined as drawn; README "Where windows join").
     #[arg(long, default_value_t = crate::denoiser::diffusion::DEFAULT_SEAM_EASE)]
     pub seam_ease: usize,
+    /// Past the model's window, for a gait (walk, run, swim, fly): the guidance scales a later
+    /// window may be drawn at so that it keeps the pace of the window before it (within
+    /// `--pace-tolerance`), tried from the rollout guidance on
+    /// (`denoiser::diffusion::draw_at_pace`; README "Keeping the pace"). Default 1,1.5,2,2.5,
+    /// unless `--guidance` or `--rollout-guidance` fixes the scale.
+    #[arg(long, value_delimiter = ',', conflicts_with = "no_pace")]
+    pub pace_scales: Option<Vec<f64>>,
+    /// The factor within which a later window's pace counts as kept (≥ 1).
+    #[arg(long, default_value_t = crate::denoiser::diffusion::DEFAULT_PACE_TOLERANCE)]
+    pub pace_tolerance: f64,
+    /// Draw every later window at the rollout guidance, whatever its pace.
+    #[arg(long)]
+    pub no_pace: bool,
 }
 
 impl SamplerArgs {
@@ -137,6 +150,18 @@ impl SamplerArgs {
     /// The guidance of each window after the first.
     pub fn rollout_guidance(&self) -> f64 {
         self.rollout_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE)
+    }
+
+    /// How later windows of a gait keep their pace: off with `--no-pace`, and by default when
+    /// `--guidance` or `--rollout-guidance` fixes the scale and `--pace-scales` is not given.
+    pub fn pace(&self) -> Option<crate::denoiser::diffusion::Pace> {
+        let scales = match (&self.pace_scales, self.no_pace, self.guidance.or(self.rollout_guidance)) {
+            (_, true, _) => return None,
+            (Some(s), _, _) => s.clone(),
+            (None, _, Some(_)) => return None,
+            (None, _, None) => crate::denoiser::diffusion::DEFAULT_PACE_SCALES.to_vec(),
+        };
+        Some(crate::denoiser::diffusion::Pace { scales, tolerance: self.pace_tolerance })
     }
 
     /// The sampler the options name.
@@ -167,6 +192,7 @@ impl SamplerArgs {
             isometry: self.isometry(),
             chain: self.chain,
             seam_ease: self.seam_ease,
+            pace: self.pace(),
         };
         r.check()?;
         Ok(r)
@@ -279,6 +305,8 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
         ("rest_guidance", request.rest_guidance().to_string()),
         ("rollout_guidance", request.rollout_guidance().to_string()),
         ("seam_ease", request.seam_ease.to_string()),
+        ("pace", serde_json::to_string(&request.pace).unwrap()),
+        ("window_guidance", serde_json::to_string(&motion.window_guidance).unwrap()),
         ("seed", a.draw.seed.to_string()),
         ("template_fingerprint", animator.model.template_fingerprint.clone()),
         ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
@@ -293,7 +321,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": motion.device, "action": motion.action, "samples": n, "frames": frames, "k": k,
-        "sampler": format!("{sampler:?}"), "guidance": request.guidance, "rest_guidance": request.rest_guidance(), "rollout_guidance": request.rollout_guidance(), "seed": a.draw.seed, "chain": request.chain, "seam_ease": request.seam_ease,
+        "sampler": format!("{sampler:?}"), "guidance": request.guidance, "rest_guidance": request.rest_guidance(), "rollout_guidance": request.rollout_guidance(), "seed": a.draw.seed, "chain": request.chain, "seam_ease": request.seam_ease, "pace": request.pace, "window_guidance": motion.window_guidance,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": motion.feature_use, "isometry": motion.isometry,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });

@@ -25,6 +25,19 @@ pub fn is_cyclic(label: &str) -> bool {
     CYCLIC.contains(&label)
 }
 
+/// The gaits: looping actions that keep their pace from one window to the next. In the
+/// training species' clips (`dataset build` of the [motion] protocol) two consecutive windows of
+/// a walk or a run move at the same mean speed to within ×1.06 (median; ×1.13 at the 80th
+/// percentile), while idling and grazing change it by ×1.6 (median): so a rollout matches the
+/// pace of its later windows to the window before for these only
+/// ([`crate::denoiser::diffusion::draw_at_pace`]).
+pub const GAITS: [&str; 4] = ["walk", "run", "swim", "fly"];
+
+/// Whether `label` names a gait ([`GAITS`]).
+pub fn is_gait(label: &str) -> bool {
+    GAITS.contains(&label)
+}
+
 /// `(substring, label)`, tried in order. Quaternius: Walk, Gallop, Gallop_Jump, Jump_toIdle,
 /// Idle, Idle_2, Idle_Headlow, Eating, Attack_Headbutt, Attack_Kick, Death, HitReact;
 /// Khronos Fox: Survey, Walk, Run; DT4D: Walk, Run, Jump, Attack, Agression, Eat, Death, Hit...;

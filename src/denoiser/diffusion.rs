@@ -630,3 +630,96 @@ pub fn rollout_frames(w: usize, window: usize) -> usize {
 pub fn window_seed(seed: u64, w: usize) -> u64 {
     seed.wrapping_add((w as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }
+
+/// How a rollout keeps a gait's pace past its first window ([`draw_at_pace`]).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Pace {
+    /// The guidance scales a later window may be drawn at.
+    pub scales: Vec<f64>,
+    /// A window whose pace is within this factor of the window before it is kept (> 1).
+    pub tolerance: f64,
+}
+
+/// The guidance scales [`Pace`] chooses from by default: the default rollout guidance, one
+/// below it and two above (README "Keeping the pace": without the scale below, the farm
+/// animals' second windows from real frames overshoot, FID 3.6× the real floor).
+pub const DEFAULT_PACE_SCALES: [f64; 4] = [1.0, 1.5, 2.0, 2.5];
+
+/// The factor within which [`Pace`] keeps a window's pace by default: ×1.2, beside the real
+/// walks' and runs' ×1.06 (median) and ×1.13 (80th percentile) from one window to the next
+/// ([`crate::data::actions::GAITS`]).
+pub const DEFAULT_PACE_TOLERANCE: f64 = 1.2;
+
+impl Default for Pace {
+    fn default() -> Pace {
+        Pace { scales: DEFAULT_PACE_SCALES.to_vec(), tolerance: DEFAULT_PACE_TOLERANCE }
+    }
+}
+
+/// The pace of one window `x` (`[frames, k, 3]`): the mean over its steps of the area-weighted
+/// RMS vertex distance each step decodes to (`gram`, `[k, k]` row-major: `φ̃ᵀ M φ̃ / Σ M` of the
+/// body; [`crate::denoiser::eval::vertex_error`]).
+pub fn pace(x: &[f64], k: usize, gram: &[f64]) -> f64 {
+    let m = k * 3;
+    let frames = x.len() / m;
+    if frames < 2 {
+        return 0.0;
+    }
+    let mut step = vec![0.0; m];
+    let mut sum = 0.0;
+    for f in 1..frames {
+        for j in 0..m {
+            step[j] = x[f * m + j] - x[(f - 1) * m + j];
+        }
+        sum += crate::denoiser::eval::vertex_error(&step, gram, k);
+    }
+    sum / (frames - 1) as f64
+}
+
+/// Draws a later window of a rollout at the guidance that keeps each sample's pace.
+///
+/// `draw(g)` draws the window of all `n` samples at guidance `g`, always from the same noise
+/// (`[n, frames, m]`); `target[s]` is the pace sample `s` should keep (the callers pass the
+/// [`pace`] of its window before), or `None` for a sample that is not a gait (it keeps the
+/// draw at `start`);
+/// `pace_of(s, window)` measures sample `s`'s window. The model's walk from a pose it drew
+/// itself slows on bodies it never saw (the held-out Wolf's second window at a third of its
+/// first one's pace at guidance 1, half at 1.5) and holds its pace on others (the farm Zebra at
+/// 1): one scale cannot serve both. So the window is drawn at `start`, then at the next larger
+/// scale of `pace.scales` while some sample is slower than its target by more than
+/// `pace.tolerance` at every scale drawn so far, and at the next smaller while some is faster;
+/// each sample keeps the draw whose pace is nearest its target (by ratio; the earlier draw on a
+/// tie). Returns the window and the scale each sample was drawn at.
+pub fn draw_at_pace<E>(n: usize, per: usize, start: f64, target: &[Option<f64>], pace: &Pace, pace_of: impl Fn(usize, &[f64]) -> f64, mut draw: impl FnMut(f64) -> Result<Vec<f64>, E>) -> Result<(Vec<f64>, Vec<f64>), E> {
+    assert_eq!(target.len(), n, "draw_at_pace: one target per sample");
+    let mut x = draw(start)?;
+    assert_eq!(x.len(), n * per, "draw_at_pace: a window of {n} × {per}");
+    let mut chosen = vec![start; n];
+    let target: Vec<Option<f64>> = target.iter().map(|t| t.filter(|t| t.is_finite() && *t > 0.0)).collect();
+    // Each sample's log pace ratio to its target (0 for the samples not matched).
+    let miss = |s: usize, w: &[f64]| target[s].map_or(0.0, |t| (pace_of(s, w) / t).ln());
+    let mut err: Vec<f64> = (0..n).map(|s| miss(s, &x[s * per..(s + 1) * per])).collect();
+    let tol = pace.tolerance.max(1.0).ln();
+    let mut up: Vec<f64> = pace.scales.iter().copied().filter(|&g| g > start).collect();
+    up.sort_by(|a, b| a.total_cmp(b));
+    let mut down: Vec<f64> = pace.scales.iter().copied().filter(|&g| g < start).collect();
+    down.sort_by(|a, b| b.total_cmp(a));
+    let (mut up, mut down) = (up.into_iter(), down.into_iter());
+    loop {
+        let slow = err.iter().any(|&e| e < -tol);
+        let fast = err.iter().any(|&e| e > tol);
+        let g = if slow { up.next() } else { None }.or_else(|| if fast { down.next() } else { None });
+        let Some(g) = g else { break };
+        let y = draw(g)?;
+        for s in 0..n {
+            let ys = &y[s * per..(s + 1) * per];
+            let e = miss(s, ys);
+            if target[s].is_some() && e.abs() < err[s].abs() {
+                x[s * per..(s + 1) * per].copy_from_slice(ys);
+                err[s] = e;
+                chosen[s] = g;
+            }
+        }
+    }
+    Ok((x, chosen))
+}

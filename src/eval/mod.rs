@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 
 use faer::Mat;
 
-use crate::denoiser::diffusion::{sample_f32, smoothness};
+use crate::denoiser::diffusion::{draw_at_pace, pace, sample_f32, smoothness};
 use crate::denoiser::eval::vertex_error;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::train::{make_batch, TrainingSet, WindowRef};
@@ -59,6 +59,9 @@ pub struct EvalOptions {
     pub chain: crate::pipeline::Chain,
     /// The frames over which each later window is eased in ([`crate::denoiser::diffusion::ease_seam`]).
     pub seam_ease: usize,
+    /// How each later window of a gait keeps the pace of the window before it
+    /// ([`crate::pipeline::MotionRequest::pace`]; `None`: at `rollout_guidance`).
+    pub pace: Option<crate::denoiser::diffusion::Pace>,
     /// Which window of a rollout to judge (1-based): 1 is the model's draw from each real
     /// window's first frame; 2, 3, … each window after it, drawn from the last frame of the one
     /// before (as `animate` makes longer motions), judged relative to its own first frame. Past
@@ -68,7 +71,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw, seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw, seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE, pace: Some(crate::denoiser::diffusion::Pace::default()) }
     }
 }
 
@@ -280,19 +283,38 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let n = chunk.len();
         let firsts: Vec<f64> = chunk.iter().flat_map(|w| set.first_frame(w)).collect();
         let mut offsets = Vec::new();
+        let mut paces = vec![0.0; n];
         let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
         let history: Vec<f64> = chunk.iter().flat_map(|w| set.history(w, &cfg.history)).collect();
         let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, opts.seam_ease, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
             let cond = Conditions { c0: model.norm.condition(from, hist, n), action: b.action.clone(), feature: b.feature.clone() };
-            let mut rng = Rng::new(sd);
-            let guidance = if wi == 0 { opts.guidance } else { opts.rollout_guidance };
-            let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, guidance, &mut rng, &mut |_| {});
-            model.norm.denorm_delta(&mut x);
-            if wi == 0 {
-                offsets = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + m], &set.gram[set.clips[w.clip].identity], k)).collect();
-            }
-            if opts.anchor {
-                crate::denoiser::diffusion::anchor_first_frame(&mut x, t, m);
+            let draw_at = |guidance: f64| {
+                let mut rng = Rng::new(sd);
+                let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, guidance, &mut rng, &mut |_| {});
+                model.norm.denorm_delta(&mut x);
+                let offsets: Vec<f64> = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + m], &set.gram[set.clips[w.clip].identity], k)).collect();
+                if opts.anchor {
+                    crate::denoiser::diffusion::anchor_first_frame(&mut x, t, m);
+                }
+                Ok::<_, String>((x, offsets))
+            };
+            let gram = |i: usize| &set.gram[set.clips[chunk[i].clip].identity];
+            let mut x = match &opts.pace {
+                Some(p) if wi > 0 => {
+                    // Each gait sample keeps the pace of its window before (`draw_at_pace`).
+                    let target: Vec<Option<f64>> = (0..n).map(|i| crate::data::actions::is_gait(&set.labels[set.clips[chunk[i].clip].action]).then_some(paces[i])).collect();
+                    draw_at_pace(n, per, opts.rollout_guidance, &target, p, |i, w| pace(w, k, gram(i)), |g| draw_at(g).map(|(x, _)| x))?.0
+                }
+                _ => {
+                    let (x, o) = draw_at(if wi == 0 { opts.guidance } else { opts.rollout_guidance })?;
+                    if wi == 0 {
+                        offsets = o;
+                    }
+                    x
+                }
+            };
+            for (i, p) in paces.iter_mut().enumerate() {
+                *p = pace(&x[i * per..(i + 1) * per], k, gram(i));
             }
             if x.iter().any(|v| !v.is_finite()) {
                 return Err("the sampler produced non-finite values (a broken model file?)".into());

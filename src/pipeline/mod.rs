@@ -37,7 +37,7 @@ use crate::align::checkpoint::CheckpointError;
 use crate::align::features::ulrssm::UlrssmNet;
 use crate::align::{AlignError, AlignOptions, Descriptor, Template};
 use crate::data::dataset::{fingerprint, prepare, prepare_with, BuildOptions, DatasetError, Prepared};
-use crate::denoiser::diffusion::{condition_on_shape, sample_f32, FeatureUse, ShapeFeature};
+use crate::denoiser::diffusion::{condition_on_shape, draw_at_pace, pace, sample_f32, FeatureUse, Pace, ShapeFeature};
 use crate::denoiser::rng::Rng;
 use crate::denoiser::{Conditions, Model, Sampler};
 use crate::gpu::backend::Backend;
@@ -291,6 +291,12 @@ pub struct MotionRequest {
     /// ([`crate::denoiser::diffusion::ease_seam`]; 0: joined as drawn; default
     /// [`crate::denoiser::diffusion::DEFAULT_SEAM_EASE`]).
     pub seam_ease: usize,
+    /// How each later window of a gait ([`crate::data::actions::is_gait`]) keeps the pace of the
+    /// window before it: the rollout guidance is its first try, the other scales are tried
+    /// while a sample is too slow or too fast
+    /// ([`crate::denoiser::diffusion::draw_at_pace`]; `None`: every later window at the rollout
+    /// guidance).
+    pub pace: Option<Pace>,
 }
 
 impl MotionRequest {
@@ -309,6 +315,7 @@ impl MotionRequest {
             isometry: Some(IsometryOptions::default()),
             chain: Chain::Raw,
             seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE,
+            pace: Some(Pace::default()),
         }
     }
 
@@ -330,6 +337,14 @@ impl MotionRequest {
         for (name, g) in [("guidance", Some(self.guidance)), ("rest-guidance", self.rest_guidance), ("rollout-guidance", self.rollout_guidance)] {
             if let Some(g) = g.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
                 return Err(PipelineError::option(name, g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
+            }
+        }
+        if let Some(p) = &self.pace {
+            if let Some(g) = p.scales.iter().find(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(*g))) {
+                return Err(PipelineError::option("pace-scales", g, format!("expected scales in [0, {MAX_GUIDANCE}]")));
+            }
+            if !(p.tolerance.is_finite() && p.tolerance >= 1.0) {
+                return Err(PipelineError::option("pace-tolerance", p.tolerance, "expected a factor ≥ 1"));
             }
         }
         match self.sampler {
@@ -377,6 +392,9 @@ pub struct Motion {
     pub feature_use: FeatureUse,
     /// The restoration's mean report (`None`: not asked for).
     pub isometry: Option<IsometryReport>,
+    /// The guidance each window of each sample was drawn at (`[samples][windows]`): the rest
+    /// and rollout guidance, or the scale [`MotionRequest::pace`] chose.
+    pub window_guidance: Vec<Vec<f64>>,
     /// The adapter the sampler ran on, or `cpu`.
     pub device: String,
 }
@@ -545,22 +563,41 @@ impl Animator {
         // One window for every sample, each from its own first frame (`firsts`, `[n, k·3]`,
         // not normalized): the de-normalized ΔĈ relative to that frame.
         // (With the model's motion history: `history`, `[n, H·k·3]`, still for the rest pose.)
+        // Later windows of a gait keep the pace of the window before (`draw_at_pace`).
+        let gait = crate::data::actions::is_gait(&model.labels[action]);
+        let gram: Vec<f64> = (0..k).flat_map(|r| (0..k).map(move |c| (r, c))).map(|(r, c)| prep.gram[(r, c)]).collect();
+        let mut paces = vec![0.0; n];
+        let mut window_guidance = vec![Vec::new(); n];
         let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
-            // The first window starts from the rest pose.
-            let guidance = if w == 0 { request.rest_guidance() } else { request.rollout_guidance() };
-            observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
             let cond = Conditions { c0: model.norm.condition(firsts, history, n), action: vec![action; n], feature: fnorm.repeat(n) };
-            let mut x: Vec<f64> = match (device, &den) {
-                (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(g, den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| observer.fraction(f))?.into_iter().map(|v| v as f64).collect(),
-                _ => {
-                    let mut rng = Rng::new(seed);
-                    sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| observer.fraction(f))
+            let draw_at = |guidance: f64| -> Result<Vec<f64>, PipelineError> {
+                observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
+                let mut x: Vec<f64> = match (device, &den) {
+                    (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(g, den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| observer.fraction(f))?.into_iter().map(|v| v as f64).collect(),
+                    _ => {
+                        let mut rng = Rng::new(seed);
+                        sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| observer.fraction(f))
+                    }
+                };
+                model.norm.denorm_delta(&mut x);
+                if request.anchor {
+                    crate::denoiser::diffusion::anchor_first_frame(&mut x, window, m);
                 }
+                Ok(x)
             };
-            model.norm.denorm_delta(&mut x);
-            if request.anchor {
-                crate::denoiser::diffusion::anchor_first_frame(&mut x, window, m);
+            // The first window starts from the rest pose.
+            let (mut x, chosen) = match (w, &request.pace) {
+                (0, _) => (draw_at(request.rest_guidance())?, vec![request.rest_guidance(); n]),
+                (_, Some(p)) if gait => {
+                    let target: Vec<Option<f64>> = paces.iter().map(|&p| Some(p)).collect();
+                    draw_at_pace(n, window * m, request.rollout_guidance(), &target, p, |_, x| pace(x, k, &gram), draw_at)?
+                }
+                _ => (draw_at(request.rollout_guidance())?, vec![request.rollout_guidance(); n]),
+            };
+            for s in 0..n {
+                paces[s] = pace(&x[s * window * m..(s + 1) * window * m], k, &gram);
+                window_guidance[s].push(chosen[s]);
             }
             if per_window {
                 if x.iter().any(|v| !v.is_finite()) {
@@ -592,7 +629,7 @@ impl Animator {
             reports = delta.par_chunks_exact_mut(frames * m).map(|d| r.restore(d)).collect();
         }
         let isometry = restorer.map(|_| mean_report(&reports));
-        Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
+        Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, window_guidance, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
     }
 }
 
