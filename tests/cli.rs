@@ -243,13 +243,16 @@ fn usage_errors_exit_2_and_name_the_option() {
     let d = common::temp_dir("usage");
     let sphere = write_sphere(&d, "s.obj", 1.0);
     let root = env!("CARGO_MANIFEST_DIR");
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 9] = [
         (&["spectrum", "--weld-tol", "nan"], "--weld-tol NaN"),
         (&["spectrum", "--weld-tol=-1"], "--weld-tol -1"),
         (&["animate", "--action", "walk", "--guidance", "1e30", "--out", "x.glb"], "--guidance"),
         (&["animate", "--action", "moonwalk", "--out", "x.glb"], "unknown action `moonwalk`"),
         (&["animate", "--action", "walk", "--out", "x.glb", "--preview", "x.mp4"], "--preview"),
         (&["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--samples", "0", "--out", "x.safetensors"], "--samples 0"),
+        (&["animate", "--action", "walk", "--pace-tolerance", "0.5", "--out", "x.glb"], "--pace-tolerance 0.5"),
+        (&["animate", "--action", "walk", "--pace-scales", "1,-2", "--out", "x.glb"], "--pace-scales -2"),
+        (&["animate", "--action", "walk", "--pace-scales", "1,2", "--no-pace", "--out", "x.glb"], "--no-pace"),
     ];
     for (args, want) in cases {
         let mut c = bin();
@@ -273,4 +276,42 @@ fn usage_errors_exit_2_and_name_the_option() {
     let o = bin().args(["reconstruct"]).arg(&sphere).arg("--target").arg(&other).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("expected 642 vertices") && e.contains("found 162"), "{e}");
+}
+
+/// `sample` reports the scale each window was drawn at: a gait's later window at one of
+/// `--pace-scales` by default, every window at `--guidance` when it is given alone (the pace
+/// then off), and at the rollout guidance with `--no-pace`.
+#[test]
+fn sample_reports_the_guidance_of_each_window() {
+    let d = common::temp_dir("sample-pace");
+    let out = d.join("m.safetensors");
+    let out = out.to_str().unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let run = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["sample", "--mesh", "assets/template-quadruped.obj", "--action", "walk", "--frames", "49", "--samples", "2", "--steps", "5", "--cpu", "--out", out, "--json"];
+        args.extend_from_slice(extra);
+        let o = bin().current_dir(root).args(&args).output().unwrap();
+        assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let scales = |j: &serde_json::Value| -> Vec<Vec<f64>> { serde_json::from_value(j["window_guidance"].clone()).unwrap() };
+    let paced = run(&[]);
+    assert_eq!(paced["pace"]["scales"], serde_json::json!([1.0, 1.5, 2.0, 2.5]));
+    for g in scales(&paced) {
+        assert_eq!(g.len(), 2);
+        assert_eq!(g[0], 1.5);
+        assert!([1.0, 1.5, 2.0, 2.5].contains(&g[1]), "{g:?}");
+    }
+    let fixed = run(&["--guidance", "2"]);
+    assert!(fixed["pace"].is_null());
+    assert_eq!(scales(&fixed), vec![vec![2.0, 2.0]; 2]);
+    let off = run(&["--no-pace"]);
+    assert!(off["pace"].is_null());
+    assert_eq!(scales(&off), vec![vec![1.5, 1.5]; 2]);
+    // The motion file's metadata says the same.
+    let bytes = std::fs::read(out).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = meta.metadata().as_ref().unwrap();
+    assert_eq!(meta["window_guidance"], "[[1.5,1.5],[1.5,1.5]]");
+    assert_eq!(meta["pace"], "null");
 }
