@@ -243,7 +243,7 @@ fn usage_errors_exit_2_and_name_the_option() {
     let d = common::temp_dir("usage");
     let sphere = write_sphere(&d, "s.obj", 1.0);
     let root = env!("CARGO_MANIFEST_DIR");
-    let cases: [(&[&str], &str); 9] = [
+    let cases: [(&[&str], &str); 10] = [
         (&["spectrum", "--weld-tol", "nan"], "--weld-tol NaN"),
         (&["spectrum", "--weld-tol=-1"], "--weld-tol -1"),
         (&["animate", "--action", "walk", "--guidance", "1e30", "--out", "x.glb"], "--guidance"),
@@ -253,6 +253,7 @@ fn usage_errors_exit_2_and_name_the_option() {
         (&["animate", "--action", "walk", "--pace-tolerance", "0.5", "--out", "x.glb"], "--pace-tolerance 0.5"),
         (&["animate", "--action", "walk", "--pace-scales", "1,-2", "--out", "x.glb"], "--pace-scales -2"),
         (&["animate", "--action", "walk", "--pace-scales", "1,2", "--no-pace", "--out", "x.glb"], "--no-pace"),
+        (&["animate", "--action", "walk", "--condition-clamp=-1", "--out", "x.glb"], "--condition-clamp -1"),
     ];
     for (args, want) in cases {
         let mut c = bin();

@@ -605,6 +605,41 @@ fn a_rollout_keeps_a_gaits_pace_by_the_scale_of_each_later_window() {
     assert!(e.contains("pace-tolerance"), "{e}");
 }
 
+/// `clamp_condition` holds each entry within the bound and counts what it moved (a hand-made
+/// case); in the pipeline a body inside the training range is drawn exactly as without it,
+/// while the farm Sheep, whose rest coefficients lie up to 18 standard deviations out, is held
+/// (entries counted) and drawn less crumpled: the mean ARAP energy of its draws before the
+/// restoration falls (0.64 → 0.38 on the one-file protocol with 50 steps).
+#[test]
+fn a_condition_far_outside_the_training_range_is_held_within_it() {
+    use spectralflow::denoiser::diffusion::clamp_condition;
+    use spectralflow::pipeline::{self, Animator, MeshInput, MotionRequest, Quiet};
+    let mut c = vec![-4.0, -3.0, 0.5, 2.9, 3.5, 18.0];
+    assert_eq!(clamp_condition(&mut c, 3.0), 3);
+    assert_eq!(c, vec![-3.0, -3.0, 0.5, 2.9, 3.0, 3.0]);
+    let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
+    let request = |action: &str, clamp: Option<f64>| MotionRequest { frames: Some(25), samples: 4, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 5, condition_clamp: clamp, ..MotionRequest::new(action) };
+    let demo = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
+    let prep = animator.prepare(&demo.mesh, &demo.path, &Quiet).unwrap();
+    let held = animator.sample(&prep, &demo.mesh, &request("walk", Some(3.0)), None, &Quiet).unwrap();
+    assert_eq!(held.condition_clamped, 0, "the demo lies within ±3");
+    assert_eq!(held.delta, animator.sample(&prep, &demo.mesh, &request("walk", None), None, &Quiet).unwrap().delta);
+    let bad = request("walk", Some(0.0));
+    assert!(animator.sample(&prep, &demo.mesh, &bad, None, &Quiet).unwrap_err().to_string().contains("condition-clamp"));
+    let (Some(data), Some(models)) = (common::shared_data(), common::shared_models()) else { return };
+    let animator = animator.with_descriptor(pipeline::descriptor(Some(models.join("ulrssm/smal.pth").to_str().unwrap())).unwrap());
+    let sheep = MeshInput::load(&data.join("threejs-farm-animals/Sheep.gltf")).unwrap();
+    let prep = animator.prepare(&sheep.mesh, &sheep.path, &Quiet).unwrap();
+    for action in ["walk", "idle"] {
+        let held = animator.sample(&prep, &sheep.mesh, &request(action, Some(3.0)), None, &Quiet).unwrap();
+        let free = animator.sample(&prep, &sheep.mesh, &request(action, None), None, &Quiet).unwrap();
+        assert!(held.condition_clamped >= 10, "{action}: {} entries held", held.condition_clamped);
+        assert_eq!(free.condition_clamped, 0);
+        let (h, f) = (held.isometry.unwrap().before, free.isometry.unwrap().before);
+        assert!(h < 0.8 * f, "{action}: drawn ARAP energy {h} held against {f} free");
+    }
+}
+
 /// On the spot cow the first shipped model diverged when conditioned on spot's own shape
 /// feature (RMSE twice the shape's size; the mean feature gave motion an order of magnitude
 /// smaller). The current model, trained with the mean feature for 30% of its samples, does not:

@@ -164,7 +164,7 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         "loop": anim.cycle,
         "alignment": if anim.stored_alignment { "stored" } else { "computed" },
         "descriptor_similarity": anim.descriptor_similarity, "condition_number": anim.condition_number, "low_confidence": anim.low_confidence(), "shape_feature": anim.motion.feature_use, "isometry": anim.motion.isometry,
-        "chain": request.motion.chain, "seam_ease": request.motion.seam_ease, "pace": request.motion.pace, "window_guidance": anim.motion.window_guidance,
+        "chain": request.motion.chain, "seam_ease": request.motion.seam_ease, "pace": request.motion.pace, "window_guidance": anim.motion.window_guidance, "condition_clamp": request.motion.condition_clamp, "condition_clamped": anim.motion.condition_clamped,
         "backend": anim.backend,
         "sampler_device": anim.motion.device,
         "peak_rss_mib": crate::util::alloc::peak_rss_mib(),
@@ -173,6 +173,9 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     if a.json {
         println!("{report}");
     } else {
+        if anim.motion.condition_clamped > 0 {
+            eprintln!("note: {} of the {} entries of {}'s rest coefficients lie more than {} training standard deviations out; the model was shown them held at that bound (--condition-clamp)", anim.motion.condition_clamped, 3 * anim.motion.k, mesh_path.display(), request.motion.condition_clamp.unwrap_or(0.0));
+        }
         if anim.low_confidence() {
             eprintln!("warning: low correspondence confidence: the functional map of {} to the template has condition number {:.0} (> {HIGH_CONDITION}); the motion may not fit its shape", mesh_path.display(), anim.condition_number);
         }

@@ -129,6 +129,12 @@ pub struct SamplerArgs {
     /// Draw every later window at the rollout guidance, whatever its pace.
     #[arg(long)]
     pub no_pace: bool,
+    /// Hold each entry of the denoiser's normalized condition (the first frame's coefficients,
+    /// in training standard deviations) within ±Z (0: as it is). Some bodies' rest coefficients
+    /// lie 17–18 deviations out (the farm Sheep, the Pug) and the model's motion for them
+    /// crumples (`denoiser::diffusion::clamp_condition`; README "Holding the condition in range").
+    #[arg(long, default_value_t = crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP)]
+    pub condition_clamp: f64,
 }
 
 impl SamplerArgs {
@@ -193,6 +199,7 @@ impl SamplerArgs {
             chain: self.chain,
             seam_ease: self.seam_ease,
             pace: self.pace(),
+            condition_clamp: (self.condition_clamp != 0.0).then_some(self.condition_clamp),
         };
         r.check()?;
         Ok(r)
@@ -307,6 +314,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
         ("seam_ease", request.seam_ease.to_string()),
         ("pace", serde_json::to_string(&request.pace).unwrap()),
         ("window_guidance", serde_json::to_string(&motion.window_guidance).unwrap()),
+        ("condition_clamp", serde_json::to_string(&request.condition_clamp).unwrap()),
         ("seed", a.draw.seed.to_string()),
         ("template_fingerprint", animator.model.template_fingerprint.clone()),
         ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
@@ -321,7 +329,7 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
     let report = json!({
         "out": args.out.display().to_string(), "sampler_device": motion.device, "action": motion.action, "samples": n, "frames": frames, "k": k,
-        "sampler": format!("{sampler:?}"), "guidance": request.guidance, "rest_guidance": request.rest_guidance(), "rollout_guidance": request.rollout_guidance(), "seed": a.draw.seed, "chain": request.chain, "seam_ease": request.seam_ease, "pace": request.pace, "window_guidance": motion.window_guidance,
+        "sampler": format!("{sampler:?}"), "guidance": request.guidance, "rest_guidance": request.rest_guidance(), "rollout_guidance": request.rollout_guidance(), "seed": a.draw.seed, "chain": request.chain, "seam_ease": request.seam_ease, "pace": request.pace, "window_guidance": motion.window_guidance, "condition_clamp": request.condition_clamp, "condition_clamped": motion.condition_clamped,
         "condition_number": prep.alignment.condition_number, "delta_rms": rms, "shape_feature": motion.feature_use, "isometry": motion.isometry,
         "seconds_sampling": seconds_sampling, "seconds_total": t0.elapsed().as_secs_f64(),
     });

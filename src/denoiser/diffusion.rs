@@ -352,6 +352,31 @@ pub fn condition_on_shape(fnorm: &mut [f64], enabled: bool, policy: ShapeFeature
     FeatureUse { z_rms, used: if !enabled { "none" } else if mean { "mean" } else { "own" } }
 }
 
+/// The bound [`clamp_condition`] holds a sample's normalized condition within by default:
+/// three training standard deviations per entry.
+pub const DEFAULT_CONDITION_CLAMP: f64 = 3.0;
+
+/// Holds each entry of a normalized condition (`Conditions::c0`: the first frame's `Ĉ_0` and its
+/// history, each in training standard deviations) within `±limit`, and returns how many entries
+/// it moved. Some bodies' rest coefficients lie far outside the training shapes' — the farm
+/// Sheep's and Pug's up to 18 and 17 standard deviations in one entry (RMS 3.9), the training
+/// Horse's 1.1 — and from there the network extrapolates: every one of the Sheep's samples, of
+/// every action, folded its hind legs under the body and read as `death`. Shown the nearest
+/// condition inside the range instead (the offsets it draws are still added to the body's own
+/// `Ĉ_0`), the Sheep's samples are recognized as often as its real windows (README "Holding
+/// the condition in range").
+pub fn clamp_condition(c0: &mut [f64], limit: f64) -> usize {
+    let mut moved = 0;
+    for v in c0.iter_mut() {
+        let c = v.clamp(-limit, limit);
+        if c != *v {
+            moved += 1;
+            *v = c;
+        }
+    }
+    moved
+}
+
 /// What a batch of samples is conditioned on (normalized, as [`Inputs`]).
 #[derive(Clone, Debug)]
 pub struct Conditions {

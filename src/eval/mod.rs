@@ -62,6 +62,9 @@ pub struct EvalOptions {
     /// How each later window of a gait keeps the pace of the window before it
     /// ([`crate::pipeline::MotionRequest::pace`]; `None`: at `rollout_guidance`).
     pub pace: Option<crate::denoiser::diffusion::Pace>,
+    /// The bound each entry of a window's normalized condition is held within
+    /// ([`crate::pipeline::MotionRequest::condition_clamp`]; `None`: as it is).
+    pub condition_clamp: Option<f64>,
     /// Which window of a rollout to judge (1-based): 1 is the model's draw from each real
     /// window's first frame; 2, 3, … each window after it, drawn from the last frame of the one
     /// before (as `animate` makes longer motions), judged relative to its own first frame. Past
@@ -71,7 +74,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw, seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE, pace: Some(crate::denoiser::diffusion::Pace::default()) }
+        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw, seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE, pace: Some(crate::denoiser::diffusion::Pace::default()), condition_clamp: Some(crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP) }
     }
 }
 
@@ -287,7 +290,11 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
         let history: Vec<f64> = chunk.iter().flat_map(|w| set.history(w, &cfg.history)).collect();
         let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, opts.seam_ease, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
-            let cond = Conditions { c0: model.norm.condition(from, hist, n), action: b.action.clone(), feature: b.feature.clone() };
+            let mut c0n = model.norm.condition(from, hist, n);
+            if let Some(z) = opts.condition_clamp {
+                crate::denoiser::diffusion::clamp_condition(&mut c0n, z);
+            }
+            let cond = Conditions { c0: c0n, action: b.action.clone(), feature: b.feature.clone() };
             let draw_at = |guidance: f64| {
                 let mut rng = Rng::new(sd);
                 let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, guidance, &mut rng, &mut |_| {});

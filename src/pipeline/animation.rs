@@ -73,6 +73,7 @@ pub struct Animation {
     rollout_guidance: f64,
     seam_ease: usize,
     pace: Option<crate::denoiser::diffusion::Pace>,
+    condition_clamp: Option<f64>,
     model: String,
     normalization: Normalization,
     orientation: Similarity,
@@ -169,6 +170,7 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
         rollout_guidance,
         seam_ease: request.motion.seam_ease,
         pace: request.motion.pace.clone(),
+        condition_clamp: request.motion.condition_clamp,
         model: animator.model_path.display().to_string(),
         normalization: norm,
         orientation: al.orientation,
@@ -195,7 +197,7 @@ impl Animation {
     fn extras(&self) -> serde_json::Value {
         json!({
             "action": self.action, "seed": self.seed, "sampler": self.sampler, "guidance": self.guidance, "rest_guidance": self.rest_guidance, "rollout_guidance": self.rollout_guidance, "seam_ease": self.seam_ease,
-            "pace": self.pace, "window_guidance": self.motion.window_guidance,
+            "pace": self.pace, "window_guidance": self.motion.window_guidance, "condition_clamp": self.condition_clamp,
             "model": self.model, "source": self.source.display().to_string(),
             "descriptor_similarity": self.descriptor_similarity, "condition_number": self.condition_number,
         })

@@ -297,6 +297,10 @@ pub struct MotionRequest {
     /// ([`crate::denoiser::diffusion::draw_at_pace`]; `None`: every later window at the rollout
     /// guidance).
     pub pace: Option<Pace>,
+    /// The bound, in training standard deviations, each entry of a window's normalized
+    /// condition is held within ([`crate::denoiser::diffusion::clamp_condition`]; default
+    /// [`crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP`]; `None`: as it is).
+    pub condition_clamp: Option<f64>,
 }
 
 impl MotionRequest {
@@ -316,6 +320,7 @@ impl MotionRequest {
             chain: Chain::Raw,
             seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE,
             pace: Some(Pace::default()),
+            condition_clamp: Some(crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP),
         }
     }
 
@@ -338,6 +343,9 @@ impl MotionRequest {
             if let Some(g) = g.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
                 return Err(PipelineError::option(name, g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
             }
+        }
+        if let Some(z) = self.condition_clamp.filter(|z| !(z.is_finite() && *z > 0.0)) {
+            return Err(PipelineError::option("condition-clamp", z, "expected a bound > 0 (standard deviations)"));
         }
         if let Some(p) = &self.pace {
             if let Some(g) = p.scales.iter().find(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(*g))) {
@@ -395,6 +403,9 @@ pub struct Motion {
     /// The guidance each window of each sample was drawn at (`[samples][windows]`): the rest
     /// and rollout guidance, or the scale [`MotionRequest::pace`] chose.
     pub window_guidance: Vec<Vec<f64>>,
+    /// How many entries of the rest pose's normalized condition [`MotionRequest::condition_clamp`]
+    /// moved (0: the body's rest coefficients lie within the bound).
+    pub condition_clamped: usize,
     /// The adapter the sampler ran on, or `cpu`.
     pub device: String,
 }
@@ -568,9 +579,17 @@ impl Animator {
         let gram: Vec<f64> = (0..k).flat_map(|r| (0..k).map(move |c| (r, c))).map(|(r, c)| prep.gram[(r, c)]).collect();
         let mut paces = vec![0.0; n];
         let mut window_guidance = vec![Vec::new(); n];
+        let mut clamped = 0;
         let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
-            let cond = Conditions { c0: model.norm.condition(firsts, history, n), action: vec![action; n], feature: fnorm.repeat(n) };
+            let mut c0n = model.norm.condition(firsts, history, n);
+            if let Some(z) = request.condition_clamp {
+                let moved = crate::denoiser::diffusion::clamp_condition(&mut c0n, z);
+                if w == 0 {
+                    clamped = moved / n;
+                }
+            }
+            let cond = Conditions { c0: c0n, action: vec![action; n], feature: fnorm.repeat(n) };
             let draw_at = |guidance: f64| -> Result<Vec<f64>, PipelineError> {
                 observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
                 let mut x: Vec<f64> = match (device, &den) {
@@ -629,7 +648,7 @@ impl Animator {
             reports = delta.par_chunks_exact_mut(frames * m).map(|d| r.restore(d)).collect();
         }
         let isometry = restorer.map(|_| mean_report(&reports));
-        Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, window_guidance, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
+        Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, window_guidance, condition_clamped: clamped, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
     }
 }
 
