@@ -661,7 +661,7 @@ pub fn window_seed(seed: u64, w: usize) -> u64 {
 pub struct Pace {
     /// The guidance scales a later window may be drawn at.
     pub scales: Vec<f64>,
-    /// A window whose pace is within this factor of the window before it is kept (> 1).
+    /// A window whose pace is within this factor of the window before it is kept (≥ 1).
     pub tolerance: f64,
 }
 
