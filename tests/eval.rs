@@ -640,6 +640,35 @@ fn a_condition_far_outside_the_training_range_is_held_within_it() {
     }
 }
 
+/// A motion whose condition was held in range is restored with the held onset
+/// (`IsometryOptions::held`), any other with the usual one: on the demo, whose rest pose lies in
+/// range, the held onset changes nothing; with every entry held (a clamp of 0.01) it alone
+/// decides — the usual onset no longer matters — and an onset of almost 0 holds every motion to
+/// the strict bound.
+#[test]
+fn a_motion_whose_condition_was_held_is_restored_with_the_held_onset() {
+    use spectralflow::pipeline::{self, Animator, MeshInput, MotionRequest, Quiet};
+    use spectralflow::reconstruct::isometry::IsometryOptions;
+    let animator = Animator::load(pipeline::DEFAULT_MODEL.as_ref()).unwrap().with_alignments(pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap());
+    let demo = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
+    let prep = animator.prepare(&demo.mesh, &demo.path, &Quiet).unwrap();
+    let run = |clamp: Option<f64>, onset: f64, held_onset: f64| {
+        let iso = IsometryOptions { onset, held_onset, ..Default::default() };
+        let r = MotionRequest { frames: Some(25), samples: 3, sampler: spectralflow::denoiser::Sampler::Ddim { steps: 10, eta: 1.0 }, seed: 9, condition_clamp: clamp, isometry: Some(iso), ..MotionRequest::new("jump") };
+        animator.sample(&prep, &demo.mesh, &r, None, &Quiet).unwrap()
+    };
+    let free = run(None, 0.1, 1e-6);
+    assert_eq!(free.condition_clamped, 0);
+    assert_eq!(free.delta, run(None, 0.1, 0.1).delta, "nothing held: the held onset is not used");
+    let tight = run(Some(0.01), 0.1, 1e-6);
+    assert!(tight.condition_clamped > 0);
+    assert_eq!(tight.delta, run(Some(0.01), 0.5, 1e-6).delta, "held: the usual onset is not used");
+    let loose = run(Some(0.01), 0.1, 0.1);
+    let (t, l) = (tight.isometry.unwrap(), loose.isometry.unwrap());
+    assert!(t.before > 0.02, "drawn energy {}: the bound would not bind", t.before);
+    assert!(t.after <= 0.02 * 1.05 && t.after < l.after, "held to the strict bound 0.02: {} (at onset 0.1: {})", t.after, l.after);
+}
+
 /// On the spot cow the first shipped model diverged when conditioned on spot's own shape
 /// feature (RMSE twice the shape's size; the mean feature gave motion an order of magnitude
 /// smaller). The current model, trained with the mean feature for 30% of its samples, does not:

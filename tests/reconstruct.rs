@@ -317,7 +317,7 @@ fn arap_restoration_keeps_rigid_motion_and_reaches_a_stationary_point() {
     // The whole-motion entry point: frame 0 kept, a weaker μ restores less.
     let mut delta = vec![0.0; 3 * k];
     delta.extend(distorted.iter().zip(&c0).map(|(a, b)| a - b));
-    let opts = IsometryOptions { kind: IsometryKind::Arap, mu, target: 0.0, strict: 0.0, onset: 0.0, iterations: 20, band: 0 };
+    let opts = IsometryOptions { kind: IsometryKind::Arap, mu, target: 0.0, strict: 0.0, onset: 0.0, held_onset: 0.0, iterations: 20, band: 0 };
     let mut strong = delta.clone();
     let rs = restorer.restore(&c0, &mut strong, &opts);
     let mut weak = delta.clone();

@@ -171,13 +171,22 @@ thread_local! {
 /// (ASCII and binary), GLB, `.anime`, a `.pth` state dict, a denoiser model, a data set, the
 /// recognizer and the stored alignment. No mutant may panic — not even one a reader catches inside (a panic
 /// hook counts them on this thread) — and each answers within a second, with `Ok` or an error.
-/// 1,000 mutants per format by default (under a second; CI); `SPECTRALFLOW_FUZZ_ITERS` runs more. A failing mutant is
+/// 1,000 mutants per format by default (under a second; CI); `SPECTRALFLOW_FUZZ_ITERS` runs more.
+/// For the long runs: `SPECTRALFLOW_FUZZ_SECONDS=S` mutates each format until this thread has
+/// spent `S` seconds of CPU on it (so a run beside other work, or niced, still gives each
+/// parser its full time), `SPECTRALFLOW_FUZZ_ONLY=glb,model` picks formats (one process per
+/// format runs them side by side) and `SPECTRALFLOW_FUZZ_STREAM=N` starts another mutant
+/// stream than CI's (0), so that runs add up instead of repeating. A failing mutant is
 /// written to the temporary folder for reproduction.
 #[test]
 fn fuzzed_inputs_never_panic_or_hang_any_reader() {
     use spectralflow::mesh::shapes;
     use std::path::Path;
-    let iters: usize = std::env::var("SPECTRALFLOW_FUZZ_ITERS").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
+    let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
+    let seconds: Option<f64> = env("SPECTRALFLOW_FUZZ_SECONDS").map(|v| v.parse().expect("SPECTRALFLOW_FUZZ_SECONDS: expected seconds"));
+    let iters: usize = env("SPECTRALFLOW_FUZZ_ITERS").map(|v| v.parse().expect("SPECTRALFLOW_FUZZ_ITERS: expected a count")).unwrap_or(if seconds.is_some() { usize::MAX } else { 1000 });
+    let stream: u64 = env("SPECTRALFLOW_FUZZ_STREAM").map(|v| v.parse().expect("SPECTRALFLOW_FUZZ_STREAM: expected a number")).unwrap_or(0);
+    let only: Option<Vec<String>> = env("SPECTRALFLOW_FUZZ_ONLY").map(|v| v.split(',').map(str::to_string).collect());
     let dir = common::temp_dir("fuzz");
     let (v, f) = shapes::icosphere(1);
     let obj = common::obj_text(&v, &f).into_bytes();
@@ -265,12 +274,27 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         PANICS.with(|c| c.set(c.get() + 1));
         previous(info);
     }));
+    if let Some(only) = &only {
+        let unknown: Vec<&String> = only.iter().filter(|o| !targets.iter().any(|(n, _, _)| n == o)).collect();
+        assert!(unknown.is_empty(), "SPECTRALFLOW_FUZZ_ONLY: unknown formats {unknown:?}");
+    }
     let mut report = Vec::new();
     for (ti, (name, seed, parse)) in targets.iter().enumerate() {
+        if only.as_ref().is_some_and(|o| !o.iter().any(|o| o == name)) {
+            continue;
+        }
         assert!(parse(seed), "{name}: the seed itself does not read");
-        let mut m = Mutator(0x9E37_79B9_7F4A_7C15 ^ (ti as u64 + 1));
-        let mut ok = 0;
+        // Stream 0 is the one CI has always run; another stream is another xorshift start.
+        let start = (0x9E37_79B9_7F4A_7C15 ^ (ti as u64 + 1)).wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        let mut m = Mutator(start.max(1));
+        let (mut ok, mut done) = (0, 0usize);
+        let (wall, cpu0) = (std::time::Instant::now(), common::thread_cpu_seconds());
         for i in 0..iters {
+            if let Some(limit) = seconds {
+                if i % 256 == 0 && common::thread_cpu_seconds() - cpu0 >= limit {
+                    break;
+                }
+            }
             let input = m.mutate(seed);
             let before = PANICS.with(|c| c.get());
             let t = std::time::Instant::now();
@@ -283,8 +307,10 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
                 panic!("{name} mutant {i} {} ({:?}); written to {}", if panicked { "panicked" } else { "took over a second" }, t.elapsed(), p.display());
             }
             ok += usize::from(r.unwrap_or(false));
+            done += 1;
         }
-        report.push(format!("{name}: {ok}/{iters} read"));
+        let cpu = common::thread_cpu_seconds() - cpu0;
+        report.push(format!("{name}: {ok}/{done} read in {cpu:.0} s of CPU ({:.0} s wall, stream {stream})", wall.elapsed().as_secs_f64()));
     }
     eprintln!("fuzz: {}", report.join(", "));
     // No mutant made a reader allocate past its bounds (the whole test process, other tests

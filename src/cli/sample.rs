@@ -95,12 +95,20 @@ pub struct SamplerArgs {
     /// down to this (`IsometryOptions::bound_for`; README "Holding crumpled draws tighter").
     #[arg(long, default_value_t = 0.02)]
     pub isometry_strict: f64,
-    /// The drawn ARAP energy above which the bound tightens toward `--isometry-strict`. 0.1 lets
-    /// 97% of the shipped model's in-distribution draws keep `--isometry-target` (FID 2.8× the
-    /// real floor); 0.05–0.07 hold every single farm file within 3× of its real motion's ARAP
-    /// but raise that FID to 3.2–3.4× (README "Holding crumpled draws tighter").
+    /// The drawn ARAP energy above which the bound tightens toward `--isometry-strict`, for a
+    /// motion whose condition lies in range (`--isometry-held-onset` for the others). 0.1 lets
+    /// 97% of F3's in-distribution draws keep `--isometry-target`; 0.05 for every motion costs
+    /// the shipped model's in-distribution FID 1.22× → 1.37× the real floor for nothing the
+    /// held onset does not give (README "Holding crumpled draws tighter", "Holding bodies off
+    /// the data tighter").
     #[arg(long, default_value_t = 0.1)]
     pub isometry_onset: f64,
+    /// `--isometry-onset` for a motion whose condition `--condition-clamp` held in range (the
+    /// body or its pose off the model's data): 0.05 holds every farm file within 3× of its
+    /// real motion's ARAP, where 0.1 (the rule before session 22: one onset for every motion)
+    /// leaves the Cow at 3.9× (README "Holding bodies off the data tighter").
+    #[arg(long, default_value_t = 0.05)]
+    pub isometry_held_onset: f64,
     /// The energy `--isometry` restores: the ARAP energy on every edge of the mesh (`arap`), or
     /// the lengths of 768 sampled edges (`edge-lengths`, the restoration before session 13;
     /// its μ was 0.01).
@@ -140,7 +148,7 @@ pub struct SamplerArgs {
 impl SamplerArgs {
     /// The restoration asked for, if any.
     pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
-        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, strict: self.isometry_strict, onset: self.isometry_onset, kind: self.isometry_kind, ..Default::default() })
+        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, strict: self.isometry_strict, onset: self.isometry_onset, held_onset: self.isometry_held_onset, kind: self.isometry_kind, ..Default::default() })
     }
 
     /// The guidance of a window drawn from a real frame (`--guidance`, 1 when not given).

@@ -287,12 +287,17 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let firsts: Vec<f64> = chunk.iter().flat_map(|w| set.first_frame(w)).collect();
         let mut offsets = Vec::new();
         let mut paces = vec![0.0; n];
+        // Which samples had an entry of a window's condition held in range (sticky).
+        let mut held = vec![false; n];
         let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
         let history: Vec<f64> = chunk.iter().flat_map(|w| set.history(w, &cfg.history)).collect();
         let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, opts.seam_ease, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
             let mut c0n = model.norm.condition(from, hist, n);
             if let Some(z) = opts.condition_clamp {
-                crate::denoiser::diffusion::clamp_condition(&mut c0n, z);
+                let per = c0n.len() / n;
+                for (h, c) in held.iter_mut().zip(c0n.chunks_mut(per)) {
+                    *h |= crate::denoiser::diffusion::clamp_condition(c, z) > 0;
+                }
             }
             let cond = Conditions { c0: c0n, action: b.action.clone(), feature: b.feature.clone() };
             let draw_at = |guidance: f64| {
@@ -332,7 +337,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
                 let base: Vec<f64> = (0..n * m).map(|i| if wi == 0 { 0.0 } else { from[i] - firsts[i] - x[(i / m) * per + i % m] }).collect();
                 x.iter_mut().enumerate().for_each(|(i, v)| *v += base[(i / per) * m + i % m]);
                 let mut skipped = 0;
-                let r = restore_chunk(set, chunk, decoders, io, &mut x, per, &mut skipped);
+                let r = restore_chunk(set, chunk, decoders, io, &held, &mut x, per, &mut skipped);
                 if wi == 0 {
                     isometry_skipped += skipped;
                 }
@@ -342,7 +347,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             Ok(x)
         })?;
         if let (Some(io), crate::pipeline::Chain::Raw) = (&opts.isometry, opts.chain) {
-            reports.extend(restore_chunk(set, chunk, decoders, io, &mut x, span * m, &mut isometry_skipped));
+            reports.extend(restore_chunk(set, chunk, decoders, io, &held, &mut x, span * m, &mut isometry_skipped));
         }
         for (i, w) in chunk.iter().enumerate() {
             // The judged window, relative to its own first frame.
@@ -491,14 +496,18 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
 
 /// Restores the isometry of a chunk of generated motions `x` (`[chunk, per]`, de-normalized and
 /// anchored) in parallel; counts in `skipped` those whose identity lacks what `io.kind` needs.
-fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, io: &crate::reconstruct::isometry::IsometryOptions, x: &mut [f64], per: usize, skipped: &mut usize) -> Vec<crate::reconstruct::isometry::IsometryReport> {
+/// `held[i]`: motion `i`'s condition was held in range, and it is restored with
+/// [`crate::reconstruct::isometry::IsometryOptions::held`].
+#[allow(clippy::too_many_arguments)]
+fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, io: &crate::reconstruct::isometry::IsometryOptions, held: &[bool], x: &mut [f64], per: usize, skipped: &mut usize) -> Vec<crate::reconstruct::isometry::IsometryReport> {
     use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind};
     use rayon::prelude::*;
     let k = set.k;
     let applied: Vec<Option<crate::reconstruct::isometry::IsometryReport>> = x[..chunk.len() * per]
         .par_chunks_exact_mut(per)
-        .zip(chunk.par_iter())
-        .map(|(d, w)| {
+        .zip(chunk.par_iter().zip(held.par_iter()))
+        .map(|(d, (w, &h))| {
+            let io = &if h { io.held() } else { *io };
             let id = set.clips[w.clip].identity;
             let gram = faer::MatRef::from_row_major_slice(&set.gram[id], k, k);
             let c0 = set.first_frame(w);

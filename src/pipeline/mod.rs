@@ -379,6 +379,9 @@ impl MotionRequest {
             if !(iso.onset.is_finite() && iso.onset >= 0.0) {
                 return Err(PipelineError::option("isometry-onset", iso.onset, "expected a finite energy ≥ 0"));
             }
+            if !(iso.held_onset.is_finite() && iso.held_onset >= 0.0) {
+                return Err(PipelineError::option("isometry-held-onset", iso.held_onset, "expected a finite energy ≥ 0"));
+            }
         }
         Ok(())
     }
@@ -580,14 +583,18 @@ impl Animator {
         let mut paces = vec![0.0; n];
         let mut window_guidance = vec![Vec::new(); n];
         let mut clamped = 0;
+        // Which samples had an entry of a window's condition held in range (sticky).
+        let mut held = vec![false; n];
         let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
             let mut c0n = model.norm.condition(firsts, history, n);
             if let Some(z) = request.condition_clamp {
-                let moved = crate::denoiser::diffusion::clamp_condition(&mut c0n, z);
+                let per = c0n.len() / n;
+                let moved: Vec<usize> = c0n.chunks_mut(per).map(|c| crate::denoiser::diffusion::clamp_condition(c, z)).collect();
                 if w == 0 {
-                    clamped = moved / n;
+                    clamped = moved.iter().sum::<usize>() / n;
                 }
+                held.iter_mut().zip(&moved).for_each(|(h, &m)| *h |= m > 0);
             }
             let cond = Conditions { c0: c0n, action: vec![action; n], feature: fnorm.repeat(n) };
             let draw_at = |guidance: f64| -> Result<Vec<f64>, PipelineError> {
@@ -629,7 +636,7 @@ impl Animator {
                     let xs = &mut x[s * window * m..(s + 1) * window * m];
                     let base: Vec<f64> = (0..m).map(|j| if w == 0 { 0.0 } else { firsts[s * m + j] - c0[j] - xs[j] }).collect();
                     xs.iter_mut().enumerate().for_each(|(i, v)| *v += base[i % m]);
-                    reports.push(r.restore(xs));
+                    reports.push(r.restore(xs, held[s]));
                     xs.iter_mut().enumerate().for_each(|(i, v)| *v -= base[i % m]);
                 }
             }
@@ -645,7 +652,7 @@ impl Animator {
         if let (Some(r), false) = (&restorer, per_window) {
             use rayon::prelude::*;
             // The samples in parallel (the edge-length kind is sequential inside).
-            reports = delta.par_chunks_exact_mut(frames * m).map(|d| r.restore(d)).collect();
+            reports = delta.par_chunks_exact_mut(frames * m).zip(held.par_iter()).map(|(d, &h)| r.restore(d, h)).collect();
         }
         let isometry = restorer.map(|_| mean_report(&reports));
         Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, window_guidance, condition_clamped: clamped, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
@@ -668,11 +675,13 @@ impl<'a> Restorer<'a> {
         }
     }
 
-    /// Restores one motion (`[T, k·3]`, offsets from the rest pose; frame 0 kept) in place.
-    fn restore(&self, delta: &mut [f64]) -> IsometryReport {
+    /// Restores one motion (`[T, k·3]`, offsets from the rest pose; frame 0 kept) in place;
+    /// `held`: its condition was held in range ([`IsometryOptions::held`]).
+    fn restore(&self, delta: &mut [f64], held: bool) -> IsometryReport {
+        let pick = |o: &IsometryOptions| if held { o.held() } else { *o };
         match self {
-            Restorer::Arap { arap, c0, opts } => arap.restore(c0, delta, opts),
-            Restorer::EdgeLengths { rows, gram, c0, opts } => restore_edge_lengths(rows.as_ref(), *gram, c0, delta, opts),
+            Restorer::Arap { arap, c0, opts } => arap.restore(c0, delta, &pick(opts)),
+            Restorer::EdgeLengths { rows, gram, c0, opts } => restore_edge_lengths(rows.as_ref(), *gram, c0, delta, &pick(opts)),
         }
     }
 }

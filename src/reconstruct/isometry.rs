@@ -47,6 +47,11 @@ pub struct IsometryOptions {
     /// The energy as drawn above which the bound tightens from [`Self::target`] toward
     /// [`Self::strict`] (inversely with the energy).
     pub onset: f64,
+    /// [`Self::onset`] for a motion whose condition was held in the training range
+    /// ([`crate::denoiser::diffusion::clamp_condition`] moved an entry of one of its windows'
+    /// first frames): the body, or its pose, lies off the model's data, and a crumpled draw of it
+    /// is held tighter sooner ([`Self::held`]).
+    pub held_onset: f64,
     /// Gauss–Newton iterations per frame.
     pub iterations: usize,
     /// After the per-frame solves, the offsets from frame 0 are projected onto the `band` lowest
@@ -71,6 +76,14 @@ impl IsometryOptions {
         }
         (self.target * self.onset / drawn).clamp(self.strict, self.target)
     }
+
+    /// The options for a motion whose condition was held in range: [`Self::held_onset`] in
+    /// place of the onset. Default 0.05 (README "Holding bodies off the data tighter"): every
+    /// farm file's ARAP within 3× of its real motion's, while the training bodies' draws, whose
+    /// first frames lie in range, keep the onset 0.1 and their recognition.
+    pub fn held(&self) -> IsometryOptions {
+        IsometryOptions { onset: self.held_onset, ..*self }
+    }
 }
 
 impl Default for IsometryOptions {
@@ -81,6 +94,7 @@ impl Default for IsometryOptions {
             target: 0.06,
             strict: 0.02,
             onset: 0.1,
+            held_onset: 0.05,
             iterations: 6,
             band: 10,
         }

@@ -20,6 +20,21 @@ fn shared_folder(var: &str, default: &str, marker: &str) -> Option<PathBuf> {
     None
 }
 
+/// CPU seconds this thread has run (user and system; `CLOCK_THREAD_CPUTIME_ID`; on other
+/// platforms the process's wall clock since first asked).
+pub fn thread_cpu_seconds() -> f64 {
+    #[cfg(unix)]
+    {
+        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: `t` is a valid out-pointer for the duration of the call.
+        if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } == 0 {
+            return t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9;
+        }
+    }
+    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    START.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
+}
+
 /// Whether this is CI (`CI=true`), where nothing a test needs may be missing.
 pub fn in_ci() -> bool {
     std::env::var("CI").map(|v| v == "true").unwrap_or(false)
