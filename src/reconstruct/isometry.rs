@@ -79,8 +79,10 @@ impl IsometryOptions {
 
     /// The options for a motion whose condition was held in range: [`Self::held_onset`] in
     /// place of the onset. Default 0.05 (README "Holding bodies off the data tighter"): every
-    /// farm file's ARAP within 3× of its real motion's, while the training bodies' draws, whose
-    /// first frames lie in range, keep the onset 0.1 and their recognition.
+    /// farm file's ARAP within 3× of its real motion's, while a body whose rest pose lies in
+    /// range (the demo's, the training Horse's) draws from it exactly as before; some training
+    /// windows open on poses that are held too (in distribution recognition 0.96× → 0.93× its
+    /// windows').
     pub fn held(&self) -> IsometryOptions {
         IsometryOptions { onset: self.held_onset, ..*self }
     }
