@@ -297,9 +297,13 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
             }
             let input = m.mutate(seed);
             let before = PANICS.with(|c| c.get());
-            let t = std::time::Instant::now();
+            let (t, c) = (std::time::Instant::now(), common::thread_cpu_seconds());
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| parse(&input)));
-            let slow = t.elapsed().as_secs_f64() > 1.0;
+            // A second of the thread's CPU; on the wall clock a second in CI, a minute in a long
+            // run (niced beside other work, or stopped and resumed, a mutant may wait longer
+            // than it works: session 22's first hour-long runs flagged a 60 ms mutant at 23 s).
+            let wall = if seconds.is_some() { 60.0 } else { 1.0 };
+            let slow = common::thread_cpu_seconds() - c > 1.0 || t.elapsed().as_secs_f64() > wall;
             let panicked = r.is_err() || PANICS.with(|c| c.get()) > before;
             if panicked || slow {
                 let p = dir.join(format!("failing-{name}-{i}"));
