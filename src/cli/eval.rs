@@ -214,7 +214,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
         None => None,
     };
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance(), rollout_guidance: g.draw.rollout_guidance(), seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), window: g.window, chain: g.draw.chain, seam_ease: g.draw.seam_ease, pace: g.draw.pace(), condition_clamp: (g.draw.condition_clamp != 0.0).then_some(g.draw.condition_clamp), ..Default::default() };
+    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance(), rollout_guidance: g.draw.rollout_guidance(), seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), window: g.window, chain: g.draw.chain, seam_ease: g.draw.seam_ease, pace: g.draw.pace(), condition_clamp: g.draw.condition_clamp(), ..Default::default() };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();

@@ -166,6 +166,11 @@ impl SamplerArgs {
         self.rollout_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE)
     }
 
+    /// The bound `--condition-clamp` asks for (`None`: 0, off).
+    pub fn condition_clamp(&self) -> Option<f64> {
+        (self.condition_clamp != 0.0).then_some(self.condition_clamp)
+    }
+
     /// How later windows of a gait keep their pace: off with `--no-pace`, and by default when
     /// `--guidance` or `--rollout-guidance` fixes the scale and `--pace-scales` is not given.
     pub fn pace(&self) -> Option<crate::denoiser::diffusion::Pace> {
@@ -207,7 +212,7 @@ impl SamplerArgs {
             chain: self.chain,
             seam_ease: self.seam_ease,
             pace: self.pace(),
-            condition_clamp: (self.condition_clamp != 0.0).then_some(self.condition_clamp),
+            condition_clamp: self.condition_clamp(),
         };
         r.check()?;
         Ok(r)

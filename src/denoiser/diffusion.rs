@@ -377,6 +377,13 @@ pub fn clamp_condition(c0: &mut [f64], limit: f64) -> usize {
     moved
 }
 
+/// [`clamp_condition`] on each of `n` samples' conditions (`c0`, `[n, ·]`): how many entries it
+/// moved in each.
+pub fn clamp_conditions(c0: &mut [f64], n: usize, limit: f64) -> Vec<usize> {
+    let per = c0.len() / n.max(1);
+    c0.chunks_mut(per.max(1)).map(|c| clamp_condition(c, limit)).collect()
+}
+
 /// What a batch of samples is conditioned on (normalized, as [`Inputs`]).
 #[derive(Clone, Debug)]
 pub struct Conditions {

@@ -294,10 +294,8 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, opts.seam_ease, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
             let mut c0n = model.norm.condition(from, hist, n);
             if let Some(z) = opts.condition_clamp {
-                let per = c0n.len() / n;
-                for (h, c) in held.iter_mut().zip(c0n.chunks_mut(per)) {
-                    *h |= crate::denoiser::diffusion::clamp_condition(c, z) > 0;
-                }
+                let moved = crate::denoiser::diffusion::clamp_conditions(&mut c0n, n, z);
+                held.iter_mut().zip(&moved).for_each(|(h, &m)| *h |= m > 0);
             }
             let cond = Conditions { c0: c0n, action: b.action.clone(), feature: b.feature.clone() };
             let draw_at = |guidance: f64| {

@@ -589,8 +589,7 @@ impl Animator {
             let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
             let mut c0n = model.norm.condition(firsts, history, n);
             if let Some(z) = request.condition_clamp {
-                let per = c0n.len() / n;
-                let moved: Vec<usize> = c0n.chunks_mut(per).map(|c| crate::denoiser::diffusion::clamp_condition(c, z)).collect();
+                let moved = crate::denoiser::diffusion::clamp_conditions(&mut c0n, n, z);
                 if w == 0 {
                     clamped = moved.iter().sum::<usize>() / n;
                 }
