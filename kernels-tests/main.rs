@@ -475,3 +475,28 @@ fn pooled_buffers_are_reused_and_results_stay_exact() {
     check_spmm(&g, &a, 8, 6);
     assert!(g.pool.stats().created > created && g.pool.stats().idle_bytes == 0);
 }
+
+/// The pipeline cache is keyed by the WGSL source as well as the kernel's name: a second
+/// source under one name runs its own code, not the first one's cached pipeline.
+#[test]
+fn the_pipeline_cache_tells_sources_apart_under_one_name() {
+    let Some(g) = gpu() else { return };
+    let source = |value: f32| format!("@group(0) @binding(0) var<storage, read_write> out: array<f32>;\n@compute @workgroup_size(1) fn main() {{ out[0] = {value:.1}; }}\n");
+    let run = |value: f32| -> f32 {
+        let pipeline = g.pipeline("cache-probe", &source(value)).unwrap();
+        let out = g.zeros_f32("out", 1);
+        let bind = g.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &pipeline.get_bind_group_layout(0), entries: &[wgpu::BindGroupEntry { binding: 0, resource: out.as_entire_binding() }] });
+        let mut enc = g.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        g.queue.submit([enc.finish()]);
+        g.read_f32("out", &out, 1).unwrap()[0]
+    };
+    assert_eq!(run(1.0), 1.0);
+    assert_eq!(run(2.0), 2.0, "the second source's own pipeline");
+    assert_eq!(run(1.0), 1.0, "the first source's pipeline, cached");
+}

@@ -326,6 +326,19 @@ fn evaluate_reports_the_real_windows_measures_exactly() {
     assert_eq!(ev.overall.matched.windows, 4);
     let (chosen_acc, _) = score(&rec, &set, &chosen);
     assert!((ev.overall.matched.gt_recognition_accuracy.unwrap() - chosen_acc).abs() < 1e-12);
+    // Per window: the four chosen windows in order, the recognizer's own label of each real
+    // window, three samples each whose labels tally to the samples' confusion matrix.
+    assert_eq!(ev.per_window.iter().map(|w| (w.clip, w.start)).collect::<Vec<_>>(), chosen.iter().map(|w| (w.clip, w.start)).collect::<Vec<_>>());
+    let mut tally = vec![vec![0usize; 2]; 2];
+    for (r, w) in ev.per_window.iter().zip(&chosen) {
+        let (_, pred) = rec.classify(&set.window(w));
+        assert_eq!(r.real_label, set.labels[pred[0]]);
+        assert_eq!(r.action, set.labels[set.clips[w.clip].action]);
+        assert_eq!((r.sample_labels.len(), r.sample_rmse.len(), r.clip_frames), (3, 3, set.clips[w.clip].frames.len()));
+        let a = set.clips[w.clip].action;
+        r.sample_labels.iter().for_each(|l| tally[a][set.labels.iter().position(|x| x == l).unwrap()] += 1);
+    }
+    assert_eq!(tally, ev.confusion.iter().map(|row| row[..2].to_vec()).collect::<Vec<_>>());
     // Within one action the mixture weights are uniform: the weighted FID is the plain one.
     for m in ev.per_action.values() {
         assert!((m.matched.fid.unwrap() - m.fid.unwrap()).abs() < 1e-9 * (1.0 + m.fid.unwrap()), "{:?} vs {:?}", m.matched.fid, m.fid);

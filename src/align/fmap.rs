@@ -174,39 +174,6 @@ pub fn soft_fmap(
     (c, maxprob, argmax)
 }
 
-/// The least-squares functional map (k_y × k_x) of descriptors with Laplacian commutativity:
-/// `min_C ‖C A − B‖² + w ‖C Λ_x − Λ_y C‖²` with `A = Φ_x⁺ D_x`, `B = Φ_y⁺ D_y` (k × q). The
-/// commutativity term is diagonal, so each row of `C` solves its own k_x × k_x system
-/// `c_i (A Aᵀ + w diag((λ_x − λ_{y,i})²)) = B_i Aᵀ`. Eigenvalue differences are scaled by the
-/// norm of their matrix (as pyFM does), so `w` is dimensionless.
-pub fn lsq_fmap(a: MatRef<'_, f64>, b: MatRef<'_, f64>, evals_x: &[f64], evals_y: &[f64], w: f64) -> Mat<f64> {
-    let (kx, ky) = (a.nrows(), b.nrows());
-    let mut d = Mat::<f64>::zeros(ky, kx);
-    let mut dn = 0.0;
-    for i in 0..ky {
-        for j in 0..kx {
-            d[(i, j)] = (evals_x[j] - evals_y[i]).powi(2);
-            dn += d[(i, j)] * d[(i, j)];
-        }
-    }
-    let dn = dn.sqrt().max(1e-300);
-    let aat = a * a.transpose();
-    let bat = b * a.transpose();
-    let mut c = Mat::<f64>::zeros(ky, kx);
-    for i in 0..ky {
-        let mut sys = aat.clone();
-        for j in 0..kx {
-            sys[(j, j)] += w * d[(i, j)] / dn;
-        }
-        let rhs = Mat::from_fn(kx, 1, |j, _| bat[(i, j)]);
-        let sol = sys.as_ref().partial_piv_lu().solve(rhs.as_ref());
-        for j in 0..kx {
-            c[(i, j)] = sol[(j, 0)];
-        }
-    }
-    c
-}
-
 /// The orientation operator of a descriptor `f` (Ren et al. 2018) in a spectral basis:
 /// `O_f(g) = ⟨n × ∇f, ∇g⟩` per triangle, integrated against the hat functions and projected,
 /// `O = Φᵀ W Φ` (k × k) with `W[v, i] = Σ_{t ∋ v, i} (A_t / 3) ⟨n_t × ∇f, ∇B_i⟩`. A map that
@@ -249,7 +216,7 @@ pub fn orientation_operator(vertices: &[[f64; 3]], faces: &[[u32; 3]], f: &[f64]
 /// (normal equations in `vec C`, Kronecker products formed entry by entry).
 pub fn lsq_fmap_commuting(a: MatRef<'_, f64>, b: MatRef<'_, f64>, evals_x: &[f64], evals_y: &[f64], w_lap: f64, commuting: &[(Mat<f64>, Mat<f64>, f64)]) -> Mat<f64> {
     let k = a.nrows();
-    assert_eq!(b.nrows(), k, "lsq_fmap_oriented: square maps only");
+    assert_eq!(b.nrows(), k, "lsq_fmap_commuting: square maps only");
     let nn = k * k;
     let idx = |row: usize, col: usize| col * k + row; // vec(C), column-major
     let mut h = Mat::<f64>::zeros(nn, nn);

@@ -207,7 +207,27 @@ pub struct Evaluation {
     pub isometry_skipped: usize,
     /// What the restoration did to the samples (none without `--isometry`).
     pub isometry: Option<crate::reconstruct::isometry::IsometrySummary>,
+    /// Each evaluated window with what the recognizer read in it and in each of its samples:
+    /// which windows the model fails, not only how often.
+    pub per_window: Vec<WindowResult>,
     pub seconds: f64,
+}
+
+/// One evaluated window ([`Evaluation::per_window`]): where it lies in the data set, the
+/// recognizer's label of the real window and of each sample drawn from it, and their RMSE
+/// against the first frame (`None` without a mesh decoder for the identity).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct WindowResult {
+    pub identity: String,
+    pub action: String,
+    /// The clip's index in the data set and its length in frames; the window's first frame.
+    pub clip: usize,
+    pub clip_frames: usize,
+    pub start: usize,
+    pub real_label: String,
+    pub real_rmse: Option<f64>,
+    pub sample_labels: Vec<String>,
+    pub sample_rmse: Vec<Option<f64>>,
 }
 
 struct Generated {
@@ -474,6 +494,25 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             matched,
         }
     };
+    let per_window = chosen
+        .iter()
+        .map(|w| {
+            let ri = windows.iter().position(|r| r.clip == w.clip && r.start == w.start);
+            let gi: Vec<usize> = (0..generated.len()).filter(|&i| generated[i].window.clip == w.clip && generated[i].window.start == w.start).collect();
+            let c = &set.clips[w.clip];
+            WindowResult {
+                identity: set.identities[c.identity].clone(),
+                action: set.labels[c.action].clone(),
+                clip: w.clip,
+                clip_frames: c.frames.len(),
+                start: w.start,
+                real_label: ri.map(|i| set.labels[real_pred[i]].clone()).unwrap_or_default(),
+                real_rmse: ri.and_then(|i| gt_deformation[i]).map(|d| d.1),
+                sample_labels: gi.iter().map(|&i| set.labels[gen_pred[i]].clone()).collect(),
+                sample_rmse: gi.iter().map(|&i| deformation[i].map(|d| d.1)).collect(),
+            }
+        })
+        .collect();
     let actions: Vec<usize> = (0..na).filter(|a| real_action.contains(a)).collect();
     let per_action = actions.iter().map(|&a| (set.labels[a].clone(), group(Some(a)))).collect();
     let ids: std::collections::BTreeSet<usize> = windows.iter().map(|w| set.clips[w.clip].identity).collect();
@@ -488,6 +527,7 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         options: opts.clone(),
         isometry_skipped,
         isometry: (!reports.is_empty()).then(|| crate::reconstruct::isometry::IsometrySummary::of(&reports)),
+        per_window,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }

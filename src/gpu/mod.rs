@@ -51,7 +51,7 @@ pub struct Gpu {
     pub subgroups: bool,
     /// The wrappers' temporaries (uploads, outputs, readback staging), reused across calls.
     pub pool: BufferPool,
-    pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
+    pipelines: Mutex<HashMap<(&'static str, &'static str, u64), wgpu::ComputePipeline>>,
 }
 
 impl Gpu {
@@ -151,9 +151,15 @@ impl Gpu {
         self.pipeline_entry(name, source, "main")
     }
 
-    /// As [`Gpu::pipeline`], for entry point `entry` of the kernel's module.
+    /// As [`Gpu::pipeline`], for entry point `entry` of the kernel's module. The cache is keyed
+    /// by the source too: another WGSL text under the same name (a specialized variant) gets
+    /// its own pipeline.
     pub fn pipeline_entry(&self, name: &'static str, source: &str, entry: &'static str) -> Result<wgpu::ComputePipeline, GpuError> {
-        if let Some(p) = self.pipelines.lock().expect("pipeline cache").get(&(name, entry)) {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        source.hash(&mut h);
+        let key = (name, entry, h.finish());
+        if let Some(p) = self.pipelines.lock().expect("pipeline cache").get(&key) {
             return Ok(p.clone());
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -169,7 +175,7 @@ impl Gpu {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(GpuError::Kernel { kernel: name, reason: e.to_string() });
         }
-        self.pipelines.lock().expect("pipeline cache").insert((name, entry), pipeline.clone());
+        self.pipelines.lock().expect("pipeline cache").insert(key, pipeline.clone());
         Ok(pipeline)
     }
 

@@ -122,10 +122,6 @@ impl IntrinsicTriangulation {
         IntrinsicTriangulation { tail, twin, len, mollify_eps: eps, flips: 0, unflippable_edges: unflippable }
     }
 
-    pub fn face_count(&self) -> usize {
-        self.tail.len() / 3
-    }
-
     /// Cotangent of the angle opposite halfedge `h` in its face.
     pub fn cot_opposite(&self, h: usize) -> f64 {
         let a = self.len[h];

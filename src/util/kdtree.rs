@@ -1,5 +1,6 @@
-//! A static 3-d tree over points, for nearest-vertex queries (component bridging, unreferenced
-//! vertices, and later the deformation graph).
+//! A static 3-d tree over points, for nearest-vertex queries: component bridging, welding,
+//! unreferenced vertices, the alignment's proxy meshes and orientation (the deformation graph
+//! finds its nodes' neighbours by Dijkstra over the mesh instead).
 
 /// Static k-d tree (k = 3) built by median splits; leaves hold up to `LEAF` points.
 pub struct KdTree {
