@@ -297,7 +297,8 @@ fn lion_to_cat_is_at_least_as_accurate_as_the_original() {
     assert!(same as f64 >= 0.995 * 5000.0, "NN maps agree on {same} of 5000 lion vertices");
     let (ours_nn, orig_nn) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_smal_nn"), &gt));
     assert!((ours_nn - orig_nn).abs() <= 0.1, "NN error {ours_nn:.3} vs original {orig_nn:.3}");
-    let opts = AlignOptions::default();
+    // (ZoomOut as the original runs it: intrinsic only.)
+    let opts = AlignOptions { zoomout_extrinsic: 0.0, ..Default::default() };
     let a = align::align(&lion, &ops, &basis, &tpl, &net, &opts).unwrap();
     let (ours, orig) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_smal_nn_plus_zo30to100"), &gt));
     eprintln!("lion → cat, smal.pth: NN {ours_nn:.2} (original {orig_nn:.2}); + ZoomOut {ours:.2} (original {orig:.2})");
@@ -422,4 +423,42 @@ fn cli_align_bad_inputs_give_clear_errors() {
     std::fs::write(&nofaces, "v 0 0 0\nv 1 0 0\nv 0 1 0\n").unwrap();
     let e = run(&["align", good.to_str().unwrap(), "--template", nofaces.to_str().unwrap(), "--features", "wks"]);
     assert!(e.contains("points.obj") && e.to_lowercase().contains("face"), "{e}");
+}
+
+/// ZoomOut's extrinsic term breaks an intrinsic symmetry: on an ellipsoid matched to itself
+/// from the front/back-mirrored map (an exact isometry, so a fixed point of intrinsic ZoomOut),
+/// the positions bring the map back to the identity; at weight 0 it is plain ZoomOut, exactly.
+#[test]
+fn zoomout_with_positions_undoes_a_front_back_mirror_that_intrinsic_zoomout_keeps() {
+    let (v, f) = shapes::icosphere(3);
+    let v: Vec<[f64; 3]> = v.iter().map(|p| [2.0 * p[0], p[1], 0.6 * p[2]]).collect();
+    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1;
+    let n = mesh.vertices.len();
+    let ops = Operators::build(&mesh, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k: 30, ..Default::default() }).unwrap();
+    let phi = basis.vectors.as_ref();
+    // The mirror x → −x, by brute force.
+    let nearest = |q: [f64; 3]| (0..n).min_by(|&a, &b| dist2(mesh.vertices[a], q).total_cmp(&dist2(mesh.vertices[b], q))).unwrap() as u32;
+    let mirror: Vec<u32> = mesh.vertices.iter().map(|p| nearest([-p[0], p[1], p[2]])).collect();
+    let away: Vec<usize> = (0..n).filter(|&i| mesh.vertices[i][0].abs() > 0.2).collect();
+    let identity_share = |map: &[u32]| away.iter().filter(|&&i| map[i] as usize == i).count() as f64 / away.len() as f64;
+    assert_eq!(identity_share(&mirror), 0.0);
+    let intrinsic = fmap::zoomout(&mirror, phi, &ops.mass, phi, 10, 30, 5, 64 << 20);
+    assert!(identity_share(&intrinsic) < 0.05, "intrinsic ZoomOut left the mirror: {}", identity_share(&intrinsic));
+    let zero = fmap::zoomout_extrinsic(&mirror, phi, &ops.mass, phi, 10, 30, 5, 64 << 20, &mesh.vertices, &mesh.vertices, 0.0);
+    assert_eq!(zero, intrinsic, "weight 0 is plain ZoomOut");
+    // The back half folded onto the front (the failure of the dog-like animals' maps onto the
+    // template): intrinsic ZoomOut does not repair it, the positions at weight 1 do.
+    let folded: Vec<u32> = (0..n).map(|i| if mesh.vertices[i][0] < 0.0 { mirror[i] } else { i as u32 }).collect();
+    let fi = fmap::zoomout(&folded, phi, &ops.mass, phi, 10, 30, 5, 64 << 20);
+    assert!(identity_share(&fi) < 0.5, "intrinsic ZoomOut from the folded map: {}", identity_share(&fi));
+    let fe = fmap::zoomout_extrinsic(&folded, phi, &ops.mass, phi, 10, 30, 5, 64 << 20, &mesh.vertices, &mesh.vertices, 1.0);
+    assert!(identity_share(&fe) > 0.95, "with positions from the folded map: {}", identity_share(&fe));
+    // The whole map mirrored takes a heavier weight.
+    let me = fmap::zoomout_extrinsic(&mirror, phi, &ops.mass, phi, 10, 30, 5, 64 << 20, &mesh.vertices, &mesh.vertices, 2.0);
+    assert!(identity_share(&me) > 0.95, "with positions from the mirror: {}", identity_share(&me));
+}
+
+fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|d| (a[d] - b[d]).powi(2)).sum()
 }

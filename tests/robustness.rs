@@ -87,7 +87,7 @@ fn tiny_dataset(policy: &'static str, frames: usize) -> spectralflow::data::data
     let id = Identity { name: "box".into(), source: "box.obj".into(), vertices: 8, c_star: m(k, 3, 0.5), shape_feature: m(k, 1, 0.2), gram: faer::Mat::identity(k, k), edges: m(4, k, 0.1), condition_number: 1.5, symmetry_flip: false, validation: false };
     let clip = ClipReport { identity: "box".into(), clip: "walk".into(), action: Some("walk".into()), frames, windows: 2, rms_error: 0.01, policy };
     let windows = (0..2).map(|s| Window { identity: 0, action: 0, clip: 0, start: 2 * s, delta: (0..t * k * 3).map(|i| (i as f32 * 0.37 + s as f32).sin() * 0.1).collect() }).collect();
-    Dataset { k, frames: t, fps: 30.0, labels: vec!["walk".into(), "run".into()], identities: vec![id], clips: vec![clip], windows, mean: vec![0.0; k * 3], std: vec![1.0; k * 3], template_fingerprint: String::new(), features: "wks".into(), seconds: 0.0, notes: Vec::new() }
+    Dataset { k, frames: t, fps: 30.0, labels: vec!["walk".into(), "run".into()], identities: vec![id], clips: vec![clip], windows, mean: vec![0.0; k * 3], std: vec![1.0; k * 3], template_fingerprint: String::new(), features: "wks".into(), zoomout_extrinsic: 0.0, seconds: 0.0, notes: Vec::new() }
 }
 
 /// The fuzz test's finding, kept: a data set whose looped (or resampled) clip has a window
@@ -103,6 +103,39 @@ fn data_set_windows_past_their_clip_are_an_error_not_a_panic() {
         match spectralflow::denoiser::train::TrainingSet::open(&p) {
             Ok(_) => assert!(what.is_empty(), "{policy} {frames}: read"),
             Err(e) => assert!(!what.is_empty() && e.to_string().contains(what) && e.to_string().contains(p.to_str().unwrap()), "{policy} {frames}: {e}"),
+        }
+    }
+}
+
+/// The alignment's ZoomOut extrinsic weight travels with the data set (what `eval` re-aligns
+/// its identities with): written, read back exactly, 0 when the metadata lacks it (older sets);
+/// a negative or non-numeric weight is an error naming the file.
+#[test]
+fn a_data_sets_zoomout_extrinsic_weight_is_read_back_and_checked() {
+    let d = common::temp_dir("set-extrinsic");
+    let p = d.join("x.safetensors");
+    let mut ds = tiny_dataset("windows", 5);
+    ds.zoomout_extrinsic = 0.5;
+    ds.save(&p).unwrap();
+    assert_eq!(spectralflow::denoiser::train::TrainingSet::open(&p).unwrap().zoomout_extrinsic, 0.5);
+    // The same file with the metadata entry removed or broken.
+    let bytes = std::fs::read(&p).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
+    // (The entry renamed reads as an older set's, without it.)
+    for (edit, want) in [("\"zoomout_extrinsiX\":\"0.5\"", None), ("\"zoomout_extrinsic\":\"-1\"", Some("zoomout_extrinsic")), ("\"zoomout_extrinsic\":\"half\"", Some("zoomout_extrinsic"))] {
+        let h = header.replace("\"zoomout_extrinsic\":\"0.5\"", edit);
+        assert_ne!(h, header, "the metadata entry is where the test expects it");
+        let h = format!("{h:<width$}", width = n.max(h.len()));
+        let mut out = (h.len() as u64).to_le_bytes().to_vec();
+        out.extend_from_slice(h.as_bytes());
+        out.extend_from_slice(&bytes[8 + n..]);
+        let q = d.join("edited.safetensors");
+        std::fs::write(&q, &out).unwrap();
+        match (spectralflow::denoiser::train::TrainingSet::open(&q), want) {
+            (Ok(set), None) => assert_eq!(set.zoomout_extrinsic, 0.0),
+            (Err(e), Some(w)) => assert!(e.to_string().contains(w) && e.to_string().contains(q.to_str().unwrap()), "{e}"),
+            (r, w) => panic!("{edit}: {:?} (expected an error naming {w:?})", r.map(|s| s.zoomout_extrinsic)),
         }
     }
 }

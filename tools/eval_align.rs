@@ -1,4 +1,4 @@
-//! `eval-align [--data DIR] [--models DIR] [--json]`: the correspondence and basis-alignment
+//! `eval-align [--data DIR] [--models DIR] [--parts 1,2,3,4] [--extrinsic W] [--json]`: the correspondence and basis-alignment
 //! evaluation of the README.
 //!
 //! 1. Lion → cat (`pyfm-cat-lion`): mean geodesic error ×100 on the unit-area cat (edge
@@ -8,7 +8,9 @@
 //! 3. The Quaternius animals (bind poses) aligned to a template animal: the weighted correlation
 //!    of each of the first 10 non-constant basis functions with the template's, pulled back
 //!    through the map, before alignment (raw φ_i, signs as the eigensolver fixed them) and after
-//!    (φ̃_i = (φ T S)_i), plus the condition number of T.
+//!    (φ̃_i = (φ T S)_i), plus the condition number of T and the front/back share (vertices
+//!    away from the middle of the longest axis sent to the same half of the template's).
+//!    `--extrinsic W` runs every part with ZoomOut's extrinsic term at weight W.
 //! 4. The time of features + map for a mesh of about 10k vertices.
 
 use std::path::{Path, PathBuf};
@@ -37,9 +39,39 @@ struct Args {
     /// Parts to run (1 lion→cat, 2 horse poses, 3 species consistency, 4 timing).
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
     parts: Vec<u32>,
+    /// ZoomOut's extrinsic weight (`AlignOptions::zoomout_extrinsic`; 0: intrinsic only).
+    #[arg(long, default_value_t = 0.0)]
+    extrinsic: f64,
     /// Print one JSON object instead of tables.
     #[arg(long)]
     json: bool,
+}
+
+/// The share of the input's vertices away from its middle (|u| > 0.2 along its longest axis,
+/// `u` scaled to ±1 over the extent) that the map sends to the same half of the template along
+/// the template's longest axis: the front/back part agreement.
+fn front_back_share(input: &[[f64; 3]], template: &[[f64; 3]], map: &[u32]) -> f64 {
+    let frame = |v: &[[f64; 3]]| {
+        let (lo, hi) = (0..3).fold(([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]), |(mut lo, mut hi), d| {
+            v.iter().for_each(|p| {
+                lo[d] = lo[d].min(p[d]);
+                hi[d] = hi[d].max(p[d]);
+            });
+            (lo, hi)
+        });
+        let axis = (0..3).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap();
+        (axis, 0.5 * (lo[axis] + hi[axis]), 0.5 * (hi[axis] - lo[axis]).max(1e-300))
+    };
+    let ((ai, ci, hi), (at, ct, ht)) = (frame(input), frame(template));
+    let (mut same, mut all) = (0usize, 0usize);
+    for (p, &j) in input.iter().zip(map) {
+        let u = (p[ai] - ci) / hi;
+        if u.abs() > 0.2 {
+            all += 1;
+            same += (u.signum() == ((template[j as usize][at] - ct) / ht).signum()) as usize;
+        }
+    }
+    same as f64 / all.max(1) as f64
 }
 
 fn load(p: &Path) -> Mesh {
@@ -70,7 +102,7 @@ fn main() {
     let args = Args::parse();
     let net = Descriptor::Network(Box::new(UlrssmNet::open(&args.models.join("ulrssm/smal.pth")).unwrap_or_else(|e| panic!("{e}"))));
     let paths: [(&str, &Descriptor); 2] = [("smal.pth + ZoomOut", &net), ("WKS fallback", &Descriptor::Wks)];
-    let opts = AlignOptions::default();
+    let opts = AlignOptions { zoomout_extrinsic: args.extrinsic, ..AlignOptions::default() };
     let mut report = serde_json::Map::new();
 
     // 1. Lion → cat.
@@ -146,11 +178,13 @@ fn main() {
         let (o, b) = basis_of(&m);
         let a = align::align(&m, &o, &b, &tpl, &net, &opts).unwrap();
         let (before, after) = correlations(&a, &o, &b, &tpl);
+        let share = front_back_share(&m.vertices, &tpl.mesh.vertices, &a.p2p);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
         if !args.json {
             let f = |v: &[f64]| v.iter().map(|c| format!("{c:+.2}")).collect::<Vec<_>>().join(" ");
-            println!("## {animal:<12} ({} v) → {}: T condition {:.2}, symmetry flip {}\n   before: {}\n   after:  {}", m.vertices.len(), args.template, a.condition_number, a.symmetry_flip, f(&before), f(&after));
+            println!("## {animal:<12} ({} v) → {}: T condition {:.2}, symmetry flip {}, front/back {share:.2}, mean correlation {:.2} → {:.2}\n   before: {}\n   after:  {}", m.vertices.len(), args.template, a.condition_number, a.symmetry_flip, mean(&before), mean(&after), f(&before), f(&after));
         }
-        animals.push(json!({"animal": animal, "vertices": m.vertices.len(), "condition_number": a.condition_number, "symmetry_flip": a.symmetry_flip, "before": before, "after": after}));
+        animals.push(json!({"animal": animal, "vertices": m.vertices.len(), "condition_number": a.condition_number, "symmetry_flip": a.symmetry_flip, "front_back": share, "before": before, "after": after}));
     }
     report.insert("quaternius".into(), json!({"template": args.template, "animals": animals}));
     }

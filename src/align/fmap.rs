@@ -109,6 +109,54 @@ pub fn zoomout(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRe
     }
 }
 
+/// ZoomOut with an extrinsic term: as [`zoomout`], but each nearest-neighbour search runs on the
+/// spectral embedding with the vertex positions appended, `[Φ_y | s·p_y]` against
+/// `[Φ_x Cᵀ | s·p_x]`, where `p_y` are the input's positions already carried into the
+/// template's frame (`p_x` the template's). `s = weight · rms‖Φ_y row‖ / rms‖p_y‖` at each `k`,
+/// so `weight` is the positions' share of the embedding's size (0: [`zoomout`] exactly). The
+/// intrinsic embedding cannot tell a long tail from a long neck on a crude template; the
+/// positions, once the shapes are oriented alike, can.
+#[allow(clippy::too_many_arguments)]
+pub fn zoomout_extrinsic(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, budget: usize, pos_y: &[[f64; 3]], pos_x: &[[f64; 3]], weight: f64) -> Vec<u32> {
+    if weight <= 0.0 {
+        return zoomout(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, budget);
+    }
+    assert_eq!((pos_y.len(), pos_x.len()), (phi_y.nrows(), phi_x.nrows()), "zoomout_extrinsic: one position per row");
+    let kmax = phi_y.ncols().min(phi_x.ncols());
+    let k_end = k_end.min(kmax);
+    let mut k = k_start.min(k_end).max(1);
+    let mut map = p2p.to_vec();
+    let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| ((0..rows).map(norm2).sum::<f64>() / rows.max(1) as f64).sqrt();
+    let pos_rms = rms(pos_y.len(), &|i| pos_y[i].iter().map(|v| v * v).sum());
+    loop {
+        let c = p2p_to_fmap(&map, phi_y.subcols(0, k), mass_y, phi_x.subcols(0, k));
+        let (ky, kx) = (c.nrows(), c.ncols());
+        let spec_rms = rms(phi_y.nrows(), &|i| (0..ky).map(|j| phi_y[(i, j)] * phi_y[(i, j)]).sum());
+        let s = weight * spec_rms / pos_rms.max(1e-300);
+        let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky + 3);
+        matmul(emb.as_mut().subcols_mut(0, ky), Accum::Replace, phi_x.subcols(0, kx), c.transpose(), 1.0, Par::rayon(0));
+        let mut query = Mat::<f64>::zeros(phi_y.nrows(), ky + 3);
+        for i in 0..phi_y.nrows() {
+            for j in 0..ky {
+                query[(i, j)] = phi_y[(i, j)];
+            }
+            for d in 0..3 {
+                query[(i, ky + d)] = s * pos_y[i][d];
+            }
+        }
+        for (i, p) in pos_x.iter().enumerate() {
+            for d in 0..3 {
+                emb[(i, ky + d)] = s * p[d];
+            }
+        }
+        map = nearest_rows(query.as_ref(), emb.as_ref(), budget);
+        if k >= k_end {
+            return map;
+        }
+        k = (k + step.max(1)).min(k_end);
+    }
+}
+
 /// The soft functional map `C = Φ_y⁺ Π Φ_x` with `Π = softmax_rows(F̂_y F̂_xᵀ / τ)` (n_y × n_x,
 /// cosine similarities of L2-normalized features), streamed over blocks of rows of `y` so that
 /// at most `budget` bytes of `Π` exist at a time. Also returns each row's maximum probability

@@ -109,6 +109,10 @@ pub struct AlignOptions {
     pub wks_orientation_weight: f64,
     /// WKS fallback: weight of commutativity with the descriptors' multiplication operators.
     pub wks_commutativity_weight: f64,
+    /// ZoomOut's extrinsic term ([`fmap::zoomout_extrinsic`]): the weight of the vertex
+    /// positions, carried into the template's frame by a similarity fitted on the initial map,
+    /// beside the spectral embedding in its nearest-neighbour searches (0: intrinsic only).
+    pub zoomout_extrinsic: f64,
 }
 
 impl Default for AlignOptions {
@@ -127,6 +131,7 @@ impl Default for AlignOptions {
             wks_laplacian_weight: 1e-2,
             wks_orientation_weight: 0.1,
             wks_commutativity_weight: 0.01,
+            zoomout_extrinsic: DEFAULT_ZOOMOUT_EXTRINSIC,
         }
     }
 }
@@ -197,6 +202,15 @@ impl Template {
         Self::new(mesh, ops, basis, descriptor, opts)
     }
 }
+
+/// ZoomOut's default extrinsic weight ([`AlignOptions::zoomout_extrinsic`]): 0, the alignment
+/// the shipped model was trained on (a model sees coefficients in the alignment its data set
+/// was built with). 0.5 puts 94–100% of every Quaternius animal's vertices away from its middle
+/// on the right front/back half of the template (intrinsic: 70% for the Wolf, 74% the Fox, 84%
+/// the Bull) and brings the dog-like animals' rest coefficients 4–7× closer together; run X1,
+/// trained on it, is measured but not shipped yet (README "Alignment", "ZoomOut with an
+/// extrinsic term").
+pub const DEFAULT_ZOOMOUT_EXTRINSIC: f64 = 0.0;
 
 /// The result of aligning one shape to the template.
 #[derive(Clone, Debug)]
@@ -304,7 +318,16 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
 
     // 4. ZoomOut.
     if let Some((k0, k1, step)) = opts.zoomout {
-        map = fmap::zoomout(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget);
+        if opts.zoomout_extrinsic > 0.0 {
+            // The input carried into the template's frame by the initial map's similarity.
+            let dst: Vec<[f64; 3]> = map.iter().map(|&j| template.mesh.vertices[j as usize]).collect();
+            let sim = fit_similarity_robust(&side_mesh.vertices, &dst, side_mass);
+            let pos_y: Vec<[f64; 3]> = side_mesh.vertices.iter().map(|&p| sim.apply(p)).collect();
+            let pos_x = &template.mesh.vertices;
+            map = fmap::zoomout_extrinsic(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget, &pos_y, pos_x, opts.zoomout_extrinsic);
+        } else {
+            map = fmap::zoomout(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget);
+        }
     }
 
     // The map of every full-resolution vertex.

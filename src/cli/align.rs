@@ -35,6 +35,12 @@ pub struct AlignArgs {
     /// Skip the ZoomOut refinement of the point map.
     #[arg(long)]
     pub no_zoomout: bool,
+    /// ZoomOut's extrinsic term: the weight of the vertex positions (carried into the template's
+    /// frame by a similarity fitted on the initial map) beside the spectral embedding in its
+    /// nearest-neighbour searches (0: intrinsic only; 0.5 puts 99% of the Wolf's vertices on the
+    /// right front/back half of the template against 70%: README "Alignment").
+    #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = nonnegative_weight)]
+    pub zoomout_extrinsic: f64,
     /// Write, for each vertex of MESH in its file order, the 0-based TEMPLATE vertex (file order).
     #[arg(long)]
     pub map_out: Option<PathBuf>,
@@ -90,6 +96,14 @@ pub fn descriptor_from_arg(features: Option<&str>) -> Result<Descriptor, CliErro
     Ok(crate::pipeline::descriptor(features)?)
 }
 
+/// A finite weight ≥ 0 (clap value parser).
+pub fn nonnegative_weight(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(w) if w.is_finite() && w >= 0.0 => Ok(w),
+        _ => Err(format!("`{s}`: expected a finite weight ≥ 0")),
+    }
+}
+
 pub fn run(a: &AlignArgs) -> Result<(), CliError> {
     let total = Instant::now();
     let progress = Progress::new(a.geometry.json);
@@ -101,6 +115,7 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
             TransferArg::Soft => Transfer::Soft,
         },
         zoomout: if a.no_zoomout { None } else { AlignOptions::default().zoomout },
+        zoomout_extrinsic: a.zoomout_extrinsic,
         ..Default::default()
     };
     let mut input = analyze(&a.mesh, &a.geometry, &progress)?;

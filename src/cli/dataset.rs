@@ -65,6 +65,11 @@ pub struct BuildArgs {
     /// A `pattern = label` file that overrides the clip-name rules.
     #[arg(long)]
     pub vocabulary: Option<PathBuf>,
+    /// ZoomOut's extrinsic weight in every alignment (`align --zoomout-extrinsic`; stored in the
+    /// data set, so `eval` re-aligns its identities the same way; 0: intrinsic only, what the
+    /// shipped model was trained on; 0.5: run X1's data, README "ZoomOut with an extrinsic term").
+    #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = super::align::nonnegative_weight)]
+    pub zoomout_extrinsic: f64,
     #[arg(long)]
     pub json: bool,
 }
@@ -104,7 +109,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         let (b, g) = r.split_once('=').filter(|(b, g)| !b.trim().is_empty() && !g.trim().is_empty()).ok_or_else(|| CliError::Usage(format!("--rig {r}: expected BODY=RIG (two file stems)")))?;
         rigs.push((b.trim().to_string(), g.trim().to_string()));
     }
-    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), exclude: a.exclude.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, ..Default::default() }, ..Default::default() };
+    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), exclude: a.exclude.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, zoomout_extrinsic: a.zoomout_extrinsic, ..Default::default() }, ..Default::default() };
     let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
     let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
         progress.stage(msg);

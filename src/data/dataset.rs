@@ -171,6 +171,8 @@ pub struct Dataset {
     pub std: Vec<f32>,
     pub template_fingerprint: String,
     pub features: String,
+    /// ZoomOut's extrinsic weight in the alignments ([`crate::align::AlignOptions::zoomout_extrinsic`]).
+    pub zoomout_extrinsic: f64,
     pub seconds: f64,
     /// What the builder noticed and did on its own: clips borrowed from a rig by joint name,
     /// clip-less bodies left out, bodies that look like bipeds.
@@ -549,6 +551,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         std,
         template_fingerprint: fingerprint(&template.mesh),
         features: descriptor.name(),
+        zoomout_extrinsic: opts.align.zoomout_extrinsic,
         seconds: t0.elapsed().as_secs_f64(),
         notes,
     })
@@ -623,6 +626,7 @@ impl Dataset {
             ("clips", serde_json::to_string(&clips).unwrap()),
             ("template_fingerprint", self.template_fingerprint.clone()),
             ("features", self.features.clone()),
+            ("zoomout_extrinsic", self.zoomout_extrinsic.to_string()),
             ("normalization", "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows".to_string()),
         ]
         .into_iter()

@@ -64,6 +64,10 @@ pub struct TrainingSet {
     pub frames: usize,
     pub labels: Vec<String>,
     pub template_fingerprint: String,
+    /// The alignment's ZoomOut extrinsic weight the data set was built with
+    /// ([`crate::align::AlignOptions::zoomout_extrinsic`]; 0 for older data sets), so that what
+    /// re-aligns its identities (`eval`) aligns them the same way.
+    pub zoomout_extrinsic: f64,
     pub identities: Vec<String>,
     /// Per identity: the source file or folder it was built from (empty when unknown).
     pub sources: Vec<String>,
@@ -223,6 +227,10 @@ impl TrainingSet {
             frames: t,
             labels,
             template_fingerprint: meta.get("template_fingerprint").cloned().unwrap_or_default(),
+            zoomout_extrinsic: match meta.get("zoomout_extrinsic") {
+                None => 0.0,
+                Some(v) => v.parse::<f64>().ok().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| fail(format!("bad `zoomout_extrinsic` {v:?}: expected a weight ≥ 0")))?,
+            },
             identities: ids.iter().map(|v| v["name"].as_str().unwrap_or("?").to_string()).collect(),
             sources: ids.iter().map(|v| v["source"].as_str().unwrap_or("").to_string()).collect(),
             validation,
@@ -1102,6 +1110,7 @@ pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<V
         frames,
         labels,
         template_fingerprint: String::new(),
+        zoomout_extrinsic: 0.0,
         identities: (0..ni).map(|i| format!("synthetic{i}")).collect(),
         sources: vec![String::new(); ni],
         validation: vec![false; ni],
