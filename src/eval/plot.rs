@@ -8,8 +8,7 @@
 //! lines are 2 px Bresenham strokes, markers are filled discs, nothing is anti-aliased. Rendering is
 //! deterministic, so the tests below check pixels.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 type Rgb = [u8; 3];
 
@@ -686,27 +685,16 @@ impl BarChart {
     }
 }
 
-/// Writes `image` as a PNG file at `path`: first to `path` + `.tmp` beside it, then renamed over `path`, so no
-/// reader ever sees a half-written file. An image with a zero dimension is an `InvalidInput` error.
+/// Writes `image` as a PNG file at `path` through [`crate::util::write::write_atomic`] (a
+/// temporary file beside it, renamed over `path`), so no reader ever sees a half-written file.
+/// An image with a zero dimension is an `InvalidInput` error.
 pub fn write_png(path: &Path, image: &Image) -> std::io::Result<()> {
     let bytes = image.encode_png();
     if bytes.is_empty() {
         let msg = format!("cannot encode a {}x{} image as PNG", image.width, image.height);
         return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, msg));
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(&bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    crate::util::write::write_atomic(path, |f| f.write_all(&bytes))
 }
 
 #[cfg(test)]
@@ -948,7 +936,10 @@ mod tests {
         write_png(&path, &Image::new(3, 3)).expect("first write");
         write_png(&path, &img).expect("overwrite");
         assert_eq!(std::fs::read(&path).expect("read"), img.encode_png());
-        assert!(!dir.join("chart.png.tmp").exists() && write_png(&path, &Image::new(0, 0)).is_err());
+        assert!(write_png(&path, &Image::new(0, 0)).is_err());
+        // Nothing but the chart is left in the folder (no temporary file).
+        let names: Vec<String> = std::fs::read_dir(&dir).expect("list").map(|e| e.expect("entry").file_name().to_string_lossy().into_owned()).collect();
+        assert_eq!(names, vec!["chart.png".to_string()]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
