@@ -40,7 +40,7 @@ struct Args {
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
     parts: Vec<u32>,
     /// ZoomOut's extrinsic weight (`AlignOptions::zoomout_extrinsic`; 0: intrinsic only).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = spectralflow::cli::align::nonnegative_weight)]
     extrinsic: f64,
     /// Print one JSON object instead of tables.
     #[arg(long)]

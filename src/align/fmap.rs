@@ -95,18 +95,7 @@ pub fn fmap_to_p2p(c: MatRef<'_, f64>, phi_y: MatRef<'_, f64>, phi_x: MatRef<'_,
 /// the first `k` eigenfunctions and the spectral nearest-neighbour map, `k` growing from
 /// `k_start` to `k_end` by `step` (the pyFM schedule: 30 → 100 by 5 in the ULRSSM README).
 pub fn zoomout(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, budget: usize) -> Vec<u32> {
-    let kmax = phi_y.ncols().min(phi_x.ncols());
-    let k_end = k_end.min(kmax);
-    let mut k = k_start.min(k_end).max(1);
-    let mut map = p2p.to_vec();
-    loop {
-        let c = p2p_to_fmap(&map, phi_y.subcols(0, k), mass_y, phi_x.subcols(0, k));
-        map = fmap_to_p2p(c.as_ref(), phi_y, phi_x, budget);
-        if k >= k_end {
-            return map;
-        }
-        k = (k + step.max(1)).min(k_end);
-    }
+    zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| fmap_to_p2p(c, phi_y, phi_x, budget))
 }
 
 /// ZoomOut with an extrinsic term: as [`zoomout`], but each nearest-neighbour search runs on the
@@ -122,34 +111,35 @@ pub fn zoomout_extrinsic(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], ph
         return zoomout(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, budget);
     }
     assert_eq!((pos_y.len(), pos_x.len()), (phi_y.nrows(), phi_x.nrows()), "zoomout_extrinsic: one position per row");
-    let kmax = phi_y.ncols().min(phi_x.ncols());
-    let k_end = k_end.min(kmax);
-    let mut k = k_start.min(k_end).max(1);
-    let mut map = p2p.to_vec();
     let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| ((0..rows).map(norm2).sum::<f64>() / rows.max(1) as f64).sqrt();
     let pos_rms = rms(pos_y.len(), &|i| pos_y[i].iter().map(|v| v * v).sum());
-    loop {
-        let c = p2p_to_fmap(&map, phi_y.subcols(0, k), mass_y, phi_x.subcols(0, k));
+    zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| {
         let (ky, kx) = (c.nrows(), c.ncols());
         let spec_rms = rms(phi_y.nrows(), &|i| (0..ky).map(|j| phi_y[(i, j)] * phi_y[(i, j)]).sum());
         let s = weight * spec_rms / pos_rms.max(1e-300);
         let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky + 3);
         matmul(emb.as_mut().subcols_mut(0, ky), Accum::Replace, phi_x.subcols(0, kx), c.transpose(), 1.0, Par::rayon(0));
-        let mut query = Mat::<f64>::zeros(phi_y.nrows(), ky + 3);
-        for i in 0..phi_y.nrows() {
-            for j in 0..ky {
-                query[(i, j)] = phi_y[(i, j)];
-            }
-            for d in 0..3 {
-                query[(i, ky + d)] = s * pos_y[i][d];
-            }
-        }
+        let query = Mat::from_fn(phi_y.nrows(), ky + 3, |i, j| if j < ky { phi_y[(i, j)] } else { s * pos_y[i][j - ky] });
         for (i, p) in pos_x.iter().enumerate() {
             for d in 0..3 {
                 emb[(i, ky + d)] = s * p[d];
             }
         }
-        map = nearest_rows(query.as_ref(), emb.as_ref(), budget);
+        nearest_rows(query.as_ref(), emb.as_ref(), budget)
+    })
+}
+
+/// ZoomOut's schedule: `C` of the current map on the first `k` eigenfunctions, then the map
+/// `search(C)`, `k` from `k_start` to `k_end` by `step`.
+#[allow(clippy::too_many_arguments)]
+fn zoomout_schedule(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, mut search: impl FnMut(MatRef<'_, f64>) -> Vec<u32>) -> Vec<u32> {
+    let kmax = phi_y.ncols().min(phi_x.ncols());
+    let k_end = k_end.min(kmax);
+    let mut k = k_start.min(k_end).max(1);
+    let mut map = p2p.to_vec();
+    loop {
+        let c = p2p_to_fmap(&map, phi_y.subcols(0, k), mass_y, phi_x.subcols(0, k));
+        map = search(c.as_ref());
         if k >= k_end {
             return map;
         }
