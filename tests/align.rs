@@ -8,10 +8,11 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
+use faer::linalg::solvers::Solve;
 use faer::Mat;
 use spectralflow::align::features::ulrssm::UlrssmNet;
 use spectralflow::align::orient::{fit_similarity, fit_similarity_robust, mirror_symmetry, resolve_mirror};
-use spectralflow::align::{self, fmap, geodesic, AlignOptions, Descriptor, Template};
+use spectralflow::align::{self, fmap, geodesic, AlignOptions, BasisTransform, Descriptor, Template};
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::{shapes, Mesh, WeldOptions};
 use spectralflow::spectrum::{eigenbasis, EigenOptions};
@@ -222,6 +223,88 @@ fn geodesic_errors_on_a_grid_match_the_manhattan_path() {
     assert!(e[0].abs() < 1e-12);
     // (3,0) → (3,4): four unit steps straight up.
     assert!((e[1] - 4.0 / (area as f64).sqrt()).abs() < 1e-9, "{e:?}");
+}
+
+/// An orthogonal matrix from Householder reflections of random vectors.
+fn random_orthogonal(k: usize, seed: u64) -> Mat<f64> {
+    let mut q = Mat::<f64>::identity(k, k);
+    for r in 0..k {
+        let v = random_mat(k, 1, seed * 1000 + r as u64);
+        let vv: f64 = (0..k).map(|i| v[(i, 0)] * v[(i, 0)]).sum();
+        let h = Mat::from_fn(k, k, |i, j| if i == j { 1.0 } else { 0.0 } - 2.0 * v[(i, 0)] * v[(j, 0)] / vv);
+        q = &q * &h;
+    }
+    q
+}
+
+/// The polar factor against a hand-built decomposition: `T = R P` with `R` orthogonal and `P`
+/// symmetric positive definite (condition number 10⁴, like the worst bodies' maps) has the
+/// unique polar factor `R`; it is orthogonal, and no nearby orthogonal matrix is nearer to `T`.
+#[test]
+fn nearest_orthogonal_matrix_is_the_polar_factor_of_a_known_decomposition() {
+    let k = 12;
+    let r = random_orthogonal(k, 3);
+    let b = random_orthogonal(k, 5);
+    let s = Mat::from_fn(k, k, |i, j| if i == j { 10f64.powf(4.0 * i as f64 / (k - 1) as f64) * 1e-2 } else { 0.0 });
+    let p = b.transpose() * &s * &b;
+    let t = &r * &p;
+    let q = fmap::nearest_orthogonal(t.as_ref()).unwrap();
+    let err = (&q - &r).norm_max();
+    assert!(err < 1e-9, "|Q − R| = {err}");
+    let off = (q.transpose() * &q - Mat::<f64>::identity(k, k)).norm_max();
+    assert!(off < 1e-12, "|QᵀQ − I| = {off}");
+    // Procrustes optimality: small rotations of Q (Cayley transforms of random skew matrices)
+    // are all farther from T.
+    let dist = |m: &Mat<f64>| (m - &t).norm_l2();
+    for seed in 0..8 {
+        let a = random_mat(k, k, 100 + seed);
+        let w = Mat::from_fn(k, k, |i, j| 0.01 * (a[(i, j)] - a[(j, i)]));
+        let i = Mat::<f64>::identity(k, k);
+        let cayley = (&i - &w).partial_piv_lu().solve(&i + &w);
+        let q2 = &q * &cayley;
+        assert!(dist(&q2) > dist(&q), "a rotated Q is nearer to T: {} ≤ {}", dist(&q2), dist(&q));
+    }
+    // A non-finite entry has no polar factor.
+    let mut bad = t.clone();
+    bad[(2, 3)] = f64::NAN;
+    assert!(fmap::nearest_orthogonal(bad.as_ref()).is_none());
+}
+
+/// With the orthogonal basis transform the aligned basis is M-orthonormal on a shape the
+/// template does not fit isometrically, its `T` is the functional map's polar factor, and the
+/// map, the signs' meaning and the reported condition number are the functional map's.
+#[test]
+fn orthogonal_basis_transform_keeps_the_aligned_basis_orthonormal() {
+    let (v, f) = lumpy_blob(3);
+    let template = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default()).unwrap().1;
+    // The input: the blob stretched and bent (not an isometry of the template).
+    let vs: Vec<[f64; 3]> = v.iter().map(|p| [1.3 * p[0], p[1] + 0.25 * p[0] * p[0], 0.7 * p[2]]).collect();
+    let input = Mesh::from_triangles(vs, f, &WeldOptions::default()).unwrap().1;
+    let fm = AlignOptions { basis_transform: BasisTransform::FunctionalMap, ..Default::default() };
+    let or = AlignOptions { basis_transform: BasisTransform::Orthogonal, ..Default::default() };
+    let tpl = Template::build(template, &Descriptor::Wks, &fm).unwrap();
+    let ops = Operators::build(&input, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+    let a = align::align(&input, &ops, &basis, &tpl, &Descriptor::Wks, &fm).unwrap();
+    let o = align::align(&input, &ops, &basis, &tpl, &Descriptor::Wks, &or).unwrap();
+    assert_eq!(a.p2p, o.p2p);
+    assert_eq!(a.condition_number, o.condition_number);
+    assert!(a.condition_number > 1.5, "the test needs a non-orthogonal map: condition {}", a.condition_number);
+    let polar = fmap::nearest_orthogonal(a.t.as_ref()).unwrap();
+    assert!((&polar - &o.t).norm_max() < 1e-12);
+    let k = o.aligned.ncols();
+    let gram = |m: &Mat<f64>| Mat::from_fn(k, k, |i, j| (0..m.nrows()).map(|p| ops.mass[p] * m[(p, i)] * m[(p, j)]).sum::<f64>());
+    let off = (gram(&o.aligned) - Mat::<f64>::identity(k, k)).norm_max();
+    assert!(off < 1e-8, "orthogonal: |φ̃ᵀMφ̃ − I| = {off}");
+    let off_fm = (gram(&a.aligned) - Mat::<f64>::identity(k, k)).norm_max();
+    assert!(off_fm > 0.1, "the functional map's aligned basis is not orthonormal here: {off_fm}");
+    // Each orthogonal aligned function still follows the template's (the signs agree).
+    let agree = (0..k.min(10)).filter(|&i| {
+        let x: Vec<f64> = (0..o.aligned.nrows()).map(|p| o.aligned[(p, i)]).collect();
+        let y: Vec<f64> = (0..o.aligned.nrows()).map(|p| tpl.basis.vectors[(o.p2p[p] as usize, i)]).collect();
+        align::correlation(&x, &y, &ops.mass) > 0.5
+    });
+    assert!(agree.count() >= 8, "the orthogonal basis lost the template's functions");
 }
 
 /// Aligning a shape to itself, stored with a shuffled vertex order, gives back the shuffle.

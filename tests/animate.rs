@@ -354,6 +354,28 @@ fn a_loop_is_the_rollouts_stretch_it_reports() {
     assert!(lp["closure"].as_f64().is_some_and(|c| c.is_finite() && c >= 0.0));
 }
 
+/// A stored alignment serves only a model trained on data aligned with its recipe: for any
+/// other, the animator aligns the mesh itself (and, without a descriptor, says so) instead of
+/// feeding the model coefficients of another alignment.
+#[test]
+fn a_stored_alignment_serves_only_a_model_of_its_recipe() {
+    use spectralflow::align::AlignRecipe;
+    use spectralflow::denoiser::Model;
+    use spectralflow::pipeline::{self, Animator, MeshInput, Quiet};
+    let stored = pipeline::load_alignments(pipeline::DEFAULT_ALIGNMENT.as_ref()).unwrap().unwrap();
+    let model = pipeline::load_model(pipeline::DEFAULT_MODEL.as_ref()).unwrap();
+    let input = MeshInput::load(pipeline::DEFAULT_MESH.as_ref()).unwrap();
+    let path = Path::new(pipeline::DEFAULT_MODEL);
+    let same = Animator::new(model.clone(), path).unwrap().with_alignments(Some(stored.clone()));
+    assert!(same.has_stored_alignment(&input.mesh));
+    assert!(same.prepare(&input.mesh, &input.path, &Quiet).is_ok());
+    let recipe = AlignRecipe { zoomout_extrinsic: model.alignment.zoomout_extrinsic + 0.25, ..model.alignment };
+    let other = Animator::new(Model { alignment: recipe, ..model }, path).unwrap().with_alignments(Some(stored));
+    assert!(!other.has_stored_alignment(&input.mesh));
+    let e = other.prepare(&input.mesh, &input.path, &Quiet).err().expect("aligned without a descriptor").to_string();
+    assert!(e.contains("template-quadruped"), "{e}");
+}
+
 #[test]
 fn stored_template_alignment_equals_a_fresh_one() {
     let Some(models) = common::shared_models() else { return };
@@ -365,7 +387,11 @@ fn stored_template_alignment_equals_a_fresh_one() {
     assert_eq!(stored.fingerprint, fingerprint(&mesh));
     let net = spectralflow::align::features::ulrssm::UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap();
     let descriptor = Descriptor::Network(Box::new(net));
-    let opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    // Made with the shipped model's recipe (else `animate` would not use it).
+    let model = spectralflow::pipeline::load_model(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/denoiser.safetensors"))).unwrap();
+    assert_eq!(stored.recipe, model.alignment, "the stored alignment's recipe is not the shipped model's: rerun make-assets");
+    let mut opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    model.alignment.apply(&mut opts.align);
     let template = Template::build(spectralflow::mesh::template::quadruped_mesh(), &descriptor, &opts.align).unwrap();
     let fresh = prepare(&mesh, &template, &descriptor, &opts).unwrap().alignment;
     let d = |a: &faer::Mat<f64>, b: &faer::Mat<f64>| (0..a.nrows()).flat_map(|i| (0..a.ncols()).map(move |j| (i, j))).map(|(i, j)| (a[(i, j)] - b[(i, j)]).abs()).fold(0.0, f64::max);

@@ -287,6 +287,26 @@ fn model_files_round_trip_and_bad_ones_are_refused() {
     for (x, y) in m.norm.delta_std.iter().zip(&a.norm.delta_std) {
         assert_eq!(*y, *x as f32 as f64);
     }
+    // The alignment recipe travels with the model; a file without one is an older model's
+    // (intrinsic ZoomOut, the functional map); a broken one is an error naming the file.
+    let recipe = spectralflow::align::AlignRecipe { zoomout_extrinsic: 0.5, basis_transform: spectralflow::align::BasisTransform::Orthogonal };
+    assert_eq!(a.alignment, m.alignment);
+    let pr = dir.join("recipe.safetensors");
+    Model { alignment: recipe, ..m.clone() }.save(&pr, false).unwrap();
+    assert_eq!(Model::load(&pr).unwrap().alignment, recipe);
+    let old = dir.join("old.safetensors");
+    rewrite(&pr, &old, &mut |_, meta| {
+        meta.remove("alignment");
+    });
+    assert_eq!(Model::load(&old).unwrap().alignment, spectralflow::align::AlignRecipe::LEGACY);
+    for bad in [r#"{"zoomout_extrinsic":-1,"basis_transform":"fmap"}"#, r#"{"zoomout_extrinsic":0.5,"basis_transform":"svd"}"#, "not json"] {
+        let q = dir.join("bad-recipe.safetensors");
+        rewrite(&pr, &q, &mut |_, meta| {
+            meta.insert("alignment".into(), bad.into());
+        });
+        let e = Model::load(&q).unwrap_err().to_string();
+        assert!(e.contains("bad-recipe.safetensors") && e.contains("alignment"), "{bad}: {e}");
+    }
     // Truncated.
     let bytes = std::fs::read(&p32).unwrap();
     let cut = dir.join("cut.safetensors");

@@ -54,7 +54,9 @@ fn shipped_model_is_trained_on_the_shared_data() {
     let net = UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap();
     let descriptor = Descriptor::Network(Box::new(net));
     let (v, f) = template::quadruped(0.04);
-    let opts = BuildOptions { holdout: vec!["wolf".into()], ..Default::default() };
+    // Built with the alignment the model records for its training data.
+    let mut opts = BuildOptions { holdout: vec!["wolf".into()], ..Default::default() };
+    m.alignment.apply(&mut opts.align);
     let tpl = Template::build(Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1, &descriptor, &AlignOptions::default()).unwrap();
     let sources = [data.join("quaternius-animals"), data.join("gltf-fox"), data.join("sumner-horse-gallop")];
     let ds = build(&sources, &tpl, &descriptor, &Vocabulary::default(), &opts, &mut |_, _| {}).unwrap();

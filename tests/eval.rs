@@ -234,7 +234,7 @@ fn eval_fixture(labels: [&str; 2]) -> (spectralflow::denoiser::train::TrainingSe
     let cfg = Config { k, frames: t, coef_dim: 4, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0, history: Vec::new() };
     let layout = Layout::new(&cfg);
     let params = layout.init(1);
-    let model = Model { norm: Normalization::identity(&cfg), layout, params, labels: set.labels.clone(), template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null };
+    let model = Model { norm: Normalization::identity(&cfg), layout, params, labels: set.labels.clone(), template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null, alignment: spectralflow::align::AlignRecipe::LEGACY };
     (set, rec, model)
 }
 

@@ -87,7 +87,7 @@ fn tiny_dataset(policy: &'static str, frames: usize) -> spectralflow::data::data
     let id = Identity { name: "box".into(), source: "box.obj".into(), vertices: 8, c_star: m(k, 3, 0.5), shape_feature: m(k, 1, 0.2), gram: faer::Mat::identity(k, k), edges: m(4, k, 0.1), condition_number: 1.5, symmetry_flip: false, validation: false };
     let clip = ClipReport { identity: "box".into(), clip: "walk".into(), action: Some("walk".into()), frames, windows: 2, rms_error: 0.01, policy };
     let windows = (0..2).map(|s| Window { identity: 0, action: 0, clip: 0, start: 2 * s, delta: (0..t * k * 3).map(|i| (i as f32 * 0.37 + s as f32).sin() * 0.1).collect() }).collect();
-    Dataset { k, frames: t, fps: 30.0, labels: vec!["walk".into(), "run".into()], identities: vec![id], clips: vec![clip], windows, mean: vec![0.0; k * 3], std: vec![1.0; k * 3], template_fingerprint: String::new(), features: "wks".into(), zoomout_extrinsic: 0.0, seconds: 0.0, notes: Vec::new() }
+    Dataset { k, frames: t, fps: 30.0, labels: vec!["walk".into(), "run".into()], identities: vec![id], clips: vec![clip], windows, mean: vec![0.0; k * 3], std: vec![1.0; k * 3], template_fingerprint: String::new(), features: "wks".into(), zoomout_extrinsic: 0.0, basis_transform: spectralflow::align::BasisTransform::FunctionalMap, seconds: 0.0, notes: Vec::new() }
 }
 
 /// The fuzz test's finding, kept: a data set whose looped (or resampled) clip has a window
@@ -107,24 +107,34 @@ fn data_set_windows_past_their_clip_are_an_error_not_a_panic() {
     }
 }
 
-/// The alignment's ZoomOut extrinsic weight travels with the data set (what `eval` re-aligns
-/// its identities with): written, read back exactly, 0 when the metadata lacks it (older sets);
-/// a negative or non-numeric weight is an error naming the file.
+/// The alignment's ZoomOut extrinsic weight and basis transform travel with the data set (what
+/// `eval` re-aligns its identities with): written, read back exactly, 0 and the functional map
+/// when the metadata lacks them (older sets); a negative or non-numeric weight or an unknown
+/// transform is an error naming the file.
 #[test]
-fn a_data_sets_zoomout_extrinsic_weight_is_read_back_and_checked() {
+fn a_data_sets_alignment_options_are_read_back_and_checked() {
     let d = common::temp_dir("set-extrinsic");
     let p = d.join("x.safetensors");
     let mut ds = tiny_dataset("windows", 5);
     ds.zoomout_extrinsic = 0.5;
+    ds.basis_transform = spectralflow::align::BasisTransform::Orthogonal;
     ds.save(&p).unwrap();
-    assert_eq!(spectralflow::denoiser::train::TrainingSet::open(&p).unwrap().zoomout_extrinsic, 0.5);
+    let set = spectralflow::denoiser::train::TrainingSet::open(&p).unwrap();
+    assert_eq!((set.zoomout_extrinsic, set.basis_transform), (0.5, spectralflow::align::BasisTransform::Orthogonal));
     // The same file with the metadata entry removed or broken.
     let bytes = std::fs::read(&p).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
     // (The entry renamed reads as an older set's, without it.)
-    for (edit, want) in [("\"zoomout_extrinsiX\":\"0.5\"", None), ("\"zoomout_extrinsic\":\"-1\"", Some("zoomout_extrinsic")), ("\"zoomout_extrinsic\":\"half\"", Some("zoomout_extrinsic"))] {
-        let h = header.replace("\"zoomout_extrinsic\":\"0.5\"", edit);
+    let cases = [
+        ("\"zoomout_extrinsic\":\"0.5\"", "\"zoomout_extrinsiX\":\"0.5\"", None),
+        ("\"basis_transform\":\"orthogonal\"", "\"basis_transforX\":\"orthogonal\"", None),
+        ("\"zoomout_extrinsic\":\"0.5\"", "\"zoomout_extrinsic\":\"-1\"", Some("zoomout_extrinsic")),
+        ("\"zoomout_extrinsic\":\"0.5\"", "\"zoomout_extrinsic\":\"half\"", Some("zoomout_extrinsic")),
+        ("\"basis_transform\":\"orthogonal\"", "\"basis_transform\":\"polar-ish\"", Some("basis_transform")),
+    ];
+    for (from, edit, want) in cases {
+        let h = header.replace(from, edit);
         assert_ne!(h, header, "the metadata entry is where the test expects it");
         let h = format!("{h:<width$}", width = n.max(h.len()));
         let mut out = (h.len() as u64).to_le_bytes().to_vec();
@@ -133,7 +143,9 @@ fn a_data_sets_zoomout_extrinsic_weight_is_read_back_and_checked() {
         let q = d.join("edited.safetensors");
         std::fs::write(&q, &out).unwrap();
         match (spectralflow::denoiser::train::TrainingSet::open(&q), want) {
-            (Ok(set), None) => assert_eq!(set.zoomout_extrinsic, 0.0),
+            // The entry's absence reads as an older set's: weight 0, or the functional map.
+            (Ok(set), None) if from.contains("zoomout") => assert_eq!((set.zoomout_extrinsic, set.basis_transform), (0.0, spectralflow::align::BasisTransform::Orthogonal)),
+            (Ok(set), None) => assert_eq!((set.zoomout_extrinsic, set.basis_transform), (0.5, spectralflow::align::BasisTransform::FunctionalMap)),
             (Err(e), Some(w)) => assert!(e.to_string().contains(w) && e.to_string().contains(q.to_str().unwrap()), "{e}"),
             (r, w) => panic!("{edit}: {:?} (expected an error naming {w:?})", r.map(|s| s.zoomout_extrinsic)),
         }
@@ -260,7 +272,7 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         let cfg = Config { k: 2, frames: 4, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0, history: Vec::new() };
         let layout = Layout::new(&cfg);
         let params = layout.init(1);
-        let m = Model { norm: Normalization::identity(&cfg), layout, params, labels: vec!["walk".into(), "run".into()], template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null };
+        let m = Model { norm: Normalization::identity(&cfg), layout, params, labels: vec!["walk".into(), "run".into()], template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null, alignment: spectralflow::align::AlignRecipe::LEGACY };
         m.save(&dir.join("model.safetensors"), false).unwrap();
         std::fs::read(dir.join("model.safetensors")).unwrap()
     };

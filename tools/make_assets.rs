@@ -7,8 +7,9 @@
 //!   aligned to and the default input of the README's main command.
 //! - `assets/template-alignment.safetensors` (only when the ULRSSM weights are found through
 //!   `SPECTRALFLOW_MODELS`, default `../shared/models`): the template's alignment to itself as
-//!   `animate` computes it (`T`, `S`, the shape feature `f`, the orientation), so `animate` on
-//!   the template needs no network. `tests/animate.rs` checks it against a fresh alignment.
+//!   `animate` computes it (`T`, `S`, the shape feature `f`, the orientation) with the shipped
+//!   model's alignment recipe (`assets/denoiser.safetensors`), so `animate` on the template
+//!   needs no network. `tests/animate.rs` checks it against a fresh alignment.
 
 use std::path::Path;
 
@@ -32,13 +33,16 @@ fn main() {
     println!("wrote {} (condition number {:.3})", out.display(), cache.condition_number);
 }
 
-/// The template aligned to itself exactly as `spectralflow animate` aligns an input.
+/// The template aligned to itself exactly as `spectralflow animate` aligns an input for the
+/// shipped model.
 fn template_alignment(mesh: &spectralflow::Mesh) -> spectralflow::align::cache::CachedAlignment {
     use spectralflow::align::{AlignOptions, Template};
     use spectralflow::data::dataset::{fingerprint, prepare, BuildOptions};
     let descriptor = spectralflow::cli::align::descriptor_from_arg(None).expect("ULRSSM");
-    let opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    let model = spectralflow::pipeline::load_model(&Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors")).expect("the shipped model");
+    let mut opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    model.alignment.apply(&mut opts.align);
     let template = Template::build(spectralflow::mesh::template::quadruped_mesh(), &descriptor, &opts.align).expect("template");
     let prep = prepare(mesh, &template, &descriptor, &opts).expect("alignment");
-    spectralflow::align::cache::CachedAlignment::of(&prep.alignment, &fingerprint(mesh), "ulrssm:smal.pth")
+    spectralflow::align::cache::CachedAlignment::of(&prep.alignment, &fingerprint(mesh), "ulrssm:smal.pth", model.alignment)
 }

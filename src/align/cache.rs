@@ -14,7 +14,7 @@ use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
 use super::orient::Similarity;
-use super::Alignment;
+use super::{AlignRecipe, Alignment};
 use crate::denoiser::weights::decode;
 use crate::spectrum::Eigenbasis;
 
@@ -32,6 +32,9 @@ pub struct CachedAlignment {
     pub condition_number: f64,
     pub symmetry_flip: bool,
     pub descriptor_similarity: Option<f64>,
+    /// The alignment recipe it was made with (`alignment` metadata; [`AlignRecipe::LEGACY`]
+    /// when absent): a model uses it only for its own recipe.
+    pub recipe: AlignRecipe,
 }
 
 /// A cache file that cannot be used.
@@ -43,7 +46,7 @@ pub struct CacheError {
 }
 
 impl CachedAlignment {
-    pub fn of(al: &Alignment, fingerprint: &str, descriptor: &str) -> CachedAlignment {
+    pub fn of(al: &Alignment, fingerprint: &str, descriptor: &str, recipe: AlignRecipe) -> CachedAlignment {
         CachedAlignment {
             fingerprint: fingerprint.into(),
             descriptor: descriptor.into(),
@@ -54,6 +57,7 @@ impl CachedAlignment {
             condition_number: al.condition_number,
             symmetry_flip: al.symmetry_flip,
             descriptor_similarity: al.descriptor_similarity,
+            recipe,
         }
     }
 
@@ -109,6 +113,7 @@ impl CachedAlignment {
             ("condition_number", self.condition_number.to_string()),
             ("symmetry_flip", self.symmetry_flip.to_string()),
             ("descriptor_similarity", self.descriptor_similarity.map(|x| x.to_string()).unwrap_or_default()),
+            ("alignment", self.recipe.to_json()),
         ]
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
@@ -147,6 +152,10 @@ impl CachedAlignment {
         if ts[1] != k || ss[0] != k || fs[0] != k || os[0] != 13 {
             return Err(err(format!("shapes t {ts:?}, signs {ss:?}, shape_feature {fs:?}, orientation {os:?}: expected [k, k], [k], [k, C], [13]")));
         }
+        let recipe = match md.get("alignment") {
+            None => AlignRecipe::LEGACY,
+            Some(s) => AlignRecipe::from_json(s).map_err(err)?,
+        };
         let orientation = Similarity { rotation: [[ov[0], ov[1], ov[2]], [ov[3], ov[4], ov[5]], [ov[6], ov[7], ov[8]]], scale: ov[9], translation: [ov[10], ov[11], ov[12]], rms: 0.0 };
         Ok(CachedAlignment {
             fingerprint: md.get("fingerprint").cloned().unwrap_or_default(),
@@ -158,6 +167,7 @@ impl CachedAlignment {
             condition_number: md.get("condition_number").and_then(|s| s.parse().ok()).unwrap_or(f64::NAN),
             symmetry_flip: md.get("symmetry_flip").map(|s| s == "true").unwrap_or(false),
             descriptor_similarity: md.get("descriptor_similarity").and_then(|s| s.parse().ok()),
+            recipe,
         })
     }
 }

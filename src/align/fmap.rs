@@ -82,6 +82,20 @@ pub fn p2p_to_fmap(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: M
     c
 }
 
+/// The orthogonal matrix nearest to `c` in the Frobenius norm (its polar factor): with
+/// `C = U Σ Vᵀ`, `Q = U Vᵀ`. For `C = Φ_y⁺ Π Φ_x` on M-orthonormal bases, `Φ_y Q` is the
+/// M-orthonormal basis of `Φ_y`'s span nearest to `Φ_y C` (orthogonal Procrustes), so it spans
+/// every direction equally however ill-conditioned `C` is. `None` when the SVD fails or `c`
+/// holds a non-finite value.
+pub fn nearest_orthogonal(c: MatRef<'_, f64>) -> Option<Mat<f64>> {
+    if (0..c.nrows()).any(|i| (0..c.ncols()).any(|j| !c[(i, j)].is_finite())) {
+        return None;
+    }
+    let svd = c.svd().ok()?;
+    let q = svd.U() * svd.V().transpose();
+    (0..q.nrows()).all(|i| (0..q.ncols()).all(|j| q[(i, j)].is_finite())).then_some(q)
+}
+
 /// The point map (y → x) of a functional map `C` (k_y × k_x): `p2p[i] = argmin_j
 /// ‖(Φ_x Cᵀ)[j] − Φ_y[i]‖`.
 pub fn fmap_to_p2p(c: MatRef<'_, f64>, phi_y: MatRef<'_, f64>, phi_x: MatRef<'_, f64>, budget: usize) -> Vec<u32> {

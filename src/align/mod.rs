@@ -28,6 +28,8 @@
 //!    `softmax_rows(cos-sim / τ)`, τ = 0.07, streamed in row blocks under a memory budget
 //!    ([`Transfer::Soft`]), or the refined point map as a one-hot `Π` ([`Transfer::PointMap`],
 //!    the default: it measured better, see the README).
+//!    With [`BasisTransform::Orthogonal`], `T` is replaced by its nearest orthogonal matrix
+//!    (the polar factor), so that `φ̃` stays M-orthonormal where the map is poor.
 //! 7. **`S`** (Eq. 1): `s_i = sign Σ_p m_p φ̃_i(p) φ_ref,i(q_p)` over the matched pairs `(p, q_p)`
 //!    of the refined map, mass-weighted so the score does not depend on the resolution.
 //! 8. **`f`** (Eq. 8–9): `f = φ̃ᵀ M F = Sᵀ Tᵀ (φᵀ M F)` (k × D). Eq. 8 must be read with the
@@ -73,6 +75,39 @@ impl Descriptor {
     }
 }
 
+/// What `T` the aligned basis `φ̃ = φ T S` uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BasisTransform {
+    /// The estimated functional map itself (paper §3.1). Where the map is poor it is
+    /// ill-conditioned (condition number in the thousands for some bodies): `φ̃` then barely
+    /// spans some directions, and motion along them is free of the mesh's own geometry.
+    #[default]
+    FunctionalMap,
+    /// Its nearest orthogonal matrix ([`fmap::nearest_orthogonal`]): `φ̃` is M-orthonormal,
+    /// spans the input's k lowest eigenfunctions equally, and is the nearest such basis to the
+    /// pulled-back template basis.
+    Orthogonal,
+}
+
+impl BasisTransform {
+    /// The name in data-set metadata and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            BasisTransform::FunctionalMap => "fmap",
+            BasisTransform::Orthogonal => "orthogonal",
+        }
+    }
+
+    /// The transform a name stands for (`None`: not a known name).
+    pub fn parse(name: &str) -> Option<BasisTransform> {
+        match name {
+            "fmap" => Some(BasisTransform::FunctionalMap),
+            "orthogonal" => Some(BasisTransform::Orthogonal),
+            _ => None,
+        }
+    }
+}
+
 /// How `Π` for `T` is made.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Transfer {
@@ -113,6 +148,9 @@ pub struct AlignOptions {
     /// positions, carried into the template's frame by a similarity fitted on the initial map,
     /// beside the spectral embedding in its nearest-neighbour searches (0: intrinsic only).
     pub zoomout_extrinsic: f64,
+    /// The functional map itself or its nearest orthogonal matrix as `T`
+    /// ([`DEFAULT_BASIS_TRANSFORM`]).
+    pub basis_transform: BasisTransform,
 }
 
 impl Default for AlignOptions {
@@ -132,6 +170,7 @@ impl Default for AlignOptions {
             wks_orientation_weight: 0.1,
             wks_commutativity_weight: 0.01,
             zoomout_extrinsic: DEFAULT_ZOOMOUT_EXTRINSIC,
+            basis_transform: DEFAULT_BASIS_TRANSFORM,
         }
     }
 }
@@ -145,6 +184,8 @@ pub enum AlignError {
     Spectrum { which: &'static str, source: SpectrumError },
     #[error("{which}: the basis has {have} functions, k = {k} were asked for")]
     BasisSize { which: &'static str, have: usize, k: usize },
+    #[error("the functional map's SVD failed or it holds a non-finite value: no orthogonal T")]
+    Transform,
     #[error("stored alignment: {0}")]
     Cached(String),
 }
@@ -212,14 +253,66 @@ impl Template {
 /// extrinsic term").
 pub const DEFAULT_ZOOMOUT_EXTRINSIC: f64 = 0.0;
 
+/// The alignment choices that change a mesh's aligned coefficients: what a data set is built
+/// with, hence what a model trained on it expects of every mesh it animates, and what a stored
+/// alignment was made with. Data sets, models and stored alignments carry it in their metadata
+/// (`alignment`), so each mesh is aligned as its model's training data was.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignRecipe {
+    /// [`AlignOptions::zoomout_extrinsic`].
+    pub zoomout_extrinsic: f64,
+    /// [`AlignOptions::basis_transform`].
+    pub basis_transform: BasisTransform,
+}
+
+impl AlignRecipe {
+    /// What files without a recipe were made with (before 2026-12-22): intrinsic ZoomOut, the
+    /// functional map itself.
+    pub const LEGACY: AlignRecipe = AlignRecipe { zoomout_extrinsic: 0.0, basis_transform: BasisTransform::FunctionalMap };
+
+    /// The recipe of `opts`.
+    pub fn of(opts: &AlignOptions) -> AlignRecipe {
+        AlignRecipe { zoomout_extrinsic: opts.zoomout_extrinsic, basis_transform: opts.basis_transform }
+    }
+
+    /// `opts` with this recipe.
+    pub fn apply(self, opts: &mut AlignOptions) {
+        opts.zoomout_extrinsic = self.zoomout_extrinsic;
+        opts.basis_transform = self.basis_transform;
+    }
+
+    /// The metadata form: `{"basis_transform":"orthogonal","zoomout_extrinsic":0.5}`.
+    pub fn to_json(self) -> String {
+        serde_json::json!({ "zoomout_extrinsic": self.zoomout_extrinsic, "basis_transform": self.basis_transform.name() }).to_string()
+    }
+
+    /// Reads [`AlignRecipe::to_json`]'s form; the error says what is wrong.
+    pub fn from_json(s: &str) -> Result<AlignRecipe, String> {
+        let v: serde_json::Value = serde_json::from_str(s).map_err(|e| format!("bad `alignment` {s:?}: {e}"))?;
+        let zoomout_extrinsic = v["zoomout_extrinsic"].as_f64().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| format!("bad `alignment` {s:?}: `zoomout_extrinsic` must be a weight ≥ 0"))?;
+        let basis_transform = v["basis_transform"].as_str().and_then(BasisTransform::parse).ok_or_else(|| format!("bad `alignment` {s:?}: `basis_transform` must be `fmap` or `orthogonal`"))?;
+        Ok(AlignRecipe { zoomout_extrinsic, basis_transform })
+    }
+
+    /// For messages: `extrinsic 0.5, orthogonal T`.
+    pub fn describe(self) -> String {
+        format!("ZoomOut extrinsic weight {}, {} T", self.zoomout_extrinsic, self.basis_transform.name())
+    }
+}
+
+/// The default [`AlignOptions::basis_transform`]: the functional map itself, the alignment the
+/// shipped model was trained on.
+pub const DEFAULT_BASIS_TRANSFORM: BasisTransform = BasisTransform::FunctionalMap;
+
 /// The result of aligning one shape to the template.
 #[derive(Clone, Debug)]
 pub struct Alignment {
     /// For every welded input vertex, its matched welded template vertex.
     pub p2p: Vec<u32>,
-    /// The functional map (k × k) carrying template functions to the input.
+    /// The `T` (k × k) of `φ̃ = φ T S`: the functional map carrying template functions to the
+    /// input, or its nearest orthogonal matrix ([`AlignOptions::basis_transform`]).
     pub t: Mat<f64>,
-    /// `σ_max(T) / σ_min(T)`.
+    /// `σ_max / σ_min` of the estimated functional map (before any orthogonalization).
     pub condition_number: f64,
     /// The diagonal of `S` (±1).
     pub signs: Vec<f64>,
@@ -356,6 +449,10 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     let condition_number = match (sv.iter().cloned().fold(0.0, f64::max), sv.iter().cloned().fold(f64::INFINITY, f64::min)) {
         (hi, lo) if lo > 0.0 => hi / lo,
         _ => f64::INFINITY,
+    };
+    let t = match opts.basis_transform {
+        BasisTransform::FunctionalMap => t,
+        BasisTransform::Orthogonal => fmap::nearest_orthogonal(t.as_ref()).ok_or(AlignError::Transform)?,
     };
     let mut aligned = Mat::<f64>::zeros(phi.nrows(), k);
     matmul(aligned.as_mut(), Accum::Replace, phi, t.as_ref(), 1.0, Par::rayon(0));

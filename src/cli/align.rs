@@ -41,6 +41,11 @@ pub struct AlignArgs {
     /// right front/back half of the template against 70%: README "Alignment").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = nonnegative_weight)]
     pub zoomout_extrinsic: f64,
+    /// `T` of the aligned basis `φ̃ = φ T S`: the functional map itself (`fmap`, the paper's) or
+    /// its nearest orthogonal matrix (`orthogonal`: `φ̃` stays M-orthonormal where the map is
+    /// poor; README "Alignment").
+    #[arg(long, default_value = crate::align::DEFAULT_BASIS_TRANSFORM.name(), value_parser = basis_transform)]
+    pub basis_transform: crate::align::BasisTransform,
     /// Write, for each vertex of MESH in its file order, the 0-based TEMPLATE vertex (file order).
     #[arg(long)]
     pub map_out: Option<PathBuf>,
@@ -97,6 +102,11 @@ pub fn descriptor_from_arg(features: Option<&str>) -> Result<Descriptor, CliErro
 }
 
 /// A finite weight ≥ 0 (clap value parser).
+/// `--basis-transform`: `fmap` or `orthogonal`.
+pub fn basis_transform(s: &str) -> Result<crate::align::BasisTransform, String> {
+    crate::align::BasisTransform::parse(s).ok_or_else(|| format!("`{s}`: expected `fmap` (the functional map) or `orthogonal` (its nearest orthogonal matrix)"))
+}
+
 pub fn nonnegative_weight(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(w) if w.is_finite() && w >= 0.0 => Ok(w),
@@ -116,6 +126,7 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
         },
         zoomout: if a.no_zoomout { None } else { AlignOptions::default().zoomout },
         zoomout_extrinsic: a.zoomout_extrinsic,
+        basis_transform: a.basis_transform,
         ..Default::default()
     };
     let mut input = analyze(&a.mesh, &a.geometry, &progress)?;

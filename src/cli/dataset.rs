@@ -70,6 +70,10 @@ pub struct BuildArgs {
     /// shipped model was trained on; 0.5: run X1's data, README "ZoomOut with an extrinsic term").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = super::align::nonnegative_weight)]
     pub zoomout_extrinsic: f64,
+    /// The alignments' `T` (`align --basis-transform`; stored in the data set like the
+    /// extrinsic weight).
+    #[arg(long, default_value = crate::align::DEFAULT_BASIS_TRANSFORM.name(), value_parser = super::align::basis_transform)]
+    pub basis_transform: crate::align::BasisTransform,
     #[arg(long)]
     pub json: bool,
 }
@@ -109,7 +113,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
         let (b, g) = r.split_once('=').filter(|(b, g)| !b.trim().is_empty() && !g.trim().is_empty()).ok_or_else(|| CliError::Usage(format!("--rig {r}: expected BODY=RIG (two file stems)")))?;
         rigs.push((b.trim().to_string(), g.trim().to_string()));
     }
-    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), exclude: a.exclude.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, zoomout_extrinsic: a.zoomout_extrinsic, ..Default::default() }, ..Default::default() };
+    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), exclude: a.exclude.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, zoomout_extrinsic: a.zoomout_extrinsic, basis_transform: a.basis_transform, ..Default::default() }, ..Default::default() };
     let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
     let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
         progress.stage(msg);

@@ -173,6 +173,8 @@ pub struct Dataset {
     pub features: String,
     /// ZoomOut's extrinsic weight in the alignments ([`crate::align::AlignOptions::zoomout_extrinsic`]).
     pub zoomout_extrinsic: f64,
+    /// The alignments' `T` ([`crate::align::AlignOptions::basis_transform`]).
+    pub basis_transform: crate::align::BasisTransform,
     pub seconds: f64,
     /// What the builder noticed and did on its own: clips borrowed from a rig by joint name,
     /// clip-less bodies left out, bodies that look like bipeds.
@@ -552,6 +554,7 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         template_fingerprint: fingerprint(&template.mesh),
         features: descriptor.name(),
         zoomout_extrinsic: opts.align.zoomout_extrinsic,
+        basis_transform: opts.align.basis_transform,
         seconds: t0.elapsed().as_secs_f64(),
         notes,
     })
@@ -627,6 +630,7 @@ impl Dataset {
             ("template_fingerprint", self.template_fingerprint.clone()),
             ("features", self.features.clone()),
             ("zoomout_extrinsic", self.zoomout_extrinsic.to_string()),
+            ("basis_transform", self.basis_transform.name().to_string()),
             ("normalization", "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows".to_string()),
         ]
         .into_iter()

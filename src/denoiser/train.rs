@@ -68,6 +68,9 @@ pub struct TrainingSet {
     /// ([`crate::align::AlignOptions::zoomout_extrinsic`]; 0 for older data sets), so that what
     /// re-aligns its identities (`eval`) aligns them the same way.
     pub zoomout_extrinsic: f64,
+    /// The alignments' `T` ([`crate::align::AlignOptions::basis_transform`]; the functional
+    /// map for older data sets).
+    pub basis_transform: crate::align::BasisTransform,
     pub identities: Vec<String>,
     /// Per identity: the source file or folder it was built from (empty when unknown).
     pub sources: Vec<String>,
@@ -101,6 +104,11 @@ fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Re
 }
 
 impl TrainingSet {
+    /// How its meshes were aligned (what a model trained on it records).
+    pub fn align_recipe(&self) -> crate::align::AlignRecipe {
+        crate::align::AlignRecipe { zoomout_extrinsic: self.zoomout_extrinsic, basis_transform: self.basis_transform }
+    }
+
     /// Reads a data set file (`spectralflow-dataset-1`).
     pub fn open(path: &Path) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
@@ -230,6 +238,10 @@ impl TrainingSet {
             zoomout_extrinsic: match meta.get("zoomout_extrinsic") {
                 None => 0.0,
                 Some(v) => v.parse::<f64>().ok().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| fail(format!("bad `zoomout_extrinsic` {v:?}: expected a weight ≥ 0")))?,
+            },
+            basis_transform: match meta.get("basis_transform") {
+                None => crate::align::BasisTransform::FunctionalMap,
+                Some(v) => crate::align::BasisTransform::parse(v).ok_or_else(|| fail(format!("bad `basis_transform` {v:?}: expected `fmap` or `orthogonal`")))?,
             },
             identities: ids.iter().map(|v| v["name"].as_str().unwrap_or("?").to_string()).collect(),
             sources: ids.iter().map(|v| v["source"].as_str().unwrap_or("").to_string()).collect(),
@@ -1026,6 +1038,7 @@ impl Trainer {
             template_fingerprint: set.template_fingerprint.clone(),
             schedule: self.schedule.clone(),
             training,
+            alignment: set.align_recipe(),
         }
     }
 
@@ -1111,6 +1124,7 @@ pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<V
         labels,
         template_fingerprint: String::new(),
         zoomout_extrinsic: 0.0,
+        basis_transform: crate::align::BasisTransform::FunctionalMap,
         identities: (0..ni).map(|i| format!("synthetic{i}")).collect(),
         sources: vec![String::new(); ni],
         validation: vec![false; ni],

@@ -4,6 +4,7 @@
 //! fingerprint, the noise schedule and free-form training information. Loading checks every
 //! tensor's name, dtype and shape against the config and refuses anything else.
 
+use crate::align::AlignRecipe;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -115,6 +116,9 @@ pub struct Model {
     pub schedule: Schedule,
     /// Free-form training information (JSON), stored as the `training` metadata entry.
     pub training: serde_json::Value,
+    /// How the training data's meshes were aligned, so every mesh this model animates is
+    /// aligned the same way (`alignment` metadata; [`AlignRecipe::LEGACY`] for older files).
+    pub alignment: AlignRecipe,
 }
 
 const NORM_TENSORS: [&str; 6] = ["norm.delta_mean", "norm.delta_std", "norm.c0_mean", "norm.c0_std", "norm.feature_mean", "norm.feature_std"];
@@ -147,6 +151,7 @@ impl Model {
             ("template_fingerprint", self.template_fingerprint.clone()),
             ("schedule", serde_json::json!({"kind": "linear", "steps": self.schedule.steps(), "beta_start": self.schedule.beta[0], "beta_end": *self.schedule.beta.last().unwrap()}).to_string()),
             ("training", self.training.to_string()),
+            ("alignment", self.alignment.to_json()),
         ]
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
@@ -244,7 +249,11 @@ impl Model {
         let mut it = nv.into_iter();
         let norm = Normalization { delta_mean: it.next().unwrap(), delta_std: it.next().unwrap(), c0_mean: it.next().unwrap(), c0_std: it.next().unwrap(), feature_mean: it.next().unwrap(), feature_std: it.next().unwrap() };
         let training = meta.get("training").and_then(|s| serde_json::from_str(s).ok()).unwrap_or(serde_json::Value::Null);
-        Ok(Self { layout, params, norm, labels, template_fingerprint: get("template_fingerprint")?.clone(), schedule, training })
+        let alignment = match meta.get("alignment") {
+            None => AlignRecipe::LEGACY,
+            Some(s) => AlignRecipe::from_json(s).map_err(fail)?,
+        };
+        Ok(Self { layout, params, norm, labels, template_fingerprint: get("template_fingerprint")?.clone(), schedule, training, alignment })
     }
 
     pub fn config(&self) -> &Config {

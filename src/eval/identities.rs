@@ -33,9 +33,9 @@ pub fn reprepare(set: &TrainingSet, id: usize, template: &Template, descriptor: 
     }
     let raw = rest_mesh(&source, &set.identities[id], seed).map_err(|e| e.to_string())?;
     let mesh = Mesh::from_raw(&raw, &WeldOptions::default()).map_err(|e| e.to_string())?;
-    // Aligned as the data set was (its ZoomOut extrinsic weight).
+    // Aligned as the data set was (its ZoomOut extrinsic weight, its `T`).
     let mut opts = opts.clone();
-    opts.align.zoomout_extrinsic = set.zoomout_extrinsic;
+    set.align_recipe().apply(&mut opts.align);
     let prep = prepare(&mesh, template, descriptor, &opts).map_err(|e| e.at(&source).to_string())?;
     let stored = &set.c_star[id];
     let diff: f64 = prep.rest_coefficients().iter().zip(stored).map(|(a, b)| (a - b).powi(2)).sum();

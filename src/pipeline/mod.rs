@@ -109,7 +109,7 @@ pub enum PipelineError {
     Template(AlignError),
     #[error("{}: trained on a template with fingerprint {model}, the built-in template is {built_in}", path.display())]
     TemplateMismatch { path: PathBuf, model: String, built_in: String },
-    #[error("{}: no stored alignment for this mesh and no correspondence network given", path.display())]
+    #[error("{}: no stored alignment for this mesh made with the model's alignment recipe, and no correspondence network given", path.display())]
     NoDescriptor { path: PathBuf },
     #[error("the default correspondence network {} is not there: pass --features PATH/TO/smal.pth (ULRSSM, MIT licence), set SPECTRALFLOW_MODELS, or use --features wks", path.display())]
     NoNetwork { path: PathBuf },
@@ -479,7 +479,13 @@ impl Animator {
 
     /// Whether a stored alignment fits `mesh` (then no descriptor is needed).
     pub fn has_stored_alignment(&self, mesh: &Mesh) -> bool {
-        self.alignments.as_ref().is_some_and(|c| c.fingerprint == fingerprint(mesh))
+        self.alignments.as_ref().is_some_and(|c| self.stored_alignment_fits(c, mesh))
+    }
+
+    /// A stored alignment serves `mesh` when it was made for this very mesh with the model's
+    /// alignment recipe.
+    fn stored_alignment_fits(&self, c: &CachedAlignment, mesh: &Mesh) -> bool {
+        c.fingerprint == fingerprint(mesh) && c.recipe == self.model.alignment
     }
 
     /// The index of an action label.
@@ -516,9 +522,10 @@ impl Animator {
     /// through the descriptors; `Ĉ_0` and the shape feature.
     pub fn prepare(&self, mesh: &Mesh, path: &Path, observer: &dyn Observer) -> Result<Prepared, PipelineError> {
         let cfg = self.model.config();
-        let opts = BuildOptions { best_effort: self.best_effort, ..build_options(cfg.k) };
-        let fp = fingerprint(mesh);
-        let prep = match self.alignments.as_ref().filter(|c| c.fingerprint == fp) {
+        let mut opts = BuildOptions { best_effort: self.best_effort, ..build_options(cfg.k) };
+        // Aligned as the model's training data was.
+        self.model.alignment.apply(&mut opts.align);
+        let prep = match self.alignments.as_ref().filter(|c| self.stored_alignment_fits(c, mesh)) {
             Some(c) => prepare_with(mesh, &opts, |_, basis| c.alignment(basis).map_err(AlignError::Cached)),
             None => {
                 let descriptor = self.descriptor.as_ref().ok_or_else(|| PipelineError::NoDescriptor { path: path.to_path_buf() })?;
