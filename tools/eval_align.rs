@@ -39,8 +39,9 @@ struct Args {
     /// Parts to run (1 lion→cat, 2 horse poses, 3 species consistency, 4 timing).
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
     parts: Vec<u32>,
-    /// ZoomOut's extrinsic weight (`AlignOptions::zoomout_extrinsic`; 0: intrinsic only).
-    #[arg(long, default_value_t = 0.0, value_parser = spectralflow::cli::align::nonnegative_weight)]
+    /// ZoomOut's extrinsic weight (`AlignOptions::zoomout_extrinsic`; default the library's,
+    /// 0.5; 0: intrinsic only, the README's older tables).
+    #[arg(long, default_value_t = spectralflow::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = spectralflow::cli::align::nonnegative_weight)]
     extrinsic: f64,
     /// Print one JSON object instead of tables.
     #[arg(long)]

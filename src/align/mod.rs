@@ -81,11 +81,11 @@ pub enum BasisTransform {
     /// The estimated functional map itself (paper §3.1). Where the map is poor it is
     /// ill-conditioned (condition number in the thousands for some bodies): `φ̃` then barely
     /// spans some directions, and motion along them is free of the mesh's own geometry.
-    #[default]
     FunctionalMap,
     /// Its nearest orthogonal matrix ([`fmap::nearest_orthogonal`]): `φ̃` is M-orthonormal,
     /// spans the input's k lowest eigenfunctions equally, and is the nearest such basis to the
     /// pulled-back template basis.
+    #[default]
     Orthogonal,
 }
 
@@ -244,14 +244,14 @@ impl Template {
     }
 }
 
-/// ZoomOut's default extrinsic weight ([`AlignOptions::zoomout_extrinsic`]): 0, the alignment
-/// the shipped model was trained on (a model sees coefficients in the alignment its data set
-/// was built with). 0.5 puts 94–100% of every Quaternius animal's vertices away from its middle
-/// on the right front/back half of the template (intrinsic: 70% for the Wolf, 74% the Fox, 84%
-/// the Bull) and brings the dog-like animals' rest coefficients 4–7× closer together; run X1,
-/// trained on it, is measured but not shipped yet (README "Alignment", "ZoomOut with an
-/// extrinsic term").
-pub const DEFAULT_ZOOMOUT_EXTRINSIC: f64 = 0.0;
+/// ZoomOut's default extrinsic weight ([`AlignOptions::zoomout_extrinsic`]): 0.5, the alignment
+/// of the shipped model's data (a model records its recipe, [`AlignRecipe`], and meshes are
+/// aligned for it with that, whatever the default). 0.5 puts 94–100% of every Quaternius
+/// animal's vertices away from its middle on the right front/back half of the template
+/// (intrinsic: 70% for the Wolf, 74% the Fox, 84% the Bull) and brings the dog-like animals'
+/// rest coefficients 4–7× closer together (README "Alignment", "ZoomOut with an extrinsic
+/// term").
+pub const DEFAULT_ZOOMOUT_EXTRINSIC: f64 = 0.5;
 
 /// The alignment choices that change a mesh's aligned coefficients: what a data set is built
 /// with, hence what a model trained on it expects of every mesh it animates, and what a stored
@@ -300,9 +300,12 @@ impl AlignRecipe {
     }
 }
 
-/// The default [`AlignOptions::basis_transform`]: the functional map itself, the alignment the
-/// shipped model was trained on.
-pub const DEFAULT_BASIS_TRANSFORM: BasisTransform = BasisTransform::FunctionalMap;
+/// The default [`AlignOptions::basis_transform`]: the orthogonal one, the alignment of the
+/// shipped model's data. With the extrinsic map the functional map of some bodies is
+/// ill-conditioned (the Khronos Fox 1,030, the Donkey 1,935, the morph Parrot 1.4e6), and a
+/// model trained on it drew motions that the restoration then bent along the directions such a
+/// basis barely spans (README "The orthogonal basis transform").
+pub const DEFAULT_BASIS_TRANSFORM: BasisTransform = BasisTransform::Orthogonal;
 
 /// The result of aligning one shape to the template.
 #[derive(Clone, Debug)]

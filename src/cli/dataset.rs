@@ -66,12 +66,13 @@ pub struct BuildArgs {
     #[arg(long)]
     pub vocabulary: Option<PathBuf>,
     /// ZoomOut's extrinsic weight in every alignment (`align --zoomout-extrinsic`; stored in the
-    /// data set, so `eval` re-aligns its identities the same way; 0: intrinsic only, what the
-    /// shipped model was trained on; 0.5: run X1's data, README "ZoomOut with an extrinsic term").
+    /// data set and in a model trained on it, so `eval` and `animate` align meshes the same way;
+    /// 0: intrinsic only, the data of models before O1; 0.5: the shipped model's, README
+    /// "ZoomOut with an extrinsic term").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = super::align::nonnegative_weight)]
     pub zoomout_extrinsic: f64,
     /// The alignments' `T` (`align --basis-transform`; stored in the data set like the
-    /// extrinsic weight).
+    /// extrinsic weight; `orthogonal`: the shipped model's data, `fmap`: the models' before O1).
     #[arg(long, default_value = crate::align::DEFAULT_BASIS_TRANSFORM.name(), value_parser = super::align::basis_transform)]
     pub basis_transform: crate::align::BasisTransform,
     #[arg(long)]

@@ -84,11 +84,11 @@ pub struct SamplerArgs {
     /// ARAP energy stays above `--isometry-target` (README, "The motion diagnosis").
     #[arg(long, default_value_t = 10.0)]
     pub isometry: f64,
-    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.06 is twice the real
-    /// run's and jump's in the training data (0.031); against 0.02, 0.04 and 0.08 it keeps ARAP
-    /// within 2.1× of the real motion's on the held-out animals at the best in-distribution
-    /// recognition and FID (README "The motion diagnosis").
-    #[arg(long, default_value_t = 0.06)]
+    /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.03 is the real run's
+    /// and jump's in the training data (0.031); with the shipped model O1 it keeps every farm
+    /// file within 3× of its real motion's ARAP (0.06: the farm Horse 5.2×) at the same
+    /// recognition, FID and RMSE (README "The shipped model"; 0.06 was P4's).
+    #[arg(long, default_value_t = 0.03)]
     pub isometry_target: f64,
     /// The ARAP kind's bound for a motion the model drew crumpled (0: `--isometry-target` for
     /// every motion): above `--isometry-onset` the bound falls inversely with the drawn energy,

@@ -68,8 +68,8 @@ impl IsometryOptions {
     /// model's in-distribution samples: 97% below 0.1, median 0.014) and its motion is left
     /// free up to `target`; a crumpled draw (on bodies from no training source half the samples
     /// exceed 0.2) says the model is off its data, and its restored motion is held near the
-    /// rigidity of real motion. Defaults: target 0.06, strict 0.02, onset 0.1 (README "Holding
-    /// crumpled draws tighter").
+    /// rigidity of real motion. Defaults: target 0.03 (0.06 before O1), strict 0.02, onset 0.1
+    /// (README "Holding crumpled draws tighter", "The shipped model").
     pub fn bound_for(&self, drawn: f64) -> f64 {
         if self.strict <= 0.0 || self.strict >= self.target || self.onset <= 0.0 || drawn <= self.onset {
             return self.target;
@@ -93,7 +93,7 @@ impl Default for IsometryOptions {
         Self {
             kind: IsometryKind::Arap,
             mu: 10.0,
-            target: 0.06,
+            target: 0.03,
             strict: 0.02,
             onset: 0.1,
             held_onset: 0.05,
