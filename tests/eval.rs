@@ -354,7 +354,8 @@ fn run_cli(args: &[&str]) -> serde_json::Value {
 
 /// `eval --report` with the shipped model and recognizer on a data set of the Quaternius Fox
 /// and Wolf (held out) built here: every key of the contract, the rest meshes re-aligned to the
-/// stored coefficients, real motion that is near-isometric, and a report whose plots decode.
+/// stored coefficients, real motion that is near-isometric, and a report whose plots decode; a
+/// data set of another alignment recipe is refused.
 #[test]
 fn eval_cli_on_a_held_out_species_writes_the_contract_and_the_report() {
     let (Some(data), Some(_)) = (common::shared_data(), common::shared_models()) else { return };
@@ -403,6 +404,11 @@ fn eval_cli_on_a_held_out_species_writes_the_contract_and_the_report() {
     assert!(e.contains("moonwalk") && e.contains("walk"), "{e}");
     let e = fail(&["eval", "--dataset", "/nonexistent/ds.safetensors"]);
     assert!(e.contains("/nonexistent/ds.safetensors"), "{e}");
+    // A data set aligned otherwise than the model's data is refused, naming both recipes.
+    let other = d.join("fmap.safetensors");
+    run_cli(&["dataset", "build", "--source", q.join("Wolf.glb").to_str().unwrap(), "--basis-transform", "fmap", "--out", other.to_str().unwrap(), "--json"]);
+    let e = fail(&["eval", "--dataset", other.to_str().unwrap(), "--split", "train", "--no-meshes"]);
+    assert!(e.contains("fmap.safetensors") && e.contains("fmap T") && e.contains("orthogonal T"), "{e}");
 }
 
 /// `eval-mesh` on the demo template (its stored alignment: no network needed): the contract's
