@@ -75,8 +75,8 @@ impl Descriptor {
     }
 }
 
-/// What `T` the aligned basis `φ̃ = φ T S` uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+/// What `T` the aligned basis `φ̃ = φ T S` uses ([`DEFAULT_BASIS_TRANSFORM`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BasisTransform {
     /// The estimated functional map itself (paper §3.1). Where the map is poor it is
     /// ill-conditioned (condition number in the thousands for some bodies): `φ̃` then barely
@@ -85,7 +85,6 @@ pub enum BasisTransform {
     /// Its nearest orthogonal matrix ([`fmap::nearest_orthogonal`]): `φ̃` is M-orthonormal,
     /// spans the input's k lowest eigenfunctions equally, and is the nearest such basis to the
     /// pulled-back template basis.
-    #[default]
     Orthogonal,
 }
 
@@ -270,11 +269,6 @@ impl AlignRecipe {
     /// functional map itself.
     pub const LEGACY: AlignRecipe = AlignRecipe { zoomout_extrinsic: 0.0, basis_transform: BasisTransform::FunctionalMap };
 
-    /// The recipe of `opts`.
-    pub fn of(opts: &AlignOptions) -> AlignRecipe {
-        AlignRecipe { zoomout_extrinsic: opts.zoomout_extrinsic, basis_transform: opts.basis_transform }
-    }
-
     /// `opts` with this recipe.
     pub fn apply(self, opts: &mut AlignOptions) {
         opts.zoomout_extrinsic = self.zoomout_extrinsic;
@@ -294,7 +288,7 @@ impl AlignRecipe {
         Ok(AlignRecipe { zoomout_extrinsic, basis_transform })
     }
 
-    /// For messages: `extrinsic 0.5, orthogonal T`.
+    /// For messages: `ZoomOut extrinsic weight 0.5, orthogonal T`.
     pub fn describe(self) -> String {
         format!("ZoomOut extrinsic weight {}, {} T", self.zoomout_extrinsic, self.basis_transform.name())
     }
