@@ -101,12 +101,12 @@ pub fn descriptor_from_arg(features: Option<&str>) -> Result<Descriptor, CliErro
     Ok(crate::pipeline::descriptor(features)?)
 }
 
-/// A finite weight ≥ 0 (clap value parser).
-/// `--basis-transform`: `fmap` or `orthogonal`.
+/// `--basis-transform`: `fmap` or `orthogonal` (clap value parser).
 pub fn basis_transform(s: &str) -> Result<crate::align::BasisTransform, String> {
     crate::align::BasisTransform::parse(s).ok_or_else(|| format!("`{s}`: expected `fmap` (the functional map) or `orthogonal` (its nearest orthogonal matrix)"))
 }
 
+/// A finite weight ≥ 0 (clap value parser).
 pub fn nonnegative_weight(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(w) if w.is_finite() && w >= 0.0 => Ok(w),
