@@ -53,7 +53,11 @@ fn assert_close(name: &str, got: &[f32], want: &[f64], atol: f64, rtol: f64) {
         .take(5)
         .map(|(i, (g, w))| format!("[{i}] gpu {g} ref {w}"))
         .collect();
-    assert!(bad.is_empty(), "{name}: first mismatches: {}", bad.join(", "));
+    assert!(
+        bad.is_empty(),
+        "{name}: first mismatches: {}",
+        bad.join(", ")
+    );
 }
 
 #[test]
@@ -64,14 +68,26 @@ fn every_shader_validates_with_naga() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "wgsl") {
             let src = std::fs::read_to_string(&path).unwrap();
-            let module = naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
+            let module = naga::front::wgsl::parse_str(&src)
+                .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
             // Subgroup variants need the subgroup capability; every other kernel needs none.
-            let caps = if path.file_stem().is_some_and(|s| s.to_string_lossy().ends_with("_subgroup")) { naga::valid::Capabilities::SUBGROUP } else { naga::valid::Capabilities::empty() };
+            let caps = if path
+                .file_stem()
+                .is_some_and(|s| s.to_string_lossy().ends_with("_subgroup"))
+            {
+                naga::valid::Capabilities::SUBGROUP
+            } else {
+                naga::valid::Capabilities::empty()
+            };
             naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
                 .validate(&module)
                 .unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
             let header: String = src.lines().take_while(|l| l.starts_with("//")).collect();
-            assert!(header.contains("Bindings") && header.contains("Dispatch"), "{}: the header must state bindings and dispatch", path.display());
+            assert!(
+                header.contains("Bindings") && header.contains("Dispatch"),
+                "{}: the header must state bindings and dispatch",
+                path.display()
+            );
             count += 1;
         }
     }
@@ -83,11 +99,19 @@ fn every_shader_validates_with_naga() {
 fn generated_basis_variants_validate_with_naga() {
     let (decode, project) = basis::f16_sources();
     for (name, src) in [("basis_decode f16", decode), ("basis_project f16", project)] {
-        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
-        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::SHADER_FLOAT16_IN_FLOAT32)
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{name}: {e:?}"));
-        assert!(src.contains("var<storage, read> phi: array<u32>;") && !src.contains("var<storage, read> phi: array<f32>;"), "{name}: Φ binding");
+        let module = naga::front::wgsl::parse_str(src)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::SHADER_FLOAT16_IN_FLOAT32,
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+        assert!(
+            src.contains("var<storage, read> phi: array<u32>;")
+                && !src.contains("var<storage, read> phi: array<f32>;"),
+            "{name}: Φ binding"
+        );
     }
 }
 
@@ -98,7 +122,11 @@ fn random_csr(rows: usize, cols: usize, per_row: usize, seed: u64) -> Csr {
         let k = (r.at(i as u64) % (per_row as u64 + 1)) as usize; // 0..=per_row, empty rows too
         for q in 0..k {
             let s = (i * 31 + q) as u64;
-            t.push((i as u32, (r.at(s + 7_000_000) % cols as u64) as u32, r.uniform_pm1(s + 9_000_000)));
+            t.push((
+                i as u32,
+                (r.at(s + 7_000_000) % cols as u64) as u32,
+                r.uniform_pm1(s + 9_000_000),
+            ));
         }
     }
     Csr::from_triplets(rows, cols, &t)
@@ -110,16 +138,35 @@ fn check_spmm(gpu: &Gpu, a: &Csr, c: usize, seed: u64) {
 
 fn check_spmm_with(gpu: &Gpu, a: &Csr, c: usize, seed: u64, kernel: spmm::SpmmKernel) {
     let r = SplitMix64::new(seed);
-    let x: Vec<f32> = (0..a.ncols * c).map(|i| r.uniform_pm1(i as u64) as f32).collect();
+    let x: Vec<f32> = (0..a.ncols * c)
+        .map(|i| r.uniform_pm1(i as u64) as f32)
+        .collect();
     let ga = spmm::GpuCsr::upload(gpu, a);
     let got = spmm::run_with(gpu, &ga, &x, c, kernel).unwrap();
     // CPU reference in f64 on the same (f32-rounded) inputs, column-major.
-    let a64 = Csr { values: a.values.iter().map(|&v| v as f32 as f64).collect(), ..a.clone() };
+    let a64 = Csr {
+        values: a.values.iter().map(|&v| v as f32 as f64).collect(),
+        ..a.clone()
+    };
     let xm = faer::Mat::<f64>::from_fn(a.ncols, c, |i, j| x[i * c + j] as f64);
     let mut ym = faer::Mat::<f64>::zeros(a.nrows, c);
     a64.mul_dense(xm.as_ref(), ym.as_mut());
-    let want: Vec<f64> = (0..a.nrows).flat_map(|i| (0..c).map(move |j| (i, j))).map(|(i, j)| ym[(i, j)]).collect();
-    assert_close(&format!("csr_spmm ({kernel:?}) {}×{} nnz {} C {c}", a.nrows, a.ncols, a.nnz()), &got, &want, 1e-5, 1e-5);
+    let want: Vec<f64> = (0..a.nrows)
+        .flat_map(|i| (0..c).map(move |j| (i, j)))
+        .map(|(i, j)| ym[(i, j)])
+        .collect();
+    assert_close(
+        &format!(
+            "csr_spmm ({kernel:?}) {}×{} nnz {} C {c}",
+            a.nrows,
+            a.ncols,
+            a.nnz()
+        ),
+        &got,
+        &want,
+        1e-5,
+        1e-5,
+    );
 }
 
 #[test]
@@ -128,7 +175,14 @@ fn csr_spmm_matches_the_cpu_reference() {
     // The plain kernel (every device's path) on sizes off every tile multiple, tiny to medium,
     // rectangular, empty rows.
     use spmm::SpmmKernel::Plain;
-    for (rows, cols, per, c) in [(1, 1, 1, 1), (5, 3, 2, 3), (63, 70, 5, 1), (65, 64, 7, 3), (1000, 999, 9, 7), (4097, 4000, 12, 32)] {
+    for (rows, cols, per, c) in [
+        (1, 1, 1, 1),
+        (5, 3, 2, 3),
+        (63, 70, 5, 1),
+        (65, 64, 7, 3),
+        (1000, 999, 9, 7),
+        (4097, 4000, 12, 32),
+    ] {
         check_spmm_with(gpu, &random_csr(rows, cols, per, rows as u64), c, 5, Plain);
     }
     // A real Laplacian, 3 and 75 (= 3 · 25 frames) columns.
@@ -148,8 +202,23 @@ fn csr_spmm_matches_the_cpu_reference() {
 fn csr_spmm_subgroup_variant_matches_the_cpu_reference() {
     let Some(gpu) = subgroup_gpu() else { return };
     use spmm::SpmmKernel::Subgroup;
-    for (rows, cols, per, c) in [(1, 1, 1, 1), (5, 3, 2, 3), (63, 70, 5, 1), (65, 64, 7, 3), (1000, 999, 9, 7), (4097, 4000, 12, 32), (777, 500, 40, 33), (300, 300, 40, 75)] {
-        check_spmm_with(gpu, &random_csr(rows, cols, per, rows as u64), c, 5, Subgroup);
+    for (rows, cols, per, c) in [
+        (1, 1, 1, 1),
+        (5, 3, 2, 3),
+        (63, 70, 5, 1),
+        (65, 64, 7, 3),
+        (1000, 999, 9, 7),
+        (4097, 4000, 12, 32),
+        (777, 500, 40, 33),
+        (300, 300, 40, 75),
+    ] {
+        check_spmm_with(
+            gpu,
+            &random_csr(rows, cols, per, rows as u64),
+            c,
+            5,
+            Subgroup,
+        );
     }
     let (v, f) = spectralflow::mesh::shapes::icosphere(4);
     let ops = spectralflow::laplacian::Operators::from_parts(&v, &f, &Default::default());
@@ -174,7 +243,10 @@ fn shape_mismatch_is_an_error_naming_the_op() {
     let Some(gpu) = gpu() else { return };
     let a = spmm::GpuCsr::upload(gpu, &random_csr(10, 10, 3, 1));
     let e = spmm::run(gpu, &a, &[0.0; 7], 3).unwrap_err().to_string();
-    assert!(e.contains("csr_spmm") && e.contains("X has 7 values"), "{e}");
+    assert!(
+        e.contains("csr_spmm") && e.contains("X has 7 values"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -183,8 +255,11 @@ fn a_host_device_can_be_borrowed() {
         return;
     }
     // The embedding path of examples/embed_host_device.rs: the host creates the device.
-    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default())).unwrap();
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter =
+        pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+            .unwrap();
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         required_features: Gpu::required_features(),
         required_limits: Gpu::required_limits(),
@@ -192,8 +267,15 @@ fn a_host_device_can_be_borrowed() {
     }))
     .unwrap();
     let host = Gpu::from_device(device, queue);
-    assert!(!host.subgroups, "a device made with the required features only has no subgroups");
-    assert!(host.adapter.contains(&adapter.get_info().name), "{}", host.adapter);
+    assert!(
+        !host.subgroups,
+        "a device made with the required features only has no subgroups"
+    );
+    assert!(
+        host.adapter.contains(&adapter.get_info().name),
+        "{}",
+        host.adapter
+    );
     check_spmm(&host, &random_csr(300, 300, 6, 2), 3, 4);
     // With the optional features the adapter has, the host's device gets the subgroup variants.
     let optional = adapter.features() & Gpu::optional_features();
@@ -206,7 +288,13 @@ fn a_host_device_can_be_borrowed() {
     let host = Gpu::from_device(device, queue);
     assert_eq!(host.subgroups, optional.contains(wgpu::Features::SUBGROUP));
     if host.subgroups {
-        check_spmm_with(&host, &random_csr(300, 300, 6, 2), 16, 4, spmm::SpmmKernel::Subgroup);
+        check_spmm_with(
+            &host,
+            &random_csr(300, 300, 6, 2),
+            16,
+            4,
+            spmm::SpmmKernel::Subgroup,
+        );
     }
 }
 
@@ -231,7 +319,13 @@ fn check_basis(gpu: &Gpu, n: usize, k: usize, d: usize, storage: BasisStorage) {
     // Decode: each output is a K-term dot product.
     let got = basis::decode(gpu, &phi, &coeffs, n, k, d, storage).unwrap();
     let want = basis::decode_cpu(&held, &coeffs, n, k, d);
-    assert_close(&format!("basis_decode {storage:?} N {n} K {k} D {d}"), &got, &want, 1e-5 * k as f64, 1e-5);
+    assert_close(
+        &format!("basis_decode {storage:?} N {n} K {k} D {d}"),
+        &got,
+        &want,
+        1e-5 * k as f64,
+        1e-5,
+    );
     // Projection: an N-term reduction; f32 summation error is bounded relative to Σ|terms|.
     let got = basis::project(gpu, &phi, &mass, &v, n, k, d, storage).unwrap();
     let want = basis::project_cpu(&held, &mass, &v, n, k, d);
@@ -241,7 +335,10 @@ fn check_basis(gpu: &Gpu, n: usize, k: usize, d: usize, storage: BasisStorage) {
         basis::project_cpu(&pa, &mass, &va, n, k, d)
     };
     for (i, ((g, w), s)) in got.iter().zip(&want).zip(&abs).enumerate() {
-        assert!((*g as f64 - w).abs() <= 1e-5 * s + 1e-6, "basis_project {storage:?} N {n} K {k} D {d}: [{i}] gpu {g} ref {w} (Σ|terms| {s})");
+        assert!(
+            (*g as f64 - w).abs() <= 1e-5 * s + 1e-6,
+            "basis_project {storage:?} N {n} K {k} D {d}: [{i}] gpu {g} ref {w} (Σ|terms| {s})"
+        );
     }
 }
 
@@ -249,7 +346,14 @@ fn check_basis(gpu: &Gpu, n: usize, k: usize, d: usize, storage: BasisStorage) {
 fn basis_decode_and_projection_match_the_cpu_reference() {
     let Some(gpu) = gpu() else { return };
     // Sizes off the tiles; odd K (the f16 rows padded to even width) and K = 1.
-    for (n, k, d) in [(1, 1, 1), (3, 2, 3), (65, 32, 3), (1000, 32, 75), (2562, 16, 7), (5003, 33, 12)] {
+    for (n, k, d) in [
+        (1, 1, 1),
+        (3, 2, 3),
+        (65, 32, 3),
+        (1000, 32, 75),
+        (2562, 16, 7),
+        (5003, 33, 12),
+    ] {
         for storage in [BasisStorage::F32, BasisStorage::F16] {
             check_basis(gpu, n, k, d, storage);
         }
@@ -295,7 +399,11 @@ fn graph(level: u32, every: usize, k: usize, frames: usize, seed: u64) -> Graph 
     let (v, f) = spectralflow::mesh::shapes::icosphere(level);
     let node_ids: Vec<u32> = (0..v.len() as u32).step_by(every).collect();
     let tree = spectralflow::util::KdTree::new(&v, &node_ids);
-    let index_of: std::collections::HashMap<u32, u32> = node_ids.iter().enumerate().map(|(i, &id)| (id, i as u32)).collect();
+    let index_of: std::collections::HashMap<u32, u32> = node_ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i as u32))
+        .collect();
     let mut nbr = Vec::new();
     let mut w = Vec::new();
     for p in &v {
@@ -315,8 +423,19 @@ fn graph(level: u32, every: usize, k: usize, frames: usize, seed: u64) -> Graph 
     for fr in 0..frames {
         for j in 0..g {
             let s = ((fr * g + j) * 8) as u64;
-            rot.push(rotation([r.uniform_pm1(s), r.uniform_pm1(s + 1), r.uniform_pm1(s + 2) + 2.0], 0.5 * r.uniform_pm1(s + 3)));
-            trans.push([0.1 * r.uniform_pm1(s + 4) as f32, 0.1 * r.uniform_pm1(s + 5) as f32, 0.1 * r.uniform_pm1(s + 6) as f32]);
+            rot.push(rotation(
+                [
+                    r.uniform_pm1(s),
+                    r.uniform_pm1(s + 1),
+                    r.uniform_pm1(s + 2) + 2.0,
+                ],
+                0.5 * r.uniform_pm1(s + 3),
+            ));
+            trans.push([
+                0.1 * r.uniform_pm1(s + 4) as f32,
+                0.1 * r.uniform_pm1(s + 5) as f32,
+                0.1 * r.uniform_pm1(s + 6) as f32,
+            ]);
         }
     }
     Graph {
@@ -324,7 +443,10 @@ fn graph(level: u32, every: usize, k: usize, frames: usize, seed: u64) -> Graph 
         faces: f,
         nbr,
         w,
-        nodes: node_ids.iter().map(|&i| v[i as usize].map(|c| c as f32)).collect(),
+        nodes: node_ids
+            .iter()
+            .map(|&i| v[i as usize].map(|c| c as f32))
+            .collect(),
         rot,
         trans,
         frames,
@@ -333,7 +455,17 @@ fn graph(level: u32, every: usize, k: usize, frames: usize, seed: u64) -> Graph 
 
 impl Graph {
     fn input(&self, k: usize) -> SkinInput<'_> {
-        SkinInput { rest: &self.rest, neighbours: &self.nbr, weights: &self.w, k, nodes: &self.nodes, rotations: &self.rot, translations: &self.trans, frames: self.frames, faces: &self.faces }
+        SkinInput {
+            rest: &self.rest,
+            neighbours: &self.nbr,
+            weights: &self.w,
+            k,
+            nodes: &self.nodes,
+            rotations: &self.rot,
+            translations: &self.trans,
+            frames: self.frames,
+            faces: &self.faces,
+        }
     }
 }
 
@@ -343,7 +475,13 @@ fn check_skin(gpu: &Gpu, g: &Graph, k: usize) {
     let want = skin::skin_cpu(&inp);
     let flat_got: Vec<f32> = got.positions.iter().flatten().copied().collect();
     let flat_want: Vec<f64> = want.iter().flatten().copied().collect();
-    assert_close(&format!("skin N {} K {k} F {}", g.rest.len(), g.frames), &flat_got, &flat_want, 1e-5, 1e-5);
+    assert_close(
+        &format!("skin N {} K {k} F {}", g.rest.len(), g.frames),
+        &flat_got,
+        &flat_want,
+        1e-5,
+        1e-5,
+    );
     let n = g.rest.len();
     // The normals' reference is computed from the GPU's own (f32) positions, so that it tests
     // the normal kernel and not the f32 rounding of tiny edge vectors on fine meshes.
@@ -351,7 +489,13 @@ fn check_skin(gpu: &Gpu, g: &Graph, k: usize) {
     let wn = skin::normals_cpu(&gpu_pos, n, &g.faces);
     let flat_got: Vec<f32> = got.normals.iter().flatten().copied().collect();
     let flat_want: Vec<f64> = wn.iter().flatten().copied().collect();
-    assert_close(&format!("vertex_normals N {n} F {}", g.frames), &flat_got, &flat_want, 2e-5, 0.0);
+    assert_close(
+        &format!("vertex_normals N {n} F {}", g.frames),
+        &flat_got,
+        &flat_want,
+        2e-5,
+        0.0,
+    );
 }
 
 #[test]
@@ -367,15 +511,26 @@ fn a_rigid_motion_of_every_node_moves_the_mesh_rigidly() {
     let Some(gpu) = gpu() else { return };
     // R_j = R, t_j = R g_j − g_j + τ for every node: Eq. (12) gives y = R x + τ exactly.
     let mut g = graph(3, 5, 4, 2, 4);
-    let rs = [rotation([0.3, -1.0, 0.2], 0.7), rotation([1.0, 0.0, 0.0], -1.2)];
+    let rs = [
+        rotation([0.3, -1.0, 0.2], 0.7),
+        rotation([1.0, 0.0, 0.0], -1.2),
+    ];
     let taus = [[0.5f32, -0.25, 1.0], [-1.0, 0.0, 0.3]];
     let gcount = g.nodes.len();
     for f in 0..2 {
         for j in 0..gcount {
             let (r, gj) = (rs[f], g.nodes[j]);
-            let rg = [r[0] * gj[0] + r[1] * gj[1] + r[2] * gj[2], r[3] * gj[0] + r[4] * gj[1] + r[5] * gj[2], r[6] * gj[0] + r[7] * gj[1] + r[8] * gj[2]];
+            let rg = [
+                r[0] * gj[0] + r[1] * gj[1] + r[2] * gj[2],
+                r[3] * gj[0] + r[4] * gj[1] + r[5] * gj[2],
+                r[6] * gj[0] + r[7] * gj[1] + r[8] * gj[2],
+            ];
             g.rot[f * gcount + j] = r;
-            g.trans[f * gcount + j] = [rg[0] - gj[0] + taus[f][0], rg[1] - gj[1] + taus[f][1], rg[2] - gj[2] + taus[f][2]];
+            g.trans[f * gcount + j] = [
+                rg[0] - gj[0] + taus[f][0],
+                rg[1] - gj[1] + taus[f][1],
+                rg[2] - gj[2] + taus[f][2],
+            ];
         }
     }
     let out = skin::skin(gpu, &g.input(4)).unwrap();
@@ -390,7 +545,10 @@ fn a_rigid_motion_of_every_node_moves_the_mesh_rigidly() {
             ];
             let y = out.positions[f * n + v];
             for a in 0..3 {
-                assert!((y[a] - want[a]).abs() < 2e-5, "frame {f} vertex {v}: {y:?} vs {want:?}");
+                assert!(
+                    (y[a] - want[a]).abs() < 2e-5,
+                    "frame {f} vertex {v}: {y:?} vs {want:?}"
+                );
             }
         }
     }
@@ -440,7 +598,10 @@ fn pooled_buffers_are_reused_and_results_stay_exact() {
     assert!(first.created >= 3 && first.idle_bytes > 0, "{first:?}");
     check_spmm(&g, &a, 8, 2);
     let second = g.pool.stats();
-    assert_eq!(second.created, first.created, "a second call of one size creates nothing: {second:?}");
+    assert_eq!(
+        second.created, first.created,
+        "a second call of one size creates nothing: {second:?}"
+    );
     assert!(second.reused >= first.reused + 3, "{first:?} → {second:?}");
     // Larger, then smaller inputs in the same size classes: exact each time.
     check_spmm(&g, &a, 10, 3);
@@ -458,10 +619,16 @@ fn pooled_buffers_are_reused_and_results_stay_exact() {
     let (cb1, cb2) = (g.zeros_f32("C1", k * d), g.zeros_f32("C2", k * d));
     let before = g.pool.stats();
     let mut enc = g.device.create_command_encoder(&Default::default());
-    let phi_ref = basis::Phi { buffer: &pb, storage: BasisStorage::F32 };
+    let phi_ref = basis::Phi {
+        buffer: &pb,
+        storage: BasisStorage::F32,
+    };
     basis::record_project(&g, &mut enc, phi_ref, &mb, &vb1, &cb1, n, k, d).unwrap();
     basis::record_project(&g, &mut enc, phi_ref, &mb, &vb2, &cb2, n, k, d).unwrap();
-    assert!(g.pool.stats().reused > before.reused, "the second projection reuses the first's partials");
+    assert!(
+        g.pool.stats().reused > before.reused,
+        "the second projection reuses the first's partials"
+    );
     g.queue.submit([enc.finish()]);
     for (v, cb) in [(&v1, &cb1), (&v2, &cb2)] {
         let got = g.read_f32("C", cb, k * d).unwrap();
@@ -481,11 +648,20 @@ fn pooled_buffers_are_reused_and_results_stay_exact() {
 #[test]
 fn the_pipeline_cache_tells_sources_apart_under_one_name() {
     let Some(g) = gpu() else { return };
-    let source = |value: f32| format!("@group(0) @binding(0) var<storage, read_write> out: array<f32>;\n@compute @workgroup_size(1) fn main() {{ out[0] = {value:.1}; }}\n");
+    let source = |value: f32| {
+        format!("@group(0) @binding(0) var<storage, read_write> out: array<f32>;\n@compute @workgroup_size(1) fn main() {{ out[0] = {value:.1}; }}\n")
+    };
     let run = |value: f32| -> f32 {
         let pipeline = g.pipeline("cache-probe", &source(value)).unwrap();
         let out = g.zeros_f32("out", 1);
-        let bind = g.device.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &pipeline.get_bind_group_layout(0), entries: &[wgpu::BindGroupEntry { binding: 0, resource: out.as_entire_binding() }] });
+        let bind = g.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: out.as_entire_binding(),
+            }],
+        });
         let mut enc = g.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_compute_pass(&Default::default());

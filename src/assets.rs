@@ -31,7 +31,10 @@ pub fn built_in(path: &Path) -> Option<&'static [u8]> {
     if path.exists() {
         return None;
     }
-    BUILT_IN.iter().find(|(p, _)| Path::new(p) == path).map(|(_, b)| *b)
+    BUILT_IN
+        .iter()
+        .find(|(p, _)| Path::new(p) == path)
+        .map(|(_, b)| *b)
 }
 
 /// The bytes of `path`: the file when it exists, else the built-in copy of a default path;

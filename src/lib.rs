@@ -26,11 +26,11 @@
 pub mod align;
 pub mod animate;
 pub mod assets;
+pub mod cli;
 pub mod data;
 pub mod denoiser;
 pub mod eval;
 pub mod export;
-pub mod cli;
 pub mod gpu;
 pub mod laplacian;
 pub mod mesh;
@@ -39,7 +39,7 @@ pub mod reconstruct;
 pub mod spectrum;
 pub mod util;
 
-pub use laplacian::{Operators, LaplacianOptions, LaplacianKind};
+pub use laplacian::{LaplacianKind, LaplacianOptions, Operators};
 pub use mesh::{Mesh, RawMesh};
 pub use reconstruct::{Reconstructor, SmoothnessTerm};
-pub use spectrum::{Eigenbasis, EigenOptions};
+pub use spectrum::{EigenOptions, Eigenbasis};

@@ -11,8 +11,12 @@ use std::process::Command;
 use faer::linalg::solvers::Solve;
 use faer::Mat;
 use spectralflow::align::features::ulrssm::UlrssmNet;
-use spectralflow::align::orient::{fit_similarity, fit_similarity_robust, mirror_symmetry, resolve_mirror};
-use spectralflow::align::{self, fmap, geodesic, AlignOptions, BasisTransform, Descriptor, Template};
+use spectralflow::align::orient::{
+    fit_similarity, fit_similarity_robust, mirror_symmetry, resolve_mirror,
+};
+use spectralflow::align::{
+    self, fmap, geodesic, AlignOptions, BasisTransform, Descriptor, Template,
+};
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::{shapes, Mesh, WeldOptions};
 use spectralflow::spectrum::{eigenbasis, EigenOptions};
@@ -29,7 +33,8 @@ fn random_mat(r: usize, c: usize, seed: u64) -> Mat<f64> {
 fn lumpy_blob(level: u32) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     let (mut v, f) = shapes::icosphere(level);
     for p in v.iter_mut() {
-        let s = 1.0 + 0.3 * p[0] + 0.2 * p[1] * p[2] + 0.15 * p[0] * p[1] + 0.1 * p[2] * p[2] * p[2];
+        let s =
+            1.0 + 0.3 * p[0] + 0.2 * p[1] * p[2] + 0.15 * p[0] * p[1] + 0.1 * p[2] * p[2] * p[2];
         *p = [1.6 * s * p[0], s * p[1], 0.8 * s * p[2]];
     }
     (v, f)
@@ -40,10 +45,24 @@ fn nearest_rows_matches_a_naive_scan_under_any_budget() {
     let q = random_mat(97, 7, 1);
     let b = random_mat(61, 7, 2);
     let naive: Vec<u32> = (0..97)
-        .map(|i| (0..61).map(|j| ((0..7).map(|c| (q[(i, c)] - b[(j, c)]).powi(2)).sum::<f64>(), j as u32)).fold((f64::INFINITY, 0), |m, x| if x.0 < m.0 { x } else { m }).1)
+        .map(|i| {
+            (0..61)
+                .map(|j| {
+                    (
+                        (0..7).map(|c| (q[(i, c)] - b[(j, c)]).powi(2)).sum::<f64>(),
+                        j as u32,
+                    )
+                })
+                .fold((f64::INFINITY, 0), |m, x| if x.0 < m.0 { x } else { m })
+                .1
+        })
         .collect();
     for budget in [1, 8 * 61 * 5, 1 << 30] {
-        assert_eq!(fmap::nearest_rows(q.as_ref(), b.as_ref(), budget), naive, "budget {budget}");
+        assert_eq!(
+            fmap::nearest_rows(q.as_ref(), b.as_ref(), budget),
+            naive,
+            "budget {budget}"
+        );
     }
 }
 
@@ -59,7 +78,9 @@ fn streamed_soft_map_equals_the_dense_softmax() {
     // Dense reference.
     let mut p = Mat::<f64>::zeros(ny, nx);
     for i in 0..ny {
-        let s: Vec<f64> = (0..nx).map(|j| (0..d).map(|c| fy[(i, c)] * fx[(j, c)]).sum::<f64>() / tau).collect();
+        let s: Vec<f64> = (0..nx)
+            .map(|j| (0..d).map(|c| fy[(i, c)] * fx[(j, c)]).sum::<f64>() / tau)
+            .collect();
         let m = s.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let z: f64 = s.iter().map(|x| (x - m).exp()).sum();
         for j in 0..nx {
@@ -69,11 +90,22 @@ fn streamed_soft_map_equals_the_dense_softmax() {
     let my = Mat::from_fn(ny, k, |i, j| mass[i] * phi_y[(i, j)]);
     let want = my.transpose() * (&p * &phi_x);
     for budget in [1, 8 * nx * 10, 1 << 30] {
-        let (c, maxprob, argmax) = fmap::soft_fmap(fy.as_ref(), fx.as_ref(), tau, phi_y.as_ref(), &mass, phi_x.as_ref(), budget);
+        let (c, maxprob, argmax) = fmap::soft_fmap(
+            fy.as_ref(),
+            fx.as_ref(),
+            tau,
+            phi_y.as_ref(),
+            &mass,
+            phi_x.as_ref(),
+            budget,
+        );
         let err = (&c - &want).norm_max();
         assert!(err < 1e-12, "budget {budget}: |C − C_dense| = {err}");
         for i in 0..ny {
-            let (jm, pm) = (0..nx).map(|j| (j, p[(i, j)])).fold((0, 0.0), |m, x| if x.1 > m.1 { x } else { m });
+            let (jm, pm) =
+                (0..nx)
+                    .map(|j| (j, p[(i, j)]))
+                    .fold((0, 0.0), |m, x| if x.1 > m.1 { x } else { m });
             assert_eq!(argmax[i] as usize, jm);
             assert!((maxprob[i] - pm).abs() < 1e-12);
         }
@@ -89,10 +121,20 @@ fn commuting_least_squares_map_solves_its_normal_equations() {
     let b = random_mat(k, q, 8);
     let ex: Vec<f64> = (0..k).map(|i| i as f64 * 1.3).collect();
     let ey: Vec<f64> = (0..k).map(|i| i as f64 * 1.1 + 0.2).collect();
-    let ops: Vec<(Mat<f64>, Mat<f64>, f64)> = (0..3).map(|s| (random_mat(k, k, 10 + s), random_mat(k, k, 20 + s), 0.3 + s as f64 * 0.2)).collect();
+    let ops: Vec<(Mat<f64>, Mat<f64>, f64)> = (0..3)
+        .map(|s| {
+            (
+                random_mat(k, k, 10 + s),
+                random_mat(k, k, 20 + s),
+                0.3 + s as f64 * 0.2,
+            )
+        })
+        .collect();
     let c = fmap::lsq_fmap_commuting(a.as_ref(), b.as_ref(), &ex, &ey, 0.7, &ops);
     let nn = k * k;
-    let kron = |p: &Mat<f64>, qm: &Mat<f64>| Mat::from_fn(nn, nn, |r, s| p[(r / k, s / k)] * qm[(r % k, s % k)]);
+    let kron = |p: &Mat<f64>, qm: &Mat<f64>| {
+        Mat::from_fn(nn, nn, |r, s| p[(r / k, s / k)] * qm[(r % k, s % k)])
+    };
     let eye = Mat::<f64>::identity(k, k);
     let mut h = kron(&(&a * a.transpose()), &eye);
     let mut dn = 0.0;
@@ -114,7 +156,9 @@ fn commuting_least_squares_map_solves_its_normal_equations() {
     let rhs = Mat::from_fn(nn, 1, |r, _| bat[(r % k, r / k)]);
     use faer::linalg::solvers::Solve;
     let sol = h.as_ref().partial_piv_lu().solve(rhs.as_ref());
-    let err = (0..nn).map(|r| (sol[(r, 0)] - c[(r % k, r / k)]).abs()).fold(0.0, f64::max);
+    let err = (0..nn)
+        .map(|r| (sol[(r, 0)] - c[(r % k, r / k)]).abs())
+        .fold(0.0, f64::max);
     assert!(err < 1e-8, "max |C − C_ref| = {err}");
 }
 
@@ -133,11 +177,20 @@ fn orientation_operator_vanishes_on_the_descriptor_itself_and_on_constants() {
     assert!(scale > 1e-2, "O[h, g] must not vanish: {}", o[(3, 2)]);
     for r in 0..4 {
         for c in 0..2 {
-            assert!(o[(r, c)].abs() < 1e-10 * scale, "O[{r},{c}] = {}", o[(r, c)]);
+            assert!(
+                o[(r, c)].abs() < 1e-10 * scale,
+                "O[{r},{c}] = {}",
+                o[(r, c)]
+            );
         }
     }
     let anti = (o[(3, 2)] + o[(2, 3)]).abs() / scale;
-    assert!(anti < 0.02, "O[h,g] = {}, O[g,h] = {}: not antisymmetric ({anti:.3})", o[(3, 2)], o[(2, 3)]);
+    assert!(
+        anti < 0.02,
+        "O[h,g] = {}, O[g,h] = {}: not antisymmetric ({anti:.3})",
+        o[(3, 2)],
+        o[(2, 3)]
+    );
 }
 
 #[test]
@@ -146,7 +199,10 @@ fn similarity_fit_recovers_a_known_transform() {
     let (ax, ang) = (glam::DVec3::new(0.3, -0.8, 0.5).normalize(), 1.1);
     let r = glam::DMat3::from_axis_angle(ax, ang);
     let (s, t) = (1.7, glam::DVec3::new(0.4, -2.0, 3.0));
-    let y: Vec<[f64; 3]> = v.iter().map(|p| (s * (r * glam::DVec3::from(*p)) + t).to_array()).collect();
+    let y: Vec<[f64; 3]> = v
+        .iter()
+        .map(|p| (s * (r * glam::DVec3::from(*p)) + t).to_array())
+        .collect();
     let w: Vec<f64> = (0..v.len()).map(|i| 1.0 + (i % 3) as f64).collect();
     let fit = fit_similarity(&v, &y, &w);
     assert!((fit.scale - s).abs() < 1e-12 && fit.rms < 1e-12, "{fit:?}");
@@ -172,18 +228,33 @@ fn robust_similarity_survives_a_partly_wrong_map() {
     let y: Vec<[f64; 3]> = (0..n)
         .map(|i| {
             // 30% of the pairs point at a random other vertex.
-            let src = if g.at(i as u64) % 10 < 3 { (g.at(1_000_000 + i as u64) % n as u64) as usize } else { i };
+            let src = if g.at(i as u64) % 10 < 3 {
+                (g.at(1_000_000 + i as u64) % n as u64) as usize
+            } else {
+                i
+            };
             (s * (r * glam::DVec3::from(v[src])) + t).to_array()
         })
         .collect();
     let w = vec![1.0; n];
     let plain = fit_similarity(&v, &y, &w);
     let robust = fit_similarity_robust(&v, &y, &w);
-    assert!(plain.scale < 0.9 * s, "the plain fit was expected to shrink: {}", plain.scale);
-    assert!((robust.scale - s).abs() < 0.02 * s, "robust scale {} vs {s}", robust.scale);
+    assert!(
+        plain.scale < 0.9 * s,
+        "the plain fit was expected to shrink: {}",
+        plain.scale
+    );
+    assert!(
+        (robust.scale - s).abs() < 0.02 * s,
+        "robust scale {} vs {s}",
+        robust.scale
+    );
     for i in 0..3 {
         for j in 0..3 {
-            assert!((robust.rotation[i][j] - r.col(j)[i]).abs() < 0.01, "rotation[{i}][{j}]");
+            assert!(
+                (robust.rotation[i][j] - r.col(j)[i]).abs() < 0.01,
+                "rotation[{i}][{j}]"
+            );
         }
     }
 }
@@ -202,7 +273,9 @@ fn mirror_symmetry_is_found_and_a_mirrored_map_is_flipped_back() {
     assert!(m.asymmetry < 1e-6, "asymmetry {}", m.asymmetry);
     for (i, &j) in m.map.iter().enumerate() {
         let (p, q) = (v[i], v[j as usize]);
-        assert!((p[0] - q[0]).abs() < 1e-9 && (p[1] - q[1]).abs() < 1e-9 && (p[2] + q[2]).abs() < 1e-9);
+        assert!(
+            (p[0] - q[0]).abs() < 1e-9 && (p[1] - q[1]).abs() < 1e-9 && (p[2] + q[2]).abs() < 1e-9
+        );
     }
     // The identity map is kept; the mirrored one is flipped back to the identity.
     let id: Vec<u32> = (0..v.len() as u32).collect();
@@ -231,7 +304,11 @@ fn random_orthogonal(k: usize, seed: u64) -> Mat<f64> {
     for r in 0..k {
         let v = random_mat(k, 1, seed * 1000 + r as u64);
         let vv: f64 = (0..k).map(|i| v[(i, 0)] * v[(i, 0)]).sum();
-        let h = Mat::from_fn(k, k, |i, j| if i == j { 1.0 } else { 0.0 } - 2.0 * v[(i, 0)] * v[(j, 0)] / vv);
+        let h = Mat::from_fn(
+            k,
+            k,
+            |i, j| if i == j { 1.0 } else { 0.0 } - 2.0 * v[(i, 0)] * v[(j, 0)] / vv,
+        );
         q = &q * &h;
     }
     q
@@ -245,7 +322,13 @@ fn nearest_orthogonal_matrix_is_the_polar_factor_of_a_known_decomposition() {
     let k = 12;
     let r = random_orthogonal(k, 3);
     let b = random_orthogonal(k, 5);
-    let s = Mat::from_fn(k, k, |i, j| if i == j { 10f64.powf(4.0 * i as f64 / (k - 1) as f64) * 1e-2 } else { 0.0 });
+    let s = Mat::from_fn(k, k, |i, j| {
+        if i == j {
+            10f64.powf(4.0 * i as f64 / (k - 1) as f64) * 1e-2
+        } else {
+            0.0
+        }
+    });
     let p = b.transpose() * &s * &b;
     let t = &r * &p;
     let q = fmap::nearest_orthogonal(t.as_ref()).unwrap();
@@ -262,7 +345,12 @@ fn nearest_orthogonal_matrix_is_the_polar_factor_of_a_known_decomposition() {
         let i = Mat::<f64>::identity(k, k);
         let cayley = (&i - &w).partial_piv_lu().solve(&i + &w);
         let q2 = &q * &cayley;
-        assert!(dist(&q2) > dist(&q), "a rotated Q is nearer to T: {} ≤ {}", dist(&q2), dist(&q));
+        assert!(
+            dist(&q2) > dist(&q),
+            "a rotated Q is nearer to T: {} ≤ {}",
+            dist(&q2),
+            dist(&q)
+        );
     }
     // A non-finite entry has no polar factor.
     let mut bad = t.clone();
@@ -276,12 +364,25 @@ fn nearest_orthogonal_matrix_is_the_polar_factor_of_a_known_decomposition() {
 #[test]
 fn orthogonal_basis_transform_keeps_the_aligned_basis_orthonormal() {
     let (v, f) = lumpy_blob(3);
-    let template = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default()).unwrap().1;
+    let template = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default())
+        .unwrap()
+        .1;
     // The input: the blob stretched and bent (not an isometry of the template).
-    let vs: Vec<[f64; 3]> = v.iter().map(|p| [1.3 * p[0], p[1] + 0.25 * p[0] * p[0], 0.7 * p[2]]).collect();
-    let input = Mesh::from_triangles(vs, f, &WeldOptions::default()).unwrap().1;
-    let fm = AlignOptions { basis_transform: BasisTransform::FunctionalMap, ..Default::default() };
-    let or = AlignOptions { basis_transform: BasisTransform::Orthogonal, ..Default::default() };
+    let vs: Vec<[f64; 3]> = v
+        .iter()
+        .map(|p| [1.3 * p[0], p[1] + 0.25 * p[0] * p[0], 0.7 * p[2]])
+        .collect();
+    let input = Mesh::from_triangles(vs, f, &WeldOptions::default())
+        .unwrap()
+        .1;
+    let fm = AlignOptions {
+        basis_transform: BasisTransform::FunctionalMap,
+        ..Default::default()
+    };
+    let or = AlignOptions {
+        basis_transform: BasisTransform::Orthogonal,
+        ..Default::default()
+    };
     let tpl = Template::build(template, &Descriptor::Wks, &fm).unwrap();
     let ops = Operators::build(&input, &LaplacianOptions::default());
     let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
@@ -289,22 +390,40 @@ fn orthogonal_basis_transform_keeps_the_aligned_basis_orthonormal() {
     let o = align::align(&input, &ops, &basis, &tpl, &Descriptor::Wks, &or).unwrap();
     assert_eq!(a.p2p, o.p2p);
     assert_eq!(a.condition_number, o.condition_number);
-    assert!(a.condition_number > 1.5, "the test needs a non-orthogonal map: condition {}", a.condition_number);
+    assert!(
+        a.condition_number > 1.5,
+        "the test needs a non-orthogonal map: condition {}",
+        a.condition_number
+    );
     let polar = fmap::nearest_orthogonal(a.t.as_ref()).unwrap();
     assert!((&polar - &o.t).norm_max() < 1e-12);
     let k = o.aligned.ncols();
-    let gram = |m: &Mat<f64>| Mat::from_fn(k, k, |i, j| (0..m.nrows()).map(|p| ops.mass[p] * m[(p, i)] * m[(p, j)]).sum::<f64>());
+    let gram = |m: &Mat<f64>| {
+        Mat::from_fn(k, k, |i, j| {
+            (0..m.nrows())
+                .map(|p| ops.mass[p] * m[(p, i)] * m[(p, j)])
+                .sum::<f64>()
+        })
+    };
     let off = (gram(&o.aligned) - Mat::<f64>::identity(k, k)).norm_max();
     assert!(off < 1e-8, "orthogonal: |φ̃ᵀMφ̃ − I| = {off}");
     let off_fm = (gram(&a.aligned) - Mat::<f64>::identity(k, k)).norm_max();
-    assert!(off_fm > 0.1, "the functional map's aligned basis is not orthonormal here: {off_fm}");
+    assert!(
+        off_fm > 0.1,
+        "the functional map's aligned basis is not orthonormal here: {off_fm}"
+    );
     // Each orthogonal aligned function still follows the template's (the signs agree).
     let agree = (0..k.min(10)).filter(|&i| {
         let x: Vec<f64> = (0..o.aligned.nrows()).map(|p| o.aligned[(p, i)]).collect();
-        let y: Vec<f64> = (0..o.aligned.nrows()).map(|p| tpl.basis.vectors[(o.p2p[p] as usize, i)]).collect();
+        let y: Vec<f64> = (0..o.aligned.nrows())
+            .map(|p| tpl.basis.vectors[(o.p2p[p] as usize, i)])
+            .collect();
         align::correlation(&x, &y, &ops.mass) > 0.5
     });
-    assert!(agree.count() >= 8, "the orthogonal basis lost the template's functions");
+    assert!(
+        agree.count() >= 8,
+        "the orthogonal basis lost the template's functions"
+    );
 }
 
 /// Aligning a shape to itself, stored with a shuffled vertex order, gives back the shuffle.
@@ -324,29 +443,47 @@ fn self_alignment_of_a_shuffled_copy_recovers_the_permutation() {
         inv[p] = i as u32;
     }
     let fs: Vec<[u32; 3]> = f.iter().map(|t| t.map(|x| inv[x as usize])).collect();
-    let template = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default()).unwrap().1;
-    let input = Mesh::from_triangles(vs, fs, &WeldOptions::default()).unwrap().1;
+    let template = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default())
+        .unwrap()
+        .1;
+    let input = Mesh::from_triangles(vs, fs, &WeldOptions::default())
+        .unwrap()
+        .1;
     let opts = AlignOptions::default();
     let tpl = Template::build(template, &Descriptor::Wks, &opts).unwrap();
     let ops = Operators::build(&input, &LaplacianOptions::default());
     let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
     let a = align::align(&input, &ops, &basis, &tpl, &Descriptor::Wks, &opts).unwrap();
     let hits = (0..n).filter(|&i| a.p2p[i] as usize == perm[i]).count();
-    assert!(hits as f64 >= 0.98 * n as f64, "{hits} of {n} vertices matched exactly");
+    assert!(
+        hits as f64 >= 0.98 * n as f64,
+        "{hits} of {n} vertices matched exactly"
+    );
     assert!(!a.symmetry_flip);
     // T is orthogonal for an isometry (up to the basis's own rotations inside eigenspaces).
     let tt = a.t.transpose() * &a.t;
     let off = (&tt - Mat::<f64>::identity(32, 32)).norm_max();
     assert!(off < 0.05, "|TᵀT − I| = {off}");
-    assert!(a.condition_number < 1.2, "condition number {}", a.condition_number);
+    assert!(
+        a.condition_number < 1.2,
+        "condition number {}",
+        a.condition_number
+    );
     // The aligned basis is the template's basis on the input's vertices; signs all +1.
     for i in 1..10 {
         let x: Vec<f64> = (0..n).map(|p| a.aligned[(p, i)]).collect();
         let y: Vec<f64> = (0..n).map(|p| tpl.basis.vectors[(perm[p], i)]).collect();
         let c = align::correlation(&x, &y, &ops.mass);
-        assert!(c > 0.99, "aligned φ_{i} correlates {c:.4} with the template's");
+        assert!(
+            c > 0.99,
+            "aligned φ_{i} correlates {c:.4} with the template's"
+        );
     }
-    assert!((a.orientation.scale - 1.0).abs() < 0.01 && a.orientation.rms < 0.01, "{:?}", a.orientation);
+    assert!(
+        (a.orientation.scale - 1.0).abs() < 0.01 && a.orientation.rms < 0.01,
+        "{:?}",
+        a.orientation
+    );
     assert_eq!((a.shape_feature.nrows(), a.shape_feature.ncols()), (32, 20));
 }
 
@@ -355,59 +492,119 @@ fn load(path: &Path) -> Mesh {
 }
 
 fn mean_error(cat: &Mesh, map: &[u32], gt: &[u32]) -> f64 {
-    100.0 * geodesic::geodesic_errors(&cat.vertices, &cat.faces, map, gt).iter().sum::<f64>() / gt.len() as f64
+    100.0
+        * geodesic::geodesic_errors(&cat.vertices, &cat.faces, map, gt)
+            .iter()
+            .sum::<f64>()
+        / gt.len() as f64
 }
 
 /// Lion → cat against the ground truth, next to the original implementation's maps measured the
 /// same way (edge Dijkstra on the unit-area cat).
 #[test]
 fn lion_to_cat_is_at_least_as_accurate_as_the_original() {
-    let (Some(data), Some(models)) = (shared_data(), shared_models()) else { return };
+    let (Some(data), Some(models)) = (shared_data(), shared_models()) else {
+        return;
+    };
     let cat = load(&data.join("pyfm-cat-lion/cat-00.off"));
     let lion = load(&data.join("pyfm-cat-lion/lion-00.off"));
     let (g, _) = read_golden(&models.join("ulrssm/golden/cat-lion.safetensors"));
-    let gt: Vec<u32> = std::fs::read_to_string(data.join("pyfm-cat-lion/lion2cat")).unwrap().split_whitespace().map(|s| s.parse().unwrap()).collect();
+    let gt: Vec<u32> = std::fs::read_to_string(data.join("pyfm-cat-lion/lion2cat"))
+        .unwrap()
+        .split_whitespace()
+        .map(|s| s.parse().unwrap())
+        .collect();
     let golden = |key: &str| -> Vec<u32> { g[key].data.iter().map(|&x| x as u32).collect() };
     let ops = Operators::build(&lion, &LaplacianOptions::default());
     let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
 
     // Network path: smal.pth NN (compared entry by entry), then ZoomOut 30 → 100.
-    let net = Descriptor::Network(Box::new(UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap()));
-    let no_zo = AlignOptions { zoomout: None, ..Default::default() };
+    let net = Descriptor::Network(Box::new(
+        UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap(),
+    ));
+    let no_zo = AlignOptions {
+        zoomout: None,
+        ..Default::default()
+    };
     let tpl = Template::build(cat.clone(), &net, &no_zo).unwrap();
     let a = align::align(&lion, &ops, &basis, &tpl, &net, &no_zo).unwrap();
-    let same = a.p2p.iter().zip(golden("p2p_smal_nn")).filter(|(x, y)| **x == *y).count();
-    assert!(same as f64 >= 0.995 * 5000.0, "NN maps agree on {same} of 5000 lion vertices");
-    let (ours_nn, orig_nn) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_smal_nn"), &gt));
-    assert!((ours_nn - orig_nn).abs() <= 0.1, "NN error {ours_nn:.3} vs original {orig_nn:.3}");
+    let same = a
+        .p2p
+        .iter()
+        .zip(golden("p2p_smal_nn"))
+        .filter(|(x, y)| **x == *y)
+        .count();
+    assert!(
+        same as f64 >= 0.995 * 5000.0,
+        "NN maps agree on {same} of 5000 lion vertices"
+    );
+    let (ours_nn, orig_nn) = (
+        mean_error(&cat, &a.p2p, &gt),
+        mean_error(&cat, &golden("p2p_smal_nn"), &gt),
+    );
+    assert!(
+        (ours_nn - orig_nn).abs() <= 0.1,
+        "NN error {ours_nn:.3} vs original {orig_nn:.3}"
+    );
     // (ZoomOut as the original runs it: intrinsic only.)
-    let opts = AlignOptions { zoomout_extrinsic: 0.0, ..Default::default() };
+    let opts = AlignOptions {
+        zoomout_extrinsic: 0.0,
+        ..Default::default()
+    };
     let a = align::align(&lion, &ops, &basis, &tpl, &net, &opts).unwrap();
-    let (ours, orig) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_smal_nn_plus_zo30to100"), &gt));
+    let (ours, orig) = (
+        mean_error(&cat, &a.p2p, &gt),
+        mean_error(&cat, &golden("p2p_smal_nn_plus_zo30to100"), &gt),
+    );
     eprintln!("lion → cat, smal.pth: NN {ours_nn:.2} (original {orig_nn:.2}); + ZoomOut {ours:.2} (original {orig:.2})");
-    assert!(ours <= orig + 0.02, "network + ZoomOut error {ours:.3} vs the original's {orig:.3}");
-    assert!(!a.symmetry_flip && a.condition_number < 5.0, "flip {} cond {}", a.symmetry_flip, a.condition_number);
+    assert!(
+        ours <= orig + 0.02,
+        "network + ZoomOut error {ours:.3} vs the original's {orig:.3}"
+    );
+    assert!(
+        !a.symmetry_flip && a.condition_number < 5.0,
+        "flip {} cond {}",
+        a.symmetry_flip,
+        a.condition_number
+    );
 
     // Fallback: WKS + least-squares functional map + ZoomOut, against pyFM's best baseline.
     let tpl = Template::build(cat.clone(), &Descriptor::Wks, &opts).unwrap();
     let a = align::align(&lion, &ops, &basis, &tpl, &Descriptor::Wks, &opts).unwrap();
-    let (ours, base) = (mean_error(&cat, &a.p2p, &gt), mean_error(&cat, &golden("p2p_pyfm_descr_plus_lap_plus_dcomm_plus_orient_zo100"), &gt));
+    let (ours, base) = (
+        mean_error(&cat, &a.p2p, &gt),
+        mean_error(
+            &cat,
+            &golden("p2p_pyfm_descr_plus_lap_plus_dcomm_plus_orient_zo100"),
+            &gt,
+        ),
+    );
     eprintln!("lion → cat, WKS fallback: {ours:.2} (pyFM best baseline {base:.2})");
-    assert!(ours <= base, "fallback error {ours:.3} vs the baseline's {base:.3}");
+    assert!(
+        ours <= base,
+        "fallback error {ours:.3} vs the baseline's {base:.3}"
+    );
 }
 
 /// Pose to pose on the Sumner horse (identity ground truth), both paths. Poses 2, 7 and 9;
 /// the README has all nine (several poses are much harder: 10–16 for both paths).
 #[test]
 fn horse_pose_to_pose_matches_the_identity() {
-    let (Some(data), Some(models)) = (shared_data(), shared_models()) else { return };
+    let (Some(data), Some(models)) = (shared_data(), shared_models()) else {
+        return;
+    };
     let dir = data.join("sumner-poses/horse-poses");
     let reference = load(&dir.join("horse-poses-1.obj.gz"));
     let n = reference.vertices.len();
     let id: Vec<u32> = (0..n as u32).collect();
-    let net = Descriptor::Network(Box::new(UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap()));
+    let net = Descriptor::Network(Box::new(
+        UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap(),
+    ));
     let opts = AlignOptions::default();
-    let poses: Vec<Mesh> = [2, 7, 9].iter().map(|p| load(&dir.join(format!("horse-poses-{p}.obj.gz")))).collect();
+    let poses: Vec<Mesh> = [2, 7, 9]
+        .iter()
+        .map(|p| load(&dir.join(format!("horse-poses-{p}.obj.gz"))))
+        .collect();
     for (name, d) in [("smal.pth", &net), ("wks", &Descriptor::Wks)] {
         let tpl = Template::build(reference.clone(), d, &opts).unwrap();
         let mut errs = Vec::new();
@@ -439,16 +636,42 @@ fn cli_align_writes_the_map_in_file_order_and_reports_the_contract() {
     let map = d.join("map.txt");
     let st = d.join("alignment.safetensors");
     let out = Command::new(env!("CARGO_BIN_EXE_spectralflow"))
-        .args(["align", ip.to_str().unwrap(), "--template", tp.to_str().unwrap(), "--features", "wks", "--map-out", map.to_str().unwrap(), "--out", st.to_str().unwrap(), "--json"])
+        .args([
+            "align",
+            ip.to_str().unwrap(),
+            "--template",
+            tp.to_str().unwrap(),
+            "--features",
+            "wks",
+            "--map-out",
+            map.to_str().unwrap(),
+            "--out",
+            st.to_str().unwrap(),
+            "--json",
+        ])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for key in ["k", "condition_number", "sign_flips", "symmetry_flip", "rotation", "scale"] {
+    for key in [
+        "k",
+        "condition_number",
+        "sign_flips",
+        "symmetry_flip",
+        "rotation",
+        "scale",
+    ] {
         assert!(j.get(key).is_some(), "JSON key {key} missing: {j}");
     }
     for key in ["features", "fmap", "total"] {
-        assert!(j["seconds"][key].as_f64().is_some(), "seconds.{key} missing: {j}");
+        assert!(
+            j["seconds"][key].as_f64().is_some(),
+            "seconds.{key} missing: {j}"
+        );
     }
     assert_eq!(j["k"], 32);
     assert_eq!(j["symmetry_flip"], false);
@@ -458,26 +681,51 @@ fn cli_align_writes_the_map_in_file_order_and_reports_the_contract() {
     for a in 0..3 {
         for b in 0..3 {
             let got = r[a][b].as_f64().unwrap();
-            assert!((got - want[a][b]).abs() < 0.02, "rotation[{a}][{b}] = {got}, want {}", want[a][b]);
+            assert!(
+                (got - want[a][b]).abs() < 0.02,
+                "rotation[{a}][{b}] = {got}, want {}",
+                want[a][b]
+            );
         }
     }
     assert!((j["scale"].as_f64().unwrap() - 1.0).abs() < 0.01);
-    let lines: Vec<usize> = std::fs::read_to_string(&map).unwrap().lines().map(|l| l.parse().unwrap()).collect();
+    let lines: Vec<usize> = std::fs::read_to_string(&map)
+        .unwrap()
+        .lines()
+        .map(|l| l.parse().unwrap())
+        .collect();
     assert_eq!(lines.len(), n);
     let hits = (0..n).filter(|&i| lines[i] == n - 1 - i).count();
-    assert!(hits as f64 >= 0.98 * n as f64, "{hits} of {n} map lines are the reversed order");
+    assert!(
+        hits as f64 >= 0.98 * n as f64,
+        "{hits} of {n} map lines are the reversed order"
+    );
     let (t, meta) = read_golden_any(&st);
     assert_eq!(t["aligned_basis"], vec![n, 32]);
     assert_eq!(t["t"], vec![32, 32]);
-    assert_eq!(meta.get("format").map(String::as_str), Some("spectralflow-alignment-1"));
+    assert_eq!(
+        meta.get("format").map(String::as_str),
+        Some("spectralflow-alignment-1")
+    );
 }
 
 /// Shapes of every tensor of a safetensors file (any dtype) and its metadata.
-fn read_golden_any(path: &Path) -> (std::collections::HashMap<String, Vec<usize>>, std::collections::HashMap<String, String>) {
+fn read_golden_any(
+    path: &Path,
+) -> (
+    std::collections::HashMap<String, Vec<usize>>,
+    std::collections::HashMap<String, String>,
+) {
     let bytes = std::fs::read(path).unwrap();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    (st.tensors().into_iter().map(|(k, v)| (k, v.shape().to_vec())).collect(), meta.metadata().clone().unwrap_or_default())
+    (
+        st.tensors()
+            .into_iter()
+            .map(|(k, v)| (k, v.shape().to_vec()))
+            .collect(),
+        meta.metadata().clone().unwrap_or_default(),
+    )
 }
 
 #[test]
@@ -487,25 +735,56 @@ fn cli_align_bad_inputs_give_clear_errors() {
     let good = d.join("good.obj");
     std::fs::write(&good, common::obj_text(&v, &f)).unwrap();
     let run = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_spectralflow")).args(args).output().unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_spectralflow"))
+            .args(args)
+            .output()
+            .unwrap();
         assert!(!out.status.success(), "spectralflow {args:?} should fail");
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
     // A corrupt checkpoint.
     let bad = d.join("broken.pth");
     std::fs::write(&bad, b"PK\x03\x04 not really a zip archive at all").unwrap();
-    let e = run(&["align", good.to_str().unwrap(), "--template", good.to_str().unwrap(), "--features", bad.to_str().unwrap()]);
+    let e = run(&[
+        "align",
+        good.to_str().unwrap(),
+        "--template",
+        good.to_str().unwrap(),
+        "--features",
+        bad.to_str().unwrap(),
+    ]);
     assert!(e.contains("broken.pth") && e.contains("checkpoint"), "{e}");
     // A mesh with fewer vertices than k.
     let tiny = d.join("tiny.obj");
-    std::fs::write(&tiny, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 1 4 3\n").unwrap();
-    let e = run(&["align", tiny.to_str().unwrap(), "--template", good.to_str().unwrap(), "--features", "wks"]);
+    std::fs::write(
+        &tiny,
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 1 4 3\n",
+    )
+    .unwrap();
+    let e = run(&[
+        "align",
+        tiny.to_str().unwrap(),
+        "--template",
+        good.to_str().unwrap(),
+        "--features",
+        "wks",
+    ]);
     assert!(e.contains("tiny.obj") && e.contains("k = 32"), "{e}");
     // A template with no faces.
     let nofaces = d.join("points.obj");
     std::fs::write(&nofaces, "v 0 0 0\nv 1 0 0\nv 0 1 0\n").unwrap();
-    let e = run(&["align", good.to_str().unwrap(), "--template", nofaces.to_str().unwrap(), "--features", "wks"]);
-    assert!(e.contains("points.obj") && e.to_lowercase().contains("face"), "{e}");
+    let e = run(&[
+        "align",
+        good.to_str().unwrap(),
+        "--template",
+        nofaces.to_str().unwrap(),
+        "--features",
+        "wks",
+    ]);
+    assert!(
+        e.contains("points.obj") && e.to_lowercase().contains("face"),
+        "{e}"
+    );
 }
 
 /// ZoomOut's extrinsic term breaks an intrinsic symmetry: on an ellipsoid matched to itself
@@ -515,31 +794,113 @@ fn cli_align_bad_inputs_give_clear_errors() {
 fn zoomout_with_positions_undoes_a_front_back_mirror_that_intrinsic_zoomout_keeps() {
     let (v, f) = shapes::icosphere(3);
     let v: Vec<[f64; 3]> = v.iter().map(|p| [2.0 * p[0], p[1], 0.6 * p[2]]).collect();
-    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap().1;
+    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default())
+        .unwrap()
+        .1;
     let n = mesh.vertices.len();
     let ops = Operators::build(&mesh, &LaplacianOptions::default());
-    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k: 30, ..Default::default() }).unwrap();
+    let basis = eigenbasis(
+        &ops.laplacian,
+        &ops.mass,
+        &EigenOptions {
+            k: 30,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let phi = basis.vectors.as_ref();
     // The mirror x → −x, by brute force.
-    let nearest = |q: [f64; 3]| (0..n).min_by(|&a, &b| dist2(mesh.vertices[a], q).total_cmp(&dist2(mesh.vertices[b], q))).unwrap() as u32;
-    let mirror: Vec<u32> = mesh.vertices.iter().map(|p| nearest([-p[0], p[1], p[2]])).collect();
-    let away: Vec<usize> = (0..n).filter(|&i| mesh.vertices[i][0].abs() > 0.2).collect();
-    let identity_share = |map: &[u32]| away.iter().filter(|&&i| map[i] as usize == i).count() as f64 / away.len() as f64;
+    let nearest = |q: [f64; 3]| {
+        (0..n)
+            .min_by(|&a, &b| dist2(mesh.vertices[a], q).total_cmp(&dist2(mesh.vertices[b], q)))
+            .unwrap() as u32
+    };
+    let mirror: Vec<u32> = mesh
+        .vertices
+        .iter()
+        .map(|p| nearest([-p[0], p[1], p[2]]))
+        .collect();
+    let away: Vec<usize> = (0..n)
+        .filter(|&i| mesh.vertices[i][0].abs() > 0.2)
+        .collect();
+    let identity_share = |map: &[u32]| {
+        away.iter().filter(|&&i| map[i] as usize == i).count() as f64 / away.len() as f64
+    };
     assert_eq!(identity_share(&mirror), 0.0);
     let intrinsic = fmap::zoomout(&mirror, phi, &ops.mass, phi, 10, 30, 5, 64 << 20);
-    assert!(identity_share(&intrinsic) < 0.05, "intrinsic ZoomOut left the mirror: {}", identity_share(&intrinsic));
-    let zero = fmap::zoomout_extrinsic(&mirror, phi, &ops.mass, phi, 10, 30, 5, 64 << 20, &mesh.vertices, &mesh.vertices, 0.0);
+    assert!(
+        identity_share(&intrinsic) < 0.05,
+        "intrinsic ZoomOut left the mirror: {}",
+        identity_share(&intrinsic)
+    );
+    let zero = fmap::zoomout_extrinsic(
+        &mirror,
+        phi,
+        &ops.mass,
+        phi,
+        10,
+        30,
+        5,
+        64 << 20,
+        &mesh.vertices,
+        &mesh.vertices,
+        0.0,
+    );
     assert_eq!(zero, intrinsic, "weight 0 is plain ZoomOut");
     // The back half folded onto the front (the failure of the dog-like animals' maps onto the
     // template): intrinsic ZoomOut does not repair it, the positions at weight 1 do.
-    let folded: Vec<u32> = (0..n).map(|i| if mesh.vertices[i][0] < 0.0 { mirror[i] } else { i as u32 }).collect();
+    let folded: Vec<u32> = (0..n)
+        .map(|i| {
+            if mesh.vertices[i][0] < 0.0 {
+                mirror[i]
+            } else {
+                i as u32
+            }
+        })
+        .collect();
     let fi = fmap::zoomout(&folded, phi, &ops.mass, phi, 10, 30, 5, 64 << 20);
-    assert!(identity_share(&fi) < 0.5, "intrinsic ZoomOut from the folded map: {}", identity_share(&fi));
-    let fe = fmap::zoomout_extrinsic(&folded, phi, &ops.mass, phi, 10, 30, 5, 64 << 20, &mesh.vertices, &mesh.vertices, 1.0);
-    assert!(identity_share(&fe) > 0.95, "with positions from the folded map: {}", identity_share(&fe));
+    assert!(
+        identity_share(&fi) < 0.5,
+        "intrinsic ZoomOut from the folded map: {}",
+        identity_share(&fi)
+    );
+    let fe = fmap::zoomout_extrinsic(
+        &folded,
+        phi,
+        &ops.mass,
+        phi,
+        10,
+        30,
+        5,
+        64 << 20,
+        &mesh.vertices,
+        &mesh.vertices,
+        1.0,
+    );
+    assert!(
+        identity_share(&fe) > 0.95,
+        "with positions from the folded map: {}",
+        identity_share(&fe)
+    );
     // The whole map mirrored takes a heavier weight.
-    let me = fmap::zoomout_extrinsic(&mirror, phi, &ops.mass, phi, 10, 30, 5, 64 << 20, &mesh.vertices, &mesh.vertices, 2.0);
-    assert!(identity_share(&me) > 0.95, "with positions from the mirror: {}", identity_share(&me));
+    let me = fmap::zoomout_extrinsic(
+        &mirror,
+        phi,
+        &ops.mass,
+        phi,
+        10,
+        30,
+        5,
+        64 << 20,
+        &mesh.vertices,
+        &mesh.vertices,
+        2.0,
+    );
+    assert!(
+        identity_share(&me) > 0.95,
+        "with positions from the mirror: {}",
+        identity_share(&me)
+    );
 }
 
 fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {

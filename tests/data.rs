@@ -46,11 +46,19 @@ struct Builder {
 }
 
 impl Builder {
-    fn add(&mut self, bytes: &[u8], component: u32, count: usize, ty: &str, minmax: Option<(Vec<f32>, Vec<f32>)>) -> usize {
+    fn add(
+        &mut self,
+        bytes: &[u8],
+        component: u32,
+        count: usize,
+        ty: &str,
+        minmax: Option<(Vec<f32>, Vec<f32>)>,
+    ) -> usize {
         while self.bin.len() % 4 != 0 {
             self.bin.push(0);
         }
-        self.views.push(json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()}));
+        self.views
+            .push(json!({"buffer": 0, "byteOffset": self.bin.len(), "byteLength": bytes.len()}));
         self.bin.extend_from_slice(bytes);
         let mut a = json!({"bufferView": self.views.len() - 1, "componentType": component, "count": count, "type": ty});
         if let Some((lo, hi)) = minmax {
@@ -69,22 +77,59 @@ fn f32s(v: &[f32]) -> Vec<u8> {
 /// A two-joint skinned strip: joint 0 at the origin, joint 1 at (1,0,0) turning about Z from 0°
 /// to 90° over one second (`interp`), four vertices with hand-set weights.
 fn skinned_strip(interp: &str, with_weights: bool) -> Vec<u8> {
-    let mut b = Builder { bin: Vec::new(), views: Vec::new(), accessors: Vec::new() };
-    let pos = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 1.0, 0.0];
-    let p = b.add(&f32s(&pos), 5126, 4, "VEC3", Some((vec![0.0, 0.0, 0.0], vec![2.0, 1.0, 0.0])));
-    let idx: Vec<u8> = [0u16, 1, 3, 1, 2, 3].iter().flat_map(|x| x.to_le_bytes()).collect();
+    let mut b = Builder {
+        bin: Vec::new(),
+        views: Vec::new(),
+        accessors: Vec::new(),
+    };
+    let pos = [
+        0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 1.0, 0.0,
+    ];
+    let p = b.add(
+        &f32s(&pos),
+        5126,
+        4,
+        "VEC3",
+        Some((vec![0.0, 0.0, 0.0], vec![2.0, 1.0, 0.0])),
+    );
+    let idx: Vec<u8> = [0u16, 1, 3, 1, 2, 3]
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
     let i = b.add(&idx, 5123, 6, "SCALAR", None);
-    let joints: Vec<u8> = [0u16, 1, 0, 0].repeat(4).iter().flat_map(|x| x.to_le_bytes()).collect();
+    let joints: Vec<u8> = [0u16, 1, 0, 0]
+        .repeat(4)
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
     let jn = b.add(&joints, 5123, 4, "VEC4", None);
-    let w = [1.0f32, 0.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.25, 0.75, 0.0, 0.0];
+    let w = [
+        1.0f32, 0.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.25, 0.75, 0.0, 0.0,
+    ];
     let wt = b.add(&f32s(&w), 5126, 4, "VEC4", None);
     let mut ibm = Vec::new();
-    ibm.extend_from_slice(&[1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.]);
-    ibm.extend_from_slice(&[1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., -1., 0., 0., 1.]);
+    ibm.extend_from_slice(&[
+        1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.,
+    ]);
+    ibm.extend_from_slice(&[
+        1.0f32, 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., -1., 0., 0., 1.,
+    ]);
     let ib = b.add(&f32s(&ibm), 5126, 2, "MAT4", None);
-    let t = b.add(&f32s(&[0.0, 1.0]), 5126, 2, "SCALAR", Some((vec![0.0], vec![1.0])));
+    let t = b.add(
+        &f32s(&[0.0, 1.0]),
+        5126,
+        2,
+        "SCALAR",
+        Some((vec![0.0], vec![1.0])),
+    );
     let h = std::f32::consts::FRAC_1_SQRT_2;
-    let r = b.add(&f32s(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]), 5126, 2, "VEC4", None);
+    let r = b.add(
+        &f32s(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]),
+        5126,
+        2,
+        "VEC4",
+        None,
+    );
     let mut attrs = json!({"POSITION": p});
     if with_weights {
         attrs["JOINTS_0"] = json!(jn);
@@ -119,25 +164,46 @@ fn skinned_frame_equals_hand_computed_blend_skinning() {
     std::fs::write(&path, skinned_strip("LINEAR", true)).unwrap();
     let a = AnimatedGltf::open(&path).unwrap();
     let clips = a.clips();
-    assert_eq!((clips.len(), clips[0].name.as_str(), clips[0].end), (1, "Bend_Walk", 1.0));
+    assert_eq!(
+        (clips.len(), clips[0].name.as_str(), clips[0].end),
+        (1, "Bend_Walk", 1.0)
+    );
     // t = 0.5: joint 1 turned 45° about Z (slerp halfway), J1 = T(1,0,0) R45 T(−1,0,0), J0 = I.
-    let (c, s) = (std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2);
+    let (c, s) = (
+        std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+    );
     let v = a.positions_at(Some(0), 0.5);
-    let want = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0 + c, s, 0.0], [0.25 * 2.0 + 0.75 * 1.0, 0.25 + 0.75 * (s + c), 0.0]];
+    let want = [
+        [0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [1.0 + c, s, 0.0],
+        [0.25 * 2.0 + 0.75 * 1.0, 0.25 + 0.75 * (s + c), 0.0],
+    ];
     for i in 0..4 {
-        assert!(close(v[i], want[i], 1e-6), "vertex {i}: {:?} vs {:?}", v[i], want[i]);
+        assert!(
+            close(v[i], want[i], 1e-6),
+            "vertex {i}: {:?} vs {:?}",
+            v[i],
+            want[i]
+        );
     }
     // Past the last key the end pose holds: 90°, the tip vertex at (1, 1, 0).
     let v = a.positions_at(Some(0), 3.0);
     assert!(close(v[2], [1.0, 1.0, 0.0], 1e-6), "{:?}", v[2]);
     // STEP holds the first key until t = 1.
     std::fs::write(&path, skinned_strip("STEP", true)).unwrap();
-    let v = AnimatedGltf::open(&path).unwrap().positions_at(Some(0), 0.9);
+    let v = AnimatedGltf::open(&path)
+        .unwrap()
+        .positions_at(Some(0), 0.9);
     assert!(close(v[2], [2.0, 0.0, 0.0], 1e-9), "{:?}", v[2]);
     // Sampling: 1 s at 10 fps is 11 frames in the static reader's vertex order.
     std::fs::write(&path, skinned_strip("LINEAR", true)).unwrap();
     let seqs = read_gltf_clips(&path, 10.0).unwrap();
-    assert_eq!((seqs.len(), seqs[0].frames.len(), seqs[0].identity.as_str()), (1, 11, "strip"));
+    assert_eq!(
+        (seqs.len(), seqs[0].frames.len(), seqs[0].identity.as_str()),
+        (1, 11, "strip")
+    );
     assert!(close(seqs[0].frames[5][2], [1.0 + c, s, 0.0], 1e-6));
     assert_eq!(Vocabulary::default().label(&seqs[0].clip), Some("walk"));
 }
@@ -165,7 +231,10 @@ fn clips_with_no_channels_or_missing_joints_are_clear_errors() {
     let p = d.join("nochannels.glb");
     std::fs::write(&p, glb(no_channels, &bin)).unwrap();
     let e = AnimatedGltf::open(&p).unwrap_err().to_string();
-    assert!(e.contains("nochannels.glb") && (e.contains("channel") || e.contains("glTF")), "{e}");
+    assert!(
+        e.contains("nochannels.glb") && (e.contains("channel") || e.contains("glTF")),
+        "{e}"
+    );
     // A skin whose joint list names a node that does not exist.
     doc["skins"][0]["joints"] = json!([0, 7]);
     let p = d.join("missingjoint.glb");
@@ -177,27 +246,58 @@ fn clips_with_no_channels_or_missing_joints_are_clear_errors() {
 #[test]
 fn skinned_animals_bind_poses_equal_their_static_meshes() {
     let Some(data) = shared_data() else { return };
-    for f in ["quaternius-animals/Fox.glb", "quaternius-animals/Deer.glb", "gltf-fox/Fox.glb"] {
+    for f in [
+        "quaternius-animals/Fox.glb",
+        "quaternius-animals/Deer.glb",
+        "gltf-fox/Fox.glb",
+    ] {
         let path = data.join(f);
         let a = AnimatedGltf::open(&path).unwrap();
         let raw = load_raw(&path).unwrap();
         let bind = a.bind_positions();
         assert_eq!(bind.len(), raw.positions.len(), "{f}");
-        let worst = bind.iter().zip(&raw.positions).map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
-        let size = raw.positions.iter().flatten().map(|x| x.abs()).fold(0.0, f64::max);
-        assert!(worst <= 1e-12 * size, "{f}: bind pose differs from the static mesh by {worst} (size {size})");
+        let worst = bind
+            .iter()
+            .zip(&raw.positions)
+            .map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max))
+            .fold(0.0, f64::max);
+        let size = raw
+            .positions
+            .iter()
+            .flatten()
+            .map(|x| x.abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 1e-12 * size,
+            "{f}: bind pose differs from the static mesh by {worst} (size {size})"
+        );
         // Every clip samples to frames of the same vertex count, finite, and moving.
         let seqs = read_gltf_clips(&path, 30.0).unwrap();
         assert!(!seqs.is_empty());
         for s in &seqs {
-            assert!(s.frames.iter().all(|fr| fr.len() == raw.positions.len() && fr.iter().all(|p| p.iter().all(|x| x.is_finite()))), "{f} {}", s.clip);
+            assert!(
+                s.frames.iter().all(|fr| fr.len() == raw.positions.len()
+                    && fr.iter().all(|p| p.iter().all(|x| x.is_finite()))),
+                "{f} {}",
+                s.clip
+            );
         }
-        let moved = seqs.iter().any(|s| s.frames.iter().any(|fr| fr.iter().zip(&s.frames[0]).any(|(p, q)| (0..3).any(|d| (p[d] - q[d]).abs() > 1e-3))));
+        let moved = seqs.iter().any(|s| {
+            s.frames.iter().any(|fr| {
+                fr.iter()
+                    .zip(&s.frames[0])
+                    .any(|(p, q)| (0..3).any(|d| (p[d] - q[d]).abs() > 1e-3))
+            })
+        });
         assert!(moved, "{f}: no clip moves any vertex");
         // Every Quaternius / Khronos clip name has a label.
         let v = Vocabulary::default();
         for s in &seqs {
-            assert!(v.label(&s.clip).is_some(), "{f}: clip {} has no label", s.clip);
+            assert!(
+                v.label(&s.clip).is_some(),
+                "{f}: clip {} has no label",
+                s.clip
+            );
         }
     }
 }
@@ -215,7 +315,10 @@ fn morph_horse_at_a_one_hot_key_equals_that_target() {
     let prim = mesh.primitives().next().unwrap();
     let r = prim.reader(|_| Some(&blob[..]));
     let base: Vec<[f32; 3]> = r.read_positions().unwrap().collect();
-    let targets: Vec<Vec<[f32; 3]>> = r.read_morph_targets().map(|(p, _, _)| p.unwrap().collect()).collect();
+    let targets: Vec<Vec<[f32; 3]>> = r
+        .read_morph_targets()
+        .map(|(p, _, _)| p.unwrap().collect())
+        .collect();
     let anim = doc.animations().next().unwrap();
     let ch = anim.channels().next().unwrap();
     let cr = ch.reader(|_| Some(&blob[..]));
@@ -228,14 +331,23 @@ fn morph_horse_at_a_one_hot_key_equals_that_target() {
     let mut checked = 0;
     for (k, &t) in times.iter().enumerate() {
         let w = &weights[k * m..(k + 1) * m];
-        let Some(hot) = (0..m).find(|&j| (w[j] - 1.0).abs() < 1e-6) else { continue };
-        if w.iter().enumerate().any(|(j, &x)| j != hot && x.abs() > 1e-6) {
+        let Some(hot) = (0..m).find(|&j| (w[j] - 1.0).abs() < 1e-6) else {
+            continue;
+        };
+        if w.iter()
+            .enumerate()
+            .any(|(j, &x)| j != hot && x.abs() > 1e-6)
+        {
             continue;
         }
         let v = a.positions_at(Some(0), t as f64);
         for (i, p) in v.iter().enumerate() {
-            let want: [f64; 3] = std::array::from_fn(|d| base[i][d] as f64 + targets[hot][i][d] as f64);
-            assert!(close(*p, want, 1e-5), "key {k} (target {hot}) vertex {i}: {p:?} vs {want:?}");
+            let want: [f64; 3] =
+                std::array::from_fn(|d| base[i][d] as f64 + targets[hot][i][d] as f64);
+            assert!(
+                close(*p, want, 1e-5),
+                "key {k} (target {hot}) vertex {i}: {p:?} vs {want:?}"
+            );
         }
         checked += 1;
     }
@@ -246,11 +358,26 @@ fn morph_horse_at_a_one_hot_key_equals_that_target() {
 fn anime_files_round_trip_and_bad_ones_are_refused() {
     let d = common::temp_dir("data-anime");
     let tris = vec![[0u32, 1, 2], [0, 2, 3]];
-    let frames: Vec<Vec<[f64; 3]>> = (0..5).map(|k| (0..4).map(|i| [i as f64 * 0.5, (k as f64 * 0.1).sin(), 0.25 * (i * k) as f64]).collect()).collect();
+    let frames: Vec<Vec<[f64; 3]>> = (0..5)
+        .map(|k| {
+            (0..4)
+                .map(|i| {
+                    [
+                        i as f64 * 0.5,
+                        (k as f64 * 0.1).sin(),
+                        0.25 * (i * k) as f64,
+                    ]
+                })
+                .collect()
+        })
+        .collect();
     let p = d.join("bear3EP_Agression.anime");
     anime::write(&p, &tris, &frames).unwrap();
     let s = anime::read(&p, 30.0).unwrap();
-    assert_eq!((s.identity.as_str(), s.clip.as_str()), ("bear3EP", "Agression"));
+    assert_eq!(
+        (s.identity.as_str(), s.clip.as_str()),
+        ("bear3EP", "Agression")
+    );
     assert_eq!(s.topology.triangles, tris);
     assert_eq!(s.frames.len(), 5);
     for (a, b) in s.frames.iter().flatten().zip(frames.iter().flatten()) {
@@ -280,11 +407,17 @@ fn obj_sequences_read_in_natural_order_and_topology_changes_are_refused() {
     std::fs::create_dir_all(&seq).unwrap();
     let (v, f) = spectralflow::mesh::shapes::icosphere(1);
     for k in [1, 2, 10] {
-        let vk: Vec<[f64; 3]> = v.iter().map(|p| [p[0] * (1.0 + 0.01 * k as f64), p[1], p[2]]).collect();
+        let vk: Vec<[f64; 3]> = v
+            .iter()
+            .map(|p| [p[0] * (1.0 + 0.01 * k as f64), p[1], p[2]])
+            .collect();
         std::fs::write(seq.join(format!("frame{k}.obj")), common::obj_text(&vk, &f)).unwrap();
     }
     let s = read_obj_sequence(&seq, 24.0).unwrap();
-    assert_eq!((s.identity.as_str(), s.clip.as_str(), s.frames.len()), ("blob", "wave", 3));
+    assert_eq!(
+        (s.identity.as_str(), s.clip.as_str(), s.frames.len()),
+        ("blob", "wave", 3)
+    );
     // frame10 comes last: its x scale is 1.10.
     let i = (0..v.len()).find(|&i| v[i][0].abs() > 0.5).unwrap();
     assert!((s.frames[2][i][0] / v[i][0] - 1.10).abs() < 1e-9);
@@ -338,7 +471,10 @@ fn vocabulary_maps_known_names_and_a_mapping_file_overrides() {
     let p = d.join("map.txt");
     std::fs::write(&p, "# mine\ndance = jump\nIdle = look\n").unwrap();
     let v = Vocabulary::with_file(&p).unwrap();
-    assert_eq!((v.label("Dance"), v.label("Idle_2")), (Some("jump"), Some("look")));
+    assert_eq!(
+        (v.label("Dance"), v.label("Idle_2")),
+        (Some("jump"), Some("look"))
+    );
     std::fs::write(&p, "dance = boogie\n").unwrap();
     let e = Vocabulary::with_file(&p).unwrap_err().to_string();
     assert!(e.contains("map.txt:1") && e.contains("boogie"), "{e}");
@@ -352,17 +488,38 @@ fn skeleton_augmentation_scales_segments_and_girth() {
     let Some(data) = shared_data() else { return };
     let a = AnimatedGltf::open(&data.join("quaternius-animals/Fox.glb")).unwrap();
     let extent = |p: &[[f64; 3]], d: usize| {
-        let (lo, hi) = p.iter().fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v[d]), hi.max(v[d])));
+        let (lo, hi) = p.iter().fold((f64::MAX, f64::MIN), |(lo, hi), v| {
+            (lo.min(v[d]), hi.max(v[d]))
+        });
         hi - lo
     };
     let same = a.augmented(&SkeletonScale::default());
-    assert!(same.bind_positions() == a.bind_positions(), "identity factors changed the bind pose");
-    assert!(same.positions_at(Some(3), 0.4) == a.positions_at(Some(3), 0.4), "identity factors changed a frame");
+    assert!(
+        same.bind_positions() == a.bind_positions(),
+        "identity factors changed the bind pose"
+    );
+    assert!(
+        same.positions_at(Some(3), 0.4) == a.positions_at(Some(3), 0.4),
+        "identity factors changed a frame"
+    );
     // Factors barely off 1 give a nearly identical animal (continuity), also through the
     // attached IK feet.
-    let near = a.augmented(&SkeletonScale { leg: 1.0 + 1e-9, ..Default::default() });
-    let d = near.positions_at(Some(3), 0.4).iter().zip(a.positions_at(Some(3), 0.4)).map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
-    let db = near.bind_positions().iter().zip(a.bind_positions()).map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+    let near = a.augmented(&SkeletonScale {
+        leg: 1.0 + 1e-9,
+        ..Default::default()
+    });
+    let d = near
+        .positions_at(Some(3), 0.4)
+        .iter()
+        .zip(a.positions_at(Some(3), 0.4))
+        .map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max))
+        .fold(0.0, f64::max);
+    let db = near
+        .bind_positions()
+        .iter()
+        .zip(a.bind_positions())
+        .map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max))
+        .fold(0.0, f64::max);
     eprintln!("legs ×(1 + 1e-9): bind pose moves {db:.2e}, frame moves {d:.2e}");
     assert!(db < 1e-6, "bind pose moved {db}");
     // In frames, an IK-driven foot now sits at its leg chain's end, which the rig's baked
@@ -372,15 +529,43 @@ fn skeleton_augmentation_scales_segments_and_girth() {
     // Legs on the Horse, whose legs are about half its height.
     let horse = AnimatedGltf::open(&data.join("quaternius-animals/Horse.glb")).unwrap();
     let hb = horse.bind_positions();
-    let legs = horse.augmented(&SkeletonScale { leg: 1.3, ..Default::default() }).bind_positions();
+    let legs = horse
+        .augmented(&SkeletonScale {
+            leg: 1.3,
+            ..Default::default()
+        })
+        .bind_positions();
     let (h0, h1) = (extent(&hb, 1), extent(&legs, 1));
     assert!(h1 > 1.1 * h0, "height {h0} → {h1} with legs ×1.3");
-    assert!((extent(&legs, 0) / extent(&hb, 0) - 1.0).abs() < 0.1, "width changed with the legs");
-    let wide = a.augmented(&SkeletonScale { girth: 1.25, ..Default::default() }).bind_positions();
+    assert!(
+        (extent(&legs, 0) / extent(&hb, 0) - 1.0).abs() < 0.1,
+        "width changed with the legs"
+    );
+    let wide = a
+        .augmented(&SkeletonScale {
+            girth: 1.25,
+            ..Default::default()
+        })
+        .bind_positions();
     // The width spans the stance of the legs, not only girth: +9% measured for girth ×1.25.
-    assert!(extent(&wide, 0) > 1.05 * extent(&base, 0), "width {} → {}", extent(&base, 0), extent(&wide, 0));
-    let tail = a.augmented(&SkeletonScale { tail: 1.5, ..Default::default() }).bind_positions();
-    assert!(extent(&tail, 2) > 1.05 * extent(&base, 2), "length {} → {}", extent(&base, 2), extent(&tail, 2));
+    assert!(
+        extent(&wide, 0) > 1.05 * extent(&base, 0),
+        "width {} → {}",
+        extent(&base, 0),
+        extent(&wide, 0)
+    );
+    let tail = a
+        .augmented(&SkeletonScale {
+            tail: 1.5,
+            ..Default::default()
+        })
+        .bind_positions();
+    assert!(
+        extent(&tail, 2) > 1.05 * extent(&base, 2),
+        "length {} → {}",
+        extent(&base, 2),
+        extent(&tail, 2)
+    );
     // Animated frames of an augmented skeleton stay finite and keep the topology.
     let aug = a.augmented(&SkeletonScale::random(7, 1));
     let f = aug.positions_at(Some(0), 0.5);
@@ -398,18 +583,44 @@ fn skeleton_augmentation_scales_segments_and_girth() {
 /// vertex fully or half-and-half on the joints given, with the inverse bind matrices of the
 /// rest pose, and the clip `channels` (`(joint, "rotation"|"translation", times, values)`).
 #[allow(clippy::type_complexity)]
-fn rig_file(joints: &[(&str, Option<usize>, [f32; 3], [f32; 4])], verts: &[([f32; 3], [u16; 2], [f32; 2])], channels: &[(usize, &str, Vec<f32>, Vec<f32>)]) -> Vec<u8> {
+fn rig_file(
+    joints: &[(&str, Option<usize>, [f32; 3], [f32; 4])],
+    verts: &[([f32; 3], [u16; 2], [f32; 2])],
+    channels: &[(usize, &str, Vec<f32>, Vec<f32>)],
+) -> Vec<u8> {
     use glam::{Mat4, Quat, Vec3};
-    let mut b = Builder { bin: Vec::new(), views: Vec::new(), accessors: Vec::new() };
+    let mut b = Builder {
+        bin: Vec::new(),
+        views: Vec::new(),
+        accessors: Vec::new(),
+    };
     let pos: Vec<f32> = verts.iter().flat_map(|v| v.0).collect();
-    let lo: Vec<f32> = (0..3).map(|d| verts.iter().map(|v| v.0[d]).fold(f32::INFINITY, f32::min)).collect();
-    let hi: Vec<f32> = (0..3).map(|d| verts.iter().map(|v| v.0[d]).fold(f32::NEG_INFINITY, f32::max)).collect();
+    let lo: Vec<f32> = (0..3)
+        .map(|d| verts.iter().map(|v| v.0[d]).fold(f32::INFINITY, f32::min))
+        .collect();
+    let hi: Vec<f32> = (0..3)
+        .map(|d| {
+            verts
+                .iter()
+                .map(|v| v.0[d])
+                .fold(f32::NEG_INFINITY, f32::max)
+        })
+        .collect();
     let p = b.add(&f32s(&pos), 5126, verts.len(), "VEC3", Some((lo, hi)));
-    let idx: Vec<u8> = (0..verts.len() as u16).flat_map(|x| x.to_le_bytes()).collect();
+    let idx: Vec<u8> = (0..verts.len() as u16)
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
     let i = b.add(&idx, 5123, verts.len(), "SCALAR", None);
-    let jn: Vec<u8> = verts.iter().flat_map(|v| [v.1[0], v.1[1], 0, 0]).flat_map(|x| x.to_le_bytes()).collect();
+    let jn: Vec<u8> = verts
+        .iter()
+        .flat_map(|v| [v.1[0], v.1[1], 0, 0])
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
     let jn = b.add(&jn, 5123, verts.len(), "VEC4", None);
-    let wt: Vec<f32> = verts.iter().flat_map(|v| [v.2[0], v.2[1], 0.0, 0.0]).collect();
+    let wt: Vec<f32> = verts
+        .iter()
+        .flat_map(|v| [v.2[0], v.2[1], 0.0, 0.0])
+        .collect();
     let wt = b.add(&f32s(&wt), 5126, verts.len(), "VEC4", None);
     // World rest transforms, then their inverses.
     let mut world: Vec<Mat4> = Vec::new();
@@ -417,9 +628,15 @@ fn rig_file(joints: &[(&str, Option<usize>, [f32; 3], [f32; 4])], verts: &[([f32
         let local = Mat4::from_rotation_translation(Quat::from_array(*r), Vec3::from(*t));
         world.push(parent.map_or(local, |q| world[q] * local));
     }
-    let ibm: Vec<f32> = world.iter().flat_map(|m| m.inverse().to_cols_array()).collect();
+    let ibm: Vec<f32> = world
+        .iter()
+        .flat_map(|m| m.inverse().to_cols_array())
+        .collect();
     let ib = b.add(&f32s(&ibm), 5126, joints.len(), "MAT4", None);
-    let mut nodes: Vec<serde_json::Value> = joints.iter().map(|(n, _, t, r)| json!({"name": n, "translation": t, "rotation": r})).collect();
+    let mut nodes: Vec<serde_json::Value> = joints
+        .iter()
+        .map(|(n, _, t, r)| json!({"name": n, "translation": t, "rotation": r}))
+        .collect();
     for (j, (_, parent, _, _)) in joints.iter().enumerate() {
         if let Some(q) = parent {
             let c = nodes[*q].get("children").cloned().unwrap_or(json!([]));
@@ -431,7 +648,13 @@ fn rig_file(joints: &[(&str, Option<usize>, [f32; 3], [f32; 4])], verts: &[([f32
     nodes.push(json!({"name": "mesh", "mesh": 0, "skin": 0}));
     let (mut samplers, mut chans) = (Vec::new(), Vec::new());
     for (j, path, times, values) in channels {
-        let t = b.add(&f32s(times), 5126, times.len(), "SCALAR", Some((vec![times[0]], vec![*times.last().unwrap()])));
+        let t = b.add(
+            &f32s(times),
+            5126,
+            times.len(),
+            "SCALAR",
+            Some((vec![times[0]], vec![*times.last().unwrap()])),
+        );
         let ty = if *path == "rotation" { "VEC4" } else { "VEC3" };
         let o = b.add(&f32s(values), 5126, times.len(), ty, None);
         samplers.push(json!({"input": t, "output": o, "interpolation": "LINEAR"}));
@@ -464,17 +687,47 @@ fn clips_transfer_to_another_body_by_joint_name() {
     let h = std::f32::consts::FRAC_1_SQRT_2;
     let (s15, c15) = (15f32.to_radians().sin(), 15f32.to_radians().cos());
     let donor = rig_file(
-        &[("root", None, [0.0; 3], [0.0, 0.0, 0.0, 1.0]), ("tip", Some(0), [1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]), ("nose", Some(1), [0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])],
-        &[([0.0, 0.0, 0.0], [0, 0], [1.0, 0.0]), ([1.5, 0.0, 0.0], [1, 0], [1.0, 0.0]), ([1.2, 0.3, 0.0], [1, 2], [0.5, 0.5])],
         &[
-            (1, "rotation", vec![0.0, 1.0], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]),
-            (0, "translation", vec![0.0, 1.0], vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0]),
-            (2, "rotation", vec![0.0, 1.0], vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h]),
+            ("root", None, [0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+            ("tip", Some(0), [1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
+            ("nose", Some(1), [0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
+        ],
+        &[
+            ([0.0, 0.0, 0.0], [0, 0], [1.0, 0.0]),
+            ([1.5, 0.0, 0.0], [1, 0], [1.0, 0.0]),
+            ([1.2, 0.3, 0.0], [1, 2], [0.5, 0.5]),
+        ],
+        &[
+            (
+                1,
+                "rotation",
+                vec![0.0, 1.0],
+                vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h],
+            ),
+            (
+                0,
+                "translation",
+                vec![0.0, 1.0],
+                vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            ),
+            (
+                2,
+                "rotation",
+                vec![0.0, 1.0],
+                vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, h, h],
+            ),
         ],
     );
     let body = rig_file(
-        &[("root", None, [0.0; 3], [0.0, 0.0, 0.0, 1.0]), ("tip", Some(0), [2.0, 0.0, 0.0], [0.0, 0.0, s15, c15])],
-        &[([0.0, 0.0, 0.0], [0, 0], [1.0, 0.0]), ([3.0, 0.0, 0.0], [1, 0], [1.0, 0.0]), ([2.5, 0.5, 0.0], [0, 1], [0.5, 0.5])],
+        &[
+            ("root", None, [0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+            ("tip", Some(0), [2.0, 0.0, 0.0], [0.0, 0.0, s15, c15]),
+        ],
+        &[
+            ([0.0, 0.0, 0.0], [0, 0], [1.0, 0.0]),
+            ([3.0, 0.0, 0.0], [1, 0], [1.0, 0.0]),
+            ([2.5, 0.5, 0.0], [0, 1], [0.5, 0.5]),
+        ],
         &[],
     );
     let dir = common::temp_dir("data-transfer");
@@ -485,13 +738,23 @@ fn clips_transfer_to_another_body_by_joint_name() {
     assert!(!b.has_clips() && d.has_clips());
     assert_eq!(b.rig_match(&d), 1.0);
     let (moved, report) = b.with_clips_of(&d);
-    assert_eq!((report.clips, report.channels_matched, report.channels_dropped), (1, 2, 1));
+    assert_eq!(
+        (
+            report.clips,
+            report.channels_matched,
+            report.channels_dropped
+        ),
+        (1, 2, 1)
+    );
     assert_eq!(report.missing_in_body, vec!["nose".to_string()]);
     assert!((report.scale - 2.0).abs() < 1e-6, "{}", report.scale);
     // Hand skinning at t = 0.5: root vertices rise by 1; tip vertices turn 45° about (2, 0, 0).
     let rise = [0.0, 1.0, 0.0];
     let turn = |p: [f64; 3]| {
-        let (c, s) = (std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2);
+        let (c, s) = (
+            std::f64::consts::FRAC_1_SQRT_2,
+            std::f64::consts::FRAC_1_SQRT_2,
+        );
         let (x, y) = (p[0] - 2.0, p[1]);
         [2.0 + c * x - s * y + rise[0], s * x + c * y + rise[1], p[2]]
     };
@@ -501,23 +764,55 @@ fn clips_transfer_to_another_body_by_joint_name() {
         [0.5 * a[0] + 0.5 * t[0], 0.5 * a[1] + 0.5 * t[1], 0.0]
     }];
     for i in 0..3 {
-        assert!(close(v[i], want[i], 1e-5), "vertex {i}: {:?} vs {:?}", v[i], want[i]);
+        assert!(
+            close(v[i], want[i], 1e-5),
+            "vertex {i}: {:?} vs {:?}",
+            v[i],
+            want[i]
+        );
     }
     // At the donor's rest (t = 0) the body is at its own bind pose.
     let (v0, bind) = (moved.positions_at(Some(0), 0.0), moved.bind_positions());
     for i in 0..3 {
-        assert!(close(v0[i], bind[i], 1e-5), "vertex {i} at t = 0: {:?} vs bind {:?}", v0[i], bind[i]);
+        assert!(
+            close(v0[i], bind[i], 1e-5),
+            "vertex {i} at t = 0: {:?} vs bind {:?}",
+            v0[i],
+            bind[i]
+        );
     }
     // The builder pairs the body with its folder's rig and reports it.
     let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 10.0, &[]).unwrap();
-    assert_eq!(ids, vec![("rig-animations".to_string(), vec!["Walk".to_string()]), ("rig-body".to_string(), vec!["Walk".to_string()])]);
-    assert!(notes.len() == 1 && notes[0].contains("1 clips of rig-animations.glb") && notes[0].contains("the body lacks nose"), "{notes:?}");
+    assert_eq!(
+        ids,
+        vec![
+            ("rig-animations".to_string(), vec!["Walk".to_string()]),
+            ("rig-body".to_string(), vec!["Walk".to_string()])
+        ]
+    );
+    assert!(
+        notes.len() == 1
+            && notes[0].contains("1 clips of rig-animations.glb")
+            && notes[0].contains("the body lacks nose"),
+        "{notes:?}"
+    );
     // `--rig BODY=RIG` forces a pairing (here the same one), and a rig that is not there is an
     // error naming it.
     let forced = [("rig-body".to_string(), "rig-animations".to_string())];
     let (_, notes) = spectralflow::data::dataset::list_source(&dir, 10.0, &forced).unwrap();
-    assert!(notes.iter().any(|n| n.contains("--rig; 1 clips of rig-animations.glb")), "{notes:?}");
-    let e = spectralflow::data::dataset::list_source(&dir, 10.0, &[("rig-body".into(), "nothing".into())]).unwrap_err().to_string();
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.contains("--rig; 1 clips of rig-animations.glb")),
+        "{notes:?}"
+    );
+    let e = spectralflow::data::dataset::list_source(
+        &dir,
+        10.0,
+        &[("rig-body".into(), "nothing".into())],
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("rig-body.glb") && e.contains("nothing"), "{e}");
 }
 
@@ -531,26 +826,63 @@ fn shared_fox_rig_bodies_get_the_fox_clips() {
     let dir = data.join("mesh2motion");
     let (ids, notes) = spectralflow::data::dataset::list_source(&dir, 30.0, &[]).unwrap();
     let fox = AnimatedGltf::open(&dir.join("fox-animations.glb")).unwrap();
-    let own: Vec<String> = fox.clips().into_iter().map(|c| c.name).filter(|n| !spectralflow::data::is_rest_pose_clip(n)).collect();
+    let own: Vec<String> = fox
+        .clips()
+        .into_iter()
+        .map(|c| c.name)
+        .filter(|n| !spectralflow::data::is_rest_pose_clip(n))
+        .collect();
     assert_eq!(own.len(), 13);
     for body in ["fox-cat", "fox-dog", "fox-fox", "fox-horse", "fox-panda"] {
-        let (_, clips) = ids.iter().find(|(n, _)| n == body).unwrap_or_else(|| panic!("{body} missing: {ids:?}"));
+        let (_, clips) = ids
+            .iter()
+            .find(|(n, _)| n == body)
+            .unwrap_or_else(|| panic!("{body} missing: {ids:?}"));
         assert_eq!(clips, &own, "{body}");
-        assert!(notes.iter().any(|n| n.contains(&format!("{body}.glb")) && n.contains("fox-animations.glb")), "{notes:?}");
+        assert!(
+            notes
+                .iter()
+                .any(|n| n.contains(&format!("{body}.glb")) && n.contains("fox-animations.glb")),
+            "{notes:?}"
+        );
     }
     let walk = fox.clips().iter().position(|c| c.name == "Walk").unwrap();
-    let rest = fox.clips().iter().position(|c| c.name == "Rest Pose").unwrap();
-    let ff = AnimatedGltf::open(&dir.join("fox-fox.glb")).unwrap().with_clips_of(&fox).0;
+    let rest = fox
+        .clips()
+        .iter()
+        .position(|c| c.name == "Rest Pose")
+        .unwrap();
+    let ff = AnimatedGltf::open(&dir.join("fox-fox.glb"))
+        .unwrap()
+        .with_clips_of(&fox)
+        .0;
     if ff.vertex_count() == fox.vertex_count() {
-        let (a, b) = (ff.positions_at(Some(walk), 0.4), fox.positions_at(Some(walk), 0.4));
-        let worst = a.iter().zip(&b).map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
-        assert!(worst < 1e-5, "fox body on the fox rig differs from the fox file by {worst}");
+        let (a, b) = (
+            ff.positions_at(Some(walk), 0.4),
+            fox.positions_at(Some(walk), 0.4),
+        );
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max))
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 1e-5,
+            "fox body on the fox rig differs from the fox file by {worst}"
+        );
     }
     // The rig's `Rest Pose` clip is itself a little off the fox file's node rest: measure that
     // on the fox, and hold every body to the same relative deviation (3× slack).
     let rel_dev = |p: &[[f64; 3]], bind: &[[f64; 3]]| {
-        let size = bind.iter().map(|q| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt()).fold(0.0, f64::max);
-        p.iter().zip(bind).map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max) / size
+        let size = bind
+            .iter()
+            .map(|q| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt())
+            .fold(0.0, f64::max);
+        p.iter()
+            .zip(bind)
+            .map(|(p, q)| (0..3).map(|d| (p[d] - q[d]).abs()).fold(0.0, f64::max))
+            .fold(0.0, f64::max)
+            / size
     };
     let fox_dev = rel_dev(&fox.positions_at(Some(rest), 0.0), &fox.bind_positions());
     eprintln!("fox: its Rest Pose clip vs its bind pose: {fox_dev:.2e} of its size");
@@ -559,7 +891,10 @@ fn shared_fox_rig_bodies_get_the_fox_clips() {
         let (m, _) = b.with_clips_of(&fox);
         let dev = rel_dev(&m.positions_at(Some(rest), 0.0), &b.bind_positions());
         eprintln!("{body}: the rig's Rest Pose vs its own bind pose: {dev:.2e} of its size");
-        assert!(dev < 3.0 * fox_dev + 1e-4, "{body}: the rig's rest pose moves the body by {dev} of its size (the fox: {fox_dev})");
+        assert!(
+            dev < 3.0 * fox_dev + 1e-4,
+            "{body}: the rig's rest pose moves the body by {dev} of its size (the fox: {fox_dev})"
+        );
     }
 }
 
@@ -568,10 +903,31 @@ fn shared_fox_rig_bodies_get_the_fox_clips() {
 #[test]
 fn shared_bipeds_are_reported() {
     let Some(data) = shared_data() else { return };
-    let (ids, notes) = spectralflow::data::dataset::list_source(&data.join("quaternius-dinosaurs"), 30.0, &[]).unwrap();
+    let (ids, notes) =
+        spectralflow::data::dataset::list_source(&data.join("quaternius-dinosaurs"), 30.0, &[])
+            .unwrap();
     assert_eq!(ids.len(), 7);
-    let bipeds: Vec<&str> = ["Apatosaurus", "Parasaurolophus", "Rat", "Stegosaurus", "Trex", "Triceratops", "Velociraptor"].into_iter().filter(|n| notes.iter().any(|t| t.contains(&format!("{n}.glb")) && t.contains("a biped"))).collect();
-    assert_eq!(bipeds, ["Parasaurolophus", "Trex", "Velociraptor"], "{notes:?}");
+    let bipeds: Vec<&str> = [
+        "Apatosaurus",
+        "Parasaurolophus",
+        "Rat",
+        "Stegosaurus",
+        "Trex",
+        "Triceratops",
+        "Velociraptor",
+    ]
+    .into_iter()
+    .filter(|n| {
+        notes
+            .iter()
+            .any(|t| t.contains(&format!("{n}.glb")) && t.contains("a biped"))
+    })
+    .collect();
+    assert_eq!(
+        bipeds,
+        ["Parasaurolophus", "Trex", "Velociraptor"],
+        "{notes:?}"
+    );
     for q in ["Horse.glb", "Fox.glb", "Deer.glb"] {
         let a = AnimatedGltf::open(&data.join("quaternius-animals").join(q)).unwrap();
         assert!(a.front_limb_clearance().unwrap() < 0.05, "{q}");

@@ -17,43 +17,112 @@ fn samplers_draw_the_data_distribution_with_the_exact_noise_predictor() {
     let (mu, s) = (0.7, 0.3);
     let n = 40_000;
     // (DDIM with 100 steps has a 4.5% low std here — its discretization error; 250 steps: < 2%.)
-    for sampler in [Sampler::Ddpm, Sampler::Ddim { steps: 1000, eta: 0.0 }, Sampler::Ddim { steps: 250, eta: 0.0 }] {
+    for sampler in [
+        Sampler::Ddpm,
+        Sampler::Ddim {
+            steps: 1000,
+            eta: 0.0,
+        },
+        Sampler::Ddim {
+            steps: 250,
+            eta: 0.0,
+        },
+    ] {
         let mut eps = |x: &[f64], t: f64| -> Vec<f64> {
             let ab = sched.alpha_bar[t as usize];
-            x.iter().map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab)).collect()
+            x.iter()
+                .map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab))
+                .collect()
         };
         let mut rng = Rng::new(3);
         let x = sample_with(&mut eps, n, &sched, sampler, &mut rng, &mut |_| {});
         let mean = x.iter().sum::<f64>() / n as f64;
         let std = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
         eprintln!("{sampler:?}: mean {mean:.4} (μ {mu}), std {std:.4} (s {s})");
-        assert!((mean - mu).abs() < 4.0 * s / (n as f64).sqrt() + 2e-3, "{sampler:?}: mean {mean}");
+        assert!(
+            (mean - mu).abs() < 4.0 * s / (n as f64).sqrt() + 2e-3,
+            "{sampler:?}: mean {mean}"
+        );
         assert!((std / s - 1.0).abs() < 0.03, "{sampler:?}: std {std}");
     }
     // DDIM with η = 1 over all N steps is DDPM with σ² = β̃ (Song et al. 2021, §4.1): two
     // implementations of one update, the same noise draws, the same samples.
     let mut eps = |x: &[f64], t: f64| -> Vec<f64> {
         let ab = sched.alpha_bar[t as usize];
-        x.iter().map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab)).collect()
+        x.iter()
+            .map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab))
+            .collect()
     };
-    let a = sample_with(&mut eps, 1000, &sched, Sampler::Ddpm, &mut Rng::new(5), &mut |_| {});
-    let b = sample_with(&mut eps, 1000, &sched, Sampler::Ddim { steps: 1000, eta: 1.0 }, &mut Rng::new(5), &mut |_| {});
-    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-    assert!(worst < 1e-9, "DDIM(η=1, all steps) differs from DDPM by {worst}");
+    let a = sample_with(
+        &mut eps,
+        1000,
+        &sched,
+        Sampler::Ddpm,
+        &mut Rng::new(5),
+        &mut |_| {},
+    );
+    let b = sample_with(
+        &mut eps,
+        1000,
+        &sched,
+        Sampler::Ddim {
+            steps: 1000,
+            eta: 1.0,
+        },
+        &mut Rng::new(5),
+        &mut |_| {},
+    );
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 1e-9,
+        "DDIM(η=1, all steps) differs from DDPM by {worst}"
+    );
     // A wrong schedule is caught: the same predictor under a schedule with other β gives another std.
     let other = Schedule::linear(1000, 1e-4, 0.03);
     let mut eps = |x: &[f64], t: f64| -> Vec<f64> {
         let ab = sched.alpha_bar[t as usize];
-        x.iter().map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab)).collect()
+        x.iter()
+            .map(|xt| (1.0 - ab).sqrt() * (xt - ab.sqrt() * mu) / (ab * s * s + 1.0 - ab))
+            .collect()
     };
-    let x = sample_with(&mut eps, n, &other, Sampler::Ddpm, &mut Rng::new(3), &mut |_| {});
+    let x = sample_with(
+        &mut eps,
+        n,
+        &other,
+        Sampler::Ddpm,
+        &mut Rng::new(3),
+        &mut |_| {},
+    );
     let mean = x.iter().sum::<f64>() / n as f64;
     let std = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
-    assert!((std / s - 1.0).abs() > 0.05 || (mean - mu).abs() > 0.02, "a mismatched schedule should not reproduce the distribution");
+    assert!(
+        (std / s - 1.0).abs() > 0.05 || (mean - mu).abs() > 0.02,
+        "a mismatched schedule should not reproduce the distribution"
+    );
 }
 
 fn tiny_config(shape_feature: bool) -> Config {
-    Config { k: 4, frames: 8, coef_dim: 4, layers: 2, heads: 2, mlp_ratio: 2, feature_dim: 4, actions: 2, shape_feature, eps_skip: true, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0, history: Vec::new() }
+    Config {
+        k: 4,
+        frames: 8,
+        coef_dim: 4,
+        layers: 2,
+        heads: 2,
+        mlp_ratio: 2,
+        feature_dim: 4,
+        actions: 2,
+        shape_feature,
+        eps_skip: true,
+        prediction: Default::default(),
+        first_frame_condition: false,
+        x0_skip: false,
+        band_limit: 0,
+        history: Vec::new(),
+    }
 }
 
 /// Two identities × two actions, one window each: smooth, distinct motions.
@@ -66,18 +135,43 @@ fn handful() -> TrainingSet {
                 .map(|f| {
                     (0..k * 3)
                         .map(|j| {
-                            let ph = f as f64 / (t - 1) as f64 * std::f64::consts::PI * (1.0 + action as f64);
-                            (0.5 + 0.3 * id as f64) * (ph + j as f64 * 0.7).sin() * (1.0 / (1.0 + j as f64 / 3.0))
+                            let ph = f as f64 / (t - 1) as f64
+                                * std::f64::consts::PI
+                                * (1.0 + action as f64);
+                            (0.5 + 0.3 * id as f64)
+                                * (ph + j as f64 * 0.7).sin()
+                                * (1.0 / (1.0 + j as f64 / 3.0))
                         })
                         .collect()
                 })
                 .collect();
-            clips.push(Clip { identity: id, action, frames, cyclic: false, free: false });
+            clips.push(Clip {
+                identity: id,
+                action,
+                frames,
+                cyclic: false,
+                free: false,
+            });
         }
     }
-    let c_star = vec![(0..k * 3).map(|j| j as f64 * 0.1).collect(), (0..k * 3).map(|j| -(j as f64) * 0.05).collect()];
-    let feature = vec![(0..k * 4).map(|j| (j as f64 * 0.3).cos()).collect(), (0..k * 4).map(|j| (j as f64 * 0.5).sin()).collect()];
-    synthetic_set(k, t, vec!["walk".into(), "jump".into()], c_star, feature, 4, clips, 8)
+    let c_star = vec![
+        (0..k * 3).map(|j| j as f64 * 0.1).collect(),
+        (0..k * 3).map(|j| -(j as f64) * 0.05).collect(),
+    ];
+    let feature = vec![
+        (0..k * 4).map(|j| (j as f64 * 0.3).cos()).collect(),
+        (0..k * 4).map(|j| (j as f64 * 0.5).sin()).collect(),
+    ];
+    synthetic_set(
+        k,
+        t,
+        vec!["walk".into(), "jump".into()],
+        c_star,
+        feature,
+        4,
+        clips,
+        8,
+    )
 }
 
 fn overfit_options(steps: usize) -> TrainOptions {
@@ -91,7 +185,10 @@ fn overfit_options(steps: usize) -> TrainOptions {
         augment: false,
         ema_decay: 0.99,
         weight_decay: 0.0,
-        loss: LossWeights { lambda_smooth: 0.0, ..Default::default() },
+        loss: LossWeights {
+            lambda_smooth: 0.0,
+            ..Default::default()
+        },
         ..Default::default()
     }
 }
@@ -103,7 +200,9 @@ fn loss_from(tr: &mut Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> 
     let mut rng = Rng::new(77);
     let mut acc = 0.0;
     for _ in 0..64 {
-        let t: Vec<usize> = (0..set.train.len()).map(|_| lo + rng.below(1000 - lo)).collect();
+        let t: Vec<usize> = (0..set.train.len())
+            .map(|_| lo + rng.below(1000 - lo))
+            .collect();
         let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
         acc += tr.loss_and_grad(params, &b, &t, &eps, None).diffusion / 64.0;
     }
@@ -111,13 +210,21 @@ fn loss_from(tr: &mut Trainer, set: &TrainingSet, params: &[f64], lo: usize) -> 
 }
 
 /// The normalized conditions of a stored window, as the model was trained on them.
-fn conditions_of(set: &TrainingSet, model: &Model, w: &spectralflow::denoiser::train::WindowRef) -> Conditions {
+fn conditions_of(
+    set: &TrainingSet,
+    model: &Model,
+    w: &spectralflow::denoiser::train::WindowRef,
+) -> Conditions {
     let mut c0 = set.first_frame(w);
     model.norm.norm_c0(&mut c0);
     let clip = &set.clips[w.clip];
     let mut f = set.feature[clip.identity].clone();
     model.norm.norm_feature(&mut f);
-    Conditions { c0, action: vec![clip.action], feature: f }
+    Conditions {
+        c0,
+        action: vec![clip.action],
+        feature: f,
+    }
 }
 
 #[test]
@@ -126,37 +233,91 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
     assert_eq!(set.train.len(), 4);
     // The pure ε objective (λ_smooth = 0): its minimum is exactly the data's noise.
     // The shipped parameterization (no skip).
-    let cfg = Config { coef_dim: 16, layers: 1, eps_skip: false, ..tiny_config(true) };
-    let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(8000) }).unwrap();
+    let cfg = Config {
+        coef_dim: 16,
+        layers: 1,
+        eps_skip: false,
+        ..tiny_config(true)
+    };
+    let mut tr = Trainer::new(
+        &set,
+        &cfg,
+        &TrainOptions {
+            lr: 2e-3,
+            ..overfit_options(8000)
+        },
+    )
+    .unwrap();
     let p0 = tr.params.clone();
-    let (before, before50) = (tr.evaluate(&set, &set.train, &p0, 16).diffusion, loss_from(&mut tr, &set, &p0, 50));
+    let (before, before50) = (
+        tr.evaluate(&set, &set.train, &p0, 16).diffusion,
+        loss_from(&mut tr, &set, &p0, 50),
+    );
     while tr.step < tr.opts.steps {
         tr.step(&set);
     }
     let ema = tr.ema.clone();
-    let (after, after50) = (tr.evaluate(&set, &set.train, &ema, 16).diffusion, loss_from(&mut tr, &set, &ema, 50));
-    eprintln!("diffusion loss, t uniform: {before:.4} → {after:.5}; t ≥ 50: {before50:.4} → {after50:.5}");
+    let (after, after50) = (
+        tr.evaluate(&set, &set.train, &ema, 16).diffusion,
+        loss_from(&mut tr, &set, &ema, 50),
+    );
+    eprintln!(
+        "diffusion loss, t uniform: {before:.4} → {after:.5}; t ≥ 50: {before50:.4} → {after50:.5}"
+    );
     // Against the trivial predictor ε̂ = 0 (loss E[ε²] = 1): over all t the fall is bounded by
     // the first steps, where x_t ≈ x₀ and ε̂ needs a gain of 1/√(1−ᾱ) (up to 100) on the
     // residual; from t = 50 on it is more than two orders. (With `eps_skip` the model starts
     // at the unit-Gaussian predictor, loss ≈ 0.3; hence also ≥ 10× below its own start.)
-    assert!(after < 1.0 / 30.0, "loss {after} is not 30× below the trivial predictor's 1");
-    assert!(after50 < 1.0 / 100.0, "loss (t ≥ 50) {after50} is not 100× below the trivial predictor's 1");
-    assert!(after < before / 10.0, "loss fell only from {before} to {after}");
+    assert!(
+        after < 1.0 / 30.0,
+        "loss {after} is not 30× below the trivial predictor's 1"
+    );
+    assert!(
+        after50 < 1.0 / 100.0,
+        "loss (t ≥ 50) {after50} is not 100× below the trivial predictor's 1"
+    );
+    assert!(
+        after < before / 10.0,
+        "loss fell only from {before} to {after}"
+    );
     // Sampling with the training schedule reproduces each window from its conditions.
     let model = tr.model(&set, serde_json::Value::Null);
     for w in &set.train {
         let truth = set.window(w);
         let cond = conditions_of(&set, &model, w);
-        for sampler in [Sampler::Ddim { steps: 50, eta: 0.0 }, Sampler::Ddpm] {
-            let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, 1.0, &mut Rng::new(11), &mut |_| {});
+        for sampler in [
+            Sampler::Ddim {
+                steps: 50,
+                eta: 0.0,
+            },
+            Sampler::Ddpm,
+        ] {
+            let mut x = sample(
+                &model.layout,
+                &model.params,
+                &model.schedule,
+                &cond,
+                sampler,
+                1.0,
+                &mut Rng::new(11),
+                &mut |_| {},
+            );
             model.norm.denorm_delta(&mut x);
-            let err = (x.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
+            let err = (x
+                .iter()
+                .zip(&truth)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+                / truth.len() as f64)
+                .sqrt();
             let scale = (truth.iter().map(|a| a * a).sum::<f64>() / truth.len() as f64).sqrt();
             eprintln!("window {w:?} {sampler:?}: rms error {err:.4} of rms {scale:.4}");
             // Measured: DDPM ≈ 1% of the scale, DDIM(50, η 0) 1.5–4% (14% with `eps_skip`).
             let bound = if sampler == Sampler::Ddpm { 0.05 } else { 0.2 };
-            assert!(err < bound * scale, "{sampler:?}: sample differs from its window by {err} (scale {scale})");
+            assert!(
+                err < bound * scale,
+                "{sampler:?}: sample differs from its window by {err} (scale {scale})"
+            );
         }
     }
 }
@@ -167,8 +328,23 @@ fn overfits_a_handful_of_windows_and_samples_them_back() {
 fn an_x0_model_overfits_the_handful_and_samples_it_back() {
     use spectralflow::denoiser::model::Prediction;
     let set = handful();
-    let cfg = Config { coef_dim: 16, layers: 1, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, ..tiny_config(true) };
-    let mut tr = Trainer::new(&set, &cfg, &TrainOptions { lr: 2e-3, ..overfit_options(6000) }).unwrap();
+    let cfg = Config {
+        coef_dim: 16,
+        layers: 1,
+        eps_skip: false,
+        prediction: Prediction::X0,
+        first_frame_condition: true,
+        ..tiny_config(true)
+    };
+    let mut tr = Trainer::new(
+        &set,
+        &cfg,
+        &TrainOptions {
+            lr: 2e-3,
+            ..overfit_options(6000)
+        },
+    )
+    .unwrap();
     // x₀ models scale the offsets about zero: the first frame stays 0 when normalized.
     assert!(tr.norm.delta_mean.iter().all(|&m| m == 0.0));
     let p0 = tr.params.clone();
@@ -178,20 +354,54 @@ fn an_x0_model_overfits_the_handful_and_samples_it_back() {
     }
     let after = tr.evaluate_ema(&set, &set.train, 16).diffusion;
     eprintln!("x0 loss, t uniform: {before:.4} → {after:.5}");
-    assert!(after < before / 10.0, "x0 loss fell only from {before} to {after}");
+    assert!(
+        after < before / 10.0,
+        "x0 loss fell only from {before} to {after}"
+    );
     let model = tr.model(&set, serde_json::Value::Null);
     for w in &set.train {
         let truth = set.window(w);
         let cond = conditions_of(&set, &model, w);
-        for sampler in [Sampler::Ddim { steps: 50, eta: 1.0 }, Sampler::Ddim { steps: 50, eta: 0.0 }] {
-            let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, 1.0, &mut Rng::new(11), &mut |_| {});
+        for sampler in [
+            Sampler::Ddim {
+                steps: 50,
+                eta: 1.0,
+            },
+            Sampler::Ddim {
+                steps: 50,
+                eta: 0.0,
+            },
+        ] {
+            let mut x = sample(
+                &model.layout,
+                &model.params,
+                &model.schedule,
+                &cond,
+                sampler,
+                1.0,
+                &mut Rng::new(11),
+                &mut |_| {},
+            );
             model.norm.denorm_delta(&mut x);
             let m = set.k * 3;
-            assert!(x[..m].iter().all(|v| v.abs() < 1e-9), "frame 0 is not the zero offset: {:?}", &x[..m]);
-            let err = (x.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / truth.len() as f64).sqrt();
+            assert!(
+                x[..m].iter().all(|v| v.abs() < 1e-9),
+                "frame 0 is not the zero offset: {:?}",
+                &x[..m]
+            );
+            let err = (x
+                .iter()
+                .zip(&truth)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+                / truth.len() as f64)
+                .sqrt();
             let scale = (truth.iter().map(|a| a * a).sum::<f64>() / truth.len() as f64).sqrt();
             eprintln!("x0 window {w:?} {sampler:?}: rms error {err:.4} of rms {scale:.4}");
-            assert!(err < 0.1 * scale, "{sampler:?}: sample differs from its window by {err} (scale {scale})");
+            assert!(
+                err < 0.1 * scale,
+                "{sampler:?}: sample differs from its window by {err} (scale {scale})"
+            );
         }
     }
 }
@@ -207,8 +417,16 @@ fn a_resumed_run_continues_exactly() {
     // in one order whatever the thread count).
     for precision in [Precision::F64, Precision::F32] {
         // Every random option of the trainer on, so that each draws from the stream.
-        let opts =
-            TrainOptions { augment: true, p_uncond: 0.2, balance: spectralflow::denoiser::train::Balance::Action, p_rest: 0.3, c0_noise: 0.2, p_feature_drop: 0.3, precision, ..overfit_options(40) };
+        let opts = TrainOptions {
+            augment: true,
+            p_uncond: 0.2,
+            balance: spectralflow::denoiser::train::Balance::Action,
+            p_rest: 0.3,
+            c0_noise: 0.2,
+            p_feature_drop: 0.3,
+            precision,
+            ..overfit_options(40)
+        };
         let mut straight = Trainer::new(&set, &cfg, &opts).unwrap();
         for _ in 0..40 {
             straight.step(&set);
@@ -225,10 +443,24 @@ fn a_resumed_run_continues_exactly() {
         while resumed.step < 40 {
             resumed.step(&set);
         }
-        assert_eq!(resumed.params, straight.params, "{precision:?}: parameters differ after resuming");
-        assert_eq!(resumed.ema, straight.ema, "{precision:?}: EMA differs after resuming");
+        assert_eq!(
+            resumed.params, straight.params,
+            "{precision:?}: parameters differ after resuming"
+        );
+        assert_eq!(
+            resumed.ema, straight.ema,
+            "{precision:?}: EMA differs after resuming"
+        );
         // And a different seed gives a different run (the check above is not vacuous).
-        let mut other = Trainer::new(&set, &cfg, &TrainOptions { seed: 99, ..opts.clone() }).unwrap();
+        let mut other = Trainer::new(
+            &set,
+            &cfg,
+            &TrainOptions {
+                seed: 99,
+                ..opts.clone()
+            },
+        )
+        .unwrap();
         for _ in 0..40 {
             other.step(&set);
         }
@@ -239,7 +471,10 @@ fn a_resumed_run_continues_exactly() {
     assert_ne!(finals[0], finals[1]);
     // A checkpoint of another file type is refused with its name.
     std::fs::write(dir.join("junk.safetensors"), b"not a checkpoint").unwrap();
-    let e = Trainer::resume(&dir.join("junk.safetensors"), &set, None).err().unwrap().to_string();
+    let e = Trainer::resume(&dir.join("junk.safetensors"), &set, None)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("junk.safetensors"), "{e}");
 }
 
@@ -254,16 +489,39 @@ fn trained_tiny() -> (TrainingSet, Model) {
 }
 
 /// Rewrites a safetensors file: `edit` gets the tensors and metadata.
-fn rewrite(path: &std::path::Path, out: &std::path::Path, edit: &mut dyn FnMut(&mut Vec<(String, Vec<usize>, Vec<u8>)>, &mut std::collections::HashMap<String, String>)) {
+fn rewrite(
+    path: &std::path::Path,
+    out: &std::path::Path,
+    edit: &mut dyn FnMut(
+        &mut Vec<(String, Vec<usize>, Vec<u8>)>,
+        &mut std::collections::HashMap<String, String>,
+    ),
+) {
     use safetensors::tensor::{Dtype, TensorView};
     let bytes = std::fs::read(path).unwrap();
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let mut meta = header.metadata().clone().unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let mut ts: Vec<(String, Vec<usize>, Vec<u8>)> = st.tensors().into_iter().map(|(n, t)| (n, t.shape().to_vec(), t.data().to_vec())).collect();
+    let mut ts: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.shape().to_vec(), t.data().to_vec()))
+        .collect();
     edit(&mut ts, &mut meta);
-    let views: Vec<(String, TensorView)> = ts.iter().map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), d).unwrap())).collect();
-    std::fs::write(out, safetensors::tensor::serialize(views, Some(meta)).unwrap()).unwrap();
+    let views: Vec<(String, TensorView)> = ts
+        .iter()
+        .map(|(n, s, d)| {
+            (
+                n.clone(),
+                TensorView::new(Dtype::F32, s.clone(), d).unwrap(),
+            )
+        })
+        .collect();
+    std::fs::write(
+        out,
+        safetensors::tensor::serialize(views, Some(meta)).unwrap(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -289,33 +547,56 @@ fn model_files_round_trip_and_bad_ones_are_refused() {
     }
     // The alignment recipe travels with the model; a file without one is an older model's
     // (intrinsic ZoomOut, the functional map); a broken one is an error naming the file.
-    let recipe = spectralflow::align::AlignRecipe { zoomout_extrinsic: 0.5, basis_transform: spectralflow::align::BasisTransform::Orthogonal };
+    let recipe = spectralflow::align::AlignRecipe {
+        zoomout_extrinsic: 0.5,
+        basis_transform: spectralflow::align::BasisTransform::Orthogonal,
+    };
     assert_eq!(a.alignment, m.alignment);
     let pr = dir.join("recipe.safetensors");
-    Model { alignment: recipe, ..m.clone() }.save(&pr, false).unwrap();
+    Model {
+        alignment: recipe,
+        ..m.clone()
+    }
+    .save(&pr, false)
+    .unwrap();
     assert_eq!(Model::load(&pr).unwrap().alignment, recipe);
     let old = dir.join("old.safetensors");
     rewrite(&pr, &old, &mut |_, meta| {
         meta.remove("alignment");
     });
-    assert_eq!(Model::load(&old).unwrap().alignment, spectralflow::align::AlignRecipe::LEGACY);
-    for bad in [r#"{"zoomout_extrinsic":-1,"basis_transform":"fmap"}"#, r#"{"zoomout_extrinsic":0.5,"basis_transform":"svd"}"#, "not json"] {
+    assert_eq!(
+        Model::load(&old).unwrap().alignment,
+        spectralflow::align::AlignRecipe::LEGACY
+    );
+    for bad in [
+        r#"{"zoomout_extrinsic":-1,"basis_transform":"fmap"}"#,
+        r#"{"zoomout_extrinsic":0.5,"basis_transform":"svd"}"#,
+        "not json",
+    ] {
         let q = dir.join("bad-recipe.safetensors");
         rewrite(&pr, &q, &mut |_, meta| {
             meta.insert("alignment".into(), bad.into());
         });
         let e = Model::load(&q).unwrap_err().to_string();
-        assert!(e.contains("bad-recipe.safetensors") && e.contains("alignment"), "{bad}: {e}");
+        assert!(
+            e.contains("bad-recipe.safetensors") && e.contains("alignment"),
+            "{bad}: {e}"
+        );
     }
     // Truncated.
     let bytes = std::fs::read(&p32).unwrap();
     let cut = dir.join("cut.safetensors");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let e = Model::load(&cut).unwrap_err().to_string();
-    assert!(e.contains("cut.safetensors") && e.contains("not a safetensors"), "{e}");
+    assert!(
+        e.contains("cut.safetensors") && e.contains("not a safetensors"),
+        "{e}"
+    );
     // A missing tensor.
     let miss = dir.join("missing.safetensors");
-    rewrite(&p32, &miss, &mut |ts, _| ts.retain(|t| t.0 != "blocks.1.mlp.fc.weight"));
+    rewrite(&p32, &miss, &mut |ts, _| {
+        ts.retain(|t| t.0 != "blocks.1.mlp.fc.weight")
+    });
     let e = Model::load(&miss).unwrap_err().to_string();
     assert!(e.contains("missing tensor `blocks.1.mlp.fc.weight`"), "{e}");
     // A checkpoint of another size: the config says 3 layers, the tensors are of 2.
@@ -326,7 +607,10 @@ fn model_files_round_trip_and_bad_ones_are_refused() {
         meta.insert("config".into(), serde_json::to_string(&c).unwrap());
     });
     let e = Model::load(&other).unwrap_err().to_string();
-    assert!(e.contains("has shape") && e.contains("the config expects"), "{e}");
+    assert!(
+        e.contains("has shape") && e.contains("the config expects"),
+        "{e}"
+    );
     let more = dir.join("more.safetensors");
     rewrite(&p32, &more, &mut |_, meta| {
         let mut c: Config = serde_json::from_str(&meta["config"]).unwrap();
@@ -360,10 +644,28 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
     m.norm.norm_c0(&mut c0);
     let f = set.feature[0].clone();
     let x: Vec<f64> = (0..8 * 4 * 3).map(|i| (i as f64 * 0.37).sin()).collect();
-    let cond = |a: usize| Conditions { c0: c0.clone(), action: vec![a], feature: f.clone() };
+    let cond = |a: usize| Conditions {
+        c0: c0.clone(),
+        action: vec![a],
+        feature: f.clone(),
+    };
     use spectralflow::denoiser::diffusion::guided_eps;
     let g1 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 1.0);
-    let direct = m.layout.forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[1], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]), out_scale: &m.schedule.out_scale(m.config(), &[300.0]) }).out;
+    let direct = m
+        .layout
+        .forward(
+            &m.params,
+            &spectralflow::denoiser::Inputs {
+                x: &x,
+                c0: &c0,
+                t: &[300.0],
+                action: &[1],
+                feature: &f,
+                skip: &m.schedule.skip(m.config(), &[300.0]),
+                out_scale: &m.schedule.out_scale(m.config(), &[300.0]),
+            },
+        )
+        .out;
     assert_eq!(g1, direct);
     // s = 0: the unconditional prediction, whatever the action.
     let a = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(0), 0.0);
@@ -374,7 +676,18 @@ fn guidance_one_is_the_conditional_model_and_zero_ignores_the_action() {
     // s = 3 extrapolates: ε_u + 3(ε_c − ε_u).
     let u = m
         .layout
-        .forward(&m.params, &spectralflow::denoiser::Inputs { x: &x, c0: &c0, t: &[300.0], action: &[m.config().null_action()], feature: &f, skip: &m.schedule.skip(m.config(), &[300.0]), out_scale: &m.schedule.out_scale(m.config(), &[300.0]) })
+        .forward(
+            &m.params,
+            &spectralflow::denoiser::Inputs {
+                x: &x,
+                c0: &c0,
+                t: &[300.0],
+                action: &[m.config().null_action()],
+                feature: &f,
+                skip: &m.schedule.skip(m.config(), &[300.0]),
+                out_scale: &m.schedule.out_scale(m.config(), &[300.0]),
+            },
+        )
         .out;
     let g3 = guided_eps(&m.layout, &m.params, &m.schedule, &x, 300.0, &cond(1), 3.0);
     for ((g, c), u) in g3.iter().zip(&direct).zip(&u) {
@@ -390,7 +703,10 @@ fn rollout_window_counts() {
     for (frames, windows) in [(1, 1), (25, 1), (26, 2), (49, 2), (50, 3), (73, 3), (74, 4)] {
         assert_eq!(rollout_windows(frames, 25), windows, "{frames} frames");
         // The last window reaches `frames`, the one before it does not.
-        assert!(rollout_frames(windows - 1, 25) >= frames && (windows == 1 || rollout_frames(windows - 2, 25) < frames));
+        assert!(
+            rollout_frames(windows - 1, 25) >= frames
+                && (windows == 1 || rollout_frames(windows - 2, 25) < frames)
+        );
     }
     assert_eq!((rollout_frames(0, 25), rollout_frames(2, 25)), (25, 73));
     assert_eq!(window_seed(7, 0), 7, "one window keeps the caller's seed");
@@ -407,16 +723,31 @@ fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
     let (c0, n, window, frames, seed) = (vec![1.0, -2.0, 3.0, 0.5], 2usize, 4usize, 10usize, 5u64);
     let m = c0.len() / n;
     // x[s, f, j] = 0.1·first[s, j] + seed/1e6 + (s + 1)·f·(j + 1) + 0.5
-    let value = |first: f64, seed: u64, s: usize, f: usize, j: usize| 0.1 * first + (seed % 1000) as f64 * 1e-3 + ((s + 1) * f * (j + 1)) as f64 + 0.5;
+    let value = |first: f64, seed: u64, s: usize, f: usize, j: usize| {
+        0.1 * first + (seed % 1000) as f64 * 1e-3 + ((s + 1) * f * (j + 1)) as f64 + 0.5
+    };
     let mut calls = Vec::new();
     // Motion history at lags 1 and 3: window 0 gets the given one, later windows the drawn frames'.
     let (lags, history0) = ([1usize, 3], vec![0.25, -0.5, 1.5, 2.0, 3.0, 4.0, -1.0, 7.0]);
     let mut hists = Vec::new();
-    let delta = rollout(&c0, &history0, &lags, n, frames, window, 0, seed, |w, firsts: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, ()> {
-        calls.push((w, firsts.to_vec(), sd));
-        hists.push(hist.to_vec());
-        Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect())
-    })
+    let delta = rollout(
+        &c0,
+        &history0,
+        &lags,
+        n,
+        frames,
+        window,
+        0,
+        seed,
+        |w, firsts: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, ()> {
+            calls.push((w, firsts.to_vec(), sd));
+            hists.push(hist.to_vec());
+            Ok((0..n)
+                .flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j))))
+                .map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j))
+                .collect())
+        },
+    )
     .unwrap();
     assert_eq!(delta.len(), n * frames * m);
     assert_eq!(calls.len(), 3, "4 + 3 + 3 frames");
@@ -428,25 +759,61 @@ fn a_rollout_draws_each_window_from_the_last_frame_before_it() {
         for s in 0..n {
             for (li, &l) in lags.iter().enumerate() {
                 for j in 0..m {
-                    let want = if *w == 0 { history0[s * 2 * m + li * m + j] } else { at(s, start - l, j) - at(s, start, j) };
-                    assert!((hist[s * 2 * m + li * m + j] - want).abs() < 1e-12, "window {w} sample {s} lag {l}: history {} vs {want}", hist[s * 2 * m + li * m + j]);
+                    let want = if *w == 0 {
+                        history0[s * 2 * m + li * m + j]
+                    } else {
+                        at(s, start - l, j) - at(s, start, j)
+                    };
+                    assert!(
+                        (hist[s * 2 * m + li * m + j] - want).abs() < 1e-12,
+                        "window {w} sample {s} lag {l}: history {} vs {want}",
+                        hist[s * 2 * m + li * m + j]
+                    );
                 }
             }
         }
         for s in 0..n {
             for j in 0..m {
                 let last = if *w == 0 { 0.0 } else { at(s, start, j) };
-                assert!((firsts[s * m + j] - (c0[s * m + j] + last)).abs() < 1e-12, "window {w} sample {s}: first frame");
+                assert!(
+                    (firsts[s * m + j] - (c0[s * m + j] + last)).abs() < 1e-12,
+                    "window {w} sample {s}: first frame"
+                );
                 for f in 0..window.min(frames - start) {
                     // Window 0 as drawn; later ones relative to their own frame 0, added to the last frame.
-                    let want = if *w == 0 { value(firsts[s * m + j], *sd, s, f, j) } else { last + value(firsts[s * m + j], *sd, s, f, j) - value(firsts[s * m + j], *sd, s, 0, j) };
-                    assert!((at(s, start + f, j) - want).abs() < 1e-9, "window {w} sample {s} frame {f} entry {j}: {} vs {want}", at(s, start + f, j));
+                    let want = if *w == 0 {
+                        value(firsts[s * m + j], *sd, s, f, j)
+                    } else {
+                        last + value(firsts[s * m + j], *sd, s, f, j)
+                            - value(firsts[s * m + j], *sd, s, 0, j)
+                    };
+                    assert!(
+                        (at(s, start + f, j) - want).abs() < 1e-9,
+                        "window {w} sample {s} frame {f} entry {j}: {} vs {want}",
+                        at(s, start + f, j)
+                    );
                 }
             }
         }
     }
     // One window cut short is window 0's first frames.
-    let short = rollout(&c0, &[], &[], n, 3, window, 0, seed, |_, firsts: &[f64], _: &[f64], sd| -> Result<Vec<f64>, ()> { Ok((0..n).flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j)))).map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j)).collect()) }).unwrap();
+    let short = rollout(
+        &c0,
+        &[],
+        &[],
+        n,
+        3,
+        window,
+        0,
+        seed,
+        |_, firsts: &[f64], _: &[f64], sd| -> Result<Vec<f64>, ()> {
+            Ok((0..n)
+                .flat_map(|s| (0..window).flat_map(move |f| (0..m).map(move |j| (s, f, j))))
+                .map(|(s, f, j)| value(firsts[s * m + j], sd, s, f, j))
+                .collect())
+        },
+    )
+    .unwrap();
     assert_eq!(short.len(), n * 3 * m);
     assert!((short[(3 + 2) * m + 1] - value(c0[m + 1], seed, 1, 2, 1)).abs() < 1e-12);
 }
@@ -461,21 +828,42 @@ fn a_later_window_is_eased_in_from_the_step_before_it() {
     // Frames 0–3 step by (1, −1); the window from frame 3 jolts by (5, 2), then steps (0.5, 0.5).
     let mut drawn = vec![0.0; 11 * m];
     for f in 0..=10 {
-        let (a, b) = if f <= 3 { (f as f64, -(f as f64)) } else { (8.0 + 0.5 * (f - 4) as f64, -1.0 + 0.5 * (f - 4) as f64) };
+        let (a, b) = if f <= 3 {
+            (f as f64, -(f as f64))
+        } else {
+            (8.0 + 0.5 * (f - 4) as f64, -1.0 + 0.5 * (f - 4) as f64)
+        };
         drawn[f * m] = a;
         drawn[f * m + 1] = b;
     }
     let mut d = drawn.clone();
     ease_seam(&mut d, m, 3, 7, 5);
     // Excess (5, 2) − (1, −1) = (4, 3), removed with weights 1, (1 + cos π/4)/2, 1/2, (1 − cos π/4)/2.
-    let w = [1.0, 0.853_553_390_593, 0.5, 0.146_446_609_407, 0.0, 0.0, 0.0];
+    let w = [
+        1.0,
+        0.853_553_390_593,
+        0.5,
+        0.146_446_609_407,
+        0.0,
+        0.0,
+        0.0,
+    ];
     for f in 0..=10 {
         let wf = if f <= 3 { 0.0 } else { w[f - 4] };
         for (j, e) in [4.0, 3.0].iter().enumerate() {
-            assert!((d[f * m + j] - (drawn[f * m + j] - wf * e)).abs() < 1e-9, "frame {f} entry {j}: {} vs {}", d[f * m + j], drawn[f * m + j] - wf * e);
+            assert!(
+                (d[f * m + j] - (drawn[f * m + j] - wf * e)).abs() < 1e-9,
+                "frame {f} entry {j}: {} vs {}",
+                d[f * m + j],
+                drawn[f * m + j] - wf * e
+            );
         }
     }
-    assert!((d[4 * m] - d[3 * m] - 1.0).abs() < 1e-12 && (d[4 * m + 1] - d[3 * m + 1] + 1.0).abs() < 1e-12, "the first step carries on the one before");
+    assert!(
+        (d[4 * m] - d[3 * m] - 1.0).abs() < 1e-12
+            && (d[4 * m + 1] - d[3 * m + 1] + 1.0).abs() < 1e-12,
+        "the first step carries on the one before"
+    );
     // Off, or a window cut short: nothing past what it adds is touched.
     for ease in [0, 1] {
         let mut e = drawn.clone();
@@ -492,16 +880,41 @@ fn a_later_window_is_eased_in_from_the_step_before_it() {
     // motion steps as the un-eased rollout does.
     let (n, window, frames, ease) = (2usize, 5usize, 13usize, 3usize);
     let c0 = vec![0.0; n * m];
-    let draw = |_: usize, _: &[f64], _: &[f64], sd: u64| -> Result<Vec<f64>, ()> { Ok((0..n * window * m).map(|i| { let (s, f, j) = (i / (window * m), (i / m) % window, i % m); if f == 0 { 0.0 } else { 3.0 + (sd % 7) as f64 + (s + j + 1) as f64 * f as f64 } }).collect()) };
-    let (plain, eased) = (rollout(&c0, &[], &[], n, frames, window, 0, 9, draw).unwrap(), rollout(&c0, &[], &[], n, frames, window, ease, 9, draw).unwrap());
-    let step = |x: &[f64], s: usize, f: usize, j: usize| x[(s * frames + f + 1) * m + j] - x[(s * frames + f) * m + j];
+    let draw = |_: usize, _: &[f64], _: &[f64], sd: u64| -> Result<Vec<f64>, ()> {
+        Ok((0..n * window * m)
+            .map(|i| {
+                let (s, f, j) = (i / (window * m), (i / m) % window, i % m);
+                if f == 0 {
+                    0.0
+                } else {
+                    3.0 + (sd % 7) as f64 + (s + j + 1) as f64 * f as f64
+                }
+            })
+            .collect())
+    };
+    let (plain, eased) = (
+        rollout(&c0, &[], &[], n, frames, window, 0, 9, draw).unwrap(),
+        rollout(&c0, &[], &[], n, frames, window, ease, 9, draw).unwrap(),
+    );
+    let step = |x: &[f64], s: usize, f: usize, j: usize| {
+        x[(s * frames + f + 1) * m + j] - x[(s * frames + f) * m + j]
+    };
     for s in 0..n {
         for j in 0..m {
             for seam in [4, 8] {
-                assert!((step(&eased, s, seam, j) - step(&eased, s, seam - 1, j)).abs() < 1e-9, "sample {s} entry {j}: the step at seam {seam}");
-                assert!((step(&plain, s, seam, j) - step(&plain, s, seam - 1, j)).abs() > 1.0, "the draws jolt");
+                assert!(
+                    (step(&eased, s, seam, j) - step(&eased, s, seam - 1, j)).abs() < 1e-9,
+                    "sample {s} entry {j}: the step at seam {seam}"
+                );
+                assert!(
+                    (step(&plain, s, seam, j) - step(&plain, s, seam - 1, j)).abs() > 1.0,
+                    "the draws jolt"
+                );
                 for f in seam + ease..(seam + 4).min(frames - 1) {
-                    assert!((step(&eased, s, f, j) - step(&plain, s, f, j)).abs() < 1e-9, "sample {s} frame {f}: as drawn past the easing");
+                    assert!(
+                        (step(&eased, s, f, j) - step(&plain, s, f, j)).abs() < 1e-9,
+                        "sample {s} frame {f}: as drawn past the easing"
+                    );
                 }
             }
         }
@@ -521,7 +934,9 @@ fn a_later_gait_window_is_drawn_at_the_scale_that_keeps_its_pace() {
     let k = 2;
     let gram = [1.0, 0.0, 0.0, 4.0];
     let step = [3.0, 0.0, 0.0, 4.0, 0.0, 0.0];
-    let x: Vec<f64> = (0..3).flat_map(|f| step.iter().map(move |v| v * f as f64)).collect();
+    let x: Vec<f64> = (0..3)
+        .flat_map(|f| step.iter().map(move |v| v * f as f64))
+        .collect();
     assert!((pace(&x, k, &gram) - 73f64.sqrt()).abs() < 1e-12);
     let held: Vec<f64> = [&x[..], &x[12..]].concat();
     assert!((pace(&held, k, &gram) - 2.0 * 73f64.sqrt() / 3.0).abs() < 1e-12);
@@ -538,28 +953,77 @@ fn a_later_gait_window_is_drawn_at_the_scale_that_keeps_its_pace() {
         Ok(b.iter().flat_map(|&bs| [0.0, g * bs]).collect())
     };
     let measure = |_: usize, w: &[f64]| (w[1] - w[0]).abs();
-    let p = Pace { scales: vec![1.0, 1.5, 2.0, 2.5], tolerance: 1.2 };
+    let p = Pace {
+        scales: vec![1.0, 1.5, 2.0, 2.5],
+        tolerance: 1.2,
+    };
     let target = [Some(1.5), Some(2.5), Some(1.0), None];
     let (x, chosen) = draw_at_pace(4, per, 1.5, &target, &p, measure, draw).unwrap();
     assert_eq!(chosen, vec![1.5, 2.5, 1.0, 1.5]);
-    assert_eq!(*calls.borrow(), vec![1.5, 2.0, 2.5, 1.0], "up while one is slow (2 is 0.8× the target: still slow), then down");
+    assert_eq!(
+        *calls.borrow(),
+        vec![1.5, 2.0, 2.5, 1.0],
+        "up while one is slow (2 is 0.8× the target: still slow), then down"
+    );
     assert_eq!(x, vec![0.0, 1.5, 0.0, 2.5, 0.0, 1.0, 0.0, 7.5]);
     // Within the tolerance (×1.2) nothing more is drawn; a scale set with nothing above the start
     // leaves the slow sample at the nearest draw it has.
     calls.borrow_mut().clear();
-    let (_, chosen) = draw_at_pace(4, per, 1.5, &[Some(1.7), Some(1.3), None, None], &p, measure, draw).unwrap();
+    let (_, chosen) = draw_at_pace(
+        4,
+        per,
+        1.5,
+        &[Some(1.7), Some(1.3), None, None],
+        &p,
+        measure,
+        draw,
+    )
+    .unwrap();
     assert_eq!((chosen, calls.borrow().clone()), (vec![1.5; 4], vec![1.5]));
     calls.borrow_mut().clear();
-    let low = Pace { scales: vec![1.0, 1.5], tolerance: 1.2 };
-    let (_, chosen) = draw_at_pace(4, per, 1.5, &[Some(3.0), None, None, None], &low, measure, draw).unwrap();
+    let low = Pace {
+        scales: vec![1.0, 1.5],
+        tolerance: 1.2,
+    };
+    let (_, chosen) = draw_at_pace(
+        4,
+        per,
+        1.5,
+        &[Some(3.0), None, None, None],
+        &low,
+        measure,
+        draw,
+    )
+    .unwrap();
     assert_eq!((chosen, calls.borrow().clone()), (vec![1.5; 4], vec![1.5]));
     // Over- and undershoot: the nearer by ratio wins (target 2.2: 2 is ×0.91, 2.5 ×1.14).
     calls.borrow_mut().clear();
-    let (_, chosen) = draw_at_pace(4, per, 1.5, &[Some(2.2), None, None, None], &Pace { scales: vec![2.0, 2.5], tolerance: 1.05 }, measure, draw).unwrap();
-    assert_eq!((chosen[0], calls.borrow().clone()), (2.0, vec![1.5, 2.0, 2.5]));
+    let (_, chosen) = draw_at_pace(
+        4,
+        per,
+        1.5,
+        &[Some(2.2), None, None, None],
+        &Pace {
+            scales: vec![2.0, 2.5],
+            tolerance: 1.05,
+        },
+        measure,
+        draw,
+    )
+    .unwrap();
+    assert_eq!(
+        (chosen[0], calls.borrow().clone()),
+        (2.0, vec![1.5, 2.0, 2.5])
+    );
     // The walk and run keep their pace; idling and grazing do not.
     use spectralflow::data::actions::is_gait;
-    assert!(is_gait("walk") && is_gait("run") && !is_gait("idle") && !is_gait("eat") && !is_gait("jump"));
+    assert!(
+        is_gait("walk")
+            && is_gait("run")
+            && !is_gait("idle")
+            && !is_gait("eat")
+            && !is_gait("jump")
+    );
 }
 
 /// One-shot actions go past their window by holding each sample's last frame.
@@ -567,13 +1031,30 @@ fn a_later_gait_window_is_drawn_at_the_scale_that_keeps_its_pace() {
 fn a_held_motion_repeats_each_samples_last_frame() {
     use spectralflow::denoiser::diffusion::hold_last;
     // Two samples of 3 frames × 2 entries: sample s frame f entry j = 10s + 2f + j.
-    let d: Vec<f64> = (0..2).flat_map(|s| (0..3).flat_map(move |f| (0..2).map(move |j| (10 * s + 2 * f + j) as f64))).collect();
+    let d: Vec<f64> = (0..2)
+        .flat_map(|s| (0..3).flat_map(move |f| (0..2).map(move |j| (10 * s + 2 * f + j) as f64)))
+        .collect();
     let h = hold_last(&d, 2, 3, 5, 2);
-    assert_eq!(h, vec![0., 1., 2., 3., 4., 5., 4., 5., 4., 5., 10., 11., 12., 13., 14., 15., 14., 15., 14., 15.]);
+    assert_eq!(
+        h,
+        vec![
+            0., 1., 2., 3., 4., 5., 4., 5., 4., 5., 10., 11., 12., 13., 14., 15., 14., 15., 14.,
+            15.
+        ]
+    );
     assert_eq!(hold_last(&d, 2, 3, 3, 2), d);
     use spectralflow::data::actions::{is_cyclic, ACTIONS, CYCLIC};
-    assert!(CYCLIC.iter().all(|l| ACTIONS.contains(l)), "the looping labels are canonical ones");
-    assert!(is_cyclic("walk") && is_cyclic("run") && !is_cyclic("death") && !is_cyclic("jump") && !is_cyclic("moonwalk"));
+    assert!(
+        CYCLIC.iter().all(|l| ACTIONS.contains(l)),
+        "the looping labels are canonical ones"
+    );
+    assert!(
+        is_cyclic("walk")
+            && is_cyclic("run")
+            && !is_cyclic("death")
+            && !is_cyclic("jump")
+            && !is_cyclic("moonwalk")
+    );
 }
 
 /// A window's motion history is the offset of the frames its lags before its first one: exact
@@ -587,33 +1068,87 @@ fn motion_history_is_the_offset_of_the_frames_before_a_window() {
     let m = k * 3;
     let v: Vec<f64> = (0..m).map(|j| 0.1 + 0.05 * j as f64).collect();
     // Clip 0: linear in time, 60 frames; clip 1: a 12-frame loop; clip 2: stored as one window.
-    let linear: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| f as f64 * x).collect()).collect();
-    let looped: Vec<Vec<f64>> = (0..12).map(|f| (0..m).map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin()).collect()).collect();
+    let linear: Vec<Vec<f64>> = (0..60)
+        .map(|f| v.iter().map(|x| f as f64 * x).collect())
+        .collect();
+    let looped: Vec<Vec<f64>> = (0..12)
+        .map(|f| {
+            (0..m)
+                .map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin())
+                .collect()
+        })
+        .collect();
     let fixed: Vec<Vec<f64>> = (0..t).map(|f| vec![f as f64; m]).collect();
     let clips = vec![
-        Clip { identity: 0, action: 0, frames: linear.clone(), cyclic: false, free: true },
-        Clip { identity: 0, action: 0, frames: looped.clone(), cyclic: true, free: true },
-        Clip { identity: 0, action: 0, frames: fixed, cyclic: false, free: false },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: linear.clone(),
+            cyclic: false,
+            free: true,
+        },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: looped.clone(),
+            cyclic: true,
+            free: true,
+        },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: fixed,
+            cyclic: false,
+            free: false,
+        },
     ];
     let c_star = vec![vec![0.3; m]];
-    let set = synthetic_set(k, t, vec!["walk".into()], c_star.clone(), vec![vec![0.0; k]], 1, clips, 1);
+    let set = synthetic_set(
+        k,
+        t,
+        vec!["walk".into()],
+        c_star.clone(),
+        vec![vec![0.0; k]],
+        1,
+        clips,
+        1,
+    );
     let lags = [2usize, 5];
     let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x - y).collect::<Vec<f64>>();
     // Stored windows.
     let h = set.history(&WindowRef { clip: 0, start: 10 }, &lags);
-    assert_eq!(h, [diff(&linear[8], &linear[10]), diff(&linear[5], &linear[10])].concat());
+    assert_eq!(
+        h,
+        [diff(&linear[8], &linear[10]), diff(&linear[5], &linear[10])].concat()
+    );
     let h = set.history(&WindowRef { clip: 0, start: 3 }, &lags);
-    assert_eq!(h, [diff(&linear[1], &linear[3]), diff(&linear[0], &linear[3])].concat(), "clamped at the clip's first frame");
+    assert_eq!(
+        h,
+        [diff(&linear[1], &linear[3]), diff(&linear[0], &linear[3])].concat(),
+        "clamped at the clip's first frame"
+    );
     let h = set.history(&WindowRef { clip: 1, start: 1 }, &lags);
-    assert_eq!(h, [diff(&looped[11], &looped[1]), diff(&looped[8], &looped[1])].concat(), "wrapped round the loop");
-    assert!(set.history(&WindowRef { clip: 2, start: 0 }, &lags).iter().all(|&x| x == 0.0), "a clip stored as one window has no frames before it");
-    assert!(set.history(&WindowRef { clip: 0, start: 10 }, &[]).is_empty());
+    assert_eq!(
+        h,
+        [diff(&looped[11], &looped[1]), diff(&looped[8], &looped[1])].concat(),
+        "wrapped round the loop"
+    );
+    assert!(
+        set.history(&WindowRef { clip: 2, start: 0 }, &lags)
+            .iter()
+            .all(|&x| x == 0.0),
+        "a clip stored as one window has no frames before it"
+    );
+    assert!(set
+        .history(&WindowRef { clip: 0, start: 10 }, &[])
+        .is_empty());
     // Augmented windows of the linear clip: the start and the speed are read back from the
     // first frame and the first step, and the history must be the frames `lag · speed` before.
     let mut rng = Rng::new(3);
     let mut clamped = 0;
     for _ in 0..200 {
-        let (delta, c0, hist) = set.augmented_with_history(&WindowRef { clip: 0, start: 0 }, &mut rng, &lags);
+        let (delta, c0, hist) =
+            set.augmented_with_history(&WindowRef { clip: 0, start: 0 }, &mut rng, &lags);
         let start = (c0[0] - c_star[0][0]) / v[0];
         let speed = delta[m] / v[0];
         assert!((0.79..1.26).contains(&speed), "speed {speed}");
@@ -622,14 +1157,31 @@ fn motion_history_is_the_offset_of_the_frames_before_a_window() {
             clamped += usize::from(start < l as f64 * speed);
             for j in 0..m {
                 let want = (back - start) * v[j];
-                assert!((hist[li * m + j] - want).abs() < 1e-9, "lag {l} entry {j}: {} vs {want}", hist[li * m + j]);
+                assert!(
+                    (hist[li * m + j] - want).abs() < 1e-9,
+                    "lag {l} entry {j}: {} vs {want}",
+                    hist[li * m + j]
+                );
             }
         }
     }
-    assert!(clamped < 40, "most draws start past the lags ({clamped} clamped)");
+    assert!(
+        clamped < 40,
+        "most draws start past the lags ({clamped} clamped)"
+    );
     // In a batch: [first frame normalized as Ĉ_0 | history normalized as offsets].
-    let cfg = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, history: lags.to_vec(), ..tiny_config(false) };
-    let cfg = Config { k, frames: t, ..cfg };
+    let cfg = Config {
+        prediction: spectralflow::denoiser::model::Prediction::X0,
+        first_frame_condition: true,
+        eps_skip: false,
+        history: lags.to_vec(),
+        ..tiny_config(false)
+    };
+    let cfg = Config {
+        k,
+        frames: t,
+        ..cfg
+    };
     assert_eq!(cfg.condition_width(), 3 * m);
     let norm = set.normalization_for(true);
     let w = WindowRef { clip: 0, start: 10 };
@@ -654,45 +1206,120 @@ fn a_rest_pose_sample_learns_a_window_that_opens_its_clip_or_starts_near_rest() 
     let (k, t) = (2, 6);
     let m = k * 3;
     let v: Vec<f64> = (0..m).map(|j| 0.1 + 0.05 * j as f64).collect();
-    let linear: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| 1.0 + f as f64 * x).collect()).collect();
-    let looped: Vec<Vec<f64>> = (0..12).map(|f| (0..m).map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin()).collect()).collect();
+    let linear: Vec<Vec<f64>> = (0..60)
+        .map(|f| v.iter().map(|x| 1.0 + f as f64 * x).collect())
+        .collect();
+    let looped: Vec<Vec<f64>> = (0..12)
+        .map(|f| {
+            (0..m)
+                .map(|j| (f as f64 / 12.0 * std::f64::consts::TAU + j as f64).sin())
+                .collect()
+        })
+        .collect();
     let fixed: Vec<Vec<f64>> = (0..t + 4).map(|f| vec![(f * f) as f64; m]).collect();
     // Frame f is (f − 10)·v from the rest pose: frame 0 lies at 10|v|, frames 1..19 nearer.
-    let dip: Vec<Vec<f64>> = (0..60).map(|f| v.iter().map(|x| (f as f64 - 10.0) * x).collect()).collect();
+    let dip: Vec<Vec<f64>> = (0..60)
+        .map(|f| v.iter().map(|x| (f as f64 - 10.0) * x).collect())
+        .collect();
     let clips = vec![
-        Clip { identity: 0, action: 0, frames: linear.clone(), cyclic: false, free: true },
-        Clip { identity: 0, action: 0, frames: looped.clone(), cyclic: true, free: true },
-        Clip { identity: 0, action: 0, frames: fixed, cyclic: false, free: false },
-        Clip { identity: 0, action: 0, frames: dip, cyclic: false, free: true },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: linear.clone(),
+            cyclic: false,
+            free: true,
+        },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: looped.clone(),
+            cyclic: true,
+            free: true,
+        },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: fixed,
+            cyclic: false,
+            free: false,
+        },
+        Clip {
+            identity: 0,
+            action: 0,
+            frames: dip,
+            cyclic: false,
+            free: true,
+        },
     ];
     let c_star = vec![vec![0.3; m]];
-    let set = synthetic_set(k, t, vec!["eat".into()], c_star.clone(), vec![vec![0.0; k]], 1, clips, 1);
+    let set = synthetic_set(
+        k,
+        t,
+        vec!["eat".into()],
+        c_star.clone(),
+        vec![vec![0.0; k]],
+        1,
+        clips,
+        1,
+    );
     let mut rng = Rng::new(11);
     for _ in 0..50 {
-        let (delta, c0, _) = set.augmented_from(&WindowRef { clip: 0, start: 30 }, &mut rng, &[], Start::ClipStart);
+        let (delta, c0, _) = set.augmented_from(
+            &WindowRef { clip: 0, start: 30 },
+            &mut rng,
+            &[],
+            Start::ClipStart,
+        );
         for j in 0..m {
-            assert!((c0[j] - (c_star[0][j] + linear[0][j])).abs() < 1e-12, "the first frame is the clip's frame 0");
+            assert!(
+                (c0[j] - (c_star[0][j] + linear[0][j])).abs() < 1e-12,
+                "the first frame is the clip's frame 0"
+            );
         }
         let speed = delta[m] / v[0];
         assert!((0.79..1.26).contains(&speed), "speed {speed}");
         for f in 0..t {
             for j in 0..m {
-                assert!((delta[f * m + j] - f as f64 * speed * v[j]).abs() < 1e-9, "frame {f} entry {j}");
+                assert!(
+                    (delta[f * m + j] - f as f64 * speed * v[j]).abs() < 1e-9,
+                    "frame {f} entry {j}"
+                );
             }
         }
-        let (_, c0, _) = set.augmented_from(&WindowRef { clip: 1, start: 7 }, &mut rng, &[], Start::ClipStart);
+        let (_, c0, _) = set.augmented_from(
+            &WindowRef { clip: 1, start: 7 },
+            &mut rng,
+            &[],
+            Start::ClipStart,
+        );
         for j in 0..m {
-            assert!((c0[j] - (c_star[0][j] + looped[0][j])).abs() < 1e-12, "a loop opens at its frame 0");
+            assert!(
+                (c0[j] - (c_star[0][j] + looped[0][j])).abs() < 1e-12,
+                "a loop opens at its frame 0"
+            );
         }
     }
     let stored = WindowRef { clip: 2, start: 3 };
     let opening = WindowRef { clip: 2, start: 0 };
     let (delta, c0, _) = set.augmented_from(&stored, &mut rng, &[], Start::ClipStart);
-    assert_eq!((delta, c0), (set.window(&opening), set.first_frame(&opening)));
+    assert_eq!(
+        (delta, c0),
+        (set.window(&opening), set.first_frame(&opening))
+    );
     // The stored clip's frame 0 is the rest pose itself: nearer than any other.
     assert_eq!(set.stored_from(&stored, Start::NearerRest).start, 0);
-    assert_eq!(set.stored_from(&WindowRef { clip: 3, start: 15 }, Start::NearerRest).start, 15, "frame 15 lies nearer the rest pose than frame 0");
-    assert_eq!(set.stored_from(&WindowRef { clip: 3, start: 25 }, Start::NearerRest).start, 0, "frame 25 lies farther");
+    assert_eq!(
+        set.stored_from(&WindowRef { clip: 3, start: 15 }, Start::NearerRest)
+            .start,
+        15,
+        "frame 15 lies nearer the rest pose than frame 0"
+    );
+    assert_eq!(
+        set.stored_from(&WindowRef { clip: 3, start: 25 }, Start::NearerRest)
+            .start,
+        0,
+        "frame 25 lies farther"
+    );
     // Nearer: the same draw as the default where its start (read back from the first frame) is
     // nearer the rest pose than frame 0, the clip's opening elsewhere.
     let (mut a, mut b) = (Rng::new(5), Rng::new(5));
@@ -703,52 +1330,130 @@ fn a_rest_pose_sample_learns_a_window_that_opens_its_clip_or_starts_near_rest() 
         let near = set.augmented_from(&w, &mut b, &[], Start::NearerRest);
         let start = (drawn.1[0] - c_star[0][0]) / v[0] + 10.0;
         if (start - 10.0).abs() < 10.0 {
-            assert_eq!(near, drawn, "start {start} is nearer the rest pose than frame 0");
+            assert_eq!(
+                near, drawn,
+                "start {start} is nearer the rest pose than frame 0"
+            );
             kept += 1;
         } else {
-            assert!((near.1[0] - (c_star[0][0] - 10.0 * v[0])).abs() < 1e-12, "start {start}: the clip's frame 0");
+            assert!(
+                (near.1[0] - (c_star[0][0] - 10.0 * v[0])).abs() < 1e-12,
+                "start {start}: the clip's frame 0"
+            );
             opened += 1;
         }
     }
-    assert!(kept > 20 && opened > 20, "both cases drawn ({kept} kept, {opened} opened)");
+    assert!(
+        kept > 20 && opened > 20,
+        "both cases drawn ({kept} kept, {opened} opened)"
+    );
     // Rest opening: a clip whose frame 0 is within a tenth of its farthest frame's distance
     // from the rest pose opens there (the stored clip: frame 0 is the rest pose; the linear one:
     // |1| against |1 + 59v|, 0.066 of it); the dip (10|v| against 49|v|) and the loop do not.
-    assert_eq!((0..4).map(|c| set.opens_at_rest(c)).collect::<Vec<_>>(), [true, false, true, false]);
+    assert_eq!(
+        (0..4).map(|c| set.opens_at_rest(c)).collect::<Vec<_>>(),
+        [true, false, true, false]
+    );
     assert_eq!(set.stored_from(&stored, Start::RestOpening).start, 0);
-    assert_eq!(set.stored_from(&WindowRef { clip: 3, start: 25 }, Start::RestOpening).start, 25, "the dip keeps frame 25, which nearer opens");
+    assert_eq!(
+        set.stored_from(&WindowRef { clip: 3, start: 25 }, Start::RestOpening)
+            .start,
+        25,
+        "the dip keeps frame 25, which nearer opens"
+    );
     for (clip, like) in [(0, Start::ClipStart), (1, Start::Drawn), (3, Start::Drawn)] {
         let (mut a, mut b) = (Rng::new(9), Rng::new(9));
         for _ in 0..20 {
             let w = WindowRef { clip, start: 4 };
-            assert_eq!(set.augmented_from(&w, &mut a, &[], Start::RestOpening), set.augmented_from(&w, &mut b, &[], like), "clip {clip}");
+            assert_eq!(
+                set.augmented_from(&w, &mut a, &[], Start::RestOpening),
+                set.augmented_from(&w, &mut b, &[], like),
+                "clip {clip}"
+            );
         }
     }
     // Without a choice the draw is `augmented_with_history`'s, random number for random number.
     let (mut a, mut b) = (Rng::new(5), Rng::new(5));
     for _ in 0..20 {
         let w = WindowRef { clip: 0, start: 12 };
-        assert_eq!(set.augmented_from(&w, &mut a, &[], Start::Drawn), set.augmented_with_history(&w, &mut b, &[]));
+        assert_eq!(
+            set.augmented_from(&w, &mut a, &[], Start::Drawn),
+            set.augmented_with_history(&w, &mut b, &[])
+        );
     }
     // In a batch: the window is replaced by the chosen one, the other kept.
-    let cfg = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, ..tiny_config(false) };
-    let cfg = Config { k, frames: t, ..cfg };
+    let cfg = Config {
+        prediction: spectralflow::denoiser::model::Prediction::X0,
+        first_frame_condition: true,
+        eps_skip: false,
+        ..tiny_config(false)
+    };
+    let cfg = Config {
+        k,
+        frames: t,
+        ..cfg
+    };
     let norm = set.normalization_for(true);
-    let ws = [WindowRef { clip: 0, start: 20 }, WindowRef { clip: 0, start: 20 }, WindowRef { clip: 3, start: 30 }];
-    let b = make_batch_from(&set, &ws, &[Start::ClipStart, Start::Drawn, Start::NearerRest], &norm, &cfg, None);
-    let want = make_batch(&set, &[WindowRef { clip: 0, start: 0 }, ws[1], WindowRef { clip: 3, start: 0 }], &norm, &cfg, None);
+    let ws = [
+        WindowRef { clip: 0, start: 20 },
+        WindowRef { clip: 0, start: 20 },
+        WindowRef { clip: 3, start: 30 },
+    ];
+    let b = make_batch_from(
+        &set,
+        &ws,
+        &[Start::ClipStart, Start::Drawn, Start::NearerRest],
+        &norm,
+        &cfg,
+        None,
+    );
+    let want = make_batch(
+        &set,
+        &[
+            WindowRef { clip: 0, start: 0 },
+            ws[1],
+            WindowRef { clip: 3, start: 0 },
+        ],
+        &norm,
+        &cfg,
+        None,
+    );
     assert_eq!((b.x0, b.c0), (want.x0, want.c0));
 }
 
 /// A history needs the first frame as a condition and lags a rollout's previous window holds.
 #[test]
 fn motion_history_lags_are_validated() {
-    let ok = Config { prediction: spectralflow::denoiser::model::Prediction::X0, first_frame_condition: true, eps_skip: false, history: vec![2, 4], ..tiny_config(false) };
+    let ok = Config {
+        prediction: spectralflow::denoiser::model::Prediction::X0,
+        first_frame_condition: true,
+        eps_skip: false,
+        history: vec![2, 4],
+        ..tiny_config(false)
+    };
     assert!(ok.validate().is_ok());
     assert_eq!(ok.condition_width(), 3 * ok.k * 3);
-    for (bad, why) in [(vec![4, 2], "descending"), (vec![0], "zero"), (vec![8], "the window's length"), (vec![2, 2], "repeated")] {
-        assert!(Config { history: bad, ..ok.clone() }.validate().is_err(), "{why}");
+    for (bad, why) in [
+        (vec![4, 2], "descending"),
+        (vec![0], "zero"),
+        (vec![8], "the window's length"),
+        (vec![2, 2], "repeated"),
+    ] {
+        assert!(
+            Config {
+                history: bad,
+                ..ok.clone()
+            }
+            .validate()
+            .is_err(),
+            "{why}"
+        );
     }
-    let e = Config { first_frame_condition: false, ..ok.clone() }.validate().unwrap_err();
+    let e = Config {
+        first_frame_condition: false,
+        ..ok.clone()
+    }
+    .validate()
+    .unwrap_err();
     assert!(e.contains("first frame"), "{e}");
 }

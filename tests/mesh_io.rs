@@ -30,12 +30,19 @@ fn obj_quads_negative_indices_groups_and_file_order() {
     let p = write(&d, "cube.obj", CUBE_OBJ.as_bytes());
     let raw = load_raw(&p).unwrap();
     assert_eq!(raw.positions.len(), 9);
-    assert_eq!(raw.positions[8], [5.0, 5.0, 5.0], "file order kept, unreferenced vertex kept");
+    assert_eq!(
+        raw.positions[8],
+        [5.0, 5.0, 5.0],
+        "file order kept, unreferenced vertex kept"
+    );
     assert_eq!(raw.triangles.len(), 12, "6 quads fan-triangulated");
     assert_eq!(raw.triangles[0], [0, 3, 2]);
     // `f -6 -5 -1 -2` with 9 vertices defined: 0-based 3, 4, 8, 7.
     assert_eq!(raw.triangles[6], [3, 4, 8]);
-    assert_eq!(raw.groups, vec!["".to_string(), "red".into(), "blue".into()]);
+    assert_eq!(
+        raw.groups,
+        vec!["".to_string(), "red".into(), "blue".into()]
+    );
     assert_eq!(raw.triangle_groups[0], 1);
     assert_eq!(raw.triangle_groups[4], 2);
     assert!(raw.triangle_texcoords.is_some());
@@ -85,7 +92,8 @@ fn welding_merges_duplicates_keeps_the_map_and_drops_unreferenced() {
 
 #[test]
 fn weld_tolerance_is_relative_to_the_bounding_box() {
-    let obj = "v 0 0 0\nv 10 0 0\nv 0 10 0\nv 10.000001 0 0\nv 10 10 0\nv 0 10 0\nf 1 2 3\nf 4 5 6\n";
+    let obj =
+        "v 0 0 0\nv 10 0 0\nv 0 10 0\nv 10.000001 0 0\nv 10 10 0\nv 0 10 0\nf 1 2 3\nf 4 5 6\n";
     let d = common::temp_dir("weldtol");
     let p = write(&d, "near.obj", obj.as_bytes());
     // 1e-6 relative to diag 14.1 = 1.4e-5 > 1e-6 offset: merged.
@@ -99,9 +107,20 @@ fn weld_tolerance_is_relative_to_the_bounding_box() {
 #[test]
 fn normalization_puts_the_bbox_centre_at_the_origin_and_the_farthest_vertex_at_1() {
     let d = common::temp_dir("norm");
-    let p = write(&d, "cube.obj", CUBE_OBJ.replace("v 5 5 5\n", "").replace("-6 -5 -1 -2", "-7 -6 -2 -3").as_bytes());
+    let p = write(
+        &d,
+        "cube.obj",
+        CUBE_OBJ
+            .replace("v 5 5 5\n", "")
+            .replace("-6 -5 -1 -2", "-7 -6 -2 -3")
+            .as_bytes(),
+    );
     let (_, m) = Mesh::load(&p, &WeldOptions::default()).unwrap();
-    let r = m.vertices.iter().map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()).fold(0.0f64, f64::max);
+    let r = m
+        .vertices
+        .iter()
+        .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+        .fold(0.0f64, f64::max);
     assert!((r - 1.0).abs() < 1e-12);
     assert_eq!(m.normalization.center, [0.5, 0.5, 0.5]);
     assert!((m.normalization.scale - 2.0 / 3f64.sqrt()).abs() < 1e-12);
@@ -121,10 +140,36 @@ fn ply_header(format: &str, nv: usize, nf: usize) -> String {
 }
 
 fn ply_binary(big_endian: bool) -> Vec<u8> {
-    let mut b = ply_header(if big_endian { "binary_big_endian" } else { "binary_little_endian" }, 4, 2).into_bytes();
-    let f32b = |x: f32| if big_endian { x.to_be_bytes() } else { x.to_le_bytes() };
-    let i32b = |x: i32| if big_endian { x.to_be_bytes() } else { x.to_le_bytes() };
-    for (p, c) in [([0.0f32, 0.0, 0.0], [255u8, 0, 0]), ([1.0, 0.0, 0.0], [0, 255, 0]), ([1.0, 1.0, 0.5], [0, 0, 255]), ([0.0, 1.0, 0.0], [255, 255, 255])] {
+    let mut b = ply_header(
+        if big_endian {
+            "binary_big_endian"
+        } else {
+            "binary_little_endian"
+        },
+        4,
+        2,
+    )
+    .into_bytes();
+    let f32b = |x: f32| {
+        if big_endian {
+            x.to_be_bytes()
+        } else {
+            x.to_le_bytes()
+        }
+    };
+    let i32b = |x: i32| {
+        if big_endian {
+            x.to_be_bytes()
+        } else {
+            x.to_le_bytes()
+        }
+    };
+    for (p, c) in [
+        ([0.0f32, 0.0, 0.0], [255u8, 0, 0]),
+        ([1.0, 0.0, 0.0], [0, 255, 0]),
+        ([1.0, 1.0, 0.5], [0, 0, 255]),
+        ([0.0, 1.0, 0.0], [255, 255, 255]),
+    ] {
         for x in p {
             b.extend(f32b(x));
         }
@@ -138,7 +183,11 @@ fn ply_binary(big_endian: bool) -> Vec<u8> {
     for i in [0, 2, 3] {
         b.extend(i32b(i));
     }
-    b.extend(if big_endian { 7.0f64.to_be_bytes() } else { 7.0f64.to_le_bytes() });
+    b.extend(if big_endian {
+        7.0f64.to_be_bytes()
+    } else {
+        7.0f64.to_le_bytes()
+    });
     b
 }
 
@@ -185,25 +234,49 @@ fn glb_node_transforms_are_applied_and_every_primitive_read() {
     let d = common::temp_dir("glb");
     let raw = load_raw(&write(&d, "t.glb", &glb(&json, &bin))).unwrap();
     assert_eq!(raw.positions.len(), 6);
-    assert_eq!(raw.positions[..3], [[1.0, 2.0, 3.0], [3.0, 2.0, 3.0], [1.0, 4.0, 3.0]]);
-    assert_eq!(raw.positions[3..], [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+    assert_eq!(
+        raw.positions[..3],
+        [[1.0, 2.0, 3.0], [3.0, 2.0, 3.0], [1.0, 4.0, 3.0]]
+    );
+    assert_eq!(
+        raw.positions[3..],
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    );
     assert_eq!(raw.triangles, vec![[0, 1, 2], [3, 4, 5]]);
 }
 
 #[test]
 fn shared_gltf_assets_weld_to_their_known_vertex_counts() {
-    let Some(data) = common::shared_data() else { return };
+    let Some(data) = common::shared_data() else {
+        return;
+    };
     // SOURCES.md: Fox 1728 file vertices → 290 positions.
     let (raw, m) = Mesh::load(&data.join("gltf-fox/Fox.glb"), &WeldOptions::default()).unwrap();
     assert_eq!(raw.positions.len(), 1728);
     assert_eq!(m.vertex_count(), 290);
     assert_eq!(m.faces.len(), 576);
     for name in ["Deer", "Wolf", "Horse"] {
-        let (raw, m) = Mesh::load(&data.join(format!("quaternius-animals/{name}.glb")), &WeldOptions::default()).unwrap();
-        assert!((3700..=5000).contains(&raw.positions.len()), "{name}: {}", raw.positions.len());
-        assert!((900..=1300).contains(&m.vertex_count()), "{name}: welded {}", m.vertex_count());
+        let (raw, m) = Mesh::load(
+            &data.join(format!("quaternius-animals/{name}.glb")),
+            &WeldOptions::default(),
+        )
+        .unwrap();
+        assert!(
+            (3700..=5000).contains(&raw.positions.len()),
+            "{name}: {}",
+            raw.positions.len()
+        );
+        assert!(
+            (900..=1300).contains(&m.vertex_count()),
+            "{name}: welded {}",
+            m.vertex_count()
+        );
     }
-    let (_, m) = Mesh::load(&data.join("sumner-horse-gallop/horse-gallop-0001.obj.gz"), &WeldOptions::default()).unwrap();
+    let (_, m) = Mesh::load(
+        &data.join("sumner-horse-gallop/horse-gallop-0001.obj.gz"),
+        &WeldOptions::default(),
+    )
+    .unwrap();
     assert_eq!(m.vertex_count(), 8431);
     assert_eq!(m.faces.len(), 16843);
 }
@@ -222,23 +295,47 @@ fn truncated_binary_ply() {
     let d = common::temp_dir("bad-ply");
     let full = ply_binary(false);
     let e = err_of(&write(&d, "cut.ply", &full[..full.len() - 20]));
-    assert!(e.contains("cut.ply") && e.contains("truncated") && e.contains("element 'face'"), "{e}");
+    assert!(
+        e.contains("cut.ply") && e.contains("truncated") && e.contains("element 'face'"),
+        "{e}"
+    );
 }
 
 #[test]
 fn obj_with_out_of_range_indices() {
     let d = common::temp_dir("bad-idx");
-    let e = err_of(&write(&d, "idx.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n"));
-    assert!(e.contains("idx.obj") && e.contains("line 4") && e.contains("found 4"), "{e}");
+    let e = err_of(&write(
+        &d,
+        "idx.obj",
+        b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n",
+    ));
+    assert!(
+        e.contains("idx.obj") && e.contains("line 4") && e.contains("found 4"),
+        "{e}"
+    );
 }
 
 #[test]
 fn nan_and_inf_coordinates() {
     let d = common::temp_dir("bad-nan");
-    let e = err_of(&write(&d, "nan.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n"));
-    assert!(e.contains("nan.obj") && e.contains("line 2") && e.contains("finite"), "{e}");
-    let e = err_of(&write(&d, "inf.off", b"OFF\n3 1 0\n0 0 0\n1 inf 0\n0 1 0\n3 0 1 2\n"));
-    assert!(e.contains("inf.off") && e.contains("vertex 1") && e.contains("finite"), "{e}");
+    let e = err_of(&write(
+        &d,
+        "nan.obj",
+        b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+    ));
+    assert!(
+        e.contains("nan.obj") && e.contains("line 2") && e.contains("finite"),
+        "{e}"
+    );
+    let e = err_of(&write(
+        &d,
+        "inf.off",
+        b"OFF\n3 1 0\n0 0 0\n1 inf 0\n0 1 0\n3 0 1 2\n",
+    ));
+    assert!(
+        e.contains("inf.off") && e.contains("vertex 1") && e.contains("finite"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -251,15 +348,32 @@ fn mesh_with_no_faces() {
 #[test]
 fn all_faces_degenerate() {
     let d = common::temp_dir("bad-degenerate");
-    let e = err_of(&write(&d, "line.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\n"));
-    assert!(e.contains("line.obj") && e.contains("all 2 faces are degenerate"), "{e}");
+    let e = err_of(&write(
+        &d,
+        "line.obj",
+        b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\n",
+    ));
+    assert!(
+        e.contains("line.obj") && e.contains("all 2 faces are degenerate"),
+        "{e}"
+    );
 }
 
 #[test]
 fn glb_with_no_mesh() {
     let d = common::temp_dir("bad-glb");
-    let e = err_of(&write(&d, "empty.glb", &glb(r#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[]}]}"#, &[])));
-    assert!(e.contains("empty.glb") && e.contains("at least one mesh"), "{e}");
+    let e = err_of(&write(
+        &d,
+        "empty.glb",
+        &glb(
+            r#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[]}]}"#,
+            &[],
+        ),
+    ));
+    assert!(
+        e.contains("empty.glb") && e.contains("at least one mesh"),
+        "{e}"
+    );
     let e = err_of(&write(&d, "junk.glb", b"glTF\x02\x00\x00\x00garbage"));
     assert!(e.contains("junk.glb") && e.contains("glTF"), "{e}");
 }
@@ -271,14 +385,20 @@ fn unknown_extension_and_missing_file() {
     assert!(e.contains("mesh.stl") && e.contains("unsupported"), "{e}");
     let e = err_of(&d.join("nope.obj"));
     assert!(e.contains("nope.obj"), "{e}");
-    assert!(matches!(Mesh::load(&d.join("nope.obj"), &WeldOptions::default()), Err(MeshError::Io { .. })));
+    assert!(matches!(
+        Mesh::load(&d.join("nope.obj"), &WeldOptions::default()),
+        Err(MeshError::Io { .. })
+    ));
 }
 
 #[test]
 fn truncated_off_and_bad_gzip() {
     let d = common::temp_dir("bad-off");
     let e = err_of(&write(&d, "short.off", b"OFF\n4 2 0\n0 0 0\n1 0 0\n"));
-    assert!(e.contains("short.off") && e.contains("4 vertices, found 2"), "{e}");
+    assert!(
+        e.contains("short.off") && e.contains("4 vertices, found 2"),
+        "{e}"
+    );
     let e = err_of(&write(&d, "bad.obj.gz", b"not gzip at all"));
     assert!(e.contains("bad.obj.gz") && e.contains("gzip"), "{e}");
 }
@@ -289,7 +409,11 @@ fn obj_output_keeps_the_file_topology_uvs_colours_and_groups() {
     let src = "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 1 1 0 0 0 1\nv 0 1 0 1 1 1\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl skin\nf 1/1 2/2 3/3\nusemtl eye\nf 1/1 3/3 4/4\n";
     let p = write(&d, "in.obj", src.as_bytes());
     let raw = load_raw(&p).unwrap();
-    let moved: Vec<[f64; 3]> = raw.positions.iter().map(|q| [q[0] + 1.0, q[1], q[2] * 2.0]).collect();
+    let moved: Vec<[f64; 3]> = raw
+        .positions
+        .iter()
+        .map(|q| [q[0] + 1.0, q[1], q[2] * 2.0])
+        .collect();
     let out = d.join("out.obj");
     spectralflow::mesh::io::write_obj(&out, &raw, &moved).unwrap();
     let back = load_raw(&out).unwrap();
@@ -301,7 +425,11 @@ fn obj_output_keeps_the_file_topology_uvs_colours_and_groups() {
     assert_eq!(back.groups, raw.groups);
     assert_eq!(back.triangle_groups, raw.triangle_groups);
     // No temporary file is left beside the output.
-    let left: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".tmp")).collect();
+    let left: Vec<_> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
     assert!(left.is_empty(), "{left:?}");
 }
 
@@ -362,23 +490,80 @@ fn malformed_gltf_documents_are_refused_before_they_are_read() {
     let ok = write(&d, "ok.glb", &triangle_glb(r#"[{"mesh":0}]"#, "", "0"));
     assert_eq!(load_raw(&ok).unwrap().positions.len(), 3);
     let cases: [(&str, Vec<u8>, &str); 9] = [
-        ("self-cycle", triangle_glb(r#"[{"mesh":0,"children":[0]}]"#, "", "0"), "cycle"),
-        ("two-cycle", triangle_glb(r#"[{"mesh":0,"children":[1]},{"children":[0]}]"#, "", "0"), "own ancestor"),
-        ("shared-child", triangle_glb(r#"[{"mesh":0,"children":[2]},{"children":[2]},{}]"#, "", "0"), "child of one node"),
-        ("child-past", triangle_glb(r#"[{"mesh":0,"children":[7]}]"#, "", "0"), "children indices below 1"),
-        ("position-past", triangle_glb(r#"[{"mesh":0}]"#, "", "9"), "attributes.POSITION"),
-        ("position-vec2", triangle_glb(r#"[{"mesh":0}]"#, "", "2"), "FLOAT VEC3"),
-        ("position-uint", triangle_glb(r#"[{"mesh":0}]"#, "", "3"), "FLOAT VEC3"),
-        ("ibm-past", triangle_glb(r#"[{"mesh":0,"skin":0},{}]"#, r#","skins":[{"joints":[1],"inverseBindMatrices":1}]"#, "0"), "inverseBindMatrices"),
-        ("channel-node", triangle_glb(r#"[{"mesh":0}]"#, r#","animations":[{"samplers":[{"input":4,"output":0}],"channels":[{"sampler":0,"target":{"node":5,"path":"translation"}}]}]"#, "0"), "channels[0].target"),
+        (
+            "self-cycle",
+            triangle_glb(r#"[{"mesh":0,"children":[0]}]"#, "", "0"),
+            "cycle",
+        ),
+        (
+            "two-cycle",
+            triangle_glb(r#"[{"mesh":0,"children":[1]},{"children":[0]}]"#, "", "0"),
+            "own ancestor",
+        ),
+        (
+            "shared-child",
+            triangle_glb(
+                r#"[{"mesh":0,"children":[2]},{"children":[2]},{}]"#,
+                "",
+                "0",
+            ),
+            "child of one node",
+        ),
+        (
+            "child-past",
+            triangle_glb(r#"[{"mesh":0,"children":[7]}]"#, "", "0"),
+            "children indices below 1",
+        ),
+        (
+            "position-past",
+            triangle_glb(r#"[{"mesh":0}]"#, "", "9"),
+            "attributes.POSITION",
+        ),
+        (
+            "position-vec2",
+            triangle_glb(r#"[{"mesh":0}]"#, "", "2"),
+            "FLOAT VEC3",
+        ),
+        (
+            "position-uint",
+            triangle_glb(r#"[{"mesh":0}]"#, "", "3"),
+            "FLOAT VEC3",
+        ),
+        (
+            "ibm-past",
+            triangle_glb(
+                r#"[{"mesh":0,"skin":0},{}]"#,
+                r#","skins":[{"joints":[1],"inverseBindMatrices":1}]"#,
+                "0",
+            ),
+            "inverseBindMatrices",
+        ),
+        (
+            "channel-node",
+            triangle_glb(
+                r#"[{"mesh":0}]"#,
+                r#","animations":[{"samplers":[{"input":4,"output":0}],"channels":[{"sampler":0,"target":{"node":5,"path":"translation"}}]}]"#,
+                "0",
+            ),
+            "channels[0].target",
+        ),
     ];
     for (name, bytes, want) in cases {
         let p = write(&d, &format!("{name}.glb"), &bytes);
         let t = std::time::Instant::now();
         let e = err_of(&p);
-        assert!(e.contains(&format!("{name}.glb")) && e.contains(want), "{name}: {e}");
-        let e2 = spectralflow::data::gltf_anim::AnimatedGltf::open(&p).err().map(|e| e.to_string()).unwrap_or_default();
-        assert!(e2.contains(&format!("{name}.glb")), "{name} (animation reader): {e2}");
+        assert!(
+            e.contains(&format!("{name}.glb")) && e.contains(want),
+            "{name}: {e}"
+        );
+        let e2 = spectralflow::data::gltf_anim::AnimatedGltf::open(&p)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e2.contains(&format!("{name}.glb")),
+            "{name} (animation reader): {e2}"
+        );
         assert!(t.elapsed().as_secs_f64() < 5.0, "{name}: {:?}", t.elapsed());
     }
 }
@@ -403,13 +588,28 @@ fn gltf_buffer_uris_stay_beside_the_document() {
             "buffers":[{{"byteLength":36,"uri":"{uri}"}}]}}"#
         )
     };
-    assert_eq!(load_raw(&write(&d, "ok.gltf", doc("tri.bin").as_bytes())).unwrap().positions.len(), 3);
+    assert_eq!(
+        load_raw(&write(&d, "ok.gltf", doc("tri.bin").as_bytes()))
+            .unwrap()
+            .positions
+            .len(),
+        3
+    );
     let outside = d.parent().unwrap().join("spectralflow-outside.bin");
     std::fs::write(&outside, &bin).unwrap();
-    for (name, uri) in [("zero", "/dev/zero"), ("abs", outside.to_str().unwrap()), ("up", "../spectralflow-outside.bin"), ("scheme", "file:///dev/zero"), ("dir", ".")] {
+    for (name, uri) in [
+        ("zero", "/dev/zero"),
+        ("abs", outside.to_str().unwrap()),
+        ("up", "../spectralflow-outside.bin"),
+        ("scheme", "file:///dev/zero"),
+        ("dir", "."),
+    ] {
         let t = std::time::Instant::now();
         let e = err_of(&write(&d, &format!("{name}.gltf"), doc(uri).as_bytes()));
-        assert!(e.contains(&format!("{name}.gltf")) && e.contains("buffer 0"), "{name}: {e}");
+        assert!(
+            e.contains(&format!("{name}.gltf")) && e.contains("buffer 0"),
+            "{name}: {e}"
+        );
         assert!(t.elapsed().as_secs_f64() < 5.0, "{name}: {:?}", t.elapsed());
     }
     let _ = std::fs::remove_file(outside);
@@ -427,10 +627,22 @@ fn gzip_inflation_is_capped() {
     let bytes = enc.finish().unwrap();
     assert!(bytes.len() < 64 << 10, "{} bytes compressed", bytes.len());
     let p = write(&d, "bomb.obj.gz", &bytes);
-    let run = |cap: &str| std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow")).args(["spectrum", "--k", "4", "--json"]).arg(&p).env("SPECTRALFLOW_MAX_INFLATED", cap).output().unwrap();
+    let run = |cap: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_spectralflow"))
+            .args(["spectrum", "--k", "4", "--json"])
+            .arg(&p)
+            .env("SPECTRALFLOW_MAX_INFLATED", cap)
+            .output()
+            .unwrap()
+    };
     let o = run("1000000");
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && e.contains("bomb.obj.gz") && e.contains("at most 1000000 bytes once inflated"), "{e}");
+    assert!(
+        !o.status.success()
+            && e.contains("bomb.obj.gz")
+            && e.contains("at most 1000000 bytes once inflated"),
+        "{e}"
+    );
     // Under a cap it fits, the same file reads.
     let o = run("100000000");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -446,13 +658,25 @@ fn huge_polygons_are_refused_with_the_remedy() {
     let mut verts = String::new();
     (0..n).for_each(|i| verts += &format!("{} {} 0\n", (i as f64).cos(), (i as f64).sin()));
     let corners: Vec<String> = (0..n).map(|i| i.to_string()).collect();
-    let obj = format!("{}f {}\n", verts.lines().map(|l| format!("v {l}\n")).collect::<String>(), (1..=n).map(|i| i.to_string()).collect::<Vec<_>>().join(" "));
+    let obj = format!(
+        "{}f {}\n",
+        verts
+            .lines()
+            .map(|l| format!("v {l}\n"))
+            .collect::<String>(),
+        (1..=n).map(|i| i.to_string()).collect::<Vec<_>>().join(" ")
+    );
     let off = format!("OFF\n{n} 1 0\n{verts}{n} {}\n", corners.join(" "));
     let ply = format!("ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list ushort int vertex_indices\nend_header\n{verts}{n} {}\n", corners.join(" "));
     for (name, text) in [("big.obj", obj), ("big.off", off), ("big.ply", ply)] {
         let t = std::time::Instant::now();
         let e = err_of(&write(&d, name, text.as_bytes()));
-        assert!(e.contains(name) && e.contains(&format!("found {n}")) && e.contains("triangulate it first"), "{name}: {e}");
+        assert!(
+            e.contains(name)
+                && e.contains(&format!("found {n}"))
+                && e.contains("triangulate it first"),
+            "{name}: {e}"
+        );
         assert!(t.elapsed().as_secs_f64() < 2.0);
     }
 }

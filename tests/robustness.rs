@@ -9,21 +9,45 @@ use spectralflow::spectrum::{eigenbasis, smooth_start, EigenOptions};
 
 fn check(name: &str, mesh: &Mesh) -> (usize, usize) {
     let ops = Operators::build(mesh, &LaplacianOptions::default());
-    assert!(ops.laplacian.values.iter().all(|x| x.is_finite()), "{name}: non-finite L");
-    assert!(ops.mass.iter().all(|m| m.is_finite() && *m > 0.0), "{name}: bad mass");
-    let opts = EigenOptions { k: 32, start: Some(smooth_start(&mesh.vertices, 4)), ..Default::default() };
+    assert!(
+        ops.laplacian.values.iter().all(|x| x.is_finite()),
+        "{name}: non-finite L"
+    );
+    assert!(
+        ops.mass.iter().all(|m| m.is_finite() && *m > 0.0),
+        "{name}: bad mass"
+    );
+    let opts = EigenOptions {
+        k: 32,
+        start: Some(smooth_start(&mesh.vertices, 4)),
+        ..Default::default()
+    };
     let b = eigenbasis(&ops.laplacian, &ops.mass, &opts).unwrap();
-    assert!(b.max_residual <= 1e-8, "{name}: max residual {}", b.max_residual);
-    assert!(b.orthonormality_error <= 1e-10, "{name}: orthonormality error {}", b.orthonormality_error);
+    assert!(
+        b.max_residual <= 1e-8,
+        "{name}: max residual {}",
+        b.max_residual
+    );
+    assert!(
+        b.orthonormality_error <= 1e-10,
+        "{name}: orthonormality error {}",
+        b.orthonormality_error
+    );
     // One connected low-frequency basis: a single zero eigenvalue even with several pieces.
-    assert!(b.values[0].abs() < 1e-8 && b.values[1] > 1e-4, "{name}: {:?}", &b.values[..3]);
+    assert!(
+        b.values[0].abs() < 1e-8 && b.values[1] > 1e-4,
+        "{name}: {:?}",
+        &b.values[..3]
+    );
     assert!(b.values.iter().all(|v| v.is_finite()));
     (ops.components, ops.bridges)
 }
 
 #[test]
 fn every_shared_mesh_gets_a_clean_connected_basis() {
-    let Some(data) = common::shared_data() else { return };
+    let Some(data) = common::shared_data() else {
+        return;
+    };
     let mut files: Vec<_> = [
         "gltf-fox/Fox.glb",
         "threejs-morph/Horse.glb",
@@ -41,7 +65,11 @@ fn every_shared_mesh_gets_a_clean_connected_basis() {
     .iter()
     .map(|s| data.join(s))
     .collect();
-    let mut q: Vec<_> = std::fs::read_dir(data.join("quaternius-animals")).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "glb")).collect();
+    let mut q: Vec<_> = std::fs::read_dir(data.join("quaternius-animals"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "glb"))
+        .collect();
     q.sort();
     assert_eq!(q.len(), 11);
     files.extend(q);
@@ -53,7 +81,14 @@ fn every_shared_mesh_gets_a_clean_connected_basis() {
             multi += 1;
             assert!(bridges > 0);
         }
-        eprintln!("{}: {} file vertices, {} welded, {} faces, {} components", f.display(), raw.positions.len(), mesh.vertex_count(), mesh.faces.len(), components);
+        eprintln!(
+            "{}: {} file vertices, {} welded, {} faces, {} components",
+            f.display(),
+            raw.positions.len(),
+            mesh.vertex_count(),
+            mesh.faces.len(),
+            components
+        );
     }
     assert!(multi > 0, "the shared set includes multi-component assets");
 }
@@ -62,19 +97,48 @@ fn every_shared_mesh_gets_a_clean_connected_basis() {
 fn non_manifold_edges_and_inconsistent_orientation_are_accepted() {
     // Three flaps sharing one edge (a "fin"), plus a flap with flipped orientation.
     let v = vec![
-        [0.0, 0.0, 0.0], [0.0, 0.0, 1.0], // shared edge
-        [1.0, 0.0, 0.5], [-1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, -1.0, 0.4],
-        [1.5, 0.5, 0.5], [-1.5, 0.5, 0.4],
+        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0], // shared edge
+        [1.0, 0.0, 0.5],
+        [-1.0, 0.0, 0.5],
+        [0.0, 1.0, 0.5],
+        [0.0, -1.0, 0.4],
+        [1.5, 0.5, 0.5],
+        [-1.5, 0.5, 0.4],
     ];
-    let f = vec![[0u32, 1, 2], [0, 1, 3], [1, 0, 4], [0, 1, 5], [2, 1, 6], [1, 3, 7]];
+    let f = vec![
+        [0u32, 1, 2],
+        [0, 1, 3],
+        [1, 0, 4],
+        [0, 1, 5],
+        [2, 1, 6],
+        [1, 3, 7],
+    ];
     let (_, mesh) = Mesh::from_triangles(v, f, &WeldOptions::default()).unwrap();
     let ops = Operators::build(&mesh, &LaplacianOptions::default());
     let (vals, _) = common::dense_generalized(&ops.laplacian, &ops.mass);
-    assert!(vals[0] > -1e-9 * vals[vals.len() - 1], "PSD: smallest eigenvalue {}", vals[0]);
+    assert!(
+        vals[0] > -1e-9 * vals[vals.len() - 1],
+        "PSD: smallest eigenvalue {}",
+        vals[0]
+    );
     assert!(vals[1] > 1e-6, "connected");
-    let b = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions { k: 6, ..Default::default() }).unwrap();
+    let b = eigenbasis(
+        &ops.laplacian,
+        &ops.mass,
+        &EigenOptions {
+            k: 6,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     for i in 0..6 {
-        assert!((b.values[i] - vals[i]).abs() < 1e-9 * vals[5], "λ_{i}: {} vs dense {}", b.values[i], vals[i]);
+        assert!(
+            (b.values[i] - vals[i]).abs() < 1e-9 * vals[5],
+            "λ_{i}: {} vs dense {}",
+            b.values[i],
+            vals[i]
+        );
     }
 }
 
@@ -83,11 +147,58 @@ fn non_manifold_edges_and_inconsistent_orientation_are_accepted() {
 fn tiny_dataset(policy: &'static str, frames: usize) -> spectralflow::data::dataset::Dataset {
     use spectralflow::data::dataset::{ClipReport, Dataset, Identity, Window};
     let (k, t) = (2usize, 3usize);
-    let m = |r: usize, c: usize, x: f64| faer::Mat::<f64>::from_fn(r, c, |i, j| x + (i * c + j) as f64 * 0.1);
-    let id = Identity { name: "box".into(), source: "box.obj".into(), vertices: 8, c_star: m(k, 3, 0.5), shape_feature: m(k, 1, 0.2), gram: faer::Mat::identity(k, k), edges: m(4, k, 0.1), condition_number: 1.5, symmetry_flip: false, validation: false };
-    let clip = ClipReport { identity: "box".into(), clip: "walk".into(), action: Some("walk".into()), frames, windows: 2, rms_error: 0.01, policy };
-    let windows = (0..2).map(|s| Window { identity: 0, action: 0, clip: 0, start: 2 * s, delta: (0..t * k * 3).map(|i| (i as f32 * 0.37 + s as f32).sin() * 0.1).collect() }).collect();
-    Dataset { k, frames: t, fps: 30.0, labels: vec!["walk".into(), "run".into()], identities: vec![id], clips: vec![clip], windows, mean: vec![0.0; k * 3], std: vec![1.0; k * 3], template_fingerprint: String::new(), features: "wks".into(), zoomout_extrinsic: 0.0, basis_transform: spectralflow::align::BasisTransform::FunctionalMap, seconds: 0.0, notes: Vec::new() }
+    let m = |r: usize, c: usize, x: f64| {
+        faer::Mat::<f64>::from_fn(r, c, |i, j| x + (i * c + j) as f64 * 0.1)
+    };
+    let id = Identity {
+        name: "box".into(),
+        source: "box.obj".into(),
+        vertices: 8,
+        c_star: m(k, 3, 0.5),
+        shape_feature: m(k, 1, 0.2),
+        gram: faer::Mat::identity(k, k),
+        edges: m(4, k, 0.1),
+        condition_number: 1.5,
+        symmetry_flip: false,
+        validation: false,
+    };
+    let clip = ClipReport {
+        identity: "box".into(),
+        clip: "walk".into(),
+        action: Some("walk".into()),
+        frames,
+        windows: 2,
+        rms_error: 0.01,
+        policy,
+    };
+    let windows = (0..2)
+        .map(|s| Window {
+            identity: 0,
+            action: 0,
+            clip: 0,
+            start: 2 * s,
+            delta: (0..t * k * 3)
+                .map(|i| (i as f32 * 0.37 + s as f32).sin() * 0.1)
+                .collect(),
+        })
+        .collect();
+    Dataset {
+        k,
+        frames: t,
+        fps: 30.0,
+        labels: vec!["walk".into(), "run".into()],
+        identities: vec![id],
+        clips: vec![clip],
+        windows,
+        mean: vec![0.0; k * 3],
+        std: vec![1.0; k * 3],
+        template_fingerprint: String::new(),
+        features: "wks".into(),
+        zoomout_extrinsic: 0.0,
+        basis_transform: spectralflow::align::BasisTransform::FunctionalMap,
+        seconds: 0.0,
+        notes: Vec::new(),
+    }
 }
 
 /// The fuzz test's finding, kept: a data set whose looped (or resampled) clip has a window
@@ -97,12 +208,21 @@ fn tiny_dataset(policy: &'static str, frames: usize) -> spectralflow::data::data
 #[test]
 fn data_set_windows_past_their_clip_are_an_error_not_a_panic() {
     let d = common::temp_dir("set-windows");
-    for (policy, frames, what) in [("looped", 5, "runs past"), ("windows", 5, ""), ("windows", 1_000_000_000_000, "longer than")] {
+    for (policy, frames, what) in [
+        ("looped", 5, "runs past"),
+        ("windows", 5, ""),
+        ("windows", 1_000_000_000_000, "longer than"),
+    ] {
         let p = d.join(format!("{policy}-{frames}.safetensors"));
         tiny_dataset(policy, frames).save(&p).unwrap();
         match spectralflow::denoiser::train::TrainingSet::open(&p) {
             Ok(_) => assert!(what.is_empty(), "{policy} {frames}: read"),
-            Err(e) => assert!(!what.is_empty() && e.to_string().contains(what) && e.to_string().contains(p.to_str().unwrap()), "{policy} {frames}: {e}"),
+            Err(e) => assert!(
+                !what.is_empty()
+                    && e.to_string().contains(what)
+                    && e.to_string().contains(p.to_str().unwrap()),
+                "{policy} {frames}: {e}"
+            ),
         }
     }
 }
@@ -120,18 +240,41 @@ fn a_data_sets_alignment_options_are_read_back_and_checked() {
     ds.basis_transform = spectralflow::align::BasisTransform::Orthogonal;
     ds.save(&p).unwrap();
     let set = spectralflow::denoiser::train::TrainingSet::open(&p).unwrap();
-    assert_eq!((set.zoomout_extrinsic, set.basis_transform), (0.5, spectralflow::align::BasisTransform::Orthogonal));
+    assert_eq!(
+        (set.zoomout_extrinsic, set.basis_transform),
+        (0.5, spectralflow::align::BasisTransform::Orthogonal)
+    );
     // The same file with the metadata entry removed or broken.
     let bytes = std::fs::read(&p).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
     // (The entry renamed reads as an older set's, without it.)
     let cases = [
-        ("\"zoomout_extrinsic\":\"0.5\"", "\"zoomout_extrinsiX\":\"0.5\"", None),
-        ("\"basis_transform\":\"orthogonal\"", "\"basis_transforX\":\"orthogonal\"", None),
-        ("\"zoomout_extrinsic\":\"0.5\"", "\"zoomout_extrinsic\":\"-1\"", Some("zoomout_extrinsic")),
-        ("\"zoomout_extrinsic\":\"0.5\"", "\"zoomout_extrinsic\":\"half\"", Some("zoomout_extrinsic")),
-        ("\"basis_transform\":\"orthogonal\"", "\"basis_transform\":\"polar-ish\"", Some("basis_transform")),
+        (
+            "\"zoomout_extrinsic\":\"0.5\"",
+            "\"zoomout_extrinsiX\":\"0.5\"",
+            None,
+        ),
+        (
+            "\"basis_transform\":\"orthogonal\"",
+            "\"basis_transforX\":\"orthogonal\"",
+            None,
+        ),
+        (
+            "\"zoomout_extrinsic\":\"0.5\"",
+            "\"zoomout_extrinsic\":\"-1\"",
+            Some("zoomout_extrinsic"),
+        ),
+        (
+            "\"zoomout_extrinsic\":\"0.5\"",
+            "\"zoomout_extrinsic\":\"half\"",
+            Some("zoomout_extrinsic"),
+        ),
+        (
+            "\"basis_transform\":\"orthogonal\"",
+            "\"basis_transform\":\"polar-ish\"",
+            Some("basis_transform"),
+        ),
     ];
     for (from, edit, want) in cases {
         let h = header.replace(from, edit);
@@ -144,10 +287,22 @@ fn a_data_sets_alignment_options_are_read_back_and_checked() {
         std::fs::write(&q, &out).unwrap();
         match (spectralflow::denoiser::train::TrainingSet::open(&q), want) {
             // The entry's absence reads as an older set's: weight 0, or the functional map.
-            (Ok(set), None) if from.contains("zoomout") => assert_eq!((set.zoomout_extrinsic, set.basis_transform), (0.0, spectralflow::align::BasisTransform::Orthogonal)),
-            (Ok(set), None) => assert_eq!((set.zoomout_extrinsic, set.basis_transform), (0.5, spectralflow::align::BasisTransform::FunctionalMap)),
-            (Err(e), Some(w)) => assert!(e.to_string().contains(w) && e.to_string().contains(q.to_str().unwrap()), "{e}"),
-            (r, w) => panic!("{edit}: {:?} (expected an error naming {w:?})", r.map(|s| s.zoomout_extrinsic)),
+            (Ok(set), None) if from.contains("zoomout") => assert_eq!(
+                (set.zoomout_extrinsic, set.basis_transform),
+                (0.0, spectralflow::align::BasisTransform::Orthogonal)
+            ),
+            (Ok(set), None) => assert_eq!(
+                (set.zoomout_extrinsic, set.basis_transform),
+                (0.5, spectralflow::align::BasisTransform::FunctionalMap)
+            ),
+            (Err(e), Some(w)) => assert!(
+                e.to_string().contains(w) && e.to_string().contains(q.to_str().unwrap()),
+                "{e}"
+            ),
+            (r, w) => panic!(
+                "{edit}: {:?} (expected an error naming {w:?})",
+                r.map(|s| s.zoomout_extrinsic)
+            ),
         }
     }
 }
@@ -188,13 +343,18 @@ impl Mutator {
                 }
                 4 => {
                     if let Some(s) = (i..b.len()).find(|&k| b[k].is_ascii_digit()) {
-                        let e = (s..b.len()).find(|&k| !b[k].is_ascii_digit()).unwrap_or(b.len());
-                        let with: &[u8] = [&b"4294967296"[..], b"99999999999", b"-1", b"0", b"1e308"][self.below(5)];
+                        let e = (s..b.len())
+                            .find(|&k| !b[k].is_ascii_digit())
+                            .unwrap_or(b.len());
+                        let with: &[u8] =
+                            [&b"4294967296"[..], b"99999999999", b"-1", b"0", b"1e308"]
+                                [self.below(5)];
                         b.splice(s..e, with.iter().copied());
                     }
                 }
                 _ => {
-                    let w = [u32::MAX, 0x7fff_ffff, 1 << 30, 0, 0x8000_0000][self.below(5)].to_le_bytes();
+                    let w = [u32::MAX, 0x7fff_ffff, 1 << 30, 0, 0x8000_0000][self.below(5)]
+                        .to_le_bytes();
                     let at = i.min(b.len().saturating_sub(4));
                     for (k, x) in w.iter().enumerate() {
                         if at + k < b.len() {
@@ -228,10 +388,24 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
     use spectralflow::mesh::shapes;
     use std::path::Path;
     let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
-    let seconds: Option<f64> = env("SPECTRALFLOW_FUZZ_SECONDS").map(|v| v.parse().expect("SPECTRALFLOW_FUZZ_SECONDS: expected seconds"));
-    let iters: usize = env("SPECTRALFLOW_FUZZ_ITERS").map(|v| v.parse().expect("SPECTRALFLOW_FUZZ_ITERS: expected a count")).unwrap_or(if seconds.is_some() { usize::MAX } else { 1000 });
-    let stream: u64 = env("SPECTRALFLOW_FUZZ_STREAM").map(|v| v.parse().expect("SPECTRALFLOW_FUZZ_STREAM: expected a number")).unwrap_or(0);
-    let only: Option<Vec<String>> = env("SPECTRALFLOW_FUZZ_ONLY").map(|v| v.split(',').map(str::to_string).collect());
+    let seconds: Option<f64> = env("SPECTRALFLOW_FUZZ_SECONDS").map(|v| {
+        v.parse()
+            .expect("SPECTRALFLOW_FUZZ_SECONDS: expected seconds")
+    });
+    let iters: usize = env("SPECTRALFLOW_FUZZ_ITERS")
+        .map(|v| {
+            v.parse()
+                .expect("SPECTRALFLOW_FUZZ_ITERS: expected a count")
+        })
+        .unwrap_or(if seconds.is_some() { usize::MAX } else { 1000 });
+    let stream: u64 = env("SPECTRALFLOW_FUZZ_STREAM")
+        .map(|v| {
+            v.parse()
+                .expect("SPECTRALFLOW_FUZZ_STREAM: expected a number")
+        })
+        .unwrap_or(0);
+    let only: Option<Vec<String>> =
+        env("SPECTRALFLOW_FUZZ_ONLY").map(|v| v.split(',').map(str::to_string).collect());
     let dir = common::temp_dir("fuzz");
     let (v, f) = shapes::icosphere(1);
     let obj = common::obj_text(&v, &f).into_bytes();
@@ -242,47 +416,108 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         e.finish().unwrap()
     };
     let mut off = format!("OFF\n{} {} 0\n", v.len(), f.len());
-    v.iter().for_each(|p| off += &format!("{} {} {}\n", p[0], p[1], p[2]));
-    f.iter().for_each(|t| off += &format!("3 {} {} {}\n", t[0], t[1], t[2]));
-    let header = |fmt: &str| format!("ply\nformat {fmt} 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n", v.len(), f.len());
+    v.iter()
+        .for_each(|p| off += &format!("{} {} {}\n", p[0], p[1], p[2]));
+    f.iter()
+        .for_each(|t| off += &format!("3 {} {} {}\n", t[0], t[1], t[2]));
+    let header = |fmt: &str| {
+        format!("ply\nformat {fmt} 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n", v.len(), f.len())
+    };
     let mut ply = header("ascii");
-    v.iter().for_each(|p| ply += &format!("{} {} {}\n", p[0], p[1], p[2]));
-    f.iter().for_each(|t| ply += &format!("3 {} {} {}\n", t[0], t[1], t[2]));
+    v.iter()
+        .for_each(|p| ply += &format!("{} {} {}\n", p[0], p[1], p[2]));
+    f.iter()
+        .for_each(|t| ply += &format!("3 {} {} {}\n", t[0], t[1], t[2]));
     let mut plyb = header("binary_little_endian").into_bytes();
-    v.iter().for_each(|p| p.iter().for_each(|c| plyb.extend((*c as f32).to_le_bytes())));
+    v.iter().for_each(|p| {
+        p.iter()
+            .for_each(|c| plyb.extend((*c as f32).to_le_bytes()))
+    });
     f.iter().for_each(|t| {
         plyb.push(3);
-        t.iter().for_each(|i| plyb.extend((*i as i32).to_le_bytes()));
+        t.iter()
+            .for_each(|i| plyb.extend((*i as i32).to_le_bytes()));
     });
     let mut bin = Vec::new();
-    v.iter().for_each(|p| p.iter().for_each(|c| bin.extend((*c as f32).to_le_bytes())));
-    f.iter().flatten().for_each(|i| bin.extend((*i as u16).to_le_bytes()));
+    v.iter()
+        .for_each(|p| p.iter().for_each(|c| bin.extend((*c as f32).to_le_bytes())));
+    f.iter()
+        .flatten()
+        .for_each(|i| bin.extend((*i as u16).to_le_bytes()));
     let json = format!(
         r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0,"children":[1]}},{{"translation":[1,0,0]}}],"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1}}]}}],"accessors":[{{"bufferView":0,"componentType":5126,"count":{},"type":"VEC3","min":[-1,-1,-1],"max":[1,1,1]}},{{"bufferView":1,"componentType":5123,"count":{},"type":"SCALAR"}}],"bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":{}}},{{"buffer":0,"byteOffset":{},"byteLength":{}}}],"buffers":[{{"byteLength":{}}}]}}"#,
-        v.len(), 3 * f.len(), 12 * v.len(), 12 * v.len(), 6 * f.len(), bin.len()
+        v.len(),
+        3 * f.len(),
+        12 * v.len(),
+        12 * v.len(),
+        6 * f.len(),
+        bin.len()
     );
     let glb = common::glb(&json, &bin);
     let anime = dir.join("seed.anime");
-    spectralflow::data::anime::write(&anime, &f, &[v.clone(), v.iter().map(|p| [p[0], p[1] * 1.1, p[2]]).collect()]).unwrap();
+    spectralflow::data::anime::write(
+        &anime,
+        &f,
+        &[
+            v.clone(),
+            v.iter().map(|p| [p[0], p[1] * 1.1, p[2]]).collect(),
+        ],
+    )
+    .unwrap();
     let anime = std::fs::read(&anime).unwrap();
-    let four: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0].iter().flat_map(|x| x.to_le_bytes()).collect();
-    let pth = common::stored_zip(&[("archive/data.pkl", &common::tensor_pickle(&[2, 2], &[2, 1])), ("archive/data/0", &four)]);
+    let four: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0]
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    let pth = common::stored_zip(&[
+        ("archive/data.pkl", &common::tensor_pickle(&[2, 2], &[2, 1])),
+        ("archive/data/0", &four),
+    ]);
     let model = {
         use spectralflow::denoiser::{Config, Layout, Model, Normalization, Schedule};
-        let cfg = Config { k: 2, frames: 4, coef_dim: 2, layers: 1, heads: 2, mlp_ratio: 2, feature_dim: 1, actions: 2, shape_feature: false, eps_skip: false, prediction: Default::default(), first_frame_condition: false, x0_skip: false, band_limit: 0, history: Vec::new() };
+        let cfg = Config {
+            k: 2,
+            frames: 4,
+            coef_dim: 2,
+            layers: 1,
+            heads: 2,
+            mlp_ratio: 2,
+            feature_dim: 1,
+            actions: 2,
+            shape_feature: false,
+            eps_skip: false,
+            prediction: Default::default(),
+            first_frame_condition: false,
+            x0_skip: false,
+            band_limit: 0,
+            history: Vec::new(),
+        };
         let layout = Layout::new(&cfg);
         let params = layout.init(1);
-        let m = Model { norm: Normalization::identity(&cfg), layout, params, labels: vec!["walk".into(), "run".into()], template_fingerprint: String::new(), schedule: Schedule::ddpm(), training: serde_json::Value::Null, alignment: spectralflow::align::AlignRecipe::LEGACY };
+        let m = Model {
+            norm: Normalization::identity(&cfg),
+            layout,
+            params,
+            labels: vec!["walk".into(), "run".into()],
+            template_fingerprint: String::new(),
+            schedule: Schedule::ddpm(),
+            training: serde_json::Value::Null,
+            alignment: spectralflow::align::AlignRecipe::LEGACY,
+        };
         m.save(&dir.join("model.safetensors"), false).unwrap();
         std::fs::read(dir.join("model.safetensors")).unwrap()
     };
-    tiny_dataset("windows", 5).save(&dir.join("set.safetensors")).unwrap();
+    tiny_dataset("windows", 5)
+        .save(&dir.join("set.safetensors"))
+        .unwrap();
     let dataset = std::fs::read(dir.join("set.safetensors")).unwrap();
     let set_dir = dir.clone();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let recognizer = std::fs::read(root.join("assets/recognizer.safetensors")).unwrap();
     let alignment = std::fs::read(root.join("assets/template-alignment.safetensors")).unwrap();
-    let mesh = |name: &'static str| move |b: &[u8]| spectralflow::mesh::io::parse_raw(Path::new(name), b.to_vec()).is_ok();
+    let mesh = |name: &'static str| {
+        move |b: &[u8]| spectralflow::mesh::io::parse_raw(Path::new(name), b.to_vec()).is_ok()
+    };
     let anime_dir = dir.clone();
     let targets: Vec<(&str, Vec<u8>, Box<dyn Fn(&[u8]) -> bool>)> = vec![
         ("obj", obj, Box::new(mesh("f.obj"))),
@@ -300,9 +535,32 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
                 spectralflow::data::anime::read(&p, 30.0).is_ok()
             }),
         ),
-        ("pth", pth, Box::new(|b: &[u8]| spectralflow::align::checkpoint::Checkpoint::from_bytes(Path::new("f.pth"), b).is_ok())),
-        ("model", model, Box::new(|b: &[u8]| spectralflow::denoiser::Model::from_bytes(b, Path::new("m.safetensors")).is_ok())),
-        ("recognizer", recognizer, Box::new(|b: &[u8]| spectralflow::eval::recognizer::Recognizer::from_bytes(b, Path::new("r.safetensors")).is_ok())),
+        (
+            "pth",
+            pth,
+            Box::new(|b: &[u8]| {
+                spectralflow::align::checkpoint::Checkpoint::from_bytes(Path::new("f.pth"), b)
+                    .is_ok()
+            }),
+        ),
+        (
+            "model",
+            model,
+            Box::new(|b: &[u8]| {
+                spectralflow::denoiser::Model::from_bytes(b, Path::new("m.safetensors")).is_ok()
+            }),
+        ),
+        (
+            "recognizer",
+            recognizer,
+            Box::new(|b: &[u8]| {
+                spectralflow::eval::recognizer::Recognizer::from_bytes(
+                    b,
+                    Path::new("r.safetensors"),
+                )
+                .is_ok()
+            }),
+        ),
         (
             "dataset",
             dataset,
@@ -312,7 +570,17 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
                 spectralflow::denoiser::train::TrainingSet::open(&p).is_ok()
             }),
         ),
-        ("alignment", alignment, Box::new(|b: &[u8]| spectralflow::align::cache::CachedAlignment::from_bytes(b, Path::new("a.safetensors")).is_ok())),
+        (
+            "alignment",
+            alignment,
+            Box::new(|b: &[u8]| {
+                spectralflow::align::cache::CachedAlignment::from_bytes(
+                    b,
+                    Path::new("a.safetensors"),
+                )
+                .is_ok()
+            }),
+        ),
     ];
     let previous = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
@@ -320,8 +588,14 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         previous(info);
     }));
     if let Some(only) = &only {
-        let unknown: Vec<&String> = only.iter().filter(|o| !targets.iter().any(|(n, _, _)| n == o)).collect();
-        assert!(unknown.is_empty(), "SPECTRALFLOW_FUZZ_ONLY: unknown formats {unknown:?}");
+        let unknown: Vec<&String> = only
+            .iter()
+            .filter(|o| !targets.iter().any(|(n, _, _)| n == o))
+            .collect();
+        assert!(
+            unknown.is_empty(),
+            "SPECTRALFLOW_FUZZ_ONLY: unknown formats {unknown:?}"
+        );
     }
     let mut report = Vec::new();
     for (ti, (name, seed, parse)) in targets.iter().enumerate() {
@@ -330,7 +604,8 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         }
         assert!(parse(seed), "{name}: the seed itself does not read");
         // Stream 0 is the one CI has always run; another stream is another xorshift start.
-        let start = (0x9E37_79B9_7F4A_7C15 ^ (ti as u64 + 1)).wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        let start = (0x9E37_79B9_7F4A_7C15 ^ (ti as u64 + 1))
+            .wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
         let mut m = Mutator(start.max(1));
         let (mut ok, mut done) = (0, 0usize);
         let (wall, cpu0) = (std::time::Instant::now(), common::thread_cpu_seconds());
@@ -353,13 +628,25 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
             if panicked || slow {
                 let p = dir.join(format!("failing-{name}-{i}"));
                 std::fs::write(&p, &input).unwrap();
-                panic!("{name} mutant {i} {} ({:?}); written to {}", if panicked { "panicked" } else { "took over a second" }, t.elapsed(), p.display());
+                panic!(
+                    "{name} mutant {i} {} ({:?}); written to {}",
+                    if panicked {
+                        "panicked"
+                    } else {
+                        "took over a second"
+                    },
+                    t.elapsed(),
+                    p.display()
+                );
             }
             ok += usize::from(r.unwrap_or(false));
             done += 1;
         }
         let cpu = common::thread_cpu_seconds() - cpu0;
-        report.push(format!("{name}: {ok}/{done} read in {cpu:.0} s of CPU ({:.0} s wall, stream {stream})", wall.elapsed().as_secs_f64()));
+        report.push(format!(
+            "{name}: {ok}/{done} read in {cpu:.0} s of CPU ({:.0} s wall, stream {stream})",
+            wall.elapsed().as_secs_f64()
+        ));
     }
     eprintln!("fuzz: {}", report.join(", "));
     // No mutant made a reader allocate past its bounds (the whole test process, other tests

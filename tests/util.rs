@@ -5,7 +5,15 @@ use spectralflow::util::{Csr, KdTree};
 
 fn points(n: usize, seed: u64) -> Vec<[f64; 3]> {
     let r = SplitMix64::new(seed);
-    (0..n).map(|i| [r.uniform_pm1(3 * i as u64), r.uniform_pm1(3 * i as u64 + 1), 0.3 * r.uniform_pm1(3 * i as u64 + 2)]).collect()
+    (0..n)
+        .map(|i| {
+            [
+                r.uniform_pm1(3 * i as u64),
+                r.uniform_pm1(3 * i as u64 + 1),
+                0.3 * r.uniform_pm1(3 * i as u64 + 2),
+            ]
+        })
+        .collect()
 }
 
 fn d2(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -38,21 +46,36 @@ fn kdtree_nearest_and_k_nearest_match_brute_force() {
 fn csr_from_triplets_sums_duplicates_and_multiplies_like_the_dense_matrix() {
     let r = SplitMix64::new(9);
     let (n, m) = (9001, 23); // more rows than one 4096-row task
-    let t: Vec<(u32, u32, f64)> = (0..40_000).map(|i| ((r.at(3 * i) % n) as u32, (r.at(3 * i + 1) % m) as u32, r.uniform_pm1(3 * i + 2))).collect();
+    let t: Vec<(u32, u32, f64)> = (0..40_000)
+        .map(|i| {
+            (
+                (r.at(3 * i) % n) as u32,
+                (r.at(3 * i + 1) % m) as u32,
+                r.uniform_pm1(3 * i + 2),
+            )
+        })
+        .collect();
     let a = Csr::from_triplets(n as usize, m as usize, &t);
     let mut dense = vec![vec![0.0; m as usize]; n as usize];
     for &(i, j, v) in &t {
         dense[i as usize][j as usize] += v;
     }
     for i in 0..n as usize {
-        assert!(a.col_idx[a.row_ptr[i]..a.row_ptr[i + 1]].windows(2).all(|w| w[0] < w[1]), "sorted, unique columns");
+        assert!(
+            a.col_idx[a.row_ptr[i]..a.row_ptr[i + 1]]
+                .windows(2)
+                .all(|w| w[0] < w[1]),
+            "sorted, unique columns"
+        );
         for j in 0..m as usize {
             assert!((a.get(i, j) - dense[i][j]).abs() < 1e-15);
         }
     }
     // Multi-column products: 1, 4, 5 and 11 columns (the 8-column grouping and its remainder).
     for c in [1usize, 4, 5, 11] {
-        let x = faer::Mat::<f64>::from_fn(m as usize, c, |i, j| r.uniform_pm1((1000 + i * 17 + j) as u64));
+        let x = faer::Mat::<f64>::from_fn(m as usize, c, |i, j| {
+            r.uniform_pm1((1000 + i * 17 + j) as u64)
+        });
         let mut y = faer::Mat::<f64>::zeros(n as usize, c);
         a.mul_dense(x.as_ref(), y.as_mut());
         for i in 0..n as usize {

@@ -15,11 +15,21 @@ use spectralflow::mesh::{shapes, Mesh, WeldOptions};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let max: usize = args.iter().position(|a| a == "--max-vertices").and_then(|i| args.get(i + 1)).and_then(|s| s.parse().ok()).unwrap_or(1_200_000);
-    let data = std::env::var("SPECTRALFLOW_DATA").map(PathBuf::from).unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    let max: usize = args
+        .iter()
+        .position(|a| a == "--max-vertices")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1_200_000);
+    let data = std::env::var("SPECTRALFLOW_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
     let src = data.join("quaternius-animals/Horse.glb");
     if !src.exists() {
-        eprintln!("bench-animate: {} not found (set SPECTRALFLOW_DATA)", src.display());
+        eprintln!(
+            "bench-animate: {} not found (set SPECTRALFLOW_DATA)",
+            src.display()
+        );
         std::process::exit(2);
     }
     let (_, mesh) = Mesh::load(&src, &WeldOptions::default()).expect("Horse.glb");
@@ -56,15 +66,27 @@ fn main() {
             .output()
             .expect("run target/release/spectralflow (cargo build --release first)");
         if !out.status.success() {
-            eprintln!("{}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
+            eprintln!(
+                "{}: {}",
+                path.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
             std::process::exit(1);
         }
         let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         let s = |k: &str| r["seconds"][k].as_f64().unwrap_or(f64::NAN);
         println!(
             "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} |",
-            r["vertices"], s("load"), s("basis"), s("align"), s("sample"), s("graph"), s("export"), s("total"),
-            r["vertices"].as_f64().unwrap() / s("total"), r["peak_rss_mib"].as_f64().unwrap_or(f64::NAN)
+            r["vertices"],
+            s("load"),
+            s("basis"),
+            s("align"),
+            s("sample"),
+            s("graph"),
+            s("export"),
+            s("total"),
+            r["vertices"].as_f64().unwrap() / s("total"),
+            r["peak_rss_mib"].as_f64().unwrap_or(f64::NAN)
         );
     }
 }

@@ -26,15 +26,27 @@ struct Data {
 impl Data {
     fn new(c: &Config, b: usize, rng: &mut Rng) -> Self {
         Data {
-            x: (0..b * c.frames * c.k * 3).map(|_| rng.gaussian()).collect(),
+            x: (0..b * c.frames * c.k * 3)
+                .map(|_| rng.gaussian())
+                .collect(),
             c0: (0..b * c.k * 3).map(|_| rng.gaussian()).collect(),
-            f: (0..b * c.k * c.feature_dim).map(|_| rng.gaussian()).collect(),
+            f: (0..b * c.k * c.feature_dim)
+                .map(|_| rng.gaussian())
+                .collect(),
             t: (0..b).map(|i| (i * 31 % 1000) as f64).collect(),
             a: vec![0; b],
         }
     }
     fn inputs(&self) -> Inputs<'_> {
-        Inputs { x: &self.x, c0: &self.c0, t: &self.t, action: &self.a, feature: &self.f, skip: &[], out_scale: &[] }
+        Inputs {
+            x: &self.x,
+            c0: &self.c0,
+            t: &self.t,
+            action: &self.a,
+            feature: &self.f,
+            skip: &[],
+            out_scale: &[],
+        }
     }
 }
 
@@ -57,7 +69,13 @@ fn time(budget: f64, mut f: impl FnMut()) -> f64 {
     s[reps / 2]
 }
 
-fn fast_step<T: Real>(e: &mut Engine<T>, d: &Data, c: &Config, grad: &mut [f64], out: &mut Vec<f64>) {
+fn fast_step<T: Real>(
+    e: &mut Engine<T>,
+    d: &Data,
+    c: &Config,
+    grad: &mut [f64],
+    out: &mut Vec<f64>,
+) {
     e.forward(&d.inputs(), out);
     let (_, dout) = loss_x0(out, &d.x, d.t.len(), c.frames, &LossWeights::default());
     e.backward(&dout, grad);
@@ -65,7 +83,12 @@ fn fast_step<T: Real>(e: &mut Engine<T>, d: &Data, c: &Config, grad: &mut [f64],
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let opt = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned();
+    let opt = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let sample_steps: usize = opt("--steps").and_then(|s| s.parse().ok()).unwrap_or(50);
     let mut models: Vec<(String, Layout, Vec<f64>)> = Vec::new();
     if let Some(p) = opt("--model") {
@@ -75,16 +98,26 @@ fn main() {
         });
         models.push((p, m.layout, m.params));
     } else {
-        let dims: Vec<usize> = opt("--coef-dims").unwrap_or_else(|| "4,8,16".into()).split(',').filter_map(|s| s.trim().parse().ok()).collect();
+        let dims: Vec<usize> = opt("--coef-dims")
+            .unwrap_or_else(|| "4,8,16".into())
+            .split(',')
+            .filter_map(|s| s.trim().parse().ok())
+            .collect();
         for d in dims {
-            let cfg = Config { coef_dim: d, ..spectralflow::cli::train::default_config(32, 25, 13, 128) };
+            let cfg = Config {
+                coef_dim: d,
+                ..spectralflow::cli::train::default_config(32, 25, 13, 128)
+            };
             let l = Layout::new(&cfg);
             let p = l.init(1);
             models.push((format!("default config, d = {d}"), l, p));
         }
     }
     let shard: usize = opt("--shard").and_then(|s| s.parse().ok()).unwrap_or(SHARD);
-    println!("threads: {}; fast path: {shard} samples per shard", rayon::current_num_threads());
+    println!(
+        "threads: {}; fast path: {shard} samples per shard",
+        rayon::current_num_threads()
+    );
     let mut rng = Rng::new(7);
     for (name, layout, params) in &models {
         let c = layout.config.clone();
@@ -151,8 +184,9 @@ fn main() {
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         });
-        let row =
-            |what: &str, s: f64| println!("training step batch {b} {what:<16} {:8.1} ms {:7.1} windows/s {:6.1} GFLOP/s  ×{:.1} the reference", s * 1e3, b as f64 / s, flops / s / 1e9, s_ref / s);
+        let row = |what: &str, s: f64| {
+            println!("training step batch {b} {what:<16} {:8.1} ms {:7.1} windows/s {:6.1} GFLOP/s  ×{:.1} the reference", s * 1e3, b as f64 / s, flops / s / 1e9, s_ref / s)
+        };
         row("f64 reference", s_ref);
         row("f64 fast path", s64);
         row("f32 fast path", s32);

@@ -63,7 +63,10 @@ fn run() -> Result<(), String> {
     let path = PathBuf::from(file);
     let mut anim = AnimatedGltf::open(&path).map_err(|e| e.to_string())?;
     if let Some(i) = args.iter().position(|a| a == "--clips-from") {
-        let donor = AnimatedGltf::open(&PathBuf::from(args.get(i + 1).ok_or("--clips-from needs a file")?)).map_err(|e| e.to_string())?;
+        let donor = AnimatedGltf::open(&PathBuf::from(
+            args.get(i + 1).ok_or("--clips-from needs a file")?,
+        ))
+        .map_err(|e| e.to_string())?;
         let (body, report) = anim.with_clips_of(&donor);
         eprintln!("{report:?}");
         anim = body;

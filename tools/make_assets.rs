@@ -18,19 +18,29 @@ fn main() {
     std::fs::create_dir_all(&dir).expect("assets/");
     let path = dir.join("template-quadruped.obj");
     let text = spectralflow::mesh::template::quadruped_obj();
-    spectralflow::util::write::write_atomic(&path, |w| w.write_all(text.as_bytes())).expect("write assets/template-quadruped.obj");
+    spectralflow::util::write::write_atomic(&path, |w| w.write_all(text.as_bytes()))
+        .expect("write assets/template-quadruped.obj");
     println!("wrote {}", path.display());
 
     let models = spectralflow::cli::align::models_dir().join("ulrssm/smal.pth");
     if !models.exists() {
-        println!("skipped assets/template-alignment.safetensors: {} is not there", models.display());
+        println!(
+            "skipped assets/template-alignment.safetensors: {} is not there",
+            models.display()
+        );
         return;
     }
     let (_, mesh) = spectralflow::Mesh::load(&path, &Default::default()).expect("template");
     let cache = template_alignment(&mesh);
     let out = dir.join("template-alignment.safetensors");
-    cache.save(&out).expect("write assets/template-alignment.safetensors");
-    println!("wrote {} (condition number {:.3})", out.display(), cache.condition_number);
+    cache
+        .save(&out)
+        .expect("write assets/template-alignment.safetensors");
+    println!(
+        "wrote {} (condition number {:.3})",
+        out.display(),
+        cache.condition_number
+    );
 }
 
 /// The template aligned to itself exactly as `spectralflow animate` aligns an input for the
@@ -39,10 +49,29 @@ fn template_alignment(mesh: &spectralflow::Mesh) -> spectralflow::align::cache::
     use spectralflow::align::{AlignOptions, Template};
     use spectralflow::data::dataset::{fingerprint, prepare, BuildOptions};
     let descriptor = spectralflow::cli::align::descriptor_from_arg(None).expect("ULRSSM");
-    let model = spectralflow::pipeline::load_model(&Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors")).expect("the shipped model");
-    let mut opts = BuildOptions { align: AlignOptions { k: 32, ..Default::default() }, ..Default::default() };
+    let model = spectralflow::pipeline::load_model(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser.safetensors"),
+    )
+    .expect("the shipped model");
+    let mut opts = BuildOptions {
+        align: AlignOptions {
+            k: 32,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
     model.alignment.apply(&mut opts.align);
-    let template = Template::build(spectralflow::mesh::template::quadruped_mesh(), &descriptor, &opts.align).expect("template");
+    let template = Template::build(
+        spectralflow::mesh::template::quadruped_mesh(),
+        &descriptor,
+        &opts.align,
+    )
+    .expect("template");
     let prep = prepare(mesh, &template, &descriptor, &opts).expect("alignment");
-    spectralflow::align::cache::CachedAlignment::of(&prep.alignment, &fingerprint(mesh), "ulrssm:smal.pth", model.alignment)
+    spectralflow::align::cache::CachedAlignment::of(
+        &prep.alignment,
+        &fingerprint(mesh),
+        "ulrssm:smal.pth",
+        model.alignment,
+    )
 }

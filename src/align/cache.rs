@@ -46,7 +46,12 @@ pub struct CacheError {
 }
 
 impl CachedAlignment {
-    pub fn of(al: &Alignment, fingerprint: &str, descriptor: &str, recipe: AlignRecipe) -> CachedAlignment {
+    pub fn of(
+        al: &Alignment,
+        fingerprint: &str,
+        descriptor: &str,
+        recipe: AlignRecipe,
+    ) -> CachedAlignment {
         CachedAlignment {
             fingerprint: fingerprint.into(),
             descriptor: descriptor.into(),
@@ -65,7 +70,10 @@ impl CachedAlignment {
     pub fn alignment(&self, basis: &Eigenbasis) -> Result<Alignment, String> {
         let k = self.t.nrows();
         if basis.vectors.ncols() < k {
-            return Err(format!("the cached alignment has k = {k}, the basis only {} vectors", basis.vectors.ncols()));
+            return Err(format!(
+                "the cached alignment has k = {k}, the basis only {} vectors",
+                basis.vectors.ncols()
+            ));
         }
         let phi = basis.vectors.subcols(0, k);
         let mut aligned = phi * &self.t;
@@ -95,16 +103,34 @@ impl CachedAlignment {
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
         let k = self.t.nrows();
         let c = self.shape_feature.ncols();
-        let row_major = |m: &Mat<f64>| -> Vec<u8> { (0..m.nrows()).flat_map(|i| (0..m.ncols()).map(move |j| (i, j))).flat_map(|(i, j)| m[(i, j)].to_le_bytes()).collect() };
+        let row_major = |m: &Mat<f64>| -> Vec<u8> {
+            (0..m.nrows())
+                .flat_map(|i| (0..m.ncols()).map(move |j| (i, j)))
+                .flat_map(|(i, j)| m[(i, j)].to_le_bytes())
+                .collect()
+        };
         let (tb, fb) = (row_major(&self.t), row_major(&self.shape_feature));
         let sb: Vec<u8> = self.signs.iter().flat_map(|x| x.to_le_bytes()).collect();
         let o = &self.orientation;
-        let ob: Vec<u8> = o.rotation.iter().flatten().chain([o.scale].iter()).chain(o.translation.iter()).flat_map(|x| x.to_le_bytes()).collect();
+        let ob: Vec<u8> = o
+            .rotation
+            .iter()
+            .flatten()
+            .chain([o.scale].iter())
+            .chain(o.translation.iter())
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
         let tensors = vec![
             ("t", TensorView::new(Dtype::F64, vec![k, k], &tb).unwrap()),
             ("signs", TensorView::new(Dtype::F64, vec![k], &sb).unwrap()),
-            ("shape_feature", TensorView::new(Dtype::F64, vec![k, c], &fb).unwrap()),
-            ("orientation", TensorView::new(Dtype::F64, vec![13], &ob).unwrap()),
+            (
+                "shape_feature",
+                TensorView::new(Dtype::F64, vec![k, c], &fb).unwrap(),
+            ),
+            (
+                "orientation",
+                TensorView::new(Dtype::F64, vec![13], &ob).unwrap(),
+            ),
         ];
         let meta: HashMap<String, String> = [
             ("format", "spectralflow-alignment-1".to_string()),
@@ -112,35 +138,61 @@ impl CachedAlignment {
             ("descriptor", self.descriptor.clone()),
             ("condition_number", self.condition_number.to_string()),
             ("symmetry_flip", self.symmetry_flip.to_string()),
-            ("descriptor_similarity", self.descriptor_similarity.map(|x| x.to_string()).unwrap_or_default()),
+            (
+                "descriptor_similarity",
+                self.descriptor_similarity
+                    .map(|x| x.to_string())
+                    .unwrap_or_default(),
+            ),
             ("alignment", self.recipe.to_json()),
         ]
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
         .collect();
-        let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(std::io::Error::other)?;
+        let bytes =
+            safetensors::tensor::serialize(tensors, Some(meta)).map_err(std::io::Error::other)?;
         crate::util::write::write_atomic(path, |w| w.write_all(&bytes))
     }
 
     pub fn load(path: &Path) -> Result<CachedAlignment, CacheError> {
-        let bytes = std::fs::read(path).map_err(|e| CacheError { path: path.to_path_buf(), what: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| CacheError {
+            path: path.to_path_buf(),
+            what: e.to_string(),
+        })?;
         Self::from_bytes(&bytes, path)
     }
 
     /// As [`CachedAlignment::load`], from bytes in memory (`path` names them in errors).
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<CachedAlignment, CacheError> {
-        let err = |what: String| CacheError { path: path.to_path_buf(), what };
-        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| err(format!("not a safetensors file ({e})")))?;
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| err(format!("not a safetensors file ({e})")))?;
+        let err = |what: String| CacheError {
+            path: path.to_path_buf(),
+            what,
+        };
+        let (_, meta) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| err(format!("not a safetensors file ({e})")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| err(format!("not a safetensors file ({e})")))?;
         let md = meta.metadata().clone().unwrap_or_default();
         if md.get("format").map(String::as_str) != Some("spectralflow-alignment-1") {
-            return Err(err("metadata `format` must be `spectralflow-alignment-1`".into()));
+            return Err(err(
+                "metadata `format` must be `spectralflow-alignment-1`".into()
+            ));
         }
         let get = |name: &str, rank: usize| -> Result<(Vec<usize>, Vec<f64>), CacheError> {
-            let t = st.tensor(name).map_err(|_| err(format!("tensor `{name}` is missing")))?;
-            let v = decode(&t).ok_or_else(|| err(format!("tensor `{name}`: dtype {:?}, expected a float", t.dtype())))?;
+            let t = st
+                .tensor(name)
+                .map_err(|_| err(format!("tensor `{name}` is missing")))?;
+            let v = decode(&t).ok_or_else(|| {
+                err(format!(
+                    "tensor `{name}`: dtype {:?}, expected a float",
+                    t.dtype()
+                ))
+            })?;
             if t.shape().len() != rank || v.iter().any(|x| !x.is_finite()) {
-                return Err(err(format!("tensor `{name}`: shape {:?}, expected rank {rank} and finite values", t.shape())));
+                return Err(err(format!(
+                    "tensor `{name}`: shape {:?}, expected rank {rank} and finite values",
+                    t.shape()
+                )));
             }
             Ok((t.shape().to_vec(), v))
         };
@@ -156,7 +208,16 @@ impl CachedAlignment {
             None => AlignRecipe::LEGACY,
             Some(s) => AlignRecipe::from_json(s).map_err(err)?,
         };
-        let orientation = Similarity { rotation: [[ov[0], ov[1], ov[2]], [ov[3], ov[4], ov[5]], [ov[6], ov[7], ov[8]]], scale: ov[9], translation: [ov[10], ov[11], ov[12]], rms: 0.0 };
+        let orientation = Similarity {
+            rotation: [
+                [ov[0], ov[1], ov[2]],
+                [ov[3], ov[4], ov[5]],
+                [ov[6], ov[7], ov[8]],
+            ],
+            scale: ov[9],
+            translation: [ov[10], ov[11], ov[12]],
+            rms: 0.0,
+        };
         Ok(CachedAlignment {
             fingerprint: md.get("fingerprint").cloned().unwrap_or_default(),
             descriptor: md.get("descriptor").cloned().unwrap_or_default(),
@@ -164,8 +225,14 @@ impl CachedAlignment {
             signs: sv,
             shape_feature: Mat::from_fn(k, fs[1], |i, j| fv[i * fs[1] + j]),
             orientation,
-            condition_number: md.get("condition_number").and_then(|s| s.parse().ok()).unwrap_or(f64::NAN),
-            symmetry_flip: md.get("symmetry_flip").map(|s| s == "true").unwrap_or(false),
+            condition_number: md
+                .get("condition_number")
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(f64::NAN),
+            symmetry_flip: md
+                .get("symmetry_flip")
+                .map(|s| s == "true")
+                .unwrap_or(false),
             descriptor_similarity: md.get("descriptor_similarity").and_then(|s| s.parse().ok()),
             recipe,
         })

@@ -18,7 +18,10 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: not a PyTorch checkpoint: {what}")]
     NotCheckpoint { path: PathBuf, what: String },
     #[error("{path}: corrupt checkpoint: {what}")]
@@ -45,7 +48,10 @@ pub struct Checkpoint {
 impl Checkpoint {
     /// Reads a `.pth` file.
     pub fn open(path: &Path) -> Result<Checkpoint, CheckpointError> {
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_bytes(path, &bytes)
     }
 
@@ -58,17 +64,25 @@ impl Checkpoint {
                 CheckpointError::Corrupt { path: path.to_path_buf(), what }
             }
         })?;
-        let corrupt = |what: String| CheckpointError::Corrupt { path: path.to_path_buf(), what };
+        let corrupt = |what: String| CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            what,
+        };
         let pkl_name = zip
             .entries
             .iter()
             .map(|e| e.name.as_str())
             .find(|n| n.ends_with("/data.pkl") || *n == "data.pkl")
-            .ok_or_else(|| CheckpointError::NotCheckpoint { path: path.to_path_buf(), what: "the archive has no data.pkl member".into() })?
+            .ok_or_else(|| CheckpointError::NotCheckpoint {
+                path: path.to_path_buf(),
+                what: "the archive has no data.pkl member".into(),
+            })?
             .to_string();
         let prefix = pkl_name.strip_suffix("data.pkl").unwrap_or("").to_string();
         let pkl = zip.read(bytes, &pkl_name).map_err(corrupt)?;
-        let root = Unpickler::new(&pkl).run().map_err(|what| corrupt(format!("{pkl_name}: {what}")))?;
+        let root = Unpickler::new(&pkl)
+            .run()
+            .map_err(|what| corrupt(format!("{pkl_name}: {what}")))?;
         let mut tensors = BTreeMap::new();
         let mut storages: BTreeMap<String, Vec<u8>> = BTreeMap::new();
         flatten(&root, String::new(), &mut |name, t| {
@@ -78,21 +92,36 @@ impl Checkpoint {
                 storages.insert(t.storage.key.clone(), raw);
             }
             let raw = &storages[&t.storage.key];
-            let tensor = t.materialize(raw).map_err(|e| format!("tensor {name}: {e}"))?;
+            let tensor = t
+                .materialize(raw)
+                .map_err(|e| format!("tensor {name}: {e}"))?;
             tensors.insert(name, tensor);
             Ok(())
         })
         .map_err(corrupt)?;
         if tensors.is_empty() {
-            return Err(CheckpointError::Unexpected { path: path.to_path_buf(), what: "no tensors in the pickle".into() });
+            return Err(CheckpointError::Unexpected {
+                path: path.to_path_buf(),
+                what: "no tensors in the pickle".into(),
+            });
         }
-        Ok(Checkpoint { path: path.to_path_buf(), tensors })
+        Ok(Checkpoint {
+            path: path.to_path_buf(),
+            tensors,
+        })
     }
 
     /// The tensors under `prefix.` with the prefix removed (all of them for `""`).
     pub fn sub(&self, prefix: &str) -> BTreeMap<String, &Tensor> {
-        let p = if prefix.is_empty() { String::new() } else { format!("{prefix}.") };
-        self.tensors.iter().filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v))).collect()
+        let p = if prefix.is_empty() {
+            String::new()
+        } else {
+            format!("{prefix}.")
+        };
+        self.tensors
+            .iter()
+            .filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v)))
+            .collect()
     }
 }
 
@@ -112,11 +141,15 @@ struct Zip {
 }
 
 fn le16(b: &[u8], at: usize) -> Result<u16, String> {
-    b.get(at..at + 2).map(|s| u16::from_le_bytes([s[0], s[1]])).ok_or_else(|| format!("truncated at byte {at}"))
+    b.get(at..at + 2)
+        .map(|s| u16::from_le_bytes([s[0], s[1]]))
+        .ok_or_else(|| format!("truncated at byte {at}"))
 }
 
 fn le32(b: &[u8], at: usize) -> Result<u32, String> {
-    b.get(at..at + 4).map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]])).ok_or_else(|| format!("truncated at byte {at}"))
+    b.get(at..at + 4)
+        .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+        .ok_or_else(|| format!("truncated at byte {at}"))
 }
 
 impl Zip {
@@ -126,7 +159,10 @@ impl Zip {
             return Err(format!("{} bytes is too short for a ZIP archive", b.len()));
         }
         let lo = b.len().saturating_sub(22 + 65535);
-        let eocd = (lo..=b.len() - 22).rev().find(|&i| &b[i..i + 4] == b"PK\x05\x06").ok_or("no ZIP end-of-central-directory record")?;
+        let eocd = (lo..=b.len() - 22)
+            .rev()
+            .find(|&i| &b[i..i + 4] == b"PK\x05\x06")
+            .ok_or("no ZIP end-of-central-directory record")?;
         let count = le16(b, eocd + 10)? as usize;
         let cd_offset = le32(b, eocd + 16)? as usize;
         if count == 0xffff || cd_offset == 0xffff_ffff {
@@ -136,7 +172,9 @@ impl Zip {
         let mut at = cd_offset;
         for i in 0..count {
             if le32(b, at)? != 0x0201_4b50 {
-                return Err(format!("central directory entry {i} at byte {at} has a bad signature"));
+                return Err(format!(
+                    "central directory entry {i} at byte {at} has a bad signature"
+                ));
             }
             let method = le16(b, at + 10)?;
             let compressed = le32(b, at + 20)? as usize;
@@ -145,22 +183,41 @@ impl Zip {
             let extra_len = le16(b, at + 30)? as usize;
             let comment_len = le16(b, at + 32)? as usize;
             let local_offset = le32(b, at + 42)? as usize;
-            let name = b.get(at + 46..at + 46 + name_len).ok_or_else(|| format!("central directory entry {i} truncated"))?;
+            let name = b
+                .get(at + 46..at + 46 + name_len)
+                .ok_or_else(|| format!("central directory entry {i} truncated"))?;
             let name = String::from_utf8_lossy(name).into_owned();
-            entries.push(ZipEntry { name, method, compressed, size, local_offset });
+            entries.push(ZipEntry {
+                name,
+                method,
+                compressed,
+                size,
+                local_offset,
+            });
             at += 46 + name_len + extra_len + comment_len;
         }
         Ok(Zip { entries })
     }
 
     fn read(&self, b: &[u8], name: &str) -> Result<Vec<u8>, String> {
-        let e = self.entries.iter().find(|e| e.name == name).ok_or_else(|| format!("member {name} is missing"))?;
+        let e = self
+            .entries
+            .iter()
+            .find(|e| e.name == name)
+            .ok_or_else(|| format!("member {name} is missing"))?;
         let at = e.local_offset;
         if le32(b, at)? != 0x0403_4b50 {
-            return Err(format!("member {name}: bad local header signature at byte {at}"));
+            return Err(format!(
+                "member {name}: bad local header signature at byte {at}"
+            ));
         }
         let start = at + 30 + le16(b, at + 26)? as usize + le16(b, at + 28)? as usize;
-        let data = b.get(start..start + e.compressed).ok_or_else(|| format!("member {name}: its {} bytes run past the end of the file", e.compressed))?;
+        let data = b.get(start..start + e.compressed).ok_or_else(|| {
+            format!(
+                "member {name}: its {} bytes run past the end of the file",
+                e.compressed
+            )
+        })?;
         match e.method {
             0 => Ok(data.to_vec()),
             8 => {
@@ -169,13 +226,23 @@ impl Zip {
                     return Err(format!("member {name}: {} bytes claimed from {} compressed (deflate expands at most 1032:1)", e.size, e.compressed));
                 }
                 let mut out = Vec::with_capacity(e.size);
-                flate2::read::DeflateDecoder::new(data).take(e.size as u64 + 1).read_to_end(&mut out).map_err(|err| format!("member {name}: {err}"))?;
+                flate2::read::DeflateDecoder::new(data)
+                    .take(e.size as u64 + 1)
+                    .read_to_end(&mut out)
+                    .map_err(|err| format!("member {name}: {err}"))?;
                 if out.len() != e.size {
-                    return Err(format!("member {name}: inflates to {}{} bytes, the directory says {}", out.len().min(e.size + 1), if out.len() > e.size { "+" } else { "" }, e.size));
+                    return Err(format!(
+                        "member {name}: inflates to {}{} bytes, the directory says {}",
+                        out.len().min(e.size + 1),
+                        if out.len() > e.size { "+" } else { "" },
+                        e.size
+                    ));
                 }
                 Ok(out)
             }
-            m => Err(format!("member {name}: compression method {m} is not supported (only stored and deflate)")),
+            m => Err(format!(
+                "member {name}: compression method {m} is not supported (only stored and deflate)"
+            )),
         }
     }
 }
@@ -219,22 +286,53 @@ struct TensorRef {
 impl TensorRef {
     fn materialize(&self, raw: &[u8]) -> Result<Tensor, String> {
         let es = self.storage.dtype.size();
-        if self.storage.numel.checked_mul(es).is_none_or(|b| raw.len() < b) {
-            return Err(format!("storage {} holds {} bytes, {} elements of {} bytes were declared", self.storage.key, raw.len(), self.storage.numel, es));
+        if self
+            .storage
+            .numel
+            .checked_mul(es)
+            .is_none_or(|b| raw.len() < b)
+        {
+            return Err(format!(
+                "storage {} holds {} bytes, {} elements of {} bytes were declared",
+                self.storage.key,
+                raw.len(),
+                self.storage.numel,
+                es
+            ));
         }
         // A saved tensor has no more elements than its storage (nothing is allocated before).
-        let numel = self.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n <= self.storage.numel).ok_or_else(|| format!("shape {:?} has more elements than its storage's {}", self.shape, self.storage.numel))?;
+        let numel = self
+            .shape
+            .iter()
+            .try_fold(1usize, |a, &d| a.checked_mul(d))
+            .filter(|&n| n <= self.storage.numel)
+            .ok_or_else(|| {
+                format!(
+                    "shape {:?} has more elements than its storage's {}",
+                    self.shape, self.storage.numel
+                )
+            })?;
         let mut data = Vec::with_capacity(numel);
         let mut idx = vec![0usize; self.shape.len()];
         for _ in 0..numel {
-            let lin = self.offset + idx.iter().zip(&self.stride).map(|(i, s)| i * s).sum::<usize>();
+            let lin = self.offset
+                + idx
+                    .iter()
+                    .zip(&self.stride)
+                    .map(|(i, s)| i * s)
+                    .sum::<usize>();
             if lin >= self.storage.numel {
-                return Err(format!("element {lin} is outside its storage of {} elements", self.storage.numel));
+                return Err(format!(
+                    "element {lin} is outside its storage of {} elements",
+                    self.storage.numel
+                ));
             }
             let b = &raw[lin * es..(lin + 1) * es];
             data.push(match self.storage.dtype {
                 DType::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-                DType::F64 => f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32,
+                DType::F64 => {
+                    f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32
+                }
                 DType::F16 => half::f16::from_le_bytes([b[0], b[1]]).to_f32(),
                 DType::BF16 => half::bf16::from_le_bytes([b[0], b[1]]).to_f32(),
             });
@@ -249,7 +347,10 @@ impl TensorRef {
         if data.iter().any(|v| !v.is_finite()) {
             return Err("holds NaN or infinite values".into());
         }
-        Ok(Tensor { shape: self.shape.clone(), data })
+        Ok(Tensor {
+            shape: self.shape.clone(),
+            data,
+        })
     }
 }
 
@@ -269,7 +370,11 @@ enum Value {
     Mark,
 }
 
-fn flatten(v: &Value, prefix: String, f: &mut dyn FnMut(String, &TensorRef) -> Result<(), String>) -> Result<(), String> {
+fn flatten(
+    v: &Value,
+    prefix: String,
+    f: &mut dyn FnMut(String, &TensorRef) -> Result<(), String>,
+) -> Result<(), String> {
     match v {
         Value::Dict(items) => {
             for (k, val) in items {
@@ -278,7 +383,11 @@ fn flatten(v: &Value, prefix: String, f: &mut dyn FnMut(String, &TensorRef) -> R
                     Value::Int(i) => i.to_string(),
                     other => return Err(format!("dict key {other:?} is not a string")),
                 };
-                let name = if prefix.is_empty() { key } else { format!("{prefix}.{key}") };
+                let name = if prefix.is_empty() {
+                    key
+                } else {
+                    format!("{prefix}.{key}")
+                };
                 flatten(val, name, f)?;
             }
             Ok(())
@@ -290,7 +399,9 @@ fn flatten(v: &Value, prefix: String, f: &mut dyn FnMut(String, &TensorRef) -> R
 
 // The bound on nesting keeps every recursive walk (clone, drop, flatten) off the end of the
 // stack; the one on values keeps memo fetches from inflating a small pickle.
-use crate::util::limits::{MAX_DEFLATE_RATIO, MAX_PICKLE_DEPTH, PICKLE_VALUES_BASE, PICKLE_VALUES_PER_BYTE};
+use crate::util::limits::{
+    MAX_DEFLATE_RATIO, MAX_PICKLE_DEPTH, PICKLE_VALUES_BASE, PICKLE_VALUES_PER_BYTE,
+};
 
 /// A value on the unpickler's stack (or in its memo) with its nesting depth and its size in
 /// values, tracked in O(1) per opcode.
@@ -312,7 +423,13 @@ struct Unpickler<'a> {
 
 impl<'a> Unpickler<'a> {
     fn new(b: &'a [u8]) -> Self {
-        Self { b, at: 0, stack: Vec::new(), memo: BTreeMap::new(), budget: PICKLE_VALUES_PER_BYTE * b.len() + PICKLE_VALUES_BASE }
+        Self {
+            b,
+            at: 0,
+            stack: Vec::new(),
+            memo: BTreeMap::new(),
+            budget: PICKLE_VALUES_PER_BYTE * b.len() + PICKLE_VALUES_BASE,
+        }
     }
 
     fn spend(&mut self, weight: usize) -> Result<(), String> {
@@ -323,10 +440,17 @@ impl<'a> Unpickler<'a> {
     /// Pushes a new value of `depth` built from `weight` values already counted, plus itself.
     fn push_built(&mut self, v: Value, depth: u32, weight: usize) -> Result<(), String> {
         if depth > MAX_PICKLE_DEPTH {
-            return Err(format!("the pickle nests containers deeper than {MAX_PICKLE_DEPTH} levels at byte {}", self.at));
+            return Err(format!(
+                "the pickle nests containers deeper than {MAX_PICKLE_DEPTH} levels at byte {}",
+                self.at
+            ));
         }
         self.spend(1)?;
-        self.stack.push(Entry { v, depth, weight: weight + 1 });
+        self.stack.push(Entry {
+            v,
+            depth,
+            weight: weight + 1,
+        });
         Ok(())
     }
 
@@ -337,11 +461,17 @@ impl<'a> Unpickler<'a> {
 
     /// A container of `items`: its depth and weight.
     fn built_from(items: &[Entry]) -> (u32, usize) {
-        (1 + items.iter().map(|e| e.depth).max().unwrap_or(0), items.iter().map(|e| e.weight).sum())
+        (
+            1 + items.iter().map(|e| e.depth).max().unwrap_or(0),
+            items.iter().map(|e| e.weight).sum(),
+        )
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
-        let s = self.b.get(self.at..self.at.saturating_add(n)).ok_or_else(|| format!("pickle truncated at byte {}", self.at))?;
+        let s = self
+            .b
+            .get(self.at..self.at.saturating_add(n))
+            .ok_or_else(|| format!("pickle truncated at byte {}", self.at))?;
         self.at += n;
         Ok(s)
     }
@@ -358,31 +488,50 @@ impl<'a> Unpickler<'a> {
     }
     fn line(&mut self) -> Result<String, String> {
         let rest = &self.b[self.at.min(self.b.len())..];
-        let n = rest.iter().position(|&c| c == b'\n').ok_or("unterminated text line in pickle")?;
+        let n = rest
+            .iter()
+            .position(|&c| c == b'\n')
+            .ok_or("unterminated text line in pickle")?;
         let s = String::from_utf8_lossy(&rest[..n]).into_owned();
         self.at += n + 1;
         Ok(s)
     }
     fn pop_entry(&mut self) -> Result<Entry, String> {
-        self.stack.pop().ok_or_else(|| format!("pickle stack underflow at byte {}", self.at))
+        self.stack
+            .pop()
+            .ok_or_else(|| format!("pickle stack underflow at byte {}", self.at))
     }
     fn pop(&mut self) -> Result<Value, String> {
         Ok(self.pop_entry()?.v)
     }
     fn pop_mark(&mut self) -> Result<Vec<Entry>, String> {
-        let m = self.stack.iter().rposition(|e| matches!(e.v, Value::Mark)).ok_or("pickle MARK missing")?;
+        let m = self
+            .stack
+            .iter()
+            .rposition(|e| matches!(e.v, Value::Mark))
+            .ok_or("pickle MARK missing")?;
         let items = self.stack.split_off(m + 1);
         self.stack.pop();
         Ok(items)
     }
     /// Adds `children` to the container on top of the stack through `add`.
-    fn extend_top(&mut self, children: Vec<Entry>, add: impl FnOnce(&mut Value, Vec<Value>) -> Result<(), String>) -> Result<(), String> {
+    fn extend_top(
+        &mut self,
+        children: Vec<Entry>,
+        add: impl FnOnce(&mut Value, Vec<Value>) -> Result<(), String>,
+    ) -> Result<(), String> {
         let (depth, weight) = Self::built_from(&children);
-        let top = self.stack.last_mut().ok_or_else(|| "pickle stack empty".to_string())?;
+        let top = self
+            .stack
+            .last_mut()
+            .ok_or_else(|| "pickle stack empty".to_string())?;
         top.depth = top.depth.max(depth);
         top.weight += weight;
         if top.depth > MAX_PICKLE_DEPTH {
-            return Err(format!("the pickle nests containers deeper than {MAX_PICKLE_DEPTH} levels at byte {}", self.at));
+            return Err(format!(
+                "the pickle nests containers deeper than {MAX_PICKLE_DEPTH} levels at byte {}",
+                self.at
+            ));
         }
         add(&mut top.v, children.into_iter().map(|e| e.v).collect())
     }
@@ -394,7 +543,11 @@ impl<'a> Unpickler<'a> {
         Ok(())
     }
     fn memo_get(&mut self, i: u32, pos: usize) -> Result<(), String> {
-        let (v, depth, weight) = self.memo.get(&i).map(|(v, d, w)| (v.clone(), *d, *w)).ok_or_else(|| format!("memo {i} missing at byte {pos}"))?;
+        let (v, depth, weight) = self
+            .memo
+            .get(&i)
+            .map(|(v, d, w)| (v.clone(), *d, *w))
+            .ok_or_else(|| format!("memo {i} missing at byte {pos}"))?;
         self.spend(weight)?;
         self.stack.push(Entry { v, depth, weight });
         Ok(())
@@ -477,7 +630,11 @@ impl<'a> Unpickler<'a> {
                 b't' => {
                     let items = self.pop_mark()?;
                     let (depth, weight) = Self::built_from(&items);
-                    self.push_built(Value::Tuple(items.into_iter().map(|e| e.v).collect()), depth, weight)?;
+                    self.push_built(
+                        Value::Tuple(items.into_iter().map(|e| e.v).collect()),
+                        depth,
+                        weight,
+                    )?;
                 }
                 0x85 | 0x86 | 0x87 => {
                     let n = (op - 0x84) as usize;
@@ -486,7 +643,11 @@ impl<'a> Unpickler<'a> {
                     }
                     let items = self.stack.split_off(self.stack.len() - n);
                     let (depth, weight) = Self::built_from(&items);
-                    self.push_built(Value::Tuple(items.into_iter().map(|e| e.v).collect()), depth, weight)?;
+                    self.push_built(
+                        Value::Tuple(items.into_iter().map(|e| e.v).collect()),
+                        depth,
+                        weight,
+                    )?;
                 }
                 b'q' => {
                     let i = self.u8()? as u32;
@@ -560,7 +721,11 @@ impl<'a> Unpickler<'a> {
                     })?;
                 }
                 b'a' | b'e' => {
-                    let items = if op == b'a' { vec![self.pop_entry()?] } else { self.pop_mark()? };
+                    let items = if op == b'a' {
+                        vec![self.pop_entry()?]
+                    } else {
+                        self.pop_mark()?
+                    };
                     self.extend_top(items, |top, items| match top {
                         Value::List(l) => {
                             l.extend(items);
@@ -570,27 +735,45 @@ impl<'a> Unpickler<'a> {
                     })?;
                 }
                 b'.' => return self.pop(),
-                other => return Err(format!("pickle opcode 0x{other:02x} at byte {pos} is not one a state dict uses")),
+                other => {
+                    return Err(format!(
+                        "pickle opcode 0x{other:02x} at byte {pos} is not one a state dict uses"
+                    ))
+                }
             }
         }
     }
 }
 
 fn storage_from_pid(pid: &Value) -> Result<Storage, String> {
-    let Value::Tuple(t) = pid else { return Err("persistent id is not a tuple".into()) };
+    let Value::Tuple(t) = pid else {
+        return Err("persistent id is not a tuple".into());
+    };
     match t.as_slice() {
-        [Value::Str(tag), Value::Global(module, name), Value::Str(key), _location, Value::Int(numel)] if tag == "storage" => {
+        [Value::Str(tag), Value::Global(module, name), Value::Str(key), _location, Value::Int(numel)]
+            if tag == "storage" =>
+        {
             if module != "torch" {
-                return Err(format!("storage type {module}.{name} is not a torch storage"));
+                return Err(format!(
+                    "storage type {module}.{name} is not a torch storage"
+                ));
             }
             let dtype = match name.as_str() {
                 "FloatStorage" => DType::F32,
                 "DoubleStorage" => DType::F64,
                 "HalfStorage" => DType::F16,
                 "BFloat16Storage" => DType::BF16,
-                other => return Err(format!("storage type torch.{other} is not a floating-point storage")),
+                other => {
+                    return Err(format!(
+                        "storage type torch.{other} is not a floating-point storage"
+                    ))
+                }
             };
-            Ok(Storage { key: key.clone(), dtype, numel: *numel as usize })
+            Ok(Storage {
+                key: key.clone(),
+                dtype,
+                numel: *numel as usize,
+            })
         }
         _ => Err("persistent id is not ('storage', type, key, location, numel)".into()),
     }
@@ -610,22 +793,38 @@ fn ints(v: &Value, what: &str) -> Result<Vec<usize>, String> {
 }
 
 fn reduce(f: &Value, args: Value) -> Result<Value, String> {
-    let Value::Global(module, name) = f else { return Err("REDUCE of a non-global".into()) };
+    let Value::Global(module, name) = f else {
+        return Err("REDUCE of a non-global".into());
+    };
     match (module.as_str(), name.as_str()) {
         ("collections", "OrderedDict") | ("builtins", "dict") => Ok(Value::Dict(Vec::new())),
         ("torch._utils", "_rebuild_tensor_v2") | ("torch._utils", "_rebuild_tensor") => {
-            let Value::Tuple(a) = args else { return Err("_rebuild_tensor_v2 arguments are not a tuple".into()) };
-            let (Some(Value::Storage(st)), Some(Value::Int(offset)), Some(size), Some(stride)) = (a.first(), a.get(1), a.get(2), a.get(3)) else {
-                return Err("_rebuild_tensor_v2 arguments are not (storage, offset, size, stride, ...)".into());
+            let Value::Tuple(a) = args else {
+                return Err("_rebuild_tensor_v2 arguments are not a tuple".into());
+            };
+            let (Some(Value::Storage(st)), Some(Value::Int(offset)), Some(size), Some(stride)) =
+                (a.first(), a.get(1), a.get(2), a.get(3))
+            else {
+                return Err(
+                    "_rebuild_tensor_v2 arguments are not (storage, offset, size, stride, ...)"
+                        .into(),
+                );
             };
             let shape = ints(size, "tensor size")?;
             let stride = ints(stride, "tensor stride")?;
             if shape.len() != stride.len() {
                 return Err("tensor size and stride differ in length".into());
             }
-            Ok(Value::Tensor(TensorRef { storage: st.clone(), offset: *offset as usize, shape, stride }))
+            Ok(Value::Tensor(TensorRef {
+                storage: st.clone(),
+                offset: *offset as usize,
+                shape,
+                stride,
+            }))
         }
         ("torch", "Size") => Ok(args),
-        (m, n) => Err(format!("the pickle calls {m}.{n}, which a plain state dict never does; refusing to go on")),
+        (m, n) => Err(format!(
+            "the pickle calls {m}.{n}, which a plain state dict never does; refusing to go on"
+        )),
     }
 }

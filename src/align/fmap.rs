@@ -13,7 +13,15 @@ use rayon::prelude::*;
 
 /// Rows divided by their Euclidean norm (`max(‖·‖, 1e-12)`).
 pub fn normalize_rows(f: MatRef<'_, f64>) -> Mat<f64> {
-    let norms: Vec<f64> = (0..f.nrows()).map(|i| (0..f.ncols()).map(|j| f[(i, j)] * f[(i, j)]).sum::<f64>().sqrt().max(1e-12)).collect();
+    let norms: Vec<f64> = (0..f.nrows())
+        .map(|i| {
+            (0..f.ncols())
+                .map(|j| f[(i, j)] * f[(i, j)])
+                .sum::<f64>()
+                .sqrt()
+                .max(1e-12)
+        })
+        .collect();
     Mat::from_fn(f.nrows(), f.ncols(), |i, j| f[(i, j)] / norms[i])
 }
 
@@ -26,12 +34,24 @@ fn block_rows(cols: usize, budget: usize) -> usize {
 /// Euclidean distance. Exact brute force by blocked matrix products
 /// (`‖q − b‖² = ‖b‖² − 2 q·b + const`), at most `budget` bytes of scores at a time.
 pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize) -> Vec<u32> {
-    assert_eq!(query.ncols(), base.ncols(), "nearest_rows: {} vs {} columns", query.ncols(), base.ncols());
+    assert_eq!(
+        query.ncols(),
+        base.ncols(),
+        "nearest_rows: {} vs {} columns",
+        query.ncols(),
+        base.ncols()
+    );
     let nb = base.nrows();
     // Scores in f32 (twice the matmul throughput; distances are compared, not reported), the
     // winner re-checked in f64 among the candidates within f32 rounding of the best.
     let base32 = Mat::<f32>::from_fn(nb, base.ncols(), |i, j| base[(i, j)] as f32);
-    let bn: Vec<f32> = (0..nb).map(|j| (0..base.ncols()).map(|c| base32[(j, c)] * base32[(j, c)]).sum()).collect();
+    let bn: Vec<f32> = (0..nb)
+        .map(|j| {
+            (0..base.ncols())
+                .map(|c| base32[(j, c)] * base32[(j, c)])
+                .sum()
+        })
+        .collect();
     let bn_max = bn.iter().cloned().fold(0.0, f32::max);
     let rows = block_rows(nb, 2 * budget).min(query.nrows().max(1));
     let mut out = vec![0u32; query.nrows()];
@@ -43,7 +63,14 @@ pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize
         let r = chunk.len();
         let q = Mat::<f32>::from_fn(r, d, |i, j| query[(r0 + i, j)] as f32);
         let mut s = scores.as_mut().subcols_mut(0, r);
-        matmul(s.as_mut(), Accum::Replace, base32.as_ref(), q.transpose(), 1.0f32, Par::rayon(0));
+        matmul(
+            s.as_mut(),
+            Accum::Replace,
+            base32.as_ref(),
+            q.transpose(),
+            1.0f32,
+            Par::rayon(0),
+        );
         let s = s.as_ref();
         chunk.par_iter_mut().enumerate().for_each(|(i, o)| {
             let qn: f32 = (0..d).map(|c| q[(i, c)] * q[(i, c)]).sum();
@@ -60,7 +87,9 @@ pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize
             let mut exact = (f64::INFINITY, 0u32);
             for j in 0..nb {
                 if bn[j] - 2.0 * col[j] <= best + slack {
-                    let e: f64 = (0..d).map(|c| (query[(r0 + i, c)] - base[(j, c)]).powi(2)).sum();
+                    let e: f64 = (0..d)
+                        .map(|c| (query[(r0 + i, c)] - base[(j, c)]).powi(2))
+                        .sum();
                     if e < exact.0 {
                         exact = (e, j as u32);
                     }
@@ -73,12 +102,24 @@ pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize
 }
 
 /// `C = Φ_y⁺ Φ_x[p2p]` (k_y × k_x) for a point map `p2p` (y → x).
-pub fn p2p_to_fmap(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>) -> Mat<f64> {
+pub fn p2p_to_fmap(
+    p2p: &[u32],
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+) -> Mat<f64> {
     let (ny, kx) = (phi_y.nrows(), phi_x.ncols());
     assert_eq!(p2p.len(), ny);
     let pulled = Mat::from_fn(ny, kx, |i, j| mass_y[i] * phi_x[(p2p[i] as usize, j)]);
     let mut c = Mat::<f64>::zeros(phi_y.ncols(), kx);
-    matmul(c.as_mut(), Accum::Replace, phi_y.transpose(), pulled.as_ref(), 1.0, Par::rayon(0));
+    matmul(
+        c.as_mut(),
+        Accum::Replace,
+        phi_y.transpose(),
+        pulled.as_ref(),
+        1.0,
+        Par::rayon(0),
+    );
     c
 }
 
@@ -93,23 +134,48 @@ pub fn nearest_orthogonal(c: MatRef<'_, f64>) -> Option<Mat<f64>> {
     }
     let svd = c.svd().ok()?;
     let q = svd.U() * svd.V().transpose();
-    (0..q.nrows()).all(|i| (0..q.ncols()).all(|j| q[(i, j)].is_finite())).then_some(q)
+    (0..q.nrows())
+        .all(|i| (0..q.ncols()).all(|j| q[(i, j)].is_finite()))
+        .then_some(q)
 }
 
 /// The point map (y → x) of a functional map `C` (k_y × k_x): `p2p[i] = argmin_j
 /// ‖(Φ_x Cᵀ)[j] − Φ_y[i]‖`.
-pub fn fmap_to_p2p(c: MatRef<'_, f64>, phi_y: MatRef<'_, f64>, phi_x: MatRef<'_, f64>, budget: usize) -> Vec<u32> {
+pub fn fmap_to_p2p(
+    c: MatRef<'_, f64>,
+    phi_y: MatRef<'_, f64>,
+    phi_x: MatRef<'_, f64>,
+    budget: usize,
+) -> Vec<u32> {
     let (ky, kx) = (c.nrows(), c.ncols());
     let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky);
-    matmul(emb.as_mut(), Accum::Replace, phi_x.subcols(0, kx), c.transpose(), 1.0, Par::rayon(0));
+    matmul(
+        emb.as_mut(),
+        Accum::Replace,
+        phi_x.subcols(0, kx),
+        c.transpose(),
+        1.0,
+        Par::rayon(0),
+    );
     nearest_rows(phi_y.subcols(0, ky), emb.as_ref(), budget)
 }
 
 /// ZoomOut (Melzi et al. 2019): starting from `p2p` (y → x), alternate `C = Φ_y⁺ Φ_x[p2p]` on
 /// the first `k` eigenfunctions and the spectral nearest-neighbour map, `k` growing from
 /// `k_start` to `k_end` by `step` (the pyFM schedule: 30 → 100 by 5 in the ULRSSM README).
-pub fn zoomout(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, budget: usize) -> Vec<u32> {
-    zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| fmap_to_p2p(c, phi_y, phi_x, budget))
+pub fn zoomout(
+    p2p: &[u32],
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+    k_start: usize,
+    k_end: usize,
+    step: usize,
+    budget: usize,
+) -> Vec<u32> {
+    zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| {
+        fmap_to_p2p(c, phi_y, phi_x, budget)
+    })
 }
 
 /// ZoomOut with an extrinsic term: as [`zoomout`], but each nearest-neighbour search runs on the
@@ -120,20 +186,53 @@ pub fn zoomout(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRe
 /// intrinsic embedding cannot tell a long tail from a long neck on a crude template; the
 /// positions, once the shapes are oriented alike, can.
 #[allow(clippy::too_many_arguments)]
-pub fn zoomout_extrinsic(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, budget: usize, pos_y: &[[f64; 3]], pos_x: &[[f64; 3]], weight: f64) -> Vec<u32> {
+pub fn zoomout_extrinsic(
+    p2p: &[u32],
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+    k_start: usize,
+    k_end: usize,
+    step: usize,
+    budget: usize,
+    pos_y: &[[f64; 3]],
+    pos_x: &[[f64; 3]],
+    weight: f64,
+) -> Vec<u32> {
     if weight <= 0.0 {
         return zoomout(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, budget);
     }
-    assert_eq!((pos_y.len(), pos_x.len()), (phi_y.nrows(), phi_x.nrows()), "zoomout_extrinsic: one position per row");
-    let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| ((0..rows).map(norm2).sum::<f64>() / rows.max(1) as f64).sqrt();
+    assert_eq!(
+        (pos_y.len(), pos_x.len()),
+        (phi_y.nrows(), phi_x.nrows()),
+        "zoomout_extrinsic: one position per row"
+    );
+    let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| {
+        ((0..rows).map(norm2).sum::<f64>() / rows.max(1) as f64).sqrt()
+    };
     let pos_rms = rms(pos_y.len(), &|i| pos_y[i].iter().map(|v| v * v).sum());
     zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| {
         let (ky, kx) = (c.nrows(), c.ncols());
-        let spec_rms = rms(phi_y.nrows(), &|i| (0..ky).map(|j| phi_y[(i, j)] * phi_y[(i, j)]).sum());
+        let spec_rms = rms(phi_y.nrows(), &|i| {
+            (0..ky).map(|j| phi_y[(i, j)] * phi_y[(i, j)]).sum()
+        });
         let s = weight * spec_rms / pos_rms.max(1e-300);
         let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky + 3);
-        matmul(emb.as_mut().subcols_mut(0, ky), Accum::Replace, phi_x.subcols(0, kx), c.transpose(), 1.0, Par::rayon(0));
-        let query = Mat::from_fn(phi_y.nrows(), ky + 3, |i, j| if j < ky { phi_y[(i, j)] } else { s * pos_y[i][j - ky] });
+        matmul(
+            emb.as_mut().subcols_mut(0, ky),
+            Accum::Replace,
+            phi_x.subcols(0, kx),
+            c.transpose(),
+            1.0,
+            Par::rayon(0),
+        );
+        let query = Mat::from_fn(phi_y.nrows(), ky + 3, |i, j| {
+            if j < ky {
+                phi_y[(i, j)]
+            } else {
+                s * pos_y[i][j - ky]
+            }
+        });
         for (i, p) in pos_x.iter().enumerate() {
             for d in 0..3 {
                 emb[(i, ky + d)] = s * p[d];
@@ -146,7 +245,16 @@ pub fn zoomout_extrinsic(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], ph
 /// ZoomOut's schedule: `C` of the current map on the first `k` eigenfunctions, then the map
 /// `search(C)`, `k` from `k_start` to `k_end` by `step`.
 #[allow(clippy::too_many_arguments)]
-fn zoomout_schedule(p2p: &[u32], phi_y: MatRef<'_, f64>, mass_y: &[f64], phi_x: MatRef<'_, f64>, k_start: usize, k_end: usize, step: usize, mut search: impl FnMut(MatRef<'_, f64>) -> Vec<u32>) -> Vec<u32> {
+fn zoomout_schedule(
+    p2p: &[u32],
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+    k_start: usize,
+    k_end: usize,
+    step: usize,
+    mut search: impl FnMut(MatRef<'_, f64>) -> Vec<u32>,
+) -> Vec<u32> {
     let kmax = phi_y.ncols().min(phi_x.ncols());
     let k_end = k_end.min(kmax);
     let mut k = k_start.min(k_end).max(1);
@@ -187,7 +295,14 @@ pub fn soft_fmap(
     while r0 < ny {
         let r = rows.min(ny - r0);
         let mut pb = p.as_mut().subcols_mut(0, r);
-        matmul(pb.as_mut(), Accum::Replace, feat_x, feat_y.subrows(r0, r).transpose(), 1.0 / tau, Par::rayon(0));
+        matmul(
+            pb.as_mut(),
+            Accum::Replace,
+            feat_x,
+            feat_y.subrows(r0, r).transpose(),
+            1.0 / tau,
+            Par::rayon(0),
+        );
         // Row softmax exp(s − logsumexp(s)), in parallel over rows.
         let stats: Vec<(u32, f64)> = pb
             .as_mut()
@@ -195,7 +310,10 @@ pub fn soft_fmap(
             .collect::<Vec<_>>()
             .into_par_iter()
             .map(|col| {
-                let col = col.try_as_col_major_mut().expect("contiguous").as_slice_mut();
+                let col = col
+                    .try_as_col_major_mut()
+                    .expect("contiguous")
+                    .as_slice_mut();
                 let mut best = (f64::NEG_INFINITY, 0u32);
                 for (j, &v) in col.iter().enumerate() {
                     if v > best.0 {
@@ -218,9 +336,23 @@ pub fn soft_fmap(
             maxprob[r0 + i] = st.1;
         }
         let mut pp = pphi.as_mut().subrows_mut(0, r);
-        matmul(pp.as_mut(), Accum::Replace, pb.as_ref().transpose(), phi_x, 1.0, Par::rayon(0));
+        matmul(
+            pp.as_mut(),
+            Accum::Replace,
+            pb.as_ref().transpose(),
+            phi_x,
+            1.0,
+            Par::rayon(0),
+        );
         let my = Mat::from_fn(r, ky, |i, j| mass_y[r0 + i] * phi_y[(r0 + i, j)]);
-        matmul(c.as_mut(), Accum::Add, my.transpose(), pp.as_ref(), 1.0, Par::rayon(0));
+        matmul(
+            c.as_mut(),
+            Accum::Add,
+            my.transpose(),
+            pp.as_ref(),
+            1.0,
+            Par::rayon(0),
+        );
         r0 += r;
     }
     (c, maxprob, argmax)
@@ -230,7 +362,12 @@ pub fn soft_fmap(
 /// `O_f(g) = ⟨n × ∇f, ∇g⟩` per triangle, integrated against the hat functions and projected,
 /// `O = Φᵀ W Φ` (k × k) with `W[v, i] = Σ_{t ∋ v, i} (A_t / 3) ⟨n_t × ∇f, ∇B_i⟩`. A map that
 /// preserves orientation commutes with it (`C O_x ≈ O_y C`); a mirrored one anti-commutes.
-pub fn orientation_operator(vertices: &[[f64; 3]], faces: &[[u32; 3]], f: &[f64], phi: MatRef<'_, f64>) -> Mat<f64> {
+pub fn orientation_operator(
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    f: &[f64],
+    phi: MatRef<'_, f64>,
+) -> Mat<f64> {
     use glam::DVec3;
     let n = vertices.len();
     let k = phi.ncols();
@@ -244,7 +381,8 @@ pub fn orientation_operator(vertices: &[[f64; 3]], faces: &[[u32; 3]], f: &[f64]
         }
         let nu = nrm / a2;
         // ∇B_i = n × e_i / (2A), e_i the edge opposite corner i, counter-clockwise.
-        let grad_b: [DVec3; 3] = std::array::from_fn(|i| nu.cross(p[(i + 2) % 3] - p[(i + 1) % 3]) / a2);
+        let grad_b: [DVec3; 3] =
+            std::array::from_fn(|i| nu.cross(p[(i + 2) % 3] - p[(i + 1) % 3]) / a2);
         let grad_f: DVec3 = (0..3).map(|i| grad_b[i] * f[t[i] as usize]).sum();
         let rot = nu.cross(grad_f);
         let area = 0.5 * a2;
@@ -266,7 +404,14 @@ pub fn orientation_operator(vertices: &[[f64; 3]], faces: &[[u32; 3]], f: &[f64]
 /// `min_C ‖C A − B‖² + w_lap ‖C Λ_x − Λ_y C‖² + Σ w ‖C O_x − O_y C‖²`.
 /// All terms are quadratic, so the minimizer solves one k²×k² symmetric positive definite system
 /// (normal equations in `vec C`, Kronecker products formed entry by entry).
-pub fn lsq_fmap_commuting(a: MatRef<'_, f64>, b: MatRef<'_, f64>, evals_x: &[f64], evals_y: &[f64], w_lap: f64, commuting: &[(Mat<f64>, Mat<f64>, f64)]) -> Mat<f64> {
+pub fn lsq_fmap_commuting(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    evals_x: &[f64],
+    evals_y: &[f64],
+    w_lap: f64,
+    commuting: &[(Mat<f64>, Mat<f64>, f64)],
+) -> Mat<f64> {
     let k = a.nrows();
     assert_eq!(b.nrows(), k, "lsq_fmap_commuting: square maps only");
     let nn = k * k;
@@ -329,6 +474,8 @@ pub fn lsq_fmap_commuting(a: MatRef<'_, f64>, b: MatRef<'_, f64>, evals_x: &[f64
 
 /// The multiplication operator of a descriptor in a spectral basis: `Φᵀ M diag(f) Φ` (k × k).
 pub fn multiplication_operator(f: &[f64], mass: &[f64], phi: MatRef<'_, f64>) -> Mat<f64> {
-    let mf = Mat::from_fn(phi.nrows(), phi.ncols(), |i, j| mass[i] * f[i] * phi[(i, j)]);
+    let mf = Mat::from_fn(phi.nrows(), phi.ncols(), |i, j| {
+        mass[i] * f[i] * phi[(i, j)]
+    });
     phi.transpose() * mf.as_ref()
 }

@@ -33,12 +33,16 @@ impl EdgeGraph {
             a.dedup();
             for &j in a.iter() {
                 let (p, q) = (vertices[i], vertices[j as usize]);
-                let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                let d =
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
                 neighbours.push((j, d));
             }
             offsets.push(neighbours.len());
         }
-        EdgeGraph { offsets, neighbours }
+        EdgeGraph {
+            offsets,
+            neighbours,
+        }
     }
 
     /// Distances from `source` to every vertex (infinite where unreachable).
@@ -53,7 +57,8 @@ impl EdgeGraph {
             if d > dist[v as usize] {
                 continue;
             }
-            for &(w, l) in &self.neighbours[self.offsets[v as usize]..self.offsets[v as usize + 1]] {
+            for &(w, l) in &self.neighbours[self.offsets[v as usize]..self.offsets[v as usize + 1]]
+            {
                 let nd = d + l;
                 if nd < dist[w as usize] {
                     dist[w as usize] = nd;
@@ -69,7 +74,12 @@ impl EdgeGraph {
 /// Per-query geodesic errors `d(pred[i], truth[i])` on the target mesh (`vertices`, `faces`)
 /// scaled to unit total area. Unreachable pairs (another component) count as the largest
 /// finite distance.
-pub fn geodesic_errors(vertices: &[[f64; 3]], faces: &[[u32; 3]], pred: &[u32], truth: &[u32]) -> Vec<f64> {
+pub fn geodesic_errors(
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    pred: &[u32],
+    truth: &[u32],
+) -> Vec<f64> {
     assert_eq!(pred.len(), truth.len());
     let area: f64 = faces
         .iter()
@@ -92,8 +102,24 @@ pub fn geodesic_errors(vertices: &[[f64; 3]], faces: &[[u32; 3]], pred: &[u32], 
         .zip(by_source.par_iter())
         .map(|(&s, queries)| {
             let d = g.distances_from(s as usize);
-            let far = d.iter().cloned().filter(|x| x.is_finite()).fold(0.0, f64::max);
-            queries.iter().map(|&q| (q, if d[pred[q] as usize].is_finite() { d[pred[q] as usize] } else { far } * scale)).collect()
+            let far = d
+                .iter()
+                .cloned()
+                .filter(|x| x.is_finite())
+                .fold(0.0, f64::max);
+            queries
+                .iter()
+                .map(|&q| {
+                    (
+                        q,
+                        if d[pred[q] as usize].is_finite() {
+                            d[pred[q] as usize]
+                        } else {
+                            far
+                        } * scale,
+                    )
+                })
+                .collect()
         })
         .collect();
     let mut out = vec![0.0; pred.len()];

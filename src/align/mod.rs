@@ -178,11 +178,21 @@ impl Default for AlignOptions {
 #[derive(Debug, thiserror::Error)]
 pub enum AlignError {
     #[error("{which}: {source}")]
-    Features { which: &'static str, source: FeatureError },
+    Features {
+        which: &'static str,
+        source: FeatureError,
+    },
     #[error("{which}: {source}")]
-    Spectrum { which: &'static str, source: SpectrumError },
+    Spectrum {
+        which: &'static str,
+        source: SpectrumError,
+    },
     #[error("{which}: the basis has {have} functions, k = {k} were asked for")]
-    BasisSize { which: &'static str, have: usize, k: usize },
+    BasisSize {
+        which: &'static str,
+        have: usize,
+        k: usize,
+    },
     #[error("the functional map's SVD failed or it holds a non-finite value: no orthogonal T")]
     Transform,
     #[error("stored alignment: {0}")]
@@ -200,18 +210,35 @@ pub struct DescriptorSide {
 
 impl DescriptorSide {
     /// Operators and descriptors of a welded, normalized mesh.
-    pub fn new(mesh: &Mesh, descriptor: &Descriptor, opts: &AlignOptions, which: &'static str) -> Result<DescriptorSide, AlignError> {
+    pub fn new(
+        mesh: &Mesh,
+        descriptor: &Descriptor,
+        opts: &AlignOptions,
+        which: &'static str,
+    ) -> Result<DescriptorSide, AlignError> {
         let t = Instant::now();
-        let geometry = FeatureGeometry::new(&mesh.vertices, &mesh.faces).map_err(|source| AlignError::Features { which, source })?;
+        let geometry = FeatureGeometry::new(&mesh.vertices, &mesh.faces)
+            .map_err(|source| AlignError::Features { which, source })?;
         let features = match descriptor {
             Descriptor::Network(net) => net.forward(&geometry),
             Descriptor::Wks => {
-                let all = wks(&geometry.evals, geometry.evecs.as_ref(), &geometry.mass, opts.wks_energies);
-                let keep: Vec<usize> = (0..opts.wks_energies).step_by(opts.wks_stride.max(1)).collect();
+                let all = wks(
+                    &geometry.evals,
+                    geometry.evecs.as_ref(),
+                    &geometry.mass,
+                    opts.wks_energies,
+                );
+                let keep: Vec<usize> = (0..opts.wks_energies)
+                    .step_by(opts.wks_stride.max(1))
+                    .collect();
                 Mat::from_fn(all.nrows(), keep.len(), |i, j| all[(i, keep[j])])
             }
         };
-        Ok(DescriptorSide { geometry, features, seconds: t.elapsed().as_secs_f64() })
+        Ok(DescriptorSide {
+            geometry,
+            features,
+            seconds: t.elapsed().as_secs_f64(),
+        })
     }
 }
 
@@ -228,17 +255,37 @@ pub struct Template {
 impl Template {
     /// Prepares a template from its welded mesh, its pipeline operators and k-basis (built the
     /// same way as the inputs' are): its descriptors and its mirror symmetry.
-    pub fn new(mesh: Mesh, ops: Operators, basis: Eigenbasis, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Template, AlignError> {
+    pub fn new(
+        mesh: Mesh,
+        ops: Operators,
+        basis: Eigenbasis,
+        descriptor: &Descriptor,
+        opts: &AlignOptions,
+    ) -> Result<Template, AlignError> {
         let side = DescriptorSide::new(&mesh, descriptor, opts, "template")?;
         let mirror = mirror_symmetry(&mesh.vertices, &ops.mass);
-        Ok(Template { mesh, ops, basis, side, mirror })
+        Ok(Template {
+            mesh,
+            ops,
+            basis,
+            side,
+            mirror,
+        })
     }
 
     /// As [`new`](Self::new), building the operators and basis with the default settings.
-    pub fn build(mesh: Mesh, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Template, AlignError> {
+    pub fn build(
+        mesh: Mesh,
+        descriptor: &Descriptor,
+        opts: &AlignOptions,
+    ) -> Result<Template, AlignError> {
         let ops = Operators::build(&mesh, &LaplacianOptions::default());
         let eo = EigenOptions::smooth(opts.k, &mesh.vertices);
-        let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| AlignError::Spectrum { which: "template", source })?;
+        let basis =
+            eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| AlignError::Spectrum {
+                which: "template",
+                source,
+            })?;
         Self::new(mesh, ops, basis, descriptor, opts)
     }
 }
@@ -267,7 +314,10 @@ pub struct AlignRecipe {
 impl AlignRecipe {
     /// What files without a recipe were made with (before 2026-12-22): intrinsic ZoomOut, the
     /// functional map itself.
-    pub const LEGACY: AlignRecipe = AlignRecipe { zoomout_extrinsic: 0.0, basis_transform: BasisTransform::FunctionalMap };
+    pub const LEGACY: AlignRecipe = AlignRecipe {
+        zoomout_extrinsic: 0.0,
+        basis_transform: BasisTransform::FunctionalMap,
+    };
 
     /// `opts` with this recipe.
     pub fn apply(self, opts: &mut AlignOptions) {
@@ -282,15 +332,33 @@ impl AlignRecipe {
 
     /// Reads [`AlignRecipe::to_json`]'s form; the error says what is wrong.
     pub fn from_json(s: &str) -> Result<AlignRecipe, String> {
-        let v: serde_json::Value = serde_json::from_str(s).map_err(|e| format!("bad `alignment` {s:?}: {e}"))?;
-        let zoomout_extrinsic = v["zoomout_extrinsic"].as_f64().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| format!("bad `alignment` {s:?}: `zoomout_extrinsic` must be a weight ≥ 0"))?;
-        let basis_transform = v["basis_transform"].as_str().and_then(BasisTransform::parse).ok_or_else(|| format!("bad `alignment` {s:?}: `basis_transform` must be `fmap` or `orthogonal`"))?;
-        Ok(AlignRecipe { zoomout_extrinsic, basis_transform })
+        let v: serde_json::Value =
+            serde_json::from_str(s).map_err(|e| format!("bad `alignment` {s:?}: {e}"))?;
+        let zoomout_extrinsic = v["zoomout_extrinsic"]
+            .as_f64()
+            .filter(|w| w.is_finite() && *w >= 0.0)
+            .ok_or_else(|| {
+                format!("bad `alignment` {s:?}: `zoomout_extrinsic` must be a weight ≥ 0")
+            })?;
+        let basis_transform = v["basis_transform"]
+            .as_str()
+            .and_then(BasisTransform::parse)
+            .ok_or_else(|| {
+                format!("bad `alignment` {s:?}: `basis_transform` must be `fmap` or `orthogonal`")
+            })?;
+        Ok(AlignRecipe {
+            zoomout_extrinsic,
+            basis_transform,
+        })
     }
 
     /// For messages: `ZoomOut extrinsic weight 0.5, orthogonal T`.
     pub fn describe(self) -> String {
-        format!("ZoomOut extrinsic weight {}, {} T", self.zoomout_extrinsic, self.basis_transform.name())
+        format!(
+            "ZoomOut extrinsic weight {}, {} T",
+            self.zoomout_extrinsic,
+            self.basis_transform.name()
+        )
     }
 }
 
@@ -338,15 +406,27 @@ impl Alignment {
 }
 
 /// Aligns `mesh` (with its pipeline operators and k-basis) to `template`.
-pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Template, descriptor: &Descriptor, opts: &AlignOptions) -> Result<Alignment, AlignError> {
+pub fn align(
+    mesh: &Mesh,
+    ops: &Operators,
+    basis: &Eigenbasis,
+    template: &Template,
+    descriptor: &Descriptor,
+    opts: &AlignOptions,
+) -> Result<Alignment, AlignError> {
     let k = opts.k;
     for (which, b) in [("input", basis), ("template", &template.basis)] {
         if b.vectors.ncols() < k {
-            return Err(AlignError::BasisSize { which, have: b.vectors.ncols(), k });
+            return Err(AlignError::BasisSize {
+                which,
+                have: b.vectors.ncols(),
+                k,
+            });
         }
     }
     // Large meshes: descriptors and the map on a clustered proxy, carried back per cluster.
-    let proxy = (mesh.vertex_count() > opts.descriptor_vertices).then(|| proxy::cluster(mesh, &ops.mass, opts.descriptor_vertices));
+    let proxy = (mesh.vertex_count() > opts.descriptor_vertices)
+        .then(|| proxy::cluster(mesh, &ops.mass, opts.descriptor_vertices));
     let (side_mesh, side_mass) = match &proxy {
         Some(p) => (&p.mesh, &p.mass),
         None => (mesh, &ops.mass),
@@ -359,13 +439,24 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     let kmax = gy.evecs.ncols().min(gx.evecs.ncols());
 
     // 2. Initial map.
-    let (fy, fx) = (fmap::normalize_rows(side.features.as_ref()), fmap::normalize_rows(template.side.features.as_ref()));
+    let (fy, fx) = (
+        fmap::normalize_rows(side.features.as_ref()),
+        fmap::normalize_rows(template.side.features.as_ref()),
+    );
     let mut soft = None;
     let mut descriptor_similarity = None;
     let init: Vec<u32> = match descriptor {
         Descriptor::Network(_) => {
             let nn = fmap::nearest_rows(fy.as_ref(), fx.as_ref(), budget);
-            let cos: f64 = nn.iter().enumerate().map(|(i, &j)| (0..fy.ncols()).map(|c| fy[(i, c)] * fx[(j as usize, c)]).sum::<f64>()).sum();
+            let cos: f64 = nn
+                .iter()
+                .enumerate()
+                .map(|(i, &j)| {
+                    (0..fy.ncols())
+                        .map(|c| fy[(i, c)] * fx[(j as usize, c)])
+                        .sum::<f64>()
+                })
+                .sum();
             descriptor_similarity = Some(cos / nn.len().max(1) as f64);
             nn
         }
@@ -384,8 +475,10 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
             for j in 0..dx.ncols() {
                 let (fx, fy) = (column(dx, j), column(dy, j));
                 if opts.wks_orientation_weight > 0.0 {
-                    let ox = fmap::orientation_operator(&px, &gx.faces, &fx, gx.evecs.subcols(0, kw));
-                    let oy = fmap::orientation_operator(&py, &gy.faces, &fy, gy.evecs.subcols(0, kw));
+                    let ox =
+                        fmap::orientation_operator(&px, &gx.faces, &fx, gx.evecs.subcols(0, kw));
+                    let oy =
+                        fmap::orientation_operator(&py, &gy.faces, &fy, gy.evecs.subcols(0, kw));
                     commuting.push((ox, oy, opts.wks_orientation_weight));
                 }
                 if opts.wks_commutativity_weight > 0.0 {
@@ -394,14 +487,32 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
                     commuting.push((ox, oy, opts.wks_commutativity_weight));
                 }
             }
-            let c = fmap::lsq_fmap_commuting(a.as_ref(), b.as_ref(), &gx.evals[..kw], &gy.evals[..kw], opts.wks_laplacian_weight, &commuting);
-            fmap::fmap_to_p2p(c.as_ref(), gy.evecs.subcols(0, kw), gx.evecs.subcols(0, kw), budget)
+            let c = fmap::lsq_fmap_commuting(
+                a.as_ref(),
+                b.as_ref(),
+                &gx.evals[..kw],
+                &gy.evals[..kw],
+                opts.wks_laplacian_weight,
+                &commuting,
+            );
+            fmap::fmap_to_p2p(
+                c.as_ref(),
+                gy.evecs.subcols(0, kw),
+                gx.evecs.subcols(0, kw),
+                budget,
+            )
         }
     };
 
     // 3. Mirror ambiguity, decided on the initial map.
     let (mut map, symmetry_flip) = if opts.resolve_symmetry {
-        resolve_mirror(&side_mesh.vertices, side_mass, init, &template.mesh.vertices, &template.mirror)
+        resolve_mirror(
+            &side_mesh.vertices,
+            side_mass,
+            init,
+            &template.mesh.vertices,
+            &template.mirror,
+        )
     } else {
         (init, false)
     };
@@ -410,13 +521,37 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     if let Some((k0, k1, step)) = opts.zoomout {
         if opts.zoomout_extrinsic > 0.0 {
             // The input carried into the template's frame by the initial map's similarity.
-            let dst: Vec<[f64; 3]> = map.iter().map(|&j| template.mesh.vertices[j as usize]).collect();
+            let dst: Vec<[f64; 3]> = map
+                .iter()
+                .map(|&j| template.mesh.vertices[j as usize])
+                .collect();
             let sim = fit_similarity_robust(&side_mesh.vertices, &dst, side_mass);
             let pos_y: Vec<[f64; 3]> = side_mesh.vertices.iter().map(|&p| sim.apply(p)).collect();
             let pos_x = &template.mesh.vertices;
-            map = fmap::zoomout_extrinsic(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget, &pos_y, pos_x, opts.zoomout_extrinsic);
+            map = fmap::zoomout_extrinsic(
+                &map,
+                gy.evecs.as_ref(),
+                &gy.mass,
+                gx.evecs.as_ref(),
+                k0.min(kmax),
+                k1.min(kmax),
+                step,
+                budget,
+                &pos_y,
+                pos_x,
+                opts.zoomout_extrinsic,
+            );
         } else {
-            map = fmap::zoomout(&map, gy.evecs.as_ref(), &gy.mass, gx.evecs.as_ref(), k0.min(kmax), k1.min(kmax), step, budget);
+            map = fmap::zoomout(
+                &map,
+                gy.evecs.as_ref(),
+                &gy.mass,
+                gx.evecs.as_ref(),
+                k0.min(kmax),
+                k1.min(kmax),
+                step,
+                budget,
+            );
         }
     }
 
@@ -427,38 +562,77 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
 
     // 5. Orientation, robust to the map's wrong part.
     let orientation = {
-        let dst: Vec<[f64; 3]> = map.iter().map(|&j| template.mesh.vertices[j as usize]).collect();
+        let dst: Vec<[f64; 3]> = map
+            .iter()
+            .map(|&j| template.mesh.vertices[j as usize])
+            .collect();
         fit_similarity_robust(&mesh.vertices, &dst, &ops.mass)
     };
 
     // 6. T on the pipeline's k-bases.
-    let (phi, phi_ref) = (basis.vectors.subcols(0, k), template.basis.vectors.subcols(0, k));
+    let (phi, phi_ref) = (
+        basis.vectors.subcols(0, k),
+        template.basis.vectors.subcols(0, k),
+    );
     // (The soft transfer needs per-vertex descriptors: with a proxy it falls back to the map.)
-    let use_soft = opts.transfer == Transfer::Soft && matches!(descriptor, Descriptor::Network(_)) && !symmetry_flip && proxy.is_none();
+    let use_soft = opts.transfer == Transfer::Soft
+        && matches!(descriptor, Descriptor::Network(_))
+        && !symmetry_flip
+        && proxy.is_none();
     let t = if use_soft {
-        let (c, maxprob, _) = fmap::soft_fmap(fy.as_ref(), fx.as_ref(), opts.tau, phi, &ops.mass, phi_ref, budget);
+        let (c, maxprob, _) = fmap::soft_fmap(
+            fy.as_ref(),
+            fx.as_ref(),
+            opts.tau,
+            phi,
+            &ops.mass,
+            phi_ref,
+            budget,
+        );
         soft = Some(maxprob.iter().sum::<f64>() / maxprob.len() as f64);
         c
     } else {
         fmap::p2p_to_fmap(&map, phi, &ops.mass, phi_ref)
     };
-    let sv = t.as_ref().singular_values().map(|s| s.to_vec()).unwrap_or_default();
-    let condition_number = match (sv.iter().cloned().fold(0.0, f64::max), sv.iter().cloned().fold(f64::INFINITY, f64::min)) {
+    let sv = t
+        .as_ref()
+        .singular_values()
+        .map(|s| s.to_vec())
+        .unwrap_or_default();
+    let condition_number = match (
+        sv.iter().cloned().fold(0.0, f64::max),
+        sv.iter().cloned().fold(f64::INFINITY, f64::min),
+    ) {
         (hi, lo) if lo > 0.0 => hi / lo,
         _ => f64::INFINITY,
     };
     let t = match opts.basis_transform {
         BasisTransform::FunctionalMap => t,
-        BasisTransform::Orthogonal => fmap::nearest_orthogonal(t.as_ref()).ok_or(AlignError::Transform)?,
+        BasisTransform::Orthogonal => {
+            fmap::nearest_orthogonal(t.as_ref()).ok_or(AlignError::Transform)?
+        }
     };
     let mut aligned = Mat::<f64>::zeros(phi.nrows(), k);
-    matmul(aligned.as_mut(), Accum::Replace, phi, t.as_ref(), 1.0, Par::rayon(0));
+    matmul(
+        aligned.as_mut(),
+        Accum::Replace,
+        phi,
+        t.as_ref(),
+        1.0,
+        Par::rayon(0),
+    );
 
     // 7. Sign correction, Eq. (1).
     let signs: Vec<f64> = (0..k)
         .map(|i| {
-            let s: f64 = (0..phi.nrows()).map(|p| ops.mass[p] * aligned[(p, i)] * phi_ref[(map[p] as usize, i)]).sum();
-            if s < 0.0 { -1.0 } else { 1.0 }
+            let s: f64 = (0..phi.nrows())
+                .map(|p| ops.mass[p] * aligned[(p, i)] * phi_ref[(map[p] as usize, i)])
+                .sum();
+            if s < 0.0 {
+                -1.0
+            } else {
+                1.0
+            }
         })
         .collect();
     for (i, &s) in signs.iter().enumerate() {
@@ -474,8 +648,17 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
     let mut shape_feature = Mat::<f64>::zeros(k, side.features.ncols());
     match &proxy {
         None => {
-            let mf = Mat::from_fn(side.features.nrows(), side.features.ncols(), |i, j| ops.mass[i] * side.features[(i, j)]);
-            matmul(shape_feature.as_mut(), Accum::Replace, aligned.transpose(), mf.as_ref(), 1.0, Par::rayon(0));
+            let mf = Mat::from_fn(side.features.nrows(), side.features.ncols(), |i, j| {
+                ops.mass[i] * side.features[(i, j)]
+            });
+            matmul(
+                shape_feature.as_mut(),
+                Accum::Replace,
+                aligned.transpose(),
+                mf.as_ref(),
+                1.0,
+                Par::rayon(0),
+            );
         }
         Some(p) => {
             let mut acc = Mat::<f64>::zeros(side.features.nrows(), k);
@@ -484,7 +667,14 @@ pub fn align(mesh: &Mesh, ops: &Operators, basis: &Eigenbasis, template: &Templa
                     acc[(c as usize, a)] += ops.mass[i] * aligned[(i, a)];
                 }
             }
-            matmul(shape_feature.as_mut(), Accum::Replace, acc.transpose(), side.features.as_ref(), 1.0, Par::rayon(0));
+            matmul(
+                shape_feature.as_mut(),
+                Accum::Replace,
+                acc.transpose(),
+                side.features.as_ref(),
+                1.0,
+                Par::rayon(0),
+            );
         }
     }
 

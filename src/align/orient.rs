@@ -20,7 +20,9 @@ pub struct Similarity {
 impl Similarity {
     pub fn apply(&self, x: [f64; 3]) -> [f64; 3] {
         let r = &self.rotation;
-        std::array::from_fn(|i| self.scale * (r[i][0] * x[0] + r[i][1] * x[1] + r[i][2] * x[2]) + self.translation[i])
+        std::array::from_fn(|i| {
+            self.scale * (r[i][0] * x[0] + r[i][1] * x[1] + r[i][2] * x[2]) + self.translation[i]
+        })
     }
 
     /// The inverse transform `x ≈ (1/s) Rᵀ (y − t)`.
@@ -28,8 +30,17 @@ impl Similarity {
         let r = &self.rotation;
         let rt: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| r[j][i]));
         let s = 1.0 / self.scale;
-        let t: [f64; 3] = std::array::from_fn(|i| -s * (rt[i][0] * self.translation[0] + rt[i][1] * self.translation[1] + rt[i][2] * self.translation[2]));
-        Similarity { rotation: rt, scale: s, translation: t, rms: self.rms * s }
+        let t: [f64; 3] = std::array::from_fn(|i| {
+            -s * (rt[i][0] * self.translation[0]
+                + rt[i][1] * self.translation[1]
+                + rt[i][2] * self.translation[2])
+        });
+        Similarity {
+            rotation: rt,
+            scale: s,
+            translation: t,
+            rms: self.rms * s,
+        }
     }
 }
 
@@ -37,7 +48,9 @@ impl Similarity {
 pub fn fit_similarity(x: &[[f64; 3]], y: &[[f64; 3]], w: &[f64]) -> Similarity {
     assert!(x.len() == y.len() && x.len() == w.len());
     let wsum: f64 = w.iter().sum::<f64>().max(1e-300);
-    let mean = |p: &[[f64; 3]]| -> [f64; 3] { std::array::from_fn(|d| p.iter().zip(w).map(|(v, wi)| v[d] * wi).sum::<f64>() / wsum) };
+    let mean = |p: &[[f64; 3]]| -> [f64; 3] {
+        std::array::from_fn(|d| p.iter().zip(w).map(|(v, wi)| v[d] * wi).sum::<f64>() / wsum)
+    };
     let (mx, my) = (mean(x), mean(y));
     let mut cov = Mat::<f64>::zeros(3, 3); // Σ w (y − my)(x − mx)ᵀ / W
     let mut varx = 0.0;
@@ -63,9 +76,15 @@ pub fn fit_similarity(x: &[[f64; 3]], y: &[[f64; 3]], w: &[f64]) -> Similarity {
     }
     let trace: f64 = (0..3).map(|k| svd.S()[k] * sgn[k]).sum();
     let scale = if varx > 0.0 { trace / varx } else { 1.0 };
-    let rx: [f64; 3] = std::array::from_fn(|i| scale * (r[i][0] * mx[0] + r[i][1] * mx[1] + r[i][2] * mx[2]));
+    let rx: [f64; 3] =
+        std::array::from_fn(|i| scale * (r[i][0] * mx[0] + r[i][1] * mx[1] + r[i][2] * mx[2]));
     let translation = std::array::from_fn(|i| my[i] - rx[i]);
-    let mut sim = Similarity { rotation: r, scale, translation, rms: 0.0 };
+    let mut sim = Similarity {
+        rotation: r,
+        scale,
+        translation,
+        rms: 0.0,
+    };
     let mut e = 0.0;
     for i in 0..x.len() {
         let p = sim.apply(x[i]);
@@ -103,14 +122,25 @@ pub fn fit_similarity_robust(x: &[[f64; 3]], y: &[[f64; 3]], w: &[f64]) -> Simil
         fit = fit_similarity(x, y, &wk);
     }
     let wsum: f64 = wk.iter().sum::<f64>().max(1e-300);
-    let centroid = |p: &[[f64; 3]]| -> [f64; 3] { std::array::from_fn(|d| p.iter().zip(&wk).map(|(v, m)| v[d] * m).sum::<f64>() / wsum) };
+    let centroid = |p: &[[f64; 3]]| -> [f64; 3] {
+        std::array::from_fn(|d| p.iter().zip(&wk).map(|(v, m)| v[d] * m).sum::<f64>() / wsum)
+    };
     let (cx, cy) = (centroid(x), centroid(y));
-    let spread = |p: &[[f64; 3]], c: [f64; 3]| (p.iter().zip(&wk).map(|(v, m)| m * (0..3).map(|d| (v[d] - c[d]).powi(2)).sum::<f64>()).sum::<f64>() / wsum).sqrt();
+    let spread = |p: &[[f64; 3]], c: [f64; 3]| {
+        (p.iter()
+            .zip(&wk)
+            .map(|(v, m)| m * (0..3).map(|d| (v[d] - c[d]).powi(2)).sum::<f64>())
+            .sum::<f64>()
+            / wsum)
+            .sqrt()
+    };
     let (sx, sy) = (spread(x, cx), spread(y, cy));
     if sx > 0.0 {
         fit.scale = sy / sx;
         let r = fit.rotation;
-        fit.translation = std::array::from_fn(|i| cy[i] - fit.scale * (r[i][0] * cx[0] + r[i][1] * cx[1] + r[i][2] * cx[2]));
+        fit.translation = std::array::from_fn(|i| {
+            cy[i] - fit.scale * (r[i][0] * cx[0] + r[i][1] * cx[1] + r[i][2] * cx[2])
+        });
     }
     let mut e = 0.0;
     for i in 0..x.len() {
@@ -137,7 +167,14 @@ pub struct Mirror {
 /// Finds the mirror symmetry of a shape (`mass` weights the vertices).
 pub fn mirror_symmetry(vertices: &[[f64; 3]], mass: &[f64]) -> Mirror {
     let wsum: f64 = mass.iter().sum::<f64>().max(1e-300);
-    let c: [f64; 3] = std::array::from_fn(|d| vertices.iter().zip(mass).map(|(v, m)| v[d] * m).sum::<f64>() / wsum);
+    let c: [f64; 3] = std::array::from_fn(|d| {
+        vertices
+            .iter()
+            .zip(mass)
+            .map(|(v, m)| v[d] * m)
+            .sum::<f64>()
+            / wsum
+    });
     let mut cov = Mat::<f64>::zeros(3, 3);
     let mut r2 = 0.0;
     for (v, m) in vertices.iter().zip(mass) {
@@ -149,7 +186,9 @@ pub fn mirror_symmetry(vertices: &[[f64; 3]], mass: &[f64]) -> Mirror {
         }
         r2 += m * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / wsum;
     }
-    let eig = cov.self_adjoint_eigen(faer::Side::Lower).expect("3x3 eigen");
+    let eig = cov
+        .self_adjoint_eigen(faer::Side::Lower)
+        .expect("3x3 eigen");
     let ids: Vec<u32> = (0..vertices.len() as u32).collect();
     let tree = KdTree::new(vertices, &ids);
     let mut best: Option<Mirror> = None;
@@ -169,7 +208,12 @@ pub fn mirror_symmetry(vertices: &[[f64; 3]], mass: &[f64]) -> Mirror {
             .collect();
         let asymmetry = (e / r2.max(1e-300)).sqrt();
         if best.as_ref().map_or(true, |b| asymmetry < b.asymmetry) {
-            best = Some(Mirror { normal: nrm, origin: c, map, asymmetry });
+            best = Some(Mirror {
+                normal: nrm,
+                origin: c,
+                map,
+                asymmetry,
+            });
         }
     }
     best.unwrap()
@@ -184,7 +228,13 @@ pub const MIRROR_MARGIN: f64 = 0.8;
 /// is the mirrored solution. The mirrored composition must fit clearly better (RMS below
 /// [`MIRROR_MARGIN`] × the map's) to be taken: on a nearly symmetric pair both fit alike and
 /// the map, whose descriptors chose it, is kept. Returns the kept map and whether it was flipped.
-pub fn resolve_mirror(x: &[[f64; 3]], w: &[f64], map: Vec<u32>, target: &[[f64; 3]], mirror: &Mirror) -> (Vec<u32>, bool) {
+pub fn resolve_mirror(
+    x: &[[f64; 3]],
+    w: &[f64],
+    map: Vec<u32>,
+    target: &[[f64; 3]],
+    mirror: &Mirror,
+) -> (Vec<u32>, bool) {
     let fit = |m: &[u32]| {
         let dst: Vec<[f64; 3]> = m.iter().map(|&j| target[j as usize]).collect();
         fit_similarity(x, &dst, w).rms

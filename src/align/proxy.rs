@@ -73,7 +73,11 @@ pub fn cluster(mesh: &Mesh, mass: &[f64], target: usize) -> Proxy {
     let ids: Vec<u32> = (0..verts.len() as u32).collect();
     let tree = KdTree::new(&verts, &ids);
     for (v, p) in of_vertex.iter_mut().enumerate() {
-        *p = if renum[*p as usize] != u32::MAX { renum[*p as usize] } else { tree.nearest(mesh.vertices[v]).map(|(j, _)| j).unwrap_or(0) };
+        *p = if renum[*p as usize] != u32::MAX {
+            renum[*p as usize]
+        } else {
+            tree.nearest(mesh.vertices[v]).map(|(j, _)| j).unwrap_or(0)
+        };
     }
     for t in &mut faces {
         *t = t.map(|v| renum[v as usize]);
@@ -83,9 +87,25 @@ pub fn cluster(mesh: &Mesh, mass: &[f64], target: usize) -> Proxy {
         pmass[p as usize] += mass[v];
     }
     let n = verts.len();
-    let report = WeldReport { file_vertices: n, file_faces: faces.len(), referenced: vec![true; n], ..Default::default() };
-    let proxy_mesh = Mesh { vertices: verts, faces, weld_map: (0..n as u32).collect(), normalization: Normalization::identity(), report, source: mesh.source.clone() };
-    Proxy { mesh: proxy_mesh, of_vertex, mass: pmass }
+    let report = WeldReport {
+        file_vertices: n,
+        file_faces: faces.len(),
+        referenced: vec![true; n],
+        ..Default::default()
+    };
+    let proxy_mesh = Mesh {
+        vertices: verts,
+        faces,
+        weld_map: (0..n as u32).collect(),
+        normalization: Normalization::identity(),
+        report,
+        source: mesh.source.clone(),
+    };
+    Proxy {
+        mesh: proxy_mesh,
+        of_vertex,
+        mass: pmass,
+    }
 }
 
 /// Grid clustering at cell size `h`: cluster centroids and each vertex's cluster.
@@ -106,5 +126,10 @@ fn cluster_with(mesh: &Mesh, h: f64) -> (Vec<[f64; 3]>, Vec<u32>) {
         s[3] += 1.0;
         of_vertex.push(id);
     }
-    (sum.iter().map(|s| [s[0] / s[3], s[1] / s[3], s[2] / s[3]]).collect(), of_vertex)
+    (
+        sum.iter()
+            .map(|s| [s[0] / s[3], s[1] / s[3], s[2] / s[3]])
+            .collect(),
+        of_vertex,
+    )
 }

@@ -45,15 +45,26 @@ pub fn find_loop(delta: &[f64], frames: usize, m: usize, opts: &LoopOptions) -> 
     assert_eq!(delta.len(), frames * m, "find_loop: delta is [frames, m]");
     let frame = |f: usize| &delta[f * m..(f + 1) * m];
     let dist2 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
-    let vel = |f: usize| -> Vec<f64> { frame(f + 1).iter().zip(frame(f)).map(|(a, b)| a - b).collect() };
+    let vel = |f: usize| -> Vec<f64> {
+        frame(f + 1)
+            .iter()
+            .zip(frame(f))
+            .map(|(a, b)| a - b)
+            .collect()
+    };
     // Scales over the frames the search may use.
     let used = opts.skip.min(frames)..frames;
     if used.len() < 3 {
         return None;
     }
-    let mean: Vec<f64> = (0..m).map(|j| used.clone().map(|f| frame(f)[j]).sum::<f64>() / used.len() as f64).collect();
+    let mean: Vec<f64> = (0..m)
+        .map(|j| used.clone().map(|f| frame(f)[j]).sum::<f64>() / used.len() as f64)
+        .collect();
     let spread2 = used.clone().map(|f| dist2(frame(f), &mean)).sum::<f64>() / used.len() as f64;
-    let speed2 = (used.start..frames - 1).map(|f| dist2(frame(f + 1), frame(f))).sum::<f64>() / (frames - 1 - used.start) as f64;
+    let speed2 = (used.start..frames - 1)
+        .map(|f| dist2(frame(f + 1), frame(f)))
+        .sum::<f64>()
+        / (frames - 1 - used.start) as f64;
     if !(spread2 > 0.0 && speed2 > 0.0) {
         return None;
     }
@@ -65,14 +76,25 @@ pub fn find_loop(delta: &[f64], frames: usize, m: usize, opts: &LoopOptions) -> 
             let v = dist2(&vel(i + p), &vel(i)) / speed2;
             // Per unit of the motion the loop carries: a short stretch where little happens
             // closes well and loops nothing.
-            let lm: Vec<f64> = (0..m).map(|j| (i..i + p).map(|f| frame(f)[j]).sum::<f64>() / p as f64).collect();
-            let carried = (i..i + p).map(|f| dist2(frame(f), &lm)).sum::<f64>() / p as f64 / spread2;
+            let lm: Vec<f64> = (0..m)
+                .map(|j| (i..i + p).map(|f| frame(f)[j]).sum::<f64>() / p as f64)
+                .collect();
+            let carried =
+                (i..i + p).map(|f| dist2(frame(f), &lm)).sum::<f64>() / p as f64 / spread2;
             if carried <= 0.0 {
                 continue;
             }
             let cost = (pose + opts.velocity_weight * v) / carried;
             if best.as_ref().is_none_or(|(c, _)| cost < *c) {
-                best = Some((cost, Loop { start: i, period: p, closure: pose.sqrt(), velocity_closure: v.sqrt() }));
+                best = Some((
+                    cost,
+                    Loop {
+                        start: i,
+                        period: p,
+                        closure: pose.sqrt(),
+                        velocity_closure: v.sqrt(),
+                    },
+                ));
             }
         }
     }
@@ -84,7 +106,15 @@ pub fn find_loop(delta: &[f64], frames: usize, m: usize, opts: &LoopOptions) -> 
 /// frame 0 again.
 pub fn cut_loop(delta: &[f64], m: usize, lp: &Loop) -> Vec<f64> {
     let (i, p) = (lp.start, lp.period);
-    assert!(delta.len() >= (i + p + 1) * m, "cut_loop: the loop's frames lie in delta");
-    let r: Vec<f64> = (0..m).map(|j| delta[(i + p) * m + j] - delta[i * m + j]).collect();
-    (0..p).flat_map(|f| (0..m).map(move |j| (f, j))).map(|(f, j)| delta[(i + f) * m + j] - f as f64 / p as f64 * r[j]).collect()
+    assert!(
+        delta.len() >= (i + p + 1) * m,
+        "cut_loop: the loop's frames lie in delta"
+    );
+    let r: Vec<f64> = (0..m)
+        .map(|j| delta[(i + p) * m + j] - delta[i * m + j])
+        .collect();
+    (0..p)
+        .flat_map(|f| (0..m).map(move |j| (f, j)))
+        .map(|(f, j)| delta[(i + f) * m + j] - f as f64 / p as f64 * r[j])
+        .collect()
 }

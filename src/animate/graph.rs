@@ -42,7 +42,11 @@ pub struct GraphOptions {
 
 impl Default for GraphOptions {
     fn default() -> Self {
-        Self { nodes: 128, k: 4, sigma_factor: 1.0 }
+        Self {
+            nodes: 128,
+            k: 4,
+            sigma_factor: 1.0,
+        }
     }
 }
 
@@ -54,7 +58,10 @@ pub struct NodeTransform {
 }
 
 impl NodeTransform {
-    pub const IDENTITY: NodeTransform = NodeTransform { r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], t: [0.0; 3] };
+    pub const IDENTITY: NodeTransform = NodeTransform {
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        t: [0.0; 3],
+    };
 }
 
 /// The graph: node vertices and positions, each vertex's `K` nodes, distances and weights.
@@ -95,7 +102,11 @@ impl Edges {
             for &j in &pattern.col_idx[pattern.row_ptr[i]..pattern.row_ptr[i + 1]] {
                 if j as usize != i {
                     let (p, q) = (vertices[i], vertices[j as usize]);
-                    adj.push((j, ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()));
+                    adj.push((
+                        j,
+                        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+                            .sqrt(),
+                    ));
                 }
             }
             ptr.push(adj.len());
@@ -140,13 +151,26 @@ pub enum GraphError {
 impl DeformationGraph {
     /// Builds the graph on rest positions `vertices` with the edge pattern of `pattern` (the
     /// Laplacian).
-    pub fn build(vertices: &[[f64; 3]], pattern: &Csr, opts: &GraphOptions) -> Result<DeformationGraph, GraphError> {
+    pub fn build(
+        vertices: &[[f64; 3]],
+        pattern: &Csr,
+        opts: &GraphOptions,
+    ) -> Result<DeformationGraph, GraphError> {
         let n = vertices.len();
         if n == 0 || pattern.nrows != n {
-            return Err(GraphError::Input(format!("{n} vertices and a {}-row edge pattern", pattern.nrows)));
+            return Err(GraphError::Input(format!(
+                "{n} vertices and a {}-row edge pattern",
+                pattern.nrows
+            )));
         }
-        if opts.nodes == 0 || opts.k == 0 || !(opts.sigma_factor > 0.0 && opts.sigma_factor.is_finite()) {
-            return Err(GraphError::Input(format!("nodes {}, K {}, σ factor {}: all must be positive", opts.nodes, opts.k, opts.sigma_factor)));
+        if opts.nodes == 0
+            || opts.k == 0
+            || !(opts.sigma_factor > 0.0 && opts.sigma_factor.is_finite())
+        {
+            return Err(GraphError::Input(format!(
+                "nodes {}, K {}, σ factor {}: all must be positive",
+                opts.nodes, opts.k, opts.sigma_factor
+            )));
         }
         let m = opts.nodes.min(n);
         let k = opts.k.min(m);
@@ -178,7 +202,11 @@ impl DeformationGraph {
         // labels per vertex.
         let mut labels: Vec<(u32, f64)> = vec![(u32::MAX, f64::INFINITY); n * k];
         let mut count = vec![0u8; n];
-        let has = |labels: &[(u32, f64)], count: &[u8], v: usize, j: u32| labels[v * k..v * k + count[v] as usize].iter().any(|l| l.0 == j);
+        let has = |labels: &[(u32, f64)], count: &[u8], v: usize, j: u32| {
+            labels[v * k..v * k + count[v] as usize]
+                .iter()
+                .any(|l| l.0 == j)
+        };
         let mut heap = BinaryHeap::new();
         for (j, &v) in node_vertices.iter().enumerate() {
             heap.push(Reverse((0u64, v, j as u32)));
@@ -209,10 +237,17 @@ impl DeformationGraph {
             let row = &labels[v * k..v * k + c];
             // Relative to the nearest, so far vertices do not underflow to 0/0.
             let d0 = row[0].1;
-            let e: Vec<f64> = row.iter().map(|&(_, d)| (-(d * d - d0 * d0) / (2.0 * sigma * sigma)).exp()).collect();
+            let e: Vec<f64> = row
+                .iter()
+                .map(|&(_, d)| (-(d * d - d0 * d0) / (2.0 * sigma * sigma)).exp())
+                .collect();
             let s: f64 = e.iter().sum();
             for s_ in 0..k {
-                let (j, d, w) = if s_ < c { (row[s_].0, row[s_].1, e[s_] / s) } else { (row[0].0, f64::INFINITY, 0.0) };
+                let (j, d, w) = if s_ < c {
+                    (row[s_].0, row[s_].1, e[s_] / s)
+                } else {
+                    (row[0].0, f64::INFINITY, 0.0)
+                };
                 neighbours[v * k + s_] = j;
                 distances[v * k + s_] = d;
                 weights[v * k + s_] = w;
@@ -236,8 +271,22 @@ impl DeformationGraph {
                 fill[j as usize] += 1;
             }
         }
-        let nodes = node_vertices.iter().map(|&v| vertices[v as usize]).collect();
-        Ok(DeformationGraph { node_vertices, nodes, k, neighbours, distances, weights, radius, sigma, region_ptr, region })
+        let nodes = node_vertices
+            .iter()
+            .map(|&v| vertices[v as usize])
+            .collect();
+        Ok(DeformationGraph {
+            node_vertices,
+            nodes,
+            k,
+            neighbours,
+            distances,
+            weights,
+            radius,
+            sigma,
+            region_ptr,
+            region,
+        })
     }
 
     pub fn node_count(&self) -> usize {
@@ -250,15 +299,33 @@ impl DeformationGraph {
 
     /// The node transforms that carry the low-frequency rest shape `rest` (`V̂_0`) to `frame`
     /// (`V̂_t`): weighted Kabsch per influence region.
-    pub fn fit(&self, rest: &[[f64; 3]], frame: &[[f64; 3]]) -> Result<Vec<NodeTransform>, GraphError> {
+    pub fn fit(
+        &self,
+        rest: &[[f64; 3]],
+        frame: &[[f64; 3]],
+    ) -> Result<Vec<NodeTransform>, GraphError> {
         let n = self.vertex_count();
         if rest.len() != n || frame.len() != n {
-            return Err(GraphError::Input(format!("fit: {} and {} positions for a graph of {n} vertices", rest.len(), frame.len())));
+            return Err(GraphError::Input(format!(
+                "fit: {} and {} positions for a graph of {n} vertices",
+                rest.len(),
+                frame.len()
+            )));
         }
-        if let Some(i) = rest.iter().chain(frame).position(|p| !p.iter().all(|c| c.is_finite())) {
-            return Err(GraphError::Input(format!("fit: position {} is not finite", i % n)));
+        if let Some(i) = rest
+            .iter()
+            .chain(frame)
+            .position(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            return Err(GraphError::Input(format!(
+                "fit: position {} is not finite",
+                i % n
+            )));
         }
-        Ok((0..self.node_count()).into_par_iter().map(|j| self.fit_node(j, rest, frame)).collect())
+        Ok((0..self.node_count())
+            .into_par_iter()
+            .map(|j| self.fit_node(j, rest, frame))
+            .collect())
     }
 
     fn fit_node(&self, j: usize, rest: &[[f64; 3]], frame: &[[f64; 3]]) -> NodeTransform {
@@ -277,7 +344,10 @@ impl DeformationGraph {
             // see): follow its own vertex.
             let v = self.node_vertices[j] as usize;
             let t = [0, 1, 2].map(|a| frame[v][a] - rest[v][a]);
-            return NodeTransform { r: NodeTransform::IDENTITY.r, t };
+            return NodeTransform {
+                r: NodeTransform::IDENTITY.r,
+                t,
+            };
         }
         c0 = c0.map(|c| c / ws);
         ct = ct.map(|c| c / ws);
@@ -304,18 +374,41 @@ impl DeformationGraph {
     pub fn influences(&self, map: Option<&[u32]>) -> Influences {
         let k = self.k;
         match map {
-            None => Influences { k, neighbours: self.neighbours.clone(), weights: self.weights.clone() },
+            None => Influences {
+                k,
+                neighbours: self.neighbours.clone(),
+                weights: self.weights.clone(),
+            },
             Some(map) => Influences {
                 k,
-                neighbours: map.iter().flat_map(|&v| self.neighbours[v as usize * k..(v as usize + 1) * k].iter().copied()).collect(),
-                weights: map.iter().flat_map(|&v| self.weights[v as usize * k..(v as usize + 1) * k].iter().copied()).collect(),
+                neighbours: map
+                    .iter()
+                    .flat_map(|&v| {
+                        self.neighbours[v as usize * k..(v as usize + 1) * k]
+                            .iter()
+                            .copied()
+                    })
+                    .collect(),
+                weights: map
+                    .iter()
+                    .flat_map(|&v| {
+                        self.weights[v as usize * k..(v as usize + 1) * k]
+                            .iter()
+                            .copied()
+                    })
+                    .collect(),
             },
         }
     }
 
     /// Eq. (12) on the CPU for points `x` with influences `inf` (one row per point) and one
     /// frame's node transforms.
-    pub fn skin_cpu(&self, inf: &Influences, x: &[[f64; 3]], transforms: &[NodeTransform]) -> Vec<[f64; 3]> {
+    pub fn skin_cpu(
+        &self,
+        inf: &Influences,
+        x: &[[f64; 3]],
+        transforms: &[NodeTransform],
+    ) -> Vec<[f64; 3]> {
         let k = inf.k;
         x.par_iter()
             .enumerate()
@@ -357,12 +450,15 @@ pub(crate) fn kabsch(h: &Mat<f64>) -> Option<[f64; 9]> {
     let svd = h.svd().ok()?;
     let (u, v) = (svd.U(), svd.V());
     let vut = v * u.transpose();
-    let det = vut[(0, 0)] * (vut[(1, 1)] * vut[(2, 2)] - vut[(1, 2)] * vut[(2, 1)]) - vut[(0, 1)] * (vut[(1, 0)] * vut[(2, 2)] - vut[(1, 2)] * vut[(2, 0)]) + vut[(0, 2)] * (vut[(1, 0)] * vut[(2, 1)] - vut[(1, 1)] * vut[(2, 0)]);
+    let det = vut[(0, 0)] * (vut[(1, 1)] * vut[(2, 2)] - vut[(1, 2)] * vut[(2, 1)])
+        - vut[(0, 1)] * (vut[(1, 0)] * vut[(2, 2)] - vut[(1, 2)] * vut[(2, 0)])
+        + vut[(0, 2)] * (vut[(1, 0)] * vut[(2, 1)] - vut[(1, 1)] * vut[(2, 0)]);
     let d = if det < 0.0 { -1.0 } else { 1.0 };
     let mut r = [0.0f64; 9];
     for a in 0..3 {
         for b in 0..3 {
-            r[3 * a + b] = v[(a, 0)] * u[(b, 0)] + v[(a, 1)] * u[(b, 1)] + d * v[(a, 2)] * u[(b, 2)];
+            r[3 * a + b] =
+                v[(a, 0)] * u[(b, 0)] + v[(a, 1)] * u[(b, 1)] + d * v[(a, 2)] * u[(b, 2)];
         }
     }
     r.iter().all(|x| x.is_finite()).then_some(r)

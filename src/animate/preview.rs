@@ -27,7 +27,11 @@ pub struct PreviewOptions {
 
 impl Default for PreviewOptions {
     fn default() -> Self {
-        Self { width: 480, height: 320, ground: true }
+        Self {
+            width: 480,
+            height: 320,
+            ground: true,
+        }
     }
 }
 
@@ -50,12 +54,21 @@ pub fn camera(frames: &[Vec<[f64; 3]>], aspect: f32) -> (Mat4, Vec3) {
     let radius = (0.5 * (hi - lo).length()).max(1e-6);
     let fov = 35f32.to_radians();
     // Distance at which the bounding sphere fits the narrower field of view.
-    let half = if aspect >= 1.0 { fov * 0.5 } else { ((fov * 0.5).tan() * aspect).atan() };
+    let half = if aspect >= 1.0 {
+        fov * 0.5
+    } else {
+        ((fov * 0.5).tan() * aspect).atan()
+    };
     let dist = radius / half.sin() * 1.02;
     let dir = Vec3::new(1.0, 0.42, 0.62).normalize();
     let eye = center + dir * dist;
     let view = Mat4::look_at_rh(eye, center, Vec3::Y);
-    let proj = Mat4::perspective_rh(fov, aspect, (dist - 2.5 * radius).max(dist * 0.01), dist + 2.5 * radius);
+    let proj = Mat4::perspective_rh(
+        fov,
+        aspect,
+        (dist - 2.5 * radius).max(dist * 0.01),
+        dist + 2.5 * radius,
+    );
     (proj * view, Vec3::new(0.4, 1.0, 0.55).normalize())
 }
 
@@ -66,14 +79,30 @@ pub(crate) fn ground(frames: &[Vec<[f64; 3]>]) -> ([Vec3; 4], f32) {
     let radius = 0.5 * (hi - lo).length();
     let (cx, cz) = (0.5 * (lo.x + hi.x), 0.5 * (lo.z + hi.z));
     let r = 2.5 * radius;
-    ([Vec3::new(cx - r, lo.y, cz - r), Vec3::new(cx + r, lo.y, cz - r), Vec3::new(cx + r, lo.y, cz + r), Vec3::new(cx - r, lo.y, cz + r)], (radius / 4.0).max(1e-6))
+    (
+        [
+            Vec3::new(cx - r, lo.y, cz - r),
+            Vec3::new(cx + r, lo.y, cz - r),
+            Vec3::new(cx + r, lo.y, cz + r),
+            Vec3::new(cx - r, lo.y, cz + r),
+        ],
+        (radius / 4.0).max(1e-6),
+    )
 }
 
 /// Renders every frame (positions in a +y-up frame, `triangles` over them) to RGBA8 images of
 /// `opts.width × opts.height`.
-pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts: &PreviewOptions) -> Result<Vec<Vec<u8>>, GpuError> {
+pub fn render_frames(
+    gpu: &Gpu,
+    frames: &[Vec<[f64; 3]>],
+    triangles: &[[u32; 3]],
+    opts: &PreviewOptions,
+) -> Result<Vec<Vec<u8>>, GpuError> {
     if let Some(detail) = shape_error(frames, triangles) {
-        return Err(GpuError::Shape { op: "preview", detail });
+        return Err(GpuError::Shape {
+            op: "preview",
+            detail,
+        });
     }
     let n = frames[0].len();
     let (w, h) = (opts.width * 2, opts.height * 2);
@@ -88,17 +117,33 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
     }
     let dev = &gpu.device;
     use wgpu::util::DeviceExt;
-    let vbuf = dev.create_buffer(&wgpu::BufferDescriptor { label: Some("preview.vertices"), size: ((n + 4) * 16) as u64, usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
-    let ibuf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("preview.indices"), contents: bytemuck::cast_slice(&indices), usage: wgpu::BufferUsages::INDEX });
+    let vbuf = dev.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("preview.vertices"),
+        size: ((n + 4) * 16) as u64,
+        usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let ibuf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("preview.indices"),
+        contents: bytemuck::cast_slice(&indices),
+        usage: wgpu::BufferUsages::INDEX,
+    });
     let mut uni = [0f32; 24];
     uni[..16].copy_from_slice(&view_proj.to_cols_array());
     uni[16..19].copy_from_slice(&light.to_array());
     uni[20] = cell;
     uni[21] = ground_y;
-    let ubuf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("preview.view"), contents: bytemuck::cast_slice(&uni), usage: wgpu::BufferUsages::UNIFORM });
+    let ubuf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("preview.view"),
+        contents: bytemuck::cast_slice(&uni),
+        usage: wgpu::BufferUsages::UNIFORM,
+    });
     let format = wgpu::TextureFormat::Rgba8Unorm;
     let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
-    let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("preview"), source: wgpu::ShaderSource::Wgsl(SHADER.into()) });
+    let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("preview"),
+        source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+    });
     let pipeline = dev.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("preview"),
         layout: None,
@@ -106,39 +151,129 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
             module: &module,
             entry_point: Some("vs_main"),
             compilation_options: Default::default(),
-            buffers: &[Some(wgpu::VertexBufferLayout { array_stride: 16, step_mode: wgpu::VertexStepMode::Vertex, attributes: &wgpu::vertex_attr_array![0 => Float32x4] })],
+            buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: 16,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &wgpu::vertex_attr_array![0 => Float32x4],
+            })],
         },
-        primitive: wgpu::PrimitiveState { topology: wgpu::PrimitiveTopology::TriangleList, cull_mode: None, ..Default::default() },
-        depth_stencil: Some(wgpu::DepthStencilState { format: wgpu::TextureFormat::Depth32Float, depth_write_enabled: Some(true), depth_compare: Some(wgpu::CompareFunction::Less), stencil: Default::default(), bias: Default::default() }),
+        primitive: wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            cull_mode: None,
+            ..Default::default()
+        },
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: wgpu::TextureFormat::Depth32Float,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: Default::default(),
+            bias: Default::default(),
+        }),
         multisample: Default::default(),
-        fragment: Some(wgpu::FragmentState { module: &module, entry_point: Some("fs_main"), compilation_options: Default::default(), targets: &[Some(wgpu::ColorTargetState { format, blend: None, write_mask: wgpu::ColorWrites::ALL })] }),
+        fragment: Some(wgpu::FragmentState {
+            module: &module,
+            entry_point: Some("fs_main"),
+            compilation_options: Default::default(),
+            targets: &[Some(wgpu::ColorTargetState {
+                format,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+        }),
         multiview_mask: None,
         cache: None,
     });
     if let Some(e) = pollster::block_on(scope.pop()) {
-        return Err(GpuError::Kernel { kernel: "preview", reason: e.to_string() });
+        return Err(GpuError::Kernel {
+            kernel: "preview",
+            reason: e.to_string(),
+        });
     }
-    let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor { label: Some("preview"), layout: &pipeline.get_bind_group_layout(0), entries: &[wgpu::BindGroupEntry { binding: 0, resource: ubuf.as_entire_binding() }] });
-    let size = wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 };
-    let tex = |label: &str, format: wgpu::TextureFormat, usage: wgpu::TextureUsages| dev.create_texture(&wgpu::TextureDescriptor { label: Some(label), size, mip_level_count: 1, sample_count: 1, dimension: wgpu::TextureDimension::D2, format, usage, view_formats: &[] });
-    let color = tex("preview.color", format, wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC);
-    let depth = tex("preview.depth", wgpu::TextureFormat::Depth32Float, wgpu::TextureUsages::RENDER_ATTACHMENT);
-    let (cview, dview) = (color.create_view(&Default::default()), depth.create_view(&Default::default()));
+    let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("preview"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[wgpu::BindGroupEntry {
+            binding: 0,
+            resource: ubuf.as_entire_binding(),
+        }],
+    });
+    let size = wgpu::Extent3d {
+        width: w,
+        height: h,
+        depth_or_array_layers: 1,
+    };
+    let tex = |label: &str, format: wgpu::TextureFormat, usage: wgpu::TextureUsages| {
+        dev.create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size,
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage,
+            view_formats: &[],
+        })
+    };
+    let color = tex(
+        "preview.color",
+        format,
+        wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+    );
+    let depth = tex(
+        "preview.depth",
+        wgpu::TextureFormat::Depth32Float,
+        wgpu::TextureUsages::RENDER_ATTACHMENT,
+    );
+    let (cview, dview) = (
+        color.create_view(&Default::default()),
+        depth.create_view(&Default::default()),
+    );
     let row = (w * 4).div_ceil(256) * 256;
-    let staging = dev.create_buffer(&wgpu::BufferDescriptor { label: Some("preview.readback"), size: (row * h) as u64, usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST, mapped_at_creation: false });
+    let staging = dev.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("preview.readback"),
+        size: (row * h) as u64,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
     // A unorm target stores bytes / 255.
     let bg = BACKGROUND.map(|c| c as f64 / 255.0);
     let mut out = Vec::with_capacity(frames.len());
     for f in frames {
-        let mut verts: Vec<[f32; 4]> = f.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32, 0.0]).collect();
+        let mut verts: Vec<[f32; 4]> = f
+            .iter()
+            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32, 0.0])
+            .collect();
         verts.extend_from_slice(&ground);
-        gpu.queue.write_buffer(&vbuf, 0, bytemuck::cast_slice(&verts));
-        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("preview") });
+        gpu.queue
+            .write_buffer(&vbuf, 0, bytemuck::cast_slice(&verts));
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("preview"),
+        });
         {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("preview"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment { view: &cview, depth_slice: None, resolve_target: None, ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color { r: bg[0], g: bg[1], b: bg[2], a: 1.0 }), store: wgpu::StoreOp::Store } })],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment { view: &dview, depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Store }), stencil_ops: None }),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &cview,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color {
+                            r: bg[0],
+                            g: bg[1],
+                            b: bg[2],
+                            a: 1.0,
+                        }),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &dview,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }),
                 timestamp_writes: None,
                 occlusion_query_set: None,
                 multiview_mask: None,
@@ -150,12 +285,31 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
             pass.draw_indexed(0..indices.len() as u32, 0, 0..1);
         }
         enc.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo { texture: &color, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-            wgpu::TexelCopyBufferInfo { buffer: &staging, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
+            wgpu::TexelCopyTextureInfo {
+                texture: &color,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &staging,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row),
+                    rows_per_image: Some(h),
+                },
+            },
             size,
         );
         gpu.queue.submit([enc.finish()]);
-        let img = gpu.map_read("preview", &staging, |data| downsample_2x(data, row as usize, opts.width as usize, opts.height as usize))?;
+        let img = gpu.map_read("preview", &staging, |data| {
+            downsample_2x(
+                data,
+                row as usize,
+                opts.width as usize,
+                opts.height as usize,
+            )
+        })?;
         out.push(img);
     }
     Ok(out)
@@ -165,7 +319,15 @@ pub fn render_frames(gpu: &Gpu, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]
 /// index past the vertices), or `None`.
 pub(crate) fn shape_error(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]]) -> Option<String> {
     let n = frames.first().map(|f| f.len()).unwrap_or(0);
-    (n == 0 || frames.iter().any(|f| f.len() != n) || triangles.iter().flatten().any(|&v| v as usize >= n)).then(|| format!("{} frames of {n} vertices, triangles must index them", frames.len()))
+    (n == 0
+        || frames.iter().any(|f| f.len() != n)
+        || triangles.iter().flatten().any(|&v| v as usize >= n))
+    .then(|| {
+        format!(
+            "{} frames of {n} vertices, triangles must index them",
+            frames.len()
+        )
+    })
 }
 
 /// The 2 × 2 box filter from the double-size render (RGBA8 rows of `row` bytes) to a `ow × oh`
@@ -175,8 +337,10 @@ pub(crate) fn downsample_2x(data: &[u8], row: usize, ow: usize, oh: usize) -> Ve
     for y in 0..oh {
         for x in 0..ow {
             for c in 0..4 {
-                let at = |dx: usize, dy: usize| data[(2 * y + dy) * row + (2 * x + dx) * 4 + c] as u32;
-                img[(y * ow + x) * 4 + c] = ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
+                let at =
+                    |dx: usize, dy: usize| data[(2 * y + dy) * row + (2 * x + dx) * 4 + c] as u32;
+                img[(y * ow + x) * 4 + c] =
+                    ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1) + 2) / 4) as u8;
             }
         }
     }
@@ -205,7 +369,12 @@ pub enum Renderer {
 
 /// Renders `frames` with the backend's device, or a device opened for it when the backend is
 /// the CPU, or — when no adapter exists at all — the CPU rasterizer.
-fn render(backend: &Backend, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts: &PreviewOptions) -> Result<(Vec<Vec<u8>>, Renderer), PreviewError> {
+fn render(
+    backend: &Backend,
+    frames: &[Vec<[f64; 3]>],
+    triangles: &[[u32; 3]],
+    opts: &PreviewOptions,
+) -> Result<(Vec<Vec<u8>>, Renderer), PreviewError> {
     let owned;
     let gpu = match backend {
         Backend::Gpu(g) => g.as_ref(),
@@ -218,7 +387,10 @@ fn render(backend: &Backend, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], o
                 if let Some(detail) = shape_error(frames, triangles) {
                     return Err(PreviewError::Encode(detail));
                 }
-                return Ok((super::raster::render_frames_cpu(frames, triangles, opts), Renderer::Cpu));
+                return Ok((
+                    super::raster::render_frames_cpu(frames, triangles, opts),
+                    Renderer::Cpu,
+                ));
             }
         },
     };
@@ -229,10 +401,22 @@ fn render(backend: &Backend, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], o
 /// PNG frames `<stem>_0000.png`, … beside it for `.png`. Uses the backend's device, or opens
 /// one when the backend is the CPU, or the CPU rasterizer where no adapter exists. Returns the
 /// files written and what drew them.
-pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], fps: f64) -> Result<(Vec<std::path::PathBuf>, Renderer), PreviewError> {
-    let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+pub fn render_preview(
+    backend: &Backend,
+    path: &Path,
+    frames: &[Vec<[f64; 3]>],
+    triangles: &[[u32; 3]],
+    fps: f64,
+) -> Result<(Vec<std::path::PathBuf>, Renderer), PreviewError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .unwrap_or_default();
     if ext != "gif" && ext != "png" {
-        return Err(PreviewError::Encode("the preview must be a .gif (animated) or .png (one file per frame)".into()));
+        return Err(PreviewError::Encode(
+            "the preview must be a .gif (animated) or .png (one file per frame)".into(),
+        ));
     }
     let opts = PreviewOptions::default();
     let (images, renderer) = render(backend, frames, triangles, &opts)?;
@@ -241,7 +425,11 @@ pub fn render_preview(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], 
         crate::util::write::write_atomic(path, |w| w.write_all(&bytes))?;
         return Ok((vec![path.to_path_buf()], renderer));
     }
-    let stem = path.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+    let stem = path
+        .file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned();
     let mut out = Vec::new();
     for (f, img) in images.iter().enumerate() {
         let p = path.with_file_name(format!("{stem}_{f:04}.png"));
@@ -264,7 +452,9 @@ pub fn sheet_frames(frames: usize, count: usize) -> Vec<usize> {
     if count == 1 {
         return vec![0];
     }
-    (0..count).map(|i| (i * (frames - 1) + (count - 1) / 2) / (count - 1)).collect()
+    (0..count)
+        .map(|i| (i * (frames - 1) + (count - 1) / 2) / (count - 1))
+        .collect()
 }
 
 /// Lays RGBA8 tiles of `w × h` out in rows of `cols`, left to right, top to bottom, on the
@@ -291,13 +481,30 @@ pub fn tile(images: &[Vec<u8>], w: u32, h: u32, cols: u32) -> (Vec<u8>, u32, u32
 /// A contact sheet: `count` frames of the motion (evenly spaced, first and last included),
 /// rendered with one camera for the whole motion, side by side in rows of `cols`, as one PNG at
 /// `path` (written atomically). Returns the frame indices shown and what drew them.
-pub fn render_sheet(backend: &Backend, path: &Path, frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], count: usize, cols: u32) -> Result<(Vec<usize>, Renderer), PreviewError> {
-    let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
+pub fn render_sheet(
+    backend: &Backend,
+    path: &Path,
+    frames: &[Vec<[f64; 3]>],
+    triangles: &[[u32; 3]],
+    count: usize,
+    cols: u32,
+) -> Result<(Vec<usize>, Renderer), PreviewError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .unwrap_or_default();
     if ext != "png" {
-        return Err(PreviewError::Encode("the contact sheet must be a .png file".into()));
+        return Err(PreviewError::Encode(
+            "the contact sheet must be a .png file".into(),
+        ));
     }
     let shown = sheet_frames(frames.len(), count);
-    let opts = PreviewOptions { width: 320, height: 240, ground: true };
+    let opts = PreviewOptions {
+        width: 320,
+        height: 240,
+        ground: true,
+    };
     // One camera for every frame of the motion: render them all, keep the shown ones.
     let (images, renderer) = render(backend, frames, triangles, &opts)?;
     let picked: Vec<Vec<u8>> = shown.iter().map(|&f| images[f].clone()).collect();

@@ -18,7 +18,10 @@ struct ClipVertex {
 
 impl ClipVertex {
     fn lerp(self, o: ClipVertex, t: f32) -> ClipVertex {
-        ClipVertex { clip: self.clip + (o.clip - self.clip) * t, world: self.world + (o.world - self.world) * t }
+        ClipVertex {
+            clip: self.clip + (o.clip - self.clip) * t,
+            world: self.world + (o.world - self.world) * t,
+        }
     }
 }
 
@@ -47,7 +50,11 @@ fn clip_polygon(poly: Vec<ClipVertex>) -> Vec<ClipVertex> {
 
 /// Renders every frame as [`super::preview::render_frames`] does on the GPU: RGBA8 images of
 /// `opts.width × opts.height`.
-pub fn render_frames_cpu(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts: &PreviewOptions) -> Vec<Vec<u8>> {
+pub fn render_frames_cpu(
+    frames: &[Vec<[f64; 3]>],
+    triangles: &[[u32; 3]],
+    opts: &PreviewOptions,
+) -> Vec<Vec<u8>> {
     use rayon::prelude::*;
     let (w, h) = ((opts.width * 2) as usize, (opts.height * 2) as usize);
     let (view_proj, light) = super::preview::camera(frames, w as f32 / h as f32);
@@ -55,9 +62,22 @@ pub fn render_frames_cpu(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts:
     frames
         .par_iter()
         .map(|f| {
-            let world: Vec<Vec3> = f.iter().map(|p| Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32)).collect();
-            let vertex = |p: Vec3| ClipVertex { clip: view_proj * p.extend(1.0), world: p };
-            let mut color = vec![[BACKGROUND[0] as f32 / 255.0, BACKGROUND[1] as f32 / 255.0, BACKGROUND[2] as f32 / 255.0]; w * h];
+            let world: Vec<Vec3> = f
+                .iter()
+                .map(|p| Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32))
+                .collect();
+            let vertex = |p: Vec3| ClipVertex {
+                clip: view_proj * p.extend(1.0),
+                world: p,
+            };
+            let mut color = vec![
+                [
+                    BACKGROUND[0] as f32 / 255.0,
+                    BACKGROUND[1] as f32 / 255.0,
+                    BACKGROUND[2] as f32 / 255.0
+                ];
+                w * h
+            ];
             let mut depth = vec![1.0f32; w * h];
             // `shade(world) → rgb` for a polygon's pixels.
             let mut draw = |poly: Vec<ClipVertex>, shade: &dyn Fn(Vec3) -> [f32; 3]| {
@@ -70,7 +90,13 @@ pub fn render_frames_cpu(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts:
                     .iter()
                     .map(|v| {
                         let iw = 1.0 / v.clip.w;
-                        ((v.clip.x * iw * 0.5 + 0.5) * w as f32, (0.5 - 0.5 * v.clip.y * iw) * h as f32, v.clip.z * iw, iw, v.world * iw)
+                        (
+                            (v.clip.x * iw * 0.5 + 0.5) * w as f32,
+                            (0.5 - 0.5 * v.clip.y * iw) * h as f32,
+                            v.clip.z * iw,
+                            iw,
+                            v.world * iw,
+                        )
                     })
                     .collect();
                 for k in 1..s.len() - 1 {
@@ -86,8 +112,14 @@ pub fn render_frames_cpu(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts:
                     for y in y0..y1 {
                         for x in x0..x1 {
                             let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
-                            let e = |u: (f32, f32), v: (f32, f32)| ((v.0 - u.0) * (py - u.1) - (v.1 - u.1) * (px - u.0)) / area;
-                            let (l0, l1, l2) = (e((b.0, b.1), (c.0, c.1)), e((c.0, c.1), (a.0, a.1)), e((a.0, a.1), (b.0, b.1)));
+                            let e = |u: (f32, f32), v: (f32, f32)| {
+                                ((v.0 - u.0) * (py - u.1) - (v.1 - u.1) * (px - u.0)) / area
+                            };
+                            let (l0, l1, l2) = (
+                                e((b.0, b.1), (c.0, c.1)),
+                                e((c.0, c.1), (a.0, a.1)),
+                                e((a.0, a.1), (b.0, b.1)),
+                            );
                             if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
                                 continue;
                             }
@@ -120,7 +152,10 @@ pub fn render_frames_cpu(frames: &[Vec<[f64; 3]>], triangles: &[[u32; 3]], opts:
             }
             // To RGBA8 as a unorm target stores it, then the GPU path's box filter.
             let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5).floor() as u8;
-            let target: Vec<u8> = color.iter().flat_map(|c| [byte(c[0]), byte(c[1]), byte(c[2]), 255]).collect();
+            let target: Vec<u8> = color
+                .iter()
+                .flat_map(|c| [byte(c[0]), byte(c[1]), byte(c[2]), 255])
+                .collect();
             super::preview::downsample_2x(&target, w * 4, opts.width as usize, opts.height as usize)
         })
         .collect()

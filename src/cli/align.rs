@@ -124,7 +124,11 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
             TransferArg::PointMap => Transfer::PointMap,
             TransferArg::Soft => Transfer::Soft,
         },
-        zoomout: if a.no_zoomout { None } else { AlignOptions::default().zoomout },
+        zoomout: if a.no_zoomout {
+            None
+        } else {
+            AlignOptions::default().zoomout
+        },
         zoomout_extrinsic: a.zoomout_extrinsic,
         basis_transform: a.basis_transform,
         ..Default::default()
@@ -137,15 +141,40 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
         }
     }
     let tpl = analyze(&a.template, &a.geometry, &progress)?;
-    progress.stage(&format!("template descriptors ({})", if matches!(descriptor, Descriptor::Wks) { "WKS" } else { "ULRSSM network" }));
+    progress.stage(&format!(
+        "template descriptors ({})",
+        if matches!(descriptor, Descriptor::Wks) {
+            "WKS"
+        } else {
+            "ULRSSM network"
+        }
+    ));
     let template_referenced = tpl.mesh.report.referenced.clone();
     let template_weld_map = tpl.mesh.weld_map.clone();
-    let template = Template::new(tpl.mesh, tpl.ops, tpl.basis, &descriptor, &opts).map_err(|source| CliError::Align { path: a.template.clone(), source })?;
+    let template =
+        Template::new(tpl.mesh, tpl.ops, tpl.basis, &descriptor, &opts).map_err(|source| {
+            CliError::Align {
+                path: a.template.clone(),
+                source,
+            }
+        })?;
     progress.stage("descriptors, point map, functional map");
-    let al = align(&input.mesh, &input.ops, &input.basis, &template, &descriptor, &opts).map_err(|source| CliError::Align { path: a.mesh.clone(), source })?;
+    let al = align(
+        &input.mesh,
+        &input.ops,
+        &input.basis,
+        &template,
+        &descriptor,
+        &opts,
+    )
+    .map_err(|source| CliError::Align {
+        path: a.mesh.clone(),
+        source,
+    })?;
     // The orientation from the file's own (normalized) frame: the up-axis turn, then the fit.
     let r = al.orientation.rotation;
-    let rotation: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|m| r[i][m] * up[m][j]).sum()));
+    let rotation: [[f64; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|m| r[i][m] * up[m][j]).sum()));
 
     // The template's file vertex of each welded template vertex: its first referenced occurrence.
     // (Every welded vertex has a referenced file vertex; the fallback is only defensive.)
@@ -167,7 +196,10 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
             text.push_str(&first[al.p2p[w as usize] as usize].to_string());
             text.push('\n');
         }
-        write_atomic(path, |w| w.write_all(text.as_bytes())).map_err(|e| CliError::Write { path: path.clone(), source: e })?;
+        write_atomic(path, |w| w.write_all(text.as_bytes())).map_err(|e| CliError::Write {
+            path: path.clone(),
+            source: e,
+        })?;
     }
     if let Some(path) = &a.out {
         progress.stage(&format!("writing {}", path.display()));
@@ -206,10 +238,28 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
     if a.geometry.json {
         println!("{report}");
     } else {
-        println!("{} → {} ({}), k = {}", a.mesh.display(), a.template.display(), descriptor.name(), opts.k);
-        println!("functional map T: condition number {:.3}; sign flips {} of {}; symmetry flip: {}", al.condition_number, al.sign_flips(), opts.k, al.symmetry_flip);
-        println!("orientation (normalized frames): scale {:.4}, rotation {:.4?}, rms {:.4}", al.orientation.scale, rotation, al.orientation.rms);
-        println!("seconds: features {:.2}, fmap {:.2}, total {:.2}", al.seconds_features, al.seconds_fmap, seconds_total);
+        println!(
+            "{} → {} ({}), k = {}",
+            a.mesh.display(),
+            a.template.display(),
+            descriptor.name(),
+            opts.k
+        );
+        println!(
+            "functional map T: condition number {:.3}; sign flips {} of {}; symmetry flip: {}",
+            al.condition_number,
+            al.sign_flips(),
+            opts.k,
+            al.symmetry_flip
+        );
+        println!(
+            "orientation (normalized frames): scale {:.4}, rotation {:.4?}, rms {:.4}",
+            al.orientation.scale, rotation, al.orientation.rms
+        );
+        println!(
+            "seconds: features {:.2}, fmap {:.2}, total {:.2}",
+            al.seconds_features, al.seconds_fmap, seconds_total
+        );
         for p in a.map_out.iter().chain(a.out.iter()) {
             println!("wrote {}", p.display());
         }
@@ -222,24 +272,73 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
 
 /// `aligned_basis` (n × k), `t` (k × k), `signs` (k), `shape_feature` (k × D), `p2p` (n, welded
 /// template vertex per welded input vertex), `mass` (n), `weld_map`; all f64 / i64, row-major.
-pub fn write_alignment(path: &Path, input: &Analyzed, al: &Alignment, descriptor: &Descriptor) -> Result<(), CliError> {
-    let rows = |m: &faer::Mat<f64>| -> Vec<u8> { (0..m.nrows()).flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)])).flat_map(|v| v.to_le_bytes()).collect() };
+pub fn write_alignment(
+    path: &Path,
+    input: &Analyzed,
+    al: &Alignment,
+    descriptor: &Descriptor,
+) -> Result<(), CliError> {
+    let rows = |m: &faer::Mat<f64>| -> Vec<u8> {
+        (0..m.nrows())
+            .flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)]))
+            .flat_map(|v| v.to_le_bytes())
+            .collect()
+    };
     let aligned = rows(&al.aligned);
     let t = rows(&al.t);
     let f = rows(&al.shape_feature);
     let signs: Vec<u8> = al.signs.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let mass: Vec<u8> = input.ops.mass.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let p2p: Vec<u8> = al.p2p.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect();
-    let wm: Vec<u8> = input.mesh.weld_map.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect();
-    let (n, k, d) = (al.aligned.nrows(), al.aligned.ncols(), al.shape_feature.ncols());
+    let mass: Vec<u8> = input
+        .ops
+        .mass
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let p2p: Vec<u8> = al
+        .p2p
+        .iter()
+        .flat_map(|&v| (v as i64).to_le_bytes())
+        .collect();
+    let wm: Vec<u8> = input
+        .mesh
+        .weld_map
+        .iter()
+        .flat_map(|&v| (v as i64).to_le_bytes())
+        .collect();
+    let (n, k, d) = (
+        al.aligned.nrows(),
+        al.aligned.ncols(),
+        al.shape_feature.ncols(),
+    );
     let tensors: Vec<(&str, TensorView<'_>)> = vec![
-        ("aligned_basis", TensorView::new(Dtype::F64, vec![n, k], &aligned).expect("shape")),
-        ("t", TensorView::new(Dtype::F64, vec![k, k], &t).expect("shape")),
-        ("signs", TensorView::new(Dtype::F64, vec![k], &signs).expect("shape")),
-        ("shape_feature", TensorView::new(Dtype::F64, vec![k, d], &f).expect("shape")),
-        ("mass", TensorView::new(Dtype::F64, vec![n], &mass).expect("shape")),
-        ("p2p", TensorView::new(Dtype::I64, vec![n], &p2p).expect("shape")),
-        ("weld_map", TensorView::new(Dtype::I64, vec![input.mesh.weld_map.len()], &wm).expect("shape")),
+        (
+            "aligned_basis",
+            TensorView::new(Dtype::F64, vec![n, k], &aligned).expect("shape"),
+        ),
+        (
+            "t",
+            TensorView::new(Dtype::F64, vec![k, k], &t).expect("shape"),
+        ),
+        (
+            "signs",
+            TensorView::new(Dtype::F64, vec![k], &signs).expect("shape"),
+        ),
+        (
+            "shape_feature",
+            TensorView::new(Dtype::F64, vec![k, d], &f).expect("shape"),
+        ),
+        (
+            "mass",
+            TensorView::new(Dtype::F64, vec![n], &mass).expect("shape"),
+        ),
+        (
+            "p2p",
+            TensorView::new(Dtype::I64, vec![n], &p2p).expect("shape"),
+        ),
+        (
+            "weld_map",
+            TensorView::new(Dtype::I64, vec![input.mesh.weld_map.len()], &wm).expect("shape"),
+        ),
     ];
     let meta: HashMap<String, String> = [
         ("format", "spectralflow-alignment-1".to_string()),
@@ -252,6 +351,10 @@ pub fn write_alignment(path: &Path, input: &Analyzed, al: &Alignment, descriptor
     .into_iter()
     .map(|(a, b)| (a.to_string(), b))
     .collect();
-    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
-    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write { path: path.to_path_buf(), source: e })
+    let bytes = safetensors::tensor::serialize(tensors, Some(meta))
+        .map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
+    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write {
+        path: path.to_path_buf(),
+        source: e,
+    })
 }

@@ -66,35 +66,89 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let total = Instant::now();
     let sa = &a.sampling;
     let progress = Progress::new(a.json);
-    let mesh_path = a.mesh.clone().unwrap_or_else(|| PathBuf::from(crate::pipeline::DEFAULT_MESH));
-    if a.out.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("glb")) != Some(true) {
-        return Err(CliError::Usage(format!("--out {}: the output must be a .glb file", a.out.display())));
+    let mesh_path = a
+        .mesh
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(crate::pipeline::DEFAULT_MESH));
+    if a.out
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.eq_ignore_ascii_case("glb"))
+        != Some(true)
+    {
+        return Err(CliError::Usage(format!(
+            "--out {}: the output must be a .glb file",
+            a.out.display()
+        )));
     }
-    let skinned_path = a.skinned.clone().unwrap_or_else(|| a.out.with_file_name(format!("{}-skinned.glb", a.out.file_stem().unwrap_or_default().to_string_lossy())));
+    let skinned_path = a.skinned.clone().unwrap_or_else(|| {
+        a.out.with_file_name(format!(
+            "{}-skinned.glb",
+            a.out.file_stem().unwrap_or_default().to_string_lossy()
+        ))
+    });
     if let Some(p) = &a.preview {
-        if !matches!(p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref(), Some("gif" | "png")) {
-            return Err(CliError::Usage(format!("--preview {}: the preview must be a .gif or .png file", p.display())));
+        if !matches!(
+            p.extension()
+                .and_then(|e| e.to_str())
+                .map(str::to_ascii_lowercase)
+                .as_deref(),
+            Some("gif" | "png")
+        ) {
+            return Err(CliError::Usage(format!(
+                "--preview {}: the preview must be a .gif or .png file",
+                p.display()
+            )));
         }
     }
     if let Some(p) = &a.sheet {
-        if p.extension().and_then(|e| e.to_str()).map(|e| e.eq_ignore_ascii_case("png")) != Some(true) {
-            return Err(CliError::Usage(format!("--sheet {}: the contact sheet must be a .png file", p.display())));
+        if p.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.eq_ignore_ascii_case("png"))
+            != Some(true)
+        {
+            return Err(CliError::Usage(format!(
+                "--sheet {}: the contact sheet must be a .png file",
+                p.display()
+            )));
         }
     }
     if let Some(d) = a.obj_dir.as_ref().filter(|d| d.exists() && !d.is_dir()) {
-        return Err(CliError::Usage(format!("--obj-dir {}: exists and is not a folder", d.display())));
+        return Err(CliError::Usage(format!(
+            "--obj-dir {}: exists and is not a folder",
+            d.display()
+        )));
     }
-    let request = AnimateRequest { motion: sa.draw.request(&sa.action, sa.frames, 1)?, nodes: a.nodes, fps: a.fps, cycle: a.cycle, software_sampler: sa.gpu, weight_storage: sa.storage() };
+    let request = AnimateRequest {
+        motion: sa.draw.request(&sa.action, sa.frames, 1)?,
+        nodes: a.nodes,
+        fps: a.fps,
+        cycle: a.cycle,
+        software_sampler: sa.gpu,
+        weight_storage: sa.storage(),
+    };
 
     // Load (the model first: a bad action or frame count fails before any file is written).
     let t = Instant::now();
     progress.stage(&format!("loading {}", sa.model.display()));
-    let animator = Animator::load(&sa.model)?.with_alignments(super::load_alignments(&a.alignment)?);
+    let animator =
+        Animator::load(&sa.model)?.with_alignments(super::load_alignments(&a.alignment)?);
     animator.check(&request)?;
     // Output folders are made as needed (the files themselves are written atomically).
-    for p in [Some(&a.out), Some(&skinned_path), a.preview.as_ref(), a.sheet.as_ref()].into_iter().flatten() {
+    for p in [
+        Some(&a.out),
+        Some(&skinned_path),
+        a.preview.as_ref(),
+        a.sheet.as_ref(),
+    ]
+    .into_iter()
+    .flatten()
+    {
         if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(d).map_err(|source| CliError::Write { path: d.to_path_buf(), source })?;
+            std::fs::create_dir_all(d).map_err(|source| CliError::Write {
+                path: d.to_path_buf(),
+                source,
+            })?;
         }
     }
     progress.stage(&format!("loading {}", mesh_path.display()));
@@ -131,8 +185,17 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
     let mut previews = Vec::new();
     let mut renderer = None;
     // The staged path of an output whose renderer may write several files beside it.
-    let mut staged_in_folder = |p: &std::path::Path| -> Result<std::path::PathBuf, CliError> { Ok(stage.folder(p.parent().unwrap_or(std::path::Path::new("."))).map_err(staging(p))?.join(p.file_name().unwrap_or_default())) };
-    let preview_at = a.preview.as_ref().map(|p| staged_in_folder(p)).transpose()?;
+    let mut staged_in_folder = |p: &std::path::Path| -> Result<std::path::PathBuf, CliError> {
+        Ok(stage
+            .folder(p.parent().unwrap_or(std::path::Path::new(".")))
+            .map_err(staging(p))?
+            .join(p.file_name().unwrap_or_default()))
+    };
+    let preview_at = a
+        .preview
+        .as_ref()
+        .map(|p| staged_in_folder(p))
+        .transpose()?;
     let sheet_at = a.sheet.as_ref().map(|p| staged_in_folder(p)).transpose()?;
     if let Some(p) = &preview_at {
         progress.stage("preview");
@@ -146,13 +209,20 @@ pub fn run(a: &AnimateArgs) -> Result<(), CliError> {
         stage.adopt(std::slice::from_ref(p));
         (sheet_shown, renderer) = (shown, Some(r));
     }
-    stage.commit().map_err(|source| CliError::Write { path: a.out.clone(), source })?;
+    stage.commit().map_err(|source| CliError::Write {
+        path: a.out.clone(),
+        source,
+    })?;
     if renderer == Some(crate::animate::preview::Renderer::Cpu) && !a.json {
         eprintln!("preview: no wgpu adapter, drawn by the CPU rasterizer (animate::raster)");
     }
     let seconds_preview = t.elapsed().as_secs_f64();
     progress.finish();
-    let (frames, nfile, m) = (anim.frame_count(), anim.raw.positions.len(), anim.node_count());
+    let (frames, nfile, m) = (
+        anim.frame_count(),
+        anim.raw.positions.len(),
+        anim.node_count(),
+    );
     let tm = anim.timings;
     let report = json!({
         "action": anim.action, "frames": frames, "vertices": nfile, "welded_vertices": anim.welded_vertices, "nodes": m,

@@ -95,7 +95,10 @@ pub fn run(c: &DatasetCommand) -> Result<(), CliError> {
 
 fn run_build(a: &BuildArgs) -> Result<(), CliError> {
     if a.frames < 2 || !(a.fps > 0.0 && a.fps.is_finite()) || a.k == 0 {
-        return Err(CliError::Usage(format!("--frames must be ≥ 2, --fps > 0 and --k ≥ 1 (found {}, {}, {})", a.frames, a.fps, a.k)));
+        return Err(CliError::Usage(format!(
+            "--frames must be ≥ 2, --fps > 0 and --k ≥ 1 (found {}, {}, {})",
+            a.frames, a.fps, a.k
+        )));
     }
     let progress = Progress::new(a.json);
     let descriptor = descriptor_from_arg(a.features.as_deref())?;
@@ -106,25 +109,68 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
     // The default template is built in: the same mesh as assets/template-quadruped.obj.
     let (template_path, tmesh) = match &a.template {
         Some(p) => (p.clone(), Mesh::load(p, &WeldOptions::default())?.1),
-        None => (PathBuf::from("assets/template-quadruped.obj"), crate::mesh::template::quadruped_mesh()),
+        None => (
+            PathBuf::from("assets/template-quadruped.obj"),
+            crate::mesh::template::quadruped_mesh(),
+        ),
     };
     progress.stage(&format!("template {}", template_path.display()));
     let mut rigs = Vec::new();
     for r in &a.rigs {
-        let (b, g) = r.split_once('=').filter(|(b, g)| !b.trim().is_empty() && !g.trim().is_empty()).ok_or_else(|| CliError::Usage(format!("--rig {r}: expected BODY=RIG (two file stems)")))?;
+        let (b, g) = r
+            .split_once('=')
+            .filter(|(b, g)| !b.trim().is_empty() && !g.trim().is_empty())
+            .ok_or_else(|| {
+                CliError::Usage(format!("--rig {r}: expected BODY=RIG (two file stems)"))
+            })?;
         rigs.push((b.trim().to_string(), g.trim().to_string()));
     }
-    let opts = BuildOptions { k: a.k, frames: a.frames, fps: a.fps, holdout: a.holdout.clone(), exclude: a.exclude.clone(), augment: a.augment, seed: a.seed, rigs, align: AlignOptions { k: a.k, zoomout_extrinsic: a.zoomout_extrinsic, basis_transform: a.basis_transform, ..Default::default() }, ..Default::default() };
-    let template = Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align { path: template_path.clone(), source })?;
-    let ds = build(&a.source, &template, &descriptor, &vocabulary, &opts, &mut |msg, f| {
-        progress.stage(msg);
-        progress.fraction(f);
-    })
+    let opts = BuildOptions {
+        k: a.k,
+        frames: a.frames,
+        fps: a.fps,
+        holdout: a.holdout.clone(),
+        exclude: a.exclude.clone(),
+        augment: a.augment,
+        seed: a.seed,
+        rigs,
+        align: AlignOptions {
+            k: a.k,
+            zoomout_extrinsic: a.zoomout_extrinsic,
+            basis_transform: a.basis_transform,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let template =
+        Template::build(tmesh, &descriptor, &opts.align).map_err(|source| CliError::Align {
+            path: template_path.clone(),
+            source,
+        })?;
+    let ds = build(
+        &a.source,
+        &template,
+        &descriptor,
+        &vocabulary,
+        &opts,
+        &mut |msg, f| {
+            progress.stage(msg);
+            progress.fraction(f);
+        },
+    )
     .map_err(|e| CliError::Failed(e.to_string()))?;
     progress.stage(&format!("writing {}", a.out.display()));
-    ds.save(&a.out).map_err(|e| CliError::Write { path: a.out.clone(), source: e })?;
+    ds.save(&a.out).map_err(|e| CliError::Write {
+        path: a.out.clone(),
+        source: e,
+    })?;
     progress.finish();
-    let unknown: Vec<String> = ds.clips.iter().filter(|c| c.action.is_none()).map(|c| format!("{}:{}", c.identity, c.clip)).collect();
+    let unknown: Vec<String> = ds
+        .clips
+        .iter()
+        .filter(|c| c.action.is_none())
+        .map(|c| format!("{}:{}", c.identity, c.clip))
+        .collect();
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     let report = json!({
         "out": a.out.display().to_string(),
@@ -142,7 +188,16 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
     if a.json {
         println!("{report}");
     } else {
-        println!("{} identities, {} clips, {} windows of {} frames → {} ({:.1} MB) in {:.1} s", ds.identities.len(), ds.clips.len(), ds.windows.len(), ds.frames, a.out.display(), bytes as f64 / 1e6, ds.seconds);
+        println!(
+            "{} identities, {} clips, {} windows of {} frames → {} ({:.1} MB) in {:.1} s",
+            ds.identities.len(),
+            ds.clips.len(),
+            ds.windows.len(),
+            ds.frames,
+            a.out.display(),
+            bytes as f64 / 1e6,
+            ds.seconds
+        );
         for n in &ds.notes {
             eprintln!("note: {n}");
         }
@@ -156,57 +211,138 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
 fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
     let bad = |what: String| CliError::Failed(format!("{}: {what}", a.file.display()));
     let bytes = std::fs::read(&a.file).map_err(|e| bad(e.to_string()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(format!("not a safetensors file ({e})")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| bad(format!("not a safetensors file ({e})")))?;
     let meta = meta.metadata().clone().unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some("spectralflow-dataset-1") {
-        return Err(bad("not a spectralflow data set (metadata format ≠ spectralflow-dataset-1)".into()));
+        return Err(bad(
+            "not a spectralflow data set (metadata format ≠ spectralflow-dataset-1)".into(),
+        ));
     }
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
     let ints = |name: &str| -> Result<Vec<i64>, CliError> {
-        let t = st.tensor(name).map_err(|e| bad(format!("tensor {name}: {e}")))?;
-        Ok(t.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect())
+        let t = st
+            .tensor(name)
+            .map_err(|e| bad(format!("tensor {name}: {e}")))?;
+        Ok(t.data()
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+            .collect())
     };
-    let labels: Vec<String> = serde_json::from_str(meta.get("vocabulary").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("vocabulary: {e}")))?;
-    let idents: Vec<serde_json::Value> = serde_json::from_str(meta.get("identities").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("identities: {e}")))?;
-    let clips: Vec<serde_json::Value> = serde_json::from_str(meta.get("clips").map(String::as_str).unwrap_or("[]")).map_err(|e| bad(format!("clips: {e}")))?;
-    let (wa, wi, ws) = (ints("window_action")?, ints("window_identity")?, ints("window_split")?);
+    let labels: Vec<String> =
+        serde_json::from_str(meta.get("vocabulary").map(String::as_str).unwrap_or("[]"))
+            .map_err(|e| bad(format!("vocabulary: {e}")))?;
+    let idents: Vec<serde_json::Value> =
+        serde_json::from_str(meta.get("identities").map(String::as_str).unwrap_or("[]"))
+            .map_err(|e| bad(format!("identities: {e}")))?;
+    let clips: Vec<serde_json::Value> =
+        serde_json::from_str(meta.get("clips").map(String::as_str).unwrap_or("[]"))
+            .map_err(|e| bad(format!("clips: {e}")))?;
+    let (wa, wi, ws) = (
+        ints("window_action")?,
+        ints("window_identity")?,
+        ints("window_split")?,
+    );
     if wa.len() != wi.len() || wa.len() != ws.len() {
-        return Err(bad(format!("window_action, window_identity and window_split have {}, {} and {} entries", wa.len(), wi.len(), ws.len())));
+        return Err(bad(format!(
+            "window_action, window_identity and window_split have {}, {} and {} entries",
+            wa.len(),
+            wi.len(),
+            ws.len()
+        )));
     }
-    for (name, v, n) in [("window_action", &wa, labels.len()), ("window_identity", &wi, idents.len())] {
+    for (name, v, n) in [
+        ("window_action", &wa, labels.len()),
+        ("window_identity", &wi, idents.len()),
+    ] {
         if let Some(i) = v.iter().position(|&x| x < 0 || x as usize >= n) {
-            return Err(bad(format!("`{name}` entry {i} is {}, expected an index below {n}", v[i])));
+            return Err(bad(format!(
+                "`{name}` entry {i} is {}, expected an index below {n}",
+                v[i]
+            )));
         }
     }
     let mut by_action: BTreeMap<String, usize> = BTreeMap::new();
     let mut by_identity: BTreeMap<String, usize> = BTreeMap::new();
     for (&act, &id) in wa.iter().zip(&wi) {
-        *by_action.entry(labels.get(act as usize).cloned().unwrap_or_else(|| format!("#{act}"))).or_insert(0) += 1;
-        *by_identity.entry(idents.get(id as usize).and_then(|v| v["name"].as_str()).unwrap_or("?").to_string()).or_insert(0) += 1;
+        *by_action
+            .entry(
+                labels
+                    .get(act as usize)
+                    .cloned()
+                    .unwrap_or_else(|| format!("#{act}")),
+            )
+            .or_insert(0) += 1;
+        *by_identity
+            .entry(
+                idents
+                    .get(id as usize)
+                    .and_then(|v| v["name"].as_str())
+                    .unwrap_or("?")
+                    .to_string(),
+            )
+            .or_insert(0) += 1;
     }
     // Per source folder (an identity's source file's parent folder, or the source itself when
     // it is a folder of frames): windows and the mean reconstruction error of its clips.
     let folder_of = |src: &str| {
         let p = std::path::Path::new(src);
-        let dir = if p.extension().is_some() { p.parent().unwrap_or(p) } else { p };
-        dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| src.to_string())
+        let dir = if p.extension().is_some() {
+            p.parent().unwrap_or(p)
+        } else {
+            p
+        };
+        dir.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| src.to_string())
     };
-    let source_of_identity: BTreeMap<String, String> = idents.iter().filter_map(|v| Some((v["name"].as_str()?.to_string(), folder_of(v["source"].as_str()?)))).collect();
+    let source_of_identity: BTreeMap<String, String> = idents
+        .iter()
+        .filter_map(|v| {
+            Some((
+                v["name"].as_str()?.to_string(),
+                folder_of(v["source"].as_str()?),
+            ))
+        })
+        .collect();
     let mut by_source: BTreeMap<String, usize> = BTreeMap::new();
     for &id in &wi {
-        let name = idents.get(id as usize).and_then(|v| v["name"].as_str()).unwrap_or("?");
-        *by_source.entry(source_of_identity.get(name).cloned().unwrap_or_else(|| "?".into())).or_insert(0) += 1;
+        let name = idents
+            .get(id as usize)
+            .and_then(|v| v["name"].as_str())
+            .unwrap_or("?");
+        *by_source
+            .entry(
+                source_of_identity
+                    .get(name)
+                    .cloned()
+                    .unwrap_or_else(|| "?".into()),
+            )
+            .or_insert(0) += 1;
     }
     let mut err_by_source: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     for c in &clips {
-        let src = c["identity"].as_str().and_then(|n| source_of_identity.get(n)).cloned().unwrap_or_else(|| "?".into());
+        let src = c["identity"]
+            .as_str()
+            .and_then(|n| source_of_identity.get(n))
+            .cloned()
+            .unwrap_or_else(|| "?".into());
         let e = err_by_source.entry(src).or_insert((0.0, 0));
         e.0 += c["rms_error"].as_f64().unwrap_or(0.0);
         e.1 += 1;
     }
-    let mut errs: Vec<f64> = clips.iter().filter_map(|c| c["rms_error"].as_f64()).collect();
+    let mut errs: Vec<f64> = clips
+        .iter()
+        .filter_map(|c| c["rms_error"].as_f64())
+        .collect();
     errs.sort_by(f64::total_cmp);
-    let q = |p: f64| if errs.is_empty() { 0.0 } else { errs[((errs.len() - 1) as f64 * p).round() as usize] };
+    let q = |p: f64| {
+        if errs.is_empty() {
+            0.0
+        } else {
+            errs[((errs.len() - 1) as f64 * p).round() as usize]
+        }
+    };
     let mut err_by_action: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     for c in &clips {
         let a = c["action"].as_str().unwrap_or("(unlabelled)").to_string();
@@ -229,7 +365,14 @@ fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
     if a.json {
         println!("{report}");
     } else {
-        println!("{}: {} identities, {} sequences, {} windows ({} validation)", a.file.display(), idents.len(), clips.len(), wa.len(), report["validation_windows"]);
+        println!(
+            "{}: {} identities, {} sequences, {} windows ({} validation)",
+            a.file.display(),
+            idents.len(),
+            clips.len(),
+            wa.len(),
+            report["validation_windows"]
+        );
         println!("windows per action: {by_action:?}");
         println!("windows per identity: {by_identity:?}");
         println!("reconstruction rms error (template units): min {:.4}, median {:.4}, p90 {:.4}, max {:.4}", q(0.0), q(0.5), q(0.9), q(1.0));
@@ -238,7 +381,11 @@ fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
         }
         println!("per source folder (windows, mean reconstruction rms error):");
         for (k, (s, n)) in &err_by_source {
-            println!("  {k}: {} windows, {:.4} over {n} sequences", by_source.get(k).copied().unwrap_or(0), s / *n as f64);
+            println!(
+                "  {k}: {} windows, {:.4} over {n} sequences",
+                by_source.get(k).copied().unwrap_or(0),
+                s / *n as f64
+            );
         }
     }
     Ok(())

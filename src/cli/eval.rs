@@ -15,9 +15,11 @@ use super::sample::{backend, sampling_device, SamplerArgs};
 use super::CliError;
 use crate::denoiser::train::TrainingSet;
 use crate::denoiser::{Model, Sampler};
+use crate::eval::identities::{
+    fig8_windows, prepped, reprepare, template_and_descriptor, trajectories, Prepped,
+};
 use crate::eval::recognizer::{train, Recognizer, RecognizerTraining};
 use crate::eval::report::{write_report, Fig8, ReportInputs};
-use crate::eval::identities::{fig8_windows, prepped, reprepare, template_and_descriptor, trajectories, Prepped};
 use crate::eval::{evaluate, EvalOptions, MeshDecoder};
 use crate::pipeline::Animator;
 
@@ -73,26 +75,59 @@ pub fn run_train_recognizer(args: &TrainRecognizerArgs) -> Result<(), CliError> 
     let progress = Progress::new(args.json);
     progress.stage(&format!("reading {}", args.dataset.display()));
     let set = open_set(&args.dataset)?;
-    if args.steps == 0 || args.batch == 0 || args.eval_every == 0 || !(args.lr > 0.0 && args.lr.is_finite()) {
-        return Err(usage("--steps, --batch and --eval-every must be ≥ 1 and --lr positive"));
+    if args.steps == 0
+        || args.batch == 0
+        || args.eval_every == 0
+        || !(args.lr > 0.0 && args.lr.is_finite())
+    {
+        return Err(usage(
+            "--steps, --batch and --eval-every must be ≥ 1 and --lr positive",
+        ));
     }
-    let opts = RecognizerTraining { steps: args.steps, batch: args.batch, lr: args.lr, hidden: args.hidden, features: args.features, seed: args.seed, eval_every: args.eval_every, weight_decay: args.weight_decay, noise: args.noise };
-    progress.stage(&format!("training the recognizer ({} windows)", set.train.len()));
+    let opts = RecognizerTraining {
+        steps: args.steps,
+        batch: args.batch,
+        lr: args.lr,
+        hidden: args.hidden,
+        features: args.features,
+        seed: args.seed,
+        eval_every: args.eval_every,
+        weight_decay: args.weight_decay,
+        noise: args.noise,
+    };
+    progress.stage(&format!(
+        "training the recognizer ({} windows)",
+        set.train.len()
+    ));
     let (rec, log) = train(&set, &opts, &mut |row, f| {
-        progress.message(&format!("step {}: train acc {:.3}, held-out acc {:.3}", row.step, row.train_accuracy, row.heldout_accuracy));
+        progress.message(&format!(
+            "step {}: train acc {:.3}, held-out acc {:.3}",
+            row.step, row.train_accuracy, row.heldout_accuracy
+        ));
         progress.fraction(f);
     })
     .map_err(failed)?;
     rec.save(&args.out).map_err(failed)?;
     let log_path = args.log.clone().unwrap_or_else(|| {
         let s = args.out.with_extension("").display().to_string();
-        PathBuf::from(format!("{}-training.csv", s.trim_end_matches(".safetensors")))
+        PathBuf::from(format!(
+            "{}-training.csv",
+            s.trim_end_matches(".safetensors")
+        ))
     });
     let mut csv = String::from("step,train_loss,train_accuracy,heldout_loss,heldout_accuracy\n");
     for r in &log {
-        csv += &format!("{},{:.6},{:.4},{:.6},{:.4}\n", r.step, r.train_loss, r.train_accuracy, r.heldout_loss, r.heldout_accuracy);
+        csv += &format!(
+            "{},{:.6},{:.4},{:.6},{:.4}\n",
+            r.step, r.train_loss, r.train_accuracy, r.heldout_loss, r.heldout_accuracy
+        );
     }
-    crate::util::write::write_atomic(&log_path, |w| w.write_all(csv.as_bytes())).map_err(|source| CliError::Write { path: log_path.clone(), source })?;
+    crate::util::write::write_atomic(&log_path, |w| w.write_all(csv.as_bytes())).map_err(
+        |source| CliError::Write {
+            path: log_path.clone(),
+            source,
+        },
+    )?;
     progress.finish();
     let last = log.last().expect("at least one row");
     let report = json!({"out": args.out.display().to_string(), "log": log_path.display().to_string(), "parameters": rec.params.len(), "train_windows": set.train.len(), "heldout_windows": set.heldout.len(),
@@ -142,8 +177,19 @@ impl GenerationArgs {
     fn load(&self) -> Result<(Model, Recognizer), CliError> {
         let model = super::load_model(&self.model)?;
         let rec = super::load_recognizer(&self.recognizer)?;
-        if rec.config.labels != model.labels || rec.config.k != model.config().k || rec.config.frames != model.config().frames {
-            return Err(failed(format!("{} (k {}, T {}) and {} (k {}, T {}) have other vocabularies or sizes", self.recognizer.display(), rec.config.k, rec.config.frames, self.model.display(), model.config().k, model.config().frames)));
+        if rec.config.labels != model.labels
+            || rec.config.k != model.config().k
+            || rec.config.frames != model.config().frames
+        {
+            return Err(failed(format!(
+                "{} (k {}, T {}) and {} (k {}, T {}) have other vocabularies or sizes",
+                self.recognizer.display(),
+                rec.config.k,
+                rec.config.frames,
+                self.model.display(),
+                model.config().k,
+                model.config().frames
+            )));
         }
         Ok((model, rec))
     }
@@ -206,7 +252,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         Split::Train => set.train.clone(),
     };
     if windows.is_empty() {
-        return Err(failed(format!("{}: the {:?} split has no windows", args.dataset.display(), args.split)));
+        return Err(failed(format!(
+            "{}: the {:?} split has no windows",
+            args.dataset.display(),
+            args.split
+        )));
     }
     if let Some(m) = args.max_windows.filter(|&m| m > 0 && m < windows.len()) {
         let step = windows.len().div_ceil(m);
@@ -214,10 +264,36 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     }
     // Checked before the long part.
     let pca_action = match &args.pca_action {
-        Some(name) => Some(set.labels.iter().position(|l| l.eq_ignore_ascii_case(name)).ok_or_else(|| usage(format!("--pca-action `{name}`: the data set knows {}", set.labels.join(", "))))?),
+        Some(name) => Some(
+            set.labels
+                .iter()
+                .position(|l| l.eq_ignore_ascii_case(name))
+                .ok_or_else(|| {
+                    usage(format!(
+                        "--pca-action `{name}`: the data set knows {}",
+                        set.labels.join(", ")
+                    ))
+                })?,
+        ),
         None => None,
     };
-    let opts = EvalOptions { samples: g.samples, windows_per_pair: args.windows_per_pair, sampler, guidance: g.draw.guidance(), rollout_guidance: g.draw.rollout_guidance(), seed: g.draw.seed, shape_feature: g.draw.shape_feature, anchor: !g.draw.no_anchor, isometry: g.draw.isometry(), window: g.window, chain: g.draw.chain, seam_ease: g.draw.seam_ease, pace: g.draw.pace(), condition_clamp: g.draw.condition_clamp(), ..Default::default() };
+    let opts = EvalOptions {
+        samples: g.samples,
+        windows_per_pair: args.windows_per_pair,
+        sampler,
+        guidance: g.draw.guidance(),
+        rollout_guidance: g.draw.rollout_guidance(),
+        seed: g.draw.seed,
+        shape_feature: g.draw.shape_feature,
+        anchor: !g.draw.no_anchor,
+        isometry: g.draw.isometry(),
+        window: g.window,
+        chain: g.draw.chain,
+        seam_ease: g.draw.seam_ease,
+        pace: g.draw.pace(),
+        condition_clamp: g.draw.condition_clamp(),
+        ..Default::default()
+    };
     // Meshes for ARAP / RMSE (and the report's Fig. 8).
     let mut prepared = BTreeMap::<usize, Prepped>::new();
     let mut skipped = Vec::new();
@@ -226,7 +302,16 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     if !args.no_meshes || needs_fig8 {
         progress.stage("template descriptors");
         let (template, descriptor, bopts) = template_and_descriptor(g.features.as_deref(), set.k)?;
-        let mut wanted: Vec<usize> = if args.no_meshes { Vec::new() } else { windows.iter().map(|w| set.clips[w.clip].identity).collect::<std::collections::BTreeSet<_>>().into_iter().collect() };
+        let mut wanted: Vec<usize> = if args.no_meshes {
+            Vec::new()
+        } else {
+            windows
+                .iter()
+                .map(|w| set.clips[w.clip].identity)
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect()
+        };
         if needs_fig8 {
             fig8_by_action = fig8_windows(&set);
             wanted.extend(fig8_by_action.values().flatten().map(|x| x.0));
@@ -234,7 +319,12 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
             wanted.dedup();
         }
         for (i, &id) in wanted.iter().enumerate() {
-            progress.stage(&format!("re-aligning {} ({}/{})", set.identities[id], i + 1, wanted.len()));
+            progress.stage(&format!(
+                "re-aligning {} ({}/{})",
+                set.identities[id],
+                i + 1,
+                wanted.len()
+            ));
             match reprepare(&set, id, &template, &descriptor, &bopts, args.augment_seed) {
                 Ok((mesh, prep)) => {
                     prepared.insert(id, prepped(&mesh, prep));
@@ -246,20 +336,43 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     let decoders: BTreeMap<usize, &MeshDecoder> = if args.no_meshes {
         BTreeMap::new()
     } else {
-        let split_ids: std::collections::BTreeSet<usize> = windows.iter().map(|w| set.clips[w.clip].identity).collect();
-        prepared.iter().filter(|(id, _)| split_ids.contains(id)).map(|(&id, p)| (id, &p.decoder)).collect()
+        let split_ids: std::collections::BTreeSet<usize> =
+            windows.iter().map(|w| set.clips[w.clip].identity).collect();
+        prepared
+            .iter()
+            .filter(|(id, _)| split_ids.contains(id))
+            .map(|(&id, p)| (id, &p.decoder))
+            .collect()
     };
-    let ev = evaluate(&model, &rec, &set, &windows, &decoders, &opts, &mut |msg, f| {
-        progress.message(msg);
-        progress.fraction(f);
-    })
+    let ev = evaluate(
+        &model,
+        &rec,
+        &set,
+        &windows,
+        &decoders,
+        &opts,
+        &mut |msg, f| {
+            progress.message(msg);
+            progress.fraction(f);
+        },
+    )
     .map_err(failed)?;
     let mut report_path = None;
     if let Some(dir) = &args.report {
         progress.stage(&format!("writing the report into {}", dir.display()));
         let plotted = match pca_action {
             Some(a) => Some(a),
-            None => set.labels.iter().position(|l| l == "walk").filter(|a| fig8_by_action.get(a).is_some_and(|v| v.len() >= 3)).or_else(|| fig8_by_action.iter().max_by_key(|(_, v)| v.len()).map(|(a, _)| *a)),
+            None => set
+                .labels
+                .iter()
+                .position(|l| l == "walk")
+                .filter(|a| fig8_by_action.get(a).is_some_and(|v| v.len() >= 3))
+                .or_else(|| {
+                    fig8_by_action
+                        .iter()
+                        .max_by_key(|(_, v)| v.len())
+                        .map(|(a, _)| *a)
+                }),
         };
         let fig8 = plotted.map(|plotted| {
             let mut per_action = Vec::new();
@@ -273,7 +386,10 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
                     .collect();
                 per_action.push((set.labels[a].clone(), species));
             }
-            Fig8 { plotted: set.labels[plotted].clone(), per_action }
+            Fig8 {
+                plotted: set.labels[plotted].clone(),
+                per_action,
+            }
         });
         let denoiser_log = std::fs::read_to_string(&args.training_log).ok();
         let inputs = ReportInputs {
@@ -288,11 +404,18 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
             command: std::env::args().collect::<Vec<_>>().join(" "),
         };
         // Staged and moved into the folder together: a failure leaves no half report.
-        let write = |source| CliError::Write { path: dir.clone(), source };
+        let write = |source| CliError::Write {
+            path: dir.clone(),
+            source,
+        };
         let mut stage = crate::util::write::Staging::new();
         let staged = stage.folder(dir).map_err(write)?;
         let md = write_report(&staged, &inputs).map_err(write)?;
-        let files: Vec<PathBuf> = std::fs::read_dir(&staged).map_err(write)?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_file()).collect();
+        let files: Vec<PathBuf> = std::fs::read_dir(&staged)
+            .map_err(write)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file())
+            .collect();
         stage.adopt(&files);
         stage.commit().map_err(write)?;
         report_path = Some(dir.join(md.file_name().unwrap_or_default()));
@@ -300,7 +423,9 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     progress.finish();
     if ev.isometry_skipped > 0 && !g.json {
         let need = match opts.isometry.map(|o| o.kind) {
-            Some(crate::reconstruct::isometry::IsometryKind::Arap) => "its identity's mesh (not with --no-meshes)",
+            Some(crate::reconstruct::isometry::IsometryKind::Arap) => {
+                "its identity's mesh (not with --no-meshes)"
+            }
             _ => "the data set's edge rows (rebuild it with this version of `dataset build`)",
         };
         eprintln!("warning: the --isometry restoration was not applied to {} of the samples: it needs {need}", ev.isometry_skipped);
@@ -320,7 +445,13 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         for s in &skipped {
             eprintln!("no ARAP/RMSE for {}: {}", s["identity"], s["reason"]);
         }
-        println!("{} windows of {} identities, {} samples; {:.1} s", ev.overall.windows, ev.identities.len(), ev.overall.samples, t0.elapsed().as_secs_f64());
+        println!(
+            "{} windows of {} identities, {} samples; {:.1} s",
+            ev.overall.windows,
+            ev.identities.len(),
+            ev.overall.samples,
+            t0.elapsed().as_secs_f64()
+        );
     }
     Ok(())
 }
@@ -353,11 +484,31 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     let (model, rec) = g.load()?;
     let animator = Animator::new(model, &g.model)?;
     let model = &animator.model;
-    let present: Vec<String> = rec.training["actions"].as_array().map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect()).unwrap_or_else(|| model.labels.clone());
-    let actions: Vec<usize> = if args.action.eq_ignore_ascii_case("all") { present.iter().filter_map(|l| model.action_index(l)).collect() } else { vec![animator.action(&args.action).map_err(|e| usage(format!("{e} (or `all`)")))?] };
+    let present: Vec<String> = rec.training["actions"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_else(|| model.labels.clone());
+    let actions: Vec<usize> = if args.action.eq_ignore_ascii_case("all") {
+        present
+            .iter()
+            .filter_map(|l| model.action_index(l))
+            .collect()
+    } else {
+        vec![animator
+            .action(&args.action)
+            .map_err(|e| usage(format!("{e} (or `all`)")))?]
+    };
     // Past the first window only looping actions chain windows (one-shot ones hold a pose).
     let actions: Vec<usize> = if g.window > 1 {
-        let cyclic: Vec<usize> = actions.iter().copied().filter(|&a| crate::data::actions::is_cyclic(&model.labels[a])).collect();
+        let cyclic: Vec<usize> = actions
+            .iter()
+            .copied()
+            .filter(|&a| crate::data::actions::is_cyclic(&model.labels[a]))
+            .collect();
         if cyclic.is_empty() {
             return Err(usage(format!("--window {}: `{}` is a one-shot action, held past its first window (windows after the first exist for {})", g.window, args.action, crate::data::actions::CYCLIC.join(", "))));
         }
@@ -367,11 +518,30 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
     };
     progress.stage(&format!("preparing {}", args.mesh.display()));
     let input = crate::pipeline::MeshInput::load(&args.mesh)?;
-    let animator = super::sample::with_descriptors(animator.with_alignments(super::load_alignments(&args.alignment).ok().flatten()), &input.mesh, g.features.as_deref())?;
+    let animator = super::sample::with_descriptors(
+        animator.with_alignments(super::load_alignments(&args.alignment).ok().flatten()),
+        &input.mesh,
+        g.features.as_deref(),
+    )?;
     let prep = animator.prepare(&input.mesh, &args.mesh, &progress)?;
     let backend = backend(args.cpu, args.gpu, g.json)?;
-    let device = sampling_device(&backend, args.gpu, crate::gpu::denoiser::WeightStorage::F32, g.json);
-    let ev = crate::eval::mesh::evaluate_mesh(&animator, &prep, &input.mesh, &rec, &actions, g.window, &request, device, &progress)?;
+    let device = sampling_device(
+        &backend,
+        args.gpu,
+        crate::gpu::denoiser::WeightStorage::F32,
+        g.json,
+    );
+    let ev = crate::eval::mesh::evaluate_mesh(
+        &animator,
+        &prep,
+        &input.mesh,
+        &rec,
+        &actions,
+        g.window,
+        &request,
+        device,
+        &progress,
+    )?;
     progress.finish();
     let al = &prep.alignment;
     let mut out = serde_json::to_value(&ev).expect("serializable");
@@ -388,11 +558,23 @@ pub fn run_eval_mesh(args: &EvalMeshArgs) -> Result<(), CliError> {
         println!("{out}");
     } else {
         println!("{}: {} vertices, T condition number {:.1}, rest coefficients |z| max {:.1} (rms {:.2}) against the training shapes", args.mesh.display(), input.mesh.vertex_count(), al.condition_number, ev.rest_coefficients_z.max, ev.rest_coefficients_z.rms);
-        println!("{:<8} {:>8} {:>8} {:>8}  predicted", "action", "recog.", "ARAP", "RMSE");
+        println!(
+            "{:<8} {:>8} {:>8} {:>8}  predicted",
+            "action", "recog.", "ARAP", "RMSE"
+        );
         for (name, v) in &ev.per_action {
-            println!("{:<8} {:>8.3} {:>8.4} {:>8.4}  {:?}", name, v.recognition_accuracy, v.arap, v.rmse, v.predicted);
+            println!(
+                "{:<8} {:>8.3} {:>8.4} {:>8.4}  {:?}",
+                name, v.recognition_accuracy, v.arap, v.rmse, v.predicted
+            );
         }
-        println!("overall: recognition {:.3}, ARAP {:.4}, RMSE {:.4}; {:.1} s", ev.recognition_accuracy, ev.arap, ev.rmse, t0.elapsed().as_secs_f64());
+        println!(
+            "overall: recognition {:.3}, ARAP {:.4}, RMSE {:.4}; {:.1} s",
+            ev.recognition_accuracy,
+            ev.arap,
+            ev.rmse,
+            t0.elapsed().as_secs_f64()
+        );
     }
     Ok(())
 }

@@ -30,40 +30,60 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// The k lowest eigenpairs of L φ = λ M φ of a mesh (normalized to the unit sphere).
-    #[command(after_help = "Example:\n  spectralflow spectrum ../shared/data/static/spot/spot_triangulated.obj --k 32 --out spot-k32.safetensors")]
+    #[command(
+        after_help = "Example:\n  spectralflow spectrum ../shared/data/static/spot/spot_triangulated.obj --k 32 --out spot-k32.safetensors"
+    )]
     Spectrum(spectrum::SpectrumArgs),
     /// Regularized spectral reconstruction (paper Eq. 3-5) of a mesh or a pose of it.
-    #[command(after_help = "Example:\n  spectralflow reconstruct assets/template-quadruped.obj --k 32 --out reconstructed.obj")]
+    #[command(
+        after_help = "Example:\n  spectralflow reconstruct assets/template-quadruped.obj --k 32 --out reconstructed.obj"
+    )]
     Reconstruct(reconstruct::ReconstructArgs),
     /// Align a mesh's eigenbasis to a template (paper §3.1): correspondences, T, S, orientation.
-    #[command(after_help = "Example:\n  spectralflow align ../shared/data/quaternius-animals/Horse.glb --template assets/template-quadruped.obj --features wks --out horse-aligned.safetensors")]
+    #[command(
+        after_help = "Example:\n  spectralflow align ../shared/data/quaternius-animals/Horse.glb --template assets/template-quadruped.obj --features wks --out horse-aligned.safetensors"
+    )]
     Align(align::AlignArgs),
     /// Build or inspect a spectral training data set (aligned ΔC windows).
-    #[command(after_help = "Example:\n  spectralflow dataset build --source ../shared/data/quaternius-animals --holdout wolf --out D.safetensors")]
+    #[command(
+        after_help = "Example:\n  spectralflow dataset build --source ../shared/data/quaternius-animals --holdout wolf --out D.safetensors"
+    )]
     Dataset {
         #[command(subcommand)]
         command: dataset::DatasetCommand,
     },
     /// Train the spectral diffusion model on a data set (DDPM, paper §3.3).
-    #[command(after_help = "Example:\n  spectralflow train --dataset D.safetensors --out my-model.safetensors --steps 6000")]
+    #[command(
+        after_help = "Example:\n  spectralflow train --dataset D.safetensors --out my-model.safetensors --steps 6000"
+    )]
     Train(train::TrainArgs),
     /// Generate spectral motion for a mesh and an action with a trained model.
-    #[command(after_help = "Example:\n  spectralflow sample --mesh ../shared/data/quaternius-animals/Horse.glb --action walk --samples 4 --out horse-walk.safetensors")]
+    #[command(
+        after_help = "Example:\n  spectralflow sample --mesh ../shared/data/quaternius-animals/Horse.glb --action walk --samples 4 --out horse-walk.safetensors"
+    )]
     Sample(sample::SampleArgs),
     /// Animate a static mesh from an action label: GLB (morph targets and skinned), OBJ
     /// frames, a preview GIF.
-    #[command(after_help = "Example:\n  spectralflow animate --action walk --out walk.glb --preview walk.gif")]
+    #[command(
+        after_help = "Example:\n  spectralflow animate --action walk --out walk.glb --preview walk.gif"
+    )]
     Animate(animate::AnimateArgs),
     /// Train the action recognizer that `eval` measures recognition, FID and diversity with.
-    #[command(after_help = "Example:\n  spectralflow train-recognizer --dataset D.safetensors --out my-recognizer.safetensors")]
+    #[command(
+        after_help = "Example:\n  spectralflow train-recognizer --dataset D.safetensors --out my-recognizer.safetensors"
+    )]
     TrainRecognizer(eval::TrainRecognizerArgs),
     /// Evaluate a model on a data set's held-out species: recognition, FID, diversity,
     /// multimodality, vertex error, smoothness, ARAP, RMSE, with the real data's ceilings.
-    #[command(after_help = "Example:\n  spectralflow eval --dataset D.safetensors --samples 3 --windows-per-pair 2 --report report/")]
+    #[command(
+        after_help = "Example:\n  spectralflow eval --dataset D.safetensors --samples 3 --windows-per-pair 2 --report report/"
+    )]
     Eval(eval::EvalArgs),
     /// Evaluate a model's motion on any mesh (no ground truth): recognition, ARAP, RMSE and the
     /// correspondence confidence.
-    #[command(after_help = "Example:\n  spectralflow eval-mesh ../shared/data/quaternius-animals/Wolf.glb --action all --samples 6")]
+    #[command(
+        after_help = "Example:\n  spectralflow eval-mesh ../shared/data/quaternius-animals/Wolf.glb --action all --samples 6"
+    )]
     EvalMesh(eval::EvalMeshArgs),
     /// List the actions a model knows, which of them loop (chained past one window, `--loop`)
     /// and which hold their last pose.
@@ -89,19 +109,44 @@ fn run_actions(a: &ActionsArgs) -> Result<(), CliError> {
     let model = load_model(&a.model)?;
     // The actions the training data had clips of (the recognizer's record; the model's
     // vocabulary is the whole canonical set).
-    let with_clips: Option<Vec<String>> = load_recognizer(&a.recognizer).ok().and_then(|r| r.training["actions"].as_array().map(|v| v.iter().filter_map(|x| x.as_str().map(str::to_string)).collect()));
+    let with_clips: Option<Vec<String>> = load_recognizer(&a.recognizer).ok().and_then(|r| {
+        r.training["actions"].as_array().map(|v| {
+            v.iter()
+                .filter_map(|x| x.as_str().map(str::to_string))
+                .collect()
+        })
+    });
     let rows: Vec<serde_json::Value> = model
         .labels
         .iter()
         .map(|l| serde_json::json!({"action": l, "looping": crate::data::actions::is_cyclic(l), "has_training_clips": with_clips.as_ref().map(|c| c.contains(l))}))
         .collect();
     if a.json {
-        println!("{}", serde_json::json!({"model": a.model.display().to_string(), "window": model.config().frames, "actions": rows}));
+        println!(
+            "{}",
+            serde_json::json!({"model": a.model.display().to_string(), "window": model.config().frames, "actions": rows})
+        );
     } else {
-        println!("{} ({} frames per window):", a.model.display(), model.config().frames);
+        println!(
+            "{} ({} frames per window):",
+            a.model.display(),
+            model.config().frames
+        );
         for r in &rows {
-            let clips = if r["has_training_clips"].as_bool() == Some(false) { " (no training clip: its motion is not learned)" } else { "" };
-            println!("  {:<8} {}{clips}", r["action"].as_str().unwrap_or(""), if r["looping"].as_bool() == Some(true) { "looping: chained past one window, --loop cuts a cycle" } else { "one-shot: holds its last pose past one window" });
+            let clips = if r["has_training_clips"].as_bool() == Some(false) {
+                " (no training clip: its motion is not learned)"
+            } else {
+                ""
+            };
+            println!(
+                "  {:<8} {}{clips}",
+                r["action"].as_str().unwrap_or(""),
+                if r["looping"].as_bool() == Some(true) {
+                    "looping: chained past one window, --loop cuts a cycle"
+                } else {
+                    "one-shot: holds its last pose past one window"
+                }
+            );
         }
     }
     Ok(())
@@ -151,9 +196,14 @@ impl GeometryArgs {
     /// The weld options, checked (`--weld-tol` finite and in [0, 1)).
     pub fn weld_options(&self) -> Result<WeldOptions, CliError> {
         if !(self.weld_tol.is_finite() && (0.0..1.0).contains(&self.weld_tol)) {
-            return Err(CliError::Usage(format!("--weld-tol {}: expected a fraction of the bounding-box diagonal in [0, 1)", self.weld_tol)));
+            return Err(CliError::Usage(format!(
+                "--weld-tol {}: expected a fraction of the bounding-box diagonal in [0, 1)",
+                self.weld_tol
+            )));
         }
-        Ok(WeldOptions { tolerance: self.weld_tol })
+        Ok(WeldOptions {
+            tolerance: self.weld_tol,
+        })
     }
 }
 
@@ -171,9 +221,15 @@ pub enum CliError {
     #[error(transparent)]
     Checkpoint(#[from] crate::align::checkpoint::CheckpointError),
     #[error("{}: {source}", path.display())]
-    Align { path: PathBuf, source: crate::align::AlignError },
+    Align {
+        path: PathBuf,
+        source: crate::align::AlignError,
+    },
     #[error("{}: {source}", path.display())]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Pipeline(#[from] crate::pipeline::PipelineError),
     /// A command line that asks for something impossible (exit code 2).
@@ -202,13 +258,17 @@ pub(crate) fn load_model(path: &std::path::Path) -> Result<crate::denoiser::Mode
 }
 
 /// Reads the recognizer at `path`, or the built-in copy as [`load_model`] does.
-pub(crate) fn load_recognizer(path: &std::path::Path) -> Result<crate::eval::recognizer::Recognizer, CliError> {
+pub(crate) fn load_recognizer(
+    path: &std::path::Path,
+) -> Result<crate::eval::recognizer::Recognizer, CliError> {
     Ok(crate::pipeline::load_recognizer(path)?)
 }
 
 /// The stored alignments at `path` (or the built-in copy of the default path); `None` when
 /// there is no such file.
-pub(crate) fn load_alignments(path: &std::path::Path) -> Result<Option<crate::align::cache::CachedAlignment>, CliError> {
+pub(crate) fn load_alignments(
+    path: &std::path::Path,
+) -> Result<Option<crate::align::cache::CachedAlignment>, CliError> {
     Ok(crate::pipeline::load_alignments(path)?)
 }
 

@@ -16,7 +16,12 @@ impl Progress {
             ProgressBar::hidden()
         } else {
             let b = ProgressBar::new(1000);
-            b.set_style(ProgressStyle::with_template("{spinner} {elapsed:>4} {msg} {wide_bar} {percent:>3}%").unwrap());
+            b.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} {elapsed:>4} {msg} {wide_bar} {percent:>3}%",
+                )
+                .unwrap(),
+            );
             b.enable_steady_tick(Duration::from_millis(120));
             b
         };

@@ -13,7 +13,9 @@ use super::{CliError, GeometryArgs};
 
 use crate::mesh::io::write_obj;
 use crate::mesh::load_raw;
-use crate::reconstruct::{mat_to_positions, positions_to_mat, vertex_errors, Reconstructor, SmoothnessTerm};
+use crate::reconstruct::{
+    mat_to_positions, positions_to_mat, vertex_errors, Reconstructor, SmoothnessTerm,
+};
 
 #[derive(clap::Args, Debug)]
 pub struct ReconstructArgs {
@@ -54,7 +56,9 @@ pub fn run(a: &ReconstructArgs) -> Result<(), CliError> {
     let total = Instant::now();
     for (name, v) in [("--lambda-lap", a.lambda_lap), ("--lambda-l2", a.lambda_l2)] {
         if !(v >= 0.0 && v.is_finite()) {
-            return Err(CliError::Usage(format!("{name} must be a finite number ≥ 0, found {v}")));
+            return Err(CliError::Usage(format!(
+                "{name} must be a finite number ≥ 0, found {v}"
+            )));
         }
     }
     let progress = Progress::new(a.geometry.json);
@@ -70,11 +74,22 @@ pub fn run(a: &ReconstructArgs) -> Result<(), CliError> {
         SmoothnessArg::MassNormalized => SmoothnessTerm::MassNormalized,
         SmoothnessArg::Paper => SmoothnessTerm::Paper,
     };
-    let rec = Reconstructor::new(an.basis.vectors.as_ref(), &an.ops.mass, &an.ops.laplacian, a.lambda_lap, a.lambda_l2, term)?;
+    let rec = Reconstructor::new(
+        an.basis.vectors.as_ref(),
+        &an.ops.mass,
+        &an.ops.laplacian,
+        a.lambda_lap,
+        a.lambda_l2,
+        term,
+    )?;
     let c = rec.coefficients(positions_to_mat(&target).as_ref())?;
     // Eq. (5) on the chosen backend: the WGSL decode kernel when an adapter exists.
     let backend = super::sample::backend(a.cpu, a.gpu, a.geometry.json)?;
-    let v = mat_to_positions(backend.decode(an.basis.vectors.as_ref(), c.as_ref())?.as_ref());
+    let v = mat_to_positions(
+        backend
+            .decode(an.basis.vectors.as_ref(), c.as_ref())?
+            .as_ref(),
+    );
     let (rms, max) = vertex_errors(&v, &target);
     let seconds_reconstruct = t.elapsed().as_secs_f64();
     if let Some(out) = &a.out {

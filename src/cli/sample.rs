@@ -28,8 +28,16 @@ pub use crate::denoiser::diffusion::ShapeFeature as ShapeFeatureArg;
 
 /// `animator` with the descriptors `features` names (`--features`) when no stored alignment
 /// fits `mesh`.
-pub(crate) fn with_descriptors(animator: Animator, mesh: &Mesh, features: Option<&str>) -> Result<Animator, CliError> {
-    Ok(if animator.has_stored_alignment(mesh) { animator } else { animator.with_descriptor(crate::pipeline::descriptor(features)?) })
+pub(crate) fn with_descriptors(
+    animator: Animator,
+    mesh: &Mesh,
+    features: Option<&str>,
+) -> Result<Animator, CliError> {
+    Ok(if animator.has_stored_alignment(mesh) {
+        animator
+    } else {
+        animator.with_descriptor(crate::pipeline::descriptor(features)?)
+    })
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -148,7 +156,15 @@ pub struct SamplerArgs {
 impl SamplerArgs {
     /// The restoration asked for, if any.
     pub fn isometry(&self) -> Option<crate::reconstruct::isometry::IsometryOptions> {
-        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions { mu: self.isometry, target: self.isometry_target, strict: self.isometry_strict, onset: self.isometry_onset, held_onset: self.isometry_held_onset, kind: self.isometry_kind, ..Default::default() })
+        (self.isometry > 0.0).then(|| crate::reconstruct::isometry::IsometryOptions {
+            mu: self.isometry,
+            target: self.isometry_target,
+            strict: self.isometry_strict,
+            onset: self.isometry_onset,
+            held_onset: self.isometry_held_onset,
+            kind: self.isometry_kind,
+            ..Default::default()
+        })
     }
 
     /// The guidance of a window drawn from a real frame (`--guidance`, 1 when not given).
@@ -158,12 +174,16 @@ impl SamplerArgs {
 
     /// The guidance of the first window, drawn from the rest pose.
     pub fn rest_guidance(&self) -> f64 {
-        self.rest_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_REST_GUIDANCE)
+        self.rest_guidance
+            .or(self.guidance)
+            .unwrap_or(crate::pipeline::DEFAULT_REST_GUIDANCE)
     }
 
     /// The guidance of each window after the first.
     pub fn rollout_guidance(&self) -> f64 {
-        self.rollout_guidance.or(self.guidance).unwrap_or(crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE)
+        self.rollout_guidance
+            .or(self.guidance)
+            .unwrap_or(crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE)
     }
 
     /// The bound `--condition-clamp` asks for (`None`: 0, off).
@@ -174,28 +194,46 @@ impl SamplerArgs {
     /// How later windows of a gait keep their pace: off with `--no-pace`, and by default when
     /// `--guidance` or `--rollout-guidance` fixes the scale and `--pace-scales` is not given.
     pub fn pace(&self) -> Option<crate::denoiser::diffusion::Pace> {
-        let scales = match (&self.pace_scales, self.no_pace, self.guidance.or(self.rollout_guidance)) {
+        let scales = match (
+            &self.pace_scales,
+            self.no_pace,
+            self.guidance.or(self.rollout_guidance),
+        ) {
             (_, true, _) => return None,
             (Some(s), _, _) => s.clone(),
             (None, _, Some(_)) => return None,
             (None, _, None) => crate::denoiser::diffusion::DEFAULT_PACE_SCALES.to_vec(),
         };
-        Some(crate::denoiser::diffusion::Pace { scales, tolerance: self.pace_tolerance })
+        Some(crate::denoiser::diffusion::Pace {
+            scales,
+            tolerance: self.pace_tolerance,
+        })
     }
 
     /// The sampler the options name.
     pub fn sampler(&self) -> Sampler {
         match self.sampler {
-            SamplerArg::Ddim => Sampler::Ddim { steps: self.steps, eta: self.eta },
+            SamplerArg::Ddim => Sampler::Ddim {
+                steps: self.steps,
+                eta: self.eta,
+            },
             SamplerArg::Ddpm => Sampler::Ddpm,
         }
     }
 
     /// The library's request for `action` with these options (`frames`: the count asked for),
     /// checked.
-    pub fn request(&self, action: &str, frames: Option<usize>, samples: usize) -> Result<MotionRequest, CliError> {
+    pub fn request(
+        &self,
+        action: &str,
+        frames: Option<usize>,
+        samples: usize,
+    ) -> Result<MotionRequest, CliError> {
         if !(self.isometry.is_finite() && self.isometry >= 0.0) {
-            return Err(CliError::Usage(format!("--isometry {}: expected a finite weight ≥ 0", self.isometry)));
+            return Err(CliError::Usage(format!(
+                "--isometry {}: expected a finite weight ≥ 0",
+                self.isometry
+            )));
         }
         let r = MotionRequest {
             action: action.to_string(),
@@ -257,8 +295,16 @@ pub struct SamplingArgs {
 
 impl SamplingArgs {
     /// `animator` with the descriptors of `--features` when no stored alignment fits `mesh`.
-    pub(crate) fn descriptors_for(&self, animator: Animator, mesh: &Mesh) -> Result<Animator, CliError> {
-        with_descriptors(animator.with_best_effort(self.best_effort), mesh, self.features.as_deref())
+    pub(crate) fn descriptors_for(
+        &self,
+        animator: Animator,
+        mesh: &Mesh,
+    ) -> Result<Animator, CliError> {
+        with_descriptors(
+            animator.with_best_effort(self.best_effort),
+            mesh,
+            self.features.as_deref(),
+        )
     }
 
     pub(crate) fn storage(&self) -> crate::gpu::denoiser::WeightStorage {
@@ -306,12 +352,23 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     let seconds_sampling = ts.elapsed().as_secs_f64();
     let (n, frames, k) = (motion.samples, motion.frames, motion.k);
     let (c0, delta) = (&motion.c0, &motion.delta);
-    let coeffs: Vec<f64> = delta.iter().enumerate().map(|(i, d)| d + c0[i % (k * 3)]).collect();
-    let bytes = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect() };
+    let coeffs: Vec<f64> = delta
+        .iter()
+        .enumerate()
+        .map(|(i, d)| d + c0[i % (k * 3)])
+        .collect();
+    let bytes =
+        |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect() };
     let (bd, bc, b0) = (bytes(delta), bytes(&coeffs), bytes(c0));
     let tensors = vec![
-        ("delta", TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bd).unwrap()),
-        ("coefficients", TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bc).unwrap()),
+        (
+            "delta",
+            TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bd).unwrap(),
+        ),
+        (
+            "coefficients",
+            TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bc).unwrap(),
+        ),
         ("c0", TensorView::new(Dtype::F32, vec![k, 3], &b0).unwrap()),
     ];
     let sampler = request.sampler;
@@ -335,8 +392,16 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
     .into_iter()
     .map(|(x, y)| (x.to_string(), y))
     .collect();
-    let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Write { path: args.out.clone(), source: std::io::Error::other(e.to_string()) })?;
-    crate::util::write::write_atomic(&args.out, |w| w.write_all(&out)).map_err(|source| CliError::Write { path: args.out.clone(), source })?;
+    let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Write {
+        path: args.out.clone(),
+        source: std::io::Error::other(e.to_string()),
+    })?;
+    crate::util::write::write_atomic(&args.out, |w| w.write_all(&out)).map_err(|source| {
+        CliError::Write {
+            path: args.out.clone(),
+            source,
+        }
+    })?;
     progress.finish();
     // Motion size: RMS of ΔĈ per frame, in the template's units (coefficients).
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();
@@ -374,12 +439,20 @@ pub(crate) fn backend(cpu: bool, gpu: bool, quiet: bool) -> Result<Backend, CliE
 
 /// Where the sampler runs on `backend` ([`crate::pipeline::sampler_device`]: a hardware
 /// adapter, or any adapter with `--gpu`, else the CPU). Says which on stderr unless `quiet`.
-pub(crate) fn sampling_device(backend: &Backend, gpu: bool, storage: crate::gpu::denoiser::WeightStorage, quiet: bool) -> crate::pipeline::SamplerDevice<'_> {
+pub(crate) fn sampling_device(
+    backend: &Backend,
+    gpu: bool,
+    storage: crate::gpu::denoiser::WeightStorage,
+    quiet: bool,
+) -> crate::pipeline::SamplerDevice<'_> {
     let device = crate::pipeline::sampler_device(backend, gpu, storage);
     if !quiet {
         match (backend, device) {
             (_, Some((g, _))) => eprintln!("sampler: GPU, {}", g.adapter),
-            (Backend::Gpu(g), None) => eprintln!("sampler: CPU ({} is a software adapter; --gpu to use it)", g.adapter),
+            (Backend::Gpu(g), None) => eprintln!(
+                "sampler: CPU ({} is a software adapter; --gpu to use it)",
+                g.adapter
+            ),
             (Backend::Cpu, None) => {}
         }
     }

@@ -48,7 +48,10 @@ pub fn analyze(path: &Path, g: &GeometryArgs, progress: &Progress) -> Result<Ana
     let seconds_laplacian = t.elapsed().as_secs_f64();
     progress.stage(&format!("{} lowest eigenpairs", g.k));
     let t = Instant::now();
-    let opts = EigenOptions { best_effort: g.best_effort, ..EigenOptions::smooth(g.k, &mesh.vertices) };
+    let opts = EigenOptions {
+        best_effort: g.best_effort,
+        ..EigenOptions::smooth(g.k, &mesh.vertices)
+    };
     let basis = eigenbasis_with_progress(&ops.laplacian, &ops.mass, &opts, &mut |f| progress.fraction(f)).map_err(|e| match e {
         crate::spectrum::SpectrumError::TooManyEigenpairs { k, n } => CliError::Usage(format!(
             "{}: k = {k} eigenpairs were asked for, but the mesh has only {n} vertices after welding: choose --k {n} or less",
@@ -57,7 +60,15 @@ pub fn analyze(path: &Path, g: &GeometryArgs, progress: &Progress) -> Result<Ana
         other => other.into(),
     })?;
     let seconds_eigensolve = t.elapsed().as_secs_f64();
-    Ok(Analyzed { raw, mesh, ops, basis, seconds_load, seconds_laplacian, seconds_eigensolve })
+    Ok(Analyzed {
+        raw,
+        mesh,
+        ops,
+        basis,
+        seconds_load,
+        seconds_laplacian,
+        seconds_eigensolve,
+    })
 }
 
 pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
@@ -72,7 +83,11 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
     let b = &an.basis;
     let r = &an.mesh.report;
     // (Only with --best-effort: otherwise a basis that did not converge is an error.)
-    let warnings: Vec<String> = if b.stats.converged { Vec::new() } else { vec![format!("the eigensolver stopped before every residual met its tolerance (max residual {:.1e}; --best-effort)", b.max_residual)] };
+    let warnings: Vec<String> = if b.stats.converged {
+        Vec::new()
+    } else {
+        vec![format!("the eigensolver stopped before every residual met its tolerance (max residual {:.1e}; --best-effort)", b.max_residual)]
+    };
     let report = json!({
         "mesh": a.mesh.display().to_string(),
         "vertices": an.mesh.vertex_count(),
@@ -107,10 +122,27 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
     if a.geometry.json {
         println!("{}", report);
     } else {
-        println!("{}: {} vertices ({} in the file), {} faces, {} component(s), {} bridge edge(s)", a.mesh.display(), an.mesh.vertex_count(), r.file_vertices, an.mesh.faces.len(), an.ops.components, an.ops.bridges);
+        println!(
+            "{}: {} vertices ({} in the file), {} faces, {} component(s), {} bridge edge(s)",
+            a.mesh.display(),
+            an.mesh.vertex_count(),
+            r.file_vertices,
+            an.mesh.faces.len(),
+            an.ops.components,
+            an.ops.bridges
+        );
         println!("k = {}: eigenvalues {:.6?}", b.values.len(), b.values);
-        println!("max residual {:.2e}, orthonormality error {:.2e}", b.max_residual, b.orthonormality_error);
-        println!("seconds: load {:.3}, laplacian {:.3}, eigensolve {:.3}, total {:.3}", an.seconds_load, an.seconds_laplacian, an.seconds_eigensolve, total.elapsed().as_secs_f64());
+        println!(
+            "max residual {:.2e}, orthonormality error {:.2e}",
+            b.max_residual, b.orthonormality_error
+        );
+        println!(
+            "seconds: load {:.3}, laplacian {:.3}, eigensolve {:.3}, total {:.3}",
+            an.seconds_load,
+            an.seconds_laplacian,
+            an.seconds_eigensolve,
+            total.elapsed().as_secs_f64()
+        );
         for w in &warnings {
             eprintln!("warning: {w}");
         }
@@ -122,10 +154,23 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
 /// i64: the welded vertex of each file vertex); metadata: k, laplacian, normalization, source.
 pub fn write_basis(path: &Path, an: &Analyzed) -> Result<(), CliError> {
     let (n, k) = (an.basis.vectors.nrows(), an.basis.vectors.ncols());
-    let basis: Vec<u8> = (0..n).flat_map(|i| (0..k).map(move |j| (i, j))).flat_map(|(i, j)| an.basis.vectors[(i, j)].to_le_bytes()).collect();
-    let eig: Vec<u8> = an.basis.values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let basis: Vec<u8> = (0..n)
+        .flat_map(|i| (0..k).map(move |j| (i, j)))
+        .flat_map(|(i, j)| an.basis.vectors[(i, j)].to_le_bytes())
+        .collect();
+    let eig: Vec<u8> = an
+        .basis
+        .values
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     let mass: Vec<u8> = an.ops.mass.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let wm: Vec<u8> = an.mesh.weld_map.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect();
+    let wm: Vec<u8> = an
+        .mesh
+        .weld_map
+        .iter()
+        .flat_map(|&v| (v as i64).to_le_bytes())
+        .collect();
     fn view(shape: Vec<usize>, dt: Dtype, data: &[u8]) -> TensorView<'_> {
         TensorView::new(dt, shape, data).expect("consistent tensor")
     }
@@ -133,7 +178,10 @@ pub fn write_basis(path: &Path, an: &Analyzed) -> Result<(), CliError> {
         ("basis", view(vec![n, k], Dtype::F64, &basis)),
         ("eigenvalues", view(vec![k], Dtype::F64, &eig)),
         ("mass", view(vec![n], Dtype::F64, &mass)),
-        ("weld_map", view(vec![an.mesh.weld_map.len()], Dtype::I64, &wm)),
+        (
+            "weld_map",
+            view(vec![an.mesh.weld_map.len()], Dtype::I64, &wm),
+        ),
     ];
     let nz = an.mesh.normalization;
     let meta: HashMap<String, String> = [
@@ -148,6 +196,10 @@ pub fn write_basis(path: &Path, an: &Analyzed) -> Result<(), CliError> {
     .into_iter()
     .map(|(a, b)| (a.to_string(), b))
     .collect();
-    let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
-    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write { path: path.to_path_buf(), source: e })
+    let bytes = safetensors::tensor::serialize(tensors, Some(meta))
+        .map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
+    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write {
+        path: path.to_path_buf(),
+        source: e,
+    })
 }

@@ -155,20 +155,46 @@ pub enum FirstFrameArg {
 /// per-sample condition, d = 8 (token width 256 at k = 32), 4 blocks,
 /// 4 heads, MLP ×2 — 3.43 M parameters at k = 32, C = 128.
 pub fn default_config(k: usize, frames: usize, actions: usize, feature_dim: usize) -> Config {
-    Config { k, frames, coef_dim: 8, layers: 4, heads: 4, mlp_ratio: 2, feature_dim, actions, shape_feature: true, eps_skip: false, prediction: Prediction::X0, first_frame_condition: true, x0_skip: false, band_limit: 0, history: Vec::new() }
+    Config {
+        k,
+        frames,
+        coef_dim: 8,
+        layers: 4,
+        heads: 4,
+        mlp_ratio: 2,
+        feature_dim,
+        actions,
+        shape_feature: true,
+        eps_skip: false,
+        prediction: Prediction::X0,
+        first_frame_condition: true,
+        x0_skip: false,
+        band_limit: 0,
+        history: Vec::new(),
+    }
 }
 
 fn with_ext(p: &Path, ext: &str) -> PathBuf {
-    let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = p
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     p.with_file_name(format!("{stem}.{ext}"))
 }
 
 pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let t0 = Instant::now();
     let err = |e: crate::denoiser::train::TrainError| CliError::Failed(e.to_string());
-    for (flag, v) in [("--p-rest", a.p_rest), ("--rest-share", a.rest_share), ("--p-feature-drop", a.p_feature_drop), ("--p-uncond", a.p_uncond)] {
+    for (flag, v) in [
+        ("--p-rest", a.p_rest),
+        ("--rest-share", a.rest_share),
+        ("--p-feature-drop", a.p_feature_drop),
+        ("--p-uncond", a.p_uncond),
+    ] {
         if !(0.0..=1.0).contains(&v) {
-            return Err(CliError::Usage(format!("{flag} {v}: expected a probability in [0, 1]")));
+            return Err(CliError::Usage(format!(
+                "{flag} {v}: expected a probability in [0, 1]"
+            )));
         }
     }
     let set = TrainingSet::open(&a.dataset).map_err(err)?;
@@ -176,12 +202,21 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(format!("--lambda-edge {}: {} has no `edge_basis` (rebuild it with this version of `spectralflow dataset build`)", a.lambda_edge, a.dataset.display())));
     }
     if a.lambda_edge > 0.0 && a.prediction != Prediction::X0 && a.resume.is_none() {
-        return Err(CliError::Usage("--lambda-edge needs --prediction x0 (the loss is on the predicted clean frames)".into()));
+        return Err(CliError::Usage(
+            "--lambda-edge needs --prediction x0 (the loss is on the predicted clean frames)"
+                .into(),
+        ));
     }
     if a.batch == 0 || a.steps == 0 {
-        return Err(CliError::Usage(format!("--batch {} and --steps {}: both must be at least 1", a.batch, a.steps)));
+        return Err(CliError::Usage(format!(
+            "--batch {} and --steps {}: both must be at least 1",
+            a.batch, a.steps
+        )));
     }
-    let ckpt = a.checkpoint.clone().unwrap_or_else(|| with_ext(&a.out, "ckpt.safetensors"));
+    let ckpt = a
+        .checkpoint
+        .clone()
+        .unwrap_or_else(|| with_ext(&a.out, "ckpt.safetensors"));
     let log = a.log.clone().unwrap_or_else(|| with_ext(&a.out, "csv"));
     let mut tr = match &a.resume {
         Some(p) => Trainer::resume(p, &set, Some(a.steps)).map_err(err)?,
@@ -196,7 +231,11 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 prediction: a.prediction,
                 first_frame_condition: a.first_frame == FirstFrameArg::Condition,
                 x0_skip: a.x0_skip && a.prediction == Prediction::X0,
-                band_limit: if a.prediction == Prediction::X0 { a.band_limit } else { 0 },
+                band_limit: if a.prediction == Prediction::X0 {
+                    a.band_limit
+                } else {
+                    0
+                },
                 history: a.history.clone(),
                 ..default_config(set.k, set.frames, set.labels.len(), set.feature_dim)
             };
@@ -207,7 +246,12 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
                 weight_decay: a.weight_decay,
                 warmup: a.warmup,
                 p_uncond: a.p_uncond,
-                loss: LossWeights { lambda_smooth: a.lambda_smooth, lambda_edge: a.lambda_edge, x0_weighting: a.x0_weighting, ..Default::default() },
+                loss: LossWeights {
+                    lambda_smooth: a.lambda_smooth,
+                    lambda_edge: a.lambda_edge,
+                    x0_weighting: a.x0_weighting,
+                    ..Default::default()
+                },
                 augment: !a.no_augment,
                 seed: a.seed,
                 balance: a.balance,
@@ -227,7 +271,17 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     let mut rows: Vec<String> = Vec::new();
     if a.resume.is_some() {
         if let Ok(text) = std::fs::read_to_string(&log) {
-            rows = text.lines().skip(1).filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_some_and(|s| s <= tr.step)).map(str::to_string).collect();
+            rows = text
+                .lines()
+                .skip(1)
+                .filter(|l| {
+                    l.split(',')
+                        .next()
+                        .and_then(|s| s.parse::<usize>().ok())
+                        .is_some_and(|s| s <= tr.step)
+                })
+                .map(str::to_string)
+                .collect();
         }
     }
     let write_log = |rows: &[String]| -> Result<(), CliError> {
@@ -238,27 +292,51 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
             }
             Ok(())
         })
-        .map_err(|source| CliError::Write { path: log.clone(), source })
+        .map_err(|source| CliError::Write {
+            path: log.clone(),
+            source,
+        })
     };
-    let train_eval: Vec<_> = (0..set.train.len()).step_by((set.train.len() / 64).max(1)).map(|i| set.train[i]).collect();
+    let train_eval: Vec<_> = (0..set.train.len())
+        .step_by((set.train.len() / 64).max(1))
+        .map(|i| set.train[i])
+        .collect();
     let progress = Progress::new(a.json);
-    progress.stage(&format!("training {} parameters on {} windows ({} held out)", tr.layout.len, set.train.len(), set.heldout.len()));
+    progress.stage(&format!(
+        "training {} parameters on {} windows ({} held out)",
+        tr.layout.len,
+        set.train.len(),
+        set.heldout.len()
+    ));
     let start_step = tr.step;
     let mut last = None;
     let mut ema_loss = None::<f64>;
     while tr.step < tr.opts.steps {
         let r = tr.step(&set);
         if !r.loss.total.is_finite() {
-            return Err(CliError::Failed(format!("training diverged at step {}: loss {}", r.step, r.loss.total)));
+            return Err(CliError::Failed(format!(
+                "training diverged at step {}: loss {}",
+                r.step, r.loss.total
+            )));
         }
         ema_loss = Some(ema_loss.map_or(r.loss.total, |e| 0.98 * e + 0.02 * r.loss.total));
         progress.fraction(tr.step as f64 / tr.opts.steps as f64);
-        progress.message(&format!("step {}/{} loss {:.4} lr {:.2e}", tr.step, tr.opts.steps, ema_loss.unwrap(), r.lr));
+        progress.message(&format!(
+            "step {}/{} loss {:.4} lr {:.2e}",
+            tr.step,
+            tr.opts.steps,
+            ema_loss.unwrap(),
+            r.lr
+        ));
         if tr.step % a.eval_every.max(1) == 0 || tr.step == tr.opts.steps {
             let te = tr.evaluate_ema(&set, &train_eval, 2);
             let he = tr.evaluate_ema(&set, &set.heldout, 2);
             // No held-out windows: empty cells, not zeros.
-            let held = if set.heldout.is_empty() { ",,".to_string() } else { format!("{:.6},{:.6},{:.6}", he.total, he.diffusion, he.smooth) };
+            let held = if set.heldout.is_empty() {
+                ",,".to_string()
+            } else {
+                format!("{:.6},{:.6},{:.6}", he.total, he.diffusion, he.smooth)
+            };
             rows.push(format!(
                 "{},{:.3e},{:.6},{:.6},{:.6},{:.4},{:.6},{:.6},{held},{:.1}",
                 r.step,
@@ -290,7 +368,9 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
         "seconds_this_run": t0.elapsed().as_secs_f64(),
     });
     let model = tr.model(&set, info.clone());
-    model.save(&a.out, a.f16).map_err(|e| CliError::Failed(e.to_string()))?;
+    model
+        .save(&a.out, a.f16)
+        .map_err(|e| CliError::Failed(e.to_string()))?;
     progress.finish();
     let report = json!({
         "out": a.out.display().to_string(), "checkpoint": ckpt.display().to_string(), "log": log.display().to_string(),
@@ -299,7 +379,14 @@ pub fn run(a: &TrainArgs) -> Result<(), CliError> {
     if a.json {
         println!("{report}");
     } else {
-        println!("trained {} parameters, steps {}..{} in {:.1} s → {}", tr.layout.len, start_step, tr.step, t0.elapsed().as_secs_f64(), a.out.display());
+        println!(
+            "trained {} parameters, steps {}..{} in {:.1} s → {}",
+            tr.layout.len,
+            start_step,
+            tr.step,
+            t0.elapsed().as_secs_f64(),
+            a.out.display()
+        );
         if let Some((te, he)) = last.filter(|_| !set.heldout.is_empty()) {
             println!("EMA loss: train windows {:.5} (diffusion {:.5}), held-out {:.5} (diffusion {:.5}, smooth {:.5})", te.total, te.diffusion, he.total, he.diffusion, he.smooth);
         }

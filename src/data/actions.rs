@@ -10,7 +10,10 @@
 use std::path::Path;
 
 /// The canonical action labels.
-pub const ACTIONS: [&str; 13] = ["idle", "walk", "run", "jump", "eat", "attack", "hit", "death", "look", "sit", "lie", "swim", "fly"];
+pub const ACTIONS: [&str; 13] = [
+    "idle", "walk", "run", "jump", "eat", "attack", "hit", "death", "look", "sit", "lie", "swim",
+    "fly",
+];
 
 /// The labels whose clips loop (a gait, a stance, grazing): a motion longer than the model's
 /// window chains windows for them. The others (jump, attack, hit, death, look, sit, lie) are one
@@ -80,9 +83,19 @@ pub const DEFAULT_RULES: [(&str, &str); 30] = [
 #[derive(Debug, thiserror::Error)]
 pub enum VocabularyError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
-    #[error("{path}:{line}: expected `pattern = label` with label one of {labels}, found {found:?}")]
-    Syntax { path: String, line: usize, found: String, labels: String },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error(
+        "{path}:{line}: expected `pattern = label` with label one of {labels}, found {found:?}"
+    )]
+    Syntax {
+        path: String,
+        line: usize,
+        found: String,
+        labels: String,
+    },
 }
 
 /// The label set and the name rules.
@@ -94,18 +107,30 @@ pub struct Vocabulary {
 
 impl Default for Vocabulary {
     fn default() -> Self {
-        Self { labels: ACTIONS.iter().map(|s| s.to_string()).collect(), rules: DEFAULT_RULES.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect() }
+        Self {
+            labels: ACTIONS.iter().map(|s| s.to_string()).collect(),
+            rules: DEFAULT_RULES
+                .iter()
+                .map(|(a, b)| (a.to_string(), b.to_string()))
+                .collect(),
+        }
     }
 }
 
 fn squash(s: &str) -> String {
-    s.to_lowercase().chars().filter(|c| !matches!(c, '_' | '-' | ' ' | '.')).collect()
+    s.to_lowercase()
+        .chars()
+        .filter(|c| !matches!(c, '_' | '-' | ' ' | '.'))
+        .collect()
 }
 
 impl Vocabulary {
     /// The default vocabulary with a mapping file's rules put first.
     pub fn with_file(path: &Path) -> Result<Vocabulary, VocabularyError> {
-        let text = std::fs::read_to_string(path).map_err(|source| VocabularyError::Io { path: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| VocabularyError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         let mut v = Vocabulary::default();
         let mut extra = Vec::new();
         for (i, line) in text.lines().enumerate() {
@@ -113,7 +138,12 @@ impl Vocabulary {
             if l.is_empty() {
                 continue;
             }
-            let bad = || VocabularyError::Syntax { path: path.display().to_string(), line: i + 1, found: line.to_string(), labels: v.labels.join(", ") };
+            let bad = || VocabularyError::Syntax {
+                path: path.display().to_string(),
+                line: i + 1,
+                found: line.to_string(),
+                labels: v.labels.join(", "),
+            };
             let (pat, label) = l.split_once('=').ok_or_else(bad)?;
             let (pat, label) = (squash(pat.trim()), label.trim().to_lowercase());
             if pat.is_empty() || !v.labels.contains(&label) {
@@ -129,7 +159,10 @@ impl Vocabulary {
     /// The canonical label of a clip name, or `None` when no rule matches.
     pub fn label(&self, clip: &str) -> Option<&str> {
         let s = squash(clip);
-        self.rules.iter().find(|(p, _)| s.contains(p.as_str())).map(|(_, l)| l.as_str())
+        self.rules
+            .iter()
+            .find(|(p, _)| s.contains(p.as_str()))
+            .map(|(_, l)| l.as_str())
     }
 
     /// The index of a label.

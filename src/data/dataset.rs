@@ -27,9 +27,9 @@ use faer::Mat;
 use super::actions::Vocabulary;
 use super::gltf_anim::{AnimatedGltf, SkeletonScale};
 use super::{anime, gltf_sequences, identity_of, read_obj_sequence, Sequence};
-use crate::mesh::load_raw;
 use crate::align::{align, AlignError, AlignOptions, Alignment, Descriptor, Template};
 use crate::laplacian::{LaplacianOptions, Operators};
+use crate::mesh::load_raw;
 use crate::mesh::{Mesh, MeshError, WeldOptions};
 use crate::reconstruct::{ReconstructError, Reconstructor, SmoothnessTerm};
 use crate::spectrum::{eigenbasis, EigenOptions, Eigenbasis, SpectrumError};
@@ -40,11 +40,17 @@ pub enum DatasetError {
     #[error(transparent)]
     Mesh(#[from] MeshError),
     #[error("{path}: {source}")]
-    Spectrum { path: PathBuf, source: SpectrumError },
+    Spectrum {
+        path: PathBuf,
+        source: SpectrumError,
+    },
     #[error("{path}: {source}")]
     Align { path: PathBuf, source: AlignError },
     #[error("{path}: {source}")]
-    Reconstruct { path: PathBuf, source: ReconstructError },
+    Reconstruct {
+        path: PathBuf,
+        source: ReconstructError,
+    },
     #[error("{path}: {what}")]
     Source { path: PathBuf, what: String },
 }
@@ -85,7 +91,22 @@ pub struct BuildOptions {
 
 impl Default for BuildOptions {
     fn default() -> Self {
-        Self { k: 32, frames: 25, stride: 0, fps: 30.0, lambda_lap: 1e-3, lambda_l2: 1e-3, smoothness: SmoothnessTerm::Paper, holdout: Vec::new(), exclude: Vec::new(), augment: 0, seed: 0x5eed, rigs: Vec::new(), align: AlignOptions::default(), best_effort: false }
+        Self {
+            k: 32,
+            frames: 25,
+            stride: 0,
+            fps: 30.0,
+            lambda_lap: 1e-3,
+            lambda_l2: 1e-3,
+            smoothness: SmoothnessTerm::Paper,
+            holdout: Vec::new(),
+            exclude: Vec::new(),
+            augment: 0,
+            seed: 0x5eed,
+            rigs: Vec::new(),
+            align: AlignOptions::default(),
+            best_effort: false,
+        }
     }
 }
 
@@ -118,15 +139,23 @@ pub const EDGE_SAMPLES: usize = 768;
 /// [`EDGE_SAMPLES`] of the unique edges (all of them, repeated cyclically, when there are fewer),
 /// sorted by vertex pair and taken at even strides.
 pub fn edge_rows(faces: &[[u32; 3]], phi: faer::MatRef<'_, f64>) -> Mat<f64> {
-    let mut edges: Vec<(u32, u32)> = faces.iter().flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])]).map(|(a, b)| (a.min(b), a.max(b))).collect();
+    let mut edges: Vec<(u32, u32)> = faces
+        .iter()
+        .flat_map(|f| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])])
+        .map(|(a, b)| (a.min(b), a.max(b)))
+        .collect();
     edges.sort_unstable();
     edges.dedup();
     let k = phi.ncols();
     if edges.is_empty() {
         return Mat::zeros(0, k);
     }
-    let picked: Vec<(u32, u32)> = (0..EDGE_SAMPLES).map(|i| edges[(i * edges.len() / EDGE_SAMPLES.max(1)) % edges.len()]).collect();
-    Mat::from_fn(picked.len(), k, |r, c| phi[(picked[r].0 as usize, c)] - phi[(picked[r].1 as usize, c)])
+    let picked: Vec<(u32, u32)> = (0..EDGE_SAMPLES)
+        .map(|i| edges[(i * edges.len() / EDGE_SAMPLES.max(1)) % edges.len()])
+        .collect();
+    Mat::from_fn(picked.len(), k, |r, c| {
+        phi[(picked[r].0 as usize, c)] - phi[(picked[r].1 as usize, c)]
+    })
 }
 
 /// One built clip.
@@ -220,16 +249,42 @@ enum Rest {
 /// skinned file with no clips of its own takes the clips of the folder's file whose rig matches
 /// its joints best by name (at least [`RIG_MATCH`] of them; [`AnimatedGltf::with_clips_of`]);
 /// each such pairing, and each clip-less file left out, is added to `notes`.
-fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, rigs: &[(String, String)], notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
-    let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+fn read_source(
+    path: &Path,
+    fps: f64,
+    augment: usize,
+    seed: u64,
+    rigs: &[(String, String)],
+    notes: &mut Vec<String>,
+) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
     let is_gltf = |p: &Path| {
-        let n = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+        let n = p
+            .file_name()
+            .map(|n| n.to_string_lossy().to_lowercase())
+            .unwrap_or_default();
         n.ends_with(".glb") || n.ends_with(".gltf")
     };
     if path.is_dir() {
         // A folder of frames is one OBJ sequence; a folder of animation files is expanded.
-        let entries: Vec<PathBuf> = std::fs::read_dir(path).map_err(|e| DatasetError::Source { path: path.to_path_buf(), what: e.to_string() })?.filter_map(|e| e.ok()).map(|e| e.path()).collect();
-        let is_anim = |p: &PathBuf| is_gltf(p) || p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default().ends_with(".anime");
+        let entries: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(|e| DatasetError::Source {
+                path: path.to_path_buf(),
+                what: e.to_string(),
+            })?
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .collect();
+        let is_anim = |p: &PathBuf| {
+            is_gltf(p)
+                || p.file_name()
+                    .map(|n| n.to_string_lossy().to_lowercase())
+                    .unwrap_or_default()
+                    .ends_with(".anime")
+        };
         let mut anims: Vec<PathBuf> = entries.iter().filter(|p| is_anim(p)).cloned().collect();
         if !anims.is_empty() {
             anims.sort();
@@ -246,22 +301,45 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, rigs: &[(String
                 };
                 let anim = &opened[i].1;
                 let stem = identity_of(&a).to_lowercase();
-                let forced = rigs.iter().find(|(b, _)| b.to_lowercase() == stem).map(|(_, r)| r.to_lowercase());
+                let forced = rigs
+                    .iter()
+                    .find(|(b, _)| b.to_lowercase() == stem)
+                    .map(|(_, r)| r.to_lowercase());
                 if forced.is_none() && (anim.has_clips() || !anim.is_skinned()) {
                     out.extend(read_gltf(&a, anim.clone(), fps, augment, seed, notes)?);
                     continue;
                 }
                 let best = match &forced {
                     Some(r) => {
-                        let Some((dp, d)) = opened.iter().find(|(p, _)| identity_of(p).to_lowercase() == *r) else {
-                            return Err(DatasetError::Source { path: a.clone(), what: format!("--rig {}={r}: no file with the stem `{r}` in {}", identity_of(&a), path.display()) });
+                        let Some((dp, d)) = opened
+                            .iter()
+                            .find(|(p, _)| identity_of(p).to_lowercase() == *r)
+                        else {
+                            return Err(DatasetError::Source {
+                                path: a.clone(),
+                                what: format!(
+                                    "--rig {}={r}: no file with the stem `{r}` in {}",
+                                    identity_of(&a),
+                                    path.display()
+                                ),
+                            });
                         };
                         if !d.has_clips() {
-                            return Err(DatasetError::Source { path: dp.clone(), what: format!("--rig {}={r}: the rig file has no clips", identity_of(&a)) });
+                            return Err(DatasetError::Source {
+                                path: dp.clone(),
+                                what: format!(
+                                    "--rig {}={r}: the rig file has no clips",
+                                    identity_of(&a)
+                                ),
+                            });
                         }
                         Some((dp, d, 1.0))
                     }
-                    None => opened.iter().filter(|(p, d)| *p != a && d.has_clips()).map(|(p, d)| (p, d, anim.rig_match(d))).max_by(|x, y| x.2.total_cmp(&y.2)),
+                    None => opened
+                        .iter()
+                        .filter(|(p, d)| *p != a && d.has_clips())
+                        .map(|(p, d)| (p, d, anim.rig_match(d)))
+                        .max_by(|x, y| x.2.total_cmp(&y.2)),
                 };
                 match best {
                     Some((dp, donor, m)) if m >= RIG_MATCH => {
@@ -280,12 +358,18 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, rigs: &[(String
                         ));
                         out.extend(read_gltf(&a, body, fps, augment, seed, notes)?);
                     }
-                    _ => notes.push(format!("{}: no clips of its own and no file in its folder with its rig; left out", a.display())),
+                    _ => notes.push(format!(
+                        "{}: no clips of its own and no file in its folder with its rig; left out",
+                        a.display()
+                    )),
                 }
             }
             return Ok(out);
         }
-        return Ok(vec![(vec![read_obj_sequence(path, fps)?], Rest::FirstFrame)]);
+        return Ok(vec![(
+            vec![read_obj_sequence(path, fps)?],
+            Rest::FirstFrame,
+        )]);
     }
     if is_gltf(path) {
         return read_gltf(path, AnimatedGltf::open(path)?, fps, augment, seed, notes);
@@ -299,10 +383,27 @@ fn read_source(path: &Path, fps: f64, augment: usize, seed: u64, rigs: &[(String
 /// What [`build`] would read from one source, without the spectral work: per identity its
 /// name and clip names, and the builder's notes (clip transfers, files left out).
 /// `rigs` as [`BuildOptions::rigs`].
-pub fn list_source(path: &Path, fps: f64, rigs: &[(String, String)]) -> Result<(Vec<(String, Vec<String>)>, Vec<String>), DatasetError> {
+pub fn list_source(
+    path: &Path,
+    fps: f64,
+    rigs: &[(String, String)],
+) -> Result<(Vec<(String, Vec<String>)>, Vec<String>), DatasetError> {
     let mut notes = Vec::new();
     let groups = read_source(path, fps, 0, 0, rigs, &mut notes)?;
-    Ok((groups.iter().filter_map(|(seqs, _)| seqs.first().map(|f| (f.identity.clone(), seqs.iter().map(|s| s.clip.clone()).collect()))).collect(), notes))
+    Ok((
+        groups
+            .iter()
+            .filter_map(|(seqs, _)| {
+                seqs.first().map(|f| {
+                    (
+                        f.identity.clone(),
+                        seqs.iter().map(|s| s.clip.clone()).collect(),
+                    )
+                })
+            })
+            .collect(),
+        notes,
+    ))
 }
 
 /// The share of a clip-less body's joints another file must animate (by name) to lend it its
@@ -312,17 +413,33 @@ pub const RIG_MATCH: f64 = 0.9;
 /// The identities of one animated glTF (its own or transferred clips), with `augment`
 /// skeleton-scaled copies when skinned. A body whose front limbs end above the ground
 /// ([`crate::data::gltf_anim::BIPED_CLEARANCE`]) is noted as a biped.
-fn read_gltf(path: &Path, anim: AnimatedGltf, fps: f64, augment: usize, seed: u64, notes: &mut Vec<String>) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
-    if let Some(c) = anim.front_limb_clearance().filter(|&c| c > crate::data::gltf_anim::BIPED_CLEARANCE) {
+fn read_gltf(
+    path: &Path,
+    anim: AnimatedGltf,
+    fps: f64,
+    augment: usize,
+    seed: u64,
+    notes: &mut Vec<String>,
+) -> Result<Vec<(Vec<Sequence>, Rest)>, DatasetError> {
+    if let Some(c) = anim
+        .front_limb_clearance()
+        .filter(|&c| c > crate::data::gltf_anim::BIPED_CLEARANCE)
+    {
         notes.push(format!("{}: a biped (its front limbs end {:.0}% of its height above the ground in the bind pose); included — `--exclude {}` leaves it out", path.display(), 100.0 * c, identity_of(path)));
     }
     let topology = load_raw(path)?;
     let stem = identity_of(path);
-    let mut out = vec![(gltf_sequences(&anim, &topology, &stem, fps)?, Rest::Positions(anim.bind_positions()))];
+    let mut out = vec![(
+        gltf_sequences(&anim, &topology, &stem, fps)?,
+        Rest::Positions(anim.bind_positions()),
+    )];
     if anim.is_skinned() {
         for i in 1..=augment {
             let a = anim.augmented(&SkeletonScale::random(seed, i as u64));
-            out.push((gltf_sequences(&a, &topology, &format!("{stem}~aug{i}"), fps)?, Rest::Positions(a.bind_positions())));
+            out.push((
+                gltf_sequences(&a, &topology, &format!("{stem}~aug{i}"), fps)?,
+                Rest::Positions(a.bind_positions()),
+            ));
         }
     }
     Ok(out)
@@ -347,7 +464,10 @@ pub struct Prepared {
 impl Prepared {
     /// `C*` flattened row-major (`[k·3]`): the rest coefficients `Ĉ_0` the sampler conditions on.
     pub fn rest_coefficients(&self) -> Vec<f64> {
-        (0..self.c_star.nrows()).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| self.c_star[(r, c)]).collect()
+        (0..self.c_star.nrows())
+            .flat_map(|r| (0..3).map(move |c| (r, c)))
+            .map(|(r, c)| self.c_star[(r, c)])
+            .collect()
     }
 }
 
@@ -373,49 +493,115 @@ impl PrepareError {
 /// L and M → the k-basis → aligned to the template → the reconstructor (Eq. 3 with the
 /// builder's λs) → `C*` of the mesh moved into the template's frame. The same steps the builder
 /// takes for every identity, so a new mesh at inference lands in the training data's space.
-pub fn prepare(mesh: &Mesh, template: &Template, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Prepared, PrepareError> {
-    prepare_with(mesh, opts, |ops, basis| align(mesh, ops, basis, template, descriptor, &opts.align))
+pub fn prepare(
+    mesh: &Mesh,
+    template: &Template,
+    descriptor: &Descriptor,
+    opts: &BuildOptions,
+) -> Result<Prepared, PrepareError> {
+    prepare_with(mesh, opts, |ops, basis| {
+        align(mesh, ops, basis, template, descriptor, &opts.align)
+    })
 }
 
 /// As [`prepare`] with the alignment step given by the caller (a cached alignment, for one).
-pub fn prepare_with(mesh: &Mesh, opts: &BuildOptions, align_step: impl FnOnce(&Operators, &Eigenbasis) -> Result<Alignment, AlignError>) -> Result<Prepared, PrepareError> {
+pub fn prepare_with(
+    mesh: &Mesh,
+    opts: &BuildOptions,
+    align_step: impl FnOnce(&Operators, &Eigenbasis) -> Result<Alignment, AlignError>,
+) -> Result<Prepared, PrepareError> {
     let k = opts.k;
     let t0 = Instant::now();
     let ops = Operators::build(mesh, &LaplacianOptions::default());
-    let eo = EigenOptions { best_effort: opts.best_effort, ..EigenOptions::smooth(k, &mesh.vertices) };
+    let eo = EigenOptions {
+        best_effort: opts.best_effort,
+        ..EigenOptions::smooth(k, &mesh.vertices)
+    };
     let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(PrepareError::Spectrum)?;
     let seconds_basis = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let al = align_step(&ops, &basis).map_err(PrepareError::Align)?;
     let seconds_align = t1.elapsed().as_secs_f64();
-    let rec = Reconstructor::new(al.aligned.as_ref(), &ops.mass, &ops.laplacian, opts.lambda_lap, opts.lambda_l2, opts.smoothness).map_err(PrepareError::Reconstruct)?;
-    let moved: Vec<[f64; 3]> = mesh.vertices.iter().map(|&x| al.orientation.apply(x)).collect();
-    let c_star = rec.coefficients(Mat::from_fn(moved.len(), 3, |i, j| moved[i][j]).as_ref()).map_err(PrepareError::Reconstruct)?;
+    let rec = Reconstructor::new(
+        al.aligned.as_ref(),
+        &ops.mass,
+        &ops.laplacian,
+        opts.lambda_lap,
+        opts.lambda_l2,
+        opts.smoothness,
+    )
+    .map_err(PrepareError::Reconstruct)?;
+    let moved: Vec<[f64; 3]> = mesh
+        .vertices
+        .iter()
+        .map(|&x| al.orientation.apply(x))
+        .collect();
+    let c_star = rec
+        .coefficients(Mat::from_fn(moved.len(), 3, |i, j| moved[i][j]).as_ref())
+        .map_err(PrepareError::Reconstruct)?;
     let area: f64 = ops.mass.iter().sum();
     let phi = &al.aligned;
-    let gram = Mat::from_fn(k, k, |a, b| (0..phi.nrows()).map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)]).sum::<f64>() / area);
-    Ok(Prepared { ops, basis, alignment: al, reconstructor: rec, c_star, gram, seconds_basis, seconds_align })
+    let gram = Mat::from_fn(k, k, |a, b| {
+        (0..phi.nrows())
+            .map(|i| phi[(i, a)] * ops.mass[i] * phi[(i, b)])
+            .sum::<f64>()
+            / area
+    });
+    Ok(Prepared {
+        ops,
+        basis,
+        alignment: al,
+        reconstructor: rec,
+        c_star,
+        gram,
+        seconds_basis,
+        seconds_align,
+    })
 }
 
 /// Builds the data set of `sources` against `template` with `descriptor`.
-pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, vocabulary: &Vocabulary, opts: &BuildOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Dataset, DatasetError> {
+pub fn build(
+    sources: &[PathBuf],
+    template: &Template,
+    descriptor: &Descriptor,
+    vocabulary: &Vocabulary,
+    opts: &BuildOptions,
+    progress: &mut dyn FnMut(&str, f64),
+) -> Result<Dataset, DatasetError> {
     let t0 = Instant::now();
     let (k, tt) = (opts.k, opts.frames.max(2));
-    let stride = if opts.stride > 0 { opts.stride } else { tt.div_ceil(2) };
+    let stride = if opts.stride > 0 {
+        opts.stride
+    } else {
+        tt.div_ceil(2)
+    };
     let mut groups = Vec::new();
     let mut notes = Vec::new();
     for s in sources {
-        groups.extend(read_source(s, opts.fps, opts.augment, opts.seed, &opts.rigs, &mut notes)?);
+        groups.extend(read_source(
+            s,
+            opts.fps,
+            opts.augment,
+            opts.seed,
+            &opts.rigs,
+            &mut notes,
+        )?);
     }
     // `exclude`: whole identities (with their augmented copies) left out by file-stem prefix.
     let excluded = |stem: &str| {
         let s = stem.to_lowercase();
-        opts.exclude.iter().any(|e| s.starts_with(&e.to_lowercase()))
+        opts.exclude
+            .iter()
+            .any(|e| s.starts_with(&e.to_lowercase()))
     };
     let before = groups.len();
     groups.retain(|(seqs, _)| seqs.first().is_none_or(|f| !excluded(&f.identity)));
     if groups.len() < before {
-        notes.push(format!("--exclude {}: {} identities left out", opts.exclude.join(","), before - groups.len()));
+        notes.push(format!(
+            "--exclude {}: {} identities left out",
+            opts.exclude.join(","),
+            before - groups.len()
+        ));
     }
     for n in &notes {
         progress(n, 0.0);
@@ -426,7 +612,10 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
     let ngroups = groups.len();
     for (gi, (seqs, rest)) in groups.into_iter().enumerate() {
         let first = &seqs[0];
-        progress(&format!("{} ({} clips)", first.identity, seqs.len()), gi as f64 / ngroups as f64);
+        progress(
+            &format!("{} ({} clips)", first.identity, seqs.len()),
+            gi as f64 / ngroups as f64,
+        );
         let src = first.source.clone();
         // Rest mesh: the file's static mesh (glTF bind pose) or the first frame.
         let rest_raw = match rest {
@@ -438,7 +627,13 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
             }
         };
         let mesh = Mesh::from_raw(&rest_raw, &WeldOptions::default())?;
-        let Prepared { alignment: al, reconstructor: rec, c_star, gram, .. } = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&src))?;
+        let Prepared {
+            alignment: al,
+            reconstructor: rec,
+            c_star,
+            gram,
+            ..
+        } = prepare(&mesh, template, descriptor, opts).map_err(|e| e.at(&src))?;
         let to_template = |p: &[[f64; 3]]| -> Mat<f64> {
             let moved: Vec<[f64; 3]> = p.iter().map(|&x| al.orientation.apply(x)).collect();
             Mat::from_fn(moved.len(), 3, |i, j| moved[i][j])
@@ -447,15 +642,33 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
         // qualified by its folder.
         let mut name = first.identity.clone();
         if identities.iter().any(|i: &Identity| i.name == name) {
-            let parent = src.parent().and_then(|p| p.file_name()).map(|p| p.to_string_lossy().into_owned()).unwrap_or_default();
+            let parent = src
+                .parent()
+                .and_then(|p| p.file_name())
+                .map(|p| p.to_string_lossy().into_owned())
+                .unwrap_or_default();
             name = format!("{parent}/{name}");
         }
         let lname = name.to_lowercase();
         let stem = first.identity.to_lowercase();
-        let validation = opts.holdout.iter().any(|h| lname.starts_with(&h.to_lowercase()) || stem.starts_with(&h.to_lowercase()));
+        let validation = opts
+            .holdout
+            .iter()
+            .any(|h| lname.starts_with(&h.to_lowercase()) || stem.starts_with(&h.to_lowercase()));
         let id = identities.len();
         let edges = edge_rows(&mesh.faces, al.aligned.as_ref());
-        identities.push(Identity { name: name.clone(), source: src.clone(), vertices: mesh.vertex_count(), c_star: c_star.clone(), shape_feature: al.shape_feature.clone(), gram, edges, condition_number: al.condition_number, symmetry_flip: al.symmetry_flip, validation });
+        identities.push(Identity {
+            name: name.clone(),
+            source: src.clone(),
+            vertices: mesh.vertex_count(),
+            c_star: c_star.clone(),
+            shape_feature: al.shape_feature.clone(),
+            gram,
+            edges,
+            condition_number: al.condition_number,
+            symmetry_flip: al.symmetry_flip,
+            validation,
+        });
         for seq in &seqs {
             let label = vocabulary.label(&seq.clip).map(str::to_string);
             let nf = seq.frames.len();
@@ -470,17 +683,29 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
                     }
                 }
             }
-            let c = rec.coefficients(v.as_ref()).map_err(|source| DatasetError::Reconstruct { path: src.clone(), source })?;
+            let c = rec
+                .coefficients(v.as_ref())
+                .map_err(|source| DatasetError::Reconstruct {
+                    path: src.clone(),
+                    source,
+                })?;
             let back = rec.decode(c.as_ref());
             let mut e2 = 0.0;
             for f in 0..nf {
                 for i in 0..v.nrows() {
-                    e2 += (0..3).map(|d| (back[(i, 3 * f + d)] - v[(i, 3 * f + d)]).powi(2)).sum::<f64>();
+                    e2 += (0..3)
+                        .map(|d| (back[(i, 3 * f + d)] - v[(i, 3 * f + d)]).powi(2))
+                        .sum::<f64>();
                 }
             }
             let rms_error = (e2 / (nf * v.nrows()) as f64).sqrt();
             // ΔC per frame (k × 3 each).
-            let delta_frame = |f: usize| -> Vec<f64> { (0..k).flat_map(|r| (0..3).map(move |d| (r, d))).map(|(r, d)| c[(r, 3 * f + d)] - c_star[(r, d)]).collect() };
+            let delta_frame = |f: usize| -> Vec<f64> {
+                (0..k)
+                    .flat_map(|r| (0..3).map(move |d| (r, d)))
+                    .map(|(r, d)| c[(r, 3 * f + d)] - c_star[(r, d)])
+                    .collect()
+            };
             let mut frames: Vec<Vec<f64>> = (0..nf).map(delta_frame).collect();
             let cyclic = label.as_deref().is_some_and(|l| CYCLIC.contains(&l));
             let mut policy = "windows";
@@ -488,7 +713,13 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
             let mut nwin = 0;
             if let Some(action) = label.as_deref().and_then(|l| vocabulary.index(l)) {
                 let mut push = |start: usize, fr: &[Vec<f64>]| {
-                    windows.push(Window { identity: id, action, clip: ci, start, delta: fr.iter().flatten().map(|&x| x as f32).collect() });
+                    windows.push(Window {
+                        identity: id,
+                        action,
+                        clip: ci,
+                        start,
+                        delta: fr.iter().flatten().map(|&x| x as f32).collect(),
+                    });
                     nwin += 1;
                 };
                 if nf >= tt {
@@ -501,11 +732,16 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
                     }
                 } else if cyclic {
                     policy = "looped";
-                    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + x.abs()));
+                    let same = |a: &[f64], b: &[f64]| {
+                        a.iter()
+                            .zip(b)
+                            .all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + x.abs()))
+                    };
                     if frames.len() > 2 && same(&frames[0], &frames[frames.len() - 1]) {
                         frames.pop();
                     }
-                    let looped: Vec<Vec<f64>> = (0..tt).map(|i| frames[i % frames.len()].clone()).collect();
+                    let looped: Vec<Vec<f64>> =
+                        (0..tt).map(|i| frames[i % frames.len()].clone()).collect();
                     push(0, &looped);
                 } else {
                     policy = "resampled";
@@ -514,19 +750,34 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
                             let x = i as f64 * (nf - 1) as f64 / (tt - 1) as f64;
                             let (a, u) = (x.floor() as usize, x - x.floor());
                             let b = (a + 1).min(nf - 1);
-                            frames[a].iter().zip(&frames[b]).map(|(p, q)| p + u * (q - p)).collect()
+                            frames[a]
+                                .iter()
+                                .zip(&frames[b])
+                                .map(|(p, q)| p + u * (q - p))
+                                .collect()
                         })
                         .collect();
                     push(0, &res);
                 }
             }
-            clips.push(ClipReport { identity: name.clone(), clip: seq.clip.clone(), action: label, frames: nf, windows: nwin, rms_error, policy });
+            clips.push(ClipReport {
+                identity: name.clone(),
+                clip: seq.clip.clone(),
+                action: label,
+                frames: nf,
+                windows: nwin,
+                rms_error,
+                policy,
+            });
         }
     }
     progress("normalization", 1.0);
     // Mean and std over training windows, per (k, xyz).
     let kk = k * 3;
-    let train: Vec<&Window> = windows.iter().filter(|w| !identities[w.identity].validation).collect();
+    let train: Vec<&Window> = windows
+        .iter()
+        .filter(|w| !identities[w.identity].validation)
+        .collect();
     let (mut sum, mut sq) = (vec![0.0f64; kk], vec![0.0f64; kk]);
     let mut count = 0usize;
     for w in &train {
@@ -540,7 +791,11 @@ pub fn build(sources: &[PathBuf], template: &Template, descriptor: &Descriptor, 
     }
     let n = count.max(1) as f64;
     let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
-    let std: Vec<f32> = sq.iter().zip(&sum).map(|(q, s)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-8)) as f32).collect();
+    let std: Vec<f32> = sq
+        .iter()
+        .zip(&sum)
+        .map(|(q, s)| ((q / n - (s / n).powi(2)).max(0.0).sqrt().max(1e-8)) as f32)
+        .collect();
     Ok(Dataset {
         k,
         frames: tt,
@@ -581,18 +836,41 @@ impl Dataset {
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
         use safetensors::tensor::{Dtype, TensorView};
         let (w, k, t) = (self.windows.len(), self.k, self.frames);
-        let d = self.identities.first().map_or(0, |i| i.shape_feature.ncols());
+        let d = self
+            .identities
+            .first()
+            .map_or(0, |i| i.shape_feature.ncols());
         let delta = f32_bytes(self.windows.iter().flat_map(|x| x.delta.iter().copied()));
         let wid = i64_bytes(self.windows.iter().map(|x| x.identity as i64));
         let wact = i64_bytes(self.windows.iter().map(|x| x.action as i64));
         let wclip = i64_bytes(self.windows.iter().map(|x| x.clip as i64));
         let wstart = i64_bytes(self.windows.iter().map(|x| x.start as i64));
-        let wsplit = i64_bytes(self.windows.iter().map(|x| self.identities[x.identity].validation as i64));
-        let cstar = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..3).map(move |c| i.c_star[(r, c)] as f32))));
-        let feat = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..d).map(move |c| i.shape_feature[(r, c)] as f32))));
-        let gram = f32_bytes(self.identities.iter().flat_map(|i| (0..k).flat_map(move |r| (0..k).map(move |c| i.gram[(r, c)] as f32))));
-        let ne = self.identities.iter().map(|i| i.edges.nrows()).min().unwrap_or(0);
-        let edges = f32_bytes(self.identities.iter().flat_map(|i| (0..ne).flat_map(move |r| (0..k).map(move |c| i.edges[(r, c)] as f32))));
+        let wsplit = i64_bytes(
+            self.windows
+                .iter()
+                .map(|x| self.identities[x.identity].validation as i64),
+        );
+        let cstar =
+            f32_bytes(self.identities.iter().flat_map(|i| {
+                (0..k).flat_map(move |r| (0..3).map(move |c| i.c_star[(r, c)] as f32))
+            }));
+        let feat = f32_bytes(self.identities.iter().flat_map(|i| {
+            (0..k).flat_map(move |r| (0..d).map(move |c| i.shape_feature[(r, c)] as f32))
+        }));
+        let gram =
+            f32_bytes(self.identities.iter().flat_map(|i| {
+                (0..k).flat_map(move |r| (0..k).map(move |c| i.gram[(r, c)] as f32))
+            }));
+        let ne = self
+            .identities
+            .iter()
+            .map(|i| i.edges.nrows())
+            .min()
+            .unwrap_or(0);
+        let edges =
+            f32_bytes(self.identities.iter().flat_map(|i| {
+                (0..ne).flat_map(move |r| (0..k).map(move |c| i.edges[(r, c)] as f32))
+            }));
         let mean = f32_bytes(self.mean.iter().copied());
         let std = f32_bytes(self.std.iter().copied());
         let ni = self.identities.len();
@@ -631,12 +909,17 @@ impl Dataset {
             ("features", self.features.clone()),
             ("zoomout_extrinsic", self.zoomout_extrinsic.to_string()),
             ("basis_transform", self.basis_transform.name().to_string()),
-            ("normalization", "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows".to_string()),
+            (
+                "normalization",
+                "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows"
+                    .to_string(),
+            ),
         ]
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
         .collect();
-        let bytes = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| std::io::Error::other(e.to_string()))?;
+        let bytes = safetensors::tensor::serialize(tensors, Some(meta))
+            .map_err(|e| std::io::Error::other(e.to_string()))?;
         crate::util::write::write_atomic(path, |f| f.write_all(&bytes))
     }
 }
@@ -645,15 +928,29 @@ impl Dataset {
 /// from `source` with augmentation seed `seed`: the same positions the builder welded and
 /// aligned. `name` may carry the builder's folder qualification (`folder/stem`) and an
 /// augmentation suffix (`stem~aug3`).
-pub fn rest_mesh(source: &Path, name: &str, seed: u64) -> Result<crate::mesh::RawMesh, DatasetError> {
+pub fn rest_mesh(
+    source: &Path,
+    name: &str,
+    seed: u64,
+) -> Result<crate::mesh::RawMesh, DatasetError> {
     let bare = name.rsplit('/').next().unwrap_or(name);
-    let augment = bare.split_once("~aug").and_then(|(_, i)| i.parse::<usize>().ok()).unwrap_or(0);
+    let augment = bare
+        .split_once("~aug")
+        .and_then(|(_, i)| i.parse::<usize>().ok())
+        .unwrap_or(0);
     let lower = source.to_string_lossy().to_lowercase();
-    if source.is_file() && (lower.ends_with(".glb") || lower.ends_with(".gltf")) && identity_of(source) == bare.split("~aug").next().unwrap_or(bare) {
+    if source.is_file()
+        && (lower.ends_with(".glb") || lower.ends_with(".gltf"))
+        && identity_of(source) == bare.split("~aug").next().unwrap_or(bare)
+    {
         // A glTF's rest is its bind pose: no clips needed (a body that borrowed its rig's clips
         // has none of its own).
         let anim = AnimatedGltf::open(source)?;
-        let anim = if augment > 0 { anim.augmented(&SkeletonScale::random(seed, augment as u64)) } else { anim };
+        let anim = if augment > 0 {
+            anim.augmented(&SkeletonScale::random(seed, augment as u64))
+        } else {
+            anim
+        };
         let mut m = load_raw(source)?;
         m.positions = anim.bind_positions();
         return Ok(m);
@@ -672,5 +969,8 @@ pub fn rest_mesh(source: &Path, name: &str, seed: u64) -> Result<crate::mesh::Ra
             }
         });
     }
-    Err(DatasetError::Source { path: source.to_path_buf(), what: format!("no identity `{bare}` in this source") })
+    Err(DatasetError::Source {
+        path: source.to_path_buf(),
+        what: format!("no identity `{bare}` in this source"),
+    })
 }

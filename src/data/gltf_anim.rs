@@ -128,10 +128,17 @@ struct Pose {
 impl AnimatedGltf {
     /// Reads the scene, skins, morph targets and animations of a `.glb` / `.gltf` file.
     pub fn open(path: &Path) -> Result<AnimatedGltf, MeshError> {
-        let bytes = std::fs::read(path).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| MeshError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         match std::panic::catch_unwind(|| Self::parse(path, &bytes)) {
             Ok(r) => r,
-            Err(_) => Err(MeshError::format(path, "accessors", "accessor and buffer-view byte ranges inside their buffers")),
+            Err(_) => Err(MeshError::format(
+                path,
+                "accessors",
+                "accessor and buffer-view byte ranges inside their buffers",
+            )),
         }
     }
 
@@ -143,27 +150,48 @@ impl AnimatedGltf {
         let mut rest = Vec::with_capacity(nn);
         let mut rest_matrix = Vec::with_capacity(nn);
         let mut parent = vec![None; nn];
-        let names: Vec<String> = doc.nodes().map(|n| n.name().unwrap_or("").to_string()).collect();
+        let names: Vec<String> = doc
+            .nodes()
+            .map(|n| n.name().unwrap_or("").to_string())
+            .collect();
         let mut default_weights = vec![Vec::new(); nn];
         for n in doc.nodes() {
             let (t, r, s) = n.transform().decomposed();
-            rest.push((DVec3::from(t.map(|x| x as f64)), DQuat::from_array(r.map(|x| x as f64)).normalize(), DVec3::from(s.map(|x| x as f64))));
+            rest.push((
+                DVec3::from(t.map(|x| x as f64)),
+                DQuat::from_array(r.map(|x| x as f64)).normalize(),
+                DVec3::from(s.map(|x| x as f64)),
+            ));
             rest_matrix.push(local_matrix(&n));
             for c in n.children() {
                 parent[c.index()] = Some(n.index());
             }
-            let w = n.weights().or_else(|| n.mesh().and_then(|m| m.weights())).map(|w| w.iter().map(|&x| x as f64).collect()).unwrap_or_default();
+            let w = n
+                .weights()
+                .or_else(|| n.mesh().and_then(|m| m.weights()))
+                .map(|w| w.iter().map(|&x| x as f64).collect())
+                .unwrap_or_default();
             default_weights[n.index()] = w;
         }
         let mut skins = Vec::new();
         for s in doc.skins() {
             let joints: Vec<usize> = s.joints().map(|j| j.index()).collect();
             let ibm: Vec<DMat4> = match s.reader(get).read_inverse_bind_matrices() {
-                Some(m) => m.map(|c| DMat4::from_cols_array_2d(&c.map(|r| r.map(|x| x as f64)))).collect(),
+                Some(m) => m
+                    .map(|c| DMat4::from_cols_array_2d(&c.map(|r| r.map(|x| x as f64))))
+                    .collect(),
                 None => vec![DMat4::IDENTITY; joints.len()],
             };
             if ibm.len() != joints.len() {
-                return Err(MeshError::format(path, format!("skin {}", s.index()), format!("{} inverse bind matrices, one per joint, found {}", joints.len(), ibm.len())));
+                return Err(MeshError::format(
+                    path,
+                    format!("skin {}", s.index()),
+                    format!(
+                        "{} inverse bind matrices, one per joint, found {}",
+                        joints.len(),
+                        ibm.len()
+                    ),
+                ));
             }
             skins.push(Skin { joints, ibm });
         }
@@ -176,12 +204,23 @@ impl AnimatedGltf {
         while let Some(node) = stack.pop() {
             if let Some(mesh) = node.mesh() {
                 for (pi, prim) in mesh.primitives().enumerate() {
-                    if !matches!(prim.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+                    if !matches!(
+                        prim.mode(),
+                        Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+                    ) {
                         continue;
                     }
-                    let place = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
+                    let place = format!(
+                        "mesh {} ('{}') primitive {pi}",
+                        mesh.index(),
+                        mesh.name().unwrap_or("")
+                    );
                     let r = prim.reader(get);
-                    let base: Vec<DVec3> = r.read_positions().ok_or_else(|| MeshError::format(path, &place, "a POSITION attribute"))?.map(|p| DVec3::from(p.map(|x| x as f64))).collect();
+                    let base: Vec<DVec3> = r
+                        .read_positions()
+                        .ok_or_else(|| MeshError::format(path, &place, "a POSITION attribute"))?
+                        .map(|p| DVec3::from(p.map(|x| x as f64)))
+                        .collect();
                     let nv = base.len();
                     let mut targets = Vec::new();
                     for (ti, (pos, _, _)) in r.read_morph_targets().enumerate() {
@@ -190,7 +229,11 @@ impl AnimatedGltf {
                             None => vec![DVec3::ZERO; nv],
                         };
                         if d.len() != nv {
-                            return Err(MeshError::format(path, format!("{place} morph target {ti}"), format!("{nv} position deltas, found {}", d.len())));
+                            return Err(MeshError::format(
+                                path,
+                                format!("{place} morph target {ti}"),
+                                format!("{nv} position deltas, found {}", d.len()),
+                            ));
                         }
                         targets.push(d);
                     }
@@ -200,12 +243,19 @@ impl AnimatedGltf {
                         let nj = skins[si].joints.len();
                         let mut any = false;
                         for set in 0..2 {
-                            let (Some(j), Some(w)) = (r.read_joints(set), r.read_weights(set)) else { continue };
+                            let (Some(j), Some(w)) = (r.read_joints(set), r.read_weights(set))
+                            else {
+                                continue;
+                            };
                             any = true;
                             let j: Vec<[u16; 4]> = j.into_u16().collect();
                             let w: Vec<[f32; 4]> = w.into_f32().collect();
                             if j.len() != nv || w.len() != nv {
-                                return Err(MeshError::format(path, format!("{place} JOINTS_{set}/WEIGHTS_{set}"), format!("{nv} entries each, found {} and {}", j.len(), w.len())));
+                                return Err(MeshError::format(
+                                    path,
+                                    format!("{place} JOINTS_{set}/WEIGHTS_{set}"),
+                                    format!("{nv} entries each, found {} and {}", j.len(), w.len()),
+                                ));
                             }
                             for v in 0..nv {
                                 for c in 0..4 {
@@ -219,12 +269,20 @@ impl AnimatedGltf {
                             }
                         }
                         if !any {
-                            return Err(MeshError::format(path, &place, format!("JOINTS_0 and WEIGHTS_0 (its node uses skin {si})")));
+                            return Err(MeshError::format(
+                                path,
+                                &place,
+                                format!("JOINTS_0 and WEIGHTS_0 (its node uses skin {si})"),
+                            ));
                         }
                         for (v, inf) in influences.iter_mut().enumerate() {
                             let s: f64 = inf.iter().map(|x| x.1).sum();
                             if !(s > 0.0) {
-                                return Err(MeshError::format(path, format!("{place} vertex {v}"), "skin weights with a positive sum"));
+                                return Err(MeshError::format(
+                                    path,
+                                    format!("{place} vertex {v}"),
+                                    "skin weights with a positive sum",
+                                ));
                             }
                             for x in inf.iter_mut() {
                                 x.1 /= s;
@@ -232,7 +290,13 @@ impl AnimatedGltf {
                         }
                     }
                     vertex_count += nv;
-                    prims.push(Prim { node: node.index(), base, targets, influences, skin });
+                    prims.push(Prim {
+                        node: node.index(),
+                        base,
+                        targets,
+                        influences,
+                        skin,
+                    });
                 }
             }
             for c in node.children().collect::<Vec<_>>().into_iter().rev() {
@@ -240,24 +304,58 @@ impl AnimatedGltf {
             }
         }
         if prims.is_empty() {
-            return Err(MeshError::format(path, "scene", "at least one mesh with triangles"));
+            return Err(MeshError::format(
+                path,
+                "scene",
+                "at least one mesh with triangles",
+            ));
         }
         let mut clips = Vec::new();
         for a in doc.animations() {
             let mut channels = Vec::new();
             for (ci, ch) in a.channels().enumerate() {
-                let place = format!("animation {} ('{}') channel {ci}", a.index(), a.name().unwrap_or(""));
+                let place = format!(
+                    "animation {} ('{}') channel {ci}",
+                    a.index(),
+                    a.name().unwrap_or("")
+                );
                 let r = ch.reader(get);
-                let times: Vec<f64> = r.read_inputs().ok_or_else(|| MeshError::format(path, &place, "sampler input times"))?.map(|t| t as f64).collect();
-                if times.is_empty() || times.windows(2).any(|w| !(w[1] >= w[0])) || times.iter().any(|t| !t.is_finite()) {
-                    return Err(MeshError::format(path, &place, "a non-empty, non-decreasing list of finite key times"));
+                let times: Vec<f64> = r
+                    .read_inputs()
+                    .ok_or_else(|| MeshError::format(path, &place, "sampler input times"))?
+                    .map(|t| t as f64)
+                    .collect();
+                if times.is_empty()
+                    || times.windows(2).any(|w| !(w[1] >= w[0]))
+                    || times.iter().any(|t| !t.is_finite())
+                {
+                    return Err(MeshError::format(
+                        path,
+                        &place,
+                        "a non-empty, non-decreasing list of finite key times",
+                    ));
                 }
                 let interpolation = ch.sampler().interpolation();
-                let per_key = if interpolation == Interpolation::CubicSpline { 3 } else { 1 };
-                let values = match r.read_outputs().ok_or_else(|| MeshError::format(path, &place, "sampler output values"))? {
-                    ReadOutputs::Translations(t) => Values::Vec3(t.map(|v| DVec3::from(v.map(|x| x as f64))).collect()),
-                    ReadOutputs::Scales(t) => Values::Vec3(t.map(|v| DVec3::from(v.map(|x| x as f64))).collect()),
-                    ReadOutputs::Rotations(q) => Values::Quat(q.into_f32().map(|v| DQuat::from_array(v.map(|x| x as f64))).collect()),
+                let per_key = if interpolation == Interpolation::CubicSpline {
+                    3
+                } else {
+                    1
+                };
+                let values = match r
+                    .read_outputs()
+                    .ok_or_else(|| MeshError::format(path, &place, "sampler output values"))?
+                {
+                    ReadOutputs::Translations(t) => {
+                        Values::Vec3(t.map(|v| DVec3::from(v.map(|x| x as f64))).collect())
+                    }
+                    ReadOutputs::Scales(t) => {
+                        Values::Vec3(t.map(|v| DVec3::from(v.map(|x| x as f64))).collect())
+                    }
+                    ReadOutputs::Rotations(q) => Values::Quat(
+                        q.into_f32()
+                            .map(|v| DQuat::from_array(v.map(|x| x as f64)))
+                            .collect(),
+                    ),
                     ReadOutputs::MorphTargetWeights(w) => {
                         let w: Vec<f64> = w.into_f32().map(|x| x as f64).collect();
                         let per = w.len() / (times.len() * per_key).max(1);
@@ -270,16 +368,53 @@ impl AnimatedGltf {
                     Values::Weights(w, per) => w.len() / (*per).max(1),
                 };
                 if count != times.len() * per_key {
-                    return Err(MeshError::format(path, &place, format!("{} output values for {} key times ({interpolation:?})", times.len() * per_key, times.len())));
+                    return Err(MeshError::format(
+                        path,
+                        &place,
+                        format!(
+                            "{} output values for {} key times ({interpolation:?})",
+                            times.len() * per_key,
+                            times.len()
+                        ),
+                    ));
                 }
-                channels.push(Channel { node: ch.target().node().index(), property: ch.target().property(), interpolation, times, values });
+                channels.push(Channel {
+                    node: ch.target().node().index(),
+                    property: ch.target().property(),
+                    interpolation,
+                    times,
+                    values,
+                });
             }
             if channels.is_empty() {
-                return Err(MeshError::format(path, format!("animation {} ('{}')", a.index(), a.name().unwrap_or("")), "at least one channel"));
+                return Err(MeshError::format(
+                    path,
+                    format!("animation {} ('{}')", a.index(), a.name().unwrap_or("")),
+                    "at least one channel",
+                ));
             }
-            clips.push(Clip { name: a.name().map(str::to_string).unwrap_or_else(|| format!("animation{}", a.index())), channels });
+            clips.push(Clip {
+                name: a
+                    .name()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| format!("animation{}", a.index())),
+                channels,
+            });
         }
-        Ok(AnimatedGltf { path: path.to_path_buf(), rest, rest_matrix, parent, names, bone_scale: vec![1.0; nn], attach: vec![None; nn], default_weights, prims, skins, clips, vertex_count })
+        Ok(AnimatedGltf {
+            path: path.to_path_buf(),
+            rest,
+            rest_matrix,
+            parent,
+            names,
+            bone_scale: vec![1.0; nn],
+            attach: vec![None; nn],
+            default_weights,
+            prims,
+            skins,
+            clips,
+            vertex_count,
+        })
     }
 
     /// The names of the joints of the file's skins, in skin order, without repeats.
@@ -302,8 +437,16 @@ impl AnimatedGltf {
         if joints.is_empty() || donor.clips.is_empty() {
             return 0.0;
         }
-        let animated: std::collections::HashSet<&str> = donor.clips.iter().flat_map(|c| c.channels.iter().map(|ch| donor.names[ch.node].as_str())).collect();
-        joints.iter().filter(|j| animated.contains(j.as_str())).count() as f64 / joints.len() as f64
+        let animated: std::collections::HashSet<&str> = donor
+            .clips
+            .iter()
+            .flat_map(|c| c.channels.iter().map(|ch| donor.names[ch.node].as_str()))
+            .collect();
+        joints
+            .iter()
+            .filter(|j| animated.contains(j.as_str()))
+            .count() as f64
+            / joints.len() as f64
     }
 
     /// This body with `donor`'s clips (replacing its own), matched by node name — a rig's
@@ -327,7 +470,11 @@ impl AnimatedGltf {
                 sd += donor_bind[d].0.length();
             }
         }
-        let scale = if sd > 1e-12 && sb > 1e-12 { sb / sd } else { 1.0 };
+        let scale = if sd > 1e-12 && sb > 1e-12 {
+            sb / sd
+        } else {
+            1.0
+        };
         let mut out = self.clone();
         out.clips.clear();
         let (mut matched, mut dropped) = (0, 0);
@@ -350,14 +497,36 @@ impl AnimatedGltf {
                 let cubic = ch.interpolation == Interpolation::CubicSpline;
                 let is_value = |i: usize| !cubic || i % 3 == 1;
                 let values = match (&ch.values, ch.property) {
-                    (Values::Vec3(v), Property::Translation) => Values::Vec3(v.iter().enumerate().map(|(i, &x)| if is_value(i) { tb + scale * (x - td) } else { scale * x }).collect()),
+                    (Values::Vec3(v), Property::Translation) => Values::Vec3(
+                        v.iter()
+                            .enumerate()
+                            .map(|(i, &x)| {
+                                if is_value(i) {
+                                    tb + scale * (x - td)
+                                } else {
+                                    scale * x
+                                }
+                            })
+                            .collect(),
+                    ),
                     (Values::Vec3(v), Property::Scale) => {
                         let ratio = sbr / sdr.max(DVec3::splat(1e-12));
                         Values::Vec3(v.iter().map(|&x| x * ratio).collect())
                     }
                     (Values::Quat(q), Property::Rotation) => {
                         let pre = rb * rd.inverse();
-                        Values::Quat(q.iter().enumerate().map(|(i, &x)| if is_value(i) { (pre * x).normalize() } else { pre * x }).collect())
+                        Values::Quat(
+                            q.iter()
+                                .enumerate()
+                                .map(|(i, &x)| {
+                                    if is_value(i) {
+                                        (pre * x).normalize()
+                                    } else {
+                                        pre * x
+                                    }
+                                })
+                                .collect(),
+                        )
                     }
                     // Morph weights belong to the donor's meshes.
                     _ => {
@@ -367,14 +536,35 @@ impl AnimatedGltf {
                 };
                 matched += 1;
                 moved[b] = true;
-                channels.push(Channel { node: b, property: ch.property, interpolation: ch.interpolation, times: ch.times.clone(), values });
+                channels.push(Channel {
+                    node: b,
+                    property: ch.property,
+                    interpolation: ch.interpolation,
+                    times: ch.times.clone(),
+                    values,
+                });
             }
             if !channels.is_empty() {
-                out.clips.push(Clip { name: c.name.clone(), channels });
+                out.clips.push(Clip {
+                    name: c.name.clone(),
+                    channels,
+                });
             }
         }
-        let unanimated = self.joint_names().into_iter().filter(|j| body_node(j).is_some_and(|b| !moved[b])).collect();
-        let report = ClipTransfer { donor: donor.path.clone(), clips: out.clips.len(), channels_matched: matched, channels_dropped: dropped, missing_in_body: missing, unanimated_joints: unanimated, scale };
+        let unanimated = self
+            .joint_names()
+            .into_iter()
+            .filter(|j| body_node(j).is_some_and(|b| !moved[b]))
+            .collect();
+        let report = ClipTransfer {
+            donor: donor.path.clone(),
+            clips: out.clips.len(),
+            channels_matched: matched,
+            channels_dropped: dropped,
+            missing_in_body: missing,
+            unanimated_joints: unanimated,
+            scale,
+        };
         (out, report)
     }
 
@@ -388,7 +578,9 @@ impl AnimatedGltf {
         let n = self.rest.len();
         let mut world_bind: Vec<Option<DMat4>> = vec![None; n];
         for (si, sk) in self.skins.iter().enumerate() {
-            let Some(prim) = self.prims.iter().find(|p| p.skin == Some(si)) else { continue };
+            let Some(prim) = self.prims.iter().find(|p| p.skin == Some(si)) else {
+                continue;
+            };
             let mw = pose.world[prim.node];
             for (j, &node) in sk.joints.iter().enumerate() {
                 if world_bind[node].is_none() {
@@ -418,7 +610,11 @@ impl AnimatedGltf {
     /// [`BIPED_CLEARANCE`]).
     pub fn front_limb_clearance(&self) -> Option<f64> {
         let pos = self.bind_positions();
-        let (lo, hi) = pos.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| (l.min(p[1]), h.max(p[1])));
+        let (lo, hi) = pos
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
+                (l.min(p[1]), h.max(p[1]))
+            });
         let front = |name: &str| {
             let n = name.to_lowercase();
             n.contains("front") || n.contains("arm") || n.contains("hand")
@@ -453,9 +649,23 @@ impl AnimatedGltf {
             .iter()
             .enumerate()
             .map(|(i, c)| {
-                let start = c.channels.iter().map(|ch| ch.times[0]).fold(f64::INFINITY, f64::min);
-                let end = c.channels.iter().map(|ch| *ch.times.last().unwrap()).fold(f64::NEG_INFINITY, f64::max);
-                ClipInfo { index: i, name: c.name.clone(), start, end, channels: c.channels.len() }
+                let start = c
+                    .channels
+                    .iter()
+                    .map(|ch| ch.times[0])
+                    .fold(f64::INFINITY, f64::min);
+                let end = c
+                    .channels
+                    .iter()
+                    .map(|ch| *ch.times.last().unwrap())
+                    .fold(f64::NEG_INFINITY, f64::max);
+                ClipInfo {
+                    index: i,
+                    name: c.name.clone(),
+                    start,
+                    end,
+                    channels: c.channels.len(),
+                }
             })
             .collect()
     }
@@ -478,10 +688,14 @@ impl AnimatedGltf {
             for ch in &self.clips[c].channels {
                 moved[ch.node] = true;
                 match (&ch.values, ch.property) {
-                    (Values::Vec3(v), Property::Translation) => trs[ch.node].0 = sample_vec3(ch, v, t),
+                    (Values::Vec3(v), Property::Translation) => {
+                        trs[ch.node].0 = sample_vec3(ch, v, t)
+                    }
                     (Values::Vec3(v), Property::Scale) => trs[ch.node].2 = sample_vec3(ch, v, t),
                     (Values::Quat(q), Property::Rotation) => trs[ch.node].1 = sample_quat(ch, q, t),
-                    (Values::Weights(w, per), Property::MorphTargetWeights) => weights[ch.node] = sample_weights(ch, w, *per, t),
+                    (Values::Weights(w, per), Property::MorphTargetWeights) => {
+                        weights[ch.node] = sample_weights(ch, w, *per, t)
+                    }
                     _ => {}
                 }
             }
@@ -491,10 +705,20 @@ impl AnimatedGltf {
         let local: Vec<DMat4> = (0..n)
             .map(|i| {
                 let (t, r, s) = trs[i];
-                if moved[i] || self.bone_scale[i] != 1.0 { DMat4::from_scale_rotation_translation(s, r, t * self.bone_scale[i]) } else { self.rest_matrix[i] }
+                if moved[i] || self.bone_scale[i] != 1.0 {
+                    DMat4::from_scale_rotation_translation(s, r, t * self.bone_scale[i])
+                } else {
+                    self.rest_matrix[i]
+                }
             })
             .collect();
-        fn resolve(i: usize, local: &[DMat4], parent: &[Option<usize>], attach: &[Option<(usize, DMat4)>], world: &mut [Option<DMat4>]) -> DMat4 {
+        fn resolve(
+            i: usize,
+            local: &[DMat4],
+            parent: &[Option<usize>],
+            attach: &[Option<(usize, DMat4)>],
+            world: &mut [Option<DMat4>],
+        ) -> DMat4 {
             if let Some(m) = world[i] {
                 return m;
             }
@@ -510,14 +734,18 @@ impl AnimatedGltf {
             world[i] = Some(m);
             m
         }
-        let world = (0..n).map(|i| resolve(i, &local, &self.parent, &self.attach, &mut world)).collect();
+        let world = (0..n)
+            .map(|i| resolve(i, &local, &self.parent, &self.attach, &mut world))
+            .collect();
         Pose { world, weights }
     }
 
     /// File-order vertex positions at time `t` of clip `clip` (`None`: the rest transforms).
     pub fn positions_at(&self, clip: Option<usize>, t: f64) -> Vec<[f64; 3]> {
         let pose = self.pose(clip, t);
-        self.skin_pose(&pose, |_, skin, j| pose.world[self.skins[skin].joints[j]] * self.skins[skin].ibm[j])
+        self.skin_pose(&pose, |_, skin, j| {
+            pose.world[self.skins[skin].joints[j]] * self.skins[skin].ibm[j]
+        })
     }
 
     /// File-order positions with every joint at its bind transform (`World(joint) = World(mesh
@@ -534,7 +762,13 @@ impl AnimatedGltf {
         self.skin_pose(&pose, |node, skin, j| {
             let sk = &self.skins[skin];
             let bind = |jj: usize| pose.world[node] * sk.ibm[jj].inverse();
-            fn scaled(a: &AnimatedGltf, sk: &Skin, bind: &dyn Fn(usize) -> DMat4, j: usize, depth: usize) -> DMat4 {
+            fn scaled(
+                a: &AnimatedGltf,
+                sk: &Skin,
+                bind: &dyn Fn(usize) -> DMat4,
+                j: usize,
+                depth: usize,
+            ) -> DMat4 {
                 let nj = sk.joints[j];
                 let slot = |n: usize| sk.joints.iter().position(|&x| x == n);
                 if depth > sk.joints.len() {
@@ -573,7 +807,10 @@ impl AnimatedGltf {
         }
         for (i, p) in self.parent.iter().enumerate() {
             if let Some(p) = p {
-                let is_joint = self.skins.iter().any(|sk| sk.joints.contains(p) && sk.joints.contains(&i));
+                let is_joint = self
+                    .skins
+                    .iter()
+                    .any(|sk| sk.joints.contains(p) && sk.joints.contains(&i));
                 if is_joint {
                     a.bone_scale[i] = s.factor(Segment::of(&self.names[*p]));
                 }
@@ -603,19 +840,66 @@ impl AnimatedGltf {
                 }
                 false
             };
-            let roots: Vec<usize> = sk.joints.iter().copied().filter(|&n| weighted[n] && !has_weighted_ancestor(n)).collect();
+            let roots: Vec<usize> = sk
+                .joints
+                .iter()
+                .copied()
+                .filter(|&n| weighted[n] && !has_weighted_ancestor(n))
+                .collect();
             if roots.len() < 2 {
                 continue;
             }
-            let descendants = |r: usize| sk.joints.iter().filter(|&&n| weighted[n] && { let mut m = n; let mut hit = m == r; while let Some(p) = self.parent[m] { if p == r { hit = true; } m = p; } hit }).count();
+            let descendants = |r: usize| {
+                sk.joints
+                    .iter()
+                    .filter(|&&n| {
+                        weighted[n] && {
+                            let mut m = n;
+                            let mut hit = m == r;
+                            while let Some(p) = self.parent[m] {
+                                if p == r {
+                                    hit = true;
+                                }
+                                m = p;
+                            }
+                            hit
+                        }
+                    })
+                    .count()
+            };
             let main = *roots.iter().max_by_key(|&&r| descendants(r)).unwrap();
             let slot = |n: usize| sk.joints.iter().position(|&x| x == n).unwrap();
             let bind_pos = |n: usize| sk.ibm[slot(n)].inverse().transform_point3(DVec3::ZERO);
-            let main_tree: Vec<usize> = sk.joints.iter().copied().filter(|&n| weighted[n] && { let mut m = n; let mut hit = m == main; while let Some(p) = self.parent[m] { if p == main { hit = true; } m = p; } hit }).collect();
+            let main_tree: Vec<usize> = sk
+                .joints
+                .iter()
+                .copied()
+                .filter(|&n| {
+                    weighted[n] && {
+                        let mut m = n;
+                        let mut hit = m == main;
+                        while let Some(p) = self.parent[m] {
+                            if p == main {
+                                hit = true;
+                            }
+                            m = p;
+                        }
+                        hit
+                    }
+                })
+                .collect();
             for &d in roots.iter().filter(|&&r| r != main) {
-                let target = *main_tree.iter().min_by(|&&x, &&y| (bind_pos(x) - bind_pos(d)).length().total_cmp(&(bind_pos(y) - bind_pos(d)).length())).unwrap();
+                let target = *main_tree
+                    .iter()
+                    .min_by(|&&x, &&y| {
+                        (bind_pos(x) - bind_pos(d))
+                            .length()
+                            .total_cmp(&(bind_pos(y) - bind_pos(d)).length())
+                    })
+                    .unwrap();
                 let mut off = sk.ibm[slot(target)] * sk.ibm[slot(d)].inverse();
-                off.w_axis = (off.w_axis.truncate() * s.factor(Segment::of(&self.names[target]))).extend(1.0);
+                off.w_axis = (off.w_axis.truncate() * s.factor(Segment::of(&self.names[target])))
+                    .extend(1.0);
                 a.attach[d] = Some((target, off));
             }
         }
@@ -625,11 +909,25 @@ impl AnimatedGltf {
         for prim in &mut a.prims {
             let Some(si) = prim.skin else { continue };
             let sk = &self.skins[si];
-            let pos: Vec<DVec3> = sk.ibm.iter().map(|m| m.inverse().transform_point3(DVec3::ZERO)).collect();
-            let child: Vec<Option<usize>> = (0..sk.joints.len()).map(|j| (0..sk.joints.len()).find(|&c| self.parent[sk.joints[c]] == Some(sk.joints[j]))).collect();
-            let parent: Vec<Option<usize>> = (0..sk.joints.len()).map(|j| self.parent[sk.joints[j]].and_then(|p| sk.joints.iter().position(|&x| x == p))).collect();
+            let pos: Vec<DVec3> = sk
+                .ibm
+                .iter()
+                .map(|m| m.inverse().transform_point3(DVec3::ZERO))
+                .collect();
+            let child: Vec<Option<usize>> = (0..sk.joints.len())
+                .map(|j| {
+                    (0..sk.joints.len()).find(|&c| self.parent[sk.joints[c]] == Some(sk.joints[j]))
+                })
+                .collect();
+            let parent: Vec<Option<usize>> = (0..sk.joints.len())
+                .map(|j| {
+                    self.parent[sk.joints[j]].and_then(|p| sk.joints.iter().position(|&x| x == p))
+                })
+                .collect();
             for (v, inf) in prim.base.iter_mut().zip(&prim.influences) {
-                let Some(&(j, _)) = inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else { continue };
+                let Some(&(j, _)) = inf.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
+                    continue;
+                };
                 let j = j as usize;
                 let seg = Segment::of(&self.names[sk.joints[j]]);
                 let a0 = pos[j];
@@ -643,7 +941,11 @@ impl AnimatedGltf {
                     let c = match child[j] {
                         Some(cj) => {
                             let d = pos[cj] - a0;
-                            let t = if d.length_squared() > 0.0 { ((*v - a0).dot(d) / d.length_squared()).clamp(0.0, 1.0) } else { 0.0 };
+                            let t = if d.length_squared() > 0.0 {
+                                ((*v - a0).dot(d) / d.length_squared()).clamp(0.0, 1.0)
+                            } else {
+                                0.0
+                            };
                             a0 + d * t
                         }
                         None => a0,
@@ -651,7 +953,9 @@ impl AnimatedGltf {
                     // Radial part only: keep the component along the bone.
                     let axis = match child[j] {
                         Some(cj) => (pos[cj] - a0).normalize_or_zero(),
-                        None => parent[j].map(|p| (a0 - pos[p]).normalize_or_zero()).unwrap_or(DVec3::ZERO),
+                        None => parent[j]
+                            .map(|p| (a0 - pos[p]).normalize_or_zero())
+                            .unwrap_or(DVec3::ZERO),
                     };
                     let r = *v - c;
                     let radial = r - axis * r.dot(axis);
@@ -676,7 +980,11 @@ impl AnimatedGltf {
         v
     }
 
-    fn skin_pose(&self, pose: &Pose, joint_matrix: impl Fn(usize, usize, usize) -> DMat4) -> Vec<[f64; 3]> {
+    fn skin_pose(
+        &self,
+        pose: &Pose,
+        joint_matrix: impl Fn(usize, usize, usize) -> DMat4,
+    ) -> Vec<[f64; 3]> {
         let mut out = Vec::with_capacity(self.vertex_count);
         for p in &self.prims {
             let v = self.morphed(p, pose);
@@ -686,7 +994,9 @@ impl AnimatedGltf {
                     out.extend(v.iter().map(|&x| m.transform_point3(x).to_array()));
                 }
                 Some(s) => {
-                    let mats: Vec<DMat4> = (0..self.skins[s].joints.len()).map(|j| joint_matrix(p.node, s, j)).collect();
+                    let mats: Vec<DMat4> = (0..self.skins[s].joints.len())
+                        .map(|j| joint_matrix(p.node, s, j))
+                        .collect();
                     for (x, inf) in v.iter().zip(&p.influences) {
                         let mut y = DVec3::ZERO;
                         for &(j, w) in inf {
@@ -703,12 +1013,24 @@ impl AnimatedGltf {
     /// Frames of clip `clip` at `fps` frames per second, from its first to its last key
     /// (`⌊duration · fps⌋ + 1` frames), each in file vertex order.
     pub fn sample(&self, clip: usize, fps: f64) -> Result<Vec<Vec<[f64; 3]>>, MeshError> {
-        let info = self.clips().into_iter().nth(clip).ok_or_else(|| MeshError::format(&self.path, "animations", format!("a clip number below {}, found {clip}", self.clips.len())))?;
+        let info = self.clips().into_iter().nth(clip).ok_or_else(|| {
+            MeshError::format(
+                &self.path,
+                "animations",
+                format!("a clip number below {}, found {clip}", self.clips.len()),
+            )
+        })?;
         if !(fps > 0.0 && fps.is_finite()) {
-            return Err(MeshError::format(&self.path, "frame rate", format!("a positive frame rate, found {fps}")));
+            return Err(MeshError::format(
+                &self.path,
+                "frame rate",
+                format!("a positive frame rate, found {fps}"),
+            ));
         }
         let frames = ((info.end - info.start) * fps + 1e-9).floor() as usize + 1;
-        Ok((0..frames).map(|i| self.positions_at(Some(clip), info.start + i as f64 / fps)).collect())
+        Ok((0..frames)
+            .map(|i| self.positions_at(Some(clip), info.start + i as f64 / fps))
+            .collect())
     }
 }
 
@@ -732,7 +1054,10 @@ where
     T: std::ops::Mul<f64, Output = T> + std::ops::Add<Output = T>,
 {
     let (u2, u3) = (u * u, u * u * u);
-    p0 * (2.0 * u3 - 3.0 * u2 + 1.0) + m0 * ((u3 - 2.0 * u2 + u) * dt) + p1 * (-2.0 * u3 + 3.0 * u2) + m1 * ((u3 - u2) * dt)
+    p0 * (2.0 * u3 - 3.0 * u2 + 1.0)
+        + m0 * ((u3 - 2.0 * u2 + u) * dt)
+        + p1 * (-2.0 * u3 + 3.0 * u2)
+        + m1 * ((u3 - u2) * dt)
 }
 
 fn sample_vec3(ch: &Channel, v: &[DVec3], t: f64) -> DVec3 {
@@ -760,7 +1085,14 @@ fn sample_quat(ch: &Channel, q: &[DQuat], t: f64) -> DQuat {
             if i == j {
                 q[3 * i + 1].normalize()
             } else {
-                let h = hermite(DQuatV(q[3 * i + 1]), DQuatV(q[3 * i + 2]), DQuatV(q[3 * j + 1]), DQuatV(q[3 * j]), u, dt);
+                let h = hermite(
+                    DQuatV(q[3 * i + 1]),
+                    DQuatV(q[3 * i + 2]),
+                    DQuatV(q[3 * j + 1]),
+                    DQuatV(q[3 * j]),
+                    u,
+                    dt,
+                );
                 h.0.normalize()
             }
         }
@@ -769,15 +1101,32 @@ fn sample_quat(ch: &Channel, q: &[DQuat], t: f64) -> DQuat {
 
 fn sample_weights(ch: &Channel, w: &[f64], per: usize, t: f64) -> Vec<f64> {
     let (i, j, u, dt) = locate(&ch.times, t);
-    let key = |k: usize, part: usize, stride: usize| -> &[f64] { &w[(stride * k + part) * per..(stride * k + part + 1) * per] };
+    let key = |k: usize, part: usize, stride: usize| -> &[f64] {
+        &w[(stride * k + part) * per..(stride * k + part + 1) * per]
+    };
     match ch.interpolation {
         Interpolation::Step => key(i, 0, 1).to_vec(),
-        Interpolation::Linear => key(i, 0, 1).iter().zip(key(j, 0, 1)).map(|(a, b)| a + (b - a) * u).collect(),
+        Interpolation::Linear => key(i, 0, 1)
+            .iter()
+            .zip(key(j, 0, 1))
+            .map(|(a, b)| a + (b - a) * u)
+            .collect(),
         Interpolation::CubicSpline => {
             if i == j {
                 key(i, 1, 3).to_vec()
             } else {
-                (0..per).map(|m| hermite(key(i, 1, 3)[m], key(i, 2, 3)[m], key(j, 1, 3)[m], key(j, 0, 3)[m], u, dt)).collect()
+                (0..per)
+                    .map(|m| {
+                        hermite(
+                            key(i, 1, 3)[m],
+                            key(i, 2, 3)[m],
+                            key(j, 1, 3)[m],
+                            key(j, 0, 3)[m],
+                            u,
+                            dt,
+                        )
+                    })
+                    .collect()
             }
         }
     }
@@ -797,7 +1146,9 @@ impl std::ops::Mul<f64> for DQuatV {
 impl std::ops::Add for DQuatV {
     type Output = DQuatV;
     fn add(self, o: DQuatV) -> DQuatV {
-        DQuatV(DQuat::from_vec4(glam::DVec4::from(self.0) + glam::DVec4::from(o.0)))
+        DQuatV(DQuat::from_vec4(
+            glam::DVec4::from(self.0) + glam::DVec4::from(o.0),
+        ))
     }
 }
 
@@ -850,7 +1201,14 @@ pub struct SkeletonScale {
 
 impl Default for SkeletonScale {
     fn default() -> Self {
-        Self { leg: 1.0, neck: 1.0, spine: 1.0, tail: 1.0, head: 1.0, girth: 1.0 }
+        Self {
+            leg: 1.0,
+            neck: 1.0,
+            spine: 1.0,
+            tail: 1.0,
+            head: 1.0,
+            girth: 1.0,
+        }
     }
 }
 
@@ -870,7 +1228,15 @@ impl SkeletonScale {
     /// 0.85–1.2, girth 0.85–1.2 (uniform), the `index`-th draw of `seed`.
     pub fn random(seed: u64, index: u64) -> SkeletonScale {
         let g = crate::util::rng::SplitMix64::new(seed ^ 0xa076_1d64_78bd_642f);
-        let u = |k: u64, lo: f64, hi: f64| lo + (hi - lo) * 0.5 * (g.uniform_pm1(index * 8 + k) + 1.0);
-        SkeletonScale { leg: u(0, 0.8, 1.25), neck: u(1, 0.8, 1.3), spine: u(2, 0.85, 1.2), tail: u(3, 0.6, 1.5), head: u(4, 0.85, 1.2), girth: u(5, 0.85, 1.2) }
+        let u =
+            |k: u64, lo: f64, hi: f64| lo + (hi - lo) * 0.5 * (g.uniform_pm1(index * 8 + k) + 1.0);
+        SkeletonScale {
+            leg: u(0, 0.8, 1.25),
+            neck: u(1, 0.8, 1.3),
+            spine: u(2, 0.85, 1.2),
+            tail: u(3, 0.6, 1.5),
+            head: u(4, 0.85, 1.2),
+            girth: u(5, 0.85, 1.2),
+        }
     }
 }

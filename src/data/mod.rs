@@ -43,7 +43,10 @@ impl Sequence {
 
 /// The identity of a file: its stem, without `.gz` and extension.
 pub fn identity_of(path: &Path) -> String {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let name = name.strip_suffix(".gz").unwrap_or(&name).to_string();
     match name.rfind('.') {
         Some(i) if i > 0 => name[..i].to_string(),
@@ -60,21 +63,49 @@ pub fn read_gltf_clips(path: &Path, fps: f64) -> Result<Vec<Sequence>, MeshError
 
 /// The clips of an (possibly augmented) animated glTF as sequences on `topology` (the file's
 /// static mesh: same vertex order).
-pub fn gltf_sequences(anim: &gltf_anim::AnimatedGltf, topology: &RawMesh, identity: &str, fps: f64) -> Result<Vec<Sequence>, MeshError> {
+pub fn gltf_sequences(
+    anim: &gltf_anim::AnimatedGltf,
+    topology: &RawMesh,
+    identity: &str,
+    fps: f64,
+) -> Result<Vec<Sequence>, MeshError> {
     let path = &anim.path;
     if topology.positions.len() != anim.vertex_count() {
-        return Err(MeshError::format(path, "primitives", format!("the animated reader and the static reader to agree on the vertex count ({} vs {})", anim.vertex_count(), topology.positions.len())));
+        return Err(MeshError::format(
+            path,
+            "primitives",
+            format!(
+                "the animated reader and the static reader to agree on the vertex count ({} vs {})",
+                anim.vertex_count(),
+                topology.positions.len()
+            ),
+        ));
     }
-    let clips: Vec<_> = anim.clips().into_iter().filter(|c| !is_rest_pose_clip(&c.name)).collect();
+    let clips: Vec<_> = anim
+        .clips()
+        .into_iter()
+        .filter(|c| !is_rest_pose_clip(&c.name))
+        .collect();
     if clips.is_empty() {
-        return Err(MeshError::format(path, "animations", "at least one animation clip that is not a rest pose"));
+        return Err(MeshError::format(
+            path,
+            "animations",
+            "at least one animation clip that is not a rest pose",
+        ));
     }
     let mut out = Vec::with_capacity(clips.len());
     for c in &clips {
         let frames = anim.sample(c.index, fps)?;
         let mut topo = topology.clone();
         topo.positions = frames[0].clone();
-        out.push(Sequence { source: path.to_path_buf(), identity: identity.to_string(), clip: c.name.clone(), fps, topology: topo, frames });
+        out.push(Sequence {
+            source: path.to_path_buf(),
+            identity: identity.to_string(),
+            clip: c.name.clone(),
+            fps,
+            topology: topo,
+            frames,
+        });
     }
     Ok(out)
 }
@@ -82,24 +113,42 @@ pub fn gltf_sequences(anim: &gltf_anim::AnimatedGltf, topology: &RawMesh, identi
 /// A clip that holds a rig's rest or bind pose (`Rest Pose`, `Rest_Pose`, `T-Pose`,
 /// `BindPose`): not a motion, left out of the data.
 pub fn is_rest_pose_clip(name: &str) -> bool {
-    let s: String = name.to_lowercase().chars().filter(|c| c.is_alphanumeric()).collect();
-    ["restpose", "tpose", "bindpose"].iter().any(|p| s.contains(p))
+    let s: String = name
+        .to_lowercase()
+        .chars()
+        .filter(|c| c.is_alphanumeric())
+        .collect();
+    ["restpose", "tpose", "bindpose"]
+        .iter()
+        .any(|p| s.contains(p))
 }
 
 /// An OBJ sequence: every `.obj` / `.obj.gz` (or `.off`, `.ply`) file of a folder, in natural
 /// name order (`frame2` before `frame10`), all with the first frame's vertex and face count.
 pub fn read_obj_sequence(dir: &Path, fps: f64) -> Result<Sequence, MeshError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| MeshError::Io { path: dir.to_path_buf(), source })?;
+    let rd = std::fs::read_dir(dir).map_err(|source| MeshError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok())
         .map(|e| e.path())
         .filter(|p| {
-            let n = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
-            [".obj", ".obj.gz", ".off", ".off.gz", ".ply", ".ply.gz"].iter().any(|s| n.ends_with(s))
+            let n = p
+                .file_name()
+                .map(|n| n.to_string_lossy().to_lowercase())
+                .unwrap_or_default();
+            [".obj", ".obj.gz", ".off", ".off.gz", ".ply", ".ply.gz"]
+                .iter()
+                .any(|s| n.ends_with(s))
         })
         .collect();
     if files.is_empty() {
-        return Err(MeshError::format(dir, "folder", "mesh frames (.obj, .obj.gz, .off, .ply)"));
+        return Err(MeshError::format(
+            dir,
+            "folder",
+            "mesh frames (.obj, .obj.gz, .off, .ply)",
+        ));
     }
     files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
     let first = load_raw(&files[0])?;
@@ -123,13 +172,23 @@ pub fn read_obj_sequence(dir: &Path, fps: f64) -> Result<Sequence, MeshError> {
         }
         frames.push(m.positions);
     }
-    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     // "sumner-horse-gallop" → identity "sumner-horse", clip "gallop" (split at the last '-' or '_'); a name without one is both.
     let (identity, clip) = match name.rsplit_once(['-', '_']) {
         Some((a, b)) => (a.to_string(), b.to_string()),
         None => (name.clone(), name.clone()),
     };
-    Ok(Sequence { source: dir.to_path_buf(), identity, clip, fps, topology: first, frames })
+    Ok(Sequence {
+        source: dir.to_path_buf(),
+        identity,
+        clip,
+        fps,
+        topology: first,
+        frames,
+    })
 }
 
 /// Compares strings with digit runs as numbers (`a2` < `a10`).
@@ -152,7 +211,11 @@ pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
                     y.next();
                 }
                 let (ta, tb) = (na.trim_start_matches('0'), nb.trim_start_matches('0'));
-                let o = ta.len().cmp(&tb.len()).then_with(|| ta.cmp(tb)).then_with(|| na.len().cmp(&nb.len()));
+                let o = ta
+                    .len()
+                    .cmp(&tb.len())
+                    .then_with(|| ta.cmp(tb))
+                    .then_with(|| na.len().cmp(&nb.len()));
                 if o != std::cmp::Ordering::Equal {
                     return o;
                 }

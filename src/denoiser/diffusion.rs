@@ -13,8 +13,8 @@
 //! frame), in the model's normalized units.
 
 use super::model::{Inputs, Layout};
-use crate::reconstruct::isometry::{edge_vector, norm};
 use super::rng::Rng;
+use crate::reconstruct::isometry::{edge_vector, norm};
 
 /// The forward process' βₜ and ᾱₜ.
 #[derive(Clone, Debug)]
@@ -26,12 +26,17 @@ pub struct Schedule {
 impl Schedule {
     /// Linear β from `beta_start` to `beta_end` over `steps` (Ho et al.: 1e-4, 0.02, 1000).
     pub fn linear(steps: usize, beta_start: f64, beta_end: f64) -> Self {
-        let beta: Vec<f64> = (0..steps).map(|i| beta_start + (beta_end - beta_start) * i as f64 / (steps.max(2) - 1) as f64).collect();
+        let beta: Vec<f64> = (0..steps)
+            .map(|i| beta_start + (beta_end - beta_start) * i as f64 / (steps.max(2) - 1) as f64)
+            .collect();
         let mut ab = 1.0;
-        let alpha_bar = beta.iter().map(|b| {
-            ab *= 1.0 - b;
-            ab
-        }).collect();
+        let alpha_bar = beta
+            .iter()
+            .map(|b| {
+                ab *= 1.0 - b;
+                ab
+            })
+            .collect();
         Self { beta, alpha_bar }
     }
     /// The default: 1000 steps, β 1e-4 → 0.02.
@@ -45,9 +50,13 @@ impl Schedule {
     /// `x0_skip` (else empty).
     pub fn skip(&self, config: &super::model::Config, t: &[f64]) -> Vec<f64> {
         if config.eps_skip {
-            t.iter().map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt()).collect()
+            t.iter()
+                .map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt())
+                .collect()
         } else if config.x0_skip {
-            t.iter().map(|&x| self.alpha_bar[x as usize].sqrt()).collect()
+            t.iter()
+                .map(|&x| self.alpha_bar[x as usize].sqrt())
+                .collect()
         } else {
             Vec::new()
         }
@@ -55,7 +64,9 @@ impl Schedule {
     /// The network output's scale per sample: `√(1−ᾱ_t)` with `x0_skip` (else empty: 1).
     pub fn out_scale(&self, config: &super::model::Config, t: &[f64]) -> Vec<f64> {
         if config.x0_skip {
-            t.iter().map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt()).collect()
+            t.iter()
+                .map(|&x| (1.0 - self.alpha_bar[x as usize]).sqrt())
+                .collect()
         } else {
             Vec::new()
         }
@@ -82,12 +93,28 @@ pub struct LossWeights {
 
 impl Default for LossWeights {
     fn default() -> Self {
-        Self { lambda_smooth: 0.1, alpha: 1.0, beta: 1.0, lambda_edge: 0.0, x0_weighting: X0Weighting::Uniform }
+        Self {
+            lambda_smooth: 0.1,
+            alpha: 1.0,
+            beta: 1.0,
+            lambda_edge: 0.0,
+            x0_weighting: X0Weighting::Uniform,
+        }
     }
 }
 
 /// The per-timestep weight of an x₀ model's loss.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum X0Weighting {
     /// Every timestep alike (MDM): the error at low noise, where it is small in any case, is
@@ -123,9 +150,20 @@ pub struct LossParts {
 /// Eq. 11 on `x` (`[B, T, m]`, m entries per frame): `α·mean(Δx)² + β·mean(Δ²x)²`, per-sample
 /// weights `w[b]` (mean taken over all samples' differences). Accumulates `∂/∂x · scale` into
 /// `grad` when given.
-pub fn smoothness(x: &[f64], w: &[f64], t: usize, m: usize, alpha: f64, beta: f64, mut grad: Option<(&mut [f64], f64)>) -> f64 {
+pub fn smoothness(
+    x: &[f64],
+    w: &[f64],
+    t: usize,
+    m: usize,
+    alpha: f64,
+    beta: f64,
+    mut grad: Option<(&mut [f64], f64)>,
+) -> f64 {
     let b = w.len();
-    let (n1, n2) = ((b * t.saturating_sub(1) * m).max(1) as f64, (b * t.saturating_sub(2) * m).max(1) as f64);
+    let (n1, n2) = (
+        (b * t.saturating_sub(1) * m).max(1) as f64,
+        (b * t.saturating_sub(2) * m).max(1) as f64,
+    );
     let mut val = 0.0;
     for s in 0..b {
         let xs = &x[s * t * m..(s + 1) * t * m];
@@ -158,7 +196,15 @@ pub fn smoothness(x: &[f64], w: &[f64], t: usize, m: usize, alpha: f64, beta: f6
 
 /// The training loss of a prediction `eps_hat` for noise `eps` added at steps `t` to give
 /// `x_t` (all `[B, T, k, 3]`), and `∂L/∂ε̂`.
-pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &Schedule, frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+pub fn loss(
+    eps_hat: &[f64],
+    eps: &[f64],
+    x_t: &[f64],
+    t: &[usize],
+    schedule: &Schedule,
+    frames: usize,
+    w: &LossWeights,
+) -> (LossParts, Vec<f64>) {
     let n = eps.len() as f64;
     let b = t.len();
     let per = eps.len() / b;
@@ -181,7 +227,15 @@ pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &S
         }
         let ones = vec![1.0; b];
         let mut gy = vec![0.0; eps.len()];
-        smooth = smoothness(&y, &ones, frames, m, w.alpha, w.beta, Some((&mut gy, w.lambda_smooth)));
+        smooth = smoothness(
+            &y,
+            &ones,
+            frames,
+            m,
+            w.alpha,
+            w.beta,
+            Some((&mut gy, w.lambda_smooth)),
+        );
         for s in 0..b {
             let c = (1.0 - schedule.alpha_bar[t[s]]).sqrt();
             for i in s * per..(s + 1) * per {
@@ -189,7 +243,15 @@ pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &S
             }
         }
     }
-    (LossParts { diffusion, smooth, edge: 0.0, total: diffusion + w.lambda_smooth * smooth }, grad)
+    (
+        LossParts {
+            diffusion,
+            smooth,
+            edge: 0.0,
+            total: diffusion + w.lambda_smooth * smooth,
+        },
+        grad,
+    )
 }
 
 /// The training loss of an x₀ prediction `x0_hat` for the clean offsets `x0` (both
@@ -197,25 +259,62 @@ pub fn loss(eps_hat: &[f64], eps: &[f64], x_t: &[f64], t: &[usize], schedule: &S
 /// two terms on the error `x̂₀ − x₀` — velocity and acceleration matched to the data's (MDM's
 /// velocity loss) rather than pushed to zero, which would favour a statue. Returns the parts and
 /// `∂L/∂x̂₀`.
-pub fn loss_x0(x0_hat: &[f64], x0: &[f64], batch: usize, frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+pub fn loss_x0(
+    x0_hat: &[f64],
+    x0: &[f64],
+    batch: usize,
+    frames: usize,
+    w: &LossWeights,
+) -> (LossParts, Vec<f64>) {
     loss_x0_weighted(x0_hat, x0, &vec![1.0; batch], frames, w)
 }
 
 /// [`loss_x0`] with a weight per sample (`[B]`; [`X0Weighting::at`] of its timestep), on both
 /// the x₀ error and Eq. 11.
-pub fn loss_x0_weighted(x0_hat: &[f64], x0: &[f64], sample_weight: &[f64], frames: usize, w: &LossWeights) -> (LossParts, Vec<f64>) {
+pub fn loss_x0_weighted(
+    x0_hat: &[f64],
+    x0: &[f64],
+    sample_weight: &[f64],
+    frames: usize,
+    w: &LossWeights,
+) -> (LossParts, Vec<f64>) {
     let batch = sample_weight.len();
     let n = x0.len() as f64;
     let per = x0.len() / batch.max(1);
     let m = per / frames.max(1);
     let err: Vec<f64> = x0_hat.iter().zip(x0).map(|(a, b)| a - b).collect();
-    let mut grad: Vec<f64> = err.iter().enumerate().map(|(i, e)| 2.0 * sample_weight[i / per] * e / n).collect();
-    let diffusion = err.iter().enumerate().map(|(i, e)| sample_weight[i / per] * e * e).sum::<f64>() / n;
+    let mut grad: Vec<f64> = err
+        .iter()
+        .enumerate()
+        .map(|(i, e)| 2.0 * sample_weight[i / per] * e / n)
+        .collect();
+    let diffusion = err
+        .iter()
+        .enumerate()
+        .map(|(i, e)| sample_weight[i / per] * e * e)
+        .sum::<f64>()
+        / n;
     let mut smooth = 0.0;
     if w.lambda_smooth != 0.0 {
-        smooth = smoothness(&err, sample_weight, frames, m, w.alpha, w.beta, Some((&mut grad, w.lambda_smooth)));
+        smooth = smoothness(
+            &err,
+            sample_weight,
+            frames,
+            m,
+            w.alpha,
+            w.beta,
+            Some((&mut grad, w.lambda_smooth)),
+        );
     }
-    (LossParts { diffusion, smooth, edge: 0.0, total: diffusion + w.lambda_smooth * smooth }, grad)
+    (
+        LossParts {
+            diffusion,
+            smooth,
+            edge: 0.0,
+            total: diffusion + w.lambda_smooth * smooth,
+        },
+        grad,
+    )
 }
 
 /// The edge-length (isometry) loss of an x₀ prediction: animals move almost isometrically, so
@@ -230,14 +329,28 @@ pub fn loss_x0_weighted(x0_hat: &[f64], x0: &[f64], sample_weight: &[f64], frame
 /// prediction's and the truth's) and the gradient a third (`rowsᵀ · G [E, 3T]`); samples run
 /// in parallel, each writing only its own slice of `grad`.
 #[allow(clippy::too_many_arguments)]
-pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]], std: &[f64], mean: &[f64], w: &[f64], frames: usize, k: usize, grad: Option<(&mut [f64], f64)>) -> f64 {
+pub fn edge_length_loss(
+    x0_hat: &[f64],
+    x0: &[f64],
+    c0: &[f64],
+    rows: &[&[f64]],
+    std: &[f64],
+    mean: &[f64],
+    w: &[f64],
+    frames: usize,
+    k: usize,
+    grad: Option<(&mut [f64], f64)>,
+) -> f64 {
     use faer::linalg::matmul::matmul;
     use faer::{Accum, Mat, MatRef, Par};
     use rayon::prelude::*;
     let b = w.len();
     let m = k * 3;
     let per = frames * m;
-    let count = (0..b).map(|s| frames * (rows[s].len() / k)).sum::<usize>().max(1) as f64;
+    let count = (0..b)
+        .map(|s| frames * (rows[s].len() / k))
+        .sum::<usize>()
+        .max(1) as f64;
     // One sample: its loss, and with `g` (its `[T, k, 3]` slice) the gradient added in.
     let one = |s: usize, g: Option<(&mut [f64], f64)>| -> f64 {
         let r = rows[s];
@@ -247,12 +360,18 @@ pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]],
         }
         let rm = MatRef::from_row_major_slice(r, ne, k);
         let c0s = &c0[s * m..(s + 1) * m];
-        let mean_len = ((0..ne).map(|e| norm(&edge_vector(&r[e * k..(e + 1) * k], c0s))).sum::<f64>() / ne as f64).max(1e-12);
+        let mean_len = ((0..ne)
+            .map(|e| norm(&edge_vector(&r[e * k..(e + 1) * k], c0s)))
+            .sum::<f64>()
+            / ne as f64)
+            .max(1e-12);
         // C[j, 3f + d] = Ĉ_0 + de-normalized offset of frame f.
-        let coef = |x: &[f64]| Mat::<f64>::from_fn(k, 3 * frames, |j, c| {
-            let (f, d) = (c / 3, c % 3);
-            c0s[j * 3 + d] + x[s * per + f * m + j * 3 + d] * std[j * 3 + d] + mean[j * 3 + d]
-        });
+        let coef = |x: &[f64]| {
+            Mat::<f64>::from_fn(k, 3 * frames, |j, c| {
+                let (f, d) = (c / 3, c % 3);
+                c0s[j * 3 + d] + x[s * per + f * m + j * 3 + d] * std[j * 3 + d] + mean[j * 3 + d]
+            })
+        };
         let (ch, ct) = (coef(x0_hat), coef(x0));
         let mut vh = Mat::<f64>::zeros(ne, 3 * frames);
         let mut vt = Mat::<f64>::zeros(ne, 3 * frames);
@@ -281,7 +400,14 @@ pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]],
         if let (Some(gv), Some((g, _))) = (gv, g) {
             // ∂v̂/∂C = rows, ∂C/∂x̂₀ = std.
             let mut dc = Mat::<f64>::zeros(k, 3 * frames);
-            matmul(dc.as_mut(), Accum::Replace, rm.transpose(), gv.as_ref(), 1.0, Par::Seq);
+            matmul(
+                dc.as_mut(),
+                Accum::Replace,
+                rm.transpose(),
+                gv.as_ref(),
+                1.0,
+                Par::Seq,
+            );
             for f in 0..frames {
                 for j in 0..k {
                     for d in 0..3 {
@@ -293,7 +419,11 @@ pub fn edge_length_loss(x0_hat: &[f64], x0: &[f64], c0: &[f64], rows: &[&[f64]],
         total
     };
     let totals: Vec<f64> = match grad {
-        Some((g, sc)) => g[..b * per].par_chunks_mut(per).enumerate().map(|(s, gs)| one(s, Some((gs, sc)))).collect(),
+        Some((g, sc)) => g[..b * per]
+            .par_chunks_mut(per)
+            .enumerate()
+            .map(|(s, gs)| one(s, Some((gs, sc))))
+            .collect(),
         None => (0..b).into_par_iter().map(|s| one(s, None)).collect(),
     };
     totals.iter().sum()
@@ -349,7 +479,16 @@ pub fn condition_on_shape(fnorm: &mut [f64], enabled: bool, policy: ShapeFeature
     if mean {
         fnorm.iter_mut().for_each(|v| *v = 0.0);
     }
-    FeatureUse { z_rms, used: if !enabled { "none" } else if mean { "mean" } else { "own" } }
+    FeatureUse {
+        z_rms,
+        used: if !enabled {
+            "none"
+        } else if mean {
+            "mean"
+        } else {
+            "own"
+        },
+    }
 }
 
 /// The bound [`clamp_condition`] holds a sample's normalized condition within by default:
@@ -381,7 +520,9 @@ pub fn clamp_condition(c0: &mut [f64], limit: f64) -> usize {
 /// moved in each.
 pub fn clamp_conditions(c0: &mut [f64], n: usize, limit: f64) -> Vec<usize> {
     let per = c0.len() / n.max(1);
-    c0.chunks_mut(per.max(1)).map(|c| clamp_condition(c, limit)).collect()
+    c0.chunks_mut(per.max(1))
+        .map(|c| clamp_condition(c, limit))
+        .collect()
 }
 
 /// What a batch of samples is conditioned on (normalized, as [`Inputs`]).
@@ -398,19 +539,54 @@ pub struct Conditions {
 
 /// The guided prediction `ε_u + s (ε_c − ε_u)` for a batch at timestep `t` (`s = 1`: the
 /// conditional prediction alone, one forward).
-pub fn guided_eps(layout: &Layout, p: &[f64], schedule: &Schedule, x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
-    guided_eps_with(&mut |inp| layout.forward(p, inp).out, layout, schedule, x, t, cond, guidance)
+pub fn guided_eps(
+    layout: &Layout,
+    p: &[f64],
+    schedule: &Schedule,
+    x: &[f64],
+    t: f64,
+    cond: &Conditions,
+    guidance: f64,
+) -> Vec<f64> {
+    guided_eps_with(
+        &mut |inp| layout.forward(p, inp).out,
+        layout,
+        schedule,
+        x,
+        t,
+        cond,
+        guidance,
+    )
 }
 
 /// [`guided_eps`] with any forward pass (the reference, or [`super::fast::Engine`]).
 #[allow(clippy::too_many_arguments)]
-pub fn guided_eps_with(forward: &mut dyn FnMut(&Inputs) -> Vec<f64>, layout: &Layout, schedule: &Schedule, x: &[f64], t: f64, cond: &Conditions, guidance: f64) -> Vec<f64> {
+pub fn guided_eps_with(
+    forward: &mut dyn FnMut(&Inputs) -> Vec<f64>,
+    layout: &Layout,
+    schedule: &Schedule,
+    x: &[f64],
+    t: f64,
+    cond: &Conditions,
+    guidance: f64,
+) -> Vec<f64> {
     let b = cond.action.len();
     let x0 = layout.config.prediction == super::model::Prediction::X0;
     if guidance == 1.0 {
         let tt = vec![t; b];
-        let (skip, scale) = (schedule.skip(&layout.config, &tt), schedule.out_scale(&layout.config, &tt));
-        let mut out = forward(&Inputs { x, c0: &cond.c0, t: &tt, action: &cond.action, feature: &cond.feature, skip: &skip, out_scale: &scale });
+        let (skip, scale) = (
+            schedule.skip(&layout.config, &tt),
+            schedule.out_scale(&layout.config, &tt),
+        );
+        let mut out = forward(&Inputs {
+            x,
+            c0: &cond.c0,
+            t: &tt,
+            action: &cond.action,
+            feature: &cond.feature,
+            skip: &skip,
+            out_scale: &scale,
+        });
         if x0 {
             eps_from_x0(&mut out, x, &tt, schedule);
         }
@@ -419,25 +595,65 @@ pub fn guided_eps_with(forward: &mut dyn FnMut(&Inputs) -> Vec<f64>, layout: &La
     // One forward over [conditional; unconditional].
     let x2: Vec<f64> = x.iter().chain(x.iter()).copied().collect();
     let c02: Vec<f64> = cond.c0.iter().chain(cond.c0.iter()).copied().collect();
-    let f2: Vec<f64> = cond.feature.iter().chain(cond.feature.iter()).copied().collect();
-    let a2: Vec<usize> = cond.action.iter().copied().chain(std::iter::repeat_n(layout.config.null_action(), b)).collect();
+    let f2: Vec<f64> = cond
+        .feature
+        .iter()
+        .chain(cond.feature.iter())
+        .copied()
+        .collect();
+    let a2: Vec<usize> = cond
+        .action
+        .iter()
+        .copied()
+        .chain(std::iter::repeat_n(layout.config.null_action(), b))
+        .collect();
     let tt = vec![t; 2 * b];
-    let (skip, scale) = (schedule.skip(&layout.config, &tt), schedule.out_scale(&layout.config, &tt));
-    let mut out = forward(&Inputs { x: &x2, c0: &c02, t: &tt, action: &a2, feature: &f2, skip: &skip, out_scale: &scale });
+    let (skip, scale) = (
+        schedule.skip(&layout.config, &tt),
+        schedule.out_scale(&layout.config, &tt),
+    );
+    let mut out = forward(&Inputs {
+        x: &x2,
+        c0: &c02,
+        t: &tt,
+        action: &a2,
+        feature: &f2,
+        skip: &skip,
+        out_scale: &scale,
+    });
     if x0 {
         eps_from_x0(&mut out, &x2, &tt, schedule);
     }
     let (c, u) = out.split_at(x.len());
-    c.iter().zip(u).map(|(c, u)| u + guidance * (c - u)).collect()
+    c.iter()
+        .zip(u)
+        .map(|(c, u)| u + guidance * (c - u))
+        .collect()
 }
 
 /// Draws `x₀` (`[B, T, k, 3]`, normalized) by the reverse process with the denoiser and
 /// guidance. `progress` gets the fraction done.
 #[allow(clippy::too_many_arguments)]
-pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions, sampler: Sampler, guidance: f64, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
+pub fn sample(
+    layout: &Layout,
+    p: &[f64],
+    schedule: &Schedule,
+    cond: &Conditions,
+    sampler: Sampler,
+    guidance: f64,
+    rng: &mut Rng,
+    progress: &mut dyn FnMut(f64),
+) -> Vec<f64> {
     let c = &layout.config;
     let len = cond.action.len() * c.frames * c.k * 3;
-    sample_with(&mut |x, t| guided_eps(layout, p, schedule, x, t, cond, guidance), len, schedule, sampler, rng, progress)
+    sample_with(
+        &mut |x, t| guided_eps(layout, p, schedule, x, t, cond, guidance),
+        len,
+        schedule,
+        sampler,
+        rng,
+        progress,
+    )
 }
 
 /// [`sample`] with the denoiser on the fast `f32` path ([`super::fast::Engine`]; the sampler's
@@ -445,10 +661,22 @@ pub fn sample(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions
 /// The samples of a batch are independent, so the shard size (one shard per thread) changes
 /// nothing but the speed.
 #[allow(clippy::too_many_arguments)]
-pub fn sample_f32(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Conditions, sampler: Sampler, guidance: f64, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
+pub fn sample_f32(
+    layout: &Layout,
+    p: &[f64],
+    schedule: &Schedule,
+    cond: &Conditions,
+    sampler: Sampler,
+    guidance: f64,
+    rng: &mut Rng,
+    progress: &mut dyn FnMut(f64),
+) -> Vec<f64> {
     let c = &layout.config;
     let b = cond.action.len() * if guidance == 1.0 { 1 } else { 2 };
-    let mut engine = super::fast::Engine::<f32>::new(layout, b.div_ceil(rayon::current_num_threads().max(1)).max(1));
+    let mut engine = super::fast::Engine::<f32>::new(
+        layout,
+        b.div_ceil(rayon::current_num_threads().max(1)).max(1),
+    );
     engine.set_params(p);
     let len = cond.action.len() * c.frames * c.k * 3;
     let mut forward = |inp: &Inputs| {
@@ -456,7 +684,14 @@ pub fn sample_f32(layout: &Layout, p: &[f64], schedule: &Schedule, cond: &Condit
         engine.forward(inp, &mut out);
         out
     };
-    sample_with(&mut |x, t| guided_eps_with(&mut forward, layout, schedule, x, t, cond, guidance), len, schedule, sampler, rng, progress)
+    sample_with(
+        &mut |x, t| guided_eps_with(&mut forward, layout, schedule, x, t, cond, guidance),
+        len,
+        schedule,
+        sampler,
+        rng,
+        progress,
+    )
 }
 
 /// The timesteps a sampler visits, in order (DDPM: every one, from the last; DDIM: `steps`
@@ -484,33 +719,61 @@ pub fn previous(steps: &[usize], i: usize, sampler: Sampler) -> isize {
 }
 
 /// The reverse process for any noise predictor `eps(x_t, t)` over `len` numbers.
-pub fn sample_with(eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>, len: usize, schedule: &Schedule, sampler: Sampler, rng: &mut Rng, progress: &mut dyn FnMut(f64)) -> Vec<f64> {
+pub fn sample_with(
+    eps_fn: &mut dyn FnMut(&[f64], f64) -> Vec<f64>,
+    len: usize,
+    schedule: &Schedule,
+    sampler: Sampler,
+    rng: &mut Rng,
+    progress: &mut dyn FnMut(f64),
+) -> Vec<f64> {
     let mut x: Vec<f64> = (0..len).map(|_| rng.gaussian()).collect();
-    let ab = |t: isize| if t < 0 { 1.0 } else { schedule.alpha_bar[t as usize] };
+    let ab = |t: isize| {
+        if t < 0 {
+            1.0
+        } else {
+            schedule.alpha_bar[t as usize]
+        }
+    };
     let steps = timesteps(schedule, sampler);
     for (i, &t) in steps.iter().enumerate() {
         let eps = eps_fn(&x, t as f64);
         let a_t = ab(t as isize);
         let prev = previous(&steps, i, sampler);
         let a_p = ab(prev);
-        let x0: Vec<f64> = x.iter().zip(&eps).map(|(xt, e)| (xt - (1.0 - a_t).sqrt() * e) / a_t.sqrt()).collect();
+        let x0: Vec<f64> = x
+            .iter()
+            .zip(&eps)
+            .map(|(xt, e)| (xt - (1.0 - a_t).sqrt() * e) / a_t.sqrt())
+            .collect();
         match sampler {
             Sampler::Ddpm => {
                 // Posterior q(x_{t−1} | x_t, x̂₀): mean c₀ x̂₀ + c₁ x_t, variance β̃ₜ.
                 let beta = schedule.beta[t];
                 let c0 = a_p.sqrt() * beta / (1.0 - a_t);
                 let c1 = (1.0 - beta).sqrt() * (1.0 - a_p) / (1.0 - a_t);
-                let var = if t > 0 { beta * (1.0 - a_p) / (1.0 - a_t) } else { 0.0 };
+                let var = if t > 0 {
+                    beta * (1.0 - a_p) / (1.0 - a_t)
+                } else {
+                    0.0
+                };
                 for (xi, x0i) in x.iter_mut().zip(&x0) {
                     let z = if t > 0 { rng.gaussian() } else { 0.0 };
                     *xi = c0 * x0i + c1 * *xi + var.sqrt() * z;
                 }
             }
             Sampler::Ddim { eta, .. } => {
-                let sigma = eta * ((1.0 - a_p) / (1.0 - a_t) * (1.0 - a_t / a_p)).max(0.0).sqrt();
+                let sigma = eta
+                    * ((1.0 - a_p) / (1.0 - a_t) * (1.0 - a_t / a_p))
+                        .max(0.0)
+                        .sqrt();
                 let dir = (1.0 - a_p - sigma * sigma).max(0.0).sqrt();
                 for ((xi, x0i), e) in x.iter_mut().zip(&x0).zip(&eps) {
-                    let z = if prev >= 0 && sigma > 0.0 { rng.gaussian() } else { 0.0 };
+                    let z = if prev >= 0 && sigma > 0.0 {
+                        rng.gaussian()
+                    } else {
+                        0.0
+                    };
                     *xi = a_p.sqrt() * x0i + dir * e + sigma * z;
                 }
             }
@@ -568,20 +831,41 @@ pub fn rollout_windows(frames: usize, window: usize) -> usize {
 /// model on the demo walk 2–4× the median step, up to 1.7× the largest anywhere else (README
 /// "Where windows join").
 #[allow(clippy::too_many_arguments)]
-pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames: usize, window: usize, ease: usize, seed: u64, mut draw: impl FnMut(usize, &[f64], &[f64], u64) -> Result<Vec<f64>, E>) -> Result<Vec<f64>, E> {
+pub fn rollout<E>(
+    c0: &[f64],
+    history: &[f64],
+    lags: &[usize],
+    n: usize,
+    frames: usize,
+    window: usize,
+    ease: usize,
+    seed: u64,
+    mut draw: impl FnMut(usize, &[f64], &[f64], u64) -> Result<Vec<f64>, E>,
+) -> Result<Vec<f64>, E> {
     assert!(n > 0 && c0.len() % n == 0, "rollout: c0 is [n, m]");
     let m = c0.len() / n;
     let hm = lags.len() * m;
-    assert!(history.is_empty() || history.len() == n * hm, "rollout: history is [n, H·m]");
+    assert!(
+        history.is_empty() || history.len() == n * hm,
+        "rollout: history is [n, H·m]"
+    );
     let mut delta = vec![0.0; n * frames * m];
     // Each sample's last frame so far, relative to `c0`, and its history.
     let mut last = vec![0.0; n * m];
-    let mut hist = if history.is_empty() { vec![0.0; n * hm] } else { history.to_vec() };
+    let mut hist = if history.is_empty() {
+        vec![0.0; n * hm]
+    } else {
+        history.to_vec()
+    };
     let mut done = 0;
     for w in 0..rollout_windows(frames, window) {
         let firsts: Vec<f64> = c0.iter().zip(&last).map(|(a, b)| a + b).collect();
         let x = draw(w, &firsts, &hist, window_seed(seed, w))?;
-        assert_eq!(x.len(), n * window * m, "rollout: a window of {n} × {window} × {m}");
+        assert_eq!(
+            x.len(),
+            n * window * m,
+            "rollout: a window of {n} × {window} × {m}"
+        );
         let first = usize::from(w > 0);
         let take = (window - first).min(frames - done);
         for s in 0..n {
@@ -593,7 +877,13 @@ pub fn rollout<E>(c0: &[f64], history: &[f64], lags: &[usize], n: usize, frames:
                 }
             }
             if w > 0 {
-                ease_seam(&mut delta[s * frames * m..(s + 1) * frames * m], m, done - 1, take, ease);
+                ease_seam(
+                    &mut delta[s * frames * m..(s + 1) * frames * m],
+                    m,
+                    done - 1,
+                    take,
+                    ease,
+                );
             }
             let p = done + take - 1;
             let d = &delta[s * frames * m..(s + 1) * frames * m];
@@ -627,7 +917,9 @@ pub fn ease_seam(d: &mut [f64], m: usize, seam: usize, take: usize, ease: usize)
         return;
     }
     let at = |d: &[f64], f: usize, j: usize| d[f * m + j];
-    let excess: Vec<f64> = (0..m).map(|j| (at(d, seam + 1, j) - at(d, seam, j)) - (at(d, seam, j) - at(d, seam - 1, j))).collect();
+    let excess: Vec<f64> = (0..m)
+        .map(|j| (at(d, seam + 1, j) - at(d, seam, j)) - (at(d, seam, j) - at(d, seam - 1, j)))
+        .collect();
     for q in 1..=take.min(ease - 1) {
         let faded = 0.5 * (1.0 - (std::f64::consts::PI * (q - 1) as f64 / (ease - 1) as f64).cos());
         for (j, e) in excess.iter().enumerate() {
@@ -684,7 +976,10 @@ pub const DEFAULT_PACE_TOLERANCE: f64 = 1.2;
 
 impl Default for Pace {
     fn default() -> Pace {
-        Pace { scales: DEFAULT_PACE_SCALES.to_vec(), tolerance: DEFAULT_PACE_TOLERANCE }
+        Pace {
+            scales: DEFAULT_PACE_SCALES.to_vec(),
+            tolerance: DEFAULT_PACE_TOLERANCE,
+        }
     }
 }
 
@@ -722,15 +1017,28 @@ pub fn pace(x: &[f64], k: usize, gram: &[f64]) -> f64 {
 /// `pace.tolerance` at every scale drawn so far, and at the next smaller while some is faster;
 /// each sample keeps the draw whose pace is nearest its target (by ratio; the earlier draw on a
 /// tie). Returns the window and the scale each sample was drawn at.
-pub fn draw_at_pace<E>(n: usize, per: usize, start: f64, target: &[Option<f64>], pace: &Pace, pace_of: impl Fn(usize, &[f64]) -> f64, mut draw: impl FnMut(f64) -> Result<Vec<f64>, E>) -> Result<(Vec<f64>, Vec<f64>), E> {
+pub fn draw_at_pace<E>(
+    n: usize,
+    per: usize,
+    start: f64,
+    target: &[Option<f64>],
+    pace: &Pace,
+    pace_of: impl Fn(usize, &[f64]) -> f64,
+    mut draw: impl FnMut(f64) -> Result<Vec<f64>, E>,
+) -> Result<(Vec<f64>, Vec<f64>), E> {
     assert_eq!(target.len(), n, "draw_at_pace: one target per sample");
     let mut x = draw(start)?;
     assert_eq!(x.len(), n * per, "draw_at_pace: a window of {n} × {per}");
     let mut chosen = vec![start; n];
-    let target: Vec<Option<f64>> = target.iter().map(|t| t.filter(|t| t.is_finite() && *t > 0.0)).collect();
+    let target: Vec<Option<f64>> = target
+        .iter()
+        .map(|t| t.filter(|t| t.is_finite() && *t > 0.0))
+        .collect();
     // Each sample's log pace ratio to its target (0 for the samples not matched).
     let miss = |s: usize, w: &[f64]| target[s].map_or(0.0, |t| (pace_of(s, w) / t).ln());
-    let mut err: Vec<f64> = (0..n).map(|s| miss(s, &x[s * per..(s + 1) * per])).collect();
+    let mut err: Vec<f64> = (0..n)
+        .map(|s| miss(s, &x[s * per..(s + 1) * per]))
+        .collect();
     let tol = pace.tolerance.max(1.0).ln();
     let mut up: Vec<f64> = pace.scales.iter().copied().filter(|&g| g > start).collect();
     up.sort_by(|a, b| a.total_cmp(b));
@@ -740,7 +1048,8 @@ pub fn draw_at_pace<E>(n: usize, per: usize, start: f64, target: &[Option<f64>],
     loop {
         let slow = err.iter().any(|&e| e < -tol);
         let fast = err.iter().any(|&e| e > tol);
-        let g = if slow { up.next() } else { None }.or_else(|| if fast { down.next() } else { None });
+        let g =
+            if slow { up.next() } else { None }.or_else(|| if fast { down.next() } else { None });
         let Some(g) = g else { break };
         let y = draw(g)?;
         for s in 0..n {

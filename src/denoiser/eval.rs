@@ -54,7 +54,15 @@ pub fn vertex_error(e: &[f64], gram: &[f64], k: usize) -> f64 {
 }
 
 /// Scores `model` on `windows` of `set`, generating with `sampler` and `guidance`.
-pub fn evaluate(model: &Model, set: &TrainingSet, windows: &[WindowRef], sampler: Sampler, guidance: f64, seed: u64, progress: &mut dyn FnMut(f64)) -> Result<Metrics, String> {
+pub fn evaluate(
+    model: &Model,
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    sampler: Sampler,
+    guidance: f64,
+    seed: u64,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Metrics, String> {
     let t0 = std::time::Instant::now();
     let cfg = model.config();
     let k = cfg.k;
@@ -62,10 +70,28 @@ pub fn evaluate(model: &Model, set: &TrainingSet, windows: &[WindowRef], sampler
         return Err("the data set has no `basis_gram` (rebuild it with this version of `spectralflow dataset build`)".into());
     }
     if cfg.k != set.k || cfg.frames != set.frames || model.labels != set.labels {
-        return Err(format!("model (k {}, T {}, {} labels) and data set (k {}, T {}, {} labels) differ", cfg.k, cfg.frames, model.labels.len(), set.k, set.frames, set.labels.len()));
+        return Err(format!(
+            "model (k {}, T {}, {} labels) and data set (k {}, T {}, {} labels) differ",
+            cfg.k,
+            cfg.frames,
+            model.labels.len(),
+            set.k,
+            set.frames,
+            set.labels.len()
+        ));
     }
     let lw = LossWeights::default();
-    let diffusion = fixed_protocol_loss(&model.layout, &model.params, &model.norm, &model.schedule, &lw, set, windows, 4).diffusion;
+    let diffusion = fixed_protocol_loss(
+        &model.layout,
+        &model.params,
+        &model.norm,
+        &model.schedule,
+        &lw,
+        set,
+        windows,
+        4,
+    )
+    .diffusion;
     let mut rng = Rng::new(seed);
     let (mut ve, mut ve0, mut sm, mut smt) = (0.0, 0.0, 0.0, 0.0);
     let (mut ve_other, mut n_other) = (0.0, 0usize);
@@ -73,8 +99,21 @@ pub fn evaluate(model: &Model, set: &TrainingSet, windows: &[WindowRef], sampler
     let chunks: Vec<&[WindowRef]> = windows.chunks(16).collect();
     for (ci, chunk) in chunks.iter().enumerate() {
         let b = make_batch(set, chunk, &model.norm, cfg, None);
-        let cond = Conditions { c0: b.c0, action: b.action, feature: b.feature };
-        let mut x = sample(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |_| {});
+        let cond = Conditions {
+            c0: b.c0,
+            action: b.action,
+            feature: b.feature,
+        };
+        let mut x = sample(
+            &model.layout,
+            &model.params,
+            &model.schedule,
+            &cond,
+            sampler,
+            guidance,
+            &mut rng,
+            &mut |_| {},
+        );
         model.norm.denorm_delta(&mut x);
         for (i, w) in chunk.iter().enumerate() {
             let truth = set.window(w);
@@ -86,7 +125,12 @@ pub fn evaluate(model: &Model, set: &TrainingSet, windows: &[WindowRef], sampler
             sm += smoothness(gen, &[1.0], cfg.frames, k * 3, 1.0, 1.0, None);
             smt += smoothness(&truth, &[1.0], cfg.frames, k * 3, 1.0, 1.0, None);
             let action = set.clips[w.clip].action;
-            if let Some(o) = set.train.iter().chain(&set.heldout).find(|o| o.clip != w.clip && set.clips[o.clip].action == action) {
+            if let Some(o) = set
+                .train
+                .iter()
+                .chain(&set.heldout)
+                .find(|o| o.clip != w.clip && set.clips[o.clip].action == action)
+            {
                 let other = set.window(o);
                 let e: Vec<f64> = other.iter().zip(&truth).map(|(a, b)| a - b).collect();
                 ve_other += vertex_error(&e, &set.gram[id], k);
@@ -134,7 +178,13 @@ pub struct TimestepLoss {
 /// on `windows` (stored windows, no augmentation, conditional) against the zero and linear
 /// predictors, and how much the prediction depends on the noise draw. Frame 0 is left out of
 /// every sum (x₀ models pin it).
-pub fn loss_by_timestep(model: &Model, set: &TrainingSet, windows: &[WindowRef], timesteps: &[usize], seed: u64) -> Vec<TimestepLoss> {
+pub fn loss_by_timestep(
+    model: &Model,
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    timesteps: &[usize],
+    seed: u64,
+) -> Vec<TimestepLoss> {
     use super::model::{Inputs, Prediction};
     let cfg = model.config();
     let ab = &model.schedule.alpha_bar;
@@ -143,18 +193,38 @@ pub fn loss_by_timestep(model: &Model, set: &TrainingSet, windows: &[WindowRef],
     let mut out = Vec::new();
     for &t in timesteps {
         let a = ab[t.min(ab.len() - 1)];
-        let (mut e_model, mut e_zero, mut e_lin, mut sens, mut rms, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+        let (mut e_model, mut e_zero, mut e_lin, mut sens, mut rms, mut n) =
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
         for chunk in windows.chunks(32) {
             let b = make_batch(set, chunk, &model.norm, cfg, None);
             let tf = vec![t as f64; chunk.len()];
-            let (skip, scale) = (model.schedule.skip(cfg, &tf), model.schedule.out_scale(cfg, &tf));
+            let (skip, scale) = (
+                model.schedule.skip(cfg, &tf),
+                model.schedule.out_scale(cfg, &tf),
+            );
             let predict = |eps: &[f64]| -> (Vec<f64>, Vec<f64>) {
-                let x_t: Vec<f64> = b.x0.iter().zip(eps).map(|(x, e)| a.sqrt() * x + (1.0 - a).sqrt() * e).collect();
-                let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip, out_scale: &scale };
+                let x_t: Vec<f64> =
+                    b.x0.iter()
+                        .zip(eps)
+                        .map(|(x, e)| a.sqrt() * x + (1.0 - a).sqrt() * e)
+                        .collect();
+                let inp = Inputs {
+                    x: &x_t,
+                    c0: &b.c0,
+                    t: &tf,
+                    action: &b.action,
+                    feature: &b.feature,
+                    skip: &skip,
+                    out_scale: &scale,
+                };
                 let o = model.layout.forward(&model.params, &inp).out;
                 let x0 = match cfg.prediction {
                     Prediction::X0 => o,
-                    Prediction::Eps => x_t.iter().zip(&o).map(|(x, e)| (x - (1.0 - a).sqrt() * e) / a.sqrt()).collect(),
+                    Prediction::Eps => x_t
+                        .iter()
+                        .zip(&o)
+                        .map(|(x, e)| (x - (1.0 - a).sqrt() * e) / a.sqrt())
+                        .collect(),
                 };
                 (x0, x_t)
             };
@@ -176,7 +246,15 @@ pub fn loss_by_timestep(model: &Model, set: &TrainingSet, windows: &[WindowRef],
             }
         }
         let n = n.max(1) as f64;
-        out.push(TimestepLoss { t, alpha_bar: a, model: e_model / n, zero: e_zero / n, linear: e_lin / n, noise_sensitivity: (sens / n).sqrt(), prediction_rms: (rms / n).sqrt() });
+        out.push(TimestepLoss {
+            t,
+            alpha_bar: a,
+            model: e_model / n,
+            zero: e_zero / n,
+            linear: e_lin / n,
+            noise_sensitivity: (sens / n).sqrt(),
+            prediction_rms: (rms / n).sqrt(),
+        });
     }
     out
 }

@@ -50,7 +50,13 @@ pub struct Engine<T: Real> {
 impl<T: Real> Engine<T> {
     /// An engine for `layout`, `shard` samples per shard (see [`SHARD`]).
     pub fn new(layout: &Layout, shard: usize) -> Self {
-        Self { layout: layout.clone(), shard: shard.max(1), params: vec![T::of(0.0); layout.len], shards: Vec::new(), batch: 0 }
+        Self {
+            layout: layout.clone(),
+            shard: shard.max(1),
+            params: vec![T::of(0.0); layout.len],
+            shards: Vec::new(),
+            batch: 0,
+        }
     }
 
     pub fn layout(&self) -> &Layout {
@@ -76,20 +82,35 @@ impl<T: Real> Engine<T> {
         self.batch = b;
         let (layout, params, shard) = (&self.layout, &self.params, self.shard);
         let feature_on = layout.config.shape_feature;
-        self.shards[..count].par_iter_mut().enumerate().for_each(|(i, s)| {
-            let r = i * shard..((i + 1) * shard).min(b);
-            let sub = Inputs {
-                x: &inp.x[r.start * per_x..r.end * per_x],
-                c0: &inp.c0[r.start * per_c0..r.end * per_c0],
-                t: &inp.t[r.clone()],
-                action: &inp.action[r.clone()],
-                feature: if feature_on { &inp.feature[r.start * per_f..r.end * per_f] } else { &[] },
-                skip: if inp.skip.is_empty() { &[] } else { &inp.skip[r.clone()] },
-                out_scale: if inp.out_scale.is_empty() { &[] } else { &inp.out_scale[r.clone()] },
-            };
-            layout.forward_into(params, &sub, &mut s.acts, Exec::Shard);
-            s.samples = r;
-        });
+        self.shards[..count]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(i, s)| {
+                let r = i * shard..((i + 1) * shard).min(b);
+                let sub = Inputs {
+                    x: &inp.x[r.start * per_x..r.end * per_x],
+                    c0: &inp.c0[r.start * per_c0..r.end * per_c0],
+                    t: &inp.t[r.clone()],
+                    action: &inp.action[r.clone()],
+                    feature: if feature_on {
+                        &inp.feature[r.start * per_f..r.end * per_f]
+                    } else {
+                        &[]
+                    },
+                    skip: if inp.skip.is_empty() {
+                        &[]
+                    } else {
+                        &inp.skip[r.clone()]
+                    },
+                    out_scale: if inp.out_scale.is_empty() {
+                        &[]
+                    } else {
+                        &inp.out_scale[r.clone()]
+                    },
+                };
+                layout.forward_into(params, &sub, &mut s.acts, Exec::Shard);
+                s.samples = r;
+            });
         out.clear();
         for s in &self.shards[..count] {
             let at = out.len();
@@ -103,15 +124,29 @@ impl<T: Real> Engine<T> {
     pub fn backward(&mut self, dout: &[f64], grad: &mut [f64]) {
         let c = &self.layout.config;
         let per = c.frames * c.k * 3;
-        assert_eq!(dout.len(), self.batch * per, "dout must match the last forward");
+        assert_eq!(
+            dout.len(),
+            self.batch * per,
+            "dout must match the last forward"
+        );
         assert_eq!(grad.len(), self.layout.len);
         let count = self.batch.div_ceil(self.shard);
         let (layout, params, n) = (&self.layout, &self.params, self.layout.len);
         self.shards[..count].par_iter_mut().for_each(|s| {
-            super::layers::convert_from_f64(&mut s.dout, &dout[s.samples.start * per..s.samples.end * per]);
+            super::layers::convert_from_f64(
+                &mut s.dout,
+                &dout[s.samples.start * per..s.samples.end * per],
+            );
             s.grad.clear();
             s.grad.resize(n, T::of(0.0));
-            layout.backward_with(params, &s.acts, &s.dout, &mut s.grad, &mut s.scratch, Exec::Shard);
+            layout.backward_with(
+                params,
+                &s.acts,
+                &s.dout,
+                &mut s.grad,
+                &mut s.scratch,
+                Exec::Shard,
+            );
         });
         let shards = &self.shards[..count];
         grad.par_chunks_mut(1 << 14).enumerate().for_each(|(j, g)| {

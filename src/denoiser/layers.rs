@@ -12,7 +12,17 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 /// The float types the layers run in: `f64` (the reference) and `f32` (the fast path).
-pub trait Real: faer::traits::RealField + Copy + Default + Send + Sync + std::iter::Sum + std::ops::Neg<Output = Self> + std::fmt::Debug + 'static {
+pub trait Real:
+    faer::traits::RealField
+    + Copy
+    + Default
+    + Send
+    + Sync
+    + std::iter::Sum
+    + std::ops::Neg<Output = Self>
+    + std::fmt::Debug
+    + 'static
+{
     const NEG_INFINITY: Self;
     fn of(x: f64) -> Self;
     fn to_f64(self) -> f64;
@@ -81,7 +91,10 @@ pub fn simd_level() -> u8 {
         return l;
     }
     let v3 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
-    let v4 = v3 && is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("avx512dq");
+    let v4 = v3
+        && is_x86_feature_detected!("avx512f")
+        && is_x86_feature_detected!("avx512vl")
+        && is_x86_feature_detected!("avx512dq");
     let l = if v4 {
         4
     } else if v3 {
@@ -194,7 +207,10 @@ fn softmax<T: Real>(row: &mut [T]) {
             mx[i] = mx[i].max(c[i]);
         }
     }
-    let m = chunks.remainder().iter().fold(mx.iter().fold(T::NEG_INFINITY, |a, &b| a.max(b)), |a, &b| a.max(b));
+    let m = chunks.remainder().iter().fold(
+        mx.iter().fold(T::NEG_INFINITY, |a, &b| a.max(b)),
+        |a, &b| a.max(b),
+    );
     for r in row.iter_mut() {
         *r = (*r - m).exp();
     }
@@ -205,15 +221,39 @@ fn softmax<T: Real>(row: &mut [T]) {
 }
 
 /// `y[n, o] = x[n, i] · w[i, o] + b[o]`.
-pub fn linear_forward<T: Real>(y: &mut [T], x: &[T], w: &[T], b: Option<&[T]>, n: usize, i: usize, o: usize) {
+pub fn linear_forward<T: Real>(
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    b: Option<&[T]>,
+    n: usize,
+    i: usize,
+    o: usize,
+) {
     linear_forward_par(y, x, w, b, n, i, o, par(n, i, o))
 }
 
 /// [`linear_forward`] with the matmul's parallelism given.
 #[allow(clippy::too_many_arguments)]
-pub fn linear_forward_par<T: Real>(y: &mut [T], x: &[T], w: &[T], b: Option<&[T]>, n: usize, i: usize, o: usize, par: Par) {
+pub fn linear_forward_par<T: Real>(
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    b: Option<&[T]>,
+    n: usize,
+    i: usize,
+    o: usize,
+    par: Par,
+) {
     debug_assert_eq!((y.len(), x.len(), w.len()), (n * o, n * i, i * o));
-    matmul(rm_mut(y, n, o), Accum::Replace, rm(x, n, i), rm(w, i, o), T::of(1.0), par);
+    matmul(
+        rm_mut(y, n, o),
+        Accum::Replace,
+        rm(x, n, i),
+        rm(w, i, o),
+        T::of(1.0),
+        par,
+    );
     if let Some(b) = b {
         for row in y.chunks_exact_mut(o) {
             for (v, &bb) in row.iter_mut().zip(b) {
@@ -226,17 +266,52 @@ pub fn linear_forward_par<T: Real>(y: &mut [T], x: &[T], w: &[T], b: Option<&[T]
 /// Backward of [`linear_forward`]: `dx += dy · wᵀ`, `dw += xᵀ · dy`, `db += Σ_rows dy`.
 /// `dx` may be `None` when the input is not differentiated (data).
 #[allow(clippy::too_many_arguments)]
-pub fn linear_backward<T: Real>(dx: Option<&mut [T]>, dw: &mut [T], db: Option<&mut [T]>, dy: &[T], x: &[T], w: &[T], n: usize, i: usize, o: usize) {
+pub fn linear_backward<T: Real>(
+    dx: Option<&mut [T]>,
+    dw: &mut [T],
+    db: Option<&mut [T]>,
+    dy: &[T],
+    x: &[T],
+    w: &[T],
+    n: usize,
+    i: usize,
+    o: usize,
+) {
     linear_backward_par(dx, dw, db, dy, x, w, n, i, o, None)
 }
 
 /// [`linear_backward`] with the matmuls' parallelism given (`None`: the reference's choice).
 #[allow(clippy::too_many_arguments)]
-pub fn linear_backward_par<T: Real>(dx: Option<&mut [T]>, dw: &mut [T], db: Option<&mut [T]>, dy: &[T], x: &[T], w: &[T], n: usize, i: usize, o: usize, parallel: Option<Par>) {
+pub fn linear_backward_par<T: Real>(
+    dx: Option<&mut [T]>,
+    dw: &mut [T],
+    db: Option<&mut [T]>,
+    dy: &[T],
+    x: &[T],
+    w: &[T],
+    n: usize,
+    i: usize,
+    o: usize,
+    parallel: Option<Par>,
+) {
     if let Some(dx) = dx {
-        matmul(rm_mut(dx, n, i), Accum::Add, rm(dy, n, o), rm(w, i, o).transpose(), T::of(1.0), parallel.unwrap_or(par(n, o, i)));
+        matmul(
+            rm_mut(dx, n, i),
+            Accum::Add,
+            rm(dy, n, o),
+            rm(w, i, o).transpose(),
+            T::of(1.0),
+            parallel.unwrap_or(par(n, o, i)),
+        );
     }
-    matmul(rm_mut(dw, i, o), Accum::Add, rm(x, n, i).transpose(), rm(dy, n, o), T::of(1.0), parallel.unwrap_or(par(i, n, o)));
+    matmul(
+        rm_mut(dw, i, o),
+        Accum::Add,
+        rm(x, n, i).transpose(),
+        rm(dy, n, o),
+        T::of(1.0),
+        parallel.unwrap_or(par(i, n, o)),
+    );
     if let Some(db) = db {
         for row in dy.chunks_exact(o) {
             for (g, &d) in db.iter_mut().zip(row) {
@@ -327,7 +402,21 @@ pub fn exp(x: f64) -> f64 {
     let n = (x * std::f64::consts::LOG2_E + SHIFT) - SHIFT;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     let mut p = 1.0 / 6_227_020_800.0; // 1/13!
-    for c in [1.0 / 479_001_600.0, 1.0 / 39_916_800.0, 1.0 / 3_628_800.0, 1.0 / 362_880.0, 1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+    for c in [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
         p = p * r + c;
     }
     p * f64::from_bits(((n as i64 + 1023) as u64) << 52)
@@ -344,7 +433,16 @@ pub fn exp_f32(x: f32) -> f32 {
     let n = (x * std::f32::consts::LOG2_E + SHIFT) - SHIFT;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     let mut p = 1.0 / 40_320.0f32; // 1/8!
-    for c in [1.0 / 5_040.0f32, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+    for c in [
+        1.0 / 5_040.0f32,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
         p = p * r + c;
     }
     p * f32::from_bits(((n as i32 + 127) as u32) << 23)
@@ -405,81 +503,142 @@ pub fn silu_backward<T: Real>(dx: &mut [T], x: &[T], dy: &[T]) {
 /// probabilities `[batch, heads, tq, tk]` for the backward. Loops, one token at a time: the
 /// reference; [`attention_forward_fast`] is the same, vectorized and on one thread.
 #[allow(clippy::too_many_arguments)]
-pub fn attention_forward<T: Real>(out: &mut [T], att: &mut [T], q: &[T], k: &[T], v: &[T], batch: usize, tq: usize, tk: usize, heads: usize, hd: usize) {
+pub fn attention_forward<T: Real>(
+    out: &mut [T],
+    att: &mut [T],
+    q: &[T],
+    k: &[T],
+    v: &[T],
+    batch: usize,
+    tq: usize,
+    tk: usize,
+    heads: usize,
+    hd: usize,
+) {
     use rayon::prelude::*;
     let dm = heads * hd;
-    debug_assert_eq!((q.len(), k.len(), v.len(), att.len()), (batch * tq * dm, batch * tk * dm, batch * tk * dm, batch * heads * tq * tk));
+    debug_assert_eq!(
+        (q.len(), k.len(), v.len(), att.len()),
+        (
+            batch * tq * dm,
+            batch * tk * dm,
+            batch * tk * dm,
+            batch * heads * tq * tk
+        )
+    );
     let scale = T::of(1.0 / (hd as f64).sqrt());
-    out.par_chunks_mut(tq * dm).zip(att.par_chunks_mut(heads * tq * tk)).enumerate().for_each(|(b, (ob, ab))| {
-        let (qb, kb, vb) = (&q[b * tq * dm..(b + 1) * tq * dm], &k[b * tk * dm..(b + 1) * tk * dm], &v[b * tk * dm..(b + 1) * tk * dm]);
-        for h in 0..heads {
-            for t in 0..tq {
-                let row = &mut ab[(h * tq + t) * tk..(h * tq + t + 1) * tk];
-                let qr = &qb[t * dm + h * hd..t * dm + (h + 1) * hd];
-                let mut mx = T::NEG_INFINITY;
-                for s in 0..tk {
-                    let kr = &kb[s * dm + h * hd..s * dm + (h + 1) * hd];
-                    row[s] = qr.iter().zip(kr).map(|(&a, &b)| a * b).sum::<T>() * scale;
-                    mx = mx.max(row[s]);
-                }
-                let mut sum = T::of(0.0);
-                for r in row.iter_mut() {
-                    *r = (*r - mx).exp();
-                    sum += *r;
-                }
-                for r in row.iter_mut() {
-                    *r /= sum;
-                }
-                let o = &mut ob[t * dm + h * hd..t * dm + (h + 1) * hd];
-                o.fill(T::of(0.0));
-                for (s, &p) in row.iter().enumerate() {
-                    let vr = &vb[s * dm + h * hd..s * dm + (h + 1) * hd];
-                    for (oi, &vi) in o.iter_mut().zip(vr) {
-                        *oi += p * vi;
+    out.par_chunks_mut(tq * dm)
+        .zip(att.par_chunks_mut(heads * tq * tk))
+        .enumerate()
+        .for_each(|(b, (ob, ab))| {
+            let (qb, kb, vb) = (
+                &q[b * tq * dm..(b + 1) * tq * dm],
+                &k[b * tk * dm..(b + 1) * tk * dm],
+                &v[b * tk * dm..(b + 1) * tk * dm],
+            );
+            for h in 0..heads {
+                for t in 0..tq {
+                    let row = &mut ab[(h * tq + t) * tk..(h * tq + t + 1) * tk];
+                    let qr = &qb[t * dm + h * hd..t * dm + (h + 1) * hd];
+                    let mut mx = T::NEG_INFINITY;
+                    for s in 0..tk {
+                        let kr = &kb[s * dm + h * hd..s * dm + (h + 1) * hd];
+                        row[s] = qr.iter().zip(kr).map(|(&a, &b)| a * b).sum::<T>() * scale;
+                        mx = mx.max(row[s]);
+                    }
+                    let mut sum = T::of(0.0);
+                    for r in row.iter_mut() {
+                        *r = (*r - mx).exp();
+                        sum += *r;
+                    }
+                    for r in row.iter_mut() {
+                        *r /= sum;
+                    }
+                    let o = &mut ob[t * dm + h * hd..t * dm + (h + 1) * hd];
+                    o.fill(T::of(0.0));
+                    for (s, &p) in row.iter().enumerate() {
+                        let vr = &vb[s * dm + h * hd..s * dm + (h + 1) * hd];
+                        for (oi, &vi) in o.iter_mut().zip(vr) {
+                            *oi += p * vi;
+                        }
                     }
                 }
             }
-        }
-    });
+        });
 }
 
 /// Backward of [`attention_forward`]: accumulates `dq`, `dk`, `dv` (shaped as `q`, `k`, `v`).
 #[allow(clippy::too_many_arguments)]
-pub fn attention_backward<T: Real>(dq: &mut [T], dk: &mut [T], dv: &mut [T], dout: &[T], att: &[T], q: &[T], k: &[T], v: &[T], batch: usize, tq: usize, tk: usize, heads: usize, hd: usize) {
+pub fn attention_backward<T: Real>(
+    dq: &mut [T],
+    dk: &mut [T],
+    dv: &mut [T],
+    dout: &[T],
+    att: &[T],
+    q: &[T],
+    k: &[T],
+    v: &[T],
+    batch: usize,
+    tq: usize,
+    tk: usize,
+    heads: usize,
+    hd: usize,
+) {
     use rayon::prelude::*;
     let dm = heads * hd;
     debug_assert_eq!(att.len(), batch * heads * tq * tk);
     let scale = T::of(1.0 / (hd as f64).sqrt());
-    dq.par_chunks_mut(tq * dm).zip(dk.par_chunks_mut(tk * dm)).zip(dv.par_chunks_mut(tk * dm)).enumerate().for_each(|(b, ((dqb, dkb), dvb))| {
-        let (qb, kb, vb) = (&q[b * tq * dm..(b + 1) * tq * dm], &k[b * tk * dm..(b + 1) * tk * dm], &v[b * tk * dm..(b + 1) * tk * dm]);
-        let mut dp = vec![T::of(0.0); tk];
-        for h in 0..heads {
-            for t in 0..tq {
-                let p = &att[((b * heads + h) * tq + t) * tk..((b * heads + h) * tq + t + 1) * tk];
-                let dor = &dout[(b * tq + t) * dm + h * hd..(b * tq + t) * dm + (h + 1) * hd];
-                // out = Σ_s p_s v_s: dv_s += p_s dout; dp_s = dout · v_s.
-                for s in 0..tk {
-                    let vr = &vb[s * dm + h * hd..s * dm + (h + 1) * hd];
-                    dp[s] = dor.iter().zip(vr).map(|(&a, &b)| a * b).sum();
-                    for (g, &d) in dvb[s * dm + h * hd..s * dm + (h + 1) * hd].iter_mut().zip(dor) {
-                        *g += p[s] * d;
+    dq.par_chunks_mut(tq * dm)
+        .zip(dk.par_chunks_mut(tk * dm))
+        .zip(dv.par_chunks_mut(tk * dm))
+        .enumerate()
+        .for_each(|(b, ((dqb, dkb), dvb))| {
+            let (qb, kb, vb) = (
+                &q[b * tq * dm..(b + 1) * tq * dm],
+                &k[b * tk * dm..(b + 1) * tk * dm],
+                &v[b * tk * dm..(b + 1) * tk * dm],
+            );
+            let mut dp = vec![T::of(0.0); tk];
+            for h in 0..heads {
+                for t in 0..tq {
+                    let p =
+                        &att[((b * heads + h) * tq + t) * tk..((b * heads + h) * tq + t + 1) * tk];
+                    let dor = &dout[(b * tq + t) * dm + h * hd..(b * tq + t) * dm + (h + 1) * hd];
+                    // out = Σ_s p_s v_s: dv_s += p_s dout; dp_s = dout · v_s.
+                    for s in 0..tk {
+                        let vr = &vb[s * dm + h * hd..s * dm + (h + 1) * hd];
+                        dp[s] = dor.iter().zip(vr).map(|(&a, &b)| a * b).sum();
+                        for (g, &d) in dvb[s * dm + h * hd..s * dm + (h + 1) * hd]
+                            .iter_mut()
+                            .zip(dor)
+                        {
+                            *g += p[s] * d;
+                        }
                     }
-                }
-                // softmax: dscore_s = p_s (dp_s − Σ p dp); score = q·k · scale.
-                let dot: T = p.iter().zip(&dp).map(|(&a, &b)| a * b).sum();
-                for s in 0..tk {
-                    let g = p[s] * (dp[s] - dot) * scale;
-                    let (kr, qr) = (&kb[s * dm + h * hd..s * dm + (h + 1) * hd], &qb[t * dm + h * hd..t * dm + (h + 1) * hd]);
-                    for (x, &kk) in dqb[t * dm + h * hd..t * dm + (h + 1) * hd].iter_mut().zip(kr) {
-                        *x += g * kk;
-                    }
-                    for (x, &qq) in dkb[s * dm + h * hd..s * dm + (h + 1) * hd].iter_mut().zip(qr) {
-                        *x += g * qq;
+                    // softmax: dscore_s = p_s (dp_s − Σ p dp); score = q·k · scale.
+                    let dot: T = p.iter().zip(&dp).map(|(&a, &b)| a * b).sum();
+                    for s in 0..tk {
+                        let g = p[s] * (dp[s] - dot) * scale;
+                        let (kr, qr) = (
+                            &kb[s * dm + h * hd..s * dm + (h + 1) * hd],
+                            &qb[t * dm + h * hd..t * dm + (h + 1) * hd],
+                        );
+                        for (x, &kk) in dqb[t * dm + h * hd..t * dm + (h + 1) * hd]
+                            .iter_mut()
+                            .zip(kr)
+                        {
+                            *x += g * kk;
+                        }
+                        for (x, &qq) in dkb[s * dm + h * hd..s * dm + (h + 1) * hd]
+                            .iter_mut()
+                            .zip(qr)
+                        {
+                            *x += g * qq;
+                        }
                     }
                 }
             }
-        }
-    });
+        });
 }
 
 simd! {
@@ -538,13 +697,24 @@ simd! {
 
 /// Head `h` of one sample's `[rows, dm]` buffer as a `[rows, hd]` matrix (row stride `dm`).
 fn head<T: Real>(x: &[T], rows: usize, dm: usize, h: usize, hd: usize) -> MatRef<'_, T> {
-    MatRef::from_row_major_slice_with_stride(&x[h * hd..(rows - 1) * dm + (h + 1) * hd], rows, hd, dm)
+    MatRef::from_row_major_slice_with_stride(
+        &x[h * hd..(rows - 1) * dm + (h + 1) * hd],
+        rows,
+        hd,
+        dm,
+    )
 }
 
 /// faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut` swaps the strides (it writes
 /// out of bounds); the column-major view of the transpose, transposed, is right.
 fn head_mut<T: Real>(x: &mut [T], rows: usize, dm: usize, h: usize, hd: usize) -> MatMut<'_, T> {
-    MatMut::from_column_major_slice_with_stride_mut(&mut x[h * hd..(rows - 1) * dm + (h + 1) * hd], hd, rows, dm).transpose_mut()
+    MatMut::from_column_major_slice_with_stride_mut(
+        &mut x[h * hd..(rows - 1) * dm + (h + 1) * hd],
+        hd,
+        rows,
+        dm,
+    )
+    .transpose_mut()
 }
 
 /// [`attention_forward`] as matrix products, per sample and head: `S = Q Kᵀ/√hd`,
@@ -552,18 +722,56 @@ fn head_mut<T: Real>(x: &mut [T], rows: usize, dm: usize, h: usize, hd: usize) -
 /// over batch shards). (As vectorized loops of dot products it was 1.5× slower per training
 /// step.)
 #[allow(clippy::too_many_arguments)]
-pub fn attention_forward_fast<T: Real>(out: &mut [T], att: &mut [T], q: &[T], k: &[T], v: &[T], batch: usize, tq: usize, tk: usize, heads: usize, hd: usize) {
+pub fn attention_forward_fast<T: Real>(
+    out: &mut [T],
+    att: &mut [T],
+    q: &[T],
+    k: &[T],
+    v: &[T],
+    batch: usize,
+    tq: usize,
+    tk: usize,
+    heads: usize,
+    hd: usize,
+) {
     let dm = heads * hd;
-    debug_assert_eq!((q.len(), k.len(), v.len(), att.len(), out.len()), (batch * tq * dm, batch * tk * dm, batch * tk * dm, batch * heads * tq * tk, batch * tq * dm));
+    debug_assert_eq!(
+        (q.len(), k.len(), v.len(), att.len(), out.len()),
+        (
+            batch * tq * dm,
+            batch * tk * dm,
+            batch * tk * dm,
+            batch * heads * tq * tk,
+            batch * tq * dm
+        )
+    );
     let scale = T::of(1.0 / (hd as f64).sqrt());
     for b in 0..batch {
-        let (qb, kb, vb) = (&q[b * tq * dm..(b + 1) * tq * dm], &k[b * tk * dm..(b + 1) * tk * dm], &v[b * tk * dm..(b + 1) * tk * dm]);
+        let (qb, kb, vb) = (
+            &q[b * tq * dm..(b + 1) * tq * dm],
+            &k[b * tk * dm..(b + 1) * tk * dm],
+            &v[b * tk * dm..(b + 1) * tk * dm],
+        );
         let ob = &mut out[b * tq * dm..(b + 1) * tq * dm];
         for h in 0..heads {
             let p = &mut att[(b * heads + h) * tq * tk..(b * heads + h + 1) * tq * tk];
-            matmul(rm_mut(p, tq, tk), Accum::Replace, head(qb, tq, dm, h, hd), head(kb, tk, dm, h, hd).transpose(), scale, Par::Seq);
+            matmul(
+                rm_mut(p, tq, tk),
+                Accum::Replace,
+                head(qb, tq, dm, h, hd),
+                head(kb, tk, dm, h, hd).transpose(),
+                scale,
+                Par::Seq,
+            );
             softmax_rows(p, tk);
-            matmul(head_mut(ob, tq, dm, h, hd), Accum::Replace, rm(p, tq, tk), head(vb, tk, dm, h, hd), T::of(1.0), Par::Seq);
+            matmul(
+                head_mut(ob, tq, dm, h, hd),
+                Accum::Replace,
+                rm(p, tq, tk),
+                head(vb, tk, dm, h, hd),
+                T::of(1.0),
+                Par::Seq,
+            );
         }
     }
 }
@@ -592,15 +800,52 @@ pub fn attention_backward_fast<T: Real>(
     let scale = T::of(1.0 / (hd as f64).sqrt());
     let ds = &mut scratch[..tq * tk];
     for b in 0..batch {
-        let (qb, kb, vb, dob) = (&q[b * tq * dm..(b + 1) * tq * dm], &k[b * tk * dm..(b + 1) * tk * dm], &v[b * tk * dm..(b + 1) * tk * dm], &dout[b * tq * dm..(b + 1) * tq * dm]);
-        let (dqb, dkb, dvb) = (&mut dq[b * tq * dm..(b + 1) * tq * dm], &mut dk[b * tk * dm..(b + 1) * tk * dm], &mut dv[b * tk * dm..(b + 1) * tk * dm]);
+        let (qb, kb, vb, dob) = (
+            &q[b * tq * dm..(b + 1) * tq * dm],
+            &k[b * tk * dm..(b + 1) * tk * dm],
+            &v[b * tk * dm..(b + 1) * tk * dm],
+            &dout[b * tq * dm..(b + 1) * tq * dm],
+        );
+        let (dqb, dkb, dvb) = (
+            &mut dq[b * tq * dm..(b + 1) * tq * dm],
+            &mut dk[b * tk * dm..(b + 1) * tk * dm],
+            &mut dv[b * tk * dm..(b + 1) * tk * dm],
+        );
         for h in 0..heads {
             let p = &att[(b * heads + h) * tq * tk..(b * heads + h + 1) * tq * tk];
-            matmul(head_mut(dvb, tk, dm, h, hd), Accum::Add, rm(p, tq, tk).transpose(), head(dob, tq, dm, h, hd), T::of(1.0), Par::Seq);
-            matmul(rm_mut(ds, tq, tk), Accum::Replace, head(dob, tq, dm, h, hd), head(vb, tk, dm, h, hd).transpose(), T::of(1.0), Par::Seq);
+            matmul(
+                head_mut(dvb, tk, dm, h, hd),
+                Accum::Add,
+                rm(p, tq, tk).transpose(),
+                head(dob, tq, dm, h, hd),
+                T::of(1.0),
+                Par::Seq,
+            );
+            matmul(
+                rm_mut(ds, tq, tk),
+                Accum::Replace,
+                head(dob, tq, dm, h, hd),
+                head(vb, tk, dm, h, hd).transpose(),
+                T::of(1.0),
+                Par::Seq,
+            );
             softmax_backward_rows(ds, p, tk, scale);
-            matmul(head_mut(dqb, tq, dm, h, hd), Accum::Add, rm(ds, tq, tk), head(kb, tk, dm, h, hd), T::of(1.0), Par::Seq);
-            matmul(head_mut(dkb, tk, dm, h, hd), Accum::Add, rm(ds, tq, tk).transpose(), head(qb, tq, dm, h, hd), T::of(1.0), Par::Seq);
+            matmul(
+                head_mut(dqb, tq, dm, h, hd),
+                Accum::Add,
+                rm(ds, tq, tk),
+                head(kb, tk, dm, h, hd),
+                T::of(1.0),
+                Par::Seq,
+            );
+            matmul(
+                head_mut(dkb, tk, dm, h, hd),
+                Accum::Add,
+                rm(ds, tq, tk).transpose(),
+                head(qb, tq, dm, h, hd),
+                T::of(1.0),
+                Par::Seq,
+            );
         }
     }
 }

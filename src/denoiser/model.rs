@@ -87,7 +87,17 @@ pub struct Config {
 }
 
 /// The denoiser's output parameterization.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Prediction {
     /// The noise ε (Ho et al.; the paper's Eq. 7).
@@ -126,20 +136,38 @@ impl Config {
         let d = self.width();
         if !self.history.is_empty() {
             if !self.first_frame_condition {
-                return Err("motion history needs the first frame as a condition (first_frame_condition)".into());
+                return Err(
+                    "motion history needs the first frame as a condition (first_frame_condition)"
+                        .into(),
+                );
             }
-            if self.history.windows(2).any(|w| w[0] >= w[1]) || self.history[0] == 0 || *self.history.last().unwrap() >= self.frames.max(1) || self.history.len() > 8 {
+            if self.history.windows(2).any(|w| w[0] >= w[1])
+                || self.history[0] == 0
+                || *self.history.last().unwrap() >= self.frames.max(1)
+                || self.history.len() > 8
+            {
                 return Err(format!("history lags {:?} must be ascending, positive, below the window's {} frames, at most 8 of them", self.history, self.frames));
             }
         }
-        if self.k == 0 || self.frames == 0 || self.coef_dim == 0 || self.layers == 0 || self.heads == 0 || self.mlp_ratio == 0 {
+        if self.k == 0
+            || self.frames == 0
+            || self.coef_dim == 0
+            || self.layers == 0
+            || self.heads == 0
+            || self.mlp_ratio == 0
+        {
             return Err(format!("every size must be positive: {self:?}"));
         }
         if d % self.heads != 0 {
-            return Err(format!("heads = {} does not divide the token width k·d = {d}", self.heads));
+            return Err(format!(
+                "heads = {} does not divide the token width k·d = {d}",
+                self.heads
+            ));
         }
         if d % 2 != 0 {
-            return Err(format!("token width k·d = {d} must be even (sinusoidal timestep embedding)"));
+            return Err(format!(
+                "token width k·d = {d} must be even (sinusoidal timestep embedding)"
+            ));
         }
         if self.prediction == Prediction::X0 && self.eps_skip {
             return Err("the ε-skip is for ε-prediction; an x₀ model has none".into());
@@ -147,8 +175,13 @@ impl Config {
         if self.prediction == Prediction::Eps && self.x0_skip {
             return Err("the x₀ skip is for x₀-prediction; an ε model has none".into());
         }
-        if self.band_limit > 0 && (self.prediction != Prediction::X0 || self.band_limit > self.frames) {
-            return Err(format!("band_limit {} needs x₀-prediction and at most {} (the frames)", self.band_limit, self.frames));
+        if self.band_limit > 0
+            && (self.prediction != Prediction::X0 || self.band_limit > self.frames)
+        {
+            return Err(format!(
+                "band_limit {} needs x₀-prediction and at most {} (the frames)",
+                self.band_limit, self.frames
+            ));
         }
         if self.shape_feature && self.feature_dim == 0 {
             return Err("feature_dim must be positive with the shape feature on".into());
@@ -175,12 +208,41 @@ impl Lin {
         g[self.off..self.off + self.i * self.o + self.o].split_at_mut(self.i * self.o)
     }
     fn forward<T: Real>(&self, p: &[T], y: &mut [T], x: &[T], n: usize, ex: Exec) {
-        linear_forward_par(y, x, self.w(p), Some(self.b(p)), n, self.i, self.o, ex.par().unwrap_or(par(n, self.i, self.o)));
+        linear_forward_par(
+            y,
+            x,
+            self.w(p),
+            Some(self.b(p)),
+            n,
+            self.i,
+            self.o,
+            ex.par().unwrap_or(par(n, self.i, self.o)),
+        );
     }
     #[allow(clippy::too_many_arguments)]
-    fn backward<T: Real>(&self, p: &[T], g: &mut [T], dx: Option<&mut [T]>, dy: &[T], x: &[T], n: usize, ex: Exec) {
+    fn backward<T: Real>(
+        &self,
+        p: &[T],
+        g: &mut [T],
+        dx: Option<&mut [T]>,
+        dy: &[T],
+        x: &[T],
+        n: usize,
+        ex: Exec,
+    ) {
         let (dw, db) = self.grads(g);
-        linear_backward_par(dx, dw, Some(db), dy, x, self.w(p), n, self.i, self.o, ex.par());
+        linear_backward_par(
+            dx,
+            dw,
+            Some(db),
+            dy,
+            x,
+            self.w(p),
+            n,
+            self.i,
+            self.o,
+            ex.par(),
+        );
     }
 }
 
@@ -199,7 +261,15 @@ impl Norm {
         sized(&mut a.rstd, rows);
         layernorm_forward(&mut a.y, &mut a.mean, &mut a.rstd, x, g, b, self.c);
     }
-    fn backward<T: Real>(&self, p: &[T], gr: &mut [T], dx: &mut [T], dy: &[T], x: &[T], a: &NormActs<T>) {
+    fn backward<T: Real>(
+        &self,
+        p: &[T],
+        gr: &mut [T],
+        dx: &mut [T],
+        dy: &[T],
+        x: &[T],
+        a: &NormActs<T>,
+    ) {
         let g = &p[self.off..self.off + self.c];
         let (dg, db) = gr[self.off..self.off + 2 * self.c].split_at_mut(self.c);
         layernorm_backward(dx, dg, db, dy, x, &a.mean, &a.rstd, g, self.c);
@@ -276,14 +346,24 @@ impl Layout {
     pub fn new(config: &Config) -> Self {
         let c = config;
         let d = c.width();
-        let mut b = Builder { tensors: Vec::new(), len: 0 };
+        let mut b = Builder {
+            tensors: Vec::new(),
+            len: 0,
+        };
         let input = b.lin("input", c.input_width(), c.coef_dim);
         let pos = b.raw("pos_embedding".into(), vec![c.frames, d]);
         let time1 = b.lin("time.fc1", d, d);
         let time2 = b.lin("time.fc2", d, d);
         let action = b.raw("action_embedding".into(), vec![c.actions + 1, d]);
-        let feature = c.shape_feature.then(|| (b.lin("feature", c.feature_dim, d), b.raw("feature_pos".into(), vec![c.k, d])));
-        let first_frame = c.first_frame_condition.then(|| b.lin("first_frame", c.condition_width(), d));
+        let feature = c.shape_feature.then(|| {
+            (
+                b.lin("feature", c.feature_dim, d),
+                b.raw("feature_pos".into(), vec![c.k, d]),
+            )
+        });
+        let first_frame = c
+            .first_frame_condition
+            .then(|| b.lin("first_frame", c.condition_width(), d));
         let blocks = (0..c.layers)
             .map(|l| {
                 let n = |s: &str| format!("blocks.{l}.{s}");
@@ -308,7 +388,21 @@ impl Layout {
             .collect();
         let lnf = b.norm("ln_final", d);
         let output = b.lin("output", d, 3 * c.k);
-        Self { config: c.clone(), tensors: b.tensors, len: b.len, input, pos, time1, time2, action, feature, first_frame, blocks, lnf, output }
+        Self {
+            config: c.clone(),
+            tensors: b.tensors,
+            len: b.len,
+            input,
+            pos,
+            time1,
+            time2,
+            action,
+            feature,
+            first_frame,
+            blocks,
+            lnf,
+            output,
+        }
     }
 
     /// GPT-2's initialization: weights N(0, 0.02²), the residual projections N(0, (0.02/√(2L))²),
@@ -327,7 +421,14 @@ impl Layout {
                 dst.fill(1.0);
                 continue;
             }
-            let std = if name.ends_with("attn.out.weight") || name.ends_with("cross.out.weight") || name.ends_with("mlp.proj.weight") { resid } else { 0.02 };
+            let std = if name.ends_with("attn.out.weight")
+                || name.ends_with("cross.out.weight")
+                || name.ends_with("mlp.proj.weight")
+            {
+                resid
+            } else {
+                0.02
+            };
             for v in dst.iter_mut() {
                 *v = std * rng.gaussian();
             }
@@ -490,7 +591,11 @@ impl Layout {
         let b = inp.t.len();
         let n = b * t;
         assert_eq!(inp.x.len(), n * k * 3, "x must be [B, T, k, 3]");
-        assert_eq!(inp.c0.len(), b * c.condition_width(), "c0 must be [B, 1 + H, k, 3]");
+        assert_eq!(
+            inp.c0.len(),
+            b * c.condition_width(),
+            "c0 must be [B, 1 + H, k, 3]"
+        );
         assert_eq!(inp.action.len(), b);
         assert_eq!(p.len(), self.len, "parameters must match the layout");
         a.batch = b;
@@ -546,7 +651,11 @@ impl Layout {
         add_per_sample(&mut h, &a.cond, t, d);
         // Shape tokens.
         if let Some((lin, fpos)) = &self.feature {
-            assert_eq!(inp.feature.len(), b * k * c.feature_dim, "feature must be [B, k, C]");
+            assert_eq!(
+                inp.feature.len(),
+                b * k * c.feature_dim,
+                "feature must be [B, k, C]"
+            );
             convert_from_f64(&mut a.feature_in, inp.feature);
             sized(&mut a.feature, b * k * d);
             lin.forward(p, &mut a.feature, &a.feature_in, b * k, ex);
@@ -562,13 +671,37 @@ impl Layout {
             let o = &mut a.tmp;
             ba.h0.clone_from(&h);
             blk.ln1.forward(p, &mut ba.ln1, &h);
-            attn_forward(p, (&blk.q, &blk.k, &blk.v), &mut ba.sa, &ba.ln1.y, &ba.ln1.y, b, t, t, c.heads, hd, ex);
+            attn_forward(
+                p,
+                (&blk.q, &blk.k, &blk.v),
+                &mut ba.sa,
+                &ba.ln1.y,
+                &ba.ln1.y,
+                b,
+                t,
+                t,
+                c.heads,
+                hd,
+                ex,
+            );
             blk.o.forward(p, o, &ba.sa.out, n, ex);
             add_assign(&mut h, o);
             ba.h1.clone_from(&h);
             if let Some(cr) = &blk.cross {
                 cr.ln.forward(p, &mut ba.ln2, &h);
-                attn_forward(p, (&cr.q, &cr.k, &cr.v), &mut ba.ca, &ba.ln2.y, &a.feature, b, t, k, c.heads, hd, ex);
+                attn_forward(
+                    p,
+                    (&cr.q, &cr.k, &cr.v),
+                    &mut ba.ca,
+                    &ba.ln2.y,
+                    &a.feature,
+                    b,
+                    t,
+                    k,
+                    c.heads,
+                    hd,
+                    ex,
+                );
                 cr.o.forward(p, o, &ba.ca.out, n, ex);
                 add_assign(&mut h, o);
             }
@@ -617,7 +750,15 @@ impl Layout {
     }
 
     /// The backward pass in any [`Real`], with reusable buffers.
-    pub fn backward_with<T: Real>(&self, p: &[T], a: &Activations<T>, dout: &[T], grad: &mut [T], s: &mut Scratch<T>, ex: Exec) {
+    pub fn backward_with<T: Real>(
+        &self,
+        p: &[T],
+        a: &Activations<T>,
+        dout: &[T],
+        grad: &mut [T],
+        s: &mut Scratch<T>,
+        ex: Exec,
+    ) {
         let c = &self.config;
         let (k, t, d, hd) = (c.k, c.frames, c.width(), c.width() / c.heads);
         let b = a.batch;
@@ -641,17 +782,24 @@ impl Layout {
                 *g *= T::of(a.out_scale[i / per]);
             }
         }
-        self.output.backward(p, grad, Some(&mut s.dy), &s.dout, &a.lnf.y, n, ex);
-        self.lnf.backward(p, grad, &mut s.dh, &s.dy, &a.h_last, &a.lnf);
-        zeroed(&mut s.dfeat, if self.feature.is_some() { b * k * d } else { 0 });
+        self.output
+            .backward(p, grad, Some(&mut s.dy), &s.dout, &a.lnf.y, n, ex);
+        self.lnf
+            .backward(p, grad, &mut s.dh, &s.dy, &a.h_last, &a.lnf);
+        zeroed(
+            &mut s.dfeat,
+            if self.feature.is_some() { b * k * d } else { 0 },
+        );
         for (blk, ba) in self.blocks.iter().zip(&a.blocks).rev() {
             // MLP branch: h3 = h2 + proj(gelu(fc(ln3(h2)))).
             zeroed(&mut s.dg, n * m);
-            blk.proj.backward(p, grad, Some(&mut s.dg), &s.dh, &ba.gelu, n, ex);
+            blk.proj
+                .backward(p, grad, Some(&mut s.dg), &s.dh, &ba.gelu, n, ex);
             zeroed(&mut s.dfc, n * m);
             gelu_backward(&mut s.dfc, &ba.fc, &s.dg);
             zeroed(&mut s.dy, n * d);
-            blk.fc.backward(p, grad, Some(&mut s.dy), &s.dfc, &ba.ln3.y, n, ex);
+            blk.fc
+                .backward(p, grad, Some(&mut s.dy), &s.dfc, &ba.ln3.y, n, ex);
             blk.ln3.backward(p, grad, &mut s.dh, &s.dy, &ba.h2, &ba.ln3);
             // Cross-attention branch: h2 = h1 + out(attn(q(ln2(h1)), k(F), v(F))).
             if let Some(cr) = &blk.cross {
@@ -665,8 +813,17 @@ impl Layout {
                     &ba.ca,
                     &ba.ln2.y,
                     &a.feature,
-                    Dx { q: &mut s.dy, kv: &mut s.dfeat },
-                    AttnScratch { dout: &s.dattn, dq: &mut s.dq, dk: &mut s.dk, dv: &mut s.dv, block: &mut s.block },
+                    Dx {
+                        q: &mut s.dy,
+                        kv: &mut s.dfeat,
+                    },
+                    AttnScratch {
+                        dout: &s.dattn,
+                        dq: &mut s.dq,
+                        dk: &mut s.dk,
+                        dv: &mut s.dv,
+                        block: &mut s.block,
+                    },
                     b,
                     t,
                     k,
@@ -678,7 +835,8 @@ impl Layout {
             }
             // Self-attention branch: h1 = h0 + out(attn(q, k, v of ln1(h0))).
             zeroed(&mut s.dattn, n * d);
-            blk.o.backward(p, grad, Some(&mut s.dattn), &s.dh, &ba.sa.out, n, ex);
+            blk.o
+                .backward(p, grad, Some(&mut s.dattn), &s.dh, &ba.sa.out, n, ex);
             zeroed(&mut s.dq_in, n * d);
             zeroed(&mut s.dkv_in, n * d);
             attn_backward(
@@ -688,8 +846,17 @@ impl Layout {
                 &ba.sa,
                 &ba.ln1.y,
                 &ba.ln1.y,
-                Dx { q: &mut s.dq_in, kv: &mut s.dkv_in },
-                AttnScratch { dout: &s.dattn, dq: &mut s.dq, dk: &mut s.dk, dv: &mut s.dv, block: &mut s.block },
+                Dx {
+                    q: &mut s.dq_in,
+                    kv: &mut s.dkv_in,
+                },
+                AttnScratch {
+                    dout: &s.dattn,
+                    dq: &mut s.dq,
+                    dk: &mut s.dk,
+                    dv: &mut s.dv,
+                    block: &mut s.block,
+                },
                 b,
                 t,
                 t,
@@ -698,7 +865,8 @@ impl Layout {
                 ex,
             );
             add_assign(&mut s.dq_in, &s.dkv_in);
-            blk.ln1.backward(p, grad, &mut s.dh, &s.dq_in, &ba.h0, &ba.ln1);
+            blk.ln1
+                .backward(p, grad, &mut s.dh, &s.dq_in, &ba.h0, &ba.ln1);
         }
         // Shape tokens: F = feature(f) + feature_pos.
         if let Some((lin, fpos)) = &self.feature {
@@ -712,16 +880,23 @@ impl Layout {
         for (r, row) in s.dh.chunks_exact(d).enumerate() {
             let smp = r / t;
             add_assign(&mut s.dcond[smp * d..(smp + 1) * d], row);
-            add_assign(&mut grad[self.pos + (r % t) * d..self.pos + (r % t + 1) * d], row);
+            add_assign(
+                &mut grad[self.pos + (r % t) * d..self.pos + (r % t + 1) * d],
+                row,
+            );
         }
         for (smp, &ac) in a.action.iter().enumerate() {
-            add_assign(&mut grad[self.action + ac * d..self.action + (ac + 1) * d], &s.dcond[smp * d..(smp + 1) * d]);
+            add_assign(
+                &mut grad[self.action + ac * d..self.action + (ac + 1) * d],
+                &s.dcond[smp * d..(smp + 1) * d],
+            );
         }
         if let Some(ff) = &self.first_frame {
             ff.backward(p, grad, None, &s.dcond, &a.c0_in, b, ex);
         }
         zeroed(&mut s.dt1s, b * d);
-        self.time2.backward(p, grad, Some(&mut s.dt1s), &s.dcond, &a.t1s, b, ex);
+        self.time2
+            .backward(p, grad, Some(&mut s.dt1s), &s.dcond, &a.t1s, b, ex);
         zeroed(&mut s.dt1, b * d);
         silu_backward(&mut s.dt1, &a.t1, &s.dt1s);
         self.time1.backward(p, grad, None, &s.dt1, &a.tsin, b, ex);
@@ -738,7 +913,11 @@ pub fn band_projection(t: usize, kb: usize) -> Vec<f64> {
     let b: Vec<f64> = (0..t)
         .flat_map(|n| {
             (0..kb).map(move |j| {
-                let s = if j == 0 { (1.0 / t as f64).sqrt() } else { (2.0 / t as f64).sqrt() };
+                let s = if j == 0 {
+                    (1.0 / t as f64).sqrt()
+                } else {
+                    (2.0 / t as f64).sqrt()
+                };
                 s * (std::f64::consts::PI / t as f64 * (n as f64 + 0.5) * j as f64).cos()
             })
         })
@@ -782,7 +961,19 @@ fn zero_first_frames<T: Real>(x: &mut [T], t: usize, m: usize) {
 
 /// Projects queries from `xq` (`[B·tq, D]`) and keys/values from `xkv` (`[B·tk, D_kv]`), then attends.
 #[allow(clippy::too_many_arguments)]
-fn attn_forward<T: Real>(p: &[T], (lq, lk, lv): (&Lin, &Lin, &Lin), a: &mut AttnActs<T>, xq: &[T], xkv: &[T], b: usize, tq: usize, tk: usize, heads: usize, hd: usize, ex: Exec) {
+fn attn_forward<T: Real>(
+    p: &[T],
+    (lq, lk, lv): (&Lin, &Lin, &Lin),
+    a: &mut AttnActs<T>,
+    xq: &[T],
+    xkv: &[T],
+    b: usize,
+    tq: usize,
+    tk: usize,
+    heads: usize,
+    hd: usize,
+    ex: Exec,
+) {
     let d = heads * hd;
     sized(&mut a.q, b * tq * d);
     sized(&mut a.k, b * tk * d);
@@ -793,8 +984,12 @@ fn attn_forward<T: Real>(p: &[T], (lq, lk, lv): (&Lin, &Lin, &Lin), a: &mut Attn
     lk.forward(p, &mut a.k, xkv, b * tk, ex);
     lv.forward(p, &mut a.v, xkv, b * tk, ex);
     match ex {
-        Exec::Reference => attention_forward(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd),
-        Exec::Shard => attention_forward_fast(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd),
+        Exec::Reference => attention_forward(
+            &mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
+        ),
+        Exec::Shard => attention_forward_fast(
+            &mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
+        ),
     }
 }
 
@@ -836,10 +1031,14 @@ fn attn_backward<T: Real>(
     zeroed(s.dk, b * tk * d);
     zeroed(s.dv, b * tk * d);
     match ex {
-        Exec::Reference => attention_backward(s.dq, s.dk, s.dv, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd),
+        Exec::Reference => attention_backward(
+            s.dq, s.dk, s.dv, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
+        ),
         Exec::Shard => {
             zeroed(s.block, tq * tk);
-            attention_backward_fast(s.dq, s.dk, s.dv, s.block, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd)
+            attention_backward_fast(
+                s.dq, s.dk, s.dv, s.block, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
+            )
         }
     }
     lq.backward(p, g, Some(dx.q), s.dq, xq, b * tq, ex);
@@ -855,7 +1054,10 @@ impl Layout {
         let (k, t, d) = (c.k, c.frames, c.width());
         let n = (b * t) as f64;
         let lin = |rows: f64, l: &Lin| 2.0 * rows * (l.i * l.o) as f64;
-        let mut f = lin(n * k as f64, &self.input) + lin(b as f64, &self.time1) + lin(b as f64, &self.time2) + lin(n, &self.output);
+        let mut f = lin(n * k as f64, &self.input)
+            + lin(b as f64, &self.time1)
+            + lin(b as f64, &self.time2)
+            + lin(n, &self.output);
         if let Some((l, _)) = &self.feature {
             f += lin((b * k) as f64, l);
         }
@@ -863,10 +1065,18 @@ impl Layout {
             f += lin(b as f64, l);
         }
         for blk in &self.blocks {
-            f += lin(n, &blk.q) + lin(n, &blk.k) + lin(n, &blk.v) + lin(n, &blk.o) + lin(n, &blk.fc) + lin(n, &blk.proj);
+            f += lin(n, &blk.q)
+                + lin(n, &blk.k)
+                + lin(n, &blk.v)
+                + lin(n, &blk.o)
+                + lin(n, &blk.fc)
+                + lin(n, &blk.proj);
             f += 4.0 * n * (t * d) as f64;
             if let Some(cr) = &blk.cross {
-                f += lin(n, &cr.q) + lin((b * k) as f64, &cr.k) + lin((b * k) as f64, &cr.v) + lin(n, &cr.o);
+                f += lin(n, &cr.q)
+                    + lin((b * k) as f64, &cr.k)
+                    + lin((b * k) as f64, &cr.v)
+                    + lin(n, &cr.o);
                 f += 4.0 * n * (k * d) as f64;
             }
         }

@@ -13,11 +13,17 @@ pub struct Rng {
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Self { gen: SplitMix64::new(seed), counter: 0 }
+        Self {
+            gen: SplitMix64::new(seed),
+            counter: 0,
+        }
     }
     /// Continues a stream at `counter`.
     pub fn resume(seed: u64, counter: u64) -> Self {
-        Self { gen: SplitMix64::new(seed), counter }
+        Self {
+            gen: SplitMix64::new(seed),
+            counter,
+        }
     }
     pub fn next_u64(&mut self) -> u64 {
         let v = self.gen.at(self.counter);

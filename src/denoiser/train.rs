@@ -20,7 +20,9 @@ use std::sync::Arc;
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
-use super::diffusion::{edge_length_loss, loss, loss_x0_weighted, LossParts, LossWeights, Schedule};
+use super::diffusion::{
+    edge_length_loss, loss, loss_x0_weighted, LossParts, LossWeights, Schedule,
+};
 use super::fast::{Engine, SHARD};
 use super::model::{Config, Inputs, Layout, Prediction};
 use super::rng::Rng;
@@ -31,7 +33,10 @@ use crate::data::dataset::CYCLIC;
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: {what}", path.display())]
     Format { path: PathBuf, what: String },
     #[error("{0}")]
@@ -90,15 +95,34 @@ pub struct TrainingSet {
     pub heldout: Vec<WindowRef>,
 }
 
-fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Result<(Vec<f64>, Vec<usize>), TrainError> {
-    let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
-    let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}` (is this a data set from `spectralflow dataset build`?)")))?;
+fn tensor_f64(
+    st: &SafeTensors,
+    name: &str,
+    path: &Path,
+    shape_len: usize,
+) -> Result<(Vec<f64>, Vec<usize>), TrainError> {
+    let fail = |what: String| TrainError::Format {
+        path: path.to_path_buf(),
+        what,
+    };
+    let t = st.tensor(name).map_err(|_| {
+        fail(format!(
+            "missing tensor `{name}` (is this a data set from `spectralflow dataset build`?)"
+        ))
+    })?;
     if t.shape().len() != shape_len {
-        return Err(fail(format!("tensor `{name}` has shape {:?}, expected {shape_len} dimensions", t.shape())));
+        return Err(fail(format!(
+            "tensor `{name}` has shape {:?}, expected {shape_len} dimensions",
+            t.shape()
+        )));
     }
     let v = match t.dtype() {
         Dtype::F32 | Dtype::I64 => decode(&t).expect("F32 and I64 decode"),
-        d => return Err(fail(format!("tensor `{name}` is {d:?}, expected F32 or I64"))),
+        d => {
+            return Err(fail(format!(
+                "tensor `{name}` is {d:?}, expected F32 or I64"
+            )))
+        }
     };
     Ok((v, t.shape().to_vec()))
 }
@@ -106,19 +130,33 @@ fn tensor_f64(st: &SafeTensors, name: &str, path: &Path, shape_len: usize) -> Re
 impl TrainingSet {
     /// How its meshes were aligned (what a model trained on it records).
     pub fn align_recipe(&self) -> crate::align::AlignRecipe {
-        crate::align::AlignRecipe { zoomout_extrinsic: self.zoomout_extrinsic, basis_transform: self.basis_transform }
+        crate::align::AlignRecipe {
+            zoomout_extrinsic: self.zoomout_extrinsic,
+            basis_transform: self.basis_transform,
+        }
     }
 
     /// Reads a data set file (`spectralflow-dataset-1`).
     pub fn open(path: &Path) -> Result<Self, TrainError> {
-        let bytes = std::fs::read(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
-        let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let fail = |what: String| TrainError::Format {
+            path: path.to_path_buf(),
+            what,
+        };
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();
         if meta.get("format").map(String::as_str) != Some("spectralflow-dataset-1") {
-            return Err(fail(format!("format is {:?}, expected `spectralflow-dataset-1`", meta.get("format"))));
+            return Err(fail(format!(
+                "format is {:?}, expected `spectralflow-dataset-1`",
+                meta.get("format")
+            )));
         }
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let (delta, ds) = tensor_f64(&st, "delta", path, 4)?;
         let (w, t, k) = (ds[0], ds[1], ds[2]);
         if ds[3] != 3 {
@@ -127,14 +165,29 @@ impl TrainingSet {
         let ints = |name: &str| -> Result<Vec<usize>, TrainError> {
             let (v, s) = tensor_f64(&st, name, path, 1)?;
             if s[0] != w {
-                return Err(fail(format!("`{name}` has {} entries, `delta` {w} windows", s[0])));
+                return Err(fail(format!(
+                    "`{name}` has {} entries, `delta` {w} windows",
+                    s[0]
+                )));
             }
-            if let Some(i) = v.iter().position(|&x| !(x >= 0.0 && x.fract() == 0.0 && x < 1e15)) {
-                return Err(fail(format!("`{name}` entry {i} is {}, expected a non-negative index", v[i])));
+            if let Some(i) = v
+                .iter()
+                .position(|&x| !(x >= 0.0 && x.fract() == 0.0 && x < 1e15))
+            {
+                return Err(fail(format!(
+                    "`{name}` entry {i} is {}, expected a non-negative index",
+                    v[i]
+                )));
             }
             Ok(v.into_iter().map(|x| x as usize).collect())
         };
-        let (wid, wact, wclip, wstart, wsplit) = (ints("window_identity")?, ints("window_action")?, ints("window_clip")?, ints("window_start")?, ints("window_split")?);
+        let (wid, wact, wclip, wstart, wsplit) = (
+            ints("window_identity")?,
+            ints("window_action")?,
+            ints("window_clip")?,
+            ints("window_start")?,
+            ints("window_split")?,
+        );
         let (cstar, cs) = tensor_f64(&st, "c_star", path, 3)?;
         let ni = cs[0];
         if cs[1] != k || cs[2] != 3 {
@@ -142,11 +195,15 @@ impl TrainingSet {
         }
         let (feat, fs) = tensor_f64(&st, "shape_feature", path, 3)?;
         if fs[0] != ni || fs[1] != k {
-            return Err(fail(format!("`shape_feature` is {fs:?}, expected [{ni}, {k}, C]")));
+            return Err(fail(format!(
+                "`shape_feature` is {fs:?}, expected [{ni}, {k}, C]"
+            )));
         }
         let fd = fs[2];
         if fd == 0 || k == 0 || t < 2 {
-            return Err(fail(format!("`shape_feature` {fs:?} / `delta` {ds:?}: need k ≥ 1, C ≥ 1 and T ≥ 2")));
+            return Err(fail(format!(
+                "`shape_feature` {fs:?} / `delta` {ds:?}: need k ≥ 1, C ≥ 1 and T ≥ 2"
+            )));
         }
         let gram = match st.tensor("basis_gram") {
             Ok(_) => {
@@ -159,7 +216,9 @@ impl TrainingSet {
             Ok(_) => {
                 let (e, es) = tensor_f64(&st, "edge_basis", path, 3)?;
                 if es[0] != ni || es[2] != k {
-                    return Err(fail(format!("`edge_basis` is {es:?}, expected [{ni}, E, {k}]")));
+                    return Err(fail(format!(
+                        "`edge_basis` is {es:?}, expected [{ni}, E, {k}]"
+                    )));
                 }
                 if es[1] == 0 {
                     Vec::new()
@@ -169,16 +228,33 @@ impl TrainingSet {
             }
             Err(_) => Vec::new(),
         };
-        let labels: Vec<String> = serde_json::from_str(meta.get("vocabulary").ok_or_else(|| fail("metadata has no `vocabulary`".into()))?).map_err(|e| fail(format!("bad `vocabulary`: {e}")))?;
-        let ids: Vec<serde_json::Value> =
-            serde_json::from_str(meta.get("identities").ok_or_else(|| fail("metadata has no `identities`".into()))?).map_err(|e| fail(format!("bad `identities`: {e}")))?;
-        let clips_meta: Vec<serde_json::Value> = serde_json::from_str(meta.get("clips").ok_or_else(|| fail("metadata has no `clips`".into()))?).map_err(|e| fail(format!("bad `clips`: {e}")))?;
+        let labels: Vec<String> = serde_json::from_str(
+            meta.get("vocabulary")
+                .ok_or_else(|| fail("metadata has no `vocabulary`".into()))?,
+        )
+        .map_err(|e| fail(format!("bad `vocabulary`: {e}")))?;
+        let ids: Vec<serde_json::Value> = serde_json::from_str(
+            meta.get("identities")
+                .ok_or_else(|| fail("metadata has no `identities`".into()))?,
+        )
+        .map_err(|e| fail(format!("bad `identities`: {e}")))?;
+        let clips_meta: Vec<serde_json::Value> = serde_json::from_str(
+            meta.get("clips")
+                .ok_or_else(|| fail("metadata has no `clips`".into()))?,
+        )
+        .map_err(|e| fail(format!("bad `clips`: {e}")))?;
         if ids.len() != ni {
-            return Err(fail(format!("{} identities in the metadata, {ni} in `c_star`", ids.len())));
+            return Err(fail(format!(
+                "{} identities in the metadata, {ni} in `c_star`",
+                ids.len()
+            )));
         }
         for (i, (&a, &id)) in wact.iter().zip(&wid).enumerate() {
             if a >= labels.len() || id >= ni || wclip[i] >= clips_meta.len() {
-                return Err(fail(format!("window {i}: action {a} / identity {id} / clip {} out of range", wclip[i])));
+                return Err(fail(format!(
+                    "window {i}: action {a} / identity {id} / clip {} out of range",
+                    wclip[i]
+                )));
             }
         }
         if let Some(i) = delta.iter().position(|x| !x.is_finite()) {
@@ -192,17 +268,33 @@ impl TrainingSet {
             let c = wclip[i];
             let policy = clips_meta[c]["policy"].as_str().unwrap_or("windows");
             let free = policy == "windows";
-            let nf = if free { clips_meta[c]["frames"].as_u64().unwrap_or(0) as usize } else { t };
+            let nf = if free {
+                clips_meta[c]["frames"].as_u64().unwrap_or(0) as usize
+            } else {
+                t
+            };
             // (A clip longer than all windows together cannot be covered: refused before its
             // frames are allocated.)
             if wstart[i] + t > nf || nf > w * t {
                 return Err(fail(format!("window {i} (start {}) runs past its clip's {nf} frames, or the clip is longer than the {w} windows of {t} frames cover", wstart[i])));
             }
-            let clip = clips[c].get_or_insert_with(|| Clip { identity: wid[i], action: wact[i], frames: vec![Vec::new(); nf], cyclic: false, free });
+            let clip = clips[c].get_or_insert_with(|| Clip {
+                identity: wid[i],
+                action: wact[i],
+                frames: vec![Vec::new(); nf],
+                cyclic: false,
+                free,
+            });
             for f in 0..t {
                 clip.frames[wstart[i] + f] = delta[(i * t + f) * kk..(i * t + f + 1) * kk].to_vec();
             }
-            windows.push((WindowRef { clip: c, start: wstart[i] }, wsplit[i] == 1));
+            windows.push((
+                WindowRef {
+                    clip: c,
+                    start: wstart[i],
+                },
+                wsplit[i] == 1,
+            ));
         }
         let mut out_clips = Vec::new();
         let mut remap = vec![usize::MAX; clips.len()];
@@ -212,7 +304,8 @@ impl TrainingSet {
                     return Err(fail(format!("clip {c} is not covered by its windows")));
                 }
                 let label = labels[clip.action].as_str();
-                clip.cyclic = clip.free && CYCLIC.contains(&label) && returns_to_start(&clip.frames);
+                clip.cyclic =
+                    clip.free && CYCLIC.contains(&label) && returns_to_start(&clip.frames);
                 remap[c] = out_clips.len();
                 out_clips.push(clip);
             }
@@ -234,17 +327,38 @@ impl TrainingSet {
             k,
             frames: t,
             labels,
-            template_fingerprint: meta.get("template_fingerprint").cloned().unwrap_or_default(),
+            template_fingerprint: meta
+                .get("template_fingerprint")
+                .cloned()
+                .unwrap_or_default(),
             zoomout_extrinsic: match meta.get("zoomout_extrinsic") {
                 None => 0.0,
-                Some(v) => v.parse::<f64>().ok().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| fail(format!("bad `zoomout_extrinsic` {v:?}: expected a weight ≥ 0")))?,
+                Some(v) => v
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|w| w.is_finite() && *w >= 0.0)
+                    .ok_or_else(|| {
+                        fail(format!(
+                            "bad `zoomout_extrinsic` {v:?}: expected a weight ≥ 0"
+                        ))
+                    })?,
             },
             basis_transform: match meta.get("basis_transform") {
                 None => crate::align::BasisTransform::FunctionalMap,
-                Some(v) => crate::align::BasisTransform::parse(v).ok_or_else(|| fail(format!("bad `basis_transform` {v:?}: expected `fmap` or `orthogonal`")))?,
+                Some(v) => crate::align::BasisTransform::parse(v).ok_or_else(|| {
+                    fail(format!(
+                        "bad `basis_transform` {v:?}: expected `fmap` or `orthogonal`"
+                    ))
+                })?,
             },
-            identities: ids.iter().map(|v| v["name"].as_str().unwrap_or("?").to_string()).collect(),
-            sources: ids.iter().map(|v| v["source"].as_str().unwrap_or("").to_string()).collect(),
+            identities: ids
+                .iter()
+                .map(|v| v["name"].as_str().unwrap_or("?").to_string())
+                .collect(),
+            sources: ids
+                .iter()
+                .map(|v| v["source"].as_str().unwrap_or("").to_string())
+                .collect(),
             validation,
             c_star: cstar.chunks(kk).map(<[f64]>::to_vec).collect(),
             feature: feat.chunks(k * fd).map(<[f64]>::to_vec).collect(),
@@ -274,7 +388,10 @@ impl TrainingSet {
                     count += 1;
                 }
             }
-            let rms: Vec<f64> = sq.iter().map(|s| (s / count.max(1) as f64).sqrt()).collect();
+            let rms: Vec<f64> = sq
+                .iter()
+                .map(|s| (s / count.max(1) as f64).sqrt())
+                .collect();
             let floor = (rms.iter().cloned().fold(0.0, f64::max) * 1e-6).max(1e-12);
             n.delta_mean = vec![0.0; kk];
             n.delta_std = rms.into_iter().map(|s| s.max(floor)).collect();
@@ -305,20 +422,33 @@ impl TrainingSet {
         let (delta_mean, delta_std) = d.finish();
         let (c0_mean, c0_std) = c.finish();
         let (feature_mean, feature_std) = fs.finish();
-        Normalization { delta_mean, delta_std, c0_mean, c0_std, feature_mean, feature_std }
+        Normalization {
+            delta_mean,
+            delta_std,
+            c0_mean,
+            c0_std,
+            feature_mean,
+            feature_std,
+        }
     }
 
     /// A stored window's target `ΔĈ_t = Ĉ_t − Ĉ_0`, `[T·k·3]`, un-normalized.
     pub fn window(&self, w: &WindowRef) -> Vec<f64> {
         let fr = &self.clips[w.clip].frames;
         let first = &fr[w.start];
-        (0..self.frames).flat_map(|f| fr[w.start + f].iter().zip(first).map(|(a, b)| a - b)).collect()
+        (0..self.frames)
+            .flat_map(|f| fr[w.start + f].iter().zip(first).map(|(a, b)| a - b))
+            .collect()
     }
 
     /// A stored window's first-frame coefficients `Ĉ_0 = C* + (C_0 − C*)`, `[k·3]`.
     pub fn first_frame(&self, w: &WindowRef) -> Vec<f64> {
         let clip = &self.clips[w.clip];
-        clip.frames[w.start].iter().zip(&self.c_star[clip.identity]).map(|(a, b)| a + b).collect()
+        clip.frames[w.start]
+            .iter()
+            .zip(&self.c_star[clip.identity])
+            .map(|(a, b)| a + b)
+            .collect()
     }
 
     /// A stored window's motion history `[H·k·3]`, un-normalized: for each lag `L`, the offset
@@ -339,7 +469,11 @@ impl TrainingSet {
                 } else {
                     w.start.saturating_sub(l)
                 };
-                fr[at].iter().zip(first).map(|(a, b)| a - b).collect::<Vec<_>>()
+                fr[at]
+                    .iter()
+                    .zip(first)
+                    .map(|(a, b)| a - b)
+                    .collect::<Vec<_>>()
             })
             .collect()
     }
@@ -352,7 +486,12 @@ impl TrainingSet {
 
     /// [`TrainingSet::augmented`] with the window's motion history at `lags` (frames of the
     /// window's own, resampled, time: [`TrainingSet::history`]).
-    pub fn augmented_with_history(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    pub fn augmented_with_history(
+        &self,
+        w: &WindowRef,
+        rng: &mut Rng,
+        lags: &[usize],
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         self.augmented_from(w, rng, lags, Start::Drawn)
     }
 
@@ -382,11 +521,16 @@ impl TrainingSet {
     pub fn stored_from(&self, w: &WindowRef, from: Start) -> WindowRef {
         let from = self.resolve(w, from);
         let clip = &self.clips[w.clip];
-        let opening = WindowRef { clip: w.clip, start: 0 };
+        let opening = WindowRef {
+            clip: w.clip,
+            start: 0,
+        };
         match from {
             Start::Drawn => *w,
             Start::ClipStart => opening,
-            Start::NearerRest if from_rest(&clip.frames[0]) < from_rest(&clip.frames[w.start]) => opening,
+            Start::NearerRest if from_rest(&clip.frames[0]) < from_rest(&clip.frames[w.start]) => {
+                opening
+            }
             Start::NearerRest | Start::RestOpening => *w,
         }
     }
@@ -395,7 +539,13 @@ impl TrainingSet {
     /// the draw puts it, at the clip's frame 0 (at a random speed), or whichever of the two lies
     /// nearer the rest pose `C*`. A clip that cannot be resampled gives its stored window (at
     /// frame 0 when the choice falls there).
-    pub fn augmented_from(&self, w: &WindowRef, rng: &mut Rng, lags: &[usize], from: Start) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    pub fn augmented_from(
+        &self,
+        w: &WindowRef,
+        rng: &mut Rng,
+        lags: &[usize],
+        from: Start,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let from = self.resolve(w, from);
         let clip = &self.clips[w.clip];
         let t = self.frames;
@@ -409,9 +559,23 @@ impl TrainingSet {
         let span = (t - 1) as f64 * speed;
         let (period, start) = if clip.cyclic {
             let period = nf as f64; // frame nf ≡ frame 0
-            (Some(period), if from == Start::ClipStart { 0.0 } else { rng.uniform() * period })
+            (
+                Some(period),
+                if from == Start::ClipStart {
+                    0.0
+                } else {
+                    rng.uniform() * period
+                },
+            )
         } else if span <= (nf - 1) as f64 {
-            (None, if from == Start::ClipStart { 0.0 } else { rng.uniform() * ((nf - 1) as f64 - span) })
+            (
+                None,
+                if from == Start::ClipStart {
+                    0.0
+                } else {
+                    rng.uniform() * ((nf - 1) as f64 - span)
+                },
+            )
         } else {
             return stored(&stored_choice);
         };
@@ -421,16 +585,45 @@ impl TrainingSet {
                 None => x.clamp(0.0, (nf - 1) as f64),
             };
             let a = x.floor() as usize % nf;
-            let b = if period.is_some() { (a + 1) % nf } else { (a + 1).min(nf - 1) };
+            let b = if period.is_some() {
+                (a + 1) % nf
+            } else {
+                (a + 1).min(nf - 1)
+            };
             let u = x - x.floor();
-            clip.frames[a].iter().zip(&clip.frames[b]).map(|(p, q)| p + u * (q - p)).collect()
+            clip.frames[a]
+                .iter()
+                .zip(&clip.frames[b])
+                .map(|(p, q)| p + u * (q - p))
+                .collect()
         };
-        let start = if from == Start::NearerRest && from_rest(&clip.frames[0]) < from_rest(&at(start)) { 0.0 } else { start };
+        let start =
+            if from == Start::NearerRest && from_rest(&clip.frames[0]) < from_rest(&at(start)) {
+                0.0
+            } else {
+                start
+            };
         let frames: Vec<Vec<f64>> = (0..t).map(|i| at(start + i as f64 * speed)).collect();
         let first = frames[0].clone();
-        let delta = frames.iter().flat_map(|f| f.iter().zip(&first).map(|(a, b)| a - b)).collect();
-        let c0 = first.iter().zip(&self.c_star[clip.identity]).map(|(a, b)| a + b).collect();
-        let history = lags.iter().flat_map(|&l| at(start - l as f64 * speed).into_iter().zip(&first).map(|(a, b)| a - b).collect::<Vec<_>>()).collect();
+        let delta = frames
+            .iter()
+            .flat_map(|f| f.iter().zip(&first).map(|(a, b)| a - b))
+            .collect();
+        let c0 = first
+            .iter()
+            .zip(&self.c_star[clip.identity])
+            .map(|(a, b)| a + b)
+            .collect();
+        let history = lags
+            .iter()
+            .flat_map(|&l| {
+                at(start - l as f64 * speed)
+                    .into_iter()
+                    .zip(&first)
+                    .map(|(a, b)| a - b)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
         (delta, c0, history)
     }
 }
@@ -447,7 +640,13 @@ fn from_rest(frame: &[f64]) -> f64 {
 
 /// A clip returns to its start when its last-to-first step is at most twice its median step.
 fn returns_to_start(frames: &[Vec<f64>]) -> bool {
-    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let dist = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
     let mut steps: Vec<f64> = frames.windows(2).map(|w| dist(&w[0], &w[1])).collect();
     if steps.len() < 4 {
         return false;
@@ -464,7 +663,11 @@ struct Stats {
 }
 impl Stats {
     fn new(m: usize) -> Self {
-        Self { sum: vec![0.0; m], sq: vec![0.0; m], n: 0 }
+        Self {
+            sum: vec![0.0; m],
+            sq: vec![0.0; m],
+            n: 0,
+        }
     }
     fn add(&mut self, x: &[f64]) {
         for ((s, q), v) in self.sum.iter_mut().zip(&mut self.sq).zip(x) {
@@ -477,7 +680,12 @@ impl Stats {
     fn finish(&self) -> (Vec<f64>, Vec<f64>) {
         let n = self.n.max(1) as f64;
         let mean: Vec<f64> = self.sum.iter().map(|s| s / n).collect();
-        let std: Vec<f64> = self.sq.iter().zip(&mean).map(|(q, m)| (q / n - m * m).max(0.0).sqrt()).collect();
+        let std: Vec<f64> = self
+            .sq
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| (q / n - m * m).max(0.0).sqrt())
+            .collect();
         let floor = (std.iter().cloned().fold(0.0, f64::max) * 1e-6).max(1e-12);
         (mean, std.into_iter().map(|s| s.max(floor)).collect())
     }
@@ -541,7 +749,17 @@ pub struct TrainOptions {
 }
 
 /// The arithmetic of a training step's forward and backward.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// [`super::fast::Engine`] in `f32`: batch shards of [`super::fast::SHARD`] windows in
@@ -568,7 +786,17 @@ pub enum Start {
 }
 
 /// The target of a sample conditioned on the rest pose ([`TrainOptions::p_rest`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum RestFrom {
     /// The drawn window's offsets from its own first frame, wherever it starts.
@@ -599,7 +827,17 @@ impl RestFrom {
 }
 
 /// How [`Trainer::step`] draws its windows.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Balance {
     /// Every training window equally likely (idle has ten times walk's windows in the shared data).
@@ -651,16 +889,40 @@ impl TrainOptions {
 /// A normalized batch of stored windows (or augmented ones, with `rng`).
 /// `config` says whether the shape feature is used and which motion history lags join the
 /// first frame in `c0` ([`Batch::c0`]).
-pub fn make_batch(set: &TrainingSet, windows: &[WindowRef], norm: &Normalization, config: &Config, rng: Option<&mut Rng>) -> Batch {
+pub fn make_batch(
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    norm: &Normalization,
+    config: &Config,
+    rng: Option<&mut Rng>,
+) -> Batch {
     make_batch_from(set, windows, &[], norm, config, rng)
 }
 
 /// [`make_batch`] with window `i` starting as `starts[i]` says ([`TrainingSet::augmented_from`];
 /// a missing entry is [`Start::Drawn`]).
-pub fn make_batch_from(set: &TrainingSet, windows: &[WindowRef], starts: &[Start], norm: &Normalization, config: &Config, mut rng: Option<&mut Rng>) -> Batch {
-    let mut b = Batch { x0: Vec::new(), c0: Vec::new(), action: Vec::new(), feature: Vec::new(), edges: None };
+pub fn make_batch_from(
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    starts: &[Start],
+    norm: &Normalization,
+    config: &Config,
+    mut rng: Option<&mut Rng>,
+) -> Batch {
+    let mut b = Batch {
+        x0: Vec::new(),
+        c0: Vec::new(),
+        action: Vec::new(),
+        feature: Vec::new(),
+        edges: None,
+    };
     let with_edges = set.edges.len() == set.c_star.len() && !set.edges.is_empty();
-    let mut eb = EdgeBatch { rows: Vec::new(), c0: Vec::new(), std: norm.delta_std.clone(), mean: norm.delta_mean.clone() };
+    let mut eb = EdgeBatch {
+        rows: Vec::new(),
+        c0: Vec::new(),
+        std: norm.delta_std.clone(),
+        mean: norm.delta_mean.clone(),
+    };
     let lags = &config.history;
     for (i, w) in windows.iter().enumerate() {
         let from = starts.get(i).copied().unwrap_or_default();
@@ -701,20 +963,63 @@ pub enum Net<'a> {
 /// The loss (Eq. 10) and, with `grad`, its gradient, of a batch at timesteps `t` with noise
 /// `eps`, on the `f64` reference.
 #[allow(clippy::too_many_arguments)]
-pub fn batch_loss(layout: &Layout, params: &[f64], schedule: &Schedule, weights: &LossWeights, b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
-    batch_loss_with(layout, &mut Net::Reference(params), schedule, weights, b, t, eps, grad)
+pub fn batch_loss(
+    layout: &Layout,
+    params: &[f64],
+    schedule: &Schedule,
+    weights: &LossWeights,
+    b: &Batch,
+    t: &[usize],
+    eps: &[f64],
+    grad: Option<&mut [f64]>,
+) -> LossParts {
+    batch_loss_with(
+        layout,
+        &mut Net::Reference(params),
+        schedule,
+        weights,
+        b,
+        t,
+        eps,
+        grad,
+    )
 }
 
 /// [`batch_loss`] on either path. The loss and its gradient with respect to the prediction are
 /// computed in `f64` on the prediction (converted from `f32` on the fast path).
 #[allow(clippy::too_many_arguments)]
-pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weights: &LossWeights, b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
+pub fn batch_loss_with(
+    layout: &Layout,
+    net: &mut Net,
+    schedule: &Schedule,
+    weights: &LossWeights,
+    b: &Batch,
+    t: &[usize],
+    eps: &[f64],
+    grad: Option<&mut [f64]>,
+) -> LossParts {
     let ab = &schedule.alpha_bar;
     let per = b.x0.len() / t.len();
-    let x_t: Vec<f64> = b.x0.iter().zip(eps).enumerate().map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e).collect();
+    let x_t: Vec<f64> =
+        b.x0.iter()
+            .zip(eps)
+            .enumerate()
+            .map(|(i, (x, e))| ab[t[i / per]].sqrt() * x + (1.0 - ab[t[i / per]]).sqrt() * e)
+            .collect();
     let tf: Vec<f64> = t.iter().map(|&x| x as f64).collect();
-    let (skip, scale) = (schedule.skip(&layout.config, &tf), schedule.out_scale(&layout.config, &tf));
-    let inp = Inputs { x: &x_t, c0: &b.c0, t: &tf, action: &b.action, feature: &b.feature, skip: &skip, out_scale: &scale };
+    let (skip, scale) = (
+        schedule.skip(&layout.config, &tf),
+        schedule.out_scale(&layout.config, &tf),
+    );
+    let inp = Inputs {
+        x: &x_t,
+        c0: &b.c0,
+        t: &tf,
+        action: &b.action,
+        feature: &b.feature,
+        skip: &skip,
+        out_scale: &scale,
+    };
     let mut fast_out = Vec::new();
     let acts = match net {
         Net::Reference(params) => Some(layout.forward(params, &inp)),
@@ -727,17 +1032,38 @@ pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weig
     let (mut parts, mut dout) = match layout.config.prediction {
         Prediction::Eps => loss(out, eps, &x_t, t, schedule, layout.config.frames, weights),
         Prediction::X0 => {
-            let sw: Vec<f64> = t.iter().map(|&s| weights.x0_weighting.at(schedule, s)).collect();
+            let sw: Vec<f64> = t
+                .iter()
+                .map(|&s| weights.x0_weighting.at(schedule, s))
+                .collect();
             loss_x0_weighted(out, &b.x0, &sw, layout.config.frames, weights)
         }
     };
-    if let (Prediction::X0, Some(eb), true) = (layout.config.prediction, &b.edges, weights.lambda_edge > 0.0) {
+    if let (Prediction::X0, Some(eb), true) = (
+        layout.config.prediction,
+        &b.edges,
+        weights.lambda_edge > 0.0,
+    ) {
         let rows: Vec<&[f64]> = eb.rows.iter().map(|r| r.as_slice()).collect();
         // ᾱ_t, times the x₀ loss's own weight (the v weighting asks the low-noise steps, where
         // the network can tell the body's motion from noise, to keep the edges most).
-        let w: Vec<f64> = t.iter().map(|&s| ab[s] * weights.x0_weighting.at(schedule, s)).collect();
+        let w: Vec<f64> = t
+            .iter()
+            .map(|&s| ab[s] * weights.x0_weighting.at(schedule, s))
+            .collect();
         let c = &layout.config;
-        parts.edge = edge_length_loss(out, &b.x0, &eb.c0, &rows, &eb.std, &eb.mean, &w, c.frames, c.k, Some((&mut dout, weights.lambda_edge)));
+        parts.edge = edge_length_loss(
+            out,
+            &b.x0,
+            &eb.c0,
+            &rows,
+            &eb.std,
+            &eb.mean,
+            &w,
+            c.frames,
+            c.k,
+            Some((&mut dout, weights.lambda_edge)),
+        );
         parts.total += weights.lambda_edge * parts.edge;
     }
     if let Some(g) = grad {
@@ -753,8 +1079,26 @@ pub fn batch_loss_with(layout: &Layout, net: &mut Net, schedule: &Schedule, weig
 /// The loss on stored windows under a fixed protocol: the same noise and timesteps at every
 /// call (`repeats` uniform timesteps per window, seeded), no augmentation, no condition dropout.
 #[allow(clippy::too_many_arguments)]
-pub fn fixed_protocol_loss(layout: &Layout, params: &[f64], norm: &Normalization, schedule: &Schedule, weights: &LossWeights, set: &TrainingSet, windows: &[WindowRef], repeats: usize) -> LossParts {
-    fixed_protocol_loss_with(layout, &mut Net::Reference(params), norm, schedule, weights, set, windows, repeats)
+pub fn fixed_protocol_loss(
+    layout: &Layout,
+    params: &[f64],
+    norm: &Normalization,
+    schedule: &Schedule,
+    weights: &LossWeights,
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    repeats: usize,
+) -> LossParts {
+    fixed_protocol_loss_with(
+        layout,
+        &mut Net::Reference(params),
+        norm,
+        schedule,
+        weights,
+        set,
+        windows,
+        repeats,
+    )
 }
 
 /// [`fixed_protocol_loss`] on either path.
@@ -775,7 +1119,9 @@ pub fn fixed_protocol_loss_with(
     for chunk in windows.chunks(32) {
         let b = make_batch(set, chunk, norm, &layout.config, None);
         for _ in 0..repeats {
-            let t: Vec<usize> = (0..chunk.len()).map(|_| rng.below(schedule.steps())).collect();
+            let t: Vec<usize> = (0..chunk.len())
+                .map(|_| rng.below(schedule.steps()))
+                .collect();
             let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
             let p = batch_loss_with(layout, net, schedule, weights, &b, &t, &eps, None);
             let w = chunk.len() as f64;
@@ -847,9 +1193,17 @@ pub struct StepReport {
 }
 
 impl Trainer {
-    pub fn new(set: &TrainingSet, config: &Config, opts: &TrainOptions) -> Result<Self, TrainError> {
+    pub fn new(
+        set: &TrainingSet,
+        config: &Config,
+        opts: &TrainOptions,
+    ) -> Result<Self, TrainError> {
         config.validate().map_err(TrainError::Invalid)?;
-        if config.k != set.k || config.frames != set.frames || config.actions != set.labels.len() || (config.shape_feature && config.feature_dim != set.feature_dim) {
+        if config.k != set.k
+            || config.frames != set.frames
+            || config.actions != set.labels.len()
+            || (config.shape_feature && config.feature_dim != set.feature_dim)
+        {
             return Err(TrainError::Invalid(format!(
                 "config (k {}, T {}, {} actions, C {}) does not match the data (k {}, T {}, {} actions, C {})",
                 config.k,
@@ -863,7 +1217,9 @@ impl Trainer {
             )));
         }
         if set.train.is_empty() {
-            return Err(TrainError::Invalid("the data set has no training windows".into()));
+            return Err(TrainError::Invalid(
+                "the data set has no training windows".into(),
+            ));
         }
         let layout = Layout::new(config);
         let params = layout.init(opts.seed);
@@ -898,20 +1254,51 @@ impl Trainer {
 
     /// Normalized batch from windows (augmented with `rng` when given and augmentation is on).
     /// `starts[i]`: where window `i` starts in its clip ([`make_batch_from`]).
-    pub fn batch_of(&self, set: &TrainingSet, windows: &[WindowRef], starts: &[Start], rng: Option<&mut Rng>) -> Batch {
+    pub fn batch_of(
+        &self,
+        set: &TrainingSet,
+        windows: &[WindowRef],
+        starts: &[Start],
+        rng: Option<&mut Rng>,
+    ) -> Batch {
         let rng = if self.opts.augment { rng } else { None };
         make_batch_from(set, windows, starts, &self.norm, &self.layout.config, rng)
     }
 
     /// The loss and its gradient for a batch at timesteps `t` with noise `eps`, in the
     /// trainer's [`Precision`].
-    pub fn loss_and_grad(&mut self, params: &[f64], b: &Batch, t: &[usize], eps: &[f64], grad: Option<&mut [f64]>) -> LossParts {
+    pub fn loss_and_grad(
+        &mut self,
+        params: &[f64],
+        b: &Batch,
+        t: &[usize],
+        eps: &[f64],
+        grad: Option<&mut [f64]>,
+    ) -> LossParts {
         match &mut self.fast {
             Some(e) => {
                 e.set_params(params);
-                batch_loss_with(&self.layout, &mut Net::Fast(e), &self.schedule, &self.opts.loss, b, t, eps, grad)
+                batch_loss_with(
+                    &self.layout,
+                    &mut Net::Fast(e),
+                    &self.schedule,
+                    &self.opts.loss,
+                    b,
+                    t,
+                    eps,
+                    grad,
+                )
             }
-            None => batch_loss(&self.layout, params, &self.schedule, &self.opts.loss, b, t, eps, grad),
+            None => batch_loss(
+                &self.layout,
+                params,
+                &self.schedule,
+                &self.opts.loss,
+                b,
+                t,
+                eps,
+                grad,
+            ),
         }
     }
 
@@ -920,7 +1307,9 @@ impl Trainer {
         let o = self.opts.clone();
         let mut rng = self.rng.clone();
         let windows: Vec<WindowRef> = match o.balance {
-            Balance::None => (0..o.batch).map(|_| set.train[rng.below(set.train.len())]).collect(),
+            Balance::None => (0..o.batch)
+                .map(|_| set.train[rng.below(set.train.len())])
+                .collect(),
             Balance::Action => {
                 let by = &self.by_action;
                 (0..o.batch)
@@ -933,15 +1322,31 @@ impl Trainer {
         };
         // Every choice but `Window` decides the rest-pose samples first (their windows' starts
         // depend on it); `Window` draws them after the batch, as before `rest_from` existed.
-        let rest_first: Vec<bool> = if o.rest_from != RestFrom::Window && o.p_rest > 0.0 { windows.iter().map(|_| rng.uniform() < o.p_rest).collect() } else { Vec::new() };
-        let starts: Vec<Start> = rest_first.iter().map(|&r| if r && (o.rest_share >= 1.0 || rng.uniform() < o.rest_share) { o.rest_from.start() } else { Start::Drawn }).collect();
+        let rest_first: Vec<bool> = if o.rest_from != RestFrom::Window && o.p_rest > 0.0 {
+            windows.iter().map(|_| rng.uniform() < o.p_rest).collect()
+        } else {
+            Vec::new()
+        };
+        let starts: Vec<Start> = rest_first
+            .iter()
+            .map(|&r| {
+                if r && (o.rest_share >= 1.0 || rng.uniform() < o.rest_share) {
+                    o.rest_from.start()
+                } else {
+                    Start::Drawn
+                }
+            })
+            .collect();
         let mut b = self.batch_of(set, &windows, &starts, Some(&mut rng));
         for a in b.action.iter_mut() {
             if rng.uniform() < o.p_uncond {
                 *a = self.layout.config.null_action();
             }
         }
-        let (m, cw) = (self.layout.config.k * 3, self.layout.config.condition_width());
+        let (m, cw) = (
+            self.layout.config.k * 3,
+            self.layout.config.condition_width(),
+        );
         if o.p_rest > 0.0 {
             for (i, w) in windows.iter().enumerate() {
                 let rest = match o.rest_from {
@@ -973,7 +1378,9 @@ impl Trainer {
                 }
             }
         }
-        let t: Vec<usize> = (0..o.batch).map(|_| rng.below(self.schedule.steps())).collect();
+        let t: Vec<usize> = (0..o.batch)
+            .map(|_| rng.below(self.schedule.steps()))
+            .collect();
         let eps: Vec<f64> = (0..b.x0.len()).map(|_| rng.gaussian()).collect();
         self.rng = rng;
         let mut grad = vec![0.0; self.layout.len];
@@ -981,7 +1388,11 @@ impl Trainer {
         let parts = self.loss_and_grad(&params, &b, &t, &eps, Some(&mut grad));
         self.params = params;
         let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
-        let scale = if o.grad_clip > 0.0 && norm > o.grad_clip { o.grad_clip / norm } else { 1.0 };
+        let scale = if o.grad_clip > 0.0 && norm > o.grad_clip {
+            o.grad_clip / norm
+        } else {
+            1.0
+        };
         // AdamW (Loshchilov & Hutter): decoupled decay on matrices only.
         let lr = o.lr_at(self.step);
         let (b1, b2, eps_adam) = (0.9f64, 0.999f64, 1e-8);
@@ -990,38 +1401,86 @@ impl Trainer {
         // Elementwise, so in parallel chunks with the same result as in one loop.
         use rayon::prelude::*;
         let decay = &self.decay;
-        let ema_d = o.ema_decay.min((1.0 + self.step as f64) / (10.0 + self.step as f64));
+        let ema_d = o
+            .ema_decay
+            .min((1.0 + self.step as f64) / (10.0 + self.step as f64));
         const CHUNK: usize = 1 << 14;
-        (self.params.par_chunks_mut(CHUNK), self.m.par_chunks_mut(CHUNK), self.v.par_chunks_mut(CHUNK), self.ema.par_chunks_mut(CHUNK)).into_par_iter().enumerate().for_each(|(c, (p, m, v, e))| {
-            let off = c * CHUNK;
-            for i in 0..p.len() {
-                let g = grad[off + i] * scale;
-                m[i] = b1 * m[i] + (1.0 - b1) * g;
-                v[i] = b2 * v[i] + (1.0 - b2) * g * g;
-                let upd = (m[i] / c1) / ((v[i] / c2).sqrt() + eps_adam);
-                let wd = if decay[off + i] { o.weight_decay * p[i] } else { 0.0 };
-                p[i] -= lr * (upd + wd);
-                e[i] = ema_d * e[i] + (1.0 - ema_d) * p[i];
-            }
-        });
+        (
+            self.params.par_chunks_mut(CHUNK),
+            self.m.par_chunks_mut(CHUNK),
+            self.v.par_chunks_mut(CHUNK),
+            self.ema.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(c, (p, m, v, e))| {
+                let off = c * CHUNK;
+                for i in 0..p.len() {
+                    let g = grad[off + i] * scale;
+                    m[i] = b1 * m[i] + (1.0 - b1) * g;
+                    v[i] = b2 * v[i] + (1.0 - b2) * g * g;
+                    let upd = (m[i] / c1) / ((v[i] / c2).sqrt() + eps_adam);
+                    let wd = if decay[off + i] {
+                        o.weight_decay * p[i]
+                    } else {
+                        0.0
+                    };
+                    p[i] -= lr * (upd + wd);
+                    e[i] = ema_d * e[i] + (1.0 - ema_d) * p[i];
+                }
+            });
         self.step += 1;
-        StepReport { step: self.step, lr, grad_norm: norm, loss: parts }
+        StepReport {
+            step: self.step,
+            lr,
+            grad_norm: norm,
+            loss: parts,
+        }
     }
 
     /// Loss of `params` on windows under a fixed protocol (see [`fixed_protocol_loss`]).
     /// In the trainer's [`Precision`].
-    pub fn evaluate(&mut self, set: &TrainingSet, windows: &[WindowRef], params: &[f64], repeats: usize) -> LossParts {
+    pub fn evaluate(
+        &mut self,
+        set: &TrainingSet,
+        windows: &[WindowRef],
+        params: &[f64],
+        repeats: usize,
+    ) -> LossParts {
         match &mut self.fast {
             Some(e) => {
                 e.set_params(params);
-                fixed_protocol_loss_with(&self.layout, &mut Net::Fast(e), &self.norm, &self.schedule, &self.opts.loss, set, windows, repeats)
+                fixed_protocol_loss_with(
+                    &self.layout,
+                    &mut Net::Fast(e),
+                    &self.norm,
+                    &self.schedule,
+                    &self.opts.loss,
+                    set,
+                    windows,
+                    repeats,
+                )
             }
-            None => fixed_protocol_loss(&self.layout, params, &self.norm, &self.schedule, &self.opts.loss, set, windows, repeats),
+            None => fixed_protocol_loss(
+                &self.layout,
+                params,
+                &self.norm,
+                &self.schedule,
+                &self.opts.loss,
+                set,
+                windows,
+                repeats,
+            ),
         }
     }
 
     /// [`Trainer::evaluate`] of the EMA weights.
-    pub fn evaluate_ema(&mut self, set: &TrainingSet, windows: &[WindowRef], repeats: usize) -> LossParts {
+    pub fn evaluate_ema(
+        &mut self,
+        set: &TrainingSet,
+        windows: &[WindowRef],
+        repeats: usize,
+    ) -> LossParts {
         let ema = std::mem::take(&mut self.ema);
         let r = self.evaluate(set, windows, &ema, repeats);
         self.ema = ema;
@@ -1045,13 +1504,32 @@ impl Trainer {
     /// Writes a checkpoint (f64, atomically): parameters, EMA, moments, step, random state,
     /// options, config.
     pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
-        let io = |source| TrainError::Io { path: path.to_path_buf(), source };
+        let io = |source| TrainError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let bytes_of = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
-        let bufs = [("params", bytes_of(&self.params)), ("ema", bytes_of(&self.ema)), ("adam_m", bytes_of(&self.m)), ("adam_v", bytes_of(&self.v))];
-        let views: Vec<(&str, TensorView)> = bufs.iter().map(|(n, b)| (*n, TensorView::new(Dtype::F64, vec![self.layout.len], b).unwrap())).collect();
+        let bufs = [
+            ("params", bytes_of(&self.params)),
+            ("ema", bytes_of(&self.ema)),
+            ("adam_m", bytes_of(&self.m)),
+            ("adam_v", bytes_of(&self.v)),
+        ];
+        let views: Vec<(&str, TensorView)> = bufs
+            .iter()
+            .map(|(n, b)| {
+                (
+                    *n,
+                    TensorView::new(Dtype::F64, vec![self.layout.len], b).unwrap(),
+                )
+            })
+            .collect();
         let meta: std::collections::HashMap<String, String> = [
             ("format", "spectralflow-checkpoint-1".to_string()),
-            ("config", serde_json::to_string(&self.layout.config).unwrap()),
+            (
+                "config",
+                serde_json::to_string(&self.layout.config).unwrap(),
+            ),
             ("options", serde_json::to_string(&self.opts).unwrap()),
             ("step", self.step.to_string()),
             ("rng_counter", self.rng.counter.to_string()),
@@ -1059,35 +1537,69 @@ impl Trainer {
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
         .collect();
-        let bytes = safetensors::tensor::serialize(views, Some(meta)).map_err(|e| io(std::io::Error::other(e.to_string())))?;
+        let bytes = safetensors::tensor::serialize(views, Some(meta))
+            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
         crate::util::write::write_atomic(path, |f| std::io::Write::write_all(f, &bytes)).map_err(io)
     }
 
     /// Resumes from a checkpoint: the run continues exactly as if never stopped. `steps` may
     /// extend the schedule's length; every other option comes from the checkpoint.
-    pub fn resume(path: &Path, set: &TrainingSet, steps: Option<usize>) -> Result<Self, TrainError> {
-        let bytes = std::fs::read(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
-        let fail = |what: String| TrainError::Format { path: path.to_path_buf(), what };
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+    pub fn resume(
+        path: &Path,
+        set: &TrainingSet,
+        steps: Option<usize>,
+    ) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let fail = |what: String| TrainError::Format {
+            path: path.to_path_buf(),
+            what,
+        };
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();
         if meta.get("format").map(String::as_str) != Some("spectralflow-checkpoint-1") {
             return Err(fail("not a spectralflow training checkpoint".into()));
         }
-        let get = |k: &str| meta.get(k).ok_or_else(|| fail(format!("metadata has no `{k}`")));
-        let config: Config = serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config`: {e}")))?;
-        let mut opts: TrainOptions = serde_json::from_str(get("options")?).map_err(|e| fail(format!("bad `options`: {e}")))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| fail(format!("metadata has no `{k}`")))
+        };
+        let config: Config =
+            serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config`: {e}")))?;
+        let mut opts: TrainOptions = serde_json::from_str(get("options")?)
+            .map_err(|e| fail(format!("bad `options`: {e}")))?;
         if let Some(s) = steps {
             opts.steps = s;
         }
         let mut tr = Self::new(set, &config, &opts)?;
-        tr.step = get("step")?.parse().map_err(|_| fail("bad `step`".into()))?;
-        let counter: u64 = get("rng_counter")?.parse().map_err(|_| fail("bad `rng_counter`".into()))?;
+        tr.step = get("step")?
+            .parse()
+            .map_err(|_| fail("bad `step`".into()))?;
+        let counter: u64 = get("rng_counter")?
+            .parse()
+            .map_err(|_| fail("bad `rng_counter`".into()))?;
         tr.rng = Rng::resume(opts.seed ^ 0x7a11, counter);
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
-        for (name, dst) in [("params", &mut tr.params), ("ema", &mut tr.ema), ("adam_m", &mut tr.m), ("adam_v", &mut tr.v)] {
-            let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}`")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        for (name, dst) in [
+            ("params", &mut tr.params),
+            ("ema", &mut tr.ema),
+            ("adam_m", &mut tr.m),
+            ("adam_v", &mut tr.v),
+        ] {
+            let t = st
+                .tensor(name)
+                .map_err(|_| fail(format!("missing tensor `{name}`")))?;
             if t.dtype() != Dtype::F64 || t.shape() != [tr.layout.len] {
-                return Err(fail(format!("tensor `{name}` is {:?} {:?}, expected F64 [{}]", t.dtype(), t.shape(), tr.layout.len)));
+                return Err(fail(format!(
+                    "tensor `{name}` is {:?} {:?}, expected F64 [{}]",
+                    t.dtype(),
+                    t.shape(),
+                    tr.layout.len
+                )));
             }
             *dst = decode(&t).expect("F64 decodes");
         }
@@ -1108,7 +1620,16 @@ fn decay_mask(layout: &Layout) -> Vec<bool> {
 
 /// A [`TrainingSet`] from in-memory clips (tests and synthetic data): every clip free (not
 /// cyclic), one identity per entry of `c_star`, windows every `stride` frames.
-pub fn synthetic_set(k: usize, frames: usize, labels: Vec<String>, c_star: Vec<Vec<f64>>, feature: Vec<Vec<f64>>, feature_dim: usize, clips: Vec<Clip>, stride: usize) -> TrainingSet {
+pub fn synthetic_set(
+    k: usize,
+    frames: usize,
+    labels: Vec<String>,
+    c_star: Vec<Vec<f64>>,
+    feature: Vec<Vec<f64>>,
+    feature_dim: usize,
+    clips: Vec<Clip>,
+    stride: usize,
+) -> TrainingSet {
     let mut train = Vec::new();
     for (c, clip) in clips.iter().enumerate() {
         let mut s = 0;

@@ -21,7 +21,10 @@ pub const FORMAT: &str = "spectralflow-denoiser-1";
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: {what}", path.display())]
     Format { path: PathBuf, what: String },
 }
@@ -31,10 +34,22 @@ pub enum WeightsError {
 pub(crate) fn decode(t: &TensorView) -> Option<Vec<f64>> {
     let d = t.data();
     Some(match t.dtype() {
-        Dtype::F64 => d.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
-        Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-        Dtype::F16 => d.chunks_exact(2).map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64()).collect(),
-        Dtype::I64 => d.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+        Dtype::F64 => d
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+        Dtype::F32 => d
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
+        Dtype::F16 => d
+            .chunks_exact(2)
+            .map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64())
+            .collect(),
+        Dtype::I64 => d
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
+            .collect(),
         _ => return None,
     })
 }
@@ -56,7 +71,14 @@ pub struct Normalization {
 impl Normalization {
     /// The identity map for a config (tests, synthetic data).
     pub fn identity(c: &Config) -> Self {
-        Self { delta_mean: vec![0.0; c.k * 3], delta_std: vec![1.0; c.k * 3], c0_mean: vec![0.0; c.k * 3], c0_std: vec![1.0; c.k * 3], feature_mean: vec![0.0; c.feature_dim], feature_std: vec![1.0; c.feature_dim] }
+        Self {
+            delta_mean: vec![0.0; c.k * 3],
+            delta_std: vec![1.0; c.k * 3],
+            c0_mean: vec![0.0; c.k * 3],
+            c0_std: vec![1.0; c.k * 3],
+            feature_mean: vec![0.0; c.feature_dim],
+            feature_std: vec![1.0; c.feature_dim],
+        }
     }
     /// Normalizes `[.., k·3]` offsets in place.
     pub fn norm_delta(&self, x: &mut [f64]) {
@@ -76,7 +98,10 @@ impl Normalization {
     /// (`history`, `[n, H·k·3]`, offsets from that frame; empty: none) normalized as offsets.
     pub fn condition(&self, firsts: &[f64], history: &[f64], n: usize) -> Vec<f64> {
         let m = self.c0_mean.len();
-        assert!(firsts.len() == n * m && history.len() % n.max(1) == 0, "condition: firsts [n, k·3], history [n, H·k·3]");
+        assert!(
+            firsts.len() == n * m && history.len() % n.max(1) == 0,
+            "condition: firsts [n, k·3], history [n, H·k·3]"
+        );
         let hw = history.len() / n.max(1);
         let mut out = Vec::with_capacity(firsts.len() + history.len());
         for s in 0..n {
@@ -121,29 +146,67 @@ pub struct Model {
     pub alignment: AlignRecipe,
 }
 
-const NORM_TENSORS: [&str; 6] = ["norm.delta_mean", "norm.delta_std", "norm.c0_mean", "norm.c0_std", "norm.feature_mean", "norm.feature_std"];
+const NORM_TENSORS: [&str; 6] = [
+    "norm.delta_mean",
+    "norm.delta_std",
+    "norm.c0_mean",
+    "norm.c0_std",
+    "norm.feature_mean",
+    "norm.feature_std",
+];
 
 impl Model {
     /// Writes the model atomically; `f16` stores the parameters as half floats (normalization
     /// stays f32).
     pub fn save(&self, path: &Path, f16: bool) -> Result<(), WeightsError> {
-        let io = |source| WeightsError::Io { path: path.to_path_buf(), source };
+        let io = |source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
         for (name, shape, off) in &self.layout.tensors {
             let n: usize = shape.iter().product();
             let v = &self.params[*off..off + n];
             let (dt, bytes) = if f16 {
-                (Dtype::F16, v.iter().flat_map(|&x| half::f16::from_f64(x).to_le_bytes()).collect())
+                (
+                    Dtype::F16,
+                    v.iter()
+                        .flat_map(|&x| half::f16::from_f64(x).to_le_bytes())
+                        .collect(),
+                )
             } else {
-                (Dtype::F32, v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect())
+                (
+                    Dtype::F32,
+                    v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect(),
+                )
             };
             bufs.push((name.clone(), dt, shape.clone(), bytes));
         }
         let n = &self.norm;
-        for (name, v) in NORM_TENSORS.iter().zip([&n.delta_mean, &n.delta_std, &n.c0_mean, &n.c0_std, &n.feature_mean, &n.feature_std]) {
-            bufs.push((name.to_string(), Dtype::F32, vec![v.len()], v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect()));
+        for (name, v) in NORM_TENSORS.iter().zip([
+            &n.delta_mean,
+            &n.delta_std,
+            &n.c0_mean,
+            &n.c0_std,
+            &n.feature_mean,
+            &n.feature_std,
+        ]) {
+            bufs.push((
+                name.to_string(),
+                Dtype::F32,
+                vec![v.len()],
+                v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect(),
+            ));
         }
-        let views: Vec<(String, TensorView)> = bufs.iter().map(|(nm, dt, sh, b)| (nm.clone(), TensorView::new(*dt, sh.clone(), b).expect("sizes match by construction"))).collect();
+        let views: Vec<(String, TensorView)> = bufs
+            .iter()
+            .map(|(nm, dt, sh, b)| {
+                (
+                    nm.clone(),
+                    TensorView::new(*dt, sh.clone(), b).expect("sizes match by construction"),
+                )
+            })
+            .collect();
         let meta: HashMap<String, String> = [
             ("format", FORMAT.to_string()),
             ("config", serde_json::to_string(&self.layout.config).unwrap()),
@@ -156,64 +219,134 @@ impl Model {
         .into_iter()
         .map(|(a, b)| (a.to_string(), b))
         .collect();
-        let bytes = safetensors::tensor::serialize(views, Some(meta)).map_err(|e| io(std::io::Error::other(e.to_string())))?;
+        let bytes = safetensors::tensor::serialize(views, Some(meta))
+            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
         crate::util::write::write_atomic(path, |f| f.write_all(&bytes)).map_err(io)
     }
 
     /// Reads a model file, checking every tensor against the stored config.
     pub fn load(path: &Path) -> Result<Self, WeightsError> {
-        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_bytes(&bytes, path)
     }
 
     /// As [`Model::load`], from bytes in memory (`path` names them in errors).
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, WeightsError> {
-        let fail = |what: String| WeightsError::Format { path: path.to_path_buf(), what };
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let fail = |what: String| WeightsError::Format {
+            path: path.to_path_buf(),
+            what,
+        };
+        let (_, header) = SafeTensors::read_metadata(bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();
-        let get = |k: &str| meta.get(k).ok_or_else(|| fail(format!("metadata has no `{k}` entry")));
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| fail(format!("metadata has no `{k}` entry")))
+        };
         if get("format")? != FORMAT {
-            return Err(fail(format!("format is `{}`, expected `{FORMAT}`", get("format")?)));
+            return Err(fail(format!(
+                "format is `{}`, expected `{FORMAT}`",
+                get("format")?
+            )));
         }
-        let config: Config = serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
+        let config: Config = serde_json::from_str(get("config")?)
+            .map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
         // Sizes bounded by what the file can hold before anything is allocated from them.
         let floats = bytes.len() / 2;
         let tensors = header.tensors().len();
-        for (name, v) in [("k", config.k), ("frames", config.frames), ("coef_dim", config.coef_dim), ("heads", config.heads), ("mlp_ratio", config.mlp_ratio), ("feature_dim", config.feature_dim), ("actions", config.actions)] {
+        for (name, v) in [
+            ("k", config.k),
+            ("frames", config.frames),
+            ("coef_dim", config.coef_dim),
+            ("heads", config.heads),
+            ("mlp_ratio", config.mlp_ratio),
+            ("feature_dim", config.feature_dim),
+            ("actions", config.actions),
+        ] {
             if v > floats {
-                return Err(fail(format!("config: {name} = {v} is more than the file's {} bytes can hold", bytes.len())));
+                return Err(fail(format!(
+                    "config: {name} = {v} is more than the file's {} bytes can hold",
+                    bytes.len()
+                )));
             }
         }
         if config.layers > tensors {
-            return Err(fail(format!("config: {} layers, but the file holds {tensors} tensors", config.layers)));
+            return Err(fail(format!(
+                "config: {} layers, but the file holds {tensors} tensors",
+                config.layers
+            )));
         }
-        let width = config.k.checked_mul(config.coef_dim).filter(|&w| w.checked_mul(w.max(config.mlp_ratio.saturating_mul(w))).is_some_and(|x| x <= floats));
+        let width = config.k.checked_mul(config.coef_dim).filter(|&w| {
+            w.checked_mul(w.max(config.mlp_ratio.saturating_mul(w)))
+                .is_some_and(|x| x <= floats)
+        });
         if width.is_none() {
             return Err(fail(format!("config: a token width k·d = {}·{} (MLP ratio {}) whose matrices the file's {} bytes cannot hold", config.k, config.coef_dim, config.mlp_ratio, bytes.len())));
         }
-        config.validate().map_err(|e| fail(format!("config: {e}")))?;
-        let labels: Vec<String> = serde_json::from_str(get("vocabulary")?).map_err(|e| fail(format!("bad `vocabulary` metadata: {e}")))?;
+        config
+            .validate()
+            .map_err(|e| fail(format!("config: {e}")))?;
+        let labels: Vec<String> = serde_json::from_str(get("vocabulary")?)
+            .map_err(|e| fail(format!("bad `vocabulary` metadata: {e}")))?;
         if labels.len() != config.actions {
-            return Err(fail(format!("vocabulary has {} labels, the config {} actions", labels.len(), config.actions)));
+            return Err(fail(format!(
+                "vocabulary has {} labels, the config {} actions",
+                labels.len(),
+                config.actions
+            )));
         }
-        let sched: serde_json::Value = serde_json::from_str(get("schedule")?).map_err(|e| fail(format!("bad `schedule` metadata: {e}")))?;
-        let schedule = match (sched["kind"].as_str(), sched["steps"].as_u64(), sched["beta_start"].as_f64(), sched["beta_end"].as_f64()) {
-            (Some("linear"), Some(n), Some(a), Some(b)) if (2..=crate::util::limits::MAX_SCHEDULE_STEPS).contains(&n) && a.is_finite() && b.is_finite() && 0.0 < a && a <= b && b < 1.0 => Schedule::linear(n as usize, a, b),
+        let sched: serde_json::Value = serde_json::from_str(get("schedule")?)
+            .map_err(|e| fail(format!("bad `schedule` metadata: {e}")))?;
+        let schedule = match (
+            sched["kind"].as_str(),
+            sched["steps"].as_u64(),
+            sched["beta_start"].as_f64(),
+            sched["beta_end"].as_f64(),
+        ) {
+            (Some("linear"), Some(n), Some(a), Some(b))
+                if (2..=crate::util::limits::MAX_SCHEDULE_STEPS).contains(&n)
+                    && a.is_finite()
+                    && b.is_finite()
+                    && 0.0 < a
+                    && a <= b
+                    && b < 1.0 =>
+            {
+                Schedule::linear(n as usize, a, b)
+            }
             _ => return Err(fail(format!("unsupported `schedule` metadata {sched}"))),
         };
-        let st = SafeTensors::deserialize(bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let layout = Layout::new(&config);
         if layout.len > floats {
-            return Err(fail(format!("config: {} parameters, more than the file's {} bytes can hold", layout.len, bytes.len())));
+            return Err(fail(format!(
+                "config: {} parameters, more than the file's {} bytes can hold",
+                layout.len,
+                bytes.len()
+            )));
         }
         let read = |name: &str, shape: &[usize]| -> Result<Vec<f64>, WeightsError> {
-            let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}` (expected shape {shape:?} for this config)")))?;
+            let t = st.tensor(name).map_err(|_| {
+                fail(format!(
+                    "missing tensor `{name}` (expected shape {shape:?} for this config)"
+                ))
+            })?;
             if t.shape() != shape {
-                return Err(fail(format!("tensor `{name}` has shape {:?}, the config expects {shape:?}", t.shape())));
+                return Err(fail(format!(
+                    "tensor `{name}` has shape {:?}, the config expects {shape:?}",
+                    t.shape()
+                )));
             }
             let v = match t.dtype() {
                 Dtype::F32 | Dtype::F16 => decode(&t).expect("F32 and F16 decode"),
-                d => return Err(fail(format!("tensor `{name}` is {d:?}, expected F32 or F16"))),
+                d => {
+                    return Err(fail(format!(
+                        "tensor `{name}` is {d:?}, expected F32 or F16"
+                    )))
+                }
             };
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
                 return Err(fail(format!("tensor `{name}` entry {i} is not finite")));
@@ -226,7 +359,11 @@ impl Model {
             params[*off..off + v.len()].copy_from_slice(&v);
         }
         let kk = config.k * 3;
-        let fd = if config.shape_feature { config.feature_dim } else { 0 };
+        let fd = if config.shape_feature {
+            config.feature_dim
+        } else {
+            0
+        };
         let shapes = [kk, kk, kk, kk, fd, fd];
         let mut nv: Vec<Vec<f64>> = Vec::new();
         for (i, (name, n)) in NORM_TENSORS.iter().zip(shapes).enumerate() {
@@ -237,23 +374,50 @@ impl Model {
             }
             nv.push(read(name, &[n])?);
         }
-        let known: std::collections::HashSet<&str> = layout.tensors.iter().map(|t| t.0.as_str()).chain(NORM_TENSORS).collect();
+        let known: std::collections::HashSet<&str> = layout
+            .tensors
+            .iter()
+            .map(|t| t.0.as_str())
+            .chain(NORM_TENSORS)
+            .collect();
         if let Some(extra) = st.names().into_iter().find(|n| !known.contains(&n[..])) {
             return Err(fail(format!("unexpected tensor `{extra}` for this config (a checkpoint of another architecture?)")));
         }
         for s in [1usize, 3, 5] {
             if nv[s].iter().any(|&x| x <= 0.0) {
-                return Err(fail(format!("normalization `{}` has a non-positive entry", NORM_TENSORS[s])));
+                return Err(fail(format!(
+                    "normalization `{}` has a non-positive entry",
+                    NORM_TENSORS[s]
+                )));
             }
         }
         let mut it = nv.into_iter();
-        let norm = Normalization { delta_mean: it.next().unwrap(), delta_std: it.next().unwrap(), c0_mean: it.next().unwrap(), c0_std: it.next().unwrap(), feature_mean: it.next().unwrap(), feature_std: it.next().unwrap() };
-        let training = meta.get("training").and_then(|s| serde_json::from_str(s).ok()).unwrap_or(serde_json::Value::Null);
+        let norm = Normalization {
+            delta_mean: it.next().unwrap(),
+            delta_std: it.next().unwrap(),
+            c0_mean: it.next().unwrap(),
+            c0_std: it.next().unwrap(),
+            feature_mean: it.next().unwrap(),
+            feature_std: it.next().unwrap(),
+        };
+        let training = meta
+            .get("training")
+            .and_then(|s| serde_json::from_str(s).ok())
+            .unwrap_or(serde_json::Value::Null);
         let alignment = match meta.get("alignment") {
             None => AlignRecipe::LEGACY,
             Some(s) => AlignRecipe::from_json(s).map_err(fail)?,
         };
-        Ok(Self { layout, params, norm, labels, template_fingerprint: get("template_fingerprint")?.clone(), schedule, training, alignment })
+        Ok(Self {
+            layout,
+            params,
+            norm,
+            labels,
+            template_fingerprint: get("template_fingerprint")?.clone(),
+            schedule,
+            training,
+            alignment,
+        })
     }
 
     pub fn config(&self) -> &Config {
@@ -262,6 +426,8 @@ impl Model {
 
     /// The index of an action label (case-insensitive), or `None`.
     pub fn action_index(&self, label: &str) -> Option<usize> {
-        self.labels.iter().position(|l| l.eq_ignore_ascii_case(label))
+        self.labels
+            .iter()
+            .position(|l| l.eq_ignore_ascii_case(label))
     }
 }

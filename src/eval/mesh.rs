@@ -56,17 +56,38 @@ pub struct MeshEvaluation {
 /// as `window` windows (1: the model's own; more: a rollout, judged on its last window), and
 /// measures them. Action `i` is drawn with seed `request.seed + i`.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate_mesh(animator: &Animator, prep: &Prepared, mesh: &Mesh, rec: &Recognizer, actions: &[usize], window: usize, request: &MotionRequest, device: SamplerDevice<'_>, observer: &dyn Observer) -> Result<MeshEvaluation, PipelineError> {
+pub fn evaluate_mesh(
+    animator: &Animator,
+    prep: &Prepared,
+    mesh: &Mesh,
+    rec: &Recognizer,
+    actions: &[usize],
+    window: usize,
+    request: &MotionRequest,
+    device: SamplerDevice<'_>,
+    observer: &dyn Observer,
+) -> Result<MeshEvaluation, PipelineError> {
     let model = &animator.model;
     let cfg = model.config();
-    let max_windows = crate::denoiser::diffusion::rollout_windows(crate::denoiser::diffusion::MAX_FRAMES, cfg.frames);
+    let max_windows = crate::denoiser::diffusion::rollout_windows(
+        crate::denoiser::diffusion::MAX_FRAMES,
+        cfg.frames,
+    );
     if window == 0 || window > max_windows {
-        return Err(PipelineError::Option { option: "window", value: window.to_string(), expected: format!("expected 1 to {max_windows} windows") });
+        return Err(PipelineError::Option {
+            option: "window",
+            value: window.to_string(),
+            expected: format!("expected 1 to {max_windows} windows"),
+        });
     }
-    let decoder = MeshDecoder { faces: mesh.faces.clone(), basis: prep.alignment.aligned.clone() };
+    let decoder = MeshDecoder {
+        faces: mesh.faces.clone(),
+        basis: prep.alignment.aligned.clone(),
+    };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let mut per_action = BTreeMap::new();
-    let (mut right, mut total, mut araps, mut araps_rest, mut rmses) = (0usize, 0usize, Vec::new(), Vec::new(), Vec::new());
+    let (mut right, mut total, mut araps, mut araps_rest, mut rmses) =
+        (0usize, 0usize, Vec::new(), Vec::new(), Vec::new());
     let mut all_feats = Vec::new();
     let mut feature_used = None;
     let m = cfg.k * 3;
@@ -75,19 +96,38 @@ pub fn evaluate_mesh(animator: &Animator, prep: &Prepared, mesh: &Mesh, rec: &Re
     let start = span - cfg.frames;
     let n = request.samples;
     for (ai, &a) in actions.iter().enumerate() {
-        let r = MotionRequest { action: model.labels[a].clone(), frames: Some(span), seed: request.seed.wrapping_add(ai as u64), ..request.clone() };
+        let r = MotionRequest {
+            action: model.labels[a].clone(),
+            frames: Some(span),
+            seed: request.seed.wrapping_add(ai as u64),
+            ..request.clone()
+        };
         let motion = animator.sample(prep, mesh, &r, device, observer)?;
         feature_used = Some(motion.feature_use);
         let (c0, whole) = (&motion.c0, &motion.delta);
         // Each sample's judged window, relative to the rest pose.
-        let judged: Vec<&[f64]> = (0..n).map(|s| &whole[(s * span + start) * m..(s * span + span) * m]).collect();
+        let judged: Vec<&[f64]> = (0..n)
+            .map(|s| &whole[(s * span + start) * m..(s * span + span) * m])
+            .collect();
         // The judged window relative to its own first frame, and each sample's first frame
         // (window 1: as drawn, from the rest pose).
         let (delta, firsts) = if start == 0 {
             (whole.clone(), vec![c0.clone(); n])
         } else {
-            let delta = judged.iter().flat_map(|w| w.chunks(m).flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0))).collect();
-            (delta, judged.iter().map(|w| c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect()).collect::<Vec<Vec<f64>>>())
+            let delta = judged
+                .iter()
+                .flat_map(|w| {
+                    w.chunks(m)
+                        .flat_map(|f| f.iter().zip(&w[..m]).map(|(d, d0)| d - d0))
+                })
+                .collect();
+            (
+                delta,
+                judged
+                    .iter()
+                    .map(|w| c0.iter().zip(&w[..m]).map(|(c, d)| c + d).collect())
+                    .collect::<Vec<Vec<f64>>>(),
+            )
         };
         let (feats, preds) = rec.classify(&delta);
         let mut predicted = BTreeMap::<String, usize>::new();
@@ -95,11 +135,26 @@ pub fn evaluate_mesh(animator: &Animator, prep: &Prepared, mesh: &Mesh, rec: &Re
             *predicted.entry(model.labels[p].clone()).or_default() += 1;
         }
         let ok = preds.iter().filter(|&&p| p == a).count();
-        let (ar, rm): (Vec<f64>, Vec<f64>) = delta.chunks(per).zip(&firsts).map(|(d, c)| decoder.deformation(c, d)).unzip();
-        let from_rest: Vec<f64> = judged.iter().map(|w| decoder.deformation(c0, &[&vec![0.0; m][..], w].concat()).0).collect();
+        let (ar, rm): (Vec<f64>, Vec<f64>) = delta
+            .chunks(per)
+            .zip(&firsts)
+            .map(|(d, c)| decoder.deformation(c, d))
+            .unzip();
+        let from_rest: Vec<f64> = judged
+            .iter()
+            .map(|w| decoder.deformation(c0, &[&vec![0.0; m][..], w].concat()).0)
+            .collect();
         per_action.insert(
             model.labels[a].clone(),
-            ActionMeasures { samples: preds.len(), recognition_accuracy: ok as f64 / preds.len().max(1) as f64, predicted, arap: mean(&ar), arap_from_rest: mean(&from_rest), rmse: mean(&rm), diversity: super::metrics::diversity(&feats, 200, request.seed) },
+            ActionMeasures {
+                samples: preds.len(),
+                recognition_accuracy: ok as f64 / preds.len().max(1) as f64,
+                predicted,
+                arap: mean(&ar),
+                arap_from_rest: mean(&from_rest),
+                rmse: mean(&rm),
+                diversity: super::metrics::diversity(&feats, 200, request.seed),
+            },
         );
         right += ok;
         total += preds.len();
@@ -110,11 +165,21 @@ pub fn evaluate_mesh(animator: &Animator, prep: &Prepared, mesh: &Mesh, rec: &Re
     }
     // How far the mesh's rest coefficients lie from the training shapes': |z| per entry of the
     // normalized `Ĉ_0`; likewise the shape feature the cross-attention reads.
-    let spread = |z: &[f64]| ZSpread { max: z.iter().fold(0.0f64, |m, v| m.max(v.abs())), rms: (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt() };
+    let spread = |z: &[f64]| ZSpread {
+        max: z.iter().fold(0.0f64, |m, v| m.max(v.abs())),
+        rms: (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt(),
+    };
     let mut z = prep.rest_coefficients();
     model.norm.norm_c0(&mut z);
     let f = &prep.alignment.shape_feature;
-    let mut fz: Vec<f64> = if cfg.shape_feature { (0..f.nrows()).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
+    let mut fz: Vec<f64> = if cfg.shape_feature {
+        (0..f.nrows())
+            .flat_map(|r| (0..f.ncols()).map(move |c| (r, c)))
+            .map(|(r, c)| f[(r, c)])
+            .collect()
+    } else {
+        Vec::new()
+    };
     model.norm.norm_feature(&mut fz);
     Ok(MeshEvaluation {
         recognition_accuracy: right as f64 / total.max(1) as f64,

@@ -34,9 +34,16 @@ pub fn cotangent_edges(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<(u32, u
     for f in faces {
         for c in 0..3 {
             let (o, i, j) = (f[c], f[(c + 1) % 3], f[(c + 2) % 3]);
-            let (u, v) = (sub(vertices[i as usize], vertices[o as usize]), sub(vertices[j as usize], vertices[o as usize]));
+            let (u, v) = (
+                sub(vertices[i as usize], vertices[o as usize]),
+                sub(vertices[j as usize], vertices[o as usize]),
+            );
             let dot = u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
-            let cr = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+            let cr = [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ];
             let area2 = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
             let cot = if area2 > 1e-300 { dot / area2 } else { 0.0 };
             if i != j {
@@ -44,7 +51,9 @@ pub fn cotangent_edges(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<(u32, u
             }
         }
     }
-    w.into_iter().map(|((i, j), x)| (i, j, if x.is_finite() { x.max(0.0) } else { 0.0 })).collect()
+    w.into_iter()
+        .map(|((i, j), x)| (i, j, if x.is_finite() { x.max(0.0) } else { 0.0 }))
+        .collect()
 }
 
 /// The ARAP energy of frames against one rest pose (see the module doc).
@@ -83,12 +92,22 @@ impl Arap {
             }
             scale += 2.0 * w * dist2(rest[i as usize], rest[j as usize]);
         }
-        Arap { rest: rest.to_vec(), start: count, neighbour, weight, scale }
+        Arap {
+            rest: rest.to_vec(),
+            start: count,
+            neighbour,
+            weight,
+            scale,
+        }
     }
 
     /// The normalized energy of `frame` (same vertex order as the rest).
     pub fn energy(&self, frame: &[[f64; 3]]) -> f64 {
-        assert_eq!(frame.len(), self.rest.len(), "ARAP: frame and rest differ in vertex count");
+        assert_eq!(
+            frame.len(),
+            self.rest.len(),
+            "ARAP: frame and rest differ in vertex count"
+        );
         if self.scale <= 0.0 {
             return 0.0;
         }
@@ -106,11 +125,13 @@ impl Arap {
                     }
                 }
             }
-            let rot = crate::animate::graph::kabsch(&s).unwrap_or([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+            let rot = crate::animate::graph::kabsch(&s)
+                .unwrap_or([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
             for r in ring {
                 let j = self.neighbour[r] as usize;
                 let (a, b) = (sub(self.rest[i], self.rest[j]), sub(frame[i], frame[j]));
-                let ra = [0, 1, 2].map(|x| rot[3 * x] * a[0] + rot[3 * x + 1] * a[1] + rot[3 * x + 2] * a[2]);
+                let ra = [0, 1, 2]
+                    .map(|x| rot[3 * x] * a[0] + rot[3 * x + 1] * a[1] + rot[3 * x + 2] * a[2]);
                 e += self.weight[r] * dist2(b, ra);
             }
         }
@@ -142,7 +163,11 @@ fn mean(it: impl Iterator<Item = f64>) -> f64 {
 /// The RMS vertex distance between `frame` and `rest` after the best rigid motion of `frame`
 /// onto `rest` (centroids matched, Kabsch rotation, no scaling).
 pub fn rigid_rmse(rest: &[[f64; 3]], frame: &[[f64; 3]]) -> f64 {
-    assert_eq!(rest.len(), frame.len(), "RMSE: frame and rest differ in vertex count");
+    assert_eq!(
+        rest.len(),
+        frame.len(),
+        "RMSE: frame and rest differ in vertex count"
+    );
     let n = rest.len().max(1) as f64;
     let centroid = |p: &[[f64; 3]]| [0, 1, 2].map(|c| p.iter().map(|v| v[c]).sum::<f64>() / n);
     let (cr, cf) = (centroid(rest), centroid(frame));
@@ -155,13 +180,15 @@ pub fn rigid_rmse(rest: &[[f64; 3]], frame: &[[f64; 3]]) -> f64 {
             }
         }
     }
-    let rot = crate::animate::graph::kabsch(&h).unwrap_or([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+    let rot =
+        crate::animate::graph::kabsch(&h).unwrap_or([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
     let sq: f64 = frame
         .iter()
         .zip(rest)
         .map(|(p, q)| {
             let a = sub(*p, cf);
-            let ra = [0, 1, 2].map(|x| rot[3 * x] * a[0] + rot[3 * x + 1] * a[1] + rot[3 * x + 2] * a[2]);
+            let ra = [0, 1, 2]
+                .map(|x| rot[3 * x] * a[0] + rot[3 * x + 1] * a[1] + rot[3 * x + 2] * a[2]);
             dist2(ra, sub(*q, cr))
         })
         .sum();
@@ -187,9 +214,20 @@ pub fn gaussian(features: &[Vec<f64>]) -> (Vec<f64>, Mat<f64>) {
 pub fn gaussian_weighted(features: &[Vec<f64>], weights: &[f64]) -> (Vec<f64>, Mat<f64>) {
     let d = features.first().map_or(0, Vec::len);
     let total: f64 = weights.iter().sum();
-    let w: Vec<f64> = weights.iter().map(|x| if total > 0.0 { x / total } else { 0.0 }).collect();
-    let mu: Vec<f64> = (0..d).map(|c| features.iter().zip(&w).map(|(f, w)| w * f[c]).sum::<f64>()).collect();
-    let cov = Mat::from_fn(d, d, |a, b| features.iter().zip(&w).map(|(f, w)| w * (f[a] - mu[a]) * (f[b] - mu[b])).sum::<f64>());
+    let w: Vec<f64> = weights
+        .iter()
+        .map(|x| if total > 0.0 { x / total } else { 0.0 })
+        .collect();
+    let mu: Vec<f64> = (0..d)
+        .map(|c| features.iter().zip(&w).map(|(f, w)| w * f[c]).sum::<f64>())
+        .collect();
+    let cov = Mat::from_fn(d, d, |a, b| {
+        features
+            .iter()
+            .zip(&w)
+            .map(|(f, w)| w * (f[a] - mu[a]) * (f[b] - mu[b]))
+            .sum::<f64>()
+    });
     (mu, cov)
 }
 
@@ -197,10 +235,16 @@ pub fn gaussian_weighted(features: &[Vec<f64>], weights: &[f64]) -> (Vec<f64>, M
 /// clamped to 0).
 fn sqrt_psd(a: &Mat<f64>) -> Mat<f64> {
     let sym = Mat::from_fn(a.nrows(), a.ncols(), |i, j| 0.5 * (a[(i, j)] + a[(j, i)]));
-    let eig = sym.self_adjoint_eigen(Side::Lower).expect("symmetric eigen");
+    let eig = sym
+        .self_adjoint_eigen(Side::Lower)
+        .expect("symmetric eigen");
     let (u, s) = (eig.U(), eig.S());
     let n = a.nrows();
-    Mat::from_fn(n, n, |i, j| (0..n).map(|k| u[(i, k)] * s[k].max(0.0).sqrt() * u[(j, k)]).sum())
+    Mat::from_fn(n, n, |i, j| {
+        (0..n)
+            .map(|k| u[(i, k)] * s[k].max(0.0).sqrt() * u[(j, k)])
+            .sum()
+    })
 }
 
 /// The Fréchet distance between Gaussians fitted to two feature sets (FID when the features
@@ -212,8 +256,18 @@ pub fn frechet_distance(a: &[Vec<f64>], b: &[Vec<f64>]) -> Option<f64> {
 /// [`frechet_distance`] between Gaussians fitted with per-row weights ([`gaussian_weighted`]):
 /// `eval` weights the real windows so that their mixture of actions is the generated samples'.
 /// `None` when either set is empty or weightless, or their dimensions differ.
-pub fn frechet_distance_weighted(a: &[Vec<f64>], wa: &[f64], b: &[Vec<f64>], wb: &[f64]) -> Option<f64> {
-    if a.is_empty() || b.is_empty() || a[0].len() != b[0].len() || wa.iter().sum::<f64>() <= 0.0 || wb.iter().sum::<f64>() <= 0.0 {
+pub fn frechet_distance_weighted(
+    a: &[Vec<f64>],
+    wa: &[f64],
+    b: &[Vec<f64>],
+    wb: &[f64],
+) -> Option<f64> {
+    if a.is_empty()
+        || b.is_empty()
+        || a[0].len() != b[0].len()
+        || wa.iter().sum::<f64>() <= 0.0
+        || wb.iter().sum::<f64>() <= 0.0
+    {
         return None;
     }
     let ((ma, sa), (mb, sb)) = (gaussian_weighted(a, wa), gaussian_weighted(b, wb));
@@ -226,7 +280,11 @@ pub fn frechet_distance_weighted(a: &[Vec<f64>], wa: &[f64], b: &[Vec<f64>], wb:
 }
 
 fn distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// MDM's diversity: the mean feature distance over `pairs` pairs of two distinct samples drawn
@@ -248,11 +306,25 @@ pub fn diversity(features: &[Vec<f64>], pairs: usize, seed: u64) -> Option<f64> 
 
 /// MDM's multimodality: [`diversity`] within each action's samples (`pairs` per action),
 /// averaged over the actions that have at least two samples.
-pub fn multimodality(features: &[Vec<f64>], actions: &[usize], pairs: usize, seed: u64) -> Option<f64> {
+pub fn multimodality(
+    features: &[Vec<f64>],
+    actions: &[usize],
+    pairs: usize,
+    seed: u64,
+) -> Option<f64> {
     let mut groups = std::collections::BTreeMap::<usize, Vec<Vec<f64>>>::new();
     for (f, &a) in features.iter().zip(actions) {
         groups.entry(a).or_default().push(f.clone());
     }
-    let per: Vec<f64> = groups.iter().filter_map(|(a, g)| diversity(g, pairs, seed ^ (*a as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15))).collect();
+    let per: Vec<f64> = groups
+        .iter()
+        .filter_map(|(a, g)| {
+            diversity(
+                g,
+                pairs,
+                seed ^ (*a as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            )
+        })
+        .collect();
     (!per.is_empty()).then(|| per.iter().sum::<f64>() / per.len() as f64)
 }

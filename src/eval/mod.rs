@@ -25,7 +25,9 @@ use crate::denoiser::eval::vertex_error;
 use crate::denoiser::rng::Rng;
 use crate::denoiser::train::{make_batch, TrainingSet, WindowRef};
 use crate::denoiser::{Conditions, Model, Sampler};
-use metrics::{diversity, frechet_distance, frechet_distance_weighted, multimodality, sequence_rmse, Arap};
+use metrics::{
+    diversity, frechet_distance, frechet_distance_weighted, multimodality, sequence_rmse, Arap,
+};
 use recognizer::Recognizer;
 
 /// How [`evaluate`] samples.
@@ -74,7 +76,27 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { samples: 10, windows_per_pair: 3, sampler: Sampler::Ddim { steps: 50, eta: 1.0 }, guidance: 1.0, rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE, seed: 0, shape_feature: crate::denoiser::diffusion::ShapeFeature::Own, anchor: true, diversity_pairs: 200, multimodality_pairs: 20, isometry: None, window: 1, chain: crate::pipeline::Chain::Raw, seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE, pace: Some(crate::denoiser::diffusion::Pace::default()), condition_clamp: Some(crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP) }
+        Self {
+            samples: 10,
+            windows_per_pair: 3,
+            sampler: Sampler::Ddim {
+                steps: 50,
+                eta: 1.0,
+            },
+            guidance: 1.0,
+            rollout_guidance: crate::pipeline::DEFAULT_ROLLOUT_GUIDANCE,
+            seed: 0,
+            shape_feature: crate::denoiser::diffusion::ShapeFeature::Own,
+            anchor: true,
+            diversity_pairs: 200,
+            multimodality_pairs: 20,
+            isometry: None,
+            window: 1,
+            chain: crate::pipeline::Chain::Raw,
+            seam_ease: crate::denoiser::diffusion::DEFAULT_SEAM_EASE,
+            pace: Some(crate::denoiser::diffusion::Pace::default()),
+            condition_clamp: Some(crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP),
+        }
     }
 }
 
@@ -94,7 +116,9 @@ impl MeshDecoder {
             .map(|d| {
                 let c = Mat::from_fn(k, 3, |r, x| c0[r * 3 + x] + d[r * 3 + x]);
                 let v = &self.basis * &c;
-                (0..v.nrows()).map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]]).collect()
+                (0..v.nrows())
+                    .map(|i| [v[(i, 0)], v[(i, 1)], v[(i, 2)]])
+                    .collect()
             })
             .collect()
     }
@@ -248,27 +272,62 @@ fn mean_of(v: &[f64]) -> Option<f64> {
 /// action) pair, up to `windows_per_pair` of its windows, `samples` motions each from the
 /// window's first frame, action and shape feature; every measure of [`Measures`] per action
 /// and overall. `decoders` (by identity index) enable ARAP and RMSE.
-pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, opts: &EvalOptions, progress: &mut dyn FnMut(&str, f64)) -> Result<Evaluation, String> {
+pub fn evaluate(
+    model: &Model,
+    rec: &Recognizer,
+    set: &TrainingSet,
+    windows: &[WindowRef],
+    decoders: &BTreeMap<usize, &MeshDecoder>,
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(&str, f64),
+) -> Result<Evaluation, String> {
     let t0 = std::time::Instant::now();
     let cfg = model.config();
     let (k, t) = (cfg.k, cfg.frames);
     if cfg.k != set.k || cfg.frames != set.frames || model.labels != set.labels {
-        return Err(format!("model (k {}, T {}, labels {:?}) and data set (k {}, T {}, labels {:?}) differ", cfg.k, cfg.frames, model.labels, set.k, set.frames, set.labels));
+        return Err(format!(
+            "model (k {}, T {}, labels {:?}) and data set (k {}, T {}, labels {:?}) differ",
+            cfg.k, cfg.frames, model.labels, set.k, set.frames, set.labels
+        ));
     }
     if rec.config.k != k || rec.config.frames != t || rec.config.labels != set.labels {
-        return Err(format!("recognizer (k {}, T {}, labels {:?}) and data set differ", rec.config.k, rec.config.frames, rec.config.labels));
+        return Err(format!(
+            "recognizer (k {}, T {}, labels {:?}) and data set differ",
+            rec.config.k, rec.config.frames, rec.config.labels
+        ));
     }
     if set.gram.len() != set.c_star.len() {
         return Err("the data set has no `basis_gram` (rebuild it with this version of `spectralflow dataset build`)".into());
     }
-    if opts.window == 0 || crate::denoiser::diffusion::rollout_frames(opts.window - 1, t) > crate::denoiser::diffusion::MAX_FRAMES {
-        return Err(format!("window {}: expected 1 to {}", opts.window, crate::denoiser::diffusion::rollout_windows(crate::denoiser::diffusion::MAX_FRAMES, t)));
+    if opts.window == 0
+        || crate::denoiser::diffusion::rollout_frames(opts.window - 1, t)
+            > crate::denoiser::diffusion::MAX_FRAMES
+    {
+        return Err(format!(
+            "window {}: expected 1 to {}",
+            opts.window,
+            crate::denoiser::diffusion::rollout_windows(crate::denoiser::diffusion::MAX_FRAMES, t)
+        ));
     }
     // Past the first window, the looping actions only (one-shot ones are held, not chained).
-    let windows: Vec<WindowRef> = windows.iter().copied().filter(|w| opts.window == 1 || crate::data::actions::is_cyclic(&set.labels[set.clips[w.clip].action])).collect();
+    let windows: Vec<WindowRef> = windows
+        .iter()
+        .copied()
+        .filter(|w| {
+            opts.window == 1
+                || crate::data::actions::is_cyclic(&set.labels[set.clips[w.clip].action])
+        })
+        .collect();
     let windows = &windows[..];
     if windows.is_empty() || opts.samples == 0 || opts.windows_per_pair == 0 {
-        return Err(format!("nothing to evaluate: no windows{}, or --samples / --windows-per-pair 0", if opts.window > 1 { " of a looping action" } else { "" }));
+        return Err(format!(
+            "nothing to evaluate: no windows{}, or --samples / --windows-per-pair 0",
+            if opts.window > 1 {
+                " of a looping action"
+            } else {
+                ""
+            }
+        ));
     }
     // The windows evaluated: per (identity, action), evenly spaced.
     let mut pairs = BTreeMap::<(usize, usize), Vec<WindowRef>>::new();
@@ -284,7 +343,10 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         })
         .collect();
     // Generation, 32 conditions per batch, one seeded stream per batch.
-    let jobs: Vec<WindowRef> = chosen.iter().flat_map(|w| std::iter::repeat_n(*w, opts.samples)).collect();
+    let jobs: Vec<WindowRef> = chosen
+        .iter()
+        .flat_map(|w| std::iter::repeat_n(*w, opts.samples))
+        .collect();
     let per = t * k * 3;
     let m = k * 3;
     let span = crate::denoiser::diffusion::rollout_frames(opts.window - 1, t);
@@ -294,7 +356,10 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let mut reports = Vec::new();
     let nchunks = jobs.len().div_ceil(32);
     for (ci, chunk) in jobs.chunks(32).enumerate() {
-        progress(&format!("sampling {} motions", jobs.len()), ci as f64 / nchunks as f64);
+        progress(
+            &format!("sampling {} motions", jobs.len()),
+            ci as f64 / nchunks as f64,
+        );
         // (Actions and features; each window's condition comes from the rollout.)
         let mut b = make_batch(set, chunk, &model.norm, cfg, None);
         if cfg.shape_feature {
@@ -309,77 +374,183 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         let mut paces = vec![0.0; n];
         // Which samples had an entry of a window's condition held in range (sticky).
         let mut held = vec![false; n];
-        let seed = opts.seed.wrapping_add(ci as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ opts.seed;
-        let history: Vec<f64> = chunk.iter().flat_map(|w| set.history(w, &cfg.history)).collect();
-        let mut x = crate::denoiser::diffusion::rollout(&firsts, &history, &cfg.history, n, span, t, opts.seam_ease, seed, |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
-            let mut c0n = model.norm.condition(from, hist, n);
-            if let Some(z) = opts.condition_clamp {
-                let moved = crate::denoiser::diffusion::clamp_conditions(&mut c0n, n, z);
-                held.iter_mut().zip(&moved).for_each(|(h, &m)| *h |= m > 0);
-            }
-            let cond = Conditions { c0: c0n, action: b.action.clone(), feature: b.feature.clone() };
-            let draw_at = |guidance: f64| {
-                let mut rng = Rng::new(sd);
-                let mut x = sample_f32(&model.layout, &model.params, &model.schedule, &cond, opts.sampler, guidance, &mut rng, &mut |_| {});
-                model.norm.denorm_delta(&mut x);
-                let offsets: Vec<f64> = chunk.iter().enumerate().map(|(i, w)| vertex_error(&x[i * per..i * per + m], &set.gram[set.clips[w.clip].identity], k)).collect();
-                if opts.anchor {
-                    crate::denoiser::diffusion::anchor_first_frame(&mut x, t, m);
+        let seed = opts
+            .seed
+            .wrapping_add(ci as u64)
+            .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            ^ opts.seed;
+        let history: Vec<f64> = chunk
+            .iter()
+            .flat_map(|w| set.history(w, &cfg.history))
+            .collect();
+        let mut x = crate::denoiser::diffusion::rollout(
+            &firsts,
+            &history,
+            &cfg.history,
+            n,
+            span,
+            t,
+            opts.seam_ease,
+            seed,
+            |wi, from: &[f64], hist: &[f64], sd| -> Result<Vec<f64>, String> {
+                let mut c0n = model.norm.condition(from, hist, n);
+                if let Some(z) = opts.condition_clamp {
+                    let moved = crate::denoiser::diffusion::clamp_conditions(&mut c0n, n, z);
+                    held.iter_mut().zip(&moved).for_each(|(h, &m)| *h |= m > 0);
                 }
-                Ok::<_, String>((x, offsets))
-            };
-            let gram = |i: usize| &set.gram[set.clips[chunk[i].clip].identity];
-            let mut x = match &opts.pace {
-                Some(p) if wi > 0 => {
-                    // Each gait sample keeps the pace of its window before (`draw_at_pace`).
-                    let target: Vec<Option<f64>> = (0..n).map(|i| crate::data::actions::is_gait(&set.labels[set.clips[chunk[i].clip].action]).then_some(paces[i])).collect();
-                    draw_at_pace(n, per, opts.rollout_guidance, &target, p, |i, w| pace(w, k, gram(i)), |g| draw_at(g).map(|(x, _)| x))?.0
-                }
-                _ => {
-                    let (x, o) = draw_at(if wi == 0 { opts.guidance } else { opts.rollout_guidance })?;
-                    if wi == 0 {
-                        offsets = o;
+                let cond = Conditions {
+                    c0: c0n,
+                    action: b.action.clone(),
+                    feature: b.feature.clone(),
+                };
+                let draw_at = |guidance: f64| {
+                    let mut rng = Rng::new(sd);
+                    let mut x = sample_f32(
+                        &model.layout,
+                        &model.params,
+                        &model.schedule,
+                        &cond,
+                        opts.sampler,
+                        guidance,
+                        &mut rng,
+                        &mut |_| {},
+                    );
+                    model.norm.denorm_delta(&mut x);
+                    let offsets: Vec<f64> = chunk
+                        .iter()
+                        .enumerate()
+                        .map(|(i, w)| {
+                            vertex_error(
+                                &x[i * per..i * per + m],
+                                &set.gram[set.clips[w.clip].identity],
+                                k,
+                            )
+                        })
+                        .collect();
+                    if opts.anchor {
+                        crate::denoiser::diffusion::anchor_first_frame(&mut x, t, m);
                     }
-                    x
+                    Ok::<_, String>((x, offsets))
+                };
+                let gram = |i: usize| &set.gram[set.clips[chunk[i].clip].identity];
+                let mut x = match &opts.pace {
+                    Some(p) if wi > 0 => {
+                        // Each gait sample keeps the pace of its window before (`draw_at_pace`).
+                        let target: Vec<Option<f64>> = (0..n)
+                            .map(|i| {
+                                crate::data::actions::is_gait(
+                                    &set.labels[set.clips[chunk[i].clip].action],
+                                )
+                                .then_some(paces[i])
+                            })
+                            .collect();
+                        draw_at_pace(
+                            n,
+                            per,
+                            opts.rollout_guidance,
+                            &target,
+                            p,
+                            |i, w| pace(w, k, gram(i)),
+                            |g| draw_at(g).map(|(x, _)| x),
+                        )?
+                        .0
+                    }
+                    _ => {
+                        let (x, o) = draw_at(if wi == 0 {
+                            opts.guidance
+                        } else {
+                            opts.rollout_guidance
+                        })?;
+                        if wi == 0 {
+                            offsets = o;
+                        }
+                        x
+                    }
+                };
+                for (i, p) in paces.iter_mut().enumerate() {
+                    *p = pace(&x[i * per..(i + 1) * per], k, gram(i));
                 }
-            };
-            for (i, p) in paces.iter_mut().enumerate() {
-                *p = pace(&x[i * per..(i + 1) * per], k, gram(i));
-            }
-            if x.iter().any(|v| !v.is_finite()) {
-                return Err("the sampler produced non-finite values (a broken model file?)".into());
-            }
-            if let (Some(io), crate::pipeline::Chain::Restored) = (&opts.isometry, opts.chain) {
-                // Each window restored as drawn, relative to the real first frame (window 0
-                // as drawn), so that the next starts from its restored last frame.
-                let base: Vec<f64> = (0..n * m).map(|i| if wi == 0 { 0.0 } else { from[i] - firsts[i] - x[(i / m) * per + i % m] }).collect();
-                x.iter_mut().enumerate().for_each(|(i, v)| *v += base[(i / per) * m + i % m]);
-                let mut skipped = 0;
-                let r = restore_chunk(set, chunk, decoders, io, &held, &mut x, per, &mut skipped);
-                if wi == 0 {
-                    isometry_skipped += skipped;
+                if x.iter().any(|v| !v.is_finite()) {
+                    return Err(
+                        "the sampler produced non-finite values (a broken model file?)".into(),
+                    );
                 }
-                reports.extend(r);
-                x.iter_mut().enumerate().for_each(|(i, v)| *v -= base[(i / per) * m + i % m]);
-            }
-            Ok(x)
-        })?;
+                if let (Some(io), crate::pipeline::Chain::Restored) = (&opts.isometry, opts.chain) {
+                    // Each window restored as drawn, relative to the real first frame (window 0
+                    // as drawn), so that the next starts from its restored last frame.
+                    let base: Vec<f64> = (0..n * m)
+                        .map(|i| {
+                            if wi == 0 {
+                                0.0
+                            } else {
+                                from[i] - firsts[i] - x[(i / m) * per + i % m]
+                            }
+                        })
+                        .collect();
+                    x.iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v += base[(i / per) * m + i % m]);
+                    let mut skipped = 0;
+                    let r =
+                        restore_chunk(set, chunk, decoders, io, &held, &mut x, per, &mut skipped);
+                    if wi == 0 {
+                        isometry_skipped += skipped;
+                    }
+                    reports.extend(r);
+                    x.iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v -= base[(i / per) * m + i % m]);
+                }
+                Ok(x)
+            },
+        )?;
         if let (Some(io), crate::pipeline::Chain::Raw) = (&opts.isometry, opts.chain) {
-            reports.extend(restore_chunk(set, chunk, decoders, io, &held, &mut x, span * m, &mut isometry_skipped));
+            reports.extend(restore_chunk(
+                set,
+                chunk,
+                decoders,
+                io,
+                &held,
+                &mut x,
+                span * m,
+                &mut isometry_skipped,
+            ));
         }
         for (i, w) in chunk.iter().enumerate() {
             // The judged window, relative to its own first frame.
             let full = &x[i * span * m..(i + 1) * span * m];
             let base = &full[start * m..(start + 1) * m];
             // (Window 1 as drawn: relative to the real first frame, anchored or not.)
-            let delta: Vec<f64> = if start == 0 { full.to_vec() } else { full[start * m..].chunks(m).flat_map(|f| f.iter().zip(base).map(|(a, b)| a - b)).collect() };
-            let first = (start > 0).then(|| set.first_frame(w).iter().zip(base).map(|(a, b)| a + b).collect());
-            generated.push(Generated { window: *w, action: set.clips[w.clip].action, delta, first_offset: offsets[i], first });
+            let delta: Vec<f64> = if start == 0 {
+                full.to_vec()
+            } else {
+                full[start * m..]
+                    .chunks(m)
+                    .flat_map(|f| f.iter().zip(base).map(|(a, b)| a - b))
+                    .collect()
+            };
+            let first = (start > 0).then(|| {
+                set.first_frame(w)
+                    .iter()
+                    .zip(base)
+                    .map(|(a, b)| a + b)
+                    .collect()
+            });
+            generated.push(Generated {
+                window: *w,
+                action: set.clips[w.clip].action,
+                delta,
+                first_offset: offsets[i],
+                first,
+            });
         }
     }
     progress("recognizer, metrics", 1.0);
     let na = set.labels.len();
-    let gen_x: Vec<f64> = generated.iter().flat_map(|g| g.delta.iter().copied()).collect();
+    let gen_x: Vec<f64> = generated
+        .iter()
+        .flat_map(|g| g.delta.iter().copied())
+        .collect();
     let (gen_feat, gen_pred) = rec.classify(&gen_x);
     // The real windows' ΔĈ, once: `[windows, T·k·3]`.
     let real_x: Vec<f64> = windows.iter().flat_map(|w| set.window(w)).collect();
@@ -387,13 +558,70 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let (real_feat, real_pred) = rec.classify(&real_x);
     let real_action: Vec<usize> = windows.iter().map(|w| set.clips[w.clip].action).collect();
     // The nearest-real-clip labels.
-    let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| (set.clips[w.clip].identity, set.clips[w.clip].action, (w.clip, w.start), nearest_clip::descriptor(x, t, m))));
-    let gen_nearest: Vec<Option<usize>> = generated.iter().map(|g| nearest.label(set.clips[g.window.clip].identity, &nearest_clip::descriptor(&g.delta, t, m), None)).collect();
-    let real_nearest: Vec<Option<usize>> = windows.iter().zip(&real).map(|(w, x)| nearest.label(set.clips[w.clip].identity, &nearest_clip::descriptor(x, t, m), Some((w.clip, w.start)))).collect();
+    let nearest = nearest_clip::NearestClip::new(windows.iter().zip(&real).map(|(w, x)| {
+        (
+            set.clips[w.clip].identity,
+            set.clips[w.clip].action,
+            (w.clip, w.start),
+            nearest_clip::descriptor(x, t, m),
+        )
+    }));
+    let gen_nearest: Vec<Option<usize>> = generated
+        .iter()
+        .map(|g| {
+            nearest.label(
+                set.clips[g.window.clip].identity,
+                &nearest_clip::descriptor(&g.delta, t, m),
+                None,
+            )
+        })
+        .collect();
+    let real_nearest: Vec<Option<usize>> = windows
+        .iter()
+        .zip(&real)
+        .map(|(w, x)| {
+            nearest.label(
+                set.clips[w.clip].identity,
+                &nearest_clip::descriptor(x, t, m),
+                Some((w.clip, w.start)),
+            )
+        })
+        .collect();
     // The transfer ceiling per evaluated (identity, action): other sources' real windows.
-    let source = |id: usize| -> &str { set.sources.get(id).map(String::as_str).filter(|s| !s.is_empty()).unwrap_or(&set.identities[id]) };
-    let all: Vec<(usize, usize, Vec<f64>)> = set.train.iter().chain(&set.heldout).map(|w| (set.clips[w.clip].identity, set.clips[w.clip].action, nearest_clip::descriptor(&set.window(w), t, m))).collect();
-    let transfer: BTreeMap<(usize, usize), Option<f64>> = pairs.keys().map(|&(id, a)| ((id, a), nearest.transfer(id, a, all.iter().filter(|o| source(o.0) != source(id)).map(|o| (o.1, &o.2[..]))))).collect();
+    let source = |id: usize| -> &str {
+        set.sources
+            .get(id)
+            .map(String::as_str)
+            .filter(|s| !s.is_empty())
+            .unwrap_or(&set.identities[id])
+    };
+    let all: Vec<(usize, usize, Vec<f64>)> = set
+        .train
+        .iter()
+        .chain(&set.heldout)
+        .map(|w| {
+            (
+                set.clips[w.clip].identity,
+                set.clips[w.clip].action,
+                nearest_clip::descriptor(&set.window(w), t, m),
+            )
+        })
+        .collect();
+    let transfer: BTreeMap<(usize, usize), Option<f64>> = pairs
+        .keys()
+        .map(|&(id, a)| {
+            (
+                (id, a),
+                nearest.transfer(
+                    id,
+                    a,
+                    all.iter()
+                        .filter(|o| source(o.0) != source(id))
+                        .map(|o| (o.1, &o.2[..])),
+                ),
+            )
+        })
+        .collect();
     let mut confusion = vec![vec![0usize; na]; na];
     let mut gt_confusion = vec![vec![0usize; na]; na];
     for (g, &p) in generated.iter().zip(&gen_pred) {
@@ -409,7 +637,12 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         .iter()
         .map(|g| {
             let id = set.clips[g.window.clip].identity;
-            decoders.get(&id).map(|d| d.deformation(g.first.as_deref().unwrap_or(&set.first_frame(&g.window)), &g.delta))
+            decoders.get(&id).map(|d| {
+                d.deformation(
+                    g.first.as_deref().unwrap_or(&set.first_frame(&g.window)),
+                    &g.delta,
+                )
+            })
         })
         .collect();
     let gt_deformation: Vec<Option<(f64, f64)>> = windows
@@ -417,20 +650,34 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         .enumerate()
         .map(|(i, w)| {
             let id = set.clips[w.clip].identity;
-            decoders.get(&id).map(|d| d.deformation(&set.first_frame(w), real[i]))
+            decoders
+                .get(&id)
+                .map(|d| d.deformation(&set.first_frame(w), real[i]))
         })
         .collect();
-    let chosen_set: std::collections::BTreeSet<(usize, usize)> = chosen.iter().map(|w| (w.clip, w.start)).collect();
+    let chosen_set: std::collections::BTreeSet<(usize, usize)> =
+        chosen.iter().map(|w| (w.clip, w.start)).collect();
     let group = |action: Option<usize>| -> Measures {
-        let gi: Vec<usize> = (0..generated.len()).filter(|&i| action.is_none_or(|a| generated[i].action == a)).collect();
-        let ri: Vec<usize> = (0..windows.len()).filter(|&i| action.is_none_or(|a| real_action[i] == a)).collect();
+        let gi: Vec<usize> = (0..generated.len())
+            .filter(|&i| action.is_none_or(|a| generated[i].action == a))
+            .collect();
+        let ri: Vec<usize> = (0..windows.len())
+            .filter(|&i| action.is_none_or(|a| real_action[i] == a))
+            .collect();
         let gf: Vec<Vec<f64>> = gi.iter().map(|&i| gen_feat[i].clone()).collect();
         let rf: Vec<Vec<f64>> = ri.iter().map(|&i| real_feat[i].clone()).collect();
         let ga: Vec<usize> = gi.iter().map(|&i| generated[i].action).collect();
         let ra: Vec<usize> = ri.iter().map(|&i| real_action[i]).collect();
         let (half_a, half_b): (Vec<Vec<f64>>, Vec<Vec<f64>>) = {
-            let (a, b): (Vec<_>, Vec<_>) = rf.iter().cloned().enumerate().partition(|(i, _)| i % 2 == 0);
-            (a.into_iter().map(|x| x.1).collect(), b.into_iter().map(|x| x.1).collect())
+            let (a, b): (Vec<_>, Vec<_>) = rf
+                .iter()
+                .cloned()
+                .enumerate()
+                .partition(|(i, _)| i % 2 == 0);
+            (
+                a.into_iter().map(|x| x.1).collect(),
+                b.into_iter().map(|x| x.1).collect(),
+            )
         };
         // Vertex errors per evaluated window: best and mean over its samples.
         let mut by_window = BTreeMap::<(usize, usize), Vec<f64>>::new();
@@ -438,55 +685,150 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
             let g = &generated[i];
             let truth = set.window(&g.window);
             let e: Vec<f64> = g.delta.iter().zip(&truth).map(|(a, b)| a - b).collect();
-            by_window.entry((g.window.clip, g.window.start)).or_default().push(vertex_error(&e, &set.gram[set.clips[g.window.clip].identity], k));
+            by_window
+                .entry((g.window.clip, g.window.start))
+                .or_default()
+                .push(vertex_error(
+                    &e,
+                    &set.gram[set.clips[g.window.clip].identity],
+                    k,
+                ));
         }
-        let best: Vec<f64> = by_window.values().map(|v| v.iter().cloned().fold(f64::INFINITY, f64::min)).collect();
-        let meanw: Vec<f64> = by_window.values().map(|v| v.iter().sum::<f64>() / v.len() as f64).collect();
-        let stat: Vec<f64> = by_window.keys().map(|&(clip, start)| vertex_error(&set.window(&WindowRef { clip, start }), &set.gram[set.clips[clip].identity], k)).collect();
+        let best: Vec<f64> = by_window
+            .values()
+            .map(|v| v.iter().cloned().fold(f64::INFINITY, f64::min))
+            .collect();
+        let meanw: Vec<f64> = by_window
+            .values()
+            .map(|v| v.iter().sum::<f64>() / v.len() as f64)
+            .collect();
+        let stat: Vec<f64> = by_window
+            .keys()
+            .map(|&(clip, start)| {
+                vertex_error(
+                    &set.window(&WindowRef { clip, start }),
+                    &set.gram[set.clips[clip].identity],
+                    k,
+                )
+            })
+            .collect();
         let gd: Vec<(f64, f64)> = gi.iter().filter_map(|&i| deformation[i]).collect();
         let rd: Vec<(f64, f64)> = ri.iter().filter_map(|&i| gt_deformation[i]).collect();
         let seed = opts.seed ^ 0xd1e5;
         // The samples' mixture: real windows the samples started from, and every real window
         // weighted by (samples of its action) / (real windows of its action) for FID.
-        let ci: Vec<usize> = ri.iter().copied().filter(|&i| chosen_set.contains(&(windows[i].clip, windows[i].start))).collect();
+        let ci: Vec<usize> = ri
+            .iter()
+            .copied()
+            .filter(|&i| chosen_set.contains(&(windows[i].clip, windows[i].start)))
+            .collect();
         let cd: Vec<(f64, f64)> = ci.iter().filter_map(|&i| gt_deformation[i]).collect();
         let mix_weights = |rows: &[usize]| -> Vec<f64> {
             let mut real_n = vec![0usize; na];
             rows.iter().for_each(|&i| real_n[real_action[i]] += 1);
             let mut gen_n = vec![0usize; na];
             ga.iter().for_each(|&a| gen_n[a] += 1);
-            rows.iter().map(|&i| gen_n[real_action[i]] as f64 / real_n[real_action[i]] as f64).collect()
+            rows.iter()
+                .map(|&i| gen_n[real_action[i]] as f64 / real_n[real_action[i]] as f64)
+                .collect()
         };
-        let (ri_a, ri_b): (Vec<usize>, Vec<usize>) = (ri.iter().copied().step_by(2).collect(), ri.iter().copied().skip(1).step_by(2).collect());
-        let feats = |rows: &[usize]| -> Vec<Vec<f64>> { rows.iter().map(|&i| real_feat[i].clone()).collect() };
+        let (ri_a, ri_b): (Vec<usize>, Vec<usize>) = (
+            ri.iter().copied().step_by(2).collect(),
+            ri.iter().copied().skip(1).step_by(2).collect(),
+        );
+        let feats = |rows: &[usize]| -> Vec<Vec<f64>> {
+            rows.iter().map(|&i| real_feat[i].clone()).collect()
+        };
         let matched = Matched {
             windows: ci.len(),
-            gt_recognition_accuracy: mean_of(&ci.iter().map(|&i| (real_pred[i] == real_action[i]) as u8 as f64).collect::<Vec<_>>()),
-            gt_nearest_clip_accuracy: mean_of(&ci.iter().filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64)).collect::<Vec<_>>()),
+            gt_recognition_accuracy: mean_of(
+                &ci.iter()
+                    .map(|&i| (real_pred[i] == real_action[i]) as u8 as f64)
+                    .collect::<Vec<_>>(),
+            ),
+            gt_nearest_clip_accuracy: mean_of(
+                &ci.iter()
+                    .filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64))
+                    .collect::<Vec<_>>(),
+            ),
             // (Weighted like the samples: one value per sample, its pair's.)
-            transfer_nearest_clip_accuracy: mean_of(&gi.iter().filter_map(|&i| transfer[&(set.clips[generated[i].window.clip].identity, generated[i].action)]).collect::<Vec<_>>()),
+            transfer_nearest_clip_accuracy: mean_of(
+                &gi.iter()
+                    .filter_map(|&i| {
+                        transfer[&(
+                            set.clips[generated[i].window.clip].identity,
+                            generated[i].action,
+                        )]
+                    })
+                    .collect::<Vec<_>>(),
+            ),
             gt_arap: mean_of(&cd.iter().map(|x| x.0).collect::<Vec<_>>()),
             gt_rmse: mean_of(&cd.iter().map(|x| x.1).collect::<Vec<_>>()),
             fid: frechet_distance_weighted(&gf, &vec![1.0; gf.len()], &rf, &mix_weights(&ri)),
-            gt_fid: frechet_distance_weighted(&feats(&ri_a), &mix_weights(&ri_a), &feats(&ri_b), &mix_weights(&ri_b)),
+            gt_fid: frechet_distance_weighted(
+                &feats(&ri_a),
+                &mix_weights(&ri_a),
+                &feats(&ri_b),
+                &mix_weights(&ri_b),
+            ),
         };
         Measures {
             windows: ri.len(),
             samples: gi.len(),
-            recognition_accuracy: mean_of(&gi.iter().map(|&i| (gen_pred[i] == generated[i].action) as u8 as f64).collect::<Vec<_>>()),
-            gt_recognition_accuracy: mean_of(&ri.iter().map(|&i| (real_pred[i] == real_action[i]) as u8 as f64).collect::<Vec<_>>()),
-            nearest_clip_accuracy: mean_of(&gi.iter().filter_map(|&i| gen_nearest[i].map(|p| (p == generated[i].action) as u8 as f64)).collect::<Vec<_>>()),
-            gt_nearest_clip_accuracy: mean_of(&ri.iter().filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64)).collect::<Vec<_>>()),
+            recognition_accuracy: mean_of(
+                &gi.iter()
+                    .map(|&i| (gen_pred[i] == generated[i].action) as u8 as f64)
+                    .collect::<Vec<_>>(),
+            ),
+            gt_recognition_accuracy: mean_of(
+                &ri.iter()
+                    .map(|&i| (real_pred[i] == real_action[i]) as u8 as f64)
+                    .collect::<Vec<_>>(),
+            ),
+            nearest_clip_accuracy: mean_of(
+                &gi.iter()
+                    .filter_map(|&i| {
+                        gen_nearest[i].map(|p| (p == generated[i].action) as u8 as f64)
+                    })
+                    .collect::<Vec<_>>(),
+            ),
+            gt_nearest_clip_accuracy: mean_of(
+                &ri.iter()
+                    .filter_map(|&i| real_nearest[i].map(|p| (p == real_action[i]) as u8 as f64))
+                    .collect::<Vec<_>>(),
+            ),
             fid: frechet_distance(&gf, &rf),
             gt_fid: frechet_distance(&half_a, &half_b),
             diversity: diversity(&gf, opts.diversity_pairs, seed),
             gt_diversity: diversity(&rf, opts.diversity_pairs, seed),
             multimodality: multimodality(&gf, &ga, opts.multimodality_pairs, seed),
             gt_multimodality: multimodality(&rf, &ra, opts.multimodality_pairs, seed),
-            first_frame_offset: mean_of(&gi.iter().map(|&i| generated[i].first_offset).collect::<Vec<_>>()),
-            vertex_error: VertexError { best: mean_of(&best), mean: mean_of(&meanw), no_motion: mean_of(&stat) },
-            smoothness: Smoothness { velocity: mean_of(&gi.iter().map(|&i| vel(&generated[i].delta)).collect::<Vec<_>>()), acceleration: mean_of(&gi.iter().map(|&i| acc(&generated[i].delta)).collect::<Vec<_>>()) },
-            gt_smoothness: Smoothness { velocity: mean_of(&ri.iter().map(|&i| vel(real[i])).collect::<Vec<_>>()), acceleration: mean_of(&ri.iter().map(|&i| acc(real[i])).collect::<Vec<_>>()) },
+            first_frame_offset: mean_of(
+                &gi.iter()
+                    .map(|&i| generated[i].first_offset)
+                    .collect::<Vec<_>>(),
+            ),
+            vertex_error: VertexError {
+                best: mean_of(&best),
+                mean: mean_of(&meanw),
+                no_motion: mean_of(&stat),
+            },
+            smoothness: Smoothness {
+                velocity: mean_of(
+                    &gi.iter()
+                        .map(|&i| vel(&generated[i].delta))
+                        .collect::<Vec<_>>(),
+                ),
+                acceleration: mean_of(
+                    &gi.iter()
+                        .map(|&i| acc(&generated[i].delta))
+                        .collect::<Vec<_>>(),
+                ),
+            },
+            gt_smoothness: Smoothness {
+                velocity: mean_of(&ri.iter().map(|&i| vel(real[i])).collect::<Vec<_>>()),
+                acceleration: mean_of(&ri.iter().map(|&i| acc(real[i])).collect::<Vec<_>>()),
+            },
             arap: mean_of(&gd.iter().map(|x| x.0).collect::<Vec<_>>()),
             rmse: mean_of(&gd.iter().map(|x| x.1).collect::<Vec<_>>()),
             gt_arap: mean_of(&rd.iter().map(|x| x.0).collect::<Vec<_>>()),
@@ -497,8 +839,14 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
     let per_window = chosen
         .iter()
         .map(|w| {
-            let ri = windows.iter().position(|r| r.clip == w.clip && r.start == w.start);
-            let gi: Vec<usize> = (0..generated.len()).filter(|&i| generated[i].window.clip == w.clip && generated[i].window.start == w.start).collect();
+            let ri = windows
+                .iter()
+                .position(|r| r.clip == w.clip && r.start == w.start);
+            let gi: Vec<usize> = (0..generated.len())
+                .filter(|&i| {
+                    generated[i].window.clip == w.clip && generated[i].window.start == w.start
+                })
+                .collect();
             let c = &set.clips[w.clip];
             WindowResult {
                 identity: set.identities[c.identity].clone(),
@@ -506,16 +854,25 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
                 clip: w.clip,
                 clip_frames: c.frames.len(),
                 start: w.start,
-                real_label: ri.map(|i| set.labels[real_pred[i]].clone()).unwrap_or_default(),
+                real_label: ri
+                    .map(|i| set.labels[real_pred[i]].clone())
+                    .unwrap_or_default(),
                 real_rmse: ri.and_then(|i| gt_deformation[i]).map(|d| d.1),
-                sample_labels: gi.iter().map(|&i| set.labels[gen_pred[i]].clone()).collect(),
+                sample_labels: gi
+                    .iter()
+                    .map(|&i| set.labels[gen_pred[i]].clone())
+                    .collect(),
                 sample_rmse: gi.iter().map(|&i| deformation[i].map(|d| d.1)).collect(),
             }
         })
         .collect();
     let actions: Vec<usize> = (0..na).filter(|a| real_action.contains(a)).collect();
-    let per_action = actions.iter().map(|&a| (set.labels[a].clone(), group(Some(a)))).collect();
-    let ids: std::collections::BTreeSet<usize> = windows.iter().map(|w| set.clips[w.clip].identity).collect();
+    let per_action = actions
+        .iter()
+        .map(|&a| (set.labels[a].clone(), group(Some(a))))
+        .collect();
+    let ids: std::collections::BTreeSet<usize> =
+        windows.iter().map(|w| set.clips[w.clip].identity).collect();
     Ok(Evaluation {
         overall: group(None),
         per_action,
@@ -523,10 +880,14 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
         gt_confusion,
         labels: set.labels.clone(),
         identities: ids.iter().map(|&i| set.identities[i].clone()).collect(),
-        mesh_identities: decoders.keys().map(|&i| set.identities[i].clone()).collect(),
+        mesh_identities: decoders
+            .keys()
+            .map(|&i| set.identities[i].clone())
+            .collect(),
         options: opts.clone(),
         isometry_skipped,
-        isometry: (!reports.is_empty()).then(|| crate::reconstruct::isometry::IsometrySummary::of(&reports)),
+        isometry: (!reports.is_empty())
+            .then(|| crate::reconstruct::isometry::IsometrySummary::of(&reports)),
         per_window,
         seconds: t0.elapsed().as_secs_f64(),
     })
@@ -537,7 +898,16 @@ pub fn evaluate(model: &Model, rec: &Recognizer, set: &TrainingSet, windows: &[W
 /// `held[i]`: motion `i`'s condition was held in range, and it is restored with
 /// [`crate::reconstruct::isometry::IsometryOptions::held`].
 #[allow(clippy::too_many_arguments)]
-fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usize, &MeshDecoder>, io: &crate::reconstruct::isometry::IsometryOptions, held: &[bool], x: &mut [f64], per: usize, skipped: &mut usize) -> Vec<crate::reconstruct::isometry::IsometryReport> {
+fn restore_chunk(
+    set: &TrainingSet,
+    chunk: &[WindowRef],
+    decoders: &BTreeMap<usize, &MeshDecoder>,
+    io: &crate::reconstruct::isometry::IsometryOptions,
+    held: &[bool],
+    x: &mut [f64],
+    per: usize,
+    skipped: &mut usize,
+) -> Vec<crate::reconstruct::isometry::IsometryReport> {
     use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind};
     use rayon::prelude::*;
     let k = set.k;
@@ -552,13 +922,20 @@ fn restore_chunk(set: &TrainingSet, chunk: &[WindowRef], decoders: &BTreeMap<usi
             match io.kind {
                 IsometryKind::Arap => {
                     let dec = decoders.get(&id)?;
-                    Some(ArapRestoration::new(dec.basis.as_ref(), &dec.faces, gram, &c0).restore(&c0, d, io))
+                    Some(
+                        ArapRestoration::new(dec.basis.as_ref(), &dec.faces, gram, &c0)
+                            .restore(&c0, d, io),
+                    )
                 }
                 IsometryKind::EdgeLengths => {
                     if set.edges.len() != set.c_star.len() {
                         return None;
                     }
-                    let rows = faer::MatRef::from_row_major_slice(&set.edges[id], set.edges[id].len() / k, k);
+                    let rows = faer::MatRef::from_row_major_slice(
+                        &set.edges[id],
+                        set.edges[id].len() / k,
+                        k,
+                    );
                     Some(restore_edge_lengths(rows, gram, &c0, d, io))
                 }
             }

@@ -76,7 +76,12 @@ impl NearestClip {
     /// The share of `others` (real windows of other bodies, each `(action, descriptor)`) of
     /// `action` that `identity`'s nearest window labels `action`. `None` when `identity` has no
     /// windows or `others` none of `action`.
-    pub fn transfer<'a>(&self, identity: usize, action: usize, others: impl IntoIterator<Item = (usize, &'a [f64])>) -> Option<f64> {
+    pub fn transfer<'a>(
+        &self,
+        identity: usize,
+        action: usize,
+        others: impl IntoIterator<Item = (usize, &'a [f64])>,
+    ) -> Option<f64> {
         let (mut hit, mut n) = (0usize, 0usize);
         for (a, d) in others {
             if a == action {

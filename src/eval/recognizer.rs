@@ -45,7 +45,10 @@ const DILATION: [usize; 2] = [1, 2];
 #[derive(Debug, thiserror::Error)]
 pub enum RecognizerError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: {what}", path.display())]
     Format { path: PathBuf, what: String },
 }
@@ -67,7 +70,16 @@ impl RecognizerConfig {
     /// `(name, rows, cols, offset)` of each weight and bias in the flat parameter buffer.
     fn tensors(&self) -> Vec<(&'static str, usize, usize, usize)> {
         let (d, h, f, a) = (self.input(), self.hidden, self.features, self.labels.len());
-        let shapes = [("conv1.weight", KERNEL * d, h), ("conv1.bias", 1, h), ("conv2.weight", KERNEL * h, h), ("conv2.bias", 1, h), ("fc.weight", h, f), ("fc.bias", 1, f), ("out.weight", f, a), ("out.bias", 1, a)];
+        let shapes = [
+            ("conv1.weight", KERNEL * d, h),
+            ("conv1.bias", 1, h),
+            ("conv2.weight", KERNEL * h, h),
+            ("conv2.bias", 1, h),
+            ("fc.weight", h, f),
+            ("fc.bias", 1, f),
+            ("out.weight", f, a),
+            ("out.bias", 1, a),
+        ];
         let mut off = 0;
         shapes
             .into_iter()
@@ -162,7 +174,12 @@ impl Recognizer {
                 }
             }
         }
-        Recognizer { config, params, scale, training: serde_json::Value::Null }
+        Recognizer {
+            config,
+            params,
+            scale,
+            training: serde_json::Value::Null,
+        }
     }
 
     fn slice<'a>(&self, p: &'a [f64], i: usize) -> &'a [f64] {
@@ -173,7 +190,10 @@ impl Recognizer {
     /// Normalized inputs `[B·T, D]` from raw windows `[B, T, k, 3]`.
     pub fn inputs(&self, windows: &[f64]) -> Vec<f64> {
         let d = self.config.input();
-        windows.chunks(d).flat_map(|f| f.iter().zip(&self.scale).map(|(x, s)| x / s)).collect()
+        windows
+            .chunks(d)
+            .flat_map(|f| f.iter().zip(&self.scale).map(|(x, s)| x / s))
+            .collect()
     }
 
     /// The forward pass on normalized inputs `x` `[B·T, D]` with parameters `p`.
@@ -183,12 +203,28 @@ impl Recognizer {
         let b = x.len() / (t * d);
         let col1 = im2col(x, b, t, d, DILATION[0]);
         let mut z1 = vec![0.0; b * t * h];
-        linear_forward(&mut z1, &col1, self.slice(p, 0), Some(self.slice(p, 1)), b * t, KERNEL * d, h);
+        linear_forward(
+            &mut z1,
+            &col1,
+            self.slice(p, 0),
+            Some(self.slice(p, 1)),
+            b * t,
+            KERNEL * d,
+            h,
+        );
         let mut h1 = vec![0.0; z1.len()];
         silu_forward(&mut h1, &z1);
         let col2 = im2col(&h1, b, t, h, DILATION[1]);
         let mut z2 = vec![0.0; b * t * h];
-        linear_forward(&mut z2, &col2, self.slice(p, 2), Some(self.slice(p, 3)), b * t, KERNEL * h, h);
+        linear_forward(
+            &mut z2,
+            &col2,
+            self.slice(p, 2),
+            Some(self.slice(p, 3)),
+            b * t,
+            KERNEL * h,
+            h,
+        );
         let mut h2 = vec![0.0; z2.len()];
         silu_forward(&mut h2, &z2);
         let mut pooled = vec![0.0; b * h];
@@ -200,17 +236,49 @@ impl Recognizer {
             }
         }
         let mut z3 = vec![0.0; b * f];
-        linear_forward(&mut z3, &pooled, self.slice(p, 4), Some(self.slice(p, 5)), b, h, f);
+        linear_forward(
+            &mut z3,
+            &pooled,
+            self.slice(p, 4),
+            Some(self.slice(p, 5)),
+            b,
+            h,
+            f,
+        );
         let mut features = vec![0.0; z3.len()];
         silu_forward(&mut features, &z3);
         let mut logits = vec![0.0; b * a];
-        linear_forward(&mut logits, &features, self.slice(p, 6), Some(self.slice(p, 7)), b, f, a);
-        Activations { batch: b, col1, z1, col2, z2, pooled, z3, features, logits }
+        linear_forward(
+            &mut logits,
+            &features,
+            self.slice(p, 6),
+            Some(self.slice(p, 7)),
+            b,
+            f,
+            a,
+        );
+        Activations {
+            batch: b,
+            col1,
+            z1,
+            col2,
+            z2,
+            pooled,
+            z3,
+            features,
+            logits,
+        }
     }
 
     /// Mean softmax cross-entropy of `act`'s logits against `labels`, and its gradient with
     /// respect to every parameter accumulated into `grad` (when given).
-    pub fn loss_backward(&self, p: &[f64], act: &Activations, labels: &[usize], grad: Option<&mut [f64]>) -> f64 {
+    pub fn loss_backward(
+        &self,
+        p: &[f64],
+        act: &Activations,
+        labels: &[usize],
+        grad: Option<&mut [f64]>,
+    ) -> f64 {
         let c = &self.config;
         let (t, d, h, f, a) = (c.frames, c.input(), c.hidden, c.features, c.labels.len());
         let b = act.batch;
@@ -222,23 +290,46 @@ impl Recognizer {
             let z: f64 = row.iter().map(|v| (v - m).exp()).sum();
             loss += z.ln() + m - row[labels[s]];
             for j in 0..a {
-                dlogits[s * a + j] = ((row[j] - m).exp() / z - if j == labels[s] { 1.0 } else { 0.0 }) / b as f64;
+                dlogits[s * a + j] =
+                    ((row[j] - m).exp() / z - if j == labels[s] { 1.0 } else { 0.0 }) / b as f64;
             }
         }
-        let Some(grad) = grad else { return loss / b as f64 };
+        let Some(grad) = grad else {
+            return loss / b as f64;
+        };
         let offs: Vec<(usize, usize)> = c.tensors().iter().map(|t| (t.3, t.1 * t.2)).collect();
         let mut g: Vec<Vec<f64>> = offs.iter().map(|&(_, n)| vec![0.0; n]).collect();
         let mut dfeat = vec![0.0; b * f];
         {
             let (gw, gb) = g.split_at_mut(7);
-            linear_backward(Some(&mut dfeat), &mut gw[6], Some(&mut gb[0]), &dlogits, &act.features, self.slice(p, 6), b, f, a);
+            linear_backward(
+                Some(&mut dfeat),
+                &mut gw[6],
+                Some(&mut gb[0]),
+                &dlogits,
+                &act.features,
+                self.slice(p, 6),
+                b,
+                f,
+                a,
+            );
         }
         let mut dz3 = vec![0.0; b * f];
         silu_backward(&mut dz3, &act.z3, &dfeat);
         let mut dpooled = vec![0.0; b * h];
         {
             let (gw, gb) = g.split_at_mut(5);
-            linear_backward(Some(&mut dpooled), &mut gw[4], Some(&mut gb[0]), &dz3, &act.pooled, self.slice(p, 4), b, h, f);
+            linear_backward(
+                Some(&mut dpooled),
+                &mut gw[4],
+                Some(&mut gb[0]),
+                &dz3,
+                &act.pooled,
+                self.slice(p, 4),
+                b,
+                h,
+                f,
+            );
         }
         let mut dh2 = vec![0.0; b * t * h];
         for s in 0..b {
@@ -253,7 +344,17 @@ impl Recognizer {
         let mut dcol2 = vec![0.0; act.col2.len()];
         {
             let (gw, gb) = g.split_at_mut(3);
-            linear_backward(Some(&mut dcol2), &mut gw[2], Some(&mut gb[0]), &dz2, &act.col2, self.slice(p, 2), b * t, KERNEL * h, h);
+            linear_backward(
+                Some(&mut dcol2),
+                &mut gw[2],
+                Some(&mut gb[0]),
+                &dz2,
+                &act.col2,
+                self.slice(p, 2),
+                b * t,
+                KERNEL * h,
+                h,
+            );
         }
         let mut dh1 = vec![0.0; b * t * h];
         col2im(&dcol2, &mut dh1, b, t, h, DILATION[1]);
@@ -261,7 +362,17 @@ impl Recognizer {
         silu_backward(&mut dz1, &act.z1, &dh1);
         {
             let (gw, gb) = g.split_at_mut(1);
-            linear_backward(None, &mut gw[0], Some(&mut gb[0]), &dz1, &act.col1, self.slice(p, 0), b * t, KERNEL * d, h);
+            linear_backward(
+                None,
+                &mut gw[0],
+                Some(&mut gb[0]),
+                &dz1,
+                &act.col1,
+                self.slice(p, 0),
+                b * t,
+                KERNEL * d,
+                h,
+            );
         }
         for ((off, n), gi) in offs.iter().zip(&g) {
             for (dst, v) in grad[*off..off + n].iter_mut().zip(gi) {
@@ -278,53 +389,133 @@ impl Recognizer {
         let a = self.config.labels.len();
         for chunk in windows.chunks(256 * per) {
             let act = self.forward_with(&self.params, &self.inputs(chunk));
-            feats.extend(act.features.chunks(self.config.features).map(<[f64]>::to_vec));
-            preds.extend(act.logits.chunks(a).map(|r| (0..a).fold(0, |best, j| if r[j] > r[best] { j } else { best })));
+            feats.extend(
+                act.features
+                    .chunks(self.config.features)
+                    .map(<[f64]>::to_vec),
+            );
+            preds.extend(
+                act.logits
+                    .chunks(a)
+                    .map(|r| (0..a).fold(0, |best, j| if r[j] > r[best] { j } else { best })),
+            );
         }
         (feats, preds)
     }
 
     /// Writes the recognizer atomically (f32 tensors; `format`, `config`, `training` metadata).
     pub fn save(&self, path: &Path) -> Result<(), RecognizerError> {
-        let io = |source| RecognizerError::Io { path: path.to_path_buf(), source };
-        let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = self.config.tensors().iter().map(|&(n, r, c, off)| (n.to_string(), if r == 1 { vec![c] } else { vec![r, c] }, f32_bytes(&self.params[off..off + r * c]))).collect();
-        bufs.push(("input.scale".into(), vec![self.scale.len()], f32_bytes(&self.scale)));
-        let views: Vec<(String, TensorView)> = bufs.iter().map(|(n, s, b)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("sizes match by construction"))).collect();
-        let meta: HashMap<String, String> = [("format", FORMAT.to_string()), ("config", serde_json::to_string(&self.config).expect("config")), ("training", self.training.to_string())].into_iter().map(|(a, b)| (a.to_string(), b)).collect();
-        let bytes = safetensors::tensor::serialize(views, Some(meta)).map_err(|e| io(std::io::Error::other(e.to_string())))?;
+        let io = |source| RecognizerError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = self
+            .config
+            .tensors()
+            .iter()
+            .map(|&(n, r, c, off)| {
+                (
+                    n.to_string(),
+                    if r == 1 { vec![c] } else { vec![r, c] },
+                    f32_bytes(&self.params[off..off + r * c]),
+                )
+            })
+            .collect();
+        bufs.push((
+            "input.scale".into(),
+            vec![self.scale.len()],
+            f32_bytes(&self.scale),
+        ));
+        let views: Vec<(String, TensorView)> = bufs
+            .iter()
+            .map(|(n, s, b)| {
+                (
+                    n.clone(),
+                    TensorView::new(Dtype::F32, s.clone(), b).expect("sizes match by construction"),
+                )
+            })
+            .collect();
+        let meta: HashMap<String, String> = [
+            ("format", FORMAT.to_string()),
+            (
+                "config",
+                serde_json::to_string(&self.config).expect("config"),
+            ),
+            ("training", self.training.to_string()),
+        ]
+        .into_iter()
+        .map(|(a, b)| (a.to_string(), b))
+        .collect();
+        let bytes = safetensors::tensor::serialize(views, Some(meta))
+            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
         crate::util::write::write_atomic(path, |f| f.write_all(&bytes)).map_err(io)
     }
 
     /// Reads a recognizer file, checking every tensor's name, shape and finiteness.
     pub fn load(path: &Path) -> Result<Recognizer, RecognizerError> {
-        let bytes = std::fs::read(path).map_err(|source| RecognizerError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| RecognizerError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_bytes(&bytes, path)
     }
 
     /// As [`Recognizer::load`], from bytes in memory (`path` names them in errors).
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recognizer, RecognizerError> {
-        let fail = |what: String| RecognizerError::Format { path: path.to_path_buf(), what };
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let fail = |what: String| RecognizerError::Format {
+            path: path.to_path_buf(),
+            what,
+        };
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();
         if meta.get("format").map(String::as_str) != Some(FORMAT) {
-            return Err(fail(format!("format is {:?}, expected `{FORMAT}`", meta.get("format"))));
+            return Err(fail(format!(
+                "format is {:?}, expected `{FORMAT}`",
+                meta.get("format")
+            )));
         }
-        let config: RecognizerConfig = serde_json::from_str(meta.get("config").map_or("", String::as_str)).map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
-        if config.k == 0 || config.frames < 1 || config.hidden == 0 || config.features == 0 || config.labels.len() < 2 {
-            return Err(fail(format!("config {config:?} has an empty size or fewer than two labels")));
+        let config: RecognizerConfig =
+            serde_json::from_str(meta.get("config").map_or("", String::as_str))
+                .map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
+        if config.k == 0
+            || config.frames < 1
+            || config.hidden == 0
+            || config.features == 0
+            || config.labels.len() < 2
+        {
+            return Err(fail(format!(
+                "config {config:?} has an empty size or fewer than two labels"
+            )));
         }
         // Sizes bounded by what the file can hold (4 bytes per F32 entry) before any allocation.
         let floats = bytes.len() / 4;
-        let sizes = [config.k, config.frames, config.hidden, config.features, config.labels.len()];
+        let sizes = [
+            config.k,
+            config.frames,
+            config.hidden,
+            config.features,
+            config.labels.len(),
+        ];
         // (Each size at most the file's entries keeps the parameter count's products in range.)
         if sizes.iter().any(|&v| v > floats) || config.parameters() > floats {
-            return Err(fail(format!("config {config:?}: sizes the file's {} bytes cannot hold", bytes.len())));
+            return Err(fail(format!(
+                "config {config:?}: sizes the file's {} bytes cannot hold",
+                bytes.len()
+            )));
         }
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not a safetensors file ({e})")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let read = |name: &str, n: usize| -> Result<Vec<f64>, RecognizerError> {
-            let t = st.tensor(name).map_err(|_| fail(format!("missing tensor `{name}`")))?;
+            let t = st
+                .tensor(name)
+                .map_err(|_| fail(format!("missing tensor `{name}`")))?;
             if t.shape().iter().product::<usize>() != n || t.dtype() != Dtype::F32 {
-                return Err(fail(format!("tensor `{name}` is {:?} {:?}, expected F32 with {n} entries", t.dtype(), t.shape())));
+                return Err(fail(format!(
+                    "tensor `{name}` is {:?} {:?}, expected F32 with {n} entries",
+                    t.dtype(),
+                    t.shape()
+                )));
             }
             let v = decode(&t).expect("F32 decodes");
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
@@ -340,8 +531,16 @@ impl Recognizer {
         if scale.iter().any(|&s| s <= 0.0) {
             return Err(fail("`input.scale` has a non-positive entry".into()));
         }
-        let training = meta.get("training").and_then(|s| serde_json::from_str(s).ok()).unwrap_or(serde_json::Value::Null);
-        Ok(Recognizer { config, params, scale, training })
+        let training = meta
+            .get("training")
+            .and_then(|s| serde_json::from_str(s).ok())
+            .unwrap_or(serde_json::Value::Null);
+        Ok(Recognizer {
+            config,
+            params,
+            scale,
+            training,
+        })
     }
 }
 
@@ -366,7 +565,17 @@ pub struct RecognizerTraining {
 
 impl Default for RecognizerTraining {
     fn default() -> Self {
-        Self { steps: 1500, batch: 128, lr: 1e-3, weight_decay: 0.05, hidden: 64, features: 64, seed: 7, eval_every: 250, noise: 0.3 }
+        Self {
+            steps: 1500,
+            batch: 128,
+            lr: 1e-3,
+            weight_decay: 0.05,
+            hidden: 64,
+            features: 64,
+            seed: 7,
+            eval_every: 250,
+            noise: 0.3,
+        }
     }
 }
 
@@ -392,21 +601,38 @@ pub fn score(rec: &Recognizer, set: &TrainingSet, windows: &[WindowRef]) -> (f64
         let act = rec.forward_with(&rec.params, &rec.inputs(&x));
         loss += rec.loss_backward(&rec.params, &act, &labels, None) * chunk.len() as f64;
         let a = rec.config.labels.len();
-        right += act.logits.chunks(a).zip(&labels).filter(|(r, &l)| (0..a).all(|j| r[j] <= r[l])).count();
+        right += act
+            .logits
+            .chunks(a)
+            .zip(&labels)
+            .filter(|(r, &l)| (0..a).all(|j| r[j] <= r[l]))
+            .count();
     }
-    (right as f64 / windows.len() as f64, loss / windows.len() as f64)
+    (
+        right as f64 / windows.len() as f64,
+        loss / windows.len() as f64,
+    )
 }
 
 /// Trains a recognizer on `set.train`, scoring `set.heldout` every `eval_every` steps.
-pub fn train(set: &TrainingSet, opts: &RecognizerTraining, progress: &mut dyn FnMut(&LogRow, f64)) -> Result<(Recognizer, Vec<LogRow>), String> {
+pub fn train(
+    set: &TrainingSet,
+    opts: &RecognizerTraining,
+    progress: &mut dyn FnMut(&LogRow, f64),
+) -> Result<(Recognizer, Vec<LogRow>), String> {
     let kk = set.k * 3;
     let mut by_action: Vec<Vec<WindowRef>> = vec![Vec::new(); set.labels.len()];
     for w in &set.train {
         by_action[set.clips[w.clip].action].push(*w);
     }
-    let present: Vec<usize> = (0..set.labels.len()).filter(|&a| !by_action[a].is_empty()).collect();
+    let present: Vec<usize> = (0..set.labels.len())
+        .filter(|&a| !by_action[a].is_empty())
+        .collect();
     if present.len() < 2 {
-        return Err(format!("the training split has windows of {} action(s); a recognizer needs two or more", present.len()));
+        return Err(format!(
+            "the training split has windows of {} action(s); a recognizer needs two or more",
+            present.len()
+        ));
     }
     // Per-entry std of ΔĈ over the training frames (ΔĈ_0 = 0 is left out).
     let mut sq = vec![0.0; kk];
@@ -422,7 +648,13 @@ pub fn train(set: &TrainingSet, opts: &RecognizerTraining, progress: &mut dyn Fn
     let rms: Vec<f64> = sq.iter().map(|s| (s / n.max(1) as f64).sqrt()).collect();
     let floor = rms.iter().cloned().fold(0.0, f64::max) * 1e-3 + 1e-12;
     let scale = rms.into_iter().map(|s| s.max(floor)).collect();
-    let config = RecognizerConfig { k: set.k, frames: set.frames, hidden: opts.hidden, features: opts.features, labels: set.labels.clone() };
+    let config = RecognizerConfig {
+        k: set.k,
+        frames: set.frames,
+        hidden: opts.hidden,
+        features: opts.features,
+        labels: set.labels.clone(),
+    };
     let mut rec = Recognizer::init(config, scale, opts.seed);
     let mut rng = Rng::new(opts.seed ^ 0xa11ce);
     let np = rec.params.len();
@@ -451,13 +683,20 @@ pub fn train(set: &TrainingSet, opts: &RecognizerTraining, progress: &mut dyn Fn
         }
         let mut input = rec.inputs(&x);
         if opts.noise > 0.0 {
-            input.iter_mut().for_each(|v| *v += opts.noise * rng.gaussian());
+            input
+                .iter_mut()
+                .for_each(|v| *v += opts.noise * rng.gaussian());
         }
         let act = rec.forward_with(&rec.params, &input);
         let mut grad = vec![0.0; np];
         let loss = rec.loss_backward(&rec.params, &act, &labels, Some(&mut grad));
         let a = rec.config.labels.len();
-        run_right += act.logits.chunks(a).zip(&labels).filter(|(r, &l)| (0..a).all(|j| r[j] <= r[l])).count();
+        run_right += act
+            .logits
+            .chunks(a)
+            .zip(&labels)
+            .filter(|(r, &l)| (0..a).all(|j| r[j] <= r[l]))
+            .count();
         run_loss += loss * opts.batch as f64;
         run_n += opts.batch;
         // AdamW with a cosine decay to 10% after a 100-step warm-up.
@@ -476,7 +715,13 @@ pub fn train(set: &TrainingSet, opts: &RecognizerTraining, progress: &mut dyn Fn
         }
         if step % opts.eval_every == 0 || step == opts.steps {
             let (acc, hl) = score(&rec, set, &set.heldout);
-            let row = LogRow { step, train_loss: run_loss / run_n as f64, train_accuracy: run_right as f64 / run_n as f64, heldout_loss: hl, heldout_accuracy: acc };
+            let row = LogRow {
+                step,
+                train_loss: run_loss / run_n as f64,
+                train_accuracy: run_right as f64 / run_n as f64,
+                heldout_loss: hl,
+                heldout_accuracy: acc,
+            };
             (run_loss, run_right, run_n) = (0.0, 0, 0);
             progress(&row, step as f64 / opts.steps as f64);
             log.push(row);

@@ -58,7 +58,11 @@ const ELEMENT_ARRAY_BUFFER: u32 = 34963;
 
 impl Builder {
     fn new() -> Self {
-        Builder { bin: Vec::new(), views: Vec::new(), accessors: Vec::new() }
+        Builder {
+            bin: Vec::new(),
+            views: Vec::new(),
+            accessors: Vec::new(),
+        }
     }
 
     fn view(&mut self, bytes: &[u8], target: Option<u32>) -> usize {
@@ -104,12 +108,20 @@ impl Builder {
 
     fn joints(&mut self, j: &[[u32; 4]], wide: bool) -> usize {
         let (bytes, ct): (Vec<u8>, u32) = if wide {
-            (j.iter().flatten().flat_map(|&x| (x as u16).to_le_bytes()).collect(), 5123)
+            (
+                j.iter()
+                    .flatten()
+                    .flat_map(|&x| (x as u16).to_le_bytes())
+                    .collect(),
+                5123,
+            )
         } else {
             (j.iter().flatten().map(|&x| x as u8).collect(), 5121)
         };
         let view = self.view(&bytes, Some(ARRAY_BUFFER));
-        self.accessors.push(json!({"bufferView": view, "componentType": ct, "count": j.len(), "type": "VEC4"}));
+        self.accessors.push(
+            json!({"bufferView": view, "componentType": ct, "count": j.len(), "type": "VEC4"}),
+        );
         self.accessors.len() - 1
     }
 }
@@ -119,7 +131,11 @@ fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
 }
 
 /// The attributes every primitive shares, the materials and the primitives.
-fn mesh_parts<'a>(b: &mut Builder, scene: &Scene<'a>, normals: &[[f32; 3]]) -> (Value, Vec<Value>, Vec<Value>) {
+fn mesh_parts<'a>(
+    b: &mut Builder,
+    scene: &Scene<'a>,
+    normals: &[[f32; 3]],
+) -> (Value, Vec<Value>, Vec<Value>) {
     let top = scene.topology;
     let mut attrs = json!({
         "POSITION": b.floats(&flat3(scene.rest), 3, Some(ARRAY_BUFFER), true),
@@ -139,9 +155,15 @@ fn mesh_parts<'a>(b: &mut Builder, scene: &Scene<'a>, normals: &[[f32; 3]]) -> (
     let mut stored: Vec<&[u8]> = Vec::new();
     for (i, (name, tris)) in top.primitives.iter().enumerate() {
         let idx = b.indices(tris);
-        let label = if name.is_empty() { format!("material {i}") } else { name.clone() };
+        let label = if name.is_empty() {
+            format!("material {i}")
+        } else {
+            name.clone()
+        };
         let mat = match top.materials.get(i).and_then(|m| m.as_ref()) {
-            None => json!({"name": label, "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}, "doubleSided": true}),
+            None => {
+                json!({"name": label, "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0, "roughnessFactor": 0.8}, "doubleSided": true})
+            }
             Some(m) => {
                 let mut pbr = json!({"baseColorFactor": m.base_color, "metallicFactor": m.metallic, "roughnessFactor": m.roughness});
                 let mut mj = json!({"name": m.name, "doubleSided": m.double_sided});
@@ -166,10 +188,12 @@ fn mesh_parts<'a>(b: &mut Builder, scene: &Scene<'a>, normals: &[[f32; 3]]) -> (
                         pbr["metallicRoughnessTexture"] = json!({"index": tex(img), "texCoord": 0});
                     }
                     if let Some((img, scale)) = &m.normal_texture {
-                        mj["normalTexture"] = json!({"index": tex(img), "texCoord": 0, "scale": scale});
+                        mj["normalTexture"] =
+                            json!({"index": tex(img), "texCoord": 0, "scale": scale});
                     }
                     if let Some((img, strength)) = &m.occlusion_texture {
-                        mj["occlusionTexture"] = json!({"index": tex(img), "texCoord": 0, "strength": strength});
+                        mj["occlusionTexture"] =
+                            json!({"index": tex(img), "texCoord": 0, "strength": strength});
                     }
                     if let Some(img) = &m.emissive_texture {
                         mj["emissiveTexture"] = json!({"index": tex(img), "texCoord": 0});
@@ -253,16 +277,26 @@ pub fn write_morph(path: &Path, scene: &Scene<'_>, frames: &[[f32; 3]]) -> std::
     let mut targets = Vec::with_capacity(nf);
     for f in 0..nf {
         let p = &frames[f * n..(f + 1) * n];
-        let dp: Vec<f32> = p.iter().zip(scene.rest).flat_map(|(a, r)| [a[0] - r[0], a[1] - r[1], a[2] - r[2]]).collect();
+        let dp: Vec<f32> = p
+            .iter()
+            .zip(scene.rest)
+            .flat_map(|(a, r)| [a[0] - r[0], a[1] - r[1], a[2] - r[2]])
+            .collect();
         let nrm = scene.topology.normals(p);
-        let dn: Vec<f32> = nrm.iter().zip(&rest_normals).flat_map(|(a, r)| [a[0] - r[0], a[1] - r[1], a[2] - r[2]]).collect();
+        let dn: Vec<f32> = nrm
+            .iter()
+            .zip(&rest_normals)
+            .flat_map(|(a, r)| [a[0] - r[0], a[1] - r[1], a[2] - r[2]])
+            .collect();
         targets.push(json!({"POSITION": b.floats(&dp, 3, Some(ARRAY_BUFFER), true), "NORMAL": b.floats(&dn, 3, Some(ARRAY_BUFFER), false)}));
     }
     for p in &mut prims {
         p["targets"] = json!(targets);
     }
     let input = times(&mut b, nf, scene.fps);
-    let weights: Vec<f32> = (0..nf).flat_map(|f| (0..nf).map(move |t| if t == f { 1.0 } else { 0.0 })).collect();
+    let weights: Vec<f32> = (0..nf)
+        .flat_map(|f| (0..nf).map(move |t| if t == f { 1.0 } else { 0.0 }))
+        .collect();
     let output = b.floats(&weights, 1, None, false);
     let names: Vec<String> = (0..nf).map(|f| format!("frame {f}")).collect();
     let mut gltf = json!({
@@ -295,25 +329,47 @@ pub fn write_skinned(path: &Path, scene: &Scene<'_>, skel: &Skeleton<'_>) -> std
         p["attributes"]["WEIGHTS_0"] = json!(weights);
     }
     // Inverse bind matrices T(−g_j), column-major.
-    let ibm: Vec<f32> = skel.joints.iter().flat_map(|g| [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -g[0], -g[1], -g[2], 1.0]).collect();
+    let ibm: Vec<f32> = skel
+        .joints
+        .iter()
+        .flat_map(|g| {
+            [
+                1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -g[0], -g[1], -g[2],
+                1.0,
+            ]
+        })
+        .collect();
     let ibm = {
         let view = b.view(bytemuck::cast_slice(&ibm), None);
-        b.accessors.push(json!({"bufferView": view, "componentType": 5126, "count": m, "type": "MAT4"}));
+        b.accessors
+            .push(json!({"bufferView": view, "componentType": 5126, "count": m, "type": "MAT4"}));
         b.accessors.len() - 1
     };
     let input = times(&mut b, skel.frames, scene.fps);
     let mut samplers = Vec::new();
     let mut channels = Vec::new();
     for j in 0..m {
-        let tr: Vec<f32> = (0..skel.frames).flat_map(|f| skel.translations[f * m + j]).collect();
-        let rot: Vec<f32> = (0..skel.frames).flat_map(|f| skel.rotations[f * m + j]).collect();
-        let (ta, ra) = (b.floats(&tr, 3, None, false), b.floats(&rot, 4, None, false));
+        let tr: Vec<f32> = (0..skel.frames)
+            .flat_map(|f| skel.translations[f * m + j])
+            .collect();
+        let rot: Vec<f32> = (0..skel.frames)
+            .flat_map(|f| skel.rotations[f * m + j])
+            .collect();
+        let (ta, ra) = (
+            b.floats(&tr, 3, None, false),
+            b.floats(&rot, 4, None, false),
+        );
         for (acc, path) in [(ta, "translation"), (ra, "rotation")] {
             samplers.push(json!({"input": input, "output": acc, "interpolation": "LINEAR"}));
-            channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": 2 + j, "path": path}}));
+            channels.push(
+                json!({"sampler": samplers.len() - 1, "target": {"node": 2 + j, "path": path}}),
+            );
         }
     }
-    let mut nodes = vec![json!({"name": scene.name, "mesh": 0, "skin": 0}), json!({"name": "deformation graph", "children": (2..2 + m).collect::<Vec<_>>()})];
+    let mut nodes = vec![
+        json!({"name": scene.name, "mesh": 0, "skin": 0}),
+        json!({"name": "deformation graph", "children": (2..2 + m).collect::<Vec<_>>()}),
+    ];
     for (j, g) in skel.joints.iter().enumerate() {
         nodes.push(json!({"name": format!("node {j}"), "translation": g}));
     }
@@ -336,7 +392,8 @@ pub fn write_skinned(path: &Path, scene: &Scene<'_>, skel: &Skeleton<'_>) -> std
 
 /// The unit quaternion `(x, y, z, w)` of a proper rotation (row-major), Shepperd's method.
 pub fn quaternion(r: &[f64; 9]) -> [f64; 4] {
-    let (m00, m01, m02, m10, m11, m12, m20, m21, m22) = (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8]);
+    let (m00, m01, m02, m10, m11, m12, m20, m21, m22) =
+        (r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8]);
     let tr = m00 + m11 + m22;
     let q = if tr > 0.0 {
         let s = (tr + 1.0).sqrt() * 2.0;

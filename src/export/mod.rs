@@ -12,7 +12,12 @@ use crate::mesh::{MeshError, RawMesh};
 
 /// Writes `frames` (each one position per file vertex of `raw`, the input's frame) as
 /// `dir/<stem>_0000.obj`, … and returns the paths. The folder is created if needed.
-pub fn write_obj_sequence(dir: &Path, stem: &str, raw: &RawMesh, frames: &[Vec<[f64; 3]>]) -> Result<Vec<PathBuf>, MeshError> {
+pub fn write_obj_sequence(
+    dir: &Path,
+    stem: &str,
+    raw: &RawMesh,
+    frames: &[Vec<[f64; 3]>],
+) -> Result<Vec<PathBuf>, MeshError> {
     std::fs::create_dir_all(dir).map_err(|e| MeshError::io(dir, e))?;
     let mut out = Vec::with_capacity(frames.len());
     for (f, p) in frames.iter().enumerate() {

@@ -32,14 +32,26 @@ impl Backend {
     /// note says why); with [`Preference::Gpu`] an error then. Prints nothing.
     pub fn select(pref: Preference) -> Result<Selected, super::GpuError> {
         Ok(match pref {
-            Preference::Cpu => Selected { backend: Backend::Cpu, note: "backend: CPU (--cpu)".into() },
+            Preference::Cpu => Selected {
+                backend: Backend::Cpu,
+                note: "backend: CPU (--cpu)".into(),
+            },
             Preference::Gpu => {
                 let g = Gpu::new()?;
-                Selected { note: format!("backend: GPU, {} (--gpu)", g.adapter), backend: Backend::Gpu(Box::new(g)) }
+                Selected {
+                    note: format!("backend: GPU, {} (--gpu)", g.adapter),
+                    backend: Backend::Gpu(Box::new(g)),
+                }
             }
             Preference::Auto => match Gpu::new() {
-                Ok(g) => Selected { note: format!("backend: GPU, {}", g.adapter), backend: Backend::Gpu(Box::new(g)) },
-                Err(e) => Selected { backend: Backend::Cpu, note: format!("backend: CPU ({e})") },
+                Ok(g) => Selected {
+                    note: format!("backend: GPU, {}", g.adapter),
+                    backend: Backend::Gpu(Box::new(g)),
+                },
+                Err(e) => Selected {
+                    backend: Backend::Cpu,
+                    note: format!("backend: CPU ({e})"),
+                },
             },
         })
     }
@@ -57,13 +69,21 @@ impl Backend {
     }
 
     /// `V = Φ C` for an n × k basis and k × d coefficients (column-major faer matrices).
-    pub fn decode(&self, phi: faer::MatRef<'_, f64>, c: faer::MatRef<'_, f64>) -> Result<faer::Mat<f64>, super::GpuError> {
+    pub fn decode(
+        &self,
+        phi: faer::MatRef<'_, f64>,
+        c: faer::MatRef<'_, f64>,
+    ) -> Result<faer::Mat<f64>, super::GpuError> {
         let (n, k, d) = (phi.nrows(), phi.ncols(), c.ncols());
         match self {
             Backend::Cpu => Ok(phi * c),
             Backend::Gpu(g) => {
-                let pr: Vec<f32> = (0..n).flat_map(|i| (0..k).map(move |a| phi[(i, a)] as f32)).collect();
-                let cr: Vec<f32> = (0..k).flat_map(|a| (0..d).map(move |j| c[(a, j)] as f32)).collect();
+                let pr: Vec<f32> = (0..n)
+                    .flat_map(|i| (0..k).map(move |a| phi[(i, a)] as f32))
+                    .collect();
+                let cr: Vec<f32> = (0..k)
+                    .flat_map(|a| (0..d).map(move |j| c[(a, j)] as f32))
+                    .collect();
                 let v = basis::decode(g, &pr, &cr, n, k, d, basis::BasisStorage::F32)?;
                 Ok(faer::Mat::from_fn(n, d, |i, j| v[i * d + j] as f64))
             }

@@ -48,13 +48,23 @@ fn half_row_width(k: usize) -> usize {
 /// packed two to a `u32`, the lower half first.
 pub fn pack_f16(phi: &[f32], n: usize, k: usize) -> Vec<u32> {
     let kp = half_row_width(k);
-    let h = |i: usize, a: usize| if a < k { half::f16::from_f32(phi[i * k + a]).to_bits() as u32 } else { 0 };
-    (0..n).flat_map(|i| (0..kp / 2).map(move |p| h(i, 2 * p) | (h(i, 2 * p + 1) << 16))).collect()
+    let h = |i: usize, a: usize| {
+        if a < k {
+            half::f16::from_f32(phi[i * k + a]).to_bits() as u32
+        } else {
+            0
+        }
+    };
+    (0..n)
+        .flat_map(|i| (0..kp / 2).map(move |p| h(i, 2 * p) | (h(i, 2 * p + 1) << 16)))
+        .collect()
 }
 
 /// Φ rounded to f16 and back: what the f16 variant computes with (its CPU reference's input).
 pub fn round_f16(phi: &[f32]) -> Vec<f32> {
-    phi.iter().map(|&x| half::f16::from_f32(x).to_f32()).collect()
+    phi.iter()
+        .map(|&x| half::f16::from_f32(x).to_f32())
+        .collect()
 }
 
 /// The kernels' sources for `storage` (the f16 variants built once from the files' `F16` blocks).
@@ -112,7 +122,16 @@ fn rows_per_range(n: usize, width: usize, limit: u64) -> usize {
 /// Records `V = Φ C`: `phi` N × K (row-major, f32 or packed halves), `coeffs` K × D, `v` N × D
 /// (row-major f32).
 #[allow(clippy::too_many_arguments)]
-pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, coeffs: &wgpu::Buffer, v: &wgpu::Buffer, n: usize, k: usize, d: usize) -> Result<(), GpuError> {
+pub fn record_decode(
+    gpu: &Gpu,
+    enc: &mut wgpu::CommandEncoder,
+    phi: Phi<'_>,
+    coeffs: &wgpu::Buffer,
+    v: &wgpu::Buffer,
+    n: usize,
+    k: usize,
+    d: usize,
+) -> Result<(), GpuError> {
     let kw = phi.storage.row_words(k);
     check(phi.buffer, n * kw, "Φ")?;
     check(coeffs, k * d, "C")?;
@@ -127,15 +146,37 @@ pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, co
         let rows = step.min(n - r0);
         let total = (rows * d) as u32;
         let (gx, gy) = grid(total.div_ceil(64));
-        let params = gpu.upload_uniform("basis_decode.params", &DecodeParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: gx, kp: half_row_width(k) as u32, _pad: [0; 3] });
+        let params = gpu.upload_uniform(
+            "basis_decode.params",
+            &DecodeParams {
+                rows: rows as u32,
+                k: k as u32,
+                d: d as u32,
+                groups_x: gx,
+                kp: half_row_width(k) as u32,
+                _pad: [0; 3],
+            },
+        );
         let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("basis_decode"),
             layout: &layout,
             entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: range_binding(phi.buffer, r0 * kw, rows * kw) },
-                wgpu::BindGroupEntry { binding: 2, resource: range_binding(coeffs, 0, k * d) },
-                wgpu::BindGroupEntry { binding: 3, resource: range_binding(v, r0 * d, rows * d) },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: params.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: range_binding(phi.buffer, r0 * kw, rows * kw),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: range_binding(coeffs, 0, k * d),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: range_binding(v, r0 * d, rows * d),
+                },
             ],
         });
         dispatch(enc, "basis_decode", &pipeline, &bind, (gx, gy));
@@ -148,14 +189,27 @@ pub fn record_decode(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, co
 /// K × D. Needs `K · D ≤ 4096` and `K + D ≤ 224` (the kernel's per-invocation outputs and tile
 /// width).
 #[allow(clippy::too_many_arguments)]
-pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, mass: &wgpu::Buffer, v: &wgpu::Buffer, coeffs: &wgpu::Buffer, n: usize, k: usize, d: usize) -> Result<(), GpuError> {
+pub fn record_project(
+    gpu: &Gpu,
+    enc: &mut wgpu::CommandEncoder,
+    phi: Phi<'_>,
+    mass: &wgpu::Buffer,
+    v: &wgpu::Buffer,
+    coeffs: &wgpu::Buffer,
+    n: usize,
+    k: usize,
+    d: usize,
+) -> Result<(), GpuError> {
     let kw = phi.storage.row_words(k);
     check(phi.buffer, n * kw, "Φ")?;
     check(mass, n, "M")?;
     check(v, n * d, "V")?;
     check(coeffs, k * d, "C")?;
     if k * d > 4096 || k + d > 224 {
-        return Err(GpuError::Shape { op: "basis_project", detail: format!("K = {k}, D = {d}: the kernel handles K·D ≤ 4096 and K + D ≤ 224") });
+        return Err(GpuError::Shape {
+            op: "basis_project",
+            detail: format!("K = {k}, D = {d}: the kernel handles K·D ≤ 4096 and K + D ≤ 224"),
+        });
     }
     let (_, _, name, src) = sources(phi.storage);
     let partial = gpu.pipeline_entry(name, src, "partial")?;
@@ -171,30 +225,74 @@ pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, m
         let rows = step.min(n - r0);
         let params = gpu.upload_uniform(
             "basis_project.params",
-            &ProjectParams { rows: rows as u32, k: k as u32, d: d as u32, groups_x: groups as u32, accumulate: (r0 > 0) as u32, kp: half_row_width(k) as u32, _pad: [0; 2] },
+            &ProjectParams {
+                rows: rows as u32,
+                k: k as u32,
+                d: d as u32,
+                groups_x: groups as u32,
+                accumulate: (r0 > 0) as u32,
+                kp: half_row_width(k) as u32,
+                _pad: [0; 2],
+            },
         );
         let pb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("basis_project.partial"),
             layout: &partial.get_bind_group_layout(0),
             entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: range_binding(phi.buffer, r0 * kw, rows * kw) },
-                wgpu::BindGroupEntry { binding: 2, resource: range_binding(mass, r0, rows) },
-                wgpu::BindGroupEntry { binding: 3, resource: range_binding(v, r0 * d, rows * d) },
-                wgpu::BindGroupEntry { binding: 4, resource: partials.binding() },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: params.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: range_binding(phi.buffer, r0 * kw, rows * kw),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: range_binding(mass, r0, rows),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: range_binding(v, r0 * d, rows * d),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: partials.binding(),
+                },
             ],
         });
         let cb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("basis_project.combine"),
             layout: &combine.get_bind_group_layout(0),
             entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: partials.binding() },
-                wgpu::BindGroupEntry { binding: 5, resource: range_binding(coeffs, 0, k * d) },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: params.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: partials.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: range_binding(coeffs, 0, k * d),
+                },
             ],
         });
-        dispatch(enc, "basis_project.partial", &partial, &pb, (groups as u32, 1));
-        dispatch(enc, "basis_project.combine", &combine, &cb, (((k * d) as u32).div_ceil(256), 1));
+        dispatch(
+            enc,
+            "basis_project.partial",
+            &partial,
+            &pb,
+            (groups as u32, 1),
+        );
+        dispatch(
+            enc,
+            "basis_project.combine",
+            &combine,
+            &cb,
+            (((k * d) as u32).div_ceil(256), 1),
+        );
         r0 += rows;
     }
     Ok(())
@@ -202,13 +300,26 @@ pub fn record_project(gpu: &Gpu, enc: &mut wgpu::CommandEncoder, phi: Phi<'_>, m
 
 fn check(buf: &wgpu::Buffer, floats: usize, what: &str) -> Result<(), GpuError> {
     if buf.size() < (floats * 4) as u64 {
-        return Err(GpuError::Shape { op: "basis", detail: format!("{what} needs {} bytes, the buffer has {}", floats * 4, buf.size()) });
+        return Err(GpuError::Shape {
+            op: "basis",
+            detail: format!(
+                "{what} needs {} bytes, the buffer has {}",
+                floats * 4,
+                buf.size()
+            ),
+        });
     }
     Ok(())
 }
 
 /// Φ uploaded as `storage` says, from the pool.
-fn upload_phi<'a>(gpu: &'a Gpu, phi: &[f32], n: usize, k: usize, storage: BasisStorage) -> super::Pooled<'a> {
+fn upload_phi<'a>(
+    gpu: &'a Gpu,
+    phi: &[f32],
+    n: usize,
+    k: usize,
+    storage: BasisStorage,
+) -> super::Pooled<'a> {
     match storage {
         BasisStorage::F32 => gpu.upload_pooled("Φ", phi),
         BasisStorage::F16 => gpu.upload_pooled("Φ.f16", &pack_f16(phi, n, k)),
@@ -216,13 +327,50 @@ fn upload_phi<'a>(gpu: &'a Gpu, phi: &[f32], n: usize, k: usize, storage: BasisS
 }
 
 /// Convenience: `V = Φ C` with uploads and readback (pooled buffers), Φ stored as `storage`.
-pub fn decode(gpu: &Gpu, phi: &[f32], coeffs: &[f32], n: usize, k: usize, d: usize, storage: BasisStorage) -> Result<Vec<f32>, GpuError> {
+pub fn decode(
+    gpu: &Gpu,
+    phi: &[f32],
+    coeffs: &[f32],
+    n: usize,
+    k: usize,
+    d: usize,
+    storage: BasisStorage,
+) -> Result<Vec<f32>, GpuError> {
     if phi.len() != n * k || coeffs.len() != k * d {
-        return Err(GpuError::Shape { op: "basis_decode", detail: format!("Φ has {} values (N·K = {}), C has {} (K·D = {})", phi.len(), n * k, coeffs.len(), k * d) });
+        return Err(GpuError::Shape {
+            op: "basis_decode",
+            detail: format!(
+                "Φ has {} values (N·K = {}), C has {} (K·D = {})",
+                phi.len(),
+                n * k,
+                coeffs.len(),
+                k * d
+            ),
+        });
     }
-    let (pb, cb, vb) = (upload_phi(gpu, phi, n, k, storage), gpu.upload_pooled("C", coeffs), gpu.scratch("V", n * d));
-    let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("basis_decode") });
-    record_decode(gpu, &mut enc, Phi { buffer: &pb, storage }, &cb, &vb, n, k, d)?;
+    let (pb, cb, vb) = (
+        upload_phi(gpu, phi, n, k, storage),
+        gpu.upload_pooled("C", coeffs),
+        gpu.scratch("V", n * d),
+    );
+    let mut enc = gpu
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("basis_decode"),
+        });
+    record_decode(
+        gpu,
+        &mut enc,
+        Phi {
+            buffer: &pb,
+            storage,
+        },
+        &cb,
+        &vb,
+        n,
+        k,
+        d,
+    )?;
     gpu.queue.submit([enc.finish()]);
     gpu.read_f32("V", &vb, n * d)
 }
@@ -230,13 +378,54 @@ pub fn decode(gpu: &Gpu, phi: &[f32], coeffs: &[f32], n: usize, k: usize, d: usi
 /// Convenience: `C = Φᵀ(M ∘ V)` with uploads and readback (pooled buffers), Φ stored as
 /// `storage`.
 #[allow(clippy::too_many_arguments)]
-pub fn project(gpu: &Gpu, phi: &[f32], mass: &[f32], v: &[f32], n: usize, k: usize, d: usize, storage: BasisStorage) -> Result<Vec<f32>, GpuError> {
+pub fn project(
+    gpu: &Gpu,
+    phi: &[f32],
+    mass: &[f32],
+    v: &[f32],
+    n: usize,
+    k: usize,
+    d: usize,
+    storage: BasisStorage,
+) -> Result<Vec<f32>, GpuError> {
     if phi.len() != n * k || mass.len() != n || v.len() != n * d {
-        return Err(GpuError::Shape { op: "basis_project", detail: format!("Φ has {} values (N·K = {}), M {} (N = {n}), V {} (N·D = {})", phi.len(), n * k, mass.len(), v.len(), n * d) });
+        return Err(GpuError::Shape {
+            op: "basis_project",
+            detail: format!(
+                "Φ has {} values (N·K = {}), M {} (N = {n}), V {} (N·D = {})",
+                phi.len(),
+                n * k,
+                mass.len(),
+                v.len(),
+                n * d
+            ),
+        });
     }
-    let (pb, mb, vb, cb) = (upload_phi(gpu, phi, n, k, storage), gpu.upload_pooled("M", mass), gpu.upload_pooled("V", v), gpu.scratch("C", k * d));
-    let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("basis_project") });
-    record_project(gpu, &mut enc, Phi { buffer: &pb, storage }, &mb, &vb, &cb, n, k, d)?;
+    let (pb, mb, vb, cb) = (
+        upload_phi(gpu, phi, n, k, storage),
+        gpu.upload_pooled("M", mass),
+        gpu.upload_pooled("V", v),
+        gpu.scratch("C", k * d),
+    );
+    let mut enc = gpu
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("basis_project"),
+        });
+    record_project(
+        gpu,
+        &mut enc,
+        Phi {
+            buffer: &pb,
+            storage,
+        },
+        &mb,
+        &vb,
+        &cb,
+        n,
+        k,
+        d,
+    )?;
     gpu.queue.submit([enc.finish()]);
     gpu.read_f32("C", &cb, k * d)
 }
@@ -278,7 +467,9 @@ mod tests {
     #[test]
     fn packed_halves_hold_the_rounded_basis() {
         let (n, k) = (5, 3);
-        let phi: Vec<f32> = (0..n * k).map(|i| (i as f32 * 0.37 - 2.0).sin() * 1.5).collect();
+        let phi: Vec<f32> = (0..n * k)
+            .map(|i| (i as f32 * 0.37 - 2.0).sin() * 1.5)
+            .collect();
         let packed = pack_f16(&phi, n, k);
         assert_eq!(packed.len(), n * 2);
         let rounded = round_f16(&phi);
@@ -288,7 +479,10 @@ mod tests {
                 let x = half::f16::from_bits(h as u16).to_f32();
                 if a < k {
                     assert_eq!(x, rounded[i * k + a], "row {i} entry {a}");
-                    assert!((x - phi[i * k + a]).abs() <= phi[i * k + a].abs() * 2f32.powi(-11), "row {i} entry {a}: rounding");
+                    assert!(
+                        (x - phi[i * k + a]).abs() <= phi[i * k + a].abs() * 2f32.powi(-11),
+                        "row {i} entry {a}: rounding"
+                    );
                 } else {
                     assert_eq!(h, 0, "row {i}: padding");
                 }

@@ -68,11 +68,21 @@ pub const GEMV_ROWS: usize = 32;
 pub fn linear_source(storage: WeightStorage, subgroups: bool) -> (&'static str, &'static str) {
     static SRC: [std::sync::OnceLock<String>; 4] = [const { std::sync::OnceLock::new() }; 4];
     let slot = (storage == WeightStorage::F16) as usize * 2 + subgroups as usize;
-    let name = ["linear", "linear_subgroup", "linear_f16", "linear_f16_subgroup"][slot];
+    let name = [
+        "linear",
+        "linear_subgroup",
+        "linear_f16",
+        "linear_f16_subgroup",
+    ][slot];
     let src = SRC[slot].get_or_init(|| {
         let mut src = LINEAR.to_string();
         if storage == WeightStorage::F16 {
-            src = super::variant_source("linear.wgsl", &src, "fn wload(i: u32) -> f32 {\n    return weights[i];\n}", "F16");
+            src = super::variant_source(
+                "linear.wgsl",
+                &src,
+                "fn wload(i: u32) -> f32 {\n    return weights[i];\n}",
+                "F16",
+            );
         }
         if subgroups {
             src = super::variant_source("linear.wgsl", &src, "", "SUBGROUP");
@@ -153,22 +163,45 @@ impl GpuDenoiser {
     /// variants where a hardware device has subgroups. (On lavapipe, whose subgroups are its
     /// 8-wide SIMD emulated, the plain kernels were faster: batch 1, DDIM 10, 46–49 ms/step
     /// against 67–84.)
-    pub fn with_storage(gpu: &Gpu, layout: &Layout, params: &[f64], storage: WeightStorage) -> Result<GpuDenoiser, GpuError> {
+    pub fn with_storage(
+        gpu: &Gpu,
+        layout: &Layout,
+        params: &[f64],
+        storage: WeightStorage,
+    ) -> Result<GpuDenoiser, GpuError> {
         Self::with_variants(gpu, layout, params, storage, gpu.subgroups && !gpu.software)
     }
 
     /// As [`with_storage`](Self::with_storage), choosing the subgroup variants explicitly (an
     /// error on a device without subgroups).
-    pub fn with_variants(gpu: &Gpu, layout: &Layout, params: &[f64], storage: WeightStorage, subgroups: bool) -> Result<GpuDenoiser, GpuError> {
+    pub fn with_variants(
+        gpu: &Gpu,
+        layout: &Layout,
+        params: &[f64],
+        storage: WeightStorage,
+        subgroups: bool,
+    ) -> Result<GpuDenoiser, GpuError> {
         if subgroups && !gpu.subgroups {
-            return Err(GpuError::Kernel { kernel: "layernorm_subgroup", reason: format!("{} has no subgroup operations", gpu.adapter) });
+            return Err(GpuError::Kernel {
+                kernel: "layernorm_subgroup",
+                reason: format!("{} has no subgroup operations", gpu.adapter),
+            });
         }
         if params.len() != layout.len {
-            return Err(GpuError::Shape { op: "denoiser", detail: format!("{} parameters for a layout of {}", params.len(), layout.len) });
+            return Err(GpuError::Shape {
+                op: "denoiser",
+                detail: format!("{} parameters for a layout of {}", params.len(), layout.len),
+            });
         }
         let c = &layout.config;
         if c.frames > 64 || c.k > 64 {
-            return Err(GpuError::Shape { op: "attention", detail: format!("T = {} and k = {}: the attention kernel takes at most 64 keys", c.frames, c.k) });
+            return Err(GpuError::Shape {
+                op: "attention",
+                detail: format!(
+                    "T = {} and k = {}: the attention kernel takes at most 64 keys",
+                    c.frames, c.k
+                ),
+            });
         }
         let w: Vec<f32> = params.iter().map(|&x| x as f32).collect();
         // Compile every pipeline now, so a broken kernel fails here with its name.
@@ -181,11 +214,17 @@ impl GpuDenoiser {
                 let (name, src) = linear_source(storage, false);
                 gpu.pipeline_entry(name, src, "main")?;
                 gpu.pipeline_entry(name, src, "gemv")?;
-                let mut packed: Vec<u32> = params.chunks(2).map(|c| {
-                    let lo = half::f16::from_f64(c[0]).to_bits() as u32;
-                    let hi = c.get(1).map(|&x| half::f16::from_f64(x).to_bits() as u32).unwrap_or(0);
-                    lo | (hi << 16)
-                }).collect();
+                let mut packed: Vec<u32> = params
+                    .chunks(2)
+                    .map(|c| {
+                        let lo = half::f16::from_f64(c[0]).to_bits() as u32;
+                        let hi = c
+                            .get(1)
+                            .map(|&x| half::f16::from_f64(x).to_bits() as u32)
+                            .unwrap_or(0);
+                        lo | (hi << 16)
+                    })
+                    .collect();
                 packed.push(0);
                 Some(gpu.upload("denoiser.weights_f16", &packed))
             }
@@ -197,10 +236,21 @@ impl GpuDenoiser {
             gpu.pipeline_entry(name, src, "gemv_subgroup")?;
         }
         let band = (c.band_limit > 0).then(|| {
-            let p: Vec<f32> = crate::denoiser::model::band_projection(c.frames, c.band_limit).iter().map(|&v| v as f32).collect();
+            let p: Vec<f32> = crate::denoiser::model::band_projection(c.frames, c.band_limit)
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
             gpu.upload("denoiser.band", &p)
         });
-        Ok(GpuDenoiser { layout: layout.clone(), storage, subgroups, gemv_rows: GEMV_ROWS, weights: gpu.upload("denoiser.weights", &w), half, band })
+        Ok(GpuDenoiser {
+            layout: layout.clone(),
+            storage,
+            subgroups,
+            gemv_rows: GEMV_ROWS,
+            weights: gpu.upload("denoiser.weights", &w),
+            half,
+            band,
+        })
     }
 
     /// Activation buffers for batch `b`.
@@ -234,40 +284,85 @@ impl GpuDenoiser {
     }
 
     /// Writes the inputs of one forward into `a` (f32; actions as u32).
-    pub fn write_inputs(&self, gpu: &Gpu, a: &Activations, inp: &Inputs<'_>) -> Result<(), GpuError> {
+    pub fn write_inputs(
+        &self,
+        gpu: &Gpu,
+        a: &Activations,
+        inp: &Inputs<'_>,
+    ) -> Result<(), GpuError> {
         let c = &self.layout.config;
         let (k, t, b) = (c.k, c.frames, a.batch);
-        let bad = |d: String| Err(GpuError::Shape { op: "denoiser", detail: d });
-        if inp.x.len() != b * t * k * 3 || inp.c0.len() != b * c.condition_width() || inp.t.len() != b || inp.action.len() != b {
-            return bad(format!("batch {b}: x {}, c0 {}, t {}, action {} (expected {}, {}, {b}, {b})", inp.x.len(), inp.c0.len(), inp.t.len(), inp.action.len(), b * t * k * 3, b * c.condition_width()));
+        let bad = |d: String| {
+            Err(GpuError::Shape {
+                op: "denoiser",
+                detail: d,
+            })
+        };
+        if inp.x.len() != b * t * k * 3
+            || inp.c0.len() != b * c.condition_width()
+            || inp.t.len() != b
+            || inp.action.len() != b
+        {
+            return bad(format!(
+                "batch {b}: x {}, c0 {}, t {}, action {} (expected {}, {}, {b}, {b})",
+                inp.x.len(),
+                inp.c0.len(),
+                inp.t.len(),
+                inp.action.len(),
+                b * t * k * 3,
+                b * c.condition_width()
+            ));
         }
         if self.layout.feature.is_some() && inp.feature.len() != b * k * c.feature_dim {
-            return bad(format!("feature has {} values, expected B·k·C = {}", inp.feature.len(), b * k * c.feature_dim));
+            return bad(format!(
+                "feature has {} values, expected B·k·C = {}",
+                inp.feature.len(),
+                b * k * c.feature_dim
+            ));
         }
         if !inp.skip.is_empty() && inp.skip.len() != b {
             return bad(format!("skip has {} values, expected {b}", inp.skip.len()));
         }
         if c.x0_skip && (inp.skip.len() != b || inp.out_scale.len() != b) {
-            return bad(format!("an x₀-skip model needs skip and out_scale of {b} values, got {} and {}", inp.skip.len(), inp.out_scale.len()));
+            return bad(format!(
+                "an x₀-skip model needs skip and out_scale of {b} values, got {} and {}",
+                inp.skip.len(),
+                inp.out_scale.len()
+            ));
         }
         if let Some(&ac) = inp.action.iter().find(|&&x| x > c.actions) {
-            return bad(format!("action index {ac} > {} (the \"no action\" row)", c.actions));
+            return bad(format!(
+                "action index {ac} > {} (the \"no action\" row)",
+                c.actions
+            ));
         }
         let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-        gpu.queue.write_buffer(&a.x, 0, bytemuck::cast_slice(&f32s(inp.x)));
-        gpu.queue.write_buffer(&a.c0, 0, bytemuck::cast_slice(&f32s(inp.c0)));
-        gpu.queue.write_buffer(&a.t, 0, bytemuck::cast_slice(&f32s(inp.t)));
+        gpu.queue
+            .write_buffer(&a.x, 0, bytemuck::cast_slice(&f32s(inp.x)));
+        gpu.queue
+            .write_buffer(&a.c0, 0, bytemuck::cast_slice(&f32s(inp.c0)));
+        gpu.queue
+            .write_buffer(&a.t, 0, bytemuck::cast_slice(&f32s(inp.t)));
         let acts: Vec<u32> = inp.action.iter().map(|&x| x as u32).collect();
-        gpu.queue.write_buffer(&a.action, 0, bytemuck::cast_slice(&acts));
+        gpu.queue
+            .write_buffer(&a.action, 0, bytemuck::cast_slice(&acts));
         if self.layout.feature.is_some() {
-            gpu.queue.write_buffer(&a.feature, 0, bytemuck::cast_slice(&f32s(inp.feature)));
+            gpu.queue
+                .write_buffer(&a.feature, 0, bytemuck::cast_slice(&f32s(inp.feature)));
         }
         if c.x0_skip {
             // The (√ᾱ, 1/√(1−ᾱ)) pairs the sampler keeps there for an x₀ model.
-            let pairs: Vec<f32> = inp.skip.iter().zip(inp.out_scale).flat_map(|(&s, &o)| [s as f32, (1.0 / o) as f32]).collect();
-            gpu.queue.write_buffer(&a.skip, 0, bytemuck::cast_slice(&pairs));
+            let pairs: Vec<f32> = inp
+                .skip
+                .iter()
+                .zip(inp.out_scale)
+                .flat_map(|(&s, &o)| [s as f32, (1.0 / o) as f32])
+                .collect();
+            gpu.queue
+                .write_buffer(&a.skip, 0, bytemuck::cast_slice(&pairs));
         } else if !inp.skip.is_empty() {
-            gpu.queue.write_buffer(&a.skip, 0, bytemuck::cast_slice(&f32s(inp.skip)));
+            gpu.queue
+                .write_buffer(&a.skip, 0, bytemuck::cast_slice(&f32s(inp.skip)));
         }
         Ok(())
     }
@@ -275,7 +370,13 @@ impl GpuDenoiser {
     /// Records one forward pass over the inputs in `a` into `enc`; `ε̂` lands in `a.out`.
     /// `skip`: whether `a.skip` holds the ε-skip coefficients to add. (A caller running many
     /// forwards over the same buffers builds the [`ForwardPlan`] once and replays it.)
-    pub fn record_forward(&self, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, a: &Activations, skip: bool) -> Result<(), GpuError> {
+    pub fn record_forward(
+        &self,
+        gpu: &Gpu,
+        enc: &mut wgpu::CommandEncoder,
+        a: &Activations,
+        skip: bool,
+    ) -> Result<(), GpuError> {
         self.plan(gpu, a, skip)?.record(enc);
         Ok(())
     }
@@ -296,23 +397,77 @@ impl GpuDenoiser {
         if c.first_frame_condition {
             self.linear(gpu, enc, &l.input, n * k, &a.x, &a.h, Act::None, false)?;
         } else {
-            self.embed(gpu, enc, "assemble", [(n * k * 6) as u32, k as u32, t as u32, 1, 0, 0], &a.x, &a.c0, &a.action, &a.xin)?;
+            self.embed(
+                gpu,
+                enc,
+                "assemble",
+                [(n * k * 6) as u32, k as u32, t as u32, 1, 0, 0],
+                &a.x,
+                &a.c0,
+                &a.action,
+                &a.xin,
+            )?;
             self.linear(gpu, enc, &l.input, n * k, &a.xin, &a.h, Act::None, false)?;
         }
-        self.embed(gpu, enc, "add_rows", [(n * d) as u32, d as u32, 1, t as u32, l.pos as u32, 0], w, &a.t, &a.action, &a.h)?;
+        self.embed(
+            gpu,
+            enc,
+            "add_rows",
+            [(n * d) as u32, d as u32, 1, t as u32, l.pos as u32, 0],
+            w,
+            &a.t,
+            &a.action,
+            &a.h,
+        )?;
         // Conditioning vector per sample: MLP(sinusoid(t)) + action row.
-        self.embed(gpu, enc, "timestep", [(b * d) as u32, d as u32, 1, 1, 0, 0], w, &a.t, &a.action, &a.tsin)?;
+        self.embed(
+            gpu,
+            enc,
+            "timestep",
+            [(b * d) as u32, d as u32, 1, 1, 0, 0],
+            w,
+            &a.t,
+            &a.action,
+            &a.tsin,
+        )?;
         self.linear(gpu, enc, &l.time1, b, &a.tsin, &a.t1, Act::Silu, false)?;
         self.linear(gpu, enc, &l.time2, b, &a.t1, &a.cond, Act::None, false)?;
-        self.embed(gpu, enc, "add_action", [(b * d) as u32, d as u32, 1, 1, l.action as u32, 0], w, &a.t, &a.action, &a.cond)?;
+        self.embed(
+            gpu,
+            enc,
+            "add_action",
+            [(b * d) as u32, d as u32, 1, 1, l.action as u32, 0],
+            w,
+            &a.t,
+            &a.action,
+            &a.cond,
+        )?;
         if let Some(ff) = &l.first_frame {
             self.linear(gpu, enc, ff, b, &a.c0, &a.cond, Act::None, true)?;
         }
-        self.embed(gpu, enc, "add_rows", [(n * d) as u32, d as u32, t as u32, b as u32, 0, 0], &a.cond, &a.t, &a.action, &a.h)?;
+        self.embed(
+            gpu,
+            enc,
+            "add_rows",
+            [(n * d) as u32, d as u32, t as u32, b as u32, 0, 0],
+            &a.cond,
+            &a.t,
+            &a.action,
+            &a.h,
+        )?;
         // Shape tokens.
         if let Some((lin, fpos)) = &l.feature {
             self.linear(gpu, enc, lin, b * k, &a.feature, &a.feat, Act::None, false)?;
-            self.embed(gpu, enc, "add_rows", [(b * k * d) as u32, d as u32, 1, k as u32, *fpos as u32, 0], w, &a.t, &a.action, &a.feat)?;
+            self.embed(
+                gpu,
+                enc,
+                "add_rows",
+                [(b * k * d) as u32, d as u32, 1, k as u32, *fpos as u32, 0],
+                w,
+                &a.t,
+                &a.action,
+                &a.feat,
+            )?;
         }
         for blk in &l.blocks {
             self.layernorm(gpu, enc, &blk.ln1, n, d, &a.h, &a.ln)?;
@@ -339,16 +494,66 @@ impl GpuDenoiser {
         let pre = if self.band.is_some() { &a.xin } else { &a.out };
         self.linear(gpu, enc, &l.output, n, &a.ln, pre, Act::None, false)?;
         if c.x0_skip {
-            self.embed(gpu, enc, "x0_skip", [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, pre)?;
+            self.embed(
+                gpu,
+                enc,
+                "x0_skip",
+                [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32],
+                &a.x,
+                &a.skip,
+                &a.action,
+                pre,
+            )?;
         }
         if let Some(band) = &self.band {
-            self.embed(gpu, enc, "band", [(n * k * 3) as u32, (k * 3) as u32, t as u32, 1, 0, (t * k * 3) as u32], pre, band, &a.action, &a.out)?;
+            self.embed(
+                gpu,
+                enc,
+                "band",
+                [
+                    (n * k * 3) as u32,
+                    (k * 3) as u32,
+                    t as u32,
+                    1,
+                    0,
+                    (t * k * 3) as u32,
+                ],
+                pre,
+                band,
+                &a.action,
+                &a.out,
+            )?;
         }
         if c.prediction == Prediction::X0 {
-            self.embed(gpu, enc, "pin_first", [(b * k * 3) as u32, (k * 3) as u32, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
+            self.embed(
+                gpu,
+                enc,
+                "pin_first",
+                [
+                    (b * k * 3) as u32,
+                    (k * 3) as u32,
+                    1,
+                    1,
+                    0,
+                    (t * k * 3) as u32,
+                ],
+                &a.x,
+                &a.skip,
+                &a.action,
+                &a.out,
+            )?;
         }
         if skip {
-            self.embed(gpu, enc, "skip", [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32], &a.x, &a.skip, &a.action, &a.out)?;
+            self.embed(
+                gpu,
+                enc,
+                "skip",
+                [(n * k * 3) as u32, 1, 1, 1, 0, (t * k * 3) as u32],
+                &a.x,
+                &a.skip,
+                &a.action,
+                &a.out,
+            )?;
         }
         Ok(ForwardPlan::build(gpu, plan))
     }
@@ -360,7 +565,16 @@ impl GpuDenoiser {
         let c = &self.layout.config;
         let per = c.frames * c.k * 3;
         let mut plan = Vec::new();
-        self.embed(gpu, &mut plan, "x0_eps", [(a.batch * per) as u32, 1, 1, 1, 0, per as u32], &a.x, &a.skip, &a.action, &a.out)?;
+        self.embed(
+            gpu,
+            &mut plan,
+            "x0_eps",
+            [(a.batch * per) as u32, 1, 1, 1, 0, per as u32],
+            &a.x,
+            &a.skip,
+            &a.action,
+            &a.out,
+        )?;
         Ok(ForwardPlan::build(gpu, plan))
     }
 
@@ -369,15 +583,34 @@ impl GpuDenoiser {
     pub fn forward(&self, gpu: &Gpu, inp: &Inputs<'_>) -> Result<Vec<f32>, GpuError> {
         let a = self.activations(gpu, inp.t.len());
         self.write_inputs(gpu, &a, inp)?;
-        let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("denoiser") });
-        self.record_forward(gpu, &mut enc, &a, self.layout.config.eps_skip && !inp.skip.is_empty())?;
+        let mut enc = gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("denoiser"),
+            });
+        self.record_forward(
+            gpu,
+            &mut enc,
+            &a,
+            self.layout.config.eps_skip && !inp.skip.is_empty(),
+        )?;
         gpu.queue.submit([enc.finish()]);
         let c = &self.layout.config;
         gpu.read_f32("denoiser.out", &a.out, a.batch * c.frames * c.k * 3)
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn linear<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, lin: &Lin, n: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer, act: Act, accumulate: bool) -> Result<(), GpuError> {
+    fn linear<'b>(
+        &'b self,
+        gpu: &Gpu,
+        enc: &mut Vec<Planned<'b>>,
+        lin: &Lin,
+        n: usize,
+        x: &'b wgpu::Buffer,
+        y: &'b wgpu::Buffer,
+        act: Act,
+        accumulate: bool,
+    ) -> Result<(), GpuError> {
         let gemv = n <= self.gemv_rows;
         // Small batches: the gemv entry, its subgroup form where the variants are on.
         let (entry, label) = match (gemv, self.subgroups) {
@@ -388,45 +621,123 @@ impl GpuDenoiser {
         let (name, src) = linear_source(self.storage, gemv && self.subgroups);
         let pipe = gpu.pipeline_entry(name, src, entry)?;
         let flags = BIAS | ((act as u32) << 1) | if accumulate { ACCUMULATE } else { 0 };
-        let p = LinearParams { n: n as u32, i: lin.i as u32, o: lin.o as u32, flags, x_off: 0, w_off: lin.off as u32, b_off: (lin.off + lin.i * lin.o) as u32, y_off: 0 };
-        let groups = if gemv { (lin.o.div_ceil(64) as u32, n.div_ceil(32) as u32) } else { (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32) };
+        let p = LinearParams {
+            n: n as u32,
+            i: lin.i as u32,
+            o: lin.o as u32,
+            flags,
+            x_off: 0,
+            w_off: lin.off as u32,
+            b_off: (lin.off + lin.i * lin.o) as u32,
+            y_off: 0,
+        };
+        let groups = if gemv {
+            (lin.o.div_ceil(64) as u32, n.div_ceil(32) as u32)
+        } else {
+            (lin.o.div_ceil(16) as u32, n.div_ceil(16) as u32)
+        };
         if groups.1 > 65_535 {
-            return Err(GpuError::Shape { op: "linear", detail: format!("{n} rows: at most 1,048,560 per dispatch") });
+            return Err(GpuError::Shape {
+                op: "linear",
+                detail: format!("{n} rows: at most 1,048,560 per dispatch"),
+            });
         }
         let mut buffers = vec![(1, &self.weights), (2, x), (3, y)];
         if let Some(h) = &self.half {
             buffers.push((4, h));
         }
-        enc.push(Planned { label, pipe, params: bytemuck::bytes_of(&p).to_vec(), buffers, groups });
+        enc.push(Planned {
+            label,
+            pipe,
+            params: bytemuck::bytes_of(&p).to_vec(),
+            buffers,
+            groups,
+        });
         Ok(())
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn layernorm<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, norm: &Norm, n: usize, c: usize, x: &'b wgpu::Buffer, y: &'b wgpu::Buffer) -> Result<(), GpuError> {
-        let pipe = if self.subgroups { gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")? } else { gpu.pipeline_entry("layernorm", LAYERNORM, "main")? };
+    fn layernorm<'b>(
+        &'b self,
+        gpu: &Gpu,
+        enc: &mut Vec<Planned<'b>>,
+        norm: &Norm,
+        n: usize,
+        c: usize,
+        x: &'b wgpu::Buffer,
+        y: &'b wgpu::Buffer,
+    ) -> Result<(), GpuError> {
+        let pipe = if self.subgroups {
+            gpu.pipeline_entry("layernorm_subgroup", LAYERNORM_SUBGROUP, "main")?
+        } else {
+            gpu.pipeline_entry("layernorm", LAYERNORM, "main")?
+        };
         let mut row0 = 0;
         while row0 < n {
             let rows = (n - row0).min(65_535);
-            let params = Params8([n as u32, c as u32, norm.off as u32, (norm.off + norm.c) as u32, row0 as u32, 0, 0, 0]);
-            enc.push(Planned { label: "layernorm", pipe: pipe.clone(), params: bytemuck::bytes_of(&params).to_vec(), buffers: vec![(1, &self.weights), (2, x), (3, y)], groups: (rows as u32, 1) });
+            let params = Params8([
+                n as u32,
+                c as u32,
+                norm.off as u32,
+                (norm.off + norm.c) as u32,
+                row0 as u32,
+                0,
+                0,
+                0,
+            ]);
+            enc.push(Planned {
+                label: "layernorm",
+                pipe: pipe.clone(),
+                params: bytemuck::bytes_of(&params).to_vec(),
+                buffers: vec![(1, &self.weights), (2, x), (3, y)],
+                groups: (rows as u32, 1),
+            });
             row0 += rows;
         }
         Ok(())
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn attention<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, b: usize, tq: usize, tk: usize, heads: usize, hd: usize, a: &'b Activations) -> Result<(), GpuError> {
+    fn attention<'b>(
+        &'b self,
+        gpu: &Gpu,
+        enc: &mut Vec<Planned<'b>>,
+        b: usize,
+        tq: usize,
+        tk: usize,
+        heads: usize,
+        hd: usize,
+        a: &'b Activations,
+    ) -> Result<(), GpuError> {
         let rows = b * heads * tq;
         if self.subgroups {
             if tk > 64 {
-                return Err(GpuError::Shape { op: "attention_subgroup", detail: format!("{tk} keys (at most 64)") });
+                return Err(GpuError::Shape {
+                    op: "attention_subgroup",
+                    detail: format!("{tk} keys (at most 64)"),
+                });
             }
             let pipe = gpu.pipeline_entry("attention_subgroup", ATTENTION_SUBGROUP, "main")?;
             let mut row0 = 0;
             while row0 < rows {
                 let n = (rows - row0).min(65_535);
-                let params = Params8([b as u32, tq as u32, tk as u32, heads as u32, hd as u32, row0 as u32, 0, 0]);
-                enc.push(Planned { label: "attention_subgroup", pipe: pipe.clone(), params: bytemuck::bytes_of(&params).to_vec(), buffers: vec![(1, &a.q), (2, &a.k), (3, &a.v), (4, &a.att)], groups: (n as u32, 1) });
+                let params = Params8([
+                    b as u32,
+                    tq as u32,
+                    tk as u32,
+                    heads as u32,
+                    hd as u32,
+                    row0 as u32,
+                    0,
+                    0,
+                ]);
+                enc.push(Planned {
+                    label: "attention_subgroup",
+                    pipe: pipe.clone(),
+                    params: bytemuck::bytes_of(&params).to_vec(),
+                    buffers: vec![(1, &a.q), (2, &a.k), (3, &a.v), (4, &a.att)],
+                    groups: (n as u32, 1),
+                });
                 row0 += n;
             }
             return Ok(());
@@ -434,19 +745,49 @@ impl GpuDenoiser {
         let pipe = gpu.pipeline_entry("attention", ATTENTION, "main")?;
         let groups = rows.div_ceil(64);
         if groups > 65_535 || tk > 64 {
-            return Err(GpuError::Shape { op: "attention", detail: format!("{rows} query rows (at most 4,194,240) and {tk} keys (at most 64)") });
+            return Err(GpuError::Shape {
+                op: "attention",
+                detail: format!("{rows} query rows (at most 4,194,240) and {tk} keys (at most 64)"),
+            });
         }
-        let params = Params8([b as u32, tq as u32, tk as u32, heads as u32, hd as u32, 0, 0, 0]);
-        enc.push(Planned { label: "attention", pipe, params: bytemuck::bytes_of(&params).to_vec(), buffers: vec![(1, &a.q), (2, &a.k), (3, &a.v), (4, &a.att)], groups: (groups as u32, 1) });
+        let params = Params8([
+            b as u32,
+            tq as u32,
+            tk as u32,
+            heads as u32,
+            hd as u32,
+            0,
+            0,
+            0,
+        ]);
+        enc.push(Planned {
+            label: "attention",
+            pipe,
+            params: bytemuck::bytes_of(&params).to_vec(),
+            buffers: vec![(1, &a.q), (2, &a.k), (3, &a.v), (4, &a.att)],
+            groups: (groups as u32, 1),
+        });
         Ok(())
     }
 
     /// An `embed.wgsl` entry over `fields[0]` outputs: `[total, d, div, modulo, src_off, per]`.
     #[allow(clippy::too_many_arguments)]
-    fn embed<'b>(&'b self, gpu: &Gpu, enc: &mut Vec<Planned<'b>>, entry: &'static str, fields: [u32; 6], src: &'b wgpu::Buffer, aux: &'b wgpu::Buffer, idx: &'b wgpu::Buffer, y: &'b wgpu::Buffer) -> Result<(), GpuError> {
+    fn embed<'b>(
+        &'b self,
+        gpu: &Gpu,
+        enc: &mut Vec<Planned<'b>>,
+        entry: &'static str,
+        fields: [u32; 6],
+        src: &'b wgpu::Buffer,
+        aux: &'b wgpu::Buffer,
+        idx: &'b wgpu::Buffer,
+        y: &'b wgpu::Buffer,
+    ) -> Result<(), GpuError> {
         let pipe = gpu.pipeline_entry("embed", EMBED, entry)?;
         let (gx, gy) = super::grid(fields[0].div_ceil(64));
-        let params = Params8([fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0]);
+        let params = Params8([
+            fields[0], fields[1], fields[2], fields[3], fields[4], fields[5], gx, 0,
+        ]);
         // Auto layouts keep only the bindings an entry point uses.
         let buffers: Vec<(u32, &'b wgpu::Buffer)> = match entry {
             "assemble" | "skip" | "x0_eps" | "x0_skip" | "band" => vec![(1, src), (2, aux), (4, y)],
@@ -455,7 +796,13 @@ impl GpuDenoiser {
             "add_rows" => vec![(1, src), (4, y)],
             _ => vec![(1, src), (3, idx), (4, y)],
         };
-        enc.push(Planned { label: entry, pipe, params: bytemuck::bytes_of(&params).to_vec(), buffers, groups: (gx, gy) });
+        enc.push(Planned {
+            label: entry,
+            pipe,
+            params: bytemuck::bytes_of(&params).to_vec(),
+            buffers,
+            groups: (gx, gy),
+        });
         Ok(())
     }
 }
@@ -474,7 +821,12 @@ struct Planned<'b> {
 /// one activation set) and workgroup counts; every dispatch's parameters live in one uniform
 /// buffer, a 256-byte slot each (WebGPU's uniform offset alignment).
 pub struct ForwardPlan {
-    dispatches: Vec<(&'static str, wgpu::ComputePipeline, wgpu::BindGroup, (u32, u32))>,
+    dispatches: Vec<(
+        &'static str,
+        wgpu::ComputePipeline,
+        wgpu::BindGroup,
+        (u32, u32),
+    )>,
     _params: wgpu::Buffer,
 }
 
@@ -487,26 +839,49 @@ impl ForwardPlan {
         for (i, p) in planned.iter().enumerate() {
             bytes[i * SLOT..i * SLOT + p.params.len()].copy_from_slice(&p.params);
         }
-        let params = gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("denoiser.params"), contents: &bytes, usage: wgpu::BufferUsages::UNIFORM });
+        let params = gpu
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("denoiser.params"),
+                contents: &bytes,
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
         let dispatches = planned
             .iter()
             .enumerate()
             .map(|(i, p)| {
                 let mut entries = vec![wgpu::BindGroupEntry {
                     binding: 0,
-                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: &params, offset: (i * SLOT) as u64, size: std::num::NonZeroU64::new(p.params.len() as u64) }),
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &params,
+                        offset: (i * SLOT) as u64,
+                        size: std::num::NonZeroU64::new(p.params.len() as u64),
+                    }),
                 }];
-                entries.extend(p.buffers.iter().map(|(b, buf)| wgpu::BindGroupEntry { binding: *b, resource: buf.as_entire_binding() }));
-                let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(p.label), layout: &p.pipe.get_bind_group_layout(0), entries: &entries });
+                entries.extend(p.buffers.iter().map(|(b, buf)| wgpu::BindGroupEntry {
+                    binding: *b,
+                    resource: buf.as_entire_binding(),
+                }));
+                let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(p.label),
+                    layout: &p.pipe.get_bind_group_layout(0),
+                    entries: &entries,
+                });
                 (p.label, p.pipe.clone(), bind, p.groups)
             })
             .collect();
-        ForwardPlan { dispatches, _params: params }
+        ForwardPlan {
+            dispatches,
+            _params: params,
+        }
     }
 
     /// Records every dispatch into `enc`, in one compute pass.
     pub fn record(&self, enc: &mut wgpu::CommandEncoder) {
-        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("denoiser"), timestamp_writes: None });
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("denoiser"),
+            timestamp_writes: None,
+        });
         for (_, pipe, bind, groups) in &self.dispatches {
             pass.set_pipeline(pipe);
             pass.set_bind_group(0, bind, &[]);

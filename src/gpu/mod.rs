@@ -30,7 +30,10 @@ pub enum GpuError {
     #[error("could not create a device on {adapter}: {reason}")]
     Device { adapter: String, reason: String },
     #[error("kernel `{kernel}`: {reason}")]
-    Kernel { kernel: &'static str, reason: String },
+    Kernel {
+        kernel: &'static str,
+        reason: String,
+    },
     #[error("{op}: shape mismatch: {detail}")]
     Shape { op: &'static str, detail: String },
     #[error("reading back `{0}` failed: {1}")]
@@ -80,27 +83,38 @@ impl Gpu {
     /// tests and CI try a machine without any adapter).
     pub fn new() -> Result<Gpu, GpuError> {
         if std::env::var_os("SPECTRALFLOW_NO_GPU").is_some() {
-            return Err(GpuError::NoAdapter("SPECTRALFLOW_NO_GPU is set: adapters hidden".into()));
+            return Err(GpuError::NoAdapter(
+                "SPECTRALFLOW_NO_GPU is set: adapters hidden".into(),
+            ));
         }
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
             Ok(want) => {
-                let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+                let adapters =
+                    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
                 let key = want.to_lowercase();
-                match adapters.iter().position(|a| a.get_info().name.to_lowercase().contains(&key)) {
+                match adapters
+                    .iter()
+                    .position(|a| a.get_info().name.to_lowercase().contains(&key))
+                {
                     Some(i) => adapters.into_iter().nth(i).expect("the adapter just found"),
                     None => {
-                        let present: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                        let present: Vec<String> =
+                            adapters.iter().map(|a| a.get_info().name).collect();
                         return Err(GpuError::NoAdapter(format!("WGPU_ADAPTER_NAME={want:?} matches none of the adapters present: {present:?}")));
                     }
                 }
             }
-            Err(_) => pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-                power_preference: wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance),
-                force_fallback_adapter: false,
-                compatible_surface: None,
-                ..Default::default()
-            }))
+            Err(_) => pollster::block_on(
+                instance.request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::from_env()
+                        .unwrap_or(wgpu::PowerPreference::HighPerformance),
+                    force_fallback_adapter: false,
+                    compatible_surface: None,
+                    ..Default::default()
+                }),
+            )
             .map_err(|e| GpuError::NoAdapter(e.to_string()))?,
         };
         Self::with_adapter(&adapter)
@@ -129,9 +143,20 @@ impl Gpu {
             required_limits: limits,
             ..Default::default()
         }))
-        .map_err(|e| GpuError::Device { adapter: name.clone(), reason: e.to_string() })?;
+        .map_err(|e| GpuError::Device {
+            adapter: name.clone(),
+            reason: e.to_string(),
+        })?;
         let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
-        Ok(Gpu { device, queue, adapter: name, software: info.device_type == wgpu::DeviceType::Cpu, subgroups, pool: BufferPool::default(), pipelines: Mutex::new(HashMap::new()) })
+        Ok(Gpu {
+            device,
+            queue,
+            adapter: name,
+            software: info.device_type == wgpu::DeviceType::Cpu,
+            subgroups,
+            pool: BufferPool::default(),
+            pipelines: Mutex::new(HashMap::new()),
+        })
     }
 
     /// Borrows a host's device and queue (created with at least [`Gpu::required_features`]
@@ -140,21 +165,41 @@ impl Gpu {
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue) -> Gpu {
         let subgroups = device.features().contains(wgpu::Features::SUBGROUP);
         let info = device.adapter_info();
-        let adapter = format!("{} ({:?}, {:?}; host device)", info.name, info.backend, info.device_type);
+        let adapter = format!(
+            "{} ({:?}, {:?}; host device)",
+            info.name, info.backend, info.device_type
+        );
         let software = info.device_type == wgpu::DeviceType::Cpu;
-        Gpu { device, queue, adapter, software, subgroups, pool: BufferPool::default(), pipelines: Mutex::new(HashMap::new()) }
+        Gpu {
+            device,
+            queue,
+            adapter,
+            software,
+            subgroups,
+            pool: BufferPool::default(),
+            pipelines: Mutex::new(HashMap::new()),
+        }
     }
 
     /// The cached compute pipeline of kernel `name` (entry point `main`), created on first use
     /// inside a validation error scope.
-    pub fn pipeline(&self, name: &'static str, source: &str) -> Result<wgpu::ComputePipeline, GpuError> {
+    pub fn pipeline(
+        &self,
+        name: &'static str,
+        source: &str,
+    ) -> Result<wgpu::ComputePipeline, GpuError> {
         self.pipeline_entry(name, source, "main")
     }
 
     /// As [`Gpu::pipeline`], for entry point `entry` of the kernel's module. The cache is keyed
     /// by the source too: another WGSL text under the same name (a specialized variant) gets
     /// its own pipeline.
-    pub fn pipeline_entry(&self, name: &'static str, source: &str, entry: &'static str) -> Result<wgpu::ComputePipeline, GpuError> {
+    pub fn pipeline_entry(
+        &self,
+        name: &'static str,
+        source: &str,
+        entry: &'static str,
+    ) -> Result<wgpu::ComputePipeline, GpuError> {
         use std::hash::{Hash, Hasher};
         let mut h = std::collections::hash_map::DefaultHasher::new();
         source.hash(&mut h);
@@ -163,19 +208,32 @@ impl Gpu {
             return Ok(p.clone());
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some(name), source: wgpu::ShaderSource::Wgsl(source.into()) });
-        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(name),
-            layout: None,
-            module: &module,
-            entry_point: Some(entry),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(name),
+                layout: None,
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(GpuError::Kernel { kernel: name, reason: e.to_string() });
+            return Err(GpuError::Kernel {
+                kernel: name,
+                reason: e.to_string(),
+            });
         }
-        self.pipelines.lock().expect("pipeline cache").insert(key, pipeline.clone());
+        self.pipelines
+            .lock()
+            .expect("pipeline cache")
+            .insert(key, pipeline.clone());
         Ok(pipeline)
     }
 
@@ -191,21 +249,25 @@ impl Gpu {
         } else {
             bytes
         };
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
-        })
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+            })
     }
 
     /// A uniform buffer holding one parameter struct.
     pub fn upload_uniform<T: bytemuck::Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
         use wgpu::util::DeviceExt;
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: bytemuck::bytes_of(value),
-            usage: wgpu::BufferUsages::UNIFORM,
-        })
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::bytes_of(value),
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
     }
 
     /// A zeroed storage buffer of `len` f32.
@@ -213,7 +275,9 @@ impl Gpu {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: (len.max(1) * 4) as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         })
     }
@@ -222,7 +286,14 @@ impl Gpu {
     /// the commands that read it are submitted, see [`pool`]).
     pub fn upload_pooled<T: bytemuck::Pod>(&self, label: &str, data: &[T]) -> Pooled<'_> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        let buf = self.pool.take(&self.device, label, bytes.len() as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST);
+        let buf = self.pool.take(
+            &self.device,
+            label,
+            bytes.len() as u64,
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+        );
         if !bytes.is_empty() {
             self.queue.write_buffer(&buf, 0, bytes);
         }
@@ -232,17 +303,38 @@ impl Gpu {
     /// A pooled storage buffer of `len` f32 that only kernels write (contents undefined until
     /// they do; it can go back to the pool once its commands are recorded, see [`pool`]).
     pub fn scratch(&self, label: &str, len: usize) -> Pooled<'_> {
-        self.pool.take(&self.device, label, (len.max(1) * 4) as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC)
+        self.pool.take(
+            &self.device,
+            label,
+            (len.max(1) * 4) as u64,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        )
     }
 
     /// Copies `len` f32 out of `buffer` and waits for them (through a pooled staging buffer).
-    pub fn read_f32(&self, label: &str, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>, GpuError> {
+    pub fn read_f32(
+        &self,
+        label: &str,
+        buffer: &wgpu::Buffer,
+        len: usize,
+    ) -> Result<Vec<f32>, GpuError> {
         let size = (len.max(1) * 4) as u64;
-        let staging = self.pool.take(&self.device, "readback", size, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+        let staging = self.pool.take(
+            &self.device,
+            "readback",
+            size,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        );
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
         enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
         self.queue.submit([enc.finish()]);
-        let out = self.map_read(label, &staging, |data| bytemuck::cast_slice(&data[..len * 4]).to_vec());
+        let out = self.map_read(label, &staging, |data| {
+            bytemuck::cast_slice(&data[..len * 4]).to_vec()
+        });
         if out.is_err() {
             staging.discard();
         }
@@ -251,15 +343,26 @@ impl Gpu {
 
     /// Maps a `MAP_READ` buffer whose copies have been submitted, waits for them, hands its
     /// bytes to `read` and unmaps it again (so it can be reused).
-    pub fn map_read<T>(&self, label: &str, staging: &wgpu::Buffer, read: impl FnOnce(&[u8]) -> T) -> Result<T, GpuError> {
+    pub fn map_read<T>(
+        &self,
+        label: &str,
+        staging: &wgpu::Buffer,
+        read: impl FnOnce(&[u8]) -> T,
+    ) -> Result<T, GpuError> {
         let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
-        rx.recv().map_err(|e| GpuError::Readback(label.into(), e.to_string()))?.map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
-        let data = slice.get_mapped_range().map_err(|e| GpuError::Readback(label.into(), format!("{e:?}")))?;
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
+        rx.recv()
+            .map_err(|e| GpuError::Readback(label.into(), e.to_string()))?
+            .map_err(|e| GpuError::Readback(label.into(), e.to_string()))?;
+        let data = slice
+            .get_mapped_range()
+            .map_err(|e| GpuError::Readback(label.into(), format!("{e:?}")))?;
         let out = read(&data);
         drop(data);
         staging.unmap();
@@ -273,7 +376,10 @@ impl Gpu {
 /// block is appended instead.
 pub(crate) fn variant_source(kernel: &str, src: &str, f32_text: &str, tag: &str) -> String {
     let (begin, end) = (format!("// {tag}-BEGIN"), format!("// {tag}-END"));
-    assert!(src.contains(&begin) && src.contains(&end), "{kernel}: no {tag} block");
+    assert!(
+        src.contains(&begin) && src.contains(&end),
+        "{kernel}: no {tag} block"
+    );
     let block = src
         .lines()
         .skip_while(|l| l.trim() != begin)
@@ -285,7 +391,10 @@ pub(crate) fn variant_source(kernel: &str, src: &str, f32_text: &str, tag: &str)
     if f32_text.is_empty() {
         return format!("{src}\n{block}\n");
     }
-    assert!(src.contains(f32_text), "{kernel}: the text the {tag} variant replaces is not where it expects it");
+    assert!(
+        src.contains(f32_text),
+        "{kernel}: the text the {tag} variant replaces is not where it expects it"
+    );
     src.replace(f32_text, &block)
 }
 
@@ -302,7 +411,11 @@ pub fn grid(groups: u32) -> (u32, u32) {
 
 /// A binding of `len_floats` 4-byte elements of `buf` starting at element `offset_floats` (the
 /// offset must be a multiple of 64 elements: 256 bytes, WebGPU's storage offset alignment).
-pub(crate) fn range_binding(buf: &wgpu::Buffer, offset_floats: usize, len_floats: usize) -> wgpu::BindingResource<'_> {
+pub(crate) fn range_binding(
+    buf: &wgpu::Buffer,
+    offset_floats: usize,
+    len_floats: usize,
+) -> wgpu::BindingResource<'_> {
     wgpu::BindingResource::Buffer(wgpu::BufferBinding {
         buffer: buf,
         offset: (offset_floats * 4) as u64,
@@ -311,8 +424,17 @@ pub(crate) fn range_binding(buf: &wgpu::Buffer, offset_floats: usize, len_floats
 }
 
 /// Records one compute pass with a single dispatch of `pipeline` over a `(x, y)` workgroup grid.
-pub(crate) fn dispatch(enc: &mut wgpu::CommandEncoder, label: &str, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, groups: (u32, u32)) {
-    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(label), timestamp_writes: None });
+pub(crate) fn dispatch(
+    enc: &mut wgpu::CommandEncoder,
+    label: &str,
+    pipeline: &wgpu::ComputePipeline,
+    bind: &wgpu::BindGroup,
+    groups: (u32, u32),
+) {
+    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+        label: Some(label),
+        timestamp_writes: None,
+    });
     pass.set_pipeline(pipeline);
     pass.set_bind_group(0, bind, &[]);
     pass.dispatch_workgroups(groups.0, groups.1, 1);

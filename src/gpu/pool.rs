@@ -39,14 +39,20 @@ impl Pooled<'_> {
 
     /// A binding of exactly the requested bytes.
     pub fn binding(&self) -> wgpu::BindingResource<'_> {
-        wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer: self, offset: 0, size: std::num::NonZeroU64::new(self.len) })
+        wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: self,
+            offset: 0,
+            size: std::num::NonZeroU64::new(self.len),
+        })
     }
 }
 
 impl std::ops::Deref for Pooled<'_> {
     type Target = wgpu::Buffer;
     fn deref(&self) -> &wgpu::Buffer {
-        self.buffer.as_ref().expect("a pooled buffer is present until dropped")
+        self.buffer
+            .as_ref()
+            .expect("a pooled buffer is present until dropped")
     }
 }
 
@@ -88,16 +94,37 @@ pub fn size_class(bytes: u64) -> u64 {
 
 impl Default for BufferPool {
     fn default() -> Self {
-        BufferPool { free: Mutex::new(HashMap::new()), idle_bytes: AtomicU64::new(0), idle_limit: AtomicU64::new(512 << 20), created: AtomicU64::new(0), reused: AtomicU64::new(0) }
+        BufferPool {
+            free: Mutex::new(HashMap::new()),
+            idle_bytes: AtomicU64::new(0),
+            idle_limit: AtomicU64::new(512 << 20),
+            created: AtomicU64::new(0),
+            reused: AtomicU64::new(0),
+        }
     }
 }
 
 impl BufferPool {
     /// A buffer of at least `bytes` with exactly `usage`, idle or new.
-    pub fn take<'a>(&'a self, device: &wgpu::Device, label: &str, bytes: u64, usage: wgpu::BufferUsages) -> Pooled<'a> {
+    pub fn take<'a>(
+        &'a self,
+        device: &wgpu::Device,
+        label: &str,
+        bytes: u64,
+        usage: wgpu::BufferUsages,
+    ) -> Pooled<'a> {
         // Rounded up to the class, or exact where the class would pass the device's largest buffer.
-        let class = if size_class(bytes) <= device.limits().max_buffer_size { size_class(bytes) } else { bytes.div_ceil(4) * 4 };
-        let idle = self.free.lock().expect("buffer pool").get_mut(&(class, usage)).and_then(|v| v.pop());
+        let class = if size_class(bytes) <= device.limits().max_buffer_size {
+            size_class(bytes)
+        } else {
+            bytes.div_ceil(4) * 4
+        };
+        let idle = self
+            .free
+            .lock()
+            .expect("buffer pool")
+            .get_mut(&(class, usage))
+            .and_then(|v| v.pop());
         let buffer = match idle {
             Some(b) => {
                 self.idle_bytes.fetch_sub(class, Ordering::Relaxed);
@@ -106,19 +133,34 @@ impl BufferPool {
             }
             None => {
                 self.created.fetch_add(1, Ordering::Relaxed);
-                device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: class, usage, mapped_at_creation: false })
+                device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(label),
+                    size: class,
+                    usage,
+                    mapped_at_creation: false,
+                })
             }
         };
-        Pooled { buffer: Some(buffer), len: bytes.max(4), pool: self }
+        Pooled {
+            buffer: Some(buffer),
+            len: bytes.max(4),
+            pool: self,
+        }
     }
 
     fn give_back(&self, b: wgpu::Buffer) {
         let class = b.size();
-        if self.idle_bytes.load(Ordering::Relaxed) + class > self.idle_limit.load(Ordering::Relaxed) {
+        if self.idle_bytes.load(Ordering::Relaxed) + class > self.idle_limit.load(Ordering::Relaxed)
+        {
             return; // dropped: freed once the device is done with it
         }
         self.idle_bytes.fetch_add(class, Ordering::Relaxed);
-        self.free.lock().expect("buffer pool").entry((class, b.usage())).or_default().push(b);
+        self.free
+            .lock()
+            .expect("buffer pool")
+            .entry((class, b.usage()))
+            .or_default()
+            .push(b);
     }
 
     /// Keeps at most `bytes` of idle buffers (already idle ones beyond it are freed now).
@@ -136,7 +178,11 @@ impl BufferPool {
     }
 
     pub fn stats(&self) -> PoolStats {
-        PoolStats { created: self.created.load(Ordering::Relaxed), reused: self.reused.load(Ordering::Relaxed), idle_bytes: self.idle_bytes.load(Ordering::Relaxed) }
+        PoolStats {
+            created: self.created.load(Ordering::Relaxed),
+            reused: self.reused.load(Ordering::Relaxed),
+            idle_bytes: self.idle_bytes.load(Ordering::Relaxed),
+        }
     }
 }
 
@@ -155,7 +201,10 @@ mod tests {
         for b in [1u64, 300, 4097, 65_537, 1 << 20, 123_456_789, 3 << 30] {
             let c = size_class(b);
             assert!(c >= b && c >= 256, "{b} → {c}");
-            assert!(c as f64 <= (b.max(256) as f64) * 1.25 + 1.0, "{b} → {c}: more than 25 % over");
+            assert!(
+                c as f64 <= (b.max(256) as f64) * 1.25 + 1.0,
+                "{b} → {c}: more than 25 % over"
+            );
             assert_eq!(size_class(c), c, "a class is its own class");
         }
     }

@@ -60,12 +60,27 @@ pub struct Skinned {
 impl SkinInput<'_> {
     fn check(&self) -> Result<(), GpuError> {
         let (n, g) = (self.rest.len(), self.nodes.len());
-        let bad = |d: String| Err(GpuError::Shape { op: "skin", detail: d });
+        let bad = |d: String| {
+            Err(GpuError::Shape {
+                op: "skin",
+                detail: d,
+            })
+        };
         if self.neighbours.len() != n * self.k || self.weights.len() != n * self.k {
-            return bad(format!("N = {n}, K = {}: neighbours {} and weights {} must be N·K", self.k, self.neighbours.len(), self.weights.len()));
+            return bad(format!(
+                "N = {n}, K = {}: neighbours {} and weights {} must be N·K",
+                self.k,
+                self.neighbours.len(),
+                self.weights.len()
+            ));
         }
         if self.rotations.len() != self.frames * g || self.translations.len() != self.frames * g {
-            return bad(format!("F = {}, G = {g}: rotations {} and translations {} must be F·G", self.frames, self.rotations.len(), self.translations.len()));
+            return bad(format!(
+                "F = {}, G = {g}: rotations {} and translations {} must be F·G",
+                self.frames,
+                self.rotations.len(),
+                self.translations.len()
+            ));
         }
         if let Some(j) = self.neighbours.iter().find(|&&j| j as usize >= g) {
             return bad(format!("node index {j} ≥ G = {g}"));
@@ -117,10 +132,13 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
     let nrm = with_normals.then(|| gpu.scratch("normals.out", inp.frames * stride));
     record_skin(gpu, inp, &out, nrm.as_deref())?;
     let unpad = |flat: Vec<f32>| -> Vec<[f32; 3]> {
-        (0..inp.frames).flat_map(|f| (0..n).map(move |v| (f, v))).map(|(f, v)| {
-            let o = f * stride + 3 * v;
-            [flat[o], flat[o + 1], flat[o + 2]]
-        }).collect()
+        (0..inp.frames)
+            .flat_map(|f| (0..n).map(move |v| (f, v)))
+            .map(|(f, v)| {
+                let o = f * stride + 3 * v;
+                [flat[o], flat[o + 1], flat[o + 2]]
+            })
+            .collect()
     };
     let positions = unpad(gpu.read_f32("skin.out", &out, inp.frames * stride)?);
     let normals = match &nrm {
@@ -132,7 +150,12 @@ fn skin_with(gpu: &Gpu, inp: &SkinInput<'_>, with_normals: bool) -> Result<Skinn
 
 /// Uploads the inputs, records the skinning (and with `normals` the vertex normals) of every
 /// frame into `out` (and `normals`), in frame ranges under the binding limit, and submits.
-fn record_skin(gpu: &Gpu, inp: &SkinInput<'_>, out: &wgpu::Buffer, normals_out: Option<&wgpu::Buffer>) -> Result<(), GpuError> {
+fn record_skin(
+    gpu: &Gpu,
+    inp: &SkinInput<'_>,
+    out: &wgpu::Buffer,
+    normals_out: Option<&wgpu::Buffer>,
+) -> Result<(), GpuError> {
     let n = inp.rest.len();
     let g = inp.nodes.len();
     let stride = frame_stride(n);
@@ -171,43 +194,115 @@ fn record_skin(gpu: &Gpu, inp: &SkinInput<'_>, out: &wgpu::Buffer, normals_out: 
         let faces = gpu.upload_pooled("normals.faces", &faces);
         let vf_ptr = gpu.upload_pooled("normals.vf_ptr", &ptr);
         let vf_idx = gpu.upload_pooled("normals.vf_idx", &idx);
-        Some((faces, vf_ptr, vf_idx, nrm, gpu.pipeline("vertex_normals", NORMALS)?))
+        Some((
+            faces,
+            vf_ptr,
+            vf_idx,
+            nrm,
+            gpu.pipeline("vertex_normals", NORMALS)?,
+        ))
     } else {
         None
     };
-    let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("skin") });
+    let mut enc = gpu
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("skin"),
+        });
     let mut f0 = 0;
     while f0 < inp.frames {
         let frames = per_range.min(inp.frames - f0);
         let (gx, gy) = grid(((frames * n) as u32).div_ceil(64));
-        let sp = gpu.upload_uniform("skin.params", &SkinParams { n: n as u32, k: inp.k as u32, g: g as u32, frames: frames as u32, stride: stride as u32, groups_x: gx, first: f0 as u32, _pad: 0 });
+        let sp = gpu.upload_uniform(
+            "skin.params",
+            &SkinParams {
+                n: n as u32,
+                k: inp.k as u32,
+                g: g as u32,
+                frames: frames as u32,
+                stride: stride as u32,
+                groups_x: gx,
+                first: f0 as u32,
+                _pad: 0,
+            },
+        );
         let sb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("skin"),
             layout: &skin_pipe.get_bind_group_layout(0),
             entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: sp.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: rest.binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: nbr.binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: wts.binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: nodes.binding() },
-                wgpu::BindGroupEntry { binding: 5, resource: rot.binding() },
-                wgpu::BindGroupEntry { binding: 6, resource: trans.binding() },
-                wgpu::BindGroupEntry { binding: 7, resource: range_binding(out, f0 * stride, frames * stride) },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: sp.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: rest.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: nbr.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: wts.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: nodes.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: rot.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 6,
+                    resource: trans.binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: range_binding(out, f0 * stride, frames * stride),
+                },
             ],
         });
         dispatch(&mut enc, "skin", &skin_pipe, &sb, (gx, gy));
         if let Some((faces, vf_ptr, vf_idx, nrm, norm_pipe)) = &normals {
-            let np = gpu.upload_uniform("normals.params", &NormalParams { n: n as u32, frames: frames as u32, stride: stride as u32, groups_x: gx });
+            let np = gpu.upload_uniform(
+                "normals.params",
+                &NormalParams {
+                    n: n as u32,
+                    frames: frames as u32,
+                    stride: stride as u32,
+                    groups_x: gx,
+                },
+            );
             let nb = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("vertex_normals"),
                 layout: &norm_pipe.get_bind_group_layout(0),
                 entries: &[
-                    wgpu::BindGroupEntry { binding: 0, resource: np.as_entire_binding() },
-                    wgpu::BindGroupEntry { binding: 1, resource: faces.binding() },
-                    wgpu::BindGroupEntry { binding: 2, resource: vf_ptr.binding() },
-                    wgpu::BindGroupEntry { binding: 3, resource: vf_idx.binding() },
-                    wgpu::BindGroupEntry { binding: 4, resource: range_binding(out, f0 * stride, frames * stride) },
-                    wgpu::BindGroupEntry { binding: 5, resource: range_binding(nrm, f0 * stride, frames * stride) },
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: np.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: faces.binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: vf_ptr.binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 3,
+                        resource: vf_idx.binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 4,
+                        resource: range_binding(out, f0 * stride, frames * stride),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 5,
+                        resource: range_binding(nrm, f0 * stride, frames * stride),
+                    },
                 ],
             });
             dispatch(&mut enc, "vertex_normals", norm_pipe, &nb, (gx, gy));
@@ -237,7 +332,12 @@ pub fn skin_cpu(inp: &SkinInput<'_>) -> Vec<[f64; 3]> {
                 let t = inp.translations[f * g + j].map(|c| c as f64);
                 let d = [x[0] - gj[0], x[1] - gj[1], x[2] - gj[2]];
                 for a in 0..3 {
-                    y[a] += w * (r[3 * a] * d[0] + r[3 * a + 1] * d[1] + r[3 * a + 2] * d[2] + gj[a] + t[a]);
+                    y[a] += w
+                        * (r[3 * a] * d[0]
+                            + r[3 * a + 1] * d[1]
+                            + r[3 * a + 2] * d[2]
+                            + gj[a]
+                            + t[a]);
                 }
             }
             out.push(y);
@@ -257,7 +357,11 @@ pub fn normals_cpu(positions: &[[f64; 3]], n: usize, faces: &[[u32; 3]]) -> Vec<
             let (a, b, c) = (p[t[0] as usize], p[t[1] as usize], p[t[2] as usize]);
             let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
             let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-            let x = [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]];
+            let x = [
+                u[1] * w[2] - u[2] * w[1],
+                u[2] * w[0] - u[0] * w[2],
+                u[0] * w[1] - u[1] * w[0],
+            ];
             for &v in t {
                 for k in 0..3 {
                     o[v as usize][k] += x[k];

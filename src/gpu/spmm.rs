@@ -70,22 +70,46 @@ impl GpuCsr {
 
 /// Records `Y = A X` into `encoder` with the default kernel ([`SpmmKernel::default_for`]).
 /// `x` holds `A.cols × c` f32 row-major, `y` `A.rows × c`.
-pub fn record(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgpu::Buffer, y: &wgpu::Buffer, c: usize) -> Result<(), GpuError> {
+pub fn record(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    a: &GpuCsr,
+    x: &wgpu::Buffer,
+    y: &wgpu::Buffer,
+    c: usize,
+) -> Result<(), GpuError> {
     record_with(gpu, encoder, a, x, y, c, SpmmKernel::default_for(gpu, c))
 }
 
 /// As [`record`], with the kernel chosen (the subgroup one is an error on a device without
 /// subgroups).
-pub fn record_with(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x: &wgpu::Buffer, y: &wgpu::Buffer, c: usize, kernel: SpmmKernel) -> Result<(), GpuError> {
+pub fn record_with(
+    gpu: &Gpu,
+    encoder: &mut wgpu::CommandEncoder,
+    a: &GpuCsr,
+    x: &wgpu::Buffer,
+    y: &wgpu::Buffer,
+    c: usize,
+    kernel: SpmmKernel,
+) -> Result<(), GpuError> {
     if kernel == SpmmKernel::Subgroup && !gpu.subgroups {
-        return Err(GpuError::Kernel { kernel: "csr_spmm_subgroup", reason: format!("{} has no subgroup operations", gpu.adapter) });
+        return Err(GpuError::Kernel {
+            kernel: "csr_spmm_subgroup",
+            reason: format!("{} has no subgroup operations", gpu.adapter),
+        });
     }
     let need_x = (a.cols * c * 4) as u64;
     let need_y = (a.rows * c * 4) as u64;
     if x.size() < need_x || y.size() < need_y {
         return Err(GpuError::Shape {
             op: "csr_spmm",
-            detail: format!("A is {} × {}, C = {c}: X needs {need_x} bytes (has {}), Y needs {need_y} (has {})", a.rows, a.cols, x.size(), y.size()),
+            detail: format!(
+                "A is {} × {}, C = {c}: X needs {need_x} bytes (has {}), Y needs {need_y} (has {})",
+                a.rows,
+                a.cols,
+                x.size(),
+                y.size()
+            ),
         });
     }
     let limit = gpu.device.limits().max_storage_buffer_binding_size as u64;
@@ -97,27 +121,62 @@ pub fn record_with(gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, a: &GpuCsr, x:
     }
     let total = a.rows * c;
     if total > u32::MAX as usize {
-        return Err(GpuError::Shape { op: "csr_spmm", detail: format!("{total} outputs exceed the kernel's 32-bit index") });
+        return Err(GpuError::Shape {
+            op: "csr_spmm",
+            detail: format!("{total} outputs exceed the kernel's 32-bit index"),
+        });
     }
     let (pipeline, groups) = match kernel {
-        SpmmKernel::Plain => (gpu.pipeline("csr_spmm", SOURCE)?, (total as u32).div_ceil(64)),
+        SpmmKernel::Plain => (
+            gpu.pipeline("csr_spmm", SOURCE)?,
+            (total as u32).div_ceil(64),
+        ),
         // 8 rows per workgroup.
-        SpmmKernel::Subgroup => (gpu.pipeline("csr_spmm_subgroup", SUBGROUP)?, (a.rows as u32).div_ceil(8)),
+        SpmmKernel::Subgroup => (
+            gpu.pipeline("csr_spmm_subgroup", SUBGROUP)?,
+            (a.rows as u32).div_ceil(8),
+        ),
     };
     let (gx, gy) = grid(groups);
-    let params = gpu.upload_uniform("csr_spmm.params", &Params { rows: a.rows as u32, cols: c as u32, groups_x: gx, _pad: 0 });
+    let params = gpu.upload_uniform(
+        "csr_spmm.params",
+        &Params {
+            rows: a.rows as u32,
+            cols: c as u32,
+            groups_x: gx,
+            _pad: 0,
+        },
+    );
     let layout = pipeline.get_bind_group_layout(0);
     let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("csr_spmm"),
         layout: &layout,
         entries: &[
-            wgpu::BindGroupEntry { binding: 0, resource: params.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 1, resource: a.row_ptr.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 2, resource: a.col_idx.as_entire_binding() },
-            wgpu::BindGroupEntry { binding: 3, resource: a.values.as_entire_binding() },
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: params.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: a.row_ptr.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 2,
+                resource: a.col_idx.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 3,
+                resource: a.values.as_entire_binding(),
+            },
             // Exactly the floats used: a larger buffer (a pooled one) may pass the binding limit.
-            wgpu::BindGroupEntry { binding: 4, resource: range_binding(x, 0, a.cols * c) },
-            wgpu::BindGroupEntry { binding: 5, resource: range_binding(y, 0, a.rows * c) },
+            wgpu::BindGroupEntry {
+                binding: 4,
+                resource: range_binding(x, 0, a.cols * c),
+            },
+            wgpu::BindGroupEntry {
+                binding: 5,
+                resource: range_binding(y, 0, a.rows * c),
+            },
         ],
     });
     dispatch(encoder, "csr_spmm", &pipeline, &bind, (gx, gy));
@@ -133,9 +192,18 @@ pub fn run(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize) -> Result<Vec<f32>, GpuEr
 }
 
 /// As [`run`], with the kernel chosen.
-pub fn run_with(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize, kernel: SpmmKernel) -> Result<Vec<f32>, GpuError> {
+pub fn run_with(
+    gpu: &Gpu,
+    a: &GpuCsr,
+    x: &[f32],
+    c: usize,
+    kernel: SpmmKernel,
+) -> Result<Vec<f32>, GpuError> {
     if x.len() != a.cols * c {
-        return Err(GpuError::Shape { op: "csr_spmm", detail: format!("X has {} values, expected {} × {c}", x.len(), a.cols) });
+        return Err(GpuError::Shape {
+            op: "csr_spmm",
+            detail: format!("X has {} values, expected {} × {c}", x.len(), a.cols),
+        });
     }
     let limit = gpu.device.limits().max_storage_buffer_binding_size as usize;
     let width = (limit / (4 * a.rows.max(a.cols).max(1))).clamp(1, c.max(1));
@@ -144,10 +212,20 @@ pub fn run_with(gpu: &Gpu, a: &GpuCsr, x: &[f32], c: usize, kernel: SpmmKernel) 
     while c0 < c {
         let w = width.min(c - c0);
         // Columns c0 .. c0 + w of X, row-major.
-        let xs: Vec<f32> = if w == c { x.to_vec() } else { (0..a.cols).flat_map(|i| x[i * c + c0..i * c + c0 + w].iter().copied()).collect() };
+        let xs: Vec<f32> = if w == c {
+            x.to_vec()
+        } else {
+            (0..a.cols)
+                .flat_map(|i| x[i * c + c0..i * c + c0 + w].iter().copied())
+                .collect()
+        };
         let xb = gpu.upload_pooled("csr_spmm.x", &xs);
         let yb = gpu.scratch("csr_spmm.y", a.rows * w);
-        let mut enc = gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("csr_spmm") });
+        let mut enc = gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("csr_spmm"),
+            });
         record_with(gpu, &mut enc, a, &xb, &yb, w, kernel)?;
         gpu.queue.submit([enc.finish()]);
         let ys = gpu.read_f32("csr_spmm.y", &yb, a.rows * w)?;

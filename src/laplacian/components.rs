@@ -19,7 +19,9 @@ pub struct UnionFind {
 
 impl UnionFind {
     pub fn new(n: usize) -> Self {
-        Self { parent: (0..n as u32).collect() }
+        Self {
+            parent: (0..n as u32).collect(),
+        }
     }
     pub fn find(&mut self, mut x: u32) -> u32 {
         while self.parent[x as usize] != x {
@@ -65,7 +67,13 @@ pub fn components(n: usize, faces: &[[u32; 3]]) -> (Vec<u32>, usize) {
 pub type Bridge = (u32, u32, f64);
 
 /// The bridge edges joining all components of the mesh into one.
-pub fn bridges(vertices: &[[f64; 3]], comp: &[u32], ncomp: usize, bridge_vertices: usize, weight: f64) -> Vec<Bridge> {
+pub fn bridges(
+    vertices: &[[f64; 3]],
+    comp: &[u32],
+    ncomp: usize,
+    bridge_vertices: usize,
+    weight: f64,
+) -> Vec<Bridge> {
     if ncomp <= 1 {
         return Vec::new();
     }
@@ -74,7 +82,10 @@ pub fn bridges(vertices: &[[f64; 3]], comp: &[u32], ncomp: usize, bridge_vertice
         members[c as usize].push(v as u32);
     }
     let trees: Vec<KdTree> = members.iter().map(|m| KdTree::new(vertices, m)).collect();
-    let boxes: Vec<([f64; 3], [f64; 3])> = trees.iter().map(|t| t.bounds().expect("non-empty component")).collect();
+    let boxes: Vec<([f64; 3], [f64; 3])> = trees
+        .iter()
+        .map(|t| t.bounds().expect("non-empty component"))
+        .collect();
     let mut uf = UnionFind::new(ncomp);
     let mut links: Vec<(u32, u32)> = Vec::new();
     let mut groups = ncomp;
@@ -92,11 +103,16 @@ pub fn bridges(vertices: &[[f64; 3]], comp: &[u32], ncomp: usize, bridge_vertice
                     continue;
                 }
                 // Exact closest pair between components a and b (query the smaller set).
-                let (small, large) = if members[a].len() <= members[b].len() { (a, b) } else { (b, a) };
+                let (small, large) = if members[a].len() <= members[b].len() {
+                    (a, b)
+                } else {
+                    (b, a)
+                };
                 let mut d_best = bound;
                 let mut found = false;
                 for &v in &members[small] {
-                    if let Some((_, d2)) = trees[large].nearest_within(vertices[v as usize], d_best) {
+                    if let Some((_, d2)) = trees[large].nearest_within(vertices[v as usize], d_best)
+                    {
                         d_best = d2;
                         found = true;
                     }
@@ -120,11 +136,19 @@ pub fn bridges(vertices: &[[f64; 3]], comp: &[u32], ncomp: usize, bridge_vertice
     }
     let mut out = Vec::new();
     for (a, b) in links {
-        let (small, large) = if members[a as usize].len() <= members[b as usize].len() { (a as usize, b as usize) } else { (b as usize, a as usize) };
+        let (small, large) = if members[a as usize].len() <= members[b as usize].len() {
+            (a as usize, b as usize)
+        } else {
+            (b as usize, a as usize)
+        };
         // Vertices of the small piece ordered by distance to the large one.
         let mut cand: Vec<(f64, u32, u32)> = members[small]
             .iter()
-            .filter_map(|&v| trees[large].nearest(vertices[v as usize]).map(|(u, d2)| (d2, v, u)))
+            .filter_map(|&v| {
+                trees[large]
+                    .nearest(vertices[v as usize])
+                    .map(|(u, d2)| (d2, v, u))
+            })
             .collect();
         cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
         for &(_, v, u) in cand.iter().take(bridge_vertices.max(1)) {

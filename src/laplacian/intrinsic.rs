@@ -37,12 +37,20 @@ pub struct IntrinsicTriangulation {
 
 #[inline]
 fn next(h: usize) -> usize {
-    if h % 3 == 2 { h - 2 } else { h + 1 }
+    if h % 3 == 2 {
+        h - 2
+    } else {
+        h + 1
+    }
 }
 
 #[inline]
 fn prev(h: usize) -> usize {
-    if h % 3 == 0 { h + 2 } else { h - 1 }
+    if h % 3 == 0 {
+        h + 2
+    } else {
+        h - 1
+    }
 }
 
 impl IntrinsicTriangulation {
@@ -56,7 +64,8 @@ impl IntrinsicTriangulation {
                 let (a, b) = (t[c] as usize, t[(c + 1) % 3] as usize);
                 tail[3 * f + c] = t[c];
                 let (p, q) = (vertices[a], vertices[b]);
-                len[3 * f + c] = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                len[3 * f + c] =
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
             }
         }
         // Twins: group halfedges by undirected edge — bucketed by the edge's lower vertex
@@ -104,7 +113,11 @@ impl IntrinsicTriangulation {
             }
         }
         // Mollification.
-        let mean = if nh > 0 { len.iter().sum::<f64>() / nh as f64 } else { 0.0 };
+        let mean = if nh > 0 {
+            len.iter().sum::<f64>() / nh as f64
+        } else {
+            0.0
+        };
         let delta = mollify_factor * mean;
         let mut eps = 0.0f64;
         for f in 0..faces.len() {
@@ -119,7 +132,14 @@ impl IntrinsicTriangulation {
             }
         }
         // Shared edges must carry the same length on both halfedges (they do: same endpoints).
-        IntrinsicTriangulation { tail, twin, len, mollify_eps: eps, flips: 0, unflippable_edges: unflippable }
+        IntrinsicTriangulation {
+            tail,
+            twin,
+            len,
+            mollify_eps: eps,
+            flips: 0,
+            unflippable_edges: unflippable,
+        }
     }
 
     /// Cotangent of the angle opposite halfedge `h` in its face.
@@ -139,7 +159,11 @@ impl IntrinsicTriangulation {
     /// Flips edges until every flippable edge is Delaunay (or a safety cap is reached).
     pub fn make_delaunay(&mut self) {
         let nh = self.tail.len();
-        let mut queue: Vec<u32> = (0..nh as u32).filter(|&h| self.twin[h as usize] != NONE && (h as usize) < self.twin[h as usize] as usize).collect();
+        let mut queue: Vec<u32> = (0..nh as u32)
+            .filter(|&h| {
+                self.twin[h as usize] != NONE && (h as usize) < self.twin[h as usize] as usize
+            })
+            .collect();
         queue.reverse();
         let mut in_queue = vec![false; nh];
         for &h in &queue {
@@ -165,7 +189,11 @@ impl IntrinsicTriangulation {
             if let Some(outer) = self.flip(h) {
                 for o in outer {
                     let o = o as usize;
-                    let canon = if self.twin[o] != NONE { o.min(self.twin[o] as usize) } else { o };
+                    let canon = if self.twin[o] != NONE {
+                        o.min(self.twin[o] as usize)
+                    } else {
+                        o
+                    };
                     if self.twin[canon] != NONE && !in_queue[canon] {
                         in_queue[canon] = true;
                         queue.push(canon as u32);
@@ -197,7 +225,13 @@ impl IntrinsicTriangulation {
                 return None;
             }
         }
-        let (l_ij, l_jk, l_ki, l_il, l_lj) = (self.len[h], self.len[a1], self.len[a2], self.len[b1], self.len[b2]);
+        let (l_ij, l_jk, l_ki, l_il, l_lj) = (
+            self.len[h],
+            self.len[a1],
+            self.len[a2],
+            self.len[b1],
+            self.len[b2],
+        );
         // Lay out i = (0,0), j = (l_ij, 0); k above, l below the x axis.
         let kx = (l_ij * l_ij + l_ki * l_ki - l_jk * l_jk) / (2.0 * l_ij);
         let ky = (l_ki * l_ki - kx * kx).max(0.0).sqrt();

@@ -61,7 +61,13 @@ pub struct LaplacianOptions {
 
 impl Default for LaplacianOptions {
     fn default() -> Self {
-        Self { kind: LaplacianKind::IntrinsicDelaunay, mollify_factor: 1e-5, bridge_components: true, bridge_vertices: 8, bridge_weight: 1.0 }
+        Self {
+            kind: LaplacianKind::IntrinsicDelaunay,
+            mollify_factor: 1e-5,
+            bridge_components: true,
+            bridge_vertices: 8,
+            bridge_weight: 1.0,
+        }
     }
 }
 
@@ -85,7 +91,11 @@ impl Operators {
     }
 
     /// Builds `L` and `M` for triangles `faces` over `vertices` (every vertex referenced).
-    pub fn from_parts(vertices: &[[f64; 3]], faces: &[[u32; 3]], opts: &LaplacianOptions) -> Operators {
+    pub fn from_parts(
+        vertices: &[[f64; 3]],
+        faces: &[[u32; 3]],
+        opts: &LaplacianOptions,
+    ) -> Operators {
         let n = vertices.len();
         let mut tri = intrinsic::IntrinsicTriangulation::new(vertices, faces, opts.mollify_factor);
         // Mass on the input triangulation (mollified lengths), before any flip.
@@ -110,12 +120,26 @@ impl Operators {
         let (comp, ncomp) = components::components(n, faces);
         let mut nbridges = 0;
         if opts.bridge_components && ncomp > 1 {
-            let b = components::bridges(vertices, &comp, ncomp, opts.bridge_vertices, opts.bridge_weight);
+            let b = components::bridges(
+                vertices,
+                &comp,
+                ncomp,
+                opts.bridge_vertices,
+                opts.bridge_weight,
+            );
             nbridges = b.len();
             edges.extend(b);
         }
         let laplacian = Csr::laplacian_from_edges(n, &edges);
-        Operators { laplacian, mass, components: ncomp, bridges: nbridges, flips: tri.flips, mollify_eps: tri.mollify_eps, kind: opts.kind }
+        Operators {
+            laplacian,
+            mass,
+            components: ncomp,
+            bridges: nbridges,
+            flips: tri.flips,
+            mollify_eps: tri.mollify_eps,
+            kind: opts.kind,
+        }
     }
 
     pub fn n(&self) -> usize {

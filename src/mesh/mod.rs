@@ -154,7 +154,11 @@ impl Mesh {
     }
 
     /// As [`Mesh::load`], from the file's bytes in memory ([`io::parse_raw`]).
-    pub fn from_bytes(path: &Path, bytes: Vec<u8>, opts: &WeldOptions) -> Result<(RawMesh, Mesh), MeshError> {
+    pub fn from_bytes(
+        path: &Path,
+        bytes: Vec<u8>,
+        opts: &WeldOptions,
+    ) -> Result<(RawMesh, Mesh), MeshError> {
         let raw = io::parse_raw(path, bytes)?;
         let mesh = Mesh::from_raw(&raw, opts)?;
         Ok((raw, mesh))
@@ -164,7 +168,11 @@ impl Mesh {
     pub fn from_raw(raw: &RawMesh, opts: &WeldOptions) -> Result<Mesh, MeshError> {
         let welded = weld::weld(raw, opts)?;
         let normalization = Normalization::unit_sphere(&welded.vertices);
-        let vertices = welded.vertices.iter().map(|&p| normalization.apply(p)).collect();
+        let vertices = welded
+            .vertices
+            .iter()
+            .map(|&p| normalization.apply(p))
+            .collect();
         Ok(Mesh {
             vertices,
             faces: welded.faces,
@@ -182,7 +190,10 @@ impl Mesh {
     /// Positions of the file's vertices (file order, file frame) for per-welded-vertex
     /// normalized positions `welded` — the way every output goes back to the input.
     pub fn to_file_positions(&self, welded: &[[f64; 3]]) -> Vec<[f64; 3]> {
-        self.weld_map.iter().map(|&w| self.normalization.invert(welded[w as usize])).collect()
+        self.weld_map
+            .iter()
+            .map(|&w| self.normalization.invert(welded[w as usize]))
+            .collect()
     }
 
     /// Welded, normalized positions of a mesh with the same file topology as this one (a pose
@@ -193,7 +204,11 @@ impl Mesh {
 
     /// As [`weld_like`](Self::weld_like) for bare file-order positions (`source` names them in
     /// errors): no topology is copied.
-    pub fn weld_positions(&self, source: &Path, positions: &[[f64; 3]]) -> Result<Vec<[f64; 3]>, MeshError> {
+    pub fn weld_positions(
+        &self,
+        source: &Path,
+        positions: &[[f64; 3]],
+    ) -> Result<Vec<[f64; 3]>, MeshError> {
         if positions.len() != self.weld_map.len() {
             return Err(MeshError::format(
                 source,
@@ -232,7 +247,11 @@ impl Mesh {
 
 impl Mesh {
     /// A mesh made in memory (procedural shapes, tests): welded as a file would be.
-    pub fn from_triangles(vertices: Vec<[f64; 3]>, faces: Vec<[u32; 3]>, opts: &WeldOptions) -> Result<(RawMesh, Mesh), MeshError> {
+    pub fn from_triangles(
+        vertices: Vec<[f64; 3]>,
+        faces: Vec<[u32; 3]>,
+        opts: &WeldOptions,
+    ) -> Result<(RawMesh, Mesh), MeshError> {
         let raw = RawMesh {
             source: PathBuf::from("<memory>"),
             triangle_groups: vec![0; faces.len()],

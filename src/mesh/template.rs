@@ -40,7 +40,11 @@ impl Part {
     fn field(&self, p: [f64; 3]) -> f64 {
         let ab = sub(self.b, self.a);
         let t = (dot(sub(p, self.a), ab) / dot(ab, ab)).clamp(0.0, 1.0);
-        let c = [self.a[0] + t * ab[0], self.a[1] + t * ab[1], self.a[2] + t * ab[2]];
+        let c = [
+            self.a[0] + t * ab[0],
+            self.a[1] + t * ab[1],
+            self.a[2] + t * ab[2],
+        ];
         let d = sub(p, c);
         dot(d, d).sqrt() - (self.ra + t * (self.rb - self.ra))
     }
@@ -67,7 +71,12 @@ fn parts() -> Vec<Part> {
     // symmetric.
     for side in [1.0f64] {
         // ears
-        v.push(p([side * 0.07, 1.68, 0.95], [side * 0.10, 1.84, 0.92], 0.05, 0.035));
+        v.push(p(
+            [side * 0.07, 1.68, 0.95],
+            [side * 0.10, 1.84, 0.92],
+            0.05,
+            0.035,
+        ));
         for (z, lean) in [(0.42, 0.04), (-0.42, -0.05)] {
             let x = side * 0.17;
             // upper and lower leg, knee slightly bent, hoof on y = 0
@@ -94,18 +103,36 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     let f = |p: [f64; 3]| field(&parts, p);
     let (lo, hi) = ([-0.56, -0.12, -1.32], [0.56, 2.04, 1.60]);
     let dims: [usize; 3] = std::array::from_fn(|d| ((hi[d] - lo[d]) / h).ceil() as usize + 1);
-    let at = |i: usize, j: usize, k: usize| [lo[0] + i as f64 * h, lo[1] + j as f64 * h, lo[2] + k as f64 * h];
+    let at = |i: usize, j: usize, k: usize| {
+        [
+            lo[0] + i as f64 * h,
+            lo[1] + j as f64 * h,
+            lo[2] + k as f64 * h,
+        ]
+    };
     let idx = |i: usize, j: usize, k: usize| (k * dims[1] + j) * dims[0] + i;
-    let values: Vec<f64> = (0..dims[2]).flat_map(|k| (0..dims[1]).flat_map(move |j| (0..dims[0]).map(move |i| (i, j, k)))).map(|(i, j, k)| f(at(i, j, k))).collect();
+    let values: Vec<f64> = (0..dims[2])
+        .flat_map(|k| (0..dims[1]).flat_map(move |j| (0..dims[0]).map(move |i| (i, j, k))))
+        .map(|(i, j, k)| f(at(i, j, k)))
+        .collect();
     // One vertex per cell whose corners change sign: the mean of its edges' crossings.
     let cells = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
     let cidx = |i: usize, j: usize, k: usize| (k * cells[1] + j) * cells[0] + i;
     let mut cell_vertex = vec![u32::MAX; cells[0] * cells[1] * cells[2]];
     let mut verts: Vec<[f64; 3]> = Vec::new();
     const EDGES: [([usize; 3], [usize; 3]); 12] = [
-        ([0, 0, 0], [1, 0, 0]), ([0, 1, 0], [1, 1, 0]), ([0, 0, 1], [1, 0, 1]), ([0, 1, 1], [1, 1, 1]),
-        ([0, 0, 0], [0, 1, 0]), ([1, 0, 0], [1, 1, 0]), ([0, 0, 1], [0, 1, 1]), ([1, 0, 1], [1, 1, 1]),
-        ([0, 0, 0], [0, 0, 1]), ([1, 0, 0], [1, 0, 1]), ([0, 1, 0], [0, 1, 1]), ([1, 1, 0], [1, 1, 1]),
+        ([0, 0, 0], [1, 0, 0]),
+        ([0, 1, 0], [1, 1, 0]),
+        ([0, 0, 1], [1, 0, 1]),
+        ([0, 1, 1], [1, 1, 1]),
+        ([0, 0, 0], [0, 1, 0]),
+        ([1, 0, 0], [1, 1, 0]),
+        ([0, 0, 1], [0, 1, 1]),
+        ([1, 0, 1], [1, 1, 1]),
+        ([0, 0, 0], [0, 0, 1]),
+        ([1, 0, 0], [1, 0, 1]),
+        ([0, 1, 0], [0, 1, 1]),
+        ([1, 1, 0], [1, 1, 1]),
     ];
     for k in 0..cells[2] {
         for j in 0..cells[1] {
@@ -113,10 +140,16 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
                 let mut sum = [0.0; 3];
                 let mut n = 0;
                 for (a, b) in EDGES {
-                    let (va, vb) = (values[idx(i + a[0], j + a[1], k + a[2])], values[idx(i + b[0], j + b[1], k + b[2])]);
+                    let (va, vb) = (
+                        values[idx(i + a[0], j + a[1], k + a[2])],
+                        values[idx(i + b[0], j + b[1], k + b[2])],
+                    );
                     if (va < 0.0) != (vb < 0.0) {
                         let t = va / (va - vb);
-                        let (pa, pb) = (at(i + a[0], j + a[1], k + a[2]), at(i + b[0], j + b[1], k + b[2]));
+                        let (pa, pb) = (
+                            at(i + a[0], j + a[1], k + a[2]),
+                            at(i + b[0], j + b[1], k + b[2]),
+                        );
                         for d in 0..3 {
                             sum[d] += pa[d] + t * (pb[d] - pa[d]);
                         }
@@ -135,8 +168,14 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     let mut faces: Vec<[u32; 3]> = Vec::new();
     let mut quad = |q: [u32; 4], flip: bool, verts: &[[f64; 3]]| {
         let q = if flip { [q[0], q[3], q[2], q[1]] } else { q };
-        let d02 = dot(sub(verts[q[0] as usize], verts[q[2] as usize]), sub(verts[q[0] as usize], verts[q[2] as usize]));
-        let d13 = dot(sub(verts[q[1] as usize], verts[q[3] as usize]), sub(verts[q[1] as usize], verts[q[3] as usize]));
+        let d02 = dot(
+            sub(verts[q[0] as usize], verts[q[2] as usize]),
+            sub(verts[q[0] as usize], verts[q[2] as usize]),
+        );
+        let d13 = dot(
+            sub(verts[q[1] as usize], verts[q[3] as usize]),
+            sub(verts[q[1] as usize], verts[q[3] as usize]),
+        );
         if d02 <= d13 {
             faces.push([q[0], q[1], q[2]]);
             faces.push([q[0], q[2], q[3]]);
@@ -165,9 +204,24 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
                     }
                     let c = |a: usize, b: usize, cc: usize| cell_vertex[cidx(a, b, cc)];
                     let q = match axis {
-                        0 => [c(i, j - 1, k - 1), c(i, j, k - 1), c(i, j, k), c(i, j - 1, k)],
-                        1 => [c(i - 1, j, k - 1), c(i - 1, j, k), c(i, j, k), c(i, j, k - 1)],
-                        _ => [c(i - 1, j - 1, k), c(i, j - 1, k), c(i, j, k), c(i - 1, j, k)],
+                        0 => [
+                            c(i, j - 1, k - 1),
+                            c(i, j, k - 1),
+                            c(i, j, k),
+                            c(i, j - 1, k),
+                        ],
+                        1 => [
+                            c(i - 1, j, k - 1),
+                            c(i - 1, j, k),
+                            c(i, j, k),
+                            c(i, j, k - 1),
+                        ],
+                        _ => [
+                            c(i - 1, j - 1, k),
+                            c(i, j - 1, k),
+                            c(i, j, k),
+                            c(i - 1, j, k),
+                        ],
                     };
                     if q.iter().any(|&x| x == u32::MAX) {
                         continue;
@@ -205,7 +259,9 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
 /// as every command uses it when no `--template` is given.
 pub fn quadruped_mesh() -> crate::mesh::Mesh {
     let (v, f) = quadruped(0.04);
-    crate::mesh::Mesh::from_triangles(v, f, &crate::mesh::WeldOptions::default()).expect("the procedural template is a valid mesh (tests/assets.rs)").1
+    crate::mesh::Mesh::from_triangles(v, f, &crate::mesh::WeldOptions::default())
+        .expect("the procedural template is a valid mesh (tests/assets.rs)")
+        .1
 }
 
 /// The template as OBJ text (the file `assets/template-quadruped.obj`): 6 decimals.

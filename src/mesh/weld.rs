@@ -56,20 +56,36 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
     let src = &raw.source;
     let n = raw.positions.len();
     if n == 0 {
-        return Err(MeshError::format(src, "vertices", "at least 3 vertices, found none"));
+        return Err(MeshError::format(
+            src,
+            "vertices",
+            "at least 3 vertices, found none",
+        ));
     }
     if raw.triangles.is_empty() {
-        return Err(MeshError::format(src, "faces", format!("at least one face; the file has {n} vertices and no faces")));
+        return Err(MeshError::format(
+            src,
+            "faces",
+            format!("at least one face; the file has {n} vertices and no faces"),
+        ));
     }
     for (i, p) in raw.positions.iter().enumerate() {
         if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
-            return Err(MeshError::format(src, format!("vertex {i}"), format!("finite coordinates, found {:?}", p)));
+            return Err(MeshError::format(
+                src,
+                format!("vertex {i}"),
+                format!("finite coordinates, found {:?}", p),
+            ));
         }
     }
     for (f, t) in raw.triangles.iter().enumerate() {
         for &v in t {
             if v as usize >= n {
-                return Err(MeshError::format(src, format!("face {f}"), format!("vertex indices below {n}, found {v}")));
+                return Err(MeshError::format(
+                    src,
+                    format!("face {f}"),
+                    format!("vertex indices below {n}, found {v}"),
+                ));
             }
         }
     }
@@ -79,7 +95,13 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
             used[v as usize] = true;
         }
     }
-    let (lo, hi) = bounds(raw.positions.iter().zip(&used).filter(|e| *e.1).map(|e| *e.0));
+    let (lo, hi) = bounds(
+        raw.positions
+            .iter()
+            .zip(&used)
+            .filter(|e| *e.1)
+            .map(|e| *e.0),
+    );
     let diag = ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt();
     let tol = opts.tolerance.max(0.0) * diag;
 
@@ -89,7 +111,11 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
     let mut merged = 0usize;
     if tol > 0.0 {
         let cell = |p: [f64; 3]| -> [i64; 3] {
-            [((p[0] - lo[0]) / tol).floor() as i64, ((p[1] - lo[1]) / tol).floor() as i64, ((p[2] - lo[2]) / tol).floor() as i64]
+            [
+                ((p[0] - lo[0]) / tol).floor() as i64,
+                ((p[1] - lo[1]) / tol).floor() as i64,
+                ((p[2] - lo[2]) / tol).floor() as i64,
+            ]
         };
         let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
         for i in 0..n {
@@ -105,7 +131,9 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
                         if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
                             for &w in list {
                                 let q = reps[w as usize];
-                                let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
+                                let d2 = (p[0] - q[0]).powi(2)
+                                    + (p[1] - q[1]).powi(2)
+                                    + (p[2] - q[2]).powi(2);
                                 if d2 <= tol * tol {
                                     found = Some(w);
                                     break 'search;
@@ -158,7 +186,15 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
     let (mut degenerate, mut duplicate) = (0usize, 0usize);
     for t in &raw.triangles {
         let w = [rep[t[0] as usize], rep[t[1] as usize], rep[t[2] as usize]];
-        if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] || area(reps[w[0] as usize], reps[w[1] as usize], reps[w[2] as usize]) <= min_area {
+        if w[0] == w[1]
+            || w[1] == w[2]
+            || w[0] == w[2]
+            || area(
+                reps[w[0] as usize],
+                reps[w[1] as usize],
+                reps[w[2] as usize],
+            ) <= min_area
+        {
             degenerate += 1;
             continue;
         }
@@ -174,7 +210,10 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
         return Err(MeshError::format(
             src,
             "faces",
-            format!("at least one face with positive area; all {} faces are degenerate", raw.triangles.len()),
+            format!(
+                "at least one face with positive area; all {} faces are degenerate",
+                raw.triangles.len()
+            ),
         ));
     }
 
@@ -268,6 +307,10 @@ pub(crate) fn bounds(points: impl Iterator<Item = [f64; 3]>) -> ([f64; 3], [f64;
 pub fn area(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
     let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-    let x = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let x = [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ];
     0.5 * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
 }

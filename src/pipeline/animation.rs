@@ -95,14 +95,33 @@ pub struct SkinData {
 
 impl SkinData {
     pub fn input(&self) -> SkinInput<'_> {
-        SkinInput { rest: &self.rest, neighbours: &self.neighbours, weights: &self.weights, k: self.k, nodes: &self.nodes, rotations: &self.rotations, translations: &self.translations, frames: self.frames, faces: &self.faces }
+        SkinInput {
+            rest: &self.rest,
+            neighbours: &self.neighbours,
+            weights: &self.weights,
+            k: self.k,
+            nodes: &self.nodes,
+            rotations: &self.rotations,
+            translations: &self.translations,
+            frames: self.frames,
+            faces: &self.faces,
+        }
     }
 }
 
 /// The rest of [`Animator::animate`] once the motion is drawn: the loop, the decode, the graph
 /// and the skinning.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepared, mut motion: Motion, request: &AnimateRequest, backend: &Backend, seconds_sample: f64, observer: &dyn Observer) -> Result<Animation, PipelineError> {
+pub(super) fn carry_motion(
+    animator: &Animator,
+    input: &MeshInput,
+    prep: &Prepared,
+    mut motion: Motion,
+    request: &AnimateRequest,
+    backend: &Backend,
+    seconds_sample: f64,
+    observer: &dyn Observer,
+) -> Result<Animation, PipelineError> {
     let t = Instant::now();
     let cfg = animator.model.config();
     let (k, window) = (cfg.k, cfg.frames);
@@ -112,7 +131,12 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
         false => None,
         true => {
             let frames = motion.frames;
-            let opts = LoopOptions { skip: window, min_period: super::LOOP_MIN_PERIOD, max_period: (2 * window).min(frames.saturating_sub(window + 2)), velocity_weight: 0.5 };
+            let opts = LoopOptions {
+                skip: window,
+                min_period: super::LOOP_MIN_PERIOD,
+                max_period: (2 * window).min(frames.saturating_sub(window + 2)),
+                velocity_weight: 0.5,
+            };
             let lp = find_loop(&motion.delta, frames, m, &opts).ok_or_else(|| PipelineError::option("loop", &motion.action, format!("no loop of {} to {} frames after frame {window} in {frames} frames (a motion that does not move?)", super::LOOP_MIN_PERIOD, frames - window - 1)))?;
             motion.delta = cut_loop(&motion.delta, m, &lp);
             motion.frames = motion.delta.len() / m;
@@ -121,30 +145,82 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
     };
     let seconds_sample = seconds_sample + t.elapsed().as_secs_f64();
     let frames = motion.frames;
-    let coeffs: Vec<f64> = motion.delta.iter().enumerate().map(|(i, d)| d + motion.c0[i % m]).collect();
+    let coeffs: Vec<f64> = motion
+        .delta
+        .iter()
+        .enumerate()
+        .map(|(i, d)| d + motion.c0[i % m])
+        .collect();
 
     // Decode, graph, skinning.
     let t = Instant::now();
     observer.stage("deformation graph");
     let al = &prep.alignment;
-    let (low_rest, low) = decode_lowfreq(backend, al.aligned.as_ref(), &al.orientation, prep.c_star.as_ref(), &coeffs)?;
-    let graph = DeformationGraph::build(&mesh.vertices, &prep.ops.laplacian, &GraphOptions { nodes: request.nodes, ..Default::default() }).map_err(|source| PipelineError::Graph { path: path.clone(), source })?;
+    let (low_rest, low) = decode_lowfreq(
+        backend,
+        al.aligned.as_ref(),
+        &al.orientation,
+        prep.c_star.as_ref(),
+        &coeffs,
+    )?;
+    let graph = DeformationGraph::build(
+        &mesh.vertices,
+        &prep.ops.laplacian,
+        &GraphOptions {
+            nodes: request.nodes,
+            ..Default::default()
+        },
+    )
+    .map_err(|source| PipelineError::Graph {
+        path: path.clone(),
+        source,
+    })?;
     // Skin the file's own vertices (normalized), each with its welded vertex's nodes.
     let norm = mesh.normalization;
     let x_file: Vec<[f64; 3]> = raw.positions.iter().map(|&p| norm.apply(p)).collect();
     let influences = graph.influences(Some(&mesh.weld_map));
-    let carried = carry(backend, &graph, &influences, &x_file, &raw.triangles, &low_rest, &low).map_err(|source| PipelineError::Carry { path: path.clone(), source })?;
+    let carried = carry(
+        backend,
+        &graph,
+        &influences,
+        &x_file,
+        &raw.triangles,
+        &low_rest,
+        &low,
+    )
+    .map_err(|source| PipelineError::Carry {
+        path: path.clone(),
+        source,
+    })?;
     let nfile = raw.positions.len();
-    let positions: Vec<Vec<[f64; 3]>> = (0..frames).map(|f| carried.positions[f * nfile..(f + 1) * nfile].iter().map(|&p| norm.invert(p)).collect()).collect();
+    let positions: Vec<Vec<[f64; 3]>> = (0..frames)
+        .map(|f| {
+            carried.positions[f * nfile..(f + 1) * nfile]
+                .iter()
+                .map(|&p| norm.invert(p))
+                .collect()
+        })
+        .collect();
     if positions.iter().flatten().flatten().any(|c| !c.is_finite()) {
         return Err(PipelineError::NonFinitePositions { path: path.clone() });
     }
     let s = norm.scale;
     let joints: Vec<[f64; 3]> = graph.nodes.iter().map(|&g| norm.invert(g)).collect();
     let rotations = carried.transforms.iter().map(|tr| tr.r).collect();
-    let translations = carried.transforms.iter().map(|tr| tr.t.map(|c| c / s)).collect();
-    let (seed, sampler, guidance) = (request.motion.seed, format!("{:?}", request.motion.sampler), request.motion.guidance);
-    let (rest_guidance, rollout_guidance) = (request.motion.rest_guidance(), request.motion.rollout_guidance());
+    let translations = carried
+        .transforms
+        .iter()
+        .map(|tr| tr.t.map(|c| c / s))
+        .collect();
+    let (seed, sampler, guidance) = (
+        request.motion.seed,
+        format!("{:?}", request.motion.sampler),
+        request.motion.guidance,
+    );
+    let (rest_guidance, rollout_guidance) = (
+        request.motion.rest_guidance(),
+        request.motion.rollout_guidance(),
+    );
     Ok(Animation {
         action: motion.action.clone(),
         fps: request.fps,
@@ -162,7 +238,12 @@ pub(super) fn carry_motion(animator: &Animator, input: &MeshInput, prep: &Prepar
         descriptor_similarity: al.descriptor_similarity,
         welded_vertices: mesh.vertex_count(),
         backend: carried.backend,
-        timings: Timings { basis: prep.seconds_basis, align: prep.seconds_align, sample: seconds_sample, graph: t.elapsed().as_secs_f64() },
+        timings: Timings {
+            basis: prep.seconds_basis,
+            align: prep.seconds_align,
+            sample: seconds_sample,
+            graph: t.elapsed().as_secs_f64(),
+        },
         seed,
         sampler,
         guidance,
@@ -204,15 +285,29 @@ impl Animation {
     }
 
     fn scene<'a>(&'a self, top: &'a ExportTopology, rest: &'a [[f32; 3]]) -> Scene<'a> {
-        Scene { topology: top, rest, name: &self.action, fps: self.fps, extras: self.extras() }
+        Scene {
+            topology: top,
+            rest,
+            name: &self.action,
+            fps: self.fps,
+            extras: self.extras(),
+        }
     }
 
     /// A GLB with one morph target per frame (written atomically).
     pub fn write_glb_morph(&self, path: &Path) -> Result<(), PipelineError> {
         let top = ExportTopology::new(&self.raw);
         let rest = f32s(&top.gather(&self.raw.positions));
-        let morph: Vec<[f32; 3]> = self.frames.iter().flat_map(|f| top.gather(f)).map(|p| p.map(|c| c as f32)).collect();
-        write_morph(path, &self.scene(&top, &rest), &morph).map_err(|source| PipelineError::Write { path: path.to_path_buf(), source })
+        let morph: Vec<[f32; 3]> = self
+            .frames
+            .iter()
+            .flat_map(|f| top.gather(f))
+            .map(|p| p.map(|c| c as f32))
+            .collect();
+        write_morph(path, &self.scene(&top, &rest), &morph).map_err(|source| PipelineError::Write {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// A skinned GLB: the deformation graph's nodes as joints, four influences per vertex, a
@@ -242,30 +337,84 @@ impl Animation {
             }
         }
         let (influences, weights) = skin_attributes(&self.influences, &top);
-        let skel = Skeleton { joints: &joints, influences: &influences, weights: &weights, translations: &translations, rotations: &rotations, frames };
-        write_skinned(path, &self.scene(&top, &rest), &skel).map_err(|source| PipelineError::Write { path: path.to_path_buf(), source })
+        let skel = Skeleton {
+            joints: &joints,
+            influences: &influences,
+            weights: &weights,
+            translations: &translations,
+            rotations: &rotations,
+            frames,
+        };
+        write_skinned(path, &self.scene(&top, &rest), &skel).map_err(|source| {
+            PipelineError::Write {
+                path: path.to_path_buf(),
+                source,
+            }
+        })
     }
 
     /// The frames as OBJ files in `dir` (`<action>_0000.obj`, …), the file's own topology.
     pub fn write_obj(&self, dir: &Path) -> Result<Vec<PathBuf>, PipelineError> {
-        Ok(crate::export::write_obj_sequence(dir, &self.action, &self.raw, &self.frames)?)
+        Ok(crate::export::write_obj_sequence(
+            dir,
+            &self.action,
+            &self.raw,
+            &self.frames,
+        )?)
     }
 
     /// Each frame moved into the template's frame (the preview's canonical, upright view).
     pub fn oriented_frames(&self) -> Vec<Vec<[f64; 3]>> {
-        self.frames.iter().map(|f| f.iter().map(|&p| self.orientation.apply(self.normalization.apply(p))).collect()).collect()
+        self.frames
+            .iter()
+            .map(|f| {
+                f.iter()
+                    .map(|&p| self.orientation.apply(self.normalization.apply(p)))
+                    .collect()
+            })
+            .collect()
     }
 
     /// An animated GIF (`.gif`) or PNG frames (`.png`: `<stem>_0000.png`, …) of the frames, by
     /// the GPU renderer on `backend`'s adapter or the CPU rasterizer without one.
-    pub fn render_preview(&self, backend: &Backend, path: &Path) -> Result<(Vec<PathBuf>, Renderer), PipelineError> {
-        crate::animate::preview::render_preview(backend, path, &self.oriented_frames(), &self.raw.triangles, self.fps).map_err(|source| PipelineError::Preview { path: path.to_path_buf(), source })
+    pub fn render_preview(
+        &self,
+        backend: &Backend,
+        path: &Path,
+    ) -> Result<(Vec<PathBuf>, Renderer), PipelineError> {
+        crate::animate::preview::render_preview(
+            backend,
+            path,
+            &self.oriented_frames(),
+            &self.raw.triangles,
+            self.fps,
+        )
+        .map_err(|source| PipelineError::Preview {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// A contact sheet: `count` frames (evenly spaced, the first and last included) side by
     /// side in one PNG, four to a row; returns the frames shown.
-    pub fn render_sheet(&self, backend: &Backend, path: &Path, count: usize) -> Result<(Vec<usize>, Renderer), PipelineError> {
-        crate::animate::preview::render_sheet(backend, path, &self.oriented_frames(), &self.raw.triangles, count, 4).map_err(|source| PipelineError::Preview { path: path.to_path_buf(), source })
+    pub fn render_sheet(
+        &self,
+        backend: &Backend,
+        path: &Path,
+        count: usize,
+    ) -> Result<(Vec<usize>, Renderer), PipelineError> {
+        crate::animate::preview::render_sheet(
+            backend,
+            path,
+            &self.oriented_frames(),
+            &self.raw.triangles,
+            count,
+            4,
+        )
+        .map_err(|source| PipelineError::Preview {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// The skinning inputs in the file's frame, for a host that skins on its own device
@@ -292,7 +441,10 @@ fn f32s(v: &[[f64; 3]]) -> Vec<[f32; 3]> {
 
 /// `JOINTS_0` / `WEIGHTS_0` per export vertex from the graph over file vertices (weights in
 /// f32 renormalized to sum to one).
-fn skin_attributes(file_graph: &Influences, top: &ExportTopology) -> (Vec<[u32; 4]>, Vec<[f32; 4]>) {
+fn skin_attributes(
+    file_graph: &Influences,
+    top: &ExportTopology,
+) -> (Vec<[u32; 4]>, Vec<[f32; 4]>) {
     let k = file_graph.k;
     let mut inf = Vec::with_capacity(top.vertex_count());
     let mut wts = Vec::with_capacity(top.vertex_count());

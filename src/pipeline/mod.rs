@@ -36,15 +36,21 @@ use crate::align::cache::{CacheError, CachedAlignment};
 use crate::align::checkpoint::CheckpointError;
 use crate::align::features::ulrssm::UlrssmNet;
 use crate::align::{AlignError, AlignOptions, Descriptor, Template};
-use crate::data::dataset::{fingerprint, prepare, prepare_with, BuildOptions, DatasetError, Prepared};
-use crate::denoiser::diffusion::{condition_on_shape, draw_at_pace, pace, sample_f32, FeatureUse, Pace, ShapeFeature};
+use crate::data::dataset::{
+    fingerprint, prepare, prepare_with, BuildOptions, DatasetError, Prepared,
+};
+use crate::denoiser::diffusion::{
+    condition_on_shape, draw_at_pace, pace, sample_f32, FeatureUse, Pace, ShapeFeature,
+};
 use crate::denoiser::rng::Rng;
 use crate::denoiser::{Conditions, Model, Sampler};
 use crate::gpu::backend::Backend;
 use crate::gpu::denoiser::WeightStorage;
 use crate::gpu::{Gpu, GpuError};
 use crate::mesh::{Mesh, MeshError, RawMesh, WeldOptions};
-use crate::reconstruct::isometry::{restore_edge_lengths, ArapRestoration, IsometryKind, IsometryOptions, IsometryReport};
+use crate::reconstruct::isometry::{
+    restore_edge_lengths, ArapRestoration, IsometryKind, IsometryOptions, IsometryReport,
+};
 
 /// The shipped denoiser's path (compiled in: [`crate::assets`]).
 pub const DEFAULT_MODEL: &str = "assets/denoiser.safetensors";
@@ -108,41 +114,80 @@ pub enum PipelineError {
     #[error("built-in template: {0}")]
     Template(AlignError),
     #[error("{}: trained on a template with fingerprint {model}, the built-in template is {built_in}", path.display())]
-    TemplateMismatch { path: PathBuf, model: String, built_in: String },
+    TemplateMismatch {
+        path: PathBuf,
+        model: String,
+        built_in: String,
+    },
     #[error("{}: no stored alignment for this mesh made with the model's alignment recipe, and no correspondence network given", path.display())]
     NoDescriptor { path: PathBuf },
     #[error("the default correspondence network {} is not there: pass --features PATH/TO/smal.pth (ULRSSM, MIT licence), set SPECTRALFLOW_MODELS, or use --features wks", path.display())]
     NoNetwork { path: PathBuf },
     #[error("{}: the shape feature has {got} channels, the model expects {expected} (other descriptors than the training data?)", path.display())]
-    FeatureWidth { path: PathBuf, got: usize, expected: usize },
+    FeatureWidth {
+        path: PathBuf,
+        got: usize,
+        expected: usize,
+    },
     #[error("unknown action `{action}`: {} knows {}", model.display(), known.join(", "))]
-    UnknownAction { model: PathBuf, action: String, known: Vec<String> },
+    UnknownAction {
+        model: PathBuf,
+        action: String,
+        known: Vec<String>,
+    },
     /// A request option out of its range (`option` is the command line's flag name).
     #[error("--{option} {value}: {expected}")]
-    Option { option: &'static str, value: String, expected: String },
+    Option {
+        option: &'static str,
+        value: String,
+        expected: String,
+    },
     #[error("{}: the sampler produced non-finite values (a broken model file?)", model.display())]
     NonFinite { model: PathBuf },
     #[error("{}: {source}", path.display())]
-    Graph { path: PathBuf, source: crate::animate::GraphError },
+    Graph {
+        path: PathBuf,
+        source: crate::animate::GraphError,
+    },
     #[error("{}: {source}", path.display())]
-    Carry { path: PathBuf, source: crate::animate::CarryError },
+    Carry {
+        path: PathBuf,
+        source: crate::animate::CarryError,
+    },
     #[error("{}: the deformation produced non-finite positions", path.display())]
     NonFinitePositions { path: PathBuf },
     #[error("{}: {source}", path.display())]
-    Preview { path: PathBuf, source: crate::animate::preview::PreviewError },
+    Preview {
+        path: PathBuf,
+        source: crate::animate::preview::PreviewError,
+    },
     #[error("{}: {source}", path.display())]
-    Write { path: PathBuf, source: std::io::Error },
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 impl PipelineError {
     /// Whether the request itself was at fault (an option, an action, a frame count): the
     /// command line exits with 2 for these, 1 for the rest.
     pub fn is_usage(&self) -> bool {
-        matches!(self, PipelineError::UnknownAction { .. } | PipelineError::Option { .. })
+        matches!(
+            self,
+            PipelineError::UnknownAction { .. } | PipelineError::Option { .. }
+        )
     }
 
-    fn option(option: &'static str, value: impl std::fmt::Display, expected: impl Into<String>) -> PipelineError {
-        PipelineError::Option { option, value: value.to_string(), expected: expected.into() }
+    fn option(
+        option: &'static str,
+        value: impl std::fmt::Display,
+        expected: impl Into<String>,
+    ) -> PipelineError {
+        PipelineError::Option {
+            option,
+            value: value.to_string(),
+            expected: expected.into(),
+        }
     }
 }
 
@@ -182,13 +227,18 @@ pub fn load_alignments(path: &Path) -> Result<Option<CachedAlignment>, PipelineE
     if !path.exists() && crate::assets::built_in(path).is_none() {
         return Ok(None);
     }
-    let bytes = crate::assets::read(path).map_err(|e| CacheError { path: path.to_path_buf(), what: e.to_string() })?;
+    let bytes = crate::assets::read(path).map_err(|e| CacheError {
+        path: path.to_path_buf(),
+        what: e.to_string(),
+    })?;
     Ok(Some(CachedAlignment::from_bytes(&bytes, path)?))
 }
 
 /// Where the shared models are: `SPECTRALFLOW_MODELS`, else `../shared/models`.
 pub fn models_dir() -> PathBuf {
-    std::env::var("SPECTRALFLOW_MODELS").map(PathBuf::from).unwrap_or_else(|_| PathBuf::from("../shared/models"))
+    std::env::var("SPECTRALFLOW_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from("../shared/models"))
 }
 
 /// The descriptor a `--features` value names: `wks`, a ULRSSM checkpoint's path, or (`None`)
@@ -196,7 +246,9 @@ pub fn models_dir() -> PathBuf {
 pub fn descriptor(features: Option<&str>) -> Result<Descriptor, PipelineError> {
     match features {
         Some("wks") => Ok(Descriptor::Wks),
-        Some(path) => Ok(Descriptor::Network(Box::new(UlrssmNet::open(Path::new(path))?))),
+        Some(path) => Ok(Descriptor::Network(Box::new(UlrssmNet::open(Path::new(
+            path,
+        ))?))),
         None => {
             let path = models_dir().join("ulrssm/smal.pth");
             if !path.exists() {
@@ -209,11 +261,22 @@ pub fn descriptor(features: Option<&str>) -> Result<Descriptor, PipelineError> {
 
 /// The data set builder's defaults at `k` eigenpairs: how training meshes were prepared.
 pub fn build_options(k: usize) -> BuildOptions {
-    BuildOptions { k, align: AlignOptions { k, ..Default::default() }, ..Default::default() }
+    BuildOptions {
+        k,
+        align: AlignOptions {
+            k,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
 }
 
 /// The template's side of the alignment (its descriptors and basis) for `opts`.
-pub fn build_template(tmesh: Mesh, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Template, PipelineError> {
+pub fn build_template(
+    tmesh: Mesh,
+    descriptor: &Descriptor,
+    opts: &BuildOptions,
+) -> Result<Template, PipelineError> {
     Template::build(tmesh, descriptor, &opts.align).map_err(PipelineError::Template)
 }
 
@@ -233,13 +296,21 @@ impl MeshInput {
             Some(bytes) => Mesh::from_bytes(path, bytes.to_vec(), &WeldOptions::default())?,
             None => Mesh::load(path, &WeldOptions::default())?,
         };
-        Ok(MeshInput { path: path.to_path_buf(), raw, mesh })
+        Ok(MeshInput {
+            path: path.to_path_buf(),
+            raw,
+            mesh,
+        })
     }
 
     /// A mesh the host already holds (`name` labels it in errors and exports).
     pub fn from_raw(raw: RawMesh, name: &str) -> Result<MeshInput, PipelineError> {
         let mesh = Mesh::from_raw(&raw, &WeldOptions::default())?;
-        Ok(MeshInput { path: PathBuf::from(name), raw, mesh })
+        Ok(MeshInput {
+            path: PathBuf::from(name),
+            raw,
+            mesh,
+        })
     }
 }
 
@@ -309,7 +380,10 @@ impl MotionRequest {
             action: action.to_string(),
             frames: None,
             samples: 1,
-            sampler: Sampler::Ddim { steps: 50, eta: 1.0 },
+            sampler: Sampler::Ddim {
+                steps: 50,
+                eta: 1.0,
+            },
             guidance: 1.0,
             rest_guidance: Some(DEFAULT_REST_GUIDANCE),
             rollout_guidance: Some(DEFAULT_ROLLOUT_GUIDANCE),
@@ -339,20 +413,43 @@ impl MotionRequest {
         if self.samples == 0 {
             return Err(PipelineError::option("samples", 0, "expected at least 1"));
         }
-        for (name, g) in [("guidance", Some(self.guidance)), ("rest-guidance", self.rest_guidance), ("rollout-guidance", self.rollout_guidance)] {
+        for (name, g) in [
+            ("guidance", Some(self.guidance)),
+            ("rest-guidance", self.rest_guidance),
+            ("rollout-guidance", self.rollout_guidance),
+        ] {
             if let Some(g) = g.filter(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(g))) {
                 return Err(PipelineError::option(name, g, format!("expected a scale in [0, {MAX_GUIDANCE}] (1: conditional only; 0: unconditional)")));
             }
         }
-        if let Some(z) = self.condition_clamp.filter(|z| !(z.is_finite() && *z > 0.0)) {
-            return Err(PipelineError::option("condition-clamp", z, "expected a bound > 0 (standard deviations)"));
+        if let Some(z) = self
+            .condition_clamp
+            .filter(|z| !(z.is_finite() && *z > 0.0))
+        {
+            return Err(PipelineError::option(
+                "condition-clamp",
+                z,
+                "expected a bound > 0 (standard deviations)",
+            ));
         }
         if let Some(p) = &self.pace {
-            if let Some(g) = p.scales.iter().find(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(*g))) {
-                return Err(PipelineError::option("pace-scales", g, format!("expected scales in [0, {MAX_GUIDANCE}]")));
+            if let Some(g) = p
+                .scales
+                .iter()
+                .find(|g| !(g.is_finite() && (0.0..=MAX_GUIDANCE).contains(*g)))
+            {
+                return Err(PipelineError::option(
+                    "pace-scales",
+                    g,
+                    format!("expected scales in [0, {MAX_GUIDANCE}]"),
+                ));
             }
             if !(p.tolerance.is_finite() && p.tolerance >= 1.0) {
-                return Err(PipelineError::option("pace-tolerance", p.tolerance, "expected a factor ≥ 1"));
+                return Err(PipelineError::option(
+                    "pace-tolerance",
+                    p.tolerance,
+                    "expected a factor ≥ 1",
+                ));
             }
         }
         match self.sampler {
@@ -361,26 +458,50 @@ impl MotionRequest {
                     return Err(PipelineError::option("steps", steps, "expected at least 1"));
                 }
                 if !(eta.is_finite() && eta >= 0.0) {
-                    return Err(PipelineError::option("eta", eta, "expected a finite value ≥ 0"));
+                    return Err(PipelineError::option(
+                        "eta",
+                        eta,
+                        "expected a finite value ≥ 0",
+                    ));
                 }
             }
             Sampler::Ddpm => {}
         }
         if let Some(iso) = &self.isometry {
             if !(iso.mu.is_finite() && iso.mu >= 0.0) {
-                return Err(PipelineError::option("isometry", iso.mu, "expected a finite weight ≥ 0"));
+                return Err(PipelineError::option(
+                    "isometry",
+                    iso.mu,
+                    "expected a finite weight ≥ 0",
+                ));
             }
             if !(iso.target.is_finite() && iso.target >= 0.0) {
-                return Err(PipelineError::option("isometry-target", iso.target, "expected a finite bound ≥ 0"));
+                return Err(PipelineError::option(
+                    "isometry-target",
+                    iso.target,
+                    "expected a finite bound ≥ 0",
+                ));
             }
             if !(iso.strict.is_finite() && iso.strict >= 0.0) {
-                return Err(PipelineError::option("isometry-strict", iso.strict, "expected a finite bound ≥ 0"));
+                return Err(PipelineError::option(
+                    "isometry-strict",
+                    iso.strict,
+                    "expected a finite bound ≥ 0",
+                ));
             }
             if !(iso.onset.is_finite() && iso.onset >= 0.0) {
-                return Err(PipelineError::option("isometry-onset", iso.onset, "expected a finite energy ≥ 0"));
+                return Err(PipelineError::option(
+                    "isometry-onset",
+                    iso.onset,
+                    "expected a finite energy ≥ 0",
+                ));
             }
             if !(iso.held_onset.is_finite() && iso.held_onset >= 0.0) {
-                return Err(PipelineError::option("isometry-held-onset", iso.held_onset, "expected a finite energy ≥ 0"));
+                return Err(PipelineError::option(
+                    "isometry-held-onset",
+                    iso.held_onset,
+                    "expected a finite energy ≥ 0",
+                ));
             }
         }
         Ok(())
@@ -419,7 +540,11 @@ pub type SamplerDevice<'a> = Option<(&'a Gpu, WeightStorage)>;
 /// The device the sampler runs on for `backend`: a hardware adapter, or any adapter with
 /// `software_too`; otherwise the CPU (a software adapter such as lavapipe is correct but slower
 /// than the CPU reference).
-pub fn sampler_device(backend: &Backend, software_too: bool, storage: WeightStorage) -> SamplerDevice<'_> {
+pub fn sampler_device(
+    backend: &Backend,
+    software_too: bool,
+    storage: WeightStorage,
+) -> SamplerDevice<'_> {
     match backend {
         Backend::Gpu(g) if software_too || !g.software => Some((g.as_ref(), storage)),
         _ => None,
@@ -446,9 +571,21 @@ impl Animator {
         let template_mesh = crate::mesh::template::quadruped_mesh();
         let built_in = fingerprint(&template_mesh);
         if !model.template_fingerprint.is_empty() && built_in != model.template_fingerprint {
-            return Err(PipelineError::TemplateMismatch { path: model_path.to_path_buf(), model: model.template_fingerprint.clone(), built_in });
+            return Err(PipelineError::TemplateMismatch {
+                path: model_path.to_path_buf(),
+                model: model.template_fingerprint.clone(),
+                built_in,
+            });
         }
-        Ok(Animator { model, model_path: model_path.to_path_buf(), alignments: None, descriptor: None, template_mesh, template: Mutex::new(None), best_effort: false })
+        Ok(Animator {
+            model,
+            model_path: model_path.to_path_buf(),
+            alignments: None,
+            descriptor: None,
+            template_mesh,
+            template: Mutex::new(None),
+            best_effort: false,
+        })
     }
 
     /// [`load_model`] then [`Animator::new`].
@@ -479,7 +616,9 @@ impl Animator {
 
     /// Whether a stored alignment fits `mesh` (then no descriptor is needed).
     pub fn has_stored_alignment(&self, mesh: &Mesh) -> bool {
-        self.alignments.as_ref().is_some_and(|c| self.stored_alignment_fits(c, mesh))
+        self.alignments
+            .as_ref()
+            .is_some_and(|c| self.stored_alignment_fits(c, mesh))
     }
 
     /// A stored alignment serves `mesh` when it was made for this very mesh with the model's
@@ -490,16 +629,33 @@ impl Animator {
 
     /// The index of an action label.
     pub fn action(&self, label: &str) -> Result<usize, PipelineError> {
-        self.model.action_index(label).ok_or_else(|| PipelineError::UnknownAction { model: self.model_path.clone(), action: label.to_string(), known: self.model.labels.clone() })
+        self.model
+            .action_index(label)
+            .ok_or_else(|| PipelineError::UnknownAction {
+                model: self.model_path.clone(),
+                action: label.to_string(),
+                known: self.model.labels.clone(),
+            })
     }
 
     /// The frames a request gets (its own count, or the action's default), checked.
     pub fn frames(&self, action: usize, frames: Option<usize>) -> Result<usize, PipelineError> {
         let window = self.model.config().frames;
-        let windows = if crate::data::actions::is_cyclic(&self.model.labels[action]) { DEFAULT_WINDOWS } else { 1 };
-        let frames = frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(windows - 1, window));
+        let windows = if crate::data::actions::is_cyclic(&self.model.labels[action]) {
+            DEFAULT_WINDOWS
+        } else {
+            1
+        };
+        let frames = frames.unwrap_or(crate::denoiser::diffusion::rollout_frames(
+            windows - 1,
+            window,
+        ));
         if frames > window && window < 2 {
-            return Err(PipelineError::option("frames", frames, format!("this model draws {window} frame per window and cannot chain windows")));
+            return Err(PipelineError::option(
+                "frames",
+                frames,
+                format!("this model draws {window} frame per window and cannot chain windows"),
+            ));
         }
         if frames == 0 || frames > crate::denoiser::diffusion::MAX_FRAMES {
             return Err(PipelineError::option("frames", frames, format!("expected 1 to {} (the model draws {window} frames per window; longer motions chain windows)", crate::denoiser::diffusion::MAX_FRAMES)));
@@ -507,12 +663,20 @@ impl Animator {
         Ok(frames)
     }
 
-    fn template(&self, descriptor: &Descriptor, opts: &BuildOptions) -> Result<Arc<Template>, PipelineError> {
+    fn template(
+        &self,
+        descriptor: &Descriptor,
+        opts: &BuildOptions,
+    ) -> Result<Arc<Template>, PipelineError> {
         let mut t = self.template.lock().unwrap();
         if let Some(t) = t.as_ref() {
             return Ok(t.clone());
         }
-        let built = Arc::new(build_template(self.template_mesh.clone(), descriptor, opts)?);
+        let built = Arc::new(build_template(
+            self.template_mesh.clone(),
+            descriptor,
+            opts,
+        )?);
         *t = Some(built.clone());
         Ok(built)
     }
@@ -520,15 +684,34 @@ impl Animator {
     /// Prepares `mesh` (from `path`) as the model's training data was prepared: its basis, the
     /// stored alignment when one fits this very mesh, else the alignment to the template
     /// through the descriptors; `Ĉ_0` and the shape feature.
-    pub fn prepare(&self, mesh: &Mesh, path: &Path, observer: &dyn Observer) -> Result<Prepared, PipelineError> {
+    pub fn prepare(
+        &self,
+        mesh: &Mesh,
+        path: &Path,
+        observer: &dyn Observer,
+    ) -> Result<Prepared, PipelineError> {
         let cfg = self.model.config();
-        let mut opts = BuildOptions { best_effort: self.best_effort, ..build_options(cfg.k) };
+        let mut opts = BuildOptions {
+            best_effort: self.best_effort,
+            ..build_options(cfg.k)
+        };
         // Aligned as the model's training data was.
         self.model.alignment.apply(&mut opts.align);
-        let prep = match self.alignments.as_ref().filter(|c| self.stored_alignment_fits(c, mesh)) {
-            Some(c) => prepare_with(mesh, &opts, |_, basis| c.alignment(basis).map_err(AlignError::Cached)),
+        let prep = match self
+            .alignments
+            .as_ref()
+            .filter(|c| self.stored_alignment_fits(c, mesh))
+        {
+            Some(c) => prepare_with(mesh, &opts, |_, basis| {
+                c.alignment(basis).map_err(AlignError::Cached)
+            }),
             None => {
-                let descriptor = self.descriptor.as_ref().ok_or_else(|| PipelineError::NoDescriptor { path: path.to_path_buf() })?;
+                let descriptor =
+                    self.descriptor
+                        .as_ref()
+                        .ok_or_else(|| PipelineError::NoDescriptor {
+                            path: path.to_path_buf(),
+                        })?;
                 observer.stage("template descriptors");
                 let t = std::time::Instant::now();
                 let template = self.template(descriptor, &opts)?;
@@ -544,7 +727,11 @@ impl Animator {
         .map_err(|e| e.at(path))?;
         let f = &prep.alignment.shape_feature;
         if cfg.shape_feature && f.ncols() != cfg.feature_dim {
-            return Err(PipelineError::FeatureWidth { path: path.to_path_buf(), got: f.ncols(), expected: cfg.feature_dim });
+            return Err(PipelineError::FeatureWidth {
+                path: path.to_path_buf(),
+                got: f.ncols(),
+                expected: cfg.feature_dim,
+            });
         }
         Ok(prep)
     }
@@ -554,7 +741,14 @@ impl Animator {
     /// `denoiser::diffusion::rollout`), restored as the request says. With a GPU `device` the
     /// whole sampling loop runs there (`gpu::sampler`, the same noise stream for the same
     /// seed); otherwise the CPU reference.
-    pub fn sample(&self, prep: &Prepared, mesh: &Mesh, request: &MotionRequest, device: SamplerDevice<'_>, observer: &dyn Observer) -> Result<Motion, PipelineError> {
+    pub fn sample(
+        &self,
+        prep: &Prepared,
+        mesh: &Mesh,
+        request: &MotionRequest,
+        device: SamplerDevice<'_>,
+        observer: &dyn Observer,
+    ) -> Result<Motion, PipelineError> {
         request.check()?;
         let action = self.action(&request.action)?;
         let frames = self.frames(action, request.frames)?;
@@ -565,20 +759,40 @@ impl Animator {
         let n = request.samples;
         let c0 = prep.rest_coefficients();
         let f = &prep.alignment.shape_feature;
-        let mut fnorm: Vec<f64> = if cfg.shape_feature { (0..k).flat_map(|r| (0..f.ncols()).map(move |c| (r, c))).map(|(r, c)| f[(r, c)]).collect() } else { Vec::new() };
+        let mut fnorm: Vec<f64> = if cfg.shape_feature {
+            (0..k)
+                .flat_map(|r| (0..f.ncols()).map(move |c| (r, c)))
+                .map(|(r, c)| f[(r, c)])
+                .collect()
+        } else {
+            Vec::new()
+        };
         model.norm.norm_feature(&mut fnorm);
         let feature_use = condition_on_shape(&mut fnorm, cfg.shape_feature, request.shape_feature);
         let window = cfg.frames;
         let den = match device {
-            Some((g, storage)) => Some(crate::gpu::denoiser::GpuDenoiser::with_storage(g, &model.layout, &model.params, storage)?),
+            Some((g, storage)) => Some(crate::gpu::denoiser::GpuDenoiser::with_storage(
+                g,
+                &model.layout,
+                &model.params,
+                storage,
+            )?),
             None => None,
         };
-        let on = device.map(|(g, _)| format!(" on {}", g.adapter)).unwrap_or_default();
-        let restorer = request.isometry.map(|opts| Restorer::new(prep, mesh, c0.clone(), opts));
+        let on = device
+            .map(|(g, _)| format!(" on {}", g.adapter))
+            .unwrap_or_default();
+        let restorer = request
+            .isometry
+            .map(|opts| Restorer::new(prep, mesh, c0.clone(), opts));
         let per_window = restorer.is_some() && request.chain == Chain::Restored;
         let mut reports = Vec::new();
         // Looping actions chain windows; one-shot ones hold their last frame past the first.
-        let drawn = if crate::data::actions::is_cyclic(&model.labels[action]) { frames } else { frames.min(window) };
+        let drawn = if crate::data::actions::is_cyclic(&model.labels[action]) {
+            frames
+        } else {
+            frames.min(window)
+        };
         let windows = crate::denoiser::diffusion::rollout_windows(drawn, window);
         let sampler = request.sampler;
         // One window for every sample, each from its own first frame (`firsts`, `[n, k·3]`,
@@ -586,14 +800,25 @@ impl Animator {
         // (With the model's motion history: `history`, `[n, H·k·3]`, still for the rest pose.)
         // Later windows of a gait keep the pace of the window before (`draw_at_pace`).
         let gait = crate::data::actions::is_gait(&model.labels[action]);
-        let gram: Vec<f64> = (0..k).flat_map(|r| (0..k).map(move |c| (r, c))).map(|(r, c)| prep.gram[(r, c)]).collect();
+        let gram: Vec<f64> = (0..k)
+            .flat_map(|r| (0..k).map(move |c| (r, c)))
+            .map(|(r, c)| prep.gram[(r, c)])
+            .collect();
         let mut paces = vec![0.0; n];
         let mut window_guidance = vec![Vec::new(); n];
         let mut clamped = 0;
         // Which samples had an entry of a window's condition held in range (sticky).
         let mut held = vec![false; n];
-        let draw = |w: usize, firsts: &[f64], history: &[f64], seed: u64| -> Result<Vec<f64>, PipelineError> {
-            let part = if windows > 1 { format!(", window {} of {windows}", w + 1) } else { String::new() };
+        let draw = |w: usize,
+                    firsts: &[f64],
+                    history: &[f64],
+                    seed: u64|
+         -> Result<Vec<f64>, PipelineError> {
+            let part = if windows > 1 {
+                format!(", window {} of {windows}", w + 1)
+            } else {
+                String::new()
+            };
             let mut c0n = model.norm.condition(firsts, history, n);
             if let Some(z) = request.condition_clamp {
                 let moved = crate::denoiser::diffusion::clamp_conditions(&mut c0n, n, z);
@@ -602,14 +827,41 @@ impl Animator {
                 }
                 held.iter_mut().zip(&moved).for_each(|(h, &m)| *h |= m > 0);
             }
-            let cond = Conditions { c0: c0n, action: vec![action; n], feature: fnorm.repeat(n) };
+            let cond = Conditions {
+                c0: c0n,
+                action: vec![action; n],
+                feature: fnorm.repeat(n),
+            };
             let draw_at = |guidance: f64| -> Result<Vec<f64>, PipelineError> {
-                observer.stage(&format!("sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"));
+                observer.stage(&format!(
+                    "sampling {n} × {frames} frames ({sampler:?}, guidance {guidance}){on}{part}"
+                ));
                 let mut x: Vec<f64> = match (device, &den) {
-                    (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(g, den, &model.schedule, &cond, sampler, guidance, seed, &mut |f| observer.fraction(f))?.into_iter().map(|v| v as f64).collect(),
+                    (Some((g, _)), Some(den)) => crate::gpu::sampler::sample(
+                        g,
+                        den,
+                        &model.schedule,
+                        &cond,
+                        sampler,
+                        guidance,
+                        seed,
+                        &mut |f| observer.fraction(f),
+                    )?
+                    .into_iter()
+                    .map(|v| v as f64)
+                    .collect(),
                     _ => {
                         let mut rng = Rng::new(seed);
-                        sample_f32(&model.layout, &model.params, &model.schedule, &cond, sampler, guidance, &mut rng, &mut |f| observer.fraction(f))
+                        sample_f32(
+                            &model.layout,
+                            &model.params,
+                            &model.schedule,
+                            &cond,
+                            sampler,
+                            guidance,
+                            &mut rng,
+                            &mut |f| observer.fraction(f),
+                        )
                     }
                 };
                 model.norm.denorm_delta(&mut x);
@@ -620,12 +872,26 @@ impl Animator {
             };
             // The first window starts from the rest pose.
             let (mut x, chosen) = match (w, &request.pace) {
-                (0, _) => (draw_at(request.rest_guidance())?, vec![request.rest_guidance(); n]),
+                (0, _) => (
+                    draw_at(request.rest_guidance())?,
+                    vec![request.rest_guidance(); n],
+                ),
                 (_, Some(p)) if gait => {
                     let target: Vec<Option<f64>> = paces.iter().map(|&p| Some(p)).collect();
-                    draw_at_pace(n, window * m, request.rollout_guidance(), &target, p, |_, x| pace(x, k, &gram), draw_at)?
+                    draw_at_pace(
+                        n,
+                        window * m,
+                        request.rollout_guidance(),
+                        &target,
+                        p,
+                        |_, x| pace(x, k, &gram),
+                        draw_at,
+                    )?
                 }
-                _ => (draw_at(request.rollout_guidance())?, vec![request.rollout_guidance(); n]),
+                _ => (
+                    draw_at(request.rollout_guidance())?,
+                    vec![request.rollout_guidance(); n],
+                ),
             };
             for s in 0..n {
                 paces[s] = pace(&x[s * window * m..(s + 1) * window * m], k, &gram);
@@ -633,42 +899,97 @@ impl Animator {
             }
             if per_window {
                 if x.iter().any(|v| !v.is_finite()) {
-                    return Err(PipelineError::NonFinite { model: self.model_path.clone() });
+                    return Err(PipelineError::NonFinite {
+                        model: self.model_path.clone(),
+                    });
                 }
                 // Each sample's window relative to the rest pose, restored, and back.
                 // (Window 0 as drawn: frame 0 is the rest pose, or the unanchored draw's own.)
-                let r = restorer.as_ref().expect("per-window restoration has a restorer");
+                let r = restorer
+                    .as_ref()
+                    .expect("per-window restoration has a restorer");
                 for s in 0..n {
                     let xs = &mut x[s * window * m..(s + 1) * window * m];
-                    let base: Vec<f64> = (0..m).map(|j| if w == 0 { 0.0 } else { firsts[s * m + j] - c0[j] - xs[j] }).collect();
-                    xs.iter_mut().enumerate().for_each(|(i, v)| *v += base[i % m]);
+                    let base: Vec<f64> = (0..m)
+                        .map(|j| {
+                            if w == 0 {
+                                0.0
+                            } else {
+                                firsts[s * m + j] - c0[j] - xs[j]
+                            }
+                        })
+                        .collect();
+                    xs.iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v += base[i % m]);
                     reports.push(r.restore(xs, held[s]));
-                    xs.iter_mut().enumerate().for_each(|(i, v)| *v -= base[i % m]);
+                    xs.iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v -= base[i % m]);
                 }
             }
             Ok(x)
         };
-        let mut delta = crate::denoiser::diffusion::rollout(&c0.repeat(n), &[], &cfg.history, n, drawn, window, request.seam_ease, request.seed, draw)?;
+        let mut delta = crate::denoiser::diffusion::rollout(
+            &c0.repeat(n),
+            &[],
+            &cfg.history,
+            n,
+            drawn,
+            window,
+            request.seam_ease,
+            request.seed,
+            draw,
+        )?;
         if drawn < frames {
             delta = crate::denoiser::diffusion::hold_last(&delta, n, drawn, frames, m);
         }
         if delta.iter().any(|v| !v.is_finite()) {
-            return Err(PipelineError::NonFinite { model: self.model_path.clone() });
+            return Err(PipelineError::NonFinite {
+                model: self.model_path.clone(),
+            });
         }
         if let (Some(r), false) = (&restorer, per_window) {
             use rayon::prelude::*;
             // The samples in parallel (the edge-length kind is sequential inside).
-            reports = delta.par_chunks_exact_mut(frames * m).zip(held.par_iter()).map(|(d, &h)| r.restore(d, h)).collect();
+            reports = delta
+                .par_chunks_exact_mut(frames * m)
+                .zip(held.par_iter())
+                .map(|(d, &h)| r.restore(d, h))
+                .collect();
         }
         let isometry = restorer.map(|_| mean_report(&reports));
-        Ok(Motion { action: model.labels[action].clone(), c0, delta, samples: n, frames, k, feature_use, isometry, window_guidance, condition_clamped: clamped, device: device.map(|(g, _)| g.adapter.clone()).unwrap_or_else(|| "cpu".into()) })
+        Ok(Motion {
+            action: model.labels[action].clone(),
+            c0,
+            delta,
+            samples: n,
+            frames,
+            k,
+            feature_use,
+            isometry,
+            window_guidance,
+            condition_clamped: clamped,
+            device: device
+                .map(|(g, _)| g.adapter.clone())
+                .unwrap_or_else(|| "cpu".into()),
+        })
     }
 }
 
 /// The isometry restoration of one mesh's motions, set up once.
 enum Restorer<'a> {
-    Arap { arap: ArapRestoration, c0: Vec<f64>, opts: IsometryOptions },
-    EdgeLengths { rows: faer::Mat<f64>, gram: faer::MatRef<'a, f64>, c0: Vec<f64>, opts: IsometryOptions },
+    Arap {
+        arap: ArapRestoration,
+        c0: Vec<f64>,
+        opts: IsometryOptions,
+    },
+    EdgeLengths {
+        rows: faer::Mat<f64>,
+        gram: faer::MatRef<'a, f64>,
+        c0: Vec<f64>,
+        opts: IsometryOptions,
+    },
 }
 
 impl<'a> Restorer<'a> {
@@ -676,8 +997,17 @@ impl<'a> Restorer<'a> {
     fn new(prep: &'a Prepared, mesh: &Mesh, c0: Vec<f64>, opts: IsometryOptions) -> Restorer<'a> {
         let basis = prep.alignment.aligned.as_ref();
         match opts.kind {
-            IsometryKind::Arap => Restorer::Arap { arap: ArapRestoration::new(basis, &mesh.faces, prep.gram.as_ref(), &c0), c0, opts },
-            IsometryKind::EdgeLengths => Restorer::EdgeLengths { rows: crate::data::dataset::edge_rows(&mesh.faces, basis), gram: prep.gram.as_ref(), c0, opts },
+            IsometryKind::Arap => Restorer::Arap {
+                arap: ArapRestoration::new(basis, &mesh.faces, prep.gram.as_ref(), &c0),
+                c0,
+                opts,
+            },
+            IsometryKind::EdgeLengths => Restorer::EdgeLengths {
+                rows: crate::data::dataset::edge_rows(&mesh.faces, basis),
+                gram: prep.gram.as_ref(),
+                c0,
+                opts,
+            },
         }
     }
 
@@ -687,7 +1017,12 @@ impl<'a> Restorer<'a> {
         let pick = |o: &IsometryOptions| if held { o.held() } else { *o };
         match self {
             Restorer::Arap { arap, c0, opts } => arap.restore(c0, delta, &pick(opts)),
-            Restorer::EdgeLengths { rows, gram, c0, opts } => restore_edge_lengths(rows.as_ref(), *gram, c0, delta, &pick(opts)),
+            Restorer::EdgeLengths {
+                rows,
+                gram,
+                c0,
+                opts,
+            } => restore_edge_lengths(rows.as_ref(), *gram, c0, delta, &pick(opts)),
         }
     }
 }
@@ -724,7 +1059,14 @@ pub struct AnimateRequest {
 
 impl AnimateRequest {
     pub fn new(action: &str) -> AnimateRequest {
-        AnimateRequest { motion: MotionRequest::new(action), nodes: 128, fps: 30.0, cycle: false, software_sampler: false, weight_storage: WeightStorage::F32 }
+        AnimateRequest {
+            motion: MotionRequest::new(action),
+            nodes: 128,
+            fps: 30.0,
+            cycle: false,
+            software_sampler: false,
+            weight_storage: WeightStorage::F32,
+        }
     }
 }
 
@@ -742,7 +1084,11 @@ impl Animator {
     pub fn check(&self, request: &AnimateRequest) -> Result<(usize, usize), PipelineError> {
         request.motion.check()?;
         if !(request.fps > 0.0 && request.fps.is_finite()) {
-            return Err(PipelineError::option("fps", request.fps, "expected a positive rate"));
+            return Err(PipelineError::option(
+                "fps",
+                request.fps,
+                "expected a positive rate",
+            ));
         }
         if request.nodes == 0 {
             return Err(PipelineError::option("nodes", 0, "expected at least 1"));
@@ -756,7 +1102,14 @@ impl Animator {
         };
         if request.cycle {
             if !crate::data::actions::is_cyclic(&self.model.labels[action]) {
-                return Err(PipelineError::option("loop", &self.model.labels[action], format!("a one-shot action (loops exist for {})", crate::data::actions::CYCLIC.join(", "))));
+                return Err(PipelineError::option(
+                    "loop",
+                    &self.model.labels[action],
+                    format!(
+                        "a one-shot action (loops exist for {})",
+                        crate::data::actions::CYCLIC.join(", ")
+                    ),
+                ));
             }
             if frames < window + LOOP_MIN_PERIOD + 2 {
                 return Err(PipelineError::option("frames", frames, format!("--loop needs --frames ≥ {} (the first window of {window} frames moves into the action; a loop of at least {LOOP_MIN_PERIOD} frames comes after it)", window + LOOP_MIN_PERIOD + 2)));
@@ -769,18 +1122,37 @@ impl Animator {
     /// deformation graph carrying it to the full-resolution mesh, on the input's own topology
     /// and frame. `backend` runs the decode, the skinning and (on a hardware adapter) the
     /// sampler; see [`Animation`] for the exports.
-    pub fn animate(&self, input: &MeshInput, request: &AnimateRequest, backend: &Backend, observer: &dyn Observer) -> Result<Animation, PipelineError> {
+    pub fn animate(
+        &self,
+        input: &MeshInput,
+        request: &AnimateRequest,
+        backend: &Backend,
+        observer: &dyn Observer,
+    ) -> Result<Animation, PipelineError> {
         use std::time::Instant;
         let (_, frames) = self.check(request)?;
         let mut motion_request = request.motion.clone();
         motion_request.samples = 1;
         motion_request.frames = Some(frames);
         let (mesh, path) = (&input.mesh, &input.path);
-        observer.stage(&format!("basis of {} ({} vertices)", path.display(), mesh.vertex_count()));
+        observer.stage(&format!(
+            "basis of {} ({} vertices)",
+            path.display(),
+            mesh.vertex_count()
+        ));
         let prep = self.prepare(mesh, path, observer)?;
         let t = Instant::now();
         let device = sampler_device(backend, request.software_sampler, request.weight_storage);
         let motion = self.sample(&prep, mesh, &motion_request, device, observer)?;
-        animation::carry_motion(self, input, &prep, motion, request, backend, t.elapsed().as_secs_f64(), observer)
+        animation::carry_motion(
+            self,
+            input,
+            &prep,
+            motion,
+            request,
+            backend,
+            t.elapsed().as_secs_f64(),
+            observer,
+        )
     }
 }

@@ -71,7 +71,11 @@ impl IsometryOptions {
     /// rigidity of real motion. Defaults: target 0.03 (0.06 before O1), strict 0.02, onset 0.1
     /// (README "Holding crumpled draws tighter", "The shipped model").
     pub fn bound_for(&self, drawn: f64) -> f64 {
-        if self.strict <= 0.0 || self.strict >= self.target || self.onset <= 0.0 || drawn <= self.onset {
+        if self.strict <= 0.0
+            || self.strict >= self.target
+            || self.onset <= 0.0
+            || drawn <= self.onset
+        {
             return self.target;
         }
         (self.target * self.onset / drawn).clamp(self.strict, self.target)
@@ -84,7 +88,10 @@ impl IsometryOptions {
     /// windows open on poses that are held too (in distribution recognition 0.96× → 0.93× its
     /// windows').
     pub fn held(&self) -> IsometryOptions {
-        IsometryOptions { onset: self.held_onset, ..*self }
+        IsometryOptions {
+            onset: self.held_onset,
+            ..*self
+        }
     }
 }
 
@@ -132,7 +139,10 @@ impl IsometrySummary {
         let mut final_mu: Vec<(f64, usize)> = Vec::new();
         for r in reports {
             if let Some(mu) = r.mu {
-                match final_mu.iter_mut().find(|(m, _)| (m / mu - 1.0).abs() < 1e-9) {
+                match final_mu
+                    .iter_mut()
+                    .find(|(m, _)| (m / mu - 1.0).abs() < 1e-9)
+                {
                     Some(e) => e.1 += 1,
                     None => final_mu.push((mu, 1)),
                 }

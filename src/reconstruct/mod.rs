@@ -77,12 +77,22 @@ impl Reconstructor {
     ) -> Result<Self, ReconstructError> {
         let (n, k) = (basis.nrows(), basis.ncols());
         if mass.len() != n || laplacian.nrows != n {
-            return Err(ReconstructError::Shape { basis: n, frames: mass.len() });
+            return Err(ReconstructError::Shape {
+                basis: n,
+                frames: mass.len(),
+            });
         }
         let mut mphi = basis.to_owned();
         scale_rows(&mut mphi, mass, 1.0);
         let mut gram = Mat::<f64>::zeros(k, k);
-        matmul(gram.as_mut(), Accum::Replace, basis.transpose(), mphi.as_ref(), 1.0, Par::Seq);
+        matmul(
+            gram.as_mut(),
+            Accum::Replace,
+            basis.transpose(),
+            mphi.as_ref(),
+            1.0,
+            Par::Seq,
+        );
         let mut lphi = Mat::<f64>::zeros(n, k);
         laplacian.mul_dense(basis, lphi.as_mut());
         let mut weighted = lphi.clone();
@@ -91,14 +101,29 @@ impl Reconstructor {
             scale_rows(&mut weighted, &inv, 1.0);
         }
         let mut smooth = Mat::<f64>::zeros(k, k);
-        matmul(smooth.as_mut(), Accum::Replace, lphi.as_ref().transpose(), weighted.as_ref(), 1.0, Par::Seq);
+        matmul(
+            smooth.as_mut(),
+            Accum::Replace,
+            lphi.as_ref().transpose(),
+            weighted.as_ref(),
+            1.0,
+            Par::Seq,
+        );
         let normal = Mat::<f64>::from_fn(k, k, |i, j| {
             let s = 0.5 * (smooth[(i, j)] + smooth[(j, i)]);
             let g = 0.5 * (gram[(i, j)] + gram[(j, i)]);
             g + lambda_lap * s + if i == j { lambda_l2 } else { 0.0 }
         });
-        let llt = normal.llt(Side::Lower).map_err(|_| ReconstructError::NotPositiveDefinite(lambda_l2))?;
-        Ok(Self { basis: basis.to_owned(), mass: mass.to_vec(), llt, normal, smoothness: smooth })
+        let llt = normal
+            .llt(Side::Lower)
+            .map_err(|_| ReconstructError::NotPositiveDefinite(lambda_l2))?;
+        Ok(Self {
+            basis: basis.to_owned(),
+            mass: mass.to_vec(),
+            llt,
+            normal,
+            smoothness: smooth,
+        })
     }
 
     pub fn k(&self) -> usize {
@@ -109,19 +134,36 @@ impl Reconstructor {
     /// by side), Eq. (4).
     pub fn coefficients(&self, frames: MatRef<'_, f64>) -> Result<Mat<f64>, ReconstructError> {
         if frames.nrows() != self.basis.nrows() {
-            return Err(ReconstructError::Shape { basis: self.basis.nrows(), frames: frames.nrows() });
+            return Err(ReconstructError::Shape {
+                basis: self.basis.nrows(),
+                frames: frames.nrows(),
+            });
         }
         let mut mv = frames.to_owned();
         scale_rows(&mut mv, &self.mass, 1.0);
         let mut b = Mat::<f64>::zeros(self.k(), frames.ncols());
-        matmul(b.as_mut(), Accum::Replace, self.basis.as_ref().transpose(), mv.as_ref(), 1.0, Par::Seq);
+        matmul(
+            b.as_mut(),
+            Accum::Replace,
+            self.basis.as_ref().transpose(),
+            mv.as_ref(),
+            1.0,
+            Par::Seq,
+        );
         Ok(self.llt.solve(b.as_ref()))
     }
 
     /// `V̂ = Φ Ĉ`, Eq. (5).
     pub fn decode(&self, coeffs: MatRef<'_, f64>) -> Mat<f64> {
         let mut v = Mat::<f64>::zeros(self.basis.nrows(), coeffs.ncols());
-        matmul(v.as_mut(), Accum::Replace, self.basis.as_ref(), coeffs, 1.0, Par::Seq);
+        matmul(
+            v.as_mut(),
+            Accum::Replace,
+            self.basis.as_ref(),
+            coeffs,
+            1.0,
+            Par::Seq,
+        );
         v
     }
 }
@@ -154,5 +196,7 @@ pub fn positions_to_mat(p: &[[f64; 3]]) -> Mat<f64> {
 
 /// An n × 3 matrix as positions.
 pub fn mat_to_positions(m: MatRef<'_, f64>) -> Vec<[f64; 3]> {
-    (0..m.nrows()).map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]]).collect()
+    (0..m.nrows())
+        .map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]])
+        .collect()
 }

@@ -52,7 +52,14 @@ impl RowBlock {
         let chunks = (0..b.div_ceil(WIDTH))
             .map(|a| {
                 let mut rows = vec![[0.0; WIDTH]; n];
-                let cols: Vec<&[f64]> = (WIDTH * a..b.min(WIDTH * (a + 1))).map(|q| w.col(q).try_as_col_major().expect("contiguous column").as_slice()).collect();
+                let cols: Vec<&[f64]> = (WIDTH * a..b.min(WIDTH * (a + 1)))
+                    .map(|q| {
+                        w.col(q)
+                            .try_as_col_major()
+                            .expect("contiguous column")
+                            .as_slice()
+                    })
+                    .collect();
                 let mut parts_rows = split_rows(&mut rows, &parts);
                 run_parts(&parts, &mut parts_rows, threads_for(n), |range, out| {
                     for (q, col) in cols.iter().enumerate() {
@@ -64,12 +71,22 @@ impl RowBlock {
                 rows
             })
             .collect();
-        RowBlock { chunks, n, cols: b, gram: None }
+        RowBlock {
+            chunks,
+            n,
+            cols: b,
+            gram: None,
+        }
     }
 
     /// n × `cols` zeros.
     pub fn zeros(n: usize, cols: usize) -> RowBlock {
-        RowBlock { chunks: vec![vec![[0.0; WIDTH]; n]; cols.div_ceil(WIDTH)], n, cols, gram: None }
+        RowBlock {
+            chunks: vec![vec![[0.0; WIDTH]; n]; cols.div_ceil(WIDTH)],
+            n,
+            cols,
+            gram: None,
+        }
     }
 
     pub fn nrows(&self) -> usize {
@@ -105,7 +122,9 @@ impl RowBlock {
         assert!(w.nrows() == n && w.ncols() == self.cols);
         let parts = split(n);
         for (a, rows) in self.chunks.iter().enumerate() {
-            let cols: Vec<ColPtr> = (0..self.width(a)).map(|q| ColPtr(w.as_mut().col_mut(WIDTH * a + q).as_ptr_mut())).collect();
+            let cols: Vec<ColPtr> = (0..self.width(a))
+                .map(|q| ColPtr(w.as_mut().col_mut(WIDTH * a + q).as_ptr_mut()))
+                .collect();
             let mut unit = vec![(); parts.len()];
             // Row by row into all the columns at once (the rows are read once).
             run_parts(&parts, &mut unit, threads_for(n), |range, _| {
@@ -131,14 +150,25 @@ impl RowBlock {
 
     /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`. Returns the squared M-norms of the columns before
     /// and after the update (summed on the way, no extra pass).
-    pub fn project(&mut self, v: MatRef<'_, f64>, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+    pub fn project(
+        &mut self,
+        v: MatRef<'_, f64>,
+        mass: &[f64],
+        mut c: MatMut<'_, f64>,
+    ) -> (Vec<f64>, Vec<f64>) {
         let (n, m) = (v.nrows(), v.ncols());
         assert!(self.n == n && mass.len() == n && c.nrows() == m && c.ncols() == self.cols);
         let (mut before, mut after) = (Vec::new(), Vec::new());
         self.gram = None;
         for a in 0..self.chunks.len() {
             let b = self.width(a);
-            let (x, y, g) = project_chunk(v, &mut self.chunks[a], b, mass, c.as_mut().subcols_mut(WIDTH * a, b));
+            let (x, y, g) = project_chunk(
+                v,
+                &mut self.chunks[a],
+                b,
+                mass,
+                c.as_mut().subcols_mut(WIDTH * a, b),
+            );
             before.extend(x);
             after.extend(y);
             if self.chunks.len() == 1 {
@@ -159,7 +189,14 @@ impl RowBlock {
         for a in 0..self.chunks.len() {
             for e in a..self.chunks.len() {
                 let mut partial = vec![[[0.0; WIDTH]; WIDTH]; parts.len()];
-                run_parts(&parts, &mut partial, threads_for(self.n), |range, out| kernels::outer(&self.chunks[a][range.clone()], &self.chunks[e][range.clone()], &mass[range], out));
+                run_parts(&parts, &mut partial, threads_for(self.n), |range, out| {
+                    kernels::outer(
+                        &self.chunks[a][range.clone()],
+                        &self.chunks[e][range.clone()],
+                        &mass[range],
+                        out,
+                    )
+                });
                 let sum = sum_parts(&partial);
                 for j in 0..self.width(a) {
                     for q in 0..self.width(e) {
@@ -174,7 +211,12 @@ impl RowBlock {
 
     /// `Q = W T` for a b × c matrix `T`, written into the column-major `dst` (n × c), with
     /// `M Q` by rows returned: one pass that reads W once and writes each output once.
-    pub fn times_into(&self, t: MatRef<'_, f64>, mut dst: MatMut<'_, f64>, mass: &[f64]) -> RowBlock {
+    pub fn times_into(
+        &self,
+        t: MatRef<'_, f64>,
+        mut dst: MatMut<'_, f64>,
+        mass: &[f64],
+    ) -> RowBlock {
         let (n, c) = (self.n, t.ncols());
         assert!(t.nrows() == self.cols && dst.nrows() == n && dst.ncols() == c && mass.len() == n);
         let srcs: Vec<&[Row]> = self.chunks.iter().map(|r| r.as_slice()).collect();
@@ -193,13 +235,22 @@ impl RowBlock {
                         tt
                     })
                     .collect();
-                let cols: Vec<ColPtr> = (0..ow).map(|q| ColPtr(dst.as_mut().col_mut(WIDTH * o + q).as_ptr_mut())).collect();
+                let cols: Vec<ColPtr> = (0..ow)
+                    .map(|q| ColPtr(dst.as_mut().col_mut(WIDTH * o + q).as_ptr_mut()))
+                    .collect();
                 // SAFETY (inside): each part writes rows `range` of the columns, disjoint from
                 // every other part's.
-                filled_rows(n, |range, out| kernels::times_store(&srcs, range.clone(), &tt, &cols, &mass[range], out))
+                filled_rows(n, |range, out| {
+                    kernels::times_store(&srcs, range.clone(), &tt, &cols, &mass[range], out)
+                })
             })
             .collect();
-        RowBlock { chunks, n, cols: c, gram: None }
+        RowBlock {
+            chunks,
+            n,
+            cols: c,
+            gram: None,
+        }
     }
 }
 
@@ -218,12 +269,17 @@ fn sum_parts(partial: &[[Row; WIDTH]]) -> [Row; WIDTH] {
 
 /// n rows, each written once by `fill(range, rows)` over the parts (on two threads for tall
 /// blocks), with no zero-filling first.
-fn filled_rows(n: usize, fill: impl Fn(std::ops::Range<usize>, &mut [MaybeUninit<Row>]) + Sync) -> Vec<Row> {
+fn filled_rows(
+    n: usize,
+    fill: impl Fn(std::ops::Range<usize>, &mut [MaybeUninit<Row>]) + Sync,
+) -> Vec<Row> {
     let mut rows: Vec<Row> = Vec::with_capacity(n);
     let parts = split(n);
     {
         let mut outs = split_rows(&mut rows.spare_capacity_mut()[..n], &parts);
-        run_parts(&parts, &mut outs, threads_for(n), |range, out| fill(range, out));
+        run_parts(&parts, &mut outs, threads_for(n), |range, out| {
+            fill(range, out)
+        });
     }
     // SAFETY: the parts cover 0..n and each `fill` wrote every row of its part (the kernels
     // write each row once).
@@ -233,13 +289,26 @@ fn filled_rows(n: usize, fill: impl Fn(std::ops::Range<usize>, &mut [MaybeUninit
 
 /// [`RowBlock::project`] for one chunk of `b` columns.
 /// Returns the squared norms before and after, and the chunk's `WᵀMW` after (8 × 8).
-fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], mut c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>, [Row; WIDTH]) {
+fn project_chunk(
+    v: MatRef<'_, f64>,
+    rows: &mut [Row],
+    b: usize,
+    mass: &[f64],
+    mut c: MatMut<'_, f64>,
+) -> (Vec<f64>, Vec<f64>, [Row; WIDTH]) {
     let (n, m) = (v.nrows(), v.ncols());
     let parts = split(n);
     let threads = threads_for(n);
     if m == 0 {
         let mut partial = vec![[[0.0; WIDTH]; WIDTH]; parts.len()];
-        run_parts(&parts, &mut partial, threads, |range, out| kernels::outer(&rows[range.clone()], &rows[range.clone()], &mass[range], out));
+        run_parts(&parts, &mut partial, threads, |range, out| {
+            kernels::outer(
+                &rows[range.clone()],
+                &rows[range.clone()],
+                &mass[range],
+                out,
+            )
+        });
         let g = sum_parts(&partial);
         let norms: Vec<f64> = (0..b).map(|q| g[q][q]).collect();
         return (norms.clone(), norms, g);
@@ -248,7 +317,9 @@ fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], m
 
     // Pass 1: D = Vᵀ M W, one partial sum per part, added in part order.
     let mut partial = vec![vec![[0.0; WIDTH]; m + 1]; parts.len()];
-    run_parts(&parts, &mut partial, threads, |range, out| basis.gram(range.clone(), &rows[range], mass, out));
+    run_parts(&parts, &mut partial, threads, |range, out| {
+        basis.gram(range.clone(), &rows[range], mass, out)
+    });
     let mut d = vec![[0.0; WIDTH]; m + 1];
     for p in &partial {
         for (dj, pj) in d.iter_mut().zip(p) {
@@ -266,8 +337,13 @@ fn project_chunk(v: MatRef<'_, f64>, rows: &mut [Row], b: usize, mass: &[f64], m
 
     // Pass 2: W ← W − V D in place, row ranges in parallel (each writes only its own rows),
     // with each part's WᵀMW after the update, summed on the way.
-    let mut chunks: Vec<(&mut [Row], [Row; WIDTH])> = split_rows(rows, &parts).into_iter().map(|r| (r, [[0.0; WIDTH]; WIDTH])).collect();
-    run_parts(&parts, &mut chunks, threads, |range, (rows, gram)| *gram = basis.update(range, rows, &d, mass));
+    let mut chunks: Vec<(&mut [Row], [Row; WIDTH])> = split_rows(rows, &parts)
+        .into_iter()
+        .map(|r| (r, [[0.0; WIDTH]; WIDTH]))
+        .collect();
+    run_parts(&parts, &mut chunks, threads, |range, (rows, gram)| {
+        *gram = basis.update(range, rows, &d, mass)
+    });
     let partial: Vec<[Row; WIDTH]> = chunks.iter().map(|p| p.1).collect();
     let g = sum_parts(&partial);
     (before[..b].to_vec(), (0..b).map(|q| g[q][q]).collect(), g)
@@ -288,7 +364,13 @@ fn split_rows<'r, T>(mut rows: &'r mut [T], parts: &[std::ops::Range<usize>]) ->
 
 /// Threads pay off on tall bases only (as `par_for`).
 fn threads_for(n: usize) -> usize {
-    if n >= 20_000 { std::thread::available_parallelism().map_or(1, |t| t.get()).clamp(1, PARTS) } else { 1 }
+    if n >= 20_000 {
+        std::thread::available_parallelism()
+            .map_or(1, |t| t.get())
+            .clamp(1, PARTS)
+    } else {
+        1
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -299,12 +381,20 @@ unsafe impl Sync for ColPtr {}
 
 fn split(n: usize) -> Vec<std::ops::Range<usize>> {
     let per = n.div_ceil(PARTS).div_ceil(PANEL).max(1) * PANEL;
-    (0..PARTS).map(|p| (p * per).min(n)..((p + 1) * per).min(n)).filter(|r| !r.is_empty()).collect()
+    (0..PARTS)
+        .map(|p| (p * per).min(n)..((p + 1) * per).min(n))
+        .filter(|r| !r.is_empty())
+        .collect()
 }
 
 /// Runs `f(range, out)` for every part on up to `threads` scoped threads (consecutive parts per
 /// thread).
-fn run_parts<T: Send>(parts: &[std::ops::Range<usize>], outs: &mut [T], threads: usize, f: impl Fn(std::ops::Range<usize>, &mut T) + Sync) {
+fn run_parts<T: Send>(
+    parts: &[std::ops::Range<usize>],
+    outs: &mut [T],
+    threads: usize,
+    f: impl Fn(std::ops::Range<usize>, &mut T) + Sync,
+) {
     if threads <= 1 || parts.len() <= 1 {
         for (r, o) in parts.iter().zip(outs.iter_mut()) {
             f(r.clone(), o);
@@ -339,7 +429,10 @@ impl<'a> Basis<'a> {
     fn new(v: MatRef<'a, f64>) -> Self {
         let (n, m) = (v.nrows(), v.ncols());
         let stride = v.col_stride() as usize;
-        assert!(m > 0 && v.row_stride() == 1 && (m == 1 || stride >= n), "the basis must be column-major");
+        assert!(
+            m > 0 && v.row_stride() == 1 && (m == 1 || stride >= n),
+            "the basis must be column-major"
+        );
         // SAFETY: a column-major view with unit row stride and column stride `stride` covers
         // `(m − 1) · stride + n` elements from its first.
         let data = unsafe { std::slice::from_raw_parts(v.as_ptr(), (m - 1) * stride + n) };
@@ -361,7 +454,12 @@ impl<'a> Basis<'a> {
             let rows = start..(start + PANEL).min(range.end);
             let len = rows.len();
             let off = rows.start - range.start;
-            kernels::scale(&w[off..off + len], &mass[rows.clone()], &mut panel[..len], &mut norm[0]);
+            kernels::scale(
+                &w[off..off + len],
+                &mass[rows.clone()],
+                &mut panel[..len],
+                &mut norm[0],
+            );
             kernels::gram(self, rows.clone(), &panel[..len], out);
             start = rows.end;
         }
@@ -369,7 +467,13 @@ impl<'a> Basis<'a> {
 
     /// `W[i, ·] −= Σ_j V[i, j] · D[j]` for `i ∈ range`, `w` holding those rows of W. Returns
     /// `Σ_{i ∈ range} M_i W[i, ·]ᵀ W[i, ·]` after the update (each panel's while in cache).
-    fn update(&self, range: std::ops::Range<usize>, w: &mut [Row], d: &[Row], mass: &[f64]) -> [Row; WIDTH] {
+    fn update(
+        &self,
+        range: std::ops::Range<usize>,
+        w: &mut [Row],
+        d: &[Row],
+        mass: &[f64],
+    ) -> [Row; WIDTH] {
         let mut gram = [[0.0; WIDTH]; WIDTH];
         let mut start = range.start;
         while start < range.end {
@@ -542,12 +646,18 @@ mod avx2 {
 
     #[inline(always)]
     unsafe fn load(r: &Row) -> Pair {
-        (_mm256_loadu_pd(r.as_ptr()), _mm256_loadu_pd(r.as_ptr().add(4)))
+        (
+            _mm256_loadu_pd(r.as_ptr()),
+            _mm256_loadu_pd(r.as_ptr().add(4)),
+        )
     }
 
     #[inline(always)]
     unsafe fn fma(a: __m256d, x: Pair, acc: Pair) -> Pair {
-        (_mm256_fmadd_pd(a, x.0, acc.0), _mm256_fmadd_pd(a, x.1, acc.1))
+        (
+            _mm256_fmadd_pd(a, x.0, acc.0),
+            _mm256_fmadd_pd(a, x.1, acc.1),
+        )
     }
 
     #[inline(always)]
@@ -565,7 +675,12 @@ mod avx2 {
         let z = _mm256_setzero_pd();
         let mut j = 0;
         while j + 4 <= v.m {
-            let c = [v.col(j, rows.clone()).as_ptr(), v.col(j + 1, rows.clone()).as_ptr(), v.col(j + 2, rows.clone()).as_ptr(), v.col(j + 3, rows.clone()).as_ptr()];
+            let c = [
+                v.col(j, rows.clone()).as_ptr(),
+                v.col(j + 1, rows.clone()).as_ptr(),
+                v.col(j + 2, rows.clone()).as_ptr(),
+                v.col(j + 3, rows.clone()).as_ptr(),
+            ];
             let mut acc = [(z, z); 4];
             for (i, r) in panel.iter().enumerate() {
                 let x = load(r);
@@ -596,13 +711,26 @@ mod avx2 {
         assert!(panel.len() == len && d.len() >= v.m);
         let mut j = 0;
         while j + 4 <= v.m {
-            let c = [v.col(j, rows.clone()).as_ptr(), v.col(j + 1, rows.clone()).as_ptr(), v.col(j + 2, rows.clone()).as_ptr(), v.col(j + 3, rows.clone()).as_ptr()];
-            let dd = [load(&d[j]), load(&d[j + 1]), load(&d[j + 2]), load(&d[j + 3])];
+            let c = [
+                v.col(j, rows.clone()).as_ptr(),
+                v.col(j + 1, rows.clone()).as_ptr(),
+                v.col(j + 2, rows.clone()).as_ptr(),
+                v.col(j + 3, rows.clone()).as_ptr(),
+            ];
+            let dd = [
+                load(&d[j]),
+                load(&d[j + 1]),
+                load(&d[j + 2]),
+                load(&d[j + 3]),
+            ];
             for (i, r) in panel.iter_mut().enumerate() {
                 let mut x = load(r);
                 for u in 0..4 {
                     let a = _mm256_set1_pd(*c[u].add(i));
-                    x = (_mm256_fnmadd_pd(a, dd[u].0, x.0), _mm256_fnmadd_pd(a, dd[u].1, x.1));
+                    x = (
+                        _mm256_fnmadd_pd(a, dd[u].0, x.0),
+                        _mm256_fnmadd_pd(a, dd[u].1, x.1),
+                    );
                 }
                 _mm256_storeu_pd(r.as_mut_ptr(), x.0);
                 _mm256_storeu_pd(r.as_mut_ptr().add(4), x.1);
@@ -664,16 +792,32 @@ mod tests {
                     }
                 }
                 let mut d = Mat::<f64>::zeros(m, b);
-                matmul(d.as_mut(), Accum::Replace, v.transpose(), mw.as_ref(), 1.0, Par::Seq);
+                matmul(
+                    d.as_mut(),
+                    Accum::Replace,
+                    v.transpose(),
+                    mw.as_ref(),
+                    1.0,
+                    Par::Seq,
+                );
                 let mut wr = w0.clone();
                 matmul(wr.as_mut(), Accum::Add, v, d.as_ref(), -1.0, Par::Seq);
                 for j in 0..b {
                     for i in 0..m {
                         let want = (i + j) as f64 + d[(i, j)];
-                        assert!((c[(i, j)] - want).abs() <= 1e-12 * (1.0 + want.abs()) * n as f64, "n {n} b {b}: C[{i},{j}] = {} want {want}", c[(i, j)]);
+                        assert!(
+                            (c[(i, j)] - want).abs() <= 1e-12 * (1.0 + want.abs()) * n as f64,
+                            "n {n} b {b}: C[{i},{j}] = {} want {want}",
+                            c[(i, j)]
+                        );
                     }
                     for i in 0..n {
-                        assert!((w[(i, j)] - wr[(i, j)]).abs() <= 1e-12 * n as f64, "n {n} b {b}: W[{i},{j}] = {} want {}", w[(i, j)], wr[(i, j)]);
+                        assert!(
+                            (w[(i, j)] - wr[(i, j)]).abs() <= 1e-12 * n as f64,
+                            "n {n} b {b}: W[{i},{j}] = {} want {}",
+                            w[(i, j)],
+                            wr[(i, j)]
+                        );
                     }
                 }
             }
@@ -685,17 +829,30 @@ mod tests {
     /// is exact.
     #[test]
     fn row_block_gram_and_product_match_dense() {
-        for (n, b, c) in [(5usize, 3usize, 2usize), (1000, 8, 8), (20_011, 13, 5), (3_001, 20, 8), (777, 6, 17)] {
+        for (n, b, c) in [
+            (5usize, 3usize, 2usize),
+            (1000, 8, 8),
+            (20_011, 13, 5),
+            (3_001, 20, 8),
+            (777, 6, 17),
+        ] {
             let w = rand(30 + b as u64, n, b);
             let mass: Vec<f64> = (0..n).map(|i| 0.5 + (i % 11) as f64 / 11.0).collect();
             let block = RowBlock::from_cols(w.as_ref());
-            assert!(block.to_mat() == w, "n {n} b {b}: the round trip through rows changed the block");
+            assert!(
+                block.to_mat() == w,
+                "n {n} b {b}: the round trip through rows changed the block"
+            );
             let mut in_place = block.clone();
             in_place.scale_rows(&mass);
             let scaled = in_place.to_mat();
             for j in 0..b {
                 for i in 0..n {
-                    assert_eq!(scaled[(i, j)], w[(i, j)] * mass[i], "n {n} b {b}: scaled row {i}");
+                    assert_eq!(
+                        scaled[(i, j)],
+                        w[(i, j)] * mass[i],
+                        "n {n} b {b}: scaled row {i}"
+                    );
                 }
             }
             let mut mw = w.clone();
@@ -705,26 +862,59 @@ mod tests {
                 }
             }
             let mut g = Mat::<f64>::zeros(b, b);
-            matmul(g.as_mut(), Accum::Replace, w.transpose(), mw.as_ref(), 1.0, Par::Seq);
+            matmul(
+                g.as_mut(),
+                Accum::Replace,
+                w.transpose(),
+                mw.as_ref(),
+                1.0,
+                Par::Seq,
+            );
             let got = block.gram_matrix(&mass);
             for i in 0..b {
                 for j in 0..b {
-                    assert!((got[(i, j)] - g[(i, j)]).abs() <= 1e-12 * n as f64, "n {n} b {b}: G[{i},{j}] = {} want {}", got[(i, j)], g[(i, j)]);
+                    assert!(
+                        (got[(i, j)] - g[(i, j)]).abs() <= 1e-12 * n as f64,
+                        "n {n} b {b}: G[{i},{j}] = {} want {}",
+                        got[(i, j)],
+                        g[(i, j)]
+                    );
                 }
             }
             let t = rand(40 + c as u64, b, c);
             let mut wt = Mat::<f64>::zeros(n, c);
-            matmul(wt.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, Par::Seq);
+            matmul(
+                wt.as_mut(),
+                Accum::Replace,
+                w.as_ref(),
+                t.as_ref(),
+                1.0,
+                Par::Seq,
+            );
             // W T into columns with a padded stride (as the Lanczos basis has), and M W T by rows.
             let ld = n.div_ceil(8) * 8 + 8;
             let mut store = Mat::<f64>::zeros(ld, c);
-            let mwt = block.times_into(t.as_ref(), store.as_mut().subrows_mut(0, n), &mass).to_mat();
+            let mwt = block
+                .times_into(t.as_ref(), store.as_mut().subrows_mut(0, n), &mass)
+                .to_mat();
             for j in 0..c {
                 for i in 0..n {
-                    assert!((store[(i, j)] - wt[(i, j)]).abs() <= 1e-13 * b as f64, "n {n} b {b}: (WT)[{i},{j}] = {} want {}", store[(i, j)], wt[(i, j)]);
-                    assert_eq!(mwt[(i, j)], store[(i, j)] * mass[i], "n {n} b {b}: (MWT)[{i},{j}]");
+                    assert!(
+                        (store[(i, j)] - wt[(i, j)]).abs() <= 1e-13 * b as f64,
+                        "n {n} b {b}: (WT)[{i},{j}] = {} want {}",
+                        store[(i, j)],
+                        wt[(i, j)]
+                    );
+                    assert_eq!(
+                        mwt[(i, j)],
+                        store[(i, j)] * mass[i],
+                        "n {n} b {b}: (MWT)[{i},{j}]"
+                    );
                 }
-                assert!((n..ld).all(|i| store[(i, j)] == 0.0), "n {n} b {b}: padding rows written");
+                assert!(
+                    (n..ld).all(|i| store[(i, j)] == 0.0),
+                    "n {n} b {b}: padding rows written"
+                );
             }
         }
     }
@@ -744,15 +934,25 @@ mod tests {
             block.project(v, &mass, c.as_mut());
             let fused = block.gram_matrix(&mass);
             let fresh = RowBlock::from_cols(block.to_mat().as_ref()).gram_matrix(&mass);
-            let scale = (0..b).flat_map(|i| (0..b).map(move |j| (i, j))).map(|(i, j)| fresh[(i, j)].abs()).fold(0.0f64, f64::max);
-            let dmax = (0..b).flat_map(|i| (0..b).map(move |j| (i, j))).map(|(i, j)| (fused[(i, j)] - fresh[(i, j)]).abs()).fold(0.0f64, f64::max);
+            let scale = (0..b)
+                .flat_map(|i| (0..b).map(move |j| (i, j)))
+                .map(|(i, j)| fresh[(i, j)].abs())
+                .fold(0.0f64, f64::max);
+            let dmax = (0..b)
+                .flat_map(|i| (0..b).map(move |j| (i, j)))
+                .map(|(i, j)| (fused[(i, j)] - fresh[(i, j)]).abs())
+                .fold(0.0f64, f64::max);
             assert!(dmax <= 1e-15 * scale, "b {b}: the projection's Gram matrix differs from a fresh pass by {dmax:e} of {scale:e}");
             // and it is WᵀMW of the projected block
             let w = block.to_mat();
             for i in 0..b {
                 for j in 0..b {
                     let want: f64 = (0..n).map(|r| w[(r, i)] * mass[r] * w[(r, j)]).sum();
-                    assert!((fused[(i, j)] - want).abs() <= 1e-12 * scale, "b {b}: G[{i},{j}] = {} want {want}", fused[(i, j)]);
+                    assert!(
+                        (fused[(i, j)] - want).abs() <= 1e-12 * scale,
+                        "b {b}: G[{i},{j}] = {} want {want}",
+                        fused[(i, j)]
+                    );
                 }
             }
         }

@@ -36,7 +36,12 @@ struct Basis {
 impl Basis {
     fn new(n: usize, capacity_cols: usize) -> Basis {
         let ld = n.div_ceil(8) * 8;
-        Basis { n, ld, capacity_cols, data: Vec::with_capacity(ld * capacity_cols) }
+        Basis {
+            n,
+            ld,
+            capacity_cols,
+            data: Vec::with_capacity(ld * capacity_cols),
+        }
     }
     fn cols(&self) -> usize {
         self.data.len() / self.ld.max(1)
@@ -71,7 +76,11 @@ impl Basis {
         let ptr = ColsPtr(self.data.as_mut_ptr());
         let panels = n.div_ceil(PANEL);
         // Threads where the products use them (`par_for`'s threshold).
-        let halves = if matches!(super::par_for(n), Par::Seq) { 1 } else { 2 };
+        let halves = if matches!(super::par_for(n), Par::Seq) {
+            1
+        } else {
+            2
+        };
         std::thread::scope(|s| {
             for h in 0..halves {
                 let (p0, p1) = (h * panels / halves, (h + 1) * panels / halves);
@@ -82,9 +91,26 @@ impl Basis {
                         let (r0, rows) = (p * PANEL, PANEL.min(n - p * PANEL));
                         // SAFETY: rows r0 .. r0 + rows of every column are this thread's alone,
                         // and the views stay inside the basis's m columns of stride ld.
-                        let vp = unsafe { MatRef::from_raw_parts(ptr.0.add(r0) as *const f64, rows, m, 1, ld as isize) };
-                        matmul(tmp.as_mut().subrows_mut(0, rows), Accum::Replace, vp, y, 1.0, Par::Seq);
-                        let mut xp = unsafe { MatMut::from_raw_parts_mut(ptr.0.add(r0), rows, k, 1, ld as isize) };
+                        let vp = unsafe {
+                            MatRef::from_raw_parts(
+                                ptr.0.add(r0) as *const f64,
+                                rows,
+                                m,
+                                1,
+                                ld as isize,
+                            )
+                        };
+                        matmul(
+                            tmp.as_mut().subrows_mut(0, rows),
+                            Accum::Replace,
+                            vp,
+                            y,
+                            1.0,
+                            Par::Seq,
+                        );
+                        let mut xp = unsafe {
+                            MatMut::from_raw_parts_mut(ptr.0.add(r0), rows, k, 1, ld as isize)
+                        };
                         xp.copy_from(tmp.as_ref().subrows(0, rows));
                     }
                 });
@@ -112,7 +138,9 @@ impl Basis {
         }
         // SAFETY: MaybeUninit<f64> has f64's layout; the view covers rows 0..n of the c new
         // columns (stride ld), which `times_into` writes in full before anything reads them.
-        let view = unsafe { MatMut::from_raw_parts_mut(spare.as_mut_ptr() as *mut f64, n, c, 1, ld as isize) };
+        let view = unsafe {
+            MatMut::from_raw_parts_mut(spare.as_mut_ptr() as *mut f64, n, c, 1, ld as isize)
+        };
         let scaled = w.times_into(t, view, mass);
         // SAFETY: every element of the c new columns is written: padding above, rows by
         // times_into.
@@ -226,12 +254,23 @@ pub(super) fn run(
         // the basis grew to 218 vectors instead of 183 — slower.
         let mut c = Mat::<f64>::zeros(m, w.ncols());
         let lo = last_start.saturating_sub(b);
-        let (_, norms) = project(v.range(lo, m - lo), &mut w, mass, c.as_mut().subrows_mut(lo, m - lo));
+        let (_, norms) = project(
+            v.range(lo, m - lo),
+            &mut w,
+            mass,
+            c.as_mut().subrows_mut(lo, m - lo),
+        );
         let skip = skip_whole && lo > 0;
         let after = if skip {
             skip_whole = false;
             stats.skipped_passes += 1;
-            project(v.range(lo, m - lo), &mut w, mass, c.as_mut().subrows_mut(lo, m - lo)).1
+            project(
+                v.range(lo, m - lo),
+                &mut w,
+                mass,
+                c.as_mut().subrows_mut(lo, m - lo),
+            )
+            .1
         } else {
             let c_local = c.clone();
             let (_, after) = project(v.all(), &mut w, mass, c.as_mut());
@@ -292,11 +331,25 @@ pub(super) fn run(
             kv += &next_pending.to_mat() * faer::Scale(sigma);
             let ylast = y.as_ref().submatrix(last_start, 0, last_cols, kk);
             let mut ry = Mat::<f64>::zeros(nb, kk);
-            matmul(ry.as_mut(), Accum::Replace, r.as_ref(), ylast, 1.0, Par::Seq);
+            matmul(
+                ry.as_mut(),
+                Accum::Replace,
+                r.as_ref(),
+                ylast,
+                1.0,
+                Par::Seq,
+            );
             // ‖K V_next r‖² = rᵀ (KV)ᵀ(KV) r: a b × b Gram matrix instead of n × k vectors
             // (an estimate needs no more than a digit or two).
             let mut g = Mat::<f64>::zeros(kv.ncols(), kv.ncols());
-            matmul(g.as_mut(), Accum::Replace, kv.as_ref().transpose(), kv.as_ref(), 1.0, Par::Seq);
+            matmul(
+                g.as_mut(),
+                Accum::Replace,
+                kv.as_ref().transpose(),
+                kv.as_ref(),
+                1.0,
+                Par::Seq,
+            );
             for (i, e) in est.iter_mut().enumerate() {
                 let r = ry.col(i);
                 let mut q = 0.0;
@@ -314,11 +367,17 @@ pub(super) fn run(
         // last step (8× a block before there is one) predicts.
         let worst = est.iter().cloned().fold(0.0, f64::max);
         let rate = match last_worst {
-            Some((b0, w0)) if stats.blocks > b0 && w0 > worst * 1.5 => (w0 / worst).ln() / (stats.blocks - b0) as f64,
+            Some((b0, w0)) if stats.blocks > b0 && w0 > worst * 1.5 => {
+                (w0 / worst).ln() / (stats.blocks - b0) as f64
+            }
             Some(_) => 2f64.ln(),
             None => 8f64.ln(),
         };
-        let predicted = if worst > lim * tol_scale { (worst / (lim * tol_scale)).ln() / rate } else { 0.0 };
+        let predicted = if worst > lim * tol_scale {
+            (worst / (lim * tol_scale)).ln() / rate
+        } else {
+            0.0
+        };
         rr_wait = ((0.5 * predicted).floor() as usize).max(rr_every - 1);
         last_worst = Some((stats.blocks, worst));
         if debug {
@@ -340,7 +399,11 @@ pub(super) fn run(
             // build VM a fresh page cost 5–20 µs to fault in and zero: the polish at 556k
             // vertices took 3.5–7.4 s with the basis kept, for 190k faults; 0.9 s without.)
             let basis_cols = v.capacity_cols;
-            let mut out = Polished { x: v.into_ritz_vectors(y.as_ref().subcols(0, kk)), values: Vec::new(), residuals: Vec::new() };
+            let mut out = Polished {
+                x: v.into_ritz_vectors(y.as_ref().subcols(0, kk)),
+                values: Vec::new(),
+                residuals: Vec::new(),
+            };
             if debug {
                 eprintln!("lanczos: ritz vectors {:.3}", clock.elapsed().as_secs_f64());
             }
@@ -376,8 +439,8 @@ pub(super) fn run(
                 }
             }
             tol_scale *= 0.1; // the estimate was optimistic: ask more of it
-            // Go on from the polished vectors: a new block Lanczos run whose first block is
-            // them (every entry of T computed anew), the basis allocated again.
+                              // Go on from the polished vectors: a new block Lanczos run whose first block is
+                              // them (every entry of T computed anew), the basis allocated again.
             stats.restarts += 1;
             v = Basis::new(n, basis_cols);
             t.fill(0.0);
@@ -391,7 +454,12 @@ pub(super) fn run(
         if full || nb == 0 {
             if stats.restarts >= p.max_restarts {
                 stats.solves += kk;
-                return polish(laplacian, mass, si, ritz_vectors(&v, y.as_ref().subcols(0, kk)));
+                return polish(
+                    laplacian,
+                    mass,
+                    si,
+                    ritz_vectors(&v, y.as_ref().subcols(0, kk)),
+                );
             }
             // Thick restart: keep the k + b/2 best Ritz vectors; T becomes diag(μ).
             stats.restarts += 1;
@@ -406,7 +474,11 @@ pub(super) fn run(
             }
             if nb == 0 {
                 fresh += 1;
-                pending = start_block(&mut v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass);
+                pending = start_block(
+                    &mut v,
+                    random_block(n, b, p.seed.wrapping_add(fresh), p.rows),
+                    mass,
+                );
             } else {
                 // `next` is M-orthogonal to the old basis, hence to the kept Ritz vectors.
                 v.push(next.as_ref());
@@ -418,7 +490,11 @@ pub(super) fn run(
         }
         if nb == 0 {
             fresh += 1;
-            pending = start_block(&mut v, random_block(n, b, p.seed.wrapping_add(fresh), p.rows), mass);
+            pending = start_block(
+                &mut v,
+                random_block(n, b, p.seed.wrapping_add(fresh), p.rows),
+                mass,
+            );
         } else {
             pending = next_pending;
         }
@@ -436,14 +512,29 @@ fn ritz_vectors(v: &Basis, y: MatRef<'_, f64>) -> Mat<f64> {
     let mut x = super::tall_zeros(v.n, y.ncols());
     // Sequential on purpose: faer's threaded product of this shape (n × m times m × k) ran 5×
     // slower than the sequential one on the build machine (1.36 s vs 0.24 s at 556k × 208 × 32).
-    matmul(x.as_mut(), Accum::Replace, v.all().subcols(0, y.nrows()), y, 1.0, Par::Seq);
+    matmul(
+        x.as_mut(),
+        Accum::Replace,
+        v.all().subcols(0, y.nrows()),
+        y,
+        1.0,
+        Par::Seq,
+    );
     x
 }
 
 /// `C += Vᵀ M W; W ← W − V (Vᵀ M W)`; returns the M-norms of W's columns before and after.
-fn project(v: MatRef<'_, f64>, w: &mut RowBlock, mass: &[f64], c: MatMut<'_, f64>) -> (Vec<f64>, Vec<f64>) {
+fn project(
+    v: MatRef<'_, f64>,
+    w: &mut RowBlock,
+    mass: &[f64],
+    c: MatMut<'_, f64>,
+) -> (Vec<f64>, Vec<f64>) {
     let (before, after) = w.project(v, mass, c);
-    (before.into_iter().map(f64::sqrt).collect(), after.into_iter().map(f64::sqrt).collect())
+    (
+        before.into_iter().map(f64::sqrt).collect(),
+        after.into_iter().map(f64::sqrt).collect(),
+    )
 }
 
 /// `W = Q R` with `Q = W T` M-orthonormal (SVQB on the Gram matrix `G = WᵀMW`), dropping
@@ -452,18 +543,32 @@ fn project(v: MatRef<'_, f64>, w: &mut RowBlock, mass: &[f64], c: MatMut<'_, f64
 fn normalize_block(w: &RowBlock, mass: &[f64], floor: &[f64]) -> (Mat<f64>, Mat<f64>) {
     let b = w.ncols();
     let g = w.gram_matrix(mass);
-    let keep: Vec<usize> = (0..b).filter(|&j| g[(j, j)].max(0.0).sqrt() > floor[j]).collect();
+    let keep: Vec<usize> = (0..b)
+        .filter(|&j| g[(j, j)].max(0.0).sqrt() > floor[j])
+        .collect();
     if keep.is_empty() {
         return (Mat::zeros(b, 0), Mat::zeros(0, b));
     }
     let kk = keep.len();
     // SVQB: D G_kk D = U Θ Uᵀ, T = D U Θ^{-1/2} over the eigenvalues above 1e-14 θ_max.
-    let d: Vec<f64> = keep.iter().map(|&j| 1.0 / g[(j, j)].max(1e-300).sqrt()).collect();
-    let gs = Mat::<f64>::from_fn(kk, kk, |i, j| 0.5 * (g[(keep[i], keep[j])] + g[(keep[j], keep[i])]) * d[i] * d[j]);
-    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else { return (Mat::zeros(b, 0), Mat::zeros(0, b)) };
+    let d: Vec<f64> = keep
+        .iter()
+        .map(|&j| 1.0 / g[(j, j)].max(1e-300).sqrt())
+        .collect();
+    let gs = Mat::<f64>::from_fn(kk, kk, |i, j| {
+        0.5 * (g[(keep[i], keep[j])] + g[(keep[j], keep[i])]) * d[i] * d[j]
+    });
+    let Ok((theta, u)) = dense_eigen(gs.as_ref()) else {
+        return (Mat::zeros(b, 0), Mat::zeros(0, b));
+    };
     let tmax = theta.iter().cloned().fold(0.0, f64::max);
-    let cols: Vec<usize> = (0..kk).rev().filter(|&j| theta[j] > 1e-14 * tmax && theta[j] > 0.0).collect();
-    let t = Mat::<f64>::from_fn(kk, cols.len(), |i, j| d[i] * u[(i, cols[j])] / theta[cols[j]].sqrt());
+    let cols: Vec<usize> = (0..kk)
+        .rev()
+        .filter(|&j| theta[j] > 1e-14 * tmax && theta[j] > 0.0)
+        .collect();
+    let t = Mat::<f64>::from_fn(kk, cols.len(), |i, j| {
+        d[i] * u[(i, cols[j])] / theta[cols[j]].sqrt()
+    });
     // Q = W T_full, T_full being T with zero rows for the dropped columns.
     let mut t_full = Mat::<f64>::zeros(b, cols.len());
     for (i, &src) in keep.iter().enumerate() {
@@ -504,7 +609,12 @@ pub(super) struct Polished {
 /// One inverse-iteration step `Z = K⁻¹ M X`, M-orthonormalization, and Rayleigh–Ritz on the
 /// pencil `(L, M)` in `span(Z)`: returns the rotated vectors, their Rayleigh quotients and
 /// their true residuals.
-fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Result<Polished, SpectrumError> {
+fn polish(
+    laplacian: &Csr,
+    mass: &[f64],
+    si: &ShiftInvert,
+    x: Mat<f64>,
+) -> Result<Polished, SpectrumError> {
     let n = x.nrows();
     let k = x.ncols();
     let dbg = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
@@ -518,22 +628,47 @@ fn polish(laplacian: &Csr, mass: &[f64], si: &ShiftInvert, x: Mat<f64>) -> Resul
     let mut lz = super::tall_zeros(n, z.ncols());
     laplacian.mul_dense(z.as_ref(), lz.as_mut());
     let mut h = Mat::<f64>::zeros(z.ncols(), z.ncols());
-    matmul(h.as_mut(), Accum::Replace, z.as_ref().transpose(), lz.as_ref(), 1.0, super::par_for(n));
+    matmul(
+        h.as_mut(),
+        Accum::Replace,
+        z.as_ref().transpose(),
+        lz.as_ref(),
+        1.0,
+        super::par_for(n),
+    );
     let hs = Mat::<f64>::from_fn(h.nrows(), h.ncols(), |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
     let (lam, y) = dense_eigen(hs.as_ref())?;
     let kk = k.min(z.ncols());
     let mut out = super::tall_zeros(n, kk);
-    matmul(out.as_mut(), Accum::Replace, z.as_ref(), y.as_ref().subcols(0, kk), 1.0, super::par_for(n));
+    matmul(
+        out.as_mut(),
+        Accum::Replace,
+        z.as_ref(),
+        y.as_ref().subcols(0, kk),
+        1.0,
+        super::par_for(n),
+    );
     let t_rr = t0.elapsed().as_secs_f64();
     let values = lam[..kk].to_vec();
     // L·out = (L·Z)·Y: a small dense product instead of a second sparse one.
     let mut lout = super::tall_zeros(n, kk);
-    matmul(lout.as_mut(), Accum::Replace, lz.as_ref(), y.as_ref().subcols(0, kk), 1.0, Par::Seq);
+    matmul(
+        lout.as_mut(),
+        Accum::Replace,
+        lz.as_ref(),
+        y.as_ref().subcols(0, kk),
+        1.0,
+        Par::Seq,
+    );
     let residuals = super::residuals_from(lout.as_ref(), mass, out.as_ref(), &values);
     if dbg {
         eprintln!("polish: solve {t_solve:.3} orth {:.3} rr {:.3} residuals {:.3} (minor faults so far {:?})", t_orth - t_solve, t_rr - t_orth, t0.elapsed().as_secs_f64() - t_rr, crate::util::alloc::minor_faults());
     }
-    Ok(Polished { x: out, values, residuals })
+    Ok(Polished {
+        x: out,
+        values,
+        residuals,
+    })
 }
 
 #[cfg(test)]
@@ -547,7 +682,8 @@ mod tests {
         for (n, m, k) in [(7usize, 5usize, 3usize), (1_001, 24, 8), (20_483, 40, 32)] {
             let rng = crate::util::rng::SplitMix64::new(n as u64);
             let cols = Mat::<f64>::from_fn(n, m, |i, j| rng.uniform_pm1((j * n + i) as u64));
-            let y = Mat::<f64>::from_fn(m, k, |i, j| rng.uniform_pm1((1 << 40) + (j * m + i) as u64));
+            let y =
+                Mat::<f64>::from_fn(m, k, |i, j| rng.uniform_pm1((1 << 40) + (j * m + i) as u64));
             let mut v = Basis::new(n, m);
             v.push(cols.as_ref());
             let want = ritz_vectors(&v, y.as_ref());
@@ -555,7 +691,12 @@ mod tests {
             assert_eq!((got.nrows(), got.ncols()), (n, k));
             for j in 0..k {
                 for i in 0..n {
-                    assert!((got[(i, j)] - want[(i, j)]).abs() <= 1e-13 * m as f64, "n {n}: X[{i},{j}] = {} want {}", got[(i, j)], want[(i, j)]);
+                    assert!(
+                        (got[(i, j)] - want[(i, j)]).abs() <= 1e-13 * m as f64,
+                        "n {n}: X[{i},{j}] = {} want {}",
+                        got[(i, j)],
+                        want[(i, j)]
+                    );
                 }
             }
             assert_eq!(v.cols(), 0, "the basis is empty after");

@@ -46,7 +46,11 @@ pub enum SpectrumError {
     Dense(String),
     /// The iteration stopped (restart limit) before every residual met the tolerance.
     #[error("the eigensolver did not converge: max residual {max_residual:.1e} against the tolerance {tol:.0e} · max(1, λ_k) after {restarts} restarts. Meshes with very long, thin triangles (a huge polygon triangulated as a fan) defeat it: re-triangulate such faces (any remesher), or pass --best-effort to accept the basis as it is")]
-    NotConverged { max_residual: f64, tol: f64, restarts: usize },
+    NotConverged {
+        max_residual: f64,
+        tol: f64,
+        restarts: usize,
+    },
 }
 
 /// Eigensolver settings.
@@ -78,13 +82,27 @@ impl EigenOptions {
     /// `k` eigenpairs from a start block led by [`smooth_start`] of the (normalized) vertices —
     /// the pipeline's setting (about 10% fewer solves than a random start).
     pub fn smooth(k: usize, vertices: &[[f64; 3]]) -> Self {
-        Self { k, start: Some(smooth_start(vertices, 4)), ..Default::default() }
+        Self {
+            k,
+            start: Some(smooth_start(vertices, 4)),
+            ..Default::default()
+        }
     }
 }
 
 impl Default for EigenOptions {
     fn default() -> Self {
-        Self { k: 32, tol: 1e-10, block: 0, max_basis: 0, max_restarts: 20, seed: 0x5eed_5eed, shift: None, start: None, best_effort: false }
+        Self {
+            k: 32,
+            tol: 1e-10,
+            block: 0,
+            max_basis: 0,
+            max_restarts: 20,
+            seed: 0x5eed_5eed,
+            shift: None,
+            start: None,
+            best_effort: false,
+        }
     }
 }
 
@@ -122,7 +140,11 @@ pub struct Eigenbasis {
 }
 
 /// Computes the `opts.k` lowest eigenpairs of `L φ = λ M φ` (`mass` is M's diagonal).
-pub fn eigenbasis(laplacian: &Csr, mass: &[f64], opts: &EigenOptions) -> Result<Eigenbasis, SpectrumError> {
+pub fn eigenbasis(
+    laplacian: &Csr,
+    mass: &[f64],
+    opts: &EigenOptions,
+) -> Result<Eigenbasis, SpectrumError> {
     eigenbasis_with_progress(laplacian, mass, opts, &mut |_| {})
 }
 
@@ -142,9 +164,17 @@ pub fn eigenbasis_with_progress(
         return Err(SpectrumError::TooManyEigenpairs { k, n });
     }
     let area: f64 = mass.iter().sum();
-    let sigma = opts.shift.unwrap_or(0.01 * 4.0 * std::f64::consts::PI / area.max(1e-300));
+    let sigma = opts
+        .shift
+        .unwrap_or(0.01 * 4.0 * std::f64::consts::PI / area.max(1e-300));
     let b = if opts.block > 0 { opts.block } else { 8 }.min(n);
-    let maxm = if opts.max_basis > 0 { opts.max_basis } else { (7 * k).max(k + 8 * b) }.min(n).max(k);
+    let maxm = if opts.max_basis > 0 {
+        opts.max_basis
+    } else {
+        (7 * k).max(k + 8 * b)
+    }
+    .min(n)
+    .max(k);
     let t0 = Instant::now();
     // With a supernodal factor the iteration runs in the factor's order (L and M permuted once,
     // the eigenvectors permuted back at the end): each solve then skips two random-access
@@ -159,24 +189,46 @@ pub fn eigenbasis_with_progress(
             }
             let l = laplacian.permuted(&fwd, &inv);
             let m: Vec<f64> = fwd.iter().map(|&f| mass[f]).collect();
-            let start = opts.start.as_ref().map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
+            let start = opts
+                .start
+                .as_ref()
+                .map(|s| Mat::from_fn(n, s.ncols(), |i, j| s[(fwd[i], j)]));
             (fwd, l, m, start)
         })
     })?;
     let seconds_factor = t0.elapsed().as_secs_f64();
     let debug = std::env::var_os("SPECTRALFLOW_DEBUG_EIGEN").is_some();
     if debug {
-        eprintln!("eigensolve: factorization {seconds_factor:.3} s (minor page faults so far {:?})", crate::util::alloc::minor_faults());
+        eprintln!(
+            "eigensolve: factorization {seconds_factor:.3} s (minor page faults so far {:?})",
+            crate::util::alloc::minor_faults()
+        );
     }
     let t1 = Instant::now();
     if let Some((fwd, ..)) = &permuted {
         let order = si.take_permuted_inputs().expect("a supernodal factor");
         debug_assert!(order == *fwd);
     }
-    let mut stats = SolveStats { block: b, basis: maxm, sigma, factor_nnz: si.factor_nnz, seconds_factor, ..Default::default() };
+    let mut stats = SolveStats {
+        block: b,
+        basis: maxm,
+        sigma,
+        factor_nnz: si.factor_nnz,
+        seconds_factor,
+        ..Default::default()
+    };
     let polished = match &permuted {
         Some((fwd, l, m, start)) => {
-            let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: start.as_ref(), rows: Some(fwd) };
+            let params = lanczos::LanczosParams {
+                k,
+                block: b,
+                max_basis: maxm,
+                tol: opts.tol,
+                max_restarts: opts.max_restarts,
+                seed: opts.seed,
+                start: start.as_ref(),
+                rows: Some(fwd),
+            };
             let p = lanczos::run(l, m, &si, &params, &mut stats, progress)?;
             let mut x = tall_zeros(n, p.x.ncols());
             for j in 0..p.x.ncols() {
@@ -187,18 +239,37 @@ pub fn eigenbasis_with_progress(
             lanczos::Polished { x, ..p }
         }
         None => {
-            let params = lanczos::LanczosParams { k, block: b, max_basis: maxm, tol: opts.tol, max_restarts: opts.max_restarts, seed: opts.seed, start: opts.start.as_ref(), rows: None };
+            let params = lanczos::LanczosParams {
+                k,
+                block: b,
+                max_basis: maxm,
+                tol: opts.tol,
+                max_restarts: opts.max_restarts,
+                seed: opts.seed,
+                start: opts.start.as_ref(),
+                rows: None,
+            };
             lanczos::run(laplacian, mass, &si, &params, &mut stats, progress)?
         }
     };
     stats.seconds_iterate = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
-    let out = finish(laplacian, mass, polished, stats).and_then(|b| match b.stats.converged || opts.best_effort {
-        true => Ok(b),
-        false => Err(SpectrumError::NotConverged { max_residual: b.max_residual, tol: opts.tol, restarts: b.stats.restarts }),
+    let out = finish(laplacian, mass, polished, stats).and_then(|b| {
+        match b.stats.converged || opts.best_effort {
+            true => Ok(b),
+            false => Err(SpectrumError::NotConverged {
+                max_residual: b.max_residual,
+                tol: opts.tol,
+                restarts: b.stats.restarts,
+            }),
+        }
     });
     if debug {
-        eprintln!("eigensolve: iteration {:.3} s, finish {:.3} s", t1.elapsed().as_secs_f64() - t2.elapsed().as_secs_f64(), t2.elapsed().as_secs_f64());
+        eprintln!(
+            "eigensolve: iteration {:.3} s, finish {:.3} s",
+            t1.elapsed().as_secs_f64() - t2.elapsed().as_secs_f64(),
+            t2.elapsed().as_secs_f64()
+        );
     }
     out
 }
@@ -223,8 +294,17 @@ pub fn smooth_start(vertices: &[[f64; 3]], count: usize) -> Mat<f64> {
 /// The sign convention and the diagnostics. The vectors arrive M-orthonormal and rotated by
 /// Rayleigh–Ritz on the pencil; should rounding have cost orthonormality (above 1e-12), they
 /// are re-orthonormalized and rotated once more.
-fn finish(laplacian: &Csr, mass: &[f64], p: lanczos::Polished, stats: SolveStats) -> Result<Eigenbasis, SpectrumError> {
-    let lanczos::Polished { x: mut vectors, mut values, mut residuals } = p;
+fn finish(
+    laplacian: &Csr,
+    mass: &[f64],
+    p: lanczos::Polished,
+    stats: SolveStats,
+) -> Result<Eigenbasis, SpectrumError> {
+    let lanczos::Polished {
+        x: mut vectors,
+        mut values,
+        mut residuals,
+    } = p;
     let mut orthonormality_error = orthonormality_error(vectors.as_ref(), mass);
     if orthonormality_error > 1e-12 {
         let n = vectors.nrows();
@@ -233,11 +313,25 @@ fn finish(laplacian: &Csr, mass: &[f64], p: lanczos::Polished, stats: SolveStats
         let mut lx = tall_zeros(n, k);
         laplacian.mul_dense(x.as_ref(), lx.as_mut());
         let mut hk = Mat::<f64>::zeros(k, k);
-        matmul(hk.as_mut(), Accum::Replace, x.as_ref().transpose(), lx.as_ref(), 1.0, par_for(n));
+        matmul(
+            hk.as_mut(),
+            Accum::Replace,
+            x.as_ref().transpose(),
+            lx.as_ref(),
+            1.0,
+            par_for(n),
+        );
         let hs = Mat::<f64>::from_fn(k, k, |i, j| 0.5 * (hk[(i, j)] + hk[(j, i)]));
         let (vals, y) = dense_eigen(hs.as_ref())?;
         vectors = tall_zeros(n, k);
-        matmul(vectors.as_mut(), Accum::Replace, x.as_ref(), y.as_ref(), 1.0, par_for(n));
+        matmul(
+            vectors.as_mut(),
+            Accum::Replace,
+            x.as_ref(),
+            y.as_ref(),
+            1.0,
+            par_for(n),
+        );
         values = vals;
         residuals = self::residuals(laplacian, mass, vectors.as_ref(), &values);
         orthonormality_error = self::orthonormality_error(vectors.as_ref(), mass);
@@ -245,7 +339,14 @@ fn finish(laplacian: &Csr, mass: &[f64], p: lanczos::Polished, stats: SolveStats
     // A sign flip changes neither residuals nor orthonormality.
     fix_signs(vectors.as_mut(), mass);
     let max_residual = residuals.iter().cloned().fold(0.0, f64::max);
-    Ok(Eigenbasis { values, vectors, residuals, max_residual, orthonormality_error, stats })
+    Ok(Eigenbasis {
+        values,
+        vectors,
+        residuals,
+        max_residual,
+        orthonormality_error,
+        stats,
+    })
 }
 
 /// The sign convention: each eigenvector is made to have a positive M-weighted third moment
@@ -266,7 +367,11 @@ pub fn fix_signs(mut phi: MatMut<'_, f64>, mass: &[f64]) {
                 best = (i, v.abs());
             }
         }
-        let positive = if m3.abs() > 1e-6 * a3 { m3 > 0.0 } else { col[best.0] > 0.0 };
+        let positive = if m3.abs() > 1e-6 * a3 {
+            m3 > 0.0
+        } else {
+            col[best.0] > 0.0
+        };
         if !positive {
             for i in 0..col.nrows() {
                 phi[(i, c)] = -phi[(i, c)];
@@ -283,11 +388,24 @@ pub fn residuals(laplacian: &Csr, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64
 }
 
 /// As [`residuals`], with `L X` already computed.
-pub(crate) fn residuals_from(lx: MatRef<'_, f64>, mass: &[f64], x: MatRef<'_, f64>, theta: &[f64]) -> Vec<f64> {
+pub(crate) fn residuals_from(
+    lx: MatRef<'_, f64>,
+    mass: &[f64],
+    x: MatRef<'_, f64>,
+    theta: &[f64],
+) -> Vec<f64> {
     (0..x.ncols())
         .map(|c| {
-            let xs = x.col(c).try_as_col_major().expect("contiguous column").as_slice();
-            let ls = lx.col(c).try_as_col_major().expect("contiguous column").as_slice();
+            let xs = x
+                .col(c)
+                .try_as_col_major()
+                .expect("contiguous column")
+                .as_slice();
+            let ls = lx
+                .col(c)
+                .try_as_col_major()
+                .expect("contiguous column")
+                .as_slice();
             // Eight interleaved partial sums: one running sum is bound by the adder's latency.
             let (mut r2, mut m2) = ([0.0f64; 8], [0.0f64; 8]);
             for ((x8, l8), m8) in xs.chunks(8).zip(ls.chunks(8)).zip(mass.chunks(8)) {
@@ -307,7 +425,14 @@ pub fn orthonormality_error(x: MatRef<'_, f64>, mass: &[f64]) -> f64 {
     let mut mx = x.to_owned();
     scale_rows(mx.as_mut(), mass);
     let mut g = Mat::<f64>::zeros(x.ncols(), x.ncols());
-    matmul(g.as_mut(), Accum::Replace, x.transpose(), mx.as_ref(), 1.0, par_for(x.nrows()));
+    matmul(
+        g.as_mut(),
+        Accum::Replace,
+        x.transpose(),
+        mx.as_ref(),
+        1.0,
+        par_for(x.nrows()),
+    );
     let mut e = 0.0f64;
     for i in 0..g.nrows() {
         for j in 0..g.ncols() {
@@ -319,7 +444,12 @@ pub fn orthonormality_error(x: MatRef<'_, f64>, mass: &[f64]) -> f64 {
 
 pub(crate) fn scale_rows(mut x: MatMut<'_, f64>, d: &[f64]) {
     for c in 0..x.ncols() {
-        let col = x.rb_mut().col_mut(c).try_as_col_major_mut().expect("contiguous column").as_slice_mut();
+        let col = x
+            .rb_mut()
+            .col_mut(c)
+            .try_as_col_major_mut()
+            .expect("contiguous column")
+            .as_slice_mut();
         for (v, &s) in col.iter_mut().zip(d) {
             *v *= s;
         }
@@ -330,7 +460,9 @@ pub(crate) fn scale_rows(mut x: MatMut<'_, f64>, d: &[f64]) {
 /// None), so a permuted problem gets the permuted block.
 pub(crate) fn random_block(n: usize, b: usize, seed: u64, rows: Option<&[usize]>) -> Mat<f64> {
     let rng = SplitMix64::new(seed);
-    Mat::from_fn(n, b, |i, j| rng.uniform_pm1((j * n + rows.map_or(i, |r| r[i])) as u64))
+    Mat::from_fn(n, b, |i, j| {
+        rng.uniform_pm1((j * n + rows.map_or(i, |r| r[i])) as u64)
+    })
 }
 
 /// Ascending eigenvalues and eigenvectors of a small symmetric matrix.
@@ -342,9 +474,21 @@ pub(crate) fn dense_eigen(h: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>), Sp
     let par = Par::Seq;
     let mut s = faer::diag::Diag::<f64>::zeros(n);
     let mut u = Mat::<f64>::zeros(n, n);
-    let mut buf = faer::dyn_stack::MemBuffer::new(self_adjoint_evd_scratch::<f64>(n, ComputeEigenvectors::Yes, par, Default::default()));
-    self_adjoint_evd(h, s.as_mut(), Some(u.as_mut()), par, faer::dyn_stack::MemStack::new(&mut buf), Default::default())
-        .map_err(|e| SpectrumError::Dense(format!("{e:?}")))?;
+    let mut buf = faer::dyn_stack::MemBuffer::new(self_adjoint_evd_scratch::<f64>(
+        n,
+        ComputeEigenvectors::Yes,
+        par,
+        Default::default(),
+    ));
+    self_adjoint_evd(
+        h,
+        s.as_mut(),
+        Some(u.as_mut()),
+        par,
+        faer::dyn_stack::MemStack::new(&mut buf),
+        Default::default(),
+    )
+    .map_err(|e| SpectrumError::Dense(format!("{e:?}")))?;
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| s[a].total_cmp(&s[b]));
     let theta = order.iter().map(|&i| s[i]).collect();
@@ -363,16 +507,37 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
     let mut mw = w.clone();
     scale_rows(mw.as_mut(), mass);
     let mut g = Mat::<f64>::zeros(b, b);
-    matmul(g.as_mut(), Accum::Replace, w.as_ref().transpose(), mw.as_ref(), 1.0, par);
+    matmul(
+        g.as_mut(),
+        Accum::Replace,
+        w.as_ref().transpose(),
+        mw.as_ref(),
+        1.0,
+        par,
+    );
     let d: Vec<f64> = (0..b).map(|i| 1.0 / g[(i, i)].max(1e-300).sqrt()).collect();
     let gs = Mat::<f64>::from_fn(b, b, |i, j| 0.5 * (g[(i, j)] + g[(j, i)]) * d[i] * d[j]);
-    let Ok((theta, q)) = dense_eigen(gs.as_ref()) else { return Mat::zeros(n, 0) };
+    let Ok((theta, q)) = dense_eigen(gs.as_ref()) else {
+        return Mat::zeros(n, 0);
+    };
     let tmax = theta.iter().cloned().fold(0.0, f64::max);
     // Largest eigenvalues first: the best-conditioned directions lead.
-    let cols: Vec<usize> = (0..b).rev().filter(|&j| theta[j] > drop * tmax && theta[j] > 0.0).collect();
-    let t = Mat::<f64>::from_fn(b, cols.len(), |i, j| d[i] * q[(i, cols[j])] / theta[cols[j]].sqrt());
+    let cols: Vec<usize> = (0..b)
+        .rev()
+        .filter(|&j| theta[j] > drop * tmax && theta[j] > 0.0)
+        .collect();
+    let t = Mat::<f64>::from_fn(b, cols.len(), |i, j| {
+        d[i] * q[(i, cols[j])] / theta[cols[j]].sqrt()
+    });
     let mut out = tall_zeros(n, cols.len());
-    matmul(out.as_mut(), Accum::Replace, w.as_ref(), t.as_ref(), 1.0, par);
+    matmul(
+        out.as_mut(),
+        Accum::Replace,
+        w.as_ref(),
+        t.as_ref(),
+        1.0,
+        par,
+    );
     out
 }
 
@@ -380,7 +545,8 @@ pub(crate) fn svqb(w: Mat<f64>, mass: &[f64], drop: f64) -> Mat<f64> {
 /// run time; the plain Rust ones run elsewhere).
 pub(crate) fn avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
-    return std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+    return std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma");
     #[cfg(not(target_arch = "x86_64"))]
     false
 }
@@ -396,7 +562,11 @@ pub(crate) fn avx512() -> bool {
 /// Threads pay off only on tall products (measured on the 2-core build machine); small meshes
 /// stay sequential.
 pub(crate) fn par_for(rows: usize) -> Par {
-    if rows >= 20_000 { Par::rayon(0) } else { Par::Seq }
+    if rows >= 20_000 {
+        Par::rayon(0)
+    } else {
+        Par::Seq
+    }
 }
 
 /// A zeroed n × k matrix whose memory is touched here, on one thread. A fresh allocation

@@ -4,7 +4,10 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky,
+    SymbolicCholeskyRaw, SymmetricOrdering,
+};
 use faer::sparse::linalg::SupernodalThreshold;
 use faer::{Conj, MatMut, Par, Side};
 
@@ -34,37 +37,80 @@ impl ShiftInvert {
     /// `order` is the fill-reducing order of a supernodal factor (`order[i]`: the original row
     /// that is row `i` of the factor; see [`Self::take_permuted_inputs`]), None for a simplicial
     /// one.
-    pub fn new_while<T: Send>(laplacian: &Csr, mass: &[f64], sigma: f64, during: impl FnOnce(Option<&[usize]>) -> T + Send) -> Result<(Self, T), SpectrumError> {
+    pub fn new_while<T: Send>(
+        laplacian: &Csr,
+        mass: &[f64],
+        sigma: f64,
+        during: impl FnOnce(Option<&[usize]>) -> T + Send,
+    ) -> Result<(Self, T), SpectrumError> {
         Self::build(laplacian, mass, sigma, SupernodalThreshold::AUTO, during)
     }
 
     /// As [`Self::new`], with faer's choice between the simplicial and the supernodal factor.
-    fn with_threshold(laplacian: &Csr, mass: &[f64], sigma: f64, threshold: SupernodalThreshold) -> Result<Self, SpectrumError> {
+    fn with_threshold(
+        laplacian: &Csr,
+        mass: &[f64],
+        sigma: f64,
+        threshold: SupernodalThreshold,
+    ) -> Result<Self, SpectrumError> {
         Ok(Self::build(laplacian, mass, sigma, threshold, |_| ())?.0)
     }
 
-    fn build<T: Send>(laplacian: &Csr, mass: &[f64], sigma: f64, threshold: SupernodalThreshold, during: impl FnOnce(Option<&[usize]>) -> T + Send) -> Result<(Self, T), SpectrumError> {
+    fn build<T: Send>(
+        laplacian: &Csr,
+        mass: &[f64],
+        sigma: f64,
+        threshold: SupernodalThreshold,
+        during: impl FnOnce(Option<&[usize]>) -> T + Send,
+    ) -> Result<(Self, T), SpectrumError> {
         let clock = std::time::Instant::now();
         let k = laplacian.to_faer_symmetric_shifted(mass, sigma);
         let t_matrix = clock.elapsed().as_secs_f64();
-        let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: threshold, ..Default::default() };
-        let symbolic = factorize_symbolic_cholesky(k.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)
-            .map_err(|e| SpectrumError::Factorization(format!("symbolic analysis failed: {e:?}")))?;
+        let params = CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold: threshold,
+            ..Default::default()
+        };
+        let symbolic =
+            factorize_symbolic_cholesky(k.symbolic(), Side::Lower, SymmetricOrdering::Amd, params)
+                .map_err(|e| {
+                    SpectrumError::Factorization(format!("symbolic analysis failed: {e:?}"))
+                })?;
         let t_symbolic = clock.elapsed().as_secs_f64();
         let mut values = vec![0.0f64; symbolic.len_val()];
         // Sparse work stays sequential: on this 2-core machine faer's parallel sparse Cholesky
         // was several times slower (../shared/reference/platform.md).
         let par = Par::Seq;
-        let mut buf = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
-            .map_err(|_| SpectrumError::Factorization("out of memory for the Cholesky workspace".into()))?;
+        let mut buf = MemBuffer::try_new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+        )
+        .map_err(|_| {
+            SpectrumError::Factorization("out of memory for the Cholesky workspace".into())
+        })?;
         let order: Option<Vec<usize>> = match symbolic.raw() {
-            SymbolicCholeskyRaw::Supernodal(_) => Some(symbolic.perm().map_or_else(|| (0..laplacian.nrows).collect(), |p| p.arrays().0.to_vec())),
+            SymbolicCholeskyRaw::Supernodal(_) => Some(
+                symbolic
+                    .perm()
+                    .map_or_else(|| (0..laplacian.nrows).collect(), |p| p.arrays().0.to_vec()),
+            ),
             SymbolicCholeskyRaw::Simplicial(_) => None,
         };
         let (numeric, extra) = std::thread::scope(|s| {
             let helper = s.spawn(|| during(order.as_deref()));
-            let numeric = symbolic.factorize_numeric_llt::<f64>(&mut values, k.as_ref(), Side::Lower, LltRegularization::default(), par, MemStack::new(&mut buf), Default::default());
-            (numeric, helper.join().expect("the task run during the factorization panicked"))
+            let numeric = symbolic.factorize_numeric_llt::<f64>(
+                &mut values,
+                k.as_ref(),
+                Side::Lower,
+                LltRegularization::default(),
+                par,
+                MemStack::new(&mut buf),
+                Default::default(),
+            );
+            (
+                numeric,
+                helper
+                    .join()
+                    .expect("the task run during the factorization panicked"),
+            )
         });
         numeric.map_err(|e| SpectrumError::Factorization(format!("L + σM is not positive definite ({e:?}); the Laplacian is not PSD or the mass has a zero")))?;
         let factor_nnz = values.len();
@@ -73,10 +119,22 @@ impl ShiftInvert {
             eprintln!("factorization: matrix {t_matrix:.3} s, ordering + symbolic {:.3} s, numeric {:.3} s, factor non-zeros {factor_nnz}", t_symbolic - t_matrix, t - t_symbolic);
         }
         let supernodal = match symbolic.raw() {
-            SymbolicCholeskyRaw::Supernodal(s) => Some(SupernodalSolver::new(s, symbolic.perm().map(|p| p.arrays().0))),
+            SymbolicCholeskyRaw::Supernodal(s) => Some(SupernodalSolver::new(
+                s,
+                symbolic.perm().map(|p| p.arrays().0),
+            )),
             SymbolicCholeskyRaw::Simplicial(_) => None,
         };
-        Ok((Self { symbolic, values, sigma, factor_nnz, supernodal }, extra))
+        Ok((
+            Self {
+                symbolic,
+                values,
+                sigma,
+                factor_nnz,
+                supernodal,
+            },
+            extra,
+        ))
     }
 
     /// `X ← K⁻¹ X` for a block of right-hand sides: the interleaved substitution of
@@ -130,8 +188,16 @@ impl ShiftInvert {
 
     fn solve_seq(&self, rhs: MatMut<'_, f64>) {
         let par = Par::Seq;
-        let mut buf = MemBuffer::new(self.symbolic.solve_in_place_scratch::<f64>(rhs.ncols(), par));
-        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(Conj::No, rhs, par, MemStack::new(&mut buf));
+        let mut buf = MemBuffer::new(
+            self.symbolic
+                .solve_in_place_scratch::<f64>(rhs.ncols(), par),
+        );
+        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            par,
+            MemStack::new(&mut buf),
+        );
     }
 }
 
@@ -151,7 +217,13 @@ mod tests {
             p[0] += 0.1 * p[1] * p[1];
         }
         let ops = Operators::from_parts(&v, &f, &LaplacianOptions::default());
-        let si = ShiftInvert::with_threshold(&ops.laplacian, &ops.mass, 0.05, SupernodalThreshold::FORCE_SUPERNODAL).unwrap();
+        let si = ShiftInvert::with_threshold(
+            &ops.laplacian,
+            &ops.mass,
+            0.05,
+            SupernodalThreshold::FORCE_SUPERNODAL,
+        )
+        .unwrap();
         (ops.laplacian, ops.mass, si)
     }
 
@@ -160,12 +232,21 @@ mod tests {
     }
 
     fn rhs(n: usize, cols: usize) -> Mat<f64> {
-        Mat::from_fn(n, cols, |i, j| ((i * 37 + j * 101) % 29) as f64 / 29.0 - 0.5 + (j as f64) * 0.01)
+        Mat::from_fn(n, cols, |i, j| {
+            ((i * 37 + j * 101) % 29) as f64 / 29.0 - 0.5 + (j as f64) * 0.01
+        })
     }
 
     fn max_rel(a: &Mat<f64>, b: &Mat<f64>) -> f64 {
-        let scale = (0..b.ncols()).flat_map(|j| (0..b.nrows()).map(move |i| (i, j))).map(|(i, j)| b[(i, j)].abs()).fold(0.0, f64::max);
-        (0..b.ncols()).flat_map(|j| (0..b.nrows()).map(move |i| (i, j))).map(|(i, j)| (a[(i, j)] - b[(i, j)]).abs()).fold(0.0, f64::max) / scale
+        let scale = (0..b.ncols())
+            .flat_map(|j| (0..b.nrows()).map(move |i| (i, j)))
+            .map(|(i, j)| b[(i, j)].abs())
+            .fold(0.0, f64::max);
+        (0..b.ncols())
+            .flat_map(|j| (0..b.nrows()).map(move |i| (i, j)))
+            .map(|(i, j)| (a[(i, j)] - b[(i, j)]).abs())
+            .fold(0.0, f64::max)
+            / scale
     }
 
     #[test]
@@ -178,7 +259,10 @@ mod tests {
     fn check_against_faer(level: u32, widths: &[usize]) {
         let (l, mass, si) = factor_at(level);
         let sn = si.supernodal.as_ref().expect("a supernodal factor");
-        assert!(sn.is_split(), "the test factor should be split between two threads");
+        assert!(
+            sn.is_split(),
+            "the test factor should be split between two threads"
+        );
         let n = mass.len();
         for &cols in widths {
             let b = rhs(n, cols);
@@ -187,7 +271,10 @@ mod tests {
             let mut theirs = b.clone();
             si.solve_faer(theirs.as_mut());
             let diff = max_rel(&ours, &theirs);
-            assert!(diff < 1e-11, "{cols} columns: differs from faer's solve by {diff:e}");
+            assert!(
+                diff < 1e-11,
+                "{cols} columns: differs from faer's solve by {diff:e}"
+            );
             // (L + σM) x = b, independently of either solve: no worse than faer's.
             let residual = |x: &Mat<f64>| {
                 let mut kx = Mat::<f64>::zeros(n, cols);
@@ -200,7 +287,10 @@ mod tests {
                 max_rel(&kx, &b)
             };
             let (r_ours, r_faer) = (residual(&ours), residual(&theirs));
-            assert!(r_ours < 1e-10 && r_ours < 4.0 * r_faer + 1e-14, "{cols} columns: residual of the system {r_ours:e} (faer's {r_faer:e})");
+            assert!(
+                r_ours < 1e-10 && r_ours < 4.0 * r_faer + 1e-14,
+                "{cols} columns: residual of the system {r_ours:e} (faer's {r_faer:e})"
+            );
         }
     }
 
@@ -213,7 +303,10 @@ mod tests {
         let mut x = b.clone();
         si.solve_in_place(x.as_mut());
         let fwd = si.take_permuted_inputs().expect("a supernodal factor");
-        assert!(fwd.iter().enumerate().any(|(i, &f)| i != f), "the fill-reducing order is not the identity");
+        assert!(
+            fwd.iter().enumerate().any(|(i, &f)| i != f),
+            "the fill-reducing order is not the identity"
+        );
         let mut xp = Mat::from_fn(n, 8, |i, j| b[(fwd[i], j)]);
         si.solve_in_place(xp.as_mut());
         let back = Mat::from_fn(n, 8, |i, j| x[(fwd[i], j)]);
@@ -237,10 +330,24 @@ mod tests {
     #[test]
     fn the_task_during_the_factorization_gets_the_factor_order() {
         let (l, mass, _) = factor();
-        let (mut si, seen) = ShiftInvert::build(&l, &mass, 0.05, SupernodalThreshold::FORCE_SUPERNODAL, |o| o.map(|o| o.to_vec())).unwrap();
+        let (mut si, seen) = ShiftInvert::build(
+            &l,
+            &mass,
+            0.05,
+            SupernodalThreshold::FORCE_SUPERNODAL,
+            |o| o.map(|o| o.to_vec()),
+        )
+        .unwrap();
         let order = si.take_permuted_inputs().expect("a supernodal factor");
         assert_eq!(seen.as_ref(), Some(&order));
-        let (_, seen) = ShiftInvert::build(&l, &mass, 0.05, SupernodalThreshold::FORCE_SIMPLICIAL, |o| o.map(|o| o.len())).unwrap();
+        let (_, seen) = ShiftInvert::build(
+            &l,
+            &mass,
+            0.05,
+            SupernodalThreshold::FORCE_SIMPLICIAL,
+            |o| o.map(|o| o.len()),
+        )
+        .unwrap();
         assert_eq!(seen, None);
     }
 

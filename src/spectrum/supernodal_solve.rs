@@ -99,7 +99,13 @@ impl SupernodalSolver {
         let mut supernodes = Vec::with_capacity(symbolic.n_supernodes());
         let mut max_rows = 0;
         for s in 0..symbolic.n_supernodes() {
-            let sn = Supernode { start: begin[s], width: end[s] - begin[s], pattern_start: row_ptr[s], pattern_len: nnz[s], value_start: val_ptr[s] };
+            let sn = Supernode {
+                start: begin[s],
+                width: end[s] - begin[s],
+                pattern_start: row_ptr[s],
+                pattern_len: nnz[s],
+                value_start: val_ptr[s],
+            };
             max_rows = max_rows.max(sn.width + sn.pattern_len);
             supernodes.push(sn);
         }
@@ -113,13 +119,28 @@ impl SupernodalSolver {
         for (i, &p) in perm_fwd.iter().enumerate() {
             perm_inv[p as usize] = i as u32;
         }
-        Self { supernodes, pattern, perm_fwd, perm_inv, prepermuted: false, max_rows, n, split, fast: super::avx2_fma(), scratch: Default::default() }
+        Self {
+            supernodes,
+            pattern,
+            perm_fwd,
+            perm_inv,
+            prepermuted: false,
+            max_rows,
+            n,
+            split,
+            fast: super::avx2_fma(),
+            scratch: Default::default(),
+        }
     }
 
     /// `X ← (L Lᵀ)⁻¹ X` in the original ordering, for any number of columns (in chunks of
     /// [`B`], the last one padded with zeros).
     pub fn solve_in_place(&self, values: &[f64], mut x: MatMut<'_, f64>) {
-        assert_eq!(x.nrows(), self.n, "right-hand side has the wrong number of rows");
+        assert_eq!(
+            x.nrows(),
+            self.n,
+            "right-hand side has the wrong number of rows"
+        );
         let (mut rows, mut staged) = self.take_scratch();
         let mut c0 = 0;
         while c0 < x.ncols() {
@@ -132,7 +153,9 @@ impl SupernodalSolver {
                 self.substitute(values, &mut rows);
                 deinterleave(&rows, chunk.as_mut());
             } else {
-                halves(&mut staged, |off, part| interleave(chunk.as_ref(), off, part));
+                halves(&mut staged, |off, part| {
+                    interleave(chunk.as_ref(), off, part)
+                });
                 halves(&mut rows, |off, part| {
                     for (r, &src) in part.iter_mut().zip(&self.perm_fwd[off..]) {
                         *r = staged[src as usize];
@@ -148,7 +171,10 @@ impl SupernodalSolver {
             }
             c0 += cols;
         }
-        self.scratch.lock().expect("scratch pool").push((rows, staged));
+        self.scratch
+            .lock()
+            .expect("scratch pool")
+            .push((rows, staged));
     }
 
     /// The factor's forward permutation (`perm[i]`: the original row that is row `i` of the
@@ -165,8 +191,15 @@ impl SupernodalSolver {
     /// `X ← (L Lᵀ)⁻¹ X` for interleaved rows already in the factor's order (after
     /// [`Self::take_permuted_inputs`]): the substitution alone, no copies.
     pub fn solve_rows(&self, values: &[f64], rows: &mut [Row]) {
-        assert!(self.prepermuted, "interleaved rows are taken in the factor's order only");
-        assert_eq!(rows.len(), self.n, "right-hand side has the wrong number of rows");
+        assert!(
+            self.prepermuted,
+            "interleaved rows are taken in the factor's order only"
+        );
+        assert_eq!(
+            rows.len(),
+            self.n,
+            "right-hand side has the wrong number of rows"
+        );
         self.substitute(values, rows);
     }
 
@@ -179,15 +212,23 @@ impl SupernodalSolver {
     /// caller's order (empty when the inputs come permuted already).
     fn take_scratch(&self) -> (Vec<Row>, Vec<Row>) {
         let staged = if self.prepermuted { 0 } else { self.n };
-        self.scratch.lock().expect("scratch pool").pop().unwrap_or_else(|| (vec![[0.0; B]; self.n], vec![[0.0; B]; staged]))
+        self.scratch
+            .lock()
+            .expect("scratch pool")
+            .pop()
+            .unwrap_or_else(|| (vec![[0.0; B]; self.n], vec![[0.0; B]; staged]))
     }
 
     /// Forward then back substitution on interleaved rows in the permuted ordering: the two
     /// groups of [`Split`] on two threads, then `top`; back substitution the other way round.
     fn substitute(&self, values: &[f64], rows: &mut [Row]) {
         let sp = &self.split;
-        let parallel = !sp.groups[1].is_empty() && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2;
-        let mut private = [vec![[0.0; B]; sp.top_rows.len()], vec![[0.0; B]; sp.top_rows.len()]];
+        let parallel = !sp.groups[1].is_empty()
+            && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2;
+        let mut private = [
+            vec![[0.0; B]; sp.top_rows.len()],
+            vec![[0.0; B]; sp.top_rows.len()],
+        ];
         {
             let shared = SharedRows(rows.as_mut_ptr(), rows.len());
             let [p0, p1] = &mut private;
@@ -198,7 +239,19 @@ impl SupernodalSolver {
                     let own_end = last.start + last.width;
                     // SAFETY: a group touches its own subtrees' rows, and `top` rows only
                     // through `private`.
-                    unsafe { self.forward(values, shared, range.clone(), &mut work, Target::Split { own_end, top_index: &sp.top_index, private }) };
+                    unsafe {
+                        self.forward(
+                            values,
+                            shared,
+                            range.clone(),
+                            &mut work,
+                            Target::Split {
+                                own_end,
+                                top_index: &sp.top_index,
+                                private,
+                            },
+                        )
+                    };
                 }
             };
             if parallel {
@@ -221,7 +274,13 @@ impl SupernodalSolver {
         let mut work = vec![[0.0; B]; self.max_rows];
         // SAFETY: one thread for now.
         unsafe {
-            self.forward(values, shared, sp.top.iter().copied(), &mut work, Target::All);
+            self.forward(
+                values,
+                shared,
+                sp.top.iter().copied(),
+                &mut work,
+                Target::All,
+            );
             self.back(values, shared, sp.top.iter().rev().copied(), &mut work);
         }
         let run = |g: usize| {
@@ -247,7 +306,11 @@ impl SupernodalSolver {
     fn supernode<'a>(&'a self, values: &'a [f64], s: usize) -> (Supernode, &'a [f64], &'a [u32]) {
         let sn = self.supernodes[s];
         let ld = sn.width + sn.pattern_len;
-        (sn, &values[sn.value_start..sn.value_start + ld * sn.width], &self.pattern[sn.pattern_start..sn.pattern_start + sn.pattern_len])
+        (
+            sn,
+            &values[sn.value_start..sn.value_start + ld * sn.width],
+            &self.pattern[sn.pattern_start..sn.pattern_start + sn.pattern_len],
+        )
     }
 
     /// `L y = b` for the supernodes `order` (ascending), each eliminated by the AVX2 + FMA
@@ -256,7 +319,14 @@ impl SupernodalSolver {
     /// # Safety
     /// `rows` must be valid, and no other thread may touch the rows these supernodes read or
     /// write (their own rows, and the scatter targets `target` lets through).
-    unsafe fn forward(&self, values: &[f64], rows: SharedRows, order: impl Iterator<Item = usize>, work: &mut [Row], mut target: Target<'_>) {
+    unsafe fn forward(
+        &self,
+        values: &[f64],
+        rows: SharedRows,
+        order: impl Iterator<Item = usize>,
+        work: &mut [Row],
+        mut target: Target<'_>,
+    ) {
         let fast = self.fast;
         for s in order {
             let (sn, l, pattern) = self.supernode(values, s);
@@ -269,7 +339,11 @@ impl SupernodalSolver {
             own.copy_from_slice(&work[..w]);
             for (&i, add) in pattern.iter().zip(&work[w..]) {
                 let row = match &mut target {
-                    Target::Split { own_end, top_index, private } if i as usize >= *own_end => &mut private[top_index[i as usize] as usize],
+                    Target::Split {
+                        own_end,
+                        top_index,
+                        private,
+                    } if i as usize >= *own_end => &mut private[top_index[i as usize] as usize],
                     _ => &mut rows.slice(i as usize, 1)[0],
                 };
                 for c in 0..B {
@@ -283,7 +357,13 @@ impl SupernodalSolver {
     ///
     /// # Safety
     /// As [`Self::forward`]: the rows of these supernodes are written, their pattern rows read.
-    unsafe fn back(&self, values: &[f64], rows: SharedRows, order: impl Iterator<Item = usize>, work: &mut [Row]) {
+    unsafe fn back(
+        &self,
+        values: &[f64],
+        rows: SharedRows,
+        order: impl Iterator<Item = usize>,
+        work: &mut [Row],
+    ) {
         let fast = self.fast;
         for s in order {
             let (sn, l, pattern) = self.supernode(values, s);
@@ -343,7 +423,11 @@ fn run_kernel(kernel: Kernel, fast: bool, l: &[f64], ld: usize, w: usize, work: 
 /// a group, into its own rows (below `own_end`) and the private buffer of `top` rows.
 enum Target<'a> {
     All,
-    Split { own_end: usize, top_index: &'a [u32], private: &'a mut [Row] },
+    Split {
+        own_end: usize,
+        top_index: &'a [u32],
+        private: &'a mut [Row],
+    },
 }
 
 /// The interleaved rows, shared by the threads of [`SupernodalSolver::substitute`], which
@@ -371,7 +455,10 @@ impl Split {
     /// when the structure is not in postorder or the tree is too small to gain.
     fn new(sn: &[Supernode], pattern: &[u32], n: usize) -> Split {
         let ns = sn.len();
-        let all = || Split { top: (0..ns).collect(), ..Default::default() };
+        let all = || Split {
+            top: (0..ns).collect(),
+            ..Default::default()
+        };
         if ns < 64 {
             return all();
         }
@@ -379,8 +466,18 @@ impl Split {
         for (s, x) in sn.iter().enumerate() {
             col_super[x.start..x.start + x.width].fill(s as u32);
         }
-        let parent: Vec<Option<usize>> = sn.iter().map(|x| pattern[x.pattern_start..x.pattern_start + x.pattern_len].first().map(|&r| col_super[r as usize] as usize)).collect();
-        let mut work: Vec<f64> = sn.iter().map(|x| (x.width * (x.width + x.pattern_len) + x.pattern_len) as f64).collect();
+        let parent: Vec<Option<usize>> = sn
+            .iter()
+            .map(|x| {
+                pattern[x.pattern_start..x.pattern_start + x.pattern_len]
+                    .first()
+                    .map(|&r| col_super[r as usize] as usize)
+            })
+            .collect();
+        let mut work: Vec<f64> = sn
+            .iter()
+            .map(|x| (x.width * (x.width + x.pattern_len) + x.pattern_len) as f64)
+            .collect();
         let mut first: Vec<usize> = (0..ns).collect();
         let mut count = vec![1usize; ns];
         let mut children = vec![Vec::new(); ns];
@@ -398,7 +495,10 @@ impl Split {
         if (0..ns).any(|s| s + 1 - first[s] != count[s]) {
             return all(); // not in postorder
         }
-        let total: f64 = (0..ns).filter(|&s| parent[s].is_none()).map(|s| work[s]).sum();
+        let total: f64 = (0..ns)
+            .filter(|&s| parent[s].is_none())
+            .map(|s| work[s])
+            .sum();
         let own = |s: usize| work[s] - children[s].iter().map(|&c| work[c]).sum::<f64>();
         let mut frontier: Vec<usize> = (0..ns).filter(|&s| parent[s].is_none()).collect();
         let mut top_work = 0.0;
@@ -418,7 +518,12 @@ impl Split {
                 best = Some((path, groups));
             }
             // Expand the heaviest frontier subtree that has children.
-            let Some(pos) = (0..frontier.len()).filter(|&i| !children[frontier[i]].is_empty()).max_by(|&a, &b| work[frontier[a]].total_cmp(&work[frontier[b]])) else { break };
+            let Some(pos) = (0..frontier.len())
+                .filter(|&i| !children[frontier[i]].is_empty())
+                .max_by(|&a, &b| work[frontier[a]].total_cmp(&work[frontier[b]]))
+            else {
+                break;
+            };
             let s = frontier.swap_remove(pos);
             top_work += own(s);
             frontier.extend(children[s].iter().copied());
@@ -426,13 +531,16 @@ impl Split {
                 break;
             }
         }
-        let Some((path, groups)) = best else { return all() };
+        let Some((path, groups)) = best else {
+            return all();
+        };
         if path > 0.8 * total || groups[1].is_empty() {
             return all();
         }
         let mut in_group = vec![false; ns];
         let groups = groups.map(|roots| {
-            let mut ranges: Vec<std::ops::Range<usize>> = roots.iter().map(|&r| first[r]..r + 1).collect();
+            let mut ranges: Vec<std::ops::Range<usize>> =
+                roots.iter().map(|&r| first[r]..r + 1).collect();
             ranges.sort_by_key(|r| r.start);
             for r in &ranges {
                 in_group[r.clone()].fill(true);
@@ -448,14 +556,20 @@ impl Split {
                 top_rows.push(r as u32);
             }
         }
-        Split { groups, top, top_rows, top_index }
+        Split {
+            groups,
+            top,
+            top_rows,
+            top_index,
+        }
     }
 }
 
 /// Runs `f(offset, part)` on the two halves of `data`, on two threads when the data is large
 /// and the machine has them.
 fn halves<T: Send>(data: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
-    let two = data.len() >= 20_000 && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2;
+    let two =
+        data.len() >= 20_000 && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2;
     if !two {
         f(0, data);
         return;
@@ -472,7 +586,14 @@ fn halves<T: Send>(data: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
 /// rows, the missing columns zero; in row blocks so that both sides stay in cache.
 fn interleave(x: MatRef<'_, f64>, offset: usize, rows: &mut [Row]) {
     const BLOCK: usize = 1024;
-    let cols: Vec<&[f64]> = (0..x.ncols()).map(|c| &x.col(c).try_as_col_major().expect("contiguous column").as_slice()[offset..]).collect();
+    let cols: Vec<&[f64]> = (0..x.ncols())
+        .map(|c| {
+            &x.col(c)
+                .try_as_col_major()
+                .expect("contiguous column")
+                .as_slice()[offset..]
+        })
+        .collect();
     for (b, chunk) in rows.chunks_mut(BLOCK).enumerate() {
         let base = b * BLOCK;
         for r in chunk.iter_mut() {
@@ -489,7 +610,11 @@ fn interleave(x: MatRef<'_, f64>, offset: usize, rows: &mut [Row]) {
 /// Interleaved rows back into the columns of `x`, the two halves of the rows on two threads.
 fn deinterleave(rows: &[Row], mut x: MatMut<'_, f64>) {
     let n = x.nrows();
-    let mid = if n >= 20_000 && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2 { n / 2 } else { n };
+    let mid = if n >= 20_000 && std::thread::available_parallelism().map_or(1, |t| t.get()) >= 2 {
+        n / 2
+    } else {
+        n
+    };
     let mut low = Vec::new();
     let mut high = Vec::new();
     for c in 0..x.ncols() {
@@ -569,7 +694,10 @@ mod avx2 {
 
     #[inline(always)]
     unsafe fn load(r: &Row) -> (__m256d, __m256d) {
-        (_mm256_loadu_pd(r.as_ptr()), _mm256_loadu_pd(r.as_ptr().add(4)))
+        (
+            _mm256_loadu_pd(r.as_ptr()),
+            _mm256_loadu_pd(r.as_ptr().add(4)),
+        )
     }
 
     #[inline(always)]
@@ -593,19 +721,30 @@ mod avx2 {
                 let mut v = load(&*wp.add(j + u));
                 for (t, xt) in x.iter().enumerate().take(u) {
                     let a = _mm256_set1_pd(*lp.add((j + t) * ld + j + u));
-                    v = (_mm256_fnmadd_pd(a, xt.0, v.0), _mm256_fnmadd_pd(a, xt.1, v.1));
+                    v = (
+                        _mm256_fnmadd_pd(a, xt.0, v.0),
+                        _mm256_fnmadd_pd(a, xt.1, v.1),
+                    );
                 }
                 let inv = _mm256_set1_pd(1.0 / *col.add(j + u));
                 v = (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv));
                 store(&mut *wp.add(j + u), v);
                 x[u] = v;
             }
-            let c = [lp.add(j * ld), lp.add((j + 1) * ld), lp.add((j + 2) * ld), lp.add((j + 3) * ld)];
+            let c = [
+                lp.add(j * ld),
+                lp.add((j + 1) * ld),
+                lp.add((j + 2) * ld),
+                lp.add((j + 3) * ld),
+            ];
             for i in j + 4..ld {
                 let mut v = load(&*wp.add(i));
                 for u in 0..4 {
                     let a = _mm256_set1_pd(*c[u].add(i));
-                    v = (_mm256_fnmadd_pd(a, x[u].0, v.0), _mm256_fnmadd_pd(a, x[u].1, v.1));
+                    v = (
+                        _mm256_fnmadd_pd(a, x[u].0, v.0),
+                        _mm256_fnmadd_pd(a, x[u].1, v.1),
+                    );
                 }
                 store(&mut *wp.add(i), v);
             }
@@ -620,7 +759,10 @@ mod avx2 {
             for i in j + 1..ld {
                 let a = _mm256_set1_pd(*col.add(i));
                 let v = load(&*wp.add(i));
-                store(&mut *wp.add(i), (_mm256_fnmadd_pd(a, x.0, v.0), _mm256_fnmadd_pd(a, x.1, v.1)));
+                store(
+                    &mut *wp.add(i),
+                    (_mm256_fnmadd_pd(a, x.0, v.0), _mm256_fnmadd_pd(a, x.1, v.1)),
+                );
             }
             j += 1;
         }
@@ -636,13 +778,21 @@ mod avx2 {
         while end >= 4 {
             let j = end - 4;
             // Rows below the 4 × 4 triangle: four dot products in one pass.
-            let c = [lp.add(j * ld), lp.add((j + 1) * ld), lp.add((j + 2) * ld), lp.add((j + 3) * ld)];
+            let c = [
+                lp.add(j * ld),
+                lp.add((j + 1) * ld),
+                lp.add((j + 2) * ld),
+                lp.add((j + 3) * ld),
+            ];
             let mut acc = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
             for i in end..ld {
                 let v = load(&*wp.add(i));
                 for u in 0..4 {
                     let a = _mm256_set1_pd(*c[u].add(i));
-                    acc[u] = (_mm256_fmadd_pd(a, v.0, acc[u].0), _mm256_fmadd_pd(a, v.1, acc[u].1));
+                    acc[u] = (
+                        _mm256_fmadd_pd(a, v.0, acc[u].0),
+                        _mm256_fmadd_pd(a, v.1, acc[u].1),
+                    );
                 }
             }
             // The triangle, last column first.
@@ -652,10 +802,16 @@ mod avx2 {
                 for t in u + 1..4 {
                     let a = _mm256_set1_pd(*c[u].add(j + t));
                     let xt = load(&*wp.add(j + t));
-                    v = (_mm256_fnmadd_pd(a, xt.0, v.0), _mm256_fnmadd_pd(a, xt.1, v.1));
+                    v = (
+                        _mm256_fnmadd_pd(a, xt.0, v.0),
+                        _mm256_fnmadd_pd(a, xt.1, v.1),
+                    );
                 }
                 let inv = _mm256_set1_pd(1.0 / *c[u].add(j + u));
-                store(&mut *wp.add(j + u), (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv)));
+                store(
+                    &mut *wp.add(j + u),
+                    (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv)),
+                );
             }
             end = j;
         }
@@ -666,11 +822,20 @@ mod avx2 {
             for i in end..ld {
                 let a = _mm256_set1_pd(*col.add(i));
                 let v = load(&*wp.add(i));
-                acc = (_mm256_fmadd_pd(a, v.0, acc.0), _mm256_fmadd_pd(a, v.1, acc.1));
+                acc = (
+                    _mm256_fmadd_pd(a, v.0, acc.0),
+                    _mm256_fmadd_pd(a, v.1, acc.1),
+                );
             }
             let inv = _mm256_set1_pd(1.0 / *col.add(j));
             let v = load(&*wp.add(j));
-            store(&mut *wp.add(j), (_mm256_mul_pd(_mm256_sub_pd(v.0, acc.0), inv), _mm256_mul_pd(_mm256_sub_pd(v.1, acc.1), inv)));
+            store(
+                &mut *wp.add(j),
+                (
+                    _mm256_mul_pd(_mm256_sub_pd(v.0, acc.0), inv),
+                    _mm256_mul_pd(_mm256_sub_pd(v.1, acc.1), inv),
+                ),
+            );
             end = j;
         }
     }

@@ -1,8 +1,8 @@
 //! A compressed-sparse-row matrix of f64, the form in which the Laplacian travels through the
 //! project (the GPU kernels of the gpu-core issue take the same three arrays).
 
-use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use faer::reborrow::ReborrowMut;
+use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use faer::{MatMut, MatRef};
 
 /// Sparse matrix in CSR form: row `i` holds `col_idx[row_ptr[i]..row_ptr[i+1]]` (sorted,
@@ -71,7 +71,14 @@ impl Csr {
     /// Row `i`'s entries are `cols/vals[counts[i]..counts[i + 1]]` (any order, duplicates
     /// allowed), plus `(i, diag[i])` in every non-empty row when `diag` is given: each row is
     /// sorted by column (stably) and its duplicates summed.
-    fn from_buckets(nrows: usize, ncols: usize, counts: &[usize], cols: &[u32], vals: &[f64], diag: Option<&[f64]>) -> Csr {
+    fn from_buckets(
+        nrows: usize,
+        ncols: usize,
+        counts: &[usize],
+        cols: &[u32],
+        vals: &[f64],
+        diag: Option<&[f64]>,
+    ) -> Csr {
         let mut row_ptr = Vec::with_capacity(nrows + 1);
         let mut col_idx = Vec::with_capacity(cols.len());
         let mut values = Vec::with_capacity(cols.len());
@@ -99,7 +106,13 @@ impl Csr {
             }
             row_ptr.push(col_idx.len());
         }
-        Csr { nrows, ncols, row_ptr, col_idx, values }
+        Csr {
+            nrows,
+            ncols,
+            row_ptr,
+            col_idx,
+            values,
+        }
     }
 
     /// The symmetric permutation `P A Pᵀ`: row and column `i` of the result are row and
@@ -113,13 +126,22 @@ impl Csr {
         let mut entries: Vec<(u32, f64)> = Vec::new();
         for &old in fwd {
             entries.clear();
-            entries.extend((self.row_ptr[old]..self.row_ptr[old + 1]).map(|p| (inv[self.col_idx[p] as usize] as u32, self.values[p])));
+            entries.extend(
+                (self.row_ptr[old]..self.row_ptr[old + 1])
+                    .map(|p| (inv[self.col_idx[p] as usize] as u32, self.values[p])),
+            );
             entries.sort_unstable_by_key(|e| e.0);
             col_idx.extend(entries.iter().map(|e| e.0));
             values.extend(entries.iter().map(|e| e.1));
             row_ptr.push(col_idx.len());
         }
-        Csr { nrows: self.nrows, ncols: self.ncols, row_ptr, col_idx, values }
+        Csr {
+            nrows: self.nrows,
+            ncols: self.ncols,
+            row_ptr,
+            col_idx,
+            values,
+        }
     }
 
     pub fn nnz(&self) -> usize {
@@ -138,20 +160,40 @@ impl Csr {
     /// `Y = A X` for a dense column-major `X` of any number of columns. Rows are split over
     /// threads; each row's non-zeros are read once per group of eight columns.
     pub fn mul_dense(&self, x: MatRef<'_, f64>, mut y: MatMut<'_, f64>) {
-        assert_eq!(x.nrows(), self.ncols, "Csr::mul_dense: X has {} rows, A has {} columns", x.nrows(), self.ncols);
+        assert_eq!(
+            x.nrows(),
+            self.ncols,
+            "Csr::mul_dense: X has {} rows, A has {} columns",
+            x.nrows(),
+            self.ncols
+        );
         assert_eq!(y.nrows(), self.nrows);
         assert_eq!(y.ncols(), x.ncols());
-        let xs: Vec<&[f64]> = (0..x.ncols()).map(|c| x.col(c).try_as_col_major().expect("contiguous column").as_slice()).collect();
+        let xs: Vec<&[f64]> = (0..x.ncols())
+            .map(|c| {
+                x.col(c)
+                    .try_as_col_major()
+                    .expect("contiguous column")
+                    .as_slice()
+            })
+            .collect();
         let mut ys: Vec<&mut [f64]> = Vec::with_capacity(y.ncols());
         for c in 0..y.ncols() {
-            let col = y.rb_mut().col_mut(c).try_as_col_major_mut().expect("contiguous column").as_slice_mut();
+            let col = y
+                .rb_mut()
+                .col_mut(c)
+                .try_as_col_major_mut()
+                .expect("contiguous column")
+                .as_slice_mut();
             // SAFETY: the columns of `y` are disjoint slices that live as long as `y`'s borrow.
             ys.push(unsafe { std::slice::from_raw_parts_mut(col.as_mut_ptr(), col.len()) });
         }
         const ROWS: usize = 4096;
         let nrows = self.nrows;
         // Split every output column into row blocks; block r of all columns goes to one task.
-        let mut blocks: Vec<Vec<&mut [f64]>> = (0..nrows.div_ceil(ROWS)).map(|_| Vec::with_capacity(ys.len())).collect();
+        let mut blocks: Vec<Vec<&mut [f64]>> = (0..nrows.div_ceil(ROWS))
+            .map(|_| Vec::with_capacity(ys.len()))
+            .collect();
         for col in ys {
             for (r, part) in col.chunks_mut(ROWS).enumerate() {
                 blocks[r].push(part);
@@ -251,7 +293,13 @@ impl Csr {
                 Err(_) => return self.add_diagonal(d, s).to_faer_symmetric(),
             }
         }
-        let sym = SymbolicSparseColMat::new_checked(self.nrows, self.ncols, self.row_ptr.clone(), None, self.col_idx.iter().map(|&c| c as usize).collect());
+        let sym = SymbolicSparseColMat::new_checked(
+            self.nrows,
+            self.ncols,
+            self.row_ptr.clone(),
+            None,
+            self.col_idx.iter().map(|&c| c as usize).collect(),
+        );
         SparseColMat::new(sym, values)
     }
 
@@ -275,15 +323,29 @@ mod tests {
     /// for entry, with every diagonal entry present and with one missing (the fallback).
     #[test]
     fn shifted_conversion_equals_add_diagonal() {
-        let edges: Vec<(u32, u32, f64)> = (0..40u32).map(|i| (i % 17, (i * 7 + 3) % 17, 0.25 + i as f64 / 40.0)).filter(|e| e.0 != e.1).collect();
+        let edges: Vec<(u32, u32, f64)> = (0..40u32)
+            .map(|i| (i % 17, (i * 7 + 3) % 17, 0.25 + i as f64 / 40.0))
+            .filter(|e| e.0 != e.1)
+            .collect();
         let d: Vec<f64> = (0..18).map(|i| 1.0 + i as f64 * 0.1).collect();
         // 18 rows: vertex 17 has no edge (an empty row without a diagonal entry).
-        for l in [Csr::laplacian_from_edges(17, &edges), Csr::laplacian_from_edges(18, &edges)] {
+        for l in [
+            Csr::laplacian_from_edges(17, &edges),
+            Csr::laplacian_from_edges(18, &edges),
+        ] {
             let n = l.nrows;
             let fast = l.to_faer_symmetric_shifted(&d[..n], 0.3);
             let slow = l.add_diagonal(&d[..n], 0.3).to_faer_symmetric();
-            assert_eq!(fast.symbolic().col_ptr(), slow.symbolic().col_ptr(), "n {n}: column pointers");
-            assert_eq!(fast.symbolic().row_idx(), slow.symbolic().row_idx(), "n {n}: row indices");
+            assert_eq!(
+                fast.symbolic().col_ptr(),
+                slow.symbolic().col_ptr(),
+                "n {n}: column pointers"
+            );
+            assert_eq!(
+                fast.symbolic().row_idx(),
+                slow.symbolic().row_idx(),
+                "n {n}: row indices"
+            );
             assert_eq!(fast.val(), slow.val(), "n {n}: values");
         }
     }

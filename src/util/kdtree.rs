@@ -29,7 +29,11 @@ const LEAF: usize = 12;
 impl KdTree {
     /// Builds the tree over `points[i]` for each `i` in `ids`.
     pub fn new(points: &[[f64; 3]], ids: &[u32]) -> KdTree {
-        let mut t = KdTree { points: points.to_vec(), ids: ids.to_vec(), nodes: Vec::new() };
+        let mut t = KdTree {
+            points: points.to_vec(),
+            ids: ids.to_vec(),
+            nodes: Vec::new(),
+        };
         if !ids.is_empty() {
             t.build(0, ids.len());
         }
@@ -47,9 +51,20 @@ impl KdTree {
             }
         }
         let me = self.nodes.len() as u32;
-        self.nodes.push(Node { begin: begin as u32, end: end as u32, left: u32::MAX, right: u32::MAX, axis: 0, split: 0.0, lo, hi });
+        self.nodes.push(Node {
+            begin: begin as u32,
+            end: end as u32,
+            left: u32::MAX,
+            right: u32::MAX,
+            axis: 0,
+            split: 0.0,
+            lo,
+            hi,
+        });
         if end - begin > LEAF {
-            let axis = (0..3).max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b]))).unwrap();
+            let axis = (0..3)
+                .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
+                .unwrap();
             let mid = (begin + end) / 2;
             let pts = &self.points;
             self.ids[begin..end].select_nth_unstable_by(mid - begin, |&a, &b| {
@@ -94,7 +109,11 @@ impl KdTree {
                 }
             } else {
                 // Visit the nearer child first (pushed last).
-                let (near, far) = if q[n.axis as usize] < n.split { (n.left, n.right) } else { (n.right, n.left) };
+                let (near, far) = if q[n.axis as usize] < n.split {
+                    (n.left, n.right)
+                } else {
+                    (n.right, n.left)
+                };
                 stack.push(far);
                 stack.push(near);
             }
@@ -116,14 +135,22 @@ impl KdTree {
         let mut stack = vec![0u32];
         while let Some(ni) = stack.pop() {
             let n = &self.nodes[ni as usize];
-            let worst = if best.len() == k { best[k - 1].1 } else { f64::INFINITY };
+            let worst = if best.len() == k {
+                best[k - 1].1
+            } else {
+                f64::INFINITY
+            };
             if box_dist2(q, n.lo, n.hi) >= worst {
                 continue;
             }
             if n.left == u32::MAX {
                 for &i in &self.ids[n.begin as usize..n.end as usize] {
                     let d2 = dist2(q, self.points[i as usize]);
-                    let worst = if best.len() == k { best[k - 1].1 } else { f64::INFINITY };
+                    let worst = if best.len() == k {
+                        best[k - 1].1
+                    } else {
+                        f64::INFINITY
+                    };
                     if d2 < worst {
                         let pos = best.partition_point(|e| e.1 <= d2);
                         best.insert(pos, (i, d2));
@@ -131,7 +158,11 @@ impl KdTree {
                     }
                 }
             } else {
-                let (near, far) = if q[n.axis as usize] < n.split { (n.left, n.right) } else { (n.right, n.left) };
+                let (near, far) = if q[n.axis as usize] < n.split {
+                    (n.left, n.right)
+                } else {
+                    (n.right, n.left)
+                };
                 stack.push(far);
                 stack.push(near);
             }
@@ -153,7 +184,13 @@ pub fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
 pub fn box_dist2(q: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> f64 {
     let mut s = 0.0;
     for a in 0..3 {
-        let d = if q[a] < lo[a] { lo[a] - q[a] } else if q[a] > hi[a] { q[a] - hi[a] } else { 0.0 };
+        let d = if q[a] < lo[a] {
+            lo[a] - q[a]
+        } else if q[a] > hi[a] {
+            q[a] - hi[a]
+        } else {
+            0.0
+        };
         s += d * d;
     }
     s
@@ -163,7 +200,13 @@ pub fn box_dist2(q: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> f64 {
 pub fn box_box_dist2(alo: [f64; 3], ahi: [f64; 3], blo: [f64; 3], bhi: [f64; 3]) -> f64 {
     let mut s = 0.0;
     for a in 0..3 {
-        let d = if ahi[a] < blo[a] { blo[a] - ahi[a] } else if bhi[a] < alo[a] { alo[a] - bhi[a] } else { 0.0 };
+        let d = if ahi[a] < blo[a] {
+            blo[a] - ahi[a]
+        } else if bhi[a] < alo[a] {
+            alo[a] - bhi[a]
+        } else {
+            0.0
+        };
         s += d * d;
     }
     s

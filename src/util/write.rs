@@ -25,12 +25,18 @@ fn untrack(path: &Path) {
 }
 
 /// Writes `path` atomically with the bytes produced by `fill`.
-pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> std::io::Result<()> {
+pub fn write_atomic(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> std::io::Result<()> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{}.{}.tmp", name, std::process::id()));
     track(&tmp);
     let result = (|| {
@@ -65,7 +71,11 @@ impl Staging {
     }
 
     fn dir_for(&mut self, target_dir: &Path) -> std::io::Result<PathBuf> {
-        let target_dir = if target_dir.as_os_str().is_empty() { Path::new(".") } else { target_dir };
+        let target_dir = if target_dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            target_dir
+        };
         if let Some((s, _)) = self.dirs.iter().find(|(_, t)| t == target_dir) {
             return Ok(s.clone());
         }
@@ -79,8 +89,12 @@ impl Staging {
 
     /// Where to write the file that will become `target`.
     pub fn file(&mut self, target: &Path) -> std::io::Result<PathBuf> {
-        let name = target.file_name().ok_or_else(|| std::io::Error::other(format!("{}: not a file name", target.display())))?;
-        let staged = self.dir_for(target.parent().unwrap_or(Path::new(".")))?.join(name);
+        let name = target.file_name().ok_or_else(|| {
+            std::io::Error::other(format!("{}: not a file name", target.display()))
+        })?;
+        let staged = self
+            .dir_for(target.parent().unwrap_or(Path::new(".")))?
+            .join(name);
         self.files.push((staged.clone(), target.to_path_buf()));
         Ok(staged)
     }
@@ -97,7 +111,12 @@ impl Staging {
         staged
             .iter()
             .map(|s| {
-                let target = self.dirs.iter().find(|(d, _)| s.parent() == Some(d.as_path())).map(|(_, t)| t.join(s.file_name().unwrap_or_default())).unwrap_or_else(|| s.clone());
+                let target = self
+                    .dirs
+                    .iter()
+                    .find(|(d, _)| s.parent() == Some(d.as_path()))
+                    .map(|(_, t)| t.join(s.file_name().unwrap_or_default()))
+                    .unwrap_or_else(|| s.clone());
                 self.files.push((s.clone(), target.clone()));
                 target
             })

@@ -9,14 +9,24 @@ use faer::Mat;
 /// `marker`. `None` — with a message — when absent, except in CI (`CI=true`), where its absence
 /// fails the test: CI always has it.
 fn shared_folder(var: &str, default: &str, marker: &str) -> Option<PathBuf> {
-    let p = std::env::var(var).map(PathBuf::from).unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared").join(default));
+    let p = std::env::var(var).map(PathBuf::from).unwrap_or_else(|_| {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared")
+            .join(default)
+    });
     if p.join(marker).exists() {
         return Some(p);
     }
     if in_ci() {
-        panic!("CI=true but {} is missing (set {var})", p.join(marker).display());
+        panic!(
+            "CI=true but {} is missing (set {var})",
+            p.join(marker).display()
+        );
     }
-    eprintln!("skipping: {} not found (set {var} to run this test)", p.join(marker).display());
+    eprintln!(
+        "skipping: {} not found (set {var} to run this test)",
+        p.join(marker).display()
+    );
     None
 }
 
@@ -25,14 +35,20 @@ fn shared_folder(var: &str, default: &str, marker: &str) -> Option<PathBuf> {
 pub fn thread_cpu_seconds() -> f64 {
     #[cfg(unix)]
     {
-        let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        let mut t = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
         // SAFETY: `t` is a valid out-pointer for the duration of the call.
         if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } == 0 {
             return t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9;
         }
     }
     static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
-    START.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
+    START
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_secs_f64()
 }
 
 /// Whether this is CI (`CI=true`), where nothing a test needs may be missing.
@@ -88,7 +104,11 @@ pub fn dense_generalized(l: &spectralflow::util::Csr, mass: &[f64]) -> (Vec<f64>
 
 /// Cosines of the principal angles between span(A) and span(B) in the M inner product (both
 /// M-orthonormal n × k): the singular values of AᵀMB.
-pub fn principal_cosines(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, mass: &[f64]) -> Vec<f64> {
+pub fn principal_cosines(
+    a: faer::MatRef<'_, f64>,
+    b: faer::MatRef<'_, f64>,
+    mass: &[f64],
+) -> Vec<f64> {
     let mut mb = b.to_owned();
     for c in 0..mb.ncols() {
         for i in 0..mb.nrows() {
@@ -119,7 +139,12 @@ pub struct GoldenTensor {
 }
 
 /// All tensors of a safetensors file by name, plus its metadata.
-pub fn read_golden(path: &std::path::Path) -> (std::collections::BTreeMap<String, GoldenTensor>, std::collections::HashMap<String, String>) {
+pub fn read_golden(
+    path: &std::path::Path,
+) -> (
+    std::collections::BTreeMap<String, GoldenTensor>,
+    std::collections::HashMap<String, String>,
+) {
     let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
@@ -127,11 +152,23 @@ pub fn read_golden(path: &std::path::Path) -> (std::collections::BTreeMap<String
     for (name, view) in st.tensors() {
         let raw = view.data();
         let data: Vec<f64> = match view.dtype() {
-            safetensors::Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
-            safetensors::Dtype::I32 => raw.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
+            safetensors::Dtype::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                .collect(),
+            safetensors::Dtype::I32 => raw
+                .chunks_exact(4)
+                .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                .collect(),
             d => panic!("{}: tensor {name} has dtype {d:?}", path.display()),
         };
-        out.insert(name, GoldenTensor { shape: view.shape().to_vec(), data });
+        out.insert(
+            name,
+            GoldenTensor {
+                shape: view.shape().to_vec(),
+                data,
+            },
+        );
     }
     (out, meta.metadata().clone().unwrap_or_default())
 }
@@ -177,7 +214,11 @@ pub fn stored_zip(members: &[(&str, &[u8])]) -> Vec<u8> {
         central.extend(0x0201_4b50u32.to_le_bytes());
         central.extend([20u16, 20, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
         central.extend([0u32, n, n].iter().flat_map(|v| v.to_le_bytes()));
-        central.extend([name.len() as u16, 0, 0, 0, 0].iter().flat_map(|v| v.to_le_bytes()));
+        central.extend(
+            [name.len() as u16, 0, 0, 0, 0]
+                .iter()
+                .flat_map(|v| v.to_le_bytes()),
+        );
         central.extend([0u32, offset].iter().flat_map(|v| v.to_le_bytes()));
         central.extend(name.as_bytes());
     }
@@ -186,11 +227,14 @@ pub fn stored_zip(members: &[(&str, &[u8])]) -> Vec<u8> {
     out.extend(&central);
     out.extend(0x0605_4b50u32.to_le_bytes());
     out.extend([0u16, 0, count, count].iter().flat_map(|v| v.to_le_bytes()));
-    out.extend([central.len() as u32, cd_offset].iter().flat_map(|v| v.to_le_bytes()));
+    out.extend(
+        [central.len() as u32, cd_offset]
+            .iter()
+            .flat_map(|v| v.to_le_bytes()),
+    );
     out.extend(0u16.to_le_bytes());
     out
 }
-
 
 /// The pickle of `{'w': _rebuild_tensor_v2(storage(float, '0', 4 elements), 0, shape, stride)}`
 /// (a `torch.save` state dict of one tensor, stored as `archive/data.pkl` beside `archive/data/0`).

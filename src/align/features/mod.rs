@@ -67,7 +67,11 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -80,7 +84,11 @@ fn sub32(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 fn cross32(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 fn dot32(a: [f32; 3], b: [f32; 3]) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -133,7 +141,11 @@ impl FeatureGeometry {
     }
 
     /// As [`new`](Self::new) with `k` eigenpairs (the network needs 128; more serve ZoomOut).
-    pub fn with_eigenpairs(vertices: &[[f64; 3]], faces: &[[u32; 3]], k: usize) -> Result<FeatureGeometry, FeatureError> {
+    pub fn with_eigenpairs(
+        vertices: &[[f64; 3]],
+        faces: &[[u32; 3]],
+        k: usize,
+    ) -> Result<FeatureGeometry, FeatureError> {
         let n = vertices.len();
         const MIN: usize = 16;
         if faces.is_empty() {
@@ -158,7 +170,10 @@ impl FeatureGeometry {
             return Err(FeatureError::ZeroArea);
         }
         let scale = area.sqrt();
-        let verts: Vec<[f32; 3]> = centred.iter().map(|v| v.map(|x| (x / scale) as f32)).collect();
+        let verts: Vec<[f32; 3]> = centred
+            .iter()
+            .map(|v| v.map(|x| (x / scale) as f32))
+            .collect();
         let p: Vec<[f64; 3]> = verts.iter().map(|v| v.map(|x| x as f64)).collect();
 
         // §2.1–2.2: operators in f64 from the f32 positions; the mass is used as f32.
@@ -175,8 +190,21 @@ impl FeatureGeometry {
         // §2.3: (L + 1e-8 I) φ = λ M φ, rounded to f32, negatives clamped.
         let shifted = Csr::from_triplets(n, n, &trip).add_diagonal(&vec![1.0; n], 1e-8);
         let k = k.min(n - 1);
-        let basis = eigenbasis(&shifted, &mass64, &EigenOptions { k, tol: 1e-9, best_effort: true, ..Default::default() })?;
-        let evals: Vec<f64> = basis.values.iter().map(|&l| (l.max(0.0)) as f32 as f64).collect();
+        let basis = eigenbasis(
+            &shifted,
+            &mass64,
+            &EigenOptions {
+                k,
+                tol: 1e-9,
+                best_effort: true,
+                ..Default::default()
+            },
+        )?;
+        let evals: Vec<f64> = basis
+            .values
+            .iter()
+            .map(|&l| (l.max(0.0)) as f32 as f64)
+            .collect();
         let evecs = Mat::from_fn(n, k, |i, j| basis.vectors[(i, j)] as f32 as f64);
 
         // §2.4: vertex normals (f32).
@@ -193,13 +221,20 @@ impl FeatureGeometry {
                 }
             }
         }
-        let normals: Vec<[f32; 3]> = acc.iter().map(|s| scale32(*s, 1.0 / (dot32(*s, *s).sqrt() + 1e-12))).collect();
+        let normals: Vec<[f32; 3]> = acc
+            .iter()
+            .map(|s| scale32(*s, 1.0 / (dot32(*s, *s).sqrt() + 1e-12)))
+            .collect();
 
         // §2.5: tangent frames from the world axes.
         let frames: Vec<[[f32; 3]; 3]> = normals
             .iter()
             .map(|&nv| {
-                let c = if nv[0].abs() < 0.9 { [1.0f32, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+                let c = if nv[0].abs() < 0.9 {
+                    [1.0f32, 0.0, 0.0]
+                } else {
+                    [0.0, 1.0, 0.0]
+                };
                 let e = sub32(c, scale32(nv, dot32(c, nv)));
                 let e1 = scale32(e, 1.0 / (dot32(e, e).sqrt() + 1e-12));
                 let e2 = cross32(nv, e1);
@@ -254,7 +289,21 @@ impl FeatureGeometry {
         }
         let grad_x = Csr::from_triplets(n, n, &gx);
         let grad_y = Csr::from_triplets(n, n, &gy);
-        Ok(FeatureGeometry { verts, faces: faces.to_vec(), centre, scale, mass, laplacian, evals, evecs, normals, frames, grad_x, grad_y, components: ncomp })
+        Ok(FeatureGeometry {
+            verts,
+            faces: faces.to_vec(),
+            centre,
+            scale,
+            mass,
+            laplacian,
+            evals,
+            evecs,
+            normals,
+            frames,
+            grad_x,
+            grad_y,
+            components: ncomp,
+        })
     }
 
     pub fn n(&self) -> usize {

@@ -89,7 +89,10 @@ pub struct UlrssmNet {
 }
 
 fn unexpected(path: &Path, what: String) -> CheckpointError {
-    CheckpointError::Unexpected { path: path.to_path_buf(), what }
+    CheckpointError::Unexpected {
+        path: path.to_path_buf(),
+        what,
+    }
 }
 
 impl UlrssmNet {
@@ -111,41 +114,90 @@ impl UlrssmNet {
             .to_string();
         let t = ck.sub(&prefix);
         let get = |name: &str, shape: &[usize]| -> Result<&Tensor, CheckpointError> {
-            let x = t.get(name).ok_or_else(|| unexpected(path, format!("tensor `{name}` is missing")))?;
+            let x = t
+                .get(name)
+                .ok_or_else(|| unexpected(path, format!("tensor `{name}` is missing")))?;
             if x.shape != shape {
-                return Err(unexpected(path, format!("tensor `{name}` has shape {:?}, expected {:?}", x.shape, shape)));
+                return Err(unexpected(
+                    path,
+                    format!(
+                        "tensor `{name}` has shape {:?}, expected {:?}",
+                        x.shape, shape
+                    ),
+                ));
             }
             Ok(x)
         };
         let first_w = t.get("first_linear.weight").unwrap();
         if first_w.shape.len() != 2 {
-            return Err(unexpected(path, format!("`first_linear.weight` has shape {:?}, expected [C, IN]", first_w.shape)));
+            return Err(unexpected(
+                path,
+                format!(
+                    "`first_linear.weight` has shape {:?}, expected [C, IN]",
+                    first_w.shape
+                ),
+            ));
         }
         let (width, in_width) = (first_w.shape[0], first_w.shape[1]);
         let input = match in_width {
             3 => NetInput::Xyz,
             128 => NetInput::Wks,
-            other => return Err(unexpected(path, format!("`first_linear.weight` reads {other} inputs; expected 3 (xyz) or 128 (WKS)"))),
+            other => {
+                return Err(unexpected(
+                    path,
+                    format!(
+                        "`first_linear.weight` reads {other} inputs; expected 3 (xyz) or 128 (WKS)"
+                    ),
+                ))
+            }
         };
         let out_width = t.get("last_linear.weight").map(|x| x.shape[0]).unwrap_or(0);
-        let linear = |name: &str, out: usize, inp: usize, bias: bool| -> Result<Linear, CheckpointError> {
-            let w = get(&format!("{name}.weight"), &[out, inp])?;
-            let w = Mat::from_fn(out, inp, |i, j| w.data[i * inp + j] as f64);
-            let b = if bias { Some(get(&format!("{name}.bias"), &[out])?.data.iter().map(|&v| v as f64).collect()) } else { None };
-            Ok(Linear { w, b })
-        };
+        let linear =
+            |name: &str, out: usize, inp: usize, bias: bool| -> Result<Linear, CheckpointError> {
+                let w = get(&format!("{name}.weight"), &[out, inp])?;
+                let w = Mat::from_fn(out, inp, |i, j| w.data[i * inp + j] as f64);
+                let b = if bias {
+                    Some(
+                        get(&format!("{name}.bias"), &[out])?
+                            .data
+                            .iter()
+                            .map(|&v| v as f64)
+                            .collect(),
+                    )
+                } else {
+                    None
+                };
+                Ok(Linear { w, b })
+            };
         let first = linear("first_linear", width, in_width, true)?;
         let last = linear("last_linear", out_width.max(1), width, true)?;
-        let nblocks = (0..).take_while(|b| t.contains_key(&format!("blocks.{b}.diffusion.diffusion_time"))).count();
+        let nblocks = (0..)
+            .take_while(|b| t.contains_key(&format!("blocks.{b}.diffusion.diffusion_time")))
+            .count();
         if nblocks == 0 {
-            return Err(unexpected(path, "no `blocks.0.diffusion.diffusion_time`: no DiffusionNet blocks".into()));
+            return Err(unexpected(
+                path,
+                "no `blocks.0.diffusion.diffusion_time`: no DiffusionNet blocks".into(),
+            ));
         }
         let mut blocks = Vec::with_capacity(nblocks);
         for b in 0..nblocks {
             let p = format!("blocks.{b}");
-            let time = get(&format!("{p}.diffusion.diffusion_time"), &[width])?.data.iter().map(|&v| (v as f64).max(1e-8)).collect();
-            let m0 = linear(&format!("{p}.mlp.miniMLP_linear_000"), width, 3 * width, true)?;
-            let part = |c: usize| Linear { w: m0.w.subcols(c * width, width).to_owned(), b: None };
+            let time = get(&format!("{p}.diffusion.diffusion_time"), &[width])?
+                .data
+                .iter()
+                .map(|&v| (v as f64).max(1e-8))
+                .collect();
+            let m0 = linear(
+                &format!("{p}.mlp.miniMLP_linear_000"),
+                width,
+                3 * width,
+                true,
+            )?;
+            let part = |c: usize| Linear {
+                w: m0.w.subcols(c * width, width).to_owned(),
+                b: None,
+            };
             blocks.push(Block {
                 time,
                 a_re: linear(&format!("{p}.gradient_features.A_re"), width, width, false)?,
@@ -158,11 +210,30 @@ impl UlrssmNet {
         }
         let expected = 4 + nblocks * 9;
         if t.len() != expected {
-            let known = |k: &str| k.starts_with("first_linear.") || k.starts_with("last_linear.") || (0..nblocks).any(|b| k.starts_with(&format!("blocks.{b}.")));
+            let known = |k: &str| {
+                k.starts_with("first_linear.")
+                    || k.starts_with("last_linear.")
+                    || (0..nblocks).any(|b| k.starts_with(&format!("blocks.{b}.")))
+            };
             let extra: Vec<&String> = t.keys().filter(|k| !known(k)).collect();
-            return Err(unexpected(path, format!("{} tensors under `{prefix}`, expected {expected}; unexpected keys: {extra:?}", t.len())));
+            return Err(unexpected(
+                path,
+                format!(
+                    "{} tensors under `{prefix}`, expected {expected}; unexpected keys: {extra:?}",
+                    t.len()
+                ),
+            ));
         }
-        Ok(UlrssmNet { input, in_width, width, out_width, first, blocks, last, source: path.display().to_string() })
+        Ok(UlrssmNet {
+            input,
+            in_width,
+            width,
+            out_width,
+            first,
+            blocks,
+            last,
+            source: path.display().to_string(),
+        })
     }
 
     /// Parameter count.
@@ -170,7 +241,19 @@ impl UlrssmNet {
         let lin = |l: &Linear| l.w.nrows() * l.w.ncols() + l.b.as_ref().map_or(0, |b| b.len());
         lin(&self.first)
             + lin(&self.last)
-            + self.blocks.iter().map(|b| b.time.len() + lin(&b.a_re) + lin(&b.a_im) + b.mlp0.iter().map(lin).sum::<usize>() + b.b0.len() + lin(&b.mlp1) + lin(&b.mlp2)).sum::<usize>()
+            + self
+                .blocks
+                .iter()
+                .map(|b| {
+                    b.time.len()
+                        + lin(&b.a_re)
+                        + lin(&b.a_im)
+                        + b.mlp0.iter().map(lin).sum::<usize>()
+                        + b.b0.len()
+                        + lin(&b.mlp1)
+                        + lin(&b.mlp2)
+                })
+                .sum::<usize>()
     }
 
     /// The network input for `geo`: its f32 xyz or its 128 WKS descriptors.
@@ -193,8 +276,19 @@ impl UlrssmNet {
     /// The forward pass from a given input [V, IN], reporting each intermediate as
     /// `trace(name, tensor)`: `first_linear`, `block{b}.diffused`, `block{b}.grad_x`,
     /// `block{b}.grad_y`, `block{b}.grad_features`, `block{b}.out` (the golden file's names).
-    pub fn forward_traced(&self, geo: &FeatureGeometry, x: MatRef<'_, f64>, trace: &mut dyn FnMut(&str, MatRef<'_, f64>)) -> Mat<f64> {
-        assert_eq!(x.ncols(), self.in_width, "UlrssmNet::forward: input has {} columns, the network reads {}", x.ncols(), self.in_width);
+    pub fn forward_traced(
+        &self,
+        geo: &FeatureGeometry,
+        x: MatRef<'_, f64>,
+        trace: &mut dyn FnMut(&str, MatRef<'_, f64>),
+    ) -> Mat<f64> {
+        assert_eq!(
+            x.ncols(),
+            self.in_width,
+            "UlrssmNet::forward: input has {} columns, the network reads {}",
+            x.ncols(),
+            self.in_width
+        );
         assert_eq!(x.nrows(), geo.n());
         let n = geo.n();
         let kk = geo.evals.len().min(128).min(geo.evecs.ncols());
@@ -206,14 +300,28 @@ impl UlrssmNet {
             // 1. spectral diffusion
             let mh = Mat::from_fn(n, c, |i, j| geo.mass[i] * h[(i, j)]);
             let mut spec = Mat::<f64>::zeros(kk, c);
-            matmul(spec.as_mut(), Accum::Replace, phi.transpose(), mh.as_ref(), 1.0, Par::rayon(0));
+            matmul(
+                spec.as_mut(),
+                Accum::Replace,
+                phi.transpose(),
+                mh.as_ref(),
+                1.0,
+                Par::rayon(0),
+            );
             for j in 0..c {
                 for k in 0..kk {
                     spec[(k, j)] *= (-geo.evals[k] * blk.time[j]).exp();
                 }
             }
             let mut hd = Mat::<f64>::zeros(n, c);
-            matmul(hd.as_mut(), Accum::Replace, phi, spec.as_ref(), 1.0, Par::rayon(0));
+            matmul(
+                hd.as_mut(),
+                Accum::Replace,
+                phi,
+                spec.as_ref(),
+                1.0,
+                Par::rayon(0),
+            );
             trace(&format!("block{bi}.diffused"), hd.as_ref());
             // 2. gradients
             let mut gx = Mat::<f64>::zeros(n, c);

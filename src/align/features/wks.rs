@@ -21,13 +21,35 @@ pub fn wks(evals: &[f64], evecs: MatRef<'_, f64>, mass: &[f64], count: usize) ->
     e_min += 2.0 * sigma;
     e_max -= 2.0 * sigma;
     let keep: Vec<usize> = (0..kk).filter(|&k| evals[k] > 1e-5).collect();
-    let energies: Vec<f64> = (0..count).map(|t| if count == 1 { e_min } else { e_min + (e_max - e_min) * t as f64 / (count - 1) as f64 }).collect();
+    let energies: Vec<f64> = (0..count)
+        .map(|t| {
+            if count == 1 {
+                e_min
+            } else {
+                e_min + (e_max - e_min) * t as f64 / (count - 1) as f64
+            }
+        })
+        .collect();
     // c[t][k] and its row sums.
-    let c: Vec<Vec<f64>> = energies.iter().map(|&e| keep.iter().map(|&k| (-(e - evals[k].ln()).powi(2) / (2.0 * sigma * sigma)).exp()).collect()).collect();
+    let c: Vec<Vec<f64>> = energies
+        .iter()
+        .map(|&e| {
+            keep.iter()
+                .map(|&k| (-(e - evals[k].ln()).powi(2) / (2.0 * sigma * sigma)).exp())
+                .collect()
+        })
+        .collect();
     let mut w = Mat::<f64>::zeros(n, count);
     let sq = Mat::from_fn(n, keep.len(), |i, j| evecs[(i, keep[j])].powi(2));
     let cmat = Mat::from_fn(keep.len(), count, |j, t| c[t][j]);
-    faer::linalg::matmul::matmul(w.as_mut(), faer::Accum::Replace, sq.as_ref(), cmat.as_ref(), 1.0, faer::Par::rayon(0));
+    faer::linalg::matmul::matmul(
+        w.as_mut(),
+        faer::Accum::Replace,
+        sq.as_ref(),
+        cmat.as_ref(),
+        1.0,
+        faer::Par::rayon(0),
+    );
     for t in 0..count {
         let total: f64 = c[t].iter().sum();
         let inv = if total > 0.0 { 1.0 / total } else { 0.0 };

@@ -20,15 +20,28 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     // buffer; a malformed file must give an error, never a panic.
     match std::panic::catch_unwind(|| read_checked(path, bytes)) {
         Ok(r) => r,
-        Err(_) => Err(MeshError::format(path, "accessors", "accessor and buffer-view byte ranges inside their buffers")),
+        Err(_) => Err(MeshError::format(
+            path,
+            "accessors",
+            "accessor and buffer-view byte ranges inside their buffers",
+        )),
     }
 }
 
 /// Parses a glTF document, loads its buffers and checks it ([`super::gltf_check`]) before any
 /// of it is read: what every glTF reader here opens a file with.
-pub(crate) fn open_document(path: &Path, bytes: &[u8]) -> Result<(gltf::Gltf, Vec<Vec<u8>>), MeshError> {
+pub(crate) fn open_document(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<(gltf::Gltf, Vec<Vec<u8>>), MeshError> {
     super::gltf_check::check(path, &super::gltf_check::json_of(path, bytes)?)?;
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| MeshError::format(path, "glTF document", format!("a valid glTF 2.0 / GLB file ({e})")))?;
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| {
+        MeshError::format(
+            path,
+            "glTF document",
+            format!("a valid glTF 2.0 / GLB file ({e})"),
+        )
+    })?;
     // Each buffer holds at least its declared byteLength (checked here), which the views were
     // checked against.
     let buffers = load_buffers(path, &gltf)?;
@@ -55,8 +68,15 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
         if let Some(mesh) = node.mesh() {
             let xf = world;
             for (pi, prim) in mesh.primitives().enumerate() {
-                let place = format!("mesh {} ('{}') primitive {pi}", mesh.index(), mesh.name().unwrap_or(""));
-                if !matches!(prim.mode(), Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+                let place = format!(
+                    "mesh {} ('{}') primitive {pi}",
+                    mesh.index(),
+                    mesh.name().unwrap_or("")
+                );
+                if !matches!(
+                    prim.mode(),
+                    Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+                ) {
                     continue;
                 }
                 let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
@@ -66,9 +86,17 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                 let base = raw.positions.len() as u32;
                 let pos: Vec<[f32; 3]> = pos.collect();
                 for (vi, p) in pos.iter().enumerate() {
-                    let q = xf.transform_point3(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                    let q = xf.transform_point3(glam::DVec3::new(
+                        p[0] as f64,
+                        p[1] as f64,
+                        p[2] as f64,
+                    ));
                     if !q.is_finite() {
-                        return Err(MeshError::format(path, format!("{place} vertex {vi}"), format!("finite coordinates, found {p:?}")));
+                        return Err(MeshError::format(
+                            path,
+                            format!("{place} vertex {vi}"),
+                            format!("finite coordinates, found {p:?}"),
+                        ));
                     }
                     raw.positions.push(q.to_array());
                 }
@@ -78,15 +106,29 @@ fn read_checked(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                     None => (0..nv).collect(),
                 };
                 if let Some(&bad) = idx.iter().find(|&&i| i >= nv) {
-                    return Err(MeshError::format(path, place, format!("indices below the primitive's {nv} vertices, found {bad}")));
+                    return Err(MeshError::format(
+                        path,
+                        place,
+                        format!("indices below the primitive's {nv} vertices, found {bad}"),
+                    ));
                 }
                 let tris = triangles(prim.mode(), &idx);
                 // A mirroring transform flips winding; keep faces outward.
                 let flip = xf.determinant() < 0.0;
-                let group = group_id(&mut raw, &format!("material {}", prim.material().index().map(|i| i.to_string()).unwrap_or("default".into())));
+                let group = group_id(
+                    &mut raw,
+                    &format!(
+                        "material {}",
+                        prim.material()
+                            .index()
+                            .map(|i| i.to_string())
+                            .unwrap_or("default".into())
+                    ),
+                );
                 if raw.materials.len() <= group as usize {
                     raw.materials.resize(group as usize + 1, None);
-                    raw.materials[group as usize] = Some(material(path, &prim.material(), &buffers));
+                    raw.materials[group as usize] =
+                        Some(material(path, &prim.material(), &buffers));
                 }
                 for t in tris {
                     let t = if flip { [t[0], t[2], t[1]] } else { t };
@@ -147,10 +189,13 @@ fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh
         let bytes = match tex.source().source() {
             gltf::image::Source::View { view, .. } => {
                 let b = buffers.get(view.buffer().index())?;
-                b.get(view.offset()..view.offset() + view.length())?.to_vec()
+                b.get(view.offset()..view.offset() + view.length())?
+                    .to_vec()
             }
             gltf::image::Source::Uri { uri, .. } => match uri.strip_prefix("data:") {
-                Some(rest) => base64::engine::general_purpose::STANDARD.decode(rest.split_once(";base64,")?.1).ok()?,
+                Some(rest) => base64::engine::general_purpose::STANDARD
+                    .decode(rest.split_once(";base64,")?.1)
+                    .ok()?,
                 None => super::gltf_check::read_external(path, "image", uri, None).ok()?,
             },
         };
@@ -158,7 +203,12 @@ fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh
         Some(crate::mesh::Image { bytes, mime })
     };
     let pbr = m.pbr_metallic_roughness();
-    let name = m.name().map(str::to_string).unwrap_or_else(|| format!("material {}", m.index().map(|i| i.to_string()).unwrap_or("default".into())));
+    let name = m.name().map(str::to_string).unwrap_or_else(|| {
+        format!(
+            "material {}",
+            m.index().map(|i| i.to_string()).unwrap_or("default".into())
+        )
+    });
     let mut out = crate::mesh::Material::flat(&name, pbr.base_color_factor());
     out.metallic = pbr.metallic_factor();
     out.roughness = pbr.roughness_factor();
@@ -171,11 +221,21 @@ fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh
     .into();
     out.alpha_cutoff = m.alpha_cutoff().unwrap_or(0.5);
     out.emissive = m.emissive_factor();
-    out.base_color_texture = pbr.base_color_texture().and_then(|i| image(i.texture(), i.tex_coord()));
-    out.metallic_roughness_texture = pbr.metallic_roughness_texture().and_then(|i| image(i.texture(), i.tex_coord()));
-    out.normal_texture = m.normal_texture().and_then(|i| Some((image(i.texture(), i.tex_coord())?, i.scale())));
-    out.occlusion_texture = m.occlusion_texture().and_then(|i| Some((image(i.texture(), i.tex_coord())?, i.strength())));
-    out.emissive_texture = m.emissive_texture().and_then(|i| image(i.texture(), i.tex_coord()));
+    out.base_color_texture = pbr
+        .base_color_texture()
+        .and_then(|i| image(i.texture(), i.tex_coord()));
+    out.metallic_roughness_texture = pbr
+        .metallic_roughness_texture()
+        .and_then(|i| image(i.texture(), i.tex_coord()));
+    out.normal_texture = m
+        .normal_texture()
+        .and_then(|i| Some((image(i.texture(), i.tex_coord())?, i.scale())));
+    out.occlusion_texture = m
+        .occlusion_texture()
+        .and_then(|i| Some((image(i.texture(), i.tex_coord())?, i.strength())));
+    out.emissive_texture = m
+        .emissive_texture()
+        .and_then(|i| image(i.texture(), i.tex_coord()));
     out
 }
 
@@ -183,8 +243,14 @@ fn material(path: &Path, m: &gltf::Material, buffers: &[Vec<u8>]) -> crate::mesh
 /// composed in f64 (the animated reader composes the same way, so both agree to rounding).
 pub(crate) fn local_matrix(node: &gltf::Node) -> glam::DMat4 {
     match node.transform() {
-        gltf::scene::Transform::Matrix { matrix } => glam::DMat4::from_cols_array_2d(&matrix.map(|c| c.map(|x| x as f64))),
-        gltf::scene::Transform::Decomposed { translation: t, rotation: r, scale: sc } => glam::DMat4::from_scale_rotation_translation(
+        gltf::scene::Transform::Matrix { matrix } => {
+            glam::DMat4::from_cols_array_2d(&matrix.map(|c| c.map(|x| x as f64)))
+        }
+        gltf::scene::Transform::Decomposed {
+            translation: t,
+            rotation: r,
+            scale: sc,
+        } => glam::DMat4::from_scale_rotation_translation(
             glam::DVec3::from(sc.map(|x| x as f64)),
             glam::DQuat::from_array(r.map(|x| x as f64)).normalize(),
             glam::DVec3::from(t.map(|x| x as f64)),
@@ -206,9 +272,17 @@ fn triangles(mode: Mode, idx: &[u32]) -> Vec<[u32; 3]> {
     match mode {
         Mode::Triangles => idx.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         Mode::TriangleStrip => (0..idx.len().saturating_sub(2))
-            .map(|i| if i % 2 == 0 { [idx[i], idx[i + 1], idx[i + 2]] } else { [idx[i + 1], idx[i], idx[i + 2]] })
+            .map(|i| {
+                if i % 2 == 0 {
+                    [idx[i], idx[i + 1], idx[i + 2]]
+                } else {
+                    [idx[i + 1], idx[i], idx[i + 2]]
+                }
+            })
             .collect(),
-        Mode::TriangleFan => (1..idx.len().saturating_sub(1)).map(|i| [idx[0], idx[i], idx[i + 1]]).collect(),
+        Mode::TriangleFan => (1..idx.len().saturating_sub(1))
+            .map(|i| [idx[0], idx[i], idx[i + 1]])
+            .collect(),
         _ => Vec::new(),
     }
 }
@@ -218,20 +292,32 @@ pub(crate) fn load_buffers(path: &Path, gltf: &gltf::Gltf) -> Result<Vec<Vec<u8>
     for b in gltf.document.buffers() {
         let place = format!("buffer {}", b.index());
         let data = match b.source() {
-            gltf::buffer::Source::Bin => gltf.blob.clone().ok_or_else(|| MeshError::format(path, &place, "the GLB binary chunk"))?,
+            gltf::buffer::Source::Bin => gltf
+                .blob
+                .clone()
+                .ok_or_else(|| MeshError::format(path, &place, "the GLB binary chunk"))?,
             gltf::buffer::Source::Uri(uri) => {
                 if let Some(rest) = uri.strip_prefix("data:") {
-                    let payload = rest.split_once(";base64,").map(|x| x.1).ok_or_else(|| MeshError::format(path, &place, "a base64 data URI"))?;
+                    let payload = rest
+                        .split_once(";base64,")
+                        .map(|x| x.1)
+                        .ok_or_else(|| MeshError::format(path, &place, "a base64 data URI"))?;
                     base64::engine::general_purpose::STANDARD
                         .decode(payload)
-                        .map_err(|e| MeshError::format(path, &place, format!("valid base64 ({e})")))?
+                        .map_err(|e| {
+                            MeshError::format(path, &place, format!("valid base64 ({e})"))
+                        })?
                 } else {
                     super::gltf_check::read_external(path, &place, uri, Some(b.length() as u64))?
                 }
             }
         };
         if data.len() < b.length() {
-            return Err(MeshError::format(path, &place, format!("{} bytes, found {} (truncated)", b.length(), data.len())));
+            return Err(MeshError::format(
+                path,
+                &place,
+                format!("{} bytes, found {} (truncated)", b.length(), data.len()),
+            ));
         }
         out.push(data);
     }

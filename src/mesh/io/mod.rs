@@ -20,20 +20,34 @@ use super::RawMesh;
 #[derive(Debug, thiserror::Error)]
 pub enum MeshError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: {place}: expected {expected}", path.display())]
-    Format { path: PathBuf, place: String, expected: String },
+    Format {
+        path: PathBuf,
+        place: String,
+        expected: String,
+    },
     #[error("{}: unsupported mesh format (expected .obj, .off, .ply, .glb or .gltf, optionally .gz-compressed)", path.display())]
     Unsupported { path: PathBuf },
 }
 
 impl MeshError {
     pub fn format(path: &Path, place: impl Into<String>, expected: impl Into<String>) -> MeshError {
-        MeshError::Format { path: path.to_path_buf(), place: place.into(), expected: expected.into() }
+        MeshError::Format {
+            path: path.to_path_buf(),
+            place: place.into(),
+            expected: expected.into(),
+        }
     }
 
     pub fn io(path: &Path, source: std::io::Error) -> MeshError {
-        MeshError::Io { path: path.to_path_buf(), source }
+        MeshError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
@@ -47,14 +61,19 @@ pub fn load_raw(path: &Path) -> Result<RawMesh, MeshError> {
 /// The format named by `path`'s extension (`obj`, `off`, `ply`, `glb`, `gltf`, each optionally
 /// `.gz`) and whether it is gzip'd.
 fn format_of(path: &Path) -> Result<(String, bool), MeshError> {
-    let name = path.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
     let (inner, gz) = match name.strip_suffix(".gz") {
         Some(s) => (s.to_string(), true),
         None => (name.clone(), false),
     };
     let ext = inner.rsplit('.').next().unwrap_or("").to_string();
     if !matches!(ext.as_str(), "obj" | "off" | "ply" | "glb" | "gltf") || inner == ext {
-        return Err(MeshError::Unsupported { path: path.to_path_buf() });
+        return Err(MeshError::Unsupported {
+            path: path.to_path_buf(),
+        });
     }
     Ok((ext, gz))
 }
@@ -62,7 +81,10 @@ fn format_of(path: &Path) -> Result<(String, bool), MeshError> {
 /// The most bytes a gzip'd mesh may inflate to: 256 MiB (`util::limits`), or
 /// `SPECTRALFLOW_MAX_INFLATED` bytes.
 pub fn max_inflated_bytes() -> u64 {
-    std::env::var("SPECTRALFLOW_MAX_INFLATED").ok().and_then(|v| v.parse().ok()).unwrap_or(crate::util::limits::DEFAULT_MAX_INFLATED_BYTES)
+    std::env::var("SPECTRALFLOW_MAX_INFLATED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(crate::util::limits::DEFAULT_MAX_INFLATED_BYTES)
 }
 
 /// As [`load_raw`], from the file's bytes in memory (`path` names the format and the errors;
@@ -76,16 +98,28 @@ pub fn parse_raw(path: &Path, bytes: Vec<u8>) -> Result<RawMesh, MeshError> {
         flate2::read::GzDecoder::new(&bytes[..])
             .take(cap + 1)
             .read_to_end(&mut out)
-            .map_err(|e| MeshError::format(path, "gzip stream", format!("a valid gzip file ({e})")))?;
+            .map_err(|e| {
+                MeshError::format(path, "gzip stream", format!("a valid gzip file ({e})"))
+            })?;
         if out.len() as u64 > cap {
-            return Err(MeshError::format(path, "gzip stream", format!("at most {cap} bytes once inflated (SPECTRALFLOW_MAX_INFLATED raises the cap)")));
+            return Err(MeshError::format(
+                path,
+                "gzip stream",
+                format!(
+                    "at most {cap} bytes once inflated (SPECTRALFLOW_MAX_INFLATED raises the cap)"
+                ),
+            ));
         }
         out
     } else {
         bytes
     };
     if bytes.is_empty() {
-        return Err(MeshError::format(path, "start of file", "mesh data, found an empty file"));
+        return Err(MeshError::format(
+            path,
+            "start of file",
+            "mesh data, found an empty file",
+        ));
     }
     let mut raw = match ext.as_str() {
         "obj" => obj::read(path, &bytes)?,
@@ -105,10 +139,18 @@ pub fn parse_raw(path: &Path, bytes: Vec<u8>) -> Result<RawMesh, MeshError> {
 
 /// Refuses a polygon of fewer than 3 or more than [`crate::util::limits::MAX_POLYGON_CORNERS`]
 /// corners.
-pub(crate) fn check_polygon(path: &Path, place: impl FnOnce() -> String, corners: usize) -> Result<(), MeshError> {
+pub(crate) fn check_polygon(
+    path: &Path,
+    place: impl FnOnce() -> String,
+    corners: usize,
+) -> Result<(), MeshError> {
     let max = crate::util::limits::MAX_POLYGON_CORNERS;
     if corners < 3 {
-        return Err(MeshError::format(path, place(), format!("a face with at least 3 corners, found {corners}")));
+        return Err(MeshError::format(
+            path,
+            place(),
+            format!("a face with at least 3 corners, found {corners}"),
+        ));
     }
     if corners > max {
         return Err(MeshError::format(path, place(), format!("a face of at most {max} corners (a larger polygon, fan-triangulated, is slivers the eigensolver cannot resolve: triangulate it first), found {corners}")));
@@ -124,11 +166,23 @@ pub(crate) fn fan(poly: &[u32], out: &mut Vec<[u32; 3]>) {
 }
 
 /// Parses a finite f64 or reports where and what was expected.
-pub(crate) fn parse_f64(path: &Path, place: impl Fn() -> String, tok: Option<&str>, what: &str) -> Result<f64, MeshError> {
-    let t = tok.ok_or_else(|| MeshError::format(path, place(), format!("{what}, found end of line")))?;
-    let v: f64 = t.parse().map_err(|_| MeshError::format(path, place(), format!("{what} (a number), found '{t}'")))?;
+pub(crate) fn parse_f64(
+    path: &Path,
+    place: impl Fn() -> String,
+    tok: Option<&str>,
+    what: &str,
+) -> Result<f64, MeshError> {
+    let t =
+        tok.ok_or_else(|| MeshError::format(path, place(), format!("{what}, found end of line")))?;
+    let v: f64 = t
+        .parse()
+        .map_err(|_| MeshError::format(path, place(), format!("{what} (a number), found '{t}'")))?;
     if !v.is_finite() {
-        return Err(MeshError::format(path, place(), format!("{what} to be finite, found '{t}'")));
+        return Err(MeshError::format(
+            path,
+            place(),
+            format!("{what} to be finite, found '{t}'"),
+        ));
     }
     Ok(v)
 }

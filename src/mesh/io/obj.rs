@@ -14,7 +14,11 @@ use crate::mesh::RawMesh;
 
 pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
     let text = std::str::from_utf8(bytes).map_err(|e| {
-        let line = bytes[..e.valid_up_to()].iter().filter(|&&b| b == b'\n').count() + 1;
+        let line = bytes[..e.valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count()
+            + 1;
         MeshError::format(path, format!("line {line}"), "UTF-8 text (an OBJ file)")
     })?;
     let mut raw = RawMesh::default();
@@ -61,7 +65,10 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
             }
             "vt" => {
                 let u = parse_f64(path, place, toks.next(), "u texture coordinate")?;
-                let v = toks.next().and_then(|t| t.parse::<f64>().ok()).unwrap_or(0.0);
+                let v = toks
+                    .next()
+                    .and_then(|t| t.parse::<f64>().ok())
+                    .unwrap_or(0.0);
                 raw.texcoords.push([u as f32, v as f32]);
             }
             "f" => {
@@ -69,10 +76,24 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
                 poly_uv.clear();
                 for tok in toks {
                     let mut parts = tok.split('/');
-                    let vi = resolve(path, start_line, parts.next(), raw.positions.len(), "vertex", tok)?;
+                    let vi = resolve(
+                        path,
+                        start_line,
+                        parts.next(),
+                        raw.positions.len(),
+                        "vertex",
+                        tok,
+                    )?;
                     poly.push(vi);
                     if let Some(t) = parts.next().filter(|s| !s.is_empty()) {
-                        poly_uv.push(resolve(path, start_line, Some(t), raw.texcoords.len(), "texture coordinate", tok)?);
+                        poly_uv.push(resolve(
+                            path,
+                            start_line,
+                            Some(t),
+                            raw.texcoords.len(),
+                            "texture coordinate",
+                            tok,
+                        )?);
                     }
                 }
                 super::check_polygon(path, place, poly.len())?;
@@ -114,7 +135,16 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
             library.extend(parse_mtl(&text, dir));
         }
     }
-    raw.materials = raw.groups.iter().map(|g| library.iter().find(|m: &&crate::mesh::Material| m.name == *g).cloned()).collect();
+    raw.materials = raw
+        .groups
+        .iter()
+        .map(|g| {
+            library
+                .iter()
+                .find(|m: &&crate::mesh::Material| m.name == *g)
+                .cloned()
+        })
+        .collect();
     if !colors.is_empty() {
         colors.resize(raw.positions.len(), [1.0; 3]);
         raw.colors = Some(colors);
@@ -134,11 +164,36 @@ pub(super) fn read(path: &Path, bytes: &[u8]) -> Result<RawMesh, MeshError> {
 }
 
 /// Resolves a 1-based (or negative, relative) OBJ index against a table of `len` entries.
-fn resolve(path: &Path, line: usize, tok: Option<&str>, len: usize, what: &str, corner: &str) -> Result<u32, MeshError> {
+fn resolve(
+    path: &Path,
+    line: usize,
+    tok: Option<&str>,
+    len: usize,
+    what: &str,
+    corner: &str,
+) -> Result<u32, MeshError> {
     let place = format!("line {line}");
-    let t = tok.filter(|s| !s.is_empty()).ok_or_else(|| MeshError::format(path, place.clone(), format!("a {what} index in face corner '{corner}'")))?;
-    let i: i64 = t.parse().map_err(|_| MeshError::format(path, place.clone(), format!("an integer {what} index, found '{t}'")))?;
-    let idx = if i > 0 { i - 1 } else if i < 0 { len as i64 + i } else { -1 };
+    let t = tok.filter(|s| !s.is_empty()).ok_or_else(|| {
+        MeshError::format(
+            path,
+            place.clone(),
+            format!("a {what} index in face corner '{corner}'"),
+        )
+    })?;
+    let i: i64 = t.parse().map_err(|_| {
+        MeshError::format(
+            path,
+            place.clone(),
+            format!("an integer {what} index, found '{t}'"),
+        )
+    })?;
+    let idx = if i > 0 {
+        i - 1
+    } else if i < 0 {
+        len as i64 + i
+    } else {
+        -1
+    };
     if idx < 0 || idx >= len as i64 {
         return Err(MeshError::format(
             path,
@@ -153,7 +208,13 @@ fn resolve(path: &Path, line: usize, tok: Option<&str>, len: usize, what: &str, 
 /// (PNG or JPEG, relative to `dir`; options before the file name are skipped).
 fn parse_mtl(text: &str, dir: &Path) -> Vec<crate::mesh::Material> {
     let mut out: Vec<crate::mesh::Material> = Vec::new();
-    let linear = |c: f32| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) };
+    let linear = |c: f32| {
+        if c <= 0.04045 {
+            c / 12.92
+        } else {
+            ((c + 0.055) / 1.055).powf(2.4)
+        }
+    };
     for line in text.lines() {
         let content = line.split('#').next().unwrap_or("");
         let mut toks = content.split_whitespace();
@@ -185,7 +246,10 @@ fn parse_mtl(text: &str, dir: &Path) -> Vec<crate::mesh::Material> {
                 if let Some(file) = rest.last() {
                     if let Ok(bytes) = std::fs::read(dir.join(file)) {
                         if let Some(mime) = crate::mesh::Image::sniff(&bytes) {
-                            m.base_color_texture = Some(crate::mesh::Image { mime: mime.into(), bytes });
+                            m.base_color_texture = Some(crate::mesh::Image {
+                                mime: mime.into(),
+                                bytes,
+                            });
                         }
                     }
                 }
