@@ -11,13 +11,12 @@ use spectralflow::gpu::denoiser::GpuDenoiser;
 
 use super::{gpu, subgroup_gpu};
 
+/// `(x, c0, features, timesteps, actions, t_embed)` inputs of one batch, as [`inputs`] draws them.
+type BatchInputs = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<usize>, Vec<f64>, Vec<f64>);
+
 /// Random inputs for batch `b`: x and c0 standard normal, features ~N(0, 1), timesteps spread
 /// over the schedule, actions cycling through the vocabulary and its "no action" row.
-fn inputs(
-    cfg: &Config,
-    b: usize,
-    seed: u64,
-) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<usize>, Vec<f64>, Vec<f64>) {
+fn inputs(cfg: &Config, b: usize, seed: u64) -> BatchInputs {
     let mut r = Rng::new(seed);
     let (k, t) = (cfg.k, cfg.frames);
     let x: Vec<f64> = (0..b * t * k * 3).map(|_| r.gaussian()).collect();

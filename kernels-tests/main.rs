@@ -234,7 +234,12 @@ fn csr_spmm_beyond_65535_workgroups() {
     let Some(gpu) = gpu() else { return };
     // 70,000 rows × 64 columns = 4.48M outputs = 70,000 workgroups of 64: a 2-D grid.
     let a = random_csr(70_000, 70_000, 4, 3);
-    assert!(70_000 * 64 / 64 > 65_535);
+    // The premise: more workgroups than one dimension of this device's grid holds.
+    let per_dim = gpu.device.limits().max_compute_workgroups_per_dimension;
+    assert!(
+        70_000 * 64 / 64 > per_dim as usize,
+        "{per_dim} workgroups per dimension"
+    );
     check_spmm_with(gpu, &a, 64, 13, spmm::SpmmKernel::Plain);
 }
 

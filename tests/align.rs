@@ -137,12 +137,9 @@ fn commuting_least_squares_map_solves_its_normal_equations() {
     };
     let eye = Mat::<f64>::identity(k, k);
     let mut h = kron(&(&a * a.transpose()), &eye);
-    let mut dn = 0.0;
-    for i in 0..k {
-        for j in 0..k {
-            dn += (ex[j] - ey[i]).powi(4);
-        }
-    }
+    let dn: f64 = (ey[..k].iter())
+        .flat_map(|&y| ex[..k].iter().map(move |&x| (x - y).powi(4)))
+        .sum();
     for i in 0..k {
         for j in 0..k {
             h[(j * k + i, j * k + i)] += 0.7 * (ex[j] - ey[i]).powi(2) / dn.sqrt();
@@ -290,12 +287,12 @@ fn mirror_symmetry_is_found_and_a_mirrored_map_is_flipped_back() {
 fn geodesic_errors_on_a_grid_match_the_manhattan_path() {
     // On a regular grid whose diagonals all run one way, edge-Dijkstra distances are known.
     let (v, f) = shapes::grid(6, 5, 1.0);
-    let area = 5.0 * 4.0 * 1.0 * 1.0; // grid of 6×5 vertices, spacing 1
+    let area: f64 = 5.0 * 4.0 * 1.0 * 1.0; // grid of 6×5 vertices, spacing 1
     let idx = |x: usize, y: usize| (y * 6 + x) as u32;
     let e = geodesic::geodesic_errors(&v, &f, &[idx(0, 0), idx(3, 0)], &[idx(0, 0), idx(3, 4)]);
     assert!(e[0].abs() < 1e-12);
     // (3,0) → (3,4): four unit steps straight up.
-    assert!((e[1] - 4.0 / (area as f64).sqrt()).abs() < 1e-9, "{e:?}");
+    assert!((e[1] - 4.0 / area.sqrt()).abs() < 1e-9, "{e:?}");
 }
 
 /// An orthogonal matrix from Householder reflections of random vectors.

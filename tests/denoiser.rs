@@ -488,14 +488,14 @@ fn trained_tiny() -> (TrainingSet, Model) {
     (set, m)
 }
 
+/// Named tensors as `(name, shape, little-endian bytes)`.
+type Tensors = Vec<(String, Vec<usize>, Vec<u8>)>;
+
 /// Rewrites a safetensors file: `edit` gets the tensors and metadata.
 fn rewrite(
     path: &std::path::Path,
     out: &std::path::Path,
-    edit: &mut dyn FnMut(
-        &mut Vec<(String, Vec<usize>, Vec<u8>)>,
-        &mut std::collections::HashMap<String, String>,
-    ),
+    edit: &mut dyn FnMut(&mut Tensors, &mut std::collections::HashMap<String, String>),
 ) {
     use safetensors::tensor::{Dtype, TensorView};
     let bytes = std::fs::read(path).unwrap();

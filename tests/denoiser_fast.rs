@@ -7,7 +7,8 @@
 use spectralflow::denoiser::diffusion::{loss, loss_x0, LossWeights, Schedule};
 use spectralflow::denoiser::fast::Engine;
 use spectralflow::denoiser::layers::{
-    attention_backward, attention_backward_fast, attention_forward, attention_forward_fast, Real,
+    attention_backward, attention_backward_fast, attention_forward, attention_forward_fast,
+    AttnShape, Real,
 };
 use spectralflow::denoiser::model::Prediction;
 use spectralflow::denoiser::rng::Rng;
@@ -261,15 +262,55 @@ fn attention_as_products_is_the_per_token_loops() {
         vec![0.0; b * tq * dm],
         vec![0.0; b * heads * tq * tk],
     );
-    attention_forward(&mut o1, &mut a1, &q, &k, &v, b, tq, tk, heads, hd);
-    attention_forward_fast(&mut o2, &mut a2, &q, &k, &v, b, tq, tk, heads, hd);
+    attention_forward(
+        &mut o1,
+        &mut a1,
+        &q,
+        &k,
+        &v,
+        AttnShape {
+            batch: b,
+            tq,
+            tk,
+            heads,
+            hd,
+        },
+    );
+    attention_forward_fast(
+        &mut o2,
+        &mut a2,
+        &q,
+        &k,
+        &v,
+        AttnShape {
+            batch: b,
+            tq,
+            tk,
+            heads,
+            hd,
+        },
+    );
     assert!(rel(&o2, &o1) < 1e-14 && rel(&a2, &a1) < 1e-14);
     let z = || vec![0.0; b * tq * dm];
     let zk = || vec![0.0; b * tk * dm];
     let (mut dq1, mut dk1, mut dv1) = (z(), zk(), zk());
     let (mut dq2, mut dk2, mut dv2) = (z(), zk(), zk());
     attention_backward(
-        &mut dq1, &mut dk1, &mut dv1, &dout, &a1, &q, &k, &v, b, tq, tk, heads, hd,
+        &mut dq1,
+        &mut dk1,
+        &mut dv1,
+        &dout,
+        &a1,
+        &q,
+        &k,
+        &v,
+        AttnShape {
+            batch: b,
+            tq,
+            tk,
+            heads,
+            hd,
+        },
     );
     attention_backward_fast(
         &mut dq2,
@@ -281,11 +322,13 @@ fn attention_as_products_is_the_per_token_loops() {
         &q,
         &k,
         &v,
-        b,
-        tq,
-        tk,
-        heads,
-        hd,
+        AttnShape {
+            batch: b,
+            tq,
+            tk,
+            heads,
+            hd,
+        },
     );
     for (n, x, y) in [("dq", &dq2, &dq1), ("dk", &dk2, &dk1), ("dv", &dv2, &dv1)] {
         assert!(rel(x, y) < 1e-13, "{n}: {:e}", rel(x, y));

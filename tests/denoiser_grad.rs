@@ -162,14 +162,54 @@ fn attention_gradients_and_a_hand_case() {
     );
     let f = |q: &[f64], k: &[f64], v: &[f64]| {
         let (mut o, mut a) = (vec![0.0; b * tq * dm], vec![0.0; b * heads * tq * tk]);
-        attention_forward(&mut o, &mut a, q, k, v, b, tq, tk, heads, hd);
+        attention_forward(
+            &mut o,
+            &mut a,
+            q,
+            k,
+            v,
+            AttnShape {
+                batch: b,
+                tq,
+                tk,
+                heads,
+                hd,
+            },
+        );
         dot(&o, &r)
     };
     let (mut o, mut a) = (vec![0.0; b * tq * dm], vec![0.0; b * heads * tq * tk]);
-    attention_forward(&mut o, &mut a, &q, &k, &v, b, tq, tk, heads, hd);
+    attention_forward(
+        &mut o,
+        &mut a,
+        &q,
+        &k,
+        &v,
+        AttnShape {
+            batch: b,
+            tq,
+            tk,
+            heads,
+            hd,
+        },
+    );
     let (mut dq, mut dk, mut dv) = (vec![0.0; q.len()], vec![0.0; k.len()], vec![0.0; v.len()]);
     attention_backward(
-        &mut dq, &mut dk, &mut dv, &r, &a, &q, &k, &v, b, tq, tk, heads, hd,
+        &mut dq,
+        &mut dk,
+        &mut dv,
+        &r,
+        &a,
+        &q,
+        &k,
+        &v,
+        AttnShape {
+            batch: b,
+            tq,
+            tk,
+            heads,
+            hd,
+        },
     );
     check("attention dq", &dq, &numeric(&q, &mut |q| f(q, &k, &v)));
     check("attention dk", &dk, &numeric(&k, &mut |k| f(&q, k, &v)));
@@ -182,11 +222,13 @@ fn attention_gradients_and_a_hand_case() {
         &[0.0],
         &[3.0, -1.0],
         &[2.0, 4.0],
-        1,
-        1,
-        2,
-        1,
-        1,
+        AttnShape {
+            batch: 1,
+            tq: 1,
+            tk: 2,
+            heads: 1,
+            hd: 1,
+        },
     );
     assert_eq!((o1[0], a1[0], a1[1]), (3.0, 0.5, 0.5));
     // q = 1, k = (ln 3, 0): weights 3/4, 1/4.
@@ -196,11 +238,13 @@ fn attention_gradients_and_a_hand_case() {
         &[1.0],
         &[3f64.ln(), 0.0],
         &[2.0, 4.0],
-        1,
-        1,
-        2,
-        1,
-        1,
+        AttnShape {
+            batch: 1,
+            tq: 1,
+            tk: 2,
+            heads: 1,
+            hd: 1,
+        },
     );
     assert!((a1[0] - 0.75).abs() < 1e-15 && (o1[0] - 2.5).abs() < 1e-14);
 }

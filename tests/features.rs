@@ -283,7 +283,7 @@ fn own_operators_and_features_match_golden_for_every_mesh() {
                     .map(|i| geo.evecs[(i, k)] * geo.mass[i] * ph[(i, k)])
                     .sum();
                 assert!(
-                    d.abs() >= 1 as f64 - 1e-4,
+                    d.abs() >= 1_f64 - 1e-4,
                     "{mesh}: |<φ_{k}, φ_{k}^gold>_M| = {}",
                     d.abs()
                 );

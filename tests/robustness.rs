@@ -519,7 +519,8 @@ fn fuzzed_inputs_never_panic_or_hang_any_reader() {
         move |b: &[u8]| spectralflow::mesh::io::parse_raw(Path::new(name), b.to_vec()).is_ok()
     };
     let anime_dir = dir.clone();
-    let targets: Vec<(&str, Vec<u8>, Box<dyn Fn(&[u8]) -> bool>)> = vec![
+    type Target = (&'static str, Vec<u8>, Box<dyn Fn(&[u8]) -> bool>);
+    let targets: Vec<Target> = vec![
         ("obj", obj, Box::new(mesh("f.obj"))),
         ("obj.gz", gz, Box::new(mesh("f.obj.gz"))),
         ("off", off.into_bytes(), Box::new(mesh("f.off"))),

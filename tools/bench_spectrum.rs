@@ -39,7 +39,8 @@ fn main() {
     let data = PathBuf::from(
         std::env::var("SPECTRALFLOW_DATA").unwrap_or_else(|_| "../shared/data".into()),
     );
-    let mut cases: Vec<(String, Vec<[f64; 3]>, Vec<[u32; 3]>)> = Vec::new();
+    type Case = (String, Vec<[f64; 3]>, Vec<[u32; 3]>);
+    let mut cases: Vec<Case> = Vec::new();
     let spot = data.join("static/spot/spot_triangulated.obj");
     let bunny = data.join("static/stanford-bunny/stanford-bunny.obj");
     if spot.exists() && bunny.exists() {
@@ -195,7 +196,7 @@ fn projection_bench(max_v: usize) {
         .map(|i| rng.uniform_pm1(i as u64) * 1e-3)
         .collect();
     let mass: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64 * 0.1).collect();
-    let w = faer::Mat::<f64>::from_fn(n, 8, |i, j| rng.uniform_pm1((i * 8 + j) as u64 + 1 << 40));
+    let w = faer::Mat::<f64>::from_fn(n, 8, |i, j| rng.uniform_pm1(((i * 8 + j) as u64 + 1) << 40));
     let t = Instant::now();
     let mut block = RowBlock::from_cols(w.as_ref());
     let t_in = t.elapsed().as_secs_f64();

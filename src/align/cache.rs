@@ -58,7 +58,7 @@ impl CachedAlignment {
             t: al.t.clone(),
             signs: al.signs.clone(),
             shape_feature: al.shape_feature.clone(),
-            orientation: al.orientation.clone(),
+            orientation: al.orientation,
             condition_number: al.condition_number,
             symmetry_flip: al.symmetry_flip,
             descriptor_similarity: al.descriptor_similarity,
@@ -92,7 +92,7 @@ impl CachedAlignment {
             aligned,
             shape_feature: self.shape_feature.clone(),
             symmetry_flip: self.symmetry_flip,
-            orientation: self.orientation.clone(),
+            orientation: self.orientation,
             soft_max_probability: None,
             descriptor_similarity: self.descriptor_similarity,
             seconds_features: 0.0,
@@ -168,9 +168,9 @@ impl CachedAlignment {
             path: path.to_path_buf(),
             what,
         };
-        let (_, meta) = SafeTensors::read_metadata(&bytes)
+        let (_, meta) = SafeTensors::read_metadata(bytes)
             .map_err(|e| err(format!("not a safetensors file ({e})")))?;
-        let st = SafeTensors::deserialize(&bytes)
+        let st = SafeTensors::deserialize(bytes)
             .map_err(|e| err(format!("not a safetensors file ({e})")))?;
         let md = meta.metadata().clone().unwrap_or_default();
         if md.get("format").map(String::as_str) != Some("spectralflow-alignment-1") {

@@ -636,7 +636,7 @@ impl<'a> Unpickler<'a> {
                         weight,
                     )?;
                 }
-                0x85 | 0x86 | 0x87 => {
+                0x85..=0x87 => {
                     let n = (op - 0x84) as usize;
                     if self.stack.len() < n {
                         return Err(format!("pickle stack underflow at byte {pos}"));

@@ -185,7 +185,7 @@ pub fn zoomout(
 /// so `weight` is the positions' share of the embedding's size (0: [`zoomout`] exactly). The
 /// intrinsic embedding cannot tell a long tail from a long neck on a crude template; the
 /// positions, once the shapes are oriented alike, can.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)] // `zoomout`'s eight, and the two shapes' positions and their weight
 pub fn zoomout_extrinsic(
     p2p: &[u32],
     phi_y: MatRef<'_, f64>,
@@ -244,7 +244,6 @@ pub fn zoomout_extrinsic(
 
 /// ZoomOut's schedule: `C` of the current map on the first `k` eigenfunctions, then the map
 /// `search(C)`, `k` from `k_start` to `k_end` by `step`.
-#[allow(clippy::too_many_arguments)]
 fn zoomout_schedule(
     p2p: &[u32],
     phi_y: MatRef<'_, f64>,
@@ -419,12 +418,9 @@ pub fn lsq_fmap_commuting(
     let mut h = Mat::<f64>::zeros(nn, nn);
     let aat = a * a.transpose();
     let bat = b * a.transpose();
-    let mut dn = 0.0;
-    for i in 0..k {
-        for j in 0..k {
-            dn += (evals_x[j] - evals_y[i]).powi(4);
-        }
-    }
+    let dn: f64 = (evals_y[..k].iter())
+        .flat_map(|&y| evals_x[..k].iter().map(move |&x| (x - y).powi(4)))
+        .sum();
     let dn = dn.sqrt().max(1e-300);
     // (A Aᵀ) ⊗ I and the diagonal Laplacian term.
     for ca in 0..k {

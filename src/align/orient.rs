@@ -207,7 +207,7 @@ pub fn mirror_symmetry(vertices: &[[f64; 3]], mass: &[f64]) -> Mirror {
             })
             .collect();
         let asymmetry = (e / r2.max(1e-300)).sqrt();
-        if best.as_ref().map_or(true, |b| asymmetry < b.asymmetry) {
+        if best.as_ref().is_none_or(|b| asymmetry < b.asymmetry) {
             best = Some(Mirror {
                 normal: nrm,
                 origin: c,

@@ -24,6 +24,9 @@ use crate::gpu::backend::Backend;
 use crate::gpu::skin::{skin_positions, SkinInput};
 use crate::gpu::GpuError;
 
+/// The decoded low-frequency shapes: `(rest, frames)`, each a list of vertex positions.
+pub type Decoded = (Vec<[f64; 3]>, Vec<Vec<[f64; 3]>>);
+
 /// `V̂` for the rest coefficients `c0` (k × 3) and `frames` coefficient sets (each k × 3,
 /// row-major `[frames, k, 3]`): returns the rest shape and each frame, in the mesh's normalized
 /// frame (`orientation` maps that frame to the template's, where the coefficients live).
@@ -33,7 +36,7 @@ pub fn decode_lowfreq(
     orientation: &Similarity,
     c0: MatRef<'_, f64>,
     frames: &[f64],
-) -> Result<(Vec<[f64; 3]>, Vec<Vec<[f64; 3]>>), GpuError> {
+) -> Result<Decoded, GpuError> {
     let k = aligned.ncols();
     let nf = frames.len() / (3 * k);
     // All frames in one product: k × 3(F + 1).

@@ -19,7 +19,7 @@ use crate::mesh::{Mesh, WeldOptions};
 #[derive(clap::Subcommand, Debug)]
 pub enum DatasetCommand {
     /// Build a spectral data set from animated sources.
-    Build(BuildArgs),
+    Build(Box<BuildArgs>),
     /// Summarize a built data set.
     Stats(StatsArgs),
 }

@@ -377,7 +377,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
         let fig8 = plotted.map(|plotted| {
             let mut per_action = Vec::new();
             for (&a, ws) in &fig8_by_action {
-                let species: Vec<(String, Vec<Vec<f64>>, Vec<Vec<f64>>)> = ws
+                let species: Vec<crate::eval::report::SpeciesTrajectory> = ws
                     .iter()
                     .filter_map(|(id, w)| {
                         let (aligned, raw) = trajectories(&set, w, prepared.get(id)?);

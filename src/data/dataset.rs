@@ -380,6 +380,9 @@ fn read_source(
     Err(DatasetError::Source { path: path.to_path_buf(), what: "expected an animated .glb/.gltf, an .anime file, or a folder of OBJ frames or of such files".into() })
 }
 
+/// What [`list_source`] returns: `(identities, notes)`, each identity as `(name, clip names)`.
+pub type SourceListing = (Vec<(String, Vec<String>)>, Vec<String>);
+
 /// What [`build`] would read from one source, without the spectral work: per identity its
 /// name and clip names, and the builder's notes (clip transfers, files left out).
 /// `rigs` as [`BuildOptions::rigs`].
@@ -387,7 +390,7 @@ pub fn list_source(
     path: &Path,
     fps: f64,
     rigs: &[(String, String)],
-) -> Result<(Vec<(String, Vec<String>)>, Vec<String>), DatasetError> {
+) -> Result<SourceListing, DatasetError> {
     let mut notes = Vec::new();
     let groups = read_source(path, fps, 0, 0, rigs, &mut notes)?;
     Ok((

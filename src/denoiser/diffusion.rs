@@ -328,7 +328,6 @@ pub fn loss_x0_weighted(
 /// Per sample the edges of all frames are two products (`rows [E, k] · C [k, 3T]`, the
 /// prediction's and the truth's) and the gradient a third (`rowsᵀ · G [E, 3T]`); samples run
 /// in parallel, each writing only its own slice of `grad`.
-#[allow(clippy::too_many_arguments)]
 pub fn edge_length_loss(
     x0_hat: &[f64],
     x0: &[f64],
@@ -560,7 +559,6 @@ pub fn guided_eps(
 }
 
 /// [`guided_eps`] with any forward pass (the reference, or [`super::fast::Engine`]).
-#[allow(clippy::too_many_arguments)]
 pub fn guided_eps_with(
     forward: &mut dyn FnMut(&Inputs) -> Vec<f64>,
     layout: &Layout,
@@ -633,7 +631,6 @@ pub fn guided_eps_with(
 
 /// Draws `x₀` (`[B, T, k, 3]`, normalized) by the reverse process with the denoiser and
 /// guidance. `progress` gets the fraction done.
-#[allow(clippy::too_many_arguments)]
 pub fn sample(
     layout: &Layout,
     p: &[f64],
@@ -660,7 +657,6 @@ pub fn sample(
 /// own arithmetic stays `f64`): the CPU sampler of `sample --cpu`, `animate --cpu` and `eval`.
 /// The samples of a batch are independent, so the shard size (one shard per thread) changes
 /// nothing but the speed.
-#[allow(clippy::too_many_arguments)]
 pub fn sample_f32(
     layout: &Layout,
     p: &[f64],
@@ -830,7 +826,6 @@ pub fn rollout_windows(frames: usize, window: usize) -> usize {
 /// a window's first step from its first frame alone, and that step is a jolt — with the shipped
 /// model on the demo walk 2–4× the median step, up to 1.7× the largest anywhere else (README
 /// "Where windows join").
-#[allow(clippy::too_many_arguments)]
 pub fn rollout<E>(
     c0: &[f64],
     history: &[f64],

@@ -115,23 +115,21 @@ macro_rules! simd {
         $(#[$m])*
         $vis fn $name<T: Real>($($arg: $ty),*) {
             #[inline(always)]
-            #[allow(clippy::too_many_arguments)]
             fn imp<T: Real>($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-                #[allow(clippy::too_many_arguments)]
                 fn v4<T: Real>($($arg: $ty),*) {
                     imp($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma")]
-                #[allow(clippy::too_many_arguments)]
                 fn v3<T: Real>($($arg: $ty),*) {
                     imp($($arg),*)
                 }
                 match simd_level() {
                     // SAFETY: the CPU has the features (detected above).
                     4 => return unsafe { v4($($arg),*) },
+                    // SAFETY: as for `v4`: the CPU has AVX2 + FMA (`simd_level` detected it).
                     3 => return unsafe { v3($($arg),*) },
                     _ => {}
                 }
@@ -234,7 +232,6 @@ pub fn linear_forward<T: Real>(
 }
 
 /// [`linear_forward`] with the matmul's parallelism given.
-#[allow(clippy::too_many_arguments)]
 pub fn linear_forward_par<T: Real>(
     y: &mut [T],
     x: &[T],
@@ -265,7 +262,6 @@ pub fn linear_forward_par<T: Real>(
 
 /// Backward of [`linear_forward`]: `dx += dy · wᵀ`, `dw += xᵀ · dy`, `db += Σ_rows dy`.
 /// `dx` may be `None` when the input is not differentiated (data).
-#[allow(clippy::too_many_arguments)]
 pub fn linear_backward<T: Real>(
     dx: Option<&mut [T]>,
     dw: &mut [T],
@@ -281,7 +277,6 @@ pub fn linear_backward<T: Real>(
 }
 
 /// [`linear_backward`] with the matmuls' parallelism given (`None`: the reference's choice).
-#[allow(clippy::too_many_arguments)]
 pub fn linear_backward_par<T: Real>(
     dx: Option<&mut [T]>,
     dw: &mut [T],
@@ -358,7 +353,6 @@ pub fn layernorm_forward<T: Real>(y: &mut [T], mean: &mut [T], rstd: &mut [T], x
 
 simd! {
 /// Backward of [`layernorm_forward`].
-#[allow(clippy::too_many_arguments)]
 pub fn layernorm_backward<T: Real>(dx: &mut [T], dg: &mut [T], db: &mut [T], dy: &[T], x: &[T], mean: &[T], rstd: &[T], g: &[T], c: usize) {
     let cf = T::of(c as f64);
     for (r, ((xr, dyr), dxr)) in x.chunks_exact(c).zip(dy.chunks_exact(c)).zip(dx.chunks_exact_mut(c)).enumerate() {
@@ -496,25 +490,38 @@ pub fn silu_backward<T: Real>(dx: &mut [T], x: &[T], dy: &[T]) {
 }
 }
 
+/// The shape of one multi-head attention: `batch` samples of `tq` queries over `tk` keys and
+/// values, in `heads` heads of `hd` channels (`dm = heads·hd`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AttnShape {
+    pub batch: usize,
+    pub tq: usize,
+    pub tk: usize,
+    pub heads: usize,
+    pub hd: usize,
+}
+
 /// Multi-head scaled dot-product attention without a mask, for `batch` samples and `heads`
 /// heads of `hd` channels (`dm = heads·hd`):
 /// `out[b, t, h·hd + i] = Σ_s softmax_s(q[b,t,h]·k[b,s,h] / √hd) v[b, s, h·hd + i]`.
 /// `q`, `out` are `[batch·tq, dm]`, `k`, `v` are `[batch·tk, dm]`; `att` saves the
 /// probabilities `[batch, heads, tq, tk]` for the backward. Loops, one token at a time: the
 /// reference; [`attention_forward_fast`] is the same, vectorized and on one thread.
-#[allow(clippy::too_many_arguments)]
 pub fn attention_forward<T: Real>(
     out: &mut [T],
     att: &mut [T],
     q: &[T],
     k: &[T],
     v: &[T],
-    batch: usize,
-    tq: usize,
-    tk: usize,
-    heads: usize,
-    hd: usize,
+    shape: AttnShape,
 ) {
+    let AttnShape {
+        batch,
+        tq,
+        tk,
+        heads,
+        hd,
+    } = shape;
     use rayon::prelude::*;
     let dm = heads * hd;
     debug_assert_eq!(
@@ -568,7 +575,6 @@ pub fn attention_forward<T: Real>(
 }
 
 /// Backward of [`attention_forward`]: accumulates `dq`, `dk`, `dv` (shaped as `q`, `k`, `v`).
-#[allow(clippy::too_many_arguments)]
 pub fn attention_backward<T: Real>(
     dq: &mut [T],
     dk: &mut [T],
@@ -578,12 +584,15 @@ pub fn attention_backward<T: Real>(
     q: &[T],
     k: &[T],
     v: &[T],
-    batch: usize,
-    tq: usize,
-    tk: usize,
-    heads: usize,
-    hd: usize,
+    shape: AttnShape,
 ) {
+    let AttnShape {
+        batch,
+        tq,
+        tk,
+        heads,
+        hd,
+    } = shape;
     use rayon::prelude::*;
     let dm = heads * hd;
     debug_assert_eq!(att.len(), batch * heads * tq * tk);
@@ -721,19 +730,21 @@ fn head_mut<T: Real>(x: &mut [T], rows: usize, dm: usize, h: usize, hd: usize) -
 /// `P = softmax_rows(S)`, `O = P V`. Runs on the calling thread (the fast path parallelizes
 /// over batch shards). (As vectorized loops of dot products it was 1.5× slower per training
 /// step.)
-#[allow(clippy::too_many_arguments)]
 pub fn attention_forward_fast<T: Real>(
     out: &mut [T],
     att: &mut [T],
     q: &[T],
     k: &[T],
     v: &[T],
-    batch: usize,
-    tq: usize,
-    tk: usize,
-    heads: usize,
-    hd: usize,
+    shape: AttnShape,
 ) {
+    let AttnShape {
+        batch,
+        tq,
+        tk,
+        heads,
+        hd,
+    } = shape;
     let dm = heads * hd;
     debug_assert_eq!(
         (q.len(), k.len(), v.len(), att.len(), out.len()),
@@ -779,7 +790,6 @@ pub fn attention_forward_fast<T: Real>(
 /// Backward of [`attention_forward_fast`] (and of [`attention_forward`]): `dV += Pᵀ dO`,
 /// `dP = dO Vᵀ`, `dS = P ⊙ (dP − rowsum(P ⊙ dP))/√hd`, `dQ += dS K`, `dK += dSᵀ Q`.
 /// `scratch` holds one `[tq, tk]` block.
-#[allow(clippy::too_many_arguments)]
 pub fn attention_backward_fast<T: Real>(
     dq: &mut [T],
     dk: &mut [T],
@@ -790,12 +800,15 @@ pub fn attention_backward_fast<T: Real>(
     q: &[T],
     k: &[T],
     v: &[T],
-    batch: usize,
-    tq: usize,
-    tk: usize,
-    heads: usize,
-    hd: usize,
+    shape: AttnShape,
 ) {
+    let AttnShape {
+        batch,
+        tq,
+        tk,
+        heads,
+        hd,
+    } = shape;
     let dm = heads * hd;
     let scale = T::of(1.0 / (hd as f64).sqrt());
     let ds = &mut scratch[..tq * tk];

@@ -219,7 +219,6 @@ impl Lin {
             ex.par().unwrap_or(par(n, self.i, self.o)),
         );
     }
-    #[allow(clippy::too_many_arguments)]
     fn backward<T: Real>(
         &self,
         p: &[T],
@@ -677,11 +676,13 @@ impl Layout {
                 &mut ba.sa,
                 &ba.ln1.y,
                 &ba.ln1.y,
-                b,
-                t,
-                t,
-                c.heads,
-                hd,
+                AttnShape {
+                    batch: b,
+                    tq: t,
+                    tk: t,
+                    heads: c.heads,
+                    hd,
+                },
                 ex,
             );
             blk.o.forward(p, o, &ba.sa.out, n, ex);
@@ -695,11 +696,13 @@ impl Layout {
                     &mut ba.ca,
                     &ba.ln2.y,
                     &a.feature,
-                    b,
-                    t,
-                    k,
-                    c.heads,
-                    hd,
+                    AttnShape {
+                        batch: b,
+                        tq: t,
+                        tk: k,
+                        heads: c.heads,
+                        hd,
+                    },
                     ex,
                 );
                 cr.o.forward(p, o, &ba.ca.out, n, ex);
@@ -824,11 +827,13 @@ impl Layout {
                         dv: &mut s.dv,
                         block: &mut s.block,
                     },
-                    b,
-                    t,
-                    k,
-                    c.heads,
-                    hd,
+                    AttnShape {
+                        batch: b,
+                        tq: t,
+                        tk: k,
+                        heads: c.heads,
+                        hd,
+                    },
                     ex,
                 );
                 cr.ln.backward(p, grad, &mut s.dh, &s.dy, &ba.h1, &ba.ln2);
@@ -857,11 +862,13 @@ impl Layout {
                     dv: &mut s.dv,
                     block: &mut s.block,
                 },
-                b,
-                t,
-                t,
-                c.heads,
-                hd,
+                AttnShape {
+                    batch: b,
+                    tq: t,
+                    tk: t,
+                    heads: c.heads,
+                    hd,
+                },
                 ex,
             );
             add_assign(&mut s.dq_in, &s.dkv_in);
@@ -960,20 +967,22 @@ fn zero_first_frames<T: Real>(x: &mut [T], t: usize, m: usize) {
 }
 
 /// Projects queries from `xq` (`[B·tq, D]`) and keys/values from `xkv` (`[B·tk, D_kv]`), then attends.
-#[allow(clippy::too_many_arguments)]
 fn attn_forward<T: Real>(
     p: &[T],
     (lq, lk, lv): (&Lin, &Lin, &Lin),
     a: &mut AttnActs<T>,
     xq: &[T],
     xkv: &[T],
-    b: usize,
-    tq: usize,
-    tk: usize,
-    heads: usize,
-    hd: usize,
+    shape: AttnShape,
     ex: Exec,
 ) {
+    let AttnShape {
+        batch: b,
+        tq,
+        tk,
+        heads,
+        hd,
+    } = shape;
     let d = heads * hd;
     sized(&mut a.q, b * tq * d);
     sized(&mut a.k, b * tk * d);
@@ -984,12 +993,8 @@ fn attn_forward<T: Real>(
     lk.forward(p, &mut a.k, xkv, b * tk, ex);
     lv.forward(p, &mut a.v, xkv, b * tk, ex);
     match ex {
-        Exec::Reference => attention_forward(
-            &mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
-        ),
-        Exec::Shard => attention_forward_fast(
-            &mut a.out, &mut a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
-        ),
+        Exec::Reference => attention_forward(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, shape),
+        Exec::Shard => attention_forward_fast(&mut a.out, &mut a.att, &a.q, &a.k, &a.v, shape),
     }
 }
 
@@ -1009,7 +1014,6 @@ struct AttnScratch<'a, T> {
 }
 
 /// Backward of [`attn_forward`]: accumulates `∂/∂xq` into `dx.q` and `∂/∂xkv` into `dx.kv`.
-#[allow(clippy::too_many_arguments)]
 fn attn_backward<T: Real>(
     p: &[T],
     g: &mut [T],
@@ -1019,25 +1023,28 @@ fn attn_backward<T: Real>(
     xkv: &[T],
     dx: Dx<'_, T>,
     s: AttnScratch<'_, T>,
-    b: usize,
-    tq: usize,
-    tk: usize,
-    heads: usize,
-    hd: usize,
+    shape: AttnShape,
     ex: Exec,
 ) {
+    let AttnShape {
+        batch: b,
+        tq,
+        tk,
+        heads,
+        hd,
+    } = shape;
     let d = heads * hd;
     zeroed(s.dq, b * tq * d);
     zeroed(s.dk, b * tk * d);
     zeroed(s.dv, b * tk * d);
     match ex {
-        Exec::Reference => attention_backward(
-            s.dq, s.dk, s.dv, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
-        ),
+        Exec::Reference => {
+            attention_backward(s.dq, s.dk, s.dv, s.dout, &a.att, &a.q, &a.k, &a.v, shape)
+        }
         Exec::Shard => {
             zeroed(s.block, tq * tk);
             attention_backward_fast(
-                s.dq, s.dk, s.dv, s.block, s.dout, &a.att, &a.q, &a.k, &a.v, b, tq, tk, heads, hd,
+                s.dq, s.dk, s.dv, s.block, s.dout, &a.att, &a.q, &a.k, &a.v, shape,
             )
         }
     }

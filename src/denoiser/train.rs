@@ -962,7 +962,6 @@ pub enum Net<'a> {
 
 /// The loss (Eq. 10) and, with `grad`, its gradient, of a batch at timesteps `t` with noise
 /// `eps`, on the `f64` reference.
-#[allow(clippy::too_many_arguments)]
 pub fn batch_loss(
     layout: &Layout,
     params: &[f64],
@@ -987,7 +986,6 @@ pub fn batch_loss(
 
 /// [`batch_loss`] on either path. The loss and its gradient with respect to the prediction are
 /// computed in `f64` on the prediction (converted from `f32` on the fast path).
-#[allow(clippy::too_many_arguments)]
 pub fn batch_loss_with(
     layout: &Layout,
     net: &mut Net,
@@ -1078,7 +1076,6 @@ pub fn batch_loss_with(
 
 /// The loss on stored windows under a fixed protocol: the same noise and timesteps at every
 /// call (`repeats` uniform timesteps per window, seeded), no augmentation, no condition dropout.
-#[allow(clippy::too_many_arguments)]
 pub fn fixed_protocol_loss(
     layout: &Layout,
     params: &[f64],
@@ -1102,7 +1099,6 @@ pub fn fixed_protocol_loss(
 }
 
 /// [`fixed_protocol_loss`] on either path.
-#[allow(clippy::too_many_arguments)]
 pub fn fixed_protocol_loss_with(
     layout: &Layout,
     net: &mut Net,

@@ -55,7 +55,6 @@ pub struct MeshEvaluation {
 /// Draws `request.samples` motions of each of `actions` (indices) on a prepared mesh, as long
 /// as `window` windows (1: the model's own; more: a rollout, judged on its last window), and
 /// measures them. Action `i` is drawn with seed `request.seed + i`.
-#[allow(clippy::too_many_arguments)]
 pub fn evaluate_mesh(
     animator: &Animator,
     prep: &Prepared,

@@ -897,7 +897,6 @@ pub fn evaluate(
 /// anchored) in parallel; counts in `skipped` those whose identity lacks what `io.kind` needs.
 /// `held[i]`: motion `i`'s condition was held in range, and it is restored with
 /// [`crate::reconstruct::isometry::IsometryOptions::held`].
-#[allow(clippy::too_many_arguments)]
 fn restore_chunk(
     set: &TrainingSet,
     chunk: &[WindowRef],

@@ -39,9 +39,12 @@ pub fn descriptor(delta: &[f64], frames: usize, m: usize) -> Vec<f64> {
     out
 }
 
+/// One real window: its descriptor, action and `(clip, start frame)`.
+type RealWindow = (Vec<f64>, usize, (usize, usize));
+
 /// The real windows of each identity with their descriptors, actions and clips.
 pub struct NearestClip {
-    by_identity: BTreeMap<usize, Vec<(Vec<f64>, usize, (usize, usize))>>,
+    by_identity: BTreeMap<usize, Vec<RealWindow>>,
 }
 
 fn dist2(a: &[f64], b: &[f64]) -> f64 {

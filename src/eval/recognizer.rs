@@ -466,7 +466,7 @@ impl Recognizer {
             path: path.to_path_buf(),
             what,
         };
-        let (_, header) = SafeTensors::read_metadata(&bytes)
+        let (_, header) = SafeTensors::read_metadata(bytes)
             .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();
         if meta.get("format").map(String::as_str) != Some(FORMAT) {
@@ -504,7 +504,7 @@ impl Recognizer {
                 bytes.len()
             )));
         }
-        let st = SafeTensors::deserialize(&bytes)
+        let st = SafeTensors::deserialize(bytes)
             .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let read = |name: &str, n: usize| -> Result<Vec<f64>, RecognizerError> {
             let t = st

@@ -13,11 +13,14 @@ use super::plot::{write_png, BarChart, LineChart, ScatterChart, Series};
 use super::recognizer::Recognizer;
 use super::{Evaluation, Measures};
 
+/// One species' trajectory of an action: `(identity, aligned ΔC_t, own-basis ΔC_t)`.
+pub type SpeciesTrajectory = (String, Vec<Vec<f64>>, Vec<Vec<f64>>);
+
 /// Per action, its trajectories across species: `(identity, aligned ΔC_t, own-basis ΔC_t)`,
 /// each a list of frames of `k·3` numbers; `plotted` names the action drawn.
 pub struct Fig8 {
     pub plotted: String,
-    pub per_action: Vec<(String, Vec<(String, Vec<Vec<f64>>, Vec<Vec<f64>>)>)>,
+    pub per_action: Vec<(String, Vec<SpeciesTrajectory>)>,
 }
 
 /// What the report is made of.
@@ -37,7 +40,7 @@ pub struct ReportInputs<'a> {
 fn f(x: Option<f64>) -> String {
     match x {
         None => "–".into(),
-        Some(v) if v == 0.0 => "0".into(),
+        Some(0.0) => "0".into(),
         Some(v) if v.abs() >= 100.0 => format!("{v:.0}"),
         Some(v) if v.abs() >= 0.01 => format!("{v:.3}"),
         Some(v) => format!("{v:.2e}"),

@@ -121,7 +121,6 @@ fn rows_per_range(n: usize, width: usize, limit: u64) -> usize {
 
 /// Records `V = Φ C`: `phi` N × K (row-major, f32 or packed halves), `coeffs` K × D, `v` N × D
 /// (row-major f32).
-#[allow(clippy::too_many_arguments)]
 pub fn record_decode(
     gpu: &Gpu,
     enc: &mut wgpu::CommandEncoder,
@@ -188,7 +187,6 @@ pub fn record_decode(
 /// Records `C = Φᵀ (M ∘ V)`: `phi` N × K (f32 or packed halves), `mass` N, `v` N × D, `coeffs`
 /// K × D. Needs `K · D ≤ 4096` and `K + D ≤ 224` (the kernel's per-invocation outputs and tile
 /// width).
-#[allow(clippy::too_many_arguments)]
 pub fn record_project(
     gpu: &Gpu,
     enc: &mut wgpu::CommandEncoder,
@@ -377,7 +375,6 @@ pub fn decode(
 
 /// Convenience: `C = Φᵀ(M ∘ V)` with uploads and readback (pooled buffers), Φ stored as
 /// `storage`.
-#[allow(clippy::too_many_arguments)]
 pub fn project(
     gpu: &Gpu,
     phi: &[f32],

@@ -599,7 +599,6 @@ impl GpuDenoiser {
         gpu.read_f32("denoiser.out", &a.out, a.batch * c.frames * c.k * 3)
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn linear<'b>(
         &'b self,
         gpu: &Gpu,
@@ -656,7 +655,6 @@ impl GpuDenoiser {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn layernorm<'b>(
         &'b self,
         gpu: &Gpu,
@@ -697,7 +695,6 @@ impl GpuDenoiser {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn attention<'b>(
         &'b self,
         gpu: &Gpu,
@@ -771,7 +768,6 @@ impl GpuDenoiser {
     }
 
     /// An `embed.wgsl` entry over `fields[0]` outputs: `[total, d, div, modulo, src_off, per]`.
-    #[allow(clippy::too_many_arguments)]
     fn embed<'b>(
         &'b self,
         gpu: &Gpu,

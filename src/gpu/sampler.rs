@@ -44,7 +44,6 @@ struct StepParams {
 
 /// Draws `x₀` (`[B, T, k, 3]`, normalized, f32) for the batch of `cond` — the GPU twin of
 /// [`crate::denoiser::diffusion::sample`] with `Rng::new(seed)`.
-#[allow(clippy::too_many_arguments)]
 pub fn sample(
     gpu: &Gpu,
     den: &GpuDenoiser,

@@ -112,7 +112,7 @@ pub fn record_with(
             ),
         });
     }
-    let limit = gpu.device.limits().max_storage_buffer_binding_size as u64;
+    let limit = gpu.device.limits().max_storage_buffer_binding_size;
     if need_x > limit || need_y > limit {
         return Err(GpuError::Shape {
             op: "csr_spmm",

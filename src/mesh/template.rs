@@ -223,7 +223,7 @@ pub fn quadruped(h: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
                             c(i - 1, j, k),
                         ],
                     };
-                    if q.iter().any(|&x| x == u32::MAX) {
+                    if q.contains(&u32::MAX) {
                         continue;
                     }
                     quad(q, v0 >= 0.0, &verts);

@@ -264,7 +264,7 @@ pub(crate) fn weld(raw: &RawMesh, opts: &WeldOptions) -> Result<Welded, MeshErro
             weld_map[i] = order[keep[rep[i] as usize] as usize];
         }
     }
-    if weld_map.iter().any(|&w| w == u32::MAX) {
+    if weld_map.contains(&u32::MAX) {
         let ids: Vec<u32> = (0..vertices.len() as u32).collect();
         let tree = KdTree::new(&vertices, &ids);
         for i in 0..n {

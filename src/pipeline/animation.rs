@@ -111,7 +111,6 @@ impl SkinData {
 
 /// The rest of [`Animator::animate`] once the motion is drawn: the loop, the decode, the graph
 /// and the skinning.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn carry_motion(
     animator: &Animator,
     input: &MeshInput,

@@ -377,6 +377,7 @@ fn threads_for(n: usize) -> usize {
 struct ColPtr(*mut f64);
 // SAFETY: used only to hand disjoint row ranges of the columns to scoped threads.
 unsafe impl Send for ColPtr {}
+// SAFETY: as for `Send`: the threads write disjoint row ranges and only read shared data.
 unsafe impl Sync for ColPtr {}
 
 fn split(n: usize) -> Vec<std::ops::Range<usize>> {
@@ -646,107 +647,126 @@ mod avx2 {
 
     #[inline(always)]
     unsafe fn load(r: &Row) -> Pair {
-        (
-            _mm256_loadu_pd(r.as_ptr()),
-            _mm256_loadu_pd(r.as_ptr().add(4)),
-        )
+        // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
+        // callers are this module's `#[target_feature(enable = "avx2,fma")]` kernels.
+        unsafe {
+            (
+                _mm256_loadu_pd(r.as_ptr()),
+                _mm256_loadu_pd(r.as_ptr().add(4)),
+            )
+        }
     }
 
     #[inline(always)]
     unsafe fn fma(a: __m256d, x: Pair, acc: Pair) -> Pair {
-        (
-            _mm256_fmadd_pd(a, x.0, acc.0),
-            _mm256_fmadd_pd(a, x.1, acc.1),
-        )
+        // SAFETY: register arithmetic only; called from the `avx2,fma` kernels below.
+        unsafe {
+            (
+                _mm256_fmadd_pd(a, x.0, acc.0),
+                _mm256_fmadd_pd(a, x.1, acc.1),
+            )
+        }
     }
 
     #[inline(always)]
     unsafe fn add_into(o: &mut Row, a: Pair) {
-        let p = o.as_mut_ptr();
-        _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), a.0));
-        _mm256_storeu_pd(p.add(4), _mm256_add_pd(_mm256_loadu_pd(p.add(4)), a.1));
+        // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
+        // callers are this module's `#[target_feature(enable = "avx2,fma")]` kernels.
+        unsafe {
+            let p = o.as_mut_ptr();
+            _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), a.0));
+            _mm256_storeu_pd(p.add(4), _mm256_add_pd(_mm256_loadu_pd(p.add(4)), a.1));
+        }
     }
 
     /// As the plain `gram`, four basis columns per sweep of the panel.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gram(v: &Basis<'_>, rows: Range<usize>, panel: &[Row], out: &mut [Row]) {
-        let len = rows.len();
-        assert!(panel.len() == len && out.len() >= v.m);
-        let z = _mm256_setzero_pd();
-        let mut j = 0;
-        while j + 4 <= v.m {
-            let c = [
-                v.col(j, rows.clone()).as_ptr(),
-                v.col(j + 1, rows.clone()).as_ptr(),
-                v.col(j + 2, rows.clone()).as_ptr(),
-                v.col(j + 3, rows.clone()).as_ptr(),
-            ];
-            let mut acc = [(z, z); 4];
-            for (i, r) in panel.iter().enumerate() {
-                let x = load(r);
-                for u in 0..4 {
-                    acc[u] = fma(_mm256_set1_pd(*c[u].add(i)), x, acc[u]);
+        // SAFETY: the caller checked AVX2 + FMA (`simd` dispatch); the column pointers `v.col`
+        // returns cover `rows`, which `panel` matches in length (asserted), and `out` has `v.m` rows.
+        unsafe {
+            let len = rows.len();
+            assert!(panel.len() == len && out.len() >= v.m);
+            let z = _mm256_setzero_pd();
+            let mut j = 0;
+            while j + 4 <= v.m {
+                let c = [
+                    v.col(j, rows.clone()).as_ptr(),
+                    v.col(j + 1, rows.clone()).as_ptr(),
+                    v.col(j + 2, rows.clone()).as_ptr(),
+                    v.col(j + 3, rows.clone()).as_ptr(),
+                ];
+                let mut acc = [(z, z); 4];
+                for (i, r) in panel.iter().enumerate() {
+                    let x = load(r);
+                    for u in 0..4 {
+                        acc[u] = fma(_mm256_set1_pd(*c[u].add(i)), x, acc[u]);
+                    }
                 }
+                for u in 0..4 {
+                    add_into(&mut out[j + u], acc[u]);
+                }
+                j += 4;
             }
-            for u in 0..4 {
-                add_into(&mut out[j + u], acc[u]);
+            while j < v.m {
+                let c = v.col(j, rows.clone());
+                let mut acc = (z, z);
+                for (&a, r) in c.iter().zip(panel) {
+                    acc = fma(_mm256_set1_pd(a), load(r), acc);
+                }
+                add_into(&mut out[j], acc);
+                j += 1;
             }
-            j += 4;
-        }
-        while j < v.m {
-            let c = v.col(j, rows.clone());
-            let mut acc = (z, z);
-            for (&a, r) in c.iter().zip(panel) {
-                acc = fma(_mm256_set1_pd(a), load(r), acc);
-            }
-            add_into(&mut out[j], acc);
-            j += 1;
         }
     }
 
     /// As the plain `update`, four basis columns per sweep of the panel.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn update(v: &Basis<'_>, rows: Range<usize>, panel: &mut [Row], d: &[Row]) {
-        let len = rows.len();
-        assert!(panel.len() == len && d.len() >= v.m);
-        let mut j = 0;
-        while j + 4 <= v.m {
-            let c = [
-                v.col(j, rows.clone()).as_ptr(),
-                v.col(j + 1, rows.clone()).as_ptr(),
-                v.col(j + 2, rows.clone()).as_ptr(),
-                v.col(j + 3, rows.clone()).as_ptr(),
-            ];
-            let dd = [
-                load(&d[j]),
-                load(&d[j + 1]),
-                load(&d[j + 2]),
-                load(&d[j + 3]),
-            ];
-            for (i, r) in panel.iter_mut().enumerate() {
-                let mut x = load(r);
-                for u in 0..4 {
-                    let a = _mm256_set1_pd(*c[u].add(i));
-                    x = (
-                        _mm256_fnmadd_pd(a, dd[u].0, x.0),
-                        _mm256_fnmadd_pd(a, dd[u].1, x.1),
-                    );
+        // SAFETY: as in `gram`: features checked by the caller, `panel` as long as `rows`
+        // (asserted), every column pointer covers `rows`, `d` holds `v.m` rows.
+        unsafe {
+            let len = rows.len();
+            assert!(panel.len() == len && d.len() >= v.m);
+            let mut j = 0;
+            while j + 4 <= v.m {
+                let c = [
+                    v.col(j, rows.clone()).as_ptr(),
+                    v.col(j + 1, rows.clone()).as_ptr(),
+                    v.col(j + 2, rows.clone()).as_ptr(),
+                    v.col(j + 3, rows.clone()).as_ptr(),
+                ];
+                let dd = [
+                    load(&d[j]),
+                    load(&d[j + 1]),
+                    load(&d[j + 2]),
+                    load(&d[j + 3]),
+                ];
+                for (i, r) in panel.iter_mut().enumerate() {
+                    let mut x = load(r);
+                    for u in 0..4 {
+                        let a = _mm256_set1_pd(*c[u].add(i));
+                        x = (
+                            _mm256_fnmadd_pd(a, dd[u].0, x.0),
+                            _mm256_fnmadd_pd(a, dd[u].1, x.1),
+                        );
+                    }
+                    _mm256_storeu_pd(r.as_mut_ptr(), x.0);
+                    _mm256_storeu_pd(r.as_mut_ptr().add(4), x.1);
                 }
-                _mm256_storeu_pd(r.as_mut_ptr(), x.0);
-                _mm256_storeu_pd(r.as_mut_ptr().add(4), x.1);
+                j += 4;
             }
-            j += 4;
-        }
-        while j < v.m {
-            let c = v.col(j, rows.clone());
-            let dj = load(&d[j]);
-            for (&a, r) in c.iter().zip(panel.iter_mut()) {
-                let x = load(r);
-                let a = _mm256_set1_pd(a);
-                _mm256_storeu_pd(r.as_mut_ptr(), _mm256_fnmadd_pd(a, dj.0, x.0));
-                _mm256_storeu_pd(r.as_mut_ptr().add(4), _mm256_fnmadd_pd(a, dj.1, x.1));
+            while j < v.m {
+                let c = v.col(j, rows.clone());
+                let dj = load(&d[j]);
+                for (&a, r) in c.iter().zip(panel.iter_mut()) {
+                    let x = load(r);
+                    let a = _mm256_set1_pd(a);
+                    _mm256_storeu_pd(r.as_mut_ptr(), _mm256_fnmadd_pd(a, dj.0, x.0));
+                    _mm256_storeu_pd(r.as_mut_ptr().add(4), _mm256_fnmadd_pd(a, dj.1, x.1));
+                }
+                j += 1;
             }
-            j += 1;
         }
     }
 }

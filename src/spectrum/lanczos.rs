@@ -69,7 +69,7 @@ impl Basis {
     /// row panel by row panel (each panel of V is read whole before its rows are overwritten,
     /// on two threads), then moved out into memory the rest of the basis frees; the basis is
     /// empty after.
-    fn into_ritz_vectors(&mut self, y: MatRef<'_, f64>) -> Mat<f64> {
+    fn take_ritz_vectors(&mut self, y: MatRef<'_, f64>) -> Mat<f64> {
         let (n, ld, m, k) = (self.n, self.ld, y.nrows(), y.ncols());
         assert!(k <= m && m <= self.cols());
         const PANEL: usize = 512;
@@ -108,6 +108,7 @@ impl Basis {
                             1.0,
                             Par::Seq,
                         );
+                        // SAFETY: as for `vp` above: these rows are this thread's alone, inside the columns.
                         let mut xp = unsafe {
                             MatMut::from_raw_parts_mut(ptr.0.add(r0), rows, k, 1, ld as isize)
                         };
@@ -400,7 +401,7 @@ pub(super) fn run(
             // vertices took 3.5–7.4 s with the basis kept, for 190k faults; 0.9 s without.)
             let basis_cols = v.capacity_cols;
             let mut out = Polished {
-                x: v.into_ritz_vectors(y.as_ref().subcols(0, kk)),
+                x: v.take_ritz_vectors(y.as_ref().subcols(0, kk)),
                 values: Vec::new(),
                 residuals: Vec::new(),
             };
@@ -687,7 +688,7 @@ mod tests {
             let mut v = Basis::new(n, m);
             v.push(cols.as_ref());
             let want = ritz_vectors(&v, y.as_ref());
-            let got = v.into_ritz_vectors(y.as_ref());
+            let got = v.take_ritz_vectors(y.as_ref());
             assert_eq!((got.nrows(), got.ncols()), (n, k));
             for j in 0..k {
                 for i in 0..n {

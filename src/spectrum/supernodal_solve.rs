@@ -327,27 +327,31 @@ impl SupernodalSolver {
         work: &mut [Row],
         mut target: Target<'_>,
     ) {
-        let fast = self.fast;
-        for s in order {
-            let (sn, l, pattern) = self.supernode(values, s);
-            let (w, ld) = (sn.width, sn.width + sn.pattern_len);
-            let work = &mut work[..ld];
-            let own = rows.slice(sn.start, w);
-            work[..w].copy_from_slice(own);
-            work[w..].fill([0.0; B]);
-            run_kernel(Kernel::Eliminate, fast, l, ld, w, work);
-            own.copy_from_slice(&work[..w]);
-            for (&i, add) in pattern.iter().zip(&work[w..]) {
-                let row = match &mut target {
-                    Target::Split {
-                        own_end,
-                        top_index,
-                        private,
-                    } if i as usize >= *own_end => &mut private[top_index[i as usize] as usize],
-                    _ => &mut rows.slice(i as usize, 1)[0],
-                };
-                for c in 0..B {
-                    row[c] += add[c];
+        // SAFETY: the caller upholds this function's contract (valid rows, no other thread on
+        // the rows these supernodes touch); the kernels' bounds are asserted inside them.
+        unsafe {
+            let fast = self.fast;
+            for s in order {
+                let (sn, l, pattern) = self.supernode(values, s);
+                let (w, ld) = (sn.width, sn.width + sn.pattern_len);
+                let work = &mut work[..ld];
+                let own = rows.slice(sn.start, w);
+                work[..w].copy_from_slice(own);
+                work[w..].fill([0.0; B]);
+                run_kernel(Kernel::Eliminate, fast, l, ld, w, work);
+                own.copy_from_slice(&work[..w]);
+                for (&i, add) in pattern.iter().zip(&work[w..]) {
+                    let row = match &mut target {
+                        Target::Split {
+                            own_end,
+                            top_index,
+                            private,
+                        } if i as usize >= *own_end => &mut private[top_index[i as usize] as usize],
+                        _ => &mut rows.slice(i as usize, 1)[0],
+                    };
+                    for c in 0..B {
+                        row[c] += add[c];
+                    }
                 }
             }
         }
@@ -364,18 +368,21 @@ impl SupernodalSolver {
         order: impl Iterator<Item = usize>,
         work: &mut [Row],
     ) {
-        let fast = self.fast;
-        for s in order {
-            let (sn, l, pattern) = self.supernode(values, s);
-            let (w, ld) = (sn.width, sn.width + sn.pattern_len);
-            let work = &mut work[..ld];
-            let own = rows.slice(sn.start, w);
-            work[..w].copy_from_slice(own);
-            for (&i, dst) in pattern.iter().zip(&mut work[w..]) {
-                *dst = rows.slice(i as usize, 1)[0];
+        // SAFETY: as in `forward`: this function's contract is the caller's.
+        unsafe {
+            let fast = self.fast;
+            for s in order {
+                let (sn, l, pattern) = self.supernode(values, s);
+                let (w, ld) = (sn.width, sn.width + sn.pattern_len);
+                let work = &mut work[..ld];
+                let own = rows.slice(sn.start, w);
+                work[..w].copy_from_slice(own);
+                for (&i, dst) in pattern.iter().zip(&mut work[w..]) {
+                    *dst = rows.slice(i as usize, 1)[0];
+                }
+                run_kernel(Kernel::BackSubstitute, fast, l, ld, w, work);
+                own.copy_from_slice(&work[..w]);
             }
-            run_kernel(Kernel::BackSubstitute, fast, l, ld, w, work);
-            own.copy_from_slice(&work[..w]);
         }
     }
 }
@@ -436,6 +443,7 @@ enum Target<'a> {
 struct SharedRows(*mut Row, usize);
 // SAFETY: the threads that share it touch disjoint rows (see `Split`).
 unsafe impl Send for SharedRows {}
+// SAFETY: as for `Send`: the threads touch disjoint rows.
 unsafe impl Sync for SharedRows {}
 
 impl SharedRows {
@@ -443,8 +451,11 @@ impl SharedRows {
     /// No other thread may access these rows while the slice lives.
     #[allow(clippy::mut_from_ref)]
     unsafe fn slice(&self, start: usize, len: usize) -> &mut [Row] {
-        assert!(start + len <= self.1, "row out of range");
-        std::slice::from_raw_parts_mut(self.0.add(start), len)
+        // SAFETY: in bounds (asserted); exclusive access is the caller's contract.
+        unsafe {
+            assert!(start + len <= self.1, "row out of range");
+            std::slice::from_raw_parts_mut(self.0.add(start), len)
+        }
     }
 }
 
@@ -694,149 +705,165 @@ mod avx2 {
 
     #[inline(always)]
     unsafe fn load(r: &Row) -> (__m256d, __m256d) {
-        (
-            _mm256_loadu_pd(r.as_ptr()),
-            _mm256_loadu_pd(r.as_ptr().add(4)),
-        )
+        // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
+        // callers are this module's `#[target_feature(enable = "avx2,fma")]` kernels.
+        unsafe {
+            (
+                _mm256_loadu_pd(r.as_ptr()),
+                _mm256_loadu_pd(r.as_ptr().add(4)),
+            )
+        }
     }
 
     #[inline(always)]
     unsafe fn store(r: &mut Row, v: (__m256d, __m256d)) {
-        _mm256_storeu_pd(r.as_mut_ptr(), v.0);
-        _mm256_storeu_pd(r.as_mut_ptr().add(4), v.1);
+        // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
+        // callers are this module's `#[target_feature(enable = "avx2,fma")]` kernels.
+        unsafe {
+            _mm256_storeu_pd(r.as_mut_ptr(), v.0);
+            _mm256_storeu_pd(r.as_mut_ptr().add(4), v.1);
+        }
     }
 
     /// As [`super::generic::eliminate`].
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn eliminate(l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
-        assert!(l.len() >= ld * w && work.len() >= ld);
-        let lp = l.as_ptr();
-        let wp = work.as_mut_ptr();
-        let mut j = 0;
-        while j + 4 <= w {
-            // The 4 × 4 triangle of columns j..j+4, then all rows below it in one pass.
-            let mut x = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
-            for u in 0..4 {
-                let col = lp.add((j + u) * ld);
-                let mut v = load(&*wp.add(j + u));
-                for (t, xt) in x.iter().enumerate().take(u) {
-                    let a = _mm256_set1_pd(*lp.add((j + t) * ld + j + u));
-                    v = (
-                        _mm256_fnmadd_pd(a, xt.0, v.0),
-                        _mm256_fnmadd_pd(a, xt.1, v.1),
-                    );
-                }
-                let inv = _mm256_set1_pd(1.0 / *col.add(j + u));
-                v = (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv));
-                store(&mut *wp.add(j + u), v);
-                x[u] = v;
-            }
-            let c = [
-                lp.add(j * ld),
-                lp.add((j + 1) * ld),
-                lp.add((j + 2) * ld),
-                lp.add((j + 3) * ld),
-            ];
-            for i in j + 4..ld {
-                let mut v = load(&*wp.add(i));
+        // SAFETY: the caller checked AVX2 + FMA; every pointer offset stays below `ld * w` in `l`
+        // and below `ld` rows in `work` (asserted on entry).
+        unsafe {
+            assert!(l.len() >= ld * w && work.len() >= ld);
+            let lp = l.as_ptr();
+            let wp = work.as_mut_ptr();
+            let mut j = 0;
+            while j + 4 <= w {
+                // The 4 × 4 triangle of columns j..j+4, then all rows below it in one pass.
+                let mut x = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
                 for u in 0..4 {
-                    let a = _mm256_set1_pd(*c[u].add(i));
-                    v = (
-                        _mm256_fnmadd_pd(a, x[u].0, v.0),
-                        _mm256_fnmadd_pd(a, x[u].1, v.1),
+                    let col = lp.add((j + u) * ld);
+                    let mut v = load(&*wp.add(j + u));
+                    for (t, xt) in x.iter().enumerate().take(u) {
+                        let a = _mm256_set1_pd(*lp.add((j + t) * ld + j + u));
+                        v = (
+                            _mm256_fnmadd_pd(a, xt.0, v.0),
+                            _mm256_fnmadd_pd(a, xt.1, v.1),
+                        );
+                    }
+                    let inv = _mm256_set1_pd(1.0 / *col.add(j + u));
+                    v = (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv));
+                    store(&mut *wp.add(j + u), v);
+                    x[u] = v;
+                }
+                let c = [
+                    lp.add(j * ld),
+                    lp.add((j + 1) * ld),
+                    lp.add((j + 2) * ld),
+                    lp.add((j + 3) * ld),
+                ];
+                for i in j + 4..ld {
+                    let mut v = load(&*wp.add(i));
+                    for u in 0..4 {
+                        let a = _mm256_set1_pd(*c[u].add(i));
+                        v = (
+                            _mm256_fnmadd_pd(a, x[u].0, v.0),
+                            _mm256_fnmadd_pd(a, x[u].1, v.1),
+                        );
+                    }
+                    store(&mut *wp.add(i), v);
+                }
+                j += 4;
+            }
+            while j < w {
+                let col = lp.add(j * ld);
+                let inv = _mm256_set1_pd(1.0 / *col.add(j));
+                let mut x = load(&*wp.add(j));
+                x = (_mm256_mul_pd(x.0, inv), _mm256_mul_pd(x.1, inv));
+                store(&mut *wp.add(j), x);
+                for i in j + 1..ld {
+                    let a = _mm256_set1_pd(*col.add(i));
+                    let v = load(&*wp.add(i));
+                    store(
+                        &mut *wp.add(i),
+                        (_mm256_fnmadd_pd(a, x.0, v.0), _mm256_fnmadd_pd(a, x.1, v.1)),
                     );
                 }
-                store(&mut *wp.add(i), v);
+                j += 1;
             }
-            j += 4;
-        }
-        while j < w {
-            let col = lp.add(j * ld);
-            let inv = _mm256_set1_pd(1.0 / *col.add(j));
-            let mut x = load(&*wp.add(j));
-            x = (_mm256_mul_pd(x.0, inv), _mm256_mul_pd(x.1, inv));
-            store(&mut *wp.add(j), x);
-            for i in j + 1..ld {
-                let a = _mm256_set1_pd(*col.add(i));
-                let v = load(&*wp.add(i));
-                store(
-                    &mut *wp.add(i),
-                    (_mm256_fnmadd_pd(a, x.0, v.0), _mm256_fnmadd_pd(a, x.1, v.1)),
-                );
-            }
-            j += 1;
         }
     }
 
     /// As [`super::generic::back_substitute`].
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn back_substitute(l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
-        assert!(l.len() >= ld * w && work.len() >= ld);
-        let lp = l.as_ptr();
-        let wp = work.as_mut_ptr();
-        let mut end = w; // columns end.. are solved
-        while end >= 4 {
-            let j = end - 4;
-            // Rows below the 4 × 4 triangle: four dot products in one pass.
-            let c = [
-                lp.add(j * ld),
-                lp.add((j + 1) * ld),
-                lp.add((j + 2) * ld),
-                lp.add((j + 3) * ld),
-            ];
-            let mut acc = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
-            for i in end..ld {
-                let v = load(&*wp.add(i));
-                for u in 0..4 {
-                    let a = _mm256_set1_pd(*c[u].add(i));
-                    acc[u] = (
-                        _mm256_fmadd_pd(a, v.0, acc[u].0),
-                        _mm256_fmadd_pd(a, v.1, acc[u].1),
+        // SAFETY: as in `eliminate`: features checked by the caller, offsets bounded by the
+        // asserted lengths.
+        unsafe {
+            assert!(l.len() >= ld * w && work.len() >= ld);
+            let lp = l.as_ptr();
+            let wp = work.as_mut_ptr();
+            let mut end = w; // columns end.. are solved
+            while end >= 4 {
+                let j = end - 4;
+                // Rows below the 4 × 4 triangle: four dot products in one pass.
+                let c = [
+                    lp.add(j * ld),
+                    lp.add((j + 1) * ld),
+                    lp.add((j + 2) * ld),
+                    lp.add((j + 3) * ld),
+                ];
+                let mut acc = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
+                for i in end..ld {
+                    let v = load(&*wp.add(i));
+                    for u in 0..4 {
+                        let a = _mm256_set1_pd(*c[u].add(i));
+                        acc[u] = (
+                            _mm256_fmadd_pd(a, v.0, acc[u].0),
+                            _mm256_fmadd_pd(a, v.1, acc[u].1),
+                        );
+                    }
+                }
+                // The triangle, last column first.
+                for u in (0..4).rev() {
+                    let mut v = load(&*wp.add(j + u));
+                    v = (_mm256_sub_pd(v.0, acc[u].0), _mm256_sub_pd(v.1, acc[u].1));
+                    for t in u + 1..4 {
+                        let a = _mm256_set1_pd(*c[u].add(j + t));
+                        let xt = load(&*wp.add(j + t));
+                        v = (
+                            _mm256_fnmadd_pd(a, xt.0, v.0),
+                            _mm256_fnmadd_pd(a, xt.1, v.1),
+                        );
+                    }
+                    let inv = _mm256_set1_pd(1.0 / *c[u].add(j + u));
+                    store(
+                        &mut *wp.add(j + u),
+                        (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv)),
                     );
                 }
+                end = j;
             }
-            // The triangle, last column first.
-            for u in (0..4).rev() {
-                let mut v = load(&*wp.add(j + u));
-                v = (_mm256_sub_pd(v.0, acc[u].0), _mm256_sub_pd(v.1, acc[u].1));
-                for t in u + 1..4 {
-                    let a = _mm256_set1_pd(*c[u].add(j + t));
-                    let xt = load(&*wp.add(j + t));
-                    v = (
-                        _mm256_fnmadd_pd(a, xt.0, v.0),
-                        _mm256_fnmadd_pd(a, xt.1, v.1),
+            while end > 0 {
+                let j = end - 1;
+                let col = lp.add(j * ld);
+                let mut acc = (_mm256_setzero_pd(), _mm256_setzero_pd());
+                for i in end..ld {
+                    let a = _mm256_set1_pd(*col.add(i));
+                    let v = load(&*wp.add(i));
+                    acc = (
+                        _mm256_fmadd_pd(a, v.0, acc.0),
+                        _mm256_fmadd_pd(a, v.1, acc.1),
                     );
                 }
-                let inv = _mm256_set1_pd(1.0 / *c[u].add(j + u));
+                let inv = _mm256_set1_pd(1.0 / *col.add(j));
+                let v = load(&*wp.add(j));
                 store(
-                    &mut *wp.add(j + u),
-                    (_mm256_mul_pd(v.0, inv), _mm256_mul_pd(v.1, inv)),
+                    &mut *wp.add(j),
+                    (
+                        _mm256_mul_pd(_mm256_sub_pd(v.0, acc.0), inv),
+                        _mm256_mul_pd(_mm256_sub_pd(v.1, acc.1), inv),
+                    ),
                 );
+                end = j;
             }
-            end = j;
-        }
-        while end > 0 {
-            let j = end - 1;
-            let col = lp.add(j * ld);
-            let mut acc = (_mm256_setzero_pd(), _mm256_setzero_pd());
-            for i in end..ld {
-                let a = _mm256_set1_pd(*col.add(i));
-                let v = load(&*wp.add(i));
-                acc = (
-                    _mm256_fmadd_pd(a, v.0, acc.0),
-                    _mm256_fmadd_pd(a, v.1, acc.1),
-                );
-            }
-            let inv = _mm256_set1_pd(1.0 / *col.add(j));
-            let v = load(&*wp.add(j));
-            store(
-                &mut *wp.add(j),
-                (
-                    _mm256_mul_pd(_mm256_sub_pd(v.0, acc.0), inv),
-                    _mm256_mul_pd(_mm256_sub_pd(v.1, acc.1), inv),
-                ),
-            );
-            end = j;
         }
     }
 }

@@ -232,13 +232,15 @@ pub(crate) fn check(path: &Path, json: &Value) -> Result<(), MeshError> {
                     .get("byteStride")
                     .and_then(Value::as_u64)
                     .unwrap_or(elem);
-                let need = (count > 0)
-                    .then(|| {
+                let need = if count > 0 {
+                    {
                         (count as u128 - 1) * stride as u128
                             + elem as u128
                             + u(a, "byteOffset", 0) as u128
-                    })
-                    .unwrap_or(0);
+                    }
+                } else {
+                    0
+                };
                 if need > u(view, "byteLength", 0) as u128 {
                     return Err(fail(place, format!("{count} elements of {elem} bytes (stride {stride}) inside bufferViews[{vi}]'s {} bytes", u(view, "byteLength", 0))));
                 }
