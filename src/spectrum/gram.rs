@@ -645,6 +645,8 @@ mod avx2 {
 
     type Pair = (__m256d, __m256d);
 
+    /// # Safety
+    /// Only from this module's AVX2 + FMA kernels (a `Row` is 8 f64s, read and written whole).
     #[inline(always)]
     unsafe fn load(r: &Row) -> Pair {
         // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
@@ -657,6 +659,8 @@ mod avx2 {
         }
     }
 
+    /// # Safety
+    /// Only from this module's AVX2 + FMA kernels (a `Row` is 8 f64s, read and written whole).
     #[inline(always)]
     unsafe fn fma(a: __m256d, x: Pair, acc: Pair) -> Pair {
         // SAFETY: register arithmetic only; called from the `avx2,fma` kernels below.
@@ -668,6 +672,8 @@ mod avx2 {
         }
     }
 
+    /// # Safety
+    /// Only from this module's AVX2 + FMA kernels (a `Row` is 8 f64s, read and written whole).
     #[inline(always)]
     unsafe fn add_into(o: &mut Row, a: Pair) {
         // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
@@ -680,9 +686,12 @@ mod avx2 {
     }
 
     /// As the plain `gram`, four basis columns per sweep of the panel.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA (`crate::spectrum::avx2_fma()` tells).
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gram(v: &Basis<'_>, rows: Range<usize>, panel: &[Row], out: &mut [Row]) {
-        // SAFETY: the caller checked AVX2 + FMA (`simd` dispatch); the column pointers `v.col`
+        // SAFETY: the caller checked AVX2 + FMA (`avx2_fma()`); the column pointers `v.col`
         // returns cover `rows`, which `panel` matches in length (asserted), and `out` has `v.m` rows.
         unsafe {
             let len = rows.len();
@@ -721,6 +730,9 @@ mod avx2 {
     }
 
     /// As the plain `update`, four basis columns per sweep of the panel.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA (`crate::spectrum::avx2_fma()` tells).
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn update(v: &Basis<'_>, rows: Range<usize>, panel: &mut [Row], d: &[Row]) {
         // SAFETY: as in `gram`: features checked by the caller, `panel` as long as `rows`

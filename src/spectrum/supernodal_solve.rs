@@ -703,6 +703,8 @@ mod avx2 {
     use super::Row;
     use std::arch::x86_64::*;
 
+    /// # Safety
+    /// Only from this module's AVX2 + FMA kernels (a `Row` is 8 f64s, read and written whole).
     #[inline(always)]
     unsafe fn load(r: &Row) -> (__m256d, __m256d) {
         // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
@@ -715,6 +717,8 @@ mod avx2 {
         }
     }
 
+    /// # Safety
+    /// Only from this module's AVX2 + FMA kernels (a `Row` is 8 f64s, read and written whole).
     #[inline(always)]
     unsafe fn store(r: &mut Row, v: (__m256d, __m256d)) {
         // SAFETY: a `Row` is 8 f64s, so the unaligned 4-wide accesses at 0 and 4 stay inside it; the only
@@ -726,6 +730,9 @@ mod avx2 {
     }
 
     /// As [`super::generic::eliminate`].
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA (`crate::spectrum::avx2_fma()` tells).
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn eliminate(l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
         // SAFETY: the caller checked AVX2 + FMA; every pointer offset stays below `ld * w` in `l`
@@ -792,6 +799,9 @@ mod avx2 {
     }
 
     /// As [`super::generic::back_substitute`].
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA (`crate::spectrum::avx2_fma()` tells).
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn back_substitute(l: &[f64], ld: usize, w: usize, work: &mut [Row]) {
         // SAFETY: as in `eliminate`: features checked by the caller, offsets bounded by the
