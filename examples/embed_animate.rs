@@ -3,8 +3,8 @@
 //! it would skin into the vertex buffer it draws from.
 //!
 //! `cargo run --release --example embed_animate [MESH] [ACTION]` (default: the demo mesh,
-//! walk). The host must build against the wgpu version spectralflow pins (see the README,
-//! "Embedding"). `tests/embed.rs` runs [`run`] on lavapipe against the command line.
+//! walk). The host must build against the wgpu version spectralflow pins (docs/embedding.md).
+//! `tests/animate.rs` runs [`run`] on lavapipe against the command line.
 
 use spectralflow::gpu::backend::Backend;
 use spectralflow::gpu::Gpu;

@@ -584,7 +584,7 @@ fn lion_to_cat_is_at_least_as_accurate_as_the_original() {
 }
 
 /// Pose to pose on the Sumner horse (identity ground truth), both paths. Poses 2, 7 and 9;
-/// the README has all nine (several poses are much harder: 10–16 for both paths).
+/// docs/method.md "Accuracy" has all nine (several poses are much harder: 10–16 for both paths).
 #[test]
 fn horse_pose_to_pose_matches_the_identity() {
     let (Some(data), Some(models)) = (shared_data(), shared_models()) else {

@@ -742,7 +742,7 @@ fn a_mesh_that_is_not_an_animal_still_animates() {
     let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["alignment"], "computed");
     // The report carries the correspondence measures and flags an ill-conditioned alignment
-    // (none of the measured ones separates animals from other shapes reliably: README).
+    // (none of the measured ones separates animals from other shapes reliably: docs/cli.md "Correspondence confidence").
     let cond = r["condition_number"].as_f64().unwrap();
     assert!(cond >= 1.0 && r["descriptor_similarity"].as_f64().is_some());
     assert_eq!(r["low_confidence"], cond > 100.0, "{r}");

@@ -327,7 +327,7 @@ fn shared_horse_gallop_pose_reconstruction() {
     );
     assert!(e32 < 0.05, "k = 32 rms error {e32} (unit-sphere units)");
     // The paper's smoothness term at this resolution barely regularizes; the mass-normalized
-    // default does (see README: it low-passes modes with λ above about 1/√λ_Lap).
+    // default does (docs/method.md "Regularized spectral reconstruction": it low-passes modes with λ above about 1/√λ_Lap).
     let (paper, normed) = (rms(&["--smoothness", "paper"]), rms(&[]));
     assert!(
         (paper - e32).abs() < 0.1 * e32,

@@ -44,7 +44,7 @@ fn shipped_model_is_the_documented_architecture_on_the_builtin_template() {
         "trained against another template"
     );
     assert_eq!(m.schedule.steps(), 1000);
-    // The training record in the README's CSV matches the one inside the model.
+    // The training record the docs chart (`assets/denoiser-training.csv`) matches the one inside the model.
     let csv = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/denoiser-training.csv"),
     )

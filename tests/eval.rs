@@ -1451,7 +1451,7 @@ fn a_rollout_keeps_a_gaits_pace_by_the_scale_of_each_later_window() {
 /// ARAP energy 0.64 → 0.38 on the one-file protocol. With O1's alignment the Sheep lies nearly in
 /// range, 4 entries held; the static spot cow, 12 held, is the body far out here, and its held
 /// walk is not drawn less crumpled — 0.085 against 0.054 — while on the farm files the clamp
-/// still pays: README "The shipped model".)
+/// still pays: docs/method.md "The shipped model".)
 #[test]
 fn a_condition_far_outside_the_training_range_is_held_within_it() {
     use spectralflow::denoiser::diffusion::clamp_condition;

@@ -194,8 +194,7 @@ fn tiny_dataset(policy: &'static str, frames: usize) -> spectralflow::data::data
         std: vec![1.0; k * 3],
         template_fingerprint: String::new(),
         features: "wks".into(),
-        zoomout_extrinsic: 0.0,
-        basis_transform: spectralflow::align::BasisTransform::FunctionalMap,
+        alignment: spectralflow::align::AlignRecipe::LEGACY,
         seconds: 0.0,
         notes: Vec::new(),
     }
@@ -227,83 +226,88 @@ fn data_set_windows_past_their_clip_are_an_error_not_a_panic() {
     }
 }
 
-/// The alignment's ZoomOut extrinsic weight and basis transform travel with the data set (what
-/// `eval` re-aligns its identities with): written, read back exactly, 0 and the functional map
-/// when the metadata lacks them (older sets); a negative or non-numeric weight or an unknown
-/// transform is an error naming the file.
+/// How a data set was aligned travels with it (what `eval` re-aligns its identities with, what
+/// a model trained on it records): written as the `alignment` entry and read back exactly. A
+/// set built on 2026-12-20/21 carries its two parts as entries of their own, each absent in
+/// older sets (weight 0, the functional map); a broken entry of either form is an error naming
+/// the file and the entry.
 #[test]
-fn a_data_sets_alignment_options_are_read_back_and_checked() {
+fn a_data_sets_alignment_recipe_is_read_back_and_checked() {
+    use spectralflow::align::{AlignRecipe, BasisTransform};
+    use std::collections::HashMap;
     let d = common::temp_dir("set-extrinsic");
     let p = d.join("x.safetensors");
+    let recipe = AlignRecipe {
+        zoomout_extrinsic: 0.5,
+        basis_transform: BasisTransform::Orthogonal,
+    };
     let mut ds = tiny_dataset("windows", 5);
-    ds.zoomout_extrinsic = 0.5;
-    ds.basis_transform = spectralflow::align::BasisTransform::Orthogonal;
+    ds.alignment = recipe;
     ds.save(&p).unwrap();
-    let set = spectralflow::denoiser::train::TrainingSet::open(&p).unwrap();
-    assert_eq!(
-        (set.zoomout_extrinsic, set.basis_transform),
-        (0.5, spectralflow::align::BasisTransform::Orthogonal)
-    );
-    // The same file with the metadata entry removed or broken.
+    let open = |q: &std::path::Path| spectralflow::denoiser::train::TrainingSet::open(q);
+    assert_eq!(open(&p).unwrap().alignment, recipe);
+    // The same file with its metadata edited (rewritten with the safetensors crate itself).
     let bytes = std::fs::read(&p).unwrap();
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
-    // (The entry renamed reads as an older set's, without it.)
-    let cases = [
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = header.metadata().clone().unwrap();
+    assert!(!meta.contains_key("zoomout_extrinsic") && !meta.contains_key("basis_transform"));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let q = d.join("edited.safetensors");
+    let with = |entries: &[(&str, &str)]| {
+        let mut m: HashMap<String, String> = meta.clone();
+        m.remove("alignment");
+        for (k, v) in entries {
+            m.insert(k.to_string(), v.to_string());
+        }
+        let out = safetensors::tensor::serialize(st.tensors(), Some(m)).unwrap();
+        std::fs::write(&q, out).unwrap();
+        open(&q)
+    };
+    let (zero, fmap) = (0.0, BasisTransform::FunctionalMap);
+    let older = [
+        (vec![], (zero, fmap)),
+        (vec![("zoomout_extrinsic", "0.5")], (0.5, fmap)),
         (
-            "\"zoomout_extrinsic\":\"0.5\"",
-            "\"zoomout_extrinsiX\":\"0.5\"",
-            None,
+            vec![("basis_transform", "orthogonal")],
+            (zero, BasisTransform::Orthogonal),
         ),
         (
-            "\"basis_transform\":\"orthogonal\"",
-            "\"basis_transforX\":\"orthogonal\"",
-            None,
-        ),
-        (
-            "\"zoomout_extrinsic\":\"0.5\"",
-            "\"zoomout_extrinsic\":\"-1\"",
-            Some("zoomout_extrinsic"),
-        ),
-        (
-            "\"zoomout_extrinsic\":\"0.5\"",
-            "\"zoomout_extrinsic\":\"half\"",
-            Some("zoomout_extrinsic"),
-        ),
-        (
-            "\"basis_transform\":\"orthogonal\"",
-            "\"basis_transform\":\"polar-ish\"",
-            Some("basis_transform"),
+            vec![
+                ("zoomout_extrinsic", "0.5"),
+                ("basis_transform", "orthogonal"),
+            ],
+            (0.5, BasisTransform::Orthogonal),
         ),
     ];
-    for (from, edit, want) in cases {
-        let h = header.replace(from, edit);
-        assert_ne!(h, header, "the metadata entry is where the test expects it");
-        let h = format!("{h:<width$}", width = n.max(h.len()));
-        let mut out = (h.len() as u64).to_le_bytes().to_vec();
-        out.extend_from_slice(h.as_bytes());
-        out.extend_from_slice(&bytes[8 + n..]);
-        let q = d.join("edited.safetensors");
-        std::fs::write(&q, &out).unwrap();
-        match (spectralflow::denoiser::train::TrainingSet::open(&q), want) {
-            // The entry's absence reads as an older set's: weight 0, or the functional map.
-            (Ok(set), None) if from.contains("zoomout") => assert_eq!(
-                (set.zoomout_extrinsic, set.basis_transform),
-                (0.0, spectralflow::align::BasisTransform::Orthogonal)
-            ),
-            (Ok(set), None) => assert_eq!(
-                (set.zoomout_extrinsic, set.basis_transform),
-                (0.5, spectralflow::align::BasisTransform::FunctionalMap)
-            ),
-            (Err(e), Some(w)) => assert!(
-                e.to_string().contains(w) && e.to_string().contains(q.to_str().unwrap()),
-                "{e}"
-            ),
-            (r, w) => panic!(
-                "{edit}: {:?} (expected an error naming {w:?})",
-                r.map(|s| s.zoomout_extrinsic)
-            ),
-        }
+    for (entries, (w, t)) in older {
+        let got = with(&entries).unwrap().alignment;
+        assert_eq!(
+            (got.zoomout_extrinsic, got.basis_transform),
+            (w, t),
+            "{entries:?}"
+        );
+    }
+    for (entries, named) in [
+        (vec![("alignment", "not json")], "alignment"),
+        (
+            vec![(
+                "alignment",
+                r#"{"zoomout_extrinsic":-1,"basis_transform":"fmap"}"#,
+            )],
+            "alignment",
+        ),
+        (vec![("zoomout_extrinsic", "-1")], "zoomout_extrinsic"),
+        (vec![("zoomout_extrinsic", "half")], "zoomout_extrinsic"),
+        (vec![("basis_transform", "polar-ish")], "basis_transform"),
+    ] {
+        let Err(e) = with(&entries) else {
+            panic!("{entries:?}: a broken recipe was read")
+        };
+        let e = e.to_string();
+        assert!(
+            e.contains(named) && e.contains(q.to_str().unwrap()),
+            "{entries:?}: {e}"
+        );
     }
 }
 

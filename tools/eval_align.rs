@@ -1,5 +1,5 @@
 //! `eval-align [--data DIR] [--models DIR] [--parts 1,2,3,4] [--extrinsic W] [--json]`: the correspondence and basis-alignment
-//! evaluation of the README.
+//! evaluation of docs/method.md ("Accuracy", "Consistency across species").
 //!
 //! 1. Lion → cat (`pyfm-cat-lion`): mean geodesic error ×100 on the unit-area cat (edge
 //!    Dijkstra) of the network path (smal.pth NN, then ZoomOut 30 → 100) and the WKS fallback,
@@ -23,6 +23,7 @@ use spectralflow::align::{self, geodesic, AlignOptions, Alignment, Descriptor, T
 use spectralflow::laplacian::{LaplacianOptions, Operators};
 use spectralflow::mesh::{shapes, Mesh, WeldOptions};
 use spectralflow::spectrum::{eigenbasis, EigenOptions, Eigenbasis};
+use spectralflow::util::tensors::{Dtype, TensorFile};
 
 #[derive(Parser)]
 struct Args {
@@ -40,7 +41,7 @@ struct Args {
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
     parts: Vec<u32>,
     /// ZoomOut's extrinsic weight (`AlignOptions::zoomout_extrinsic`; default the library's,
-    /// 0.5; 0: intrinsic only, the README's older tables).
+    /// 0.5; 0: intrinsic only, docs/method.md's older tables).
     #[arg(long, default_value_t = spectralflow::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = spectralflow::cli::align::nonnegative_weight)]
     extrinsic: f64,
     /// Print one JSON object instead of tables.
@@ -158,15 +159,12 @@ fn main() {
             .collect();
         let (lops, lbasis) = basis_of(&lion);
         let golden = args.models.join("ulrssm/golden/cat-lion.safetensors");
-        let bytes = std::fs::read(&golden).unwrap_or_else(|e| panic!("{}: {e}", golden.display()));
-        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let st = TensorFile::open(&golden).unwrap_or_else(|e| panic!("{e}"));
         let gmap = |k: &str| -> Vec<u32> {
-            st.tensor(k)
-                .unwrap()
-                .data()
-                .chunks_exact(4)
-                .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as u32)
-                .collect()
+            let t = st
+                .tensor(k, &[Dtype::I32, Dtype::I64], "")
+                .unwrap_or_else(|e| panic!("{e}"));
+            t.data.iter().map(|&x| x as u32).collect()
         };
         let mut rows = Vec::new();
         for (name, d) in paths {

@@ -6,17 +6,14 @@
 //! fresh clone that has no network weights. The aligned basis is rebuilt as `φ T S` from the
 //! mesh's own basis, which is deterministic for a given mesh.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use faer::Mat;
-use safetensors::tensor::{Dtype, TensorView};
-use safetensors::SafeTensors;
 
 use super::orient::Similarity;
 use super::{AlignRecipe, Alignment};
-use crate::denoiser::weights::decode;
 use crate::spectrum::Eigenbasis;
+use crate::util::tensors::{Dtype, TensorError, TensorFile, TensorWriter};
 
 /// The stored parts of an [`Alignment`].
 #[derive(Clone, Debug)]
@@ -37,12 +34,24 @@ pub struct CachedAlignment {
     pub recipe: AlignRecipe,
 }
 
+/// The format tag in the metadata.
+const FORMAT: &str = "spectralflow-alignment-1";
+
 /// A cache file that cannot be used.
 #[derive(Debug, thiserror::Error)]
 #[error("{path}: {what}")]
 pub struct CacheError {
     pub path: PathBuf,
     pub what: String,
+}
+
+impl From<TensorError> for CacheError {
+    fn from(e: TensorError) -> Self {
+        CacheError {
+            path: e.path().to_path_buf(),
+            what: e.what(),
+        }
+    }
 }
 
 impl CachedAlignment {
@@ -100,101 +109,47 @@ impl CachedAlignment {
         })
     }
 
-    pub fn save(&self, path: &Path) -> std::io::Result<()> {
+    pub fn save(&self, path: &Path) -> Result<(), TensorError> {
         let k = self.t.nrows();
-        let c = self.shape_feature.ncols();
-        let row_major = |m: &Mat<f64>| -> Vec<u8> {
-            (0..m.nrows())
-                .flat_map(|i| (0..m.ncols()).map(move |j| (i, j)))
-                .flat_map(|(i, j)| m[(i, j)].to_le_bytes())
-                .collect()
-        };
-        let (tb, fb) = (row_major(&self.t), row_major(&self.shape_feature));
-        let sb: Vec<u8> = self.signs.iter().flat_map(|x| x.to_le_bytes()).collect();
         let o = &self.orientation;
-        let ob: Vec<u8> = o
-            .rotation
-            .iter()
-            .flatten()
+        let orientation: Vec<f64> = (o.rotation.iter().flatten())
             .chain([o.scale].iter())
             .chain(o.translation.iter())
-            .flat_map(|x| x.to_le_bytes())
+            .copied()
             .collect();
-        let tensors = vec![
-            ("t", TensorView::new(Dtype::F64, vec![k, k], &tb).unwrap()),
-            ("signs", TensorView::new(Dtype::F64, vec![k], &sb).unwrap()),
-            (
-                "shape_feature",
-                TensorView::new(Dtype::F64, vec![k, c], &fb).unwrap(),
-            ),
-            (
-                "orientation",
-                TensorView::new(Dtype::F64, vec![13], &ob).unwrap(),
-            ),
-        ];
-        let meta: HashMap<String, String> = [
-            ("format", "spectralflow-alignment-1".to_string()),
-            ("fingerprint", self.fingerprint.clone()),
-            ("descriptor", self.descriptor.clone()),
-            ("condition_number", self.condition_number.to_string()),
-            ("symmetry_flip", self.symmetry_flip.to_string()),
-            (
-                "descriptor_similarity",
-                self.descriptor_similarity
-                    .map(|x| x.to_string())
-                    .unwrap_or_default(),
-            ),
-            ("alignment", self.recipe.to_json()),
-        ]
-        .into_iter()
-        .map(|(a, b)| (a.to_string(), b))
-        .collect();
-        let bytes =
-            safetensors::tensor::serialize(tensors, Some(meta)).map_err(std::io::Error::other)?;
-        crate::util::write::write_atomic(path, |w| w.write_all(&bytes))
+        let similarity = (self.descriptor_similarity)
+            .map(|x| x.to_string())
+            .unwrap_or_default();
+        TensorWriter::new()
+            .mat("t", self.t.as_ref())
+            .f64("signs", &[k], &self.signs)
+            .mat("shape_feature", self.shape_feature.as_ref())
+            .f64("orientation", &[13], &orientation)
+            .meta("format", FORMAT)
+            .meta("fingerprint", self.fingerprint.clone())
+            .meta("descriptor", self.descriptor.clone())
+            .meta("condition_number", self.condition_number.to_string())
+            .meta("symmetry_flip", self.symmetry_flip.to_string())
+            .meta("descriptor_similarity", similarity)
+            .meta("alignment", self.recipe.to_json())
+            .write(path)
     }
 
     pub fn load(path: &Path) -> Result<CachedAlignment, CacheError> {
-        let bytes = std::fs::read(path).map_err(|e| CacheError {
-            path: path.to_path_buf(),
-            what: e.to_string(),
-        })?;
-        Self::from_bytes(&bytes, path)
+        Self::from_file(&TensorFile::open(path)?)
     }
 
     /// As [`CachedAlignment::load`], from bytes in memory (`path` names them in errors).
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<CachedAlignment, CacheError> {
-        let err = |what: String| CacheError {
-            path: path.to_path_buf(),
-            what,
-        };
-        let (_, meta) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| err(format!("not a safetensors file ({e})")))?;
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| err(format!("not a safetensors file ({e})")))?;
-        let md = meta.metadata().clone().unwrap_or_default();
-        if md.get("format").map(String::as_str) != Some("spectralflow-alignment-1") {
-            return Err(err(
-                "metadata `format` must be `spectralflow-alignment-1`".into()
-            ));
-        }
+        Self::from_file(&TensorFile::from_bytes(path, bytes)?)
+    }
+
+    fn from_file(file: &TensorFile) -> Result<CachedAlignment, CacheError> {
+        let err = |what: String| CacheError::from(file.error(what));
+        file.check_format(FORMAT)?;
         let get = |name: &str, rank: usize| -> Result<(Vec<usize>, Vec<f64>), CacheError> {
-            let t = st
-                .tensor(name)
-                .map_err(|_| err(format!("tensor `{name}` is missing")))?;
-            let v = decode(&t).ok_or_else(|| {
-                err(format!(
-                    "tensor `{name}`: dtype {:?}, expected a float",
-                    t.dtype()
-                ))
-            })?;
-            if t.shape().len() != rank || v.iter().any(|x| !x.is_finite()) {
-                return Err(err(format!(
-                    "tensor `{name}`: shape {:?}, expected rank {rank} and finite values",
-                    t.shape()
-                )));
-            }
-            Ok((t.shape().to_vec(), v))
+            let t = file.tensor_of_rank(name, rank, &[Dtype::F64, Dtype::F32], "")?;
+            Ok((t.shape, t.data))
         };
         let (ts, tv) = get("t", 2)?;
         let (ss, sv) = get("signs", 1)?;
@@ -204,6 +159,7 @@ impl CachedAlignment {
         if ts[1] != k || ss[0] != k || fs[0] != k || os[0] != 13 {
             return Err(err(format!("shapes t {ts:?}, signs {ss:?}, shape_feature {fs:?}, orientation {os:?}: expected [k, k], [k], [k, C], [13]")));
         }
+        let md = file.metadata();
         let recipe = match md.get("alignment") {
             None => AlignRecipe::LEGACY,
             Some(s) => AlignRecipe::from_json(s).map_err(err)?,

@@ -27,7 +27,7 @@
 //!    `φ T` with it would mix the indices.) `Π` is either the soft map
 //!    `softmax_rows(cos-sim / τ)`, τ = 0.07, streamed in row blocks under a memory budget
 //!    ([`Transfer::Soft`]), or the refined point map as a one-hot `Π` ([`Transfer::PointMap`],
-//!    the default: it measured better, see the README).
+//!    the default: it measured better, docs/method.md "Basis alignment").
 //!    With [`BasisTransform::Orthogonal`], `T` is replaced by its nearest orthogonal matrix
 //!    (the polar factor), so that `φ̃` stays M-orthonormal where the map is poor.
 //! 7. **`S`** (Eq. 1): `s_i = sign Σ_p m_p φ̃_i(p) φ_ref,i(q_p)` over the matched pairs `(p, q_p)`
@@ -295,7 +295,7 @@ impl Template {
 /// aligned for it with that, whatever the default). 0.5 puts 94–100% of every Quaternius
 /// animal's vertices away from its middle on the right front/back half of the template
 /// (intrinsic: 70% for the Wolf, 74% the Fox, 84% the Bull) and brings the dog-like animals'
-/// rest coefficients 4–7× closer together (README "Alignment", "ZoomOut with an extrinsic
+/// rest coefficients 4–7× closer together (docs/method.md "Basis alignment", "ZoomOut with an extrinsic
 /// term").
 pub const DEFAULT_ZOOMOUT_EXTRINSIC: f64 = 0.5;
 
@@ -318,6 +318,14 @@ impl AlignRecipe {
         zoomout_extrinsic: 0.0,
         basis_transform: BasisTransform::FunctionalMap,
     };
+
+    /// The recipe `opts` align with.
+    pub fn of(opts: &AlignOptions) -> AlignRecipe {
+        AlignRecipe {
+            zoomout_extrinsic: opts.zoomout_extrinsic,
+            basis_transform: opts.basis_transform,
+        }
+    }
 
     /// `opts` with this recipe.
     pub fn apply(self, opts: &mut AlignOptions) {
@@ -366,7 +374,7 @@ impl AlignRecipe {
 /// shipped model's data. With the extrinsic map the functional map of some bodies is
 /// ill-conditioned (the Khronos Fox 1,030, the Donkey 1,935, the morph Parrot 1.4e6), and a
 /// model trained on it drew motions that the restoration then bent along the directions such a
-/// basis barely spans (README "The orthogonal basis transform").
+/// basis barely spans (docs/method.md "The orthogonal basis transform").
 pub const DEFAULT_BASIS_TRANSFORM: BasisTransform = BasisTransform::Orthogonal;
 
 /// The result of aligning one shape to the template.
@@ -393,7 +401,7 @@ pub struct Alignment {
     pub soft_max_probability: Option<f64>,
     /// Network path: the mean cosine similarity between each input vertex's descriptor and its
     /// nearest template descriptor — how much the input looks like the template to the network
-    /// (the `animate` confidence; measured values in the README).
+    /// (the `animate` confidence; measured values in docs/cli.md "Correspondence confidence").
     pub descriptor_similarity: Option<f64>,
     pub seconds_features: f64,
     pub seconds_fmap: f64,

@@ -1,12 +1,11 @@
 //! `spectralflow align MESH --template TEMPLATE [--features PATH.pth | --features wks] [--k 32]
 //! [--up y] [--map-out FILE] [--out FILE.safetensors] [--json]`
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::util::tensors::TensorWriter;
 use clap::ValueEnum;
-use safetensors::tensor::{Dtype, TensorView};
 use serde_json::json;
 
 use super::progress::Progress;
@@ -38,12 +37,12 @@ pub struct AlignArgs {
     /// ZoomOut's extrinsic term: the weight of the vertex positions (carried into the template's
     /// frame by a similarity fitted on the initial map) beside the spectral embedding in its
     /// nearest-neighbour searches (0: intrinsic only; 0.5 puts 99% of the Wolf's vertices on the
-    /// right front/back half of the template against 70%: README "Alignment").
+    /// right front/back half of the template against 70%: docs/method.md "Basis alignment").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = nonnegative_weight)]
     pub zoomout_extrinsic: f64,
     /// `T` of the aligned basis `φ̃ = φ T S`: the functional map itself (`fmap`, the paper's) or
     /// its nearest orthogonal matrix (`orthogonal`: `φ̃` stays M-orthonormal where the map is
-    /// poor; README "Alignment").
+    /// poor; docs/method.md "Basis alignment").
     #[arg(long, default_value = crate::align::DEFAULT_BASIS_TRANSFORM.name(), value_parser = basis_transform)]
     pub basis_transform: crate::align::BasisTransform,
     /// Write, for each vertex of MESH in its file order, the 0-based TEMPLATE vertex (file order).
@@ -278,83 +277,26 @@ pub fn write_alignment(
     al: &Alignment,
     descriptor: &Descriptor,
 ) -> Result<(), CliError> {
-    let rows = |m: &faer::Mat<f64>| -> Vec<u8> {
-        (0..m.nrows())
-            .flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)]))
-            .flat_map(|v| v.to_le_bytes())
-            .collect()
-    };
-    let aligned = rows(&al.aligned);
-    let t = rows(&al.t);
-    let f = rows(&al.shape_feature);
-    let signs: Vec<u8> = al.signs.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let mass: Vec<u8> = input
-        .ops
-        .mass
-        .iter()
-        .flat_map(|v| v.to_le_bytes())
-        .collect();
-    let p2p: Vec<u8> = al
-        .p2p
-        .iter()
-        .flat_map(|&v| (v as i64).to_le_bytes())
-        .collect();
-    let wm: Vec<u8> = input
-        .mesh
-        .weld_map
-        .iter()
-        .flat_map(|&v| (v as i64).to_le_bytes())
-        .collect();
-    let (n, k, d) = (
-        al.aligned.nrows(),
-        al.aligned.ncols(),
-        al.shape_feature.ncols(),
-    );
-    let tensors: Vec<(&str, TensorView<'_>)> = vec![
-        (
-            "aligned_basis",
-            TensorView::new(Dtype::F64, vec![n, k], &aligned).expect("shape"),
-        ),
-        (
-            "t",
-            TensorView::new(Dtype::F64, vec![k, k], &t).expect("shape"),
-        ),
-        (
-            "signs",
-            TensorView::new(Dtype::F64, vec![k], &signs).expect("shape"),
-        ),
-        (
-            "shape_feature",
-            TensorView::new(Dtype::F64, vec![k, d], &f).expect("shape"),
-        ),
-        (
-            "mass",
-            TensorView::new(Dtype::F64, vec![n], &mass).expect("shape"),
-        ),
-        (
-            "p2p",
-            TensorView::new(Dtype::I64, vec![n], &p2p).expect("shape"),
-        ),
-        (
+    let index = |v: &[u32]| -> Vec<i64> { v.iter().map(|&x| x as i64).collect() };
+    let (n, k) = (al.aligned.nrows(), al.aligned.ncols());
+    TensorWriter::new()
+        .mat("aligned_basis", al.aligned.as_ref())
+        .mat("t", al.t.as_ref())
+        .f64("signs", &[k], &al.signs)
+        .mat("shape_feature", al.shape_feature.as_ref())
+        .f64("mass", &[n], &input.ops.mass)
+        .i64("p2p", &[n], &index(&al.p2p))
+        .i64(
             "weld_map",
-            TensorView::new(Dtype::I64, vec![input.mesh.weld_map.len()], &wm).expect("shape"),
-        ),
-    ];
-    let meta: HashMap<String, String> = [
-        ("format", "spectralflow-alignment-1".to_string()),
-        ("k", k.to_string()),
-        ("features", descriptor.name()),
-        ("condition_number", al.condition_number.to_string()),
-        ("symmetry_flip", al.symmetry_flip.to_string()),
-        ("source", input.mesh.source.display().to_string()),
-    ]
-    .into_iter()
-    .map(|(a, b)| (a.to_string(), b))
-    .collect();
-    let bytes = safetensors::tensor::serialize(tensors, Some(meta))
-        .map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
-    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write {
-        path: path.to_path_buf(),
-        source: e,
-    })
+            &[input.mesh.weld_map.len()],
+            &index(&input.mesh.weld_map),
+        )
+        .meta("format", "spectralflow-alignment-1")
+        .meta("k", k.to_string())
+        .meta("features", descriptor.name())
+        .meta("condition_number", al.condition_number.to_string())
+        .meta("symmetry_flip", al.symmetry_flip.to_string())
+        .meta("source", input.mesh.source.display().to_string())
+        .write(path)?;
+    Ok(())
 }

@@ -15,6 +15,7 @@ use crate::align::{AlignOptions, Template};
 use crate::data::actions::Vocabulary;
 use crate::data::dataset::{build, BuildOptions};
 use crate::mesh::{Mesh, WeldOptions};
+use crate::util::tensors::{Dtype, TensorFile};
 
 #[derive(clap::Subcommand, Debug)]
 pub enum DatasetCommand {
@@ -67,7 +68,7 @@ pub struct BuildArgs {
     pub vocabulary: Option<PathBuf>,
     /// ZoomOut's extrinsic weight in every alignment (`align --zoomout-extrinsic`; stored in the
     /// data set and in a model trained on it, so `eval` and `animate` align meshes the same way;
-    /// 0: intrinsic only, the data of models before O1; 0.5: the shipped model's, README
+    /// 0: intrinsic only, the data of models before O1; 0.5: the shipped model's, docs/method.md
     /// "ZoomOut with an extrinsic term").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = super::align::nonnegative_weight)]
     pub zoomout_extrinsic: f64,
@@ -160,10 +161,7 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
     )
     .map_err(|e| CliError::Failed(e.to_string()))?;
     progress.stage(&format!("writing {}", a.out.display()));
-    ds.save(&a.out).map_err(|e| CliError::Write {
-        path: a.out.clone(),
-        source: e,
-    })?;
+    ds.save(&a.out)?;
     progress.finish();
     let unknown: Vec<String> = ds
         .clips
@@ -209,25 +207,17 @@ fn run_build(a: &BuildArgs) -> Result<(), CliError> {
 }
 
 fn run_stats(a: &StatsArgs) -> Result<(), CliError> {
+    let file = TensorFile::open(&a.file)?;
     let bad = |what: String| CliError::Failed(format!("{}: {what}", a.file.display()));
-    let bytes = std::fs::read(&a.file).map_err(|e| bad(e.to_string()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
-        .map_err(|e| bad(format!("not a safetensors file ({e})")))?;
-    let meta = meta.metadata().clone().unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some("spectralflow-dataset-1") {
+    if file.meta("format") != Some("spectralflow-dataset-1") {
         return Err(bad(
             "not a spectralflow data set (metadata format ≠ spectralflow-dataset-1)".into(),
         ));
     }
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let meta = file.metadata();
     let ints = |name: &str| -> Result<Vec<i64>, CliError> {
-        let t = st
-            .tensor(name)
-            .map_err(|e| bad(format!("tensor {name}: {e}")))?;
-        Ok(t.data()
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
-            .collect())
+        let t = file.tensor(name, &[Dtype::I64], "")?;
+        Ok(t.data.into_iter().map(|x| x as i64).collect())
     };
     let labels: Vec<String> =
         serde_json::from_str(meta.get("vocabulary").map(String::as_str).unwrap_or("[]"))

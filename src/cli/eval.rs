@@ -244,8 +244,8 @@ pub fn run_eval(args: &EvalArgs) -> Result<(), CliError> {
     progress.stage("loading the model, the recognizer and the data set");
     let (model, rec) = g.load()?;
     let set = open_set(&args.dataset)?;
-    if set.align_recipe() != model.alignment {
-        return Err(failed(format!("{} was aligned with {}, but {} was trained on data aligned with {}: its coefficients would not mean what the model learned", args.dataset.display(), set.align_recipe().describe(), g.model.display(), model.alignment.describe())));
+    if set.alignment != model.alignment {
+        return Err(failed(format!("{} was aligned with {}, but {} was trained on data aligned with {}: its coefficients would not mean what the model learned", args.dataset.display(), set.alignment.describe(), g.model.display(), model.alignment.describe())));
     }
     let mut windows = match args.split {
         Split::Val => set.heldout.clone(),

@@ -232,6 +232,8 @@ pub enum CliError {
     },
     #[error(transparent)]
     Pipeline(#[from] crate::pipeline::PipelineError),
+    #[error(transparent)]
+    Tensors(#[from] crate::util::tensors::TensorError),
     /// A command line that asks for something impossible (exit code 2).
     #[error("{0}")]
     Usage(String),

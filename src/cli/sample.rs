@@ -9,12 +9,11 @@
 //! (de-normalized `ΔĈ_t`), `coefficients` `[N, F, k, 3]` (`Ĉ_t = Ĉ_0 + ΔĈ_t`) and `c0`
 //! `[k, 3]`. Decoding them to meshes is `spectralflow animate`'s job.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crate::util::tensors::TensorWriter;
 use clap::ValueEnum;
-use safetensors::tensor::{Dtype, TensorView};
 use serde_json::json;
 
 use super::progress::Progress;
@@ -73,7 +72,7 @@ pub struct SamplerArgs {
     pub rest_guidance: Option<f64>,
     /// The guidance scale of each window after the first, drawn from the motion's own last
     /// frame (default `--guidance`, else `pipeline::DEFAULT_ROLLOUT_GUIDANCE`, 1.5: at 1 the
-    /// shipped model's walk fades there on unseen bodies; README "Where windows join").
+    /// shipped model's walk fades there on unseen bodies; docs/evaluation.md "Where windows join").
     #[arg(long)]
     pub rollout_guidance: Option<f64>,
     #[arg(long, default_value_t = 0)]
@@ -89,32 +88,32 @@ pub struct SamplerArgs {
     /// Restore the first frame's isometry in every generated frame with this weight μ on staying
     /// near the sample (`reconstruct::isometry`; 0: off), then smooth in time. With the default
     /// ARAP kind μ is the weakest weight tried: it is lowered tenfold while the motion's mean
-    /// ARAP energy stays above `--isometry-target` (README, "The motion diagnosis").
+    /// ARAP energy stays above `--isometry-target` (docs/evaluation.md, "The motion diagnosis").
     #[arg(long, default_value_t = 10.0)]
     pub isometry: f64,
     /// The ARAP kind's bound on a motion's mean ARAP energy (0: μ fixed). 0.03 is the real run's
     /// and jump's in the training data (0.031); with the shipped model O1 it keeps every farm
     /// file within 3× of its real motion's ARAP (0.06: the farm Horse 5.2×) at the same
-    /// recognition, FID and RMSE (README "The shipped model"; 0.06 was P4's).
+    /// recognition, FID and RMSE (docs/method.md "The shipped model"; 0.06 was P4's).
     #[arg(long, default_value_t = 0.03)]
     pub isometry_target: f64,
     /// The ARAP kind's bound for a motion the model drew crumpled (0: `--isometry-target` for
     /// every motion): above `--isometry-onset` the bound falls inversely with the drawn energy,
-    /// down to this (`IsometryOptions::bound_for`; README "Holding crumpled draws tighter").
+    /// down to this (`IsometryOptions::bound_for`; docs/evaluation.md "Holding crumpled draws tighter").
     #[arg(long, default_value_t = 0.02)]
     pub isometry_strict: f64,
     /// The drawn ARAP energy above which the bound tightens toward `--isometry-strict`, for a
     /// motion whose condition lies in range (`--isometry-held-onset` for the others). 0.1 lets
     /// 97% of F3's in-distribution draws keep `--isometry-target`; 0.05 for every motion costs
     /// the shipped model's in-distribution FID 1.22× → 1.37× the real floor for nothing the
-    /// held onset does not give (README "Holding crumpled draws tighter", "Holding bodies off
+    /// held onset does not give (docs/evaluation.md "Holding crumpled draws tighter", "Holding bodies off
     /// the data tighter").
     #[arg(long, default_value_t = 0.1)]
     pub isometry_onset: f64,
     /// `--isometry-onset` for a motion whose condition `--condition-clamp` held in range (the
     /// body or its pose off the model's data): 0.05 holds every farm file within 3× of its
     /// real motion's ARAP, where 0.1 (the rule before session 22: one onset for every motion)
-    /// leaves the Cow at 3.9× (README "Holding bodies off the data tighter").
+    /// leaves the Cow at 3.9× (docs/evaluation.md "Holding bodies off the data tighter").
     #[arg(long, default_value_t = 0.05)]
     pub isometry_held_onset: f64,
     /// The energy `--isometry` restores: the ARAP energy on every edge of the mesh (`arap`), or
@@ -124,18 +123,18 @@ pub struct SamplerArgs {
     pub isometry_kind: crate::reconstruct::isometry::IsometryKind,
     /// Past the model's window: chain the windows as drawn and restore the whole motion at the
     /// end (`raw`), or start each window from the restored last frame of the one before
-    /// (`restored`: less distortion from the rest pose, lower recognition; README "Rollouts").
+    /// (`restored`: less distortion from the rest pose, lower recognition; docs/evaluation.md "Rollouts").
     #[arg(long, value_enum, default_value_t = Chain::Raw)]
     pub chain: Chain,
     /// Past the model's window: ease each later window in over this many frames, so that its
     /// first step carries on the step before it and the jolt the model draws there is spread
-    /// out (`denoiser::diffusion::ease_seam`; 0: joined as drawn; README "Where windows join").
+    /// out (`denoiser::diffusion::ease_seam`; 0: joined as drawn; docs/evaluation.md "Where windows join").
     #[arg(long, default_value_t = crate::denoiser::diffusion::DEFAULT_SEAM_EASE)]
     pub seam_ease: usize,
     /// Past the model's window, for a gait (walk, run, swim, fly): the guidance scales a later
     /// window may be drawn at so that it keeps the pace of the window before it (within
     /// `--pace-tolerance`), tried from the rollout guidance on
-    /// (`denoiser::diffusion::draw_at_pace`; README "Keeping the pace"). Default 1,1.5,2,2.5,
+    /// (`denoiser::diffusion::draw_at_pace`; docs/evaluation.md "Keeping the pace"). Default 1,1.5,2,2.5,
     /// unless `--guidance` or `--rollout-guidance` fixes the scale.
     #[arg(long, value_delimiter = ',', conflicts_with = "no_pace")]
     pub pace_scales: Option<Vec<f64>>,
@@ -148,7 +147,7 @@ pub struct SamplerArgs {
     /// Hold each entry of the denoiser's normalized condition (the first frame's coefficients,
     /// in training standard deviations) within ±Z (0: as it is). Some bodies' rest coefficients
     /// lie 17–18 deviations out (the farm Sheep, the Pug) and the model's motion for them
-    /// crumples (`denoiser::diffusion::clamp_condition`; README "Holding the condition in range").
+    /// crumples (`denoiser::diffusion::clamp_condition`; docs/evaluation.md "Holding the condition in range").
     #[arg(long, default_value_t = crate::denoiser::diffusion::DEFAULT_CONDITION_CLAMP)]
     pub condition_clamp: f64,
 }
@@ -357,51 +356,38 @@ pub fn run(args: &SampleArgs) -> Result<(), CliError> {
         .enumerate()
         .map(|(i, d)| d + c0[i % (k * 3)])
         .collect();
-    let bytes =
-        |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| (*x as f32).to_le_bytes()).collect() };
-    let (bd, bc, b0) = (bytes(delta), bytes(&coeffs), bytes(c0));
-    let tensors = vec![
-        (
-            "delta",
-            TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bd).unwrap(),
-        ),
-        (
-            "coefficients",
-            TensorView::new(Dtype::F32, vec![n, frames, k, 3], &bc).unwrap(),
-        ),
-        ("c0", TensorView::new(Dtype::F32, vec![k, 3], &b0).unwrap()),
-    ];
     let sampler = request.sampler;
-    let meta: HashMap<String, String> = [
-        ("format", "spectralflow-motion-1".to_string()),
-        ("model", a.model.display().to_string()),
-        ("mesh", args.mesh.display().to_string()),
-        ("action", motion.action.clone()),
-        ("sampler", format!("{sampler:?}")),
-        ("guidance", request.guidance.to_string()),
-        ("rest_guidance", request.rest_guidance().to_string()),
-        ("rollout_guidance", request.rollout_guidance().to_string()),
-        ("seam_ease", request.seam_ease.to_string()),
-        ("pace", serde_json::to_string(&request.pace).unwrap()),
-        ("window_guidance", serde_json::to_string(&motion.window_guidance).unwrap()),
-        ("condition_clamp", serde_json::to_string(&request.condition_clamp).unwrap()),
-        ("seed", a.draw.seed.to_string()),
-        ("template_fingerprint", animator.model.template_fingerprint.clone()),
-        ("orientation", serde_json::to_string(&json!({"rotation": prep.alignment.orientation.rotation, "scale": prep.alignment.orientation.scale, "translation": prep.alignment.orientation.translation})).unwrap()),
-    ]
-    .into_iter()
-    .map(|(x, y)| (x.to_string(), y))
-    .collect();
-    let out = safetensors::tensor::serialize(tensors, Some(meta)).map_err(|e| CliError::Write {
-        path: args.out.clone(),
-        source: std::io::Error::other(e.to_string()),
-    })?;
-    crate::util::write::write_atomic(&args.out, |w| w.write_all(&out)).map_err(|source| {
-        CliError::Write {
-            path: args.out.clone(),
-            source,
-        }
-    })?;
+    let orientation = &prep.alignment.orientation;
+    let orientation = json!({"rotation": orientation.rotation, "scale": orientation.scale, "translation": orientation.translation});
+    TensorWriter::new()
+        .f32("delta", &[n, frames, k, 3], delta)
+        .f32("coefficients", &[n, frames, k, 3], &coeffs)
+        .f32("c0", &[k, 3], c0)
+        .meta("format", "spectralflow-motion-1")
+        .meta("model", a.model.display().to_string())
+        .meta("mesh", args.mesh.display().to_string())
+        .meta("action", motion.action.clone())
+        .meta("sampler", format!("{sampler:?}"))
+        .meta("guidance", request.guidance.to_string())
+        .meta("rest_guidance", request.rest_guidance().to_string())
+        .meta("rollout_guidance", request.rollout_guidance().to_string())
+        .meta("seam_ease", request.seam_ease.to_string())
+        .meta("pace", serde_json::to_string(&request.pace).unwrap())
+        .meta(
+            "window_guidance",
+            serde_json::to_string(&motion.window_guidance).unwrap(),
+        )
+        .meta(
+            "condition_clamp",
+            serde_json::to_string(&request.condition_clamp).unwrap(),
+        )
+        .meta("seed", a.draw.seed.to_string())
+        .meta(
+            "template_fingerprint",
+            animator.model.template_fingerprint.clone(),
+        )
+        .meta("orientation", orientation.to_string())
+        .write(&args.out)?;
     progress.finish();
     // Motion size: RMS of ΔĈ per frame, in the template's units (coefficients).
     let rms = (delta.iter().map(|d| d * d).sum::<f64>() / delta.len() as f64).sqrt();

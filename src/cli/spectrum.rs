@@ -1,10 +1,9 @@
 //! `spectralflow spectrum MESH [--k 32] [--out FILE.safetensors] [--json]`
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use safetensors::tensor::{Dtype, TensorView};
+use crate::util::tensors::TensorWriter;
 use serde_json::json;
 
 use super::progress::Progress;
@@ -12,7 +11,6 @@ use super::{CliError, GeometryArgs};
 use crate::laplacian::Operators;
 use crate::mesh::{Mesh, RawMesh};
 use crate::spectrum::{eigenbasis_with_progress, EigenOptions, Eigenbasis};
-use crate::util::write::write_atomic;
 
 #[derive(clap::Args, Debug)]
 pub struct SpectrumArgs {
@@ -154,52 +152,20 @@ pub fn run(a: &SpectrumArgs) -> Result<(), CliError> {
 /// i64: the welded vertex of each file vertex); metadata: k, laplacian, normalization, source.
 pub fn write_basis(path: &Path, an: &Analyzed) -> Result<(), CliError> {
     let (n, k) = (an.basis.vectors.nrows(), an.basis.vectors.ncols());
-    let basis: Vec<u8> = (0..n)
-        .flat_map(|i| (0..k).map(move |j| (i, j)))
-        .flat_map(|(i, j)| an.basis.vectors[(i, j)].to_le_bytes())
-        .collect();
-    let eig: Vec<u8> = an
-        .basis
-        .values
-        .iter()
-        .flat_map(|v| v.to_le_bytes())
-        .collect();
-    let mass: Vec<u8> = an.ops.mass.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let wm: Vec<u8> = an
-        .mesh
-        .weld_map
-        .iter()
-        .flat_map(|&v| (v as i64).to_le_bytes())
-        .collect();
-    fn view(shape: Vec<usize>, dt: Dtype, data: &[u8]) -> TensorView<'_> {
-        TensorView::new(dt, shape, data).expect("consistent tensor")
-    }
-    let tensors = vec![
-        ("basis", view(vec![n, k], Dtype::F64, &basis)),
-        ("eigenvalues", view(vec![k], Dtype::F64, &eig)),
-        ("mass", view(vec![n], Dtype::F64, &mass)),
-        (
-            "weld_map",
-            view(vec![an.mesh.weld_map.len()], Dtype::I64, &wm),
-        ),
-    ];
+    let weld_map: Vec<i64> = an.mesh.weld_map.iter().map(|&v| v as i64).collect();
     let nz = an.mesh.normalization;
-    let meta: HashMap<String, String> = [
-        ("format", "spectralflow-basis-1".to_string()),
-        ("k", k.to_string()),
-        ("laplacian", an.ops.kind.name().to_string()),
-        ("mass", "lumped-barycentric".to_string()),
-        ("center", format!("{:?}", nz.center)),
-        ("scale", nz.scale.to_string()),
-        ("source", an.mesh.source.display().to_string()),
-    ]
-    .into_iter()
-    .map(|(a, b)| (a.to_string(), b))
-    .collect();
-    let bytes = safetensors::tensor::serialize(tensors, Some(meta))
-        .map_err(|e| CliError::Failed(format!("{}: {e}", path.display())))?;
-    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| CliError::Write {
-        path: path.to_path_buf(),
-        source: e,
-    })
+    TensorWriter::new()
+        .mat("basis", an.basis.vectors.as_ref())
+        .f64("eigenvalues", &[k], &an.basis.values)
+        .f64("mass", &[n], &an.ops.mass)
+        .i64("weld_map", &[weld_map.len()], &weld_map)
+        .meta("format", "spectralflow-basis-1")
+        .meta("k", k.to_string())
+        .meta("laplacian", an.ops.kind.name())
+        .meta("mass", "lumped-barycentric")
+        .meta("center", format!("{:?}", nz.center))
+        .meta("scale", nz.scale.to_string())
+        .meta("source", an.mesh.source.display().to_string())
+        .write(path)?;
+    Ok(())
 }

@@ -33,6 +33,7 @@ use crate::mesh::load_raw;
 use crate::mesh::{Mesh, MeshError, WeldOptions};
 use crate::reconstruct::{ReconstructError, Reconstructor, SmoothnessTerm};
 use crate::spectrum::{eigenbasis, EigenOptions, Eigenbasis, SpectrumError};
+use crate::util::tensors::{TensorError, TensorWriter};
 
 /// Errors of the builder; each names its source.
 #[derive(Debug, thiserror::Error)]
@@ -200,10 +201,9 @@ pub struct Dataset {
     pub std: Vec<f32>,
     pub template_fingerprint: String,
     pub features: String,
-    /// ZoomOut's extrinsic weight in the alignments ([`crate::align::AlignOptions::zoomout_extrinsic`]).
-    pub zoomout_extrinsic: f64,
-    /// The alignments' `T` ([`crate::align::AlignOptions::basis_transform`]).
-    pub basis_transform: crate::align::BasisTransform,
+    /// How its identities were aligned (`alignment` metadata): what a model trained on it
+    /// records and `eval` re-aligns them with.
+    pub alignment: crate::align::AlignRecipe,
     pub seconds: f64,
     /// What the builder noticed and did on its own: clips borrowed from a rig by joint name,
     /// clip-less bodies left out, bodies that look like bipeds.
@@ -811,8 +811,7 @@ pub fn build(
         std,
         template_fingerprint: fingerprint(&template.mesh),
         features: descriptor.name(),
-        zoomout_extrinsic: opts.align.zoomout_extrinsic,
-        basis_transform: opts.align.basis_transform,
+        alignment: crate::align::AlignRecipe::of(&opts.align),
         seconds: t0.elapsed().as_secs_f64(),
         notes,
     })
@@ -821,13 +820,6 @@ pub fn build(
 // ---------------------------------------------------------------------------------------------
 // File format
 
-fn f32_bytes(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
-    v.into_iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-fn i64_bytes(v: impl IntoIterator<Item = i64>) -> Vec<u8> {
-    v.into_iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
 impl Dataset {
     /// Writes the data set as safetensors (atomically):
     /// `delta` F32 [W, T, k, 3]; `window_identity`, `window_action`, `window_clip`,
@@ -835,95 +827,80 @@ impl Dataset {
     /// `shape_feature` F32 [I, k, D]; `basis_gram` F32 [I, k, k]; `edge_basis` F32 [I, E, k]
     /// ([`Identity::edges`]); `mean`, `std` F32 [k, 3]. Metadata: `format`
     /// (`spectralflow-dataset-1`), `k`, `frames`, `fps`, `vocabulary`, `identities`, `clips`
-    /// (JSON), `template_fingerprint`, `features`, `normalization`.
-    pub fn save(&self, path: &Path) -> std::io::Result<()> {
-        use safetensors::tensor::{Dtype, TensorView};
+    /// (JSON), `template_fingerprint`, `features`, `alignment` ([`crate::align::AlignRecipe`]),
+    /// `normalization`.
+    pub fn save(&self, path: &Path) -> Result<(), TensorError> {
         let (w, k, t) = (self.windows.len(), self.k, self.frames);
         let d = self
             .identities
             .first()
             .map_or(0, |i| i.shape_feature.ncols());
-        let delta = f32_bytes(self.windows.iter().flat_map(|x| x.delta.iter().copied()));
-        let wid = i64_bytes(self.windows.iter().map(|x| x.identity as i64));
-        let wact = i64_bytes(self.windows.iter().map(|x| x.action as i64));
-        let wclip = i64_bytes(self.windows.iter().map(|x| x.clip as i64));
-        let wstart = i64_bytes(self.windows.iter().map(|x| x.start as i64));
-        let wsplit = i64_bytes(
-            self.windows
-                .iter()
-                .map(|x| self.identities[x.identity].validation as i64),
-        );
-        let cstar =
-            f32_bytes(self.identities.iter().flat_map(|i| {
-                (0..k).flat_map(move |r| (0..3).map(move |c| i.c_star[(r, c)] as f32))
-            }));
-        let feat = f32_bytes(self.identities.iter().flat_map(|i| {
-            (0..k).flat_map(move |r| (0..d).map(move |c| i.shape_feature[(r, c)] as f32))
-        }));
-        let gram =
-            f32_bytes(self.identities.iter().flat_map(|i| {
-                (0..k).flat_map(move |r| (0..k).map(move |c| i.gram[(r, c)] as f32))
-            }));
+        let ni = self.identities.len();
         let ne = self
             .identities
             .iter()
             .map(|i| i.edges.nrows())
             .min()
             .unwrap_or(0);
-        let edges =
-            f32_bytes(self.identities.iter().flat_map(|i| {
-                (0..ne).flat_map(move |r| (0..k).map(move |c| i.edges[(r, c)] as f32))
-            }));
-        let mean = f32_bytes(self.mean.iter().copied());
-        let std = f32_bytes(self.std.iter().copied());
-        let ni = self.identities.len();
-        fn tv(dt: Dtype, shape: Vec<usize>, data: &[u8]) -> std::io::Result<TensorView<'_>> {
-            TensorView::new(dt, shape, data).map_err(|e| std::io::Error::other(e.to_string()))
-        }
-        let tensors = vec![
-            ("delta", tv(Dtype::F32, vec![w, t, k, 3], &delta)?),
-            ("window_identity", tv(Dtype::I64, vec![w], &wid)?),
-            ("window_action", tv(Dtype::I64, vec![w], &wact)?),
-            ("window_clip", tv(Dtype::I64, vec![w], &wclip)?),
-            ("window_start", tv(Dtype::I64, vec![w], &wstart)?),
-            ("window_split", tv(Dtype::I64, vec![w], &wsplit)?),
-            ("c_star", tv(Dtype::F32, vec![ni, k, 3], &cstar)?),
-            ("shape_feature", tv(Dtype::F32, vec![ni, k, d], &feat)?),
-            ("basis_gram", tv(Dtype::F32, vec![ni, k, k], &gram)?),
-            ("edge_basis", tv(Dtype::F32, vec![ni, ne, k], &edges)?),
-            ("mean", tv(Dtype::F32, vec![k, 3], &mean)?),
-            ("std", tv(Dtype::F32, vec![k, 3], &std)?),
-        ];
+        // Per identity, the first `rows` rows of one of its matrices, row-major.
+        let stacked = |rows: usize, cols: usize, m: &dyn Fn(&Identity) -> &Mat<f64>| -> Vec<f64> {
+            (self.identities.iter())
+                .flat_map(|i| (0..rows).flat_map(move |r| (0..cols).map(move |c| m(i)[(r, c)])))
+                .collect()
+        };
+        let per_window = |f: &dyn Fn(&Window) -> usize| -> Vec<i64> {
+            self.windows.iter().map(|x| f(x) as i64).collect()
+        };
+        let delta: Vec<f64> = (self.windows.iter())
+            .flat_map(|x| x.delta.iter().map(|&v| v as f64))
+            .collect();
+        let split = per_window(&|x| self.identities[x.identity].validation as usize);
+        let mut file = TensorWriter::new();
+        file.f32("delta", &[w, t, k, 3], &delta)
+            .i64("window_identity", &[w], &per_window(&|x| x.identity))
+            .i64("window_action", &[w], &per_window(&|x| x.action))
+            .i64("window_clip", &[w], &per_window(&|x| x.clip))
+            .i64("window_start", &[w], &per_window(&|x| x.start))
+            .i64("window_split", &[w], &split)
+            .f32("c_star", &[ni, k, 3], &stacked(k, 3, &|i| &i.c_star))
+            .f32(
+                "shape_feature",
+                &[ni, k, d],
+                &stacked(k, d, &|i| &i.shape_feature),
+            )
+            .f32("basis_gram", &[ni, k, k], &stacked(k, k, &|i| &i.gram))
+            .f32("edge_basis", &[ni, ne, k], &stacked(ne, k, &|i| &i.edges))
+            .f32(
+                "mean",
+                &[k, 3],
+                &self.mean.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            )
+            .f32(
+                "std",
+                &[k, 3],
+                &self.std.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+            );
         let identities: Vec<serde_json::Value> = self
             .identities
             .iter()
             .map(|i| serde_json::json!({"name": i.name, "source": i.source.display().to_string(), "vertices": i.vertices, "condition_number": i.condition_number, "symmetry_flip": i.symmetry_flip, "split": if i.validation { "validation" } else { "train" }}))
             .collect();
         let clips: Vec<serde_json::Value> = self.clips.iter().map(|c| serde_json::json!({"identity": c.identity, "clip": c.clip, "action": c.action, "frames": c.frames, "windows": c.windows, "rms_error": c.rms_error, "policy": c.policy})).collect();
-        let meta: std::collections::HashMap<String, String> = [
-            ("format", "spectralflow-dataset-1".to_string()),
-            ("k", k.to_string()),
-            ("frames", t.to_string()),
-            ("fps", self.fps.to_string()),
-            ("vocabulary", serde_json::to_string(&self.labels).unwrap()),
-            ("identities", serde_json::to_string(&identities).unwrap()),
-            ("clips", serde_json::to_string(&clips).unwrap()),
-            ("template_fingerprint", self.template_fingerprint.clone()),
-            ("features", self.features.clone()),
-            ("zoomout_extrinsic", self.zoomout_extrinsic.to_string()),
-            ("basis_transform", self.basis_transform.name().to_string()),
-            (
+        file.meta("format", "spectralflow-dataset-1")
+            .meta("k", k.to_string())
+            .meta("frames", t.to_string())
+            .meta("fps", self.fps.to_string())
+            .meta("vocabulary", serde_json::to_string(&self.labels).unwrap())
+            .meta("identities", serde_json::to_string(&identities).unwrap())
+            .meta("clips", serde_json::to_string(&clips).unwrap())
+            .meta("template_fingerprint", self.template_fingerprint.clone())
+            .meta("features", self.features.clone())
+            .meta("alignment", self.alignment.to_json())
+            .meta(
                 "normalization",
-                "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows"
-                    .to_string(),
-            ),
-        ]
-        .into_iter()
-        .map(|(a, b)| (a.to_string(), b))
-        .collect();
-        let bytes = safetensors::tensor::serialize(tensors, Some(meta))
-            .map_err(|e| std::io::Error::other(e.to_string()))?;
-        crate::util::write::write_atomic(path, |f| f.write_all(&bytes))
+                "delta_normalized = (delta - mean) / std, per (k, xyz), over the training windows",
+            );
+        file.write(path)
     }
 }
 

@@ -501,7 +501,7 @@ pub const DEFAULT_CONDITION_CLAMP: f64 = 3.0;
 /// Horse's 1.1 — and from there the network extrapolates: every one of the Sheep's samples, of
 /// every action, folded its hind legs under the body and read as `death`. Shown the nearest
 /// condition inside the range instead (the offsets it draws are still added to the body's own
-/// `Ĉ_0`), the Sheep's samples are recognized as often as its real windows (README "Holding
+/// `Ĉ_0`), the Sheep's samples are recognized as often as its real windows (docs/evaluation.md "Holding
 /// the condition in range").
 pub fn clamp_condition(c0: &mut [f64], limit: f64) -> usize {
     let mut moved = 0;
@@ -824,7 +824,7 @@ pub fn rollout_windows(frames: usize, window: usize) -> usize {
 ///
 /// `ease` eases each later window in ([`ease_seam`]; 0 or 1: joined as drawn): the model draws
 /// a window's first step from its first frame alone, and that step is a jolt — with the shipped
-/// model on the demo walk 2–4× the median step, up to 1.7× the largest anywhere else (README
+/// model on the demo walk 2–4× the median step, up to 1.7× the largest anywhere else (docs/evaluation.md
 /// "Where windows join").
 pub fn rollout<E>(
     c0: &[f64],
@@ -898,7 +898,7 @@ pub fn rollout<E>(
 /// The frames over which [`rollout`] eases each later window in by default ([`ease_seam`]):
 /// 16 of the 24 a window adds. On the shipped model's demo walk (8 samples, guidance 1) the
 /// largest step within 8 frames of the seam is then at most 1.01× the largest elsewhere (1.70×
-/// joined as drawn); 8 frames leave 1.15×, with a visible catch-up (README "Where windows join").
+/// joined as drawn); 8 frames leave 1.15×, with a visible catch-up (docs/evaluation.md "Where windows join").
 pub const DEFAULT_SEAM_EASE: usize = 16;
 
 /// Eases a window into the motion before it, for one sample's motion `d` (`[frames, m]`): the
@@ -960,7 +960,7 @@ pub struct Pace {
 }
 
 /// The guidance scales [`Pace`] chooses from by default: the default rollout guidance, one
-/// below it and two above (README "Keeping the pace": without the scale below, the farm
+/// below it and two above (docs/evaluation.md "Keeping the pace": without the scale below, the farm
 /// animals' second windows from real frames overshoot, FID 3.6× the real floor).
 pub const DEFAULT_PACE_SCALES: [f64; 4] = [1.0, 1.5, 2.0, 2.5];
 

@@ -42,7 +42,7 @@ pub struct Config {
     /// (`E[ε | x_t] = √(1−ᾱ_t) x_t`). The objective is still Eq. 7 on ε̂. Off in the shipped
     /// model: on the shared data it learned slower (held-out loss 0.27 against 0.17 after 1,250
     /// steps), and the failure it was meant to fix — deterministic DDIM leaving the data — is
-    /// the sampler's, cured by η = 1 (see the README).
+    /// the sampler's, cured by η = 1 (docs/method.md "Architecture").
     #[serde(default)]
     pub eps_skip: bool,
     /// What the network's output is: the noise ε (the paper, Eq. 7) or the clean offsets x₀
@@ -61,7 +61,7 @@ pub struct Config {
     /// (the x₀ that v-prediction implies; EDM's `c_skip`, `c_out`). Without it the network
     /// must learn to copy `x_t` through every block at low noise, and the models trained so
     /// did not: at t = 5 their x̂₀ error was 100× the copy's and their prediction did not move
-    /// with the noise, so every sample came out near the conditional mean (README, "The
+    /// with the noise, so every sample came out near the conditional mean (docs/evaluation.md, "The
     /// motion diagnosis"). Models written before this field have none.
     #[serde(default)]
     pub x0_skip: bool,
@@ -78,7 +78,7 @@ pub struct Config {
     /// [`Config::frames`], so that a rollout's previous window holds it). A still start (a rest
     /// pose) has zero history. Without it a model started from a mid-stride frame cannot tell
     /// which way the stride goes, and its regression averages both ways into a small motion
-    /// (the second window's fade on unseen bodies). Measured (run H1, README "Motion history in
+    /// (the second window's fade on unseen bodies). Measured (run H1, docs/evaluation.md "Motion history in
     /// the condition"): given the real history the first window fits the data better, but from
     /// a rollout's own history the next window shrinks further; the shipped model has none.
     /// Empty in models written before this field.

@@ -17,8 +17,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use safetensors::tensor::{Dtype, TensorView};
-use safetensors::SafeTensors;
+use crate::util::tensors::{Dtype, TensorError, TensorFile, TensorWriter};
 
 use super::diffusion::{
     edge_length_loss, loss, loss_x0_weighted, LossParts, LossWeights, Schedule,
@@ -26,7 +25,7 @@ use super::diffusion::{
 use super::fast::{Engine, SHARD};
 use super::model::{Config, Inputs, Layout, Prediction};
 use super::rng::Rng;
-use super::weights::{decode, Model, Normalization};
+use super::weights::{Model, Normalization};
 use crate::data::dataset::CYCLIC;
 
 /// Errors of the trainer; each names its file.
@@ -69,13 +68,10 @@ pub struct TrainingSet {
     pub frames: usize,
     pub labels: Vec<String>,
     pub template_fingerprint: String,
-    /// The alignment's ZoomOut extrinsic weight the data set was built with
-    /// ([`crate::align::AlignOptions::zoomout_extrinsic`]; 0 for older data sets), so that what
+    /// How the data set's identities were aligned (`alignment` metadata; see
+    /// [`legacy_recipe`] for older sets), so that a model trained on it records it and what
     /// re-aligns its identities (`eval`) aligns them the same way.
-    pub zoomout_extrinsic: f64,
-    /// The alignments' `T` ([`crate::align::AlignOptions::basis_transform`]; the functional
-    /// map for older data sets).
-    pub basis_transform: crate::align::BasisTransform,
+    pub alignment: crate::align::AlignRecipe,
     pub identities: Vec<String>,
     /// Per identity: the source file or folder it was built from (empty when unknown).
     pub sources: Vec<String>,
@@ -95,75 +91,68 @@ pub struct TrainingSet {
     pub heldout: Vec<WindowRef>,
 }
 
+/// The format tag of a training checkpoint.
+const CHECKPOINT_FORMAT: &str = "spectralflow-checkpoint-1";
+
+const NOT_A_DATA_SET: &str = " (is this a data set from `spectralflow dataset build`?)";
+
+/// Tensor `name` of a data set: `rank` dimensions, F32 or I64, as `(entries, shape)`.
 fn tensor_f64(
-    st: &SafeTensors,
+    file: &TensorFile,
     name: &str,
-    path: &Path,
-    shape_len: usize,
+    rank: usize,
 ) -> Result<(Vec<f64>, Vec<usize>), TrainError> {
-    let fail = |what: String| TrainError::Format {
-        path: path.to_path_buf(),
-        what,
-    };
-    let t = st.tensor(name).map_err(|_| {
-        fail(format!(
-            "missing tensor `{name}` (is this a data set from `spectralflow dataset build`?)"
-        ))
-    })?;
-    if t.shape().len() != shape_len {
-        return Err(fail(format!(
-            "tensor `{name}` has shape {:?}, expected {shape_len} dimensions",
-            t.shape()
-        )));
-    }
-    let v = match t.dtype() {
-        Dtype::F32 | Dtype::I64 => decode(&t).expect("F32 and I64 decode"),
-        d => {
-            return Err(fail(format!(
-                "tensor `{name}` is {d:?}, expected F32 or I64"
-            )))
+    let t = file.tensor_of_rank(name, rank, &[Dtype::F32, Dtype::I64], NOT_A_DATA_SET)?;
+    Ok((t.data, t.shape))
+}
+
+impl From<TensorError> for TrainError {
+    fn from(e: TensorError) -> Self {
+        match e {
+            TensorError::Io { path, source } => TrainError::Io { path, source },
+            TensorError::Format { path, what, .. } => TrainError::Format { path, what },
         }
+    }
+}
+
+/// The alignment recipe of a data set without an `alignment` entry: sets built on
+/// 2026-12-20/21 carried its two parts as entries of their own (`zoomout_extrinsic`,
+/// `basis_transform`), each absent in sets older still (weight 0, the functional map).
+fn legacy_recipe(
+    meta: &std::collections::HashMap<String, String>,
+) -> Result<crate::align::AlignRecipe, String> {
+    let zoomout_extrinsic = match meta.get("zoomout_extrinsic") {
+        None => 0.0,
+        Some(v) => (v.parse::<f64>().ok())
+            .filter(|w| w.is_finite() && *w >= 0.0)
+            .ok_or_else(|| format!("bad `zoomout_extrinsic` {v:?}: expected a weight ≥ 0"))?,
     };
-    Ok((v, t.shape().to_vec()))
+    let basis_transform = match meta.get("basis_transform") {
+        None => crate::align::BasisTransform::FunctionalMap,
+        Some(v) => crate::align::BasisTransform::parse(v).ok_or_else(|| {
+            format!("bad `basis_transform` {v:?}: expected `fmap` or `orthogonal`")
+        })?,
+    };
+    Ok(crate::align::AlignRecipe {
+        zoomout_extrinsic,
+        basis_transform,
+    })
 }
 
 impl TrainingSet {
-    /// How its meshes were aligned (what a model trained on it records).
-    pub fn align_recipe(&self) -> crate::align::AlignRecipe {
-        crate::align::AlignRecipe {
-            zoomout_extrinsic: self.zoomout_extrinsic,
-            basis_transform: self.basis_transform,
-        }
-    }
-
     /// Reads a data set file (`spectralflow-dataset-1`).
     pub fn open(path: &Path) -> Result<Self, TrainError> {
-        let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let fail = |what: String| TrainError::Format {
-            path: path.to_path_buf(),
-            what,
-        };
-        let (_, header) = SafeTensors::read_metadata(&bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some("spectralflow-dataset-1") {
-            return Err(fail(format!(
-                "format is {:?}, expected `spectralflow-dataset-1`",
-                meta.get("format")
-            )));
-        }
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
-        let (delta, ds) = tensor_f64(&st, "delta", path, 4)?;
+        let file = TensorFile::open(path)?;
+        let fail = |what: String| TrainError::from(file.error(what));
+        file.check_format("spectralflow-dataset-1")?;
+        let meta = file.metadata();
+        let (delta, ds) = tensor_f64(&file, "delta", 4)?;
         let (w, t, k) = (ds[0], ds[1], ds[2]);
         if ds[3] != 3 {
             return Err(fail(format!("`delta` is {ds:?}, expected [W, T, k, 3]")));
         }
         let ints = |name: &str| -> Result<Vec<usize>, TrainError> {
-            let (v, s) = tensor_f64(&st, name, path, 1)?;
+            let (v, s) = tensor_f64(&file, name, 1)?;
             if s[0] != w {
                 return Err(fail(format!(
                     "`{name}` has {} entries, `delta` {w} windows",
@@ -188,12 +177,12 @@ impl TrainingSet {
             ints("window_start")?,
             ints("window_split")?,
         );
-        let (cstar, cs) = tensor_f64(&st, "c_star", path, 3)?;
+        let (cstar, cs) = tensor_f64(&file, "c_star", 3)?;
         let ni = cs[0];
         if cs[1] != k || cs[2] != 3 {
             return Err(fail(format!("`c_star` is {cs:?}, expected [I, {k}, 3]")));
         }
-        let (feat, fs) = tensor_f64(&st, "shape_feature", path, 3)?;
+        let (feat, fs) = tensor_f64(&file, "shape_feature", 3)?;
         if fs[0] != ni || fs[1] != k {
             return Err(fail(format!(
                 "`shape_feature` is {fs:?}, expected [{ni}, {k}, C]"
@@ -205,16 +194,16 @@ impl TrainingSet {
                 "`shape_feature` {fs:?} / `delta` {ds:?}: need k ≥ 1, C ≥ 1 and T ≥ 2"
             )));
         }
-        let gram = match st.tensor("basis_gram") {
-            Ok(_) => {
-                let (g, _) = tensor_f64(&st, "basis_gram", path, 3)?;
+        let gram = match file.shape("basis_gram") {
+            Some(_) => {
+                let (g, _) = tensor_f64(&file, "basis_gram", 3)?;
                 g.chunks(k * k).map(<[f64]>::to_vec).collect()
             }
-            Err(_) => Vec::new(),
+            None => Vec::new(),
         };
-        let edges = match st.tensor("edge_basis") {
-            Ok(_) => {
-                let (e, es) = tensor_f64(&st, "edge_basis", path, 3)?;
+        let edges = match file.shape("edge_basis") {
+            Some(_) => {
+                let (e, es) = tensor_f64(&file, "edge_basis", 3)?;
                 if es[0] != ni || es[2] != k {
                     return Err(fail(format!(
                         "`edge_basis` is {es:?}, expected [{ni}, E, {k}]"
@@ -226,7 +215,7 @@ impl TrainingSet {
                     e.chunks(es[1] * k).map(|c| Arc::new(c.to_vec())).collect()
                 }
             }
-            Err(_) => Vec::new(),
+            None => Vec::new(),
         };
         let labels: Vec<String> = serde_json::from_str(
             meta.get("vocabulary")
@@ -256,9 +245,6 @@ impl TrainingSet {
                     wclip[i]
                 )));
             }
-        }
-        if let Some(i) = delta.iter().position(|x| !x.is_finite()) {
-            return Err(fail(format!("`delta` entry {i} is not finite")));
         }
         // Clips from their windows.
         let kk = k * 3;
@@ -331,25 +317,9 @@ impl TrainingSet {
                 .get("template_fingerprint")
                 .cloned()
                 .unwrap_or_default(),
-            zoomout_extrinsic: match meta.get("zoomout_extrinsic") {
-                None => 0.0,
-                Some(v) => v
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|w| w.is_finite() && *w >= 0.0)
-                    .ok_or_else(|| {
-                        fail(format!(
-                            "bad `zoomout_extrinsic` {v:?}: expected a weight ≥ 0"
-                        ))
-                    })?,
-            },
-            basis_transform: match meta.get("basis_transform") {
-                None => crate::align::BasisTransform::FunctionalMap,
-                Some(v) => crate::align::BasisTransform::parse(v).ok_or_else(|| {
-                    fail(format!(
-                        "bad `basis_transform` {v:?}: expected `fmap` or `orthogonal`"
-                    ))
-                })?,
+            alignment: match meta.get("alignment") {
+                Some(s) => crate::align::AlignRecipe::from_json(s).map_err(fail)?,
+                None => legacy_recipe(meta).map_err(fail)?,
             },
             identities: ids
                 .iter()
@@ -1493,49 +1463,29 @@ impl Trainer {
             template_fingerprint: set.template_fingerprint.clone(),
             schedule: self.schedule.clone(),
             training,
-            alignment: set.align_recipe(),
+            alignment: set.alignment,
         }
     }
 
     /// Writes a checkpoint (f64, atomically): parameters, EMA, moments, step, random state,
     /// options, config.
     pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
-        let io = |source| TrainError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let bytes_of = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
-        let bufs = [
-            ("params", bytes_of(&self.params)),
-            ("ema", bytes_of(&self.ema)),
-            ("adam_m", bytes_of(&self.m)),
-            ("adam_v", bytes_of(&self.v)),
-        ];
-        let views: Vec<(&str, TensorView)> = bufs
-            .iter()
-            .map(|(n, b)| {
-                (
-                    *n,
-                    TensorView::new(Dtype::F64, vec![self.layout.len], b).unwrap(),
-                )
-            })
-            .collect();
-        let meta: std::collections::HashMap<String, String> = [
-            ("format", "spectralflow-checkpoint-1".to_string()),
-            (
+        let n = [self.layout.len];
+        TensorWriter::new()
+            .f64("params", &n, &self.params)
+            .f64("ema", &n, &self.ema)
+            .f64("adam_m", &n, &self.m)
+            .f64("adam_v", &n, &self.v)
+            .meta("format", CHECKPOINT_FORMAT)
+            .meta(
                 "config",
                 serde_json::to_string(&self.layout.config).unwrap(),
-            ),
-            ("options", serde_json::to_string(&self.opts).unwrap()),
-            ("step", self.step.to_string()),
-            ("rng_counter", self.rng.counter.to_string()),
-        ]
-        .into_iter()
-        .map(|(a, b)| (a.to_string(), b))
-        .collect();
-        let bytes = safetensors::tensor::serialize(views, Some(meta))
-            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
-        crate::util::write::write_atomic(path, |f| std::io::Write::write_all(f, &bytes)).map_err(io)
+            )
+            .meta("options", serde_json::to_string(&self.opts).unwrap())
+            .meta("step", self.step.to_string())
+            .meta("rng_counter", self.rng.counter.to_string())
+            .write(path)?;
+        Ok(())
     }
 
     /// Resumes from a checkpoint: the run continues exactly as if never stopped. `steps` may
@@ -1545,24 +1495,12 @@ impl Trainer {
         set: &TrainingSet,
         steps: Option<usize>,
     ) -> Result<Self, TrainError> {
-        let bytes = std::fs::read(path).map_err(|source| TrainError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let fail = |what: String| TrainError::Format {
-            path: path.to_path_buf(),
-            what,
-        };
-        let (_, header) = SafeTensors::read_metadata(&bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some("spectralflow-checkpoint-1") {
+        let file = TensorFile::open(path)?;
+        let fail = |what: String| TrainError::from(file.error(what));
+        if file.meta("format") != Some(CHECKPOINT_FORMAT) {
             return Err(fail("not a spectralflow training checkpoint".into()));
         }
-        let get = |k: &str| {
-            meta.get(k)
-                .ok_or_else(|| fail(format!("metadata has no `{k}`")))
-        };
+        let get = |k: &str| file.require_meta(k);
         let config: Config =
             serde_json::from_str(get("config")?).map_err(|e| fail(format!("bad `config`: {e}")))?;
         let mut opts: TrainOptions = serde_json::from_str(get("options")?)
@@ -1578,26 +1516,13 @@ impl Trainer {
             .parse()
             .map_err(|_| fail("bad `rng_counter`".into()))?;
         tr.rng = Rng::resume(opts.seed ^ 0x7a11, counter);
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         for (name, dst) in [
             ("params", &mut tr.params),
             ("ema", &mut tr.ema),
             ("adam_m", &mut tr.m),
             ("adam_v", &mut tr.v),
         ] {
-            let t = st
-                .tensor(name)
-                .map_err(|_| fail(format!("missing tensor `{name}`")))?;
-            if t.dtype() != Dtype::F64 || t.shape() != [tr.layout.len] {
-                return Err(fail(format!(
-                    "tensor `{name}` is {:?} {:?}, expected F64 [{}]",
-                    t.dtype(),
-                    t.shape(),
-                    tr.layout.len
-                )));
-            }
-            *dst = decode(&t).expect("F64 decodes");
+            *dst = file.tensor_shaped(name, &[tr.layout.len], &[Dtype::F64], "expected")?;
         }
         Ok(tr)
     }
@@ -1640,8 +1565,7 @@ pub fn synthetic_set(
         frames,
         labels,
         template_fingerprint: String::new(),
-        zoomout_extrinsic: 0.0,
-        basis_transform: crate::align::BasisTransform::FunctionalMap,
+        alignment: crate::align::AlignRecipe::LEGACY,
         identities: (0..ni).map(|i| format!("synthetic{i}")).collect(),
         sources: vec![String::new(); ni],
         validation: vec![false; ni],

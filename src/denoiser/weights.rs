@@ -5,11 +5,9 @@
 //! tensor's name, dtype and shape against the config and refuses anything else.
 
 use crate::align::AlignRecipe;
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use safetensors::tensor::{Dtype, TensorView};
-use safetensors::SafeTensors;
+use crate::util::tensors::{Dtype, TensorError, TensorFile, TensorWriter};
 
 use super::diffusion::Schedule;
 use super::model::{Config, Layout};
@@ -29,29 +27,13 @@ pub enum WeightsError {
     Format { path: PathBuf, what: String },
 }
 
-/// A tensor's little-endian data as `f64`, for the dtypes this crate writes (F64, F32, F16,
-/// I64); `None` for any other. Callers say which of them they accept.
-pub(crate) fn decode(t: &TensorView) -> Option<Vec<f64>> {
-    let d = t.data();
-    Some(match t.dtype() {
-        Dtype::F64 => d
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-            .collect(),
-        Dtype::F32 => d
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
-            .collect(),
-        Dtype::F16 => d
-            .chunks_exact(2)
-            .map(|c| half::f16::from_le_bytes(c.try_into().unwrap()).to_f64())
-            .collect(),
-        Dtype::I64 => d
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
-            .collect(),
-        _ => return None,
-    })
+impl From<TensorError> for WeightsError {
+    fn from(e: TensorError) -> Self {
+        match e {
+            TensorError::Io { path, source } => WeightsError::Io { path, source },
+            TensorError::Format { path, what, .. } => WeightsError::Format { path, what },
+        }
+    }
 }
 
 /// Per-entry statistics that map data to the model's units: `x_norm = (x − mean)/std`.
@@ -159,28 +141,15 @@ impl Model {
     /// Writes the model atomically; `f16` stores the parameters as half floats (normalization
     /// stays f32).
     pub fn save(&self, path: &Path, f16: bool) -> Result<(), WeightsError> {
-        let io = |source| WeightsError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut bufs: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        let mut w = TensorWriter::new();
         for (name, shape, off) in &self.layout.tensors {
             let n: usize = shape.iter().product();
             let v = &self.params[*off..off + n];
-            let (dt, bytes) = if f16 {
-                (
-                    Dtype::F16,
-                    v.iter()
-                        .flat_map(|&x| half::f16::from_f64(x).to_le_bytes())
-                        .collect(),
-                )
+            if f16 {
+                w.f16(name, shape, v);
             } else {
-                (
-                    Dtype::F32,
-                    v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect(),
-                )
-            };
-            bufs.push((name.clone(), dt, shape.clone(), bytes));
+                w.f32(name, shape, v);
+            }
         }
         let n = &self.norm;
         for (name, v) in NORM_TENSORS.iter().zip([
@@ -191,72 +160,42 @@ impl Model {
             &n.feature_mean,
             &n.feature_std,
         ]) {
-            bufs.push((
-                name.to_string(),
-                Dtype::F32,
-                vec![v.len()],
-                v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect(),
-            ));
+            w.f32(name, &[v.len()], v);
         }
-        let views: Vec<(String, TensorView)> = bufs
-            .iter()
-            .map(|(nm, dt, sh, b)| {
-                (
-                    nm.clone(),
-                    TensorView::new(*dt, sh.clone(), b).expect("sizes match by construction"),
-                )
-            })
-            .collect();
-        let meta: HashMap<String, String> = [
-            ("format", FORMAT.to_string()),
-            ("config", serde_json::to_string(&self.layout.config).unwrap()),
-            ("vocabulary", serde_json::to_string(&self.labels).unwrap()),
-            ("template_fingerprint", self.template_fingerprint.clone()),
-            ("schedule", serde_json::json!({"kind": "linear", "steps": self.schedule.steps(), "beta_start": self.schedule.beta[0], "beta_end": *self.schedule.beta.last().unwrap()}).to_string()),
-            ("training", self.training.to_string()),
-            ("alignment", self.alignment.to_json()),
-        ]
-        .into_iter()
-        .map(|(a, b)| (a.to_string(), b))
-        .collect();
-        let bytes = safetensors::tensor::serialize(views, Some(meta))
-            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
-        crate::util::write::write_atomic(path, |f| f.write_all(&bytes)).map_err(io)
+        let s = &self.schedule;
+        let schedule = serde_json::json!({"kind": "linear", "steps": s.steps(), "beta_start": s.beta[0], "beta_end": *s.beta.last().unwrap()});
+        w.meta("format", FORMAT)
+            .meta(
+                "config",
+                serde_json::to_string(&self.layout.config).unwrap(),
+            )
+            .meta("vocabulary", serde_json::to_string(&self.labels).unwrap())
+            .meta("template_fingerprint", self.template_fingerprint.clone())
+            .meta("schedule", schedule.to_string())
+            .meta("training", self.training.to_string())
+            .meta("alignment", self.alignment.to_json());
+        Ok(w.write(path)?)
     }
 
     /// Reads a model file, checking every tensor against the stored config.
     pub fn load(path: &Path) -> Result<Self, WeightsError> {
-        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, path)
+        Self::from_file(&TensorFile::open(path)?)
     }
 
     /// As [`Model::load`], from bytes in memory (`path` names them in errors).
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, WeightsError> {
-        let fail = |what: String| WeightsError::Format {
-            path: path.to_path_buf(),
-            what,
-        };
-        let (_, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        let get = |k: &str| {
-            meta.get(k)
-                .ok_or_else(|| fail(format!("metadata has no `{k}` entry")))
-        };
-        if get("format")? != FORMAT {
-            return Err(fail(format!(
-                "format is `{}`, expected `{FORMAT}`",
-                get("format")?
-            )));
-        }
+        Self::from_file(&TensorFile::from_bytes(path, bytes)?)
+    }
+
+    fn from_file(file: &TensorFile) -> Result<Self, WeightsError> {
+        let fail = |what: String| WeightsError::from(file.error(what));
+        let get = |k: &str| file.require_meta(k);
+        file.check_format(FORMAT)?;
         let config: Config = serde_json::from_str(get("config")?)
             .map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
         // Sizes bounded by what the file can hold before anything is allocated from them.
-        let floats = bytes.len() / 2;
-        let tensors = header.tensors().len();
+        let floats = file.byte_len() / 2;
+        let tensors = file.len();
         for (name, v) in [
             ("k", config.k),
             ("frames", config.frames),
@@ -269,7 +208,7 @@ impl Model {
             if v > floats {
                 return Err(fail(format!(
                     "config: {name} = {v} is more than the file's {} bytes can hold",
-                    bytes.len()
+                    file.byte_len()
                 )));
             }
         }
@@ -284,7 +223,7 @@ impl Model {
                 .is_some_and(|x| x <= floats)
         });
         if width.is_none() {
-            return Err(fail(format!("config: a token width k·d = {}·{} (MLP ratio {}) whose matrices the file's {} bytes cannot hold", config.k, config.coef_dim, config.mlp_ratio, bytes.len())));
+            return Err(fail(format!("config: a token width k·d = {}·{} (MLP ratio {}) whose matrices the file's {} bytes cannot hold", config.k, config.coef_dim, config.mlp_ratio, file.byte_len())));
         }
         config
             .validate()
@@ -318,40 +257,16 @@ impl Model {
             }
             _ => return Err(fail(format!("unsupported `schedule` metadata {sched}"))),
         };
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let layout = Layout::new(&config);
         if layout.len > floats {
             return Err(fail(format!(
                 "config: {} parameters, more than the file's {} bytes can hold",
                 layout.len,
-                bytes.len()
+                file.byte_len()
             )));
         }
-        let read = |name: &str, shape: &[usize]| -> Result<Vec<f64>, WeightsError> {
-            let t = st.tensor(name).map_err(|_| {
-                fail(format!(
-                    "missing tensor `{name}` (expected shape {shape:?} for this config)"
-                ))
-            })?;
-            if t.shape() != shape {
-                return Err(fail(format!(
-                    "tensor `{name}` has shape {:?}, the config expects {shape:?}",
-                    t.shape()
-                )));
-            }
-            let v = match t.dtype() {
-                Dtype::F32 | Dtype::F16 => decode(&t).expect("F32 and F16 decode"),
-                d => {
-                    return Err(fail(format!(
-                        "tensor `{name}` is {d:?}, expected F32 or F16"
-                    )))
-                }
-            };
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(fail(format!("tensor `{name}` entry {i} is not finite")));
-            }
-            Ok(v)
+        let read = |name: &str, shape: &[usize]| {
+            file.tensor_shaped(name, shape, &[Dtype::F32, Dtype::F16], "the config expects")
         };
         let mut params = vec![0.0; layout.len];
         for (name, shape, off) in &layout.tensors {
@@ -380,7 +295,7 @@ impl Model {
             .map(|t| t.0.as_str())
             .chain(NORM_TENSORS)
             .collect();
-        if let Some(extra) = st.names().into_iter().find(|n| !known.contains(&n[..])) {
+        if let Some(extra) = file.names().into_iter().find(|n| !known.contains(&n[..])) {
             return Err(fail(format!("unexpected tensor `{extra}` for this config (a checkpoint of another architecture?)")));
         }
         for s in [1usize, 3, 5] {
@@ -400,11 +315,10 @@ impl Model {
             feature_mean: it.next().unwrap(),
             feature_std: it.next().unwrap(),
         };
-        let training = meta
-            .get("training")
+        let training = (file.meta("training"))
             .and_then(|s| serde_json::from_str(s).ok())
             .unwrap_or(serde_json::Value::Null);
-        let alignment = match meta.get("alignment") {
+        let alignment = match file.meta("alignment") {
             None => AlignRecipe::LEGACY,
             Some(s) => AlignRecipe::from_json(s).map_err(fail)?,
         };
@@ -413,7 +327,7 @@ impl Model {
             params,
             norm,
             labels,
-            template_fingerprint: get("template_fingerprint")?.clone(),
+            template_fingerprint: get("template_fingerprint")?.to_string(),
             schedule,
             training,
             alignment,

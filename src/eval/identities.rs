@@ -45,7 +45,7 @@ pub fn reprepare(
     let mesh = Mesh::from_raw(&raw, &WeldOptions::default()).map_err(|e| e.to_string())?;
     // Aligned as the data set was (its ZoomOut extrinsic weight, its `T`).
     let mut opts = opts.clone();
-    set.align_recipe().apply(&mut opts.align);
+    set.alignment.apply(&mut opts.align);
     let prep =
         prepare(&mesh, template, descriptor, &opts).map_err(|e| e.at(&source).to_string())?;
     let stored = &set.c_star[id];

@@ -26,16 +26,12 @@
 //! 0.8–1.25, wrap-around of cyclic clips) and scaled in amplitude by a log-uniform factor in
 //! [0.8, 1.25]; held-out windows (whole species) scored every `eval_every` steps.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-
-use safetensors::tensor::{Dtype, TensorView};
-use safetensors::SafeTensors;
 
 use crate::denoiser::layers::{linear_backward, linear_forward, silu_backward, silu_forward};
 use crate::denoiser::rng::Rng;
 use crate::denoiser::train::{TrainingSet, WindowRef};
-use crate::denoiser::weights::decode;
+use crate::util::tensors::{Dtype, TensorError, TensorFile, TensorWriter};
 
 const FORMAT: &str = "spectralflow-recognizer-1";
 const KERNEL: usize = 5;
@@ -51,6 +47,15 @@ pub enum RecognizerError {
     },
     #[error("{}: {what}", path.display())]
     Format { path: PathBuf, what: String },
+}
+
+impl From<TensorError> for RecognizerError {
+    fn from(e: TensorError) -> Self {
+        match e {
+            TensorError::Io { path, source } => RecognizerError::Io { path, source },
+            TensorError::Format { path, what, .. } => RecognizerError::Format { path, what },
+        }
+    }
 }
 
 /// The recognizer's sizes and vocabulary.
@@ -405,79 +410,36 @@ impl Recognizer {
 
     /// Writes the recognizer atomically (f32 tensors; `format`, `config`, `training` metadata).
     pub fn save(&self, path: &Path) -> Result<(), RecognizerError> {
-        let io = |source| RecognizerError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = self
-            .config
-            .tensors()
-            .iter()
-            .map(|&(n, r, c, off)| {
-                (
-                    n.to_string(),
-                    if r == 1 { vec![c] } else { vec![r, c] },
-                    f32_bytes(&self.params[off..off + r * c]),
-                )
-            })
-            .collect();
-        bufs.push((
-            "input.scale".into(),
-            vec![self.scale.len()],
-            f32_bytes(&self.scale),
-        ));
-        let views: Vec<(String, TensorView)> = bufs
-            .iter()
-            .map(|(n, s, b)| {
-                (
-                    n.clone(),
-                    TensorView::new(Dtype::F32, s.clone(), b).expect("sizes match by construction"),
-                )
-            })
-            .collect();
-        let meta: HashMap<String, String> = [
-            ("format", FORMAT.to_string()),
-            (
+        let mut w = TensorWriter::new();
+        for (n, r, c, off) in self.config.tensors() {
+            let shape = if r == 1 { vec![c] } else { vec![r, c] };
+            w.f32(n, &shape, &self.params[off..off + r * c]);
+        }
+        w.f32("input.scale", &[self.scale.len()], &self.scale)
+            .meta("format", FORMAT)
+            .meta(
                 "config",
                 serde_json::to_string(&self.config).expect("config"),
-            ),
-            ("training", self.training.to_string()),
-        ]
-        .into_iter()
-        .map(|(a, b)| (a.to_string(), b))
-        .collect();
-        let bytes = safetensors::tensor::serialize(views, Some(meta))
-            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
-        crate::util::write::write_atomic(path, |f| f.write_all(&bytes)).map_err(io)
+            )
+            .meta("training", self.training.to_string());
+        Ok(w.write(path)?)
     }
 
     /// Reads a recognizer file, checking every tensor's name, shape and finiteness.
     pub fn load(path: &Path) -> Result<Recognizer, RecognizerError> {
-        let bytes = std::fs::read(path).map_err(|source| RecognizerError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_bytes(&bytes, path)
+        Self::from_file(&TensorFile::open(path)?)
     }
 
     /// As [`Recognizer::load`], from bytes in memory (`path` names them in errors).
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recognizer, RecognizerError> {
-        let fail = |what: String| RecognizerError::Format {
-            path: path.to_path_buf(),
-            what,
-        };
-        let (_, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some(FORMAT) {
-            return Err(fail(format!(
-                "format is {:?}, expected `{FORMAT}`",
-                meta.get("format")
-            )));
-        }
-        let config: RecognizerConfig =
-            serde_json::from_str(meta.get("config").map_or("", String::as_str))
-                .map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
+        Self::from_file(&TensorFile::from_bytes(path, bytes)?)
+    }
+
+    fn from_file(file: &TensorFile) -> Result<Recognizer, RecognizerError> {
+        let fail = |what: String| RecognizerError::from(file.error(what));
+        file.check_format(FORMAT)?;
+        let config: RecognizerConfig = serde_json::from_str(file.meta("config").unwrap_or(""))
+            .map_err(|e| fail(format!("bad `config` metadata: {e}")))?;
         if config.k == 0
             || config.frames < 1
             || config.hidden == 0
@@ -489,7 +451,7 @@ impl Recognizer {
             )));
         }
         // Sizes bounded by what the file can hold (4 bytes per F32 entry) before any allocation.
-        let floats = bytes.len() / 4;
+        let floats = file.byte_len() / 4;
         let sizes = [
             config.k,
             config.frames,
@@ -501,27 +463,18 @@ impl Recognizer {
         if sizes.iter().any(|&v| v > floats) || config.parameters() > floats {
             return Err(fail(format!(
                 "config {config:?}: sizes the file's {} bytes cannot hold",
-                bytes.len()
+                file.byte_len()
             )));
         }
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| fail(format!("not a safetensors file ({e})")))?;
         let read = |name: &str, n: usize| -> Result<Vec<f64>, RecognizerError> {
-            let t = st
-                .tensor(name)
-                .map_err(|_| fail(format!("missing tensor `{name}`")))?;
-            if t.shape().iter().product::<usize>() != n || t.dtype() != Dtype::F32 {
+            let t = file.tensor(name, &[Dtype::F32], "")?;
+            if t.data.len() != n {
                 return Err(fail(format!(
-                    "tensor `{name}` is {:?} {:?}, expected F32 with {n} entries",
-                    t.dtype(),
-                    t.shape()
+                    "tensor `{name}` has shape {:?}, expected {n} entries",
+                    t.shape
                 )));
             }
-            let v = decode(&t).expect("F32 decodes");
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(fail(format!("tensor `{name}` entry {i} is not finite")));
-            }
-            Ok(v)
+            Ok(t.data)
         };
         let mut params = vec![0.0; config.parameters()];
         for (name, r, c, off) in config.tensors() {
@@ -531,8 +484,7 @@ impl Recognizer {
         if scale.iter().any(|&s| s <= 0.0) {
             return Err(fail("`input.scale` has a non-positive entry".into()));
         }
-        let training = meta
-            .get("training")
+        let training = (file.meta("training"))
             .and_then(|s| serde_json::from_str(s).ok())
             .unwrap_or(serde_json::Value::Null);
         Ok(Recognizer {
@@ -542,10 +494,6 @@ impl Recognizer {
             training,
         })
     }
-}
-
-fn f32_bytes(v: &[f64]) -> Vec<u8> {
-    v.iter().flat_map(|&x| (x as f32).to_le_bytes()).collect()
 }
 
 /// Recognizer training settings.

@@ -22,7 +22,7 @@ impl SpmmKernel {
     /// The default for `c` columns on `gpu`: the subgroup kernel on a device with subgroups
     /// once a row has at least [`SUBGROUP_MIN_COLS`] columns to share its non-zeros with, the
     /// plain one otherwise. (On lavapipe at 75 columns it took 0.52–0.61 of the plain kernel's
-    /// time; at 3 columns the two were within 30 % either way: README, "GPU engine".)
+    /// time; at 3 columns the two were within 30 % either way: docs/gpu.md, "GPU engine".)
     pub fn default_for(gpu: &Gpu, c: usize) -> SpmmKernel {
         if gpu.subgroups && c >= SUBGROUP_MIN_COLS {
             SpmmKernel::Subgroup

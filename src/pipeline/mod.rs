@@ -63,12 +63,12 @@ pub const DEFAULT_MESH: &str = "assets/template-quadruped.obj";
 
 /// Above this condition number of the functional map `T` the aligned basis is nearly singular
 /// and the correspondence to the template is reported as low-confidence (measured values in the
-/// README: well-matched animals 10–30, a shapeless blob 124; some animals, the low-poly fox,
+/// docs/cli.md "Correspondence confidence": well-matched animals 10–30, a shapeless blob 124; some animals, the low-poly fox,
 /// exceed it too — the flag means "the alignment is unreliable", whatever the shape is).
 pub const HIGH_CONDITION: f64 = 100.0;
 
 /// The guidance of the window drawn from a rest pose ([`MotionRequest::rest_guidance`]) by
-/// default: with the shipped model (P4, README "What a motion from the rest pose learns") 1.5
+/// default: with the shipped model (P4, docs/evaluation.md "What a motion from the rest pose learns") 1.5
 /// keeps the unseen Wolf's and the farm Cow's walk from their rest poses (at 1 they fade to a
 /// few small steps), and every mesh measured eats; 2 overshoots the Horse's stride (RMSE 1.6×
 /// the real walks').
@@ -76,7 +76,7 @@ pub const DEFAULT_REST_GUIDANCE: f64 = 1.5;
 
 /// The guidance of each later window of a rollout, drawn from the motion's own last frame
 /// ([`MotionRequest::rollout_guidance`]) by default: with the shipped model (P4, its second
-/// window from each mesh's rest pose, README "Where windows join") 1.5 keeps the walk of the
+/// window from each mesh's rest pose, docs/evaluation.md "Where windows join") 1.5 keeps the walk of the
 /// unseen Cow (recognized 0% → 100%) and Wolf (0% → 50%), all looping actions of the five
 /// meshes 71/50/42/33/25% → 79/75/62/100/54%. Windows drawn from a real frame (`eval`) keep
 /// guidance 1: there 1.5 raised the in-distribution FID from 1.25× to 3.99× the real floor.
@@ -89,7 +89,7 @@ pub const MAX_GUIDANCE: f64 = crate::util::limits::MAX_GUIDANCE;
 
 /// Windows a looping action's motion spans when no frame count is asked for (a one-shot
 /// action's: one): the first, from the rest pose, moves into the action (a still rest pose
-/// gives the model no phase to go on); the second carries its cycle on (README, "Rollouts").
+/// gives the model no phase to go on); the second carries its cycle on (docs/evaluation.md, "Rollouts").
 /// Two, not more: on bodies the model never saw, distortion gathers and the motion fades from
 /// the third window on.
 pub const DEFAULT_WINDOWS: usize = 2;
@@ -314,7 +314,7 @@ impl MeshInput {
     }
 }
 
-/// How the windows of a rollout past the model's window are conditioned (README, "Rollouts":
+/// How the windows of a rollout past the model's window are conditioned (docs/evaluation.md, "Rollouts":
 /// measured on five meshes, session 16).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]

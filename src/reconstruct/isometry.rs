@@ -69,7 +69,7 @@ impl IsometryOptions {
     /// free up to `target`; a crumpled draw (on bodies from no training source half the samples
     /// exceed 0.2) says the model is off its data, and its restored motion is held near the
     /// rigidity of real motion. Defaults: target 0.03 (0.06 before O1), strict 0.02, onset 0.1
-    /// (README "Holding crumpled draws tighter", "The shipped model").
+    /// (docs/evaluation.md "Holding crumpled draws tighter", "The shipped model").
     pub fn bound_for(&self, drawn: f64) -> f64 {
         if self.strict <= 0.0
             || self.strict >= self.target
@@ -82,7 +82,7 @@ impl IsometryOptions {
     }
 
     /// The options for a motion whose condition was held in range: [`Self::held_onset`] in
-    /// place of the onset. Default 0.05 (README "Holding bodies off the data tighter"): every
+    /// place of the onset. Default 0.05 (docs/evaluation.md "Holding bodies off the data tighter"): every
     /// farm file's ARAP within 3× of its real motion's, while a body whose rest pose lies in
     /// range (the demo's, the training Horse's) draws from it exactly as before; some training
     /// windows open on poses that are held too (in distribution recognition 0.96× → 0.93× its

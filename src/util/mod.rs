@@ -1,4 +1,5 @@
 //! Small shared building blocks: the CSR sparse matrix, a static k-d tree, atomic file output,
+//! tensor files (safetensors, [`tensors`]),
 //! deterministic pseudo-random numbers.
 
 pub mod alloc;
@@ -6,6 +7,7 @@ pub mod csr;
 pub mod kdtree;
 pub mod limits;
 pub mod rng;
+pub mod tensors;
 pub mod write;
 
 pub use csr::Csr;
