@@ -5,7 +5,7 @@
 //! tensor's name, dtype and shape against the config and refuses anything else.
 
 use crate::align::AlignRecipe;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::util::tensors::{Dtype, TensorError, TensorFile, TensorWriter};
 
@@ -15,26 +15,9 @@ use super::model::{Config, Layout};
 /// The format tag in the metadata.
 pub const FORMAT: &str = "spectralflow-denoiser-1";
 
-/// Errors reading a model file; each names the file and what is wrong.
-#[derive(Debug, thiserror::Error)]
-pub enum WeightsError {
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{}: {what}", path.display())]
-    Format { path: PathBuf, what: String },
-}
-
-impl From<TensorError> for WeightsError {
-    fn from(e: TensorError) -> Self {
-        match e {
-            TensorError::Io { path, source } => WeightsError::Io { path, source },
-            TensorError::Format { path, what, .. } => WeightsError::Format { path, what },
-        }
-    }
-}
+/// Errors reading or writing a model file: a [`TensorError`] naming the file and, where one is
+/// at fault, the tensor.
+pub type WeightsError = TensorError;
 
 /// Per-entry statistics that map data to the model's units: `x_norm = (x − mean)/std`.
 #[derive(Clone, Debug, PartialEq)]
@@ -188,7 +171,7 @@ impl Model {
     }
 
     fn from_file(file: &TensorFile) -> Result<Self, WeightsError> {
-        let fail = |what: String| WeightsError::from(file.error(what));
+        let fail = |what: String| file.error(what);
         let get = |k: &str| file.require_meta(k);
         file.check_format(FORMAT)?;
         let config: Config = serde_json::from_str(get("config")?)

@@ -26,7 +26,7 @@
 //! 0.8–1.25, wrap-around of cyclic clips) and scaled in amplitude by a log-uniform factor in
 //! [0.8, 1.25]; held-out windows (whole species) scored every `eval_every` steps.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::denoiser::layers::{linear_backward, linear_forward, silu_backward, silu_forward};
 use crate::denoiser::rng::Rng;
@@ -37,26 +37,9 @@ const FORMAT: &str = "spectralflow-recognizer-1";
 const KERNEL: usize = 5;
 const DILATION: [usize; 2] = [1, 2];
 
-/// Errors reading or writing a recognizer; each names its file.
-#[derive(Debug, thiserror::Error)]
-pub enum RecognizerError {
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{}: {what}", path.display())]
-    Format { path: PathBuf, what: String },
-}
-
-impl From<TensorError> for RecognizerError {
-    fn from(e: TensorError) -> Self {
-        match e {
-            TensorError::Io { path, source } => RecognizerError::Io { path, source },
-            TensorError::Format { path, what, .. } => RecognizerError::Format { path, what },
-        }
-    }
-}
+/// Errors reading or writing a recognizer file: a [`TensorError`] naming the file and, where
+/// one is at fault, the tensor.
+pub type RecognizerError = TensorError;
 
 /// The recognizer's sizes and vocabulary.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -436,7 +419,7 @@ impl Recognizer {
     }
 
     fn from_file(file: &TensorFile) -> Result<Recognizer, RecognizerError> {
-        let fail = |what: String| RecognizerError::from(file.error(what));
+        let fail = |what: String| file.error(what);
         file.check_format(FORMAT)?;
         let config: RecognizerConfig = serde_json::from_str(file.meta("config").unwrap_or(""))
             .map_err(|e| fail(format!("bad `config` metadata: {e}")))?;

@@ -97,10 +97,9 @@ pub const DEFAULT_WINDOWS: usize = 2;
 /// Why the pipeline stopped. Every variant names the file or the option at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
+    /// A model or recognizer file that cannot be read (file and tensor named).
     #[error(transparent)]
-    Model(#[from] crate::denoiser::weights::WeightsError),
-    #[error(transparent)]
-    Recognizer(#[from] crate::eval::recognizer::RecognizerError),
+    Tensors(#[from] crate::util::tensors::TensorError),
     #[error(transparent)]
     Alignments(#[from] CacheError),
     #[error(transparent)]
