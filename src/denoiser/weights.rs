@@ -157,7 +157,7 @@ impl Model {
             .meta("schedule", schedule.to_string())
             .meta("training", self.training.to_string())
             .meta("alignment", self.alignment.to_json());
-        Ok(w.write(path)?)
+        w.write(path)
     }
 
     /// Reads a model file, checking every tensor against the stored config.

@@ -405,7 +405,7 @@ impl Recognizer {
                 serde_json::to_string(&self.config).expect("config"),
             )
             .meta("training", self.training.to_string());
-        Ok(w.write(path)?)
+        w.write(path)
     }
 
     /// Reads a recognizer file, checking every tensor's name, shape and finiteness.
