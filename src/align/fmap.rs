@@ -26,6 +26,10 @@ pub fn normalize_rows(f: MatRef<'_, f64>) -> Mat<f64> {
 }
 
 /// How many rows of an `rows × cols` f64 block fit in `budget` bytes (at least 1).
+/// The most queries [`nearest_rows`] scores in one block: 256 queries against a 4,700-vertex
+/// template are 4.8 MB of f32 scores, near the cache they are scanned from.
+const QUERY_BLOCK: usize = 256;
+
 fn block_rows(cols: usize, budget: usize) -> usize {
     (budget / (8 * cols.max(1))).max(1)
 }
@@ -53,52 +57,85 @@ pub fn nearest_rows(query: MatRef<'_, f64>, base: MatRef<'_, f64>, budget: usize
         })
         .collect();
     let bn_max = bn.iter().cloned().fold(0.0, f32::max);
-    let rows = block_rows(nb, 2 * budget).min(query.nrows().max(1));
-    let mut out = vec![0u32; query.nrows()];
-    // Scores stored base × query (column-major), so each query's scores are contiguous.
-    let mut scores = Mat::<f32>::zeros(nb, rows);
+    // Queries in blocks of at most QUERY_BLOCK, each core scoring its share of the blocks into
+    // one scratch of its own: a block's scores stay in cache for the scans, where one block of
+    // all the queries was written and read from memory (158 MB for the horse against the
+    // template, allocated per ZoomOut step).
+    let threads = rayon::current_num_threads().max(1);
+    let rows = block_rows(nb, 2 * budget / threads)
+        .min(QUERY_BLOCK)
+        .min(query.nrows().max(1));
     let d = base.ncols();
-    for (bi, chunk) in out.chunks_mut(rows).enumerate() {
-        let r0 = bi * rows;
-        let r = chunk.len();
-        let q = Mat::<f32>::from_fn(r, d, |i, j| query[(r0 + i, j)] as f32);
-        let mut s = scores.as_mut().subcols_mut(0, r);
-        matmul(
-            s.as_mut(),
-            Accum::Replace,
-            base32.as_ref(),
-            q.transpose(),
-            1.0f32,
-            Par::rayon(0),
-        );
-        let s = s.as_ref();
-        chunk.par_iter_mut().enumerate().for_each(|(i, o)| {
-            let qn: f32 = (0..d).map(|c| q[(i, c)] * q[(i, c)]).sum();
-            let col = s.col(i).try_as_col_major().expect("contiguous").as_slice();
-            let mut best = f32::INFINITY;
-            for j in 0..nb {
-                let v = bn[j] - 2.0 * col[j];
-                if v < best {
-                    best = v;
-                }
-            }
-            // f32 rounding of ‖q − b‖² is about 1e-6 · (‖q‖² + ‖b‖²): re-rank those in f64.
-            let slack = 4e-6 * (qn + bn_max) + 1e-30;
-            let mut exact = (f64::INFINITY, 0u32);
-            for j in 0..nb {
-                if bn[j] - 2.0 * col[j] <= best + slack {
-                    let e: f64 = (0..d)
-                        .map(|c| (query[(r0 + i, c)] - base[(j, c)]).powi(2))
-                        .sum();
-                    if e < exact.0 {
-                        exact = (e, j as u32);
+    let mut out = vec![0u32; query.nrows()];
+    // One contiguous share of the blocks per thread, each with one scratch for its blocks.
+    let share = query.nrows().div_ceil(threads).div_ceil(rows).max(1) * rows;
+    out.par_chunks_mut(share)
+        .enumerate()
+        .for_each(|(si, part)| {
+            // Scores stored base × query (column-major), so each query's scores are contiguous.
+            let mut scores = Mat::<f32>::zeros(nb, rows);
+            for (bi, chunk) in part.chunks_mut(rows).enumerate() {
+                let r0 = si * share + bi * rows;
+                let r = chunk.len();
+                // The block's queries as columns (an owned d × r matrix: faer's f32 product runs
+                // 1.2× faster on it than on the transposed view of r × d rows).
+                let qt = Mat::<f32>::from_fn(d, r, |j, i| query[(r0 + i, j)] as f32);
+                let mut s = scores.as_mut().subcols_mut(0, r);
+                matmul(
+                    s.as_mut(),
+                    Accum::Replace,
+                    base32.as_ref(),
+                    qt.as_ref(),
+                    1.0f32,
+                    Par::Seq,
+                );
+                let s = s.as_ref();
+                for (i, o) in chunk.iter_mut().enumerate() {
+                    let qn: f32 = qt.col(i).iter().map(|x| x * x).sum();
+                    let col = s.col(i).try_as_col_major().expect("contiguous").as_slice();
+                    let best = min_score(&bn, col);
+                    // f32 rounding of ‖q − b‖² is about 1e-6 · (‖q‖² + ‖b‖²): re-rank those in f64.
+                    let slack = 4e-6 * (qn + bn_max) + 1e-30;
+                    let mut exact = (f64::INFINITY, 0u32);
+                    for (j, (&b, &x)) in bn.iter().zip(col).enumerate() {
+                        if b - 2.0 * x <= best + slack {
+                            let e: f64 = (0..d)
+                                .map(|c| (query[(r0 + i, c)] - base[(j, c)]).powi(2))
+                                .sum();
+                            if e < exact.0 {
+                                exact = (e, j as u32);
+                            }
+                        }
                     }
+                    *o = exact.1;
                 }
             }
-            *o = exact.1;
         });
-    }
     out
+}
+
+/// `min_j bn[j] − 2 col[j]`, eight lanes at a time (the compare-and-select form vectorizes;
+/// `f32::min`'s NaN rule does not).
+fn min_score(bn: &[f32], col: &[f32]) -> f32 {
+    let mut lanes = [f32::INFINITY; 8];
+    let (b8, c8) = (bn.chunks_exact(8), col.chunks_exact(8));
+    let (bt, ct) = (b8.remainder(), c8.remainder());
+    for (b, c) in b8.zip(c8) {
+        for l in 0..8 {
+            let v = b[l] - 2.0 * c[l];
+            lanes[l] = if v < lanes[l] { v } else { lanes[l] };
+        }
+    }
+    let mut best = f32::INFINITY;
+    for v in lanes
+        .into_iter()
+        .chain(bt.iter().zip(ct).map(|(&b, &c)| b - 2.0 * c))
+    {
+        if v < best {
+            best = v;
+        }
+    }
+    best
 }
 
 /// `C = Φ_y⁺ Φ_x[p2p]` (k_y × k_x) for a point map `p2p` (y → x).
