@@ -527,6 +527,8 @@ mod kernels {
                 fn body($($arg: $ty),*) $body
                 #[cfg(target_arch = "x86_64")]
                 if crate::spectrum::avx512() {
+                    /// # Safety
+                    /// Only where the CPU has AVX-512F, AVX2 and FMA.
                     #[target_feature(enable = "avx512f,avx2,fma")]
                     unsafe fn wide512($($arg: $ty),*) {
                         body($($arg),*)
@@ -537,6 +539,8 @@ mod kernels {
                 }
                 #[cfg(target_arch = "x86_64")]
                 if crate::spectrum::avx2_fma() {
+                    /// # Safety
+                    /// Only where the CPU has AVX2 and FMA.
                     #[target_feature(enable = "avx2,fma")]
                     unsafe fn wide($($arg: $ty),*) {
                         body($($arg),*)
