@@ -903,3 +903,63 @@ fn zoomout_with_positions_undoes_a_front_back_mirror_that_intrinsic_zoomout_keep
 fn dist2(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|d| (a[d] - b[d]).powi(2)).sum()
 }
+
+/// The template's descriptor side stored in `assets/` (`align::stored_side`, written by
+/// `make-assets`) is the one `build_template` would compute, bit for bit: the eigenvalues,
+/// eigenvectors, mass, positions and network descriptors. It serves only its own template
+/// under its own network's weights (another template's or network's fingerprint reads as
+/// absent), a broken file is an error naming it, and a template built on the stored side aligns
+/// a mesh (the Sumner horse's first gallop frame) to exactly the map and `T` of a fresh one.
+#[test]
+fn the_stored_template_side_is_the_fresh_one_bit_for_bit() {
+    use spectralflow::align::{stored_side, DescriptorSide};
+    let (Some(data), Some(models)) = (shared_data(), shared_models()) else {
+        return;
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let path = root.join(stored_side::DEFAULT_PATH);
+    let net = UlrssmNet::open(&models.join("ulrssm/smal.pth")).unwrap();
+    let fp_net = net.fingerprint.clone();
+    let descriptor = Descriptor::Network(Box::new(net));
+    let mesh = spectralflow::mesh::template::quadruped_mesh();
+    let fp = spectralflow::data::dataset::fingerprint(&mesh);
+    let stored = stored_side::load(&path, &fp, &fp_net)
+        .unwrap()
+        .expect("the stored side is the demo template's under smal.pth (run make-assets)");
+    let opts = AlignOptions::default();
+    let fresh = DescriptorSide::new(&mesh, &descriptor, &opts, "template").unwrap();
+    let (s, f) = (&stored.geometry, &fresh.geometry);
+    assert_eq!(s.evals, f.evals);
+    assert_eq!(s.mass, f.mass);
+    assert_eq!(s.verts, f.verts);
+    assert_eq!(s.evecs, f.evecs);
+    assert_eq!(stored.features, fresh.features);
+    // Another template's or another network's fingerprint: not this file's side.
+    assert!(stored_side::load(&path, "0000000000000000", &fp_net)
+        .unwrap()
+        .is_none());
+    assert!(stored_side::load(&path, &fp, "another-network")
+        .unwrap()
+        .is_none());
+    // A broken file: an error naming it.
+    let d = common::temp_dir("stored-side");
+    let cut = d.join("cut.safetensors");
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = stored_side::load(&cut, &fp, &fp_net)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("cut.safetensors"), "{e}");
+    // The same alignment through either template.
+    let horse = load(&data.join("sumner-horse-gallop/horse-gallop-0001.obj.gz"));
+    let ops = Operators::build(&horse, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+    let with_stored = Template::build_with_side(mesh.clone(), stored, &opts).unwrap();
+    let with_fresh = Template::build(mesh, &descriptor, &opts).unwrap();
+    let a = align::align(&horse, &ops, &basis, &with_stored, &descriptor, &opts).unwrap();
+    let b = align::align(&horse, &ops, &basis, &with_fresh, &descriptor, &opts).unwrap();
+    assert_eq!(a.p2p, b.p2p);
+    assert_eq!(a.t, b.t);
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -10,6 +10,10 @@
 //!   `animate` computes it (`T`, `S`, the shape feature `f`, the orientation) with the shipped
 //!   model's alignment recipe (`assets/denoiser.safetensors`), so `animate` on the template
 //!   needs no network. `tests/animate.rs` checks it against a fresh alignment.
+//! - `assets/template-side.safetensors` (likewise): the template's descriptor side under the
+//!   ULRSSM network (its 128 feature eigenpairs and descriptors, `align::stored_side`), which
+//!   `build_template` reads instead of recomputing. `tests/align.rs` checks it against a fresh
+//!   side, bit for bit.
 
 use std::path::Path;
 
@@ -41,6 +45,24 @@ fn main() {
         out.display(),
         cache.condition_number
     );
+    let out = dir.join("template-side.safetensors");
+    template_side(&out);
+    println!("wrote {}", out.display());
+}
+
+/// The template's descriptor side under the ULRSSM network, as `build_template` computes it.
+fn template_side(out: &Path) {
+    use spectralflow::align::{stored_side, AlignOptions, Descriptor, DescriptorSide};
+    let descriptor = spectralflow::cli::align::descriptor_from_arg(None).expect("ULRSSM");
+    let Descriptor::Network(net) = &descriptor else {
+        unreachable!("the default descriptor is the network")
+    };
+    let mesh = spectralflow::mesh::template::quadruped_mesh();
+    let opts = AlignOptions::default();
+    let side = DescriptorSide::new(&mesh, &descriptor, &opts, "template").expect("template side");
+    let fp = spectralflow::data::dataset::fingerprint(&mesh);
+    stored_side::save(out, &side, &fp, &net.fingerprint)
+        .expect("write assets/template-side.safetensors");
 }
 
 /// The template aligned to itself exactly as `spectralflow animate` aligns an input for the

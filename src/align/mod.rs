@@ -43,6 +43,7 @@ pub mod fmap;
 pub mod geodesic;
 pub mod orient;
 pub mod proxy;
+pub mod stored_side;
 
 use std::time::Instant;
 
@@ -279,14 +280,38 @@ impl Template {
         descriptor: &Descriptor,
         opts: &AlignOptions,
     ) -> Result<Template, AlignError> {
-        let ops = Operators::build(&mesh, &LaplacianOptions::default());
+        let (ops, basis) = Self::operators(&mesh, opts)?;
+        Self::new(mesh, ops, basis, descriptor, opts)
+    }
+
+    /// As [`build`](Self::build), with its descriptor side given instead of computed: a stored
+    /// one ([`stored_side`]), made from this mesh under the descriptor it will be used with.
+    pub fn build_with_side(
+        mesh: Mesh,
+        side: DescriptorSide,
+        opts: &AlignOptions,
+    ) -> Result<Template, AlignError> {
+        let (ops, basis) = Self::operators(&mesh, opts)?;
+        let mirror = mirror_symmetry(&mesh.vertices, &ops.mass);
+        Ok(Template {
+            mesh,
+            ops,
+            basis,
+            side,
+            mirror,
+        })
+    }
+
+    /// The pipeline's operators and k-basis of a template, with the default settings.
+    fn operators(mesh: &Mesh, opts: &AlignOptions) -> Result<(Operators, Eigenbasis), AlignError> {
+        let ops = Operators::build(mesh, &LaplacianOptions::default());
         let eo = EigenOptions::smooth(opts.k, &mesh.vertices);
         let basis =
             eigenbasis(&ops.laplacian, &ops.mass, &eo).map_err(|source| AlignError::Spectrum {
                 which: "template",
                 source,
             })?;
-        Self::new(mesh, ops, basis, descriptor, opts)
+        Ok((ops, basis))
     }
 }
 

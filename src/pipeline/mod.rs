@@ -270,12 +270,24 @@ pub fn build_options(k: usize) -> BuildOptions {
     }
 }
 
-/// The template's side of the alignment (its descriptors and basis) for `opts`.
+/// The template's side of the alignment (its descriptors and basis) for `opts`. With the
+/// network descriptor, the side stored in `assets/template-side.safetensors` (the working
+/// directory's; [`crate::align::stored_side`]) is read instead of computed when it was made
+/// from this template under these weights; a stored side of another template or network is
+/// passed over, a broken file is an error naming it.
 pub fn build_template(
     tmesh: Mesh,
     descriptor: &Descriptor,
     opts: &BuildOptions,
 ) -> Result<Template, PipelineError> {
+    let path = Path::new(crate::align::stored_side::DEFAULT_PATH);
+    if let (Descriptor::Network(net), true) = (descriptor, path.is_file()) {
+        let fp = crate::data::dataset::fingerprint(&tmesh);
+        if let Some(side) = crate::align::stored_side::load(path, &fp, &net.fingerprint)? {
+            return Template::build_with_side(tmesh, side, &opts.align)
+                .map_err(PipelineError::Template);
+        }
+    }
     Template::build(tmesh, descriptor, &opts.align).map_err(PipelineError::Template)
 }
 

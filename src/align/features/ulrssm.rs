@@ -86,6 +86,9 @@ pub struct UlrssmNet {
     last: Linear,
     /// Where it was read from.
     pub source: String,
+    /// FNV-1a 64 of its tensors (names, shapes, values in name order): which weights made a
+    /// stored template side ([`crate::align::stored_side`]).
+    pub fingerprint: String,
 }
 
 fn unexpected(path: &Path, what: String) -> CheckpointError {
@@ -224,6 +227,18 @@ impl UlrssmNet {
                 ),
             ));
         }
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for (name, x) in &t {
+            eat(name.as_bytes());
+            x.shape.iter().for_each(|d| eat(&(*d as u64).to_le_bytes()));
+            x.data.iter().for_each(|v| eat(&v.to_le_bytes()));
+        }
         Ok(UlrssmNet {
             input,
             in_width,
@@ -233,6 +248,7 @@ impl UlrssmNet {
             blocks,
             last,
             source: path.display().to_string(),
+            fingerprint: format!("{h:016x}"),
         })
     }
 
