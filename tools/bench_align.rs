@@ -58,11 +58,21 @@ fn main() {
     }
     let opts = AlignOptions::default();
     let (_, mesh) = Mesh::load(&mesh_path, &WeldOptions::default()).expect("mesh");
-    let (_, tmesh) = Mesh::load(&template_path, &WeldOptions::default()).expect("template");
+    // The pipeline's template is the procedural mesh itself (what `animate` aligns to and the
+    // stored side belongs to); another `--template` is read from its file.
+    let tmesh = match arg("--template") {
+        None => spectralflow::mesh::template::quadruped_mesh(),
+        Some(_) => {
+            Mesh::load(&template_path, &WeldOptions::default())
+                .expect("template")
+                .1
+        }
+    };
     let mut rows: Vec<(&str, Vec<f64>)> = [
         "checkpoint read",
         "input basis (k = 32)",
         "template side",
+        "template side read from assets/template-side.safetensors",
         "input feature operators (128 eigenpairs)",
         "input descriptors (network forward)",
         "map: nearest neighbours, mirror, ZoomOut, orientation, T",
@@ -88,18 +98,32 @@ fn main() {
         let t = Instant::now();
         let template = Template::build(tmesh.clone(), &descriptor, &opts).expect("template");
         rows[2].1.push(t.elapsed().as_secs_f64());
+        let stored = root.join(spectralflow::align::stored_side::DEFAULT_PATH);
+        if let (Descriptor::Network(net), true) = (&descriptor, stored.is_file()) {
+            let t = Instant::now();
+            let fp = spectralflow::data::dataset::fingerprint(&tmesh);
+            if let Some(side) =
+                spectralflow::align::stored_side::load(&stored, &fp, &net.fingerprint)
+                    .expect("stored side")
+            {
+                std::hint::black_box(
+                    Template::build_with_side(tmesh.clone(), side, &opts).expect("template"),
+                );
+                rows[3].1.push(t.elapsed().as_secs_f64());
+            }
+        }
         let t = Instant::now();
         let geo = FeatureGeometry::new(&mesh.vertices, &mesh.faces).expect("geometry");
-        rows[3].1.push(t.elapsed().as_secs_f64());
+        rows[4].1.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
         if let Descriptor::Network(net) = &descriptor {
             std::hint::black_box(net.forward(&geo));
         }
-        rows[4].1.push(t.elapsed().as_secs_f64());
+        rows[5].1.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
         let al = align(&mesh, &ops, &basis, &template, &descriptor, &opts).expect("align");
-        rows[6].1.push(t.elapsed().as_secs_f64());
-        rows[5].1.push(al.seconds_fmap);
+        rows[7].1.push(t.elapsed().as_secs_f64());
+        rows[6].1.push(al.seconds_fmap);
     }
     let n = mesh.vertex_count() as f64;
     let nt = tmesh.vertex_count() as f64;
@@ -119,10 +143,10 @@ fn main() {
     );
     println!("| stage | seconds |");
     println!("|---|---:|");
-    for (name, v) in &rows {
+    for (name, v) in rows.iter().filter(|r| !r.1.is_empty()) {
         println!("| {name} | {:.3} |", median(v.clone()));
     }
-    let map = median(rows[5].1.clone());
+    let map = median(rows[6].1.clone());
     println!(
         "ZoomOut's nearest-neighbour products: {:.1} GFLOP, {:.1} GFLOP/s if the map stage were only them",
         zoomout_flops / 1e9,
