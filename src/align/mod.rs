@@ -264,14 +264,19 @@ impl Template {
         opts: &AlignOptions,
     ) -> Result<Template, AlignError> {
         let side = DescriptorSide::new(&mesh, descriptor, opts, "template")?;
+        Ok(Self::with_side(mesh, ops, basis, side))
+    }
+
+    /// A template from its parts, its descriptor side given: the mirror symmetry found.
+    fn with_side(mesh: Mesh, ops: Operators, basis: Eigenbasis, side: DescriptorSide) -> Template {
         let mirror = mirror_symmetry(&mesh.vertices, &ops.mass);
-        Ok(Template {
+        Template {
             mesh,
             ops,
             basis,
             side,
             mirror,
-        })
+        }
     }
 
     /// As [`new`](Self::new), building the operators and basis with the default settings.
@@ -292,14 +297,7 @@ impl Template {
         opts: &AlignOptions,
     ) -> Result<Template, AlignError> {
         let (ops, basis) = Self::operators(&mesh, opts)?;
-        let mirror = mirror_symmetry(&mesh.vertices, &ops.mass);
-        Ok(Template {
-            mesh,
-            ops,
-            basis,
-            side,
-            mirror,
-        })
+        Ok(Self::with_side(mesh, ops, basis, side))
     }
 
     /// The pipeline's operators and k-basis of a template, with the default settings.
