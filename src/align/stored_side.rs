@@ -16,7 +16,7 @@ use faer::Mat;
 
 use super::features::FeatureGeometry;
 use super::DescriptorSide;
-use crate::util::tensors::{Dtype, TensorError, TensorFile, TensorWriter};
+use crate::util::tensors::{row_major, Dtype, TensorError, TensorFile, TensorWriter};
 use crate::util::Csr;
 
 /// The format tag in the metadata.
@@ -35,9 +35,7 @@ pub fn save(
 ) -> Result<(), TensorError> {
     let g = &side.geometry;
     let verts: Vec<f64> = (g.verts.iter()).flat_map(|v| v.map(|x| x as f64)).collect();
-    let evecs: Vec<f64> = (0..g.evecs.nrows())
-        .flat_map(|i| (0..g.evecs.ncols()).map(move |j| g.evecs[(i, j)]))
-        .collect();
+    let evecs = row_major(g.evecs.as_ref());
     TensorWriter::new()
         .f32("verts", &[g.verts.len(), 3], &verts)
         .f64("evals", &[g.evals.len()], &g.evals)

@@ -95,10 +95,7 @@ impl TensorWriter {
 
     /// An F64 matrix as a row-major `[rows, cols]` tensor.
     pub fn mat(&mut self, name: &str, m: faer::MatRef<'_, f64>) -> &mut Self {
-        let v: Vec<f64> = (0..m.nrows())
-            .flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)]))
-            .collect();
-        self.f64(name, &[m.nrows(), m.ncols()], &v)
+        self.f64(name, &[m.nrows(), m.ncols()], &row_major(m))
     }
 
     /// An F32 tensor of `f64` values (rounded to the nearest `f32`).
@@ -147,6 +144,13 @@ impl TensorWriter {
             }
         })
     }
+}
+
+/// A matrix's entries row by row, as tensors store them.
+pub fn row_major(m: faer::MatRef<'_, f64>) -> Vec<f64> {
+    (0..m.nrows())
+        .flat_map(|i| (0..m.ncols()).map(move |j| m[(i, j)]))
+        .collect()
 }
 
 /// A tensor's shape and its entries as `f64`, row-major.
