@@ -66,6 +66,197 @@ fn nearest_rows_matches_a_naive_scan_under_any_budget() {
     }
 }
 
+/// Farthest-point sampling against hand-worked cases and a brute-force cell assignment.
+#[test]
+fn farthest_point_sample_spreads_out_and_assigns_nearest_cells() {
+    // Eleven points on a line: from the end farthest from the centroid (a tie: the first),
+    // then the other end, then the middle, then the quarters.
+    let line: Vec<[f64; 3]> = (0..11).map(|i| [i as f64, 0.0, 0.0]).collect();
+    let s = fmap::farthest_point_sample(&line, 5);
+    assert_eq!(s.index, vec![0, 10, 5, 2, 7]);
+    // Every point's cell is its nearest sample (ties to the earlier sample).
+    let (v, _) = lumpy_blob(3);
+    let s = fmap::farthest_point_sample(&v, 60);
+    let d2 = |a: [f64; 3], b: [f64; 3]| (0..3).map(|d| (a[d] - b[d]).powi(2)).sum::<f64>();
+    for (i, p) in v.iter().enumerate() {
+        let best = (0..s.index.len())
+            .min_by(|&a, &b| {
+                d2(*p, v[s.index[a] as usize]).total_cmp(&d2(*p, v[s.index[b] as usize]))
+            })
+            .unwrap();
+        assert_eq!(s.cell[i] as usize, best, "vertex {i}");
+    }
+    // Each new sample is the point farthest from the ones before it.
+    for t in 1..s.index.len() {
+        let far = |i: usize| {
+            (0..t)
+                .map(|u| d2(v[i], v[s.index[u] as usize]))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let max = (0..v.len()).map(far).fold(0.0, f64::max);
+        assert_eq!(far(s.index[t] as usize), max, "sample {t}");
+    }
+    // Asking for more than there are takes each point once; cell sums add up the weights.
+    let all = fmap::farthest_point_sample(&v, v.len() + 5);
+    let mut sorted = all.index.clone();
+    sorted.sort_unstable();
+    assert_eq!(sorted, (0..v.len() as u32).collect::<Vec<_>>());
+    let w: Vec<f64> = (0..v.len()).map(|i| 1.0 + i as f64).collect();
+    let sums = s.cell_sums(&w);
+    assert!((sums.iter().sum::<f64>() - w.iter().sum::<f64>()).abs() < 1e-9);
+}
+
+/// On every vertex with the mass as weights, the sampled least squares is the full projection
+/// `C = Φ_yᵀ M Φ_x[p2p]` (the basis is M-orthonormal); on a sample it solves its own normal
+/// equations.
+#[test]
+fn sampled_functional_map_is_the_projection_on_every_vertex_and_a_least_squares_fit() {
+    let (v, f) = lumpy_blob(3);
+    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default())
+        .unwrap()
+        .1;
+    let ops = Operators::build(&mesh, &LaplacianOptions::default());
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+    let n = mesh.vertex_count();
+    let phi = basis.vectors.subcols(0, 20);
+    let g = SplitMix64::new(4);
+    let p2p: Vec<u32> = (0..n).map(|i| (g.at(i as u64) % n as u64) as u32).collect();
+    let all: Vec<u32> = (0..n as u32).collect();
+    let full = fmap::p2p_to_fmap(&p2p, phi, &ops.mass, phi);
+    let sampled = fmap::p2p_to_fmap_sampled(&p2p, &all, &ops.mass, phi, phi);
+    let err = (&full - &sampled).norm_max();
+    assert!(err < 1e-8, "|C_sampled − C| = {err}");
+    // A sample of 200: the normal equations AᵀWA C = AᵀW B hold.
+    let s = fmap::farthest_point_sample(&mesh.vertices, 200);
+    let w = s.cell_sums(&ops.mass);
+    let sp2p: Vec<u32> = s.index.iter().map(|&i| p2p[i as usize]).collect();
+    let c = fmap::p2p_to_fmap_sampled(&sp2p, &s.index, &w, phi, phi);
+    let a = s.rows(phi);
+    let b = Mat::from_fn(200, 20, |i, j| phi[(sp2p[i] as usize, j)]);
+    let wa = Mat::from_fn(200, 20, |i, j| w[i] * a[(i, j)]);
+    let lhs = wa.transpose() * &a * &c;
+    let rhs = wa.transpose() * &b;
+    let rel = (&lhs - &rhs).norm_max() / rhs.norm_max();
+    assert!(rel < 1e-8, "normal equations residual {rel}");
+}
+
+/// ZoomOut with every vertex as its sample is ZoomOut; on a sample of a fifth of the vertices
+/// it still recovers a shuffled copy's permutation.
+#[test]
+fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
+    let (v, f) = lumpy_blob(3);
+    let mesh = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default())
+        .unwrap()
+        .1;
+    let n = mesh.vertex_count();
+    let ops = Operators::build(&mesh, &LaplacianOptions::default());
+    let basis = eigenbasis(
+        &ops.laplacian,
+        &ops.mass,
+        &EigenOptions {
+            k: 40,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let phi = basis.vectors.as_ref();
+    // A shuffled copy of the same shape is the input; its true map is the shuffle.
+    let g = SplitMix64::new(11);
+    let mut perm: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        perm.swap(i, (g.at(i as u64) % (i as u64 + 1)) as usize);
+    }
+    let phi_y = Mat::from_fn(n, 40, |i, j| phi[(perm[i], j)]);
+    let mass_y: Vec<f64> = perm.iter().map(|&p| ops.mass[p]).collect();
+    let pos_y: Vec<[f64; 3]> = perm.iter().map(|&p| mesh.vertices[p]).collect();
+    // A start map that is right on the low frequencies only: each vertex sent to the
+    // nearest of every 7th vertex.
+    let coarse: Vec<u32> = (0..n as u32).step_by(7).collect();
+    let start: Vec<u32> = (0..n)
+        .map(|i| {
+            *coarse
+                .iter()
+                .min_by(|&&a, &&b| {
+                    let d = |j: u32| {
+                        (0..3)
+                            .map(|d| (pos_y[i][d] - mesh.vertices[j as usize][d]).powi(2))
+                            .sum::<f64>()
+                    };
+                    d(a).total_cmp(&d(b))
+                })
+                .unwrap()
+        })
+        .collect();
+    let ext = fmap::Extrinsic {
+        pos_y: &pos_y,
+        pos_x: &mesh.vertices,
+        weight: 0.5,
+    };
+    let full = fmap::zoomout_extrinsic(
+        &start,
+        phi_y.as_ref(),
+        &mass_y,
+        phi,
+        10,
+        40,
+        5,
+        1 << 30,
+        &pos_y,
+        &mesh.vertices,
+        0.5,
+    );
+    let every = fmap::Sample {
+        index: (0..n as u32).collect(),
+        cell: (0..n as u32).collect(),
+    };
+    let same = fmap::zoomout_sampled(
+        &start,
+        &every,
+        None,
+        phi_y.as_ref(),
+        &mass_y,
+        phi,
+        10,
+        40,
+        5,
+        1 << 30,
+        Some(ext),
+    );
+    let agree = (0..n).filter(|&i| full[i] == same[i]).count();
+    assert!(
+        agree >= n - 2,
+        "every-vertex sample agrees with ZoomOut on {agree} of {n}"
+    );
+    let hits = |m: &[u32]| (0..n).filter(|&i| m[i] as usize == perm[i]).count();
+    assert!(
+        hits(&full) as f64 >= 0.95 * n as f64,
+        "ZoomOut: {} of {n}",
+        hits(&full)
+    );
+    let sy = fmap::farthest_point_sample(&pos_y, n / 5);
+    let sx = fmap::farthest_point_sample(&mesh.vertices, n / 5);
+    let sstart: Vec<u32> = sy.index.iter().map(|&i| start[i as usize]).collect();
+    let sampled = fmap::zoomout_sampled(
+        &sstart,
+        &sy,
+        Some(&sx),
+        phi_y.as_ref(),
+        &mass_y,
+        phi,
+        10,
+        40,
+        5,
+        1 << 30,
+        Some(ext),
+    );
+    assert!(
+        hits(&sampled) as f64 >= 0.95 * n as f64,
+        "sampled ZoomOut: {} of {n} (ZoomOut {})",
+        hits(&sampled),
+        hits(&full)
+    );
+}
+
 #[test]
 fn streamed_soft_map_equals_the_dense_softmax() {
     let (ny, nx, d, k) = (53, 41, 9, 6);

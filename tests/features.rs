@@ -188,36 +188,54 @@ fn fox_forward_with_golden_operators_matches_every_intermediate() {
             NetInput::Wks => golden_mat(&g["wks"]),
             NetInput::Xyz => Mat::from_fn(n, 3, |i, j| verts[i][j]),
         };
-        let mut checked = 0;
-        let out = net.forward_traced(&geo, x.as_ref(), &mut |name, t| {
-            if let Some(gt) = g.get(&format!("{model}.{name}")) {
-                assert_close(
-                    &format!("fox {model}.{name}"),
-                    &mat_rows(&t.to_owned()),
-                    &gt.data,
-                    1e-3,
-                );
-                checked += 1;
-            }
-        });
-        assert!(
-            checked >= 5,
-            "{model}: only {checked} intermediates compared"
-        );
-        let gold = &g[&format!("feat_{model}")].data;
-        let ours = mat_rows(&out);
-        assert_close(
-            &format!("fox feat_{model} (golden operators)"),
-            &ours,
-            gold,
-            1e-3,
-        );
-        let cos = min_row_cosine(&ours, gold, 256);
-        assert!(
-            cos >= 0.99999,
-            "fox feat_{model}: min per-vertex cosine {cos}"
-        );
+        // The product's f32 pass and the f64 reference, each against the original's.
+        let f32_out = golden_forward::<f32>(&net, &geo, x.as_ref(), &g, model);
+        let f64_out = golden_forward::<f64>(&net, &geo, x.as_ref(), &g, model);
+        let (d, _) = max_abs_diff(&f32_out, &f64_out);
+        eprintln!("fox feat_{model}: f32 vs f64 max |Δ| = {d:.2e}");
     }
+}
+
+/// The forward pass in `T` with every intermediate compared to the golden file's; its output.
+fn golden_forward<T: spectralflow::util::real::Real>(
+    net: &UlrssmNet,
+    geo: &spectralflow::align::features::FeatureGeometry,
+    x: faer::MatRef<'_, f64>,
+    g: &std::collections::BTreeMap<String, GoldenTensor>,
+    model: &str,
+) -> Vec<f64> {
+    let prec = std::any::type_name::<T>();
+    let mut checked = 0;
+    let out = net.forward_traced::<T>(geo, x, &mut |name, t| {
+        if let Some(gt) = g.get(&format!("{model}.{name}")) {
+            let t = Mat::from_fn(t.nrows(), t.ncols(), |i, j| t[(i, j)].to_f64());
+            assert_close(
+                &format!("fox {model}.{name} ({prec})"),
+                &mat_rows(&t),
+                &gt.data,
+                1e-3,
+            );
+            checked += 1;
+        }
+    });
+    assert!(
+        checked >= 5,
+        "{model}: only {checked} intermediates compared"
+    );
+    let gold = &g[&format!("feat_{model}")].data;
+    let ours = mat_rows(&out);
+    assert_close(
+        &format!("fox feat_{model} (golden operators, {prec})"),
+        &ours,
+        gold,
+        1e-3,
+    );
+    let cos = min_row_cosine(&ours, gold, 256);
+    assert!(
+        cos >= 0.99999,
+        "fox feat_{model} ({prec}): min per-vertex cosine {cos}"
+    );
+    ours
 }
 
 /// Our own preprocessing, operators and features from the raw meshes, for every golden mesh.

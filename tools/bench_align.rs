@@ -56,7 +56,13 @@ fn main() {
             std::process::exit(2);
         }
     }
-    let opts = AlignOptions::default();
+    let mut opts = AlignOptions::default();
+    if let Some(m) = arg("--zoomout-samples").and_then(|s| s.parse::<usize>().ok()) {
+        opts.zoomout_samples = (m > 0).then_some(m);
+    }
+    if let Some(m) = arg("--zoomout-template-samples").and_then(|s| s.parse::<usize>().ok()) {
+        opts.zoomout_template_samples = (m > 0).then_some(m);
+    }
     let (_, mesh) = Mesh::load(&mesh_path, &WeldOptions::default()).expect("mesh");
     // The pipeline's template is the procedural mesh itself (what `animate` aligns to and the
     // stored side belongs to); another `--template` is read from its file.

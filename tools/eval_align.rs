@@ -44,6 +44,14 @@ struct Args {
     /// 0.5; 0: intrinsic only, docs/method.md's older tables).
     #[arg(long, default_value_t = spectralflow::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = spectralflow::cli::align::nonnegative_weight)]
     extrinsic: f64,
+    /// ZoomOut on a farthest-point sample of this many input vertices
+    /// (`AlignOptions::zoomout_samples`; 0: every vertex; default the library's).
+    #[arg(long)]
+    zoomout_samples: Option<usize>,
+    /// With `--zoomout-samples`: search a sample of this many template vertices
+    /// (`AlignOptions::zoomout_template_samples`; 0: all).
+    #[arg(long)]
+    zoomout_template_samples: Option<usize>,
     /// Print one JSON object instead of tables.
     #[arg(long)]
     json: bool,
@@ -142,10 +150,16 @@ fn main() {
         ("smal.pth + ZoomOut", &net),
         ("WKS fallback", &Descriptor::Wks),
     ];
-    let opts = AlignOptions {
+    let mut opts = AlignOptions {
         zoomout_extrinsic: args.extrinsic,
         ..AlignOptions::default()
     };
+    if let Some(m) = args.zoomout_samples {
+        opts.zoomout_samples = (m > 0).then_some(m);
+    }
+    if let Some(m) = args.zoomout_template_samples {
+        opts.zoomout_template_samples = (m > 0).then_some(m);
+    }
     let mut report = serde_json::Map::new();
 
     // 1. Lion → cat.

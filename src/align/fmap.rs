@@ -244,38 +244,13 @@ pub fn zoomout_extrinsic(
         (phi_y.nrows(), phi_x.nrows()),
         "zoomout_extrinsic: one position per row"
     );
-    let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| {
-        ((0..rows).map(norm2).sum::<f64>() / rows.max(1) as f64).sqrt()
+    let ext = Extrinsic {
+        pos_y,
+        pos_x,
+        weight,
     };
-    let pos_rms = rms(pos_y.len(), &|i| pos_y[i].iter().map(|v| v * v).sum());
     zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| {
-        let (ky, kx) = (c.nrows(), c.ncols());
-        let spec_rms = rms(phi_y.nrows(), &|i| {
-            (0..ky).map(|j| phi_y[(i, j)] * phi_y[(i, j)]).sum()
-        });
-        let s = weight * spec_rms / pos_rms.max(1e-300);
-        let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky + 3);
-        matmul(
-            emb.as_mut().subcols_mut(0, ky),
-            Accum::Replace,
-            phi_x.subcols(0, kx),
-            c.transpose(),
-            1.0,
-            Par::rayon(0),
-        );
-        let query = Mat::from_fn(phi_y.nrows(), ky + 3, |i, j| {
-            if j < ky {
-                phi_y[(i, j)]
-            } else {
-                s * pos_y[i][j - ky]
-            }
-        });
-        for (i, p) in pos_x.iter().enumerate() {
-            for d in 0..3 {
-                emb[(i, ky + d)] = s * p[d];
-            }
-        }
-        nearest_rows(query.as_ref(), emb.as_ref(), budget)
+        spectral_search(c, phi_y, phi_x, None, None, Some(ext), budget)
     })
 }
 
@@ -511,4 +486,222 @@ pub fn multiplication_operator(f: &[f64], mass: &[f64], phi: MatRef<'_, f64>) ->
         mass[i] * f[i] * phi[(i, j)]
     });
     phi.transpose() * mf.as_ref()
+}
+
+/// A farthest-point sample of a point set: `index[s]` the sampled points, in the order they were
+/// taken, and `cell[i]` the sample nearest point `i` (its Voronoi cell), in Euclidean distance.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    pub index: Vec<u32>,
+    pub cell: Vec<u32>,
+}
+
+impl Sample {
+    /// Each sample's weight: the sum of `w` over its cell.
+    pub fn cell_sums(&self, w: &[f64]) -> Vec<f64> {
+        let mut s = vec![0.0; self.index.len()];
+        for (i, &c) in self.cell.iter().enumerate() {
+            s[c as usize] += w[i];
+        }
+        s
+    }
+
+    /// The rows `index` of `m`.
+    pub fn rows(&self, m: MatRef<'_, f64>) -> Mat<f64> {
+        Mat::from_fn(self.index.len(), m.ncols(), |i, j| {
+            m[(self.index[i] as usize, j)]
+        })
+    }
+}
+
+/// The `m` points of `points` taken farthest-first (Euclidean), from the point farthest from
+/// the centroid; deterministic. `m ≥ points.len()` takes every point. O(n·m).
+pub fn farthest_point_sample(points: &[[f64; 3]], m: usize) -> Sample {
+    let n = points.len();
+    let m = m.min(n);
+    let mut index = Vec::with_capacity(m);
+    let mut cell = vec![0u32; n];
+    if m == 0 {
+        return Sample { index, cell };
+    }
+    let c: [f64; 3] = std::array::from_fn(|d| points.iter().map(|p| p[d]).sum::<f64>() / n as f64);
+    let d2 = |a: [f64; 3], b: [f64; 3]| (0..3).map(|d| (a[d] - b[d]).powi(2)).sum::<f64>();
+    // (Ties, here and below, go to the lowest index.)
+    let mut next = 0;
+    for i in 1..n {
+        if d2(points[i], c) > d2(points[next], c) {
+            next = i;
+        }
+    }
+    let mut dist = vec![f64::INFINITY; n];
+    for s in 0..m {
+        index.push(next as u32);
+        let q = points[next];
+        let mut far = (f64::NEG_INFINITY, 0usize);
+        for (i, p) in points.iter().enumerate() {
+            let e = d2(*p, q);
+            if e < dist[i] {
+                dist[i] = e;
+                cell[i] = s as u32;
+            }
+            if dist[i] > far.0 {
+                far = (dist[i], i);
+            }
+        }
+        next = far.1;
+    }
+    Sample { index, cell }
+}
+
+/// ZoomOut's extrinsic term ([`zoomout_extrinsic`]): both shapes' positions, the input's
+/// carried into the template's frame, and their weight.
+#[derive(Clone, Copy, Debug)]
+pub struct Extrinsic<'a> {
+    pub pos_y: &'a [[f64; 3]],
+    pub pos_x: &'a [[f64; 3]],
+    pub weight: f64,
+}
+
+/// The nearest-neighbour search of one ZoomOut step with the map `c` (k_y × k_x): rows `rows_y`
+/// of `Φ_y` (all rows when `None`) against the rows of `Φ_x Cᵀ`, both with the scaled positions
+/// appended when `ext` is given (the scale from all of `Φ_y`'s rows, as [`zoomout_extrinsic`]).
+fn spectral_search(
+    c: MatRef<'_, f64>,
+    phi_y: MatRef<'_, f64>,
+    phi_x: MatRef<'_, f64>,
+    rows_y: Option<&[u32]>,
+    rows_x: Option<&[u32]>,
+    ext: Option<Extrinsic<'_>>,
+    budget: usize,
+) -> Vec<u32> {
+    let (ky, kx) = (c.nrows(), c.ncols());
+    let extra = if ext.is_some() { 3 } else { 0 };
+    let s = ext.map_or(0.0, |e| {
+        let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| {
+            ((0..rows).map(norm2).sum::<f64>() / rows.max(1) as f64).sqrt()
+        };
+        let pos_rms = rms(e.pos_y.len(), &|i| e.pos_y[i].iter().map(|v| v * v).sum());
+        let spec_rms = rms(phi_y.nrows(), &|i| {
+            (0..ky).map(|j| phi_y[(i, j)] * phi_y[(i, j)]).sum()
+        });
+        e.weight * spec_rms / pos_rms.max(1e-300)
+    });
+    let phi_x = match rows_x {
+        Some(r) => Mat::from_fn(r.len(), kx, |i, j| phi_x[(r[i] as usize, j)]),
+        None => phi_x.subcols(0, kx).to_owned(),
+    };
+    let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky + extra);
+    matmul(
+        emb.as_mut().subcols_mut(0, ky),
+        Accum::Replace,
+        phi_x.as_ref(),
+        c.transpose(),
+        1.0,
+        Par::rayon(0),
+    );
+    let row = |i: usize| rows_y.map_or(i, |r| r[i] as usize);
+    let nq = rows_y.map_or(phi_y.nrows(), |r| r.len());
+    let query = Mat::from_fn(nq, ky + extra, |i, j| {
+        if j < ky {
+            phi_y[(row(i), j)]
+        } else {
+            s * ext.expect("extrinsic").pos_y[row(i)][j - ky]
+        }
+    });
+    if let Some(e) = ext {
+        for i in 0..emb.nrows() {
+            let p = e.pos_x[rows_x.map_or(i, |r| r[i] as usize)];
+            for d in 0..3 {
+                emb[(i, ky + d)] = s * p[d];
+            }
+        }
+    }
+    let nn = nearest_rows(query.as_ref(), emb.as_ref(), budget);
+    match rows_x {
+        Some(r) => nn.iter().map(|&j| r[j as usize]).collect(),
+        None => nn,
+    }
+}
+
+/// The weighted least-squares functional map on a sample of `y`: `C = argmin Σ_s w_s ‖Φ_y[y_s] C
+/// − Φ_x[p2p_s]‖²` (k_y × k_x), the sampled form of `C = Φ_y⁺ Φ_x[p2p]` (with every vertex and
+/// `w = M` the two are the same, `Φ_yᵀ M Φ_y = I`).
+pub fn p2p_to_fmap_sampled(
+    p2p: &[u32],
+    rows_y: &[u32],
+    w: &[f64],
+    phi_y: MatRef<'_, f64>,
+    phi_x: MatRef<'_, f64>,
+) -> Mat<f64> {
+    let (m, ky, kx) = (rows_y.len(), phi_y.ncols(), phi_x.ncols());
+    assert!(
+        p2p.len() == m && w.len() == m,
+        "p2p_to_fmap_sampled: one entry per sample"
+    );
+    let a = Mat::from_fn(m, ky, |i, j| phi_y[(rows_y[i] as usize, j)]);
+    let wa = Mat::from_fn(m, ky, |i, j| w[i] * a[(i, j)]);
+    let b = Mat::from_fn(m, kx, |i, j| phi_x[(p2p[i] as usize, j)]);
+    let mut g = wa.transpose() * a.as_ref();
+    let r = wa.transpose() * b.as_ref();
+    let tr: f64 = (0..ky).map(|i| g[(i, i)]).sum::<f64>() / ky.max(1) as f64;
+    for i in 0..ky {
+        g[(i, i)] += 1e-12 * tr;
+    }
+    match g.as_ref().llt(faer::Side::Lower) {
+        Ok(llt) => llt.solve(r.as_ref()),
+        Err(_) => g.as_ref().partial_piv_lu().solve(r.as_ref()),
+    }
+}
+
+/// ZoomOut on samples (Melzi et al. 2019, pyFM's `subsample`): the schedule of
+/// [`zoomout_extrinsic`] with every step's `C` made from the map of the sampled input vertices
+/// `sample.index` only (the least squares of [`p2p_to_fmap_sampled`], weighted by their cells'
+/// masses) and their map searched among the sampled template vertices `sample_x` (all of them
+/// when `None`); then the map of every input vertex, searched among every template vertex, from
+/// the last `C`. `p2p` is the map of the sampled input vertices (into the whole template). A
+/// sampled step costs `m_y m_x / (n_y n_x)` of a full one; the last is a full one.
+#[allow(clippy::too_many_arguments)] // `zoomout`'s eight, the two samples and the extrinsic term
+pub fn zoomout_sampled(
+    p2p: &[u32],
+    sample: &Sample,
+    sample_x: Option<&Sample>,
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+    k_start: usize,
+    k_end: usize,
+    step: usize,
+    budget: usize,
+    ext: Option<Extrinsic<'_>>,
+) -> Vec<u32> {
+    let rows = &sample.index;
+    assert_eq!(
+        p2p.len(),
+        rows.len(),
+        "zoomout_sampled: one map entry per sample"
+    );
+    let ext = ext.filter(|e| e.weight > 0.0);
+    if let Some(e) = ext {
+        assert_eq!(
+            (e.pos_y.len(), e.pos_x.len()),
+            (phi_y.nrows(), phi_x.nrows()),
+            "zoomout_sampled: one position per row"
+        );
+    }
+    let w = sample.cell_sums(mass_y);
+    let rows_x = sample_x.map(|s| &s.index[..]);
+    let kmax = phi_y.ncols().min(phi_x.ncols());
+    let k_end = k_end.min(kmax);
+    let mut k = k_start.min(k_end).max(1);
+    let mut map = p2p.to_vec();
+    loop {
+        let c = p2p_to_fmap_sampled(&map, rows, &w, phi_y.subcols(0, k), phi_x.subcols(0, k));
+        if k >= k_end {
+            // (Running the last two or three steps on every vertex measured the same: lion →
+            // cat 2.43 and 2.44 against 2.43, horse poses 6.86 for all three.)
+            return spectral_search(c.as_ref(), phi_y, phi_x, None, None, ext, budget);
+        }
+        map = spectral_search(c.as_ref(), phi_y, phi_x, Some(rows), rows_x, ext, budget);
+        k = (k + step.max(1)).min(k_end);
+    }
 }

@@ -151,6 +151,13 @@ pub struct AlignOptions {
     /// The functional map itself or its nearest orthogonal matrix as `T`
     /// ([`DEFAULT_BASIS_TRANSFORM`]).
     pub basis_transform: BasisTransform,
+    /// Network descriptors: ZoomOut on a farthest-point sample of this many input vertices
+    /// ([`fmap::zoomout_sampled`], [`DEFAULT_ZOOMOUT_SAMPLES`]; `None`, a mesh no larger, or
+    /// the WKS fallback: on every vertex).
+    pub zoomout_samples: Option<usize>,
+    /// With [`zoomout_samples`](Self::zoomout_samples): the sampled steps search a
+    /// farthest-point sample of this many template vertices (`None`: all of them).
+    pub zoomout_template_samples: Option<usize>,
 }
 
 impl Default for AlignOptions {
@@ -171,6 +178,8 @@ impl Default for AlignOptions {
             wks_commutativity_weight: 0.01,
             zoomout_extrinsic: DEFAULT_ZOOMOUT_EXTRINSIC,
             basis_transform: DEFAULT_BASIS_TRANSFORM,
+            zoomout_samples: Some(DEFAULT_ZOOMOUT_SAMPLES),
+            zoomout_template_samples: None,
         }
     }
 }
@@ -312,6 +321,16 @@ impl Template {
         Ok((ops, basis))
     }
 }
+
+/// The default [`AlignOptions::zoomout_samples`]: 2,000 input vertices. On the 8,431-vertex
+/// Sumner horse the map stage takes 0.55 s against 1.6–1.8 s (`bench-align`, 2-core build VM)
+/// at the same accuracy where the exact ZoomOut succeeds (lion → cat 2.43 against 2.45; horse
+/// poses 2, 3, 7, 8, 9 within 0.1 of it; with 1,500 samples pose 9 went 1.6 → 3.7;
+/// docs/method.md "ZoomOut on a sample"). Every training animal of the shipped model has fewer
+/// vertices, so its alignment is the exact one. Searching a sample of the template too
+/// ([`AlignOptions::zoomout_template_samples`]) cost accuracy: 2,000 of each, horse pose 3 went
+/// 7.1 → 10.6 and pose 8 2.6 → 5.9.
+pub const DEFAULT_ZOOMOUT_SAMPLES: usize = 2_000;
 
 /// ZoomOut's default extrinsic weight ([`AlignOptions::zoomout_extrinsic`]): 0.5, the alignment
 /// of the shipped model's data (a model records its recipe, [`AlignRecipe`], and meshes are
@@ -469,7 +488,46 @@ pub fn align(
     let (gy, gx) = (&side.geometry, &template.side.geometry);
     let kmax = gy.evecs.ncols().min(gx.evecs.ncols());
 
-    // 2. Initial map.
+    // ZoomOut on a farthest-point sample of the input: the initial map, the mirror decision and
+    // every ZoomOut step but the last on the sampled vertices, weighted by their cells' masses.
+    // (The network's initial map only needs polishing; the WKS fallback's must travel further,
+    // and a sampled fit then settles elsewhere: lion → cat 8.21 → 8.63. It runs exact.)
+    let sample = opts
+        .zoomout
+        .and(opts.zoomout_samples)
+        .filter(|_| matches!(descriptor, Descriptor::Network(_)))
+        .filter(|&m| m < side_mesh.vertex_count())
+        .map(|m| fmap::farthest_point_sample(&side_mesh.vertices, m));
+    let sample_x = sample
+        .as_ref()
+        .and(opts.zoomout_template_samples)
+        .filter(|&m| m < template.mesh.vertex_count())
+        .map(|m| fmap::farthest_point_sample(&template.mesh.vertices, m));
+    // The template's descriptors the initial map searches (all, or the sampled ones).
+    let fx_rows = |f: MatRef<'_, f64>| match &sample_x {
+        Some(s) => s.rows(f),
+        None => f.to_owned(),
+    };
+    let of_x = |nn: Vec<u32>| match &sample_x {
+        Some(s) => nn.iter().map(|&j| s.index[j as usize]).collect(),
+        None => nn,
+    };
+    let (query_pos, query_w): (Vec<[f64; 3]>, Vec<f64>) = match &sample {
+        Some(s) => (
+            s.index
+                .iter()
+                .map(|&i| side_mesh.vertices[i as usize])
+                .collect(),
+            s.cell_sums(side_mass),
+        ),
+        None => (side_mesh.vertices.clone(), side_mass.clone()),
+    };
+    let query_rows = |m: MatRef<'_, f64>| match &sample {
+        Some(s) => s.rows(m),
+        None => m.to_owned(),
+    };
+
+    // 2. Initial map (of the sampled vertices, or of all).
     let (fy, fx) = (
         fmap::normalize_rows(side.features.as_ref()),
         fmap::normalize_rows(template.side.features.as_ref()),
@@ -478,17 +536,28 @@ pub fn align(
     let mut descriptor_similarity = None;
     let init: Vec<u32> = match descriptor {
         Descriptor::Network(_) => {
-            let nn = fmap::nearest_rows(fy.as_ref(), fx.as_ref(), budget);
+            let fq = query_rows(fy.as_ref());
+            let nn = of_x(fmap::nearest_rows(
+                fq.as_ref(),
+                fx_rows(fx.as_ref()).as_ref(),
+                budget,
+            ));
+            // The mean over the input's vertices: each sample stands for its cell.
+            let cells = match &sample {
+                Some(s) => s.cell_sums(&vec![1.0; side_mesh.vertex_count()]),
+                None => vec![1.0; nn.len()],
+            };
             let cos: f64 = nn
                 .iter()
                 .enumerate()
                 .map(|(i, &j)| {
-                    (0..fy.ncols())
-                        .map(|c| fy[(i, c)] * fx[(j as usize, c)])
-                        .sum::<f64>()
+                    cells[i]
+                        * (0..fq.ncols())
+                            .map(|c| fq[(i, c)] * fx[(j as usize, c)])
+                            .sum::<f64>()
                 })
                 .sum();
-            descriptor_similarity = Some(cos / nn.len().max(1) as f64);
+            descriptor_similarity = Some(cos / side_mesh.vertex_count().max(1) as f64);
             nn
         }
         Descriptor::Wks => {
@@ -526,20 +595,21 @@ pub fn align(
                 opts.wks_laplacian_weight,
                 &commuting,
             );
-            fmap::fmap_to_p2p(
+            let phi_q = query_rows(gy.evecs.subcols(0, kw));
+            of_x(fmap::fmap_to_p2p(
                 c.as_ref(),
-                gy.evecs.subcols(0, kw),
-                gx.evecs.subcols(0, kw),
+                phi_q.as_ref(),
+                fx_rows(gx.evecs.subcols(0, kw)).as_ref(),
                 budget,
-            )
+            ))
         }
     };
 
     // 3. Mirror ambiguity, decided on the initial map.
     let (mut map, symmetry_flip) = if opts.resolve_symmetry {
         resolve_mirror(
-            &side_mesh.vertices,
-            side_mass,
+            &query_pos,
+            &query_w,
             init,
             &template.mesh.vertices,
             &template.mirror,
@@ -550,40 +620,43 @@ pub fn align(
 
     // 4. ZoomOut.
     if let Some((k0, k1, step)) = opts.zoomout {
-        if opts.zoomout_extrinsic > 0.0 {
-            // The input carried into the template's frame by the initial map's similarity.
+        let (k0, k1) = (k0.min(kmax), k1.min(kmax));
+        // The input carried into the template's frame by the initial map's similarity.
+        let pos_y: Vec<[f64; 3]> = if opts.zoomout_extrinsic > 0.0 {
             let dst: Vec<[f64; 3]> = map
                 .iter()
                 .map(|&j| template.mesh.vertices[j as usize])
                 .collect();
-            let sim = fit_similarity_robust(&side_mesh.vertices, &dst, side_mass);
-            let pos_y: Vec<[f64; 3]> = side_mesh.vertices.iter().map(|&p| sim.apply(p)).collect();
-            let pos_x = &template.mesh.vertices;
-            map = fmap::zoomout_extrinsic(
-                &map,
-                gy.evecs.as_ref(),
-                &gy.mass,
-                gx.evecs.as_ref(),
-                k0.min(kmax),
-                k1.min(kmax),
-                step,
-                budget,
-                &pos_y,
-                pos_x,
-                opts.zoomout_extrinsic,
-            );
+            let sim = fit_similarity_robust(&query_pos, &dst, &query_w);
+            side_mesh.vertices.iter().map(|&p| sim.apply(p)).collect()
         } else {
-            map = fmap::zoomout(
+            Vec::new()
+        };
+        let ext = (opts.zoomout_extrinsic > 0.0).then(|| fmap::Extrinsic {
+            pos_y: &pos_y,
+            pos_x: &template.mesh.vertices,
+            weight: opts.zoomout_extrinsic,
+        });
+        let (phi_y, phi_x) = (gy.evecs.as_ref(), gx.evecs.as_ref());
+        map = match (&sample, ext) {
+            (Some(s), ext) => fmap::zoomout_sampled(
                 &map,
-                gy.evecs.as_ref(),
+                s,
+                sample_x.as_ref(),
+                phi_y,
                 &gy.mass,
-                gx.evecs.as_ref(),
-                k0.min(kmax),
-                k1.min(kmax),
+                phi_x,
+                k0,
+                k1,
                 step,
                 budget,
-            );
-        }
+                ext,
+            ),
+            (None, Some(e)) => fmap::zoomout_extrinsic(
+                &map, phi_y, &gy.mass, phi_x, k0, k1, step, budget, e.pos_y, e.pos_x, e.weight,
+            ),
+            (None, None) => fmap::zoomout(&map, phi_y, &gy.mass, phi_x, k0, k1, step, budget),
+        };
     }
 
     // The map of every full-resolution vertex.

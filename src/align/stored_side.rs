@@ -5,8 +5,9 @@
 //! side (positions, eigenvalues, eigenvectors, mass, descriptors), not the operators the
 //! network ran on, and serves only the template it was made from (mesh fingerprint) under the
 //! network it was made with (weights fingerprint); anything else computes the side afresh.
-//! The descriptors are stored in f64 and the eigenvectors in f32 (they are f32-rounded by
-//! construction), so a stored side equals a fresh one bit for bit and the maps are the same.
+//! The descriptors and the eigenvectors are stored in f32, which they are by construction (the
+//! network runs in f32; the eigenvectors are rounded to it), so a stored side equals a fresh one
+//! bit for bit and the maps are the same.
 //! (The stored geometry's faces, operators and centre are left empty: the map never reads
 //! them.)
 
@@ -20,7 +21,8 @@ use crate::util::tensors::{row_major, Dtype, TensorError, TensorFile, TensorWrit
 use crate::util::Csr;
 
 /// The format tag in the metadata.
-pub const FORMAT: &str = "spectralflow-template-side-1";
+/// (`-1`, before 2026-12-22's f32 network, held f64 descriptors of the f64 forward pass.)
+pub const FORMAT: &str = "spectralflow-template-side-2";
 
 /// The default file beside the demo template.
 pub const DEFAULT_PATH: &str = "assets/template-side.safetensors";
@@ -36,12 +38,17 @@ pub fn save(
     let g = &side.geometry;
     let verts: Vec<f64> = (g.verts.iter()).flat_map(|v| v.map(|x| x as f64)).collect();
     let evecs = row_major(g.evecs.as_ref());
+    let features = row_major(side.features.as_ref());
     TensorWriter::new()
         .f32("verts", &[g.verts.len(), 3], &verts)
         .f64("evals", &[g.evals.len()], &g.evals)
         .f32("evecs", &[g.evecs.nrows(), g.evecs.ncols()], &evecs)
         .f64("mass", &[g.mass.len()], &g.mass)
-        .mat("features", side.features.as_ref())
+        .f32(
+            "features",
+            &[side.features.nrows(), side.features.ncols()],
+            &features,
+        )
         .meta("format", FORMAT)
         .meta("template_fingerprint", template)
         .meta("network_fingerprint", network)
@@ -69,7 +76,7 @@ pub fn load(
     let k = evals.len();
     let evecs = file.tensor_shaped("evecs", &[n, k], &[Dtype::F32], "expected")?;
     let mass = file.tensor_shaped("mass", &[n], &[Dtype::F64], "expected")?;
-    let features = file.tensor_of_rank("features", 2, &[Dtype::F64], "")?;
+    let features = file.tensor_of_rank("features", 2, &[Dtype::F32], "")?;
     let c = features.shape[1];
     if verts.shape[1] != 3 || features.shape[0] != n || k == 0 || k > n {
         return Err(file.error(format!(

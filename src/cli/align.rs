@@ -40,6 +40,11 @@ pub struct AlignArgs {
     /// right front/back half of the template against 70%: docs/method.md "Basis alignment").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = nonnegative_weight)]
     pub zoomout_extrinsic: f64,
+    /// ZoomOut on a farthest-point sample of this many input vertices, the last step on every
+    /// vertex (0: every step on every vertex, the exact ZoomOut; docs/method.md "ZoomOut on a
+    /// sample"). Meshes with no more vertices than this run the exact ZoomOut.
+    #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_SAMPLES)]
+    pub zoomout_samples: usize,
     /// `T` of the aligned basis `φ̃ = φ T S`: the functional map itself (`fmap`, the paper's) or
     /// its nearest orthogonal matrix (`orthogonal`: `φ̃` stays M-orthonormal where the map is
     /// poor; docs/method.md "Basis alignment").
@@ -130,6 +135,7 @@ pub fn run(a: &AlignArgs) -> Result<(), CliError> {
         },
         zoomout_extrinsic: a.zoomout_extrinsic,
         basis_transform: a.basis_transform,
+        zoomout_samples: (a.zoomout_samples > 0).then_some(a.zoomout_samples),
         ..Default::default()
     };
     let mut input = analyze(&a.mesh, &a.geometry, &progress)?;

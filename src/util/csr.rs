@@ -5,6 +5,8 @@ use faer::reborrow::ReborrowMut;
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use faer::{MatMut, MatRef};
 
+use crate::util::real::Real;
+
 /// Sparse matrix in CSR form: row `i` holds `col_idx[row_ptr[i]..row_ptr[i+1]]` (sorted,
 /// unique) with values `values[..]` at the same positions.
 #[derive(Clone, Debug, PartialEq)]
@@ -159,7 +161,7 @@ impl Csr {
 
     /// `Y = A X` for a dense column-major `X` of any number of columns. Rows are split over
     /// threads; each row's non-zeros are read once per group of eight columns.
-    pub fn mul_dense(&self, x: MatRef<'_, f64>, mut y: MatMut<'_, f64>) {
+    pub fn mul_dense<T: Real>(&self, x: MatRef<'_, T>, mut y: MatMut<'_, T>) {
         assert_eq!(
             x.nrows(),
             self.ncols,
@@ -169,7 +171,7 @@ impl Csr {
         );
         assert_eq!(y.nrows(), self.nrows);
         assert_eq!(y.ncols(), x.ncols());
-        let xs: Vec<&[f64]> = (0..x.ncols())
+        let xs: Vec<&[T]> = (0..x.ncols())
             .map(|c| {
                 x.col(c)
                     .try_as_col_major()
@@ -177,7 +179,7 @@ impl Csr {
                     .as_slice()
             })
             .collect();
-        let mut ys: Vec<&mut [f64]> = Vec::with_capacity(y.ncols());
+        let mut ys: Vec<&mut [T]> = Vec::with_capacity(y.ncols());
         for c in 0..y.ncols() {
             let col = y
                 .rb_mut()
@@ -191,7 +193,7 @@ impl Csr {
         const ROWS: usize = 4096;
         let nrows = self.nrows;
         // Split every output column into row blocks; block r of all columns goes to one task.
-        let mut blocks: Vec<Vec<&mut [f64]>> = (0..nrows.div_ceil(ROWS))
+        let mut blocks: Vec<Vec<&mut [T]>> = (0..nrows.div_ceil(ROWS))
             .map(|_| Vec::with_capacity(ys.len()))
             .collect();
         for col in ys {
@@ -207,9 +209,9 @@ impl Csr {
                 let w = (outs.len() - c).min(8);
                 for i in 0..outs[c].len() {
                     let row = r0 + i;
-                    let mut acc = [0.0f64; 8];
+                    let mut acc = [T::of(0.0); 8];
                     for p in self.row_ptr[row]..self.row_ptr[row + 1] {
-                        let (a, j) = (self.values[p], self.col_idx[p] as usize);
+                        let (a, j) = (T::of(self.values[p]), self.col_idx[p] as usize);
                         for t in 0..w {
                             acc[t] += a * xs[c + t][j];
                         }

@@ -6,6 +6,7 @@ pub mod alloc;
 pub mod csr;
 pub mod kdtree;
 pub mod limits;
+pub mod real;
 pub mod rng;
 pub mod tensors;
 pub mod write;

@@ -1,6 +1,9 @@
 //! The ULRSSM feature network (Cao, Roetzer & Bernard 2023): a 4-block DiffusionNet variant
 //! with spectral diffusion, read from the authors' `.pth` checkpoints and run on the CPU with
-//! faer, in f64, layer by layer as `SPEC.md` §4 describes.
+//! faer, layer by layer as `SPEC.md` §4 describes: in f32, as the authors' PyTorch model runs
+//! ([`UlrssmNet::forward`]), or in f64 ([`UlrssmNet::forward_in`]), the reference; both match the
+//! golden outputs to the same few 1e-5 (`tests/features.rs`), and the f32 pass takes 0.30 s
+//! against 0.76 s for the 8,431-vertex horse on the 2-core build VM (`bench-align`).
 //!
 //! ```text
 //! x  [V, IN]      xyz (smal, tosca) or WKS (dt4d, faust_scape)
@@ -21,6 +24,7 @@ use faer::{Accum, Mat, MatRef, Par};
 use super::wks::wks;
 use super::FeatureGeometry;
 use crate::align::checkpoint::{Checkpoint, CheckpointError, Tensor};
+use crate::util::real::{tanh, Real};
 
 /// What the first layer reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,17 +35,18 @@ pub enum NetInput {
     Wks,
 }
 
-/// A linear layer `y = x·Wᵀ + b`, `W` stored `[out, in]` as in PyTorch.
+/// A linear layer `y = x·Wᵀ + b`, `W` stored `[out, in]` as in PyTorch, in the float type of
+/// the forward pass (the checkpoint's f32, or those values widened to f64).
 #[derive(Clone, Debug)]
-struct Linear {
-    w: Mat<f64>,
-    b: Option<Vec<f64>>,
+struct Linear<T> {
+    w: Mat<T>,
+    b: Option<Vec<T>>,
 }
 
-impl Linear {
+impl<T: Real> Linear<T> {
     /// `y = x Wᵀ + b` for `x` [V, in].
-    fn apply(&self, x: MatRef<'_, f64>) -> Mat<f64> {
-        let mut y = Mat::<f64>::zeros(x.nrows(), self.w.nrows());
+    fn apply(&self, x: MatRef<'_, T>) -> Mat<T> {
+        let mut y = Mat::<T>::zeros(x.nrows(), self.w.nrows());
         self.apply_into(x, &mut y, Accum::Replace);
         if let Some(b) = &self.b {
             for j in 0..y.ncols() {
@@ -54,23 +59,59 @@ impl Linear {
     }
 
     /// `y (+)= x Wᵀ` (no bias).
-    fn apply_into(&self, x: MatRef<'_, f64>, y: &mut Mat<f64>, accum: Accum) {
-        matmul(y.as_mut(), accum, x, self.w.transpose(), 1.0, Par::rayon(0));
+    fn apply_into(&self, x: MatRef<'_, T>, y: &mut Mat<T>, accum: Accum) {
+        matmul(
+            y.as_mut(),
+            accum,
+            x,
+            self.w.transpose(),
+            T::of(1.0),
+            Par::rayon(0),
+        );
+    }
+}
+
+impl Linear<f32> {
+    fn cast<T: Real>(&self) -> Linear<T> {
+        Linear {
+            w: Mat::from_fn(self.w.nrows(), self.w.ncols(), |i, j| {
+                T::of(self.w[(i, j)] as f64)
+            }),
+            b: self
+                .b
+                .as_ref()
+                .map(|b| b.iter().map(|&v| T::of(v as f64)).collect()),
+        }
     }
 }
 
 /// One DiffusionNet block (`SPEC.md` §4.2).
 #[derive(Clone, Debug)]
-struct Block {
+struct Block<T> {
     /// Learned diffusion time per channel, clamped to ≥ 1e-8.
-    time: Vec<f64>,
-    a_re: Linear,
-    a_im: Linear,
+    time: Vec<T>,
+    a_re: Linear<T>,
+    a_im: Linear<T>,
     /// First MLP layer split by input: columns of h, hd and g.
-    mlp0: [Linear; 3],
-    b0: Vec<f64>,
-    mlp1: Linear,
-    mlp2: Linear,
+    mlp0: [Linear<T>; 3],
+    b0: Vec<T>,
+    mlp1: Linear<T>,
+    mlp2: Linear<T>,
+}
+
+impl Block<f32> {
+    fn cast<T: Real>(&self) -> Block<T> {
+        let v = |x: &[f32]| x.iter().map(|&v| T::of(v as f64)).collect();
+        Block {
+            time: v(&self.time),
+            a_re: self.a_re.cast(),
+            a_im: self.a_im.cast(),
+            mlp0: std::array::from_fn(|i| self.mlp0[i].cast()),
+            b0: v(&self.b0),
+            mlp1: self.mlp1.cast(),
+            mlp2: self.mlp2.cast(),
+        }
+    }
 }
 
 /// The pretrained feature extractor.
@@ -81,9 +122,10 @@ pub struct UlrssmNet {
     pub in_width: usize,
     pub width: usize,
     pub out_width: usize,
-    first: Linear,
-    blocks: Vec<Block>,
-    last: Linear,
+    /// The checkpoint's f32 weights.
+    first: Linear<f32>,
+    blocks: Vec<Block<f32>>,
+    last: Linear<f32>,
     /// Where it was read from.
     pub source: String,
     /// FNV-1a 64 of its tensors (names, shapes, values in name order): which weights made a
@@ -155,23 +197,20 @@ impl UlrssmNet {
             }
         };
         let out_width = t.get("last_linear.weight").map(|x| x.shape[0]).unwrap_or(0);
-        let linear =
-            |name: &str, out: usize, inp: usize, bias: bool| -> Result<Linear, CheckpointError> {
-                let w = get(&format!("{name}.weight"), &[out, inp])?;
-                let w = Mat::from_fn(out, inp, |i, j| w.data[i * inp + j] as f64);
-                let b = if bias {
-                    Some(
-                        get(&format!("{name}.bias"), &[out])?
-                            .data
-                            .iter()
-                            .map(|&v| v as f64)
-                            .collect(),
-                    )
-                } else {
-                    None
-                };
-                Ok(Linear { w, b })
+        let linear = |name: &str,
+                      out: usize,
+                      inp: usize,
+                      bias: bool|
+         -> Result<Linear<f32>, CheckpointError> {
+            let w = get(&format!("{name}.weight"), &[out, inp])?;
+            let w = Mat::from_fn(out, inp, |i, j| w.data[i * inp + j]);
+            let b = if bias {
+                Some(get(&format!("{name}.bias"), &[out])?.data.clone())
+            } else {
+                None
             };
+            Ok(Linear { w, b })
+        };
         let first = linear("first_linear", width, in_width, true)?;
         let last = linear("last_linear", out_width.max(1), width, true)?;
         let nblocks = (0..)
@@ -189,7 +228,7 @@ impl UlrssmNet {
             let time = get(&format!("{p}.diffusion.diffusion_time"), &[width])?
                 .data
                 .iter()
-                .map(|&v| (v as f64).max(1e-8))
+                .map(|&v| v.max(1e-8))
                 .collect();
             let m0 = linear(
                 &format!("{p}.mlp.miniMLP_linear_000"),
@@ -254,7 +293,7 @@ impl UlrssmNet {
 
     /// Parameter count.
     pub fn parameters(&self) -> usize {
-        let lin = |l: &Linear| l.w.nrows() * l.w.ncols() + l.b.as_ref().map_or(0, |b| b.len());
+        let lin = |l: &Linear<f32>| l.w.nrows() * l.w.ncols() + l.b.as_ref().map_or(0, |b| b.len());
         lin(&self.first)
             + lin(&self.last)
             + self
@@ -283,20 +322,25 @@ impl UlrssmNet {
         }
     }
 
-    /// Per-vertex features [V, D] of `geo` (raw: not normalized).
+    /// Per-vertex features [V, D] of `geo` (raw: not normalized), computed in f32.
     pub fn forward(&self, geo: &FeatureGeometry) -> Mat<f64> {
-        let x = self.input_for(geo);
-        self.forward_traced(geo, x.as_ref(), &mut |_, _| {})
+        self.forward_in::<f32>(geo)
     }
 
-    /// The forward pass from a given input [V, IN], reporting each intermediate as
+    /// [`forward`](Self::forward) in the float type `T` (f64: the reference).
+    pub fn forward_in<T: Real>(&self, geo: &FeatureGeometry) -> Mat<f64> {
+        let x = self.input_for(geo);
+        self.forward_traced::<T>(geo, x.as_ref(), &mut |_, _| {})
+    }
+
+    /// The forward pass in `T` from a given input [V, IN], reporting each intermediate as
     /// `trace(name, tensor)`: `first_linear`, `block{b}.diffused`, `block{b}.grad_x`,
     /// `block{b}.grad_y`, `block{b}.grad_features`, `block{b}.out` (the golden file's names).
-    pub fn forward_traced(
+    pub fn forward_traced<T: Real>(
         &self,
         geo: &FeatureGeometry,
         x: MatRef<'_, f64>,
-        trace: &mut dyn FnMut(&str, MatRef<'_, f64>),
+        trace: &mut dyn FnMut(&str, MatRef<'_, T>),
     ) -> Mat<f64> {
         assert_eq!(
             x.ncols(),
@@ -308,40 +352,46 @@ impl UlrssmNet {
         assert_eq!(x.nrows(), geo.n());
         let n = geo.n();
         let kk = geo.evals.len().min(128).min(geo.evecs.ncols());
-        let phi = geo.evecs.subcols(0, kk);
+        let phi = Mat::<T>::from_fn(n, kk, |i, j| T::of(geo.evecs[(i, j)]));
+        let mass: Vec<T> = geo.mass.iter().map(|&m| T::of(m)).collect();
         let c = self.width;
-        let mut h = self.first.apply(x);
+        let zero = T::of(0.0);
+        let x = Mat::<T>::from_fn(x.nrows(), x.ncols(), |i, j| T::of(x[(i, j)]));
+        let mut h = self.first.cast::<T>().apply(x.as_ref());
         trace("first_linear", h.as_ref());
+        let mut spec = Mat::<T>::zeros(kk, c);
+        let mut hd = Mat::<T>::zeros(n, c);
+        let mut gx = Mat::<T>::zeros(n, c);
+        let mut gy = Mat::<T>::zeros(n, c);
+        let mut z = Mat::<T>::zeros(n, c);
         for (bi, blk) in self.blocks.iter().enumerate() {
+            let blk = blk.cast::<T>();
             // 1. spectral diffusion
-            let mh = Mat::from_fn(n, c, |i, j| geo.mass[i] * h[(i, j)]);
-            let mut spec = Mat::<f64>::zeros(kk, c);
+            let mh = Mat::from_fn(n, c, |i, j| mass[i] * h[(i, j)]);
             matmul(
                 spec.as_mut(),
                 Accum::Replace,
                 phi.transpose(),
                 mh.as_ref(),
-                1.0,
+                T::of(1.0),
                 Par::rayon(0),
             );
             for j in 0..c {
                 for k in 0..kk {
-                    spec[(k, j)] *= (-geo.evals[k] * blk.time[j]).exp();
+                    let decay = T::of((-geo.evals[k] * blk.time[j].to_f64()).exp());
+                    spec[(k, j)] *= decay;
                 }
             }
-            let mut hd = Mat::<f64>::zeros(n, c);
             matmul(
                 hd.as_mut(),
                 Accum::Replace,
-                phi,
+                phi.as_ref(),
                 spec.as_ref(),
-                1.0,
+                T::of(1.0),
                 Par::rayon(0),
             );
             trace(&format!("block{bi}.diffused"), hd.as_ref());
             // 2. gradients
-            let mut gx = Mat::<f64>::zeros(n, c);
-            let mut gy = Mat::<f64>::zeros(n, c);
             geo.grad_x.mul_dense(hd.as_ref(), gx.as_mut());
             geo.grad_y.mul_dense(hd.as_ref(), gy.as_mut());
             trace(&format!("block{bi}.grad_x"), gx.as_ref());
@@ -352,30 +402,34 @@ impl UlrssmNet {
             let g = Mat::from_fn(n, c, |i, j| {
                 let (x, y) = (gx[(i, j)], gy[(i, j)]);
                 let (bre, bim) = (px[(i, j)] - qy[(i, j)], px[(i, j)] + qy[(i, j)]);
-                (x * bre + y * bim).tanh()
+                tanh(x * bre + y * bim)
             });
             trace(&format!("block{bi}.grad_features"), g.as_ref());
             // 4. MLP on [h | hd | g]
-            let mut z = Mat::<f64>::zeros(n, c);
             blk.mlp0[0].apply_into(h.as_ref(), &mut z, Accum::Replace);
             blk.mlp0[1].apply_into(hd.as_ref(), &mut z, Accum::Add);
             blk.mlp0[2].apply_into(g.as_ref(), &mut z, Accum::Add);
             for j in 0..c {
                 for i in 0..n {
-                    z[(i, j)] = (z[(i, j)] + blk.b0[j]).max(0.0);
+                    z[(i, j)] = (z[(i, j)] + blk.b0[j]).max(zero);
                 }
             }
-            let mut z = blk.mlp1.apply(z.as_ref());
-            for v in z.col_iter_mut() {
+            let mut z1 = blk.mlp1.apply(z.as_ref());
+            for v in z1.col_iter_mut() {
                 for x in v.iter_mut() {
-                    *x = x.max(0.0);
+                    *x = x.max(zero);
                 }
             }
-            let z = blk.mlp2.apply(z.as_ref());
+            let z2 = blk.mlp2.apply(z1.as_ref());
             // 5. residual
-            h += &z;
+            for j in 0..c {
+                for i in 0..n {
+                    h[(i, j)] += z2[(i, j)];
+                }
+            }
             trace(&format!("block{bi}.out"), h.as_ref());
         }
-        self.last.apply(h.as_ref())
+        let out = self.last.cast::<T>().apply(h.as_ref());
+        Mat::from_fn(out.nrows(), out.ncols(), |i, j| out[(i, j)].to_f64())
     }
 }
