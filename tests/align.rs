@@ -40,6 +40,24 @@ fn lumpy_blob(level: u32) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     (v, f)
 }
 
+/// A mesh of `(v, f)`, its operators and its first `k` eigenpairs.
+fn mesh_basis(
+    v: Vec<[f64; 3]>,
+    f: Vec<[u32; 3]>,
+    k: usize,
+) -> (Mesh, Operators, spectralflow::spectrum::Eigenbasis) {
+    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default())
+        .unwrap()
+        .1;
+    let ops = Operators::build(&mesh, &LaplacianOptions::default());
+    let eo = EigenOptions {
+        k,
+        ..Default::default()
+    };
+    let basis = eigenbasis(&ops.laplacian, &ops.mass, &eo).unwrap();
+    (mesh, ops, basis)
+}
+
 #[test]
 fn nearest_rows_matches_a_naive_scan_under_any_budget() {
     let q = random_mat(97, 7, 1);
@@ -112,11 +130,7 @@ fn farthest_point_sample_spreads_out_and_assigns_nearest_cells() {
 #[test]
 fn sampled_functional_map_is_the_projection_on_every_vertex_and_a_least_squares_fit() {
     let (v, f) = lumpy_blob(3);
-    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default())
-        .unwrap()
-        .1;
-    let ops = Operators::build(&mesh, &LaplacianOptions::default());
-    let basis = eigenbasis(&ops.laplacian, &ops.mass, &EigenOptions::default()).unwrap();
+    let (mesh, ops, basis) = mesh_basis(v, f, 32);
     let n = mesh.vertex_count();
     let phi = basis.vectors.subcols(0, 20);
     let g = SplitMix64::new(4);
@@ -145,20 +159,8 @@ fn sampled_functional_map_is_the_projection_on_every_vertex_and_a_least_squares_
 #[test]
 fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
     let (v, f) = lumpy_blob(3);
-    let mesh = Mesh::from_triangles(v.clone(), f.clone(), &WeldOptions::default())
-        .unwrap()
-        .1;
+    let (mesh, ops, basis) = mesh_basis(v, f, 40);
     let n = mesh.vertex_count();
-    let ops = Operators::build(&mesh, &LaplacianOptions::default());
-    let basis = eigenbasis(
-        &ops.laplacian,
-        &ops.mass,
-        &EigenOptions {
-            k: 40,
-            ..Default::default()
-        },
-    )
-    .unwrap();
     let phi = basis.vectors.as_ref();
     // A shuffled copy of the same shape is the input; its true map is the shuffle.
     let g = SplitMix64::new(11);
@@ -982,20 +984,8 @@ fn cli_align_bad_inputs_give_clear_errors() {
 fn zoomout_with_positions_undoes_a_front_back_mirror_that_intrinsic_zoomout_keeps() {
     let (v, f) = shapes::icosphere(3);
     let v: Vec<[f64; 3]> = v.iter().map(|p| [2.0 * p[0], p[1], 0.6 * p[2]]).collect();
-    let mesh = Mesh::from_triangles(v, f, &WeldOptions::default())
-        .unwrap()
-        .1;
+    let (mesh, ops, basis) = mesh_basis(v, f, 30);
     let n = mesh.vertices.len();
-    let ops = Operators::build(&mesh, &LaplacianOptions::default());
-    let basis = eigenbasis(
-        &ops.laplacian,
-        &ops.mass,
-        &EigenOptions {
-            k: 30,
-            ..Default::default()
-        },
-    )
-    .unwrap();
     let phi = basis.vectors.as_ref();
     // The mirror x → −x, by brute force.
     let nearest = |q: [f64; 3]| {
