@@ -155,7 +155,7 @@ fn sampled_functional_map_is_the_projection_on_every_vertex_and_a_least_squares_
 }
 
 /// ZoomOut with every vertex as its sample is ZoomOut; on a sample of a fifth of the vertices
-/// it still recovers a shuffled copy's permutation.
+/// it still recovers a shuffled copy's permutation; its exact steps are ZoomOut's.
 #[test]
 fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
     let (v, f) = lumpy_blob(3);
@@ -211,17 +211,22 @@ fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
         index: (0..n as u32).collect(),
         cell: (0..n as u32).collect(),
     };
+    let sch = fmap::Schedule {
+        k_start: 10,
+        k_end: 40,
+        step: 5,
+    };
+    let budget = 1 << 30;
+    let (phi_y, mass_y) = (phi_y.as_ref(), &mass_y[..]);
     let same = fmap::zoomout_sampled(
         &start,
         &every,
-        None,
-        phi_y.as_ref(),
-        &mass_y,
+        0,
+        phi_y,
+        mass_y,
         phi,
-        10,
-        40,
-        5,
-        1 << 30,
+        sch,
+        budget,
         Some(ext),
     );
     let agree = (0..n).filter(|&i| full[i] == same[i]).count();
@@ -235,28 +240,59 @@ fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
         "ZoomOut: {} of {n}",
         hits(&full)
     );
+    // A fifth of the vertices as the sample, from the first step or from k = 25 on; with
+    // every step below k_end exact, only the last `C` comes from the sample.
     let sy = fmap::farthest_point_sample(&pos_y, n / 5);
-    let sx = fmap::farthest_point_sample(&mesh.vertices, n / 5);
-    let sstart: Vec<u32> = sy.index.iter().map(|&i| start[i as usize]).collect();
-    let sampled = fmap::zoomout_sampled(
-        &sstart,
-        &sy,
-        Some(&sx),
-        phi_y.as_ref(),
-        &mass_y,
+    for below in [0, 25, 40] {
+        let sampled = fmap::zoomout_sampled(
+            &start,
+            &sy,
+            below,
+            phi_y,
+            mass_y,
+            phi,
+            sch,
+            budget,
+            Some(ext),
+        );
+        assert!(
+            hits(&sampled) as f64 >= 0.95 * n as f64,
+            "sampled ZoomOut from k = {below}: {} of {n} (ZoomOut {})",
+            hits(&sampled),
+            hits(&full)
+        );
+    }
+    // Exact below k = 25: the same maps as ZoomOut up to k = 20.
+    let to20 = fmap::Schedule { k_end: 20, ..sch };
+    let exact20 = fmap::zoomout_with(&start, phi_y, mass_y, phi, to20, budget, Some(ext));
+    let from25 = fmap::Sample {
+        index: (0..n as u32).collect(),
+        cell: (0..n as u32).collect(),
+    };
+    let rest = fmap::Schedule { k_start: 25, ..sch };
+    let a = fmap::zoomout_sampled(
+        &start,
+        &from25,
+        25,
+        phi_y,
+        mass_y,
         phi,
-        10,
-        40,
-        5,
-        1 << 30,
+        sch,
+        budget,
         Some(ext),
     );
-    assert!(
-        hits(&sampled) as f64 >= 0.95 * n as f64,
-        "sampled ZoomOut: {} of {n} (ZoomOut {})",
-        hits(&sampled),
-        hits(&full)
+    let b = fmap::zoomout_sampled(
+        &exact20,
+        &from25,
+        0,
+        phi_y,
+        mass_y,
+        phi,
+        rest,
+        budget,
+        Some(ext),
     );
+    assert_eq!(a, b, "the exact steps below k = 25 are ZoomOut's");
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! map (initial nearest neighbours, mirror, ZoomOut 30 → 100 with the extrinsic term,
 //! orientation, `T`), with the napkin math of the nearest-neighbour products.
 //!
-//! `cargo run --release --bin bench-align [-- --mesh MESH] [--template T.obj] [--repeat 5]`
+//! `cargo run --release --bin bench-align [-- --mesh MESH] [--template T.obj] [--repeat 5] [--zoomout-samples N] [--zoomout-exact-below K]`
 //! (default mesh: the Sumner horse's first gallop frame, 8,431 vertices, from
 //! `$SPECTRALFLOW_DATA`; the checkpoint `smal.pth` from `$SPECTRALFLOW_MODELS/ulrssm`).
 
@@ -60,8 +60,8 @@ fn main() {
     if let Some(m) = arg("--zoomout-samples").and_then(|s| s.parse::<usize>().ok()) {
         opts.zoomout_samples = (m > 0).then_some(m);
     }
-    if let Some(m) = arg("--zoomout-template-samples").and_then(|s| s.parse::<usize>().ok()) {
-        opts.zoomout_template_samples = (m > 0).then_some(m);
+    if let Some(k) = arg("--zoomout-exact-below").and_then(|s| s.parse::<usize>().ok()) {
+        opts.zoomout_exact_below = k;
     }
     let (_, mesh) = Mesh::load(&mesh_path, &WeldOptions::default()).expect("mesh");
     // The pipeline's template is the procedural mesh itself (what `animate` aligns to and the

@@ -48,10 +48,10 @@ struct Args {
     /// (`AlignOptions::zoomout_samples`; 0: every vertex; default the library's).
     #[arg(long)]
     zoomout_samples: Option<usize>,
-    /// With `--zoomout-samples`: search a sample of this many template vertices
-    /// (`AlignOptions::zoomout_template_samples`; 0: all).
+    /// With `--zoomout-samples`: the ZoomOut steps at k below this run on every vertex
+    /// (`AlignOptions::zoomout_exact_below`; default the library's).
     #[arg(long)]
-    zoomout_template_samples: Option<usize>,
+    zoomout_exact_below: Option<usize>,
     /// Print one JSON object instead of tables.
     #[arg(long)]
     json: bool,
@@ -157,8 +157,8 @@ fn main() {
     if let Some(m) = args.zoomout_samples {
         opts.zoomout_samples = (m > 0).then_some(m);
     }
-    if let Some(m) = args.zoomout_template_samples {
-        opts.zoomout_template_samples = (m > 0).then_some(m);
+    if let Some(k) = args.zoomout_exact_below {
+        opts.zoomout_exact_below = k;
     }
     let mut report = serde_json::Map::new();
 

@@ -250,7 +250,7 @@ pub fn zoomout_extrinsic(
         weight,
     };
     zoomout_schedule(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, |c| {
-        spectral_search(c, phi_y, phi_x, None, None, Some(ext), budget)
+        spectral_search(c, phi_y, phi_x, None, Some(ext), budget)
     })
 }
 
@@ -570,7 +570,6 @@ fn spectral_search(
     phi_y: MatRef<'_, f64>,
     phi_x: MatRef<'_, f64>,
     rows_y: Option<&[u32]>,
-    rows_x: Option<&[u32]>,
     ext: Option<Extrinsic<'_>>,
     budget: usize,
 ) -> Vec<u32> {
@@ -586,15 +585,11 @@ fn spectral_search(
         });
         e.weight * spec_rms / pos_rms.max(1e-300)
     });
-    let phi_x = match rows_x {
-        Some(r) => Mat::from_fn(r.len(), kx, |i, j| phi_x[(r[i] as usize, j)]),
-        None => phi_x.subcols(0, kx).to_owned(),
-    };
     let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky + extra);
     matmul(
         emb.as_mut().subcols_mut(0, ky),
         Accum::Replace,
-        phi_x.as_ref(),
+        phi_x.subcols(0, kx),
         c.transpose(),
         1.0,
         Par::rayon(0),
@@ -609,18 +604,13 @@ fn spectral_search(
         }
     });
     if let Some(e) = ext {
-        for i in 0..emb.nrows() {
-            let p = e.pos_x[rows_x.map_or(i, |r| r[i] as usize)];
+        for (i, p) in e.pos_x.iter().enumerate() {
             for d in 0..3 {
                 emb[(i, ky + d)] = s * p[d];
             }
         }
     }
-    let nn = nearest_rows(query.as_ref(), emb.as_ref(), budget);
-    match rows_x {
-        Some(r) => nn.iter().map(|&j| r[j as usize]).collect(),
-        None => nn,
-    }
+    nearest_rows(query.as_ref(), emb.as_ref(), budget)
 }
 
 /// The weighted least-squares functional map on a sample of `y`: `C = argmin Σ_s w_s ‖Φ_y[y_s] C
@@ -653,33 +643,58 @@ pub fn p2p_to_fmap_sampled(
     }
 }
 
-/// ZoomOut on samples (Melzi et al. 2019, pyFM's `subsample`): the schedule of
-/// [`zoomout_extrinsic`] with every step's `C` made from the map of the sampled input vertices
-/// `sample.index` only (the least squares of [`p2p_to_fmap_sampled`], weighted by their cells'
-/// masses) and their map searched among the sampled template vertices `sample_x` (all of them
-/// when `None`); then the map of every input vertex, searched among every template vertex, from
-/// the last `C`. `p2p` is the map of the sampled input vertices (into the whole template). A
-/// sampled step costs `m_y m_x / (n_y n_x)` of a full one; the last is a full one.
-#[allow(clippy::too_many_arguments)] // `zoomout`'s eight, the two samples and the extrinsic term
-pub fn zoomout_sampled(
+/// ZoomOut's schedule: `k` from `k_start` to `k_end` by `step`.
+#[derive(Clone, Copy, Debug)]
+pub struct Schedule {
+    pub k_start: usize,
+    pub k_end: usize,
+    pub step: usize,
+}
+
+/// The exact ZoomOut, with the extrinsic term when `ext` is given ([`zoomout_extrinsic`]) and
+/// without it otherwise ([`zoomout`]).
+pub fn zoomout_with(
     p2p: &[u32],
-    sample: &Sample,
-    sample_x: Option<&Sample>,
     phi_y: MatRef<'_, f64>,
     mass_y: &[f64],
     phi_x: MatRef<'_, f64>,
-    k_start: usize,
-    k_end: usize,
-    step: usize,
+    sch: Schedule,
     budget: usize,
     ext: Option<Extrinsic<'_>>,
 ) -> Vec<u32> {
-    let rows = &sample.index;
-    assert_eq!(
-        p2p.len(),
-        rows.len(),
-        "zoomout_sampled: one map entry per sample"
-    );
+    let Schedule {
+        k_start,
+        k_end,
+        step,
+    } = sch;
+    match ext {
+        Some(e) => zoomout_extrinsic(
+            p2p, phi_y, mass_y, phi_x, k_start, k_end, step, budget, e.pos_y, e.pos_x, e.weight,
+        ),
+        None => zoomout(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, budget),
+    }
+}
+
+/// ZoomOut with its later steps on a sample of `y` (after Melzi et al. 2019 and pyFM's
+/// `subsample`, but with the template left whole): the steps at `k < exact_below` run as
+/// [`zoomout_with`] does, on every vertex; the following ones, but the last, make `C` from the
+/// map of the sampled vertices `sample.index` only (the least squares of
+/// [`p2p_to_fmap_sampled`], each sample weighted by its cell's mass) and search only their map,
+/// against every template vertex; the last step maps every vertex from the last `C`. A sampled
+/// step costs `m / n_y` of a full one, and the later steps are the costly ones (a search costs
+/// ∝ k). `p2p` maps every vertex of `y`.
+#[allow(clippy::too_many_arguments)] // `zoomout_with`'s seven, the sample and where it starts
+pub fn zoomout_sampled(
+    p2p: &[u32],
+    sample: &Sample,
+    exact_below: usize,
+    phi_y: MatRef<'_, f64>,
+    mass_y: &[f64],
+    phi_x: MatRef<'_, f64>,
+    sch: Schedule,
+    budget: usize,
+    ext: Option<Extrinsic<'_>>,
+) -> Vec<u32> {
     let ext = ext.filter(|e| e.weight > 0.0);
     if let Some(e) = ext {
         assert_eq!(
@@ -688,20 +703,32 @@ pub fn zoomout_sampled(
             "zoomout_sampled: one position per row"
         );
     }
-    let w = sample.cell_sums(mass_y);
-    let rows_x = sample_x.map(|s| &s.index[..]);
     let kmax = phi_y.ncols().min(phi_x.ncols());
-    let k_end = k_end.min(kmax);
-    let mut k = k_start.min(k_end).max(1);
-    let mut map = p2p.to_vec();
+    let k_end = sch.k_end.min(kmax);
+    let step = sch.step.max(1);
+    let mut k = sch.k_start.min(k_end).max(1);
+    // The exact steps below `exact_below` (the schedule's k's, as `zoomout_schedule` takes them).
+    let mut last_exact = None;
+    while k < exact_below.min(k_end) {
+        last_exact = Some(k);
+        k = (k + step).min(k_end);
+    }
+    let mut map = match last_exact {
+        Some(k1) => {
+            let exact = Schedule { k_end: k1, ..sch };
+            zoomout_with(p2p, phi_y, mass_y, phi_x, exact, budget, ext)
+        }
+        None => p2p.to_vec(),
+    };
+    let rows = &sample.index;
+    let w = sample.cell_sums(mass_y);
+    map = rows.iter().map(|&i| map[i as usize]).collect();
     loop {
         let c = p2p_to_fmap_sampled(&map, rows, &w, phi_y.subcols(0, k), phi_x.subcols(0, k));
         if k >= k_end {
-            // (Running the last two or three steps on every vertex measured the same: lion →
-            // cat 2.43 and 2.44 against 2.43, horse poses 6.86 for all three.)
-            return spectral_search(c.as_ref(), phi_y, phi_x, None, None, ext, budget);
+            return spectral_search(c.as_ref(), phi_y, phi_x, None, ext, budget);
         }
-        map = spectral_search(c.as_ref(), phi_y, phi_x, Some(rows), rows_x, ext, budget);
-        k = (k + step.max(1)).min(k_end);
+        map = spectral_search(c.as_ref(), phi_y, phi_x, Some(rows), ext, budget);
+        k = (k + step).min(k_end);
     }
 }

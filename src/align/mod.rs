@@ -151,13 +151,13 @@ pub struct AlignOptions {
     /// The functional map itself or its nearest orthogonal matrix as `T`
     /// ([`DEFAULT_BASIS_TRANSFORM`]).
     pub basis_transform: BasisTransform,
-    /// Network descriptors: ZoomOut on a farthest-point sample of this many input vertices
-    /// ([`fmap::zoomout_sampled`], [`DEFAULT_ZOOMOUT_SAMPLES`]; `None`, a mesh no larger, or
-    /// the WKS fallback: on every vertex).
+    /// ZoomOut's steps from [`zoomout_exact_below`](Self::zoomout_exact_below) on, but the last,
+    /// on a farthest-point sample of this many input vertices ([`fmap::zoomout_sampled`],
+    /// [`DEFAULT_ZOOMOUT_SAMPLES`]; `None`, or a mesh no larger: every step on every vertex).
     pub zoomout_samples: Option<usize>,
-    /// With [`zoomout_samples`](Self::zoomout_samples): the sampled steps search a
-    /// farthest-point sample of this many template vertices (`None`: all of them).
-    pub zoomout_template_samples: Option<usize>,
+    /// With [`zoomout_samples`](Self::zoomout_samples): the steps at `k` below this run on every
+    /// vertex ([`DEFAULT_ZOOMOUT_EXACT_BELOW`]).
+    pub zoomout_exact_below: usize,
 }
 
 impl Default for AlignOptions {
@@ -179,7 +179,7 @@ impl Default for AlignOptions {
             zoomout_extrinsic: DEFAULT_ZOOMOUT_EXTRINSIC,
             basis_transform: DEFAULT_BASIS_TRANSFORM,
             zoomout_samples: Some(DEFAULT_ZOOMOUT_SAMPLES),
-            zoomout_template_samples: None,
+            zoomout_exact_below: DEFAULT_ZOOMOUT_EXACT_BELOW,
         }
     }
 }
@@ -322,15 +322,22 @@ impl Template {
     }
 }
 
-/// The default [`AlignOptions::zoomout_samples`]: 2,000 input vertices. On the 8,431-vertex
-/// Sumner horse the map stage takes 0.55 s against 1.6–1.8 s (`bench-align`, 2-core build VM)
-/// at the same accuracy where the exact ZoomOut succeeds (lion → cat 2.43 against 2.45; horse
-/// poses 2, 3, 7, 8, 9 within 0.1 of it; with 1,500 samples pose 9 went 1.6 → 3.7;
-/// docs/method.md "ZoomOut on a sample"). Every training animal of the shipped model has fewer
-/// vertices, so its alignment is the exact one. Searching a sample of the template too
-/// ([`AlignOptions::zoomout_template_samples`]) cost accuracy: 2,000 of each, horse pose 3 went
-/// 7.1 → 10.6 and pose 8 2.6 → 5.9.
+/// The default [`AlignOptions::zoomout_samples`]: 2,000 input vertices, for the ZoomOut steps
+/// at `k ≥` [`DEFAULT_ZOOMOUT_EXACT_BELOW`] but the last (docs/method.md "ZoomOut on a sample").
+/// Every training animal of the shipped model has fewer vertices, so its alignment is the exact
+/// one.
 pub const DEFAULT_ZOOMOUT_SAMPLES: usize = 2_000;
+
+/// The default [`AlignOptions::zoomout_exact_below`]: the steps at `k` = 30 … 65 run on every
+/// vertex, 70 … 95 on the sample, 100 on every vertex again. Sampling from the first step was
+/// as accurate on the benchmarks with a ground truth, but against the crude procedural template,
+/// where many maps fit about as well, it settled on another: for the Sumner horse 44% of the map
+/// and `T` by up to 0.93 changed, and the shipped model's walk drawn from it needed the
+/// restoration's strong setting (isometry before it 1.22 against 0.043). With the first eight
+/// steps exact, `T` moves by 0.019 and the walk measures as the exact one's (0.045 and 0.0135
+/// against 0.044 and 0.0138) — at about half of ZoomOut's cost (the sampled steps are the
+/// costly ones: a search costs ∝ k).
+pub const DEFAULT_ZOOMOUT_EXACT_BELOW: usize = 70;
 
 /// ZoomOut's default extrinsic weight ([`AlignOptions::zoomout_extrinsic`]): 0.5, the alignment
 /// of the shipped model's data (a model records its recipe, [`AlignRecipe`], and meshes are
@@ -488,46 +495,7 @@ pub fn align(
     let (gy, gx) = (&side.geometry, &template.side.geometry);
     let kmax = gy.evecs.ncols().min(gx.evecs.ncols());
 
-    // ZoomOut on a farthest-point sample of the input: the initial map, the mirror decision and
-    // every ZoomOut step but the last on the sampled vertices, weighted by their cells' masses.
-    // (The network's initial map only needs polishing; the WKS fallback's must travel further,
-    // and a sampled fit then settles elsewhere: lion → cat 8.21 → 8.63. It runs exact.)
-    let sample = opts
-        .zoomout
-        .and(opts.zoomout_samples)
-        .filter(|_| matches!(descriptor, Descriptor::Network(_)))
-        .filter(|&m| m < side_mesh.vertex_count())
-        .map(|m| fmap::farthest_point_sample(&side_mesh.vertices, m));
-    let sample_x = sample
-        .as_ref()
-        .and(opts.zoomout_template_samples)
-        .filter(|&m| m < template.mesh.vertex_count())
-        .map(|m| fmap::farthest_point_sample(&template.mesh.vertices, m));
-    // The template's descriptors the initial map searches (all, or the sampled ones).
-    let fx_rows = |f: MatRef<'_, f64>| match &sample_x {
-        Some(s) => s.rows(f),
-        None => f.to_owned(),
-    };
-    let of_x = |nn: Vec<u32>| match &sample_x {
-        Some(s) => nn.iter().map(|&j| s.index[j as usize]).collect(),
-        None => nn,
-    };
-    let (query_pos, query_w): (Vec<[f64; 3]>, Vec<f64>) = match &sample {
-        Some(s) => (
-            s.index
-                .iter()
-                .map(|&i| side_mesh.vertices[i as usize])
-                .collect(),
-            s.cell_sums(side_mass),
-        ),
-        None => (side_mesh.vertices.clone(), side_mass.clone()),
-    };
-    let query_rows = |m: MatRef<'_, f64>| match &sample {
-        Some(s) => s.rows(m),
-        None => m.to_owned(),
-    };
-
-    // 2. Initial map (of the sampled vertices, or of all).
+    // 2. Initial map.
     let (fy, fx) = (
         fmap::normalize_rows(side.features.as_ref()),
         fmap::normalize_rows(template.side.features.as_ref()),
@@ -536,28 +504,17 @@ pub fn align(
     let mut descriptor_similarity = None;
     let init: Vec<u32> = match descriptor {
         Descriptor::Network(_) => {
-            let fq = query_rows(fy.as_ref());
-            let nn = of_x(fmap::nearest_rows(
-                fq.as_ref(),
-                fx_rows(fx.as_ref()).as_ref(),
-                budget,
-            ));
-            // The mean over the input's vertices: each sample stands for its cell.
-            let cells = match &sample {
-                Some(s) => s.cell_sums(&vec![1.0; side_mesh.vertex_count()]),
-                None => vec![1.0; nn.len()],
-            };
+            let nn = fmap::nearest_rows(fy.as_ref(), fx.as_ref(), budget);
             let cos: f64 = nn
                 .iter()
                 .enumerate()
                 .map(|(i, &j)| {
-                    cells[i]
-                        * (0..fq.ncols())
-                            .map(|c| fq[(i, c)] * fx[(j as usize, c)])
-                            .sum::<f64>()
+                    (0..fy.ncols())
+                        .map(|c| fy[(i, c)] * fx[(j as usize, c)])
+                        .sum::<f64>()
                 })
                 .sum();
-            descriptor_similarity = Some(cos / side_mesh.vertex_count().max(1) as f64);
+            descriptor_similarity = Some(cos / nn.len().max(1) as f64);
             nn
         }
         Descriptor::Wks => {
@@ -595,21 +552,20 @@ pub fn align(
                 opts.wks_laplacian_weight,
                 &commuting,
             );
-            let phi_q = query_rows(gy.evecs.subcols(0, kw));
-            of_x(fmap::fmap_to_p2p(
+            fmap::fmap_to_p2p(
                 c.as_ref(),
-                phi_q.as_ref(),
-                fx_rows(gx.evecs.subcols(0, kw)).as_ref(),
+                gy.evecs.subcols(0, kw),
+                gx.evecs.subcols(0, kw),
                 budget,
-            ))
+            )
         }
     };
 
     // 3. Mirror ambiguity, decided on the initial map.
     let (mut map, symmetry_flip) = if opts.resolve_symmetry {
         resolve_mirror(
-            &query_pos,
-            &query_w,
+            &side_mesh.vertices,
+            side_mass,
             init,
             &template.mesh.vertices,
             &template.mirror,
@@ -618,7 +574,7 @@ pub fn align(
         (init, false)
     };
 
-    // 4. ZoomOut.
+    // 4. ZoomOut: exact, or (a large input) its later steps on a sample.
     if let Some((k0, k1, step)) = opts.zoomout {
         let (k0, k1) = (k0.min(kmax), k1.min(kmax));
         // The input carried into the template's frame by the initial map's similarity.
@@ -627,7 +583,7 @@ pub fn align(
                 .iter()
                 .map(|&j| template.mesh.vertices[j as usize])
                 .collect();
-            let sim = fit_similarity_robust(&query_pos, &dst, &query_w);
+            let sim = fit_similarity_robust(&side_mesh.vertices, &dst, side_mass);
             side_mesh.vertices.iter().map(|&p| sim.apply(p)).collect()
         } else {
             Vec::new()
@@ -637,25 +593,28 @@ pub fn align(
             pos_x: &template.mesh.vertices,
             weight: opts.zoomout_extrinsic,
         });
+        let sample = (opts.zoomout_samples)
+            .filter(|&m| m < side_mesh.vertex_count())
+            .map(|m| fmap::farthest_point_sample(&side_mesh.vertices, m));
         let (phi_y, phi_x) = (gy.evecs.as_ref(), gx.evecs.as_ref());
-        map = match (&sample, ext) {
-            (Some(s), ext) => fmap::zoomout_sampled(
+        let schedule = fmap::Schedule {
+            k_start: k0,
+            k_end: k1,
+            step,
+        };
+        map = match &sample {
+            Some(s) => fmap::zoomout_sampled(
                 &map,
                 s,
-                sample_x.as_ref(),
+                opts.zoomout_exact_below,
                 phi_y,
                 &gy.mass,
                 phi_x,
-                k0,
-                k1,
-                step,
+                schedule,
                 budget,
                 ext,
             ),
-            (None, Some(e)) => fmap::zoomout_extrinsic(
-                &map, phi_y, &gy.mass, phi_x, k0, k1, step, budget, e.pos_y, e.pos_x, e.weight,
-            ),
-            (None, None) => fmap::zoomout(&map, phi_y, &gy.mass, phi_x, k0, k1, step, budget),
+            None => fmap::zoomout_with(&map, phi_y, &gy.mass, phi_x, schedule, budget, ext),
         };
     }
 

@@ -40,9 +40,9 @@ pub struct AlignArgs {
     /// right front/back half of the template against 70%: docs/method.md "Basis alignment").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_EXTRINSIC, value_parser = nonnegative_weight)]
     pub zoomout_extrinsic: f64,
-    /// ZoomOut on a farthest-point sample of this many input vertices, the last step on every
-    /// vertex (0: every step on every vertex, the exact ZoomOut; docs/method.md "ZoomOut on a
-    /// sample"). Meshes with no more vertices than this run the exact ZoomOut.
+    /// ZoomOut's steps from k = 70 on, but the last, on a farthest-point sample of this many input vertices (0: every step on every vertex, the
+    /// exact ZoomOut; a mesh with no more vertices gets it anyway; docs/method.md "ZoomOut on a
+    /// sample").
     #[arg(long, default_value_t = crate::align::DEFAULT_ZOOMOUT_SAMPLES)]
     pub zoomout_samples: usize,
     /// `T` of the aligned basis `φ̃ = φ T S`: the functional map itself (`fmap`, the paper's) or
