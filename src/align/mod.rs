@@ -324,8 +324,9 @@ impl Template {
 
 /// The default [`AlignOptions::zoomout_samples`]: 2,000 input vertices, for the ZoomOut steps
 /// at `k ≥` [`DEFAULT_ZOOMOUT_EXACT_BELOW`] but the last (docs/method.md "ZoomOut on a sample").
-/// Every training animal of the shipped model has fewer vertices, so its alignment is the exact
-/// one.
+/// Smaller meshes (the Quaternius animals, about 1,000 vertices each) get the exact ZoomOut; a
+/// larger training mesh of the shipped model (the 8,431-vertex Sumner horse) now aligns within
+/// `T` 0.019 of how its training data was aligned.
 pub const DEFAULT_ZOOMOUT_SAMPLES: usize = 2_000;
 
 /// The default [`AlignOptions::zoomout_exact_below`]: the steps at `k` = 30 … 65 run on every
