@@ -145,7 +145,7 @@ fn sampled_functional_map_is_the_projection_on_every_vertex_and_a_least_squares_
     let w = s.cell_sums(&ops.mass);
     let sp2p: Vec<u32> = s.index.iter().map(|&i| p2p[i as usize]).collect();
     let c = fmap::p2p_to_fmap_sampled(&sp2p, &s.index, &w, phi, phi);
-    let a = s.rows(phi);
+    let a = Mat::from_fn(200, 20, |i, j| phi[(s.index[i] as usize, j)]);
     let b = Mat::from_fn(200, 20, |i, j| phi[(sp2p[i] as usize, j)]);
     let wa = Mat::from_fn(200, 20, |i, j| w[i] * a[(i, j)]);
     let lhs = wa.transpose() * &a * &c;
@@ -265,14 +265,10 @@ fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
     // Exact below k = 25: the same maps as ZoomOut up to k = 20.
     let to20 = fmap::Schedule { k_end: 20, ..sch };
     let exact20 = fmap::zoomout_with(&start, phi_y, mass_y, phi, to20, budget, Some(ext));
-    let from25 = fmap::Sample {
-        index: (0..n as u32).collect(),
-        cell: (0..n as u32).collect(),
-    };
     let rest = fmap::Schedule { k_start: 25, ..sch };
     let a = fmap::zoomout_sampled(
         &start,
-        &from25,
+        &every,
         25,
         phi_y,
         mass_y,
@@ -283,7 +279,7 @@ fn sampled_zoomout_is_zoomout_on_every_vertex_and_close_on_a_sample() {
     );
     let b = fmap::zoomout_sampled(
         &exact20,
-        &from25,
+        &every,
         0,
         phi_y,
         mass_y,

@@ -184,17 +184,7 @@ pub fn fmap_to_p2p(
     phi_x: MatRef<'_, f64>,
     budget: usize,
 ) -> Vec<u32> {
-    let (ky, kx) = (c.nrows(), c.ncols());
-    let mut emb = Mat::<f64>::zeros(phi_x.nrows(), ky);
-    matmul(
-        emb.as_mut(),
-        Accum::Replace,
-        phi_x.subcols(0, kx),
-        c.transpose(),
-        1.0,
-        Par::rayon(0),
-    );
-    nearest_rows(phi_y.subcols(0, ky), emb.as_ref(), budget)
+    spectral_search(c, phi_y, phi_x, None, None, budget)
 }
 
 /// ZoomOut (Melzi et al. 2019): starting from `p2p` (y → x), alternate `C = Φ_y⁺ Φ_x[p2p]` on
@@ -239,11 +229,6 @@ pub fn zoomout_extrinsic(
     if weight <= 0.0 {
         return zoomout(p2p, phi_y, mass_y, phi_x, k_start, k_end, step, budget);
     }
-    assert_eq!(
-        (pos_y.len(), pos_x.len()),
-        (phi_y.nrows(), phi_x.nrows()),
-        "zoomout_extrinsic: one position per row"
-    );
     let ext = Extrinsic {
         pos_y,
         pos_x,
@@ -505,13 +490,6 @@ impl Sample {
         }
         s
     }
-
-    /// The rows `index` of `m`.
-    pub fn rows(&self, m: MatRef<'_, f64>) -> Mat<f64> {
-        Mat::from_fn(self.index.len(), m.ncols(), |i, j| {
-            m[(self.index[i] as usize, j)]
-        })
-    }
 }
 
 /// The `m` points of `points` taken farthest-first (Euclidean), from the point farthest from
@@ -574,6 +552,13 @@ fn spectral_search(
     budget: usize,
 ) -> Vec<u32> {
     let (ky, kx) = (c.nrows(), c.ncols());
+    if let Some(e) = ext {
+        assert_eq!(
+            (e.pos_y.len(), e.pos_x.len()),
+            (phi_y.nrows(), phi_x.nrows()),
+            "ZoomOut's extrinsic term: one position per row"
+        );
+    }
     let extra = if ext.is_some() { 3 } else { 0 };
     let s = ext.map_or(0.0, |e| {
         let rms = |rows: usize, norm2: &dyn Fn(usize) -> f64| {
@@ -696,13 +681,6 @@ pub fn zoomout_sampled(
     ext: Option<Extrinsic<'_>>,
 ) -> Vec<u32> {
     let ext = ext.filter(|e| e.weight > 0.0);
-    if let Some(e) = ext {
-        assert_eq!(
-            (e.pos_y.len(), e.pos_x.len()),
-            (phi_y.nrows(), phi_x.nrows()),
-            "zoomout_sampled: one position per row"
-        );
-    }
     let kmax = phi_y.ncols().min(phi_x.ncols());
     let k_end = sch.k_end.min(kmax);
     let step = sch.step.max(1);
